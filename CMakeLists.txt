@@ -1,0 +1,61 @@
+cmake_minimum_required(VERSION 3.22)
+project(rpgpe VERSION 0.1.0 LANGUAGES CXX)
+
+# rpgpe: a distributed rollout service for variance-regularized policy
+# gradients (Zhao et al., ACML 2015). Layout:
+#   common/  numerical core (estimators, trainer, environments); no gRPC.
+#   proto/   rpgpe.v1 protocol and protobuf <-> domain conversion.
+#   server/  coordinator: job manager, dispatcher, worker registry, job store.
+#   worker/  stateless rollout worker.
+#   client/  the `rpgpe` command line.
+#   tests/   unit and end-to-end tests (ctest lists every binary).
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE RelWithDebInfo CACHE STRING "Build type" FORCE)
+endif()
+
+option(RPGPE_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(RPGPE_WERROR "Treat warnings in our own code as errors" OFF)
+
+add_compile_options(-Wall -Wextra)
+if(RPGPE_WERROR)
+  add_compile_options(-Werror)
+endif()
+if(RPGPE_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
+                      -fno-sanitize-recover=undefined)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+find_package(PkgConfig REQUIRED)
+find_package(Threads REQUIRED)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(absl REQUIRED)
+find_package(GTest REQUIRED)
+find_package(Protobuf REQUIRED)
+find_package(SQLite3 REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(nlohmann_json REQUIRED)
+find_package(PNG REQUIRED)
+find_package(benchmark QUIET)
+# Debian's gRPC ships no reliable CMake package config: use pkg-config.
+pkg_check_modules(GRPCPP REQUIRED IMPORTED_TARGET grpc++)
+find_program(GRPC_CPP_PLUGIN grpc_cpp_plugin REQUIRED)
+find_library(GRPCPP_REFLECTION grpc++_reflection REQUIRED)
+find_path(CLI11_INCLUDE_DIR CLI/CLI.hpp REQUIRED)
+
+enable_testing()
+
+add_subdirectory(common)
+add_subdirectory(proto)
+add_subdirectory(server)
+add_subdirectory(worker)
+add_subdirectory(client)
+add_subdirectory(tests)
+if(benchmark_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
+  add_subdirectory(bench)
+endif()

@@ -1,0 +1,108 @@
+// Environment interface and registry.
+//
+// An environment is an episodic MDP with a continuous state vector and a
+// continuous action vector. One Environment object runs one episode at a time
+// and is not thread safe; the registry hands out a fresh object per rollout
+// (or per thread). All randomness comes from the RandomStream passed in, so an
+// episode is a pure function of (parameters, policy, stream).
+//
+// To add an environment: implement Environment, then register its info and
+// factory with EnvironmentRegistry::Register from a RegisterX function that
+// EnvironmentRegistry::Global() calls (see common/environments/lq.cc).
+#ifndef RPGPE_COMMON_ENVIRONMENT_H_
+#define RPGPE_COMMON_ENVIRONMENT_H_
+
+#include <Eigen/Core>
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/random.h"
+
+namespace rpgpe {
+
+// Name plus numeric parameters, e.g. {"mountain-car", {{"max_force", 2.0}}}.
+// Unknown parameter names are rejected by the factory.
+struct EnvSpec {
+  std::string name;
+  std::map<std::string, double> params;
+};
+
+struct StepOutcome {
+  double reward = 0.0;
+  bool done = false;  // the episode ends after this step
+};
+
+class Environment {
+ public:
+  virtual ~Environment() = default;
+
+  virtual int state_dim() const = 0;
+  virtual int action_dim() const = 0;
+
+  // Starts an episode. REQUIRES: state->size() == state_dim().
+  virtual void Reset(RandomStream& rng, Eigen::VectorXd* state) = 0;
+
+  // Applies `action` (size action_dim()) and writes the next state into
+  // `state`. REQUIRES: Reset was called and the last step was not done.
+  virtual StepOutcome Step(const Eigen::VectorXd& action, RandomStream& rng,
+                           Eigen::VectorXd* state) = 0;
+};
+
+// What the environment suggests when a job does not say otherwise.
+struct EnvironmentDefaults {
+  int horizon = 10;
+  double discount = 0.99;
+  std::string features = "identity";  // a FeatureMap name, see policy.h
+  bool bias = false;
+  // For features "rbf" without explicit centres: per state dimension, the
+  // grid of kernel centres (see PolicySpec::rbf_centers). Empty: none.
+  std::vector<std::vector<double>> default_rbf_centers;
+};
+
+struct EnvironmentInfo {
+  std::string name;
+  std::string description;
+  // Accepted parameters and their default values.
+  std::map<std::string, double> default_params;
+  EnvironmentDefaults defaults;
+  int state_dim = 0;
+  int action_dim = 0;
+};
+
+using EnvironmentFactory =
+    std::function<absl::StatusOr<std::unique_ptr<Environment>>(const EnvSpec&)>;
+
+// Thread safety: Create, Info and Names are const and safe to call
+// concurrently; Register is not, so register every environment before the
+// registry is shared between threads (e.g. at start-up or at the top of a test).
+class EnvironmentRegistry {
+ public:
+  // The process-wide registry with the built-in environments (lq,
+  // mountain-car) registered on first use.
+  static EnvironmentRegistry& Global();
+
+  // Adds or replaces the environment `info.name`. info.default_params lists
+  // every accepted parameter.
+  void Register(EnvironmentInfo info, EnvironmentFactory factory);
+
+  // InvalidArgument naming `env.name` (unknown name), `env.params` (unknown
+  // parameter) or `env.params.NAME` (non-finite value, or out of the range
+  // the environment accepts). The factory is called with every accepted
+  // parameter present (defaults filled in) and every value finite.
+  absl::StatusOr<std::unique_ptr<Environment>> Create(const EnvSpec& env) const;
+  // InvalidArgument naming `env.name` for an unknown name.
+  absl::StatusOr<EnvironmentInfo> Info(const std::string& name) const;
+  // Registered names, sorted.
+  std::vector<std::string> Names() const;
+
+ private:
+  std::map<std::string, std::pair<EnvironmentInfo, EnvironmentFactory>> entries_;
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_COMMON_ENVIRONMENT_H_

@@ -1,0 +1,87 @@
+// Policy-gradient estimators of PGPE and variance-regularized PGPE from one
+// batch of N samples (paper sections 2 and 3).
+//
+// Inputs: thetas (N x d, row n = theta_n), returns R (N), the distribution
+// rho = (eta, tau) the thetas were drawn from, and optional sample weights w
+// (N, summing to 1; default 1/N). Weighted averages E_w[f] = sum_n w_n f_n
+// reduce to the paper's sample means for uniform weights; non-uniform weights
+// let the same code compute exact expectations from quadrature nodes.
+//
+// With g_n = grad_rho log p(theta_n | rho) (2d), h_n its per-component second
+// derivative and r_n = R_n - b (b = 0 without baseline):
+//   grad J-hat   = E_w[r g]                                          (eq. 4)
+//   b-hat        = E_w[R |g|^2] / E_w[|g|^2]                         (eq. 8)
+//   V-hat        = sum_i E_w[(r g_i)^2] - (E_w[r g_i])^2             (eq. 7)
+//   grad V paper = E_w[r^2 (g_i^3 + 2 g_i h_i)] - 2 J_i E_w[r (g_i^2 + h_i)]
+//                  (section 3: only the j = i term of sum_j is differentiated)
+//   grad V exact = E_w[r^2 (g_i |g|^2 + 2 sum_j g_j d_i g_j)]
+//                  - 2 E_w[r (g_i (g . J) + sum_j J_j d_i g_j)]
+//     where d_i g_j = d2 log p / d rho_i d rho_j is non-zero only for j = i and
+//     for the (eta_k, tau_k) pair of the same coordinate (-2 z_k / tau_k^2).
+//     This is d/d rho_i of V(rho) = sum_j E[R^2 g_j^2] - sum_j J_j^2 with
+//     every j kept (see docs/variance-gradient.md for the derivation).
+//   direction    = grad J-hat - lambda grad V-hat
+// All of it costs O(N d) time and O(N + d) extra memory.
+#ifndef RPGPE_COMMON_ESTIMATOR_H_
+#define RPGPE_COMMON_ESTIMATOR_H_
+
+#include <Eigen/Core>
+#include <optional>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "common/search_distribution.h"
+
+namespace rpgpe {
+
+enum class Method { kPgpe = 0, kPgpeOb = 1, kRPgpe = 2, kRPgpeOb = 3 };
+enum class VarianceGradient { kPaper = 0, kExact = 1 };
+
+// "pgpe", "pgpe-ob", "r-pgpe", "r-pgpe-ob".
+std::string MethodName(Method method);
+absl::StatusOr<Method> ParseMethod(const std::string& name);
+// "paper", "exact".
+std::string VarianceGradientName(VarianceGradient form);
+absl::StatusOr<VarianceGradient> ParseVarianceGradient(const std::string& name);
+
+inline bool UsesBaseline(Method m) { return m == Method::kPgpeOb || m == Method::kRPgpeOb; }
+inline bool IsRegularized(Method m) { return m == Method::kRPgpe || m == Method::kRPgpeOb; }
+
+struct EstimatorOptions {
+  bool subtract_baseline = false;
+  // Compute grad V-hat (and use it in the direction with weight lambda).
+  bool regularize = false;
+  VarianceGradient variance_gradient = VarianceGradient::kPaper;
+  double lambda = 0.0;  // >= 0; used only when regularize
+};
+
+EstimatorOptions OptionsFor(Method method, VarianceGradient form, double lambda);
+
+struct GradientEstimate {
+  double baseline = 0.0;      // b subtracted from every return (0 when off)
+  Eigen::VectorXd grad_j;     // 2d
+  Eigen::VectorXd grad_v;     // 2d; zero when !regularize
+  double v_hat = 0.0;         // V-hat of (R - b) grad log p
+  Eigen::VectorXd direction;  // 2d: grad_j - lambda grad_v
+};
+
+// REQUIRES nothing: InvalidArgument for a shape mismatch, N < 1, a
+// non-finite return or weight, negative weights, weights not summing to 1
+// (within 1e-9), or an invalid distribution.
+absl::StatusOr<GradientEstimate> EstimateGradient(
+    const SearchDistribution& dist, const RowMatrix& thetas, const Eigen::VectorXd& returns,
+    const EstimatorOptions& options, const std::optional<Eigen::VectorXd>& weights = std::nullopt);
+
+// The optimal baseline b-hat of eq. 8 alone. 0 when every score is zero.
+double OptimalBaseline(const SearchDistribution& dist, const RowMatrix& thetas,
+                       const Eigen::VectorXd& returns,
+                       const std::optional<Eigen::VectorXd>& weights = std::nullopt);
+
+// V-hat (eq. 7) of R grad log p for the given returns, without baseline.
+double GradientVariance(const SearchDistribution& dist, const RowMatrix& thetas,
+                        const Eigen::VectorXd& returns,
+                        const std::optional<Eigen::VectorXd>& weights = std::nullopt);
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_COMMON_ESTIMATOR_H_

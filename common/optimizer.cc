@@ -1,0 +1,143 @@
+#include "common/optimizer.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+
+namespace rpgpe {
+
+std::string StepKindName(StepKind kind) {
+  switch (kind) {
+    case StepKind::kNormalized:
+      return "normalized";
+    case StepKind::kConstant:
+      return "constant";
+    case StepKind::kAdam:
+      return "adam";
+  }
+  return "unknown";
+}
+
+absl::StatusOr<StepKind> ParseStepKind(const std::string& name) {
+  for (StepKind k : {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam}) {
+    if (StepKindName(k) == name) return k;
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("step.kind: unknown '", name, "'; accepted: normalized, constant, adam"));
+}
+
+namespace {
+
+bool Positive(double x) { return std::isfinite(x) && x > 0.0; }
+
+absl::Status RangeError(const std::string& field, const std::string& range, double value) {
+  return absl::InvalidArgumentError(absl::StrCat(field, ": must be ", range, ", got ", value));
+}
+
+}  // namespace
+
+absl::Status ValidateStepRule(const StepRule& rule) {
+  if (!Positive(rule.alpha)) return RangeError("step.alpha", "finite and > 0", rule.alpha);
+  if (!Positive(rule.learning_rate)) {
+    return RangeError("step.learning_rate", "finite and > 0", rule.learning_rate);
+  }
+  if (!(rule.beta1 >= 0.0 && rule.beta1 < 1.0)) {
+    return RangeError("step.beta1", "in [0, 1)", rule.beta1);
+  }
+  if (!(rule.beta2 >= 0.0 && rule.beta2 < 1.0)) {
+    return RangeError("step.beta2", "in [0, 1)", rule.beta2);
+  }
+  if (!Positive(rule.epsilon)) return RangeError("step.epsilon", "finite and > 0", rule.epsilon);
+  if (!Positive(rule.tau_floor)) {
+    return RangeError("step.tau_floor", "finite and > 0", rule.tau_floor);
+  }
+  return absl::OkStatus();
+}
+
+absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
+                       OptimizerState* state, SearchDistribution* dist) {
+  const int d = dist->dim();
+  if (direction.size() != 2 * d) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("direction: must have 2d = ", 2 * d, " entries, got ", direction.size()));
+  }
+  if (!direction.allFinite()) {
+    return absl::InvalidArgumentError(
+        "direction: the gradient estimate is not finite (returns too large or tau too small)");
+  }
+  // stableNorm: the plain norm() squares the entries, so a finite direction
+  // beyond ~1e154 would get norm inf (a silent zero step) and one below
+  // ~1e-154 norm 0 (treated as no direction at all).
+  const double norm = direction.stableNorm();
+  if (norm == 0.0) return absl::OkStatus();
+
+  Eigen::VectorXd delta;
+  switch (rule.kind) {
+    case StepKind::kNormalized:
+      delta = (rule.alpha / norm) * direction;
+      break;
+    case StepKind::kConstant:
+      delta = rule.learning_rate * direction;
+      break;
+    case StepKind::kAdam: {
+      if (state->m.size() != 2 * d) {
+        state->m = Eigen::VectorXd::Zero(2 * d);
+        state->v = Eigen::VectorXd::Zero(2 * d);
+        state->t = 0;
+      }
+      ++state->t;
+      state->m = rule.beta1 * state->m + (1.0 - rule.beta1) * direction;
+      state->v = rule.beta2 * state->v + (1.0 - rule.beta2) * direction.cwiseAbs2();
+      const double m_scale = 1.0 / (1.0 - std::pow(rule.beta1, static_cast<double>(state->t)));
+      const double v_scale = 1.0 / (1.0 - std::pow(rule.beta2, static_cast<double>(state->t)));
+      delta = rule.learning_rate * (state->m * m_scale).array() /
+              ((state->v * v_scale).array().sqrt() + rule.epsilon);
+      break;
+    }
+  }
+  dist->eta += delta.head(d);
+  dist->tau += delta.tail(d);
+  dist->tau = dist->tau.cwiseMax(rule.tau_floor);
+  return absl::OkStatus();
+}
+
+std::string LambdaKindName(LambdaKind kind) {
+  return kind == LambdaKind::kFixed ? "fixed" : "adaptive";
+}
+
+absl::StatusOr<LambdaKind> ParseLambdaKind(const std::string& name) {
+  if (name == "fixed") return LambdaKind::kFixed;
+  if (name == "adaptive") return LambdaKind::kAdaptive;
+  return absl::InvalidArgumentError(
+      absl::StrCat("lambda.kind: unknown '", name, "'; accepted: fixed, adaptive"));
+}
+
+absl::Status ValidateLambdaSchedule(const LambdaSchedule& s) {
+  if (!std::isfinite(s.lambda0) || s.lambda0 < 0.0) {
+    return RangeError("lambda.lambda0", "finite and >= 0", s.lambda0);
+  }
+  if (s.kind == LambdaKind::kFixed) return absl::OkStatus();
+  if (!Positive(s.min)) return RangeError("lambda.min", "finite and > 0", s.min);
+  if (!std::isfinite(s.max) || s.max < s.min) {
+    return RangeError("lambda.max", absl::StrCat("finite and >= lambda.min (", s.min, ")"), s.max);
+  }
+  if (!std::isfinite(s.factor) || s.factor <= 1.0) {
+    return RangeError("lambda.factor", "finite and > 1", s.factor);
+  }
+  if (s.lambda0 < s.min || s.lambda0 > s.max) {
+    return RangeError("lambda.lambda0",
+                      absl::StrCat("in [lambda.min, lambda.max] = [", s.min, ", ", s.max,
+                                   "] for the adaptive schedule"),
+                      s.lambda0);
+  }
+  return absl::OkStatus();
+}
+
+double NextLambda(const LambdaSchedule& s, double lambda, bool progress) {
+  if (s.kind == LambdaKind::kFixed) return lambda;
+  const double next = progress ? lambda * s.factor : lambda / s.factor;
+  return std::clamp(next, s.min, s.max);
+}
+
+}  // namespace rpgpe

@@ -1,0 +1,76 @@
+// Step rules on rho = (eta, tau) and the regularization weight schedule.
+//
+// Step rules, for a direction d (2d, eta part first):
+//   normalized (the paper):  rho <- rho + alpha d / |d|
+//   constant:                rho <- rho + learning_rate d
+//   adam:                    Adam (Kingma & Ba) ascent on d with learning_rate
+// A zero direction means no step (and no Adam moment update), never NaN.
+// After every step each tau_i is raised to tau_floor if it fell below it, so
+// tau stays > 0.
+#ifndef RPGPE_COMMON_OPTIMIZER_H_
+#define RPGPE_COMMON_OPTIMIZER_H_
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <string>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "common/search_distribution.h"
+
+namespace rpgpe {
+
+enum class StepKind { kNormalized = 0, kConstant = 1, kAdam = 2 };
+std::string StepKindName(StepKind kind);  // "normalized", "constant", "adam"
+absl::StatusOr<StepKind> ParseStepKind(const std::string& name);
+
+struct StepRule {
+  StepKind kind = StepKind::kNormalized;
+  double alpha = 1.0;          // normalized: step length, > 0
+  double learning_rate = 0.1;  // constant and adam, > 0
+  double beta1 = 0.9;          // adam, in [0, 1)
+  double beta2 = 0.999;        // adam, in [0, 1)
+  double epsilon = 1e-8;       // adam, > 0
+  double tau_floor = 1e-2;     // > 0: tau never goes below it
+};
+
+// InvalidArgument naming the field (e.g. "step.alpha") and its range.
+absl::Status ValidateStepRule(const StepRule& rule);
+
+// Adam's moments; empty (size 0) until the first non-zero step.
+struct OptimizerState {
+  Eigen::VectorXd m;  // 2d
+  Eigen::VectorXd v;  // 2d
+  int64_t t = 0;
+};
+
+// Applies one step of `rule` along `direction` (2d) to `dist`.
+// InvalidArgument for a direction of the wrong size or with non-finite
+// entries (the trainer turns that into a failed job).
+absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
+                       OptimizerState* state, SearchDistribution* dist);
+
+enum class LambdaKind { kFixed = 0, kAdaptive = 1 };
+std::string LambdaKindName(LambdaKind kind);  // "fixed", "adaptive"
+absl::StatusOr<LambdaKind> ParseLambdaKind(const std::string& name);
+
+// The paper's adaptive rule: start at lambda0; after each iteration multiply
+// by `factor` when the iteration made progress (its batch mean return is
+// above the previous batch's), divide by `factor` otherwise; keep within
+// [min, max].
+struct LambdaSchedule {
+  LambdaKind kind = LambdaKind::kAdaptive;
+  double lambda0 = 1e-6;  // >= 0 (fixed) or in [min, max] (adaptive)
+  double factor = 10.0;   // > 1
+  double min = 1e-8;      // > 0
+  double max = 1e-2;      // >= min
+};
+
+absl::Status ValidateLambdaSchedule(const LambdaSchedule& schedule);
+
+// The next lambda after an iteration that did (or did not) make progress.
+double NextLambda(const LambdaSchedule& schedule, double lambda, bool progress);
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_COMMON_OPTIMIZER_H_

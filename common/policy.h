@@ -1,0 +1,81 @@
+// Deterministic policies a = pi(s; theta) used by PGPE.
+//
+// A LinearPolicy computes a = W phi(s), where phi is a FeatureMap (optionally
+// with a constant 1 appended as bias) and W is action_dim x feature_dim,
+// stored in theta row-major: theta[a * feature_dim + f] = W(a, f).
+// d = num_params() = action_dim * feature_dim.
+//
+// Thread safety: Act is const and safe to call concurrently.
+#ifndef RPGPE_COMMON_POLICY_H_
+#define RPGPE_COMMON_POLICY_H_
+
+#include <Eigen/Core>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+
+namespace rpgpe {
+
+struct PolicySpec {
+  // "linear" (the paper's); later issues add more kinds.
+  std::string kind = "linear";
+  // Feature map: "" (the environment's default), "identity", "rbf".
+  std::string features;
+  // Append a constant feature 1. Unset: the environment's default.
+  std::optional<bool> bias;
+  // For "rbf": per state dimension, the grid of kernel centres; the kernels
+  // are the Cartesian product. Empty: the environment's default grid.
+  std::vector<std::vector<double>> rbf_centers;
+  // For "rbf": kernel width (standard deviation), > 0.
+  double rbf_width = 1.0;
+};
+
+class FeatureMap {
+ public:
+  virtual ~FeatureMap() = default;
+  virtual int input_dim() const = 0;
+  virtual int output_dim() const = 0;
+  // REQUIRES: state.size() == input_dim(), out->size() == output_dim().
+  virtual void Map(const Eigen::VectorXd& state, Eigen::VectorXd* out) const = 0;
+};
+
+class Policy {
+ public:
+  virtual ~Policy() = default;
+  virtual int num_params() const = 0;
+  virtual int state_dim() const = 0;
+  virtual int action_dim() const = 0;
+  // REQUIRES: theta.size() == num_params(), state.size() == state_dim();
+  // action->size() == action_dim().
+  virtual void Act(const Eigen::VectorXd& theta, const Eigen::VectorXd& state,
+                   Eigen::VectorXd* action) const = 0;
+};
+
+// Builds the policy of `spec` for the registered environment `env_name`
+// (EnvironmentRegistry::Global()), whose dimensions and defaults fill in what
+// the spec leaves open. InvalidArgument naming the field on bad input:
+// `policy.kind` (accepted: linear), `policy.features` (accepted: identity,
+// rbf), `policy.rbf_centers` (not one non-empty list of finite centres per
+// state dimension, or too many kernels), `policy.rbf_width` (not finite and
+// > 0), or `env.name` for an unknown environment.
+absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
+                                                   const std::string& env_name);
+
+// The feature map phi of the linear policy MakePolicy builds for the same
+// arguments, bias feature included: output_dim() is its feature_dim, and
+// input_dim() the environment's state dimension. Features:
+//   "identity": phi(s) = s.
+//   "rbf": one Gaussian kernel exp(-||s - c||^2 / (2 rbf_width^2)) per centre
+//          c of the grid rbf_centers[0] x rbf_centers[1] x ..., ordered with
+//          the first dimension slowest (for c0 in rbf_centers[0], for c1 in
+//          rbf_centers[1], ...).
+// With bias, a constant 1 is appended last. Same errors as MakePolicy.
+absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
+                                                           const std::string& env_name);
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_COMMON_POLICY_H_

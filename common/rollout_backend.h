@@ -1,0 +1,58 @@
+// Where rollouts run. The trainer asks a RolloutBackend for the returns of a
+// contiguous range of sample indices; the backend regenerates each theta
+// from (seed, iteration, index) itself (RolloutRunner::EvaluateSample), so
+// only the distribution and the indices travel. Implementations: the
+// in-process thread pool (InProcessBackend, below), the coordinator's gRPC
+// dispatcher (server/), and fault-injecting fakes in tests.
+#ifndef RPGPE_COMMON_ROLLOUT_BACKEND_H_
+#define RPGPE_COMMON_ROLLOUT_BACKEND_H_
+
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/rollout.h"
+#include "common/search_distribution.h"
+#include "common/thread_pool.h"
+
+namespace rpgpe {
+
+// Samples [begin, end) of one iteration. Pointers are borrowed for the call.
+struct RolloutBatch {
+  const RolloutProblem* problem = nullptr;
+  const SearchDistribution* dist = nullptr;
+  Sampling sampling = Sampling::kIid;
+  SampleKind kind = SampleKind::kTrain;
+  int64_t iteration = 0;
+  int64_t begin = 0;
+  int64_t end = 0;
+};
+
+class RolloutBackend {
+ public:
+  virtual ~RolloutBackend() = default;
+
+  // Returns end - begin results, result i for index begin + i, each exactly
+  // what RolloutRunner::EvaluateSample gives for that index.
+  // FailedPrecondition when the environment yields a non-finite value (the
+  // job should fail); Cancelled/Unavailable/DeadlineExceeded when the backend
+  // gave up (e.g. shutdown).
+  virtual absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) = 0;
+};
+
+// Runs rollouts on a thread pool in this process. Results do not depend on
+// the number of threads.
+class InProcessBackend : public RolloutBackend {
+ public:
+  // threads <= 0: one per hardware thread.
+  explicit InProcessBackend(int threads);
+  absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override;
+
+ private:
+  ThreadPool pool_;
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_COMMON_ROLLOUT_BACKEND_H_

@@ -1,0 +1,44 @@
+// A fixed-size thread pool with a blocking parallel-for.
+//
+// Thread safety: ParallelFor may be called from several threads at once;
+// calls are served in FIFO order by the same workers.
+#ifndef RPGPE_COMMON_THREAD_POOL_H_
+#define RPGPE_COMMON_THREAD_POOL_H_
+
+#include <condition_variable>
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <mutex>
+#include <thread>
+#include <vector>
+
+namespace rpgpe {
+
+class ThreadPool {
+ public:
+  // threads <= 0: std::thread::hardware_concurrency() (at least 1).
+  explicit ThreadPool(int threads);
+  ~ThreadPool();  // finishes queued work, then joins
+  ThreadPool(const ThreadPool&) = delete;
+  ThreadPool& operator=(const ThreadPool&) = delete;
+
+  int size() const { return static_cast<int>(threads_.size()); }
+
+  // Calls fn(chunk_begin, chunk_end) over [begin, end) split into at most
+  // size() contiguous chunks, and waits for all of them.
+  void ParallelFor(int64_t begin, int64_t end, const std::function<void(int64_t, int64_t)>& fn);
+
+ private:
+  void WorkerLoop();
+
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::deque<std::function<void()>> queue_;  // GUARDED_BY(mutex_)
+  bool stopping_ = false;                    // GUARDED_BY(mutex_)
+  std::vector<std::thread> threads_;
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_COMMON_THREAD_POOL_H_

@@ -1,0 +1,152 @@
+#include "common/trainer.h"
+
+#include <chrono>
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "common/estimator.h"
+#include "common/random.h"
+
+namespace rpgpe {
+
+absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(JobSpec spec, RolloutBackend* backend) {
+  if (backend == nullptr) return absl::InvalidArgumentError("backend: must not be null");
+  if (absl::Status s = ValidateJobSpec(spec); !s.ok()) return s;
+  absl::StatusOr<int> dim = ParameterDimension(spec.problem);
+  if (!dim.ok()) return dim.status();
+  return std::unique_ptr<Trainer>(new Trainer(std::move(spec), backend, *dim));
+}
+
+Trainer::Trainer(JobSpec spec, RolloutBackend* backend, int num_params)
+    : spec_(std::move(spec)), backend_(backend), num_params_(num_params) {}
+
+TrainerState Trainer::InitialState() const {
+  TrainerState state;
+  const int d = num_params_;
+  if (spec_.initial_eta.size() == d) {
+    state.dist.eta = spec_.initial_eta;
+  } else if (spec_.eta_init == EtaInit::kZero) {
+    state.dist.eta = Eigen::VectorXd::Zero(d);
+  } else {
+    state.dist.eta.resize(d);
+    RandomStream rng(spec_.problem.seed, 0, 0, StreamId::kInitialization);
+    for (int i = 0; i < d; ++i) state.dist.eta[i] = rng.Normal();
+  }
+  state.dist.tau = spec_.initial_tau_vector.size() == d
+                       ? spec_.initial_tau_vector
+                       : Eigen::VectorXd::Constant(d, spec_.initial_tau);
+  state.lambda = spec_.lambda.lambda0;
+  return state;
+}
+
+absl::StatusOr<double> Trainer::TestReturn(const SearchDistribution& dist, int64_t iteration,
+                                           int episodes) {
+  if (episodes <= 0) return 0.0;
+  RolloutBatch batch;
+  batch.problem = &spec_.problem;
+  batch.dist = &dist;
+  batch.sampling = Sampling::kIid;
+  batch.kind = SampleKind::kTest;
+  batch.iteration = iteration;
+  batch.begin = 0;
+  batch.end = episodes;
+  absl::StatusOr<std::vector<RolloutResult>> results = backend_->Evaluate(batch);
+  if (!results.ok()) return results.status();
+  double sum = 0.0;
+  for (const RolloutResult& r : *results) sum += r.ret;
+  return sum / episodes;
+}
+
+absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
+  const auto start = std::chrono::steady_clock::now();
+  IterationRecord record;
+  record.iteration = state->iteration;
+  record.before = state->dist;
+
+  RolloutBatch batch;
+  batch.problem = &spec_.problem;
+  batch.dist = &state->dist;
+  batch.sampling = spec_.sampling;
+  batch.kind = SampleKind::kTrain;
+  batch.iteration = state->iteration;
+  batch.begin = 0;
+  batch.end = spec_.samples;
+  absl::StatusOr<std::vector<RolloutResult>> results = backend_->Evaluate(batch);
+  if (!results.ok()) return results.status();
+  if (static_cast<int>(results->size()) != spec_.samples) {
+    return absl::InternalError(absl::StrCat("backend returned ", results->size(), " results for ",
+                                            spec_.samples, " samples"));
+  }
+  record.returns.resize(spec_.samples);
+  for (int n = 0; n < spec_.samples; ++n) {
+    const double ret = (*results)[n].ret;
+    if (!std::isfinite(ret)) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("environment '", spec_.problem.env.name, "' produced a non-finite return (",
+                       ret, ") for sample ", n, " of iteration ", state->iteration));
+    }
+    record.returns[n] = ret;
+    record.total_steps += (*results)[n].steps;
+  }
+  record.mean_return = record.returns.mean();
+
+  // The paper's adaptive rule, applied before this iteration's step: the
+  // iteration made progress when its batch mean beats the previous batch's.
+  double lambda = state->lambda;
+  if (state->previous_mean_return.has_value()) {
+    lambda = NextLambda(spec_.lambda, lambda, record.mean_return > *state->previous_mean_return);
+  }
+
+  if (spec_.test_interval > 0 && state->iteration % spec_.test_interval == 0) {
+    absl::StatusOr<double> test = TestReturn(state->dist, state->iteration, spec_.test_episodes);
+    if (!test.ok()) return test.status();
+    record.test_return = *test;
+  }
+
+  const RowMatrix thetas = SampleThetas(state->dist, spec_.problem.seed, state->iteration,
+                                        spec_.samples, spec_.sampling);
+  absl::StatusOr<GradientEstimate> estimate =
+      EstimateGradient(state->dist, thetas, record.returns,
+                       OptionsFor(spec_.method, spec_.variance_gradient, lambda));
+  if (!estimate.ok()) return estimate.status();
+  record.lambda = IsRegularized(spec_.method) ? lambda : 0.0;
+  record.baseline = estimate->baseline;
+  record.v_hat = estimate->v_hat;
+  record.grad_j_norm = estimate->grad_j.norm();
+  record.direction_norm = estimate->direction.norm();
+  record.direction = estimate->direction;
+
+  TrainerState next = *state;
+  if (absl::Status s = ApplyStep(spec_.step, estimate->direction, &next.optimizer, &next.dist);
+      !s.ok()) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("iteration ", state->iteration, ": ", s.message()));
+  }
+  next.iteration = state->iteration + 1;
+  next.lambda = lambda;
+  next.previous_mean_return = record.mean_return;
+  *state = std::move(next);
+  record.after = state->dist;
+  record.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return record;
+}
+
+absl::StatusOr<TrainingResult> Trainer::Run(TrainerState* state,
+                                            const IterationObserver& observer) {
+  while (state->iteration < spec_.iterations) {
+    absl::StatusOr<IterationRecord> record = RunIteration(state);
+    if (!record.ok()) return record.status();
+    if (observer) {
+      if (absl::Status s = observer(*record, *state); !s.ok()) return s;
+    }
+  }
+  TrainingResult result;
+  result.dist = state->dist;
+  result.iterations = state->iteration;
+  absl::StatusOr<double> test = TestReturn(state->dist, state->iteration, spec_.test_episodes);
+  if (!test.ok()) return test.status();
+  result.test_return = *test;
+  return result;
+}
+
+}  // namespace rpgpe

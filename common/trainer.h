@@ -1,0 +1,113 @@
+// The PGPE-family trainer: one job's loop of
+//   sample N thetas from rho -> rollouts (through a RolloutBackend) ->
+//   estimate direction (estimator.h) -> adapt lambda -> step rho.
+//
+// The trainer is deterministic: a record depends only on the job spec and
+// seed, never on the backend's threads or workers, because every random
+// number is counter-based and returns are aggregated in sample-index order.
+// The state between iterations is a TrainerState value, so a job can be
+// checkpointed after any iteration and resumed bit-identically.
+//
+// Example:
+//   InProcessBackend backend(2);
+//   auto trainer = Trainer::Create(spec, &backend);
+//   TrainerState state = (*trainer)->InitialState();
+//   auto result = (*trainer)->Run(&state, [](const IterationRecord& r,
+//                                            const TrainerState&) {
+//     std::cout << r.iteration << " " << r.mean_return << "\n";
+//     return absl::OkStatus();
+//   });
+//
+// Thread safety: a Trainer is used by one thread at a time.
+#ifndef RPGPE_COMMON_TRAINER_H_
+#define RPGPE_COMMON_TRAINER_H_
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <optional>
+
+#include "absl/status/statusor.h"
+#include "common/job_spec.h"
+#include "common/optimizer.h"
+#include "common/rollout_backend.h"
+#include "common/search_distribution.h"
+
+namespace rpgpe {
+
+// What the trainer needs to continue after iteration `iteration - 1`.
+struct TrainerState {
+  int64_t iteration = 0;  // the next iteration to run
+  SearchDistribution dist;
+  double lambda = 0.0;  // the lambda the last iteration used (lambda0 before the first)
+  std::optional<double> previous_mean_return;
+  OptimizerState optimizer;
+};
+
+struct IterationRecord {
+  int64_t iteration = 0;
+  SearchDistribution before;  // the distribution this iteration sampled from
+  SearchDistribution after;   // after the step
+  Eigen::VectorXd returns;    // N, in sample-index order
+  int64_t total_steps = 0;    // environment steps over the N rollouts
+  double mean_return = 0.0;
+  double lambda = 0.0;  // effective lambda of this step (0 for unregularized methods)
+  double baseline = 0.0;
+  double v_hat = 0.0;
+  double grad_j_norm = 0.0;
+  double direction_norm = 0.0;
+  Eigen::VectorXd direction;  // 2d, before normalisation, eta part first
+  // J(before) estimated from test episodes, when this iteration is on the
+  // job's test_interval.
+  std::optional<double> test_return;
+  double seconds = 0.0;  // wall time; not part of the deterministic record
+};
+
+struct TrainingResult {
+  SearchDistribution dist;
+  double test_return = 0.0;  // over spec.test_episodes fresh episodes (0 if none)
+  int64_t iterations = 0;
+};
+
+// Called after every iteration with the record and the state to continue
+// from. A non-OK status stops training and is returned by Run (this is how a
+// cancelled or shut-down job stops between iterations).
+using IterationObserver =
+    std::function<absl::Status(const IterationRecord& record, const TrainerState& next)>;
+
+class Trainer {
+ public:
+  // InvalidArgument for an invalid spec. `backend` must outlive the trainer.
+  static absl::StatusOr<std::unique_ptr<Trainer>> Create(JobSpec spec, RolloutBackend* backend);
+
+  const JobSpec& spec() const { return spec_; }
+  int num_params() const { return num_params_; }
+
+  // Iteration 0's state: eta0 (given, zero, or N(0, I) from the seed's
+  // kInitialization stream), tau0, lambda0.
+  TrainerState InitialState() const;
+
+  // Runs iteration state->iteration and advances *state. FailedPrecondition
+  // when the environment yields non-finite values or the step is not finite.
+  absl::StatusOr<IterationRecord> RunIteration(TrainerState* state);
+
+  // Mean return of `episodes` test episodes (theta ~ dist, fresh test
+  // streams at `iteration`).
+  absl::StatusOr<double> TestReturn(const SearchDistribution& dist, int64_t iteration,
+                                    int episodes);
+
+  // Runs until spec.iterations, then measures the final test return.
+  absl::StatusOr<TrainingResult> Run(TrainerState* state, const IterationObserver& observer);
+
+ private:
+  Trainer(JobSpec spec, RolloutBackend* backend, int num_params);
+
+  const JobSpec spec_;
+  RolloutBackend* const backend_;
+  const int num_params_;
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_COMMON_TRAINER_H_
