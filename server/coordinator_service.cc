@@ -1,0 +1,134 @@
+#include "server/coordinator_service.h"
+
+#include "absl/strings/str_cat.h"
+#include "proto/grpc_status.h"
+
+namespace rpgpe {
+namespace {
+
+grpc::Status RequireJobId(const std::string& id) {
+  if (id.empty()) return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "job_id: required");
+  if (id.size() > 128) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        "job_id: must be at most 128 characters");
+  }
+  return grpc::Status::OK;
+}
+
+}  // namespace
+
+grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext*, const v1::SubmitJobRequest* req,
+                                           v1::SubmitJobResponse* resp) {
+  if (!req->has_spec()) return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "spec: required");
+  absl::StatusOr<std::string> id = jobs_->Submit(req->spec());
+  if (!id.ok()) return ToGrpcStatus(id.status());
+  resp->set_job_id(*id);
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::GetJob(grpc::ServerContext*, const v1::GetJobRequest* req,
+                                        v1::Job* resp) {
+  if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
+  absl::StatusOr<v1::Job> job = jobs_->GetJob(req->job_id());
+  if (!job.ok()) return ToGrpcStatus(job.status());
+  *resp = *std::move(job);
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
+                                          v1::ListJobsResponse* resp) {
+  absl::StatusOr<std::vector<v1::JobSummary>> jobs = jobs_->ListJobs();
+  if (!jobs.ok()) return ToGrpcStatus(jobs.status());
+  for (v1::JobSummary& job : *jobs) *resp->add_jobs() = std::move(job);
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::CancelJob(grpc::ServerContext*, const v1::CancelJobRequest* req,
+                                           v1::Job* resp) {
+  if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
+  absl::StatusOr<v1::Job> job = jobs_->Cancel(req->job_id());
+  if (!job.ok()) return ToGrpcStatus(job.status());
+  *resp = *std::move(job);
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::WatchJob(grpc::ServerContext* context,
+                                          const v1::WatchJobRequest* req,
+                                          grpc::ServerWriter<v1::WatchJobEvent>* writer) {
+  if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
+  if (req->from_iteration() < 0) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        absl::StrCat("from_iteration: must be >= 0, got ", req->from_iteration()));
+  }
+  absl::Status status = jobs_->Watch(
+      req->job_id(), req->from_iteration(),
+      [writer](const v1::WatchJobEvent& event) { return writer->Write(event); },
+      [this, context] { return context->IsCancelled() || stopping_.load(); });
+  return ToGrpcStatus(status);
+}
+
+grpc::Status CoordinatorService::GetHistory(grpc::ServerContext*, const v1::GetHistoryRequest* req,
+                                            v1::GetHistoryResponse* resp) {
+  if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
+  absl::StatusOr<std::vector<v1::IterationRecord>> history = jobs_->History(req->job_id());
+  if (!history.ok()) return ToGrpcStatus(history.status());
+  for (v1::IterationRecord& record : *history) *resp->add_records() = std::move(record);
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::GetResult(grpc::ServerContext*, const v1::GetResultRequest* req,
+                                           v1::JobResult* resp) {
+  if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
+  absl::StatusOr<v1::JobResult> result = jobs_->Result(req->job_id());
+  if (!result.ok()) return ToGrpcStatus(result.status());
+  *resp = *std::move(result);
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::RegisterWorker(grpc::ServerContext*,
+                                                const v1::RegisterWorkerRequest* req,
+                                                v1::RegisterWorkerResponse* resp) {
+  const std::string& address = req->address();
+  const size_t colon = address.rfind(':');
+  if (address.empty() || colon == std::string::npos || colon == 0 || colon + 1 == address.size() ||
+      address.size() > 256) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        absl::StrCat("address: must be HOST:PORT, got '", address, "'"));
+  }
+  if (req->threads() < 1 || req->threads() > 4096) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        absl::StrCat("threads: must be in [1, 4096], got ", req->threads()));
+  }
+  if (req->name().size() > 256) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "name: must be at most 256 characters");
+  }
+  resp->set_worker_id(workers_->Register(address, req->threads(), req->name()));
+  resp->set_heartbeat_interval_ms(heartbeat_interval_ms_);
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::Heartbeat(grpc::ServerContext*, const v1::HeartbeatRequest* req,
+                                           v1::HeartbeatResponse*) {
+  if (req->worker_id().empty()) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "worker_id: required");
+  }
+  return ToGrpcStatus(workers_->Heartbeat(req->worker_id()));
+}
+
+grpc::Status CoordinatorService::ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,
+                                             v1::ListWorkersResponse* resp) {
+  for (const WorkerEntry& w : workers_->List()) {
+    v1::WorkerInfo* info = resp->add_workers();
+    info->set_worker_id(w.id);
+    info->set_address(w.address);
+    info->set_threads(w.threads);
+    info->set_name(w.name);
+    info->set_last_heartbeat_unix_ms(w.last_heartbeat_unix_ms);
+    info->set_batches_done(w.batches_done);
+    info->set_batches_failed(w.batches_failed);
+    info->set_rollouts_done(w.rollouts_done);
+  }
+  return grpc::Status::OK;
+}
+
+}  // namespace rpgpe

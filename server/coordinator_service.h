@@ -1,0 +1,57 @@
+// The rpgpe.v1.Coordinator gRPC service: converts requests, validates what
+// the domain layer cannot (required ids, sizes), delegates to the
+// JobManager and WorkerRegistry, and converts absl::Status to grpc::Status
+// at the edge. No computation on protobuf types happens here.
+//
+// Uses gRPC's synchronous API: every call, including a WatchJob stream,
+// runs on a thread of the server's pool (a watcher holds one thread while
+// it waits; the pool grows on demand).
+#ifndef RPGPE_SERVER_COORDINATOR_SERVICE_H_
+#define RPGPE_SERVER_COORDINATOR_SERVICE_H_
+
+#include <atomic>
+#include <cstdint>
+
+#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "server/job_manager.h"
+#include "server/worker_registry.h"
+
+namespace rpgpe {
+
+class CoordinatorService final : public v1::Coordinator::Service {
+ public:
+  CoordinatorService(JobManager* jobs, WorkerRegistry* workers, int64_t heartbeat_interval_ms)
+      : jobs_(jobs), workers_(workers), heartbeat_interval_ms_(heartbeat_interval_ms) {}
+
+  // Ends open WatchJob streams (used on shutdown).
+  void StopWatches() { stopping_ = true; }
+
+  grpc::Status SubmitJob(grpc::ServerContext*, const v1::SubmitJobRequest*,
+                         v1::SubmitJobResponse*) override;
+  grpc::Status GetJob(grpc::ServerContext*, const v1::GetJobRequest*, v1::Job*) override;
+  grpc::Status ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
+                        v1::ListJobsResponse*) override;
+  grpc::Status CancelJob(grpc::ServerContext*, const v1::CancelJobRequest*, v1::Job*) override;
+  grpc::Status WatchJob(grpc::ServerContext*, const v1::WatchJobRequest*,
+                        grpc::ServerWriter<v1::WatchJobEvent>*) override;
+  grpc::Status GetHistory(grpc::ServerContext*, const v1::GetHistoryRequest*,
+                          v1::GetHistoryResponse*) override;
+  grpc::Status GetResult(grpc::ServerContext*, const v1::GetResultRequest*,
+                         v1::JobResult*) override;
+  grpc::Status RegisterWorker(grpc::ServerContext*, const v1::RegisterWorkerRequest*,
+                              v1::RegisterWorkerResponse*) override;
+  grpc::Status Heartbeat(grpc::ServerContext*, const v1::HeartbeatRequest*,
+                         v1::HeartbeatResponse*) override;
+  grpc::Status ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,
+                           v1::ListWorkersResponse*) override;
+
+ private:
+  JobManager* const jobs_;
+  WorkerRegistry* const workers_;
+  const int64_t heartbeat_interval_ms_;
+  std::atomic<bool> stopping_{false};
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_SERVER_COORDINATOR_SERVICE_H_

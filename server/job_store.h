@@ -1,0 +1,80 @@
+// Durable job store: job specs, states, and every completed iteration.
+//
+// The coordinator commits each iteration (its record and the trainer state
+// to continue from) in one transaction, so after a crash a running job
+// resumes from its last committed iteration. SqliteJobStore keeps everything
+// in one SQLite database in WAL mode with synchronous=FULL: what a call
+// reported committed survives SIGKILL and power loss.
+//
+// Thread safety: all methods may be called concurrently.
+#ifndef RPGPE_SERVER_JOB_STORE_H_
+#define RPGPE_SERVER_JOB_STORE_H_
+
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "rpgpe/v1/rpgpe.pb.h"
+
+namespace rpgpe {
+
+struct StoredJob {
+  std::string id;
+  v1::JobSpec spec;  // resolved: every field explicit
+  v1::JobState state = v1::JOB_STATE_PENDING;
+  std::string error;
+  int64_t iterations_done = 0;                 // committed iterations 0..iterations_done-1
+  std::optional<v1::TrainerState> checkpoint;  // state after the last committed one
+  std::optional<v1::IterationRecord> latest;   // the last committed record
+  std::optional<v1::JobResult> result;         // set when SUCCEEDED
+  int64_t created_unix_ms = 0;
+  int64_t updated_unix_ms = 0;
+};
+
+class JobStore {
+ public:
+  virtual ~JobStore() = default;
+
+  // Stores a new job in state PENDING and returns its id ("j-1", "j-2", ...;
+  // never reused, also across restarts).
+  virtual absl::StatusOr<std::string> CreateJob(const v1::JobSpec& spec, int64_t now_unix_ms) = 0;
+
+  // Commits iteration record.iteration() and the state to continue from, in
+  // one transaction. FailedPrecondition unless record.iteration() equals the
+  // job's iterations_done (no gaps, no duplicates) and the job is not final.
+  // NotFound for an unknown id.
+  virtual absl::Status CommitIteration(const std::string& id, const v1::IterationRecord& record,
+                                       const v1::TrainerState& next, int64_t now_unix_ms) = 0;
+
+  // Sets the state (and error text, for FAILED). FailedPrecondition when the
+  // job is already in a final state (SUCCEEDED, FAILED, CANCELLED).
+  virtual absl::Status SetState(const std::string& id, v1::JobState state, const std::string& error,
+                                int64_t now_unix_ms) = 0;
+
+  // SUCCEEDED with its result, in one transaction.
+  virtual absl::Status Finish(const std::string& id, const v1::JobResult& result,
+                              int64_t now_unix_ms) = 0;
+
+  // NotFound for an unknown id.
+  virtual absl::StatusOr<StoredJob> GetJob(const std::string& id) = 0;
+  // Every job, in creation order, without history.
+  virtual absl::StatusOr<std::vector<StoredJob>> ListJobs() = 0;
+  // The committed records of a job in iteration order. NotFound for an unknown id.
+  virtual absl::StatusOr<std::vector<v1::IterationRecord>> History(const std::string& id) = 0;
+};
+
+// Opens (creating if needed) the database at `path`. Unavailable when the
+// file cannot be opened; DataLoss when it is not an rpgpe database.
+absl::StatusOr<std::unique_ptr<JobStore>> OpenSqliteJobStore(const std::string& path);
+
+inline bool IsFinalState(v1::JobState s) {
+  return s == v1::JOB_STATE_SUCCEEDED || s == v1::JOB_STATE_FAILED || s == v1::JOB_STATE_CANCELLED;
+}
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_SERVER_JOB_STORE_H_

@@ -1,0 +1,9 @@
+# The stateless rollout worker.
+add_library(rpgpe_worker_lib worker_service.cc)
+target_include_directories(rpgpe_worker_lib PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert spdlog::spdlog)
+
+add_executable(rpgpe-worker main.cc)
+target_include_directories(rpgpe-worker PRIVATE ${CLI11_INCLUDE_DIR})
+target_link_libraries(rpgpe-worker PRIVATE rpgpe_worker_lib)
+set_target_properties(rpgpe-worker PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)

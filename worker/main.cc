@@ -1,0 +1,173 @@
+// rpgpe-worker: a stateless rollout worker. It serves EvaluateBatch on
+// --listen, registers its address with the coordinator and heartbeats; when
+// the coordinator forgets it (restart, or it was dropped) it registers again.
+//
+//   rpgpe-worker --coordinator 127.0.0.1:50051 --listen 127.0.0.1:0
+#include <grpcpp/grpcpp.h>
+#include <grpcpp/health_check_service_interface.h>
+#include <spdlog/spdlog.h>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+
+#include "common/signals.h"
+#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "worker/worker_service.h"
+
+namespace {
+
+std::string HostOf(const std::string& address) {
+  const size_t colon = address.rfind(':');
+  return colon == std::string::npos ? address : address.substr(0, colon);
+}
+
+std::string Hostname() {
+  char buffer[256] = {};
+  if (gethostname(buffer, sizeof(buffer) - 1) != 0) return "";
+  return buffer;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"rpgpe-worker: stateless rollout worker for rpgpe-coordinator"};
+  const char* env_coordinator = std::getenv("RPGPE_COORDINATOR");
+  std::string coordinator = env_coordinator != nullptr ? env_coordinator : "127.0.0.1:50051";
+  std::string listen = "127.0.0.1:0";
+  std::string advertise;
+  std::string name = Hostname();
+  std::string port_file;
+  std::string log_level = "info";
+  int threads = 0;
+  int max_message_mb = 64;
+  app.add_option("--coordinator", coordinator,
+                 "coordinator HOST:PORT (default $RPGPE_COORDINATOR or 127.0.0.1:50051)")
+      ->capture_default_str();
+  app.add_option("--listen", listen, "HOST:PORT to serve on (port 0 picks a free one)")
+      ->capture_default_str();
+  app.add_option("--advertise", advertise,
+                 "HOST:PORT the coordinator should call (default: the listen host and bound port)");
+  app.add_option("--threads", threads, "rollout threads (0: one per core)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 4096));
+  app.add_option("--name", name, "name shown by `rpgpe workers`")->capture_default_str();
+  app.add_option("--port-file", port_file, "write the bound port to this file once serving");
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error"}));
+  app.add_option("--max-message-mb", max_message_mb, "largest gRPC message accepted or sent")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 2047));
+  CLI11_PARSE(app, argc, argv);
+
+  rpgpe::BlockTerminationSignals();
+  spdlog::set_level(spdlog::level::from_str(log_level));
+  spdlog::set_pattern("%Y-%m-%dT%H:%M:%S.%e %^%l%$ worker: %v");
+  if (threads <= 0) threads = std::max(1u, std::thread::hardware_concurrency());
+
+  rpgpe::WorkerService service(threads);
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::ServerBuilder builder;
+  int port = 0;
+  builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);
+  builder.RegisterService(&service);
+  builder.SetMaxReceiveMessageSize(max_message_mb << 20);
+  builder.SetMaxSendMessageSize(max_message_mb << 20);
+  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  if (!server || port == 0) {
+    spdlog::critical("cannot listen on {}", listen);
+    return 1;
+  }
+  if (advertise.empty()) {
+    std::string host = HostOf(listen);
+    if (host == "0.0.0.0" || host == "[::]" || host.empty()) host = "127.0.0.1";
+    advertise = host + ":" + std::to_string(port);
+  }
+  spdlog::info("serving on {}:{} with {} threads; advertising {} to coordinator {}", HostOf(listen),
+               port, threads, advertise, coordinator);
+  if (!port_file.empty()) {
+    std::ofstream(port_file + ".tmp") << port << "\n";
+    std::rename((port_file + ".tmp").c_str(), port_file.c_str());
+  }
+
+  grpc::ChannelArguments args;
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
+  auto channel = grpc::CreateCustomChannel(coordinator, grpc::InsecureChannelCredentials(), args);
+  auto stub = rpgpe::v1::Coordinator::NewStub(channel);
+
+  std::mutex mu;
+  std::condition_variable cv;
+  bool stopping = false;
+  std::thread membership([&] {
+    std::string worker_id;
+    int64_t interval_ms = 500;
+    int failures = 0;
+    std::unique_lock<std::mutex> lock(mu);
+    while (!stopping) {
+      lock.unlock();
+      grpc::ClientContext context;
+      context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(2));
+      grpc::Status status;
+      if (worker_id.empty()) {
+        rpgpe::v1::RegisterWorkerRequest request;
+        request.set_address(advertise);
+        request.set_threads(threads);
+        request.set_name(name);
+        rpgpe::v1::RegisterWorkerResponse response;
+        status = stub->RegisterWorker(&context, request, &response);
+        if (status.ok()) {
+          worker_id = response.worker_id();
+          interval_ms = std::max<int64_t>(10, response.heartbeat_interval_ms());
+          spdlog::info("registered with {} as {} (heartbeat every {} ms)", coordinator, worker_id,
+                       interval_ms);
+          failures = 0;
+        }
+      } else {
+        rpgpe::v1::HeartbeatRequest request;
+        request.set_worker_id(worker_id);
+        rpgpe::v1::HeartbeatResponse response;
+        status = stub->Heartbeat(&context, request, &response);
+        if (status.error_code() == grpc::StatusCode::NOT_FOUND) {
+          spdlog::warn("coordinator forgot {} ({}); registering again", worker_id,
+                       status.error_message());
+          worker_id.clear();
+          lock.lock();
+          continue;
+        }
+        if (status.ok()) failures = 0;
+      }
+      if (!status.ok()) {
+        if (failures++ % 10 == 0) {
+          spdlog::warn("coordinator {} unreachable: {} ({})", coordinator, status.error_message(),
+                       static_cast<int>(status.error_code()));
+        }
+      }
+      lock.lock();
+      cv.wait_for(lock, std::chrono::milliseconds(worker_id.empty() ? 200 : interval_ms),
+                  [&] { return stopping; });
+    }
+  });
+
+  const int signal_number = rpgpe::WaitForTerminationSignal();
+  spdlog::info("signal {} received: finishing in-flight batches and stopping", signal_number);
+  {
+    std::lock_guard<std::mutex> lock(mu);
+    stopping = true;
+  }
+  cv.notify_all();
+  membership.join();
+  server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  spdlog::info("stopped after serving {} batches", service.batches_served());
+  return 0;
+}
