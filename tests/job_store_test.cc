@@ -1,0 +1,834 @@
+// Tests of SqliteJobStore: the JobStore contract, durability across reopen
+// and SIGKILL, atomicity of failed writes, concurrency, and rejection of
+// files that are not rpgpe databases.
+#include "server/job_store.h"
+
+#include <signal.h>
+#include <sqlite3.h>
+#include <sys/types.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cstdint>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <set>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "gmock/gmock.h"
+#include "google/protobuf/util/message_differencer.h"
+#include "gtest/gtest.h"
+#include "rpgpe/v1/rpgpe.pb.h"
+
+namespace rpgpe {
+namespace {
+
+using ::testing::ElementsAre;
+using ::testing::HasSubstr;
+using ::testing::SizeIs;
+
+MATCHER_P(EqualsProto, expected, "equals " + expected.ShortDebugString()) {
+  if (google::protobuf::util::MessageDifferencer::Equals(arg, expected)) return true;
+  *result_listener << "which is " << arg.ShortDebugString();
+  return false;
+}
+
+MATCHER_P(StatusIs, code, "has status code " + absl::StatusCodeToString(code)) {
+  const absl::Status& status = arg;
+  *result_listener << "which is " << status;
+  return status.code() == code;
+}
+
+v1::JobSpec Spec(const std::string& name) {
+  v1::JobSpec spec;
+  spec.set_name(name);
+  spec.mutable_env()->set_name("lq");
+  (*spec.mutable_env()->mutable_params())["a"] = 0.9;
+  (*spec.mutable_env()->mutable_params())["b"] = 0.1;
+  spec.set_method("r-pgpe-ob");
+  spec.set_samples(10);
+  spec.set_iterations(50);
+  spec.set_seed(7);
+  return spec;
+}
+
+// Record and checkpoint of iteration `i`, distinct for every i.
+v1::IterationRecord Record(int64_t i) {
+  v1::IterationRecord record;
+  record.set_iteration(i);
+  record.add_eta(0.5 * i);
+  record.add_tau(1.0 + i);
+  record.add_eta_next(0.5 * i + 0.25);
+  record.add_tau_next(1.0 + i);
+  for (int n = 0; n < 10; ++n) record.add_returns(-100.0 + i + 0.01 * n);
+  record.set_mean_return(-100.0 + i);
+  record.set_lambda(1e-6);
+  if (i % 5 == 0) record.set_test_return(-90.0 + i);
+  return record;
+}
+
+v1::TrainerState State(int64_t after_iteration) {
+  v1::TrainerState state;
+  state.set_iteration(after_iteration + 1);
+  state.add_eta(0.5 * after_iteration + 0.25);
+  state.add_tau(1.0 + after_iteration);
+  state.set_lambda(1e-6);
+  state.set_previous_mean_return(-100.0 + after_iteration);
+  return state;
+}
+
+void ExpectSameJob(const StoredJob& actual, const StoredJob& expected) {
+  EXPECT_EQ(actual.id, expected.id);
+  EXPECT_THAT(actual.spec, EqualsProto(expected.spec));
+  EXPECT_EQ(actual.state, expected.state);
+  EXPECT_EQ(actual.error, expected.error);
+  EXPECT_EQ(actual.iterations_done, expected.iterations_done);
+  ASSERT_EQ(actual.checkpoint.has_value(), expected.checkpoint.has_value());
+  if (actual.checkpoint) {
+    EXPECT_THAT(*actual.checkpoint, EqualsProto(*expected.checkpoint));
+  }
+  ASSERT_EQ(actual.latest.has_value(), expected.latest.has_value());
+  if (actual.latest) {
+    EXPECT_THAT(*actual.latest, EqualsProto(*expected.latest));
+  }
+  ASSERT_EQ(actual.result.has_value(), expected.result.has_value());
+  if (actual.result) {
+    EXPECT_THAT(*actual.result, EqualsProto(*expected.result));
+  }
+  EXPECT_EQ(actual.created_unix_ms, expected.created_unix_ms);
+  EXPECT_EQ(actual.updated_unix_ms, expected.updated_unix_ms);
+}
+
+// n of "j-<n>"; -1 when `id` has another form.
+int64_t IdNumber(const std::string& id) {
+  int64_t n = -1;
+  if (id.rfind("j-", 0) != 0 || !absl::SimpleAtoi(id.substr(2), &n)) return -1;
+  return n;
+}
+
+// A raw SQLite connection to the test database, for inspecting and
+// tampering with it behind the store's back.
+class RawDb {
+ public:
+  explicit RawDb(const std::string& path) {
+    if (sqlite3_open_v2(path.c_str(), &db_, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE, nullptr) !=
+        SQLITE_OK) {
+      ADD_FAILURE() << "cannot open " << path << ": " << sqlite3_errmsg(db_);
+    }
+    sqlite3_busy_timeout(db_, 10000);
+  }
+  ~RawDb() { sqlite3_close_v2(db_); }
+
+  void Exec(const std::string& sql) {
+    char* error = nullptr;
+    if (sqlite3_exec(db_, sql.c_str(), nullptr, nullptr, &error) != SQLITE_OK) {
+      ADD_FAILURE() << sql << ": " << (error != nullptr ? error : "?");
+    }
+    sqlite3_free(error);
+  }
+  // The first column of the first row of `sql` as text ("" when none).
+  std::string QueryText(const std::string& sql) {
+    sqlite3_stmt* stmt = nullptr;
+    std::string value;
+    if (sqlite3_prepare_v2(db_, sql.c_str(), -1, &stmt, nullptr) != SQLITE_OK) {
+      ADD_FAILURE() << sql << ": " << sqlite3_errmsg(db_);
+    } else if (sqlite3_step(stmt) == SQLITE_ROW && sqlite3_column_text(stmt, 0) != nullptr) {
+      value = reinterpret_cast<const char*>(sqlite3_column_text(stmt, 0));
+    }
+    sqlite3_finalize(stmt);
+    return value;
+  }
+
+ private:
+  sqlite3* db_ = nullptr;
+};
+
+class JobStoreTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    const ::testing::TestInfo* info = ::testing::UnitTest::GetInstance()->current_test_info();
+    dir_ =
+        std::filesystem::path(::testing::TempDir()) /
+        absl::StrCat("job_store_test_", getpid(), "_", info->test_suite_name(), "_", info->name());
+    std::filesystem::remove_all(dir_);
+    std::filesystem::create_directories(dir_);
+    path_ = (dir_ / "jobs.db").string();
+  }
+  void TearDown() override {
+    std::error_code ignored;
+    std::filesystem::remove_all(dir_, ignored);
+  }
+
+  // Opens the store at path_; null (and a test failure) on error.
+  std::unique_ptr<JobStore> Open() {
+    absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+    if (!store.ok()) {
+      ADD_FAILURE() << "OpenSqliteJobStore(" << path_ << "): " << store.status();
+      return nullptr;
+    }
+    return *std::move(store);
+  }
+
+  // Commits iterations [begin, end) of `id` at time 1000 + i.
+  static void CommitRange(JobStore& store, const std::string& id, int64_t begin, int64_t end) {
+    for (int64_t i = begin; i < end; ++i) {
+      ASSERT_TRUE(store.CommitIteration(id, Record(i), State(i), 1000 + i).ok()) << i;
+    }
+  }
+
+  std::filesystem::path dir_;
+  std::string path_;
+};
+
+TEST_F(JobStoreTest, CreateGetAndList) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  std::vector<std::string> ids;
+  for (int k = 0; k < 3; ++k) {
+    absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("job", k)), 100 + k);
+    ASSERT_TRUE(id.ok()) << id.status();
+    ids.push_back(*id);
+  }
+  EXPECT_THAT(ids, ElementsAre("j-1", "j-2", "j-3"));
+
+  absl::StatusOr<StoredJob> job = store->GetJob("j-2");
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->id, "j-2");
+  EXPECT_THAT(job->spec, EqualsProto(Spec("job1")));
+  EXPECT_EQ(job->state, v1::JOB_STATE_PENDING);
+  EXPECT_EQ(job->error, "");
+  EXPECT_EQ(job->iterations_done, 0);
+  EXPECT_FALSE(job->checkpoint.has_value());
+  EXPECT_FALSE(job->latest.has_value());
+  EXPECT_FALSE(job->result.has_value());
+  EXPECT_EQ(job->created_unix_ms, 101);
+  EXPECT_EQ(job->updated_unix_ms, 101);
+
+  absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  ASSERT_THAT(*jobs, SizeIs(3));
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_EQ((*jobs)[k].id, ids[k]);
+    EXPECT_THAT((*jobs)[k].spec, EqualsProto(Spec(absl::StrCat("job", k))));
+    EXPECT_EQ((*jobs)[k].created_unix_ms, 100 + k);
+  }
+  absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History("j-1");
+  ASSERT_TRUE(history.ok()) << history.status();
+  EXPECT_THAT(*history, SizeIs(0));
+}
+
+TEST_F(JobStoreTest, EmptyStoreListsNothing) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  EXPECT_THAT(*jobs, SizeIs(0));
+}
+
+TEST_F(JobStoreTest, IdsAreUniqueAndMonotonicAcrossReopen) {
+  std::vector<std::string> ids;
+  for (int session = 0; session < 3; ++session) {
+    std::unique_ptr<JobStore> store = Open();
+    ASSERT_NE(store, nullptr);
+    for (int k = 0; k < 2; ++k) {
+      absl::StatusOr<std::string> id = store->CreateJob(Spec("x"), session);
+      ASSERT_TRUE(id.ok()) << id.status();
+      ids.push_back(*id);
+    }
+  }
+  ASSERT_THAT(ids, SizeIs(6));
+  for (size_t k = 0; k < ids.size(); ++k) {
+    EXPECT_EQ(IdNumber(ids[k]), static_cast<int64_t>(k) + 1) << ids[k];
+  }
+  EXPECT_EQ(std::set<std::string>(ids.begin(), ids.end()).size(), ids.size());
+}
+
+TEST_F(JobStoreTest, CommitsInOrder) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  ASSERT_TRUE(id.ok()) << id.status();
+  absl::StatusOr<std::string> other = store->CreateJob(Spec("b"), 11);
+  ASSERT_TRUE(other.ok()) << other.status();
+  CommitRange(*store, *id, 0, 5);
+
+  absl::StatusOr<StoredJob> job = store->GetJob(*id);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->iterations_done, 5);
+  ASSERT_TRUE(job->checkpoint.has_value());
+  EXPECT_THAT(*job->checkpoint, EqualsProto(State(4)));
+  ASSERT_TRUE(job->latest.has_value());
+  EXPECT_THAT(*job->latest, EqualsProto(Record(4)));
+  EXPECT_EQ(job->created_unix_ms, 10);
+  EXPECT_EQ(job->updated_unix_ms, 1004);
+
+  absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(*id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ASSERT_THAT(*history, SizeIs(5));
+  for (int i = 0; i < 5; ++i) EXPECT_THAT((*history)[i], EqualsProto(Record(i)));
+
+  // The other job is untouched.
+  absl::StatusOr<StoredJob> untouched = store->GetJob(*other);
+  ASSERT_TRUE(untouched.ok()) << untouched.status();
+  EXPECT_EQ(untouched->iterations_done, 0);
+  EXPECT_FALSE(untouched->latest.has_value());
+
+  // ListJobs carries the latest record too.
+  absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  ASSERT_THAT(*jobs, SizeIs(2));
+  ExpectSameJob((*jobs)[0], *job);
+}
+
+TEST_F(JobStoreTest, OutOfOrderAndDuplicateCommitsAreRejected) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  ASSERT_TRUE(id.ok()) << id.status();
+
+  absl::Status gap = store->CommitIteration(*id, Record(1), State(1), 50);
+  EXPECT_THAT(gap, StatusIs(absl::StatusCode::kFailedPrecondition));
+  EXPECT_THAT(gap.message(), HasSubstr("iteration 1 committed out of order, expected 0"));
+
+  CommitRange(*store, *id, 0, 2);
+  absl::StatusOr<StoredJob> before = store->GetJob(*id);
+  ASSERT_TRUE(before.ok()) << before.status();
+
+  absl::Status skip = store->CommitIteration(*id, Record(3), State(3), 60);
+  EXPECT_THAT(skip, StatusIs(absl::StatusCode::kFailedPrecondition));
+  EXPECT_EQ(skip.message(),
+            absl::StrCat("job ", *id, ": iteration 3 committed out of order, expected 2"));
+  for (int64_t i : {1, 0, -1}) {
+    absl::Status dup = store->CommitIteration(*id, Record(i), State(i), 70);
+    EXPECT_THAT(dup, StatusIs(absl::StatusCode::kFailedPrecondition)) << i;
+    EXPECT_THAT(dup.message(), HasSubstr("expected 2"));
+  }
+
+  absl::StatusOr<StoredJob> after = store->GetJob(*id);
+  ASSERT_TRUE(after.ok()) << after.status();
+  ExpectSameJob(*after, *before);
+  absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(*id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  EXPECT_THAT(*history, ElementsAre(EqualsProto(Record(0)), EqualsProto(Record(1))));
+
+  // The next one in order still commits.
+  CommitRange(*store, *id, 2, 3);
+}
+
+TEST_F(JobStoreTest, CheckpointMustContinueAtTheNextIteration) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  ASSERT_TRUE(id.ok()) << id.status();
+  absl::Status s = store->CommitIteration(*id, Record(0), State(3), 20);
+  EXPECT_THAT(s, StatusIs(absl::StatusCode::kInvalidArgument));
+  absl::StatusOr<StoredJob> job = store->GetJob(*id);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->iterations_done, 0);
+  EXPECT_EQ(job->updated_unix_ms, 10);
+}
+
+TEST_F(JobStoreTest, StateTransitionsAndFinalStates) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  ASSERT_TRUE(id.ok()) << id.status();
+
+  int64_t now = 20;
+  for (v1::JobState state : {v1::JOB_STATE_WAITING_FOR_WORKERS, v1::JOB_STATE_RUNNING,
+                             v1::JOB_STATE_PENDING, v1::JOB_STATE_RUNNING, v1::JOB_STATE_RUNNING}) {
+    ASSERT_TRUE(store->SetState(*id, state, "", ++now).ok()) << v1::JobState_Name(state);
+    absl::StatusOr<StoredJob> job = store->GetJob(*id);
+    ASSERT_TRUE(job.ok()) << job.status();
+    EXPECT_EQ(job->state, state);
+    EXPECT_EQ(job->updated_unix_ms, now);
+  }
+  CommitRange(*store, *id, 0, 2);
+
+  // SUCCEEDED only through Finish; invalid values never.
+  EXPECT_THAT(store->SetState(*id, v1::JOB_STATE_SUCCEEDED, "", 40),
+              StatusIs(absl::StatusCode::kInvalidArgument));
+  EXPECT_THAT(store->SetState(*id, v1::JOB_STATE_UNSPECIFIED, "", 40),
+              StatusIs(absl::StatusCode::kInvalidArgument));
+  EXPECT_THAT(store->SetState(*id, static_cast<v1::JobState>(99), "", 40),
+              StatusIs(absl::StatusCode::kInvalidArgument));
+
+  ASSERT_TRUE(store->SetState(*id, v1::JOB_STATE_FAILED, "worker pool gone", 50).ok());
+  absl::StatusOr<StoredJob> failed = store->GetJob(*id);
+  ASSERT_TRUE(failed.ok()) << failed.status();
+  EXPECT_EQ(failed->state, v1::JOB_STATE_FAILED);
+  EXPECT_EQ(failed->error, "worker pool gone");
+  EXPECT_EQ(failed->iterations_done, 2);
+
+  // A final state is final: no state change, no commit, no finish.
+  for (v1::JobState state : {v1::JOB_STATE_RUNNING, v1::JOB_STATE_PENDING, v1::JOB_STATE_CANCELLED,
+                             v1::JOB_STATE_FAILED}) {
+    absl::Status s = store->SetState(*id, state, "again", 60);
+    EXPECT_THAT(s, StatusIs(absl::StatusCode::kFailedPrecondition)) << v1::JobState_Name(state);
+    EXPECT_THAT(s.message(), HasSubstr("FAILED"));
+  }
+  EXPECT_THAT(store->CommitIteration(*id, Record(2), State(2), 60),
+              StatusIs(absl::StatusCode::kFailedPrecondition));
+  EXPECT_THAT(store->Finish(*id, v1::JobResult(), 60),
+              StatusIs(absl::StatusCode::kFailedPrecondition));
+  absl::StatusOr<StoredJob> still = store->GetJob(*id);
+  ASSERT_TRUE(still.ok()) << still.status();
+  ExpectSameJob(*still, *failed);
+
+  // CANCELLED is final as well.
+  absl::StatusOr<std::string> other = store->CreateJob(Spec("b"), 10);
+  ASSERT_TRUE(other.ok()) << other.status();
+  ASSERT_TRUE(store->SetState(*other, v1::JOB_STATE_CANCELLED, "", 70).ok());
+  EXPECT_THAT(store->SetState(*other, v1::JOB_STATE_RUNNING, "", 80),
+              StatusIs(absl::StatusCode::kFailedPrecondition));
+  EXPECT_THAT(store->CommitIteration(*other, Record(0), State(0), 80),
+              StatusIs(absl::StatusCode::kFailedPrecondition));
+  absl::StatusOr<StoredJob> cancelled = store->GetJob(*other);
+  ASSERT_TRUE(cancelled.ok()) << cancelled.status();
+  EXPECT_EQ(cancelled->state, v1::JOB_STATE_CANCELLED);
+  EXPECT_EQ(cancelled->iterations_done, 0);
+  EXPECT_EQ(cancelled->updated_unix_ms, 70);
+}
+
+TEST_F(JobStoreTest, FinishStoresResult) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  ASSERT_TRUE(id.ok()) << id.status();
+  ASSERT_TRUE(store->SetState(*id, v1::JOB_STATE_RUNNING, "", 11).ok());
+  CommitRange(*store, *id, 0, 3);
+
+  v1::JobResult result;
+  result.add_eta(1.5);
+  result.add_tau(0.25);
+  result.set_test_return(-12.5);
+  result.set_iterations(3);
+  ASSERT_TRUE(store->Finish(*id, result, 2000).ok());
+
+  absl::StatusOr<StoredJob> job = store->GetJob(*id);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->state, v1::JOB_STATE_SUCCEEDED);
+  EXPECT_EQ(job->error, "");
+  ASSERT_TRUE(job->result.has_value());
+  EXPECT_THAT(*job->result, EqualsProto(result));
+  EXPECT_EQ(job->updated_unix_ms, 2000);
+  EXPECT_EQ(job->iterations_done, 3);
+
+  v1::JobResult other_result;
+  other_result.set_test_return(1.0);
+  EXPECT_THAT(store->Finish(*id, other_result, 3000),
+              StatusIs(absl::StatusCode::kFailedPrecondition));
+  EXPECT_THAT(store->SetState(*id, v1::JOB_STATE_CANCELLED, "", 3000),
+              StatusIs(absl::StatusCode::kFailedPrecondition));
+  absl::StatusOr<StoredJob> again = store->GetJob(*id);
+  ASSERT_TRUE(again.ok()) << again.status();
+  ExpectSameJob(*again, *job);
+}
+
+// Empty messages serialize to zero bytes; they must come back as present
+// (an empty BLOB), not as missing (NULL).
+TEST_F(JobStoreTest, EmptyMessagesRoundTrip) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(v1::JobSpec(), 0);
+  ASSERT_TRUE(id.ok()) << id.status();
+  v1::TrainerState next;
+  next.set_iteration(1);
+  ASSERT_TRUE(store->CommitIteration(*id, v1::IterationRecord(), next, 0).ok());
+  ASSERT_TRUE(store->Finish(*id, v1::JobResult(), 0).ok());
+
+  store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<StoredJob> job = store->GetJob(*id);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_THAT(job->spec, EqualsProto(v1::JobSpec()));
+  ASSERT_TRUE(job->latest.has_value());
+  EXPECT_THAT(*job->latest, EqualsProto(v1::IterationRecord()));
+  ASSERT_TRUE(job->checkpoint.has_value());
+  EXPECT_THAT(*job->checkpoint, EqualsProto(next));
+  ASSERT_TRUE(job->result.has_value());
+  EXPECT_THAT(*job->result, EqualsProto(v1::JobResult()));
+}
+
+TEST_F(JobStoreTest, ReopenKeepsEverything) {
+  std::vector<StoredJob> before;
+  std::vector<std::vector<v1::IterationRecord>> histories;
+  {
+    std::unique_ptr<JobStore> store = Open();
+    ASSERT_NE(store, nullptr);
+    for (int k = 0; k < 4; ++k) {
+      absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("job", k)), 10 * k);
+      ASSERT_TRUE(id.ok()) << id.status();
+      CommitRange(*store, *id, 0, 3 * k);
+    }
+    ASSERT_TRUE(store->SetState("j-2", v1::JOB_STATE_RUNNING, "", 500).ok());
+    ASSERT_TRUE(store->SetState("j-3", v1::JOB_STATE_FAILED, "diverged", 600).ok());
+    v1::JobResult result;
+    result.add_eta(3.0);
+    result.set_iterations(9);
+    ASSERT_TRUE(store->Finish("j-4", result, 700).ok());
+
+    absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
+    ASSERT_TRUE(jobs.ok()) << jobs.status();
+    before = *jobs;
+    for (const StoredJob& job : before) {
+      absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(job.id);
+      ASSERT_TRUE(history.ok()) << history.status();
+      histories.push_back(*history);
+    }
+  }  // the store closes here
+
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  ASSERT_EQ(jobs->size(), before.size());
+  for (size_t k = 0; k < before.size(); ++k) {
+    ExpectSameJob((*jobs)[k], before[k]);
+    absl::StatusOr<StoredJob> job = store->GetJob(before[k].id);
+    ASSERT_TRUE(job.ok()) << job.status();
+    ExpectSameJob(*job, before[k]);
+    absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(before[k].id);
+    ASSERT_TRUE(history.ok()) << history.status();
+    ASSERT_EQ(history->size(), histories[k].size());
+    for (size_t i = 0; i < histories[k].size(); ++i) {
+      EXPECT_THAT((*history)[i], EqualsProto(histories[k][i]));
+    }
+  }
+  EXPECT_EQ(before[3].state, v1::JOB_STATE_SUCCEEDED);
+  EXPECT_EQ(before[2].error, "diverged");
+  EXPECT_EQ(before[3].iterations_done, 9);
+  // Commits continue where they stopped.
+  CommitRange(*store, "j-2", 3, 4);
+}
+
+// Expects the job to hold exactly iterations 0..n-1 as Record/State made
+// them, with consistent checkpoint and latest record.
+void ExpectCommitted(JobStore& store, const std::string& id, int64_t n) {
+  absl::StatusOr<StoredJob> job = store.GetJob(id);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->iterations_done, n);
+  if (n > 0) {
+    ASSERT_TRUE(job->checkpoint.has_value());
+    EXPECT_THAT(*job->checkpoint, EqualsProto(State(n - 1)));
+    ASSERT_TRUE(job->latest.has_value());
+    EXPECT_THAT(*job->latest, EqualsProto(Record(n - 1)));
+  } else {
+    EXPECT_FALSE(job->checkpoint.has_value());
+    EXPECT_FALSE(job->latest.has_value());
+  }
+  absl::StatusOr<std::vector<v1::IterationRecord>> history = store.History(id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ASSERT_EQ(static_cast<int64_t>(history->size()), n);
+  for (int64_t i = 0; i < n; ++i) EXPECT_THAT((*history)[i], EqualsProto(Record(i)));
+}
+
+// The child opens the store, commits K iterations and is SIGKILLed right
+// after the K-th CommitIteration returned: the parent sees exactly those K.
+TEST_F(JobStoreTest, CommittedIterationsSurviveSigkill) {
+  constexpr int64_t kCommitted = 7;
+  {
+    std::unique_ptr<JobStore> store = Open();
+    ASSERT_NE(store, nullptr);
+    ASSERT_TRUE(store->CreateJob(Spec("a"), 1).ok());
+  }
+  const pid_t pid = fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    // Child: no gtest assertions; failures are exit codes.
+    absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+    if (!store.ok()) _exit(10);
+    absl::StatusOr<std::string> created = (*store)->CreateJob(Spec("b"), 2);
+    if (!created.ok() || *created != "j-2") _exit(11);
+    if (!(*store)->SetState("j-1", v1::JOB_STATE_RUNNING, "", 3).ok()) _exit(12);
+    for (int64_t i = 0;; ++i) {
+      if (!(*store)->CommitIteration("j-1", Record(i), State(i), 1000 + i).ok()) _exit(13);
+      if (i < 3 && !(*store)->CommitIteration("j-2", Record(i), State(i), 1000 + i).ok()) {
+        _exit(14);
+      }
+      if (i + 1 == kCommitted) raise(SIGKILL);
+    }
+  }
+  int wstatus = 0;
+  ASSERT_EQ(waitpid(pid, &wstatus, 0), pid);
+  ASSERT_TRUE(WIFSIGNALED(wstatus)) << "child exited with " << WEXITSTATUS(wstatus);
+  ASSERT_EQ(WTERMSIG(wstatus), SIGKILL);
+
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  ExpectCommitted(*store, "j-1", kCommitted);
+  ExpectCommitted(*store, "j-2", 3);
+  absl::StatusOr<StoredJob> job = store->GetJob("j-1");
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->state, v1::JOB_STATE_RUNNING);
+  EXPECT_EQ(job->updated_unix_ms, 1000 + kCommitted - 1);
+  // The next id after the crash is still fresh.
+  absl::StatusOr<std::string> next = store->CreateJob(Spec("c"), 4);
+  ASSERT_TRUE(next.ok()) << next.status();
+  EXPECT_EQ(*next, "j-3");
+  CommitRange(*store, "j-1", kCommitted, kCommitted + 1);
+  EXPECT_EQ(RawDb(path_).QueryText("PRAGMA integrity_check"), "ok");
+}
+
+// The parent SIGKILLs a child that commits as fast as it can, at whatever
+// point the child is in (possibly inside a transaction): every acknowledged
+// iteration is there, and the job is consistent (no partial iteration).
+TEST_F(JobStoreTest, KillAtAnArbitraryPointLeavesAConsistentJob) {
+  constexpr int64_t kAcks = 25;
+  {
+    std::unique_ptr<JobStore> store = Open();
+    ASSERT_NE(store, nullptr);
+    ASSERT_TRUE(store->CreateJob(Spec("a"), 1).ok());
+  }
+  int fds[2];
+  ASSERT_EQ(pipe(fds), 0);
+  const pid_t pid = fork();
+  ASSERT_GE(pid, 0);
+  if (pid == 0) {
+    close(fds[0]);
+    absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+    if (!store.ok()) _exit(10);
+    for (int64_t i = 0; i < 100000; ++i) {
+      if (!(*store)->CommitIteration("j-1", Record(i), State(i), i).ok()) _exit(11);
+      if (write(fds[1], &i, sizeof(i)) != sizeof(i)) _exit(12);
+    }
+    _exit(0);
+  }
+  close(fds[1]);
+  int64_t acked = -1;
+  for (int64_t n = 0; n < kAcks; ++n) {
+    int64_t i = -1;
+    ASSERT_EQ(read(fds[0], &i, sizeof(i)), static_cast<ssize_t>(sizeof(i)));
+    ASSERT_EQ(i, n);
+    acked = i;
+  }
+  ASSERT_EQ(kill(pid, SIGKILL), 0);
+  int wstatus = 0;
+  ASSERT_EQ(waitpid(pid, &wstatus, 0), pid);
+  close(fds[0]);
+  ASSERT_TRUE(WIFSIGNALED(wstatus)) << "child exited with " << WEXITSTATUS(wstatus);
+
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<StoredJob> job = store->GetJob("j-1");
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_GE(job->iterations_done, acked + 1);
+  ExpectCommitted(*store, "j-1", job->iterations_done);
+  EXPECT_EQ(RawDb(path_).QueryText("PRAGMA integrity_check"), "ok");
+}
+
+TEST_F(JobStoreTest, ConcurrentCommitsToDifferentJobs) {
+  constexpr int kThreads = 8;
+  constexpr int64_t kIterations = 20;
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  std::vector<std::string> ids(kThreads);
+  std::atomic<int> failures{0};
+  std::vector<std::thread> threads;
+  for (int t = 0; t < kThreads; ++t) {
+    threads.emplace_back([&, t] {
+      absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("t", t)), t);
+      if (!id.ok()) {
+        ++failures;
+        return;
+      }
+      ids[t] = *id;
+      for (int64_t i = 0; i < kIterations; ++i) {
+        if (!store->CommitIteration(*id, Record(i), State(i), i).ok()) ++failures;
+        // Readers interleave with the writers.
+        absl::StatusOr<StoredJob> job = store->GetJob(*id);
+        if (!job.ok() || job->iterations_done != i + 1) ++failures;
+        if (i % 5 == 0 && !store->ListJobs().ok()) ++failures;
+        if (i % 7 == 0) {
+          absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(*id);
+          if (!history.ok() || static_cast<int64_t>(history->size()) != i + 1) ++failures;
+        }
+      }
+    });
+  }
+  for (std::thread& thread : threads) thread.join();
+  EXPECT_EQ(failures.load(), 0);
+  EXPECT_EQ(std::set<std::string>(ids.begin(), ids.end()).size(), static_cast<size_t>(kThreads));
+  for (const std::string& id : ids) ExpectCommitted(*store, id, kIterations);
+  absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  ASSERT_THAT(*jobs, SizeIs(kThreads));
+  for (int k = 0; k < kThreads; ++k) EXPECT_EQ((*jobs)[k].id, absl::StrCat("j-", k + 1));
+}
+
+// Concurrent commits of the same iteration of one job: exactly one wins.
+TEST_F(JobStoreTest, ConcurrentDuplicateCommitsOneWins) {
+  constexpr int kThreads = 6;
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 0);
+  ASSERT_TRUE(id.ok()) << id.status();
+  for (int64_t i = 0; i < 5; ++i) {
+    std::atomic<int> ok{0};
+    std::atomic<int> rejected{0};
+    std::vector<std::thread> threads;
+    for (int t = 0; t < kThreads; ++t) {
+      threads.emplace_back([&] {
+        absl::Status s = store->CommitIteration(*id, Record(i), State(i), i);
+        if (s.ok()) {
+          ++ok;
+        } else if (s.code() == absl::StatusCode::kFailedPrecondition) {
+          ++rejected;
+        }
+      });
+    }
+    for (std::thread& thread : threads) thread.join();
+    EXPECT_EQ(ok.load(), 1);
+    EXPECT_EQ(rejected.load(), kThreads - 1);
+  }
+  ExpectCommitted(*store, *id, 5);
+}
+
+TEST_F(JobStoreTest, UnknownIdsAreNotFound) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->CreateJob(Spec("a"), 0).ok());
+  const std::string id = "j-42";
+  absl::StatusOr<StoredJob> job = store->GetJob(id);
+  EXPECT_THAT(job.status(), StatusIs(absl::StatusCode::kNotFound));
+  EXPECT_EQ(job.status().message(), "job 'j-42' not found");
+  EXPECT_THAT(store->History(id).status(), StatusIs(absl::StatusCode::kNotFound));
+  EXPECT_THAT(store->CommitIteration(id, Record(0), State(0), 0),
+              StatusIs(absl::StatusCode::kNotFound));
+  EXPECT_THAT(store->SetState(id, v1::JOB_STATE_RUNNING, "", 0),
+              StatusIs(absl::StatusCode::kNotFound));
+  EXPECT_THAT(store->Finish(id, v1::JobResult(), 0), StatusIs(absl::StatusCode::kNotFound));
+  EXPECT_THAT(store->GetJob("").status(), StatusIs(absl::StatusCode::kNotFound));
+  EXPECT_THAT(store->GetJob("j-1' OR '1'='1").status(), StatusIs(absl::StatusCode::kNotFound));
+}
+
+TEST_F(JobStoreTest, WalModeIsOn) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->CreateJob(Spec("a"), 0).ok());
+  RawDb raw(path_);
+  EXPECT_EQ(raw.QueryText("PRAGMA journal_mode"), "wal");
+  EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "1");
+  EXPECT_NE(raw.QueryText("PRAGMA application_id"), "0");
+  EXPECT_EQ(raw.QueryText("SELECT count(*) FROM jobs"), "1");
+}
+
+TEST_F(JobStoreTest, GarbageFileIsRejectedAndLeftAlone) {
+  std::string garbage;
+  for (int k = 0; k < 4096; ++k) garbage.push_back(static_cast<char>((k * 7919 + 13) % 251));
+  for (const std::string& content : {garbage, std::string("just some text\n")}) {
+    {
+      std::ofstream out(path_, std::ios::binary | std::ios::trunc);
+      out << content;
+    }
+    absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+    ASSERT_FALSE(store.ok());
+    EXPECT_THAT(store.status(), StatusIs(absl::StatusCode::kDataLoss));
+    EXPECT_THAT(store.status().message(), HasSubstr(path_));
+    std::ifstream in(path_, std::ios::binary);
+    std::string after((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    EXPECT_EQ(after, content) << "the file was modified";
+  }
+}
+
+TEST_F(JobStoreTest, ForeignSqliteDatabaseIsRejected) {
+  {
+    RawDb raw(path_);
+    raw.Exec("CREATE TABLE photos(id INTEGER PRIMARY KEY, name TEXT)");
+  }
+  absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+  EXPECT_THAT(store.status(), StatusIs(absl::StatusCode::kDataLoss));
+  EXPECT_THAT(store.status().message(), HasSubstr(path_));
+  EXPECT_THAT(store.status().message(), HasSubstr("not an rpgpe"));
+  // Not converted to WAL.
+  EXPECT_EQ(RawDb(path_).QueryText("PRAGMA journal_mode"), "delete");
+
+  // Another application's mark, no tables.
+  const std::string other = (dir_ / "other.db").string();
+  RawDb(other).Exec("PRAGMA application_id=12345");
+  store = OpenSqliteJobStore(other);
+  EXPECT_THAT(store.status(), StatusIs(absl::StatusCode::kDataLoss));
+  EXPECT_THAT(store.status().message(), HasSubstr(other));
+}
+
+TEST_F(JobStoreTest, OtherSchemaVersionIsRejected) {
+  ASSERT_NE(Open(), nullptr);
+  RawDb(path_).Exec("PRAGMA user_version=99");
+  absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+  EXPECT_THAT(store.status(), StatusIs(absl::StatusCode::kFailedPrecondition));
+  EXPECT_THAT(store.status().message(), HasSubstr("schema version 99"));
+}
+
+TEST_F(JobStoreTest, UnopenablePathIsUnavailable) {
+  const std::string path = (dir_ / "no" / "such" / "dir" / "jobs.db").string();
+  absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path);
+  EXPECT_THAT(store.status(), StatusIs(absl::StatusCode::kUnavailable));
+  EXPECT_THAT(store.status().message(), HasSubstr(path));
+}
+
+TEST_F(JobStoreTest, CorruptBlobsAreDataLossNamingJobAndColumn) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->CreateJob(Spec("a"), 0).ok());
+  ASSERT_TRUE(store->CreateJob(Spec("b"), 0).ok());
+  CommitRange(*store, "j-2", 0, 2);
+  RawDb raw(path_);
+
+  raw.Exec("UPDATE jobs SET spec = x'ffffff' WHERE id = 'j-1'");
+  absl::StatusOr<StoredJob> job = store->GetJob("j-1");
+  EXPECT_THAT(job.status(), StatusIs(absl::StatusCode::kDataLoss));
+  EXPECT_THAT(job.status().message(), HasSubstr("j-1"));
+  EXPECT_THAT(job.status().message(), HasSubstr("spec"));
+  EXPECT_THAT(store->ListJobs().status(), StatusIs(absl::StatusCode::kDataLoss));
+
+  raw.Exec("UPDATE jobs SET checkpoint = x'ffffff' WHERE id = 'j-2'");
+  job = store->GetJob("j-2");
+  EXPECT_THAT(job.status(), StatusIs(absl::StatusCode::kDataLoss));
+  EXPECT_THAT(job.status().message(), HasSubstr("checkpoint"));
+
+  raw.Exec("UPDATE iterations SET record = x'ffffff' WHERE job_id = 'j-2' AND iteration = 0");
+  absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History("j-2");
+  EXPECT_THAT(history.status(), StatusIs(absl::StatusCode::kDataLoss));
+  EXPECT_THAT(history.status().message(), HasSubstr("j-2"));
+  EXPECT_THAT(history.status().message(), HasSubstr("record"));
+
+  raw.Exec("UPDATE jobs SET state = 42 WHERE id = 'j-2'");
+  EXPECT_THAT(store->GetJob("j-2").status(), StatusIs(absl::StatusCode::kDataLoss));
+}
+
+// An SQLite error in the middle of CommitIteration (here: a trigger that
+// aborts the jobs update after the iterations row was inserted) rolls the
+// whole iteration back.
+TEST_F(JobStoreTest, FailedCommitWritesNothing) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 0);
+  ASSERT_TRUE(id.ok()) << id.status();
+  CommitRange(*store, *id, 0, 2);
+  RawDb raw(path_);
+  raw.Exec(
+      "CREATE TRIGGER inject BEFORE UPDATE OF iterations_done ON jobs "
+      "WHEN NEW.iterations_done = 3 BEGIN SELECT RAISE(ABORT, 'injected failure'); END");
+
+  absl::Status s = store->CommitIteration(*id, Record(2), State(2), 50);
+  EXPECT_THAT(s, StatusIs(absl::StatusCode::kInternal));
+  EXPECT_THAT(s.message(), HasSubstr("injected failure"));
+  ExpectCommitted(*store, *id, 2);
+  EXPECT_EQ(raw.QueryText("SELECT count(*) FROM iterations"), "2");
+
+  // The store is still usable, and the iteration commits once the fault is gone.
+  raw.Exec("DROP TRIGGER inject");
+  CommitRange(*store, *id, 2, 3);
+  ExpectCommitted(*store, *id, 3);
+}
+
+}  // namespace
+}  // namespace rpgpe
