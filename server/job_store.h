@@ -45,13 +45,15 @@ class JobStore {
 
   // Commits iteration record.iteration() and the state to continue from, in
   // one transaction. FailedPrecondition unless record.iteration() equals the
-  // job's iterations_done (no gaps, no duplicates) and the job is not final.
+  // job's iterations_done (no gaps, no duplicates) and the job is not final;
+  // InvalidArgument unless next.iteration() == record.iteration() + 1.
   // NotFound for an unknown id.
   virtual absl::Status CommitIteration(const std::string& id, const v1::IterationRecord& record,
                                        const v1::TrainerState& next, int64_t now_unix_ms) = 0;
 
   // Sets the state (and error text, for FAILED). FailedPrecondition when the
   // job is already in a final state (SUCCEEDED, FAILED, CANCELLED).
+  // InvalidArgument for SUCCEEDED (use Finish) and unspecified states.
   virtual absl::Status SetState(const std::string& id, v1::JobState state, const std::string& error,
                                 int64_t now_unix_ms) = 0;
 
