@@ -35,12 +35,11 @@ struct JobSpec {
   int test_interval = 0;               // also measure it every k iterations (0: only at the end)
 };
 
-// Limits that keep one job within a coordinator's means.
+// Limits that keep one job within a coordinator's means (kMaxHorizon is in
+// rollout.h, kMaxParameters in policy.h).
 inline constexpr int kMaxSamples = 1'000'000;
 inline constexpr int kMaxIterations = 10'000'000;
-inline constexpr int kMaxHorizon = 1'000'000;
 inline constexpr int kMaxTestEpisodes = 1'000'000;
-inline constexpr int kMaxParameters = 10'000'000;
 
 // Number of policy parameters d of the problem (builds the policy).
 absl::StatusOr<int> ParameterDimension(const RolloutProblem& problem);

@@ -19,6 +19,9 @@
 
 namespace rpgpe {
 
+// Largest number of policy parameters d.
+inline constexpr int kMaxParameters = 10'000'000;
+
 struct PolicySpec {
   // "linear" (the paper's); later issues add more kinds.
   std::string kind = "linear";

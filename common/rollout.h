@@ -17,6 +17,9 @@
 
 namespace rpgpe {
 
+// Largest episode length a problem may have.
+inline constexpr int kMaxHorizon = 1'000'000;
+
 // Everything a stateless worker needs to run rollouts of a job.
 struct RolloutProblem {
   EnvSpec env;

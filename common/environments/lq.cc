@@ -1,0 +1,74 @@
+#include "common/environments/lq.h"
+
+#include <cmath>
+#include <memory>
+#include <utility>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+
+namespace rpgpe {
+namespace {
+
+constexpr char kName[] = "lq";
+
+class LqEnvironment : public Environment {
+ public:
+  LqEnvironment(double noise, double initial_std) : noise_(noise), initial_std_(initial_std) {}
+
+  int state_dim() const override { return 1; }
+  int action_dim() const override { return 1; }
+
+  void Reset(RandomStream& rng, Eigen::VectorXd* state) override {
+    (*state)[0] = initial_std_ * rng.Normal();
+  }
+
+  StepOutcome Step(const Eigen::VectorXd& action, RandomStream& rng,
+                   Eigen::VectorXd* state) override {
+    const double s = (*state)[0];
+    const double a = action[0];
+    const double eps = noise_ * rng.Normal();
+    (*state)[0] = s + a + eps;
+    return {.reward = std::exp(-0.5 * s * s - 0.5 * a * a) + 1.0, .done = false};
+  }
+
+ private:
+  const double noise_;
+  const double initial_std_;
+};
+
+absl::StatusOr<std::unique_ptr<Environment>> MakeLq(const EnvSpec& spec) {
+  // The registry guarantees both parameters are present and finite.
+  const double noise = spec.params.at("noise");
+  const double initial_std = spec.params.at("initial_std");
+  if (noise < 0.0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.params.noise: must be finite and >= 0, got ", noise));
+  }
+  if (initial_std < 0.0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.params.initial_std: must be finite and >= 0, got ", initial_std));
+  }
+  return std::make_unique<LqEnvironment>(noise, initial_std);
+}
+
+}  // namespace
+
+void RegisterLq(EnvironmentRegistry* registry) {
+  EnvironmentInfo info;
+  info.name = kName;
+  info.description =
+      "Illustrative 1-D task (paper 4.1): s' = s + a + N(0, noise^2), "
+      "r = exp(-s^2/2 - a^2/2) + 1, s1 ~ N(0, initial_std^2)";
+  info.default_params = {{"noise", 0.3}, {"initial_std", 1.0}};
+  info.defaults = {.horizon = 10,
+                   .discount = 0.99,
+                   .features = "identity",
+                   .bias = false,
+                   .default_rbf_centers = {}};
+  info.state_dim = 1;
+  info.action_dim = 1;
+  registry->Register(std::move(info), MakeLq);
+}
+
+}  // namespace rpgpe

@@ -1,0 +1,68 @@
+#include "common/rollout_backend.h"
+
+#include <mutex>
+#include <utility>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+
+namespace rpgpe {
+namespace {
+
+absl::Status ValidateBatch(const RolloutBatch& batch) {
+  if (batch.problem == nullptr) return absl::InvalidArgumentError("batch.problem: must be set");
+  if (batch.dist == nullptr) return absl::InvalidArgumentError("batch.dist: must be set");
+  if (batch.iteration < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("batch.iteration: must be >= 0, got ", batch.iteration));
+  }
+  if (batch.begin < 0 || batch.end < batch.begin) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("batch: need 0 <= begin <= end, got [", batch.begin, ", ", batch.end, ")"));
+  }
+  return ValidateDistribution(*batch.dist);
+}
+
+}  // namespace
+
+InProcessBackend::InProcessBackend(int threads) : pool_(threads) {}
+
+absl::StatusOr<std::vector<RolloutResult>> InProcessBackend::Evaluate(const RolloutBatch& batch) {
+  if (absl::Status status = ValidateBatch(batch); !status.ok()) return status;
+  std::vector<RolloutResult> results(batch.end - batch.begin);
+
+  // The failure with the lowest sample index, so that the error does not
+  // depend on the number of threads or on scheduling.
+  std::mutex failure_mutex;
+  int64_t failed_index = batch.end;  // GUARDED_BY(failure_mutex); end: none
+  absl::Status failure;              // GUARDED_BY(failure_mutex)
+  const auto record_failure = [&](int64_t index, absl::Status status) {
+    std::lock_guard<std::mutex> lock(failure_mutex);
+    if (index < failed_index) {
+      failed_index = index;
+      failure = std::move(status);
+    }
+  };
+
+  pool_.ParallelFor(batch.begin, batch.end, [&](int64_t lo, int64_t hi) {
+    absl::StatusOr<std::unique_ptr<RolloutRunner>> runner = RolloutRunner::Create(*batch.problem);
+    if (!runner.ok()) {
+      record_failure(lo, runner.status());
+      return;
+    }
+    for (int64_t i = lo; i < hi; ++i) {
+      absl::StatusOr<RolloutResult> result =
+          (*runner)->EvaluateSample(*batch.dist, batch.sampling, batch.kind, batch.iteration, i);
+      if (!result.ok()) {
+        record_failure(i, result.status());
+        return;  // later indices of this chunk cannot be the lowest failure
+      }
+      results[i - batch.begin] = *result;
+    }
+  });
+
+  if (!failure.ok()) return failure;
+  return results;
+}
+
+}  // namespace rpgpe

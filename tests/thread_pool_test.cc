@@ -1,0 +1,77 @@
+// ThreadPool::ParallelFor: coverage, chunking, concurrent callers, empty
+// ranges.
+#include "common/thread_pool.h"
+
+#include <algorithm>
+#include <atomic>
+#include <cstdint>
+#include <mutex>
+#include <thread>
+#include <utility>
+#include <vector>
+
+#include "gtest/gtest.h"
+
+namespace rpgpe {
+namespace {
+
+TEST(ThreadPool, SizeDefaultsToHardwareConcurrency) {
+  EXPECT_EQ(ThreadPool(3).size(), 3);
+  EXPECT_GE(ThreadPool(0).size(), 1);
+  EXPECT_GE(ThreadPool(-2).size(), 1);
+}
+
+TEST(ThreadPool, CoversEveryIndexExactlyOnceInAtMostSizeContiguousChunks) {
+  ThreadPool pool(4);
+  for (int64_t begin : {0, 17}) {
+    for (int64_t n : {1, 2, 3, 4, 5, 7, 64, 1001}) {
+      std::vector<std::atomic<int>> hits(n);
+      std::mutex mutex;
+      std::vector<std::pair<int64_t, int64_t>> chunks;
+      pool.ParallelFor(begin, begin + n, [&](int64_t lo, int64_t hi) {
+        {
+          std::lock_guard<std::mutex> lock(mutex);
+          chunks.emplace_back(lo, hi);
+        }
+        for (int64_t i = lo; i < hi; ++i) hits[i - begin].fetch_add(1);
+      });
+      for (int64_t i = 0; i < n; ++i) EXPECT_EQ(hits[i].load(), 1) << "n " << n << " i " << i;
+      EXPECT_LE(chunks.size(), 4u);
+      EXPECT_EQ(static_cast<int64_t>(chunks.size()), std::min<int64_t>(4, n));
+      for (const auto& [lo, hi] : chunks) EXPECT_LT(lo, hi);
+    }
+  }
+}
+
+TEST(ThreadPool, EmptyRangeReturnsWithoutCalling) {
+  ThreadPool pool(2);
+  int calls = 0;
+  pool.ParallelFor(5, 5, [&](int64_t, int64_t) { ++calls; });
+  pool.ParallelFor(5, 2, [&](int64_t, int64_t) { ++calls; });
+  EXPECT_EQ(calls, 0);
+}
+
+TEST(ThreadPool, ServesConcurrentCallers) {
+  ThreadPool pool(3);
+  constexpr int kCallers = 8;
+  constexpr int kRounds = 50;
+  constexpr int64_t kN = 257;
+  std::vector<int64_t> sums(kCallers, 0);
+  std::vector<std::thread> callers;
+  for (int c = 0; c < kCallers; ++c) {
+    callers.emplace_back([&pool, &sums, c] {
+      for (int round = 0; round < kRounds; ++round) {
+        std::atomic<int64_t> sum{0};
+        pool.ParallelFor(0, kN, [&sum](int64_t lo, int64_t hi) {
+          for (int64_t i = lo; i < hi; ++i) sum.fetch_add(i);
+        });
+        sums[c] += sum.load();
+      }
+    });
+  }
+  for (std::thread& caller : callers) caller.join();
+  for (int c = 0; c < kCallers; ++c) EXPECT_EQ(sums[c], kRounds * kN * (kN - 1) / 2) << c;
+}
+
+}  // namespace
+}  // namespace rpgpe

@@ -1,0 +1,222 @@
+// The trainer: determinism across thread counts, resumption from a
+// checkpointed state, the adaptive lambda rule in the loop, and failures.
+#include "common/trainer.h"
+
+#include <cmath>
+#include <vector>
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include "common/rollout_backend.h"
+
+namespace rpgpe {
+namespace {
+
+using ::testing::HasSubstr;
+
+JobSpec MountainCarSpec(Method method = Method::kRPgpeOb) {
+  JobSpec spec;
+  spec.problem.env.name = "mountain-car";
+  spec.problem.horizon = 40;
+  spec.problem.discount = 0.95;
+  spec.problem.seed = 17;
+  spec.method = method;
+  spec.samples = 10;
+  spec.iterations = 20;
+  spec.test_episodes = 20;
+  return spec;
+}
+
+std::vector<IterationRecord> RunAll(const JobSpec& spec, int threads, TrainingResult* result) {
+  InProcessBackend backend(threads);
+  auto trainer = Trainer::Create(spec, &backend);
+  EXPECT_TRUE(trainer.ok()) << trainer.status();
+  TrainerState state = (*trainer)->InitialState();
+  std::vector<IterationRecord> records;
+  auto r = (*trainer)->Run(&state, [&](const IterationRecord& record, const TrainerState&) {
+    records.push_back(record);
+    return absl::OkStatus();
+  });
+  EXPECT_TRUE(r.ok()) << r.status();
+  if (r.ok() && result != nullptr) *result = *r;
+  return records;
+}
+
+void ExpectSameRecords(const std::vector<IterationRecord>& a,
+                       const std::vector<IterationRecord>& b) {
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t k = 0; k < a.size(); ++k) {
+    SCOPED_TRACE(k);
+    EXPECT_EQ(a[k].iteration, b[k].iteration);
+    EXPECT_EQ(a[k].returns, b[k].returns);
+    EXPECT_EQ(a[k].before.eta, b[k].before.eta);
+    EXPECT_EQ(a[k].before.tau, b[k].before.tau);
+    EXPECT_EQ(a[k].after.eta, b[k].after.eta);
+    EXPECT_EQ(a[k].after.tau, b[k].after.tau);
+    EXPECT_EQ(a[k].direction, b[k].direction);
+    EXPECT_EQ(a[k].lambda, b[k].lambda);
+    EXPECT_EQ(a[k].baseline, b[k].baseline);
+    EXPECT_EQ(a[k].mean_return, b[k].mean_return);
+    EXPECT_EQ(a[k].total_steps, b[k].total_steps);
+  }
+}
+
+TEST(Trainer, SameSeedSameRecordsBitForBitForOneAndTwoThreads) {
+  for (Method method : {Method::kPgpe, Method::kPgpeOb, Method::kRPgpe, Method::kRPgpeOb}) {
+    SCOPED_TRACE(MethodName(method));
+    TrainingResult one, two;
+    const auto a = RunAll(MountainCarSpec(method), 1, &one);
+    const auto b = RunAll(MountainCarSpec(method), 2, &two);
+    ExpectSameRecords(a, b);
+    EXPECT_EQ(one.test_return, two.test_return);
+    EXPECT_EQ(one.dist.eta, two.dist.eta);
+  }
+}
+
+TEST(Trainer, DifferentSeedsDiffer) {
+  JobSpec other = MountainCarSpec();
+  other.problem.seed = 18;
+  const auto a = RunAll(MountainCarSpec(), 1, nullptr);
+  const auto b = RunAll(other, 1, nullptr);
+  EXPECT_NE(a[0].before.eta, b[0].before.eta);
+}
+
+TEST(Trainer, ResumingFromACheckpointGivesTheSameRecords) {
+  for (StepKind kind : {StepKind::kNormalized, StepKind::kAdam}) {
+    JobSpec spec = MountainCarSpec();
+    spec.step.kind = kind;
+    const auto uninterrupted = RunAll(spec, 1, nullptr);
+    InProcessBackend backend(1);
+    auto trainer = Trainer::Create(spec, &backend);
+    ASSERT_TRUE(trainer.ok());
+    TrainerState state = (*trainer)->InitialState();
+    std::vector<IterationRecord> records;
+    for (int k = 0; k < 7; ++k) records.push_back(*(*trainer)->RunIteration(&state));
+    // A fresh trainer (a restarted coordinator) continues from the state copy.
+    TrainerState checkpoint = state;
+    auto resumed = Trainer::Create(spec, &backend);
+    ASSERT_TRUE(resumed.ok());
+    auto r = (*resumed)->Run(&checkpoint, [&](const IterationRecord& record, const TrainerState&) {
+      records.push_back(record);
+      return absl::OkStatus();
+    });
+    ASSERT_TRUE(r.ok()) << r.status();
+    ExpectSameRecords(records, uninterrupted);
+  }
+}
+
+TEST(Trainer, AdaptiveLambdaFollowsProgressOfTheBatchMean) {
+  const auto records = RunAll(MountainCarSpec(Method::kRPgpeOb), 1, nullptr);
+  const LambdaSchedule schedule;  // the defaults the spec uses
+  EXPECT_EQ(records[0].lambda, schedule.lambda0);
+  for (size_t k = 1; k < records.size(); ++k) {
+    const bool progress = records[k].mean_return > records[k - 1].mean_return;
+    EXPECT_EQ(records[k].lambda, NextLambda(schedule, records[k - 1].lambda, progress)) << k;
+  }
+}
+
+TEST(Trainer, UnregularizedMethodsRecordZeroLambda) {
+  for (const IterationRecord& r : RunAll(MountainCarSpec(Method::kPgpeOb), 1, nullptr)) {
+    EXPECT_EQ(r.lambda, 0.0);
+  }
+}
+
+TEST(Trainer, NormalizedStepMovesRhoByAlphaUnlessTheTauFloorBinds) {
+  for (const IterationRecord& r : RunAll(MountainCarSpec(), 1, nullptr)) {
+    if (r.direction_norm == 0.0) {
+      EXPECT_EQ(r.after.eta, r.before.eta);
+      continue;
+    }
+    if ((r.after.tau.array() <= JobSpec().step.tau_floor).any()) continue;
+    Eigen::VectorXd delta(2 * r.before.dim());
+    delta << r.after.eta - r.before.eta, r.after.tau - r.before.tau;
+    // |rho' - rho| = alpha = 1 up to rounding: 2d additions of O(1) values.
+    EXPECT_NEAR(delta.norm(), 1.0, 1e-12);
+  }
+}
+
+TEST(Trainer, EtaInitialisation) {
+  JobSpec spec = MountainCarSpec();
+  spec.eta_init = EtaInit::kZero;
+  spec.initial_tau = 0.5;
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(trainer.ok());
+  const TrainerState state = (*trainer)->InitialState();
+  EXPECT_EQ(state.dist.eta, Eigen::VectorXd::Zero(12));
+  EXPECT_EQ(state.dist.tau, Eigen::VectorXd::Constant(12, 0.5));
+  spec.initial_eta = Eigen::VectorXd::LinSpaced(12, -1, 1);
+  auto given = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(given.ok());
+  EXPECT_EQ((*given)->InitialState().dist.eta, spec.initial_eta);
+}
+
+TEST(Trainer, NonFiniteEnvironmentFailsWithAClearMessage) {
+  JobSpec spec;
+  spec.problem.env.name = "lq";
+  spec.samples = 4;
+  spec.iterations = 3;
+  spec.initial_eta = Eigen::VectorXd::Constant(1, -1e300);
+  spec.initial_tau = 1e-300;
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(trainer.ok());
+  TrainerState state = (*trainer)->InitialState();
+  auto result = (*trainer)->Run(&state, nullptr);
+  ASSERT_FALSE(result.ok());
+  EXPECT_EQ(result.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(result.status().message(), HasSubstr("non-finite"));
+}
+
+TEST(Trainer, InvalidSpecIsRejected) {
+  JobSpec spec = MountainCarSpec();
+  spec.samples = 0;
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(spec, &backend);
+  ASSERT_FALSE(trainer.ok());
+  EXPECT_EQ(trainer.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(trainer.status().message(), HasSubstr("samples"));
+}
+
+TEST(Trainer, ObserverErrorStopsTraining) {
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(MountainCarSpec(), &backend);
+  ASSERT_TRUE(trainer.ok());
+  TrainerState state = (*trainer)->InitialState();
+  int calls = 0;
+  auto result = (*trainer)->Run(&state, [&](const IterationRecord&, const TrainerState&) {
+    return ++calls == 3 ? absl::CancelledError("stop") : absl::OkStatus();
+  });
+  EXPECT_EQ(result.status().code(), absl::StatusCode::kCancelled);
+  EXPECT_EQ(calls, 3);
+  EXPECT_EQ(state.iteration, 3);
+}
+
+TEST(Trainer, TestIntervalMeasuresTheDistributionSampledFrom) {
+  JobSpec spec = MountainCarSpec();
+  spec.test_interval = 5;
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(trainer.ok());
+  TrainerState state = (*trainer)->InitialState();
+  std::vector<IterationRecord> records;
+  ASSERT_TRUE((*trainer)
+                  ->Run(&state,
+                        [&](const IterationRecord& r, const TrainerState&) {
+                          records.push_back(r);
+                          return absl::OkStatus();
+                        })
+                  .ok());
+  for (const IterationRecord& r : records) {
+    EXPECT_EQ(r.test_return.has_value(), r.iteration % 5 == 0) << r.iteration;
+    if (r.test_return.has_value()) {
+      auto again = (*trainer)->TestReturn(r.before, r.iteration, spec.test_episodes);
+      ASSERT_TRUE(again.ok());
+      EXPECT_EQ(*r.test_return, *again);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace rpgpe
