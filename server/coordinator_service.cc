@@ -112,7 +112,7 @@ grpc::Status CoordinatorService::Heartbeat(grpc::ServerContext*, const v1::Heart
   if (req->worker_id().empty()) {
     return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "worker_id: required");
   }
-  return ToGrpcStatus(workers_->Heartbeat(req->worker_id()));
+  return ToGrpcStatus(workers_->Heartbeat(req->worker_id(), req->address()));
 }
 
 grpc::Status CoordinatorService::ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,

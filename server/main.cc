@@ -105,7 +105,8 @@ int main(int argc, char** argv) {
   }
 
   rpgpe::Clock* clock = rpgpe::SystemClock::Get();
-  rpgpe::WorkerRegistry registry(clock, heartbeat_timeout_ms);
+  rpgpe::WorkerRegistry registry(clock, heartbeat_timeout_ms,
+                                 rpgpe::WorkerRegistry::NewIncarnationPrefix());
   rpgpe::ChannelSettings channel_settings;
   channel_settings.max_message_bytes = max_message_mb << 20;
   rpgpe::GrpcWorkerClient worker_client(channel_settings);

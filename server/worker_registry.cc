@@ -2,12 +2,23 @@
 
 #include <spdlog/spdlog.h>
 
+#include <random>
+#include <utility>
+
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 
 namespace rpgpe {
 
-WorkerRegistry::WorkerRegistry(Clock* clock, int64_t heartbeat_timeout_ms)
-    : clock_(clock), heartbeat_timeout_ms_(heartbeat_timeout_ms) {}
+WorkerRegistry::WorkerRegistry(Clock* clock, int64_t heartbeat_timeout_ms, std::string id_prefix)
+    : clock_(clock),
+      heartbeat_timeout_ms_(heartbeat_timeout_ms),
+      id_prefix_(std::move(id_prefix)) {}
+
+std::string WorkerRegistry::NewIncarnationPrefix() {
+  std::random_device device;
+  return absl::StrFormat("w-%08x-", static_cast<uint32_t>(device()));
+}
 
 std::string WorkerRegistry::Register(const std::string& address, int threads,
                                      const std::string& name) {
@@ -22,7 +33,7 @@ std::string WorkerRegistry::Register(const std::string& address, int threads,
         break;
       }
     }
-    id = absl::StrCat("w-", next_id_++);
+    id = absl::StrCat(id_prefix_, next_id_++);
     WorkerEntry entry;
     entry.id = id;
     entry.address = address;
@@ -44,11 +55,16 @@ std::string WorkerRegistry::Register(const std::string& address, int threads,
   return id;
 }
 
-absl::Status WorkerRegistry::Heartbeat(const std::string& id) {
+absl::Status WorkerRegistry::Heartbeat(const std::string& id, const std::string& address) {
   std::lock_guard<std::mutex> lock(mu_);
   auto it = workers_.find(id);
   if (it == workers_.end()) {
     return absl::NotFoundError(absl::StrCat("worker '", id, "' is not registered; register again"));
+  }
+  if (!address.empty() && it->second.address != address) {
+    return absl::NotFoundError(absl::StrCat("worker '", id, "' is registered for ",
+                                            it->second.address, ", not ", address,
+                                            "; register again"));
   }
   it->second.last_heartbeat_ms = clock_->MonotonicMs();
   it->second.last_heartbeat_unix_ms = clock_->NowUnixMs();

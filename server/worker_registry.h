@@ -40,14 +40,21 @@ struct WorkerEntry {
 class WorkerRegistry {
  public:
   // REQUIRES: heartbeat_timeout_ms > 0; clock outlives the registry.
-  WorkerRegistry(Clock* clock, int64_t heartbeat_timeout_ms);
+  // Ids are id_prefix + a counter. A coordinator passes a prefix unique to
+  // its process (see NewIncarnationPrefix) so that an id handed out before a
+  // restart can never name a different worker after it.
+  WorkerRegistry(Clock* clock, int64_t heartbeat_timeout_ms, std::string id_prefix = "w-");
 
-  // Registers a worker and returns its new id ("w-1", ...). A worker already
+  // "w-XXXXXXXX-": 32 random bits in hex, fresh for each call.
+  static std::string NewIncarnationPrefix();
+
+  // Registers a worker and returns its new id (id_prefix + "1", ...). A worker already
   // registered at the same address is replaced (it restarted).
   std::string Register(const std::string& address, int threads, const std::string& name);
 
-  // NotFound when the id is unknown (dropped, or the coordinator restarted).
-  absl::Status Heartbeat(const std::string& id);
+  // NotFound when the id is unknown (dropped, or the coordinator restarted)
+  // or, when `address` is not empty, registered for another address.
+  absl::Status Heartbeat(const std::string& id, const std::string& address = "");
 
   // Drops a worker (no-op when unknown) and logs why.
   void Remove(const std::string& id, const std::string& reason);
@@ -71,6 +78,7 @@ class WorkerRegistry {
 
   Clock* const clock_;
   const int64_t heartbeat_timeout_ms_;
+  const std::string id_prefix_;
   mutable std::mutex mu_;
   std::map<std::string, WorkerEntry> workers_;  // GUARDED_BY(mu_)
   int64_t next_id_ = 1;                         // GUARDED_BY(mu_)

@@ -1,5 +1,5 @@
 # The stateless rollout worker.
-add_library(rpgpe_worker_lib worker_service.cc)
+add_library(rpgpe_worker_lib membership.cc worker_service.cc)
 target_include_directories(rpgpe_worker_lib PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert spdlog::spdlog)
 

@@ -9,19 +9,16 @@
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
-#include <atomic>
 #include <chrono>
-#include <condition_variable>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
 #include <memory>
-#include <mutex>
 #include <string>
 #include <thread>
 
 #include "common/signals.h"
-#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "worker/membership.h"
 #include "worker/worker_service.h"
 
 namespace {
@@ -100,73 +97,20 @@ int main(int argc, char** argv) {
     std::rename((port_file + ".tmp").c_str(), port_file.c_str());
   }
 
-  grpc::ChannelArguments args;
-  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
-  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
-  auto channel = grpc::CreateCustomChannel(coordinator, grpc::InsecureChannelCredentials(), args);
-  auto stub = rpgpe::v1::Coordinator::NewStub(channel);
-
-  std::mutex mu;
-  std::condition_variable cv;
-  bool stopping = false;
-  std::thread membership([&] {
-    std::string worker_id;
-    int64_t interval_ms = 500;
-    int failures = 0;
-    std::unique_lock<std::mutex> lock(mu);
-    while (!stopping) {
-      lock.unlock();
-      grpc::ClientContext context;
-      context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(2));
-      grpc::Status status;
-      if (worker_id.empty()) {
-        rpgpe::v1::RegisterWorkerRequest request;
-        request.set_address(advertise);
-        request.set_threads(threads);
-        request.set_name(name);
-        rpgpe::v1::RegisterWorkerResponse response;
-        status = stub->RegisterWorker(&context, request, &response);
-        if (status.ok()) {
-          worker_id = response.worker_id();
-          interval_ms = std::max<int64_t>(10, response.heartbeat_interval_ms());
-          spdlog::info("registered with {} as {} (heartbeat every {} ms)", coordinator, worker_id,
-                       interval_ms);
-          failures = 0;
-        }
-      } else {
-        rpgpe::v1::HeartbeatRequest request;
-        request.set_worker_id(worker_id);
-        rpgpe::v1::HeartbeatResponse response;
-        status = stub->Heartbeat(&context, request, &response);
-        if (status.error_code() == grpc::StatusCode::NOT_FOUND) {
-          spdlog::warn("coordinator forgot {} ({}); registering again", worker_id,
-                       status.error_message());
-          worker_id.clear();
-          lock.lock();
-          continue;
-        }
-        if (status.ok()) failures = 0;
-      }
-      if (!status.ok()) {
-        if (failures++ % 10 == 0) {
-          spdlog::warn("coordinator {} unreachable: {} ({})", coordinator, status.error_message(),
-                       static_cast<int>(status.error_code()));
-        }
-      }
-      lock.lock();
-      cv.wait_for(lock, std::chrono::milliseconds(worker_id.empty() ? 200 : interval_ms),
-                  [&] { return stopping; });
-    }
+  auto membership = std::make_unique<rpgpe::Membership>(rpgpe::MembershipOptions{
+      .coordinator = coordinator,
+      .advertise = advertise,
+      .name = name,
+      .threads = threads,
+      .call_timeout_ms = 2000,
+      .retry_interval_ms = 200,
+      .credentials = nullptr,
+      .decorate_call = nullptr,
   });
 
   const int signal_number = rpgpe::WaitForTerminationSignal();
   spdlog::info("signal {} received: finishing in-flight batches and stopping", signal_number);
-  {
-    std::lock_guard<std::mutex> lock(mu);
-    stopping = true;
-  }
-  cv.notify_all();
-  membership.join();
+  membership.reset();  // stops heartbeating; the coordinator drops us at its timeout
   server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
   spdlog::info("stopped after serving {} batches", service.batches_served());
   return 0;

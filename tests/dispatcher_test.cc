@@ -1,0 +1,842 @@
+// Dispatcher: splitting a batch over workers, retrying chunks whose worker
+// fails, corrupts its answer or leaves the registry, hedging stragglers,
+// failing fast on environment errors, giving up after max_attempts, waiting
+// for workers, cancellation, and concurrent Evaluate calls.
+//
+// The workers are a FakeWorkerClient that evaluates chunks for real with
+// RolloutRunner::EvaluateSample on its own threads (one per call), so every
+// correct answer must equal InProcessBackend's bit for bit, whatever the
+// dispatcher did on the way.
+#include "server/dispatcher.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <condition_variable>
+#include <cstdint>
+#include <functional>
+#include <limits>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <set>
+#include <string>
+#include <thread>
+#include <utility>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "common/rollout.h"
+#include "common/rollout_backend.h"
+#include "common/search_distribution.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "server/clock.h"
+#include "server/worker_client.h"
+#include "server/worker_registry.h"
+
+namespace rpgpe {
+namespace {
+
+using std::chrono::milliseconds;
+using std::chrono::steady_clock;
+using ::testing::ElementsAre;
+using ::testing::HasSubstr;
+
+// Every wait on another thread is bounded by this; it only matters when a
+// test is failing, so it is far beyond what a loaded machine needs.
+constexpr milliseconds kGenerous{20'000};
+
+// ------------------------------------------------------------ fake workers
+
+enum class Behaviour {
+  kOk,          // evaluates the chunk and answers
+  kFail,        // Unavailable (the worker is unreachable)
+  kStall,       // answers only when cancelled (Cancelled) or at the deadline
+  kWrongCount,  // answers one result too few
+  kNan,         // answers a NaN return for one sample
+  kEnvFailure,  // FailedPrecondition (the environment failed)
+  kSlow,        // evaluates, but answers after `delay` (Cancelled if cancelled first)
+};
+
+struct CallRecord {
+  std::string address;
+  int64_t begin = 0;
+  int64_t end = 0;
+  bool cancelled = false;  // Cancel() was called
+  bool finished = false;   // done has been called
+};
+
+class FakeWorkerClient : public WorkerClient {
+ public:
+  ~FakeWorkerClient() override {
+    std::vector<std::thread> threads;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      // Unblocks stalled calls if a failing test left any behind.
+      for (const auto& call : calls_) call->Cancel();
+      threads.swap(threads_);
+    }
+    for (std::thread& t : threads) t.join();
+  }
+
+  void Set(const std::string& address, Behaviour behaviour, milliseconds delay = milliseconds(0)) {
+    std::lock_guard<std::mutex> lock(mu_);
+    behaviours_[address] = {behaviour, delay};
+  }
+
+  std::unique_ptr<PendingCall> StartEvaluate(const std::string& address,
+                                             const std::string& /*job_id*/,
+                                             const RolloutBatch& batch, int64_t timeout_ms,
+                                             BatchDone done) override {
+    auto call = std::make_shared<Call>();
+    call->address = address;
+    call->problem = *batch.problem;  // the batch's pointers are only valid now
+    call->dist = *batch.dist;
+    call->sampling = batch.sampling;
+    call->kind = batch.kind;
+    call->iteration = batch.iteration;
+    call->begin = batch.begin;
+    call->end = batch.end;
+    call->deadline = steady_clock::now() + milliseconds(timeout_ms);
+    std::lock_guard<std::mutex> lock(mu_);
+    auto it = behaviours_.find(address);
+    const auto [behaviour, delay] =
+        it == behaviours_.end() ? std::make_pair(Behaviour::kOk, milliseconds(0)) : it->second;
+    calls_.push_back(call);
+    const int load = ++in_flight_[address];
+    max_in_flight_[address] = std::max(max_in_flight_[address], load);
+    calls_cv_.notify_all();
+    threads_.emplace_back([this, call, behaviour, delay, done = std::move(done)] {
+      absl::StatusOr<std::vector<RolloutResult>> answer = Answer(*call, behaviour, delay);
+      {
+        std::lock_guard<std::mutex> lock(mu_);
+        --in_flight_[call->address];
+        std::lock_guard<std::mutex> call_lock(call->mu);
+        call->finished = true;
+      }
+      done(std::move(answer));
+    });
+    return std::make_unique<Pending>(call);
+  }
+
+  std::vector<CallRecord> Calls() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    std::vector<CallRecord> records;
+    for (const auto& call : calls_) {
+      std::lock_guard<std::mutex> call_lock(call->mu);
+      records.push_back({call->address, call->begin, call->end, call->cancelled, call->finished});
+    }
+    return records;
+  }
+
+  std::vector<CallRecord> CallsTo(const std::string& address) const {
+    std::vector<CallRecord> records;
+    for (const CallRecord& r : Calls()) {
+      if (r.address == address) records.push_back(r);
+    }
+    return records;
+  }
+
+  // Waits until `address` has received a call; false after kGenerous.
+  bool WaitForCallTo(const std::string& address) const {
+    std::unique_lock<std::mutex> lock(mu_);
+    return calls_cv_.wait_for(lock, kGenerous, [&] {
+      return std::any_of(calls_.begin(), calls_.end(),
+                         [&](const auto& call) { return call->address == address; });
+    });
+  }
+
+  // The most calls that were ever in flight at once on `address`.
+  int MaxInFlight(const std::string& address) const {
+    std::lock_guard<std::mutex> lock(mu_);
+    auto it = max_in_flight_.find(address);
+    return it == max_in_flight_.end() ? 0 : it->second;
+  }
+
+ private:
+  struct Call {
+    std::string address;
+    RolloutProblem problem;
+    SearchDistribution dist;
+    Sampling sampling = Sampling::kIid;
+    SampleKind kind = SampleKind::kTrain;
+    int64_t iteration = 0, begin = 0, end = 0;
+    steady_clock::time_point deadline;
+
+    std::mutex mu;
+    std::condition_variable cv;
+    bool cancelled = false;  // GUARDED_BY(mu)
+    bool finished = false;   // GUARDED_BY(mu)
+
+    void Cancel() {
+      std::lock_guard<std::mutex> lock(mu);
+      cancelled = true;
+      cv.notify_all();
+    }
+    // Waits until cancelled or `until`; true when cancelled.
+    bool WaitForCancel(steady_clock::time_point until) {
+      std::unique_lock<std::mutex> lock(mu);
+      return cv.wait_until(lock, until, [&] { return cancelled; });
+    }
+  };
+
+  class Pending : public PendingCall {
+   public:
+    explicit Pending(std::shared_ptr<Call> call) : call_(std::move(call)) {}
+    void Cancel() override { call_->Cancel(); }
+
+   private:
+    std::shared_ptr<Call> call_;
+  };
+
+  static absl::StatusOr<std::vector<RolloutResult>> Evaluate(const Call& call) {
+    absl::StatusOr<std::unique_ptr<RolloutRunner>> runner = RolloutRunner::Create(call.problem);
+    if (!runner.ok()) return runner.status();
+    std::vector<RolloutResult> results;
+    for (int64_t i = call.begin; i < call.end; ++i) {
+      absl::StatusOr<RolloutResult> r =
+          (*runner)->EvaluateSample(call.dist, call.sampling, call.kind, call.iteration, i);
+      if (!r.ok()) return r.status();
+      results.push_back(*r);
+    }
+    return results;
+  }
+
+  static absl::StatusOr<std::vector<RolloutResult>> Answer(Call& call, Behaviour behaviour,
+                                                           milliseconds delay) {
+    switch (behaviour) {
+      case Behaviour::kOk:
+        return Evaluate(call);
+      case Behaviour::kFail:
+        return absl::UnavailableError("failed to connect to all addresses");
+      case Behaviour::kStall:
+        if (call.WaitForCancel(call.deadline)) return absl::CancelledError("Cancelled");
+        return absl::DeadlineExceededError("Deadline Exceeded");
+      case Behaviour::kWrongCount: {
+        absl::StatusOr<std::vector<RolloutResult>> r = Evaluate(call);
+        if (r.ok() && !r->empty()) r->pop_back();
+        return r;
+      }
+      case Behaviour::kNan: {
+        absl::StatusOr<std::vector<RolloutResult>> r = Evaluate(call);
+        if (r.ok() && !r->empty()) (*r)[r->size() / 2].ret = std::nan("");
+        return r;
+      }
+      case Behaviour::kEnvFailure:
+        return EnvFailure();
+      case Behaviour::kSlow:
+        if (call.WaitForCancel(steady_clock::now() + delay)) {
+          return absl::CancelledError("Cancelled");
+        }
+        return Evaluate(call);
+    }
+    return absl::InternalError("unknown behaviour");
+  }
+
+ public:
+  static absl::Status EnvFailure() {
+    return absl::FailedPreconditionError("mountain-car: non-finite reward at step 3");
+  }
+
+ private:
+  mutable std::mutex mu_;
+  mutable std::condition_variable calls_cv_;
+  std::map<std::string, std::pair<Behaviour, milliseconds>> behaviours_;  // GUARDED_BY(mu_)
+  std::vector<std::shared_ptr<Call>> calls_;                              // GUARDED_BY(mu_)
+  std::map<std::string, int> in_flight_;                                  // GUARDED_BY(mu_)
+  std::map<std::string, int> max_in_flight_;                              // GUARDED_BY(mu_)
+  std::vector<std::thread> threads_;                                      // GUARDED_BY(mu_)
+};
+
+// ------------------------------------------------------------ helpers
+
+// Sets *flag after `timeout` unless destroyed first, so that a dispatcher
+// that never finishes makes its test fail instead of hang.
+class Watchdog {
+ public:
+  explicit Watchdog(milliseconds timeout = kGenerous)
+      : thread_([this, timeout] {
+          std::unique_lock<std::mutex> lock(mu_);
+          if (!cv_.wait_for(lock, timeout, [&] { return stop_; })) {
+            fired_ = true;
+            flag_ = true;
+          }
+        }) {}
+  ~Watchdog() {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      stop_ = true;
+      cv_.notify_all();
+    }
+    thread_.join();
+    EXPECT_FALSE(fired_) << "the watchdog cancelled an Evaluate that did not finish";
+  }
+  const std::atomic<bool>* flag() const { return &flag_; }
+
+ private:
+  std::atomic<bool> flag_{false};
+  std::mutex mu_;
+  std::condition_variable cv_;
+  bool stop_ = false;   // GUARDED_BY(mu_)
+  bool fired_ = false;  // GUARDED_BY(mu_)
+  std::thread thread_;
+};
+
+// Records on_waiting calls and lets a test wait for them.
+class WaitingLog {
+ public:
+  std::function<void(bool)> Callback() {
+    return [this](bool waiting) {
+      std::lock_guard<std::mutex> lock(mu_);
+      events_.push_back(waiting);
+      cv_.notify_all();
+    };
+  }
+  bool WaitForWaiting() {
+    std::unique_lock<std::mutex> lock(mu_);
+    return cv_.wait_for(lock, kGenerous, [&] { return !events_.empty() && events_.back(); });
+  }
+  std::vector<bool> events() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    return events_;
+  }
+
+ private:
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  std::vector<bool> events_;  // GUARDED_BY(mu_)
+};
+
+// The paper's illustrative task: noisy transitions and a continuous reward,
+// so every sample has its own return (a misplaced result would show).
+// (Mountain car would not do: its return is a function of the step count.)
+RolloutProblem NoisyProblem() {
+  RolloutProblem problem;
+  problem.env = {"lq", {}};
+  problem.horizon = 20;
+  problem.discount = 0.95;
+  problem.seed = 21;
+  return problem;
+}
+
+SearchDistribution NoisyDistribution(const RolloutProblem& problem) {
+  absl::StatusOr<std::unique_ptr<RolloutRunner>> runner = RolloutRunner::Create(problem);
+  EXPECT_TRUE(runner.ok()) << runner.status();
+  const int d = runner.ok() ? (*runner)->num_params() : 1;
+  SearchDistribution dist;
+  dist.eta = Eigen::VectorXd::LinSpaced(d, -1.0, 2.0);
+  dist.tau = Eigen::VectorXd::Constant(d, 3.0);
+  return dist;
+}
+
+using Flat = std::vector<std::pair<double, int32_t>>;
+
+Flat Flatten(const std::vector<RolloutResult>& results) {
+  Flat flat;
+  for (const RolloutResult& r : results) flat.emplace_back(r.ret, r.steps);
+  return flat;
+}
+
+class DispatcherTest : public ::testing::Test {
+ protected:
+  static constexpr int kSamples = 37;
+
+  DispatcherTest() : problem_(NoisyProblem()), dist_(NoisyDistribution(problem_)) {}
+
+  ~DispatcherTest() override { registry_.SetChangeListener(nullptr); }
+
+  void MakeDispatcher(DispatcherOptions options) {
+    options_ = options;
+    dispatcher_ = std::make_unique<Dispatcher>(&registry_, &client_, SystemClock::Get(), options);
+    registry_.SetChangeListener([this] { dispatcher_->NotifyChange(); });
+  }
+
+  // Default options, except: no hedging unless a test asks, and a short
+  // poll so waits end promptly.
+  static DispatcherOptions Options() {
+    DispatcherOptions options;
+    options.hedge = false;
+    options.poll_ms = 10;
+    return options;
+  }
+
+  std::string AddWorker(const std::string& address, Behaviour behaviour,
+                        milliseconds delay = milliseconds(0)) {
+    client_.Set(address, behaviour, delay);
+    return registry_.Register(address, 1, address);
+  }
+
+  RolloutBatch Batch(int64_t iteration = 3, int64_t begin = 0, int64_t end = kSamples,
+                     SampleKind kind = SampleKind::kTrain) const {
+    RolloutBatch batch;
+    batch.problem = &problem_;
+    batch.dist = &dist_;
+    batch.sampling = Sampling::kIid;
+    batch.kind = kind;
+    batch.iteration = iteration;
+    batch.begin = begin;
+    batch.end = end;
+    return batch;
+  }
+
+  static Flat Expected(const RolloutBatch& batch) {
+    InProcessBackend local(2);
+    absl::StatusOr<std::vector<RolloutResult>> results = local.Evaluate(batch);
+    EXPECT_TRUE(results.ok()) << results.status();
+    return results.ok() ? Flatten(*results) : Flat();
+  }
+
+  absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch,
+                                                      const std::atomic<bool>* cancelled,
+                                                      std::function<void(bool)> on_waiting = {}) {
+    return dispatcher_->Evaluate(batch, "job-1", cancelled, on_waiting);
+  }
+
+  // Evaluate under a watchdog.
+  absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) {
+    Watchdog watchdog;
+    return Evaluate(batch, watchdog.flag());
+  }
+
+  // Every call the dispatcher started has finished (Evaluate returns only
+  // then).
+  void ExpectAllCallsFinished() const {
+    for (const CallRecord& r : client_.Calls()) {
+      EXPECT_TRUE(r.finished) << "call to " << r.address << " for [" << r.begin << ", " << r.end
+                              << ") still running";
+    }
+  }
+
+  // Each range sent to `from` was sent to `to` as well.
+  void ExpectResentTo(const std::string& from, const std::string& to) const {
+    std::set<std::pair<int64_t, int64_t>> resent;
+    for (const CallRecord& r : client_.CallsTo(to)) resent.insert({r.begin, r.end});
+    for (const CallRecord& r : client_.CallsTo(from)) {
+      EXPECT_TRUE(resent.count({r.begin, r.end}))
+          << "[" << r.begin << ", " << r.end << ") of " << from << " was not re-sent to " << to;
+    }
+  }
+
+  const RolloutProblem problem_;
+  const SearchDistribution dist_;
+  FakeWorkerClient client_;
+  WorkerRegistry registry_{SystemClock::Get(), 60'000};
+  DispatcherOptions options_;
+  std::unique_ptr<Dispatcher> dispatcher_;
+};
+
+// ------------------------------------------------------------ tests
+
+TEST_F(DispatcherTest, ReferenceResultsDifferFromSampleToSample) {
+  // Guards the other tests: a dispatcher that put results in the wrong
+  // place would go unnoticed if every sample had the same result.
+  const Flat expected = Expected(Batch());
+  ASSERT_EQ(expected.size(), static_cast<size_t>(kSamples));
+  std::set<std::pair<double, int32_t>> distinct(expected.begin(), expected.end());
+  EXPECT_GE(distinct.size(), 10u);
+}
+
+class DispatcherWorkers : public DispatcherTest, public ::testing::WithParamInterface<int> {};
+
+TEST_P(DispatcherWorkers, ResultsEqualInProcessBackendWithEachIndexEvaluatedOnce) {
+  const int workers = GetParam();
+  MakeDispatcher(Options());
+  std::vector<std::string> addresses;
+  for (int i = 0; i < workers; ++i) {
+    addresses.push_back("10.0.0." + std::to_string(i + 1) + ":7000");
+    AddWorker(addresses.back(), Behaviour::kOk);
+  }
+  const RolloutBatch batch = Batch();
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  // The calls partition [0, 37): every index was sent exactly once.
+  std::vector<CallRecord> calls = client_.Calls();
+  std::sort(calls.begin(), calls.end(),
+            [](const CallRecord& a, const CallRecord& b) { return a.begin < b.begin; });
+  int64_t next = 0;
+  for (const CallRecord& call : calls) {
+    EXPECT_EQ(call.begin, next);
+    EXPECT_GT(call.end, call.begin);
+    next = call.end;
+  }
+  EXPECT_EQ(next, kSamples);
+  // Every worker got a share.
+  for (const std::string& address : addresses) {
+    EXPECT_FALSE(client_.CallsTo(address).empty()) << address << " got no chunk";
+    EXPECT_LE(client_.MaxInFlight(address), options_.max_in_flight_per_worker);
+  }
+  ExpectAllCallsFinished();
+  EXPECT_EQ(dispatcher_->stats().batches_sent, static_cast<int64_t>(calls.size()));
+  EXPECT_EQ(dispatcher_->stats().batches_retried, 0);
+}
+
+INSTANTIATE_TEST_SUITE_P(Counts, DispatcherWorkers, ::testing::Values(1, 2, 5));
+
+TEST_F(DispatcherTest, BatchNotStartingAtZeroIsPlacedByIndex) {
+  MakeDispatcher(Options());
+  AddWorker("10.0.0.1:7000", Behaviour::kOk);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch(/*iteration=*/8, /*begin=*/100, /*end=*/123, SampleKind::kTest);
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+}
+
+TEST_F(DispatcherTest, SuccessfulBatchesAreCreditedToTheirWorker) {
+  MakeDispatcher(Options());
+  const std::string id = AddWorker("10.0.0.1:7000", Behaviour::kOk);
+
+  ASSERT_TRUE(Evaluate(Batch()).ok());
+
+  const WorkerEntry entry = *registry_.Get(id);
+  EXPECT_EQ(entry.batches_done, static_cast<int64_t>(client_.Calls().size()));
+  EXPECT_EQ(entry.rollouts_done, kSamples);
+  EXPECT_EQ(entry.batches_failed, 0);
+}
+
+TEST_F(DispatcherTest, EmptyBatchNeedsNoWorker) {
+  MakeDispatcher(Options());
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch(3, 5, 5));
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_TRUE(results->empty());
+  EXPECT_TRUE(client_.Calls().empty());
+}
+
+TEST_F(DispatcherTest, InvertedRangeIsInvalidArgument) {
+  MakeDispatcher(Options());
+  AddWorker("10.0.0.1:7000", Behaviour::kOk);
+
+  EXPECT_EQ(Evaluate(Batch(3, 5, 4)).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST_F(DispatcherTest, FailingWorkersChunksAreRetriedElsewhereAndTheWorkerIsDropped) {
+  MakeDispatcher(Options());
+  const std::string bad = AddWorker("10.0.0.1:7000", Behaviour::kFail);
+  const std::string good = AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  ASSERT_FALSE(client_.CallsTo("10.0.0.1:7000").empty()) << "the failing worker got no chunk";
+  ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
+  EXPECT_FALSE(registry_.Contains(bad));
+  EXPECT_TRUE(registry_.Contains(good));
+  EXPECT_GE(dispatcher_->stats().batches_retried, 1);
+  ExpectAllCallsFinished();
+}
+
+class CorruptWorker : public DispatcherTest, public ::testing::WithParamInterface<Behaviour> {};
+
+TEST_P(CorruptWorker, ItsAnswersAreRejectedRetriedElsewhereAndTheWorkerIsDropped) {
+  MakeDispatcher(Options());
+  const std::string bad = AddWorker("10.0.0.1:7000", GetParam());
+  const std::string good = AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  ASSERT_FALSE(client_.CallsTo("10.0.0.1:7000").empty()) << "the corrupt worker got no chunk";
+  ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
+  EXPECT_FALSE(registry_.Contains(bad));
+  EXPECT_TRUE(registry_.Contains(good));
+  EXPECT_GE(dispatcher_->stats().batches_retried, 1);
+  ExpectAllCallsFinished();
+}
+
+INSTANTIATE_TEST_SUITE_P(Corruptions, CorruptWorker,
+                         ::testing::Values(Behaviour::kWrongCount, Behaviour::kNan),
+                         [](const ::testing::TestParamInfo<Behaviour>& info) {
+                           return info.param == Behaviour::kWrongCount ? "OneResultTooFew"
+                                                                       : "NanReturn";
+                         });
+
+TEST_F(DispatcherTest, ChunkOfAWorkerThatLeavesTheRegistryMidCallIsResent) {
+  MakeDispatcher(Options());
+  const std::string stalled = AddWorker("10.0.0.1:7000", Behaviour::kStall);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+  // Heartbeat expiry, as the coordinator's expiry thread would do it, once
+  // the stalled worker holds a chunk.
+  std::thread expiry([&] {
+    ASSERT_TRUE(client_.WaitForCallTo("10.0.0.1:7000"));
+    registry_.Remove(stalled, "no heartbeat");
+  });
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+  expiry.join();
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  const std::vector<CallRecord> stalled_calls = client_.CallsTo("10.0.0.1:7000");
+  ASSERT_FALSE(stalled_calls.empty());
+  for (const CallRecord& r : stalled_calls) EXPECT_TRUE(r.cancelled);
+  ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
+  // Leaving is not a failed attempt.
+  EXPECT_EQ(dispatcher_->stats().batches_retried, 0);
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, ChunkOfAWorkerThatMissesTheDeadlineIsRetriedElsewhere) {
+  DispatcherOptions options = Options();
+  options.batch_timeout_ms = 200;
+  MakeDispatcher(options);
+  const std::string stalled = AddWorker("10.0.0.1:7000", Behaviour::kStall);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  ASSERT_FALSE(client_.CallsTo("10.0.0.1:7000").empty());
+  ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
+  EXPECT_FALSE(registry_.Contains(stalled));
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, StragglerIsHedgedAndTheFirstAnswerWins) {
+  constexpr milliseconds kSlow{10'000};
+  DispatcherOptions options = Options();
+  options.hedge = true;
+  options.min_hedge_ms = 50;
+  MakeDispatcher(options);
+  const std::string slow = AddWorker("10.0.0.1:7000", Behaviour::kSlow, kSlow);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+
+  const auto start = steady_clock::now();
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+  const auto elapsed = steady_clock::now() - start;
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  // Without hedging it would take kSlow; half of that is a generous bound.
+  EXPECT_LT(elapsed, kSlow / 2);
+  EXPECT_GE(dispatcher_->stats().batches_hedged, 1);
+  const std::vector<CallRecord> slow_calls = client_.CallsTo("10.0.0.1:7000");
+  ASSERT_FALSE(slow_calls.empty());
+  for (const CallRecord& r : slow_calls) EXPECT_TRUE(r.cancelled) << "the losing call runs on";
+  ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
+  // Losing a hedge is not the slow worker's failure.
+  ASSERT_TRUE(registry_.Contains(slow));
+  EXPECT_EQ(registry_.Get(slow)->batches_failed, 0);
+  EXPECT_EQ(dispatcher_->stats().batches_retried, 0);
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, NoHedgingWhenDisabled) {
+  constexpr milliseconds kSlow{300};
+  DispatcherOptions options = Options();
+  options.min_hedge_ms = 10;
+  MakeDispatcher(options);  // hedge = false
+  AddWorker("10.0.0.1:7000", Behaviour::kSlow, kSlow);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  EXPECT_EQ(dispatcher_->stats().batches_hedged, 0);
+  for (const CallRecord& r : client_.CallsTo("10.0.0.1:7000")) EXPECT_FALSE(r.cancelled);
+}
+
+TEST_F(DispatcherTest, EnvironmentFailureIsReturnedAsIsWithoutRetry) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 1;
+  MakeDispatcher(options);
+  const std::string id = AddWorker("10.0.0.1:7000", Behaviour::kEnvFailure);
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
+
+  EXPECT_EQ(results.status(), FakeWorkerClient::EnvFailure());
+  EXPECT_EQ(client_.Calls().size(), 1u);
+  EXPECT_EQ(dispatcher_->stats().batches_retried, 0);
+  // Not the worker's fault: it stays.
+  EXPECT_TRUE(registry_.Contains(id));
+}
+
+TEST_F(DispatcherTest, EnvironmentFailureCancelsTheOtherCallsInFlight) {
+  MakeDispatcher(Options());
+  AddWorker("10.0.0.1:7000", Behaviour::kEnvFailure);
+  AddWorker("10.0.0.2:7000", Behaviour::kStall);
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
+
+  EXPECT_EQ(results.status(), FakeWorkerClient::EnvFailure());
+  const std::vector<CallRecord> stalled = client_.CallsTo("10.0.0.2:7000");
+  ASSERT_FALSE(stalled.empty());
+  for (const CallRecord& r : stalled) EXPECT_TRUE(r.cancelled);
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, GivesUpWithUnavailableAfterMaxAttempts) {
+  DispatcherOptions options = Options();
+  options.max_attempts = 3;
+  options.chunks_per_worker = 1;  // one chunk: every call is an attempt of it
+  MakeDispatcher(options);
+  const std::string address = "10.0.0.1:7000";
+  client_.Set(address, Behaviour::kFail);
+  // The failing worker comes back each time it is dropped, as a real one
+  // whose heartbeat gets NotFound would.
+  std::mutex mu;
+  std::condition_variable cv;
+  bool stop = false;
+  registry_.SetChangeListener([&] {
+    dispatcher_->NotifyChange();
+    std::lock_guard<std::mutex> lock(mu);
+    cv.notify_all();
+  });
+  std::vector<std::string> ids = {registry_.Register(address, 1, "")};
+  std::thread rejoin([&] {
+    std::unique_lock<std::mutex> lock(mu);
+    while (true) {
+      cv.wait(lock, [&] { return stop || registry_.List().empty(); });
+      if (stop) return;
+      lock.unlock();
+      const std::string id = registry_.Register(address, 1, "");
+      lock.lock();
+      ids.push_back(id);
+    }
+  });
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
+  {
+    std::lock_guard<std::mutex> lock(mu);
+    stop = true;
+    cv.notify_all();
+  }
+  rejoin.join();
+
+  EXPECT_EQ(results.status().code(), absl::StatusCode::kUnavailable);
+  EXPECT_THAT(results.status().message(), HasSubstr("3 attempts"));
+  EXPECT_THAT(results.status().message(), HasSubstr(address));
+  EXPECT_EQ(client_.CallsTo(address).size(), 3u);
+  EXPECT_GE(ids.size(), 3u);
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, WaitsForAWorkerAndSaysSo) {
+  MakeDispatcher(Options());
+  WaitingLog waiting;
+  Watchdog watchdog;
+  const RolloutBatch batch = Batch();
+  absl::StatusOr<std::vector<RolloutResult>> results;
+  std::thread evaluate([&] { results = Evaluate(batch, watchdog.flag(), waiting.Callback()); });
+
+  ASSERT_TRUE(waiting.WaitForWaiting());
+  EXPECT_TRUE(client_.Calls().empty());
+  AddWorker("10.0.0.1:7000", Behaviour::kOk);
+  evaluate.join();
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  EXPECT_THAT(waiting.events(), ElementsAre(true, false));
+}
+
+TEST_F(DispatcherTest, WorkersAreNotWaitedForWhenPresent) {
+  MakeDispatcher(Options());
+  AddWorker("10.0.0.1:7000", Behaviour::kOk);
+  WaitingLog waiting;
+  Watchdog watchdog;
+
+  ASSERT_TRUE(Evaluate(Batch(), watchdog.flag(), waiting.Callback()).ok());
+
+  EXPECT_THAT(waiting.events(), ::testing::Each(false));
+}
+
+TEST_F(DispatcherTest, CancellationWhileWaitingForWorkersReturnsCancelledPromptly) {
+  MakeDispatcher(Options());
+  WaitingLog waiting;
+  std::atomic<bool> cancelled{false};
+  absl::StatusOr<std::vector<RolloutResult>> results;
+  steady_clock::time_point returned;
+  std::thread evaluate([&] {
+    results = Evaluate(Batch(), &cancelled, waiting.Callback());
+    returned = steady_clock::now();
+  });
+  ASSERT_TRUE(waiting.WaitForWaiting());
+
+  const auto cancelled_at = steady_clock::now();
+  cancelled = true;
+  evaluate.join();
+
+  EXPECT_EQ(results.status().code(), absl::StatusCode::kCancelled);
+  EXPECT_LT(returned - cancelled_at, milliseconds(5'000));  // poll_ms is 10
+  EXPECT_THAT(waiting.events(), ElementsAre(true, false));
+}
+
+TEST_F(DispatcherTest, CancellationCancelsCallsInFlight) {
+  MakeDispatcher(Options());
+  AddWorker("10.0.0.1:7000", Behaviour::kStall);
+  std::atomic<bool> cancelled{false};
+  absl::StatusOr<std::vector<RolloutResult>> results;
+  std::thread evaluate([&] { results = Evaluate(Batch(), &cancelled); });
+  ASSERT_TRUE(client_.WaitForCallTo("10.0.0.1:7000"));
+
+  cancelled = true;
+  evaluate.join();
+
+  EXPECT_EQ(results.status().code(), absl::StatusCode::kCancelled);
+  for (const CallRecord& r : client_.Calls()) EXPECT_TRUE(r.cancelled);
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, ConcurrentEvaluatesShareTheWorkersAndAllGetTheirResults) {
+  DispatcherOptions options = Options();
+  options.hedge = true;  // as in production
+  MakeDispatcher(options);
+  const std::vector<std::string> addresses = {"10.0.0.1:7000", "10.0.0.2:7000", "10.0.0.3:7000"};
+  for (const std::string& a : addresses) AddWorker(a, Behaviour::kOk);
+  constexpr int kJobs = 8;
+  std::vector<absl::StatusOr<std::vector<RolloutResult>>> results(kJobs);
+  Watchdog watchdog;
+  std::vector<std::thread> jobs;
+  for (int j = 0; j < kJobs; ++j) {
+    jobs.emplace_back([&, j] {
+      results[j] = dispatcher_->Evaluate(Batch(/*iteration=*/j), "job-" + std::to_string(j),
+                                         watchdog.flag(), {});
+    });
+  }
+  for (std::thread& t : jobs) t.join();
+
+  for (int j = 0; j < kJobs; ++j) {
+    SCOPED_TRACE("job " + std::to_string(j));
+    ASSERT_TRUE(results[j].ok()) << results[j].status();
+    EXPECT_EQ(Flatten(*results[j]), Expected(Batch(j)));
+  }
+  for (const std::string& a : addresses) {
+    EXPECT_LE(client_.MaxInFlight(a), options.max_in_flight_per_worker) << a;
+  }
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, DispatcherBackendEvaluatesThroughTheDispatcher) {
+  MakeDispatcher(Options());
+  AddWorker("10.0.0.1:7000", Behaviour::kOk);
+  std::atomic<bool> cancelled{false};
+  DispatcherBackend backend(dispatcher_.get(), "job-7", &cancelled, {});
+  const RolloutBatch batch = Batch();
+
+  absl::StatusOr<std::vector<RolloutResult>> results = backend.Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+}
+
+}  // namespace
+}  // namespace rpgpe
