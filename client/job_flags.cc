@@ -1,0 +1,325 @@
+#include "client/job_flags.h"
+
+#include <cerrno>
+#include <charconv>
+#include <cmath>
+#include <cstdlib>
+#include <fstream>
+#include <limits>
+#include <sstream>
+#include <system_error>
+
+#include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
+#include "common/environment.h"
+#include "proto/convert.h"
+
+namespace rpgpe {
+namespace {
+
+absl::Status FlagError(absl::string_view flag, absl::string_view what, absl::string_view text) {
+  return absl::InvalidArgumentError(absl::StrCat(flag, ": ", what, ", got '", text, "'"));
+}
+
+template <typename Int>
+absl::StatusOr<Int> ParseInteger(absl::string_view flag, absl::string_view text) {
+  const absl::string_view s = absl::StripAsciiWhitespace(text);
+  Int value = 0;
+  const char* const end = s.data() + s.size();
+  const auto [ptr, ec] = std::from_chars(s.data(), end, value);
+  if (s.empty() || ptr != end || ec == std::errc::invalid_argument) {
+    return FlagError(flag, "must be an integer", text);
+  }
+  if (ec == std::errc::result_out_of_range) {
+    return FlagError(flag,
+                     absl::StrCat("must be an integer in [", std::numeric_limits<Int>::min(), ", ",
+                                  std::numeric_limits<Int>::max(), "]"),
+                     text);
+  }
+  return value;
+}
+
+// Reads a whole file; InvalidArgument naming --spec when it cannot.
+absl::StatusOr<std::string> ReadSpecFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) {
+    return absl::InvalidArgumentError(absl::StrCat("--spec: cannot open '", path, "'"));
+  }
+  std::ostringstream contents;
+  contents << in.rdbuf();
+  if (in.bad()) {
+    return absl::InvalidArgumentError(absl::StrCat("--spec: cannot read '", path, "'"));
+  }
+  return contents.str();
+}
+
+}  // namespace
+
+absl::StatusOr<double> ParseFiniteDouble(absl::string_view flag, absl::string_view text) {
+  const std::string s(absl::StripAsciiWhitespace(text));
+  if (s.empty()) return FlagError(flag, "must be a finite number", text);
+  // strtod: C locale (the CLI never calls setlocale), accepts decimal and
+  // hexadecimal floating point; overflow gives +-inf (rejected below),
+  // underflow a subnormal or zero (accepted).
+  errno = 0;
+  char* end = nullptr;
+  const double value = std::strtod(s.c_str(), &end);
+  if (end != s.c_str() + s.size() || !std::isfinite(value)) {
+    return FlagError(flag, "must be a finite number", text);
+  }
+  return value;
+}
+
+absl::StatusOr<int32_t> ParseInt32(absl::string_view flag, absl::string_view text) {
+  return ParseInteger<int32_t>(flag, text);
+}
+
+absl::StatusOr<int64_t> ParseInt64(absl::string_view flag, absl::string_view text) {
+  return ParseInteger<int64_t>(flag, text);
+}
+
+absl::StatusOr<uint64_t> ParseUint64(absl::string_view flag, absl::string_view text) {
+  // from_chars<unsigned> rejects a leading '-', so "-1" is "must be an integer".
+  if (absl::StartsWith(absl::StripAsciiWhitespace(text), "-")) {
+    return FlagError(
+        flag, absl::StrCat("must be an integer in [0, ", std::numeric_limits<uint64_t>::max(), "]"),
+        text);
+  }
+  return ParseInteger<uint64_t>(flag, text);
+}
+
+absl::StatusOr<bool> ParseBool(absl::string_view flag, absl::string_view text) {
+  const std::string s = absl::AsciiStrToLower(absl::StripAsciiWhitespace(text));
+  if (s == "true" || s == "1" || s == "yes" || s == "on") return true;
+  if (s == "false" || s == "0" || s == "no" || s == "off") return false;
+  return FlagError(flag, "must be true or false", text);
+}
+
+absl::StatusOr<std::vector<double>> ParseDoubleList(absl::string_view flag,
+                                                    absl::string_view text) {
+  if (absl::StripAsciiWhitespace(text).empty()) {
+    return FlagError(flag, "must be a comma-separated list of finite numbers", text);
+  }
+  std::vector<double> values;
+  int index = 0;
+  for (absl::string_view entry : absl::StrSplit(text, ',')) {
+    absl::StatusOr<double> value = ParseFiniteDouble(absl::StrCat(flag, "[", index, "]"), entry);
+    if (!value.ok()) return value.status();
+    values.push_back(*value);
+    ++index;
+  }
+  return values;
+}
+
+JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
+  const bool job = set == JobFlagSet::kJob;
+  if (job) {
+    Add(app, "--spec", "FILE",
+        "JobSpec JSON file (protobuf JSON mapping); flags given explicitly override it");
+    Add(app, "--name", "NAME", "free-form job label");
+  }
+  Add(app, "--env", "NAME",
+      absl::StrCat("environment: ", absl::StrJoin(EnvironmentRegistry::Global().Names(), ", ")));
+  {
+    Flag& f = flags_["--env-param"];
+    f.option = app->add_option("--env-param", f.values,
+                               "environment parameter (repeatable), e.g. noise=0.1")
+                   ->type_name("KEY=VALUE")
+                   ->expected(1)
+                   ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
+  }
+  Add(app, "--max-force", "F", "shorthand for --env-param max_force=F");
+  if (job) {
+    Add(app, "--method", "NAME", "pgpe, pgpe-ob, r-pgpe, r-pgpe-ob (default)");
+    Add(app, "--samples", "N", "samples per iteration (default 10)");
+  }
+  Add(app, "--horizon", "T", "episode length (default: the environment's)");
+  Add(app, "--discount", "G", "discount gamma in (0, 1] (default: the environment's)");
+  if (job) Add(app, "--iterations", "K", "number of updates (default 50)");
+  Add(app, "--seed", "S", "random seed (default 1)");
+  if (job) {
+    Add(app, "--lambda0", "L", "initial regularization weight (default 1e-6)");
+    Add(app, "--lambda-schedule", "KIND", "adaptive (default) or fixed");
+    Add(app, "--lambda-min", "L", "adaptive lambda lower bound (default 1e-8)");
+    Add(app, "--lambda-max", "L", "adaptive lambda upper bound (default 1e-2)");
+    Add(app, "--lambda-factor", "F", "adaptive lambda factor > 1 (default 10)");
+    Add(app, "--variance-gradient", "FORM", "paper (default) or exact");
+    Add(app, "--sampling", "KIND", "iid (default) or symmetric");
+    Add(app, "--step", "KIND", "normalized (default), constant or adam");
+    Add(app, "--alpha", "A", "normalized step length (default 1)");
+    Add(app, "--learning-rate", "R", "constant/adam learning rate (default 0.1)");
+    Add(app, "--tau-floor", "T", "lower bound of every tau_i (default 0.01)");
+    Add(app, "--test-episodes", "E", "episodes of the final test return (default 100)");
+    Add(app, "--test-interval", "K", "also test every K iterations (default 0: only at the end)");
+    Add(app, "--eta-init", "KIND", "normal (default, N(0, I) from the seed) or zero");
+    Add(app, "--initial-eta", "V1,V2,...", "initial eta (d entries)");
+    Add(app, "--initial-tau", "X|V1,V2,...", "initial tau: every tau_i, or d entries");
+  }
+  Add(app, "--features", "KIND", "identity or rbf (default: the environment's)");
+  Add(app, "--bias", "BOOL", "append a constant feature: true or false");
+}
+
+void JobFlags::Add(CLI::App* app, const std::string& name, const std::string& type_name,
+                   const std::string& help) {
+  Flag& f = flags_[name];
+  // Given twice, the last value wins (so scripts can append overrides).
+  f.option = app->add_option(name, f.value, help)
+                 ->type_name(type_name)
+                 ->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
+}
+
+bool JobFlags::Given(absl::string_view flag) const {
+  const auto it = flags_.find(std::string(flag));
+  return it != flags_.end() && it->second.option->count() > 0;
+}
+
+std::optional<std::string> JobFlags::Value(absl::string_view flag) const {
+  if (!Given(flag)) return std::nullopt;
+  return flags_.find(std::string(flag))->second.value;
+}
+
+absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
+  v1::JobSpec proto;
+  if (std::optional<std::string> path = Value("--spec")) {
+    absl::StatusOr<std::string> json = ReadSpecFile(*path);
+    if (!json.ok()) return json.status();
+    absl::StatusOr<v1::JobSpec> from_file = JobSpecProtoFromJson(*json);
+    if (!from_file.ok()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--spec '", *path, "': ", from_file.status().message()));
+    }
+    proto = *std::move(from_file);
+  }
+
+  // Each helper applies one numeric flag when it was given.
+  const auto set_double = [this](absl::string_view flag, auto* message,
+                                 auto setter) -> absl::Status {
+    if (std::optional<std::string> v = Value(flag)) {
+      absl::StatusOr<double> x = ParseFiniteDouble(flag, *v);
+      if (!x.ok()) return x.status();
+      (message->*setter)(*x);
+    }
+    return absl::OkStatus();
+  };
+  const auto set_int32 = [this](absl::string_view flag, auto* message,
+                                auto setter) -> absl::Status {
+    if (std::optional<std::string> v = Value(flag)) {
+      absl::StatusOr<int32_t> x = ParseInt32(flag, *v);
+      if (!x.ok()) return x.status();
+      (message->*setter)(*x);
+    }
+    return absl::OkStatus();
+  };
+
+  if (std::optional<std::string> v = Value("--name")) proto.set_name(*v);
+
+  // Environment.
+  v1::EnvSpec* env = proto.mutable_env();
+  if (std::optional<std::string> name = Value("--env")) {
+    if (*name != env->name()) env->clear_params();
+    env->set_name(*name);
+  }
+  if (Given("--env-param")) {
+    for (const std::string& entry : flags_.find("--env-param")->second.values) {
+      const size_t eq = entry.find('=');
+      const std::string key(absl::StripAsciiWhitespace(absl::string_view(entry).substr(0, eq)));
+      if (eq == std::string::npos || key.empty()) {
+        return FlagError("--env-param", "must be KEY=VALUE", entry);
+      }
+      absl::StatusOr<double> value =
+          ParseFiniteDouble(absl::StrCat("--env-param ", key), entry.substr(eq + 1));
+      if (!value.ok()) return value.status();
+      (*env->mutable_params())[key] = *value;
+    }
+  }
+  if (std::optional<std::string> v = Value("--max-force")) {
+    absl::StatusOr<double> value = ParseFiniteDouble("--max-force", *v);
+    if (!value.ok()) return value.status();
+    (*env->mutable_params())["max_force"] = *value;
+  }
+
+  // Policy.
+  v1::PolicySpec* policy = proto.mutable_policy();
+  if (std::optional<std::string> v = Value("--features")) policy->set_features(*v);
+  if (std::optional<std::string> v = Value("--bias")) {
+    absl::StatusOr<bool> bias = ParseBool("--bias", *v);
+    if (!bias.ok()) return bias.status();
+    policy->set_bias(*bias);
+  }
+
+  // Problem scalars.
+  if (absl::Status s = set_int32("--horizon", &proto, &v1::JobSpec::set_horizon); !s.ok()) {
+    return s;
+  }
+  if (absl::Status s = set_double("--discount", &proto, &v1::JobSpec::set_discount); !s.ok()) {
+    return s;
+  }
+  if (std::optional<std::string> v = Value("--seed")) {
+    absl::StatusOr<uint64_t> seed = ParseUint64("--seed", *v);
+    if (!seed.ok()) return seed.status();
+    proto.set_seed(*seed);
+  }
+  if (flag_set_ == JobFlagSet::kProblem) return proto;
+
+  // Training.
+  if (std::optional<std::string> v = Value("--method")) proto.set_method(*v);
+  if (std::optional<std::string> v = Value("--variance-gradient")) {
+    proto.set_variance_gradient(*v);
+  }
+  if (std::optional<std::string> v = Value("--sampling")) proto.set_sampling(*v);
+  for (const auto& [flag, setter] :
+       {std::pair{"--samples", &v1::JobSpec::set_samples},
+        std::pair{"--iterations", &v1::JobSpec::set_iterations},
+        std::pair{"--test-episodes", &v1::JobSpec::set_test_episodes},
+        std::pair{"--test-interval", &v1::JobSpec::set_test_interval}}) {
+    if (absl::Status s = set_int32(flag, &proto, setter); !s.ok()) return s;
+  }
+
+  v1::LambdaSchedule* lambda = proto.mutable_lambda();
+  if (std::optional<std::string> v = Value("--lambda-schedule")) lambda->set_kind(*v);
+  for (const auto& [flag, setter] :
+       {std::pair{"--lambda0", &v1::LambdaSchedule::set_lambda0},
+        std::pair{"--lambda-min", &v1::LambdaSchedule::set_min},
+        std::pair{"--lambda-max", &v1::LambdaSchedule::set_max},
+        std::pair{"--lambda-factor", &v1::LambdaSchedule::set_factor}}) {
+    if (absl::Status s = set_double(flag, lambda, setter); !s.ok()) return s;
+  }
+
+  v1::StepRule* step = proto.mutable_step();
+  if (std::optional<std::string> v = Value("--step")) step->set_kind(*v);
+  for (const auto& [flag, setter] : {std::pair{"--alpha", &v1::StepRule::set_alpha},
+                                     std::pair{"--learning-rate", &v1::StepRule::set_learning_rate},
+                                     std::pair{"--tau-floor", &v1::StepRule::set_tau_floor}}) {
+    if (absl::Status s = set_double(flag, step, setter); !s.ok()) return s;
+  }
+
+  // Initial distribution.
+  if (std::optional<std::string> v = Value("--eta-init")) {
+    proto.set_eta_init(*v);
+    proto.clear_initial_eta();
+  }
+  if (std::optional<std::string> v = Value("--initial-eta")) {
+    absl::StatusOr<std::vector<double>> eta = ParseDoubleList("--initial-eta", *v);
+    if (!eta.ok()) return eta.status();
+    proto.clear_initial_eta();
+    for (double x : *eta) proto.add_initial_eta(x);
+  }
+  if (std::optional<std::string> v = Value("--initial-tau")) {
+    proto.clear_initial_tau_vector();
+    if (v->find(',') == std::string::npos) {
+      absl::StatusOr<double> tau = ParseFiniteDouble("--initial-tau", *v);
+      if (!tau.ok()) return tau.status();
+      proto.set_initial_tau(*tau);
+    } else {
+      absl::StatusOr<std::vector<double>> tau = ParseDoubleList("--initial-tau", *v);
+      if (!tau.ok()) return tau.status();
+      for (double x : *tau) proto.add_initial_tau_vector(x);
+    }
+  }
+  return proto;
+}
+
+}  // namespace rpgpe

@@ -1,0 +1,103 @@
+#include "client/local_command.h"
+
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <string>
+
+#include "absl/strings/str_cat.h"
+#include "client/command.h"
+#include "client/job_flags.h"
+#include "client/output.h"
+#include "common/rollout_backend.h"
+#include "common/trainer.h"
+#include "proto/convert.h"
+
+namespace rpgpe {
+namespace {
+
+struct LocalOptions {
+  // Registers the job flags and local's own flags on `app`.
+  explicit LocalOptions(CLI::App* app) : job(app) {
+    app->add_option("--threads", threads, "rollout threads (default 0: one per hardware thread)")
+        ->type_name("K");
+    app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+    trace_option = app->add_option("--trace", trace, "write per-iteration samples as JSON lines")
+                       ->type_name("FILE");
+  }
+
+  JobFlags job;
+  std::string threads = "0";
+  std::string output = "text";
+  std::string trace;
+  CLI::Option* trace_option = nullptr;
+};
+
+int RunLocal(const LocalOptions& options) {
+  absl::StatusOr<v1::JobSpec> proto = options.job.ToProto();
+  if (!proto.ok()) return ReportError(proto.status(), kExitUsage);
+  absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+  if (!spec.ok()) return ReportError(spec.status(), kExitUsage);
+
+  absl::StatusOr<int32_t> threads = ParseInt32("--threads", options.threads);
+  if (!threads.ok()) return ReportError(threads.status(), kExitUsage);
+  if (*threads < 0) {
+    return ReportError(absl::InvalidArgumentError(absl::StrCat(
+                           "--threads: must be >= 0 (0: one per hardware thread), got ", *threads)),
+                       kExitUsage);
+  }
+  absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", options.output);
+  if (!format.ok()) return ReportError(format.status(), kExitUsage);
+
+  std::ofstream trace;
+  const bool tracing = options.trace_option->count() > 0;
+  if (tracing) {
+    trace.open(options.trace, std::ios::out | std::ios::trunc);
+    if (!trace) {
+      return ReportError(absl::InvalidArgumentError(absl::StrCat("--trace: cannot open '",
+                                                                 options.trace, "' for writing")),
+                         kExitUsage);
+    }
+  }
+
+  InProcessBackend backend(*threads);
+  absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(*spec, &backend);
+  if (!trainer.ok()) return ReportError(trainer.status(), ExitCodeFor(trainer.status()));
+
+  TrainerState state = (*trainer)->InitialState();
+  const IterationObserver observer = [&](const IterationRecord& record,
+                                         const TrainerState&) -> absl::Status {
+    if (*format == OutputFormat::kJson) {
+      std::cout << RecordToJson(record, /*include_timing=*/true).dump() << std::endl;
+    } else {
+      std::cout << FormatIterationText(record) << std::endl;
+    }
+    if (tracing) {
+      trace << TraceToJson(record, spec->problem.seed, spec->samples, spec->sampling).dump()
+            << '\n';
+      if (!trace.flush()) {
+        return absl::DataLossError(absl::StrCat("--trace: cannot write to '", options.trace, "'"));
+      }
+    }
+    return absl::OkStatus();
+  };
+  absl::StatusOr<TrainingResult> result = (*trainer)->Run(&state, observer);
+  if (!result.ok()) return ReportError(result.status(), kExitFailure);
+
+  if (*format == OutputFormat::kJson) {
+    std::cout << ResultToJson(*result).dump() << std::endl;
+  } else {
+    std::cout << FormatResultText(*result, spec->test_episodes) << std::endl;
+  }
+  return kExitOk;
+}
+
+}  // namespace
+
+void RegisterLocalCommand(CLI::App& app) {
+  CLI::App* sub = app.add_subcommand("local", "Train a job in this process");
+  auto options = std::make_shared<LocalOptions>(sub);
+  SetRunCallback(sub, [options]() { return RunLocal(*options); });
+}
+
+}  // namespace rpgpe

@@ -1,0 +1,359 @@
+// Job flags -> v1::JobSpec: only the flags given are set, a --spec file is
+// overridden by explicit flags, and bad numbers are rejected naming the flag.
+#include "client/job_flags.h"
+
+#include <gmock/gmock.h>
+#include <gtest/gtest.h>
+
+#include <CLI/CLI.hpp>
+#include <cstdio>
+#include <fstream>
+#include <string>
+#include <vector>
+
+#include "proto/convert.h"
+
+namespace rpgpe {
+namespace {
+
+using ::testing::HasSubstr;
+using ::testing::StartsWith;
+
+// Parses `args` (without the program name) with the flags of `set`.
+absl::StatusOr<v1::JobSpec> Parse(const std::vector<std::string>& args,
+                                  JobFlagSet set = JobFlagSet::kJob) {
+  CLI::App app("test");
+  JobFlags flags(&app, set);
+  std::vector<const char*> argv = {"test"};
+  for (const std::string& a : args) argv.push_back(a.c_str());
+  app.parse(static_cast<int>(argv.size()), argv.data());
+  return flags.ToProto();
+}
+
+std::string WriteTempFile(const std::string& name, const std::string& contents) {
+  const std::string path = testing::TempDir() + "/" + name;
+  std::ofstream(path) << contents;
+  return path;
+}
+
+TEST(JobFlagsTest, OnlyGivenFlagsAreSet) {
+  absl::StatusOr<v1::JobSpec> proto = Parse({"--env", "lq"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->env().name(), "lq");
+  EXPECT_TRUE(proto->env().params().empty());
+  EXPECT_FALSE(proto->has_samples());
+  EXPECT_FALSE(proto->has_horizon());
+  EXPECT_FALSE(proto->has_discount());
+  EXPECT_FALSE(proto->has_iterations());
+  EXPECT_FALSE(proto->has_seed());
+  EXPECT_FALSE(proto->has_initial_tau());
+  EXPECT_FALSE(proto->has_test_episodes());
+  EXPECT_FALSE(proto->has_test_interval());
+  EXPECT_TRUE(proto->method().empty());
+  EXPECT_TRUE(proto->sampling().empty());
+  EXPECT_TRUE(proto->variance_gradient().empty());
+  EXPECT_TRUE(proto->eta_init().empty());
+  EXPECT_TRUE(proto->name().empty());
+  EXPECT_EQ(proto->initial_eta_size(), 0);
+  EXPECT_EQ(proto->initial_tau_vector_size(), 0);
+  EXPECT_TRUE(proto->policy().features().empty());
+  EXPECT_FALSE(proto->policy().has_bias());
+  EXPECT_TRUE(proto->step().kind().empty());
+  EXPECT_FALSE(proto->step().has_alpha());
+  EXPECT_FALSE(proto->step().has_learning_rate());
+  EXPECT_FALSE(proto->step().has_tau_floor());
+  EXPECT_TRUE(proto->lambda().kind().empty());
+  EXPECT_FALSE(proto->lambda().has_lambda0());
+  EXPECT_FALSE(proto->lambda().has_min());
+  EXPECT_FALSE(proto->lambda().has_max());
+  EXPECT_FALSE(proto->lambda().has_factor());
+
+  // Defaults resolve in JobSpecFromProto: lq's T = 10, gamma = 0.99.
+  absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->problem.horizon, 10);
+  EXPECT_DOUBLE_EQ(spec->problem.discount, 0.99);
+  EXPECT_EQ(spec->samples, 10);
+  EXPECT_EQ(spec->problem.seed, 1u);
+}
+
+TEST(JobFlagsTest, EveryFlagSetsItsField) {
+  absl::StatusOr<v1::JobSpec> proto = Parse({"--name",
+                                             "run1",
+                                             "--env",
+                                             "mountain-car",
+                                             "--env-param",
+                                             "mass=0.3",
+                                             "--env-param",
+                                             "friction=0.2",
+                                             "--max-force",
+                                             "2",
+                                             "--method",
+                                             "r-pgpe",
+                                             "--samples",
+                                             "20",
+                                             "--horizon",
+                                             "30",
+                                             "--discount",
+                                             "0.9",
+                                             "--iterations",
+                                             "7",
+                                             "--seed",
+                                             "18446744073709551615",
+                                             "--lambda0",
+                                             "1e-5",
+                                             "--lambda-schedule",
+                                             "fixed",
+                                             "--lambda-min",
+                                             "1e-9",
+                                             "--lambda-max",
+                                             "0.1",
+                                             "--lambda-factor",
+                                             "3",
+                                             "--variance-gradient",
+                                             "exact",
+                                             "--sampling",
+                                             "symmetric",
+                                             "--step",
+                                             "adam",
+                                             "--alpha",
+                                             "0.5",
+                                             "--learning-rate",
+                                             "0.05",
+                                             "--tau-floor",
+                                             "0.001",
+                                             "--test-episodes",
+                                             "50",
+                                             "--test-interval",
+                                             "2",
+                                             "--eta-init",
+                                             "zero",
+                                             "--initial-eta",
+                                             "1,-2,3.5",
+                                             "--initial-tau",
+                                             "0.5",
+                                             "--features",
+                                             "rbf",
+                                             "--bias",
+                                             "true"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->name(), "run1");
+  EXPECT_EQ(proto->env().name(), "mountain-car");
+  EXPECT_EQ(proto->env().params().size(), 3u);
+  EXPECT_EQ(proto->env().params().at("mass"), 0.3);
+  EXPECT_EQ(proto->env().params().at("friction"), 0.2);
+  EXPECT_EQ(proto->env().params().at("max_force"), 2.0);
+  EXPECT_EQ(proto->method(), "r-pgpe");
+  EXPECT_EQ(proto->samples(), 20);
+  EXPECT_EQ(proto->horizon(), 30);
+  EXPECT_EQ(proto->discount(), 0.9);
+  EXPECT_EQ(proto->iterations(), 7);
+  EXPECT_EQ(proto->seed(), 18446744073709551615ull);
+  EXPECT_EQ(proto->lambda().lambda0(), 1e-5);
+  EXPECT_EQ(proto->lambda().kind(), "fixed");
+  EXPECT_EQ(proto->lambda().min(), 1e-9);
+  EXPECT_EQ(proto->lambda().max(), 0.1);
+  EXPECT_EQ(proto->lambda().factor(), 3.0);
+  EXPECT_EQ(proto->variance_gradient(), "exact");
+  EXPECT_EQ(proto->sampling(), "symmetric");
+  EXPECT_EQ(proto->step().kind(), "adam");
+  EXPECT_EQ(proto->step().alpha(), 0.5);
+  EXPECT_EQ(proto->step().learning_rate(), 0.05);
+  EXPECT_EQ(proto->step().tau_floor(), 0.001);
+  EXPECT_EQ(proto->test_episodes(), 50);
+  EXPECT_EQ(proto->test_interval(), 2);
+  EXPECT_EQ(proto->eta_init(), "zero");
+  ASSERT_EQ(proto->initial_eta_size(), 3);
+  EXPECT_EQ(proto->initial_eta(1), -2.0);
+  EXPECT_EQ(proto->initial_eta(2), 3.5);
+  EXPECT_EQ(proto->initial_tau(), 0.5);
+  EXPECT_EQ(proto->policy().features(), "rbf");
+  EXPECT_TRUE(proto->policy().has_bias());
+  EXPECT_TRUE(proto->policy().bias());
+}
+
+TEST(JobFlagsTest, RepeatedFlagTakesTheLastValue) {
+  absl::StatusOr<v1::JobSpec> proto = Parse({"--env", "lq", "--samples", "4", "--samples", "6"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->samples(), 6);
+}
+
+TEST(JobFlagsTest, InitialTauListSetsTheVector) {
+  absl::StatusOr<v1::JobSpec> proto = Parse({"--env", "lq", "--initial-tau", "0.5,2"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_FALSE(proto->has_initial_tau());
+  ASSERT_EQ(proto->initial_tau_vector_size(), 2);
+  EXPECT_EQ(proto->initial_tau_vector(1), 2.0);
+}
+
+TEST(JobFlagsTest, SpecFileIsOverriddenByGivenFlags) {
+  const std::string path = WriteTempFile("spec_override.json", R"({
+    "name": "from-file",
+    "env": {"name": "lq", "params": {"noise": 0.1}},
+    "method": "pgpe",
+    "samples": 20,
+    "iterations": 7,
+    "discount": 0.9,
+    "lambda": {"lambda0": 0.001, "factor": 5},
+    "initialEta": [0.25]
+  })");
+  absl::StatusOr<v1::JobSpec> proto =
+      Parse({"--spec", path, "--samples", "8", "--env-param", "initial_std=2", "--lambda0", "0"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->name(), "from-file");
+  EXPECT_EQ(proto->env().name(), "lq");
+  EXPECT_EQ(proto->env().params().at("noise"), 0.1);
+  EXPECT_EQ(proto->env().params().at("initial_std"), 2.0);
+  EXPECT_EQ(proto->method(), "pgpe");
+  EXPECT_EQ(proto->samples(), 8);
+  EXPECT_EQ(proto->iterations(), 7);
+  EXPECT_EQ(proto->discount(), 0.9);
+  EXPECT_TRUE(proto->lambda().has_lambda0());
+  EXPECT_EQ(proto->lambda().lambda0(), 0.0);
+  EXPECT_EQ(proto->lambda().factor(), 5.0);
+  ASSERT_EQ(proto->initial_eta_size(), 1);
+  EXPECT_FALSE(proto->has_horizon());
+}
+
+TEST(JobFlagsTest, SpecFileOverridesThatInteract) {
+  const std::string path = WriteTempFile("spec_interact.json", R"({
+    "env": {"name": "mountain-car", "params": {"max_force": 2}},
+    "initialEta": [1, 2],
+    "initialTauVector": [1, 2]
+  })");
+  // Another environment drops the file's parameters; --eta-init drops the
+  // file's initial_eta; a scalar --initial-tau drops the file's vector.
+  absl::StatusOr<v1::JobSpec> proto =
+      Parse({"--spec", path, "--env", "lq", "--eta-init", "zero", "--initial-tau", "3"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->env().name(), "lq");
+  EXPECT_TRUE(proto->env().params().empty());
+  EXPECT_EQ(proto->eta_init(), "zero");
+  EXPECT_EQ(proto->initial_eta_size(), 0);
+  EXPECT_EQ(proto->initial_tau(), 3.0);
+  EXPECT_EQ(proto->initial_tau_vector_size(), 0);
+
+  // The same environment keeps them, and --max-force wins over the file.
+  proto = Parse({"--spec", path, "--env", "mountain-car", "--max-force", "1.5"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->env().params().at("max_force"), 1.5);
+  EXPECT_EQ(proto->initial_eta_size(), 2);
+}
+
+TEST(JobFlagsTest, BadSpecFileNamesTheFlag) {
+  absl::StatusOr<v1::JobSpec> proto = Parse({"--spec", testing::TempDir() + "/missing.json"});
+  ASSERT_FALSE(proto.ok());
+  EXPECT_EQ(proto.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(proto.status().message()), StartsWith("--spec: cannot open"));
+
+  const std::string path = WriteTempFile("spec_bad.json", R"({"samples": "many", "bogus": 1})");
+  proto = Parse({"--spec", path});
+  ASSERT_FALSE(proto.ok());
+  EXPECT_EQ(proto.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(std::string(proto.status().message()), StartsWith("--spec '" + path + "'"));
+}
+
+struct BadValue {
+  std::string flag;
+  std::string value;
+  std::string message;  // the whole expected message
+};
+
+TEST(JobFlagsTest, BadNumbersAreRejectedNamingTheFlag) {
+  const std::vector<BadValue> cases = {
+      {"--discount", "nan", "--discount: must be a finite number, got 'nan'"},
+      {"--discount", "inf", "--discount: must be a finite number, got 'inf'"},
+      {"--discount", "1e999", "--discount: must be a finite number, got '1e999'"},
+      {"--discount", "abc", "--discount: must be a finite number, got 'abc'"},
+      {"--discount", "0.5x", "--discount: must be a finite number, got '0.5x'"},
+      {"--discount", "", "--discount: must be a finite number, got ''"},
+      {"--alpha", "-inf", "--alpha: must be a finite number, got '-inf'"},
+      {"--lambda0", "NaN", "--lambda0: must be a finite number, got 'NaN'"},
+      {"--max-force", "big", "--max-force: must be a finite number, got 'big'"},
+      {"--samples", "abc", "--samples: must be an integer, got 'abc'"},
+      {"--samples", "1.5", "--samples: must be an integer, got '1.5'"},
+      {"--samples", "1e3", "--samples: must be an integer, got '1e3'"},
+      {"--samples", "99999999999",
+       "--samples: must be an integer in [-2147483648, 2147483647], got '99999999999'"},
+      {"--horizon", "ten", "--horizon: must be an integer, got 'ten'"},
+      {"--iterations", "5k", "--iterations: must be an integer, got '5k'"},
+      {"--test-episodes", "x", "--test-episodes: must be an integer, got 'x'"},
+      {"--seed", "-1", "--seed: must be an integer in [0, 18446744073709551615], got '-1'"},
+      {"--seed", "abc", "--seed: must be an integer, got 'abc'"},
+      {"--initial-eta", "1,,2", "--initial-eta[1]: must be a finite number, got ''"},
+      {"--initial-eta", "1,nan", "--initial-eta[1]: must be a finite number, got 'nan'"},
+      {"--initial-tau", "nan", "--initial-tau: must be a finite number, got 'nan'"},
+      {"--env-param", "noise=nan", "--env-param noise: must be a finite number, got 'nan'"},
+      {"--env-param", "noise", "--env-param: must be KEY=VALUE, got 'noise'"},
+      {"--env-param", "=1", "--env-param: must be KEY=VALUE, got '=1'"},
+      {"--bias", "maybe", "--bias: must be true or false, got 'maybe'"},
+  };
+  for (const BadValue& c : cases) {
+    SCOPED_TRACE(c.flag + " " + c.value);
+    // "--flag=value" so that values like "-inf" are not taken for flags; an
+    // empty value must be a separate argument for CLI11.
+    absl::StatusOr<v1::JobSpec> proto = c.value.empty()
+                                            ? Parse({"--env", "lq", c.flag, c.value})
+                                            : Parse({"--env", "lq", c.flag + "=" + c.value});
+    ASSERT_FALSE(proto.ok());
+    EXPECT_EQ(proto.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ(proto.status().message(), c.message);
+  }
+}
+
+TEST(JobFlagsTest, RangesAreCheckedByJobSpecFromProtoNamingTheField) {
+  const std::vector<std::pair<std::vector<std::string>, std::string>> cases = {
+      {{"--discount", "1.5"}, "discount: must be in (0, 1], got 1.5"},
+      {{"--discount", "0"}, "discount: must be in (0, 1], got 0"},
+      {{"--samples", "0"}, "samples: must be in [1, 1000000], got 0"},
+      {{"--horizon", "0"}, "horizon: must be in [1, 1000000], got 0"},
+      {{"--initial-tau", "0"}, "initial_tau: must be finite and > 0, got 0"},
+  };
+  for (const auto& [args, message] : cases) {
+    SCOPED_TRACE(message);
+    std::vector<std::string> all = {"--env", "lq"};
+    all.insert(all.end(), args.begin(), args.end());
+    absl::StatusOr<v1::JobSpec> proto = Parse(all);
+    ASSERT_TRUE(proto.ok()) << proto.status();
+    absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+    ASSERT_FALSE(spec.ok());
+    EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_EQ(spec.status().message(), message);
+  }
+}
+
+TEST(JobFlagsTest, ProblemSetHasOnlyProblemFlags) {
+  absl::StatusOr<v1::JobSpec> proto =
+      Parse({"--env", "lq", "--horizon", "5", "--discount", "0.5", "--seed", "3", "--env-param",
+             "noise=0", "--features", "identity", "--bias", "false"},
+            JobFlagSet::kProblem);
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->horizon(), 5);
+  EXPECT_EQ(proto->discount(), 0.5);
+  EXPECT_EQ(proto->seed(), 3u);
+  EXPECT_EQ(proto->env().params().at("noise"), 0.0);
+  EXPECT_FALSE(proto->policy().bias());
+  EXPECT_THROW(Parse({"--env", "lq", "--samples", "5"}, JobFlagSet::kProblem), CLI::ParseError);
+  EXPECT_THROW(Parse({"--spec", "x.json"}, JobFlagSet::kProblem), CLI::ParseError);
+}
+
+TEST(ParseTest, StrictNumbers) {
+  EXPECT_EQ(*ParseFiniteDouble("--x", " 2.5 "), 2.5);
+  EXPECT_EQ(*ParseFiniteDouble("--x", "-1e-3"), -1e-3);
+  EXPECT_EQ(*ParseFiniteDouble("--x", "0x1p3"), 8.0);
+  EXPECT_EQ(*ParseInt32("--x", "-5"), -5);
+  EXPECT_FALSE(ParseInt32("--x", "2147483648").ok());
+  EXPECT_EQ(*ParseInt64("--x", "2147483648"), 2147483648);
+  EXPECT_EQ(*ParseUint64("--x", "0"), 0u);
+  EXPECT_FALSE(ParseUint64("--x", "18446744073709551616").ok());
+  EXPECT_TRUE(*ParseBool("--x", "TRUE"));
+  EXPECT_FALSE(*ParseBool("--x", "0"));
+  absl::StatusOr<std::vector<double>> list = ParseDoubleList("--x", "1, -2 ,3");
+  ASSERT_TRUE(list.ok());
+  EXPECT_EQ(*list, (std::vector<double>{1, -2, 3}));
+  EXPECT_THAT(std::string(ParseDoubleList("--x", "").status().message()),
+              HasSubstr("comma-separated"));
+}
+
+}  // namespace
+}  // namespace rpgpe
