@@ -1,0 +1,58 @@
+# Every test binary is registered with ctest (ctest -N lists them).
+include(GoogleTest)
+
+# rpgpe_test(NAME SOURCES... LIBS ...): one gtest binary, one ctest entry.
+function(rpgpe_test name)
+  cmake_parse_arguments(ARG "" "TIMEOUT" "SOURCES;LIBS;LABELS" ${ARGN})
+  add_executable(${name} ${ARG_SOURCES})
+  target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock GTest::gtest_main)
+  add_test(NAME ${name} COMMAND ${name})
+  if(NOT ARG_TIMEOUT)
+    set(ARG_TIMEOUT 300)
+  endif()
+  set_tests_properties(${name} PROPERTIES TIMEOUT ${ARG_TIMEOUT}
+                       ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+  if(ARG_LABELS)
+    set_tests_properties(${name} PROPERTIES LABELS "${ARG_LABELS}")
+  endif()
+endfunction()
+
+# --- numerical core (common/) ---
+rpgpe_test(job_store_test SOURCES job_store_test.cc LIBS rpgpe_job_store SQLite::SQLite3 absl::strings)
+
+rpgpe_test(trainer_test SOURCES trainer_test.cc LIBS rpgpe_common)
+
+# --- end to end: the real binaries on loopback (tests/support starts them) ---
+add_library(rpgpe_test_support support/process.cc)
+target_include_directories(rpgpe_test_support PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(rpgpe_test_support PUBLIC rpgpe_proto)
+
+function(rpgpe_e2e_test name)
+  rpgpe_test(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE rpgpe_test_support nlohmann_json::nlohmann_json)
+  add_dependencies(${name} rpgpe rpgpe-coordinator rpgpe-worker)
+  set_tests_properties(${name} PROPERTIES LABELS e2e)
+endfunction()
+
+rpgpe_e2e_test(distributed_test SOURCES distributed_test.cc TIMEOUT 600)
+rpgpe_e2e_test(bad_input_test SOURCES bad_input_test.cc)
+rpgpe_test(thread_pool_test SOURCES thread_pool_test.cc LIBS rpgpe_common)
+rpgpe_test(lq_test SOURCES lq_test.cc LIBS rpgpe_common)
+rpgpe_test(mountain_car_test SOURCES mountain_car_test.cc LIBS rpgpe_common)
+rpgpe_test(policy_test SOURCES policy_test.cc LIBS rpgpe_common)
+rpgpe_test(rollout_test SOURCES rollout_test.cc LIBS rpgpe_common)
+
+# --- command line (client/) ---
+rpgpe_test(job_flags_test SOURCES job_flags_test.cc LIBS rpgpe_cli_lib TIMEOUT 60)
+rpgpe_test(cli_local_test SOURCES cli_local_test.cc LIBS rpgpe_cli_lib TIMEOUT 60)
+add_dependencies(cli_local_test rpgpe)
+
+# --- numerical core: RNG, search distribution, estimators, step rules ---
+rpgpe_test(random_test SOURCES random_test.cc LIBS rpgpe_common)
+rpgpe_test(search_distribution_test SOURCES search_distribution_test.cc LIBS rpgpe_common)
+rpgpe_test(estimator_test SOURCES estimator_test.cc LIBS rpgpe_common)
+rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
+
+# --- coordinator: worker registry, dispatcher, faulty workers ---
+rpgpe_test(worker_registry_test SOURCES worker_registry_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 60)
+rpgpe_test(dispatcher_test SOURCES dispatcher_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)

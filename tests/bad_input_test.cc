@@ -1,0 +1,307 @@
+// Bad input against the real coordinator and worker binaries: every
+// malformed spec or request gets the right status code and a message naming
+// the field, and the coordinator keeps serving (and keeps what it stored).
+#include <gmock/gmock.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <chrono>
+#include <cmath>
+#include <functional>
+#include <limits>
+#include <string>
+#include <thread>
+
+#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "tests/support/process.h"
+
+namespace rpgpe {
+namespace {
+
+using ::rpgpe::testing::Cluster;
+using ::rpgpe::testing::MakeTempDir;
+using ::testing::HasSubstr;
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+class BadInput : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    cluster_ = new Cluster(MakeTempDir("rpgpe-bad"));
+    ASSERT_FALSE(cluster_->StartCoordinator().empty());
+    cluster_->StartWorker(1);
+    ASSERT_TRUE(cluster_->WaitForWorkers(1, 20000));
+  }
+  static void TearDownTestSuite() {
+    delete cluster_;
+    cluster_ = nullptr;
+  }
+
+  void SetUp() override {
+    stub_ = v1::Coordinator::NewStub(
+        grpc::CreateChannel(cluster_->address(), grpc::InsecureChannelCredentials()));
+  }
+
+  static v1::JobSpec ValidSpec() {
+    v1::JobSpec spec;
+    spec.mutable_env()->set_name("lq");
+    spec.set_method("r-pgpe-ob");
+    spec.set_samples(4);
+    spec.set_iterations(2);
+    spec.set_test_episodes(5);
+    return spec;
+  }
+
+  grpc::Status Submit(const v1::JobSpec& spec, std::string* id = nullptr) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    v1::SubmitJobRequest request;
+    *request.mutable_spec() = spec;
+    v1::SubmitJobResponse response;
+    grpc::Status s = stub_->SubmitJob(&context, request, &response);
+    if (id != nullptr) *id = response.job_id();
+    return s;
+  }
+
+  v1::Job WaitFinal(const std::string& id) {
+    v1::Job job;
+    for (int i = 0; i < 2000; ++i) {
+      grpc::ClientContext context;
+      context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+      v1::GetJobRequest request;
+      request.set_job_id(id);
+      if (stub_->GetJob(&context, request, &job).ok() &&
+          (job.state() == v1::JOB_STATE_SUCCEEDED || job.state() == v1::JOB_STATE_FAILED ||
+           job.state() == v1::JOB_STATE_CANCELLED)) {
+        return job;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    }
+    ADD_FAILURE() << "job " << id << " did not finish";
+    return job;
+  }
+
+  void ExpectStillServing() {
+    std::string id;
+    ASSERT_TRUE(Submit(ValidSpec(), &id).ok());
+    EXPECT_EQ(WaitFinal(id).state(), v1::JOB_STATE_SUCCEEDED);
+  }
+
+  static Cluster* cluster_;
+  std::unique_ptr<v1::Coordinator::Stub> stub_;
+};
+
+Cluster* BadInput::cluster_ = nullptr;
+
+struct SpecCase {
+  std::string name;
+  std::function<void(v1::JobSpec*)> mutate;
+  std::string field;  // must appear in the message
+};
+
+TEST_F(BadInput, MalformedSpecsAreInvalidArgumentNamingTheField) {
+  const std::vector<SpecCase> cases = {
+      {"no env", [](v1::JobSpec* s) { s->mutable_env()->set_name(""); }, "env.name"},
+      {"unknown env", [](v1::JobSpec* s) { s->mutable_env()->set_name("moon-car"); }, "env.name"},
+      {"unknown env param",
+       [](v1::JobSpec* s) { (*s->mutable_env()->mutable_params())["gravity"] = 1; }, "env.params"},
+      {"unknown method", [](v1::JobSpec* s) { s->set_method("sgd"); }, "method"},
+      {"unknown variance gradient", [](v1::JobSpec* s) { s->set_variance_gradient("approx"); },
+       "variance_gradient"},
+      {"unknown sampling", [](v1::JobSpec* s) { s->set_sampling("sobol"); }, "sampling"},
+      {"N = 0", [](v1::JobSpec* s) { s->set_samples(0); }, "samples"},
+      {"N too large", [](v1::JobSpec* s) { s->set_samples(2'000'000'000); }, "samples"},
+      {"odd N with symmetric sampling",
+       [](v1::JobSpec* s) {
+         s->set_sampling("symmetric");
+         s->set_samples(5);
+       },
+       "samples"},
+      {"T = 0", [](v1::JobSpec* s) { s->set_horizon(0); }, "horizon"},
+      {"gamma = 0", [](v1::JobSpec* s) { s->set_discount(0); }, "discount"},
+      {"gamma > 1", [](v1::JobSpec* s) { s->set_discount(1.5); }, "discount"},
+      {"gamma NaN", [](v1::JobSpec* s) { s->set_discount(kNaN); }, "discount"},
+      {"negative iterations", [](v1::JobSpec* s) { s->set_iterations(-1); }, "iterations"},
+      {"tau = 0", [](v1::JobSpec* s) { s->set_initial_tau(0); }, "initial_tau"},
+      {"tau NaN", [](v1::JobSpec* s) { s->set_initial_tau(kNaN); }, "initial_tau"},
+      {"eta of the wrong length",
+       [](v1::JobSpec* s) {
+         s->add_initial_eta(1);
+         s->add_initial_eta(2);
+       },
+       "initial_eta"},
+      {"eta NaN", [](v1::JobSpec* s) { s->add_initial_eta(kNaN); }, "initial_eta[0]"},
+      {"negative lambda0", [](v1::JobSpec* s) { s->mutable_lambda()->set_lambda0(-1); },
+       "lambda.lambda0"},
+      {"lambda0 outside the adaptive range",
+       [](v1::JobSpec* s) { s->mutable_lambda()->set_lambda0(0.5); }, "lambda.lambda0"},
+      {"step alpha 0", [](v1::JobSpec* s) { s->mutable_step()->set_alpha(0); }, "step.alpha"},
+      {"tau floor 0", [](v1::JobSpec* s) { s->mutable_step()->set_tau_floor(0); },
+       "step.tau_floor"},
+      {"unknown step", [](v1::JobSpec* s) { s->mutable_step()->set_kind("newton"); }, "step.kind"},
+      {"unknown features", [](v1::JobSpec* s) { s->mutable_policy()->set_features("fourier"); },
+       "policy.features"},
+      {"negative test episodes", [](v1::JobSpec* s) { s->set_test_episodes(-3); }, "test_episodes"},
+      {"mountain-car dt < 0",
+       [](v1::JobSpec* s) {
+         s->mutable_env()->set_name("mountain-car");
+         (*s->mutable_env()->mutable_params())["dt"] = -0.1;
+       },
+       "dt"},
+  };
+  for (const SpecCase& c : cases) {
+    SCOPED_TRACE(c.name);
+    v1::JobSpec spec = ValidSpec();
+    c.mutate(&spec);
+    grpc::Status s = Submit(spec);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << s.error_message();
+    EXPECT_THAT(s.error_message(), HasSubstr(c.field));
+  }
+  {
+    grpc::ClientContext context;
+    v1::SubmitJobResponse response;
+    grpc::Status s = stub_->SubmitJob(&context, v1::SubmitJobRequest(), &response);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(s.error_message(), HasSubstr("spec"));
+  }
+  ExpectStillServing();
+}
+
+TEST_F(BadInput, UnknownAndMissingJobIds) {
+  for (const std::string& id : {std::string("j-999999"), std::string("nonsense")}) {
+    grpc::ClientContext context;
+    v1::GetJobRequest request;
+    request.set_job_id(id);
+    v1::Job job;
+    grpc::Status s = stub_->GetJob(&context, request, &job);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::NOT_FOUND) << id;
+    EXPECT_THAT(s.error_message(), HasSubstr(id));
+  }
+  grpc::ClientContext context;
+  v1::Job job;
+  grpc::Status s = stub_->GetJob(&context, v1::GetJobRequest(), &job);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_THAT(s.error_message(), HasSubstr("job_id"));
+  ExpectStillServing();
+}
+
+TEST_F(BadInput, CancellingAFinishedJobIsFailedPrecondition) {
+  std::string id;
+  ASSERT_TRUE(Submit(ValidSpec(), &id).ok());
+  ASSERT_EQ(WaitFinal(id).state(), v1::JOB_STATE_SUCCEEDED);
+  grpc::ClientContext context;
+  v1::CancelJobRequest request;
+  request.set_job_id(id);
+  v1::Job job;
+  grpc::Status s = stub_->CancelJob(&context, request, &job);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_THAT(s.error_message(), HasSubstr("SUCCEEDED"));
+  // The stored result is untouched.
+  grpc::ClientContext result_context;
+  v1::GetResultRequest result_request;
+  result_request.set_job_id(id);
+  v1::JobResult result;
+  EXPECT_TRUE(stub_->GetResult(&result_context, result_request, &result).ok());
+  EXPECT_EQ(result.iterations(), 2);
+}
+
+TEST_F(BadInput, EnvironmentYieldingNaNFailsTheJobWithAClearMessage) {
+  // lq with theta = -1e300: s grows to inf, then a = -inf and s' = inf - inf
+  // = NaN within a few steps, so the reward is NaN.
+  v1::JobSpec spec = ValidSpec();
+  spec.add_initial_eta(-1e300);
+  spec.set_initial_tau(1e-300);
+  std::string id;
+  ASSERT_TRUE(Submit(spec, &id).ok());
+  const v1::Job job = WaitFinal(id);
+  EXPECT_EQ(job.state(), v1::JOB_STATE_FAILED);
+  EXPECT_THAT(job.error(), HasSubstr("non-finite"));
+  EXPECT_THAT(job.error(), HasSubstr("lq"));
+  ExpectStillServing();
+}
+
+TEST_F(BadInput, MalformedWorkerRequests) {
+  {
+    grpc::ClientContext context;
+    v1::RegisterWorkerRequest request;
+    request.set_address("no-port");
+    request.set_threads(1);
+    v1::RegisterWorkerResponse response;
+    grpc::Status s = stub_->RegisterWorker(&context, request, &response);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(s.error_message(), HasSubstr("address"));
+  }
+  {
+    grpc::ClientContext context;
+    v1::RegisterWorkerRequest request;
+    request.set_address("127.0.0.1:1");
+    request.set_threads(0);
+    v1::RegisterWorkerResponse response;
+    grpc::Status s = stub_->RegisterWorker(&context, request, &response);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(s.error_message(), HasSubstr("threads"));
+  }
+  {
+    grpc::ClientContext context;
+    v1::HeartbeatRequest request;
+    request.set_worker_id("w-424242");
+    v1::HeartbeatResponse response;
+    EXPECT_EQ(stub_->Heartbeat(&context, request, &response).error_code(),
+              grpc::StatusCode::NOT_FOUND);
+  }
+  // A worker asked directly with a malformed batch.
+  grpc::ClientContext list_context;
+  v1::ListWorkersResponse workers;
+  ASSERT_TRUE(stub_->ListWorkers(&list_context, v1::ListWorkersRequest(), &workers).ok());
+  ASSERT_GE(workers.workers_size(), 1);
+  auto worker = v1::Worker::NewStub(
+      grpc::CreateChannel(workers.workers(0).address(), grpc::InsecureChannelCredentials()));
+  v1::EvaluateBatchRequest batch;
+  batch.mutable_problem()->mutable_env()->set_name("mountain-car");
+  batch.mutable_problem()->set_horizon(40);
+  batch.mutable_problem()->set_discount(0.95);
+  batch.set_sampling("iid");
+  batch.set_begin(0);
+  batch.set_end(3);
+  for (int i = 0; i < 3; ++i) {  // d = 12 for mountain-car: 3 is wrong
+    batch.add_eta(0);
+    batch.add_tau(1);
+  }
+  {
+    grpc::ClientContext context;
+    v1::EvaluateBatchResponse response;
+    grpc::Status s = worker->EvaluateBatch(&context, batch, &response);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(s.error_message(), HasSubstr("eta"));
+  }
+  batch.clear_eta();
+  batch.clear_tau();
+  for (int i = 0; i < 12; ++i) {
+    batch.add_eta(0);
+    batch.add_tau(1);
+  }
+  batch.set_begin(5);
+  batch.set_end(2);
+  {
+    grpc::ClientContext context;
+    v1::EvaluateBatchResponse response;
+    grpc::Status s = worker->EvaluateBatch(&context, batch, &response);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(s.error_message(), HasSubstr("begin"));
+  }
+  batch.set_begin(0);
+  batch.set_end(2);
+  batch.set_tau(0, -1.0);
+  {
+    grpc::ClientContext context;
+    v1::EvaluateBatchResponse response;
+    grpc::Status s = worker->EvaluateBatch(&context, batch, &response);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(s.error_message(), HasSubstr("tau[0]"));
+  }
+  ExpectStillServing();
+}
+
+}  // namespace
+}  // namespace rpgpe

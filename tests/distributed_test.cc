@@ -1,0 +1,256 @@
+// End-to-end tests of the distributed service: the real rpgpe-coordinator,
+// rpgpe-worker and rpgpe binaries started on loopback with ephemeral ports.
+//
+// The central property: a job's history through the coordinator equals the
+// in-process trainer's trace (`rpgpe local --trace`) for the same spec and
+// seed, bit for bit, for any number of workers and across worker and
+// coordinator crashes.
+#include <gmock/gmock.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <chrono>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "tests/support/process.h"
+
+namespace rpgpe {
+namespace {
+
+using ::rpgpe::testing::BinDir;
+using ::rpgpe::testing::Cluster;
+using ::rpgpe::testing::CommandResult;
+using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::RunCommand;
+
+// The paper's mountain-car job (section 4.2) with R-PGPE_OB.
+std::vector<std::string> MountainCarFlags(int iterations, int seed) {
+  return {"--env",  "mountain-car",       "--method",  "r-pgpe-ob",    "--samples",
+          "10",     "--horizon",          "40",        "--iterations", std::to_string(iterations),
+          "--seed", std::to_string(seed), "--lambda0", "1e-6",         "--test-episodes",
+          "100"};
+}
+
+std::unique_ptr<v1::Coordinator::Stub> Connect(const std::string& address) {
+  return v1::Coordinator::NewStub(grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
+}
+
+template <typename Request, typename Response, typename Method>
+grpc::Status Call(v1::Coordinator::Stub* stub, Method method, const Request& request,
+                  Response* response) {
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  return (stub->*method)(&context, request, response);
+}
+
+std::vector<nlohmann::json> ReadJsonLines(const std::string& path) {
+  std::vector<nlohmann::json> lines;
+  std::ifstream in(path);
+  std::string line;
+  while (std::getline(in, line)) {
+    if (!line.empty()) lines.push_back(nlohmann::json::parse(line));
+  }
+  return lines;
+}
+
+// Runs `rpgpe local` with --trace and returns the trace lines.
+std::vector<nlohmann::json> LocalTrace(const std::vector<std::string>& job_flags,
+                                       const std::string& dir, const std::string& tag) {
+  const std::string trace = dir + "/local-" + tag + ".trace";
+  std::vector<std::string> argv = {BinDir() + "/rpgpe", "local"};
+  argv.insert(argv.end(), job_flags.begin(), job_flags.end());
+  argv.insert(argv.end(), {"--trace", trace, "--output", "json"});
+  CommandResult r = RunCommand(argv);
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  return ReadJsonLines(trace);
+}
+
+std::string Submit(const std::string& address, const std::vector<std::string>& job_flags) {
+  std::vector<std::string> argv = {BinDir() + "/rpgpe", "submit", "--coordinator", address,
+                                   "--output",          "json"};
+  argv.insert(argv.end(), job_flags.begin(), job_flags.end());
+  CommandResult r = RunCommand(argv);
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  if (r.exit_code != 0) return "";
+  return nlohmann::json::parse(r.out).at("id").get<std::string>();
+}
+
+v1::Job WaitForState(v1::Coordinator::Stub* stub, const std::string& id,
+                     const std::function<bool(const v1::Job&)>& done, int timeout_ms) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);
+  v1::Job job;
+  while (std::chrono::steady_clock::now() < end) {
+    v1::GetJobRequest request;
+    request.set_job_id(id);
+    grpc::Status s = Call(stub, &v1::Coordinator::Stub::GetJob, request, &job);
+    if (s.ok() && done(job)) return job;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  ADD_FAILURE() << "timed out waiting for job " << id << "; last state "
+                << v1::JobState_Name(job.state()) << " at iteration " << job.iteration();
+  return job;
+}
+
+bool IsFinal(const v1::Job& job) {
+  return job.state() == v1::JOB_STATE_SUCCEEDED || job.state() == v1::JOB_STATE_FAILED ||
+         job.state() == v1::JOB_STATE_CANCELLED;
+}
+
+std::vector<double> Doubles(const google::protobuf::RepeatedField<double>& values) {
+  return {values.begin(), values.end()};
+}
+
+// Every deterministic field of the coordinator's history equals the local
+// trace exactly (EXPECT_EQ on doubles: bit for bit).
+void ExpectHistoryEqualsTrace(const std::vector<v1::IterationRecord>& history,
+                              const std::vector<nlohmann::json>& trace) {
+  ASSERT_EQ(history.size(), trace.size());
+  for (size_t k = 0; k < history.size(); ++k) {
+    const v1::IterationRecord& r = history[k];
+    const nlohmann::json& t = trace[k];
+    SCOPED_TRACE("iteration " + std::to_string(k));
+    EXPECT_EQ(r.iteration(), t.at("iteration").get<int64_t>());
+    EXPECT_EQ(Doubles(r.eta()), t.at("eta").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.tau()), t.at("tau").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.returns()), t.at("returns").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.direction()), t.at("direction").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.eta_next()), t.at("eta_next").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.tau_next()), t.at("tau_next").get<std::vector<double>>());
+    EXPECT_EQ(r.lambda(), t.at("lambda").get<double>());
+    EXPECT_EQ(r.baseline(), t.at("baseline").get<double>());
+    EXPECT_EQ(r.mean_return(), t.at("mean_return").get<double>());
+  }
+}
+
+std::vector<v1::IterationRecord> History(v1::Coordinator::Stub* stub, const std::string& id) {
+  v1::GetHistoryRequest request;
+  request.set_job_id(id);
+  v1::GetHistoryResponse response;
+  grpc::Status s = Call(stub, &v1::Coordinator::Stub::GetHistory, request, &response);
+  EXPECT_TRUE(s.ok()) << s.error_message();
+  return {response.records().begin(), response.records().end()};
+}
+
+class DistributedRun : public ::testing::TestWithParam<int> {};
+
+TEST_P(DistributedRun, HistoryEqualsLocalTraceBitForBit) {
+  const int workers = GetParam();
+  const std::string dir = MakeTempDir("rpgpe-dist");
+  const std::vector<std::string> flags = MountainCarFlags(50, 11);
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  ASSERT_EQ(trace.size(), 50u);
+
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  for (int i = 0; i < workers; ++i) cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(workers, 20000));
+  auto stub = Connect(cluster.address());
+
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  // `rpgpe watch` follows the job to the end; its exit code is the outcome.
+  CommandResult watch =
+      RunCommand({BinDir() + "/rpgpe", "watch", id, "--coordinator", cluster.address()});
+  EXPECT_EQ(watch.exit_code, 0) << watch.out << watch.err;
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 60000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+
+  // The result equals the local run's final line.
+  CommandResult local = RunCommand([&] {
+    std::vector<std::string> argv = {BinDir() + "/rpgpe", "local", "--output", "json"};
+    argv.insert(argv.end(), flags.begin(), flags.end());
+    return argv;
+  }());
+  ASSERT_EQ(local.exit_code, 0) << local.err;
+  std::istringstream lines(local.out);
+  std::string line, last;
+  while (std::getline(lines, line)) {
+    if (!line.empty()) last = line;
+  }
+  const nlohmann::json final_line = nlohmann::json::parse(last);
+  v1::GetResultRequest request;
+  request.set_job_id(id);
+  v1::JobResult result;
+  ASSERT_TRUE(Call(stub.get(), &v1::Coordinator::Stub::GetResult, request, &result).ok());
+  EXPECT_EQ(result.test_return(), final_line.at("test_return").get<double>());
+  EXPECT_EQ(Doubles(result.eta()), final_line.at("eta").get<std::vector<double>>());
+  EXPECT_EQ(Doubles(result.tau()), final_line.at("tau").get<std::vector<double>>());
+}
+
+INSTANTIATE_TEST_SUITE_P(Workers, DistributedRun, ::testing::Values(1, 2, 3));
+
+TEST(WorkerCrash, SigkilledWorkerMidJobLeavesHistoryIdentical) {
+  const std::string dir = MakeTempDir("rpgpe-wkill");
+  const std::vector<std::string> flags = MountainCarFlags(400, 5);
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  const v1::Job mid = WaitForState(
+      stub.get(), id, [](const v1::Job& j) { return j.iteration() >= 20 || IsFinal(j); }, 60000);
+  ASSERT_FALSE(IsFinal(mid)) << "job finished before the worker could be killed";
+  cluster.KillWorker(0, SIGKILL);
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+}
+
+TEST(CoordinatorCrash, SigkilledCoordinatorResumesWithIdenticalHistory) {
+  const std::string dir = MakeTempDir("rpgpe-ckill");
+  const std::vector<std::string> short_flags = MountainCarFlags(10, 3);
+  const std::vector<std::string> long_flags = MountainCarFlags(400, 4);
+  const std::vector<nlohmann::json> trace = LocalTrace(long_flags, dir, "long");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  auto stub = Connect(cluster.address());
+
+  const std::string finished_id = Submit(cluster.address(), short_flags);
+  const v1::Job finished = WaitForState(stub.get(), finished_id, IsFinal, 60000);
+  ASSERT_EQ(finished.state(), v1::JOB_STATE_SUCCEEDED);
+  const std::vector<v1::IterationRecord> finished_history = History(stub.get(), finished_id);
+
+  const std::string id = Submit(cluster.address(), long_flags);
+  const v1::Job mid = WaitForState(
+      stub.get(), id, [](const v1::Job& j) { return j.iteration() >= 20 || IsFinal(j); }, 60000);
+  ASSERT_FALSE(IsFinal(mid)) << "job finished before the coordinator could be killed";
+  cluster.KillCoordinator(SIGKILL);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  stub = Connect(cluster.address());
+  // Workers notice the restart on their next heartbeat and register again.
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+
+  // The job that had finished before the crash is intact.
+  v1::GetJobRequest request;
+  request.set_job_id(finished_id);
+  v1::Job again;
+  ASSERT_TRUE(Call(stub.get(), &v1::Coordinator::Stub::GetJob, request, &again).ok());
+  EXPECT_EQ(again.state(), v1::JOB_STATE_SUCCEEDED);
+  EXPECT_EQ(again.result().test_return(), finished.result().test_return());
+  const std::vector<v1::IterationRecord> after = History(stub.get(), finished_id);
+  ASSERT_EQ(after.size(), finished_history.size());
+  for (size_t i = 0; i < after.size(); ++i) {
+    EXPECT_EQ(after[i].SerializeAsString(), finished_history[i].SerializeAsString());
+  }
+}
+
+}  // namespace
+}  // namespace rpgpe

@@ -1,0 +1,82 @@
+// Test support: start the real rpgpe binaries as child processes on
+// loopback with ephemeral ports, signal them, and run CLI commands.
+#ifndef RPGPE_TESTS_SUPPORT_PROCESS_H_
+#define RPGPE_TESTS_SUPPORT_PROCESS_H_
+
+#include <sys/types.h>
+
+#include <memory>
+#include <string>
+#include <vector>
+
+namespace rpgpe::testing {
+
+// Directory of the built binaries ($RPGPE_BUILD_DIR/bin).
+std::string BinDir();
+// A fresh empty directory under the test's temp dir.
+std::string MakeTempDir(const std::string& prefix);
+
+class ChildProcess {
+ public:
+  // Starts argv[0] (a path) with stdout and stderr appended to log_path.
+  static std::unique_ptr<ChildProcess> Start(const std::vector<std::string>& argv,
+                                             const std::string& log_path);
+  ~ChildProcess();  // SIGKILLs and reaps it if still running
+
+  pid_t pid() const { return pid_; }
+  void Signal(int signal_number);
+  // Waits for exit; returns the exit code, or 128 + signal when killed.
+  int Wait();
+  bool Exited();
+
+ private:
+  explicit ChildProcess(pid_t pid) : pid_(pid) {}
+  pid_t pid_;
+  bool reaped_ = false;
+  int status_ = 0;
+};
+
+// Polls `path` until it holds a port number; -1 after timeout_ms.
+int WaitForPortFile(const std::string& path, int timeout_ms);
+
+struct CommandResult {
+  int exit_code = -1;
+  std::string out;  // stdout
+  std::string err;  // stderr
+};
+// Runs a command to completion, capturing stdout and stderr.
+CommandResult RunCommand(const std::vector<std::string>& argv);
+
+// A coordinator (port 0, database under `dir`) and its workers, started for
+// real. Addresses are 127.0.0.1:PORT.
+class Cluster {
+ public:
+  explicit Cluster(std::string dir, std::vector<std::string> coordinator_flags = {});
+  ~Cluster();
+
+  // Starts (or restarts) the coordinator on the same database; returns its address.
+  std::string StartCoordinator();
+  void KillCoordinator(int signal_number);
+  // Starts one worker; returns its index.
+  int StartWorker(int threads = 1);
+  void KillWorker(int index, int signal_number);
+  // Waits until the coordinator lists `count` workers (false on timeout).
+  bool WaitForWorkers(int count, int timeout_ms);
+
+  const std::string& address() const { return address_; }
+  const std::string& dir() const { return dir_; }
+  std::string db() const { return dir_ + "/jobs.db"; }
+
+ private:
+  std::string dir_;
+  std::vector<std::string> coordinator_flags_;
+  std::unique_ptr<ChildProcess> coordinator_;
+  std::vector<std::unique_ptr<ChildProcess>> workers_;
+  std::string address_;
+  int coordinator_starts_ = 0;
+  int fixed_port_ = 0;
+};
+
+}  // namespace rpgpe::testing
+
+#endif  // RPGPE_TESTS_SUPPORT_PROCESS_H_
