@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Builds rpgpe and runs the whole test suite, then the same suite under
+# AddressSanitizer + UndefinedBehaviorSanitizer.
+#   tests/run.sh            both builds
+#   RPGPE_SANITIZE=0 tests/run.sh   only the regular build
+set -euo pipefail
+cd "$(dirname "$0")/.."
+jobs=$(nproc)
+
+echo "== regular build (build/)"
+deploy/build.sh build
+ctest --test-dir build --output-on-failure -j "$jobs"
+
+if [ "${RPGPE_SANITIZE:-1}" != "0" ]; then
+  echo "== ASan + UBSan build (build-asan/)"
+  deploy/build.sh build-asan -DRPGPE_SANITIZE=ON -DCMAKE_BUILD_TYPE=Debug
+  ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+    ctest --test-dir build-asan --output-on-failure -j "$jobs"
+fi
