@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 #include <signal.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <functional>
@@ -19,8 +20,11 @@
 namespace rpgpe {
 namespace {
 
+using ::rpgpe::testing::BinDir;
 using ::rpgpe::testing::Cluster;
+using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::RunCommand;
 using ::testing::HasSubstr;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
@@ -301,6 +305,33 @@ TEST_F(BadInput, MalformedWorkerRequests) {
     EXPECT_THAT(s.error_message(), HasSubstr("tau[0]"));
   }
   ExpectStillServing();
+}
+
+TEST_F(BadInput, CliShowsTheServersMessageWithTheStatusCodeName) {
+  const CommandResult r =
+      RunCommand({BinDir() + "/rpgpe", "status", "j-404", "--coordinator", cluster_->address()});
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_THAT(r.err, HasSubstr("NOT_FOUND"));
+  EXPECT_THAT(r.err, HasSubstr("j-404"));
+  const CommandResult bad = RunCommand({BinDir() + "/rpgpe", "submit", "--env", "lq",
+                                        "--coordinator", cluster_->address(), "--samples", "0"});
+  EXPECT_NE(bad.exit_code, 0);
+  EXPECT_THAT(bad.err, HasSubstr("samples"));
+}
+
+TEST(CliUnreachable, OneLineErrorNamingTheAddressWithinTheDeadline) {
+  // Port 1 on loopback: nothing listens there (it is privileged and unused).
+  const auto start = std::chrono::steady_clock::now();
+  const CommandResult r =
+      RunCommand({BinDir() + "/rpgpe", "list", "--coordinator", "127.0.0.1:1", "--timeout", "1"});
+  const double seconds =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_THAT(r.err, HasSubstr("127.0.0.1:1"));
+  EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+  // The deadline is 1 s; the bound only catches a CLI that ignores it
+  // (gRPC's own default would wait forever with wait_for_ready).
+  EXPECT_LT(seconds, 30.0);
 }
 
 }  // namespace

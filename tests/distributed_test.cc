@@ -183,6 +183,32 @@ TEST_P(DistributedRun, HistoryEqualsLocalTraceBitForBit) {
   EXPECT_EQ(result.test_return(), final_line.at("test_return").get<double>());
   EXPECT_EQ(Doubles(result.eta()), final_line.at("eta").get<std::vector<double>>());
   EXPECT_EQ(Doubles(result.tau()), final_line.at("tau").get<std::vector<double>>());
+
+  // `rpgpe history --output json` prints the same lines as `rpgpe local
+  // --output json` (its per-iteration lines), timing aside.
+  CommandResult history = RunCommand(
+      {BinDir() + "/rpgpe", "history", id, "--output", "json", "--coordinator", cluster.address()});
+  ASSERT_EQ(history.exit_code, 0) << history.err;
+  auto iteration_lines = [](const std::string& out) {
+    std::vector<nlohmann::json> records;
+    std::istringstream in(out);
+    std::string text;
+    while (std::getline(in, text)) {
+      if (text.empty()) continue;
+      nlohmann::json j = nlohmann::json::parse(text);
+      if (!j.contains("iteration")) continue;  // local's final summary line
+      j.erase("seconds");
+      records.push_back(j);
+    }
+    return records;
+  };
+  const std::vector<nlohmann::json> remote_lines = iteration_lines(history.out);
+  const std::vector<nlohmann::json> local_lines = iteration_lines(local.out);
+  ASSERT_EQ(remote_lines.size(), 50u);
+  ASSERT_EQ(remote_lines.size(), local_lines.size());
+  for (size_t i = 0; i < local_lines.size(); ++i) {
+    EXPECT_EQ(remote_lines[i], local_lines[i]) << "line " << i;
+  }
 }
 
 INSTANTIATE_TEST_SUITE_P(Workers, DistributedRun, ::testing::Values(1, 2, 3));
