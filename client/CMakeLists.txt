@@ -3,9 +3,13 @@
 add_library(rpgpe_cli_lib
   command.cc
   evaluate_command.cc
+  experiment.cc
+  experiment_command.cc
+  job_runner.cc
   job_flags.cc
   local_command.cc
   output.cc
+  plot.cc
   remote_commands.cc
 )
 target_include_directories(rpgpe_cli_lib PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_INCLUDE_DIR})

@@ -5,6 +5,7 @@
 
 #include "client/command.h"
 #include "client/evaluate_command.h"
+#include "client/experiment_command.h"
 #include "client/local_command.h"
 #include "client/remote_commands.h"
 
@@ -14,5 +15,6 @@ int main(int argc, char** argv) {
   rpgpe::RegisterLocalCommand(app);
   rpgpe::RegisterEvaluateCommand(app);
   rpgpe::RegisterRemoteCommands(app);
+  rpgpe::RegisterExperimentCommand(app);
   return rpgpe::RunApp(app, argc, argv);
 }

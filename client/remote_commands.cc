@@ -381,10 +381,10 @@ int RunWorkers(const ListOptions& options) {
     std::cout << std::flush;
     return kExitOk;
   }
-  std::cout << absl::StrFormat("%-8s %-22s %-8s %-10s %-10s %-10s  %s\n", "ID", "ADDRESS",
+  std::cout << absl::StrFormat("%-14s %-22s %-8s %-10s %-10s %-10s  %s\n", "ID", "ADDRESS",
                                "THREADS", "BATCHES", "FAILED", "ROLLOUTS", "NAME");
   for (const v1::WorkerInfo& w : response.workers()) {
-    std::cout << absl::StrFormat("%-8s %-22s %-8d %-10d %-10d %-10d  %s\n", w.worker_id(),
+    std::cout << absl::StrFormat("%-14s %-22s %-8d %-10d %-10d %-10d  %s\n", w.worker_id(),
                                  w.address(), w.threads(), w.batches_done(), w.batches_failed(),
                                  w.rollouts_done(), w.name());
   }

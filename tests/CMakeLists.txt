@@ -56,3 +56,6 @@ rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
 # --- coordinator: worker registry, dispatcher, faulty workers ---
 rpgpe_test(worker_registry_test SOURCES worker_registry_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 60)
 rpgpe_test(dispatcher_test SOURCES dispatcher_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
+
+# --- experiments (client/experiment.h): statistics, and the pipeline end to end ---
+rpgpe_e2e_test(experiment_test SOURCES experiment_test.cc LIBS rpgpe_cli_lib TIMEOUT 600)

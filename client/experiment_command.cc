@@ -1,0 +1,145 @@
+#include "client/experiment_command.h"
+
+#include <sys/utsname.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <ctime>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_replace.h"
+#include "client/command.h"
+#include "client/experiment.h"
+#include "client/job_runner.h"
+
+namespace rpgpe {
+namespace {
+
+struct ExperimentFlags {
+  explicit ExperimentFlags(CLI::App* app) {
+    app->add_option("name", name, "trajectories, one-step, lq, mountain-car, brush, or all")
+        ->required();
+    app->add_option("--runs", options.runs,
+                    "runs per method and start (default: the paper's: 100 for one-step, 20 else)")
+        ->check(CLI::Range(1, 10000));
+    app->add_option("--out", options.out_dir, "output directory (default ./experiments)");
+    app->add_option("--seed", options.seed, "experiment seed; per-run seeds derive from it")
+        ->capture_default_str();
+    const char* env = std::getenv("RPGPE_COORDINATOR");
+    coordinator = env != nullptr && *env != '\0' ? env : "127.0.0.1:50051";
+    CLI::Option* remote = app->add_option(
+        "--coordinator", coordinator,
+        "submit the jobs to this coordinator (default $RPGPE_COORDINATOR or 127.0.0.1:50051)");
+    app->add_flag("--local", local, "run the jobs in this process instead")->excludes(remote);
+    app->add_option("--jobs", jobs,
+                    "jobs in flight at once (default: 64 on a coordinator, one per core locally)")
+        ->check(CLI::Range(1, 100000));
+    app->add_option("--timeout", timeout_seconds, "deadline of each coordinator call in seconds")
+        ->capture_default_str()
+        ->check(CLI::Range(0.1, 86400.0));
+    app->add_flag("--no-plot", no_plot, "write the gnuplot scripts but do not run gnuplot");
+  }
+
+  std::string name;
+  ExperimentOptions options;
+  std::string coordinator;
+  bool local = false;
+  int jobs = 0;
+  double timeout_seconds = 60;
+  bool no_plot = false;
+};
+
+std::string Machine() {
+  utsname u{};
+  uname(&u);
+  return absl::StrCat(u.sysname, " ", u.release, " ", u.machine, ", ",
+                      std::thread::hardware_concurrency(), " hardware threads");
+}
+
+std::string Now() {
+  const std::time_t t = std::time(nullptr);
+  char buffer[64];
+  std::strftime(buffer, sizeof(buffer), "%Y-%m-%d %H:%M UTC", std::gmtime(&t));
+  return buffer;
+}
+
+int RunExperimentCommand(ExperimentFlags& flags, const std::string& command_line) {
+  flags.options.plot = !flags.no_plot;
+  std::vector<std::string> names;
+  if (flags.name == "all") {
+    names = ExperimentNames();
+  } else {
+    names = {flags.name};
+  }
+  std::unique_ptr<JobRunner> runner =
+      flags.local ? NewLocalJobRunner(flags.jobs)
+                  : NewCoordinatorJobRunner(flags.coordinator, flags.jobs > 0 ? flags.jobs : 64,
+                                            static_cast<int64_t>(flags.timeout_seconds * 1000));
+  const auto start = std::chrono::steady_clock::now();
+  std::vector<ExperimentReport> reports;
+  for (const std::string& name : names) {
+    absl::StatusOr<ExperimentReport> report =
+        RunExperiment(name, *runner, flags.options, std::cerr);
+    if (!report.ok()) return ReportError(report.status(), ExitCodeFor(report.status()));
+    std::cerr << absl::StrFormat("experiment %s done in %.1f s\n", name, report->seconds);
+    for (const ClaimResult& c : report->claims) {
+      std::cout << name << ": " << c.claim << ": " << c.verdict << " (" << c.measured << ")\n";
+    }
+    // The experiment's own summary, its figures relative to its directory.
+    std::ofstream own(flags.options.out_dir + "/" + name + "/summary.md", std::ios::trunc);
+    own << "## " << report->title << "\n\n"
+        << absl::StrReplaceAll(report->markdown, {{"@DIR@", ""}});
+    reports.push_back(std::move(*report));
+  }
+  const double total =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+
+  std::string md =
+      absl::StrCat("# rpgpe experiments\n\n", "- command: `", command_line, "`\n",
+                   "- runner: ", runner->Describe(), "\n", "- machine: ", Machine(), "\n",
+                   "- date: ", Now(), "\n", absl::StrFormat("- wall time: %.1f s\n", total),
+                   "- experiment seed: ", flags.options.seed, "\n\n");
+  for (const ExperimentReport& r : reports) {
+    absl::StrAppend(&md, "## ", r.title, "\n\n",
+                    absl::StrFormat("Wall time: %.1f s.\n\n", r.seconds),
+                    absl::StrReplaceAll(r.markdown, {{"@DIR@", r.name + "/"}}), "\n");
+  }
+  const std::string summary = flags.options.out_dir + "/summary.md";
+  std::ofstream out(summary, std::ios::trunc);
+  out << md;
+  out.close();
+  if (!out) {
+    return ReportError(absl::DataLossError(absl::StrCat("cannot write ", summary)), kExitFailure);
+  }
+  std::cerr << absl::StrFormat("summary in %s (%.1f s)\n", summary, total);
+  return kExitOk;
+}
+
+}  // namespace
+
+void RegisterExperimentCommand(CLI::App& app) {
+  CLI::App* sub = app.add_subcommand("experiment", "Run the paper's experiments (section 4)");
+  auto flags = std::make_shared<ExperimentFlags>(sub);
+  SetRunCallback(sub, [flags, sub]() {
+    std::vector<std::string> words = {"rpgpe", "experiment", flags->name};
+    if (flags->options.runs > 0) words.push_back(absl::StrCat("--runs ", flags->options.runs));
+    words.push_back("--out " + flags->options.out_dir);
+    words.push_back(absl::StrCat("--seed ", flags->options.seed));
+    words.push_back(flags->local ? "--local" : "--coordinator " + flags->coordinator);
+    if (flags->jobs > 0) words.push_back(absl::StrCat("--jobs ", flags->jobs));
+    if (flags->no_plot) words.push_back("--no-plot");
+    (void)sub;
+    return RunExperimentCommand(*flags, absl::StrJoin(words, " "));
+  });
+}
+
+}  // namespace rpgpe
