@@ -340,6 +340,7 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
   for (int v = 0; v < static_cast<int>(config.variants.size()); ++v) {
     for (int run = 0; run < runs; ++run) {
       v1::JobSpec proto = config.base;
+      if (options.lambda0 > 0) proto.mutable_lambda()->set_lambda0(options.lambda0);
       proto.set_method(config.variants[v].method);
       proto.set_variance_gradient(config.variants[v].variance_gradient);
       ExperimentJob job{v, 0, run, RunSeed(options.seed, config.name, 0, run, 0), {}};
@@ -462,7 +463,7 @@ absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
         proto.set_iterations(20);
         proto.add_initial_eta(kLqStarts[start]);
         proto.set_initial_tau(1.0);
-        proto.mutable_lambda()->set_lambda0(1e-5);
+        proto.mutable_lambda()->set_lambda0(options.lambda0 > 0 ? options.lambda0 : 1e-5);
         proto.set_test_episodes(100);
         ExperimentJob job{v, start, run, RunSeed(options.seed, name, start, run, 0), {}};
         proto.set_seed(job.seed);
@@ -582,7 +583,7 @@ absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentO
         proto.set_iterations(1);
         proto.add_initial_eta(kLqStarts[start]);
         proto.set_initial_tau(0.5);
-        proto.mutable_lambda()->set_lambda0(1e-5);
+        proto.mutable_lambda()->set_lambda0(options.lambda0 > 0 ? options.lambda0 : 1e-5);
         proto.set_test_episodes(100);
         ExperimentJob job{v, start, run, RunSeed(options.seed, name, start, run, 0), {}};
         proto.set_seed(job.seed);

@@ -31,6 +31,7 @@ struct ExperimentOptions {
   uint64_t seed = 2015;
   bool plot = true;  // run gnuplot (the .gp scripts are written either way)
   std::string gnuplot = "gnuplot";
+  double lambda0 = 0;  // > 0: overrides every job's lambda0 (a sensitivity study)
   int grid_threads = 0;  // threads for the J(eta, tau) contour grid (0: all cores)
 };
 

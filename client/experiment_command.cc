@@ -46,6 +46,9 @@ struct ExperimentFlags {
     app->add_option("--timeout", timeout_seconds, "deadline of each coordinator call in seconds")
         ->capture_default_str()
         ->check(CLI::Range(0.1, 86400.0));
+    app->add_option("--lambda0", options.lambda0,
+                    "override the paper's initial lambda in every job (sensitivity study)")
+        ->check(CLI::Range(1e-8, 1e-2));
     app->add_flag("--no-plot", no_plot, "write the gnuplot scripts but do not run gnuplot");
   }
 
@@ -137,6 +140,9 @@ void RegisterExperimentCommand(CLI::App& app) {
     words.push_back(flags->local ? "--local" : "--coordinator " + flags->coordinator);
     if (flags->jobs > 0) words.push_back(absl::StrCat("--jobs ", flags->jobs));
     if (flags->no_plot) words.push_back("--no-plot");
+    if (flags->options.lambda0 > 0) {
+      words.push_back(absl::StrCat("--lambda0 ", flags->options.lambda0));
+    }
     (void)sub;
     return RunExperimentCommand(*flags, absl::StrJoin(words, " "));
   });
