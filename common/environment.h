@@ -43,7 +43,9 @@ class Environment {
   virtual int state_dim() const = 0;
   virtual int action_dim() const = 0;
 
-  // Starts an episode. REQUIRES: state->size() == state_dim().
+  // Starts an episode. REQUIRES: state->size() == state_dim(). rng.stream()
+  // is StreamId::kTestRollout for test episodes and kRollout for training
+  // ones (the brush environment draws test episodes from its test shapes).
   virtual void Reset(RandomStream& rng, Eigen::VectorXd* state) = 0;
 
   // Applies `action` (size action_dim()) and writes the next state into

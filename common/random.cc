@@ -32,7 +32,8 @@ std::array<uint32_t, 4> Philox4x32(std::array<uint32_t, 4> ctr, std::array<uint3
 }
 
 RandomStream::RandomStream(uint64_t seed, uint64_t iteration, uint64_t index, StreamId stream)
-    : key_{static_cast<uint32_t>(seed), static_cast<uint32_t>(seed >> 32)},
+    : stream_(stream),
+      key_{static_cast<uint32_t>(seed), static_cast<uint32_t>(seed >> 32)},
       // Counter words: [block, index, iteration, stream | high bits].
       // Iterations and indices are below 2^32 in any valid job; their high
       // bits are folded into the last word so distinct cells never collide

@@ -45,8 +45,14 @@ class RandomStream {
   // Standard normal (Box-Muller on two uniforms; the second value is cached).
   double Normal();
 
+  // The stream this was created for (environments read it to tell training
+  // episodes, kRollout, from test episodes, kTestRollout).
+  StreamId stream() const { return stream_; }
+
  private:
   void Refill();
+
+  StreamId stream_;
 
   std::array<uint32_t, 2> key_;
   std::array<uint32_t, 4> counter_;
