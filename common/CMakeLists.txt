@@ -1,7 +1,9 @@
 # The numerical core: estimators, search distribution, environments,
 # policies, trainer. Plain C++, Eigen and abseil; no gRPC or protobuf.
 add_library(rpgpe_common
+  brush/shape.cc
   environment.cc
+  environments/brush.cc
   environments/lq.cc
   environments/mountain_car.cc
   estimator.cc
@@ -21,3 +23,8 @@ target_link_libraries(rpgpe_common PUBLIC
   Eigen3::Eigen
   absl::status absl::statusor absl::strings absl::str_format absl::synchronization
   Threads::Threads)
+
+# Stroke rendering for the brush environment (PNG via libpng).
+add_library(rpgpe_brush_render brush/render.cc)
+target_include_directories(rpgpe_brush_render PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(rpgpe_brush_render PUBLIC absl::status absl::statusor absl::strings PRIVATE PNG::PNG)

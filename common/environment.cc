@@ -6,6 +6,7 @@
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "common/environments/brush.h"
 #include "common/environments/lq.h"
 #include "common/environments/mountain_car.h"
 
@@ -26,6 +27,7 @@ EnvironmentRegistry& EnvironmentRegistry::Global() {
     auto* r = new EnvironmentRegistry;
     RegisterLq(r);
     RegisterMountainCar(r);
+    RegisterBrush(r);
     return r;
   }();
   return *registry;

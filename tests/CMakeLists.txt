@@ -59,3 +59,7 @@ rpgpe_test(dispatcher_test SOURCES dispatcher_test.cc LIBS rpgpe_coordinator_lib
 
 # --- experiments (client/experiment.h): statistics, and the pipeline end to end ---
 rpgpe_e2e_test(experiment_test SOURCES experiment_test.cc LIBS rpgpe_cli_lib TIMEOUT 600)
+
+# --- brush environment and stroke rendering ---
+rpgpe_test(brush_render_test SOURCES brush_render_test.cc LIBS rpgpe_brush_render PNG::PNG)
+rpgpe_test(brush_env_test SOURCES brush_env_test.cc LIBS rpgpe_common)
