@@ -20,8 +20,11 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_replace.h"
+#include "client/brush_painting.h"
 #include "client/plot.h"
+#include "common/brush/shape.h"
 #include "common/environment.h"
+#include "common/environments/brush.h"
 #include "common/rollout_backend.h"
 #include "proto/convert.h"
 
@@ -149,6 +152,9 @@ class ExperimentOutput {
     }
     return absl::OkStatus();
   }
+
+  // Records a file written by someone else into dir().
+  void Add(const std::string& file) { files_.push_back(name_ + "/" + file); }
 
   std::vector<std::string> files() const { return files_; }
 
@@ -327,7 +333,23 @@ struct CurvesConfig {
   v1::JobSpec base;  // everything but method, variance_gradient and seed
   int default_runs = 20;
   std::string paper_claims_note;
+  // Paper claims as (better, worse) variant labels; every pair must be in
+  // `variants`.
+  std::vector<std::pair<std::string, std::string>> claims;
+  // Runs after the curves with every job and outcome; appends to the
+  // markdown (e.g. the brush experiment's renderings).
+  std::function<absl::Status(const std::vector<ExperimentJob>&, const std::vector<JobOutcome>&,
+                             ExperimentOutput&, std::string*)>
+      extra;
 };
+
+std::vector<std::pair<std::string, std::string>> PaperLearningCurveClaims() {
+  return {{kRPgpe.label, kPgpe.label},
+          {kRPgpeOb.label, kPgpeOb.label},
+          {kPgpeOb.label, kPgpe.label},
+          {kRPgpeOb.label, kPgpe.label},
+          {kRPgpeOb.label, kRPgpe.label}};
+}
 
 // Final test return per variant and run, and the curve data.
 absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner& runner,
@@ -418,19 +440,21 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
                     FormatMeanSe(Summarize(final_return[v])), " | ", runs, " |\n");
   }
   auto F = [&](const Variant& v) { return final_return[index.at(v.label)]; };
-  report.claims.push_back(Claim("R-PGPE outperforms PGPE", F(kRPgpe), F(kPgpe)));
-  report.claims.push_back(Claim("R-PGPE_OB outperforms PGPE_OB", F(kRPgpeOb), F(kPgpeOb)));
-  report.claims.push_back(Claim("PGPE_OB outperforms PGPE", F(kPgpeOb), F(kPgpe)));
-  for (const Variant& other : {kPgpe, kPgpeOb, kRPgpe}) {
-    report.claims.push_back(Claim(absl::StrCat("R-PGPE_OB performs best (vs ", other.label, ")"),
-                                  F(kRPgpeOb), F(other)));
+  for (const auto& [better, worse] : config.claims) {
+    report.claims.push_back(Claim(absl::StrCat(better, " outperforms ", worse),
+                                  final_return[index.at(better)], final_return[index.at(worse)]));
   }
-  if (index.count(kRPgpeExact.label)) {
+  if (index.count(kRPgpeExact.label) && index.count(kRPgpe.label)) {
     report.claims.push_back(ExactVsPaper("R-PGPE", F(kRPgpeExact), F(kRPgpe)));
+  }
+  if (index.count(kRPgpeObExact.label) && index.count(kRPgpeOb.label)) {
     report.claims.push_back(ExactVsPaper("R-PGPE_OB", F(kRPgpeObExact), F(kRPgpeOb)));
   }
   absl::StrAppend(&md, "\n", ClaimsTable(report.claims), "\n", config.paper_claims_note, "\n![",
                   config.title, "](@DIR@", png, ")\n");
+  if (config.extra) {
+    if (absl::Status s = config.extra(jobs, *outcomes, out, &md); !s.ok()) return s;
+  }
   report.markdown = md;
   report.files = out.files();
   return report;
@@ -751,6 +775,7 @@ CurvesConfig LqCurves() {
   c.base.mutable_lambda()->set_lambda0(1e-5);
   c.base.set_test_episodes(100);
   c.base.set_test_interval(1);
+  c.claims = PaperLearningCurveClaims();
   c.paper_claims_note =
       "Paper (Fig. 4): R-PGPE outperforms PGPE, R-PGPE_OB outperforms PGPE_OB, PGPE_OB "
       "outperforms PGPE, and R-PGPE_OB is best. eta_0 ~ N(0, 1), tau_0 = 1 (the paper does not "
@@ -772,10 +797,127 @@ CurvesConfig MountainCarCurves() {
   c.base.set_initial_tau(1.0);
   c.base.set_test_episodes(100);
   c.base.set_test_interval(1);
+  c.claims = PaperLearningCurveClaims();
   c.paper_claims_note =
       "Paper (Fig. 5): the regularized methods consistently outperform their counterparts and "
       "R-PGPE_OB performs best. A car that never reaches the goal scores -17.4 "
       "(-sum_{t<40} 0.95^t).\n";
+  return c;
+}
+
+// ------------------------------------------------------------ Fig. 7
+
+// The composite drawing's shapes: $RPGPE_SHAPES, ./docs/brush/kanji.shapes,
+// or the source tree's copy.
+std::string CompositeShapesPath() {
+  const char* env = std::getenv("RPGPE_COMPOSITE_SHAPES");
+  if (env != nullptr && *env != '\0') return env;
+  for (const std::string& p : {std::string("docs/brush/kanji.shapes"),
+                               std::string(RPGPE_SOURCE_DIR) + "/docs/brush/kanji.shapes"}) {
+    if (std::filesystem::exists(p)) return p;
+  }
+  return "";
+}
+
+absl::Status RenderBrushExamples(const std::vector<ExperimentJob>& jobs,
+                                 const std::vector<JobOutcome>& outcomes, ExperimentOutput& out,
+                                 std::string* md) {
+  // The R-PGPE_OB run with the median final test return: a representative
+  // policy, not the luckiest.
+  std::vector<std::pair<double, size_t>> runs;
+  for (size_t i = 0; i < jobs.size(); ++i) {
+    if (jobs[i].spec.method == Method::kRPgpeOb)
+      runs.push_back({outcomes[i].result.test_return, i});
+  }
+  if (runs.empty()) return absl::OkStatus();
+  std::sort(runs.begin(), runs.end());
+  const size_t median = runs[runs.size() / 2].second;
+  const Eigen::VectorXd theta = outcomes[median].result.dist.eta;
+  absl::StatusOr<BrushParams> params =
+      BrushParams::FromEnvParams(jobs[median].spec.problem.env.params);
+  if (!params.ok()) return params.status();
+
+  PaintOptions paint;
+  paint.params = *params;
+  paint.render.width = 960;
+  paint.render.height = 720;
+  absl::StatusOr<Painting> tests = PaintStrokes(theta, brush::TestShapes(), paint);
+  if (!tests.ok()) return tests.status();
+  if (absl::Status s = brush::WritePng(tests->strokes, out.dir() + "/brush-strokes.png"); !s.ok()) {
+    return s;
+  }
+  out.Add("brush-strokes.png");
+  // Fig. 8: one stroke and its trajectory.
+  PaintOptions one = paint;
+  one.render.width = 720;
+  one.render.height = 540;
+  absl::StatusOr<Painting> single =
+      PaintStrokes(theta, {brush::TestShapes().at(2)}, one);  // oblique-45
+  if (!single.ok()) return single.status();
+  if (absl::Status s = brush::WritePng(single->strokes, out.dir() + "/brush-stroke.png"); !s.ok()) {
+    return s;
+  }
+  if (absl::Status s = brush::WritePng(single->trajectory, out.dir() + "/brush-trajectory.png");
+      !s.ok()) {
+    return s;
+  }
+  out.Add("brush-stroke.png");
+  out.Add("brush-trajectory.png");
+  absl::StrAppend(
+      md, "\nStrokes painted by the median R-PGPE_OB run's policy (eta of run ", jobs[median].run,
+      ", final test return ", absl::StrFormat("%.3f", outcomes[median].result.test_return),
+      ") on the oblique test strokes, one stroke with its brush trajectory (Fig. 8)",
+      ":\n\n![test strokes](@DIR@brush-strokes.png)\n\n",
+      "![one stroke](@DIR@brush-stroke.png) ![its trajectory](@DIR@brush-trajectory.png)\n");
+
+  const std::string shapes_path = CompositeShapesPath();
+  if (shapes_path.empty()) {
+    absl::StrAppend(md,
+                    "\n(The composite drawing was skipped: docs/brush/kanji.shapes not "
+                    "found; set RPGPE_COMPOSITE_SHAPES.)\n");
+    return absl::OkStatus();
+  }
+  absl::StatusOr<std::vector<brush::StrokeShape>> shapes = brush::LoadShapes(shapes_path);
+  if (!shapes.ok()) return shapes.status();
+  PaintOptions composite = paint;
+  composite.grid_layout = false;
+  composite.render.width = 1000;
+  composite.render.height = 520;
+  absl::StatusOr<Painting> drawing = PaintStrokes(theta, *shapes, composite);
+  if (!drawing.ok()) return drawing.status();
+  if (absl::Status s = brush::WritePng(drawing->strokes, out.dir() + "/brush-composite.png");
+      !s.ok()) {
+    return s;
+  }
+  out.Add("brush-composite.png");
+  absl::StrAppend(md,
+                  "\nA composite drawing (Fig. 10's idea): the kanji 木 and 人 from "
+                  "docs/brush/kanji.shapes, each stroke painted by the same policy:\n\n"
+                  "![composite](@DIR@brush-composite.png)\n");
+  return absl::OkStatus();
+}
+
+CurvesConfig BrushCurves() {
+  CurvesConfig c;
+  c.name = "brush";
+  c.title = "Fig. 7: sumi-e brush strokes (our reconstruction)";
+  c.variants = {kPgpeOb, kRPgpeOb, kRPgpeObExact};
+  c.base.mutable_env()->set_name("brush");
+  c.base.set_samples(60);
+  c.base.set_horizon(30);
+  c.base.set_discount(0.99);
+  c.base.set_iterations(50);
+  c.base.mutable_lambda()->set_lambda0(1e-6);
+  c.base.set_eta_init("zero");
+  c.base.set_initial_tau(1.0);
+  c.base.set_test_episodes(60);
+  c.base.set_test_interval(1);
+  c.claims = {{kRPgpeOb.label, kPgpeOb.label}};
+  c.paper_claims_note =
+      "Paper (Fig. 7): R-PGPE_OB outperforms PGPE_OB and its updates are more reliable. The "
+      "environment is our reconstruction (docs/brush.md), so the returns are not comparable with "
+      "the paper's in scale. Test returns are over 60 episodes on the oblique test strokes.\n";
+  c.extra = RenderBrushExamples;
   return c;
 }
 
@@ -788,8 +930,10 @@ std::map<std::string, ExperimentFn>& Registry() {
       {"one-step", RunOneStep},
       {"lq", [](JobRunner& r, const ExperimentOptions& o,
                 std::ostream& l) { return RunCurves(LqCurves(), r, o, l); }},
-      {"mountain-car", [](JobRunner& r, const ExperimentOptions& o, std::ostream& l) {
-         return RunCurves(MountainCarCurves(), r, o, l);
+      {"mountain-car", [](JobRunner& r, const ExperimentOptions& o,
+                          std::ostream& l) { return RunCurves(MountainCarCurves(), r, o, l); }},
+      {"brush", [](JobRunner& r, const ExperimentOptions& o, std::ostream& l) {
+         return RunCurves(BrushCurves(), r, o, l);
        }}};
   return *registry;
 }
@@ -825,7 +969,7 @@ std::string PairedVerdict(const std::vector<double>& a, const std::vector<double
 }
 
 std::vector<std::string> ExperimentNames() {
-  std::vector<std::string> names = {"trajectories", "one-step", "lq", "mountain-car"};
+  std::vector<std::string> names = {"trajectories", "one-step", "lq", "mountain-car", "brush"};
   for (const auto& [name, fn] : Registry()) {
     if (std::find(names.begin(), names.end(), name) == names.end()) names.push_back(name);
   }

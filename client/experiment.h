@@ -31,7 +31,7 @@ struct ExperimentOptions {
   uint64_t seed = 2015;
   bool plot = true;  // run gnuplot (the .gp scripts are written either way)
   std::string gnuplot = "gnuplot";
-  double lambda0 = 0;  // > 0: overrides every job's lambda0 (a sensitivity study)
+  double lambda0 = 0;    // > 0: overrides every job's lambda0 (a sensitivity study)
   int grid_threads = 0;  // threads for the J(eta, tau) contour grid (0: all cores)
 };
 
@@ -69,8 +69,8 @@ inline constexpr char kCsvHeader[] =
     "experiment,variant,method,variance_gradient,start,run,seed,iteration,mean_return,"
     "test_return,lambda,v_hat,baseline,eta_0,tau_0";
 
-// "trajectories", "one-step", "lq", "mountain-car" (and "brush" once the
-// environment is registered), in the order `all` runs them.
+// "trajectories", "one-step", "lq", "mountain-car", "brush", in the order
+// `all` runs them.
 std::vector<std::string> ExperimentNames();
 
 // Runs one experiment. Progress lines go to `log`. InvalidArgument for an

@@ -8,6 +8,7 @@
 #include "client/experiment_command.h"
 #include "client/local_command.h"
 #include "client/remote_commands.h"
+#include "client/render_command.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"rpgpe: variance-regularized policy gradients (PGPE, R-PGPE)", "rpgpe"};
@@ -16,5 +17,6 @@ int main(int argc, char** argv) {
   rpgpe::RegisterEvaluateCommand(app);
   rpgpe::RegisterRemoteCommands(app);
   rpgpe::RegisterExperimentCommand(app);
+  rpgpe::RegisterRenderCommand(app);
   return rpgpe::RunApp(app, argc, argv);
 }

@@ -97,6 +97,11 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
        6 * kRuns * (50 + 1),
        {"mountain-car.png"},
        {"| PGPE_OB |", "| R-PGPE (exact grad V) |"}},
+      {"brush",
+       3 * kRuns * (50 + 1),
+       {"brush.png", "brush-strokes.png", "brush-stroke.png", "brush-trajectory.png",
+        "brush-composite.png"},
+       {"| PGPE_OB |", "| R-PGPE_OB |"}},
   };
   const std::string summary = ReadFile(dir + "/remote/summary.md");
   for (const Expected& e : expected) {
@@ -126,7 +131,7 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
                 line.find("| exact form is") != std::string::npos)
         << line;
   }
-  EXPECT_EQ(claims, 3 + 12 + 8 + 8);
+  EXPECT_EQ(claims, 3 + 12 + 7 + 7 + 2);  // trajectories, one-step, lq, mountain car, brush
 
   // In-process, the same seeds give the same data, byte for byte.
   const CommandResult local =
