@@ -18,6 +18,7 @@ target_include_directories(rpgpe_cli_lib PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_IN
 target_link_libraries(rpgpe_cli_lib PUBLIC
   rpgpe_convert
   rpgpe_proto
+  rpgpe_transport
   rpgpe_common
   rpgpe_brush_render
   nlohmann_json::nlohmann_json

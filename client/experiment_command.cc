@@ -20,6 +20,7 @@
 #include "client/command.h"
 #include "client/experiment.h"
 #include "client/job_runner.h"
+#include "proto/transport.h"
 
 namespace rpgpe {
 namespace {
@@ -50,7 +51,10 @@ struct ExperimentFlags {
                     "override the paper's initial lambda in every job (sensitivity study)")
         ->check(CLI::Range(1e-8, 1e-2));
     app->add_flag("--no-plot", no_plot, "write the gnuplot scripts but do not run gnuplot");
+    AddTransportFlags(app, &transport, /*daemon=*/false);
   }
+
+  TransportOptions transport;
 
   std::string name;
   ExperimentOptions options;
@@ -83,9 +87,13 @@ int RunExperimentCommand(ExperimentFlags& flags, const std::string& command_line
   } else {
     names = {flags.name};
   }
+  if (absl::Status s = ResolveTransport(&flags.transport, /*daemon=*/false); !s.ok()) {
+    return ReportError(s, kExitUsage);
+  }
   std::unique_ptr<JobRunner> runner =
       flags.local ? NewLocalJobRunner(flags.jobs)
-                  : NewCoordinatorJobRunner(flags.coordinator, flags.jobs > 0 ? flags.jobs : 64,
+                  : NewCoordinatorJobRunner(flags.coordinator, flags.transport,
+                                            flags.jobs > 0 ? flags.jobs : 64,
                                             static_cast<int64_t>(flags.timeout_seconds * 1000));
   const auto start = std::chrono::steady_clock::now();
   std::vector<ExperimentReport> reports;

@@ -84,12 +84,12 @@ absl::Status FromGrpc(const grpc::Status& status, const std::string& what) {
 
 class CoordinatorJobRunner : public JobRunner {
  public:
-  CoordinatorJobRunner(std::string address, int max_in_flight, int64_t rpc_timeout_ms)
+  CoordinatorJobRunner(std::string address, const TransportOptions& transport, int max_in_flight,
+                       int64_t rpc_timeout_ms)
       : address_(std::move(address)),
         max_in_flight_(std::max(1, max_in_flight)),
         rpc_timeout_ms_(rpc_timeout_ms),
-        stub_(v1::Coordinator::NewStub(
-            grpc::CreateChannel(address_, grpc::InsecureChannelCredentials()))) {}
+        stub_(v1::Coordinator::NewStub(ChannelFor(address_, transport))) {}
 
   absl::StatusOr<std::vector<JobOutcome>> RunAll(const std::vector<JobSpec>& specs,
                                                  const std::string& label,
@@ -196,9 +196,11 @@ std::unique_ptr<JobRunner> NewLocalJobRunner(int parallel_jobs) {
   return std::make_unique<LocalJobRunner>(parallel_jobs);
 }
 
-std::unique_ptr<JobRunner> NewCoordinatorJobRunner(std::string address, int max_in_flight,
-                                                   int64_t rpc_timeout_ms) {
-  return std::make_unique<CoordinatorJobRunner>(std::move(address), max_in_flight, rpc_timeout_ms);
+std::unique_ptr<JobRunner> NewCoordinatorJobRunner(std::string address,
+                                                   const TransportOptions& transport,
+                                                   int max_in_flight, int64_t rpc_timeout_ms) {
+  return std::make_unique<CoordinatorJobRunner>(std::move(address), transport, max_in_flight,
+                                                rpc_timeout_ms);
 }
 
 }  // namespace rpgpe

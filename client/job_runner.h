@@ -16,6 +16,7 @@
 #include "absl/status/statusor.h"
 #include "common/job_spec.h"
 #include "common/trainer.h"
+#include "proto/transport.h"
 
 namespace rpgpe {
 
@@ -48,8 +49,10 @@ std::unique_ptr<JobRunner> NewLocalJobRunner(int parallel_jobs);
 // Submits the jobs to the coordinator at `address` (at most `max_in_flight`
 // unfinished at a time), follows them to the end and fetches history and
 // result. Every RPC has a deadline of `rpc_timeout_ms`.
-std::unique_ptr<JobRunner> NewCoordinatorJobRunner(std::string address, int max_in_flight,
-                                                   int64_t rpc_timeout_ms);
+// REQUIRES: `transport` resolved (ResolveTransport).
+std::unique_ptr<JobRunner> NewCoordinatorJobRunner(std::string address,
+                                                   const TransportOptions& transport,
+                                                   int max_in_flight, int64_t rpc_timeout_ms);
 
 }  // namespace rpgpe
 

@@ -16,6 +16,7 @@
 #include "client/job_flags.h"
 #include "client/output.h"
 #include "proto/convert.h"
+#include "proto/transport.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 
 namespace rpgpe {
@@ -36,8 +37,10 @@ struct ConnectionFlags {
         ->type_name("SECONDS")
         ->check(CLI::Range(0.001, 86400.0));
     app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+    AddTransportFlags(app, &transport, /*daemon=*/false);
   }
 
+  TransportOptions transport;
   std::string address = DefaultCoordinator();
   double timeout_seconds = 10.0;
   std::string output = "text";
@@ -45,10 +48,14 @@ struct ConnectionFlags {
 
 class Connection {
  public:
-  explicit Connection(const ConnectionFlags& flags)
-      : flags_(flags),
-        stub_(v1::Coordinator::NewStub(
-            grpc::CreateChannel(flags.address, grpc::InsecureChannelCredentials()))) {}
+  // Resolves the TLS and token flags; check ok() before use.
+  explicit Connection(const ConnectionFlags& flags) : flags_(flags), transport_(flags.transport) {
+    status_ = ResolveTransport(&transport_, /*daemon=*/false);
+    if (status_.ok()) stub_ = v1::Coordinator::NewStub(ChannelFor(flags.address, transport_));
+  }
+
+  bool ok() const { return status_.ok(); }
+  const absl::Status& status() const { return status_; }
 
   v1::Coordinator::Stub* stub() { return stub_.get(); }
 
@@ -79,6 +86,8 @@ class Connection {
 
  private:
   const ConnectionFlags& flags_;
+  TransportOptions transport_;
+  absl::Status status_;
   std::unique_ptr<v1::Coordinator::Stub> stub_;
 };
 
@@ -112,6 +121,7 @@ int RunSubmit(const SubmitOptions& options) {
   absl::StatusOr<v1::JobSpec> spec = options.job.ToProto();
   if (!spec.ok()) return ReportError(spec.status(), kExitUsage);
   Connection connection(options.connection);
+  if (!connection.ok()) return ReportError(connection.status(), kExitUsage);
   grpc::ClientContext context;
   connection.Prepare(&context);
   v1::SubmitJobRequest request;
@@ -151,6 +161,7 @@ int RunStatus(const JobIdOptions& options) {
   absl::StatusOr<OutputFormat> format = Format(options.connection);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   Connection connection(options.connection);
+  if (!connection.ok()) return ReportError(connection.status(), kExitUsage);
   grpc::ClientContext context;
   connection.Prepare(&context);
   v1::GetJobRequest request;
@@ -204,6 +215,7 @@ int RunWatch(const WatchOptions& options) {
   absl::StatusOr<OutputFormat> format = Format(options.job.connection);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   Connection connection(options.job.connection);
+  if (!connection.ok()) return ReportError(connection.status(), kExitUsage);
   int64_t next = 0;
   v1::JobState state = v1::JOB_STATE_UNSPECIFIED;
   int64_t iterations = 0;
@@ -268,6 +280,7 @@ int RunCancel(const JobIdOptions& options) {
   absl::StatusOr<OutputFormat> format = Format(options.connection);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   Connection connection(options.connection);
+  if (!connection.ok()) return ReportError(connection.status(), kExitUsage);
   grpc::ClientContext context;
   connection.Prepare(&context);
   v1::CancelJobRequest request;
@@ -288,6 +301,7 @@ int RunResult(const JobIdOptions& options) {
   absl::StatusOr<OutputFormat> format = Format(options.connection);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   Connection connection(options.connection);
+  if (!connection.ok()) return ReportError(connection.status(), kExitUsage);
   grpc::ClientContext context;
   connection.Prepare(&context);
   v1::GetResultRequest request;
@@ -315,6 +329,7 @@ int RunHistory(const JobIdOptions& options) {
   absl::StatusOr<OutputFormat> format = Format(options.connection);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   Connection connection(options.connection);
+  if (!connection.ok()) return ReportError(connection.status(), kExitUsage);
   grpc::ClientContext context;
   connection.Prepare(&context);
   v1::GetHistoryRequest request;
@@ -345,6 +360,7 @@ int RunList(const ListOptions& options) {
   absl::StatusOr<OutputFormat> format = Format(options.connection);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   Connection connection(options.connection);
+  if (!connection.ok()) return ReportError(connection.status(), kExitUsage);
   grpc::ClientContext context;
   connection.Prepare(&context);
   v1::ListJobsResponse response;
@@ -370,6 +386,7 @@ int RunWorkers(const ListOptions& options) {
   absl::StatusOr<OutputFormat> format = Format(options.connection);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   Connection connection(options.connection);
+  if (!connection.ok()) return ReportError(connection.status(), kExitUsage);
   grpc::ClientContext context;
   connection.Prepare(&context);
   v1::ListWorkersResponse response;

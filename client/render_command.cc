@@ -19,6 +19,7 @@
 #include "client/brush_painting.h"
 #include "client/command.h"
 #include "proto/convert.h"
+#include "proto/transport.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 
 namespace rpgpe {
@@ -57,7 +58,10 @@ struct RenderFlags {
         ->check(CLI::IsMember({"grid", "as-is"}));
     app->add_option("--timeout", timeout_seconds, "deadline of coordinator calls in seconds")
         ->capture_default_str();
+    AddTransportFlags(app, &transport, /*daemon=*/false);
   }
+
+  TransportOptions transport;
 
   std::string job, result, theta, coordinator, shapes_file, set = "test", out = "strokes.png";
   std::string trajectory, ink = "181614", paper = "faf6ec", layout;
@@ -119,8 +123,9 @@ absl::StatusOr<Eigen::VectorXd> ParseTheta(const std::string& text) {
 
 // A finished job's eta and its environment parameters.
 absl::Status FetchJob(const RenderFlags& flags, Eigen::VectorXd* eta, BrushParams* params) {
-  auto stub = v1::Coordinator::NewStub(
-      grpc::CreateChannel(flags.coordinator, grpc::InsecureChannelCredentials()));
+  TransportOptions transport = flags.transport;
+  if (absl::Status s = ResolveTransport(&transport, /*daemon=*/false); !s.ok()) return s;
+  auto stub = v1::Coordinator::NewStub(ChannelFor(flags.coordinator, transport));
   grpc::ClientContext context;
   context.set_deadline(
       std::chrono::system_clock::now() +

@@ -16,7 +16,7 @@ add_library(rpgpe_coordinator_lib
   worker_registry.cc
 )
 target_include_directories(rpgpe_coordinator_lib PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(rpgpe_coordinator_lib PUBLIC rpgpe_convert rpgpe_job_store spdlog::spdlog)
+target_link_libraries(rpgpe_coordinator_lib PUBLIC rpgpe_convert rpgpe_job_store rpgpe_transport spdlog::spdlog)
 
 add_executable(rpgpe-coordinator main.cc)
 target_include_directories(rpgpe-coordinator PRIVATE ${CLI11_INCLUDE_DIR})

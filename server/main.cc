@@ -20,6 +20,7 @@
 #include <thread>
 
 #include "common/signals.h"
+#include "proto/transport.h"
 #include "server/clock.h"
 #include "server/coordinator_service.h"
 #include "server/dispatcher.h"
@@ -48,6 +49,8 @@ int main(int argc, char** argv) {
   int max_running_jobs = 256;
   int max_message_mb = 64;
   rpgpe::DispatcherOptions dispatch;
+  rpgpe::TransportOptions transport;
+  std::string health_listen;
   app.add_option("--listen", listen, "HOST:PORT to serve on (port 0 picks a free one)")
       ->capture_default_str();
   app.add_option("--db", db, "SQLite job store file")->capture_default_str();
@@ -84,7 +87,20 @@ int main(int argc, char** argv) {
   app.add_option("--max-message-mb", max_message_mb, "largest gRPC message accepted or sent")
       ->capture_default_str()
       ->check(CLI::Range(1, 2047));
+  app.add_option("--health-listen", health_listen,
+                 "also serve grpc.health.v1.Health alone, in plaintext, on HOST:PORT "
+                 "(for Kubernetes gRPC probes, which cannot do TLS or tokens)");
+  rpgpe::AddTransportFlags(&app, &transport, /*daemon=*/true);
   CLI11_PARSE(app, argc, argv);
+  transport.max_message_bytes = max_message_mb << 20;
+  if (absl::Status s = rpgpe::ResolveTransport(&transport, /*daemon=*/true); !s.ok()) {
+    std::fprintf(stderr, "error: %s\n", std::string(s.message()).c_str());
+    return 2;
+  }
+  if (absl::Status s = rpgpe::CheckListenAddress(listen, transport); !s.ok()) {
+    std::fprintf(stderr, "error: %s\n", std::string(s.message()).c_str());
+    return 2;
+  }
   if (heartbeat_timeout_ms <= heartbeat_interval_ms) {
     std::fprintf(stderr,
                  "error: --heartbeat-timeout-ms (%lld) must be greater than "
@@ -108,7 +124,7 @@ int main(int argc, char** argv) {
   rpgpe::WorkerRegistry registry(clock, heartbeat_timeout_ms,
                                  rpgpe::WorkerRegistry::NewIncarnationPrefix());
   rpgpe::ChannelSettings channel_settings;
-  channel_settings.max_message_bytes = max_message_mb << 20;
+  channel_settings.transport = transport;
   rpgpe::GrpcWorkerClient worker_client(channel_settings);
   rpgpe::Dispatcher dispatcher(&registry, &worker_client, clock, dispatch);
   registry.SetChangeListener([&dispatcher] { dispatcher.NotifyChange(); });
@@ -121,7 +137,7 @@ int main(int argc, char** argv) {
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int port = 0;
-  builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);
+  builder.AddListeningPort(listen, rpgpe::ServerCredentialsFor(transport), &port);
   builder.RegisterService(&service);
   builder.SetMaxReceiveMessageSize(max_message_mb << 20);
   builder.SetMaxSendMessageSize(max_message_mb << 20);
@@ -130,7 +146,29 @@ int main(int argc, char** argv) {
     spdlog::critical("cannot listen on {}", listen);
     return 1;
   }
-  spdlog::info("listening on {}:{} (job store {})", HostOf(listen), port, db);
+  spdlog::info("listening on {}:{} (job store {}; {}{}{})", HostOf(listen), port, db,
+               transport.tls_server() ? (transport.mtls ? "mTLS" : "TLS") : "plaintext",
+               transport.token.empty() ? "" : ", bearer token", "");
+  if (transport.insecure && !rpgpe::IsLoopbackHost(listen) && !transport.tls_server() &&
+      transport.token.empty()) {
+    spdlog::warn(
+        "--insecure: serving {} without TLS or token; anyone who can reach it can "
+        "submit jobs and register workers",
+        listen);
+  }
+  std::unique_ptr<grpc::Server> health_server;
+  if (!health_listen.empty()) {
+    grpc::ServerBuilder health_builder;
+    int health_port = 0;
+    health_builder.AddListeningPort(health_listen, grpc::InsecureServerCredentials(), &health_port);
+    health_server = health_builder.BuildAndStart();  // the default health service only
+    if (!health_server || health_port == 0) {
+      spdlog::critical("cannot listen on --health-listen {}", health_listen);
+      return 1;
+    }
+    spdlog::info("health service on {}:{} (plaintext, health only)", HostOf(health_listen),
+                 health_port);
+  }
   if (!port_file.empty()) {
     std::ofstream(port_file + ".tmp") << port << "\n";
     std::rename((port_file + ".tmp").c_str(), port_file.c_str());
@@ -157,6 +195,7 @@ int main(int argc, char** argv) {
   service.StopWatches();
   jobs.Shutdown();
   server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
+  if (health_server) health_server->Shutdown(std::chrono::system_clock::now());
   {
     std::lock_guard<std::mutex> lock(expiry_mu);
     stopping = true;

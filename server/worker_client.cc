@@ -32,15 +32,13 @@ v1::Worker::Stub* GrpcWorkerClient::StubFor(const std::string& address) {
   auto it = stubs_.find(address);
   if (it != stubs_.end()) return it->second.get();
   grpc::ChannelArguments args;
-  args.SetMaxReceiveMessageSize(settings_.max_message_bytes);
-  args.SetMaxSendMessageSize(settings_.max_message_bytes);
   // Fail fast on a dead worker instead of waiting for the deadline.
   args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
   args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 2000);
   args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 2000);
   args.SetInt(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
-  auto channel = grpc::CreateCustomChannel(address, settings_.credentials, args);
+  auto channel = ChannelFor(address, settings_.transport, args);
   auto stub = v1::Worker::NewStub(channel);
   v1::Worker::Stub* raw = stub.get();
   stubs_[address] = std::move(stub);

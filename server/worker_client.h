@@ -17,6 +17,7 @@
 #include "absl/status/statusor.h"
 #include "common/rollout.h"
 #include "common/rollout_backend.h"
+#include "proto/transport.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 
 namespace rpgpe {
@@ -46,8 +47,7 @@ class WorkerClient {
 
 // Options for every channel the coordinator opens to workers.
 struct ChannelSettings {
-  std::shared_ptr<grpc::ChannelCredentials> credentials = grpc::InsecureChannelCredentials();
-  int max_message_bytes = 64 << 20;
+  TransportOptions transport;  // TLS, token and message size of the calls to workers
 };
 
 class GrpcWorkerClient : public WorkerClient {

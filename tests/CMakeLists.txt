@@ -63,3 +63,6 @@ rpgpe_e2e_test(experiment_test SOURCES experiment_test.cc LIBS rpgpe_cli_lib TIM
 # --- brush environment and stroke rendering ---
 rpgpe_test(brush_render_test SOURCES brush_render_test.cc LIBS rpgpe_brush_render PNG::PNG)
 rpgpe_test(brush_env_test SOURCES brush_env_test.cc LIBS rpgpe_common)
+
+# --- transport security: TLS, mTLS, tokens, listen policy, size limits ---
+rpgpe_e2e_test(security_test SOURCES security_test.cc LIBS rpgpe_transport TIMEOUT 300)

@@ -1,7 +1,7 @@
 # The stateless rollout worker.
 add_library(rpgpe_worker_lib membership.cc worker_service.cc)
 target_include_directories(rpgpe_worker_lib PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert spdlog::spdlog)
+target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert rpgpe_transport spdlog::spdlog)
 
 add_executable(rpgpe-worker main.cc)
 target_include_directories(rpgpe-worker PRIVATE ${CLI11_INCLUDE_DIR})

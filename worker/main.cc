@@ -18,6 +18,7 @@
 #include <thread>
 
 #include "common/signals.h"
+#include "proto/transport.h"
 #include "worker/membership.h"
 #include "worker/worker_service.h"
 
@@ -47,6 +48,8 @@ int main(int argc, char** argv) {
   std::string log_level = "info";
   int threads = 0;
   int max_message_mb = 64;
+  rpgpe::TransportOptions transport;
+  std::string health_listen;
   app.add_option("--coordinator", coordinator,
                  "coordinator HOST:PORT (default $RPGPE_COORDINATOR or 127.0.0.1:50051)")
       ->capture_default_str();
@@ -65,7 +68,20 @@ int main(int argc, char** argv) {
   app.add_option("--max-message-mb", max_message_mb, "largest gRPC message accepted or sent")
       ->capture_default_str()
       ->check(CLI::Range(1, 2047));
+  app.add_option("--health-listen", health_listen,
+                 "also serve grpc.health.v1.Health alone, in plaintext, on HOST:PORT "
+                 "(for Kubernetes gRPC probes, which cannot do TLS or tokens)");
+  rpgpe::AddTransportFlags(&app, &transport, /*daemon=*/true);
   CLI11_PARSE(app, argc, argv);
+  transport.max_message_bytes = max_message_mb << 20;
+  if (absl::Status s = rpgpe::ResolveTransport(&transport, /*daemon=*/true); !s.ok()) {
+    std::fprintf(stderr, "error: %s\n", std::string(s.message()).c_str());
+    return 2;
+  }
+  if (absl::Status s = rpgpe::CheckListenAddress(listen, transport); !s.ok()) {
+    std::fprintf(stderr, "error: %s\n", std::string(s.message()).c_str());
+    return 2;
+  }
 
   rpgpe::BlockTerminationSignals();
   spdlog::set_level(spdlog::level::from_str(log_level));
@@ -76,7 +92,7 @@ int main(int argc, char** argv) {
   grpc::EnableDefaultHealthCheckService(true);
   grpc::ServerBuilder builder;
   int port = 0;
-  builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);
+  builder.AddListeningPort(listen, rpgpe::ServerCredentialsFor(transport), &port);
   builder.RegisterService(&service);
   builder.SetMaxReceiveMessageSize(max_message_mb << 20);
   builder.SetMaxSendMessageSize(max_message_mb << 20);
@@ -90,8 +106,25 @@ int main(int argc, char** argv) {
     if (host == "0.0.0.0" || host == "[::]" || host.empty()) host = "127.0.0.1";
     advertise = host + ":" + std::to_string(port);
   }
-  spdlog::info("serving on {}:{} with {} threads; advertising {} to coordinator {}", HostOf(listen),
-               port, threads, advertise, coordinator);
+  spdlog::info("serving on {}:{} with {} threads ({}{}); advertising {} to coordinator {}",
+               HostOf(listen), port, threads,
+               transport.tls_server() ? (transport.mtls ? "mTLS" : "TLS") : "plaintext",
+               transport.token.empty() ? "" : ", bearer token", advertise, coordinator);
+  if (transport.insecure && !rpgpe::IsLoopbackHost(listen) && !transport.tls_server() &&
+      transport.token.empty()) {
+    spdlog::warn("--insecure: serving {} without TLS or token", listen);
+  }
+  std::unique_ptr<grpc::Server> health_server;
+  if (!health_listen.empty()) {
+    grpc::ServerBuilder health_builder;
+    int health_port = 0;
+    health_builder.AddListeningPort(health_listen, grpc::InsecureServerCredentials(), &health_port);
+    health_server = health_builder.BuildAndStart();
+    if (!health_server || health_port == 0) {
+      spdlog::critical("cannot listen on --health-listen {}", health_listen);
+      return 1;
+    }
+  }
   if (!port_file.empty()) {
     std::ofstream(port_file + ".tmp") << port << "\n";
     std::rename((port_file + ".tmp").c_str(), port_file.c_str());
@@ -104,14 +137,14 @@ int main(int argc, char** argv) {
       .threads = threads,
       .call_timeout_ms = 2000,
       .retry_interval_ms = 200,
-      .credentials = nullptr,
-      .decorate_call = nullptr,
+      .transport = transport,
   });
 
   const int signal_number = rpgpe::WaitForTerminationSignal();
   spdlog::info("signal {} received: finishing in-flight batches and stopping", signal_number);
   membership.reset();  // stops heartbeating; the coordinator drops us at its timeout
   server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  if (health_server) health_server->Shutdown(std::chrono::system_clock::now());
   spdlog::info("stopped after serving {} batches", service.batches_served());
   return 0;
 }

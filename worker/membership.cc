@@ -27,10 +27,7 @@ void Membership::RebuildChannel() {
   args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
   args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
-  std::shared_ptr<grpc::ChannelCredentials> credentials =
-      options_.credentials ? options_.credentials : grpc::InsecureChannelCredentials();
-  stub_ =
-      v1::Coordinator::NewStub(grpc::CreateCustomChannel(options_.coordinator, credentials, args));
+  stub_ = v1::Coordinator::NewStub(ChannelFor(options_.coordinator, options_.transport, args));
 }
 
 void Membership::Run() {
@@ -43,7 +40,6 @@ void Membership::Run() {
     grpc::ClientContext context;
     context.set_deadline(std::chrono::system_clock::now() +
                          std::chrono::milliseconds(options_.call_timeout_ms));
-    if (options_.decorate_call) options_.decorate_call(context);
     grpc::Status status;
     if (worker_id.empty()) {
       v1::RegisterWorkerRequest request;

@@ -20,6 +20,7 @@
 #include <string>
 #include <thread>
 
+#include "proto/transport.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 
 namespace rpgpe {
@@ -31,9 +32,7 @@ struct MembershipOptions {
   int threads = 1;
   int64_t call_timeout_ms = 2000;   // deadline of each register/heartbeat call
   int64_t retry_interval_ms = 200;  // between attempts while unregistered
-  std::shared_ptr<grpc::ChannelCredentials> credentials;  // null: insecure
-  // Adds per-call metadata (e.g. the bearer token); may be empty.
-  std::function<void(grpc::ClientContext&)> decorate_call;
+  TransportOptions transport;       // TLS and token of the calls to the coordinator
 };
 
 class Membership {
