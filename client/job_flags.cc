@@ -114,6 +114,22 @@ absl::StatusOr<std::vector<double>> ParseDoubleList(absl::string_view flag,
   return values;
 }
 
+absl::StatusOr<std::vector<int32_t>> ParseInt32List(absl::string_view flag,
+                                                    absl::string_view text) {
+  if (absl::StripAsciiWhitespace(text).empty()) {
+    return FlagError(flag, "must be a comma-separated list of integers", text);
+  }
+  std::vector<int32_t> values;
+  int index = 0;
+  for (absl::string_view entry : absl::StrSplit(text, ',')) {
+    absl::StatusOr<int32_t> value = ParseInt32(absl::StrCat(flag, "[", index, "]"), entry);
+    if (!value.ok()) return value.status();
+    values.push_back(*value);
+    ++index;
+  }
+  return values;
+}
+
 JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
   const bool job = set == JobFlagSet::kJob;
   if (job) {
@@ -160,6 +176,10 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
   }
   Add(app, "--features", "KIND", "identity or rbf (default: the environment's)");
   Add(app, "--bias", "BOOL", "append a constant feature: true or false");
+  Add(app, "--policy", "KIND", "linear (default) or mlp");
+  Add(app, "--hidden", "N1,N2,...", "mlp hidden layer widths, e.g. 64,64");
+  Add(app, "--output-tanh-scale", "X",
+      "mlp output a = X tanh(z) for X > 0 (default 0: linear output)");
 }
 
 void JobFlags::Add(CLI::App* app, const std::string& name, const std::string& type_name,
@@ -248,6 +268,24 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
     absl::StatusOr<bool> bias = ParseBool("--bias", *v);
     if (!bias.ok()) return bias.status();
     policy->set_bias(*bias);
+  }
+  if (std::optional<std::string> v = Value("--policy")) {
+    policy->set_kind(*v);
+    if (*v == "linear") {
+      policy->clear_hidden();
+      policy->clear_output_tanh_scale();
+    }
+  }
+  if (std::optional<std::string> v = Value("--hidden")) {
+    absl::StatusOr<std::vector<int32_t>> hidden = ParseInt32List("--hidden", *v);
+    if (!hidden.ok()) return hidden.status();
+    policy->clear_hidden();
+    for (int32_t width : *hidden) policy->add_hidden(width);
+  }
+  if (absl::Status s =
+          set_double("--output-tanh-scale", policy, &v1::PolicySpec::set_output_tanh_scale);
+      !s.ok()) {
+    return s;
   }
 
   // Problem scalars.

@@ -43,10 +43,12 @@ enum class JobFlagSet {
   // --lambda0, --lambda-schedule, --lambda-min, --lambda-max,
   // --lambda-factor, --variance-gradient, --sampling, --step, --alpha,
   // --learning-rate, --tau-floor, --test-episodes, --test-interval,
-  // --eta-init, --initial-eta, --initial-tau, --features, --bias.
+  // --eta-init, --initial-eta, --initial-tau, --features, --bias, --policy,
+  // --hidden, --output-tanh-scale.
   kJob,
   // Only what defines a rollout problem: --env, --env-param, --max-force,
-  // --horizon, --discount, --seed, --features, --bias.
+  // --horizon, --discount, --seed, --features, --bias, --policy, --hidden,
+  // --output-tanh-scale.
   kProblem,
 };
 
@@ -71,6 +73,9 @@ class JobFlags {
   //     initial_eta (which would otherwise win over eta_init).
   //   --initial-tau X sets initial_tau and clears initial_tau_vector;
   //     --initial-tau v1,v2,... sets initial_tau_vector.
+  //   --policy linear clears the file's policy.hidden and
+  //     policy.output_tanh_scale (they exist only for mlp); --hidden
+  //     replaces the file's list.
   // InvalidArgument naming the flag for an unparsable value or an
   // unreadable/invalid spec file.
   absl::StatusOr<v1::JobSpec> ToProto() const;
@@ -106,6 +111,9 @@ absl::StatusOr<bool> ParseBool(absl::string_view flag, absl::string_view text);
 // A non-empty comma-separated list of finite numbers, e.g. "1,-2.5,3e-2";
 // a bad entry i is reported as "<flag>[i]: must be a finite number, got ...".
 absl::StatusOr<std::vector<double>> ParseDoubleList(absl::string_view flag, absl::string_view text);
+// A non-empty comma-separated list of int32, e.g. "64,64"; a bad entry i is
+// reported as "<flag>[i]: must be an integer, got ...".
+absl::StatusOr<std::vector<int32_t>> ParseInt32List(absl::string_view flag, absl::string_view text);
 
 }  // namespace rpgpe
 

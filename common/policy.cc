@@ -1,6 +1,8 @@
 #include "common/policy.h"
 
+#include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -9,24 +11,33 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "common/environment.h"
 
 namespace rpgpe {
 namespace {
 
-// W of a linear policy: action_dim x feature_dim, a view of theta.
+// A weight matrix (rows x cols, row-major) viewed in theta.
 using WeightMap =
     Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>;
+// A bias vector viewed in theta.
+using BiasMap = Eigen::Map<const Eigen::VectorXd>;
 
 // A feature map that can also apply a linear map to its features without
 // materialising them, so that Policy::Act is const (thread safe) and does not
-// allocate.
+// allocate, and can write its features into a segment of a larger buffer.
 class LinearFeatureMap : public FeatureMap {
  public:
   // *action = w * phi(state). REQUIRES: w.cols() == output_dim(),
   // action->size() == w.rows(), state.size() == input_dim().
   virtual void Apply(const WeightMap& w, const Eigen::VectorXd& state,
                      Eigen::VectorXd* action) const = 0;
+
+  // out = phi(state). REQUIRES: out.size() == output_dim(), state.size() ==
+  // input_dim().
+  virtual void MapTo(const Eigen::VectorXd& state, Eigen::Ref<Eigen::VectorXd> out) const = 0;
+
+  void Map(const Eigen::VectorXd& state, Eigen::VectorXd* out) const final { MapTo(state, *out); }
 };
 
 // phi(s) = s, then 1 with bias.
@@ -37,9 +48,9 @@ class IdentityFeatures : public LinearFeatureMap {
   int input_dim() const override { return input_dim_; }
   int output_dim() const override { return input_dim_ + (bias_ ? 1 : 0); }
 
-  void Map(const Eigen::VectorXd& state, Eigen::VectorXd* out) const override {
-    out->head(input_dim_) = state;
-    if (bias_) (*out)[input_dim_] = 1.0;
+  void MapTo(const Eigen::VectorXd& state, Eigen::Ref<Eigen::VectorXd> out) const override {
+    out.head(input_dim_) = state;
+    if (bias_) out[input_dim_] = 1.0;
   }
 
   void Apply(const WeightMap& w, const Eigen::VectorXd& state,
@@ -63,9 +74,9 @@ class RbfFeatures : public LinearFeatureMap {
   int input_dim() const override { return static_cast<int>(centres_.cols()); }
   int output_dim() const override { return num_kernels() + (bias_ ? 1 : 0); }
 
-  void Map(const Eigen::VectorXd& state, Eigen::VectorXd* out) const override {
-    for (int k = 0; k < num_kernels(); ++k) (*out)[k] = Kernel(k, state);
-    if (bias_) (*out)[num_kernels()] = 1.0;
+  void MapTo(const Eigen::VectorXd& state, Eigen::Ref<Eigen::VectorXd> out) const override {
+    for (int k = 0; k < num_kernels(); ++k) out[k] = Kernel(k, state);
+    if (bias_) out[num_kernels()] = 1.0;
   }
 
   void Apply(const WeightMap& w, const Eigen::VectorXd& state,
@@ -106,6 +117,84 @@ class LinearPolicy : public Policy {
  private:
   const std::unique_ptr<LinearFeatureMap> features_;
   const int action_dim_;
+};
+
+// Per-thread buffers for the MLP's activations. They only grow, so after a
+// thread's first call with a given network no call allocates.
+struct MlpScratch {
+  Eigen::VectorXd x;
+  Eigen::VectorXd y;
+};
+
+MlpScratch& ThreadScratch(Eigen::Index size) {
+  thread_local MlpScratch scratch;
+  if (scratch.x.size() < size) {
+    scratch.x.resize(size);
+    scratch.y.resize(size);
+  }
+  return scratch;
+}
+
+// The multilayer perceptron of policy.h: tanh hidden layers, a linear (or
+// scaled-tanh) output layer, each layer's W (row-major) then b in theta.
+class MlpPolicy : public Policy {
+ public:
+  // widths: n_1, ..., n_L (the hidden layers) then n_{L+1} = action_dim.
+  // REQUIRES: the dimension of policy.h fits in an int.
+  MlpPolicy(std::unique_ptr<LinearFeatureMap> features, std::vector<int> widths,
+            double output_tanh_scale)
+      : features_(std::move(features)),
+        widths_(std::move(widths)),
+        output_tanh_scale_(output_tanh_scale) {
+    int in = features_->output_dim();
+    max_activation_ = in;
+    for (size_t l = 0; l < widths_.size(); ++l) {
+      num_params_ += in * widths_[l] + widths_[l];
+      in = widths_[l];
+      if (l + 1 < widths_.size()) max_activation_ = std::max(max_activation_, in);
+    }
+  }
+
+  int num_params() const override { return num_params_; }
+  int state_dim() const override { return features_->input_dim(); }
+  int action_dim() const override { return widths_.back(); }
+
+  void Act(const Eigen::VectorXd& theta, const Eigen::VectorXd& state,
+           Eigen::VectorXd* action) const override {
+    MlpScratch& scratch = ThreadScratch(max_activation_);
+    Eigen::VectorXd* x = &scratch.x;  // the layer's input x_{l-1}
+    Eigen::VectorXd* y = &scratch.y;  // its output x_l
+    int in = features_->output_dim();
+    features_->MapTo(state, x->head(in));
+    const double* p = theta.data();
+    const int hidden_layers = static_cast<int>(widths_.size()) - 1;
+    for (int l = 0; l < hidden_layers; ++l) {
+      const int out = widths_[l];
+      const WeightMap w(p, out, in);
+      const BiasMap b(p + static_cast<std::ptrdiff_t>(out) * in, out);
+      p += static_cast<std::ptrdiff_t>(out) * in + out;
+      auto z = y->head(out);
+      z.noalias() = w * x->head(in);
+      z = (z + b).array().tanh().matrix();
+      std::swap(x, y);
+      in = out;
+    }
+    const int out = widths_.back();
+    const WeightMap w(p, out, in);
+    const BiasMap b(p + static_cast<std::ptrdiff_t>(out) * in, out);
+    action->noalias() = w * x->head(in);
+    *action += b;
+    if (output_tanh_scale_ > 0.0) {
+      *action = (output_tanh_scale_ * action->array().tanh()).matrix();
+    }
+  }
+
+ private:
+  const std::unique_ptr<LinearFeatureMap> features_;
+  const std::vector<int> widths_;
+  const double output_tanh_scale_;
+  int num_params_ = 0;
+  int max_activation_ = 0;  // max(n_0, ..., n_L): the scratch size
 };
 
 // The Cartesian product of the per-dimension grids, first dimension slowest:
@@ -149,19 +238,13 @@ absl::StatusOr<Eigen::MatrixXd> CentreGrid(const std::vector<std::vector<double>
   return centres;
 }
 
-// The validated features of the linear policy of `spec` for `env`.
-absl::StatusOr<std::unique_ptr<LinearFeatureMap>> MakeLinearFeatures(const PolicySpec& spec,
-                                                                     const EnvironmentInfo& env) {
-  if (spec.kind != "linear") {
-    return absl::InvalidArgumentError(
-        absl::StrCat("policy.kind: unknown '", spec.kind, "'; accepted: linear"));
-  }
+// The validated feature map of `spec` for `env` (the kind is not checked).
+absl::StatusOr<std::unique_ptr<LinearFeatureMap>> MakeFeatures(const PolicySpec& spec,
+                                                               const EnvironmentInfo& env) {
   const std::string& name = spec.features.empty() ? env.defaults.features : spec.features;
   const bool bias = spec.bias.value_or(env.defaults.bias);
-  std::unique_ptr<LinearFeatureMap> features;
-  if (name == "identity") {
-    features = std::make_unique<IdentityFeatures>(env.state_dim, bias);
-  } else if (name == "rbf") {
+  if (name == "identity") return std::make_unique<IdentityFeatures>(env.state_dim, bias);
+  if (name == "rbf") {
     if (!std::isfinite(spec.rbf_width) || spec.rbf_width <= 0.0) {
       return absl::InvalidArgumentError(
           absl::StrCat("policy.rbf_width: must be finite and > 0, got ", spec.rbf_width));
@@ -170,37 +253,112 @@ absl::StatusOr<std::unique_ptr<LinearFeatureMap>> MakeLinearFeatures(const Polic
         CentreGrid(spec.rbf_centers.empty() ? env.defaults.default_rbf_centers : spec.rbf_centers,
                    env.state_dim);
     if (!centres.ok()) return centres.status();
-    features = std::make_unique<RbfFeatures>(*std::move(centres), spec.rbf_width, bias);
-  } else {
-    return absl::InvalidArgumentError(
-        absl::StrCat("policy.features: unknown '", name, "'; accepted: identity, rbf"));
+    return std::make_unique<RbfFeatures>(*std::move(centres), spec.rbf_width, bias);
   }
-  if (static_cast<int64_t>(env.action_dim) * features->output_dim() > kMaxParameters) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("policy: action_dim x feature_dim must be at most ", kMaxParameters, ", got ",
-                     env.action_dim, " x ", features->output_dim()));
+  return absl::InvalidArgumentError(
+      absl::StrCat("policy.features: unknown '", name, "'; accepted: identity, rbf"));
+}
+
+// A validated spec: its features and, for "mlp", the layer widths n_1, ...,
+// n_{L+1} (empty for "linear").
+struct PolicyParts {
+  std::unique_ptr<LinearFeatureMap> features;
+  int action_dim = 0;
+  std::vector<int> mlp_widths;
+};
+
+// Checks the kind-specific fields of `spec` that do not need the features.
+absl::Status ValidateKind(const PolicySpec& spec) {
+  if (spec.kind == "linear") {
+    if (!spec.hidden.empty()) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("policy.hidden: only for policy.kind 'mlp', got ", spec.hidden.size(),
+                       " widths with kind 'linear'"));
+    }
+    if (spec.output_tanh_scale != 0.0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("policy.output_tanh_scale: only for policy.kind 'mlp', got ",
+                       spec.output_tanh_scale, " with kind 'linear'"));
+    }
+    return absl::OkStatus();
   }
-  return features;
+  if (spec.kind == "mlp") {
+    if (spec.hidden.empty() || spec.hidden.size() > kMaxHiddenLayers) {
+      return absl::InvalidArgumentError(absl::StrCat("policy.hidden: policy.kind 'mlp' needs 1 to ",
+                                                     kMaxHiddenLayers, " layer widths, got ",
+                                                     spec.hidden.size()));
+    }
+    for (size_t l = 0; l < spec.hidden.size(); ++l) {
+      if (spec.hidden[l] < 1 || spec.hidden[l] > kMaxHiddenWidth) {
+        return absl::InvalidArgumentError(absl::StrCat("policy.hidden[", l, "]: must be in [1, ",
+                                                       kMaxHiddenWidth, "], got ", spec.hidden[l]));
+      }
+    }
+    if (!std::isfinite(spec.output_tanh_scale) || spec.output_tanh_scale < 0.0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("policy.output_tanh_scale: must be finite and >= 0 (0: linear output), got ",
+                       spec.output_tanh_scale));
+    }
+    return absl::OkStatus();
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("policy.kind: unknown '", spec.kind, "'; accepted: linear, mlp"));
+}
+
+absl::StatusOr<PolicyParts> MakePolicyParts(const PolicySpec& spec, const std::string& env_name) {
+  absl::StatusOr<EnvironmentInfo> env = EnvironmentRegistry::Global().Info(env_name);
+  if (!env.ok()) return env.status();
+  if (absl::Status s = ValidateKind(spec); !s.ok()) return s;
+  absl::StatusOr<std::unique_ptr<LinearFeatureMap>> features = MakeFeatures(spec, *env);
+  if (!features.ok()) return features.status();
+  PolicyParts parts;
+  parts.features = *std::move(features);
+  parts.action_dim = env->action_dim;
+  const int feature_dim = parts.features->output_dim();
+  if (spec.kind == "linear") {
+    if (static_cast<int64_t>(env->action_dim) * feature_dim > kMaxParameters) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("policy: action_dim x feature_dim must be at most ", kMaxParameters,
+                       ", got ", env->action_dim, " x ", feature_dim));
+    }
+    return parts;
+  }
+  parts.mlp_widths = spec.hidden;
+  parts.mlp_widths.push_back(env->action_dim);
+  // Widths are <= 65536 and there are <= 17 layers, so no int64 overflow.
+  int64_t d = 0;
+  int64_t in = feature_dim;
+  for (int out : parts.mlp_widths) {
+    d += in * out + out;
+    in = out;
+  }
+  if (d > kMaxParameters) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("policy.hidden: the MLP must have at most ", kMaxParameters,
+                     " parameters, got ", d, " (feature_dim ", feature_dim, ", hidden ",
+                     absl::StrJoin(spec.hidden, ","), ", action_dim ", env->action_dim, ")"));
+  }
+  return parts;
 }
 
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
                                                            const std::string& env_name) {
-  absl::StatusOr<EnvironmentInfo> env = EnvironmentRegistry::Global().Info(env_name);
-  if (!env.ok()) return env.status();
-  absl::StatusOr<std::unique_ptr<LinearFeatureMap>> features = MakeLinearFeatures(spec, *env);
-  if (!features.ok()) return features.status();
-  return std::unique_ptr<FeatureMap>(*std::move(features));
+  absl::StatusOr<PolicyParts> parts = MakePolicyParts(spec, env_name);
+  if (!parts.ok()) return parts.status();
+  return std::unique_ptr<FeatureMap>(std::move(parts->features));
 }
 
 absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
                                                    const std::string& env_name) {
-  absl::StatusOr<EnvironmentInfo> env = EnvironmentRegistry::Global().Info(env_name);
-  if (!env.ok()) return env.status();
-  absl::StatusOr<std::unique_ptr<LinearFeatureMap>> features = MakeLinearFeatures(spec, *env);
-  if (!features.ok()) return features.status();
-  return std::make_unique<LinearPolicy>(*std::move(features), env->action_dim);
+  absl::StatusOr<PolicyParts> parts = MakePolicyParts(spec, env_name);
+  if (!parts.ok()) return parts.status();
+  if (parts->mlp_widths.empty()) {
+    return std::make_unique<LinearPolicy>(std::move(parts->features), parts->action_dim);
+  }
+  return std::make_unique<MlpPolicy>(std::move(parts->features), std::move(parts->mlp_widths),
+                                     spec.output_tanh_scale);
 }
 
 }  // namespace rpgpe

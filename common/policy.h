@@ -1,11 +1,26 @@
 // Deterministic policies a = pi(s; theta) used by PGPE.
 //
-// A LinearPolicy computes a = W phi(s), where phi is a FeatureMap (optionally
-// with a constant 1 appended as bias) and W is action_dim x feature_dim,
-// stored in theta row-major: theta[a * feature_dim + f] = W(a, f).
-// d = num_params() = action_dim * feature_dim.
+// kind "linear" (the paper's) computes a = W phi(s), where phi is a
+// FeatureMap (optionally with a constant 1 appended as bias) and W is
+// action_dim x feature_dim, stored in theta row-major:
+// theta[a * feature_dim + f] = W(a, f). d = num_params() = action_dim *
+// feature_dim.
 //
-// Thread safety: Act is const and safe to call concurrently.
+// kind "mlp" is a multilayer perceptron on the same features:
+//   x_0 = phi(s)                                   (n_0 = feature_dim)
+//   x_l = tanh(W_l x_{l-1} + b_l), l = 1..L        (n_l = hidden[l - 1])
+//   z   = W_{L+1} x_L + b_{L+1}                    (n_{L+1} = action_dim)
+//   a   = z, or output_tanh_scale * tanh(z) when output_tanh_scale > 0.
+// theta holds the layers in order l = 1..L+1, each as W_l (n_l x n_{l-1},
+// row-major: W_l(i, j) at offset + i * n_{l-1} + j) followed by b_l (n_l):
+// d = sum_l (n_{l-1} * n_l + n_l). The layers have their own biases, so the
+// feature bias stays the environment's default unless set. E.g. hidden
+// {1000, 1000} on mountain-car's 12 RBF features: d = 12*1000 + 1000 +
+// 1000*1000 + 1000 + 1000*1 + 1 = 1'015'001.
+//
+// Thread safety: Act is const and safe to call concurrently. The MLP's Act
+// works on Eigen::Map views of theta and per-thread scratch buffers that are
+// only reallocated when a thread first needs larger ones.
 #ifndef RPGPE_COMMON_POLICY_H_
 #define RPGPE_COMMON_POLICY_H_
 
@@ -21,9 +36,12 @@ namespace rpgpe {
 
 // Largest number of policy parameters d.
 inline constexpr int kMaxParameters = 10'000'000;
+// Limits of the "mlp" policy: number of hidden layers and width of each.
+inline constexpr int kMaxHiddenLayers = 16;
+inline constexpr int kMaxHiddenWidth = 65536;
 
 struct PolicySpec {
-  // "linear" (the paper's); later issues add more kinds.
+  // "linear" (the paper's) or "mlp".
   std::string kind = "linear";
   // Feature map: "" (the environment's default), "identity", "rbf".
   std::string features;
@@ -34,6 +52,14 @@ struct PolicySpec {
   std::vector<std::vector<double>> rbf_centers;
   // For "rbf": kernel width (standard deviation), > 0.
   double rbf_width = 1.0;
+  // For "mlp": the hidden layer widths, input side first; 1 to
+  // kMaxHiddenLayers entries, each in [1, kMaxHiddenWidth]. Must be empty for
+  // "linear".
+  std::vector<int> hidden;
+  // For "mlp": 0 (default) for a linear output layer, > 0 for
+  // a = output_tanh_scale * tanh(z), which bounds every |a_i| by it. Must be
+  // 0 for "linear".
+  double output_tanh_scale = 0.0;
 };
 
 class FeatureMap {
@@ -60,15 +86,19 @@ class Policy {
 // Builds the policy of `spec` for the registered environment `env_name`
 // (EnvironmentRegistry::Global()), whose dimensions and defaults fill in what
 // the spec leaves open. InvalidArgument naming the field on bad input:
-// `policy.kind` (accepted: linear), `policy.features` (accepted: identity,
-// rbf), `policy.rbf_centers` (not one non-empty list of finite centres per
-// state dimension, or too many kernels), `policy.rbf_width` (not finite and
-// > 0), or `env.name` for an unknown environment.
+// `policy.kind` (accepted: linear, mlp), `policy.features` (accepted:
+// identity, rbf), `policy.rbf_centers` (not one non-empty list of finite
+// centres per state dimension, or too many kernels), `policy.rbf_width` (not
+// finite and > 0), `policy.hidden` (for mlp: not 1 to kMaxHiddenLayers widths
+// in [1, kMaxHiddenWidth], or d > kMaxParameters; for linear: not empty),
+// `policy.output_tanh_scale` (not finite and >= 0; for linear: not 0), or
+// `env.name` for an unknown environment.
 absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
                                                    const std::string& env_name);
 
-// The feature map phi of the linear policy MakePolicy builds for the same
-// arguments, bias feature included: output_dim() is its feature_dim, and
+// The feature map phi of the policy MakePolicy builds for the same arguments
+// (the input of the MLP's first layer), bias feature included: output_dim()
+// is its feature_dim, and
 // input_dim() the environment's state dimension. Features:
 //   "identity": phi(s) = s.
 //   "rbf": one Gaussian kernel exp(-||s - c||^2 / (2 rbf_width^2)) per centre

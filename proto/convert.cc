@@ -43,6 +43,8 @@ PolicySpec PolicyFromProto(const v1::PolicySpec& p) {
     policy.rbf_centers.emplace_back(centers.values().begin(), centers.values().end());
   }
   if (p.has_rbf_width()) policy.rbf_width = p.rbf_width();
+  policy.hidden.assign(p.hidden().begin(), p.hidden().end());
+  if (p.has_output_tanh_scale()) policy.output_tanh_scale = p.output_tanh_scale();
   return policy;
 }
 
@@ -55,6 +57,8 @@ void PolicyToProto(const PolicySpec& policy, v1::PolicySpec* p) {
     for (double c : centers) list->add_values(c);
   }
   p->set_rbf_width(policy.rbf_width);
+  for (int width : policy.hidden) p->add_hidden(width);
+  p->set_output_tanh_scale(policy.output_tanh_scale);
 }
 
 EnvSpec EnvFromProto(const v1::EnvSpec& e) {

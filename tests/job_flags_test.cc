@@ -287,6 +287,14 @@ TEST(JobFlagsTest, BadNumbersAreRejectedNamingTheFlag) {
       {"--env-param", "noise", "--env-param: must be KEY=VALUE, got 'noise'"},
       {"--env-param", "=1", "--env-param: must be KEY=VALUE, got '=1'"},
       {"--bias", "maybe", "--bias: must be true or false, got 'maybe'"},
+      {"--hidden", "64,x", "--hidden[1]: must be an integer, got 'x'"},
+      {"--hidden", "64,,8", "--hidden[1]: must be an integer, got ''"},
+      {"--hidden", "1.5", "--hidden[0]: must be an integer, got '1.5'"},
+      {"--hidden", "", "--hidden: must be a comma-separated list of integers, got ''"},
+      {"--hidden", "99999999999",
+       "--hidden[0]: must be an integer in [-2147483648, 2147483647], got '99999999999'"},
+      {"--output-tanh-scale", "nan", "--output-tanh-scale: must be a finite number, got 'nan'"},
+      {"--output-tanh-scale", "big", "--output-tanh-scale: must be a finite number, got 'big'"},
   };
   for (const BadValue& c : cases) {
     SCOPED_TRACE(c.flag + " " + c.value);
@@ -308,6 +316,15 @@ TEST(JobFlagsTest, RangesAreCheckedByJobSpecFromProtoNamingTheField) {
       {{"--samples", "0"}, "samples: must be in [1, 1000000], got 0"},
       {{"--horizon", "0"}, "horizon: must be in [1, 1000000], got 0"},
       {{"--initial-tau", "0"}, "initial_tau: must be finite and > 0, got 0"},
+      {{"--policy", "conv"}, "policy.kind: unknown 'conv'; accepted: linear, mlp"},
+      {{"--policy", "mlp"}, "policy.hidden: policy.kind 'mlp' needs 1 to 16 layer widths, got 0"},
+      {{"--policy", "mlp", "--hidden", "8,0"}, "policy.hidden[1]: must be in [1, 65536], got 0"},
+      {{"--policy", "mlp", "--hidden", "65537"},
+       "policy.hidden[0]: must be in [1, 65536], got 65537"},
+      {{"--policy", "mlp", "--hidden", "8", "--output-tanh-scale", "-1"},
+       "policy.output_tanh_scale: must be finite and >= 0 (0: linear output), got -1"},
+      {{"--hidden", "8"},
+       "policy.hidden: only for policy.kind 'mlp', got 1 widths with kind 'linear'"},
   };
   for (const auto& [args, message] : cases) {
     SCOPED_TRACE(message);
@@ -320,6 +337,70 @@ TEST(JobFlagsTest, RangesAreCheckedByJobSpecFromProtoNamingTheField) {
     EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
     EXPECT_EQ(spec.status().message(), message);
   }
+}
+
+TEST(JobFlagsTest, PolicyFlagsRoundTripThroughTheProto) {
+  absl::StatusOr<v1::JobSpec> proto = Parse({"--env", "mountain-car", "--policy", "mlp", "--hidden",
+                                             "64, 32", "--output-tanh-scale", "2.5"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->policy().kind(), "mlp");
+  ASSERT_EQ(proto->policy().hidden_size(), 2);
+  EXPECT_EQ(proto->policy().hidden(0), 64);
+  EXPECT_EQ(proto->policy().hidden(1), 32);
+  EXPECT_TRUE(proto->policy().has_output_tanh_scale());
+  EXPECT_EQ(proto->policy().output_tanh_scale(), 2.5);
+  // Unset, the MLP's fields stay unset.
+  absl::StatusOr<v1::JobSpec> plain = Parse({"--env", "lq"});
+  ASSERT_TRUE(plain.ok()) << plain.status();
+  EXPECT_TRUE(plain->policy().kind().empty());
+  EXPECT_EQ(plain->policy().hidden_size(), 0);
+  EXPECT_FALSE(plain->policy().has_output_tanh_scale());
+
+  // proto -> domain -> proto -> domain keeps them.
+  absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->problem.policy.kind, "mlp");
+  EXPECT_EQ(spec->problem.policy.hidden, (std::vector<int>{64, 32}));
+  EXPECT_EQ(spec->problem.policy.output_tanh_scale, 2.5);
+  absl::StatusOr<JobSpec> again = JobSpecFromProto(JobSpecToProto(*spec));
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(again->problem.policy.kind, "mlp");
+  EXPECT_EQ(again->problem.policy.hidden, (std::vector<int>{64, 32}));
+  EXPECT_EQ(again->problem.policy.output_tanh_scale, 2.5);
+  // And through JSON (what --spec files and the job store hold).
+  absl::StatusOr<v1::JobSpec> from_json = JobSpecProtoFromJson(ToJson(JobSpecToProto(*spec)));
+  ASSERT_TRUE(from_json.ok()) << from_json.status();
+  EXPECT_EQ(from_json->policy().hidden_size(), 2);
+  EXPECT_EQ(from_json->policy().output_tanh_scale(), 2.5);
+
+  // The problem flag set has them too (rpgpe evaluate).
+  proto = Parse({"--env", "lq", "--policy", "mlp", "--hidden", "4", "--output-tanh-scale", "1"},
+                JobFlagSet::kProblem);
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->policy().kind(), "mlp");
+  EXPECT_EQ(proto->policy().hidden_size(), 1);
+  EXPECT_EQ(proto->policy().output_tanh_scale(), 1.0);
+}
+
+TEST(JobFlagsTest, PolicyFlagsOverrideTheSpecFile) {
+  const std::string path = WriteTempFile("spec_mlp.json", R"({
+    "env": {"name": "lq"},
+    "policy": {"kind": "mlp", "hidden": [16, 16], "outputTanhScale": 3}
+  })");
+  // --hidden replaces the list; the file's scale stays.
+  absl::StatusOr<v1::JobSpec> proto = Parse({"--spec", path, "--hidden", "8"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->policy().kind(), "mlp");
+  ASSERT_EQ(proto->policy().hidden_size(), 1);
+  EXPECT_EQ(proto->policy().hidden(0), 8);
+  EXPECT_EQ(proto->policy().output_tanh_scale(), 3.0);
+  // --policy linear drops the MLP-only fields, so the spec stays valid.
+  proto = Parse({"--spec", path, "--policy", "linear"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->policy().kind(), "linear");
+  EXPECT_EQ(proto->policy().hidden_size(), 0);
+  EXPECT_FALSE(proto->policy().has_output_tanh_scale());
+  EXPECT_TRUE(JobSpecFromProto(*proto).ok());
 }
 
 TEST(JobFlagsTest, ProblemSetHasOnlyProblemFlags) {

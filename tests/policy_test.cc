@@ -1,11 +1,17 @@
 // Linear policies and their feature maps: hand-computed RBF features, the
-// paper's 12-kernel mountain-car default, bias, theta layout and errors.
+// paper's 12-kernel mountain-car default, bias, theta layout and errors; MLP
+// policies: dimension, a plain-loop reference forward pass, the tanh output
+// bound, validation and concurrent Act.
 #include "common/policy.h"
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <memory>
+#include <random>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -154,10 +160,10 @@ absl::Status PolicyStatus(const PolicySpec& spec, const std::string& env = "moun
 
 TEST(MakePolicy, RejectsBadSpecsNamingTheField) {
   PolicySpec spec;
-  spec.kind = "mlp";
+  spec.kind = "conv";
   absl::Status status = PolicyStatus(spec);
   EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_EQ(status.message(), "policy.kind: unknown 'mlp'; accepted: linear");
+  EXPECT_EQ(status.message(), "policy.kind: unknown 'conv'; accepted: linear, mlp");
 
   spec = {};
   spec.features = "poly";
@@ -198,6 +204,216 @@ TEST(MakePolicy, RejectsBadSpecsNamingTheField) {
   status = PolicyStatus({}, "nowhere");
   EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(status.message(), HasSubstr("env.name: unknown 'nowhere'"));
+}
+
+// ---------------------------------------------------------------- MLP
+
+PolicySpec MlpSpec(std::vector<int> hidden, double output_tanh_scale = 0.0) {
+  PolicySpec spec;
+  spec.kind = "mlp";
+  spec.hidden = std::move(hidden);
+  spec.output_tanh_scale = output_tanh_scale;
+  return spec;
+}
+
+std::unique_ptr<Policy> Make(const PolicySpec& spec, const std::string& env) {
+  absl::StatusOr<std::unique_ptr<Policy>> policy = MakePolicy(spec, env);
+  EXPECT_TRUE(policy.ok()) << policy.status();
+  return policy.ok() ? *std::move(policy) : nullptr;
+}
+
+Eigen::VectorXd RandomVector(int n, double stddev, unsigned seed) {
+  std::mt19937_64 gen(seed);
+  std::normal_distribution<double> normal(0.0, stddev);
+  Eigen::VectorXd v(n);
+  for (int i = 0; i < n; ++i) v[i] = normal(gen);
+  return v;
+}
+
+// The MLP of policy.h written out with plain loops: `widths` are n_1, ...,
+// n_{L+1} (hidden layers, then the action), x the features phi(s).
+std::vector<double> ReferenceMlp(const Eigen::VectorXd& theta, const Eigen::VectorXd& phi,
+                                 const std::vector<int>& widths, double output_tanh_scale) {
+  std::vector<double> x(phi.data(), phi.data() + phi.size());
+  size_t offset = 0;
+  for (size_t l = 0; l < widths.size(); ++l) {
+    const size_t in = x.size();
+    const size_t out = static_cast<size_t>(widths[l]);
+    const bool last = l + 1 == widths.size();
+    std::vector<double> y(out);
+    for (size_t i = 0; i < out; ++i) {
+      double z = theta[static_cast<Eigen::Index>(offset + out * in + i)];  // b_l(i)
+      for (size_t j = 0; j < in; ++j) {
+        z += theta[static_cast<Eigen::Index>(offset + i * in + j)] * x[j];  // W_l(i, j)
+      }
+      if (!last) {
+        y[i] = std::tanh(z);
+      } else {
+        y[i] = output_tanh_scale > 0.0 ? output_tanh_scale * std::tanh(z) : z;
+      }
+    }
+    offset += out * in + out;
+    x = std::move(y);
+  }
+  EXPECT_EQ(offset, static_cast<size_t>(theta.size()));
+  return x;
+}
+
+TEST(MlpPolicy, DimensionIsTheSumOverLayersOfInTimesOutPlusOut) {
+  RegisterStill();
+  // lq: 1 identity feature, no bias; 1 -> 4 -> 1.
+  EXPECT_EQ(Make(MlpSpec({4}), "lq")->num_params(), (1 * 4 + 4) + (4 * 1 + 1));
+  // Still with the bias feature: 4 -> 5 -> 4 -> 2.
+  PolicySpec spec = MlpSpec({5, 4});
+  spec.bias = true;
+  std::unique_ptr<Policy> still = Make(spec, "policy-test-still");
+  EXPECT_EQ(still->num_params(), (4 * 5 + 5) + (5 * 4 + 4) + (4 * 2 + 2));
+  EXPECT_EQ(still->state_dim(), 3);
+  EXPECT_EQ(still->action_dim(), 2);
+  // The MLP's input is the environment's default feature map: mountain-car's
+  // 12 RBF kernels, 12 -> 1000 -> 1000 -> 1 (the header's example).
+  std::unique_ptr<Policy> big = Make(MlpSpec({1000, 1000}), "mountain-car");
+  EXPECT_EQ(big->num_params(), 1'015'001);
+  absl::StatusOr<std::unique_ptr<FeatureMap>> phi = MakeFeatureMap(MlpSpec({8}), "mountain-car");
+  ASSERT_TRUE(phi.ok()) << phi.status();
+  EXPECT_EQ((*phi)->output_dim(), 12);
+}
+
+TEST(MlpPolicy, ActEqualsAPlainLoopForwardPass) {
+  RegisterStill();
+  for (const char* features : {"identity", "rbf"}) {
+    for (double scale : {0.0, 1.5}) {
+      SCOPED_TRACE(std::string(features) + " scale " + std::to_string(scale));
+      PolicySpec spec = MlpSpec({7, 5}, scale);
+      spec.features = features;
+      spec.bias = true;
+      spec.rbf_centers = {{-1.0, 1.0}, {0.0}, {-0.5, 0.0, 0.5}};
+      std::unique_ptr<Policy> policy = Make(spec, "policy-test-still");
+      ASSERT_NE(policy, nullptr);
+      const int f = std::string(features) == "identity" ? 4 : 7;
+      ASSERT_EQ(policy->num_params(), (f * 7 + 7) + (7 * 5 + 5) + (5 * 2 + 2));
+      for (unsigned trial = 0; trial < 5; ++trial) {
+        const Eigen::VectorXd theta = RandomVector(policy->num_params(), 0.7, 100 + trial);
+        const Eigen::VectorXd s = RandomVector(3, 1.0, 200 + trial);
+        Eigen::VectorXd a(2);
+        policy->Act(theta, s, &a);
+        const std::vector<double> want =
+            ReferenceMlp(theta, Features(spec, "policy-test-still", s), {7, 5, 2}, scale);
+        EXPECT_NEAR(a[0], want[0], 1e-12);
+        EXPECT_NEAR(a[1], want[1], 1e-12);
+      }
+    }
+  }
+}
+
+TEST(MlpPolicy, ZeroThetaGivesZeroAction) {
+  for (double scale : {0.0, 2.0}) {
+    std::unique_ptr<Policy> policy = Make(MlpSpec({16, 8}, scale), "mountain-car");
+    Eigen::VectorXd a = Eigen::VectorXd::Constant(1, 7.0);
+    policy->Act(Eigen::VectorXd::Zero(policy->num_params()), CarState(-0.5, 0.1), &a);
+    EXPECT_EQ(a[0], 0.0) << scale;
+  }
+}
+
+TEST(MlpPolicy, TanhOutputScaleBoundsTheAction) {
+  // Large weights saturate the output: |a| <= scale, and close to it.
+  const double scale = 0.75;
+  std::unique_ptr<Policy> bounded = Make(MlpSpec({8}, scale), "lq");
+  std::unique_ptr<Policy> linear = Make(MlpSpec({8}), "lq");
+  double largest = 0.0;
+  for (unsigned trial = 0; trial < 50; ++trial) {
+    const Eigen::VectorXd theta = RandomVector(bounded->num_params(), 20.0, trial);
+    const Eigen::VectorXd s = RandomVector(1, 2.0, 1000 + trial);
+    Eigen::VectorXd a(1), z(1);
+    bounded->Act(theta, s, &a);
+    linear->Act(theta, s, &z);
+    EXPECT_LE(std::abs(a[0]), scale);
+    EXPECT_NEAR(a[0], scale * std::tanh(z[0]), 1e-15);
+    largest = std::max(largest, std::abs(a[0]));
+  }
+  EXPECT_GT(largest, 0.99 * scale);
+}
+
+TEST(MlpPolicy, RejectsBadSpecsNamingTheField) {
+  const auto message = [](const PolicySpec& spec, const std::string& env = "mountain-car") {
+    absl::Status status = PolicyStatus(spec, env);
+    EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument);
+    return std::string(status.message());
+  };
+  EXPECT_EQ(message(MlpSpec({})),
+            "policy.hidden: policy.kind 'mlp' needs 1 to 16 layer widths, got 0");
+  EXPECT_EQ(message(MlpSpec(std::vector<int>(17, 2))),
+            "policy.hidden: policy.kind 'mlp' needs 1 to 16 layer widths, got 17");
+  EXPECT_TRUE(PolicyStatus(MlpSpec(std::vector<int>(16, 2))).ok());
+  EXPECT_EQ(message(MlpSpec({4, 0})), "policy.hidden[1]: must be in [1, 65536], got 0");
+  EXPECT_EQ(message(MlpSpec({-3})), "policy.hidden[0]: must be in [1, 65536], got -3");
+  EXPECT_EQ(message(MlpSpec({65537})), "policy.hidden[0]: must be in [1, 65536], got 65537");
+  EXPECT_TRUE(PolicyStatus(MlpSpec({65536})).ok());  // 12 * 65536 + ... < 1e7
+  // 12 -> 4000 -> 4000 -> 1: 52000 + 16004000 + 4001 parameters.
+  EXPECT_EQ(message(MlpSpec({4000, 4000})),
+            "policy.hidden: the MLP must have at most 10000000 parameters, got 16060001 "
+            "(feature_dim 12, hidden 4000,4000, action_dim 1)");
+  EXPECT_EQ(message(MlpSpec({8}, -1.0)),
+            "policy.output_tanh_scale: must be finite and >= 0 (0: linear output), got -1");
+  EXPECT_EQ(message(MlpSpec({8}, INFINITY)),
+            "policy.output_tanh_scale: must be finite and >= 0 (0: linear output), got inf");
+  PolicySpec spec = MlpSpec({8});
+  spec.features = "poly";
+  EXPECT_EQ(message(spec), "policy.features: unknown 'poly'; accepted: identity, rbf");
+
+  // The MLP's fields are rejected for a linear policy rather than ignored.
+  spec = {};
+  spec.hidden = {8, 8};
+  EXPECT_EQ(message(spec),
+            "policy.hidden: only for policy.kind 'mlp', got 2 widths with kind 'linear'");
+  spec = {};
+  spec.output_tanh_scale = 2.0;
+  EXPECT_EQ(message(spec),
+            "policy.output_tanh_scale: only for policy.kind 'mlp', got 2 with kind 'linear'");
+  // MakeFeatureMap validates the same way.
+  EXPECT_EQ(MakeFeatureMap(MlpSpec({0}), "lq").status().message(),
+            "policy.hidden[0]: must be in [1, 65536], got 0");
+}
+
+// Act is const and uses per-thread scratch: two threads running two
+// policies of different sizes interleaved on one shared pair of policies
+// give bit-for-bit the sequential results.
+TEST(MlpPolicy, ConcurrentActMatchesSequential) {
+  RegisterStill();
+  PolicySpec wide_spec = MlpSpec({64, 32}, 1.0);
+  wide_spec.bias = true;
+  const std::unique_ptr<Policy> wide = Make(wide_spec, "policy-test-still");
+  const std::unique_ptr<Policy> narrow = Make(MlpSpec({3}), "policy-test-still");
+  const Eigen::VectorXd theta_wide = RandomVector(wide->num_params(), 0.3, 1);
+  const Eigen::VectorXd theta_narrow = RandomVector(narrow->num_params(), 0.3, 2);
+  constexpr int kStates = 500;
+  std::vector<Eigen::VectorXd> states;
+  for (int i = 0; i < kStates; ++i) states.push_back(RandomVector(3, 1.0, 10 + i));
+
+  // Row i: wide's action then narrow's, for state i.
+  using Actions = std::vector<Eigen::Vector4d>;
+  const auto run = [&](bool reverse) {
+    Actions actions(kStates);
+    Eigen::VectorXd a(2);
+    for (int k = 0; k < kStates; ++k) {
+      const int i = reverse ? kStates - 1 - k : k;
+      wide->Act(theta_wide, states[i], &a);
+      actions[i].head(2) = a;
+      narrow->Act(theta_narrow, states[i], &a);
+      actions[i].tail(2) = a;
+    }
+    return actions;
+  };
+  const Actions sequential = run(false);
+  Actions first, second;
+  std::thread t1([&] { first = run(false); });
+  std::thread t2([&] { second = run(true); });
+  t1.join();
+  t2.join();
+  for (int i = 0; i < kStates; ++i) {
+    EXPECT_EQ(first[i], sequential[i]) << i;
+    EXPECT_EQ(second[i], sequential[i]) << i;
+  }
 }
 
 }  // namespace
