@@ -6,6 +6,7 @@ add_library(rpgpe_common
   environments/brush.cc
   environments/lq.cc
   environments/mountain_car.cc
+  environments/synthetic.cc
   estimator.cc
   job_spec.cc
   optimizer.cc
@@ -28,3 +29,10 @@ target_link_libraries(rpgpe_common PUBLIC
 add_library(rpgpe_brush_render brush/render.cc)
 target_include_directories(rpgpe_brush_render PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_brush_render PUBLIC absl::status absl::statusor absl::strings PRIVATE PNG::PNG)
+
+# The estimator's and sampler's loops run over N x d entries: -O3 lets GCC
+# vectorize them. Only element-wise work is vectorized (GCC keeps the order
+# of floating-point reductions without -ffast-math), so results are
+# bit-identical to -O2.
+set_source_files_properties(estimator.cc search_distribution.cc random.cc
+                            PROPERTIES COMPILE_OPTIONS "-O3")

@@ -9,6 +9,7 @@
 #include "common/environments/brush.h"
 #include "common/environments/lq.h"
 #include "common/environments/mountain_car.h"
+#include "common/environments/synthetic.h"
 
 namespace rpgpe {
 namespace {
@@ -28,6 +29,7 @@ EnvironmentRegistry& EnvironmentRegistry::Global() {
     RegisterLq(r);
     RegisterMountainCar(r);
     RegisterBrush(r);
+    RegisterSynthetic(r);
     return r;
   }();
   return *registry;

@@ -1,0 +1,16 @@
+# Benchmarks (Google Benchmark) and load tests; results are reported in
+# EXPERIMENTS.md's performance section with the commands that produce them.
+add_executable(rpgpe-bench estimator_bench.cc)
+target_link_libraries(rpgpe-bench PRIVATE rpgpe_common rpgpe_convert benchmark::benchmark)
+set_target_properties(rpgpe-bench PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
+
+# Load test: the real coordinator with many simulated workers and jobs
+# (bench/load_test.cc). build/bin/rpgpe-loadtest --help lists the flags.
+add_executable(rpgpe-loadtest load_test.cc)
+target_include_directories(rpgpe-loadtest PRIVATE ${CLI11_INCLUDE_DIR})
+target_link_libraries(rpgpe-loadtest PRIVATE rpgpe_worker_lib rpgpe_test_support
+                      nlohmann_json::nlohmann_json)
+set_target_properties(rpgpe-loadtest PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
+add_dependencies(rpgpe-loadtest rpgpe-coordinator)
+add_test(NAME loadtest_smoke COMMAND rpgpe-loadtest --workers 50 --jobs 10 --max-seconds 90)
+set_tests_properties(loadtest_smoke PROPERTIES LABELS bench TIMEOUT 120)

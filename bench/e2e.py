@@ -1,0 +1,154 @@
+#!/usr/bin/env python3
+"""End-to-end throughput: rollouts per second of one job through the service
+(a coordinator and 1 or 2 workers on loopback, one rollout thread each)
+against the in-process trainer with 1 or 2 threads, on the same spec; and the
+coordinator's time per iteration as N and d grow.
+
+    bench/e2e.py [--bin build/bin] [--quick] [--output FILE.md]
+
+Every ratio is measured in this one run, on this machine. Rollouts/s =
+N * iterations / wall time of the whole job (sampling, dispatch, rollouts,
+aggregation, step, SQLite commit); test episodes are off.
+"""
+import argparse
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+
+def run(cmd, env=None):
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True, env=env)
+    return out.stdout
+
+
+def job_flags(env, step_us, samples, iterations, extra=()):
+    flags = ["--env", env, "--samples", str(samples), "--iterations", str(iterations),
+             "--test-episodes", "0", "--method", "r-pgpe-ob"]
+    if env == "synthetic":
+        flags += ["--env-param", f"step_us={step_us}"]
+    return flags + list(extra)
+
+
+class Cluster:
+    def __init__(self, bin_dir, workers):
+        self.bin = bin_dir
+        self.dir = tempfile.mkdtemp(prefix="rpgpe-bench-")
+        self.procs = []
+        port_file = os.path.join(self.dir, "port")
+        self.coordinator = subprocess.Popen(
+            [os.path.join(bin_dir, "rpgpe-coordinator"), "--listen", "127.0.0.1:0", "--db",
+             os.path.join(self.dir, "jobs.db"), "--port-file", port_file, "--log-level", "warn"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.procs.append(self.coordinator)
+        for _ in range(200):
+            if os.path.exists(port_file) and open(port_file).read().strip():
+                break
+            time.sleep(0.02)
+        self.address = "127.0.0.1:" + open(port_file).read().strip()
+        for i in range(workers):
+            self.procs.append(subprocess.Popen(
+                [os.path.join(bin_dir, "rpgpe-worker"), "--coordinator", self.address,
+                 "--listen", "127.0.0.1:0", "--threads", "1", "--log-level", "warn"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        for _ in range(500):
+            out = run([os.path.join(bin_dir, "rpgpe"), "workers", "--output", "json",
+                       "--coordinator", self.address])
+            if out.count("worker_id") >= workers:
+                break
+            time.sleep(0.02)
+
+    def run_job(self, flags):
+        rpgpe = os.path.join(self.bin, "rpgpe")
+        start = time.monotonic()
+        job = json.loads(run([rpgpe, "submit", "--output", "json", "--coordinator",
+                              self.address] + flags))
+        job_id = job["id"]
+        run([rpgpe, "watch", job_id, "--coordinator", self.address])
+        wall = time.monotonic() - start
+        history = [json.loads(l) for l in run(
+            [rpgpe, "history", job_id, "--output", "json", "--coordinator",
+             self.address]).splitlines() if l.strip()]
+        return wall, history
+
+    def close(self):
+        for p in self.procs:
+            p.send_signal(signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def local_rollouts_per_s(bin_dir, flags, threads, rollouts):
+    start = time.monotonic()
+    run([os.path.join(bin_dir, "rpgpe"), "local", "--threads", str(threads), "--output", "json"]
+        + flags)
+    return rollouts / (time.monotonic() - start)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--bin", default="build/bin")
+    parser.add_argument("--quick", action="store_true", help="fewer iterations (smoke run)")
+    parser.add_argument("--output", help="also write the markdown tables here")
+    args = parser.parse_args()
+    scale = 0.2 if args.quick else 1.0
+    lines = []
+
+    def emit(text=""):
+        print(text, flush=True)
+        lines.append(text)
+
+    emit("### Rollouts per second: service vs in-process, same spec, same cores")
+    emit()
+    emit("| environment | rollout cost | N | in-process 1 thread | service 1 worker | ratio | "
+         "in-process 2 threads | service 2 workers | ratio |")
+    emit("|---|---|---|---|---|---|---|---|---|")
+    cases = [("mountain-car", 0, "a few us", 100, 60),
+             ("synthetic", 10, "100 us (T = 10 x 10 us)", 100, 40),
+             ("synthetic", 100, "1 ms (T = 10 x 100 us)", 100, 10)]
+    clusters = {k: Cluster(args.bin, k) for k in (1, 2)}
+    try:
+        for env, step_us, cost, samples, iterations in cases:
+            iterations = max(2, int(iterations * scale))
+            flags = job_flags(env, step_us, samples, iterations)
+            rollouts = samples * iterations
+            row = [env if env != "synthetic" else f"synthetic step_us={step_us}", cost,
+                   str(samples)]
+            for k in (1, 2):
+                local = local_rollouts_per_s(args.bin, flags, k, rollouts)
+                wall, _ = clusters[k].run_job(flags)
+                remote = rollouts / wall
+                row += [f"{local:,.0f}", f"{remote:,.0f}", f"{remote / local:.2f}"]
+            emit("| " + " | ".join(row) + " |")
+        emit()
+        emit("### Coordinator time per iteration with free rollouts (synthetic, step_us = 0, "
+             "T = 1, 2 workers)")
+        emit()
+        emit("| N | d | mean iteration wall time (ms) | per sample (us) |")
+        emit("|---|---|---|---|")
+        for samples in (100, 1000, 10000):
+            iterations = max(2, int(20 * scale))
+            flags = job_flags("synthetic", 0, samples, iterations, ["--horizon", "1"])
+            _, history = clusters[2].run_job(flags)
+            secs = [h["seconds"] for h in history if "seconds" in h]
+            mean = sum(secs) / len(secs)
+            emit(f"| {samples} | 4 | {mean * 1e3:.2f} | {mean / samples * 1e6:.1f} |")
+    finally:
+        for c in clusters.values():
+            c.close()
+    if args.output:
+        with open(args.output, "w") as f:
+            f.write("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

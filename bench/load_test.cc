@@ -1,0 +1,1273 @@
+// rpgpe-loadtest: does the coordinator stay responsive with many workers and
+// many jobs?
+//
+// Starts the real rpgpe-coordinator as a child process (loopback, ephemeral
+// port, a fresh job store in a temporary directory) and, in this process,
+// simulates --workers rollout workers: ONE grpc::Server hosting the real
+// rpgpe::WorkerService, listening on W distinct loopback ports, each port
+// registered with the coordinator as its own worker and heartbeated (from a
+// few pacer threads with asynchronous calls, NOT_FOUND -> register again) at
+// the interval the coordinator asks for. It then submits --jobs concurrent
+// jobs on the trivial `lq` environment and, while they run, issues GetJob
+// (random job) and ListJobs calls at --status-rate per second, each with a
+// deadline, and samples the coordinator's memory every 100 ms.
+//
+//   rpgpe-loadtest                          # 1000 workers, 100 jobs
+//   rpgpe-loadtest --workers 50 --jobs 10 --output json
+//
+// Exit code 0 when every job succeeded, every status call answered OK
+// within its deadline and the coordinator shut down cleanly; 1 otherwise;
+// 2 for bad flags.
+#include <grpcpp/grpcpp.h>
+#include <sys/resource.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <atomic>
+#include <cerrno>
+#include <chrono>
+#include <climits>
+#include <cmath>
+#include <condition_variable>
+#include <csignal>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <deque>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <random>
+#include <set>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "tests/support/process.h"
+#include "worker/worker_service.h"
+
+namespace {
+
+using SteadyClock = std::chrono::steady_clock;
+using rpgpe::testing::ChildProcess;
+namespace v1 = rpgpe::v1;
+
+constexpr int kExitOk = 0;
+constexpr int kExitFailed = 1;
+constexpr int kExitUsage = 2;
+
+struct Flags {
+  int workers = 1000;
+  int jobs = 100;
+  int samples = 20;
+  int iterations = 30;
+  int test_episodes = 10;
+  double status_rate = 50;
+  int64_t status_deadline_ms = 2000;
+  double max_seconds = 600;
+  std::string output = "text";
+  bool keep = false;
+  std::string coordinator_bin;
+  int64_t heartbeat_interval_ms = 1000;
+  int heartbeat_threads = 2;
+  int worker_threads = 0;
+  std::string coordinator_log_level = "info";
+};
+
+double SecondsSince(SteadyClock::time_point start) {
+  return std::chrono::duration<double>(SteadyClock::now() - start).count();
+}
+
+double MsBetween(SteadyClock::time_point a, SteadyClock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+
+int64_t NowUnixMs() {
+  return std::chrono::duration_cast<std::chrono::milliseconds>(
+             std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+std::chrono::system_clock::time_point DeadlineIn(int64_t ms) {
+  return std::chrono::system_clock::now() + std::chrono::milliseconds(ms);
+}
+
+double MiB(int64_t kib) { return static_cast<double>(kib) / 1024.0; }
+
+// The directory this executable is in (from /proc/self/exe).
+std::string OwnDirectory() {
+  std::error_code error;
+  const std::filesystem::path exe = std::filesystem::read_symlink("/proc/self/exe", error);
+  if (error) return ".";
+  return exe.parent_path().string();
+}
+
+// ------------------------------------------------------------------ latencies
+
+struct LatencySummary {
+  int64_t count = 0;
+  double p50 = 0, p90 = 0, p99 = 0, max = 0;
+};
+
+// Nearest-rank percentiles.
+LatencySummary Summarize(std::vector<double> values) {
+  LatencySummary out;
+  out.count = static_cast<int64_t>(values.size());
+  if (values.empty()) return out;
+  std::sort(values.begin(), values.end());
+  auto rank = [&](double p) {
+    const auto n = static_cast<double>(values.size());
+    size_t index = static_cast<size_t>(std::ceil(p * n));
+    index = std::clamp<size_t>(index, 1, values.size());
+    return values[index - 1];
+  };
+  out.p50 = rank(0.50);
+  out.p90 = rank(0.90);
+  out.p99 = rank(0.99);
+  out.max = values.back();
+  return out;
+}
+
+nlohmann::json ToJson(const LatencySummary& s) {
+  return {{"count", s.count},
+          {"p50_ms", s.p50},
+          {"p90_ms", s.p90},
+          {"p99_ms", s.p99},
+          {"max_ms", s.max}};
+}
+
+class LatencyLog {
+ public:
+  void Add(double ms) {
+    std::lock_guard<std::mutex> lock(mu_);
+    values_.push_back(ms);
+  }
+  std::vector<double> Values() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    return values_;
+  }
+
+ private:
+  mutable std::mutex mu_;
+  std::vector<double> values_;
+};
+
+// ------------------------------------------------------------------ /proc
+
+struct ProcSample {
+  bool ok = false;
+  int64_t rss_kib = 0;
+  int64_t hwm_kib = 0;
+  int64_t threads = 0;
+};
+
+ProcSample ReadProcStatus(pid_t pid) {
+  ProcSample sample;
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    auto value = [&line](const char* key) -> std::optional<int64_t> {
+      const size_t n = std::strlen(key);
+      if (line.compare(0, n, key) != 0) return std::nullopt;
+      return std::strtoll(line.c_str() + n, nullptr, 10);
+    };
+    if (auto v = value("VmRSS:")) {
+      sample.rss_kib = *v;
+      sample.ok = true;
+    } else if (auto h = value("VmHWM:")) {
+      sample.hwm_kib = *h;
+    } else if (auto t = value("Threads:")) {
+      sample.threads = *t;
+    }
+  }
+  return sample;
+}
+
+// User + system CPU seconds of a process (from /proc/<pid>/stat); -1 if unreadable.
+double ProcessCpuSeconds(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/stat");
+  std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const size_t paren = text.rfind(')');
+  if (paren == std::string::npos) return -1;
+  std::istringstream fields(text.substr(paren + 2));
+  std::string field;
+  // Fields after the command: state(3) ... utime(14) stime(15).
+  long long utime = 0, stime = 0;
+  for (int index = 3; index <= 15 && fields >> field; ++index) {
+    if (index == 14) utime = std::atoll(field.c_str());
+    if (index == 15) stime = std::atoll(field.c_str());
+  }
+  return static_cast<double>(utime + stime) / static_cast<double>(sysconf(_SC_CLK_TCK));
+}
+
+double OwnCpuSeconds() {
+  rusage usage{};
+  getrusage(RUSAGE_SELF, &usage);
+  auto seconds = [](const timeval& t) {
+    return static_cast<double>(t.tv_sec) + static_cast<double>(t.tv_usec) / 1e6;
+  };
+  return seconds(usage.ru_utime) + seconds(usage.ru_stime);
+}
+
+// Samples a process's memory and thread count every period until stopped.
+class MemorySampler {
+ public:
+  MemorySampler(pid_t pid, std::chrono::milliseconds period) : pid_(pid), period_(period) {
+    thread_ = std::thread([this] { Run(); });
+  }
+  ~MemorySampler() { Stop(); }
+
+  void Stop() {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      stopping_ = true;
+    }
+    cv_.notify_all();
+    if (thread_.joinable()) thread_.join();
+  }
+
+  int64_t peak_rss_kib() const { return peak_rss_kib_.load(); }
+  int64_t hwm_kib() const { return hwm_kib_.load(); }
+  int64_t peak_threads() const { return peak_threads_.load(); }
+  int64_t samples() const { return samples_.load(); }
+
+ private:
+  void Run() {
+    std::unique_lock<std::mutex> lock(mu_);
+    while (!stopping_) {
+      lock.unlock();
+      const ProcSample s = ReadProcStatus(pid_);
+      if (s.ok) {
+        ++samples_;
+        peak_rss_kib_ = std::max(peak_rss_kib_.load(), s.rss_kib);
+        hwm_kib_ = std::max(hwm_kib_.load(), s.hwm_kib);
+        peak_threads_ = std::max(peak_threads_.load(), s.threads);
+      }
+      lock.lock();
+      cv_.wait_for(lock, period_, [this] { return stopping_; });
+    }
+  }
+
+  const pid_t pid_;
+  const std::chrono::milliseconds period_;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  bool stopping_ = false;  // guarded by mu_
+  std::atomic<int64_t> peak_rss_kib_{0};
+  std::atomic<int64_t> hwm_kib_{0};
+  std::atomic<int64_t> peak_threads_{0};
+  std::atomic<int64_t> samples_{0};
+  std::thread thread_;
+};
+
+// ------------------------------------------------------------------ simulated workers
+
+// W workers behind one server: each registers its own port and heartbeats.
+// Pacer threads walk their share of the workers once per heartbeat interval,
+// evenly spread, and start an asynchronous call (Register when the worker
+// has no id, else Heartbeat) unless the worker's previous call is still in
+// flight. A heartbeat answered NOT_FOUND registers again at once, as
+// worker/membership.cc does.
+class WorkerFleet {
+ public:
+  struct Stats {
+    int64_t registrations = 0;
+    int64_t registration_failures = 0;
+    int64_t reregistrations = 0;  // NOT_FOUND answers
+    int64_t heartbeats = 0;
+    int64_t heartbeat_failures = 0;  // other errors (deadline, unavailable)
+    int64_t skipped = 0;             // previous call still in flight at the worker's slot
+    std::string first_error;
+  };
+
+  WorkerFleet(const std::string& coordinator, const std::vector<int>& ports, int threads,
+              int64_t call_timeout_ms)
+      : call_timeout_ms_(call_timeout_ms) {
+    workers_.reserve(ports.size());
+    for (int port : ports) {
+      auto w = std::make_unique<Worker>();
+      w->address = "127.0.0.1:" + std::to_string(port);
+      w->name = "loadtest-" + std::to_string(port);
+      workers_.push_back(std::move(w));
+    }
+    for (int t = 0; t < threads; ++t) {
+      grpc::ChannelArguments args;
+      // A connection of its own per pacer, like separate worker processes.
+      args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+      args.SetInt("rpgpe.loadtest.pacer", t);
+      stubs_.push_back(v1::Coordinator::NewStub(
+          grpc::CreateCustomChannel(coordinator, grpc::InsecureChannelCredentials(), args)));
+    }
+    for (int t = 0; t < threads; ++t)
+      pacers_.emplace_back([this, t, threads] { Pace(t, threads); });
+  }
+
+  ~WorkerFleet() { Stop(); }
+
+  // Stops pacing and waits for the calls in flight (each has a deadline).
+  void Stop() {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (stopping_) return;
+      stopping_ = true;
+    }
+    cv_.notify_all();
+    for (std::thread& t : pacers_) t.join();
+    std::unique_lock<std::mutex> lock(mu_);
+    cv_.wait(lock, [this] { return in_flight_ == 0; });
+  }
+
+  int registered() const { return registered_.load(); }
+  int64_t interval_ms() const { return interval_ms_.load(); }
+  LatencySummary heartbeat_latency() const { return Summarize(heartbeat_ms_.Values()); }
+  LatencySummary register_latency() const { return Summarize(register_ms_.Values()); }
+  Stats stats() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    return stats_;
+  }
+
+ private:
+  struct Worker {
+    std::string address;
+    std::string name;
+    std::string id;                 // written only by the one call in flight
+    std::atomic<bool> busy{false};  // a call is in flight
+    int pacer = 0;
+  };
+
+  struct RegisterCall {
+    grpc::ClientContext context;
+    v1::RegisterWorkerRequest request;
+    v1::RegisterWorkerResponse response;
+    SteadyClock::time_point start;
+  };
+  struct HeartbeatCall {
+    grpc::ClientContext context;
+    v1::HeartbeatRequest request;
+    v1::HeartbeatResponse response;
+    SteadyClock::time_point start;
+  };
+
+  void Pace(int pacer, int pacers) {
+    std::vector<Worker*> mine;
+    for (size_t i = static_cast<size_t>(pacer); i < workers_.size();
+         i += static_cast<size_t>(pacers)) {
+      workers_[i]->pacer = pacer;
+      mine.push_back(workers_[i].get());
+    }
+    if (mine.empty()) return;
+    SteadyClock::time_point round = SteadyClock::now();
+    while (true) {
+      // Until the coordinator has told us its interval, register over 1 s.
+      const int64_t interval = interval_ms_.load() > 0 ? interval_ms_.load() : 1000;
+      const auto period = std::chrono::microseconds(interval * 1000);
+      for (size_t k = 0; k < mine.size(); ++k) {
+        const auto due =
+            round + period * static_cast<int64_t>(k) / static_cast<int64_t>(mine.size());
+        {
+          std::unique_lock<std::mutex> lock(mu_);
+          if (cv_.wait_until(lock, due, [this] { return stopping_; })) return;
+        }
+        Worker* w = mine[k];
+        if (w->busy.exchange(true, std::memory_order_acq_rel)) {
+          std::lock_guard<std::mutex> lock(mu_);
+          ++stats_.skipped;
+          continue;
+        }
+        if (w->id.empty()) {
+          StartRegister(w);
+        } else {
+          StartHeartbeat(w);
+        }
+      }
+      round += period;
+      // Fell behind by more than a round: start afresh instead of bursting.
+      if (round + period < SteadyClock::now()) round = SteadyClock::now();
+    }
+  }
+
+  void CallStarted() {
+    std::lock_guard<std::mutex> lock(mu_);
+    ++in_flight_;
+  }
+  void CallDone(Worker* w) {
+    w->busy.store(false, std::memory_order_release);
+    std::lock_guard<std::mutex> lock(mu_);
+    if (--in_flight_ == 0) cv_.notify_all();
+  }
+  void NoteError(const grpc::Status& status, const char* what) {
+    // Caller holds mu_.
+    if (stats_.first_error.empty()) {
+      stats_.first_error = std::string(what) + ": " + std::to_string(status.error_code()) + " " +
+                           status.error_message();
+    }
+  }
+
+  void StartRegister(Worker* w) {
+    CallStarted();
+    auto* call = new RegisterCall;
+    call->context.set_deadline(DeadlineIn(call_timeout_ms_));
+    call->request.set_address(w->address);
+    call->request.set_threads(1);
+    call->request.set_name(w->name);
+    call->start = SteadyClock::now();
+    stubs_[w->pacer]->async()->RegisterWorker(
+        &call->context, &call->request, &call->response, [this, w, call](grpc::Status status) {
+          register_ms_.Add(MsBetween(call->start, SteadyClock::now()));
+          if (status.ok()) {
+            w->id = call->response.worker_id();
+            registered_.fetch_add(1);
+            const int64_t interval = std::max<int64_t>(10, call->response.heartbeat_interval_ms());
+            interval_ms_.store(interval);
+            std::lock_guard<std::mutex> lock(mu_);
+            ++stats_.registrations;
+          } else {
+            std::lock_guard<std::mutex> lock(mu_);
+            ++stats_.registration_failures;
+            NoteError(status, "RegisterWorker");
+          }
+          delete call;
+          CallDone(w);
+        });
+  }
+
+  void StartHeartbeat(Worker* w) {
+    CallStarted();
+    auto* call = new HeartbeatCall;
+    call->context.set_deadline(DeadlineIn(call_timeout_ms_));
+    call->request.set_worker_id(w->id);
+    call->request.set_address(w->address);
+    call->start = SteadyClock::now();
+    stubs_[w->pacer]->async()->Heartbeat(
+        &call->context, &call->request, &call->response, [this, w, call](grpc::Status status) {
+          heartbeat_ms_.Add(MsBetween(call->start, SteadyClock::now()));
+          delete call;
+          bool register_again = false;
+          {
+            std::lock_guard<std::mutex> lock(mu_);
+            ++stats_.heartbeats;
+            if (status.error_code() == grpc::StatusCode::NOT_FOUND) {
+              ++stats_.reregistrations;
+              register_again = !stopping_;
+            } else if (!status.ok()) {
+              ++stats_.heartbeat_failures;
+              NoteError(status, "Heartbeat");
+            }
+          }
+          if (status.error_code() == grpc::StatusCode::NOT_FOUND) {
+            w->id.clear();
+            registered_.fetch_sub(1);
+          }
+          if (register_again) {
+            StartRegister(w);  // still busy: the new call takes over the worker
+            std::lock_guard<std::mutex> lock(mu_);
+            --in_flight_;  // the heartbeat's own count; the register holds one
+            return;
+          }
+          CallDone(w);
+        });
+  }
+
+  const int64_t call_timeout_ms_;
+  std::vector<std::unique_ptr<Worker>> workers_;
+  std::vector<std::unique_ptr<v1::Coordinator::Stub>> stubs_;
+  std::vector<std::thread> pacers_;
+  std::atomic<int> registered_{0};
+  std::atomic<int64_t> interval_ms_{0};
+  LatencyLog heartbeat_ms_;
+  LatencyLog register_ms_;
+
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  bool stopping_ = false;  // guarded by mu_
+  int in_flight_ = 0;      // guarded by mu_
+  Stats stats_;            // guarded by mu_
+};
+
+// ------------------------------------------------------------------ status client
+
+// GetJob on a random submitted job and ListJobs, alternately, at a steady
+// rate from one thread, each with a deadline. Open loop: calls are started
+// asynchronously on schedule, so a slow answer does not delay (and hide) the
+// calls after it.
+class StatusProber {
+ public:
+  StatusProber(const std::string& coordinator, double rate_per_s, int64_t deadline_ms)
+      : deadline_ms_(deadline_ms),
+        period_(std::chrono::duration_cast<SteadyClock::duration>(
+            std::chrono::duration<double>(1.0 / rate_per_s))) {
+    grpc::ChannelArguments args;
+    args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
+    args.SetInt("rpgpe.loadtest.prober", 1);
+    stub_ = v1::Coordinator::NewStub(
+        grpc::CreateCustomChannel(coordinator, grpc::InsecureChannelCredentials(), args));
+    start_ = SteadyClock::now();
+    thread_ = std::thread([this] { Run(); });
+  }
+  ~StatusProber() { Stop(); }
+
+  void AddJob(const std::string& id) {
+    std::lock_guard<std::mutex> lock(mu_);
+    job_ids_.push_back(id);
+  }
+
+  // Stops issuing calls and waits for those in flight (each has a deadline).
+  void Stop() {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (stopping_) return;
+      stopping_ = true;
+      stop_time_ = SteadyClock::now();
+    }
+    cv_.notify_all();
+    thread_.join();
+    std::unique_lock<std::mutex> lock(mu_);
+    cv_.wait(lock, [this] { return in_flight_ == 0; });
+  }
+
+  struct Result {
+    int64_t calls = 0;
+    int64_t deadline_misses = 0;
+    int64_t errors = 0;  // other non-OK answers
+    int64_t max_in_flight = 0;
+    std::string first_error;
+    double seconds = 0;
+    LatencySummary all, get_job, list_jobs;
+  };
+  Result result() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    Result r;
+    r.calls = calls_;
+    r.deadline_misses = misses_;
+    r.errors = errors_;
+    r.max_in_flight = max_in_flight_;
+    r.first_error = first_error_;
+    r.seconds = MsBetween(start_, stopping_ ? stop_time_ : SteadyClock::now()) / 1000.0;
+    std::vector<double> all = get_job_ms_;
+    all.insert(all.end(), list_jobs_ms_.begin(), list_jobs_ms_.end());
+    r.all = Summarize(all);
+    r.get_job = Summarize(get_job_ms_);
+    r.list_jobs = Summarize(list_jobs_ms_);
+    return r;
+  }
+  // Snapshot for progress lines: answered calls, deadline misses.
+  std::pair<int64_t, int64_t> calls_and_misses() const {
+    std::lock_guard<std::mutex> lock(mu_);
+    return {calls_, misses_};
+  }
+
+ private:
+  struct Call {
+    grpc::ClientContext context;
+    std::string job_id;  // empty: ListJobs
+    v1::GetJobRequest get_request;
+    v1::Job job;
+    v1::ListJobsResponse list;
+    SteadyClock::time_point start;
+  };
+
+  void Run() {
+    std::mt19937_64 random(12345);
+    SteadyClock::time_point next = SteadyClock::now();
+    int64_t n = 0;
+    while (true) {
+      auto* call = new Call;
+      {
+        std::unique_lock<std::mutex> lock(mu_);
+        if (cv_.wait_until(lock, next, [this] { return stopping_; })) {
+          delete call;
+          return;
+        }
+        if (n % 2 == 0 && !job_ids_.empty()) {
+          call->job_id =
+              job_ids_[std::uniform_int_distribution<size_t>(0, job_ids_.size() - 1)(random)];
+        }
+        max_in_flight_ = std::max<int64_t>(max_in_flight_, ++in_flight_);
+      }
+      ++n;
+      call->context.set_deadline(DeadlineIn(deadline_ms_));
+      call->start = SteadyClock::now();
+      auto done = [this, call](grpc::Status status) { Finish(call, status); };
+      if (!call->job_id.empty()) {
+        call->get_request.set_job_id(call->job_id);
+        stub_->async()->GetJob(&call->context, &call->get_request, &call->job, done);
+      } else {
+        stub_->async()->ListJobs(&call->context, &list_request_, &call->list, done);
+      }
+      next += period_;
+      // Only if this thread itself was held up: do not burst to catch up.
+      if (next < SteadyClock::now() - std::chrono::seconds(1)) next = SteadyClock::now();
+    }
+  }
+
+  void Finish(Call* call, const grpc::Status& status) {
+    const double ms = MsBetween(call->start, SteadyClock::now());
+    std::lock_guard<std::mutex> lock(mu_);
+    ++calls_;
+    (call->job_id.empty() ? list_jobs_ms_ : get_job_ms_).push_back(ms);
+    if (status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED) {
+      ++misses_;
+    } else if (!status.ok()) {
+      ++errors_;
+    }
+    if (!status.ok() && first_error_.empty()) {
+      first_error_ = (call->job_id.empty() ? std::string("ListJobs") : "GetJob " + call->job_id) +
+                     ": " + std::to_string(status.error_code()) + " " + status.error_message();
+    }
+    delete call;
+    if (--in_flight_ == 0) cv_.notify_all();
+  }
+
+  const int64_t deadline_ms_;
+  const SteadyClock::duration period_;
+  const v1::ListJobsRequest list_request_;
+  std::unique_ptr<v1::Coordinator::Stub> stub_;
+  SteadyClock::time_point start_;
+
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  bool stopping_ = false;              // guarded by mu_
+  SteadyClock::time_point stop_time_;  // guarded by mu_
+  std::vector<std::string> job_ids_;   // guarded by mu_
+  int64_t in_flight_ = 0, max_in_flight_ = 0;
+  int64_t calls_ = 0, misses_ = 0, errors_ = 0;
+  std::string first_error_;
+  std::vector<double> get_job_ms_, list_jobs_ms_;
+  std::thread thread_;
+};
+
+// ------------------------------------------------------------------ helpers
+
+struct FdLimit {
+  int64_t soft = 0;
+  int64_t hard = 0;
+};
+
+// Raises RLIMIT_NOFILE's soft limit to the hard limit (children inherit it).
+FdLimit RaiseFdLimit() {
+  rlimit limit{};
+  getrlimit(RLIMIT_NOFILE, &limit);
+  rlim_t target = limit.rlim_max;
+  if (target == RLIM_INFINITY) {
+    // The kernel refuses an infinite NOFILE limit; fs.nr_open is the ceiling.
+    int64_t nr_open = 1 << 20;
+    std::ifstream("/proc/sys/fs/nr_open") >> nr_open;
+    target = static_cast<rlim_t>(nr_open);
+  }
+  if (limit.rlim_cur < target) {
+    rlimit raised = limit;
+    raised.rlim_cur = target;
+    if (setrlimit(RLIMIT_NOFILE, &raised) != 0) {
+      std::fprintf(stderr, "loadtest: cannot raise the fd limit to %llu: %s\n",
+                   static_cast<unsigned long long>(target), std::strerror(errno));
+    }
+  }
+  getrlimit(RLIMIT_NOFILE, &limit);
+  auto value = [](rlim_t v) { return v == RLIM_INFINITY ? int64_t{-1} : static_cast<int64_t>(v); };
+  return {value(limit.rlim_cur), value(limit.rlim_max)};
+}
+
+std::string MakeTempDir() {
+  const char* base = std::getenv("TMPDIR");
+  std::string pattern =
+      std::string(base != nullptr && *base != '\0' ? base : "/tmp") + "/rpgpe-loadtest-XXXXXX";
+  std::vector<char> buffer(pattern.begin(), pattern.end());
+  buffer.push_back('\0');
+  return mkdtemp(buffer.data()) != nullptr ? std::string(buffer.data()) : std::string();
+}
+
+std::string TailOfFile(const std::string& path, size_t lines) {
+  std::ifstream in(path);
+  std::deque<std::string> tail;
+  std::string line;
+  while (std::getline(in, line)) {
+    tail.push_back(line);
+    if (tail.size() > lines) tail.pop_front();
+  }
+  std::string out;
+  for (const std::string& l : tail) out += "  | " + l + "\n";
+  return out;
+}
+
+int WaitForPortFile(const std::string& path, ChildProcess* child, double timeout_s) {
+  const SteadyClock::time_point start = SteadyClock::now();
+  while (SecondsSince(start) < timeout_s) {
+    std::ifstream in(path);
+    int port = 0;
+    if (in >> port && port > 0) return port;
+    if (child->Exited()) return -1;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return -1;
+}
+
+// Waits for the child to exit; SIGKILL after timeout_s. Returns its exit code.
+int StopChild(ChildProcess* child, double timeout_s, bool* killed) {
+  child->Signal(SIGTERM);
+  const SteadyClock::time_point start = SteadyClock::now();
+  while (!child->Exited()) {
+    if (SecondsSince(start) > timeout_s) {
+      child->Signal(SIGKILL);
+      *killed = true;
+      break;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  return child->Wait();
+}
+
+const char* StateName(v1::JobState state) {
+  switch (state) {
+    case v1::JOB_STATE_PENDING:
+      return "pending";
+    case v1::JOB_STATE_WAITING_FOR_WORKERS:
+      return "waiting";
+    case v1::JOB_STATE_RUNNING:
+      return "running";
+    case v1::JOB_STATE_SUCCEEDED:
+      return "succeeded";
+    case v1::JOB_STATE_FAILED:
+      return "failed";
+    case v1::JOB_STATE_CANCELLED:
+      return "cancelled";
+    default:
+      return "unspecified";
+  }
+}
+
+bool IsFinal(v1::JobState s) {
+  return s == v1::JOB_STATE_SUCCEEDED || s == v1::JOB_STATE_FAILED || s == v1::JOB_STATE_CANCELLED;
+}
+
+// ------------------------------------------------------------------ the run
+
+class LoadTest {
+ public:
+  explicit LoadTest(Flags flags) : flags_(std::move(flags)) {}
+  int Run();
+
+ private:
+  void Log(const std::string& message) const {
+    std::fprintf(stderr, "loadtest %7.2fs: %s\n", SecondsSince(start_), message.c_str());
+  }
+  int Fail(const std::string& message) {
+    Log("error: " + message);
+    return kExitFailed;
+  }
+  bool TimedOut() const { return SecondsSince(start_) > flags_.max_seconds; }
+  int Main();
+  void PrintSummary(const nlohmann::json& summary) const;
+
+  const Flags flags_;
+  const SteadyClock::time_point start_ = SteadyClock::now();
+  std::string dir_;
+};
+
+int LoadTest::Run() {
+  const int code = Main();
+  if (!dir_.empty()) {
+    if (flags_.keep || code != kExitOk) {
+      Log("kept " + dir_ + (flags_.keep ? "" : " (the run failed)"));
+    } else {
+      std::error_code error;
+      std::filesystem::remove_all(dir_, error);
+    }
+  }
+  return code;
+}
+
+int LoadTest::Main() {
+  const FdLimit fd_limit = RaiseFdLimit();
+  // This process: one listening and one accepted socket per worker, plus
+  // gRPC's own; the coordinator: one connection per worker.
+  const int64_t fds_needed = 2 * static_cast<int64_t>(flags_.workers) + 256;
+  Log("fd limit " + std::to_string(fd_limit.soft) + " (hard " + std::to_string(fd_limit.hard) +
+      "), about " + std::to_string(fds_needed) + " needed");
+  if (fd_limit.soft >= 0 && fd_limit.soft < fds_needed) {
+    std::fprintf(stderr,
+                 "--workers: %d workers need about %lld file descriptors, but the limit is %lld "
+                 "(raise the hard limit: ulimit -Hn)\n",
+                 flags_.workers, static_cast<long long>(fds_needed),
+                 static_cast<long long>(fd_limit.soft));
+    return kExitUsage;
+  }
+
+  dir_ = MakeTempDir();
+  if (dir_.empty())
+    return Fail(std::string("cannot create a temporary directory: ") + std::strerror(errno));
+  const std::string log_path = dir_ + "/coordinator.log";
+  const std::string port_file = dir_ + "/coordinator.port";
+
+  // 1. The coordinator.
+  const std::vector<std::string> argv = {
+      flags_.coordinator_bin,
+      "--listen",
+      "127.0.0.1:0",
+      "--db",
+      dir_ + "/jobs.db",
+      "--port-file",
+      port_file,
+      "--max-running-jobs",
+      std::to_string(flags_.jobs),
+      "--heartbeat-interval-ms",
+      std::to_string(flags_.heartbeat_interval_ms),
+      "--heartbeat-timeout-ms",
+      std::to_string(std::max<int64_t>(5000, 5 * flags_.heartbeat_interval_ms)),
+      "--log-level",
+      flags_.coordinator_log_level};
+  std::unique_ptr<ChildProcess> coordinator = ChildProcess::Start(argv, log_path);
+  if (!coordinator) return Fail("cannot start " + flags_.coordinator_bin);
+  const pid_t coordinator_pid = coordinator->pid();
+  const int port = WaitForPortFile(port_file, coordinator.get(), 30);
+  if (port <= 0) {
+    return Fail("the coordinator did not start serving; its log:\n" + TailOfFile(log_path, 20));
+  }
+  const std::string address = "127.0.0.1:" + std::to_string(port);
+  Log("coordinator pid " + std::to_string(coordinator_pid) + " on " + address + " (log " +
+      log_path + ")");
+  MemorySampler memory(coordinator_pid, std::chrono::milliseconds(100));
+
+  // 2. One server, W loopback ports, the real WorkerService.
+  int worker_threads = flags_.worker_threads;
+  if (worker_threads <= 0)
+    worker_threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  rpgpe::WorkerService service(worker_threads);
+  std::vector<int> ports(static_cast<size_t>(flags_.workers), 0);
+  std::unique_ptr<grpc::Server> server;
+  {
+    const SteadyClock::time_point t = SteadyClock::now();
+    grpc::ServerBuilder builder;
+    // Every port its own socket: SO_REUSEPORT could hand out one port twice.
+    builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+    for (int& p : ports) {
+      builder.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &p);
+    }
+    builder.RegisterService(&service);
+    server = builder.BuildAndStart();
+    if (!server) return Fail("cannot start the worker server");
+    const std::set<int> distinct(ports.begin(), ports.end());
+    if (distinct.size() != ports.size() || distinct.count(0) > 0) {
+      return Fail("the worker server bound " + std::to_string(distinct.size()) +
+                  " distinct ports for " + std::to_string(ports.size()) + " listeners");
+    }
+    Log("worker server listening on " + std::to_string(ports.size()) + " ports (" +
+        std::to_string(ports.front()) + " ... " + std::to_string(ports.back()) + ") in " +
+        std::to_string(SecondsSince(t)) + " s, " + std::to_string(worker_threads) +
+        " rollout threads");
+  }
+
+  // 3. Register and heartbeat them all.
+  auto stub =
+      v1::Coordinator::NewStub(grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
+  auto list_workers = [&stub]() -> int {
+    grpc::ClientContext context;
+    context.set_deadline(DeadlineIn(5000));
+    v1::ListWorkersResponse response;
+    if (!stub->ListWorkers(&context, v1::ListWorkersRequest(), &response).ok()) return -1;
+    return response.workers_size();
+  };
+  const SteadyClock::time_point register_start = SteadyClock::now();
+  WorkerFleet fleet(address, ports, flags_.heartbeat_threads, /*call_timeout_ms=*/2000);
+  int listed = 0;
+  while (true) {
+    if (fleet.registered() == flags_.workers) {
+      listed = list_workers();
+      if (listed == flags_.workers) break;
+    }
+    if (TimedOut() || SecondsSince(register_start) > 60) {
+      return Fail("only " + std::to_string(fleet.registered()) + " of " +
+                  std::to_string(flags_.workers) + " workers registered (coordinator lists " +
+                  std::to_string(listed) + "); first error: " + fleet.stats().first_error);
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  const double registration_seconds = SecondsSince(register_start);
+  Log(std::to_string(listed) + " workers registered in " + std::to_string(registration_seconds) +
+      " s; heartbeat every " + std::to_string(fleet.interval_ms()) + " ms from " +
+      std::to_string(flags_.heartbeat_threads) + " threads");
+
+  // Baseline: a full heartbeat round after registration, before any job.
+  std::this_thread::sleep_for(
+      std::chrono::milliseconds(std::max<int64_t>(1000, fleet.interval_ms())));
+  const ProcSample baseline = ReadProcStatus(coordinator_pid);
+  const int workers_at_baseline = list_workers();
+  Log("baseline: coordinator RSS " + std::to_string(MiB(baseline.rss_kib)) + " MiB, " +
+      std::to_string(baseline.threads) + " threads, " + std::to_string(workers_at_baseline) +
+      " workers listed");
+
+  // 4. Jobs, with the status prober running throughout.
+  const double coordinator_cpu_before = ProcessCpuSeconds(coordinator_pid);
+  const double own_cpu_before = OwnCpuSeconds();
+  StatusProber prober(address, flags_.status_rate, flags_.status_deadline_ms);
+  const SteadyClock::time_point jobs_start = SteadyClock::now();
+  const int64_t jobs_start_unix_ms = NowUnixMs();
+  std::vector<std::string> job_ids;
+  std::vector<double> submit_ms;
+  int64_t submit_errors = 0;
+  std::string first_submit_error;
+  for (int i = 0; i < flags_.jobs && !TimedOut(); ++i) {
+    v1::SubmitJobRequest request;
+    v1::JobSpec* spec = request.mutable_spec();
+    spec->set_name("loadtest-" + std::to_string(i));
+    spec->mutable_env()->set_name("lq");
+    spec->set_samples(flags_.samples);
+    spec->set_iterations(flags_.iterations);
+    spec->set_test_episodes(flags_.test_episodes);
+    spec->set_seed(static_cast<uint64_t>(i) + 1);
+    grpc::ClientContext context;
+    context.set_deadline(DeadlineIn(10000));
+    v1::SubmitJobResponse response;
+    const SteadyClock::time_point t = SteadyClock::now();
+    const grpc::Status status = stub->SubmitJob(&context, request, &response);
+    submit_ms.push_back(MsBetween(t, SteadyClock::now()));
+    if (!status.ok()) {
+      ++submit_errors;
+      if (first_submit_error.empty()) {
+        first_submit_error = std::to_string(status.error_code()) + " " + status.error_message();
+      }
+      continue;
+    }
+    job_ids.push_back(response.job_id());
+    prober.AddJob(response.job_id());
+  }
+  const double submit_seconds = SecondsSince(jobs_start);
+  Log("submitted " + std::to_string(job_ids.size()) + " jobs in " + std::to_string(submit_seconds) +
+      " s" +
+      (submit_errors > 0
+           ? " (" + std::to_string(submit_errors) + " failed: " + first_submit_error + ")"
+           : ""));
+
+  // Wait until every job is final (or the time is up), watching through a
+  // connection of its own (these polls are not part of the measured calls).
+  bool all_final = false;
+  SteadyClock::time_point last_progress = SteadyClock::now();
+  while (!job_ids.empty()) {
+    grpc::ClientContext context;
+    context.set_deadline(DeadlineIn(5000));
+    v1::ListJobsResponse response;
+    if (stub->ListJobs(&context, v1::ListJobsRequest(), &response).ok()) {
+      int final_count = 0, running = 0;
+      int64_t iterations = 0;
+      for (const v1::JobSummary& job : response.jobs()) {
+        if (IsFinal(job.state())) ++final_count;
+        if (job.state() == v1::JOB_STATE_RUNNING) ++running;
+        iterations += job.iteration();
+      }
+      if (final_count == response.jobs_size() &&
+          response.jobs_size() == static_cast<int>(job_ids.size())) {
+        all_final = true;
+        break;
+      }
+      if (SecondsSince(last_progress) >= 5) {
+        last_progress = SteadyClock::now();
+        const auto [calls, misses] = prober.calls_and_misses();
+        Log(std::to_string(final_count) + "/" + std::to_string(job_ids.size()) + " jobs final, " +
+            std::to_string(running) + " running, " + std::to_string(iterations) +
+            " iterations done; " + std::to_string(calls) + " status calls, " +
+            std::to_string(misses) + " missed; coordinator peak RSS " +
+            std::to_string(MiB(memory.peak_rss_kib())) + " MiB; " +
+            std::to_string(fleet.registered()) + " workers registered");
+      }
+    }
+    if (TimedOut()) {
+      Log("--max-seconds " + std::to_string(flags_.max_seconds) +
+          " reached before every job ended");
+      break;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  }
+  const double jobs_phase_seconds = SecondsSince(jobs_start);
+  prober.Stop();
+  const double coordinator_cpu = ProcessCpuSeconds(coordinator_pid) - coordinator_cpu_before;
+  const double own_cpu = OwnCpuSeconds() - own_cpu_before;
+  const int workers_at_end = list_workers();
+
+  // 5. Per-job outcome (one ListJobs) and, when all ended, timing (GetJob
+  // each); after the measured window.
+  Log("status calls stopped; reading the outcome of every job");
+  int succeeded = 0, failed = 0;
+  int unfinished = static_cast<int>(job_ids.size());
+  std::string first_job_error;
+  {
+    grpc::ClientContext context;
+    context.set_deadline(DeadlineIn(10000));
+    v1::ListJobsResponse response;
+    const grpc::Status listed_jobs = stub->ListJobs(&context, v1::ListJobsRequest(), &response);
+    if (listed_jobs.ok()) {
+      unfinished = 0;
+      for (const v1::JobSummary& job : response.jobs()) {
+        if (job.state() == v1::JOB_STATE_SUCCEEDED) {
+          ++succeeded;
+        } else if (IsFinal(job.state())) {
+          ++failed;
+          if (first_job_error.empty()) {
+            first_job_error = job.id() + " " + StateName(job.state()) + ": " + job.error();
+          }
+        } else {
+          ++unfinished;
+        }
+      }
+    } else {
+      Log("cannot list the jobs: " + listed_jobs.error_message());
+    }
+  }
+  int64_t last_update_unix_ms = jobs_start_unix_ms;
+  std::vector<double> job_seconds;
+  for (size_t i = 0; all_final && i < job_ids.size(); ++i) {
+    grpc::ClientContext context;
+    context.set_deadline(DeadlineIn(10000));
+    v1::GetJobRequest request;
+    request.set_job_id(job_ids[i]);
+    v1::Job job;
+    if (!stub->GetJob(&context, request, &job).ok()) continue;
+    last_update_unix_ms = std::max(last_update_unix_ms, job.updated_unix_ms());
+    job_seconds.push_back(static_cast<double>(job.updated_unix_ms() - job.created_unix_ms()) /
+                          1000.0);
+  }
+  const double wall_seconds =
+      all_final ? static_cast<double>(last_update_unix_ms - jobs_start_unix_ms) / 1000.0
+                : jobs_phase_seconds;
+  const LatencySummary job_time = Summarize(job_seconds);
+
+  // 6. Shut down: the heartbeats, the coordinator (SIGTERM; it stops
+  // dispatching), then the worker server.
+  const ProcSample before_stop = ReadProcStatus(coordinator_pid);
+  memory.Stop();
+  Log("stopping heartbeats");
+  fleet.Stop();  // first, so that the heartbeat counts hold no shutdown noise
+  Log("stopping the coordinator (SIGTERM)");
+  bool killed = false;
+  const SteadyClock::time_point stop_start = SteadyClock::now();
+  const int coordinator_exit = StopChild(coordinator.get(), 30, &killed);
+  const double coordinator_stop_seconds = SecondsSince(stop_start);
+  Log("coordinator exited with " + std::to_string(coordinator_exit) +
+      "; stopping the worker server");
+  server->Shutdown(DeadlineIn(5000));
+
+  // 7. Summary.
+  const StatusProber::Result status = prober.result();
+  const WorkerFleet::Stats hb = fleet.stats();
+  std::vector<std::string> failures;
+  if (succeeded != flags_.jobs) {
+    failures.push_back(std::to_string(flags_.jobs - succeeded) + " of " +
+                       std::to_string(flags_.jobs) + " jobs did not succeed" +
+                       (first_job_error.empty() ? "" : " (" + first_job_error + ")"));
+  }
+  if (status.deadline_misses > 0) {
+    failures.push_back(std::to_string(status.deadline_misses) + " status calls missed their " +
+                       std::to_string(flags_.status_deadline_ms) + " ms deadline");
+  }
+  if (status.errors > 0) {
+    failures.push_back(std::to_string(status.errors) + " status calls failed (" +
+                       status.first_error + ")");
+  }
+  if (coordinator_exit != 0) {
+    failures.push_back("the coordinator exited with " + std::to_string(coordinator_exit) +
+                       (killed ? " (SIGKILLed after 30 s)" : ""));
+  }
+
+  const double peak_rss_kib =
+      static_cast<double>(std::max<int64_t>(memory.peak_rss_kib(), before_stop.rss_kib));
+  nlohmann::json summary = {
+      {"ok", failures.empty()},
+      {"failures", failures},
+      {"config",
+       {{"workers", flags_.workers},
+        {"jobs", flags_.jobs},
+        {"env", "lq"},
+        {"samples", flags_.samples},
+        {"iterations", flags_.iterations},
+        {"test_episodes", flags_.test_episodes},
+        {"status_rate_per_s", flags_.status_rate},
+        {"status_deadline_ms", flags_.status_deadline_ms},
+        {"heartbeat_interval_ms", fleet.interval_ms()},
+        {"heartbeat_threads", flags_.heartbeat_threads},
+        {"worker_rollout_threads", worker_threads},
+        {"hardware_threads", std::thread::hardware_concurrency()},
+        {"max_seconds", flags_.max_seconds}}},
+      {"fd_limit", fd_limit.soft},
+      {"fd_limit_hard", fd_limit.hard},
+      {"workers_registered", workers_at_baseline},
+      {"workers_at_end", workers_at_end},
+      {"registration_seconds", registration_seconds},
+      {"jobs",
+       {{"submitted", job_ids.size()},
+        {"succeeded", succeeded},
+        {"failed", failed},
+        {"unfinished", unfinished},
+        {"submit_seconds", submit_seconds},
+        {"submit_latency", ToJson(Summarize(submit_ms))},
+        {"job_seconds", {{"p50", job_time.p50}, {"p90", job_time.p90}, {"max", job_time.max}}}}},
+      {"wall_seconds", wall_seconds},
+      {"status_calls",
+       {{"calls", status.calls},
+        {"achieved_rate_per_s", status.seconds > 0 ? status.calls / status.seconds : 0.0},
+        {"deadline_misses", status.deadline_misses},
+        {"max_in_flight", status.max_in_flight},
+        {"errors", status.errors},
+        {"latency", ToJson(status.all)},
+        {"get_job", ToJson(status.get_job)},
+        {"list_jobs", ToJson(status.list_jobs)}}},
+      {"heartbeats",
+       {{"sent", hb.heartbeats},
+        {"failed", hb.heartbeat_failures},
+        {"reregistrations", hb.reregistrations},
+        {"skipped_in_flight", hb.skipped},
+        {"registrations", hb.registrations},
+        {"registration_failures", hb.registration_failures},
+        {"first_error", hb.first_error},
+        {"latency", ToJson(fleet.heartbeat_latency())},
+        {"register_latency", ToJson(fleet.register_latency())}}},
+      {"batches_served", service.batches_served()},
+      {"coordinator",
+       {{"rss_baseline_mib", MiB(baseline.rss_kib)},
+        {"rss_peak_mib", peak_rss_kib / 1024.0},
+        {"vm_hwm_mib", MiB(std::max(memory.hwm_kib(), before_stop.hwm_kib))},
+        {"threads_baseline", baseline.threads},
+        {"threads_peak", memory.peak_threads()},
+        {"memory_samples", memory.samples()},
+        {"cpu_seconds", coordinator_cpu},
+        {"cpu_utilisation", jobs_phase_seconds > 0 ? coordinator_cpu / jobs_phase_seconds : 0.0},
+        {"exit_code", coordinator_exit},
+        {"stop_seconds", coordinator_stop_seconds}}},
+      {"loadtest_cpu_seconds", own_cpu},
+      {"dir", flags_.keep || !failures.empty() ? dir_ : ""},
+  };
+  PrintSummary(summary);
+  return failures.empty() ? kExitOk : kExitFailed;
+}
+
+void LoadTest::PrintSummary(const nlohmann::json& s) const {
+  if (flags_.output == "json") {
+    std::cout << s.dump(2) << std::endl;
+    return;
+  }
+  const nlohmann::json& st = s["status_calls"];
+  const nlohmann::json& lat = st["latency"];
+  const nlohmann::json& c = s["coordinator"];
+  const nlohmann::json& hb = s["heartbeats"];
+  const nlohmann::json& jobs = s["jobs"];
+  auto f = [](const nlohmann::json& v, int precision = 1) {
+    char buffer[64];
+    std::snprintf(buffer, sizeof(buffer), "%.*f", precision, v.get<double>());
+    return std::string(buffer);
+  };
+  std::ostringstream out;
+  out << "rpgpe-loadtest: " << (s["ok"].get<bool>() ? "PASS" : "FAIL") << "\n";
+  out << "  workers registered   " << s["workers_registered"] << " of " << s["config"]["workers"]
+      << " (in " << f(s["registration_seconds"], 2) << " s; " << s["workers_at_end"]
+      << " at the end)\n";
+  out << "  jobs                 " << s["config"]["jobs"] << " (lq, N=" << s["config"]["samples"]
+      << ", " << s["config"]["iterations"] << " iterations, " << s["config"]["test_episodes"]
+      << " test episodes), " << jobs["submitted"] << " submitted, " << jobs["succeeded"]
+      << " succeeded, " << jobs["failed"] << " failed, " << jobs["unfinished"] << " unfinished\n";
+  out << "  wall time            " << f(s["wall_seconds"], 2) << " s (job time p50 "
+      << f(jobs["job_seconds"]["p50"], 2) << " s, max " << f(jobs["job_seconds"]["max"], 2)
+      << " s; submitting took " << f(jobs["submit_seconds"], 2) << " s)\n";
+  out << "  status calls         " << st["calls"] << " (" << f(st["achieved_rate_per_s"])
+      << "/s), latency p50 " << f(lat["p50_ms"], 2) << " ms, p90 " << f(lat["p90_ms"], 2)
+      << " ms, p99 " << f(lat["p99_ms"], 2) << " ms, max " << f(lat["max_ms"], 2) << " ms\n";
+  out << "    GetJob             p50 " << f(st["get_job"]["p50_ms"], 2) << " ms, p99 "
+      << f(st["get_job"]["p99_ms"], 2) << " ms, max " << f(st["get_job"]["max_ms"], 2) << " ms\n";
+  out << "    ListJobs           p50 " << f(st["list_jobs"]["p50_ms"], 2) << " ms, p99 "
+      << f(st["list_jobs"]["p99_ms"], 2) << " ms, max " << f(st["list_jobs"]["max_ms"], 2)
+      << " ms\n";
+  out << "  deadline misses      " << st["deadline_misses"] << " (deadline "
+      << s["config"]["status_deadline_ms"] << " ms; other errors " << st["errors"] << ")\n";
+  out << "  heartbeats           " << hb["sent"] << " (p99 " << f(hb["latency"]["p99_ms"], 2)
+      << " ms, max " << f(hb["latency"]["max_ms"], 2) << " ms; " << hb["failed"] << " failed, "
+      << hb["reregistrations"] << " re-registrations, " << hb["skipped_in_flight"]
+      << " skipped while in flight)\n";
+  out << "  coordinator RSS      peak " << f(c["rss_peak_mib"]) << " MiB (VmHWM "
+      << f(c["vm_hwm_mib"]) << " MiB), baseline " << f(c["rss_baseline_mib"])
+      << " MiB after registration\n";
+  out << "  coordinator          threads " << c["threads_baseline"] << " -> peak "
+      << c["threads_peak"] << ", CPU " << f(c["cpu_seconds"], 2) << " s ("
+      << f(c["cpu_utilisation"], 2) << " cores), exit " << c["exit_code"] << " after "
+      << f(c["stop_seconds"], 2) << " s\n";
+  out << "  load generator CPU   " << f(s["loadtest_cpu_seconds"], 2) << " s, "
+      << s["batches_served"] << " batches served\n";
+  out << "  fd limit             " << s["fd_limit"] << " (hard " << s["fd_limit_hard"] << ")\n";
+  for (const auto& failure : s["failures"])
+    out << "  failure: " << failure.get<std::string>() << "\n";
+  if (!s["dir"].get<std::string>().empty())
+    out << "  files                " << s["dir"].get<std::string>() << "\n";
+  std::cout << out.str() << std::flush;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  Flags flags;
+  flags.coordinator_bin = OwnDirectory() + "/rpgpe-coordinator";
+  CLI::App app{
+      "rpgpe-loadtest: starts rpgpe-coordinator, simulates many workers in this process, runs "
+      "many small jobs and measures how fast status calls are answered meanwhile"};
+  app.add_option("--workers", flags.workers, "simulated workers (one loopback port each)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 30000));
+  app.add_option("--jobs", flags.jobs, "concurrent jobs")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  app.add_option("--samples", flags.samples, "N of each job")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  app.add_option("--iterations", flags.iterations, "iterations of each job")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 100000));
+  app.add_option("--test-episodes", flags.test_episodes, "test episodes of each job")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 100000));
+  app.add_option("--status-rate", flags.status_rate,
+                 "GetJob/ListJobs calls per second while the jobs run")
+      ->capture_default_str()
+      ->check(CLI::Range(0.1, 10000.0));
+  app.add_option("--status-deadline-ms", flags.status_deadline_ms, "deadline of each status call")
+      ->capture_default_str()
+      ->check(CLI::Range(int64_t{10}, int64_t{600'000}));
+  app.add_option("--max-seconds", flags.max_seconds,
+                 "give up (and fail) when the jobs have not all ended this long after start")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 86400.0));
+  app.add_option("--output", flags.output, "summary format")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"text", "json"}));
+  app.add_flag("--keep", flags.keep, "keep the temporary directory (job store, coordinator log)");
+  app.add_option("--coordinator-bin", flags.coordinator_bin, "the rpgpe-coordinator to start")
+      ->capture_default_str()
+      ->check(CLI::ExistingFile);
+  app.add_option("--heartbeat-interval-ms", flags.heartbeat_interval_ms,
+                 "the coordinator's --heartbeat-interval-ms")
+      ->capture_default_str()
+      ->check(CLI::Range(int64_t{10}, int64_t{600'000}));
+  app.add_option("--heartbeat-threads", flags.heartbeat_threads,
+                 "threads pacing the simulated workers' heartbeats")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 64));
+  app.add_option("--worker-threads", flags.worker_threads,
+                 "rollout threads of the simulated workers' shared service (0: one per core)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 4096));
+  app.add_option("--coordinator-log-level", flags.coordinator_log_level,
+                 "the coordinator's --log-level")
+      ->capture_default_str()
+      ->check(CLI::IsMember({"trace", "debug", "info", "warn", "error"}));
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int code = app.exit(e);  // prints help or the error naming the flag
+    return code == 0 ? kExitOk : kExitUsage;
+  }
+  // Our own writes to a coordinator that died must not kill us.
+  std::signal(SIGPIPE, SIG_IGN);
+  return LoadTest(std::move(flags)).Run();
+}

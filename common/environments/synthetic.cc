@@ -1,0 +1,72 @@
+#include "common/environments/synthetic.h"
+
+#include <chrono>
+#include <cmath>
+#include <memory>
+#include <utility>
+
+#include "absl/status/status.h"
+#include "absl/strings/str_cat.h"
+
+namespace rpgpe {
+namespace {
+
+constexpr int kSyntheticStateDim = 4;
+
+class SyntheticEnvironment : public Environment {
+ public:
+  SyntheticEnvironment(int state_dim, double step_us) : dim_(state_dim), step_us_(step_us) {}
+
+  int state_dim() const override { return dim_; }
+  int action_dim() const override { return 1; }
+
+  void Reset(RandomStream& rng, Eigen::VectorXd* state) override {
+    for (int i = 0; i < dim_; ++i) (*state)[i] = rng.Normal();
+  }
+
+  StepOutcome Step(const Eigen::VectorXd& action, RandomStream& /*rng*/,
+                   Eigen::VectorXd* state) override {
+    if (step_us_ > 0) {
+      const auto until = std::chrono::steady_clock::now() +
+                         std::chrono::nanoseconds(static_cast<int64_t>(step_us_ * 1e3));
+      while (std::chrono::steady_clock::now() < until) {
+      }
+    }
+    const double a = action[0];
+    const double mean = state->mean();
+    state->array() = 0.9 * state->array() + 0.1 * a;
+    return {.reward = -(a - mean) * (a - mean), .done = false};
+  }
+
+ private:
+  const int dim_;
+  const double step_us_;
+};
+
+absl::StatusOr<std::unique_ptr<Environment>> MakeSynthetic(const EnvSpec& spec) {
+  const double step_us = spec.params.at("step_us");
+  if (step_us < 0 || step_us > 1e6) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.params.step_us: must be in [0, 1000000], got ", step_us));
+  }
+  return std::make_unique<SyntheticEnvironment>(kSyntheticStateDim, step_us);
+}
+
+}  // namespace
+
+void RegisterSynthetic(EnvironmentRegistry* registry) {
+  EnvironmentInfo info;
+  info.name = "synthetic";
+  info.description = "Benchmark environment: 4-D state, 1-D action, busy-wait step_us per step";
+  info.default_params = {{"step_us", 0}};
+  info.defaults = {.horizon = 10,
+                   .discount = 0.99,
+                   .features = "identity",
+                   .bias = false,
+                   .default_rbf_centers = {}};
+  info.state_dim = kSyntheticStateDim;
+  info.action_dim = 1;
+  registry->Register(std::move(info), MakeSynthetic);
+}
+
+}  // namespace rpgpe
