@@ -52,11 +52,13 @@ WorkerEntry Dispatcher::ReserveSlot(const std::string& avoid) {
   int best_load = std::numeric_limits<int>::max();
   for (const WorkerEntry& w : workers) {
     if (w.id == avoid) continue;
-    const int load = in_flight_[w.id];
+    auto it = in_flight_.find(w.id);  // find: idle workers stay out of the map
+    const int load = it == in_flight_.end() ? 0 : it->second;
     if (load >= options_.max_in_flight_per_worker) continue;
     if (load < best_load) {
       best = &w;
       best_load = load;
+      if (load == 0) break;  // nothing beats an idle worker (the first one, as before)
     }
   }
   if (best == nullptr) return WorkerEntry{};

@@ -19,6 +19,7 @@
 #include <string>
 #include <thread>
 
+#include "absl/synchronization/mutex.h"
 #include "common/signals.h"
 #include "proto/transport.h"
 #include "server/clock.h"
@@ -110,6 +111,10 @@ int main(int argc, char** argv) {
     return 2;
   }
 
+  // Debian's abseil is built without NDEBUG, which turns on absl::Mutex
+  // deadlock detection (a global graph updated on every lock; 4% of the
+  // coordinator's CPU under load). Our locking is checked by the tests.
+  absl::SetMutexDeadlockDetectionMode(absl::OnDeadlockCycle::kIgnore);
   rpgpe::BlockTerminationSignals();
   spdlog::set_level(spdlog::level::from_str(log_level));
   spdlog::set_pattern("%Y-%m-%dT%H:%M:%S.%e %^%l%$ coordinator: %v");
