@@ -5,5 +5,5 @@ target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert rpgpe_transport spdl
 
 add_executable(rpgpe-worker main.cc)
 target_include_directories(rpgpe-worker PRIVATE ${CLI11_INCLUDE_DIR})
-target_link_libraries(rpgpe-worker PRIVATE rpgpe_worker_lib)
+target_link_libraries(rpgpe-worker PRIVATE rpgpe_worker_lib ${GRPCPP_REFLECTION})
 set_target_properties(rpgpe-worker PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)

@@ -3,6 +3,7 @@
 // the coordinator forgets it (restart, or it was dropped) it registers again.
 //
 //   rpgpe-worker --coordinator 127.0.0.1:50051 --listen 127.0.0.1:0
+#include <grpcpp/ext/proto_server_reflection_plugin.h>
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/health_check_service_interface.h>
 #include <spdlog/spdlog.h>
@@ -95,6 +96,9 @@ int main(int argc, char** argv) {
 
   rpgpe::WorkerService service(threads);
   grpc::EnableDefaultHealthCheckService(true);
+  // Reflection (for grpcurl) also gives the --health-listen server a sync
+  // service, without which gRPC refuses to start a server of health alone.
+  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   int port = 0;
   builder.AddListeningPort(listen, rpgpe::ServerCredentialsFor(transport), &port);
