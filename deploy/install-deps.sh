@@ -8,7 +8,7 @@ packages=(
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
   libeigen3-dev libabsl-dev libgtest-dev libgmock-dev libbenchmark-dev
   libsqlite3-dev libcli11-dev libspdlog-dev nlohmann-json3-dev libpng-dev
-  gnuplot-nox iproute2 openssl
+  gnuplot-nox iproute2 openssl python3-yaml
 )
 
 missing=()

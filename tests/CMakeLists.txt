@@ -66,3 +66,14 @@ rpgpe_test(brush_env_test SOURCES brush_env_test.cc LIBS rpgpe_common)
 
 # --- transport security: TLS, mTLS, tokens, listen policy, size limits ---
 rpgpe_e2e_test(security_test SOURCES security_test.cc LIBS rpgpe_transport TIMEOUT 300)
+rpgpe_test(mlp_test SOURCES mlp_test.cc LIBS rpgpe_common)
+rpgpe_e2e_test(netns_test SOURCES netns_test.cc TIMEOUT 300)
+
+# --- deployment files (deploy/): consistent with the binaries' flags, ports and libraries ---
+# Runs the built binaries (--help, and briefly the daemons with each deployment's arguments);
+# they are built by `all`, which add_test cannot depend on.
+find_package(Python3 COMPONENTS Interpreter REQUIRED)
+add_test(NAME deploy_test
+         COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/deploy_test.py
+                 --source ${PROJECT_SOURCE_DIR} --bin ${PROJECT_BINARY_DIR}/bin)
+set_tests_properties(deploy_test PROPERTIES TIMEOUT 120 LABELS deploy)

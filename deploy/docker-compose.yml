@@ -1,0 +1,106 @@
+# A coordinator and N rollout workers on one Docker host.
+#   deploy/gen-secrets.sh                       # token, CA and certificate in deploy/secrets/
+#   docker compose -f deploy/docker-compose.yml up -d --build --scale worker=4
+# Only the coordinator's gRPC port is published, on 127.0.0.1. Every connection is TLS with
+# the bearer token (the daemons refuse a token without TLS beyond loopback); the CA and the
+# one certificate come from deploy/gen-secrets.sh. deploy/README.md has the details.
+name: rpgpe
+
+x-rpgpe: &rpgpe
+  image: ${RPGPE_IMAGE:-rpgpe:latest}
+  build:
+    context: ..
+    dockerfile: deploy/Dockerfile
+  restart: unless-stopped
+  read_only: true
+  tmpfs:
+    - /tmp
+  cap_drop:
+    - ALL
+  security_opt:
+    - no-new-privileges:true
+  stop_grace_period: 30s
+  secrets:
+    - rpgpe_token
+    - rpgpe_ca
+    - rpgpe_tls_cert
+    - rpgpe_tls_key
+
+services:
+  coordinator:
+    <<: *rpgpe
+    command:
+      - rpgpe-coordinator
+      - --listen
+      - 0.0.0.0:50051
+      - --db
+      - /var/lib/rpgpe/jobs.db
+      - --auth-token-file
+      - /run/secrets/rpgpe_token
+      - --tls-cert
+      - /run/secrets/rpgpe_tls_cert
+      - --tls-key
+      - /run/secrets/rpgpe_tls_key
+      - --tls-ca
+      - /run/secrets/rpgpe_ca
+      # Workers are called back by IP address; their certificate carries this name.
+      - --tls-server-name
+      - rpgpe-worker
+      - --health-listen
+      - 0.0.0.0:8081
+    volumes:
+      - rpgpe-data:/var/lib/rpgpe
+    ports:
+      - "127.0.0.1:50051:50051"
+    # The image has no gRPC health client: this only checks that the health listener accepts
+    # connections (bash's /dev/tcp), which it does once the daemon is serving.
+    healthcheck:
+      test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/8081"]
+      interval: 10s
+      timeout: 3s
+      retries: 3
+      start_period: 5s
+
+  worker:
+    <<: *rpgpe
+    # --advertise is the address the coordinator calls back: this container's own IP address
+    # (the first one `hostname -i` prints), so that `--scale worker=N` works. ($$ is a literal
+    # $ for compose.)
+    command:
+      - sh
+      - -c
+      - >-
+        set -- $$(hostname -i);
+        exec rpgpe-worker
+        --coordinator coordinator:50051
+        --listen 0.0.0.0:50052
+        --advertise "$${1:?hostname -i printed no address}:50052"
+        --threads ${RPGPE_WORKER_THREADS:-0}
+        --auth-token-file /run/secrets/rpgpe_token
+        --tls-cert /run/secrets/rpgpe_tls_cert
+        --tls-key /run/secrets/rpgpe_tls_key
+        --tls-ca /run/secrets/rpgpe_ca
+        --tls-server-name rpgpe-coordinator
+        --health-listen 0.0.0.0:8081
+    depends_on:
+      coordinator:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/8081"]
+      interval: 10s
+      timeout: 3s
+      retries: 3
+      start_period: 5s
+
+secrets:
+  rpgpe_token:
+    file: ${RPGPE_SECRETS:-./secrets}/token
+  rpgpe_ca:
+    file: ${RPGPE_SECRETS:-./secrets}/ca.crt
+  rpgpe_tls_cert:
+    file: ${RPGPE_SECRETS:-./secrets}/tls.crt
+  rpgpe_tls_key:
+    file: ${RPGPE_SECRETS:-./secrets}/tls.key
+
+volumes:
+  rpgpe-data:
