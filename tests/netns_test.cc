@@ -1,0 +1,501 @@
+// End-to-end test over a real (virtual) network: the coordinator and three
+// workers each run in a network namespace of their own, joined by veth pairs
+// to a bridge in the coordinator's namespace. Mid-job one worker's link is cut
+// and later another worker is SIGKILLed; the coordinator must notice both
+// within its heartbeat timeout and the job must still finish with a history
+// identical, bit for bit, to the fault-free `rpgpe local --trace`.
+//
+// Needs root and `ip netns` (skipped otherwise). Every address lives inside
+// namespaces this test creates and deletes; the host's interfaces and routes
+// are never touched: the test process stays in the host namespace and reaches
+// the coordinator only through `ip netns exec <coordinator-ns> rpgpe ...` (and
+// one forked child that joins the coordinator's namespace to read the full
+// iteration records over gRPC).
+//
+//   rpgpe-<pid>-c   br0 10.231.S.1/24, coordinator on 10.231.S.1:50051
+//     |- w1 (veth) --- eth0 10.231.S.11/24 in rpgpe-<pid>-w1, worker on :50052
+//     |- w2 (veth) --- eth0 10.231.S.12/24 in rpgpe-<pid>-w2, worker on :50052
+//     `- w3 (veth) --- eth0 10.231.S.13/24 in rpgpe-<pid>-w3, worker on :50052
+#include <fcntl.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+#include <sched.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <fstream>
+#include <functional>
+#include <iostream>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <set>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "tests/support/process.h"
+
+namespace rpgpe {
+namespace {
+
+using ::rpgpe::testing::BinDir;
+using ::rpgpe::testing::ChildProcess;
+using ::rpgpe::testing::CommandResult;
+using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::RunCommand;
+using ::rpgpe::testing::WaitForPortFile;
+using Clock = std::chrono::steady_clock;
+
+constexpr int kWorkers = 3;
+constexpr int kCoordinatorPort = 50051;  // namespaces do not share ports
+constexpr int kWorkerPort = 50052;
+constexpr int kHeartbeatIntervalMs = 200;
+constexpr int kHeartbeatTimeoutMs = 1500;
+constexpr int kBatchTimeoutMs = 3000;
+// Slack for the coordinator's expiry sweep (every timeout / 5) and for this
+// test's polling, which starts an `ip netns exec rpgpe workers` per probe.
+constexpr int kDetectionMarginMs = 2000;
+constexpr int kIterations = 400;
+
+// The paper's mountain-car job (section 4.2) with R-PGPE_OB, as in
+// distributed_test.cc.
+std::vector<std::string> MountainCarFlags(int iterations, int seed) {
+  return {"--env",  "mountain-car",       "--method",  "r-pgpe-ob",    "--samples",
+          "10",     "--horizon",          "40",        "--iterations", std::to_string(iterations),
+          "--seed", std::to_string(seed), "--lambda0", "1e-6",         "--test-episodes",
+          "100"};
+}
+
+std::string FindIp() {
+  for (const char* path : {"/usr/sbin/ip", "/sbin/ip", "/usr/bin/ip", "/bin/ip"}) {
+    if (access(path, X_OK) == 0) return path;
+  }
+  return "";
+}
+
+std::string Join(const std::vector<std::string>& argv) {
+  std::string out;
+  for (const std::string& a : argv) out += (out.empty() ? "" : " ") + a;
+  return out;
+}
+
+int64_t MsSince(Clock::time_point start) {
+  return std::chrono::duration_cast<std::chrono::milliseconds>(Clock::now() - start).count();
+}
+
+// The JSON objects among the lines of `text` (a log file may hold other lines).
+std::vector<nlohmann::json> JsonLines(const std::string& text) {
+  std::vector<nlohmann::json> lines;
+  std::istringstream in(text);
+  std::string line;
+  while (std::getline(in, line)) {
+    if (!line.empty() && line[0] == '{') lines.push_back(nlohmann::json::parse(line));
+  }
+  return lines;
+}
+
+std::string ReadFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream buffer;
+  buffer << in.rdbuf();
+  return buffer.str();
+}
+
+// Proto JSON prints int64 as a string and leaves out zero values.
+int64_t JsonInt64(const nlohmann::json& j, const std::string& key) {
+  if (!j.contains(key)) return 0;
+  const nlohmann::json& v = j.at(key);
+  return v.is_string() ? std::stoll(v.get<std::string>()) : v.get<int64_t>();
+}
+
+std::string JsonState(const nlohmann::json& job) {
+  return job.value("state", std::string("JOB_STATE_UNSPECIFIED"));
+}
+
+bool IsFinalState(const std::string& state) {
+  return state == "JOB_STATE_SUCCEEDED" || state == "JOB_STATE_FAILED" ||
+         state == "JOB_STATE_CANCELLED";
+}
+
+std::vector<double> Doubles(const google::protobuf::RepeatedField<double>& values) {
+  return {values.begin(), values.end()};
+}
+
+// Every deterministic field of the coordinator's history equals the local
+// trace exactly (EXPECT_EQ on doubles: bit for bit), as in distributed_test.
+void ExpectHistoryEqualsTrace(const std::vector<v1::IterationRecord>& history,
+                              const std::vector<nlohmann::json>& trace) {
+  ASSERT_EQ(history.size(), trace.size());
+  for (size_t k = 0; k < history.size(); ++k) {
+    const v1::IterationRecord& r = history[k];
+    const nlohmann::json& t = trace[k];
+    SCOPED_TRACE("iteration " + std::to_string(k));
+    EXPECT_EQ(r.iteration(), t.at("iteration").get<int64_t>());
+    EXPECT_EQ(Doubles(r.eta()), t.at("eta").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.tau()), t.at("tau").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.returns()), t.at("returns").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.direction()), t.at("direction").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.eta_next()), t.at("eta_next").get<std::vector<double>>());
+    EXPECT_EQ(Doubles(r.tau_next()), t.at("tau_next").get<std::vector<double>>());
+    EXPECT_EQ(r.lambda(), t.at("lambda").get<double>());
+    EXPECT_EQ(r.baseline(), t.at("baseline").get<double>());
+    EXPECT_EQ(r.mean_return(), t.at("mean_return").get<double>());
+  }
+}
+
+class NetnsTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    if (geteuid() != 0) {
+      GTEST_SKIP() << "needs root and ip netns: running as uid " << geteuid();
+    }
+    ip_ = FindIp();
+    if (ip_.empty()) GTEST_SKIP() << "needs root and ip netns: no `ip` binary (iproute2) found";
+    const std::string prefix = "rpgpe-" + std::to_string(getpid());
+    coordinator_ns_ = prefix + "-c";
+    for (int k = 1; k <= kWorkers; ++k) worker_ns_.push_back(prefix + "-w" + std::to_string(k));
+    // Leftovers of an earlier run that had our pid and died before its TearDown.
+    RunCommand({ip_, "netns", "del", coordinator_ns_});
+    for (const std::string& ns : worker_ns_) RunCommand({ip_, "netns", "del", ns});
+
+    // 10.231.S.0/24 with S from the pid; every address stays inside our namespaces.
+    subnet_ = "10.231." + std::to_string(1 + getpid() % 254) + ".";
+    coordinator_address_ = subnet_ + "1:" + std::to_string(kCoordinatorPort);
+    for (int k = 1; k <= kWorkers; ++k) {
+      worker_address_.push_back(subnet_ + std::to_string(10 + k) + ":" +
+                                std::to_string(kWorkerPort));
+    }
+
+    const CommandResult add = RunCommand({ip_, "netns", "add", coordinator_ns_});
+    if (add.exit_code != 0) {
+      GTEST_SKIP() << "needs root and ip netns: `ip netns add " << coordinator_ns_
+                   << "` failed: " << add.err;
+    }
+    namespaces_.push_back(coordinator_ns_);
+    const CommandResult exec = RunCommand({ip_, "netns", "exec", coordinator_ns_, "true"});
+    if (exec.exit_code != 0) {
+      GTEST_SKIP() << "needs root and ip netns: `ip netns exec " << coordinator_ns_
+                   << " true` failed: " << exec.err;
+    }
+    const std::string& c = coordinator_ns_;
+    ASSERT_TRUE(Ip({"-n", c, "link", "set", "lo", "up"}));
+    ASSERT_TRUE(Ip({"-n", c, "link", "add", "br0", "type", "bridge"}));
+    ASSERT_TRUE(Ip({"-n", c, "addr", "add", subnet_ + "1/24", "dev", "br0"}));
+    ASSERT_TRUE(Ip({"-n", c, "link", "set", "br0", "up"}));
+    for (int k = 1; k <= kWorkers; ++k) {
+      const std::string& w = worker_ns_[k - 1];
+      const std::string port = "w" + std::to_string(k);  // the veth end on the bridge
+      ASSERT_TRUE(Ip({"netns", "add", w}));
+      namespaces_.push_back(w);
+      ASSERT_TRUE(Ip({"-n", w, "link", "set", "lo", "up"}));
+      // Created inside the coordinator's namespace, peer moved straight into
+      // the worker's: neither end ever exists in the host namespace.
+      ASSERT_TRUE(
+          Ip({"-n", c, "link", "add", port, "type", "veth", "peer", "name", "eth0", "netns", w}));
+      ASSERT_TRUE(Ip({"-n", c, "link", "set", port, "master", "br0"}));
+      ASSERT_TRUE(Ip({"-n", c, "link", "set", port, "up"}));
+      ASSERT_TRUE(
+          Ip({"-n", w, "addr", "add", subnet_ + std::to_string(10 + k) + "/24", "dev", "eth0"}));
+      ASSERT_TRUE(Ip({"-n", w, "link", "set", "eth0", "up"}));
+    }
+    dir_ = MakeTempDir("rpgpe-netns");
+    ASSERT_FALSE(dir_.empty());
+  }
+
+  void TearDown() override {
+    for (auto& w : workers_) w.reset();  // SIGKILL and reap
+    coordinator_.reset();
+    for (const std::string& ns : namespaces_) {
+      const CommandResult del = RunCommand({ip_, "netns", "del", ns});
+      EXPECT_EQ(del.exit_code, 0) << "ip netns del " << ns << ": " << del.err;
+    }
+    namespaces_.clear();
+  }
+
+  // Runs `ip ARGS...`; a failure is reported with the command and its stderr.
+  bool Ip(const std::vector<std::string>& args) {
+    std::vector<std::string> argv = {ip_};
+    argv.insert(argv.end(), args.begin(), args.end());
+    const CommandResult r = RunCommand(argv);
+    if (r.exit_code != 0) ADD_FAILURE() << Join(argv) << " exited " << r.exit_code << ": " << r.err;
+    return r.exit_code == 0;
+  }
+
+  std::vector<std::string> InNamespace(const std::string& ns, const std::string& binary) const {
+    return {ip_, "netns", "exec", ns, BinDir() + "/" + binary};
+  }
+
+  // `rpgpe ARGS... --coordinator ADDRESS`, run inside the coordinator's namespace.
+  CommandResult Cli(const std::vector<std::string>& args) const {
+    std::vector<std::string> argv = InNamespace(coordinator_ns_, "rpgpe");
+    argv.insert(argv.end(), args.begin(), args.end());
+    argv.insert(argv.end(), {"--coordinator", coordinator_address_, "--timeout", "5"});
+    return RunCommand(argv);
+  }
+
+  // The addresses `rpgpe workers` lists; nullopt when the call failed.
+  std::optional<std::set<std::string>> WorkerAddresses() const {
+    const CommandResult r = Cli({"workers", "--output", "json"});
+    if (r.exit_code != 0) return std::nullopt;
+    std::set<std::string> addresses;
+    for (const nlohmann::json& w : JsonLines(r.out)) addresses.insert(w.value("address", ""));
+    return addresses;
+  }
+
+  // Polls `rpgpe workers` until `done` holds; returns the milliseconds that
+  // took, or -1 after timeout_ms.
+  int64_t WaitForWorkers(const std::function<bool(const std::set<std::string>&)>& done,
+                         int timeout_ms, std::set<std::string>* last = nullptr) const {
+    const Clock::time_point start = Clock::now();
+    while (MsSince(start) < timeout_ms) {
+      if (std::optional<std::set<std::string>> addresses = WorkerAddresses()) {
+        if (last != nullptr) *last = *addresses;
+        if (done(*addresses)) return MsSince(start);
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    return -1;
+  }
+
+  // `rpgpe status ID --output json`, polled until `done` holds.
+  nlohmann::json WaitForJob(const std::string& id,
+                            const std::function<bool(const nlohmann::json&)>& done,
+                            int timeout_ms) const {
+    const Clock::time_point start = Clock::now();
+    nlohmann::json job;
+    while (MsSince(start) < timeout_ms) {
+      const CommandResult r = Cli({"status", id, "--output", "json"});
+      if (r.exit_code == 0) {
+        job = nlohmann::json::parse(r.out);
+        if (done(job)) return job;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    ADD_FAILURE() << "timed out waiting for job " << id << "; last status " << job.dump();
+    return job;
+  }
+
+  // GetHistory over gRPC from a forked child that joins the coordinator's
+  // network namespace (the CLI's `history` leaves out returns and direction).
+  // This process never starts gRPC itself, so the fork is safe.
+  std::vector<v1::IterationRecord> History(const std::string& id) const {
+    const std::string out = dir_ + "/history.pb";
+    const std::string netns_path = "/var/run/netns/" + coordinator_ns_;
+    std::cout.flush();
+    const pid_t pid = fork();
+    if (pid == 0) {
+      const int fd = open(netns_path.c_str(), O_RDONLY | O_CLOEXEC);
+      if (fd < 0 || setns(fd, CLONE_NEWNET) != 0) _exit(3);
+      close(fd);
+      auto stub = v1::Coordinator::NewStub(
+          grpc::CreateChannel(coordinator_address_, grpc::InsecureChannelCredentials()));
+      grpc::ClientContext context;
+      context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+      context.set_wait_for_ready(true);
+      v1::GetHistoryRequest request;
+      request.set_job_id(id);
+      v1::GetHistoryResponse response;
+      if (!stub->GetHistory(&context, request, &response).ok()) _exit(4);
+      std::ofstream file(out, std::ios::binary | std::ios::trunc);
+      file << response.SerializeAsString();
+      file.close();
+      _exit(file ? 0 : 5);
+    }
+    int status = 0;
+    while (pid > 0 && waitpid(pid, &status, 0) < 0 && errno == EINTR) {
+    }
+    EXPECT_TRUE(pid > 0 && WIFEXITED(status) && WEXITSTATUS(status) == 0)
+        << "GetHistory from inside " << coordinator_ns_ << " failed (child status " << status
+        << ")";
+    v1::GetHistoryResponse response;
+    EXPECT_TRUE(response.ParseFromString(ReadFile(out)));
+    return {response.records().begin(), response.records().end()};
+  }
+
+  // Waits (briefly: the line is written as the worker is dropped) for the
+  // coordinator's log line saying the worker at `address` left; "" if none.
+  std::string CoordinatorLogLeftLine(const std::string& address) const {
+    const Clock::time_point start = Clock::now();
+    while (MsSince(start) < 2000) {
+      std::istringstream log(ReadFile(dir_ + "/coordinator.log"));
+      std::string line;
+      while (std::getline(log, line)) {
+        if (line.find("at " + address + " left") != std::string::npos) return line;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    return "";
+  }
+
+  std::string ip_;
+  std::string coordinator_ns_;
+  std::vector<std::string> worker_ns_;
+  std::vector<std::string> namespaces_;  // created; deleted in TearDown
+  std::string subnet_;
+  std::string coordinator_address_;
+  std::vector<std::string> worker_address_;
+  std::string dir_;
+  std::unique_ptr<ChildProcess> coordinator_;
+  std::vector<std::unique_ptr<ChildProcess>> workers_;
+};
+
+TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
+  const Clock::time_point test_start = Clock::now();
+  const std::vector<std::string> flags = MountainCarFlags(kIterations, 9);
+
+  // The fault-free reference (`rpgpe local`, the in-process trainer) runs
+  // alongside the cluster; started first, it inherits no later command's pipe.
+  const std::string trace_path = dir_ + "/local.trace";
+  const std::string local_out = dir_ + "/local.out";
+  std::unique_ptr<ChildProcess> local = ChildProcess::Start(
+      [&] {
+        std::vector<std::string> argv = {BinDir() + "/rpgpe", "local"};
+        argv.insert(argv.end(), flags.begin(), flags.end());
+        argv.insert(argv.end(), {"--trace", trace_path, "--output", "json"});
+        return argv;
+      }(),
+      local_out);
+  ASSERT_NE(local, nullptr);
+
+  // Coordinator on its namespace address (not loopback), so --insecure.
+  std::vector<std::string> coordinator_argv = InNamespace(coordinator_ns_, "rpgpe-coordinator");
+  coordinator_argv.insert(
+      coordinator_argv.end(),
+      {"--listen", coordinator_address_, "--db", dir_ + "/jobs.db", "--port-file",
+       dir_ + "/coordinator.port", "--insecure", "--heartbeat-interval-ms",
+       std::to_string(kHeartbeatIntervalMs), "--heartbeat-timeout-ms",
+       std::to_string(kHeartbeatTimeoutMs), "--batch-timeout-ms", std::to_string(kBatchTimeoutMs)});
+  coordinator_ = ChildProcess::Start(coordinator_argv, dir_ + "/coordinator.log");
+  ASSERT_NE(coordinator_, nullptr);
+  ASSERT_EQ(WaitForPortFile(dir_ + "/coordinator.port", 20000), kCoordinatorPort)
+      << ReadFile(dir_ + "/coordinator.log");
+
+  for (int k = 1; k <= kWorkers; ++k) {
+    const std::string& address = worker_address_[k - 1];
+    const std::string port_file = dir_ + "/worker-" + std::to_string(k) + ".port";
+    std::vector<std::string> argv = InNamespace(worker_ns_[k - 1], "rpgpe-worker");
+    argv.insert(argv.end(), {"--coordinator", coordinator_address_, "--listen", address,
+                             "--advertise", address, "--insecure", "--threads", "1", "--name",
+                             "netns-w" + std::to_string(k), "--port-file", port_file});
+    workers_.push_back(ChildProcess::Start(argv, dir_ + "/worker-" + std::to_string(k) + ".log"));
+    ASSERT_NE(workers_.back(), nullptr);
+    ASSERT_EQ(WaitForPortFile(port_file, 20000), kWorkerPort)
+        << ReadFile(dir_ + "/worker-" + std::to_string(k) + ".log");
+  }
+  const std::set<std::string> all(worker_address_.begin(), worker_address_.end());
+  std::set<std::string> listed;
+  ASSERT_GE(
+      WaitForWorkers([&](const std::set<std::string>& a) { return a == all; }, 20000, &listed), 0)
+      << "the coordinator lists " << listed.size() << " of " << kWorkers << " workers";
+
+  const CommandResult submit = Cli([&] {
+    std::vector<std::string> args = {"submit", "--output", "json"};
+    args.insert(args.end(), flags.begin(), flags.end());
+    return args;
+  }());
+  ASSERT_EQ(submit.exit_code, 0) << submit.err;
+  const std::string id = nlohmann::json::parse(submit.out).at("id").get<std::string>();
+
+  auto reached = [](int64_t iteration) {
+    return [iteration](const nlohmann::json& job) {
+      return JsonInt64(job, "iteration") >= iteration || IsFinalState(JsonState(job));
+    };
+  };
+
+  // Fault 1: cut worker 1's link (its end of the veth pair goes down; the
+  // coordinator's packets to it vanish on the bridge, no reset, no error).
+  const nlohmann::json before_cut = WaitForJob(id, reached(30), 30000);
+  ASSERT_FALSE(IsFinalState(JsonState(before_cut))) << "job finished before the link was cut";
+  const int64_t cut_iteration = JsonInt64(before_cut, "iteration");
+  ASSERT_TRUE(Ip({"-n", worker_ns_[0], "link", "set", "eth0", "down"}));
+  const Clock::time_point cut_at = Clock::now();
+  const int64_t cut_detected_ms = WaitForWorkers(
+      [&](const std::set<std::string>& a) { return a.count(worker_address_[0]) == 0; },
+      kHeartbeatTimeoutMs + 10000, &listed);
+  const int64_t cut_ms = cut_detected_ms < 0 ? -1 : MsSince(cut_at);
+  std::cout << "[ netns    ] link of worker 1 (" << worker_address_[0] << ") cut at iteration "
+            << cut_iteration << "; gone from `rpgpe workers` after " << cut_ms
+            << " ms (heartbeat timeout " << kHeartbeatTimeoutMs << " ms)" << std::endl;
+  ASSERT_GE(cut_ms, 0) << "worker 1 still listed " << kHeartbeatTimeoutMs + 10000
+                       << " ms after its link was cut";
+  EXPECT_LE(cut_ms, kHeartbeatTimeoutMs + kDetectionMarginMs);
+  EXPECT_EQ(listed.count(worker_address_[1]) + listed.count(worker_address_[2]), 2u)
+      << "healthy workers were dropped with the cut one";
+  const std::string left_0 = CoordinatorLogLeftLine(worker_address_[0]);
+  EXPECT_NE(left_0, "") << "coordinator log does not say " << worker_address_[0] << " left";
+  std::cout << "[ netns    ] " << left_0 << std::endl;
+
+  // The job keeps going on the other two; then fault 2: SIGKILL worker 2.
+  const nlohmann::json before_kill = WaitForJob(id, reached(cut_iteration + 30), 30000);
+  ASSERT_FALSE(IsFinalState(JsonState(before_kill))) << "job finished before the worker was killed";
+  const int64_t kill_iteration = JsonInt64(before_kill, "iteration");
+  workers_[1]->Signal(SIGKILL);
+  workers_[1]->Wait();
+  const Clock::time_point kill_at = Clock::now();
+  const int64_t kill_detected_ms = WaitForWorkers(
+      [&](const std::set<std::string>& a) { return a.count(worker_address_[1]) == 0; },
+      kHeartbeatTimeoutMs + 10000, &listed);
+  const int64_t kill_ms = kill_detected_ms < 0 ? -1 : MsSince(kill_at);
+  std::cout << "[ netns    ] worker 2 (" << worker_address_[1] << ") SIGKILLed at iteration "
+            << kill_iteration << "; gone from `rpgpe workers` after " << kill_ms
+            << " ms (heartbeat timeout " << kHeartbeatTimeoutMs << " ms)" << std::endl;
+  ASSERT_GE(kill_ms, 0) << "worker 2 still listed " << kHeartbeatTimeoutMs + 10000
+                        << " ms after it was killed";
+  EXPECT_LE(kill_ms, kHeartbeatTimeoutMs + kDetectionMarginMs);
+  EXPECT_EQ(listed, std::set<std::string>{worker_address_[2]});
+  const std::string left_1 = CoordinatorLogLeftLine(worker_address_[1]);
+  EXPECT_NE(left_1, "") << "coordinator log does not say " << worker_address_[1] << " left";
+  std::cout << "[ netns    ] " << left_1 << std::endl;
+
+  // The job finishes on the one worker left.
+  const nlohmann::json final_job = WaitForJob(
+      id, [](const nlohmann::json& j) { return IsFinalState(JsonState(j)); }, 60000);
+  ASSERT_EQ(JsonState(final_job), "JOB_STATE_SUCCEEDED") << final_job.dump();
+  EXPECT_LT(kill_iteration, JsonInt64(final_job, "iteration"));
+  const std::optional<std::set<std::string>> remaining = WorkerAddresses();
+  ASSERT_TRUE(remaining.has_value());
+  EXPECT_EQ(*remaining, std::set<std::string>{worker_address_[2]})
+      << "the cut worker must stay gone while its link is down";
+  EXPECT_FALSE(workers_[0]->Exited()) << "worker 1 died; only its link was meant to fail";
+
+  ASSERT_EQ(local->Wait(), 0) << ReadFile(local_out);
+  const std::vector<nlohmann::json> trace = JsonLines(ReadFile(trace_path));
+  ASSERT_EQ(trace.size(), static_cast<size_t>(kIterations));
+
+  // Every record, returns and search direction included, is bit-identical.
+  ExpectHistoryEqualsTrace(History(id), trace);
+
+  // Through the CLI too: `rpgpe history` and `rpgpe result` print what
+  // `rpgpe local` printed (timing aside).
+  const CommandResult history = Cli({"history", id, "--output", "json"});
+  ASSERT_EQ(history.exit_code, 0) << history.err;
+  std::vector<nlohmann::json> remote_lines = JsonLines(history.out);
+  std::vector<nlohmann::json> local_lines = JsonLines(ReadFile(local_out));
+  ASSERT_FALSE(local_lines.empty());
+  const nlohmann::json local_result = local_lines.back();  // the final summary line
+  local_lines.pop_back();
+  ASSERT_EQ(remote_lines.size(), static_cast<size_t>(kIterations));
+  ASSERT_EQ(remote_lines.size(), local_lines.size());
+  for (size_t i = 0; i < local_lines.size(); ++i) {
+    remote_lines[i].erase("seconds");
+    local_lines[i].erase("seconds");
+    EXPECT_EQ(remote_lines[i], local_lines[i]) << "line " << i;
+  }
+  const CommandResult result = Cli({"result", id, "--output", "json"});
+  ASSERT_EQ(result.exit_code, 0) << result.err;
+  const nlohmann::json remote_result = nlohmann::json::parse(result.out);
+  EXPECT_EQ(remote_result.at("test_return"), local_result.at("test_return"));
+  EXPECT_EQ(remote_result.at("eta"), local_result.at("eta"));
+  EXPECT_EQ(remote_result.at("tau"), local_result.at("tau"));
+
+  std::cout << "[ netns    ] job " << id << ": " << kIterations << " iterations, test took "
+            << MsSince(test_start) << " ms" << std::endl;
+}
+
+}  // namespace
+}  // namespace rpgpe
