@@ -66,6 +66,39 @@ WorkerEntry Dispatcher::ReserveSlot(const std::string& avoid) {
   return *best;
 }
 
+int64_t Dispatcher::ChunkCount(const std::string& job_id, int64_t total, int64_t workers) {
+  // Enough chunks to balance the load (chunks_per_worker per worker), but
+  // when the job's rollouts are cheap, only as many as keep each chunk at
+  // least min_chunk_ms of work, so the per-RPC overhead stays small; never
+  // fewer than one per worker (nor more than one per sample).
+  const int64_t balance = std::max<int64_t>(1, workers * options_.chunks_per_worker);
+  int64_t count = balance;
+  if (options_.min_chunk_ms > 0) {
+    std::lock_guard<std::mutex> lock(mu_);
+    auto it = rollout_cost_ms_.find(job_id);
+    if (it != rollout_cost_ms_.end()) {
+      const double work_ms = it->second * static_cast<double>(total);
+      const auto by_overhead = static_cast<int64_t>(work_ms / options_.min_chunk_ms);
+      count = std::clamp<int64_t>(by_overhead, std::min(workers, balance), balance);
+    }
+  }
+  return std::clamp<int64_t>(count, 1, total);
+}
+
+void Dispatcher::RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples) {
+  if (samples <= 0) return;
+  // Wall time per rollout of a chunk (RPC included), smoothed over chunks.
+  const double cost = static_cast<double>(std::max<int64_t>(took_ms, 0)) / samples;
+  std::lock_guard<std::mutex> lock(mu_);
+  auto [it, inserted] = rollout_cost_ms_.try_emplace(job_id, cost);
+  if (!inserted) it->second = 0.7 * it->second + 0.3 * cost;
+}
+
+void Dispatcher::ForgetJob(const std::string& job_id) {
+  std::lock_guard<std::mutex> lock(mu_);
+  rollout_cost_ms_.erase(job_id);
+}
+
 void Dispatcher::ReleaseSlot(const std::string& worker_id) {
   std::lock_guard<std::mutex> lock(mu_);
   auto it = in_flight_.find(worker_id);
@@ -214,7 +247,9 @@ absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
                   results.begin() + (chunk.begin - batch.begin));
         chunk.done = true;
         ++chunks_done;
-        durations_ms.push_back(clock_->MonotonicMs() - attempt.started_ms);
+        const int64_t took_ms = clock_->MonotonicMs() - attempt.started_ms;
+        durations_ms.push_back(took_ms);
+        RecordChunkCost(job_id, took_ms, chunk.end - chunk.begin);
         registry_->RecordBatch(attempt.worker_id, true, chunk.end - chunk.begin);
         cancel_chunk_attempts(attempt.chunk);
         continue;
@@ -271,8 +306,7 @@ absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
       if (chunks.empty()) {
         const int64_t workers = static_cast<int64_t>(registry_->List().size());
         if (workers > 0) {
-          const int64_t count =
-              std::min<int64_t>(total, std::max<int64_t>(1, workers * options_.chunks_per_worker));
+          const int64_t count = ChunkCount(job_id, total, workers);
           const int64_t size = (total + count - 1) / count;
           for (int64_t b = batch.begin; b < batch.end; b += size) {
             Chunk chunk;

@@ -41,8 +41,13 @@ namespace rpgpe {
 struct DispatcherOptions {
   int64_t batch_timeout_ms = 120'000;  // deadline of one batch call
   int max_in_flight_per_worker = 2;    // concurrent batches on one worker
-  int chunks_per_worker = 2;           // chunks per iteration per worker
-  int max_attempts = 10;               // failed attempts of one chunk before giving up
+  int chunks_per_worker = 2;           // chunks per iteration per worker, at most
+  // Adaptive batching: once a job's rollout cost is known (a running average
+  // of chunk wall time per sample), an iteration is split into fewer chunks
+  // when that keeps each one at least this long, but never fewer than one per
+  // worker. 0: always chunks_per_worker per worker.
+  int64_t min_chunk_ms = 20;
+  int max_attempts = 10;  // failed attempts of one chunk before giving up
   bool hedge = true;
   double hedge_factor = 4.0;   // hedge when running > factor x median chunk time
   int64_t min_hedge_ms = 500;  // ... and longer than this
@@ -71,6 +76,13 @@ class Dispatcher {
       const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
       const std::function<void(bool waiting)>& on_waiting);
 
+  // Drops what was learnt about a job's rollout cost (its job finished).
+  void ForgetJob(const std::string& job_id);
+
+  // Chunks for `total` samples of job_id on `workers` workers (see
+  // DispatcherOptions::min_chunk_ms). Public for tests.
+  int64_t ChunkCount(const std::string& job_id, int64_t total, int64_t workers);
+
   // Wakes every Evaluate (registered as the registry's change listener).
   void NotifyChange();
 
@@ -81,6 +93,7 @@ class Dispatcher {
 
   // Reserves a slot on the least-loaded registered worker other than
   // `avoid`; empty id when none is free.
+  void RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples);
   WorkerEntry ReserveSlot(const std::string& avoid);
   void ReleaseSlot(const std::string& worker_id);
 
@@ -90,9 +103,10 @@ class Dispatcher {
   const DispatcherOptions options_;
 
   mutable std::mutex mu_;
-  std::map<std::string, int> in_flight_;  // GUARDED_BY(mu_) worker id -> calls
-  std::set<Mailbox*> mailboxes_;          // GUARDED_BY(mu_)
-  DispatchStats stats_;                   // GUARDED_BY(mu_)
+  std::map<std::string, int> in_flight_;           // GUARDED_BY(mu_) worker id -> calls
+  std::set<Mailbox*> mailboxes_;                   // GUARDED_BY(mu_)
+  DispatchStats stats_;                            // GUARDED_BY(mu_)
+  std::map<std::string, double> rollout_cost_ms_;  // GUARDED_BY(mu_) job id -> ms per sample
 };
 
 // A RolloutBackend that sends a job's batches through the dispatcher.

@@ -85,6 +85,7 @@ void JobManager::RunJob(Runtime* runtime) {
     ++running_jobs_;
   }
   absl::Status status = RunTraining(runtime);
+  dispatcher_->ForgetJob(runtime->id);
   const int64_t now = clock_->NowUnixMs();
   if (!status.ok()) {
     if (runtime->cancelled.load()) {

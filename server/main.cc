@@ -74,9 +74,14 @@ int main(int argc, char** argv) {
       ->capture_default_str()
       ->check(CLI::Range(1, 1024));
   app.add_option("--chunks-per-worker", dispatch.chunks_per_worker,
-                 "chunks an iteration's samples are split into, per worker")
+                 "chunks an iteration's samples are split into, per worker, at most")
       ->capture_default_str()
       ->check(CLI::Range(1, 1024));
+  app.add_option("--min-chunk-ms", dispatch.min_chunk_ms,
+                 "adaptive batching: fewer, larger chunks when rollouts are cheap, keeping each "
+                 "at least this long (never fewer than one per worker; 0: off)")
+      ->capture_default_str()
+      ->check(CLI::Range(int64_t{0}, int64_t{600'000}));
   app.add_option("--max-attempts", dispatch.max_attempts,
                  "failed attempts of one chunk before its job fails")
       ->capture_default_str()

@@ -360,6 +360,7 @@ class DispatcherTest : public ::testing::Test {
     DispatcherOptions options;
     options.hedge = false;
     options.poll_ms = 10;
+    options.min_chunk_ms = 0;  // fixed chunking; AdaptiveBatching tests turn it on
     return options;
   }
 
@@ -823,6 +824,48 @@ TEST_F(DispatcherTest, ConcurrentEvaluatesShareTheWorkersAndAllGetTheirResults) 
     EXPECT_LE(client_.MaxInFlight(a), options.max_in_flight_per_worker) << a;
   }
   ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, AdaptiveBatchingUsesOneChunkPerWorkerForCheapRollouts) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 4;
+  // 1 s: a loaded machine cannot make 37 microsecond rollouts look that long.
+  options.min_chunk_ms = 1000;
+  MakeDispatcher(options);
+  AddWorker("10.0.0.1:7000", Behaviour::kOk);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  // Nothing known about job-1 yet: the balancing count, 4 per worker.
+  EXPECT_EQ(dispatcher_->ChunkCount("job-1", kSamples, 2), 8);
+  const RolloutBatch batch = Batch();
+  ASSERT_TRUE(Evaluate(batch).ok());
+  EXPECT_EQ(client_.Calls().size(), 8u);
+  // Mountain-car rollouts take microseconds: 37 of them are far below
+  // 1 s, so the next iteration goes out as one chunk per worker...
+  EXPECT_EQ(dispatcher_->ChunkCount("job-1", kSamples, 2), 2);
+  absl::StatusOr<std::vector<RolloutResult>> again = Evaluate(Batch(4));
+  ASSERT_TRUE(again.ok());
+  EXPECT_EQ(Flatten(*again), Expected(Batch(4)));  // same results, whatever the chunking
+  EXPECT_EQ(client_.Calls().size(), 8u + 2u);
+  // ... while another job, and job-1 once forgotten, start from the balance.
+  EXPECT_EQ(dispatcher_->ChunkCount("job-2", kSamples, 2), 8);
+  dispatcher_->ForgetJob("job-1");
+  EXPECT_EQ(dispatcher_->ChunkCount("job-1", kSamples, 2), 8);
+}
+
+TEST_F(DispatcherTest, AdaptiveBatchingKeepsBalancingChunksForExpensiveRollouts) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 4;
+  options.min_chunk_ms = 20;
+  MakeDispatcher(options);
+  // Every call takes >= 100 ms: with chunks of ~5 samples that is >= 20 ms
+  // per sample, 37 samples >= 740 ms of work, far above 8 chunks x 20 ms.
+  AddWorker("10.0.0.1:7000", Behaviour::kSlow, milliseconds(100));
+  AddWorker("10.0.0.2:7000", Behaviour::kSlow, milliseconds(100));
+  ASSERT_TRUE(Evaluate(Batch()).ok());
+  EXPECT_EQ(dispatcher_->ChunkCount("job-1", kSamples, 2), 8);
+  // Never more chunks than samples, nor fewer than one.
+  EXPECT_EQ(dispatcher_->ChunkCount("job-1", 3, 2), 3);
+  EXPECT_EQ(dispatcher_->ChunkCount("job-9", 1, 5), 1);
 }
 
 TEST_F(DispatcherTest, DispatcherBackendEvaluatesThroughTheDispatcher) {
