@@ -1019,7 +1019,12 @@ class Image(unittest.TestCase):
             if owner is None:
                 self.skipTest(f"{lib} belongs to no Debian package (not a Debian 12 build?)")
             needed.add(owner)
-        needed = {p for p in needed if not SANITIZER_PACKAGE.match(p)} - BASE_PACKAGES
+        if any(SANITIZER_PACKAGE.match(p) for p in needed):
+            # The sanitizer runtimes pull in libraries of their own (e.g.
+            # libatomic1); the image is built from a regular build, whose run
+            # of this test checks the list.
+            self.skipTest("sanitizer build: runtime packages are checked on the regular build")
+        needed = needed - BASE_PACKAGES
         listed = set(dockerfile().apt_packages(dockerfile().final))
         self.assertEqual(listed, needed,
                          f"Dockerfile runtime packages: missing {sorted(needed - listed)}, "
