@@ -179,7 +179,17 @@ v1::Job JobManager::ToJobProto(const StoredJob& stored) const {
   } else {
     job.set_lambda(stored.spec.lambda().lambda0());
   }
-  if (stored.latest.has_value()) *job.mutable_latest() = *stored.latest;
+  if (stored.latest.has_value()) {
+    // The record's d-sized vectors repeat eta/tau above (or are in
+    // GetHistory); leaving them out keeps status and watch messages O(N)
+    // instead of O(d), which matters for d ~ 1e6 policies.
+    *job.mutable_latest() = *stored.latest;
+    job.mutable_latest()->clear_eta();
+    job.mutable_latest()->clear_tau();
+    job.mutable_latest()->clear_eta_next();
+    job.mutable_latest()->clear_tau_next();
+    job.mutable_latest()->clear_direction();
+  }
   job.set_error(stored.error);
   if (stored.result.has_value()) *job.mutable_result() = *stored.result;
   job.set_created_unix_ms(stored.created_unix_ms);
