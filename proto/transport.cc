@@ -69,6 +69,14 @@ void AddTransportFlags(CLI::App* app, TransportOptions* o, bool daemon) {
   app->add_option("--auth-token-file", o->token_file,
                   "bearer token file (default: $RPGPE_AUTH_TOKEN; none: no token)")
       ->type_name("FILE");
+  if (!daemon) {
+    app->add_option_function<int>(
+           "--max-message-mb", [o](int mb) { o->max_message_bytes = mb << 20; },
+           "largest gRPC message accepted or sent (default 64; large policies' histories need "
+           "more, on the coordinator too)")
+        ->type_name("MB")
+        ->check(CLI::Range(1, 2047));
+  }
   if (daemon) {
     app->add_flag("--mtls", o->mtls, "require client certificates signed by --tls-ca");
     app->add_flag("--insecure", o->insecure,

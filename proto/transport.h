@@ -45,7 +45,8 @@ struct TransportOptions {
 };
 
 // Adds --tls-cert, --tls-key, --tls-ca, --tls-server-name, --auth-token-file
-// (and, for daemons, --mtls and --insecure) bound to *options.
+// and, for daemons, --mtls and --insecure (daemons have their own
+// --max-message-mb), for clients --max-message-mb, bound to *options.
 void AddTransportFlags(CLI::App* app, TransportOptions* options, bool daemon);
 
 // Reads the token (--auth-token-file, else $RPGPE_AUTH_TOKEN; surrounding
