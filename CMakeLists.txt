@@ -5,6 +5,7 @@ project(rpgpe VERSION 0.1.0 LANGUAGES CXX)
 # gradients (Zhao et al., ACML 2015). Layout:
 #   common/  numerical core (estimators, trainer, environments); no gRPC.
 #   proto/   rpgpe.v1 protocol and protobuf <-> domain conversion.
+#   net/     daemon pieces: transport security, start-up, signals.
 #   server/  coordinator: job manager, dispatcher, worker registry, job store.
 #   worker/  stateless rollout worker.
 #   client/  the `rpgpe` command line.
@@ -52,8 +53,10 @@ enable_testing()
 
 add_subdirectory(common)
 add_subdirectory(proto)
+add_subdirectory(net)
 add_subdirectory(server)
 add_subdirectory(worker)
+add_subdirectory(client/brush_render)
 add_subdirectory(client)
 add_subdirectory(tests)
 if(benchmark_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)

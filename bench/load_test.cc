@@ -51,6 +51,8 @@
 #include <thread>
 #include <vector>
 
+#include "common/names.h"
+#include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "tests/support/process.h"
 #include "worker/worker_service.h"
@@ -725,27 +727,14 @@ int StopChild(ChildProcess* child, double timeout_s, bool* killed) {
   return child->Wait();
 }
 
-const char* StateName(v1::JobState state) {
-  switch (state) {
-    case v1::JOB_STATE_PENDING:
-      return "pending";
-    case v1::JOB_STATE_WAITING_FOR_WORKERS:
-      return "waiting";
-    case v1::JOB_STATE_RUNNING:
-      return "running";
-    case v1::JOB_STATE_SUCCEEDED:
-      return "succeeded";
-    case v1::JOB_STATE_FAILED:
-      return "failed";
-    case v1::JOB_STATE_CANCELLED:
-      return "cancelled";
-    default:
-      return "unspecified";
-  }
+std::string StateName(v1::JobState state) {
+  absl::StatusOr<rpgpe::JobState> s = rpgpe::JobStateFromProto(state);
+  return s.ok() ? rpgpe::JobStateName(*s) : "unspecified";
 }
 
-bool IsFinal(v1::JobState s) {
-  return s == v1::JOB_STATE_SUCCEEDED || s == v1::JOB_STATE_FAILED || s == v1::JOB_STATE_CANCELLED;
+bool IsFinal(v1::JobState state) {
+  absl::StatusOr<rpgpe::JobState> s = rpgpe::JobStateFromProto(state);
+  return s.ok() && rpgpe::IsFinal(*s);
 }
 
 // ------------------------------------------------------------------ the run
@@ -1127,7 +1116,7 @@ int LoadTest::Main() {
         {"first_error", hb.first_error},
         {"latency", ToJson(fleet.heartbeat_latency())},
         {"register_latency", ToJson(fleet.register_latency())}}},
-      {"batches_served", service.batches_served()},
+      {"chunks_served", service.chunks_served()},
       {"coordinator",
        {{"rss_baseline_mib", MiB(baseline.rss_kib)},
         {"rss_peak_mib", peak_rss_kib / 1024.0},
@@ -1195,7 +1184,7 @@ void LoadTest::PrintSummary(const nlohmann::json& s) const {
       << f(c["cpu_utilisation"], 2) << " cores), exit " << c["exit_code"] << " after "
       << f(c["stop_seconds"], 2) << " s\n";
   out << "  load generator CPU   " << f(s["loadtest_cpu_seconds"], 2) << " s, "
-      << s["batches_served"] << " batches served\n";
+      << s["chunks_served"] << " chunks served\n";
   out << "  fd limit             " << s["fd_limit"] << " (hard " << s["fd_limit_hard"] << ")\n";
   for (const auto& failure : s["failures"])
     out << "  failure: " << failure.get<std::string>() << "\n";

@@ -1,8 +1,18 @@
 # client: the `rpgpe` command line. Everything but main.cc is in
 # rpgpe_cli_lib so tests can link it; the binary goes to build/bin/rpgpe.
+# docs/brush/kanji.shapes as a C string (builtin_shapes.h).
+set(RPGPE_KANJI_SHAPES ${PROJECT_SOURCE_DIR}/docs/brush/kanji.shapes)
+set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${RPGPE_KANJI_SHAPES})
+file(READ ${RPGPE_KANJI_SHAPES} RPGPE_KANJI_SHAPES_TEXT)
+file(CONFIGURE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/builtin_shapes.cc
+     CONTENT "#include \"client/builtin_shapes.h\"\nnamespace rpgpe {\nconst char kKanjiShapes[] = R\"shapes(@RPGPE_KANJI_SHAPES_TEXT@)shapes\";\n}  // namespace rpgpe\n"
+     @ONLY)
+
 add_library(rpgpe_cli_lib
+  ${CMAKE_CURRENT_BINARY_DIR}/builtin_shapes.cc
   brush_painting.cc
   command.cc
+  coordinator_client.cc
   evaluate_command.cc
   experiment.cc
   experiment_command.cc
@@ -18,13 +28,11 @@ target_include_directories(rpgpe_cli_lib PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_IN
 target_link_libraries(rpgpe_cli_lib PUBLIC
   rpgpe_convert
   rpgpe_proto
-  rpgpe_transport
+  rpgpe_transport_flags
   rpgpe_common
   rpgpe_brush_render
   nlohmann_json::nlohmann_json
   absl::status absl::statusor absl::strings absl::str_format)
-target_compile_definitions(rpgpe_cli_lib PRIVATE RPGPE_VERSION="${PROJECT_VERSION}"
-                                             RPGPE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 
 add_executable(rpgpe main.cc)
 target_link_libraries(rpgpe PRIVATE rpgpe_cli_lib)

@@ -1,6 +1,6 @@
 // Painting with a learned brush policy: runs the deterministic policy theta
 // (usually a finished job's eta) on each shape (common/environments/brush.h)
-// and renders the strokes (common/brush/render.h) and the brush trajectory
+// and renders the strokes (client/brush_render/render.h) and the brush trajectory
 // over the shape outlines (the paper's Fig. 8).
 #ifndef RPGPE_CLIENT_BRUSH_PAINTING_H_
 #define RPGPE_CLIENT_BRUSH_PAINTING_H_
@@ -10,7 +10,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "common/brush/render.h"
+#include "client/brush_render/render.h"
 #include "common/brush/shape.h"
 #include "common/environments/brush.h"
 

@@ -3,13 +3,9 @@
 #include <iostream>
 #include <utility>
 
+#include "common/version.h"
+
 namespace rpgpe {
-
-#ifndef RPGPE_VERSION
-#define RPGPE_VERSION "unknown"
-#endif
-
-std::string VersionString() { return RPGPE_VERSION; }
 
 void ConfigureApp(CLI::App& app) {
   app.set_version_flag("--version", std::string("rpgpe ") + VersionString());

@@ -31,9 +31,6 @@ inline constexpr int kExitOk = 0;
 inline constexpr int kExitFailure = 1;
 inline constexpr int kExitUsage = 2;
 
-// The version `rpgpe --version` prints (the CMake project version).
-std::string VersionString();
-
 // Sets up the top-level App: --version, and at most one subcommand (RunApp
 // fails with usage when none is given).
 void ConfigureApp(CLI::App& app);

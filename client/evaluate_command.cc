@@ -39,7 +39,7 @@ int RunEvaluate(const EvaluateOptions& options) {
   if (!proto.ok()) return ReportError(proto.status(), kExitUsage);
   // Resolves the environment's defaults and validates env, policy, horizon
   // and discount exactly as for a job.
-  absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
   if (!spec.ok()) return ReportError(spec.status(), kExitUsage);
 
   absl::StatusOr<int32_t> episodes = ParseInt32("--episodes", options.episodes);

@@ -21,6 +21,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_replace.h"
 #include "client/brush_painting.h"
+#include "client/builtin_shapes.h"
 #include "client/plot.h"
 #include "common/brush/shape.h"
 #include "common/environment.h"
@@ -99,7 +100,7 @@ struct ExperimentJob {
 };
 
 absl::StatusOr<JobSpec> ToSpec(const v1::JobSpec& proto, const std::string& what) {
-  absl::StatusOr<JobSpec> spec = JobSpecFromProto(proto);
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(proto));
   if (!spec.ok()) {
     return absl::InternalError(
         absl::StrCat("experiment job ", what, ": ", spec.status().message()));
@@ -807,16 +808,12 @@ CurvesConfig MountainCarCurves() {
 
 // ------------------------------------------------------------ Fig. 7
 
-// The composite drawing's shapes: $RPGPE_SHAPES, ./docs/brush/kanji.shapes,
-// or the source tree's copy.
-std::string CompositeShapesPath() {
+// The composite drawing's shapes: the file $RPGPE_COMPOSITE_SHAPES names,
+// or the copy of docs/brush/kanji.shapes built into the binary.
+absl::StatusOr<std::vector<brush::StrokeShape>> CompositeShapes() {
   const char* env = std::getenv("RPGPE_COMPOSITE_SHAPES");
-  if (env != nullptr && *env != '\0') return env;
-  for (const std::string& p : {std::string("docs/brush/kanji.shapes"),
-                               std::string(RPGPE_SOURCE_DIR) + "/docs/brush/kanji.shapes"}) {
-    if (std::filesystem::exists(p)) return p;
-  }
-  return "";
+  if (env != nullptr && *env != '\0') return brush::LoadShapes(env);
+  return brush::ParseShapes(kKanjiShapes);
 }
 
 absl::Status RenderBrushExamples(const std::vector<ExperimentJob>& jobs,
@@ -870,14 +867,7 @@ absl::Status RenderBrushExamples(const std::vector<ExperimentJob>& jobs,
       ":\n\n![test strokes](@DIR@brush-strokes.png)\n\n",
       "![one stroke](@DIR@brush-stroke.png) ![its trajectory](@DIR@brush-trajectory.png)\n");
 
-  const std::string shapes_path = CompositeShapesPath();
-  if (shapes_path.empty()) {
-    absl::StrAppend(md,
-                    "\n(The composite drawing was skipped: docs/brush/kanji.shapes not "
-                    "found; set RPGPE_COMPOSITE_SHAPES.)\n");
-    return absl::OkStatus();
-  }
-  absl::StatusOr<std::vector<brush::StrokeShape>> shapes = brush::LoadShapes(shapes_path);
+  absl::StatusOr<std::vector<brush::StrokeShape>> shapes = CompositeShapes();
   if (!shapes.ok()) return shapes.status();
   PaintOptions composite = paint;
   composite.grid_layout = false;

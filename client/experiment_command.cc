@@ -20,13 +20,13 @@
 #include "client/command.h"
 #include "client/experiment.h"
 #include "client/job_runner.h"
-#include "proto/transport.h"
+#include "client/coordinator_client.h"
 
 namespace rpgpe {
 namespace {
 
 struct ExperimentFlags {
-  explicit ExperimentFlags(CLI::App* app) {
+  explicit ExperimentFlags(CLI::App* app) : connection(app) {
     app->add_option("name", name, "trajectories, one-step, lq, mountain-car, brush, or all")
         ->required();
     app->add_option("--runs", options.runs,
@@ -35,33 +35,23 @@ struct ExperimentFlags {
     app->add_option("--out", options.out_dir, "output directory (default ./experiments)");
     app->add_option("--seed", options.seed, "experiment seed; per-run seeds derive from it")
         ->capture_default_str();
-    const char* env = std::getenv("RPGPE_COORDINATOR");
-    coordinator = env != nullptr && *env != '\0' ? env : "127.0.0.1:50051";
-    CLI::Option* remote = app->add_option(
-        "--coordinator", coordinator,
-        "submit the jobs to this coordinator (default $RPGPE_COORDINATOR or 127.0.0.1:50051)");
-    app->add_flag("--local", local, "run the jobs in this process instead")->excludes(remote);
+    app->add_flag("--local", local, "run the jobs in this process instead of on the coordinator")
+        ->excludes(connection.coordinator_option());
     app->add_option("--jobs", jobs,
                     "jobs in flight at once (default: 64 on a coordinator, one per core locally)")
         ->check(CLI::Range(1, 100000));
-    app->add_option("--timeout", timeout_seconds, "deadline of each coordinator call in seconds")
-        ->capture_default_str()
-        ->check(CLI::Range(0.1, 86400.0));
     app->add_option("--lambda0", options.lambda0,
                     "override the paper's initial lambda in every job (sensitivity study)")
         ->check(CLI::Range(1e-8, 1e-2));
     app->add_flag("--no-plot", no_plot, "write the gnuplot scripts but do not run gnuplot");
-    AddTransportFlags(app, &transport, /*daemon=*/false);
   }
 
-  TransportOptions transport;
+  ConnectionFlags connection;
 
   std::string name;
   ExperimentOptions options;
-  std::string coordinator;
   bool local = false;
   int jobs = 0;
-  double timeout_seconds = 60;
   bool no_plot = false;
 };
 
@@ -87,14 +77,15 @@ int RunExperimentCommand(ExperimentFlags& flags, const std::string& command_line
   } else {
     names = {flags.name};
   }
-  if (absl::Status s = ResolveTransport(&flags.transport, /*daemon=*/false); !s.ok()) {
-    return ReportError(s, kExitUsage);
+  std::unique_ptr<JobRunner> runner;
+  if (flags.local) {
+    runner = NewLocalJobRunner(flags.jobs);
+  } else {
+    absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
+        CoordinatorClient::Connect(flags.connection);
+    if (!client.ok()) return ReportError(client.status(), kExitUsage);
+    runner = NewCoordinatorJobRunner(*std::move(client), flags.jobs > 0 ? flags.jobs : 64);
   }
-  std::unique_ptr<JobRunner> runner =
-      flags.local ? NewLocalJobRunner(flags.jobs)
-                  : NewCoordinatorJobRunner(flags.coordinator, flags.transport,
-                                            flags.jobs > 0 ? flags.jobs : 64,
-                                            static_cast<int64_t>(flags.timeout_seconds * 1000));
   const auto start = std::chrono::steady_clock::now();
   std::vector<ExperimentReport> reports;
   for (const std::string& name : names) {
@@ -145,7 +136,8 @@ void RegisterExperimentCommand(CLI::App& app) {
     if (flags->options.runs > 0) words.push_back(absl::StrCat("--runs ", flags->options.runs));
     words.push_back("--out " + flags->options.out_dir);
     words.push_back(absl::StrCat("--seed ", flags->options.seed));
-    words.push_back(flags->local ? "--local" : "--coordinator " + flags->coordinator);
+    words.push_back(flags->local ? "--local"
+                                 : "--coordinator " + flags->connection.options().address);
     if (flags->jobs > 0) words.push_back(absl::StrCat("--jobs ", flags->jobs));
     if (flags->no_plot) words.push_back("--no-plot");
     if (flags->options.lambda0 > 0) {

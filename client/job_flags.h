@@ -3,7 +3,7 @@
 // problem (`evaluate`), turned into a v1::JobSpec.
 //
 // Contract: only the flags the user actually gave are set in the proto, so
-// proto `optional` fields stay unset and JobSpecFromProto (proto/convert.h)
+// proto `optional` fields stay unset and ResolveJobSpec (common/job_spec.h)
 // resolves their defaults (the environment's horizon and discount, ...).
 // With --spec FILE the file (protobuf JSON mapping of v1::JobSpec) is the
 // starting point and every flag given explicitly overrides the file's value.
@@ -11,7 +11,7 @@
 // Numbers are parsed strictly here ("abc", "1.5" for an integer, "nan",
 // "inf", "1e999" are InvalidArgument naming the flag, e.g. "--discount: must
 // be a finite number, got 'nan'"); names (method, step, ...) and ranges are
-// checked later by JobSpecFromProto / ValidateJobSpec, whose messages name
+// checked later by ResolveJobSpec / ValidateJobSpec, whose messages name
 // the spec field (e.g. "discount: must be in (0, 1], got 1.5").
 //
 // Example:

@@ -1,7 +1,5 @@
 #include "client/job_runner.h"
 
-#include <grpcpp/grpcpp.h>
-
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -11,9 +9,8 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "common/names.h"
 #include "common/rollout_backend.h"
-#include "proto/convert.h"
-#include "rpgpe/v1/rpgpe.grpc.pb.h"
 
 namespace rpgpe {
 namespace {
@@ -77,19 +74,10 @@ class LocalJobRunner : public JobRunner {
   const int parallel_jobs_;
 };
 
-absl::Status FromGrpc(const grpc::Status& status, const std::string& what) {
-  return absl::Status(static_cast<absl::StatusCode>(status.error_code()),
-                      absl::StrCat(what, ": ", status.error_message()));
-}
-
 class CoordinatorJobRunner : public JobRunner {
  public:
-  CoordinatorJobRunner(std::string address, const TransportOptions& transport, int max_in_flight,
-                       int64_t rpc_timeout_ms)
-      : address_(std::move(address)),
-        max_in_flight_(std::max(1, max_in_flight)),
-        rpc_timeout_ms_(rpc_timeout_ms),
-        stub_(v1::Coordinator::NewStub(ChannelFor(address_, transport))) {}
+  CoordinatorJobRunner(std::unique_ptr<CoordinatorClient> client, int max_in_flight)
+      : client_(std::move(client)), max_in_flight_(std::max(1, max_in_flight)) {}
 
   absl::StatusOr<std::vector<JobOutcome>> RunAll(const std::vector<JobSpec>& specs,
                                                  const std::string& label,
@@ -100,16 +88,16 @@ class CoordinatorJobRunner : public JobRunner {
     int done = 0;
     while (done < static_cast<int>(specs.size())) {
       while (next < specs.size() && static_cast<int>(in_flight.size()) < max_in_flight_) {
-        absl::StatusOr<std::string> id = Submit(specs[next], absl::StrCat(label, "-", next));
+        absl::StatusOr<std::string> id =
+            client_->Submit(RequestFor(specs[next], absl::StrCat(label, "-", next)));
         if (!id.ok()) return id.status();
         in_flight[*id] = next++;
       }
       bool any_finished = false;
       for (auto it = in_flight.begin(); it != in_flight.end();) {
-        absl::StatusOr<v1::Job> job = GetJob(it->first);
+        absl::StatusOr<Job> job = client_->GetJob(it->first);
         if (!job.ok()) return job.status();
-        if (job->state() != v1::JOB_STATE_SUCCEEDED && job->state() != v1::JOB_STATE_FAILED &&
-            job->state() != v1::JOB_STATE_CANCELLED) {
+        if (!IsFinal(job->state)) {
           ++it;
           continue;
         }
@@ -128,66 +116,25 @@ class CoordinatorJobRunner : public JobRunner {
     return outcomes;
   }
 
-  std::string Describe() const override { return absl::StrCat("coordinator ", address_); }
+  std::string Describe() const override { return absl::StrCat("coordinator ", client_->address()); }
 
  private:
-  void SetDeadline(grpc::ClientContext* context) const {
-    context->set_deadline(std::chrono::system_clock::now() +
-                          std::chrono::milliseconds(rpc_timeout_ms_));
-    // A coordinator that is (re)starting is waited for, within the deadline.
-    context->set_wait_for_ready(true);
-  }
-
-  absl::StatusOr<std::string> Submit(const JobSpec& spec, const std::string& name) {
-    grpc::ClientContext context;
-    SetDeadline(&context);
-    v1::SubmitJobRequest request;
-    *request.mutable_spec() = JobSpecToProto(spec, name);
-    v1::SubmitJobResponse response;
-    grpc::Status status = stub_->SubmitJob(&context, request, &response);
-    if (!status.ok()) return FromGrpc(status, absl::StrCat("submit to ", address_));
-    return response.job_id();
-  }
-
-  absl::StatusOr<v1::Job> GetJob(const std::string& id) {
-    grpc::ClientContext context;
-    SetDeadline(&context);
-    v1::GetJobRequest request;
-    request.set_job_id(id);
-    v1::Job job;
-    grpc::Status status = stub_->GetJob(&context, request, &job);
-    if (!status.ok()) return FromGrpc(status, absl::StrCat("status of ", id, " from ", address_));
-    return job;
-  }
-
-  absl::StatusOr<JobOutcome> Collect(const v1::Job& job) {
+  absl::StatusOr<JobOutcome> Collect(const Job& job) {
     JobOutcome outcome;
-    if (job.state() != v1::JOB_STATE_SUCCEEDED) {
+    if (job.state != JobState::kSucceeded || !job.result.has_value()) {
       outcome.status = absl::AbortedError(
-          absl::StrCat("job ", job.id(), " ", v1::JobState_Name(job.state()), ": ", job.error()));
+          absl::StrCat("job ", job.id, " ", JobStateName(job.state), ": ", job.error));
       return outcome;
     }
-    grpc::ClientContext context;
-    SetDeadline(&context);
-    v1::GetHistoryRequest request;
-    request.set_job_id(job.id());
-    v1::GetHistoryResponse history;
-    grpc::Status status = stub_->GetHistory(&context, request, &history);
-    if (!status.ok()) return FromGrpc(status, absl::StrCat("history of ", job.id()));
-    for (const v1::IterationRecord& r : history.records()) {
-      outcome.records.push_back(IterationRecordFromProto(r));
-    }
-    outcome.result.dist.eta = ToVector(job.result().eta());
-    outcome.result.dist.tau = ToVector(job.result().tau());
-    outcome.result.test_return = job.result().test_return();
-    outcome.result.iterations = job.result().iterations();
+    absl::StatusOr<std::vector<IterationRecord>> history = client_->History(job.id);
+    if (!history.ok()) return history.status();
+    outcome.records = *std::move(history);
+    outcome.result = *job.result;
     return outcome;
   }
 
-  const std::string address_;
+  std::unique_ptr<CoordinatorClient> client_;
   const int max_in_flight_;
-  const int64_t rpc_timeout_ms_;
-  std::unique_ptr<v1::Coordinator::Stub> stub_;
 };
 
 }  // namespace
@@ -196,11 +143,9 @@ std::unique_ptr<JobRunner> NewLocalJobRunner(int parallel_jobs) {
   return std::make_unique<LocalJobRunner>(parallel_jobs);
 }
 
-std::unique_ptr<JobRunner> NewCoordinatorJobRunner(std::string address,
-                                                   const TransportOptions& transport,
-                                                   int max_in_flight, int64_t rpc_timeout_ms) {
-  return std::make_unique<CoordinatorJobRunner>(std::move(address), transport, max_in_flight,
-                                                rpc_timeout_ms);
+std::unique_ptr<JobRunner> NewCoordinatorJobRunner(std::unique_ptr<CoordinatorClient> client,
+                                                   int max_in_flight) {
+  return std::make_unique<CoordinatorJobRunner>(std::move(client), max_in_flight);
 }
 
 }  // namespace rpgpe

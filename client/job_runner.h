@@ -16,7 +16,7 @@
 #include "absl/status/statusor.h"
 #include "common/job_spec.h"
 #include "common/trainer.h"
-#include "proto/transport.h"
+#include "client/coordinator_client.h"
 
 namespace rpgpe {
 
@@ -46,13 +46,10 @@ class JobRunner {
 // one-thread in-process backend (0: one per hardware thread).
 std::unique_ptr<JobRunner> NewLocalJobRunner(int parallel_jobs);
 
-// Submits the jobs to the coordinator at `address` (at most `max_in_flight`
-// unfinished at a time), follows them to the end and fetches history and
-// result. Every RPC has a deadline of `rpc_timeout_ms`.
-// REQUIRES: `transport` resolved (ResolveTransport).
-std::unique_ptr<JobRunner> NewCoordinatorJobRunner(std::string address,
-                                                   const TransportOptions& transport,
-                                                   int max_in_flight, int64_t rpc_timeout_ms);
+// Submits the jobs through `client` (at most `max_in_flight` unfinished at a
+// time), follows them to the end and fetches history and result.
+std::unique_ptr<JobRunner> NewCoordinatorJobRunner(std::unique_ptr<CoordinatorClient> client,
+                                                   int max_in_flight);
 
 }  // namespace rpgpe
 

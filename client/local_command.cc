@@ -36,7 +36,7 @@ struct LocalOptions {
 int RunLocal(const LocalOptions& options) {
   absl::StatusOr<v1::JobSpec> proto = options.job.ToProto();
   if (!proto.ok()) return ReportError(proto.status(), kExitUsage);
-  absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
   if (!spec.ok()) return ReportError(spec.status(), kExitUsage);
 
   absl::StatusOr<int32_t> threads = ParseInt32("--threads", options.threads);

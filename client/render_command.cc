@@ -1,7 +1,5 @@
 #include "client/render_command.h"
 
-#include <grpcpp/grpcpp.h>
-
 #include <chrono>
 #include <cstdlib>
 #include <fstream>
@@ -18,23 +16,19 @@
 #include "absl/strings/str_split.h"
 #include "client/brush_painting.h"
 #include "client/command.h"
-#include "proto/convert.h"
-#include "proto/transport.h"
-#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "client/coordinator_client.h"
+#include "common/names.h"
 
 namespace rpgpe {
 namespace {
 
 struct RenderFlags {
-  explicit RenderFlags(CLI::App* app) {
+  explicit RenderFlags(CLI::App* app) : connection(app) {
     auto* job_opt = app->add_option("--job", job, "a finished brush job's id");
     auto* result_opt = app->add_option("--result", result, "a result JSON file");
     auto* theta_opt = app->add_option("--theta", theta, "the policy's 21 parameters, V1,V2,...");
     job_opt->excludes(result_opt)->excludes(theta_opt);
     result_opt->excludes(theta_opt);
-    const char* env = std::getenv("RPGPE_COORDINATOR");
-    coordinator = env != nullptr && *env != '\0' ? env : "127.0.0.1:50051";
-    app->add_option("--coordinator", coordinator, "coordinator HOST:PORT (with --job)");
     auto* shapes_opt = app->add_option("--shapes", shapes_file, "a shape file (docs/brush.md)");
     app->add_option("--set", set, "built-in shapes: train or test (default test)")
         ->excludes(shapes_opt)
@@ -56,18 +50,14 @@ struct RenderFlags {
         ->capture_default_str();
     app->add_option("--layout", layout, "grid or as-is (default: as-is for --shapes, else grid)")
         ->check(CLI::IsMember({"grid", "as-is"}));
-    app->add_option("--timeout", timeout_seconds, "deadline of coordinator calls in seconds")
-        ->capture_default_str();
-    AddTransportFlags(app, &transport, /*daemon=*/false);
   }
 
-  TransportOptions transport;
+  ConnectionFlags connection;  // with --job
 
-  std::string job, result, theta, coordinator, shapes_file, set = "test", out = "strokes.png";
+  std::string job, result, theta, shapes_file, set = "test", out = "strokes.png";
   std::string trajectory, ink = "181614", paper = "faf6ec", layout;
   std::vector<std::string> names;
   PaintOptions paint;
-  double timeout_seconds = 10;
 };
 
 absl::StatusOr<brush::Rgb> ParseColour(const std::string& flag, const std::string& text) {
@@ -123,35 +113,24 @@ absl::StatusOr<Eigen::VectorXd> ParseTheta(const std::string& text) {
 
 // A finished job's eta and its environment parameters.
 absl::Status FetchJob(const RenderFlags& flags, Eigen::VectorXd* eta, BrushParams* params) {
-  TransportOptions transport = flags.transport;
-  if (absl::Status s = ResolveTransport(&transport, /*daemon=*/false); !s.ok()) return s;
-  auto stub = v1::Coordinator::NewStub(ChannelFor(flags.coordinator, transport));
-  grpc::ClientContext context;
-  context.set_deadline(
-      std::chrono::system_clock::now() +
-      std::chrono::milliseconds(static_cast<int64_t>(flags.timeout_seconds * 1e3)));
-  context.set_wait_for_ready(true);
-  v1::GetJobRequest request;
-  request.set_job_id(flags.job);
-  v1::Job job;
-  grpc::Status status = stub->GetJob(&context, request, &job);
-  if (!status.ok()) {
-    return absl::Status(
-        static_cast<absl::StatusCode>(status.error_code()),
-        absl::StrCat("job ", flags.job, " from ", flags.coordinator, ": ", status.error_message()));
+  absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
+      CoordinatorClient::Connect(flags.connection);
+  if (!client.ok()) return client.status();
+  absl::StatusOr<Job> job = (*client)->GetJob(flags.job);
+  if (!job.ok()) {
+    return absl::Status(job.status().code(), absl::StrCat("job ", flags.job, ": ",
+                                                          job.status().message()));
   }
-  if (job.spec().env().name() != "brush") {
+  if (job->spec.problem.env.name != "brush") {
     return absl::InvalidArgumentError(absl::StrCat(
-        "--job: ", flags.job, " is a '", job.spec().env().name(), "' job, not a brush job"));
+        "--job: ", flags.job, " is a '", job->spec.problem.env.name, "' job, not a brush job"));
   }
-  if (job.state() != v1::JOB_STATE_SUCCEEDED) {
+  if (job->state != JobState::kSucceeded || !job->result.has_value()) {
     return absl::FailedPreconditionError(absl::StrCat("--job: ", flags.job, " has not succeeded (",
-                                                      v1::JobState_Name(job.state()), ")"));
+                                                      JobStateName(job->state), ")"));
   }
-  *eta = ToVector(job.result().eta());
-  std::map<std::string, double> env_params(job.spec().env().params().begin(),
-                                           job.spec().env().params().end());
-  absl::StatusOr<BrushParams> p = BrushParams::FromEnvParams(env_params);
+  *eta = job->result->dist.eta;
+  absl::StatusOr<BrushParams> p = BrushParams::FromEnvParams(job->spec.problem.env.params);
   if (!p.ok()) return p.status();
   *params = *p;
   return absl::OkStatus();

@@ -6,10 +6,6 @@
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
-#include "common/environments/brush.h"
-#include "common/environments/lq.h"
-#include "common/environments/mountain_car.h"
-#include "common/environments/synthetic.h"
 
 namespace rpgpe {
 namespace {
@@ -21,19 +17,8 @@ absl::Status UnknownName(const std::string& name, const std::vector<std::string>
 
 }  // namespace
 
-EnvironmentRegistry& EnvironmentRegistry::Global() {
-  // Built once, thread-safely (function-local static), and never destroyed so
-  // it stays usable during static destruction.
-  static EnvironmentRegistry* const registry = [] {
-    auto* r = new EnvironmentRegistry;
-    RegisterLq(r);
-    RegisterMountainCar(r);
-    RegisterBrush(r);
-    RegisterSynthetic(r);
-    return r;
-  }();
-  return *registry;
-}
+// EnvironmentRegistry::Global() is defined with the built-in list in
+// environments/builtin.cc.
 
 void EnvironmentRegistry::Register(EnvironmentInfo info, EnvironmentFactory factory) {
   std::string name = info.name;

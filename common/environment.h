@@ -6,9 +6,10 @@
 // (or per thread). All randomness comes from the RandomStream passed in, so an
 // episode is a pure function of (parameters, policy, stream).
 //
-// To add an environment: implement Environment, then register its info and
-// factory with EnvironmentRegistry::Register from a RegisterX function that
-// EnvironmentRegistry::Global() calls (see common/environments/lq.cc).
+// To add an environment: implement Environment in common/environments/X.cc
+// with a RegisterX function that registers its info and factory (see
+// common/environments/lq.cc), and add RegisterX to the built-in list in
+// common/environments/builtin.cc.
 #ifndef RPGPE_COMMON_ENVIRONMENT_H_
 #define RPGPE_COMMON_ENVIRONMENT_H_
 
@@ -83,8 +84,8 @@ using EnvironmentFactory =
 // registry is shared between threads (e.g. at start-up or at the top of a test).
 class EnvironmentRegistry {
  public:
-  // The process-wide registry with the built-in environments (lq,
-  // mountain-car) registered on first use.
+  // The process-wide registry with the built-in environments
+  // (environments/builtin.cc) registered on first use.
   static EnvironmentRegistry& Global();
 
   // Adds or replaces the environment `info.name`. info.default_params lists

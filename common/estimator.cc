@@ -7,39 +7,6 @@
 
 namespace rpgpe {
 
-std::string MethodName(Method method) {
-  switch (method) {
-    case Method::kPgpe:
-      return "pgpe";
-    case Method::kPgpeOb:
-      return "pgpe-ob";
-    case Method::kRPgpe:
-      return "r-pgpe";
-    case Method::kRPgpeOb:
-      return "r-pgpe-ob";
-  }
-  return "unknown";
-}
-
-absl::StatusOr<Method> ParseMethod(const std::string& name) {
-  for (Method m : {Method::kPgpe, Method::kPgpeOb, Method::kRPgpe, Method::kRPgpeOb}) {
-    if (MethodName(m) == name) return m;
-  }
-  return absl::InvalidArgumentError(
-      absl::StrCat("method: unknown '", name, "'; accepted: pgpe, pgpe-ob, r-pgpe, r-pgpe-ob"));
-}
-
-std::string VarianceGradientName(VarianceGradient form) {
-  return form == VarianceGradient::kExact ? "exact" : "paper";
-}
-
-absl::StatusOr<VarianceGradient> ParseVarianceGradient(const std::string& name) {
-  if (name == "paper") return VarianceGradient::kPaper;
-  if (name == "exact") return VarianceGradient::kExact;
-  return absl::InvalidArgumentError(
-      absl::StrCat("variance_gradient: unknown '", name, "'; accepted: paper, exact"));
-}
-
 EstimatorOptions OptionsFor(Method method, VarianceGradient form, double lambda) {
   EstimatorOptions options;
   options.subtract_baseline = UsesBaseline(method);

@@ -37,12 +37,7 @@ namespace rpgpe {
 enum class Method { kPgpe = 0, kPgpeOb = 1, kRPgpe = 2, kRPgpeOb = 3 };
 enum class VarianceGradient { kPaper = 0, kExact = 1 };
 
-// "pgpe", "pgpe-ob", "r-pgpe", "r-pgpe-ob".
-std::string MethodName(Method method);
-absl::StatusOr<Method> ParseMethod(const std::string& name);
-// "paper", "exact".
-std::string VarianceGradientName(VarianceGradient form);
-absl::StatusOr<VarianceGradient> ParseVarianceGradient(const std::string& name);
+// Names: MethodName, ParseMethod, VarianceGradientName, ... in names.h.
 
 inline bool UsesBaseline(Method m) { return m == Method::kPgpeOb || m == Method::kRPgpeOb; }
 inline bool IsRegularized(Method m) { return m == Method::kRPgpe || m == Method::kRPgpeOb; }

@@ -3,6 +3,8 @@
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
+#include "common/environment.h"
+#include "common/names.h"
 
 namespace rpgpe {
 namespace {
@@ -12,6 +14,108 @@ absl::Status OutOfRange(const std::string& field, const std::string& range, doub
 }
 
 }  // namespace
+
+absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r) {
+  JobSpec spec;
+  if (r.env.name.empty()) return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");
+  absl::StatusOr<EnvironmentInfo> info = EnvironmentRegistry::Global().Info(r.env.name);
+  if (!info.ok()) return info.status();
+  spec.problem.env = r.env;
+
+  PolicySpec& policy = spec.problem.policy;
+  policy.kind = r.policy.kind.empty() ? "linear" : r.policy.kind;
+  policy.features = r.policy.features;
+  policy.bias = r.policy.bias;
+  policy.rbf_centers = r.policy.rbf_centers;
+  if (r.policy.rbf_width) policy.rbf_width = *r.policy.rbf_width;
+  policy.hidden = r.policy.hidden;
+  if (r.policy.output_tanh_scale) policy.output_tanh_scale = *r.policy.output_tanh_scale;
+
+  spec.problem.horizon = r.horizon.value_or(info->defaults.horizon);
+  spec.problem.discount = r.discount.value_or(info->defaults.discount);
+  spec.problem.seed = r.seed.value_or(1);
+
+  const auto parse = [](const std::string& text, auto parser, auto* out) -> absl::Status {
+    if (text.empty()) return absl::OkStatus();
+    auto value = parser(text);
+    if (!value.ok()) return value.status();
+    *out = *value;
+    return absl::OkStatus();
+  };
+  if (absl::Status s = parse(r.method, ParseMethod, &spec.method); !s.ok()) return s;
+  if (absl::Status s = parse(r.variance_gradient, ParseVarianceGradient, &spec.variance_gradient);
+      !s.ok()) {
+    return s;
+  }
+  if (absl::Status s = parse(r.step.kind, ParseStepKind, &spec.step.kind); !s.ok()) return s;
+  if (r.step.alpha) spec.step.alpha = *r.step.alpha;
+  if (r.step.learning_rate) spec.step.learning_rate = *r.step.learning_rate;
+  if (r.step.beta1) spec.step.beta1 = *r.step.beta1;
+  if (r.step.beta2) spec.step.beta2 = *r.step.beta2;
+  if (r.step.epsilon) spec.step.epsilon = *r.step.epsilon;
+  if (r.step.tau_floor) spec.step.tau_floor = *r.step.tau_floor;
+  if (absl::Status s = parse(r.lambda.kind, ParseLambdaKind, &spec.lambda.kind); !s.ok()) return s;
+  if (r.lambda.lambda0) spec.lambda.lambda0 = *r.lambda.lambda0;
+  if (r.lambda.factor) spec.lambda.factor = *r.lambda.factor;
+  if (r.lambda.min) spec.lambda.min = *r.lambda.min;
+  if (r.lambda.max) spec.lambda.max = *r.lambda.max;
+  if (absl::Status s = parse(r.sampling, ParseSampling, &spec.sampling); !s.ok()) return s;
+  if (r.samples) spec.samples = *r.samples;
+  if (r.iterations) spec.iterations = *r.iterations;
+  if (absl::Status s = parse(r.eta_init, ParseEtaInit, &spec.eta_init); !s.ok()) return s;
+  spec.initial_eta = Eigen::Map<const Eigen::VectorXd>(r.initial_eta.data(),
+                                                       static_cast<Eigen::Index>(r.initial_eta.size()));
+  if (r.initial_tau) spec.initial_tau = *r.initial_tau;
+  spec.initial_tau_vector = Eigen::Map<const Eigen::VectorXd>(
+      r.initial_tau_vector.data(), static_cast<Eigen::Index>(r.initial_tau_vector.size()));
+  if (r.test_episodes) spec.test_episodes = *r.test_episodes;
+  if (r.test_interval) spec.test_interval = *r.test_interval;
+
+  if (absl::Status s = ValidateJobSpec(spec); !s.ok()) return s;
+  return spec;
+}
+
+JobRequest RequestFor(const JobSpec& spec, std::string name) {
+  JobRequest r;
+  r.name = std::move(name);
+  r.env = spec.problem.env;
+  const PolicySpec& policy = spec.problem.policy;
+  r.policy.kind = policy.kind;
+  r.policy.features = policy.features;
+  r.policy.bias = policy.bias;
+  r.policy.rbf_centers = policy.rbf_centers;
+  r.policy.rbf_width = policy.rbf_width;
+  r.policy.hidden = policy.hidden;
+  r.policy.output_tanh_scale = policy.output_tanh_scale;
+  r.method = MethodName(spec.method);
+  r.variance_gradient = VarianceGradientName(spec.variance_gradient);
+  r.step.kind = StepKindName(spec.step.kind);
+  r.step.alpha = spec.step.alpha;
+  r.step.learning_rate = spec.step.learning_rate;
+  r.step.beta1 = spec.step.beta1;
+  r.step.beta2 = spec.step.beta2;
+  r.step.epsilon = spec.step.epsilon;
+  r.step.tau_floor = spec.step.tau_floor;
+  r.lambda.kind = LambdaKindName(spec.lambda.kind);
+  r.lambda.lambda0 = spec.lambda.lambda0;
+  r.lambda.factor = spec.lambda.factor;
+  r.lambda.min = spec.lambda.min;
+  r.lambda.max = spec.lambda.max;
+  r.sampling = SamplingName(spec.sampling);
+  r.samples = spec.samples;
+  r.horizon = spec.problem.horizon;
+  r.discount = spec.problem.discount;
+  r.iterations = spec.iterations;
+  r.seed = spec.problem.seed;
+  r.eta_init = EtaInitName(spec.eta_init);
+  r.initial_eta.assign(spec.initial_eta.data(), spec.initial_eta.data() + spec.initial_eta.size());
+  r.initial_tau = spec.initial_tau;
+  r.initial_tau_vector.assign(spec.initial_tau_vector.data(),
+                              spec.initial_tau_vector.data() + spec.initial_tau_vector.size());
+  r.test_episodes = spec.test_episodes;
+  r.test_interval = spec.test_interval;
+  return r;
+}
 
 absl::StatusOr<int> ParameterDimension(const RolloutProblem& problem) {
   absl::StatusOr<std::unique_ptr<RolloutRunner>> runner = RolloutRunner::Create(problem);

@@ -7,26 +7,6 @@
 
 namespace rpgpe {
 
-std::string StepKindName(StepKind kind) {
-  switch (kind) {
-    case StepKind::kNormalized:
-      return "normalized";
-    case StepKind::kConstant:
-      return "constant";
-    case StepKind::kAdam:
-      return "adam";
-  }
-  return "unknown";
-}
-
-absl::StatusOr<StepKind> ParseStepKind(const std::string& name) {
-  for (StepKind k : {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam}) {
-    if (StepKindName(k) == name) return k;
-  }
-  return absl::InvalidArgumentError(
-      absl::StrCat("step.kind: unknown '", name, "'; accepted: normalized, constant, adam"));
-}
-
 namespace {
 
 bool Positive(double x) { return std::isfinite(x) && x > 0.0; }
@@ -100,17 +80,6 @@ absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
   dist->tau += delta.tail(d);
   dist->tau = dist->tau.cwiseMax(rule.tau_floor);
   return absl::OkStatus();
-}
-
-std::string LambdaKindName(LambdaKind kind) {
-  return kind == LambdaKind::kFixed ? "fixed" : "adaptive";
-}
-
-absl::StatusOr<LambdaKind> ParseLambdaKind(const std::string& name) {
-  if (name == "fixed") return LambdaKind::kFixed;
-  if (name == "adaptive") return LambdaKind::kAdaptive;
-  return absl::InvalidArgumentError(
-      absl::StrCat("lambda.kind: unknown '", name, "'; accepted: fixed, adaptive"));
 }
 
 absl::Status ValidateLambdaSchedule(const LambdaSchedule& s) {

@@ -21,8 +21,7 @@
 namespace rpgpe {
 
 enum class StepKind { kNormalized = 0, kConstant = 1, kAdam = 2 };
-std::string StepKindName(StepKind kind);  // "normalized", "constant", "adam"
-absl::StatusOr<StepKind> ParseStepKind(const std::string& name);
+// StepKindName / ParseStepKind: names.h.
 
 struct StepRule {
   StepKind kind = StepKind::kNormalized;
@@ -51,8 +50,7 @@ absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
                        OptimizerState* state, SearchDistribution* dist);
 
 enum class LambdaKind { kFixed = 0, kAdaptive = 1 };
-std::string LambdaKindName(LambdaKind kind);  // "fixed", "adaptive"
-absl::StatusOr<LambdaKind> ParseLambdaKind(const std::string& name);
+// LambdaKindName / ParseLambdaKind: names.h.
 
 // The paper's adaptive rule: start at lambda0; after each iteration multiply
 // by `factor` when the iteration made progress (its batch mean return is

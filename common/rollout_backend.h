@@ -9,6 +9,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <string>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -27,6 +28,23 @@ struct RolloutBatch {
   int64_t iteration = 0;
   int64_t begin = 0;
   int64_t end = 0;
+};
+
+// A batch that owns what it points to: how a chunk arrives at a worker.
+struct OwnedRolloutBatch {
+  RolloutProblem problem;
+  SearchDistribution dist;
+  Sampling sampling = Sampling::kIid;
+  SampleKind kind = SampleKind::kTrain;
+  int64_t iteration = 0;
+  int64_t begin = 0;
+  int64_t end = 0;
+  std::string job_id;  // for logs
+
+  // A view of this batch; valid while this object lives unchanged.
+  RolloutBatch view() const {
+    return RolloutBatch{&problem, &dist, sampling, kind, iteration, begin, end};
+  }
 };
 
 class RolloutBackend {

@@ -28,8 +28,3 @@ target_link_libraries(rpgpe_proto PUBLIC protobuf::libprotobuf PkgConfig::GRPCPP
 
 add_library(rpgpe_convert convert.cc grpc_status.cc)
 target_link_libraries(rpgpe_convert PUBLIC rpgpe_proto rpgpe_common)
-
-# TLS, mTLS and bearer tokens for every daemon and client (transport.h).
-add_library(rpgpe_transport transport.cc)
-target_include_directories(rpgpe_transport PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_INCLUDE_DIR})
-target_link_libraries(rpgpe_transport PUBLIC PkgConfig::GRPCPP absl::status absl::statusor absl::strings)

@@ -5,20 +5,9 @@
 #include <cmath>
 
 #include "absl/strings/str_cat.h"
-#include "common/environment.h"
+#include "common/names.h"
 
 namespace rpgpe {
-
-std::string SamplingName(Sampling sampling) {
-  return sampling == Sampling::kSymmetric ? "symmetric" : "iid";
-}
-
-absl::StatusOr<Sampling> ParseSampling(const std::string& name) {
-  if (name == "iid") return Sampling::kIid;
-  if (name == "symmetric") return Sampling::kSymmetric;
-  return absl::InvalidArgumentError(
-      absl::StrCat("sampling: unknown '", name, "'; accepted: iid, symmetric"));
-}
 
 Eigen::VectorXd ToVector(const google::protobuf::RepeatedField<double>& values) {
   Eigen::VectorXd v(values.size());
@@ -34,18 +23,12 @@ void FromVector(const Eigen::VectorXd& v, google::protobuf::RepeatedField<double
 
 namespace {
 
-PolicySpec PolicyFromProto(const v1::PolicySpec& p) {
-  PolicySpec policy;
-  policy.kind = p.kind().empty() ? "linear" : p.kind();
-  policy.features = p.features();
-  if (p.has_bias()) policy.bias = p.bias();
-  for (const v1::DoubleList& centers : p.rbf_centers()) {
-    policy.rbf_centers.emplace_back(centers.values().begin(), centers.values().end());
-  }
-  if (p.has_rbf_width()) policy.rbf_width = p.rbf_width();
-  policy.hidden.assign(p.hidden().begin(), p.hidden().end());
-  if (p.has_output_tanh_scale()) policy.output_tanh_scale = p.output_tanh_scale();
-  return policy;
+std::vector<double> ToStdVector(const google::protobuf::RepeatedField<double>& values) {
+  return std::vector<double>(values.begin(), values.end());
+}
+
+absl::Status Missing(const std::string& field) {
+  return absl::InvalidArgumentError(absl::StrCat(field, ": missing from a resolved job spec"));
 }
 
 void PolicyToProto(const PolicySpec& policy, v1::PolicySpec* p) {
@@ -61,6 +44,22 @@ void PolicyToProto(const PolicySpec& policy, v1::PolicySpec* p) {
   p->set_output_tanh_scale(policy.output_tanh_scale);
 }
 
+// Every field of a resolved policy is set by PolicyToProto; unset optional
+// fields take PolicySpec's defaults (the worker's view of a problem).
+PolicySpec PolicyFromProto(const v1::PolicySpec& p) {
+  PolicySpec policy;
+  policy.kind = p.kind().empty() ? "linear" : p.kind();
+  policy.features = p.features();
+  if (p.has_bias()) policy.bias = p.bias();
+  for (const v1::DoubleList& centers : p.rbf_centers()) {
+    policy.rbf_centers.push_back(ToStdVector(centers.values()));
+  }
+  if (p.has_rbf_width()) policy.rbf_width = p.rbf_width();
+  policy.hidden.assign(p.hidden().begin(), p.hidden().end());
+  if (p.has_output_tanh_scale()) policy.output_tanh_scale = p.output_tanh_scale();
+  return policy;
+}
+
 EnvSpec EnvFromProto(const v1::EnvSpec& e) {
   EnvSpec env;
   env.name = e.name();
@@ -73,116 +72,175 @@ void EnvToProto(const EnvSpec& env, v1::EnvSpec* e) {
   for (const auto& [key, value] : env.params) (*e->mutable_params())[key] = value;
 }
 
+// The latest record as Job and JobEvent carry it: without d-sized vectors.
+IterationRecord WithoutVectors(IterationRecord record) {
+  record.before = SearchDistribution{};
+  record.after = SearchDistribution{};
+  record.direction = Eigen::VectorXd();
+  return record;
+}
+
 }  // namespace
 
-absl::StatusOr<JobSpec> JobSpecFromProto(const v1::JobSpec& proto) {
-  JobSpec spec;
-  if (proto.env().name().empty()) {
-    return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");
-  }
-  spec.problem.env = EnvFromProto(proto.env());
-  absl::StatusOr<EnvironmentInfo> info = EnvironmentRegistry::Global().Info(proto.env().name());
-  if (!info.ok()) return info.status();
-  spec.problem.policy = PolicyFromProto(proto.policy());
-  spec.problem.horizon = proto.has_horizon() ? proto.horizon() : info->defaults.horizon;
-  spec.problem.discount = proto.has_discount() ? proto.discount() : info->defaults.discount;
-  spec.problem.seed = proto.has_seed() ? proto.seed() : 1;
+// ---------------------------------------------------------------- job specs
 
-  if (!proto.method().empty()) {
-    absl::StatusOr<Method> method = ParseMethod(proto.method());
-    if (!method.ok()) return method.status();
-    spec.method = *method;
+JobRequest JobRequestFromProto(const v1::JobSpec& p) {
+  JobRequest r;
+  r.name = p.name();
+  r.env = EnvFromProto(p.env());
+  const v1::PolicySpec& policy = p.policy();
+  r.policy.kind = policy.kind();
+  r.policy.features = policy.features();
+  if (policy.has_bias()) r.policy.bias = policy.bias();
+  for (const v1::DoubleList& centers : policy.rbf_centers()) {
+    r.policy.rbf_centers.push_back(ToStdVector(centers.values()));
   }
-  if (!proto.variance_gradient().empty()) {
-    absl::StatusOr<VarianceGradient> form = ParseVarianceGradient(proto.variance_gradient());
-    if (!form.ok()) return form.status();
-    spec.variance_gradient = *form;
-  }
-  const v1::StepRule& step = proto.step();
-  if (!step.kind().empty()) {
-    absl::StatusOr<StepKind> kind = ParseStepKind(step.kind());
-    if (!kind.ok()) return kind.status();
-    spec.step.kind = *kind;
-  }
-  if (step.has_alpha()) spec.step.alpha = step.alpha();
-  if (step.has_learning_rate()) spec.step.learning_rate = step.learning_rate();
-  if (step.has_beta1()) spec.step.beta1 = step.beta1();
-  if (step.has_beta2()) spec.step.beta2 = step.beta2();
-  if (step.has_epsilon()) spec.step.epsilon = step.epsilon();
-  if (step.has_tau_floor()) spec.step.tau_floor = step.tau_floor();
+  if (policy.has_rbf_width()) r.policy.rbf_width = policy.rbf_width();
+  r.policy.hidden.assign(policy.hidden().begin(), policy.hidden().end());
+  if (policy.has_output_tanh_scale()) r.policy.output_tanh_scale = policy.output_tanh_scale();
+  r.method = p.method();
+  r.variance_gradient = p.variance_gradient();
+  const v1::StepRule& step = p.step();
+  r.step.kind = step.kind();
+  if (step.has_alpha()) r.step.alpha = step.alpha();
+  if (step.has_learning_rate()) r.step.learning_rate = step.learning_rate();
+  if (step.has_beta1()) r.step.beta1 = step.beta1();
+  if (step.has_beta2()) r.step.beta2 = step.beta2();
+  if (step.has_epsilon()) r.step.epsilon = step.epsilon();
+  if (step.has_tau_floor()) r.step.tau_floor = step.tau_floor();
+  const v1::LambdaSchedule& lambda = p.lambda();
+  r.lambda.kind = lambda.kind();
+  if (lambda.has_lambda0()) r.lambda.lambda0 = lambda.lambda0();
+  if (lambda.has_factor()) r.lambda.factor = lambda.factor();
+  if (lambda.has_min()) r.lambda.min = lambda.min();
+  if (lambda.has_max()) r.lambda.max = lambda.max();
+  r.sampling = p.sampling();
+  if (p.has_samples()) r.samples = p.samples();
+  if (p.has_horizon()) r.horizon = p.horizon();
+  if (p.has_discount()) r.discount = p.discount();
+  if (p.has_iterations()) r.iterations = p.iterations();
+  if (p.has_seed()) r.seed = p.seed();
+  r.eta_init = p.eta_init();
+  r.initial_eta = ToStdVector(p.initial_eta());
+  if (p.has_initial_tau()) r.initial_tau = p.initial_tau();
+  r.initial_tau_vector = ToStdVector(p.initial_tau_vector());
+  if (p.has_test_episodes()) r.test_episodes = p.test_episodes();
+  if (p.has_test_interval()) r.test_interval = p.test_interval();
+  return r;
+}
 
-  const v1::LambdaSchedule& lambda = proto.lambda();
-  if (!lambda.kind().empty()) {
-    absl::StatusOr<LambdaKind> kind = ParseLambdaKind(lambda.kind());
-    if (!kind.ok()) return kind.status();
-    spec.lambda.kind = *kind;
+v1::JobSpec JobRequestToProto(const JobRequest& r) {
+  v1::JobSpec p;
+  p.set_name(r.name);
+  EnvToProto(r.env, p.mutable_env());
+  v1::PolicySpec* policy = p.mutable_policy();
+  policy->set_kind(r.policy.kind);
+  policy->set_features(r.policy.features);
+  if (r.policy.bias) policy->set_bias(*r.policy.bias);
+  for (const std::vector<double>& centers : r.policy.rbf_centers) {
+    v1::DoubleList* list = policy->add_rbf_centers();
+    for (double c : centers) list->add_values(c);
   }
-  if (lambda.has_lambda0()) spec.lambda.lambda0 = lambda.lambda0();
-  if (lambda.has_factor()) spec.lambda.factor = lambda.factor();
-  if (lambda.has_min()) spec.lambda.min = lambda.min();
-  if (lambda.has_max()) spec.lambda.max = lambda.max();
-
-  if (!proto.sampling().empty()) {
-    absl::StatusOr<Sampling> sampling = ParseSampling(proto.sampling());
-    if (!sampling.ok()) return sampling.status();
-    spec.sampling = *sampling;
-  }
-  if (proto.has_samples()) spec.samples = proto.samples();
-  if (proto.has_iterations()) spec.iterations = proto.iterations();
-  if (!proto.eta_init().empty()) {
-    if (proto.eta_init() == "normal") {
-      spec.eta_init = EtaInit::kNormal;
-    } else if (proto.eta_init() == "zero") {
-      spec.eta_init = EtaInit::kZero;
-    } else {
-      return absl::InvalidArgumentError(
-          absl::StrCat("eta_init: unknown '", proto.eta_init(), "'; accepted: normal, zero"));
-    }
-  }
-  spec.initial_eta = ToVector(proto.initial_eta());
-  if (proto.has_initial_tau()) spec.initial_tau = proto.initial_tau();
-  spec.initial_tau_vector = ToVector(proto.initial_tau_vector());
-  if (proto.has_test_episodes()) spec.test_episodes = proto.test_episodes();
-  if (proto.has_test_interval()) spec.test_interval = proto.test_interval();
-
-  if (absl::Status s = ValidateJobSpec(spec); !s.ok()) return s;
-  return spec;
+  if (r.policy.rbf_width) policy->set_rbf_width(*r.policy.rbf_width);
+  for (int width : r.policy.hidden) policy->add_hidden(width);
+  if (r.policy.output_tanh_scale) policy->set_output_tanh_scale(*r.policy.output_tanh_scale);
+  p.set_method(r.method);
+  p.set_variance_gradient(r.variance_gradient);
+  v1::StepRule* step = p.mutable_step();
+  step->set_kind(r.step.kind);
+  if (r.step.alpha) step->set_alpha(*r.step.alpha);
+  if (r.step.learning_rate) step->set_learning_rate(*r.step.learning_rate);
+  if (r.step.beta1) step->set_beta1(*r.step.beta1);
+  if (r.step.beta2) step->set_beta2(*r.step.beta2);
+  if (r.step.epsilon) step->set_epsilon(*r.step.epsilon);
+  if (r.step.tau_floor) step->set_tau_floor(*r.step.tau_floor);
+  v1::LambdaSchedule* lambda = p.mutable_lambda();
+  lambda->set_kind(r.lambda.kind);
+  if (r.lambda.lambda0) lambda->set_lambda0(*r.lambda.lambda0);
+  if (r.lambda.factor) lambda->set_factor(*r.lambda.factor);
+  if (r.lambda.min) lambda->set_min(*r.lambda.min);
+  if (r.lambda.max) lambda->set_max(*r.lambda.max);
+  p.set_sampling(r.sampling);
+  if (r.samples) p.set_samples(*r.samples);
+  if (r.horizon) p.set_horizon(*r.horizon);
+  if (r.discount) p.set_discount(*r.discount);
+  if (r.iterations) p.set_iterations(*r.iterations);
+  if (r.seed) p.set_seed(*r.seed);
+  p.set_eta_init(r.eta_init);
+  for (double x : r.initial_eta) p.add_initial_eta(x);
+  if (r.initial_tau) p.set_initial_tau(*r.initial_tau);
+  for (double x : r.initial_tau_vector) p.add_initial_tau_vector(x);
+  if (r.test_episodes) p.set_test_episodes(*r.test_episodes);
+  if (r.test_interval) p.set_test_interval(*r.test_interval);
+  return p;
 }
 
 v1::JobSpec JobSpecToProto(const JobSpec& spec, const std::string& name) {
-  v1::JobSpec p;
-  p.set_name(name);
-  EnvToProto(spec.problem.env, p.mutable_env());
-  PolicyToProto(spec.problem.policy, p.mutable_policy());
-  p.set_method(MethodName(spec.method));
-  p.set_variance_gradient(VarianceGradientName(spec.variance_gradient));
-  v1::StepRule* step = p.mutable_step();
-  step->set_kind(StepKindName(spec.step.kind));
-  step->set_alpha(spec.step.alpha);
-  step->set_learning_rate(spec.step.learning_rate);
-  step->set_beta1(spec.step.beta1);
-  step->set_beta2(spec.step.beta2);
-  step->set_epsilon(spec.step.epsilon);
-  step->set_tau_floor(spec.step.tau_floor);
-  v1::LambdaSchedule* lambda = p.mutable_lambda();
-  lambda->set_kind(LambdaKindName(spec.lambda.kind));
-  lambda->set_lambda0(spec.lambda.lambda0);
-  lambda->set_factor(spec.lambda.factor);
-  lambda->set_min(spec.lambda.min);
-  lambda->set_max(spec.lambda.max);
-  p.set_sampling(SamplingName(spec.sampling));
-  p.set_samples(spec.samples);
-  p.set_horizon(spec.problem.horizon);
-  p.set_discount(spec.problem.discount);
-  p.set_iterations(spec.iterations);
-  p.set_seed(spec.problem.seed);
-  p.set_eta_init(spec.eta_init == EtaInit::kZero ? "zero" : "normal");
-  FromVector(spec.initial_eta, p.mutable_initial_eta());
-  p.set_initial_tau(spec.initial_tau);
-  FromVector(spec.initial_tau_vector, p.mutable_initial_tau_vector());
-  p.set_test_episodes(spec.test_episodes);
-  p.set_test_interval(spec.test_interval);
-  return p;
+  return JobRequestToProto(RequestFor(spec, name));
+}
+
+absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
+  JobSpec spec;
+  spec.problem.env = EnvFromProto(p.env());
+  if (!p.policy().has_rbf_width()) return Missing("policy.rbf_width");
+  if (!p.policy().has_output_tanh_scale()) return Missing("policy.output_tanh_scale");
+  spec.problem.policy = PolicyFromProto(p.policy());
+  if (!p.has_horizon()) return Missing("horizon");
+  if (!p.has_discount()) return Missing("discount");
+  if (!p.has_seed()) return Missing("seed");
+  spec.problem.horizon = p.horizon();
+  spec.problem.discount = p.discount();
+  spec.problem.seed = p.seed();
+  absl::StatusOr<Method> method = ParseMethod(p.method());
+  if (!method.ok()) return method.status();
+  spec.method = *method;
+  absl::StatusOr<VarianceGradient> form = ParseVarianceGradient(p.variance_gradient());
+  if (!form.ok()) return form.status();
+  spec.variance_gradient = *form;
+  const v1::StepRule& step = p.step();
+  absl::StatusOr<StepKind> step_kind = ParseStepKind(step.kind());
+  if (!step_kind.ok()) return step_kind.status();
+  spec.step.kind = *step_kind;
+  if (!step.has_alpha() || !step.has_learning_rate() || !step.has_beta1() || !step.has_beta2() ||
+      !step.has_epsilon() || !step.has_tau_floor()) {
+    return Missing("step");
+  }
+  spec.step.alpha = step.alpha();
+  spec.step.learning_rate = step.learning_rate();
+  spec.step.beta1 = step.beta1();
+  spec.step.beta2 = step.beta2();
+  spec.step.epsilon = step.epsilon();
+  spec.step.tau_floor = step.tau_floor();
+  const v1::LambdaSchedule& lambda = p.lambda();
+  absl::StatusOr<LambdaKind> lambda_kind = ParseLambdaKind(lambda.kind());
+  if (!lambda_kind.ok()) return lambda_kind.status();
+  spec.lambda.kind = *lambda_kind;
+  if (!lambda.has_lambda0() || !lambda.has_factor() || !lambda.has_min() || !lambda.has_max()) {
+    return Missing("lambda");
+  }
+  spec.lambda.lambda0 = lambda.lambda0();
+  spec.lambda.factor = lambda.factor();
+  spec.lambda.min = lambda.min();
+  spec.lambda.max = lambda.max();
+  absl::StatusOr<Sampling> sampling = ParseSampling(p.sampling());
+  if (!sampling.ok()) return sampling.status();
+  spec.sampling = *sampling;
+  if (!p.has_samples()) return Missing("samples");
+  if (!p.has_iterations()) return Missing("iterations");
+  if (!p.has_initial_tau()) return Missing("initial_tau");
+  if (!p.has_test_episodes()) return Missing("test_episodes");
+  if (!p.has_test_interval()) return Missing("test_interval");
+  spec.samples = p.samples();
+  spec.iterations = p.iterations();
+  absl::StatusOr<EtaInit> eta_init = ParseEtaInit(p.eta_init());
+  if (!eta_init.ok()) return eta_init.status();
+  spec.eta_init = *eta_init;
+  spec.initial_eta = ToVector(p.initial_eta());
+  spec.initial_tau = p.initial_tau();
+  spec.initial_tau_vector = ToVector(p.initial_tau_vector());
+  spec.test_episodes = p.test_episodes();
+  spec.test_interval = p.test_interval();
+  return spec;
 }
 
 absl::StatusOr<v1::JobSpec> JobSpecProtoFromJson(const std::string& json) {
@@ -206,25 +264,7 @@ std::string ToJson(const google::protobuf::Message& message, bool multiline) {
   return out;
 }
 
-absl::StatusOr<RolloutProblem> RolloutProblemFromProto(const v1::RolloutProblem& proto) {
-  RolloutProblem problem;
-  problem.env = EnvFromProto(proto.env());
-  problem.policy = PolicyFromProto(proto.policy());
-  problem.horizon = proto.horizon();
-  problem.discount = proto.discount();
-  problem.seed = proto.seed();
-  return problem;
-}
-
-v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem) {
-  v1::RolloutProblem p;
-  EnvToProto(problem.env, p.mutable_env());
-  PolicyToProto(problem.policy, p.mutable_policy());
-  p.set_horizon(problem.horizon);
-  p.set_discount(problem.discount);
-  p.set_seed(problem.seed);
-  return p;
-}
+// ---------------------------------------------------------------- records and state
 
 v1::IterationRecord IterationRecordToProto(const IterationRecord& r) {
   v1::IterationRecord p;
@@ -297,6 +337,243 @@ absl::StatusOr<TrainerState> TrainerStateFromProto(const v1::TrainerState& p) {
     return absl::InvalidArgumentError("trainer_state: Adam moments do not match 2d");
   }
   return s;
+}
+
+v1::JobResult TrainingResultToProto(const TrainingResult& r) {
+  v1::JobResult p;
+  FromVector(r.dist.eta, p.mutable_eta());
+  FromVector(r.dist.tau, p.mutable_tau());
+  p.set_test_return(r.test_return);
+  p.set_iterations(r.iterations);
+  return p;
+}
+
+TrainingResult TrainingResultFromProto(const v1::JobResult& p) {
+  TrainingResult r;
+  r.dist.eta = ToVector(p.eta());
+  r.dist.tau = ToVector(p.tau());
+  r.test_return = p.test_return();
+  r.iterations = p.iterations();
+  return r;
+}
+
+// ---------------------------------------------------------------- jobs
+
+v1::JobState JobStateToProto(JobState state) { return static_cast<v1::JobState>(state); }
+
+absl::StatusOr<JobState> JobStateFromProto(v1::JobState proto) {
+  if (!v1::JobState_IsValid(proto) || proto == v1::JOB_STATE_UNSPECIFIED) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("state: must be a job state, got ", static_cast<int>(proto)));
+  }
+  return static_cast<JobState>(proto);
+}
+
+v1::Job JobToProto(const Job& job) {
+  v1::Job p;
+  p.set_id(job.id);
+  *p.mutable_spec() = JobSpecToProto(job.spec, job.name);
+  p.set_state(JobStateToProto(job.state));
+  p.set_iteration(job.iteration);
+  FromVector(job.dist.eta, p.mutable_eta());
+  FromVector(job.dist.tau, p.mutable_tau());
+  p.set_lambda(job.lambda);
+  if (job.latest.has_value()) {
+    *p.mutable_latest() = IterationRecordToProto(WithoutVectors(*job.latest));
+  }
+  p.set_error(job.error);
+  if (job.result.has_value()) *p.mutable_result() = TrainingResultToProto(*job.result);
+  p.set_created_unix_ms(job.created_unix_ms);
+  p.set_updated_unix_ms(job.updated_unix_ms);
+  return p;
+}
+
+absl::StatusOr<Job> JobFromProto(const v1::Job& p) {
+  Job job;
+  job.id = p.id();
+  job.name = p.spec().name();
+  absl::StatusOr<JobSpec> spec = DecodeJobSpec(p.spec());
+  if (!spec.ok()) return spec.status();
+  job.spec = *std::move(spec);
+  absl::StatusOr<JobState> state = JobStateFromProto(p.state());
+  if (!state.ok()) return state.status();
+  job.state = *state;
+  job.iteration = p.iteration();
+  job.dist.eta = ToVector(p.eta());
+  job.dist.tau = ToVector(p.tau());
+  job.lambda = p.lambda();
+  if (p.has_latest()) job.latest = IterationRecordFromProto(p.latest());
+  job.error = p.error();
+  if (p.has_result()) job.result = TrainingResultFromProto(p.result());
+  job.created_unix_ms = p.created_unix_ms();
+  job.updated_unix_ms = p.updated_unix_ms();
+  return job;
+}
+
+v1::JobSummary JobSummaryToProto(const JobSummary& s) {
+  v1::JobSummary p;
+  p.set_id(s.id);
+  p.set_name(s.name);
+  p.set_state(JobStateToProto(s.state));
+  p.set_iteration(s.iteration);
+  p.set_iterations(s.iterations);
+  p.set_env(s.env);
+  p.set_method(s.method);
+  if (s.mean_return.has_value()) p.set_mean_return(*s.mean_return);
+  p.set_error(s.error);
+  return p;
+}
+
+absl::StatusOr<JobSummary> JobSummaryFromProto(const v1::JobSummary& p) {
+  JobSummary s;
+  s.id = p.id();
+  s.name = p.name();
+  absl::StatusOr<JobState> state = JobStateFromProto(p.state());
+  if (!state.ok()) return state.status();
+  s.state = *state;
+  s.iteration = p.iteration();
+  s.iterations = p.iterations();
+  s.env = p.env();
+  s.method = p.method();
+  if (p.has_mean_return()) s.mean_return = p.mean_return();
+  s.error = p.error();
+  return s;
+}
+
+v1::WatchJobEvent JobEventToProto(const JobEvent& event) {
+  v1::WatchJobEvent p;
+  if (event.record.has_value()) {
+    *p.mutable_record() = IterationRecordToProto(*event.record);
+  } else if (event.state.has_value()) {
+    p.set_state(JobStateToProto(*event.state));
+  }
+  *p.mutable_job() = JobToProto(event.job);
+  p.mutable_job()->clear_latest();
+  return p;
+}
+
+absl::StatusOr<JobEvent> JobEventFromProto(const v1::WatchJobEvent& p) {
+  JobEvent event;
+  if (p.has_record()) {
+    event.record = IterationRecordFromProto(p.record());
+  } else if (p.event_case() == v1::WatchJobEvent::kState) {
+    absl::StatusOr<JobState> state = JobStateFromProto(p.state());
+    if (!state.ok()) return state.status();
+    event.state = *state;
+  }
+  absl::StatusOr<Job> job = JobFromProto(p.job());
+  if (!job.ok()) return job.status();
+  event.job = *std::move(job);
+  event.job.latest.reset();
+  return event;
+}
+
+// ---------------------------------------------------------------- workers
+
+v1::WorkerInfo WorkerInfoToProto(const WorkerInfo& w) {
+  v1::WorkerInfo p;
+  p.set_worker_id(w.id);
+  p.set_address(w.address);
+  p.set_threads(w.threads);
+  p.set_name(w.name);
+  p.set_last_heartbeat_unix_ms(w.last_heartbeat_unix_ms);
+  p.set_chunks_done(w.chunks_done);
+  p.set_chunks_failed(w.chunks_failed);
+  p.set_rollouts_done(w.rollouts_done);
+  return p;
+}
+
+WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& p) {
+  WorkerInfo w;
+  w.id = p.worker_id();
+  w.address = p.address();
+  w.threads = p.threads();
+  w.name = p.name();
+  w.last_heartbeat_unix_ms = p.last_heartbeat_unix_ms();
+  w.chunks_done = p.chunks_done();
+  w.chunks_failed = p.chunks_failed();
+  w.rollouts_done = p.rollouts_done();
+  return w;
+}
+
+v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem) {
+  v1::RolloutProblem p;
+  EnvToProto(problem.env, p.mutable_env());
+  PolicyToProto(problem.policy, p.mutable_policy());
+  p.set_horizon(problem.horizon);
+  p.set_discount(problem.discount);
+  p.set_seed(problem.seed);
+  return p;
+}
+
+RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& p) {
+  RolloutProblem problem;
+  problem.env = EnvFromProto(p.env());
+  problem.policy = PolicyFromProto(p.policy());
+  problem.horizon = p.horizon();
+  problem.discount = p.discount();
+  problem.seed = p.seed();
+  return problem;
+}
+
+v1::EvaluateBatchRequest EvaluateBatchRequestToProto(const RolloutBatch& chunk,
+                                                     const std::string& job_id) {
+  v1::EvaluateBatchRequest p;
+  *p.mutable_problem() = RolloutProblemToProto(*chunk.problem);
+  FromVector(chunk.dist->eta, p.mutable_eta());
+  FromVector(chunk.dist->tau, p.mutable_tau());
+  p.set_sampling(SamplingName(chunk.sampling));
+  p.set_kind(chunk.kind == SampleKind::kTest ? v1::SAMPLE_KIND_TEST : v1::SAMPLE_KIND_TRAIN);
+  p.set_iteration(chunk.iteration);
+  p.set_begin(chunk.begin);
+  p.set_end(chunk.end);
+  p.set_job_id(job_id);
+  return p;
+}
+
+absl::StatusOr<OwnedRolloutBatch> EvaluateBatchRequestFromProto(
+    const v1::EvaluateBatchRequest& p) {
+  OwnedRolloutBatch batch;
+  batch.problem = RolloutProblemFromProto(p.problem());
+  batch.dist.eta = ToVector(p.eta());
+  batch.dist.tau = ToVector(p.tau());
+  absl::StatusOr<Sampling> sampling = ParseSampling(p.sampling());
+  if (!sampling.ok()) return sampling.status();
+  batch.sampling = *sampling;
+  switch (p.kind()) {
+    case v1::SAMPLE_KIND_TRAIN:
+      batch.kind = SampleKind::kTrain;
+      break;
+    case v1::SAMPLE_KIND_TEST:
+      batch.kind = SampleKind::kTest;
+      break;
+    default:
+      return absl::InvalidArgumentError(absl::StrCat(
+          "kind: must be SAMPLE_KIND_TRAIN or SAMPLE_KIND_TEST, got ", static_cast<int>(p.kind())));
+  }
+  batch.iteration = p.iteration();
+  batch.begin = p.begin();
+  batch.end = p.end();
+  batch.job_id = p.job_id();
+  return batch;
+}
+
+v1::EvaluateBatchResponse RolloutResultsToProto(const std::vector<RolloutResult>& results) {
+  v1::EvaluateBatchResponse p;
+  p.mutable_results()->Reserve(static_cast<int>(results.size()));
+  for (const RolloutResult& r : results) {
+    v1::SampleResult* out = p.add_results();
+    out->set_ret(r.ret);
+    out->set_steps(r.steps);
+  }
+  return p;
+}
+
+std::vector<RolloutResult> RolloutResultsFromProto(const v1::EvaluateBatchResponse& p) {
+  std::vector<RolloutResult> results;
+  results.reserve(p.results_size());
+  for (const v1::SampleResult& r : p.results()) results.push_back({r.ret(), r.steps()});
+  return results;
 }
 
 }  // namespace rpgpe

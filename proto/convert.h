@@ -1,38 +1,51 @@
-// Conversion between rpgpe.v1 protobuf messages and the core's domain types.
-// This is the only place that knows both; services and the CLI call it at
-// their edges and compute on domain types only.
+// Conversion between rpgpe.v1 protobuf messages and the domain types of the
+// core (common/). This is the only place that knows both: services and the
+// CLI call it at their edges and compute on domain types only. Every
+// mapping round-trips (domain -> proto -> domain is the identity; tested in
+// tests/convert_test.cc).
 //
-// Spec conversion resolves defaults (unset optional fields take the
-// documented defaults, horizon and discount the environment's) and then
-// validates the whole spec with ValidateJobSpec: a field that is set but out
-// of range is an InvalidArgument naming it, never clamped.
+// Job specs come in two kinds:
+//   * a request (JobRequest) maps one to one onto v1::JobSpec, unset
+//     optional fields included; ResolveJobSpec (common/job_spec.h) then
+//     applies the defaults once;
+//   * a resolved JobSpec is encoded with every field set (JobSpecToProto)
+//     and decoded by DecodeJobSpec, which applies no default: a field that
+//     is missing is an error.
 #ifndef RPGPE_PROTO_CONVERT_H_
 #define RPGPE_PROTO_CONVERT_H_
 
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
+#include "common/job.h"
 #include "common/job_spec.h"
 #include "common/rollout.h"
+#include "common/rollout_backend.h"
 #include "common/search_distribution.h"
 #include "common/trainer.h"
+#include "common/worker_info.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 
 namespace rpgpe {
 
-std::string SamplingName(Sampling sampling);  // "iid", "symmetric"
-absl::StatusOr<Sampling> ParseSampling(const std::string& name);
+// ---------------------------------------------------------------- job specs
 
-// Proto -> domain with defaults resolved and the result validated.
-absl::StatusOr<JobSpec> JobSpecFromProto(const v1::JobSpec& proto);
-// Domain -> proto with every field set explicitly (a resolved spec).
+JobRequest JobRequestFromProto(const v1::JobSpec& proto);
+v1::JobSpec JobRequestToProto(const JobRequest& request);
+
+// A resolved spec with every field set (and `name` as the label).
 v1::JobSpec JobSpecToProto(const JobSpec& spec, const std::string& name = "");
+// The inverse of JobSpecToProto: InvalidArgument naming the field when one
+// is missing or a name is unknown. Does not validate ranges (the spec was
+// validated when it was resolved).
+absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& proto);
+
 // JSON (protobuf JSON mapping) -> proto; InvalidArgument naming the problem.
 absl::StatusOr<v1::JobSpec> JobSpecProtoFromJson(const std::string& json);
 std::string ToJson(const google::protobuf::Message& message, bool multiline = false);
 
-absl::StatusOr<RolloutProblem> RolloutProblemFromProto(const v1::RolloutProblem& proto);
-v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem);
+// ---------------------------------------------------------------- records and state
 
 v1::IterationRecord IterationRecordToProto(const IterationRecord& record);
 IterationRecord IterationRecordFromProto(const v1::IterationRecord& proto);
@@ -40,6 +53,46 @@ IterationRecord IterationRecordFromProto(const v1::IterationRecord& proto);
 v1::TrainerState TrainerStateToProto(const TrainerState& state);
 // InvalidArgument when eta/tau are inconsistent or Adam moments mis-sized.
 absl::StatusOr<TrainerState> TrainerStateFromProto(const v1::TrainerState& proto);
+
+v1::JobResult TrainingResultToProto(const TrainingResult& result);
+TrainingResult TrainingResultFromProto(const v1::JobResult& proto);
+
+// ---------------------------------------------------------------- jobs
+
+v1::JobState JobStateToProto(JobState state);
+// InvalidArgument for JOB_STATE_UNSPECIFIED and unknown values.
+absl::StatusOr<JobState> JobStateFromProto(v1::JobState proto);
+
+v1::Job JobToProto(const Job& job);
+absl::StatusOr<Job> JobFromProto(const v1::Job& proto);
+
+v1::JobSummary JobSummaryToProto(const JobSummary& summary);
+absl::StatusOr<JobSummary> JobSummaryFromProto(const v1::JobSummary& proto);
+
+v1::WatchJobEvent JobEventToProto(const JobEvent& event);
+absl::StatusOr<JobEvent> JobEventFromProto(const v1::WatchJobEvent& proto);
+
+// ---------------------------------------------------------------- workers
+
+v1::WorkerInfo WorkerInfoToProto(const WorkerInfo& info);
+WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& proto);
+
+v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem);
+RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& proto);
+
+// One chunk of a batch as a worker receives it.
+v1::EvaluateBatchRequest EvaluateBatchRequestToProto(const RolloutBatch& chunk,
+                                                     const std::string& job_id);
+// InvalidArgument naming the field for an unknown sampling or kind, or a
+// distribution whose sizes differ. Ranges (indices, dimensions) are the
+// worker's to check.
+absl::StatusOr<OwnedRolloutBatch> EvaluateBatchRequestFromProto(
+    const v1::EvaluateBatchRequest& proto);
+
+v1::EvaluateBatchResponse RolloutResultsToProto(const std::vector<RolloutResult>& results);
+std::vector<RolloutResult> RolloutResultsFromProto(const v1::EvaluateBatchResponse& proto);
+
+// ---------------------------------------------------------------- vectors
 
 Eigen::VectorXd ToVector(const google::protobuf::RepeatedField<double>& values);
 void FromVector(const Eigen::VectorXd& v, google::protobuf::RepeatedField<double>* out);

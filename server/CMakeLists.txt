@@ -1,24 +1,26 @@
-# server
+# server: the coordinator. Domain classes (job manager, dispatcher, worker
+# registry, job store) compute on domain types; coordinator_service.cc and
+# grpc_worker_client.cc are the only gRPC glue; main.cc wires them up.
 
 # Durable job store (SQLite; schema and invariants in job_store.cc).
 add_library(rpgpe_job_store job_store.cc)
 target_include_directories(rpgpe_job_store PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_job_store
-  PUBLIC rpgpe_proto absl::status absl::statusor
-  PRIVATE SQLite::SQLite3 absl::strings absl::synchronization)
+  PUBLIC rpgpe_common absl::status absl::statusor
+  PRIVATE rpgpe_convert SQLite::SQLite3 absl::strings absl::synchronization)
 
-# The coordinator's domain layer: registry, dispatcher, job manager.
+# The coordinator's domain layer and its gRPC edges.
 add_library(rpgpe_coordinator_lib
+  coordinator.cc
   coordinator_service.cc
   dispatcher.cc
+  grpc_worker_client.cc
   job_manager.cc
-  worker_client.cc
   worker_registry.cc
 )
 target_include_directories(rpgpe_coordinator_lib PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_coordinator_lib PUBLIC rpgpe_convert rpgpe_job_store rpgpe_transport spdlog::spdlog)
 
-add_executable(rpgpe-coordinator main.cc)
-target_include_directories(rpgpe-coordinator PRIVATE ${CLI11_INCLUDE_DIR})
-target_link_libraries(rpgpe-coordinator PRIVATE rpgpe_coordinator_lib ${GRPCPP_REFLECTION})
+add_executable(rpgpe-coordinator main.cc coordinator_flags.cc)
+target_link_libraries(rpgpe-coordinator PRIVATE rpgpe_coordinator_lib rpgpe_daemon)
 set_target_properties(rpgpe-coordinator PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)

@@ -1,6 +1,7 @@
 #include "server/coordinator_service.h"
 
 #include "absl/strings/str_cat.h"
+#include "proto/convert.h"
 #include "proto/grpc_status.h"
 
 namespace rpgpe {
@@ -20,7 +21,7 @@ grpc::Status RequireJobId(const std::string& id) {
 grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext*, const v1::SubmitJobRequest* req,
                                            v1::SubmitJobResponse* resp) {
   if (!req->has_spec()) return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "spec: required");
-  absl::StatusOr<std::string> id = jobs_->Submit(req->spec());
+  absl::StatusOr<std::string> id = jobs_->Submit(JobRequestFromProto(req->spec()));
   if (!id.ok()) return ToGrpcStatus(id.status());
   resp->set_job_id(*id);
   return grpc::Status::OK;
@@ -29,26 +30,26 @@ grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext*, const v1::Submi
 grpc::Status CoordinatorService::GetJob(grpc::ServerContext*, const v1::GetJobRequest* req,
                                         v1::Job* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  absl::StatusOr<v1::Job> job = jobs_->GetJob(req->job_id());
+  absl::StatusOr<Job> job = jobs_->GetJob(req->job_id());
   if (!job.ok()) return ToGrpcStatus(job.status());
-  *resp = *std::move(job);
+  *resp = JobToProto(*job);
   return grpc::Status::OK;
 }
 
 grpc::Status CoordinatorService::ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
                                           v1::ListJobsResponse* resp) {
-  absl::StatusOr<std::vector<v1::JobSummary>> jobs = jobs_->ListJobs();
+  absl::StatusOr<std::vector<JobSummary>> jobs = jobs_->ListJobs();
   if (!jobs.ok()) return ToGrpcStatus(jobs.status());
-  for (v1::JobSummary& job : *jobs) *resp->add_jobs() = std::move(job);
+  for (const JobSummary& job : *jobs) *resp->add_jobs() = JobSummaryToProto(job);
   return grpc::Status::OK;
 }
 
 grpc::Status CoordinatorService::CancelJob(grpc::ServerContext*, const v1::CancelJobRequest* req,
                                            v1::Job* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  absl::StatusOr<v1::Job> job = jobs_->Cancel(req->job_id());
+  absl::StatusOr<Job> job = jobs_->Cancel(req->job_id());
   if (!job.ok()) return ToGrpcStatus(job.status());
-  *resp = *std::move(job);
+  *resp = JobToProto(*job);
   return grpc::Status::OK;
 }
 
@@ -62,7 +63,7 @@ grpc::Status CoordinatorService::WatchJob(grpc::ServerContext* context,
   }
   absl::Status status = jobs_->Watch(
       req->job_id(), req->from_iteration(),
-      [writer](const v1::WatchJobEvent& event) { return writer->Write(event); },
+      [writer](const JobEvent& event) { return writer->Write(JobEventToProto(event)); },
       [this, context] { return context->IsCancelled() || stopping_.load(); });
   return ToGrpcStatus(status);
 }
@@ -70,18 +71,20 @@ grpc::Status CoordinatorService::WatchJob(grpc::ServerContext* context,
 grpc::Status CoordinatorService::GetHistory(grpc::ServerContext*, const v1::GetHistoryRequest* req,
                                             v1::GetHistoryResponse* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  absl::StatusOr<std::vector<v1::IterationRecord>> history = jobs_->History(req->job_id());
+  absl::StatusOr<std::vector<IterationRecord>> history = jobs_->History(req->job_id());
   if (!history.ok()) return ToGrpcStatus(history.status());
-  for (v1::IterationRecord& record : *history) *resp->add_records() = std::move(record);
+  for (const IterationRecord& record : *history) {
+    *resp->add_records() = IterationRecordToProto(record);
+  }
   return grpc::Status::OK;
 }
 
 grpc::Status CoordinatorService::GetResult(grpc::ServerContext*, const v1::GetResultRequest* req,
                                            v1::JobResult* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  absl::StatusOr<v1::JobResult> result = jobs_->Result(req->job_id());
+  absl::StatusOr<TrainingResult> result = jobs_->Result(req->job_id());
   if (!result.ok()) return ToGrpcStatus(result.status());
-  *resp = *std::move(result);
+  *resp = TrainingResultToProto(*result);
   return grpc::Status::OK;
 }
 
@@ -117,17 +120,7 @@ grpc::Status CoordinatorService::Heartbeat(grpc::ServerContext*, const v1::Heart
 
 grpc::Status CoordinatorService::ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,
                                              v1::ListWorkersResponse* resp) {
-  for (const WorkerEntry& w : workers_->List()) {
-    v1::WorkerInfo* info = resp->add_workers();
-    info->set_worker_id(w.id);
-    info->set_address(w.address);
-    info->set_threads(w.threads);
-    info->set_name(w.name);
-    info->set_last_heartbeat_unix_ms(w.last_heartbeat_unix_ms);
-    info->set_batches_done(w.batches_done);
-    info->set_batches_failed(w.batches_failed);
-    info->set_rollouts_done(w.rollouts_done);
-  }
+  for (const WorkerEntry& w : workers_->List()) *resp->add_workers() = WorkerInfoToProto(w);
   return grpc::Status::OK;
 }
 

@@ -5,25 +5,14 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <condition_variable>
-#include <deque>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
+#include "server/batch_evaluation.h"
 
 namespace rpgpe {
 
-// Completions of one Evaluate's calls, pushed by the calls' callbacks.
-struct Dispatcher::Mailbox {
-  struct Completion {
-    int attempt = 0;
-    absl::StatusOr<std::vector<RolloutResult>> results;
-  };
-  std::mutex mu;
-  std::condition_variable cv;
-  std::deque<Completion> done;  // GUARDED_BY(mu)
-  bool changed = false;         // GUARDED_BY(mu): registry changed
-};
+// ------------------------------------------------------------ Dispatcher
 
 Dispatcher::Dispatcher(WorkerRegistry* registry, WorkerClient* client, Clock* clock,
                        DispatcherOptions options)
@@ -31,23 +20,45 @@ Dispatcher::Dispatcher(WorkerRegistry* registry, WorkerClient* client, Clock* cl
 
 Dispatcher::~Dispatcher() = default;
 
+absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
+    const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
+    const std::function<void(bool waiting)>& on_waiting) {
+  if (batch.end < batch.begin) return absl::InvalidArgumentError("batch: end must be >= begin");
+  if (batch.end == batch.begin) return std::vector<RolloutResult>();
+  BatchEvaluation evaluation(this, batch, job_id);
+  return evaluation.Run(cancelled, on_waiting);
+}
+
 void Dispatcher::NotifyChange() {
-  std::lock_guard<std::mutex> lock(mu_);
-  for (Mailbox* box : mailboxes_) {
-    std::lock_guard<std::mutex> box_lock(box->mu);
-    box->changed = true;
-    box->cv.notify_all();
-  }
+  absl::MutexLock lock(&mu_);
+  for (BatchEvaluation* evaluation : evaluations_) evaluation->Wake();
+}
+
+void Dispatcher::AddEvaluation(BatchEvaluation* evaluation) {
+  absl::MutexLock lock(&mu_);
+  evaluations_.insert(evaluation);
+}
+
+void Dispatcher::RemoveEvaluation(BatchEvaluation* evaluation) {
+  absl::MutexLock lock(&mu_);
+  evaluations_.erase(evaluation);
 }
 
 DispatchStats Dispatcher::stats() const {
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   return stats_;
 }
 
-WorkerEntry Dispatcher::ReserveSlot(const std::string& avoid) {
+void Dispatcher::CountAttempt(bool retry, bool hedge) {
+  absl::MutexLock lock(&mu_);
+  ++stats_.attempts;
+  if (retry) ++stats_.retries;
+  if (hedge) ++stats_.hedges;
+}
+
+std::optional<WorkerEntry> Dispatcher::ReserveSlot(const std::string& avoid) {
   std::vector<WorkerEntry> workers = registry_->List();
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   const WorkerEntry* best = nullptr;
   int best_load = std::numeric_limits<int>::max();
   for (const WorkerEntry& w : workers) {
@@ -58,23 +69,30 @@ WorkerEntry Dispatcher::ReserveSlot(const std::string& avoid) {
     if (load < best_load) {
       best = &w;
       best_load = load;
-      if (load == 0) break;  // nothing beats an idle worker (the first one, as before)
+      if (load == 0) break;  // nothing beats an idle worker
     }
   }
-  if (best == nullptr) return WorkerEntry{};
+  if (best == nullptr) return std::nullopt;
   ++in_flight_[best->id];
   return *best;
+}
+
+void Dispatcher::ReleaseSlot(const std::string& worker_id) {
+  absl::MutexLock lock(&mu_);
+  auto it = in_flight_.find(worker_id);
+  if (it == in_flight_.end()) return;
+  if (--it->second <= 0) in_flight_.erase(it);
 }
 
 int64_t Dispatcher::ChunkCount(const std::string& job_id, int64_t total, int64_t workers) {
   // Enough chunks to balance the load (chunks_per_worker per worker), but
   // when the job's rollouts are cheap, only as many as keep each chunk at
-  // least min_chunk_ms of work, so the per-RPC overhead stays small; never
-  // fewer than one per worker (nor more than one per sample).
+  // least min_chunk_ms of work, so the per-attempt overhead stays small;
+  // never fewer than one per worker (nor more than one per sample).
   const int64_t balance = std::max<int64_t>(1, workers * options_.chunks_per_worker);
   int64_t count = balance;
   if (options_.min_chunk_ms > 0) {
-    std::lock_guard<std::mutex> lock(mu_);
+    absl::MutexLock lock(&mu_);
     auto it = rollout_cost_ms_.find(job_id);
     if (it != rollout_cost_ms_.end()) {
       const double work_ms = it->second * static_cast<double>(total);
@@ -87,49 +105,31 @@ int64_t Dispatcher::ChunkCount(const std::string& job_id, int64_t total, int64_t
 
 void Dispatcher::RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples) {
   if (samples <= 0) return;
-  // Wall time per rollout of a chunk (RPC included), smoothed over chunks.
+  // Wall time per rollout of an attempt (round trip included), smoothed.
   const double cost = static_cast<double>(std::max<int64_t>(took_ms, 0)) / samples;
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   auto [it, inserted] = rollout_cost_ms_.try_emplace(job_id, cost);
   if (!inserted) it->second = 0.7 * it->second + 0.3 * cost;
 }
 
 void Dispatcher::ForgetJob(const std::string& job_id) {
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   rollout_cost_ms_.erase(job_id);
 }
 
-void Dispatcher::ReleaseSlot(const std::string& worker_id) {
-  std::lock_guard<std::mutex> lock(mu_);
-  auto it = in_flight_.find(worker_id);
-  if (it == in_flight_.end()) return;
-  if (--it->second <= 0) in_flight_.erase(it);
+RolloutBackendFactory NewDispatcherBackendFactory(Dispatcher* dispatcher) {
+  return [dispatcher](const JobRunContext& context) -> std::unique_ptr<RolloutBackend> {
+    return std::make_unique<DispatcherBackend>(dispatcher, context);
+  };
 }
+
+// ------------------------------------------------------------ BatchEvaluation
 
 namespace {
 
-struct Chunk {
-  int64_t begin = 0, end = 0;
-  int failures = 0;
-  int running = 0;  // attempts in flight
-  bool done = false;
-  bool hedged = false;
-  int64_t started_ms = 0;  // of the first running attempt
-  std::string last_error;
-};
-
-struct Attempt {
-  int chunk = 0;
-  std::string worker_id;
-  std::string worker_address;
-  int64_t started_ms = 0;
-  std::unique_ptr<PendingCall> call;
-  bool finished = false;
-  bool abandoned = false;  // cancelled by us: its failure is not the worker's fault
-};
-
 // Checks a worker's answer for a chunk: one finite result per index.
-absl::Status CheckResults(const std::vector<RolloutResult>& results, const Chunk& chunk) {
+absl::Status CheckResults(const std::vector<RolloutResult>& results,
+                          const BatchEvaluation::Chunk& chunk) {
   const int64_t expected = chunk.end - chunk.begin;
   if (static_cast<int64_t>(results.size()) != expected) {
     return absl::DataLossError(
@@ -146,235 +146,233 @@ absl::Status CheckResults(const std::vector<RolloutResult>& results, const Chunk
 
 }  // namespace
 
-absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
-    const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
-    const std::function<void(bool waiting)>& on_waiting) {
-  const int64_t total = batch.end - batch.begin;
-  if (total < 0) return absl::InvalidArgumentError("batch: end must be >= begin");
-  std::vector<RolloutResult> results(total);
-  if (total == 0) return results;
+BatchEvaluation::BatchEvaluation(Dispatcher* dispatcher, const RolloutBatch& batch,
+                                 std::string job_id)
+    : dispatcher_(dispatcher),
+      batch_(batch),
+      job_id_(std::move(job_id)),
+      results_(batch.end - batch.begin) {
+  dispatcher_->AddEvaluation(this);
+}
 
-  auto box = std::make_shared<Mailbox>();
+BatchEvaluation::~BatchEvaluation() { dispatcher_->RemoveEvaluation(this); }
+
+void BatchEvaluation::Wake() {
+  absl::MutexLock lock(&mailbox_->mu);
+  mailbox_->woken = true;
+}
+
+void BatchEvaluation::WaitForEvent() {
+  Mailbox& box = *mailbox_;
+  absl::MutexLock lock(&box.mu);
+  auto ready = [&box]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(box.mu) {
+    return !box.done.empty() || box.woken;
+  };
+  box.mu.AwaitWithTimeout(absl::Condition(&ready), absl::Milliseconds(dispatcher_->options_.poll_ms));
+}
+
+void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge) {
+  Chunk& chunk = chunks_[chunk_index];
+  const int attempt_index = static_cast<int>(attempts_.size());
+  attempts_.emplace_back();
+  Attempt& attempt = attempts_.back();
+  attempt.chunk = chunk_index;
+  attempt.worker_id = worker.id;
+  attempt.worker_name = worker.address.empty() ? worker.name : worker.address;
+  attempt.started_ms = dispatcher_->clock_->MonotonicMs();
+  if (chunk.running == 0) chunk.started_ms = attempt.started_ms;
+  ++chunk.running;
+  ++running_;
+  dispatcher_->CountAttempt(/*retry=*/chunk.failures > 0 && !hedge, hedge);
+  RolloutBatch sub = batch_;
+  sub.begin = chunk.begin;
+  sub.end = chunk.end;
+  std::shared_ptr<Mailbox> box = mailbox_;
+  std::unique_ptr<PendingChunk> call = dispatcher_->client_->Send(
+      worker, job_id_, sub, dispatcher_->options_.attempt_timeout_ms,
+      [box, attempt_index](absl::StatusOr<std::vector<RolloutResult>> results) {
+        absl::MutexLock lock(&box->mu);
+        box->done.push_back({attempt_index, std::move(results)});
+      });
+  attempts_[attempt_index].call = std::move(call);
+}
+
+void BatchEvaluation::CancelAttempt(Attempt& attempt) {
+  if (attempt.finished || attempt.abandoned) return;
+  attempt.abandoned = true;
+  if (attempt.call) attempt.call->Cancel();
+}
+
+void BatchEvaluation::CancelAll() {
+  for (Attempt& attempt : attempts_) CancelAttempt(attempt);
+}
+
+void BatchEvaluation::Fail(absl::Status status) {
+  if (failure_.ok()) failure_ = std::move(status);
+  CancelAll();
+}
+
+int BatchEvaluation::DrainCompletions() {
+  std::deque<Completion> done;
   {
-    std::lock_guard<std::mutex> lock(mu_);
-    mailboxes_.insert(box.get());
+    absl::MutexLock lock(&mailbox_->mu);
+    done.swap(mailbox_->done);
+    mailbox_->woken = false;
   }
+  for (Completion& completion : done) Apply(completion);
+  return static_cast<int>(done.size());
+}
 
-  std::vector<Chunk> chunks;
-  std::vector<Attempt> attempts;
-  std::vector<int64_t> durations_ms;
-  int64_t chunks_done = 0;
-  int running = 0;
+void BatchEvaluation::Apply(Completion& completion) {
+  Attempt& attempt = attempts_[completion.attempt];
+  attempt.finished = true;
+  attempt.call.reset();
+  dispatcher_->ReleaseSlot(attempt.worker_id);
+  --running_;
+  Chunk& chunk = chunks_[attempt.chunk];
+  --chunk.running;
+  if (chunk.done || !failure_.ok()) return;  // a hedge that lost, or we are failing
+  absl::Status status = completion.results.ok() ? CheckResults(*completion.results, chunk)
+                                                : completion.results.status();
+  if (status.ok()) {
+    std::copy(completion.results->begin(), completion.results->end(),
+              results_.begin() + (chunk.begin - batch_.begin));
+    chunk.done = true;
+    ++chunks_done_;
+    const int64_t took_ms = dispatcher_->clock_->MonotonicMs() - attempt.started_ms;
+    durations_ms_.push_back(took_ms);
+    dispatcher_->RecordChunkCost(job_id_, took_ms, chunk.end - chunk.begin);
+    dispatcher_->registry_->RecordChunk(attempt.worker_id, true, chunk.end - chunk.begin);
+    for (Attempt& other : attempts_) {
+      if (other.chunk == attempt.chunk) CancelAttempt(other);
+    }
+    return;
+  }
+  if (status.code() == absl::StatusCode::kFailedPrecondition) {
+    // The environment itself failed (e.g. a non-finite reward): the same on
+    // every worker, so the batch fails.
+    Fail(status);
+    return;
+  }
+  if (attempt.abandoned) return;  // we cancelled it; SendChunks sends the chunk again
+  OnAttemptFailed(attempt, status);
+}
+
+void BatchEvaluation::OnAttemptFailed(Attempt& attempt, const absl::Status& status) {
+  Chunk& chunk = chunks_[attempt.chunk];
+  dispatcher_->registry_->RecordChunk(attempt.worker_id, false, 0);
+  ++chunk.failures;
+  chunk.last_error = absl::StrCat(attempt.worker_name, ": ", status.ToString());
+  spdlog::warn("job {}: samples [{}, {}) of iteration {} failed on worker {} ({}); retrying",
+               job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
+               status.ToString());
+  dispatcher_->registry_->Remove(attempt.worker_id,
+                                 absl::StrCat("batch call failed: ", status.ToString()));
+  if (chunk.failures >= dispatcher_->options_.max_attempts) {
+    Fail(absl::UnavailableError(absl::StrCat("samples [", chunk.begin, ", ", chunk.end,
+                                             ") of iteration ", batch_.iteration, " failed on ",
+                                             chunk.failures,
+                                             " attempts; last error: ", chunk.last_error)));
+  }
+}
+
+void BatchEvaluation::AbandonGoneWorkers() {
+  const int64_t generation = dispatcher_->registry_->generation();
+  if (generation == seen_generation_) return;
+  seen_generation_ = generation;
+  for (Attempt& attempt : attempts_) {
+    if (!attempt.finished && !attempt.abandoned &&
+        !dispatcher_->registry_->Contains(attempt.worker_id)) {
+      CancelAttempt(attempt);
+    }
+  }
+}
+
+bool BatchEvaluation::Split() {
+  if (!chunks_.empty()) return true;
+  const int64_t workers = static_cast<int64_t>(dispatcher_->registry_->List().size());
+  if (workers == 0) return false;
+  const int64_t total = batch_.end - batch_.begin;
+  const int64_t count = dispatcher_->ChunkCount(job_id_, total, workers);
+  const int64_t size = (total + count - 1) / count;
+  for (int64_t b = batch_.begin; b < batch_.end; b += size) {
+    Chunk chunk;
+    chunk.begin = b;
+    chunk.end = std::min(batch_.end, b + size);
+    chunks_.push_back(chunk);
+  }
+  return true;
+}
+
+bool BatchEvaluation::SendChunks() {
+  for (int i = 0; i < static_cast<int>(chunks_.size()); ++i) {
+    if (chunks_[i].done) continue;
+    const bool live = std::any_of(attempts_.begin(), attempts_.end(), [i](const Attempt& a) {
+      return a.chunk == i && !a.finished && !a.abandoned;
+    });
+    if (live) continue;
+    std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot("");
+    if (!worker.has_value()) return false;
+    StartAttempt(i, *worker, /*hedge=*/false);
+  }
+  return true;
+}
+
+int BatchEvaluation::HedgeStragglers() {
+  const DispatcherOptions& options = dispatcher_->options_;
+  if (!options.hedge || durations_ms_.empty()) return 0;
+  std::vector<int64_t> sorted = durations_ms_;
+  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+  const double median = static_cast<double>(sorted[sorted.size() / 2]);
+  const int64_t threshold =
+      std::max<int64_t>(options.min_hedge_ms, static_cast<int64_t>(options.hedge_factor * median));
+  const int64_t now = dispatcher_->clock_->MonotonicMs();
+  int hedged = 0;
+  for (int i = 0; i < static_cast<int>(chunks_.size()); ++i) {
+    Chunk& chunk = chunks_[i];
+    if (chunk.done || chunk.hedged || chunk.running != 1) continue;
+    if (now - chunk.started_ms < threshold) continue;
+    std::string busy;
+    for (const Attempt& a : attempts_) {
+      if (a.chunk == i && !a.finished && !a.abandoned) busy = a.worker_id;
+    }
+    std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(busy);
+    if (!worker.has_value()) break;
+    chunk.hedged = true;
+    spdlog::info("job {}: hedging samples [{}, {}) of iteration {} on worker {}", job_id_,
+                 chunk.begin, chunk.end, batch_.iteration, worker->id);
+    StartAttempt(i, *worker, /*hedge=*/true);
+    ++hedged;
+  }
+  return hedged;
+}
+
+absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
+    const std::atomic<bool>* cancelled, const std::function<void(bool)>& on_waiting) {
   bool waiting = false;
-  absl::Status failure;
-
   auto set_waiting = [&](bool w) {
-    if (w != waiting) {
-      waiting = w;
-      if (on_waiting) on_waiting(w);
-    }
+    if (w == waiting) return;
+    waiting = w;
+    if (on_waiting) on_waiting(w);
   };
-
-  auto start_attempt = [&](int chunk_index, const WorkerEntry& worker, bool hedge) {
-    Chunk& chunk = chunks[chunk_index];
-    const int attempt_index = static_cast<int>(attempts.size());
-    attempts.emplace_back();
-    Attempt& attempt = attempts.back();
-    attempt.chunk = chunk_index;
-    attempt.worker_id = worker.id;
-    attempt.worker_address = worker.address;
-    attempt.started_ms = clock_->MonotonicMs();
-    if (chunk.running == 0) chunk.started_ms = attempt.started_ms;
-    ++chunk.running;
-    ++running;
-    RolloutBatch sub = batch;
-    sub.begin = chunk.begin;
-    sub.end = chunk.end;
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      ++stats_.batches_sent;
-      if (hedge) ++stats_.batches_hedged;
-    }
-    std::weak_ptr<Mailbox> weak_box = box;
-    attempts[attempt_index].call =
-        client_->StartEvaluate(worker.address, job_id, sub, options_.batch_timeout_ms,
-                               [box, attempt_index](absl::StatusOr<std::vector<RolloutResult>> r) {
-                                 std::lock_guard<std::mutex> lock(box->mu);
-                                 box->done.push_back({attempt_index, std::move(r)});
-                                 box->cv.notify_all();
-                               });
-  };
-
-  auto cancel_chunk_attempts = [&](int chunk_index) {
-    for (Attempt& a : attempts) {
-      if (a.chunk == chunk_index && !a.finished && !a.abandoned) {
-        a.abandoned = true;
-        if (a.call) a.call->Cancel();
-      }
-    }
-  };
-
-  auto cancel_all = [&]() {
-    for (Attempt& a : attempts) {
-      if (!a.finished && !a.abandoned) {
-        a.abandoned = true;
-        if (a.call) a.call->Cancel();
-      }
-    }
-  };
-
-  int64_t seen_generation = -1;
   while (true) {
-    // 1. Completions.
-    std::deque<Mailbox::Completion> done;
-    {
-      std::lock_guard<std::mutex> lock(box->mu);
-      done.swap(box->done);
-      box->changed = false;
+    DrainCompletions();
+    if (failure_.ok() && cancelled != nullptr && cancelled->load()) {
+      Fail(absl::CancelledError("job cancelled"));
     }
-    for (Mailbox::Completion& c : done) {
-      Attempt& attempt = attempts[c.attempt];
-      attempt.finished = true;
-      attempt.call.reset();
-      ReleaseSlot(attempt.worker_id);
-      --running;
-      Chunk& chunk = chunks[attempt.chunk];
-      --chunk.running;
-      if (chunk.done || !failure.ok()) continue;  // a hedge that lost, or we are failing
-      absl::Status status = c.results.ok() ? CheckResults(*c.results, chunk) : c.results.status();
-      if (status.ok()) {
-        std::copy(c.results->begin(), c.results->end(),
-                  results.begin() + (chunk.begin - batch.begin));
-        chunk.done = true;
-        ++chunks_done;
-        const int64_t took_ms = clock_->MonotonicMs() - attempt.started_ms;
-        durations_ms.push_back(took_ms);
-        RecordChunkCost(job_id, took_ms, chunk.end - chunk.begin);
-        registry_->RecordBatch(attempt.worker_id, true, chunk.end - chunk.begin);
-        cancel_chunk_attempts(attempt.chunk);
-        continue;
-      }
-      if (status.code() == absl::StatusCode::kFailedPrecondition) {
-        // The environment itself failed (e.g. a non-finite reward): the same
-        // on every worker, so the job fails.
-        failure = status;
-        cancel_all();
-        continue;
-      }
-      if (attempt.abandoned) continue;  // we cancelled it; it is requeued below
-      registry_->RecordBatch(attempt.worker_id, false, 0);
-      ++chunk.failures;
-      chunk.last_error = absl::StrCat(attempt.worker_address, ": ", status.ToString());
-      {
-        std::lock_guard<std::mutex> lock(mu_);
-        ++stats_.batches_retried;
-      }
-      spdlog::warn("job {}: samples [{}, {}) of iteration {} failed on worker {} ({}); retrying",
-                   job_id, chunk.begin, chunk.end, batch.iteration, attempt.worker_id,
-                   status.ToString());
-      registry_->Remove(attempt.worker_id, absl::StrCat("batch call failed: ", status.ToString()));
-      if (chunk.failures >= options_.max_attempts) {
-        failure = absl::UnavailableError(absl::StrCat(
-            "samples [", chunk.begin, ", ", chunk.end, ") of iteration ", batch.iteration,
-            " failed on ", chunk.failures, " attempts; last error: ", chunk.last_error));
-        cancel_all();
-      }
-    }
-
-    // 2. Finished?
-    if (!failure.ok() || (cancelled != nullptr && cancelled->load())) {
-      if (failure.ok()) failure = absl::CancelledError("job cancelled");
-      cancel_all();
-      if (running == 0) break;
-    } else if (!chunks.empty() && chunks_done == static_cast<int64_t>(chunks.size())) {
-      cancel_all();
-      if (running == 0) break;
+    if (!failure_.ok() || complete()) {
+      CancelAll();
+      if (running_ == 0) break;
     } else {
-      // 3. Calls on workers that left the registry are abandoned.
-      const int64_t generation = registry_->generation();
-      if (generation != seen_generation) {
-        seen_generation = generation;
-        for (Attempt& a : attempts) {
-          if (!a.finished && !a.abandoned && !registry_->Contains(a.worker_id)) {
-            a.abandoned = true;
-            if (a.call) a.call->Cancel();
-          }
-        }
-      }
-
-      // 4. Split once workers are known.
-      if (chunks.empty()) {
-        const int64_t workers = static_cast<int64_t>(registry_->List().size());
-        if (workers > 0) {
-          const int64_t count = ChunkCount(job_id, total, workers);
-          const int64_t size = (total + count - 1) / count;
-          for (int64_t b = batch.begin; b < batch.end; b += size) {
-            Chunk chunk;
-            chunk.begin = b;
-            chunk.end = std::min(batch.end, b + size);
-            chunks.push_back(chunk);
-          }
-        }
-      }
-
-      // 5. Send chunks that have no live attempt.
-      bool starved = false;
-      for (int i = 0; i < static_cast<int>(chunks.size()); ++i) {
-        Chunk& chunk = chunks[i];
-        if (chunk.done) continue;
-        bool live = false;
-        for (const Attempt& a : attempts) {
-          if (a.chunk == i && !a.finished && !a.abandoned) live = true;
-        }
-        if (live) continue;
-        WorkerEntry worker = ReserveSlot("");
-        if (worker.id.empty()) {
-          starved = true;
-          break;
-        }
-        start_attempt(i, worker, false);
-      }
-
-      // 6. Hedge stragglers when everything else is sent.
-      if (options_.hedge && !starved && !durations_ms.empty()) {
-        std::vector<int64_t> sorted = durations_ms;
-        std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
-        const double median = static_cast<double>(sorted[sorted.size() / 2]);
-        const int64_t threshold = std::max<int64_t>(
-            options_.min_hedge_ms, static_cast<int64_t>(options_.hedge_factor * median));
-        const int64_t now = clock_->MonotonicMs();
-        for (int i = 0; i < static_cast<int>(chunks.size()); ++i) {
-          Chunk& chunk = chunks[i];
-          if (chunk.done || chunk.hedged || chunk.running != 1) continue;
-          if (now - chunk.started_ms < threshold) continue;
-          std::string busy;
-          for (const Attempt& a : attempts) {
-            if (a.chunk == i && !a.finished && !a.abandoned) busy = a.worker_id;
-          }
-          WorkerEntry worker = ReserveSlot(busy);
-          if (worker.id.empty()) break;
-          chunk.hedged = true;
-          spdlog::info("job {}: hedging samples [{}, {}) of iteration {} on worker {}", job_id,
-                       chunk.begin, chunk.end, batch.iteration, worker.id);
-          start_attempt(i, worker, true);
-        }
-      }
-      set_waiting(running == 0 && registry_->List().empty());
+      AbandonGoneWorkers();
+      if (Split() && SendChunks()) HedgeStragglers();
+      set_waiting(running_ == 0 && dispatcher_->registry_->List().empty());
     }
-
-    // 7. Wait for something to happen.
-    std::unique_lock<std::mutex> lock(box->mu);
-    box->cv.wait_for(lock, std::chrono::milliseconds(options_.poll_ms),
-                     [&] { return !box->done.empty() || box->changed; });
+    WaitForEvent();
   }
-
   set_waiting(false);
-  {
-    std::lock_guard<std::mutex> lock(mu_);
-    mailboxes_.erase(box.get());
-  }
-  if (!failure.ok()) return failure;
-  return results;
+  if (!failure_.ok()) return failure_;
+  return std::move(results_);
 }
 
 }  // namespace rpgpe

@@ -1,21 +1,25 @@
-// The dispatcher: evaluates one iteration's samples on the registered
-// workers.
+// The dispatcher: evaluates one batch of a job's samples (an iteration's
+// training samples, or its test episodes) on the registered workers.
 //
-// An Evaluate call splits the sample range [begin, end) into contiguous
-// chunks sized to the workers available, sends each chunk to a worker with a
-// deadline, and re-sends a chunk whose worker fails, times out, returns
-// malformed results, or leaves the registry, to another worker. A chunk
-// still running long after its siblings finished may be hedged (sent to a
-// second worker; the first answer wins, the other is cancelled). Results are
-// placed by sample index, so each sample is counted exactly once and the
-// outcome does not depend on which worker ran what: workers regenerate every
-// theta from (seed, iteration, index).
+// Vocabulary (docs/architecture.md): a *batch* is the sample range
+// [begin, end) the trainer asks for; the dispatcher splits it into
+// contiguous *chunks*, one worker each; sending a chunk to a worker is an
+// *attempt*. A chunk whose attempt fails, times out, returns malformed
+// results, or whose worker leaves the registry, gets a new attempt on
+// another worker; a chunk still running long after its siblings finished
+// may be hedged (a second attempt on another worker; the first answer
+// wins, the other is cancelled). Results are placed by sample index, so
+// each sample is counted exactly once and the outcome does not depend on
+// which worker ran what: workers regenerate every theta from (seed,
+// iteration, index).
 //
 // With no worker registered, Evaluate waits (and says so through
 // on_waiting) until one registers or the caller cancels.
 //
+// One Evaluate call is a BatchEvaluation (batch_evaluation.h).
+//
 // Thread safety: Evaluate may be called concurrently by many jobs; worker
-// slots (in-flight calls per worker) are shared among them.
+// slots (attempts in flight per worker) are shared among them.
 #ifndef RPGPE_SERVER_DISPATCHER_H_
 #define RPGPE_SERVER_DISPATCHER_H_
 
@@ -23,31 +27,33 @@
 #include <cstdint>
 #include <functional>
 #include <map>
-#include <memory>
-#include <mutex>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
 #include "absl/status/statusor.h"
+#include "absl/synchronization/mutex.h"
 #include "common/rollout.h"
 #include "common/rollout_backend.h"
 #include "server/clock.h"
+#include "server/job_backend.h"
 #include "server/worker_client.h"
 #include "server/worker_registry.h"
 
 namespace rpgpe {
 
 struct DispatcherOptions {
-  int64_t batch_timeout_ms = 120'000;  // deadline of one batch call
-  int max_in_flight_per_worker = 2;    // concurrent batches on one worker
-  int chunks_per_worker = 2;           // chunks per iteration per worker, at most
+  int64_t attempt_timeout_ms = 120'000;  // deadline of one attempt
+  int max_in_flight_per_worker = 2;      // attempts in flight on one worker, at most
+  int chunks_per_worker = 2;             // chunks per batch per worker, at most
   // Adaptive batching: once a job's rollout cost is known (a running average
-  // of chunk wall time per sample), an iteration is split into fewer chunks
-  // when that keeps each one at least this long, but never fewer than one per
-  // worker. 0: always chunks_per_worker per worker.
+  // of attempt wall time per sample), a batch is split into fewer chunks
+  // when that keeps each one at least this long, but never fewer than one
+  // per worker. 0: always chunks_per_worker per worker.
   int64_t min_chunk_ms = 20;
-  int max_attempts = 10;  // failed attempts of one chunk before giving up
+  int max_attempts = 10;  // failed attempts of one chunk before the batch fails
   bool hedge = true;
   double hedge_factor = 4.0;   // hedge when running > factor x median chunk time
   int64_t min_hedge_ms = 500;  // ... and longer than this
@@ -55,10 +61,12 @@ struct DispatcherOptions {
 };
 
 struct DispatchStats {
-  int64_t batches_sent = 0;
-  int64_t batches_retried = 0;
-  int64_t batches_hedged = 0;
+  int64_t attempts = 0;  // attempts started (first attempts, retries and hedges)
+  int64_t retries = 0;   // attempts started again after one failed on a worker
+  int64_t hedges = 0;    // second attempts of straggling chunks
 };
+
+class BatchEvaluation;
 
 class Dispatcher {
  public:
@@ -71,16 +79,16 @@ class Dispatcher {
   // result, the caller cancels (*cancelled true: Cancelled), the
   // environment fails deterministically (FailedPrecondition from a worker:
   // returned as is), or a chunk failed max_attempts times (Unavailable).
-  // Returns only after every call it started has finished.
+  // Returns only after every attempt it started has finished.
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(
       const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
       const std::function<void(bool waiting)>& on_waiting);
 
-  // Drops what was learnt about a job's rollout cost (its job finished).
+  // Drops what was learnt about a job's rollout cost (its run ended).
   void ForgetJob(const std::string& job_id);
 
   // Chunks for `total` samples of job_id on `workers` workers (see
-  // DispatcherOptions::min_chunk_ms). Public for tests.
+  // DispatcherOptions::min_chunk_ms).
   int64_t ChunkCount(const std::string& job_id, int64_t total, int64_t workers);
 
   // Wakes every Evaluate (registered as the registry's change listener).
@@ -89,46 +97,50 @@ class Dispatcher {
   DispatchStats stats() const;
 
  private:
-  struct Mailbox;
+  friend class BatchEvaluation;
 
-  // Reserves a slot on the least-loaded registered worker other than
-  // `avoid`; empty id when none is free.
-  void RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples);
-  WorkerEntry ReserveSlot(const std::string& avoid);
+  // Reserves an attempt slot on a registered worker other than `avoid`:
+  // the first idle one, else the least loaded below the limit. nullopt when
+  // every worker is full.
+  std::optional<WorkerEntry> ReserveSlot(const std::string& avoid);
   void ReleaseSlot(const std::string& worker_id);
+  void RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples);
+  void CountAttempt(bool retry, bool hedge);
+  void AddEvaluation(BatchEvaluation* evaluation);
+  void RemoveEvaluation(BatchEvaluation* evaluation);
 
   WorkerRegistry* const registry_;
   WorkerClient* const client_;
   Clock* const clock_;
   const DispatcherOptions options_;
 
-  mutable std::mutex mu_;
-  std::map<std::string, int> in_flight_;           // GUARDED_BY(mu_) worker id -> calls
-  std::set<Mailbox*> mailboxes_;                   // GUARDED_BY(mu_)
-  DispatchStats stats_;                            // GUARDED_BY(mu_)
-  std::map<std::string, double> rollout_cost_ms_;  // GUARDED_BY(mu_) job id -> ms per sample
+  mutable absl::Mutex mu_;
+  std::map<std::string, int> in_flight_ ABSL_GUARDED_BY(mu_);  // worker id -> attempts
+  std::set<BatchEvaluation*> evaluations_ ABSL_GUARDED_BY(mu_);
+  DispatchStats stats_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, double> rollout_cost_ms_ ABSL_GUARDED_BY(mu_);  // job id -> ms/sample
 };
 
-// A RolloutBackend that sends a job's batches through the dispatcher.
+// A RolloutBackend that sends a job's batches through the dispatcher, and
+// forgets the job's rollout cost when destroyed (its run ended).
 class DispatcherBackend : public RolloutBackend {
  public:
-  DispatcherBackend(Dispatcher* dispatcher, std::string job_id, const std::atomic<bool>* cancelled,
-                    std::function<void(bool waiting)> on_waiting)
-      : dispatcher_(dispatcher),
-        job_id_(std::move(job_id)),
-        cancelled_(cancelled),
-        on_waiting_(std::move(on_waiting)) {}
+  DispatcherBackend(Dispatcher* dispatcher, JobRunContext context)
+      : dispatcher_(dispatcher), context_(std::move(context)) {}
+  ~DispatcherBackend() override { dispatcher_->ForgetJob(context_.job_id); }
 
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override {
-    return dispatcher_->Evaluate(batch, job_id_, cancelled_, on_waiting_);
+    return dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting);
   }
 
  private:
   Dispatcher* const dispatcher_;
-  const std::string job_id_;
-  const std::atomic<bool>* const cancelled_;
-  const std::function<void(bool)> on_waiting_;
+  const JobRunContext context_;
 };
+
+// The job manager's factory for DispatcherBackends. `dispatcher` must
+// outlive every backend it makes.
+RolloutBackendFactory NewDispatcherBackendFactory(Dispatcher* dispatcher);
 
 }  // namespace rpgpe
 

@@ -9,9 +9,11 @@
 //        created_ms INTEGER, updated_ms INTEGER)
 //   iterations(job_id TEXT -> jobs.id, iteration INTEGER, record BLOB,
 //              state BLOB, PRIMARY KEY(job_id, iteration))
-// BLOB columns hold serialized rpgpe.v1 messages (spec: JobSpec, checkpoint
-// and iterations.state: TrainerState, result: JobResult, record:
-// IterationRecord).
+// BLOB columns hold serialized rpgpe.v1 messages, the store's private
+// encoding of the domain types it is given (proto/convert.h): spec: JobSpec
+// (resolved, every field set; its name field holds the job's name),
+// checkpoint and iterations.state: TrainerState, result: JobResult, record:
+// IterationRecord. state holds the JobState's value.
 //
 // Invariants kept by every write (each write is one transaction):
 //   * iterations holds exactly the rows 0..iterations_done-1 of a job;
@@ -43,6 +45,9 @@
 #include "absl/strings/string_view.h"
 #include "absl/strings/strip.h"
 #include "absl/synchronization/mutex.h"
+#include "common/names.h"
+#include "proto/convert.h"
+#include "rpgpe/v1/rpgpe.pb.h"
 
 namespace rpgpe {
 namespace {
@@ -276,9 +281,10 @@ class SqliteJobStore final : public JobStore {
     return Commit(txn);
   }
 
-  absl::StatusOr<std::string> CreateJob(const v1::JobSpec& spec, int64_t now_unix_ms) override {
+  absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
+                                        int64_t now_unix_ms) override {
     std::string spec_blob;
-    if (!spec.SerializeToString(&spec_blob)) {
+    if (!JobSpecToProto(spec, name).SerializeToString(&spec_blob)) {
       return absl::InvalidArgumentError("CreateJob: the job spec does not serialize");
     }
     absl::MutexLock lock(&mu_);
@@ -311,7 +317,7 @@ class SqliteJobStore final : public JobStore {
       stmt->BindText(1, id);
       stmt->BindInt64(2, seq);
       stmt->BindBlob(3, spec_blob);
-      stmt->BindInt64(4, v1::JOB_STATE_PENDING);
+      stmt->BindInt64(4, static_cast<int64_t>(JobState::kPending));
       stmt->BindInt64(5, now_unix_ms);
       stmt->BindInt64(6, now_unix_ms);
       if (absl::Status s = stmt->Run(); !s.ok()) return s;
@@ -320,33 +326,34 @@ class SqliteJobStore final : public JobStore {
     return id;
   }
 
-  absl::Status CommitIteration(const std::string& id, const v1::IterationRecord& record,
-                               const v1::TrainerState& next, int64_t now_unix_ms) override {
+  absl::Status CommitIteration(const std::string& id, const IterationRecord& record,
+                               const TrainerState& next, int64_t now_unix_ms) override {
     // The checkpoint continues at the iteration after the committed one; one
     // that does not would make a resumed job repeat or skip iterations.
-    if (next.iteration() != record.iteration() + 1) {
+    if (next.iteration != record.iteration + 1) {
       return absl::InvalidArgumentError(absl::StrCat(
-          "job ", id, ": the state after iteration ", record.iteration(),
-          " must continue at iteration ", record.iteration() + 1, ", not ", next.iteration()));
+          "job ", id, ": the state after iteration ", record.iteration,
+          " must continue at iteration ", record.iteration + 1, ", not ", next.iteration));
     }
     std::string record_blob, state_blob;
-    if (!record.SerializeToString(&record_blob) || !next.SerializeToString(&state_blob)) {
+    if (!IterationRecordToProto(record).SerializeToString(&record_blob) ||
+        !TrainerStateToProto(next).SerializeToString(&state_blob)) {
       return absl::InvalidArgumentError(
-          absl::StrCat("job ", id, ": iteration ", record.iteration(), " does not serialize"));
+          absl::StrCat("job ", id, ": iteration ", record.iteration, " does not serialize"));
     }
     absl::MutexLock lock(&mu_);
     if (absl::Status s = Exec("BEGIN IMMEDIATE"); !s.ok()) return s;
     TransactionGuard txn(db_);
     absl::StatusOr<Header> header = LoadHeader(id);
     if (!header.ok()) return header.status();
-    if (IsFinalState(header->state)) {
+    if (IsFinal(header->state)) {
       return absl::FailedPreconditionError(
-          absl::StrCat("job ", id, " is ", v1::JobState_Name(header->state),
-                       "; cannot commit iteration ", record.iteration()));
+          absl::StrCat("job ", id, " is ", JobStateName(header->state),
+                       "; cannot commit iteration ", record.iteration));
     }
-    if (record.iteration() != header->iterations_done) {
+    if (record.iteration != header->iterations_done) {
       return absl::FailedPreconditionError(
-          absl::StrCat("job ", id, ": iteration ", record.iteration(),
+          absl::StrCat("job ", id, ": iteration ", record.iteration,
                        " committed out of order, expected ", header->iterations_done));
     }
     {
@@ -354,7 +361,7 @@ class SqliteJobStore final : public JobStore {
           Prepare("INSERT INTO iterations(job_id, iteration, record, state) VALUES(?, ?, ?, ?)");
       if (!stmt.ok()) return stmt.status();
       stmt->BindText(1, id);
-      stmt->BindInt64(2, record.iteration());
+      stmt->BindInt64(2, record.iteration);
       stmt->BindBlob(3, record_blob);
       stmt->BindBlob(4, state_blob);
       if (absl::Status s = stmt->Run(); !s.ok()) return s;
@@ -374,13 +381,14 @@ class SqliteJobStore final : public JobStore {
     return Commit(txn);
   }
 
-  absl::Status SetState(const std::string& id, v1::JobState state, const std::string& error,
+  absl::Status SetState(const std::string& id, JobState state, const std::string& error,
                         int64_t now_unix_ms) override {
-    if (!v1::JobState_IsValid(state) || state == v1::JOB_STATE_UNSPECIFIED) {
+    if (static_cast<int>(state) < static_cast<int>(JobState::kPending) ||
+        static_cast<int>(state) > static_cast<int>(JobState::kCancelled)) {
       return absl::InvalidArgumentError(
           absl::StrCat("job ", id, ": invalid job state ", static_cast<int>(state)));
     }
-    if (state == v1::JOB_STATE_SUCCEEDED) {
+    if (state == JobState::kSucceeded) {
       // A succeeded job always has a result: Finish stores both together.
       return absl::InvalidArgumentError(
           absl::StrCat("job ", id, ": SetState cannot set SUCCEEDED; use Finish"));
@@ -390,16 +398,16 @@ class SqliteJobStore final : public JobStore {
     TransactionGuard txn(db_);
     absl::StatusOr<Header> header = LoadHeader(id);
     if (!header.ok()) return header.status();
-    if (IsFinalState(header->state)) {
+    if (IsFinal(header->state)) {
       return absl::FailedPreconditionError(
-          absl::StrCat("job ", id, " is already ", v1::JobState_Name(header->state),
-                       "; cannot change its state to ", v1::JobState_Name(state)));
+          absl::StrCat("job ", id, " is already ", JobStateName(header->state),
+                       "; cannot change its state to ", JobStateName(state)));
     }
     {
       absl::StatusOr<Stmt> stmt =
           Prepare("UPDATE jobs SET state = ?, error = ?, updated_ms = ? WHERE id = ?");
       if (!stmt.ok()) return stmt.status();
-      stmt->BindInt64(1, state);
+      stmt->BindInt64(1, static_cast<int64_t>(state));
       stmt->BindText(2, error);
       stmt->BindInt64(3, now_unix_ms);
       stmt->BindText(4, id);
@@ -409,10 +417,10 @@ class SqliteJobStore final : public JobStore {
     return Commit(txn);
   }
 
-  absl::Status Finish(const std::string& id, const v1::JobResult& result,
+  absl::Status Finish(const std::string& id, const TrainingResult& result,
                       int64_t now_unix_ms) override {
     std::string result_blob;
-    if (!result.SerializeToString(&result_blob)) {
+    if (!TrainingResultToProto(result).SerializeToString(&result_blob)) {
       return absl::InvalidArgumentError(absl::StrCat("job ", id, ": result does not serialize"));
     }
     absl::MutexLock lock(&mu_);
@@ -420,15 +428,15 @@ class SqliteJobStore final : public JobStore {
     TransactionGuard txn(db_);
     absl::StatusOr<Header> header = LoadHeader(id);
     if (!header.ok()) return header.status();
-    if (IsFinalState(header->state)) {
+    if (IsFinal(header->state)) {
       return absl::FailedPreconditionError(absl::StrCat(
-          "job ", id, " is already ", v1::JobState_Name(header->state), "; cannot finish it"));
+          "job ", id, " is already ", JobStateName(header->state), "; cannot finish it"));
     }
     {
       absl::StatusOr<Stmt> stmt =
           Prepare("UPDATE jobs SET state = ?, error = '', result = ?, updated_ms = ? WHERE id = ?");
       if (!stmt.ok()) return stmt.status();
-      stmt->BindInt64(1, v1::JOB_STATE_SUCCEEDED);
+      stmt->BindInt64(1, static_cast<int64_t>(JobState::kSucceeded));
       stmt->BindBlob(2, result_blob);
       stmt->BindInt64(3, now_unix_ms);
       stmt->BindText(4, id);
@@ -465,14 +473,14 @@ class SqliteJobStore final : public JobStore {
     return jobs;
   }
 
-  absl::StatusOr<std::vector<v1::IterationRecord>> History(const std::string& id) override {
+  absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) override {
     absl::MutexLock lock(&mu_);
     // One read transaction: the existence check and the rows are one snapshot.
     if (absl::Status s = Exec("BEGIN"); !s.ok()) return s;
     TransactionGuard txn(db_);
     absl::StatusOr<Header> header = LoadHeader(id);
     if (!header.ok()) return header.status();
-    std::vector<v1::IterationRecord> records;
+    std::vector<IterationRecord> records;
     {
       absl::StatusOr<Stmt> stmt =
           Prepare("SELECT iteration, record FROM iterations WHERE job_id = ? ORDER BY iteration");
@@ -496,7 +504,7 @@ class SqliteJobStore final : public JobStore {
               "job ", id, ": iteration row ", iteration, " (record says ", record.iteration(),
               ") found where iteration ", expected, " was expected"));
         }
-        records.push_back(std::move(record));
+        records.push_back(IterationRecordFromProto(record));
       }
     }
     if (static_cast<int64_t>(records.size()) != header->iterations_done) {
@@ -510,7 +518,7 @@ class SqliteJobStore final : public JobStore {
 
  private:
   struct Header {
-    v1::JobState state = v1::JOB_STATE_UNSPECIFIED;
+    JobState state = JobState::kPending;
     int64_t iterations_done = 0;
   };
 
@@ -562,31 +570,40 @@ class SqliteJobStore final : public JobStore {
     if (!row.ok()) return row.status();
     if (!*row) return NotFound(id);
     Header header;
-    absl::StatusOr<v1::JobState> state = ReadState(*stmt, 0, id);
+    absl::StatusOr<JobState> state = ReadState(*stmt, 0, id);
     if (!state.ok()) return state.status();
     header.state = *state;
     header.iterations_done = stmt->Int64(1);
     return header;
   }
 
-  static absl::StatusOr<v1::JobState> ReadState(const Stmt& stmt, int col, const std::string& id) {
+  static absl::StatusOr<JobState> ReadState(const Stmt& stmt, int col, const std::string& id) {
     const int64_t value = stmt.Int64(col);
-    if (value < 0 || value > INT32_MAX || !v1::JobState_IsValid(static_cast<int>(value)) ||
-        value == v1::JOB_STATE_UNSPECIFIED) {
+    absl::StatusOr<JobState> state =
+        value < 0 || value > INT32_MAX
+            ? absl::InvalidArgumentError("out of range")
+            : JobStateFromProto(static_cast<v1::JobState>(static_cast<int>(value)));
+    if (!state.ok()) {
       return absl::DataLossError(
           absl::StrCat("job ", id, ": column jobs.state holds invalid value ", value));
     }
-    return static_cast<v1::JobState>(value);
+    return *state;
   }
 
   // A row of kSelectJobs, checked against the invariants in the file comment.
   static absl::StatusOr<StoredJob> ReadJob(const Stmt& stmt) {
     StoredJob job;
     job.id = stmt.Text(0);
-    if (absl::Status s = ParseBlob(stmt.get(), 1, job.id, "jobs.spec", &job.spec); !s.ok()) {
-      return s;
+    v1::JobSpec spec;
+    if (absl::Status s = ParseBlob(stmt.get(), 1, job.id, "jobs.spec", &spec); !s.ok()) return s;
+    absl::StatusOr<JobSpec> decoded = DecodeJobSpec(spec);
+    if (!decoded.ok()) {
+      return absl::DataLossError(
+          absl::StrCat("job ", job.id, ": column jobs.spec: ", decoded.status().message()));
     }
-    absl::StatusOr<v1::JobState> state = ReadState(stmt, 2, job.id);
+    job.spec = *std::move(decoded);
+    job.name = spec.name();
+    absl::StatusOr<JobState> state = ReadState(stmt, 2, job.id);
     if (!state.ok()) return state.status();
     job.state = *state;
     job.error = stmt.Text(3);
@@ -596,36 +613,45 @@ class SqliteJobStore final : public JobStore {
           absl::StrCat("job ", job.id, ": column jobs.iterations_done is ", job.iterations_done));
     }
     if (!stmt.IsNull(5)) {
-      if (absl::Status s =
-              ParseBlob(stmt.get(), 5, job.id, "jobs.checkpoint", &job.checkpoint.emplace());
+      v1::TrainerState checkpoint;
+      if (absl::Status s = ParseBlob(stmt.get(), 5, job.id, "jobs.checkpoint", &checkpoint);
           !s.ok()) {
         return s;
       }
+      absl::StatusOr<TrainerState> state = TrainerStateFromProto(checkpoint);
+      if (!state.ok()) {
+        return absl::DataLossError(
+            absl::StrCat("job ", job.id, ": column jobs.checkpoint: ", state.status().message()));
+      }
+      job.checkpoint = *std::move(state);
     }
     if (!stmt.IsNull(6)) {
-      if (absl::Status s = ParseBlob(stmt.get(), 6, job.id, "jobs.result", &job.result.emplace());
-          !s.ok()) {
+      v1::JobResult result;
+      if (absl::Status s = ParseBlob(stmt.get(), 6, job.id, "jobs.result", &result); !s.ok()) {
         return s;
       }
+      job.result = TrainingResultFromProto(result);
     }
     job.created_unix_ms = stmt.Int64(7);
     job.updated_unix_ms = stmt.Int64(8);
     if (!stmt.IsNull(9)) {
+      v1::IterationRecord record;
       if (absl::Status s =
               ParseBlob(stmt.get(), 9, job.id,
                         absl::StrCat("iterations.record (iteration ", job.iterations_done - 1, ")"),
-                        &job.latest.emplace());
+                        &record);
           !s.ok()) {
         return s;
       }
+      job.latest = IterationRecordFromProto(record);
     }
     if (job.iterations_done > 0 && (!job.latest.has_value() || !job.checkpoint.has_value() ||
-                                    job.latest->iteration() != job.iterations_done - 1)) {
+                                    job.latest->iteration != job.iterations_done - 1)) {
       return absl::DataLossError(absl::StrCat("job ", job.id, ": ", job.iterations_done,
                                               " iterations committed but the record or "
                                               "checkpoint of the last one is missing"));
     }
-    if (job.state == v1::JOB_STATE_SUCCEEDED && !job.result.has_value()) {
+    if (job.state == JobState::kSucceeded && !job.result.has_value()) {
       return absl::DataLossError(absl::StrCat("job ", job.id, ": SUCCEEDED without a result"));
     }
     return job;

@@ -18,19 +18,22 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "rpgpe/v1/rpgpe.pb.h"
+#include "common/job.h"
+#include "common/job_spec.h"
+#include "common/trainer.h"
 
 namespace rpgpe {
 
 struct StoredJob {
   std::string id;
-  v1::JobSpec spec;  // resolved: every field explicit
-  v1::JobState state = v1::JOB_STATE_PENDING;
+  std::string name;  // the submitter's label
+  JobSpec spec;      // resolved: every field explicit
+  JobState state = JobState::kPending;
   std::string error;
-  int64_t iterations_done = 0;                 // committed iterations 0..iterations_done-1
-  std::optional<v1::TrainerState> checkpoint;  // state after the last committed one
-  std::optional<v1::IterationRecord> latest;   // the last committed record
-  std::optional<v1::JobResult> result;         // set when SUCCEEDED
+  int64_t iterations_done = 0;              // committed iterations 0..iterations_done-1
+  std::optional<TrainerState> checkpoint;   // state after the last committed one
+  std::optional<IterationRecord> latest;    // the last committed record
+  std::optional<TrainingResult> result;     // set when SUCCEEDED
   int64_t created_unix_ms = 0;
   int64_t updated_unix_ms = 0;
 };
@@ -41,24 +44,25 @@ class JobStore {
 
   // Stores a new job in state PENDING and returns its id ("j-1", "j-2", ...;
   // never reused, also across restarts).
-  virtual absl::StatusOr<std::string> CreateJob(const v1::JobSpec& spec, int64_t now_unix_ms) = 0;
+  virtual absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
+                                                int64_t now_unix_ms) = 0;
 
-  // Commits iteration record.iteration() and the state to continue from, in
-  // one transaction. FailedPrecondition unless record.iteration() equals the
+  // Commits iteration record.iteration and the state to continue from, in
+  // one transaction. FailedPrecondition unless record.iteration equals the
   // job's iterations_done (no gaps, no duplicates) and the job is not final;
-  // InvalidArgument unless next.iteration() == record.iteration() + 1.
+  // InvalidArgument unless next.iteration == record.iteration + 1.
   // NotFound for an unknown id.
-  virtual absl::Status CommitIteration(const std::string& id, const v1::IterationRecord& record,
-                                       const v1::TrainerState& next, int64_t now_unix_ms) = 0;
+  virtual absl::Status CommitIteration(const std::string& id, const IterationRecord& record,
+                                       const TrainerState& next, int64_t now_unix_ms) = 0;
 
   // Sets the state (and error text, for FAILED). FailedPrecondition when the
   // job is already in a final state (SUCCEEDED, FAILED, CANCELLED).
-  // InvalidArgument for SUCCEEDED (use Finish) and unspecified states.
-  virtual absl::Status SetState(const std::string& id, v1::JobState state, const std::string& error,
+  // InvalidArgument for SUCCEEDED (use Finish).
+  virtual absl::Status SetState(const std::string& id, JobState state, const std::string& error,
                                 int64_t now_unix_ms) = 0;
 
   // SUCCEEDED with its result, in one transaction.
-  virtual absl::Status Finish(const std::string& id, const v1::JobResult& result,
+  virtual absl::Status Finish(const std::string& id, const TrainingResult& result,
                               int64_t now_unix_ms) = 0;
 
   // NotFound for an unknown id.
@@ -66,16 +70,13 @@ class JobStore {
   // Every job, in creation order, without history.
   virtual absl::StatusOr<std::vector<StoredJob>> ListJobs() = 0;
   // The committed records of a job in iteration order. NotFound for an unknown id.
-  virtual absl::StatusOr<std::vector<v1::IterationRecord>> History(const std::string& id) = 0;
+  virtual absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) = 0;
 };
 
-// Opens (creating if needed) the database at `path`. Unavailable when the
+// Opens (creating if needed) the database at `path` (":memory:" for a
+// private in-memory store, as tests use). Unavailable when the
 // file cannot be opened; DataLoss when it is not an rpgpe database.
 absl::StatusOr<std::unique_ptr<JobStore>> OpenSqliteJobStore(const std::string& path);
-
-inline bool IsFinalState(v1::JobState s) {
-  return s == v1::JOB_STATE_SUCCEEDED || s == v1::JOB_STATE_FAILED || s == v1::JOB_STATE_CANCELLED;
-}
 
 }  // namespace rpgpe
 

@@ -2,6 +2,7 @@
 
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <random>
 #include <utility>
 
@@ -15,6 +16,35 @@ WorkerRegistry::WorkerRegistry(Clock* clock, int64_t heartbeat_timeout_ms, std::
       heartbeat_timeout_ms_(heartbeat_timeout_ms),
       id_prefix_(std::move(id_prefix)) {}
 
+WorkerRegistry::~WorkerRegistry() { StopExpiry(); }
+
+void WorkerRegistry::StartExpiry() {
+  if (expiry_thread_.joinable()) return;
+  {
+    absl::MutexLock lock(&expiry_mu_);
+    expiry_stopping_ = false;
+  }
+  expiry_thread_ = std::thread([this] {
+    const absl::Duration period =
+        absl::Milliseconds(std::max<int64_t>(5, heartbeat_timeout_ms_ / 5));
+    absl::MutexLock lock(&expiry_mu_);
+    while (!expiry_mu_.AwaitWithTimeout(absl::Condition(&expiry_stopping_), period)) {
+      expiry_mu_.Unlock();
+      ExpireStale();
+      expiry_mu_.Lock();
+    }
+  });
+}
+
+void WorkerRegistry::StopExpiry() {
+  if (!expiry_thread_.joinable()) return;
+  {
+    absl::MutexLock lock(&expiry_mu_);
+    expiry_stopping_ = true;
+  }
+  expiry_thread_.join();
+}
+
 std::string WorkerRegistry::NewIncarnationPrefix() {
   std::random_device device;
   return absl::StrFormat("w-%08x-", static_cast<uint32_t>(device()));
@@ -25,7 +55,7 @@ std::string WorkerRegistry::Register(const std::string& address, int threads,
   std::string id;
   std::string replaced;
   {
-    std::lock_guard<std::mutex> lock(mu_);
+    absl::MutexLock lock(&mu_);
     for (auto it = workers_.begin(); it != workers_.end(); ++it) {
       if (it->second.address == address) {
         replaced = it->first;
@@ -56,7 +86,7 @@ std::string WorkerRegistry::Register(const std::string& address, int threads,
 }
 
 absl::Status WorkerRegistry::Heartbeat(const std::string& id, const std::string& address) {
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   auto it = workers_.find(id);
   if (it == workers_.end()) {
     return absl::NotFoundError(absl::StrCat("worker '", id, "' is not registered; register again"));
@@ -74,7 +104,7 @@ absl::Status WorkerRegistry::Heartbeat(const std::string& id, const std::string&
 void WorkerRegistry::Remove(const std::string& id, const std::string& reason) {
   std::string address;
   {
-    std::lock_guard<std::mutex> lock(mu_);
+    absl::MutexLock lock(&mu_);
     auto it = workers_.find(id);
     if (it == workers_.end()) return;
     address = it->second.address;
@@ -88,7 +118,7 @@ void WorkerRegistry::Remove(const std::string& id, const std::string& reason) {
 std::vector<std::string> WorkerRegistry::ExpireStale() {
   std::vector<std::pair<std::string, std::string>> dropped;
   {
-    std::lock_guard<std::mutex> lock(mu_);
+    absl::MutexLock lock(&mu_);
     const int64_t now = clock_->MonotonicMs();
     for (auto it = workers_.begin(); it != workers_.end();) {
       if (now - it->second.last_heartbeat_ms > heartbeat_timeout_ms_) {
@@ -111,19 +141,19 @@ std::vector<std::string> WorkerRegistry::ExpireStale() {
 }
 
 bool WorkerRegistry::Contains(const std::string& id) const {
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   return workers_.count(id) > 0;
 }
 
 std::optional<WorkerEntry> WorkerRegistry::Get(const std::string& id) const {
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   auto it = workers_.find(id);
   if (it == workers_.end()) return std::nullopt;
   return it->second;
 }
 
 std::vector<WorkerEntry> WorkerRegistry::List() const {
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   std::vector<WorkerEntry> out;
   out.reserve(workers_.size());
   for (const auto& [id, entry] : workers_) out.push_back(entry);
@@ -131,31 +161,31 @@ std::vector<WorkerEntry> WorkerRegistry::List() const {
 }
 
 int64_t WorkerRegistry::generation() const {
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   return generation_;
 }
 
-void WorkerRegistry::RecordBatch(const std::string& id, bool ok, int64_t rollouts) {
-  std::lock_guard<std::mutex> lock(mu_);
+void WorkerRegistry::RecordChunk(const std::string& id, bool ok, int64_t rollouts) {
+  absl::MutexLock lock(&mu_);
   auto it = workers_.find(id);
   if (it == workers_.end()) return;
   if (ok) {
-    ++it->second.batches_done;
+    ++it->second.chunks_done;
     it->second.rollouts_done += rollouts;
   } else {
-    ++it->second.batches_failed;
+    ++it->second.chunks_failed;
   }
 }
 
 void WorkerRegistry::SetChangeListener(std::function<void()> listener) {
-  std::lock_guard<std::mutex> lock(mu_);
+  absl::MutexLock lock(&mu_);
   listener_ = std::move(listener);
 }
 
 void WorkerRegistry::NotifyChange() {
   std::function<void()> listener;
   {
-    std::lock_guard<std::mutex> lock(mu_);
+    absl::MutexLock lock(&mu_);
     listener = listener_;
   }
   if (listener) listener();

@@ -7,6 +7,9 @@
 // dispatcher learns that batches in flight on a dropped worker must be sent
 // elsewhere.
 //
+// StartExpiry() runs ExpireStale() on a background thread, five times per
+// heartbeat timeout, until StopExpiry() or destruction.
+//
 // Thread safety: all methods may be called concurrently.
 #ifndef RPGPE_SERVER_WORKER_REGISTRY_H_
 #define RPGPE_SERVER_WORKER_REGISTRY_H_
@@ -14,27 +17,23 @@
 #include <cstdint>
 #include <functional>
 #include <map>
-#include <mutex>
 #include <optional>
 #include <string>
+#include <thread>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
+#include "absl/synchronization/mutex.h"
+#include "common/worker_info.h"
 #include "server/clock.h"
 
 namespace rpgpe {
 
-struct WorkerEntry {
-  std::string id;
-  std::string address;
-  int threads = 1;
-  std::string name;
+// A registered worker: what is reported of it, and the registry's clocks.
+struct WorkerEntry : WorkerInfo {
   int64_t registered_ms = 0;      // monotonic
   int64_t last_heartbeat_ms = 0;  // monotonic
-  int64_t last_heartbeat_unix_ms = 0;
-  int64_t batches_done = 0;
-  int64_t batches_failed = 0;
-  int64_t rollouts_done = 0;
 };
 
 class WorkerRegistry {
@@ -44,6 +43,11 @@ class WorkerRegistry {
   // its process (see NewIncarnationPrefix) so that an id handed out before a
   // restart can never name a different worker after it.
   WorkerRegistry(Clock* clock, int64_t heartbeat_timeout_ms, std::string id_prefix = "w-");
+  ~WorkerRegistry();  // StopExpiry()
+
+  // Starts (once) and stops the background expiry of silent workers.
+  void StartExpiry();
+  void StopExpiry();
 
   // "w-XXXXXXXX-": 32 random bits in hex, fresh for each call.
   static std::string NewIncarnationPrefix();
@@ -68,7 +72,9 @@ class WorkerRegistry {
   std::vector<WorkerEntry> List() const;
   int64_t generation() const;
 
-  void RecordBatch(const std::string& id, bool ok, int64_t rollouts);
+  // Credits a chunk answered by worker `id` (ok, with `rollouts` samples) or
+  // an attempt that failed on it. No-op for an unknown id.
+  void RecordChunk(const std::string& id, bool ok, int64_t rollouts);
 
   // Called (outside the registry's lock) after every registration or drop.
   void SetChangeListener(std::function<void()> listener);
@@ -79,11 +85,15 @@ class WorkerRegistry {
   Clock* const clock_;
   const int64_t heartbeat_timeout_ms_;
   const std::string id_prefix_;
-  mutable std::mutex mu_;
-  std::map<std::string, WorkerEntry> workers_;  // GUARDED_BY(mu_)
-  int64_t next_id_ = 1;                         // GUARDED_BY(mu_)
-  int64_t generation_ = 0;                      // GUARDED_BY(mu_)
-  std::function<void()> listener_;              // GUARDED_BY(mu_)
+  mutable absl::Mutex mu_;
+  std::map<std::string, WorkerEntry> workers_ ABSL_GUARDED_BY(mu_);
+  int64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
+  int64_t generation_ ABSL_GUARDED_BY(mu_) = 0;
+  std::function<void()> listener_ ABSL_GUARDED_BY(mu_);
+
+  absl::Mutex expiry_mu_;
+  bool expiry_stopping_ ABSL_GUARDED_BY(expiry_mu_) = false;
+  std::thread expiry_thread_;  // joinable while expiry runs
 };
 
 }  // namespace rpgpe

@@ -18,7 +18,7 @@ function(rpgpe_test name)
 endfunction()
 
 # --- numerical core (common/) ---
-rpgpe_test(job_store_test SOURCES job_store_test.cc LIBS rpgpe_job_store SQLite::SQLite3 absl::strings)
+rpgpe_test(job_store_test SOURCES job_store_test.cc LIBS rpgpe_job_store rpgpe_convert SQLite::SQLite3 absl::strings)
 
 rpgpe_test(trainer_test SOURCES trainer_test.cc LIBS rpgpe_common)
 

@@ -200,7 +200,7 @@ TEST_F(BadInput, CancellingAFinishedJobIsFailedPrecondition) {
   v1::Job job;
   grpc::Status s = stub_->CancelJob(&context, request, &job);
   EXPECT_EQ(s.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
-  EXPECT_THAT(s.error_message(), HasSubstr("SUCCEEDED"));
+  EXPECT_THAT(s.error_message(), HasSubstr("already succeeded"));
   // The stored result is untouched.
   grpc::ClientContext result_context;
   v1::GetResultRequest result_request;

@@ -87,10 +87,10 @@ class FakeWorkerClient : public WorkerClient {
     behaviours_[address] = {behaviour, delay};
   }
 
-  std::unique_ptr<PendingCall> StartEvaluate(const std::string& address,
-                                             const std::string& /*job_id*/,
-                                             const RolloutBatch& batch, int64_t timeout_ms,
-                                             BatchDone done) override {
+  std::unique_ptr<PendingChunk> Send(const WorkerEntry& worker, const std::string& /*job_id*/,
+                                     const RolloutBatch& batch, int64_t timeout_ms,
+                                     ChunkDone done) override {
+    const std::string& address = worker.address;
     auto call = std::make_shared<Call>();
     call->address = address;
     call->problem = *batch.problem;  // the batch's pointers are only valid now
@@ -183,7 +183,7 @@ class FakeWorkerClient : public WorkerClient {
     }
   };
 
-  class Pending : public PendingCall {
+  class Pending : public PendingChunk {
    public:
     explicit Pending(std::shared_ptr<Call> call) : call_(std::move(call)) {}
     void Cancel() override { call_->Cancel(); }
@@ -473,8 +473,8 @@ TEST_P(DispatcherWorkers, ResultsEqualInProcessBackendWithEachIndexEvaluatedOnce
     EXPECT_LE(client_.MaxInFlight(address), options_.max_in_flight_per_worker);
   }
   ExpectAllCallsFinished();
-  EXPECT_EQ(dispatcher_->stats().batches_sent, static_cast<int64_t>(calls.size()));
-  EXPECT_EQ(dispatcher_->stats().batches_retried, 0);
+  EXPECT_EQ(dispatcher_->stats().attempts, static_cast<int64_t>(calls.size()));
+  EXPECT_EQ(dispatcher_->stats().retries, 0);
 }
 
 INSTANTIATE_TEST_SUITE_P(Counts, DispatcherWorkers, ::testing::Values(1, 2, 5));
@@ -498,9 +498,9 @@ TEST_F(DispatcherTest, SuccessfulBatchesAreCreditedToTheirWorker) {
   ASSERT_TRUE(Evaluate(Batch()).ok());
 
   const WorkerEntry entry = *registry_.Get(id);
-  EXPECT_EQ(entry.batches_done, static_cast<int64_t>(client_.Calls().size()));
+  EXPECT_EQ(entry.chunks_done, static_cast<int64_t>(client_.Calls().size()));
   EXPECT_EQ(entry.rollouts_done, kSamples);
-  EXPECT_EQ(entry.batches_failed, 0);
+  EXPECT_EQ(entry.chunks_failed, 0);
 }
 
 TEST_F(DispatcherTest, EmptyBatchNeedsNoWorker) {
@@ -534,7 +534,7 @@ TEST_F(DispatcherTest, FailingWorkersChunksAreRetriedElsewhereAndTheWorkerIsDrop
   ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
   EXPECT_FALSE(registry_.Contains(bad));
   EXPECT_TRUE(registry_.Contains(good));
-  EXPECT_GE(dispatcher_->stats().batches_retried, 1);
+  EXPECT_GE(dispatcher_->stats().retries, 1);
   ExpectAllCallsFinished();
 }
 
@@ -554,7 +554,7 @@ TEST_P(CorruptWorker, ItsAnswersAreRejectedRetriedElsewhereAndTheWorkerIsDropped
   ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
   EXPECT_FALSE(registry_.Contains(bad));
   EXPECT_TRUE(registry_.Contains(good));
-  EXPECT_GE(dispatcher_->stats().batches_retried, 1);
+  EXPECT_GE(dispatcher_->stats().retries, 1);
   ExpectAllCallsFinished();
 }
 
@@ -587,13 +587,13 @@ TEST_F(DispatcherTest, ChunkOfAWorkerThatLeavesTheRegistryMidCallIsResent) {
   for (const CallRecord& r : stalled_calls) EXPECT_TRUE(r.cancelled);
   ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
   // Leaving is not a failed attempt.
-  EXPECT_EQ(dispatcher_->stats().batches_retried, 0);
+  EXPECT_EQ(dispatcher_->stats().retries, 0);
   ExpectAllCallsFinished();
 }
 
 TEST_F(DispatcherTest, ChunkOfAWorkerThatMissesTheDeadlineIsRetriedElsewhere) {
   DispatcherOptions options = Options();
-  options.batch_timeout_ms = 200;
+  options.attempt_timeout_ms = 200;
   MakeDispatcher(options);
   const std::string stalled = AddWorker("10.0.0.1:7000", Behaviour::kStall);
   AddWorker("10.0.0.2:7000", Behaviour::kOk);
@@ -627,15 +627,15 @@ TEST_F(DispatcherTest, StragglerIsHedgedAndTheFirstAnswerWins) {
   EXPECT_EQ(Flatten(*results), Expected(batch));
   // Without hedging it would take kSlow; half of that is a generous bound.
   EXPECT_LT(elapsed, kSlow / 2);
-  EXPECT_GE(dispatcher_->stats().batches_hedged, 1);
+  EXPECT_GE(dispatcher_->stats().hedges, 1);
   const std::vector<CallRecord> slow_calls = client_.CallsTo("10.0.0.1:7000");
   ASSERT_FALSE(slow_calls.empty());
   for (const CallRecord& r : slow_calls) EXPECT_TRUE(r.cancelled) << "the losing call runs on";
   ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
   // Losing a hedge is not the slow worker's failure.
   ASSERT_TRUE(registry_.Contains(slow));
-  EXPECT_EQ(registry_.Get(slow)->batches_failed, 0);
-  EXPECT_EQ(dispatcher_->stats().batches_retried, 0);
+  EXPECT_EQ(registry_.Get(slow)->chunks_failed, 0);
+  EXPECT_EQ(dispatcher_->stats().retries, 0);
   ExpectAllCallsFinished();
 }
 
@@ -652,7 +652,7 @@ TEST_F(DispatcherTest, NoHedgingWhenDisabled) {
 
   ASSERT_TRUE(results.ok()) << results.status();
   EXPECT_EQ(Flatten(*results), Expected(batch));
-  EXPECT_EQ(dispatcher_->stats().batches_hedged, 0);
+  EXPECT_EQ(dispatcher_->stats().hedges, 0);
   for (const CallRecord& r : client_.CallsTo("10.0.0.1:7000")) EXPECT_FALSE(r.cancelled);
 }
 
@@ -666,7 +666,7 @@ TEST_F(DispatcherTest, EnvironmentFailureIsReturnedAsIsWithoutRetry) {
 
   EXPECT_EQ(results.status(), FakeWorkerClient::EnvFailure());
   EXPECT_EQ(client_.Calls().size(), 1u);
-  EXPECT_EQ(dispatcher_->stats().batches_retried, 0);
+  EXPECT_EQ(dispatcher_->stats().retries, 0);
   // Not the worker's fault: it stays.
   EXPECT_TRUE(registry_.Contains(id));
 }
@@ -872,7 +872,7 @@ TEST_F(DispatcherTest, DispatcherBackendEvaluatesThroughTheDispatcher) {
   MakeDispatcher(Options());
   AddWorker("10.0.0.1:7000", Behaviour::kOk);
   std::atomic<bool> cancelled{false};
-  DispatcherBackend backend(dispatcher_.get(), "job-7", &cancelled, {});
+  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &cancelled, {}});
   const RolloutBatch batch = Batch();
 
   absl::StatusOr<std::vector<RolloutResult>> results = backend.Evaluate(batch);

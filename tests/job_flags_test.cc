@@ -68,8 +68,8 @@ TEST(JobFlagsTest, OnlyGivenFlagsAreSet) {
   EXPECT_FALSE(proto->lambda().has_max());
   EXPECT_FALSE(proto->lambda().has_factor());
 
-  // Defaults resolve in JobSpecFromProto: lq's T = 10, gamma = 0.99.
-  absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+  // Defaults resolve in ResolveJobSpec: lq's T = 10, gamma = 0.99.
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
   ASSERT_TRUE(spec.ok()) << spec.status();
   EXPECT_EQ(spec->problem.horizon, 10);
   EXPECT_DOUBLE_EQ(spec->problem.discount, 0.99);
@@ -309,7 +309,7 @@ TEST(JobFlagsTest, BadNumbersAreRejectedNamingTheFlag) {
   }
 }
 
-TEST(JobFlagsTest, RangesAreCheckedByJobSpecFromProtoNamingTheField) {
+TEST(JobFlagsTest, RangesAreCheckedByResolveJobSpecNamingTheField) {
   const std::vector<std::pair<std::vector<std::string>, std::string>> cases = {
       {{"--discount", "1.5"}, "discount: must be in (0, 1], got 1.5"},
       {{"--discount", "0"}, "discount: must be in (0, 1], got 0"},
@@ -332,7 +332,7 @@ TEST(JobFlagsTest, RangesAreCheckedByJobSpecFromProtoNamingTheField) {
     all.insert(all.end(), args.begin(), args.end());
     absl::StatusOr<v1::JobSpec> proto = Parse(all);
     ASSERT_TRUE(proto.ok()) << proto.status();
-    absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+    absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
     ASSERT_FALSE(spec.ok());
     EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument);
     EXPECT_EQ(spec.status().message(), message);
@@ -357,12 +357,12 @@ TEST(JobFlagsTest, PolicyFlagsRoundTripThroughTheProto) {
   EXPECT_FALSE(plain->policy().has_output_tanh_scale());
 
   // proto -> domain -> proto -> domain keeps them.
-  absl::StatusOr<JobSpec> spec = JobSpecFromProto(*proto);
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
   ASSERT_TRUE(spec.ok()) << spec.status();
   EXPECT_EQ(spec->problem.policy.kind, "mlp");
   EXPECT_EQ(spec->problem.policy.hidden, (std::vector<int>{64, 32}));
   EXPECT_EQ(spec->problem.policy.output_tanh_scale, 2.5);
-  absl::StatusOr<JobSpec> again = JobSpecFromProto(JobSpecToProto(*spec));
+  absl::StatusOr<JobSpec> again = DecodeJobSpec(JobSpecToProto(*spec));
   ASSERT_TRUE(again.ok()) << again.status();
   EXPECT_EQ(again->problem.policy.kind, "mlp");
   EXPECT_EQ(again->problem.policy.hidden, (std::vector<int>{64, 32}));
@@ -400,7 +400,7 @@ TEST(JobFlagsTest, PolicyFlagsOverrideTheSpecFile) {
   EXPECT_EQ(proto->policy().kind(), "linear");
   EXPECT_EQ(proto->policy().hidden_size(), 0);
   EXPECT_FALSE(proto->policy().has_output_tanh_scale());
-  EXPECT_TRUE(JobSpecFromProto(*proto).ok());
+  EXPECT_TRUE(ResolveJobSpec(JobRequestFromProto(*proto)).ok());
 }
 
 TEST(JobFlagsTest, ProblemSetHasOnlyProblemFlags) {

@@ -26,6 +26,8 @@
 #include "gmock/gmock.h"
 #include "google/protobuf/util/message_differencer.h"
 #include "gtest/gtest.h"
+#include "common/names.h"
+#include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 
 namespace rpgpe {
@@ -35,73 +37,91 @@ using ::testing::ElementsAre;
 using ::testing::HasSubstr;
 using ::testing::SizeIs;
 
-MATCHER_P(EqualsProto, expected, "equals " + expected.ShortDebugString()) {
-  if (google::protobuf::util::MessageDifferencer::Equals(arg, expected)) return true;
-  *result_listener << "which is " << arg.ShortDebugString();
-  return false;
-}
-
 MATCHER_P(StatusIs, code, "has status code " + absl::StatusCodeToString(code)) {
   const absl::Status& status = arg;
   *result_listener << "which is " << status;
   return status.code() == code;
 }
 
-v1::JobSpec Spec(const std::string& name) {
-  v1::JobSpec spec;
-  spec.set_name(name);
-  spec.mutable_env()->set_name("lq");
-  (*spec.mutable_env()->mutable_params())["a"] = 0.9;
-  (*spec.mutable_env()->mutable_params())["b"] = 0.1;
-  spec.set_method("r-pgpe-ob");
-  spec.set_samples(10);
-  spec.set_iterations(50);
-  spec.set_seed(7);
+// Domain values are compared through their wire encoding (proto/convert.h;
+// tests/convert_test.cc checks that it round-trips exactly).
+v1::JobSpec Wire(const JobSpec& v) { return JobSpecToProto(v); }
+v1::IterationRecord Wire(const IterationRecord& v) { return IterationRecordToProto(v); }
+v1::TrainerState Wire(const TrainerState& v) { return TrainerStateToProto(v); }
+v1::JobResult Wire(const TrainingResult& v) { return TrainingResultToProto(v); }
+
+MATCHER_P(Equals, expected, "equals " + Wire(expected).ShortDebugString()) {
+  if (google::protobuf::util::MessageDifferencer::Equals(Wire(arg), Wire(expected))) return true;
+  *result_listener << "which is " << Wire(arg).ShortDebugString();
+  return false;
+}
+
+// The spec of a job named `name` (the store keeps specs as given: this one
+// need not be valid for training).
+JobSpec Spec(const std::string& name) {
+  JobSpec spec;
+  spec.problem.env = {"lq", {{"a", 0.9}, {"b", 0.1}}};
+  spec.method = Method::kRPgpeOb;
+  spec.samples = 10;
+  spec.iterations = 50;
+  spec.problem.seed = 7 + name.size();  // distinct for names of distinct lengths
   return spec;
 }
 
 // Record and checkpoint of iteration `i`, distinct for every i.
-v1::IterationRecord Record(int64_t i) {
-  v1::IterationRecord record;
-  record.set_iteration(i);
-  record.add_eta(0.5 * i);
-  record.add_tau(1.0 + i);
-  record.add_eta_next(0.5 * i + 0.25);
-  record.add_tau_next(1.0 + i);
-  for (int n = 0; n < 10; ++n) record.add_returns(-100.0 + i + 0.01 * n);
-  record.set_mean_return(-100.0 + i);
-  record.set_lambda(1e-6);
-  if (i % 5 == 0) record.set_test_return(-90.0 + i);
+IterationRecord Record(int64_t i) {
+  IterationRecord record;
+  record.iteration = i;
+  record.before.eta = Eigen::VectorXd::Constant(1, 0.5 * i);
+  record.before.tau = Eigen::VectorXd::Constant(1, 1.0 + i);
+  record.after.eta = Eigen::VectorXd::Constant(1, 0.5 * i + 0.25);
+  record.after.tau = Eigen::VectorXd::Constant(1, 1.0 + i);
+  record.returns.resize(10);
+  for (int n = 0; n < 10; ++n) record.returns[n] = -100.0 + i + 0.01 * n;
+  record.mean_return = -100.0 + i;
+  record.lambda = 1e-6;
+  if (i % 5 == 0) record.test_return = -90.0 + i;
   return record;
 }
 
-v1::TrainerState State(int64_t after_iteration) {
-  v1::TrainerState state;
-  state.set_iteration(after_iteration + 1);
-  state.add_eta(0.5 * after_iteration + 0.25);
-  state.add_tau(1.0 + after_iteration);
-  state.set_lambda(1e-6);
-  state.set_previous_mean_return(-100.0 + after_iteration);
+TrainerState State(int64_t after_iteration) {
+  TrainerState state;
+  state.iteration = after_iteration + 1;
+  state.dist.eta = Eigen::VectorXd::Constant(1, 0.5 * after_iteration + 0.25);
+  state.dist.tau = Eigen::VectorXd::Constant(1, 1.0 + after_iteration);
+  state.lambda = 1e-6;
+  state.previous_mean_return = -100.0 + after_iteration;
   return state;
+}
+
+TrainingResult Result(std::vector<double> eta, std::vector<double> tau, double test_return,
+                      int64_t iterations) {
+  TrainingResult result;
+  result.dist.eta = Eigen::Map<Eigen::VectorXd>(eta.data(), eta.size());
+  result.dist.tau = Eigen::Map<Eigen::VectorXd>(tau.data(), tau.size());
+  result.test_return = test_return;
+  result.iterations = iterations;
+  return result;
 }
 
 void ExpectSameJob(const StoredJob& actual, const StoredJob& expected) {
   EXPECT_EQ(actual.id, expected.id);
-  EXPECT_THAT(actual.spec, EqualsProto(expected.spec));
+  EXPECT_EQ(actual.name, expected.name);
+  EXPECT_THAT(actual.spec, Equals(expected.spec));
   EXPECT_EQ(actual.state, expected.state);
   EXPECT_EQ(actual.error, expected.error);
   EXPECT_EQ(actual.iterations_done, expected.iterations_done);
   ASSERT_EQ(actual.checkpoint.has_value(), expected.checkpoint.has_value());
   if (actual.checkpoint) {
-    EXPECT_THAT(*actual.checkpoint, EqualsProto(*expected.checkpoint));
+    EXPECT_THAT(*actual.checkpoint, Equals(*expected.checkpoint));
   }
   ASSERT_EQ(actual.latest.has_value(), expected.latest.has_value());
   if (actual.latest) {
-    EXPECT_THAT(*actual.latest, EqualsProto(*expected.latest));
+    EXPECT_THAT(*actual.latest, Equals(*expected.latest));
   }
   ASSERT_EQ(actual.result.has_value(), expected.result.has_value());
   if (actual.result) {
-    EXPECT_THAT(*actual.result, EqualsProto(*expected.result));
+    EXPECT_THAT(*actual.result, Equals(*expected.result));
   }
   EXPECT_EQ(actual.created_unix_ms, expected.created_unix_ms);
   EXPECT_EQ(actual.updated_unix_ms, expected.updated_unix_ms);
@@ -193,7 +213,7 @@ TEST_F(JobStoreTest, CreateGetAndList) {
   ASSERT_NE(store, nullptr);
   std::vector<std::string> ids;
   for (int k = 0; k < 3; ++k) {
-    absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("job", k)), 100 + k);
+    absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("job", k)), absl::StrCat("job", k), 100 + k);
     ASSERT_TRUE(id.ok()) << id.status();
     ids.push_back(*id);
   }
@@ -202,8 +222,9 @@ TEST_F(JobStoreTest, CreateGetAndList) {
   absl::StatusOr<StoredJob> job = store->GetJob("j-2");
   ASSERT_TRUE(job.ok()) << job.status();
   EXPECT_EQ(job->id, "j-2");
-  EXPECT_THAT(job->spec, EqualsProto(Spec("job1")));
-  EXPECT_EQ(job->state, v1::JOB_STATE_PENDING);
+  EXPECT_EQ(job->name, "job1");
+  EXPECT_THAT(job->spec, Equals(Spec("job1")));
+  EXPECT_EQ(job->state, JobState::kPending);
   EXPECT_EQ(job->error, "");
   EXPECT_EQ(job->iterations_done, 0);
   EXPECT_FALSE(job->checkpoint.has_value());
@@ -217,10 +238,10 @@ TEST_F(JobStoreTest, CreateGetAndList) {
   ASSERT_THAT(*jobs, SizeIs(3));
   for (int k = 0; k < 3; ++k) {
     EXPECT_EQ((*jobs)[k].id, ids[k]);
-    EXPECT_THAT((*jobs)[k].spec, EqualsProto(Spec(absl::StrCat("job", k))));
+    EXPECT_THAT((*jobs)[k].spec, Equals(Spec(absl::StrCat("job", k))));
     EXPECT_EQ((*jobs)[k].created_unix_ms, 100 + k);
   }
-  absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History("j-1");
+  absl::StatusOr<std::vector<IterationRecord>> history = store->History("j-1");
   ASSERT_TRUE(history.ok()) << history.status();
   EXPECT_THAT(*history, SizeIs(0));
 }
@@ -239,7 +260,7 @@ TEST_F(JobStoreTest, IdsAreUniqueAndMonotonicAcrossReopen) {
     std::unique_ptr<JobStore> store = Open();
     ASSERT_NE(store, nullptr);
     for (int k = 0; k < 2; ++k) {
-      absl::StatusOr<std::string> id = store->CreateJob(Spec("x"), session);
+      absl::StatusOr<std::string> id = store->CreateJob(Spec("x"), "x", session);
       ASSERT_TRUE(id.ok()) << id.status();
       ids.push_back(*id);
     }
@@ -254,9 +275,9 @@ TEST_F(JobStoreTest, IdsAreUniqueAndMonotonicAcrossReopen) {
 TEST_F(JobStoreTest, CommitsInOrder) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 10);
   ASSERT_TRUE(id.ok()) << id.status();
-  absl::StatusOr<std::string> other = store->CreateJob(Spec("b"), 11);
+  absl::StatusOr<std::string> other = store->CreateJob(Spec("b"), "b", 11);
   ASSERT_TRUE(other.ok()) << other.status();
   CommitRange(*store, *id, 0, 5);
 
@@ -264,16 +285,16 @@ TEST_F(JobStoreTest, CommitsInOrder) {
   ASSERT_TRUE(job.ok()) << job.status();
   EXPECT_EQ(job->iterations_done, 5);
   ASSERT_TRUE(job->checkpoint.has_value());
-  EXPECT_THAT(*job->checkpoint, EqualsProto(State(4)));
+  EXPECT_THAT(*job->checkpoint, Equals(State(4)));
   ASSERT_TRUE(job->latest.has_value());
-  EXPECT_THAT(*job->latest, EqualsProto(Record(4)));
+  EXPECT_THAT(*job->latest, Equals(Record(4)));
   EXPECT_EQ(job->created_unix_ms, 10);
   EXPECT_EQ(job->updated_unix_ms, 1004);
 
-  absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(*id);
+  absl::StatusOr<std::vector<IterationRecord>> history = store->History(*id);
   ASSERT_TRUE(history.ok()) << history.status();
   ASSERT_THAT(*history, SizeIs(5));
-  for (int i = 0; i < 5; ++i) EXPECT_THAT((*history)[i], EqualsProto(Record(i)));
+  for (int i = 0; i < 5; ++i) EXPECT_THAT((*history)[i], Equals(Record(i)));
 
   // The other job is untouched.
   absl::StatusOr<StoredJob> untouched = store->GetJob(*other);
@@ -291,7 +312,7 @@ TEST_F(JobStoreTest, CommitsInOrder) {
 TEST_F(JobStoreTest, OutOfOrderAndDuplicateCommitsAreRejected) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 10);
   ASSERT_TRUE(id.ok()) << id.status();
 
   absl::Status gap = store->CommitIteration(*id, Record(1), State(1), 50);
@@ -315,9 +336,9 @@ TEST_F(JobStoreTest, OutOfOrderAndDuplicateCommitsAreRejected) {
   absl::StatusOr<StoredJob> after = store->GetJob(*id);
   ASSERT_TRUE(after.ok()) << after.status();
   ExpectSameJob(*after, *before);
-  absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(*id);
+  absl::StatusOr<std::vector<IterationRecord>> history = store->History(*id);
   ASSERT_TRUE(history.ok()) << history.status();
-  EXPECT_THAT(*history, ElementsAre(EqualsProto(Record(0)), EqualsProto(Record(1))));
+  EXPECT_THAT(*history, ElementsAre(Equals(Record(0)), Equals(Record(1))));
 
   // The next one in order still commits.
   CommitRange(*store, *id, 2, 3);
@@ -326,7 +347,7 @@ TEST_F(JobStoreTest, OutOfOrderAndDuplicateCommitsAreRejected) {
 TEST_F(JobStoreTest, CheckpointMustContinueAtTheNextIteration) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 10);
   ASSERT_TRUE(id.ok()) << id.status();
   absl::Status s = store->CommitIteration(*id, Record(0), State(3), 20);
   EXPECT_THAT(s, StatusIs(absl::StatusCode::kInvalidArgument));
@@ -339,13 +360,13 @@ TEST_F(JobStoreTest, CheckpointMustContinueAtTheNextIteration) {
 TEST_F(JobStoreTest, StateTransitionsAndFinalStates) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 10);
   ASSERT_TRUE(id.ok()) << id.status();
 
   int64_t now = 20;
-  for (v1::JobState state : {v1::JOB_STATE_WAITING_FOR_WORKERS, v1::JOB_STATE_RUNNING,
-                             v1::JOB_STATE_PENDING, v1::JOB_STATE_RUNNING, v1::JOB_STATE_RUNNING}) {
-    ASSERT_TRUE(store->SetState(*id, state, "", ++now).ok()) << v1::JobState_Name(state);
+  for (JobState state : {JobState::kWaitingForWorkers, JobState::kRunning,
+                             JobState::kPending, JobState::kRunning, JobState::kRunning}) {
+    ASSERT_TRUE(store->SetState(*id, state, "", ++now).ok()) << JobStateName(state);
     absl::StatusOr<StoredJob> job = store->GetJob(*id);
     ASSERT_TRUE(job.ok()) << job.status();
     EXPECT_EQ(job->state, state);
@@ -354,46 +375,46 @@ TEST_F(JobStoreTest, StateTransitionsAndFinalStates) {
   CommitRange(*store, *id, 0, 2);
 
   // SUCCEEDED only through Finish; invalid values never.
-  EXPECT_THAT(store->SetState(*id, v1::JOB_STATE_SUCCEEDED, "", 40),
+  EXPECT_THAT(store->SetState(*id, JobState::kSucceeded, "", 40),
               StatusIs(absl::StatusCode::kInvalidArgument));
-  EXPECT_THAT(store->SetState(*id, v1::JOB_STATE_UNSPECIFIED, "", 40),
+  EXPECT_THAT(store->SetState(*id, static_cast<JobState>(0), "", 40),
               StatusIs(absl::StatusCode::kInvalidArgument));
-  EXPECT_THAT(store->SetState(*id, static_cast<v1::JobState>(99), "", 40),
+  EXPECT_THAT(store->SetState(*id, static_cast<JobState>(99), "", 40),
               StatusIs(absl::StatusCode::kInvalidArgument));
 
-  ASSERT_TRUE(store->SetState(*id, v1::JOB_STATE_FAILED, "worker pool gone", 50).ok());
+  ASSERT_TRUE(store->SetState(*id, JobState::kFailed, "worker pool gone", 50).ok());
   absl::StatusOr<StoredJob> failed = store->GetJob(*id);
   ASSERT_TRUE(failed.ok()) << failed.status();
-  EXPECT_EQ(failed->state, v1::JOB_STATE_FAILED);
+  EXPECT_EQ(failed->state, JobState::kFailed);
   EXPECT_EQ(failed->error, "worker pool gone");
   EXPECT_EQ(failed->iterations_done, 2);
 
   // A final state is final: no state change, no commit, no finish.
-  for (v1::JobState state : {v1::JOB_STATE_RUNNING, v1::JOB_STATE_PENDING, v1::JOB_STATE_CANCELLED,
-                             v1::JOB_STATE_FAILED}) {
+  for (JobState state : {JobState::kRunning, JobState::kPending, JobState::kCancelled,
+                             JobState::kFailed}) {
     absl::Status s = store->SetState(*id, state, "again", 60);
-    EXPECT_THAT(s, StatusIs(absl::StatusCode::kFailedPrecondition)) << v1::JobState_Name(state);
-    EXPECT_THAT(s.message(), HasSubstr("FAILED"));
+    EXPECT_THAT(s, StatusIs(absl::StatusCode::kFailedPrecondition)) << JobStateName(state);
+    EXPECT_THAT(s.message(), HasSubstr("already failed"));
   }
   EXPECT_THAT(store->CommitIteration(*id, Record(2), State(2), 60),
               StatusIs(absl::StatusCode::kFailedPrecondition));
-  EXPECT_THAT(store->Finish(*id, v1::JobResult(), 60),
+  EXPECT_THAT(store->Finish(*id, TrainingResult(), 60),
               StatusIs(absl::StatusCode::kFailedPrecondition));
   absl::StatusOr<StoredJob> still = store->GetJob(*id);
   ASSERT_TRUE(still.ok()) << still.status();
   ExpectSameJob(*still, *failed);
 
   // CANCELLED is final as well.
-  absl::StatusOr<std::string> other = store->CreateJob(Spec("b"), 10);
+  absl::StatusOr<std::string> other = store->CreateJob(Spec("b"), "b", 10);
   ASSERT_TRUE(other.ok()) << other.status();
-  ASSERT_TRUE(store->SetState(*other, v1::JOB_STATE_CANCELLED, "", 70).ok());
-  EXPECT_THAT(store->SetState(*other, v1::JOB_STATE_RUNNING, "", 80),
+  ASSERT_TRUE(store->SetState(*other, JobState::kCancelled, "", 70).ok());
+  EXPECT_THAT(store->SetState(*other, JobState::kRunning, "", 80),
               StatusIs(absl::StatusCode::kFailedPrecondition));
   EXPECT_THAT(store->CommitIteration(*other, Record(0), State(0), 80),
               StatusIs(absl::StatusCode::kFailedPrecondition));
   absl::StatusOr<StoredJob> cancelled = store->GetJob(*other);
   ASSERT_TRUE(cancelled.ok()) << cancelled.status();
-  EXPECT_EQ(cancelled->state, v1::JOB_STATE_CANCELLED);
+  EXPECT_EQ(cancelled->state, JobState::kCancelled);
   EXPECT_EQ(cancelled->iterations_done, 0);
   EXPECT_EQ(cancelled->updated_unix_ms, 70);
 }
@@ -401,32 +422,27 @@ TEST_F(JobStoreTest, StateTransitionsAndFinalStates) {
 TEST_F(JobStoreTest, FinishStoresResult) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 10);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 10);
   ASSERT_TRUE(id.ok()) << id.status();
-  ASSERT_TRUE(store->SetState(*id, v1::JOB_STATE_RUNNING, "", 11).ok());
+  ASSERT_TRUE(store->SetState(*id, JobState::kRunning, "", 11).ok());
   CommitRange(*store, *id, 0, 3);
 
-  v1::JobResult result;
-  result.add_eta(1.5);
-  result.add_tau(0.25);
-  result.set_test_return(-12.5);
-  result.set_iterations(3);
+  const TrainingResult result = Result({1.5}, {0.25}, -12.5, 3);
   ASSERT_TRUE(store->Finish(*id, result, 2000).ok());
 
   absl::StatusOr<StoredJob> job = store->GetJob(*id);
   ASSERT_TRUE(job.ok()) << job.status();
-  EXPECT_EQ(job->state, v1::JOB_STATE_SUCCEEDED);
+  EXPECT_EQ(job->state, JobState::kSucceeded);
   EXPECT_EQ(job->error, "");
   ASSERT_TRUE(job->result.has_value());
-  EXPECT_THAT(*job->result, EqualsProto(result));
+  EXPECT_THAT(*job->result, Equals(result));
   EXPECT_EQ(job->updated_unix_ms, 2000);
   EXPECT_EQ(job->iterations_done, 3);
 
-  v1::JobResult other_result;
-  other_result.set_test_return(1.0);
+  const TrainingResult other_result = Result({}, {}, 1.0, 0);
   EXPECT_THAT(store->Finish(*id, other_result, 3000),
               StatusIs(absl::StatusCode::kFailedPrecondition));
-  EXPECT_THAT(store->SetState(*id, v1::JOB_STATE_CANCELLED, "", 3000),
+  EXPECT_THAT(store->SetState(*id, JobState::kCancelled, "", 3000),
               StatusIs(absl::StatusCode::kFailedPrecondition));
   absl::StatusOr<StoredJob> again = store->GetJob(*id);
   ASSERT_TRUE(again.ok()) << again.status();
@@ -438,49 +454,46 @@ TEST_F(JobStoreTest, FinishStoresResult) {
 TEST_F(JobStoreTest, EmptyMessagesRoundTrip) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<std::string> id = store->CreateJob(v1::JobSpec(), 0);
+  absl::StatusOr<std::string> id = store->CreateJob(JobSpec(), "", 0);
   ASSERT_TRUE(id.ok()) << id.status();
-  v1::TrainerState next;
-  next.set_iteration(1);
-  ASSERT_TRUE(store->CommitIteration(*id, v1::IterationRecord(), next, 0).ok());
-  ASSERT_TRUE(store->Finish(*id, v1::JobResult(), 0).ok());
+  TrainerState next;
+  next.iteration = 1;
+  ASSERT_TRUE(store->CommitIteration(*id, IterationRecord(), next, 0).ok());
+  ASSERT_TRUE(store->Finish(*id, TrainingResult(), 0).ok());
 
   store = Open();
   ASSERT_NE(store, nullptr);
   absl::StatusOr<StoredJob> job = store->GetJob(*id);
   ASSERT_TRUE(job.ok()) << job.status();
-  EXPECT_THAT(job->spec, EqualsProto(v1::JobSpec()));
+  EXPECT_THAT(job->spec, Equals(JobSpec()));
   ASSERT_TRUE(job->latest.has_value());
-  EXPECT_THAT(*job->latest, EqualsProto(v1::IterationRecord()));
+  EXPECT_THAT(*job->latest, Equals(IterationRecord()));
   ASSERT_TRUE(job->checkpoint.has_value());
-  EXPECT_THAT(*job->checkpoint, EqualsProto(next));
+  EXPECT_THAT(*job->checkpoint, Equals(next));
   ASSERT_TRUE(job->result.has_value());
-  EXPECT_THAT(*job->result, EqualsProto(v1::JobResult()));
+  EXPECT_THAT(*job->result, Equals(TrainingResult()));
 }
 
 TEST_F(JobStoreTest, ReopenKeepsEverything) {
   std::vector<StoredJob> before;
-  std::vector<std::vector<v1::IterationRecord>> histories;
+  std::vector<std::vector<IterationRecord>> histories;
   {
     std::unique_ptr<JobStore> store = Open();
     ASSERT_NE(store, nullptr);
     for (int k = 0; k < 4; ++k) {
-      absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("job", k)), 10 * k);
+      absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("job", k)), absl::StrCat("job", k), 10 * k);
       ASSERT_TRUE(id.ok()) << id.status();
       CommitRange(*store, *id, 0, 3 * k);
     }
-    ASSERT_TRUE(store->SetState("j-2", v1::JOB_STATE_RUNNING, "", 500).ok());
-    ASSERT_TRUE(store->SetState("j-3", v1::JOB_STATE_FAILED, "diverged", 600).ok());
-    v1::JobResult result;
-    result.add_eta(3.0);
-    result.set_iterations(9);
-    ASSERT_TRUE(store->Finish("j-4", result, 700).ok());
+    ASSERT_TRUE(store->SetState("j-2", JobState::kRunning, "", 500).ok());
+    ASSERT_TRUE(store->SetState("j-3", JobState::kFailed, "diverged", 600).ok());
+    ASSERT_TRUE(store->Finish("j-4", Result({3.0}, {}, 0.0, 9), 700).ok());
 
     absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
     ASSERT_TRUE(jobs.ok()) << jobs.status();
     before = *jobs;
     for (const StoredJob& job : before) {
-      absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(job.id);
+      absl::StatusOr<std::vector<IterationRecord>> history = store->History(job.id);
       ASSERT_TRUE(history.ok()) << history.status();
       histories.push_back(*history);
     }
@@ -496,14 +509,14 @@ TEST_F(JobStoreTest, ReopenKeepsEverything) {
     absl::StatusOr<StoredJob> job = store->GetJob(before[k].id);
     ASSERT_TRUE(job.ok()) << job.status();
     ExpectSameJob(*job, before[k]);
-    absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(before[k].id);
+    absl::StatusOr<std::vector<IterationRecord>> history = store->History(before[k].id);
     ASSERT_TRUE(history.ok()) << history.status();
     ASSERT_EQ(history->size(), histories[k].size());
     for (size_t i = 0; i < histories[k].size(); ++i) {
-      EXPECT_THAT((*history)[i], EqualsProto(histories[k][i]));
+      EXPECT_THAT((*history)[i], Equals(histories[k][i]));
     }
   }
-  EXPECT_EQ(before[3].state, v1::JOB_STATE_SUCCEEDED);
+  EXPECT_EQ(before[3].state, JobState::kSucceeded);
   EXPECT_EQ(before[2].error, "diverged");
   EXPECT_EQ(before[3].iterations_done, 9);
   // Commits continue where they stopped.
@@ -518,17 +531,17 @@ void ExpectCommitted(JobStore& store, const std::string& id, int64_t n) {
   EXPECT_EQ(job->iterations_done, n);
   if (n > 0) {
     ASSERT_TRUE(job->checkpoint.has_value());
-    EXPECT_THAT(*job->checkpoint, EqualsProto(State(n - 1)));
+    EXPECT_THAT(*job->checkpoint, Equals(State(n - 1)));
     ASSERT_TRUE(job->latest.has_value());
-    EXPECT_THAT(*job->latest, EqualsProto(Record(n - 1)));
+    EXPECT_THAT(*job->latest, Equals(Record(n - 1)));
   } else {
     EXPECT_FALSE(job->checkpoint.has_value());
     EXPECT_FALSE(job->latest.has_value());
   }
-  absl::StatusOr<std::vector<v1::IterationRecord>> history = store.History(id);
+  absl::StatusOr<std::vector<IterationRecord>> history = store.History(id);
   ASSERT_TRUE(history.ok()) << history.status();
   ASSERT_EQ(static_cast<int64_t>(history->size()), n);
-  for (int64_t i = 0; i < n; ++i) EXPECT_THAT((*history)[i], EqualsProto(Record(i)));
+  for (int64_t i = 0; i < n; ++i) EXPECT_THAT((*history)[i], Equals(Record(i)));
 }
 
 // The child opens the store, commits K iterations and is SIGKILLed right
@@ -538,7 +551,7 @@ TEST_F(JobStoreTest, CommittedIterationsSurviveSigkill) {
   {
     std::unique_ptr<JobStore> store = Open();
     ASSERT_NE(store, nullptr);
-    ASSERT_TRUE(store->CreateJob(Spec("a"), 1).ok());
+    ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 1).ok());
   }
   const pid_t pid = fork();
   ASSERT_GE(pid, 0);
@@ -546,9 +559,9 @@ TEST_F(JobStoreTest, CommittedIterationsSurviveSigkill) {
     // Child: no gtest assertions; failures are exit codes.
     absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
     if (!store.ok()) _exit(10);
-    absl::StatusOr<std::string> created = (*store)->CreateJob(Spec("b"), 2);
+    absl::StatusOr<std::string> created = (*store)->CreateJob(Spec("b"), "b", 2);
     if (!created.ok() || *created != "j-2") _exit(11);
-    if (!(*store)->SetState("j-1", v1::JOB_STATE_RUNNING, "", 3).ok()) _exit(12);
+    if (!(*store)->SetState("j-1", JobState::kRunning, "", 3).ok()) _exit(12);
     for (int64_t i = 0;; ++i) {
       if (!(*store)->CommitIteration("j-1", Record(i), State(i), 1000 + i).ok()) _exit(13);
       if (i < 3 && !(*store)->CommitIteration("j-2", Record(i), State(i), 1000 + i).ok()) {
@@ -568,10 +581,10 @@ TEST_F(JobStoreTest, CommittedIterationsSurviveSigkill) {
   ExpectCommitted(*store, "j-2", 3);
   absl::StatusOr<StoredJob> job = store->GetJob("j-1");
   ASSERT_TRUE(job.ok()) << job.status();
-  EXPECT_EQ(job->state, v1::JOB_STATE_RUNNING);
+  EXPECT_EQ(job->state, JobState::kRunning);
   EXPECT_EQ(job->updated_unix_ms, 1000 + kCommitted - 1);
   // The next id after the crash is still fresh.
-  absl::StatusOr<std::string> next = store->CreateJob(Spec("c"), 4);
+  absl::StatusOr<std::string> next = store->CreateJob(Spec("c"), "c", 4);
   ASSERT_TRUE(next.ok()) << next.status();
   EXPECT_EQ(*next, "j-3");
   CommitRange(*store, "j-1", kCommitted, kCommitted + 1);
@@ -586,7 +599,7 @@ TEST_F(JobStoreTest, KillAtAnArbitraryPointLeavesAConsistentJob) {
   {
     std::unique_ptr<JobStore> store = Open();
     ASSERT_NE(store, nullptr);
-    ASSERT_TRUE(store->CreateJob(Spec("a"), 1).ok());
+    ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 1).ok());
   }
   int fds[2];
   ASSERT_EQ(pipe(fds), 0);
@@ -635,7 +648,7 @@ TEST_F(JobStoreTest, ConcurrentCommitsToDifferentJobs) {
   std::vector<std::thread> threads;
   for (int t = 0; t < kThreads; ++t) {
     threads.emplace_back([&, t] {
-      absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("t", t)), t);
+      absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("t", t)), absl::StrCat("t", t), t);
       if (!id.ok()) {
         ++failures;
         return;
@@ -648,7 +661,7 @@ TEST_F(JobStoreTest, ConcurrentCommitsToDifferentJobs) {
         if (!job.ok() || job->iterations_done != i + 1) ++failures;
         if (i % 5 == 0 && !store->ListJobs().ok()) ++failures;
         if (i % 7 == 0) {
-          absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History(*id);
+          absl::StatusOr<std::vector<IterationRecord>> history = store->History(*id);
           if (!history.ok() || static_cast<int64_t>(history->size()) != i + 1) ++failures;
         }
       }
@@ -669,7 +682,7 @@ TEST_F(JobStoreTest, ConcurrentDuplicateCommitsOneWins) {
   constexpr int kThreads = 6;
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 0);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 0);
   ASSERT_TRUE(id.ok()) << id.status();
   for (int64_t i = 0; i < 5; ++i) {
     std::atomic<int> ok{0};
@@ -695,7 +708,7 @@ TEST_F(JobStoreTest, ConcurrentDuplicateCommitsOneWins) {
 TEST_F(JobStoreTest, UnknownIdsAreNotFound) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  ASSERT_TRUE(store->CreateJob(Spec("a"), 0).ok());
+  ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
   const std::string id = "j-42";
   absl::StatusOr<StoredJob> job = store->GetJob(id);
   EXPECT_THAT(job.status(), StatusIs(absl::StatusCode::kNotFound));
@@ -703,9 +716,9 @@ TEST_F(JobStoreTest, UnknownIdsAreNotFound) {
   EXPECT_THAT(store->History(id).status(), StatusIs(absl::StatusCode::kNotFound));
   EXPECT_THAT(store->CommitIteration(id, Record(0), State(0), 0),
               StatusIs(absl::StatusCode::kNotFound));
-  EXPECT_THAT(store->SetState(id, v1::JOB_STATE_RUNNING, "", 0),
+  EXPECT_THAT(store->SetState(id, JobState::kRunning, "", 0),
               StatusIs(absl::StatusCode::kNotFound));
-  EXPECT_THAT(store->Finish(id, v1::JobResult(), 0), StatusIs(absl::StatusCode::kNotFound));
+  EXPECT_THAT(store->Finish(id, TrainingResult(), 0), StatusIs(absl::StatusCode::kNotFound));
   EXPECT_THAT(store->GetJob("").status(), StatusIs(absl::StatusCode::kNotFound));
   EXPECT_THAT(store->GetJob("j-1' OR '1'='1").status(), StatusIs(absl::StatusCode::kNotFound));
 }
@@ -713,7 +726,7 @@ TEST_F(JobStoreTest, UnknownIdsAreNotFound) {
 TEST_F(JobStoreTest, WalModeIsOn) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  ASSERT_TRUE(store->CreateJob(Spec("a"), 0).ok());
+  ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
   RawDb raw(path_);
   EXPECT_EQ(raw.QueryText("PRAGMA journal_mode"), "wal");
   EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "1");
@@ -777,8 +790,8 @@ TEST_F(JobStoreTest, UnopenablePathIsUnavailable) {
 TEST_F(JobStoreTest, CorruptBlobsAreDataLossNamingJobAndColumn) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  ASSERT_TRUE(store->CreateJob(Spec("a"), 0).ok());
-  ASSERT_TRUE(store->CreateJob(Spec("b"), 0).ok());
+  ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
+  ASSERT_TRUE(store->CreateJob(Spec("b"), "b", 0).ok());
   CommitRange(*store, "j-2", 0, 2);
   RawDb raw(path_);
 
@@ -795,7 +808,7 @@ TEST_F(JobStoreTest, CorruptBlobsAreDataLossNamingJobAndColumn) {
   EXPECT_THAT(job.status().message(), HasSubstr("checkpoint"));
 
   raw.Exec("UPDATE iterations SET record = x'ffffff' WHERE job_id = 'j-2' AND iteration = 0");
-  absl::StatusOr<std::vector<v1::IterationRecord>> history = store->History("j-2");
+  absl::StatusOr<std::vector<IterationRecord>> history = store->History("j-2");
   EXPECT_THAT(history.status(), StatusIs(absl::StatusCode::kDataLoss));
   EXPECT_THAT(history.status().message(), HasSubstr("j-2"));
   EXPECT_THAT(history.status().message(), HasSubstr("record"));
@@ -810,7 +823,7 @@ TEST_F(JobStoreTest, CorruptBlobsAreDataLossNamingJobAndColumn) {
 TEST_F(JobStoreTest, FailedCommitWritesNothing) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), 0);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 0);
   ASSERT_TRUE(id.ok()) << id.status();
   CommitRange(*store, *id, 0, 2);
   RawDb raw(path_);

@@ -20,7 +20,7 @@
 #include <vector>
 
 #include "absl/strings/ascii.h"
-#include "proto/transport.h"
+#include "net/transport.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "tests/support/process.h"
 

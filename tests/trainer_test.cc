@@ -1,5 +1,6 @@
 // The trainer: determinism across thread counts, resumption from a
 // checkpointed state, the adaptive lambda rule in the loop, and failures.
+#include "common/names.h"
 #include "common/trainer.h"
 
 #include <cmath>

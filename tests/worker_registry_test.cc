@@ -62,8 +62,8 @@ TEST_F(WorkerRegistryTest, RegisteredWorkerIsListedWithItsDetails) {
   EXPECT_EQ(w.registered_ms, 5'000);
   EXPECT_EQ(w.last_heartbeat_ms, 5'000);
   EXPECT_EQ(w.last_heartbeat_unix_ms, FakeClock::kUnixEpochOffsetMs + 5'000);
-  EXPECT_EQ(w.batches_done, 0);
-  EXPECT_EQ(w.batches_failed, 0);
+  EXPECT_EQ(w.chunks_done, 0);
+  EXPECT_EQ(w.chunks_failed, 0);
   EXPECT_EQ(w.rollouts_done, 0);
 }
 
@@ -194,7 +194,7 @@ TEST_F(WorkerRegistryTest, RemoveOfUnknownIdIsANoOp) {
 TEST_F(WorkerRegistryTest, ReRegisteringAtTheSameAddressReplacesTheOldEntry) {
   const std::string old_id = registry_.Register("10.0.0.1:7000", 1, "before");
   const std::string other = registry_.Register("10.0.0.2:7000", 1, "");
-  registry_.RecordBatch(old_id, true, 5);
+  registry_.RecordChunk(old_id, true, 5);
   clock_.Advance(250);
 
   const std::string new_id = registry_.Register("10.0.0.1:7000", 8, "after");
@@ -208,21 +208,21 @@ TEST_F(WorkerRegistryTest, ReRegisteringAtTheSameAddressReplacesTheOldEntry) {
   EXPECT_EQ(entry.threads, 8);
   EXPECT_EQ(entry.name, "after");
   EXPECT_EQ(entry.registered_ms, 5'250);
-  EXPECT_EQ(entry.batches_done, 0);  // a fresh entry, not the old counters
+  EXPECT_EQ(entry.chunks_done, 0);  // a fresh entry, not the old counters
   EXPECT_EQ(entry.rollouts_done, 0);
 }
 
-TEST_F(WorkerRegistryTest, RecordBatchCountsSuccessesFailuresAndRollouts) {
+TEST_F(WorkerRegistryTest, RecordChunkCountsSuccessesFailuresAndRollouts) {
   const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
 
-  registry_.RecordBatch(id, true, 10);
-  registry_.RecordBatch(id, true, 3);
-  registry_.RecordBatch(id, false, 0);
-  registry_.RecordBatch("w-99", true, 100);  // unknown: ignored
+  registry_.RecordChunk(id, true, 10);
+  registry_.RecordChunk(id, true, 3);
+  registry_.RecordChunk(id, false, 0);
+  registry_.RecordChunk("w-99", true, 100);  // unknown: ignored
 
   const WorkerEntry entry = *registry_.Get(id);
-  EXPECT_EQ(entry.batches_done, 2);
-  EXPECT_EQ(entry.batches_failed, 1);
+  EXPECT_EQ(entry.chunks_done, 2);
+  EXPECT_EQ(entry.chunks_failed, 1);
   EXPECT_EQ(entry.rollouts_done, 13);
 }
 
@@ -245,7 +245,7 @@ TEST_F(WorkerRegistryTest, GenerationIncreasesOnEveryChangeAndOnlyThen) {
   clock_.Advance(100);
   ASSERT_TRUE(registry_.Heartbeat(b).ok());
   EXPECT_FALSE(changed()) << "heartbeat";
-  registry_.RecordBatch(b, true, 1);
+  registry_.RecordChunk(b, true, 1);
   EXPECT_FALSE(changed()) << "record batch";
   EXPECT_THAT(registry_.ExpireStale(), IsEmpty());
   EXPECT_FALSE(changed()) << "expiry that drops nothing";

@@ -20,7 +20,7 @@
 #include <string>
 #include <thread>
 
-#include "proto/transport.h"
+#include "net/transport.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 
 namespace rpgpe {

@@ -9,62 +9,45 @@
 
 namespace rpgpe {
 
-absl::StatusOr<std::vector<RolloutResult>> EvaluateBatchRequestOn(
-    RolloutBackend* backend, const v1::EvaluateBatchRequest& request) {
-  absl::StatusOr<RolloutProblem> problem = RolloutProblemFromProto(request.problem());
-  if (!problem.ok()) return problem.status();
-  if (request.eta_size() > kMaxParameters) {
+absl::StatusOr<std::vector<RolloutResult>> EvaluateChunk(RolloutBackend* backend,
+                                                         const OwnedRolloutBatch& chunk) {
+  if (chunk.dist.dim() > kMaxParameters) {
     return absl::InvalidArgumentError(
-        absl::StrCat("eta: at most ", kMaxParameters, " entries, got ", request.eta_size()));
+        absl::StrCat("eta: at most ", kMaxParameters, " entries, got ", chunk.dist.dim()));
   }
-  SearchDistribution dist{ToVector(request.eta()), ToVector(request.tau())};
-  if (absl::Status s = ValidateDistribution(dist); !s.ok()) return s;
-  absl::StatusOr<int> dim = ParameterDimension(*problem);
+  if (absl::Status s = ValidateDistribution(chunk.dist); !s.ok()) return s;
+  absl::StatusOr<int> dim = ParameterDimension(chunk.problem);
   if (!dim.ok()) return dim.status();
-  if (*dim != dist.dim()) {
+  if (*dim != chunk.dist.dim()) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "eta: must have d = ", *dim, " entries (the policy's parameters), got ", dist.dim()));
+        "eta: must have d = ", *dim, " entries (the policy's parameters), got ", chunk.dist.dim()));
   }
-  absl::StatusOr<Sampling> sampling = ParseSampling(request.sampling());
-  if (!sampling.ok()) return sampling.status();
-  if (request.iteration() < 0) {
+  if (chunk.iteration < 0) {
     return absl::InvalidArgumentError(
-        absl::StrCat("iteration: must be >= 0, got ", request.iteration()));
+        absl::StrCat("iteration: must be >= 0, got ", chunk.iteration));
   }
-  if (request.begin() < 0 || request.end() < request.begin() ||
-      request.end() - request.begin() > kMaxSamples) {
+  if (chunk.begin < 0 || chunk.end < chunk.begin || chunk.end - chunk.begin > kMaxSamples) {
     return absl::InvalidArgumentError(
         absl::StrCat("begin, end: need 0 <= begin <= end and at most ", kMaxSamples,
-                     " samples, got [", request.begin(), ", ", request.end(), ")"));
+                     " samples, got [", chunk.begin, ", ", chunk.end, ")"));
   }
-  RolloutBatch batch;
-  batch.problem = &*problem;
-  batch.dist = &dist;
-  batch.sampling = *sampling;
-  batch.kind = request.kind() == v1::SAMPLE_KIND_TEST ? SampleKind::kTest : SampleKind::kTrain;
-  batch.iteration = request.iteration();
-  batch.begin = request.begin();
-  batch.end = request.end();
-  return backend->Evaluate(batch);
+  return backend->Evaluate(chunk.view());
 }
 
 grpc::Status WorkerService::EvaluateBatch(grpc::ServerContext*,
                                           const v1::EvaluateBatchRequest* request,
                                           v1::EvaluateBatchResponse* response) {
-  absl::StatusOr<std::vector<RolloutResult>> results = EvaluateBatchRequestOn(&backend_, *request);
+  absl::StatusOr<OwnedRolloutBatch> chunk = EvaluateBatchRequestFromProto(*request);
+  absl::StatusOr<std::vector<RolloutResult>> results =
+      chunk.ok() ? EvaluateChunk(&backend_, *chunk) : chunk.status();
   if (!results.ok()) {
     spdlog::warn("job {} iteration {} samples [{}, {}): {}", request->job_id(),
                  request->iteration(), request->begin(), request->end(),
                  results.status().ToString());
     return ToGrpcStatus(results.status());
   }
-  response->mutable_results()->Reserve(static_cast<int>(results->size()));
-  for (const RolloutResult& r : *results) {
-    v1::SampleResult* out = response->add_results();
-    out->set_ret(r.ret);
-    out->set_steps(r.steps);
-  }
-  ++batches_served_;
+  *response = RolloutResultsToProto(*results);
+  ++chunks_served_;
   spdlog::debug("job {} iteration {}: served samples [{}, {})", request->job_id(),
                 request->iteration(), request->begin(), request->end());
   return grpc::Status::OK;

@@ -1,4 +1,4 @@
-// The rpgpe.v1.Worker service: evaluates batches of samples and keeps no
+// The rpgpe.v1.Worker service: evaluates chunks of samples and keeps no
 // job state between calls. Each call names the problem (environment,
 // policy, T, gamma, seed), the iteration's distribution and a sample index
 // range; the worker regenerates every theta and its rollout noise from
@@ -16,9 +16,10 @@
 
 namespace rpgpe {
 
-// Converts and validates a request: InvalidArgument naming the field.
-absl::StatusOr<std::vector<RolloutResult>> EvaluateBatchRequestOn(
-    RolloutBackend* backend, const v1::EvaluateBatchRequest& request);
+// Validates a chunk against its problem (InvalidArgument naming the field:
+// d, indices, iteration) and evaluates it on `backend`.
+absl::StatusOr<std::vector<RolloutResult>> EvaluateChunk(RolloutBackend* backend,
+                                                         const OwnedRolloutBatch& chunk);
 
 class WorkerService final : public v1::Worker::Service {
  public:
@@ -28,11 +29,11 @@ class WorkerService final : public v1::Worker::Service {
   grpc::Status EvaluateBatch(grpc::ServerContext* context, const v1::EvaluateBatchRequest* request,
                              v1::EvaluateBatchResponse* response) override;
 
-  int64_t batches_served() const { return batches_served_.load(); }
+  int64_t chunks_served() const { return chunks_served_.load(); }
 
  private:
   InProcessBackend backend_;
-  std::atomic<int64_t> batches_served_{0};
+  std::atomic<int64_t> chunks_served_{0};
 };
 
 }  // namespace rpgpe

@@ -12,7 +12,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "common/brush/render.h"
+#include "common/brush/geometry.h"
 
 namespace rpgpe::brush {
 

@@ -38,7 +38,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "common/brush/render.h"
+#include "common/brush/geometry.h"
 #include "common/brush/shape.h"
 #include "common/environment.h"
 #include "common/policy.h"

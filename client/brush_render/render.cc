@@ -23,7 +23,7 @@
 // Determinism: all arithmetic is in doubles, in a fixed order, with no global
 // state; the texture comes from splitmix64 seeded with texture_seed and the
 // stroke index.
-#include "common/brush/render.h"
+#include "client/brush_render/render.h"
 
 #include <png.h>
 

@@ -10,13 +10,12 @@
 // builds a channel with TLS credentials (trusting tls_ca, presenting
 // tls_cert/tls_key) and an interceptor that adds the bearer token to every
 // call, so call sites need not remember it.
-#ifndef RPGPE_PROTO_TRANSPORT_H_
-#define RPGPE_PROTO_TRANSPORT_H_
+#ifndef RPGPE_NET_TRANSPORT_H_
+#define RPGPE_NET_TRANSPORT_H_
 
 #include <grpcpp/grpcpp.h>
 #include <grpcpp/security/auth_metadata_processor.h>
 
-#include <CLI/CLI.hpp>
 #include <memory>
 #include <string>
 
@@ -43,11 +42,6 @@ struct TransportOptions {
   bool tls_server() const { return !tls_cert_pem.empty(); }
   bool tls_client() const { return !tls_ca_pem.empty() || !tls_cert_pem.empty(); }
 };
-
-// Adds --tls-cert, --tls-key, --tls-ca, --tls-server-name, --auth-token-file
-// and, for daemons, --mtls and --insecure (daemons have their own
-// --max-message-mb), for clients --max-message-mb, bound to *options.
-void AddTransportFlags(CLI::App* app, TransportOptions* options, bool daemon);
 
 // Reads the token (--auth-token-file, else $RPGPE_AUTH_TOKEN; surrounding
 // whitespace trimmed) and the PEM files, and checks the TLS flags belong
@@ -90,4 +84,4 @@ class TokenAuthProcessor : public grpc::AuthMetadataProcessor {
 
 }  // namespace rpgpe
 
-#endif  // RPGPE_PROTO_TRANSPORT_H_
+#endif  // RPGPE_NET_TRANSPORT_H_

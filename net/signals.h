@@ -2,8 +2,8 @@
 // thread starts (threads inherit the mask), then wait for one of them on the
 // main thread with sigwait, so shutdown runs as ordinary code, not inside a
 // signal handler.
-#ifndef RPGPE_COMMON_SIGNALS_H_
-#define RPGPE_COMMON_SIGNALS_H_
+#ifndef RPGPE_NET_SIGNALS_H_
+#define RPGPE_NET_SIGNALS_H_
 
 namespace rpgpe {
 
@@ -15,4 +15,4 @@ int WaitForTerminationSignal();
 
 }  // namespace rpgpe
 
-#endif  // RPGPE_COMMON_SIGNALS_H_
+#endif  // RPGPE_NET_SIGNALS_H_

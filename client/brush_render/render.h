@@ -15,29 +15,17 @@
 // offset that fits the bounding box of everything drawn (with `margin`),
 // unless `scale` > 0 is given, in which case world (origin_x, origin_y) maps
 // to the canvas's bottom-left corner. Pixel rows go top to bottom.
-#ifndef RPGPE_COMMON_BRUSH_RENDER_H_
-#define RPGPE_COMMON_BRUSH_RENDER_H_
+#ifndef RPGPE_CLIENT_BRUSH_RENDER_RENDER_H_
+#define RPGPE_CLIENT_BRUSH_RENDER_RENDER_H_
 
 #include <cstdint>
 #include <string>
 #include <vector>
 
 #include "absl/status/status.h"
+#include "common/brush/geometry.h"
 
 namespace rpgpe::brush {
-
-inline constexpr double kTipFactor = 1.8;
-
-struct Point {
-  double x = 0.0;
-  double y = 0.0;
-};
-
-struct Footprint {
-  Point centre;
-  double radius = 1.0;   // > 0
-  double heading = 0.0;  // psi, radians; the tip trails at heading + pi
-};
 
 struct Rgb {
   uint8_t r = 0, g = 0, b = 0;
@@ -90,4 +78,4 @@ absl::Status WritePng(const Image& image, const std::string& path);
 
 }  // namespace rpgpe::brush
 
-#endif  // RPGPE_COMMON_BRUSH_RENDER_H_
+#endif  // RPGPE_CLIENT_BRUSH_RENDER_RENDER_H_

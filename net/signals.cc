@@ -1,4 +1,4 @@
-#include "common/signals.h"
+#include "net/signals.h"
 
 #include <pthread.h>
 #include <signal.h>

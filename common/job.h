@@ -1,0 +1,79 @@
+// A job's life in the coordinator, in domain types: its state, what
+// `rpgpe status` and `rpgpe list` show, and the events a watcher receives.
+// The coordinator computes on these; the wire format (rpgpe.v1, proto/)
+// converts to and from them in one place (proto/convert.h), and the CLI
+// gets them back from its coordinator client.
+#ifndef RPGPE_COMMON_JOB_H_
+#define RPGPE_COMMON_JOB_H_
+
+#include <cstdint>
+#include <optional>
+#include <string>
+
+#include "common/job_spec.h"
+#include "common/search_distribution.h"
+#include "common/trainer.h"
+
+namespace rpgpe {
+
+// Values are the wire format's (rpgpe.v1.JobState); names in names.h.
+enum class JobState {
+  kPending = 1,            // accepted, not started
+  kWaitingForWorkers = 2,  // no worker can take its chunks; waits
+  kRunning = 3,
+  kSucceeded = 4,
+  kFailed = 5,
+  kCancelled = 6,
+};
+
+// Succeeded, failed and cancelled jobs never change again.
+inline bool IsFinal(JobState s) {
+  return s == JobState::kSucceeded || s == JobState::kFailed || s == JobState::kCancelled;
+}
+
+// What the coordinator reports of one job.
+struct Job {
+  std::string id;    // "j-1", ...
+  std::string name;  // the submitter's label
+  JobSpec spec;      // resolved: every default explicit
+  JobState state = JobState::kPending;
+  int64_t iteration = 0;  // completed iterations
+  // The distribution the next iteration samples from (the initial one
+  // before the first iteration; empty before the job first started) and
+  // its lambda.
+  SearchDistribution dist;
+  double lambda = 0.0;
+  // The latest record, without its d-sized vectors (before, after,
+  // direction): dist above is the current distribution, the history has
+  // them all. Unset before the first iteration.
+  std::optional<IterationRecord> latest;
+  std::string error;                     // why it failed
+  std::optional<TrainingResult> result;  // set when succeeded
+  int64_t created_unix_ms = 0;
+  int64_t updated_unix_ms = 0;
+};
+
+// One line of `rpgpe list`.
+struct JobSummary {
+  std::string id;
+  std::string name;
+  JobState state = JobState::kPending;
+  int64_t iteration = 0;   // completed
+  int64_t iterations = 0;  // of the spec
+  std::string env;
+  std::string method;
+  std::optional<double> mean_return;  // of the latest iteration; unset before the first
+  std::string error;
+};
+
+// What a watcher receives: a new iteration record, or a change of state,
+// each with the job as it is after the event (without `latest`).
+struct JobEvent {
+  std::optional<IterationRecord> record;
+  std::optional<JobState> state;
+  Job job;
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_COMMON_JOB_H_

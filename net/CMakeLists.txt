@@ -1,0 +1,19 @@
+# The daemons' shared pieces, between the wire format (proto/) and the
+# binaries: transport security (TLS, mTLS, bearer tokens), its flags, and
+# daemon start-up (flags, logging, signals, servers).
+
+# TLS, mTLS and bearer tokens for every daemon and client (transport.h).
+add_library(rpgpe_transport transport.cc coordinator_address.cc)
+target_include_directories(rpgpe_transport PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(rpgpe_transport PUBLIC PkgConfig::GRPCPP absl::status absl::statusor absl::strings)
+
+# The transport's command-line flags (CLI11), for mains and the CLI.
+add_library(rpgpe_transport_flags transport_flags.cc)
+target_include_directories(rpgpe_transport_flags PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_INCLUDE_DIR})
+target_link_libraries(rpgpe_transport_flags PUBLIC rpgpe_transport)
+
+# Daemon start-up: shared flags, logging, signals, servers (daemon.h).
+add_library(rpgpe_daemon daemon.cc signals.cc)
+target_include_directories(rpgpe_daemon PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_INCLUDE_DIR})
+target_link_libraries(rpgpe_daemon PUBLIC rpgpe_transport_flags rpgpe_common spdlog::spdlog
+                      absl::synchronization ${GRPCPP_REFLECTION})

@@ -1,0 +1,118 @@
+// Start-up shared by the daemons (rpgpe-coordinator, rpgpe-worker): the
+// flags every daemon has and their checks, logging (gRPC's own log lines
+// included), termination signals, the gRPC servers (the main one and an
+// optional plaintext health-only one), the port file and the --insecure
+// warning. A daemon's main stays a list of its own parts:
+//
+//   CLI::App app{"rpgpe-foo: ..."};
+//   DaemonOptions daemon{.name = "foo", .listen = "127.0.0.1:50051"};
+//   AddDaemonFlags(&app, &daemon);
+//   ...the daemon's own flags...
+//   if (std::optional<int> code = ParseDaemonFlags(app, argc, argv)) return *code;
+//   if (absl::Status s = PrepareDaemon(&daemon); !s.ok()) return ExitForStartupError(s);
+//   FooService service(...);
+//   absl::StatusOr<std::unique_ptr<DaemonServers>> servers = StartServers(daemon, {&service});
+//   if (!servers.ok()) return ExitForStartupError(servers.status());
+//   WaitForTerminationSignal();
+//   (*servers)->Shutdown(...);
+//
+// Exit codes of every daemon: 0 after a clean shutdown, 1 when it cannot run
+// (cannot listen, cannot open its store, ...), 2 for bad flags (parse errors
+// included; CLI11's own codes are not used).
+#ifndef RPGPE_NET_DAEMON_H_
+#define RPGPE_NET_DAEMON_H_
+
+#include <grpcpp/grpcpp.h>
+
+#include <CLI/CLI.hpp>
+#include <chrono>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "net/transport.h"
+
+namespace rpgpe {
+
+inline constexpr int kDaemonExitOk = 0;
+inline constexpr int kDaemonExitFailure = 1;
+inline constexpr int kDaemonExitUsage = 2;
+
+struct DaemonOptions {
+  std::string name;           // "coordinator", "worker": the log lines' tag
+  std::string listen;         // --listen HOST:PORT; "" = no main server (and no flag)
+  bool has_listen_flag = true;
+  std::string port_file;      // --port-file: the bound main (or health) port, once serving
+  std::string log_level = "info";
+  std::string log_format = "text";  // "text" or "json" (one object per line)
+  std::string health_listen;  // --health-listen HOST:PORT, plaintext health service only
+  int max_message_mb = 64;
+  TransportOptions transport;  // resolved by PrepareDaemon
+};
+
+// Adds --listen (when options->has_listen_flag), --port-file, --log-level,
+// --log-format, --health-listen, --max-message-mb, the transport flags and
+// --version.
+void AddDaemonFlags(CLI::App* app, DaemonOptions* options);
+
+// Parses argv. nullopt: go on. Otherwise the process should exit with the
+// returned code: 0 after --help or --version (printed), kDaemonExitUsage
+// after a parse error (printed with a hint to --help).
+std::optional<int> ParseDaemonFlags(CLI::App& app, int argc, const char* const* argv);
+
+// Resolves the transport (token, PEM files; InvalidArgument naming the
+// flag), checks --listen and --health-listen (FailedPrecondition: see
+// CheckListenAddress), then sets up the process: logging at --log-level with
+// the daemon's tag (gRPC's log lines routed through it), SIGTERM/SIGINT/SIGHUP
+// blocked for sigwait (net/signals.h), abseil's mutex deadlock detection off,
+// and logs the version and the --insecure warning where it applies.
+absl::Status PrepareDaemon(DaemonOptions* options);
+
+// Prints "error: <message>" to stderr and returns the exit code for a
+// start-up failure: kDaemonExitUsage for InvalidArgument and
+// FailedPrecondition (the flags are wrong), else kDaemonExitFailure.
+int ExitForStartupError(const absl::Status& status);
+
+// The servers of a running daemon.
+class DaemonServers {
+ public:
+  ~DaemonServers();  // Shutdown(now)
+
+  int port() const { return port_; }  // bound port of --listen (0: none)
+  int health_port() const { return health_port_; }
+  grpc::Server* server() const { return server_.get(); }
+
+  // Stops accepting calls and waits for those in flight up to `deadline`.
+  void Shutdown(std::chrono::system_clock::time_point deadline);
+
+ private:
+  friend absl::StatusOr<std::unique_ptr<DaemonServers>> StartServers(
+      const DaemonOptions& options, const std::vector<grpc::Service*>& services);
+  DaemonServers() = default;
+
+  std::unique_ptr<grpc::Server> server_;
+  std::unique_ptr<grpc::Server> health_server_;
+  int port_ = 0;
+  int health_port_ = 0;
+};
+
+// Starts the main server on options.listen with `services` (TLS, token and
+// message size from the transport; gRPC health and reflection enabled), and
+// the health-only server on options.health_listen when set; then writes the
+// port file (the main port, or the health port for a daemon without a main
+// server). Unavailable naming the address when a port cannot be bound.
+absl::StatusOr<std::unique_ptr<DaemonServers>> StartServers(
+    const DaemonOptions& options, const std::vector<grpc::Service*>& services);
+
+// "HOST" of "HOST:PORT" (IPv6 brackets kept).
+std::string HostOf(const std::string& address);
+
+// This machine's host name ("" when unknown).
+std::string Hostname();
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_NET_DAEMON_H_

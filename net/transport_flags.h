@@ -1,0 +1,21 @@
+// Command-line flags for TransportOptions (net/transport.h), for the daemons'
+// mains and the CLI. Kept apart from transport.h so that CLI11 stays out of
+// the libraries that only use a channel or credentials.
+#ifndef RPGPE_NET_TRANSPORT_FLAGS_H_
+#define RPGPE_NET_TRANSPORT_FLAGS_H_
+
+#include <CLI/CLI.hpp>
+
+#include "net/transport.h"
+
+namespace rpgpe {
+
+// Adds --tls-cert, --tls-key, --tls-ca, --tls-server-name, --auth-token-file
+// and, for daemons, --mtls and --insecure (daemons have their own
+// --max-message-mb, net/daemon.h), for clients --max-message-mb, bound to
+// *options. ResolveTransport reads the files afterwards.
+void AddTransportFlags(CLI::App* app, TransportOptions* options, bool daemon);
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_NET_TRANSPORT_FLAGS_H_
