@@ -15,6 +15,12 @@ add_library(rpgpe_cli_lib
   coordinator_client.cc
   evaluate_command.cc
   experiment.cc
+  experiments/brush.cc
+  experiments/curves.cc
+  experiments/learning_curves.cc
+  experiments/one_step.cc
+  experiments/support.cc
+  experiments/trajectories.cc
   experiment_command.cc
   job_runner.cc
   job_flags.cc

@@ -12,9 +12,7 @@
 //     SetRunCallback(sub, [options] { return RunFoo(*options); });
 //   }
 //
-// Exit codes (kExitOk, kExitFailure, kExitUsage): 0 success; 1 the operation
-// failed (training error, unreachable server, ...); 2 bad input (CLI11 parse
-// errors, invalid flags or job specs).
+// Exit codes: common/exit_codes.h (kExitOk 0, kExitFailure 1, kExitUsage 2).
 #ifndef RPGPE_CLIENT_COMMAND_H_
 #define RPGPE_CLIENT_COMMAND_H_
 
@@ -24,12 +22,9 @@
 #include <string>
 
 #include "absl/status/status.h"
+#include "common/exit_codes.h"
 
 namespace rpgpe {
-
-inline constexpr int kExitOk = 0;
-inline constexpr int kExitFailure = 1;
-inline constexpr int kExitUsage = 2;
 
 // Sets up the top-level App: --version, and at most one subcommand (RunApp
 // fails with usage when none is given).

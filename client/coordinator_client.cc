@@ -19,9 +19,9 @@ ConnectionFlags::ConnectionFlags(CLI::App* app, double default_timeout_seconds) 
       app->add_option("--coordinator", options_.address,
                       "coordinator HOST:PORT (default $RPGPE_COORDINATOR or 127.0.0.1:50051)")
           ->type_name("HOST:PORT");
-  app->add_option("--timeout", options_.timeout_seconds,
-                  absl::StrCat("deadline of each call in seconds (default ",
-                               default_timeout_seconds, ")"))
+  app->add_option(
+         "--timeout", options_.timeout_seconds,
+         absl::StrCat("deadline of each call in seconds (default ", default_timeout_seconds, ")"))
       ->type_name("SECONDS")
       ->check(CLI::Range(0.001, 86400.0));
   AddTransportFlags(app, &options_.transport, /*daemon=*/false);
@@ -88,8 +88,8 @@ absl::StatusOr<std::string> CoordinatorClient::Submit(const JobRequest& job) {
   v1::SubmitJobRequest request;
   *request.mutable_spec() = JobRequestToProto(job);
   v1::SubmitJobResponse response;
-  if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::SubmitJob, request,
-                            &response, options_);
+  if (absl::Status s =
+          Call(stub_->stub.get(), &v1::Coordinator::Stub::SubmitJob, request, &response, options_);
       !s.ok()) {
     return s;
   }
@@ -152,8 +152,8 @@ absl::StatusOr<std::vector<IterationRecord>> CoordinatorClient::History(const st
   v1::GetHistoryRequest request;
   request.set_job_id(id);
   v1::GetHistoryResponse response;
-  if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::GetHistory, request,
-                            &response, options_);
+  if (absl::Status s =
+          Call(stub_->stub.get(), &v1::Coordinator::Stub::GetHistory, request, &response, options_);
       !s.ok()) {
     return s;
   }

@@ -38,9 +38,9 @@ namespace rpgpe {
 
 // Where and how to reach the coordinator.
 struct ConnectionOptions {
-  std::string address;           // HOST:PORT
-  TransportOptions transport;    // TLS and token (resolved by Connect)
-  double timeout_seconds = 10;   // deadline of each call (not of Watch)
+  std::string address;          // HOST:PORT
+  TransportOptions transport;   // TLS and token (resolved by Connect)
+  double timeout_seconds = 10;  // deadline of each call (not of Watch)
 };
 
 // The connection flags of every command that talks to a coordinator:

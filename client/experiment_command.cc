@@ -18,9 +18,9 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_replace.h"
 #include "client/command.h"
+#include "client/coordinator_client.h"
 #include "client/experiment.h"
 #include "client/job_runner.h"
-#include "client/coordinator_client.h"
 
 namespace rpgpe {
 namespace {

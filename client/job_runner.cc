@@ -4,11 +4,11 @@
 #include <atomic>
 #include <chrono>
 #include <map>
-#include <mutex>
 #include <thread>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/mutex.h"
 #include "common/names.h"
 #include "common/rollout_backend.h"
 
@@ -49,12 +49,12 @@ class LocalJobRunner : public JobRunner {
                                                  const ProgressCallback& progress) override {
     std::vector<JobOutcome> outcomes(specs.size());
     std::atomic<size_t> next{0};
-    std::mutex mu;
+    absl::Mutex mu;
     int done = 0;
     auto work = [&] {
       for (size_t i = next++; i < specs.size(); i = next++) {
         outcomes[i] = RunInProcess(specs[i]);
-        std::lock_guard<std::mutex> lock(mu);
+        absl::MutexLock lock(&mu);
         ++done;
         if (progress) progress(done, static_cast<int>(specs.size()));
       }

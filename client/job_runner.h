@@ -14,9 +14,9 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "client/coordinator_client.h"
 #include "common/job_spec.h"
 #include "common/trainer.h"
-#include "client/coordinator_client.h"
 
 namespace rpgpe {
 

@@ -137,33 +137,29 @@ int RunWatch(const WatchOptions& options) {
     std::string error;
     auto unavailable_since = std::chrono::steady_clock::time_point::max();
     while (true) {
-      absl::Status status =
-          client.Watch(id, next, options.max_seconds, [&](const JobEvent& event) {
-            unavailable_since = std::chrono::steady_clock::time_point::max();
-            error = event.job.error;
-            if (event.record.has_value()) {
-              next = event.record->iteration + 1;
-              if (format == OutputFormat::kJson) {
-                std::cout << RecordToJson(*event.record, /*include_timing=*/true).dump()
-                          << std::endl;
-              } else {
-                std::cout << FormatIterationText(*event.record)
-                          << absl::StrFormat("  [%d/%d]", next, event.job.spec.iterations)
-                          << std::endl;
-              }
-            } else if (event.state.has_value()) {
-              state = event.state;
-              if (format == OutputFormat::kText) {
-                std::cout << "job " << id << ": " << JobStateName(*state) << std::endl;
-                if (*state == JobState::kSucceeded && event.job.result.has_value()) {
-                  std::cout << "test return "
-                            << absl::StrFormat("%.6g", event.job.result->test_return)
-                            << std::endl;
-                }
-              }
+      absl::Status status = client.Watch(id, next, options.max_seconds, [&](const JobEvent& event) {
+        unavailable_since = std::chrono::steady_clock::time_point::max();
+        error = event.job.error;
+        if (event.record.has_value()) {
+          next = event.record->iteration + 1;
+          if (format == OutputFormat::kJson) {
+            std::cout << RecordToJson(*event.record, /*include_timing=*/true).dump() << std::endl;
+          } else {
+            std::cout << FormatIterationText(*event.record)
+                      << absl::StrFormat("  [%d/%d]", next, event.job.spec.iterations) << std::endl;
+          }
+        } else if (event.state.has_value()) {
+          state = event.state;
+          if (format == OutputFormat::kText) {
+            std::cout << "job " << id << ": " << JobStateName(*state) << std::endl;
+            if (*state == JobState::kSucceeded && event.job.result.has_value()) {
+              std::cout << "test return " << absl::StrFormat("%.6g", event.job.result->test_return)
+                        << std::endl;
             }
-            return true;
-          });
+          }
+        }
+        return true;
+      });
       if (status.ok() || (state.has_value() && IsFinal(*state))) break;
       if (status.code() == absl::StatusCode::kUnavailable) {
         // The coordinator went away (restart?): resume from the next record.
@@ -276,8 +272,7 @@ int RunWorkers(const RemoteFlags& flags) {
 }
 
 template <typename Options>
-void AddCommand(CLI::App& app, const char* name, const char* help,
-                int (*run)(const Options&)) {
+void AddCommand(CLI::App& app, const char* name, const char* help, int (*run)(const Options&)) {
   CLI::App* sub = app.add_subcommand(name, help);
   auto options = std::make_shared<Options>(sub);
   SetRunCallback(sub, [options, run] { return run(*options); });

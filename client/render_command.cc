@@ -118,16 +118,16 @@ absl::Status FetchJob(const RenderFlags& flags, Eigen::VectorXd* eta, BrushParam
   if (!client.ok()) return client.status();
   absl::StatusOr<Job> job = (*client)->GetJob(flags.job);
   if (!job.ok()) {
-    return absl::Status(job.status().code(), absl::StrCat("job ", flags.job, ": ",
-                                                          job.status().message()));
+    return absl::Status(job.status().code(),
+                        absl::StrCat("job ", flags.job, ": ", job.status().message()));
   }
   if (job->spec.problem.env.name != "brush") {
     return absl::InvalidArgumentError(absl::StrCat(
         "--job: ", flags.job, " is a '", job->spec.problem.env.name, "' job, not a brush job"));
   }
   if (job->state != JobState::kSucceeded || !job->result.has_value()) {
-    return absl::FailedPreconditionError(absl::StrCat("--job: ", flags.job, " has not succeeded (",
-                                                      JobStateName(job->state), ")"));
+    return absl::FailedPreconditionError(
+        absl::StrCat("--job: ", flags.job, " has not succeeded (", JobStateName(job->state), ")"));
   }
   *eta = job->result->dist.eta;
   absl::StatusOr<BrushParams> p = BrushParams::FromEnvParams(job->spec.problem.env.params);

@@ -17,7 +17,8 @@ absl::Status OutOfRange(const std::string& field, const std::string& range, doub
 
 absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r) {
   JobSpec spec;
-  if (r.env.name.empty()) return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");
+  if (r.env.name.empty())
+    return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");
   absl::StatusOr<EnvironmentInfo> info = EnvironmentRegistry::Global().Info(r.env.name);
   if (!info.ok()) return info.status();
   spec.problem.env = r.env;
@@ -63,8 +64,8 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r) {
   if (r.samples) spec.samples = *r.samples;
   if (r.iterations) spec.iterations = *r.iterations;
   if (absl::Status s = parse(r.eta_init, ParseEtaInit, &spec.eta_init); !s.ok()) return s;
-  spec.initial_eta = Eigen::Map<const Eigen::VectorXd>(r.initial_eta.data(),
-                                                       static_cast<Eigen::Index>(r.initial_eta.size()));
+  spec.initial_eta = Eigen::Map<const Eigen::VectorXd>(
+      r.initial_eta.data(), static_cast<Eigen::Index>(r.initial_eta.size()));
   if (r.initial_tau) spec.initial_tau = *r.initial_tau;
   spec.initial_tau_vector = Eigen::Map<const Eigen::VectorXd>(
       r.initial_tau_vector.data(), static_cast<Eigen::Index>(r.initial_tau_vector.size()));

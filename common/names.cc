@@ -70,8 +70,8 @@ const NameTable<Sampling>& Samplings() {
 }
 
 const NameTable<EtaInit>& EtaInits() {
-  static const auto* table = new NameTable<EtaInit>{
-      "eta_init", {{EtaInit::kNormal, "normal"}, {EtaInit::kZero, "zero"}}};
+  static const auto* table =
+      new NameTable<EtaInit>{"eta_init", {{EtaInit::kNormal, "normal"}, {EtaInit::kZero, "zero"}}};
   return *table;
 }
 

@@ -1,10 +1,10 @@
 #include "common/rollout_backend.h"
 
-#include <mutex>
 #include <utility>
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/mutex.h"
 
 namespace rpgpe {
 namespace {
@@ -33,14 +33,20 @@ absl::StatusOr<std::vector<RolloutResult>> InProcessBackend::Evaluate(const Roll
 
   // The failure with the lowest sample index, so that the error does not
   // depend on the number of threads or on scheduling.
-  std::mutex failure_mutex;
-  int64_t failed_index = batch.end;  // GUARDED_BY(failure_mutex); end: none
-  absl::Status failure;              // GUARDED_BY(failure_mutex)
-  const auto record_failure = [&](int64_t index, absl::Status status) {
-    std::lock_guard<std::mutex> lock(failure_mutex);
-    if (index < failed_index) {
-      failed_index = index;
-      failure = std::move(status);
+  struct Failure {
+    absl::Mutex mu;
+    int64_t index ABSL_GUARDED_BY(mu);  // batch.end: none
+    absl::Status status ABSL_GUARDED_BY(mu);
+  } failure;
+  {
+    absl::MutexLock lock(&failure.mu);
+    failure.index = batch.end;
+  }
+  const auto record_failure = [&failure](int64_t index, absl::Status status) {
+    absl::MutexLock lock(&failure.mu);
+    if (index < failure.index) {
+      failure.index = index;
+      failure.status = std::move(status);
     }
   };
 
@@ -61,7 +67,8 @@ absl::StatusOr<std::vector<RolloutResult>> InProcessBackend::Evaluate(const Roll
     }
   });
 
-  if (!failure.ok()) return failure;
+  absl::MutexLock lock(&failure.mu);
+  if (!failure.status.ok()) return failure.status;
   return results;
 }
 

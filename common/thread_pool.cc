@@ -13,10 +13,9 @@ ThreadPool::ThreadPool(int threads) {
 
 ThreadPool::~ThreadPool() {
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    absl::MutexLock lock(&mu_);
     stopping_ = true;
   }
-  cv_.notify_all();
   for (std::thread& thread : threads_) thread.join();
 }
 
@@ -24,8 +23,10 @@ void ThreadPool::WorkerLoop() {
   while (true) {
     std::function<void()> task;
     {
-      std::unique_lock<std::mutex> lock(mutex_);
-      cv_.wait(lock, [this] { return stopping_ || !queue_.empty(); });
+      absl::MutexLock lock(&mu_);
+      auto ready = [this]()
+                       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stopping_ || !queue_.empty(); };
+      mu_.Await(absl::Condition(&ready));
       if (queue_.empty()) return;  // stopping, and all queued work is done
       task = std::move(queue_.front());
       queue_.pop_front();
@@ -41,16 +42,18 @@ void ThreadPool::ParallelFor(int64_t begin, int64_t end,
   const int64_t chunks = std::min<int64_t>(size(), n);
 
   // This call's completion count; lives on the caller's stack until every
-  // chunk has signalled.
+  // chunk has signalled (each decrements under the lock, and the caller
+  // waits on the same lock, so `done` outlives every use).
   struct Completion {
-    std::mutex mutex;
-    std::condition_variable cv;
-    int64_t remaining;  // GUARDED_BY(mutex)
+    absl::Mutex mu;
+    int64_t remaining ABSL_GUARDED_BY(mu) = 0;
   } done;
-  done.remaining = chunks;
-
   {
-    std::lock_guard<std::mutex> lock(mutex_);
+    absl::MutexLock lock(&done.mu);
+    done.remaining = chunks;
+  }
+  {
+    absl::MutexLock lock(&mu_);
     // Chunk sizes differ by at most one: the first n % chunks get one more.
     const int64_t base = n / chunks;
     const int64_t extra = n % chunks;
@@ -59,17 +62,15 @@ void ThreadPool::ParallelFor(int64_t begin, int64_t end,
       const int64_t hi = lo + base + (c < extra ? 1 : 0);
       queue_.push_back([&fn, &done, lo, hi] {
         fn(lo, hi);
-        // Notify while holding the lock so `done` outlives the notification.
-        std::lock_guard<std::mutex> done_lock(done.mutex);
-        if (--done.remaining == 0) done.cv.notify_one();
+        absl::MutexLock done_lock(&done.mu);
+        --done.remaining;
       });
       lo = hi;
     }
   }
-  cv_.notify_all();
-
-  std::unique_lock<std::mutex> lock(done.mutex);
-  done.cv.wait(lock, [&done] { return done.remaining == 0; });
+  absl::MutexLock lock(&done.mu);
+  auto finished = [&done]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(done.mu) { return done.remaining == 0; };
+  done.mu.Await(absl::Condition(&finished));
 }
 
 }  // namespace rpgpe

@@ -9,6 +9,7 @@ packages=(
   libeigen3-dev libabsl-dev libgtest-dev libgmock-dev libbenchmark-dev
   libsqlite3-dev libcli11-dev libspdlog-dev nlohmann-json3-dev libpng-dev
   gnuplot-nox iproute2 openssl python3-yaml
+  clang
 )
 
 missing=()

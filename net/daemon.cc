@@ -9,9 +9,9 @@
 
 #include <cstdio>
 #include <cstring>
-#include <string_view>
 #include <fstream>
 #include <iostream>
+#include <string_view>
 
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
@@ -26,10 +26,10 @@ namespace {
 // that they carry the daemon's tag, level and format instead of going raw
 // onto stderr.
 void GrpcLogToSpdlog(gpr_log_func_args* args) {
-  const spdlog::level::level_enum level = args->severity == GPR_LOG_SEVERITY_ERROR ? spdlog::level::err
-                                          : args->severity == GPR_LOG_SEVERITY_INFO
-                                              ? spdlog::level::info
-                                              : spdlog::level::debug;
+  const spdlog::level::level_enum level =
+      args->severity == GPR_LOG_SEVERITY_ERROR  ? spdlog::level::err
+      : args->severity == GPR_LOG_SEVERITY_INFO ? spdlog::level::info
+                                                : spdlog::level::debug;
   const char* file = args->file != nullptr ? args->file : "?";
   const char* slash = std::strrchr(file, '/');
   spdlog::log(level, "grpc {}:{}: {}", slash != nullptr ? slash + 1 : file, args->line,
@@ -129,7 +129,7 @@ std::optional<int> ParseDaemonFlags(CLI::App& app, int argc, const char* const* 
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     const int code = app.exit(e);  // prints help, version or the error
-    return code == 0 ? kDaemonExitOk : kDaemonExitUsage;
+    return code == 0 ? kExitOk : kExitUsage;
   }
   return std::nullopt;
 }
@@ -157,12 +157,33 @@ absl::Status PrepareDaemon(DaemonOptions* o) {
   return absl::OkStatus();
 }
 
+std::optional<int> InitDaemon(CLI::App& app, int argc, const char* const* argv,
+                              DaemonOptions* options,
+                              const std::function<absl::Status()>& validate) {
+  if (std::optional<int> code = ParseDaemonFlags(app, argc, argv)) return code;
+  if (validate) {
+    if (absl::Status s = validate(); !s.ok()) return ExitForStartupError(s);
+  }
+  if (absl::Status s = PrepareDaemon(options); !s.ok()) return ExitForStartupError(s);
+  return std::nullopt;
+}
+
+int ServeUntilSignal(DaemonServers& servers, const std::function<void()>& shutdown,
+                     std::chrono::milliseconds grace) {
+  const int signal_number = WaitForTerminationSignal();
+  spdlog::info("signal {} received: shutting down", signal_number);
+  if (shutdown) shutdown();
+  servers.Shutdown(std::chrono::system_clock::now() + grace);
+  spdlog::info("stopped");
+  return kExitOk;
+}
+
 int ExitForStartupError(const absl::Status& status) {
   std::cerr << "error: " << status.message() << std::endl;
   return status.code() == absl::StatusCode::kInvalidArgument ||
                  status.code() == absl::StatusCode::kFailedPrecondition
-             ? kDaemonExitUsage
-             : kDaemonExitFailure;
+             ? kExitUsage
+             : kExitFailure;
 }
 
 DaemonServers::~DaemonServers() { Shutdown(std::chrono::system_clock::now()); }

@@ -16,9 +16,9 @@
 //   WaitForTerminationSignal();
 //   (*servers)->Shutdown(...);
 //
-// Exit codes of every daemon: 0 after a clean shutdown, 1 when it cannot run
-// (cannot listen, cannot open its store, ...), 2 for bad flags (parse errors
-// included; CLI11's own codes are not used).
+// Exit codes (common/exit_codes.h): 0 after a clean shutdown, 1 when it
+// cannot run (cannot listen, cannot open its store, ...), 2 for bad flags
+// (parse errors included; CLI11's own codes are not used).
 #ifndef RPGPE_NET_DAEMON_H_
 #define RPGPE_NET_DAEMON_H_
 
@@ -26,6 +26,7 @@
 
 #include <CLI/CLI.hpp>
 #include <chrono>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -33,22 +34,19 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "common/exit_codes.h"
 #include "net/transport.h"
 
 namespace rpgpe {
 
-inline constexpr int kDaemonExitOk = 0;
-inline constexpr int kDaemonExitFailure = 1;
-inline constexpr int kDaemonExitUsage = 2;
-
 struct DaemonOptions {
-  std::string name;           // "coordinator", "worker": the log lines' tag
-  std::string listen;         // --listen HOST:PORT; "" = no main server (and no flag)
+  std::string name;    // "coordinator", "worker": the log lines' tag
+  std::string listen;  // --listen HOST:PORT; "" = no main server (and no flag)
   bool has_listen_flag = true;
-  std::string port_file;      // --port-file: the bound main (or health) port, once serving
+  std::string port_file;  // --port-file: the bound main (or health) port, once serving
   std::string log_level = "info";
   std::string log_format = "text";  // "text" or "json" (one object per line)
-  std::string health_listen;  // --health-listen HOST:PORT, plaintext health service only
+  std::string health_listen;        // --health-listen HOST:PORT, plaintext health service only
   int max_message_mb = 64;
   TransportOptions transport;  // resolved by PrepareDaemon
 };
@@ -59,7 +57,7 @@ struct DaemonOptions {
 void AddDaemonFlags(CLI::App* app, DaemonOptions* options);
 
 // Parses argv. nullopt: go on. Otherwise the process should exit with the
-// returned code: 0 after --help or --version (printed), kDaemonExitUsage
+// returned code: 0 after --help or --version (printed), kExitUsage
 // after a parse error (printed with a hint to --help).
 std::optional<int> ParseDaemonFlags(CLI::App& app, int argc, const char* const* argv);
 
@@ -71,9 +69,16 @@ std::optional<int> ParseDaemonFlags(CLI::App& app, int argc, const char* const* 
 // and logs the version and the --insecure warning where it applies.
 absl::Status PrepareDaemon(DaemonOptions* options);
 
+// ParseDaemonFlags, then `validate` (the daemon's own checks of its flags;
+// may be empty), then PrepareDaemon. nullopt: go on; otherwise the exit code
+// (after printing the error).
+std::optional<int> InitDaemon(CLI::App& app, int argc, const char* const* argv,
+                              DaemonOptions* options,
+                              const std::function<absl::Status()>& validate = {});
+
 // Prints "error: <message>" to stderr and returns the exit code for a
-// start-up failure: kDaemonExitUsage for InvalidArgument and
-// FailedPrecondition (the flags are wrong), else kDaemonExitFailure.
+// start-up failure: kExitUsage for InvalidArgument and
+// FailedPrecondition (the flags are wrong), else kExitFailure.
 int ExitForStartupError(const absl::Status& status);
 
 // The servers of a running daemon.
@@ -106,6 +111,12 @@ class DaemonServers {
 // server). Unavailable naming the address when a port cannot be bound.
 absl::StatusOr<std::unique_ptr<DaemonServers>> StartServers(
     const DaemonOptions& options, const std::vector<grpc::Service*>& services);
+
+// Blocks until SIGTERM, SIGINT or SIGHUP, logs it, then runs `shutdown`
+// (the daemon's own parts first) and stops `servers`, giving calls in flight
+// `grace`. Returns kExitOk.
+int ServeUntilSignal(DaemonServers& servers, const std::function<void()>& shutdown,
+                     std::chrono::milliseconds grace);
 
 // "HOST" of "HOST:PORT" (IPv6 brackets kept).
 std::string HostOf(const std::string& address);

@@ -531,8 +531,7 @@ v1::EvaluateBatchRequest EvaluateBatchRequestToProto(const RolloutBatch& chunk,
   return p;
 }
 
-absl::StatusOr<OwnedRolloutBatch> EvaluateBatchRequestFromProto(
-    const v1::EvaluateBatchRequest& p) {
+absl::StatusOr<OwnedRolloutBatch> EvaluateBatchRequestFromProto(const v1::EvaluateBatchRequest& p) {
   OwnedRolloutBatch batch;
   batch.problem = RolloutProblemFromProto(p.problem());
   batch.dist.eta = ToVector(p.eta());

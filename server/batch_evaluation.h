@@ -37,8 +37,8 @@ class BatchEvaluation {
   // while hedged).
   struct Chunk {
     int64_t begin = 0, end = 0;
-    int failures = 0;        // failed attempts (not counting abandoned ones)
-    int running = 0;         // attempts in flight
+    int failures = 0;  // failed attempts (not counting abandoned ones)
+    int running = 0;   // attempts in flight
     bool done = false;
     bool hedged = false;
     int64_t started_ms = 0;  // of the oldest running attempt (monotonic)

@@ -40,14 +40,12 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   parts->registry = std::make_unique<WorkerRegistry>(clock, options.heartbeat_timeout_ms,
                                                      WorkerRegistry::NewIncarnationPrefix());
   parts->worker_client = std::make_unique<GrpcWorkerClient>(transport);
-  parts->dispatcher = std::make_unique<Dispatcher>(parts->registry.get(),
-                                                   parts->worker_client.get(), clock,
-                                                   options.dispatch);
+  parts->dispatcher = std::make_unique<Dispatcher>(
+      parts->registry.get(), parts->worker_client.get(), clock, options.dispatch);
   Dispatcher* dispatcher = parts->dispatcher.get();
   parts->registry->SetChangeListener([dispatcher] { dispatcher->NotifyChange(); });
-  parts->jobs = std::make_unique<JobManager>(parts->store.get(),
-                                             NewDispatcherBackendFactory(dispatcher), clock,
-                                             options.jobs);
+  parts->jobs = std::make_unique<JobManager>(
+      parts->store.get(), NewDispatcherBackendFactory(dispatcher), clock, options.jobs);
   parts->service = std::make_unique<CoordinatorService>(parts->jobs.get(), parts->registry.get(),
                                                         options.heartbeat_interval_ms);
   return std::unique_ptr<Coordinator>(new Coordinator(std::move(parts)));

@@ -30,7 +30,7 @@
 namespace rpgpe {
 
 struct CoordinatorOptions {
-  std::string db = "rpgpe.db";         // SQLite job store
+  std::string db = "rpgpe.db";           // SQLite job store
   int64_t heartbeat_interval_ms = 1000;  // how often workers are told to heartbeat
   int64_t heartbeat_timeout_ms = 5000;   // a worker silent this long is dropped
   DispatcherOptions dispatch;

@@ -165,10 +165,10 @@ void BatchEvaluation::Wake() {
 void BatchEvaluation::WaitForEvent() {
   Mailbox& box = *mailbox_;
   absl::MutexLock lock(&box.mu);
-  auto ready = [&box]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(box.mu) {
-    return !box.done.empty() || box.woken;
-  };
-  box.mu.AwaitWithTimeout(absl::Condition(&ready), absl::Milliseconds(dispatcher_->options_.poll_ms));
+  auto ready = [&box]()
+                   ABSL_EXCLUSIVE_LOCKS_REQUIRED(box.mu) { return !box.done.empty() || box.woken; };
+  box.mu.AwaitWithTimeout(absl::Condition(&ready),
+                          absl::Milliseconds(dispatcher_->options_.poll_ms));
 }
 
 void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge) {
@@ -267,12 +267,11 @@ void BatchEvaluation::OnAttemptFailed(Attempt& attempt, const absl::Status& stat
                job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
                status.ToString());
   dispatcher_->registry_->Remove(attempt.worker_id,
-                                 absl::StrCat("batch call failed: ", status.ToString()));
+                                 absl::StrCat("attempt failed: ", status.ToString()));
   if (chunk.failures >= dispatcher_->options_.max_attempts) {
-    Fail(absl::UnavailableError(absl::StrCat("samples [", chunk.begin, ", ", chunk.end,
-                                             ") of iteration ", batch_.iteration, " failed on ",
-                                             chunk.failures,
-                                             " attempts; last error: ", chunk.last_error)));
+    Fail(absl::UnavailableError(
+        absl::StrCat("samples [", chunk.begin, ", ", chunk.end, ") of iteration ", batch_.iteration,
+                     " failed on ", chunk.failures, " attempts; last error: ", chunk.last_error)));
   }
 }
 

@@ -636,10 +636,9 @@ class SqliteJobStore final : public JobStore {
     job.updated_unix_ms = stmt.Int64(8);
     if (!stmt.IsNull(9)) {
       v1::IterationRecord record;
-      if (absl::Status s =
-              ParseBlob(stmt.get(), 9, job.id,
-                        absl::StrCat("iterations.record (iteration ", job.iterations_done - 1, ")"),
-                        &record);
+      if (absl::Status s = ParseBlob(
+              stmt.get(), 9, job.id,
+              absl::StrCat("iterations.record (iteration ", job.iterations_done - 1, ")"), &record);
           !s.ok()) {
         return s;
       }

@@ -30,10 +30,10 @@ struct StoredJob {
   JobSpec spec;      // resolved: every field explicit
   JobState state = JobState::kPending;
   std::string error;
-  int64_t iterations_done = 0;              // committed iterations 0..iterations_done-1
-  std::optional<TrainerState> checkpoint;   // state after the last committed one
-  std::optional<IterationRecord> latest;    // the last committed record
-  std::optional<TrainingResult> result;     // set when SUCCEEDED
+  int64_t iterations_done = 0;             // committed iterations 0..iterations_done-1
+  std::optional<TrainerState> checkpoint;  // state after the last committed one
+  std::optional<IterationRecord> latest;   // the last committed record
+  std::optional<TrainingResult> result;    // set when SUCCEEDED
   int64_t created_unix_ms = 0;
   int64_t updated_unix_ms = 0;
 };

@@ -9,7 +9,6 @@
 #include <chrono>
 
 #include "net/daemon.h"
-#include "net/signals.h"
 #include "server/coordinator.h"
 #include "server/coordinator_flags.h"
 
@@ -19,34 +18,20 @@ int main(int argc, char** argv) {
   rpgpe::CoordinatorOptions options;
   rpgpe::AddDaemonFlags(&app, &daemon);
   rpgpe::AddCoordinatorFlags(&app, &options);
-  if (std::optional<int> code = rpgpe::ParseDaemonFlags(app, argc, argv)) return *code;
-  if (absl::Status s = options.Validate(); !s.ok()) return rpgpe::ExitForStartupError(s);
-  if (absl::Status s = rpgpe::PrepareDaemon(&daemon); !s.ok()) {
-    return rpgpe::ExitForStartupError(s);
+  if (std::optional<int> code =
+          rpgpe::InitDaemon(app, argc, argv, &daemon, [&] { return options.Validate(); })) {
+    return *code;
   }
 
   absl::StatusOr<std::unique_ptr<rpgpe::Coordinator>> coordinator =
       rpgpe::Coordinator::Create(options, daemon.transport);
-  if (!coordinator.ok()) {
-    spdlog::critical("cannot start: {}", coordinator.status().ToString());
-    return rpgpe::kDaemonExitFailure;
-  }
+  if (!coordinator.ok()) return rpgpe::ExitForStartupError(coordinator.status());
   absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers =
       rpgpe::StartServers(daemon, (*coordinator)->services());
-  if (!servers.ok()) {
-    spdlog::critical("{}", servers.status().ToString());
-    return rpgpe::kDaemonExitFailure;
-  }
+  if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
   spdlog::info("job store {}", options.db);
-  if (absl::Status s = (*coordinator)->Start(); !s.ok()) {
-    spdlog::critical("cannot recover jobs: {}", s.ToString());
-    return rpgpe::kDaemonExitFailure;
-  }
-
-  const int signal_number = rpgpe::WaitForTerminationSignal();
-  spdlog::info("signal {} received: shutting down (running jobs resume on restart)", signal_number);
-  (*coordinator)->Shutdown();
-  (*servers)->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
-  spdlog::info("stopped");
-  return rpgpe::kDaemonExitOk;
+  // Resumes every unfinished job (they keep their state across restarts).
+  if (absl::Status s = (*coordinator)->Start(); !s.ok()) return rpgpe::ExitForStartupError(s);
+  return rpgpe::ServeUntilSignal(
+      **servers, [&] { (*coordinator)->Shutdown(); }, std::chrono::seconds(2));
 }

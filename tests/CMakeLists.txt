@@ -17,15 +17,18 @@ function(rpgpe_test name)
   endif()
 endfunction()
 
+# --- wire format: every protobuf <-> domain mapping round-trips ---
+rpgpe_test(convert_test SOURCES convert_test.cc LIBS rpgpe_convert)
+
 # --- numerical core (common/) ---
 rpgpe_test(job_store_test SOURCES job_store_test.cc LIBS rpgpe_job_store rpgpe_convert SQLite::SQLite3 absl::strings)
 
 rpgpe_test(trainer_test SOURCES trainer_test.cc LIBS rpgpe_common)
 
 # --- end to end: the real binaries on loopback (tests/support starts them) ---
-add_library(rpgpe_test_support support/process.cc)
+add_library(rpgpe_test_support support/history.cc support/process.cc)
 target_include_directories(rpgpe_test_support PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(rpgpe_test_support PUBLIC rpgpe_proto)
+target_link_libraries(rpgpe_test_support PUBLIC rpgpe_proto nlohmann_json::nlohmann_json GTest::gtest)
 
 function(rpgpe_e2e_test name)
   rpgpe_test(${name} ${ARGN})
@@ -56,6 +59,7 @@ rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
 # --- coordinator: worker registry, dispatcher, faulty workers ---
 rpgpe_test(worker_registry_test SOURCES worker_registry_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 60)
 rpgpe_test(dispatcher_test SOURCES dispatcher_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
+rpgpe_test(job_manager_test SOURCES job_manager_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
 
 # --- experiments (client/experiment.h): statistics, and the pipeline end to end ---
 rpgpe_e2e_test(experiment_test SOURCES experiment_test.cc LIBS rpgpe_cli_lib TIMEOUT 600)
@@ -77,3 +81,13 @@ add_test(NAME deploy_test
          COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/deploy_test.py
                  --source ${PROJECT_SOURCE_DIR} --bin ${PROJECT_BINARY_DIR}/bin)
 set_tests_properties(deploy_test PROPERTIES TIMEOUT 120 LABELS deploy)
+
+# --- lock annotations (absl::Mutex, ABSL_GUARDED_BY) checked by clang's thread-safety analysis ---
+# g++ ignores the annotations; clang checks every production file (regular build only: the
+# analysis does not depend on the sanitizers).
+if(NOT RPGPE_SANITIZE)
+  add_test(NAME thread_safety_check
+           COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/thread_safety_check.py
+                   --build ${PROJECT_BINARY_DIR} --source ${PROJECT_SOURCE_DIR})
+  set_tests_properties(thread_safety_check PROPERTIES TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS lint)
+endif()

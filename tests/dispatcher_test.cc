@@ -33,6 +33,7 @@
 #include "common/search_distribution.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "server/batch_evaluation.h"
 #include "server/clock.h"
 #include "server/worker_client.h"
 #include "server/worker_registry.h"
@@ -879,6 +880,96 @@ TEST_F(DispatcherTest, DispatcherBackendEvaluatesThroughTheDispatcher) {
 
   ASSERT_TRUE(results.ok()) << results.status();
   EXPECT_EQ(Flatten(*results), Expected(batch));
+}
+
+// ------------------------------------------------------------ BatchEvaluation's steps alone
+
+TEST_F(DispatcherTest, SplitWaitsForWorkersThenCutsTheBatchIntoContiguousChunks) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 3;
+  MakeDispatcher(options);
+  const RolloutBatch batch = Batch();
+  BatchEvaluation evaluation(dispatcher_.get(), batch, "job-1");
+  EXPECT_FALSE(evaluation.Split());  // no worker yet
+  EXPECT_TRUE(evaluation.chunks().empty());
+  AddWorker("10.0.0.1:7000", Behaviour::kOk);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  ASSERT_TRUE(evaluation.Split());
+  ASSERT_EQ(evaluation.chunks().size(), 6u);  // 2 workers x 3
+  int64_t next = batch.begin;
+  for (const BatchEvaluation::Chunk& chunk : evaluation.chunks()) {
+    EXPECT_EQ(chunk.begin, next);
+    EXPECT_GT(chunk.end, chunk.begin);
+    next = chunk.end;
+  }
+  EXPECT_EQ(next, batch.end);
+  ASSERT_TRUE(evaluation.Split());  // splitting again changes nothing
+  EXPECT_EQ(evaluation.chunks().size(), 6u);
+}
+
+TEST_F(DispatcherTest, SendChunksReportsStarvationWhenEveryWorkerSlotIsTaken) {
+  DispatcherOptions options = Options();
+  options.max_in_flight_per_worker = 1;
+  options.chunks_per_worker = 2;
+  MakeDispatcher(options);
+  AddWorker("10.0.0.1:7000", Behaviour::kStall);
+  BatchEvaluation evaluation(dispatcher_.get(), Batch(), "job-1");
+  ASSERT_TRUE(evaluation.Split());
+  ASSERT_EQ(evaluation.chunks().size(), 2u);
+  EXPECT_FALSE(evaluation.SendChunks());  // one slot, two chunks
+  EXPECT_EQ(evaluation.running(), 1);
+  EXPECT_EQ(evaluation.attempts().size(), 1u);
+  EXPECT_FALSE(evaluation.SendChunks());  // the live attempt is not sent twice
+  EXPECT_EQ(evaluation.attempts().size(), 1u);
+  evaluation.CancelAll();
+  while (evaluation.running() > 0) {
+    evaluation.WaitForEvent();
+    evaluation.DrainCompletions();
+  }
+  EXPECT_FALSE(evaluation.complete());
+}
+
+TEST_F(DispatcherTest, AbandonGoneWorkersCancelsTheirAttemptsAndTheChunkIsSentAgain) {
+  MakeDispatcher(Options());
+  const std::string gone = AddWorker("10.0.0.1:7000", Behaviour::kStall);
+  BatchEvaluation evaluation(dispatcher_.get(), Batch(), "job-1");
+  ASSERT_TRUE(evaluation.Split());
+  ASSERT_TRUE(evaluation.SendChunks());
+  const size_t sent = evaluation.attempts().size();
+  registry_.Remove(gone, "test");
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  evaluation.AbandonGoneWorkers();
+  for (const BatchEvaluation::Attempt& a : evaluation.attempts()) EXPECT_TRUE(a.abandoned);
+  ASSERT_TRUE(evaluation.SendChunks());
+  EXPECT_EQ(evaluation.attempts().size(), 2 * sent);
+  while (!evaluation.complete() || evaluation.running() > 0) {
+    evaluation.WaitForEvent();
+    evaluation.DrainCompletions();
+  }
+  EXPECT_TRUE(evaluation.failure().ok()) << evaluation.failure();
+  for (const BatchEvaluation::Chunk& chunk : evaluation.chunks()) {
+    EXPECT_TRUE(chunk.done);
+    EXPECT_EQ(chunk.failures, 0);  // abandoned attempts are not the worker's failures
+  }
+}
+
+TEST_F(DispatcherTest, DrainCompletionsCountsAWorkersFailureAgainstItsChunk) {
+  MakeDispatcher(Options());
+  AddWorker("10.0.0.1:7000", Behaviour::kFail);
+  BatchEvaluation evaluation(dispatcher_.get(), Batch(), "job-1");
+  ASSERT_TRUE(evaluation.Split());
+  ASSERT_TRUE(evaluation.SendChunks());
+  int drained = 0;
+  while (evaluation.running() > 0) {
+    evaluation.WaitForEvent();
+    drained += evaluation.DrainCompletions();
+  }
+  EXPECT_EQ(drained, static_cast<int>(evaluation.attempts().size()));
+  for (const BatchEvaluation::Chunk& chunk : evaluation.chunks()) {
+    EXPECT_EQ(chunk.failures, 1);
+    EXPECT_THAT(chunk.last_error, HasSubstr("10.0.0.1:7000"));
+    EXPECT_FALSE(chunk.done);
+  }
 }
 
 }  // namespace

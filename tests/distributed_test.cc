@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "tests/support/history.h"
 #include "tests/support/process.h"
 
 namespace rpgpe {
@@ -27,16 +28,13 @@ namespace {
 using ::rpgpe::testing::BinDir;
 using ::rpgpe::testing::Cluster;
 using ::rpgpe::testing::CommandResult;
+using ::rpgpe::testing::Doubles;
+using ::rpgpe::testing::ExpectHistoryEqualsTrace;
+using ::rpgpe::testing::LocalTrace;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::MountainCarFlags;
+using ::rpgpe::testing::ReadJsonLines;
 using ::rpgpe::testing::RunCommand;
-
-// The paper's mountain-car job (section 4.2) with R-PGPE_OB.
-std::vector<std::string> MountainCarFlags(int iterations, int seed) {
-  return {"--env",  "mountain-car",       "--method",  "r-pgpe-ob",    "--samples",
-          "10",     "--horizon",          "40",        "--iterations", std::to_string(iterations),
-          "--seed", std::to_string(seed), "--lambda0", "1e-6",         "--test-episodes",
-          "100"};
-}
 
 std::unique_ptr<v1::Coordinator::Stub> Connect(const std::string& address) {
   return v1::Coordinator::NewStub(grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
@@ -48,28 +46,6 @@ grpc::Status Call(v1::Coordinator::Stub* stub, Method method, const Request& req
   grpc::ClientContext context;
   context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
   return (stub->*method)(&context, request, response);
-}
-
-std::vector<nlohmann::json> ReadJsonLines(const std::string& path) {
-  std::vector<nlohmann::json> lines;
-  std::ifstream in(path);
-  std::string line;
-  while (std::getline(in, line)) {
-    if (!line.empty()) lines.push_back(nlohmann::json::parse(line));
-  }
-  return lines;
-}
-
-// Runs `rpgpe local` with --trace and returns the trace lines.
-std::vector<nlohmann::json> LocalTrace(const std::vector<std::string>& job_flags,
-                                       const std::string& dir, const std::string& tag) {
-  const std::string trace = dir + "/local-" + tag + ".trace";
-  std::vector<std::string> argv = {BinDir() + "/rpgpe", "local"};
-  argv.insert(argv.end(), job_flags.begin(), job_flags.end());
-  argv.insert(argv.end(), {"--trace", trace, "--output", "json"});
-  CommandResult r = RunCommand(argv);
-  EXPECT_EQ(r.exit_code, 0) << r.err;
-  return ReadJsonLines(trace);
 }
 
 std::string Submit(const std::string& address, const std::vector<std::string>& job_flags) {
@@ -101,32 +77,6 @@ v1::Job WaitForState(v1::Coordinator::Stub* stub, const std::string& id,
 bool IsFinal(const v1::Job& job) {
   return job.state() == v1::JOB_STATE_SUCCEEDED || job.state() == v1::JOB_STATE_FAILED ||
          job.state() == v1::JOB_STATE_CANCELLED;
-}
-
-std::vector<double> Doubles(const google::protobuf::RepeatedField<double>& values) {
-  return {values.begin(), values.end()};
-}
-
-// Every deterministic field of the coordinator's history equals the local
-// trace exactly (EXPECT_EQ on doubles: bit for bit).
-void ExpectHistoryEqualsTrace(const std::vector<v1::IterationRecord>& history,
-                              const std::vector<nlohmann::json>& trace) {
-  ASSERT_EQ(history.size(), trace.size());
-  for (size_t k = 0; k < history.size(); ++k) {
-    const v1::IterationRecord& r = history[k];
-    const nlohmann::json& t = trace[k];
-    SCOPED_TRACE("iteration " + std::to_string(k));
-    EXPECT_EQ(r.iteration(), t.at("iteration").get<int64_t>());
-    EXPECT_EQ(Doubles(r.eta()), t.at("eta").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.tau()), t.at("tau").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.returns()), t.at("returns").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.direction()), t.at("direction").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.eta_next()), t.at("eta_next").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.tau_next()), t.at("tau_next").get<std::vector<double>>());
-    EXPECT_EQ(r.lambda(), t.at("lambda").get<double>());
-    EXPECT_EQ(r.baseline(), t.at("baseline").get<double>());
-    EXPECT_EQ(r.mean_return(), t.at("mean_return").get<double>());
-  }
 }
 
 std::vector<v1::IterationRecord> History(v1::Coordinator::Stub* stub, const std::string& id) {

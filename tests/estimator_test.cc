@@ -19,7 +19,6 @@
 // exact value by at most gamma_k = k u / (1 - k u) times the same expression
 // evaluated on absolute values, subtractions turned into additions. The
 // `Majorants` helper below evaluates those absolute-value expressions.
-#include "common/names.h"
 #include "common/estimator.h"
 
 #include <Eigen/Eigenvalues>
@@ -31,6 +30,7 @@
 #include <string>
 #include <vector>
 
+#include "common/names.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 

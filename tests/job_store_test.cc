@@ -23,10 +23,10 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "common/names.h"
 #include "gmock/gmock.h"
 #include "google/protobuf/util/message_differencer.h"
 #include "gtest/gtest.h"
-#include "common/names.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 
@@ -213,7 +213,8 @@ TEST_F(JobStoreTest, CreateGetAndList) {
   ASSERT_NE(store, nullptr);
   std::vector<std::string> ids;
   for (int k = 0; k < 3; ++k) {
-    absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("job", k)), absl::StrCat("job", k), 100 + k);
+    absl::StatusOr<std::string> id =
+        store->CreateJob(Spec(absl::StrCat("job", k)), absl::StrCat("job", k), 100 + k);
     ASSERT_TRUE(id.ok()) << id.status();
     ids.push_back(*id);
   }
@@ -364,8 +365,8 @@ TEST_F(JobStoreTest, StateTransitionsAndFinalStates) {
   ASSERT_TRUE(id.ok()) << id.status();
 
   int64_t now = 20;
-  for (JobState state : {JobState::kWaitingForWorkers, JobState::kRunning,
-                             JobState::kPending, JobState::kRunning, JobState::kRunning}) {
+  for (JobState state : {JobState::kWaitingForWorkers, JobState::kRunning, JobState::kPending,
+                         JobState::kRunning, JobState::kRunning}) {
     ASSERT_TRUE(store->SetState(*id, state, "", ++now).ok()) << JobStateName(state);
     absl::StatusOr<StoredJob> job = store->GetJob(*id);
     ASSERT_TRUE(job.ok()) << job.status();
@@ -390,8 +391,8 @@ TEST_F(JobStoreTest, StateTransitionsAndFinalStates) {
   EXPECT_EQ(failed->iterations_done, 2);
 
   // A final state is final: no state change, no commit, no finish.
-  for (JobState state : {JobState::kRunning, JobState::kPending, JobState::kCancelled,
-                             JobState::kFailed}) {
+  for (JobState state :
+       {JobState::kRunning, JobState::kPending, JobState::kCancelled, JobState::kFailed}) {
     absl::Status s = store->SetState(*id, state, "again", 60);
     EXPECT_THAT(s, StatusIs(absl::StatusCode::kFailedPrecondition)) << JobStateName(state);
     EXPECT_THAT(s.message(), HasSubstr("already failed"));
@@ -481,7 +482,8 @@ TEST_F(JobStoreTest, ReopenKeepsEverything) {
     std::unique_ptr<JobStore> store = Open();
     ASSERT_NE(store, nullptr);
     for (int k = 0; k < 4; ++k) {
-      absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("job", k)), absl::StrCat("job", k), 10 * k);
+      absl::StatusOr<std::string> id =
+          store->CreateJob(Spec(absl::StrCat("job", k)), absl::StrCat("job", k), 10 * k);
       ASSERT_TRUE(id.ok()) << id.status();
       CommitRange(*store, *id, 0, 3 * k);
     }
@@ -648,7 +650,8 @@ TEST_F(JobStoreTest, ConcurrentCommitsToDifferentJobs) {
   std::vector<std::thread> threads;
   for (int t = 0; t < kThreads; ++t) {
     threads.emplace_back([&, t] {
-      absl::StatusOr<std::string> id = store->CreateJob(Spec(absl::StrCat("t", t)), absl::StrCat("t", t), t);
+      absl::StatusOr<std::string> id =
+          store->CreateJob(Spec(absl::StrCat("t", t)), absl::StrCat("t", t), t);
       if (!id.ok()) {
         ++failures;
         return;

@@ -38,6 +38,7 @@
 #include <vector>
 
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "tests/support/history.h"
 #include "tests/support/process.h"
 
 namespace rpgpe {
@@ -46,7 +47,10 @@ namespace {
 using ::rpgpe::testing::BinDir;
 using ::rpgpe::testing::ChildProcess;
 using ::rpgpe::testing::CommandResult;
+using ::rpgpe::testing::Doubles;
+using ::rpgpe::testing::ExpectHistoryEqualsTrace;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::MountainCarFlags;
 using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::WaitForPortFile;
 using Clock = std::chrono::steady_clock;
@@ -61,15 +65,6 @@ constexpr int kBatchTimeoutMs = 3000;
 // test's polling, which starts an `ip netns exec rpgpe workers` per probe.
 constexpr int kDetectionMarginMs = 2000;
 constexpr int kIterations = 400;
-
-// The paper's mountain-car job (section 4.2) with R-PGPE_OB, as in
-// distributed_test.cc.
-std::vector<std::string> MountainCarFlags(int iterations, int seed) {
-  return {"--env",  "mountain-car",       "--method",  "r-pgpe-ob",    "--samples",
-          "10",     "--horizon",          "40",        "--iterations", std::to_string(iterations),
-          "--seed", std::to_string(seed), "--lambda0", "1e-6",         "--test-episodes",
-          "100"};
-}
 
 std::string FindIp() {
   for (const char* path : {"/usr/sbin/ip", "/sbin/ip", "/usr/bin/ip", "/bin/ip"}) {
@@ -120,32 +115,6 @@ std::string JsonState(const nlohmann::json& job) {
 bool IsFinalState(const std::string& state) {
   return state == "JOB_STATE_SUCCEEDED" || state == "JOB_STATE_FAILED" ||
          state == "JOB_STATE_CANCELLED";
-}
-
-std::vector<double> Doubles(const google::protobuf::RepeatedField<double>& values) {
-  return {values.begin(), values.end()};
-}
-
-// Every deterministic field of the coordinator's history equals the local
-// trace exactly (EXPECT_EQ on doubles: bit for bit), as in distributed_test.
-void ExpectHistoryEqualsTrace(const std::vector<v1::IterationRecord>& history,
-                              const std::vector<nlohmann::json>& trace) {
-  ASSERT_EQ(history.size(), trace.size());
-  for (size_t k = 0; k < history.size(); ++k) {
-    const v1::IterationRecord& r = history[k];
-    const nlohmann::json& t = trace[k];
-    SCOPED_TRACE("iteration " + std::to_string(k));
-    EXPECT_EQ(r.iteration(), t.at("iteration").get<int64_t>());
-    EXPECT_EQ(Doubles(r.eta()), t.at("eta").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.tau()), t.at("tau").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.returns()), t.at("returns").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.direction()), t.at("direction").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.eta_next()), t.at("eta_next").get<std::vector<double>>());
-    EXPECT_EQ(Doubles(r.tau_next()), t.at("tau_next").get<std::vector<double>>());
-    EXPECT_EQ(r.lambda(), t.at("lambda").get<double>());
-    EXPECT_EQ(r.baseline(), t.at("baseline").get<double>());
-    EXPECT_EQ(r.mean_return(), t.at("mean_return").get<double>());
-  }
 }
 
 class NetnsTest : public ::testing::Test {

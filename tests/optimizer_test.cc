@@ -5,13 +5,13 @@
 // u (|rho_i| + |delta_i|) + 4u |delta_i|, u = 2^-53; reading the step back as
 // (new - old) adds one rounding of a value <= |new| + |old|. The bounds below
 // are these sums, written out.
-#include "common/names.h"
 #include "common/optimizer.h"
 
 #include <cmath>
 #include <limits>
 #include <string>
 
+#include "common/names.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 

@@ -1,14 +1,14 @@
 // The trainer: determinism across thread counts, resumption from a
 // checkpointed state, the adaptive lambda rule in the loop, and failures.
-#include "common/names.h"
 #include "common/trainer.h"
-
-#include <cmath>
-#include <vector>
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <vector>
+
+#include "common/names.h"
 #include "common/rollout_backend.h"
 
 namespace rpgpe {

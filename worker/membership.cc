@@ -15,10 +15,9 @@ Membership::Membership(MembershipOptions options) : options_(std::move(options))
 
 Membership::~Membership() {
   {
-    std::lock_guard<std::mutex> lock(mu_);
+    absl::MutexLock lock(&mu_);
     stopping_ = true;
   }
-  cv_.notify_all();
   thread_.join();
 }
 
@@ -34,9 +33,9 @@ void Membership::Run() {
   std::string worker_id;
   int64_t interval_ms = options_.retry_interval_ms;
   int failures = 0;
-  std::unique_lock<std::mutex> lock(mu_);
+  mu_.Lock();
   while (!stopping_) {
-    lock.unlock();
+    mu_.Unlock();
     grpc::ClientContext context;
     context.set_deadline(std::chrono::system_clock::now() +
                          std::chrono::milliseconds(options_.call_timeout_ms));
@@ -65,7 +64,7 @@ void Membership::Run() {
                      status.error_message());
         worker_id.clear();
         failures = 0;
-        lock.lock();
+        mu_.Lock();
         continue;
       }
     }
@@ -80,10 +79,11 @@ void Membership::Run() {
       ++failures;
       if (failures % kRebuildAfterFailures == 0) RebuildChannel();
     }
-    lock.lock();
+    mu_.Lock();
     const int64_t wait_ms = worker_id.empty() ? options_.retry_interval_ms : interval_ms;
-    cv_.wait_for(lock, std::chrono::milliseconds(wait_ms), [this] { return stopping_; });
+    mu_.AwaitWithTimeout(absl::Condition(&stopping_), absl::Milliseconds(wait_ms));
   }
+  mu_.Unlock();
 }
 
 }  // namespace rpgpe

@@ -12,14 +12,14 @@
 
 #include <grpcpp/grpcpp.h>
 
-#include <condition_variable>
 #include <cstdint>
 #include <functional>
 #include <memory>
-#include <mutex>
 #include <string>
 #include <thread>
 
+#include "absl/base/thread_annotations.h"
+#include "absl/synchronization/mutex.h"
 #include "net/transport.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 
@@ -53,9 +53,8 @@ class Membership {
 
   const MembershipOptions options_;
   std::unique_ptr<v1::Coordinator::Stub> stub_;
-  std::mutex mu_;
-  std::condition_variable cv_;
-  bool stopping_ = false;  // guarded by mu_
+  absl::Mutex mu_;
+  bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   std::thread thread_;
 };
 

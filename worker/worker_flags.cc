@@ -20,8 +20,9 @@ void AddWorkerFlags(CLI::App* app, WorkerOptions* o) {
   app->add_option("--coordinator", o->coordinator,
                   "coordinator HOST:PORT (default $RPGPE_COORDINATOR or 127.0.0.1:50051)")
       ->capture_default_str();
-  app->add_option("--advertise", o->advertise,
-                  "HOST:PORT the coordinator should call (default: the listen host and bound port)");
+  app->add_option(
+      "--advertise", o->advertise,
+      "HOST:PORT the coordinator should call (default: the listen host and bound port)");
   app->add_option("--threads", o->threads, "rollout threads (0: one per core)")
       ->capture_default_str()
       ->check(CLI::Range(0, 4096));

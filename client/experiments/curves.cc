@@ -1,0 +1,126 @@
+#include "client/experiments/curves.h"
+
+#include <map>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+
+namespace rpgpe {
+
+std::vector<std::pair<std::string, std::string>> PaperLearningCurveClaims() {
+  return {{kRPgpe.label, kPgpe.label},
+          {kRPgpeOb.label, kPgpeOb.label},
+          {kPgpeOb.label, kPgpe.label},
+          {kRPgpeOb.label, kPgpe.label},
+          {kRPgpeOb.label, kRPgpe.label}};
+}
+
+absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner& runner,
+                                           const ExperimentOptions& options, std::ostream& log) {
+  const int runs = options.runs > 0 ? options.runs : config.default_runs;
+  ExperimentOutput out(options, config.name);
+  if (absl::Status s = out.Prepare(); !s.ok()) return s;
+
+  std::vector<ExperimentJob> jobs;
+  for (int v = 0; v < static_cast<int>(config.variants.size()); ++v) {
+    for (int run = 0; run < runs; ++run) {
+      JobRequest request = config.base;
+      if (options.lambda0 > 0) request.lambda.lambda0 = (options.lambda0);
+      request.method = (config.variants[v].method);
+      request.variance_gradient = (config.variants[v].variance_gradient);
+      ExperimentJob job{v, 0, run, RunSeed(options.seed, config.name, 0, run, 0), {}};
+      request.seed = (job.seed);
+      absl::StatusOr<JobSpec> spec = ToSpec(request, config.name);
+      if (!spec.ok()) return spec.status();
+      job.spec = *spec;
+      jobs.push_back(std::move(job));
+    }
+  }
+  absl::StatusOr<std::vector<JobOutcome>> outcomes = RunJobs(runner, jobs, config.name, log);
+  if (!outcomes.ok()) return outcomes.status();
+
+  const int iterations = config.base.iterations.value_or(0);
+  std::string csv = absl::StrCat(kCsvHeader, "\n");
+  // test[v][k][run]: J at iteration k (k = iterations: final).
+  std::vector<std::vector<std::vector<double>>> test(
+      config.variants.size(), std::vector<std::vector<double>>(iterations + 1));
+  std::vector<std::vector<double>> final_return(config.variants.size(), std::vector<double>(runs));
+  for (size_t i = 0; i < jobs.size(); ++i) {
+    const ExperimentJob& job = jobs[i];
+    const JobOutcome& outcome = (*outcomes)[i];
+    AppendCsvRows(config.name, config.variants[job.variant], job, outcome, &csv);
+    for (const IterationRecord& r : outcome.records) {
+      if (r.test_return) test[job.variant][r.iteration].push_back(*r.test_return);
+    }
+    test[job.variant][iterations].push_back(outcome.result.test_return);
+    final_return[job.variant][job.run] = outcome.result.test_return;
+  }
+  if (absl::Status s = out.Write(config.name + ".csv", csv); !s.ok()) return s;
+
+  std::string dat;
+  std::string curves_csv = "variant,iteration,test_return_mean,test_return_se,runs\n";
+  for (size_t v = 0; v < config.variants.size(); ++v) {
+    absl::StrAppend(&dat, "# ", config.variants[v].label, "\n# iteration mean se n\n");
+    for (int k = 0; k <= iterations; ++k) {
+      if (test[v][k].empty()) continue;
+      const MeanSe m = Summarize(test[v][k]);
+      absl::StrAppend(&dat, k, " ", Num(m.mean), " ", Num(m.se), " ", m.n, "\n");
+      absl::StrAppend(&curves_csv, "\"", config.variants[v].label, "\",", k, ",", Num(m.mean), ",",
+                      Num(m.se), ",", m.n, "\n");
+    }
+    dat += "\n\n";
+  }
+  if (absl::Status s = out.Write(config.name + "-curves.dat", dat); !s.ok()) return s;
+  if (absl::Status s = out.Write(config.name + "-curves.csv", curves_csv); !s.ok()) return s;
+
+  std::vector<std::string> titles;
+  for (const Variant& v : config.variants) titles.push_back(v.label);
+  const std::string png = config.name + ".png";
+  std::string script = absl::StrCat(
+      "set terminal pngcairo size 900,600 noenhanced font 'Sans,11'\nset output '", png, "'\n",
+      "set title '", config.title, " (mean of ", runs, " runs, bars: standard error)'\n",
+      "set xlabel 'iteration'\nset ylabel 'test return'\nset key bottom right\nset grid\n",
+      "set style data yerrorlines\n");
+  script += "plot ";
+  for (size_t v = 0; v < titles.size(); ++v) {
+    const Variant& variant = config.variants[v];
+    absl::StrAppend(&script, v ? ", \\\n     " : "", "'", config.name, "-curves.dat' index ", v,
+                    " using 1:2:3 title '", titles[v], "' lw 2 lc rgb '", ColourOf(variant), "'",
+                    variant.variance_gradient == "exact" ? " dt 2 pt 6" : " pt 7 ps 0.5");
+  }
+  script += "\n";
+  if (absl::Status s = out.Plot(script, {png}); !s.ok()) return s;
+
+  // Summary and claims.
+  std::map<std::string, int> index;
+  for (size_t v = 0; v < config.variants.size(); ++v) index[config.variants[v].label] = v;
+  ExperimentReport report;
+  report.name = config.name;
+  report.title = config.title;
+  std::string md = "| method | final test return (mean ± s.e.) | runs |\n|---|---|---|\n";
+  for (size_t v = 0; v < config.variants.size(); ++v) {
+    absl::StrAppend(&md, "| ", config.variants[v].label, " | ",
+                    FormatMeanSe(Summarize(final_return[v])), " | ", runs, " |\n");
+  }
+  auto F = [&](const Variant& v) { return final_return[index.at(v.label)]; };
+  for (const auto& [better, worse] : config.claims) {
+    report.claims.push_back(Claim(absl::StrCat(better, " outperforms ", worse),
+                                  final_return[index.at(better)], final_return[index.at(worse)]));
+  }
+  if (index.count(kRPgpeExact.label) && index.count(kRPgpe.label)) {
+    report.claims.push_back(ExactVsPaper("R-PGPE", F(kRPgpeExact), F(kRPgpe)));
+  }
+  if (index.count(kRPgpeObExact.label) && index.count(kRPgpeOb.label)) {
+    report.claims.push_back(ExactVsPaper("R-PGPE_OB", F(kRPgpeObExact), F(kRPgpeOb)));
+  }
+  absl::StrAppend(&md, "\n", ClaimsTable(report.claims), "\n", config.paper_claims_note, "\n![",
+                  config.title, "](@DIR@", png, ")\n");
+  if (config.extra) {
+    if (absl::Status s = config.extra(jobs, *outcomes, out, &md); !s.ok()) return s;
+  }
+  report.markdown = md;
+  report.files = out.files();
+  return report;
+}
+
+}  // namespace rpgpe

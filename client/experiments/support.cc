@@ -1,0 +1,263 @@
+#include "client/experiments/support.h"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "client/plot.h"
+#include "common/rollout_backend.h"
+#include "common/trainer.h"
+
+namespace rpgpe {
+
+std::string FormatMeanSe(const MeanSe& m, int digits) {
+  return absl::StrFormat("%.*f ± %.*f", digits, m.mean, digits, m.se);
+}
+
+const std::vector<Variant>& PaperVariants() {
+  static const auto* v = new std::vector<Variant>{kPgpe, kPgpeOb, kRPgpe, kRPgpeOb};
+  return *v;
+}
+const std::vector<Variant>& VariantsWithExact() {
+  static const auto* v =
+      new std::vector<Variant>{kPgpe, kPgpeOb, kRPgpe, kRPgpeOb, kRPgpeExact, kRPgpeObExact};
+  return *v;
+}
+
+std::string ColourOf(const Variant& v) {
+  if (v.method == "pgpe") return "#2ca02c";
+  if (v.method == "pgpe-ob") return "#1f77b4";
+  if (v.method == "r-pgpe") return "#000000";
+  return "#d62728";
+}
+
+namespace {
+
+uint64_t SplitMix64(uint64_t x) {
+  x += 0x9e3779b97f4a7c15ULL;
+  x = (x ^ (x >> 30)) * 0xbf58476d1ce4e5b9ULL;
+  x = (x ^ (x >> 27)) * 0x94d049bb133111ebULL;
+  return x ^ (x >> 31);
+}
+
+}  // namespace
+
+uint64_t RunSeed(uint64_t base, const std::string& experiment, int start, int run, int tag) {
+  uint64_t h = SplitMix64(base);
+  for (char c : experiment) h = SplitMix64(h ^ static_cast<unsigned char>(c));
+  h = SplitMix64(h ^ static_cast<uint64_t>(start));
+  h = SplitMix64(h ^ static_cast<uint64_t>(run));
+  h = SplitMix64(h ^ static_cast<uint64_t>(tag));
+  return (h & ((uint64_t{1} << 53) - 1)) | 1;
+}
+
+absl::StatusOr<JobSpec> ToSpec(const JobRequest& request, const std::string& what) {
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
+  if (!spec.ok()) {
+    return absl::InternalError(
+        absl::StrCat("experiment job ", what, ": ", spec.status().message()));
+  }
+  return spec;
+}
+
+JobRequest LqRequest() {
+  JobRequest request;
+  request.env.name = "lq";
+  return request;
+}
+
+JobRequest LqStartRequest(const Variant& variant, int samples, int iterations, double start,
+                          double tau0, double lambda0, int test_episodes) {
+  JobRequest request = LqRequest();
+  request.method = variant.method;
+  request.variance_gradient = variant.variance_gradient;
+  request.samples = samples;
+  request.iterations = iterations;
+  request.initial_eta = {start};
+  request.initial_tau = tau0;
+  request.lambda.lambda0 = lambda0;
+  request.test_episodes = test_episodes;
+  return request;
+}
+
+std::string Num(double x) {
+  if (!std::isfinite(x)) return "";
+  return absl::StrFormat("%.17g", x);
+}
+
+void AppendCsvRows(const std::string& experiment, const Variant& variant, const ExperimentJob& job,
+                   const JobOutcome& outcome, std::string* csv, double final_v_hat) {
+  auto row = [&](int64_t iteration, double mean_return, std::optional<double> test_return,
+                 double lambda, double v_hat, double baseline, const SearchDistribution& dist) {
+    absl::StrAppend(
+        csv, experiment, ",\"", variant.label, "\",", variant.method, ",",
+        variant.variance_gradient, ",", job.start, ",", job.run, ",", job.seed, ",", iteration, ",",
+        Num(mean_return), ",", test_return ? Num(*test_return) : std::string(), ",", Num(lambda),
+        ",", Num(v_hat), ",", Num(baseline), ",", dist.eta.size() > 0 ? Num(dist.eta[0]) : "", ",",
+        dist.tau.size() > 0 ? Num(dist.tau[0]) : "", "\n");
+  };
+  for (const IterationRecord& r : outcome.records) {
+    row(r.iteration, r.mean_return, r.test_return, r.lambda, r.v_hat, r.baseline, r.before);
+  }
+  row(static_cast<int64_t>(outcome.records.size()), NAN, outcome.result.test_return, NAN,
+      final_v_hat, NAN, outcome.result.dist);
+}
+
+namespace {
+
+// Shows "name: done/total jobs" on `log`, rewriting one line on a terminal
+// and printing every ~10% otherwise.
+ProgressCallback Progress(std::ostream& log, const std::string& what) {
+  const bool tty = isatty(STDERR_FILENO) != 0;
+  auto last_tenth = std::make_shared<int>(-1);
+  return [&log, what, tty, last_tenth](int done, int total) {
+    if (tty) {
+      log << "\r  " << what << ": " << done << "/" << total << " jobs done" << std::flush;
+      if (done == total) log << "\n";
+      return;
+    }
+    const int tenth = total > 0 ? done * 10 / total : 10;
+    if (tenth != *last_tenth || done == total) {
+      *last_tenth = tenth;
+      log << "  " << what << ": " << done << "/" << total << " jobs done" << std::endl;
+    }
+  };
+}
+
+}  // namespace
+
+absl::StatusOr<std::vector<ExperimentJob>> LqStartJobs(const std::string& name,
+                                                       const ExperimentOptions& options,
+                                                       const std::vector<Variant>& variants,
+                                                       int runs, int iterations, double tau0) {
+  std::vector<ExperimentJob> jobs;
+  for (int v = 0; v < static_cast<int>(variants.size()); ++v) {
+    for (int start = 0; start < 3; ++start) {
+      for (int run = 0; run < runs; ++run) {
+        JobRequest request =
+            LqStartRequest(variants[v], /*samples=*/10, iterations, kLqStarts[start], tau0,
+                           options.lambda0 > 0 ? options.lambda0 : 1e-5,
+                           /*test_episodes=*/100);
+        ExperimentJob job{v, start, run, RunSeed(options.seed, name, start, run, 0), {}};
+        request.seed = job.seed;
+        absl::StatusOr<JobSpec> spec = ToSpec(request, name);
+        if (!spec.ok()) return spec.status();
+        job.spec = *spec;
+        jobs.push_back(std::move(job));
+      }
+    }
+  }
+  return jobs;
+}
+
+absl::StatusOr<std::vector<JobOutcome>> RunJobs(JobRunner& runner,
+                                                const std::vector<ExperimentJob>& jobs,
+                                                const std::string& label, std::ostream& log) {
+  std::vector<JobSpec> specs;
+  specs.reserve(jobs.size());
+  for (const ExperimentJob& job : jobs) specs.push_back(job.spec);
+  absl::StatusOr<std::vector<JobOutcome>> outcomes =
+      runner.RunAll(specs, label, Progress(log, label));
+  if (!outcomes.ok()) return outcomes.status();
+  for (size_t i = 0; i < outcomes->size(); ++i) {
+    if (!(*outcomes)[i].status.ok()) {
+      return absl::AbortedError(absl::StrCat(label, " job ", i, " (start ", jobs[i].start, ", run ",
+                                             jobs[i].run, "): ", (*outcomes)[i].status.message()));
+    }
+  }
+  return outcomes;
+}
+
+std::string ClaimsTable(const std::vector<ClaimResult>& claims) {
+  std::string md =
+      "| claim of the paper | measured (paired mean difference ± s.e.) | verdict |\n"
+      "|---|---|---|\n";
+  for (const ClaimResult& c : claims) {
+    absl::StrAppend(&md, "| ", c.claim, " | ", c.measured, " | ", c.verdict, " |\n");
+  }
+  return md;
+}
+
+ClaimResult Claim(std::string text, const std::vector<double>& a, const std::vector<double>& b) {
+  std::vector<double> d(a.size());
+  for (size_t i = 0; i < a.size(); ++i) d[i] = a[i] - b[i];
+  const MeanSe m = Summarize(d);
+  return ClaimResult{std::move(text),
+                     absl::StrFormat("%+.4g ± %.4g (%d paired runs)", m.mean, m.se, m.n),
+                     PairedVerdict(a, b)};
+}
+
+ClaimResult ExactVsPaper(const std::string& label, const std::vector<double>& exact,
+                         const std::vector<double>& paper) {
+  std::vector<double> d(exact.size());
+  for (size_t i = 0; i < exact.size(); ++i) d[i] = exact[i] - paper[i];
+  const MeanSe m = Summarize(d);
+  std::string verdict;
+  if (m.n < 2) {
+    verdict = "inconclusive (fewer than 2 runs)";
+  } else if (std::abs(m.mean) <= 2 * m.se || (m.mean == 0 && m.se == 0)) {
+    verdict = absl::StrCat("no detectable change at ", m.n, " runs");
+  } else {
+    verdict = m.mean > 0 ? "exact form is better" : "exact form is worse";
+  }
+  return ClaimResult{absl::StrCat("(ours) ", label, ": exact grad V vs the paper's form"),
+                     absl::StrFormat("%+.4g ± %.4g (%d paired runs)", m.mean, m.se, m.n), verdict};
+}
+
+absl::StatusOr<Grid> LqReturnGrid(double eta_min, double eta_max, double tau_min, double tau_max,
+                                  int eta_points, int tau_points, int episodes, int threads,
+                                  uint64_t seed) {
+  JobRequest request = LqRequest();
+  request.seed = seed;
+  absl::StatusOr<JobSpec> spec = ToSpec(request, "J grid");
+  if (!spec.ok()) return spec.status();
+  InProcessBackend backend(threads);
+  absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(*spec, &backend);
+  if (!trainer.ok()) return trainer.status();
+  Grid grid;
+  for (int i = 0; i < eta_points; ++i) {
+    grid.etas.push_back(eta_min + (eta_max - eta_min) * i / (eta_points - 1));
+  }
+  for (int k = 0; k < tau_points; ++k) {
+    grid.taus.push_back(tau_min + (tau_max - tau_min) * k / (tau_points - 1));
+  }
+  grid.j.assign(eta_points, std::vector<double>(tau_points));
+  for (int i = 0; i < eta_points; ++i) {
+    for (int k = 0; k < tau_points; ++k) {
+      SearchDistribution dist;
+      dist.eta = Eigen::VectorXd::Constant(1, grid.etas[i]);
+      dist.tau = Eigen::VectorXd::Constant(1, grid.taus[k]);
+      absl::StatusOr<double> j = (*trainer)->TestReturn(dist, i * tau_points + k, episodes);
+      if (!j.ok()) return j.status();
+      grid.j[i][k] = *j;
+    }
+  }
+  return grid;
+}
+
+std::string GridDat(const Grid& grid) {
+  std::string dat = "# eta tau J\n";
+  for (size_t i = 0; i < grid.etas.size(); ++i) {
+    for (size_t k = 0; k < grid.taus.size(); ++k) {
+      absl::StrAppend(&dat, Num(grid.etas[i]), " ", Num(grid.taus[k]), " ", Num(grid.j[i][k]),
+                      "\n");
+    }
+    dat += "\n";
+  }
+  return dat;
+}
+
+std::string ContourPreamble(const std::string& grid_file) {
+  return absl::StrCat(
+      "set contour base\nset cntrparam levels 14\nunset surface\nset view map\n"
+      "set table 'contours.dat'\nsplot '",
+      grid_file, "' using 1:2:3 with lines\nunset table\nunset contour\nset surface\n");
+}
+
+}  // namespace rpgpe

@@ -1,0 +1,195 @@
+// What the experiments share (internal to client/experiments/): the
+// variants (methods) compared, per-run seeds, job building, the output
+// directory with its CSVs and gnuplot figures, paired claims, and the
+// J(eta, tau) grid of the illustrative task.
+#ifndef RPGPE_CLIENT_EXPERIMENTS_SUPPORT_H_
+#define RPGPE_CLIENT_EXPERIMENTS_SUPPORT_H_
+
+#include <cmath>
+#include <cstdint>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <optional>
+#include <ostream>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
+#include "client/experiment.h"
+#include "client/job_runner.h"
+#include "client/plot.h"
+#include "common/job_spec.h"
+
+namespace rpgpe {
+
+// ------------------------------------------------------------ methods
+
+struct Variant {
+  std::string label;              // as in the paper: "PGPE", "R-PGPE_OB", ...
+  std::string method;             // job spec name
+  std::string variance_gradient;  // "paper" or "exact"
+};
+
+inline const Variant kPgpe{"PGPE", "pgpe", "paper"};
+inline const Variant kPgpeOb{"PGPE_OB", "pgpe-ob", "paper"};
+inline const Variant kRPgpe{"R-PGPE", "r-pgpe", "paper"};
+inline const Variant kRPgpeOb{"R-PGPE_OB", "r-pgpe-ob", "paper"};
+inline const Variant kRPgpeExact{"R-PGPE (exact grad V)", "r-pgpe", "exact"};
+inline const Variant kRPgpeObExact{"R-PGPE_OB (exact grad V)", "r-pgpe-ob", "exact"};
+
+// The paper's four methods, and the same with the exact-grad-V variants.
+const std::vector<Variant>& PaperVariants();
+const std::vector<Variant>& VariantsWithExact();
+
+// The paper's colours: PGPE green, PGPE_OB blue, R-PGPE black, R-PGPE_OB
+// red (the exact-grad-V variants are drawn dashed in their method's colour).
+std::string ColourOf(const Variant& v);
+
+// ------------------------------------------------------------ jobs
+
+// The seed of run `run` from start `start` of `experiment`; `tag` separates
+// a run's training job (0) from its probe jobs (1, ...). Shared by every
+// method. Below 2^53 so JSON readers keep it exact.
+uint64_t RunSeed(uint64_t base, const std::string& experiment, int start, int run, int tag);
+
+struct ExperimentJob {
+  int variant = 0;
+  int start = 0;
+  int run = 0;
+  uint64_t seed = 0;
+  JobSpec spec;
+};
+
+// The starts (eta_0) of Figs. 1-3 on the illustrative task.
+inline constexpr double kLqStarts[] = {-1.6, -0.8, -0.1};
+
+// A request on the illustrative task (lq) with the environment's defaults.
+JobRequest LqRequest();
+
+// A job of the illustrative task from one start: method `variant`, N
+// samples, K iterations, eta_0 = start, every tau_i = tau0, the given
+// lambda0 and test episodes.
+JobRequest LqStartRequest(const Variant& variant, int samples, int iterations, double start,
+                          double tau0, double lambda0, int test_episodes);
+
+// The jobs of Figs. 1-3: each variant from each of kLqStarts (tau_0 =
+// tau0), `runs` runs each, N = 10, K = iterations, lambda0 = 1e-5 (or
+// options.lambda0), 100 test episodes; the seed of (start, run) is shared by
+// the variants.
+absl::StatusOr<std::vector<ExperimentJob>> LqStartJobs(const std::string& name,
+                                                       const ExperimentOptions& options,
+                                                       const std::vector<Variant>& variants,
+                                                       int runs, int iterations, double tau0);
+
+// Resolves an experiment's job; Internal naming `what` when it does not
+// resolve (a bug in the experiment, not the user's input).
+absl::StatusOr<JobSpec> ToSpec(const JobRequest& request, const std::string& what);
+
+// Runs the jobs; Aborted naming the first that failed.
+absl::StatusOr<std::vector<JobOutcome>> RunJobs(JobRunner& runner,
+                                                const std::vector<ExperimentJob>& jobs,
+                                                const std::string& label, std::ostream& log);
+
+// ------------------------------------------------------------ output
+
+// An experiment's output directory: options.out_dir/NAME/.
+class ExperimentOutput {
+ public:
+  ExperimentOutput(const ExperimentOptions& options, std::string name)
+      : options_(options), name_(std::move(name)), dir_(options.out_dir + "/" + name_) {}
+
+  absl::Status Prepare() {
+    std::error_code ec;
+    std::filesystem::create_directories(dir_, ec);
+    if (ec) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--out: cannot create '", dir_, "': ", ec.message()));
+    }
+    return absl::OkStatus();
+  }
+
+  const std::string& dir() const { return dir_; }
+
+  // Writes `text` to dir/file and remembers it.
+  absl::Status Write(const std::string& file, const std::string& text) {
+    std::ofstream out(dir_ + "/" + file, std::ios::trunc);
+    out << text;
+    out.close();
+    if (!out) return absl::DataLossError(absl::StrCat("cannot write ", dir_, "/", file));
+    files_.push_back(name_ + "/" + file);
+    return absl::OkStatus();
+  }
+
+  // Writes the gnuplot script and, when plotting, runs it; `pngs` are the
+  // images it draws.
+  absl::Status Plot(const std::string& script, const std::vector<std::string>& pngs) {
+    const std::string file = name_ + ".gp";
+    if (absl::Status s = Write(file, script); !s.ok()) return s;
+    if (!options_.plot) return absl::OkStatus();
+    if (absl::Status s = RunGnuplot(options_.gnuplot, dir_, file); !s.ok()) return s;
+    for (const std::string& png : pngs) {
+      std::error_code ec;
+      if (std::filesystem::file_size(dir_ + "/" + png, ec) == 0 || ec) {
+        return absl::InternalError(absl::StrCat("gnuplot did not draw ", dir_, "/", png));
+      }
+      files_.push_back(name_ + "/" + png);
+    }
+    return absl::OkStatus();
+  }
+
+  // Records a file written by someone else into dir().
+  void Add(const std::string& file) { files_.push_back(name_ + "/" + file); }
+
+  std::vector<std::string> files() const { return files_; }
+
+ private:
+  const ExperimentOptions& options_;
+  const std::string name_;
+  const std::string dir_;
+  std::vector<std::string> files_;
+};
+
+// A number as CSV and gnuplot read it ("" for non-finite).
+std::string Num(double x);
+// "mean ± se" with `digits` decimals.
+std::string FormatMeanSe(const MeanSe& m, int digits = 3);
+
+// Appends the CSV rows of one job: one per iteration, then a final row at
+// iteration K holding the final test return and rho_K.
+void AppendCsvRows(const std::string& experiment, const Variant& variant, const ExperimentJob& job,
+                   const JobOutcome& outcome, std::string* csv, double final_v_hat = NAN);
+
+// ------------------------------------------------------------ claims
+
+std::string ClaimsTable(const std::vector<ClaimResult>& claims);
+// The claim "a > b" on paired samples (PairedVerdict).
+ClaimResult Claim(std::string text, const std::vector<double>& a, const std::vector<double>& b);
+// "exact grad V vs the paper's form": whether it changes the outcome.
+ClaimResult ExactVsPaper(const std::string& label, const std::vector<double>& exact,
+                         const std::vector<double>& paper);
+
+// ------------------------------------------------------------ J(eta, tau) of the illustrative task
+
+// Test episodes per point of the J(eta, tau) background (its Monte Carlo
+// error is about 0.1 / sqrt(1000) of a return of 10 to 19).
+inline constexpr int kGridEpisodes = 1000;
+
+struct Grid {
+  std::vector<double> etas, taus;
+  std::vector<std::vector<double>> j;  // [eta index][tau index]
+};
+
+// J(eta, tau) of the 1-D lq task, each point from `episodes` test episodes.
+absl::StatusOr<Grid> LqReturnGrid(double eta_min, double eta_max, double tau_min, double tau_max,
+                                  int eta_points, int tau_points, int episodes, int threads,
+                                  uint64_t seed);
+std::string GridDat(const Grid& grid);
+// gnuplot lines that turn J.dat into contour lines (contours.dat).
+std::string ContourPreamble(const std::string& grid_file);
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_CLIENT_EXPERIMENTS_SUPPORT_H_

@@ -1,0 +1,474 @@
+// Round trips of every protobuf <-> domain mapping in proto/convert.h.
+//
+// Each test fills every field of a domain value with a distinct, non-default
+// value, converts it to its message and back, and compares field by field
+// (a field forgotten in either direction comes back as its default). The
+// request mapping is also checked from the proto side: optional fields
+// left unset stay unset, so defaults are resolved once, by ResolveJobSpec.
+#include "proto/convert.h"
+
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "common/names.h"
+#include "gmock/gmock.h"
+#include "google/protobuf/util/message_differencer.h"
+#include "gtest/gtest.h"
+
+namespace rpgpe {
+namespace {
+
+using ::testing::HasSubstr;
+
+Eigen::VectorXd Vec(std::vector<double> v) {
+  return Eigen::Map<Eigen::VectorXd>(v.data(), static_cast<Eigen::Index>(v.size()));
+}
+
+void ExpectSameDist(const SearchDistribution& a, const SearchDistribution& b) {
+  EXPECT_EQ(a.eta, b.eta);
+  EXPECT_EQ(a.tau, b.tau);
+}
+
+void ExpectSameRecord(const IterationRecord& a, const IterationRecord& b) {
+  EXPECT_EQ(a.iteration, b.iteration);
+  ExpectSameDist(a.before, b.before);
+  ExpectSameDist(a.after, b.after);
+  EXPECT_EQ(a.returns, b.returns);
+  EXPECT_EQ(a.total_steps, b.total_steps);
+  EXPECT_EQ(a.mean_return, b.mean_return);
+  EXPECT_EQ(a.lambda, b.lambda);
+  EXPECT_EQ(a.baseline, b.baseline);
+  EXPECT_EQ(a.v_hat, b.v_hat);
+  EXPECT_EQ(a.grad_j_norm, b.grad_j_norm);
+  EXPECT_EQ(a.direction_norm, b.direction_norm);
+  EXPECT_EQ(a.direction, b.direction);
+  EXPECT_EQ(a.test_return, b.test_return);
+  EXPECT_EQ(a.seconds, b.seconds);
+}
+
+void ExpectSameResult(const TrainingResult& a, const TrainingResult& b) {
+  ExpectSameDist(a.dist, b.dist);
+  EXPECT_EQ(a.test_return, b.test_return);
+  EXPECT_EQ(a.iterations, b.iterations);
+}
+
+void ExpectSameProblem(const RolloutProblem& a, const RolloutProblem& b) {
+  EXPECT_EQ(a.env.name, b.env.name);
+  EXPECT_EQ(a.env.params, b.env.params);
+  EXPECT_EQ(a.policy.kind, b.policy.kind);
+  EXPECT_EQ(a.policy.features, b.policy.features);
+  EXPECT_EQ(a.policy.bias, b.policy.bias);
+  EXPECT_EQ(a.policy.rbf_centers, b.policy.rbf_centers);
+  EXPECT_EQ(a.policy.rbf_width, b.policy.rbf_width);
+  EXPECT_EQ(a.policy.hidden, b.policy.hidden);
+  EXPECT_EQ(a.policy.output_tanh_scale, b.policy.output_tanh_scale);
+  EXPECT_EQ(a.horizon, b.horizon);
+  EXPECT_EQ(a.discount, b.discount);
+  EXPECT_EQ(a.seed, b.seed);
+}
+
+void ExpectSameSpec(const JobSpec& a, const JobSpec& b) {
+  ExpectSameProblem(a.problem, b.problem);
+  EXPECT_EQ(a.method, b.method);
+  EXPECT_EQ(a.variance_gradient, b.variance_gradient);
+  EXPECT_EQ(a.step.kind, b.step.kind);
+  EXPECT_EQ(a.step.alpha, b.step.alpha);
+  EXPECT_EQ(a.step.learning_rate, b.step.learning_rate);
+  EXPECT_EQ(a.step.beta1, b.step.beta1);
+  EXPECT_EQ(a.step.beta2, b.step.beta2);
+  EXPECT_EQ(a.step.epsilon, b.step.epsilon);
+  EXPECT_EQ(a.step.tau_floor, b.step.tau_floor);
+  EXPECT_EQ(a.lambda.kind, b.lambda.kind);
+  EXPECT_EQ(a.lambda.lambda0, b.lambda.lambda0);
+  EXPECT_EQ(a.lambda.factor, b.lambda.factor);
+  EXPECT_EQ(a.lambda.min, b.lambda.min);
+  EXPECT_EQ(a.lambda.max, b.lambda.max);
+  EXPECT_EQ(a.sampling, b.sampling);
+  EXPECT_EQ(a.samples, b.samples);
+  EXPECT_EQ(a.iterations, b.iterations);
+  EXPECT_EQ(a.eta_init, b.eta_init);
+  EXPECT_EQ(a.initial_eta, b.initial_eta);
+  EXPECT_EQ(a.initial_tau, b.initial_tau);
+  EXPECT_EQ(a.initial_tau_vector, b.initial_tau_vector);
+  EXPECT_EQ(a.test_episodes, b.test_episodes);
+  EXPECT_EQ(a.test_interval, b.test_interval);
+}
+
+// A spec with no field at its default.
+JobSpec FullSpec() {
+  JobSpec s;
+  s.problem.env = {"mountain-car", {{"max_force", 2.5}, {"mass", 0.25}}};
+  s.problem.policy.kind = "mlp";
+  s.problem.policy.features = "rbf";
+  s.problem.policy.bias = true;
+  s.problem.policy.rbf_centers = {{-1.0, 0.5}, {2.0}};
+  s.problem.policy.rbf_width = 0.75;
+  s.problem.policy.hidden = {8, 4};
+  s.problem.policy.output_tanh_scale = 1.5;
+  s.problem.horizon = 33;
+  s.problem.discount = 0.875;
+  s.problem.seed = 0xfedcba9876543210ull;
+  s.method = Method::kPgpeOb;
+  s.variance_gradient = VarianceGradient::kExact;
+  s.step = {StepKind::kAdam, 0.5, 0.02, 0.8, 0.99, 1e-7, 0.03};
+  s.lambda = {LambdaKind::kFixed, 2e-5, 3.0, 1e-7, 1e-3};
+  s.sampling = Sampling::kSymmetric;
+  s.samples = 12;
+  s.iterations = 77;
+  s.eta_init = EtaInit::kZero;
+  s.initial_eta = Vec({0.1, -0.2});
+  s.initial_tau = 0.6;
+  s.initial_tau_vector = Vec({0.3, 0.4});
+  s.test_episodes = 9;
+  s.test_interval = 4;
+  return s;
+}
+
+IterationRecord FullRecord() {
+  IterationRecord r;
+  r.iteration = 41;
+  r.before = {Vec({1.0, 2.0}), Vec({0.5, 0.25})};
+  r.after = {Vec({1.5, 2.5}), Vec({0.75, 0.125})};
+  r.returns = Vec({-1.0, 3.5, 1e-300});
+  r.total_steps = 123456789012;
+  r.mean_return = 0.8333;
+  r.lambda = 1e-5;
+  r.baseline = -0.25;
+  r.v_hat = 17.5;
+  r.grad_j_norm = 2.25;
+  r.direction_norm = 3.125;
+  r.direction = Vec({0.1, 0.2, 0.3, 0.4});
+  r.test_return = -7.5;
+  r.seconds = 0.0625;
+  return r;
+}
+
+TEST(Convert, JobRequestRoundTripsFromTheDomainSide) {
+  JobRequest r;
+  r.name = "my job";
+  r.env = {"lq", {{"noise", 0.5}}};
+  r.policy = {"mlp", "identity", false, {{1.0}, {2.0, 3.0}}, 0.5, {16}, 2.0};
+  r.method = "pgpe";
+  r.variance_gradient = "exact";
+  r.step = {"adam", 0.5, 0.01, 0.8, 0.9, 1e-6, 0.02};
+  r.lambda = {"fixed", 1e-4, 5.0, 1e-6, 1e-3};
+  r.sampling = "symmetric";
+  r.samples = 14;
+  r.horizon = 21;
+  r.iterations = 3;
+  r.test_episodes = 5;
+  r.test_interval = 2;
+  r.discount = 0.9;
+  r.seed = 99;
+  r.eta_init = "zero";
+  r.initial_eta = {1.0, 2.0};
+  r.initial_tau = 0.7;
+  r.initial_tau_vector = {0.1, 0.2};
+
+  const JobRequest back = JobRequestFromProto(JobRequestToProto(r));
+  EXPECT_EQ(back.name, r.name);
+  EXPECT_EQ(back.env.name, r.env.name);
+  EXPECT_EQ(back.env.params, r.env.params);
+  EXPECT_EQ(back.policy.kind, r.policy.kind);
+  EXPECT_EQ(back.policy.features, r.policy.features);
+  EXPECT_EQ(back.policy.bias, r.policy.bias);
+  EXPECT_EQ(back.policy.rbf_centers, r.policy.rbf_centers);
+  EXPECT_EQ(back.policy.rbf_width, r.policy.rbf_width);
+  EXPECT_EQ(back.policy.hidden, r.policy.hidden);
+  EXPECT_EQ(back.policy.output_tanh_scale, r.policy.output_tanh_scale);
+  EXPECT_EQ(back.method, r.method);
+  EXPECT_EQ(back.variance_gradient, r.variance_gradient);
+  EXPECT_EQ(back.step.kind, r.step.kind);
+  EXPECT_EQ(back.step.alpha, r.step.alpha);
+  EXPECT_EQ(back.step.learning_rate, r.step.learning_rate);
+  EXPECT_EQ(back.step.beta1, r.step.beta1);
+  EXPECT_EQ(back.step.beta2, r.step.beta2);
+  EXPECT_EQ(back.step.epsilon, r.step.epsilon);
+  EXPECT_EQ(back.step.tau_floor, r.step.tau_floor);
+  EXPECT_EQ(back.lambda.kind, r.lambda.kind);
+  EXPECT_EQ(back.lambda.lambda0, r.lambda.lambda0);
+  EXPECT_EQ(back.lambda.factor, r.lambda.factor);
+  EXPECT_EQ(back.lambda.min, r.lambda.min);
+  EXPECT_EQ(back.lambda.max, r.lambda.max);
+  EXPECT_EQ(back.sampling, r.sampling);
+  EXPECT_EQ(back.samples, r.samples);
+  EXPECT_EQ(back.horizon, r.horizon);
+  EXPECT_EQ(back.iterations, r.iterations);
+  EXPECT_EQ(back.test_episodes, r.test_episodes);
+  EXPECT_EQ(back.test_interval, r.test_interval);
+  EXPECT_EQ(back.discount, r.discount);
+  EXPECT_EQ(back.seed, r.seed);
+  EXPECT_EQ(back.eta_init, r.eta_init);
+  EXPECT_EQ(back.initial_eta, r.initial_eta);
+  EXPECT_EQ(back.initial_tau, r.initial_tau);
+  EXPECT_EQ(back.initial_tau_vector, r.initial_tau_vector);
+}
+
+TEST(Convert, UnsetRequestFieldsStayUnset) {
+  const v1::JobSpec empty;
+  const JobRequest request = JobRequestFromProto(empty);
+  EXPECT_FALSE(request.samples.has_value());
+  EXPECT_FALSE(request.horizon.has_value());
+  EXPECT_FALSE(request.discount.has_value());
+  EXPECT_FALSE(request.seed.has_value());
+  EXPECT_FALSE(request.step.alpha.has_value());
+  EXPECT_FALSE(request.lambda.lambda0.has_value());
+  EXPECT_FALSE(request.policy.bias.has_value());
+  EXPECT_FALSE(request.policy.rbf_width.has_value());
+  const v1::JobSpec proto = JobRequestToProto(request);
+  EXPECT_FALSE(proto.has_samples() || proto.has_horizon() || proto.has_discount() ||
+               proto.has_iterations() || proto.has_seed() || proto.has_initial_tau() ||
+               proto.has_test_episodes() || proto.has_test_interval());
+  EXPECT_FALSE(proto.step().has_alpha() || proto.step().has_learning_rate() ||
+               proto.step().has_beta1() || proto.step().has_beta2() || proto.step().has_epsilon() ||
+               proto.step().has_tau_floor());
+  EXPECT_FALSE(proto.lambda().has_lambda0() || proto.lambda().has_factor() ||
+               proto.lambda().has_min() || proto.lambda().has_max());
+  EXPECT_FALSE(proto.policy().has_bias() || proto.policy().has_rbf_width() ||
+               proto.policy().has_output_tanh_scale());
+}
+
+TEST(Convert, ResolvedSpecRoundTripsWithEveryField) {
+  const JobSpec spec = FullSpec();
+  const v1::JobSpec proto = JobSpecToProto(spec, "named");
+  EXPECT_EQ(proto.name(), "named");
+  absl::StatusOr<JobSpec> back = DecodeJobSpec(proto);
+  ASSERT_TRUE(back.ok()) << back.status();
+  ExpectSameSpec(*back, spec);
+  // A resolved spec is its own request: resolving it again changes nothing.
+  JobRequest request;
+  request.env.name = "lq";
+  absl::StatusOr<JobSpec> resolved = ResolveJobSpec(request);
+  ASSERT_TRUE(resolved.ok()) << resolved.status();
+  absl::StatusOr<JobSpec> again = ResolveJobSpec(RequestFor(*resolved));
+  ASSERT_TRUE(again.ok()) << again.status();
+  ExpectSameSpec(*again, *resolved);
+}
+
+TEST(Convert, DecodingASpecWithAMissingFieldNamesIt) {
+  v1::JobSpec proto = JobSpecToProto(FullSpec());
+  proto.clear_horizon();
+  absl::StatusOr<JobSpec> spec = DecodeJobSpec(proto);
+  ASSERT_FALSE(spec.ok());
+  EXPECT_THAT(spec.status().message(), HasSubstr("horizon"));
+  proto = JobSpecToProto(FullSpec());
+  proto.set_method("nope");
+  spec = DecodeJobSpec(proto);
+  ASSERT_FALSE(spec.ok());
+  EXPECT_THAT(spec.status().message(), HasSubstr("method"));
+}
+
+TEST(Convert, IterationRecordRoundTrips) {
+  ExpectSameRecord(IterationRecordFromProto(IterationRecordToProto(FullRecord())), FullRecord());
+  IterationRecord untested = FullRecord();
+  untested.test_return.reset();
+  EXPECT_FALSE(IterationRecordFromProto(IterationRecordToProto(untested)).test_return.has_value());
+}
+
+TEST(Convert, TrainerStateRoundTrips) {
+  TrainerState s;
+  s.iteration = 12;
+  s.dist = {Vec({1.0, -1.0}), Vec({0.5, 2.0})};
+  s.lambda = 3e-4;
+  s.previous_mean_return = -2.5;
+  s.optimizer.m = Vec({0.1, 0.2, 0.3, 0.4});
+  s.optimizer.v = Vec({0.5, 0.6, 0.7, 0.8});
+  s.optimizer.t = 11;
+  absl::StatusOr<TrainerState> back = TrainerStateFromProto(TrainerStateToProto(s));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->iteration, s.iteration);
+  ExpectSameDist(back->dist, s.dist);
+  EXPECT_EQ(back->lambda, s.lambda);
+  EXPECT_EQ(back->previous_mean_return, s.previous_mean_return);
+  EXPECT_EQ(back->optimizer.m, s.optimizer.m);
+  EXPECT_EQ(back->optimizer.v, s.optimizer.v);
+  EXPECT_EQ(back->optimizer.t, s.optimizer.t);
+
+  s.previous_mean_return.reset();
+  back = TrainerStateFromProto(TrainerStateToProto(s));
+  ASSERT_TRUE(back.ok());
+  EXPECT_FALSE(back->previous_mean_return.has_value());
+  // Adam moments of the wrong size are rejected.
+  v1::TrainerState bad = TrainerStateToProto(s);
+  bad.add_adam_m(1.0);
+  EXPECT_FALSE(TrainerStateFromProto(bad).ok());
+}
+
+TEST(Convert, TrainingResultRoundTrips) {
+  TrainingResult r{{Vec({0.5}), Vec({0.25})}, -3.5, 50};
+  ExpectSameResult(TrainingResultFromProto(TrainingResultToProto(r)), r);
+}
+
+TEST(Convert, EveryJobStateRoundTripsAndUnspecifiedIsRejected) {
+  for (JobState s : {JobState::kPending, JobState::kWaitingForWorkers, JobState::kRunning,
+                     JobState::kSucceeded, JobState::kFailed, JobState::kCancelled}) {
+    absl::StatusOr<JobState> back = JobStateFromProto(JobStateToProto(s));
+    ASSERT_TRUE(back.ok()) << JobStateName(s);
+    EXPECT_EQ(*back, s);
+  }
+  EXPECT_FALSE(JobStateFromProto(v1::JOB_STATE_UNSPECIFIED).ok());
+  EXPECT_FALSE(JobStateFromProto(static_cast<v1::JobState>(42)).ok());
+}
+
+Job FullJob() {
+  Job job;
+  job.id = "j-7";
+  job.name = "seven";
+  job.spec = FullSpec();
+  job.state = JobState::kRunning;
+  job.iteration = 41;
+  job.dist = {Vec({1.0, 2.0}), Vec({0.5, 0.25})};
+  job.lambda = 2e-6;
+  job.latest = FullRecord();
+  job.error = "none yet";
+  job.result = TrainingResult{{Vec({9.0}), Vec({8.0})}, 1.25, 41};
+  job.created_unix_ms = 1700000000000;
+  job.updated_unix_ms = 1700000000123;
+  return job;
+}
+
+void ExpectSameJob(const Job& a, const Job& b, bool latest_vectors_dropped) {
+  EXPECT_EQ(a.id, b.id);
+  EXPECT_EQ(a.name, b.name);
+  ExpectSameSpec(a.spec, b.spec);
+  EXPECT_EQ(a.state, b.state);
+  EXPECT_EQ(a.iteration, b.iteration);
+  ExpectSameDist(a.dist, b.dist);
+  EXPECT_EQ(a.lambda, b.lambda);
+  ASSERT_EQ(a.latest.has_value(), b.latest.has_value());
+  if (a.latest.has_value()) {
+    IterationRecord expected = *b.latest;
+    if (latest_vectors_dropped) {
+      expected.before = {};
+      expected.after = {};
+      expected.direction = Eigen::VectorXd();
+    }
+    ExpectSameRecord(*a.latest, expected);
+  }
+  EXPECT_EQ(a.error, b.error);
+  ASSERT_EQ(a.result.has_value(), b.result.has_value());
+  if (a.result.has_value()) ExpectSameResult(*a.result, *b.result);
+  EXPECT_EQ(a.created_unix_ms, b.created_unix_ms);
+  EXPECT_EQ(a.updated_unix_ms, b.updated_unix_ms);
+}
+
+TEST(Convert, JobRoundTripsWithTheLatestRecordWithoutItsVectors) {
+  absl::StatusOr<Job> back = JobFromProto(JobToProto(FullJob()));
+  ASSERT_TRUE(back.ok()) << back.status();
+  ExpectSameJob(*back, FullJob(), /*latest_vectors_dropped=*/true);
+  // A job before its first iteration has no latest record and no result.
+  Job fresh = FullJob();
+  fresh.latest.reset();
+  fresh.result.reset();
+  back = JobFromProto(JobToProto(fresh));
+  ASSERT_TRUE(back.ok()) << back.status();
+  ExpectSameJob(*back, fresh, true);
+}
+
+TEST(Convert, JobSummaryRoundTrips) {
+  JobSummary s{"j-3", "three", JobState::kFailed, 4, 50, "brush", "pgpe-ob", -1.5, "diverged"};
+  absl::StatusOr<JobSummary> back = JobSummaryFromProto(JobSummaryToProto(s));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->id, s.id);
+  EXPECT_EQ(back->name, s.name);
+  EXPECT_EQ(back->state, s.state);
+  EXPECT_EQ(back->iteration, s.iteration);
+  EXPECT_EQ(back->iterations, s.iterations);
+  EXPECT_EQ(back->env, s.env);
+  EXPECT_EQ(back->method, s.method);
+  EXPECT_EQ(back->mean_return, s.mean_return);
+  EXPECT_EQ(back->error, s.error);
+  s.mean_return.reset();  // not started: no mean return, not 0
+  back = JobSummaryFromProto(JobSummaryToProto(s));
+  ASSERT_TRUE(back.ok());
+  EXPECT_FALSE(back->mean_return.has_value());
+}
+
+TEST(Convert, JobEventsRoundTrip) {
+  JobEvent record_event;
+  record_event.record = FullRecord();
+  record_event.job = FullJob();
+  absl::StatusOr<JobEvent> back = JobEventFromProto(JobEventToProto(record_event));
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_TRUE(back->record.has_value());
+  ExpectSameRecord(*back->record, FullRecord());
+  EXPECT_FALSE(back->state.has_value());
+  Job expected = FullJob();
+  expected.latest.reset();  // events carry the job without its latest record
+  ExpectSameJob(back->job, expected, false);
+
+  JobEvent state_event;
+  state_event.state = JobState::kSucceeded;
+  state_event.job = FullJob();
+  back = JobEventFromProto(JobEventToProto(state_event));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_FALSE(back->record.has_value());
+  EXPECT_EQ(back->state, JobState::kSucceeded);
+}
+
+TEST(Convert, WorkerInfoRoundTrips) {
+  WorkerInfo w{"w-1a2b3c4d-3", "10.1.2.3:7000", 8, "node-3", 1700000000456, 11, 2, 1234};
+  const WorkerInfo back = WorkerInfoFromProto(WorkerInfoToProto(w));
+  EXPECT_EQ(back.id, w.id);
+  EXPECT_EQ(back.address, w.address);
+  EXPECT_EQ(back.threads, w.threads);
+  EXPECT_EQ(back.name, w.name);
+  EXPECT_EQ(back.last_heartbeat_unix_ms, w.last_heartbeat_unix_ms);
+  EXPECT_EQ(back.chunks_done, w.chunks_done);
+  EXPECT_EQ(back.chunks_failed, w.chunks_failed);
+  EXPECT_EQ(back.rollouts_done, w.rollouts_done);
+}
+
+TEST(Convert, RolloutProblemRoundTrips) {
+  const RolloutProblem problem = FullSpec().problem;
+  ExpectSameProblem(RolloutProblemFromProto(RolloutProblemToProto(problem)), problem);
+}
+
+TEST(Convert, ChunkRequestRoundTrips) {
+  const RolloutProblem problem = FullSpec().problem;
+  const SearchDistribution dist{Vec({1.0, 2.0, 3.0}), Vec({0.1, 0.2, 0.3})};
+  for (SampleKind kind : {SampleKind::kTrain, SampleKind::kTest}) {
+    const RolloutBatch chunk{&problem, &dist, Sampling::kSymmetric, kind, 17, 4, 10};
+    absl::StatusOr<OwnedRolloutBatch> back =
+        EvaluateBatchRequestFromProto(EvaluateBatchRequestToProto(chunk, "j-9"));
+    ASSERT_TRUE(back.ok()) << back.status();
+    ExpectSameProblem(back->problem, problem);
+    ExpectSameDist(back->dist, dist);
+    EXPECT_EQ(back->sampling, Sampling::kSymmetric);
+    EXPECT_EQ(back->kind, kind);
+    EXPECT_EQ(back->iteration, 17);
+    EXPECT_EQ(back->begin, 4);
+    EXPECT_EQ(back->end, 10);
+    EXPECT_EQ(back->job_id, "j-9");
+  }
+}
+
+TEST(Convert, ChunkRequestWithAnUnknownKindOrSamplingIsRejectedNamingTheField) {
+  const RolloutProblem problem = FullSpec().problem;
+  const SearchDistribution dist{Vec({1.0}), Vec({0.1})};
+  const RolloutBatch chunk{&problem, &dist, Sampling::kIid, SampleKind::kTrain, 0, 0, 1};
+  v1::EvaluateBatchRequest proto = EvaluateBatchRequestToProto(chunk, "j-1");
+  proto.set_kind(static_cast<v1::SampleKind>(7));
+  absl::StatusOr<OwnedRolloutBatch> back = EvaluateBatchRequestFromProto(proto);
+  ASSERT_FALSE(back.ok());
+  EXPECT_THAT(back.status().message(), HasSubstr("kind"));
+  proto = EvaluateBatchRequestToProto(chunk, "j-1");
+  proto.set_sampling("sobol");
+  back = EvaluateBatchRequestFromProto(proto);
+  ASSERT_FALSE(back.ok());
+  EXPECT_THAT(back.status().message(), HasSubstr("sampling"));
+}
+
+TEST(Convert, RolloutResultsRoundTrip) {
+  const std::vector<RolloutResult> results = {{-1.5, 40}, {2.25, 3}, {0.0, 0}};
+  const std::vector<RolloutResult> back = RolloutResultsFromProto(RolloutResultsToProto(results));
+  ASSERT_EQ(back.size(), results.size());
+  for (size_t i = 0; i < results.size(); ++i) {
+    EXPECT_EQ(back[i].ret, results[i].ret);
+    EXPECT_EQ(back[i].steps, results[i].steps);
+  }
+}
+
+}  // namespace
+}  // namespace rpgpe

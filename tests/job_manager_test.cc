@@ -1,0 +1,369 @@
+// JobManager without processes or sockets: an in-memory SQLite job store, a
+// fake clock and in-process rollout backends. Covers submission, watching,
+// cancellation, recovery after a shutdown mid-job (bit-identical to an
+// uninterrupted run) and the failure paths.
+#include "server/job_manager.h"
+
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/synchronization/mutex.h"
+#include "common/names.h"
+#include "common/rollout_backend.h"
+#include "common/trainer.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "server/clock.h"
+#include "server/job_store.h"
+
+namespace rpgpe {
+namespace {
+
+using ::testing::HasSubstr;
+
+constexpr auto kGenerous = std::chrono::seconds(30);
+
+// Wall time moves only when a test says so; monotonic time follows it.
+class FakeClock : public Clock {
+ public:
+  int64_t NowUnixMs() override { return now_.load(); }
+  int64_t MonotonicMs() override { return now_.load(); }
+  void Set(int64_t ms) { now_ = ms; }
+
+ private:
+  std::atomic<int64_t> now_{1'700'000'000'000};
+};
+
+// An in-process backend that can hold the training batch of one iteration
+// until released (or until its job is stopped: then Cancelled), and can be
+// told to fail.
+class ControlledBackend : public RolloutBackend {
+ public:
+  struct Control {
+    absl::Mutex mu;
+    int64_t hold_iteration ABSL_GUARDED_BY(mu) = -1;  // -1: hold nothing
+    bool held ABSL_GUARDED_BY(mu) = false;            // a batch is being held
+    bool release ABSL_GUARDED_BY(mu) = false;
+    absl::Status failure ABSL_GUARDED_BY(mu);  // returned for every batch when set
+
+    // Waits until a batch is held; false after kGenerous.
+    bool WaitHeld() {
+      absl::MutexLock lock(&mu);
+      return mu.AwaitWithTimeout(absl::Condition(&held), absl::Seconds(30));
+    }
+  };
+
+  ControlledBackend(Control* control, const std::atomic<bool>* stop)
+      : control_(control), stop_(stop), inner_(1) {}
+
+  absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override {
+    {
+      absl::MutexLock lock(&control_->mu);
+      if (!control_->failure.ok()) return control_->failure;
+      if (batch.kind == SampleKind::kTrain && batch.iteration == control_->hold_iteration) {
+        control_->held = true;
+        auto released = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(control_->mu) {
+          return control_->release || stop_->load();
+        };
+        while (!released())
+          control_->mu.AwaitWithTimeout(absl::Condition(&released), absl::Milliseconds(10));
+        if (!control_->release) return absl::CancelledError("job stopped");
+      }
+    }
+    return inner_.Evaluate(batch);
+  }
+
+ private:
+  Control* const control_;
+  const std::atomic<bool>* const stop_;
+  InProcessBackend inner_;
+};
+
+JobRequest LqRequest(int iterations = 6) {
+  JobRequest request;
+  request.name = "lq job";
+  request.env.name = "lq";
+  request.method = "r-pgpe-ob";
+  request.samples = 6;
+  request.iterations = iterations;
+  request.seed = 11;
+  request.test_episodes = 5;
+  return request;
+}
+
+// The records `rpgpe local` gives for the same request.
+std::vector<IterationRecord> LocalRecords(const JobRequest& request, TrainingResult* result) {
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
+  EXPECT_TRUE(spec.ok()) << spec.status();
+  InProcessBackend backend(1);
+  absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(*spec, &backend);
+  EXPECT_TRUE(trainer.ok()) << trainer.status();
+  TrainerState state = (*trainer)->InitialState();
+  std::vector<IterationRecord> records;
+  absl::StatusOr<TrainingResult> r =
+      (*trainer)->Run(&state, [&](const IterationRecord& record, const TrainerState&) {
+        records.push_back(record);
+        return absl::OkStatus();
+      });
+  EXPECT_TRUE(r.ok()) << r.status();
+  if (result != nullptr && r.ok()) *result = *r;
+  return records;
+}
+
+void ExpectSameRecords(const std::vector<IterationRecord>& a,
+                       const std::vector<IterationRecord>& b) {
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    SCOPED_TRACE(i);
+    EXPECT_EQ(a[i].iteration, b[i].iteration);
+    EXPECT_EQ(a[i].before.eta, b[i].before.eta);
+    EXPECT_EQ(a[i].before.tau, b[i].before.tau);
+    EXPECT_EQ(a[i].after.eta, b[i].after.eta);
+    EXPECT_EQ(a[i].after.tau, b[i].after.tau);
+    EXPECT_EQ(a[i].returns, b[i].returns);
+    EXPECT_EQ(a[i].mean_return, b[i].mean_return);
+    EXPECT_EQ(a[i].lambda, b[i].lambda);
+    EXPECT_EQ(a[i].baseline, b[i].baseline);
+    EXPECT_EQ(a[i].direction, b[i].direction);
+    EXPECT_EQ(a[i].test_return, b[i].test_return);
+  }
+}
+
+class JobManagerTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(":memory:");
+    ASSERT_TRUE(store.ok()) << store.status();
+    store_ = *std::move(store);
+  }
+
+  std::unique_ptr<JobManager> NewManager(JobManagerOptions options = {}) {
+    return std::make_unique<JobManager>(
+        store_.get(),
+        [this](const JobRunContext& context) -> std::unique_ptr<RolloutBackend> {
+          return std::make_unique<ControlledBackend>(&control_, context.stop);
+        },
+        &clock_, options);
+  }
+
+  // Watches `id` to its end; returns the events.
+  static std::vector<JobEvent> WatchToEnd(JobManager& jobs, const std::string& id,
+                                          int64_t from = 0) {
+    std::vector<JobEvent> events;
+    const auto deadline = std::chrono::steady_clock::now() + kGenerous;
+    absl::Status s = jobs.Watch(
+        id, from,
+        [&](const JobEvent& e) {
+          events.push_back(e);
+          return true;
+        },
+        [&] { return std::chrono::steady_clock::now() > deadline; });
+    EXPECT_TRUE(s.ok()) << s;
+    return events;
+  }
+
+  FakeClock clock_;
+  ControlledBackend::Control control_;
+  std::unique_ptr<JobStore> store_;
+};
+
+TEST_F(JobManagerTest, SubmittedJobTrainsLikeLocalAndIsReportedDone) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  clock_.Set(5000);
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  std::vector<JobEvent> events = WatchToEnd(*jobs, *id);
+
+  TrainingResult local_result;
+  const std::vector<IterationRecord> local = LocalRecords(LqRequest(), &local_result);
+  std::vector<IterationRecord> watched;
+  for (const JobEvent& e : events) {
+    if (e.record.has_value()) watched.push_back(*e.record);
+  }
+  ExpectSameRecords(watched, local);
+  ASSERT_FALSE(events.empty());
+  EXPECT_EQ(events.back().state, JobState::kSucceeded);
+
+  absl::StatusOr<std::vector<IterationRecord>> history = jobs->History(*id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ExpectSameRecords(*history, local);
+  absl::StatusOr<TrainingResult> result = jobs->Result(*id);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->test_return, local_result.test_return);
+  EXPECT_EQ(result->dist.eta, local_result.dist.eta);
+
+  absl::StatusOr<Job> job = jobs->GetJob(*id);
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->name, "lq job");
+  EXPECT_EQ(job->state, JobState::kSucceeded);
+  EXPECT_EQ(job->iteration, 6);
+  EXPECT_EQ(job->created_unix_ms, 5000);
+  EXPECT_EQ(job->dist.eta, local.back().after.eta);
+  ASSERT_TRUE(job->latest.has_value());
+  EXPECT_EQ(job->latest->iteration, 5);
+  EXPECT_EQ(job->latest->before.dim(), 0);  // status carries no d-sized vectors
+
+  absl::StatusOr<std::vector<JobSummary>> list = jobs->ListJobs();
+  ASSERT_TRUE(list.ok()) << list.status();
+  ASSERT_EQ(list->size(), 1u);
+  EXPECT_EQ((*list)[0].id, *id);
+  EXPECT_EQ((*list)[0].env, "lq");
+  EXPECT_EQ((*list)[0].method, "r-pgpe-ob");
+  EXPECT_EQ((*list)[0].mean_return, local.back().mean_return);
+}
+
+TEST_F(JobManagerTest, WatchFromAnIterationReplaysOnlyTheRest) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  WatchToEnd(*jobs, *id);
+  std::vector<int64_t> iterations;
+  for (const JobEvent& e : WatchToEnd(*jobs, *id, /*from=*/4)) {
+    if (e.record.has_value()) iterations.push_back(e.record->iteration);
+  }
+  EXPECT_EQ(iterations, (std::vector<int64_t>{4, 5}));
+}
+
+TEST_F(JobManagerTest, ShutdownMidJobAndRecoverGiveTheUninterruptedHistory) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 3;
+  }
+  std::unique_ptr<JobManager> first = NewManager();
+  absl::StatusOr<std::string> id = first->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  ASSERT_TRUE(control_.WaitHeld());
+  first->Shutdown();  // the held batch returns Cancelled; the job stays unfinished
+  absl::StatusOr<Job> stopped = first->GetJob(*id);
+  ASSERT_TRUE(stopped.ok()) << stopped.status();
+  EXPECT_FALSE(IsFinal(stopped->state)) << JobStateName(stopped->state);
+  EXPECT_EQ(stopped->iteration, 3);
+  EXPECT_EQ(first->Submit(LqRequest()).status().code(), absl::StatusCode::kUnavailable);
+  first.reset();
+
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = -1;
+  }
+  std::unique_ptr<JobManager> second = NewManager();
+  ASSERT_TRUE(second->Recover().ok());
+  WatchToEnd(*second, *id);
+  absl::StatusOr<std::vector<IterationRecord>> history = second->History(*id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ExpectSameRecords(*history, LocalRecords(LqRequest(), nullptr));
+  EXPECT_EQ(second->GetJob(*id)->state, JobState::kSucceeded);
+}
+
+TEST_F(JobManagerTest, CancelStopsARunningJobAndIsFinal) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 2;
+  }
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  ASSERT_TRUE(control_.WaitHeld());
+  absl::StatusOr<Job> cancelled = jobs->Cancel(*id);
+  ASSERT_TRUE(cancelled.ok()) << cancelled.status();
+  EXPECT_EQ(cancelled->state, JobState::kCancelled);
+  std::vector<JobEvent> events = WatchToEnd(*jobs, *id);
+  EXPECT_EQ(events.back().state, JobState::kCancelled);
+  EXPECT_EQ(jobs->GetJob(*id)->iteration, 2);
+
+  absl::StatusOr<Job> again = jobs->Cancel(*id);
+  EXPECT_EQ(again.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(again.status().message(), HasSubstr("cancelled"));
+  EXPECT_EQ(jobs->Result(*id).status().code(), absl::StatusCode::kFailedPrecondition);
+  // A recovering manager does not restart it.
+  jobs.reset();
+  std::unique_ptr<JobManager> next = NewManager();
+  ASSERT_TRUE(next->Recover().ok());
+  EXPECT_EQ(next->GetJob(*id)->state, JobState::kCancelled);
+}
+
+TEST_F(JobManagerTest, InvalidRequestIsRejectedNamingTheFieldAndStoresNothing) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  JobRequest request = LqRequest();
+  request.samples = 0;
+  absl::StatusOr<std::string> id = jobs->Submit(request);
+  EXPECT_EQ(id.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(id.status().message(), HasSubstr("samples"));
+  request = LqRequest();
+  request.env.name = "no-such-env";
+  EXPECT_THAT(jobs->Submit(request).status().message(), HasSubstr("env.name"));
+  EXPECT_TRUE(jobs->ListJobs()->empty());
+}
+
+TEST_F(JobManagerTest, EnvironmentFailureFailsTheJobWithItsMessage) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  JobRequest request = LqRequest();
+  request.initial_eta = {-1e300};  // lq diverges to a non-finite reward
+  request.initial_tau = 1e-300;
+  absl::StatusOr<std::string> id = jobs->Submit(request);
+  ASSERT_TRUE(id.ok()) << id.status();
+  std::vector<JobEvent> events = WatchToEnd(*jobs, *id);
+  EXPECT_EQ(events.back().state, JobState::kFailed);
+  absl::StatusOr<Job> job = jobs->GetJob(*id);
+  EXPECT_EQ(job->state, JobState::kFailed);
+  EXPECT_THAT(job->error, HasSubstr("non-finite"));
+  EXPECT_THAT(jobs->Result(*id).status().message(), HasSubstr("non-finite"));
+}
+
+TEST_F(JobManagerTest, BackendFailureFailsTheJob) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.failure = absl::UnavailableError("every worker is gone");
+  }
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  WatchToEnd(*jobs, *id);
+  absl::StatusOr<Job> job = jobs->GetJob(*id);
+  EXPECT_EQ(job->state, JobState::kFailed);
+  EXPECT_THAT(job->error, HasSubstr("every worker is gone"));
+}
+
+TEST_F(JobManagerTest, UnknownIdsAreNotFound) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  EXPECT_EQ(jobs->GetJob("j-9").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(jobs->Cancel("j-9").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(jobs->Result("j-9").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(jobs->History("j-9").status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(jobs->Watch(
+                    "j-9", 0, [](const JobEvent&) { return true; }, nullptr)
+                .code(),
+            absl::StatusCode::kNotFound);
+}
+
+TEST_F(JobManagerTest, JobsBeyondMaxRunningWaitPendingAndAllFinish) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 1;
+  }
+  JobManagerOptions options;
+  options.max_running_jobs = 1;
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  absl::StatusOr<std::string> a = jobs->Submit(LqRequest(3));
+  absl::StatusOr<std::string> b = jobs->Submit(LqRequest(3));
+  ASSERT_TRUE(a.ok() && b.ok());
+  ASSERT_TRUE(control_.WaitHeld());
+  EXPECT_EQ(jobs->GetJob(*b)->state, JobState::kPending);
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = -1;
+    control_.release = true;
+  }
+  WatchToEnd(*jobs, *a);
+  WatchToEnd(*jobs, *b);
+  EXPECT_EQ(jobs->GetJob(*a)->state, JobState::kSucceeded);
+  EXPECT_EQ(jobs->GetJob(*b)->state, JobState::kSucceeded);
+}
+
+}  // namespace
+}  // namespace rpgpe
