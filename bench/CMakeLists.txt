@@ -8,7 +8,7 @@ set_target_properties(rpgpe-bench PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_
 # (bench/load_test.cc). build/bin/rpgpe-loadtest --help lists the flags.
 add_executable(rpgpe-loadtest load_test.cc)
 target_include_directories(rpgpe-loadtest PRIVATE ${CLI11_INCLUDE_DIR})
-target_link_libraries(rpgpe-loadtest PRIVATE rpgpe_worker_lib rpgpe_convert rpgpe_test_support
+target_link_libraries(rpgpe-loadtest PRIVATE rpgpe_worker_lib rpgpe_common rpgpe_convert rpgpe_test_support
                       nlohmann_json::nlohmann_json)
 set_target_properties(rpgpe-loadtest PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
 add_dependencies(rpgpe-loadtest rpgpe-coordinator)

@@ -150,26 +150,20 @@ void BM_WireBytes(benchmark::State& state) {
   const int n = static_cast<int>(state.range(0));
   const int d = static_cast<int>(state.range(1));
   const SearchDistribution dist = Distribution(d);
-  v1::EvaluateBatchRequest request;
   RolloutProblem problem;
   problem.env = {"mountain-car", {}};
   problem.horizon = 40;
   problem.discount = 0.95;
   problem.seed = 7;
-  *request.mutable_problem() = RolloutProblemToProto(problem);
-  FromVector(dist.eta, request.mutable_eta());
-  FromVector(dist.tau, request.mutable_tau());
-  request.set_sampling("iid");
-  request.set_iteration(3);
-  request.set_begin(0);
-  request.set_end(n);
-  request.set_job_id("j-1");
-  v1::EvaluateBatchResponse response;
-  for (int i = 0; i < n; ++i) {
-    v1::SampleResult* r = response.add_results();
-    r->set_ret(-17.4 + 0.01 * i);
-    r->set_steps(40);
-  }
+  const RolloutBatch chunk{&problem, &dist, Sampling::kIid, SampleKind::kTrain, 3, 0, n};
+  const v1::ChunkRequest request = ChunkRequestToProto(1, "j-1", chunk);
+  ChunkAnswer answer;
+  answer.chunk_id = 1;
+  answer.binding = ChunkBinding{"j-1", 3, 0, n, SampleKind::kTrain};
+  std::vector<RolloutResult> results;
+  for (int i = 0; i < n; ++i) results.push_back({-17.4 + 0.01 * i, 40});
+  answer.results = results;
+  const v1::ChunkResult response = ChunkResultToProto(answer);
   size_t bytes = 0;
   for (auto _ : state) {
     bytes = request.ByteSizeLong() + response.ByteSizeLong();

@@ -52,10 +52,11 @@
 #include <vector>
 
 #include "common/names.h"
+#include "common/rollout_backend.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "tests/support/process.h"
-#include "worker/worker_service.h"
+#include "worker/chunk_evaluator.h"
 
 namespace {
 
@@ -273,49 +274,48 @@ class MemorySampler {
 
 // ------------------------------------------------------------------ simulated workers
 
-// W workers behind one server: each registers its own port and heartbeats.
-// Pacer threads walk their share of the workers once per heartbeat interval,
-// evenly spread, and start an asynchronous call (Register when the worker
-// has no id, else Heartbeat) unless the worker's previous call is still in
-// flight. A heartbeat answered NOT_FOUND registers again at once, as
-// worker/membership.cc does.
+// W simulated workers, each with a worker session of its own (its own
+// connection; gRPC's callback client API, so no thread is held per
+// worker), as W rpgpe-worker processes would have. The chunks they are
+// sent are evaluated for real (ChunkEvaluator over an in-process backend)
+// on one shared pool of evaluator threads, and answered on the session that
+// got them. A pacer thread heartbeats every session at the interval the
+// coordinator asks for, spread evenly, and times each acknowledgement.
 class WorkerFleet {
  public:
   struct Stats {
-    int64_t registrations = 0;
-    int64_t registration_failures = 0;
-    int64_t reregistrations = 0;  // NOT_FOUND answers
+    int64_t registrations = 0;          // sessions welcomed
+    int64_t registration_failures = 0;  // sessions that ended before their welcome
+    int64_t reregistrations = 0;        // sessions that ended after it (none expected)
     int64_t heartbeats = 0;
-    int64_t heartbeat_failures = 0;  // other errors (deadline, unavailable)
-    int64_t skipped = 0;             // previous call still in flight at the worker's slot
+    int64_t heartbeat_failures = 0;  // heartbeats never acknowledged
+    int64_t skipped = 0;             // always 0 (kept for the report's shape)
+    int64_t chunks = 0;              // chunks answered
     std::string first_error;
   };
 
-  WorkerFleet(const std::string& coordinator, const std::vector<int>& ports, int threads,
-              int64_t call_timeout_ms)
-      : call_timeout_ms_(call_timeout_ms) {
-    workers_.reserve(ports.size());
-    for (int port : ports) {
-      auto w = std::make_unique<Worker>();
-      w->address = "127.0.0.1:" + std::to_string(port);
-      w->name = "loadtest-" + std::to_string(port);
-      workers_.push_back(std::move(w));
+  WorkerFleet(const std::string& coordinator, int workers, int eval_threads)
+      : eval_threads_(std::max(1, eval_threads)) {
+    for (int t = 0; t < eval_threads_; ++t) {
+      evaluators_.emplace_back([this] { Evaluate(); });
     }
-    for (int t = 0; t < threads; ++t) {
+    sessions_.reserve(static_cast<size_t>(workers));
+    for (int w = 0; w < workers; ++w) {
       grpc::ChannelArguments args;
-      // A connection of its own per pacer, like separate worker processes.
-      args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
-      args.SetInt("rpgpe.loadtest.pacer", t);
-      stubs_.push_back(v1::Coordinator::NewStub(
-          grpc::CreateCustomChannel(coordinator, grpc::InsecureChannelCredentials(), args)));
+      args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);  // a connection of its own
+      args.SetInt("rpgpe.loadtest.worker", w);
+      auto channel =
+          grpc::CreateCustomChannel(coordinator, grpc::InsecureChannelCredentials(), args);
+      sessions_.push_back(
+          std::make_unique<Session>(this, channel, "loadtest-" + std::to_string(w)));
     }
-    for (int t = 0; t < threads; ++t)
-      pacers_.emplace_back([this, t, threads] { Pace(t, threads); });
+    for (auto& session : sessions_) session->Begin();
+    pacer_ = std::thread([this] { Pace(); });
   }
 
   ~WorkerFleet() { Stop(); }
 
-  // Stops pacing and waits for the calls in flight (each has a deadline).
+  // Stops heartbeating, ends every session and waits for them to close.
   void Stop() {
     {
       std::lock_guard<std::mutex> lock(mu_);
@@ -323,9 +323,10 @@ class WorkerFleet {
       stopping_ = true;
     }
     cv_.notify_all();
-    for (std::thread& t : pacers_) t.join();
-    std::unique_lock<std::mutex> lock(mu_);
-    cv_.wait(lock, [this] { return in_flight_ == 0; });
+    if (pacer_.joinable()) pacer_.join();
+    for (auto& session : sessions_) session->Cancel();
+    for (auto& session : sessions_) session->WaitDone();
+    for (std::thread& t : evaluators_) t.join();
   }
 
   int registered() const { return registered_.load(); }
@@ -338,151 +339,205 @@ class WorkerFleet {
   }
 
  private:
-  struct Worker {
-    std::string address;
-    std::string name;
-    std::string id;                 // written only by the one call in flight
-    std::atomic<bool> busy{false};  // a call is in flight
-    int pacer = 0;
-  };
+  class Session : public grpc::ClientBidiReactor<v1::WorkerMessage, v1::CoordinatorMessage> {
+   public:
+    Session(WorkerFleet* fleet, std::shared_ptr<grpc::Channel> channel, std::string name)
+        : fleet_(fleet), stub_(v1::WorkerHub::NewStub(channel)), name_(std::move(name)) {}
 
-  struct RegisterCall {
-    grpc::ClientContext context;
-    v1::RegisterWorkerRequest request;
-    v1::RegisterWorkerResponse response;
-    SteadyClock::time_point start;
-  };
-  struct HeartbeatCall {
-    grpc::ClientContext context;
-    v1::HeartbeatRequest request;
-    v1::HeartbeatResponse response;
-    SteadyClock::time_point start;
-  };
-
-  void Pace(int pacer, int pacers) {
-    std::vector<Worker*> mine;
-    for (size_t i = static_cast<size_t>(pacer); i < workers_.size();
-         i += static_cast<size_t>(pacers)) {
-      workers_[i]->pacer = pacer;
-      mine.push_back(workers_[i].get());
+    void Begin() {
+      stub_->async()->Session(&context_, this);
+      v1::WorkerMessage hello;
+      hello.mutable_hello()->set_name(name_);
+      hello.mutable_hello()->set_threads(1);
+      hello.mutable_hello()->set_version("loadtest");
+      hello_sent_ = SteadyClock::now();
+      Write(std::move(hello));
+      StartRead(&in_);
+      StartCall();
     }
-    if (mine.empty()) return;
+
+    void Write(v1::WorkerMessage message) {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (done_) return;
+      queue_.push_back(std::move(message));
+      if (!writing_) {
+        writing_ = true;
+        current_ = std::move(queue_.front());
+        queue_.pop_front();
+        StartWrite(&current_);
+      }
+    }
+
+    void Heartbeat() {
+      {
+        std::lock_guard<std::mutex> lock(mu_);
+        if (!welcomed_ || done_) return;
+        if (heartbeat_pending_) {
+          std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
+          ++fleet_->stats_.heartbeat_failures;
+        }
+        heartbeat_pending_ = true;
+        heartbeat_sent_ = SteadyClock::now();
+      }
+      {
+        std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
+        ++fleet_->stats_.heartbeats;
+      }
+      v1::WorkerMessage beat;
+      beat.mutable_heartbeat();
+      Write(std::move(beat));
+    }
+
+    void Cancel() { context_.TryCancel(); }
+
+    void WaitDone() {
+      std::unique_lock<std::mutex> lock(mu_);
+      done_cv_.wait(lock, [this] { return done_; });
+    }
+
+    void OnWriteDone(bool ok) override {
+      std::lock_guard<std::mutex> lock(mu_);
+      if (!ok || queue_.empty()) {
+        writing_ = false;
+        return;
+      }
+      current_ = std::move(queue_.front());
+      queue_.pop_front();
+      StartWrite(&current_);
+    }
+
+    void OnReadDone(bool ok) override {
+      if (!ok) return;  // OnDone follows
+      if (in_.has_welcome()) {
+        {
+          std::lock_guard<std::mutex> lock(mu_);
+          welcomed_ = true;
+        }
+        fleet_->register_ms_.Add(MsBetween(hello_sent_, SteadyClock::now()));
+        fleet_->interval_ms_.store(std::max<int64_t>(10, in_.welcome().heartbeat_interval_ms()));
+        fleet_->registered_.fetch_add(1);
+        std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
+        ++fleet_->stats_.registrations;
+      } else if (in_.has_heartbeat_ack()) {
+        SteadyClock::time_point sent;
+        {
+          std::lock_guard<std::mutex> lock(mu_);
+          heartbeat_pending_ = false;
+          sent = heartbeat_sent_;
+        }
+        fleet_->heartbeat_ms_.Add(MsBetween(sent, SteadyClock::now()));
+      } else if (in_.has_chunk()) {
+        fleet_->Enqueue(this, std::move(*in_.mutable_chunk()));
+      }
+      StartRead(&in_);
+    }
+
+    void OnDone(const grpc::Status& status) override {
+      bool welcomed;
+      {
+        std::lock_guard<std::mutex> lock(mu_);
+        done_ = true;
+        welcomed = welcomed_;
+      }
+      {
+        std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
+        if (!fleet_->stopping_) {
+          if (welcomed) {
+            ++fleet_->stats_.reregistrations;
+          } else {
+            ++fleet_->stats_.registration_failures;
+          }
+          if (fleet_->stats_.first_error.empty()) {
+            fleet_->stats_.first_error =
+                "session: " + std::to_string(status.error_code()) + " " + status.error_message();
+          }
+        }
+      }
+      if (welcomed) fleet_->registered_.fetch_sub(1);
+      done_cv_.notify_all();
+    }
+
+   private:
+    WorkerFleet* const fleet_;
+    std::unique_ptr<v1::WorkerHub::Stub> stub_;
+    const std::string name_;
+    grpc::ClientContext context_;
+    v1::CoordinatorMessage in_;
+    SteadyClock::time_point hello_sent_;
+    std::mutex mu_;
+    std::condition_variable done_cv_;
+    std::deque<v1::WorkerMessage> queue_;  // guarded by mu_
+    v1::WorkerMessage current_;            // guarded by mu_ (alive until OnWriteDone)
+    bool writing_ = false;                 // guarded by mu_
+    bool welcomed_ = false;                // guarded by mu_
+    bool done_ = false;                    // guarded by mu_
+    bool heartbeat_pending_ = false;       // guarded by mu_
+    SteadyClock::time_point heartbeat_sent_;
+  };
+
+  struct Task {
+    Session* session;
+    v1::ChunkRequest chunk;
+  };
+
+  void Enqueue(Session* session, v1::ChunkRequest chunk) {
+    std::lock_guard<std::mutex> lock(mu_);
+    tasks_.push_back({session, std::move(chunk)});
+    cv_.notify_one();
+  }
+
+  void Evaluate() {
+    rpgpe::InProcessBackend backend(1);
+    while (true) {
+      Task task;
+      {
+        std::unique_lock<std::mutex> lock(mu_);
+        cv_.wait(lock, [this] { return stopping_ || !tasks_.empty(); });
+        if (tasks_.empty()) return;
+        task = std::move(tasks_.front());
+        tasks_.pop_front();
+      }
+      rpgpe::ChunkAnswer answer;
+      answer.chunk_id = task.chunk.chunk_id();
+      absl::StatusOr<rpgpe::ChunkBinding> binding =
+          rpgpe::ChunkBindingFromProto(task.chunk.binding());
+      if (binding.ok()) answer.binding = *binding;
+      absl::StatusOr<rpgpe::OwnedRolloutBatch> batch = rpgpe::ChunkRequestFromProto(task.chunk);
+      answer.results = batch.ok()
+                           ? rpgpe::EvaluateChunk(&backend, *batch, nullptr)
+                           : absl::StatusOr<std::vector<rpgpe::RolloutResult>>(batch.status());
+      v1::WorkerMessage out;
+      *out.mutable_result() = rpgpe::ChunkResultToProto(answer);
+      task.session->Write(std::move(out));
+      std::lock_guard<std::mutex> lock(mu_);
+      ++stats_.chunks;
+    }
+  }
+
+  // Heartbeats every session once per interval, spread evenly over it.
+  void Pace() {
     SteadyClock::time_point round = SteadyClock::now();
     while (true) {
-      // Until the coordinator has told us its interval, register over 1 s.
       const int64_t interval = interval_ms_.load() > 0 ? interval_ms_.load() : 1000;
       const auto period = std::chrono::microseconds(interval * 1000);
-      for (size_t k = 0; k < mine.size(); ++k) {
+      for (size_t k = 0; k < sessions_.size(); ++k) {
         const auto due =
-            round + period * static_cast<int64_t>(k) / static_cast<int64_t>(mine.size());
+            round + period * static_cast<int64_t>(k) / static_cast<int64_t>(sessions_.size());
         {
           std::unique_lock<std::mutex> lock(mu_);
           if (cv_.wait_until(lock, due, [this] { return stopping_; })) return;
         }
-        Worker* w = mine[k];
-        if (w->busy.exchange(true, std::memory_order_acq_rel)) {
-          std::lock_guard<std::mutex> lock(mu_);
-          ++stats_.skipped;
-          continue;
-        }
-        if (w->id.empty()) {
-          StartRegister(w);
-        } else {
-          StartHeartbeat(w);
-        }
+        sessions_[k]->Heartbeat();
       }
       round += period;
-      // Fell behind by more than a round: start afresh instead of bursting.
       if (round + period < SteadyClock::now()) round = SteadyClock::now();
     }
   }
 
-  void CallStarted() {
-    std::lock_guard<std::mutex> lock(mu_);
-    ++in_flight_;
-  }
-  void CallDone(Worker* w) {
-    w->busy.store(false, std::memory_order_release);
-    std::lock_guard<std::mutex> lock(mu_);
-    if (--in_flight_ == 0) cv_.notify_all();
-  }
-  void NoteError(const grpc::Status& status, const char* what) {
-    // Caller holds mu_.
-    if (stats_.first_error.empty()) {
-      stats_.first_error = std::string(what) + ": " + std::to_string(status.error_code()) + " " +
-                           status.error_message();
-    }
-  }
-
-  void StartRegister(Worker* w) {
-    CallStarted();
-    auto* call = new RegisterCall;
-    call->context.set_deadline(DeadlineIn(call_timeout_ms_));
-    call->request.set_address(w->address);
-    call->request.set_threads(1);
-    call->request.set_name(w->name);
-    call->start = SteadyClock::now();
-    stubs_[w->pacer]->async()->RegisterWorker(
-        &call->context, &call->request, &call->response, [this, w, call](grpc::Status status) {
-          register_ms_.Add(MsBetween(call->start, SteadyClock::now()));
-          if (status.ok()) {
-            w->id = call->response.worker_id();
-            registered_.fetch_add(1);
-            const int64_t interval = std::max<int64_t>(10, call->response.heartbeat_interval_ms());
-            interval_ms_.store(interval);
-            std::lock_guard<std::mutex> lock(mu_);
-            ++stats_.registrations;
-          } else {
-            std::lock_guard<std::mutex> lock(mu_);
-            ++stats_.registration_failures;
-            NoteError(status, "RegisterWorker");
-          }
-          delete call;
-          CallDone(w);
-        });
-  }
-
-  void StartHeartbeat(Worker* w) {
-    CallStarted();
-    auto* call = new HeartbeatCall;
-    call->context.set_deadline(DeadlineIn(call_timeout_ms_));
-    call->request.set_worker_id(w->id);
-    call->request.set_address(w->address);
-    call->start = SteadyClock::now();
-    stubs_[w->pacer]->async()->Heartbeat(
-        &call->context, &call->request, &call->response, [this, w, call](grpc::Status status) {
-          heartbeat_ms_.Add(MsBetween(call->start, SteadyClock::now()));
-          delete call;
-          bool register_again = false;
-          {
-            std::lock_guard<std::mutex> lock(mu_);
-            ++stats_.heartbeats;
-            if (status.error_code() == grpc::StatusCode::NOT_FOUND) {
-              ++stats_.reregistrations;
-              register_again = !stopping_;
-            } else if (!status.ok()) {
-              ++stats_.heartbeat_failures;
-              NoteError(status, "Heartbeat");
-            }
-          }
-          if (status.error_code() == grpc::StatusCode::NOT_FOUND) {
-            w->id.clear();
-            registered_.fetch_sub(1);
-          }
-          if (register_again) {
-            StartRegister(w);  // still busy: the new call takes over the worker
-            std::lock_guard<std::mutex> lock(mu_);
-            --in_flight_;  // the heartbeat's own count; the register holds one
-            return;
-          }
-          CallDone(w);
-        });
-  }
-
-  const int64_t call_timeout_ms_;
-  std::vector<std::unique_ptr<Worker>> workers_;
-  std::vector<std::unique_ptr<v1::Coordinator::Stub>> stubs_;
-  std::vector<std::thread> pacers_;
+  const int eval_threads_;
+  std::vector<std::unique_ptr<Session>> sessions_;
+  std::vector<std::thread> evaluators_;
+  std::thread pacer_;
   std::atomic<int> registered_{0};
   std::atomic<int64_t> interval_ms_{0};
   LatencyLog heartbeat_ms_;
@@ -490,9 +545,9 @@ class WorkerFleet {
 
   mutable std::mutex mu_;
   std::condition_variable cv_;
-  bool stopping_ = false;  // guarded by mu_
-  int in_flight_ = 0;      // guarded by mu_
-  Stats stats_;            // guarded by mu_
+  bool stopping_ = false;   // guarded by mu_
+  std::deque<Task> tasks_;  // guarded by mu_
+  Stats stats_;             // guarded by mu_
 };
 
 // ------------------------------------------------------------------ status client
@@ -825,36 +880,10 @@ int LoadTest::Main() {
       log_path + ")");
   MemorySampler memory(coordinator_pid, std::chrono::milliseconds(100));
 
-  // 2. One server, W loopback ports, the real WorkerService.
+  // 2. W simulated workers, each dialling the coordinator with a session.
   int worker_threads = flags_.worker_threads;
   if (worker_threads <= 0)
     worker_threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  rpgpe::WorkerService service(worker_threads);
-  std::vector<int> ports(static_cast<size_t>(flags_.workers), 0);
-  std::unique_ptr<grpc::Server> server;
-  {
-    const SteadyClock::time_point t = SteadyClock::now();
-    grpc::ServerBuilder builder;
-    // Every port its own socket: SO_REUSEPORT could hand out one port twice.
-    builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
-    for (int& p : ports) {
-      builder.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &p);
-    }
-    builder.RegisterService(&service);
-    server = builder.BuildAndStart();
-    if (!server) return Fail("cannot start the worker server");
-    const std::set<int> distinct(ports.begin(), ports.end());
-    if (distinct.size() != ports.size() || distinct.count(0) > 0) {
-      return Fail("the worker server bound " + std::to_string(distinct.size()) +
-                  " distinct ports for " + std::to_string(ports.size()) + " listeners");
-    }
-    Log("worker server listening on " + std::to_string(ports.size()) + " ports (" +
-        std::to_string(ports.front()) + " ... " + std::to_string(ports.back()) + ") in " +
-        std::to_string(SecondsSince(t)) + " s, " + std::to_string(worker_threads) +
-        " rollout threads");
-  }
-
-  // 3. Register and heartbeat them all.
   auto stub =
       v1::Coordinator::NewStub(grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
   auto list_workers = [&stub]() -> int {
@@ -865,7 +894,7 @@ int LoadTest::Main() {
     return response.workers_size();
   };
   const SteadyClock::time_point register_start = SteadyClock::now();
-  WorkerFleet fleet(address, ports, flags_.heartbeat_threads, /*call_timeout_ms=*/2000);
+  WorkerFleet fleet(address, flags_.workers, worker_threads);
   int listed = 0;
   while (true) {
     if (fleet.registered() == flags_.workers) {
@@ -882,7 +911,7 @@ int LoadTest::Main() {
   const double registration_seconds = SecondsSince(register_start);
   Log(std::to_string(listed) + " workers registered in " + std::to_string(registration_seconds) +
       " s; heartbeat every " + std::to_string(fleet.interval_ms()) + " ms from " +
-      std::to_string(flags_.heartbeat_threads) + " threads");
+      "one pacer thread; " + std::to_string(worker_threads) + " evaluator threads");
 
   // Baseline: a full heartbeat round after registration, before any job.
   std::this_thread::sleep_for(
@@ -1027,8 +1056,7 @@ int LoadTest::Main() {
                 : jobs_phase_seconds;
   const LatencySummary job_time = Summarize(job_seconds);
 
-  // 6. Shut down: the heartbeats, the coordinator (SIGTERM; it stops
-  // dispatching), then the worker server.
+  // 6. Shut down: the workers' sessions, then the coordinator (SIGTERM).
   const ProcSample before_stop = ReadProcStatus(coordinator_pid);
   memory.Stop();
   Log("stopping heartbeats");
@@ -1038,9 +1066,7 @@ int LoadTest::Main() {
   const SteadyClock::time_point stop_start = SteadyClock::now();
   const int coordinator_exit = StopChild(coordinator.get(), 30, &killed);
   const double coordinator_stop_seconds = SecondsSince(stop_start);
-  Log("coordinator exited with " + std::to_string(coordinator_exit) +
-      "; stopping the worker server");
-  server->Shutdown(DeadlineIn(5000));
+  Log("coordinator exited with " + std::to_string(coordinator_exit));
 
   // 7. Summary.
   const StatusProber::Result status = prober.result();
@@ -1079,7 +1105,7 @@ int LoadTest::Main() {
         {"status_rate_per_s", flags_.status_rate},
         {"status_deadline_ms", flags_.status_deadline_ms},
         {"heartbeat_interval_ms", fleet.interval_ms()},
-        {"heartbeat_threads", flags_.heartbeat_threads},
+        {"heartbeat_threads", 1},
         {"worker_rollout_threads", worker_threads},
         {"hardware_threads", std::thread::hardware_concurrency()},
         {"max_seconds", flags_.max_seconds}}},
@@ -1116,7 +1142,7 @@ int LoadTest::Main() {
         {"first_error", hb.first_error},
         {"latency", ToJson(fleet.heartbeat_latency())},
         {"register_latency", ToJson(fleet.register_latency())}}},
-      {"chunks_served", service.chunks_served()},
+      {"chunks_served", hb.chunks},
       {"coordinator",
        {{"rss_baseline_mib", MiB(baseline.rss_kib)},
         {"rss_peak_mib", peak_rss_kib / 1024.0},

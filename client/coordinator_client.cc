@@ -24,7 +24,7 @@ ConnectionFlags::ConnectionFlags(CLI::App* app, double default_timeout_seconds) 
          absl::StrCat("deadline of each call in seconds (default ", default_timeout_seconds, ")"))
       ->type_name("SECONDS")
       ->check(CLI::Range(0.001, 86400.0));
-  AddTransportFlags(app, &options_.transport, /*daemon=*/false);
+  AddTransportFlags(app, &options_.transport, /*daemon=*/false, /*dials=*/true);
 }
 
 struct CoordinatorClient::Stub {
@@ -54,7 +54,12 @@ absl::Status CallError(const grpc::Status& status, const std::string& address) {
 
 absl::StatusOr<std::unique_ptr<CoordinatorClient>> CoordinatorClient::Connect(
     ConnectionOptions options) {
+  if (absl::Status s = ValidateHostPort("--coordinator", options.address); !s.ok()) return s;
   if (absl::Status s = ResolveTransport(&options.transport, /*daemon=*/false); !s.ok()) return s;
+  if (absl::Status s = CheckDialAddress("--coordinator", options.address, options.transport);
+      !s.ok()) {
+    return absl::InvalidArgumentError(s.message());
+  }
   auto stub = std::make_unique<Stub>();
   stub->stub = v1::Coordinator::NewStub(ChannelFor(options.address, options.transport));
   return std::unique_ptr<CoordinatorClient>(
@@ -165,7 +170,8 @@ absl::StatusOr<std::vector<IterationRecord>> CoordinatorClient::History(const st
   return records;
 }
 
-absl::StatusOr<std::vector<WorkerInfo>> CoordinatorClient::Workers() {
+absl::StatusOr<std::vector<WorkerInfo>> CoordinatorClient::Workers(
+    std::vector<QuarantineInfo>* quarantined) {
   v1::ListWorkersResponse response;
   if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::ListWorkers,
                             v1::ListWorkersRequest(), &response, options_);
@@ -174,7 +180,26 @@ absl::StatusOr<std::vector<WorkerInfo>> CoordinatorClient::Workers() {
   }
   std::vector<WorkerInfo> workers;
   for (const v1::WorkerInfo& w : response.workers()) workers.push_back(WorkerInfoFromProto(w));
+  if (quarantined != nullptr) {
+    quarantined->clear();
+    for (const v1::QuarantineInfo& q : response.quarantined()) {
+      quarantined->push_back(QuarantineInfoFromProto(q));
+    }
+  }
   return workers;
+}
+
+absl::StatusOr<std::vector<std::string>> CoordinatorClient::ReleaseWorker(
+    const std::string& identity_or_id) {
+  v1::ReleaseWorkerRequest request;
+  request.set_identity(identity_or_id);
+  v1::ReleaseWorkerResponse response;
+  if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::ReleaseWorker, request,
+                            &response, options_);
+      !s.ok()) {
+    return s;
+  }
+  return std::vector<std::string>(response.released().begin(), response.released().end());
 }
 
 absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iteration,

@@ -82,7 +82,13 @@ class CoordinatorClient {
   // FailedPrecondition until the job has succeeded.
   absl::StatusOr<TrainingResult> Result(const std::string& id);
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id);
-  absl::StatusOr<std::vector<WorkerInfo>> Workers();
+  // The live workers and, when `quarantined` is given, the quarantined
+  // identities (some may have no live worker).
+  absl::StatusOr<std::vector<WorkerInfo>> Workers(
+      std::vector<QuarantineInfo>* quarantined = nullptr);
+  // Lifts the quarantine of an identity or of a worker id's identity; the
+  // identities released (NotFound when none was quarantined).
+  absl::StatusOr<std::vector<std::string>> ReleaseWorker(const std::string& identity_or_id);
 
   // Streams the job's events from iteration `from_iteration` on, calling
   // `on_event` for each (false stops the stream: Cancelled). OK when the

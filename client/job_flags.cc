@@ -43,17 +43,27 @@ absl::StatusOr<Int> ParseInteger(absl::string_view flag, absl::string_view text)
 }
 
 // Reads a whole file; InvalidArgument naming --spec when it cannot.
+// Reads a whole file of at most kMaxSpecFileBytes (a job spec is a few KB,
+// or d numbers of an initial eta); InvalidArgument naming --spec when it
+// cannot, or when the file is larger (or endless, like /dev/zero).
 absl::StatusOr<std::string> ReadSpecFile(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   if (!in) {
     return absl::InvalidArgumentError(absl::StrCat("--spec: cannot open '", path, "'"));
   }
-  std::ostringstream contents;
-  contents << in.rdbuf();
+  std::string contents;
+  char buffer[1 << 16];
+  while (in.read(buffer, sizeof(buffer)) || in.gcount() > 0) {
+    contents.append(buffer, static_cast<size_t>(in.gcount()));
+    if (contents.size() > kMaxSpecFileBytes) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--spec: '", path, "' is larger than ", kMaxSpecFileBytes >> 20, " MiB"));
+    }
+  }
   if (in.bad()) {
     return absl::InvalidArgumentError(absl::StrCat("--spec: cannot read '", path, "'"));
   }
-  return contents.str();
+  return contents;
 }
 
 }  // namespace

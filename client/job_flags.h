@@ -37,6 +37,10 @@
 
 namespace rpgpe {
 
+// The largest --spec file read (a spec with an initial eta of 1e6 numbers
+// fits).
+inline constexpr size_t kMaxSpecFileBytes = size_t{64} << 20;
+
 enum class JobFlagSet {
   // Every job flag: --spec, --name, --env, --env-param, --max-force,
   // --method, --samples, --horizon, --discount, --iterations, --seed,

@@ -8,6 +8,8 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/time/clock.h"
+#include "absl/time/time.h"
 #include "client/command.h"
 #include "client/coordinator_client.h"
 #include "client/job_flags.h"
@@ -250,21 +252,62 @@ int RunList(const RemoteFlags& flags) {
   });
 }
 
-int RunWorkers(const RemoteFlags& flags) {
-  return WithClient(flags, [&](CoordinatorClient& client, OutputFormat format) {
-    absl::StatusOr<std::vector<WorkerInfo>> workers = client.Workers();
-    if (!workers.ok()) return Fail(workers.status());
-    if (format == OutputFormat::kJson) {
-      for (const WorkerInfo& w : *workers) std::cout << ToJson(WorkerInfoToProto(w)) << "\n";
+struct WorkersOptions {
+  explicit WorkersOptions(CLI::App* app) : remote(app) {
+    app->add_option("--release", release,
+                    "lift the quarantine of this identity (or of this worker id's identity)")
+        ->type_name("IDENTITY|ID");
+  }
+  RemoteFlags remote;
+  std::string release;
+};
+
+std::string TimeLeft(int64_t until_unix_ms) {
+  const int64_t left_ms = until_unix_ms - absl::ToUnixMillis(absl::Now());
+  return left_ms <= 0 ? "expiring" : absl::StrFormat("%ds left", (left_ms + 999) / 1000);
+}
+
+int RunWorkers(const WorkersOptions& options) {
+  return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
+    if (!options.release.empty()) {
+      absl::StatusOr<std::vector<std::string>> released = client.ReleaseWorker(options.release);
+      if (!released.ok()) return Fail(released.status());
+      for (const std::string& identity : *released) {
+        std::cout << (format == OutputFormat::kJson ? nlohmann::json{{"released", identity}}.dump()
+                                                    : "released " + identity)
+                  << "\n";
+      }
       std::cout << std::flush;
       return kExitOk;
     }
-    std::cout << absl::StrFormat("%-14s %-22s %-8s %-10s %-10s %-10s  %s\n", "ID", "ADDRESS",
-                                 "THREADS", "CHUNKS", "FAILED", "ROLLOUTS", "NAME");
+    std::vector<QuarantineInfo> quarantined;
+    absl::StatusOr<std::vector<WorkerInfo>> workers = client.Workers(&quarantined);
+    if (!workers.ok()) return Fail(workers.status());
+    if (format == OutputFormat::kJson) {
+      // One line per live worker; quarantined identities as {"quarantined": ...} lines.
+      for (const WorkerInfo& w : *workers) std::cout << ToJson(WorkerInfoToProto(w)) << "\n";
+      for (const QuarantineInfo& q : quarantined) {
+        std::cout << nlohmann::json{{"quarantined",
+                                     nlohmann::json::parse(ToJson(QuarantineInfoToProto(q)))}}
+                         .dump()
+                  << "\n";
+      }
+      std::cout << std::flush;
+      return kExitOk;
+    }
+    std::cout << absl::StrFormat("%-14s %-22s %-8s %-10s %-10s %-10s %-12s %s\n", "ID", "ADDRESS",
+                                 "THREADS", "CHUNKS", "FAILED", "ROLLOUTS", "STATE", "NAME");
     for (const WorkerInfo& w : *workers) {
-      std::cout << absl::StrFormat("%-14s %-22s %-8d %-10d %-10d %-10d  %s\n", w.id, w.address,
+      std::cout << absl::StrFormat("%-14s %-22s %-8d %-10d %-10d %-10d %-12s %s\n", w.id, w.address,
                                    w.threads, w.chunks_done, w.chunks_failed, w.rollouts_done,
-                                   w.name);
+                                   w.quarantined ? "QUARANTINED" : "ok", w.name);
+    }
+    if (!quarantined.empty()) {
+      std::cout << "\nquarantined identities (`rpgpe workers --release IDENTITY` lifts one):\n";
+      for (const QuarantineInfo& q : quarantined) {
+        std::cout << "  " << q.identity << " (" << TimeLeft(q.until_unix_ms) << "): " << q.reason
+                  << "\n";
+      }
     }
     std::cout << std::flush;
     return kExitOk;
@@ -290,7 +333,10 @@ void RegisterRemoteCommands(CLI::App& app) {
   AddCommand(app, "history", "Print every iteration of a job (the same lines as `rpgpe local`)",
              &RunHistory);
   AddCommand(app, "list", "List the coordinator's jobs", &RunList);
-  AddCommand(app, "workers", "List the registered rollout workers", &RunWorkers);
+  AddCommand(app, "workers",
+             "List the connected rollout workers and quarantined identities; --release lifts a "
+             "quarantine",
+             &RunWorkers);
 }
 
 }  // namespace rpgpe

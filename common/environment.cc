@@ -6,13 +6,14 @@
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "common/names.h"
 
 namespace rpgpe {
 namespace {
 
 absl::Status UnknownName(const std::string& name, const std::vector<std::string>& names) {
-  return absl::InvalidArgumentError(
-      absl::StrCat("env.name: unknown '", name, "'; accepted: ", absl::StrJoin(names, ", ")));
+  return absl::InvalidArgumentError(absl::StrCat("env.name: unknown ", QuoteForMessage(name),
+                                                 "; accepted: ", absl::StrJoin(names, ", ")));
 }
 
 }  // namespace
@@ -38,7 +39,7 @@ absl::StatusOr<std::unique_ptr<Environment>> EnvironmentRegistry::Create(const E
       std::vector<std::string> accepted;
       for (const auto& [name, unused] : info.default_params) accepted.push_back(name);
       return absl::InvalidArgumentError(
-          absl::StrCat("env.params: unknown parameter '", param, "' for ", env.name,
+          absl::StrCat("env.params: unknown parameter ", QuoteForMessage(param), " for ", env.name,
                        "; accepted: ", absl::StrJoin(accepted, ", ")));
     }
     if (!std::isfinite(value)) {

@@ -47,7 +47,10 @@ struct Job {
   // direction): dist above is the current distribution, the history has
   // them all. Unset before the first iteration.
   std::optional<IterationRecord> latest;
-  std::string error;                     // why it failed
+  std::string error;  // why it failed
+  // Why it is not running yet (pending or waiting), e.g. "waiting for
+  // coordinator memory: ..."; empty otherwise.
+  std::string reason;
   std::optional<TrainingResult> result;  // set when succeeded
   int64_t created_unix_ms = 0;
   int64_t updated_unix_ms = 0;

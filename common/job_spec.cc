@@ -15,7 +15,67 @@ absl::Status OutOfRange(const std::string& field, const std::string& range, doub
 
 }  // namespace
 
+namespace {
+
+// Every string and list a request carries is bounded before anything else
+// looks at it (a 10 MB name would make every `rpgpe list` reply fail; a
+// 100 KB bad value would be echoed into an error too large for gRPC).
+absl::Status ValidateRequestSizes(const JobRequest& r) {
+  const auto too_long = [](const char* field, absl::string_view value, size_t max) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        field, ": at most ", max, " bytes, got ", value.size(), " (", QuoteForMessage(value), ")"));
+  };
+  if (r.name.size() > kMaxJobNameBytes) return too_long("name", r.name, kMaxJobNameBytes);
+  if (r.env.name.size() > kMaxNameBytes) return too_long("env.name", r.env.name, kMaxNameBytes);
+  if (r.env.params.size() > kMaxEnvParams) {
+    return absl::InvalidArgumentError(absl::StrCat("env.params: at most ", kMaxEnvParams,
+                                                   " parameters, got ", r.env.params.size()));
+  }
+  for (const auto& [key, value] : r.env.params) {
+    if (key.size() > kMaxNameBytes) return too_long("env.params (a name)", key, kMaxNameBytes);
+  }
+  for (const auto& [field, value] :
+       {std::pair<const char*, const std::string*>{"method", &r.method},
+        {"variance_gradient", &r.variance_gradient},
+        {"sampling", &r.sampling},
+        {"eta_init", &r.eta_init},
+        {"step.kind", &r.step.kind},
+        {"lambda.kind", &r.lambda.kind},
+        {"policy.kind", &r.policy.kind},
+        {"policy.features", &r.policy.features}}) {
+    if (value->size() > kMaxNameBytes) return too_long(field, *value, kMaxNameBytes);
+  }
+  if (r.policy.rbf_centers.size() > kMaxRbfDimensions) {
+    return absl::InvalidArgumentError(absl::StrCat("policy.rbf_centers: at most ",
+                                                   kMaxRbfDimensions, " state dimensions, got ",
+                                                   r.policy.rbf_centers.size()));
+  }
+  for (const auto& centers : r.policy.rbf_centers) {
+    if (centers.size() > kMaxRbfCentresPerDimension) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("policy.rbf_centers: at most ", kMaxRbfCentresPerDimension,
+                       " centres per dimension, got ", centers.size()));
+    }
+  }
+  if (r.policy.hidden.size() > static_cast<size_t>(kMaxHiddenLayers)) {
+    return absl::InvalidArgumentError(absl::StrCat("policy.hidden: at most ", kMaxHiddenLayers,
+                                                   " layers, got ", r.policy.hidden.size()));
+  }
+  for (const auto& [field, list] :
+       {std::pair<const char*, const std::vector<double>*>{"initial_eta", &r.initial_eta},
+        {"initial_tau", &r.initial_tau_vector}}) {
+    if (list->size() > static_cast<size_t>(kMaxParameters)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(field, ": at most ", kMaxParameters, " entries, got ", list->size()));
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
 absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r) {
+  if (absl::Status s = ValidateRequestSizes(r); !s.ok()) return s;
   JobSpec spec;
   if (r.env.name.empty())
     return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");

@@ -90,6 +90,12 @@ struct JobRequest {
 inline constexpr int kMaxSamples = 1'000'000;
 inline constexpr int kMaxIterations = 10'000'000;
 inline constexpr int kMaxTestEpisodes = 1'000'000;
+// Bounds on what a request may carry (checked first by ResolveJobSpec).
+inline constexpr size_t kMaxJobNameBytes = 256;
+inline constexpr size_t kMaxNameBytes = 128;  // env, parameter, method, ... names
+inline constexpr size_t kMaxEnvParams = 256;
+inline constexpr size_t kMaxRbfDimensions = 64;
+inline constexpr size_t kMaxRbfCentresPerDimension = 4096;
 
 // Applies the defaults (the environment's horizon and discount from
 // EnvironmentRegistry::Global()), parses the names and validates the result

@@ -1,5 +1,6 @@
 #include "common/names.h"
 
+#include <algorithm>
 #include <utility>
 #include <vector>
 
@@ -104,6 +105,17 @@ std::string QuoteForMessage(absl::string_view text) {
   }
   if (text.size() > kShown) return absl::StrCat(out, "...' (", text.size(), " bytes)");
   return out + "'";
+}
+
+std::string SanitizeForLog(absl::string_view text, size_t max_length) {
+  std::string out;
+  out.reserve(std::min(text.size(), max_length) + 3);
+  for (size_t i = 0; i < text.size() && i < max_length; ++i) {
+    const auto c = static_cast<unsigned char>(text[i]);
+    out.push_back(c >= 0x20 && c < 0x7f ? static_cast<char>(c) : '?');
+  }
+  if (text.size() > max_length) out += "...";
+  return out;
 }
 
 std::string MethodName(Method v) { return Methods().Name(v); }

@@ -25,6 +25,11 @@ namespace rpgpe {
 // longer text; non-printable bytes as '?'.
 std::string QuoteForMessage(absl::string_view text);
 
+// `text` safe for a log line: printable ASCII kept, every other byte
+// (newlines, escapes, UTF-8) as '?', at most `max_length` bytes (then
+// "...").
+std::string SanitizeForLog(absl::string_view text, size_t max_length = 256);
+
 std::string MethodName(Method method);  // "pgpe", "pgpe-ob", "r-pgpe", "r-pgpe-ob"
 absl::StatusOr<Method> ParseMethod(absl::string_view name);
 

@@ -76,9 +76,17 @@ absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
       break;
     }
   }
-  dist->eta += delta.head(d);
-  dist->tau += delta.tail(d);
-  dist->tau = dist->tau.cwiseMax(rule.tau_floor);
+  Eigen::VectorXd eta = dist->eta + delta.head(d);
+  Eigen::VectorXd tau = (dist->tau + delta.tail(d)).cwiseMax(rule.tau_floor);
+  if (!eta.allFinite() || !tau.allFinite()) {
+    // E.g. a learning rate of 1e308 times a finite direction. Nothing is
+    // changed, so a caller that fails the job has stored no infinities.
+    return absl::InvalidArgumentError(absl::StrCat(
+        "the step makes ", !eta.allFinite() ? "eta" : "tau", " non-finite (|direction| = ", norm,
+        "; step.learning_rate or step.alpha too large?)"));
+  }
+  dist->eta = std::move(eta);
+  dist->tau = std::move(tau);
   return absl::OkStatus();
 }
 

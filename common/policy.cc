@@ -13,6 +13,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "common/environment.h"
+#include "common/names.h"
 
 namespace rpgpe {
 namespace {
@@ -255,8 +256,8 @@ absl::StatusOr<std::unique_ptr<LinearFeatureMap>> MakeFeatures(const PolicySpec&
     if (!centres.ok()) return centres.status();
     return std::make_unique<RbfFeatures>(*std::move(centres), spec.rbf_width, bias);
   }
-  return absl::InvalidArgumentError(
-      absl::StrCat("policy.features: unknown '", name, "'; accepted: identity, rbf"));
+  return absl::InvalidArgumentError(absl::StrCat("policy.features: unknown ", QuoteForMessage(name),
+                                                 "; accepted: identity, rbf"));
 }
 
 // A validated spec: its features and, for "mlp", the layer widths n_1, ...,
@@ -302,7 +303,7 @@ absl::Status ValidateKind(const PolicySpec& spec) {
     return absl::OkStatus();
   }
   return absl::InvalidArgumentError(
-      absl::StrCat("policy.kind: unknown '", spec.kind, "'; accepted: linear, mlp"));
+      absl::StrCat("policy.kind: unknown ", QuoteForMessage(spec.kind), "; accepted: linear, mlp"));
 }
 
 absl::StatusOr<PolicyParts> MakePolicyParts(const PolicySpec& spec, const std::string& env_name) {

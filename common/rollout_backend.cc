@@ -57,6 +57,10 @@ absl::StatusOr<std::vector<RolloutResult>> InProcessBackend::Evaluate(const Roll
       return;
     }
     for (int64_t i = lo; i < hi; ++i) {
+      if (batch.cancel != nullptr && batch.cancel->load(std::memory_order_relaxed)) {
+        record_failure(i, absl::CancelledError("evaluation cancelled"));
+        return;
+      }
       absl::StatusOr<RolloutResult> result =
           (*runner)->EvaluateSample(*batch.dist, batch.sampling, batch.kind, batch.iteration, i);
       if (!result.ok()) {

@@ -7,6 +7,7 @@
 #ifndef RPGPE_COMMON_ROLLOUT_BACKEND_H_
 #define RPGPE_COMMON_ROLLOUT_BACKEND_H_
 
+#include <atomic>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -28,6 +29,21 @@ struct RolloutBatch {
   int64_t iteration = 0;
   int64_t begin = 0;
   int64_t end = 0;
+  // Set by a caller that may give up: when it becomes true, evaluation stops
+  // before the next rollout and returns Cancelled. May be null.
+  const std::atomic<bool>* cancel = nullptr;
+};
+
+// What identifies a chunk of a batch: a worker echoes it with its result,
+// and the coordinator accepts the result only for the chunk it sent.
+struct ChunkBinding {
+  std::string job_id;
+  int64_t iteration = 0;
+  int64_t begin = 0;
+  int64_t end = 0;
+  SampleKind kind = SampleKind::kTrain;
+
+  friend bool operator==(const ChunkBinding&, const ChunkBinding&) = default;
 };
 
 // A batch that owns what it points to: how a chunk arrives at a worker.
@@ -45,6 +61,7 @@ struct OwnedRolloutBatch {
   RolloutBatch view() const {
     return RolloutBatch{&problem, &dist, sampling, kind, iteration, begin, end};
   }
+  ChunkBinding binding() const { return ChunkBinding{job_id, iteration, begin, end, kind}; }
 };
 
 class RolloutBackend {
@@ -57,6 +74,16 @@ class RolloutBackend {
   // job should fail); Cancelled/Unavailable/DeadlineExceeded when the backend
   // gave up (e.g. shutdown).
   virtual absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) = 0;
+
+  // Evaluates `batch` again, trusting nothing of the previous answer
+  // `suspect` (the trainer asks when a step came out non-finite: a worker
+  // may have returned absurd values). A backend whose results cannot differ
+  // from run to run (in-process) returns `suspect` unchanged.
+  virtual absl::StatusOr<std::vector<RolloutResult>> Recheck(
+      const RolloutBatch& batch, const std::vector<RolloutResult>& suspect) {
+    (void)batch;
+    return suspect;
+  }
 };
 
 // Runs rollouts on a thread pool in this process. Results do not depend on

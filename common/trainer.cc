@@ -1,5 +1,6 @@
 #include "common/trainer.h"
 
+#include <bit>
 #include <chrono>
 #include <cmath>
 
@@ -57,6 +58,70 @@ absl::StatusOr<double> Trainer::TestReturn(const SearchDistribution& dist, int64
   return sum / episodes;
 }
 
+namespace {
+
+bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutResult>& b) {
+  if (a.size() != b.size()) return false;
+  for (size_t i = 0; i < a.size(); ++i) {
+    if (std::bit_cast<uint64_t>(a[i].ret) != std::bit_cast<uint64_t>(b[i].ret) ||
+        a[i].steps != b[i].steps) {
+      return false;
+    }
+  }
+  return true;
+}
+
+}  // namespace
+
+absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const TrainerState* state,
+                               IterationRecord* record, TrainerState* next) {
+  record->returns.resize(spec_.samples);
+  record->total_steps = 0;
+  for (int n = 0; n < spec_.samples; ++n) {
+    const double ret = results[n].ret;
+    if (!std::isfinite(ret)) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("environment '", spec_.problem.env.name, "' produced a non-finite return (",
+                       ret, ") for sample ", n, " of iteration ", state->iteration));
+    }
+    record->returns[n] = ret;
+    record->total_steps += results[n].steps;
+  }
+  record->mean_return = record->returns.mean();
+
+  // The paper's adaptive rule, applied before this iteration's step: the
+  // iteration made progress when its batch mean beats the previous batch's.
+  double lambda = state->lambda;
+  if (state->previous_mean_return.has_value()) {
+    lambda = NextLambda(spec_.lambda, lambda, record->mean_return > *state->previous_mean_return);
+  }
+
+  const RowMatrix thetas = SampleThetas(state->dist, spec_.problem.seed, state->iteration,
+                                        spec_.samples, spec_.sampling);
+  absl::StatusOr<GradientEstimate> estimate =
+      EstimateGradient(state->dist, thetas, record->returns,
+                       OptionsFor(spec_.method, spec_.variance_gradient, lambda));
+  if (!estimate.ok()) return estimate.status();
+  record->lambda = IsRegularized(spec_.method) ? lambda : 0.0;
+  record->baseline = estimate->baseline;
+  record->v_hat = estimate->v_hat;
+  record->grad_j_norm = estimate->grad_j.norm();
+  record->direction_norm = estimate->direction.norm();
+  record->direction = estimate->direction;
+
+  *next = *state;
+  if (absl::Status s = ApplyStep(spec_.step, estimate->direction, &next->optimizer, &next->dist);
+      !s.ok()) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "iteration ", state->iteration, ": the step is not finite (", s.message(), "; returns in [",
+        record->returns.minCoeff(), ", ", record->returns.maxCoeff(), "])"));
+  }
+  next->iteration = state->iteration + 1;
+  next->lambda = lambda;
+  next->previous_mean_return = record->mean_return;
+  return absl::OkStatus();
+}
+
 absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
   const auto start = std::chrono::steady_clock::now();
   IterationRecord record;
@@ -77,54 +142,25 @@ absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
     return absl::InternalError(absl::StrCat("backend returned ", results->size(), " results for ",
                                             spec_.samples, " samples"));
   }
-  record.returns.resize(spec_.samples);
-  for (int n = 0; n < spec_.samples; ++n) {
-    const double ret = (*results)[n].ret;
-    if (!std::isfinite(ret)) {
-      return absl::FailedPreconditionError(
-          absl::StrCat("environment '", spec_.problem.env.name, "' produced a non-finite return (",
-                       ret, ") for sample ", n, " of iteration ", state->iteration));
-    }
-    record.returns[n] = ret;
-    record.total_steps += (*results)[n].steps;
-  }
-  record.mean_return = record.returns.mean();
-
-  // The paper's adaptive rule, applied before this iteration's step: the
-  // iteration made progress when its batch mean beats the previous batch's.
-  double lambda = state->lambda;
-  if (state->previous_mean_return.has_value()) {
-    lambda = NextLambda(spec_.lambda, lambda, record.mean_return > *state->previous_mean_return);
-  }
-
   if (spec_.test_interval > 0 && state->iteration % spec_.test_interval == 0) {
     absl::StatusOr<double> test = TestReturn(state->dist, state->iteration, spec_.test_episodes);
     if (!test.ok()) return test.status();
     record.test_return = *test;
   }
 
-  const RowMatrix thetas = SampleThetas(state->dist, spec_.problem.seed, state->iteration,
-                                        spec_.samples, spec_.sampling);
-  absl::StatusOr<GradientEstimate> estimate =
-      EstimateGradient(state->dist, thetas, record.returns,
-                       OptionsFor(spec_.method, spec_.variance_gradient, lambda));
-  if (!estimate.ok()) return estimate.status();
-  record.lambda = IsRegularized(spec_.method) ? lambda : 0.0;
-  record.baseline = estimate->baseline;
-  record.v_hat = estimate->v_hat;
-  record.grad_j_norm = estimate->grad_j.norm();
-  record.direction_norm = estimate->direction.norm();
-  record.direction = estimate->direction;
-
-  TrainerState next = *state;
-  if (absl::Status s = ApplyStep(spec_.step, estimate->direction, &next.optimizer, &next.dist);
-      !s.ok()) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("iteration ", state->iteration, ": ", s.message()));
+  TrainerState next;
+  // A non-finite step may come from a worker's absurd (finite) returns: the
+  // backend evaluates the batch again, trusting nothing of the first answer,
+  // and only when the same returns come back is the step the job's own.
+  for (int round = 0;; ++round) {
+    absl::Status step = StepFrom(*results, state, &record, &next);
+    if (step.ok()) break;
+    if (step.code() != absl::StatusCode::kFailedPrecondition || round > 0) return step;
+    absl::StatusOr<std::vector<RolloutResult>> rechecked = backend_->Recheck(batch, *results);
+    if (!rechecked.ok()) return rechecked.status();
+    if (SameResults(*rechecked, *results)) return step;
+    results = *std::move(rechecked);
   }
-  next.iteration = state->iteration + 1;
-  next.lambda = lambda;
-  next.previous_mean_return = record.mean_return;
   *state = std::move(next);
   record.after = state->dist;
   record.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();

@@ -89,7 +89,9 @@ class Trainer {
   TrainerState InitialState() const;
 
   // Runs iteration state->iteration and advances *state. FailedPrecondition
-  // when the environment yields non-finite values or the step is not finite.
+  // when the environment yields non-finite values or the step is not finite
+  // (after the backend rechecked the batch: RolloutBackend::Recheck); then
+  // *state is unchanged and nothing of the iteration is reported.
   absl::StatusOr<IterationRecord> RunIteration(TrainerState* state);
 
   // Mean return of `episodes` test episodes (theta ~ dist, fresh test
@@ -102,6 +104,12 @@ class Trainer {
 
  private:
   Trainer(JobSpec spec, RolloutBackend* backend, int num_params);
+
+  // The returns, estimate and step of iteration state->iteration from the
+  // batch's results, into *record and *next (the state after the step).
+  // FailedPrecondition for a non-finite return or a non-finite step.
+  absl::Status StepFrom(const std::vector<RolloutResult>& results, const TrainerState* state,
+                        IterationRecord* record, TrainerState* next);
 
   const JobSpec spec_;
   RolloutBackend* const backend_;

@@ -46,6 +46,7 @@ COPY --from=build /build/bin/rpgpe /build/bin/rpgpe-coordinator /build/bin/rpgpe
 WORKDIR /var/lib/rpgpe
 # rpgpe:rpgpe, by number so that Kubernetes' runAsNonRoot can verify it is not root.
 USER 10001:10001
-# 50051 coordinator gRPC, 50052 worker gRPC, 8081 plaintext health (--health-listen).
-EXPOSE 50051 50052 8081
+# 50051 coordinator gRPC (workers dial it: they listen on nothing), 8081 plaintext health
+# (--health-listen).
+EXPOSE 50051 8081
 CMD ["rpgpe", "--help"]

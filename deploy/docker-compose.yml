@@ -43,9 +43,6 @@ services:
       - /run/secrets/rpgpe_tls_key
       - --tls-ca
       - /run/secrets/rpgpe_ca
-      # Workers are called back by IP address; their certificate carries this name.
-      - --tls-server-name
-      - rpgpe-worker
       - --health-listen
       - 0.0.0.0:8081
     volumes:
@@ -63,25 +60,27 @@ services:
 
   worker:
     <<: *rpgpe
-    # --advertise is the address the coordinator calls back: this container's own IP address
-    # (the first one `hostname -i` prints), so that `--scale worker=N` works. ($$ is a literal
-    # $ for compose.)
+    # Workers dial the coordinator (a worker session) and listen on nothing but the health
+    # port, so `--scale worker=N` just works. Its name defaults to the container's host name
+    # and pid.
     command:
-      - sh
-      - -c
-      - >-
-        set -- $$(hostname -i);
-        exec rpgpe-worker
-        --coordinator coordinator:50051
-        --listen 0.0.0.0:50052
-        --advertise "$${1:?hostname -i printed no address}:50052"
-        --threads ${RPGPE_WORKER_THREADS:-0}
-        --auth-token-file /run/secrets/rpgpe_token
-        --tls-cert /run/secrets/rpgpe_tls_cert
-        --tls-key /run/secrets/rpgpe_tls_key
-        --tls-ca /run/secrets/rpgpe_ca
-        --tls-server-name rpgpe-coordinator
-        --health-listen 0.0.0.0:8081
+      - rpgpe-worker
+      - --coordinator
+      - coordinator:50051
+      - --threads
+      - ${RPGPE_WORKER_THREADS:-0}
+      - --auth-token-file
+      - /run/secrets/rpgpe_token
+      - --tls-cert
+      - /run/secrets/rpgpe_tls_cert
+      - --tls-key
+      - /run/secrets/rpgpe_tls_key
+      - --tls-ca
+      - /run/secrets/rpgpe_ca
+      - --tls-server-name
+      - rpgpe-coordinator
+      - --health-listen
+      - 0.0.0.0:8081
     depends_on:
       coordinator:
         condition: service_healthy

@@ -7,8 +7,8 @@
 #                     usable as server and as client certificate (mTLS), valid for the names
 #                     the deployments use:
 #                       rpgpe-coordinator  workers and the CLI pass --tls-server-name rpgpe-coordinator
-#                       rpgpe-worker       the coordinator passes --tls-server-name rpgpe-worker
-#                                          (it calls workers by IP address)
+#                       rpgpe-worker       (kept for certificates shared with older set-ups;
+#                                          workers dial out, nothing checks it)
 #                       rpgpe-coordinator.rpgpe.svc.cluster.local and shorter forms, coordinator,
 #                       localhost, 127.0.0.1 (port-forward, docker compose exec)
 #                     plus every extra DNS name or IP address given after DIR.

@@ -29,11 +29,11 @@ pids+=($!)
 port=$(wait_port "$work/coordinator.port")
 export RPGPE_COORDINATOR=127.0.0.1:$port
 echo "coordinator on $RPGPE_COORDINATOR (logs in $work)"
+# Workers dial the coordinator and listen on nothing.
 for i in 1 2; do
-  "$bin/rpgpe-worker" --listen 127.0.0.1:0 --threads 1 --name "worker-$i" \
-    --port-file "$work/worker-$i.port" >"$work/worker-$i.log" 2>&1 &
+  "$bin/rpgpe-worker" --coordinator "$RPGPE_COORDINATOR" --threads 1 --name "worker-$i" \
+    >"$work/worker-$i.log" 2>&1 &
   pids+=($!)
-  wait_port "$work/worker-$i.port" >/dev/null
 done
 for _ in $(seq 1 100); do
   [ "$("$bin/rpgpe" workers --output json | grep -c worker_id || true)" -ge 2 ] && break

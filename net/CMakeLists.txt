@@ -13,7 +13,7 @@ target_include_directories(rpgpe_transport_flags PUBLIC ${PROJECT_SOURCE_DIR} ${
 target_link_libraries(rpgpe_transport_flags PUBLIC rpgpe_transport)
 
 # Daemon start-up: shared flags, logging, signals, servers (daemon.h).
-add_library(rpgpe_daemon daemon.cc signals.cc)
+add_library(rpgpe_daemon daemon.cc machine.cc signals.cc)
 target_include_directories(rpgpe_daemon PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_INCLUDE_DIR})
 target_link_libraries(rpgpe_daemon PUBLIC rpgpe_transport_flags rpgpe_common spdlog::spdlog
                       absl::synchronization ${GRPCPP_REFLECTION})

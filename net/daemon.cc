@@ -121,7 +121,7 @@ void AddDaemonFlags(CLI::App* app, DaemonOptions* o) {
   app->add_option("--health-listen", o->health_listen,
                   "also serve grpc.health.v1.Health alone, in plaintext, on HOST:PORT "
                   "(for Kubernetes gRPC probes, which cannot do TLS or tokens)");
-  AddTransportFlags(app, &o->transport, /*daemon=*/true);
+  AddTransportFlags(app, &o->transport, /*daemon=*/true, /*dials=*/!o->has_listen_flag);
 }
 
 std::optional<int> ParseDaemonFlags(CLI::App& app, int argc, const char* const* argv) {
@@ -208,6 +208,12 @@ absl::StatusOr<std::unique_ptr<DaemonServers>> StartServers(
     for (grpc::Service* service : services) builder.RegisterService(service);
     builder.SetMaxReceiveMessageSize(o.transport.max_message_bytes);
     builder.SetMaxSendMessageSize(o.transport.max_message_bytes);
+    // Keepalive pings from clients (workers ping every 20 s on their
+    // sessions) are always welcome: no GOAWAY "too_many_pings" for a
+    // session that was idle for a while.
+    builder.AddChannelArgument(GRPC_ARG_HTTP2_MIN_RECV_PING_INTERVAL_WITHOUT_DATA_MS, 5000);
+    builder.AddChannelArgument(GRPC_ARG_HTTP2_MAX_PING_STRIKES, 0);
+    builder.AddChannelArgument(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
     servers->server_ = builder.BuildAndStart();
     if (!servers->server_ || servers->port_ == 0) {
       return absl::UnavailableError(absl::StrCat("cannot listen on --listen ", o.listen));

@@ -1,9 +1,12 @@
 #include "net/transport.h"
 
+#include <arpa/inet.h>
 #include <grpcpp/security/credentials.h>
 #include <grpcpp/security/server_credentials.h>
 #include <grpcpp/support/client_interceptor.h>
 
+#include <algorithm>
+#include <cctype>
 #include <cstdlib>
 #include <fstream>
 #include <sstream>
@@ -106,7 +109,26 @@ bool IsLoopbackHost(const std::string& host_port) {
   } else if (const size_t colon = host.rfind(':'); colon != std::string::npos) {
     host = host.substr(0, colon);
   }
-  return host == "localhost" || host == "::1" || absl::StartsWith(host, "127.");
+  if (host == "localhost" || host == "::1") return true;
+  // 127.0.0.0/8 as an address, not any name that starts with "127."
+  // (127.example.com is not loopback).
+  in_addr v4{};
+  return inet_pton(AF_INET, host.c_str(), &v4) == 1 && (ntohl(v4.s_addr) >> 24) == 127;
+}
+
+absl::Status ValidateHostPort(absl::string_view flag, const std::string& address) {
+  const size_t colon = address.rfind(':');
+  const std::string host = colon == std::string::npos ? "" : address.substr(0, colon);
+  const std::string port = colon == std::string::npos ? "" : address.substr(colon + 1);
+  int port_number = 0;
+  const bool port_ok = !port.empty() && port.size() <= 5 &&
+                       std::all_of(port.begin(), port.end(), ::isdigit) &&
+                       (port_number = std::stoi(port)) >= 1 && port_number <= 65535;
+  if (address.empty() || host.empty() || !port_ok || address.size() > 512) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        flag, ": must be HOST:PORT with a port in [1, 65535], got '", address.substr(0, 128), "'"));
+  }
+  return absl::OkStatus();
 }
 
 absl::Status CheckListenAddress(const std::string& listen, const TransportOptions& o) {
@@ -123,6 +145,15 @@ absl::Status CheckListenAddress(const std::string& listen, const TransportOption
       "--listen: ", listen,
       " is not a loopback address; protect it with --tls-cert/--tls-key (and a token: "
       "--auth-token-file or $RPGPE_AUTH_TOKEN), or pass --insecure to serve it unprotected"));
+}
+
+absl::Status CheckDialAddress(absl::string_view flag, const std::string& target,
+                              const TransportOptions& o) {
+  if (o.token.empty() || o.tls_client() || IsLoopbackHost(target)) return absl::OkStatus();
+  return absl::FailedPreconditionError(absl::StrCat(
+      flag, ": ", target,
+      " is not a loopback address: a bearer token needs TLS there (--tls-ca), since a plaintext "
+      "token can be read off the wire"));
 }
 
 std::shared_ptr<grpc::ServerCredentials> ServerCredentialsFor(const TransportOptions& o) {

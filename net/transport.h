@@ -21,6 +21,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 
 namespace rpgpe {
 
@@ -53,7 +54,18 @@ absl::Status ResolveTransport(TransportOptions* options, bool daemon);
 // then logs a warning). A token without TLS is refused beyond loopback: it
 // would travel in plaintext. FailedPrecondition naming --listen otherwise.
 absl::Status CheckListenAddress(const std::string& listen, const TransportOptions& options);
+// The client side of the same rule: a bearer token is not sent in
+// plaintext beyond loopback. FailedPrecondition naming `flag` when
+// `target` is not loopback, a token is set and TLS is not.
+absl::Status CheckDialAddress(absl::string_view flag, const std::string& target,
+                              const TransportOptions& options);
+
+// "HOST:PORT" (or a bare host) names 127.0.0.0/8, ::1 or localhost.
 bool IsLoopbackHost(const std::string& host_port);
+
+// OK for "HOST:PORT" with a port in [1, 65535]; InvalidArgument naming
+// `flag` otherwise (an empty address, no port, port 0 or 99999).
+absl::Status ValidateHostPort(absl::string_view flag, const std::string& address);
 
 // Server credentials for resolved options (TLS when a certificate is set;
 // mTLS when mtls); with a token, the credentials reject calls without it.

@@ -2,7 +2,7 @@
 
 namespace rpgpe {
 
-void AddTransportFlags(CLI::App* app, TransportOptions* o, bool daemon) {
+void AddTransportFlags(CLI::App* app, TransportOptions* o, bool daemon, bool dials) {
   app->add_option("--tls-cert", o->tls_cert,
                   daemon ? "PEM certificate chain served (and presented to peers under mTLS)"
                          : "PEM client certificate (for a coordinator that requires mTLS)")
@@ -10,9 +10,11 @@ void AddTransportFlags(CLI::App* app, TransportOptions* o, bool daemon) {
   app->add_option("--tls-key", o->tls_key, "PEM private key of --tls-cert")->type_name("FILE");
   app->add_option("--tls-ca", o->tls_ca, "PEM CA certificate(s) that sign peers' certificates")
       ->type_name("FILE");
-  app->add_option("--tls-server-name", o->tls_server_name,
-                  "name expected in servers' certificates (default: the host called)")
-      ->type_name("NAME");
+  if (dials) {
+    app->add_option("--tls-server-name", o->tls_server_name,
+                    "name expected in the coordinator's certificate (default: the host called)")
+        ->type_name("NAME");
+  }
   app->add_option("--auth-token-file", o->token_file,
                   "bearer token file (default: $RPGPE_AUTH_TOKEN; none: no token)")
       ->type_name("FILE");

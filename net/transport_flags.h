@@ -10,11 +10,12 @@
 
 namespace rpgpe {
 
-// Adds --tls-cert, --tls-key, --tls-ca, --tls-server-name, --auth-token-file
-// and, for daemons, --mtls and --insecure (daemons have their own
-// --max-message-mb, net/daemon.h), for clients --max-message-mb, bound to
-// *options. ResolveTransport reads the files afterwards.
-void AddTransportFlags(CLI::App* app, TransportOptions* options, bool daemon);
+// Adds --tls-cert, --tls-key, --tls-ca, --auth-token-file; for processes
+// that dial the coordinator (`dials`: the worker, the CLI) --tls-server-name;
+// for daemons --mtls and --insecure (daemons have their own --max-message-mb,
+// net/daemon.h), for clients --max-message-mb; all bound to *options.
+// ResolveTransport reads the files afterwards.
+void AddTransportFlags(CLI::App* app, TransportOptions* options, bool daemon, bool dials);
 
 }  // namespace rpgpe
 

@@ -382,6 +382,7 @@ v1::Job JobToProto(const Job& job) {
     *p.mutable_latest() = IterationRecordToProto(WithoutVectors(*job.latest));
   }
   p.set_error(job.error);
+  p.set_reason(job.reason);
   if (job.result.has_value()) *p.mutable_result() = TrainingResultToProto(*job.result);
   p.set_created_unix_ms(job.created_unix_ms);
   p.set_updated_unix_ms(job.updated_unix_ms);
@@ -404,6 +405,7 @@ absl::StatusOr<Job> JobFromProto(const v1::Job& p) {
   job.lambda = p.lambda();
   if (p.has_latest()) job.latest = IterationRecordFromProto(p.latest());
   job.error = p.error();
+  job.reason = p.reason();
   if (p.has_result()) job.result = TrainingResultFromProto(p.result());
   job.created_unix_ms = p.created_unix_ms();
   job.updated_unix_ms = p.updated_unix_ms();
@@ -480,6 +482,12 @@ v1::WorkerInfo WorkerInfoToProto(const WorkerInfo& w) {
   p.set_chunks_done(w.chunks_done);
   p.set_chunks_failed(w.chunks_failed);
   p.set_rollouts_done(w.rollouts_done);
+  p.set_version(w.version);
+  p.set_identity(w.identity);
+  p.set_quarantined(w.quarantined);
+  p.set_quarantine_reason(w.quarantine_reason);
+  p.set_quarantined_until_unix_ms(w.quarantined_until_unix_ms);
+  p.set_consecutive_failures(w.consecutive_failures);
   return p;
 }
 
@@ -493,6 +501,12 @@ WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& p) {
   w.chunks_done = p.chunks_done();
   w.chunks_failed = p.chunks_failed();
   w.rollouts_done = p.rollouts_done();
+  w.version = p.version();
+  w.identity = p.identity();
+  w.quarantined = p.quarantined();
+  w.quarantine_reason = p.quarantine_reason();
+  w.quarantined_until_unix_ms = p.quarantined_until_unix_ms();
+  w.consecutive_failures = p.consecutive_failures();
   return w;
 }
 
@@ -516,22 +530,78 @@ RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& p) {
   return problem;
 }
 
-v1::EvaluateBatchRequest EvaluateBatchRequestToProto(const RolloutBatch& chunk,
-                                                     const std::string& job_id) {
-  v1::EvaluateBatchRequest p;
+v1::QuarantineInfo QuarantineInfoToProto(const QuarantineInfo& q) {
+  v1::QuarantineInfo p;
+  p.set_identity(q.identity);
+  p.set_reason(q.reason);
+  p.set_until_unix_ms(q.until_unix_ms);
+  return p;
+}
+
+QuarantineInfo QuarantineInfoFromProto(const v1::QuarantineInfo& p) {
+  return QuarantineInfo{p.identity(), p.reason(), p.until_unix_ms()};
+}
+
+v1::WorkerHello WorkerHelloToProto(const WorkerHello& h) {
+  v1::WorkerHello p;
+  p.set_name(h.name);
+  p.set_threads(h.threads);
+  p.set_version(h.version);
+  return p;
+}
+
+WorkerHello WorkerHelloFromProto(const v1::WorkerHello& p) {
+  return WorkerHello{p.name(), p.threads(), p.version()};
+}
+
+v1::ChunkBinding ChunkBindingToProto(const ChunkBinding& b) {
+  v1::ChunkBinding p;
+  p.set_job_id(b.job_id);
+  p.set_iteration(b.iteration);
+  p.set_begin(b.begin);
+  p.set_end(b.end);
+  p.set_kind(b.kind == SampleKind::kTest ? v1::SAMPLE_KIND_TEST : v1::SAMPLE_KIND_TRAIN);
+  return p;
+}
+
+absl::StatusOr<ChunkBinding> ChunkBindingFromProto(const v1::ChunkBinding& p) {
+  ChunkBinding b;
+  b.job_id = p.job_id();
+  b.iteration = p.iteration();
+  b.begin = p.begin();
+  b.end = p.end();
+  switch (p.kind()) {
+    case v1::SAMPLE_KIND_TRAIN:
+      b.kind = SampleKind::kTrain;
+      break;
+    case v1::SAMPLE_KIND_TEST:
+      b.kind = SampleKind::kTest;
+      break;
+    default:
+      return absl::InvalidArgumentError(absl::StrCat(
+          "kind: must be SAMPLE_KIND_TRAIN or SAMPLE_KIND_TEST, got ", static_cast<int>(p.kind())));
+  }
+  return b;
+}
+
+v1::ChunkRequest ChunkRequestToProto(uint64_t chunk_id, const std::string& job_id,
+                                     const RolloutBatch& chunk) {
+  v1::ChunkRequest p;
+  p.set_chunk_id(chunk_id);
+  *p.mutable_binding() = ChunkBindingToProto(
+      ChunkBinding{job_id, chunk.iteration, chunk.begin, chunk.end, chunk.kind});
   *p.mutable_problem() = RolloutProblemToProto(*chunk.problem);
   FromVector(chunk.dist->eta, p.mutable_eta());
   FromVector(chunk.dist->tau, p.mutable_tau());
   p.set_sampling(SamplingName(chunk.sampling));
-  p.set_kind(chunk.kind == SampleKind::kTest ? v1::SAMPLE_KIND_TEST : v1::SAMPLE_KIND_TRAIN);
-  p.set_iteration(chunk.iteration);
-  p.set_begin(chunk.begin);
-  p.set_end(chunk.end);
-  p.set_job_id(job_id);
   return p;
 }
 
-absl::StatusOr<OwnedRolloutBatch> EvaluateBatchRequestFromProto(const v1::EvaluateBatchRequest& p) {
+absl::StatusOr<OwnedRolloutBatch> ChunkRequestFromProto(const v1::ChunkRequest& p) {
+  if (!p.has_problem()) return absl::InvalidArgumentError("problem: required");
+  if (!p.has_binding()) return absl::InvalidArgumentError("binding: required");
+  absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(p.binding());
+  if (!binding.ok()) return binding.status();
   OwnedRolloutBatch batch;
   batch.problem = RolloutProblemFromProto(p.problem());
   batch.dist.eta = ToVector(p.eta());
@@ -539,40 +609,51 @@ absl::StatusOr<OwnedRolloutBatch> EvaluateBatchRequestFromProto(const v1::Evalua
   absl::StatusOr<Sampling> sampling = ParseSampling(p.sampling());
   if (!sampling.ok()) return sampling.status();
   batch.sampling = *sampling;
-  switch (p.kind()) {
-    case v1::SAMPLE_KIND_TRAIN:
-      batch.kind = SampleKind::kTrain;
-      break;
-    case v1::SAMPLE_KIND_TEST:
-      batch.kind = SampleKind::kTest;
-      break;
-    default:
-      return absl::InvalidArgumentError(absl::StrCat(
-          "kind: must be SAMPLE_KIND_TRAIN or SAMPLE_KIND_TEST, got ", static_cast<int>(p.kind())));
-  }
-  batch.iteration = p.iteration();
-  batch.begin = p.begin();
-  batch.end = p.end();
-  batch.job_id = p.job_id();
+  batch.kind = binding->kind;
+  batch.iteration = binding->iteration;
+  batch.begin = binding->begin;
+  batch.end = binding->end;
+  batch.job_id = binding->job_id;
   return batch;
 }
 
-v1::EvaluateBatchResponse RolloutResultsToProto(const std::vector<RolloutResult>& results) {
-  v1::EvaluateBatchResponse p;
-  p.mutable_results()->Reserve(static_cast<int>(results.size()));
-  for (const RolloutResult& r : results) {
-    v1::SampleResult* out = p.add_results();
-    out->set_ret(r.ret);
-    out->set_steps(r.steps);
+v1::ChunkResult ChunkResultToProto(const ChunkAnswer& a) {
+  v1::ChunkResult p;
+  p.set_chunk_id(a.chunk_id);
+  *p.mutable_binding() = ChunkBindingToProto(a.binding);
+  if (a.results.ok()) {
+    p.mutable_results()->Reserve(static_cast<int>(a.results->size()));
+    for (const RolloutResult& r : *a.results) {
+      v1::SampleResult* out = p.add_results();
+      out->set_ret(r.ret);
+      out->set_steps(r.steps);
+    }
+  } else {
+    p.set_error_code(static_cast<int>(a.results.status().code()));
+    p.set_error_message(std::string(a.results.status().message()));
   }
   return p;
 }
 
-std::vector<RolloutResult> RolloutResultsFromProto(const v1::EvaluateBatchResponse& p) {
-  std::vector<RolloutResult> results;
-  results.reserve(p.results_size());
-  for (const v1::SampleResult& r : p.results()) results.push_back({r.ret(), r.steps()});
-  return results;
+absl::StatusOr<ChunkAnswer> ChunkResultFromProto(const v1::ChunkResult& p) {
+  ChunkAnswer a;
+  a.chunk_id = p.chunk_id();
+  absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(p.binding());
+  if (!binding.ok()) return binding.status();
+  a.binding = *binding;
+  if (p.error_code() == 0) {
+    std::vector<RolloutResult> results;
+    results.reserve(p.results_size());
+    for (const v1::SampleResult& r : p.results()) results.push_back({r.ret(), r.steps()});
+    a.results = std::move(results);
+  } else {
+    if (p.error_code() < 1 || p.error_code() > 16) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("error_code: must be a canonical status code, got ", p.error_code()));
+    }
+    a.results = absl::Status(static_cast<absl::StatusCode>(p.error_code()), p.error_message());
+  }
+  return a;
 }
 
 }  // namespace rpgpe

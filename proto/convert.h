@@ -80,17 +80,33 @@ WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& proto);
 v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem);
 RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& proto);
 
-// One chunk of a batch as a worker receives it.
-v1::EvaluateBatchRequest EvaluateBatchRequestToProto(const RolloutBatch& chunk,
-                                                     const std::string& job_id);
-// InvalidArgument naming the field for an unknown sampling or kind, or a
-// distribution whose sizes differ. Ranges (indices, dimensions) are the
-// worker's to check.
-absl::StatusOr<OwnedRolloutBatch> EvaluateBatchRequestFromProto(
-    const v1::EvaluateBatchRequest& proto);
+QuarantineInfo QuarantineInfoFromProto(const v1::QuarantineInfo& proto);
+v1::QuarantineInfo QuarantineInfoToProto(const QuarantineInfo& info);
 
-v1::EvaluateBatchResponse RolloutResultsToProto(const std::vector<RolloutResult>& results);
-std::vector<RolloutResult> RolloutResultsFromProto(const v1::EvaluateBatchResponse& proto);
+v1::WorkerHello WorkerHelloToProto(const WorkerHello& hello);
+WorkerHello WorkerHelloFromProto(const v1::WorkerHello& proto);
+
+v1::ChunkBinding ChunkBindingToProto(const ChunkBinding& binding);
+// InvalidArgument naming `kind` for an unknown sample kind.
+absl::StatusOr<ChunkBinding> ChunkBindingFromProto(const v1::ChunkBinding& proto);
+
+// One chunk of a batch as a worker receives it.
+v1::ChunkRequest ChunkRequestToProto(uint64_t chunk_id, const std::string& job_id,
+                                     const RolloutBatch& chunk);
+// InvalidArgument naming the field: `problem` missing, an unknown sampling
+// or kind. Ranges (indices, dimensions) are the worker's to check.
+absl::StatusOr<OwnedRolloutBatch> ChunkRequestFromProto(const v1::ChunkRequest& proto);
+
+// A worker's answer for one chunk: its results, or the error it met.
+struct ChunkAnswer {
+  uint64_t chunk_id = 0;
+  ChunkBinding binding;
+  absl::StatusOr<std::vector<RolloutResult>> results;
+};
+v1::ChunkResult ChunkResultToProto(const ChunkAnswer& answer);
+// InvalidArgument for an unknown kind in the binding or an error code
+// outside the canonical codes (the answer's results then say so).
+absl::StatusOr<ChunkAnswer> ChunkResultFromProto(const v1::ChunkResult& proto);
 
 // ---------------------------------------------------------------- vectors
 

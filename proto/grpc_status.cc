@@ -6,7 +6,16 @@ namespace rpgpe {
 
 grpc::Status ToGrpcStatus(const absl::Status& status) {
   if (status.ok()) return grpc::Status::OK;
-  return grpc::Status(static_cast<grpc::StatusCode>(status.code()), std::string(status.message()));
+  // The message travels in the trailers, whose size gRPC bounds (8 KiB by
+  // default): a longer one would turn the reply into "metadata size
+  // exceeds limit" instead of the error it is.
+  constexpr size_t kMaxMessage = 4096;
+  std::string message(status.message());
+  if (message.size() > kMaxMessage) {
+    message.resize(kMaxMessage);
+    message += "... (truncated)";
+  }
+  return grpc::Status(static_cast<grpc::StatusCode>(status.code()), message);
 }
 
 absl::Status FromGrpcStatus(const grpc::Status& status) {

@@ -1,4 +1,5 @@
-// absl::Status <-> grpc::Status. The canonical codes map one to one.
+// absl::Status <-> grpc::Status. The canonical codes map one to one;
+// messages longer than 4 KiB are truncated on the way out.
 #ifndef RPGPE_PROTO_GRPC_STATUS_H_
 #define RPGPE_PROTO_GRPC_STATUS_H_
 

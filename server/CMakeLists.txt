@@ -1,6 +1,7 @@
 # server: the coordinator. Domain classes (job manager, dispatcher, worker
 # registry, job store) compute on domain types; coordinator_service.cc and
-# grpc_worker_client.cc are the only gRPC glue; main.cc wires them up.
+# worker_hub.cc (worker sessions) are the only gRPC glue; main.cc wires
+# them up.
 
 # Durable job store (SQLite; schema and invariants in job_store.cc).
 add_library(rpgpe_job_store job_store.cc)
@@ -11,11 +12,15 @@ target_link_libraries(rpgpe_job_store
 
 # The coordinator's domain layer and its gRPC edges.
 add_library(rpgpe_coordinator_lib
+  batch_evaluation.cc
   coordinator.cc
   coordinator_service.cc
   dispatcher.cc
-  grpc_worker_client.cc
+  job_limits.cc
   job_manager.cc
+  store_lock.cc
+  worker_client.cc
+  worker_hub.cc
   worker_registry.cc
 )
 target_include_directories(rpgpe_coordinator_lib PUBLIC ${PROJECT_SOURCE_DIR})

@@ -1,14 +1,33 @@
 // One Dispatcher::Evaluate call: the chunks of a batch, their attempts on
 // workers, and the steps that move them to completion. Run() repeats
-//   DrainCompletions   apply the attempts that finished (place results,
-//                      count failures, fail the batch when it must)
-//   AbandonGoneWorkers cancel attempts whose worker left the registry
+//   DrainCompletions   apply the attempts that finished: place answers,
+//                      attribute failures, verify, fail the batch when it must
+//   AbandonGoneWorkers cancel attempts whose worker left or was quarantined
 //   Split              cut the batch into chunks once workers are known
-//   SendChunks         start an attempt for every chunk that has none
+//   SendChunks         start an attempt for every chunk that needs one
 //   HedgeStragglers    start a second attempt of chunks far slower than
 //                      the median
 // and waits for the next completion or registry change in between. Each
 // step is public so tests can drive one at a time.
+//
+// Who is to blame for a failed attempt (docs/reliability.md):
+//   * the coordinator (a failure carrying kCoordinatorFailurePayload, e.g. a
+//     chunk message over the size limit): the batch fails, nobody is blamed;
+//   * the worker, plainly (a malformed answer, a result bound to another
+//     request, a missed deadline): one more consecutive failure of its
+//     identity (quarantine after K), and the chunk goes elsewhere;
+//   * unknown yet (an error the worker reports, e.g. FailedPrecondition from
+//     the environment): the chunk is tried on another worker; when another
+//     worker reproduces the same code and message, or every available worker
+//     has failed the chunk, the batch fails with that error and nobody is
+//     blamed; when another worker answers it, the failing workers are blamed.
+//   * a worker whose session ended (it left the registry) is not blamed: its
+//     chunks are sent elsewhere.
+//
+// Verification: a chunk chosen for it (verify_fraction) needs two answers
+// from distinct workers that agree bit for bit. When two disagree a third
+// worker decides and the one in the minority is quarantined; with no third
+// worker both are asked again, and if they still disagree the batch fails.
 //
 // Thread safety: one thread drives an evaluation; the attempts' callbacks
 // (any thread) only append to its mailbox.
@@ -20,6 +39,7 @@
 #include <deque>
 #include <functional>
 #include <memory>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -33,16 +53,32 @@ namespace rpgpe {
 
 class BatchEvaluation {
  public:
-  // A contiguous sub-range of the batch, sent to one worker at a time (two
-  // while hedged).
+  // A worker's successful answer for a chunk.
+  struct Answer {
+    std::string worker_id;
+    std::vector<RolloutResult> results;
+  };
+  // An error a worker reported for a chunk (blame not yet decided).
+  struct Failure {
+    std::string worker_id;
+    absl::Status status;
+  };
+  // A contiguous sub-range of the batch.
   struct Chunk {
     int64_t begin = 0, end = 0;
-    int failures = 0;  // failed attempts (not counting abandoned ones)
-    int running = 0;   // attempts in flight
+    bool verify = false;  // needs two agreeing answers from distinct workers
     bool done = false;
+    int running = 0;  // attempts in flight
     bool hedged = false;
-    int64_t started_ms = 0;  // of the oldest running attempt (monotonic)
+    int64_t started_ms = 0;       // of the oldest running attempt (monotonic)
+    int failed_attempts = 0;      // every failed attempt (not abandoned ones)
+    int reruns = 0;               // verification rounds asked again of the same workers
+    std::vector<Answer> answers;  // answers so far (since the last rerun)
+    std::vector<Failure> failures;
+    std::set<std::string> tried;  // workers that answered or failed it: avoided while others exist
     std::string last_error;
+    std::vector<RolloutResult> results;    // the accepted answer (when done)
+    std::vector<std::string> answered_by;  // the workers whose answer was accepted
   };
   // One send of a chunk to a worker.
   struct Attempt {
@@ -56,7 +92,8 @@ class BatchEvaluation {
   };
 
   // `dispatcher` and `batch`'s pointees must outlive the evaluation.
-  BatchEvaluation(Dispatcher* dispatcher, const RolloutBatch& batch, std::string job_id);
+  BatchEvaluation(Dispatcher* dispatcher, const RolloutBatch& batch, std::string job_id,
+                  EvaluateOptions options = {});
   ~BatchEvaluation();
 
   // The whole call (see Dispatcher::Evaluate).
@@ -66,13 +103,13 @@ class BatchEvaluation {
   // --- the steps
   // Applies every finished attempt; returns how many.
   int DrainCompletions();
-  // Cancels (abandons) attempts whose worker is no longer registered.
+  // Cancels (abandons) attempts whose worker is no longer available.
   void AbandonGoneWorkers();
   // Splits the batch into chunks when there are workers and it is not
   // split yet; false while there are none.
   bool Split();
-  // Starts an attempt for every chunk that is not done and has no live
-  // attempt. False when some chunk found no free worker slot.
+  // Starts an attempt for every chunk that needs one and has none live.
+  // False when some chunk found no free worker slot.
   bool SendChunks();
   // Hedges chunks running longer than max(min_hedge_ms, hedge_factor x the
   // median chunk time) on a second worker; returns how many.
@@ -103,13 +140,21 @@ class BatchEvaluation {
 
   void StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge);
   void Apply(Completion& completion);
-  void OnAttemptFailed(Attempt& attempt, const absl::Status& status);
+  void OnAnswer(Attempt& attempt, std::vector<RolloutResult> results);
+  void OnWorkerFault(Attempt& attempt, const absl::Status& status);
+  void OnReportedError(Attempt& attempt, const absl::Status& status);
+  void Accept(int chunk_index, const Answer& answer, std::vector<std::string> by);
+  // For a chunk no eligible worker is left for: decide (fail the batch, or
+  // rerun a verification), or return false when it must just wait.
+  bool ResolveStuck(int chunk_index);
+  bool HasLiveAttempt(int chunk_index) const;
   void Fail(absl::Status status);
   void CancelAttempt(Attempt& attempt);
 
   Dispatcher* const dispatcher_;
   const RolloutBatch batch_;
   const std::string job_id_;
+  const EvaluateOptions options_;
   std::vector<RolloutResult> results_;
   std::vector<Chunk> chunks_;
   std::vector<Attempt> attempts_;

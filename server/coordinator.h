@@ -1,10 +1,11 @@
-// The coordinator assembled: the job store, the worker registry, the
-// dispatcher and its worker client, the job manager and the gRPC service,
-// wired together from CoordinatorOptions. rpgpe-coordinator's main creates
-// one and serves its services; tests can do the same in-process.
+// The coordinator assembled: the job store (and its single-owner lock), the
+// worker registry, the worker hub (worker sessions), the dispatcher, the
+// job manager and the gRPC services, wired together from
+// CoordinatorOptions. rpgpe-coordinator's main creates one and serves its
+// services; tests can do the same in-process.
 //
 // Example:
-//   absl::StatusOr<std::unique_ptr<Coordinator>> c = Coordinator::Create(options, transport);
+//   absl::StatusOr<std::unique_ptr<Coordinator>> c = Coordinator::Create(options);
 //   ...StartServers(daemon, (*c)->services())...
 //   (*c)->Start();            // resume unfinished jobs
 //   ...
@@ -23,9 +24,9 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "net/transport.h"
 #include "server/dispatcher.h"
 #include "server/job_manager.h"
+#include "server/worker_registry.h"
 
 namespace rpgpe {
 
@@ -33,8 +34,11 @@ struct CoordinatorOptions {
   std::string db = "rpgpe.db";           // SQLite job store
   int64_t heartbeat_interval_ms = 1000;  // how often workers are told to heartbeat
   int64_t heartbeat_timeout_ms = 5000;   // a worker silent this long is dropped
+  int quarantine_after = 3;              // consecutive failures that quarantine a worker
+  int64_t quarantine_ms = 600'000;       // how long a quarantine lasts
+  int max_message_bytes = 64 << 20;      // largest message sent or received
   DispatcherOptions dispatch;
-  JobManagerOptions jobs;
+  JobManagerOptions jobs;  // jobs.limits: filled from the machine unless set
 
   // InvalidArgument naming the flag when the options do not fit together.
   absl::Status Validate() const;
@@ -42,24 +46,26 @@ struct CoordinatorOptions {
 
 class Coordinator {
  public:
-  // Opens the job store (Unavailable/DataLoss/FailedPrecondition from
-  // OpenSqliteJobStore) and builds every component. `transport` (resolved)
-  // secures the calls to workers.
-  static absl::StatusOr<std::unique_ptr<Coordinator>> Create(const CoordinatorOptions& options,
-                                                             const TransportOptions& transport);
+  // Takes the store's lock (FailedPrecondition naming the coordinator that
+  // holds it), opens the job store (Unavailable, DataLoss or
+  // FailedPrecondition from OpenSqliteJobStore) and builds every component.
+  static absl::StatusOr<std::unique_ptr<Coordinator>> Create(const CoordinatorOptions& options);
   ~Coordinator();  // Shutdown()
 
-  // The gRPC services to serve (rpgpe.v1.Coordinator).
+  // The gRPC services to serve: rpgpe.v1.Coordinator and rpgpe.v1.WorkerHub.
   std::vector<grpc::Service*> services();
 
   // Resumes every unfinished job from its last committed iteration and
   // starts expiring silent workers.
   absl::Status Start();
 
-  // Ends open watches, stops every job at its next iteration boundary
-  // (their state stays non-final, so they resume on restart) and stops the
-  // registry. Idempotent.
+  // Ends open watches and worker sessions, stops every job at its next
+  // iteration boundary (their state stays non-final, so they resume on
+  // restart) and stops the registry. Idempotent.
   void Shutdown();
+
+  WorkerRegistry& registry();
+  Dispatcher& dispatcher();
 
  private:
   struct Parts;

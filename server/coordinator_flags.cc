@@ -1,8 +1,51 @@
 #include "server/coordinator_flags.h"
 
+#include <spdlog/spdlog.h>
+
 #include <CLI/CLI.hpp>
+#include <cmath>
+#include <map>
+
+#include "absl/strings/ascii.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "net/machine.h"
 
 namespace rpgpe {
+absl::StatusOr<int64_t> ParseByteSize(const std::string& flag, const std::string& text) {
+  std::string t = absl::AsciiStrToLower(absl::StripAsciiWhitespace(text));
+  if (t.empty()) return 0;
+  if (t == "none") return -1;
+  double scale = 1;
+  const std::string units = "kmgt";
+  if (!t.empty() && t.back() == 'b') t.pop_back();
+  if (!t.empty() && t.back() == 'i') t.pop_back();
+  if (!t.empty() && units.find(t.back()) != std::string::npos) {
+    scale = std::pow(1024.0, static_cast<double>(units.find(t.back()) + 1));
+    t.pop_back();
+  }
+  double value = 0;
+  if (!absl::SimpleAtod(t, &value) || !std::isfinite(value) || value <= 0 || value * scale > 9e18) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(flag, ": must be a size such as 512M, 8G or 1.5T (or none), got '",
+                     text.substr(0, 64), "'"));
+  }
+  return static_cast<int64_t>(value * scale);
+}
+
+absl::Status FinishCoordinatorOptions(const DaemonOptions& daemon, CoordinatorOptions* o) {
+  o->max_message_bytes = daemon.max_message_mb << 20;
+  JobLimits& limits = o->jobs.limits;
+  const int64_t job = limits.max_job_bytes;      // 0: default, -1: none
+  const int64_t total = limits.max_total_bytes;  // 0: default, -1: none
+  const JobLimits defaults =
+      DefaultJobLimits(ReadMachineLimits().memory_bytes(), o->max_message_bytes);
+  limits.max_message_bytes = o->max_message_bytes;
+  limits.max_total_bytes = total == 0 ? defaults.max_total_bytes : std::max<int64_t>(0, total);
+  limits.max_job_bytes = job == 0 ? limits.max_total_bytes : std::max<int64_t>(0, job);
+  return o->Validate();
+}
 
 void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
   DispatcherOptions& dispatch = o->dispatch;
@@ -40,6 +83,37 @@ void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
   app->add_option("--max-running-jobs", o->jobs.max_running_jobs)
       ->capture_default_str()
       ->check(CLI::Range(1, 100000));
+  app->add_option("--quarantine-after", o->quarantine_after,
+                  "consecutive failed chunks that quarantine a worker (its identity)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000));
+  app->add_option("--quarantine-ms", o->quarantine_ms,
+                  "how long a quarantine lasts (`rpgpe workers --release` ends it sooner)")
+      ->capture_default_str()
+      ->check(CLI::Range(int64_t{1}, int64_t{30LL * 86'400'000}));
+  app->add_option("--verify-fraction", dispatch.verify_fraction,
+                  "fraction of chunks also run on a second worker and compared bit for bit "
+                  "(a third decides a mismatch; the worker in the minority is quarantined)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 1.0));
+  // Sizes are parsed as they are given; FinishCoordinatorOptions fills in
+  // the defaults (0 here) and "none" (-1 here).
+  const auto size_flag = [app](const char* name, int64_t* out, const char* help) {
+    app->add_option_function<std::string>(
+           name,
+           [name, out](const std::string& text) {
+             absl::StatusOr<int64_t> bytes = ParseByteSize(name, text);
+             if (!bytes.ok()) throw CLI::ValidationError(std::string(bytes.status().message()));
+             *out = *bytes;
+           },
+           help)
+        ->type_name("SIZE");
+  };
+  size_flag("--max-job-memory", &o->jobs.limits.max_job_bytes,
+            "coordinator memory one job may need, e.g. 8G (default: --max-total-memory)");
+  size_flag("--max-total-memory", &o->jobs.limits.max_total_bytes,
+            "coordinator memory all running jobs may need together, e.g. 16G, or none "
+            "(default: 75% of this machine's memory or of the container's memory limit)");
 }
 
 }  // namespace rpgpe

@@ -1,6 +1,7 @@
 #include "server/coordinator_service.h"
 
 #include "absl/strings/str_cat.h"
+#include "common/names.h"
 #include "proto/convert.h"
 #include "proto/grpc_status.h"
 
@@ -88,39 +89,29 @@ grpc::Status CoordinatorService::GetResult(grpc::ServerContext*, const v1::GetRe
   return grpc::Status::OK;
 }
 
-grpc::Status CoordinatorService::RegisterWorker(grpc::ServerContext*,
-                                                const v1::RegisterWorkerRequest* req,
-                                                v1::RegisterWorkerResponse* resp) {
-  const std::string& address = req->address();
-  const size_t colon = address.rfind(':');
-  if (address.empty() || colon == std::string::npos || colon == 0 || colon + 1 == address.size() ||
-      address.size() > 256) {
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                        absl::StrCat("address: must be HOST:PORT, got '", address, "'"));
-  }
-  if (req->threads() < 1 || req->threads() > 4096) {
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                        absl::StrCat("threads: must be in [1, 4096], got ", req->threads()));
-  }
-  if (req->name().size() > 256) {
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "name: must be at most 256 characters");
-  }
-  resp->set_worker_id(workers_->Register(address, req->threads(), req->name()));
-  resp->set_heartbeat_interval_ms(heartbeat_interval_ms_);
-  return grpc::Status::OK;
-}
-
-grpc::Status CoordinatorService::Heartbeat(grpc::ServerContext*, const v1::HeartbeatRequest* req,
-                                           v1::HeartbeatResponse*) {
-  if (req->worker_id().empty()) {
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "worker_id: required");
-  }
-  return ToGrpcStatus(workers_->Heartbeat(req->worker_id(), req->address()));
-}
-
 grpc::Status CoordinatorService::ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,
                                              v1::ListWorkersResponse* resp) {
   for (const WorkerEntry& w : workers_->List()) *resp->add_workers() = WorkerInfoToProto(w);
+  for (const QuarantineInfo& q : workers_->Quarantined()) {
+    *resp->add_quarantined() = QuarantineInfoToProto(q);
+  }
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::ReleaseWorker(grpc::ServerContext*,
+                                               const v1::ReleaseWorkerRequest* req,
+                                               v1::ReleaseWorkerResponse* resp) {
+  if (req->identity().empty() || req->identity().size() > 512) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        "identity: required, at most 512 bytes (a worker id or identity)");
+  }
+  const std::vector<std::string> released = workers_->Release(req->identity());
+  if (released.empty()) {
+    return grpc::Status(grpc::StatusCode::NOT_FOUND,
+                        absl::StrCat("no quarantine for ", QuoteForMessage(req->identity()),
+                                     "; `rpgpe workers` lists the quarantined identities"));
+  }
+  for (const std::string& identity : released) resp->add_released(identity);
   return grpc::Status::OK;
 }
 

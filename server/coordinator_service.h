@@ -20,8 +20,7 @@ namespace rpgpe {
 
 class CoordinatorService final : public v1::Coordinator::Service {
  public:
-  CoordinatorService(JobManager* jobs, WorkerRegistry* workers, int64_t heartbeat_interval_ms)
-      : jobs_(jobs), workers_(workers), heartbeat_interval_ms_(heartbeat_interval_ms) {}
+  CoordinatorService(JobManager* jobs, WorkerRegistry* workers) : jobs_(jobs), workers_(workers) {}
 
   // Ends open WatchJob streams (used on shutdown).
   void StopWatches() { stopping_ = true; }
@@ -38,17 +37,14 @@ class CoordinatorService final : public v1::Coordinator::Service {
                           v1::GetHistoryResponse*) override;
   grpc::Status GetResult(grpc::ServerContext*, const v1::GetResultRequest*,
                          v1::JobResult*) override;
-  grpc::Status RegisterWorker(grpc::ServerContext*, const v1::RegisterWorkerRequest*,
-                              v1::RegisterWorkerResponse*) override;
-  grpc::Status Heartbeat(grpc::ServerContext*, const v1::HeartbeatRequest*,
-                         v1::HeartbeatResponse*) override;
   grpc::Status ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,
                            v1::ListWorkersResponse*) override;
+  grpc::Status ReleaseWorker(grpc::ServerContext*, const v1::ReleaseWorkerRequest*,
+                             v1::ReleaseWorkerResponse*) override;
 
  private:
   JobManager* const jobs_;
   WorkerRegistry* const workers_;
-  const int64_t heartbeat_interval_ms_;
   std::atomic<bool> stopping_{false};
 };
 

@@ -13,10 +13,13 @@
 // which worker ran what: workers regenerate every theta from (seed,
 // iteration, index).
 //
-// With no worker registered, Evaluate waits (and says so through
-// on_waiting) until one registers or the caller cancels.
+// With no worker available, Evaluate waits (and says so through
+// on_waiting) until one joins or the caller cancels.
 //
-// One Evaluate call is a BatchEvaluation (batch_evaluation.h).
+// One Evaluate call is a BatchEvaluation (batch_evaluation.h), which also
+// decides whom a failure is blamed on (the worker, the job, the
+// coordinator), runs the redundant verification of --verify-fraction and
+// quarantines workers (docs/reliability.md).
 //
 // Thread safety: Evaluate may be called concurrently by many jobs; worker
 // slots (attempts in flight per worker) are shared among them.
@@ -58,12 +61,31 @@ struct DispatcherOptions {
   double hedge_factor = 4.0;   // hedge when running > factor x median chunk time
   int64_t min_hedge_ms = 500;  // ... and longer than this
   int64_t poll_ms = 50;        // how often cancellation and hedging are checked
+  // Fraction of training chunks also evaluated on a second worker and
+  // compared bit for bit (0: none, 1: all).
+  double verify_fraction = 0.0;
+};
+
+// Which workers answered which samples of an evaluation.
+struct ChunkProvenance {
+  int64_t begin = 0, end = 0;
+  std::vector<std::string> worker_ids;  // whose (agreeing) answers were accepted
+};
+
+struct EvaluateOptions {
+  // Overrides DispatcherOptions::verify_fraction for this call when >= 0.
+  double verify_fraction = -1.0;
+  // When set, receives who answered each chunk.
+  std::vector<ChunkProvenance>* provenance = nullptr;
 };
 
 struct DispatchStats {
-  int64_t attempts = 0;  // attempts started (first attempts, retries and hedges)
-  int64_t retries = 0;   // attempts started again after one failed on a worker
-  int64_t hedges = 0;    // second attempts of straggling chunks
+  int64_t attempts = 0;       // attempts started (first attempts, retries and hedges)
+  int64_t retries = 0;        // attempts started again after one failed on a worker
+  int64_t hedges = 0;         // second attempts of straggling chunks
+  int64_t verifications = 0;  // attempts started to verify another worker's answer
+  int64_t mismatches = 0;     // verifications whose answer differed bit for bit
+  int64_t blamed = 0;         // failures counted against a worker
 };
 
 class BatchEvaluation;
@@ -82,7 +104,10 @@ class Dispatcher {
   // Returns only after every attempt it started has finished.
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(
       const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
-      const std::function<void(bool waiting)>& on_waiting);
+      const std::function<void(bool waiting)>& on_waiting, const EvaluateOptions& options = {});
+
+  // Quarantines a worker's identity (it answered differently from others).
+  void QuarantineWorker(const std::string& worker_id, const std::string& reason);
 
   // Drops what was learnt about a job's rollout cost (its run ended).
   void ForgetJob(const std::string& job_id);
@@ -99,13 +124,17 @@ class Dispatcher {
  private:
   friend class BatchEvaluation;
 
-  // Reserves an attempt slot on a registered worker other than `avoid`:
-  // the first idle one, else the least loaded below the limit. nullopt when
-  // every worker is full.
-  std::optional<WorkerEntry> ReserveSlot(const std::string& avoid);
+  // Reserves an attempt slot on an available worker not in `avoid`: the
+  // first idle one, else the least loaded below the limit. nullopt when
+  // every such worker is full (or there is none).
+  std::optional<WorkerEntry> ReserveSlot(const std::set<std::string>& avoid);
+  // Whether an available worker outside `avoid` exists (busy or not).
+  bool AnyAvailableOutside(const std::set<std::string>& avoid) const;
   void ReleaseSlot(const std::string& worker_id);
   void RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples);
-  void CountAttempt(bool retry, bool hedge);
+  void CountAttempt(bool retry, bool hedge, bool verification);
+  void CountMismatch();
+  void Blame(const std::string& worker_id, const std::string& reason);
   void AddEvaluation(BatchEvaluation* evaluation);
   void RemoveEvaluation(BatchEvaluation* evaluation);
 
@@ -123,19 +152,24 @@ class Dispatcher {
 
 // A RolloutBackend that sends a job's batches through the dispatcher, and
 // forgets the job's rollout cost when destroyed (its run ended).
+//
+// Recheck evaluates a batch again with every chunk verified by two workers
+// (a third deciding), and quarantines the worker behind any chunk of the
+// previous answer that differs from the verified one.
 class DispatcherBackend : public RolloutBackend {
  public:
   DispatcherBackend(Dispatcher* dispatcher, JobRunContext context)
       : dispatcher_(dispatcher), context_(std::move(context)) {}
   ~DispatcherBackend() override { dispatcher_->ForgetJob(context_.job_id); }
 
-  absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override {
-    return dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting);
-  }
+  absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override;
+  absl::StatusOr<std::vector<RolloutResult>> Recheck(
+      const RolloutBatch& batch, const std::vector<RolloutResult>& suspect) override;
 
  private:
   Dispatcher* const dispatcher_;
   const JobRunContext context_;
+  std::vector<ChunkProvenance> last_provenance_;  // of the last Evaluate
 };
 
 // The job manager's factory for DispatcherBackends. `dispatcher` must

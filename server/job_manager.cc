@@ -6,6 +6,7 @@
 #include <chrono>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "common/names.h"
 
 namespace rpgpe {
@@ -21,20 +22,42 @@ void JobManager::NotifyEvent() {
   ++event_version_;
 }
 
+absl::StatusOr<int64_t> JobManager::Admit(const JobSpec& spec) const {
+  absl::StatusOr<int> dim = ParameterDimension(spec.problem);
+  if (!dim.ok()) return dim.status();
+  if (absl::Status s = CheckJobLimits(spec, *dim, options_.limits); !s.ok()) return s;
+  return EstimateJobMemory(spec, *dim);
+}
+
 absl::Status JobManager::Recover() {
-  absl::StatusOr<std::vector<StoredJob>> jobs = store_->ListJobs();
-  if (!jobs.ok()) return jobs.status();
-  for (const StoredJob& job : *jobs) {
-    if (IsFinal(job.state)) continue;
-    spdlog::info("job {} resumes from iteration {}", job.id, job.iterations_done);
-    StartJob(job.id);
+  absl::StatusOr<std::vector<std::string>> ids = store_->UnfinishedJobIds();
+  if (!ids.ok()) return ids.status();
+  for (const std::string& id : *ids) {
+    absl::StatusOr<StoredJob> job = store_->GetJob(id);
+    absl::StatusOr<int64_t> memory =
+        job.ok() ? Admit(job->spec) : absl::StatusOr<int64_t>(job.status());
+    if (!memory.ok()) {
+      const std::string reason =
+          absl::StrCat("cannot be resumed by this coordinator: ", memory.status().message());
+      spdlog::error("job {} {}", id, reason);
+      if (absl::Status s = store_->SetState(id, JobState::kFailed, reason, clock_->NowUnixMs());
+          !s.ok()) {
+        spdlog::error("job {}: cannot mark it failed either: {}", id, s.ToString());
+      }
+      continue;
+    }
+    spdlog::info("job {} resumes from iteration {}", id, job->iterations_done);
+    StartJob(id, *memory);
   }
+  NotifyEvent();
   return absl::OkStatus();
 }
 
 absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
   absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
   if (!spec.ok()) return spec.status();
+  absl::StatusOr<int64_t> memory = Admit(*spec);
+  if (!memory.ok()) return memory.status();
   {
     absl::MutexLock lock(&mu_);
     if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
@@ -45,12 +68,12 @@ absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
                spec->problem.env.name, MethodName(spec->method), spec->samples,
                spec->problem.horizon, spec->iterations, spec->problem.seed,
                request.name.empty() ? "" : absl::StrCat(" name=", request.name));
-  StartJob(*id);
+  StartJob(*id, *memory);
   NotifyEvent();
   return id;
 }
 
-void JobManager::StartJob(const std::string& id) {
+void JobManager::StartJob(const std::string& id, int64_t memory_bytes) {
   absl::MutexLock lock(&mu_);
   if (shutting_down_ || runtimes_.count(id) > 0) return;
   // Reap the threads of jobs that ended.
@@ -64,6 +87,7 @@ void JobManager::StartJob(const std::string& id) {
   }
   auto runtime = std::make_unique<Runtime>();
   runtime->id = id;
+  runtime->memory_bytes = memory_bytes;
   Runtime* raw = runtime.get();
   runtimes_[id] = std::move(runtime);
   raw->thread = std::thread([this, raw] { RunJob(raw); });
@@ -72,17 +96,47 @@ void JobManager::StartJob(const std::string& id) {
 void JobManager::RunJob(Runtime* runtime) {
   {
     absl::MutexLock lock(&mu_);
-    auto slot_or_stop = [this, runtime]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-      return running_jobs_ < options_.max_running_jobs || runtime->stop.load();
+    const int64_t max_total = options_.limits.max_total_bytes;
+    // A job runs when a slot is free and its memory fits beside the running
+    // jobs' (alone it always fits: Submit checked).
+    auto fits = [this, runtime, max_total]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+      return max_total <= 0 || running_jobs_ == 0 ||
+             reserved_bytes_ + runtime->memory_bytes <= max_total;
     };
-    mu_.Await(absl::Condition(&slot_or_stop));
+    auto admitted = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+      return runtime->stop.load() || (running_jobs_ < options_.max_running_jobs && fits());
+    };
+    while (!admitted()) {
+      runtime->reason =
+          running_jobs_ >= options_.max_running_jobs
+              ? absl::StrCat("waiting for a slot: ", running_jobs_, " jobs run already (",
+                             "--max-running-jobs ", options_.max_running_jobs, ")")
+              : absl::StrFormat(
+                    "waiting for coordinator memory: needs %.1f MiB, %.1f MiB of %.1f MiB are "
+                    "held by running jobs (--max-total-memory)",
+                    runtime->memory_bytes / 1048576.0, reserved_bytes_ / 1048576.0,
+                    max_total / 1048576.0);
+      mu_.Await(absl::Condition(&admitted));
+    }
+    runtime->reason.clear();
     if (runtime->stop.load()) {
       runtime->finished = true;
       return;
     }
     ++running_jobs_;
+    reserved_bytes_ += runtime->memory_bytes;
   }
-  absl::Status status = RunTraining(runtime);
+  absl::Status status;
+  try {
+    status = RunTraining(runtime);
+  } catch (const std::bad_alloc&) {
+    // The estimate was too low for this machine: fail the job, keep the
+    // coordinator (and every other job) alive.
+    status = absl::ResourceExhaustedError(absl::StrFormat(
+        "out of memory while training (the estimate was %.1f MiB); lower samples or d, or "
+        "raise the coordinator's memory",
+        runtime->memory_bytes / 1048576.0));
+  }
   const int64_t now = clock_->NowUnixMs();
   if (!status.ok()) {
     if (runtime->cancelled.load()) {
@@ -97,6 +151,7 @@ void JobManager::RunJob(Runtime* runtime) {
   {
     absl::MutexLock lock(&mu_);
     --running_jobs_;
+    reserved_bytes_ -= runtime->memory_bytes;
     ++event_version_;
   }
   runtime->finished = true;  // last: StartJob joins finished threads under mu_
@@ -112,6 +167,11 @@ absl::Status JobManager::RunTraining(Runtime* runtime) {
   context.stop = &runtime->stop;
   context.on_waiting = [this, id, runtime](bool waiting) {
     if (runtime->stop.load()) return;
+    {
+      absl::MutexLock lock(&mu_);
+      runtime->reason =
+          waiting ? "waiting for workers: none is connected and available (not quarantined)" : "";
+    }
     (void)store_->SetState(id, waiting ? JobState::kWaitingForWorkers : JobState::kRunning, "",
                            clock_->NowUnixMs());
     if (waiting) spdlog::info("job {} waits for workers", id);
@@ -151,6 +211,11 @@ absl::Status JobManager::RunTraining(Runtime* runtime) {
 
 Job JobManager::ToJob(const StoredJob& stored) {
   Job job;
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = runtimes_.find(stored.id);
+    if (it != runtimes_.end() && !IsFinal(stored.state)) job.reason = it->second->reason;
+  }
   job.id = stored.id;
   job.name = stored.name;
   job.spec = stored.spec;
@@ -258,7 +323,9 @@ absl::Status JobManager::Watch(const std::string& id, int64_t from_iteration,
     absl::StatusOr<StoredJob> stored = store_->GetJob(id);
     if (!stored.ok()) return stored.status();
     if (stored->iterations_done > next) {
-      absl::StatusOr<std::vector<IterationRecord>> history = store_->History(id);
+      // Only the records this watcher has not seen: O(1) per new iteration.
+      absl::StatusOr<std::vector<IterationRecord>> history =
+          store_->HistoryRange(id, next, stored->iterations_done);
       if (!history.ok()) return history.status();
       Job snapshot = ToJob(*stored);
       snapshot.latest.reset();

@@ -37,12 +37,16 @@
 #include "common/trainer.h"
 #include "server/clock.h"
 #include "server/job_backend.h"
+#include "server/job_limits.h"
 #include "server/job_store.h"
 
 namespace rpgpe {
 
 struct JobManagerOptions {
   int max_running_jobs = 256;  // jobs training at once; others stay PENDING
+  // Memory and message limits every job must fit (job_limits.h); no limits
+  // by default (the coordinator sets them from the machine).
+  JobLimits limits;
 };
 
 class JobManager {
@@ -53,11 +57,16 @@ class JobManager {
              JobManagerOptions options = {});
   ~JobManager();  // Shutdown()
 
-  // Starts a trainer thread for every job not in a final state.
+  // Starts a trainer thread for every job not in a final state. A job that
+  // cannot be resumed (its stored spec does not decode, or it no longer
+  // fits this coordinator's limits) is marked FAILED with the reason; only
+  // a store that cannot be read at all fails Recover.
   absl::Status Recover();
 
   // Resolves the request (ResolveJobSpec: InvalidArgument naming the
-  // field), stores the resolved spec and starts the job. Returns its id.
+  // field), checks it against the limits (InvalidArgument naming samples or
+  // d and the limit), stores the resolved spec and starts the job. Returns
+  // its id.
   absl::StatusOr<std::string> Submit(const JobRequest& request);
 
   // NotFound for an unknown id.
@@ -88,14 +97,18 @@ class JobManager {
     std::atomic<bool> stop{false};
     std::atomic<bool> cancelled{false};
     std::atomic<bool> finished{false};
+    int64_t memory_bytes = 0;  // reserved while running (EstimateJobMemory)
+    std::string reason;        // why it waits, when it does (GUARDED_BY the manager's mu_)
     std::thread thread;
   };
 
-  void StartJob(const std::string& id);
+  void StartJob(const std::string& id, int64_t memory_bytes);
   void RunJob(Runtime* runtime);
   absl::Status RunTraining(Runtime* runtime);
   void NotifyEvent();
-  static Job ToJob(const StoredJob& stored);
+  Job ToJob(const StoredJob& stored);
+  // The job's memory estimate under the limits, or why it does not fit.
+  absl::StatusOr<int64_t> Admit(const JobSpec& spec) const;
 
   JobStore* const store_;
   const RolloutBackendFactory backends_;
@@ -107,6 +120,7 @@ class JobManager {
   std::map<std::string, std::unique_ptr<Runtime>> runtimes_ ABSL_GUARDED_BY(mu_);
   bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
   int running_jobs_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t reserved_bytes_ ABSL_GUARDED_BY(mu_) = 0;  // of the running jobs
 };
 
 }  // namespace rpgpe

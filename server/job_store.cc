@@ -31,6 +31,7 @@
 
 #include <sqlite3.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <memory>
 #include <string>
@@ -516,6 +517,65 @@ class SqliteJobStore final : public JobStore {
     return records;
   }
 
+  absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id, int64_t from,
+                                                            int64_t to) override {
+    absl::MutexLock lock(&mu_);
+    if (absl::Status s = Exec("BEGIN"); !s.ok()) return s;
+    TransactionGuard txn(db_);
+    absl::StatusOr<Header> header = LoadHeader(id);
+    if (!header.ok()) return header.status();
+    std::vector<IterationRecord> records;
+    {
+      absl::StatusOr<Stmt> stmt = Prepare(
+          "SELECT iteration, record FROM iterations WHERE job_id = ? AND iteration >= ? AND "
+          "iteration < ? ORDER BY iteration");
+      if (!stmt.ok()) return stmt.status();
+      stmt->BindText(1, id);
+      stmt->BindInt64(2, from);
+      stmt->BindInt64(3, to);
+      int64_t expected = std::max<int64_t>(from, 0);
+      while (true) {
+        absl::StatusOr<bool> row = stmt->Step();
+        if (!row.ok()) return row.status();
+        if (!*row) break;
+        const int64_t iteration = stmt->Int64(0);
+        v1::IterationRecord record;
+        if (absl::Status s =
+                ParseBlob(stmt->get(), 1, id,
+                          absl::StrCat("iterations.record (iteration ", iteration, ")"), &record);
+            !s.ok()) {
+          return s;
+        }
+        if (iteration != expected || record.iteration() != iteration) {
+          return absl::DataLossError(absl::StrCat(
+              "job ", id, ": iteration row ", iteration, " (record says ", record.iteration(),
+              ") found where iteration ", expected, " was expected"));
+        }
+        records.push_back(IterationRecordFromProto(record));
+        ++expected;
+      }
+    }
+    if (absl::Status s = Commit(txn); !s.ok()) return s;
+    return records;
+  }
+
+  absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() override {
+    absl::MutexLock lock(&mu_);
+    absl::StatusOr<Stmt> stmt = Prepare(absl::StrCat(
+        "SELECT id FROM jobs WHERE state NOT IN (", static_cast<int>(JobState::kSucceeded), ", ",
+        static_cast<int>(JobState::kFailed), ", ", static_cast<int>(JobState::kCancelled),
+        ") ORDER BY seq"));
+    if (!stmt.ok()) return stmt.status();
+    std::vector<std::string> ids;
+    while (true) {
+      absl::StatusOr<bool> row = stmt->Step();
+      if (!row.ok()) return row.status();
+      if (!*row) break;
+      ids.push_back(stmt->Text(0));
+    }
+    return ids;
+  }
+
  private:
   struct Header {
     JobState state = JobState::kPending;
@@ -762,6 +822,13 @@ absl::StatusOr<std::unique_ptr<JobStore>> OpenSqliteJobStore(const std::string& 
         db != nullptr ? sqlite3_errmsg(db) : sqlite3_errstr(rc), " (sqlite error ", rc, ")"));
     sqlite3_close_v2(db);
     return error;
+  }
+  if (sqlite3_db_readonly(db, "main") == 1) {
+    sqlite3_close_v2(db);
+    return absl::FailedPreconditionError(absl::StrCat(
+        "job store '", path,
+        "' is read-only (file or directory permissions, or a read-only mount): the coordinator "
+        "writes every iteration there"));
   }
   auto store = std::make_unique<SqliteJobStore>(path, db);
   if (absl::Status s = store->Init(); !s.ok()) return s;

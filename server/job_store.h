@@ -71,11 +71,20 @@ class JobStore {
   virtual absl::StatusOr<std::vector<StoredJob>> ListJobs() = 0;
   // The committed records of a job in iteration order. NotFound for an unknown id.
   virtual absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) = 0;
+  // The committed records with iteration in [from, to), in order (fewer
+  // when fewer are committed). NotFound for an unknown id.
+  virtual absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id,
+                                                                    int64_t from, int64_t to) = 0;
+  // The ids of every job not in a final state, in creation order, read
+  // without decoding anything else (so one damaged job cannot hide the
+  // others from recovery).
+  virtual absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() = 0;
 };
 
 // Opens (creating if needed) the database at `path` (":memory:" for a
-// private in-memory store, as tests use). Unavailable when the
-// file cannot be opened; DataLoss when it is not an rpgpe database.
+// private in-memory store, as tests use). Unavailable when the file cannot
+// be opened; FailedPrecondition when it can only be read; DataLoss when it
+// is not an rpgpe database. One coordinator per file: see store_lock.h.
 absl::StatusOr<std::unique_ptr<JobStore>> OpenSqliteJobStore(const std::string& path);
 
 }  // namespace rpgpe

@@ -14,22 +14,26 @@
 
 int main(int argc, char** argv) {
   CLI::App app{"rpgpe-coordinator: runs variance-regularized PGPE jobs on rollout workers"};
-  rpgpe::DaemonOptions daemon{.name = "coordinator", .listen = "127.0.0.1:50051"};
+  rpgpe::DaemonOptions daemon;
+  daemon.name = "coordinator";
+  daemon.listen = "127.0.0.1:50051";
   rpgpe::CoordinatorOptions options;
   rpgpe::AddDaemonFlags(&app, &daemon);
   rpgpe::AddCoordinatorFlags(&app, &options);
-  if (std::optional<int> code =
-          rpgpe::InitDaemon(app, argc, argv, &daemon, [&] { return options.Validate(); })) {
+  if (std::optional<int> code = rpgpe::InitDaemon(app, argc, argv, &daemon, [&] {
+        return rpgpe::FinishCoordinatorOptions(daemon, &options);
+      })) {
     return *code;
   }
 
   absl::StatusOr<std::unique_ptr<rpgpe::Coordinator>> coordinator =
-      rpgpe::Coordinator::Create(options, daemon.transport);
+      rpgpe::Coordinator::Create(options);
   if (!coordinator.ok()) return rpgpe::ExitForStartupError(coordinator.status());
   absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers =
       rpgpe::StartServers(daemon, (*coordinator)->services());
   if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
-  spdlog::info("job store {}", options.db);
+  spdlog::info("job store {}; memory for jobs: {} MiB in all, {} MiB per job", options.db,
+               options.jobs.limits.max_total_bytes >> 20, options.jobs.limits.max_job_bytes >> 20);
   // Resumes every unfinished job (they keep their state across restarts).
   if (absl::Status s = (*coordinator)->Start(); !s.ok()) return rpgpe::ExitForStartupError(s);
   return rpgpe::ServeUntilSignal(

@@ -1,21 +1,18 @@
 // The dispatcher's seam to rollout workers: send one chunk of a batch to
 // one worker, asynchronously; cancel it; get its result exactly once.
 //
-// Implementations: GrpcWorkerClient (grpc_worker_client.h), and fakes in
-// tests that evaluate, fail, stall or corrupt results on demand
-// (tests/dispatcher_test.cc).
+// Implementations: ChannelWorkerClient (below: through the worker's
+// session, WorkerEntry::channel), and fakes in tests that evaluate, fail,
+// stall or corrupt results on demand (tests/dispatcher_test.cc).
 #ifndef RPGPE_SERVER_WORKER_CLIENT_H_
 #define RPGPE_SERVER_WORKER_CLIENT_H_
 
 #include <cstdint>
-#include <functional>
 #include <memory>
 #include <string>
-#include <vector>
 
-#include "absl/status/statusor.h"
-#include "common/rollout.h"
 #include "common/rollout_backend.h"
+#include "server/worker_channel.h"
 #include "server/worker_registry.h"
 
 namespace rpgpe {
@@ -28,10 +25,6 @@ class PendingChunk {
   virtual void Cancel() = 0;
 };
 
-// The worker's results for the chunk's indices, in index order (unchecked:
-// the dispatcher validates them), or the reason there are none.
-using ChunkDone = std::function<void(absl::StatusOr<std::vector<RolloutResult>>)>;
-
 class WorkerClient {
  public:
   virtual ~WorkerClient() = default;
@@ -43,6 +36,15 @@ class WorkerClient {
   virtual std::unique_ptr<PendingChunk> Send(const WorkerEntry& worker, const std::string& job_id,
                                              const RolloutBatch& chunk, int64_t timeout_ms,
                                              ChunkDone done) = 0;
+};
+
+// Sends chunks through each worker's session (WorkerEntry::channel); a
+// worker without one fails the chunk with Unavailable.
+class ChannelWorkerClient : public WorkerClient {
+ public:
+  std::unique_ptr<PendingChunk> Send(const WorkerEntry& worker, const std::string& job_id,
+                                     const RolloutBatch& chunk, int64_t timeout_ms,
+                                     ChunkDone done) override;
 };
 
 }  // namespace rpgpe

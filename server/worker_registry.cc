@@ -11,10 +11,8 @@
 
 namespace rpgpe {
 
-WorkerRegistry::WorkerRegistry(Clock* clock, int64_t heartbeat_timeout_ms, std::string id_prefix)
-    : clock_(clock),
-      heartbeat_timeout_ms_(heartbeat_timeout_ms),
-      id_prefix_(std::move(id_prefix)) {}
+WorkerRegistry::WorkerRegistry(Clock* clock, WorkerRegistryOptions options, std::string id_prefix)
+    : clock_(clock), options_(options), id_prefix_(std::move(id_prefix)) {}
 
 WorkerRegistry::~WorkerRegistry() { StopExpiry(); }
 
@@ -26,7 +24,7 @@ void WorkerRegistry::StartExpiry() {
   }
   expiry_thread_ = std::thread([this] {
     const absl::Duration period =
-        absl::Milliseconds(std::max<int64_t>(5, heartbeat_timeout_ms_ / 5));
+        absl::Milliseconds(std::max<int64_t>(5, options_.heartbeat_timeout_ms / 5));
     absl::MutexLock lock(&expiry_mu_);
     while (!expiry_mu_.AwaitWithTimeout(absl::Condition(&expiry_stopping_), period)) {
       expiry_mu_.Unlock();
@@ -50,51 +48,41 @@ std::string WorkerRegistry::NewIncarnationPrefix() {
   return absl::StrFormat("w-%08x-", static_cast<uint32_t>(device()));
 }
 
-std::string WorkerRegistry::Register(const std::string& address, int threads,
-                                     const std::string& name) {
+std::string WorkerRegistry::Add(const WorkerHello& hello, const std::string& peer_address,
+                                const std::string& identity,
+                                std::shared_ptr<WorkerChannel> channel) {
   std::string id;
-  std::string replaced;
+  bool quarantined = false;
   {
     absl::MutexLock lock(&mu_);
-    for (auto it = workers_.begin(); it != workers_.end(); ++it) {
-      if (it->second.address == address) {
-        replaced = it->first;
-        workers_.erase(it);
-        break;
-      }
-    }
     id = absl::StrCat(id_prefix_, next_id_++);
     WorkerEntry entry;
     entry.id = id;
-    entry.address = address;
-    entry.threads = threads < 1 ? 1 : threads;
-    entry.name = name;
+    entry.address = peer_address;
+    entry.threads = std::max(1, hello.threads);
+    entry.name = hello.name;
+    entry.version = hello.version;
+    entry.identity = identity;
     entry.registered_ms = clock_->MonotonicMs();
     entry.last_heartbeat_ms = entry.registered_ms;
     entry.last_heartbeat_unix_ms = clock_->NowUnixMs();
-    workers_[id] = entry;
+    entry.channel = std::move(channel);
+    workers_[id] = std::move(entry);
+    quarantined = QuarantinedLocked(identity);
     ++generation_;
   }
-  if (!replaced.empty()) {
-    spdlog::info("worker {} at {} re-registered (replaces {})", id, address, replaced);
-  } else {
-    spdlog::info("worker {} joined: {} ({} threads{}{})", id, address, threads,
-                 name.empty() ? "" : ", ", name);
-  }
+  spdlog::info("worker {} joined: {} from {} ({} threads, rpgpe {}){}", id, hello.name,
+               peer_address, hello.threads, hello.version,
+               quarantined ? " [its identity is quarantined: it gets no chunks]" : "");
   NotifyChange();
   return id;
 }
 
-absl::Status WorkerRegistry::Heartbeat(const std::string& id, const std::string& address) {
+absl::Status WorkerRegistry::Touch(const std::string& id) {
   absl::MutexLock lock(&mu_);
   auto it = workers_.find(id);
   if (it == workers_.end()) {
-    return absl::NotFoundError(absl::StrCat("worker '", id, "' is not registered; register again"));
-  }
-  if (!address.empty() && it->second.address != address) {
-    return absl::NotFoundError(absl::StrCat("worker '", id, "' is registered for ",
-                                            it->second.address, ", not ", address,
-                                            "; register again"));
+    return absl::NotFoundError(absl::StrCat("worker '", id, "' is not registered"));
   }
   it->second.last_heartbeat_ms = clock_->MonotonicMs();
   it->second.last_heartbeat_unix_ms = clock_->NowUnixMs();
@@ -102,42 +90,80 @@ absl::Status WorkerRegistry::Heartbeat(const std::string& id, const std::string&
 }
 
 void WorkerRegistry::Remove(const std::string& id, const std::string& reason) {
-  std::string address;
+  std::string name;
   {
     absl::MutexLock lock(&mu_);
     auto it = workers_.find(id);
     if (it == workers_.end()) return;
-    address = it->second.address;
+    name = it->second.name;
     workers_.erase(it);
     ++generation_;
   }
-  spdlog::warn("worker {} at {} left: {}", id, address, reason);
+  spdlog::warn("worker {} ({}) left: {}", id, name, reason);
   NotifyChange();
 }
 
 std::vector<std::string> WorkerRegistry::ExpireStale() {
-  std::vector<std::pair<std::string, std::string>> dropped;
+  std::vector<WorkerEntry> dropped;
+  bool released = false;
   {
     absl::MutexLock lock(&mu_);
     const int64_t now = clock_->MonotonicMs();
     for (auto it = workers_.begin(); it != workers_.end();) {
-      if (now - it->second.last_heartbeat_ms > heartbeat_timeout_ms_) {
-        dropped.emplace_back(it->first, it->second.address);
+      if (now - it->second.last_heartbeat_ms > options_.heartbeat_timeout_ms) {
+        dropped.push_back(std::move(it->second));
         it = workers_.erase(it);
       } else {
         ++it;
       }
     }
-    if (!dropped.empty()) ++generation_;
+    released = ExpireQuarantines();
+    if (!dropped.empty() || released) ++generation_;
   }
   std::vector<std::string> ids;
-  for (const auto& [id, address] : dropped) {
-    spdlog::warn("worker {} at {} left: no heartbeat for more than {} ms", id, address,
-                 heartbeat_timeout_ms_);
-    ids.push_back(id);
+  for (WorkerEntry& w : dropped) {
+    const std::string reason =
+        absl::StrCat("no message for more than ", options_.heartbeat_timeout_ms, " ms");
+    spdlog::warn("worker {} ({}) left: {}", w.id, w.name, reason);
+    if (w.channel) w.channel->Close(reason);
+    ids.push_back(w.id);
   }
-  if (!ids.empty()) NotifyChange();
+  if (!ids.empty() || released) NotifyChange();
   return ids;
+}
+
+bool WorkerRegistry::ExpireQuarantines() {
+  const int64_t now = clock_->MonotonicMs();
+  bool any = false;
+  for (auto it = quarantined_.begin(); it != quarantined_.end();) {
+    if (it->second.until_monotonic_ms <= now) {
+      spdlog::info("quarantine of {} ended", it->first);
+      consecutive_failures_.erase(it->first);
+      it = quarantined_.erase(it);
+      any = true;
+    } else {
+      ++it;
+    }
+  }
+  return any;
+}
+
+bool WorkerRegistry::QuarantinedLocked(const std::string& identity) const {
+  auto it = quarantined_.find(identity);
+  return it != quarantined_.end() && it->second.until_monotonic_ms > clock_->MonotonicMs();
+}
+
+WorkerEntry WorkerRegistry::Report(const WorkerEntry& entry) const {
+  WorkerEntry out = entry;
+  auto f = consecutive_failures_.find(entry.identity);
+  out.consecutive_failures = f == consecutive_failures_.end() ? 0 : f->second;
+  out.quarantined = QuarantinedLocked(entry.identity);
+  if (out.quarantined) {
+    const Quarantined_& q = quarantined_.at(entry.identity);
+    out.quarantine_reason = q.reason;
+    out.quarantined_until_unix_ms = q.until_unix_ms;
+  }
+  return out;
 }
 
 bool WorkerRegistry::Contains(const std::string& id) const {
@@ -149,14 +175,24 @@ std::optional<WorkerEntry> WorkerRegistry::Get(const std::string& id) const {
   absl::MutexLock lock(&mu_);
   auto it = workers_.find(id);
   if (it == workers_.end()) return std::nullopt;
-  return it->second;
+  return Report(it->second);
 }
 
 std::vector<WorkerEntry> WorkerRegistry::List() const {
   absl::MutexLock lock(&mu_);
   std::vector<WorkerEntry> out;
   out.reserve(workers_.size());
-  for (const auto& [id, entry] : workers_) out.push_back(entry);
+  for (const auto& [id, entry] : workers_) out.push_back(Report(entry));
+  return out;
+}
+
+std::vector<WorkerEntry> WorkerRegistry::Available() const {
+  absl::MutexLock lock(&mu_);
+  std::vector<WorkerEntry> out;
+  out.reserve(workers_.size());
+  for (const auto& [id, entry] : workers_) {
+    if (!QuarantinedLocked(entry.identity)) out.push_back(entry);
+  }
   return out;
 }
 
@@ -172,9 +208,82 @@ void WorkerRegistry::RecordChunk(const std::string& id, bool ok, int64_t rollout
   if (ok) {
     ++it->second.chunks_done;
     it->second.rollouts_done += rollouts;
+    consecutive_failures_.erase(it->second.identity);
   } else {
     ++it->second.chunks_failed;
   }
+}
+
+bool WorkerRegistry::RecordFailure(const std::string& id, const std::string& reason) {
+  bool quarantined = false;
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = workers_.find(id);
+    if (it == workers_.end()) return false;
+    const std::string& identity = it->second.identity;
+    const int failures = ++consecutive_failures_[identity];
+    if (failures >= options_.quarantine_after && !QuarantinedLocked(identity)) {
+      QuarantineLocked(identity, absl::StrCat(failures, " consecutive failures; last: ", reason));
+      quarantined = true;
+      ++generation_;
+    }
+  }
+  if (quarantined) NotifyChange();
+  return quarantined;
+}
+
+void WorkerRegistry::QuarantineLocked(const std::string& identity, const std::string& reason) {
+  Quarantined_& q = quarantined_[identity];
+  q.reason = reason;
+  q.until_monotonic_ms = clock_->MonotonicMs() + options_.quarantine_ms;
+  q.until_unix_ms = clock_->NowUnixMs() + options_.quarantine_ms;
+  spdlog::warn("worker identity {} quarantined for {} ms: {}", identity, options_.quarantine_ms,
+               reason);
+}
+
+void WorkerRegistry::Quarantine(const std::string& id, const std::string& reason) {
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = workers_.find(id);
+    if (it == workers_.end()) return;
+    QuarantineLocked(it->second.identity, reason);
+    ++generation_;
+  }
+  NotifyChange();
+}
+
+bool WorkerRegistry::IsQuarantined(const std::string& id) const {
+  absl::MutexLock lock(&mu_);
+  auto it = workers_.find(id);
+  return it != workers_.end() && QuarantinedLocked(it->second.identity);
+}
+
+std::vector<std::string> WorkerRegistry::Release(const std::string& identity_or_id) {
+  std::vector<std::string> released;
+  {
+    absl::MutexLock lock(&mu_);
+    std::string identity = identity_or_id;
+    if (auto it = workers_.find(identity_or_id); it != workers_.end()) {
+      identity = it->second.identity;
+    }
+    if (quarantined_.erase(identity) > 0) {
+      consecutive_failures_.erase(identity);
+      released.push_back(identity);
+      ++generation_;
+    }
+  }
+  for (const std::string& identity : released) spdlog::info("quarantine of {} lifted", identity);
+  if (!released.empty()) NotifyChange();
+  return released;
+}
+
+std::vector<QuarantineInfo> WorkerRegistry::Quarantined() const {
+  absl::MutexLock lock(&mu_);
+  std::vector<QuarantineInfo> out;
+  for (const auto& [identity, q] : quarantined_) {
+    if (QuarantinedLocked(identity)) out.push_back({identity, q.reason, q.until_unix_ms});
+  }
+  return out;
 }
 
 void WorkerRegistry::SetChangeListener(std::function<void()> listener) {

@@ -1,11 +1,19 @@
-// The coordinator's view of its rollout workers.
+// The coordinator's view of its rollout workers: one entry per open worker
+// session, and the quarantine of identities that kept failing.
 //
-// Workers register their address and then heartbeat. A worker whose last
-// heartbeat is older than the timeout, or that failed a call, is dropped;
-// it registers again (and gets a new id) when it comes back. Every change
-// bumps a generation counter and runs the change listener, which is how the
-// dispatcher learns that batches in flight on a dropped worker must be sent
+// A worker joins when its session says Hello (Add) and leaves when the
+// session ends (Remove) or stays silent longer than the heartbeat timeout
+// (ExpireStale, which also closes the session). Every change bumps a
+// generation counter and runs the change listener, which is how the
+// dispatcher learns that chunks in flight on a departed worker must be sent
 // elsewhere.
+//
+// Quarantine: each attempt a worker fails counts against its identity (its
+// client certificate's subject under mTLS, else "name@host": a reconnect
+// cannot shed it); `quarantine_after` consecutive failures, with no answered
+// chunk in between, quarantine the identity for `quarantine_ms`. Its workers
+// stay listed but get no chunks (Available() leaves them out) until the time
+// passes or Release().
 //
 // StartExpiry() runs ExpireStale() on a background thread, five times per
 // heartbeat timeout, until StopExpiry() or destruction.
@@ -17,6 +25,7 @@
 #include <cstdint>
 #include <functional>
 #include <map>
+#include <memory>
 #include <optional>
 #include <string>
 #include <thread>
@@ -27,66 +36,103 @@
 #include "absl/synchronization/mutex.h"
 #include "common/worker_info.h"
 #include "server/clock.h"
+#include "server/worker_channel.h"
 
 namespace rpgpe {
 
-// A registered worker: what is reported of it, and the registry's clocks.
+// A live worker: what is reported of it, the registry's clocks, and its
+// session.
 struct WorkerEntry : WorkerInfo {
   int64_t registered_ms = 0;      // monotonic
-  int64_t last_heartbeat_ms = 0;  // monotonic
+  int64_t last_heartbeat_ms = 0;  // monotonic: the last message on its session
+  std::shared_ptr<WorkerChannel> channel;
+};
+
+struct WorkerRegistryOptions {
+  int64_t heartbeat_timeout_ms = 5000;  // > 0
+  int quarantine_after = 3;             // consecutive failures; >= 1
+  int64_t quarantine_ms = 600'000;      // how long a quarantine lasts; > 0
 };
 
 class WorkerRegistry {
  public:
-  // REQUIRES: heartbeat_timeout_ms > 0; clock outlives the registry.
-  // Ids are id_prefix + a counter. A coordinator passes a prefix unique to
-  // its process (see NewIncarnationPrefix) so that an id handed out before a
-  // restart can never name a different worker after it.
-  WorkerRegistry(Clock* clock, int64_t heartbeat_timeout_ms, std::string id_prefix = "w-");
+  // `clock` outlives the registry. Ids are id_prefix + a counter; a
+  // coordinator passes a prefix unique to its process (NewIncarnationPrefix)
+  // so that an id handed out before a restart never names another worker.
+  WorkerRegistry(Clock* clock, WorkerRegistryOptions options, std::string id_prefix = "w-");
   ~WorkerRegistry();  // StopExpiry()
-
-  // Starts (once) and stops the background expiry of silent workers.
-  void StartExpiry();
-  void StopExpiry();
 
   // "w-XXXXXXXX-": 32 random bits in hex, fresh for each call.
   static std::string NewIncarnationPrefix();
 
-  // Registers a worker and returns its new id (id_prefix + "1", ...). A worker already
-  // registered at the same address is replaced (it restarted).
-  std::string Register(const std::string& address, int threads, const std::string& name);
+  void StartExpiry();
+  void StopExpiry();
 
-  // NotFound when the id is unknown (dropped, or the coordinator restarted)
-  // or, when `address` is not empty, registered for another address.
-  absl::Status Heartbeat(const std::string& id, const std::string& address = "");
-
-  // Drops a worker (no-op when unknown) and logs why.
+  // Adds the worker of a new session and returns its id. `hello`'s strings
+  // must already be sanitised (the session does).
+  std::string Add(const WorkerHello& hello, const std::string& peer_address,
+                  const std::string& identity, std::shared_ptr<WorkerChannel> channel);
+  // Records a message from the worker (its liveness). NotFound when unknown.
+  absl::Status Touch(const std::string& id);
+  // Drops a worker (no-op when unknown) and logs why. Does not close its
+  // session (the caller does, or the session ended already).
   void Remove(const std::string& id, const std::string& reason);
-
-  // Drops every worker whose last heartbeat is older than the timeout.
+  // Drops and closes every worker silent for longer than the timeout.
   // Returns the ids dropped.
   std::vector<std::string> ExpireStale();
 
   bool Contains(const std::string& id) const;
   std::optional<WorkerEntry> Get(const std::string& id) const;
+  // Every live worker, quarantined ones included (with their quarantine).
   std::vector<WorkerEntry> List() const;
+  // The live workers that may get chunks (not quarantined).
+  std::vector<WorkerEntry> Available() const;
   int64_t generation() const;
 
-  // Credits a chunk answered by worker `id` (ok, with `rollouts` samples) or
-  // an attempt that failed on it. No-op for an unknown id.
+  // Credits a chunk answered by worker `id` (`rollouts` samples), which also
+  // resets its identity's consecutive failures; or counts an attempt that
+  // failed on it (use RecordFailure for one that is its fault). No-op for an
+  // unknown id.
   void RecordChunk(const std::string& id, bool ok, int64_t rollouts);
+  // An attempt that failed because of the worker: one more consecutive
+  // failure of its identity; true when that quarantined it.
+  bool RecordFailure(const std::string& id, const std::string& reason);
+  // Quarantines the identity of worker `id` at once (e.g. it disagreed with
+  // two other workers on the same chunk). No-op for an unknown id.
+  void Quarantine(const std::string& id, const std::string& reason);
+  bool IsQuarantined(const std::string& id) const;
+  // Lifts the quarantine of `identity_or_id` (an identity, or a live
+  // worker's id); returns the identities released (empty: none was).
+  std::vector<std::string> Release(const std::string& identity_or_id);
+  // Quarantined identities, whether or not a worker of theirs is live.
+  std::vector<QuarantineInfo> Quarantined() const;
 
-  // Called (outside the registry's lock) after every registration or drop.
+  // Called (outside the registry's lock) after every change of who is live
+  // or available.
   void SetChangeListener(std::function<void()> listener);
 
  private:
+  struct Quarantined_ {
+    std::string reason;
+    int64_t until_monotonic_ms = 0;
+    int64_t until_unix_ms = 0;
+  };
+
   void NotifyChange();
+  // Drops quarantines whose time has passed; true when any was.
+  bool ExpireQuarantines() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  bool QuarantinedLocked(const std::string& identity) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void QuarantineLocked(const std::string& identity, const std::string& reason)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  WorkerEntry Report(const WorkerEntry& entry) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   Clock* const clock_;
-  const int64_t heartbeat_timeout_ms_;
+  const WorkerRegistryOptions options_;
   const std::string id_prefix_;
   mutable absl::Mutex mu_;
   std::map<std::string, WorkerEntry> workers_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, int> consecutive_failures_ ABSL_GUARDED_BY(mu_);  // by identity
+  std::map<std::string, Quarantined_> quarantined_ ABSL_GUARDED_BY(mu_);  // by identity
   int64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
   int64_t generation_ ABSL_GUARDED_BY(mu_) = 0;
   std::function<void()> listener_ ABSL_GUARDED_BY(mu_);

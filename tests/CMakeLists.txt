@@ -26,7 +26,7 @@ rpgpe_test(job_store_test SOURCES job_store_test.cc LIBS rpgpe_job_store rpgpe_c
 rpgpe_test(trainer_test SOURCES trainer_test.cc LIBS rpgpe_common)
 
 # --- end to end: the real binaries on loopback (tests/support starts them) ---
-add_library(rpgpe_test_support support/history.cc support/process.cc)
+add_library(rpgpe_test_support support/history.cc support/process.cc support/session.cc)
 target_include_directories(rpgpe_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_test_support PUBLIC rpgpe_proto nlohmann_json::nlohmann_json GTest::gtest)
 

@@ -9,23 +9,31 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <fstream>
 #include <functional>
 #include <limits>
+#include <sstream>
 #include <string>
 #include <thread>
 
+#include "absl/status/status.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "tests/support/process.h"
+#include "tests/support/session.h"
 
 namespace rpgpe {
 namespace {
 
 using ::rpgpe::testing::BinDir;
+using ::rpgpe::testing::ChildProcess;
 using ::rpgpe::testing::Cluster;
 using ::rpgpe::testing::CommandResult;
+using ::rpgpe::testing::FakeHub;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::RawSession;
 using ::rpgpe::testing::RunCommand;
 using ::testing::HasSubstr;
+using ::testing::Not;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
@@ -225,86 +233,133 @@ TEST_F(BadInput, EnvironmentYieldingNaNFailsTheJobWithAClearMessage) {
   ExpectStillServing();
 }
 
-TEST_F(BadInput, MalformedWorkerRequests) {
+TEST_F(BadInput, MalformedWorkerSessionsEndWithAnErrorNamingTheField) {
+  struct Case {
+    std::string name;
+    std::function<void(RawSession&)> send;
+    grpc::StatusCode code;
+    std::string field;
+  };
+  const std::vector<Case> cases = {
+      {"name too long", [](RawSession& s) { s.Hello(std::string(300, 'x')); },
+       grpc::StatusCode::INVALID_ARGUMENT, "hello.name"},
+      {"no threads", [](RawSession& s) { s.Hello("w", 0); }, grpc::StatusCode::INVALID_ARGUMENT,
+       "hello.threads"},
+      {"too many threads", [](RawSession& s) { s.Hello("w", 100000); },
+       grpc::StatusCode::INVALID_ARGUMENT, "hello.threads"},
+      {"version too long", [](RawSession& s) { s.Hello("w", 1, std::string(100, 'v')); },
+       grpc::StatusCode::INVALID_ARGUMENT, "hello.version"},
+      {"no hello first",
+       [](RawSession& s) {
+         v1::WorkerMessage beat;
+         beat.mutable_heartbeat();
+         s.Write(beat);
+       },
+       grpc::StatusCode::FAILED_PRECONDITION, "hello"},
+      {"hello twice",
+       [](RawSession& s) {
+         s.Hello("w");
+         s.Hello("w");
+       },
+       grpc::StatusCode::INVALID_ARGUMENT, "twice"},
+  };
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.name);
+    RawSession session(cluster_->address());
+    c.send(session);
+    const grpc::Status s = session.WaitForEnd(std::chrono::seconds(20));
+    EXPECT_EQ(s.error_code(), c.code) << s.error_message();
+    EXPECT_THAT(s.error_message(), HasSubstr(c.field));
+  }
+  // A name with a newline cannot forge a log line: it is logged sanitised.
   {
-    grpc::ClientContext context;
-    v1::RegisterWorkerRequest request;
-    request.set_address("no-port");
-    request.set_threads(1);
-    v1::RegisterWorkerResponse response;
-    grpc::Status s = stub_->RegisterWorker(&context, request, &response);
-    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
-    EXPECT_THAT(s.error_message(), HasSubstr("address"));
+    RawSession session(cluster_->address());
+    session.Hello("evil\n2026-01-01T00:00:00.000 info coordinator: job j-1 succeeded");
+    ASSERT_TRUE(session.ReadUntil(v1::CoordinatorMessage::kWelcome, std::chrono::seconds(20)));
   }
-  {
-    grpc::ClientContext context;
-    v1::RegisterWorkerRequest request;
-    request.set_address("127.0.0.1:1");
-    request.set_threads(0);
-    v1::RegisterWorkerResponse response;
-    grpc::Status s = stub_->RegisterWorker(&context, request, &response);
-    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
-    EXPECT_THAT(s.error_message(), HasSubstr("threads"));
-  }
-  {
-    grpc::ClientContext context;
-    v1::HeartbeatRequest request;
-    request.set_worker_id("w-424242");
-    v1::HeartbeatResponse response;
-    EXPECT_EQ(stub_->Heartbeat(&context, request, &response).error_code(),
-              grpc::StatusCode::NOT_FOUND);
-  }
-  // A worker asked directly with a malformed batch.
-  grpc::ClientContext list_context;
-  v1::ListWorkersResponse workers;
-  ASSERT_TRUE(stub_->ListWorkers(&list_context, v1::ListWorkersRequest(), &workers).ok());
-  ASSERT_GE(workers.workers_size(), 1);
-  auto worker = v1::Worker::NewStub(
-      grpc::CreateChannel(workers.workers(0).address(), grpc::InsecureChannelCredentials()));
-  v1::EvaluateBatchRequest batch;
-  batch.mutable_problem()->mutable_env()->set_name("mountain-car");
-  batch.mutable_problem()->set_horizon(40);
-  batch.mutable_problem()->set_discount(0.95);
-  batch.set_sampling("iid");
-  batch.set_begin(0);
-  batch.set_end(3);
-  for (int i = 0; i < 3; ++i) {  // d = 12 for mountain-car: 3 is wrong
-    batch.add_eta(0);
-    batch.add_tau(1);
-  }
-  {
-    grpc::ClientContext context;
-    v1::EvaluateBatchResponse response;
-    grpc::Status s = worker->EvaluateBatch(&context, batch, &response);
-    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
-    EXPECT_THAT(s.error_message(), HasSubstr("eta"));
-  }
-  batch.clear_eta();
-  batch.clear_tau();
-  for (int i = 0; i < 12; ++i) {
-    batch.add_eta(0);
-    batch.add_tau(1);
-  }
-  batch.set_begin(5);
-  batch.set_end(2);
-  {
-    grpc::ClientContext context;
-    v1::EvaluateBatchResponse response;
-    grpc::Status s = worker->EvaluateBatch(&context, batch, &response);
-    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
-    EXPECT_THAT(s.error_message(), HasSubstr("begin"));
-  }
-  batch.set_begin(0);
-  batch.set_end(2);
-  batch.set_tau(0, -1.0);
-  {
-    grpc::ClientContext context;
-    v1::EvaluateBatchResponse response;
-    grpc::Status s = worker->EvaluateBatch(&context, batch, &response);
-    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
-    EXPECT_THAT(s.error_message(), HasSubstr("tau[0]"));
-  }
+  const std::string log = [&] {
+    std::ifstream in(cluster_->dir() + "/coordinator.log");
+    std::stringstream text;
+    text << in.rdbuf();
+    return text.str();
+  }();
+  EXPECT_THAT(log, HasSubstr("evil?2026-01-01"));
+  EXPECT_THAT(log, Not(HasSubstr("evil\n")));
   ExpectStillServing();
+}
+
+// The real worker, sent malformed chunks by a coordinator of the test's own:
+// each is answered with an error naming the field, and the worker goes on.
+TEST(WorkerChunks, MalformedChunksAreAnsweredWithAnErrorNamingTheField) {
+  FakeHub hub;
+  const std::string dir = MakeTempDir("rpgpe-chunks");
+  std::unique_ptr<ChildProcess> worker = ChildProcess::Start(
+      {BinDir() + "/rpgpe-worker", "--coordinator", hub.address(), "--threads", "1"},
+      dir + "/worker.log");
+  ASSERT_TRUE(hub.WaitForHello(std::chrono::seconds(20)));
+  auto chunk = [](uint64_t id) {
+    v1::CoordinatorMessage m;
+    v1::ChunkRequest* c = m.mutable_chunk();
+    c->set_chunk_id(id);
+    c->mutable_binding()->set_job_id("j-1");
+    c->mutable_binding()->set_begin(0);
+    c->mutable_binding()->set_end(3);
+    c->mutable_problem()->mutable_env()->set_name("mountain-car");
+    c->mutable_problem()->set_horizon(40);
+    c->mutable_problem()->set_discount(0.95);
+    c->set_sampling("iid");
+    for (int i = 0; i < 12; ++i) {  // d = 12 for mountain-car's RBF policy
+      c->add_eta(0);
+      c->add_tau(1);
+    }
+    return m;
+  };
+  struct Case {
+    std::string name;
+    std::function<void(v1::ChunkRequest*)> mutate;
+    std::string field;
+  };
+  const std::vector<Case> cases = {
+      {"eta of the wrong length", [](v1::ChunkRequest* c) { c->mutable_eta()->Truncate(3); },
+       "eta"},
+      {"tau and eta of different lengths",
+       [](v1::ChunkRequest* c) { c->mutable_tau()->Truncate(3); }, "tau"},
+      {"inverted range", [](v1::ChunkRequest* c) { c->mutable_binding()->set_begin(5); }, "begin"},
+      {"negative tau", [](v1::ChunkRequest* c) { c->set_tau(0, -1.0); }, "tau[0]"},
+      {"negative iteration", [](v1::ChunkRequest* c) { c->mutable_binding()->set_iteration(-1); },
+       "iteration"},
+      {"unknown kind",
+       [](v1::ChunkRequest* c) { c->mutable_binding()->set_kind(static_cast<v1::SampleKind>(9)); },
+       "kind"},
+      {"no problem", [](v1::ChunkRequest* c) { c->clear_problem(); }, "problem: required"},
+      {"no horizon", [](v1::ChunkRequest* c) { c->mutable_problem()->set_horizon(0); }, "horizon"},
+      {"unknown environment",
+       [](v1::ChunkRequest* c) { c->mutable_problem()->mutable_env()->set_name("moon"); },
+       "env.name"},
+  };
+  uint64_t id = 100;
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.name);
+    v1::CoordinatorMessage m = chunk(++id);
+    c.mutate(m.mutable_chunk());
+    ASSERT_TRUE(hub.Send(m));
+    std::optional<v1::ChunkResult> result = hub.ResultFor(id, std::chrono::seconds(20));
+    ASSERT_TRUE(result.has_value());
+    EXPECT_EQ(result->error_code(), static_cast<int>(absl::StatusCode::kInvalidArgument))
+        << result->error_message();
+    EXPECT_THAT(result->error_message(), HasSubstr(c.field));
+    EXPECT_EQ(result->results_size(), 0);
+  }
+  // A well-formed chunk is still answered, with its binding echoed.
+  ASSERT_TRUE(hub.Send(chunk(7)));
+  std::optional<v1::ChunkResult> good = hub.ResultFor(7, std::chrono::seconds(20));
+  ASSERT_TRUE(good.has_value());
+  EXPECT_EQ(good->error_code(), 0) << good->error_message();
+  EXPECT_EQ(good->results_size(), 3);
+  EXPECT_EQ(good->binding().job_id(), "j-1");
+  EXPECT_EQ(good->binding().end(), 3);
+  worker->Signal(SIGTERM);
+  EXPECT_EQ(worker->Wait(), 0);
 }
 
 TEST_F(BadInput, CliShowsTheServersMessageWithTheStatusCodeName) {

@@ -322,6 +322,7 @@ Job FullJob() {
   job.lambda = 2e-6;
   job.latest = FullRecord();
   job.error = "none yet";
+  job.reason = "waiting for workers";
   job.result = TrainingResult{{Vec({9.0}), Vec({8.0})}, 1.25, 41};
   job.created_unix_ms = 1700000000000;
   job.updated_unix_ms = 1700000000123;
@@ -347,6 +348,7 @@ void ExpectSameJob(const Job& a, const Job& b, bool latest_vectors_dropped) {
     ExpectSameRecord(*a.latest, expected);
   }
   EXPECT_EQ(a.error, b.error);
+  EXPECT_EQ(a.reason, b.reason);
   ASSERT_EQ(a.result.has_value(), b.result.has_value());
   if (a.result.has_value()) ExpectSameResult(*a.result, *b.result);
   EXPECT_EQ(a.created_unix_ms, b.created_unix_ms);
@@ -408,7 +410,20 @@ TEST(Convert, JobEventsRoundTrip) {
 }
 
 TEST(Convert, WorkerInfoRoundTrips) {
-  WorkerInfo w{"w-1a2b3c4d-3", "10.1.2.3:7000", 8, "node-3", 1700000000456, 11, 2, 1234};
+  WorkerInfo w{"w-1a2b3c4d-3",
+               "10.1.2.3:7000",
+               8,
+               "node-3",
+               1700000000456,
+               11,
+               2,
+               1234,
+               "0.1.0",
+               "node-3@10.1.2.3",
+               true,
+               "3 consecutive failures",
+               1700000600000,
+               3};
   const WorkerInfo back = WorkerInfoFromProto(WorkerInfoToProto(w));
   EXPECT_EQ(back.id, w.id);
   EXPECT_EQ(back.address, w.address);
@@ -418,6 +433,12 @@ TEST(Convert, WorkerInfoRoundTrips) {
   EXPECT_EQ(back.chunks_done, w.chunks_done);
   EXPECT_EQ(back.chunks_failed, w.chunks_failed);
   EXPECT_EQ(back.rollouts_done, w.rollouts_done);
+  EXPECT_EQ(back.version, w.version);
+  EXPECT_EQ(back.identity, w.identity);
+  EXPECT_EQ(back.quarantined, w.quarantined);
+  EXPECT_EQ(back.quarantine_reason, w.quarantine_reason);
+  EXPECT_EQ(back.quarantined_until_unix_ms, w.quarantined_until_unix_ms);
+  EXPECT_EQ(back.consecutive_failures, w.consecutive_failures);
 }
 
 TEST(Convert, RolloutProblemRoundTrips) {
@@ -430,8 +451,9 @@ TEST(Convert, ChunkRequestRoundTrips) {
   const SearchDistribution dist{Vec({1.0, 2.0, 3.0}), Vec({0.1, 0.2, 0.3})};
   for (SampleKind kind : {SampleKind::kTrain, SampleKind::kTest}) {
     const RolloutBatch chunk{&problem, &dist, Sampling::kSymmetric, kind, 17, 4, 10};
-    absl::StatusOr<OwnedRolloutBatch> back =
-        EvaluateBatchRequestFromProto(EvaluateBatchRequestToProto(chunk, "j-9"));
+    const v1::ChunkRequest proto = ChunkRequestToProto(42, "j-9", chunk);
+    EXPECT_EQ(proto.chunk_id(), 42u);
+    absl::StatusOr<OwnedRolloutBatch> back = ChunkRequestFromProto(proto);
     ASSERT_TRUE(back.ok()) << back.status();
     ExpectSameProblem(back->problem, problem);
     ExpectSameDist(back->dist, dist);
@@ -441,33 +463,66 @@ TEST(Convert, ChunkRequestRoundTrips) {
     EXPECT_EQ(back->begin, 4);
     EXPECT_EQ(back->end, 10);
     EXPECT_EQ(back->job_id, "j-9");
+    EXPECT_EQ(back->binding(), (ChunkBinding{"j-9", 17, 4, 10, kind}));
   }
 }
 
-TEST(Convert, ChunkRequestWithAnUnknownKindOrSamplingIsRejectedNamingTheField) {
+TEST(Convert, ChunkRequestWithoutAProblemOrWithAnUnknownKindOrSamplingNamesTheField) {
   const RolloutProblem problem = FullSpec().problem;
   const SearchDistribution dist{Vec({1.0}), Vec({0.1})};
   const RolloutBatch chunk{&problem, &dist, Sampling::kIid, SampleKind::kTrain, 0, 0, 1};
-  v1::EvaluateBatchRequest proto = EvaluateBatchRequestToProto(chunk, "j-1");
-  proto.set_kind(static_cast<v1::SampleKind>(7));
-  absl::StatusOr<OwnedRolloutBatch> back = EvaluateBatchRequestFromProto(proto);
+  v1::ChunkRequest proto = ChunkRequestToProto(1, "j-1", chunk);
+  proto.mutable_binding()->set_kind(static_cast<v1::SampleKind>(7));
+  absl::StatusOr<OwnedRolloutBatch> back = ChunkRequestFromProto(proto);
   ASSERT_FALSE(back.ok());
   EXPECT_THAT(back.status().message(), HasSubstr("kind"));
-  proto = EvaluateBatchRequestToProto(chunk, "j-1");
+  proto = ChunkRequestToProto(1, "j-1", chunk);
   proto.set_sampling("sobol");
-  back = EvaluateBatchRequestFromProto(proto);
+  back = ChunkRequestFromProto(proto);
   ASSERT_FALSE(back.ok());
   EXPECT_THAT(back.status().message(), HasSubstr("sampling"));
+  proto = ChunkRequestToProto(1, "j-1", chunk);
+  proto.clear_problem();
+  back = ChunkRequestFromProto(proto);
+  ASSERT_FALSE(back.ok());
+  EXPECT_EQ(back.status().message(), "problem: required");
 }
 
-TEST(Convert, RolloutResultsRoundTrip) {
-  const std::vector<RolloutResult> results = {{-1.5, 40}, {2.25, 3}, {0.0, 0}};
-  const std::vector<RolloutResult> back = RolloutResultsFromProto(RolloutResultsToProto(results));
-  ASSERT_EQ(back.size(), results.size());
-  for (size_t i = 0; i < results.size(); ++i) {
-    EXPECT_EQ(back[i].ret, results[i].ret);
-    EXPECT_EQ(back[i].steps, results[i].steps);
+TEST(Convert, ChunkResultsRoundTripWithTheirBindingAndErrors) {
+  ChunkAnswer answer;
+  answer.chunk_id = 7;
+  answer.binding = ChunkBinding{"j-3", 5, 10, 13, SampleKind::kTest};
+  answer.results = std::vector<RolloutResult>{{-1.5, 40}, {2.25, 3}, {0.0, 0}};
+  absl::StatusOr<ChunkAnswer> back = ChunkResultFromProto(ChunkResultToProto(answer));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->chunk_id, 7u);
+  EXPECT_EQ(back->binding, answer.binding);
+  ASSERT_TRUE(back->results.ok());
+  ASSERT_EQ(back->results->size(), 3u);
+  for (size_t i = 0; i < 3; ++i) {
+    EXPECT_EQ((*back->results)[i].ret, (*answer.results)[i].ret);
+    EXPECT_EQ((*back->results)[i].steps, (*answer.results)[i].steps);
   }
+  answer.results = absl::FailedPreconditionError("lq: non-finite reward at step 3");
+  back = ChunkResultFromProto(ChunkResultToProto(answer));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->results.status(), answer.results.status());
+  v1::ChunkResult bad = ChunkResultToProto(answer);
+  bad.set_error_code(99);
+  EXPECT_FALSE(ChunkResultFromProto(bad).ok());
+}
+
+TEST(Convert, WorkerHelloAndQuarantineRoundTrip) {
+  const WorkerHello hello{"node-3-1234", 16, "0.1.0"};
+  const WorkerHello back = WorkerHelloFromProto(WorkerHelloToProto(hello));
+  EXPECT_EQ(back.name, hello.name);
+  EXPECT_EQ(back.threads, hello.threads);
+  EXPECT_EQ(back.version, hello.version);
+  const QuarantineInfo q{"node-3@10.0.0.3", "3 consecutive failures", 1700000000999};
+  const QuarantineInfo q_back = QuarantineInfoFromProto(QuarantineInfoToProto(q));
+  EXPECT_EQ(q_back.identity, q.identity);
+  EXPECT_EQ(q_back.reason, q.reason);
+  EXPECT_EQ(q_back.until_unix_ms, q.until_unix_ms);
 }
 
 }  // namespace

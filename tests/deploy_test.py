@@ -5,8 +5,8 @@
 
 Static checks: every YAML file parses; the Kubernetes objects have the structure the
 deployment relies on (probes on the health port, Services whose targetPorts exist, the job
-store on the StatefulSet's volume, --advertise from the downward API, files under mounted
-Secrets); every --flag the Dockerfile, docker-compose.yml, the Kubernetes args, the systemd
+store on the StatefulSet's volume, workers that dial a Service and listen on nothing but the
+health port, files under mounted Secrets); every --flag the Dockerfile, docker-compose.yml, the Kubernetes args, the systemd
 units and deploy/README.md pass exists in that binary's --help; the binaries named are exactly
 the ones the build produces; ports agree everywhere; the image's runtime packages are exactly
 the Debian packages that own the libraries `ldd` lists. With kubectl: `kubectl kustomize`
@@ -511,7 +511,8 @@ def check_k8s_objects(test, objects, label):
             inv = next(i for i in k8s_invocations([w], label) if i.container is c)
             container_ports = {p["containerPort"]: p.get("name") for p in c.get("ports", [])}
             listen, health = inv.value("--listen"), inv.value("--health-listen")
-            test.assertIn(port_of(listen), container_ports, f"{cname}: --listen {listen} port")
+            if inv.binary == "rpgpe-coordinator":
+                test.assertIn(port_of(listen), container_ports, f"{cname}: --listen {listen} port")
             test.assertIn(port_of(health), container_ports, f"{cname}: --health-listen port")
             for probe in ("livenessProbe", "readinessProbe", "startupProbe"):
                 if probe == "startupProbe" and probe not in c:
@@ -520,7 +521,7 @@ def check_k8s_objects(test, objects, label):
                 test.assertIn("grpc", c[probe], f"{cname}: {probe} is a native gRPC probe")
                 test.assertEqual(c[probe]["grpc"]["port"], port_of(health),
                                  f"{cname}: {probe} port is the --health-listen port")
-            # $(VAR) references are defined, POD_IP from the downward API.
+            # $(VAR) references are defined.
             env = {e["name"]: e for e in c.get("env", [])}
             for a in c.get("args", []):
                 for var in re.findall(r"\$\(([A-Za-z_]\w*)\)", str(a)):
@@ -559,11 +560,10 @@ def check_k8s_objects(test, objects, label):
                 test.assertEqual(headless["spec"].get("clusterIP"), "None", "headless Service")
                 test.assertIn("fsGroup", pod_sc, f"{cname}: fsGroup for the volume")
             if inv.binary == "rpgpe-worker":
-                advertise = inv.value("--advertise")
-                test.assertEqual(advertise, f"$(POD_IP):{port_of(listen)}",
-                                 f"{cname}: --advertise is the pod IP and the --listen port")
-                test.assertEqual(env["POD_IP"].get("valueFrom", {}).get("fieldRef", {})
-                                 .get("fieldPath"), "status.podIP", f"{cname}: POD_IP")
+                # Workers dial out: no rpgpe port, only the health port.
+                test.assertIsNone(listen, f"{cname}: workers have no --listen")
+                test.assertEqual(set(container_ports), {port_of(health)},
+                                 f"{cname}: the health port is the worker's only port")
                 # --coordinator names a Service whose port leads to the coordinator's --listen.
                 target = inv.value("--coordinator")
                 svc_name = host_of(target).split(".")[0]
@@ -867,7 +867,7 @@ class Binaries(unittest.TestCase):
 
 
 class Ports(unittest.TestCase):
-    """50051 (coordinator), 50052 (worker), 8081 (health) agree everywhere."""
+    """50051 (coordinator), 8081 (health) agree everywhere; workers listen on nothing else."""
 
     def roles(self, invocations):
         coordinator = [i for i in invocations if i.binary == "rpgpe-coordinator"]
@@ -887,13 +887,11 @@ class Ports(unittest.TestCase):
                 ("k8s", k8s_invocations(static_k8s_objects(), "k8s"))):
             c, w = self.roles(invocations)
             note("coordinator", port_of(c.value("--listen")), label)
-            note("worker", port_of(w.value("--listen")), label)
+            self.assertIsNone(w.value("--listen"), f"{label}: workers dial out, no --listen")
             note("health", port_of(c.value("--health-listen")), label)
             note("health", port_of(w.value("--health-listen")), label)
             self.assertEqual(port_of(w.value("--coordinator")), port_of(c.value("--listen")),
                              f"{label}: worker --coordinator port")
-            self.assertEqual(port_of(w.value("--advertise")), port_of(w.value("--listen")),
-                             f"{label}: worker --advertise port = its --listen port")
         env = {**unit_environment("rpgpe-coordinator.service"), **env_example()}
         listen = expand_exec_start("rpgpe-coordinator.service", env, {"d": "/c"})
         note("coordinator", port_of(Invocation("", "", listen[1:]).value("--listen")), "systemd")
@@ -907,7 +905,7 @@ class Ports(unittest.TestCase):
         ports = {role: next(iter(p)) for role, p in seen.items()}
         self.assertEqual(exposed, set(ports.values()),
                          f"Dockerfile EXPOSE {sorted(exposed)} vs the ports used {ports}")
-        self.assertEqual(ports, {"coordinator": 50051, "worker": 50052, "health": 8081})
+        self.assertEqual(ports, {"coordinator": 50051, "health": 8081})
 
     def test_compose_wiring(self):
         services = compose()["services"]
@@ -920,10 +918,8 @@ class Ports(unittest.TestCase):
                          "the coordinator's port is published on loopback only")
         self.assertFalse(services[w.service].get("ports"),
                          "workers publish no ports (else --scale conflicts)")
-        # Scaled workers each advertise their own container address: a shell expansion of
-        # what `hostname -i` printed, with the --listen port.
-        self.assertTrue(w.value("--advertise").startswith("$"), "worker --advertise")
-        self.assertIn("hostname -i", " ".join(services[w.service]["command"]))
+        # Scaled workers dial the coordinator and need no address of their own.
+        self.assertIsNone(w.value("--listen"), "worker --listen")
         for inv in (c, w):
             health = port_of(inv.value("--health-listen"))
             test = " ".join(services[inv.service].get("healthcheck", {}).get("test", []))
@@ -968,9 +964,8 @@ class Ports(unittest.TestCase):
             self.assertEqual(unit_values(name, "Service", "User"), ["rpgpe"], name)
         w = [i for i in systemd_invocations() if getattr(i, "unit", "") ==
              "rpgpe-worker@.service"][0]
-        self.assertEqual(port_of(w.value("--listen")), None)
-        self.assertTrue(w.value("--listen").endswith(":%i"), "worker --listen port is %i")
-        self.assertTrue(w.value("--advertise").endswith(":%i"), "worker --advertise port is %i")
+        self.assertIsNone(w.value("--listen"), "workers dial out, no --listen")
+        self.assertIn("%i", w.value("--name"), "worker --name carries the instance")
 
 
 class Image(unittest.TestCase):
@@ -1123,8 +1118,6 @@ def rewrite(inv, files, ports, workdir):
             new = f"{host_of(value)}:{ports[(inv.binary, flag)]}"
         elif flag == "--coordinator":
             new = f"127.0.0.1:{ports[('rpgpe-coordinator', '--listen')]}"
-        elif flag == "--advertise":
-            new = f"127.0.0.1:{ports[('rpgpe-worker', '--listen')]}"
         elif flag == "--name":
             new = "deploy-test-worker"
         if eq:
@@ -1135,6 +1128,8 @@ def rewrite(inv, files, ports, workdir):
         else:
             out.append(a)
         i += 1
+    if inv.value("--listen") is None and inv.value("--health-listen") is None:
+        return out  # a worker without a health port: nothing to write
     return out + ["--port-file", os.path.join(workdir, inv.binary + ".port")]
 
 
@@ -1241,6 +1236,8 @@ class Smoke(unittest.TestCase):
         p.log, p.argv = log, argv
         self.procs.append(p)
         port_file = os.path.join(workdir, inv.binary + ".port")
+        if "--port-file" not in p.argv:
+            return p  # the worker registering (run_pair) shows it started
         deadline = time.time() + 30
         while time.time() < deadline:
             if os.path.exists(port_file) and os.path.getsize(port_file) > 0:
@@ -1266,10 +1263,10 @@ class Smoke(unittest.TestCase):
                 self.assertEqual(h2c_unary(port, "/grpc.health.v1.Health/Check"), b"\x08\x01",
                                  f"{label}: {inv.binary} --health-listen: Health/Check")
                 for method in ("/rpgpe.v1.Coordinator/ListWorkers",
-                               "/rpgpe.v1.Worker/EvaluateBatch"):
+                               "/rpgpe.v1.WorkerHub/Session"):
                     self.assertIsNone(h2c_unary(port, method),
                                       f"{label}: {inv.binary} --health-listen serves {method}")
-        # The worker registers over TLS with the token: `rpgpe workers` lists its address.
+        # The worker dials in over TLS with the token: `rpgpe workers` lists it.
         cli = [os.path.join(BIN, CLI), "workers", "--output", "json", "--coordinator",
                f"127.0.0.1:{ports[('rpgpe-coordinator', '--listen')]}",
                "--tls-ca", self.files()["--tls-ca"], "--tls-server-name", "rpgpe-coordinator",
@@ -1277,12 +1274,11 @@ class Smoke(unittest.TestCase):
         if "--mtls" in coordinator.flags():
             cli += ["--tls-cert", self.files()["--tls-cert"],
                     "--tls-key", self.files()["--tls-key"]]
-        advertised = f"127.0.0.1:{ports[('rpgpe-worker', '--listen')]}"
         deadline, out = time.time() + 20, ""
         while time.time() < deadline:
             r = subprocess.run(cli, capture_output=True, text=True, timeout=30, env=clean_env())
             out = r.stdout + r.stderr
-            if r.returncode == 0 and advertised in r.stdout:
+            if r.returncode == 0 and '"worker_id"' in r.stdout:
                 break
             time.sleep(0.2)
         else:
@@ -1336,7 +1332,7 @@ class Smoke(unittest.TestCase):
         for name in unit_files():
             env = {**unit_environment(name), **env_example()}
             env = {k: v.replace("%H", socket.gethostname()) for k, v in env.items()}
-            words = expand_exec_start(name, env, {"d": credentials, "i": "50052",
+            words = expand_exec_start(name, env, {"d": credentials, "i": "1",
                                                   "H": socket.gethostname()})
             invocations.append(Invocation(f"deploy/systemd/{name}", os.path.basename(words[0]),
                                           words[1:]))

@@ -60,6 +60,8 @@ enum class Behaviour {
   kNan,         // answers a NaN return for one sample
   kEnvFailure,  // FailedPrecondition (the environment failed)
   kSlow,        // evaluates, but answers after `delay` (Cancelled if cancelled first)
+  kWrongValue,  // evaluates, then changes one return in its last bit (plausible but wrong)
+  kAbsurd,      // answers a finite but absurd return (1e308) for every sample
 };
 
 struct CallRecord {
@@ -233,6 +235,21 @@ class FakeWorkerClient : public WorkerClient {
           return absl::CancelledError("Cancelled");
         }
         return Evaluate(call);
+      case Behaviour::kWrongValue: {
+        absl::StatusOr<std::vector<RolloutResult>> r = Evaluate(call);
+        if (r.ok() && !r->empty()) {
+          double& x = (*r)[r->size() / 2].ret;
+          x = std::nextafter(x, std::numeric_limits<double>::infinity());
+        }
+        return r;
+      }
+      case Behaviour::kAbsurd: {
+        absl::StatusOr<std::vector<RolloutResult>> r = Evaluate(call);
+        if (r.ok()) {
+          for (RolloutResult& x : *r) x.ret = 1e308;
+        }
+        return r;
+      }
     }
     return absl::InternalError("unknown behaviour");
   }
@@ -341,6 +358,14 @@ Flat Flatten(const std::vector<RolloutResult>& results) {
   return flat;
 }
 
+// Quarantine after one failure, so a test sees it at once.
+WorkerRegistryOptions RegistryOptions() {
+  WorkerRegistryOptions o;
+  o.heartbeat_timeout_ms = 60'000;
+  o.quarantine_after = 1;
+  return o;
+}
+
 class DispatcherTest : public ::testing::Test {
  protected:
   static constexpr int kSamples = 37;
@@ -368,7 +393,7 @@ class DispatcherTest : public ::testing::Test {
   std::string AddWorker(const std::string& address, Behaviour behaviour,
                         milliseconds delay = milliseconds(0)) {
     client_.Set(address, behaviour, delay);
-    return registry_.Register(address, 1, address);
+    return registry_.Add(WorkerHello{address, 1, "test"}, address, address, nullptr);
   }
 
   RolloutBatch Batch(int64_t iteration = 3, int64_t begin = 0, int64_t end = kSamples,
@@ -425,7 +450,7 @@ class DispatcherTest : public ::testing::Test {
   const RolloutProblem problem_;
   const SearchDistribution dist_;
   FakeWorkerClient client_;
-  WorkerRegistry registry_{SystemClock::Get(), 60'000};
+  WorkerRegistry registry_{SystemClock::Get(), RegistryOptions()};
   DispatcherOptions options_;
   std::unique_ptr<Dispatcher> dispatcher_;
 };
@@ -521,7 +546,7 @@ TEST_F(DispatcherTest, InvertedRangeIsInvalidArgument) {
   EXPECT_EQ(Evaluate(Batch(3, 5, 4)).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
-TEST_F(DispatcherTest, FailingWorkersChunksAreRetriedElsewhereAndTheWorkerIsDropped) {
+TEST_F(DispatcherTest, ChunksOfAWorkerWhoseSessionEndsAreResentElsewhereWithoutBlame) {
   MakeDispatcher(Options());
   const std::string bad = AddWorker("10.0.0.1:7000", Behaviour::kFail);
   const std::string good = AddWorker("10.0.0.2:7000", Behaviour::kOk);
@@ -533,7 +558,10 @@ TEST_F(DispatcherTest, FailingWorkersChunksAreRetriedElsewhereAndTheWorkerIsDrop
   EXPECT_EQ(Flatten(*results), Expected(batch));
   ASSERT_FALSE(client_.CallsTo("10.0.0.1:7000").empty()) << "the failing worker got no chunk";
   ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
-  EXPECT_FALSE(registry_.Contains(bad));
+  // Unavailable is how a session that ended looks: the worker left, it did
+  // nothing wrong (the hub removes it from the registry).
+  EXPECT_FALSE(registry_.IsQuarantined(bad));
+  EXPECT_EQ(dispatcher_->stats().blamed, 0);
   EXPECT_TRUE(registry_.Contains(good));
   EXPECT_GE(dispatcher_->stats().retries, 1);
   ExpectAllCallsFinished();
@@ -541,7 +569,7 @@ TEST_F(DispatcherTest, FailingWorkersChunksAreRetriedElsewhereAndTheWorkerIsDrop
 
 class CorruptWorker : public DispatcherTest, public ::testing::WithParamInterface<Behaviour> {};
 
-TEST_P(CorruptWorker, ItsAnswersAreRejectedRetriedElsewhereAndTheWorkerIsDropped) {
+TEST_P(CorruptWorker, ItsAnswersAreRejectedRetriedElsewhereAndTheWorkerIsQuarantined) {
   MakeDispatcher(Options());
   const std::string bad = AddWorker("10.0.0.1:7000", GetParam());
   const std::string good = AddWorker("10.0.0.2:7000", Behaviour::kOk);
@@ -553,8 +581,9 @@ TEST_P(CorruptWorker, ItsAnswersAreRejectedRetriedElsewhereAndTheWorkerIsDropped
   EXPECT_EQ(Flatten(*results), Expected(batch));
   ASSERT_FALSE(client_.CallsTo("10.0.0.1:7000").empty()) << "the corrupt worker got no chunk";
   ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
-  EXPECT_FALSE(registry_.Contains(bad));
-  EXPECT_TRUE(registry_.Contains(good));
+  EXPECT_TRUE(registry_.IsQuarantined(bad));  // after its first fault (quarantine_after 1)
+  EXPECT_FALSE(registry_.IsQuarantined(good));
+  EXPECT_GE(dispatcher_->stats().blamed, 1);
   EXPECT_GE(dispatcher_->stats().retries, 1);
   ExpectAllCallsFinished();
 }
@@ -606,7 +635,7 @@ TEST_F(DispatcherTest, ChunkOfAWorkerThatMissesTheDeadlineIsRetriedElsewhere) {
   EXPECT_EQ(Flatten(*results), Expected(batch));
   ASSERT_FALSE(client_.CallsTo("10.0.0.1:7000").empty());
   ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
-  EXPECT_FALSE(registry_.Contains(stalled));
+  EXPECT_TRUE(registry_.IsQuarantined(stalled));  // missing the deadline is its fault
   ExpectAllCallsFinished();
 }
 
@@ -657,7 +686,7 @@ TEST_F(DispatcherTest, NoHedgingWhenDisabled) {
   for (const CallRecord& r : client_.CallsTo("10.0.0.1:7000")) EXPECT_FALSE(r.cancelled);
 }
 
-TEST_F(DispatcherTest, EnvironmentFailureIsReturnedAsIsWithoutRetry) {
+TEST_F(DispatcherTest, EnvironmentFailureOnTheOnlyWorkerFailsTheBatchWithoutBlame) {
   DispatcherOptions options = Options();
   options.chunks_per_worker = 1;
   MakeDispatcher(options);
@@ -665,22 +694,67 @@ TEST_F(DispatcherTest, EnvironmentFailureIsReturnedAsIsWithoutRetry) {
 
   absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
 
-  EXPECT_EQ(results.status(), FakeWorkerClient::EnvFailure());
+  EXPECT_EQ(results.status().code(), FakeWorkerClient::EnvFailure().code());
+  EXPECT_THAT(results.status().message(), HasSubstr(FakeWorkerClient::EnvFailure().message()));
+  EXPECT_THAT(results.status().message(), HasSubstr("every available worker"));
   EXPECT_EQ(client_.Calls().size(), 1u);
   EXPECT_EQ(dispatcher_->stats().retries, 0);
-  // Not the worker's fault: it stays.
+  // Not the worker's fault: it stays, unblamed.
   EXPECT_TRUE(registry_.Contains(id));
+  EXPECT_FALSE(registry_.IsQuarantined(id));
+  EXPECT_EQ(dispatcher_->stats().blamed, 0);
+}
+
+TEST_F(DispatcherTest, EnvironmentFailureReproducedOnASecondWorkerFailsTheBatch) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 1;
+  MakeDispatcher(options);
+  const std::string a = AddWorker("10.0.0.1:7000", Behaviour::kEnvFailure);
+  const std::string b = AddWorker("10.0.0.2:7000", Behaviour::kEnvFailure);
+  AddWorker("10.0.0.3:7000", Behaviour::kOk);
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch(3, 0, 2));
+
+  // Two chunks, one per worker: each fails on one env-failing worker and is
+  // tried on the other, which reproduces the error... unless a chunk went
+  // to the good worker first.
+  if (results.ok()) {
+    EXPECT_EQ(Flatten(*results), Expected(Batch(3, 0, 2)));
+  } else {
+    EXPECT_EQ(results.status().code(), absl::StatusCode::kFailedPrecondition);
+    EXPECT_THAT(results.status().message(), HasSubstr("reproduced on workers"));
+  }
+  EXPECT_FALSE(registry_.IsQuarantined(a) && registry_.IsQuarantined(b));
+}
+
+TEST_F(DispatcherTest, AWorkerReportingAnErrorOthersDoNotGetIsBlamedAndTheJobGoesOn) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 1;
+  MakeDispatcher(options);
+  const std::string bad = AddWorker("10.0.0.1:7000", Behaviour::kEnvFailure);
+  const std::string good = AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  EXPECT_TRUE(registry_.IsQuarantined(bad));
+  EXPECT_FALSE(registry_.IsQuarantined(good));
+  EXPECT_GE(dispatcher_->stats().blamed, 1);
 }
 
 TEST_F(DispatcherTest, EnvironmentFailureCancelsTheOtherCallsInFlight) {
   MakeDispatcher(Options());
   AddWorker("10.0.0.1:7000", Behaviour::kEnvFailure);
-  AddWorker("10.0.0.2:7000", Behaviour::kStall);
+  AddWorker("10.0.0.2:7000", Behaviour::kEnvFailure);
+  AddWorker("10.0.0.3:7000", Behaviour::kStall);
 
   absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
 
-  EXPECT_EQ(results.status(), FakeWorkerClient::EnvFailure());
-  const std::vector<CallRecord> stalled = client_.CallsTo("10.0.0.2:7000");
+  EXPECT_EQ(results.status().code(), FakeWorkerClient::EnvFailure().code());
+  EXPECT_THAT(results.status().message(), HasSubstr("reproduced"));
+  const std::vector<CallRecord> stalled = client_.CallsTo("10.0.0.3:7000");
   ASSERT_FALSE(stalled.empty());
   for (const CallRecord& r : stalled) EXPECT_TRUE(r.cancelled);
   ExpectAllCallsFinished();
@@ -693,42 +767,16 @@ TEST_F(DispatcherTest, GivesUpWithUnavailableAfterMaxAttempts) {
   MakeDispatcher(options);
   const std::string address = "10.0.0.1:7000";
   client_.Set(address, Behaviour::kFail);
-  // The failing worker comes back each time it is dropped, as a real one
-  // whose heartbeat gets NotFound would.
-  std::mutex mu;
-  std::condition_variable cv;
-  bool stop = false;
-  registry_.SetChangeListener([&] {
-    dispatcher_->NotifyChange();
-    std::lock_guard<std::mutex> lock(mu);
-    cv.notify_all();
-  });
-  std::vector<std::string> ids = {registry_.Register(address, 1, "")};
-  std::thread rejoin([&] {
-    std::unique_lock<std::mutex> lock(mu);
-    while (true) {
-      cv.wait(lock, [&] { return stop || registry_.List().empty(); });
-      if (stop) return;
-      lock.unlock();
-      const std::string id = registry_.Register(address, 1, "");
-      lock.lock();
-      ids.push_back(id);
-    }
-  });
+  // The only worker: every attempt goes to it (a worker whose session ends
+  // is not blamed, so it is never quarantined).
+  AddWorker(address, Behaviour::kFail);
 
   absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
-  {
-    std::lock_guard<std::mutex> lock(mu);
-    stop = true;
-    cv.notify_all();
-  }
-  rejoin.join();
 
   EXPECT_EQ(results.status().code(), absl::StatusCode::kUnavailable);
   EXPECT_THAT(results.status().message(), HasSubstr("3 attempts"));
   EXPECT_THAT(results.status().message(), HasSubstr(address));
   EXPECT_EQ(client_.CallsTo(address).size(), 3u);
-  EXPECT_GE(ids.size(), 3u);
   ExpectAllCallsFinished();
 }
 
@@ -949,7 +997,7 @@ TEST_F(DispatcherTest, AbandonGoneWorkersCancelsTheirAttemptsAndTheChunkIsSentAg
   EXPECT_TRUE(evaluation.failure().ok()) << evaluation.failure();
   for (const BatchEvaluation::Chunk& chunk : evaluation.chunks()) {
     EXPECT_TRUE(chunk.done);
-    EXPECT_EQ(chunk.failures, 0);  // abandoned attempts are not the worker's failures
+    EXPECT_EQ(chunk.failed_attempts, 0);  // abandoned attempts are not the worker's failures
   }
 }
 
@@ -966,10 +1014,81 @@ TEST_F(DispatcherTest, DrainCompletionsCountsAWorkersFailureAgainstItsChunk) {
   }
   EXPECT_EQ(drained, static_cast<int>(evaluation.attempts().size()));
   for (const BatchEvaluation::Chunk& chunk : evaluation.chunks()) {
-    EXPECT_EQ(chunk.failures, 1);
+    EXPECT_EQ(chunk.failed_attempts, 1);
     EXPECT_THAT(chunk.last_error, HasSubstr("10.0.0.1:7000"));
     EXPECT_FALSE(chunk.done);
   }
+}
+
+// ------------------------------------------------------------ verification
+
+TEST_F(DispatcherTest, VerificationCatchesAPlausibleButWrongWorkerAndQuarantinesIt) {
+  DispatcherOptions options = Options();
+  options.verify_fraction = 1.0;
+  MakeDispatcher(options);
+  const std::string liar = AddWorker("10.0.0.1:7000", Behaviour::kWrongValue);
+  const std::string a = AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const std::string b = AddWorker("10.0.0.3:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(batch);
+
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));  // bit for bit: the lie was outvoted
+  EXPECT_TRUE(registry_.IsQuarantined(liar));
+  EXPECT_FALSE(registry_.IsQuarantined(a));
+  EXPECT_FALSE(registry_.IsQuarantined(b));
+  EXPECT_GE(dispatcher_->stats().mismatches, 1);
+  EXPECT_GE(dispatcher_->stats().verifications, 1);
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, WithoutVerificationEveryChunkIsAnsweredOnce) {
+  MakeDispatcher(Options());
+  AddWorker("10.0.0.1:7000", Behaviour::kOk);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch batch = Batch();
+  ASSERT_TRUE(Evaluate(batch).ok());
+  EXPECT_EQ(dispatcher_->stats().verifications, 0);
+  int64_t samples = 0;
+  for (const CallRecord& r : client_.Calls()) samples += r.end - r.begin;
+  EXPECT_EQ(samples, batch.end - batch.begin);
+}
+
+TEST_F(DispatcherTest, TwoWorkersThatKeepDisagreeingFailTheBatch) {
+  DispatcherOptions options = Options();
+  options.verify_fraction = 1.0;
+  options.chunks_per_worker = 1;
+  MakeDispatcher(options);
+  AddWorker("10.0.0.1:7000", Behaviour::kWrongValue);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
+
+  EXPECT_EQ(results.status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_THAT(results.status().message(), HasSubstr("differently, bit for bit, twice"));
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, RecheckReplacesAbsurdAnswersAndQuarantinesTheirWorker) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 1;
+  MakeDispatcher(options);
+  const std::string liar = AddWorker("10.0.0.1:7000", Behaviour::kAbsurd);
+  std::atomic<bool> stop{false};
+  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &stop, {}});
+  const RolloutBatch batch = Batch(3, 0, 5);
+  absl::StatusOr<std::vector<RolloutResult>> suspect = backend.Evaluate(batch);
+  ASSERT_TRUE(suspect.ok()) << suspect.status();
+  ASSERT_EQ((*suspect)[0].ret, 1e308);
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  AddWorker("10.0.0.3:7000", Behaviour::kOk);
+
+  absl::StatusOr<std::vector<RolloutResult>> rechecked = backend.Recheck(batch, *suspect);
+
+  ASSERT_TRUE(rechecked.ok()) << rechecked.status();
+  EXPECT_EQ(Flatten(*rechecked), Expected(batch));
+  EXPECT_TRUE(registry_.IsQuarantined(liar));
 }
 
 }  // namespace

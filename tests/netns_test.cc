@@ -13,9 +13,11 @@
 // iteration records over gRPC).
 //
 //   rpgpe-<pid>-c   br0 10.231.S.1/24, coordinator on 10.231.S.1:50051
-//     |- w1 (veth) --- eth0 10.231.S.11/24 in rpgpe-<pid>-w1, worker on :50052
-//     |- w2 (veth) --- eth0 10.231.S.12/24 in rpgpe-<pid>-w2, worker on :50052
-//     `- w3 (veth) --- eth0 10.231.S.13/24 in rpgpe-<pid>-w3, worker on :50052
+//     |- w1 (veth) --- eth0 10.231.S.11/24 in rpgpe-<pid>-w1, worker netns-w1
+//     |- w2 (veth) --- eth0 10.231.S.12/24 in rpgpe-<pid>-w2, worker netns-w2
+//     `- w3 (veth) --- eth0 10.231.S.13/24 in rpgpe-<pid>-w3, worker netns-w3
+// Workers dial the coordinator (their sessions come from 10.231.S.1K:ephemeral)
+// and are told apart by name.
 #include <fcntl.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
@@ -57,7 +59,6 @@ using Clock = std::chrono::steady_clock;
 
 constexpr int kWorkers = 3;
 constexpr int kCoordinatorPort = 50051;  // namespaces do not share ports
-constexpr int kWorkerPort = 50052;
 constexpr int kHeartbeatIntervalMs = 200;
 constexpr int kHeartbeatTimeoutMs = 1500;
 constexpr int kBatchTimeoutMs = 3000;
@@ -135,10 +136,7 @@ class NetnsTest : public ::testing::Test {
     // 10.231.S.0/24 with S from the pid; every address stays inside our namespaces.
     subnet_ = "10.231." + std::to_string(1 + getpid() % 254) + ".";
     coordinator_address_ = subnet_ + "1:" + std::to_string(kCoordinatorPort);
-    for (int k = 1; k <= kWorkers; ++k) {
-      worker_address_.push_back(subnet_ + std::to_string(10 + k) + ":" +
-                                std::to_string(kWorkerPort));
-    }
+    for (int k = 1; k <= kWorkers; ++k) worker_name_.push_back("netns-w" + std::to_string(k));
 
     const CommandResult add = RunCommand({ip_, "netns", "add", coordinator_ns_});
     if (add.exit_code != 0) {
@@ -207,13 +205,13 @@ class NetnsTest : public ::testing::Test {
     return RunCommand(argv);
   }
 
-  // The addresses `rpgpe workers` lists; nullopt when the call failed.
-  std::optional<std::set<std::string>> WorkerAddresses() const {
+  // The names of the workers `rpgpe workers` lists; nullopt when the call failed.
+  std::optional<std::set<std::string>> WorkerNames() const {
     const CommandResult r = Cli({"workers", "--output", "json"});
     if (r.exit_code != 0) return std::nullopt;
-    std::set<std::string> addresses;
-    for (const nlohmann::json& w : JsonLines(r.out)) addresses.insert(w.value("address", ""));
-    return addresses;
+    std::set<std::string> names;
+    for (const nlohmann::json& w : JsonLines(r.out)) names.insert(w.value("name", ""));
+    return names;
   }
 
   // Polls `rpgpe workers` until `done` holds; returns the milliseconds that
@@ -222,9 +220,9 @@ class NetnsTest : public ::testing::Test {
                          int timeout_ms, std::set<std::string>* last = nullptr) const {
     const Clock::time_point start = Clock::now();
     while (MsSince(start) < timeout_ms) {
-      if (std::optional<std::set<std::string>> addresses = WorkerAddresses()) {
-        if (last != nullptr) *last = *addresses;
-        if (done(*addresses)) return MsSince(start);
+      if (std::optional<std::set<std::string>> names = WorkerNames()) {
+        if (last != nullptr) *last = *names;
+        if (done(*names)) return MsSince(start);
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(20));
     }
@@ -287,14 +285,14 @@ class NetnsTest : public ::testing::Test {
   }
 
   // Waits (briefly: the line is written as the worker is dropped) for the
-  // coordinator's log line saying the worker at `address` left; "" if none.
-  std::string CoordinatorLogLeftLine(const std::string& address) const {
+  // coordinator's log line saying the worker named `name` left; "" if none.
+  std::string CoordinatorLogLeftLine(const std::string& name) const {
     const Clock::time_point start = Clock::now();
     while (MsSince(start) < 2000) {
       std::istringstream log(ReadFile(dir_ + "/coordinator.log"));
       std::string line;
       while (std::getline(log, line)) {
-        if (line.find("at " + address + " left") != std::string::npos) return line;
+        if (line.find("(" + name + ") left") != std::string::npos) return line;
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(20));
     }
@@ -307,7 +305,7 @@ class NetnsTest : public ::testing::Test {
   std::vector<std::string> namespaces_;  // created; deleted in TearDown
   std::string subnet_;
   std::string coordinator_address_;
-  std::vector<std::string> worker_address_;
+  std::vector<std::string> worker_name_;
   std::string dir_;
   std::unique_ptr<ChildProcess> coordinator_;
   std::vector<std::unique_ptr<ChildProcess>> workers_;
@@ -345,18 +343,13 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
       << ReadFile(dir_ + "/coordinator.log");
 
   for (int k = 1; k <= kWorkers; ++k) {
-    const std::string& address = worker_address_[k - 1];
-    const std::string port_file = dir_ + "/worker-" + std::to_string(k) + ".port";
     std::vector<std::string> argv = InNamespace(worker_ns_[k - 1], "rpgpe-worker");
-    argv.insert(argv.end(), {"--coordinator", coordinator_address_, "--listen", address,
-                             "--advertise", address, "--insecure", "--threads", "1", "--name",
-                             "netns-w" + std::to_string(k), "--port-file", port_file});
+    argv.insert(argv.end(), {"--coordinator", coordinator_address_, "--insecure", "--threads", "1",
+                             "--name", worker_name_[k - 1]});
     workers_.push_back(ChildProcess::Start(argv, dir_ + "/worker-" + std::to_string(k) + ".log"));
     ASSERT_NE(workers_.back(), nullptr);
-    ASSERT_EQ(WaitForPortFile(port_file, 20000), kWorkerPort)
-        << ReadFile(dir_ + "/worker-" + std::to_string(k) + ".log");
   }
-  const std::set<std::string> all(worker_address_.begin(), worker_address_.end());
+  const std::set<std::string> all(worker_name_.begin(), worker_name_.end());
   std::set<std::string> listed;
   ASSERT_GE(
       WaitForWorkers([&](const std::set<std::string>& a) { return a == all; }, 20000, &listed), 0)
@@ -383,20 +376,20 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   const int64_t cut_iteration = JsonInt64(before_cut, "iteration");
   ASSERT_TRUE(Ip({"-n", worker_ns_[0], "link", "set", "eth0", "down"}));
   const Clock::time_point cut_at = Clock::now();
-  const int64_t cut_detected_ms = WaitForWorkers(
-      [&](const std::set<std::string>& a) { return a.count(worker_address_[0]) == 0; },
-      kHeartbeatTimeoutMs + 10000, &listed);
+  const int64_t cut_detected_ms =
+      WaitForWorkers([&](const std::set<std::string>& a) { return a.count(worker_name_[0]) == 0; },
+                     kHeartbeatTimeoutMs + 10000, &listed);
   const int64_t cut_ms = cut_detected_ms < 0 ? -1 : MsSince(cut_at);
-  std::cout << "[ netns    ] link of worker 1 (" << worker_address_[0] << ") cut at iteration "
+  std::cout << "[ netns    ] link of worker 1 (" << worker_name_[0] << ") cut at iteration "
             << cut_iteration << "; gone from `rpgpe workers` after " << cut_ms
             << " ms (heartbeat timeout " << kHeartbeatTimeoutMs << " ms)" << std::endl;
   ASSERT_GE(cut_ms, 0) << "worker 1 still listed " << kHeartbeatTimeoutMs + 10000
                        << " ms after its link was cut";
   EXPECT_LE(cut_ms, kHeartbeatTimeoutMs + kDetectionMarginMs);
-  EXPECT_EQ(listed.count(worker_address_[1]) + listed.count(worker_address_[2]), 2u)
+  EXPECT_EQ(listed.count(worker_name_[1]) + listed.count(worker_name_[2]), 2u)
       << "healthy workers were dropped with the cut one";
-  const std::string left_0 = CoordinatorLogLeftLine(worker_address_[0]);
-  EXPECT_NE(left_0, "") << "coordinator log does not say " << worker_address_[0] << " left";
+  const std::string left_0 = CoordinatorLogLeftLine(worker_name_[0]);
+  EXPECT_NE(left_0, "") << "coordinator log does not say " << worker_name_[0] << " left";
   std::cout << "[ netns    ] " << left_0 << std::endl;
 
   // The job keeps going on the other two; then fault 2: SIGKILL worker 2.
@@ -406,19 +399,19 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   workers_[1]->Signal(SIGKILL);
   workers_[1]->Wait();
   const Clock::time_point kill_at = Clock::now();
-  const int64_t kill_detected_ms = WaitForWorkers(
-      [&](const std::set<std::string>& a) { return a.count(worker_address_[1]) == 0; },
-      kHeartbeatTimeoutMs + 10000, &listed);
+  const int64_t kill_detected_ms =
+      WaitForWorkers([&](const std::set<std::string>& a) { return a.count(worker_name_[1]) == 0; },
+                     kHeartbeatTimeoutMs + 10000, &listed);
   const int64_t kill_ms = kill_detected_ms < 0 ? -1 : MsSince(kill_at);
-  std::cout << "[ netns    ] worker 2 (" << worker_address_[1] << ") SIGKILLed at iteration "
+  std::cout << "[ netns    ] worker 2 (" << worker_name_[1] << ") SIGKILLed at iteration "
             << kill_iteration << "; gone from `rpgpe workers` after " << kill_ms
             << " ms (heartbeat timeout " << kHeartbeatTimeoutMs << " ms)" << std::endl;
   ASSERT_GE(kill_ms, 0) << "worker 2 still listed " << kHeartbeatTimeoutMs + 10000
                         << " ms after it was killed";
   EXPECT_LE(kill_ms, kHeartbeatTimeoutMs + kDetectionMarginMs);
-  EXPECT_EQ(listed, std::set<std::string>{worker_address_[2]});
-  const std::string left_1 = CoordinatorLogLeftLine(worker_address_[1]);
-  EXPECT_NE(left_1, "") << "coordinator log does not say " << worker_address_[1] << " left";
+  EXPECT_EQ(listed, std::set<std::string>{worker_name_[2]});
+  const std::string left_1 = CoordinatorLogLeftLine(worker_name_[1]);
+  EXPECT_NE(left_1, "") << "coordinator log does not say " << worker_name_[1] << " left";
   std::cout << "[ netns    ] " << left_1 << std::endl;
 
   // The job finishes on the one worker left.
@@ -426,9 +419,9 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
       id, [](const nlohmann::json& j) { return IsFinalState(JsonState(j)); }, 60000);
   ASSERT_EQ(JsonState(final_job), "JOB_STATE_SUCCEEDED") << final_job.dump();
   EXPECT_LT(kill_iteration, JsonInt64(final_job, "iteration"));
-  const std::optional<std::set<std::string>> remaining = WorkerAddresses();
+  const std::optional<std::set<std::string>> remaining = WorkerNames();
   ASSERT_TRUE(remaining.has_value());
-  EXPECT_EQ(*remaining, std::set<std::string>{worker_address_[2]})
+  EXPECT_EQ(*remaining, std::set<std::string>{worker_name_[2]})
       << "the cut worker must stay gone while its link is down";
   EXPECT_FALSE(workers_[0]->Exited()) << "worker 1 died; only its link was meant to fail";
 

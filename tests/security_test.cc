@@ -93,18 +93,12 @@ class SecureCluster : public ::testing::Test {
     const int port = WaitForPortFile(*dir_ + "/coordinator.port", 20000);
     ASSERT_GT(port, 0) << ReadFile(*dir_ + "/coordinator.log");
     address_ = new std::string("127.0.0.1:" + std::to_string(port));
-    std::vector<std::string> wargv = {BinDir() + "/rpgpe-worker",
-                                      "--coordinator",
-                                      *address_,
-                                      "--listen",
-                                      "127.0.0.1:0",
-                                      "--threads",
-                                      "1",
-                                      "--port-file",
-                                      *dir_ + "/worker.port"};
+    // The worker dials the coordinator over mTLS with the token; it listens
+    // on nothing.
+    std::vector<std::string> wargv = {BinDir() + "/rpgpe-worker", "--coordinator", *address_,
+                                      "--threads", "1"};
     wargv.insert(wargv.end(), secure.begin(), secure.end());
     worker_ = ChildProcess::Start(wargv, *dir_ + "/worker.log").release();
-    ASSERT_GT(WaitForPortFile(*dir_ + "/worker.port", 20000), 0) << ReadFile(*dir_ + "/worker.log");
   }
   static void TearDownTestSuite() {
     delete worker_;
@@ -157,9 +151,13 @@ TEST_F(SecureCluster, RightCertificateAndTokenSucceedAndAJobRunsOverMtls) {
     if (workers.workers_size() == 1) break;
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
-  ASSERT_EQ(workers.workers_size(), 1);
+  ASSERT_EQ(workers.workers_size(), 1) << ReadFile(*dir_ + "/worker.log");
+  // Under mTLS the worker's identity (what quarantine is keyed on) carries
+  // its certificate's subject beside its name and host.
+  EXPECT_THAT(workers.workers(0).identity(), HasSubstr("@127.0.0.1 ["));
+  EXPECT_THAT(workers.workers(0).identity(), HasSubstr("CN=node"));
   // The CLI with the same files and token submits a job that the
-  // coordinator runs on the worker (coordinator -> worker over mTLS too).
+  // coordinator runs on the worker (over the worker's mTLS session).
   const std::vector<std::string> tls = {"--coordinator",     *address_,
                                         "--tls-ca",          *dir_ + "/cluster-ca.pem",
                                         "--tls-cert",        *dir_ + "/client.pem",
@@ -205,14 +203,24 @@ TEST_F(SecureCluster, MtlsRejectsClientsWithoutACertificateOrFromAnotherCa) {
   // A client that does not trust the cluster CA refuses the server.
   const grpc::Status untrusted = List(Client("other-ca", "client", "the-right-token").get());
   EXPECT_EQ(untrusted.error_code(), grpc::StatusCode::UNAVAILABLE);
-  // An intruder cannot register a worker either (same checks on every RPC).
-  auto stub = Client("cluster-ca", "intruder", "the-right-token");
+  // An intruder cannot open a worker session either (same checks on every RPC).
+  TransportOptions o;
+  o.tls_ca = *dir_ + "/cluster-ca.pem";
+  o.tls_cert = *dir_ + "/intruder.pem";
+  o.tls_key = *dir_ + "/intruder.key";
+  ASSERT_TRUE(ResolveTransport(&o, false).ok());
+  o.token = "the-right-token";
+  auto hub = v1::WorkerHub::NewStub(ChannelFor(*address_, o));
   grpc::ClientContext context;
   context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
-  v1::RegisterWorkerRequest request;
-  request.set_address("127.0.0.1:9");
-  v1::RegisterWorkerResponse response;
-  EXPECT_FALSE(stub->RegisterWorker(&context, request, &response).ok());
+  auto session = hub->Session(&context);
+  v1::WorkerMessage hello;
+  hello.mutable_hello()->set_name("intruder");
+  hello.mutable_hello()->set_threads(1);
+  session->Write(hello);
+  v1::CoordinatorMessage reply;
+  EXPECT_FALSE(session->Read(&reply));
+  EXPECT_FALSE(session->Finish().ok());
 }
 
 TEST_F(SecureCluster, OversizedRequestsAreResourceExhausted) {
@@ -236,10 +244,18 @@ TEST(ListenPolicy, NonLoopbackNeedsTlsOrInsecureAndATokenNeedsTls) {
   EXPECT_THAT(open.err, HasSubstr("--listen"));
   EXPECT_THAT(open.err, HasSubstr("--insecure"));
   std::ofstream(dir + "/token") << "t0ken\n";
-  const CommandResult token_only = RunCommand(
-      {BinDir() + "/rpgpe-worker", "--listen", "0.0.0.0:0", "--auth-token-file", dir + "/token"});
+  // A worker does not send its token to a non-loopback coordinator in
+  // plaintext, and neither does the CLI.
+  const CommandResult token_only =
+      RunCommand({BinDir() + "/rpgpe-worker", "--coordinator", "10.1.2.3:50051",
+                  "--auth-token-file", dir + "/token"});
   EXPECT_EQ(token_only.exit_code, 2);
   EXPECT_THAT(token_only.err, HasSubstr("needs TLS"));
+  const CommandResult cli_token =
+      RunCommand({BinDir() + "/rpgpe", "list", "--coordinator", "10.1.2.3:50051",
+                  "--auth-token-file", dir + "/token"});
+  EXPECT_EQ(cli_token.exit_code, 2);
+  EXPECT_THAT(cli_token.err, HasSubstr("needs TLS"));
   const CommandResult half =
       RunCommand({BinDir() + "/rpgpe-coordinator", "--tls-cert", dir + "/token"});
   EXPECT_EQ(half.exit_code, 2);
@@ -272,6 +288,32 @@ TEST(Transport, LoopbackHosts) {
   EXPECT_FALSE(IsLoopbackHost("[::]:50051"));
   EXPECT_FALSE(IsLoopbackHost("10.0.0.1:1"));
   EXPECT_FALSE(IsLoopbackHost("128.0.0.1:1"));
+  // Names are not addresses: 127.example.com is somebody's host.
+  EXPECT_FALSE(IsLoopbackHost("127.example.com:80"));
+  EXPECT_FALSE(IsLoopbackHost("127.0.0.1.example.com:80"));
+  EXPECT_FALSE(IsLoopbackHost("127.:80"));
+  EXPECT_TRUE(IsLoopbackHost("127.255.255.254:80"));
+}
+
+TEST(Transport, HostPortValidation) {
+  EXPECT_TRUE(ValidateHostPort("--coordinator", "127.0.0.1:50051").ok());
+  EXPECT_TRUE(ValidateHostPort("--coordinator", "[::1]:1").ok());
+  for (const std::string bad : {"", "127.0.0.1", ":50051", "127.0.0.1:", "127.0.0.1:0",
+                                "127.0.0.1:99999", "127.0.0.1:abc", "host:-1"}) {
+    const absl::Status s = ValidateHostPort("--coordinator", bad);
+    EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_THAT(s.message(), HasSubstr("--coordinator")) << bad;
+  }
+}
+
+TEST(Cli, MalformedCoordinatorAddressesAreUsageErrorsAtOnce) {
+  for (const std::string bad : {"", "127.0.0.1", "127.0.0.1:0"}) {
+    const auto start = std::chrono::steady_clock::now();
+    const CommandResult r = RunCommand({BinDir() + "/rpgpe", "list", "--coordinator", bad});
+    EXPECT_EQ(r.exit_code, 2) << bad << ": " << r.err;
+    EXPECT_THAT(r.err, HasSubstr("must be HOST:PORT")) << bad;
+    EXPECT_LT(std::chrono::steady_clock::now() - start, std::chrono::seconds(5)) << bad;
+  }
 }
 
 // A port that was free a moment ago on 127.0.0.1.

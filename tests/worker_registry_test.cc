@@ -1,9 +1,12 @@
-// WorkerRegistry: registration, heartbeats, expiry at exactly the timeout,
-// re-registration, the generation counter and the change listener. Time is
-// a FakeClock advanced by hand, so nothing here sleeps.
+// WorkerRegistry: workers joining and leaving with their sessions, liveness
+// and expiry at exactly the timeout (which also closes the session), the
+// generation counter and the change listener, and the quarantine of
+// identities that keep failing. Time is a FakeClock advanced by hand, so
+// nothing here sleeps.
 #include "server/worker_registry.h"
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -21,6 +24,7 @@ using ::testing::IsEmpty;
 using ::testing::UnorderedElementsAre;
 
 constexpr int64_t kTimeoutMs = 1000;
+constexpr int64_t kQuarantineMs = 60'000;
 
 // A clock that moves only when told to.
 class FakeClock : public Clock {
@@ -35,20 +39,49 @@ class FakeClock : public Clock {
   int64_t now_ms_ = 5'000;  // not 0, so "unset" and "at start" differ
 };
 
+// A session that only records being closed.
+class FakeChannel : public WorkerChannel {
+ public:
+  uint64_t SendChunk(const std::string&, const RolloutBatch&, int64_t, ChunkDone done) override {
+    done(absl::UnavailableError("fake"));
+    return 0;
+  }
+  void CancelChunk(uint64_t) override {}
+  void Close(const std::string& reason) override { closed.push_back(reason); }
+  std::vector<std::string> closed;
+};
+
 std::vector<std::string> Ids(const std::vector<WorkerEntry>& workers) {
   std::vector<std::string> ids;
   for (const WorkerEntry& w : workers) ids.push_back(w.id);
   return ids;
 }
 
+WorkerRegistryOptions Options() {
+  WorkerRegistryOptions o;
+  o.heartbeat_timeout_ms = kTimeoutMs;
+  o.quarantine_after = 3;
+  o.quarantine_ms = kQuarantineMs;
+  return o;
+}
+
 class WorkerRegistryTest : public ::testing::Test {
  protected:
+  // A worker named `name` whose session comes from `address`; its identity
+  // is name@host.
+  std::string Join(const std::string& address, int threads, const std::string& name,
+                   std::shared_ptr<FakeChannel> channel = nullptr) {
+    const std::string host = address.substr(0, address.rfind(':'));
+    return registry_.Add(WorkerHello{name, threads, "0.1.0"}, address, name + "@" + host,
+                         channel ? channel : std::make_shared<FakeChannel>());
+  }
+
   FakeClock clock_;
-  WorkerRegistry registry_{&clock_, kTimeoutMs};
+  WorkerRegistry registry_{&clock_, Options()};
 };
 
-TEST_F(WorkerRegistryTest, RegisteredWorkerIsListedWithItsDetails) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 4, "host-a");
+TEST_F(WorkerRegistryTest, JoinedWorkerIsListedWithItsDetails) {
+  const std::string id = Join("10.0.0.1:7000", 4, "host-a");
 
   EXPECT_EQ(id, "w-1");
   EXPECT_TRUE(registry_.Contains(id));
@@ -59,26 +92,28 @@ TEST_F(WorkerRegistryTest, RegisteredWorkerIsListedWithItsDetails) {
   EXPECT_EQ(w.address, "10.0.0.1:7000");
   EXPECT_EQ(w.threads, 4);
   EXPECT_EQ(w.name, "host-a");
+  EXPECT_EQ(w.version, "0.1.0");
+  EXPECT_EQ(w.identity, "host-a@10.0.0.1");
   EXPECT_EQ(w.registered_ms, 5'000);
   EXPECT_EQ(w.last_heartbeat_ms, 5'000);
   EXPECT_EQ(w.last_heartbeat_unix_ms, FakeClock::kUnixEpochOffsetMs + 5'000);
   EXPECT_EQ(w.chunks_done, 0);
   EXPECT_EQ(w.chunks_failed, 0);
   EXPECT_EQ(w.rollouts_done, 0);
+  EXPECT_FALSE(w.quarantined);
+  EXPECT_EQ(w.consecutive_failures, 0);
 }
 
-TEST_F(WorkerRegistryTest, WorkersAtDifferentAddressesGetDistinctIds) {
-  const std::string a = registry_.Register("10.0.0.1:7000", 1, "");
-  const std::string b = registry_.Register("10.0.0.2:7000", 1, "");
+TEST_F(WorkerRegistryTest, EverySessionGetsItsOwnId) {
+  const std::string a = Join("10.0.0.1:7000", 1, "a");
+  const std::string b = Join("10.0.0.1:7001", 1, "a");  // the same worker, reconnected
 
   EXPECT_NE(a, b);
   EXPECT_THAT(Ids(registry_.List()), UnorderedElementsAre(a, b));
 }
 
 TEST_F(WorkerRegistryTest, ThreadsBelowOneCountAsOne) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 0, "");
-
-  ASSERT_TRUE(registry_.Get(id).has_value());
+  const std::string id = Join("10.0.0.1:7000", 0, "a");
   EXPECT_EQ(registry_.Get(id)->threads, 1);
 }
 
@@ -87,65 +122,67 @@ TEST_F(WorkerRegistryTest, GetOfUnknownIdIsEmpty) {
   EXPECT_FALSE(registry_.Contains("w-42"));
 }
 
-TEST_F(WorkerRegistryTest, HeartbeatRecordsTheTime) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
+TEST_F(WorkerRegistryTest, TouchRecordsTheTime) {
+  const std::string id = Join("10.0.0.1:7000", 1, "a");
   clock_.Advance(300);
 
-  ASSERT_TRUE(registry_.Heartbeat(id).ok());
+  ASSERT_TRUE(registry_.Touch(id).ok());
 
   EXPECT_EQ(registry_.Get(id)->last_heartbeat_ms, 5'300);
   EXPECT_EQ(registry_.Get(id)->last_heartbeat_unix_ms, FakeClock::kUnixEpochOffsetMs + 5'300);
   EXPECT_EQ(registry_.Get(id)->registered_ms, 5'000);
 }
 
-TEST_F(WorkerRegistryTest, HeartbeatsKeepAWorkerAliveLongPastTheTimeout) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
+TEST_F(WorkerRegistryTest, MessagesKeepAWorkerAliveLongPastTheTimeout) {
+  const std::string id = Join("10.0.0.1:7000", 1, "a");
   for (int i = 0; i < 10; ++i) {
     clock_.Advance(kTimeoutMs - 1);
-    ASSERT_TRUE(registry_.Heartbeat(id).ok());
+    ASSERT_TRUE(registry_.Touch(id).ok());
     EXPECT_THAT(registry_.ExpireStale(), IsEmpty());
   }
   EXPECT_TRUE(registry_.Contains(id));
 }
 
-TEST_F(WorkerRegistryTest, ExpiresExactlyWhenTheLastHeartbeatIsOlderThanTheTimeout) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
+TEST_F(WorkerRegistryTest,
+       ExpiresExactlyWhenTheLastMessageIsOlderThanTheTimeoutAndClosesTheSession) {
+  auto channel = std::make_shared<FakeChannel>();
+  const std::string id = Join("10.0.0.1:7000", 1, "a", channel);
   clock_.Advance(400);
-  ASSERT_TRUE(registry_.Heartbeat(id).ok());  // last heartbeat at 5400
+  ASSERT_TRUE(registry_.Touch(id).ok());  // last message at 5400
 
   clock_.Advance(kTimeoutMs);  // age == timeout: not older yet
   EXPECT_THAT(registry_.ExpireStale(), IsEmpty());
   EXPECT_TRUE(registry_.Contains(id));
+  EXPECT_THAT(channel->closed, IsEmpty());
 
   clock_.Advance(1);  // age == timeout + 1
   EXPECT_THAT(registry_.ExpireStale(), ElementsAre(id));
   EXPECT_FALSE(registry_.Contains(id));
   EXPECT_THAT(registry_.List(), IsEmpty());
+  ASSERT_EQ(channel->closed.size(), 1u);
+  EXPECT_THAT(channel->closed[0], HasSubstr("no message"));
 }
 
 TEST_F(WorkerRegistryTest, ExpireStaleDropsOnlyTheStaleWorkers) {
-  const std::string stale = registry_.Register("10.0.0.1:7000", 1, "");
+  const std::string stale = Join("10.0.0.1:7000", 1, "a");
   clock_.Advance(600);
-  const std::string fresh = registry_.Register("10.0.0.2:7000", 1, "");
+  const std::string fresh = Join("10.0.0.2:7000", 1, "b");
   clock_.Advance(kTimeoutMs - 600 + 1);  // stale: age timeout + 1; fresh: age 401
 
   EXPECT_THAT(registry_.ExpireStale(), ElementsAre(stale));
   EXPECT_THAT(Ids(registry_.List()), ElementsAre(fresh));
 }
 
-TEST_F(WorkerRegistryTest, HeartbeatOfUnknownIdIsNotFound) {
-  EXPECT_EQ(registry_.Heartbeat("w-7").code(), absl::StatusCode::kNotFound);
-}
-
-TEST_F(WorkerRegistryTest, HeartbeatFromAnotherAddressIsNotFound) {
-  // After a coordinator restart an old id may name a different worker; the
-  // address in the heartbeat tells them apart.
-  const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
-  EXPECT_TRUE(registry_.Heartbeat(id, "10.0.0.1:7000").ok());
-  const absl::Status status = registry_.Heartbeat(id, "10.0.0.2:7000");
-  EXPECT_EQ(status.code(), absl::StatusCode::kNotFound);
-  EXPECT_THAT(std::string(status.message()), HasSubstr("10.0.0.1:7000"));
-  EXPECT_TRUE(registry_.Contains(id));  // the rightful holder keeps it
+TEST_F(WorkerRegistryTest, TouchOfUnknownExpiredOrRemovedIdIsNotFoundAndRevivesNothing) {
+  EXPECT_EQ(registry_.Touch("w-7").code(), absl::StatusCode::kNotFound);
+  const std::string expired = Join("10.0.0.1:7000", 1, "a");
+  clock_.Advance(kTimeoutMs + 1);
+  ASSERT_THAT(registry_.ExpireStale(), ElementsAre(expired));
+  EXPECT_EQ(registry_.Touch(expired).code(), absl::StatusCode::kNotFound);
+  EXPECT_FALSE(registry_.Contains(expired));
+  const std::string removed = Join("10.0.0.1:7001", 1, "a");
+  registry_.Remove(removed, "the session ended");
+  EXPECT_EQ(registry_.Touch(removed).code(), absl::StatusCode::kNotFound);
 }
 
 TEST(WorkerRegistryIncarnation, RegistriesWithFreshPrefixesNeverShareIds) {
@@ -153,36 +190,17 @@ TEST(WorkerRegistryIncarnation, RegistriesWithFreshPrefixesNeverShareIds) {
   const std::string prefix_a = WorkerRegistry::NewIncarnationPrefix();
   const std::string prefix_b = WorkerRegistry::NewIncarnationPrefix();
   ASSERT_NE(prefix_a, prefix_b);  // 32 random bits: a collision here is a 2^-32 event
-  WorkerRegistry a(&clock, 1000, prefix_a);
-  WorkerRegistry b(&clock, 1000, prefix_b);
-  const std::string id = a.Register("10.0.0.1:7000", 1, "");
+  WorkerRegistry a(&clock, Options(), prefix_a);
+  WorkerRegistry b(&clock, Options(), prefix_b);
+  const std::string id = a.Add({"x", 1, ""}, "10.0.0.1:7000", "x@10.0.0.1", nullptr);
   EXPECT_EQ(id, prefix_a + "1");
-  b.Register("10.0.0.2:7000", 1, "");
+  b.Add({"y", 1, ""}, "10.0.0.2:7000", "y@10.0.0.2", nullptr);
   EXPECT_FALSE(b.Contains(id));
-  EXPECT_EQ(b.Heartbeat(id).code(), absl::StatusCode::kNotFound);
-}
-
-TEST_F(WorkerRegistryTest, HeartbeatOfExpiredWorkerIsNotFound) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
-  clock_.Advance(kTimeoutMs + 1);
-  ASSERT_THAT(registry_.ExpireStale(), ElementsAre(id));
-
-  const absl::Status status = registry_.Heartbeat(id);
-
-  EXPECT_EQ(status.code(), absl::StatusCode::kNotFound);
-  EXPECT_FALSE(registry_.Contains(id));  // the heartbeat did not revive it
-}
-
-TEST_F(WorkerRegistryTest, HeartbeatOfRemovedWorkerIsNotFound) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
-  registry_.Remove(id, "batch call failed");
-
-  EXPECT_FALSE(registry_.Contains(id));
-  EXPECT_EQ(registry_.Heartbeat(id).code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(b.Touch(id).code(), absl::StatusCode::kNotFound);
 }
 
 TEST_F(WorkerRegistryTest, RemoveOfUnknownIdIsANoOp) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
+  const std::string id = Join("10.0.0.1:7000", 1, "a");
   const int64_t generation = registry_.generation();
 
   registry_.Remove("w-99", "never existed");
@@ -191,29 +209,8 @@ TEST_F(WorkerRegistryTest, RemoveOfUnknownIdIsANoOp) {
   EXPECT_THAT(Ids(registry_.List()), ElementsAre(id));
 }
 
-TEST_F(WorkerRegistryTest, ReRegisteringAtTheSameAddressReplacesTheOldEntry) {
-  const std::string old_id = registry_.Register("10.0.0.1:7000", 1, "before");
-  const std::string other = registry_.Register("10.0.0.2:7000", 1, "");
-  registry_.RecordChunk(old_id, true, 5);
-  clock_.Advance(250);
-
-  const std::string new_id = registry_.Register("10.0.0.1:7000", 8, "after");
-
-  EXPECT_NE(new_id, old_id);
-  EXPECT_FALSE(registry_.Contains(old_id));
-  EXPECT_EQ(registry_.Heartbeat(old_id).code(), absl::StatusCode::kNotFound);
-  EXPECT_THAT(Ids(registry_.List()), UnorderedElementsAre(new_id, other));
-  const WorkerEntry entry = *registry_.Get(new_id);
-  EXPECT_EQ(entry.address, "10.0.0.1:7000");
-  EXPECT_EQ(entry.threads, 8);
-  EXPECT_EQ(entry.name, "after");
-  EXPECT_EQ(entry.registered_ms, 5'250);
-  EXPECT_EQ(entry.chunks_done, 0);  // a fresh entry, not the old counters
-  EXPECT_EQ(entry.rollouts_done, 0);
-}
-
 TEST_F(WorkerRegistryTest, RecordChunkCountsSuccessesFailuresAndRollouts) {
-  const std::string id = registry_.Register("10.0.0.1:7000", 1, "");
+  const std::string id = Join("10.0.0.1:7000", 1, "a");
 
   registry_.RecordChunk(id, true, 10);
   registry_.RecordChunk(id, true, 3);
@@ -226,6 +223,75 @@ TEST_F(WorkerRegistryTest, RecordChunkCountsSuccessesFailuresAndRollouts) {
   EXPECT_EQ(entry.rollouts_done, 13);
 }
 
+TEST_F(WorkerRegistryTest, ConsecutiveFailuresQuarantineTheIdentityAndASuccessResetsThem) {
+  const std::string id = Join("10.0.0.1:7000", 1, "bad");
+  const std::string other = Join("10.0.0.2:7000", 1, "good");
+  EXPECT_FALSE(registry_.RecordFailure(id, "e1"));
+  EXPECT_FALSE(registry_.RecordFailure(id, "e2"));
+  registry_.RecordChunk(id, true, 1);  // a success in between
+  EXPECT_EQ(registry_.Get(id)->consecutive_failures, 0);
+  EXPECT_FALSE(registry_.RecordFailure(id, "e3"));
+  EXPECT_FALSE(registry_.RecordFailure(id, "e4"));
+  EXPECT_TRUE(registry_.RecordFailure(id, "e5"));  // the third in a row
+
+  EXPECT_TRUE(registry_.IsQuarantined(id));
+  EXPECT_FALSE(registry_.IsQuarantined(other));
+  EXPECT_THAT(Ids(registry_.Available()), ElementsAre(other));
+  EXPECT_THAT(Ids(registry_.List()), UnorderedElementsAre(id, other));  // still listed
+  const WorkerEntry entry = *registry_.Get(id);
+  EXPECT_TRUE(entry.quarantined);
+  EXPECT_THAT(entry.quarantine_reason, HasSubstr("3 consecutive failures"));
+  EXPECT_THAT(entry.quarantine_reason, HasSubstr("e5"));
+  EXPECT_EQ(entry.quarantined_until_unix_ms, FakeClock::kUnixEpochOffsetMs + 5'000 + kQuarantineMs);
+  ASSERT_EQ(registry_.Quarantined().size(), 1u);
+  EXPECT_EQ(registry_.Quarantined()[0].identity, "bad@10.0.0.1");
+}
+
+TEST_F(WorkerRegistryTest, AReconnectDoesNotShedTheQuarantine) {
+  const std::string id = Join("10.0.0.1:7000", 1, "bad");
+  registry_.Quarantine(id, "disagreed with two workers");
+  registry_.Remove(id, "the session ended");
+  // Same name, same host, new session (new port, new id).
+  const std::string again = Join("10.0.0.1:7777", 1, "bad");
+  EXPECT_NE(again, id);
+  EXPECT_TRUE(registry_.IsQuarantined(again));
+  EXPECT_THAT(registry_.Available(), IsEmpty());
+  // Another name on the same host is another identity.
+  const std::string other = Join("10.0.0.1:7778", 1, "good");
+  EXPECT_THAT(Ids(registry_.Available()), ElementsAre(other));
+}
+
+TEST_F(WorkerRegistryTest, FailuresCountPerIdentityAcrossReconnects) {
+  std::string id = Join("10.0.0.1:7000", 1, "flaky");
+  registry_.RecordFailure(id, "e1");
+  registry_.RecordFailure(id, "e2");
+  registry_.Remove(id, "left");
+  id = Join("10.0.0.1:7001", 1, "flaky");
+  EXPECT_EQ(registry_.Get(id)->consecutive_failures, 2);
+  EXPECT_TRUE(registry_.RecordFailure(id, "e3"));
+}
+
+TEST_F(WorkerRegistryTest, QuarantineEndsAfterItsTimeOrOnRelease) {
+  const std::string a = Join("10.0.0.1:7000", 1, "a");
+  const std::string b = Join("10.0.0.2:7000", 1, "b");
+  registry_.Quarantine(a, "x");
+  registry_.Quarantine(b, "y");
+  // Release by id (its identity is released) and by identity.
+  EXPECT_THAT(registry_.Release(a), ElementsAre("a@10.0.0.1"));
+  EXPECT_FALSE(registry_.IsQuarantined(a));
+  EXPECT_THAT(registry_.Release("a@10.0.0.1"), IsEmpty());  // nothing left to release
+  clock_.Advance(kQuarantineMs - 1);
+  ASSERT_TRUE(registry_.Touch(b).ok());
+  registry_.ExpireStale();
+  EXPECT_TRUE(registry_.IsQuarantined(b));
+  clock_.Advance(1);
+  ASSERT_TRUE(registry_.Touch(b).ok());
+  registry_.ExpireStale();
+  EXPECT_FALSE(registry_.IsQuarantined(b));
+  EXPECT_EQ(registry_.Get(b)->consecutive_failures, 0);
+  EXPECT_THAT(registry_.Quarantined(), IsEmpty());
+}
+
 TEST_F(WorkerRegistryTest, GenerationIncreasesOnEveryChangeAndOnlyThen) {
   int64_t generation = registry_.generation();
   auto changed = [&] {
@@ -235,25 +301,27 @@ TEST_F(WorkerRegistryTest, GenerationIncreasesOnEveryChangeAndOnlyThen) {
     return increased;
   };
 
-  const std::string a = registry_.Register("10.0.0.1:7000", 1, "");
-  EXPECT_TRUE(changed()) << "register";
-  const std::string b = registry_.Register("10.0.0.2:7000", 1, "");
-  EXPECT_TRUE(changed()) << "second register";
-  const std::string a2 = registry_.Register("10.0.0.1:7000", 1, "");
-  EXPECT_TRUE(changed()) << "re-register";
+  const std::string a = Join("10.0.0.1:7000", 1, "a");
+  EXPECT_TRUE(changed()) << "join";
+  const std::string b = Join("10.0.0.2:7000", 1, "b");
+  EXPECT_TRUE(changed()) << "second join";
 
   clock_.Advance(100);
-  ASSERT_TRUE(registry_.Heartbeat(b).ok());
-  EXPECT_FALSE(changed()) << "heartbeat";
+  ASSERT_TRUE(registry_.Touch(b).ok());
+  EXPECT_FALSE(changed()) << "touch";
   registry_.RecordChunk(b, true, 1);
-  EXPECT_FALSE(changed()) << "record batch";
+  EXPECT_FALSE(changed()) << "record chunk";
   EXPECT_THAT(registry_.ExpireStale(), IsEmpty());
   EXPECT_FALSE(changed()) << "expiry that drops nothing";
-  registry_.Remove(a, "already replaced");
-  EXPECT_FALSE(changed()) << "remove of a replaced id";
+  registry_.Quarantine(b, "x");
+  EXPECT_TRUE(changed()) << "quarantine";
+  registry_.Release(b);
+  EXPECT_TRUE(changed()) << "release";
 
-  registry_.Remove(a2, "failed");
+  registry_.Remove(a, "failed");
   EXPECT_TRUE(changed()) << "remove";
+  registry_.Remove(a, "again");
+  EXPECT_FALSE(changed()) << "remove of a removed id";
   clock_.Advance(kTimeoutMs + 1);
   EXPECT_THAT(registry_.ExpireStale(), ElementsAre(b));
   EXPECT_TRUE(changed()) << "expiry";
@@ -267,19 +335,19 @@ TEST_F(WorkerRegistryTest, ChangeListenerRunsAfterEveryChangeAndSeesIt) {
   std::vector<Seen> seen;
   // The listener calls back into the registry: it must run outside the lock.
   registry_.SetChangeListener([&] {
-    seen.push_back({registry_.generation(), Ids(registry_.List())});
+    seen.push_back({registry_.generation(), Ids(registry_.Available())});
   });
 
-  const std::string a = registry_.Register("10.0.0.1:7000", 1, "");
+  const std::string a = Join("10.0.0.1:7000", 1, "a");
   ASSERT_EQ(seen.size(), 1u);
   EXPECT_EQ(seen.back().generation, registry_.generation());
   EXPECT_THAT(seen.back().ids, ElementsAre(a));
 
-  const std::string b = registry_.Register("10.0.0.2:7000", 1, "");
+  const std::string b = Join("10.0.0.2:7000", 1, "b");
   ASSERT_EQ(seen.size(), 2u);
   EXPECT_THAT(seen.back().ids, UnorderedElementsAre(a, b));
 
-  ASSERT_TRUE(registry_.Heartbeat(a).ok());
+  ASSERT_TRUE(registry_.Touch(a).ok());
   registry_.Remove("w-99", "unknown");
   EXPECT_EQ(seen.size(), 2u) << "no change, no call";
 
@@ -287,22 +355,25 @@ TEST_F(WorkerRegistryTest, ChangeListenerRunsAfterEveryChangeAndSeesIt) {
   ASSERT_EQ(seen.size(), 3u);
   EXPECT_THAT(seen.back().ids, ElementsAre(b));
 
-  clock_.Advance(kTimeoutMs + 1);
-  ASSERT_THAT(registry_.ExpireStale(), ElementsAre(b));
+  registry_.Quarantine(b, "x");
   ASSERT_EQ(seen.size(), 4u);
   EXPECT_THAT(seen.back().ids, IsEmpty());
+
+  clock_.Advance(kTimeoutMs + 1);
+  ASSERT_THAT(registry_.ExpireStale(), ElementsAre(b));
+  ASSERT_EQ(seen.size(), 5u);
   EXPECT_EQ(seen.back().generation, registry_.generation());
 
   EXPECT_THAT(registry_.ExpireStale(), IsEmpty());
-  EXPECT_EQ(seen.size(), 4u);
+  EXPECT_EQ(seen.size(), 5u);
 }
 
 TEST_F(WorkerRegistryTest, ReplacedListenerIsNoLongerCalled) {
   int first = 0, second = 0;
   registry_.SetChangeListener([&] { ++first; });
-  registry_.Register("10.0.0.1:7000", 1, "");
+  Join("10.0.0.1:7000", 1, "a");
   registry_.SetChangeListener([&] { ++second; });
-  registry_.Register("10.0.0.2:7000", 1, "");
+  Join("10.0.0.2:7000", 1, "b");
 
   EXPECT_EQ(first, 1);
   EXPECT_EQ(second, 1);

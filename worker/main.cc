@@ -1,47 +1,52 @@
-// rpgpe-worker: a stateless rollout worker. It serves EvaluateBatch on
-// --listen, registers its address with the coordinator and heartbeats; when
-// the coordinator forgets it (restart, or it was dropped) it registers again.
+// rpgpe-worker: a stateless rollout worker. It dials the coordinator, opens
+// a worker session and evaluates the chunks it is sent; it listens on
+// nothing (but --health-listen, when given). When the session ends it dials
+// again.
 //
-//   rpgpe-worker --coordinator 127.0.0.1:50051 --listen 127.0.0.1:0
+//   rpgpe-worker --coordinator 127.0.0.1:50051
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
 #include <chrono>
-#include <memory>
-#include <thread>
 
+#include "common/rollout_backend.h"
+#include "common/version.h"
 #include "net/daemon.h"
-#include "worker/membership.h"
+#include "net/transport.h"
 #include "worker/worker_flags.h"
-#include "worker/worker_service.h"
+#include "worker/worker_session.h"
 
 int main(int argc, char** argv) {
   CLI::App app{"rpgpe-worker: stateless rollout worker for rpgpe-coordinator"};
   rpgpe::WorkerOptions options;
   rpgpe::AddWorkerFlags(&app, &options);
-  rpgpe::DaemonOptions daemon{.name = "worker", .listen = "127.0.0.1:0"};
+  rpgpe::DaemonOptions daemon;
+  daemon.name = "worker";
+  daemon.has_listen_flag = false;
   rpgpe::AddDaemonFlags(&app, &daemon);
-  if (std::optional<int> code = rpgpe::InitDaemon(app, argc, argv, &daemon)) return *code;
-  const int threads = options.threads > 0
-                          ? options.threads
-                          : static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-
-  rpgpe::WorkerService service(threads);
-  absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers =
-      rpgpe::StartServers(daemon, {&service});
+  if (std::optional<int> code = rpgpe::InitDaemon(app, argc, argv, &daemon, [&] {
+        return rpgpe::ValidateHostPort("--coordinator", options.coordinator);
+      })) {
+    return *code;
+  }
+  if (absl::Status s =
+          rpgpe::CheckDialAddress("--coordinator", options.coordinator, daemon.transport);
+      !s.ok()) {
+    return rpgpe::ExitForStartupError(s);
+  }
+  const int threads = options.ResolvedThreads();
+  absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers = rpgpe::StartServers(daemon, {});
   if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
-  const std::string advertise = options.AdvertiseAddress(daemon.listen, (*servers)->port());
-  spdlog::info("{} rollout threads; advertising {} to coordinator {}", threads, advertise,
+
+  rpgpe::InProcessBackend backend(threads);
+  rpgpe::WorkerSession session({.coordinator = options.coordinator,
+                                .hello = {options.name, threads, rpgpe::VersionString()},
+                                .transport = daemon.transport},
+                               &backend);
+  spdlog::info("{} with {} rollout threads, dialling coordinator {}", options.name, threads,
                options.coordinator);
-  auto membership = std::make_unique<rpgpe::Membership>(rpgpe::MembershipOptions{
-      .coordinator = options.coordinator,
-      .advertise = advertise,
-      .name = options.name,
-      .threads = threads,
-      .transport = daemon.transport,
-  });
-  // On a signal: stop heartbeating (the coordinator drops us at its
-  // timeout), then give chunks in flight 5 s to finish.
+  session.Start();
+  // On a signal: answer the chunks in flight (5 s at most), then leave.
   return rpgpe::ServeUntilSignal(
-      **servers, [&] { membership.reset(); }, std::chrono::seconds(5));
+      **servers, [&] { session.Stop(std::chrono::seconds(5)); }, std::chrono::seconds(1));
 }

@@ -12,17 +12,16 @@ namespace rpgpe {
 
 struct WorkerOptions {
   std::string coordinator;  // HOST:PORT; default $RPGPE_COORDINATOR or 127.0.0.1:50051
-  std::string advertise;    // the address the coordinator calls (default: listen host + port)
-  std::string name;         // shown by `rpgpe workers` (default: host name)
-  int threads = 0;          // rollout threads; 0: one per core
+  std::string name;         // shown by `rpgpe workers` (default: host name and pid)
+  int threads = 0;          // rollout threads; 0: the CPUs this process may use
 
-  // `advertise`, or the listen host with the bound port (loopback for a
-  // wildcard host).
-  std::string AdvertiseAddress(const std::string& listen, int bound_port) const;
+  // `threads`, or the CPUs this process may use (its affinity and its
+  // container's CPU limit: net/machine.h).
+  int ResolvedThreads() const;
 };
 
-// Adds --coordinator, --advertise, --threads, --name, bound to *options
-// (their defaults filled in).
+// Adds --coordinator, --threads, --name, bound to *options (their defaults
+// filled in).
 void AddWorkerFlags(CLI::App* app, WorkerOptions* options);
 
 }  // namespace rpgpe

@@ -56,9 +56,6 @@ spec:
             - /etc/rpgpe/tls/tls.key
             - --tls-ca
             - /etc/rpgpe/tls/ca.crt
-            # Workers are called back at their pod IP; their certificate carries this name.
-            - --tls-server-name
-            - rpgpe-worker
             # Plaintext, health service only: for the kubelet's gRPC probes below.
             - --health-listen
             - 0.0.0.0:8081

@@ -1,7 +1,7 @@
 # TLS for every rpgpe connection, mounted at /etc/rpgpe/tls in the coordinator and the workers:
-# one certificate (tls.crt, tls.key) for both, valid for the names rpgpe-coordinator and
-# rpgpe-worker (workers are called back by pod IP, with --tls-server-name rpgpe-worker), for
-# server and client authentication (mTLS, k8s/mtls/), and the CA that signed it (ca.crt).
+# one certificate (tls.crt, tls.key) for both, valid for the name rpgpe-coordinator (the
+# workers dial it with --tls-server-name rpgpe-coordinator), for server and client
+# authentication (mTLS, k8s/mtls/), and the CA that signed it (ca.crt).
 # REPLACE the placeholders before applying; deploy/gen-secrets.sh makes all three files:
 #   kubectl -n rpgpe create secret generic rpgpe-tls --from-file=deploy/secrets/tls.crt \
 #     --from-file=deploy/secrets/tls.key --from-file=deploy/secrets/ca.crt \

@@ -1,6 +1,7 @@
 # Stateless rollout workers: scale freely (kubectl -n rpgpe scale deploy/rpgpe-worker --replicas=20).
-# Each registers its pod IP with the coordinator (--advertise $(POD_IP):50052), which calls it
-# back there; a worker that goes away is dropped at the heartbeat timeout and its batches retried.
+# Each dials the coordinator's Service and keeps one worker session open; it listens on nothing
+# but the health port. A worker that goes away is dropped when its session ends (or at the
+# heartbeat timeout) and its chunks are sent elsewhere.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -48,14 +49,9 @@ spec:
           args:
             - --coordinator
             - rpgpe-coordinator:50051
-            - --listen
-            - 0.0.0.0:50052
-            # The address the coordinator calls back (an IPv6 pod IP would need [brackets]).
-            - --advertise
-            - $(POD_IP):50052
             - --name
             - $(POD_NAME)
-            # 0: one rollout thread per core of the node; set it to the CPU limit if you add one.
+            # 0: one rollout thread per CPU the container may use (its CPU limit, when it has one).
             - --threads
             - "0"
             - --auth-token-file
@@ -71,18 +67,11 @@ spec:
             - --health-listen
             - 0.0.0.0:8081
           env:
-            - name: POD_IP
-              valueFrom:
-                fieldRef:
-                  fieldPath: status.podIP
             - name: POD_NAME
               valueFrom:
                 fieldRef:
                   fieldPath: metadata.name
           ports:
-            - name: rollout
-              containerPort: 50052
-              protocol: TCP
             - name: health
               containerPort: 8081
               protocol: TCP

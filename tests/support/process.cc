@@ -176,15 +176,18 @@ void Cluster::KillCoordinator(int signal_number) {
   coordinator_->Wait();
 }
 
-int Cluster::StartWorker(int threads) {
+int Cluster::StartWorker(int threads, const std::vector<std::string>& extra_flags,
+                         const std::string& binary) {
   const int index = static_cast<int>(workers_.size());
-  const std::string port_file = dir_ + "/worker." + std::to_string(index) + ".port";
-  workers_.push_back(
-      ChildProcess::Start({BinDir() + "/rpgpe-worker", "--coordinator", address_, "--listen",
-                           "127.0.0.1:0", "--threads", std::to_string(threads), "--port-file",
-                           port_file, "--name", "test-worker-" + std::to_string(index)},
-                          dir_ + "/worker." + std::to_string(index) + ".log"));
-  WaitForPortFile(port_file, 20000);
+  std::vector<std::string> argv = {BinDir() + "/" + binary,
+                                   "--coordinator",
+                                   address_,
+                                   "--threads",
+                                   std::to_string(threads),
+                                   "--name",
+                                   "test-worker-" + std::to_string(index)};
+  argv.insert(argv.end(), extra_flags.begin(), extra_flags.end());
+  workers_.push_back(ChildProcess::Start(argv, dir_ + "/worker." + std::to_string(index) + ".log"));
   return index;
 }
 

@@ -57,8 +57,11 @@ class Cluster {
   // Starts (or restarts) the coordinator on the same database; returns its address.
   std::string StartCoordinator();
   void KillCoordinator(int signal_number);
-  // Starts one worker; returns its index.
-  int StartWorker(int threads = 1);
+  // Starts one worker (it dials the coordinator: WaitForWorkers to know it
+  // joined), named test-worker-INDEX, with `extra_flags`; returns its index.
+  // `binary` is the executable in BinDir() (a test's own worker, say).
+  int StartWorker(int threads = 1, const std::vector<std::string>& extra_flags = {},
+                  const std::string& binary = "rpgpe-worker");
   void KillWorker(int index, int signal_number);
   // Waits until the coordinator lists `count` workers (false on timeout).
   bool WaitForWorkers(int count, int timeout_ms);

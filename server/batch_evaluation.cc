@@ -1,0 +1,471 @@
+#include "server/batch_evaluation.h"
+
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+#include <bit>
+#include <cmath>
+#include <limits>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+
+namespace rpgpe {
+namespace {
+
+// Checks a worker's answer for a chunk: one finite result per index.
+absl::Status CheckResults(const std::vector<RolloutResult>& results,
+                          const BatchEvaluation::Chunk& chunk) {
+  const int64_t expected = chunk.end - chunk.begin;
+  if (static_cast<int64_t>(results.size()) != expected) {
+    return absl::DataLossError(
+        absl::StrCat("returned ", results.size(), " results for ", expected, " samples"));
+  }
+  for (size_t i = 0; i < results.size(); ++i) {
+    if (!std::isfinite(results[i].ret)) {
+      return absl::DataLossError(absl::StrCat("returned a non-finite return (", results[i].ret,
+                                              ") for sample ", chunk.begin + i));
+    }
+    if (results[i].steps < 0) {
+      return absl::DataLossError(absl::StrCat("returned a negative step count (", results[i].steps,
+                                              ") for sample ", chunk.begin + i));
+    }
+  }
+  return absl::OkStatus();
+}
+
+// Bit-for-bit equality (-0.0 and 0.0 differ).
+bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutResult>& b) {
+  if (a.size() != b.size()) return false;
+  for (size_t i = 0; i < a.size(); ++i) {
+    if (std::bit_cast<uint64_t>(a[i].ret) != std::bit_cast<uint64_t>(b[i].ret) ||
+        a[i].steps != b[i].steps) {
+      return false;
+    }
+  }
+  return true;
+}
+
+uint64_t Mix(uint64_t h, uint64_t x) {
+  h ^= x + 0x9e3779b97f4a7c15ULL + (h << 6) + (h >> 2);
+  h ^= h >> 31;
+  h *= 0xbf58476d1ce4e5b9ULL;
+  return h ^ (h >> 29);
+}
+
+// Whether the chunk at `begin` is verified: a fixed function of the job,
+// iteration, kind and range, so a rerun verifies the same chunks.
+bool Selected(const std::string& job_id, const RolloutBatch& batch, int64_t begin,
+              double fraction) {
+  if (fraction <= 0.0) return false;
+  if (fraction >= 1.0) return true;
+  uint64_t h = 0x243f6a8885a308d3ULL;
+  for (char c : job_id) h = Mix(h, static_cast<unsigned char>(c));
+  h = Mix(h, static_cast<uint64_t>(batch.iteration));
+  h = Mix(h, static_cast<uint64_t>(begin));
+  h = Mix(h, static_cast<uint64_t>(batch.kind));
+  return static_cast<double>(h >> 11) * 0x1.0p-53 < fraction;
+}
+
+bool SameError(const absl::Status& a, const absl::Status& b) {
+  return a.code() == b.code() && a.message() == b.message();
+}
+
+}  // namespace
+
+BatchEvaluation::BatchEvaluation(Dispatcher* dispatcher, const RolloutBatch& batch,
+                                 std::string job_id, EvaluateOptions options)
+    : dispatcher_(dispatcher),
+      batch_(batch),
+      job_id_(std::move(job_id)),
+      options_(options),
+      results_(batch.end - batch.begin) {
+  dispatcher_->AddEvaluation(this);
+}
+
+BatchEvaluation::~BatchEvaluation() { dispatcher_->RemoveEvaluation(this); }
+
+void BatchEvaluation::Wake() {
+  absl::MutexLock lock(&mailbox_->mu);
+  mailbox_->woken = true;
+}
+
+void BatchEvaluation::WaitForEvent() {
+  Mailbox& box = *mailbox_;
+  absl::MutexLock lock(&box.mu);
+  auto ready = [&box]()
+                   ABSL_EXCLUSIVE_LOCKS_REQUIRED(box.mu) { return !box.done.empty() || box.woken; };
+  box.mu.AwaitWithTimeout(absl::Condition(&ready),
+                          absl::Milliseconds(dispatcher_->options_.poll_ms));
+}
+
+bool BatchEvaluation::HasLiveAttempt(int chunk_index) const {
+  return std::any_of(attempts_.begin(), attempts_.end(), [chunk_index](const Attempt& a) {
+    return a.chunk == chunk_index && !a.finished && !a.abandoned;
+  });
+}
+
+void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge) {
+  Chunk& chunk = chunks_[chunk_index];
+  const int attempt_index = static_cast<int>(attempts_.size());
+  attempts_.emplace_back();
+  Attempt& attempt = attempts_.back();
+  attempt.chunk = chunk_index;
+  attempt.worker_id = worker.id;
+  attempt.worker_name = worker.name.empty() ? worker.address : worker.name;
+  attempt.started_ms = dispatcher_->clock_->MonotonicMs();
+  if (chunk.running == 0) chunk.started_ms = attempt.started_ms;
+  ++chunk.running;
+  ++running_;
+  dispatcher_->CountAttempt(/*retry=*/chunk.failed_attempts > 0 && !hedge, hedge,
+                            /*verification=*/chunk.verify && !chunk.answers.empty());
+  RolloutBatch sub = batch_;
+  sub.begin = chunk.begin;
+  sub.end = chunk.end;
+  std::shared_ptr<Mailbox> box = mailbox_;
+  std::unique_ptr<PendingChunk> call = dispatcher_->client_->Send(
+      worker, job_id_, sub, dispatcher_->options_.attempt_timeout_ms,
+      [box, attempt_index](absl::StatusOr<std::vector<RolloutResult>> results) {
+        absl::MutexLock lock(&box->mu);
+        box->done.push_back({attempt_index, std::move(results)});
+      });
+  attempts_[attempt_index].call = std::move(call);
+}
+
+void BatchEvaluation::CancelAttempt(Attempt& attempt) {
+  if (attempt.finished || attempt.abandoned) return;
+  attempt.abandoned = true;
+  if (attempt.call) attempt.call->Cancel();
+}
+
+void BatchEvaluation::CancelAll() {
+  for (Attempt& attempt : attempts_) CancelAttempt(attempt);
+}
+
+void BatchEvaluation::Fail(absl::Status status) {
+  if (failure_.ok()) failure_ = std::move(status);
+  CancelAll();
+}
+
+int BatchEvaluation::DrainCompletions() {
+  std::deque<Completion> done;
+  {
+    absl::MutexLock lock(&mailbox_->mu);
+    done.swap(mailbox_->done);
+    mailbox_->woken = false;
+  }
+  for (Completion& completion : done) Apply(completion);
+  return static_cast<int>(done.size());
+}
+
+void BatchEvaluation::Apply(Completion& completion) {
+  Attempt& attempt = attempts_[completion.attempt];
+  attempt.finished = true;
+  attempt.call.reset();
+  dispatcher_->ReleaseSlot(attempt.worker_id);
+  --running_;
+  Chunk& chunk = chunks_[attempt.chunk];
+  --chunk.running;
+  if (chunk.done || !failure_.ok()) return;  // a hedge that lost, or we are failing
+  if (completion.results.ok()) {
+    absl::Status malformed = CheckResults(*completion.results, chunk);
+    if (malformed.ok()) {
+      OnAnswer(attempt, *std::move(completion.results));
+    } else {
+      OnWorkerFault(attempt, malformed);
+    }
+  } else {
+    const absl::Status& status = completion.results.status();
+    if (attempt.abandoned) return;  // we cancelled it; SendChunks sends the chunk again
+    if (IsCoordinatorFailure(status)) {
+      Fail(absl::Status(status.code(),
+                        absl::StrCat("samples [", chunk.begin, ", ", chunk.end, ") of iteration ",
+                                     batch_.iteration, ": ", status.message())));
+      return;
+    }
+    switch (status.code()) {
+      case absl::StatusCode::kUnavailable:  // the session ended: the worker left
+      case absl::StatusCode::kCancelled:    // the worker gave up (it is stopping)
+        ++chunk.failed_attempts;
+        chunk.tried.insert(attempt.worker_id);
+        chunk.last_error = absl::StrCat(attempt.worker_name, ": ", status.ToString());
+        spdlog::info("job {}: samples [{}, {}) of iteration {} lost on worker {} ({}); resending",
+                     job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
+                     status.ToString());
+        break;
+      case absl::StatusCode::kDeadlineExceeded:
+      case absl::StatusCode::kDataLoss:
+        OnWorkerFault(attempt, status);
+        break;
+      default:
+        OnReportedError(attempt, status);
+        break;
+    }
+  }
+  if (failure_.ok() && !chunk.done && chunk.failed_attempts >= dispatcher_->options_.max_attempts) {
+    Fail(absl::UnavailableError(absl::StrCat(
+        "samples [", chunk.begin, ", ", chunk.end, ") of iteration ", batch_.iteration,
+        " failed on ", chunk.failed_attempts, " attempts; last error: ", chunk.last_error)));
+  }
+}
+
+void BatchEvaluation::OnWorkerFault(Attempt& attempt, const absl::Status& status) {
+  Chunk& chunk = chunks_[attempt.chunk];
+  ++chunk.failed_attempts;
+  chunk.tried.insert(attempt.worker_id);
+  chunk.last_error = absl::StrCat(attempt.worker_name, ": ", status.ToString());
+  spdlog::warn("job {}: samples [{}, {}) of iteration {}: worker {} {}; resending elsewhere",
+               job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
+               status.ToString());
+  dispatcher_->Blame(attempt.worker_id, status.ToString());
+}
+
+void BatchEvaluation::OnReportedError(Attempt& attempt, const absl::Status& status) {
+  Chunk& chunk = chunks_[attempt.chunk];
+  ++chunk.failed_attempts;
+  chunk.tried.insert(attempt.worker_id);
+  chunk.failures.push_back({attempt.worker_id, status});
+  chunk.last_error = absl::StrCat(attempt.worker_name, ": ", status.ToString());
+  std::vector<std::string> reproduced;
+  for (const Failure& f : chunk.failures) {
+    if (SameError(f.status, status) &&
+        std::find(reproduced.begin(), reproduced.end(), f.worker_id) == reproduced.end()) {
+      reproduced.push_back(f.worker_id);
+    }
+  }
+  if (reproduced.size() >= 2) {
+    Fail(absl::Status(status.code(),
+                      absl::StrCat(status.message(), " (samples [", chunk.begin, ", ", chunk.end,
+                                   ") of iteration ", batch_.iteration, "; reproduced on workers ",
+                                   absl::StrJoin(reproduced, " and "), ")")));
+    return;
+  }
+  spdlog::info("job {}: samples [{}, {}) of iteration {} failed on worker {} ({}); trying another",
+               job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
+               status.ToString());
+}
+
+void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> results) {
+  const int index = attempt.chunk;
+  Chunk& chunk = chunks_[index];
+  chunk.tried.insert(attempt.worker_id);
+  const int64_t took_ms = dispatcher_->clock_->MonotonicMs() - attempt.started_ms;
+  durations_ms_.push_back(took_ms);
+  dispatcher_->RecordChunkCost(job_id_, took_ms, chunk.end - chunk.begin);
+  chunk.answers.push_back({attempt.worker_id, std::move(results)});
+  if (!chunk.verify) {
+    Accept(index, chunk.answers.back(), {attempt.worker_id});
+    return;
+  }
+  const Answer& latest = chunk.answers.back();
+  for (size_t i = 0; i + 1 < chunk.answers.size(); ++i) {
+    const Answer& other = chunk.answers[i];
+    if (other.worker_id == latest.worker_id || !SameResults(other.results, latest.results)) {
+      continue;
+    }
+    // Two distinct workers agree: the others (if any) are in the minority.
+    for (const Answer& a : chunk.answers) {
+      if (a.worker_id != other.worker_id && a.worker_id != latest.worker_id) {
+        dispatcher_->QuarantineWorker(
+            a.worker_id,
+            absl::StrCat("answered samples [", chunk.begin, ", ", chunk.end, ") of iteration ",
+                         batch_.iteration, " of job ", job_id_, " differently from workers ",
+                         other.worker_id, " and ", latest.worker_id));
+      }
+    }
+    const Answer accepted = latest;
+    Accept(index, accepted, {other.worker_id, accepted.worker_id});
+    return;
+  }
+  if (chunk.answers.size() >= 2) {
+    dispatcher_->CountMismatch();
+    spdlog::warn("job {}: workers disagree on samples [{}, {}) of iteration {}; asking another",
+                 job_id_, chunk.begin, chunk.end, batch_.iteration);
+  }
+}
+
+void BatchEvaluation::Accept(int chunk_index, const Answer& answer, std::vector<std::string> by) {
+  Chunk& chunk = chunks_[chunk_index];
+  std::copy(answer.results.begin(), answer.results.end(),
+            results_.begin() + (chunk.begin - batch_.begin));
+  chunk.results = answer.results;
+  chunk.answered_by = std::move(by);
+  chunk.done = true;
+  ++chunks_done_;
+  for (const std::string& worker : chunk.answered_by) {
+    dispatcher_->registry_->RecordChunk(worker, true, chunk.end - chunk.begin);
+  }
+  // Workers that reported an error for a chunk another worker answered are
+  // to blame for it.
+  for (const Failure& f : chunk.failures) {
+    if (std::find(chunk.answered_by.begin(), chunk.answered_by.end(), f.worker_id) !=
+        chunk.answered_by.end()) {
+      continue;
+    }
+    dispatcher_->Blame(f.worker_id, absl::StrCat(f.status.ToString(), " on samples [", chunk.begin,
+                                                 ", ", chunk.end, ") that worker ",
+                                                 chunk.answered_by.front(), " answered"));
+  }
+  for (Attempt& other : attempts_) {
+    if (other.chunk == chunk_index) CancelAttempt(other);
+  }
+}
+
+bool BatchEvaluation::ResolveStuck(int chunk_index) {
+  Chunk& chunk = chunks_[chunk_index];
+  if (dispatcher_->registry_->Available().empty()) return false;  // wait for workers
+  if (chunk.verify && !chunk.answers.empty()) {
+    if (chunk.answers.size() == 1) {
+      spdlog::warn(
+          "job {}: samples [{}, {}) of iteration {} cannot be verified: no second worker is "
+          "available; accepting the answer of worker {}",
+          job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.answers[0].worker_id);
+      const Answer only = chunk.answers[0];
+      Accept(chunk_index, only, {only.worker_id});
+      return true;
+    }
+    std::vector<std::string> workers;
+    for (const Answer& a : chunk.answers) workers.push_back(a.worker_id);
+    if (chunk.reruns == 0) {
+      ++chunk.reruns;
+      for (const Answer& a : chunk.answers) chunk.tried.erase(a.worker_id);
+      chunk.answers.clear();
+      return true;
+    }
+    Fail(absl::DataLossError(absl::StrCat(
+        "workers ", absl::StrJoin(workers, " and "), " answered samples [", chunk.begin, ", ",
+        chunk.end, ") of iteration ", batch_.iteration,
+        " differently, bit for bit, twice, and no third worker was available to decide")));
+    return true;
+  }
+  if (!chunk.failures.empty()) {
+    const Failure& first = chunk.failures.front();
+    Fail(absl::Status(
+        first.status.code(),
+        absl::StrCat(first.status.message(), " (samples [", chunk.begin, ", ", chunk.end,
+                     ") of iteration ", batch_.iteration, "; failed on every available worker)")));
+    return true;
+  }
+  // Only workers that left or misbehaved tried it: let them try again (the
+  // misbehaving ones are being quarantined; max_attempts bounds the rest).
+  for (auto it = chunk.tried.begin(); it != chunk.tried.end();) {
+    const bool answered = std::any_of(chunk.answers.begin(), chunk.answers.end(),
+                                      [&](const Answer& a) { return a.worker_id == *it; });
+    it = answered ? std::next(it) : chunk.tried.erase(it);
+  }
+  return true;
+}
+
+void BatchEvaluation::AbandonGoneWorkers() {
+  const int64_t generation = dispatcher_->registry_->generation();
+  if (generation == seen_generation_) return;
+  seen_generation_ = generation;
+  for (Attempt& attempt : attempts_) {
+    if (attempt.finished || attempt.abandoned) continue;
+    if (!dispatcher_->registry_->Contains(attempt.worker_id) ||
+        dispatcher_->registry_->IsQuarantined(attempt.worker_id)) {
+      CancelAttempt(attempt);
+    }
+  }
+}
+
+bool BatchEvaluation::Split() {
+  if (!chunks_.empty()) return true;
+  const int64_t workers = static_cast<int64_t>(dispatcher_->registry_->Available().size());
+  if (workers == 0) return false;
+  const int64_t total = batch_.end - batch_.begin;
+  const int64_t count = dispatcher_->ChunkCount(job_id_, total, workers);
+  const int64_t size = (total + count - 1) / count;
+  const double fraction = options_.verify_fraction >= 0 ? options_.verify_fraction
+                                                        : dispatcher_->options_.verify_fraction;
+  for (int64_t b = batch_.begin; b < batch_.end; b += size) {
+    Chunk chunk;
+    chunk.begin = b;
+    chunk.end = std::min(batch_.end, b + size);
+    chunk.verify = Selected(job_id_, batch_, b, fraction);
+    chunks_.push_back(std::move(chunk));
+  }
+  return true;
+}
+
+bool BatchEvaluation::SendChunks() {
+  for (int i = 0; i < static_cast<int>(chunks_.size()); ++i) {
+    for (int pass = 0; pass < 2 && failure_.ok(); ++pass) {
+      if (chunks_[i].done || HasLiveAttempt(i)) break;
+      std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(chunks_[i].tried);
+      if (worker.has_value()) {
+        StartAttempt(i, *worker, /*hedge=*/false);
+        break;
+      }
+      if (dispatcher_->AnyAvailableOutside(chunks_[i].tried)) return false;  // all busy: wait
+      if (pass == 1 || !ResolveStuck(i)) return false;
+    }
+    if (!failure_.ok()) return false;
+  }
+  return true;
+}
+
+int BatchEvaluation::HedgeStragglers() {
+  const DispatcherOptions& options = dispatcher_->options_;
+  if (!options.hedge || durations_ms_.empty()) return 0;
+  std::vector<int64_t> sorted = durations_ms_;
+  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+  const double median = static_cast<double>(sorted[sorted.size() / 2]);
+  const int64_t threshold =
+      std::max<int64_t>(options.min_hedge_ms, static_cast<int64_t>(options.hedge_factor * median));
+  const int64_t now = dispatcher_->clock_->MonotonicMs();
+  int hedged = 0;
+  for (int i = 0; i < static_cast<int>(chunks_.size()); ++i) {
+    Chunk& chunk = chunks_[i];
+    if (chunk.done || chunk.hedged || chunk.running != 1) continue;
+    if (now - chunk.started_ms < threshold) continue;
+    std::set<std::string> avoid = chunk.tried;
+    for (const Attempt& a : attempts_) {
+      if (a.chunk == i && !a.finished && !a.abandoned) avoid.insert(a.worker_id);
+    }
+    std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(avoid);
+    if (!worker.has_value()) break;
+    chunk.hedged = true;
+    spdlog::info("job {}: hedging samples [{}, {}) of iteration {} on worker {}", job_id_,
+                 chunk.begin, chunk.end, batch_.iteration, worker->id);
+    StartAttempt(i, *worker, /*hedge=*/true);
+    ++hedged;
+  }
+  return hedged;
+}
+
+absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
+    const std::atomic<bool>* cancelled, const std::function<void(bool)>& on_waiting) {
+  bool waiting = false;
+  auto set_waiting = [&](bool w) {
+    if (w == waiting) return;
+    waiting = w;
+    if (on_waiting) on_waiting(w);
+  };
+  while (true) {
+    DrainCompletions();
+    if (failure_.ok() && cancelled != nullptr && cancelled->load()) {
+      Fail(absl::CancelledError("job cancelled"));
+    }
+    if (!failure_.ok() || complete()) {
+      CancelAll();
+      if (running_ == 0) break;
+    } else {
+      AbandonGoneWorkers();
+      if (Split() && SendChunks()) HedgeStragglers();
+      set_waiting(running_ == 0 && failure_.ok() && dispatcher_->registry_->Available().empty());
+    }
+    WaitForEvent();
+  }
+  set_waiting(false);
+  if (!failure_.ok()) return failure_;
+  if (options_.provenance != nullptr) {
+    options_.provenance->clear();
+    for (const Chunk& chunk : chunks_) {
+      options_.provenance->push_back({chunk.begin, chunk.end, chunk.answered_by});
+    }
+  }
+  return std::move(results_);
+}
+
+}  // namespace rpgpe

@@ -1,0 +1,65 @@
+#include "server/job_limits.h"
+
+#include <algorithm>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+
+namespace rpgpe {
+namespace {
+
+constexpr int64_t kVectorsPerJob = 40;       // d-sized double vectors (see job_limits.h)
+constexpr int64_t kAttemptsInFlight = 64;    // chunk messages held at once, at most
+constexpr int64_t kFixedBytes = 1 << 20;     // the job's bookkeeping
+constexpr int64_t kProblemBytes = 64 << 10;  // the problem in a chunk message (RBF grids included)
+
+std::string Mib(int64_t bytes) { return absl::StrFormat("%.1f MiB", bytes / 1048576.0); }
+
+}  // namespace
+
+int64_t ChunkMessageBytes(const JobSpec& spec, int64_t dim) {
+  int64_t centres = 0;
+  for (const auto& grid : spec.problem.policy.rbf_centers) centres += grid.size();
+  return 2 * 9 * dim + 9 * centres + kProblemBytes;
+}
+
+int64_t EstimateJobMemory(const JobSpec& spec, int64_t dim) {
+  const int64_t n = spec.samples;
+  return 8 * n * dim + 8 * kVectorsPerJob * dim +
+         std::min<int64_t>(n, kAttemptsInFlight) * ChunkMessageBytes(spec, dim) + 64 * n +
+         kFixedBytes;
+}
+
+absl::Status CheckJobLimits(const JobSpec& spec, int64_t dim, const JobLimits& limits) {
+  const int64_t message = ChunkMessageBytes(spec, dim);
+  if (limits.max_message_bytes > 0 && message > limits.max_message_bytes) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "policy: d = ", dim, " parameters need chunk messages of ", Mib(message),
+        " (eta and tau travel with every chunk), over the message limit of ",
+        Mib(limits.max_message_bytes), " (--max-message-mb on the coordinator and workers)"));
+  }
+  const int64_t bytes = EstimateJobMemory(spec, dim);
+  if (limits.max_job_bytes > 0 && bytes > limits.max_job_bytes) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "samples: N = ", spec.samples, " with d = ", dim, " parameters needs about ", Mib(bytes),
+        " of coordinator memory, over its limit of ", Mib(limits.max_job_bytes),
+        " per job (--max-job-memory); use fewer samples or a smaller policy"));
+  }
+  if (limits.max_total_bytes > 0 && bytes > limits.max_total_bytes) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("samples: N = ", spec.samples, " with d = ", dim, " parameters needs about ",
+                     Mib(bytes), " of coordinator memory, over its total limit of ",
+                     Mib(limits.max_total_bytes), " (--max-total-memory)"));
+  }
+  return absl::OkStatus();
+}
+
+JobLimits DefaultJobLimits(int64_t memory_limit_bytes, int64_t max_message_bytes) {
+  JobLimits limits;
+  limits.max_total_bytes = memory_limit_bytes / 4 * 3;
+  limits.max_job_bytes = limits.max_total_bytes;
+  limits.max_message_bytes = max_message_bytes;
+  return limits;
+}
+
+}  // namespace rpgpe

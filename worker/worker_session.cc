@@ -1,0 +1,258 @@
+#include "worker/worker_session.h"
+
+#include <grpcpp/grpcpp.h>
+#include <spdlog/spdlog.h>
+
+#include <map>
+
+#include "absl/strings/str_cat.h"
+#include "common/names.h"
+#include "proto/convert.h"
+#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "worker/chunk_evaluator.h"
+
+namespace rpgpe {
+namespace {
+
+int64_t NowMs() {
+  return std::chrono::duration_cast<std::chrono::milliseconds>(
+             std::chrono::steady_clock::now().time_since_epoch())
+      .count();
+}
+
+}  // namespace
+
+struct WorkerSession::Connection {
+  grpc::ClientContext context;
+  std::unique_ptr<grpc::ClientReaderWriter<v1::WorkerMessage, v1::CoordinatorMessage>> stream;
+
+  absl::Mutex write_mu;  // one Write at a time (gRPC allows one writer beside the reader)
+  bool write_failed ABSL_GUARDED_BY(write_mu) = false;
+
+  absl::Mutex mu;
+  std::map<uint64_t, std::shared_ptr<std::atomic<bool>>> in_flight ABSL_GUARDED_BY(mu);
+  int running ABSL_GUARDED_BY(mu) = 0;  // chunk threads alive (detached; counted)
+  bool ended ABSL_GUARDED_BY(mu) = false;
+  bool welcomed ABSL_GUARDED_BY(mu) = false;
+  int64_t heartbeat_interval_ms ABSL_GUARDED_BY(mu) = 1000;
+  int64_t heartbeat_timeout_ms ABSL_GUARDED_BY(mu) = 5000;
+  std::atomic<int64_t> last_received_ms{0};
+
+  bool Write(const v1::WorkerMessage& message) {
+    absl::MutexLock lock(&write_mu);
+    if (write_failed) return false;
+    if (!stream->Write(message)) write_failed = true;
+    return !write_failed;
+  }
+};
+
+WorkerSession::WorkerSession(WorkerSessionOptions options, RolloutBackend* backend)
+    : options_(std::move(options)), backend_(backend) {}
+
+WorkerSession::~WorkerSession() { Stop(std::chrono::milliseconds(0)); }
+
+std::string WorkerSession::worker_id() const {
+  absl::MutexLock lock(&mu_);
+  return worker_id_;
+}
+
+void WorkerSession::Start() {
+  if (thread_.joinable()) return;
+  thread_ = std::thread([this] { Run(); });
+}
+
+void WorkerSession::Stop(std::chrono::milliseconds grace) {
+  std::shared_ptr<Connection> connection;
+  {
+    absl::MutexLock lock(&mu_);
+    if (stopping_ && !thread_.joinable()) return;
+    draining_ = true;
+    connection = connection_;
+  }
+  if (connection) {
+    // Chunks in flight are answered if they finish within the grace time.
+    absl::MutexLock lock(&connection->mu);
+    auto idle = [&connection]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(connection->mu) {
+      return connection->in_flight.empty() || connection->ended;
+    };
+    connection->mu.AwaitWithTimeout(absl::Condition(&idle), absl::FromChrono(grace));
+    for (auto& [id, cancel] : connection->in_flight) cancel->store(true);
+  }
+  {
+    absl::MutexLock lock(&mu_);
+    stopping_ = true;
+    connection = connection_;
+  }
+  if (connection) connection->context.TryCancel();
+  if (thread_.joinable()) thread_.join();
+}
+
+void WorkerSession::Run() {
+  int64_t backoff = options_.reconnect_initial_ms;
+  while (true) {
+    {
+      absl::MutexLock lock(&mu_);
+      if (stopping_) return;
+    }
+    const int64_t started = NowMs();
+    const std::string why = ServeOnce();
+    {
+      absl::MutexLock lock(&mu_);
+      worker_id_.clear();
+      connection_.reset();
+      if (stopping_) return;
+    }
+    if (NowMs() - started > 10 * options_.reconnect_max_ms) backoff = options_.reconnect_initial_ms;
+    spdlog::warn("session with coordinator {} ended ({}); dialling again in {} ms",
+                 options_.coordinator, why, backoff);
+    absl::MutexLock lock(&mu_);
+    mu_.AwaitWithTimeout(absl::Condition(&stopping_), absl::Milliseconds(backoff));
+    backoff = std::min(2 * backoff, options_.reconnect_max_ms);
+  }
+}
+
+std::string WorkerSession::ServeOnce() {
+  auto connection = std::make_shared<Connection>();
+  grpc::ChannelArguments args;
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
+  // HTTP/2 keepalive, within what the coordinator's server permits
+  // (net/daemon.cc: pings every 5 s or more, any number without calls): the
+  // session's own heartbeats already detect a silent coordinator.
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 20'000);
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 10'000);
+  args.SetInt(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+  std::unique_ptr<v1::WorkerHub::Stub> stub =
+      v1::WorkerHub::NewStub(ChannelFor(options_.coordinator, options_.transport, args));
+  connection->context.set_wait_for_ready(false);
+  connection->stream = stub->Session(&connection->context);
+  connection->last_received_ms = NowMs();
+  {
+    absl::MutexLock lock(&mu_);
+    if (stopping_) return "stopping";
+    connection_ = connection;
+  }
+
+  v1::WorkerMessage hello;
+  *hello.mutable_hello() = WorkerHelloToProto(options_.hello);
+  connection->Write(hello);
+
+  // Heartbeats, and the end of a session whose coordinator is silent.
+  std::atomic<bool> silent{false};
+  std::thread heartbeat([this, connection, &silent] {
+    int64_t last_sent = 0;
+    absl::MutexLock lock(&connection->mu);
+    while (!connection->ended) {
+      connection->mu.AwaitWithTimeout(absl::Condition(&connection->ended), absl::Milliseconds(50));
+      if (connection->ended) break;
+      const int64_t now = NowMs();
+      const int64_t limit =
+          connection->welcomed ? connection->heartbeat_timeout_ms : options_.welcome_timeout_ms;
+      if (now - connection->last_received_ms.load() > limit) {
+        silent = true;
+        connection->context.TryCancel();
+        break;
+      }
+      if (connection->welcomed && now - last_sent >= connection->heartbeat_interval_ms) {
+        last_sent = now;
+        connection->mu.Unlock();
+        v1::WorkerMessage beat;
+        beat.mutable_heartbeat();
+        connection->Write(beat);
+        connection->mu.Lock();
+      }
+    }
+  });
+
+  v1::CoordinatorMessage message;
+  while (connection->stream->Read(&message)) {
+    connection->last_received_ms = NowMs();
+    if (message.has_welcome()) {
+      const v1::SessionWelcome& w = message.welcome();
+      {
+        absl::MutexLock lock(&connection->mu);
+        connection->welcomed = true;
+        connection->heartbeat_interval_ms = std::max<int64_t>(10, w.heartbeat_interval_ms());
+        connection->heartbeat_timeout_ms =
+            std::max<int64_t>(2 * connection->heartbeat_interval_ms, w.heartbeat_timeout_ms());
+      }
+      {
+        absl::MutexLock lock(&mu_);
+        worker_id_ = SanitizeForLog(w.worker_id(), 64);
+      }
+      spdlog::info("joined coordinator {} as {} (heartbeat every {} ms)", options_.coordinator,
+                   SanitizeForLog(w.worker_id(), 64), w.heartbeat_interval_ms());
+    } else if (message.has_chunk()) {
+      auto cancel = std::make_shared<std::atomic<bool>>(false);
+      const uint64_t id = message.chunk().chunk_id();
+      bool draining;
+      {
+        absl::MutexLock lock(&mu_);
+        draining = draining_;
+      }
+      if (draining) {
+        ChunkAnswer refused;
+        refused.chunk_id = id;
+        absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(message.chunk().binding());
+        if (binding.ok()) refused.binding = *binding;
+        refused.results = absl::CancelledError("the worker is stopping");
+        v1::WorkerMessage out;
+        *out.mutable_result() = ChunkResultToProto(refused);
+        connection->Write(out);
+        continue;
+      }
+      absl::MutexLock lock(&connection->mu);
+      connection->in_flight[id] = cancel;
+      ++connection->running;
+      std::thread([this, connection, cancel, id, request = std::move(*message.mutable_chunk())] {
+        ChunkAnswer answer;
+        answer.chunk_id = id;
+        absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(request.binding());
+        if (binding.ok()) answer.binding = *binding;
+        absl::StatusOr<OwnedRolloutBatch> chunk = ChunkRequestFromProto(request);
+        answer.results = chunk.ok() ? EvaluateChunk(backend_, *chunk, cancel.get())
+                                    : absl::StatusOr<std::vector<RolloutResult>>(chunk.status());
+        if (!cancel->load()) {
+          if (!answer.results.ok()) {
+            spdlog::warn("job {} iteration {} samples [{}, {}): {}",
+                         SanitizeForLog(answer.binding.job_id, 64), answer.binding.iteration,
+                         answer.binding.begin, answer.binding.end,
+                         answer.results.status().ToString());
+          }
+          v1::WorkerMessage out;
+          *out.mutable_result() = ChunkResultToProto(answer);
+          if (connection->Write(out) && answer.results.ok()) ++chunks_served_;
+        }
+        absl::MutexLock lock(&connection->mu);
+        connection->in_flight.erase(id);
+        --connection->running;
+      }).detach();
+    } else if (message.has_cancel()) {
+      absl::MutexLock lock(&connection->mu);
+      auto it = connection->in_flight.find(message.cancel().chunk_id());
+      if (it != connection->in_flight.end()) it->second->store(true);
+    }
+  }
+
+  {
+    absl::MutexLock lock(&connection->mu);
+    connection->ended = true;
+    for (auto& [id, cancel] : connection->in_flight) cancel->store(true);
+  }
+  heartbeat.join();
+  {
+    // Each chunk stops before its next rollout; wait for them all.
+    absl::MutexLock lock(&connection->mu);
+    auto idle = [&connection]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(connection->mu) {
+      return connection->running == 0;
+    };
+    connection->mu.Await(absl::Condition(&idle));
+  }
+  const grpc::Status status = connection->stream->Finish();
+  if (silent) return "no word from the coordinator within the heartbeat timeout";
+  return absl::StrCat(absl::StatusCodeToString(static_cast<absl::StatusCode>(status.error_code())),
+                      ": ", SanitizeForLog(status.error_message()));
+}
+
+}  // namespace rpgpe

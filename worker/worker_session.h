@@ -1,0 +1,85 @@
+// The worker's end of its session with the coordinator: the worker dials
+// out (it listens on nothing but an optional health port), says Hello with
+// its name, threads and version, then evaluates the chunks it is sent, each
+// on its own thread over one shared rollout thread pool, and answers each
+// with a result that echoes the chunk's binding. A cancellation stops a
+// chunk before its next rollout. While idle it heartbeats; a coordinator
+// that stays silent (no acknowledgement) past the heartbeat timeout, or a
+// stream that breaks, ends the session, and the worker dials again with
+// backoff (it is then a new worker to the coordinator).
+//
+// Example:
+//   InProcessBackend backend(threads);
+//   WorkerSession session({.coordinator = "10.0.0.1:50051", .hello = {...}}, &backend);
+//   session.Start();
+//   ...
+//   session.Stop(std::chrono::seconds(5));  // finish chunks in flight, then leave
+//
+// Thread safety: Start and Stop from one thread; the rest is internal.
+#ifndef RPGPE_WORKER_WORKER_SESSION_H_
+#define RPGPE_WORKER_WORKER_SESSION_H_
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <thread>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/synchronization/mutex.h"
+#include "common/rollout_backend.h"
+#include "common/worker_info.h"
+#include "net/transport.h"
+
+namespace rpgpe {
+
+struct WorkerSessionOptions {
+  std::string coordinator;     // HOST:PORT
+  WorkerHello hello;           // name, threads, version
+  TransportOptions transport;  // TLS and token of the session (resolved)
+  int64_t reconnect_initial_ms = 100;
+  int64_t reconnect_max_ms = 2000;
+  // How long to wait for Welcome (and, before it, the heartbeat timeout).
+  int64_t welcome_timeout_ms = 5000;
+};
+
+class WorkerSession {
+ public:
+  // `backend` evaluates every chunk and outlives the session.
+  WorkerSession(WorkerSessionOptions options, RolloutBackend* backend);
+  ~WorkerSession();  // Stop(0)
+
+  WorkerSession(const WorkerSession&) = delete;
+  WorkerSession& operator=(const WorkerSession&) = delete;
+
+  void Start();
+  // Takes no new chunk, waits up to `grace` for the chunks in flight to be
+  // answered, cancels the rest, and ends the session. Idempotent.
+  void Stop(std::chrono::milliseconds grace);
+
+  int64_t chunks_served() const { return chunks_served_.load(); }
+  // The id the coordinator gave this session ("" while not joined).
+  std::string worker_id() const;
+
+ private:
+  struct Connection;
+  void Run();
+  // One session, from dialling to its end; returns why it ended.
+  std::string ServeOnce();
+
+  const WorkerSessionOptions options_;
+  RolloutBackend* const backend_;
+  std::atomic<int64_t> chunks_served_{0};
+  std::thread thread_;
+
+  mutable absl::Mutex mu_;
+  bool stopping_ ABSL_GUARDED_BY(mu_) = false;
+  bool draining_ ABSL_GUARDED_BY(mu_) = false;  // Stop called: no new chunks
+  std::shared_ptr<Connection> connection_ ABSL_GUARDED_BY(mu_);
+  std::string worker_id_ ABSL_GUARDED_BY(mu_);
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_WORKER_WORKER_SESSION_H_
