@@ -711,20 +711,18 @@ TEST_F(DispatcherTest, EnvironmentFailureReproducedOnASecondWorkerFailsTheBatch)
   MakeDispatcher(options);
   const std::string a = AddWorker("10.0.0.1:7000", Behaviour::kEnvFailure);
   const std::string b = AddWorker("10.0.0.2:7000", Behaviour::kEnvFailure);
-  AddWorker("10.0.0.3:7000", Behaviour::kOk);
 
   absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch(3, 0, 2));
 
-  // Two chunks, one per worker: each fails on one env-failing worker and is
-  // tried on the other, which reproduces the error... unless a chunk went
-  // to the good worker first.
-  if (results.ok()) {
-    EXPECT_EQ(Flatten(*results), Expected(Batch(3, 0, 2)));
-  } else {
-    EXPECT_EQ(results.status().code(), absl::StatusCode::kFailedPrecondition);
-    EXPECT_THAT(results.status().message(), HasSubstr("reproduced on workers"));
-  }
-  EXPECT_FALSE(registry_.IsQuarantined(a) && registry_.IsQuarantined(b));
+  // Two chunks, one per worker: each fails on one worker and is tried on the
+  // other, which reproduces the error. The environment is at fault, not the
+  // workers: the batch fails and neither is blamed.
+  ASSERT_FALSE(results.ok());
+  EXPECT_EQ(results.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(results.status().message(), HasSubstr("reproduced on workers"));
+  EXPECT_FALSE(registry_.IsQuarantined(a));
+  EXPECT_FALSE(registry_.IsQuarantined(b));
+  EXPECT_EQ(dispatcher_->stats().blamed, 0);
 }
 
 TEST_F(DispatcherTest, AWorkerReportingAnErrorOthersDoNotGetIsBlamedAndTheJobGoesOn) {
