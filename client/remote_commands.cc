@@ -100,6 +100,7 @@ void PrintStatusText(const Job& job) {
   if (job.result.has_value()) {
     std::cout << "  test return " << absl::StrFormat("%.6g", job.result->test_return) << "\n";
   }
+  if (!job.reason.empty()) std::cout << "  " << job.reason << "\n";
   if (!job.error.empty()) std::cout << "  error: " << job.error << "\n";
   std::cout << std::flush;
 }

@@ -52,6 +52,9 @@ absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
   const double norm = direction.stableNorm();
   if (norm == 0.0) return absl::OkStatus();
 
+  // The optimizer state is updated on a copy, committed with rho only when
+  // the step is finite.
+  OptimizerState updated = *state;
   Eigen::VectorXd delta;
   switch (rule.kind) {
     case StepKind::kNormalized:
@@ -61,18 +64,18 @@ absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
       delta = rule.learning_rate * direction;
       break;
     case StepKind::kAdam: {
-      if (state->m.size() != 2 * d) {
-        state->m = Eigen::VectorXd::Zero(2 * d);
-        state->v = Eigen::VectorXd::Zero(2 * d);
-        state->t = 0;
+      if (updated.m.size() != 2 * d) {
+        updated.m = Eigen::VectorXd::Zero(2 * d);
+        updated.v = Eigen::VectorXd::Zero(2 * d);
+        updated.t = 0;
       }
-      ++state->t;
-      state->m = rule.beta1 * state->m + (1.0 - rule.beta1) * direction;
-      state->v = rule.beta2 * state->v + (1.0 - rule.beta2) * direction.cwiseAbs2();
-      const double m_scale = 1.0 / (1.0 - std::pow(rule.beta1, static_cast<double>(state->t)));
-      const double v_scale = 1.0 / (1.0 - std::pow(rule.beta2, static_cast<double>(state->t)));
-      delta = rule.learning_rate * (state->m * m_scale).array() /
-              ((state->v * v_scale).array().sqrt() + rule.epsilon);
+      ++updated.t;
+      updated.m = rule.beta1 * updated.m + (1.0 - rule.beta1) * direction;
+      updated.v = rule.beta2 * updated.v + (1.0 - rule.beta2) * direction.cwiseAbs2();
+      const double m_scale = 1.0 / (1.0 - std::pow(rule.beta1, static_cast<double>(updated.t)));
+      const double v_scale = 1.0 / (1.0 - std::pow(rule.beta2, static_cast<double>(updated.t)));
+      delta = rule.learning_rate * (updated.m * m_scale).array() /
+              ((updated.v * v_scale).array().sqrt() + rule.epsilon);
       break;
     }
   }
@@ -81,12 +84,13 @@ absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
   if (!eta.allFinite() || !tau.allFinite()) {
     // E.g. a learning rate of 1e308 times a finite direction. Nothing is
     // changed, so a caller that fails the job has stored no infinities.
-    return absl::InvalidArgumentError(absl::StrCat(
+    return absl::FailedPreconditionError(absl::StrCat(
         "the step makes ", !eta.allFinite() ? "eta" : "tau", " non-finite (|direction| = ", norm,
         "; step.learning_rate or step.alpha too large?)"));
   }
   dist->eta = std::move(eta);
   dist->tau = std::move(tau);
+  *state = std::move(updated);
   return absl::OkStatus();
 }
 

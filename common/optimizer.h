@@ -43,9 +43,11 @@ struct OptimizerState {
   int64_t t = 0;
 };
 
-// Applies one step of `rule` along `direction` (2d) to `dist`.
+// Applies one step of `rule` along `direction` (2d) to `dist` and `state`.
 // InvalidArgument for a direction of the wrong size or with non-finite
-// entries (the trainer turns that into a failed job).
+// entries; FailedPrecondition when the resulting eta or tau would not be
+// finite (a learning rate of 1e308, say). On any error neither `dist` nor
+// `state` is changed (the trainer turns it into a failed job).
 absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
                        OptimizerState* state, SearchDistribution* dist);
 

@@ -113,7 +113,7 @@ absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const 
   if (absl::Status s = ApplyStep(spec_.step, estimate->direction, &next->optimizer, &next->dist);
       !s.ok()) {
     return absl::FailedPreconditionError(absl::StrCat(
-        "iteration ", state->iteration, ": the step is not finite (", s.message(), "; returns in [",
+        "iteration ", state->iteration, ": the step is non-finite (", s.message(), "; returns in [",
         record->returns.minCoeff(), ", ", record->returns.maxCoeff(), "])"));
   }
   next->iteration = state->iteration + 1;

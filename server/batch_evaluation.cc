@@ -313,23 +313,68 @@ void BatchEvaluation::Accept(int chunk_index, const Answer& answer, std::vector<
 
 bool BatchEvaluation::ResolveStuck(int chunk_index) {
   Chunk& chunk = chunks_[chunk_index];
-  if (dispatcher_->registry_->Available().empty()) return false;  // wait for workers
+  const std::vector<WorkerEntry> available = dispatcher_->registry_->Available();
+  if (available.empty()) return false;  // wait for workers
+  auto answered = [&](const std::string& worker_id) {
+    return std::any_of(chunk.answers.begin(), chunk.answers.end(),
+                       [&](const Answer& a) { return a.worker_id == worker_id; });
+  };
+  auto reported = [&](const std::string& worker_id) {
+    return std::any_of(chunk.failures.begin(), chunk.failures.end(),
+                       [&](const Failure& f) { return f.worker_id == worker_id; });
+  };
+  // Workers that said nothing about the chunk itself (they lost their
+  // session, missed a deadline or sent a malformed answer) may try again:
+  // the misbehaving ones are being quarantined, max_attempts bounds the rest.
+  bool reopened = false;
+  for (auto it = chunk.tried.begin(); it != chunk.tried.end();) {
+    if (answered(*it) || reported(*it)) {
+      ++it;
+    } else {
+      it = chunk.tried.erase(it);
+      reopened = true;
+    }
+  }
+  if (reopened && dispatcher_->AnyAvailableOutside(chunk.tried)) return true;
+
+  // Every available worker has answered the chunk or reported an error for it.
+  const int64_t now = dispatcher_->clock_->MonotonicMs();
+  if (chunk.stuck_since_ms < 0) chunk.stuck_since_ms = now;
   if (chunk.verify && !chunk.answers.empty()) {
     if (chunk.answers.size() == 1) {
-      spdlog::warn(
-          "job {}: samples [{}, {}) of iteration {} cannot be verified: no second worker is "
-          "available; accepting the answer of worker {}",
-          job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.answers[0].worker_id);
-      const Answer only = chunk.answers[0];
-      Accept(chunk_index, only, {only.worker_id});
-      return true;
+      if (options_.accept_unverified_after_ms >= 0 &&
+          now - chunk.stuck_since_ms >= options_.accept_unverified_after_ms) {
+        spdlog::warn(
+            "job {}: samples [{}, {}) of iteration {} cannot be verified: no second worker came "
+            "within {} ms; accepting the answer of worker {}",
+            job_id_, chunk.begin, chunk.end, batch_.iteration, options_.accept_unverified_after_ms,
+            chunk.answers[0].worker_id);
+        const Answer only = chunk.answers[0];
+        Accept(chunk_index, only, {only.worker_id});
+        return true;
+      }
+      // Otherwise never accepted on one worker's word: wait for a second
+      // worker (another joins, or a quarantine ends).
+      if (!chunk.waiting_logged) {
+        chunk.waiting_logged = true;
+        spdlog::warn(
+            "job {}: samples [{}, {}) of iteration {} wait for a second worker to verify the "
+            "answer of worker {}",
+            job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.answers[0].worker_id);
+      }
+      return false;
     }
     std::vector<std::string> workers;
     for (const Answer& a : chunk.answers) workers.push_back(a.worker_id);
+    // Two that disagree, and no third worker to decide: wait a while for one
+    // (the cluster may be in flux, e.g. just after a restart), then ask both
+    // again, and fail only when they still disagree.
+    if (now - chunk.stuck_since_ms < dispatcher_->options_.lone_failure_wait_ms) return false;
     if (chunk.reruns == 0) {
       ++chunk.reruns;
       for (const Answer& a : chunk.answers) chunk.tried.erase(a.worker_id);
       chunk.answers.clear();
+      chunk.stuck_since_ms = -1;
       return true;
     }
     Fail(absl::DataLossError(absl::StrCat(
@@ -339,19 +384,26 @@ bool BatchEvaluation::ResolveStuck(int chunk_index) {
     return true;
   }
   if (!chunk.failures.empty()) {
+    std::set<std::string> reporters;
+    for (const Failure& f : chunk.failures) reporters.insert(f.worker_id);
+    // One worker's word is not enough to fail a job while the cluster may
+    // be in flux (a coordinator restart, say, when the others are still
+    // reconnecting): wait a while for another worker to try.
+    if (reporters.size() < 2 &&
+        now - chunk.stuck_since_ms < dispatcher_->options_.lone_failure_wait_ms) {
+      return false;
+    }
     const Failure& first = chunk.failures.front();
     Fail(absl::Status(
         first.status.code(),
         absl::StrCat(first.status.message(), " (samples [", chunk.begin, ", ", chunk.end,
-                     ") of iteration ", batch_.iteration, "; failed on every available worker)")));
+                     ") of iteration ", batch_.iteration, "; failed on every available worker",
+                     reporters.size() < 2
+                         ? absl::StrCat(", and no other worker came within ",
+                                        dispatcher_->options_.lone_failure_wait_ms, " ms")
+                         : "",
+                     ")")));
     return true;
-  }
-  // Only workers that left or misbehaved tried it: let them try again (the
-  // misbehaving ones are being quarantined; max_attempts bounds the rest).
-  for (auto it = chunk.tried.begin(); it != chunk.tried.end();) {
-    const bool answered = std::any_of(chunk.answers.begin(), chunk.answers.end(),
-                                      [&](const Answer& a) { return a.worker_id == *it; });
-    it = answered ? std::next(it) : chunk.tried.erase(it);
   }
   return true;
 }

@@ -19,15 +19,20 @@
 //   * unknown yet (an error the worker reports, e.g. FailedPrecondition from
 //     the environment): the chunk is tried on another worker; when another
 //     worker reproduces the same code and message, or every available worker
-//     has failed the chunk, the batch fails with that error and nobody is
-//     blamed; when another worker answers it, the failing workers are blamed.
+//     has reported an error for the chunk (losing a session or missing a
+//     deadline does not count) and, when that is one worker, no other came
+//     within lone_failure_wait_ms, the batch fails with that error and
+//     nobody is blamed; when another worker answers it, the failing workers
+//     are blamed.
 //   * a worker whose session ended (it left the registry) is not blamed: its
 //     chunks are sent elsewhere.
 //
 // Verification: a chunk chosen for it (verify_fraction) needs two answers
-// from distinct workers that agree bit for bit. When two disagree a third
-// worker decides and the one in the minority is quarantined; with no third
-// worker both are asked again, and if they still disagree the batch fails.
+// from distinct workers that agree bit for bit; it is never accepted on one
+// worker's word (with one worker available it waits for a second). When two
+// disagree a third worker decides and the one in the minority is
+// quarantined; when no third worker comes within lone_failure_wait_ms both
+// are asked again, and if they still disagree the batch fails.
 //
 // Thread safety: one thread drives an evaluation; the attempts' callbacks
 // (any thread) only append to its mailbox.
@@ -79,6 +84,8 @@ class BatchEvaluation {
     std::string last_error;
     std::vector<RolloutResult> results;    // the accepted answer (when done)
     std::vector<std::string> answered_by;  // the workers whose answer was accepted
+    int64_t stuck_since_ms = -1;           // when every available worker had answered or failed it
+    bool waiting_logged = false;           // "waits for a second worker to verify" was logged
   };
   // One send of a chunk to a worker.
   struct Attempt {

@@ -156,6 +156,7 @@ absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Recheck(
   EvaluateOptions options;
   options.verify_fraction = 1.0;
   options.provenance = &last_provenance_;
+  options.accept_unverified_after_ms = dispatcher_->options().lone_failure_wait_ms;
   absl::StatusOr<std::vector<RolloutResult>> verified =
       dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting, options);
   if (!verified.ok()) return verified.status();

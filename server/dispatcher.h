@@ -64,6 +64,12 @@ struct DispatcherOptions {
   // Fraction of training chunks also evaluated on a second worker and
   // compared bit for bit (0: none, 1: all).
   double verify_fraction = 0.0;
+  // An error reported by a single worker fails the batch only when no other
+  // worker has come to try the chunk within this long, and two workers that
+  // disagree on a verified chunk wait this long for a third to decide (one
+  // worker's word is not enough while the cluster is in flux, e.g. just
+  // after a restart).
+  int64_t lone_failure_wait_ms = 5'000;
 };
 
 // Which workers answered which samples of an evaluation.
@@ -77,6 +83,11 @@ struct EvaluateOptions {
   double verify_fraction = -1.0;
   // When set, receives who answered each chunk.
   std::vector<ChunkProvenance>* provenance = nullptr;
+  // A verified chunk answered by one worker, with no second one available,
+  // is accepted after this long (< 0: never, it waits for a second worker).
+  // The recheck of a non-finite step sets it: one worker's answer cannot
+  // make that step worse, and a single-worker cluster must be able to fail.
+  int64_t accept_unverified_after_ms = -1;
 };
 
 struct DispatchStats {
@@ -120,6 +131,7 @@ class Dispatcher {
   void NotifyChange();
 
   DispatchStats stats() const;
+  const DispatcherOptions& options() const { return options_; }
 
  private:
   friend class BatchEvaluation;

@@ -26,19 +26,34 @@ rpgpe_test(job_store_test SOURCES job_store_test.cc LIBS rpgpe_job_store rpgpe_c
 rpgpe_test(trainer_test SOURCES trainer_test.cc LIBS rpgpe_common)
 
 # --- end to end: the real binaries on loopback (tests/support starts them) ---
-add_library(rpgpe_test_support support/history.cc support/process.cc support/session.cc)
+add_library(rpgpe_test_support support/history.cc support/process.cc support/rpc.cc support/session.cc)
 target_include_directories(rpgpe_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_test_support PUBLIC rpgpe_proto nlohmann_json::nlohmann_json GTest::gtest)
+
+# A worker that misbehaves on purpose (support/faulty_worker.cc), for the
+# reliability and chaos tests; built beside the real binaries.
+add_executable(rpgpe-faulty-worker support/faulty_worker.cc)
+target_link_libraries(rpgpe-faulty-worker PRIVATE rpgpe_test_support rpgpe_worker_lib)
+target_include_directories(rpgpe-faulty-worker PRIVATE ${CLI11_INCLUDE_DIR})
+set_target_properties(rpgpe-faulty-worker PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
 
 function(rpgpe_e2e_test name)
   rpgpe_test(${name} ${ARGN})
   target_link_libraries(${name} PRIVATE rpgpe_test_support nlohmann_json::nlohmann_json)
-  add_dependencies(${name} rpgpe rpgpe-coordinator rpgpe-worker)
+  add_dependencies(${name} rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker)
   set_tests_properties(${name} PROPERTIES LABELS e2e)
 endfunction()
 
 rpgpe_e2e_test(distributed_test SOURCES distributed_test.cc TIMEOUT 600)
 rpgpe_e2e_test(bad_input_test SOURCES bad_input_test.cc)
+# Limits, one owner per store, bad workers, sizes, cancellation (docs/reliability.md); the
+# idle-minute keepalive test is its own entry so that it overlaps with the others.
+rpgpe_e2e_test(reliability_test SOURCES reliability_test.cc TIMEOUT 600)
+set_tests_properties(reliability_test PROPERTIES
+                     ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR};GTEST_FILTER=-Keepalive.*")
+add_test(NAME reliability_keepalive_test COMMAND reliability_test --gtest_filter=Keepalive.*)
+set_tests_properties(reliability_keepalive_test PROPERTIES TIMEOUT 300 LABELS e2e
+                     ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
 rpgpe_test(thread_pool_test SOURCES thread_pool_test.cc LIBS rpgpe_common)
 rpgpe_test(lq_test SOURCES lq_test.cc LIBS rpgpe_common)
 rpgpe_test(mountain_car_test SOURCES mountain_car_test.cc LIBS rpgpe_common)
@@ -60,6 +75,10 @@ rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
 rpgpe_test(worker_registry_test SOURCES worker_registry_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 60)
 rpgpe_test(dispatcher_test SOURCES dispatcher_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
 rpgpe_test(job_manager_test SOURCES job_manager_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
+# Seeded-mutation fuzzing of specs, every coordinator request and worker sessions (corpus:
+# tests/fuzz_corpus/; RPGPE_FUZZ_SECONDS per target, default 6).
+rpgpe_test(fuzz_test SOURCES fuzz_test.cc LIBS rpgpe_coordinator_lib rpgpe_worker_lib TIMEOUT 300)
+rpgpe_test(limits_test SOURCES limits_test.cc LIBS rpgpe_coordinator_lib rpgpe_daemon TIMEOUT 60)
 
 # --- experiments (client/experiment.h): statistics, and the pipeline end to end ---
 rpgpe_e2e_test(experiment_test SOURCES experiment_test.cc LIBS rpgpe_cli_lib TIMEOUT 600)

@@ -53,15 +53,17 @@ constexpr milliseconds kGenerous{20'000};
 // ------------------------------------------------------------ fake workers
 
 enum class Behaviour {
-  kOk,          // evaluates the chunk and answers
-  kFail,        // Unavailable (the worker is unreachable)
-  kStall,       // answers only when cancelled (Cancelled) or at the deadline
-  kWrongCount,  // answers one result too few
-  kNan,         // answers a NaN return for one sample
-  kEnvFailure,  // FailedPrecondition (the environment failed)
-  kSlow,        // evaluates, but answers after `delay` (Cancelled if cancelled first)
-  kWrongValue,  // evaluates, then changes one return in its last bit (plausible but wrong)
-  kAbsurd,      // answers a finite but absurd return (1e308) for every sample
+  kOk,                // evaluates the chunk and answers
+  kFail,              // Unavailable (the worker is unreachable)
+  kStall,             // answers only when cancelled (Cancelled) or at the deadline
+  kWrongCount,        // answers one result too few
+  kNan,               // answers a NaN return for one sample
+  kEnvFailure,        // FailedPrecondition (the environment failed)
+  kSlow,              // evaluates, but answers after `delay` (Cancelled if cancelled first)
+  kWrongValue,        // evaluates, then changes one return in its last bit (plausible but wrong)
+  kAbsurd,            // answers a finite but absurd return (1e308) for every sample
+  kLocalSendFailure,  // the coordinator could not send it (a message over its limit)
+  kNegativeSteps,     // answers a negative step count for one sample
 };
 
 struct CallRecord {
@@ -250,6 +252,14 @@ class FakeWorkerClient : public WorkerClient {
         }
         return r;
       }
+      case Behaviour::kNegativeSteps: {
+        absl::StatusOr<std::vector<RolloutResult>> r = Evaluate(call);
+        if (r.ok() && !r->empty()) (*r)[0].steps = -3;
+        return r;
+      }
+      case Behaviour::kLocalSendFailure:
+        return CoordinatorFailure(
+            absl::ResourceExhaustedError("chunk message of 70 MiB is over the 64 MiB limit"));
     }
     return absl::InternalError("unknown behaviour");
   }
@@ -387,6 +397,7 @@ class DispatcherTest : public ::testing::Test {
     options.hedge = false;
     options.poll_ms = 10;
     options.min_chunk_ms = 0;  // fixed chunking; AdaptiveBatching tests turn it on
+    options.lone_failure_wait_ms = 200;
     return options;
   }
 
@@ -589,10 +600,17 @@ TEST_P(CorruptWorker, ItsAnswersAreRejectedRetriedElsewhereAndTheWorkerIsQuarant
 }
 
 INSTANTIATE_TEST_SUITE_P(Corruptions, CorruptWorker,
-                         ::testing::Values(Behaviour::kWrongCount, Behaviour::kNan),
+                         ::testing::Values(Behaviour::kWrongCount, Behaviour::kNan,
+                                           Behaviour::kNegativeSteps),
                          [](const ::testing::TestParamInfo<Behaviour>& info) {
-                           return info.param == Behaviour::kWrongCount ? "OneResultTooFew"
-                                                                       : "NanReturn";
+                           switch (info.param) {
+                             case Behaviour::kWrongCount:
+                               return "OneResultTooFew";
+                             case Behaviour::kNan:
+                               return "NanReturn";
+                             default:
+                               return "NegativeStepCount";
+                           }
                          });
 
 TEST_F(DispatcherTest, ChunkOfAWorkerThatLeavesTheRegistryMidCallIsResent) {
@@ -697,6 +715,7 @@ TEST_F(DispatcherTest, EnvironmentFailureOnTheOnlyWorkerFailsTheBatchWithoutBlam
   EXPECT_EQ(results.status().code(), FakeWorkerClient::EnvFailure().code());
   EXPECT_THAT(results.status().message(), HasSubstr(FakeWorkerClient::EnvFailure().message()));
   EXPECT_THAT(results.status().message(), HasSubstr("every available worker"));
+  EXPECT_THAT(results.status().message(), HasSubstr("no other worker came within 200 ms"));
   EXPECT_EQ(client_.Calls().size(), 1u);
   EXPECT_EQ(dispatcher_->stats().retries, 0);
   // Not the worker's fault: it stays, unblamed.
@@ -723,6 +742,46 @@ TEST_F(DispatcherTest, EnvironmentFailureReproducedOnASecondWorkerFailsTheBatch)
   EXPECT_FALSE(registry_.IsQuarantined(a));
   EXPECT_FALSE(registry_.IsQuarantined(b));
   EXPECT_EQ(dispatcher_->stats().blamed, 0);
+}
+
+TEST_F(DispatcherTest, ACoordinatorSideFailureFailsTheBatchAndBlamesNoWorker) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 1;
+  MakeDispatcher(options);
+  const std::string a = AddWorker("10.0.0.1:7000", Behaviour::kLocalSendFailure);
+  const std::string b = AddWorker("10.0.0.2:7000", Behaviour::kLocalSendFailure);
+
+  for (int round = 0; round < 5; ++round) {  // more than any quarantine threshold
+    absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
+    EXPECT_EQ(results.status().code(), absl::StatusCode::kResourceExhausted);
+    EXPECT_THAT(results.status().message(), HasSubstr("over the 64 MiB limit"));
+  }
+  // Not the workers' doing: both stay, unblamed and available.
+  EXPECT_EQ(dispatcher_->stats().blamed, 0);
+  for (const std::string& id : {a, b}) {
+    EXPECT_TRUE(registry_.Contains(id));
+    EXPECT_FALSE(registry_.IsQuarantined(id));
+  }
+}
+
+TEST_F(DispatcherTest, AnErrorOnOneWorkerAndALostSessionOnTheOtherDoNotFailTheBatch) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 1;
+  MakeDispatcher(options);
+  AddWorker("10.0.0.1:7000", Behaviour::kEnvFailure);
+  AddWorker("10.0.0.2:7000", Behaviour::kFail);  // its session breaks, then it is back
+  std::thread recover([&] {
+    ASSERT_TRUE(client_.WaitForCallTo("10.0.0.2:7000"));
+    client_.Set("10.0.0.2:7000", Behaviour::kOk);
+  });
+
+  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
+  recover.join();
+
+  // One worker's error and the other's lost session are no reproduction:
+  // the chunk waits for a worker that can answer it (chaos found this).
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(Batch()));
 }
 
 TEST_F(DispatcherTest, AWorkerReportingAnErrorOthersDoNotGetIsBlamedAndTheJobGoesOn) {
@@ -1039,6 +1098,28 @@ TEST_F(DispatcherTest, VerificationCatchesAPlausibleButWrongWorkerAndQuarantines
   EXPECT_GE(dispatcher_->stats().mismatches, 1);
   EXPECT_GE(dispatcher_->stats().verifications, 1);
   ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, AVerifiedChunkIsNeverAcceptedOnOneWorkersWord) {
+  DispatcherOptions options = Options();
+  options.verify_fraction = 1.0;
+  MakeDispatcher(options);
+  AddWorker("10.0.0.1:7000", Behaviour::kWrongValue);  // a liar, alone at first
+  const RolloutBatch batch = Batch();
+  std::atomic<bool> done{false};
+  absl::StatusOr<std::vector<RolloutResult>> results;
+  std::thread evaluate([&] {
+    results = Evaluate(batch);
+    done = true;
+  });
+  std::this_thread::sleep_for(milliseconds(300));
+  EXPECT_FALSE(done.load()) << "accepted an unverified answer (chaos found this)";
+  // Two honest workers come: they outvote the liar.
+  AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  AddWorker("10.0.0.3:7000", Behaviour::kOk);
+  evaluate.join();
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
 }
 
 TEST_F(DispatcherTest, WithoutVerificationEveryChunkIsAnsweredOnce) {

@@ -21,72 +21,27 @@
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "tests/support/history.h"
 #include "tests/support/process.h"
+#include "tests/support/rpc.h"
 
 namespace rpgpe {
 namespace {
 
 using ::rpgpe::testing::BinDir;
+using ::rpgpe::testing::Call;
 using ::rpgpe::testing::Cluster;
 using ::rpgpe::testing::CommandResult;
+using ::rpgpe::testing::Connect;
 using ::rpgpe::testing::Doubles;
 using ::rpgpe::testing::ExpectHistoryEqualsTrace;
+using ::rpgpe::testing::History;
+using ::rpgpe::testing::IsFinal;
 using ::rpgpe::testing::LocalTrace;
 using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::MountainCarFlags;
 using ::rpgpe::testing::ReadJsonLines;
 using ::rpgpe::testing::RunCommand;
-
-std::unique_ptr<v1::Coordinator::Stub> Connect(const std::string& address) {
-  return v1::Coordinator::NewStub(grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
-}
-
-template <typename Request, typename Response, typename Method>
-grpc::Status Call(v1::Coordinator::Stub* stub, Method method, const Request& request,
-                  Response* response) {
-  grpc::ClientContext context;
-  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
-  return (stub->*method)(&context, request, response);
-}
-
-std::string Submit(const std::string& address, const std::vector<std::string>& job_flags) {
-  std::vector<std::string> argv = {BinDir() + "/rpgpe", "submit", "--coordinator", address,
-                                   "--output",          "json"};
-  argv.insert(argv.end(), job_flags.begin(), job_flags.end());
-  CommandResult r = RunCommand(argv);
-  EXPECT_EQ(r.exit_code, 0) << r.err;
-  if (r.exit_code != 0) return "";
-  return nlohmann::json::parse(r.out).at("id").get<std::string>();
-}
-
-v1::Job WaitForState(v1::Coordinator::Stub* stub, const std::string& id,
-                     const std::function<bool(const v1::Job&)>& done, int timeout_ms) {
-  const auto end = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);
-  v1::Job job;
-  while (std::chrono::steady_clock::now() < end) {
-    v1::GetJobRequest request;
-    request.set_job_id(id);
-    grpc::Status s = Call(stub, &v1::Coordinator::Stub::GetJob, request, &job);
-    if (s.ok() && done(job)) return job;
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-  }
-  ADD_FAILURE() << "timed out waiting for job " << id << "; last state "
-                << v1::JobState_Name(job.state()) << " at iteration " << job.iteration();
-  return job;
-}
-
-bool IsFinal(const v1::Job& job) {
-  return job.state() == v1::JOB_STATE_SUCCEEDED || job.state() == v1::JOB_STATE_FAILED ||
-         job.state() == v1::JOB_STATE_CANCELLED;
-}
-
-std::vector<v1::IterationRecord> History(v1::Coordinator::Stub* stub, const std::string& id) {
-  v1::GetHistoryRequest request;
-  request.set_job_id(id);
-  v1::GetHistoryResponse response;
-  grpc::Status s = Call(stub, &v1::Coordinator::Stub::GetHistory, request, &response);
-  EXPECT_TRUE(s.ok()) << s.error_message();
-  return {response.records().begin(), response.records().end()};
-}
+using ::rpgpe::testing::Submit;
+using ::rpgpe::testing::WaitForState;
 
 class DistributedRun : public ::testing::TestWithParam<int> {};
 

@@ -50,7 +50,8 @@ class ControlledBackend : public RolloutBackend {
     int64_t hold_iteration ABSL_GUARDED_BY(mu) = -1;  // -1: hold nothing
     bool held ABSL_GUARDED_BY(mu) = false;            // a batch is being held
     bool release ABSL_GUARDED_BY(mu) = false;
-    absl::Status failure ABSL_GUARDED_BY(mu);  // returned for every batch when set
+    absl::Status failure ABSL_GUARDED_BY(mu);          // returned for every batch when set
+    bool throw_bad_alloc ABSL_GUARDED_BY(mu) = false;  // as an allocation that failed
 
     // Waits until a batch is held; false after kGenerous.
     bool WaitHeld() {
@@ -66,6 +67,7 @@ class ControlledBackend : public RolloutBackend {
     {
       absl::MutexLock lock(&control_->mu);
       if (!control_->failure.ok()) return control_->failure;
+      if (control_->throw_bad_alloc) throw std::bad_alloc();
       if (batch.kind == SampleKind::kTrain && batch.iteration == control_->hold_iteration) {
         control_->held = true;
         auto released = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(control_->mu) {
@@ -135,6 +137,50 @@ void ExpectSameRecords(const std::vector<IterationRecord>& a,
   }
 }
 
+// A store that counts the records its history reads return, to check what
+// watchers cost; everything else goes to the wrapped store.
+class CountingStore : public JobStore {
+ public:
+  explicit CountingStore(JobStore* inner) : inner_(inner) {}
+  absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
+                                        int64_t now) override {
+    return inner_->CreateJob(spec, name, now);
+  }
+  absl::Status CommitIteration(const std::string& id, const IterationRecord& record,
+                               const TrainerState& next, int64_t now) override {
+    return inner_->CommitIteration(id, record, next, now);
+  }
+  absl::Status SetState(const std::string& id, JobState state, const std::string& error,
+                        int64_t now) override {
+    return inner_->SetState(id, state, error, now);
+  }
+  absl::Status Finish(const std::string& id, const TrainingResult& result, int64_t now) override {
+    return inner_->Finish(id, result, now);
+  }
+  absl::StatusOr<StoredJob> GetJob(const std::string& id) override { return inner_->GetJob(id); }
+  absl::StatusOr<std::vector<StoredJob>> ListJobs() override { return inner_->ListJobs(); }
+  absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) override {
+    return Count(inner_->History(id));
+  }
+  absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id, int64_t from,
+                                                            int64_t to) override {
+    return Count(inner_->HistoryRange(id, from, to));
+  }
+  absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() override {
+    return inner_->UnfinishedJobIds();
+  }
+  int64_t records_read() const { return records_read_.load(); }
+
+ private:
+  absl::StatusOr<std::vector<IterationRecord>> Count(
+      absl::StatusOr<std::vector<IterationRecord>> records) {
+    if (records.ok()) records_read_ += static_cast<int64_t>(records->size());
+    return records;
+  }
+  JobStore* const inner_;
+  std::atomic<int64_t> records_read_{0};
+};
+
 class JobManagerTest : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -143,9 +189,10 @@ class JobManagerTest : public ::testing::Test {
     store_ = *std::move(store);
   }
 
-  std::unique_ptr<JobManager> NewManager(JobManagerOptions options = {}) {
+  std::unique_ptr<JobManager> NewManager(JobManagerOptions options = {},
+                                         JobStore* store = nullptr) {
     return std::make_unique<JobManager>(
-        store_.get(),
+        store != nullptr ? store : store_.get(),
         [this](const JobRunContext& context) -> std::unique_ptr<RolloutBackend> {
           return std::make_unique<ControlledBackend>(&control_, context.stop);
         },
@@ -353,7 +400,10 @@ TEST_F(JobManagerTest, JobsBeyondMaxRunningWaitPendingAndAllFinish) {
   absl::StatusOr<std::string> b = jobs->Submit(LqRequest(3));
   ASSERT_TRUE(a.ok() && b.ok());
   ASSERT_TRUE(control_.WaitHeld());
-  EXPECT_EQ(jobs->GetJob(*b)->state, JobState::kPending);
+  // Whichever took the slot is held in its iteration 1; the other waits.
+  const bool a_runs = jobs->GetJob(*a)->state == JobState::kRunning;
+  EXPECT_EQ(jobs->GetJob(a_runs ? *b : *a)->state, JobState::kPending);
+  EXPECT_THAT(jobs->GetJob(a_runs ? *b : *a)->reason, HasSubstr("--max-running-jobs 1"));
   {
     absl::MutexLock lock(&control_.mu);
     control_.hold_iteration = -1;
@@ -363,6 +413,154 @@ TEST_F(JobManagerTest, JobsBeyondMaxRunningWaitPendingAndAllFinish) {
   WatchToEnd(*jobs, *b);
   EXPECT_EQ(jobs->GetJob(*a)->state, JobState::kSucceeded);
   EXPECT_EQ(jobs->GetJob(*b)->state, JobState::kSucceeded);
+}
+
+}  // namespace
+}  // namespace rpgpe
+
+namespace rpgpe {
+namespace {
+
+int64_t MemoryOf(const JobRequest& request) {
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
+  EXPECT_TRUE(spec.ok()) << spec.status();
+  absl::StatusOr<int> d = ParameterDimension(spec->problem);
+  EXPECT_TRUE(d.ok()) << d.status();
+  return EstimateJobMemory(*spec, *d);
+}
+
+JobRequest LargeLqRequest() {
+  JobRequest request = LqRequest(3);
+  request.samples = 100000;  // 6.4 MB of bookkeeping beside the fixed 1 MiB
+  return request;
+}
+
+TEST_F(JobManagerTest, AJobOverTheMemoryLimitIsRejectedAtSubmitAndNothingIsStored) {
+  JobManagerOptions options;
+  options.limits.max_job_bytes = MemoryOf(LqRequest()) + 1;
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  absl::StatusOr<std::string> id = jobs->Submit(LargeLqRequest());
+  EXPECT_EQ(id.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(id.status().message(), HasSubstr("samples: N = 100000"));
+  EXPECT_THAT(id.status().message(), HasSubstr("--max-job-memory"));
+  EXPECT_TRUE(jobs->ListJobs()->empty());
+  EXPECT_TRUE(jobs->Submit(LqRequest()).ok());
+}
+
+TEST_F(JobManagerTest, JobsBeyondTheTotalMemoryWaitPendingWithTheReasonAndAllFinish) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 1;
+  }
+  JobManagerOptions options;
+  // Room for one job, not two.
+  options.limits.max_total_bytes = MemoryOf(LqRequest(3)) * 3 / 2;
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  absl::StatusOr<std::string> a = jobs->Submit(LqRequest(3));
+  absl::StatusOr<std::string> b = jobs->Submit(LqRequest(3));
+  ASSERT_TRUE(a.ok() && b.ok());
+  ASSERT_TRUE(control_.WaitHeld());
+  // Whichever was admitted first is held in its iteration 1; the other waits.
+  const bool a_runs = jobs->GetJob(*a)->state == JobState::kRunning;
+  absl::StatusOr<Job> waiting = jobs->GetJob(a_runs ? *b : *a);
+  ASSERT_TRUE(waiting.ok());
+  EXPECT_EQ(waiting->state, JobState::kPending);
+  EXPECT_THAT(waiting->reason, HasSubstr("waiting for coordinator memory"));
+  EXPECT_THAT(waiting->reason, HasSubstr("--max-total-memory"));
+  EXPECT_EQ(jobs->GetJob(a_runs ? *a : *b)->reason, "");
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = -1;
+    control_.release = true;
+  }
+  WatchToEnd(*jobs, *a);
+  WatchToEnd(*jobs, *b);
+  EXPECT_EQ(jobs->GetJob(*a)->state, JobState::kSucceeded);
+  EXPECT_EQ(jobs->GetJob(*b)->state, JobState::kSucceeded);
+  EXPECT_EQ(jobs->GetJob(*b)->reason, "");
+}
+
+TEST_F(JobManagerTest, AJobThatNoLongerFitsIsFailedOnRecoveryAndTheOthersResume) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 1;
+  }
+  std::string small, large;
+  {
+    std::unique_ptr<JobManager> jobs = NewManager();
+    absl::StatusOr<std::string> a = jobs->Submit(LqRequest(3));
+    absl::StatusOr<std::string> b = jobs->Submit(LargeLqRequest());
+    ASSERT_TRUE(a.ok() && b.ok());
+    small = *a;
+    large = *b;
+    ASSERT_TRUE(control_.WaitHeld());
+    jobs->Shutdown();
+  }
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = -1;
+  }
+  // A coordinator restarted with a lower limit: the large job cannot run
+  // here any more. It fails with the reason, once; the small one resumes.
+  JobManagerOptions options;
+  options.limits.max_job_bytes = MemoryOf(LqRequest(3)) + 1;
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  ASSERT_TRUE(jobs->Recover().ok());
+  WatchToEnd(*jobs, small);
+  absl::StatusOr<Job> failed = jobs->GetJob(large);
+  ASSERT_TRUE(failed.ok());
+  EXPECT_EQ(failed->state, JobState::kFailed);
+  EXPECT_THAT(failed->error, HasSubstr("cannot be resumed by this coordinator"));
+  EXPECT_THAT(failed->error, HasSubstr("--max-job-memory"));
+  EXPECT_EQ(jobs->GetJob(small)->state, JobState::kSucceeded);
+  jobs->Shutdown();
+  // And the next start has nothing left to trip over.
+  std::unique_ptr<JobManager> again = NewManager(options);
+  EXPECT_TRUE(again->Recover().ok());
+  EXPECT_EQ(again->GetJob(large)->state, JobState::kFailed);
+}
+
+TEST_F(JobManagerTest, AnAllocationFailureFailsThatJobAndTheManagerGoesOn) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.throw_bad_alloc = true;
+  }
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok());
+  WatchToEnd(*jobs, *id);
+  absl::StatusOr<Job> job = jobs->GetJob(*id);
+  EXPECT_EQ(job->state, JobState::kFailed);
+  EXPECT_THAT(job->error, HasSubstr("out of memory"));
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.throw_bad_alloc = false;
+  }
+  absl::StatusOr<std::string> next = jobs->Submit(LqRequest());
+  ASSERT_TRUE(next.ok());
+  WatchToEnd(*jobs, *next);
+  EXPECT_EQ(jobs->GetJob(*next)->state, JobState::kSucceeded);
+}
+
+TEST_F(JobManagerTest, WatchersReadEachRecordOnceNotTheWholeHistoryPerIteration) {
+  CountingStore counting(store_.get());
+  std::unique_ptr<JobManager> jobs = NewManager({}, &counting);
+  constexpr int kIterations = 60;
+  constexpr int kWatchers = 5;
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest(kIterations));
+  ASSERT_TRUE(id.ok());
+  std::vector<std::thread> watchers;
+  std::atomic<int> records_seen{0};
+  for (int w = 0; w < kWatchers; ++w) {
+    watchers.emplace_back([&] {
+      for (const JobEvent& e : WatchToEnd(*jobs, *id)) records_seen += e.record.has_value();
+    });
+  }
+  for (std::thread& t : watchers) t.join();
+  EXPECT_EQ(records_seen.load(), kWatchers * kIterations);
+  // Re-reading the history on every wake-up would read about
+  // kIterations^2 / 2 records per watcher.
+  EXPECT_EQ(counting.records_read(), kWatchers * kIterations);
 }
 
 }  // namespace

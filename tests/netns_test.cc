@@ -30,9 +30,11 @@
 #include <fstream>
 #include <functional>
 #include <iostream>
+#include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <random>
 #include <set>
 #include <sstream>
 #include <string>
@@ -120,6 +122,9 @@ bool IsFinalState(const std::string& state) {
 
 class NetnsTest : public ::testing::Test {
  protected:
+  // One namespace (and veth pair) per worker.
+  virtual int WorkerNamespaces() const { return kWorkers; }
+
   void SetUp() override {
     if (geteuid() != 0) {
       GTEST_SKIP() << "needs root and ip netns: running as uid " << geteuid();
@@ -128,7 +133,9 @@ class NetnsTest : public ::testing::Test {
     if (ip_.empty()) GTEST_SKIP() << "needs root and ip netns: no `ip` binary (iproute2) found";
     const std::string prefix = "rpgpe-" + std::to_string(getpid());
     coordinator_ns_ = prefix + "-c";
-    for (int k = 1; k <= kWorkers; ++k) worker_ns_.push_back(prefix + "-w" + std::to_string(k));
+    for (int k = 1; k <= WorkerNamespaces(); ++k) {
+      worker_ns_.push_back(prefix + "-w" + std::to_string(k));
+    }
     // Leftovers of an earlier run that had our pid and died before its TearDown.
     RunCommand({ip_, "netns", "del", coordinator_ns_});
     for (const std::string& ns : worker_ns_) RunCommand({ip_, "netns", "del", ns});
@@ -136,7 +143,9 @@ class NetnsTest : public ::testing::Test {
     // 10.231.S.0/24 with S from the pid; every address stays inside our namespaces.
     subnet_ = "10.231." + std::to_string(1 + getpid() % 254) + ".";
     coordinator_address_ = subnet_ + "1:" + std::to_string(kCoordinatorPort);
-    for (int k = 1; k <= kWorkers; ++k) worker_name_.push_back("netns-w" + std::to_string(k));
+    for (int k = 1; k <= WorkerNamespaces(); ++k) {
+      worker_name_.push_back("netns-w" + std::to_string(k));
+    }
 
     const CommandResult add = RunCommand({ip_, "netns", "add", coordinator_ns_});
     if (add.exit_code != 0) {
@@ -154,7 +163,7 @@ class NetnsTest : public ::testing::Test {
     ASSERT_TRUE(Ip({"-n", c, "link", "add", "br0", "type", "bridge"}));
     ASSERT_TRUE(Ip({"-n", c, "addr", "add", subnet_ + "1/24", "dev", "br0"}));
     ASSERT_TRUE(Ip({"-n", c, "link", "set", "br0", "up"}));
-    for (int k = 1; k <= kWorkers; ++k) {
+    for (int k = 1; k <= WorkerNamespaces(); ++k) {
       const std::string& w = worker_ns_[k - 1];
       const std::string port = "w" + std::to_string(k);  // the veth end on the bridge
       ASSERT_TRUE(Ip({"netns", "add", w}));
@@ -459,5 +468,148 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
             << MsSince(test_start) << " ms" << std::endl;
 }
 
+// ------------------------------------------------------------------ chaos
+
+// About a minute of faults while ten jobs run: the coordinator and honest
+// workers SIGKILLed and restarted, workers' links cut and restored, workers
+// frozen (SIGSTOP) past their deadlines, and one rpgpe-faulty-worker that
+// spoils half of its chunks in every way it knows (errors, answers bound to
+// another request, plausible wrong values, results out of order, absurd
+// values, stalls) under --verify-fraction 1. At the end every job has
+// succeeded with the history of its `rpgpe local` run, bit for bit. At most
+// one honest worker is down at a time, so verification always has a third
+// worker to decide a mismatch.
+class NetnsChaos : public NetnsTest {
+ protected:
+  static constexpr int kHonest = 4;  // namespaces w1..w4; the faulty worker is in w5
+  int WorkerNamespaces() const override { return kHonest + 1; }
+
+  void StartCoordinator() {
+    std::vector<std::string> argv = InNamespace(coordinator_ns_, "rpgpe-coordinator");
+    argv.insert(argv.end(),
+                {"--listen", coordinator_address_, "--db", dir_ + "/jobs.db", "--port-file",
+                 dir_ + "/coordinator.port", "--insecure", "--heartbeat-interval-ms", "200",
+                 "--heartbeat-timeout-ms", "1500", "--batch-timeout-ms", "2000",
+                 "--verify-fraction", "1", "--quarantine-after", "2", "--quarantine-ms", "3000"});
+    std::remove((dir_ + "/coordinator.port").c_str());
+    coordinator_ = ChildProcess::Start(argv, dir_ + "/coordinator.log");
+    ASSERT_NE(coordinator_, nullptr);
+    ASSERT_EQ(WaitForPortFile(dir_ + "/coordinator.port", 20000), kCoordinatorPort)
+        << ReadFile(dir_ + "/coordinator.log");
+  }
+
+  void StartWorker(int k) {  // 0-based; k == kHonest is the faulty one
+    std::vector<std::string> argv =
+        InNamespace(worker_ns_[k], k < kHonest ? "rpgpe-worker" : "rpgpe-faulty-worker");
+    argv.insert(argv.end(), {"--coordinator", coordinator_address_, "--name", worker_name_[k]});
+    if (k < kHonest) {
+      argv.insert(argv.end(), {"--insecure", "--threads", "1"});
+    } else {
+      argv.insert(argv.end(), {"--fault", "mixed", "--fault-probability", "0.5", "--fault-log",
+                               dir_ + "/faults.log"});
+    }
+    workers_[k] = ChildProcess::Start(argv, dir_ + "/" + worker_name_[k] + ".log");
+    ASSERT_NE(workers_[k], nullptr);
+  }
+};
+
+TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
+  constexpr int kJobs = 10;
+  constexpr int kChaosMs = 60000;
+  const Clock::time_point test_start = Clock::now();
+  std::vector<std::vector<std::string>> flags;
+  std::vector<std::vector<nlohmann::json>> traces;
+  for (int j = 0; j < kJobs; ++j) {
+    // Long enough to run through the minute of faults (about 350 iterations
+    // a second go through this cluster with every chunk verified).
+    flags.push_back(MountainCarFlags(2800 + 50 * j, 500 + j));
+    traces.push_back(testing::LocalTrace(flags.back(), dir_, "job" + std::to_string(j)));
+  }
+
+  workers_.resize(WorkerNamespaces());
+  StartCoordinator();
+  for (int k = 0; k < WorkerNamespaces(); ++k) StartWorker(k);
+  ASSERT_GE(
+      WaitForWorkers([](const std::set<std::string>& a) { return a.size() == kHonest + 1; }, 20000),
+      0);
+  std::vector<std::string> ids;
+  for (int j = 0; j < kJobs; ++j) {
+    std::vector<std::string> args = {"submit", "--output", "json"};
+    args.insert(args.end(), flags[j].begin(), flags[j].end());
+    const CommandResult submit = Cli(args);
+    ASSERT_EQ(submit.exit_code, 0) << submit.err;
+    ids.push_back(nlohmann::json::parse(submit.out).at("id").get<std::string>());
+  }
+
+  std::mt19937_64 rng(20261215);
+  auto below = [&](int n) { return std::uniform_int_distribution<int>(0, n - 1)(rng); };
+  std::map<std::string, int> injected;
+  const Clock::time_point chaos_start = Clock::now();
+  auto all_final = [&] {
+    const CommandResult list = Cli({"list", "--output", "json"});
+    if (list.exit_code != 0) return false;
+    int final_jobs = 0;
+    for (const nlohmann::json& j : JsonLines(list.out)) final_jobs += IsFinalState(JsonState(j));
+    return final_jobs == kJobs;
+  };
+  while (MsSince(chaos_start) < kChaosMs && !all_final()) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(800 + below(1700)));
+    const int victim = below(kHonest);
+    switch (below(4)) {
+      case 0:  // the coordinator dies and comes back on the same store
+        coordinator_->Signal(SIGKILL);
+        coordinator_->Wait();
+        std::this_thread::sleep_for(std::chrono::milliseconds(300 + below(700)));
+        StartCoordinator();
+        ++injected["coordinator SIGKILL + restart"];
+        break;
+      case 1:  // an honest worker dies and comes back
+        workers_[victim]->Signal(SIGKILL);
+        workers_[victim]->Wait();
+        std::this_thread::sleep_for(std::chrono::milliseconds(500 + below(1500)));
+        StartWorker(victim);
+        ++injected["worker SIGKILL + restart"];
+        break;
+      case 2:  // an honest worker's link goes down for a while
+        ASSERT_TRUE(Ip({"-n", worker_ns_[victim], "link", "set", "eth0", "down"}));
+        std::this_thread::sleep_for(std::chrono::milliseconds(2000 + below(2000)));
+        ASSERT_TRUE(Ip({"-n", worker_ns_[victim], "link", "set", "eth0", "up"}));
+        ++injected["link cut + restored"];
+        break;
+      case 3:  // an honest worker freezes past its chunk deadline
+        workers_[victim]->Signal(SIGSTOP);
+        std::this_thread::sleep_for(std::chrono::milliseconds(2500 + below(1500)));
+        workers_[victim]->Signal(SIGCONT);
+        ++injected["worker SIGSTOP (stall) + SIGCONT"];
+        break;
+    }
+  }
+  // Faults end; every job must finish, and finish right.
+  for (int j = 0; j < kJobs; ++j) {
+    const nlohmann::json job = WaitForJob(
+        ids[j], [](const nlohmann::json& x) { return IsFinalState(JsonState(x)); }, 180000);
+    ASSERT_EQ(JsonState(job), "JOB_STATE_SUCCEEDED") << "job " << j << ": " << job.dump();
+    ExpectHistoryEqualsTrace(History(ids[j]), traces[j]);
+  }
+
+  std::map<std::string, int> by_kind;
+  std::istringstream faults(ReadFile(dir_ + "/faults.log"));
+  for (std::string line; std::getline(faults, line);) {
+    std::istringstream words(line);
+    std::string tag, kind;
+    if (words >> tag >> kind && tag == "FAULT") ++by_kind[kind];
+  }
+  std::cout << "[ chaos    ] " << kJobs << " jobs, all bit-identical to `rpgpe local`, after "
+            << MsSince(test_start) << " ms; faults injected:" << std::endl;
+  for (const auto& [what, n] : injected)
+    std::cout << "[ chaos    ]   " << n << " x " << what << std::endl;
+  for (const auto& [kind, n] : by_kind) {
+    std::cout << "[ chaos    ]   " << n << " x faulty worker: " << kind << std::endl;
+  }
+  for (const char* kind : {"error", "wrong-binding", "wrong-values", "stall"}) {
+    EXPECT_GT(by_kind[kind], 0) << "the faulty worker never injected " << kind;
+  }
+  EXPECT_GT(injected.size(), 2u) << "too few kinds of faults to call it chaos";
+}
 }  // namespace
 }  // namespace rpgpe

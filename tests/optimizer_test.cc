@@ -393,3 +393,27 @@ TEST(LambdaKind, NamesRoundTrip) {
 
 }  // namespace
 }  // namespace rpgpe
+
+namespace rpgpe {
+namespace {
+
+TEST(ApplyStep, AStepWhoseResultOverflowsIsRejectedAndLeavesRhoUnchanged) {
+  StepRule rule;
+  rule.kind = StepKind::kConstant;
+  rule.learning_rate = 1e308;
+  SearchDistribution dist;
+  dist.eta = Eigen::VectorXd::Constant(3, 1.0);
+  dist.tau = Eigen::VectorXd::Constant(3, 1.0);
+  const SearchDistribution before = dist;
+  OptimizerState state;
+  Eigen::VectorXd direction = Eigen::VectorXd::Constant(6, 10.0);  // finite
+  const absl::Status status = ApplyStep(rule, direction, &state, &dist);
+  EXPECT_EQ(status.code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(std::string(status.message()), ::testing::HasSubstr("non-finite"));
+  EXPECT_EQ(dist.eta, before.eta);
+  EXPECT_EQ(dist.tau, before.tau);
+  EXPECT_EQ(state.t, 0);
+}
+
+}  // namespace
+}  // namespace rpgpe

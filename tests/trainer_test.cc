@@ -221,3 +221,97 @@ TEST(Trainer, TestIntervalMeasuresTheDistributionSampledFrom) {
 
 }  // namespace
 }  // namespace rpgpe
+
+namespace rpgpe {
+namespace {
+
+// Answers every training batch with absurd (finite) returns for half of its
+// samples, as a lying worker would, and answers Recheck honestly (or, with
+// `lie_again`, with the same lie).
+class LyingBackend : public RolloutBackend {
+ public:
+  explicit LyingBackend(bool lie_again) : lie_again_(lie_again), honest_(1) {}
+  absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override {
+    absl::StatusOr<std::vector<RolloutResult>> results = honest_.Evaluate(batch);
+    if (!results.ok() || batch.kind != SampleKind::kTrain) return results;
+    // Half of the batch, as one worker's chunk would be: returns beside
+    // 1e308 make the estimate overflow (all-equal returns would not).
+    for (size_t i = 0; i < results->size() / 2; ++i) (*results)[i].ret = 1e308;
+    return results;
+  }
+  absl::StatusOr<std::vector<RolloutResult>> Recheck(
+      const RolloutBatch& batch, const std::vector<RolloutResult>& suspect) override {
+    ++rechecks;
+    if (lie_again_) return suspect;
+    return honest_.Evaluate(batch);
+  }
+  int rechecks = 0;
+
+ private:
+  const bool lie_again_;
+  InProcessBackend honest_;
+};
+
+JobSpec LqSpec() {
+  JobSpec spec;
+  spec.problem.env.name = "lq";
+  spec.samples = 6;
+  spec.iterations = 4;
+  spec.test_episodes = 4;
+  return spec;
+}
+
+TEST(Trainer, AStepThatOverflowsFailsBeforeAnythingIsObservedOrChanged) {
+  JobSpec spec = LqSpec();
+  spec.step.kind = StepKind::kConstant;
+  spec.step.learning_rate = 1e308;  // valid, and eta + 1e308 * direction overflows
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(trainer.ok()) << trainer.status();
+  TrainerState state = (*trainer)->InitialState();
+  const TrainerState initial = state;
+  int observed = 0;
+  auto result = (*trainer)->Run(&state, [&](const IterationRecord&, const TrainerState&) {
+    ++observed;
+    return absl::OkStatus();
+  });
+  ASSERT_FALSE(result.ok());
+  EXPECT_EQ(result.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(result.status().message(), HasSubstr("non-finite"));
+  EXPECT_EQ(observed, 0) << "a non-finite step reached the observer (and so the store)";
+  EXPECT_EQ(state.iteration, initial.iteration);
+  EXPECT_EQ(state.dist.eta, initial.dist.eta);
+  EXPECT_EQ(state.dist.tau, initial.dist.tau);
+}
+
+TEST(Trainer, AbsurdReturnsAreEvaluatedAgainAndTheHonestStepIsTaken) {
+  const JobSpec spec = LqSpec();
+  LyingBackend lying(/*lie_again=*/false);
+  auto trainer = Trainer::Create(spec, &lying);
+  ASSERT_TRUE(trainer.ok());
+  TrainerState state = (*trainer)->InitialState();
+  std::vector<IterationRecord> records;
+  auto result = (*trainer)->Run(&state, [&](const IterationRecord& r, const TrainerState&) {
+    records.push_back(r);
+    return absl::OkStatus();
+  });
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(lying.rechecks, spec.iterations);  // every step came out non-finite first
+  ExpectSameRecords(records, RunAll(spec, 1, nullptr));
+}
+
+TEST(Trainer, ReturnsThatStayAbsurdOnRecheckFailTheJob) {
+  LyingBackend lying(/*lie_again=*/true);
+  auto trainer = Trainer::Create(LqSpec(), &lying);
+  ASSERT_TRUE(trainer.ok());
+  TrainerState state = (*trainer)->InitialState();
+  auto result = (*trainer)->Run(&state, nullptr);
+  ASSERT_FALSE(result.ok());
+  EXPECT_EQ(result.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(result.status().message(), HasSubstr("non-finite"));
+  EXPECT_EQ(lying.rechecks, 1);
+  EXPECT_EQ(state.iteration, 0);
+}
+
+}  // namespace
+}  // namespace rpgpe

@@ -156,11 +156,10 @@ std::string Cluster::StartCoordinator() {
                                    "--db",
                                    db(),
                                    "--port-file",
-                                   port_file,
-                                   "--heartbeat-interval-ms",
-                                   "200",
-                                   "--heartbeat-timeout-ms",
-                                   "1500"};
+                                   port_file};
+  if (fast_heartbeats_) {
+    argv.insert(argv.end(), {"--heartbeat-interval-ms", "200", "--heartbeat-timeout-ms", "1500"});
+  }
   argv.insert(argv.end(), coordinator_flags_.begin(), coordinator_flags_.end());
   coordinator_ = ChildProcess::Start(argv, dir_ + "/coordinator.log");
   const int port = WaitForPortFile(port_file, 20000);
@@ -212,6 +211,28 @@ bool Cluster::WaitForWorkers(int count, int timeout_ms) {
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
   return false;
+}
+
+}  // namespace rpgpe::testing
+
+namespace rpgpe::testing {
+
+std::string ReadFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream text;
+  text << in.rdbuf();
+  return text.str();
+}
+
+pid_t Cluster::worker_pid(int index) const {
+  if (index < 0 || index >= static_cast<int>(workers_.size()) || !workers_[index]) return -1;
+  return workers_[index]->pid();
+}
+
+std::string Cluster::coordinator_log() const { return ReadFile(dir_ + "/coordinator.log"); }
+
+std::string Cluster::worker_log(int index) const {
+  return ReadFile(dir_ + "/worker." + std::to_string(index) + ".log");
 }
 
 }  // namespace rpgpe::testing

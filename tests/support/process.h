@@ -47,6 +47,9 @@ struct CommandResult {
 // Runs a command to completion, capturing stdout and stderr.
 CommandResult RunCommand(const std::vector<std::string>& argv);
 
+// The whole file ("" when it cannot be read).
+std::string ReadFile(const std::string& path);
+
 // A coordinator (port 0, database under `dir`) and its workers, started for
 // real. Addresses are 127.0.0.1:PORT.
 class Cluster {
@@ -54,8 +57,20 @@ class Cluster {
   explicit Cluster(std::string dir, std::vector<std::string> coordinator_flags = {});
   ~Cluster();
 
-  // Starts (or restarts) the coordinator on the same database; returns its address.
+  // Starts (or restarts) the coordinator on the same database; returns its
+  // address ("" when it did not start: see coordinator_log()).
   std::string StartCoordinator();
+  // Flags of the next StartCoordinator (a restart with other limits, say).
+  void set_coordinator_flags(std::vector<std::string> flags) {
+    coordinator_flags_ = std::move(flags);
+  }
+  // Fast heartbeats (200 ms, timeout 1500 ms) unless turned off before
+  // StartCoordinator: then the coordinator's defaults.
+  void set_fast_heartbeats(bool fast) { fast_heartbeats_ = fast; }
+  pid_t coordinator_pid() const { return coordinator_ ? coordinator_->pid() : -1; }
+  pid_t worker_pid(int index) const;
+  std::string coordinator_log() const;
+  std::string worker_log(int index) const;
   void KillCoordinator(int signal_number);
   // Starts one worker (it dials the coordinator: WaitForWorkers to know it
   // joined), named test-worker-INDEX, with `extra_flags`; returns its index.
@@ -78,6 +93,7 @@ class Cluster {
   std::string address_;
   int coordinator_starts_ = 0;
   int fixed_port_ = 0;
+  bool fast_heartbeats_ = true;
 };
 
 }  // namespace rpgpe::testing

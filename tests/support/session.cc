@@ -65,6 +65,11 @@ std::optional<v1::CoordinatorMessage> RawSession::ReadUntil(v1::CoordinatorMessa
   return std::nullopt;
 }
 
+bool RawSession::ended() {
+  std::lock_guard<std::mutex> lock(mu_);
+  return ended_ && inbox_.empty();
+}
+
 grpc::Status RawSession::Finish() {
   {
     std::lock_guard<std::mutex> lock(write_mu_);

@@ -34,6 +34,8 @@ class RawSession {
   // timeout or end.
   std::optional<v1::CoordinatorMessage> ReadUntil(v1::CoordinatorMessage::BodyCase kind,
                                                   std::chrono::milliseconds timeout);
+  // True once the coordinator's side of the stream has ended.
+  bool ended();
   // Ends the stream from our side and returns the coordinator's status.
   grpc::Status Finish();
   // Waits for the coordinator to end the stream; returns its status.

@@ -1,0 +1,186 @@
+// rpgpe-faulty-worker: a rollout worker that misbehaves on purpose, for the
+// reliability and chaos tests. It speaks the worker-session protocol itself
+// (RawSession: plaintext, loopback), computes every chunk honestly with the
+// real evaluator, and then, for a `--fault-probability` share of the chunks,
+// spoils the answer the way `--fault` says:
+//
+//   honest         never (a plain worker, for comparison)
+//   error          FAILED_PRECONDITION "injected worker fault"
+//   absurd         every return 1e308 (finite; makes the step non-finite)
+//   wrong-binding  the result echoes iteration + 1 (a reply to another request)
+//   wrong-values   plausible but wrong: each return scaled by 1 + 1e-3
+//   reversed       the right returns in the reverse order
+//   zeros          every return 0
+//   stall          no answer at all (heartbeats go on)
+//   mixed          one of the above but honest, drawn per chunk
+//
+// Each spoiled chunk appends a line "FAULT <kind> <job> <iteration> [b, e)"
+// to --fault-log, so a test can count what it injected. When the stream ends
+// (the coordinator restarted, say) it dials again.
+#include <signal.h>
+
+#include <CLI/CLI.hpp>
+#include <atomic>
+#include <chrono>
+#include <fstream>
+#include <iostream>
+#include <mutex>
+#include <random>
+#include <string>
+#include <thread>
+
+#include "common/rollout_backend.h"
+#include "proto/convert.h"
+#include "tests/support/session.h"
+#include "worker/chunk_evaluator.h"
+
+namespace rpgpe::testing {
+namespace {
+
+const char* const kKinds[] = {"error",    "absurd", "wrong-binding", "wrong-values",
+                              "reversed", "zeros",  "stall"};
+
+struct Options {
+  std::string coordinator;
+  std::string name = "faulty-worker";
+  std::string fault = "error";
+  double probability = 1.0;
+  uint64_t seed = 1;
+  std::string fault_log;
+};
+
+std::atomic<bool> g_stop{false};
+
+class FaultyWorker {
+ public:
+  explicit FaultyWorker(Options options) : options_(std::move(options)), rng_(options_.seed) {}
+
+  void Run() {
+    while (!g_stop.load()) {
+      ServeOnce();
+      if (!g_stop.load()) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    }
+  }
+
+ private:
+  void ServeOnce() {
+    RawSession session(options_.coordinator);
+    if (!session.Hello(options_.name, 1, "faulty")) return;
+    std::optional<v1::CoordinatorMessage> welcome =
+        session.ReadUntil(v1::CoordinatorMessage::kWelcome, std::chrono::seconds(5));
+    if (!welcome.has_value()) return;
+    const int64_t interval_ms = std::max<int64_t>(welcome->welcome().heartbeat_interval_ms(), 10);
+    std::cerr << "faulty worker " << options_.name << " joined as "
+              << welcome->welcome().worker_id() << " (fault " << options_.fault << ", p "
+              << options_.probability << ")" << std::endl;
+    std::atomic<bool> session_over{false};
+    std::thread heartbeats([&] {
+      while (!session_over.load() && !g_stop.load()) {
+        v1::WorkerMessage beat;
+        beat.mutable_heartbeat();
+        if (!session.Write(beat)) break;
+        for (int64_t slept = 0; slept < interval_ms && !session_over.load(); slept += 10) {
+          std::this_thread::sleep_for(std::chrono::milliseconds(10));
+        }
+      }
+    });
+    while (!g_stop.load() && !session.ended()) {
+      std::optional<v1::CoordinatorMessage> m = session.Read(std::chrono::milliseconds(100));
+      if (!m.has_value() || !m->has_chunk()) continue;
+      std::optional<v1::ChunkResult> answer = Answer(m->chunk());
+      if (answer.has_value()) {
+        v1::WorkerMessage out;
+        *out.mutable_result() = *std::move(answer);
+        if (!session.Write(out)) break;
+      }
+    }
+    session_over = true;
+    heartbeats.join();
+  }
+
+  // The chunk's answer, spoiled or not; nullopt to stall.
+  std::optional<v1::ChunkResult> Answer(const v1::ChunkRequest& request) {
+    v1::ChunkResult result;
+    result.set_chunk_id(request.chunk_id());
+    *result.mutable_binding() = request.binding();
+    absl::StatusOr<OwnedRolloutBatch> chunk = ChunkRequestFromProto(request);
+    absl::StatusOr<std::vector<RolloutResult>> honest =
+        chunk.ok() ? EvaluateChunk(&backend_, *chunk, nullptr)
+                   : absl::StatusOr<std::vector<RolloutResult>>(chunk.status());
+    if (!honest.ok()) {
+      result.set_error_code(static_cast<int>(honest.status().code()));
+      result.set_error_message(std::string(honest.status().message()));
+      return result;
+    }
+    std::vector<RolloutResult> values = *std::move(honest);
+    const std::string kind = Draw();
+    if (!kind.empty()) Log(kind, request.binding());
+    if (kind == "stall") return std::nullopt;
+    if (kind == "error") {
+      result.set_error_code(static_cast<int>(absl::StatusCode::kFailedPrecondition));
+      result.set_error_message("injected worker fault");
+      return result;
+    }
+    if (kind == "wrong-binding") {
+      result.mutable_binding()->set_iteration(request.binding().iteration() + 1);
+    }
+    if (kind == "reversed") std::reverse(values.begin(), values.end());
+    for (RolloutResult& r : values) {
+      if (kind == "absurd") r.ret = 1e308;
+      if (kind == "wrong-values") r.ret *= 1.0 + 1e-3;
+      if (kind == "zeros") r.ret = 0.0;
+      v1::SampleResult* out = result.add_results();
+      out->set_ret(r.ret);
+      out->set_steps(r.steps);
+    }
+    return result;
+  }
+
+  // The fault for the next chunk ("" for an honest answer).
+  std::string Draw() {
+    if (options_.fault == "honest") return "";
+    if (std::uniform_real_distribution<double>(0, 1)(rng_) >= options_.probability) return "";
+    if (options_.fault != "mixed") return options_.fault;
+    return kKinds[std::uniform_int_distribution<int>(0, std::size(kKinds) - 1)(rng_)];
+  }
+
+  void Log(const std::string& kind, const v1::ChunkBinding& b) {
+    std::cerr << "FAULT " << kind << " " << b.job_id() << " " << b.iteration() << " [" << b.begin()
+              << ", " << b.end() << ")" << std::endl;
+    if (options_.fault_log.empty()) return;
+    std::ofstream log(options_.fault_log, std::ios::app);
+    log << "FAULT " << kind << " " << b.job_id() << " " << b.iteration() << " [" << b.begin()
+        << ", " << b.end() << ")\n";
+  }
+
+  const Options options_;
+  std::mt19937_64 rng_;
+  InProcessBackend backend_{1};
+};
+
+}  // namespace
+}  // namespace rpgpe::testing
+
+int main(int argc, char** argv) {
+  rpgpe::testing::Options options;
+  CLI::App app{"rpgpe-faulty-worker: a worker that misbehaves on purpose (tests only)"};
+  app.add_option("--coordinator", options.coordinator, "HOST:PORT (plaintext)")->required();
+  app.add_option("--name", options.name, "worker name");
+  app.add_option("--fault", options.fault, "what to spoil (see the source)")
+      ->check(CLI::IsMember({"honest", "error", "absurd", "wrong-binding", "wrong-values",
+                             "reversed", "zeros", "stall", "mixed"}));
+  app.add_option("--fault-probability", options.probability, "share of chunks spoiled")
+      ->check(CLI::Range(0.0, 1.0));
+  app.add_option("--seed", options.seed, "seed of the fault draws");
+  app.add_option("--fault-log", options.fault_log, "append one line per injected fault");
+  app.add_option(
+      "--threads", [](const CLI::results_t&) { return true; }, "ignored (one)");
+  CLI11_PARSE(app, argc, argv);
+  signal(SIGPIPE, SIG_IGN);
+  struct sigaction action = {};
+  action.sa_handler = [](int) { rpgpe::testing::g_stop = true; };
+  sigaction(SIGTERM, &action, nullptr);
+  sigaction(SIGINT, &action, nullptr);
+  rpgpe::testing::FaultyWorker(options).Run();
+  return 0;
+}
