@@ -30,6 +30,8 @@ if(RPGPE_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer
                       -fno-sanitize-recover=undefined)
   add_link_options(-fsanitize=address,undefined)
+  # Tests that size their work to wall-clock budgets scale it down (tests/support/process.h).
+  add_compile_definitions(RPGPE_SANITIZED=1)
 endif()
 
 find_package(PkgConfig REQUIRED)

@@ -1,13 +1,25 @@
 #include "common/rollout.h"
 
+#include <bit>
 #include <cmath>
+#include <cstdint>
 #include <utility>
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
-#include "common/rollout.h"
 
 namespace rpgpe {
+
+bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutResult>& b) {
+  if (a.size() != b.size()) return false;
+  for (size_t i = 0; i < a.size(); ++i) {
+    if (std::bit_cast<uint64_t>(a[i].ret) != std::bit_cast<uint64_t>(b[i].ret) ||
+        a[i].steps != b[i].steps) {
+      return false;
+    }
+  }
+  return true;
+}
 
 absl::StatusOr<std::unique_ptr<RolloutRunner>> RolloutRunner::Create(
     const RolloutProblem& problem) {

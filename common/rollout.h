@@ -8,6 +8,7 @@
 #include <Eigen/Core>
 #include <cstdint>
 #include <memory>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "common/environment.h"
@@ -33,6 +34,11 @@ struct RolloutResult {
   double ret = 0.0;  // sum_{t=1..steps} gamma^(t-1) r_t
   int32_t steps = 0;
 };
+
+// True when a and b have the same length and every result agrees bit for bit
+// (so -0.0 and 0.0 differ, and a NaN equals the same NaN): the test used when
+// two evaluations of one chunk are compared.
+bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutResult>& b);
 
 // Which kind of sample: training samples use the kParameterNoise/kRollout
 // streams, test episodes the kTestParameter/kTestRollout streams.

@@ -58,21 +58,6 @@ absl::StatusOr<double> Trainer::TestReturn(const SearchDistribution& dist, int64
   return sum / episodes;
 }
 
-namespace {
-
-bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutResult>& b) {
-  if (a.size() != b.size()) return false;
-  for (size_t i = 0; i < a.size(); ++i) {
-    if (std::bit_cast<uint64_t>(a[i].ret) != std::bit_cast<uint64_t>(b[i].ret) ||
-        a[i].steps != b[i].steps) {
-      return false;
-    }
-  }
-  return true;
-}
-
-}  // namespace
-
 absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const TrainerState* state,
                                IterationRecord* record, TrainerState* next) {
   record->returns.resize(spec_.samples);

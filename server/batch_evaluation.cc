@@ -34,18 +34,6 @@ absl::Status CheckResults(const std::vector<RolloutResult>& results,
   return absl::OkStatus();
 }
 
-// Bit-for-bit equality (-0.0 and 0.0 differ).
-bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutResult>& b) {
-  if (a.size() != b.size()) return false;
-  for (size_t i = 0; i < a.size(); ++i) {
-    if (std::bit_cast<uint64_t>(a[i].ret) != std::bit_cast<uint64_t>(b[i].ret) ||
-        a[i].steps != b[i].steps) {
-      return false;
-    }
-  }
-  return true;
-}
-
 uint64_t Mix(uint64_t h, uint64_t x) {
   h ^= x + 0x9e3779b97f4a7c15ULL + (h << 6) + (h >> 2);
   h ^= h >> 31;

@@ -33,6 +33,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <string>
 #include <unordered_map>
@@ -475,50 +476,37 @@ class SqliteJobStore final : public JobStore {
   }
 
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) override {
-    absl::MutexLock lock(&mu_);
-    // One read transaction: the existence check and the rows are one snapshot.
-    if (absl::Status s = Exec("BEGIN"); !s.ok()) return s;
-    TransactionGuard txn(db_);
-    absl::StatusOr<Header> header = LoadHeader(id);
-    if (!header.ok()) return header.status();
-    std::vector<IterationRecord> records;
-    {
-      absl::StatusOr<Stmt> stmt =
-          Prepare("SELECT iteration, record FROM iterations WHERE job_id = ? ORDER BY iteration");
-      if (!stmt.ok()) return stmt.status();
-      stmt->BindText(1, id);
-      while (true) {
-        absl::StatusOr<bool> row = stmt->Step();
-        if (!row.ok()) return row.status();
-        if (!*row) break;
-        const int64_t iteration = stmt->Int64(0);
-        const int64_t expected = static_cast<int64_t>(records.size());
-        v1::IterationRecord record;
-        if (absl::Status s =
-                ParseBlob(stmt->get(), 1, id,
-                          absl::StrCat("iterations.record (iteration ", iteration, ")"), &record);
-            !s.ok()) {
-          return s;
-        }
-        if (iteration != expected || record.iteration() != iteration) {
-          return absl::DataLossError(absl::StrCat(
-              "job ", id, ": iteration row ", iteration, " (record says ", record.iteration(),
-              ") found where iteration ", expected, " was expected"));
-        }
-        records.push_back(IterationRecordFromProto(record));
-      }
-    }
-    if (static_cast<int64_t>(records.size()) != header->iterations_done) {
-      return absl::DataLossError(absl::StrCat("job ", id, ": ", records.size(),
-                                              " iteration rows but iterations_done is ",
-                                              header->iterations_done));
-    }
-    if (absl::Status s = Commit(txn); !s.ok()) return s;
-    return records;
+    return ReadHistory(id, 0, std::numeric_limits<int64_t>::max(), /*whole=*/true);
   }
 
   absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id, int64_t from,
                                                             int64_t to) override {
+    return ReadHistory(id, from, to, /*whole=*/false);
+  }
+
+  absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() override {
+    absl::MutexLock lock(&mu_);
+    absl::StatusOr<Stmt> stmt = Prepare(absl::StrCat(
+        "SELECT id FROM jobs WHERE state NOT IN (", static_cast<int>(JobState::kSucceeded), ", ",
+        static_cast<int>(JobState::kFailed), ", ", static_cast<int>(JobState::kCancelled),
+        ") ORDER BY seq"));
+    if (!stmt.ok()) return stmt.status();
+    std::vector<std::string> ids;
+    while (true) {
+      absl::StatusOr<bool> row = stmt->Step();
+      if (!row.ok()) return row.status();
+      if (!*row) break;
+      ids.push_back(stmt->Text(0));
+    }
+    return ids;
+  }
+
+ private:
+  // Iterations [from, to) of job `id` in one read transaction, so the
+  // existence check and the rows are one snapshot. Rows must be consecutive
+  // from max(from, 0); with `whole`, they must also number iterations_done.
+  absl::StatusOr<std::vector<IterationRecord>> ReadHistory(const std::string& id, int64_t from,
+                                                           int64_t to, bool whole) {
     absl::MutexLock lock(&mu_);
     if (absl::Status s = Exec("BEGIN"); !s.ok()) return s;
     TransactionGuard txn(db_);
@@ -555,28 +543,15 @@ class SqliteJobStore final : public JobStore {
         ++expected;
       }
     }
+    if (whole && static_cast<int64_t>(records.size()) != header->iterations_done) {
+      return absl::DataLossError(absl::StrCat("job ", id, ": ", records.size(),
+                                              " iteration rows but iterations_done is ",
+                                              header->iterations_done));
+    }
     if (absl::Status s = Commit(txn); !s.ok()) return s;
     return records;
   }
 
-  absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() override {
-    absl::MutexLock lock(&mu_);
-    absl::StatusOr<Stmt> stmt = Prepare(absl::StrCat(
-        "SELECT id FROM jobs WHERE state NOT IN (", static_cast<int>(JobState::kSucceeded), ", ",
-        static_cast<int>(JobState::kFailed), ", ", static_cast<int>(JobState::kCancelled),
-        ") ORDER BY seq"));
-    if (!stmt.ok()) return stmt.status();
-    std::vector<std::string> ids;
-    while (true) {
-      absl::StatusOr<bool> row = stmt->Step();
-      if (!row.ok()) return row.status();
-      if (!*row) break;
-      ids.push_back(stmt->Text(0));
-    }
-    return ids;
-  }
-
- private:
   struct Header {
     JobState state = JobState::kPending;
     int64_t iterations_done = 0;

@@ -49,12 +49,7 @@ TEST(PairedVerdict, TwoStandardErrorsDecide) {
   EXPECT_THAT(PairedVerdict({1}, {0}), StartsWith("inconclusive"));
 }
 
-std::string ReadFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+using ::rpgpe::testing::ReadFile;
 
 std::vector<std::string> Lines(const std::string& text) {
   std::vector<std::string> lines;

@@ -97,12 +97,7 @@ std::vector<nlohmann::json> JsonLines(const std::string& text) {
   return lines;
 }
 
-std::string ReadFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::stringstream buffer;
-  buffer << in.rdbuf();
-  return buffer.str();
-}
+using ::rpgpe::testing::ReadFile;
 
 // Proto JSON prints int64 as a string and leaves out zero values.
 int64_t JsonInt64(const nlohmann::json& j, const std::string& key) {
@@ -521,8 +516,9 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
   std::vector<std::vector<nlohmann::json>> traces;
   for (int j = 0; j < kJobs; ++j) {
     // Long enough to run through the minute of faults (about 350 iterations
-    // a second go through this cluster with every chunk verified).
-    flags.push_back(MountainCarFlags(2800 + 50 * j, 500 + j));
+    // a second go through this cluster with every chunk verified, fewer in a
+    // sanitized build).
+    flags.push_back(MountainCarFlags((2800 + 50 * j) / testing::kBuildSlowdown, 500 + j));
     traces.push_back(testing::LocalTrace(flags.back(), dir_, "job" + std::to_string(j)));
   }
 

@@ -13,7 +13,7 @@ ctest --test-dir build --output-on-failure -j "$jobs"
 
 if [ "${RPGPE_SANITIZE:-1}" != "0" ]; then
   echo "== ASan + UBSan build (build-asan/)"
-  deploy/build.sh build-asan -DRPGPE_SANITIZE=ON -DCMAKE_BUILD_TYPE=Debug
+  deploy/build.sh build-asan -DRPGPE_SANITIZE=ON -DCMAKE_BUILD_TYPE=Debug -DCMAKE_CXX_FLAGS_DEBUG="-O1 -g"
   ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
     ctest --test-dir build-asan --output-on-failure -j "$jobs"
 fi

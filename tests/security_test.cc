@@ -35,12 +35,7 @@ using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::WaitForPortFile;
 using ::testing::HasSubstr;
 
-std::string ReadFile(const std::string& path) {
-  std::ifstream in(path);
-  std::stringstream s;
-  s << in.rdbuf();
-  return s.str();
-}
+using ::rpgpe::testing::ReadFile;
 
 // A CA, a node certificate it signs (SAN 127.0.0.1 and localhost, for both
 // server and client use), and a second CA with a client certificate of its

@@ -47,6 +47,15 @@ struct CommandResult {
 // Runs a command to completion, capturing stdout and stderr.
 CommandResult RunCommand(const std::vector<std::string>& argv);
 
+// How many times slower the binaries run in this build than in the regular
+// one: sanitized builds (RPGPE_SANITIZE=ON) run about this much slower, and
+// tests that size their work to fit a wall-clock budget divide it by this.
+#ifdef RPGPE_SANITIZED
+inline constexpr int kBuildSlowdown = 4;
+#else
+inline constexpr int kBuildSlowdown = 1;
+#endif
+
 // The whole file ("" when it cannot be read).
 std::string ReadFile(const std::string& path);
 
