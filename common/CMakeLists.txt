@@ -13,6 +13,7 @@ add_library(rpgpe_common
   names.cc
   optimizer.cc
   policy.cc
+  portable_math.cc
   random.cc
   rollout.cc
   rollout_backend.cc
@@ -32,5 +33,9 @@ target_link_libraries(rpgpe_common PUBLIC
 # vectorize them. Only element-wise work is vectorized (GCC keeps the order
 # of floating-point reductions without -ffast-math), so results are
 # bit-identical to -O2.
-set_source_files_properties(estimator.cc search_distribution.cc random.cc
+set_source_files_properties(estimator.cc search_distribution.cc
                             PROPERTIES COMPILE_OPTIONS "-O3")
+# The random streams must give the same bits on every platform and in the
+# Python port: no fused multiply-adds there (common/portable_math.h).
+set_source_files_properties(random.cc PROPERTIES COMPILE_OPTIONS "-O3;-ffp-contract=off")
+set_source_files_properties(portable_math.cc PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")

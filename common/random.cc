@@ -1,7 +1,8 @@
 #include "common/random.h"
 
 #include <cmath>
-#include <numbers>
+
+#include "common/portable_math.h"
 
 namespace rpgpe {
 namespace {
@@ -70,11 +71,16 @@ double RandomStream::Normal() {
     has_cached_normal_ = false;
     return cached_normal_;
   }
-  const double radius = std::sqrt(-2.0 * std::log(Uniform()));
-  const double angle = 2.0 * std::numbers::pi * Uniform();
-  cached_normal_ = radius * std::sin(angle);
+  // Box-Muller with rpgpe's own log and cos/sin (common/portable_math.h):
+  // correctly rounded operations only, so every platform draws the same bits.
+  // One Philox block (two uniforms) makes two normals.
+  const double radius = std::sqrt(-2.0 * PortableLog(Uniform()));
+  double cos_angle = 0.0;
+  double sin_angle = 0.0;
+  PortableCosSinTwoPi(Uniform(), &cos_angle, &sin_angle);
+  cached_normal_ = radius * sin_angle;
   has_cached_normal_ = true;
-  return radius * std::cos(angle);
+  return radius * cos_angle;
 }
 
 }  // namespace rpgpe

@@ -42,7 +42,11 @@ class RandomStream {
   uint64_t NextU64();
   // Uniform on (0, 1): never exactly 0 or 1.
   double Uniform();
-  // Standard normal (Box-Muller on two uniforms; the second value is cached).
+  // Standard normal: Box-Muller on the next two uniforms (one Philox block in
+  // a stream that only draws normals), with the log and cos/sin of
+  // common/portable_math.h; the second value (the sine) is cached. Draw k of
+  // a stream that only draws normals is therefore the cosine (k even) or sine
+  // (k odd) half of block k / 2: element j of a sample's noise is addressable.
   double Normal();
 
   // The stream this was created for (environments read it to tell training

@@ -7,12 +7,15 @@
 // fail one with probability ~6e-7 for an arbitrary seed.
 #include "common/random.h"
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdint>
+#include <iostream>
 #include <set>
 #include <vector>
 
+#include "common/portable_math.h"
 #include "gtest/gtest.h"
 
 namespace rpgpe {
@@ -193,6 +196,108 @@ TEST(RandomStream, NormalHasGaussianTails) {
   for (int i = 0; i < kDraws; ++i) beyond += std::abs(rng.Normal()) > 3.0;
   EXPECT_NEAR(static_cast<double>(beyond) / kDraws, kTail,
               5.0 * std::sqrt(kTail * (1.0 - kTail) / kDraws));
+}
+
+// ---------------------------------------------------- the portable functions
+
+// Distance in units in the last place between a double and a long double
+// reference (the ulp of the double nearest the reference).
+double UlpDistance(double value, long double reference) {
+  const double nearest = static_cast<double>(reference);
+  const double ulp = std::nextafter(std::abs(nearest), INFINITY) - std::abs(nearest);
+  return static_cast<double>(std::abs(static_cast<long double>(value) - reference) / ulp);
+}
+
+// PortableLog against glibc's logl (x87 extended precision: its own error,
+// under 1 ulp of long double, is 2^-11 of a double ulp) on every input the
+// Box-Muller transform sees (uniforms in (0, 1), across all their binades)
+// and beyond. The bound: 0.5 ulp from the final rounding, and the rounding of
+// the correction terms hfsq and s (hfsq + R), each at most |f| / 2 of the
+// result, under 0.5 ulp together: a faithful logarithm, within 1 ulp.
+TEST(PortableLog, IsWithinTwoUlpOfTheExactLogarithm) {
+  RandomStream rng(2026, 12, 15, StreamId::kEnvironmentSetup);
+  double worst = 0.0;
+  for (int i = 0; i < 1'000'000; ++i) {
+    // Uniform in (0, 1), then scaled into a random binade in [2^-60, 2^60).
+    const double u = rng.Uniform();
+    const int binade = static_cast<int>(rng.NextU64() % 121) - 60;
+    for (const double x : {u, std::ldexp(0.5 + 0.5 * u, binade)}) {
+      worst = std::max(worst, UlpDistance(PortableLog(x), std::log(static_cast<long double>(x))));
+    }
+  }
+  EXPECT_LT(worst, 1.0);
+  std::cout << "[ accuracy ] PortableLog: worst " << worst << " ulp" << std::endl;
+  EXPECT_EQ(PortableLog(1.0), 0.0);
+}
+
+// cos(2 pi u), sin(2 pi u) against long double references, including the
+// quadrant boundaries where the reduction switches branches. The bound: the
+// final rounding (0.5 ulp of 1, 1.1e-16), x = r fl(pi/2) rounded (0.5 ulp of
+// pi/4, 5.6e-17) and fl(pi/2)'s own error times |r| <= 1/2 (3.1e-17), and the
+// Horner steps (below 5e-17 after the factor x^2 <= 0.62): 2.5e-16 in all,
+// within 2 ulp of 1.
+TEST(PortableCosSinTwoPi, IsWithinTwoUlpOfOneOfTheExactValues) {
+  const long double kTwoPi = 6.283185307179586476925286766559L;
+  RandomStream rng(7, 7, 7, StreamId::kEnvironmentSetup);
+  double worst = 0.0;
+  auto check = [&](double u) {
+    double c = 0.0, s = 0.0;
+    PortableCosSinTwoPi(u, &c, &s);
+    const long double angle = kTwoPi * static_cast<long double>(u);
+    worst = std::max({worst, static_cast<double>(std::abs(c - std::cos(angle))),
+                      static_cast<double>(std::abs(s - std::sin(angle)))});
+  };
+  for (int i = 0; i < 1'000'000; ++i) check(rng.Uniform());
+  for (const double edge : {0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 0.75, 0.875}) {
+    check(edge);
+    check(std::nextafter(edge, 1.0));
+    if (edge > 0.0) check(std::nextafter(edge, 0.0));
+  }
+  check(0x1.fffffffffffffp-1);
+  EXPECT_LE(worst, 2.0 * 0x1.0p-52);
+  std::cout << "[ accuracy ] PortableCosSinTwoPi: worst absolute error " << worst << std::endl;
+  double c = 0.0, s = 0.0;
+  PortableCosSinTwoPi(0.0, &c, &s);
+  EXPECT_EQ(c, 1.0);
+  EXPECT_EQ(s, 0.0);
+}
+
+// Kolmogorov-Smirnov against the standard normal CDF: for n draws the
+// statistic D exceeds sqrt(-ln(alpha / 2) / (2n)) with probability at most
+// alpha (the asymptotic Kolmogorov bound); alpha = 1e-6 as for the 5-sigma
+// checks above.
+TEST(RandomStream, NormalPassesKolmogorovSmirnov) {
+  constexpr int kDraws = 200'000;
+  RandomStream rng(31, 4, 1, StreamId::kParameterNoise);
+  std::vector<double> z(kDraws);
+  for (double& v : z) v = rng.Normal();
+  std::sort(z.begin(), z.end());
+  double d = 0.0;
+  for (int i = 0; i < kDraws; ++i) {
+    const double cdf = 0.5 * std::erfc(-z[i] / std::sqrt(2.0));
+    d = std::max({d, cdf - static_cast<double>(i) / kDraws,
+                  static_cast<double>(i + 1) / kDraws - cdf});
+  }
+  EXPECT_LT(d, std::sqrt(-std::log(1e-6 / 2.0) / (2.0 * kDraws)));
+}
+
+// Deeper tails than the 3-sigma check: P(|Z| > 4) = 6.334e-5 and
+// P(|Z| > 4.5) = 6.795e-6 over 4e6 draws (expected counts 253 and 27), each a
+// binomial count within 5 standard errors.
+TEST(RandomStream, NormalHasGaussianFarTails) {
+  constexpr int kDraws = 4'000'000;
+  RandomStream rng(8, 8, 8, StreamId::kRollout);
+  int beyond4 = 0, beyond45 = 0;
+  for (int i = 0; i < kDraws; ++i) {
+    const double a = std::abs(rng.Normal());
+    beyond4 += a > 4.0;
+    beyond45 += a > 4.5;
+  }
+  for (const auto& [threshold, count] : {std::pair{4.0, beyond4}, std::pair{4.5, beyond45}}) {
+    const double p = std::erfc(threshold / std::sqrt(2.0));
+    EXPECT_NEAR(count, kDraws * p, 5.0 * std::sqrt(kDraws * p * (1.0 - p)))
+        << "P(|Z| > " << threshold << ")";
+  }
 }
 
 }  // namespace
