@@ -1,0 +1,27 @@
+set terminal pngcairo size 1200,1000 noenhanced font 'Sans,11'
+set output 'trajectories.png'
+set contour base
+set cntrparam levels 14
+unset surface
+set view map
+set table 'contours.dat'
+splot 'J.dat' using 1:2:3 with lines
+unset table
+unset contour
+set surface
+set multiplot layout 2,2 title 'Fig. 1: parameter paths over 20 iterations (lq, N = 10; background: J(eta, tau))'
+set xlabel 'eta'
+set ylabel 'tau'
+set xrange [-2.2772439417419066:5.2855361342501599]
+set yrange [0.01:2.8582948505539192]
+set palette rgb 33,13,10
+unset key
+set title 'PGPE'
+plot 'J.dat' using 1:2:3 with image, 'contours.dat' with lines lc rgb '#606060', for [s=0:2] 'trajectories-path-pgpe.dat' index s with linespoints pt 7 ps 0.6 lw 2 lc s+1
+set title 'PGPE_OB'
+plot 'J.dat' using 1:2:3 with image, 'contours.dat' with lines lc rgb '#606060', for [s=0:2] 'trajectories-path-pgpe-ob.dat' index s with linespoints pt 7 ps 0.6 lw 2 lc s+1
+set title 'R-PGPE'
+plot 'J.dat' using 1:2:3 with image, 'contours.dat' with lines lc rgb '#606060', for [s=0:2] 'trajectories-path-r-pgpe.dat' index s with linespoints pt 7 ps 0.6 lw 2 lc s+1
+set title 'R-PGPE_OB'
+plot 'J.dat' using 1:2:3 with image, 'contours.dat' with lines lc rgb '#606060', for [s=0:2] 'trajectories-path-r-pgpe-ob.dat' index s with linespoints pt 7 ps 0.6 lw 2 lc s+1
+unset multiplot
