@@ -1,5 +1,6 @@
 #include "common/environment.h"
 
+#include <algorithm>
 #include <cmath>
 #include <utility>
 
@@ -18,6 +19,52 @@ absl::Status UnknownName(const std::string& name, const std::vector<std::string>
 
 }  // namespace
 
+std::map<std::string, double> EnvironmentInfo::DefaultParams() const {
+  std::map<std::string, double> out;
+  for (const EnvParam& p : params) out[p.name] = p.default_value;
+  return out;
+}
+
+std::string DescribeRange(const EnvParam& p) {
+  const bool has_min = std::isfinite(p.min);
+  const bool has_max = std::isfinite(p.max);
+  if (has_min && has_max) {
+    return absl::StrCat("in ", p.min_exclusive ? "(" : "[", p.min, ", ", p.max,
+                        p.max_exclusive ? ")" : "]");
+  }
+  if (has_min) return absl::StrCat(p.min_exclusive ? "> " : ">= ", p.min);
+  if (has_max) return absl::StrCat(p.max_exclusive ? "< " : "<= ", p.max);
+  return "any";
+}
+
+absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
+    const EnvironmentInfo& info, const std::map<std::string, double>& params) {
+  std::map<std::string, double> resolved = info.DefaultParams();
+  for (const auto& [name, value] : params) {
+    const auto param = std::find_if(info.params.begin(), info.params.end(),
+                                    [&](const EnvParam& p) { return p.name == name; });
+    if (param == info.params.end()) {
+      std::vector<std::string> accepted;
+      for (const EnvParam& p : info.params) accepted.push_back(p.name);
+      return absl::InvalidArgumentError(absl::StrCat(
+          "env.params: unknown parameter ", QuoteForMessage(name), " for ", info.name,
+          "; accepted: ", accepted.empty() ? "none" : absl::StrJoin(accepted, ", ")));
+    }
+    if (!std::isfinite(value)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("env.params.", name, ": must be a finite number, got ", value));
+    }
+    const bool above_min = param->min_exclusive ? value > param->min : value >= param->min;
+    const bool below_max = param->max_exclusive ? value < param->max : value <= param->max;
+    if (!above_min || !below_max) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "env.params.", name, ": must be finite and ", DescribeRange(*param), ", got ", value));
+    }
+    resolved[name] = value;
+  }
+  return resolved;
+}
+
 // EnvironmentRegistry::Global() is defined with the built-in list in
 // environments/builtin.cc.
 
@@ -30,25 +77,9 @@ absl::StatusOr<std::unique_ptr<Environment>> EnvironmentRegistry::Create(const E
   const auto it = entries_.find(env.name);
   if (it == entries_.end()) return UnknownName(env.name, Names());
   const auto& [info, factory] = it->second;
-
-  // Every accepted parameter, the given ones over the defaults.
-  EnvSpec resolved{env.name, info.default_params};
-  for (const auto& [param, value] : env.params) {
-    const auto known = resolved.params.find(param);
-    if (known == resolved.params.end()) {
-      std::vector<std::string> accepted;
-      for (const auto& [name, unused] : info.default_params) accepted.push_back(name);
-      return absl::InvalidArgumentError(
-          absl::StrCat("env.params: unknown parameter ", QuoteForMessage(param), " for ", env.name,
-                       "; accepted: ", absl::StrJoin(accepted, ", ")));
-    }
-    if (!std::isfinite(value)) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("env.params.", param, ": must be a finite number, got ", value));
-    }
-    known->second = value;
-  }
-  return factory(resolved);
+  absl::StatusOr<std::map<std::string, double>> params = ResolveEnvParams(info, env.params);
+  if (!params.ok()) return params.status();
+  return factory(EnvSpec{env.name, *std::move(params)});
 }
 
 absl::StatusOr<EnvironmentInfo> EnvironmentRegistry::Info(const std::string& name) const {

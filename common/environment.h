@@ -15,6 +15,7 @@
 
 #include <Eigen/Core>
 #include <functional>
+#include <limits>
 #include <map>
 #include <memory>
 #include <string>
@@ -66,15 +67,52 @@ struct EnvironmentDefaults {
   std::vector<std::vector<double>> default_rbf_centers;
 };
 
+// One numeric parameter an environment accepts, with its range (inclusive
+// unless the bound is marked exclusive; infinite bounds mean unbounded).
+struct EnvParam {
+  std::string name;
+  double default_value = 0.0;
+  double min = -std::numeric_limits<double>::infinity();
+  double max = std::numeric_limits<double>::infinity();
+  bool min_exclusive = false;
+  bool max_exclusive = false;
+  std::string doc;  // one line: what it means, its unit
+};
+
+// What an environment is, as a worker announces it and a job is resolved
+// against (the coordinator sizes the policy and checks parameters from this
+// alone; it never runs the environment).
 struct EnvironmentInfo {
   std::string name;
+  // Changes whenever the dynamics or their parameters change meaning; a job
+  // runs only on workers offering its environment at the version (and
+  // fingerprint, environment_fingerprint.h) it was resolved against.
+  std::string version = "1";
   std::string description;
-  // Accepted parameters and their default values.
-  std::map<std::string, double> default_params;
+  std::vector<EnvParam> params;  // every accepted parameter, sorted by name
   EnvironmentDefaults defaults;
   int state_dim = 0;
   int action_dim = 0;
+  // Per state dimension, the range the observations usually take (for
+  // sizing RBF grids); empty when unknown.
+  std::vector<double> observation_low, observation_high;
+  // Hash of probe rollouts (environment_fingerprint.h); empty until a worker
+  // has computed it.
+  std::string fingerprint;
+
+  // name -> default value of every parameter.
+  std::map<std::string, double> DefaultParams() const;
 };
+
+// Every accepted parameter of `info`, the given ones over the defaults.
+// InvalidArgument naming `env.params` (an unknown parameter, listing the
+// accepted ones) or `env.params.NAME` (non-finite, or outside its range,
+// which the message states).
+absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
+    const EnvironmentInfo& info, const std::map<std::string, double>& params);
+
+// A parameter's range as text, e.g. ">= 0", "in (0, 100]", "any".
+std::string DescribeRange(const EnvParam& param);
 
 using EnvironmentFactory =
     std::function<absl::StatusOr<std::unique_ptr<Environment>>(const EnvSpec&)>;
@@ -88,14 +126,14 @@ class EnvironmentRegistry {
   // (environments/builtin.cc) registered on first use.
   static EnvironmentRegistry& Global();
 
-  // Adds or replaces the environment `info.name`. info.default_params lists
-  // every accepted parameter.
+  // Adds or replaces the environment `info.name`. info.params lists every
+  // accepted parameter with its range.
   void Register(EnvironmentInfo info, EnvironmentFactory factory);
 
-  // InvalidArgument naming `env.name` (unknown name), `env.params` (unknown
-  // parameter) or `env.params.NAME` (non-finite value, or out of the range
-  // the environment accepts). The factory is called with every accepted
-  // parameter present (defaults filled in) and every value finite.
+  // InvalidArgument naming `env.name` (unknown name), or as
+  // ResolveEnvParams. The factory is called with every accepted parameter
+  // present (defaults filled in) and within its declared range; it checks
+  // only what the ranges cannot say (e.g. brush's r_max >= r_min).
   absl::StatusOr<std::unique_ptr<Environment>> Create(const EnvSpec& env) const;
   // InvalidArgument naming `env.name` for an unknown name.
   absl::StatusOr<EnvironmentInfo> Info(const std::string& name) const;

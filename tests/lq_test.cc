@@ -36,8 +36,8 @@ TEST(Lq, DimensionsAndDefaults) {
   EXPECT_EQ(info->defaults.discount, 0.99);
   EXPECT_EQ(info->defaults.features, "identity");
   EXPECT_FALSE(info->defaults.bias);
-  EXPECT_EQ(info->default_params.at("noise"), 0.3);
-  EXPECT_EQ(info->default_params.at("initial_std"), 1.0);
+  EXPECT_EQ(info->DefaultParams().at("noise"), 0.3);
+  EXPECT_EQ(info->DefaultParams().at("initial_std"), 1.0);
 }
 
 // The paper's policy a = theta s: d = 1.

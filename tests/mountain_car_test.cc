@@ -228,7 +228,7 @@ TEST(MountainCar, RejectsBadParametersNamingTheField) {
       {"friction", -0.1, "env.params.friction: must be finite and >= 0, got -0.1"},
       {"goal", 0.6, "env.params.goal: must be finite and in (-1.2, 0.5], got 0.6"},
       {"goal", -1.2, "env.params.goal: must be finite and in (-1.2, 0.5], got -1.2"},
-      {"max_force", -1.0, "env.params.max_force: must be finite and >= 0 (0: unbounded), got -1"},
+      {"max_force", -1.0, "env.params.max_force: must be finite and >= 0, got -1"},
       {"dt", std::nan(""), "env.params.dt: must be a finite number, got nan"},
       {"mass", INFINITY, "env.params.mass: must be a finite number, got inf"},
   };

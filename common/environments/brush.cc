@@ -24,27 +24,45 @@ struct ParamField {
   double lo;  // accepted range [lo, hi]
   double hi;
   bool lo_open;  // (lo, hi]
+  const char* doc;
 };
 
 constexpr ParamField kFields[] = {
-    {"r_min", &BrushParams::r_min, 0.0, 100.0, true},
-    {"r_max", &BrushParams::r_max, 0.0, 100.0, true},
-    {"initial_radius", &BrushParams::initial_radius, 0.0, 1.0, true},
-    {"start_offset", &BrushParams::start_offset, 0.0, 0.9, false},
-    {"start_heading", &BrushParams::start_heading, 0.0, kPi, false},
-    {"turn_scale", &BrushParams::turn_scale, 0.0, 100.0, true},
-    {"radius_scale", &BrushParams::radius_scale, 0.0, 100.0, true},
-    {"rotation_scale", &BrushParams::rotation_scale, 0.0, 100.0, true},
-    {"max_turn", &BrushParams::max_turn, 0.0, kPi, true},
-    {"max_log_radius_change", &BrushParams::max_log_radius_change, 0.0, 2.0, false},
-    {"max_rotation", &BrushParams::max_rotation, 0.0, kPi, false},
-    {"epsilon", &BrushParams::epsilon, 0.0, 10.0, true},
-    {"backward_tolerance", &BrushParams::backward_tolerance, 0.0, 10.0, false},
-    {"coverage_weight", &BrushParams::coverage_weight, 0.0, 100.0, false},
-    {"target_fill", &BrushParams::target_fill, 0.0, 1.0, true},
+    {"r_min", &BrushParams::r_min, 0.0, 100.0, true, "smallest footprint radius"},
+    {"r_max", &BrushParams::r_max, 0.0, 100.0, true, "largest footprint radius (>= r_min)"},
+    {"initial_radius", &BrushParams::initial_radius, 0.0, 1.0, true, "start radius as a fraction of the stroke width w(0)"},
+    {"start_offset", &BrushParams::start_offset, 0.0, 0.9, false, "start centre offset, U(-1, 1) times this times w(0)"},
+    {"start_heading", &BrushParams::start_heading, 0.0, kPi, false, "start heading perturbation, U(-1, 1) times this (radians)"},
+    {"turn_scale", &BrushParams::turn_scale, 0.0, 100.0, true, "[ours] scale of the turn action before clipping"},
+    {"radius_scale", &BrushParams::radius_scale, 0.0, 100.0, true, "[ours] scale of the radius action before clipping"},
+    {"rotation_scale", &BrushParams::rotation_scale, 0.0, 100.0, true, "[ours] scale of the rotation action before clipping"},
+    {"max_turn", &BrushParams::max_turn, 0.0, kPi, true, "largest turn per step (radians)"},
+    {"max_log_radius_change", &BrushParams::max_log_radius_change, 0.0, 2.0, false, "largest |log r change| per step"},
+    {"max_rotation", &BrushParams::max_rotation, 0.0, kPi, false, "largest rotation per step (radians)"},
+    {"epsilon", &BrushParams::epsilon, 0.0, 10.0, true, "reward denominator offset"},
+    {"backward_tolerance", &BrushParams::backward_tolerance, 0.0, 10.0, false, "backward motion tolerated before blocking (radii)"},
+    {"coverage_weight", &BrushParams::coverage_weight, 0.0, 100.0, false, "[ours] weight of the coverage term in E_location (0: the note's)"},
+    {"target_fill", &BrushParams::target_fill, 0.0, 1.0, true, "[ours] target radius as a fraction of the stroke width"},
 };
 
 }  // namespace
+
+std::vector<EnvParam> BrushParams::Schema() {
+  const BrushParams p;
+  std::vector<EnvParam> out;
+  for (const ParamField& f : kFields) {
+    out.push_back({.name = f.name,
+                   .default_value = p.*(f.field),
+                   .min = f.lo,
+                   .max = f.hi,
+                   .min_exclusive = f.lo_open,
+                   .max_exclusive = false,
+                   .doc = f.doc});
+  }
+  std::sort(out.begin(), out.end(),
+            [](const EnvParam& a, const EnvParam& b) { return a.name < b.name; });
+  return out;
+}
 
 std::map<std::string, double> BrushParams::Defaults() {
   const BrushParams p;
@@ -193,7 +211,7 @@ void RegisterBrush(EnvironmentRegistry* registry) {
   info.description =
       "Sumi-e brush agent (paper 4.3), our reconstruction (docs/brush.md): a footprint "
       "follows a stroke shape; 6 features, 3-D action, smoothness reward";
-  info.default_params = BrushParams::Defaults();
+  info.params = BrushParams::Schema();
   info.defaults = {.horizon = 30,
                    .discount = 0.99,
                    .features = "identity",

@@ -67,7 +67,9 @@ struct BrushParams {
   double coverage_weight = 1.0;
   double target_fill = 0.6;
 
-  // As EnvSpec parameters (names and defaults).
+  // As EnvSpec parameters: names, defaults, ranges and docs (sorted by
+  // name), and name -> default.
+  static std::vector<EnvParam> Schema();
   static std::map<std::string, double> Defaults();
   static absl::StatusOr<BrushParams> FromEnvParams(const std::map<std::string, double>& params);
 };

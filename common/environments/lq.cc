@@ -38,18 +38,8 @@ class LqEnvironment : public Environment {
 };
 
 absl::StatusOr<std::unique_ptr<Environment>> MakeLq(const EnvSpec& spec) {
-  // The registry guarantees both parameters are present and finite.
-  const double noise = spec.params.at("noise");
-  const double initial_std = spec.params.at("initial_std");
-  if (noise < 0.0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("env.params.noise: must be finite and >= 0, got ", noise));
-  }
-  if (initial_std < 0.0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("env.params.initial_std: must be finite and >= 0, got ", initial_std));
-  }
-  return std::make_unique<LqEnvironment>(noise, initial_std);
+  // The registry guarantees both parameters are present and within range.
+  return std::make_unique<LqEnvironment>(spec.params.at("noise"), spec.params.at("initial_std"));
 }
 
 }  // namespace
@@ -60,7 +50,10 @@ void RegisterLq(EnvironmentRegistry* registry) {
   info.description =
       "Illustrative 1-D task (paper 4.1): s' = s + a + N(0, noise^2), "
       "r = exp(-s^2/2 - a^2/2) + 1, s1 ~ N(0, initial_std^2)";
-  info.default_params = {{"noise", 0.3}, {"initial_std", 1.0}};
+  info.params = {
+      {.name = "initial_std", .default_value = 1.0, .min = 0.0, .doc = "std of the start state s1"},
+      {.name = "noise", .default_value = 0.3, .min = 0.0, .doc = "std of the transition noise"},
+  };
   info.defaults = {.horizon = 10,
                    .discount = 0.99,
                    .features = "identity",

@@ -65,25 +65,13 @@ class MountainCar : public Environment {
   const MountainCarParams p_;
 };
 
-absl::Status OutOfRange(const char* param, const char* range, double value) {
-  return absl::InvalidArgumentError(
-      absl::StrCat("env.params.", param, ": must be finite and ", range, ", got ", value));
-}
-
 absl::StatusOr<std::unique_ptr<Environment>> MakeMountainCar(const EnvSpec& spec) {
-  // The registry guarantees every parameter is present and finite.
+  // The registry guarantees every parameter is present and within range.
   const MountainCarParams p{.mass = spec.params.at("mass"),
                             .friction = spec.params.at("friction"),
                             .dt = spec.params.at("dt"),
                             .goal = spec.params.at("goal"),
                             .max_force = spec.params.at("max_force")};
-  if (p.mass <= 0.0) return OutOfRange("mass", "> 0", p.mass);
-  if (p.friction < 0.0) return OutOfRange("friction", ">= 0", p.friction);
-  if (p.dt <= 0.0) return OutOfRange("dt", "> 0", p.dt);
-  if (p.goal <= kMinPosition || p.goal > kMaxPosition) {
-    return OutOfRange("goal", "in (-1.2, 0.5]", p.goal);
-  }
-  if (p.max_force < 0.0) return OutOfRange("max_force", ">= 0 (0: unbounded)", p.max_force);
   return std::make_unique<MountainCar>(p);
 }
 
@@ -95,8 +83,19 @@ void RegisterMountainCar(EnvironmentRegistry* registry) {
   info.description =
       "Mountain car (paper 4.2): state (x, v), 1-D force, +1 and episode end on "
       "reaching x >= goal, -1 otherwise; starts at x = -pi/6, v = 0";
-  info.default_params = {
-      {"mass", 0.2}, {"friction", 0.3}, {"dt", 0.1}, {"goal", 0.45}, {"max_force", 0.0}};
+  info.params = {
+      {.name = "dt", .default_value = 0.1, .min = 0.0, .min_exclusive = true,
+       .doc = "time step (s)"},
+      {.name = "friction", .default_value = 0.3, .min = 0.0, .doc = "friction coefficient k"},
+      {.name = "goal", .default_value = 0.45, .min = kMinPosition, .max = kMaxPosition,
+       .min_exclusive = true, .doc = "position that ends the episode with +1"},
+      {.name = "mass", .default_value = 0.2, .min = 0.0, .min_exclusive = true,
+       .doc = "mass of the car"},
+      {.name = "max_force", .default_value = 0.0, .min = 0.0,
+       .doc = "the action is clipped to [-max_force, max_force] (0: unbounded)"},
+  };
+  info.observation_low = {kMinPosition, -kMaxSpeed};
+  info.observation_high = {kMaxPosition, kMaxSpeed};
   info.defaults = {.horizon = 40,
                    .discount = 0.95,
                    .features = "rbf",

@@ -44,12 +44,8 @@ class SyntheticEnvironment : public Environment {
 };
 
 absl::StatusOr<std::unique_ptr<Environment>> MakeSynthetic(const EnvSpec& spec) {
-  const double step_us = spec.params.at("step_us");
-  if (step_us < 0 || step_us > 1e6) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("env.params.step_us: must be in [0, 1000000], got ", step_us));
-  }
-  return std::make_unique<SyntheticEnvironment>(kSyntheticStateDim, step_us);
+  // The registry guarantees step_us is present and within range.
+  return std::make_unique<SyntheticEnvironment>(kSyntheticStateDim, spec.params.at("step_us"));
 }
 
 }  // namespace
@@ -58,7 +54,11 @@ void RegisterSynthetic(EnvironmentRegistry* registry) {
   EnvironmentInfo info;
   info.name = "synthetic";
   info.description = "Benchmark environment: 4-D state, 1-D action, busy-wait step_us per step";
-  info.default_params = {{"step_us", 0}};
+  info.params = {{.name = "step_us",
+                  .default_value = 0.0,
+                  .min = 0.0,
+                  .max = 1e6,
+                  .doc = "busy-wait per step (microseconds)"}};
   info.defaults = {.horizon = 10,
                    .discount = 0.99,
                    .features = "identity",
