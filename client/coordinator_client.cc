@@ -189,6 +189,20 @@ absl::StatusOr<std::vector<WorkerInfo>> CoordinatorClient::Workers(
   return workers;
 }
 
+absl::StatusOr<std::vector<EnvironmentOffer>> CoordinatorClient::Environments() {
+  v1::ListEnvironmentsResponse response;
+  if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::ListEnvironments,
+                            v1::ListEnvironmentsRequest(), &response, options_);
+      !s.ok()) {
+    return s;
+  }
+  std::vector<EnvironmentOffer> offers;
+  for (const v1::EnvironmentOffer& o : response.offers()) {
+    offers.push_back(EnvironmentOfferFromProto(o));
+  }
+  return offers;
+}
+
 absl::StatusOr<std::vector<std::string>> CoordinatorClient::ReleaseWorker(
     const std::string& identity_or_id) {
   v1::ReleaseWorkerRequest request;

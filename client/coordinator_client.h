@@ -86,6 +86,8 @@ class CoordinatorClient {
   // identities (some may have no live worker).
   absl::StatusOr<std::vector<WorkerInfo>> Workers(
       std::vector<QuarantineInfo>* quarantined = nullptr);
+  // The catalog of what live workers offer (ListEnvironments).
+  absl::StatusOr<std::vector<EnvironmentOffer>> Environments();
   // Lifts the quarantine of an identity or of a worker id's identity; the
   // identities released (NotFound when none was quarantined).
   absl::StatusOr<std::vector<std::string>> ReleaseWorker(const std::string& identity_or_id);

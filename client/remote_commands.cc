@@ -1,5 +1,6 @@
 #include "client/remote_commands.h"
 
+#include <algorithm>
 #include <chrono>
 #include <iostream>
 #include <memory>
@@ -8,12 +9,15 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "client/command.h"
 #include "client/coordinator_client.h"
 #include "client/job_flags.h"
 #include "client/output.h"
+#include "common/environment.h"
+#include "common/environment_fingerprint.h"
 #include "common/names.h"
 #include "proto/convert.h"
 
@@ -315,6 +319,104 @@ int RunWorkers(const WorkersOptions& options) {
   });
 }
 
+struct EnvsOptions {
+  explicit EnvsOptions(CLI::App* app) : remote(app) {
+    app->add_option("name", name, "show this environment's parameters with their ranges and docs");
+    app->add_flag("--local", local,
+                  "the environments compiled into this rpgpe (what `rpgpe local` runs), "
+                  "fingerprinted here, instead of the coordinator's catalog");
+  }
+  RemoteFlags remote;
+  std::string name;
+  bool local = false;
+};
+
+// The environments compiled into this binary, fingerprinted here, as the
+// offers of one local "worker".
+absl::StatusOr<std::vector<EnvironmentOffer>> LocalCatalog() {
+  absl::StatusOr<std::vector<EnvironmentInfo>> catalog = FingerprintedCatalog();
+  if (!catalog.ok()) return catalog.status();
+  std::vector<EnvironmentOffer> offers;
+  for (EnvironmentInfo& info : *catalog) offers.push_back({std::move(info), {"local"}, {"local"}});
+  return offers;
+}
+
+void PrintOffers(const std::vector<EnvironmentOffer>& offers, const std::string& name) {
+  if (name.empty()) {
+    std::cout << absl::StrFormat("%-14s %-8s %-20s %-6s %-6s %-8s %s\n", "NAME", "VERSION",
+                                 "FINGERPRINT", "STATE", "ACTION", "HORIZON", "WORKERS");
+    for (const EnvironmentOffer& o : offers) {
+      const EnvironmentInfo& e = o.descriptor;
+      std::cout << absl::StrFormat("%-14s %-8s %-20s %-6d %-6d %-8d %s\n", e.name, e.version,
+                                   e.fingerprint, e.state_dim, e.action_dim, e.defaults.horizon,
+                                   absl::StrJoin(o.worker_names, ", "));
+    }
+    std::cout << "\n`rpgpe envs NAME` shows an environment's parameters (set them with "
+                 "--env-param NAME=VALUE)\n";
+    return;
+  }
+  for (const EnvironmentOffer& o : offers) {
+    const EnvironmentInfo& e = o.descriptor;
+    if (e.name != name) continue;
+    std::cout << e.name << " " << e.version << " (" << e.fingerprint << "): " << e.description
+              << "\n  state " << e.state_dim << ", action " << e.action_dim << "; default horizon "
+              << e.defaults.horizon << ", discount " << e.defaults.discount << ", features "
+              << e.defaults.features << (e.defaults.bias ? " with a bias" : "")
+              << "\n  offered by: " << absl::StrJoin(o.worker_names, ", ") << "\n";
+    if (e.params.empty()) {
+      std::cout << "  no parameters\n";
+      continue;
+    }
+    std::cout << absl::StrFormat("  %-24s %-10s %-20s %s\n", "PARAMETER", "DEFAULT", "RANGE",
+                                 "MEANING");
+    for (const EnvParam& p : e.params) {
+      std::cout << absl::StrFormat("  %-24s %-10g %-20s %s\n", p.name, p.default_value,
+                                   DescribeRange(p), p.doc);
+    }
+  }
+}
+
+int ShowOffers(const std::vector<EnvironmentOffer>& offers, const EnvsOptions& options,
+               OutputFormat format) {
+  if (!options.name.empty() &&
+      std::none_of(offers.begin(), offers.end(),
+                   [&](const EnvironmentOffer& o) { return o.descriptor.name == options.name; })) {
+    std::vector<std::string> names;
+    for (const EnvironmentOffer& o : offers) names.push_back(o.descriptor.name);
+    return Fail(absl::NotFoundError(
+        absl::StrCat("no environment ", QuoteForMessage(options.name), " is offered",
+                     options.local ? " by this rpgpe" : " by a live worker",
+                     "; offered: ", names.empty() ? "none" : absl::StrJoin(names, ", "))));
+  }
+  if (format == OutputFormat::kJson) {
+    // One line per offer.
+    for (const EnvironmentOffer& o : offers) {
+      if (options.name.empty() || o.descriptor.name == options.name) {
+        std::cout << ToJson(EnvironmentOfferToProto(o)) << "\n";
+      }
+    }
+  } else {
+    PrintOffers(offers, options.name);
+  }
+  std::cout << std::flush;
+  return kExitOk;
+}
+
+int RunEnvs(const EnvsOptions& options) {
+  if (options.local) {
+    absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", options.remote.output);
+    if (!format.ok()) return ReportError(format.status(), kExitUsage);
+    absl::StatusOr<std::vector<EnvironmentOffer>> offers = LocalCatalog();
+    if (!offers.ok()) return Fail(offers.status());
+    return ShowOffers(*offers, options, *format);
+  }
+  return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
+    absl::StatusOr<std::vector<EnvironmentOffer>> offers = client.Environments();
+    if (!offers.ok()) return Fail(offers.status());
+    return ShowOffers(*offers, options, format);
+  });
+}
+
 template <typename Options>
 void AddCommand(CLI::App& app, const char* name, const char* help, int (*run)(const Options&)) {
   CLI::App* sub = app.add_subcommand(name, help);
@@ -338,6 +440,10 @@ void RegisterRemoteCommands(CLI::App& app) {
              "List the connected rollout workers and quarantined identities; --release lifts a "
              "quarantine",
              &RunWorkers);
+  AddCommand(app, "envs",
+             "List the environments the live workers offer (name, version, fingerprint, "
+             "parameters); --local for those compiled into this rpgpe",
+             &RunEnvs);
 }
 
 }  // namespace rpgpe

@@ -3,6 +3,7 @@
 add_library(rpgpe_common
   brush/shape.cc
   environment.cc
+  environment_fingerprint.cc
   environments/brush.cc
   environments/builtin.cc
   environments/lq.cc

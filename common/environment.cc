@@ -65,6 +65,72 @@ absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
   return resolved;
 }
 
+absl::Status ValidateEnvironmentInfo(const EnvironmentInfo& info) {
+  constexpr size_t kMaxName = 128, kMaxText = 4096, kMaxParams = 256, kMaxCentres = 4096;
+  auto bad = [&](absl::string_view field, absl::string_view what) {
+    return absl::InvalidArgumentError(absl::StrCat("environment ", QuoteForMessage(info.name),
+                                                   ": ", field, ": ", what));
+  };
+  if (info.name.empty() || info.name.size() > kMaxName) {
+    return absl::InvalidArgumentError("environment name: must be 1 to 128 bytes");
+  }
+  if (info.version.empty() || info.version.size() > kMaxName) {
+    return bad("version", "must be 1 to 128 bytes");
+  }
+  if (info.description.size() > kMaxText) return bad("description", "at most 4096 bytes");
+  if (info.fingerprint.size() > kMaxName) return bad("fingerprint", "at most 128 bytes");
+  if (info.params.size() > kMaxParams) return bad("params", "at most 256 parameters");
+  for (size_t i = 0; i < info.params.size(); ++i) {
+    const EnvParam& p = info.params[i];
+    if (p.name.empty() || p.name.size() > kMaxName) return bad("params", "names of 1 to 128 bytes");
+    if (p.doc.size() > kMaxText) return bad(absl::StrCat("params.", p.name), "doc too long");
+    for (size_t j = 0; j < i; ++j) {
+      if (info.params[j].name == p.name) return bad("params", absl::StrCat("'", p.name, "' twice"));
+    }
+    if (std::isnan(p.min) || std::isnan(p.max) || p.min > p.max) {
+      return bad(absl::StrCat("params.", p.name), "min and max must be ordered numbers");
+    }
+    if (!ResolveEnvParams(info, {{p.name, p.default_value}}).ok()) {
+      return bad(absl::StrCat("params.", p.name), "the default is outside its own range");
+    }
+  }
+  if (info.state_dim < 1 || info.state_dim > kMaxEnvDim) {
+    return bad("state_dim", absl::StrCat("must be in [1, ", kMaxEnvDim, "]"));
+  }
+  if (info.action_dim < 1 || info.action_dim > kMaxEnvDim) {
+    return bad("action_dim", absl::StrCat("must be in [1, ", kMaxEnvDim, "]"));
+  }
+  if (info.defaults.horizon < 1 || info.defaults.horizon > 1'000'000) {
+    return bad("default_horizon", "must be in [1, 1000000]");
+  }
+  if (!(info.defaults.discount > 0.0 && info.defaults.discount <= 1.0)) {
+    return bad("default_discount", "must be in (0, 1]");
+  }
+  if (info.defaults.features.size() > kMaxName) return bad("default_features", "too long");
+  if (!info.defaults.default_rbf_centers.empty()) {
+    if (info.defaults.default_rbf_centers.size() != static_cast<size_t>(info.state_dim)) {
+      return bad("default_rbf_centers", "one grid per state dimension");
+    }
+    for (const std::vector<double>& grid : info.defaults.default_rbf_centers) {
+      if (grid.empty() || grid.size() > kMaxCentres) {
+        return bad("default_rbf_centers", "1 to 4096 centres per dimension");
+      }
+      for (double c : grid) {
+        if (!std::isfinite(c)) return bad("default_rbf_centers", "must be finite");
+      }
+    }
+  }
+  for (const std::vector<double>* bounds : {&info.observation_low, &info.observation_high}) {
+    if (!bounds->empty() && bounds->size() != static_cast<size_t>(info.state_dim)) {
+      return bad("observation bounds", "empty or one per state dimension");
+    }
+  }
+  if (info.observation_low.size() != info.observation_high.size()) {
+    return bad("observation bounds", "low and high must both be given, or neither");
+  }
+  return absl::OkStatus();
+}
+
 // EnvironmentRegistry::Global() is defined with the built-in list in
 // environments/builtin.cc.
 

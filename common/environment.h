@@ -111,6 +111,15 @@ struct EnvironmentInfo {
 absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
     const EnvironmentInfo& info, const std::map<std::string, double>& params);
 
+// OK, or InvalidArgument naming the field of a descriptor that a worker
+// announced and is malformed or too large: name and version (1 to 128
+// bytes), at most kMaxEnvParams parameters with distinct names and finite
+// defaults within their ranges, dimensions in [1, kMaxEnvDim], horizon in
+// [1, 1000000], discount in (0, 1], observation bounds empty or one per
+// state dimension, strings and RBF grids bounded.
+absl::Status ValidateEnvironmentInfo(const EnvironmentInfo& info);
+inline constexpr int kMaxEnvDim = 1'000'000;
+
 // A parameter's range as text, e.g. ">= 0", "in (0, 100]", "any".
 std::string DescribeRange(const EnvParam& param);
 

@@ -7,6 +7,9 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
+
+#include "common/environment.h"
 
 namespace rpgpe {
 
@@ -15,6 +18,17 @@ struct WorkerHello {
   std::string name;  // free-form: host name and pid by default
   int threads = 1;   // rollouts it runs in parallel
   std::string version;
+  // What it can run, each with its fingerprint (ValidateEnvironmentInfo
+  // holds for every entry the coordinator accepts).
+  std::vector<EnvironmentInfo> environments;
+};
+
+// One environment as the live workers offer it: the workers that announced
+// the same name, version and fingerprint.
+struct EnvironmentOffer {
+  EnvironmentInfo descriptor;
+  std::vector<std::string> worker_ids;
+  std::vector<std::string> worker_names;
 };
 
 struct WorkerInfo {
@@ -35,6 +49,9 @@ struct WorkerInfo {
   std::string quarantine_reason;
   int64_t quarantined_until_unix_ms = 0;
   int consecutive_failures = 0;  // of its identity, since its last answered chunk
+  // What it offers, as "name@version" (the catalog, ListEnvironments, has
+  // the descriptors).
+  std::vector<std::string> environments;
 };
 
 // A quarantined identity: its workers get no chunks until `until_unix_ms`

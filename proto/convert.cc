@@ -488,6 +488,7 @@ v1::WorkerInfo WorkerInfoToProto(const WorkerInfo& w) {
   p.set_quarantine_reason(w.quarantine_reason);
   p.set_quarantined_until_unix_ms(w.quarantined_until_unix_ms);
   p.set_consecutive_failures(w.consecutive_failures);
+  for (const std::string& e : w.environments) p.add_environments(e);
   return p;
 }
 
@@ -507,6 +508,7 @@ WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& p) {
   w.quarantine_reason = p.quarantine_reason();
   w.quarantined_until_unix_ms = p.quarantined_until_unix_ms();
   w.consecutive_failures = p.consecutive_failures();
+  w.environments.assign(p.environments().begin(), p.environments().end());
   return w;
 }
 
@@ -542,16 +544,96 @@ QuarantineInfo QuarantineInfoFromProto(const v1::QuarantineInfo& p) {
   return QuarantineInfo{p.identity(), p.reason(), p.until_unix_ms()};
 }
 
+v1::EnvironmentDescriptor EnvironmentInfoToProto(const EnvironmentInfo& e) {
+  v1::EnvironmentDescriptor p;
+  p.set_name(e.name);
+  p.set_version(e.version);
+  p.set_description(e.description);
+  for (const EnvParam& param : e.params) {
+    v1::EnvironmentParameter* q = p.add_params();
+    q->set_name(param.name);
+    q->set_default_value(param.default_value);
+    q->set_min(param.min);
+    q->set_max(param.max);
+    q->set_min_exclusive(param.min_exclusive);
+    q->set_max_exclusive(param.max_exclusive);
+    q->set_doc(param.doc);
+  }
+  p.set_state_dim(e.state_dim);
+  p.set_action_dim(e.action_dim);
+  p.set_default_horizon(e.defaults.horizon);
+  p.set_default_discount(e.defaults.discount);
+  p.set_default_features(e.defaults.features);
+  p.set_default_bias(e.defaults.bias);
+  for (const std::vector<double>& grid : e.defaults.default_rbf_centers) {
+    p.add_default_rbf_centers()->mutable_values()->Add(grid.begin(), grid.end());
+  }
+  p.mutable_observation_low()->Add(e.observation_low.begin(), e.observation_low.end());
+  p.mutable_observation_high()->Add(e.observation_high.begin(), e.observation_high.end());
+  p.set_fingerprint(e.fingerprint);
+  return p;
+}
+
+EnvironmentInfo EnvironmentInfoFromProto(const v1::EnvironmentDescriptor& p) {
+  EnvironmentInfo e;
+  e.name = p.name();
+  e.version = p.version();
+  e.description = p.description();
+  for (const v1::EnvironmentParameter& q : p.params()) {
+    e.params.push_back({.name = q.name(),
+                        .default_value = q.default_value(),
+                        .min = q.min(),
+                        .max = q.max(),
+                        .min_exclusive = q.min_exclusive(),
+                        .max_exclusive = q.max_exclusive(),
+                        .doc = q.doc()});
+  }
+  e.state_dim = p.state_dim();
+  e.action_dim = p.action_dim();
+  e.defaults.horizon = p.default_horizon();
+  e.defaults.discount = p.default_discount();
+  e.defaults.features = p.default_features();
+  e.defaults.bias = p.default_bias();
+  for (const v1::DoubleList& grid : p.default_rbf_centers()) {
+    e.defaults.default_rbf_centers.emplace_back(grid.values().begin(), grid.values().end());
+  }
+  e.observation_low.assign(p.observation_low().begin(), p.observation_low().end());
+  e.observation_high.assign(p.observation_high().begin(), p.observation_high().end());
+  e.fingerprint = p.fingerprint();
+  return e;
+}
+
+v1::EnvironmentOffer EnvironmentOfferToProto(const EnvironmentOffer& o) {
+  v1::EnvironmentOffer p;
+  *p.mutable_environment() = EnvironmentInfoToProto(o.descriptor);
+  for (const std::string& id : o.worker_ids) p.add_worker_ids(id);
+  for (const std::string& name : o.worker_names) p.add_worker_names(name);
+  return p;
+}
+
+EnvironmentOffer EnvironmentOfferFromProto(const v1::EnvironmentOffer& p) {
+  EnvironmentOffer o;
+  o.descriptor = EnvironmentInfoFromProto(p.environment());
+  o.worker_ids.assign(p.worker_ids().begin(), p.worker_ids().end());
+  o.worker_names.assign(p.worker_names().begin(), p.worker_names().end());
+  return o;
+}
+
 v1::WorkerHello WorkerHelloToProto(const WorkerHello& h) {
   v1::WorkerHello p;
   p.set_name(h.name);
   p.set_threads(h.threads);
   p.set_version(h.version);
+  for (const EnvironmentInfo& e : h.environments) *p.add_environments() = EnvironmentInfoToProto(e);
   return p;
 }
 
 WorkerHello WorkerHelloFromProto(const v1::WorkerHello& p) {
-  return WorkerHello{p.name(), p.threads(), p.version()};
+  WorkerHello h{p.name(), p.threads(), p.version(), {}};
+  for (const v1::EnvironmentDescriptor& e : p.environments()) {
+    h.environments.push_back(EnvironmentInfoFromProto(e));
+  }
+  return h;
 }
 
 v1::ChunkBinding ChunkBindingToProto(const ChunkBinding& b) {

@@ -83,6 +83,12 @@ RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& proto);
 QuarantineInfo QuarantineInfoFromProto(const v1::QuarantineInfo& proto);
 v1::QuarantineInfo QuarantineInfoToProto(const QuarantineInfo& info);
 
+v1::EnvironmentDescriptor EnvironmentInfoToProto(const EnvironmentInfo& info);
+// No checks: a worker's descriptor is checked by ValidateEnvironmentInfo.
+EnvironmentInfo EnvironmentInfoFromProto(const v1::EnvironmentDescriptor& proto);
+v1::EnvironmentOffer EnvironmentOfferToProto(const EnvironmentOffer& offer);
+EnvironmentOffer EnvironmentOfferFromProto(const v1::EnvironmentOffer& proto);
+
 v1::WorkerHello WorkerHelloToProto(const WorkerHello& hello);
 WorkerHello WorkerHelloFromProto(const v1::WorkerHello& proto);
 

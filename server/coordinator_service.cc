@@ -98,6 +98,15 @@ grpc::Status CoordinatorService::ListWorkers(grpc::ServerContext*, const v1::Lis
   return grpc::Status::OK;
 }
 
+grpc::Status CoordinatorService::ListEnvironments(grpc::ServerContext*,
+                                                  const v1::ListEnvironmentsRequest*,
+                                                  v1::ListEnvironmentsResponse* resp) {
+  for (const EnvironmentOffer& offer : workers_->Catalog()) {
+    *resp->add_offers() = EnvironmentOfferToProto(offer);
+  }
+  return grpc::Status::OK;
+}
+
 grpc::Status CoordinatorService::ReleaseWorker(grpc::ServerContext*,
                                                const v1::ReleaseWorkerRequest* req,
                                                v1::ReleaseWorkerResponse* resp) {

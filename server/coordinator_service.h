@@ -39,6 +39,8 @@ class CoordinatorService final : public v1::Coordinator::Service {
                          v1::JobResult*) override;
   grpc::Status ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,
                            v1::ListWorkersResponse*) override;
+  grpc::Status ListEnvironments(grpc::ServerContext*, const v1::ListEnvironmentsRequest*,
+                                v1::ListEnvironmentsResponse*) override;
   grpc::Status ReleaseWorker(grpc::ServerContext*, const v1::ReleaseWorkerRequest*,
                              v1::ReleaseWorkerResponse*) override;
 

@@ -4,10 +4,12 @@
 
 #include <deque>
 #include <map>
+#include <set>
 #include <utility>
 #include <vector>
 
 #include "absl/strings/str_cat.h"
+#include "common/environment.h"
 #include "common/names.h"
 #include "proto/convert.h"
 
@@ -18,6 +20,7 @@ constexpr size_t kMaxNameLength = 256;
 constexpr size_t kMaxVersionLength = 64;
 constexpr size_t kMaxWorkerErrorLength = 2048;
 constexpr int kMaxThreads = 4096;
+constexpr int kMaxEnvironments = 1024;  // per worker
 
 // "ipv4:10.0.0.5:41234" -> "10.0.0.5:41234"; "ipv6:[::1]:5" -> "[::1]:5".
 std::string PeerAddress(const std::string& peer) {
@@ -337,6 +340,22 @@ bool SessionState::HandleHello(const v1::WorkerHello& proto) {
     error = absl::StrCat("hello.version: at most ", kMaxVersionLength, " bytes");
   } else if (proto.threads() < 1 || proto.threads() > kMaxThreads) {
     error = absl::StrCat("hello.threads: must be in [1, ", kMaxThreads, "], got ", proto.threads());
+  } else if (proto.environments_size() > kMaxEnvironments) {
+    error = absl::StrCat("hello.environments: at most ", kMaxEnvironments, ", got ",
+                         proto.environments_size());
+  } else {
+    std::set<std::string> names;
+    for (const v1::EnvironmentDescriptor& e : proto.environments()) {
+      const absl::Status valid = ValidateEnvironmentInfo(EnvironmentInfoFromProto(e));
+      if (!valid.ok()) {
+        error = absl::StrCat("hello.environments: ", valid.message());
+        break;
+      }
+      if (!names.insert(e.name()).second) {
+        error = absl::StrCat("hello.environments: ", QuoteForMessage(e.name()), " twice");
+        break;
+      }
+    }
   }
   {
     absl::MutexLock hub_lock(&hub_->mu_);

@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <random>
+#include <tuple>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -63,6 +64,10 @@ std::string WorkerRegistry::Add(const WorkerHello& hello, const std::string& pee
     entry.name = hello.name;
     entry.version = hello.version;
     entry.identity = identity;
+    entry.offers = hello.environments;
+    for (const EnvironmentInfo& e : hello.environments) {
+      entry.environments.push_back(absl::StrCat(e.name, "@", e.version));
+    }
     entry.registered_ms = clock_->MonotonicMs();
     entry.last_heartbeat_ms = entry.registered_ms;
     entry.last_heartbeat_unix_ms = clock_->NowUnixMs();
@@ -163,6 +168,24 @@ WorkerEntry WorkerRegistry::Report(const WorkerEntry& entry) const {
     out.quarantine_reason = q.reason;
     out.quarantined_until_unix_ms = q.until_unix_ms;
   }
+  return out;
+}
+
+std::vector<EnvironmentOffer> WorkerRegistry::Catalog(bool include_quarantined) const {
+  absl::MutexLock lock(&mu_);
+  std::map<std::tuple<std::string, std::string, std::string>, EnvironmentOffer> offers;
+  for (const auto& [id, entry] : workers_) {
+    if (!include_quarantined && QuarantinedLocked(entry.identity)) continue;
+    for (const EnvironmentInfo& e : entry.offers) {
+      EnvironmentOffer& offer = offers[{e.name, e.version, e.fingerprint}];
+      if (offer.worker_ids.empty()) offer.descriptor = e;
+      offer.worker_ids.push_back(id);
+      offer.worker_names.push_back(entry.name);
+    }
+  }
+  std::vector<EnvironmentOffer> out;
+  out.reserve(offers.size());
+  for (auto& [key, offer] : offers) out.push_back(std::move(offer));
   return out;
 }
 

@@ -46,6 +46,7 @@ struct WorkerEntry : WorkerInfo {
   int64_t registered_ms = 0;      // monotonic
   int64_t last_heartbeat_ms = 0;  // monotonic: the last message on its session
   std::shared_ptr<WorkerChannel> channel;
+  std::vector<EnvironmentInfo> offers;  // the descriptors its hello announced
 };
 
 struct WorkerRegistryOptions {
@@ -88,6 +89,11 @@ class WorkerRegistry {
   // The live workers that may get chunks (not quarantined).
   std::vector<WorkerEntry> Available() const;
   int64_t generation() const;
+
+  // The catalog: what live workers offer, one entry per (name, version,
+  // fingerprint) with the workers that offer it, sorted by those three.
+  // Quarantined workers count only with `include_quarantined`.
+  std::vector<EnvironmentOffer> Catalog(bool include_quarantined = true) const;
 
   // Credits a chunk answered by worker `id` (`rollouts` samples), which also
   // resets its identity's consecutive failures; or counts an attempt that

@@ -423,8 +423,10 @@ TEST(Convert, WorkerInfoRoundTrips) {
                true,
                "3 consecutive failures",
                1700000600000,
-               3};
+               3,
+               {"lq@1", "pendulum@2"}};
   const WorkerInfo back = WorkerInfoFromProto(WorkerInfoToProto(w));
+  EXPECT_EQ(back.environments, w.environments);
   EXPECT_EQ(back.id, w.id);
   EXPECT_EQ(back.address, w.address);
   EXPECT_EQ(back.threads, w.threads);
@@ -512,12 +514,74 @@ TEST(Convert, ChunkResultsRoundTripWithTheirBindingAndErrors) {
   EXPECT_FALSE(ChunkResultFromProto(bad).ok());
 }
 
+// Every field of a descriptor set to a value that differs from its default.
+EnvironmentInfo FullDescriptor() {
+  EnvironmentInfo e;
+  e.name = "pendulum";
+  e.version = "2";
+  e.description = "swing-up";
+  e.params = {{.name = "g", .default_value = 9.81, .min = 0.0, .max = 20.0,
+               .min_exclusive = true, .max_exclusive = true, .doc = "gravity"},
+              {.name = "m", .default_value = 1.0, .doc = "mass"}};
+  e.defaults = {.horizon = 200,
+                .discount = 0.97,
+                .features = "rbf",
+                .bias = true,
+                .default_rbf_centers = {{-1.0, 0.0, 1.0}, {-8.0, 8.0}}};
+  e.state_dim = 2;
+  e.action_dim = 1;
+  e.observation_low = {-3.2, -8.0};
+  e.observation_high = {3.2, 8.0};
+  e.fingerprint = "p1:0123456789abcdef";
+  return e;
+}
+
+void ExpectSameDescriptor(const EnvironmentInfo& a, const EnvironmentInfo& b) {
+  EXPECT_EQ(a.name, b.name);
+  EXPECT_EQ(a.version, b.version);
+  EXPECT_EQ(a.description, b.description);
+  ASSERT_EQ(a.params.size(), b.params.size());
+  for (size_t i = 0; i < a.params.size(); ++i) {
+    EXPECT_EQ(a.params[i].name, b.params[i].name);
+    EXPECT_EQ(a.params[i].default_value, b.params[i].default_value);
+    EXPECT_EQ(a.params[i].min, b.params[i].min);
+    EXPECT_EQ(a.params[i].max, b.params[i].max);
+    EXPECT_EQ(a.params[i].min_exclusive, b.params[i].min_exclusive);
+    EXPECT_EQ(a.params[i].max_exclusive, b.params[i].max_exclusive);
+    EXPECT_EQ(a.params[i].doc, b.params[i].doc);
+  }
+  EXPECT_EQ(a.defaults.horizon, b.defaults.horizon);
+  EXPECT_EQ(a.defaults.discount, b.defaults.discount);
+  EXPECT_EQ(a.defaults.features, b.defaults.features);
+  EXPECT_EQ(a.defaults.bias, b.defaults.bias);
+  EXPECT_EQ(a.defaults.default_rbf_centers, b.defaults.default_rbf_centers);
+  EXPECT_EQ(a.state_dim, b.state_dim);
+  EXPECT_EQ(a.action_dim, b.action_dim);
+  EXPECT_EQ(a.observation_low, b.observation_low);
+  EXPECT_EQ(a.observation_high, b.observation_high);
+  EXPECT_EQ(a.fingerprint, b.fingerprint);
+}
+
+TEST(Convert, EnvironmentDescriptorAndOfferRoundTrip) {
+  const EnvironmentInfo e = FullDescriptor();
+  ExpectSameDescriptor(EnvironmentInfoFromProto(EnvironmentInfoToProto(e)), e);
+  // Unbounded ranges survive as infinities.
+  EXPECT_TRUE(std::isinf(EnvironmentInfoFromProto(EnvironmentInfoToProto(e)).params[1].max));
+  const EnvironmentOffer offer{e, {"w-1", "w-2"}, {"a", "b"}};
+  const EnvironmentOffer back = EnvironmentOfferFromProto(EnvironmentOfferToProto(offer));
+  ExpectSameDescriptor(back.descriptor, e);
+  EXPECT_EQ(back.worker_ids, offer.worker_ids);
+  EXPECT_EQ(back.worker_names, offer.worker_names);
+}
+
 TEST(Convert, WorkerHelloAndQuarantineRoundTrip) {
-  const WorkerHello hello{"node-3-1234", 16, "0.1.0"};
+  const WorkerHello hello{"node-3-1234", 16, "0.1.0", {FullDescriptor()}};
   const WorkerHello back = WorkerHelloFromProto(WorkerHelloToProto(hello));
   EXPECT_EQ(back.name, hello.name);
   EXPECT_EQ(back.threads, hello.threads);
   EXPECT_EQ(back.version, hello.version);
+  ASSERT_EQ(back.environments.size(), 1u);
+  ExpectSameDescriptor(back.environments[0], hello.environments[0]);
   const QuarantineInfo q{"node-3@10.0.0.3", "3 consecutive failures", 1700000000999};
   const QuarantineInfo q_back = QuarantineInfoFromProto(QuarantineInfoToProto(q));
   EXPECT_EQ(q_back.identity, q.identity);

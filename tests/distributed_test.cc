@@ -12,6 +12,7 @@
 
 #include <chrono>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
@@ -35,12 +36,14 @@ using ::rpgpe::testing::Doubles;
 using ::rpgpe::testing::ExpectHistoryEqualsTrace;
 using ::rpgpe::testing::History;
 using ::rpgpe::testing::IsFinal;
+using ::rpgpe::testing::JsonLines;
 using ::rpgpe::testing::LocalTrace;
 using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::MountainCarFlags;
 using ::rpgpe::testing::ReadJsonLines;
 using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::Submit;
+using ::testing::HasSubstr;
 using ::rpgpe::testing::WaitForState;
 
 class DistributedRun : public ::testing::TestWithParam<int> {};
@@ -117,6 +120,43 @@ TEST_P(DistributedRun, HistoryEqualsLocalTraceBitForBit) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Workers, DistributedRun, ::testing::Values(1, 2, 3));
+
+// The catalog: every worker announces the built-in environments with their
+// fingerprints, and `rpgpe envs` lists them with the workers that offer them
+// (the same fingerprints `rpgpe envs --local` computes in-process).
+TEST(Catalog, EnvsListsWhatTheWorkersOfferWithTheLocalFingerprints) {
+  const std::string dir = MakeTempDir("rpgpe-envs");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  const CommandResult remote = RunCommand(
+      {BinDir() + "/rpgpe", "envs", "--output", "json", "--coordinator", cluster.address()});
+  ASSERT_EQ(remote.exit_code, 0) << remote.err;
+  const CommandResult local = RunCommand({BinDir() + "/rpgpe", "envs", "--local", "--output", "json"});
+  ASSERT_EQ(local.exit_code, 0) << local.err;
+  std::map<std::string, std::string> local_fingerprints;
+  for (const nlohmann::json& o : JsonLines(local.out)) {
+    local_fingerprints[o["environment"]["name"]] = o["environment"]["fingerprint"];
+  }
+  const std::vector<nlohmann::json> offers = JsonLines(remote.out);
+  ASSERT_EQ(offers.size(), local_fingerprints.size()) << remote.out;
+  for (const nlohmann::json& o : offers) {
+    const std::string name = o["environment"]["name"];
+    EXPECT_EQ(o["environment"]["fingerprint"], local_fingerprints[name]) << name;
+    EXPECT_EQ(o["worker_ids"].size(), 2u) << name;
+  }
+  const CommandResult text =
+      RunCommand({BinDir() + "/rpgpe", "envs", "mountain-car", "--coordinator", cluster.address()});
+  ASSERT_EQ(text.exit_code, 0) << text.err;
+  EXPECT_THAT(text.out, HasSubstr("goal"));
+  EXPECT_THAT(text.out, HasSubstr("in (-1.2, 0.5]"));
+  const CommandResult unknown =
+      RunCommand({BinDir() + "/rpgpe", "envs", "pendulum", "--coordinator", cluster.address()});
+  EXPECT_NE(unknown.exit_code, 0);
+  EXPECT_THAT(unknown.err, HasSubstr("no environment 'pendulum' is offered by a live worker"));
+}
 
 TEST(WorkerCrash, SigkilledWorkerMidJobLeavesHistoryIdentical) {
   const std::string dir = MakeTempDir("rpgpe-wkill");

@@ -185,6 +185,46 @@ TEST_F(WorkerRegistryTest, TouchOfUnknownExpiredOrRemovedIdIsNotFoundAndRevivesN
   EXPECT_EQ(registry_.Touch(removed).code(), absl::StatusCode::kNotFound);
 }
 
+TEST_F(WorkerRegistryTest, CatalogGroupsOffersByNameVersionAndFingerprint) {
+  auto hello = [](const std::string& name, std::vector<EnvironmentInfo> envs) {
+    return WorkerHello{name, 1, "0.1.0", std::move(envs)};
+  };
+  auto env = [](const std::string& name, const std::string& version,
+                const std::string& fingerprint) {
+    EnvironmentInfo e;
+    e.name = name;
+    e.version = version;
+    e.fingerprint = fingerprint;
+    return e;
+  };
+  const std::string a = registry_.Add(hello("a", {env("lq", "1", "p1:x"), env("mc", "1", "p1:m")}),
+                                      "10.0.0.1:1", "a@10.0.0.1", std::make_shared<FakeChannel>());
+  const std::string b = registry_.Add(hello("b", {env("lq", "1", "p1:x")}), "10.0.0.2:1",
+                                      "b@10.0.0.2", std::make_shared<FakeChannel>());
+  const std::string c = registry_.Add(hello("c", {env("lq", "1", "p1:y"), env("lq", "2", "p1:x")}),
+                                      "10.0.0.3:1", "c@10.0.0.3", std::make_shared<FakeChannel>());
+  const std::vector<EnvironmentOffer> catalog = registry_.Catalog();
+  ASSERT_EQ(catalog.size(), 4u);
+  EXPECT_EQ(catalog[0].descriptor.fingerprint, "p1:x");  // lq 1 p1:x
+  EXPECT_EQ(catalog[0].worker_ids, (std::vector<std::string>{a, b}));
+  EXPECT_EQ(catalog[0].worker_names, (std::vector<std::string>{"a", "b"}));
+  EXPECT_EQ(catalog[1].descriptor.fingerprint, "p1:y");  // lq 1 p1:y
+  EXPECT_EQ(catalog[1].worker_ids, (std::vector<std::string>{c}));
+  EXPECT_EQ(catalog[2].descriptor.version, "2");  // lq 2
+  EXPECT_EQ(catalog[3].descriptor.name, "mc");
+  EXPECT_EQ(registry_.Get(a)->environments, (std::vector<std::string>{"lq@1", "mc@1"}));
+
+  // A quarantined worker's offers count only when asked for.
+  registry_.Quarantine(b, "test");
+  EXPECT_EQ(registry_.Catalog(/*include_quarantined=*/false)[0].worker_ids,
+            (std::vector<std::string>{a}));
+  EXPECT_EQ(registry_.Catalog()[0].worker_ids, (std::vector<std::string>{a, b}));
+  registry_.Remove(a, "test");
+  registry_.Remove(b, "test");
+  registry_.Remove(c, "test");
+  EXPECT_TRUE(registry_.Catalog().empty());
+}
+
 TEST(WorkerRegistryIncarnation, RegistriesWithFreshPrefixesNeverShareIds) {
   FakeClock clock;
   const std::string prefix_a = WorkerRegistry::NewIncarnationPrefix();

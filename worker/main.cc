@@ -9,6 +9,7 @@
 #include <CLI/CLI.hpp>
 #include <chrono>
 
+#include "common/environment_fingerprint.h"
 #include "common/rollout_backend.h"
 #include "common/version.h"
 #include "net/daemon.h"
@@ -38,11 +39,19 @@ int main(int argc, char** argv) {
   absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers = rpgpe::StartServers(daemon, {});
   if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
 
+  // What this worker offers, each environment with the fingerprint of its
+  // probe rollouts (common/environment_fingerprint.h).
+  absl::StatusOr<std::vector<rpgpe::EnvironmentInfo>> catalog = rpgpe::FingerprintedCatalog();
+  if (!catalog.ok()) return rpgpe::ExitForStartupError(catalog.status());
+  for (const rpgpe::EnvironmentInfo& e : *catalog) {
+    spdlog::info("offers {} {} ({})", e.name, e.version, e.fingerprint);
+  }
   rpgpe::InProcessBackend backend(threads);
-  rpgpe::WorkerSession session({.coordinator = options.coordinator,
-                                .hello = {options.name, threads, rpgpe::VersionString()},
-                                .transport = daemon.transport},
-                               &backend);
+  rpgpe::WorkerSession session(
+      {.coordinator = options.coordinator,
+       .hello = {options.name, threads, rpgpe::VersionString(), *std::move(catalog)},
+       .transport = daemon.transport},
+      &backend);
   spdlog::info("{} with {} rollout threads, dialling coordinator {}", options.name, threads,
                options.coordinator);
   session.Start();

@@ -17,6 +17,9 @@ std::vector<std::string> MountainCarFlags(int iterations, int seed);
 
 // The JSON objects of a JSON-lines file (blank lines skipped).
 std::vector<nlohmann::json> ReadJsonLines(const std::string& path);
+// The JSON objects among the lines of `text` (lines starting with '{'; a log
+// may hold other lines).
+std::vector<nlohmann::json> JsonLines(const std::string& text);
 
 // Runs `rpgpe local JOB_FLAGS --trace DIR/local-TAG.trace --output json`
 // and returns the trace lines (a test failure if it does not exit 0).
