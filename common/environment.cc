@@ -40,9 +40,10 @@ std::string DescribeRange(const EnvParam& p) {
 absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
     const EnvironmentInfo& info, const std::map<std::string, double>& params) {
   std::map<std::string, double> resolved = info.DefaultParams();
-  for (const auto& [name, value] : params) {
+  for (const auto& [given_name, value] : params) {
+    const std::string& name = given_name;  // a lambda cannot capture a structured binding
     const auto param = std::find_if(info.params.begin(), info.params.end(),
-                                    [&](const EnvParam& p) { return p.name == name; });
+                                    [&name](const EnvParam& p) { return p.name == name; });
     if (param == info.params.end()) {
       std::vector<std::string> accepted;
       for (const EnvParam& p : info.params) accepted.push_back(p.name);

@@ -402,8 +402,14 @@ TEST_F(JobManagerTest, JobsBeyondMaxRunningWaitPendingAndAllFinish) {
   ASSERT_TRUE(control_.WaitHeld());
   // Whichever took the slot is held in its iteration 1; the other waits.
   const bool a_runs = jobs->GetJob(*a)->state == JobState::kRunning;
-  EXPECT_EQ(jobs->GetJob(a_runs ? *b : *a)->state, JobState::kPending);
-  EXPECT_THAT(jobs->GetJob(a_runs ? *b : *a)->reason, HasSubstr("--max-running-jobs 1"));
+  const std::string waiting = a_runs ? *b : *a;
+  EXPECT_EQ(jobs->GetJob(waiting)->state, JobState::kPending);
+  // The waiting job's thread states its reason when it reaches admission,
+  // which may be a moment after the other job took the slot.
+  for (int i = 0; i < 1000 && jobs->GetJob(waiting)->reason.empty(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  EXPECT_THAT(jobs->GetJob(waiting)->reason, HasSubstr("--max-running-jobs 1"));
   {
     absl::MutexLock lock(&control_.mu);
     control_.hold_iteration = -1;
