@@ -47,9 +47,9 @@ absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
     if (param == info.params.end()) {
       std::vector<std::string> accepted;
       for (const EnvParam& p : info.params) accepted.push_back(p.name);
-      return absl::InvalidArgumentError(absl::StrCat(
-          "env.params: unknown parameter ", QuoteForMessage(name), " for ", info.name,
-          "; accepted: ", accepted.empty() ? "none" : absl::StrJoin(accepted, ", ")));
+      return absl::InvalidArgumentError(
+          absl::StrCat("env.params: unknown parameter ", QuoteForMessage(name), " for ", info.name,
+                       "; accepted: ", accepted.empty() ? "none" : absl::StrJoin(accepted, ", ")));
     }
     if (!std::isfinite(value)) {
       return absl::InvalidArgumentError(
@@ -58,8 +58,8 @@ absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
     const bool above_min = param->min_exclusive ? value > param->min : value >= param->min;
     const bool below_max = param->max_exclusive ? value < param->max : value <= param->max;
     if (!above_min || !below_max) {
-      return absl::InvalidArgumentError(absl::StrCat(
-          "env.params.", name, ": must be finite and ", DescribeRange(*param), ", got ", value));
+      return absl::InvalidArgumentError(absl::StrCat("env.params.", name, ": must be finite and ",
+                                                     DescribeRange(*param), ", got ", value));
     }
     resolved[name] = value;
   }
@@ -69,8 +69,8 @@ absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
 absl::Status ValidateEnvironmentInfo(const EnvironmentInfo& info) {
   constexpr size_t kMaxName = 128, kMaxText = 4096, kMaxParams = 256, kMaxCentres = 4096;
   auto bad = [&](absl::string_view field, absl::string_view what) {
-    return absl::InvalidArgumentError(absl::StrCat("environment ", QuoteForMessage(info.name),
-                                                   ": ", field, ": ", what));
+    return absl::InvalidArgumentError(
+        absl::StrCat("environment ", QuoteForMessage(info.name), ": ", field, ": ", what));
   };
   if (info.name.empty() || info.name.size() > kMaxName) {
     return absl::InvalidArgumentError("environment name: must be 1 to 128 bytes");

@@ -31,9 +31,9 @@ absl::StatusOr<std::vector<RolloutResult>> FingerprintProbeResults(const std::st
     for (uint64_t k = 0; k < kFingerprintSamplesPerPolicy; ++k) {
       RandomStream noise(kFingerprintSeed, p, k, StreamId::kParameterNoise);
       for (Eigen::Index j = 0; j < theta.size(); ++j) theta[j] = 0.5 * noise.Normal();
-      RandomStream rollout(kFingerprintSeed, p, k,
-                           k + 1 < kFingerprintSamplesPerPolicy ? StreamId::kRollout
-                                                                : StreamId::kTestRollout);
+      RandomStream rollout(
+          kFingerprintSeed, p, k,
+          k + 1 < kFingerprintSamplesPerPolicy ? StreamId::kRollout : StreamId::kTestRollout);
       absl::StatusOr<RolloutResult> result = (*runner)->Run(theta, rollout);
       if (!result.ok()) return result.status();
       results.push_back(*result);
@@ -70,8 +70,9 @@ absl::StatusOr<std::vector<EnvironmentInfo>> FingerprintedCatalog() {
     if (!info.ok()) return info.status();
     absl::StatusOr<std::string> fingerprint = EnvironmentFingerprint(name);
     if (!fingerprint.ok()) {
-      return absl::Status(fingerprint.status().code(),
-                          absl::StrCat("fingerprinting ", name, ": ", fingerprint.status().message()));
+      return absl::Status(
+          fingerprint.status().code(),
+          absl::StrCat("fingerprinting ", name, ": ", fingerprint.status().message()));
     }
     info->fingerprint = *fingerprint;
     catalog.push_back(*std::move(info));

@@ -72,14 +72,14 @@ void PortableCosSinTwoPi(double u, double* cos_out, double* sin_out) {
   sp = sp * x2 - 1.0 / 120.0;            // 1/5!
   sp = sp * x2 + 1.0 / 6.0;              // 1/3!
   const double sin_x = x - x * (x2 * sp);
-  double cp = 1.0 / 20922789888000.0;    // 1/16!
-  cp = cp * x2 - 1.0 / 87178291200.0;    // 1/14!
-  cp = cp * x2 + 1.0 / 479001600.0;      // 1/12!
-  cp = cp * x2 - 1.0 / 3628800.0;        // 1/10!
-  cp = cp * x2 + 1.0 / 40320.0;          // 1/8!
-  cp = cp * x2 - 1.0 / 720.0;            // 1/6!
-  cp = cp * x2 + 1.0 / 24.0;             // 1/4!
-  cp = cp * x2 - 1.0 / 2.0;              // 1/2!
+  double cp = 1.0 / 20922789888000.0;  // 1/16!
+  cp = cp * x2 - 1.0 / 87178291200.0;  // 1/14!
+  cp = cp * x2 + 1.0 / 479001600.0;    // 1/12!
+  cp = cp * x2 - 1.0 / 3628800.0;      // 1/10!
+  cp = cp * x2 + 1.0 / 40320.0;        // 1/8!
+  cp = cp * x2 - 1.0 / 720.0;          // 1/6!
+  cp = cp * x2 + 1.0 / 24.0;           // 1/4!
+  cp = cp * x2 - 1.0 / 2.0;            // 1/2!
   const double cos_x = 1.0 + x2 * cp;
   // Rotate by q quarter turns.
   switch (static_cast<int>(q) & 3) {

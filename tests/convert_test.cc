@@ -520,8 +520,13 @@ EnvironmentInfo FullDescriptor() {
   e.name = "pendulum";
   e.version = "2";
   e.description = "swing-up";
-  e.params = {{.name = "g", .default_value = 9.81, .min = 0.0, .max = 20.0,
-               .min_exclusive = true, .max_exclusive = true, .doc = "gravity"},
+  e.params = {{.name = "g",
+               .default_value = 9.81,
+               .min = 0.0,
+               .max = 20.0,
+               .min_exclusive = true,
+               .max_exclusive = true,
+               .doc = "gravity"},
               {.name = "m", .default_value = 1.0, .doc = "mass"}};
   e.defaults = {.horizon = 200,
                 .discount = 0.97,

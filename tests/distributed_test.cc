@@ -43,8 +43,8 @@ using ::rpgpe::testing::MountainCarFlags;
 using ::rpgpe::testing::ReadJsonLines;
 using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::Submit;
-using ::testing::HasSubstr;
 using ::rpgpe::testing::WaitForState;
+using ::testing::HasSubstr;
 
 class DistributedRun : public ::testing::TestWithParam<int> {};
 
@@ -134,7 +134,8 @@ TEST(Catalog, EnvsListsWhatTheWorkersOfferWithTheLocalFingerprints) {
   const CommandResult remote = RunCommand(
       {BinDir() + "/rpgpe", "envs", "--output", "json", "--coordinator", cluster.address()});
   ASSERT_EQ(remote.exit_code, 0) << remote.err;
-  const CommandResult local = RunCommand({BinDir() + "/rpgpe", "envs", "--local", "--output", "json"});
+  const CommandResult local =
+      RunCommand({BinDir() + "/rpgpe", "envs", "--local", "--output", "json"});
   ASSERT_EQ(local.exit_code, 0) << local.err;
   std::map<std::string, std::string> local_fingerprints;
   for (const nlohmann::json& o : JsonLines(local.out)) {

@@ -110,8 +110,12 @@ EnvironmentInfo TwoParams() {
   info.name = "toy";
   info.state_dim = 1;
   info.action_dim = 1;
-  info.params = {{.name = "a", .default_value = 1.0, .min = 0.0, .max = 2.0,
-                  .min_exclusive = true, .doc = "in (0, 2]"},
+  info.params = {{.name = "a",
+                  .default_value = 1.0,
+                  .min = 0.0,
+                  .max = 2.0,
+                  .min_exclusive = true,
+                  .doc = "in (0, 2]"},
                  {.name = "b", .default_value = -5.0, .doc = "any"}};
   return info;
 }
@@ -169,12 +173,17 @@ TEST(ValidateEnvironmentInfo, RejectsMalformedDescriptorsNamingTheField) {
       {[](EnvironmentInfo* e) { e->params[0].min = 3.0; }, "params.a"},
       {[](EnvironmentInfo* e) { e->params[1].max = NAN; }, "params.b"},
       {[](EnvironmentInfo* e) { e->params.resize(300, e->params[0]); }, "params"},
-      {[](EnvironmentInfo* e) { e->defaults.default_rbf_centers = {{0.0}, {1.0}}; },
+      {[](EnvironmentInfo* e) {
+         e->defaults.default_rbf_centers = {{0.0}, {1.0}};
+       },
        "default_rbf_centers"},
       {[](EnvironmentInfo* e) { e->defaults.default_rbf_centers = {{NAN}}; },
        "default_rbf_centers"},
       {[](EnvironmentInfo* e) { e->observation_low = {0.0}; }, "observation bounds"},
-      {[](EnvironmentInfo* e) { e->observation_low = {0.0, 1.0}; }, "observation bounds"},
+      {[](EnvironmentInfo* e) {
+         e->observation_low = {0.0, 1.0};
+       },
+       "observation bounds"},
   };
   for (const auto& c : cases) {
     EnvironmentInfo e = TwoParams();

@@ -220,6 +220,18 @@ class JobManagerTest : public ::testing::Test {
   std::unique_ptr<JobStore> store_;
 };
 
+// The job once it states why it waits: its thread sets the reason when it
+// reaches admission, which may be a moment after another job took the slot
+// (or the memory). Gives up after 10 s and returns the job as it is.
+Job WaitForReason(JobManager& jobs, const std::string& id) {
+  for (int i = 0; i < 1000; ++i) {
+    absl::StatusOr<Job> job = jobs.GetJob(id);
+    if (job.ok() && !job->reason.empty()) return *job;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  return *jobs.GetJob(id);
+}
+
 TEST_F(JobManagerTest, SubmittedJobTrainsLikeLocalAndIsReportedDone) {
   std::unique_ptr<JobManager> jobs = NewManager();
   clock_.Set(5000);
@@ -402,14 +414,9 @@ TEST_F(JobManagerTest, JobsBeyondMaxRunningWaitPendingAndAllFinish) {
   ASSERT_TRUE(control_.WaitHeld());
   // Whichever took the slot is held in its iteration 1; the other waits.
   const bool a_runs = jobs->GetJob(*a)->state == JobState::kRunning;
-  const std::string waiting = a_runs ? *b : *a;
-  EXPECT_EQ(jobs->GetJob(waiting)->state, JobState::kPending);
-  // The waiting job's thread states its reason when it reaches admission,
-  // which may be a moment after the other job took the slot.
-  for (int i = 0; i < 1000 && jobs->GetJob(waiting)->reason.empty(); ++i) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(10));
-  }
-  EXPECT_THAT(jobs->GetJob(waiting)->reason, HasSubstr("--max-running-jobs 1"));
+  const Job waiting = WaitForReason(*jobs, a_runs ? *b : *a);
+  EXPECT_EQ(waiting.state, JobState::kPending);
+  EXPECT_THAT(waiting.reason, HasSubstr("--max-running-jobs 1"));
   {
     absl::MutexLock lock(&control_.mu);
     control_.hold_iteration = -1;
@@ -468,11 +475,10 @@ TEST_F(JobManagerTest, JobsBeyondTheTotalMemoryWaitPendingWithTheReasonAndAllFin
   ASSERT_TRUE(control_.WaitHeld());
   // Whichever was admitted first is held in its iteration 1; the other waits.
   const bool a_runs = jobs->GetJob(*a)->state == JobState::kRunning;
-  absl::StatusOr<Job> waiting = jobs->GetJob(a_runs ? *b : *a);
-  ASSERT_TRUE(waiting.ok());
-  EXPECT_EQ(waiting->state, JobState::kPending);
-  EXPECT_THAT(waiting->reason, HasSubstr("waiting for coordinator memory"));
-  EXPECT_THAT(waiting->reason, HasSubstr("--max-total-memory"));
+  const Job waiting = WaitForReason(*jobs, a_runs ? *b : *a);
+  EXPECT_EQ(waiting.state, JobState::kPending);
+  EXPECT_THAT(waiting.reason, HasSubstr("waiting for coordinator memory"));
+  EXPECT_THAT(waiting.reason, HasSubstr("--max-total-memory"));
   EXPECT_EQ(jobs->GetJob(a_runs ? *a : *b)->reason, "");
   {
     absl::MutexLock lock(&control_.mu);

@@ -275,8 +275,8 @@ TEST(RandomStream, NormalPassesKolmogorovSmirnov) {
   double d = 0.0;
   for (int i = 0; i < kDraws; ++i) {
     const double cdf = 0.5 * std::erfc(-z[i] / std::sqrt(2.0));
-    d = std::max({d, cdf - static_cast<double>(i) / kDraws,
-                  static_cast<double>(i + 1) / kDraws - cdf});
+    d = std::max(
+        {d, cdf - static_cast<double>(i) / kDraws, static_cast<double>(i + 1) / kDraws - cdf});
   }
   EXPECT_LT(d, std::sqrt(-std::log(1e-6 / 2.0) / (2.0 * kDraws)));
 }

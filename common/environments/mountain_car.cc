@@ -84,14 +84,26 @@ void RegisterMountainCar(EnvironmentRegistry* registry) {
       "Mountain car (paper 4.2): state (x, v), 1-D force, +1 and episode end on "
       "reaching x >= goal, -1 otherwise; starts at x = -pi/6, v = 0";
   info.params = {
-      {.name = "dt", .default_value = 0.1, .min = 0.0, .min_exclusive = true,
+      {.name = "dt",
+       .default_value = 0.1,
+       .min = 0.0,
+       .min_exclusive = true,
        .doc = "time step (s)"},
       {.name = "friction", .default_value = 0.3, .min = 0.0, .doc = "friction coefficient k"},
-      {.name = "goal", .default_value = 0.45, .min = kMinPosition, .max = kMaxPosition,
-       .min_exclusive = true, .doc = "position that ends the episode with +1"},
-      {.name = "mass", .default_value = 0.2, .min = 0.0, .min_exclusive = true,
+      {.name = "goal",
+       .default_value = 0.45,
+       .min = kMinPosition,
+       .max = kMaxPosition,
+       .min_exclusive = true,
+       .doc = "position that ends the episode with +1"},
+      {.name = "mass",
+       .default_value = 0.2,
+       .min = 0.0,
+       .min_exclusive = true,
        .doc = "mass of the car"},
-      {.name = "max_force", .default_value = 0.0, .min = 0.0,
+      {.name = "max_force",
+       .default_value = 0.0,
+       .min = 0.0,
        .doc = "the action is clipped to [-max_force, max_force] (0: unbounded)"},
   };
   info.observation_low = {kMinPosition, -kMaxSpeed};
