@@ -115,8 +115,13 @@ std::string WorkerSession::ServeOnce() {
   auto connection = std::make_shared<Connection>();
   grpc::ChannelArguments args;
   args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
-  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 100);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
+  // GRPC_ARG_MIN_RECONNECT_BACKOFF_MS is gRPC's minimum *connect timeout*
+  // (the time one attempt, TCP plus TLS handshake, may take), not a backoff.
+  // Set to 100 ms it failed mTLS handshakes on a loaded machine ("timed out
+  // before receiving SETTINGS frame"); the session's own welcome timeout
+  // bounds a dial that never completes.
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 5000);
   // HTTP/2 keepalive, within what the coordinator's server permits
   // (net/daemon.cc: pings every 5 s or more, any number without calls): the
   // session's own heartbeats already detect a silent coordinator.
