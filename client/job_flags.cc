@@ -148,7 +148,15 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
     Add(app, "--name", "NAME", "free-form job label");
   }
   Add(app, "--env", "NAME",
-      absl::StrCat("environment: ", absl::StrJoin(EnvironmentRegistry::Global().Names(), ", ")));
+      absl::StrCat("environment (`rpgpe envs` lists what the workers offer; built in: ",
+                   absl::StrJoin(EnvironmentRegistry::Global().Names(), ", "), ")"));
+  Add(app, "--env-version", "VERSION",
+      "run this version of the environment (default: the one the workers offer)");
+  if (job) {
+    app->add_flag("--wait-for-env", wait_for_env_,
+                  "accept the job although no live worker offers its environment yet; it waits "
+                  "for one");
+  }
   {
     Flag& f = flags_["--env-param"];
     f.option = app->add_option("--env-param", f.values,
@@ -265,6 +273,8 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
       (*env->mutable_params())[key] = *value;
     }
   }
+  if (std::optional<std::string> v = Value("--env-version")) proto.set_env_version(*v);
+  if (wait_for_env_) proto.set_wait_for_env(true);
   if (std::optional<std::string> v = Value("--max-force")) {
     absl::StatusOr<double> value = ParseFiniteDouble("--max-force", *v);
     if (!value.ok()) return value.status();

@@ -101,6 +101,7 @@ class JobFlags {
 
   JobFlagSet flag_set_;
   std::map<std::string, Flag> flags_;
+  bool wait_for_env_ = false;  // --wait-for-env
 };
 
 // Strict parsers for flag values. Surrounding whitespace is ignored; the

@@ -5,6 +5,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/environment.h"
 #include "common/names.h"
+#include "common/policy.h"
 
 namespace rpgpe {
 namespace {
@@ -12,6 +13,8 @@ namespace {
 absl::Status OutOfRange(const std::string& field, const std::string& range, double value) {
   return absl::InvalidArgumentError(absl::StrCat(field, ": must be ", range, ", got ", value));
 }
+
+absl::Status ValidateUnboundFields(const JobSpec& spec);
 
 }  // namespace
 
@@ -27,6 +30,9 @@ absl::Status ValidateRequestSizes(const JobRequest& r) {
   };
   if (r.name.size() > kMaxJobNameBytes) return too_long("name", r.name, kMaxJobNameBytes);
   if (r.env.name.size() > kMaxNameBytes) return too_long("env.name", r.env.name, kMaxNameBytes);
+  if (r.env_version.size() > kMaxNameBytes) {
+    return too_long("env.version", r.env_version, kMaxNameBytes);
+  }
   if (r.env.params.size() > kMaxEnvParams) {
     return absl::InvalidArgumentError(absl::StrCat("env.params: at most ", kMaxEnvParams,
                                                    " parameters, got ", r.env.params.size()));
@@ -76,12 +82,21 @@ absl::Status ValidateRequestSizes(const JobRequest& r) {
 
 absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r) {
   if (absl::Status s = ValidateRequestSizes(r); !s.ok()) return s;
-  JobSpec spec;
   if (r.env.name.empty())
     return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");
   absl::StatusOr<EnvironmentInfo> info = EnvironmentRegistry::Global().Info(r.env.name);
   if (!info.ok()) return info.status();
+  return ResolveJobSpec(r, &*info);
+}
+
+absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r, const EnvironmentInfo* info) {
+  if (absl::Status s = ValidateRequestSizes(r); !s.ok()) return s;
+  JobSpec spec;
+  if (r.env.name.empty())
+    return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");
   spec.problem.env = r.env;
+  spec.environment = EnvironmentInfo();
+  spec.environment.version = r.env_version;  // the pin, until bound
 
   PolicySpec& policy = spec.problem.policy;
   policy.kind = r.policy.kind.empty() ? "linear" : r.policy.kind;
@@ -92,8 +107,15 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r) {
   policy.hidden = r.policy.hidden;
   if (r.policy.output_tanh_scale) policy.output_tanh_scale = *r.policy.output_tanh_scale;
 
-  spec.problem.horizon = r.horizon.value_or(info->defaults.horizon);
-  spec.problem.discount = r.discount.value_or(info->defaults.discount);
+  // 0: the environment's, filled in by BindEnvironment.
+  spec.problem.horizon = r.horizon.value_or(0);
+  spec.problem.discount = r.discount.value_or(0.0);
+  if (r.horizon && (*r.horizon < 1 || *r.horizon > kMaxHorizon)) {
+    return OutOfRange("horizon", absl::StrCat("in [1, ", kMaxHorizon, "]"), *r.horizon);
+  }
+  if (r.discount && (!std::isfinite(*r.discount) || *r.discount <= 0.0 || *r.discount > 1.0)) {
+    return OutOfRange("discount", "in (0, 1]", *r.discount);
+  }
   spec.problem.seed = r.seed.value_or(1);
 
   const auto parse = [](const std::string& text, auto parser, auto* out) -> absl::Status {
@@ -132,14 +154,41 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r) {
   if (r.test_episodes) spec.test_episodes = *r.test_episodes;
   if (r.test_interval) spec.test_interval = *r.test_interval;
 
-  if (absl::Status s = ValidateJobSpec(spec); !s.ok()) return s;
+  if (info == nullptr) {
+    if (absl::Status s = ValidateUnboundFields(spec); !s.ok()) return s;
+    return spec;
+  }
+  if (absl::Status s = BindEnvironment(*info, &spec); !s.ok()) return s;
   return spec;
+}
+
+absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
+  if (env.name != spec->problem.env.name) {
+    return absl::InvalidArgumentError(absl::StrCat("env.name: the job's environment is ",
+                                                   QuoteForMessage(spec->problem.env.name),
+                                                   ", not ", QuoteForMessage(env.name)));
+  }
+  const std::string& pinned = spec->environment.version;
+  if (!pinned.empty() && pinned != env.version) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.version: the job asks for ", QuoteForMessage(env.name), " version ",
+                     QuoteForMessage(pinned), ", the descriptor is version ",
+                     QuoteForMessage(env.version)));
+  }
+  JobSpec bound = *spec;
+  bound.environment = env;
+  if (bound.problem.horizon == 0) bound.problem.horizon = env.defaults.horizon;
+  if (bound.problem.discount == 0.0) bound.problem.discount = env.defaults.discount;
+  if (absl::Status s = ValidateJobSpec(bound); !s.ok()) return s;
+  *spec = std::move(bound);
+  return absl::OkStatus();
 }
 
 JobRequest RequestFor(const JobSpec& spec, std::string name) {
   JobRequest r;
   r.name = std::move(name);
   r.env = spec.problem.env;
+  r.env_version = spec.environment.version;
   const PolicySpec& policy = spec.problem.policy;
   r.policy.kind = policy.kind;
   r.policy.features = policy.features;
@@ -164,8 +213,8 @@ JobRequest RequestFor(const JobSpec& spec, std::string name) {
   r.lambda.max = spec.lambda.max;
   r.sampling = SamplingName(spec.sampling);
   r.samples = spec.samples;
-  r.horizon = spec.problem.horizon;
-  r.discount = spec.problem.discount;
+  if (spec.problem.horizon != 0) r.horizon = spec.problem.horizon;
+  if (spec.problem.discount != 0.0) r.discount = spec.problem.discount;
   r.iterations = spec.iterations;
   r.seed = spec.problem.seed;
   r.eta_init = EtaInitName(spec.eta_init);
@@ -184,7 +233,20 @@ absl::StatusOr<int> ParameterDimension(const RolloutProblem& problem) {
   return (*runner)->num_params();
 }
 
-absl::Status ValidateJobSpec(const JobSpec& spec) {
+absl::StatusOr<int> ParameterDimension(const JobSpec& spec) {
+  if (spec.environment.name.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.name: the job is not bound to a descriptor of ",
+                     QuoteForMessage(spec.problem.env.name), " yet"));
+  }
+  return PolicyDimension(spec.problem.policy, spec.environment);
+}
+
+namespace {
+
+// The checks of ValidateJobSpec that need no environment (horizon and
+// discount may still be 0: the environment's).
+absl::Status ValidateUnboundFields(const JobSpec& spec) {
   if (spec.samples < 1 || spec.samples > kMaxSamples) {
     return OutOfRange("samples", absl::StrCat("in [1, ", kMaxSamples, "]"), spec.samples);
   }
@@ -194,11 +256,14 @@ absl::Status ValidateJobSpec(const JobSpec& spec) {
   if (spec.iterations < 0 || spec.iterations > kMaxIterations) {
     return OutOfRange("iterations", absl::StrCat("in [0, ", kMaxIterations, "]"), spec.iterations);
   }
-  if (spec.problem.horizon < 1 || spec.problem.horizon > kMaxHorizon) {
+  const bool bound = !spec.environment.name.empty();
+  if ((bound || spec.problem.horizon != 0) &&
+      (spec.problem.horizon < 1 || spec.problem.horizon > kMaxHorizon)) {
     return OutOfRange("horizon", absl::StrCat("in [1, ", kMaxHorizon, "]"), spec.problem.horizon);
   }
-  if (!std::isfinite(spec.problem.discount) || spec.problem.discount <= 0.0 ||
-      spec.problem.discount > 1.0) {
+  if ((bound || spec.problem.discount != 0.0) &&
+      (!std::isfinite(spec.problem.discount) || spec.problem.discount <= 0.0 ||
+       spec.problem.discount > 1.0)) {
     return OutOfRange("discount", "in (0, 1]", spec.problem.discount);
   }
   if (spec.test_episodes < 0 || spec.test_episodes > kMaxTestEpisodes) {
@@ -211,8 +276,39 @@ absl::Status ValidateJobSpec(const JobSpec& spec) {
   }
   if (absl::Status s = ValidateStepRule(spec.step); !s.ok()) return s;
   if (absl::Status s = ValidateLambdaSchedule(spec.lambda); !s.ok()) return s;
+  for (Eigen::Index i = 0; i < spec.initial_eta.size(); ++i) {
+    if (!std::isfinite(spec.initial_eta[i])) {
+      return OutOfRange(absl::StrCat("initial_eta[", i, "]"), "finite", spec.initial_eta[i]);
+    }
+  }
+  for (Eigen::Index i = 0; i < spec.initial_tau_vector.size(); ++i) {
+    const double t = spec.initial_tau_vector[i];
+    if (!std::isfinite(t) || t <= 0.0) {
+      return OutOfRange(absl::StrCat("initial_tau[", i, "]"), "finite and > 0", t);
+    }
+  }
+  return absl::OkStatus();
+}
 
-  absl::StatusOr<int> dim = ParameterDimension(spec.problem);
+}  // namespace
+
+absl::Status ValidateJobSpec(const JobSpec& spec) {
+  if (spec.environment.name.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.name: the job is not bound to a descriptor of ",
+                     QuoteForMessage(spec.problem.env.name), " yet"));
+  }
+  if (spec.environment.name != spec.problem.env.name) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "env.name: the job's environment is ", QuoteForMessage(spec.problem.env.name),
+        " but its descriptor is ", QuoteForMessage(spec.environment.name)));
+  }
+  if (absl::Status s = ValidateUnboundFields(spec); !s.ok()) return s;
+  if (absl::Status s = ResolveEnvParams(spec.environment, spec.problem.env.params).status();
+      !s.ok()) {
+    return s;
+  }
+  absl::StatusOr<int> dim = ParameterDimension(spec);
   if (!dim.ok()) return dim.status();
   if (*dim < 1 || *dim > kMaxParameters) {
     return OutOfRange("policy", absl::StrCat("a policy with 1 to ", kMaxParameters, " parameters"),
@@ -224,23 +320,12 @@ absl::Status ValidateJobSpec(const JobSpec& spec) {
                                                      " entries (the policy's parameters), got ",
                                                      spec.initial_eta.size()));
     }
-    for (Eigen::Index i = 0; i < spec.initial_eta.size(); ++i) {
-      if (!std::isfinite(spec.initial_eta[i])) {
-        return OutOfRange(absl::StrCat("initial_eta[", i, "]"), "finite", spec.initial_eta[i]);
-      }
-    }
   }
   if (spec.initial_tau_vector.size() != 0) {
     if (spec.initial_tau_vector.size() != *dim) {
       return absl::InvalidArgumentError(absl::StrCat("initial_tau: must have d = ", *dim,
                                                      " entries (the policy's parameters), got ",
                                                      spec.initial_tau_vector.size()));
-    }
-    for (Eigen::Index i = 0; i < spec.initial_tau_vector.size(); ++i) {
-      const double t = spec.initial_tau_vector[i];
-      if (!std::isfinite(t) || t <= 0.0) {
-        return OutOfRange(absl::StrCat("initial_tau[", i, "]"), "finite and > 0", t);
-      }
     }
   }
   return absl::OkStatus();

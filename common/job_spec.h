@@ -17,6 +17,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "common/environment.h"
 #include "common/estimator.h"
 #include "common/optimizer.h"
 #include "common/rollout.h"
@@ -27,7 +28,16 @@ namespace rpgpe {
 enum class EtaInit { kNormal = 0, kZero = 1 };  // eta0 ~ N(0, I) (from the seed) or 0
 
 struct JobSpec {
-  RolloutProblem problem;  // env, policy, horizon T, discount gamma, seed
+  // env, policy, horizon T, discount gamma, seed. Until the environment is
+  // bound (environment.name empty), horizon and discount are 0 when the
+  // request left them to the environment.
+  RolloutProblem problem;
+  // The descriptor the job was resolved against (dimensions, version,
+  // defaults, fingerprint), stored with the job: the coordinator sizes the
+  // policy from it and sends chunks only to workers offering this name,
+  // version and fingerprint. Empty name: not bound yet (a job submitted with
+  // wait_for_env before any worker offered its environment).
+  EnvironmentInfo environment;
   Method method = Method::kRPgpeOb;
   VarianceGradient variance_gradient = VarianceGradient::kPaper;
   StepRule step;
@@ -70,6 +80,10 @@ struct LambdaRequest {
 struct JobRequest {
   std::string name;  // free-form label (not part of the spec)
   EnvSpec env;
+  std::string env_version;  // "" = whichever version the workers offer (if only one)
+  // Accept the job although no live worker offers its environment; it then
+  // waits for one (and is resolved against the first offer).
+  bool wait_for_env = false;
   PolicyRequest policy;
   std::string method;             // "" = r-pgpe-ob
   std::string variance_gradient;  // "" = paper
@@ -97,21 +111,39 @@ inline constexpr size_t kMaxEnvParams = 256;
 inline constexpr size_t kMaxRbfDimensions = 64;
 inline constexpr size_t kMaxRbfCentresPerDimension = 4096;
 
-// Applies the defaults (the environment's horizon and discount from
-// EnvironmentRegistry::Global()), parses the names and validates the result
-// (ValidateJobSpec). InvalidArgument naming the field otherwise, e.g.
-// "env.name: required", "method: unknown 'x'; accepted: ...".
+// Applies the defaults (the environment's horizon and discount from `env`),
+// parses the names, binds `env` (BindEnvironment) and validates the result
+// (ValidateJobSpec). With env == nullptr (the environment is not known yet)
+// everything that does not depend on the environment is resolved and
+// validated, and the spec stays unbound. InvalidArgument naming the field
+// otherwise, e.g. "env.name: required", "method: unknown 'x'; accepted: ...".
+absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& request, const EnvironmentInfo* env);
+// As above, against the descriptor of EnvironmentRegistry::Global() (the
+// compiled-in environments and loaded plugins: what `rpgpe local` runs).
+// InvalidArgument naming env.name for an unknown environment.
 absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& request);
+
+// Binds an unbound (or rebinds a) spec to `env`: stores the descriptor,
+// fills in the environment's horizon and discount where the spec has 0, and
+// validates the result (ValidateJobSpec). InvalidArgument naming env.name
+// when env.name differs from the spec's, env.version when a pinned version
+// differs, or the field ValidateJobSpec names.
+absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec);
 
 // The request that resolves to `spec`: every field explicit.
 JobRequest RequestFor(const JobSpec& spec, std::string name = "");
 
-// Number of policy parameters d of the problem (builds the policy).
+// Number of policy parameters d of the problem, built with the environment
+// of EnvironmentRegistry::Global() (what a worker runs).
 absl::StatusOr<int> ParameterDimension(const RolloutProblem& problem);
+// Number of policy parameters d of a bound spec, from its descriptor alone.
+// InvalidArgument naming env.name when the spec is not bound.
+absl::StatusOr<int> ParameterDimension(const JobSpec& spec);
 
 // OK, or InvalidArgument naming the field and its accepted range. Checks
-// names (env, its parameters, policy), every numeric range, finiteness, and
-// the lengths of the given initial vectors against d.
+// the environment's parameters against the bound descriptor, the policy,
+// every numeric range, finiteness, and the lengths of the given initial
+// vectors against d. An unbound spec fails with env.name.
 absl::Status ValidateJobSpec(const JobSpec& spec);
 
 }  // namespace rpgpe

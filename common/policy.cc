@@ -306,9 +306,7 @@ absl::Status ValidateKind(const PolicySpec& spec) {
       absl::StrCat("policy.kind: unknown ", QuoteForMessage(spec.kind), "; accepted: linear, mlp"));
 }
 
-absl::StatusOr<PolicyParts> MakePolicyParts(const PolicySpec& spec, const std::string& env_name) {
-  absl::StatusOr<EnvironmentInfo> env = EnvironmentRegistry::Global().Info(env_name);
-  if (!env.ok()) return env.status();
+absl::StatusOr<PolicyParts> MakePolicyParts(const PolicySpec& spec, const EnvironmentInfo* env) {
   if (absl::Status s = ValidateKind(spec); !s.ok()) return s;
   absl::StatusOr<std::unique_ptr<LinearFeatureMap>> features = MakeFeatures(spec, *env);
   if (!features.ok()) return features.status();
@@ -345,15 +343,43 @@ absl::StatusOr<PolicyParts> MakePolicyParts(const PolicySpec& spec, const std::s
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
-                                                           const std::string& env_name) {
-  absl::StatusOr<PolicyParts> parts = MakePolicyParts(spec, env_name);
+                                                           const EnvironmentInfo& env) {
+  absl::StatusOr<PolicyParts> parts = MakePolicyParts(spec, &env);
   if (!parts.ok()) return parts.status();
   return std::unique_ptr<FeatureMap>(std::move(parts->features));
 }
 
+absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
+                                                           const std::string& env_name) {
+  absl::StatusOr<EnvironmentInfo> env = EnvironmentRegistry::Global().Info(env_name);
+  if (!env.ok()) return env.status();
+  return MakeFeatureMap(spec, *env);
+}
+
+absl::StatusOr<int> PolicyDimension(const PolicySpec& spec, const EnvironmentInfo& env) {
+  absl::StatusOr<PolicyParts> parts = MakePolicyParts(spec, &env);
+  if (!parts.ok()) return parts.status();
+  const int feature_dim = parts->features->output_dim();
+  if (parts->mlp_widths.empty()) return parts->action_dim * feature_dim;
+  int64_t d = 0;
+  int64_t in = feature_dim;
+  for (int out : parts->mlp_widths) {
+    d += in * out + out;
+    in = out;
+  }
+  return static_cast<int>(d);  // MakePolicyParts checked d <= kMaxParameters
+}
+
 absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
                                                    const std::string& env_name) {
-  absl::StatusOr<PolicyParts> parts = MakePolicyParts(spec, env_name);
+  absl::StatusOr<EnvironmentInfo> env = EnvironmentRegistry::Global().Info(env_name);
+  if (!env.ok()) return env.status();
+  return MakePolicy(spec, *env);
+}
+
+absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
+                                                   const EnvironmentInfo& env) {
+  absl::StatusOr<PolicyParts> parts = MakePolicyParts(spec, &env);
   if (!parts.ok()) return parts.status();
   if (parts->mlp_widths.empty()) {
     return std::make_unique<LinearPolicy>(std::move(parts->features), parts->action_dim);

@@ -31,6 +31,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "common/environment.h"
 
 namespace rpgpe {
 
@@ -83,9 +84,11 @@ class Policy {
                    Eigen::VectorXd* action) const = 0;
 };
 
-// Builds the policy of `spec` for the registered environment `env_name`
-// (EnvironmentRegistry::Global()), whose dimensions and defaults fill in what
-// the spec leaves open. InvalidArgument naming the field on bad input:
+// Builds the policy of `spec` for the environment described by `env`
+// (its dimensions and defaults fill in what the spec leaves open; the
+// coordinator sizes policies from the descriptors workers announce, without
+// the environment's code), or for the environment `env_name` registered in
+// EnvironmentRegistry::Global(). InvalidArgument naming the field on bad input:
 // `policy.kind` (accepted: linear, mlp), `policy.features` (accepted:
 // identity, rbf), `policy.rbf_centers` (not one non-empty list of finite
 // centres per state dimension, or too many kernels), `policy.rbf_width` (not
@@ -94,7 +97,13 @@ class Policy {
 // `policy.output_tanh_scale` (not finite and >= 0; for linear: not 0), or
 // `env.name` for an unknown environment.
 absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
+                                                   const EnvironmentInfo& env);
+absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
                                                    const std::string& env_name);
+
+// num_params() of the policy MakePolicy(spec, env) builds, with the same
+// validation, without allocating its buffers.
+absl::StatusOr<int> PolicyDimension(const PolicySpec& spec, const EnvironmentInfo& env);
 
 // The feature map phi of the policy MakePolicy builds for the same arguments
 // (the input of the MLP's first layer), bias feature included: output_dim()
@@ -106,6 +115,8 @@ absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
 //          the first dimension slowest (for c0 in rbf_centers[0], for c1 in
 //          rbf_centers[1], ...).
 // With bias, a constant 1 is appended last. Same errors as MakePolicy.
+absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
+                                                           const EnvironmentInfo& env);
 absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
                                                            const std::string& env_name);
 

@@ -12,8 +12,14 @@ namespace rpgpe {
 
 absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(JobSpec spec, RolloutBackend* backend) {
   if (backend == nullptr) return absl::InvalidArgumentError("backend: must not be null");
+  if (spec.environment.name.empty()) {
+    // A spec built by hand (not by ResolveJobSpec): this binary's descriptor.
+    absl::StatusOr<EnvironmentInfo> env = EnvironmentRegistry::Global().Info(spec.problem.env.name);
+    if (!env.ok()) return env.status();
+    if (absl::Status s = BindEnvironment(*env, &spec); !s.ok()) return s;
+  }
   if (absl::Status s = ValidateJobSpec(spec); !s.ok()) return s;
-  absl::StatusOr<int> dim = ParameterDimension(spec.problem);
+  absl::StatusOr<int> dim = ParameterDimension(spec);
   if (!dim.ok()) return dim.status();
   return std::unique_ptr<Trainer>(new Trainer(std::move(spec), backend, *dim));
 }

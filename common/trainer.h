@@ -78,7 +78,9 @@ using IterationObserver =
 
 class Trainer {
  public:
-  // InvalidArgument for an invalid spec. `backend` must outlive the trainer.
+  // InvalidArgument for an invalid spec. An unbound spec (one built by hand,
+  // not by ResolveJobSpec) is bound to EnvironmentRegistry::Global()'s
+  // descriptor of its environment first. `backend` must outlive the trainer.
   static absl::StatusOr<std::unique_ptr<Trainer>> Create(JobSpec spec, RolloutBackend* backend);
 
   const JobSpec& spec() const { return spec_; }

@@ -88,6 +88,8 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   JobRequest r;
   r.name = p.name();
   r.env = EnvFromProto(p.env());
+  r.env_version = p.env_version();
+  r.wait_for_env = p.wait_for_env();
   const v1::PolicySpec& policy = p.policy();
   r.policy.kind = policy.kind();
   r.policy.features = policy.features();
@@ -133,6 +135,8 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   v1::JobSpec p;
   p.set_name(r.name);
   EnvToProto(r.env, p.mutable_env());
+  p.set_env_version(r.env_version);
+  p.set_wait_for_env(r.wait_for_env);
   v1::PolicySpec* policy = p.mutable_policy();
   policy->set_kind(r.policy.kind);
   policy->set_features(r.policy.features);
@@ -176,17 +180,30 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
 }
 
 v1::JobSpec JobSpecToProto(const JobSpec& spec, const std::string& name) {
-  return JobRequestToProto(RequestFor(spec, name));
+  v1::JobSpec p = JobRequestToProto(RequestFor(spec, name));
+  if (!spec.environment.name.empty()) {
+    *p.mutable_environment() = EnvironmentInfoToProto(spec.environment);
+  }
+  return p;
 }
 
 absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
   JobSpec spec;
   spec.problem.env = EnvFromProto(p.env());
+  // Unbound (no descriptor yet): horizon and discount may be the
+  // environment's, 0 until bound.
+  const bool bound = p.has_environment();
+  if (bound) {
+    spec.environment = EnvironmentInfoFromProto(p.environment());
+  } else {
+    spec.environment = EnvironmentInfo();
+    spec.environment.version = p.env_version();
+  }
   if (!p.policy().has_rbf_width()) return Missing("policy.rbf_width");
   if (!p.policy().has_output_tanh_scale()) return Missing("policy.output_tanh_scale");
   spec.problem.policy = PolicyFromProto(p.policy());
-  if (!p.has_horizon()) return Missing("horizon");
-  if (!p.has_discount()) return Missing("discount");
+  if (bound && !p.has_horizon()) return Missing("horizon");
+  if (bound && !p.has_discount()) return Missing("discount");
   if (!p.has_seed()) return Missing("seed");
   spec.problem.horizon = p.horizon();
   spec.problem.discount = p.discount();

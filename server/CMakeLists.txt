@@ -16,6 +16,7 @@ add_library(rpgpe_coordinator_lib
   coordinator.cc
   coordinator_service.cc
   dispatcher.cc
+  environment_catalog.cc
   job_limits.cc
   job_manager.cc
   store_lock.cc

@@ -301,7 +301,7 @@ void BatchEvaluation::Accept(int chunk_index, const Answer& answer, std::vector<
 
 bool BatchEvaluation::ResolveStuck(int chunk_index) {
   Chunk& chunk = chunks_[chunk_index];
-  const std::vector<WorkerEntry> available = dispatcher_->registry_->Available();
+  const std::vector<WorkerEntry> available = dispatcher_->Eligible(options_.environment);
   if (available.empty()) return false;  // wait for workers
   auto answered = [&](const std::string& worker_id) {
     return std::any_of(chunk.answers.begin(), chunk.answers.end(),
@@ -323,7 +323,7 @@ bool BatchEvaluation::ResolveStuck(int chunk_index) {
       reopened = true;
     }
   }
-  if (reopened && dispatcher_->AnyAvailableOutside(chunk.tried)) return true;
+  if (reopened && dispatcher_->AnyAvailableOutside(chunk.tried, options_.environment)) return true;
 
   // Every available worker has answered the chunk or reported an error for it.
   const int64_t now = dispatcher_->clock_->MonotonicMs();
@@ -411,7 +411,7 @@ void BatchEvaluation::AbandonGoneWorkers() {
 
 bool BatchEvaluation::Split() {
   if (!chunks_.empty()) return true;
-  const int64_t workers = static_cast<int64_t>(dispatcher_->registry_->Available().size());
+  const int64_t workers = static_cast<int64_t>(dispatcher_->Eligible(options_.environment).size());
   if (workers == 0) return false;
   const int64_t total = batch_.end - batch_.begin;
   const int64_t count = dispatcher_->ChunkCount(job_id_, total, workers);
@@ -432,12 +432,12 @@ bool BatchEvaluation::SendChunks() {
   for (int i = 0; i < static_cast<int>(chunks_.size()); ++i) {
     for (int pass = 0; pass < 2 && failure_.ok(); ++pass) {
       if (chunks_[i].done || HasLiveAttempt(i)) break;
-      std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(chunks_[i].tried);
+      std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(chunks_[i].tried, options_.environment);
       if (worker.has_value()) {
         StartAttempt(i, *worker, /*hedge=*/false);
         break;
       }
-      if (dispatcher_->AnyAvailableOutside(chunks_[i].tried)) return false;  // all busy: wait
+      if (dispatcher_->AnyAvailableOutside(chunks_[i].tried, options_.environment)) return false;  // all busy: wait
       if (pass == 1 || !ResolveStuck(i)) return false;
     }
     if (!failure_.ok()) return false;
@@ -463,7 +463,7 @@ int BatchEvaluation::HedgeStragglers() {
     for (const Attempt& a : attempts_) {
       if (a.chunk == i && !a.finished && !a.abandoned) avoid.insert(a.worker_id);
     }
-    std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(avoid);
+    std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(avoid, options_.environment);
     if (!worker.has_value()) break;
     chunk.hedged = true;
     spdlog::info("job {}: hedging samples [{}, {}) of iteration {} on worker {}", job_id_,
@@ -493,7 +493,7 @@ absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
     } else {
       AbandonGoneWorkers();
       if (Split() && SendChunks()) HedgeStragglers();
-      set_waiting(running_ == 0 && failure_.ok() && dispatcher_->registry_->Available().empty());
+      set_waiting(running_ == 0 && failure_.ok() && dispatcher_->Eligible(options_.environment).empty());
     }
     WaitForEvent();
   }

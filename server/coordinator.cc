@@ -3,6 +3,7 @@
 #include "absl/strings/str_cat.h"
 #include "server/clock.h"
 #include "server/coordinator_service.h"
+#include "server/environment_catalog.h"
 #include "server/job_store.h"
 #include "server/store_lock.h"
 #include "server/worker_client.h"
@@ -35,8 +36,10 @@ struct Coordinator::Parts {
   std::unique_ptr<WorkerRegistry> registry;
   std::unique_ptr<ChannelWorkerClient> worker_client;
   std::unique_ptr<Dispatcher> dispatcher;
-  std::unique_ptr<WorkerHub> hub;
+  // Before the hub: the registry's change listener calls into the jobs,
+  // and the hub's sessions change the registry until the hub is gone.
   std::unique_ptr<JobManager> jobs;
+  std::unique_ptr<WorkerHub> hub;
   std::unique_ptr<CoordinatorService> service;
   bool shut_down = false;
 };
@@ -62,7 +65,6 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   parts->dispatcher = std::make_unique<Dispatcher>(
       parts->registry.get(), parts->worker_client.get(), clock, options.dispatch);
   Dispatcher* dispatcher = parts->dispatcher.get();
-  parts->registry->SetChangeListener([dispatcher] { dispatcher->NotifyChange(); });
   WorkerHubOptions hub_options;
   hub_options.heartbeat_interval_ms = options.heartbeat_interval_ms;
   hub_options.heartbeat_timeout_ms = options.heartbeat_timeout_ms;
@@ -70,8 +72,18 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   parts->hub = std::make_unique<WorkerHub>(parts->registry.get(), clock, hub_options);
   JobManagerOptions job_options = options.jobs;
   job_options.limits.max_message_bytes = options.max_message_bytes;
+  // Jobs are resolved against what the live, trusted workers offer.
+  WorkerRegistry* registry = parts->registry.get();
+  job_options.environments = [registry](const std::string& name, const std::string& version) {
+    return ChooseOffer(registry->Catalog(/*include_quarantined=*/false), name, version);
+  };
   parts->jobs = std::make_unique<JobManager>(
       parts->store.get(), NewDispatcherBackendFactory(dispatcher), clock, job_options);
+  JobManager* jobs = parts->jobs.get();
+  parts->registry->SetChangeListener([dispatcher, jobs] {
+    dispatcher->NotifyChange();
+    jobs->NotifyEnvironmentsChanged();
+  });
   parts->service = std::make_unique<CoordinatorService>(parts->jobs.get(), parts->registry.get());
   return std::unique_ptr<Coordinator>(new Coordinator(std::move(parts)));
 }

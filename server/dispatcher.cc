@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/batch_evaluation.h"
+#include "server/environment_catalog.h"
 
 namespace rpgpe {
 
@@ -76,15 +77,28 @@ void Dispatcher::CountMismatch() {
   ++stats_.mismatches;
 }
 
-bool Dispatcher::AnyAvailableOutside(const std::set<std::string>& avoid) const {
-  for (const WorkerEntry& w : registry_->Available()) {
+std::vector<WorkerEntry> Dispatcher::Eligible(const EnvironmentInfo* environment) const {
+  std::vector<WorkerEntry> workers = registry_->Available();
+  if (environment == nullptr || environment->name.empty()) return workers;
+  std::erase_if(workers, [environment](const WorkerEntry& w) {
+    return std::none_of(w.offers.begin(), w.offers.end(), [environment](const EnvironmentInfo& o) {
+      return OfferMatches(o, *environment);
+    });
+  });
+  return workers;
+}
+
+bool Dispatcher::AnyAvailableOutside(const std::set<std::string>& avoid,
+                                     const EnvironmentInfo* environment) const {
+  for (const WorkerEntry& w : Eligible(environment)) {
     if (avoid.count(w.id) == 0) return true;
   }
   return false;
 }
 
-std::optional<WorkerEntry> Dispatcher::ReserveSlot(const std::set<std::string>& avoid) {
-  std::vector<WorkerEntry> workers = registry_->Available();
+std::optional<WorkerEntry> Dispatcher::ReserveSlot(const std::set<std::string>& avoid,
+                                                   const EnvironmentInfo* environment) {
+  std::vector<WorkerEntry> workers = Eligible(environment);
   absl::MutexLock lock(&mu_);
   const WorkerEntry* best = nullptr;
   int best_load = std::numeric_limits<int>::max();
@@ -147,6 +161,7 @@ void Dispatcher::ForgetJob(const std::string& job_id) {
 absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Evaluate(const RolloutBatch& batch) {
   EvaluateOptions options;
   options.provenance = &last_provenance_;
+  options.environment = &context_.environment;
   return dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting, options);
 }
 
@@ -157,6 +172,7 @@ absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Recheck(
   options.verify_fraction = 1.0;
   options.provenance = &last_provenance_;
   options.accept_unverified_after_ms = dispatcher_->options().lone_failure_wait_ms;
+  options.environment = &context_.environment;
   absl::StatusOr<std::vector<RolloutResult>> verified =
       dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting, options);
   if (!verified.ok()) return verified.status();

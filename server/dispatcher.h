@@ -88,6 +88,10 @@ struct EvaluateOptions {
   // The recheck of a non-finite step sets it: one worker's answer cannot
   // make that step worse, and a single-worker cluster must be able to fail.
   int64_t accept_unverified_after_ms = -1;
+  // When set (and its name is not empty), chunks go only to workers whose
+  // offer matches it (environment_catalog.h's OfferMatches); with no such
+  // worker the evaluation waits, as with no worker at all.
+  const EnvironmentInfo* environment = nullptr;
 };
 
 struct DispatchStats {
@@ -139,9 +143,14 @@ class Dispatcher {
   // Reserves an attempt slot on an available worker not in `avoid`: the
   // first idle one, else the least loaded below the limit. nullopt when
   // every such worker is full (or there is none).
-  std::optional<WorkerEntry> ReserveSlot(const std::set<std::string>& avoid);
+  std::optional<WorkerEntry> ReserveSlot(const std::set<std::string>& avoid,
+                                         const EnvironmentInfo* environment);
   // Whether an available worker outside `avoid` exists (busy or not).
-  bool AnyAvailableOutside(const std::set<std::string>& avoid) const;
+  bool AnyAvailableOutside(const std::set<std::string>& avoid,
+                           const EnvironmentInfo* environment) const;
+  // The available workers that can run `environment` (all of them when it
+  // is null or unnamed).
+  std::vector<WorkerEntry> Eligible(const EnvironmentInfo* environment) const;
   void ReleaseSlot(const std::string& worker_id);
   void RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples);
   void CountAttempt(bool retry, bool hedge, bool verification);

@@ -11,6 +11,7 @@
 #include <memory>
 #include <string>
 
+#include "common/environment.h"
 #include "common/rollout_backend.h"
 
 namespace rpgpe {
@@ -21,6 +22,9 @@ struct JobRunContext {
   // Becomes true when the job is cancelled or the coordinator shuts down;
   // the backend then gives up (Cancelled) as soon as it can.
   const std::atomic<bool>* stop = nullptr;
+  // The descriptor the job is bound to: its chunks go only to workers whose
+  // offer matches (environment_catalog.h's OfferMatches).
+  EnvironmentInfo environment;
   // Called with true when the job's chunks cannot run for want of workers,
   // with false when they can again.
   std::function<void(bool waiting)> on_waiting;

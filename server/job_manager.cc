@@ -11,9 +11,21 @@
 
 namespace rpgpe {
 
+namespace {
+
+JobManagerOptions WithDefaults(JobManagerOptions options) {
+  if (!options.environments) options.environments = LocalEnvironmentLookup();
+  return options;
+}
+
+}  // namespace
+
 JobManager::JobManager(JobStore* store, RolloutBackendFactory backends, Clock* clock,
                        JobManagerOptions options)
-    : store_(store), backends_(std::move(backends)), clock_(clock), options_(options) {}
+    : store_(store),
+      backends_(std::move(backends)),
+      clock_(clock),
+      options_(WithDefaults(std::move(options))) {}
 
 JobManager::~JobManager() { Shutdown(); }
 
@@ -22,8 +34,13 @@ void JobManager::NotifyEvent() {
   ++event_version_;
 }
 
+void JobManager::NotifyEnvironmentsChanged() {
+  absl::MutexLock lock(&mu_);
+  ++catalog_version_;
+}
+
 absl::StatusOr<int64_t> JobManager::Admit(const JobSpec& spec) const {
-  absl::StatusOr<int> dim = ParameterDimension(spec.problem);
+  absl::StatusOr<int> dim = ParameterDimension(spec);
   if (!dim.ok()) return dim.status();
   if (absl::Status s = CheckJobLimits(spec, *dim, options_.limits); !s.ok()) return s;
   return EstimateJobMemory(spec, *dim);
@@ -34,6 +51,14 @@ absl::Status JobManager::Recover() {
   if (!ids.ok()) return ids.status();
   for (const std::string& id : *ids) {
     absl::StatusOr<StoredJob> job = store_->GetJob(id);
+    if (job.ok() && job->spec.environment.name.empty()) {
+      // Never bound (it waits for its environment, or was stored before
+      // jobs kept their descriptor): it binds once the environment is
+      // offered, and is never failed for want of it.
+      spdlog::info("job {} resumes waiting for environment {}", id, job->spec.problem.env.name);
+      StartJob(id, 0);
+      continue;
+    }
     absl::StatusOr<int64_t> memory =
         job.ok() ? Admit(job->spec) : absl::StatusOr<int64_t>(job.status());
     if (!memory.ok()) {
@@ -54,10 +79,28 @@ absl::Status JobManager::Recover() {
 }
 
 absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
-  absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
+  // What needs no environment first (names, sizes, ranges).
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(request, nullptr);
   if (!spec.ok()) return spec.status();
-  absl::StatusOr<int64_t> memory = Admit(*spec);
-  if (!memory.ok()) return memory.status();
+  absl::StatusOr<EnvironmentInfo> env =
+      options_.environments(request.env.name, request.env_version);
+  absl::StatusOr<int64_t> memory = 0;  // unknown until bound
+  if (env.ok()) {
+    spec = ResolveJobSpec(request, &*env);
+    if (!spec.ok()) return spec.status();
+    memory = Admit(*spec);
+    if (!memory.ok()) return memory.status();
+  } else if (absl::IsNotFound(env.status())) {
+    if (!request.wait_for_env) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(env.status().message(),
+                       ". Submit with wait_for_env (--wait-for-env) to queue the job until a "
+                       "worker offers it"));
+    }
+  } else {
+    // Several builds on offer (mixed workers): refused, whatever wait_for_env says.
+    return absl::InvalidArgumentError(env.status().message());
+  }
   {
     absl::MutexLock lock(&mu_);
     if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
@@ -93,7 +136,73 @@ void JobManager::StartJob(const std::string& id, int64_t memory_bytes) {
   raw->thread = std::thread([this, raw] { RunJob(raw); });
 }
 
+absl::Status JobManager::BindWhenOffered(Runtime* runtime, StoredJob stored) {
+  const std::string& name = stored.spec.problem.env.name;
+  const std::string& version = stored.spec.environment.version;  // the pin, if any
+  std::string last_reason;
+  while (true) {
+    int64_t seen;
+    {
+      absl::MutexLock lock(&mu_);
+      seen = catalog_version_;
+    }
+    if (runtime->stop.load()) return absl::CancelledError("job stopped");
+    absl::StatusOr<EnvironmentInfo> env = options_.environments(name, version);
+    if (env.ok()) {
+      JobSpec spec = stored.spec;
+      if (absl::Status s = BindEnvironment(*env, &spec); !s.ok()) return s;
+      absl::StatusOr<int64_t> memory = Admit(spec);
+      if (!memory.ok()) return memory.status();
+      if (absl::Status s = store_->BindSpec(runtime->id, spec, stored.name, clock_->NowUnixMs());
+          !s.ok()) {
+        return s;
+      }
+      {
+        absl::MutexLock lock(&mu_);
+        runtime->memory_bytes = *memory;
+        runtime->reason.clear();
+        ++event_version_;
+      }
+      spdlog::info("job {} resolved against {}", runtime->id, DescribeBuild(*env));
+      return absl::OkStatus();
+    }
+    const std::string reason =
+        absl::StrCat("waiting for its environment: ", env.status().message());
+    absl::MutexLock lock(&mu_);
+    if (reason != last_reason) {
+      if (last_reason.empty()) spdlog::info("job {} {}", runtime->id, reason);
+      last_reason = reason;
+      runtime->reason = reason;
+      ++event_version_;
+    }
+    // Woken when the catalog changes; the timeout is a backstop.
+    auto changed = [this, runtime, seen]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+      return catalog_version_ != seen || runtime->stop.load();
+    };
+    mu_.AwaitWithTimeout(absl::Condition(&changed), absl::Seconds(1));
+  }
+}
+
 void JobManager::RunJob(Runtime* runtime) {
+  if (absl::StatusOr<StoredJob> stored = store_->GetJob(runtime->id);
+      stored.ok() && stored->spec.environment.name.empty()) {
+    absl::Status bound = BindWhenOffered(runtime, *std::move(stored));
+    if (!bound.ok()) {
+      if (!runtime->stop.load()) {
+        spdlog::error("job {} failed: {}", runtime->id, bound.ToString());
+        (void)store_->SetState(runtime->id, JobState::kFailed,
+                               absl::StrCat("resolving its environment: ", bound.message()),
+                               clock_->NowUnixMs());
+      }
+      {
+        absl::MutexLock lock(&mu_);
+        runtime->reason.clear();
+        ++event_version_;
+      }
+      runtime->finished = true;
+      return;
+    }
+  }
   {
     absl::MutexLock lock(&mu_);
     const int64_t max_total = options_.limits.max_total_bytes;
@@ -165,12 +274,16 @@ absl::Status JobManager::RunTraining(Runtime* runtime) {
   JobRunContext context;
   context.job_id = id;
   context.stop = &runtime->stop;
-  context.on_waiting = [this, id, runtime](bool waiting) {
+  context.environment = stored->spec.environment;
+  context.on_waiting = [this, id, runtime, environment = stored->spec.environment](bool waiting) {
     if (runtime->stop.load()) return;
     {
       absl::MutexLock lock(&mu_);
       runtime->reason =
-          waiting ? "waiting for workers: none is connected and available (not quarantined)" : "";
+          waiting ? absl::StrCat("waiting for workers: none is connected and available (not "
+                                 "quarantined) that offers ",
+                                 DescribeBuild(environment))
+                  : "";
     }
     (void)store_->SetState(id, waiting ? JobState::kWaitingForWorkers : JobState::kRunning, "",
                            clock_->NowUnixMs());

@@ -36,6 +36,7 @@
 #include "common/job_spec.h"
 #include "common/trainer.h"
 #include "server/clock.h"
+#include "server/environment_catalog.h"
 #include "server/job_backend.h"
 #include "server/job_limits.h"
 #include "server/job_store.h"
@@ -47,6 +48,10 @@ struct JobManagerOptions {
   // Memory and message limits every job must fit (job_limits.h); no limits
   // by default (the coordinator sets them from the machine).
   JobLimits limits;
+  // Where a job's environment descriptor comes from: the coordinator's is
+  // the catalog of its live workers; unset, EnvironmentRegistry::Global()
+  // (LocalEnvironmentLookup), as tests without workers use.
+  EnvironmentLookup environments;
 };
 
 class JobManager {
@@ -63,11 +68,20 @@ class JobManager {
   // a store that cannot be read at all fails Recover.
   absl::Status Recover();
 
-  // Resolves the request (ResolveJobSpec: InvalidArgument naming the
-  // field), checks it against the limits (InvalidArgument naming samples or
-  // d and the limit), stores the resolved spec and starts the job. Returns
-  // its id.
+  // Resolves the request against the descriptor of its environment that
+  // the lookup finds (ResolveJobSpec: InvalidArgument naming the field),
+  // checks it against the limits (InvalidArgument naming samples or d and
+  // the limit), stores the resolved spec and starts the job. Returns its id.
+  // An environment that is not offered is InvalidArgument naming env.name,
+  // unless the request has wait_for_env: the job is then stored unbound and
+  // waits, PENDING with the reason in its status, until the environment is
+  // offered (and is then resolved, or FAILED with the resolution's error).
+  // Several builds of the environment on offer: InvalidArgument naming
+  // env.name and listing them.
   absl::StatusOr<std::string> Submit(const JobRequest& request);
+
+  // Wakes the jobs that wait for their environment (the catalog changed).
+  void NotifyEnvironmentsChanged();
 
   // NotFound for an unknown id.
   absl::StatusOr<Job> GetJob(const std::string& id);
@@ -109,6 +123,11 @@ class JobManager {
   Job ToJob(const StoredJob& stored);
   // The job's memory estimate under the limits, or why it does not fit.
   absl::StatusOr<int64_t> Admit(const JobSpec& spec) const;
+  // Waits until the environment of the stored job `stored` (unbound) is
+  // offered, binds its spec, checks the limits and stores it. OK with
+  // runtime->memory_bytes set; Cancelled when the job stops first; the
+  // binding's or the limits' error otherwise (the job then fails).
+  absl::Status BindWhenOffered(Runtime* runtime, StoredJob stored);
 
   JobStore* const store_;
   const RolloutBackendFactory backends_;
@@ -117,6 +136,7 @@ class JobManager {
 
   absl::Mutex mu_;
   int64_t event_version_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t catalog_version_ ABSL_GUARDED_BY(mu_) = 0;  // NotifyEnvironmentsChanged calls
   std::map<std::string, std::unique_ptr<Runtime>> runtimes_ ABSL_GUARDED_BY(mu_);
   bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
   int running_jobs_ ABSL_GUARDED_BY(mu_) = 0;

@@ -328,6 +328,34 @@ class SqliteJobStore final : public JobStore {
     return id;
   }
 
+  absl::Status BindSpec(const std::string& id, const JobSpec& spec, const std::string& name,
+                        int64_t now_unix_ms) override {
+    std::string spec_blob;
+    if (!JobSpecToProto(spec, name).SerializeToString(&spec_blob)) {
+      return absl::InvalidArgumentError(absl::StrCat("job ", id, ": the spec does not serialize"));
+    }
+    absl::MutexLock lock(&mu_);
+    if (absl::Status s = Exec("BEGIN IMMEDIATE"); !s.ok()) return s;
+    TransactionGuard txn(db_);
+    absl::StatusOr<Header> header = LoadHeader(id);
+    if (!header.ok()) return header.status();
+    if (IsFinal(header->state) || header->iterations_done != 0) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("job ", id, " is ", JobStateName(header->state), " with ",
+                       header->iterations_done, " iterations; its spec can no longer change"));
+    }
+    {
+      absl::StatusOr<Stmt> stmt = Prepare("UPDATE jobs SET spec = ?, updated_ms = ? WHERE id = ?");
+      if (!stmt.ok()) return stmt.status();
+      stmt->BindBlob(1, spec_blob);
+      stmt->BindInt64(2, now_unix_ms);
+      stmt->BindText(3, id);
+      if (absl::Status s = stmt->Run(); !s.ok()) return s;
+      if (absl::Status s = ExpectOneChange(id); !s.ok()) return s;
+    }
+    return Commit(txn);
+  }
+
   absl::Status CommitIteration(const std::string& id, const IterationRecord& record,
                                const TrainerState& next, int64_t now_unix_ms) override {
     // The checkpoint continues at the iteration after the committed one; one

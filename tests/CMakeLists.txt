@@ -76,6 +76,7 @@ rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
 rpgpe_test(worker_registry_test SOURCES worker_registry_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 60)
 rpgpe_test(dispatcher_test SOURCES dispatcher_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
 rpgpe_test(job_manager_test SOURCES job_manager_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
+rpgpe_test(environment_catalog_test SOURCES environment_catalog_test.cc LIBS rpgpe_coordinator_lib)
 # Seeded-mutation fuzzing of specs, every coordinator request and worker sessions (corpus:
 # tests/fuzz_corpus/; RPGPE_FUZZ_SECONDS per target, default 6).
 rpgpe_test(fuzz_test SOURCES fuzz_test.cc LIBS rpgpe_coordinator_lib rpgpe_worker_lib TIMEOUT 300)

@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "common/environment.h"
 #include "common/names.h"
 #include "gmock/gmock.h"
 #include "google/protobuf/util/message_differencer.h"
@@ -70,6 +71,14 @@ void ExpectSameProblem(const RolloutProblem& a, const RolloutProblem& b) {
 
 void ExpectSameSpec(const JobSpec& a, const JobSpec& b) {
   ExpectSameProblem(a.problem, b.problem);
+  // The descriptor it is bound to (its own mapping is tested field by field
+  // below; these are what binding and dispatch read).
+  EXPECT_EQ(a.environment.name, b.environment.name);
+  EXPECT_EQ(a.environment.version, b.environment.version);
+  EXPECT_EQ(a.environment.fingerprint, b.environment.fingerprint);
+  EXPECT_EQ(a.environment.state_dim, b.environment.state_dim);
+  EXPECT_EQ(a.environment.action_dim, b.environment.action_dim);
+  EXPECT_EQ(a.environment.DefaultParams(), b.environment.DefaultParams());
   EXPECT_EQ(a.method, b.method);
   EXPECT_EQ(a.variance_gradient, b.variance_gradient);
   EXPECT_EQ(a.step.kind, b.step.kind);
@@ -99,6 +108,8 @@ void ExpectSameSpec(const JobSpec& a, const JobSpec& b) {
 JobSpec FullSpec() {
   JobSpec s;
   s.problem.env = {"mountain-car", {{"max_force", 2.5}, {"mass", 0.25}}};
+  s.environment = *EnvironmentRegistry::Global().Info("mountain-car");
+  s.environment.fingerprint = "p1:0123456789abcdef";
   s.problem.policy.kind = "mlp";
   s.problem.policy.features = "rbf";
   s.problem.policy.bias = true;
@@ -246,9 +257,24 @@ TEST(Convert, ResolvedSpecRoundTripsWithEveryField) {
   ExpectSameSpec(*again, *resolved);
 }
 
+TEST(Convert, AnUnboundSpecRoundTripsWithItsPinAndTheEnvironmentsDefaultsLeftOpen) {
+  JobSpec spec = FullSpec();
+  spec.environment = EnvironmentInfo();
+  spec.environment.version = "3";  // the pin
+  spec.problem.horizon = 0;        // the environment's, once bound
+  spec.problem.discount = 0.0;
+  const v1::JobSpec proto = JobSpecToProto(spec);
+  EXPECT_FALSE(proto.has_environment());
+  EXPECT_FALSE(proto.has_horizon() || proto.has_discount());
+  EXPECT_EQ(proto.env_version(), "3");
+  absl::StatusOr<JobSpec> back = DecodeJobSpec(proto);
+  ASSERT_TRUE(back.ok()) << back.status();
+  ExpectSameSpec(*back, spec);
+}
+
 TEST(Convert, DecodingASpecWithAMissingFieldNamesIt) {
   v1::JobSpec proto = JobSpecToProto(FullSpec());
-  proto.clear_horizon();
+  proto.clear_horizon();  // a bound spec has every field
   absl::StatusOr<JobSpec> spec = DecodeJobSpec(proto);
   ASSERT_FALSE(spec.ok());
   EXPECT_THAT(spec.status().message(), HasSubstr("horizon"));

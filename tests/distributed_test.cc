@@ -159,6 +159,119 @@ TEST(Catalog, EnvsListsWhatTheWorkersOfferWithTheLocalFingerprints) {
   EXPECT_THAT(unknown.err, HasSubstr("no environment 'pendulum' is offered by a live worker"));
 }
 
+// Counts the live workers the coordinator lists.
+int LiveWorkers(v1::Coordinator::Stub* stub) {
+  return static_cast<int>(::rpgpe::testing::Workers(stub).size());
+}
+
+// Two builds of one environment that differ in the last bit of every return
+// (rpgpe-faulty-worker --nudge-env) never serve the same job: with both on
+// offer, a job is refused at submit naming both; with the job bound to one,
+// the other joins and gets no chunk, and the history is the local one.
+TEST(Catalog, AJobRunsOnlyOnItsBuildAndMixedBuildsAreRefusedAtSubmit) {
+  const std::string dir = MakeTempDir("rpgpe-builds");
+  // Long enough (a few seconds) for the other build to join while it runs.
+  const std::vector<std::string> flags = MountainCarFlags(3000, 8);
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  auto stub = Connect(cluster.address());
+  cluster.StartWorker(1);
+  const std::vector<std::string> nudged = {"--nudge-env", "mountain-car", "--fault", "honest",
+                                           "--name", "nudged"};
+  const int other = cluster.StartWorker(1, nudged, "rpgpe-faulty-worker");
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+
+  std::vector<std::string> argv = {BinDir() + "/rpgpe", "submit", "--coordinator",
+                                   cluster.address()};
+  argv.insert(argv.end(), flags.begin(), flags.end());
+  const CommandResult refused = RunCommand(argv);
+  EXPECT_EQ(refused.exit_code, 2) << refused.out << refused.err;
+  EXPECT_THAT(refused.err, HasSubstr("different builds of 'mountain-car'"));
+  EXPECT_THAT(refused.err, HasSubstr("on worker nudged"));
+  EXPECT_THAT(refused.err, HasSubstr("on worker test-worker-0"));
+  // Another environment, offered identically by both, is fine meanwhile.
+  const std::string lq = Submit(cluster.address(), {"--env", "lq", "--iterations", "3"});
+  ASSERT_FALSE(lq.empty());
+  EXPECT_EQ(WaitForState(stub.get(), lq, IsFinal, 60000).state(), v1::JOB_STATE_SUCCEEDED);
+
+  cluster.KillWorker(other, SIGKILL);
+  for (int i = 0; i < 200 && LiveWorkers(stub.get()) != 1; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ASSERT_EQ(LiveWorkers(stub.get()), 1);
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  cluster.StartWorker(1, nudged, "rpgpe-faulty-worker");
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  const v1::Job joined = WaitForState(
+      stub.get(), id, [](const v1::Job&) { return true; }, 1000);
+  ASSERT_FALSE(IsFinal(joined)) << "the job ended before the other build joined";
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  // Bound to the real build: the fingerprint `rpgpe envs --local` computes.
+  const CommandResult local =
+      RunCommand({BinDir() + "/rpgpe", "envs", "mountain-car", "--local", "--output", "json"});
+  ASSERT_EQ(local.exit_code, 0) << local.err;
+  const std::vector<nlohmann::json> local_offers = JsonLines(local.out);
+  ASSERT_EQ(local_offers.size(), 1u) << local.out;
+  EXPECT_EQ(job.spec().environment().fingerprint(),
+            local_offers[0]["environment"]["fingerprint"].get<std::string>());
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+  for (const v1::WorkerInfo& w : ::rpgpe::testing::Workers(stub.get())) {
+    if (w.name() == "nudged") {
+      EXPECT_EQ(w.chunks_done() + w.chunks_failed(), 0) << "the other build got chunks";
+    } else {
+      EXPECT_GT(w.chunks_done(), 0);
+    }
+  }
+}
+
+// An environment that no live worker offers: refused, unless the job may
+// wait; it then waits (its status says why), also across a coordinator
+// restart before any worker came, and trains once a worker offers it.
+TEST(Catalog, AJobSubmittedWithWaitForEnvWaitsAcrossARestartThenMatchesLocal) {
+  const std::string dir = MakeTempDir("rpgpe-waitenv");
+  const std::vector<std::string> flags = MountainCarFlags(30, 9);
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  std::vector<std::string> argv = {BinDir() + "/rpgpe", "submit", "--coordinator",
+                                   cluster.address()};
+  argv.insert(argv.end(), flags.begin(), flags.end());
+  const CommandResult refused = RunCommand(argv);
+  EXPECT_EQ(refused.exit_code, 2) << refused.out << refused.err;
+  EXPECT_THAT(refused.err, HasSubstr("env.name: no live worker offers 'mountain-car'"));
+  EXPECT_THAT(refused.err, HasSubstr("--wait-for-env"));
+
+  std::vector<std::string> waiting_flags = flags;
+  waiting_flags.push_back("--wait-for-env");
+  const std::string id = Submit(cluster.address(), waiting_flags);
+  ASSERT_FALSE(id.empty());
+  for (int restart = 0; restart < 2; ++restart) {
+    auto stub = Connect(cluster.address());
+    const v1::Job waiting = WaitForState(
+        stub.get(), id, [](const v1::Job& j) { return !j.reason().empty() || IsFinal(j); }, 20000);
+    EXPECT_EQ(waiting.state(), v1::JOB_STATE_PENDING);
+    EXPECT_THAT(waiting.reason(), HasSubstr("waiting for its environment"));
+    EXPECT_FALSE(waiting.spec().has_environment());
+    const CommandResult status =
+        RunCommand({BinDir() + "/rpgpe", "status", id, "--coordinator", cluster.address()});
+    EXPECT_THAT(status.out, HasSubstr("no live worker offers 'mountain-car'"));
+    if (restart == 0) {
+      cluster.KillCoordinator(SIGKILL);
+      ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
+    }
+  }
+  cluster.StartWorker(1);
+  auto stub = Connect(cluster.address());
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  EXPECT_EQ(job.spec().environment().name(), "mountain-car");
+  EXPECT_THAT(job.spec().environment().fingerprint(), ::testing::StartsWith("p1:"));
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+}
+
 TEST(WorkerCrash, SigkilledWorkerMidJobLeavesHistoryIdentical) {
   const std::string dir = MakeTempDir("rpgpe-wkill");
   const std::vector<std::string> flags = MountainCarFlags(400, 5);

@@ -31,6 +31,7 @@
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "common/job_spec.h"
+#include "common/environment_fingerprint.h"
 #include "common/rollout_backend.h"
 #include "common/version.h"
 #include "proto/convert.h"
@@ -506,12 +507,15 @@ TEST(Fuzz, EveryCoordinatorRequestAndWorkerSessions) {
   v1::SubmitJobRequest submit;
   submit.mutable_spec()->mutable_env()->set_name("lq");
   submit.mutable_spec()->set_iterations(3);
+  submit.mutable_spec()->set_wait_for_env(true);  // the worker joins below
   v1::SubmitJobResponse submitted;
   ASSERT_TRUE(stub->SubmitJob(Context(5000).get(), submit, &submitted).ok());
   InProcessBackend backend(1);
   WorkerSessionOptions worker;
   worker.coordinator = coordinator.address();
-  worker.hello = {"fuzz-check", 1, VersionString()};
+  absl::StatusOr<std::vector<EnvironmentInfo>> catalog = FingerprintedCatalog();
+  ASSERT_TRUE(catalog.ok()) << catalog.status();
+  worker.hello = {"fuzz-check", 1, VersionString(), *catalog};
   WorkerSession session(worker, &backend);
   session.Start();
   v1::Job job;

@@ -100,7 +100,7 @@ JobRequest LqRequest(int iterations = 6) {
 }
 
 // The records `rpgpe local` gives for the same request.
-std::vector<IterationRecord> LocalRecords(const JobRequest& request, TrainingResult* result) {
+std::vector<IterationRecord> LocalRecords(const JobRequest& request, TrainingResult* result = nullptr) {
   absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
   EXPECT_TRUE(spec.ok()) << spec.status();
   InProcessBackend backend(1);
@@ -145,6 +145,10 @@ class CountingStore : public JobStore {
   absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
                                         int64_t now) override {
     return inner_->CreateJob(spec, name, now);
+  }
+  absl::Status BindSpec(const std::string& id, const JobSpec& spec, const std::string& name,
+                        int64_t now) override {
+    return inner_->BindSpec(id, spec, name, now);
   }
   absl::Status CommitIteration(const std::string& id, const IterationRecord& record,
                                const TrainerState& next, int64_t now) override {
@@ -573,6 +577,148 @@ TEST_F(JobManagerTest, WatchersReadEachRecordOnceNotTheWholeHistoryPerIteration)
   // Re-reading the history on every wake-up would read about
   // kIterations^2 / 2 records per watcher.
   EXPECT_EQ(counting.records_read(), kWatchers * kIterations);
+}
+
+// A catalog the test controls: lq is offered only once `offered` is set.
+struct SwitchedCatalog {
+  absl::Mutex mu;
+  bool offered ABSL_GUARDED_BY(mu) = false;
+  std::vector<EnvironmentOffer> extra ABSL_GUARDED_BY(mu);  // further builds on offer
+
+  EnvironmentLookup Lookup() {
+    return [this](const std::string& name, const std::string& version) {
+      std::vector<EnvironmentOffer> catalog;
+      {
+        absl::MutexLock lock(&mu);
+        if (offered) {
+          EnvironmentOffer offer;
+          offer.descriptor = *EnvironmentRegistry::Global().Info("lq");
+          offer.descriptor.fingerprint = "p1:aaaaaaaaaaaaaaaa";
+          offer.worker_ids = {"w-1"};
+          offer.worker_names = {"one"};
+          catalog.push_back(offer);
+        }
+        catalog.insert(catalog.end(), extra.begin(), extra.end());
+      }
+      return ChooseOffer(catalog, name, version);
+    };
+  }
+};
+
+TEST_F(JobManagerTest, AnEnvironmentNobodyOffersIsRejectedNamingItUnlessTheJobMayWait) {
+  SwitchedCatalog catalog;
+  JobManagerOptions options;
+  options.environments = catalog.Lookup();
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  EXPECT_EQ(id.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(id.status().message(), HasSubstr("env.name: no live worker offers 'lq'"));
+  EXPECT_THAT(id.status().message(), HasSubstr("--wait-for-env"));
+  EXPECT_TRUE(jobs->ListJobs()->empty());
+
+  // Waiting: PENDING, with the reason, until lq is offered; then it trains
+  // exactly as a job resolved at once would, against the offered descriptor.
+  JobRequest request = LqRequest();
+  request.wait_for_env = true;
+  id = jobs->Submit(request);
+  ASSERT_TRUE(id.ok()) << id.status();
+  const Job waiting = WaitForReason(*jobs, *id);
+  EXPECT_EQ(waiting.state, JobState::kPending);
+  EXPECT_THAT(waiting.reason, HasSubstr("waiting for its environment"));
+  EXPECT_THAT(waiting.reason, HasSubstr("no live worker offers 'lq'"));
+  EXPECT_TRUE(waiting.spec.environment.name.empty());
+  {
+    absl::MutexLock lock(&catalog.mu);
+    catalog.offered = true;
+  }
+  jobs->NotifyEnvironmentsChanged();
+  WatchToEnd(*jobs, *id);
+  absl::StatusOr<Job> done = jobs->GetJob(*id);
+  ASSERT_TRUE(done.ok());
+  EXPECT_EQ(done->state, JobState::kSucceeded) << done->error;
+  EXPECT_EQ(done->spec.environment.fingerprint, "p1:aaaaaaaaaaaaaaaa");
+  EXPECT_EQ(done->spec.problem.horizon, EnvironmentRegistry::Global().Info("lq")->defaults.horizon);
+  ExpectSameRecords(*jobs->History(*id), LocalRecords(LqRequest()));
+}
+
+TEST_F(JobManagerTest, AWaitingJobWhoseSpecDoesNotFitTheOfferedEnvironmentFailsWithTheReason) {
+  SwitchedCatalog catalog;
+  JobManagerOptions options;
+  options.environments = catalog.Lookup();
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  JobRequest request = LqRequest();
+  request.wait_for_env = true;
+  request.env.params["no_such_parameter"] = 1.0;  // only the descriptor can tell
+  absl::StatusOr<std::string> id = jobs->Submit(request);
+  ASSERT_TRUE(id.ok()) << id.status();
+  WaitForReason(*jobs, *id);
+  {
+    absl::MutexLock lock(&catalog.mu);
+    catalog.offered = true;
+  }
+  jobs->NotifyEnvironmentsChanged();
+  WatchToEnd(*jobs, *id);
+  absl::StatusOr<Job> failed = jobs->GetJob(*id);
+  ASSERT_TRUE(failed.ok());
+  EXPECT_EQ(failed->state, JobState::kFailed);
+  EXPECT_THAT(failed->error, HasSubstr("env.params: unknown parameter 'no_such_parameter'"));
+}
+
+TEST_F(JobManagerTest, SeveralBuildsOnOfferAreRejectedAtSubmitListingThem) {
+  SwitchedCatalog catalog;
+  {
+    absl::MutexLock lock(&catalog.mu);
+    catalog.offered = true;
+    EnvironmentOffer other;
+    other.descriptor = *EnvironmentRegistry::Global().Info("lq");
+    other.descriptor.fingerprint = "p1:bbbbbbbbbbbbbbbb";
+    other.worker_ids = {"w-2"};
+    other.worker_names = {"two"};
+    catalog.extra.push_back(other);
+  }
+  JobManagerOptions options;
+  options.environments = catalog.Lookup();
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  for (bool wait : {false, true}) {
+    JobRequest request = LqRequest();
+    request.wait_for_env = wait;
+    absl::StatusOr<std::string> id = jobs->Submit(request);
+    EXPECT_EQ(id.status().code(), absl::StatusCode::kInvalidArgument);
+    EXPECT_THAT(id.status().message(), HasSubstr("different builds of 'lq'"));
+    EXPECT_THAT(id.status().message(), HasSubstr("(p1:aaaaaaaaaaaaaaaa) on worker one"));
+    EXPECT_THAT(id.status().message(), HasSubstr("(p1:bbbbbbbbbbbbbbbb) on worker two"));
+  }
+  EXPECT_TRUE(jobs->ListJobs()->empty());
+}
+
+TEST_F(JobManagerTest, ARecoveredUnboundJobWaitsForItsEnvironmentAndIsNeverFailedForIt) {
+  SwitchedCatalog catalog;
+  JobManagerOptions options;
+  options.environments = catalog.Lookup();
+  std::string id;
+  {
+    std::unique_ptr<JobManager> first = NewManager(options);
+    JobRequest request = LqRequest();
+    request.wait_for_env = true;
+    absl::StatusOr<std::string> submitted = first->Submit(request);
+    ASSERT_TRUE(submitted.ok()) << submitted.status();
+    id = *submitted;
+    WaitForReason(*first, id);
+    first->Shutdown();
+  }
+  std::unique_ptr<JobManager> second = NewManager(options);
+  ASSERT_TRUE(second->Recover().ok());
+  const Job waiting = WaitForReason(*second, id);
+  EXPECT_EQ(waiting.state, JobState::kPending);
+  EXPECT_THAT(waiting.reason, HasSubstr("waiting for its environment"));
+  {
+    absl::MutexLock lock(&catalog.mu);
+    catalog.offered = true;
+  }
+  second->NotifyEnvironmentsChanged();
+  WatchToEnd(*second, id);
+  EXPECT_EQ(second->GetJob(id)->state, JobState::kSucceeded);
+  ExpectSameRecords(*second->History(id), LocalRecords(LqRequest()));
 }
 
 }  // namespace

@@ -116,12 +116,22 @@ std::vector<std::string> SyntheticFlags(int samples, const std::string& hidden,
           "--seed",    "3",         "--test-episodes", "2"};
 }
 
+// A worker that offers the built-in environments (so jobs on them are
+// accepted and bound) but never answers a chunk: jobs stay where they are.
+int StartStallingWorker(Cluster& cluster) {
+  const int index =
+      cluster.StartWorker(1, {"--fault", "stall", "--name", "stalling"}, "rpgpe-faulty-worker");
+  EXPECT_TRUE(cluster.WaitForWorkers(1, 20000));
+  return index;
+}
+
 // ------------------------------------------------------------------ 1. limits
 
 TEST(Limits, AJobOverTheMemoryLimitsIsRefusedAtSubmitNamingTheFlag) {
   const std::string dir = MakeTempDir("rpgpe-limits");
   Cluster cluster(dir, {"--max-job-memory", "64M", "--max-message-mb", "1"});
   ASSERT_FALSE(cluster.StartCoordinator().empty());
+  StartStallingWorker(cluster);  // the limits apply once synthetic is offered
 
   // 100000 x 6001 doubles: 4.5 GiB.
   CommandResult r = SubmitRefused(cluster.address(), SyntheticFlags(100000, "1000"));
@@ -148,6 +158,7 @@ TEST(Limits, TheLargestValidSpecIsRefusedByTheDefaultsAndTheCoordinatorLives) {
   const std::string dir = MakeTempDir("rpgpe-limits-default");
   Cluster cluster(dir);
   ASSERT_FALSE(cluster.StartCoordinator().empty());
+  StartStallingWorker(cluster);
   // N = 1e6 and d = 1e6 are each accepted; together they are 8 TB.
   const CommandResult r = SubmitRefused(cluster.address(), SyntheticFlags(1000000, "1000,996"));
   EXPECT_EQ(r.exit_code, 2) << r.out << r.err;
@@ -161,15 +172,17 @@ TEST(Limits, JobsBeyondTheTotalMemoryWaitWithTheReasonThenRun) {
   Cluster cluster(dir, {"--max-total-memory", "80M"});
   ASSERT_FALSE(cluster.StartCoordinator().empty());
   auto stub = Connect(cluster.address());
-  // No worker yet: the first job holds its memory while it waits for one.
+  // The only worker never answers: the first job holds its memory while its
+  // chunks wait on it.
+  const int stalling = StartStallingWorker(cluster);
   const std::string first = Submit(cluster.address(), SyntheticFlags(1000, "1000"));
   const std::string second = Submit(cluster.address(), SyntheticFlags(1000, "1000"));
   ASSERT_FALSE(first.empty() || second.empty());
-  auto waits = [](const v1::Job& j) { return j.state() == v1::JOB_STATE_WAITING_FOR_WORKERS; };
+  auto waits = [](const v1::Job& j) { return j.state() == v1::JOB_STATE_RUNNING; };
   auto pending = [](const v1::Job& j) {
     return j.state() == v1::JOB_STATE_PENDING && !j.reason().empty();
   };
-  // Whichever was admitted waits for workers; the other for memory.
+  // Whichever was admitted runs (stalled); the other waits for memory.
   v1::Job a = WaitForState(
       stub.get(), first, [&](const v1::Job& j) { return waits(j) || pending(j); }, 20000);
   const bool first_admitted = waits(a);
@@ -179,6 +192,7 @@ TEST(Limits, JobsBeyondTheTotalMemoryWaitWithTheReasonThenRun) {
   const CommandResult status = Cli(cluster.address(), {"status", held.id()});
   EXPECT_THAT(status.out, HasSubstr("waiting for coordinator memory"));
 
+  cluster.KillWorker(stalling, SIGKILL);  // its chunks go to the next worker at once
   cluster.StartWorker(1);
   for (const std::string& id : {first, second}) {
     const v1::Job done = WaitForState(stub.get(), id, IsFinal, kJobTimeoutMs);
@@ -191,13 +205,13 @@ TEST(Limits, AStoredJobThatNoLongerFitsFailsOnRecoveryInsteadOfACrashLoop) {
   const std::string dir = MakeTempDir("rpgpe-limits-recover");
   Cluster cluster(dir);
   ASSERT_FALSE(cluster.StartCoordinator().empty());
-  // Stored while this coordinator has room (it waits: no workers).
+  // Stored (bound) while this coordinator has room; it makes no progress.
+  StartStallingWorker(cluster);
   const std::string id = Submit(cluster.address(), SyntheticFlags(1000, "1000"));
   ASSERT_FALSE(id.empty());
   auto stub = Connect(cluster.address());
   WaitForState(
-      stub.get(), id,
-      [](const v1::Job& j) { return j.state() == v1::JOB_STATE_WAITING_FOR_WORKERS; }, 20000);
+      stub.get(), id, [](const v1::Job& j) { return j.state() == v1::JOB_STATE_RUNNING; }, 20000);
   cluster.KillCoordinator(SIGKILL);
 
   // Restarted with less memory than the job needs: it is failed with the
@@ -249,7 +263,9 @@ TEST(StoreOwner, AReadOnlyDbIsRefusedAtStart) {
   {
     Cluster cluster(dir);
     ASSERT_FALSE(cluster.StartCoordinator().empty());
-    ASSERT_FALSE(Submit(cluster.address(), MountainCarFlags(2, 1)).empty());
+    std::vector<std::string> flags = MountainCarFlags(2, 1);
+    flags.push_back("--wait-for-env");  // stored without a worker
+    ASSERT_FALSE(Submit(cluster.address(), flags).empty());
     cluster.KillCoordinator(SIGTERM);
   }
   const std::string db = dir + "/jobs.db";

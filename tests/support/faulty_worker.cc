@@ -14,6 +14,12 @@
 //   stall          no answer at all (heartbeats go on)
 //   mixed          one of the above but honest, drawn per chunk
 //
+// It announces the built-in environments with their fingerprints, as a real
+// worker does. With `--nudge-env NAME` it is another build of NAME: every
+// return of NAME is moved to the next double above it, in its answers and in
+// its fingerprint's probe rollouts alike (as another libm could make), so a
+// coordinator must keep it out of jobs bound to the real build.
+//
 // Each spoiled chunk appends a line "FAULT <kind> <job> <iteration> [b, e)"
 // to --fault-log, so a test can count what it injected. When the stream ends
 // (the coordinator restarted, say) it dials again.
@@ -22,6 +28,8 @@
 #include <CLI/CLI.hpp>
 #include <atomic>
 #include <chrono>
+#include <cmath>
+#include <cstdlib>
 #include <fstream>
 #include <iostream>
 #include <mutex>
@@ -29,6 +37,7 @@
 #include <string>
 #include <thread>
 
+#include "common/environment_fingerprint.h"
 #include "common/rollout_backend.h"
 #include "proto/convert.h"
 #include "tests/support/session.h"
@@ -47,13 +56,32 @@ struct Options {
   double probability = 1.0;
   uint64_t seed = 1;
   std::string fault_log;
+  std::string nudge_env;
 };
+
+double Nudge(double ret) { return std::nextafter(ret, INFINITY); }
 
 std::atomic<bool> g_stop{false};
 
 class FaultyWorker {
  public:
-  explicit FaultyWorker(Options options) : options_(std::move(options)), rng_(options_.seed) {}
+  explicit FaultyWorker(Options options) : options_(std::move(options)), rng_(options_.seed) {
+    absl::StatusOr<std::vector<EnvironmentInfo>> catalog = FingerprintedCatalog();
+    if (!catalog.ok()) {
+      std::cerr << "faulty worker: " << catalog.status() << std::endl;
+      std::exit(1);
+    }
+    for (EnvironmentInfo& e : *catalog) {
+      if (e.name == options_.nudge_env) {
+        std::vector<RolloutResult> probes = *FingerprintProbeResults(e.name);
+        for (RolloutResult& r : probes) r.ret = Nudge(r.ret);
+        e.fingerprint = FingerprintOf(probes);
+      }
+      std::cerr << "faulty worker offers " << e.name << " " << e.version << " (" << e.fingerprint
+                << ")" << std::endl;
+      environments_.push_back(EnvironmentInfoToProto(e));
+    }
+  }
 
   void Run() {
     while (!g_stop.load()) {
@@ -65,7 +93,7 @@ class FaultyWorker {
  private:
   void ServeOnce() {
     RawSession session(options_.coordinator);
-    if (!session.Hello(options_.name, 1, "faulty")) return;
+    if (!session.Hello(options_.name, 1, "faulty", environments_)) return;
     std::optional<v1::CoordinatorMessage> welcome =
         session.ReadUntil(v1::CoordinatorMessage::kWelcome, std::chrono::seconds(5));
     if (!welcome.has_value()) return;
@@ -113,6 +141,9 @@ class FaultyWorker {
       return result;
     }
     std::vector<RolloutResult> values = *std::move(honest);
+    if (request.problem().env().name() == options_.nudge_env) {
+      for (RolloutResult& r : values) r.ret = Nudge(r.ret);
+    }
     const std::string kind = Draw();
     if (!kind.empty()) Log(kind, request.binding());
     if (kind == "stall") return std::nullopt;
@@ -154,6 +185,7 @@ class FaultyWorker {
   }
 
   const Options options_;
+  std::vector<v1::EnvironmentDescriptor> environments_;  // what the hello announces
   std::mt19937_64 rng_;
   InProcessBackend backend_{1};
 };
@@ -165,7 +197,8 @@ int main(int argc, char** argv) {
   rpgpe::testing::Options options;
   CLI::App app{"rpgpe-faulty-worker: a worker that misbehaves on purpose (tests only)"};
   app.add_option("--coordinator", options.coordinator, "HOST:PORT (plaintext)")->required();
-  app.add_option("--name", options.name, "worker name");
+  app.add_option("--name", options.name, "worker name (given twice, the last wins)")
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
   app.add_option("--fault", options.fault, "what to spoil (see the source)")
       ->check(CLI::IsMember({"honest", "error", "absurd", "wrong-binding", "wrong-values",
                              "reversed", "zeros", "stall", "mixed"}));
@@ -173,6 +206,8 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(0.0, 1.0));
   app.add_option("--seed", options.seed, "seed of the fault draws");
   app.add_option("--fault-log", options.fault_log, "append one line per injected fault");
+  app.add_option("--nudge-env", options.nudge_env,
+                 "be another build of this environment: its returns one ulp higher");
   app.add_option(
       "--threads", [](const CLI::results_t&) { return true; }, "ignored (one)");
   CLI11_PARSE(app, argc, argv);

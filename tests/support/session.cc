@@ -35,11 +35,13 @@ bool RawSession::Write(const v1::WorkerMessage& message) {
   return stream_->Write(message);
 }
 
-bool RawSession::Hello(const std::string& name, int threads, const std::string& version) {
+bool RawSession::Hello(const std::string& name, int threads, const std::string& version,
+                       const std::vector<v1::EnvironmentDescriptor>& environments) {
   v1::WorkerMessage m;
   m.mutable_hello()->set_name(name);
   m.mutable_hello()->set_threads(threads);
   m.mutable_hello()->set_version(version);
+  for (const v1::EnvironmentDescriptor& e : environments) *m.mutable_hello()->add_environments() = e;
   return Write(m);
 }
 

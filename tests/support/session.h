@@ -15,6 +15,7 @@
 #include <mutex>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 
@@ -27,7 +28,10 @@ class RawSession {
   ~RawSession();  // cancels the stream
 
   bool Write(const v1::WorkerMessage& message);
-  bool Hello(const std::string& name, int threads = 1, const std::string& version = "test");
+  // `environments`: the descriptors the hello announces (a coordinator
+  // sends chunks of a job only to workers offering its environment).
+  bool Hello(const std::string& name, int threads = 1, const std::string& version = "test",
+             const std::vector<v1::EnvironmentDescriptor>& environments = {});
   // The next message, or nullopt when the stream ended or `timeout` passed.
   std::optional<v1::CoordinatorMessage> Read(std::chrono::milliseconds timeout);
   // Reads until a message of the given kind (skipping acks); nullopt on
