@@ -170,10 +170,9 @@ absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
   }
   const std::string& pinned = spec->environment.version;
   if (!pinned.empty() && pinned != env.version) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("env.version: the job asks for ", QuoteForMessage(env.name), " version ",
-                     QuoteForMessage(pinned), ", the descriptor is version ",
-                     QuoteForMessage(env.version)));
+    return absl::InvalidArgumentError(absl::StrCat(
+        "env.version: the job asks for ", QuoteForMessage(env.name), " version ",
+        QuoteForMessage(pinned), ", the descriptor is version ", QuoteForMessage(env.version)));
   }
   JobSpec bound = *spec;
   bound.environment = env;
@@ -299,9 +298,9 @@ absl::Status ValidateJobSpec(const JobSpec& spec) {
                      QuoteForMessage(spec.problem.env.name), " yet"));
   }
   if (spec.environment.name != spec.problem.env.name) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "env.name: the job's environment is ", QuoteForMessage(spec.problem.env.name),
-        " but its descriptor is ", QuoteForMessage(spec.environment.name)));
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.name: the job's environment is ", QuoteForMessage(spec.problem.env.name),
+                     " but its descriptor is ", QuoteForMessage(spec.environment.name)));
   }
   if (absl::Status s = ValidateUnboundFields(spec); !s.ok()) return s;
   if (absl::Status s = ResolveEnvParams(spec.environment, spec.problem.env.params).status();

@@ -432,12 +432,14 @@ bool BatchEvaluation::SendChunks() {
   for (int i = 0; i < static_cast<int>(chunks_.size()); ++i) {
     for (int pass = 0; pass < 2 && failure_.ok(); ++pass) {
       if (chunks_[i].done || HasLiveAttempt(i)) break;
-      std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(chunks_[i].tried, options_.environment);
+      std::optional<WorkerEntry> worker =
+          dispatcher_->ReserveSlot(chunks_[i].tried, options_.environment);
       if (worker.has_value()) {
         StartAttempt(i, *worker, /*hedge=*/false);
         break;
       }
-      if (dispatcher_->AnyAvailableOutside(chunks_[i].tried, options_.environment)) return false;  // all busy: wait
+      if (dispatcher_->AnyAvailableOutside(chunks_[i].tried, options_.environment))
+        return false;  // all busy: wait
       if (pass == 1 || !ResolveStuck(i)) return false;
     }
     if (!failure_.ok()) return false;
@@ -493,7 +495,8 @@ absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
     } else {
       AbandonGoneWorkers();
       if (Split() && SendChunks()) HedgeStragglers();
-      set_waiting(running_ == 0 && failure_.ok() && dispatcher_->Eligible(options_.environment).empty());
+      set_waiting(running_ == 0 && failure_.ok() &&
+                  dispatcher_->Eligible(options_.environment).empty());
     }
     WaitForEvent();
   }

@@ -279,11 +279,11 @@ absl::Status JobManager::RunTraining(Runtime* runtime) {
     if (runtime->stop.load()) return;
     {
       absl::MutexLock lock(&mu_);
-      runtime->reason =
-          waiting ? absl::StrCat("waiting for workers: none is connected and available (not "
-                                 "quarantined) that offers ",
-                                 DescribeBuild(environment))
-                  : "";
+      runtime->reason = waiting ? absl::StrCat(
+                                      "waiting for workers: none is connected and available (not "
+                                      "quarantined) that offers ",
+                                      DescribeBuild(environment))
+                                : "";
     }
     (void)store_->SetState(id, waiting ? JobState::kWaitingForWorkers : JobState::kRunning, "",
                            clock_->NowUnixMs());

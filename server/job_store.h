@@ -51,8 +51,8 @@ class JobStore {
   // empty: it waited for its environment) with the bound one. `name` is the
   // job's label, kept. FailedPrecondition when the job is final or has
   // committed iterations; NotFound for an unknown id.
-  virtual absl::Status BindSpec(const std::string& id, const JobSpec& spec,
-                                const std::string& name, int64_t now_unix_ms) = 0;
+  virtual absl::Status BindSpec(const std::string& id, const JobSpec& spec, const std::string& name,
+                                int64_t now_unix_ms) = 0;
   // Commits iteration record.iteration and the state to continue from, in
   // one transaction. FailedPrecondition unless record.iteration equals the
   // job's iterations_done (no gaps, no duplicates) and the job is not final;

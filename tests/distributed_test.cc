@@ -177,8 +177,8 @@ TEST(Catalog, AJobRunsOnlyOnItsBuildAndMixedBuildsAreRefusedAtSubmit) {
   ASSERT_FALSE(cluster.StartCoordinator().empty());
   auto stub = Connect(cluster.address());
   cluster.StartWorker(1);
-  const std::vector<std::string> nudged = {"--nudge-env", "mountain-car", "--fault", "honest",
-                                           "--name", "nudged"};
+  const std::vector<std::string> nudged = {"--nudge-env", "mountain-car", "--fault",
+                                           "honest",      "--name",       "nudged"};
   const int other = cluster.StartWorker(1, nudged, "rpgpe-faulty-worker");
   ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
 

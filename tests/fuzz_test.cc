@@ -30,8 +30,8 @@
 
 #include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
-#include "common/job_spec.h"
 #include "common/environment_fingerprint.h"
+#include "common/job_spec.h"
 #include "common/rollout_backend.h"
 #include "common/version.h"
 #include "proto/convert.h"

@@ -100,7 +100,8 @@ JobRequest LqRequest(int iterations = 6) {
 }
 
 // The records `rpgpe local` gives for the same request.
-std::vector<IterationRecord> LocalRecords(const JobRequest& request, TrainingResult* result = nullptr) {
+std::vector<IterationRecord> LocalRecords(const JobRequest& request,
+                                          TrainingResult* result = nullptr) {
   absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
   EXPECT_TRUE(spec.ok()) << spec.status();
   InProcessBackend backend(1);

@@ -41,7 +41,8 @@ bool RawSession::Hello(const std::string& name, int threads, const std::string& 
   m.mutable_hello()->set_name(name);
   m.mutable_hello()->set_threads(threads);
   m.mutable_hello()->set_version(version);
-  for (const v1::EnvironmentDescriptor& e : environments) *m.mutable_hello()->add_environments() = e;
+  for (const v1::EnvironmentDescriptor& e : environments)
+    *m.mutable_hello()->add_environments() = e;
   return Write(m);
 }
 
