@@ -1,5 +1,5 @@
 cmake_minimum_required(VERSION 3.22)
-project(rpgpe VERSION 0.1.0 LANGUAGES CXX)
+project(rpgpe VERSION 0.1.0 LANGUAGES C CXX)
 
 # rpgpe: a distributed rollout service for variance-regularized policy
 # gradients (Zhao et al., ACML 2015). Layout:
@@ -60,7 +60,20 @@ add_subdirectory(server)
 add_subdirectory(worker)
 add_subdirectory(client/brush_render)
 add_subdirectory(client)
+# Environment plugins (common/include/rpgpe/env_plugin.h): the example, built
+# to ${build}/plugins like the tests' own plugins.
+set(RPGPE_PLUGIN_OUTPUT_DIR ${PROJECT_BINARY_DIR}/plugins)
+add_subdirectory(examples/plugins/cartpole)
 add_subdirectory(tests)
 if(benchmark_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
   add_subdirectory(bench)
 endif()
+
+# What a plugin outside the tree builds against: the header, a CMake config
+# (find_package(rpgpe-plugin CONFIG) -> rpgpe::plugin) and a pkg-config file.
+include(GNUInstallDirs)
+install(FILES common/include/rpgpe/env_plugin.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/rpgpe)
+install(FILES cmake/rpgpe-pluginConfig.cmake
+        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/rpgpe-plugin)
+configure_file(cmake/rpgpe-plugin.pc.in ${PROJECT_BINARY_DIR}/rpgpe-plugin.pc @ONLY)
+install(FILES ${PROJECT_BINARY_DIR}/rpgpe-plugin.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)

@@ -2,6 +2,7 @@
 # policies, trainer. Plain C++, Eigen and abseil; no gRPC or protobuf.
 add_library(rpgpe_common
   brush/shape.cc
+  env_plugin_loader.cc
   environment.cc
   environment_fingerprint.cc
   environments/brush.cc
@@ -24,11 +25,16 @@ add_library(rpgpe_common
   version.cc
 )
 target_include_directories(rpgpe_common PUBLIC ${PROJECT_SOURCE_DIR})
+# The plugin ABI (include/rpgpe/env_plugin.h), header only: what a plugin
+# builds against.
+add_library(rpgpe_plugin_header INTERFACE)
+target_include_directories(rpgpe_plugin_header INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/include)
+add_library(rpgpe::plugin ALIAS rpgpe_plugin_header)
 set_property(SOURCE version.cc APPEND PROPERTY COMPILE_DEFINITIONS "RPGPE_VERSION=\"${PROJECT_VERSION}\"")
 target_link_libraries(rpgpe_common PUBLIC
   Eigen3::Eigen
   absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-  Threads::Threads)
+  Threads::Threads ${CMAKE_DL_LIBS} rpgpe_plugin_header)
 
 # The estimator's and sampler's loops run over N x d entries: -O3 lets GCC
 # vectorize them. Only element-wise work is vectorized (GCC keeps the order

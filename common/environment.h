@@ -54,6 +54,11 @@ class Environment {
   // `state`. REQUIRES: Reset was called and the last step was not done.
   virtual StepOutcome Step(const Eigen::VectorXd& action, RandomStream& rng,
                            Eigen::VectorXd* state) = 0;
+
+  // Why the last Reset or Step produced a non-finite state or reward, when
+  // the environment knows (a plugin's error message, env_plugin_loader.h);
+  // "" otherwise. RolloutRunner adds it to its FailedPrecondition.
+  virtual std::string ErrorDetail() const { return ""; }
 };
 
 // What the environment suggests when a job does not say otherwise.

@@ -62,9 +62,10 @@ absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, R
         absl::StrCat("theta: length must be ", num_params(), ", got ", theta.size()));
   }
   const auto non_finite = [this](const char* what, int step) {
-    return absl::FailedPreconditionError(absl::StrCat("environment '", problem_.env.name,
-                                                      "' produced a non-finite ", what, " at step ",
-                                                      step, " (theta may be too large)"));
+    const std::string detail = env_->ErrorDetail();
+    return absl::FailedPreconditionError(absl::StrCat(
+        "environment '", problem_.env.name, "' produced a non-finite ", what, " at step ", step,
+        detail.empty() ? " (theta may be too large)" : absl::StrCat(": ", detail)));
   };
   env_->Reset(rng, &state_);
   if (!state_.allFinite()) return non_finite("initial state", 0);

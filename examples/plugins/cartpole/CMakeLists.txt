@@ -1,0 +1,40 @@
+# The cart-pole environment plugin (cartpole.c): one shared library built
+# from rpgpe/env_plugin.h alone.
+#
+# In the rpgpe tree it is built with everything else, to
+# ${build}/plugins/cartpole.so. Outside the tree, after rpgpe's install
+# (`cmake --install build --prefix /usr/local` installs the header,
+# lib/cmake/rpgpe-plugin/rpgpe-pluginConfig.cmake and
+# lib/pkgconfig/rpgpe-plugin.pc), this same file builds it standalone:
+#
+#   cmake -S examples/plugins/cartpole -B /tmp/cartpole-build \
+#         -DCMAKE_PREFIX_PATH=/usr/local
+#   cmake --build /tmp/cartpole-build        # -> /tmp/cartpole-build/cartpole.so
+#
+# A plugin of your own needs only these lines:
+#
+#   cmake_minimum_required(VERSION 3.16)
+#   project(my_env LANGUAGES C)              # or CXX
+#   find_package(rpgpe-plugin CONFIG REQUIRED)
+#   add_library(my_env MODULE my_env.c)
+#   target_link_libraries(my_env PRIVATE rpgpe::plugin m)
+#   set_target_properties(my_env PROPERTIES PREFIX "")
+#
+# or, without CMake, with the pkg-config file:
+#
+#   cc -std=c11 -O2 -fPIC -shared $(pkg-config --cflags rpgpe-plugin) my_env.c -o my_env.so -lm
+cmake_minimum_required(VERSION 3.16)
+if(CMAKE_SOURCE_DIR STREQUAL CMAKE_CURRENT_SOURCE_DIR)
+  project(rpgpe_cartpole_plugin LANGUAGES C)
+  find_package(rpgpe-plugin CONFIG REQUIRED)
+endif()
+
+add_library(cartpole MODULE cartpole.c)
+target_link_libraries(cartpole PRIVATE rpgpe::plugin m)
+# No fused multiply-adds, whatever -march says: the same bits on every
+# build, so workers built differently share the environment's fingerprint.
+target_compile_options(cartpole PRIVATE -ffp-contract=off)
+set_target_properties(cartpole PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF)
+if(DEFINED RPGPE_PLUGIN_OUTPUT_DIR)
+  set_target_properties(cartpole PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${RPGPE_PLUGIN_OUTPUT_DIR})
+endif()
