@@ -4,11 +4,13 @@
 #include <iostream>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "client/command.h"
 #include "client/job_flags.h"
 #include "client/output.h"
+#include "common/env_plugin_loader.h"
 #include "common/rollout_backend.h"
 #include "common/trainer.h"
 #include "proto/convert.h"
@@ -22,6 +24,12 @@ struct LocalOptions {
     app->add_option("--threads", threads, "rollout threads (default 0: one per hardware thread)")
         ->type_name("K");
     app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+    app->add_option("--plugin", plugins,
+                    "environment plugin PATH.so to load (repeatable); runs in this process")
+        ->type_name("PATH")
+        ->expected(1)
+        ->allow_extra_args(false)
+        ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
     trace_option = app->add_option("--trace", trace, "write per-iteration samples as JSON lines")
                        ->type_name("FILE");
   }
@@ -30,10 +38,16 @@ struct LocalOptions {
   std::string threads = "0";
   std::string output = "text";
   std::string trace;
+  std::vector<std::string> plugins;
   CLI::Option* trace_option = nullptr;
 };
 
 int RunLocal(const LocalOptions& options) {
+  // Before the spec is resolved: it names the plugins' environments.
+  if (absl::Status s = LoadEnvironmentPlugins(options.plugins, &EnvironmentRegistry::Global());
+      !s.ok()) {
+    return ReportError(s, kExitUsage);
+  }
   absl::StatusOr<v1::JobSpec> proto = options.job.ToProto();
   if (!proto.ok()) return ReportError(proto.status(), kExitUsage);
   absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));

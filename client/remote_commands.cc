@@ -6,6 +6,7 @@
 #include <memory>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -16,6 +17,7 @@
 #include "client/coordinator_client.h"
 #include "client/job_flags.h"
 #include "client/output.h"
+#include "common/env_plugin_loader.h"
 #include "common/environment.h"
 #include "common/environment_fingerprint.h"
 #include "common/names.h"
@@ -325,10 +327,17 @@ struct EnvsOptions {
     app->add_flag("--local", local,
                   "the environments compiled into this rpgpe (what `rpgpe local` runs), "
                   "fingerprinted here, instead of the coordinator's catalog");
+    app->add_option("--plugin", plugins,
+                    "with --local: also the environment of plugin PATH.so (repeatable)")
+        ->type_name("PATH")
+        ->expected(1)
+        ->allow_extra_args(false)
+        ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
   }
   RemoteFlags remote;
   std::string name;
   bool local = false;
+  std::vector<std::string> plugins;
 };
 
 // The environments compiled into this binary, fingerprinted here, as the
@@ -403,7 +412,17 @@ int ShowOffers(const std::vector<EnvironmentOffer>& offers, const EnvsOptions& o
 }
 
 int RunEnvs(const EnvsOptions& options) {
+  if (!options.plugins.empty() && !options.local) {
+    return ReportError(absl::InvalidArgumentError(
+                           "--plugin: only with --local (the coordinator's catalog lists the "
+                           "plugins its workers load)"),
+                       kExitUsage);
+  }
   if (options.local) {
+    if (absl::Status s = LoadEnvironmentPlugins(options.plugins, &EnvironmentRegistry::Global());
+        !s.ok()) {
+      return ReportError(s, kExitUsage);
+    }
     absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", options.remote.output);
     if (!format.ok()) return ReportError(format.status(), kExitUsage);
     absl::StatusOr<std::vector<EnvironmentOffer>> offers = LocalCatalog();

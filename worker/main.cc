@@ -8,16 +8,26 @@
 
 #include <CLI/CLI.hpp>
 #include <chrono>
+#include <cstring>
+#include <map>
+#include <string>
 
+#include "common/env_plugin_loader.h"
 #include "common/environment_fingerprint.h"
 #include "common/rollout_backend.h"
 #include "common/version.h"
 #include "net/daemon.h"
 #include "net/transport.h"
+#include "worker/plugin_sandbox.h"
 #include "worker/worker_flags.h"
 #include "worker/worker_session.h"
 
 int main(int argc, char** argv) {
+  // A plugin host (worker/plugin_sandbox.h): this binary re-executed by a
+  // worker to run plugin environments in a child process.
+  if (argc >= 2 && std::strcmp(argv[1], "--plugin-host") == 0) {
+    return rpgpe::PluginHostMain(argc, argv);
+  }
   CLI::App app{"rpgpe-worker: stateless rollout worker for rpgpe-coordinator"};
   rpgpe::WorkerOptions options;
   rpgpe::AddWorkerFlags(&app, &options);
@@ -39,6 +49,18 @@ int main(int argc, char** argv) {
   absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers = rpgpe::StartServers(daemon, {});
   if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
 
+  // Plugins are loaded before anything reads the registry (it is then
+  // shared read-only between threads).
+  std::map<std::string, std::string> plugin_of_env;
+  if (absl::Status s = rpgpe::LoadEnvironmentPlugins(
+          options.plugins, &rpgpe::EnvironmentRegistry::Global(), &plugin_of_env);
+      !s.ok()) {
+    return rpgpe::ExitForStartupError(s);
+  }
+  for (const auto& [env, path] : plugin_of_env) {
+    spdlog::info("loaded plugin {}: environment {}", path, env);
+  }
+
   // What this worker offers, each environment with the fingerprint of its
   // probe rollouts (common/environment_fingerprint.h).
   absl::StatusOr<std::vector<rpgpe::EnvironmentInfo>> catalog = rpgpe::FingerprintedCatalog();
@@ -46,7 +68,10 @@ int main(int argc, char** argv) {
   for (const rpgpe::EnvironmentInfo& e : *catalog) {
     spdlog::info("offers {} {} ({})", e.name, e.version, e.fingerprint);
   }
-  rpgpe::InProcessBackend backend(threads);
+  rpgpe::InProcessBackend in_process(threads);
+  // Plugin environments run in plugin hosts, one per rollout thread.
+  rpgpe::PluginSandboxBackend backend(
+      {.plugins = options.plugins, .plugin_of_env = plugin_of_env, .hosts = threads}, &in_process);
   rpgpe::WorkerSession session(
       {.coordinator = options.coordinator,
        .hello = {options.name, threads, rpgpe::VersionString(), *std::move(catalog)},

@@ -27,6 +27,13 @@ void AddWorkerFlags(CLI::App* app, WorkerOptions* o) {
       ->check(CLI::Range(0, 4096));
   app->add_option("--name", o->name, "name shown by `rpgpe workers` (default: host name and pid)")
       ->capture_default_str();
+  app->add_option("--plugin", o->plugins,
+                  "environment plugin PATH.so to load (repeatable); its environments run in "
+                  "sandboxed child processes")
+      ->type_name("PATH")
+      ->expected(1)
+      ->allow_extra_args(false)
+      ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
 }
 
 }  // namespace rpgpe
