@@ -73,7 +73,13 @@ endif()
 # (find_package(rpgpe-plugin CONFIG) -> rpgpe::plugin) and a pkg-config file.
 include(GNUInstallDirs)
 install(FILES common/include/rpgpe/env_plugin.h DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/rpgpe)
-install(FILES cmake/rpgpe-pluginConfig.cmake
+# Both find the prefix from where they are installed (relocatable).
+file(RELATIVE_PATH RPGPE_CONFIG_PREFIX_FROM_DIR /prefix/${CMAKE_INSTALL_LIBDIR}/cmake/rpgpe-plugin
+     /prefix)
+configure_file(cmake/rpgpe-pluginConfig.cmake.in ${PROJECT_BINARY_DIR}/rpgpe-pluginConfig.cmake
+               @ONLY)
+install(FILES ${PROJECT_BINARY_DIR}/rpgpe-pluginConfig.cmake
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/rpgpe-plugin)
+file(RELATIVE_PATH RPGPE_PC_PREFIX_FROM_PCDIR /prefix/${CMAKE_INSTALL_LIBDIR}/pkgconfig /prefix)
 configure_file(cmake/rpgpe-plugin.pc.in ${PROJECT_BINARY_DIR}/rpgpe-plugin.pc @ONLY)
 install(FILES ${PROJECT_BINARY_DIR}/rpgpe-plugin.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)

@@ -111,3 +111,25 @@ if(NOT RPGPE_SANITIZE)
                    --build ${PROJECT_BINARY_DIR} --source ${PROJECT_SOURCE_DIR})
   set_tests_properties(thread_safety_check PROPERTIES TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS lint)
 endif()
+
+# --- environment plugins (common/include/rpgpe/env_plugin.h): loading, the cart-pole example,
+# the worker's plugin hosts. The test plugins are built beside examples/plugins/cartpole.so. ---
+foreach(plugin crashing_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
+  add_library(${plugin} MODULE support/${plugin}.c)
+  target_link_libraries(${plugin} PRIVATE rpgpe::plugin)
+  set_target_properties(${plugin} PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF
+                        LIBRARY_OUTPUT_DIRECTORY ${RPGPE_PLUGIN_OUTPUT_DIR})
+endforeach()
+rpgpe_e2e_test(plugin_test SOURCES plugin_test.cc LIBS rpgpe_common rpgpe_convert TIMEOUT 300)
+add_dependencies(plugin_test cartpole crashing_plugin wrong_abi_plugin bad_descriptor_plugin
+                 not_a_plugin)
+# Through a coordinator: needs the coordinator to resolve jobs against the workers' catalog
+# (issue 12; until then it rejects the plugins' environment names at submit). Its own binary.
+rpgpe_e2e_test(plugin_e2e_test SOURCES plugin_e2e_test.cc LIBS rpgpe_common TIMEOUT 600)
+add_dependencies(plugin_e2e_test cartpole crashing_plugin)
+# The example plugin built outside the tree from what rpgpe installs (header, CMake config,
+# pkg-config file) gives the same environment (fingerprint) as the in-tree build.
+add_test(NAME plugin_standalone_build_test
+         COMMAND sh ${PROJECT_SOURCE_DIR}/tests/plugin_standalone_build_test.sh
+                 ${PROJECT_SOURCE_DIR} ${PROJECT_BINARY_DIR})
+set_tests_properties(plugin_standalone_build_test PROPERTIES TIMEOUT 120)
