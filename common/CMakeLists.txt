@@ -34,7 +34,9 @@ set_property(SOURCE version.cc APPEND PROPERTY COMPILE_DEFINITIONS "RPGPE_VERSIO
 target_link_libraries(rpgpe_common PUBLIC
   Eigen3::Eigen
   absl::status absl::statusor absl::strings absl::str_format absl::synchronization
-  Threads::Threads ${CMAKE_DL_LIBS} rpgpe_plugin_header)
+  Threads::Threads ${CMAKE_DL_LIBS})
+# Only env_plugin_loader.cc includes the ABI header.
+target_link_libraries(rpgpe_common PRIVATE rpgpe_plugin_header)
 
 # The estimator's and sampler's loops run over N x d entries: -O3 lets GCC
 # vectorize them. Only element-wise work is vectorized (GCC keeps the order
