@@ -51,6 +51,7 @@
 #include <thread>
 #include <vector>
 
+#include "common/environment_fingerprint.h"
 #include "common/names.h"
 #include "common/rollout_backend.h"
 #include "proto/convert.h"
@@ -296,6 +297,12 @@ class WorkerFleet {
 
   WorkerFleet(const std::string& coordinator, int workers, int eval_threads)
       : eval_threads_(std::max(1, eval_threads)) {
+    // Every simulated worker offers lq as a real one does (the coordinator
+    // resolves and dispatches jobs against what workers announce).
+    absl::StatusOr<std::string> fingerprint = rpgpe::EnvironmentFingerprint("lq");
+    rpgpe::EnvironmentInfo lq = *rpgpe::EnvironmentRegistry::Global().Info("lq");
+    lq.fingerprint = fingerprint.ok() ? *fingerprint : "";
+    lq_descriptor_ = rpgpe::EnvironmentInfoToProto(lq);
     for (int t = 0; t < eval_threads_; ++t) {
       evaluators_.emplace_back([this] { Evaluate(); });
     }
@@ -350,6 +357,7 @@ class WorkerFleet {
       hello.mutable_hello()->set_name(name_);
       hello.mutable_hello()->set_threads(1);
       hello.mutable_hello()->set_version("loadtest");
+      *hello.mutable_hello()->add_environments() = fleet_->lq_descriptor_;
       hello_sent_ = SteadyClock::now();
       Write(std::move(hello));
       StartRead(&in_);
@@ -535,6 +543,7 @@ class WorkerFleet {
   }
 
   const int eval_threads_;
+  rpgpe::v1::EnvironmentDescriptor lq_descriptor_;  // what each simulated worker announces
   std::vector<std::unique_ptr<Session>> sessions_;
   std::vector<std::thread> evaluators_;
   std::thread pacer_;

@@ -404,7 +404,7 @@ class DispatcherTest : public ::testing::Test {
   std::string AddWorker(const std::string& address, Behaviour behaviour,
                         milliseconds delay = milliseconds(0)) {
     client_.Set(address, behaviour, delay);
-    return registry_.Add(WorkerHello{address, 1, "test"}, address, address, nullptr);
+    return registry_.Add(WorkerHello{address, 1, "test", {}}, address, address, nullptr);
   }
 
   RolloutBatch Batch(int64_t iteration = 3, int64_t begin = 0, int64_t end = kSamples,
@@ -978,7 +978,7 @@ TEST_F(DispatcherTest, DispatcherBackendEvaluatesThroughTheDispatcher) {
   MakeDispatcher(Options());
   AddWorker("10.0.0.1:7000", Behaviour::kOk);
   std::atomic<bool> cancelled{false};
-  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &cancelled, {}});
+  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &cancelled, {}, {}});
   const RolloutBatch batch = Batch();
 
   absl::StatusOr<std::vector<RolloutResult>> results = backend.Evaluate(batch);
@@ -1155,7 +1155,7 @@ TEST_F(DispatcherTest, RecheckReplacesAbsurdAnswersAndQuarantinesTheirWorker) {
   MakeDispatcher(options);
   const std::string liar = AddWorker("10.0.0.1:7000", Behaviour::kAbsurd);
   std::atomic<bool> stop{false};
-  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &stop, {}});
+  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &stop, {}, {}});
   const RolloutBatch batch = Batch(3, 0, 5);
   absl::StatusOr<std::vector<RolloutResult>> suspect = backend.Evaluate(batch);
   ASSERT_TRUE(suspect.ok()) << suspect.status();

@@ -57,7 +57,7 @@ void RegisterLqCopy(const std::string& name, bool nudge) {
 
 TEST(Fingerprint, IsDeterministicAndDiffersBetweenTheBuiltInEnvironments) {
   std::set<std::string> seen;
-  for (const std::string& name : {"brush", "lq", "mountain-car", "synthetic"}) {
+  for (const char* name : {"brush", "lq", "mountain-car", "synthetic"}) {
     absl::StatusOr<std::string> a = EnvironmentFingerprint(name);
     absl::StatusOr<std::string> b = EnvironmentFingerprint(name);
     ASSERT_TRUE(a.ok()) << name << ": " << a.status();
@@ -146,11 +146,11 @@ TEST(ResolveEnvParams, FillsDefaultsAndChecksRangesNamingTheParameter) {
 }
 
 TEST(DescribeRange, ReadsAsTheMessagesSayIt) {
-  EXPECT_EQ(DescribeRange({.name = "x"}), "any");
-  EXPECT_EQ(DescribeRange({.name = "x", .min = 0.0}), ">= 0");
-  EXPECT_EQ(DescribeRange({.name = "x", .min = 0.0, .min_exclusive = true}), "> 0");
-  EXPECT_EQ(DescribeRange({.name = "x", .max = 1.0, .max_exclusive = true}), "< 1");
-  EXPECT_EQ(DescribeRange({.name = "x", .min = -1.0, .max = 1.0, .max_exclusive = true}),
+  EXPECT_EQ(DescribeRange({.name = "x", .doc = ""}), "any");
+  EXPECT_EQ(DescribeRange({.name = "x", .min = 0.0, .doc = ""}), ">= 0");
+  EXPECT_EQ(DescribeRange({.name = "x", .min = 0.0, .min_exclusive = true, .doc = ""}), "> 0");
+  EXPECT_EQ(DescribeRange({.name = "x", .max = 1.0, .max_exclusive = true, .doc = ""}), "< 1");
+  EXPECT_EQ(DescribeRange({.name = "x", .min = -1.0, .max = 1.0, .max_exclusive = true, .doc = ""}),
             "in [-1, 1)");
 }
 

@@ -72,7 +72,7 @@ class WorkerRegistryTest : public ::testing::Test {
   std::string Join(const std::string& address, int threads, const std::string& name,
                    std::shared_ptr<FakeChannel> channel = nullptr) {
     const std::string host = address.substr(0, address.rfind(':'));
-    return registry_.Add(WorkerHello{name, threads, "0.1.0"}, address, name + "@" + host,
+    return registry_.Add(WorkerHello{name, threads, "0.1.0", {}}, address, name + "@" + host,
                          channel ? channel : std::make_shared<FakeChannel>());
   }
 
@@ -232,9 +232,9 @@ TEST(WorkerRegistryIncarnation, RegistriesWithFreshPrefixesNeverShareIds) {
   ASSERT_NE(prefix_a, prefix_b);  // 32 random bits: a collision here is a 2^-32 event
   WorkerRegistry a(&clock, Options(), prefix_a);
   WorkerRegistry b(&clock, Options(), prefix_b);
-  const std::string id = a.Add({"x", 1, ""}, "10.0.0.1:7000", "x@10.0.0.1", nullptr);
+  const std::string id = a.Add({"x", 1, "", {}}, "10.0.0.1:7000", "x@10.0.0.1", nullptr);
   EXPECT_EQ(id, prefix_a + "1");
-  b.Add({"y", 1, ""}, "10.0.0.2:7000", "y@10.0.0.2", nullptr);
+  b.Add({"y", 1, "", {}}, "10.0.0.2:7000", "y@10.0.0.2", nullptr);
   EXPECT_FALSE(b.Contains(id));
   EXPECT_EQ(b.Touch(id).code(), absl::StatusCode::kNotFound);
 }
