@@ -8,7 +8,7 @@ project(rpgpe VERSION 0.1.0 LANGUAGES CXX)
 #   net/     daemon pieces: transport security, start-up, signals.
 #   server/  coordinator: job manager, dispatcher, worker registry, job store.
 #   worker/  stateless rollout worker.
-#   client/  the `rpgpe` command line.
+#   client/  the `rpgpe` command line; client/python/ the Python SDK.
 #   tests/   unit and end-to-end tests (ctest lists every binary).
 
 set(CMAKE_CXX_STANDARD 20)
@@ -60,6 +60,7 @@ add_subdirectory(server)
 add_subdirectory(worker)
 add_subdirectory(client/brush_render)
 add_subdirectory(client)
+add_subdirectory(client/python)  # the Python SDK: venv, package, pytest suite
 add_subdirectory(tests)
 if(benchmark_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
   add_subdirectory(bench)

@@ -9,7 +9,8 @@ packages=(
   libeigen3-dev libabsl-dev libgtest-dev libgmock-dev libbenchmark-dev
   libsqlite3-dev libcli11-dev libspdlog-dev nlohmann-json3-dev libpng-dev
   gnuplot-nox iproute2 openssl python3-yaml
-  python3-venv python3-grpcio python3-protobuf python3-numpy python3-pytest python3-matplotlib
+  python3-venv python3-setuptools python3-wheel python3-grpcio python3-protobuf python3-numpy
+  python3-pytest python3-matplotlib
   clang
 )
 

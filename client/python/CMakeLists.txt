@@ -1,0 +1,72 @@
+# The Python SDK (package rpgpe, docs/python.md): a venv in the build tree with the package
+# installed by the documented command, and the pytest suite (tests/python) as one ctest entry.
+#
+#   BUILD/python-venv/          /usr/bin/python3 -m venv --system-site-packages (Debian's
+#                               python3-grpcio, python3-protobuf, python3-numpy, python3-pytest,
+#                               python3-matplotlib; no PyPI)
+#   python_sdk_test             BUILD/python-venv/bin/python -m pytest tests/python
+#
+# The tests start the build's own rpgpe-coordinator and rpgpe-worker (built by `all`). In a
+# sanitizer build they run too: the C++ binaries they drive are then sanitized, and Python
+# clients and workers send the coordinator traffic the C++ tests do not (RPGPE_SANITIZED=1
+# stretches the tests' waits; no test asserts on time).
+option(RPGPE_PYTHON_SDK "Install the Python SDK into a venv in the build tree and test it" ON)
+if(NOT RPGPE_PYTHON_SDK)
+  return()
+endif()
+
+# Debian's interpreter, never a pyenv one first on PATH (it lacks Debian's python3-* packages).
+set(RPGPE_SDK_PYTHON /usr/bin/python3 CACHE FILEPATH "Interpreter the SDK's venv is made from")
+execute_process(
+  COMMAND ${RPGPE_SDK_PYTHON} -c
+          "import ensurepip, venv, setuptools, wheel, grpc, google.protobuf, numpy, pytest, matplotlib"
+  RESULT_VARIABLE sdk_python_ok OUTPUT_QUIET ERROR_VARIABLE sdk_python_error)
+if(NOT sdk_python_ok EQUAL 0)
+  message(FATAL_ERROR
+          "The Python SDK needs ${RPGPE_SDK_PYTHON} with Debian's python3-venv, python3-setuptools, "
+          "python3-wheel, python3-grpcio, python3-protobuf, python3-numpy, python3-pytest and "
+          "python3-matplotlib (deploy/install-deps.sh installs them), or -DRPGPE_PYTHON_SDK=OFF:\n"
+          "${sdk_python_error}")
+endif()
+find_program(GRPC_PYTHON_PLUGIN grpc_python_plugin REQUIRED)
+
+set(RPGPE_SDK_VENV ${PROJECT_BINARY_DIR}/python-venv)
+set(venv_stamp ${RPGPE_SDK_VENV}/created.stamp)
+set(install_stamp ${RPGPE_SDK_VENV}/rpgpe-installed.stamp)
+file(GLOB_RECURSE sdk_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/rpgpe/*.py)
+
+add_custom_command(
+  OUTPUT ${venv_stamp}
+  COMMAND ${CMAKE_COMMAND} -E rm -rf ${RPGPE_SDK_VENV}
+  COMMAND ${RPGPE_SDK_PYTHON} -m venv --system-site-packages ${RPGPE_SDK_VENV}
+  COMMAND ${CMAKE_COMMAND} -E touch ${venv_stamp}
+  COMMENT "Creating the Python SDK's venv (${RPGPE_SDK_VENV})"
+  VERBATIM)
+# The README's install command, from the repository root. pip builds the local directory in
+# place (client/python/build/, git-ignored); setup.py generates the gRPC stubs from the proto.
+add_custom_command(
+  OUTPUT ${install_stamp}
+  COMMAND ${CMAKE_COMMAND} -E env PIP_DISABLE_PIP_VERSION_CHECK=1
+          PROTOC=$<TARGET_FILE:protobuf::protoc> GRPC_PYTHON_PLUGIN=${GRPC_PYTHON_PLUGIN}
+          ${RPGPE_SDK_VENV}/bin/pip install --quiet --no-index --no-build-isolation ./client/python
+  COMMAND ${CMAKE_COMMAND} -E touch ${install_stamp}
+  DEPENDS ${venv_stamp} ${sdk_sources} ${CMAKE_CURRENT_SOURCE_DIR}/rpgpe/py.typed
+          ${CMAKE_CURRENT_SOURCE_DIR}/pyproject.toml ${CMAKE_CURRENT_SOURCE_DIR}/setup.py
+          ${PROJECT_SOURCE_DIR}/proto/rpgpe/v1/rpgpe.proto
+  WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}
+  COMMENT "Installing the rpgpe Python SDK into ${RPGPE_SDK_VENV}"
+  VERBATIM)
+add_custom_target(rpgpe_python_sdk ALL DEPENDS ${install_stamp})
+
+set(sdk_test_env
+    "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR}" "RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}"
+    "PYTHONDONTWRITEBYTECODE=1")
+if(RPGPE_SANITIZE)
+  list(APPEND sdk_test_env "RPGPE_SANITIZED=1")
+endif()
+add_test(NAME python_sdk_test
+         COMMAND ${RPGPE_SDK_VENV}/bin/python -m pytest ${PROJECT_SOURCE_DIR}/tests/python -q
+                 -p no:cacheprovider
+         WORKING_DIRECTORY ${PROJECT_BINARY_DIR})
+set_tests_properties(python_sdk_test PROPERTIES TIMEOUT 1500 LABELS "e2e;python"
+                     ENVIRONMENT "${sdk_test_env}")
