@@ -38,6 +38,13 @@ target_link_libraries(rpgpe-faulty-worker PRIVATE rpgpe_test_support rpgpe_worke
 target_include_directories(rpgpe-faulty-worker PRIVATE ${CLI11_INCLUDE_DIR})
 set_target_properties(rpgpe-faulty-worker PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
 
+# Exact bits of the numerical core for the Python SDK's exactness tests
+# (tests/python/test_numerics.py); built beside the real binaries.
+add_executable(rpgpe-dump-numerics support/dump_numerics.cc)
+target_link_libraries(rpgpe-dump-numerics PRIVATE rpgpe_common nlohmann_json::nlohmann_json)
+target_include_directories(rpgpe-dump-numerics PRIVATE ${PROJECT_SOURCE_DIR})
+set_target_properties(rpgpe-dump-numerics PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
+
 function(rpgpe_e2e_test name)
   rpgpe_test(${name} ${ARGN})
   target_link_libraries(${name} PRIVATE rpgpe_test_support nlohmann_json::nlohmann_json)

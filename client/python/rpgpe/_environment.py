@@ -1,0 +1,348 @@
+"""Environment descriptors for Python environments, and rpgpe's rollout loop.
+
+A Python environment is offered to a coordinator with a descriptor,
+``rpgpe.Environment``: what the coordinator needs to check a job and size its
+policy (name, version, dimensions, default horizon/discount/features, a
+parameter schema, observation bounds) and how to build the environment:
+
+* ``factory``: a Gymnasium-API class or callable; ``factory(**params)``
+  returns an object with ``reset(seed=..., options=...) -> (obs, info)``,
+  ``step(action) -> (obs, reward, terminated, truncated, info)`` and
+  ``observation_space`` / ``action_space`` (``shape``, ``low``, ``high``).
+  rpgpe's policy (linear, RBF, MLP; ``rpgpe._policy``) maps observations to
+  actions, as the C++ worker does.
+* ``function``: a plain ``theta -> return`` of a d-dimensional theta
+  (``dim=d``); the job's policy must then be the default linear one (identity
+  features, no bias, one action: d parameters) and an episode is one step.
+
+Randomness. ``reset`` receives ``seed``, a 63-bit integer derived from the
+rollout's cell (the first NextU64 of a copy of its stream), and
+``options={"rpgpe_stream": stream}``, the rollout's own ``RandomStream``
+(job seed, iteration, index, kRollout or kTestRollout) that a C++ environment
+draws from. An environment that wants to compute what a C++ environment
+computes draws from the stream (see ``rpgpe.envs.lq``); any other may seed
+its own generator from ``seed``. Either way a rollout is a pure function of
+(parameters, theta, cell), which is what makes histories independent of the
+workers.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Optional, Sequence, Union
+
+import numpy as np
+
+from rpgpe._policy import Policy, PolicySpec, make_policy
+from rpgpe._random import RandomStream, StreamId
+
+__all__ = ["Parameter", "Environment", "Box", "RolloutError", "Rollout", "as_environment",
+           "resolve_params", "MAX_HORIZON"]
+
+MAX_HORIZON = 1_000_000
+
+
+class RolloutError(Exception):
+    """A rollout failed; ``code`` is the google.rpc status code it maps to."""
+
+    INVALID_ARGUMENT = 3
+    FAILED_PRECONDITION = 9
+    INTERNAL = 13
+    CANCELLED = 1
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message
+
+
+class Box:
+    """A duck-typed stand-in for gymnasium.spaces.Box (shape, low, high, dtype)."""
+
+    def __init__(self, low: Union[float, Sequence[float], np.ndarray],
+                 high: Union[float, Sequence[float], np.ndarray],
+                 shape: Optional[tuple[int, ...]] = None, dtype: Any = np.float64) -> None:
+        if shape is None:
+            shape = np.asarray(low).shape if np.ndim(low) else np.asarray(high).shape
+        self.shape = tuple(shape)
+        self.dtype = np.dtype(dtype)
+        self.low = np.broadcast_to(np.asarray(low, dtype=np.float64), self.shape).copy()
+        self.high = np.broadcast_to(np.asarray(high, dtype=np.float64), self.shape).copy()
+
+    def sample(self, rng: Optional[np.random.Generator] = None) -> np.ndarray:
+        rng = rng or np.random.default_rng()
+        low = np.where(np.isfinite(self.low), self.low, -1.0)
+        high = np.where(np.isfinite(self.high), self.high, 1.0)
+        return rng.uniform(low, high).astype(self.dtype)
+
+    def __repr__(self) -> str:
+        return f"Box({self.low.tolist()}, {self.high.tolist()}, {self.shape})"
+
+
+@dataclass
+class Parameter:
+    """One numeric environment parameter; bounds inclusive unless marked exclusive."""
+
+    name: str
+    default: float
+    min: float = -math.inf
+    max: float = math.inf
+    min_exclusive: bool = False
+    max_exclusive: bool = False
+    doc: str = ""
+
+    def describe_range(self) -> str:
+        """As DescribeRange in common/environment.cc, e.g. ">= 0", "in (0, 100]"."""
+        has_min, has_max = math.isfinite(self.min), math.isfinite(self.max)
+        if has_min and has_max:
+            return (f"in {'(' if self.min_exclusive else '['}{_num(self.min)}, {_num(self.max)}"
+                    f"{')' if self.max_exclusive else ']'}")
+        if has_min:
+            return f"{'> ' if self.min_exclusive else '>= '}{_num(self.min)}"
+        if has_max:
+            return f"{'< ' if self.max_exclusive else '<= '}{_num(self.max)}"
+        return "any"
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else repr(float(x))
+
+
+def resolve_params(env_name: str, schema: Sequence[Parameter],
+                   given: Mapping[str, float]) -> dict[str, float]:
+    """Every parameter, the given ones over the defaults (ResolveEnvParams)."""
+    resolved = {p.name: float(p.default) for p in schema}
+    by_name = {p.name: p for p in schema}
+    for name, value in sorted(given.items()):
+        param = by_name.get(name)
+        if param is None:
+            accepted = ", ".join(p.name for p in schema) or "none"
+            raise RolloutError(RolloutError.INVALID_ARGUMENT,
+                               f"env.params: unknown parameter '{name}' for {env_name}; "
+                               f"accepted: {accepted}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise RolloutError(RolloutError.INVALID_ARGUMENT,
+                               f"env.params.{name}: must be a finite number, got {value}")
+        above = value > param.min if param.min_exclusive else value >= param.min
+        below = value < param.max if param.max_exclusive else value <= param.max
+        if not (above and below):
+            raise RolloutError(RolloutError.INVALID_ARGUMENT,
+                               f"env.params.{name}: must be finite and {param.describe_range()}, "
+                               f"got {value}")
+        resolved[name] = value
+    return resolved
+
+
+@dataclass
+class Environment:
+    """The descriptor of a Python environment (proto EnvironmentDescriptor).
+
+    Give ``factory`` (Gymnasium API) or ``function`` (theta -> return, with
+    ``dim``). ``state_dim``/``action_dim`` and ``observation_low``/``high``
+    default to the spaces of ``factory(**defaults)``; infinite bounds are not
+    announced. ``params`` is the schema the factory's keyword arguments obey.
+    Example::
+
+        rpgpe.Environment("pendulum", factory=Pendulum, horizon=200, discount=1.0,
+                          params=[rpgpe.Parameter("g", 10.0, min=0.0, doc="gravity")])
+    """
+
+    name: str
+    factory: Optional[Callable[..., Any]] = None
+    function: Optional[Callable[[np.ndarray], float]] = None
+    dim: Optional[int] = None
+    version: str = "1"
+    description: str = ""
+    params: list[Parameter] = field(default_factory=list)
+    horizon: int = 100
+    discount: float = 0.99
+    features: str = "identity"
+    bias: bool = False
+    rbf_centers: list[list[float]] = field(default_factory=list)
+    state_dim: Optional[int] = None
+    action_dim: Optional[int] = None
+    observation_low: Optional[list[float]] = None
+    observation_high: Optional[list[float]] = None
+
+    def __post_init__(self) -> None:
+        if (self.factory is None) == (self.function is None):
+            raise ValueError(f"environment '{self.name}': give exactly one of factory "
+                             "(a Gymnasium-API environment) or function (theta -> return)")
+        if not self.name or len(self.name.encode()) > 128:
+            raise ValueError("environment name: must be 1 to 128 bytes")
+        if not (1 <= int(self.horizon) <= MAX_HORIZON):
+            raise ValueError(f"environment '{self.name}': horizon: must be in [1, {MAX_HORIZON}], "
+                             f"got {self.horizon}")
+        if not (0.0 < float(self.discount) <= 1.0):
+            raise ValueError(f"environment '{self.name}': discount: must be in (0, 1], "
+                             f"got {self.discount}")
+        self.params = sorted(self.params, key=lambda p: p.name)
+        if self.function is not None:
+            if self.dim is None or int(self.dim) < 1:
+                raise ValueError(f"environment '{self.name}': dim: a function environment needs "
+                                 f"dim >= 1 (the length of theta), got {self.dim}")
+            self.state_dim, self.action_dim = int(self.dim), 1
+            self.features, self.bias, self.horizon = "identity", False, 1
+            return
+        if self.state_dim is None or self.action_dim is None or self.observation_low is None:
+            env = self.factory(**{p.name: p.default for p in self.params})  # type: ignore[misc]
+            obs_space, act_space = env.observation_space, env.action_space
+            if self.state_dim is None:
+                self.state_dim = int(np.prod(obs_space.shape))
+            if self.action_dim is None:
+                self.action_dim = int(np.prod(act_space.shape))
+            if self.observation_low is None and self.observation_high is None:
+                low = np.asarray(obs_space.low, dtype=np.float64).ravel()
+                high = np.asarray(obs_space.high, dtype=np.float64).ravel()
+                if np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and low.size == self.state_dim:
+                    self.observation_low, self.observation_high = low.tolist(), high.tolist()
+            close = getattr(env, "close", None)
+            if callable(close):
+                close()
+
+    @property
+    def is_function(self) -> bool:
+        return self.function is not None
+
+    def to_proto(self, pb2: Any, fingerprint: str = "") -> Any:
+        """An rpgpe.v1.EnvironmentDescriptor (``pb2`` is the generated module)."""
+        d = pb2.EnvironmentDescriptor(
+            name=self.name, version=self.version, description=self.description,
+            state_dim=int(self.state_dim or 0), action_dim=int(self.action_dim or 0),
+            default_horizon=int(self.horizon), default_discount=float(self.discount),
+            default_features=self.features, default_bias=bool(self.bias),
+            observation_low=list(self.observation_low or []),
+            observation_high=list(self.observation_high or []), fingerprint=fingerprint)
+        for p in self.params:
+            d.params.add(name=p.name, default_value=float(p.default), min=float(p.min),
+                         max=float(p.max), min_exclusive=p.min_exclusive,
+                         max_exclusive=p.max_exclusive, doc=p.doc)
+        for grid in self.rbf_centers:
+            d.default_rbf_centers.add(values=list(grid))
+        return d
+
+
+def as_environment(name: str, value: Any) -> Environment:
+    """``serve``'s envs values: an Environment, or a Gymnasium-API class/factory."""
+    if isinstance(value, Environment):
+        if value.name != name:
+            raise ValueError(f"envs['{name}']: the descriptor is named '{value.name}'")
+        return value
+    if not callable(value):
+        raise ValueError(f"envs['{name}']: need an rpgpe.Environment, a Gymnasium-API "
+                         f"environment class or factory, got {type(value).__name__}")
+    meta = getattr(value, "rpgpe_environment", None)  # a descriptor as an attribute
+    if isinstance(meta, dict):
+        return Environment(name=name, factory=value, **meta)
+    if inspect.isclass(value):
+        return Environment(name=name, factory=value)
+    try:
+        probe = value()
+    except TypeError as e:
+        raise ValueError(f"envs['{name}']: a plain function theta -> return needs a descriptor "
+                         f"with its dimension: rpgpe.Environment('{name}', function=fn, dim=d) "
+                         f"({e})") from None
+    if not (hasattr(probe, "reset") and hasattr(probe, "step")):
+        raise ValueError(f"envs['{name}']: the factory returned {type(probe).__name__}, which has "
+                         "no reset/step (Gymnasium API)")
+    return Environment(name=name, factory=value)
+
+
+def _policy_for(env: Environment, spec: PolicySpec) -> Policy:
+    return make_policy(spec, int(env.state_dim or 0), int(env.action_dim or 0), env.features,
+                       env.bias, env.rbf_centers)
+
+
+def _derived_seed(rng: RandomStream) -> int:
+    """The first NextU64 of a copy of ``rng`` (63 bits), for environments' own generators."""
+    copy = RandomStream.__new__(RandomStream)
+    for slot in RandomStream.__slots__:
+        value = getattr(rng, slot)
+        setattr(copy, slot, list(value) if isinstance(value, list) else value)
+    return copy.next_u64() >> 1
+
+
+class Rollout:
+    """One environment and policy, ready to run many episodes in one process
+    (RolloutRunner). ``run`` raises RolloutError like RolloutRunner::Run."""
+
+    def __init__(self, env: Environment, params: Mapping[str, float], policy: PolicySpec,
+                 horizon: int, discount: float) -> None:
+        if horizon < 1 or horizon > MAX_HORIZON:
+            raise RolloutError(RolloutError.INVALID_ARGUMENT,
+                               f"horizon: must be in [1, {MAX_HORIZON}], got {horizon}")
+        if not math.isfinite(discount) or discount <= 0.0 or discount > 1.0:
+            raise RolloutError(RolloutError.INVALID_ARGUMENT,
+                               f"discount: must be in (0, 1], got {discount}")
+        self.env = env
+        self.params = resolve_params(env.name, env.params, params)
+        self.horizon = horizon
+        self.discount = discount
+        try:
+            self.policy = _policy_for(env, policy)
+        except ValueError as e:
+            raise RolloutError(RolloutError.INVALID_ARGUMENT, str(e)) from None
+        if env.is_function:
+            if policy.kind != "linear" or self.policy.num_params != env.dim:
+                raise RolloutError(RolloutError.INVALID_ARGUMENT,
+                                   f"policy: environment '{env.name}' is a function of theta "
+                                   f"(d = {env.dim}): only the default linear policy applies")
+            self.instance = None
+        else:
+            self.instance = env.factory(**self.params)  # type: ignore[misc]
+
+    @property
+    def num_params(self) -> int:
+        return self.policy.num_params
+
+    def _non_finite(self, what: str, step: int) -> RolloutError:
+        return RolloutError(RolloutError.FAILED_PRECONDITION,
+                            f"environment '{self.env.name}' produced a non-finite {what} at step "
+                            f"{step} (theta may be too large)")
+
+    def run(self, theta: np.ndarray, rng: RandomStream) -> tuple[float, int]:
+        """(return, steps) of one episode of the deterministic policy theta."""
+        theta = np.asarray(theta, dtype=np.float64)
+        if theta.shape != (self.num_params,):
+            raise RolloutError(RolloutError.INVALID_ARGUMENT,
+                               f"theta: length must be {self.num_params}, got {theta.size}")
+        if self.instance is None:
+            ret = float(self.env.function(theta.copy()))  # type: ignore[misc]
+            if not math.isfinite(ret):
+                raise self._non_finite("reward", 1)
+            return 0.0 + 1.0 * ret, 1
+        env = self.instance
+        obs, _ = env.reset(seed=_derived_seed(rng), options={"rpgpe_stream": rng})
+        state = _as_state(obs)
+        if not all(map(math.isfinite, state)):
+            raise self._non_finite("initial state", 0)
+        ret = 0.0
+        steps = 0
+        weight = 1.0
+        act = self.policy.act
+        for t in range(1, self.horizon + 1):
+            action = act(theta, state)
+            obs, reward, terminated, truncated, _ = env.step(np.asarray(action, dtype=np.float64))
+            reward = float(reward)
+            if not math.isfinite(reward):
+                raise self._non_finite("reward", t)
+            state = _as_state(obs)
+            if not all(map(math.isfinite, state)):
+                raise self._non_finite("state", t)
+            ret = ret + weight * reward
+            steps = t
+            if terminated or truncated:
+                break
+            weight = weight * self.discount
+        return ret, steps
+
+
+def _as_state(obs: Any) -> list[float]:
+    if isinstance(obs, np.ndarray):
+        return obs.astype(np.float64, copy=False).ravel().tolist()
+    if isinstance(obs, (list, tuple)):
+        return [float(v) for v in obs]
+    return np.asarray(obs, dtype=np.float64).ravel().tolist()

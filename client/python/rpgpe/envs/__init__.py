@@ -1,0 +1,11 @@
+"""Example environments for the Python SDK.
+
+* ``lq``: a port of the C++ lq environment that computes the same bits
+  (``rpgpe.envs.lq.Lq``), and ``LqNumpyExp``, which differs in the last bit.
+* ``pendulum``: pendulum swing-up (Gymnasium's Pendulum-v1 dynamics).
+"""
+
+from rpgpe.envs.lq import LQ, LQ_NUMPY_EXP, Lq, LqNumpyExp
+from rpgpe.envs.pendulum import PENDULUM, Pendulum
+
+__all__ = ["Lq", "LqNumpyExp", "LQ", "LQ_NUMPY_EXP", "Pendulum", "PENDULUM"]
