@@ -77,4 +77,6 @@ PENDULUM = Environment(
     params=[Parameter("g", 10.0, min=0.0, min_exclusive=True, doc="gravity (m/s^2)"),
             Parameter("l", 1.0, min=0.0, min_exclusive=True, doc="length (m)"),
             Parameter("m", 1.0, min=0.0, min_exclusive=True, doc="mass (kg)")],
-    horizon=200, discount=1.0, features="identity", bias=True)
+    horizon=200, discount=1.0, features="identity", bias=True,
+    # For features "rbf": a grid over (cos th, sin th, thdot).
+    rbf_centers=[[-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-6.0, -3.0, 0.0, 3.0, 6.0]])

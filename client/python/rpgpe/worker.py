@@ -1,0 +1,88 @@
+"""python -m rpgpe.worker: serve Python environments to a coordinator.
+
+    python -m rpgpe.worker --coordinator 127.0.0.1:50051 --processes 2 \
+        --env rpgpe.envs.lq:LQ --env pendulum=rpgpe.envs.pendulum:Pendulum
+
+Each --env is MODULE:ATTR or NAME=MODULE:ATTR, ATTR an rpgpe.Environment (its
+name is used unless NAME is given) or a Gymnasium-API class or factory (then
+NAME, default ATTR). SIGTERM or SIGINT stops the worker: chunks in flight get
+--grace seconds to finish, then the session ends. Exit code 0 after a stop,
+2 for bad flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import logging
+import signal
+import sys
+import threading
+from typing import Any, Optional, Sequence
+
+from rpgpe._environment import Environment
+
+
+def _load(spec: str) -> tuple[str, Any]:
+    name: Optional[str] = None
+    if "=" in spec:
+        name, spec = spec.split("=", 1)
+    module_name, sep, attr = spec.partition(":")
+    if not sep or not module_name or not attr:
+        raise ValueError(f"--env: need MODULE:ATTR or NAME=MODULE:ATTR, got '{spec}'")
+    value = getattr(importlib.import_module(module_name), attr)
+    if isinstance(value, Environment):
+        if name and name != value.name:
+            value = dataclasses.replace(value, name=name)
+        return value.name, value
+    return name or attr, value
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m rpgpe.worker", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--coordinator", default=None, help="HOST:PORT (default "
+                        "$RPGPE_COORDINATOR or 127.0.0.1:50051)")
+    parser.add_argument("--env", action="append", required=True, metavar="[NAME=]MODULE:ATTR")
+    parser.add_argument("--processes", type=int, default=None,
+                        help="rollout processes (default: the CPUs this process may use)")
+    parser.add_argument("--name", default=None, help="name shown by `rpgpe workers`")
+    parser.add_argument("--auth-token-file", default=None)
+    parser.add_argument("--tls-ca", default=None)
+    parser.add_argument("--tls-cert", default=None)
+    parser.add_argument("--tls-key", default=None)
+    parser.add_argument("--tls-server-name", default=None)
+    parser.add_argument("--grace", type=float, default=5.0)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+
+    from rpgpe._worker import Worker
+    from rpgpe.client import TlsOptions
+
+    try:
+        envs = dict(_load(s) for s in args.env)
+        tls = None
+        if args.tls_ca or args.tls_cert or args.tls_key or args.tls_server_name:
+            tls = TlsOptions(ca=args.tls_ca, cert=args.tls_cert, key=args.tls_key,
+                             server_name=args.tls_server_name)
+        worker = Worker(envs, coordinator=args.coordinator, processes=args.processes,
+                        name=args.name, tls=tls, token_file=args.auth_token_file)
+    except Exception as e:  # bad flags: a clear message, exit 2
+        print(f"rpgpe.worker: {e}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    thread = threading.Thread(target=worker.run, name="rpgpe-session")
+    thread.start()
+    while not stop.wait(0.5):
+        if not thread.is_alive():
+            return 1
+    worker.stop(args.grace)
+    thread.join()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

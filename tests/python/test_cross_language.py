@@ -1,0 +1,179 @@
+"""Cross-language runs: Python workers (rpgpe.serve) in a real coordinator's pool.
+
+* Python workers serving the Python port of lq (rpgpe.envs.lq.LQ) give a
+  history bit-identical to `rpgpe local` on the C++ lq with the same spec;
+  a mixed pool (one C++ rpgpe-worker, one Python worker) gives it again.
+* A port whose reward uses numpy's exp (LQ_NUMPY_EXP: last-bit
+  differences, another fingerprint) is kept out of an lq job: the job's
+  history is the local one and that worker serves no chunk. This needs the
+  coordinator to dispatch by fingerprint (issue 12's catalog resolution).
+* The pendulum example (not in the C++ tree) trains through a coordinator
+  with Python workers well past a random policy's return. This needs the
+  coordinator to resolve jobs against the catalog of live workers.
+
+Histories are compared as `rpgpe history --output json` against `rpgpe local
+--output json` (every field but the wall time; doubles printed losslessly).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any, Dict, List, Sequence
+
+import numpy as np
+import pytest
+
+import rpgpe
+from conftest import SLOWDOWN, Cluster, wait_for
+
+LQ_FLAGS = ["--env", "lq", "--samples", "24", "--iterations", "5", "--seed", "11",
+            "--test-episodes", "6", "--test-interval", "2", "--method", "r-pgpe-ob"]
+LQ_KWARGS: Dict[str, Any] = dict(env="lq", samples=24, iterations=5, seed=11, test_episodes=6,
+                                 test_interval=2, method="r-pgpe-ob")
+LQ_SYMMETRIC_FLAGS = ["--env", "lq", "--samples", "16", "--iterations", "4", "--seed", "5",
+                      "--sampling", "symmetric", "--policy", "mlp", "--hidden", "3",
+                      "--test-episodes", "3"]
+LQ_SYMMETRIC_KWARGS: Dict[str, Any] = dict(env="lq", samples=16, iterations=4, seed=5,
+                                           sampling="symmetric", policy="mlp", hidden=[3],
+                                           test_episodes=3)
+
+
+def json_lines(text: str) -> List[Dict[str, Any]]:
+    return [json.loads(line) for line in text.splitlines() if line.startswith("{")]
+
+
+def deterministic(line: Dict[str, Any]) -> Dict[str, Any]:
+    return {k: v for k, v in line.items() if k != "seconds"}
+
+
+def start_python_worker(cluster: Cluster, env_spec: str, name: str, processes: int = 1):
+    argv = [sys.executable, "-m", "rpgpe.worker", "--coordinator", cluster.address,
+            "--processes", str(processes), "--name", name, "--env", env_spec]
+    return cluster.start_process(argv, f"{name}.log", env=dict(os.environ))
+
+
+def run_to_end(client: rpgpe.Client, **kwargs: Any) -> str:
+    job_id = client.submit(**kwargs)
+    final = None
+    watch = client.watch(job_id)
+    while True:
+        try:
+            next(watch)
+        except StopIteration as stop:
+            final = stop.value
+            break
+    assert final is not None and final.state == "succeeded", final
+    return job_id
+
+
+def assert_history_is_local(cluster: Cluster, job_id: str, local_flags: Sequence[str]) -> None:
+    remote = cluster.run_cli("history", job_id, "--output", "json", "--coordinator",
+                             cluster.address)
+    local = cluster.run_cli("local", *local_flags, "--output", "json")
+    remote_records = [deterministic(r) for r in json_lines(remote.stdout) if "iteration" in r]
+    local_records = [deterministic(r) for r in json_lines(local.stdout) if "iteration" in r]
+    assert remote_records, remote.stdout
+    assert len(remote_records) == len(local_records)
+    for a, b in zip(remote_records, local_records):
+        assert a == b
+
+
+def chunks_by_name(client: rpgpe.Client) -> Dict[str, int]:
+    return {w.name: w.chunks_done for w in client.workers()}
+
+
+def test_python_workers_give_the_local_history(cluster: Cluster) -> None:
+    start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py-a", processes=2)
+    start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py-b", processes=1)
+    cluster.wait_for_workers(2)
+    client = cluster.client()
+    offers = {w.name: w.environments for w in client.workers()}
+    assert offers == {"py-a": ("lq@1",), "py-b": ("lq@1",)}
+    job_id = run_to_end(client, **LQ_KWARGS)
+    assert_history_is_local(cluster, job_id, LQ_FLAGS)
+    job_id = run_to_end(client, **LQ_SYMMETRIC_KWARGS)
+    assert_history_is_local(cluster, job_id, LQ_SYMMETRIC_FLAGS)
+    done = chunks_by_name(client)
+    assert done["py-a"] > 0 and done["py-b"] > 0, done
+
+
+def test_mixed_pool_gives_the_local_history(cluster: Cluster) -> None:
+    cluster.start_worker(threads=1, name="cpp")
+    start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py", processes=1)
+    cluster.wait_for_workers(2)
+    client = cluster.client()
+    envs = {e.environment.name: e for e in client.envs()}
+    lq = envs["lq"]
+    # One offer: the C++ lq and its Python port share version and fingerprint.
+    assert sorted(lq.worker_names) == ["cpp", "py"], lq
+    job_id = run_to_end(client, **LQ_KWARGS)
+    assert_history_is_local(cluster, job_id, LQ_FLAGS)
+    job_id = run_to_end(client, **LQ_SYMMETRIC_KWARGS)
+    assert_history_is_local(cluster, job_id, LQ_SYMMETRIC_FLAGS)
+    done = chunks_by_name(client)
+    assert done["cpp"] > 0 and done["py"] > 0, done
+
+
+def test_numpy_exp_port_is_kept_out_of_the_job(cluster: Cluster) -> None:
+    """Expected to fail until the coordinator dispatches by fingerprint (issue 12)."""
+    cluster.start_worker(threads=1, name="cpp")
+    start_python_worker(cluster, "rpgpe.envs.lq:LQ_NUMPY_EXP", "numpy-exp", processes=1)
+    cluster.wait_for_workers(2)
+    client = cluster.client()
+    fingerprints = {e.environment.fingerprint for e in client.envs()
+                    if e.environment.name == "lq"}
+    assert len(fingerprints) == 2  # two offers of lq@1 that differ in the last bit
+    job_id = run_to_end(client, **LQ_KWARGS)
+    assert_history_is_local(cluster, job_id, LQ_FLAGS)
+    workers = {w.name: w for w in client.workers()}
+    assert workers["numpy-exp"].chunks_done == 0
+    assert workers["numpy-exp"].rollouts_done == 0
+    assert workers["cpp"].chunks_done > 0
+
+
+# ---------------------------------------------------------------- pendulum
+
+# A linear policy on the descriptor's RBF grid (45 kernels and a bias: d = 46).
+PENDULUM_JOB: Dict[str, Any] = dict(env="pendulum", samples=20, iterations=300, seed=3,
+                                    method="r-pgpe-ob", sampling="symmetric", features="rbf",
+                                    rbf_width=0.8, test_episodes=20, eta_init="zero")
+RANDOM_POLICIES = 200
+
+
+def random_policy_returns() -> np.ndarray:
+    """Returns of the job's initial distribution's policies: theta ~ N(0, I) on the same
+    RBF features, one episode each, through the SDK's own rollout code."""
+    from rpgpe._environment import Rollout
+    from rpgpe._policy import PolicySpec
+    from rpgpe._random import RandomStream, StreamId
+    from rpgpe.envs.pendulum import PENDULUM
+
+    runner = Rollout(PENDULUM, {}, PolicySpec(features="rbf", rbf_width=0.8), 200, 1.0)
+    out = []
+    for k in range(RANDOM_POLICIES):
+        z = RandomStream(99, 0, k, StreamId.PARAMETER_NOISE)
+        theta = np.array([z.normal() for _ in range(runner.num_params)])
+        out.append(runner.run(theta, RandomStream(99, 0, k, StreamId.TEST_ROLLOUT))[0])
+    return np.array(out)
+
+
+def test_pendulum_trains_well_past_random_policies(cluster: Cluster) -> None:
+    """Expected to fail until the coordinator resolves jobs against the catalog (issue 12):
+    here it knows only its compiled environments and rejects env 'pendulum'."""
+    random_returns = random_policy_returns()
+    # "Well past": better than the 95th percentile of random policies' single-episode
+    # returns, and than their mean by half its distance to a perfect 0.
+    threshold = max(float(np.percentile(random_returns, 95)), random_returns.mean() / 2)
+    start_python_worker(cluster, "rpgpe.envs.pendulum:PENDULUM", "py-a", processes=1)
+    start_python_worker(cluster, "rpgpe.envs.pendulum:PENDULUM", "py-b", processes=1)
+    cluster.wait_for_workers(2)
+    client = cluster.client()
+    job_id = run_to_end(client, **PENDULUM_JOB)
+    result = client.result(job_id)
+    print(f"pendulum: random policies mean {random_returns.mean():.1f}, 95th percentile "
+          f"{np.percentile(random_returns, 95):.1f}; trained test return {result.test_return:.1f}")
+    assert result.test_return > threshold

@@ -1,0 +1,230 @@
+"""The Python worker's session protocol, against a scripted WorkerHub in the test.
+
+`python -m rpgpe.worker` dials a gRPC server on 127.0.0.1 that this test runs
+(FakeHub): the test reads what the worker sends and answers as the coordinator
+would (server/worker_hub.cc), so each rule of worker/worker_session.cc is
+checked on its own: Hello with descriptors and fingerprints, heartbeats after
+the Welcome, results that echo the binding and equal the SDK's own rollouts,
+the C++ worker's error codes and messages, cancellations that are not
+answered, and dialling again after the stream ends.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import sys
+import threading
+from concurrent import futures
+from pathlib import Path
+from typing import Any, Iterator, Optional
+
+import grpc
+import numpy as np
+import pytest
+
+from conftest import SLOWDOWN, Process
+from rpgpe._fingerprint import environment_fingerprint
+from rpgpe._policy import PolicySpec
+from rpgpe._random import Sampling
+from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
+from rpgpe._proto.rpgpe.v1 import rpgpe_pb2_grpc as pb_grpc
+from rpgpe._worker import _Problem, evaluate_range
+from rpgpe.envs.lq import LQ
+
+HERE = Path(__file__).resolve().parent
+WAIT = 30.0 * SLOWDOWN
+
+
+class Session:
+    def __init__(self, requests: Iterator[Any], context: grpc.ServicerContext) -> None:
+        self.inbox: "queue.Queue[Optional[Any]]" = queue.Queue()
+        self.outbox: "queue.Queue[Optional[Any]]" = queue.Queue()
+        self.context = context
+        self.metadata = dict(context.invocation_metadata())
+        threading.Thread(target=self._read, args=(requests,), daemon=True).start()
+
+    def _read(self, requests: Iterator[Any]) -> None:
+        try:
+            for message in requests:
+                self.inbox.put(message)
+        except Exception:
+            pass
+        self.inbox.put(None)
+
+    def next(self, kind: str, skip_heartbeats: bool = True) -> Any:
+        """The next message of `kind` ("hello", "heartbeat", "result")."""
+        while True:
+            message = self.inbox.get(timeout=WAIT)
+            assert message is not None, f"the stream ended while waiting for {kind}"
+            body = message.WhichOneof("body")
+            if body == "heartbeat" and skip_heartbeats and kind != "heartbeat":
+                continue
+            assert body == kind, message
+            return getattr(message, body)
+
+    def send(self, **body: Any) -> None:
+        self.outbox.put(pb.CoordinatorMessage(**body))
+
+    def end(self) -> None:
+        self.outbox.put(None)
+
+
+class FakeHub(pb_grpc.WorkerHubServicer):
+    def __init__(self) -> None:
+        self.sessions: "queue.Queue[Session]" = queue.Queue()
+
+    def Session(self, request_iterator: Iterator[Any], context: grpc.ServicerContext):
+        session = Session(request_iterator, context)
+        self.sessions.put(session)
+        while True:
+            message = session.outbox.get()
+            if message is None:
+                return
+            yield message
+
+
+@pytest.fixture
+def hub(tmp_path: Path) -> Iterator[tuple[FakeHub, str, list]]:
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=8))
+    fake = FakeHub()
+    pb_grpc.add_WorkerHubServicer_to_server(fake, server)
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    processes: list = []
+    yield fake, f"127.0.0.1:{port}", processes
+    for p in processes:
+        p.stop()
+    server.stop(0)
+
+
+def start_worker(address: str, processes: list, tmp_path: Path, *envs: str) -> Process:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(HERE)] + env.get("PYTHONPATH", "").split(os.pathsep))
+    argv = [sys.executable, "-m", "rpgpe.worker", "--coordinator", address, "--processes", "2",
+            "--name", "session-test"]
+    for e in envs:
+        argv += ["--env", e]
+    p = Process(argv, tmp_path / "worker.log", env)
+    processes.append(p)
+    return p
+
+
+def lq_chunk(chunk_id: int, begin: int, end: int, **overrides: Any) -> Any:
+    request = pb.ChunkRequest(
+        chunk_id=chunk_id,
+        binding=pb.ChunkBinding(job_id="job-1", iteration=3, begin=begin, end=end,
+                                kind=pb.SAMPLE_KIND_TRAIN),
+        problem=pb.RolloutProblem(env=pb.EnvSpec(name="lq"), horizon=10, discount=0.99, seed=11),
+        eta=[0.25], tau=[0.7], sampling="iid")
+    for k, v in overrides.items():
+        setattr(request, k, v) if not isinstance(v, list) else getattr(request, k).extend(v)
+    return request
+
+
+def test_session_protocol(hub, tmp_path: Path) -> None:
+    fake, address, processes = hub
+    worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ",
+                          "worker_test_envs:EXPLODING", "worker_test_envs:SLOW",
+                          "worker_test_envs:SPHERE")
+    session = fake.sessions.get(timeout=WAIT)
+    hello = session.next("hello")
+    assert hello.name == "session-test" and hello.threads == 2
+    assert hello.version.endswith("(python)")
+    names = [e.name for e in hello.environments]
+    assert names == ["exploding", "lq", "slow", "sphere"]
+    lq = hello.environments[1]
+    assert (lq.version, lq.state_dim, lq.action_dim, lq.default_horizon) == ("1", 1, 1, 10)
+    assert lq.default_discount == 0.99 and lq.default_features == "identity"
+    assert [(p.name, p.default_value, p.min) for p in lq.params] == [
+        ("initial_std", 1.0, 0.0), ("noise", 0.3, 0.0)]
+    assert lq.fingerprint == environment_fingerprint(LQ)
+    assert "authorization" not in session.metadata
+
+    session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
+                                           heartbeat_timeout_ms=5000))
+    session.next("heartbeat", skip_heartbeats=False)
+    session.send(heartbeat_ack=pb.HeartbeatAck())
+
+    # A chunk: the results echo the binding and are the SDK's own rollouts of lq.
+    session.send(chunk=lq_chunk(7, 4, 13))
+    result = session.next("result")
+    assert result.chunk_id == 7 and result.error_code == 0
+    assert result.binding == lq_chunk(7, 4, 13).binding
+    problem = _Problem("lq", (), PolicySpec(), 10, 0.99, 11)
+    expected, failure = evaluate_range({"lq": LQ}, problem, np.array([0.25]), np.array([0.7]),
+                                       Sampling.IID, False, 3, 4, 13)
+    assert failure is None
+    assert [(r.ret, r.steps) for r in result.results] == expected
+
+    # Bad requests: INVALID_ARGUMENT naming the field, as worker/chunk_evaluator.cc.
+    bad = lq_chunk(8, 0, 4)
+    del bad.eta[:]
+    bad.eta.extend([0.1, 0.2])
+    bad.tau.append(0.5)
+    session.send(chunk=bad)
+    result = session.next("result")
+    assert (result.chunk_id, result.error_code) == (8, 3)
+    assert result.error_message == "eta: must have d = 1 entries (the policy's parameters), got 2"
+    session.send(chunk=lq_chunk(9, 0, 4, sampling="sobol"))
+    result = session.next("result")
+    assert result.error_code == 3
+    assert result.error_message == "sampling: unknown 'sobol'; accepted: iid, symmetric"
+    unknown = lq_chunk(10, 0, 2)
+    unknown.problem.env.params["speed"] = 2.0
+    session.send(chunk=unknown)
+    result = session.next("result")
+    assert result.error_code == 3
+    assert result.error_message == ("env.params: unknown parameter 'speed' for lq; accepted: "
+                                    "initial_std, noise")
+
+    # A non-finite reward: FAILED_PRECONDITION naming the environment and the step.
+    explode = lq_chunk(11, 0, 6)
+    explode.problem.env.name = "exploding"
+    explode.problem.env.params["at"] = 4.0
+    del explode.eta[:], explode.tau[:]
+    explode.eta.extend([0.0, 0.0])
+    explode.tau.extend([1.0, 1.0])
+    session.send(chunk=explode)
+    result = session.next("result")
+    assert (result.chunk_id, result.error_code) == (11, 9)
+    assert result.error_message == ("environment 'exploding' produced a non-finite reward at "
+                                    "step 4 (theta may be too large)")
+    assert result.binding.job_id == "job-1" and len(result.results) == 0
+
+    # A function environment: the return is the function of theta.
+    sphere = lq_chunk(12, 0, 3)
+    sphere.problem.env.name = "sphere"
+    del sphere.eta[:], sphere.tau[:]
+    sphere.eta.extend([1.0, 2.0, 3.0])
+    sphere.tau.extend([1e-300, 1e-300, 1e-300])
+    session.send(chunk=sphere)
+    result = session.next("result")
+    assert result.error_code == 0
+    assert [(r.ret, r.steps) for r in result.results] == [(-14.0, 1)] * 3
+
+    # A cancelled chunk is not answered; the next one is.
+    slow = lq_chunk(13, 0, 40)
+    slow.problem.env.name = "slow"
+    slow.problem.horizon = 50
+    slow.problem.env.params["seconds"] = 0.01
+    session.send(chunk=slow)
+    session.send(cancel=pb.ChunkCancel(chunk_id=13))
+    session.send(chunk=lq_chunk(14, 0, 2))
+    result = session.next("result")
+    assert result.chunk_id == 14
+
+    # The stream ends: the worker dials again, as a new worker, with a new hello.
+    session.end()
+    second = fake.sessions.get(timeout=WAIT)
+    assert second.next("hello").name == "session-test"
+    # Chunk 13 was never answered on the first session.
+    leftovers = []
+    while True:
+        message = session.inbox.get(timeout=WAIT)
+        if message is None:
+            break
+        leftovers.append(message.WhichOneof("body"))
+    assert "result" not in leftovers
+    assert worker.running()
+    second.end()

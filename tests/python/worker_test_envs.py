@@ -1,0 +1,58 @@
+"""Environments for test_worker_session.py, served by `python -m rpgpe.worker`."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from rpgpe._environment import Box, Environment, Parameter
+
+
+class Exploding:
+    """Reward 1 until step `at`, then inf (a non-finite reward at that step); the default
+    is past the horizon, so that the fingerprint probes succeed."""
+
+    def __init__(self, at: float = 100.0) -> None:
+        self.at = int(at)
+        self.observation_space = Box(-1.0, 1.0, shape=(2,))
+        self.action_space = Box(-1.0, 1.0, shape=(1,))
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return np.zeros(2), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros(2), (math.inf if self.t >= self.at else 1.0), False, False, {}
+
+
+class Slow:
+    """Each step sleeps `seconds`: chunks that are still running when cancelled."""
+
+    def __init__(self, seconds: float = 0.0) -> None:
+        self.seconds = seconds
+        self.observation_space = Box(-1.0, 1.0, shape=(1,))
+        self.action_space = Box(-1.0, 1.0, shape=(1,))
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(1), {}
+
+    def step(self, action):
+        time.sleep(self.seconds)
+        return np.zeros(1), 1.0, False, False, {}
+
+
+EXPLODING = Environment("exploding", factory=Exploding, horizon=10,
+                        params=[Parameter("at", 100.0, min=1.0, doc="the step whose reward is inf")])
+SLOW = Environment("slow", factory=Slow, horizon=50,
+                   params=[Parameter("seconds", 0.0, min=0.0, doc="sleep per step (0 by default, so the fingerprint probes are quick)")])
+
+
+def sphere(theta: np.ndarray) -> float:
+    return -float(np.dot(theta, theta))
+
+
+SPHERE = Environment("sphere", function=sphere, dim=3)
