@@ -19,7 +19,8 @@ Fixtures:
   client       an rpgpe.Client of `cluster`.
   build_dir, bin_dir, source_dir: pathlib.Path.
 
-A failed test prints the logs of its processes.
+$RPGPE_COORDINATOR and $RPGPE_AUTH_TOKEN are removed for every test. A failed
+test prints the logs of its processes.
 """
 
 from __future__ import annotations
@@ -221,6 +222,14 @@ class Cluster:
                 process.stop()
         if self.coordinator is not None:
             self.coordinator.stop()
+
+
+@pytest.fixture(autouse=True)
+def _no_ambient_connection_settings(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The caller's $RPGPE_COORDINATOR / $RPGPE_AUTH_TOKEN would reach the SDK and the C++
+    binaries (both read them): tests set what they need themselves."""
+    monkeypatch.delenv("RPGPE_COORDINATOR", raising=False)
+    monkeypatch.delenv("RPGPE_AUTH_TOKEN", raising=False)
 
 
 @pytest.hookimpl(tryfirst=True, hookwrapper=True)
