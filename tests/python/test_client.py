@@ -283,6 +283,11 @@ def test_job_without_workers_waits_then_cancels(cluster: Cluster) -> None:
         client.result(job_id)
     assert e.value.code == grpc.StatusCode.FAILED_PRECONDITION
     assert e.value.message.startswith(f"job {job_id} has no result: it is ")
+    # A watch that outlives max_seconds says so (the job is still waiting for workers).
+    with pytest.raises(rpgpe.RpgpeError) as e:
+        list(client.watch(job_id, max_seconds=0.5))
+    assert e.value.code == grpc.StatusCode.DEADLINE_EXCEEDED
+    assert e.value.message == f"watch of {job_id}: not final after 0.5 s (max_seconds)"
     cancelled = client.cancel(job_id)
     assert cancelled.state == "cancelled" and cancelled.done
     # A watch of a cancelled job ends at once, with no records and the final job.

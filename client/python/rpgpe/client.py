@@ -49,7 +49,7 @@ from google.protobuf import json_format
 
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2_grpc as pb_grpc
-from rpgpe.errors import InvalidArgumentError, RpgpeError, UnavailableError, from_rpc_error
+from rpgpe.errors import InvalidArgumentError, RpgpeError, from_rpc_error
 
 DEFAULT_ADDRESS = "127.0.0.1:50051"
 MAX_MESSAGE_BYTES = 64 << 20  # as the C++ transport (net/transport.h)
@@ -838,7 +838,8 @@ class Client:
         the job reaches a final state; the generator's return value (StopIteration.value)
         is the job then. Like `rpgpe watch`: when the coordinator goes away (a restart),
         it reconnects for up to `reconnect_seconds` and resumes from the next record
-        (UnavailableError after that); the whole watch gives up after `max_seconds`.
+        (UnavailableError after that); the whole watch gives up after `max_seconds`
+        (RpgpeError with code DEADLINE_EXCEEDED).
         A failed or cancelled job ends the generator normally: check the state.
         """
         next_iteration = int(from_iteration)
@@ -848,8 +849,9 @@ class Client:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise UnavailableError(grpc.StatusCode.UNAVAILABLE,
-                                       f"watch of {job_id}: gave up after {max_seconds} s")
+                raise RpgpeError(grpc.StatusCode.DEADLINE_EXCEEDED,
+                                 f"watch of {job_id}: not final after {max_seconds} s "
+                                 "(max_seconds)")
             call = self._stub.WatchJob(
                 pb.WatchJobRequest(job_id=job_id, from_iteration=next_iteration),
                 timeout=remaining, metadata=self._metadata, wait_for_ready=False)
@@ -865,9 +867,13 @@ class Client:
                     last_job = self.status(job_id)
                 return last_job
             except grpc.RpcError as e:
-                error = from_rpc_error(e, self._address)
                 if last_job is not None and last_job.done:
                     return last_job
+                if e.code() == grpc.StatusCode.DEADLINE_EXCEEDED and time.monotonic() >= deadline:
+                    raise RpgpeError(grpc.StatusCode.DEADLINE_EXCEEDED,
+                                     f"watch of {job_id}: not final after {max_seconds} s "
+                                     "(max_seconds)") from None
+                error = from_rpc_error(e, self._address)
                 if e.code() != grpc.StatusCode.UNAVAILABLE:
                     raise error from None
                 now = time.monotonic()
