@@ -311,18 +311,44 @@ def test_workers_and_envs_list_the_catalog(lq_cluster: Cluster) -> None:
     assert all(any(e.startswith("lq@") for e in w.environments) for w in workers)
     assert client.quarantined() == []
 
+    # The catalog is what the workers' build computes in process (`rpgpe envs --local`),
+    # every field of every descriptor, both workers in each offer.
     offers = {o.environment.name: o for o in client.envs()}
     local = lq_cluster.run_cli("envs", "--local", "--output", "json")
     local_offers = {o["environment"]["name"]: o["environment"] for o in json_lines(local.stdout)}
     assert sorted(offers) == sorted(local_offers)
-    lq = offers["lq"]
-    assert sorted(lq.worker_names) == ["test-worker-0", "test-worker-1"]
-    assert lq.environment.fingerprint == local_offers["lq"]["fingerprint"]
-    assert lq.environment.version == local_offers["lq"]["version"]
-    assert lq.environment.state_dim == local_offers["lq"].get("state_dim", 0)
-    assert [p.name for p in lq.environment.params] == [
-        p["name"] for p in local_offers["lq"].get("params", [])]
-    assert f"lq@{lq.environment.version}" in workers[0].environments
+    for name, offer in offers.items():
+        assert sorted(offer.worker_names) == ["test-worker-0", "test-worker-1"]
+        assert sorted(offer.worker_ids) == sorted(w.worker_id for w in workers)
+        assert_descriptor_equals_json(offer.environment, local_offers[name])
+        for worker in workers:
+            assert f"{name}@{offer.environment.version}" in worker.environments
+    assert offers["lq"].environment.state_dim == offers["lq"].environment.action_dim == 1
+
+
+def assert_descriptor_equals_json(d: rpgpe.EnvironmentDescriptor, j: Dict[str, Any]) -> None:
+    """`d` equals a descriptor in protobuf's JSON mapping (proto field names; a field at its
+    default is absent; infinities are the strings "Infinity"/"-Infinity")."""
+    assert d.name == j["name"] and d.version == j["version"]
+    assert d.description == j.get("description", "")
+    assert d.fingerprint == j["fingerprint"]
+    assert d.state_dim == j.get("state_dim", 0) and d.action_dim == j.get("action_dim", 0)
+    assert d.default_horizon == j.get("default_horizon", 0)
+    assert d.default_discount == j.get("default_discount", 0)
+    assert d.default_features == j.get("default_features", "")
+    assert d.default_bias == j.get("default_bias", False)
+    assert d.observation_low.tolist() == [float(x) for x in j.get("observation_low", [])]
+    assert d.observation_high.tolist() == [float(x) for x in j.get("observation_high", [])]
+    assert [c.tolist() for c in d.default_rbf_centers] == [
+        [float(x) for x in c.get("values", [])] for c in j.get("default_rbf_centers", [])]
+    params = j.get("params", [])
+    assert len(d.params) == len(params)
+    for p, q in zip(d.params, params):
+        assert p.name == q["name"] and p.doc == q.get("doc", "")
+        assert p.default == float(q.get("default_value", 0))
+        assert p.min == float(q.get("min", 0)) and p.max == float(q.get("max", 0))
+        assert p.min_exclusive == q.get("min_exclusive", False)
+        assert p.max_exclusive == q.get("max_exclusive", False)
 
 
 def test_unreachable_coordinator_is_unavailable() -> None:
