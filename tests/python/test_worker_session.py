@@ -17,7 +17,7 @@ import sys
 import threading
 from concurrent import futures
 from pathlib import Path
-from typing import Any, Iterator, Optional
+from typing import Any, Iterator, Optional, Sequence
 
 import grpc
 import numpy as np
@@ -98,13 +98,15 @@ def hub(tmp_path: Path) -> Iterator[tuple[FakeHub, str, list]]:
     server.stop(0)
 
 
-def start_worker(address: str, processes: list, tmp_path: Path, *envs: str) -> Process:
+def start_worker(address: str, processes: list, tmp_path: Path, *envs: str,
+                 extra: Sequence[str] = ()) -> Process:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(HERE)] + env.get("PYTHONPATH", "").split(os.pathsep))
     argv = [sys.executable, "-m", "rpgpe.worker", "--coordinator", address, "--processes", "2",
             "--name", "session-test"]
     for e in envs:
         argv += ["--env", e]
+    argv += list(extra)
     p = Process(argv, tmp_path / "worker.log", env)
     processes.append(p)
     return p
@@ -228,3 +230,30 @@ def test_session_protocol(hub, tmp_path: Path) -> None:
     assert "result" not in leftovers
     assert worker.running()
     second.end()
+
+
+def test_token_travels_as_bearer_metadata(hub, tmp_path: Path) -> None:
+    fake, address, processes = hub
+    token_file = tmp_path / "token"
+    token_file.write_text("s3cret-token\n")
+    start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ",
+                 extra=["--auth-token-file", str(token_file)])
+    session = fake.sessions.get(timeout=WAIT)
+    session.next("hello")
+    assert session.metadata["authorization"] == "Bearer s3cret-token"
+    session.end()
+
+
+def test_bad_flags_exit_2_with_a_message(tmp_path: Path) -> None:
+    import subprocess
+
+    for argv, message in [
+        (["--env", "rpgpe.envs.lq"], "--env: need MODULE:ATTR or NAME=MODULE:ATTR"),
+        (["--env", "rpgpe.envs.lq:LQ", "--processes", "0"], "processes: must be in [1, 4096]"),
+        (["--env", "rpgpe.envs.lq:LQ", "--coordinator", "nowhere"],
+         "address: must be HOST:PORT with a port in [1, 65535], got 'nowhere'"),
+    ]:
+        out = subprocess.run([sys.executable, "-m", "rpgpe.worker", *argv], capture_output=True,
+                             text=True, timeout=60)
+        assert out.returncode == 2, out
+        assert message in out.stderr, out.stderr

@@ -15,6 +15,11 @@ parameter schema, observation bounds) and how to build the environment:
   (``dim=d``); the job's policy must then be the default linear one (identity
   features, no bias, one action: d parameters) and an episode is one step.
 
+``rpgpe.serve`` also takes a bare Gymnasium-API class or factory: its
+descriptor is then built from its spaces with the defaults below, or from a
+class attribute ``rpgpe_environment = {"horizon": 200, "discount": 1.0,
+"params": [...], ...}`` (the keyword arguments of ``Environment``).
+
 Randomness. ``reset`` receives ``seed``, a 63-bit integer derived from the
 rollout's cell (the first NextU64 of a copy of its stream), and
 ``options={"rpgpe_stream": stream}``, the rollout's own ``RandomStream``
