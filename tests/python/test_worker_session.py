@@ -257,3 +257,51 @@ def test_bad_flags_exit_2_with_a_message(tmp_path: Path) -> None:
                              text=True, timeout=60)
         assert out.returncode == 2, out
         assert message in out.stderr, out.stderr
+
+
+def children_of(pid: int) -> list:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def test_sigterm_stops_the_worker_cleanly(hub, tmp_path: Path) -> None:
+    fake, address, processes = hub
+    worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ")
+    session = fake.sessions.get(timeout=WAIT)
+    session.next("hello")
+    session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
+                                           heartbeat_timeout_ms=5000))
+    assert len(children_of(worker.pid)) == 2  # --processes 2
+    assert worker.stop() == 0
+    assert children_of(worker.pid) == []
+
+
+def test_a_dead_rollout_process_ends_the_worker(hub, tmp_path: Path) -> None:
+    import signal
+    import time
+
+    fake, address, processes = hub
+    worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ")
+    session = fake.sessions.get(timeout=WAIT)
+    session.next("hello")
+    session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
+                                           heartbeat_timeout_ms=5000))
+    child = children_of(worker.pid)[0]
+    os.kill(child, signal.SIGKILL)
+    deadline = time.monotonic() + WAIT
+    while worker.running() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert worker.popen.returncode == 1, worker.log_text()
+    assert f"rollout process {child} died (exit code -9); the worker stops" in worker.log_text()
+    # Its session ended (the coordinator sends its chunks elsewhere).
+    while session.inbox.get(timeout=WAIT) is not None:
+        pass

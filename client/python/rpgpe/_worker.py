@@ -35,6 +35,7 @@ import math
 import multiprocessing
 import os
 import queue
+import signal
 import socket
 import threading
 import time
@@ -97,6 +98,11 @@ _RUNNERS: dict[tuple[Any, ...], Rollout] = {}
 
 def _init_process(envs: dict[str, Environment], cancel: Any) -> None:
     global _ENVS, _CANCEL
+    # The parent handles SIGTERM/SIGINT (python -m rpgpe.worker stops gracefully); a rollout
+    # process takes the default SIGTERM, so that Pool.terminate always ends it, and ignores
+    # SIGINT (a Ctrl-C reaches the whole process group).
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _ENVS = envs
     _CANCEL = cancel
     _RUNNERS.clear()
@@ -292,14 +298,32 @@ class Worker:
         self._cancel = ctx.RawArray("b", _CANCEL_SLOTS)
         self._pool = ctx.Pool(processes, initializer=_init_process,
                               initargs=(self.envs, self._cancel))
+        # The rollout processes as forked now. Pool would replace one that dies by forking
+        # this process again, after gRPC has started, and the parts of chunks it held would
+        # never be answered: a death ends the worker instead (fatal), like a C++ worker's
+        # crash, and the coordinator sends its chunks elsewhere.
+        self._children = list(self._pool._pool)  # type: ignore[attr-defined]
+        self.fatal = ""
 
     # -------------------------------------------------------------- lifecycle
 
+    def _check_children(self) -> bool:
+        """False (and ``fatal`` set, the worker stopping) when a rollout process died."""
+        for child in self._children:
+            if child.exitcode is not None and not self._stop.is_set():
+                self.fatal = (f"rollout process {child.pid} died (exit code {child.exitcode}); "
+                              "the worker stops")
+                _log.error("%s", self.fatal)
+                self._stop.set()
+                return False
+        return True
+
     def run(self) -> None:
-        """Serves until ``stop``; dials again with backoff whenever a session ends."""
+        """Serves until ``stop`` (or a rollout process dies: ``fatal``); dials again with
+        backoff whenever a session ends."""
         backoff = self.reconnect_initial_ms
         try:
-            while not self._stop.is_set():
+            while not self._stop.is_set() and self._check_children():
                 started = time.monotonic()
                 why = self._serve_once()
                 with self._lock:
@@ -313,8 +337,16 @@ class Worker:
                 self._stop.wait(backoff / 1000.0)
                 backoff = min(2 * backoff, self.reconnect_max_ms)
         finally:
-            self._pool.terminate()
-            self._pool.join()
+            if self.fatal:
+                # Pool.terminate would deadlock on the queue lock a killed process may hold:
+                # kill the rollout processes (and any replacement Pool forked) instead.
+                for child in list(self._pool._pool) + self._children:  # type: ignore[attr-defined]
+                    if child.exitcode is None:
+                        child.kill()
+                self._pool._terminate.cancel()  # type: ignore[attr-defined]
+            else:
+                self._pool.terminate()
+                self._pool.join()
 
     def stop(self, grace: float = 5.0) -> None:
         """Takes no new chunk, waits up to ``grace`` s for chunks in flight, then leaves."""
@@ -393,6 +425,9 @@ class Worker:
             last_sent = 0.0
             while not state["ended"]:
                 time.sleep(0.05)
+                if not self._check_children():
+                    call.cancel()
+                    return
                 now = time.monotonic()
                 limit = state["timeout"] if state["welcomed"] else self.welcome_timeout_ms
                 if (now - state["last_received"]) * 1000 > limit:
@@ -537,3 +572,5 @@ def serve(envs: Mapping[str, Any], coordinator: Optional[str] = None,
         worker.run()
     except KeyboardInterrupt:
         worker.stop(0)
+    if worker.fatal:
+        raise RuntimeError(worker.fatal)

@@ -7,7 +7,8 @@ Each --env is MODULE:ATTR or NAME=MODULE:ATTR, ATTR an rpgpe.Environment (its
 name is used unless NAME is given) or a Gymnasium-API class or factory (then
 NAME, default ATTR). SIGTERM or SIGINT stops the worker: chunks in flight get
 --grace seconds to finish, then the session ends. Exit code 0 after a stop,
-2 for bad flags.
+1 when a rollout process died (the worker does not fork new ones after gRPC
+has started), 2 for bad flags.
 """
 
 from __future__ import annotations
@@ -78,10 +79,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     thread.start()
     while not stop.wait(0.5):
         if not thread.is_alive():
+            print(f"rpgpe.worker: {worker.fatal or 'the session thread ended'}", file=sys.stderr)
             return 1
     worker.stop(args.grace)
     thread.join()
-    return 0
+    return 1 if worker.fatal else 0
 
 
 if __name__ == "__main__":
