@@ -19,8 +19,10 @@ Fixtures:
   client       an rpgpe.Client of `cluster`.
   build_dir, bin_dir, source_dir: pathlib.Path.
 
-$RPGPE_COORDINATOR and $RPGPE_AUTH_TOKEN are removed for every test. A failed
-test prints the logs of its processes.
+$RPGPE_COORDINATOR and $RPGPE_AUTH_TOKEN are removed for every test. At the
+end of a test every process still running is sent SIGTERM and must exit 0
+(so that a sanitizer's report in a coordinator or worker fails the test); a
+failed test prints the logs of its processes.
 """
 
 from __future__ import annotations
@@ -67,14 +69,16 @@ class Process:
             self.popen.send_signal(number)
 
     def stop(self, timeout: float = 10.0 * SLOWDOWN) -> Optional[int]:
-        """SIGTERM, then SIGKILL after `timeout` seconds; the exit code."""
-        if self.running():
-            self.popen.send_signal(signal.SIGTERM)
-            try:
-                self.popen.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait()
+        """SIGTERM, then SIGKILL after `timeout` seconds. The exit code when it was running
+        (a clean stop is 0), None when it had exited already."""
+        if not self.running():
+            return None
+        self.popen.send_signal(signal.SIGTERM)
+        try:
+            self.popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.popen.kill()
+            self.popen.wait()
         return self.popen.returncode
 
     def kill(self) -> None:
@@ -211,17 +215,24 @@ class Cluster:
             parts.append(f"---- {p.log.name}: {' '.join(p.argv)}\n{p.log_text()[-8000:]}")
         return "\n".join(parts)
 
-    def stop(self) -> None:
+    def stop(self) -> List[str]:
         """Closes the clients, then stops the workers and other processes, then the
-        coordinator."""
+        coordinator. Returns what went wrong: each process still running that did not exit
+        0 on SIGTERM (in a sanitizer build, a leak or error report ends it non-zero). A
+        process that had exited already (a test killed it) is not judged."""
         for client in self._clients:
             client.close()
         self._clients.clear()
-        for process in reversed(self.processes):
-            if process is not self.coordinator:
-                process.stop()
+        problems = []
+        order = [p for p in reversed(self.processes) if p is not self.coordinator]
         if self.coordinator is not None:
-            self.coordinator.stop()
+            order.append(self.coordinator)
+        for process in order:
+            code = process.stop()
+            if code not in (None, 0):
+                problems.append(f"{' '.join(process.argv)} exited with {code} on SIGTERM "
+                                f"(log {process.log})")
+        return problems
 
 
 @pytest.fixture(autouse=True)
@@ -260,10 +271,12 @@ def make_cluster(tmp_path: Path, request: pytest.FixtureRequest
         return cluster
 
     yield make
+    problems = []
     for cluster in clusters:
-        cluster.stop()
-        if _failed(request):
+        problems += cluster.stop()
+        if problems or _failed(request):
             sys.stdout.write(cluster.logs() + "\n")
+    assert not problems, "\n".join(problems)
 
 
 @pytest.fixture
