@@ -8,7 +8,7 @@ project(rpgpe VERSION 0.1.0 LANGUAGES C CXX)
 #   net/     daemon pieces: transport security, start-up, signals.
 #   server/  coordinator: job manager, dispatcher, worker registry, job store.
 #   worker/  stateless rollout worker.
-#   client/  the `rpgpe` command line.
+#   client/  the `rpgpe` command line; client/python/ the Python SDK.
 #   tests/   unit and end-to-end tests (ctest lists every binary).
 
 set(CMAKE_CXX_STANDARD 20)
@@ -64,6 +64,7 @@ add_subdirectory(client)
 # to ${build}/plugins like the tests' own plugins.
 set(RPGPE_PLUGIN_OUTPUT_DIR ${PROJECT_BINARY_DIR}/plugins)
 add_subdirectory(examples/plugins/cartpole)
+add_subdirectory(client/python)  # the Python SDK: venv, package, pytest suite
 add_subdirectory(tests)
 if(benchmark_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
   add_subdirectory(bench)
