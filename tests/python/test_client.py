@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import time
 from pathlib import Path
 from typing import Any, Dict, List
 
@@ -244,7 +245,8 @@ def test_keyword_that_does_not_fit_its_field_names_it() -> None:
      "iterations: must be in [0, "),
     (dict(env="lq", env_params={"no_such_param": 1.0}),
      ["--env", "lq", "--env-param", "no_such_param=1"], "env.params: unknown parameter"),
-    (dict(env="no-such-env"), ["--env", "no-such-env"], "env.name: unknown 'no-such-env'"),
+    (dict(env="no-such-env"), ["--env", "no-such-env"],
+     "env.name: no live worker offers 'no-such-env'; offered: brush, lq, mountain-car"),
     (dict(env="lq", sampling="symmetric", samples=7),
      ["--env", "lq", "--sampling", "symmetric", "--samples", "7"], "samples: must be even"),
 ])
@@ -274,11 +276,29 @@ def test_unknown_job_is_not_found(client: rpgpe.Client) -> None:
         assert isinstance(e.value, LookupError)
 
 
+def wait_for_reason(client: rpgpe.Client, job_id: str) -> Any:
+    """The job once its status says why it waits (its thread sets the reason a moment
+    after the submit returns)."""
+    job = client.status(job_id)
+    for _ in range(500):
+        if job.reason:
+            break
+        time.sleep(0.01)
+        job = client.status(job_id)
+    return job
+
+
 def test_job_without_workers_waits_then_cancels(cluster: Cluster) -> None:
     client = cluster.client()
-    job_id = client.submit(env="lq", samples=4, iterations=3)
-    job = client.status(job_id)
-    assert job.state in ("pending", "waiting_for_workers", "running"), job
+    # No worker offers lq: refused, unless the job may wait for one.
+    with pytest.raises(rpgpe.InvalidArgumentError) as refused:
+        client.submit(env="lq", samples=4, iterations=3)
+    assert "env.name: no live worker offers 'lq'" in refused.value.message
+    assert "--wait-for-env" in refused.value.message
+    job_id = client.submit(env="lq", samples=4, iterations=3, wait_for_env=True)
+    job = wait_for_reason(client, job_id)
+    assert job.state == "pending", job
+    assert "waiting for its environment" in job.reason, job
     with pytest.raises(rpgpe.FailedPreconditionError) as e:
         client.result(job_id)
     assert e.value.code == grpc.StatusCode.FAILED_PRECONDITION
