@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 
 import rpgpe
-from conftest import SLOWDOWN, Cluster, wait_for
+from conftest import BIN_DIR, SLOWDOWN, Cluster, wait_for
 
 LQ_FLAGS = ["--env", "lq", "--samples", "24", "--iterations", "5", "--seed", "11",
             "--test-episodes", "6", "--test-interval", "2", "--method", "r-pgpe-ob"]
@@ -116,6 +116,29 @@ def test_mixed_pool_gives_the_local_history(cluster: Cluster) -> None:
     assert_history_is_local(cluster, job_id, LQ_SYMMETRIC_FLAGS)
     done = chunks_by_name(client)
     assert done["cpp"] > 0 and done["py"] > 0, done
+
+
+CARTPOLE_FLAGS = ["--env", "cartpole", "--samples", "10", "--iterations", "4", "--seed", "7",
+                  "--horizon", "100", "--test-episodes", "4", "--method", "pgpe-ob"]
+CARTPOLE_KWARGS: Dict[str, Any] = dict(env="cartpole", samples=10, iterations=4, seed=7,
+                                       horizon=100, test_episodes=4, method="pgpe-ob")
+
+
+def test_cartpole_port_and_the_cpp_plugin_are_one_build(cluster: Cluster) -> None:
+    """The Python port of the example plugin gets the plugin's fingerprint; a pool of one
+    plugin-loading C++ worker and one Python worker gives `rpgpe local --plugin`'s history."""
+    plugin = str(BIN_DIR.parent / "plugins" / "cartpole.so")
+    cluster.start_worker(threads=1, name="plugin", extra_flags=["--plugin", plugin])
+    start_python_worker(cluster, "rpgpe.envs.cartpole:CARTPOLE", "py", processes=1)
+    cluster.wait_for_workers(2)
+    client = cluster.client()
+    offers = [e for e in client.envs() if e.environment.name == "cartpole"]
+    assert len(offers) == 1, offers  # one build: same version and fingerprint
+    assert sorted(offers[0].worker_names) == ["plugin", "py"]
+    job_id = run_to_end(client, **CARTPOLE_KWARGS)
+    assert_history_is_local(cluster, job_id, ["--plugin", plugin] + CARTPOLE_FLAGS)
+    done = chunks_by_name(client)
+    assert done["plugin"] > 0 and done["py"] > 0, done
 
 
 def test_numpy_exp_port_is_refused_beside_and_kept_out_of_the_job(cluster: Cluster) -> None:

@@ -3,9 +3,12 @@
 * ``lq``: a port of the C++ lq environment that computes the same bits
   (``rpgpe.envs.lq.Lq``), and ``LqNumpyExp``, which differs in the last bit.
 * ``pendulum``: pendulum swing-up (Gymnasium's Pendulum-v1 dynamics).
+* ``cartpole``: a port of the C++ example plugin (examples/plugins/cartpole)
+  that computes the same bits (the plugin's fingerprint).
 """
 
+from rpgpe.envs.cartpole import CARTPOLE, CartPole
 from rpgpe.envs.lq import LQ, LQ_NUMPY_EXP, Lq, LqNumpyExp
 from rpgpe.envs.pendulum import PENDULUM, Pendulum
 
-__all__ = ["Lq", "LqNumpyExp", "LQ", "LQ_NUMPY_EXP", "Pendulum", "PENDULUM"]
+__all__ = ["CartPole", "CARTPOLE", "Lq", "LqNumpyExp", "LQ", "LQ_NUMPY_EXP", "Pendulum", "PENDULUM"]
