@@ -86,8 +86,8 @@ absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
       options_.environments(request.env.name, request.env_version);
   absl::StatusOr<int64_t> memory = 0;  // unknown until bound
   if (env.ok()) {
-    spec = ResolveJobSpec(request, &*env);
-    if (!spec.ok()) return spec.status();
+    // ResolveJobSpec(request, &*env) is this resolution plus the binding.
+    if (absl::Status s = BindEnvironment(*env, &*spec); !s.ok()) return s;
     memory = Admit(*spec);
     if (!memory.ok()) return memory.status();
   } else if (absl::IsNotFound(env.status())) {

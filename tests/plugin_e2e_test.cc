@@ -28,14 +28,11 @@ namespace {
 
 using ::rpgpe::testing::BinDir;
 using ::rpgpe::testing::Cluster;
-using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::Connect;
 using ::rpgpe::testing::ExpectHistoryEqualsTrace;
 using ::rpgpe::testing::History;
 using ::rpgpe::testing::IsFinal;
 using ::rpgpe::testing::MakeTempDir;
-using ::rpgpe::testing::ReadJsonLines;
-using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::Submit;
 using ::rpgpe::testing::WaitForState;
 using ::testing::HasSubstr;
@@ -50,15 +47,10 @@ std::string PluginPath(const std::string& name) {
 // `rpgpe local --plugin ... JOB_FLAGS --trace`: the reference history.
 std::vector<nlohmann::json> LocalPluginTrace(const std::vector<std::string>& job_flags,
                                              const std::string& dir, const std::string& tag) {
-  const std::string trace = dir + "/local-" + tag + ".trace";
-  std::vector<std::string> argv = {BinDir() + "/rpgpe", "local",
-                                   "--plugin",          PluginPath("cartpole"),
-                                   "--plugin",          PluginPath("crashing_plugin")};
-  argv.insert(argv.end(), job_flags.begin(), job_flags.end());
-  argv.insert(argv.end(), {"--trace", trace, "--output", "json"});
-  const CommandResult r = RunCommand(argv);
-  EXPECT_EQ(r.exit_code, 0) << r.err;
-  return ReadJsonLines(trace);
+  std::vector<std::string> flags = {"--plugin", PluginPath("cartpole"), "--plugin",
+                                    PluginPath("crashing_plugin")};
+  flags.insert(flags.end(), job_flags.begin(), job_flags.end());
+  return ::rpgpe::testing::LocalTrace(flags, dir, tag);
 }
 
 // A coordinator and two workers loading both plugins.
