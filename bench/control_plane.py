@@ -13,7 +13,7 @@ issue asks for 5 where noisy); the single runs are listed beside it. Read
 ratios within one run: absolute times depend on what else the machine runs.
 
   watchers  One job of 4,000 iterations (--quick: 1,000) of `lq` (N = 5,
-            T = 10, test episodes off) through a coordinator and 1 worker
+            T = 10, test episodes off; --watch-env, --watch-samples) through a coordinator and 1 worker
             (--threads 1): wall time from submit to SUCCEEDED with no watcher
             and with 10 concurrent `rpgpe watch JOB` processes (output to
             /dev/null; --watch-flags adds flags, e.g. "--from 0"). The wall
@@ -220,7 +220,8 @@ LQ_FLAGS = ["--env", "lq", "--test-episodes", "0", "--seed", "7"]
 def bench_watchers(args, emit):
     iterations = 1000 if args.quick else 4000
     watchers = args.watchers
-    flags = LQ_FLAGS + ["--samples", "5", "--iterations", str(iterations)]
+    flags = ["--env", args.watch_env, "--test-episodes", "0", "--seed", "7", "--samples",
+             str(args.watch_samples), "--iterations", str(iterations)]
     rpgpe = os.path.join(args.bin, "rpgpe")
     base, watched, last_exit = [], [], []
     for repeat in range(args.repeats):
@@ -259,7 +260,8 @@ def bench_watchers(args, emit):
         finally:
             cluster.close()
     ratios = [w / b for w, b in zip(watched, base)]
-    emit(f"### Watchers: one lq job of {iterations:,} iterations (N = 5), coordinator + 1 worker")
+    emit(f"### Watchers: one {args.watch_env} job of {iterations:,} iterations "
+         f"(N = {args.watch_samples}), coordinator + 1 worker")
     emit()
     emit("| | wall time submit -> SUCCEEDED (s) |")
     emit("|---|---|")
@@ -523,6 +525,8 @@ def main():
     parser.add_argument("--output", help="also write the markdown tables here")
     parser.add_argument("--watchers", type=int, default=10, help="watch processes (10)")
     parser.add_argument("--watch-flags", default="", help="extra `rpgpe watch` flags")
+    parser.add_argument("--watch-env", default="lq", help="environment of the watched job (lq)")
+    parser.add_argument("--watch-samples", type=int, default=5, help="its N (5)")
     parser.add_argument("--queued", type=int, default=10000, help="queued jobs (10,000)")
     parser.add_argument("--status-rate", type=float, default=200,
                         help="GetJob calls per second at most (200)")
@@ -531,6 +535,8 @@ def main():
         parser.error(f"--repeats: must be at least 1, got {args.repeats}")
     if args.watchers < 1:
         parser.error(f"--watchers: must be at least 1, got {args.watchers}")
+    if args.watch_samples < 1:
+        parser.error(f"--watch-samples: must be at least 1, got {args.watch_samples}")
     if args.queued < 1:
         parser.error(f"--queued: must be at least 1, got {args.queued}")
     if not args.status_rate > 0:

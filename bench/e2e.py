@@ -4,17 +4,20 @@
 against the in-process trainer with 1 or 2 threads, on the same spec; and the
 coordinator's time per iteration as N and d grow.
 
-    bench/e2e.py [--bin build/bin] [--quick] [--output FILE.md]
+    bench/e2e.py [--bin build/bin] [--quick] [--repeats R] [--output FILE.md]
 
 Every ratio is measured in this one run, on this machine. Rollouts/s =
 N * iterations / wall time of the whole job (sampling, dispatch, rollouts,
-aggregation, step, SQLite commit); test episodes are off.
+aggregation, step, SQLite commit); test episodes are off. With --repeats R
+every cell is the median of R runs (each ratio the median of the R per-run
+ratios); the clusters are started once and reused.
 """
 import argparse
 import json
 import os
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -53,7 +56,7 @@ class Cluster:
         for i in range(workers):
             self.procs.append(subprocess.Popen(
                 [os.path.join(bin_dir, "rpgpe-worker"), "--coordinator", self.address,
-                 "--listen", "127.0.0.1:0", "--threads", "1", "--log-level", "warn"],
+                 "--threads", "1", "--log-level", "warn"],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         for _ in range(500):
             out = run([os.path.join(bin_dir, "rpgpe"), "workers", "--output", "json",
@@ -61,6 +64,9 @@ class Cluster:
             if out.count("worker_id") >= workers:
                 break
             time.sleep(0.02)
+        else:
+            self.close()
+            raise RuntimeError(f"{workers} workers did not register")
 
     def run_job(self, flags):
         rpgpe = os.path.join(self.bin, "rpgpe")
@@ -98,8 +104,13 @@ def main():
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--bin", default="build/bin")
     parser.add_argument("--quick", action="store_true", help="fewer iterations (smoke run)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="runs of every cell; the median is reported")
     parser.add_argument("--output", help="also write the markdown tables here")
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats: must be at least 1, got {args.repeats}")
+    median = statistics.median
     scale = 0.2 if args.quick else 1.0
     lines = []
 
@@ -109,6 +120,9 @@ def main():
 
     emit("### Rollouts per second: service vs in-process, same spec, same cores")
     emit()
+    if args.repeats > 1:
+        emit(f"Every cell: the median of {args.repeats} runs.")
+        emit()
     emit("| environment | rollout cost | N | in-process 1 thread | service 1 worker | ratio | "
          "in-process 2 threads | service 2 workers | ratio |")
     emit("|---|---|---|---|---|---|---|---|---|")
@@ -124,10 +138,13 @@ def main():
             row = [env if env != "synthetic" else f"synthetic step_us={step_us}", cost,
                    str(samples)]
             for k in (1, 2):
-                local = local_rollouts_per_s(args.bin, flags, k, rollouts)
-                wall, _ = clusters[k].run_job(flags)
-                remote = rollouts / wall
-                row += [f"{local:,.0f}", f"{remote:,.0f}", f"{remote / local:.2f}"]
+                locals_, remotes = [], []
+                for _ in range(args.repeats):
+                    locals_.append(local_rollouts_per_s(args.bin, flags, k, rollouts))
+                    wall, _ = clusters[k].run_job(flags)
+                    remotes.append(rollouts / wall)
+                ratio = median([r / l for r, l in zip(remotes, locals_)])
+                row += [f"{median(locals_):,.0f}", f"{median(remotes):,.0f}", f"{ratio:.2f}"]
             emit("| " + " | ".join(row) + " |")
         emit()
         emit("### Coordinator time per iteration with free rollouts (synthetic, step_us = 0, "
@@ -138,9 +155,12 @@ def main():
         for samples in (100, 1000, 10000):
             iterations = max(2, int(20 * scale))
             flags = job_flags("synthetic", 0, samples, iterations, ["--horizon", "1"])
-            _, history = clusters[2].run_job(flags)
-            secs = [h["seconds"] for h in history if "seconds" in h]
-            mean = sum(secs) / len(secs)
+            means = []
+            for _ in range(args.repeats):
+                _, history = clusters[2].run_job(flags)
+                secs = [h["seconds"] for h in history if "seconds" in h]
+                means.append(sum(secs) / len(secs))
+            mean = median(means)
             emit(f"| {samples} | 4 | {mean * 1e3:.2f} | {mean / samples * 1e6:.1f} |")
     finally:
         for c in clusters.values():
