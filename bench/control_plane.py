@@ -376,7 +376,7 @@ def bench_status(args, emit):
         r = rows[-1]
         print(f"  status: p50 {r['p50_ms']:.2f} ms p99 {r['p99_ms']:.2f} ms "
               f"({r['calls']} calls, {r['wall_seconds']:.1f} s)", file=sys.stderr, flush=True)
-    emit(f"### Status latency: GetJob while {jobs} lq jobs (N = 10, {iterations} iterations) "
+    emit(f"### Status latency: GetJob while {jobs} lq jobs (N = 10, {iterations:,} iterations) "
          "train on 2 workers")
     emit()
     emit(f"One Python SDK client, GetJob on the jobs in turn at up to {args.status_rate:g} "
