@@ -16,7 +16,8 @@ ratios within one run: absolute times depend on what else the machine runs.
             T = 10, test episodes off; --watch-env, --watch-samples) through a coordinator and 1 worker
             (--threads 1): wall time from submit to SUCCEEDED with no watcher
             and with 10 concurrent `rpgpe watch JOB` processes (output to
-            /dev/null; --watch-flags adds flags, e.g. "--from 0"). The wall
+            /dev/null; --watch-flags adds flags, e.g. "--from 0"), and
+            `rpgpe local --threads 1` of the same spec for scale. The wall
             time is the coordinator's (updated_unix_ms - created_unix_ms of the
             final job, polled by `rpgpe status` every 0.5 s); both jobs have
             the same spec and must end with the same eta. Target: slowdown
@@ -223,8 +224,11 @@ def bench_watchers(args, emit):
     flags = ["--env", args.watch_env, "--test-episodes", "0", "--seed", "7", "--samples",
              str(args.watch_samples), "--iterations", str(iterations)]
     rpgpe = os.path.join(args.bin, "rpgpe")
-    base, watched, last_exit = [], [], []
+    base, watched, last_exit, local = [], [], [], []
     for repeat in range(args.repeats):
+        start = time.monotonic()
+        run([rpgpe, "local", "--threads", "1", "--output", "json"] + flags, timeout=3600)
+        local.append(time.monotonic() - start)
         cluster = Cluster(args.bin, 1)
         try:
             etas = []
@@ -271,6 +275,12 @@ def bench_watchers(args, emit):
     emit(f"| {watchers} watchers: submit -> last watcher exited (s) | {fmt_runs(last_exit)} |")
     emit(f"| **slowdown ({watchers} watchers / 0)** | **{fmt_runs(ratios)}** (target < 1.10) |")
     emit(f"| per iteration, 0 watchers (ms) | {median(base) / iterations * 1e3:.2f} |")
+    emit(f"| same spec in-process, `rpgpe local --threads 1` (s, process wall) | "
+         f"{fmt_runs(local)} |")
+    emit(f"| in-process / service with 0 watchers | "
+         f"{fmt_runs([l / b for l, b in zip(local, base)])} |")
+    emit(f"| in-process / service with {watchers} watchers | "
+         f"{fmt_runs([l / w for l, w in zip(local, watched)])} |")
     emit()
 
 
@@ -278,7 +288,7 @@ def bench_watchers(args, emit):
 
 
 def bench_queued(args, emit):
-    count = 1000 if args.quick else args.queued
+    count = args.queued or (1000 if args.quick else 10000)
     python = sdk_python(args)
     job_flags = LQ_FLAGS + ["--samples", "5", "--iterations", "10"]
     rows = []
@@ -515,8 +525,7 @@ def main():
         return sdk_main(sys.argv[2:])
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("benches", nargs="*", default=["all"],
-                        choices=["all"] + list(BENCHES), metavar="BENCH",
+    parser.add_argument("benches", nargs="*", metavar="BENCH",
                         help="all (default), watchers, queued, status, loadtest")
     parser.add_argument("--bin", default="build/bin", help="directory of the rpgpe binaries")
     parser.add_argument("--python", help="interpreter with the rpgpe SDK (see above)")
@@ -527,7 +536,8 @@ def main():
     parser.add_argument("--watch-flags", default="", help="extra `rpgpe watch` flags")
     parser.add_argument("--watch-env", default="lq", help="environment of the watched job (lq)")
     parser.add_argument("--watch-samples", type=int, default=5, help="its N (5)")
-    parser.add_argument("--queued", type=int, default=10000, help="queued jobs (10,000)")
+    parser.add_argument("--queued", type=int,
+                        help="queued jobs (default 10,000; --quick 1,000)")
     parser.add_argument("--status-rate", type=float, default=200,
                         help="GetJob calls per second at most (200)")
     args = parser.parse_args()
@@ -537,14 +547,17 @@ def main():
         parser.error(f"--watchers: must be at least 1, got {args.watchers}")
     if args.watch_samples < 1:
         parser.error(f"--watch-samples: must be at least 1, got {args.watch_samples}")
-    if args.queued < 1:
+    if args.queued is not None and args.queued < 1:
         parser.error(f"--queued: must be at least 1, got {args.queued}")
     if not args.status_rate > 0:
         parser.error(f"--status-rate: must be > 0, got {args.status_rate}")
     for name in ("rpgpe", "rpgpe-coordinator", "rpgpe-worker"):
         if not os.access(os.path.join(args.bin, name), os.X_OK):
             parser.error(f"--bin: {os.path.join(args.bin, name)} is not an executable")
-    benches = list(BENCHES) if "all" in args.benches else args.benches
+    for name in args.benches:
+        if name != "all" and name not in BENCHES:
+            parser.error(f"BENCH: {name!r} is not one of all, {', '.join(BENCHES)}")
+    benches = list(BENCHES) if not args.benches or "all" in args.benches else args.benches
     lines = []
 
     def emit(text=""):
