@@ -217,7 +217,7 @@ absl::StatusOr<std::vector<std::string>> CoordinatorClient::ReleaseWorker(
 }
 
 absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iteration,
-                                      double max_seconds,
+                                      std::optional<int64_t> tail, double max_seconds,
                                       const std::function<bool(const JobEvent&)>& on_event) {
   grpc::ClientContext context;
   context.set_deadline(DeadlineIn(max_seconds));
@@ -225,6 +225,7 @@ absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iterat
   v1::WatchJobRequest request;
   request.set_job_id(id);
   request.set_from_iteration(from_iteration);
+  if (tail.has_value()) request.set_tail(*tail);
   std::unique_ptr<grpc::ClientReader<v1::WatchJobEvent>> reader =
       stub_->stub->WatchJob(&context, request);
   v1::WatchJobEvent proto;

@@ -24,6 +24,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -92,13 +93,14 @@ class CoordinatorClient {
   // identities released (NotFound when none was quarantined).
   absl::StatusOr<std::vector<std::string>> ReleaseWorker(const std::string& identity_or_id);
 
-  // Streams the job's events from iteration `from_iteration` on, calling
+  // Streams the job's events from iteration `from_iteration` on (with
+  // `tail`, from the later of that and the last `tail` records), calling
   // `on_event` for each (false stops the stream: Cancelled). OK when the
   // stream ended because the job reached a final state. The stream has a
   // deadline of `max_seconds`; it does not wait for an unreachable
   // coordinator (Unavailable at once, so the caller can retry).
-  absl::Status Watch(const std::string& id, int64_t from_iteration, double max_seconds,
-                     const std::function<bool(const JobEvent&)>& on_event);
+  absl::Status Watch(const std::string& id, int64_t from_iteration, std::optional<int64_t> tail,
+                     double max_seconds, const std::function<bool(const JobEvent&)>& on_event);
 
  private:
   struct Stub;

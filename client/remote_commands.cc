@@ -3,7 +3,9 @@
 #include <algorithm>
 #include <chrono>
 #include <iostream>
+#include <limits>
 #include <memory>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -132,43 +134,61 @@ struct WatchOptions {
     app->add_option("--max-seconds", max_seconds,
                     "give up watching after this long (default 86400)")
         ->check(CLI::Range(0.001, 31.0 * 86400.0));
+    CLI::Option* from = app->add_option(
+        "--from", from_iteration,
+        "replay the records from this iteration on (0: the whole history); by default the "
+        "watch starts at the latest record");
+    from->check(CLI::Range(int64_t{0}, std::numeric_limits<int64_t>::max()));
+    app->add_option("--tail", tail, "start with the last K records (default 1)")
+        ->check(CLI::Range(int64_t{0}, std::numeric_limits<int64_t>::max()))
+        ->excludes(from);
   }
   JobIdOptions job;
   double reconnect_seconds = 30;
   double max_seconds = 86400;
+  std::optional<int64_t> from_iteration;
+  std::optional<int64_t> tail;
 };
 
 int RunWatch(const WatchOptions& options) {
   const std::string& id = options.job.id;
   return WithClient(options.job.remote, [&](CoordinatorClient& client, OutputFormat format) {
-    int64_t next = 0;
+    // The first call starts where the user asked; a reconnection resumes
+    // after the last record shown.
+    int64_t next = options.from_iteration.value_or(0);
+    std::optional<int64_t> tail;
+    if (!options.from_iteration.has_value()) tail = options.tail.value_or(1);
     std::optional<JobState> state;
     std::string error;
     auto unavailable_since = std::chrono::steady_clock::time_point::max();
     while (true) {
-      absl::Status status = client.Watch(id, next, options.max_seconds, [&](const JobEvent& event) {
-        unavailable_since = std::chrono::steady_clock::time_point::max();
-        error = event.job.error;
-        if (event.record.has_value()) {
-          next = event.record->iteration + 1;
-          if (format == OutputFormat::kJson) {
-            std::cout << RecordToJson(*event.record, /*include_timing=*/true).dump() << std::endl;
-          } else {
-            std::cout << FormatIterationText(*event.record)
-                      << absl::StrFormat("  [%d/%d]", next, event.job.spec.iterations) << std::endl;
-          }
-        } else if (event.state.has_value()) {
-          state = event.state;
-          if (format == OutputFormat::kText) {
-            std::cout << "job " << id << ": " << JobStateName(*state) << std::endl;
-            if (*state == JobState::kSucceeded && event.job.result.has_value()) {
-              std::cout << "test return " << absl::StrFormat("%.6g", event.job.result->test_return)
-                        << std::endl;
+      absl::Status status =
+          client.Watch(id, next, tail, options.max_seconds, [&](const JobEvent& event) {
+            unavailable_since = std::chrono::steady_clock::time_point::max();
+            tail.reset();
+            error = event.job.error;
+            if (event.record.has_value()) {
+              next = event.record->iteration + 1;
+              if (format == OutputFormat::kJson) {
+                std::cout << RecordToJson(*event.record, /*include_timing=*/true).dump()
+                          << std::endl;
+              } else {
+                std::cout << FormatIterationText(*event.record)
+                          << absl::StrFormat("  [%d/%d]", next, event.job.spec.iterations)
+                          << std::endl;
+              }
+            } else if (event.state.has_value()) {
+              state = event.state;
+              if (format == OutputFormat::kText) {
+                std::cout << "job " << id << ": " << JobStateName(*state) << std::endl;
+                if (*state == JobState::kSucceeded && event.job.result.has_value()) {
+                  std::cout << "test return "
+                            << absl::StrFormat("%.6g", event.job.result->test_return) << std::endl;
+                }
+              }
             }
-          }
-        }
-        return true;
-      });
+            return true;
+          });
       if (status.ok() || (state.has_value() && IsFinal(*state))) break;
       if (status.code() == absl::StatusCode::kUnavailable) {
         // The coordinator went away (restart?): resume from the next record.

@@ -83,6 +83,18 @@ void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
   app->add_option("--max-running-jobs", o->jobs.max_running_jobs)
       ->capture_default_str()
       ->check(CLI::Range(1, 100000));
+  app->add_option("--trainer-threads", o->jobs.trainer_threads,
+                  "threads that run the iterations of all running jobs (round robin, one "
+                  "iteration at a time; a job holds one only while an iteration is in flight)")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 4096));
+  app->add_option("--commit-interval-ms", o->jobs.commit_interval_ms,
+                  "group commit: iterations are published at once and committed to --db, all "
+                  "jobs in one transaction, at this interval (a crash loses nothing: the "
+                  "coordinator recomputes uncommitted iterations bit for bit); 0: strict, "
+                  "each iteration committed before it is published")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 60'000));
   app->add_option("--quarantine-after", o->quarantine_after,
                   "consecutive failed chunks that quarantine a worker (its identity)")
       ->capture_default_str()

@@ -3,9 +3,11 @@
 // JobManager and WorkerRegistry, and converts absl::Status to grpc::Status
 // at the edge. No computation on protobuf types happens here.
 //
-// Uses gRPC's synchronous API: every call, including a WatchJob stream,
-// runs on a thread of the server's pool (a watcher holds one thread while
-// it waits; the pool grows on demand).
+// Unary calls use gRPC's synchronous API (a thread of the server's pool per
+// call in progress). WatchJob uses the callback API: a stream holds no
+// thread while it waits; the job manager wakes it when there is something
+// to send (JobManager::OpenWatch), and each write is started from the
+// thread that woke it or completed the previous write.
 #ifndef RPGPE_SERVER_COORDINATOR_SERVICE_H_
 #define RPGPE_SERVER_COORDINATOR_SERVICE_H_
 
@@ -18,11 +20,13 @@
 
 namespace rpgpe {
 
-class CoordinatorService final : public v1::Coordinator::Service {
+class CoordinatorService final
+    : public v1::Coordinator::WithCallbackMethod_WatchJob<v1::Coordinator::Service> {
  public:
   CoordinatorService(JobManager* jobs, WorkerRegistry* workers) : jobs_(jobs), workers_(workers) {}
 
-  // Ends open WatchJob streams (used on shutdown).
+  // Refuses new WatchJob streams (used on shutdown; open ones end when the
+  // job manager shuts down).
   void StopWatches() { stopping_ = true; }
 
   grpc::Status SubmitJob(grpc::ServerContext*, const v1::SubmitJobRequest*,
@@ -31,8 +35,8 @@ class CoordinatorService final : public v1::Coordinator::Service {
   grpc::Status ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
                         v1::ListJobsResponse*) override;
   grpc::Status CancelJob(grpc::ServerContext*, const v1::CancelJobRequest*, v1::Job*) override;
-  grpc::Status WatchJob(grpc::ServerContext*, const v1::WatchJobRequest*,
-                        grpc::ServerWriter<v1::WatchJobEvent>*) override;
+  grpc::ServerWriteReactor<v1::WatchJobEvent>* WatchJob(grpc::CallbackServerContext*,
+                                                        const v1::WatchJobRequest*) override;
   grpc::Status GetHistory(grpc::ServerContext*, const v1::GetHistoryRequest*,
                           v1::GetHistoryResponse*) override;
   grpc::Status GetResult(grpc::ServerContext*, const v1::GetResultRequest*,

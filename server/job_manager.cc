@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <utility>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -15,7 +16,63 @@ namespace {
 
 JobManagerOptions WithDefaults(JobManagerOptions options) {
   if (!options.environments) options.environments = LocalEnvironmentLookup();
+  options.trainer_threads = std::max(1, options.trainer_threads);
+  options.max_uncommitted_iterations = std::max(1, options.max_uncommitted_iterations);
+  options.commit_interval_ms = std::max(0, options.commit_interval_ms);
   return options;
+}
+
+// Records older than the last committed one stay in memory (for watchers
+// a little behind) while the ring holds at most this many bytes.
+constexpr int64_t kRingBytes = 16 << 20;
+// Records read from the store at a time by a watcher that is behind.
+constexpr int64_t kWatchPage = 256;
+
+int64_t RecordBytes(const IterationRecord& r) {
+  const int64_t doubles =
+      r.returns.size() + r.direction.size() + 2 * r.before.eta.size() + 2 * r.after.eta.size();
+  return 256 + 8 * doubles;
+}
+
+// The record as status shows it: without the d-sized vectors (dist is in
+// the job; the history has them).
+IterationRecord WithoutVectors(const IterationRecord& record) {
+  IterationRecord out;
+  out.iteration = record.iteration;
+  out.returns = record.returns;
+  out.total_steps = record.total_steps;
+  out.mean_return = record.mean_return;
+  out.lambda = record.lambda;
+  out.baseline = record.baseline;
+  out.v_hat = record.v_hat;
+  out.grad_j_norm = record.grad_j_norm;
+  out.direction_norm = record.direction_norm;
+  out.test_return = record.test_return;
+  out.seconds = record.seconds;
+  return out;
+}
+
+// TEMPORARY until the store's group commit lands (branch store).
+struct IterationBatch {
+  std::string job_id;
+  std::vector<IterationRecord> records;
+  TrainerState next;
+};
+absl::Status CommitAll(JobStore* store, const std::vector<IterationBatch>& batches, int64_t now) {
+  for (const IterationBatch& b : batches) {
+    for (size_t i = 0; i < b.records.size(); ++i) {
+      TrainerState next = b.next;
+      next.iteration = b.records[i].iteration + 1;
+      if (absl::Status s = store->CommitIteration(b.job_id, b.records[i], next, now); !s.ok()) {
+        return s;
+      }
+    }
+  }
+  return absl::OkStatus();
+}
+
+void CallAll(const std::vector<std::function<void()>>& wakes) {
+  for (const std::function<void()>& wake : wakes) wake();
 }
 
 }  // namespace
@@ -29,14 +86,13 @@ JobManager::JobManager(JobStore* store, RolloutBackendFactory backends, Clock* c
 
 JobManager::~JobManager() { Shutdown(); }
 
-void JobManager::NotifyEvent() {
-  absl::MutexLock lock(&mu_);
-  ++event_version_;
-}
-
-void JobManager::NotifyEnvironmentsChanged() {
-  absl::MutexLock lock(&mu_);
-  ++catalog_version_;
+void JobManager::StartThreadsLocked() {
+  if (threads_started_ || shutting_down_) return;
+  threads_started_ = true;
+  for (int i = 0; i < options_.trainer_threads; ++i) {
+    pool_.emplace_back([this] { TrainerLoop(); });
+  }
+  committer_ = std::thread([this] { CommitterLoop(); });
 }
 
 absl::StatusOr<int64_t> JobManager::Admit(const JobSpec& spec) const {
@@ -46,21 +102,45 @@ absl::StatusOr<int64_t> JobManager::Admit(const JobSpec& spec) const {
   return EstimateJobMemory(spec, *dim);
 }
 
+std::shared_ptr<JobManager::LiveJob> JobManager::NewLiveJob(const StoredJob& stored) {
+  auto job = std::make_shared<LiveJob>();
+  job->id = stored.id;
+  job->name = stored.name;
+  job->created_unix_ms = stored.created_unix_ms;
+  job->spec = stored.spec;
+  job->state = stored.state;
+  job->error = stored.error;
+  job->updated_unix_ms = stored.updated_unix_ms;
+  job->published = stored.iterations_done;
+  job->committed = stored.iterations_done;
+  job->ring_first = stored.iterations_done;
+  job->checkpoint = stored.checkpoint;
+  if (stored.latest.has_value()) {
+    job->ring.push_back(std::make_shared<const IterationRecord>(*stored.latest));
+    job->ring_first = stored.latest->iteration;
+  }
+  job->result = stored.result;
+  return job;
+}
+
 absl::Status JobManager::Recover() {
   absl::StatusOr<std::vector<std::string>> ids = store_->UnfinishedJobIds();
   if (!ids.ok()) return ids.status();
+  std::vector<std::shared_ptr<LiveJob>> jobs;
   for (const std::string& id : *ids) {
-    absl::StatusOr<StoredJob> job = store_->GetJob(id);
-    if (job.ok() && job->spec.environment.name.empty()) {
+    absl::StatusOr<StoredJob> stored = store_->GetJob(id);
+    if (stored.ok() && stored->spec.environment.name.empty()) {
       // Never bound (it waits for its environment, or was stored before
       // jobs kept their descriptor): it binds once the environment is
       // offered, and is never failed for want of it.
-      spdlog::info("job {} resumes waiting for environment {}", id, job->spec.problem.env.name);
-      StartJob(id, 0);
+      spdlog::info("job {} resumes waiting for environment {}", id, stored->spec.problem.env.name);
+      std::shared_ptr<LiveJob> job = NewLiveJob(*stored);
+      job->phase = Phase::kUnbound;
+      jobs.push_back(job);
       continue;
     }
     absl::StatusOr<int64_t> memory =
-        job.ok() ? Admit(job->spec) : absl::StatusOr<int64_t>(job.status());
+        stored.ok() ? Admit(stored->spec) : absl::StatusOr<int64_t>(stored.status());
     if (!memory.ok()) {
       const std::string reason =
           absl::StrCat("cannot be resumed by this coordinator: ", memory.status().message());
@@ -71,10 +151,25 @@ absl::Status JobManager::Recover() {
       }
       continue;
     }
-    spdlog::info("job {} resumes from iteration {}", id, job->iterations_done);
-    StartJob(id, *memory);
+    spdlog::info("job {} resumes from iteration {}", id, stored->iterations_done);
+    std::shared_ptr<LiveJob> job = NewLiveJob(*stored);
+    job->phase = Phase::kQueued;
+    job->memory_bytes = *memory;
+    jobs.push_back(job);
   }
-  NotifyEvent();
+  absl::MutexLock lock(&mu_);
+  if (shutting_down_) return absl::OkStatus();
+  for (const std::shared_ptr<LiveJob>& job : jobs) {
+    if (live_.count(job->id) > 0) continue;
+    live_[job->id] = job;
+    if (job->phase == Phase::kUnbound) {
+      EnqueueLocked(job);  // tries to bind at once
+    } else {
+      admission_queue_.push_back(job);
+    }
+  }
+  AdmitLocked();
+  StartThreadsLocked();
   return absl::OkStatus();
 }
 
@@ -85,11 +180,13 @@ absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
   absl::StatusOr<EnvironmentInfo> env =
       options_.environments(request.env.name, request.env_version);
   absl::StatusOr<int64_t> memory = 0;  // unknown until bound
+  bool bound = false;
   if (env.ok()) {
     // ResolveJobSpec(request, &*env) is this resolution plus the binding.
     if (absl::Status s = BindEnvironment(*env, &*spec); !s.ok()) return s;
     memory = Admit(*spec);
     if (!memory.ok()) return memory.status();
+    bound = true;
   } else if (absl::IsNotFound(env.status())) {
     if (!request.wait_for_env) {
       return absl::InvalidArgumentError(
@@ -105,230 +202,622 @@ absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
     absl::MutexLock lock(&mu_);
     if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
   }
-  absl::StatusOr<std::string> id = store_->CreateJob(*spec, request.name, clock_->NowUnixMs());
+  const int64_t now = clock_->NowUnixMs();
+  absl::StatusOr<std::string> id = store_->CreateJob(*spec, request.name, now);
   if (!id.ok()) return id.status();
   spdlog::info("job {} submitted: {} {} N={} T={} iterations={} seed={}{}", *id,
                spec->problem.env.name, MethodName(spec->method), spec->samples,
                spec->problem.horizon, spec->iterations, spec->problem.seed,
                request.name.empty() ? "" : absl::StrCat(" name=", request.name));
-  StartJob(*id, *memory);
-  NotifyEvent();
+  StoredJob stored;
+  stored.id = *id;
+  stored.name = request.name;
+  stored.spec = *std::move(spec);
+  stored.created_unix_ms = now;
+  stored.updated_unix_ms = now;
+  std::shared_ptr<LiveJob> job = NewLiveJob(stored);
+  job->memory_bytes = *memory;
+  absl::MutexLock lock(&mu_);
+  if (shutting_down_) return id;  // stored: the next Recover() starts it
+  live_[*id] = job;
+  if (bound) {
+    job->phase = Phase::kQueued;
+    admission_queue_.push_back(job);
+    AdmitLocked();
+  } else {
+    job->phase = Phase::kUnbound;
+    EnqueueLocked(job);
+  }
+  StartThreadsLocked();
   return id;
 }
 
-void JobManager::StartJob(const std::string& id, int64_t memory_bytes) {
+void JobManager::NotifyEnvironmentsChanged() {
   absl::MutexLock lock(&mu_);
-  if (shutting_down_ || runtimes_.count(id) > 0) return;
-  // Reap the threads of jobs that ended.
-  for (auto it = runtimes_.begin(); it != runtimes_.end();) {
-    if (it->second->finished.load()) {
-      if (it->second->thread.joinable()) it->second->thread.join();
-      it = runtimes_.erase(it);
-    } else {
-      ++it;
+  ++catalog_version_;
+  for (auto& [id, job] : live_) {
+    if (job->phase == Phase::kParked || (job->phase == Phase::kUnbound && !job->on_thread)) {
+      EnqueueLocked(job);
     }
   }
-  auto runtime = std::make_unique<Runtime>();
-  runtime->id = id;
-  runtime->memory_bytes = memory_bytes;
-  Runtime* raw = runtime.get();
-  runtimes_[id] = std::move(runtime);
-  raw->thread = std::thread([this, raw] { RunJob(raw); });
 }
 
-absl::Status JobManager::BindWhenOffered(Runtime* runtime, StoredJob stored) {
-  const std::string& name = stored.spec.problem.env.name;
-  const std::string& version = stored.spec.environment.version;  // the pin, if any
-  std::string last_reason;
+void JobManager::EnqueueLocked(const std::shared_ptr<LiveJob>& job) {
+  if (job->on_thread) return;  // its thread decides where it goes next
+  if (job->phase == Phase::kParked) job->phase = Phase::kRunnable;
+  if (std::find(run_queue_.begin(), run_queue_.end(), job) != run_queue_.end()) return;
+  run_queue_.push_back(job);
+}
+
+void JobManager::AdmitLocked() {
+  const int64_t max_total = options_.limits.max_total_bytes;
+  for (auto it = admission_queue_.begin(); it != admission_queue_.end();) {
+    const std::shared_ptr<LiveJob>& job = *it;
+    if (job->phase != Phase::kQueued) {
+      it = admission_queue_.erase(it);
+      continue;
+    }
+    const bool slot = running_jobs_ < options_.max_running_jobs;
+    // Alone a job always fits: Submit checked it against the per-job limit.
+    const bool fits =
+        max_total <= 0 || running_jobs_ == 0 || reserved_bytes_ + job->memory_bytes <= max_total;
+    if (slot && fits) {
+      ++running_jobs_;
+      reserved_bytes_ += job->memory_bytes;
+      job->admitted = true;
+      job->phase = Phase::kRunnable;
+      job->reason.clear();
+      run_queue_.push_back(job);
+      it = admission_queue_.erase(it);
+      continue;
+    }
+    if (!slot) break;  // nobody behind it gets one either
+    ++it;              // first fit: a smaller job behind may fit the memory
+  }
+}
+
+std::string JobManager::QueuedReasonLocked(const LiveJob& job) const {
+  if (running_jobs_ >= options_.max_running_jobs) {
+    return absl::StrCat("waiting for a slot: ", running_jobs_, " jobs run already (",
+                        "--max-running-jobs ", options_.max_running_jobs, ")");
+  }
+  return absl::StrFormat(
+      "waiting for coordinator memory: needs %.1f MiB, %.1f MiB of %.1f MiB are held by running "
+      "jobs (--max-total-memory)",
+      job.memory_bytes / 1048576.0, reserved_bytes_ / 1048576.0,
+      options_.limits.max_total_bytes / 1048576.0);
+}
+
+void JobManager::CollectWakesLocked(LiveJob* job, std::vector<std::function<void()>>* wakes) {
+  for (std::function<void()>* wake : job->wakes) wakes->push_back(*wake);
+}
+
+void JobManager::ChangedLocked(LiveJob* job, std::vector<std::function<void()>>* wakes) {
+  ++job->state_version;
+  CollectWakesLocked(job, wakes);
+}
+
+void JobManager::TrainerLoop() {
   while (true) {
-    int64_t seen;
+    std::shared_ptr<LiveJob> job;
     {
       absl::MutexLock lock(&mu_);
-      seen = catalog_version_;
+      auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+        return shutting_down_ || !run_queue_.empty();
+      };
+      mu_.Await(absl::Condition(&ready));
+      if (shutting_down_) return;
+      job = run_queue_.front();
+      run_queue_.pop_front();
+      if (job->phase == Phase::kDone || job->on_thread) continue;
+      job->on_thread = true;
+      job->seen_catalog = catalog_version_;
     }
-    if (runtime->stop.load()) return absl::CancelledError("job stopped");
-    absl::StatusOr<EnvironmentInfo> env = options_.environments(name, version);
-    if (env.ok()) {
-      JobSpec spec = stored.spec;
-      if (absl::Status s = BindEnvironment(*env, &spec); !s.ok()) return s;
-      absl::StatusOr<int64_t> memory = Admit(spec);
-      if (!memory.ok()) return memory.status();
-      if (absl::Status s = store_->BindSpec(runtime->id, spec, stored.name, clock_->NowUnixMs());
-          !s.ok()) {
-        return s;
+    Work(job);
+    std::unique_ptr<Trainer> trainer;
+    std::unique_ptr<RolloutBackend> backend;
+    {
+      absl::MutexLock lock(&mu_);
+      job->on_thread = false;
+      if (shutting_down_) {
+        // Stays as it is; Shutdown drops the trainers.
+      } else if (job->phase == Phase::kRunnable) {
+        run_queue_.push_back(job);  // the back of the queue: round robin
+      } else if ((job->phase == Phase::kUnbound || job->phase == Phase::kParked) &&
+                 job->seen_catalog != catalog_version_) {
+        // The catalog changed while it found nothing: try again at once.
+        EnqueueLocked(job);
+      } else if (job->phase == Phase::kDone) {
+        // Retired (finished, failed, cancelled): its trainer goes now, off
+        // the lock (a backend may wait for its in-flight chunks).
+        trainer = std::move(job->trainer);
+        backend = std::move(job->backend);
       }
-      {
-        absl::MutexLock lock(&mu_);
-        runtime->memory_bytes = *memory;
-        runtime->reason.clear();
-        ++event_version_;
-      }
-      spdlog::info("job {} resolved against {}", runtime->id, DescribeBuild(*env));
-      return absl::OkStatus();
+      // kUnbound and kParked jobs wait for NotifyEnvironmentsChanged (or
+      // the committer's backstop); shut-down jobs stay as they are.
     }
-    const std::string reason =
-        absl::StrCat("waiting for its environment: ", env.status().message());
-    absl::MutexLock lock(&mu_);
-    if (reason != last_reason) {
-      if (last_reason.empty()) spdlog::info("job {} {}", runtime->id, reason);
-      last_reason = reason;
-      runtime->reason = reason;
-      ++event_version_;
-    }
-    // Woken when the catalog changes; the timeout is a backstop.
-    auto changed = [this, runtime, seen]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-      return catalog_version_ != seen || runtime->stop.load();
-    };
-    mu_.AwaitWithTimeout(absl::Condition(&changed), absl::Seconds(1));
   }
 }
 
-void JobManager::RunJob(Runtime* runtime) {
-  if (absl::StatusOr<StoredJob> stored = store_->GetJob(runtime->id);
-      stored.ok() && stored->spec.environment.name.empty()) {
-    absl::Status bound = BindWhenOffered(runtime, *std::move(stored));
-    if (!bound.ok()) {
-      if (!runtime->stop.load()) {
-        spdlog::error("job {} failed: {}", runtime->id, bound.ToString());
-        (void)store_->SetState(runtime->id, JobState::kFailed,
-                               absl::StrCat("resolving its environment: ", bound.message()),
-                               clock_->NowUnixMs());
-      }
-      {
-        absl::MutexLock lock(&mu_);
-        runtime->reason.clear();
-        ++event_version_;
-      }
-      runtime->finished = true;
-      return;
-    }
-  }
+void JobManager::Work(const std::shared_ptr<LiveJob>& job) {
+  Phase phase;
+  bool started;
   {
     absl::MutexLock lock(&mu_);
-    const int64_t max_total = options_.limits.max_total_bytes;
-    // A job runs when a slot is free and its memory fits beside the running
-    // jobs' (alone it always fits: Submit checked).
-    auto fits = [this, runtime, max_total]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-      return max_total <= 0 || running_jobs_ == 0 ||
-             reserved_bytes_ + runtime->memory_bytes <= max_total;
-    };
-    auto admitted = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-      return runtime->stop.load() || (running_jobs_ < options_.max_running_jobs && fits());
-    };
-    while (!admitted()) {
-      runtime->reason =
-          running_jobs_ >= options_.max_running_jobs
-              ? absl::StrCat("waiting for a slot: ", running_jobs_, " jobs run already (",
-                             "--max-running-jobs ", options_.max_running_jobs, ")")
-              : absl::StrFormat(
-                    "waiting for coordinator memory: needs %.1f MiB, %.1f MiB of %.1f MiB are "
-                    "held by running jobs (--max-total-memory)",
-                    runtime->memory_bytes / 1048576.0, reserved_bytes_ / 1048576.0,
-                    max_total / 1048576.0);
-      mu_.Await(absl::Condition(&admitted));
+    phase = job->phase;
+    started = job->started;
+  }
+  if (phase == Phase::kUnbound) {
+    TryBind(job);
+    return;
+  }
+  if (phase != Phase::kRunnable) return;
+  if (!started) {
+    absl::Status s;
+    try {
+      s = StartTraining(job);
+    } catch (const std::bad_alloc&) {
+      s = absl::ResourceExhaustedError("out of memory while starting the job");
     }
-    runtime->reason.clear();
-    if (runtime->stop.load()) {
-      runtime->finished = true;
+    if (!s.ok()) {
+      FailJob(job, std::string(s.message()));
       return;
     }
-    ++running_jobs_;
-    reserved_bytes_ += runtime->memory_bytes;
   }
-  absl::Status status;
+  // Every iteration published (also when it resumed after the last one
+  // was committed but before it finished): measure and finish.
+  if (job->run_state.iteration >= job->trainer->spec().iterations) {
+    FinishJob(job);
+    return;
+  }
+  RunOneIteration(job);
+}
+
+bool JobManager::MaybePark(const std::shared_ptr<LiveJob>& job, const absl::Status& status) {
+  {
+    absl::MutexLock lock(&mu_);
+    if (!job->park_requested || !absl::IsCancelled(status) || job->cancel_requested ||
+        shutting_down_) {
+      return false;
+    }
+    job->park_requested = false;
+    job->interrupt = false;
+    job->reason = absl::StrCat(
+        "waiting for workers: none is connected and available (not quarantined) that offers ",
+        DescribeBuild(job->spec.environment));
+    job->phase = Phase::kParked;
+    if (job->state == JobState::kWaitingForWorkers) return true;
+  }
+  spdlog::info("job {} waits for workers", job->id);
+  if (absl::Status s = SetState(job, JobState::kWaitingForWorkers, ""); !s.ok()) {
+    spdlog::error("job {}: {}", job->id, s.ToString());
+  }
+  return true;
+}
+
+void JobManager::TryBind(const std::shared_ptr<LiveJob>& job) {
+  JobSpec spec;
+  {
+    absl::MutexLock lock(&mu_);
+    spec = job->spec;
+  }
+  const std::string& name = spec.problem.env.name;
+  absl::StatusOr<EnvironmentInfo> env = options_.environments(name, spec.environment.version);
+  std::vector<std::function<void()>> wakes;
+  if (!env.ok()) {
+    const std::string reason =
+        absl::StrCat("waiting for its environment: ", env.status().message());
+    {
+      absl::MutexLock lock(&mu_);
+      if (reason != job->reason) {
+        if (job->reason.empty()) spdlog::info("job {} {}", job->id, reason);
+        job->reason = reason;
+        ChangedLocked(job.get(), &wakes);
+      }
+    }
+    CallAll(wakes);
+    return;  // stays kUnbound; re-enqueued when the catalog changes
+  }
+  absl::Status bound = BindEnvironment(*env, &spec);
+  absl::StatusOr<int64_t> memory = bound.ok() ? Admit(spec) : absl::StatusOr<int64_t>(bound);
+  if (memory.ok()) {
+    bound = store_->BindSpec(job->id, spec, job->name, clock_->NowUnixMs());
+  } else {
+    bound = memory.status();
+  }
+  if (!bound.ok()) {
+    FailJob(job, absl::StrCat("resolving its environment: ", bound.message()));
+    return;
+  }
+  spdlog::info("job {} resolved against {}", job->id, DescribeBuild(*env));
+  {
+    absl::MutexLock lock(&mu_);
+    if (job->phase != Phase::kUnbound) return;  // cancelled meanwhile
+    job->spec = spec;
+    job->memory_bytes = *memory;
+    job->reason.clear();
+    job->phase = Phase::kQueued;
+    ChangedLocked(job.get(), &wakes);
+    admission_queue_.push_back(job);
+    AdmitLocked();
+  }
+  CallAll(wakes);
+}
+
+absl::Status JobManager::StartTraining(const std::shared_ptr<LiveJob>& job) {
+  JobSpec spec;
+  std::optional<TrainerState> checkpoint;
+  {
+    absl::MutexLock lock(&mu_);
+    spec = job->spec;
+    checkpoint = job->checkpoint;
+  }
+  JobRunContext context;
+  context.job_id = job->id;
+  context.stop = &job->interrupt;
+  context.environment = spec.environment;
+  context.on_waiting = [this, raw = job.get()](bool waiting) {
+    if (!waiting) return;
+    // No worker can take the job's chunks: give the thread back and park
+    // the job until the catalog changes; the iteration is recomputed then.
+    absl::MutexLock lock(&mu_);
+    raw->park_requested = true;
+    raw->interrupt = true;
+  };
+  job->backend = backends_(context);
+  absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(spec, job->backend.get());
+  if (!trainer.ok()) return trainer.status();
+  job->trainer = *std::move(trainer);
+  job->run_state = checkpoint.has_value() ? *checkpoint : job->trainer->InitialState();
+  job->started = true;
+  {
+    absl::MutexLock lock(&mu_);
+    if (job->state == JobState::kRunning) return absl::OkStatus();
+  }
+  return SetState(job, JobState::kRunning, "");
+}
+
+absl::Status JobManager::SetState(const std::shared_ptr<LiveJob>& job, JobState state,
+                                  const std::string& error) {
+  if (job == nullptr) return absl::OkStatus();  // retired meanwhile
+  if (absl::Status s = store_->SetState(job->id, state, error, clock_->NowUnixMs()); !s.ok()) {
+    return s;
+  }
+  std::vector<std::function<void()>> wakes;
+  {
+    absl::MutexLock lock(&mu_);
+    job->state = state;
+    job->error = error;
+    job->updated_unix_ms = clock_->NowUnixMs();
+    ChangedLocked(job.get(), &wakes);
+  }
+  CallAll(wakes);
+  return absl::OkStatus();
+}
+
+void JobManager::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
+  const std::string& id = job->id;
+  absl::StatusOr<IterationRecord> record;
   try {
-    status = RunTraining(runtime);
+    record = job->trainer->RunIteration(&job->run_state);
   } catch (const std::bad_alloc&) {
     // The estimate was too low for this machine: fail the job, keep the
     // coordinator (and every other job) alive.
-    status = absl::ResourceExhaustedError(absl::StrFormat(
-        "out of memory while training (the estimate was %.1f MiB); lower samples or d, or "
-        "raise the coordinator's memory",
-        runtime->memory_bytes / 1048576.0));
-  }
-  const int64_t now = clock_->NowUnixMs();
-  if (!status.ok()) {
-    if (runtime->cancelled.load()) {
-      spdlog::info("job {} cancelled", runtime->id);
-    } else if (runtime->stop.load()) {
-      spdlog::info("job {} stopped for shutdown; it resumes on restart", runtime->id);
-    } else {
-      spdlog::error("job {} failed: {}", runtime->id, status.ToString());
-      (void)store_->SetState(runtime->id, JobState::kFailed, std::string(status.message()), now);
-    }
-  }
-  {
-    absl::MutexLock lock(&mu_);
-    --running_jobs_;
-    reserved_bytes_ -= runtime->memory_bytes;
-    ++event_version_;
-  }
-  runtime->finished = true;  // last: StartJob joins finished threads under mu_
-}
-
-absl::Status JobManager::RunTraining(Runtime* runtime) {
-  const std::string& id = runtime->id;
-  absl::StatusOr<StoredJob> stored = store_->GetJob(id);
-  if (!stored.ok()) return stored.status();
-
-  JobRunContext context;
-  context.job_id = id;
-  context.stop = &runtime->stop;
-  context.environment = stored->spec.environment;
-  context.on_waiting = [this, id, runtime, environment = stored->spec.environment](bool waiting) {
-    if (runtime->stop.load()) return;
+    int64_t memory;
     {
       absl::MutexLock lock(&mu_);
-      runtime->reason = waiting ? absl::StrCat(
-                                      "waiting for workers: none is connected and available (not "
-                                      "quarantined) that offers ",
-                                      DescribeBuild(environment))
-                                : "";
+      memory = job->memory_bytes;
     }
-    (void)store_->SetState(id, waiting ? JobState::kWaitingForWorkers : JobState::kRunning, "",
-                           clock_->NowUnixMs());
-    if (waiting) spdlog::info("job {} waits for workers", id);
-    NotifyEvent();
-  };
-  std::unique_ptr<RolloutBackend> backend = backends_(context);
-  absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(stored->spec, backend.get());
-  if (!trainer.ok()) return trainer.status();
-
-  TrainerState state =
-      stored->checkpoint.has_value() ? *stored->checkpoint : (*trainer)->InitialState();
-  if (absl::Status s = store_->SetState(id, JobState::kRunning, "", clock_->NowUnixMs()); !s.ok()) {
-    return s;
+    record = absl::ResourceExhaustedError(absl::StrFormat(
+        "out of memory while training (the estimate was %.1f MiB); lower samples or d, or "
+        "raise the coordinator's memory",
+        memory / 1048576.0));
   }
-  NotifyEvent();
+  if (!record.ok()) {
+    {
+      absl::MutexLock lock(&mu_);
+      if (job->cancel_requested || shutting_down_) return;  // Cancel/Shutdown finish it
+    }
+    if (!MaybePark(job, record.status())) FailJob(job, std::string(record.status().message()));
+    return;
+  }
+  const bool strict = options_.commit_interval_ms == 0;
+  if (strict) {
+    if (absl::Status s = store_->CommitIteration(id, *record, job->run_state, clock_->NowUnixMs());
+        !s.ok()) {
+      FailJob(job, std::string(s.message()));
+      return;
+    }
+  }
+  spdlog::info("job {} iteration {}: mean return {:.6g}, lambda {:.1e}, |d| {:.4g} ({:.3f} s)", id,
+               record->iteration, record->mean_return, record->lambda, record->direction_norm,
+               record->seconds);
+  std::vector<std::function<void()>> wakes;
+  bool finished = false;
+  bool resume_running = false;
+  {
+    absl::MutexLock lock(&mu_);
+    if (!strict && (job->cancel_requested || shutting_down_)) {
+      return;  // not published: recomputed on resume (never, if cancelled)
+    }
+    if (job->park_requested && !job->cancel_requested && !shutting_down_) {
+      // Workers came back before the dispatcher gave up: go on.
+      job->park_requested = false;
+      job->interrupt = false;
+    }
+    const int64_t bytes = RecordBytes(*record);
+    job->ring.push_back(std::make_shared<const IterationRecord>(*std::move(record)));
+    ++job->published;
+    job->checkpoint = job->run_state;
+    if (strict) {
+      job->committed = job->published;
+    } else {
+      ++uncommitted_;
+    }
+    // Trim what is committed beyond the ring's budget.
+    int64_t ring_bytes = bytes * static_cast<int64_t>(job->ring.size());
+    while (job->ring.size() > 1 && job->ring_first < job->committed && ring_bytes > kRingBytes) {
+      job->ring.pop_front();
+      ++job->ring_first;
+      ring_bytes -= bytes;
+    }
+    job->updated_unix_ms = clock_->NowUnixMs();
+    resume_running = job->state == JobState::kWaitingForWorkers;
+    CollectWakesLocked(job.get(), &wakes);
+    finished = job->run_state.iteration >= job->spec.iterations;
+    // Backpressure: the store must keep up.
+    auto caught_up = [this, job]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+      return job->published - job->committed < options_.max_uncommitted_iterations ||
+             shutting_down_ || job->cancel_requested;
+    };
+    if (!caught_up()) {
+      flush_requested_ = true;
+      mu_.Await(absl::Condition(&caught_up));
+    }
+  }
+  CallAll(wakes);
+  if (resume_running) {
+    {
+      absl::MutexLock lock(&mu_);
+      job->reason.clear();
+    }
+    (void)SetState(job, JobState::kRunning, "");
+  }
+  if (finished) FinishJob(job);  // on this thread, at once: its test episodes
+}
 
-  absl::StatusOr<TrainingResult> result = (*trainer)->Run(
-      &state, [&](const IterationRecord& record, const TrainerState& next) -> absl::Status {
-        if (absl::Status s = store_->CommitIteration(id, record, next, clock_->NowUnixMs());
-            !s.ok()) {
-          return s;
+void JobManager::FinishJob(const std::shared_ptr<LiveJob>& job) {
+  SearchDistribution dist = job->run_state.dist;
+  absl::StatusOr<double> test =
+      job->trainer->TestReturn(dist, job->run_state.iteration, job->spec.test_episodes);
+  {
+    absl::MutexLock lock(&mu_);
+    if (job->cancel_requested || shutting_down_) return;
+  }
+  if (!test.ok()) {
+    // Parked: Work() finishes it again once workers are back.
+    if (!MaybePark(job, test.status())) FailJob(job, std::string(test.status().message()));
+    return;
+  }
+  TrainingResult result;
+  result.dist = std::move(dist);
+  result.iterations = job->run_state.iteration;
+  result.test_return = *test;
+  if (absl::Status s = Flush(); !s.ok()) {
+    FailJob(job, std::string(s.message()));
+    return;
+  }
+  if (absl::Status s = store_->Finish(job->id, result, clock_->NowUnixMs()); !s.ok()) {
+    FailJob(job, std::string(s.message()));
+    return;
+  }
+  spdlog::info("job {} succeeded: test return {:.6g} after {} iterations", job->id,
+               result.test_return, result.iterations);
+  std::vector<std::function<void()>> wakes;
+  {
+    absl::MutexLock lock(&mu_);
+    job->state = JobState::kSucceeded;
+    job->result = std::move(result);
+    job->reason.clear();
+    job->updated_unix_ms = clock_->NowUnixMs();
+    ChangedLocked(job.get(), &wakes);
+    RetireLocked(job);
+  }
+  CallAll(wakes);
+}
+
+void JobManager::FailJob(const std::shared_ptr<LiveJob>& job, const std::string& error) {
+  {
+    absl::MutexLock lock(&mu_);
+    if (job->cancel_requested || shutting_down_ || job->phase == Phase::kDone) return;
+  }
+  spdlog::error("job {} failed: {}", job->id, error);
+  // What it published is committed first: seen records never go away.
+  if (absl::Status s = Flush(); !s.ok()) {
+    spdlog::error("job {}: committing before failing it: {}", job->id, s.ToString());
+  }
+  if (absl::Status s = store_->SetState(job->id, JobState::kFailed, error, clock_->NowUnixMs());
+      !s.ok()) {
+    spdlog::error("job {}: cannot mark it failed: {}", job->id, s.ToString());
+  }
+  std::vector<std::function<void()>> wakes;
+  {
+    absl::MutexLock lock(&mu_);
+    job->state = JobState::kFailed;
+    job->error = error;
+    job->reason.clear();
+    job->updated_unix_ms = clock_->NowUnixMs();
+    ChangedLocked(job.get(), &wakes);
+    RetireLocked(job);
+  }
+  CallAll(wakes);
+}
+
+void JobManager::RetireLocked(const std::shared_ptr<LiveJob>& job) {
+  if (job->admitted) {
+    job->admitted = false;
+    --running_jobs_;
+    reserved_bytes_ -= job->memory_bytes;
+  }
+  job->phase = Phase::kDone;
+  live_.erase(job->id);
+  AdmitLocked();
+}
+
+absl::Status JobManager::CommitRound() {
+  absl::MutexLock round(&commit_mu_);
+  std::vector<IterationBatch> batches;
+  std::vector<std::shared_ptr<LiveJob>> jobs;
+  std::vector<int64_t> upto;
+  {
+    absl::MutexLock lock(&mu_);
+    ++rounds_started_;
+    flush_requested_ = false;
+    for (auto& [id, job] : live_) {
+      if (job->published == job->committed) continue;
+      IterationBatch batch;
+      batch.job_id = id;
+      for (int64_t i = job->committed; i < job->published; ++i) {
+        batch.records.push_back(*job->ring[i - job->ring_first]);
+      }
+      batch.next = *job->checkpoint;
+      batches.push_back(std::move(batch));
+      jobs.push_back(job);
+      upto.push_back(job->published);
+    }
+  }
+  absl::Status status = absl::OkStatus();
+  if (!batches.empty()) {
+    const int64_t now = clock_->NowUnixMs();
+    status = CommitAll(store_, batches, now);
+    if (!status.ok() && batches.size() > 1) {
+      // One job's batch may be the culprit: commit each alone, so that the
+      // others go on.
+      spdlog::warn("group commit of {} jobs failed ({}); committing them one by one",
+                   batches.size(), status.ToString());
+      status = absl::OkStatus();
+      for (size_t i = 0; i < batches.size(); ++i) {
+        absl::Status one = CommitAll(store_, {batches[i]}, now);
+        if (one.ok()) continue;
+        status = one;
+        absl::MutexLock lock(&mu_);
+        upto[i] = -1;
+      }
+    }
+  }
+  std::vector<std::shared_ptr<LiveJob>> failed;
+  {
+    absl::MutexLock lock(&mu_);
+    for (size_t i = 0; i < jobs.size(); ++i) {
+      LiveJob* job = jobs[i].get();
+      if (status.ok() || (batches.size() > 1 && upto[i] >= 0)) {
+        uncommitted_ -= upto[i] - job->committed;
+        job->committed = upto[i];
+        // Trim committed records beyond the ring's budget.
+        int64_t bytes = 0;
+        for (const auto& r : job->ring) bytes += RecordBytes(*r);
+        while (job->ring.size() > 1 && job->ring_first < job->committed && bytes > kRingBytes) {
+          bytes -= RecordBytes(*job->ring.front());
+          job->ring.pop_front();
+          ++job->ring_first;
         }
-        spdlog::info(
-            "job {} iteration {}: mean return {:.6g}, lambda {:.1e}, |d| {:.4g} ({:.3f} s)", id,
-            record.iteration, record.mean_return, record.lambda, record.direction_norm,
-            record.seconds);
-        NotifyEvent();
-        if (runtime->stop.load()) return absl::CancelledError("job stopped");
-        return absl::OkStatus();
-      });
-  if (!result.ok()) return result.status();
-  if (absl::Status s = store_->Finish(id, *result, clock_->NowUnixMs()); !s.ok()) return s;
-  spdlog::info("job {} succeeded: test return {:.6g} after {} iterations", id, result->test_return,
-               result->iterations);
-  return absl::OkStatus();
+      } else {
+        failed.push_back(jobs[i]);
+      }
+    }
+    last_commit_error_ = status;
+    ++rounds_done_;
+  }
+  for (const std::shared_ptr<LiveJob>& job : failed) {
+    // The store refuses this job's iterations (disk full, a damaged row):
+    // it cannot go on; it fails with the store's reason.
+    absl::Status why = status;
+    {
+      absl::MutexLock lock(&mu_);
+      if (job->cancel_requested || shutting_down_ || job->phase == Phase::kDone) continue;
+      job->cancel_requested = true;  // stop publishing
+      job->interrupt = true;
+      uncommitted_ -= job->published - job->committed;
+      job->published = job->committed;  // what a restart would recompute anyway
+    }
+    spdlog::error("job {} failed: committing its iterations: {}", job->id, why.ToString());
+    (void)store_->SetState(job->id, JobState::kFailed,
+                           absl::StrCat("committing its iterations: ", why.message()),
+                           clock_->NowUnixMs());
+    std::vector<std::function<void()>> wakes;
+    {
+      absl::MutexLock lock(&mu_);
+      job->state = JobState::kFailed;
+      job->error = absl::StrCat("committing its iterations: ", why.message());
+      ChangedLocked(job.get(), &wakes);
+      RetireLocked(job);  // a pool thread working on it drops it when it returns
+    }
+    CallAll(wakes);
+  }
+  return status;
+}
+
+absl::Status JobManager::Flush() {
+  if (options_.commit_interval_ms == 0) return absl::OkStatus();
+  return CommitRound();
+}
+
+void JobManager::CommitterLoop() {
+  const absl::Duration interval = absl::Milliseconds(std::max(1, options_.commit_interval_ms));
+  absl::Time last_backstop = absl::Now();
+  while (true) {
+    {
+      absl::MutexLock lock(&mu_);
+      auto due = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+        return shutting_down_ || flush_requested_;
+      };
+      mu_.AwaitWithTimeout(absl::Condition(&due), interval);
+      if (shutting_down_) return;  // Shutdown() commits the rest
+    }
+    if (options_.commit_interval_ms > 0) (void)CommitRound();
+    if (absl::Now() - last_backstop >= absl::Seconds(1)) {
+      // A backstop for catalog changes that were not notified.
+      last_backstop = absl::Now();
+      absl::MutexLock lock(&mu_);
+      for (auto& [id, job] : live_) {
+        if (job->phase == Phase::kParked || job->phase == Phase::kUnbound) EnqueueLocked(job);
+      }
+    }
+  }
+}
+
+std::shared_ptr<JobManager::LiveJob> JobManager::FindLive(const std::string& id) {
+  absl::MutexLock lock(&mu_);
+  auto it = live_.find(id);
+  return it == live_.end() ? nullptr : it->second;
+}
+
+Job JobManager::ToJobLocked(const LiveJob& live) const {
+  Job job;
+  job.id = live.id;
+  job.name = live.name;
+  job.spec = live.spec;
+  job.state = live.state;
+  job.iteration = live.published;
+  if (live.checkpoint.has_value()) {
+    job.dist = live.checkpoint->dist;
+    job.lambda = live.checkpoint->lambda;
+  } else {
+    job.lambda = live.spec.lambda.lambda0;
+  }
+  if (!live.ring.empty()) job.latest = WithoutVectors(*live.ring.back());
+  job.error = live.error;
+  if (!IsFinal(live.state)) {
+    job.reason = live.phase == Phase::kQueued ? QueuedReasonLocked(live) : live.reason;
+  }
+  job.result = live.result;
+  job.created_unix_ms = live.created_unix_ms;
+  job.updated_unix_ms = live.updated_unix_ms;
+  return job;
 }
 
 Job JobManager::ToJob(const StoredJob& stored) {
   Job job;
-  {
-    absl::MutexLock lock(&mu_);
-    auto it = runtimes_.find(stored.id);
-    if (it != runtimes_.end() && !IsFinal(stored.state)) job.reason = it->second->reason;
-  }
   job.id = stored.id;
   job.name = stored.name;
   job.spec = stored.spec;
@@ -340,15 +829,7 @@ Job JobManager::ToJob(const StoredJob& stored) {
   } else {
     job.lambda = stored.spec.lambda.lambda0;
   }
-  if (stored.latest.has_value()) {
-    // The record's d-sized vectors repeat dist (or are in the history);
-    // leaving them out keeps status and watch messages O(N) instead of
-    // O(d), which matters for d ~ 1e6 policies.
-    job.latest = *stored.latest;
-    job.latest->before = SearchDistribution{};
-    job.latest->after = SearchDistribution{};
-    job.latest->direction = Eigen::VectorXd();
-  }
+  if (stored.latest.has_value()) job.latest = WithoutVectors(*stored.latest);
   job.error = stored.error;
   job.result = stored.result;
   job.created_unix_ms = stored.created_unix_ms;
@@ -357,6 +838,11 @@ Job JobManager::ToJob(const StoredJob& stored) {
 }
 
 absl::StatusOr<Job> JobManager::GetJob(const std::string& id) {
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = live_.find(id);
+    if (it != live_.end()) return ToJobLocked(*it->second);
+  }
   absl::StatusOr<StoredJob> stored = store_->GetJob(id);
   if (!stored.ok()) return stored.status();
   return ToJob(*stored);
@@ -367,12 +853,15 @@ absl::StatusOr<std::vector<JobSummary>> JobManager::ListJobs() {
   if (!jobs.ok()) return jobs.status();
   std::vector<JobSummary> out;
   out.reserve(jobs->size());
-  for (const StoredJob& job : *jobs) {
+  absl::MutexLock lock(&mu_);
+  for (const StoredJob& stored : *jobs) {
+    auto it = live_.find(stored.id);
+    const Job job = it != live_.end() ? ToJobLocked(*it->second) : ToJob(stored);
     JobSummary s;
     s.id = job.id;
     s.name = job.name;
     s.state = job.state;
-    s.iteration = job.iterations_done;
+    s.iteration = job.iteration;
     s.iterations = job.spec.iterations;
     s.env = job.spec.problem.env.name;
     s.method = MethodName(job.spec.method);
@@ -384,104 +873,305 @@ absl::StatusOr<std::vector<JobSummary>> JobManager::ListJobs() {
 }
 
 absl::StatusOr<Job> JobManager::Cancel(const std::string& id) {
-  absl::StatusOr<StoredJob> stored = store_->GetJob(id);
-  if (!stored.ok()) return stored.status();
-  if (IsFinal(stored->state)) {
-    return absl::FailedPreconditionError(absl::StrCat("job ", id, " is already ",
-                                                      JobStateName(stored->state),
-                                                      "; only unfinished jobs can be cancelled"));
+  std::shared_ptr<LiveJob> job = FindLive(id);
+  if (job == nullptr) {
+    absl::StatusOr<StoredJob> stored = store_->GetJob(id);
+    if (!stored.ok()) return stored.status();
+    if (IsFinal(stored->state)) {
+      return absl::FailedPreconditionError(absl::StrCat("job ", id, " is already ",
+                                                        JobStateName(stored->state),
+                                                        "; only unfinished jobs can be cancelled"));
+    }
+    // Not live (this coordinator is shutting down): cancel it in the store.
+    if (absl::Status s = store_->SetState(id, JobState::kCancelled, "", clock_->NowUnixMs());
+        !s.ok()) {
+      return s;
+    }
+    return GetJob(id);
   }
+  {
+    absl::MutexLock lock(&mu_);
+    if (IsFinal(job->state) || job->cancel_requested) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("job ", id, " is already ",
+                       JobStateName(job->cancel_requested ? JobState::kCancelled : job->state),
+                       "; only unfinished jobs can be cancelled"));
+    }
+    job->cancel_requested = true;  // nothing more is published
+    job->interrupt = true;
+  }
+  // Every iteration published before the cancel is committed with it.
+  if (absl::Status s = Flush(); !s.ok()) return s;
   if (absl::Status s = store_->SetState(id, JobState::kCancelled, "", clock_->NowUnixMs());
       !s.ok()) {
     return s;
   }
+  spdlog::info("job {} cancelled", id);
+  std::vector<std::function<void()>> wakes;
+  Job out;
+  std::unique_ptr<Trainer> trainer;
+  std::unique_ptr<RolloutBackend> backend;
   {
     absl::MutexLock lock(&mu_);
-    auto it = runtimes_.find(id);
-    if (it != runtimes_.end()) {
-      it->second->cancelled = true;
-      it->second->stop = true;
+    job->state = JobState::kCancelled;
+    job->reason.clear();
+    job->updated_unix_ms = clock_->NowUnixMs();
+    ChangedLocked(job.get(), &wakes);
+    // A pool thread working on it stops at once (interrupt) and drops its
+    // trainer; otherwise it goes here, off the lock.
+    RetireLocked(job);
+    out = ToJobLocked(*job);
+    if (!job->on_thread) {
+      trainer = std::move(job->trainer);
+      backend = std::move(job->backend);
     }
-    ++event_version_;
   }
-  return GetJob(id);
+  CallAll(wakes);
+  return out;
 }
 
 absl::StatusOr<std::vector<IterationRecord>> JobManager::History(const std::string& id) {
-  return store_->History(id);
+  std::shared_ptr<LiveJob> job = FindLive(id);
+  absl::StatusOr<std::vector<IterationRecord>> history = store_->History(id);
+  if (!history.ok() || job == nullptr) return history;
+  // Published records not committed yet come from memory.
+  absl::MutexLock lock(&mu_);
+  for (int64_t i = static_cast<int64_t>(history->size()); i < job->published; ++i) {
+    if (i < job->ring_first) break;  // cannot happen: the ring holds the uncommitted ones
+    history->push_back(*job->ring[i - job->ring_first]);
+  }
+  return history;
 }
 
 absl::StatusOr<TrainingResult> JobManager::Result(const std::string& id) {
+  absl::StatusOr<Job> job = GetJob(id);
+  if (!job.ok()) return job.status();
+  if (job->state != JobState::kSucceeded || !job->result.has_value()) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("job ", id, " has no result: it is ", JobStateName(job->state),
+                     job->error.empty() ? "" : absl::StrCat(" (", job->error, ")")));
+  }
+  return *job->result;
+}
+
+JobManager::WatchCursor::~WatchCursor() {
+  if (manager_ != nullptr) manager_->Unregister(this);
+}
+
+void JobManager::Unregister(WatchCursor* watch) {
+  if (watch->job_ == nullptr) return;
+  absl::MutexLock lock(&mu_);
+  LiveJob* job = watch->job_.get();
+  for (size_t i = 0; i < job->watchers.size(); ++i) {
+    if (job->watchers[i] != watch) continue;
+    delete job->wakes[i];
+    job->watchers.erase(job->watchers.begin() + i);
+    job->wakes.erase(job->wakes.begin() + i);
+    break;
+  }
+}
+
+absl::StatusOr<std::unique_ptr<JobManager::WatchCursor>> JobManager::OpenWatch(
+    const std::string& id, WatchStart start, std::function<void()> wake) {
+  std::unique_ptr<WatchCursor> watch(new WatchCursor());
+  watch->manager_ = this;
+  watch->id_ = id;
+  {
+    absl::MutexLock lock(&mu_);
+    if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
+    auto it = live_.find(id);
+    if (it != live_.end()) {
+      LiveJob* job = it->second.get();
+      watch->job_ = it->second;
+      watch->manager_ = this;
+      watch->next_ = std::max<int64_t>(0, start.from_iteration);
+      if (start.tail.has_value()) {
+        watch->next_ = std::max(watch->next_, job->published - std::max<int64_t>(0, *start.tail));
+      }
+      job->watchers.push_back(watch.get());
+      job->wakes.push_back(new std::function<void()>(std::move(wake)));
+      return watch;
+    }
+  }
   absl::StatusOr<StoredJob> stored = store_->GetJob(id);
   if (!stored.ok()) return stored.status();
-  if (stored->state != JobState::kSucceeded || !stored->result.has_value()) {
-    return absl::FailedPreconditionError(
-        absl::StrCat("job ", id, " has no result: it is ", JobStateName(stored->state),
-                     stored->error.empty() ? "" : absl::StrCat(" (", stored->error, ")")));
+  watch->next_ = std::max<int64_t>(0, start.from_iteration);
+  if (start.tail.has_value()) {
+    watch->next_ =
+        std::max(watch->next_, stored->iterations_done - std::max<int64_t>(0, *start.tail));
   }
-  return *stored->result;
+  watch->stored_ = *std::move(stored);
+  return watch;
+}
+
+absl::StatusOr<JobManager::WatchCursor::Step> JobManager::WatchCursor::Next() {
+  if (manager_ == nullptr) return absl::InternalError("watch cursor not opened");
+  return job_ != nullptr ? manager_->NextEvent(this) : manager_->NextStoredEvent(this);
+}
+
+absl::StatusOr<JobManager::WatchCursor::Step> JobManager::NextStoredEvent(WatchCursor* watch) {
+  WatchCursor::Step step;
+  const StoredJob& stored = *watch->stored_;
+  if (watch->buffer_.empty() && watch->next_ < stored.iterations_done) {
+    absl::StatusOr<std::vector<IterationRecord>> records = store_->HistoryRange(
+        watch->id_, watch->next_, std::min(stored.iterations_done, watch->next_ + kWatchPage));
+    if (!records.ok()) return records.status();
+    if (records->empty()) {
+      return absl::DataLossError(
+          absl::StrCat("job ", watch->id_, ": iteration ", watch->next_, " is not in the store"));
+    }
+    for (IterationRecord& r : *records) watch->buffer_.push_back(std::move(r));
+  }
+  if (!watch->buffer_.empty()) {
+    step.kind = WatchCursor::Kind::kEvent;
+    step.event.record = std::move(watch->buffer_.front());
+    watch->buffer_.pop_front();
+    watch->next_ = step.event.record->iteration + 1;
+    step.event.job = ToJob(stored);
+    step.event.job.latest.reset();
+    return step;
+  }
+  if (!watch->final_sent_) {
+    watch->final_sent_ = true;
+    step.kind = WatchCursor::Kind::kEvent;
+    step.event.state = stored.state;
+    step.event.job = ToJob(stored);
+    step.event.job.latest.reset();
+    return step;
+  }
+  if (!IsFinal(stored.state)) {
+    return absl::UnavailableError(
+        absl::StrCat("job ", watch->id_,
+                     " is not running on this coordinator (it is shutting "
+                     "down); watch it again after the restart"));
+  }
+  step.kind = WatchCursor::Kind::kDone;
+  return step;
+}
+
+absl::StatusOr<JobManager::WatchCursor::Step> JobManager::NextEvent(WatchCursor* watch) {
+  WatchCursor::Step step;
+  if (!watch->buffer_.empty()) {
+    step.kind = WatchCursor::Kind::kEvent;
+    step.event.record = std::move(watch->buffer_.front());
+    watch->buffer_.pop_front();
+    watch->next_ = step.event.record->iteration + 1;
+    absl::MutexLock lock(&mu_);
+    step.event.job = ToJobLocked(*watch->job_);
+    step.event.job.latest.reset();
+    return step;
+  }
+  int64_t read_from = -1, read_to = -1;
+  {
+    absl::MutexLock lock(&mu_);
+    if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
+    LiveJob* job = watch->job_.get();
+    if (watch->next_ < job->published) {
+      if (watch->next_ >= job->ring_first) {
+        step.kind = WatchCursor::Kind::kEvent;
+        step.event.record = *job->ring[watch->next_ - job->ring_first];
+        step.event.job = ToJobLocked(*job);
+        step.event.job.latest.reset();
+        ++watch->next_;
+        return step;
+      }
+      // Older than the ring: committed, so in the store.
+      read_from = watch->next_;
+      read_to = std::min(job->ring_first, watch->next_ + kWatchPage);
+    } else if (job->state_version != watch->seen_state_version_) {
+      watch->seen_state_version_ = job->state_version;
+      step.kind = WatchCursor::Kind::kEvent;
+      step.event.state = job->state;
+      step.event.job = ToJobLocked(*job);
+      step.event.job.latest.reset();
+      return step;
+    } else if (job->phase == Phase::kDone) {
+      if (IsFinal(job->state)) {
+        step.kind = WatchCursor::Kind::kDone;
+        return step;
+      }
+      return absl::UnavailableError("coordinator is shutting down");
+    } else {
+      return step;  // kNothingYet
+    }
+  }
+  absl::StatusOr<std::vector<IterationRecord>> records =
+      store_->HistoryRange(watch->id_, read_from, read_to);
+  if (!records.ok()) return records.status();
+  if (records->empty() || records->front().iteration != read_from) {
+    return absl::DataLossError(absl::StrCat("job ", watch->id_, ": iteration ", read_from,
+                                            " is published but not in the store"));
+  }
+  for (IterationRecord& r : *records) watch->buffer_.push_back(std::move(r));
+  return NextEvent(watch);
 }
 
 absl::Status JobManager::Watch(const std::string& id, int64_t from_iteration,
                                const std::function<bool(const JobEvent&)>& emit,
                                const std::function<bool()>& stop) {
-  int64_t next = std::max<int64_t>(0, from_iteration);
-  std::optional<JobState> last_state;
+  // A wake counter the blocking watcher waits on.
+  struct Signal {
+    absl::Mutex mu;
+    int64_t count ABSL_GUARDED_BY(mu) = 0;
+  };
+  auto signal = std::make_shared<Signal>();
+  WatchStart start;
+  start.from_iteration = from_iteration;
+  absl::StatusOr<std::unique_ptr<WatchCursor>> watch = OpenWatch(id, start, [signal] {
+    absl::MutexLock lock(&signal->mu);
+    ++signal->count;
+  });
+  if (!watch.ok()) return watch.status();
   while (true) {
-    int64_t version;
+    int64_t seen;
     {
-      absl::MutexLock lock(&mu_);
-      version = event_version_;
+      absl::MutexLock lock(&signal->mu);
+      seen = signal->count;
     }
-    absl::StatusOr<StoredJob> stored = store_->GetJob(id);
-    if (!stored.ok()) return stored.status();
-    if (stored->iterations_done > next) {
-      // Only the records this watcher has not seen: O(1) per new iteration.
-      absl::StatusOr<std::vector<IterationRecord>> history =
-          store_->HistoryRange(id, next, stored->iterations_done);
-      if (!history.ok()) return history.status();
-      Job snapshot = ToJob(*stored);
-      snapshot.latest.reset();
-      for (const IterationRecord& record : *history) {
-        if (record.iteration < next) continue;
-        JobEvent event;
-        event.record = record;
-        event.job = snapshot;
-        if (!emit(event)) return absl::CancelledError("watcher went away");
-        next = record.iteration + 1;
-      }
+    absl::StatusOr<WatchCursor::Step> step = (*watch)->Next();
+    if (!step.ok()) return step.status();
+    if (step->kind == WatchCursor::Kind::kDone) return absl::OkStatus();
+    if (step->kind == WatchCursor::Kind::kEvent) {
+      if (!emit(step->event)) return absl::CancelledError("watcher went away");
+      continue;
     }
-    if (stored->state != last_state) {
-      last_state = stored->state;
-      JobEvent event;
-      event.state = stored->state;
-      event.job = ToJob(*stored);
-      event.job.latest.reset();
-      if (!emit(event)) return absl::CancelledError("watcher went away");
-    }
-    if (IsFinal(stored->state) && next >= stored->iterations_done) return absl::OkStatus();
     if (stop && stop()) return absl::CancelledError("watch stopped");
-    absl::MutexLock lock(&mu_);
-    auto changed = [this, version]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-      return event_version_ != version || shutting_down_;
-    };
-    mu_.AwaitWithTimeout(absl::Condition(&changed), absl::Milliseconds(250));
-    if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
+    absl::MutexLock lock(&signal->mu);
+    auto woken = [&signal, seen]()
+                     ABSL_EXCLUSIVE_LOCKS_REQUIRED(signal->mu) { return signal->count != seen; };
+    signal->mu.AwaitWithTimeout(absl::Condition(&woken), absl::Milliseconds(250));
   }
 }
 
 void JobManager::Shutdown() {
-  std::map<std::string, std::unique_ptr<Runtime>> runtimes;
+  std::vector<std::function<void()>> wakes;
   {
     absl::MutexLock lock(&mu_);
+    if (shutting_down_ && !threads_started_) return;
     shutting_down_ = true;
-    for (auto& [id, runtime] : runtimes_) runtime->stop = true;
-    runtimes.swap(runtimes_);
-    ++event_version_;
+    for (auto& [id, job] : live_) {
+      job->interrupt = true;
+      CollectWakesLocked(job.get(), &wakes);
+    }
   }
-  for (auto& [id, runtime] : runtimes) {
-    if (runtime->thread.joinable()) runtime->thread.join();
+  CallAll(wakes);
+  for (std::thread& t : pool_) {
+    if (t.joinable()) t.join();
   }
+  pool_.clear();
+  if (committer_.joinable()) committer_.join();
+  // What was published is committed (a crash would recompute it instead).
+  if (options_.commit_interval_ms > 0) {
+    if (absl::Status s = CommitRound(); !s.ok()) {
+      spdlog::error("committing at shutdown: {}", s.ToString());
+    }
+  }
+  absl::MutexLock lock(&mu_);
+  for (auto& [id, job] : live_) {
+    job->trainer.reset();
+    job->backend.reset();
+  }
+  threads_started_ = false;
 }
 
 }  // namespace rpgpe

@@ -1,12 +1,46 @@
-// The coordinator's jobs: submission, one trainer thread per running job,
-// durable progress, cancellation, and change notification for watchers.
+// The coordinator's jobs: submission, a shared pool of trainer threads,
+// group-committed progress, status from memory, cancellation, and push
+// notification of watchers.
 //
 // Each job's trainer is the core's Trainer with a backend from the
 // RolloutBackendFactory (the dispatcher's, in the coordinator), so its
 // records are bit-identical to `rpgpe local` for the same spec and seed.
-// After every iteration the record and the trainer state to continue from
-// are committed to the JobStore in one transaction; Recover() restarts
-// every unfinished job from its last committed iteration.
+//
+// Scheduling. A fixed pool of `trainer_threads` threads runs the iterations
+// of every admitted job. Admitted jobs wait in one FIFO run queue; a thread
+// takes the job at its head, runs ONE iteration and puts the job back at the
+// tail. So with J runnable jobs every job runs one iteration per round of J
+// iterations, whatever its length: a long job never starves a short one
+// (fairness is by iterations, not by time). A pending job (waiting for a
+// slot, for memory, or for its environment) holds no thread; a job whose
+// chunks find no worker is parked (WAITING_FOR_WORKERS, no thread) until the
+// catalog changes, and retried every second as a backstop. A job holds a
+// pool thread only while one of its iterations is in flight.
+//
+// Durability by determinism. An iteration is a pure function of the job's
+// spec and the state before it (trainer.h). So the manager publishes an
+// iteration (to watchers and status) as soon as it is computed, and commits
+// published iterations to the JobStore in groups: every `commit_interval_ms`
+// one transaction takes every job's published, uncommitted iterations.
+// The promise:
+//   * a record a client has seen is never changed: after a crash, the job
+//     resumes from its last committed iteration and recomputes the rest,
+//     bit for bit (the record's `seconds`, wall time, is not part of it);
+//   * state changes a user asked for (cancel) and final states (succeeded,
+//     failed) are committed, with every iteration before them, before they
+//     are reported;
+//   * with commit_interval_ms == 0 (strict), an iteration is committed
+//     before it is published.
+// A job publishes at most max_uncommitted_iterations ahead of the store.
+//
+// Reads. GetJob, ListJobs and Watch are served from the manager's live
+// state; the store is read only for jobs that are not live (finished
+// before this process, or since), through its read connection.
+//
+// Watching. OpenWatch returns a cursor over a job's records and state
+// changes; the manager calls the cursor's wake function when something new
+// is there (O(1) per watcher per iteration; the watcher pulls with Next()).
+// Recent records come from memory; older ones are paged from the store.
 //
 // Example (as in tests/job_manager_test.cc):
 //   auto store = OpenSqliteJobStore(":memory:");
@@ -22,9 +56,11 @@
 
 #include <atomic>
 #include <cstdint>
+#include <deque>
 #include <functional>
 #include <map>
 #include <memory>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -44,7 +80,7 @@
 namespace rpgpe {
 
 struct JobManagerOptions {
-  int max_running_jobs = 256;  // jobs training at once; others stay PENDING
+  int max_running_jobs = 256;  // jobs admitted at once; others stay PENDING
   // Memory and message limits every job must fit (job_limits.h); no limits
   // by default (the coordinator sets them from the machine).
   JobLimits limits;
@@ -52,17 +88,69 @@ struct JobManagerOptions {
   // the catalog of its live workers; unset, EnvironmentRegistry::Global()
   // (LocalEnvironmentLookup), as tests without workers use.
   EnvironmentLookup environments;
+  // Threads that run iterations, shared by every admitted job.
+  int trainer_threads = 32;
+  // Group commit: published iterations reach the store within about this
+  // long. 0: strict, every iteration is committed before it is published.
+  int commit_interval_ms = 20;
+  // A job waits for the store when this many of its published iterations
+  // are not yet committed.
+  int max_uncommitted_iterations = 1000;
 };
 
 class JobManager {
+ private:
+  struct LiveJob;
+
  public:
+  // Where a watch starts: at `from_iteration`, or, with `tail` set, at the
+  // last `tail` published iterations (max of the two).
+  struct WatchStart {
+    int64_t from_iteration = 0;
+    std::optional<int64_t> tail;
+  };
+
+  // A watcher's cursor over one job. Next() returns the events in order:
+  // the records from the start on, one at a time, then a state event when
+  // the state (or the reason it waits) changed since the last one; the
+  // first state event comes once the records published at opening are
+  // returned. Destroying the cursor stops the wake calls. Thread safety:
+  // one thread at a time per cursor.
+  class WatchCursor {
+   public:
+    enum class Kind { kEvent, kNothingYet, kDone };
+    struct Step {
+      Kind kind = Kind::kNothingYet;
+      JobEvent event;  // for kEvent
+    };
+    ~WatchCursor();
+    // kEvent with the next event; kNothingYet when none is ready (wake is
+    // called when one is); kDone once the job is final and every event was
+    // returned. Unavailable when the manager shuts down; the store's error
+    // when an older record cannot be read.
+    absl::StatusOr<Step> Next();
+
+   private:
+    friend class JobManager;
+    WatchCursor() = default;
+    JobManager* manager_ = nullptr;
+    std::shared_ptr<LiveJob> job_;  // null for a job that is not live (stored_)
+    std::string id_;
+    int64_t next_ = 0;  // the next record to return
+    int64_t seen_state_version_ = -1;
+    bool final_sent_ = false;
+    // For a job that is not live: its stored form.
+    std::optional<StoredJob> stored_;
+    std::deque<IterationRecord> buffer_;  // records read ahead from the store
+  };
+
   // `store` and `clock` must outlive the manager; `backends` is called once
   // per run of a job.
   JobManager(JobStore* store, RolloutBackendFactory backends, Clock* clock,
              JobManagerOptions options = {});
   ~JobManager();  // Shutdown()
 
-  // Starts a trainer thread for every job not in a final state. A job that
+  // Loads every job not in a final state and schedules it. A job that
   // cannot be resumed (its stored spec does not decode, or it no longer
   // fits this coordinator's limits) is marked FAILED with the reason; only
   // a store that cannot be read at all fails Recover.
@@ -71,16 +159,17 @@ class JobManager {
   // Resolves the request against the descriptor of its environment that
   // the lookup finds (ResolveJobSpec: InvalidArgument naming the field),
   // checks it against the limits (InvalidArgument naming samples or d and
-  // the limit), stores the resolved spec and starts the job. Returns its id.
-  // An environment that is not offered is InvalidArgument naming env.name,
-  // unless the request has wait_for_env: the job is then stored unbound and
-  // waits, PENDING with the reason in its status, until the environment is
-  // offered (and is then resolved, or FAILED with the resolution's error).
-  // Several builds of the environment on offer: InvalidArgument naming
-  // env.name and listing them.
+  // the limit), stores the resolved spec and schedules the job. Returns its
+  // id. An environment that is not offered is InvalidArgument naming
+  // env.name, unless the request has wait_for_env: the job is then stored
+  // unbound and waits, PENDING with the reason in its status, until the
+  // environment is offered (and is then resolved, or FAILED with the
+  // resolution's error). Several builds of the environment on offer:
+  // InvalidArgument naming env.name and listing them.
   absl::StatusOr<std::string> Submit(const JobRequest& request);
 
-  // Wakes the jobs that wait for their environment (the catalog changed).
+  // Wakes the jobs that wait for their environment or for workers (the
+  // catalog changed).
   void NotifyEnvironmentsChanged();
 
   // NotFound for an unknown id.
@@ -88,46 +177,127 @@ class JobManager {
   absl::StatusOr<std::vector<JobSummary>> ListJobs();
   // FailedPrecondition for a job already in a final state.
   absl::StatusOr<Job> Cancel(const std::string& id);
+  // Every committed and published record, in order.
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id);
   // FailedPrecondition unless the job succeeded.
   absl::StatusOr<TrainingResult> Result(const std::string& id);
 
-  // Emits every record from `from_iteration` on and every state change,
-  // until the job is final (OK), `emit` returns false or `stop()` is true
-  // (Cancelled), or the manager shuts down (Unavailable). NotFound for an
-  // unknown id.
+  // A cursor over job `id` from `start`; `wake` is called (from a manager
+  // or trainer thread, with no lock of the manager held) whenever a new
+  // event may be ready. `wake` must be cheap and must not destroy the
+  // cursor. NotFound for an unknown id.
+  absl::StatusOr<std::unique_ptr<WatchCursor>> OpenWatch(const std::string& id, WatchStart start,
+                                                         std::function<void()> wake);
+
+  // Blocking form of OpenWatch: emits every event until the job is final
+  // (OK), `emit` returns false or `stop()` is true (Cancelled; checked at
+  // least every 250 ms), or the manager shuts down (Unavailable).
   absl::Status Watch(const std::string& id, int64_t from_iteration,
                      const std::function<bool(const JobEvent&)>& emit,
                      const std::function<bool()>& stop);
 
-  // Stops every trainer at its next iteration boundary (or in-flight
-  // dispatch) and joins them. Jobs keep their non-final state so that the
-  // next Recover() resumes them. Idempotent.
+  // Commits every published iteration now and returns when it is
+  // committed (or the store failed: the error).
+  absl::Status Flush();
+
+  // Stops every job at its next iteration boundary (an in-flight dispatch
+  // is abandoned: the iteration is recomputed on resume), commits what was
+  // published and joins the threads. Jobs keep their non-final state so
+  // that the next Recover() resumes them. Idempotent.
   void Shutdown();
 
  private:
-  struct Runtime {
-    std::string id;
-    std::atomic<bool> stop{false};
-    std::atomic<bool> cancelled{false};
-    std::atomic<bool> finished{false};
-    int64_t memory_bytes = 0;  // reserved while running (EstimateJobMemory)
-    std::string reason;        // why it waits, when it does (GUARDED_BY the manager's mu_)
-    std::thread thread;
+  // Where a live job is in its life (GUARDED_BY mu_).
+  enum class Phase {
+    kUnbound,   // waits for its environment to be offered
+    kQueued,    // bound; waits for a slot or memory
+    kRunnable,  // admitted; in the run queue or on a pool thread
+    kParked,    // admitted; no worker can take its chunks
+    kDone,      // final, or stopped for shutdown
   };
 
-  void StartJob(const std::string& id, int64_t memory_bytes);
-  void RunJob(Runtime* runtime);
-  absl::Status RunTraining(Runtime* runtime);
-  void NotifyEvent();
-  Job ToJob(const StoredJob& stored);
-  // The job's memory estimate under the limits, or why it does not fit.
+  struct LiveJob {
+    // Immutable after creation, except spec (bound once, before kQueued).
+    std::string id;
+    std::string name;
+    int64_t created_unix_ms = 0;
+
+    // GUARDED_BY the manager's mu_.
+    JobSpec spec;
+    JobState state = JobState::kPending;
+    std::string error;
+    std::string reason;  // why it waits (unbound or parked; kQueued: QueuedReasonLocked)
+    int64_t updated_unix_ms = 0;
+    Phase phase = Phase::kUnbound;
+    bool on_thread = false;                  // a pool thread works on it
+    bool admitted = false;                   // holds a slot and memory_bytes
+    int64_t memory_bytes = 0;                // EstimateJobMemory, once bound
+    int64_t published = 0;                   // iterations 0..published-1 published
+    int64_t committed = 0;                   // iterations 0..committed-1 in the store
+    std::optional<TrainerState> checkpoint;  // the state after the last published one
+    // Records [ring_first, published), as published (shared, never
+    // changed); holds at least every uncommitted record.
+    std::deque<std::shared_ptr<const IterationRecord>> ring;
+    int64_t ring_first = 0;
+    std::optional<TrainingResult> result;
+    int64_t state_version = 0;  // bumped on every state or reason change
+    std::vector<WatchCursor*> watchers;
+    std::vector<std::function<void()>*> wakes;  // parallel to watchers
+
+    // Set by Cancel/Shutdown/park; the backend polls it (JobRunContext::stop).
+    std::atomic<bool> interrupt{false};
+    bool cancel_requested = false;  // GUARDED_BY mu_
+    bool park_requested = false;    // GUARDED_BY mu_: no workers; park after this try
+    // Owned by the pool thread that works on the job (on_thread), or idle.
+    std::unique_ptr<RolloutBackend> backend;
+    std::unique_ptr<Trainer> trainer;
+    TrainerState run_state;
+    bool started = false;      // backend, trainer and run_state are set up
+    int64_t seen_catalog = 0;  // GUARDED_BY mu_: catalog_version_ when its work began
+  };
+
+  // Pool thread body.
+  void TrainerLoop();
+  // Committer thread body: group commits, parked/unbound backstop.
+  void CommitterLoop();
+  // One unit of work on `job` (off mu_): bind, start, or one iteration.
+  void Work(const std::shared_ptr<LiveJob>& job);
+  void TryBind(const std::shared_ptr<LiveJob>& job);
+  // Sets up backend and trainer; error fails the job.
+  absl::Status StartTraining(const std::shared_ptr<LiveJob>& job);
+  // Why a kQueued job waits.
+  std::string QueuedReasonLocked(const LiveJob& job) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void RunOneIteration(const std::shared_ptr<LiveJob>& job);
+  // True when `status` (of an iteration or the final test) is the dispatcher
+  // giving up for want of workers: the job is then parked.
+  bool MaybePark(const std::shared_ptr<LiveJob>& job, const absl::Status& status);
+  // Finishes a job whose last iteration was published.
+  void FinishJob(const std::shared_ptr<LiveJob>& job);
+  // Marks the job FAILED (after committing what it published).
+  void FailJob(const std::shared_ptr<LiveJob>& job, const std::string& error);
+  // Releases the slot, drops the trainer, phase kDone, removes from live_.
+  void RetireLocked(const std::shared_ptr<LiveJob>& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Admits queued jobs in creation order while slots and memory allow.
+  void AdmitLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void EnqueueLocked(const std::shared_ptr<LiveJob>& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Bumps the job's state_version and collects its wakes into *wakes.
+  void ChangedLocked(LiveJob* job, std::vector<std::function<void()>>* wakes)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void CollectWakesLocked(LiveJob* job, std::vector<std::function<void()>>* wakes)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Sets the state in the store and in memory; wakes the watchers.
+  absl::Status SetState(const std::shared_ptr<LiveJob>& job, JobState state,
+                        const std::string& error);
+  // Commits one group: every live job's uncommitted published iterations.
+  absl::Status CommitRound();
   absl::StatusOr<int64_t> Admit(const JobSpec& spec) const;
-  // Waits until the environment of the stored job `stored` (unbound) is
-  // offered, binds its spec, checks the limits and stores it. OK with
-  // runtime->memory_bytes set; Cancelled when the job stops first; the
-  // binding's or the limits' error otherwise (the job then fails).
-  absl::Status BindWhenOffered(Runtime* runtime, StoredJob stored);
+  std::shared_ptr<LiveJob> NewLiveJob(const StoredJob& stored);
+  Job ToJobLocked(const LiveJob& job) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  static Job ToJob(const StoredJob& stored);
+  std::shared_ptr<LiveJob> FindLive(const std::string& id);
+  absl::StatusOr<WatchCursor::Step> NextEvent(WatchCursor* watch);
+  absl::StatusOr<WatchCursor::Step> NextStoredEvent(WatchCursor* watch);
+  void Unregister(WatchCursor* watch);
 
   JobStore* const store_;
   const RolloutBackendFactory backends_;
@@ -135,12 +305,25 @@ class JobManager {
   const JobManagerOptions options_;
 
   absl::Mutex mu_;
-  int64_t event_version_ ABSL_GUARDED_BY(mu_) = 0;
-  int64_t catalog_version_ ABSL_GUARDED_BY(mu_) = 0;  // NotifyEnvironmentsChanged calls
-  std::map<std::string, std::unique_ptr<Runtime>> runtimes_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, std::shared_ptr<LiveJob>> live_ ABSL_GUARDED_BY(mu_);
+  std::deque<std::shared_ptr<LiveJob>> run_queue_ ABSL_GUARDED_BY(mu_);
+  std::deque<std::shared_ptr<LiveJob>> admission_queue_ ABSL_GUARDED_BY(mu_);  // kQueued, FIFO
   bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
-  int running_jobs_ ABSL_GUARDED_BY(mu_) = 0;
-  int64_t reserved_bytes_ ABSL_GUARDED_BY(mu_) = 0;  // of the running jobs
+  int running_jobs_ ABSL_GUARDED_BY(mu_) = 0;        // admitted
+  int64_t reserved_bytes_ ABSL_GUARDED_BY(mu_) = 0;  // of the admitted jobs
+  int64_t catalog_version_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t uncommitted_ ABSL_GUARDED_BY(mu_) = 0;  // published, not committed, all jobs
+  // Flush protocol: a round collects under mu_ (rounds_started_++) and
+  // reports when done (rounds_done_++).
+  int64_t rounds_started_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t rounds_done_ ABSL_GUARDED_BY(mu_) = 0;
+  bool flush_requested_ ABSL_GUARDED_BY(mu_) = false;
+  absl::Status last_commit_error_ ABSL_GUARDED_BY(mu_);
+  std::vector<std::thread> pool_;
+  std::thread committer_;
+  absl::Mutex commit_mu_;         // one commit round at a time (committer, Flush, strict mode)
+  bool threads_started_ = false;  // GUARDED_BY mu_
+  void StartThreadsLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 };
 
 }  // namespace rpgpe

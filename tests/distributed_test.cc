@@ -12,8 +12,10 @@
 
 #include <chrono>
 #include <fstream>
+#include <iostream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <random>
 #include <sstream>
 #include <string>
 #include <thread>
@@ -335,6 +337,64 @@ TEST(CoordinatorCrash, SigkilledCoordinatorResumesWithIdenticalHistory) {
   for (size_t i = 0; i < after.size(); ++i) {
     EXPECT_EQ(after[i].SerializeAsString(), finished_history[i].SerializeAsString());
   }
+}
+
+// Durability by determinism: under group commit (a long interval, so that
+// many published iterations are not yet in the store) the coordinator is
+// SIGKILLed at random moments. Every record a client saw before a crash is
+// the record the job finally has, and the history equals `rpgpe local`.
+TEST(CoordinatorCrash, RandomSigkillsUnderGroupCommitNeverChangeASeenRecord) {
+  const std::string dir = MakeTempDir("rpgpe-gkill");
+  const std::vector<std::string> flags = MountainCarFlags(3000, 6);
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  Cluster cluster(dir, {"--commit-interval-ms", "300"});
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  std::mt19937 random(20261217);  // the kill moments; fixed so a failure reproduces
+  std::uniform_int_distribution<int> delay_ms(20, 400);
+  std::map<int64_t, v1::IterationRecord> seen;  // what a client was shown
+  int recomputed = 0;                           // restarts that went back
+  int kills = 0;
+  for (int kill = 0; kill < 5; ++kill) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(delay_ms(random)));
+    v1::GetJobRequest request;
+    request.set_job_id(id);
+    v1::Job job;
+    ASSERT_TRUE(Call(stub.get(), &v1::Coordinator::Stub::GetJob, request, &job).ok());
+    if (IsFinal(job)) break;
+    if (job.has_latest()) seen[job.latest().iteration()] = job.latest();
+    cluster.KillCoordinator(SIGKILL);
+    ++kills;
+    ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
+    stub = Connect(cluster.address());
+    v1::Job resumed;
+    ASSERT_TRUE(Call(stub.get(), &v1::Coordinator::Stub::GetJob, request, &resumed).ok());
+    recomputed += resumed.iteration() < job.iteration();
+    ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  }
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  const std::vector<v1::IterationRecord> history = History(stub.get(), id);
+  ExpectHistoryEqualsTrace(history, trace);
+  ASSERT_EQ(history.size(), 3000u);
+  EXPECT_FALSE(seen.empty());
+  for (const auto& [iteration, record] : seen) {
+    SCOPED_TRACE(iteration);
+    const v1::IterationRecord& final_record = history[iteration];
+    EXPECT_EQ(final_record.mean_return(), record.mean_return());
+    EXPECT_EQ(Doubles(final_record.returns()), Doubles(record.returns()));
+    EXPECT_EQ(final_record.lambda(), record.lambda());
+    EXPECT_EQ(final_record.direction_norm(), record.direction_norm());
+  }
+  // Not asserted (it depends on timing): how many restarts recomputed
+  // iterations that had been published but not committed.
+  std::cout << "restarts that recomputed published iterations: " << recomputed << " of " << kills
+            << std::endl;
 }
 
 }  // namespace

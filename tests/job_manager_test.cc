@@ -7,10 +7,12 @@
 #include <atomic>
 #include <chrono>
 #include <condition_variable>
+#include <filesystem>
 #include <memory>
 #include <mutex>
 #include <string>
 #include <thread>
+#include <utility>
 #include <vector>
 
 #include "absl/synchronization/mutex.h"
@@ -52,6 +54,8 @@ class ControlledBackend : public RolloutBackend {
     bool release ABSL_GUARDED_BY(mu) = false;
     absl::Status failure ABSL_GUARDED_BY(mu);          // returned for every batch when set
     bool throw_bad_alloc ABSL_GUARDED_BY(mu) = false;  // as an allocation that failed
+    // Every training batch evaluated, in order: (job id, iteration).
+    std::vector<std::pair<std::string, int64_t>> log ABSL_GUARDED_BY(mu);
 
     // Waits until a batch is held; false after kGenerous.
     bool WaitHeld() {
@@ -60,14 +64,15 @@ class ControlledBackend : public RolloutBackend {
     }
   };
 
-  ControlledBackend(Control* control, const std::atomic<bool>* stop)
-      : control_(control), stop_(stop), inner_(1) {}
+  ControlledBackend(Control* control, const std::atomic<bool>* stop, std::string job_id = "")
+      : control_(control), stop_(stop), job_id_(std::move(job_id)), inner_(1) {}
 
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override {
     {
       absl::MutexLock lock(&control_->mu);
       if (!control_->failure.ok()) return control_->failure;
       if (control_->throw_bad_alloc) throw std::bad_alloc();
+      if (batch.kind == SampleKind::kTrain) control_->log.emplace_back(job_id_, batch.iteration);
       if (batch.kind == SampleKind::kTrain && batch.iteration == control_->hold_iteration) {
         control_->held = true;
         auto released = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(control_->mu) {
@@ -84,6 +89,7 @@ class ControlledBackend : public RolloutBackend {
  private:
   Control* const control_;
   const std::atomic<bool>* const stop_;
+  const std::string job_id_;
   InProcessBackend inner_;
 };
 
@@ -199,7 +205,7 @@ class JobManagerTest : public ::testing::Test {
     return std::make_unique<JobManager>(
         store != nullptr ? store : store_.get(),
         [this](const JobRunContext& context) -> std::unique_ptr<RolloutBackend> {
-          return std::make_unique<ControlledBackend>(&control_, context.stop);
+          return std::make_unique<ControlledBackend>(&control_, context.stop, context.job_id);
         },
         &clock_, options);
   }
@@ -576,8 +582,9 @@ TEST_F(JobManagerTest, WatchersReadEachRecordOnceNotTheWholeHistoryPerIteration)
   for (std::thread& t : watchers) t.join();
   EXPECT_EQ(records_seen.load(), kWatchers * kIterations);
   // Re-reading the history on every wake-up would read about
-  // kIterations^2 / 2 records per watcher.
-  EXPECT_EQ(counting.records_read(), kWatchers * kIterations);
+  // kIterations^2 / 2 records per watcher; a watcher reads the store only
+  // for records older than what the manager keeps in memory, each once.
+  EXPECT_LE(counting.records_read(), kWatchers * kIterations);
 }
 
 // A catalog the test controls: lq is offered only once `offered` is set.
@@ -720,6 +727,205 @@ TEST_F(JobManagerTest, ARecoveredUnboundJobWaitsForItsEnvironmentAndIsNeverFaile
   WatchToEnd(*second, id);
   EXPECT_EQ(second->GetJob(id)->state, JobState::kSucceeded);
   ExpectSameRecords(*second->History(id), LocalRecords(LqRequest()));
+}
+
+// Fairness of the trainer pool, counted in iterations: with one trainer
+// thread, a short job submitted while a long one runs alternates with it,
+// one iteration each, so neither waits for the other to end.
+TEST_F(JobManagerTest, TheTrainerPoolRunsJobsRoundRobinOneIterationAtATime) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 3;
+  }
+  JobManagerOptions options;
+  options.trainer_threads = 1;
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  absl::StatusOr<std::string> long_job = jobs->Submit(LqRequest(40));
+  ASSERT_TRUE(long_job.ok()) << long_job.status();
+  ASSERT_TRUE(control_.WaitHeld());  // the long job holds the only thread in iteration 3
+  constexpr int kShort = 5;
+  absl::StatusOr<std::string> short_job = jobs->Submit(LqRequest(kShort));
+  ASSERT_TRUE(short_job.ok()) << short_job.status();
+  EXPECT_EQ(jobs->GetJob(*long_job)->iteration, 3);
+  EXPECT_EQ(jobs->GetJob(*short_job)->iteration, 0);
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.release = true;
+  }
+  WatchToEnd(*jobs, *short_job);
+  ASSERT_EQ(jobs->GetJob(*short_job)->state, JobState::kSucceeded);
+  WatchToEnd(*jobs, *long_job);
+  EXPECT_EQ(jobs->GetJob(*long_job)->state, JobState::kSucceeded);
+  // The run queue after the release is [short, long]: the long job
+  // completes its held iteration 3, then short 0, long 4, short 1, ...:
+  // the batches alternate while both run.
+  std::vector<std::pair<std::string, int64_t>> log;
+  {
+    absl::MutexLock lock(&control_.mu);
+    log = control_.log;
+  }
+  std::vector<std::pair<std::string, int64_t>> expected;
+  for (int64_t i = 0; i < 3; ++i) expected.emplace_back(*long_job, i);
+  expected.emplace_back(*long_job, 3);  // held, then released
+  for (int64_t i = 0; i < kShort; ++i) {
+    expected.emplace_back(*short_job, i);
+    expected.emplace_back(*long_job, 4 + i);
+  }
+  for (int64_t i = 4 + kShort; i < 40; ++i) expected.emplace_back(*long_job, i);
+  EXPECT_EQ(log, expected);
+  ExpectSameRecords(*jobs->History(*long_job), LocalRecords(LqRequest(40)));
+  ExpectSameRecords(*jobs->History(*short_job), LocalRecords(LqRequest(kShort)));
+}
+
+int ThreadCount() {
+  int n = 0;
+  for ([[maybe_unused]] const auto& entry :
+       std::filesystem::directory_iterator("/proc/self/task")) {
+    ++n;
+  }
+  return n;
+}
+
+// Pending jobs hold no thread: 300 queued jobs behind one running one add
+// the pool and the committer, not 300 threads.
+TEST_F(JobManagerTest, QueuedJobsHoldNoThread) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 0;
+  }
+  const int before = ThreadCount();
+  JobManagerOptions options;
+  options.max_running_jobs = 1;
+  options.trainer_threads = 2;
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  std::vector<std::string> ids;
+  for (int i = 0; i < 300; ++i) {
+    absl::StatusOr<std::string> id = jobs->Submit(LqRequest(2));
+    ASSERT_TRUE(id.ok()) << id.status();
+    ids.push_back(*id);
+  }
+  ASSERT_TRUE(control_.WaitHeld());
+  // The pool (2), the committer (1) and the running job's backend (an
+  // InProcessBackend(1): one thread); nothing per queued job.
+  EXPECT_LE(ThreadCount() - before, 2 + 1 + 1);
+  const Job queued = *jobs->GetJob(ids.back());
+  EXPECT_EQ(queued.state, JobState::kPending);
+  EXPECT_THAT(queued.reason, HasSubstr("waiting for a slot"));
+  absl::StatusOr<std::vector<JobSummary>> list = jobs->ListJobs();
+  ASSERT_TRUE(list.ok());
+  EXPECT_EQ(list->size(), 300u);
+}
+
+// Group commit: a published iteration is visible (status, watch) before it
+// is in the store; Shutdown commits what was published; a restart resumes
+// from there with the uninterrupted history. Strict mode commits first.
+TEST_F(JobManagerTest, GroupCommitPublishesFirstAndCommitsByShutdown) {
+  for (const int interval_ms : {60'000, 0}) {
+    SCOPED_TRACE(interval_ms);
+    SetUp();  // a fresh store
+    {
+      absl::MutexLock lock(&control_.mu);
+      control_.hold_iteration = 4;
+      control_.release = false;
+      control_.held = false;
+    }
+    JobManagerOptions options;
+    options.commit_interval_ms = interval_ms;
+    std::unique_ptr<JobManager> first = NewManager(options);
+    absl::StatusOr<std::string> id = first->Submit(LqRequest());
+    ASSERT_TRUE(id.ok()) << id.status();
+    ASSERT_TRUE(control_.WaitHeld());
+    EXPECT_EQ(first->GetJob(*id)->iteration, 4);
+    EXPECT_EQ(first->History(*id)->size(), 4u);
+    // 60 s group interval: nothing is committed yet; strict: everything.
+    EXPECT_EQ(store_->GetJob(*id)->iterations_done, interval_ms == 0 ? 4 : 0);
+    first->Shutdown();
+    EXPECT_EQ(store_->GetJob(*id)->iterations_done, 4);
+    first.reset();
+    {
+      absl::MutexLock lock(&control_.mu);
+      control_.hold_iteration = -1;
+    }
+    std::unique_ptr<JobManager> second = NewManager(options);
+    ASSERT_TRUE(second->Recover().ok());
+    WatchToEnd(*second, *id);
+    EXPECT_EQ(second->GetJob(*id)->state, JobState::kSucceeded);
+    ExpectSameRecords(*second->History(*id), LocalRecords(LqRequest()));
+    ExpectSameRecords(*store_->History(*id), LocalRecords(LqRequest()));
+  }
+}
+
+// Flush commits every published iteration (Cancel and the final states use
+// it, so that what a client saw is in the store before the job is final).
+TEST_F(JobManagerTest, FlushCommitsWhatWasPublished) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 3;
+  }
+  JobManagerOptions options;
+  options.commit_interval_ms = 60'000;
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  ASSERT_TRUE(control_.WaitHeld());
+  EXPECT_EQ(store_->GetJob(*id)->iterations_done, 0);
+  ASSERT_TRUE(jobs->Flush().ok());
+  EXPECT_EQ(store_->GetJob(*id)->iterations_done, 3);
+  ASSERT_TRUE(jobs->Cancel(*id).ok());
+  EXPECT_EQ(store_->GetJob(*id)->state, JobState::kCancelled);
+  EXPECT_EQ(store_->GetJob(*id)->iterations_done, 3);
+}
+
+// A watch starts where it is asked: with tail K at the last K records
+// published (of a running or a finished job), then follows.
+TEST_F(JobManagerTest, WatchWithTailStartsAtTheLastRecords) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 3;
+  }
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  ASSERT_TRUE(control_.WaitHeld());
+  auto records_of = [&](JobManager::WatchStart start, bool to_end) {
+    std::vector<int64_t> iterations;
+    absl::StatusOr<std::unique_ptr<JobManager::WatchCursor>> watch =
+        jobs->OpenWatch(*id, start, [] {});
+    EXPECT_TRUE(watch.ok()) << watch.status();
+    const auto deadline = std::chrono::steady_clock::now() + kGenerous;
+    while (std::chrono::steady_clock::now() < deadline) {
+      absl::StatusOr<JobManager::WatchCursor::Step> step = (*watch)->Next();
+      EXPECT_TRUE(step.ok()) << step.status();
+      if (!step.ok() || step->kind == JobManager::WatchCursor::Kind::kDone) break;
+      if (step->kind == JobManager::WatchCursor::Kind::kNothingYet) {
+        if (!to_end) break;
+        std::this_thread::sleep_for(std::chrono::milliseconds(5));
+        continue;
+      }
+      if (step->event.record.has_value()) iterations.push_back(step->event.record->iteration);
+    }
+    return iterations;
+  };
+  JobManager::WatchStart tail1;
+  tail1.tail = 1;
+  EXPECT_EQ(records_of(tail1, false), (std::vector<int64_t>{2}));
+  JobManager::WatchStart tail0;
+  tail0.tail = 0;
+  EXPECT_EQ(records_of(tail0, false), (std::vector<int64_t>{}));
+  JobManager::WatchStart from1;
+  from1.from_iteration = 1;
+  EXPECT_EQ(records_of(from1, false), (std::vector<int64_t>{1, 2}));
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.release = true;
+  }
+  WatchToEnd(*jobs, *id);
+  JobManager::WatchStart tail2;
+  tail2.tail = 2;
+  EXPECT_EQ(records_of(tail2, true), (std::vector<int64_t>{4, 5}));
+  JobManager::WatchStart tail99;
+  tail99.tail = 99;
+  EXPECT_EQ(records_of(tail99, true), (std::vector<int64_t>{0, 1, 2, 3, 4, 5}));
 }
 
 }  // namespace

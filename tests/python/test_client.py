@@ -161,6 +161,11 @@ def test_lq_job_history_equals_cli_history_and_local_run(lq_cluster: Cluster,
     replay = list(client.watch(job_id, from_iteration=4))
     assert [r.iteration for r in replay] == [4, 5]
     assert dataclass_equal(replay[1], history.records[5])
+    # With tail, from the last records published.
+    assert [r.iteration for r in client.watch(job_id, tail=2)] == [4, 5]
+    assert [r.iteration for r in client.watch(job_id, tail=0)] == []
+    with pytest.raises(rpgpe.InvalidArgumentError, match="tail"):
+        list(client.watch(job_id, tail=-1))
     assert client.wait(job_id).state == "succeeded"
 
 

@@ -836,17 +836,23 @@ class Client:
         response = self._call(self._stub.ListEnvironments, pb.ListEnvironmentsRequest())
         return [EnvironmentOffer.from_proto(o) for o in response.offers]
 
-    def watch(self, job_id: str, from_iteration: int = 0, *, max_seconds: float = 86400,
+    def watch(self, job_id: str, from_iteration: int = 0, *, tail: Optional[int] = None,
+              max_seconds: float = 86400,
               reconnect_seconds: float = 30) -> Generator[IterationRecord, None, Job]:
         """Yields the job's iteration records from `from_iteration` on as they arrive, until
         the job reaches a final state; the generator's return value (StopIteration.value)
-        is the job then. Like `rpgpe watch`: when the coordinator goes away (a restart),
+        is the job then. With `tail` (>= 0), the watch starts at the later of
+        `from_iteration` and the last `tail` records published (`rpgpe watch` starts with
+        tail=1). Like `rpgpe watch`: when the coordinator goes away (a restart),
         it reconnects for up to `reconnect_seconds` and resumes from the next record
         (UnavailableError after that); the whole watch gives up after `max_seconds`
         (RpgpeError with code DEADLINE_EXCEEDED).
         A failed or cancelled job ends the generator normally: check the state.
         """
         next_iteration = int(from_iteration)
+        if tail is not None and int(tail) < 0:
+            raise _invalid(f"tail: must be >= 0, got {tail}")
+        start_tail: Optional[int] = None if tail is None else int(tail)
         last_job: Optional[Job] = None
         unavailable_since: Optional[float] = None
         deadline = time.monotonic() + max_seconds
@@ -856,12 +862,15 @@ class Client:
                 raise RpgpeError(grpc.StatusCode.DEADLINE_EXCEEDED,
                                  f"watch of {job_id}: not final after {max_seconds} s "
                                  "(max_seconds)")
-            call = self._stub.WatchJob(
-                pb.WatchJobRequest(job_id=job_id, from_iteration=next_iteration),
-                timeout=remaining, metadata=self._metadata, wait_for_ready=False)
+            request = pb.WatchJobRequest(job_id=job_id, from_iteration=next_iteration)
+            if start_tail is not None:
+                request.tail = start_tail
+            call = self._stub.WatchJob(request, timeout=remaining, metadata=self._metadata,
+                                       wait_for_ready=False)
             try:
                 for event in call:
                     unavailable_since = None
+                    start_tail = None  # a reconnection resumes after the last record seen
                     last_job = Job.from_proto(event.job)
                     if event.HasField("record"):
                         record = IterationRecord.from_proto(event.record)
