@@ -438,7 +438,7 @@ absl::Status JobManager::Watch(const std::string& id, int64_t from_iteration,
     if (stored->iterations_done > next) {
       // Only the records this watcher has not seen: O(1) per new iteration.
       absl::StatusOr<std::vector<IterationRecord>> history =
-          store_->HistoryRange(id, next, stored->iterations_done);
+          store_->HistoryRange(id, next, stored->iterations_done, RecordFields::kAll);
       if (!history.ok()) return history.status();
       Job snapshot = ToJob(*stored);
       snapshot.latest.reset();
@@ -482,6 +482,19 @@ void JobManager::Shutdown() {
   for (auto& [id, runtime] : runtimes) {
     if (runtime->thread.joinable()) runtime->thread.join();
   }
+}
+
+absl::StatusOr<std::vector<IterationRecord>> JobManager::HistoryPage(const std::string& id,
+                                                                     int64_t from,
+                                                                     int64_t max_records,
+                                                                     RecordFields fields) {
+  if (from < 0 || max_records < 0) {
+    return absl::InvalidArgumentError(absl::StrCat("history page of job ", id, ": from (", from,
+                                                   ") and max_records (", max_records,
+                                                   ") must be >= 0"));
+  }
+  const int64_t to = from > INT64_MAX - max_records ? INT64_MAX : from + max_records;
+  return store_->HistoryRange(id, from, to, fields);
 }
 
 }  // namespace rpgpe

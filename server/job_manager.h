@@ -141,6 +141,14 @@ class JobManager {
   bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
   int running_jobs_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t reserved_bytes_ ABSL_GUARDED_BY(mu_) = 0;  // of the running jobs
+
+ public:
+  // At most `max_records` committed records of job `id` from iteration
+  // `from` on, in order, with `fields` (the store's HistoryRange, read
+  // through its read-only connection). NotFound for an unknown id.
+  absl::StatusOr<std::vector<IterationRecord>> HistoryPage(const std::string& id, int64_t from,
+                                                           int64_t max_records,
+                                                           RecordFields fields);
 };
 
 }  // namespace rpgpe

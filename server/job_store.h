@@ -1,16 +1,25 @@
-// Durable job store: job specs, states, and every completed iteration.
+// Durable job store: job specs, states, every completed iteration's record
+// and one checkpoint per job.
 //
-// The coordinator commits each iteration (its record and the trainer state
-// to continue from) in one transaction, so after a crash a running job
-// resumes from its last committed iteration. SqliteJobStore keeps everything
-// in one SQLite database in WAL mode with synchronous=FULL: what a call
-// reported committed survives SIGKILL and power loss.
+// The coordinator commits iterations (their records and the trainer state
+// to continue from after the last) in one transaction, possibly for several
+// jobs at once (CommitIterations), so after a crash a running job resumes
+// from its last committed iteration. A record's d-sized vectors (before,
+// after, direction) are kept only when the record carries them (the job's
+// record-vector policy decides: StripUnrecordedVectors in common/job_spec.h).
+// SqliteJobStore keeps everything in one SQLite database in WAL mode with
+// synchronous=FULL: what a call reported committed survives SIGKILL and
+// power loss.
 //
-// Thread safety: all methods may be called concurrently.
+// Thread safety: all methods may be called concurrently. On a file
+// database the reads (GetJob, ListJobs, History, HistoryRange,
+// UnfinishedJobIds) use a read-only connection of their own: they never
+// wait for a write transaction or its fsync.
 #ifndef RPGPE_SERVER_JOB_STORE_H_
 #define RPGPE_SERVER_JOB_STORE_H_
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -38,6 +47,20 @@ struct StoredJob {
   int64_t updated_unix_ms = 0;
 };
 
+// One job's part of a group commit: records consecutive from the job's
+// iterations_done, and the state to continue from after the last
+// (next.iteration == records.back().iteration + 1).
+struct IterationBatch {
+  std::string job_id;
+  std::vector<IterationRecord> records;  // a record's before/after/direction empty = not recorded
+  TrainerState next;
+};
+
+// Which fields of the records a history read returns: kAll, or kScalars
+// (everything but the d-sized vectors before, after and direction, which
+// are then not read from the database at all).
+enum class RecordFields { kAll, kScalars };
+
 class JobStore {
  public:
   virtual ~JobStore() = default;
@@ -54,12 +77,21 @@ class JobStore {
   virtual absl::Status BindSpec(const std::string& id, const JobSpec& spec, const std::string& name,
                                 int64_t now_unix_ms) = 0;
   // Commits iteration record.iteration and the state to continue from, in
-  // one transaction. FailedPrecondition unless record.iteration equals the
-  // job's iterations_done (no gaps, no duplicates) and the job is not final;
+  // one transaction (a CommitIterations of one batch of one record).
+  // FailedPrecondition unless record.iteration equals the job's
+  // iterations_done (no gaps, no duplicates) and the job is not final;
   // InvalidArgument unless next.iteration == record.iteration + 1.
   // NotFound for an unknown id.
   virtual absl::Status CommitIteration(const std::string& id, const IterationRecord& record,
                                        const TrainerState& next, int64_t now_unix_ms) = 0;
+
+  // Commits every batch in ONE transaction: all or nothing. Per job, the
+  // same preconditions as CommitIteration (FailedPrecondition naming the job
+  // for a gap/duplicate or a final job; InvalidArgument for a bad `next` or
+  // a batch without records; NotFound). A job may appear in several batches;
+  // they apply in list order. An empty list is OK and writes nothing.
+  virtual absl::Status CommitIterations(const std::vector<IterationBatch>& batches,
+                                        int64_t now_unix_ms) = 0;
 
   // Sets the state (and error text, for FAILED). FailedPrecondition when the
   // job is already in a final state (SUCCEEDED, FAILED, CANCELLED).
@@ -73,25 +105,38 @@ class JobStore {
 
   // NotFound for an unknown id.
   virtual absl::StatusOr<StoredJob> GetJob(const std::string& id) = 0;
-  // Every job, in creation order, without history.
+  // Every job, in creation order, without history. The latest record
+  // carries its vectors when they were recorded.
   virtual absl::StatusOr<std::vector<StoredJob>> ListJobs() = 0;
-  // The committed records of a job in iteration order. NotFound for an unknown id.
+  // The committed records of a job in iteration order, every field (vectors
+  // empty where they were not recorded). NotFound for an unknown id.
   virtual absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) = 0;
   // The committed records with iteration in [from, to), in order (fewer
-  // when fewer are committed). NotFound for an unknown id.
+  // when fewer are committed), with `fields`. NotFound for an unknown id.
   virtual absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id,
-                                                                    int64_t from, int64_t to) = 0;
+                                                                    int64_t from, int64_t to,
+                                                                    RecordFields fields) = 0;
   // The ids of every job not in a final state, in creation order, read
   // without decoding anything else (so one damaged job cannot hide the
   // others from recovery).
   virtual absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() = 0;
 };
 
+struct SqliteJobStoreOptions {
+  // Test seam: called inside every CommitIterations write transaction, with
+  // the write lock held, just before COMMIT.
+  std::function<void()> inside_write_for_testing;
+};
+
 // Opens (creating if needed) the database at `path` (":memory:" for a
-// private in-memory store, as tests use). Unavailable when the file cannot
-// be opened; FailedPrecondition when it can only be read; DataLoss when it
-// is not an rpgpe database. One coordinator per file: see store_lock.h.
-absl::StatusOr<std::unique_ptr<JobStore>> OpenSqliteJobStore(const std::string& path);
+// private in-memory store, as tests use; it has one connection, which reads
+// share with writes). A file of schema version 1 is migrated to the current
+// version in place, in one transaction. Unavailable when the file cannot be
+// opened; FailedPrecondition when it can only be read or has an unknown
+// schema version; DataLoss when it is not an rpgpe database. One
+// coordinator per file: see store_lock.h.
+absl::StatusOr<std::unique_ptr<JobStore>> OpenSqliteJobStore(const std::string& path,
+                                                             SqliteJobStoreOptions options = {});
 
 }  // namespace rpgpe
 

@@ -155,6 +155,9 @@ class CountingStore : public JobStore {
                                const TrainerState& next, int64_t now) override {
     return inner_->CommitIteration(id, record, next, now);
   }
+  absl::Status CommitIterations(const std::vector<IterationBatch>& batches, int64_t now) override {
+    return inner_->CommitIterations(batches, now);
+  }
   absl::Status SetState(const std::string& id, JobState state, const std::string& error,
                         int64_t now) override {
     return inner_->SetState(id, state, error, now);
@@ -168,8 +171,9 @@ class CountingStore : public JobStore {
     return Count(inner_->History(id));
   }
   absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id, int64_t from,
-                                                            int64_t to) override {
-    return Count(inner_->HistoryRange(id, from, to));
+                                                            int64_t to,
+                                                            RecordFields fields) override {
+    return Count(inner_->HistoryRange(id, from, to, fields));
   }
   absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() override {
     return inner_->UnfinishedJobIds();

@@ -21,8 +21,10 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/escaping.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/synchronization/notification.h"
 #include "common/names.h"
 #include "gmock/gmock.h"
 #include "google/protobuf/util/message_differencer.h"
@@ -732,7 +734,7 @@ TEST_F(JobStoreTest, WalModeIsOn) {
   ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
   RawDb raw(path_);
   EXPECT_EQ(raw.QueryText("PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "1");
+  EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "2");
   EXPECT_NE(raw.QueryText("PRAGMA application_id"), "0");
   EXPECT_EQ(raw.QueryText("SELECT count(*) FROM jobs"), "1");
 }
@@ -844,6 +846,344 @@ TEST_F(JobStoreTest, FailedCommitWritesNothing) {
   raw.Exec("DROP TRIGGER inject");
   CommitRange(*store, *id, 2, 3);
   ExpectCommitted(*store, *id, 3);
+}
+
+// Record i without its d-sized vectors (what a policy that does not record
+// iteration i commits, and what a kScalars read returns).
+IterationRecord Scalars(int64_t i) {
+  IterationRecord record = Record(i);
+  record.before = SearchDistribution();
+  record.after = SearchDistribution();
+  record.direction = Eigen::VectorXd();
+  return record;
+}
+
+// Record i with a direction too (every d-sized field set).
+IterationRecord FullRecord(int64_t i) {
+  IterationRecord record = Record(i);
+  record.direction = Eigen::Vector2d(0.125 * i, -1.0 - i);
+  return record;
+}
+
+IterationBatch Batch(const std::string& id, int64_t begin, int64_t end) {
+  IterationBatch batch;
+  batch.job_id = id;
+  for (int64_t i = begin; i < end; ++i) batch.records.push_back(Record(i));
+  batch.next = State(end - 1);
+  return batch;
+}
+
+TEST_F(JobStoreTest, GroupCommitAcrossJobsCommitsAll) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  for (int k = 0; k < 3; ++k) ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
+  CommitRange(*store, "j-2", 0, 2);
+  ASSERT_TRUE(store->CommitIterations({}, 5).ok());  // empty: nothing written
+  ASSERT_TRUE(
+      store->CommitIterations({Batch("j-1", 0, 3), Batch("j-2", 2, 4), Batch("j-3", 0, 1)}, 77)
+          .ok());
+  ExpectCommitted(*store, "j-1", 3);
+  ExpectCommitted(*store, "j-2", 4);
+  ExpectCommitted(*store, "j-3", 1);
+  for (const char* id : {"j-1", "j-2", "j-3"}) {
+    absl::StatusOr<StoredJob> job = store->GetJob(id);
+    ASSERT_TRUE(job.ok()) << job.status();
+    EXPECT_EQ(job->updated_unix_ms, 77) << id;
+  }
+  // Two batches of one job apply in order.
+  ASSERT_TRUE(store->CommitIterations({Batch("j-3", 1, 2), Batch("j-3", 2, 5)}, 78).ok());
+  ExpectCommitted(*store, "j-3", 5);
+  EXPECT_EQ(RawDb(path_).QueryText("SELECT count(*) FROM iterations"), "12");
+}
+
+TEST_F(JobStoreTest, GroupCommitWithOneBadBatchWritesNothing) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  for (int k = 0; k < 4; ++k) ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
+  CommitRange(*store, "j-2", 0, 2);
+  ASSERT_TRUE(store->SetState("j-4", JobState::kCancelled, "", 1).ok());
+  absl::StatusOr<std::vector<StoredJob>> before = store->ListJobs();
+  ASSERT_TRUE(before.ok()) << before.status();
+
+  struct Case {
+    std::vector<IterationBatch> bad;  // the last batch is the bad one
+    absl::StatusCode code;
+    std::string message;
+  };
+  IterationBatch bad_next = Batch("j-3", 0, 2);
+  bad_next.next = State(5);
+  IterationBatch gap_inside = Batch("j-3", 0, 1);
+  gap_inside.records.push_back(Record(2));
+  gap_inside.next = State(2);
+  IterationBatch no_records;
+  no_records.job_id = "j-3";
+  no_records.next = State(0);
+  const std::vector<Case> cases = {
+      {{Batch("j-1", 0, 2), Batch("j-2", 3, 4)},
+       absl::StatusCode::kFailedPrecondition,
+       "job j-2: iteration 3 committed out of order, expected 2"},
+      {{Batch("j-1", 0, 2), Batch("j-2", 1, 3)},
+       absl::StatusCode::kFailedPrecondition,
+       "job j-2: iteration 1 committed out of order, expected 2"},
+      {{Batch("j-1", 0, 2), gap_inside},
+       absl::StatusCode::kFailedPrecondition,
+       "job j-3: iteration 2 committed out of order, expected 1"},
+      {{Batch("j-1", 0, 2), Batch("j-2", 2, 3), Batch("j-4", 0, 1)},
+       absl::StatusCode::kFailedPrecondition,
+       "job j-4 is cancelled; cannot commit iteration 0"},
+      {{Batch("j-1", 0, 2), Batch("j-9", 0, 1)},
+       absl::StatusCode::kNotFound,
+       "job 'j-9' not found"},
+      {{Batch("j-1", 0, 2), bad_next},
+       absl::StatusCode::kInvalidArgument,
+       "job j-3: the state after iteration 1 must continue at iteration 2, not 6"},
+      {{Batch("j-1", 0, 2), no_records},
+       absl::StatusCode::kInvalidArgument,
+       "job j-3: a batch of the group commit has no records"},
+  };
+  for (const Case& c : cases) {
+    absl::Status s = store->CommitIterations(c.bad, 99);
+    EXPECT_THAT(s, StatusIs(c.code)) << c.message;
+    EXPECT_EQ(s.message(), c.message);
+    absl::StatusOr<std::vector<StoredJob>> after = store->ListJobs();
+    ASSERT_TRUE(after.ok()) << after.status();
+    ASSERT_EQ(after->size(), before->size());
+    for (size_t k = 0; k < before->size(); ++k) ExpectSameJob((*after)[k], (*before)[k]);
+    EXPECT_EQ(RawDb(path_).QueryText("SELECT count(*) FROM iterations"), "2") << c.message;
+  }
+  ExpectCommitted(*store, "j-1", 0);
+  ExpectCommitted(*store, "j-2", 2);
+}
+
+// A record without vectors is stored with vectors NULL and comes back
+// without them; kScalars does not read the vectors column at all (a
+// damaged vectors blob does not disturb it, while kAll reports it).
+TEST_F(JobStoreTest, VectorsAreStoredApartAndScalarsReadsSkipThem) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 0);
+  ASSERT_TRUE(id.ok()) << id.status();
+  // Iterations 0 and 2 recorded with every vector, 1 and 3 without.
+  for (int64_t i = 0; i < 4; ++i) {
+    const IterationRecord record = i % 2 == 0 ? FullRecord(i) : Scalars(i);
+    ASSERT_TRUE(store->CommitIteration(*id, record, State(i), i).ok()) << i;
+  }
+  RawDb raw(path_);
+  EXPECT_EQ(raw.QueryText("SELECT group_concat(iteration) FROM iterations WHERE vectors IS NULL"),
+            "1,3");
+
+  absl::StatusOr<std::vector<IterationRecord>> all = store->History(*id);
+  ASSERT_TRUE(all.ok()) << all.status();
+  EXPECT_THAT(*all, ElementsAre(Equals(FullRecord(0)), Equals(Scalars(1)), Equals(FullRecord(2)),
+                                Equals(Scalars(3))));
+  absl::StatusOr<std::vector<IterationRecord>> range =
+      store->HistoryRange(*id, 1, 3, RecordFields::kAll);
+  ASSERT_TRUE(range.ok()) << range.status();
+  EXPECT_THAT(*range, ElementsAre(Equals(Scalars(1)), Equals(FullRecord(2))));
+  absl::StatusOr<std::vector<IterationRecord>> scalars =
+      store->HistoryRange(*id, 0, 10, RecordFields::kScalars);
+  ASSERT_TRUE(scalars.ok()) << scalars.status();
+  EXPECT_THAT(*scalars, ElementsAre(Equals(Scalars(0)), Equals(Scalars(1)), Equals(Scalars(2)),
+                                    Equals(Scalars(3))));
+  // The latest record of GetJob carries its vectors.
+  absl::StatusOr<StoredJob> job = store->GetJob(*id);
+  ASSERT_TRUE(job.ok()) << job.status();
+  ASSERT_TRUE(job->latest.has_value());
+  EXPECT_THAT(*job->latest, Equals(Scalars(3)));
+
+  raw.Exec("UPDATE iterations SET vectors = x'ffffff' WHERE iteration = 2");
+  scalars = store->HistoryRange(*id, 0, 10, RecordFields::kScalars);
+  ASSERT_TRUE(scalars.ok()) << scalars.status();
+  EXPECT_THAT(*scalars, SizeIs(4));
+  absl::StatusOr<std::vector<IterationRecord>> damaged =
+      store->HistoryRange(*id, 0, 10, RecordFields::kAll);
+  EXPECT_THAT(damaged.status(), StatusIs(absl::StatusCode::kDataLoss));
+  EXPECT_THAT(damaged.status().message(), HasSubstr("iterations.vectors (iteration 2)"));
+}
+
+// The schema of version 1, as that version of the store created it.
+constexpr const char* kVersion1Schema = R"sql(
+PRAGMA application_id=1380992837;  -- "RPGE"
+PRAGMA user_version=1;
+CREATE TABLE meta(key TEXT PRIMARY KEY NOT NULL, value INTEGER NOT NULL);
+CREATE TABLE jobs(
+  id TEXT PRIMARY KEY NOT NULL,
+  seq INTEGER NOT NULL UNIQUE,
+  spec BLOB NOT NULL,
+  state INTEGER NOT NULL,
+  error TEXT NOT NULL DEFAULT '',
+  iterations_done INTEGER NOT NULL DEFAULT 0,
+  checkpoint BLOB,
+  result BLOB,
+  created_ms INTEGER NOT NULL,
+  updated_ms INTEGER NOT NULL
+);
+CREATE TABLE iterations(
+  job_id TEXT NOT NULL REFERENCES jobs(id) ON DELETE CASCADE,
+  iteration INTEGER NOT NULL,
+  record BLOB NOT NULL,
+  state BLOB NOT NULL,
+  PRIMARY KEY(job_id, iteration)
+) WITHOUT ROWID;
+INSERT INTO meta(key, value) VALUES('next_job_seq', 4);
+)sql";
+
+std::string Hex(const google::protobuf::Message& message) {
+  return absl::StrCat("x'", absl::BytesToHexString(message.SerializeAsString()), "'");
+}
+
+// A version-1 file (written by hand from the version-1 schema: whole
+// records, a state per iteration) opens migrated: same jobs, same
+// histories, the per-iteration states gone, and commits continue.
+TEST_F(JobStoreTest, Version1FileIsMigratedInPlace) {
+  {
+    RawDb raw(path_);
+    raw.Exec(kVersion1Schema);
+    // j-1: 3 iterations, running; j-2: none, pending; j-3: 2, succeeded.
+    const int64_t done[] = {3, 0, 2};
+    const int states[] = {3, 1, 4};
+    for (int k = 0; k < 3; ++k) {
+      const std::string id = absl::StrCat("j-", k + 1);
+      raw.Exec(absl::StrCat(
+          "INSERT INTO jobs VALUES('", id, "', ", k + 1, ", ",
+          Hex(JobSpecToProto(Spec(absl::StrCat("job", k)), absl::StrCat("job", k))), ", ",
+          states[k], ", '', ", done[k], ", ", done[k] > 0 ? Hex(Wire(State(done[k] - 1))) : "NULL",
+          ", ", k == 2 ? Hex(Wire(Result({1.0}, {2.0}, -3.0, 2))) : "NULL", ", ", 10 * k, ", ",
+          10 * k + 5, ")"));
+      for (int64_t i = 0; i < done[k]; ++i) {
+        raw.Exec(absl::StrCat("INSERT INTO iterations VALUES('", id, "', ", i, ", ",
+                              Hex(Wire(i == 1 ? Scalars(i) : FullRecord(i))), ", ",
+                              Hex(Wire(State(i))), ")"));
+      }
+    }
+  }
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  {
+    RawDb raw(path_);
+    EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "2");
+    EXPECT_EQ(raw.QueryText("SELECT group_concat(name) FROM pragma_table_info('iterations')"),
+              "job_id,iteration,record,vectors");
+    EXPECT_EQ(raw.QueryText("SELECT count(*) FROM iterations"), "5");
+    EXPECT_EQ(raw.QueryText("SELECT count(*) FROM iterations WHERE vectors IS NULL"), "2");
+    EXPECT_EQ(raw.QueryText("PRAGMA integrity_check"), "ok");
+  }
+  const int64_t done[] = {3, 0, 2};
+  absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  ASSERT_THAT(*jobs, SizeIs(3));
+  for (int k = 0; k < 3; ++k) {
+    const std::string id = absl::StrCat("j-", k + 1);
+    const StoredJob& job = (*jobs)[k];
+    EXPECT_EQ(job.id, id);
+    EXPECT_EQ(job.name, absl::StrCat("job", k));
+    EXPECT_THAT(job.spec, Equals(Spec(absl::StrCat("job", k))));
+    EXPECT_EQ(job.iterations_done, done[k]);
+    EXPECT_EQ(job.created_unix_ms, 10 * k);
+    EXPECT_EQ(job.updated_unix_ms, 10 * k + 5);
+    if (done[k] > 0) {
+      ASSERT_TRUE(job.checkpoint.has_value());
+      EXPECT_THAT(*job.checkpoint, Equals(State(done[k] - 1)));
+    }
+    absl::StatusOr<std::vector<IterationRecord>> history = store->History(id);
+    ASSERT_TRUE(history.ok()) << history.status();
+    ASSERT_EQ(static_cast<int64_t>(history->size()), done[k]);
+    for (int64_t i = 0; i < done[k]; ++i) {
+      EXPECT_THAT((*history)[i], Equals(i == 1 ? Scalars(i) : FullRecord(i))) << id << " " << i;
+    }
+  }
+  EXPECT_EQ((*jobs)[0].state, JobState::kRunning);
+  EXPECT_EQ((*jobs)[2].state, JobState::kSucceeded);
+  ASSERT_TRUE((*jobs)[2].result.has_value());
+  EXPECT_THAT(*(*jobs)[2].result, Equals(Result({1.0}, {2.0}, -3.0, 2)));
+  CommitRange(*store, "j-1", 3, 4);
+  absl::StatusOr<std::string> next = store->CreateJob(Spec("x"), "x", 0);
+  ASSERT_TRUE(next.ok()) << next.status();
+  EXPECT_EQ(*next, "j-4");
+  // Reopening a migrated file changes nothing.
+  store = Open();
+  ASSERT_NE(store, nullptr);
+  absl::StatusOr<std::vector<IterationRecord>> history = store->History("j-1");
+  ASSERT_TRUE(history.ok()) << history.status();
+  EXPECT_THAT(*history, SizeIs(4));
+}
+
+// A version-1 file whose record does not parse is not migrated: DataLoss
+// naming the job and iteration, and the file stays version 1, untouched.
+TEST_F(JobStoreTest, DamagedVersion1FileIsNotMigrated) {
+  {
+    RawDb raw(path_);
+    raw.Exec(kVersion1Schema);
+    raw.Exec(absl::StrCat("INSERT INTO jobs VALUES('j-1', 1, ", Hex(JobSpecToProto(Spec("a"))),
+                          ", 3, '', 2, ", Hex(Wire(State(1))), ", NULL, 0, 0)"));
+    raw.Exec(absl::StrCat("INSERT INTO iterations VALUES('j-1', 0, ", Hex(Wire(Record(0))), ", ",
+                          Hex(Wire(State(0))), ")"));
+    raw.Exec(absl::StrCat("INSERT INTO iterations VALUES('j-1', 1, x'ffffff', ",
+                          Hex(Wire(State(1))), ")"));
+  }
+  absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+  EXPECT_THAT(store.status(), StatusIs(absl::StatusCode::kDataLoss));
+  EXPECT_THAT(store.status().message(), HasSubstr("job j-1"));
+  EXPECT_THAT(store.status().message(), HasSubstr("iteration 1"));
+  RawDb raw(path_);
+  EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "1");
+  EXPECT_EQ(raw.QueryText("SELECT group_concat(name) FROM pragma_table_info('iterations')"),
+            "job_id,iteration,record,state");
+  EXPECT_EQ(raw.QueryText("SELECT count(*) FROM sqlite_schema WHERE name = 'iterations_v2'"), "0");
+}
+
+// Reads go through their own connection: while a CommitIterations holds
+// the store's write transaction open (its test hook blocks inside it, after
+// the rows are written and before COMMIT), GetJob, ListJobs, History and
+// UnfinishedJobIds on another thread return, and see the last committed
+// snapshot. With one shared connection they would wait for the writer's
+// lock and this test would never finish.
+TEST_F(JobStoreTest, ReadsDoNotWaitForAnOpenWriteTransaction) {
+  absl::Notification inside, release;
+  SqliteJobStoreOptions options;
+  std::atomic<bool> block{false};
+  options.inside_write_for_testing = [&] {
+    if (!block.load()) return;
+    inside.Notify();
+    release.WaitForNotification();
+  };
+  absl::StatusOr<std::unique_ptr<JobStore>> opened = OpenSqliteJobStore(path_, options);
+  ASSERT_TRUE(opened.ok()) << opened.status();
+  JobStore& store = **opened;
+  ASSERT_TRUE(store.CreateJob(Spec("a"), "a", 0).ok());
+  CommitRange(store, "j-1", 0, 2);
+
+  block = true;
+  std::thread writer([&] { EXPECT_TRUE(store.CommitIterations({Batch("j-1", 2, 5)}, 9).ok()); });
+  inside.WaitForNotification();
+  // The write lock is provably held: another connection cannot take it.
+  {
+    sqlite3* other = nullptr;
+    ASSERT_EQ(sqlite3_open_v2(path_.c_str(), &other, SQLITE_OPEN_READWRITE, nullptr), SQLITE_OK);
+    EXPECT_EQ(sqlite3_exec(other, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr), SQLITE_BUSY);
+    sqlite3_close_v2(other);
+  }
+  absl::StatusOr<StoredJob> job = store.GetJob("j-1");
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->iterations_done, 2);
+  absl::StatusOr<std::vector<StoredJob>> jobs = store.ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  EXPECT_THAT(*jobs, SizeIs(1));
+  absl::StatusOr<std::vector<IterationRecord>> history = store.History("j-1");
+  ASSERT_TRUE(history.ok()) << history.status();
+  EXPECT_THAT(*history, ElementsAre(Equals(Record(0)), Equals(Record(1))));
+  absl::StatusOr<std::vector<IterationRecord>> range =
+      store.HistoryRange("j-1", 0, 10, RecordFields::kScalars);
+  ASSERT_TRUE(range.ok()) << range.status();
+  EXPECT_THAT(*range, SizeIs(2));
+  absl::StatusOr<std::vector<std::string>> unfinished = store.UnfinishedJobIds();
+  ASSERT_TRUE(unfinished.ok()) << unfinished.status();
+  EXPECT_THAT(*unfinished, ElementsAre("j-1"));
+  release.Notify();
+  writer.join();
+  block = false;
+  // Once committed, the reader sees the new snapshot.
+  ExpectCommitted(store, "j-1", 5);
 }
 
 }  // namespace
