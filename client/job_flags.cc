@@ -15,6 +15,8 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "common/environment.h"
+#include "common/job_spec.h"
+#include "common/names.h"
 #include "proto/convert.h"
 
 namespace rpgpe {
@@ -188,6 +190,11 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
     Add(app, "--tau-floor", "T", "lower bound of every tau_i (default 0.01)");
     Add(app, "--test-episodes", "E", "episodes of the final test return (default 100)");
     Add(app, "--test-interval", "K", "also test every K iterations (default 0: only at the end)");
+    Add(app, "--record-vectors", "all|none|every:K",
+        absl::StrCat("which iterations keep their d-sized vectors (eta, tau before and after, "
+                     "direction) in the history; every:K keeps 0, K, 2K, ... and the last "
+                     "(default: all when d <= ",
+                     kRecordVectorsAutoMaxDimension, ", none above)"));
     Add(app, "--eta-init", "KIND", "normal (default, N(0, I) from the seed) or zero");
     Add(app, "--initial-eta", "V1,V2,...", "initial eta (d entries)");
     Add(app, "--initial-tau", "X|V1,V2,...", "initial tau: every tau_i, or d entries");
@@ -334,6 +341,14 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
         std::pair{"--test-episodes", &v1::JobSpec::set_test_episodes},
         std::pair{"--test-interval", &v1::JobSpec::set_test_interval}}) {
     if (absl::Status s = set_int32(flag, &proto, setter); !s.ok()) return s;
+  }
+  if (std::optional<std::string> v = Value("--record-vectors")) {
+    if (absl::StatusOr<RecordVectors> policy = ParseRecordVectors(*v); !policy.ok() || v->empty()) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          "--record-vectors: must be all, none, every:K (K an integer >= 1) or auto, got ",
+          QuoteForMessage(*v)));
+    }
+    proto.set_record_vectors(*v);
   }
 
   v1::LambdaSchedule* lambda = proto.mutable_lambda();

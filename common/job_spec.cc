@@ -1,11 +1,15 @@
 #include "common/job_spec.h"
 
+#include <algorithm>
 #include <cmath>
 
+#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/strip.h"
 #include "common/environment.h"
 #include "common/names.h"
 #include "common/policy.h"
+#include "common/trainer.h"
 
 namespace rpgpe {
 namespace {
@@ -153,6 +157,9 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r, const EnvironmentInf
       r.initial_tau_vector.data(), static_cast<Eigen::Index>(r.initial_tau_vector.size()));
   if (r.test_episodes) spec.test_episodes = *r.test_episodes;
   if (r.test_interval) spec.test_interval = *r.test_interval;
+  absl::StatusOr<RecordVectors> record_vectors = ParseRecordVectors(r.record_vectors);
+  if (!record_vectors.ok()) return record_vectors.status();
+  spec.record_vectors = *record_vectors;
 
   if (info == nullptr) {
     if (absl::Status s = ValidateUnboundFields(spec); !s.ok()) return s;
@@ -179,8 +186,75 @@ absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
   if (bound.problem.horizon == 0) bound.problem.horizon = env.defaults.horizon;
   if (bound.problem.discount == 0.0) bound.problem.discount = env.defaults.discount;
   if (absl::Status s = ValidateJobSpec(bound); !s.ok()) return s;
+  if (bound.record_vectors.kind == RecordVectors::Kind::kAuto) {
+    absl::StatusOr<int> dim = ParameterDimension(bound);
+    if (!dim.ok()) return dim.status();
+    bound.record_vectors.kind = *dim <= kRecordVectorsAutoMaxDimension ? RecordVectors::Kind::kAll
+                                                                       : RecordVectors::Kind::kNone;
+    bound.record_vectors.every = 0;
+  }
   *spec = std::move(bound);
   return absl::OkStatus();
+}
+
+std::string RecordVectorsName(const RecordVectors& policy) {
+  switch (policy.kind) {
+    case RecordVectors::Kind::kAuto:
+      return "auto";
+    case RecordVectors::Kind::kAll:
+      return "all";
+    case RecordVectors::Kind::kNone:
+      return "none";
+    case RecordVectors::Kind::kEvery:
+      return absl::StrCat("every:", policy.every);
+  }
+  return absl::StrCat("invalid(", static_cast<int>(policy.kind), ")");
+}
+
+absl::StatusOr<RecordVectors> ParseRecordVectors(absl::string_view text) {
+  RecordVectors policy;
+  if (text.empty() || text == "auto") return policy;
+  if (text == "all") {
+    policy.kind = RecordVectors::Kind::kAll;
+    return policy;
+  }
+  if (text == "none") {
+    policy.kind = RecordVectors::Kind::kNone;
+    return policy;
+  }
+  absl::string_view k = text;
+  int64_t every = 0;
+  if (absl::ConsumePrefix(&k, "every:") && !k.empty() &&
+      std::all_of(k.begin(), k.end(), [](char c) { return c >= '0' && c <= '9'; }) &&
+      absl::SimpleAtoi(k, &every) && every >= 1) {
+    policy.kind = RecordVectors::Kind::kEvery;
+    policy.every = every;
+    return policy;
+  }
+  return absl::InvalidArgumentError(absl::StrCat(
+      "record_vectors: unknown ", QuoteForMessage(text), "; accepted: auto (all when d <= ",
+      kRecordVectorsAutoMaxDimension, ", none above), all, none, every:K (K an integer >= 1)"));
+}
+
+bool RecordsVectors(const JobSpec& spec, int64_t iteration) {
+  switch (spec.record_vectors.kind) {
+    case RecordVectors::Kind::kNone:
+      return false;
+    case RecordVectors::Kind::kEvery:
+      return spec.record_vectors.every >= 1 &&
+             (iteration % spec.record_vectors.every == 0 || iteration == spec.iterations - 1);
+    case RecordVectors::Kind::kAuto:
+    case RecordVectors::Kind::kAll:
+      return true;
+  }
+  return true;
+}
+
+void StripUnrecordedVectors(const JobSpec& spec, IterationRecord* record) {
+  if (RecordsVectors(spec, record->iteration)) return;
+  record->before = SearchDistribution();
+  record->after = SearchDistribution();
+  record->direction = Eigen::VectorXd();
 }
 
 JobRequest RequestFor(const JobSpec& spec, std::string name) {
@@ -223,6 +297,9 @@ JobRequest RequestFor(const JobSpec& spec, std::string name) {
                               spec.initial_tau_vector.data() + spec.initial_tau_vector.size());
   r.test_episodes = spec.test_episodes;
   r.test_interval = spec.test_interval;
+  if (spec.record_vectors.kind != RecordVectors::Kind::kAuto) {
+    r.record_vectors = RecordVectorsName(spec.record_vectors);
+  }
   return r;
 }
 
@@ -270,6 +347,24 @@ absl::Status ValidateUnboundFields(const JobSpec& spec) {
                       spec.test_episodes);
   }
   if (spec.test_interval < 0) return OutOfRange("test_interval", ">= 0", spec.test_interval);
+  switch (spec.record_vectors.kind) {
+    case RecordVectors::Kind::kAuto:
+    case RecordVectors::Kind::kAll:
+    case RecordVectors::Kind::kNone:
+      if (spec.record_vectors.every != 0) {
+        return OutOfRange("record_vectors", "0 for a policy other than every:K (K)",
+                          spec.record_vectors.every);
+      }
+      break;
+    case RecordVectors::Kind::kEvery:
+      if (spec.record_vectors.every < 1) {
+        return OutOfRange("record_vectors", "every:K with K >= 1 (K)", spec.record_vectors.every);
+      }
+      break;
+    default:
+      return OutOfRange("record_vectors", "auto, all, none or every:K (kind)",
+                        static_cast<int>(spec.record_vectors.kind));
+  }
   if (!std::isfinite(spec.initial_tau) || spec.initial_tau <= 0.0) {
     return OutOfRange("initial_tau", "finite and > 0", spec.initial_tau);
   }

@@ -27,6 +27,29 @@ namespace rpgpe {
 
 enum class EtaInit { kNormal = 0, kZero = 1 };  // eta0 ~ N(0, I) (from the seed) or 0
 
+struct IterationRecord;  // common/trainer.h
+
+// Which iterations keep their d-sized vectors (the record's before, after
+// and direction: 6d doubles) in the job's history; the scalars and returns
+// are always kept. kEvery records iterations 0, K, 2K, ... and always the
+// last one (iterations - 1). kAuto is what a request asks for by default;
+// BindEnvironment resolves it to kAll when the policy's dimension d is at
+// most kRecordVectorsAutoMaxDimension and to kNone above, so a bound spec
+// made by ResolveJobSpec never holds kAuto. A bound spec stored before the
+// policy existed decodes as kAuto and records everything (what it did).
+struct RecordVectors {
+  enum class Kind { kAuto = 0, kAll = 1, kNone = 2, kEvery = 3 };
+  Kind kind = Kind::kAuto;
+  int64_t every = 0;  // K >= 1 for kEvery; 0 otherwise
+};
+inline constexpr int kRecordVectorsAutoMaxDimension = 16384;
+
+// "auto", "all", "none", "every:K".
+std::string RecordVectorsName(const RecordVectors& policy);
+// The inverse of RecordVectorsName ("" is "auto"). InvalidArgument naming
+// record_vectors and the accepted forms otherwise (K an integer >= 1).
+absl::StatusOr<RecordVectors> ParseRecordVectors(absl::string_view text);
+
 struct JobSpec {
   // env, policy, horizon T, discount gamma, seed. Until the environment is
   // bound (environment.name empty), horizon and discount are 0 when the
@@ -51,6 +74,7 @@ struct JobSpec {
   Eigen::VectorXd initial_tau_vector;  // d, or empty
   int test_episodes = 100;             // fresh episodes for the final test return
   int test_interval = 0;               // also measure it every k iterations (0: only at the end)
+  RecordVectors record_vectors;        // which records keep their d-sized vectors
 };
 
 // The policy as requested; unset fields take PolicySpec's defaults.
@@ -97,6 +121,7 @@ struct JobRequest {
   std::vector<double> initial_eta;
   std::optional<double> initial_tau;
   std::vector<double> initial_tau_vector;
+  std::string record_vectors;  // "" = auto; see ParseRecordVectors
 };
 
 // Limits that keep one job within a coordinator's means (kMaxHorizon is in
@@ -145,6 +170,15 @@ absl::StatusOr<int> ParameterDimension(const JobSpec& spec);
 // every numeric range, finiteness, and the lengths of the given initial
 // vectors against d. An unbound spec fails with env.name.
 absl::Status ValidateJobSpec(const JobSpec& spec);
+
+// True when `spec`'s record-vector policy keeps the vectors of `iteration`
+// (kAuto and kAll: always; kNone: never; kEvery K: iteration % K == 0 or
+// iteration == spec.iterations - 1).
+bool RecordsVectors(const JobSpec& spec, int64_t iteration);
+// Clears record->before, ->after and ->direction when the policy does not
+// keep the vectors of record->iteration; leaves the record as it is
+// otherwise.
+void StripUnrecordedVectors(const JobSpec& spec, IterationRecord* record);
 
 }  // namespace rpgpe
 

@@ -128,6 +128,7 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   r.initial_tau_vector = ToStdVector(p.initial_tau_vector());
   if (p.has_test_episodes()) r.test_episodes = p.test_episodes();
   if (p.has_test_interval()) r.test_interval = p.test_interval();
+  r.record_vectors = p.record_vectors();
   return r;
 }
 
@@ -176,6 +177,7 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   for (double x : r.initial_tau_vector) p.add_initial_tau_vector(x);
   if (r.test_episodes) p.set_test_episodes(*r.test_episodes);
   if (r.test_interval) p.set_test_interval(*r.test_interval);
+  p.set_record_vectors(r.record_vectors);
   return p;
 }
 
@@ -257,6 +259,10 @@ absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
   spec.initial_tau_vector = ToVector(p.initial_tau_vector());
   spec.test_episodes = p.test_episodes();
   spec.test_interval = p.test_interval();
+  // "" (auto): an unbound spec, or a bound one stored before the field existed.
+  absl::StatusOr<RecordVectors> record_vectors = ParseRecordVectors(p.record_vectors());
+  if (!record_vectors.ok()) return record_vectors.status();
+  spec.record_vectors = *record_vectors;
   return spec;
 }
 

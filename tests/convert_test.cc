@@ -102,6 +102,8 @@ void ExpectSameSpec(const JobSpec& a, const JobSpec& b) {
   EXPECT_EQ(a.initial_tau_vector, b.initial_tau_vector);
   EXPECT_EQ(a.test_episodes, b.test_episodes);
   EXPECT_EQ(a.test_interval, b.test_interval);
+  EXPECT_EQ(a.record_vectors.kind, b.record_vectors.kind);
+  EXPECT_EQ(a.record_vectors.every, b.record_vectors.every);
 }
 
 // A spec with no field at its default.
@@ -133,6 +135,7 @@ JobSpec FullSpec() {
   s.initial_tau_vector = Vec({0.3, 0.4});
   s.test_episodes = 9;
   s.test_interval = 4;
+  s.record_vectors = {RecordVectors::Kind::kEvery, 6};
   return s;
 }
 
@@ -176,6 +179,7 @@ TEST(Convert, JobRequestRoundTripsFromTheDomainSide) {
   r.initial_eta = {1.0, 2.0};
   r.initial_tau = 0.7;
   r.initial_tau_vector = {0.1, 0.2};
+  r.record_vectors = "every:7";
 
   const JobRequest back = JobRequestFromProto(JobRequestToProto(r));
   EXPECT_EQ(back.name, r.name);
@@ -214,6 +218,7 @@ TEST(Convert, JobRequestRoundTripsFromTheDomainSide) {
   EXPECT_EQ(back.initial_eta, r.initial_eta);
   EXPECT_EQ(back.initial_tau, r.initial_tau);
   EXPECT_EQ(back.initial_tau_vector, r.initial_tau_vector);
+  EXPECT_EQ(back.record_vectors, r.record_vectors);
 }
 
 TEST(Convert, UnsetRequestFieldsStayUnset) {
@@ -283,6 +288,169 @@ TEST(Convert, DecodingASpecWithAMissingFieldNamesIt) {
   spec = DecodeJobSpec(proto);
   ASSERT_FALSE(spec.ok());
   EXPECT_THAT(spec.status().message(), HasSubstr("method"));
+}
+
+TEST(Convert, EveryRecordVectorPolicyRoundTrips) {
+  for (const RecordVectors& policy :
+       {RecordVectors{RecordVectors::Kind::kAll, 0}, RecordVectors{RecordVectors::Kind::kNone, 0},
+        RecordVectors{RecordVectors::Kind::kEvery, 1},
+        RecordVectors{RecordVectors::Kind::kEvery, 1000000}}) {
+    JobSpec spec = FullSpec();
+    spec.record_vectors = policy;
+    const v1::JobSpec proto = JobSpecToProto(spec);
+    EXPECT_EQ(proto.record_vectors(), RecordVectorsName(policy));
+    absl::StatusOr<JobSpec> back = DecodeJobSpec(proto);
+    ASSERT_TRUE(back.ok()) << back.status();
+    ExpectSameSpec(*back, spec);
+    // Through a request: resolved, and the resolved spec is its own request.
+    JobRequest request;
+    request.env.name = "lq";
+    request.record_vectors = RecordVectorsName(policy);
+    absl::StatusOr<JobSpec> resolved = ResolveJobSpec(request);
+    ASSERT_TRUE(resolved.ok()) << resolved.status();
+    absl::StatusOr<JobSpec> again = ResolveJobSpec(RequestFor(*resolved));
+    ASSERT_TRUE(again.ok()) << again.status();
+    for (const JobSpec* s : {&*resolved, &*again}) {
+      EXPECT_EQ(s->record_vectors.kind, policy.kind);
+      EXPECT_EQ(s->record_vectors.every, policy.every);
+    }
+  }
+  // Auto (an unbound spec, or one stored before the field) is the empty string.
+  JobSpec spec = FullSpec();
+  spec.record_vectors = RecordVectors();
+  const v1::JobSpec proto = JobSpecToProto(spec);
+  EXPECT_EQ(proto.record_vectors(), "");
+  absl::StatusOr<JobSpec> back = DecodeJobSpec(proto);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->record_vectors.kind, RecordVectors::Kind::kAuto);
+  // A stored spec with a bad policy names the field.
+  v1::JobSpec bad = JobSpecToProto(FullSpec());
+  bad.set_record_vectors("every:0");
+  absl::StatusOr<JobSpec> decoded = DecodeJobSpec(bad);
+  EXPECT_EQ(decoded.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(decoded.status().message(), HasSubstr("record_vectors"));
+}
+
+TEST(RecordVectorsTest, ParseAcceptsTheFormsAndNamesTheFieldOtherwise) {
+  const auto parsed = [](absl::string_view text) {
+    absl::StatusOr<RecordVectors> p = ParseRecordVectors(text);
+    return p.ok() ? RecordVectorsName(*p) : std::string("error");
+  };
+  EXPECT_EQ(parsed(""), "auto");
+  EXPECT_EQ(parsed("auto"), "auto");
+  EXPECT_EQ(parsed("all"), "all");
+  EXPECT_EQ(parsed("none"), "none");
+  EXPECT_EQ(parsed("every:1"), "every:1");
+  EXPECT_EQ(parsed("every:12"), "every:12");
+  for (const char* bad : {"every:0", "every:-1", "every:", "every", "every:+3", "every: 3",
+                          "every:3 ", "every:1.5", "every:99999999999999999999", "ALL", "some"}) {
+    absl::StatusOr<RecordVectors> p = ParseRecordVectors(bad);
+    ASSERT_FALSE(p.ok()) << bad;
+    EXPECT_EQ(p.status().code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_THAT(p.status().message(), HasSubstr("record_vectors"));
+    EXPECT_THAT(p.status().message(), HasSubstr("every:K (K an integer >= 1)"));
+  }
+  JobRequest request;
+  request.env.name = "lq";
+  request.record_vectors = "sometimes";
+  absl::StatusOr<JobSpec> resolved = ResolveJobSpec(request);
+  EXPECT_EQ(resolved.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(resolved.status().message(), HasSubstr("record_vectors: unknown 'sometimes'"));
+}
+
+// Auto resolves when the spec is bound: all for d <= 16384, none above
+// (d set by the width of an MLP's hidden layer, found on both sides of the
+// bound); an explicit policy is kept whatever d is.
+TEST(RecordVectorsTest, AutoResolvesByTheParameterDimensionAtBinding) {
+  JobRequest request;
+  request.env.name = "mountain-car";
+  request.policy.kind = "mlp";
+  const auto dimension = [&](int width) {
+    JobRequest r = request;
+    r.policy.hidden = {width};
+    absl::StatusOr<JobSpec> spec = ResolveJobSpec(r);
+    EXPECT_TRUE(spec.ok()) << spec.status();
+    return spec.ok() ? *ParameterDimension(*spec) : -1;
+  };
+  int width = 1;
+  while (dimension(width) <= kRecordVectorsAutoMaxDimension) width *= 2;
+  int below = width / 2;  // d(below) <= 16384 < d(width): bisect to the last width at or below
+  while (width - below > 1) {
+    const int mid = (below + width) / 2;
+    (dimension(mid) <= kRecordVectorsAutoMaxDimension ? below : width) = mid;
+  }
+  ASSERT_LE(dimension(below), kRecordVectorsAutoMaxDimension);
+  ASSERT_GT(dimension(width), kRecordVectorsAutoMaxDimension);
+  for (const auto& [w, expected] : {std::pair{below, RecordVectors::Kind::kAll},
+                                    std::pair{width, RecordVectors::Kind::kNone}}) {
+    JobRequest r = request;
+    r.policy.hidden = {w};
+    absl::StatusOr<JobSpec> spec = ResolveJobSpec(r);
+    ASSERT_TRUE(spec.ok()) << spec.status();
+    EXPECT_EQ(spec->record_vectors.kind, expected) << "d = " << dimension(w);
+    // Unbound, it stays auto; binding resolves it the same way.
+    absl::StatusOr<JobSpec> unbound = ResolveJobSpec(r, nullptr);
+    ASSERT_TRUE(unbound.ok()) << unbound.status();
+    EXPECT_EQ(unbound->record_vectors.kind, RecordVectors::Kind::kAuto);
+    ASSERT_TRUE(BindEnvironment(spec->environment, &*unbound).ok());
+    EXPECT_EQ(unbound->record_vectors.kind, expected);
+    r.record_vectors = "every:4";
+    spec = ResolveJobSpec(r);
+    ASSERT_TRUE(spec.ok()) << spec.status();
+    EXPECT_EQ(spec->record_vectors.kind, RecordVectors::Kind::kEvery);
+    EXPECT_EQ(spec->record_vectors.every, 4);
+  }
+  // The built-in environments' default policies are small: all (their
+  // histories keep every vector, as before the policy existed).
+  for (const std::string& name : EnvironmentRegistry::Global().Names()) {
+    JobRequest r;
+    r.env.name = name;
+    absl::StatusOr<JobSpec> spec = ResolveJobSpec(r);
+    ASSERT_TRUE(spec.ok()) << name << ": " << spec.status();
+    EXPECT_EQ(spec->record_vectors.kind, RecordVectors::Kind::kAll) << name;
+  }
+}
+
+TEST(RecordVectorsTest, StripUnrecordedVectorsKeepsExactlyThePolicysIterations) {
+  JobSpec spec;
+  spec.iterations = 10;  // iterations 0..9; the last is 9
+  const auto kept = [&](RecordVectors policy) {
+    spec.record_vectors = policy;
+    std::vector<int64_t> iterations;
+    for (int64_t i = 0; i < spec.iterations; ++i) {
+      IterationRecord record = FullRecord();
+      record.iteration = i;
+      StripUnrecordedVectors(spec, &record);
+      IterationRecord expected = FullRecord();
+      expected.iteration = i;
+      const bool has = record.before.eta.size() > 0;
+      if (!has) {
+        expected.before = SearchDistribution();
+        expected.after = SearchDistribution();
+        expected.direction = Eigen::VectorXd();
+        EXPECT_EQ(record.before.tau.size() + record.after.eta.size() + record.after.tau.size() +
+                      record.direction.size(),
+                  0)
+            << i;
+      } else {
+        iterations.push_back(i);
+      }
+      ExpectSameRecord(record, expected);  // the scalars and returns are untouched
+      EXPECT_EQ(RecordsVectors(spec, i), has) << i;
+    }
+    return iterations;
+  };
+  using V = std::vector<int64_t>;
+  EXPECT_EQ(kept({RecordVectors::Kind::kAll, 0}), (V{0, 1, 2, 3, 4, 5, 6, 7, 8, 9}));
+  EXPECT_EQ(kept({RecordVectors::Kind::kAuto, 0}), (V{0, 1, 2, 3, 4, 5, 6, 7, 8, 9}));
+  EXPECT_EQ(kept({RecordVectors::Kind::kNone, 0}), V{});
+  EXPECT_EQ(kept({RecordVectors::Kind::kEvery, 1}), (V{0, 1, 2, 3, 4, 5, 6, 7, 8, 9}));
+  EXPECT_EQ(kept({RecordVectors::Kind::kEvery, 3}), (V{0, 3, 6, 9}));  // 9 is both
+  EXPECT_EQ(kept({RecordVectors::Kind::kEvery, 4}), (V{0, 4, 8, 9}));  // and the last
+  EXPECT_EQ(kept({RecordVectors::Kind::kEvery, 10}), (V{0, 9}));
+  EXPECT_EQ(kept({RecordVectors::Kind::kEvery, 1000}), (V{0, 9}));
+  spec.iterations = 1;
+  EXPECT_EQ(kept({RecordVectors::Kind::kEvery, 5}), V{0});
 }
 
 TEST(Convert, IterationRecordRoundTrips) {

@@ -126,6 +126,8 @@ TEST(JobFlagsTest, EveryFlagSetsItsField) {
                                              "50",
                                              "--test-interval",
                                              "2",
+                                             "--record-vectors",
+                                             "every:5",
                                              "--eta-init",
                                              "zero",
                                              "--initial-eta",
@@ -162,6 +164,7 @@ TEST(JobFlagsTest, EveryFlagSetsItsField) {
   EXPECT_EQ(proto->step().tau_floor(), 0.001);
   EXPECT_EQ(proto->test_episodes(), 50);
   EXPECT_EQ(proto->test_interval(), 2);
+  EXPECT_EQ(proto->record_vectors(), "every:5");
   EXPECT_EQ(proto->eta_init(), "zero");
   ASSERT_EQ(proto->initial_eta_size(), 3);
   EXPECT_EQ(proto->initial_eta(1), -2.0);
@@ -170,6 +173,17 @@ TEST(JobFlagsTest, EveryFlagSetsItsField) {
   EXPECT_EQ(proto->policy().features(), "rbf");
   EXPECT_TRUE(proto->policy().has_bias());
   EXPECT_TRUE(proto->policy().bias());
+}
+
+TEST(JobFlagsTest, RecordVectorsAcceptsEachForm) {
+  for (const char* value : {"all", "none", "every:1", "every:250", "auto"}) {
+    absl::StatusOr<v1::JobSpec> proto = Parse({"--env", "lq", "--record-vectors", value});
+    ASSERT_TRUE(proto.ok()) << value << ": " << proto.status();
+    EXPECT_EQ(proto->record_vectors(), value);
+  }
+  absl::StatusOr<v1::JobSpec> unset = Parse({"--env", "lq"});
+  ASSERT_TRUE(unset.ok()) << unset.status();
+  EXPECT_EQ(unset->record_vectors(), "");
 }
 
 TEST(JobFlagsTest, RepeatedFlagTakesTheLastValue) {
@@ -295,6 +309,20 @@ TEST(JobFlagsTest, BadNumbersAreRejectedNamingTheFlag) {
        "--hidden[0]: must be an integer in [-2147483648, 2147483647], got '99999999999'"},
       {"--output-tanh-scale", "nan", "--output-tanh-scale: must be a finite number, got 'nan'"},
       {"--output-tanh-scale", "big", "--output-tanh-scale: must be a finite number, got 'big'"},
+      {"--record-vectors", "some",
+       "--record-vectors: must be all, none, every:K (K an integer >= 1) or auto, got 'some'"},
+      {"--record-vectors", "every:0",
+       "--record-vectors: must be all, none, every:K (K an integer >= 1) or auto, got 'every:0'"},
+      {"--record-vectors", "every:-2",
+       "--record-vectors: must be all, none, every:K (K an integer >= 1) or auto, got "
+       "'every:-2'"},
+      {"--record-vectors", "every:",
+       "--record-vectors: must be all, none, every:K (K an integer >= 1) or auto, got 'every:'"},
+      {"--record-vectors", "every:1.5",
+       "--record-vectors: must be all, none, every:K (K an integer >= 1) or auto, got "
+       "'every:1.5'"},
+      {"--record-vectors", "",
+       "--record-vectors: must be all, none, every:K (K an integer >= 1) or auto, got ''"},
   };
   for (const BadValue& c : cases) {
     SCOPED_TRACE(c.flag + " " + c.value);
