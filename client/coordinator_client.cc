@@ -154,20 +154,39 @@ absl::StatusOr<TrainingResult> CoordinatorClient::Result(const std::string& id) 
 }
 
 absl::StatusOr<std::vector<IterationRecord>> CoordinatorClient::History(const std::string& id) {
-  v1::GetHistoryRequest request;
-  request.set_job_id(id);
-  v1::GetHistoryResponse response;
-  if (absl::Status s =
-          Call(stub_->stub.get(), &v1::Coordinator::Stub::GetHistory, request, &response, options_);
+  std::vector<IterationRecord> records;
+  if (absl::Status s = StreamHistory(id, {},
+                                     [&records](const IterationRecord& record) {
+                                       records.push_back(record);
+                                       return true;
+                                     });
       !s.ok()) {
     return s;
   }
-  std::vector<IterationRecord> records;
-  records.reserve(response.records_size());
-  for (const v1::IterationRecord& r : response.records()) {
-    records.push_back(IterationRecordFromProto(r));
-  }
   return records;
+}
+
+absl::Status CoordinatorClient::StreamHistory(
+    const std::string& id, const std::vector<std::string>& fields,
+    const std::function<bool(const IterationRecord&)>& on_record) {
+  v1::GetHistoryRequest request;
+  request.set_job_id(id);
+  for (const std::string& field : fields) request.mutable_read_mask()->add_paths(field);
+  while (true) {
+    v1::GetHistoryResponse response;
+    if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::GetHistory, request,
+                              &response, options_);
+        !s.ok()) {
+      return s;
+    }
+    for (const v1::IterationRecord& r : response.records()) {
+      if (!on_record(IterationRecordFromProto(r))) {
+        return absl::CancelledError("history reading stopped");
+      }
+    }
+    if (response.next_page_token().empty()) return absl::OkStatus();
+    request.set_page_token(response.next_page_token());
+  }
 }
 
 absl::StatusOr<std::vector<WorkerInfo>> CoordinatorClient::Workers(

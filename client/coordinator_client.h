@@ -81,7 +81,15 @@ class CoordinatorClient {
   absl::StatusOr<Job> Cancel(const std::string& id);
   // FailedPrecondition until the job has succeeded.
   absl::StatusOr<TrainingResult> Result(const std::string& id);
+  // The whole committed history, read page by page (StreamHistory).
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id);
+  // Reads the committed history page by page (GetHistory with page tokens)
+  // and calls `on_record` with each record in order as its page arrives;
+  // false from `on_record` stops (Cancelled). `fields`: IterationRecord
+  // field names for the read mask (empty: every field; fields left out are
+  // at their defaults in the records).
+  absl::Status StreamHistory(const std::string& id, const std::vector<std::string>& fields,
+                             const std::function<bool(const IterationRecord&)>& on_record);
   // The live workers and, when `quarantined` is given, the quarantined
   // identities (some may have no live worker).
   absl::StatusOr<std::vector<WorkerInfo>> Workers(

@@ -8,9 +8,11 @@
 #include <thread>
 #include <vector>
 
+#include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
 #include "absl/time/clock.h"
 #include "absl/time/time.h"
 #include "client/command.h"
@@ -22,6 +24,7 @@
 #include "common/environment_fingerprint.h"
 #include "common/names.h"
 #include "proto/convert.h"
+#include "rpgpe/v1/rpgpe.pb.h"
 
 namespace rpgpe {
 namespace {
@@ -221,17 +224,72 @@ int RunResult(const JobIdOptions& options) {
   });
 }
 
-int RunHistory(const JobIdOptions& options) {
-  return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
-    absl::StatusOr<std::vector<IterationRecord>> history = client.History(options.id);
-    if (!history.ok()) return Fail(history.status());
-    for (const IterationRecord& record : *history) {
-      std::cout << (format == OutputFormat::kJson
-                        ? RecordToJson(record, /*include_timing=*/true).dump()
-                        : FormatIterationText(record))
-                << "\n";
+struct HistoryOptions {
+  explicit HistoryOptions(CLI::App* app) : job(app) {
+    app->add_option("--fields", fields,
+                    "print only these IterationRecord fields (comma list, e.g. "
+                    "mean_return,test_return), as one JSON object per line; the server then "
+                    "sends only them (without eta, tau, eta_next, tau_next and direction it does "
+                    "not even read the d-sized vectors)");
+  }
+  JobIdOptions job;
+  std::string fields;
+};
+
+// `record`'s fields named in `fields` (and iteration) as a JSON object, by
+// their names in rpgpe.v1.IterationRecord; an unset test_return is null.
+nlohmann::json SelectedFieldsToJson(const IterationRecord& record,
+                                    const std::vector<std::string>& fields) {
+  const v1::IterationRecord proto = IterationRecordToProto(record);
+  const google::protobuf::Reflection* reflection = proto.GetReflection();
+  nlohmann::json out;
+  out["iteration"] = record.iteration;
+  for (const std::string& name : fields) {
+    const google::protobuf::FieldDescriptor* field = proto.GetDescriptor()->FindFieldByName(name);
+    if (field == nullptr) continue;  // the server rejected unknown names already
+    if (field->is_repeated()) {
+      nlohmann::json values = nlohmann::json::array();
+      for (int i = 0; i < reflection->FieldSize(proto, field); ++i) {
+        values.push_back(reflection->GetRepeatedDouble(proto, field, i));
+      }
+      out[name] = std::move(values);
+    } else if (field->has_presence() && !reflection->HasField(proto, field)) {
+      out[name] = nullptr;
+    } else if (field->cpp_type() == google::protobuf::FieldDescriptor::CPPTYPE_INT64) {
+      out[name] = reflection->GetInt64(proto, field);
+    } else {
+      out[name] = reflection->GetDouble(proto, field);
     }
+  }
+  return out;
+}
+
+// Streams the history page by page: each page's lines are printed as it
+// arrives, so a long history starts printing at once and memory stays at
+// one page.
+int RunHistory(const HistoryOptions& options) {
+  std::vector<std::string> fields;
+  for (absl::string_view field : absl::StrSplit(options.fields, ',', absl::SkipWhitespace())) {
+    fields.push_back(std::string(absl::StripAsciiWhitespace(field)));
+  }
+  if (!options.fields.empty() && fields.empty()) {
+    return Fail(absl::InvalidArgumentError(
+        "--fields: a comma-separated list of IterationRecord field names, got ''"));
+  }
+  return WithClient(options.job.remote, [&](CoordinatorClient& client, OutputFormat format) {
+    absl::Status status =
+        client.StreamHistory(options.job.id, fields, [&](const IterationRecord& record) {
+          if (!fields.empty()) {
+            std::cout << SelectedFieldsToJson(record, fields).dump() << "\n";
+          } else if (format == OutputFormat::kJson) {
+            std::cout << RecordToJson(record, /*include_timing=*/true).dump() << "\n";
+          } else {
+            std::cout << FormatIterationText(record) << "\n";
+          }
+          return true;
+        });
     std::cout << std::flush;
+    if (!status.ok()) return Fail(status);
     return kExitOk;
   });
 }

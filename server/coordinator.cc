@@ -84,7 +84,8 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
     dispatcher->NotifyChange();
     jobs->NotifyEnvironmentsChanged();
   });
-  parts->service = std::make_unique<CoordinatorService>(parts->jobs.get(), parts->registry.get());
+  parts->service = std::make_unique<CoordinatorService>(parts->jobs.get(), parts->registry.get(),
+                                                        options.max_message_bytes);
   return std::unique_ptr<Coordinator>(new Coordinator(std::move(parts)));
 }
 

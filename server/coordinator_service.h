@@ -10,6 +10,7 @@
 #define RPGPE_SERVER_COORDINATOR_SERVICE_H_
 
 #include <atomic>
+#include <cstddef>
 #include <cstdint>
 
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
@@ -18,9 +19,20 @@
 
 namespace rpgpe {
 
+// GetHistory paging: records per page by default and at most, and the
+// encoded size of the records after which a page ends (well under gRPC's
+// default 4 MiB receive limit).
+inline constexpr int32_t kHistoryDefaultPageSize = 1000;
+inline constexpr int32_t kHistoryMaxPageSize = 10000;
+inline constexpr size_t kHistoryPageBytes = size_t{2} << 20;
+
 class CoordinatorService final : public v1::Coordinator::Service {
  public:
-  CoordinatorService(JobManager* jobs, WorkerRegistry* workers) : jobs_(jobs), workers_(workers) {}
+  // `max_message_bytes`: the server's max send size (a history page never
+  // exceeds it).
+  CoordinatorService(JobManager* jobs, WorkerRegistry* workers,
+                     int64_t max_message_bytes = 64 << 20)
+      : jobs_(jobs), workers_(workers), max_message_bytes_(max_message_bytes) {}
 
   // Ends open WatchJob streams (used on shutdown).
   void StopWatches() { stopping_ = true; }
@@ -47,6 +59,7 @@ class CoordinatorService final : public v1::Coordinator::Service {
  private:
   JobManager* const jobs_;
   WorkerRegistry* const workers_;
+  const int64_t max_message_bytes_;
   std::atomic<bool> stopping_{false};
 };
 

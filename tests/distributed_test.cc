@@ -12,6 +12,7 @@
 
 #include <chrono>
 #include <fstream>
+#include <functional>
 #include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -335,6 +336,261 @@ TEST(CoordinatorCrash, SigkilledCoordinatorResumesWithIdenticalHistory) {
   for (size_t i = 0; i < after.size(); ++i) {
     EXPECT_EQ(after[i].SerializeAsString(), finished_history[i].SerializeAsString());
   }
+}
+
+// ---------------------------------------------------------------- paged history
+
+// One GetHistory call.
+grpc::Status HistoryPage(v1::Coordinator::Stub* stub, const v1::GetHistoryRequest& request,
+                         v1::GetHistoryResponse* response) {
+  return Call(stub, &v1::Coordinator::Stub::GetHistory, request, response);
+}
+
+std::vector<int64_t> Iterations(const v1::GetHistoryResponse& response) {
+  std::vector<int64_t> out;
+  for (const v1::IterationRecord& r : response.records()) out.push_back(r.iteration());
+  return out;
+}
+
+std::vector<int64_t> Range(int64_t begin, int64_t end) {
+  std::vector<int64_t> out;
+  for (int64_t i = begin; i < end; ++i) out.push_back(i);
+  return out;
+}
+
+// A 25-iteration job read 10 records a page: exactly 3 pages (10, 10, 5),
+// the records in order and equal to the local trace; a read mask drops the
+// vectors (and `rpgpe history --fields` prints just those fields); bad
+// tokens, sizes and masks are INVALID_ARGUMENT naming the field.
+TEST(PagedHistory, PagesFieldMaskAndBadRequests) {
+  const std::string dir = MakeTempDir("rpgpe-pages");
+  const std::vector<std::string> flags = {"--env",           "lq", "--samples",       "6",
+                                          "--iterations",    "25", "--seed",          "5",
+                                          "--test-episodes", "3",  "--test-interval", "4"};
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  ASSERT_EQ(trace.size(), 25u);
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(2);
+  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 60000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  EXPECT_EQ(job.spec().record_vectors(), "all");  // lq's d is small: auto is all
+
+  v1::GetHistoryRequest request;
+  request.set_job_id(id);
+  request.set_page_size(10);
+  std::vector<v1::IterationRecord> paged;
+  std::vector<std::vector<int64_t>> pages;
+  while (true) {
+    v1::GetHistoryResponse response;
+    ASSERT_TRUE(HistoryPage(stub.get(), request, &response).ok());
+    pages.push_back(Iterations(response));
+    paged.insert(paged.end(), response.records().begin(), response.records().end());
+    if (response.next_page_token().empty()) break;
+    ASSERT_LT(pages.size(), 4u) << "more pages than records allow";
+    request.set_page_token(response.next_page_token());
+  }
+  EXPECT_EQ(pages, (std::vector<std::vector<int64_t>>{Range(0, 10), Range(10, 20), Range(20, 25)}));
+  ExpectHistoryEqualsTrace(paged, trace);
+  // The default page holds the whole (small) history, without a token.
+  {
+    v1::GetHistoryRequest whole;
+    whole.set_job_id(id);
+    v1::GetHistoryResponse response;
+    ASSERT_TRUE(HistoryPage(stub.get(), whole, &response).ok());
+    EXPECT_EQ(Iterations(response), Range(0, 25));
+    EXPECT_EQ(response.next_page_token(), "");
+    for (size_t i = 0; i < paged.size(); ++i) {
+      EXPECT_EQ(response.records(i).SerializeAsString(), paged[i].SerializeAsString()) << i;
+    }
+    // From an iteration on; past the end: an empty last page.
+    whole.set_from_iteration(23);
+    ASSERT_TRUE(HistoryPage(stub.get(), whole, &response).ok());
+    EXPECT_EQ(Iterations(response), Range(23, 25));
+    whole.set_from_iteration(25);
+    ASSERT_TRUE(HistoryPage(stub.get(), whole, &response).ok());
+    EXPECT_EQ(response.records_size(), 0);
+    EXPECT_EQ(response.next_page_token(), "");
+  }
+
+  // A read mask: the fields asked for (and iteration), nothing else.
+  {
+    v1::GetHistoryRequest masked;
+    masked.set_job_id(id);
+    masked.mutable_read_mask()->add_paths("mean_return");
+    masked.mutable_read_mask()->add_paths("test_return");
+    v1::GetHistoryResponse response;
+    ASSERT_TRUE(HistoryPage(stub.get(), masked, &response).ok());
+    ASSERT_EQ(response.records_size(), 25);
+    for (int i = 0; i < 25; ++i) {
+      v1::IterationRecord expected;
+      expected.set_iteration(i);
+      expected.set_mean_return(paged[i].mean_return());
+      if (paged[i].has_test_return()) expected.set_test_return(paged[i].test_return());
+      EXPECT_EQ(response.records(i).SerializeAsString(), expected.SerializeAsString()) << i;
+    }
+    EXPECT_TRUE(response.records(0).has_test_return());
+    EXPECT_FALSE(response.records(1).has_test_return());
+  }
+  CommandResult cli = RunCommand({BinDir() + "/rpgpe", "history", id, "--fields", "mean_return,eta",
+                                  "--coordinator", cluster.address()});
+  ASSERT_EQ(cli.exit_code, 0) << cli.err;
+  const std::vector<nlohmann::json> lines = JsonLines(cli.out);
+  ASSERT_EQ(lines.size(), 25u);
+  for (int i = 0; i < 25; ++i) {
+    EXPECT_EQ(lines[i].size(), 3u) << lines[i].dump();
+    EXPECT_EQ(lines[i].at("iteration").get<int64_t>(), i);
+    EXPECT_EQ(lines[i].at("mean_return").get<double>(), paged[i].mean_return());
+    EXPECT_EQ(lines[i].at("eta").get<std::vector<double>>(), Doubles(paged[i].eta()));
+  }
+  // The CLI streams every page of a paged history too.
+  CommandResult all = RunCommand(
+      {BinDir() + "/rpgpe", "history", id, "--output", "json", "--coordinator", cluster.address()});
+  ASSERT_EQ(all.exit_code, 0) << all.err;
+  EXPECT_EQ(JsonLines(all.out).size(), 25u);
+
+  struct Bad {
+    std::function<void(v1::GetHistoryRequest*)> set;
+    std::string message_prefix;
+  };
+  const std::vector<Bad> bad = {
+      {[](v1::GetHistoryRequest* r) { r->set_page_token("x"); }, "page_token: 'x' is not a token"},
+      {[](v1::GetHistoryRequest* r) { r->set_page_token("-3"); }, "page_token: '-3'"},
+      {[](v1::GetHistoryRequest* r) { r->set_page_token("99999999999999999999"); },
+       "page_token: '99999999999999999999'"},
+      {[](v1::GetHistoryRequest* r) { r->set_page_size(-1); }, "page_size: must be in [0, 10000]"},
+      {[](v1::GetHistoryRequest* r) { r->set_page_size(10001); },
+       "page_size: must be in [0, 10000] (0: the server default, 1000), got 10001"},
+      {[](v1::GetHistoryRequest* r) { r->set_from_iteration(-1); },
+       "from_iteration: must be >= 0, got -1"},
+      {[](v1::GetHistoryRequest* r) { r->mutable_read_mask()->add_paths("eta.x"); },
+       "read_mask: unknown IterationRecord field 'eta.x'; accepted: iteration, eta, tau, "
+       "eta_next, tau_next, returns, total_steps, mean_return, lambda, baseline, v_hat, "
+       "grad_j_norm, direction_norm, direction, test_return, seconds"},
+  };
+  for (const Bad& b : bad) {
+    v1::GetHistoryRequest r;
+    r.set_job_id(id);
+    b.set(&r);
+    v1::GetHistoryResponse response;
+    grpc::Status s = HistoryPage(stub.get(), r, &response);
+    EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << b.message_prefix;
+    EXPECT_EQ(s.error_message().rfind(b.message_prefix, 0), 0u) << s.error_message();
+  }
+  CommandResult bad_cli = RunCommand(
+      {BinDir() + "/rpgpe", "history", id, "--fields", "nope", "--coordinator", cluster.address()});
+  EXPECT_NE(bad_cli.exit_code, 0);
+  EXPECT_THAT(bad_cli.err, HasSubstr("read_mask: unknown IterationRecord field 'nope'"));
+}
+
+// Records of a d = 16001 policy (identity features of mountain car's 2
+// state dimensions, an MLP with 4000 hidden units: 2*4000 + 4000 + 4000 + 1;
+// 6d doubles,
+// about 768 KB a record) come at most 2 MiB a page, so every reply stays
+// well under gRPC's default 4 MiB limit, and the pages make up the local
+// trace.
+TEST(PagedHistory, LargeRecordsArePagedByBytes) {
+  const std::string dir = MakeTempDir("rpgpe-bigpages");
+  const std::vector<std::string> flags = {"--env",           "mountain-car",
+                                          "--policy",        "mlp",
+                                          "--hidden",        "4000",
+                                          "--features",      "identity",
+                                          "--samples",       "2",
+                                          "--horizon",       "5",
+                                          "--iterations",    "7",
+                                          "--seed",          "3",
+                                          "--method",        "pgpe",
+                                          "--test-episodes", "1"};
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  ASSERT_EQ(trace.size(), 7u);
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(2);
+  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  EXPECT_EQ(job.spec().record_vectors(), "all");  // d = 16001 <= 16384
+
+  v1::GetHistoryRequest request;
+  request.set_job_id(id);
+  std::vector<v1::IterationRecord> paged;
+  int page_count = 0;
+  while (true) {
+    v1::GetHistoryResponse response;
+    ASSERT_TRUE(HistoryPage(stub.get(), request, &response).ok());
+    ++page_count;
+    EXPECT_LE(response.ByteSizeLong(), (size_t{2} << 20) + 64) << "page " << page_count;
+    EXPECT_GE(response.records_size(), 1);
+    for (const v1::IterationRecord& r : response.records()) {
+      EXPECT_EQ(r.eta_size(), 16001);
+      EXPECT_EQ(r.direction_size(), 2 * 16001);
+    }
+    paged.insert(paged.end(), response.records().begin(), response.records().end());
+    if (response.next_page_token().empty()) break;
+    ASSERT_LT(page_count, 8);
+    request.set_page_token(response.next_page_token());
+  }
+  // 768 KB records: two fit in 2 MiB, three do not.
+  EXPECT_EQ(page_count, 4);
+  ExpectHistoryEqualsTrace(paged, trace);
+}
+
+// A record larger than the coordinator's max message size (here 1 MiB:
+// d = 4 * 7500 + 1 = 30001, 1.44 MB of vectors per record, recorded
+// explicitly) cannot be
+// sent: RESOURCE_EXHAUSTED naming read_mask; the scalars still can.
+TEST(PagedHistory, ARecordOverTheMessageLimitNamesTheReadMask) {
+  const std::string dir = MakeTempDir("rpgpe-hugerecord");
+  Cluster cluster(dir, {"--max-message-mb", "1"});
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string id = Submit(cluster.address(), {"--env",
+                                                    "mountain-car",
+                                                    "--policy",
+                                                    "mlp",
+                                                    "--hidden",
+                                                    "7500",
+                                                    "--features",
+                                                    "identity",
+                                                    "--samples",
+                                                    "2",
+                                                    "--horizon",
+                                                    "3",
+                                                    "--iterations",
+                                                    "2",
+                                                    "--method",
+                                                    "pgpe",
+                                                    "--test-episodes",
+                                                    "1",
+                                                    "--record-vectors",
+                                                    "all"});
+  ASSERT_FALSE(id.empty());
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  EXPECT_EQ(job.spec().record_vectors(), "all");
+
+  v1::GetHistoryRequest request;
+  request.set_job_id(id);
+  v1::GetHistoryResponse response;
+  grpc::Status s = HistoryPage(stub.get(), request, &response);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << s.error_message();
+  EXPECT_THAT(s.error_message(), HasSubstr("iteration 0"));
+  EXPECT_THAT(s.error_message(), HasSubstr("read_mask"));
+  request.mutable_read_mask()->add_paths("mean_return");
+  request.mutable_read_mask()->add_paths("returns");
+  ASSERT_TRUE(HistoryPage(stub.get(), request, &response).ok());
+  EXPECT_EQ(Iterations(response), Range(0, 2));
+  EXPECT_EQ(response.records(1).returns_size(), 2);
+  EXPECT_EQ(response.records(1).eta_size(), 0);
 }
 
 }  // namespace

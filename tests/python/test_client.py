@@ -496,3 +496,70 @@ def test_mutual_tls(make_cluster, tmp_path: Path) -> None:
     for options in failures:
         with pytest.raises(rpgpe.UnavailableError):
             cluster.client(tls=options, timeout=1.0 * SLOWDOWN).list()
+
+
+def test_history_pages_and_field_mask(lq_cluster: Cluster) -> None:
+    """A 25-iteration history read 10 records a page comes in exactly 3 pages (10, 10, 5)
+    with tokens between them, and equals the one-page read; a field mask drops the
+    vectors; bad tokens, sizes and masks are INVALID_ARGUMENT naming the field."""
+    client = lq_cluster.client()
+    job_id, _, final = run_job(lq_cluster, client, **dict(LQ_KWARGS, iterations=25))
+    assert final.state == "succeeded", final
+    # The resolved spec says which records keep their vectors: all, for lq's small d.
+    assert final.spec["record_vectors"] == "all"
+
+    stub = client._stub  # the raw pages
+    request = rpgpe.client.pb.GetHistoryRequest(job_id=job_id, page_size=10)
+    pages = []
+    while True:
+        response = stub.GetHistory(request, timeout=10 * SLOWDOWN)
+        pages.append(([r.iteration for r in response.records], response.next_page_token))
+        if not response.next_page_token:
+            break
+        request.page_token = response.next_page_token
+    assert [p[0] for p in pages] == [list(range(0, 10)), list(range(10, 20)),
+                                    list(range(20, 25))]
+    assert pages[0][1] and pages[1][1] and not pages[2][1]
+
+    whole = client.records(job_id)
+    paged = list(client.iter_records(job_id, page_size=10))
+    assert [r.iteration for r in whole] == list(range(25))
+    assert len(paged) == 25
+    for a, b in zip(whole, paged):
+        assert dataclass_equal(a, b)
+    tail = list(client.iter_records(job_id, from_iteration=22, page_size=2))
+    assert [r.iteration for r in tail] == [22, 23, 24]
+    assert all(dataclass_equal(a, b) for a, b in zip(whole[22:], tail))
+
+    # Learning-curve fields only: no vectors, the scalars asked for, the rest at defaults.
+    curve = client.history(job_id, fields=["mean_return", "test_return"])
+    assert curve.iteration.tolist() == list(range(25))
+    assert curve.mean_return.tolist() == [r.mean_return for r in whole]
+    assert np.array_equal(curve.test_return,
+                          np.array([np.nan if r.test_return is None else r.test_return
+                                    for r in whole]), equal_nan=True)
+    assert curve.eta.shape == (25, 0) and curve.direction.shape == (25, 0)
+    assert curve.returns is None
+    assert all(r.baseline == 0.0 and r.total_steps == 0 for r in curve.records)
+
+    with pytest.raises(rpgpe.InvalidArgumentError, match="read_mask: unknown IterationRecord "
+                       "field 'mean'; accepted: iteration, eta, tau"):
+        client.records(job_id, fields=["mean"])
+    for token in ("x", "-1", "1.5", "99999999999999999999"):
+        bad = rpgpe.client.pb.GetHistoryRequest(job_id=job_id, page_token=token)
+        with pytest.raises(grpc.RpcError) as e:
+            stub.GetHistory(bad, timeout=10 * SLOWDOWN)
+        assert e.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert e.value.details().startswith("page_token: "), e.value.details()
+    with pytest.raises(rpgpe.InvalidArgumentError, match="page_size: must be in"):
+        list(client.iter_records(job_id, page_size=10001))
+
+
+def test_record_vectors_is_sent_and_resolved(lq_cluster: Cluster) -> None:
+    client = lq_cluster.client()
+    assert rpgpe.build_spec(env="lq", record_vectors="every:4").record_vectors == "every:4"
+    job_id = client.submit(**dict(LQ_KWARGS, iterations=2, record_vectors="every:4"))
+    assert client.status(job_id).spec["record_vectors"] == "every:4"
+    with pytest.raises(rpgpe.InvalidArgumentError,
+                       match="^INVALID_ARGUMENT: record_vectors: unknown 'sometimes'"):
+        client.submit(**dict(LQ_KWARGS, record_vectors="sometimes"))

@@ -47,10 +47,16 @@ v1::Job WaitForState(v1::Coordinator::Stub* stub, const std::string& id,
 std::vector<v1::IterationRecord> History(v1::Coordinator::Stub* stub, const std::string& id) {
   v1::GetHistoryRequest request;
   request.set_job_id(id);
-  v1::GetHistoryResponse response;
-  grpc::Status s = Call(stub, &v1::Coordinator::Stub::GetHistory, request, &response);
-  EXPECT_TRUE(s.ok()) << s.error_message();
-  return {response.records().begin(), response.records().end()};
+  std::vector<v1::IterationRecord> records;
+  while (true) {  // page by page
+    v1::GetHistoryResponse response;
+    grpc::Status s = Call(stub, &v1::Coordinator::Stub::GetHistory, request, &response);
+    EXPECT_TRUE(s.ok()) << s.error_message();
+    if (!s.ok()) return records;
+    records.insert(records.end(), response.records().begin(), response.records().end());
+    if (response.next_page_token().empty()) return records;
+    request.set_page_token(response.next_page_token());
+  }
 }
 
 std::vector<v1::WorkerInfo> Workers(v1::Coordinator::Stub* stub,

@@ -36,6 +36,7 @@ bool IsFinal(const v1::Job& job);
 v1::Job WaitForState(v1::Coordinator::Stub* stub, const std::string& id,
                      const std::function<bool(const v1::Job&)>& done, int timeout_ms);
 
+// The whole history, page by page (GetHistory with page tokens).
 std::vector<v1::IterationRecord> History(v1::Coordinator::Stub* stub, const std::string& id);
 
 std::vector<v1::WorkerInfo> Workers(v1::Coordinator::Stub* stub,

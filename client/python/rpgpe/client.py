@@ -40,8 +40,8 @@ import dataclasses
 import ipaddress
 import os
 import time
-from typing import (Any, Callable, Dict, Generator, List, Mapping, Optional, Sequence, Tuple,
-                    TypeVar, Union)
+from typing import (Any, Callable, Dict, Generator, Iterator, List, Mapping, Optional, Sequence,
+                    Tuple, TypeVar, Union)
 
 import grpc
 import numpy as np
@@ -232,9 +232,11 @@ class History:
     iteration, total_steps: (K,) int64. mean_return, lambda_, baseline, v_hat,
     grad_j_norm, direction_norm, seconds: (K,) float64. test_return: (K,)
     float64, NaN where the iteration was not tested. eta, tau, eta_next,
-    tau_next: (K, d); direction: (K, 2d); returns: (K, N) in sample-index
-    order, or None when the records carry no returns. records: the records
-    themselves.
+    tau_next: (K, d); direction: (K, 2d), with NaN rows for the iterations
+    whose vectors were not recorded (the job's record_vectors policy) and
+    width 0 when none was (or they were not asked for); returns: (K, N) in
+    sample-index order, or None when the records carry no returns. records:
+    the records themselves.
     """
 
     iteration: np.ndarray
@@ -265,12 +267,16 @@ class History:
 
         def matrix(name: str) -> np.ndarray:
             rows = [getattr(r, name) for r in records]
-            widths = {len(row) for row in rows}
+            widths = {len(row) for row in rows if len(row) > 0}
             if len(widths) > 1:
                 raise RpgpeError(grpc.StatusCode.INTERNAL,
                                  f"history: records have {name} of sizes {sorted(widths)}")
             width = widths.pop() if widths else 0
-            return np.array(rows, dtype=np.float64).reshape(len(rows), width)
+            out = np.full((len(rows), width), np.nan, dtype=np.float64)
+            for k, row in enumerate(rows):
+                if len(row) > 0:
+                    out[k] = row
+            return out
 
         returns = matrix("returns")
         return History(
@@ -630,6 +636,7 @@ _SUBMIT_KEYWORDS: Dict[str, _Setter] = {
     "sampling": _field("sampling"),
     "test_episodes": _field("test_episodes"),
     "test_interval": _field("test_interval"),
+    "record_vectors": _field("record_vectors"),
     "lambda_": _set_message("lambda"),
     "lambda_schedule": _field("lambda", "kind"),
     "lambda0": _field("lambda", "lambda0"),
@@ -776,7 +783,9 @@ class Client:
         refused), method, samples, iterations, horizon, discount, seed, sampling,
         lambda0, lambda_schedule, lambda_min, lambda_max, lambda_factor,
         variance_gradient, step, alpha, learning_rate, tau_floor,
-        test_episodes, test_interval, eta_init, initial_eta, initial_tau (a
+        test_episodes, test_interval, record_vectors ("all", "none" or
+        "every:K": which iterations keep their d-sized vectors; default all
+        for d <= 16384, none above), eta_init, initial_eta, initial_tau (a
         number or a sequence), features, bias, policy, hidden,
         output_tanh_scale) or as the proto's other fields (rbf_centers,
         rbf_width, beta1, beta2, epsilon, initial_tau_vector, lambda_ as a
@@ -806,14 +815,41 @@ class Client:
         return JobResult.from_proto(
             self._call(self._stub.GetResult, pb.GetResultRequest(job_id=job_id)))
 
-    def records(self, job_id: str) -> List[IterationRecord]:
-        """Every iteration record of the job so far, in order."""
-        response = self._call(self._stub.GetHistory, pb.GetHistoryRequest(job_id=job_id))
-        return [IterationRecord.from_proto(r) for r in response.records]
+    def iter_records(self, job_id: str, fields: Optional[Sequence[str]] = None,
+                     from_iteration: int = 0,
+                     page_size: int = 0) -> Iterator[IterationRecord]:
+        """The job's committed records from `from_iteration` on, in order, read page by page
+        (GetHistory with page tokens) as the iteration goes. `fields`: the IterationRecord
+        fields to fetch (e.g. ["mean_return", "test_return"]; iteration always comes); the
+        others are zero/empty/None in the records. None: every field. `page_size`: records
+        per page (0: the coordinator's default)."""
+        request = pb.GetHistoryRequest(job_id=job_id, from_iteration=from_iteration,
+                                       page_size=page_size)
+        if fields is not None:
+            if isinstance(fields, str):
+                raise TypeError("fields must be a sequence of field names, not a string")
+            request.read_mask.paths.extend(list(fields))
+            if not request.read_mask.paths:
+                raise _invalid("fields: at least one IterationRecord field name (or None for all)")
+        while True:
+            response = self._call(self._stub.GetHistory, request)
+            for r in response.records:
+                yield IterationRecord.from_proto(r)
+            if not response.next_page_token:
+                return
+            request.page_token = response.next_page_token
 
-    def history(self, job_id: str) -> History:
-        """The job's history so far as numpy arrays (see History)."""
-        return History.from_records(self.records(job_id))
+    def records(self, job_id: str,
+                fields: Optional[Sequence[str]] = None) -> List[IterationRecord]:
+        """Every iteration record of the job so far, in order (every page; see
+        iter_records for `fields`)."""
+        return list(self.iter_records(job_id, fields=fields))
+
+    def history(self, job_id: str, fields: Optional[Sequence[str]] = None) -> History:
+        """The job's history so far as numpy arrays (see History); `fields` as in
+        iter_records (e.g. ["mean_return"] for a learning curve without the d-sized
+        vectors)."""
+        return History.from_records(self.records(job_id, fields=fields))
 
     def workers(self) -> List[WorkerInfo]:
         """The live workers."""
