@@ -52,25 +52,6 @@ IterationRecord WithoutVectors(const IterationRecord& record) {
   return out;
 }
 
-// TEMPORARY until the store's group commit lands (branch store).
-struct IterationBatch {
-  std::string job_id;
-  std::vector<IterationRecord> records;
-  TrainerState next;
-};
-absl::Status CommitAll(JobStore* store, const std::vector<IterationBatch>& batches, int64_t now) {
-  for (const IterationBatch& b : batches) {
-    for (size_t i = 0; i < b.records.size(); ++i) {
-      TrainerState next = b.next;
-      next.iteration = b.records[i].iteration + 1;
-      if (absl::Status s = store->CommitIteration(b.job_id, b.records[i], next, now); !s.ok()) {
-        return s;
-      }
-    }
-  }
-  return absl::OkStatus();
-}
-
 void CallAll(const std::vector<std::function<void()>>& wakes) {
   for (const std::function<void()>& wake : wakes) wake();
 }
@@ -521,6 +502,9 @@ void JobManager::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
     if (!MaybePark(job, record.status())) FailJob(job, std::string(record.status().message()));
     return;
   }
+  // What the job's record_vectors policy does not keep is gone before
+  // anyone sees the record: watchers and the store get the same record.
+  StripUnrecordedVectors(job->trainer->spec(), &*record);
   const bool strict = options_.commit_interval_ms == 0;
   if (strict) {
     if (absl::Status s = store_->CommitIteration(id, *record, job->run_state, clock_->NowUnixMs());
@@ -689,7 +673,7 @@ absl::Status JobManager::CommitRound() {
   absl::Status status = absl::OkStatus();
   if (!batches.empty()) {
     const int64_t now = clock_->NowUnixMs();
-    status = CommitAll(store_, batches, now);
+    status = store_->CommitIterations(batches, now);
     if (!status.ok() && batches.size() > 1) {
       // One job's batch may be the culprit: commit each alone, so that the
       // others go on.
@@ -697,7 +681,7 @@ absl::Status JobManager::CommitRound() {
                    batches.size(), status.ToString());
       status = absl::OkStatus();
       for (size_t i = 0; i < batches.size(); ++i) {
-        absl::Status one = CommitAll(store_, {batches[i]}, now);
+        absl::Status one = store_->CommitIterations({batches[i]}, now);
         if (one.ok()) continue;
         status = one;
         absl::MutexLock lock(&mu_);
@@ -1014,7 +998,8 @@ absl::StatusOr<JobManager::WatchCursor::Step> JobManager::NextStoredEvent(WatchC
   const StoredJob& stored = *watch->stored_;
   if (watch->buffer_.empty() && watch->next_ < stored.iterations_done) {
     absl::StatusOr<std::vector<IterationRecord>> records = store_->HistoryRange(
-        watch->id_, watch->next_, std::min(stored.iterations_done, watch->next_ + kWatchPage));
+        watch->id_, watch->next_, std::min(stored.iterations_done, watch->next_ + kWatchPage),
+        RecordFields::kAll);
     if (!records.ok()) return records.status();
     if (records->empty()) {
       return absl::DataLossError(
@@ -1096,7 +1081,7 @@ absl::StatusOr<JobManager::WatchCursor::Step> JobManager::NextEvent(WatchCursor*
     }
   }
   absl::StatusOr<std::vector<IterationRecord>> records =
-      store_->HistoryRange(watch->id_, read_from, read_to);
+      store_->HistoryRange(watch->id_, read_from, read_to, RecordFields::kAll);
   if (!records.ok()) return records.status();
   if (records->empty() || records->front().iteration != read_from) {
     return absl::DataLossError(absl::StrCat("job ", watch->id_, ": iteration ", read_from,
@@ -1172,6 +1157,32 @@ void JobManager::Shutdown() {
     job->backend.reset();
   }
   threads_started_ = false;
+}
+
+absl::StatusOr<std::vector<IterationRecord>> JobManager::HistoryPage(const std::string& id,
+                                                                     int64_t from,
+                                                                     int64_t max_records,
+                                                                     RecordFields fields) {
+  if (from < 0 || max_records < 0) {
+    return absl::InvalidArgumentError(absl::StrCat("history page of job ", id, ": from (", from,
+                                                   ") and max_records (", max_records,
+                                                   ") must be >= 0"));
+  }
+  const int64_t to = from > INT64_MAX - max_records ? INT64_MAX : from + max_records;
+  std::shared_ptr<LiveJob> job = FindLive(id);
+  absl::StatusOr<std::vector<IterationRecord>> page = store_->HistoryRange(id, from, to, fields);
+  if (!page.ok() || job == nullptr) return page;
+  // Published records not committed yet (or committed since the read: the
+  // same records) come from memory.
+  absl::MutexLock lock(&mu_);
+  int64_t next = page->empty() ? from : page->back().iteration + 1;
+  for (; next < to && next < job->published; ++next) {
+    if (next < job->ring_first) break;  // committed: the store had it, or the page is full
+    IterationRecord record = *job->ring[next - job->ring_first];
+    if (fields == RecordFields::kScalars) record = WithoutVectors(record);
+    page->push_back(std::move(record));
+  }
+  return page;
 }
 
 }  // namespace rpgpe

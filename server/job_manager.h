@@ -179,6 +179,13 @@ class JobManager {
   absl::StatusOr<Job> Cancel(const std::string& id);
   // Every committed and published record, in order.
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id);
+  // At most `max_records` records of job `id` from iteration `from` on, in
+  // order, with `fields`: the committed ones from the store (its read
+  // connection), then the published ones not yet committed from memory.
+  // NotFound for an unknown id.
+  absl::StatusOr<std::vector<IterationRecord>> HistoryPage(const std::string& id, int64_t from,
+                                                           int64_t max_records,
+                                                           RecordFields fields);
   // FailedPrecondition unless the job succeeded.
   absl::StatusOr<TrainingResult> Result(const std::string& id);
 
