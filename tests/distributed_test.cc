@@ -540,6 +540,46 @@ TEST(PagedHistory, LargeRecordsArePagedByBytes) {
   // 768 KB records: two fit in 2 MiB, three do not.
   EXPECT_EQ(page_count, 4);
   ExpectHistoryEqualsTrace(paged, trace);
+
+  // Records over the 2 MiB page budget (d = 4 * 11000 + 1 = 44001: 2.1 MB,
+  // recorded explicitly, since auto is none above 16384) come one a page.
+  const std::string big = Submit(cluster.address(), {"--env",
+                                                     "mountain-car",
+                                                     "--policy",
+                                                     "mlp",
+                                                     "--hidden",
+                                                     "11000",
+                                                     "--features",
+                                                     "identity",
+                                                     "--samples",
+                                                     "2",
+                                                     "--horizon",
+                                                     "3",
+                                                     "--iterations",
+                                                     "3",
+                                                     "--method",
+                                                     "pgpe",
+                                                     "--test-episodes",
+                                                     "1",
+                                                     "--record-vectors",
+                                                     "all"});
+  ASSERT_FALSE(big.empty());
+  ASSERT_EQ(WaitForState(stub.get(), big, IsFinal, 120000).state(), v1::JOB_STATE_SUCCEEDED);
+  v1::GetHistoryRequest big_request;
+  big_request.set_job_id(big);
+  std::vector<std::vector<int64_t>> pages;
+  while (true) {
+    v1::GetHistoryResponse response;
+    ASSERT_TRUE(HistoryPage(stub.get(), big_request, &response).ok());
+    pages.push_back(Iterations(response));
+    ASSERT_EQ(response.records_size(), 1);
+    EXPECT_EQ(response.records(0).eta_size(), 44001);
+    EXPECT_GT(response.ByteSizeLong(), size_t{2} << 20);
+    if (response.next_page_token().empty()) break;
+    ASSERT_LT(pages.size(), 4u);
+    big_request.set_page_token(response.next_page_token());
+  }
+  EXPECT_EQ(pages, (std::vector<std::vector<int64_t>>{{0}, {1}, {2}}));
 }
 
 // A record larger than the coordinator's max message size (here 1 MiB:
