@@ -932,5 +932,45 @@ TEST_F(JobManagerTest, WatchWithTailStartsAtTheLastRecords) {
   EXPECT_EQ(records_of(tail99, true), (std::vector<int64_t>{0, 1, 2, 3, 4, 5}));
 }
 
+// The record-vector policy is applied before a record is published: the
+// history and the watchers see the same records, with the d-sized vectors
+// only where the policy keeps them, and every other field as `rpgpe local`.
+TEST_F(JobManagerTest, RecordVectorsEveryKKeepsTheVectorsOfEveryKthAndTheLastIteration) {
+  JobRequest request = LqRequest(6);
+  request.record_vectors = "every:4";
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> id = jobs->Submit(request);
+  ASSERT_TRUE(id.ok()) << id.status();
+  std::vector<IterationRecord> watched;
+  for (const JobEvent& e : WatchToEnd(*jobs, *id)) {
+    if (e.record.has_value()) watched.push_back(*e.record);
+  }
+  absl::StatusOr<std::vector<IterationRecord>> history = jobs->History(*id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  const std::vector<IterationRecord> local = LocalRecords(LqRequest(6));
+  ASSERT_EQ(history->size(), local.size());
+  ASSERT_EQ(watched.size(), local.size());
+  for (size_t i = 0; i < local.size(); ++i) {
+    SCOPED_TRACE(i);
+    const bool kept = i == 0 || i == 4 || i == 5;  // every 4th, and the last
+    for (const IterationRecord* r : {&(*history)[i], &watched[i]}) {
+      EXPECT_EQ(r->before.eta.size(), kept ? local[i].before.eta.size() : 0);
+      EXPECT_EQ(r->direction.size(), kept ? local[i].direction.size() : 0);
+      if (kept) {
+        EXPECT_EQ(r->before.eta, local[i].before.eta);
+        EXPECT_EQ(r->after.tau, local[i].after.tau);
+        EXPECT_EQ(r->direction, local[i].direction);
+      }
+      EXPECT_EQ(r->returns, local[i].returns);
+      EXPECT_EQ(r->mean_return, local[i].mean_return);
+      EXPECT_EQ(r->lambda, local[i].lambda);
+    }
+  }
+  // The job still resumes and finishes as local does (its checkpoint is
+  // kept whatever the policy).
+  EXPECT_EQ(jobs->GetJob(*id)->state, JobState::kSucceeded);
+  EXPECT_EQ(jobs->GetJob(*id)->dist.eta, local.back().after.eta);
+}
+
 }  // namespace
 }  // namespace rpgpe

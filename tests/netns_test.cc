@@ -256,15 +256,22 @@ class NetnsTest : public ::testing::Test {
       close(fd);
       auto stub = v1::Coordinator::NewStub(
           grpc::CreateChannel(coordinator_address_, grpc::InsecureChannelCredentials()));
-      grpc::ClientContext context;
-      context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
-      context.set_wait_for_ready(true);
+      // Page by page, into one response.
       v1::GetHistoryRequest request;
       request.set_job_id(id);
-      v1::GetHistoryResponse response;
-      if (!stub->GetHistory(&context, request, &response).ok()) _exit(4);
+      v1::GetHistoryResponse all;
+      while (true) {
+        grpc::ClientContext context;
+        context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+        context.set_wait_for_ready(true);
+        v1::GetHistoryResponse response;
+        if (!stub->GetHistory(&context, request, &response).ok()) _exit(4);
+        for (const v1::IterationRecord& r : response.records()) *all.add_records() = r;
+        if (response.next_page_token().empty()) break;
+        request.set_page_token(response.next_page_token());
+      }
       std::ofstream file(out, std::ios::binary | std::ios::trunc);
-      file << response.SerializeAsString();
+      file << all.SerializeAsString();
       file.close();
       _exit(file ? 0 : 5);
     }
