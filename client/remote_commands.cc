@@ -163,6 +163,7 @@ int RunWatch(const WatchOptions& options) {
     if (!options.from_iteration.has_value()) tail = options.tail.value_or(1);
     std::optional<JobState> state;
     std::string error;
+    int64_t iterations = 0;  // of the spec: whole-job events carry it
     auto unavailable_since = std::chrono::steady_clock::time_point::max();
     while (true) {
       absl::Status status =
@@ -170,6 +171,7 @@ int RunWatch(const WatchOptions& options) {
             unavailable_since = std::chrono::steady_clock::time_point::max();
             tail.reset();
             error = event.job.error;
+            if (!event.job_is_summary) iterations = event.job.spec.iterations;
             if (event.record.has_value()) {
               next = event.record->iteration + 1;
               if (format == OutputFormat::kJson) {
@@ -177,8 +179,7 @@ int RunWatch(const WatchOptions& options) {
                           << std::endl;
               } else {
                 std::cout << FormatIterationText(*event.record)
-                          << absl::StrFormat("  [%d/%d]", next, event.job.spec.iterations)
-                          << std::endl;
+                          << absl::StrFormat("  [%d/%d]", next, iterations) << std::endl;
               }
             } else if (event.state.has_value()) {
               state = event.state;

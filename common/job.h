@@ -75,6 +75,11 @@ struct JobEvent {
   std::optional<IterationRecord> record;
   std::optional<JobState> state;
   Job job;
+  // When true, `job` carries only its id, state, iteration, lambda, error,
+  // reason and times (no spec, dist or result): a watch stream sends the
+  // whole job with its first event and with every state change, and this
+  // summary with the records in between (the spec never changes).
+  bool job_is_summary = false;
 };
 
 }  // namespace rpgpe

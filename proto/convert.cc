@@ -472,6 +472,18 @@ v1::WatchJobEvent JobEventToProto(const JobEvent& event) {
   } else if (event.state.has_value()) {
     p.set_state(JobStateToProto(*event.state));
   }
+  if (event.job_is_summary) {
+    v1::Job* job = p.mutable_job();
+    job->set_id(event.job.id);
+    job->set_state(JobStateToProto(event.job.state));
+    job->set_iteration(event.job.iteration);
+    job->set_lambda(event.job.lambda);
+    job->set_error(event.job.error);
+    job->set_reason(event.job.reason);
+    job->set_created_unix_ms(event.job.created_unix_ms);
+    job->set_updated_unix_ms(event.job.updated_unix_ms);
+    return p;
+  }
   *p.mutable_job() = JobToProto(event.job);
   p.mutable_job()->clear_latest();
   return p;
@@ -485,6 +497,20 @@ absl::StatusOr<JobEvent> JobEventFromProto(const v1::WatchJobEvent& p) {
     absl::StatusOr<JobState> state = JobStateFromProto(p.state());
     if (!state.ok()) return state.status();
     event.state = *state;
+  }
+  if (!p.job().has_spec()) {  // a summary (JobEvent::job_is_summary)
+    event.job_is_summary = true;
+    event.job.id = p.job().id();
+    absl::StatusOr<JobState> state = JobStateFromProto(p.job().state());
+    if (!state.ok()) return state.status();
+    event.job.state = *state;
+    event.job.iteration = p.job().iteration();
+    event.job.lambda = p.job().lambda();
+    event.job.error = p.job().error();
+    event.job.reason = p.job().reason();
+    event.job.created_unix_ms = p.job().created_unix_ms();
+    event.job.updated_unix_ms = p.job().updated_unix_ms();
+    return event;
   }
   absl::StatusOr<Job> job = JobFromProto(p.job());
   if (!job.ok()) return job.status();

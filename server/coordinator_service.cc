@@ -124,8 +124,10 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
         switch (step->kind) {
           case JobManager::WatchCursor::Kind::kEvent:
             message = JobEventToProto(step->event);
-            reactor->StartWrite(&message);  // OnWriteDone gives the turn back
-            return;
+            // With more ready, gRPC may coalesce this write with the next.
+            reactor->StartWrite(&message, step->more ? grpc::WriteOptions().set_buffer_hint()
+                                                     : grpc::WriteOptions());
+            return;  // OnWriteDone gives the turn back
           case JobManager::WatchCursor::Kind::kDone:
             End(grpc::Status::OK);
             return;

@@ -81,9 +81,9 @@ std::vector<WorkerEntry> Dispatcher::Eligible(const EnvironmentInfo* environment
   std::vector<WorkerEntry> workers = registry_->Available();
   if (environment == nullptr || environment->name.empty()) return workers;
   std::erase_if(workers, [environment](const WorkerEntry& w) {
-    return std::none_of(w.offers.begin(), w.offers.end(), [environment](const EnvironmentInfo& o) {
-      return OfferMatches(o, *environment);
-    });
+    return std::none_of(
+        w.offers->begin(), w.offers->end(),
+        [environment](const EnvironmentInfo& o) { return OfferMatches(o, *environment); });
   });
   return workers;
 }

@@ -52,10 +52,6 @@ IterationRecord WithoutVectors(const IterationRecord& record) {
   return out;
 }
 
-void CallAll(const std::vector<std::function<void()>>& wakes) {
-  for (const std::function<void()>& wake : wakes) wake();
-}
-
 }  // namespace
 
 JobManager::JobManager(JobStore* store, RolloutBackendFactory backends, Clock* clock,
@@ -74,6 +70,43 @@ void JobManager::StartThreadsLocked() {
     pool_.emplace_back([this] { TrainerLoop(); });
   }
   committer_ = std::thread([this] { CommitterLoop(); });
+  {
+    absl::MutexLock lock(&notify_mu_);
+    notify_running_ = true;
+  }
+  notifier_ = std::thread([this] { NotifierLoop(); });
+}
+
+void JobManager::Notify(std::vector<std::function<void()>> wakes) {
+  if (wakes.empty()) return;
+  {
+    absl::MutexLock lock(&notify_mu_);
+    if (notify_running_) {
+      for (std::function<void()>& wake : wakes) notify_queue_.push_back(std::move(wake));
+      return;
+    }
+  }
+  for (const std::function<void()>& wake : wakes) wake();  // no notifier (not started or gone)
+}
+
+void JobManager::NotifierLoop() {
+  std::vector<std::function<void()>> batch;
+  while (true) {
+    {
+      absl::MutexLock lock(&notify_mu_);
+      auto ready = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(notify_mu_) {
+        return notify_stop_ || !notify_queue_.empty();
+      };
+      notify_mu_.Await(absl::Condition(&ready));
+      if (notify_queue_.empty()) {  // stopping, and everything was delivered
+        notify_running_ = false;
+        return;
+      }
+      batch.swap(notify_queue_);
+    }
+    for (const std::function<void()>& wake : batch) wake();
+    batch.clear();
+  }
 }
 
 absl::StatusOr<int64_t> JobManager::Admit(const JobSpec& spec) const {
@@ -396,7 +429,7 @@ void JobManager::TryBind(const std::shared_ptr<LiveJob>& job) {
         ChangedLocked(job.get(), &wakes);
       }
     }
-    CallAll(wakes);
+    Notify(std::move(wakes));
     return;  // stays kUnbound; re-enqueued when the catalog changes
   }
   absl::Status bound = BindEnvironment(*env, &spec);
@@ -422,7 +455,7 @@ void JobManager::TryBind(const std::shared_ptr<LiveJob>& job) {
     admission_queue_.push_back(job);
     AdmitLocked();
   }
-  CallAll(wakes);
+  Notify(std::move(wakes));
 }
 
 absl::Status JobManager::StartTraining(const std::shared_ptr<LiveJob>& job) {
@@ -472,7 +505,7 @@ absl::Status JobManager::SetState(const std::shared_ptr<LiveJob>& job, JobState 
     job->updated_unix_ms = clock_->NowUnixMs();
     ChangedLocked(job.get(), &wakes);
   }
-  CallAll(wakes);
+  Notify(std::move(wakes));
   return absl::OkStatus();
 }
 
@@ -559,7 +592,7 @@ void JobManager::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
       mu_.Await(absl::Condition(&caught_up));
     }
   }
-  CallAll(wakes);
+  Notify(std::move(wakes));
   if (resume_running) {
     {
       absl::MutexLock lock(&mu_);
@@ -607,7 +640,7 @@ void JobManager::FinishJob(const std::shared_ptr<LiveJob>& job) {
     ChangedLocked(job.get(), &wakes);
     RetireLocked(job);
   }
-  CallAll(wakes);
+  Notify(std::move(wakes));
 }
 
 void JobManager::FailJob(const std::shared_ptr<LiveJob>& job, const std::string& error) {
@@ -634,7 +667,7 @@ void JobManager::FailJob(const std::shared_ptr<LiveJob>& job, const std::string&
     ChangedLocked(job.get(), &wakes);
     RetireLocked(job);
   }
-  CallAll(wakes);
+  Notify(std::move(wakes));
 }
 
 void JobManager::RetireLocked(const std::shared_ptr<LiveJob>& job) {
@@ -736,7 +769,7 @@ absl::Status JobManager::CommitRound() {
       ChangedLocked(job.get(), &wakes);
       RetireLocked(job);  // a pool thread working on it drops it when it returns
     }
-    CallAll(wakes);
+    Notify(std::move(wakes));
   }
   return status;
 }
@@ -910,7 +943,7 @@ absl::StatusOr<Job> JobManager::Cancel(const std::string& id) {
       backend = std::move(job->backend);
     }
   }
-  CallAll(wakes);
+  Notify(std::move(wakes));
   return out;
 }
 
@@ -1014,6 +1047,9 @@ absl::StatusOr<JobManager::WatchCursor::Step> JobManager::NextStoredEvent(WatchC
     watch->next_ = step.event.record->iteration + 1;
     step.event.job = ToJob(stored);
     step.event.job.latest.reset();
+    step.event.job_is_summary = watch->sent_whole_job_;
+    watch->sent_whole_job_ = true;
+    step.more = true;  // another record, or the state
     return step;
   }
   if (!watch->final_sent_) {
@@ -1044,6 +1080,9 @@ absl::StatusOr<JobManager::WatchCursor::Step> JobManager::NextEvent(WatchCursor*
     absl::MutexLock lock(&mu_);
     step.event.job = ToJobLocked(*watch->job_);
     step.event.job.latest.reset();
+    step.event.job_is_summary = watch->sent_whole_job_;
+    watch->sent_whole_job_ = true;
+    step.more = watch->next_ < watch->job_->published;
     return step;
   }
   int64_t read_from = -1, read_to = -1;
@@ -1057,7 +1096,10 @@ absl::StatusOr<JobManager::WatchCursor::Step> JobManager::NextEvent(WatchCursor*
         step.event.record = *job->ring[watch->next_ - job->ring_first];
         step.event.job = ToJobLocked(*job);
         step.event.job.latest.reset();
+        step.event.job_is_summary = watch->sent_whole_job_;
+        watch->sent_whole_job_ = true;
         ++watch->next_;
+        step.more = watch->next_ < job->published;
         return step;
       }
       // Older than the ring: committed, so in the store.
@@ -1065,6 +1107,7 @@ absl::StatusOr<JobManager::WatchCursor::Step> JobManager::NextEvent(WatchCursor*
       read_to = std::min(job->ring_first, watch->next_ + kWatchPage);
     } else if (job->state_version != watch->seen_state_version_) {
       watch->seen_state_version_ = job->state_version;
+      watch->sent_whole_job_ = true;
       step.kind = WatchCursor::Kind::kEvent;
       step.event.state = job->state;
       step.event.job = ToJobLocked(*job);
@@ -1139,7 +1182,7 @@ void JobManager::Shutdown() {
       CollectWakesLocked(job.get(), &wakes);
     }
   }
-  CallAll(wakes);
+  Notify(std::move(wakes));
   for (std::thread& t : pool_) {
     if (t.joinable()) t.join();
   }
@@ -1151,6 +1194,11 @@ void JobManager::Shutdown() {
       spdlog::error("committing at shutdown: {}", s.ToString());
     }
   }
+  {
+    absl::MutexLock lock(&notify_mu_);
+    notify_stop_ = true;
+  }
+  if (notifier_.joinable()) notifier_.join();  // after delivering every wake
   absl::MutexLock lock(&mu_);
   for (auto& [id, job] : live_) {
     job->trainer.reset();

@@ -121,7 +121,8 @@ class JobManager {
     enum class Kind { kEvent, kNothingYet, kDone };
     struct Step {
       Kind kind = Kind::kNothingYet;
-      JobEvent event;  // for kEvent
+      JobEvent event;     // for kEvent
+      bool more = false;  // for kEvent: another event is ready right after this one
     };
     ~WatchCursor();
     // kEvent with the next event; kNothingYet when none is ready (wake is
@@ -139,6 +140,7 @@ class JobManager {
     int64_t next_ = 0;  // the next record to return
     int64_t seen_state_version_ = -1;
     bool final_sent_ = false;
+    bool sent_whole_job_ = false;  // later record events carry a summary
     // For a job that is not live: its stored form.
     std::optional<StoredJob> stored_;
     std::deque<IterationRecord> buffer_;  // records read ahead from the store
@@ -328,6 +330,15 @@ class JobManager {
   absl::Status last_commit_error_ ABSL_GUARDED_BY(mu_);
   std::vector<std::thread> pool_;
   std::thread committer_;
+  // Wakes of watchers run here, off the trainer threads (a wake may encode
+  // and send an event).
+  void NotifierLoop();
+  void Notify(std::vector<std::function<void()>> wakes);
+  std::thread notifier_;
+  absl::Mutex notify_mu_;
+  std::vector<std::function<void()>> notify_queue_ ABSL_GUARDED_BY(notify_mu_);
+  bool notify_running_ ABSL_GUARDED_BY(notify_mu_) = false;
+  bool notify_stop_ ABSL_GUARDED_BY(notify_mu_) = false;
   absl::Mutex commit_mu_;         // one commit round at a time (committer, Flush, strict mode)
   bool threads_started_ = false;  // GUARDED_BY mu_
   void StartThreadsLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);

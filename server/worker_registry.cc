@@ -64,7 +64,7 @@ std::string WorkerRegistry::Add(const WorkerHello& hello, const std::string& pee
     entry.name = hello.name;
     entry.version = hello.version;
     entry.identity = identity;
-    entry.offers = hello.environments;
+    entry.offers = std::make_shared<const std::vector<EnvironmentInfo>>(hello.environments);
     for (const EnvironmentInfo& e : hello.environments) {
       entry.environments.push_back(absl::StrCat(e.name, "@", e.version));
     }
@@ -176,7 +176,7 @@ std::vector<EnvironmentOffer> WorkerRegistry::Catalog(bool include_quarantined) 
   std::map<std::tuple<std::string, std::string, std::string>, EnvironmentOffer> offers;
   for (const auto& [id, entry] : workers_) {
     if (!include_quarantined && QuarantinedLocked(entry.identity)) continue;
-    for (const EnvironmentInfo& e : entry.offers) {
+    for (const EnvironmentInfo& e : *entry.offers) {
       EnvironmentOffer& offer = offers[{e.name, e.version, e.fingerprint}];
       if (offer.worker_ids.empty()) offer.descriptor = e;
       offer.worker_ids.push_back(id);

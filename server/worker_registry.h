@@ -46,7 +46,10 @@ struct WorkerEntry : WorkerInfo {
   int64_t registered_ms = 0;      // monotonic
   int64_t last_heartbeat_ms = 0;  // monotonic: the last message on its session
   std::shared_ptr<WorkerChannel> channel;
-  std::vector<EnvironmentInfo> offers;  // the descriptors its hello announced
+  // The descriptors its hello announced; shared and never changed, so that
+  // copying an entry (the dispatcher does, per chunk) copies no descriptor.
+  std::shared_ptr<const std::vector<EnvironmentInfo>> offers =
+      std::make_shared<const std::vector<EnvironmentInfo>>();
 };
 
 struct WorkerRegistryOptions {

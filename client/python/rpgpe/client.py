@@ -907,7 +907,8 @@ class Client:
                 for event in call:
                     unavailable_since = None
                     start_tail = None  # a reconnection resumes after the last record seen
-                    last_job = Job.from_proto(event.job)
+                    if event.job.HasField("spec"):  # else a summary (proto WatchJobEvent.job)
+                        last_job = Job.from_proto(event.job)
                     if event.HasField("record"):
                         record = IterationRecord.from_proto(event.record)
                         next_iteration = record.iteration + 1
