@@ -124,9 +124,9 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
         switch (step->kind) {
           case JobManager::WatchCursor::Kind::kEvent:
             message = JobEventToProto(step->event);
-            // With more ready, gRPC may coalesce this write with the next.
-            reactor->StartWrite(&message, step->more ? grpc::WriteOptions().set_buffer_hint()
-                                                     : grpc::WriteOptions());
+            // No buffer hint even when more is ready: a hinted write may
+            // wait in gRPC for the next one, which waits for its OnWriteDone.
+            reactor->StartWrite(&message);
             return;  // OnWriteDone gives the turn back
           case JobManager::WatchCursor::Kind::kDone:
             End(grpc::Status::OK);

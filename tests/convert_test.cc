@@ -603,6 +603,38 @@ TEST(Convert, JobEventsRoundTrip) {
   EXPECT_EQ(back->state, JobState::kSucceeded);
 }
 
+// A record event with a job summary: the summary's fields come back, the
+// spec, dist and result are not sent (and come back empty).
+TEST(Convert, JobEventsWithASummaryRoundTrip) {
+  JobEvent event;
+  event.record = FullRecord();
+  event.job = FullJob();
+  event.job_is_summary = true;
+  const v1::WatchJobEvent proto = JobEventToProto(event);
+  EXPECT_FALSE(proto.job().has_spec());
+  EXPECT_EQ(proto.job().eta_size(), 0);
+  EXPECT_FALSE(proto.job().has_result());
+  absl::StatusOr<JobEvent> back = JobEventFromProto(proto);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_TRUE(back->job_is_summary);
+  ExpectSameRecord(*back->record, FullRecord());
+  const Job full = FullJob();
+  EXPECT_EQ(back->job.id, full.id);
+  EXPECT_EQ(back->job.state, full.state);
+  EXPECT_EQ(back->job.iteration, full.iteration);
+  EXPECT_EQ(back->job.lambda, full.lambda);
+  EXPECT_EQ(back->job.error, full.error);
+  EXPECT_EQ(back->job.reason, full.reason);
+  EXPECT_EQ(back->job.created_unix_ms, full.created_unix_ms);
+  EXPECT_EQ(back->job.updated_unix_ms, full.updated_unix_ms);
+  EXPECT_EQ(back->job.dist.eta.size(), 0);
+  EXPECT_FALSE(back->job.result.has_value());
+  // The whole job is sent otherwise.
+  event.job_is_summary = false;
+  EXPECT_TRUE(JobEventToProto(event).job().has_spec());
+  EXPECT_FALSE(JobEventFromProto(JobEventToProto(event))->job_is_summary);
+}
+
 TEST(Convert, WorkerInfoRoundTrips) {
   WorkerInfo w{"w-1a2b3c4d-3",
                "10.1.2.3:7000",

@@ -973,5 +973,24 @@ TEST_F(JobManagerTest, RecordVectorsEveryKKeepsTheVectorsOfEveryKthAndTheLastIte
   EXPECT_EQ(jobs->GetJob(*id)->dist.eta, local.back().after.eta);
 }
 
+// A watch sends the whole job with its first event and with every state
+// event, and a summary (no spec) with the records in between.
+TEST_F(JobManagerTest, WatchEventsCarryTheWholeJobFirstAndAtStateChanges) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  WatchToEnd(*jobs, *id);
+  const std::vector<JobEvent> events = WatchToEnd(*jobs, *id);
+  ASSERT_EQ(events.size(), 7u);  // 6 records, then the final state
+  for (size_t i = 0; i < events.size(); ++i) {
+    SCOPED_TRACE(i);
+    const bool whole = i == 0 || events[i].state.has_value();
+    EXPECT_EQ(events[i].job_is_summary, !whole);
+    EXPECT_EQ(events[i].job.id, *id);
+    if (whole) EXPECT_EQ(events[i].job.spec.iterations, 6);
+  }
+  EXPECT_EQ(events.back().state, JobState::kSucceeded);
+}
+
 }  // namespace
 }  // namespace rpgpe
