@@ -22,9 +22,11 @@ JobManagerOptions WithDefaults(JobManagerOptions options) {
   return options;
 }
 
-// Records older than the last committed one stay in memory (for watchers
-// a little behind) while the ring holds at most this many bytes.
-constexpr int64_t kRingBytes = 16 << 20;
+// Committed records stay in memory (for watchers a little behind) while the
+// ring holds at most this many bytes.
+constexpr int64_t kRingBytes = 4 << 20;
+// A job waits for the committer when its uncommitted records exceed this.
+constexpr int64_t kMaxUncommittedBytes = 16 << 20;
 // Records read from the store at a time by a watcher that is behind.
 constexpr int64_t kWatchPage = 256;
 
@@ -132,6 +134,7 @@ std::shared_ptr<JobManager::LiveJob> JobManager::NewLiveJob(const StoredJob& sto
   if (stored.latest.has_value()) {
     job->ring.push_back(std::make_shared<const IterationRecord>(*stored.latest));
     job->ring_first = stored.latest->iteration;
+    job->ring_bytes = RecordBytes(*stored.latest);
   }
   job->result = stored.result;
   return job;
@@ -562,29 +565,22 @@ void JobManager::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
       job->park_requested = false;
       job->interrupt = false;
     }
-    const int64_t bytes = RecordBytes(*record);
+    job->ring_bytes += RecordBytes(*record);
     job->ring.push_back(std::make_shared<const IterationRecord>(*std::move(record)));
     ++job->published;
     job->checkpoint = job->run_state;
-    if (strict) {
-      job->committed = job->published;
-    } else {
-      ++uncommitted_;
-    }
-    // Trim what is committed beyond the ring's budget.
-    int64_t ring_bytes = bytes * static_cast<int64_t>(job->ring.size());
-    while (job->ring.size() > 1 && job->ring_first < job->committed && ring_bytes > kRingBytes) {
-      job->ring.pop_front();
-      ++job->ring_first;
-      ring_bytes -= bytes;
-    }
+    if (strict) job->committed = job->published;
+    TrimRing(job.get());
     job->updated_unix_ms = clock_->NowUnixMs();
     resume_running = job->state == JobState::kWaitingForWorkers;
     CollectWakesLocked(job.get(), &wakes);
     finished = job->run_state.iteration >= job->spec.iterations;
     // Backpressure: the store must keep up.
+    // (The ring holds the uncommitted records and at most kRingBytes of
+    // committed ones.)
     auto caught_up = [this, job]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-      return job->published - job->committed < options_.max_uncommitted_iterations ||
+      return (job->published - job->committed < options_.max_uncommitted_iterations &&
+              job->ring_bytes <= kRingBytes + kMaxUncommittedBytes) ||
              shutting_down_ || job->cancel_requested;
     };
     if (!caught_up()) {
@@ -688,7 +684,6 @@ absl::Status JobManager::CommitRound() {
   std::vector<int64_t> upto;
   {
     absl::MutexLock lock(&mu_);
-    ++rounds_started_;
     flush_requested_ = false;
     for (auto& [id, job] : live_) {
       if (job->published == job->committed) continue;
@@ -728,22 +723,12 @@ absl::Status JobManager::CommitRound() {
     for (size_t i = 0; i < jobs.size(); ++i) {
       LiveJob* job = jobs[i].get();
       if (status.ok() || (batches.size() > 1 && upto[i] >= 0)) {
-        uncommitted_ -= upto[i] - job->committed;
         job->committed = upto[i];
-        // Trim committed records beyond the ring's budget.
-        int64_t bytes = 0;
-        for (const auto& r : job->ring) bytes += RecordBytes(*r);
-        while (job->ring.size() > 1 && job->ring_first < job->committed && bytes > kRingBytes) {
-          bytes -= RecordBytes(*job->ring.front());
-          job->ring.pop_front();
-          ++job->ring_first;
-        }
+        TrimRing(job);
       } else {
         failed.push_back(jobs[i]);
       }
     }
-    last_commit_error_ = status;
-    ++rounds_done_;
   }
   for (const std::shared_ptr<LiveJob>& job : failed) {
     // The store refuses this job's iterations (disk full, a damaged row):
@@ -754,8 +739,12 @@ absl::Status JobManager::CommitRound() {
       if (job->cancel_requested || shutting_down_ || job->phase == Phase::kDone) continue;
       job->cancel_requested = true;  // stop publishing
       job->interrupt = true;
-      uncommitted_ -= job->published - job->committed;
       job->published = job->committed;  // what a restart would recompute anyway
+      while (job->ring_first + static_cast<int64_t>(job->ring.size()) > job->published &&
+             !job->ring.empty()) {
+        job->ring_bytes -= RecordBytes(*job->ring.back());
+        job->ring.pop_back();
+      }
     }
     spdlog::error("job {} failed: committing its iterations: {}", job->id, why.ToString());
     (void)store_->SetState(job->id, JobState::kFailed,
@@ -800,6 +789,25 @@ void JobManager::CommitterLoop() {
         if (job->phase == Phase::kParked || job->phase == Phase::kUnbound) EnqueueLocked(job);
       }
     }
+  }
+}
+
+void JobManager::TrimRing(LiveJob* job) {
+  while (job->ring.size() > 1 && job->ring_first < job->committed && job->ring_bytes > kRingBytes) {
+    job->ring_bytes -= RecordBytes(*job->ring.front());
+    job->ring.pop_front();
+    ++job->ring_first;
+  }
+}
+
+void JobManager::AppendPublished(const LiveJob& job, int64_t from, int64_t to, RecordFields fields,
+                                 std::vector<IterationRecord>* records) {
+  // A record before ring_first is committed: the caller's store read had it
+  // (or its page ended before it).
+  if (from < job.ring_first) return;
+  for (int64_t i = from; i < to && i < job.published; ++i) {
+    const IterationRecord& record = *job.ring[i - job.ring_first];
+    records->push_back(fields == RecordFields::kScalars ? WithoutVectors(record) : record);
   }
 }
 
@@ -953,10 +961,8 @@ absl::StatusOr<std::vector<IterationRecord>> JobManager::History(const std::stri
   if (!history.ok() || job == nullptr) return history;
   // Published records not committed yet come from memory.
   absl::MutexLock lock(&mu_);
-  for (int64_t i = static_cast<int64_t>(history->size()); i < job->published; ++i) {
-    if (i < job->ring_first) break;  // cannot happen: the ring holds the uncommitted ones
-    history->push_back(*job->ring[i - job->ring_first]);
-  }
+  AppendPublished(*job, static_cast<int64_t>(history->size()), INT64_MAX, RecordFields::kAll,
+                  &*history);
   return history;
 }
 
@@ -1223,13 +1229,7 @@ absl::StatusOr<std::vector<IterationRecord>> JobManager::HistoryPage(const std::
   // Published records not committed yet (or committed since the read: the
   // same records) come from memory.
   absl::MutexLock lock(&mu_);
-  int64_t next = page->empty() ? from : page->back().iteration + 1;
-  for (; next < to && next < job->published; ++next) {
-    if (next < job->ring_first) break;  // committed: the store had it, or the page is full
-    IterationRecord record = *job->ring[next - job->ring_first];
-    if (fields == RecordFields::kScalars) record = WithoutVectors(record);
-    page->push_back(std::move(record));
-  }
+  AppendPublished(*job, page->empty() ? from : page->back().iteration + 1, to, fields, &*page);
   return page;
 }
 

@@ -31,7 +31,8 @@
 //     are reported;
 //   * with commit_interval_ms == 0 (strict), an iteration is committed
 //     before it is published.
-// A job publishes at most max_uncommitted_iterations ahead of the store.
+// A job publishes at most max_uncommitted_iterations, or about 16 MiB of
+// records, ahead of the store.
 //
 // Reads. GetJob, ListJobs and Watch are served from the manager's live
 // state; the store is read only for jobs that are not live (finished
@@ -222,7 +223,7 @@ class JobManager {
     kQueued,    // bound; waits for a slot or memory
     kRunnable,  // admitted; in the run queue or on a pool thread
     kParked,    // admitted; no worker can take its chunks
-    kDone,      // final, or stopped for shutdown
+    kDone,      // final (retired: no longer in live_)
   };
 
   struct LiveJob {
@@ -248,6 +249,7 @@ class JobManager {
     // changed); holds at least every uncommitted record.
     std::deque<std::shared_ptr<const IterationRecord>> ring;
     int64_t ring_first = 0;
+    int64_t ring_bytes = 0;  // RecordBytes of the ring's records
     std::optional<TrainingResult> result;
     int64_t state_version = 0;  // bumped on every state or reason change
     std::vector<WatchCursor*> watchers;
@@ -286,6 +288,14 @@ class JobManager {
   void FailJob(const std::shared_ptr<LiveJob>& job, const std::string& error);
   // Releases the slot, drops the trainer, phase kDone, removes from live_.
   void RetireLocked(const std::shared_ptr<LiveJob>& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Drops committed records from the ring's front while it holds more than
+  // its budget; uncommitted records always stay. Caller holds mu_.
+  static void TrimRing(LiveJob* job);
+  // Appends the published records [from, min(to, published)) of `job` that
+  // the ring holds (from the first one on: stops at one it no longer has).
+  // Caller holds mu_.
+  static void AppendPublished(const LiveJob& job, int64_t from, int64_t to, RecordFields fields,
+                              std::vector<IterationRecord>* records);
   // Admits queued jobs in creation order while slots and memory allow.
   void AdmitLocked() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void EnqueueLocked(const std::shared_ptr<LiveJob>& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -321,13 +331,7 @@ class JobManager {
   int running_jobs_ ABSL_GUARDED_BY(mu_) = 0;        // admitted
   int64_t reserved_bytes_ ABSL_GUARDED_BY(mu_) = 0;  // of the admitted jobs
   int64_t catalog_version_ ABSL_GUARDED_BY(mu_) = 0;
-  int64_t uncommitted_ ABSL_GUARDED_BY(mu_) = 0;  // published, not committed, all jobs
-  // Flush protocol: a round collects under mu_ (rounds_started_++) and
-  // reports when done (rounds_done_++).
-  int64_t rounds_started_ ABSL_GUARDED_BY(mu_) = 0;
-  int64_t rounds_done_ ABSL_GUARDED_BY(mu_) = 0;
   bool flush_requested_ ABSL_GUARDED_BY(mu_) = false;
-  absl::Status last_commit_error_ ABSL_GUARDED_BY(mu_);
   std::vector<std::thread> pool_;
   std::thread committer_;
   // Wakes of watchers run here, off the trainer threads (a wake may encode
