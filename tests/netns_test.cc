@@ -67,7 +67,20 @@ constexpr int kBatchTimeoutMs = 3000;
 // Slack for the coordinator's expiry sweep (every timeout / 5) and for this
 // test's polling, which starts an `ip netns exec rpgpe workers` per probe.
 constexpr int kDetectionMarginMs = 2000;
+// The fault test's job is paced by wall time, not by how fast the coordinator
+// is: "synthetic" busy-waits step_us per step, so an iteration (10 samples x
+// T = 10 steps x 300 us = 30 ms of rollouts) cannot take less than 10 ms on
+// three workers, 15 ms on two, 30 ms on one. Both faults (each detected
+// within about 2 s, at most kHeartbeatTimeoutMs + kDetectionMarginMs) then
+// happen with hundreds of iterations to spare, however fast the build.
 constexpr int kIterations = 400;
+std::vector<std::string> PacedFlags(int iterations, int seed) {
+  return {"--env",          "synthetic",  "--env-param", "step_us=300",
+          "--method",       "r-pgpe-ob",  "--samples",   "10",
+          "--iterations",   std::to_string(iterations),  "--seed",
+          std::to_string(seed),           "--lambda0",   "1e-6",
+          "--test-episodes", "1"};
+}
 
 std::string FindIp() {
   for (const char* path : {"/usr/sbin/ip", "/sbin/ip", "/usr/bin/ip", "/bin/ip"}) {
@@ -315,7 +328,7 @@ class NetnsTest : public ::testing::Test {
 
 TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   const Clock::time_point test_start = Clock::now();
-  const std::vector<std::string> flags = MountainCarFlags(kIterations, 9);
+  const std::vector<std::string> flags = PacedFlags(kIterations, 9);
 
   // The fault-free reference (`rpgpe local`, the in-process trainer) runs
   // alongside the cluster; started first, it inherits no later command's pipe.
