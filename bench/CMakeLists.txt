@@ -14,3 +14,9 @@ set_target_properties(rpgpe-loadtest PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJE
 add_dependencies(rpgpe-loadtest rpgpe-coordinator)
 add_test(NAME loadtest_smoke COMMAND rpgpe-loadtest --workers 50 --jobs 10 --max-seconds 90)
 set_tests_properties(loadtest_smoke PROPERTIES LABELS bench TIMEOUT 120)
+
+# The numerical engine per iteration, as ratios to a memory pass and to the
+# noise generation (bench/engine_bench.cc; EXPERIMENTS.md "Numerical engine").
+add_executable(rpgpe-engine-bench engine_bench.cc)
+target_link_libraries(rpgpe-engine-bench PRIVATE rpgpe_common)
+set_target_properties(rpgpe-engine-bench PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)

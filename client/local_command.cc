@@ -23,6 +23,10 @@ struct LocalOptions {
   explicit LocalOptions(CLI::App* app) : job(app) {
     app->add_option("--threads", threads, "rollout threads (default 0: one per hardware thread)")
         ->type_name("K");
+    app->add_option("--estimator-threads", estimator_threads,
+                    "threads that compute the gradient estimate (default 0: one per hardware "
+                    "thread; the history does not depend on it)")
+        ->type_name("K");
     app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
     app->add_option("--plugin", plugins,
                     "environment plugin PATH.so to load (repeatable); runs in this process")
@@ -36,6 +40,7 @@ struct LocalOptions {
 
   JobFlags job;
   std::string threads = "0";
+  std::string estimator_threads = "0";
   std::string output = "text";
   std::string trace;
   std::vector<std::string> plugins;
@@ -60,6 +65,16 @@ int RunLocal(const LocalOptions& options) {
                            "--threads: must be >= 0 (0: one per hardware thread), got ", *threads)),
                        kExitUsage);
   }
+  absl::StatusOr<int32_t> estimator_threads =
+      ParseInt32("--estimator-threads", options.estimator_threads);
+  if (!estimator_threads.ok()) return ReportError(estimator_threads.status(), kExitUsage);
+  if (*estimator_threads < 0 || *estimator_threads > 4096) {
+    return ReportError(
+        absl::InvalidArgumentError(absl::StrCat("--estimator-threads: must be in [0, 4096] (0: one "
+                                                "per hardware thread), got ",
+                                                *estimator_threads)),
+        kExitUsage);
+  }
   absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", options.output);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
 
@@ -77,6 +92,8 @@ int RunLocal(const LocalOptions& options) {
   InProcessBackend backend(*threads);
   absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(*spec, &backend);
   if (!trainer.ok()) return ReportError(trainer.status(), ExitCodeFor(trainer.status()));
+  ThreadPool estimator_pool(*estimator_threads);  // 0: hardware_concurrency
+  (*trainer)->set_estimator_pool(&estimator_pool);
 
   TrainerState state = (*trainer)->InitialState();
   const IterationObserver observer = [&](const IterationRecord& record,

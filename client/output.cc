@@ -79,11 +79,14 @@ std::string FormatResultText(const TrainingResult& result, int test_episodes) {
 
 nlohmann::json TraceToJson(const IterationRecord& record, uint64_t seed, int samples,
                            Sampling sampling) {
-  const RowMatrix thetas = SampleThetas(record.before, seed, record.iteration, samples, sampling);
+  // Regenerated one sample at a time, only when a trace is asked for.
   nlohmann::json rows = nlohmann::json::array();
-  for (Eigen::Index n = 0; n < thetas.rows(); ++n) {
+  Eigen::VectorXd theta(record.before.dim());
+  for (int n = 0; n < samples; ++n) {
+    SampleTheta(record.before, seed, record.iteration, n, sampling, StreamId::kParameterNoise,
+                theta);
     nlohmann::json row = nlohmann::json::array();
-    for (Eigen::Index i = 0; i < thetas.cols(); ++i) row.push_back(thetas(n, i));
+    for (Eigen::Index i = 0; i < theta.size(); ++i) row.push_back(theta[i]);
     rows.push_back(std::move(row));
   }
   nlohmann::json j;

@@ -59,7 +59,7 @@ nlohmann::json ResultToJson(const TrainingResult& result);
 std::string FormatResultText(const TrainingResult& result, int test_episodes);
 
 // The trace object of one iteration: iteration, eta, tau, lambda, baseline,
-// thetas (N arrays of d: the samples, regenerated with SampleThetas from
+// thetas (N arrays of d: the samples, regenerated one at a time from
 // record.before and the job's seed/N/sampling), returns (N), direction (2d,
 // eta part first, before normalisation), eta_next, tau_next, mean_return.
 nlohmann::json TraceToJson(const IterationRecord& record, uint64_t seed, int samples,

@@ -11,6 +11,7 @@ add_library(rpgpe_common
   environments/mountain_car.cc
   environments/synthetic.cc
   estimator.cc
+  noise_source.cc
   job_spec.cc
   names.cc
   optimizer.cc
@@ -42,8 +43,10 @@ target_link_libraries(rpgpe_common PRIVATE rpgpe_plugin_header)
 # vectorize them. Only element-wise work is vectorized (GCC keeps the order
 # of floating-point reductions without -ffast-math), so results are
 # bit-identical to -O2.
-set_source_files_properties(estimator.cc search_distribution.cc
-                            PROPERTIES COMPILE_OPTIONS "-O3")
+set_source_files_properties(search_distribution.cc PROPERTIES COMPILE_OPTIONS "-O3")
+# The estimator's chunk kernels are compiled per instruction set
+# (common/estimator.cc); without contraction every variant rounds alike.
+set_source_files_properties(estimator.cc PROPERTIES COMPILE_OPTIONS "-O3;-ffp-contract=off")
 # The random streams must give the same bits on every platform and in the
 # Python port: no fused multiply-adds there (common/portable_math.h).
 set_source_files_properties(random.cc PROPERTIES COMPILE_OPTIONS "-O3;-ffp-contract=off")

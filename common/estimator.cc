@@ -1,5 +1,18 @@
+// The streaming estimator engine (contract and passes in estimator.h).
+//
+// Layout of every 2d-sized quantity: eta part [0, d), tau part [d, 2d).
+// Per element, with z the standardised noise, it = 1 / tau, it2 = it^2:
+//   g_eta = z it,  g_tau = (z^2 - 1) it,  h_eta = -it2,  h_tau = (1 - 3 z^2) it2,
+//   m = d2 log p / d eta d tau = -2 z it2,  |g|^2 term = (z^2 + (z^2 - 1)^2) it2.
+//
+// Built with -O3 -ffp-contract=off (common/CMakeLists.txt): the chunk kernels
+// are compiled once per instruction set (x86-64 baseline, AVX2, AVX-512) and
+// picked at run time; without contraction every variant rounds every
+// operation alike, so the choice never changes a bit.
 #include "common/estimator.h"
 
+#include <algorithm>
+#include <array>
 #include <cmath>
 #include <vector>
 
@@ -18,18 +31,21 @@ EstimatorOptions OptionsFor(Method method, VarianceGradient form, double lambda)
 
 namespace {
 
-absl::Status ValidateBatch(const SearchDistribution& dist, const RowMatrix& thetas,
-                           const Eigen::VectorXd& returns,
-                           const std::optional<Eigen::VectorXd>& weights) {
+constexpr int kChunk = kEstimatorChunk;
+constexpr int kLanes = 8;
+
+absl::Status ValidateInputs(const SearchDistribution& dist, const NoiseSource& noise,
+                            const Eigen::VectorXd& returns,
+                            const std::optional<Eigen::VectorXd>& weights) {
   if (absl::Status s = ValidateDistribution(dist); !s.ok()) return s;
-  if (thetas.rows() < 1) return absl::InvalidArgumentError("thetas: need at least 1 sample");
-  if (thetas.cols() != dist.dim()) {
+  if (noise.samples() < 1) return absl::InvalidArgumentError("thetas: need at least 1 sample");
+  if (noise.dim() != dist.dim()) {
     return absl::InvalidArgumentError(absl::StrCat(
-        "thetas: must have ", dist.dim(), " columns (one per parameter), got ", thetas.cols()));
+        "thetas: must have ", dist.dim(), " columns (one per parameter), got ", noise.dim()));
   }
-  if (returns.size() != thetas.rows()) {
+  if (returns.size() != noise.samples()) {
     return absl::InvalidArgumentError(absl::StrCat("returns: must have one entry per sample (",
-                                                   thetas.rows(), "), got ", returns.size()));
+                                                   noise.samples(), "), got ", returns.size()));
   }
   for (Eigen::Index n = 0; n < returns.size(); ++n) {
     if (!std::isfinite(returns[n])) {
@@ -37,11 +53,10 @@ absl::Status ValidateBatch(const SearchDistribution& dist, const RowMatrix& thet
           absl::StrCat("returns[", n, "]: must be finite, got ", returns[n]));
     }
   }
-  if (!thetas.allFinite()) return absl::InvalidArgumentError("thetas: must be finite");
   if (weights.has_value()) {
-    if (weights->size() != thetas.rows()) {
+    if (weights->size() != noise.samples()) {
       return absl::InvalidArgumentError(absl::StrCat("weights: must have one entry per sample (",
-                                                     thetas.rows(), "), got ", weights->size()));
+                                                     noise.samples(), "), got ", weights->size()));
     }
     if (!weights->allFinite() || (weights->array() < 0.0).any()) {
       return absl::InvalidArgumentError("weights: must be finite and >= 0");
@@ -54,76 +69,487 @@ absl::Status ValidateBatch(const SearchDistribution& dist, const RowMatrix& thet
   return absl::OkStatus();
 }
 
-// Standardised noise of row n: z = (theta - eta) / tau, into `z` (size d).
-inline void RowNoise(const double* theta, const double* eta, const double* inv_tau, int d,
-                     double* z) {
-  for (int k = 0; k < d; ++k) z[k] = (theta[k] - eta[k]) * inv_tau[k];
-}
-
-// |g|^2 for a row of standardised noise:
-// sum_k (z_k^2 + (z_k^2 - 1)^2) / tau_k^2.
-inline double ScoreSquaredNorm(const double* z, const double* inv_tau2, int d) {
-  double sum = 0.0;
-  for (int k = 0; k < d; ++k) {
-    const double z2 = z[k] * z[k];
-    sum += (z2 + (z2 - 1.0) * (z2 - 1.0)) * inv_tau2[k];
+// The lane sum of the contract: terms[k] goes to lane k mod 8, lanes are
+// combined as a fixed tree.
+inline __attribute__((always_inline)) double LaneSum(const double* terms, int count) {
+  double lane[kLanes] = {0, 0, 0, 0, 0, 0, 0, 0};
+  int k = 0;
+  for (; k + kLanes <= count; k += kLanes) {
+    for (int l = 0; l < kLanes; ++l) lane[l] += terms[k + l];
   }
-  return sum;
+  for (int l = 0; k + l < count; ++l) lane[l] += terms[k + l];
+  return ((lane[0] + lane[1]) + (lane[2] + lane[3])) + ((lane[4] + lane[5]) + (lane[6] + lane[7]));
 }
 
-// b-hat = E_w[R |g|^2] / E_w[|g|^2], computed as R_min + E_w[(R - R_min) |g|^2] /
-// E_w[|g|^2]: the same value, with less cancellation, and exactly R when all
-// returns equal R, so that R - b-hat is exactly zero and the step is too.
-double Baseline(const RowMatrix& thetas, const Eigen::VectorXd& returns,
-                const std::vector<double>& score_norm2, const std::vector<double>& w) {
-  const double r_min = returns.minCoeff();
-  double numerator = 0.0, denominator = 0.0;
-  for (Eigen::Index n = 0; n < thetas.rows(); ++n) {
-    numerator += w[n] * (returns[n] - r_min) * score_norm2[n];
-    denominator += w[n] * score_norm2[n];
-  }
-  return denominator > 0.0 ? r_min + numerator / denominator : 0.0;
-}
-
-struct BatchPrecomputation {
-  int n = 0, d = 0;
-  std::vector<double> w;            // N
-  std::vector<double> inv_tau;      // d
-  std::vector<double> inv_tau2;     // d
-  std::vector<double> score_norm2;  // N: |g_n|^2
+// Everything the chunk kernels read; every pointer outlives the passes.
+struct Batch {
+  const NoiseSource* noise = nullptr;
+  int n = 0, d = 0, chunks = 0;
+  const double* w = nullptr;        // N: sample weights
+  const double* shifted = nullptr;  // N: R' = R - shift
+  const double* inv_tau = nullptr;  // d
+  const double* inv_tau2 = nullptr;
+  bool baseline = false;  // accumulate the b-linear terms
+  bool paper = false;     // accumulate the paper-form moments
+  bool norms = false;     // per-sample |g_n|^2 partials
 };
 
-BatchPrecomputation Precompute(const SearchDistribution& dist, const RowMatrix& thetas,
-                               const std::optional<Eigen::VectorXd>& weights) {
-  BatchPrecomputation pre;
-  pre.n = static_cast<int>(thetas.rows());
-  pre.d = dist.dim();
-  pre.w.assign(pre.n, 1.0 / pre.n);
-  if (weights.has_value()) {
-    for (int i = 0; i < pre.n; ++i) pre.w[i] = (*weights)[i];
+// Pass 1's per-parameter sums, 2d each (only those the batch needs are
+// allocated): with a1 = w R', a2 = w R'^2,
+//   s1 = sum a1 g, s0 = sum w g, q2 = sum a2 g^2, q1 = sum a1 g^2,
+//   q0 = sum w g^2, c2/c1/c0 = the same weights on g^3 + 2 g h,
+//   k1/k0 = a1 and w on g^2 + h.
+struct Moments {
+  std::vector<double> s1, s0, q2, q1, q0, c2, c1, c0, k1, k0;
+  std::vector<double> norm_partial;  // chunks x N: chunk c's part of |g_n|^2
+  bool finite = true;                // every z was finite (set by the tasks)
+};
+
+// One chunk's local accumulators, eta part then tau part (2 * kChunk each).
+struct ChunkAccumulators {
+  std::array<double, 2 * kChunk> s1, s0, q2, q1, q0, c2, c1, c0, k1, k0;
+};
+
+template <bool kBaseline, bool kPaper, bool kNorms>
+inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chunk,
+                                                         Moments* out) {
+  const int c0 = chunk * kChunk;
+  const int width = std::min(kChunk, b.d - c0);
+  ChunkAccumulators acc;
+  auto zero = [width](std::array<double, 2 * kChunk>& a) {
+    std::fill(a.begin(), a.begin() + width, 0.0);
+    std::fill(a.begin() + kChunk, a.begin() + kChunk + width, 0.0);
+  };
+  zero(acc.s1);
+  zero(acc.q2);
+  if (kBaseline) {
+    zero(acc.s0);
+    zero(acc.q1);
+    zero(acc.q0);
   }
-  pre.inv_tau.resize(pre.d);
-  pre.inv_tau2.resize(pre.d);
-  for (int k = 0; k < pre.d; ++k) {
-    pre.inv_tau[k] = 1.0 / dist.tau[k];
-    pre.inv_tau2[k] = pre.inv_tau[k] * pre.inv_tau[k];
+  if (kPaper) {
+    zero(acc.c2);
+    zero(acc.k1);
+    if (kBaseline) {
+      zero(acc.c1);
+      zero(acc.c0);
+      zero(acc.k0);
+    }
   }
-  pre.score_norm2.resize(pre.n);
-  std::vector<double> z(pre.d);
-  for (int i = 0; i < pre.n; ++i) {
-    RowNoise(thetas.row(i).data(), dist.eta.data(), pre.inv_tau.data(), pre.d, z.data());
-    pre.score_norm2[i] = ScoreSquaredNorm(z.data(), pre.inv_tau2.data(), pre.d);
+  alignas(64) double z[kChunk];
+  alignas(64) double norm_terms[kChunk];
+  const double* __restrict it = b.inv_tau + c0;
+  const double* __restrict it2 = b.inv_tau2 + c0;
+  bool finite = true;
+  for (int n = 0; n < b.n; ++n) {
+    b.noise->Fill(n, c0, width, z);
+    const double w = b.w[n];
+    const double a1 = w * b.shifted[n];
+    const double a2 = a1 * b.shifted[n];
+    double* __restrict s1e = acc.s1.data();
+    double* __restrict s1t = s1e + kChunk;
+    double* __restrict q2e = acc.q2.data();
+    double* __restrict q2t = q2e + kChunk;
+    double* __restrict s0e = acc.s0.data();
+    double* __restrict s0t = s0e + kChunk;
+    double* __restrict q1e = acc.q1.data();
+    double* __restrict q1t = q1e + kChunk;
+    double* __restrict q0e = acc.q0.data();
+    double* __restrict q0t = q0e + kChunk;
+    double* __restrict c2e = acc.c2.data();
+    double* __restrict c2t = c2e + kChunk;
+    double* __restrict c1e = acc.c1.data();
+    double* __restrict c1t = c1e + kChunk;
+    double* __restrict c0e = acc.c0.data();
+    double* __restrict c0t = c0e + kChunk;
+    double* __restrict k1e = acc.k1.data();
+    double* __restrict k1t = k1e + kChunk;
+    double* __restrict k0e = acc.k0.data();
+    double* __restrict k0t = k0e + kChunk;
+    double nonfinite = 0.0;  // z * 0 is 0 for every finite z, NaN otherwise
+    for (int k = 0; k < width; ++k) {
+      const double zk = z[k];
+      nonfinite += zk * 0.0;
+      const double z2 = zk * zk;
+      const double ge = zk * it[k];
+      const double gt = (z2 - 1.0) * it[k];
+      const double ge2 = ge * ge;
+      const double gt2 = gt * gt;
+      s1e[k] += a1 * ge;
+      s1t[k] += a1 * gt;
+      q2e[k] += a2 * ge2;
+      q2t[k] += a2 * gt2;
+      if (kBaseline) {
+        s0e[k] += w * ge;
+        s0t[k] += w * gt;
+        q1e[k] += a1 * ge2;
+        q1t[k] += a1 * gt2;
+        q0e[k] += w * ge2;
+        q0t[k] += w * gt2;
+      }
+      if (kPaper) {
+        const double he = -it2[k];
+        const double ht = (1.0 - 3.0 * z2) * it2[k];
+        const double cube_e = ge * (ge2 + 2.0 * he);
+        const double cube_t = gt * (gt2 + 2.0 * ht);
+        const double curv_e = ge2 + he;
+        const double curv_t = gt2 + ht;
+        c2e[k] += a2 * cube_e;
+        c2t[k] += a2 * cube_t;
+        k1e[k] += a1 * curv_e;
+        k1t[k] += a1 * curv_t;
+        if (kBaseline) {
+          c1e[k] += a1 * cube_e;
+          c1t[k] += a1 * cube_t;
+          c0e[k] += w * cube_e;
+          c0t[k] += w * cube_t;
+          k0e[k] += w * curv_e;
+          k0t[k] += w * curv_t;
+        }
+      }
+      if (kNorms) norm_terms[k] = (z2 + (z2 - 1.0) * (z2 - 1.0)) * it2[k];
+    }
+    if (!(nonfinite == 0.0)) finite = false;
+    if (kNorms) out->norm_partial[static_cast<size_t>(chunk) * b.n + n] = LaneSum(norm_terms, width);
   }
-  return pre;
+  auto store = [&](const std::array<double, 2 * kChunk>& a, std::vector<double>& to) {
+    std::copy(a.begin(), a.begin() + width, to.begin() + c0);
+    std::copy(a.begin() + kChunk, a.begin() + kChunk + width, to.begin() + b.d + c0);
+  };
+  store(acc.s1, out->s1);
+  store(acc.q2, out->q2);
+  if (kBaseline) {
+    store(acc.s0, out->s0);
+    store(acc.q1, out->q1);
+    store(acc.q0, out->q0);
+  }
+  if (kPaper) {
+    store(acc.c2, out->c2);
+    store(acc.k1, out->k1);
+    if (kBaseline) {
+      store(acc.c1, out->c1);
+      store(acc.c0, out->c0);
+      store(acc.k0, out->k0);
+    }
+  }
+  return finite;
+}
+
+// Pass 2 (exact form): chunk c's part of s_n = g_n . J for every n.
+inline __attribute__((always_inline)) void DotChunk(const Batch& b, int chunk, const double* grad_j,
+                                                    double* partial) {
+  const int c0 = chunk * kChunk;
+  const int width = std::min(kChunk, b.d - c0);
+  alignas(64) double z[kChunk];
+  alignas(64) double terms[kChunk];
+  const double* __restrict it = b.inv_tau + c0;
+  const double* __restrict je = grad_j + c0;
+  const double* __restrict jt = grad_j + b.d + c0;
+  for (int n = 0; n < b.n; ++n) {
+    b.noise->Fill(n, c0, width, z);
+    for (int k = 0; k < width; ++k) {
+      const double zk = z[k];
+      terms[k] = (zk * it[k]) * je[k] + ((zk * zk - 1.0) * it[k]) * jt[k];
+    }
+    partial[static_cast<size_t>(chunk) * b.n + n] = LaneSum(terms, width);
+  }
+}
+
+// Pass 3 (exact form): grad V for the chunk's parameters, with per sample
+// r = R' - b', |g|^2 and s known. Per coordinate, m = -2 z it2:
+//   A_eta = g_eta |g|^2 + 2 (g_eta h_eta + g_tau m)
+//   A_tau = g_tau |g|^2 + 2 (g_tau h_tau + g_eta m)
+//   B_eta = g_eta s + (J_eta h_eta + J_tau m)
+//   B_tau = g_tau s + (J_tau h_tau + J_eta m)
+//   grad_v += w r^2 A - 2 w r B.
+inline __attribute__((always_inline)) void ExactChunk(const Batch& b, int chunk,
+                                                      const double* residual, const double* norm2,
+                                                      const double* dot, const double* grad_j,
+                                                      double* grad_v) {
+  const int c0 = chunk * kChunk;
+  const int width = std::min(kChunk, b.d - c0);
+  alignas(64) double z[kChunk];
+  alignas(64) double ve[kChunk];
+  alignas(64) double vt[kChunk];
+  std::fill(ve, ve + width, 0.0);
+  std::fill(vt, vt + width, 0.0);
+  const double* __restrict it = b.inv_tau + c0;
+  const double* __restrict it2 = b.inv_tau2 + c0;
+  const double* __restrict je = grad_j + c0;
+  const double* __restrict jt = grad_j + b.d + c0;
+  for (int n = 0; n < b.n; ++n) {
+    b.noise->Fill(n, c0, width, z);
+    const double r = residual[n];
+    const double wr = b.w[n] * r;
+    const double wr2 = wr * r;
+    const double nn = norm2[n];
+    const double s = dot[n];
+    for (int k = 0; k < width; ++k) {
+      const double zk = z[k];
+      const double z2 = zk * zk;
+      const double ge = zk * it[k];
+      const double gt = (z2 - 1.0) * it[k];
+      const double he = -it2[k];
+      const double ht = (1.0 - 3.0 * z2) * it2[k];
+      const double m = -2.0 * zk * it2[k];
+      const double ae = ge * nn + 2.0 * (ge * he + gt * m);
+      const double at = gt * nn + 2.0 * (gt * ht + ge * m);
+      const double be = ge * s + (je[k] * he + jt[k] * m);
+      const double bt = gt * s + (jt[k] * ht + je[k] * m);
+      ve[k] += wr2 * ae - 2.0 * wr * be;
+      vt[k] += wr2 * at - 2.0 * wr * bt;
+    }
+  }
+  std::copy(ve, ve + width, grad_v + c0);
+  std::copy(vt, vt + width, grad_v + b.d + c0);
+}
+
+// The kernels for one instruction set. Each wrapper inlines the
+// always_inline kernels, so they are vectorized for its target.
+#define RPGPE_ESTIMATOR_KERNELS(SUFFIX, TARGET)                                                    \
+  TARGET bool MomentsChunk##SUFFIX(const Batch& b, int chunk, Moments* out) {                      \
+    if (b.baseline) {                                                                              \
+      if (b.paper) {                                                                               \
+        return b.norms ? MomentsChunk<true, true, true>(b, chunk, out)                             \
+                       : MomentsChunk<true, true, false>(b, chunk, out);                           \
+      }                                                                                            \
+      return b.norms ? MomentsChunk<true, false, true>(b, chunk, out)                              \
+                     : MomentsChunk<true, false, false>(b, chunk, out);                            \
+    }                                                                                              \
+    if (b.paper) {                                                                                 \
+      return b.norms ? MomentsChunk<false, true, true>(b, chunk, out)                              \
+                     : MomentsChunk<false, true, false>(b, chunk, out);                            \
+    }                                                                                              \
+    return b.norms ? MomentsChunk<false, false, true>(b, chunk, out)                               \
+                   : MomentsChunk<false, false, false>(b, chunk, out);                             \
+  }                                                                                                \
+  TARGET void DotChunk##SUFFIX(const Batch& b, int chunk, const double* grad_j, double* partial) { \
+    DotChunk(b, chunk, grad_j, partial);                                                           \
+  }                                                                                                \
+  TARGET void ExactChunk##SUFFIX(const Batch& b, int chunk, const double* residual,                \
+                                 const double* norm2, const double* dot, const double* grad_j,     \
+                                 double* grad_v) {                                                 \
+    ExactChunk(b, chunk, residual, norm2, dot, grad_j, grad_v);                                    \
+  }
+
+RPGPE_ESTIMATOR_KERNELS(Baseline, )
+#if defined(__x86_64__)
+RPGPE_ESTIMATOR_KERNELS(Avx2, __attribute__((target("avx2"))))
+RPGPE_ESTIMATOR_KERNELS(Avx512, __attribute__((target("avx512f,avx512dq,avx512vl"))))
+#endif
+#undef RPGPE_ESTIMATOR_KERNELS
+
+struct Kernels {
+  bool (*moments)(const Batch&, int, Moments*);
+  void (*dot)(const Batch&, int, const double*, double*);
+  void (*exact)(const Batch&, int, const double*, const double*, const double*, const double*,
+                double*);
+};
+
+const Kernels& SelectedKernels() {
+  static const Kernels kernels = [] {
+#if defined(__x86_64__)
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq") &&
+        __builtin_cpu_supports("avx512vl")) {
+      return Kernels{&MomentsChunkAvx512, &DotChunkAvx512, &ExactChunkAvx512};
+    }
+    if (__builtin_cpu_supports("avx2")) {
+      return Kernels{&MomentsChunkAvx2, &DotChunkAvx2, &ExactChunkAvx2};
+    }
+#endif
+    return Kernels{&MomentsChunkBaseline, &DotChunkBaseline, &ExactChunkBaseline};
+  }();
+  return kernels;
+}
+
+// Runs fn(chunk) for every chunk, over the pool's threads or inline.
+template <typename Fn>
+void ForEachChunk(ThreadPool* pool, int chunks, const Fn& fn) {
+  if (pool == nullptr || pool->size() <= 1 || chunks <= 1) {
+    for (int c = 0; c < chunks; ++c) fn(c);
+    return;
+  }
+  pool->ParallelFor(0, chunks, [&fn](int64_t lo, int64_t hi) {
+    for (int64_t c = lo; c < hi; ++c) fn(static_cast<int>(c));
+  });
+}
+
+// sum over chunks, in chunk order, of partial[c * n + i], for every i < n.
+std::vector<double> SumChunks(const std::vector<double>& partial, int chunks, int n) {
+  std::vector<double> total(n, 0.0);
+  for (int c = 0; c < chunks; ++c) {
+    const double* row = partial.data() + static_cast<size_t>(c) * n;
+    for (int i = 0; i < n; ++i) total[i] += row[i];
+  }
+  return total;
 }
 
 }  // namespace
 
+absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist,
+                                                  const NoiseSource& noise,
+                                                  const Eigen::VectorXd& returns,
+                                                  const EstimatorOptions& options,
+                                                  const std::optional<Eigen::VectorXd>& weights,
+                                                  ThreadPool* pool) {
+  if (absl::Status s = ValidateInputs(dist, noise, returns, weights); !s.ok()) return s;
+  if (!std::isfinite(options.lambda) || options.lambda < 0.0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("lambda: must be finite and >= 0, got ", options.lambda));
+  }
+  const int n = noise.samples();
+  const int d = noise.dim();
+  const bool paper = options.regularize && options.variance_gradient == VarianceGradient::kPaper;
+  const bool exact = options.regularize && options.variance_gradient == VarianceGradient::kExact;
+
+  std::vector<double> w(n, 1.0 / n);
+  if (weights.has_value()) {
+    for (int i = 0; i < n; ++i) w[i] = (*weights)[i];
+  }
+  // R' = R - R_min with a baseline (less cancellation, and exactly zero when
+  // every return is equal, so that the step is too); R itself without.
+  const double shift = options.subtract_baseline ? returns.minCoeff() : 0.0;
+  std::vector<double> shifted(n);
+  for (int i = 0; i < n; ++i) shifted[i] = returns[i] - shift;
+  std::vector<double> inv_tau(d), inv_tau2(d);
+  for (int k = 0; k < d; ++k) {
+    inv_tau[k] = 1.0 / dist.tau[k];
+    inv_tau2[k] = inv_tau[k] * inv_tau[k];
+  }
+
+  Batch b;
+  b.noise = &noise;
+  b.n = n;
+  b.d = d;
+  b.chunks = (d + kChunk - 1) / kChunk;
+  b.w = w.data();
+  b.shifted = shifted.data();
+  b.inv_tau = inv_tau.data();
+  b.inv_tau2 = inv_tau2.data();
+  b.baseline = options.subtract_baseline;
+  b.paper = paper;
+  b.norms = options.subtract_baseline || exact;
+
+  // Pass 1.
+  Moments m;
+  const size_t two_d = 2 * static_cast<size_t>(d);
+  m.s1.resize(two_d);
+  m.q2.resize(two_d);
+  if (b.baseline) {
+    m.s0.resize(two_d);
+    m.q1.resize(two_d);
+    m.q0.resize(two_d);
+  }
+  if (paper) {
+    m.c2.resize(two_d);
+    m.k1.resize(two_d);
+    if (b.baseline) {
+      m.c1.resize(two_d);
+      m.c0.resize(two_d);
+      m.k0.resize(two_d);
+    }
+  }
+  if (b.norms) m.norm_partial.resize(static_cast<size_t>(b.chunks) * n);
+  const Kernels& kernels = SelectedKernels();
+  std::vector<char> chunk_finite(b.chunks, 1);
+  ForEachChunk(pool, b.chunks, [&](int c) { chunk_finite[c] = kernels.moments(b, c, &m); });
+  if (!noise.always_finite()) {
+    for (int c = 0; c < b.chunks; ++c) {
+      if (!chunk_finite[c]) return absl::InvalidArgumentError("thetas: must be finite");
+    }
+  }
+  std::vector<double> norm2;
+  if (b.norms) norm2 = SumChunks(m.norm_partial, b.chunks, n);
+
+  // b' = E_w[R' |g|^2] / E_w[|g|^2] (0 when every score is zero).
+  double b_shifted = 0.0;
+  if (options.subtract_baseline) {
+    double numerator = 0.0, denominator = 0.0;
+    for (int i = 0; i < n; ++i) {
+      numerator += w[i] * shifted[i] * norm2[i];
+      denominator += w[i] * norm2[i];
+    }
+    b_shifted = denominator > 0.0 ? numerator / denominator : 0.0;
+  }
+
+  GradientEstimate out;
+  out.baseline = options.subtract_baseline ? shift + b_shifted : 0.0;
+  out.grad_j.resize(two_d);
+  out.grad_v = Eigen::VectorXd::Zero(two_d);
+  const double bb = b_shifted;
+  // Combine, per chunk (so V-hat's sum follows the chunk order too):
+  // J = s1 - b' s0, second = (q2 - 2 b' q1) + b'^2 q0, V-hat's chunk part.
+  std::vector<double> v_partial(b.chunks);
+  ForEachChunk(pool, b.chunks, [&](int c) {
+    const int c0 = c * kChunk;
+    const int width = std::min(kChunk, d - c0);
+    alignas(64) double terms[kChunk];
+    for (int k = 0; k < width; ++k) {
+      double term = 0.0;
+      for (const size_t i : {static_cast<size_t>(c0 + k), static_cast<size_t>(d + c0 + k)}) {
+        const double j = b.baseline ? m.s1[i] - bb * m.s0[i] : m.s1[i];
+        const double second =
+            b.baseline ? (m.q2[i] - 2.0 * bb * m.q1[i]) + bb * bb * m.q0[i] : m.q2[i];
+        out.grad_j[i] = j;
+        term += second - j * j;
+        if (paper) {
+          const double cubic =
+              b.baseline ? (m.c2[i] - 2.0 * bb * m.c1[i]) + bb * bb * m.c0[i] : m.c2[i];
+          const double curvature = b.baseline ? m.k1[i] - bb * m.k0[i] : m.k1[i];
+          out.grad_v[i] = cubic - 2.0 * j * curvature;
+        }
+      }
+      terms[k] = term;
+    }
+    v_partial[c] = LaneSum(terms, width);
+  });
+  double v_hat = 0.0;
+  for (int c = 0; c < b.chunks; ++c) v_hat += v_partial[c];
+  out.v_hat = v_hat;
+
+  if (exact) {
+    // Free pass 1's sums before the next two passes.
+    m = Moments();
+    std::vector<double> dot_partial(static_cast<size_t>(b.chunks) * n);
+    ForEachChunk(pool, b.chunks,
+                 [&](int c) { kernels.dot(b, c, out.grad_j.data(), dot_partial.data()); });
+    const std::vector<double> dot = SumChunks(dot_partial, b.chunks, n);
+    dot_partial = std::vector<double>();
+    std::vector<double> residual(n);
+    for (int i = 0; i < n; ++i) residual[i] = shifted[i] - bb;
+    ForEachChunk(pool, b.chunks, [&](int c) {
+      kernels.exact(b, c, residual.data(), norm2.data(), dot.data(), out.grad_j.data(),
+                    out.grad_v.data());
+    });
+  }
+  out.direction = out.grad_j;
+  if (options.regularize) out.direction -= options.lambda * out.grad_v;
+  return out;
+}
+
+absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist,
+                                                  const RowMatrix& thetas,
+                                                  const Eigen::VectorXd& returns,
+                                                  const EstimatorOptions& options,
+                                                  const std::optional<Eigen::VectorXd>& weights) {
+  if (absl::Status s = ValidateDistribution(dist); !s.ok()) return s;
+  if (thetas.cols() != dist.dim()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "thetas: must have ", dist.dim(), " columns (one per parameter), got ", thetas.cols()));
+  }
+  const ThetaMatrixNoise noise(thetas, dist);
+  return EstimateGradient(dist, noise, returns, options, weights, nullptr);
+}
+
 double OptimalBaseline(const SearchDistribution& dist, const RowMatrix& thetas,
                        const Eigen::VectorXd& returns,
                        const std::optional<Eigen::VectorXd>& weights) {
-  const BatchPrecomputation pre = Precompute(dist, thetas, weights);
-  return Baseline(thetas, returns, pre.score_norm2, pre.w);
+  EstimatorOptions options;
+  options.subtract_baseline = true;
+  absl::StatusOr<GradientEstimate> estimate =
+      EstimateGradient(dist, thetas, returns, options, weights);
+  return estimate.ok() ? estimate->baseline : std::nan("");
 }
 
 double GradientVariance(const SearchDistribution& dist, const RowMatrix& thetas,
@@ -132,121 +558,6 @@ double GradientVariance(const SearchDistribution& dist, const RowMatrix& thetas,
   absl::StatusOr<GradientEstimate> estimate =
       EstimateGradient(dist, thetas, returns, EstimatorOptions{}, weights);
   return estimate.ok() ? estimate->v_hat : std::nan("");
-}
-
-absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist,
-                                                  const RowMatrix& thetas,
-                                                  const Eigen::VectorXd& returns,
-                                                  const EstimatorOptions& options,
-                                                  const std::optional<Eigen::VectorXd>& weights) {
-  if (absl::Status s = ValidateBatch(dist, thetas, returns, weights); !s.ok()) return s;
-  if (!std::isfinite(options.lambda) || options.lambda < 0.0) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("lambda: must be finite and >= 0, got ", options.lambda));
-  }
-  const BatchPrecomputation pre = Precompute(dist, thetas, weights);
-  const int n_samples = pre.n, d = pre.d;
-  const double* eta = dist.eta.data();
-  const double* inv_tau = pre.inv_tau.data();
-  const double* inv_tau2 = pre.inv_tau2.data();
-
-  GradientEstimate out;
-  out.baseline =
-      options.subtract_baseline ? Baseline(thetas, returns, pre.score_norm2, pre.w) : 0.0;
-
-  // Pass 2: grad J, the V-hat moments and the paper-form moments.
-  // Per component i (2d): grad_j_i = E[r g_i], second_i = E[(r g_i)^2],
-  // cubic_i = E[r^2 (g_i^3 + 2 g_i h_i)], curvature_i = E[r (g_i^2 + h_i)].
-  out.grad_j = Eigen::VectorXd::Zero(2 * d);
-  Eigen::VectorXd second = Eigen::VectorXd::Zero(2 * d);
-  Eigen::VectorXd cubic, curvature;
-  const bool paper_form =
-      options.regularize && options.variance_gradient == VarianceGradient::kPaper;
-  if (paper_form) {
-    cubic = Eigen::VectorXd::Zero(2 * d);
-    curvature = Eigen::VectorXd::Zero(2 * d);
-  }
-  std::vector<double> z(d);
-  double* gj_eta = out.grad_j.data();
-  double* gj_tau = gj_eta + d;
-  double* sq_eta = second.data();
-  double* sq_tau = sq_eta + d;
-  for (int n = 0; n < n_samples; ++n) {
-    RowNoise(thetas.row(n).data(), eta, inv_tau, d, z.data());
-    const double r = returns[n] - out.baseline;
-    const double wr = pre.w[n] * r;
-    const double wr2 = wr * r;
-    for (int k = 0; k < d; ++k) {
-      const double z2 = z[k] * z[k];
-      const double g_eta = z[k] * inv_tau[k];
-      const double g_tau = (z2 - 1.0) * inv_tau[k];
-      gj_eta[k] += wr * g_eta;
-      gj_tau[k] += wr * g_tau;
-      sq_eta[k] += wr2 * g_eta * g_eta;
-      sq_tau[k] += wr2 * g_tau * g_tau;
-    }
-    if (paper_form) {
-      double* cu_eta = cubic.data();
-      double* cu_tau = cu_eta + d;
-      double* cv_eta = curvature.data();
-      double* cv_tau = cv_eta + d;
-      for (int k = 0; k < d; ++k) {
-        const double z2 = z[k] * z[k];
-        const double g_eta = z[k] * inv_tau[k];
-        const double g_tau = (z2 - 1.0) * inv_tau[k];
-        const double h_eta = -inv_tau2[k];
-        const double h_tau = (1.0 - 3.0 * z2) * inv_tau2[k];
-        cu_eta[k] += wr2 * g_eta * (g_eta * g_eta + 2.0 * h_eta);
-        cu_tau[k] += wr2 * g_tau * (g_tau * g_tau + 2.0 * h_tau);
-        cv_eta[k] += wr * (g_eta * g_eta + h_eta);
-        cv_tau[k] += wr * (g_tau * g_tau + h_tau);
-      }
-    }
-  }
-  out.v_hat = (second.array() - out.grad_j.array().square()).sum();
-
-  out.grad_v = Eigen::VectorXd::Zero(2 * d);
-  if (paper_form) {
-    out.grad_v = cubic - 2.0 * out.grad_j.cwiseProduct(curvature);
-  } else if (options.regularize) {
-    // Pass 3, exact form. Per sample: s = g . J-hat, then per coordinate k with
-    // m = d2 log p / d eta_k d tau_k = -2 z / tau^2:
-    //   A_eta = g_eta |g|^2 + 2 (g_eta h_eta + g_tau m)
-    //   A_tau = g_tau |g|^2 + 2 (g_tau h_tau + g_eta m)
-    //   B_eta = g_eta s + (J_eta h_eta + J_tau m)
-    //   B_tau = g_tau s + (J_tau h_tau + J_eta m)
-    //   grad_v += w r^2 A - 2 w r B.
-    double* gv_eta = out.grad_v.data();
-    double* gv_tau = gv_eta + d;
-    for (int n = 0; n < n_samples; ++n) {
-      RowNoise(thetas.row(n).data(), eta, inv_tau, d, z.data());
-      const double r = returns[n] - out.baseline;
-      const double wr = pre.w[n] * r;
-      const double wr2 = wr * r;
-      const double norm2 = pre.score_norm2[n];
-      double s = 0.0;
-      for (int k = 0; k < d; ++k) {
-        s += z[k] * inv_tau[k] * gj_eta[k] + (z[k] * z[k] - 1.0) * inv_tau[k] * gj_tau[k];
-      }
-      for (int k = 0; k < d; ++k) {
-        const double z2 = z[k] * z[k];
-        const double g_eta = z[k] * inv_tau[k];
-        const double g_tau = (z2 - 1.0) * inv_tau[k];
-        const double h_eta = -inv_tau2[k];
-        const double h_tau = (1.0 - 3.0 * z2) * inv_tau2[k];
-        const double m = -2.0 * z[k] * inv_tau2[k];
-        const double a_eta = g_eta * norm2 + 2.0 * (g_eta * h_eta + g_tau * m);
-        const double a_tau = g_tau * norm2 + 2.0 * (g_tau * h_tau + g_eta * m);
-        const double b_eta = g_eta * s + (gj_eta[k] * h_eta + gj_tau[k] * m);
-        const double b_tau = g_tau * s + (gj_tau[k] * h_tau + gj_eta[k] * m);
-        gv_eta[k] += wr2 * a_eta - 2.0 * wr * b_eta;
-        gv_tau[k] += wr2 * a_tau - 2.0 * wr * b_tau;
-      }
-    }
-  }
-  out.direction = out.grad_j;
-  if (options.regularize) out.direction -= options.lambda * out.grad_v;
-  return out;
 }
 
 }  // namespace rpgpe

@@ -21,7 +21,27 @@
 //     This is d/d rho_i of V(rho) = sum_j E[R^2 g_j^2] - sum_j J_j^2 with
 //     every j kept (see docs/variance-gradient.md for the derivation).
 //   direction    = grad J-hat - lambda grad V-hat
-// All of it costs O(N d) time and O(N + d) extra memory.
+//
+// The engine streams: it never holds the N x d matrix, but asks a
+// NoiseSource (common/noise_source.h) for one sample's z over a chunk of
+// kEstimatorChunk columns at a time and reduces per parameter. The baseline
+// enters linearly, so one pass over the noise computes grad J, V-hat and the
+// paper-form moments for any b: with R' = R - R_min and b' = b - R_min,
+//   E_w[(R' - b') X] = E_w[R' X] - b' E_w[X],
+//   E_w[(R' - b')^2 X] = E_w[R'^2 X] - 2 b' E_w[R' X] + b'^2 E_w[X],
+// and b' = E_w[R' |g|^2] / E_w[|g|^2] from per-sample |g_n|^2 of the same
+// pass. The exact grad V needs s_n = g_n . J-hat, hence two more passes
+// (s_n, then the per-parameter sums). Passes over the noise:
+//   no regularizer or paper form: 1; exact form: 3.
+// Cost O(N d) per pass; memory O(N + d): at most 20 d-sized accumulators, the
+// outputs (6 d) and N d / kEstimatorChunk per-sample partial sums.
+//
+// Determinism: per-parameter sums run over samples in index order; a
+// per-sample sum over parameters (|g_n|^2, s_n) is a sum, in chunk order, of
+// each chunk's sum, itself taken over 8 interleaved lanes (k mod 8) combined
+// as ((l0 + l1) + (l2 + l3)) + ((l4 + l5) + (l6 + l7)). Nothing depends on
+// the number of threads, how chunks are split between them, or the vector
+// width the code runs with.
 #ifndef RPGPE_COMMON_ESTIMATOR_H_
 #define RPGPE_COMMON_ESTIMATOR_H_
 
@@ -30,7 +50,9 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "common/noise_source.h"
 #include "common/search_distribution.h"
+#include "common/thread_pool.h"
 
 namespace rpgpe {
 
@@ -60,9 +82,23 @@ struct GradientEstimate {
   Eigen::VectorXd direction;  // 2d: grad_j - lambda grad_v
 };
 
-// REQUIRES nothing: InvalidArgument for a shape mismatch, N < 1, a
-// non-finite return or weight, negative weights, weights not summing to 1
-// (within 1e-9), or an invalid distribution.
+// Columns per reduction chunk: part of the definition of the per-sample sums
+// (see above), not a tuning knob.
+inline constexpr int kEstimatorChunk = 256;
+
+// The estimate from the batch whose noise `noise` yields (N = noise.samples(),
+// d = noise.dim()). Chunks of columns are spread over `pool`'s threads (the
+// caller only waits); nullptr runs them on the calling thread. The result is
+// the same, bit for bit, for any pool.
+// InvalidArgument for a shape mismatch, N < 1, a non-finite return, weight or
+// noise value, negative weights, weights not summing to 1 (within 1e-9), or
+// an invalid distribution.
+absl::StatusOr<GradientEstimate> EstimateGradient(
+    const SearchDistribution& dist, const NoiseSource& noise, const Eigen::VectorXd& returns,
+    const EstimatorOptions& options, const std::optional<Eigen::VectorXd>& weights = std::nullopt,
+    ThreadPool* pool = nullptr);
+
+// The same from a matrix of thetas (ThetaMatrixNoise), N x d.
 absl::StatusOr<GradientEstimate> EstimateGradient(
     const SearchDistribution& dist, const RowMatrix& thetas, const Eigen::VectorXd& returns,
     const EstimatorOptions& options, const std::optional<Eigen::VectorXd>& weights = std::nullopt);

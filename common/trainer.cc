@@ -6,6 +6,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/estimator.h"
+#include "common/noise_source.h"
 #include "common/random.h"
 
 namespace rpgpe {
@@ -87,11 +88,13 @@ absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const 
     lambda = NextLambda(spec_.lambda, lambda, record->mean_return > *state->previous_mean_return);
   }
 
-  const RowMatrix thetas = SampleThetas(state->dist, spec_.problem.seed, state->iteration,
-                                        spec_.samples, spec_.sampling);
-  absl::StatusOr<GradientEstimate> estimate =
-      EstimateGradient(state->dist, thetas, record->returns,
-                       OptionsFor(spec_.method, spec_.variance_gradient, lambda));
+  // The estimator regenerates the batch's noise chunk by chunk (the workers
+  // drew the same z): no N x d matrix is ever held.
+  const CounterNoise noise(spec_.problem.seed, state->iteration, spec_.samples, num_params_,
+                           spec_.sampling);
+  absl::StatusOr<GradientEstimate> estimate = EstimateGradient(
+      state->dist, noise, record->returns,
+      OptionsFor(spec_.method, spec_.variance_gradient, lambda), std::nullopt, estimator_pool_);
   if (!estimate.ok()) return estimate.status();
   record->lambda = IsRegularized(spec_.method) ? lambda : 0.0;
   record->baseline = estimate->baseline;

@@ -33,6 +33,7 @@
 #include "common/optimizer.h"
 #include "common/rollout_backend.h"
 #include "common/search_distribution.h"
+#include "common/thread_pool.h"
 
 namespace rpgpe {
 
@@ -83,6 +84,12 @@ class Trainer {
   // descriptor of its environment first. `backend` must outlive the trainer.
   static absl::StatusOr<std::unique_ptr<Trainer>> Create(JobSpec spec, RolloutBackend* backend);
 
+  // Runs the estimator's column chunks on `pool` (shared, e.g. by every job
+  // of a coordinator: --estimator-threads); nullptr (the default) runs them
+  // on the calling thread. Records do not depend on it. `pool` must outlive
+  // the trainer.
+  void set_estimator_pool(ThreadPool* pool) { estimator_pool_ = pool; }
+
   const JobSpec& spec() const { return spec_; }
   int num_params() const { return num_params_; }
 
@@ -116,6 +123,7 @@ class Trainer {
   const JobSpec spec_;
   RolloutBackend* const backend_;
   const int num_params_;
+  ThreadPool* estimator_pool_ = nullptr;
 };
 
 }  // namespace rpgpe

@@ -44,6 +44,7 @@ absl::Status FinishCoordinatorOptions(const DaemonOptions& daemon, CoordinatorOp
   limits.max_message_bytes = o->max_message_bytes;
   limits.max_total_bytes = total == 0 ? defaults.max_total_bytes : std::max<int64_t>(0, total);
   limits.max_job_bytes = job == 0 ? limits.max_total_bytes : std::max<int64_t>(0, job);
+  if (o->jobs.estimator_threads == 0) o->jobs.estimator_threads = ReadMachineLimits().cpus();
   return o->Validate();
 }
 
@@ -88,6 +89,13 @@ void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
                   "iteration at a time; a job holds one only while an iteration is in flight)")
       ->capture_default_str()
       ->check(CLI::Range(1, 4096));
+  o->jobs.estimator_threads = 0;
+  app->add_option("--estimator-threads", o->jobs.estimator_threads,
+                  "threads that compute the estimator's gradient (column chunks of every job's "
+                  "iterations; records do not depend on the number); 0: the CPUs this process "
+                  "may use (affinity mask and cgroup CPU quota)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 4096));
   app->add_option("--commit-interval-ms", o->jobs.commit_interval_ms,
                   "group commit: iterations are published at once and committed to --db, all "
                   "jobs in one transaction, at this interval (a crash loses nothing: the "

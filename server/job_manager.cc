@@ -17,6 +17,7 @@ namespace {
 JobManagerOptions WithDefaults(JobManagerOptions options) {
   if (!options.environments) options.environments = LocalEnvironmentLookup();
   options.trainer_threads = std::max(1, options.trainer_threads);
+  options.estimator_threads = std::max(1, options.estimator_threads);
   options.max_uncommitted_iterations = std::max(1, options.max_uncommitted_iterations);
   options.commit_interval_ms = std::max(0, options.commit_interval_ms);
   return options;
@@ -61,7 +62,8 @@ JobManager::JobManager(JobStore* store, RolloutBackendFactory backends, Clock* c
     : store_(store),
       backends_(std::move(backends)),
       clock_(clock),
-      options_(WithDefaults(std::move(options))) {}
+      options_(WithDefaults(std::move(options))),
+      estimator_pool_(std::make_unique<ThreadPool>(options_.estimator_threads)) {}
 
 JobManager::~JobManager() { Shutdown(); }
 
@@ -485,6 +487,7 @@ absl::Status JobManager::StartTraining(const std::shared_ptr<LiveJob>& job) {
   absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(spec, job->backend.get());
   if (!trainer.ok()) return trainer.status();
   job->trainer = *std::move(trainer);
+  job->trainer->set_estimator_pool(estimator_pool_.get());
   job->run_state = checkpoint.has_value() ? *checkpoint : job->trainer->InitialState();
   job->started = true;
   {

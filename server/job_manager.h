@@ -71,6 +71,7 @@
 #include "absl/synchronization/mutex.h"
 #include "common/job.h"
 #include "common/job_spec.h"
+#include "common/thread_pool.h"
 #include "common/trainer.h"
 #include "server/clock.h"
 #include "server/environment_catalog.h"
@@ -91,6 +92,10 @@ struct JobManagerOptions {
   EnvironmentLookup environments;
   // Threads that run iterations, shared by every admitted job.
   int trainer_threads = 32;
+  // Threads that run the estimator's column chunks, shared by every job's
+  // iterations (a trainer thread waits while they work, so the coordinator
+  // never computes on more threads than this). <= 0: 1.
+  int estimator_threads = 1;
   // Group commit: published iterations reach the store within about this
   // long. 0: strict, every iteration is committed before it is published.
   int commit_interval_ms = 20;
@@ -322,6 +327,8 @@ class JobManager {
   const RolloutBackendFactory backends_;
   Clock* const clock_;
   const JobManagerOptions options_;
+  // Runs every job's estimator chunks (options_.estimator_threads threads).
+  const std::unique_ptr<ThreadPool> estimator_pool_;
 
   absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<LiveJob>> live_ ABSL_GUARDED_BY(mu_);

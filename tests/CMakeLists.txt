@@ -77,6 +77,9 @@ add_dependencies(cli_local_test rpgpe)
 rpgpe_test(random_test SOURCES random_test.cc LIBS rpgpe_common)
 rpgpe_test(search_distribution_test SOURCES search_distribution_test.cc LIBS rpgpe_common)
 rpgpe_test(estimator_test SOURCES estimator_test.cc LIBS rpgpe_common)
+# The streaming engine against the materialized estimator it replaced.
+rpgpe_test(estimator_streaming_test SOURCES estimator_streaming_test.cc support/reference_estimator.cc
+           LIBS rpgpe_common)
 rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
 
 # --- coordinator: worker registry, dispatcher, faulty workers ---

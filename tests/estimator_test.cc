@@ -810,11 +810,19 @@ TEST(ExactVarianceGradient, WithOptimalBaselineMatchesTheTotalDerivativeByTheEnv
     EXPECT_NEAR(estimate->grad_v[i], fd.gradient[i], tolerance) << "component " << i;
     EXPECT_LT(tolerance, 1e-4 * fd.gradient.norm()) << "component " << i;
   }
-  // And exactly the numbers of the fixed-baseline form at b = b0: the
-  // estimator forms r = fl(R - b-hat), the same double as the fixed form's
-  // return fl(R - b0), and every later operation is the same.
+  // And the numbers of the fixed-baseline form at b = b0, up to rounding: the
+  // streaming estimator forms r = fl(fl(R - R_min) - b') with b' = b0 - R_min
+  // where the fixed form has fl(R - b0); the two are the same real number
+  // rounded differently (a few units of roundoff of |R| + |b0| apart), and
+  // the rest is the same computation. Each is within the estimator's rounding
+  // bound of the exact value, so they are within twice it (three more
+  // operations for the shift) of each other.
   const VarianceGradientCheck fixed = CheckFixedBaseline(dist, R, b0, ExactOptions(false));
-  EXPECT_EQ(estimate->grad_v, fixed.grad_v);
+  for (int i = 0; i < 4; ++i) {
+    EXPECT_NEAR(estimate->grad_v[i], fixed.grad_v[i],
+                2.0 * Gamma(GradVDepth(quad.thetas.rows(), kNodes) + 3) * maj.grad_v[i])
+        << "component " << i;
+  }
 }
 
 // d = 1, R = a + c theta. With m = a + c eta and theta = eta + tau x:

@@ -809,10 +809,10 @@ TEST_F(JobManagerTest, QueuedJobsHoldNoThread) {
     ids.push_back(*id);
   }
   ASSERT_TRUE(control_.WaitHeld());
-  // The pool (2), the committer and the notifier (1 each) and the running
-  // job's backend (an InProcessBackend(1): one thread); nothing per queued
-  // job.
-  EXPECT_LE(ThreadCount() - before, 2 + 1 + 1 + 1);
+  // The pool (2), the committer and the notifier (1 each), the estimator
+  // pool (estimator_threads, 1 by default) and the running job's backend (an
+  // InProcessBackend(1): one thread); nothing per queued job.
+  EXPECT_LE(ThreadCount() - before, 2 + 1 + 1 + 1 + 1);
   const Job queued = *jobs->GetJob(ids.back());
   EXPECT_EQ(queued.state, JobState::kPending);
   EXPECT_THAT(queued.reason, HasSubstr("waiting for a slot"));
