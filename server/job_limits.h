@@ -10,10 +10,12 @@
 //   * a chunk message (eta and tau travel with every chunk: 16 d bytes)
 //     must fit the message-size limit (else InvalidArgument at submit).
 //
-// The estimate (EstimateJobMemory) follows the coordinator's engine: the
-// N x d matrix of sampled thetas, about 40 d-sized vectors (the estimator's
-// moments, the record and checkpoint and their encodings, the status
-// copies), and one chunk message per attempt in flight, at most min(N, 64).
+// The estimate (EstimateJobMemory) follows the coordinator's engine, which
+// holds no N x d matrix (common/estimator.h): about 60 d-sized vectors (the
+// estimator's at most 20 accumulators, its 6 d of outputs and 2 d of 1 / tau,
+// the record, state and checkpoint and their encodings, the status copies),
+// the estimator's per-sample partial sums (N per 256 columns), and one chunk
+// message per attempt in flight, at most min(N, 64).
 #ifndef RPGPE_SERVER_JOB_LIMITS_H_
 #define RPGPE_SERVER_JOB_LIMITS_H_
 

@@ -45,18 +45,22 @@ int64_t Dim(const JobSpec& spec) {
   return *d;
 }
 
-TEST(JobLimits, TheEstimateIsDominatedByTheNByDThetasForLargeBatches) {
+// The engine holds no N x d matrix: the estimate is O(N d / 256 + d), the
+// estimator's per-sample partial sums and d-sized vectors.
+TEST(JobLimits, TheEstimateHasNoNByDMatrix) {
   const JobSpec spec = SyntheticJob(1000, {1000});
   const int64_t d = Dim(spec);
   ASSERT_EQ(d, 4 * 1000 + 1000 + 1000 * 1 + 1);
+  const int64_t chunks = (d + 255) / 256;
   const int64_t bytes = EstimateJobMemory(spec, d);
-  // At least the N x d doubles of the sampled thetas, and within a few
-  // d-sized vectors and chunk messages of it.
-  EXPECT_GE(bytes, 8 * 1000 * d);
-  EXPECT_LE(bytes, 8 * 1000 * d + 8 * 40 * d + 64 * ChunkMessageBytes(spec, d) + 2 * kMiB);
-  // Linear in N for fixed d (beyond the in-flight messages' cap of 64).
+  EXPECT_GE(bytes, 8 * 1000 * chunks + 8 * 60 * d);
+  EXPECT_LE(bytes, 8 * 1000 * chunks + 8 * 60 * d + 64 * ChunkMessageBytes(spec, d) + 2 * kMiB);
+  // Far below the N x d matrix it no longer holds (at N = 1e4: 480 MB).
+  EXPECT_LT(EstimateJobMemory(SyntheticJob(10000, {1000}), d), 8 * 10000 * d / 20);
+  // Linear in N for fixed d (beyond the in-flight messages' cap of 64): the
+  // partial sums and the returns.
   const int64_t twice = EstimateJobMemory(SyntheticJob(2000, {1000}), d);
-  EXPECT_EQ(twice - bytes, 8 * 1000 * d + 64 * 1000);
+  EXPECT_EQ(twice - bytes, 8 * 1000 * chunks + 64 * 1000);
 }
 
 TEST(JobLimits, AChunkMessageCarriesEtaAndTau) {
@@ -66,19 +70,21 @@ TEST(JobLimits, AChunkMessageCarriesEtaAndTau) {
 }
 
 TEST(JobLimits, AJobOverTheOneJobLimitIsRejectedNamingSamplesDAndTheFlag) {
-  const JobSpec spec = SyntheticJob(100000, {1000});  // 100000 x 6001 doubles: 4.5 GiB
+  // 100000 samples x 24 chunks of partial sums (18 MiB), 60 x 6001 doubles
+  // and 64 chunk messages: about 27 MiB.
+  const JobSpec spec = SyntheticJob(100000, {1000});
   const int64_t d = Dim(spec);
-  JobLimits limits{.max_job_bytes = 1024 * kMiB, .max_total_bytes = 0};
+  JobLimits limits{.max_job_bytes = 16 * kMiB, .max_total_bytes = 0};
   const absl::Status s = CheckJobLimits(spec, d, limits);
   EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(s.message(), HasSubstr("samples: N = 100000 with d = 6001"));
   EXPECT_THAT(s.message(), HasSubstr("--max-job-memory"));
-  EXPECT_THAT(s.message(), HasSubstr("1024.0 MiB"));
+  EXPECT_THAT(s.message(), HasSubstr("16.0 MiB"));
 }
 
 TEST(JobLimits, AJobOverTheTotalLimitIsRejectedNamingThatFlag) {
   const JobSpec spec = SyntheticJob(100000, {1000});
-  JobLimits limits{.max_job_bytes = 0, .max_total_bytes = 512 * kMiB};
+  JobLimits limits{.max_job_bytes = 0, .max_total_bytes = 16 * kMiB};
   const absl::Status s = CheckJobLimits(spec, Dim(spec), limits);
   EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(s.message(), HasSubstr("--max-total-memory"));
@@ -98,13 +104,14 @@ TEST(JobLimits, AChunkMessageOverTheMessageLimitIsRejectedNamingD) {
 }
 
 TEST(JobLimits, TheLargestValidSpecIsRejectedByTheDefaultsNotAllocated) {
-  // N = 1e6 and d near 1e6 are each valid; together they would need 8 TB.
+  // N = 1e6 and d near 1e6 are each valid; together they need about 30 GB
+  // of per-sample partial sums (N x d / 256 doubles).
   const JobSpec spec = SyntheticJob(kMaxSamples, {1000, 996});
   const int64_t d = Dim(spec);
   ASSERT_GT(d, 990000);
   const JobLimits defaults = DefaultJobLimits(int64_t{24} << 30, 64 * kMiB);
   EXPECT_EQ(CheckJobLimits(spec, d, defaults).code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_GT(EstimateJobMemory(spec, d), int64_t{7} << 40);
+  EXPECT_GT(EstimateJobMemory(spec, d), int64_t{8} * kMaxSamples * (d / 256));
 }
 
 TEST(JobLimits, DefaultsAreThreeQuartersOfTheMemoryLimitForAllJobsAndForOne) {

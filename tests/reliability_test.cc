@@ -133,11 +133,12 @@ TEST(Limits, AJobOverTheMemoryLimitsIsRefusedAtSubmitNamingTheFlag) {
   ASSERT_FALSE(cluster.StartCoordinator().empty());
   StartStallingWorker(cluster);  // the limits apply once synthetic is offered
 
-  // 100000 x 6001 doubles: 4.5 GiB.
-  CommandResult r = SubmitRefused(cluster.address(), SyntheticFlags(100000, "1000"));
+  // d = 6001, N = 1e6: the estimator's per-sample partial sums alone (N per
+  // 256 columns) are 183 MiB.
+  CommandResult r = SubmitRefused(cluster.address(), SyntheticFlags(1000000, "1000"));
   EXPECT_EQ(r.exit_code, 2) << r.out << r.err;
   EXPECT_THAT(r.err, HasSubstr("INVALID_ARGUMENT"));
-  EXPECT_THAT(r.err, HasSubstr("samples: N = 100000 with d = 6001"));
+  EXPECT_THAT(r.err, HasSubstr("samples: N = 1000000 with d = 6001"));
   EXPECT_THAT(r.err, HasSubstr("--max-job-memory"));
 
   // d = 92101: chunks of 1.4 MiB, over a 1 MiB message limit.
@@ -154,12 +155,15 @@ TEST(Limits, AJobOverTheMemoryLimitsIsRefusedAtSubmitNamingTheFlag) {
   EXPECT_EQ(jobs.jobs_size(), 0) << "a refused job was stored";
 }
 
-TEST(Limits, TheLargestValidSpecIsRefusedByTheDefaultsAndTheCoordinatorLives) {
+TEST(Limits, TheLargestValidSpecIsRefusedAndTheCoordinatorLives) {
   const std::string dir = MakeTempDir("rpgpe-limits-default");
-  Cluster cluster(dir);
+  // A coordinator with 16 GiB for its jobs (the default is 75% of the
+  // machine's memory, which a large machine may exceed 31 GB with).
+  Cluster cluster(dir, {"--max-total-memory", "16G"});
   ASSERT_FALSE(cluster.StartCoordinator().empty());
   StartStallingWorker(cluster);
-  // N = 1e6 and d = 1e6 are each accepted; together they are 8 TB.
+  // N = 1e6 and d = 1e6 are each accepted; together they need about 31 GB
+  // (the estimator's N x d / 256 partial sums).
   const CommandResult r = SubmitRefused(cluster.address(), SyntheticFlags(1000000, "1000,996"));
   EXPECT_EQ(r.exit_code, 2) << r.out << r.err;
   EXPECT_THAT(r.err, HasSubstr("of coordinator memory"));
@@ -168,8 +172,10 @@ TEST(Limits, TheLargestValidSpecIsRefusedByTheDefaultsAndTheCoordinatorLives) {
 
 TEST(Limits, JobsBeyondTheTotalMemoryWaitWithTheReasonThenRun) {
   const std::string dir = MakeTempDir("rpgpe-limits-total");
-  // One synthetic job of d = 6001 and N = 1000 needs about 48 MiB.
-  Cluster cluster(dir, {"--max-total-memory", "80M"});
+  // One synthetic job of d = 6001 and N = 1000 needs about 14.5 MiB (most of
+  // it 64 chunk messages of 170 KiB in flight, at most): one fits in 20 MiB,
+  // two do not.
+  Cluster cluster(dir, {"--max-total-memory", "20M"});
   ASSERT_FALSE(cluster.StartCoordinator().empty());
   auto stub = Connect(cluster.address());
   // The only worker never answers: the first job holds its memory while its
@@ -216,7 +222,7 @@ TEST(Limits, AStoredJobThatNoLongerFitsFailsOnRecoveryInsteadOfACrashLoop) {
 
   // Restarted with less memory than the job needs: it is failed with the
   // reason, once, and the coordinator serves; a further restart is quiet.
-  cluster.set_coordinator_flags({"--max-job-memory", "16M"});
+  cluster.set_coordinator_flags({"--max-job-memory", "8M"});  // the job needs about 14.5 MiB
   for (int restart = 0; restart < 2; ++restart) {
     ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
     stub = Connect(cluster.address());
