@@ -17,6 +17,7 @@ add_library(rpgpe_common
   policy.cc
   portable_math.cc
   random.cc
+  random_simd.cc
   rollout.cc
   rollout_backend.cc
   search_distribution.cc
@@ -47,4 +48,8 @@ set_source_files_properties(estimator.cc search_distribution.cc
 # The random streams must give the same bits on every platform and in the
 # Python port: no fused multiply-adds there (common/portable_math.h).
 set_source_files_properties(random.cc PROPERTIES COMPILE_OPTIONS "-O3;-ffp-contract=off")
+# The vectorized FillNormals (random_simd_kernel.inc, compiled per ISA level):
+# the same, and -fno-math-errno so sqrt (of positive inputs only) vectorizes.
+set_source_files_properties(random_simd.cc PROPERTIES COMPILE_OPTIONS
+                            "-O3;-ffp-contract=off;-fno-math-errno")
 set_source_files_properties(portable_math.cc PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")

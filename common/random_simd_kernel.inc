@@ -1,0 +1,240 @@
+// The body of the bulk normal sampler (common/random.h, FillNormals).
+// common/random_simd.cc includes this file once per instruction-set level,
+// each time inside its own namespace and (on x86-64) under a
+// `#pragma GCC target`, so GCC auto-vectorizes the same loops for SSE2, AVX2
+// and AVX-512. Not a header: no include guard, nothing else includes it.
+//
+// Bit-identity contract: every floating-point operation below is the
+// operation of RandomStream::Uniform, PortableLog, PortableCosSinTwoPi and
+// RandomStream::Normal, in the same order, with the same constants; the file
+// is compiled with -ffp-contract=off (no fused multiply-adds) and
+// -fno-math-errno (sqrt becomes the correctly rounded instruction with no
+// errno branch; its inputs are positive, so no result changes). The steps
+// that differ in form are exact in both forms:
+//   - uint64 -> double of a 53-bit integer: two exact exponent-bit tricks and
+//     an exact subtraction and addition instead of cvtsi2sd;
+//   - frexp: the exponent and mantissa fields read from the bits, exact for
+//     the positive normal inputs (uniforms are >= 2^-54);
+//   - floor(4u) for 4u in [0, 4): three comparisons and selects;
+//   - the quadrant switch: selects between sin_x, cos_x and their negations.
+// Lanes are independent, so vectorizing the loops over blocks does not
+// reorder any operation within a lane.
+//
+// Expects in the enclosing scope: uint32_t/uint64_t/int64_t, the Philox
+// constants kPhiloxM0, kPhiloxM1, kPhiloxW0, kPhiloxW1, and kLn2Hi, kLn2Lo,
+// kSqrtHalf, kHalfPi (random_simd.cc defines them once).
+
+inline uint64_t BitsOf(double x) { return __builtin_bit_cast(uint64_t, x); }
+inline double DoubleOf(uint64_t bits) { return __builtin_bit_cast(double, bits); }
+
+// condition ? a : b, as bit masks: GCC's jump threading turns chains of
+// ternaries on comparisons into branches, which stop if-conversion and so
+// vectorization; the masks stay straight-line code. Exact (selects bits).
+inline double Select(bool condition, double a, double b) {
+  const uint64_t mask = 0 - static_cast<uint64_t>(condition);
+  return DoubleOf((BitsOf(a) & mask) | (BitsOf(b) & ~mask));
+}
+
+// static_cast<double>(x) for x < 2^53, exactly: hi = 2^84 + (x >> 32) 2^32
+// and lo = 2^52 + (x mod 2^32) are exact doubles by construction; hi minus
+// 2^84 + 2^52 is exact (Sterbenz), and adding lo gives x, which is
+// representable, hence exact.
+inline double Exact53ToDouble(uint64_t x) {
+#if RPGPE_KERNEL_HAS_U64_TO_DOUBLE
+  return static_cast<double>(x);  // One vcvtuqq2pd (AVX-512DQ); exact too.
+#else
+  const double hi = DoubleOf(0x4530000000000000ull | (x >> 32));
+  const double lo = DoubleOf(0x4330000000000000ull | (x & 0xffffffffull));
+  return (hi - 0x1.00000001p84) + lo;
+#endif
+}
+
+// RandomStream::Uniform of the 64-bit value (hi << 32 | lo), lo, hi < 2^32.
+inline double UniformOfWords(uint64_t lo, uint64_t hi) {
+  const uint64_t bits = ((hi << 32) | lo) >> 11;
+  const double u = (Exact53ToDouble(bits) + 0.5) * 0x1.0p-53;
+  return Select(u < 1.0, u, 0x1.fffffffffffffp-1);
+}
+
+// PortableLog(x) for a positive normal x.
+inline double LogOfPositiveNormal(double x) {
+  // frexp: x = m 2^e with m in [1/2, 1): the biased exponent field b gives
+  // e = b - 1022, and m keeps x's mantissa under the exponent of 1/2. The
+  // double of e is (2^52 + b) - (2^52 + 1022), all exact.
+  const uint64_t bits = BitsOf(x);
+  const uint64_t biased = bits >> 52;
+  const double m_frexp = DoubleOf((bits & 0x000fffffffffffffull) | 0x3fe0000000000000ull);
+  const double e_frexp = DoubleOf(0x4330000000000000ull | biased) - (0x1.0p52 + 1022.0);
+  // PortableLog's branch as a select; m * 2 and e - 1 are exact.
+  const bool below = m_frexp < kSqrtHalf;
+  const double m_doubled = m_frexp * 2.0;
+  const double e_lowered = e_frexp - 1.0;
+  const double m = Select(below, m_doubled, m_frexp);
+  const double de = Select(below, e_lowered, e_frexp);
+  const double f = m - 1.0;
+  const double s = f / (2.0 + f);
+  const double z = s * s;
+  double r = 2.0 / 23.0;
+  r = r * z + 2.0 / 21.0;
+  r = r * z + 2.0 / 19.0;
+  r = r * z + 2.0 / 17.0;
+  r = r * z + 2.0 / 15.0;
+  r = r * z + 2.0 / 13.0;
+  r = r * z + 2.0 / 11.0;
+  r = r * z + 2.0 / 9.0;
+  r = r * z + 2.0 / 7.0;
+  r = r * z + 2.0 / 5.0;
+  r = r * z + 2.0 / 3.0;
+  r = r * z;
+  const double hfsq = 0.5 * f * f;
+  return de * kLn2Hi - ((hfsq - (s * (hfsq + r) + de * kLn2Lo)) - f);
+}
+
+// PortableCosSinTwoPi(u) for u in [0, 1).
+inline void CosSinTwoPiOfUnit(double u, double* cos_out, double* sin_out) {
+  const double t = u * 4.0;
+  // floor(t) for t in [0, 4).
+  const double q_floor = Select(t >= 3.0, 3.0, Select(t >= 2.0, 2.0, Select(t >= 1.0, 1.0, 0.0)));
+  const double r_floor = t - q_floor;
+  const bool up = r_floor > 0.5;
+  const double r_lowered = r_floor - 1.0;
+  const double q_raised = q_floor + 1.0;
+  const double r = Select(up, r_lowered, r_floor);
+  const double q = Select(up, q_raised, q_floor);  // in {0, 1, 2, 3, 4}
+  const double x = r * kHalfPi;
+  const double x2 = x * x;
+  double sp = -1.0 / 355687428096000.0;
+  sp = sp * x2 + 1.0 / 1307674368000.0;
+  sp = sp * x2 - 1.0 / 6227020800.0;
+  sp = sp * x2 + 1.0 / 39916800.0;
+  sp = sp * x2 - 1.0 / 362880.0;
+  sp = sp * x2 + 1.0 / 5040.0;
+  sp = sp * x2 - 1.0 / 120.0;
+  sp = sp * x2 + 1.0 / 6.0;
+  const double sin_x = x - x * (x2 * sp);
+  double cp = 1.0 / 20922789888000.0;
+  cp = cp * x2 - 1.0 / 87178291200.0;
+  cp = cp * x2 + 1.0 / 479001600.0;
+  cp = cp * x2 - 1.0 / 3628800.0;
+  cp = cp * x2 + 1.0 / 40320.0;
+  cp = cp * x2 - 1.0 / 720.0;
+  cp = cp * x2 + 1.0 / 24.0;
+  cp = cp * x2 - 1.0 / 2.0;
+  const double cos_x = 1.0 + x2 * cp;
+  // Quadrant k = q mod 4: k = 0 (cos_x, sin_x), 1 (-sin_x, cos_x),
+  // 2 (-cos_x, -sin_x), 3 (sin_x, -cos_x).
+  // (Non-short-circuit |: no branch.)
+  const bool is1 = q == 1.0;
+  const bool is2 = q == 2.0;
+  const bool is3 = q == 3.0;
+  const bool odd = is1 | is3;
+  const bool negate_cos = is1 | is2;
+  const bool negate_sin = is2 | is3;
+  const double a = Select(odd, sin_x, cos_x);
+  const double b = Select(odd, cos_x, sin_x);
+  const double minus_a = -a;
+  const double minus_b = -b;
+  *cos_out = Select(negate_cos, minus_a, a);
+  *sin_out = Select(negate_sin, minus_b, b);
+}
+
+// The Box-Muller pair of one Philox block, as RandomStream::Normal.
+inline void PairOfWords(uint64_t w0, uint64_t w1, uint64_t w2, uint64_t w3, double* cos_out,
+                        double* sin_out) {
+  const double radius = __builtin_sqrt(-2.0 * LogOfPositiveNormal(UniformOfWords(w0, w1)));
+  double c = 0.0;
+  double s = 0.0;
+  CosSinTwoPiOfUnit(UniformOfWords(w2, w3), &c, &s);
+  *cos_out = radius * c;
+  *sin_out = radius * s;
+}
+
+// The per-round keys of Philox4x32-10 (32-bit values in 64-bit lanes).
+struct RoundKeys {
+  uint64_t k0[10];
+  uint64_t k1[10];
+};
+
+inline RoundKeys RoundKeysOf(const std::array<uint32_t, 2>& key) {
+  RoundKeys keys;
+  uint32_t k0 = key[0];
+  uint32_t k1 = key[1];
+  for (int round = 0; round < 10; ++round) {
+    keys.k0[round] = k0;
+    keys.k1[round] = k1;
+    k0 += kPhiloxW0;
+    k1 += kPhiloxW1;
+  }
+  return keys;
+}
+
+// Philox4x32-10 of counter (x0, x1, x2, x3), in place. The 32-bit words are
+// kept in 64-bit lanes (all values < 2^32): the masked 64-bit product is one
+// 32x32->64 unsigned multiply (vpmuludq), and no lane repacking is needed.
+inline void PhiloxInPlace(const RoundKeys& keys, uint64_t& x0, uint64_t& x1, uint64_t& x2,
+                          uint64_t& x3) {
+  constexpr uint64_t kLow = 0xffffffffull;
+#pragma GCC unroll 10
+  for (int round = 0; round < 10; ++round) {
+    const uint64_t p0 = (x0 & kLow) * uint64_t{kPhiloxM0};
+    const uint64_t p1 = (x2 & kLow) * uint64_t{kPhiloxM1};
+    const uint64_t y0 = (p1 >> 32) ^ x1 ^ keys.k0[round];
+    const uint64_t y2 = (p0 >> 32) ^ x3 ^ keys.k1[round];
+    x1 = p1 & kLow;
+    x3 = p0 & kLow;
+    x0 = y0;
+    x2 = y2;
+  }
+}
+
+// out[2 i], out[2 i + 1] = the pair of block first_block + i (mod 2^32) of
+// `cell`, for i in [0, n).
+void FillPairs(const PhiloxCell& cell, uint32_t first_block, int64_t n, double* __restrict out) {
+  const RoundKeys keys = RoundKeysOf(cell.key);
+  const uint32_t c1 = cell.counter[1];
+  const uint32_t c2 = cell.counter[2];
+  const uint32_t c3 = cell.counter[3];
+  for (int64_t i = 0; i < n; ++i) {
+    uint64_t x0 = static_cast<uint32_t>(first_block + static_cast<uint32_t>(i));
+    uint64_t x1 = c1;
+    uint64_t x2 = c2;
+    uint64_t x3 = c3;
+    PhiloxInPlace(keys, x0, x1, x2, x3);
+    double c;
+    double s;
+    PairOfWords(x0, x1, x2, x3, &c, &s);
+    out[2 * i] = c;
+    out[2 * i + 1] = s;
+  }
+}
+
+// The Philox half alone (benchmark breakdown, tests).
+void PhiloxBlocks(const PhiloxCell& cell, uint32_t first_block, int64_t n,
+                  uint32_t* __restrict words) {
+  const RoundKeys keys = RoundKeysOf(cell.key);
+  const uint32_t c1 = cell.counter[1];
+  const uint32_t c2 = cell.counter[2];
+  const uint32_t c3 = cell.counter[3];
+  for (int64_t i = 0; i < n; ++i) {
+    uint64_t x0 = static_cast<uint32_t>(first_block + static_cast<uint32_t>(i));
+    uint64_t x1 = c1;
+    uint64_t x2 = c2;
+    uint64_t x3 = c3;
+    PhiloxInPlace(keys, x0, x1, x2, x3);
+    words[4 * i] = static_cast<uint32_t>(x0);
+    words[4 * i + 1] = static_cast<uint32_t>(x1);
+    words[4 * i + 2] = static_cast<uint32_t>(x2);
+    words[4 * i + 3] = static_cast<uint32_t>(x3);
+  }
+}
+
+// The transform half alone (benchmark breakdown, tests on crafted words).
+void PairsOfWords(const uint32_t* __restrict words, int64_t n, double* __restrict out) {
+  for (int64_t i = 0; i < n; ++i) {
+    double c;
+    double s;
+    PairOfWords(words[4 * i], words[4 * i + 1], words[4 * i + 2], words[4 * i + 3], &c, &s);
+    out[2 * i] = c;
+    out[2 * i + 1] = s;
+  }
+}
