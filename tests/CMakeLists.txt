@@ -75,6 +75,7 @@ add_dependencies(cli_local_test rpgpe)
 
 # --- numerical core: RNG, search distribution, estimators, step rules ---
 rpgpe_test(random_test SOURCES random_test.cc LIBS rpgpe_common)
+rpgpe_test(random_simd_test SOURCES random_simd_test.cc LIBS rpgpe_common)
 rpgpe_test(search_distribution_test SOURCES search_distribution_test.cc LIBS rpgpe_common)
 rpgpe_test(estimator_test SOURCES estimator_test.cc LIBS rpgpe_common)
 rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
