@@ -29,8 +29,10 @@ void SampleNoise(uint64_t seed, int64_t iteration, int64_t index, Sampling sampl
                  StreamId stream, Eigen::Ref<Eigen::VectorXd> z) {
   const bool mirrored = sampling == Sampling::kSymmetric && (index % 2 == 1);
   const int64_t cell = sampling == Sampling::kSymmetric ? index / 2 : index;
-  RandomStream rng(seed, static_cast<uint64_t>(iteration), static_cast<uint64_t>(cell), stream);
-  for (Eigen::Index i = 0; i < z.size(); ++i) z[i] = rng.Normal();
+  // z[i] is the (i + 1)-th Normal() of the cell's stream (FillNormals is
+  // bit-identical to the scalar loop); an Eigen::Ref<VectorXd> is contiguous.
+  FillNormals(seed, static_cast<uint64_t>(iteration), static_cast<uint64_t>(cell), stream, 0,
+              z.size(), z.data());
   if (mirrored) z = -z;
 }
 
