@@ -5,6 +5,9 @@
 //     memory-bound floor, measured in the same process just before);
 //   - regenerating thetas from (seed, iteration, index), in parameters per
 //     second on one core (what a worker does per sample);
+//   - bulk standard normals (FillNormals) in normals per second on one core
+//     at every SIMD level the CPU has, against the scalar RandomStream::Normal
+//     loop, with the Philox and the Box-Muller halves timed alone;
 //   - the wire: bytes of one EvaluateBatch request and its response at
 //     N = 1000, d = 1e5, against shipping every theta.
 //
@@ -16,6 +19,7 @@
 #include <Eigen/Core>
 #include <chrono>
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include "common/estimator.h"
@@ -142,6 +146,91 @@ void BM_SampleTheta(benchmark::State& state) {
       benchmark::Counter(static_cast<double>(d) * state.iterations(), benchmark::Counter::kIsRate);
 }
 BENCHMARK(BM_SampleTheta)->Arg(12)->Arg(1000)->Arg(100000);
+
+// Bulk normals, items/s = normals per second on one core. The baseline is the
+// scalar RandomStream::Normal loop SampleNoise used before FillNormals; every
+// case draws `count` normals of a fresh cell per iteration.
+void BM_NormalLoop(benchmark::State& state) {
+  const int64_t count = state.range(0);
+  std::vector<double> out(count);
+  uint64_t index = 0;
+  for (auto _ : state) {
+    RandomStream rng(7, 3, index++, StreamId::kParameterNoise);
+    for (double& z : out) z = rng.Normal();
+    benchmark::DoNotOptimize(out.data());
+    benchmark::ClobberMemory();
+  }
+  state.SetItemsProcessed(state.iterations() * count);
+}
+BENCHMARK(BM_NormalLoop)->Arg(100000);
+
+// BM_FillNormals/<level>/<count>: FillNormalsWith at each available level.
+// BM_PhiloxBlocks/<level>/<count> and BM_NormalTransform/<level>/<count>
+// time the two halves of the same kernel alone (the Philox blocks for
+// `count` normals written as words; the uniform -> log, sqrt, cos/sin ->
+// normals transform of such words), still in normals per second.
+void FillNormalsAt(benchmark::State& state, SimdLevel level) {
+  const int64_t count = state.range(0);
+  std::vector<double> out(count);
+  uint64_t index = 0;
+  for (auto _ : state) {
+    const absl::Status status =
+        FillNormalsWith(level, 7, 3, index++, StreamId::kParameterNoise, 0, count, out.data());
+    if (!status.ok()) state.SkipWithError(std::string(status.message()).c_str());
+    benchmark::DoNotOptimize(out.data());
+    benchmark::ClobberMemory();
+  }
+  state.SetItemsProcessed(state.iterations() * count);
+}
+
+void PhiloxBlocksAt(benchmark::State& state, SimdLevel level) {
+  const int64_t count = state.range(0);
+  std::vector<uint32_t> words(2 * count);
+  uint64_t index = 0;
+  for (auto _ : state) {
+    const random_internal::PhiloxCell cell =
+        random_internal::CellOf(7, 3, index++, StreamId::kParameterNoise);
+    const absl::Status status =
+        random_internal::PhiloxBlocksWith(level, cell, 0, count / 2, words.data());
+    if (!status.ok()) state.SkipWithError(std::string(status.message()).c_str());
+    benchmark::DoNotOptimize(words.data());
+    benchmark::ClobberMemory();
+  }
+  state.SetItemsProcessed(state.iterations() * count);
+}
+
+void NormalTransformAt(benchmark::State& state, SimdLevel level) {
+  const int64_t count = state.range(0);
+  std::vector<uint32_t> words(2 * count);
+  const random_internal::PhiloxCell cell =
+      random_internal::CellOf(7, 3, 0, StreamId::kParameterNoise);
+  if (!random_internal::PhiloxBlocksWith(SimdLevel::kScalar, cell, 0, count / 2, words.data())
+           .ok()) {
+    state.SkipWithError("PhiloxBlocksWith failed");
+  }
+  std::vector<double> out(count);
+  for (auto _ : state) {
+    const absl::Status status =
+        random_internal::NormalPairsFromWordsWith(level, words.data(), count / 2, out.data());
+    if (!status.ok()) state.SkipWithError(std::string(status.message()).c_str());
+    benchmark::DoNotOptimize(out.data());
+    benchmark::ClobberMemory();
+  }
+  state.SetItemsProcessed(state.iterations() * count);
+}
+
+const bool kSimdBenchmarksRegistered = [] {
+  for (const SimdLevel level : AvailableSimdLevels()) {
+    const std::string name = SimdLevelName(level);
+    benchmark::RegisterBenchmark(("BM_FillNormals/" + name).c_str(), FillNormalsAt, level)
+        ->Arg(100000);
+    benchmark::RegisterBenchmark(("BM_PhiloxBlocks/" + name).c_str(), PhiloxBlocksAt, level)
+        ->Arg(100000);
+    benchmark::RegisterBenchmark(("BM_NormalTransform/" + name).c_str(), NormalTransformAt, level)
+        ->Arg(100000);
+  }
+  return true;
+}();
 
 // Wire bytes of one iteration's batch at N samples and d parameters: the
 // request names the distribution and an index range (O(d)), the response
