@@ -20,6 +20,7 @@
 
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 #define RPGPE_X86_KERNELS 1
+#include <immintrin.h>
 #else
 #define RPGPE_X86_KERNELS 0
 #endif
@@ -40,9 +41,11 @@ constexpr double kLn2Lo = 1.90821492927058770002e-10;
 constexpr double kSqrtHalf = 0.70710678118654752440;
 constexpr double kHalfPi = 1.57079632679489661923;
 
-// Each copy of the kernel sees RPGPE_KERNEL_HAS_U64_TO_DOUBLE: 1 where the
-// target converts 64-bit integers to double in vectors (AVX-512DQ).
+// Each copy of the kernel sees RPGPE_KERNEL_HAS_U64_TO_DOUBLE (1 where the
+// target converts 64-bit integers to double in vectors, AVX-512DQ) and
+// RPGPE_KERNEL_PHILOX (which Philox batch: 512, 256 or portable 0).
 #define RPGPE_KERNEL_HAS_U64_TO_DOUBLE 0
+#define RPGPE_KERNEL_PHILOX 0
 namespace scalar_kernel {
 #include "common/random_simd_kernel.inc"
 }  // namespace scalar_kernel
@@ -56,6 +59,8 @@ namespace scalar_kernel {
 #pragma GCC push_options
 #pragma GCC target("avx2")
 #endif
+#undef RPGPE_KERNEL_PHILOX
+#define RPGPE_KERNEL_PHILOX 256
 namespace avx2_kernel {
 #include "common/random_simd_kernel.inc"
 }  // namespace avx2_kernel
@@ -67,17 +72,25 @@ namespace avx2_kernel {
 #pragma GCC pop_options
 #pragma GCC push_options
 #pragma GCC target("avx512f,avx512dq,avx512vl,avx512bw")
+// GCC 12 warns inside avx512fintrin.h that the undefined pass-through vector
+// of _mm512_mul_epu32 / _mm512_srli_epi64 "may be used uninitialized" (a false
+// positive of its unmasked forms).
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #endif
 #undef RPGPE_KERNEL_HAS_U64_TO_DOUBLE
 #define RPGPE_KERNEL_HAS_U64_TO_DOUBLE 1
+#undef RPGPE_KERNEL_PHILOX
+#define RPGPE_KERNEL_PHILOX 512
 namespace avx512_kernel {
 #include "common/random_simd_kernel.inc"
 }  // namespace avx512_kernel
 #undef RPGPE_KERNEL_HAS_U64_TO_DOUBLE
-#define RPGPE_KERNEL_HAS_U64_TO_DOUBLE 0
+#undef RPGPE_KERNEL_PHILOX
 #if defined(__clang__)
 #pragma clang attribute pop
 #else
+#pragma GCC diagnostic pop
 #pragma GCC pop_options
 #endif
 #endif  // RPGPE_X86_KERNELS

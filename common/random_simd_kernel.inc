@@ -22,7 +22,10 @@
 //
 // Expects in the enclosing scope: uint32_t/uint64_t/int64_t, the Philox
 // constants kPhiloxM0, kPhiloxM1, kPhiloxW0, kPhiloxW1, and kLn2Hi, kLn2Lo,
-// kSqrtHalf, kHalfPi (random_simd.cc defines them once).
+// kSqrtHalf, kHalfPi (random_simd.cc defines them once); and two macros:
+// RPGPE_KERNEL_HAS_U64_TO_DOUBLE (1: vector int64 -> double conversions,
+// AVX-512DQ) and RPGPE_KERNEL_PHILOX (512 or 256: the AVX-512 or AVX2
+// intrinsic Philox; anything else: the portable lane loop).
 
 inline uint64_t BitsOf(double x) { return __builtin_bit_cast(uint64_t, x); }
 inline double DoubleOf(uint64_t bits) { return __builtin_bit_cast(double, bits); }
@@ -168,9 +171,8 @@ inline RoundKeys RoundKeysOf(const std::array<uint32_t, 2>& key) {
   return keys;
 }
 
-// Philox4x32-10 of counter (x0, x1, x2, x3), in place. The 32-bit words are
-// kept in 64-bit lanes (all values < 2^32): the masked 64-bit product is one
-// 32x32->64 unsigned multiply (vpmuludq), and no lane repacking is needed.
+// Philox4x32-10 of counter (x0, x1, x2, x3), in place (the scalar form;
+// words in 64-bit lanes, all values < 2^32).
 inline void PhiloxInPlace(const RoundKeys& keys, uint64_t& x0, uint64_t& x1, uint64_t& x2,
                           uint64_t& x3) {
   constexpr uint64_t kLow = 0xffffffffull;
@@ -187,44 +189,146 @@ inline void PhiloxInPlace(const RoundKeys& keys, uint64_t& x0, uint64_t& x1, uin
   }
 }
 
-// out[2 i], out[2 i + 1] = the pair of block first_block + i (mod 2^32) of
-// `cell`, for i in [0, n).
-void FillPairs(const PhiloxCell& cell, uint32_t first_block, int64_t n, double* __restrict out) {
-  const RoundKeys keys = RoundKeysOf(cell.key);
-  const uint32_t c1 = cell.counter[1];
-  const uint32_t c2 = cell.counter[2];
-  const uint32_t c3 = cell.counter[3];
-  for (int64_t i = 0; i < n; ++i) {
+// Blocks per batch: the Philox words of a batch live in four arrays of
+// kBatch 64-bit lanes (2 KiB, in L1) between the two halves of FillPairs.
+constexpr int kBatch = 64;
+
+// Words of one batch, structure of arrays: w[k][i] is word k of block i.
+struct Batch {
+  alignas(64) uint64_t w[4][kBatch];
+};
+
+// Philox blocks first_block + i (mod 2^32), i in [0, kBatch), of the cell
+// with counter words c1, c2, c3, into `batch` (values < 2^32).
+//
+// GCC vectorizes a 64-bit product of two zero-extended 32-bit values as a
+// full 64 x 64 multiply (three vpmuludq and shifts on AVX2, vpmullq on
+// AVX-512), so the vector levels spell the 32 x 32 -> 64 multiply with the
+// unsigned-multiply intrinsic, which reads only the low 32 bits of each
+// 64-bit lane: the high halves may then hold garbage between rounds (they
+// reach neither a product nor, after the final mask, the output).
+#if RPGPE_KERNEL_PHILOX == 512
+inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_t c3,
+                        uint32_t first_block, Batch* batch) {
+  const __m512i low = _mm512_set1_epi64(0xffffffffll);
+  const __m512i m0 = _mm512_set1_epi64(kPhiloxM0);
+  const __m512i m1 = _mm512_set1_epi64(kPhiloxM1);
+  const __m512i lanes = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
+  for (int v = 0; v < kBatch; v += 8) {
+    __m512i x0 = _mm512_add_epi64(_mm512_set1_epi64(static_cast<uint32_t>(first_block + v)), lanes);
+    __m512i x1 = _mm512_set1_epi64(c1);
+    __m512i x2 = _mm512_set1_epi64(c2);
+    __m512i x3 = _mm512_set1_epi64(c3);
+    for (int round = 0; round < 10; ++round) {
+      const __m512i p0 = _mm512_mul_epu32(x0, m0);
+      const __m512i p1 = _mm512_mul_epu32(x2, m1);
+      const __m512i y0 = _mm512_xor_si512(_mm512_xor_si512(_mm512_srli_epi64(p1, 32), x1),
+                                          _mm512_set1_epi64(keys.k0[round]));
+      const __m512i y2 = _mm512_xor_si512(_mm512_xor_si512(_mm512_srli_epi64(p0, 32), x3),
+                                          _mm512_set1_epi64(keys.k1[round]));
+      x1 = p1;
+      x3 = p0;
+      x0 = y0;
+      x2 = y2;
+    }
+    _mm512_store_si512(&batch->w[0][v], _mm512_and_si512(x0, low));
+    _mm512_store_si512(&batch->w[1][v], _mm512_and_si512(x1, low));
+    _mm512_store_si512(&batch->w[2][v], _mm512_and_si512(x2, low));
+    _mm512_store_si512(&batch->w[3][v], _mm512_and_si512(x3, low));
+  }
+}
+#elif RPGPE_KERNEL_PHILOX == 256
+inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_t c3,
+                        uint32_t first_block, Batch* batch) {
+  const __m256i low = _mm256_set1_epi64x(0xffffffffll);
+  const __m256i m0 = _mm256_set1_epi64x(kPhiloxM0);
+  const __m256i m1 = _mm256_set1_epi64x(kPhiloxM1);
+  const __m256i lanes = _mm256_setr_epi64x(0, 1, 2, 3);
+  for (int v = 0; v < kBatch; v += 4) {
+    __m256i x0 =
+        _mm256_add_epi64(_mm256_set1_epi64x(static_cast<uint32_t>(first_block + v)), lanes);
+    __m256i x1 = _mm256_set1_epi64x(c1);
+    __m256i x2 = _mm256_set1_epi64x(c2);
+    __m256i x3 = _mm256_set1_epi64x(c3);
+    for (int round = 0; round < 10; ++round) {
+      const __m256i p0 = _mm256_mul_epu32(x0, m0);
+      const __m256i p1 = _mm256_mul_epu32(x2, m1);
+      const __m256i y0 = _mm256_xor_si256(_mm256_xor_si256(_mm256_srli_epi64(p1, 32), x1),
+                                          _mm256_set1_epi64x(keys.k0[round]));
+      const __m256i y2 = _mm256_xor_si256(_mm256_xor_si256(_mm256_srli_epi64(p0, 32), x3),
+                                          _mm256_set1_epi64x(keys.k1[round]));
+      x1 = p1;
+      x3 = p0;
+      x0 = y0;
+      x2 = y2;
+    }
+    _mm256_store_si256(reinterpret_cast<__m256i*>(&batch->w[0][v]), _mm256_and_si256(x0, low));
+    _mm256_store_si256(reinterpret_cast<__m256i*>(&batch->w[1][v]), _mm256_and_si256(x1, low));
+    _mm256_store_si256(reinterpret_cast<__m256i*>(&batch->w[2][v]), _mm256_and_si256(x2, low));
+    _mm256_store_si256(reinterpret_cast<__m256i*>(&batch->w[3][v]), _mm256_and_si256(x3, low));
+  }
+}
+#else
+inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_t c3,
+                        uint32_t first_block, Batch* batch) {
+  for (int i = 0; i < kBatch; ++i) {
     uint64_t x0 = static_cast<uint32_t>(first_block + static_cast<uint32_t>(i));
     uint64_t x1 = c1;
     uint64_t x2 = c2;
     uint64_t x3 = c3;
     PhiloxInPlace(keys, x0, x1, x2, x3);
+    batch->w[0][i] = x0;
+    batch->w[1][i] = x1;
+    batch->w[2][i] = x2;
+    batch->w[3][i] = x3;
+  }
+}
+#endif
+
+// out[2 i], out[2 i + 1] = the pairs of blocks i in [0, m) of `batch`.
+inline void PairsOfBatch(const Batch& batch, int m, double* __restrict out) {
+  for (int i = 0; i < m; ++i) {
     double c;
     double s;
-    PairOfWords(x0, x1, x2, x3, &c, &s);
+    PairOfWords(batch.w[0][i], batch.w[1][i], batch.w[2][i], batch.w[3][i], &c, &s);
     out[2 * i] = c;
     out[2 * i + 1] = s;
   }
 }
 
-// The Philox half alone (benchmark breakdown, tests).
+// out[2 i], out[2 i + 1] = the pair of block first_block + i (mod 2^32) of
+// `cell`, for i in [0, n): batches of kBatch blocks, Philox then transform.
+// (A last partial batch computes kBatch Philox blocks and uses m of them.)
+void FillPairs(const PhiloxCell& cell, uint32_t first_block, int64_t n, double* __restrict out) {
+  const RoundKeys keys = RoundKeysOf(cell.key);
+  Batch batch;
+  for (int64_t start = 0; start < n; start += kBatch) {
+    const int m = static_cast<int>(n - start < kBatch ? n - start : kBatch);
+    PhiloxBatch(keys, cell.counter[1], cell.counter[2], cell.counter[3],
+                first_block + static_cast<uint32_t>(start), &batch);
+    // A constant trip count for full batches: no vector epilogue.
+    if (m == kBatch) {
+      PairsOfBatch(batch, kBatch, out + 2 * start);
+    } else {
+      PairsOfBatch(batch, m, out + 2 * start);
+    }
+  }
+}
+
+// The Philox half alone (benchmark breakdown, tests): words[4 i + k] = word
+// k of block first_block + i (mod 2^32).
 void PhiloxBlocks(const PhiloxCell& cell, uint32_t first_block, int64_t n,
                   uint32_t* __restrict words) {
   const RoundKeys keys = RoundKeysOf(cell.key);
-  const uint32_t c1 = cell.counter[1];
-  const uint32_t c2 = cell.counter[2];
-  const uint32_t c3 = cell.counter[3];
-  for (int64_t i = 0; i < n; ++i) {
-    uint64_t x0 = static_cast<uint32_t>(first_block + static_cast<uint32_t>(i));
-    uint64_t x1 = c1;
-    uint64_t x2 = c2;
-    uint64_t x3 = c3;
-    PhiloxInPlace(keys, x0, x1, x2, x3);
-    words[4 * i] = static_cast<uint32_t>(x0);
-    words[4 * i + 1] = static_cast<uint32_t>(x1);
-    words[4 * i + 2] = static_cast<uint32_t>(x2);
-    words[4 * i + 3] = static_cast<uint32_t>(x3);
+  Batch batch;
+  for (int64_t start = 0; start < n; start += kBatch) {
+    const int m = static_cast<int>(n - start < kBatch ? n - start : kBatch);
+    PhiloxBatch(keys, cell.counter[1], cell.counter[2], cell.counter[3],
+                first_block + static_cast<uint32_t>(start), &batch);
+    uint32_t* to = words + 4 * start;
+    for (int i = 0; i < m; ++i) {
+      for (int k = 0; k < 4; ++k) to[4 * i + k] = static_cast<uint32_t>(batch.w[k][i]);
+    }
   }
 }
 
