@@ -18,11 +18,18 @@
 #include "absl/strings/str_cat.h"
 #include "common/random.h"
 
+// RPGPE_X86_KERNELS: build the AVX2 and AVX-512 copies (x86-64 with GCC or
+// Clang; -DRPGPE_X86_KERNELS=0 builds the portable copy only, as on other
+// architectures).
+#if !defined(RPGPE_X86_KERNELS)
 #if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
 #define RPGPE_X86_KERNELS 1
-#include <immintrin.h>
 #else
 #define RPGPE_X86_KERNELS 0
+#endif
+#endif
+#if RPGPE_X86_KERNELS
+#include <immintrin.h>
 #endif
 
 namespace rpgpe {
