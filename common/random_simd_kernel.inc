@@ -198,8 +198,10 @@ struct Batch {
   alignas(64) uint64_t w[4][kBatch];
 };
 
-// Philox blocks first_block + i (mod 2^32), i in [0, kBatch), of the cell
-// with counter words c1, c2, c3, into `batch` (values < 2^32).
+// Philox blocks first_block + i (mod 2^32) of the cell with counter words
+// c1, c2, c3 into `batch` (values < 2^32), for i in [0, m) and, on the vector
+// levels, up to the next multiple of the vector width (m <= kBatch, a
+// multiple of every width).
 //
 // GCC vectorizes a 64-bit product of two zero-extended 32-bit values as a
 // full 64 x 64 multiply (three vpmuludq and shifts on AVX2, vpmullq on
@@ -209,12 +211,12 @@ struct Batch {
 // reach neither a product nor, after the final mask, the output).
 #if RPGPE_KERNEL_PHILOX == 512
 inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_t c3,
-                        uint32_t first_block, Batch* batch) {
+                        uint32_t first_block, int m, Batch* batch) {
   const __m512i low = _mm512_set1_epi64(0xffffffffll);
   const __m512i m0 = _mm512_set1_epi64(kPhiloxM0);
   const __m512i m1 = _mm512_set1_epi64(kPhiloxM1);
   const __m512i lanes = _mm512_setr_epi64(0, 1, 2, 3, 4, 5, 6, 7);
-  for (int v = 0; v < kBatch; v += 8) {
+  for (int v = 0; v < m; v += 8) {
     __m512i x0 = _mm512_add_epi64(_mm512_set1_epi64(static_cast<uint32_t>(first_block + v)), lanes);
     __m512i x1 = _mm512_set1_epi64(c1);
     __m512i x2 = _mm512_set1_epi64(c2);
@@ -239,12 +241,12 @@ inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_
 }
 #elif RPGPE_KERNEL_PHILOX == 256
 inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_t c3,
-                        uint32_t first_block, Batch* batch) {
+                        uint32_t first_block, int m, Batch* batch) {
   const __m256i low = _mm256_set1_epi64x(0xffffffffll);
   const __m256i m0 = _mm256_set1_epi64x(kPhiloxM0);
   const __m256i m1 = _mm256_set1_epi64x(kPhiloxM1);
   const __m256i lanes = _mm256_setr_epi64x(0, 1, 2, 3);
-  for (int v = 0; v < kBatch; v += 4) {
+  for (int v = 0; v < m; v += 4) {
     __m256i x0 =
         _mm256_add_epi64(_mm256_set1_epi64x(static_cast<uint32_t>(first_block + v)), lanes);
     __m256i x1 = _mm256_set1_epi64x(c1);
@@ -270,8 +272,8 @@ inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_
 }
 #else
 inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_t c3,
-                        uint32_t first_block, Batch* batch) {
-  for (int i = 0; i < kBatch; ++i) {
+                        uint32_t first_block, int m, Batch* batch) {
+  for (int i = 0; i < m; ++i) {
     uint64_t x0 = static_cast<uint32_t>(first_block + static_cast<uint32_t>(i));
     uint64_t x1 = c1;
     uint64_t x2 = c2;
@@ -298,14 +300,13 @@ inline void PairsOfBatch(const Batch& batch, int m, double* __restrict out) {
 
 // out[2 i], out[2 i + 1] = the pair of block first_block + i (mod 2^32) of
 // `cell`, for i in [0, n): batches of kBatch blocks, Philox then transform.
-// (A last partial batch computes kBatch Philox blocks and uses m of them.)
 void FillPairs(const PhiloxCell& cell, uint32_t first_block, int64_t n, double* __restrict out) {
   const RoundKeys keys = RoundKeysOf(cell.key);
   Batch batch;
   for (int64_t start = 0; start < n; start += kBatch) {
     const int m = static_cast<int>(n - start < kBatch ? n - start : kBatch);
     PhiloxBatch(keys, cell.counter[1], cell.counter[2], cell.counter[3],
-                first_block + static_cast<uint32_t>(start), &batch);
+                first_block + static_cast<uint32_t>(start), m, &batch);
     // A constant trip count for full batches: no vector epilogue.
     if (m == kBatch) {
       PairsOfBatch(batch, kBatch, out + 2 * start);
@@ -324,7 +325,7 @@ void PhiloxBlocks(const PhiloxCell& cell, uint32_t first_block, int64_t n,
   for (int64_t start = 0; start < n; start += kBatch) {
     const int m = static_cast<int>(n - start < kBatch ? n - start : kBatch);
     PhiloxBatch(keys, cell.counter[1], cell.counter[2], cell.counter[3],
-                first_block + static_cast<uint32_t>(start), &batch);
+                first_block + static_cast<uint32_t>(start), m, &batch);
     uint32_t* to = words + 4 * start;
     for (int i = 0; i < m; ++i) {
       for (int k = 0; k < 4; ++k) to[4 * i + k] = static_cast<uint32_t>(batch.w[k][i]);
