@@ -141,15 +141,9 @@ inline void CosSinTwoPiOfUnit(double u, double* cos_out, double* sin_out) {
   *sin_out = Select(negate_sin, minus_b, b);
 }
 
-// The Box-Muller pair of one Philox block, as RandomStream::Normal.
-inline void PairOfWords(uint64_t w0, uint64_t w1, uint64_t w2, uint64_t w3, double* cos_out,
-                        double* sin_out) {
-  const double radius = __builtin_sqrt(-2.0 * LogOfPositiveNormal(UniformOfWords(w0, w1)));
-  double c = 0.0;
-  double s = 0.0;
-  CosSinTwoPiOfUnit(UniformOfWords(w2, w3), &c, &s);
-  *cos_out = radius * c;
-  *sin_out = radius * s;
+// The Box-Muller radius of a block's first two words, as RandomStream::Normal.
+inline double RadiusOfWords(uint64_t w0, uint64_t w1) {
+  return __builtin_sqrt(-2.0 * LogOfPositiveNormal(UniformOfWords(w0, w1)));
 }
 
 // The per-round keys of Philox4x32-10 (32-bit values in 64-bit lanes).
@@ -287,14 +281,20 @@ inline void PhiloxBatch(const RoundKeys& keys, uint32_t c1, uint32_t c2, uint32_
 }
 #endif
 
-// out[2 i], out[2 i + 1] = the pairs of blocks i in [0, m) of `batch`.
+// out[2 i], out[2 i + 1] = the pairs of blocks i in [0, m) of `batch`:
+// RandomStream::Normal's radius * cos and radius * sin. Two passes over the
+// batch (radii, then angles and products) so that each loop's constants
+// (11 log coefficients; 16 cos/sin ones) stay in vector registers; per lane
+// the operations are the same.
 inline void PairsOfBatch(const Batch& batch, int m, double* __restrict out) {
+  alignas(64) double radius[kBatch];
+  for (int i = 0; i < m; ++i) radius[i] = RadiusOfWords(batch.w[0][i], batch.w[1][i]);
   for (int i = 0; i < m; ++i) {
     double c;
     double s;
-    PairOfWords(batch.w[0][i], batch.w[1][i], batch.w[2][i], batch.w[3][i], &c, &s);
-    out[2 * i] = c;
-    out[2 * i + 1] = s;
+    CosSinTwoPiOfUnit(UniformOfWords(batch.w[2][i], batch.w[3][i]), &c, &s);
+    out[2 * i] = radius[i] * c;
+    out[2 * i + 1] = radius[i] * s;
   }
 }
 
@@ -333,13 +333,20 @@ void PhiloxBlocks(const PhiloxCell& cell, uint32_t first_block, int64_t n,
   }
 }
 
-// The transform half alone (benchmark breakdown, tests on crafted words).
+// The transform half alone (benchmark breakdown, tests on crafted words):
+// the words regrouped into batches and FillPairs' own PairsOfBatch.
 void PairsOfWords(const uint32_t* __restrict words, int64_t n, double* __restrict out) {
-  for (int64_t i = 0; i < n; ++i) {
-    double c;
-    double s;
-    PairOfWords(words[4 * i], words[4 * i + 1], words[4 * i + 2], words[4 * i + 3], &c, &s);
-    out[2 * i] = c;
-    out[2 * i + 1] = s;
+  Batch batch;
+  for (int64_t start = 0; start < n; start += kBatch) {
+    const int m = static_cast<int>(n - start < kBatch ? n - start : kBatch);
+    const uint32_t* from = words + 4 * start;
+    for (int i = 0; i < m; ++i) {
+      for (int k = 0; k < 4; ++k) batch.w[k][i] = from[4 * i + k];
+    }
+    if (m == kBatch) {
+      PairsOfBatch(batch, kBatch, out + 2 * start);
+    } else {
+      PairsOfBatch(batch, m, out + 2 * start);
+    }
   }
 }
