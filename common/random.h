@@ -100,6 +100,7 @@ class RandomStream {
 // widest vector instructions ActiveSimdLevel() allows; the values do not
 // depend on the level (the same IEEE operations in the same order, no fused
 // multiply-adds). An odd begin or end costs one extra block (half used).
+// rpgpe-bench's BM_FillNormals measures it (bench/README.md).
 // count <= 0 writes nothing. REQUIRES: begin >= 0; out has room for count
 // doubles. Thread safe (no shared state beyond the once-resolved level).
 void FillNormals(uint64_t seed, uint64_t iteration, uint64_t index, StreamId stream, int64_t begin,

@@ -2,7 +2,9 @@
 // common/random_simd.cc includes this file once per instruction-set level,
 // each time inside its own namespace and (on x86-64) under a
 // `#pragma GCC target`, so GCC auto-vectorizes the same loops for SSE2, AVX2
-// and AVX-512. Not a header: no include guard, nothing else includes it.
+// and AVX-512 (the uniform -> normal transform; Philox uses the unsigned
+// multiply intrinsic on AVX2 and AVX-512, see PhiloxBatch). Not a header: no
+// include guard, nothing else includes it.
 //
 // Bit-identity contract: every floating-point operation below is the
 // operation of RandomStream::Uniform, PortableLog, PortableCosSinTwoPi and
