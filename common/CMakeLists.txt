@@ -18,6 +18,7 @@ add_library(rpgpe_common
   policy.cc
   portable_math.cc
   random.cc
+  random_simd.cc
   rollout.cc
   rollout_backend.cc
   search_distribution.cc
@@ -50,4 +51,8 @@ set_source_files_properties(estimator.cc PROPERTIES COMPILE_OPTIONS "-O3;-ffp-co
 # The random streams must give the same bits on every platform and in the
 # Python port: no fused multiply-adds there (common/portable_math.h).
 set_source_files_properties(random.cc PROPERTIES COMPILE_OPTIONS "-O3;-ffp-contract=off")
+# The vectorized FillNormals (random_simd_kernel.inc, compiled per ISA level):
+# the same, and -fno-math-errno so sqrt (of positive inputs only) vectorizes.
+set_source_files_properties(random_simd.cc PROPERTIES COMPILE_OPTIONS
+                            "-O3;-ffp-contract=off;-fno-math-errno")
 set_source_files_properties(portable_math.cc PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")
