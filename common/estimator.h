@@ -84,7 +84,7 @@ struct GradientEstimate {
 
 // Columns per reduction chunk: part of the definition of the per-sample sums
 // (see above), not a tuning knob.
-inline constexpr int kEstimatorChunk = 256;
+inline constexpr int kEstimatorChunk = 128;
 
 // The estimate from the batch whose noise `noise` yields (N = noise.samples(),
 // d = noise.dim()). Chunks of columns are spread over `pool`'s threads (the

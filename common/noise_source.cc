@@ -1,41 +1,8 @@
 #include "common/noise_source.h"
 
-#include <array>
-#include <cmath>
-
-#include "common/portable_math.h"
 #include "common/random.h"
 
 namespace rpgpe {
-namespace {
-
-// INTERIM (replaced by random.h's vectorized FillNormals): element begin + j
-// of the normal sequence of a cell, from its Philox blocks directly.
-void FillNormals(uint64_t seed, uint64_t iteration, uint64_t index, StreamId stream,
-                 int64_t begin, int64_t count, double* out) {
-  const std::array<uint32_t, 2> key = {static_cast<uint32_t>(seed),
-                                       static_cast<uint32_t>(seed >> 32)};
-  std::array<uint32_t, 4> counter = {
-      0u, static_cast<uint32_t>(index), static_cast<uint32_t>(iteration),
-      static_cast<uint32_t>(stream) |
-          (static_cast<uint32_t>((index >> 32) ^ (iteration >> 32)) << 8)};
-  auto uniform = [](uint32_t lo, uint32_t hi) {
-    const uint64_t bits = (uint64_t{hi} << 32) | lo;
-    const double u = (static_cast<double>(bits >> 11) + 0.5) * 0x1.0p-53;
-    return u < 1.0 ? u : 0x1.fffffffffffffp-1;
-  };
-  for (int64_t j = 0; j < count; ++j) {
-    const int64_t element = begin + j;
-    counter[0] = static_cast<uint32_t>(element / 2);
-    const std::array<uint32_t, 4> block = Philox4x32(counter, key);
-    const double radius = std::sqrt(-2.0 * PortableLog(uniform(block[0], block[1])));
-    double c = 0.0, s = 0.0;
-    PortableCosSinTwoPi(uniform(block[2], block[3]), &c, &s);
-    out[j] = element % 2 == 0 ? radius * c : radius * s;
-  }
-}
-
-}  // namespace
 
 CounterNoise::CounterNoise(uint64_t seed, int64_t iteration, int samples, int dim,
                            Sampling sampling)

@@ -4,12 +4,12 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "common/estimator.h"
 
 namespace rpgpe {
 namespace {
 
 constexpr int64_t kVectorsPerJob = 60;       // d-sized double vectors (see job_limits.h)
-constexpr int64_t kChunkColumns = 256;       // kEstimatorChunk: a partial sum per sample each
 constexpr int64_t kAttemptsInFlight = 64;    // chunk messages held at once, at most
 constexpr int64_t kFixedBytes = 1 << 20;     // the job's bookkeeping
 constexpr int64_t kProblemBytes = 64 << 10;  // the problem in a chunk message (RBF grids included)
@@ -26,7 +26,7 @@ int64_t ChunkMessageBytes(const JobSpec& spec, int64_t dim) {
 
 int64_t EstimateJobMemory(const JobSpec& spec, int64_t dim) {
   const int64_t n = spec.samples;
-  const int64_t chunks = (dim + kChunkColumns - 1) / kChunkColumns;
+  const int64_t chunks = (dim + kEstimatorChunk - 1) / kEstimatorChunk;
   return 8 * n * chunks + 8 * kVectorsPerJob * dim +
          std::min<int64_t>(n, kAttemptsInFlight) * ChunkMessageBytes(spec, dim) + 64 * n +
          kFixedBytes;

@@ -172,7 +172,7 @@ std::vector<Case> Cases() {
   std::vector<Case> cases;
   uint32_t seed = 1;
   for (int n : {1, 2, 7, 64}) {
-    for (int d : {1, 3, 255, 256, 257, 700}) {
+    for (int d : {1, 3, 127, 128, 129, 700}) {
       for (Method method : {Method::kPgpe, Method::kPgpeOb, Method::kRPgpe, Method::kRPgpeOb}) {
         for (VarianceGradient form : {VarianceGradient::kPaper, VarianceGradient::kExact}) {
           if (!IsRegularized(method) && form == VarianceGradient::kExact) continue;
@@ -242,7 +242,8 @@ bool SameBits(double a, double b) { return std::memcmp(&a, &b, sizeof a) == 0; }
 
 TEST(StreamingEstimator, GivesTheSameBitsForAnyNumberOfThreads) {
   ThreadPool one(1), two(2), three(3), five(5);
-  // d = 1300: 6 chunks (the last one partial), split 6/3+3/2+2+2/... ways.
+  // d = 1300: 11 chunks (the last one partial), split between 1, 2, 3 and 5
+  // threads.
   const int d = 1300, n = 40;
   std::mt19937_64 rng(11);
   const SearchDistribution dist = RandomDist(d, rng);
@@ -283,7 +284,7 @@ TEST(CounterNoise, FillsWhatSampleNoiseDrawsForAnyColumnRange) {
       Eigen::VectorXd z(d);
       SampleNoise(5, 17, n, sampling, StreamId::kParameterNoise, z);
       for (const auto& [begin, count] : std::vector<std::pair<int, int>>{
-               {0, d}, {0, 1}, {1, 1}, {1, 2}, {255, 3}, {256, 256}, {513, 87}, {599, 1}}) {
+               {0, d}, {0, 1}, {1, 1}, {1, 2}, {127, 3}, {128, 128}, {513, 87}, {599, 1}}) {
         std::vector<double> part(count);
         noise.Fill(n, begin, count, part.data());
         EXPECT_EQ(std::memcmp(part.data(), z.data() + begin, sizeof(double) * count), 0)

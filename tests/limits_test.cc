@@ -13,6 +13,7 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "common/estimator.h"
 #include "common/job_spec.h"
 #include "net/machine.h"
 #include "server/job_limits.h"
@@ -45,13 +46,13 @@ int64_t Dim(const JobSpec& spec) {
   return *d;
 }
 
-// The engine holds no N x d matrix: the estimate is O(N d / 256 + d), the
+// The engine holds no N x d matrix: the estimate is O(N d / 128 + d), the
 // estimator's per-sample partial sums and d-sized vectors.
 TEST(JobLimits, TheEstimateHasNoNByDMatrix) {
   const JobSpec spec = SyntheticJob(1000, {1000});
   const int64_t d = Dim(spec);
   ASSERT_EQ(d, 4 * 1000 + 1000 + 1000 * 1 + 1);
-  const int64_t chunks = (d + 255) / 256;
+  const int64_t chunks = (d + kEstimatorChunk - 1) / kEstimatorChunk;
   const int64_t bytes = EstimateJobMemory(spec, d);
   EXPECT_GE(bytes, 8 * 1000 * chunks + 8 * 60 * d);
   EXPECT_LE(bytes, 8 * 1000 * chunks + 8 * 60 * d + 64 * ChunkMessageBytes(spec, d) + 2 * kMiB);
@@ -105,13 +106,13 @@ TEST(JobLimits, AChunkMessageOverTheMessageLimitIsRejectedNamingD) {
 
 TEST(JobLimits, TheLargestValidSpecIsRejectedByTheDefaultsNotAllocated) {
   // N = 1e6 and d near 1e6 are each valid; together they need about 30 GB
-  // of per-sample partial sums (N x d / 256 doubles).
+  // of per-sample partial sums (N x d / 128 doubles).
   const JobSpec spec = SyntheticJob(kMaxSamples, {1000, 996});
   const int64_t d = Dim(spec);
   ASSERT_GT(d, 990000);
   const JobLimits defaults = DefaultJobLimits(int64_t{24} << 30, 64 * kMiB);
   EXPECT_EQ(CheckJobLimits(spec, d, defaults).code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_GT(EstimateJobMemory(spec, d), int64_t{8} * kMaxSamples * (d / 256));
+  EXPECT_GT(EstimateJobMemory(spec, d), int64_t{8} * kMaxSamples * (d / kEstimatorChunk));
 }
 
 TEST(JobLimits, DefaultsAreThreeQuartersOfTheMemoryLimitForAllJobsAndForOne) {
