@@ -12,8 +12,8 @@ set surface
 set multiplot layout 2,2 title 'Fig. 1: parameter paths over 20 iterations (lq, N = 10; background: J(eta, tau))'
 set xlabel 'eta'
 set ylabel 'tau'
-set xrange [-2.2772439417419066:5.2855361342501599]
-set yrange [0.01:2.8582948505539192]
+set xrange [-2.2772439417419021:5.2855361342501439]
+set yrange [0.01:2.8582948505539183]
 set palette rgb 33,13,10
 unset key
 set title 'PGPE'
