@@ -206,9 +206,10 @@ int Main(int argc, char** argv) {
     for (int k : threads) {
       ThreadPool pool(k);
       const double noise_s = NoiseSeconds(noise, &pool, repeats);
+      EstimatorWorkspace workspace;  // as the trainer keeps one between iterations
       const double iteration_s = Best(repeats, [&] {
         absl::StatusOr<GradientEstimate> e = EstimateGradient(
-            dist, noise, returns, OptionsFor(method, form, 0.1), std::nullopt, &pool);
+            dist, noise, returns, OptionsFor(method, form, 0.1), std::nullopt, &pool, &workspace);
         if (!e.ok()) {
           std::cerr << e.status() << "\n";
           std::exit(1);

@@ -94,16 +94,13 @@ struct Batch {
   bool norms = false;     // per-sample |g_n|^2 partials
 };
 
-// Pass 1's per-parameter sums, 2d each (only those the batch needs are
-// allocated): with a1 = w R', a2 = w R'^2,
+// Pass 1's per-parameter sums live in an EstimatorWorkspace, 2d each (only
+// those the batch needs are sized): with a1 = w R', a2 = w R'^2,
 //   s1 = sum a1 g, s0 = sum w g, q2 = sum a2 g^2, q1 = sum a1 g^2,
 //   q0 = sum w g^2, c2/c1/c0 = the same weights on g^3 + 2 g h,
-//   k1/k0 = a1 and w on g^2 + h.
-struct Moments {
-  std::vector<double> s1, s0, q2, q1, q0, c2, c1, c0, k1, k0;
-  std::vector<double> norm_partial;  // chunks x N: chunk c's part of |g_n|^2
-  bool finite = true;                // every z was finite (set by the tasks)
-};
+//   k1/k0 = a1 and w on g^2 + h;
+// norm_partial (chunks x N) holds chunk c's part of |g_n|^2.
+using Moments = EstimatorWorkspace;
 
 // One chunk's local accumulators, eta part then tau part (2 * kChunk each).
 struct ChunkAccumulators {
@@ -392,7 +389,7 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
                                                   const Eigen::VectorXd& returns,
                                                   const EstimatorOptions& options,
                                                   const std::optional<Eigen::VectorXd>& weights,
-                                                  ThreadPool* pool) {
+                                                  ThreadPool* pool, EstimatorWorkspace* workspace) {
   if (absl::Status s = ValidateInputs(dist, noise, returns, weights); !s.ok()) return s;
   if (!std::isfinite(options.lambda) || options.lambda < 0.0) {
     return absl::InvalidArgumentError(
@@ -412,7 +409,12 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
   const double shift = options.subtract_baseline ? returns.minCoeff() : 0.0;
   std::vector<double> shifted(n);
   for (int i = 0; i < n; ++i) shifted[i] = returns[i] - shift;
-  std::vector<double> inv_tau(d), inv_tau2(d);
+  EstimatorWorkspace local;
+  Moments& m = workspace != nullptr ? *workspace : local;
+  std::vector<double>& inv_tau = m.inv_tau;
+  std::vector<double>& inv_tau2 = m.inv_tau2;
+  inv_tau.resize(d);
+  inv_tau2.resize(d);
   for (int k = 0; k < d; ++k) {
     inv_tau[k] = 1.0 / dist.tau[k];
     inv_tau2[k] = inv_tau[k] * inv_tau[k];
@@ -431,8 +433,7 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
   b.paper = paper;
   b.norms = options.subtract_baseline || exact;
 
-  // Pass 1.
-  Moments m;
+  // Pass 1 (every sized sum is overwritten chunk by chunk: no zeroing).
   const size_t two_d = 2 * static_cast<size_t>(d);
   m.s1.resize(two_d);
   m.q2.resize(two_d);
@@ -509,13 +510,11 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
   out.v_hat = v_hat;
 
   if (exact) {
-    // Free pass 1's sums before the next two passes.
-    m = Moments();
-    std::vector<double> dot_partial(static_cast<size_t>(b.chunks) * n);
+    std::vector<double>& dot_partial = m.dot_partial;
+    dot_partial.resize(static_cast<size_t>(b.chunks) * n);
     ForEachChunk(pool, b.chunks,
                  [&](int c) { kernels.dot(b, c, out.grad_j.data(), dot_partial.data()); });
     const std::vector<double> dot = SumChunks(dot_partial, b.chunks, n);
-    dot_partial = std::vector<double>();
     std::vector<double> residual(n);
     for (int i = 0; i < n; ++i) residual[i] = shifted[i] - bb;
     ForEachChunk(pool, b.chunks, [&](int c) {

@@ -48,6 +48,7 @@
 #include <Eigen/Core>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "common/noise_source.h"
@@ -86,17 +87,29 @@ struct GradientEstimate {
 // (see above), not a tuning knob.
 inline constexpr int kEstimatorChunk = 128;
 
+// Buffers the engine reuses between calls (its d-sized accumulators, 1 / tau
+// and the per-sample partial sums), so that an iteration does not allocate
+// and fault in fresh pages each time (at N = 100, d = 1e6 that was half of
+// the iteration). Contents between calls mean nothing. Not thread safe: one
+// call at a time per workspace.
+struct EstimatorWorkspace {
+  std::vector<double> s1, s0, q2, q1, q0, c2, c1, c0, k1, k0;  // 2d each, as needed
+  std::vector<double> inv_tau, inv_tau2;                       // d
+  std::vector<double> norm_partial, dot_partial;               // N x chunks
+};
+
 // The estimate from the batch whose noise `noise` yields (N = noise.samples(),
 // d = noise.dim()). Chunks of columns are spread over `pool`'s threads (the
-// caller only waits); nullptr runs them on the calling thread. The result is
-// the same, bit for bit, for any pool.
+// caller only waits); nullptr runs them on the calling thread. `workspace`
+// (optional) keeps the buffers for the next call. The result is the same,
+// bit for bit, for any pool and workspace.
 // InvalidArgument for a shape mismatch, N < 1, a non-finite return, weight or
 // noise value, negative weights, weights not summing to 1 (within 1e-9), or
 // an invalid distribution.
 absl::StatusOr<GradientEstimate> EstimateGradient(
     const SearchDistribution& dist, const NoiseSource& noise, const Eigen::VectorXd& returns,
     const EstimatorOptions& options, const std::optional<Eigen::VectorXd>& weights = std::nullopt,
-    ThreadPool* pool = nullptr);
+    ThreadPool* pool = nullptr, EstimatorWorkspace* workspace = nullptr);
 
 // The same from a matrix of thetas (ThetaMatrixNoise), N x d.
 absl::StatusOr<GradientEstimate> EstimateGradient(

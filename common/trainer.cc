@@ -94,7 +94,8 @@ absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const 
                            spec_.sampling);
   absl::StatusOr<GradientEstimate> estimate = EstimateGradient(
       state->dist, noise, record->returns,
-      OptionsFor(spec_.method, spec_.variance_gradient, lambda), std::nullopt, estimator_pool_);
+      OptionsFor(spec_.method, spec_.variance_gradient, lambda), std::nullopt, estimator_pool_,
+      &estimator_workspace_);
   if (!estimate.ok()) return estimate.status();
   record->lambda = IsRegularized(spec_.method) ? lambda : 0.0;
   record->baseline = estimate->baseline;

@@ -29,6 +29,7 @@
 #include <optional>
 
 #include "absl/status/statusor.h"
+#include "common/estimator.h"
 #include "common/job_spec.h"
 #include "common/optimizer.h"
 #include "common/rollout_backend.h"
@@ -124,6 +125,8 @@ class Trainer {
   RolloutBackend* const backend_;
   const int num_params_;
   ThreadPool* estimator_pool_ = nullptr;
+  // The estimator's buffers, kept between iterations (O(d + N d / 128)).
+  EstimatorWorkspace estimator_workspace_;
 };
 
 }  // namespace rpgpe

@@ -240,7 +240,7 @@ bool SameBits(const Eigen::VectorXd& a, const Eigen::VectorXd& b) {
 
 bool SameBits(double a, double b) { return std::memcmp(&a, &b, sizeof a) == 0; }
 
-TEST(StreamingEstimator, GivesTheSameBitsForAnyNumberOfThreads) {
+TEST(StreamingEstimator, GivesTheSameBitsForAnyNumberOfThreadsAndAReusedWorkspace) {
   ThreadPool one(1), two(2), three(3), five(5);
   // d = 1300: 11 chunks (the last one partial), split between 1, 2, 3 and 5
   // threads.
@@ -250,6 +250,7 @@ TEST(StreamingEstimator, GivesTheSameBitsForAnyNumberOfThreads) {
   std::normal_distribution<double> ret(3.0, 2.0);
   Eigen::VectorXd returns(n);
   for (int i = 0; i < n; ++i) returns[i] = ret(rng);
+  EstimatorWorkspace workspace;
   for (Sampling sampling : {Sampling::kIid, Sampling::kSymmetric}) {
     const CounterNoise noise(99, 4, n, d, sampling);
     for (Method method : {Method::kPgpe, Method::kPgpeOb, Method::kRPgpe, Method::kRPgpeOb}) {
@@ -262,8 +263,10 @@ TEST(StreamingEstimator, GivesTheSameBitsForAnyNumberOfThreads) {
           SCOPED_TRACE(::testing::Message() << pool->size() << " threads, method "
                                             << static_cast<int>(method) << ", form "
                                             << static_cast<int>(form));
+          // A workspace reused across calls (of other methods and forms
+          // before) changes nothing either.
           const absl::StatusOr<GradientEstimate> e =
-              EstimateGradient(dist, noise, returns, options, std::nullopt, pool);
+              EstimateGradient(dist, noise, returns, options, std::nullopt, pool, &workspace);
           ASSERT_TRUE(e.ok()) << e.status();
           EXPECT_TRUE(SameBits(e->grad_j, inline_estimate->grad_j));
           EXPECT_TRUE(SameBits(e->grad_v, inline_estimate->grad_v));
