@@ -85,9 +85,10 @@ inline __attribute__((always_inline)) double LaneSum(const double* terms, int co
 struct Batch {
   const NoiseSource* noise = nullptr;
   int n = 0, d = 0, chunks = 0;
-  const double* w = nullptr;        // N: sample weights
-  const double* shifted = nullptr;  // N: R' = R - shift
-  const double* inv_tau = nullptr;  // d
+  int groups = 0, chunks_per_group = 1;  // see estimator.h's determinism
+  const double* w = nullptr;             // N: sample weights
+  const double* shifted = nullptr;       // N: R' = R - shift
+  const double* inv_tau = nullptr;       // d
   const double* inv_tau2 = nullptr;
   bool baseline = false;  // accumulate the b-linear terms
   bool paper = false;     // accumulate the paper-form moments
@@ -99,7 +100,7 @@ struct Batch {
 //   s1 = sum a1 g, s0 = sum w g, q2 = sum a2 g^2, q1 = sum a1 g^2,
 //   q0 = sum w g^2, c2/c1/c0 = the same weights on g^3 + 2 g h,
 //   k1/k0 = a1 and w on g^2 + h;
-// norm_partial (chunks x N) holds chunk c's part of |g_n|^2.
+// norm_partial (groups x N) holds group g's part of |g_n|^2.
 using Moments = EstimatorWorkspace;
 
 // One chunk's local accumulators, eta part then tau part (2 * kChunk each).
@@ -107,9 +108,16 @@ struct ChunkAccumulators {
   std::array<double, 2 * kChunk> s1, s0, q2, q1, q0, c2, c1, c0, k1, k0;
 };
 
+// Chunk `chunk`'s part of sample n's sum, into its group's slot: the first
+// chunk of a group sets it, the others add in chunk order.
+inline __attribute__((always_inline)) void AddToGroup(const Batch& b, int chunk, int n,
+                                                      double value, double* partial) {
+  double& slot = partial[static_cast<size_t>(chunk / b.chunks_per_group) * b.n + n];
+  slot = chunk % b.chunks_per_group == 0 ? value : slot + value;
+}
+
 template <bool kBaseline, bool kPaper, bool kNorms>
-inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chunk,
-                                                         Moments* out) {
+inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chunk, Moments* out) {
   const int c0 = chunk * kChunk;
   const int width = std::min(kChunk, b.d - c0);
   ChunkAccumulators acc;
@@ -207,7 +215,9 @@ inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chun
       if (kNorms) norm_terms[k] = (z2 + (z2 - 1.0) * (z2 - 1.0)) * it2[k];
     }
     if (!(nonfinite == 0.0)) finite = false;
-    if (kNorms) out->norm_partial[static_cast<size_t>(chunk) * b.n + n] = LaneSum(norm_terms, width);
+    if (kNorms) {
+      AddToGroup(b, chunk, n, LaneSum(norm_terms, width), out->norm_partial.data());
+    }
   }
   auto store = [&](const std::array<double, 2 * kChunk>& a, std::vector<double>& to) {
     std::copy(a.begin(), a.begin() + width, to.begin() + c0);
@@ -248,7 +258,7 @@ inline __attribute__((always_inline)) void DotChunk(const Batch& b, int chunk, c
       const double zk = z[k];
       terms[k] = (zk * it[k]) * je[k] + ((zk * zk - 1.0) * it[k]) * jt[k];
     }
-    partial[static_cast<size_t>(chunk) * b.n + n] = LaneSum(terms, width);
+    AddToGroup(b, chunk, n, LaneSum(terms, width), partial);
   }
 }
 
@@ -372,11 +382,29 @@ void ForEachChunk(ThreadPool* pool, int chunks, const Fn& fn) {
   });
 }
 
-// sum over chunks, in chunk order, of partial[c * n + i], for every i < n.
-std::vector<double> SumChunks(const std::vector<double>& partial, int chunks, int n) {
+// Runs fn(chunk) for every chunk, a group's chunks in order on one thread
+// (the per-sample partial sums of a group are added in chunk order).
+template <typename Fn>
+void ForEachGroup(ThreadPool* pool, const Batch& b, const Fn& fn) {
+  auto run = [&](int64_t lo, int64_t hi) {
+    for (int64_t g = lo; g < hi; ++g) {
+      const int first = static_cast<int>(g) * b.chunks_per_group;
+      const int last = std::min(b.chunks, first + b.chunks_per_group);
+      for (int c = first; c < last; ++c) fn(c);
+    }
+  };
+  if (pool == nullptr || pool->size() <= 1 || b.groups <= 1) {
+    run(0, b.groups);
+  } else {
+    pool->ParallelFor(0, b.groups, run);
+  }
+}
+
+// sum over groups, in group order, of partial[g * n + i], for every i < n.
+std::vector<double> SumGroups(const std::vector<double>& partial, int groups, int n) {
   std::vector<double> total(n, 0.0);
-  for (int c = 0; c < chunks; ++c) {
-    const double* row = partial.data() + static_cast<size_t>(c) * n;
+  for (int g = 0; g < groups; ++g) {
+    const double* row = partial.data() + static_cast<size_t>(g) * n;
     for (int i = 0; i < n; ++i) total[i] += row[i];
   }
   return total;
@@ -425,6 +453,8 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
   b.n = n;
   b.d = d;
   b.chunks = (d + kChunk - 1) / kChunk;
+  b.chunks_per_group = (b.chunks + kEstimatorGroups - 1) / kEstimatorGroups;
+  b.groups = (b.chunks + b.chunks_per_group - 1) / b.chunks_per_group;
   b.w = w.data();
   b.shifted = shifted.data();
   b.inv_tau = inv_tau.data();
@@ -451,17 +481,17 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
       m.k0.resize(two_d);
     }
   }
-  if (b.norms) m.norm_partial.resize(static_cast<size_t>(b.chunks) * n);
+  if (b.norms) m.norm_partial.resize(static_cast<size_t>(b.groups) * n);
   const Kernels& kernels = SelectedKernels();
   std::vector<char> chunk_finite(b.chunks, 1);
-  ForEachChunk(pool, b.chunks, [&](int c) { chunk_finite[c] = kernels.moments(b, c, &m); });
+  ForEachGroup(pool, b, [&](int c) { chunk_finite[c] = kernels.moments(b, c, &m); });
   if (!noise.always_finite()) {
     for (int c = 0; c < b.chunks; ++c) {
       if (!chunk_finite[c]) return absl::InvalidArgumentError("thetas: must be finite");
     }
   }
   std::vector<double> norm2;
-  if (b.norms) norm2 = SumChunks(m.norm_partial, b.chunks, n);
+  if (b.norms) norm2 = SumGroups(m.norm_partial, b.groups, n);
 
   // b' = E_w[R' |g|^2] / E_w[|g|^2] (0 when every score is zero).
   double b_shifted = 0.0;
@@ -511,10 +541,9 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
 
   if (exact) {
     std::vector<double>& dot_partial = m.dot_partial;
-    dot_partial.resize(static_cast<size_t>(b.chunks) * n);
-    ForEachChunk(pool, b.chunks,
-                 [&](int c) { kernels.dot(b, c, out.grad_j.data(), dot_partial.data()); });
-    const std::vector<double> dot = SumChunks(dot_partial, b.chunks, n);
+    dot_partial.resize(static_cast<size_t>(b.groups) * n);
+    ForEachGroup(pool, b, [&](int c) { kernels.dot(b, c, out.grad_j.data(), dot_partial.data()); });
+    const std::vector<double> dot = SumGroups(dot_partial, b.groups, n);
     std::vector<double> residual(n);
     for (int i = 0; i < n; ++i) residual[i] = shifted[i] - bb;
     ForEachChunk(pool, b.chunks, [&](int c) {

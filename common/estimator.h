@@ -34,14 +34,16 @@
 // (s_n, then the per-parameter sums). Passes over the noise:
 //   no regularizer or paper form: 1; exact form: 3.
 // Cost O(N d) per pass; memory O(N + d): at most 20 d-sized accumulators, the
-// outputs (6 d) and N d / kEstimatorChunk per-sample partial sums.
+// outputs (6 d) and N x kEstimatorGroups per-sample partial sums.
 //
-// Determinism: per-parameter sums run over samples in index order; a
-// per-sample sum over parameters (|g_n|^2, s_n) is a sum, in chunk order, of
-// each chunk's sum, itself taken over 8 interleaved lanes (k mod 8) combined
-// as ((l0 + l1) + (l2 + l3)) + ((l4 + l5) + (l6 + l7)). Nothing depends on
-// the number of threads, how chunks are split between them, or the vector
-// width the code runs with.
+// Determinism: per-parameter sums run over samples in index order. A
+// per-sample sum over parameters (|g_n|^2, s_n) is the sum, in group order,
+// of each group's sum, where the chunks are cut into at most kEstimatorGroups
+// runs of ceil(chunks / kEstimatorGroups) consecutive chunks; a group's sum
+// is its chunks' sums added in order, and a chunk's sum is taken over 8
+// interleaved lanes (k mod 8) combined as ((l0 + l1) + (l2 + l3)) +
+// ((l4 + l5) + (l6 + l7)). Nothing depends on the number of threads, how
+// groups are split between them, or the vector width the code runs with.
 #ifndef RPGPE_COMMON_ESTIMATOR_H_
 #define RPGPE_COMMON_ESTIMATOR_H_
 
@@ -86,6 +88,9 @@ struct GradientEstimate {
 // Columns per reduction chunk: part of the definition of the per-sample sums
 // (see above), not a tuning knob.
 inline constexpr int kEstimatorChunk = 128;
+// At most this many groups of chunks hold per-sample partial sums (also the
+// most threads one estimate can use): part of the definition too.
+inline constexpr int kEstimatorGroups = 64;
 
 // Buffers the engine reuses between calls (its d-sized accumulators, 1 / tau
 // and the per-sample partial sums), so that an iteration does not allocate
@@ -95,7 +100,7 @@ inline constexpr int kEstimatorChunk = 128;
 struct EstimatorWorkspace {
   std::vector<double> s1, s0, q2, q1, q0, c2, c1, c0, k1, k0;  // 2d each, as needed
   std::vector<double> inv_tau, inv_tau2;                       // d
-  std::vector<double> norm_partial, dot_partial;               // N x chunks
+  std::vector<double> norm_partial, dot_partial;               // groups x N
 };
 
 // The estimate from the batch whose noise `noise` yields (N = noise.samples(),

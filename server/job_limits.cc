@@ -27,7 +27,8 @@ int64_t ChunkMessageBytes(const JobSpec& spec, int64_t dim) {
 int64_t EstimateJobMemory(const JobSpec& spec, int64_t dim) {
   const int64_t n = spec.samples;
   const int64_t chunks = (dim + kEstimatorChunk - 1) / kEstimatorChunk;
-  return 8 * n * chunks + 8 * kVectorsPerJob * dim +
+  const int64_t groups = std::min<int64_t>(chunks, kEstimatorGroups);
+  return 8 * n * groups + 8 * kVectorsPerJob * dim +
          std::min<int64_t>(n, kAttemptsInFlight) * ChunkMessageBytes(spec, dim) + 64 * n +
          kFixedBytes;
 }

@@ -14,7 +14,8 @@
 // holds no N x d matrix (common/estimator.h): about 60 d-sized vectors (the
 // estimator's at most 20 accumulators, its 6 d of outputs and 2 d of 1 / tau,
 // the record, state and checkpoint and their encodings, the status copies),
-// the estimator's per-sample partial sums (N per kEstimatorChunk = 128 columns), and one chunk
+// the estimator's per-sample partial sums (N per group of chunks, at most
+// kEstimatorGroups = 64 groups), and one chunk
 // message per attempt in flight, at most min(N, 64).
 #ifndef RPGPE_SERVER_JOB_LIMITS_H_
 #define RPGPE_SERVER_JOB_LIMITS_H_

@@ -95,8 +95,8 @@ Bounds DeriveBounds(const SearchDistribution& dist, const RowMatrix& thetas,
   // (|g_n|^2 each a sum over d), so each has relative error <= gamma, b' <=
   // 2 gamma + u; b = R_min + b' adds one rounding of |b|.
   Bounds out;
-  out.baseline = options.subtract_baseline ? 3.0 * g * std::abs(b_shift) + 2.0 * kU * std::abs(b)
-                                           : 0.0;
+  out.baseline =
+      options.subtract_baseline ? 3.0 * g * std::abs(b_shift) + 2.0 * kU * std::abs(b) : 0.0;
   const double db = out.baseline;
 
   auto over_samples = [&](auto term) {  // sum_n w_n term(n), 2d
@@ -104,7 +104,8 @@ Bounds DeriveBounds(const SearchDistribution& dist, const RowMatrix& thetas,
     for (int i = 0; i < n; ++i) sum += w[i] * term(i);
     return sum;
   };
-  auto stack = [d](const Eigen::ArrayXd& eta_part, const Eigen::ArrayXd& tau_part) -> Eigen::ArrayXd {
+  auto stack = [d](const Eigen::ArrayXd& eta_part,
+                   const Eigen::ArrayXd& tau_part) -> Eigen::ArrayXd {
     Eigen::ArrayXd v(2 * d);
     v << eta_part, tau_part;
     return v;
@@ -122,9 +123,9 @@ Bounds DeriveBounds(const SearchDistribution& dist, const RowMatrix& thetas,
   // second = E[r^2 g^2]: rounding, and d/db = -2 E[r g^2].
   const Eigen::ArrayXd sq_maj =
       over_samples([&](int i) -> Eigen::ArrayXd { return rho[i] * rho[i] * G(i).square(); });
-  const Eigen::ArrayXd dsq =
-      2.0 * g * sq_maj +
-      db * over_samples([&](int i) -> Eigen::ArrayXd { return 2.0 * (resid[i] + db) * G(i).square(); });
+  const Eigen::ArrayXd dsq = 2.0 * g * sq_maj + db * over_samples([&](int i) -> Eigen::ArrayXd {
+                                                  return 2.0 * (resid[i] + db) * G(i).square();
+                                                });
   const Eigen::ArrayXd j_abs = ref.grad_j.array().abs();
   out.v_hat = (dsq + 2.0 * j_abs * dj + dj.square()).sum() +
               2.0 * g * (sq_maj + (j_abs + dj).square()).sum();
@@ -134,11 +135,13 @@ Bounds DeriveBounds(const SearchDistribution& dist, const RowMatrix& thetas,
     // cubic = E[r^2 (g^3 + 2 g h)], curvature = E[r (g^2 + h)].
     auto c3 = [&](int i) -> Eigen::ArrayXd { return G(i) * (G(i).square() + 2.0 * H(i)); };
     auto cv = [&](int i) -> Eigen::ArrayXd { return G(i).square() + H(i); };
-    const Eigen::ArrayXd cubic_maj = over_samples([&](int i) -> Eigen::ArrayXd { return rho[i] * rho[i] * c3(i); });
+    const Eigen::ArrayXd cubic_maj =
+        over_samples([&](int i) -> Eigen::ArrayXd { return rho[i] * rho[i] * c3(i); });
     const Eigen::ArrayXd dcubic =
         2.0 * g * cubic_maj +
         db * over_samples([&](int i) -> Eigen::ArrayXd { return 2.0 * (resid[i] + db) * c3(i); });
-    const Eigen::ArrayXd curv_maj = over_samples([&](int i) -> Eigen::ArrayXd { return rho[i] * cv(i); });
+    const Eigen::ArrayXd curv_maj =
+        over_samples([&](int i) -> Eigen::ArrayXd { return rho[i] * cv(i); });
     const Eigen::ArrayXd dcurv = 2.0 * g * curv_maj + db * over_samples(cv);
     out.grad_v = (dcubic + 2.0 * ((j_abs + dj) * dcurv + curv_maj * dj) +
                   2.0 * g * (cubic_maj + 2.0 * (j_abs + dj) * curv_maj))
@@ -147,7 +150,9 @@ Bounds DeriveBounds(const SearchDistribution& dist, const RowMatrix& thetas,
     // Exact form: per sample |g|^2 (relative error <= gamma) and s = g . J
     // (rounding plus J's own error), then A = g |g|^2 + 2 (g h + g' m) and
     // B = g s + (J h + J' m) with g' the other half of the pair.
-    auto swap_halves = [&](const Eigen::ArrayXd& v) -> Eigen::ArrayXd { return stack(v.tail(d), v.head(d)); };
+    auto swap_halves = [&](const Eigen::ArrayXd& v) -> Eigen::ArrayXd {
+      return stack(v.tail(d), v.head(d));
+    };
     const Eigen::ArrayXd j_pair = swap_halves(j_abs + dj);
     const Eigen::ArrayXd dj_pair = swap_halves(dj);
     Eigen::ArrayXd a_term = Eigen::ArrayXd::Zero(2 * d), b_term = a_term, d_term = a_term;
@@ -187,9 +192,9 @@ std::vector<Case> Cases() {
 
 TEST(StreamingEstimator, MatchesTheMaterializedEstimatorWithinTheDerivedSummationBound) {
   for (const Case& c : Cases()) {
-    SCOPED_TRACE(::testing::Message() << "N = " << c.n << ", d = " << c.d << ", method "
-                                      << static_cast<int>(c.method) << ", form "
-                                      << static_cast<int>(c.form) << ", weighted " << c.weighted);
+    SCOPED_TRACE(::testing::Message()
+                 << "N = " << c.n << ", d = " << c.d << ", method " << static_cast<int>(c.method)
+                 << ", form " << static_cast<int>(c.form) << ", weighted " << c.weighted);
     std::mt19937_64 rng(c.seed);
     const SearchDistribution dist = RandomDist(c.d, rng);
     const RowMatrix thetas = SampleThetas(dist, c.seed, 3, c.n, Sampling::kIid);
@@ -242,37 +247,40 @@ bool SameBits(double a, double b) { return std::memcmp(&a, &b, sizeof a) == 0; }
 
 TEST(StreamingEstimator, GivesTheSameBitsForAnyNumberOfThreadsAndAReusedWorkspace) {
   ThreadPool one(1), two(2), three(3), five(5);
-  // d = 1300: 11 chunks (the last one partial), split between 1, 2, 3 and 5
-  // threads.
-  const int d = 1300, n = 40;
-  std::mt19937_64 rng(11);
-  const SearchDistribution dist = RandomDist(d, rng);
-  std::normal_distribution<double> ret(3.0, 2.0);
-  Eigen::VectorXd returns(n);
-  for (int i = 0; i < n; ++i) returns[i] = ret(rng);
+  // d = 1300: 11 chunks (the last one partial), each its own group; d =
+  // 9000: 71 chunks in 36 groups of 2 (the last of one). Split between 1, 2,
+  // 3 and 5 threads.
+  const int n = 40;
   EstimatorWorkspace workspace;
-  for (Sampling sampling : {Sampling::kIid, Sampling::kSymmetric}) {
-    const CounterNoise noise(99, 4, n, d, sampling);
-    for (Method method : {Method::kPgpe, Method::kPgpeOb, Method::kRPgpe, Method::kRPgpeOb}) {
-      for (VarianceGradient form : {VarianceGradient::kPaper, VarianceGradient::kExact}) {
-        const EstimatorOptions options = OptionsFor(method, form, 0.5);
-        const absl::StatusOr<GradientEstimate> inline_estimate =
-            EstimateGradient(dist, noise, returns, options, std::nullopt, nullptr);
-        ASSERT_TRUE(inline_estimate.ok()) << inline_estimate.status();
-        for (ThreadPool* pool : {&one, &two, &three, &five}) {
-          SCOPED_TRACE(::testing::Message() << pool->size() << " threads, method "
-                                            << static_cast<int>(method) << ", form "
-                                            << static_cast<int>(form));
-          // A workspace reused across calls (of other methods and forms
-          // before) changes nothing either.
-          const absl::StatusOr<GradientEstimate> e =
-              EstimateGradient(dist, noise, returns, options, std::nullopt, pool, &workspace);
-          ASSERT_TRUE(e.ok()) << e.status();
-          EXPECT_TRUE(SameBits(e->grad_j, inline_estimate->grad_j));
-          EXPECT_TRUE(SameBits(e->grad_v, inline_estimate->grad_v));
-          EXPECT_TRUE(SameBits(e->direction, inline_estimate->direction));
-          EXPECT_TRUE(SameBits(e->v_hat, inline_estimate->v_hat));
-          EXPECT_TRUE(SameBits(e->baseline, inline_estimate->baseline));
+  for (const int d : {1300, 9000}) {
+    std::mt19937_64 rng(11);
+    const SearchDistribution dist = RandomDist(d, rng);
+    std::normal_distribution<double> ret(3.0, 2.0);
+    Eigen::VectorXd returns(n);
+    for (int i = 0; i < n; ++i) returns[i] = ret(rng);
+    for (Sampling sampling : {Sampling::kIid, Sampling::kSymmetric}) {
+      const CounterNoise noise(99, 4, n, d, sampling);
+      for (Method method : {Method::kPgpe, Method::kPgpeOb, Method::kRPgpe, Method::kRPgpeOb}) {
+        for (VarianceGradient form : {VarianceGradient::kPaper, VarianceGradient::kExact}) {
+          const EstimatorOptions options = OptionsFor(method, form, 0.5);
+          const absl::StatusOr<GradientEstimate> inline_estimate =
+              EstimateGradient(dist, noise, returns, options, std::nullopt, nullptr);
+          ASSERT_TRUE(inline_estimate.ok()) << inline_estimate.status();
+          for (ThreadPool* pool : {&one, &two, &three, &five}) {
+            SCOPED_TRACE(::testing::Message()
+                         << pool->size() << " threads, method " << static_cast<int>(method)
+                         << ", form " << static_cast<int>(form));
+            // A workspace reused across calls (of other methods and forms
+            // before) changes nothing either.
+            const absl::StatusOr<GradientEstimate> e =
+                EstimateGradient(dist, noise, returns, options, std::nullopt, pool, &workspace);
+            ASSERT_TRUE(e.ok()) << e.status();
+            EXPECT_TRUE(SameBits(e->grad_j, inline_estimate->grad_j));
+            EXPECT_TRUE(SameBits(e->grad_v, inline_estimate->grad_v));
+            EXPECT_TRUE(SameBits(e->direction, inline_estimate->direction));
+            EXPECT_TRUE(SameBits(e->v_hat, inline_estimate->v_hat));
+            EXPECT_TRUE(SameBits(e->baseline, inline_estimate->baseline));
+          }
         }
       }
     }

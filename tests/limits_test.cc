@@ -46,22 +46,23 @@ int64_t Dim(const JobSpec& spec) {
   return *d;
 }
 
-// The engine holds no N x d matrix: the estimate is O(N d / 128 + d), the
-// estimator's per-sample partial sums and d-sized vectors.
+// The engine holds no N x d matrix: the estimate is O(N + d), the
+// estimator's per-sample partial sums (N per group of chunks, at most 64
+// groups) and d-sized vectors.
 TEST(JobLimits, TheEstimateHasNoNByDMatrix) {
   const JobSpec spec = SyntheticJob(1000, {1000});
   const int64_t d = Dim(spec);
   ASSERT_EQ(d, 4 * 1000 + 1000 + 1000 * 1 + 1);
-  const int64_t chunks = (d + kEstimatorChunk - 1) / kEstimatorChunk;
+  const int64_t groups = std::min<int64_t>((d + kEstimatorChunk - 1) / kEstimatorChunk, 64);
   const int64_t bytes = EstimateJobMemory(spec, d);
-  EXPECT_GE(bytes, 8 * 1000 * chunks + 8 * 60 * d);
-  EXPECT_LE(bytes, 8 * 1000 * chunks + 8 * 60 * d + 64 * ChunkMessageBytes(spec, d) + 2 * kMiB);
+  EXPECT_GE(bytes, 8 * 1000 * groups + 8 * 60 * d);
+  EXPECT_LE(bytes, 8 * 1000 * groups + 8 * 60 * d + 64 * ChunkMessageBytes(spec, d) + 2 * kMiB);
   // Far below the N x d matrix it no longer holds (at N = 1e4: 480 MB).
   EXPECT_LT(EstimateJobMemory(SyntheticJob(10000, {1000}), d), 8 * 10000 * d / 20);
   // Linear in N for fixed d (beyond the in-flight messages' cap of 64): the
   // partial sums and the returns.
   const int64_t twice = EstimateJobMemory(SyntheticJob(2000, {1000}), d);
-  EXPECT_EQ(twice - bytes, 8 * 1000 * chunks + 64 * 1000);
+  EXPECT_EQ(twice - bytes, 8 * 1000 * groups + 64 * 1000);
 }
 
 TEST(JobLimits, AChunkMessageCarriesEtaAndTau) {
@@ -104,15 +105,19 @@ TEST(JobLimits, AChunkMessageOverTheMessageLimitIsRejectedNamingD) {
   EXPECT_TRUE(CheckJobLimits(spec, d, limits).ok());
 }
 
-TEST(JobLimits, TheLargestValidSpecIsRejectedByTheDefaultsNotAllocated) {
-  // N = 1e6 and d near 1e6 are each valid; together they need about 30 GB
-  // of per-sample partial sums (N x d / 128 doubles).
+TEST(JobLimits, TheLargestValidSpecIsSizedAndRejectedOverTheLimitNotAllocated) {
+  // N = 1e6 and d near 1e6 are each valid; together the engine needs about
+  // 2 GB (64 N partial sums, 60 d-vectors, 64 chunk messages of 18 MB): a
+  // 16 GiB machine (12 GiB for jobs) takes it, a 2 GiB one must refuse it.
   const JobSpec spec = SyntheticJob(kMaxSamples, {1000, 996});
   const int64_t d = Dim(spec);
   ASSERT_GT(d, 990000);
-  const JobLimits defaults = DefaultJobLimits(int64_t{24} << 30, 64 * kMiB);
-  EXPECT_EQ(CheckJobLimits(spec, d, defaults).code(), absl::StatusCode::kInvalidArgument);
-  EXPECT_GT(EstimateJobMemory(spec, d), int64_t{8} * kMaxSamples * (d / kEstimatorChunk));
+  const int64_t bytes = EstimateJobMemory(spec, d);
+  EXPECT_GT(bytes, int64_t{8} * kMaxSamples * 64 + 8 * 60 * d);
+  EXPECT_LT(bytes, int64_t{3} << 30);
+  EXPECT_TRUE(CheckJobLimits(spec, d, DefaultJobLimits(int64_t{16} << 30, 64 * kMiB)).ok());
+  EXPECT_EQ(CheckJobLimits(spec, d, DefaultJobLimits(int64_t{2} << 30, 64 * kMiB)).code(),
+            absl::StatusCode::kInvalidArgument);
 }
 
 TEST(JobLimits, DefaultsAreThreeQuartersOfTheMemoryLimitForAllJobsAndForOne) {

@@ -134,7 +134,7 @@ TEST(Limits, AJobOverTheMemoryLimitsIsRefusedAtSubmitNamingTheFlag) {
   StartStallingWorker(cluster);  // the limits apply once synthetic is offered
 
   // d = 6001, N = 1e6: the estimator's per-sample partial sums alone (N per
-  // 128 columns) are 359 MiB.
+  // group of chunks: 47 groups of one chunk of 128 columns) are 359 MiB.
   CommandResult r = SubmitRefused(cluster.address(), SyntheticFlags(1000000, "1000"));
   EXPECT_EQ(r.exit_code, 2) << r.out << r.err;
   EXPECT_THAT(r.err, HasSubstr("INVALID_ARGUMENT"));
@@ -157,13 +157,13 @@ TEST(Limits, AJobOverTheMemoryLimitsIsRefusedAtSubmitNamingTheFlag) {
 
 TEST(Limits, TheLargestValidSpecIsRefusedAndTheCoordinatorLives) {
   const std::string dir = MakeTempDir("rpgpe-limits-default");
-  // A coordinator with 16 GiB for its jobs (the default is 75% of the
-  // machine's memory, which a large machine may exceed 63 GB with).
-  Cluster cluster(dir, {"--max-total-memory", "16G"});
+  // A coordinator with 1 GiB for its jobs (the default is 75% of the
+  // machine's memory, enough for it on most machines).
+  Cluster cluster(dir, {"--max-total-memory", "1G"});
   ASSERT_FALSE(cluster.StartCoordinator().empty());
   StartStallingWorker(cluster);
-  // N = 1e6 and d = 1e6 are each accepted; together they need about 63 GB
-  // (the estimator's N x d / 128 partial sums).
+  // N = 1e6 and d = 1e6 are each accepted; together they need about 2 GB
+  // (64 N partial sums of the estimator, 60 d-vectors, chunk messages).
   const CommandResult r = SubmitRefused(cluster.address(), SyntheticFlags(1000000, "1000,996"));
   EXPECT_EQ(r.exit_code, 2) << r.out << r.err;
   EXPECT_THAT(r.err, HasSubstr("of coordinator memory"));
