@@ -228,17 +228,17 @@ int Main(int argc, char** argv) {
   // Before the floor's buffer exists: what the engine itself needed.
   const double engine_rss = PeakRssMib();
   const double floor = FloorSeconds(static_cast<int64_t>(n) * d, repeats);
-  std::printf("N = %d, d = %d, method %s, best of %d; floor (one 1-thread pass over N x d "
-              "doubles): %.4f s = %.2f GB/s\n\n",
-              n, d, std::string(MethodName(method)).c_str(), repeats, floor,
-              8.0 * n * d / floor / 1e9);
+  std::printf(
+      "N = %d, d = %d, method %s, best of %d; floor (one 1-thread pass over N x d "
+      "doubles): %.4f s = %.2f GB/s\n\n",
+      n, d, std::string(MethodName(method)).c_str(), repeats, floor, 8.0 * n * d / floor / 1e9);
   std::cout << "| grad V form | threads | noise once (s) | normals/s | iteration (s) | "
                "iteration / floor | iteration / noise |\n|---|---|---|---|---|---|---|\n";
   for (const Row& row : rows) {
     std::printf("| %s | %d | %.4f | %.3g | %.4f | %.1f | %.2f |\n",
                 std::string(VarianceGradientName(row.form)).c_str(), row.threads, row.noise_s,
-                static_cast<double>(n) * d / row.noise_s, row.iteration_s,
-                row.iteration_s / floor, row.iteration_s / row.noise_s);
+                static_cast<double>(n) * d / row.noise_s, row.iteration_s, row.iteration_s / floor,
+                row.iteration_s / row.noise_s);
   }
   std::printf("\npeak resident memory of the engine (before the floor's buffer): %.0f MiB\n",
               engine_rss);

@@ -75,11 +75,11 @@ constexpr int kDetectionMarginMs = 2000;
 // happen with hundreds of iterations to spare, however fast the build.
 constexpr int kIterations = 400;
 std::vector<std::string> PacedFlags(int iterations, int seed) {
-  return {"--env",          "synthetic",  "--env-param", "step_us=300",
-          "--method",       "r-pgpe-ob",  "--samples",   "10",
-          "--iterations",   std::to_string(iterations),  "--seed",
-          std::to_string(seed),           "--lambda0",   "1e-6",
-          "--test-episodes", "1"};
+  return {
+      "--env",     "synthetic",          "--env-param", "step_us=300",  "--method",
+      "r-pgpe-ob", "--samples",          "10",          "--iterations", std::to_string(iterations),
+      "--seed",    std::to_string(seed), "--lambda0",   "1e-6",         "--test-episodes",
+      "1"};
 }
 
 std::string FindIp() {

@@ -110,11 +110,9 @@ BatchPrecomputation Precompute(const SearchDistribution& dist, const RowMatrix& 
 
 }  // namespace
 
-absl::StatusOr<GradientEstimate> ReferenceEstimateGradient(const SearchDistribution& dist,
-                                                  const RowMatrix& thetas,
-                                                  const Eigen::VectorXd& returns,
-                                                  const EstimatorOptions& options,
-                                                  const std::optional<Eigen::VectorXd>& weights) {
+absl::StatusOr<GradientEstimate> ReferenceEstimateGradient(
+    const SearchDistribution& dist, const RowMatrix& thetas, const Eigen::VectorXd& returns,
+    const EstimatorOptions& options, const std::optional<Eigen::VectorXd>& weights) {
   if (absl::Status s = ValidateBatch(dist, thetas, returns, weights); !s.ok()) return s;
   if (!std::isfinite(options.lambda) || options.lambda < 0.0) {
     return absl::InvalidArgumentError(
