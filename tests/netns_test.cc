@@ -64,15 +64,20 @@ constexpr int kCoordinatorPort = 50051;  // namespaces do not share ports
 constexpr int kHeartbeatIntervalMs = 200;
 constexpr int kHeartbeatTimeoutMs = 1500;
 constexpr int kBatchTimeoutMs = 3000;
-// Slack for the coordinator's expiry sweep (every timeout / 5) and for this
-// test's polling, which starts an `ip netns exec rpgpe workers` per probe.
-constexpr int kDetectionMarginMs = 2000;
+// How long a fault may take to show in `rpgpe workers` before the test calls
+// it undetected. This is a liveness bound, not a latency claim: detection
+// itself takes about the heartbeat timeout plus the expiry sweep (every
+// timeout / 5), and this test's polling (an `ip netns exec rpgpe workers` per
+// probe) adds seconds under a sanitizer on a loaded machine. The measured
+// figure is printed; what is asserted is the cause (the coordinator's "left"
+// line) and, for the cut link, that it was not dropped before the timeout.
+constexpr int kDetectionDeadlineMs = kHeartbeatTimeoutMs + 10000;
 // The fault test's job is paced by wall time, not by how fast the coordinator
 // is: "synthetic" busy-waits step_us per step, so an iteration (10 samples x
 // T = 10 steps x 300 us = 30 ms of rollouts) cannot take less than 10 ms on
-// three workers, 15 ms on two, 30 ms on one. Both faults (each detected
-// within about 2 s, at most kHeartbeatTimeoutMs + kDetectionMarginMs) then
-// happen with hundreds of iterations to spare, however fast the build.
+// three workers, 15 ms on two, 30 ms on one. Both faults (each seen in
+// 1.7-3.7 s so far, regular and ASan builds) then happen with hundreds of
+// iterations to spare, however fast the build.
 constexpr int kIterations = 400;
 std::vector<std::string> PacedFlags(int iterations, int seed) {
   return {
@@ -393,18 +398,23 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   const Clock::time_point cut_at = Clock::now();
   const int64_t cut_detected_ms =
       WaitForWorkers([&](const std::set<std::string>& a) { return a.count(worker_name_[0]) == 0; },
-                     kHeartbeatTimeoutMs + 10000, &listed);
+                     kDetectionDeadlineMs, &listed);
   const int64_t cut_ms = cut_detected_ms < 0 ? -1 : MsSince(cut_at);
   std::cout << "[ netns    ] link of worker 1 (" << worker_name_[0] << ") cut at iteration "
             << cut_iteration << "; gone from `rpgpe workers` after " << cut_ms
             << " ms (heartbeat timeout " << kHeartbeatTimeoutMs << " ms)" << std::endl;
-  ASSERT_GE(cut_ms, 0) << "worker 1 still listed " << kHeartbeatTimeoutMs + 10000
+  ASSERT_GE(cut_ms, 0) << "worker 1 still listed " << kDetectionDeadlineMs
                        << " ms after its link was cut";
-  EXPECT_LE(cut_ms, kHeartbeatTimeoutMs + kDetectionMarginMs);
+  // A cut link sends no reset: only the heartbeat timeout can drop the worker,
+  // and its last heartbeat left at most one interval before the cut.
+  EXPECT_GE(cut_ms, kHeartbeatTimeoutMs - kHeartbeatIntervalMs);
   EXPECT_EQ(listed.count(worker_name_[1]) + listed.count(worker_name_[2]), 2u)
       << "healthy workers were dropped with the cut one";
   const std::string left_0 = CoordinatorLogLeftLine(worker_name_[0]);
   EXPECT_NE(left_0, "") << "coordinator log does not say " << worker_name_[0] << " left";
+  EXPECT_NE(left_0.find("no message for more than " + std::to_string(kHeartbeatTimeoutMs) + " ms"),
+            std::string::npos)
+      << "worker 1 was dropped for another reason than its heartbeat timeout: " << left_0;
   std::cout << "[ netns    ] " << left_0 << std::endl;
 
   // The job keeps going on the other two; then fault 2: SIGKILL worker 2.
@@ -416,14 +426,13 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   const Clock::time_point kill_at = Clock::now();
   const int64_t kill_detected_ms =
       WaitForWorkers([&](const std::set<std::string>& a) { return a.count(worker_name_[1]) == 0; },
-                     kHeartbeatTimeoutMs + 10000, &listed);
+                     kDetectionDeadlineMs, &listed);
   const int64_t kill_ms = kill_detected_ms < 0 ? -1 : MsSince(kill_at);
   std::cout << "[ netns    ] worker 2 (" << worker_name_[1] << ") SIGKILLed at iteration "
             << kill_iteration << "; gone from `rpgpe workers` after " << kill_ms
             << " ms (heartbeat timeout " << kHeartbeatTimeoutMs << " ms)" << std::endl;
-  ASSERT_GE(kill_ms, 0) << "worker 2 still listed " << kHeartbeatTimeoutMs + 10000
+  ASSERT_GE(kill_ms, 0) << "worker 2 still listed " << kDetectionDeadlineMs
                         << " ms after it was killed";
-  EXPECT_LE(kill_ms, kHeartbeatTimeoutMs + kDetectionMarginMs);
   EXPECT_EQ(listed, std::set<std::string>{worker_name_[2]});
   const std::string left_1 = CoordinatorLogLeftLine(worker_name_[1]);
   EXPECT_NE(left_1, "") << "coordinator log does not say " << worker_name_[1] << " left";
