@@ -10,7 +10,7 @@ packages=(
   libsqlite3-dev libcli11-dev libspdlog-dev nlohmann-json3-dev libpng-dev
   gnuplot-nox iproute2 openssl python3-yaml
   python3-venv python3-setuptools python3-wheel python3-grpcio python3-protobuf python3-numpy
-  python3-pytest python3-matplotlib
+  python3-pytest python3-matplotlib python3-jsonschema libcpp-httplib-dev
   clang
 )
 
