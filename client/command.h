@@ -12,7 +12,21 @@
 //     SetRunCallback(sub, [options] { return RunFoo(*options); });
 //   }
 //
-// Exit codes: common/exit_codes.h (kExitOk 0, kExitFailure 1, kExitUsage 2).
+// Global flags: the connection flags (ConnectionFlags,
+// client/coordinator_client.h) and --output are accepted before or after the
+// subcommand, with the same meaning:
+//   rpgpe --coordinator 127.0.0.1:50051 list  ==  rpgpe list --coordinator 127.0.0.1:50051
+// A subcommand registers its own and marks them with MarkGlobalFlag; RunApp
+// mirrors each marked flag on the top-level App (same name and help) and,
+// when one was given before the subcommand, hands its value to the
+// subcommand's flag before the subcommand's own words are parsed (so the
+// subcommand's checks and exclusions apply to it). Given in both places,
+// the one after the subcommand wins (any flag given twice: the last counts).
+// A global flag before a subcommand that does not take it (`rpgpe
+// --coordinator H:P local`) is a usage error.
+//
+// Exit codes: common/exit_codes.h (kExitOk 0, kExitFailure 1, kExitUsage 2;
+// docs/cli.md).
 #ifndef RPGPE_CLIENT_COMMAND_H_
 #define RPGPE_CLIENT_COMMAND_H_
 
@@ -26,9 +40,16 @@
 
 namespace rpgpe {
 
-// Sets up the top-level App: --version, and at most one subcommand (RunApp
-// fails with usage when none is given).
+// Sets up the top-level App: --version, `rpgpe help [COMMAND]` (prints the
+// help, exit 0), the help's footer (exit codes, where environments are
+// listed), and at most one subcommand (RunApp fails with usage when none is
+// given).
 void ConfigureApp(CLI::App& app);
+
+// Makes `option` (a flag of a subcommand) a global flag: accepted before the
+// subcommand too (see above), shown in the group "Global flags" of the help,
+// the last one given counting.
+void MarkGlobalFlag(CLI::Option* option);
 
 // Makes `run` the callback of subcommand `sub`: after a successful parse
 // selecting `sub`, RunApp calls it and returns its value as the process exit
@@ -36,11 +57,12 @@ void ConfigureApp(CLI::App& app);
 // shared_ptrs, not locals).
 void SetRunCallback(CLI::App* sub, std::function<int()> run);
 
-// Parses argv and runs the selected subcommand. Returns the exit code: the
+// Mirrors the global flags on `app` (once every subcommand is registered),
+// parses argv and runs the selected subcommand. Returns the exit code: the
 // subcommand's, 0 for --help/--version, kExitUsage (2) for any CLI11 parse
-// error (unknown subcommand or flag, missing value, ...) after CLI11 has
-// printed its message, and kExitUsage with the help text on stderr when no
-// subcommand was given.
+// error (unknown subcommand or flag, missing value, a global flag the
+// subcommand does not take, ...) after CLI11 has printed its message, and
+// kExitUsage with the help text on stderr when no subcommand was given.
 int RunApp(CLI::App& app, int argc, const char* const* argv);
 
 // Prints "error: <status message>" to `err` (std::cerr by default) and

@@ -4,7 +4,10 @@
 
 #include <chrono>
 
+#include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "client/command.h"
 #include "net/coordinator_address.h"
 #include "net/transport_flags.h"
 #include "proto/convert.h"
@@ -12,19 +15,22 @@
 
 namespace rpgpe {
 
-ConnectionFlags::ConnectionFlags(CLI::App* app, double default_timeout_seconds) {
+ConnectionFlags::ConnectionFlags(CLI::App* app) {
+  const size_t before = app->get_options().size();
   options_.address = DefaultCoordinatorAddress();
-  options_.timeout_seconds = default_timeout_seconds;
   coordinator_option_ =
       app->add_option("--coordinator", options_.address,
                       "coordinator HOST:PORT (default $RPGPE_COORDINATOR or 127.0.0.1:50051)")
           ->type_name("HOST:PORT");
   app->add_option(
          "--timeout", options_.timeout_seconds,
-         absl::StrCat("deadline of each call in seconds (default ", default_timeout_seconds, ")"))
+         absl::StrCat("deadline of each call in seconds (default ", options_.timeout_seconds,
+                      "; `watch` follows a job for --max-seconds)"))
       ->type_name("SECONDS")
       ->check(CLI::Range(0.001, 86400.0));
   AddTransportFlags(app, &options_.transport, /*daemon=*/false, /*dials=*/true);
+  const std::vector<CLI::Option*> options = app->get_options();
+  for (size_t i = before; i < options.size(); ++i) MarkGlobalFlag(options[i]);
 }
 
 struct CoordinatorClient::Stub {
@@ -44,8 +50,15 @@ absl::Status CallError(const grpc::Status& status, const std::string& address) {
   const std::string detail =
       absl::StrCat(absl::StatusCodeToString(code), ": ", status.error_message());
   if (code == absl::StatusCode::kUnavailable || code == absl::StatusCode::kDeadlineExceeded) {
-    return absl::UnavailableError(
-        absl::StrCat("cannot reach coordinator at ", address, " (", detail, ")"));
+    // gRPC's message for a refused connection is deep in its detail
+    // ("failed to connect to all addresses; last error: ...: Connection
+    // refused"): say it first.
+    const bool refused =
+        code == absl::StatusCode::kUnavailable &&
+        absl::StrContains(absl::AsciiStrToLower(status.error_message()), "connection refused");
+    return absl::UnavailableError(absl::StrCat("cannot reach coordinator at ", address,
+                                               refused ? ": connection refused" : "", " (", detail,
+                                               ")"));
   }
   return absl::Status(code, detail);
 }
@@ -73,15 +86,18 @@ CoordinatorClient::~CoordinatorClient() = default;
 
 namespace {
 
-// Runs one unary call with the client's deadline. With wait_for_ready the
-// call waits (within the deadline) for the channel to connect, so a
-// coordinator that is starting up is not reported as unreachable.
+// Runs one unary call with the client's deadline. Not wait_for_ready: the
+// call waits for the channel's connection attempt, and fails at once with
+// UNAVAILABLE when it fails (nothing listens: "Connection refused") instead
+// of queueing through the channel's reconnection backoff until the
+// deadline. Callers that ride out a coordinator restart retry on
+// Unavailable (`rpgpe watch --reconnect-seconds`).
 template <typename Request, typename Response, typename Method>
 absl::Status Call(v1::Coordinator::Stub* stub, Method method, const Request& request,
                   Response* response, const ConnectionOptions& options) {
   grpc::ClientContext context;
   context.set_deadline(DeadlineIn(options.timeout_seconds));
-  context.set_wait_for_ready(true);
+  context.set_wait_for_ready(false);
   const grpc::Status status = (stub->*method)(&context, request, response);
   if (!status.ok()) return CallError(status, options.address);
   return absl::OkStatus();

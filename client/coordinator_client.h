@@ -6,7 +6,10 @@
 // Errors:
 //   * the coordinator cannot be reached (UNAVAILABLE, or DEADLINE_EXCEEDED
 //     on a call) -> Unavailable "cannot reach coordinator at ADDRESS
-//     (CODE: message)";
+//     (CODE: message)", or "cannot reach coordinator at ADDRESS: connection
+//     refused (...)" when nothing listens there. Calls do not wait for a
+//     coordinator that is not there: a refused connection fails the call at
+//     once, not at its deadline;
 //   * an error the coordinator returned keeps its code, with the message
 //     "CODE: message" (e.g. "NOT_FOUND: job 'j-404' not found").
 //
@@ -46,12 +49,14 @@ struct ConnectionOptions {
 
 // The connection flags of every command that talks to a coordinator:
 // --coordinator HOST:PORT (default $RPGPE_COORDINATOR, else
-// 127.0.0.1:50051), --timeout SECONDS and the transport flags.
+// 127.0.0.1:50051), --timeout SECONDS and the transport flags; all global
+// flags (client/command.h: also accepted before the subcommand).
 class ConnectionFlags {
  public:
-  // Registers the flags on `app`; `default_timeout_seconds` is --timeout's
-  // default. Must outlive the parse (CLI11 keeps pointers into it).
-  explicit ConnectionFlags(CLI::App* app, double default_timeout_seconds = 10);
+  // Registers the flags on `app` (the same flags, help and defaults for
+  // every command: --timeout's default is ConnectionOptions's). Must outlive
+  // the parse (CLI11 keeps pointers into it).
+  explicit ConnectionFlags(CLI::App* app);
   ConnectionFlags(const ConnectionFlags&) = delete;
   ConnectionFlags& operator=(const ConnectionFlags&) = delete;
 

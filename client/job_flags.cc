@@ -150,8 +150,10 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
     Add(app, "--name", "NAME", "free-form job label");
   }
   Add(app, "--env", "NAME",
-      absl::StrCat("environment (`rpgpe envs` lists what the workers offer; built in: ",
-                   absl::StrJoin(EnvironmentRegistry::Global().Names(), ", "), ")"));
+      absl::StrCat(
+          "environment (built in: ", absl::StrJoin(EnvironmentRegistry::Global().Names(), ", "),
+          "); `rpgpe envs` lists what the coordinator's workers offer, `rpgpe envs "
+          "--local` this build's"));
   Add(app, "--env-version", "VERSION",
       "run this version of the environment (default: the one the workers offer)");
   if (job) {
@@ -162,7 +164,9 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
   {
     Flag& f = flags_["--env-param"];
     f.option = app->add_option("--env-param", f.values,
-                               "environment parameter (repeatable), e.g. noise=0.1")
+                               "environment parameter (repeatable), e.g. noise=0.1; `rpgpe "
+                               "envs NAME` (or `rpgpe envs --local NAME`) lists the "
+                               "environment's parameters, defaults and ranges")
                    ->type_name("KEY=VALUE")
                    ->expected(1)
                    ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);

@@ -27,7 +27,8 @@ struct LocalOptions {
                     "threads that compute the gradient estimate (default 0: one per hardware "
                     "thread; the history does not depend on it)")
         ->type_name("K");
-    app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+    MarkGlobalFlag(
+        app->add_option("--output", output, "text (default) or json")->type_name("FORMAT"));
     app->add_option("--plugin", plugins,
                     "environment plugin PATH.so to load (repeatable); runs in this process")
         ->type_name("PATH")

@@ -34,7 +34,8 @@ namespace {
 // Flags of every coordinator command: the connection and --output.
 struct RemoteFlags {
   explicit RemoteFlags(CLI::App* app) : connection(app) {
-    app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+    MarkGlobalFlag(
+        app->add_option("--output", output, "text (default) or json")->type_name("FORMAT"));
   }
   ConnectionFlags connection;
   std::string output = "text";
@@ -381,12 +382,14 @@ int RunWorkers(const WorkersOptions& options) {
       std::cout << std::flush;
       return kExitOk;
     }
-    std::cout << absl::StrFormat("%-14s %-22s %-8s %-10s %-10s %-10s %-12s %s\n", "ID", "ADDRESS",
-                                 "THREADS", "CHUNKS", "FAILED", "ROLLOUTS", "STATE", "NAME");
+    std::cout << absl::StrFormat("%-14s %-22s %-8s %-10s %-10s %-10s %-12s %-10s %s\n", "ID",
+                                 "ADDRESS", "THREADS", "CHUNKS", "FAILED", "ROLLOUTS", "STATE",
+                                 "VERSION", "NAME");
     for (const WorkerInfo& w : *workers) {
-      std::cout << absl::StrFormat("%-14s %-22s %-8d %-10d %-10d %-10d %-12s %s\n", w.id, w.address,
-                                   w.threads, w.chunks_done, w.chunks_failed, w.rollouts_done,
-                                   w.quarantined ? "QUARANTINED" : "ok", w.name);
+      std::cout << absl::StrFormat("%-14s %-22s %-8d %-10d %-10d %-10d %-12s %-10s %s\n", w.id,
+                                   w.address, w.threads, w.chunks_done, w.chunks_failed,
+                                   w.rollouts_done, w.quarantined ? "QUARANTINED" : "ok",
+                                   w.version.empty() ? "-" : w.version, w.name);
     }
     if (!quarantined.empty()) {
       std::cout << "\nquarantined identities (`rpgpe workers --release IDENTITY` lifts one):\n";
