@@ -53,6 +53,8 @@ function(rpgpe_e2e_test name)
 endfunction()
 
 rpgpe_e2e_test(distributed_test SOURCES distributed_test.cc TIMEOUT 600)
+# CLI conventions (docs/cli.md): global flags, help, versions, exit codes, refused connections.
+rpgpe_e2e_test(cli_conventions_test SOURCES cli_conventions_test.cc TIMEOUT 300)
 rpgpe_e2e_test(bad_input_test SOURCES bad_input_test.cc)
 # Limits, one owner per store, bad workers, sizes, cancellation (docs/reliability.md); the
 # idle-minute keepalive test is its own entry so that it overlaps with the others.
