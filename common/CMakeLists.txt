@@ -22,6 +22,7 @@ add_library(rpgpe_common
   rollout.cc
   rollout_backend.cc
   search_distribution.cc
+  statistics.cc
   thread_pool.cc
   trainer.cc
   version.cc

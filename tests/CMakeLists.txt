@@ -25,6 +25,7 @@ rpgpe_test(job_store_test SOURCES job_store_test.cc LIBS rpgpe_job_store rpgpe_c
 
 rpgpe_test(trainer_test SOURCES trainer_test.cc LIBS rpgpe_common)
 rpgpe_test(environment_test SOURCES environment_test.cc LIBS rpgpe_common)
+rpgpe_test(statistics_test SOURCES statistics_test.cc LIBS rpgpe_common)
 
 # --- end to end: the real binaries on loopback (tests/support starts them) ---
 add_library(rpgpe_test_support support/history.cc support/process.cc support/rpc.cc support/session.cc)
