@@ -9,6 +9,7 @@
 #include <map>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "client/experiments/experiments.h"
 
@@ -44,18 +45,73 @@ MeanSe Summarize(const std::vector<double>& values) {
   return m;
 }
 
-std::string PairedVerdict(const std::vector<double>& a, const std::vector<double>& b) {
-  std::vector<double> d(a.size());
-  for (size_t i = 0; i < a.size() && i < b.size(); ++i) d[i] = a[i] - b[i];
-  const MeanSe m = Summarize(d);
-  if (m.n < 2) return "inconclusive (fewer than 2 runs)";
-  if (m.se == 0.0) {
-    if (m.mean > 0) return "reproduced";
-    return m.mean < 0 ? "not reproduced (the opposite holds)" : "not reproduced (no difference)";
+namespace {
+
+// "+1.23", "-0.000735", "nan".
+std::string Signed(double x) {
+  if (std::isnan(x)) return "nan";
+  return absl::StrFormat("%+.4g", x);
+}
+std::string PValue(double p) {
+  if (std::isnan(p)) return "n/a";
+  return absl::StrFormat("%.3g", p);
+}
+
+}  // namespace
+
+std::string ClaimResult::Measured() const {
+  return absl::StrCat("mean ", Signed(mean), ", 95% CI [", Signed(ci_low), ", ", Signed(ci_high),
+                      "], p = ", PValue(p), ", Holm p = ", PValue(p_holm), ", n = ", n);
+}
+
+ClaimResult TestClaim(std::string claim, const std::vector<double>& a, const std::vector<double>& b,
+                      ClaimKind kind) {
+  ClaimResult c;
+  c.claim = std::move(claim);
+  c.kind = kind;
+  c.n = static_cast<int>(std::min(a.size(), b.size()));
+  c.se = c.ci_low = c.ci_high = c.p = c.p_holm = NAN;
+  absl::StatusOr<PairedTTestResult> t = PairedTTest(a, b);
+  if (t.ok()) {
+    c.mean = t->mean;
+    c.se = t->se;
+    c.ci_low = t->ci_low;
+    c.ci_high = t->ci_high;
+    c.p = t->p;
+  } else if (c.n == 1) {
+    c.mean = a[0] - b[0];
   }
-  if (m.mean > 2 * m.se) return "reproduced";
-  if (m.mean < -2 * m.se) return "not reproduced (the opposite holds)";
-  return absl::StrCat("inconclusive at ", m.n, " runs");
+  return c;
+}
+
+void DecideClaims(std::vector<ClaimResult>* claims) {
+  std::vector<size_t> family;
+  std::vector<double> p;
+  for (size_t i = 0; i < claims->size(); ++i) {
+    const ClaimResult& c = (*claims)[i];
+    if (c.n >= kMinRunsForVerdict && !std::isnan(c.p)) {
+      family.push_back(i);
+      p.push_back(c.p);
+    }
+  }
+  // Every p from PairedTTest is in [0, 1], so the adjustment cannot fail.
+  const std::vector<double> adjusted = HolmAdjust(p).value();
+  for (ClaimResult& c : *claims) {
+    c.p_holm = NAN;
+    c.verdict = absl::StrCat("too few runs (n = ", c.n, " < ", kMinRunsForVerdict, ")");
+  }
+  for (size_t k = 0; k < family.size(); ++k) {
+    ClaimResult& c = (*claims)[family[k]];
+    c.p_holm = adjusted[k];
+    const bool significant = c.p_holm < kFamilyAlpha;
+    if (c.kind == ClaimKind::kPaper) {
+      c.verdict = !significant ? "not reproduced" : c.mean > 0 ? "reproduced" : "opposite";
+    } else {
+      c.verdict = !significant ? "no detectable change"
+                  : c.mean > 0 ? "exact form is better"
+                               : "exact form is worse";
+    }
+  }
 }
 
 std::vector<std::string> ExperimentNames() {
@@ -78,6 +134,17 @@ absl::StatusOr<ExperimentReport> RunExperiment(const std::string& name, JobRunne
   if (options.runs < 0 || options.runs > 10000) {
     return absl::InvalidArgumentError(absl::StrCat(
         "--runs: must be in [1, 10000] (or 0 for the paper's count), got ", options.runs));
+  }
+  if (options.x_axis != "iterations" && options.x_axis != "episodes" &&
+      options.x_axis != "seconds") {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--x-axis: one of iterations, episodes, seconds; got '", options.x_axis, "'"));
+  }
+  for (const std::string& f : options.figure_formats) {
+    if (f != "png" && f != "svg" && f != "pdf") {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--figure-format: each of png, svg, pdf; got '", f, "'"));
+    }
   }
   log << "experiment " << name << " via " << runner.Describe() << "\n";
   const auto start = std::chrono::steady_clock::now();

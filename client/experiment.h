@@ -22,6 +22,7 @@
 
 #include "absl/status/statusor.h"
 #include "client/job_runner.h"
+#include "common/statistics.h"
 
 namespace rpgpe {
 
@@ -33,6 +34,14 @@ struct ExperimentOptions {
   std::string gnuplot = "gnuplot";
   double lambda0 = 0;    // > 0: overrides every job's lambda0 (a sensitivity study)
   int grid_threads = 0;  // threads for the J(eta, tau) contour grid (0: all cores)
+  // The learning curves' x axis: "iterations", "episodes" (training rollouts
+  // so far: N per iteration) or "seconds" (the jobs' own wall time so far,
+  // from the records' timing field, averaged over runs: not reproducible).
+  std::string x_axis = "iterations";
+  // Formats of the gnuplot figures besides PNG (which is always drawn: the
+  // summaries link to it): any of "png", "svg", "pdf". The brush renderings
+  // (strokes, trajectory, composite) are PNG only.
+  std::vector<std::string> figure_formats = {"png"};
 };
 
 // Statistics of one set of numbers.
@@ -43,18 +52,54 @@ struct MeanSe {
 };
 MeanSe Summarize(const std::vector<double>& values);
 
-// The verdict on a claim "a > b" from paired samples (a[i], b[i] from the
-// same seed): with d = a - b, "reproduced" when mean(d) > 2 se(d),
-// "not reproduced" when mean(d) < -2 se(d) (the opposite holds) or when every
-// d is exactly 0, otherwise "inconclusive at n runs". 2 se is a two-sided
-// normal 95% interval for the mean difference.
-std::string PairedVerdict(const std::vector<double>& a, const std::vector<double>& b);
+// ------------------------------------------------------------ claims and verdicts
+//
+// Every claim is tested on paired samples (a[i], b[i] from the same run
+// seed) with a two-sided paired t-test of d = a - b (common/statistics.h):
+// mean difference, 95% confidence interval mean -+ t_{0.975, n-1} se, and
+// p-value P(|T_{n-1}| >= |t|). The claims of one experiment form one family:
+// their p-values are Holm-adjusted together (DecideClaims), and the verdict
+// is taken at the adjusted 5% level:
+//   n < kMinRunsForVerdict         "too few runs (n = N < 5)", no verdict;
+//   adjusted p < 0.05, mean > 0    "reproduced" (comparison: "exact form is better");
+//   adjusted p < 0.05, mean < 0    "opposite" (comparison: "exact form is worse");
+//   otherwise                      "not reproduced" (comparison: "no detectable change").
+// A decision on the sign from a two-sided test at level alpha errs in
+// direction with probability at most alpha / 2 per claim; Holm keeps the
+// chance of any false "reproduced" or "opposite" in the family below 5%.
+// The 95% interval is per claim (not adjusted): an interval that excludes 0
+// can still be "not reproduced" after the adjustment.
+inline constexpr int kMinRunsForVerdict = 5;
+inline constexpr double kFamilyAlpha = 0.05;
+
+enum class ClaimKind {
+  kPaper,       // the paper's "a > b"
+  kComparison,  // ours: does a differ from b at all (exact grad V vs the paper's form)
+};
 
 struct ClaimResult {
-  std::string claim;     // "R-PGPE_OB > PGPE_OB (final test return)"
-  std::string measured;  // "+1.23 +- 0.40 (20 paired runs)"
-  std::string verdict;
+  std::string claim;  // "R-PGPE_OB outperforms PGPE_OB"
+  ClaimKind kind = ClaimKind::kPaper;
+  int n = 0;            // paired runs
+  double mean = 0.0;    // mean of a - b
+  double se = 0.0;      // its standard error (NaN when n < 2)
+  double ci_low = 0.0;  // 95% confidence interval of the mean (NaN when n < 2)
+  double ci_high = 0.0;
+  double p = 1.0;       // two-sided paired t-test p-value (NaN when n < 2)
+  double p_holm = 1.0;  // Holm-adjusted within the experiment (NaN when n < 5)
+  std::string verdict;  // set by DecideClaims
+  // "mean +0.185, 95% CI [-0.85, +1.22], p = 0.41, Holm p = 1, n = 2"
+  std::string Measured() const;
 };
+
+// The paired test of `claim` on a[i] - b[i] (sizes must match). Leaves
+// p_holm and verdict to DecideClaims.
+ClaimResult TestClaim(std::string claim, const std::vector<double>& a, const std::vector<double>& b,
+                      ClaimKind kind = ClaimKind::kPaper);
+
+// Holm-adjusts the p-values of the claims with n >= kMinRunsForVerdict
+// together and sets every claim's p_holm and verdict (rules above).
+void DecideClaims(std::vector<ClaimResult>* claims);
 
 struct ExperimentReport {
   std::string name;

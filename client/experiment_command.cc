@@ -27,7 +27,9 @@ namespace {
 
 struct ExperimentFlags {
   explicit ExperimentFlags(CLI::App* app) : connection(app) {
-    app->add_option("name", name, "trajectories, one-step, lq, mountain-car, brush, or all")
+    app->add_option("name", name,
+                    "trajectories, one-step, lq, mountain-car, brush, learning-curves (lq, "
+                    "mountain-car, brush) or all")
         ->required();
     app->add_option("--runs", options.runs,
                     "runs per method and start (default: the paper's: 100 for one-step, 20 else)")
@@ -44,6 +46,13 @@ struct ExperimentFlags {
                     "override the paper's initial lambda in every job (sensitivity study)")
         ->check(CLI::Range(1e-8, 1e-2));
     app->add_flag("--no-plot", no_plot, "write the gnuplot scripts but do not run gnuplot");
+    app->add_option("--x-axis", options.x_axis,
+                    "learning curves against iterations, episodes (training rollouts) or "
+                    "seconds (the jobs' wall time: not reproducible)")
+        ->capture_default_str();
+    app->add_option("--figure-format", figure_formats,
+                    "figure formats, comma-separated: png (always drawn), svg, pdf")
+        ->delimiter(',');
   }
 
   ConnectionFlags connection;
@@ -53,6 +62,7 @@ struct ExperimentFlags {
   bool local = false;
   int jobs = 0;
   bool no_plot = false;
+  std::vector<std::string> figure_formats;
 };
 
 std::string Machine() {
@@ -71,9 +81,15 @@ std::string Now() {
 
 int RunExperimentCommand(ExperimentFlags& flags, const std::string& command_line) {
   flags.options.plot = !flags.no_plot;
+  flags.options.figure_formats = {"png"};
+  for (const std::string& f : flags.figure_formats) {
+    if (f != "png") flags.options.figure_formats.push_back(f);
+  }
   std::vector<std::string> names;
   if (flags.name == "all") {
     names = ExperimentNames();
+  } else if (flags.name == "learning-curves") {
+    names = {"lq", "mountain-car", "brush"};
   } else {
     names = {flags.name};
   }
@@ -94,7 +110,7 @@ int RunExperimentCommand(ExperimentFlags& flags, const std::string& command_line
     if (!report.ok()) return ReportError(report.status(), ExitCodeFor(report.status()));
     std::cerr << absl::StrFormat("experiment %s done in %.1f s\n", name, report->seconds);
     for (const ClaimResult& c : report->claims) {
-      std::cout << name << ": " << c.claim << ": " << c.verdict << " (" << c.measured << ")\n";
+      std::cout << name << ": " << c.claim << ": " << c.verdict << " (" << c.Measured() << ")\n";
     }
     // The experiment's own summary, its figures relative to its directory.
     std::ofstream own(flags.options.out_dir + "/" + name + "/summary.md", std::ios::trunc);
@@ -140,6 +156,10 @@ void RegisterExperimentCommand(CLI::App& app) {
                                  : "--coordinator " + flags->connection.options().address);
     if (flags->jobs > 0) words.push_back(absl::StrCat("--jobs ", flags->jobs));
     if (flags->no_plot) words.push_back("--no-plot");
+    if (flags->options.x_axis != "iterations") words.push_back("--x-axis " + flags->options.x_axis);
+    if (!flags->figure_formats.empty()) {
+      words.push_back("--figure-format " + absl::StrJoin(flags->figure_formats, ","));
+    }
     if (flags->options.lambda0 > 0) {
       words.push_back(absl::StrCat("--lambda0 ", flags->options.lambda0));
     }

@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "common/statistics.h"
 #include "tests/support/process.h"
 
 namespace rpgpe {
@@ -38,15 +39,76 @@ TEST(Summarize, MeanAndStandardErrorOfTheMean) {
   EXPECT_EQ(Summarize({}).n, 0);
 }
 
-TEST(PairedVerdict, TwoStandardErrorsDecide) {
-  // Differences {1, 3}: mean 2, se 1 -> exactly 2 se is not beyond it.
-  EXPECT_THAT(PairedVerdict({1, 3}, {0, 0}), StartsWith("inconclusive"));
-  // {2, 2.2, 1.8}: mean 2, se 0.1155 -> reproduced; mirrored -> opposite.
-  EXPECT_EQ(PairedVerdict({2, 2.2, 1.8}, {0, 0, 0}), "reproduced");
-  EXPECT_EQ(PairedVerdict({0, 0, 0}, {2, 2.2, 1.8}), "not reproduced (the opposite holds)");
-  EXPECT_EQ(PairedVerdict({1, 1}, {1, 1}), "not reproduced (no difference)");
-  EXPECT_EQ(PairedVerdict({2, 3}, {1, 2}), "reproduced");  // constant positive difference
-  EXPECT_THAT(PairedVerdict({1}, {0}), StartsWith("inconclusive"));
+// d = (0.12, 1.12, 2.12, 3.12, 4.12): mean 2.12, sd sqrt(2.5), se sqrt(0.5),
+// t = 2.12 / sqrt(0.5) = 2.998, df = 4: p = 0.0400 alone (below 5%), 0.0800
+// after Holm with a second such claim (above).
+const std::vector<double> kAlmost = {0.12, 1.12, 2.12, 3.12, 4.12};
+const std::vector<double> kZeros5 = {0, 0, 0, 0, 0};
+
+TEST(DecideClaims, FewerThanFiveRunsGiveNoVerdictWhateverTheDifference) {
+  // The case: a large mean at n = 2 is "too few runs", not reproduced.
+  std::vector<ClaimResult> claims = {
+      TestClaim("a > b", {1.185, 1.023}, {1.0, 0.838}),
+      TestClaim("c > d", {5, 6}, {0, 1}),  // constant difference
+      TestClaim("e > f", {1}, {0}),
+      TestClaim("g vs h", {1, 2, 3, 4}, {0, 0, 0, 0}, ClaimKind::kComparison)};
+  DecideClaims(&claims);
+  EXPECT_EQ(claims[0].verdict, "too few runs (n = 2 < 5)");
+  EXPECT_EQ(claims[1].verdict, "too few runs (n = 2 < 5)");
+  EXPECT_EQ(claims[2].verdict, "too few runs (n = 1 < 5)");
+  EXPECT_EQ(claims[3].verdict, "too few runs (n = 4 < 5)");
+  for (const ClaimResult& c : claims) EXPECT_TRUE(std::isnan(c.p_holm)) << c.claim;
+  // n = 2: one degree of freedom, the interval is mean -+ 12.706 se.
+  EXPECT_NEAR(claims[0].mean, 0.185, 1e-12);
+  EXPECT_NEAR(claims[0].ci_high - claims[0].mean, 12.706204736 * claims[0].se, 1e-9);
+  EXPECT_TRUE(std::isnan(claims[2].p));  // no test at n = 1
+  EXPECT_THAT(claims[0].Measured(), HasSubstr("95% CI ["));
+  EXPECT_THAT(claims[0].Measured(), HasSubstr("Holm p = n/a"));
+  EXPECT_THAT(claims[0].Measured(), HasSubstr("n = 2"));
+}
+
+TEST(DecideClaims, ReproducedOppositeAndNotReproducedAtTheFivePercentLevel) {
+  std::vector<double> negative(kAlmost.size());
+  for (size_t i = 0; i < kAlmost.size(); ++i) negative[i] = -kAlmost[i];
+  std::vector<ClaimResult> alone = {TestClaim("a > b", kAlmost, kZeros5)};
+  DecideClaims(&alone);
+  EXPECT_NEAR(alone[0].p, StudentTTwoSidedP(2.12 / std::sqrt(0.5), 4), 1e-15);
+  EXPECT_LT(alone[0].p, 0.05);
+  EXPECT_GT(alone[0].p, 0.025);
+  EXPECT_EQ(alone[0].p_holm, alone[0].p);  // a family of one is not adjusted
+  EXPECT_EQ(alone[0].verdict, "reproduced");
+  std::vector<ClaimResult> mirrored = {TestClaim("a > b", negative, kZeros5)};
+  DecideClaims(&mirrored);
+  EXPECT_EQ(mirrored[0].verdict, "opposite");
+  std::vector<ClaimResult> flat = {TestClaim("a > b", {1, 2, 3, 4, 5}, {2, 1, 4, 3, 5})};
+  DecideClaims(&flat);  // mean 0
+  EXPECT_EQ(flat[0].verdict, "not reproduced");
+  EXPECT_EQ(flat[0].p, 1.0);
+}
+
+TEST(DecideClaims, HolmAdjustsTheClaimsOfOneExperimentTogether) {
+  // Two claims each at p = 0.040: alone each is reproduced, together the
+  // smaller is compared with 0.05 / 2 and neither is (adjusted 0.080).
+  std::vector<ClaimResult> two = {TestClaim("a > b", kAlmost, kZeros5),
+                                  TestClaim("c vs d", kAlmost, kZeros5, ClaimKind::kComparison)};
+  DecideClaims(&two);
+  EXPECT_DOUBLE_EQ(two[0].p_holm, 2 * two[0].p);
+  EXPECT_DOUBLE_EQ(two[1].p_holm, 2 * two[1].p);
+  EXPECT_EQ(two[0].verdict, "not reproduced");
+  EXPECT_EQ(two[1].verdict, "no detectable change");
+  // Two very clear claims beside it (p ~ 1e-9, tied): they take Holm's
+  // first two steps (times 3 and 2, the running maximum 3 p), and the claim
+  // at 0.040 comes last, multiplied by 1: reproduced.
+  std::vector<ClaimResult> three = {TestClaim("clear", {10, 10.1, 9.9, 10.05, 9.95}, kZeros5),
+                                    TestClaim("a > b", kAlmost, kZeros5),
+                                    TestClaim("exact vs paper", {-10, -10.1, -9.9, -10.05, -9.95},
+                                              kZeros5, ClaimKind::kComparison)};
+  DecideClaims(&three);
+  EXPECT_EQ(three[0].verdict, "reproduced");
+  EXPECT_DOUBLE_EQ(three[0].p_holm, 3 * three[0].p);
+  EXPECT_EQ(three[2].verdict, "exact form is worse");
+  EXPECT_DOUBLE_EQ(three[1].p_holm, three[1].p);  // last step: multiplied by 1
+  EXPECT_EQ(three[1].verdict, "reproduced");
 }
 
 using ::rpgpe::testing::ReadFile;

@@ -40,53 +40,90 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
   if (!outcomes.ok()) return outcomes.status();
 
   const int iterations = config.base.iterations.value_or(0);
+  const int samples = config.base.samples.value_or(0);
+  const bool seconds_axis = options.x_axis == "seconds";
   std::string csv = absl::StrCat(kCsvHeader, "\n");
-  // test[v][k][run]: J at iteration k (k = iterations: final).
+  // test[v][k][run]: J at iteration k (k = iterations: final); seconds[v][k]:
+  // each run's wall time before iteration k (the sum of records 0..k-1).
   std::vector<std::vector<std::vector<double>>> test(
       config.variants.size(), std::vector<std::vector<double>>(iterations + 1));
+  auto seconds = test;
   std::vector<std::vector<double>> final_return(config.variants.size(), std::vector<double>(runs));
   for (size_t i = 0; i < jobs.size(); ++i) {
     const ExperimentJob& job = jobs[i];
     const JobOutcome& outcome = (*outcomes)[i];
     AppendCsvRows(config.name, config.variants[job.variant], job, outcome, &csv);
+    double elapsed = 0.0;
     for (const IterationRecord& r : outcome.records) {
-      if (r.test_return) test[job.variant][r.iteration].push_back(*r.test_return);
+      if (r.test_return) {
+        test[job.variant][r.iteration].push_back(*r.test_return);
+        seconds[job.variant][r.iteration].push_back(elapsed);
+      }
+      elapsed += r.seconds;
     }
     test[job.variant][iterations].push_back(outcome.result.test_return);
+    seconds[job.variant][iterations].push_back(elapsed);
     final_return[job.variant][job.run] = outcome.result.test_return;
   }
   if (absl::Status s = out.Write(config.name + ".csv", csv); !s.ok()) return s;
 
+  // The curves: per variant, per iteration k with a test return, the
+  // iteration, the training episodes so far (k N), the mean and standard
+  // error over runs, the runs, and with --x-axis seconds the runs' mean wall
+  // time so far (only then: it differs from run to run of the command).
   std::string dat;
-  std::string curves_csv = "variant,iteration,test_return_mean,test_return_se,runs\n";
+  std::string curves_csv =
+      absl::StrCat("variant,iteration,episodes,test_return_mean,test_return_se,runs",
+                   seconds_axis ? ",seconds_mean" : "", "\n");
   for (size_t v = 0; v < config.variants.size(); ++v) {
-    absl::StrAppend(&dat, "# ", config.variants[v].label, "\n# iteration mean se n\n");
+    absl::StrAppend(&dat, "# ", config.variants[v].label, "\n# iteration episodes mean se n",
+                    seconds_axis ? " seconds" : "", "\n");
     for (int k = 0; k <= iterations; ++k) {
       if (test[v][k].empty()) continue;
       const MeanSe m = Summarize(test[v][k]);
-      absl::StrAppend(&dat, k, " ", Num(m.mean), " ", Num(m.se), " ", m.n, "\n");
-      absl::StrAppend(&curves_csv, "\"", config.variants[v].label, "\",", k, ",", Num(m.mean), ",",
-                      Num(m.se), ",", m.n, "\n");
+      const int64_t episodes = static_cast<int64_t>(k) * samples;
+      absl::StrAppend(&dat, k, " ", episodes, " ", Num(m.mean), " ", Num(m.se), " ", m.n);
+      absl::StrAppend(&curves_csv, "\"", config.variants[v].label, "\",", k, ",", episodes, ",",
+                      Num(m.mean), ",", Num(m.se), ",", m.n);
+      if (seconds_axis) {
+        const std::string sec = Num(Summarize(seconds[v][k]).mean);
+        absl::StrAppend(&dat, " ", sec);
+        absl::StrAppend(&curves_csv, ",", sec);
+      }
+      dat += "\n";
+      curves_csv += "\n";
     }
     dat += "\n\n";
   }
   if (absl::Status s = out.Write(config.name + "-curves.dat", dat); !s.ok()) return s;
   if (absl::Status s = out.Write(config.name + "-curves.csv", curves_csv); !s.ok()) return s;
 
-  std::vector<std::string> titles;
-  for (const Variant& v : config.variants) titles.push_back(v.label);
+  // Each variant: a band of mean -+ one standard error (transparent), then
+  // its mean as a line on top (the exact-grad-V variants dashed).
+  const int x_column = options.x_axis == "iterations" ? 1 : options.x_axis == "episodes" ? 2 : 6;
+  const std::string x_label =
+      options.x_axis == "iterations" ? "iteration"
+      : options.x_axis == "episodes"
+          ? absl::StrCat("training episodes (N = ", samples, " per iteration)")
+          : "wall-clock seconds of the job (mean over runs; not reproducible)";
   const std::string png = config.name + ".png";
   std::string script = absl::StrCat(
       "set terminal pngcairo size 900,600 noenhanced font 'Sans,11'\nset output '", png, "'\n",
-      "set title '", config.title, " (mean of ", runs, " runs, bars: standard error)'\n",
-      "set xlabel 'iteration'\nset ylabel 'test return'\nset key bottom right\nset grid\n",
-      "set style data yerrorlines\n");
+      "set title '", config.title, " (mean of ", runs, " runs, shaded: mean ± 1 standard error)'\n",
+      "set xlabel '", x_label, "'\nset ylabel 'test return'\nset key below horizontal\nset grid\n",
+      "set style fill transparent solid 0.18 noborder\n");
   script += "plot ";
-  for (size_t v = 0; v < titles.size(); ++v) {
+  for (size_t v = 0; v < config.variants.size(); ++v) {
     const Variant& variant = config.variants[v];
     absl::StrAppend(&script, v ? ", \\\n     " : "", "'", config.name, "-curves.dat' index ", v,
-                    " using 1:2:3 title '", titles[v], "' lw 2 lc rgb '", ColourOf(variant), "'",
-                    variant.variance_gradient == "exact" ? " dt 2 pt 6" : " pt 7 ps 0.5");
+                    " using ", x_column, ":($3-$4):($3+$4) with filledcurves lc rgb '",
+                    ColourOf(variant), "' notitle");
+  }
+  for (size_t v = 0; v < config.variants.size(); ++v) {
+    const Variant& variant = config.variants[v];
+    absl::StrAppend(&script, ", \\\n     '", config.name, "-curves.dat' index ", v, " using ",
+                    x_column, ":3 with lines title '", variant.label, "' lw 2 lc rgb '",
+                    ColourOf(variant), "'", variant.variance_gradient == "exact" ? " dt 2" : "");
   }
   script += "\n";
   if (absl::Status s = out.Plot(script, {png}); !s.ok()) return s;
@@ -113,6 +150,7 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
   if (index.count(kRPgpeObExact.label) && index.count(kRPgpeOb.label)) {
     report.claims.push_back(ExactVsPaper("R-PGPE_OB", F(kRPgpeObExact), F(kRPgpeOb)));
   }
+  DecideClaims(&report.claims);
   absl::StrAppend(&md, "\n", ClaimsTable(report.claims), "\n", config.paper_claims_note, "\n![",
                   config.title, "](@DIR@", png, ")\n");
   if (config.extra) {

@@ -113,9 +113,12 @@ absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentO
                     " using 1:2:3:4 with vectors head filled lw 2 lc rgb '", ColourOf(variants[v]),
                     "' title '", variants[v].label, "'");
   }
-  absl::StrAppend(&script, "\nset output '", png_bars,
-                  "'\nset terminal pngcairo size 1100,450 noenhanced font 'Sans,11'\n"
-                  "unset xrange\nunset yrange\nset key inside\n"
+  // Fig. 3's legend goes below the panels, off the data.
+  absl::StrAppend(&script,
+                  "\nset terminal pngcairo size 1100,500 noenhanced font 'Sans,11'\n"
+                  "set output '",
+                  png_bars,
+                  "'\nunset xrange\nunset yrange\nset key below horizontal\n"
                   "set multiplot layout 1,2 title 'Fig. 3: J(rho_1) and V(rho_1) from 100 fresh "
                   "samples, mean of ",
                   runs,
@@ -156,6 +159,7 @@ absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentO
         Claim("V(rho_1): R-PGPE_OB < PGPE_OB" + at, var[1][start], var[3][start]));
     report.claims.push_back(Claim("V(rho_1): R-PGPE < PGPE" + at, var[0][start], var[2][start]));
   }
+  DecideClaims(&report.claims);
   absl::StrAppend(&md, "\n", ClaimsTable(report.claims),
                   "\n(For the V claims the measured difference is V(non-regularized) - "
                   "V(regularized).)\n\n![Fig. 2](@DIR@",

@@ -4,10 +4,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <memory>
 
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "client/plot.h"
@@ -18,6 +20,46 @@ namespace rpgpe {
 
 std::string FormatMeanSe(const MeanSe& m, int digits) {
   return absl::StrFormat("%.*f ± %.*f", digits, m.mean, digits, m.se);
+}
+
+std::string ReplaceExtension(const std::string& png, const std::string& format) {
+  const size_t dot = png.rfind('.');
+  return (dot == std::string::npos ? png : png.substr(0, dot)) + "." + format;
+}
+
+std::string FigureScript(const std::string& png_script, const std::string& format) {
+  std::string out;
+  size_t pos = 0;
+  while (pos < png_script.size()) {
+    size_t end = png_script.find('\n', pos);
+    if (end == std::string::npos) end = png_script.size();
+    std::string line = png_script.substr(pos, end - pos);
+    pos = end + 1;
+    constexpr absl::string_view kTerminal = "set terminal pngcairo size ";
+    constexpr absl::string_view kOutput = "set output '";
+    if (absl::StartsWith(line, kTerminal)) {
+      const std::string rest = line.substr(kTerminal.size());
+      const size_t space = rest.find(' ');
+      const std::string size = rest.substr(0, space);
+      const std::string options = space == std::string::npos ? "" : rest.substr(space);
+      int w = 0, h = 0;
+      if (std::sscanf(size.c_str(), "%d,%d", &w, &h) != 2) {
+        out += line + "\n";
+        continue;
+      }
+      if (format == "svg") {
+        line =
+            absl::StrCat("set terminal svg size ", w, ",", h, options, " background rgb 'white'");
+      } else {
+        line = absl::StrFormat("set terminal pdfcairo size %.3fin,%.3fin%s", w / 72.0, h / 72.0,
+                               options);
+      }
+    } else if (absl::StartsWith(line, kOutput) && absl::EndsWith(line, ".png'")) {
+      line = ReplaceExtension(line.substr(0, line.size() - 1), format) + "'";
+    }
+    out += line + "\n";
+  }
+  return out;
 }
 
 const std::vector<Variant>& PaperVariants() {
@@ -175,39 +217,30 @@ absl::StatusOr<std::vector<JobOutcome>> RunJobs(JobRunner& runner,
 }
 
 std::string ClaimsTable(const std::vector<ClaimResult>& claims) {
+  auto num = [](double x) {
+    return std::isnan(x) ? std::string("n/a") : absl::StrFormat("%+.4g", x);
+  };
+  auto pv = [](double x) {
+    return std::isnan(x) ? std::string("n/a") : absl::StrFormat("%.3g", x);
+  };
   std::string md =
-      "| claim of the paper | measured (paired mean difference ± s.e.) | verdict |\n"
-      "|---|---|---|\n";
+      "| claim of the paper | n | mean difference | 95% CI | p | p (Holm) | verdict |\n"
+      "|---|---|---|---|---|---|---|\n";
   for (const ClaimResult& c : claims) {
-    absl::StrAppend(&md, "| ", c.claim, " | ", c.measured, " | ", c.verdict, " |\n");
+    absl::StrAppend(&md, "| ", c.claim, " | ", c.n, " | ", num(c.mean), " | [", num(c.ci_low), ", ",
+                    num(c.ci_high), "] | ", pv(c.p), " | ", pv(c.p_holm), " | ", c.verdict, " |\n");
   }
   return md;
 }
 
 ClaimResult Claim(std::string text, const std::vector<double>& a, const std::vector<double>& b) {
-  std::vector<double> d(a.size());
-  for (size_t i = 0; i < a.size(); ++i) d[i] = a[i] - b[i];
-  const MeanSe m = Summarize(d);
-  return ClaimResult{std::move(text),
-                     absl::StrFormat("%+.4g ± %.4g (%d paired runs)", m.mean, m.se, m.n),
-                     PairedVerdict(a, b)};
+  return TestClaim(std::move(text), a, b, ClaimKind::kPaper);
 }
 
 ClaimResult ExactVsPaper(const std::string& label, const std::vector<double>& exact,
                          const std::vector<double>& paper) {
-  std::vector<double> d(exact.size());
-  for (size_t i = 0; i < exact.size(); ++i) d[i] = exact[i] - paper[i];
-  const MeanSe m = Summarize(d);
-  std::string verdict;
-  if (m.n < 2) {
-    verdict = "inconclusive (fewer than 2 runs)";
-  } else if (std::abs(m.mean) <= 2 * m.se || (m.mean == 0 && m.se == 0)) {
-    verdict = absl::StrCat("no detectable change at ", m.n, " runs");
-  } else {
-    verdict = m.mean > 0 ? "exact form is better" : "exact form is worse";
-  }
-  return ClaimResult{absl::StrCat("(ours) ", label, ": exact grad V vs the paper's form"),
-                     absl::StrFormat("%+.4g ± %.4g (%d paired runs)", m.mean, m.se, m.n), verdict};
+  return TestClaim(absl::StrCat("(ours) ", label, ": exact grad V vs the paper's form"), exact,
+                   paper, ClaimKind::kComparison);
 }
 
 absl::StatusOr<Grid> LqReturnGrid(double eta_min, double eta_max, double tau_min, double tau_max,

@@ -95,6 +95,15 @@ absl::StatusOr<std::vector<JobOutcome>> RunJobs(JobRunner& runner,
 
 // ------------------------------------------------------------ output
 
+// "x.png" -> "x.svg".
+std::string ReplaceExtension(const std::string& png, const std::string& format);
+// A PNG gnuplot script turned into `format` ("svg" or "pdf"): every
+// `set terminal pngcairo size W,H` becomes the svg terminal at the same size
+// in pixels or pdfcairo at W/72 x H/72 inches (pngcairo draws fonts at 72
+// dpi, so the proportions stay), every '.png' output name gets the format's
+// extension; the rest of the terminal options (font, noenhanced) are kept.
+std::string FigureScript(const std::string& png_script, const std::string& format);
+
 // An experiment's output directory: options.out_dir/NAME/.
 class ExperimentOutput {
  public:
@@ -124,18 +133,29 @@ class ExperimentOutput {
   }
 
   // Writes the gnuplot script and, when plotting, runs it; `pngs` are the
-  // images it draws.
+  // images it draws. `script` draws PNGs (it starts with `set terminal
+  // pngcairo size W,H ...` and names its outputs 'X.png'); for each other
+  // format in options.figure_formats the same script follows with the
+  // terminal and output names replaced (FigureScript), in the one NAME.gp.
   absl::Status Plot(const std::string& script, const std::vector<std::string>& pngs) {
     const std::string file = name_ + ".gp";
-    if (absl::Status s = Write(file, script); !s.ok()) return s;
+    std::string all = script;
+    std::vector<std::string> drawn = pngs;
+    for (const std::string& format : options_.figure_formats) {
+      if (format == "png") continue;
+      absl::StrAppend(&all, "\nreset\n", FigureScript(script, format));
+      for (const std::string& png : pngs) drawn.push_back(ReplaceExtension(png, format));
+    }
+    all += "unset output\n";
+    if (absl::Status s = Write(file, all); !s.ok()) return s;
     if (!options_.plot) return absl::OkStatus();
     if (absl::Status s = RunGnuplot(options_.gnuplot, dir_, file); !s.ok()) return s;
-    for (const std::string& png : pngs) {
+    for (const std::string& figure : drawn) {
       std::error_code ec;
-      if (std::filesystem::file_size(dir_ + "/" + png, ec) == 0 || ec) {
-        return absl::InternalError(absl::StrCat("gnuplot did not draw ", dir_, "/", png));
+      if (std::filesystem::file_size(dir_ + "/" + figure, ec) == 0 || ec) {
+        return absl::InternalError(absl::StrCat("gnuplot did not draw ", dir_, "/", figure));
       }
-      files_.push_back(name_ + "/" + png);
+      files_.push_back(name_ + "/" + figure);
     }
     return absl::OkStatus();
   }
@@ -164,10 +184,13 @@ void AppendCsvRows(const std::string& experiment, const Variant& variant, const 
 
 // ------------------------------------------------------------ claims
 
+// The claims as a markdown table (n, mean difference, 95% CI, p, Holm p,
+// verdict); DecideClaims must have run.
 std::string ClaimsTable(const std::vector<ClaimResult>& claims);
-// The claim "a > b" on paired samples (PairedVerdict).
+// The claim "a > b" on paired samples (TestClaim, kind kPaper).
 ClaimResult Claim(std::string text, const std::vector<double>& a, const std::vector<double>& b);
-// "exact grad V vs the paper's form": whether it changes the outcome.
+// "exact grad V vs the paper's form": whether it changes the outcome
+// (TestClaim, kind kComparison).
 ClaimResult ExactVsPaper(const std::string& label, const std::vector<double>& exact,
                          const std::vector<double>& paper);
 

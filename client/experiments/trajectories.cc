@@ -70,13 +70,24 @@ absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
       "background: J(eta, tau))'\n",
       "set xlabel 'eta'\nset ylabel 'tau'\nset xrange [", Num(grid->etas.front()), ":",
       Num(grid->etas.back()), "]\nset yrange [", Num(grid->taus.front()), ":",
-      Num(grid->taus.back()), "]\nset palette rgb 33,13,10\nunset key\n");
+      Num(grid->taus.back()),
+      "]\nset palette rgb 33,13,10\n"
+      // The key names each path's start (its colour), below each panel, off
+      // the data.
+      "set key below horizontal samplen 2 title 'start (eta_0, tau_0):'\n");
+  // The start colours: purple, green, orange (distinct from the palette's
+  // red and from each other).
+  const char* kStartColours[] = {"#7b3294", "#008837", "#e66101"};
   for (size_t v = 0; v < variants.size(); ++v) {
     absl::StrAppend(&script, "set title '", variants[v].label, "'\n",
-                    "plot 'J.dat' using 1:2:3 with image, 'contours.dat' with lines lc rgb "
-                    "'#606060', for [s=0:2] '",
-                    name, "-path-", variants[v].method,
-                    ".dat' index s with linespoints pt 7 ps 0.6 lw 2 lc s+1\n");
+                    "plot 'J.dat' using 1:2:3 with image notitle, 'contours.dat' with lines lc rgb "
+                    "'#606060' notitle");
+    for (int s = 0; s < 3; ++s) {
+      absl::StrAppend(&script, ", '", name, "-path-", variants[v].method, ".dat' index ", s,
+                      " with linespoints pt 7 ps 0.6 lw 2 lc rgb '", kStartColours[s], "' title '(",
+                      kLqStarts[s], ", 1)'");
+    }
+    script += "\n";
   }
   script += "unset multiplot\n";
   if (absl::Status s = out.Plot(script, {png}); !s.ok()) return s;
@@ -99,6 +110,7 @@ absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
                                 final_j[3], final_j[1]));
   report.claims.push_back(
       Claim("PGPE_OB reaches higher J than PGPE within 20 iterations", final_j[1], final_j[0]));
+  DecideClaims(&report.claims);
   absl::StrAppend(&md, ClaimsTable(report.claims),
                   "\nThe paper's Fig. 1 shows one path per start; the figure shows run 0 of each "
                   "start, the table all runs (J from 100 fresh episodes at rho_20).\n\n![",
