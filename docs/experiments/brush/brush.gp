@@ -1,11 +1,15 @@
 set terminal pngcairo size 900,600 noenhanced font 'Sans,11'
 set output 'brush.png'
-set title 'Fig. 7: sumi-e brush strokes (our reconstruction) (mean of 20 runs, bars: standard error)'
+set title 'Fig. 7: sumi-e brush strokes (our reconstruction) (mean of 20 runs, shaded: mean ± 1 standard error)'
 set xlabel 'iteration'
 set ylabel 'test return'
-set key bottom right
+set key below horizontal
 set grid
-set style data yerrorlines
-plot 'brush-curves.dat' index 0 using 1:2:3 title 'PGPE_OB' lw 2 lc rgb '#1f77b4' pt 7 ps 0.5, \
-     'brush-curves.dat' index 1 using 1:2:3 title 'R-PGPE_OB' lw 2 lc rgb '#d62728' pt 7 ps 0.5, \
-     'brush-curves.dat' index 2 using 1:2:3 title 'R-PGPE_OB (exact grad V)' lw 2 lc rgb '#d62728' dt 2 pt 6
+set style fill transparent solid 0.18 noborder
+plot 'brush-curves.dat' index 0 using 1:($3-$4):($3+$4) with filledcurves lc rgb '#1f77b4' notitle, \
+     'brush-curves.dat' index 1 using 1:($3-$4):($3+$4) with filledcurves lc rgb '#d62728' notitle, \
+     'brush-curves.dat' index 2 using 1:($3-$4):($3+$4) with filledcurves lc rgb '#d62728' notitle, \
+     'brush-curves.dat' index 0 using 1:3 with lines title 'PGPE_OB' lw 2 lc rgb '#1f77b4', \
+     'brush-curves.dat' index 1 using 1:3 with lines title 'R-PGPE_OB' lw 2 lc rgb '#d62728', \
+     'brush-curves.dat' index 2 using 1:3 with lines title 'R-PGPE_OB (exact grad V)' lw 2 lc rgb '#d62728' dt 2
+unset output
