@@ -137,9 +137,9 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
   ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
 
   constexpr int kRuns = 2;
-  const CommandResult remote =
-      RunCommand({BinDir() + "/rpgpe", "experiment", "all", "--runs", std::to_string(kRuns),
-                  "--out", dir + "/remote", "--coordinator", cluster.address()});
+  const CommandResult remote = RunCommand(
+      {BinDir() + "/rpgpe", "experiment", "all", "--runs", std::to_string(kRuns), "--out",
+       dir + "/remote", "--coordinator", cluster.address(), "--figure-format", "svg,pdf"});
   ASSERT_EQ(remote.exit_code, 0) << remote.err;
   EXPECT_THAT(remote.err, HasSubstr("jobs done"));  // progress was shown
 
@@ -173,22 +173,55 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
       EXPECT_THAT(bytes, StartsWith("\x89PNG\r\n\x1a\n")) << png;
       EXPECT_GT(bytes.size(), 5000u) << png;  // a drawn figure, not an empty canvas
       EXPECT_THAT(summary, HasSubstr(e.name + "/" + png));
+      // The gnuplot figures (not brush's own renderings) also as SVG and PDF.
+      if (png.rfind("brush-", 0) == 0) continue;
+      const std::string stem = dir + "/remote/" + e.name + "/" + png.substr(0, png.size() - 4);
+      const std::string svg = ReadFile(stem + ".svg");
+      EXPECT_THAT(svg, StartsWith("<?xml")) << png;
+      EXPECT_THAT(svg, HasSubstr("<svg")) << png;
+      EXPECT_GT(svg.size(), 5000u) << png;
+      const std::string pdf = ReadFile(stem + ".pdf");
+      EXPECT_THAT(pdf, StartsWith("%PDF-")) << png;
+      EXPECT_GT(pdf.size(), 5000u) << png;
     }
     for (const std::string& row : e.summary_rows) EXPECT_THAT(summary, HasSubstr(row));
   }
-  // Every claim row carries a verdict.
-  int claims = 0;
+  // Every claim row carries n, mean, CI, p, Holm p and a verdict: "too
+  // few runs" below 5 pairs (every experiment here but trajectories, which
+  // pools 3 starts x 2 runs = 6 pairs), a verdict at the Holm level above.
+  int claims = 0, too_few = 0;
   for (const std::string& line : Lines(summary)) {
-    if (line.find("paired runs)") == std::string::npos) continue;
+    if (line.find("] | ") == std::string::npos) continue;  // the CI column ends a claim row
     ++claims;
-    EXPECT_TRUE(line.find("| reproduced |") != std::string::npos ||
-                line.find("| not reproduced") != std::string::npos ||
-                line.find("| inconclusive") != std::string::npos ||
-                line.find("| no detectable change") != std::string::npos ||
-                line.find("| exact form is") != std::string::npos)
-        << line;
+    std::vector<std::string> cells;
+    std::stringstream row(line);
+    std::string cell;
+    while (std::getline(row, cell, '|')) cells.push_back(cell);
+    // "", claim, n, mean, CI, p, Holm p, verdict
+    ASSERT_EQ(cells.size(), 8u) << line;
+    const int n = std::stoi(cells[2]);
+    const std::string verdict = cells[7].substr(1, cells[7].size() - 2);
+    if (n < 5) {
+      ++too_few;
+      EXPECT_EQ(verdict, "too few runs (n = " + std::to_string(n) + " < 5)") << line;
+      EXPECT_EQ(cells[6], " n/a ") << line;  // no Holm p without a verdict
+    } else {
+      EXPECT_EQ(n, 6) << line;
+      EXPECT_TRUE(verdict == "reproduced" || verdict == "not reproduced" || verdict == "opposite")
+          << line;
+      EXPECT_GE(std::stod(cells[6]), std::stod(cells[5])) << line;  // Holm p >= p
+    }
   }
   EXPECT_EQ(claims, 3 + 12 + 7 + 7 + 2);  // trajectories, one-step, lq, mountain car, brush
+  EXPECT_EQ(too_few, 12 + 7 + 7 + 2);
+  // The same claims on stdout, one line each with the interval and both p.
+  int printed = 0;
+  for (const std::string& line : Lines(remote.out)) {
+    if (line.find("95% CI [") != std::string::npos && line.find("Holm p = ") != std::string::npos) {
+      ++printed;
+    }
+  }
+  EXPECT_EQ(printed, claims);
 
   // In-process, the same seeds give the same data, byte for byte.
   const CommandResult local =
@@ -204,6 +237,44 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
   }
 }
 
+TEST(ExperimentCommand, FiveRunsGiveHolmVerdictsAndTheXAxisChoosesTheCurvesColumn) {
+  const std::string dir = MakeTempDir("rpgpe-exp-axis");
+  const CommandResult episodes =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "lq", "--runs", "5", "--local", "--no-plot",
+                  "--out", dir + "/episodes", "--x-axis", "episodes"});
+  ASSERT_EQ(episodes.exit_code, 0) << episodes.err;
+  // Every claim has a verdict at n = 5, and Holm p >= p on each line.
+  int verdicts = 0;
+  for (const std::string& line : Lines(episodes.out)) {
+    if (line.find("n = 5)") == std::string::npos) continue;
+    ++verdicts;
+    EXPECT_THAT(line, ::testing::Not(HasSubstr("too few runs"))) << line;
+  }
+  EXPECT_EQ(verdicts, 7);
+  // Columns: iteration, episodes (k N, N = 2), mean, se, n; the script plots
+  // column 2.
+  const std::vector<std::string> dat = Lines(ReadFile(dir + "/episodes/lq/lq-curves.dat"));
+  ASSERT_GT(dat.size(), 4u);
+  EXPECT_EQ(dat[1], "# iteration episodes mean se n");
+  EXPECT_THAT(dat[2], StartsWith("0 0 "));
+  EXPECT_THAT(dat[3], StartsWith("1 2 "));
+  const std::string script = ReadFile(dir + "/episodes/lq/lq.gp");
+  EXPECT_THAT(script, HasSubstr("using 2:3 with lines"));
+  EXPECT_THAT(script, HasSubstr("using 2:($3-$4):($3+$4) with filledcurves"));
+  EXPECT_THAT(script, HasSubstr("training episodes"));
+  // Seconds: a sixth column (only with this axis), plotted.
+  const CommandResult seconds =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "lq", "--runs", "5", "--local", "--no-plot",
+                  "--out", dir + "/seconds", "--x-axis", "seconds"});
+  ASSERT_EQ(seconds.exit_code, 0) << seconds.err;
+  EXPECT_EQ(Lines(ReadFile(dir + "/seconds/lq/lq-curves.dat"))[1],
+            "# iteration episodes mean se n seconds");
+  EXPECT_THAT(ReadFile(dir + "/seconds/lq/lq.gp"), HasSubstr("using 6:3 with lines"));
+  EXPECT_THAT(Lines(ReadFile(dir + "/seconds/lq/lq-curves.csv"))[0], HasSubstr(",seconds_mean"));
+  // The claims do not depend on the axis.
+  EXPECT_EQ(seconds.out, episodes.out);
+}
+
 TEST(ExperimentCommand, BadNamesAndFlagsExitTwoNamingThem) {
   const CommandResult unknown = RunCommand({BinDir() + "/rpgpe", "experiment", "fig9", "--local",
                                             "--out", MakeTempDir("rpgpe-exp-bad")});
@@ -214,6 +285,14 @@ TEST(ExperimentCommand, BadNamesAndFlagsExitTwoNamingThem) {
       RunCommand({BinDir() + "/rpgpe", "experiment", "lq", "--local", "--runs", "0"});
   EXPECT_EQ(runs.exit_code, 2);
   EXPECT_THAT(runs.err, HasSubstr("--runs"));
+  const CommandResult axis =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "lq", "--local", "--x-axis", "minutes"});
+  EXPECT_EQ(axis.exit_code, 2);
+  EXPECT_THAT(axis.err, HasSubstr("--x-axis"));
+  const CommandResult format = RunCommand(
+      {BinDir() + "/rpgpe", "experiment", "lq", "--local", "--figure-format", "png,gif"});
+  EXPECT_EQ(format.exit_code, 2);
+  EXPECT_THAT(format.err, HasSubstr("--figure-format"));
   const CommandResult both = RunCommand(
       {BinDir() + "/rpgpe", "experiment", "lq", "--local", "--coordinator", "127.0.0.1:1"});
   EXPECT_EQ(both.exit_code, 2);
