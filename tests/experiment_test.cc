@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "common/statistics.h"
 #include "tests/support/process.h"
 
 namespace rpgpe {
@@ -38,15 +39,76 @@ TEST(Summarize, MeanAndStandardErrorOfTheMean) {
   EXPECT_EQ(Summarize({}).n, 0);
 }
 
-TEST(PairedVerdict, TwoStandardErrorsDecide) {
-  // Differences {1, 3}: mean 2, se 1 -> exactly 2 se is not beyond it.
-  EXPECT_THAT(PairedVerdict({1, 3}, {0, 0}), StartsWith("inconclusive"));
-  // {2, 2.2, 1.8}: mean 2, se 0.1155 -> reproduced; mirrored -> opposite.
-  EXPECT_EQ(PairedVerdict({2, 2.2, 1.8}, {0, 0, 0}), "reproduced");
-  EXPECT_EQ(PairedVerdict({0, 0, 0}, {2, 2.2, 1.8}), "not reproduced (the opposite holds)");
-  EXPECT_EQ(PairedVerdict({1, 1}, {1, 1}), "not reproduced (no difference)");
-  EXPECT_EQ(PairedVerdict({2, 3}, {1, 2}), "reproduced");  // constant positive difference
-  EXPECT_THAT(PairedVerdict({1}, {0}), StartsWith("inconclusive"));
+// d = (0.12, 1.12, 2.12, 3.12, 4.12): mean 2.12, sd sqrt(2.5), se sqrt(0.5),
+// t = 2.12 / sqrt(0.5) = 2.998, df = 4: p = 0.0400 alone (below 5%), 0.0800
+// after Holm with a second such claim (above).
+const std::vector<double> kAlmost = {0.12, 1.12, 2.12, 3.12, 4.12};
+const std::vector<double> kZeros5 = {0, 0, 0, 0, 0};
+
+TEST(DecideClaims, FewerThanFiveRunsGiveNoVerdictWhateverTheDifference) {
+  // The issue's case: a large mean at n = 2 is "too few runs", not reproduced.
+  std::vector<ClaimResult> claims = {
+      TestClaim("a > b", {1.185, 1.023}, {1.0, 0.838}),
+      TestClaim("c > d", {5, 6}, {0, 1}),  // constant difference
+      TestClaim("e > f", {1}, {0}),
+      TestClaim("g vs h", {1, 2, 3, 4}, {0, 0, 0, 0}, ClaimKind::kComparison)};
+  DecideClaims(&claims);
+  EXPECT_EQ(claims[0].verdict, "too few runs (n = 2 < 5)");
+  EXPECT_EQ(claims[1].verdict, "too few runs (n = 2 < 5)");
+  EXPECT_EQ(claims[2].verdict, "too few runs (n = 1 < 5)");
+  EXPECT_EQ(claims[3].verdict, "too few runs (n = 4 < 5)");
+  for (const ClaimResult& c : claims) EXPECT_TRUE(std::isnan(c.p_holm)) << c.claim;
+  // n = 2: one degree of freedom, the interval is mean -+ 12.706 se.
+  EXPECT_NEAR(claims[0].mean, 0.185, 1e-12);
+  EXPECT_NEAR(claims[0].ci_high - claims[0].mean, 12.706204736 * claims[0].se, 1e-9);
+  EXPECT_TRUE(std::isnan(claims[2].p));  // no test at n = 1
+  EXPECT_THAT(claims[0].Measured(), HasSubstr("95% CI ["));
+  EXPECT_THAT(claims[0].Measured(), HasSubstr("Holm p = n/a"));
+  EXPECT_THAT(claims[0].Measured(), HasSubstr("n = 2"));
+}
+
+TEST(DecideClaims, ReproducedOppositeAndNotReproducedAtTheFivePercentLevel) {
+  std::vector<double> negative(kAlmost.size());
+  for (size_t i = 0; i < kAlmost.size(); ++i) negative[i] = -kAlmost[i];
+  std::vector<ClaimResult> alone = {TestClaim("a > b", kAlmost, kZeros5)};
+  DecideClaims(&alone);
+  EXPECT_NEAR(alone[0].p, StudentTTwoSidedP(2.12 / std::sqrt(0.5), 4), 1e-15);
+  EXPECT_LT(alone[0].p, 0.05);
+  EXPECT_GT(alone[0].p, 0.025);
+  EXPECT_EQ(alone[0].p_holm, alone[0].p);  // a family of one is not adjusted
+  EXPECT_EQ(alone[0].verdict, "reproduced");
+  std::vector<ClaimResult> mirrored = {TestClaim("a > b", negative, kZeros5)};
+  DecideClaims(&mirrored);
+  EXPECT_EQ(mirrored[0].verdict, "opposite");
+  std::vector<ClaimResult> flat = {TestClaim("a > b", {1, 2, 3, 4, 5}, {2, 1, 4, 3, 5})};
+  DecideClaims(&flat);  // mean 0
+  EXPECT_EQ(flat[0].verdict, "not reproduced");
+  EXPECT_EQ(flat[0].p, 1.0);
+}
+
+TEST(DecideClaims, HolmAdjustsTheClaimsOfOneExperimentTogether) {
+  // Two claims each at p = 0.040: alone each is reproduced, together the
+  // smaller is compared with 0.05 / 2 and neither is (adjusted 0.080).
+  std::vector<ClaimResult> two = {TestClaim("a > b", kAlmost, kZeros5),
+                                  TestClaim("c vs d", kAlmost, kZeros5, ClaimKind::kComparison)};
+  DecideClaims(&two);
+  EXPECT_DOUBLE_EQ(two[0].p_holm, 2 * two[0].p);
+  EXPECT_DOUBLE_EQ(two[1].p_holm, 2 * two[1].p);
+  EXPECT_EQ(two[0].verdict, "not reproduced");
+  EXPECT_EQ(two[1].verdict, "no detectable change");
+  // Two very clear claims beside it (p ~ 1e-9, tied): they take Holm's
+  // first two steps (times 3 and 2, the running maximum 3 p), and the claim
+  // at 0.040 comes last, multiplied by 1: reproduced.
+  std::vector<ClaimResult> three = {TestClaim("clear", {10, 10.1, 9.9, 10.05, 9.95}, kZeros5),
+                                    TestClaim("a > b", kAlmost, kZeros5),
+                                    TestClaim("exact vs paper", {-10, -10.1, -9.9, -10.05, -9.95},
+                                              kZeros5, ClaimKind::kComparison)};
+  DecideClaims(&three);
+  EXPECT_EQ(three[0].verdict, "reproduced");
+  EXPECT_DOUBLE_EQ(three[0].p_holm, 3 * three[0].p);
+  EXPECT_EQ(three[2].verdict, "exact form is worse");
+  EXPECT_DOUBLE_EQ(three[1].p_holm, three[1].p);  // last step: multiplied by 1
+  EXPECT_EQ(three[1].verdict, "reproduced");
 }
 
 using ::rpgpe::testing::ReadFile;
@@ -75,9 +137,9 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
   ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
 
   constexpr int kRuns = 2;
-  const CommandResult remote =
-      RunCommand({BinDir() + "/rpgpe", "experiment", "all", "--runs", std::to_string(kRuns),
-                  "--out", dir + "/remote", "--coordinator", cluster.address()});
+  const CommandResult remote = RunCommand(
+      {BinDir() + "/rpgpe", "experiment", "all", "--runs", std::to_string(kRuns), "--out",
+       dir + "/remote", "--coordinator", cluster.address(), "--figure-format", "svg,pdf"});
   ASSERT_EQ(remote.exit_code, 0) << remote.err;
   EXPECT_THAT(remote.err, HasSubstr("jobs done"));  // progress was shown
 
@@ -111,22 +173,55 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
       EXPECT_THAT(bytes, StartsWith("\x89PNG\r\n\x1a\n")) << png;
       EXPECT_GT(bytes.size(), 5000u) << png;  // a drawn figure, not an empty canvas
       EXPECT_THAT(summary, HasSubstr(e.name + "/" + png));
+      // The gnuplot figures (not brush's own renderings) also as SVG and PDF.
+      if (png.rfind("brush-", 0) == 0) continue;
+      const std::string stem = dir + "/remote/" + e.name + "/" + png.substr(0, png.size() - 4);
+      const std::string svg = ReadFile(stem + ".svg");
+      EXPECT_THAT(svg, StartsWith("<?xml")) << png;
+      EXPECT_THAT(svg, HasSubstr("<svg")) << png;
+      EXPECT_GT(svg.size(), 5000u) << png;
+      const std::string pdf = ReadFile(stem + ".pdf");
+      EXPECT_THAT(pdf, StartsWith("%PDF-")) << png;
+      EXPECT_GT(pdf.size(), 5000u) << png;
     }
     for (const std::string& row : e.summary_rows) EXPECT_THAT(summary, HasSubstr(row));
   }
-  // Every claim row carries a verdict.
-  int claims = 0;
+  // Every claim row carries n, mean, CI, p, Holm p and a verdict: "too
+  // few runs" below 5 pairs (every experiment here but trajectories, which
+  // pools 3 starts x 2 runs = 6 pairs), a verdict at the Holm level above.
+  int claims = 0, too_few = 0;
   for (const std::string& line : Lines(summary)) {
-    if (line.find("paired runs)") == std::string::npos) continue;
+    if (line.find("] | ") == std::string::npos) continue;  // the CI column ends a claim row
     ++claims;
-    EXPECT_TRUE(line.find("| reproduced |") != std::string::npos ||
-                line.find("| not reproduced") != std::string::npos ||
-                line.find("| inconclusive") != std::string::npos ||
-                line.find("| no detectable change") != std::string::npos ||
-                line.find("| exact form is") != std::string::npos)
-        << line;
+    std::vector<std::string> cells;
+    std::stringstream row(line);
+    std::string cell;
+    while (std::getline(row, cell, '|')) cells.push_back(cell);
+    // "", claim, n, mean, CI, p, Holm p, verdict
+    ASSERT_EQ(cells.size(), 8u) << line;
+    const int n = std::stoi(cells[2]);
+    const std::string verdict = cells[7].substr(1, cells[7].size() - 2);
+    if (n < 5) {
+      ++too_few;
+      EXPECT_EQ(verdict, "too few runs (n = " + std::to_string(n) + " < 5)") << line;
+      EXPECT_EQ(cells[6], " n/a ") << line;  // no Holm p without a verdict
+    } else {
+      EXPECT_EQ(n, 6) << line;
+      EXPECT_TRUE(verdict == "reproduced" || verdict == "not reproduced" || verdict == "opposite")
+          << line;
+      EXPECT_GE(std::stod(cells[6]), std::stod(cells[5])) << line;  // Holm p >= p
+    }
   }
   EXPECT_EQ(claims, 3 + 12 + 7 + 7 + 2);  // trajectories, one-step, lq, mountain car, brush
+  EXPECT_EQ(too_few, 12 + 7 + 7 + 2);
+  // The same claims on stdout, one line each with the interval and both p.
+  int printed = 0;
+  for (const std::string& line : Lines(remote.out)) {
+    if (line.find("95% CI [") != std::string::npos && line.find("Holm p = ") != std::string::npos) {
+      ++printed;
+    }
+  }
+  EXPECT_EQ(printed, claims);
 
   // In-process, the same seeds give the same data, byte for byte.
   const CommandResult local =
@@ -142,6 +237,44 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
   }
 }
 
+TEST(ExperimentCommand, FiveRunsGiveHolmVerdictsAndTheXAxisChoosesTheCurvesColumn) {
+  const std::string dir = MakeTempDir("rpgpe-exp-axis");
+  const CommandResult episodes =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "lq", "--runs", "5", "--local", "--no-plot",
+                  "--out", dir + "/episodes", "--x-axis", "episodes"});
+  ASSERT_EQ(episodes.exit_code, 0) << episodes.err;
+  // Every claim has a verdict at n = 5, and Holm p >= p on each line.
+  int verdicts = 0;
+  for (const std::string& line : Lines(episodes.out)) {
+    if (line.find("n = 5)") == std::string::npos) continue;
+    ++verdicts;
+    EXPECT_THAT(line, ::testing::Not(HasSubstr("too few runs"))) << line;
+  }
+  EXPECT_EQ(verdicts, 7);
+  // Columns: iteration, episodes (k N, N = 2), mean, se, n; the script plots
+  // column 2.
+  const std::vector<std::string> dat = Lines(ReadFile(dir + "/episodes/lq/lq-curves.dat"));
+  ASSERT_GT(dat.size(), 4u);
+  EXPECT_EQ(dat[1], "# iteration episodes mean se n");
+  EXPECT_THAT(dat[2], StartsWith("0 0 "));
+  EXPECT_THAT(dat[3], StartsWith("1 2 "));
+  const std::string script = ReadFile(dir + "/episodes/lq/lq.gp");
+  EXPECT_THAT(script, HasSubstr("using 2:3 with lines"));
+  EXPECT_THAT(script, HasSubstr("using 2:($3-$4):($3+$4) with filledcurves"));
+  EXPECT_THAT(script, HasSubstr("training episodes"));
+  // Seconds: a sixth column (only with this axis), plotted.
+  const CommandResult seconds =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "lq", "--runs", "5", "--local", "--no-plot",
+                  "--out", dir + "/seconds", "--x-axis", "seconds"});
+  ASSERT_EQ(seconds.exit_code, 0) << seconds.err;
+  EXPECT_EQ(Lines(ReadFile(dir + "/seconds/lq/lq-curves.dat"))[1],
+            "# iteration episodes mean se n seconds");
+  EXPECT_THAT(ReadFile(dir + "/seconds/lq/lq.gp"), HasSubstr("using 6:3 with lines"));
+  EXPECT_THAT(Lines(ReadFile(dir + "/seconds/lq/lq-curves.csv"))[0], HasSubstr(",seconds_mean"));
+  // The claims do not depend on the axis.
+  EXPECT_EQ(seconds.out, episodes.out);
+}
+
 TEST(ExperimentCommand, BadNamesAndFlagsExitTwoNamingThem) {
   const CommandResult unknown = RunCommand({BinDir() + "/rpgpe", "experiment", "fig9", "--local",
                                             "--out", MakeTempDir("rpgpe-exp-bad")});
@@ -152,6 +285,14 @@ TEST(ExperimentCommand, BadNamesAndFlagsExitTwoNamingThem) {
       RunCommand({BinDir() + "/rpgpe", "experiment", "lq", "--local", "--runs", "0"});
   EXPECT_EQ(runs.exit_code, 2);
   EXPECT_THAT(runs.err, HasSubstr("--runs"));
+  const CommandResult axis =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "lq", "--local", "--x-axis", "minutes"});
+  EXPECT_EQ(axis.exit_code, 2);
+  EXPECT_THAT(axis.err, HasSubstr("--x-axis"));
+  const CommandResult format = RunCommand(
+      {BinDir() + "/rpgpe", "experiment", "lq", "--local", "--figure-format", "png,gif"});
+  EXPECT_EQ(format.exit_code, 2);
+  EXPECT_THAT(format.err, HasSubstr("--figure-format"));
   const CommandResult both = RunCommand(
       {BinDir() + "/rpgpe", "experiment", "lq", "--local", "--coordinator", "127.0.0.1:1"});
   EXPECT_EQ(both.exit_code, 2);
