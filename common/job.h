@@ -66,6 +66,9 @@ struct JobSummary {
   std::string env;
   std::string method;
   std::optional<double> mean_return;  // of the latest iteration; unset before the first
+  // The final test return of a succeeded job (when measured), else that of
+  // the latest test iteration the coordinator holds; unset when none.
+  std::optional<double> test_return;
   std::string error;
 };
 

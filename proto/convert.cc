@@ -445,6 +445,7 @@ v1::JobSummary JobSummaryToProto(const JobSummary& s) {
   p.set_env(s.env);
   p.set_method(s.method);
   if (s.mean_return.has_value()) p.set_mean_return(*s.mean_return);
+  if (s.test_return.has_value()) p.set_test_return(*s.test_return);
   p.set_error(s.error);
   return p;
 }
@@ -461,6 +462,7 @@ absl::StatusOr<JobSummary> JobSummaryFromProto(const v1::JobSummary& p) {
   s.env = p.env();
   s.method = p.method();
   if (p.has_mean_return()) s.mean_return = p.mean_return();
+  if (p.has_test_return()) s.test_return = p.test_return();
   s.error = p.error();
   return s;
 }

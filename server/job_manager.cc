@@ -886,6 +886,18 @@ absl::StatusOr<std::vector<JobSummary>> JobManager::ListJobs() {
     auto it = live_.find(stored.id);
     const Job job = it != live_.end() ? ToJobLocked(*it->second) : ToJob(stored);
     JobSummary s;
+    // The final test return once succeeded (when measured), else the latest
+    // test iteration among the records held in memory (or the stored latest).
+    if (job.result.has_value() && job.spec.test_episodes > 0) {
+      s.test_return = job.result->test_return;
+    } else if (it != live_.end()) {
+      const auto& ring = it->second->ring;
+      for (auto r = ring.rbegin(); r != ring.rend() && !s.test_return.has_value(); ++r) {
+        s.test_return = (*r)->test_return;
+      }
+    } else if (job.latest.has_value()) {
+      s.test_return = job.latest->test_return;
+    }
     s.id = job.id;
     s.name = job.name;
     s.state = job.state;

@@ -563,7 +563,8 @@ TEST(Convert, JobRoundTripsWithTheLatestRecordWithoutItsVectors) {
 }
 
 TEST(Convert, JobSummaryRoundTrips) {
-  JobSummary s{"j-3", "three", JobState::kFailed, 4, 50, "brush", "pgpe-ob", -1.5, "diverged"};
+  JobSummary s{"j-3", "three", JobState::kFailed, 4, 50, "brush", "pgpe-ob",
+               -1.5,  -2.25,   "diverged"};
   absl::StatusOr<JobSummary> back = JobSummaryFromProto(JobSummaryToProto(s));
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(back->id, s.id);
@@ -574,11 +575,14 @@ TEST(Convert, JobSummaryRoundTrips) {
   EXPECT_EQ(back->env, s.env);
   EXPECT_EQ(back->method, s.method);
   EXPECT_EQ(back->mean_return, s.mean_return);
+  EXPECT_EQ(back->test_return, s.test_return);
   EXPECT_EQ(back->error, s.error);
   s.mean_return.reset();  // not started: no mean return, not 0
+  s.test_return.reset();
   back = JobSummaryFromProto(JobSummaryToProto(s));
   ASSERT_TRUE(back.ok());
   EXPECT_FALSE(back->mean_return.has_value());
+  EXPECT_FALSE(back->test_return.has_value());
 }
 
 TEST(Convert, JobEventsRoundTrip) {
