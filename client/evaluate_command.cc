@@ -24,7 +24,9 @@ struct EvaluateOptions {
     theta_option =
         app->add_option("--theta", theta, "policy parameters (d entries)")->type_name("V1,V2,...");
     app->add_option("--episodes", episodes, "number of episodes (default 100)")->type_name("E");
-    app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+    app->add_option("--output", output,
+                    OutputFormatHelp({OutputFormat::kText, OutputFormat::kJson}))
+        ->type_name("FORMAT");
   }
 
   JobFlags problem;

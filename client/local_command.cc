@@ -27,7 +27,9 @@ struct LocalOptions {
                     "threads that compute the gradient estimate (default 0: one per hardware "
                     "thread; the history does not depend on it)")
         ->type_name("K");
-    app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+    app->add_option("--output", output,
+                    OutputFormatHelp({OutputFormat::kText, OutputFormat::kJson}))
+        ->type_name("FORMAT");
     app->add_option("--plugin", plugins,
                     "environment plugin PATH.so to load (repeatable); runs in this process")
         ->type_name("PATH")
@@ -116,7 +118,7 @@ int RunLocal(const LocalOptions& options) {
   if (!result.ok()) return ReportError(result.status(), kExitFailure);
 
   if (*format == OutputFormat::kJson) {
-    std::cout << ResultToJson(*result).dump() << std::endl;
+    std::cout << ResultToJson(*result, spec->test_episodes > 0).dump() << std::endl;
   } else {
     std::cout << FormatResultText(*result, spec->test_episodes) << std::endl;
   }
@@ -127,6 +129,10 @@ int RunLocal(const LocalOptions& options) {
 
 void RegisterLocalCommand(CLI::App& app) {
   CLI::App* sub = app.add_subcommand("local", "Train a job in this process");
+  sub->footer(absl::StrCat(kIterationColumnsHelp,
+                           "--output json prints one {\"type\": \"iteration\", ...} line per "
+                           "iteration, then one {\"type\": \"result\", ...} line "
+                           "(docs/cli-output.md).\n"));
   auto options = std::make_shared<LocalOptions>(sub);
   SetRunCallback(sub, [options]() { return RunLocal(*options); });
 }

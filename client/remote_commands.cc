@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <deque>
 #include <iostream>
 #include <limits>
 #include <memory>
@@ -31,12 +32,19 @@
 namespace rpgpe {
 namespace {
 
-// Flags of every coordinator command: the connection and --output.
+const std::vector<OutputFormat> kTextJson = {OutputFormat::kText, OutputFormat::kJson};
+const std::vector<OutputFormat> kTextJsonCsv = {OutputFormat::kText, OutputFormat::kJson,
+                                                OutputFormat::kCsv};
+
+// Flags of every coordinator command: the connection and --output (one of
+// `formats`, the first the default).
 struct RemoteFlags {
-  explicit RemoteFlags(CLI::App* app) : connection(app) {
-    app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+  explicit RemoteFlags(CLI::App* app, std::vector<OutputFormat> formats = kTextJson)
+      : connection(app), formats(std::move(formats)) {
+    app->add_option("--output", output, OutputFormatHelp(this->formats))->type_name("FORMAT");
   }
   ConnectionFlags connection;
+  std::vector<OutputFormat> formats;
   std::string output = "text";
 };
 
@@ -44,7 +52,7 @@ struct RemoteFlags {
 // setup error (bad --output or transport flags) with exit code 2.
 int WithClient(const RemoteFlags& flags,
                const std::function<int(CoordinatorClient&, OutputFormat)>& body) {
-  absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", flags.output);
+  absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", flags.output, flags.formats);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
       CoordinatorClient::Connect(flags.connection);
@@ -88,7 +96,8 @@ int RunSubmit(const SubmitOptions& options) {
 // ------------------------------------------------------------------ job-id commands
 
 struct JobIdOptions {
-  explicit JobIdOptions(CLI::App* app) : remote(app) {
+  explicit JobIdOptions(CLI::App* app, std::vector<OutputFormat> formats = kTextJson)
+      : remote(app, std::move(formats)) {
     app->add_option("id", id, "job id (from `rpgpe submit` or `rpgpe list`)")->required();
   }
   RemoteFlags remote;
@@ -121,7 +130,7 @@ int RunStatus(const JobIdOptions& options) {
     absl::StatusOr<Job> job = client.GetJob(options.id);
     if (!job.ok()) return Fail(job.status());
     if (format == OutputFormat::kJson) {
-      std::cout << ToJson(JobToProto(*job)) << std::endl;
+      std::cout << JobToJson(*job).dump() << std::endl;
     } else {
       PrintStatusText(*job);
     }
@@ -153,17 +162,107 @@ struct WatchOptions {
   std::optional<int64_t> tail;
 };
 
+std::string StatusHelp() {
+  return absl::StrCat(
+      "`rpgpe status` prints the job's state, iteration i/K, the spec's environment, method, N, "
+      "horizon T and seed, the latest iteration's line (columns below), the current lambda and "
+      "the distribution (eta, tau: the first 6 entries) the next iteration samples from, the "
+      "final test return once succeeded, and why it waits or failed.\n",
+      kIterationColumnsHelp);
+}
+
+std::string WatchHelp() {
+  return absl::StrCat(
+      "Each iteration line (columns below) is followed by [done/K] and the progress:\n"
+      "  elapsed     since the job was submitted (the coordinator's clock against this one's)\n"
+      "  it/s        iterations per second, rollouts/s the training and test rollouts per\n"
+      "              second, both over the last (up to 20) iterations that finished while\n"
+      "              watching, from their arrival times ('-' until two have arrived)\n"
+      "  ETA         the iterations left at that rate (the final test episodes not counted)\n"
+      "By default the watch starts at the latest iteration; --from 0 replays the whole\n"
+      "history, --tail K the last K records. --output json prints the iteration lines of\n"
+      "`rpgpe history` and {\"type\": \"state\", ...} lines (then the {\"type\": \"result\"}\n"
+      "line when the job succeeded), without the progress (docs/cli-output.md).\n",
+      kIterationColumnsHelp);
+}
+
+// "42s", "3m07s", "2h05m".
+std::string FormatDuration(double seconds) {
+  if (!(seconds >= 0)) seconds = 0;
+  const int64_t s = static_cast<int64_t>(seconds + 0.5);
+  if (s < 60) return absl::StrFormat("%ds", s);
+  if (s < 3600) return absl::StrFormat("%dm%02ds", s / 60, s % 60);
+  return absl::StrFormat("%dh%02dm", s / 3600, (s / 60) % 60);
+}
+
+// The progress of `rpgpe watch`: rates from the arrival times of the
+// iterations that finished while watching (replayed records, those done
+// before the watch started, arrive at once and are not counted).
+class WatchProgress {
+ public:
+  // The job as the first event carries it.
+  void Start(const Job& job) {
+    started_ = true;
+    first_live_ = job.iteration;
+    created_unix_ms_ = job.created_unix_ms;
+    samples_ = job.spec.samples;
+    test_episodes_ = job.spec.test_episodes;
+  }
+  bool started() const { return started_; }
+
+  // Records an arrival; returns "  elapsed ...  it/s ...  rollouts/s ...  ETA ...".
+  std::string Arrived(const IterationRecord& record, int64_t iterations) {
+    const auto now = std::chrono::steady_clock::now();
+    if (record.iteration >= first_live_) {
+      const int64_t rollouts = samples_ + (record.test_return.has_value() ? test_episodes_ : 0);
+      window_.push_back({now, rollouts});
+      if (window_.size() > kWindow) window_.pop_front();
+    }
+    std::string out = absl::StrCat(
+        "  elapsed ",
+        FormatDuration(static_cast<double>(absl::ToUnixMillis(absl::Now()) - created_unix_ms_) /
+                       1000.0));
+    const double span =
+        window_.size() >= 2
+            ? std::chrono::duration<double>(window_.back().time - window_.front().time).count()
+            : 0.0;
+    if (span <= 0) return absl::StrCat(out, "  it/s -  rollouts/s -  ETA -");
+    int64_t rollouts = 0;
+    for (size_t i = 1; i < window_.size(); ++i) rollouts += window_[i].rollouts;
+    const double per_second = static_cast<double>(window_.size() - 1) / span;
+    const int64_t left = std::max<int64_t>(0, iterations - (record.iteration + 1));
+    return absl::StrCat(out,
+                        absl::StrFormat("  it/s %.3g  rollouts/s %.3g  ETA ", per_second,
+                                        static_cast<double>(rollouts) / span),
+                        FormatDuration(static_cast<double>(left) / per_second));
+  }
+
+ private:
+  static constexpr size_t kWindow = 20;
+  struct Arrival {
+    std::chrono::steady_clock::time_point time;
+    int64_t rollouts;
+  };
+  bool started_ = false;
+  int64_t first_live_ = 0;
+  int64_t created_unix_ms_ = 0;
+  int64_t samples_ = 0;
+  int64_t test_episodes_ = 0;
+  std::deque<Arrival> window_;
+};
+
 int RunWatch(const WatchOptions& options) {
   const std::string& id = options.job.id;
   return WithClient(options.job.remote, [&](CoordinatorClient& client, OutputFormat format) {
-    // The first call starts where the user asked; a reconnection resumes
-    // after the last record shown.
+    // The first call starts where the user asked (by default the latest
+    // record); a reconnection resumes after the last record shown.
     int64_t next = options.from_iteration.value_or(0);
     std::optional<int64_t> tail;
     if (!options.from_iteration.has_value()) tail = options.tail.value_or(1);
     std::optional<JobState> state;
     std::string error;
-    int64_t iterations = 0;  // of the spec: whole-job events carry it
+    std::optional<int64_t> iterations;  // of the spec: whole-job events carry it
+    WatchProgress progress;
     auto unavailable_since = std::chrono::steady_clock::time_point::max();
     while (true) {
       absl::Status status =
@@ -171,19 +270,32 @@ int RunWatch(const WatchOptions& options) {
             unavailable_since = std::chrono::steady_clock::time_point::max();
             tail.reset();
             error = event.job.error;
-            if (!event.job_is_summary) iterations = event.job.spec.iterations;
+            if (!event.job_is_summary) {
+              iterations = event.job.spec.iterations;
+              if (!progress.started()) progress.Start(event.job);
+            }
             if (event.record.has_value()) {
               next = event.record->iteration + 1;
               if (format == OutputFormat::kJson) {
                 std::cout << RecordToJson(*event.record, /*include_timing=*/true).dump()
                           << std::endl;
               } else {
+                const int64_t total = iterations.value_or(0);
                 std::cout << FormatIterationText(*event.record)
-                          << absl::StrFormat("  [%d/%d]", next, iterations) << std::endl;
+                          << absl::StrFormat("  [%d/%d]", next, total)
+                          << progress.Arrived(*event.record, total) << std::endl;
               }
             } else if (event.state.has_value()) {
               state = event.state;
-              if (format == OutputFormat::kText) {
+              if (format == OutputFormat::kJson) {
+                std::cout << StateEventToJson(event, iterations).dump() << std::endl;
+                if (*state == JobState::kSucceeded && event.job.result.has_value()) {
+                  // A state change carries the whole job (spec included).
+                  std::cout
+                      << ResultToJson(*event.job.result, event.job.spec.test_episodes > 0).dump()
+                      << std::endl;
+                }
+              } else {
                 std::cout << "job " << id << ": " << JobStateName(*state) << std::endl;
                 if (*state == JobState::kSucceeded && event.job.result.has_value()) {
                   std::cout << "test return "
@@ -234,7 +346,10 @@ int RunResult(const JobIdOptions& options) {
     absl::StatusOr<TrainingResult> result = client.Result(options.id);
     if (!result.ok()) return Fail(result.status());
     if (format == OutputFormat::kJson) {
-      std::cout << ResultToJson(*result).dump() << std::endl;
+      // Whether the test return was measured (0 test episodes: null).
+      absl::StatusOr<Job> job = client.GetJob(options.id);
+      if (!job.ok()) return Fail(job.status());
+      std::cout << ResultToJson(*result, job->spec.test_episodes > 0).dump() << std::endl;
     } else {
       std::cout << "job " << options.id << " after " << result->iterations
                 << " iterations: test return " << absl::StrFormat("%.6g", result->test_return)
@@ -246,10 +361,11 @@ int RunResult(const JobIdOptions& options) {
 }
 
 struct HistoryOptions {
-  explicit HistoryOptions(CLI::App* app) : job(app) {
+  explicit HistoryOptions(CLI::App* app) : job(app, kTextJsonCsv) {
     app->add_option("--fields", fields,
                     "print only these IterationRecord fields (comma list, e.g. "
-                    "mean_return,test_return), as one JSON object per line; the server then "
+                    "mean_return,test_return), as one JSON object per line (type, iteration "
+                    "and the fields; not with --output csv); the server then "
                     "sends only them (without eta, tau, eta_next, tau_next and direction it does "
                     "not even read the d-sized vectors)");
   }
@@ -264,6 +380,7 @@ nlohmann::json SelectedFieldsToJson(const IterationRecord& record,
   const v1::IterationRecord proto = IterationRecordToProto(record);
   const google::protobuf::Reflection* reflection = proto.GetReflection();
   nlohmann::json out;
+  out["type"] = "iteration";
   out["iteration"] = record.iteration;
   for (const std::string& name : fields) {
     const google::protobuf::FieldDescriptor* field = proto.GetDescriptor()->FindFieldByName(name);
@@ -298,12 +415,19 @@ int RunHistory(const HistoryOptions& options) {
         "--fields: a comma-separated list of IterationRecord field names, got ''"));
   }
   return WithClient(options.job.remote, [&](CoordinatorClient& client, OutputFormat format) {
+    if (!fields.empty() && format == OutputFormat::kCsv) {
+      return Fail(absl::InvalidArgumentError(
+          "--fields: prints JSON lines, not with --output csv (whose columns are fixed)"));
+    }
+    if (format == OutputFormat::kCsv) std::cout << HistoryCsvHeader() << "\n";
     absl::Status status =
         client.StreamHistory(options.job.id, fields, [&](const IterationRecord& record) {
           if (!fields.empty()) {
             std::cout << SelectedFieldsToJson(record, fields).dump() << "\n";
           } else if (format == OutputFormat::kJson) {
             std::cout << RecordToJson(record, /*include_timing=*/true).dump() << "\n";
+          } else if (format == OutputFormat::kCsv) {
+            std::cout << RecordToCsv(record) << "\n";
           } else {
             std::cout << FormatIterationText(record) << "\n";
           }
@@ -317,21 +441,122 @@ int RunHistory(const HistoryOptions& options) {
 
 // ------------------------------------------------------------------ list, workers
 
-int RunList(const RemoteFlags& flags) {
-  return WithClient(flags, [&](CoordinatorClient& client, OutputFormat format) {
-    absl::StatusOr<std::vector<JobSummary>> jobs = client.ListJobs();
-    if (!jobs.ok()) return Fail(jobs.status());
+struct ListOptions {
+  explicit ListOptions(CLI::App* app) : remote(app, kTextJsonCsv) {
+    app->add_option("--state", states,
+                    "only jobs in these states (repeatable or comma list): pending, "
+                    "waiting_for_workers, running, succeeded, failed, cancelled")
+        ->type_name("STATE")
+        ->delimiter(',');
+    app->add_option("--limit", limit, "only the N most recently submitted matching jobs (N >= 1)")
+        ->type_name("N");
+    app->add_option("--name", name,
+                    "only jobs whose name matches: a glob over the whole name when PATTERN has "
+                    "* or ?, else a substring")
+        ->type_name("PATTERN");
+  }
+  RemoteFlags remote;
+  std::vector<std::string> states;
+  std::optional<int64_t> limit;
+  std::string name;
+};
+
+// `text` matches glob `pattern` ('*' any run, '?' one character) as a whole.
+bool GlobMatch(absl::string_view pattern, absl::string_view text) {
+  size_t p = 0, t = 0, star = absl::string_view::npos, mark = 0;
+  while (t < text.size()) {
+    if (p < pattern.size() && (pattern[p] == '?' || pattern[p] == text[t])) {
+      ++p;
+      ++t;
+    } else if (p < pattern.size() && pattern[p] == '*') {
+      star = p++;
+      mark = t;
+    } else if (star != absl::string_view::npos) {
+      p = star + 1;
+      t = ++mark;
+    } else {
+      return false;
+    }
+  }
+  while (p < pattern.size() && pattern[p] == '*') ++p;
+  return p == pattern.size();
+}
+
+bool NameMatches(const std::string& pattern, const std::string& name) {
+  if (pattern.empty()) return true;
+  if (pattern.find_first_of("*?") == std::string::npos) {
+    return name.find(pattern) != std::string::npos;
+  }
+  return GlobMatch(pattern, name);
+}
+
+const char kListColumnsHelp[] =
+    "Columns of `rpgpe list`:\n"
+    "  ID           the job id (for status, watch, history, result, cancel)\n"
+    "  STATE        pending, waiting_for_workers, running, succeeded, failed, cancelled\n"
+    "  ITERATION    completed iterations / iterations of the spec\n"
+    "  ENV, METHOD  the environment and the estimator (pgpe, pgpe-ob, r-pgpe, r-pgpe-ob)\n"
+    "  MEAN RETURN  mean training return of the latest iteration; '-' before the first\n"
+    "  TEST RETURN  the final test return of a succeeded job, else that of the latest test\n"
+    "               iteration the coordinator holds; '-' when there is none\n"
+    "  NAME         the job's label (--name at submit)\n"
+    "Jobs are listed oldest first; --limit keeps the newest N of those that match.\n"
+    "--output json prints {\"items\": [...]}, --output csv a header and one row per job\n"
+    "(docs/cli-output.md).\n";
+
+int RunList(const ListOptions& options) {
+  std::vector<JobState> states;
+  for (const std::string& text : options.states) {
+    absl::StatusOr<JobState> state = ParseJobState(text);
+    if (!state.ok())
+      return ReportError(absl::InvalidArgumentError(absl::StrCat("--", state.status().message())),
+                         kExitUsage);
+    states.push_back(*state);
+  }
+  if (options.limit.has_value() && *options.limit < 1) {
+    return ReportError(
+        absl::InvalidArgumentError(absl::StrCat("--limit: must be >= 1, got ", *options.limit)),
+        kExitUsage);
+  }
+  return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
+    absl::StatusOr<std::vector<JobSummary>> all = client.ListJobs();
+    if (!all.ok()) return Fail(all.status());
+    // Filtered here: ListJobs has no filter. The coordinator lists in
+    // creation order.
+    std::vector<JobSummary> jobs;
+    for (JobSummary& job : *all) {
+      if (!states.empty() && std::find(states.begin(), states.end(), job.state) == states.end()) {
+        continue;
+      }
+      if (!NameMatches(options.name, job.name)) continue;
+      jobs.push_back(std::move(job));
+    }
+    if (options.limit.has_value() && static_cast<int64_t>(jobs.size()) > *options.limit) {
+      jobs.erase(jobs.begin(), jobs.end() - *options.limit);
+    }
     if (format == OutputFormat::kJson) {
-      for (const JobSummary& job : *jobs) std::cout << ToJson(JobSummaryToProto(job)) << "\n";
+      nlohmann::json items = nlohmann::json::array();
+      for (const JobSummary& job : jobs) items.push_back(JobSummaryToJson(job));
+      std::cout << nlohmann::json{{"items", std::move(items)}}.dump() << std::endl;
+      return kExitOk;
+    }
+    if (format == OutputFormat::kCsv) {
+      std::cout << JobSummaryCsvHeader() << "\n";
+      for (const JobSummary& job : jobs) std::cout << JobSummaryToCsv(job) << "\n";
       std::cout << std::flush;
       return kExitOk;
     }
-    std::cout << absl::StrFormat("%-10s %-20s %-12s %-14s %-10s %12s  %s\n", "ID", "STATE",
-                                 "ITERATION", "ENV", "METHOD", "MEAN RETURN", "NAME");
-    for (const JobSummary& job : *jobs) {
-      std::cout << absl::StrFormat("%-10s %-20s %5d/%-6d %-14s %-10s %12.4g  %s\n", job.id,
+    std::cout << absl::StrFormat("%-10s %-20s %-12s %-14s %-10s %12s %12s  %s\n", "ID", "STATE",
+                                 "ITERATION", "ENV", "METHOD", "MEAN RETURN", "TEST RETURN",
+                                 "NAME");
+    auto number = [](std::optional<double> v) {
+      return v.has_value() ? absl::StrFormat("%.4g", *v) : std::string("-");
+    };
+    for (const JobSummary& job : jobs) {
+      std::cout << absl::StrFormat("%-10s %-20s %5d/%-6d %-14s %-10s %12s %12s  %s\n", job.id,
                                    JobStateName(job.state), job.iteration, job.iterations, job.env,
-                                   job.method, job.mean_return.value_or(0.0), job.name);
+                                   job.method, number(job.mean_return), number(job.test_return),
+                                   job.name);
     }
     std::cout << std::flush;
     return kExitOk;
@@ -358,11 +583,11 @@ int RunWorkers(const WorkersOptions& options) {
     if (!options.release.empty()) {
       absl::StatusOr<std::vector<std::string>> released = client.ReleaseWorker(options.release);
       if (!released.ok()) return Fail(released.status());
-      for (const std::string& identity : *released) {
-        std::cout << (format == OutputFormat::kJson ? nlohmann::json{{"released", identity}}.dump()
-                                                    : "released " + identity)
-                  << "\n";
+      if (format == OutputFormat::kJson) {
+        std::cout << nlohmann::json{{"released", *released}}.dump() << std::endl;
+        return kExitOk;
       }
+      for (const std::string& identity : *released) std::cout << "released " << identity << "\n";
       std::cout << std::flush;
       return kExitOk;
     }
@@ -370,15 +595,14 @@ int RunWorkers(const WorkersOptions& options) {
     absl::StatusOr<std::vector<WorkerInfo>> workers = client.Workers(&quarantined);
     if (!workers.ok()) return Fail(workers.status());
     if (format == OutputFormat::kJson) {
-      // One line per live worker; quarantined identities as {"quarantined": ...} lines.
-      for (const WorkerInfo& w : *workers) std::cout << ToJson(WorkerInfoToProto(w)) << "\n";
-      for (const QuarantineInfo& q : quarantined) {
-        std::cout << nlohmann::json{{"quarantined",
-                                     nlohmann::json::parse(ToJson(QuarantineInfoToProto(q)))}}
-                         .dump()
-                  << "\n";
-      }
-      std::cout << std::flush;
+      // One object: the live workers and the quarantined identities.
+      nlohmann::json items = nlohmann::json::array();
+      for (const WorkerInfo& w : *workers) items.push_back(WorkerInfoToJson(w));
+      nlohmann::json held = nlohmann::json::array();
+      for (const QuarantineInfo& q : quarantined) held.push_back(QuarantineInfoToJson(q));
+      std::cout
+          << nlohmann::json{{"items", std::move(items)}, {"quarantined", std::move(held)}}.dump()
+          << std::endl;
       return kExitOk;
     }
     std::cout << absl::StrFormat("%-14s %-22s %-8s %-10s %-10s %-10s %-12s %s\n", "ID", "ADDRESS",
@@ -477,12 +701,14 @@ int ShowOffers(const std::vector<EnvironmentOffer>& offers, const EnvsOptions& o
                      "; offered: ", names.empty() ? "none" : absl::StrJoin(names, ", "))));
   }
   if (format == OutputFormat::kJson) {
-    // One line per offer.
+    // One object; with NAME, its one offer (or its offers at several versions).
+    nlohmann::json items = nlohmann::json::array();
     for (const EnvironmentOffer& o : offers) {
       if (options.name.empty() || o.descriptor.name == options.name) {
-        std::cout << ToJson(EnvironmentOfferToProto(o)) << "\n";
+        items.push_back(EnvironmentOfferToJson(o));
       }
     }
+    std::cout << nlohmann::json{{"items", std::move(items)}}.dump() << "\n";
   } else {
     PrintOffers(offers, options.name);
   }
@@ -516,24 +742,30 @@ int RunEnvs(const EnvsOptions& options) {
 }
 
 template <typename Options>
-void AddCommand(CLI::App& app, const char* name, const char* help, int (*run)(const Options&)) {
+CLI::App* AddCommand(CLI::App& app, const char* name, const char* help,
+                     int (*run)(const Options&)) {
   CLI::App* sub = app.add_subcommand(name, help);
   auto options = std::make_shared<Options>(sub);
   SetRunCallback(sub, [options, run] { return run(*options); });
+  return sub;
 }
 
 }  // namespace
 
 void RegisterRemoteCommands(CLI::App& app) {
   AddCommand(app, "submit", "Submit a job to the coordinator; prints its id", &RunSubmit);
-  AddCommand(app, "status", "Show a job's state and progress", &RunStatus);
-  AddCommand(app, "watch", "Follow a job to its end; exit code 0 only when it succeeded",
-             &RunWatch);
+  AddCommand(app, "status", "Show a job's state and progress", &RunStatus)->footer(StatusHelp());
+  AddCommand(app, "watch", "Follow a job to its end; exit code 0 only when it succeeded", &RunWatch)
+      ->footer(WatchHelp());
   AddCommand(app, "cancel", "Cancel an unfinished job", &RunCancel);
   AddCommand(app, "result", "Print a finished job's eta, tau and test return", &RunResult);
   AddCommand(app, "history", "Print every iteration of a job (the same lines as `rpgpe local`)",
-             &RunHistory);
-  AddCommand(app, "list", "List the coordinator's jobs", &RunList);
+             &RunHistory)
+      ->footer(absl::StrCat(kIterationColumnsHelp,
+                            "--output json prints one {\"type\": \"iteration\", ...} line per "
+                            "iteration, --output csv a header and one row per iteration "
+                            "(docs/cli-output.md).\n"));
+  AddCommand(app, "list", "List the coordinator's jobs", &RunList)->footer(kListColumnsHelp);
   AddCommand(app, "workers",
              "List the connected rollout workers and quarantined identities; --release lifts a "
              "quarantine",
