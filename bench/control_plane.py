@@ -135,7 +135,7 @@ class Cluster:
             deadline = time.monotonic() + 30
             while workers:
                 out = self.cli("workers", "--output", "json")
-                if out.count("worker_id") >= workers:
+                if len(json.loads(out)["items"]) >= workers:
                     break
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"{workers} workers did not register in 30 s")
@@ -158,8 +158,7 @@ class Cluster:
         deadline = time.monotonic() + max_seconds
         while True:
             job = self.status(job_id)
-            if job["state"] in ("JOB_STATE_SUCCEEDED", "JOB_STATE_FAILED",
-                                "JOB_STATE_CANCELLED"):
+            if job["state"] in ("succeeded", "failed", "cancelled"):
                 return job
             if time.monotonic() > deadline:
                 raise RuntimeError(f"{job_id} not final after {max_seconds} s")
@@ -248,7 +247,7 @@ def bench_watchers(args, emit):
                     end_of_watchers = time.monotonic() - start
                 finally:
                     stop(procs)
-                if job["state"] != "JOB_STATE_SUCCEEDED":
+                if job["state"] != "succeeded":
                     raise RuntimeError(f"{job_id} ended {job['state']}")
                 bad = [p.returncode for p in procs if p.returncode != 0]
                 if bad:
@@ -301,7 +300,7 @@ def bench_queued(args, emit):
         try:
             blocker = cluster.submit(job_flags)
             deadline = time.monotonic() + 30
-            while cluster.status(blocker)["state"] != "JOB_STATE_RUNNING":
+            while cluster.status(blocker)["state"] != "running":
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"blocker {blocker} is not running after 30 s")
                 time.sleep(0.1)
@@ -320,11 +319,11 @@ def bench_queued(args, emit):
                     list(pool.map(lambda _: cluster.submit(job_flags), range(count)))
                 submit_s = time.monotonic() - start
                 start = time.monotonic()
-                lines = cluster.cli("list", "--output", "json").splitlines()
+                items = json.loads(cluster.cli("list", "--output", "json"))["items"]
                 listed = {"list_seconds": time.monotonic() - start,
                           "states": {}}
-                for j in (json.loads(line) for line in lines if line.strip()):
-                    s = str(j.get("state", "?")).lower().replace("job_state_", "")
+                for j in items:
+                    s = j["state"]
                     listed["states"][s] = listed["states"].get(s, 0) + 1
                 how = "8 parallel `rpgpe submit`"
             time.sleep(2)

@@ -61,7 +61,7 @@ class Cluster:
         for _ in range(500):
             out = run([os.path.join(bin_dir, "rpgpe"), "workers", "--output", "json",
                        "--coordinator", self.address])
-            if out.count("worker_id") >= workers:
+            if len(json.loads(out)["items"]) >= workers:
                 break
             time.sleep(0.02)
         else:
@@ -78,7 +78,7 @@ class Cluster:
         wall = time.monotonic() - start
         history = [json.loads(l) for l in run(
             [rpgpe, "history", job_id, "--output", "json", "--coordinator",
-             self.address]).splitlines() if l.strip()]
+             self.address]).splitlines() if l.strip()]  # {"type": "iteration", ...} lines
         return wall, history
 
     def close(self):

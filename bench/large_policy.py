@@ -76,8 +76,8 @@ def main():
             procs.append(w)
             workers.append(w)
         for _ in range(500):
-            if run([rpgpe, "workers", "--output", "json", "--coordinator",
-                    address]).count("worker_id") >= 2:
+            if len(json.loads(run([rpgpe, "workers", "--output", "json", "--coordinator",
+                                   address]))["items"]) >= 2:
                 break
             time.sleep(0.02)
         start = time.monotonic()
@@ -87,8 +87,7 @@ def main():
         while True:
             job = json.loads(run([rpgpe, "status", job_id, "--output", "json", "--coordinator",
                                   address]))
-            if job.get("state") in ("JOB_STATE_SUCCEEDED", "JOB_STATE_FAILED",
-                                    "JOB_STATE_CANCELLED"):
+            if job["state"] in ("succeeded", "failed", "cancelled"):
                 break
             time.sleep(0.5)
         wall = time.monotonic() - start
@@ -110,12 +109,13 @@ def main():
             print(f"worker {i} peak RSS: {peak_rss_mib(w.pid):.0f} MiB")
         if args.check_local:
             local = [json.loads(l) for l in run([rpgpe, "local", "--output", "json"] + flags)
-                     .splitlines() if l.strip()][:-1]
+                     .splitlines() if l.strip()]
+            local = [line for line in local if line["type"] == "iteration"]
             same = len(local) == len(history) and all(
                 a["mean_return"] == b["mean_return"] and a["direction_norm"] == b["direction_norm"]
                 for a, b in zip(local, history))
             print("history equals rpgpe local (mean_return, direction_norm):", same)
-        return 0 if job.get("state") == "JOB_STATE_SUCCEEDED" else 1
+        return 0 if job.get("state") == "succeeded" else 1
     finally:
         for p in procs:
             p.send_signal(signal.SIGTERM)

@@ -36,7 +36,7 @@ for i in 1 2; do
   pids+=($!)
 done
 for _ in $(seq 1 100); do
-  [ "$("$bin/rpgpe" workers --output json | grep -c worker_id || true)" -ge 2 ] && break
+  [ "$("$bin/rpgpe" workers --output json | grep -o '"rollouts_done"' | wc -l)" -ge 2 ] && break
   sleep 0.05
 done
 "$bin/rpgpe" workers

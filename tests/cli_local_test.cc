@@ -7,6 +7,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <fstream>
@@ -16,6 +17,7 @@
 #include <vector>
 
 #include "client/output.h"
+#include "proto/convert.h"
 
 extern char** environ;
 
@@ -109,17 +111,22 @@ TEST(CliLocalTest, JsonPrintsIterationsThenResult) {
   ASSERT_EQ(lines.size(), 6u) << r.out;
   for (int k = 0; k < 5; ++k) {
     const nlohmann::json j = nlohmann::json::parse(lines[k]);
+    EXPECT_EQ(j.at("type"), "iteration");
     EXPECT_EQ(j.at("iteration"), k);
+    EXPECT_TRUE(j.at("iteration").is_number_integer());
     for (const char* key :
          {"mean_return", "lambda", "baseline", "direction_norm", "grad_j_norm", "v_hat",
-          "total_steps", "eta", "tau", "eta_next", "tau_next", "seconds"}) {
+          "total_steps", "eta", "tau", "eta_next", "tau_next", "seconds", "test_return"}) {
       EXPECT_TRUE(j.contains(key)) << key << " in " << lines[k];
     }
-    EXPECT_FALSE(j.contains("test_return"));
-    EXPECT_EQ(j.at("eta").size(), 1u);    // lq: d = 1
-    EXPECT_EQ(j.at("total_steps"), 100);  // N = 10 episodes of T = 10
+    EXPECT_EQ(j.size(), 14u) << lines[k];
+    EXPECT_TRUE(j.at("test_return").is_null());  // no test iteration: null, every key present
+    EXPECT_EQ(j.at("eta").size(), 1u);           // lq: d = 1
+    EXPECT_EQ(j.at("total_steps"), 100);         // N = 10 episodes of T = 10
   }
   const nlohmann::json last = nlohmann::json::parse(lines[5]);
+  EXPECT_EQ(last.at("type"), "result");
+  EXPECT_EQ(last.size(), 5u) << lines[5];
   EXPECT_TRUE(last.at("test_return").is_number());
   EXPECT_EQ(last.at("eta").size(), 1u);
   EXPECT_EQ(last.at("tau").size(), 1u);
@@ -134,7 +141,7 @@ TEST(CliLocalTest, TestIntervalAddsTestReturn) {
   const std::vector<std::string> lines = Lines(r.out);
   ASSERT_EQ(lines.size(), 6u);
   for (int k = 0; k < 5; ++k) {
-    EXPECT_EQ(nlohmann::json::parse(lines[k]).contains("test_return"), k % 2 == 0) << k;
+    EXPECT_EQ(nlohmann::json::parse(lines[k]).at("test_return").is_number(), k % 2 == 0) << k;
   }
 }
 
@@ -331,8 +338,9 @@ TEST(OutputTest, RecordToJsonKeysAndRoundTrip) {
   EXPECT_EQ(timed.at("seconds"), 0.5);
   const nlohmann::json j = RecordToJson(r, /*include_timing=*/false);
   EXPECT_FALSE(j.contains("seconds"));
-  EXPECT_FALSE(j.contains("test_return"));
-  EXPECT_EQ(j.size(), 12u);
+  EXPECT_TRUE(j.at("test_return").is_null());
+  EXPECT_EQ(j.at("type"), "iteration");
+  EXPECT_EQ(j.size(), 14u);
   // Shortest round-trip doubles: parsing the dump gives the same values.
   const nlohmann::json back = nlohmann::json::parse(j.dump());
   EXPECT_EQ(back.at("mean_return").get<double>(), r.mean_return);
@@ -348,4 +356,79 @@ TEST(OutputTest, RecordToJsonKeysAndRoundTrip) {
 }
 
 }  // namespace
+TEST(OutputTest, ZeroTestEpisodesGiveANullTestReturn) {
+  const RunResult r = Rpgpe(With(kLocalJson, {"--test-episodes", "0"}));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::vector<std::string> lines = Lines(r.out);
+  ASSERT_EQ(lines.size(), 6u);
+  EXPECT_TRUE(nlohmann::json::parse(lines[5]).at("test_return").is_null()) << lines[5];
+}
+
+TEST(OutputTest, ParseOutputFormatNamesTheAcceptedFormats) {
+  EXPECT_EQ(*ParseOutputFormat("--output", "csv", {OutputFormat::kText, OutputFormat::kCsv}),
+            OutputFormat::kCsv);
+  absl::StatusOr<OutputFormat> bad = ParseOutputFormat("--output", "csv");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_EQ(bad.status().message(), "--output: must be one of text, json; got 'csv'");
+  const RunResult r = Rpgpe(With(kLocalJson, {"--output", "csv"}));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_THAT(r.err, HasSubstr("--output: must be one of text, json; got 'csv'"));
+}
+
+TEST(OutputTest, CsvQuotesPerRfc4180) {
+  EXPECT_EQ(CsvField("plain"), "plain");
+  EXPECT_EQ(CsvField("a,b"), "\"a,b\"");
+  EXPECT_EQ(CsvField("say \"hi\""), "\"say \"\"hi\"\"\"");
+  EXPECT_EQ(CsvField("two\nlines"), "\"two\nlines\"");
+  EXPECT_EQ(CsvDouble(std::nullopt), "");
+  EXPECT_EQ(CsvDouble(0.1 + 0.2), "0.30000000000000004");
+  JobSummary s;
+  s.id = "j-1";
+  s.name = "a, \"b\"";
+  s.state = JobState::kPending;
+  s.iterations = 50;
+  s.env = "lq";
+  s.method = "pgpe";
+  EXPECT_EQ(JobSummaryToCsv(s), "j-1,\"a, \"\"b\"\"\",pending,0,50,lq,pgpe,,,");
+  const nlohmann::json j = JobSummaryToJson(s);
+  EXPECT_TRUE(j.at("mean_return").is_null());
+  EXPECT_TRUE(j.at("test_return").is_null());
+  EXPECT_EQ(j.at("state"), "pending");
+  EXPECT_EQ(j.size(), 10u);
+}
+
+TEST(OutputTest, RecordToCsvHasTheJsonScalarsAndTauSummary) {
+  IterationRecord r = SampleRecord();
+  const std::string row = RecordToCsv(r);
+  EXPECT_EQ(std::count(row.begin(), row.end(), ','),
+            std::count(HistoryCsvHeader().begin(), HistoryCsvHeader().end(), ','));
+  EXPECT_EQ(row,
+            "3,-12.345678901234567,1e-05,-11.2,3.21,3.0,7.0,40,,0.5,2,"
+            "0.3333333333333333,0.3333333333333333,0.3333333333333333");
+  r.before.tau.resize(0);  // not recorded
+  r.test_return = -10.5;
+  EXPECT_EQ(RecordToCsv(r), "3,-12.345678901234567,1e-05,-11.2,3.21,3.0,7.0,40,-10.5,0.5,,,,");
+}
+
+TEST(OutputTest, MessageToJsonKeepsEveryFieldAndIntegers) {
+  JobSpec spec;
+  spec.problem.seed = uint64_t{1} << 60;
+  const nlohmann::json j = MessageToJson(JobSpecToProto(spec, "label"));
+  EXPECT_EQ(j.at("seed").get<uint64_t>(), uint64_t{1} << 60);
+  EXPECT_TRUE(j.at("seed").is_number_unsigned());
+  EXPECT_EQ(j.at("name"), "label");
+  EXPECT_TRUE(j.at("environment").is_null());  // unbound
+  EXPECT_TRUE(j.at("initial_eta").is_array());
+  EXPECT_TRUE(j.at("env").at("params").is_object());
+  EnvironmentInfo info;
+  info.name = "x";
+  info.params.push_back({"p", 1.0});  // unbounded both ways
+  info.defaults.default_rbf_centers = {{1.0, 2.0}};
+  const nlohmann::json e = MessageToJson(EnvironmentInfoToProto(info));
+  EXPECT_TRUE(e.at("params")[0].at("min").is_null());
+  EXPECT_TRUE(e.at("params")[0].at("max").is_null());
+  EXPECT_EQ(e.at("default_rbf_centers"), nlohmann::json::parse("[[1.0, 2.0]]"));
+}
+
 }  // namespace rpgpe

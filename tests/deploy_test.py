@@ -1278,7 +1278,7 @@ class Smoke(unittest.TestCase):
         while time.time() < deadline:
             r = subprocess.run(cli, capture_output=True, text=True, timeout=30, env=clean_env())
             out = r.stdout + r.stderr
-            if r.returncode == 0 and '"worker_id"' in r.stdout:
+            if r.returncode == 0 and json.loads(r.stdout or "{}").get("items"):
                 break
             time.sleep(0.2)
         else:

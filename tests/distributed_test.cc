@@ -87,6 +87,7 @@ TEST_P(DistributedRun, HistoryEqualsLocalTraceBitForBit) {
     if (!line.empty()) last = line;
   }
   const nlohmann::json final_line = nlohmann::json::parse(last);
+  ASSERT_EQ(final_line.at("type"), "result") << last;
   v1::GetResultRequest request;
   request.set_job_id(id);
   v1::JobResult result;
@@ -107,7 +108,7 @@ TEST_P(DistributedRun, HistoryEqualsLocalTraceBitForBit) {
     while (std::getline(in, text)) {
       if (text.empty()) continue;
       nlohmann::json j = nlohmann::json::parse(text);
-      if (!j.contains("iteration")) continue;  // local's final summary line
+      if (j.at("type") != "iteration") continue;  // local's final result line
       j.erase("seconds");
       records.push_back(j);
     }
@@ -141,10 +142,11 @@ TEST(Catalog, EnvsListsWhatTheWorkersOfferWithTheLocalFingerprints) {
       RunCommand({BinDir() + "/rpgpe", "envs", "--local", "--output", "json"});
   ASSERT_EQ(local.exit_code, 0) << local.err;
   std::map<std::string, std::string> local_fingerprints;
-  for (const nlohmann::json& o : JsonLines(local.out)) {
+  // One object each: {"items": [offer, ...]}.
+  for (const nlohmann::json& o : nlohmann::json::parse(local.out).at("items")) {
     local_fingerprints[o["environment"]["name"]] = o["environment"]["fingerprint"];
   }
-  const std::vector<nlohmann::json> offers = JsonLines(remote.out);
+  const nlohmann::json offers = nlohmann::json::parse(remote.out).at("items");
   ASSERT_EQ(offers.size(), local_fingerprints.size()) << remote.out;
   for (const nlohmann::json& o : offers) {
     const std::string name = o["environment"]["name"];
@@ -216,7 +218,7 @@ TEST(Catalog, AJobRunsOnlyOnItsBuildAndMixedBuildsAreRefusedAtSubmit) {
   const CommandResult local =
       RunCommand({BinDir() + "/rpgpe", "envs", "mountain-car", "--local", "--output", "json"});
   ASSERT_EQ(local.exit_code, 0) << local.err;
-  const std::vector<nlohmann::json> local_offers = JsonLines(local.out);
+  const nlohmann::json local_offers = nlohmann::json::parse(local.out).at("items");
   ASSERT_EQ(local_offers.size(), 1u) << local.out;
   EXPECT_EQ(job.spec().environment().fingerprint(),
             local_offers[0]["environment"]["fingerprint"].get<std::string>());
@@ -502,7 +504,8 @@ TEST(PagedHistory, PagesFieldMaskAndBadRequests) {
   const std::vector<nlohmann::json> lines = JsonLines(cli.out);
   ASSERT_EQ(lines.size(), 25u);
   for (int i = 0; i < 25; ++i) {
-    EXPECT_EQ(lines[i].size(), 3u) << lines[i].dump();
+    EXPECT_EQ(lines[i].size(), 4u) << lines[i].dump();  // type, iteration and the two fields
+    EXPECT_EQ(lines[i].at("type"), "iteration");
     EXPECT_EQ(lines[i].at("iteration").get<int64_t>(), i);
     EXPECT_EQ(lines[i].at("mean_return").get<double>(), paged[i].mean_return());
     EXPECT_EQ(lines[i].at("eta").get<std::vector<double>>(), Doubles(paged[i].eta()));

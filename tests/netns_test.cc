@@ -108,20 +108,16 @@ using ::rpgpe::testing::JsonLines;
 
 using ::rpgpe::testing::ReadFile;
 
-// Proto JSON prints int64 as a string and leaves out zero values.
+// The CLI's JSON (docs/cli-output.md): every key present, integers as
+// numbers, states lower-case.
 int64_t JsonInt64(const nlohmann::json& j, const std::string& key) {
-  if (!j.contains(key)) return 0;
-  const nlohmann::json& v = j.at(key);
-  return v.is_string() ? std::stoll(v.get<std::string>()) : v.get<int64_t>();
+  return j.at(key).get<int64_t>();
 }
 
-std::string JsonState(const nlohmann::json& job) {
-  return job.value("state", std::string("JOB_STATE_UNSPECIFIED"));
-}
+std::string JsonState(const nlohmann::json& job) { return job.at("state").get<std::string>(); }
 
 bool IsFinalState(const std::string& state) {
-  return state == "JOB_STATE_SUCCEEDED" || state == "JOB_STATE_FAILED" ||
-         state == "JOB_STATE_CANCELLED";
+  return state == "succeeded" || state == "failed" || state == "cancelled";
 }
 
 class NetnsTest : public ::testing::Test {
@@ -223,7 +219,9 @@ class NetnsTest : public ::testing::Test {
     const CommandResult r = Cli({"workers", "--output", "json"});
     if (r.exit_code != 0) return std::nullopt;
     std::set<std::string> names;
-    for (const nlohmann::json& w : JsonLines(r.out)) names.insert(w.value("name", ""));
+    for (const nlohmann::json& w : nlohmann::json::parse(r.out).at("items")) {
+      names.insert(w.at("name").get<std::string>());
+    }
     return names;
   }
 
@@ -441,7 +439,7 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   // The job finishes on the one worker left.
   const nlohmann::json final_job = WaitForJob(
       id, [](const nlohmann::json& j) { return IsFinalState(JsonState(j)); }, 60000);
-  ASSERT_EQ(JsonState(final_job), "JOB_STATE_SUCCEEDED") << final_job.dump();
+  ASSERT_EQ(JsonState(final_job), "succeeded") << final_job.dump();
   EXPECT_LT(kill_iteration, JsonInt64(final_job, "iteration"));
   const std::optional<std::set<std::string>> remaining = WorkerNames();
   ASSERT_TRUE(remaining.has_value());
@@ -565,7 +563,9 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
     const CommandResult list = Cli({"list", "--output", "json"});
     if (list.exit_code != 0) return false;
     int final_jobs = 0;
-    for (const nlohmann::json& j : JsonLines(list.out)) final_jobs += IsFinalState(JsonState(j));
+    for (const nlohmann::json& j : nlohmann::json::parse(list.out).at("items")) {
+      final_jobs += IsFinalState(JsonState(j));
+    }
     return final_jobs == kJobs;
   };
   while (MsSince(chaos_start) < kChaosMs && !all_final()) {
@@ -604,7 +604,7 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
   for (int j = 0; j < kJobs; ++j) {
     const nlohmann::json job = WaitForJob(
         ids[j], [](const nlohmann::json& x) { return IsFinalState(JsonState(x)); }, 180000);
-    ASSERT_EQ(JsonState(job), "JOB_STATE_SUCCEEDED") << "job " << j << ": " << job.dump();
+    ASSERT_EQ(JsonState(job), "succeeded") << "job " << j << ": " << job.dump();
     ExpectHistoryEqualsTrace(History(ids[j]), traces[j]);
   }
 

@@ -19,8 +19,9 @@ cc -std=c11 -O2 -ffp-contract=off -fPIC -shared \
   $(PKG_CONFIG_PATH="$pcdir" pkg-config --cflags rpgpe-plugin) \
   "$work/cartpole/cartpole.c" -o "$work/pc-cartpole.so" -lm
 fingerprint() {
-  "$build/bin/rpgpe" envs --local --plugin "$1" --output json |
-    grep '"name":"cartpole"' | sed 's/.*"fingerprint":"\([^"]*\)".*/\1/'
+  # One object {"items": [offer]}: the one descriptor's fingerprint.
+  "$build/bin/rpgpe" envs cartpole --local --plugin "$1" --output json |
+    sed 's/.*"fingerprint":"\([^"]*\)".*/\1/'
 }
 in_tree=$(fingerprint "$build/plugins/cartpole.so")
 with_cmake=$(fingerprint "$work/cmake-build/cartpole.so")

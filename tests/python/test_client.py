@@ -12,6 +12,7 @@ shortest round-trip decimal, which Python's float() parses exactly).
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import time
 from pathlib import Path
@@ -59,7 +60,7 @@ def assert_record_equals_json(record: rpgpe.IterationRecord, line: Dict[str, Any
     assert record.total_steps == line["total_steps"]
     for name in ("eta", "tau", "eta_next", "tau_next"):
         assert getattr(record, name).tolist() == line[name], name
-    assert record.test_return == line.get("test_return")
+    assert record.test_return == line["test_return"]  # None: null, present
 
 
 @pytest.fixture
@@ -124,7 +125,7 @@ def test_lq_job_history_equals_cli_history_and_local_run(lq_cluster: Cluster,
     trace_path = tmp_path / "local.trace"
     local = lq_cluster.run_cli("local", *LQ_FLAGS, "--trace", trace_path, "--output", "json")
     local_lines = json_lines(local.stdout)
-    local_records = [line for line in local_lines if "iteration" in line]
+    local_records = [line for line in local_lines if line["type"] == "iteration"]
     assert len(local_records) == 6
     for record, line in zip(history.records, local_records):
         assert_record_equals_json(record, line)
@@ -137,7 +138,7 @@ def test_lq_job_history_equals_cli_history_and_local_run(lq_cluster: Cluster,
     # result() is the local run's final line.
     result = client.result(job_id)
     final_line = local_lines[-1]
-    assert "iteration" not in final_line
+    assert final_line["type"] == "result"
     assert result.test_return == final_line["test_return"]
     assert result.eta.tolist() == final_line["eta"]
     assert result.tau.tolist() == final_line["tau"]
@@ -340,7 +341,8 @@ def test_workers_and_envs_list_the_catalog(lq_cluster: Cluster) -> None:
     # every field of every descriptor, both workers in each offer.
     offers = {o.environment.name: o for o in client.envs()}
     local = lq_cluster.run_cli("envs", "--local", "--output", "json")
-    local_offers = {o["environment"]["name"]: o["environment"] for o in json_lines(local.stdout)}
+    local_offers = {o["environment"]["name"]: o["environment"]
+                    for o in json.loads(local.stdout)["items"]}
     assert sorted(offers) == sorted(local_offers)
     for name, offer in offers.items():
         assert sorted(offer.worker_names) == ["test-worker-0", "test-worker-1"]
@@ -352,28 +354,28 @@ def test_workers_and_envs_list_the_catalog(lq_cluster: Cluster) -> None:
 
 
 def assert_descriptor_equals_json(d: rpgpe.EnvironmentDescriptor, j: Dict[str, Any]) -> None:
-    """`d` equals a descriptor in protobuf's JSON mapping (proto field names; a field at its
-    default is absent; infinities are the strings "Infinity"/"-Infinity")."""
+    """`d` equals a descriptor in the CLI's JSON (docs/cli-output.md: proto field names, every
+    field present, an infinite bound null, rbf centres as arrays)."""
     assert d.name == j["name"] and d.version == j["version"]
-    assert d.description == j.get("description", "")
+    assert d.description == j["description"]
     assert d.fingerprint == j["fingerprint"]
-    assert d.state_dim == j.get("state_dim", 0) and d.action_dim == j.get("action_dim", 0)
-    assert d.default_horizon == j.get("default_horizon", 0)
-    assert d.default_discount == j.get("default_discount", 0)
-    assert d.default_features == j.get("default_features", "")
-    assert d.default_bias == j.get("default_bias", False)
-    assert d.observation_low.tolist() == [float(x) for x in j.get("observation_low", [])]
-    assert d.observation_high.tolist() == [float(x) for x in j.get("observation_high", [])]
-    assert [c.tolist() for c in d.default_rbf_centers] == [
-        [float(x) for x in c.get("values", [])] for c in j.get("default_rbf_centers", [])]
-    params = j.get("params", [])
+    assert d.state_dim == j["state_dim"] and d.action_dim == j["action_dim"]
+    assert d.default_horizon == j["default_horizon"]
+    assert d.default_discount == j["default_discount"]
+    assert d.default_features == j["default_features"]
+    assert d.default_bias == j["default_bias"]
+    assert d.observation_low.tolist() == j["observation_low"]
+    assert d.observation_high.tolist() == j["observation_high"]
+    assert [c.tolist() for c in d.default_rbf_centers] == j["default_rbf_centers"]
+    params = j["params"]
     assert len(d.params) == len(params)
     for p, q in zip(d.params, params):
-        assert p.name == q["name"] and p.doc == q.get("doc", "")
-        assert p.default == float(q.get("default_value", 0))
-        assert p.min == float(q.get("min", 0)) and p.max == float(q.get("max", 0))
-        assert p.min_exclusive == q.get("min_exclusive", False)
-        assert p.max_exclusive == q.get("max_exclusive", False)
+        assert p.name == q["name"] and p.doc == q["doc"]
+        assert p.default == q["default_value"]
+        assert p.min == (-math.inf if q["min"] is None else q["min"])
+        assert p.max == (math.inf if q["max"] is None else q["max"])
+        assert p.min_exclusive == q["min_exclusive"]
+        assert p.max_exclusive == q["max_exclusive"]
 
 
 def test_unreachable_coordinator_is_unavailable() -> None:

@@ -74,8 +74,10 @@ def assert_history_is_local(cluster: Cluster, job_id: str, local_flags: Sequence
     remote = cluster.run_cli("history", job_id, "--output", "json", "--coordinator",
                              cluster.address)
     local = cluster.run_cli("local", *local_flags, "--output", "json")
-    remote_records = [deterministic(r) for r in json_lines(remote.stdout) if "iteration" in r]
-    local_records = [deterministic(r) for r in json_lines(local.stdout) if "iteration" in r]
+    remote_records = [deterministic(r) for r in json_lines(remote.stdout)
+                      if r["type"] == "iteration"]
+    local_records = [deterministic(r) for r in json_lines(local.stdout)
+                     if r["type"] == "iteration"]
     assert remote_records, remote.stdout
     assert len(remote_records) == len(local_records)
     for a, b in zip(remote_records, local_records):
