@@ -122,7 +122,7 @@ def test_every_command_matches_the_schema(lq: Cluster, tmp_path: Path) -> None:
     fields = json_lines(cli("history", job_id, "--fields", "mean_return,test_return",
                             "--output", "json").stdout)
     for line in fields:
-        check("history_line", line)
+        check("history_fields_line", line)
     assert [sorted(line) for line in fields] == [
         ["iteration", "mean_return", "test_return", "type"]] * 4
     assert [line["mean_return"] for line in fields] == [line["mean_return"] for line in history]
@@ -225,6 +225,33 @@ def test_every_command_matches_the_schema(lq: Cluster, tmp_path: Path) -> None:
     assert evaluate["episodes"] == 3 and isinstance(evaluate["mean_return"], float)
 
 
+def test_workers_with_a_quarantine_and_its_release(make_cluster) -> None:
+    # One failed chunk quarantines: a worker whose every chunk fails is quarantined by the
+    # job's first iteration; the honest worker finishes the job.
+    cluster = make_cluster(coordinator_flags=["--quarantine-after", "1"])
+    cluster.start_worker(threads=1, name="honest")
+    cluster.start_worker(binary="rpgpe-faulty-worker", name="faulty",
+                         extra_flags=["--fault", "error", "--fault-probability", "1"])
+    cluster.wait_for_workers(2)
+
+    def cli(*args: Any):
+        return cluster.run_cli(*args, "--coordinator", cluster.address)
+
+    job_id = one_object(cli("submit", *LQ_FLAGS, "--output", "json").stdout)["id"]
+    cli("watch", job_id)
+    workers = check("workers", one_object(cli("workers", "--output", "json").stdout))
+    assert [q["identity"] for q in workers["quarantined"]], workers
+    faulty = next(w for w in workers["items"] if w["name"] == "faulty")
+    assert faulty["quarantined"] is True and isinstance(faulty["quarantined_until_unix_ms"], int)
+    assert faulty["chunks_failed"] >= 1 and faulty["quarantine_reason"] != ""
+    assert workers["quarantined"][0]["identity"] == faulty["identity"]
+    released = check("workers_release", one_object(
+        cli("workers", "--release", faulty["identity"], "--output", "json").stdout))
+    assert released == {"released": [faulty["identity"]]}
+    after = check("workers", one_object(cli("workers", "--output", "json").stdout))
+    assert after["quarantined"] == []
+
+
 def test_watch_text_starts_at_the_latest_iteration_with_progress(lq: Cluster) -> None:
     job_id = one_object(lq.run_cli("submit", *LQ_FLAGS, "--output", "json", "--coordinator",
                                    lq.address).stdout)["id"]
@@ -257,6 +284,9 @@ def test_schema_rejects_the_old_dialect() -> None:
     for value in bad:
         with pytest.raises(jsonschema.ValidationError):
             check("history_line", value)
+    check("history_fields_line", {"type": "iteration", "iteration": 3, "test_return": None})
+    with pytest.raises(jsonschema.ValidationError):
+        check("history_fields_line", {"type": "iteration", "iteration": "3"})
     summary = {"id": "j-1", "name": "", "state": "succeeded", "iteration": 50,
                "iterations": 50, "env": "lq", "method": "pgpe", "mean_return": -1.0,
                "test_return": None, "error": ""}
