@@ -423,7 +423,10 @@ TEST(OutputTest, MessageToJsonKeepsEveryFieldAndIntegers) {
   EXPECT_TRUE(j.at("env").at("params").is_object());
   EnvironmentInfo info;
   info.name = "x";
-  info.params.push_back({"p", 1.0});  // unbounded both ways
+  EnvParam unbounded;  // both bounds infinite
+  unbounded.name = "p";
+  unbounded.default_value = 1.0;
+  info.params.push_back(unbounded);
   info.defaults.default_rbf_centers = {{1.0, 2.0}};
   const nlohmann::json e = MessageToJson(EnvironmentInfoToProto(info));
   EXPECT_TRUE(e.at("params")[0].at("min").is_null());
