@@ -119,7 +119,7 @@ TEST(CliLocalTest, JsonPrintsIterationsThenResult) {
           "total_steps", "eta", "tau", "eta_next", "tau_next", "seconds", "test_return"}) {
       EXPECT_TRUE(j.contains(key)) << key << " in " << lines[k];
     }
-    EXPECT_EQ(j.size(), 14u) << lines[k];
+    EXPECT_EQ(j.size(), 15u) << lines[k];
     EXPECT_TRUE(j.at("test_return").is_null());  // no test iteration: null, every key present
     EXPECT_EQ(j.at("eta").size(), 1u);           // lq: d = 1
     EXPECT_EQ(j.at("total_steps"), 100);         // N = 10 episodes of T = 10
@@ -240,7 +240,8 @@ TEST(CliLocalTest, BadInputExitsTwoNamingTheField) {
        "--discount: must be a finite number, got 'nan'"},
       {With(local, {"--env", "lq", "--samples", "abc"}), "--samples: must be an integer"},
       {With(local, {"--env", "lq", "--threads", "-1"}), "--threads: must be >= 0"},
-      {With(local, {"--env", "lq", "--output", "xml"}), "--output: must be text or json"},
+      {With(local, {"--env", "lq", "--output", "xml"}),
+       "--output: must be one of text, json; got 'xml'"},
       {With(local, {"--env", "lq", "--trace", "/nonexistent-dir/trace"}), "--trace: cannot open"},
       {With(local, {}), "env.name: required"},
       {{"evaluate", "--env", "mountain-car", "--theta", "1,2,3"},
@@ -371,7 +372,7 @@ TEST(OutputTest, ParseOutputFormatNamesTheAcceptedFormats) {
   ASSERT_FALSE(bad.ok());
   EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_EQ(bad.status().message(), "--output: must be one of text, json; got 'csv'");
-  const RunResult r = Rpgpe(With(kLocalJson, {"--output", "csv"}));
+  const RunResult r = Rpgpe({"local", "--env", "lq", "--iterations", "1", "--output", "csv"});
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_THAT(r.err, HasSubstr("--output: must be one of text, json; got 'csv'"));
 }
@@ -401,8 +402,8 @@ TEST(OutputTest, CsvQuotesPerRfc4180) {
 TEST(OutputTest, RecordToCsvHasTheJsonScalarsAndTauSummary) {
   IterationRecord r = SampleRecord();
   const std::string row = RecordToCsv(r);
-  EXPECT_EQ(std::count(row.begin(), row.end(), ','),
-            std::count(HistoryCsvHeader().begin(), HistoryCsvHeader().end(), ','));
+  const std::string header = HistoryCsvHeader();
+  EXPECT_EQ(std::count(row.begin(), row.end(), ','), std::count(header.begin(), header.end(), ','));
   EXPECT_EQ(row,
             "3,-12.345678901234567,1e-05,-11.2,3.21,3.0,7.0,40,,0.5,2,"
             "0.3333333333333333,0.3333333333333333,0.3333333333333333");
