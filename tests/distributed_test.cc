@@ -143,7 +143,8 @@ TEST(Catalog, EnvsListsWhatTheWorkersOfferWithTheLocalFingerprints) {
   ASSERT_EQ(local.exit_code, 0) << local.err;
   std::map<std::string, std::string> local_fingerprints;
   // One object each: {"items": [offer, ...]}.
-  for (const nlohmann::json& o : nlohmann::json::parse(local.out).at("items")) {
+  const nlohmann::json local_catalog = nlohmann::json::parse(local.out);
+  for (const nlohmann::json& o : local_catalog.at("items")) {
     local_fingerprints[o["environment"]["name"]] = o["environment"]["fingerprint"];
   }
   const nlohmann::json offers = nlohmann::json::parse(remote.out).at("items");

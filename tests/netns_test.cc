@@ -219,7 +219,8 @@ class NetnsTest : public ::testing::Test {
     const CommandResult r = Cli({"workers", "--output", "json"});
     if (r.exit_code != 0) return std::nullopt;
     std::set<std::string> names;
-    for (const nlohmann::json& w : nlohmann::json::parse(r.out).at("items")) {
+    const nlohmann::json workers = nlohmann::json::parse(r.out);
+    for (const nlohmann::json& w : workers.at("items")) {
       names.insert(w.at("name").get<std::string>());
     }
     return names;
@@ -563,7 +564,8 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
     const CommandResult list = Cli({"list", "--output", "json"});
     if (list.exit_code != 0) return false;
     int final_jobs = 0;
-    for (const nlohmann::json& j : nlohmann::json::parse(list.out).at("items")) {
+    const nlohmann::json jobs = nlohmann::json::parse(list.out);
+    for (const nlohmann::json& j : jobs.at("items")) {
       final_jobs += IsFinalState(JsonState(j));
     }
     return final_jobs == kJobs;
