@@ -232,7 +232,7 @@ class WatchProgress {
     const double per_second = static_cast<double>(window_.size() - 1) / span;
     const int64_t left = std::max<int64_t>(0, iterations - (record.iteration + 1));
     return absl::StrCat(out,
-                        absl::StrFormat("  it/s %.3g  rollouts/s %.3g  ETA ", per_second,
+                        absl::StrFormat("  it/s %.3g  rollouts/s %.0f  ETA ", per_second,
                                         static_cast<double>(rollouts) / span),
                         FormatDuration(static_cast<double>(left) / per_second));
   }
