@@ -19,13 +19,14 @@ endif()
 set(RPGPE_SDK_PYTHON /usr/bin/python3 CACHE FILEPATH "Interpreter the SDK's venv is made from")
 execute_process(
   COMMAND ${RPGPE_SDK_PYTHON} -c
-          "import ensurepip, venv, setuptools, wheel, grpc, google.protobuf, numpy, pytest, matplotlib"
+          "import ensurepip, venv, setuptools, wheel, grpc, google.protobuf, numpy, pytest, matplotlib, jsonschema"
   RESULT_VARIABLE sdk_python_ok OUTPUT_QUIET ERROR_VARIABLE sdk_python_error)
 if(NOT sdk_python_ok EQUAL 0)
   message(FATAL_ERROR
           "The Python SDK needs ${RPGPE_SDK_PYTHON} with Debian's python3-venv, python3-setuptools, "
-          "python3-wheel, python3-grpcio, python3-protobuf, python3-numpy, python3-pytest and "
-          "python3-matplotlib (deploy/install-deps.sh installs them), or -DRPGPE_PYTHON_SDK=OFF:\n"
+          "python3-wheel, python3-grpcio, python3-protobuf, python3-numpy, python3-pytest, "
+          "python3-matplotlib and python3-jsonschema (tests/python/test_output_schema.py; "
+          "deploy/install-deps.sh installs them), or -DRPGPE_PYTHON_SDK=OFF:\n"
           "${sdk_python_error}")
 endif()
 find_program(GRPC_PYTHON_PLUGIN grpc_python_plugin REQUIRED)
