@@ -47,6 +47,8 @@ find_package(PNG REQUIRED)
 find_package(benchmark QUIET)
 # Debian's gRPC ships no reliable CMake package config: use pkg-config.
 pkg_check_modules(GRPCPP REQUIRED IMPORTED_TARGET grpc++)
+# The daemons' /metrics listener (net/metrics_http.cc): Debian's libcpp-httplib-dev.
+pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
 find_program(GRPC_CPP_PLUGIN grpc_cpp_plugin REQUIRED)
 find_library(GRPCPP_REFLECTION grpc++_reflection REQUIRED)
 find_path(CLI11_INCLUDE_DIR CLI/CLI.hpp REQUIRED)

@@ -132,17 +132,22 @@ absl::Status ValidateHostPort(absl::string_view flag, const std::string& address
 }
 
 absl::Status CheckListenAddress(const std::string& listen, const TransportOptions& o) {
+  return CheckListenAddress("--listen", listen, o);
+}
+
+absl::Status CheckListenAddress(absl::string_view flag, const std::string& listen,
+                                const TransportOptions& o) {
   if (IsLoopbackHost(listen) || o.tls_server()) return absl::OkStatus();
   if (!o.token.empty()) {
     // A bearer token in plaintext can be read off the wire and replayed.
     return absl::FailedPreconditionError(absl::StrCat(
-        "--listen: ", listen,
+        flag, ": ", listen,
         " is not a loopback address: a bearer token needs TLS there (--tls-cert/--tls-key), "
         "since a plaintext token can be read off the wire"));
   }
   if (o.insecure) return absl::OkStatus();
   return absl::FailedPreconditionError(absl::StrCat(
-      "--listen: ", listen,
+      flag, ": ", listen,
       " is not a loopback address; protect it with --tls-cert/--tls-key (and a token: "
       "--auth-token-file or $RPGPE_AUTH_TOKEN), or pass --insecure to serve it unprotected"));
 }

@@ -54,6 +54,10 @@ absl::Status ResolveTransport(TransportOptions* options, bool daemon);
 // then logs a warning). A token without TLS is refused beyond loopback: it
 // would travel in plaintext. FailedPrecondition naming --listen otherwise.
 absl::Status CheckListenAddress(const std::string& listen, const TransportOptions& options);
+// The same rule for the listener of another flag (--metrics-listen): the
+// message names `flag`.
+absl::Status CheckListenAddress(absl::string_view flag, const std::string& listen,
+                                const TransportOptions& options);
 // The client side of the same rule: a bearer token is not sent in
 // plaintext beyond loopback. FailedPrecondition naming `flag` when
 // `target` is not loopback, a token is set and TLS is not.
