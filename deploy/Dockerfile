@@ -24,7 +24,9 @@ FROM debian:bookworm-slim
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
       libabsl20220623 \
+      libbrotli1 \
       libc-ares2 \
+      libcpp-httplib0.11 \
       libfmt9 \
       libgrpc++1.51 \
       libgrpc29 \

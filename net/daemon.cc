@@ -64,11 +64,7 @@ class JsonMessageFlag : public spdlog::custom_flag_formatter {
 void SetUpLogging(const DaemonOptions& options) {
   spdlog::set_level(spdlog::level::from_str(options.log_level));
   if (options.log_format == "json") {
-    auto formatter = std::make_unique<spdlog::pattern_formatter>();
-    formatter->add_flag<JsonMessageFlag>('*').set_pattern(
-        absl::StrCat(R"({"time":"%Y-%m-%dT%H:%M:%S.%e%z","level":"%l","daemon":")", options.name,
-                     R"(","pid":%P,"message":"%*"})"));
-    spdlog::set_formatter(std::move(formatter));
+    spdlog::set_formatter(NewJsonLogFormatter(options.name));
   } else {
     spdlog::set_pattern(absl::StrCat("%Y-%m-%dT%H:%M:%S.%e %^%l%$ ", options.name, ": %v"));
   }
@@ -87,6 +83,14 @@ void WritePortFile(const std::string& path, int port) {
 }
 
 }  // namespace
+
+std::unique_ptr<spdlog::formatter> NewJsonLogFormatter(const std::string& daemon_name) {
+  auto formatter = std::make_unique<spdlog::pattern_formatter>();
+  formatter->add_flag<JsonMessageFlag>('*').set_pattern(
+      absl::StrCat(R"({"time":"%Y-%m-%dT%H:%M:%S.%e%z","level":"%l","daemon":")", daemon_name,
+                   R"(","pid":%P,"message":"%*"})"));
+  return formatter;
+}
 
 std::string HostOf(const std::string& address) {
   const size_t colon = address.rfind(':');
@@ -121,6 +125,12 @@ void AddDaemonFlags(CLI::App* app, DaemonOptions* o) {
   app->add_option("--health-listen", o->health_listen,
                   "also serve grpc.health.v1.Health alone, in plaintext, on HOST:PORT "
                   "(for Kubernetes gRPC probes, which cannot do TLS or tokens)");
+  app->add_option("--metrics-listen", o->metrics_listen,
+                  "serve Prometheus metrics (GET /metrics, HTTP/1.1) on HOST:PORT (port 0 picks "
+                  "a free one); loopback only unless TLS (then HTTPS with --tls-cert) or "
+                  "--insecure, as for --listen");
+  app->add_option("--metrics-port-file", o->metrics_port_file,
+                  "write the bound --metrics-listen port to this file once serving");
   AddTransportFlags(app, &o->transport, /*daemon=*/true, /*dials=*/!o->has_listen_flag);
 }
 
@@ -140,6 +150,11 @@ absl::Status PrepareDaemon(DaemonOptions* o) {
   if (!o->listen.empty()) {
     if (absl::Status s = CheckListenAddress(o->listen, o->transport); !s.ok()) return s;
   }
+  if (!o->metrics_listen.empty()) {
+    if (absl::Status s = CheckMetricsListen(o->metrics_listen, o->transport); !s.ok()) return s;
+  } else if (!o->metrics_port_file.empty()) {
+    return absl::InvalidArgumentError("--metrics-port-file: needs --metrics-listen");
+  }
   // Debian's abseil is built without NDEBUG, which turns on absl::Mutex
   // deadlock detection (a global graph updated on every lock; 4% of the
   // coordinator's CPU under load). Lock order is checked by the tests.
@@ -153,6 +168,10 @@ absl::Status PrepareDaemon(DaemonOptions* o) {
         "--insecure: serving {} without TLS or token; anyone who can reach it can call every "
         "method",
         o->listen);
+  }
+  if (!o->metrics_listen.empty() && o->transport.insecure && !IsLoopbackHost(o->metrics_listen) &&
+      !o->transport.tls_server() && o->transport.token.empty()) {
+    spdlog::warn("--insecure: serving metrics on {} without TLS or token", o->metrics_listen);
   }
   return absl::OkStatus();
 }
@@ -189,6 +208,7 @@ int ExitForStartupError(const absl::Status& status) {
 DaemonServers::~DaemonServers() { Shutdown(std::chrono::system_clock::now()); }
 
 void DaemonServers::Shutdown(std::chrono::system_clock::time_point deadline) {
+  if (metrics_) metrics_->Stop();  // first: its callbacks read the daemon's parts
   if (server_) server_->Shutdown(deadline);
   if (health_server_) health_server_->Shutdown(std::chrono::system_clock::now());
   server_.reset();
@@ -196,7 +216,8 @@ void DaemonServers::Shutdown(std::chrono::system_clock::time_point deadline) {
 }
 
 absl::StatusOr<std::unique_ptr<DaemonServers>> StartServers(
-    const DaemonOptions& o, const std::vector<grpc::Service*>& services) {
+    const DaemonOptions& o, const std::vector<grpc::Service*>& services,
+    const metrics::Registry* metrics) {
   std::unique_ptr<DaemonServers> servers(new DaemonServers);
   grpc::EnableDefaultHealthCheckService(true);
   // Reflection (for grpcurl) also gives a health-only server a service of
@@ -234,7 +255,17 @@ absl::StatusOr<std::unique_ptr<DaemonServers>> StartServers(
     spdlog::info("health service on {}:{} (plaintext, health only)", HostOf(o.health_listen),
                  servers->health_port_);
   }
+  if (!o.metrics_listen.empty()) {
+    static const metrics::Registry* const kEmpty = new metrics::Registry;
+    absl::StatusOr<std::unique_ptr<MetricsServer>> server =
+        MetricsServer::Start(o.metrics_listen, o.transport, metrics != nullptr ? metrics : kEmpty);
+    if (!server.ok()) return server.status();
+    servers->metrics_ = *std::move(server);
+    spdlog::info("metrics on {}://{}:{}/metrics", servers->metrics_->tls() ? "https" : "http",
+                 HostOf(o.metrics_listen), servers->metrics_->port());
+  }
   WritePortFile(o.port_file, servers->port_ != 0 ? servers->port_ : servers->health_port_);
+  if (servers->metrics_) WritePortFile(o.metrics_port_file, servers->metrics_->port());
   return servers;
 }
 

@@ -23,6 +23,7 @@
 #define RPGPE_NET_DAEMON_H_
 
 #include <grpcpp/grpcpp.h>
+#include <spdlog/formatter.h>
 
 #include <CLI/CLI.hpp>
 #include <chrono>
@@ -35,6 +36,8 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "common/exit_codes.h"
+#include "net/metrics.h"
+#include "net/metrics_http.h"
 #include "net/transport.h"
 
 namespace rpgpe {
@@ -47,13 +50,15 @@ struct DaemonOptions {
   std::string log_level = "info";
   std::string log_format = "text";  // "text" or "json" (one object per line)
   std::string health_listen;        // --health-listen HOST:PORT, plaintext health service only
+  std::string metrics_listen;       // --metrics-listen HOST:PORT: Prometheus /metrics over HTTP
+  std::string metrics_port_file;    // --metrics-port-file: its bound port, once serving
   int max_message_mb = 64;
   TransportOptions transport;  // resolved by PrepareDaemon
 };
 
 // Adds --listen (when options->has_listen_flag), --port-file, --log-level,
-// --log-format, --health-listen, --max-message-mb, the transport flags and
-// --version.
+// --log-format, --health-listen, --metrics-listen, --metrics-port-file,
+// --max-message-mb, the transport flags and --version.
 void AddDaemonFlags(CLI::App* app, DaemonOptions* options);
 
 // Parses argv. nullopt: go on. Otherwise the process should exit with the
@@ -62,8 +67,8 @@ void AddDaemonFlags(CLI::App* app, DaemonOptions* options);
 std::optional<int> ParseDaemonFlags(CLI::App& app, int argc, const char* const* argv);
 
 // Resolves the transport (token, PEM files; InvalidArgument naming the
-// flag), checks --listen and --health-listen (FailedPrecondition: see
-// CheckListenAddress), then sets up the process: logging at --log-level with
+// flag), checks --listen and --metrics-listen (FailedPrecondition: see
+// CheckListenAddress, CheckMetricsListen), then sets up the process: logging at --log-level with
 // the daemon's tag (gRPC's log lines routed through it), SIGTERM/SIGINT/SIGHUP
 // blocked for sigwait (net/signals.h), abseil's mutex deadlock detection off,
 // and logs the version and the --insecure warning where it applies.
@@ -88,6 +93,7 @@ class DaemonServers {
 
   int port() const { return port_; }  // bound port of --listen (0: none)
   int health_port() const { return health_port_; }
+  int metrics_port() const { return metrics_ ? metrics_->port() : 0; }
   grpc::Server* server() const { return server_.get(); }
 
   // Stops accepting calls and waits for those in flight up to `deadline`.
@@ -95,8 +101,11 @@ class DaemonServers {
 
  private:
   friend absl::StatusOr<std::unique_ptr<DaemonServers>> StartServers(
-      const DaemonOptions& options, const std::vector<grpc::Service*>& services);
+      const DaemonOptions& options, const std::vector<grpc::Service*>& services,
+      const metrics::Registry* metrics);
   DaemonServers() = default;
+
+  std::unique_ptr<MetricsServer> metrics_;
 
   std::unique_ptr<grpc::Server> server_;
   std::unique_ptr<grpc::Server> health_server_;
@@ -106,17 +115,28 @@ class DaemonServers {
 
 // Starts the main server on options.listen with `services` (TLS, token and
 // message size from the transport; gRPC health and reflection enabled), and
-// the health-only server on options.health_listen when set; then writes the
-// port file (the main port, or the health port for a daemon without a main
-// server). Unavailable naming the address when a port cannot be bound.
+// the health-only server on options.health_listen when set, and /metrics
+// (rendering `metrics`, which must outlive the servers) on
+// options.metrics_listen when set; then writes the port file (the main
+// port, or the health port for a daemon without a main server) and the
+// metrics port file. Unavailable naming the address when a port cannot be
+// bound.
 absl::StatusOr<std::unique_ptr<DaemonServers>> StartServers(
-    const DaemonOptions& options, const std::vector<grpc::Service*>& services);
+    const DaemonOptions& options, const std::vector<grpc::Service*>& services,
+    const metrics::Registry* metrics = nullptr);
 
 // Blocks until SIGTERM, SIGINT or SIGHUP, logs it, then runs `shutdown`
 // (the daemon's own parts first) and stops `servers`, giving calls in flight
 // `grace`. Returns kExitOk.
 int ServeUntilSignal(DaemonServers& servers, const std::function<void()>& shutdown,
                      std::chrono::milliseconds grace);
+
+// The formatter of --log-format json: one object per line,
+// {"time":"2026-12-17T15:04:05.123+00:00","level":"info","daemon":NAME,
+//  "pid":N,"message":"..."}; the message is escaped as a JSON string body
+// (quotes, backslashes and control characters; bytes >= 0x80 are copied,
+// so UTF-8 stays UTF-8).
+std::unique_ptr<spdlog::formatter> NewJsonLogFormatter(const std::string& daemon_name);
 
 // "HOST" of "HOST:PORT" (IPv6 brackets kept).
 std::string HostOf(const std::string& address);

@@ -25,7 +25,8 @@ add_library(rpgpe_coordinator_lib
   worker_registry.cc
 )
 target_include_directories(rpgpe_coordinator_lib PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(rpgpe_coordinator_lib PUBLIC rpgpe_convert rpgpe_job_store rpgpe_transport spdlog::spdlog)
+target_link_libraries(rpgpe_coordinator_lib PUBLIC rpgpe_convert rpgpe_job_store rpgpe_transport
+                      rpgpe_metrics spdlog::spdlog)
 
 add_executable(rpgpe-coordinator main.cc coordinator_flags.cc)
 target_link_libraries(rpgpe-coordinator PRIVATE rpgpe_coordinator_lib rpgpe_daemon)

@@ -240,6 +240,7 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
   const int64_t took_ms = dispatcher_->clock_->MonotonicMs() - attempt.started_ms;
   durations_ms_.push_back(took_ms);
   dispatcher_->RecordChunkCost(job_id_, took_ms, chunk.end - chunk.begin);
+  dispatcher_->attempt_seconds_.Observe(static_cast<double>(took_ms) / 1000.0);
   chunk.answers.push_back({attempt.worker_id, std::move(results)});
   if (!chunk.verify) {
     Accept(index, chunk.answers.back(), {attempt.worker_id});
@@ -468,8 +469,8 @@ int BatchEvaluation::HedgeStragglers() {
     std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(avoid, options_.environment);
     if (!worker.has_value()) break;
     chunk.hedged = true;
-    spdlog::info("job {}: hedging samples [{}, {}) of iteration {} on worker {}", job_id_,
-                 chunk.begin, chunk.end, batch_.iteration, worker->id);
+    spdlog::debug("job {}: hedging samples [{}, {}) of iteration {} on worker {}", job_id_,
+                  chunk.begin, chunk.end, batch_.iteration, worker->id);
     StartAttempt(i, *worker, /*hedge=*/true);
     ++hedged;
   }

@@ -1,6 +1,9 @@
 #include "server/coordinator.h"
 
+#include <map>
+
 #include "absl/strings/str_cat.h"
+#include "common/names.h"
 #include "server/clock.h"
 #include "server/coordinator_service.h"
 #include "server/environment_catalog.h"
@@ -41,8 +44,83 @@ struct Coordinator::Parts {
   std::unique_ptr<JobManager> jobs;
   std::unique_ptr<WorkerHub> hub;
   std::unique_ptr<CoordinatorService> service;
+  // Last: its callbacks read the parts above.
+  metrics::Registry metrics;
   bool shut_down = false;
 };
+
+namespace {
+
+// The coordinator's metrics (docs/observability.md lists them).
+void RegisterMetrics(metrics::Registry& r, JobManager* jobs, const Dispatcher* dispatcher,
+                     const WorkerRegistry* registry) {
+  r.AddCallback("rpgpe_jobs", "Jobs in the store, by state.", metrics::Type::kGauge, [jobs] {
+    std::map<JobState, int64_t> count;
+    for (JobState s : {JobState::kPending, JobState::kWaitingForWorkers, JobState::kRunning,
+                       JobState::kSucceeded, JobState::kFailed, JobState::kCancelled}) {
+      count[s] = 0;
+    }
+    absl::StatusOr<std::vector<JobSummary>> list = jobs->ListJobs();
+    std::vector<metrics::Sample> out;
+    if (!list.ok()) return out;  // no series rather than wrong zeros
+    for (const JobSummary& j : *list) ++count[j.state];
+    for (const auto& [state, n] : count) {
+      out.push_back({{{"state", JobStateName(state)}}, static_cast<double>(n)});
+    }
+    return out;
+  });
+  r.Add("rpgpe_iterations_total", "Iterations published, every job's.",
+        &jobs->iterations_published());
+  r.Add("rpgpe_rollouts_total",
+        "Samples of successfully evaluated batches (each once, whatever the attempts): training "
+        "samples and test episodes.",
+        &dispatcher->rollouts(SampleKind::kTrain), {{"kind", "train"}});
+  r.Add("rpgpe_rollouts_total",
+        "Samples of successfully evaluated batches (each once, whatever the attempts): training "
+        "samples and test episodes.",
+        &dispatcher->rollouts(SampleKind::kTest), {{"kind", "test"}});
+  r.AddCallback("rpgpe_workers", "Workers with an open session, by whether they get chunks.",
+                metrics::Type::kGauge, [registry] {
+                  double available = 0, quarantined = 0;
+                  for (const WorkerEntry& w : registry->List()) {
+                    (w.quarantined ? quarantined : available) += 1;
+                  }
+                  return std::vector<metrics::Sample>{{{{"state", "available"}}, available},
+                                                      {{{"state", "quarantined"}}, quarantined}};
+                });
+  r.Add("rpgpe_dispatch_seconds",
+        "Round trip of an answered attempt (a chunk sent to a worker until its answer).",
+        &dispatcher->attempt_seconds());
+  r.Add("rpgpe_store_commit_seconds",
+        "Wall time of one commit to the job store (a group commit of every job's iterations).",
+        &jobs->commit_seconds());
+  const auto stat = [&r, dispatcher](const char* name, const char* help,
+                                     int64_t DispatchStats::*field) {
+    r.AddCallback(name, help, metrics::Type::kCounter, [dispatcher, field] {
+      return std::vector<metrics::Sample>{
+          {{}, static_cast<double>(dispatcher->stats().*field)}};
+    });
+  };
+  stat("rpgpe_dispatch_attempts_total", "Attempts started (first ones, retries, hedges).",
+       &DispatchStats::attempts);
+  stat("rpgpe_dispatch_retries_total", "Attempts started again after one failed.",
+       &DispatchStats::retries);
+  stat("rpgpe_dispatch_hedges_total", "Second attempts of straggling chunks.",
+       &DispatchStats::hedges);
+  stat("rpgpe_dispatch_verifications_total",
+       "Attempts started to verify another worker's answer.", &DispatchStats::verifications);
+  stat("rpgpe_dispatch_mismatches_total", "Verifications whose answer differed bit for bit.",
+       &DispatchStats::mismatches);
+  stat("rpgpe_dispatch_blamed_total", "Failed attempts counted against a worker.",
+       &DispatchStats::blamed);
+  r.AddCallback("rpgpe_quarantines_total", "Worker identities quarantined (or renewed).",
+                metrics::Type::kCounter, [registry] {
+                  return std::vector<metrics::Sample>{
+                      {{}, static_cast<double>(registry->quarantines_total())}};
+                });
+}
+
+}  // namespace
 
 absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
     const CoordinatorOptions& options) {
@@ -86,6 +164,8 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   });
   parts->service = std::make_unique<CoordinatorService>(parts->jobs.get(), parts->registry.get(),
                                                         options.max_message_bytes);
+  RegisterMetrics(parts->metrics, parts->jobs.get(), parts->dispatcher.get(),
+                  parts->registry.get());
   return std::unique_ptr<Coordinator>(new Coordinator(std::move(parts)));
 }
 
@@ -99,6 +179,7 @@ std::vector<grpc::Service*> Coordinator::services() {
 
 WorkerRegistry& Coordinator::registry() { return *parts_->registry; }
 Dispatcher& Coordinator::dispatcher() { return *parts_->dispatcher; }
+const metrics::Registry& Coordinator::metrics() const { return parts_->metrics; }
 
 absl::Status Coordinator::Start() {
   parts_->registry->StartExpiry();

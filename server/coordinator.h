@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "net/metrics.h"
 #include "server/dispatcher.h"
 #include "server/job_manager.h"
 #include "server/worker_registry.h"
@@ -66,6 +67,9 @@ class Coordinator {
 
   WorkerRegistry& registry();
   Dispatcher& dispatcher();
+  // The coordinator's Prometheus metrics (docs/observability.md); valid as
+  // long as the coordinator.
+  const metrics::Registry& metrics() const;
 
  private:
   struct Parts;

@@ -28,7 +28,12 @@ absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
   if (options.provenance != nullptr) options.provenance->clear();
   if (batch.end == batch.begin) return std::vector<RolloutResult>();
   BatchEvaluation evaluation(this, batch, job_id, options);
-  return evaluation.Run(cancelled, on_waiting);
+  absl::StatusOr<std::vector<RolloutResult>> results = evaluation.Run(cancelled, on_waiting);
+  if (results.ok()) {
+    (batch.kind == SampleKind::kTest ? test_rollouts_ : train_rollouts_)
+        .Increment(static_cast<double>(results->size()));
+  }
+  return results;
 }
 
 void Dispatcher::QuarantineWorker(const std::string& worker_id, const std::string& reason) {

@@ -40,6 +40,7 @@
 #include "absl/synchronization/mutex.h"
 #include "common/rollout.h"
 #include "common/rollout_backend.h"
+#include "net/metrics.h"
 #include "server/clock.h"
 #include "server/job_backend.h"
 #include "server/worker_client.h"
@@ -137,6 +138,14 @@ class Dispatcher {
   DispatchStats stats() const;
   const DispatcherOptions& options() const { return options_; }
 
+  // For /metrics: the round trip (sent to answered, seconds) of every
+  // answered attempt, and the samples of the batches evaluated successfully,
+  // by kind (each sample once, whatever the attempts it took).
+  const metrics::Histogram& attempt_seconds() const { return attempt_seconds_; }
+  const metrics::Counter& rollouts(SampleKind kind) const {
+    return kind == SampleKind::kTest ? test_rollouts_ : train_rollouts_;
+  }
+
  private:
   friend class BatchEvaluation;
 
@@ -169,6 +178,9 @@ class Dispatcher {
   std::set<BatchEvaluation*> evaluations_ ABSL_GUARDED_BY(mu_);
   DispatchStats stats_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, double> rollout_cost_ms_ ABSL_GUARDED_BY(mu_);  // job id -> ms/sample
+  // 1 ms to 65 s.
+  metrics::Histogram attempt_seconds_{metrics::Histogram::ExponentialBounds(0.001, 2, 17)};
+  metrics::Counter train_rollouts_, test_rollouts_;
 };
 
 // A RolloutBackend that sends a job's batches through the dispatcher, and

@@ -11,8 +11,12 @@
 #include "common/names.h"
 
 namespace rpgpe {
-
 namespace {
+
+// Seconds since `start` (steady clock).
+double SecondsSince(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
 
 JobManagerOptions WithDefaults(JobManagerOptions options) {
   if (!options.environments) options.environments = LocalEnvironmentLookup();
@@ -546,15 +550,18 @@ void JobManager::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
   StripUnrecordedVectors(job->trainer->spec(), &*record);
   const bool strict = options_.commit_interval_ms == 0;
   if (strict) {
-    if (absl::Status s = store_->CommitIteration(id, *record, job->run_state, clock_->NowUnixMs());
-        !s.ok()) {
+    const auto commit_start = std::chrono::steady_clock::now();
+    const absl::Status s =
+        store_->CommitIteration(id, *record, job->run_state, clock_->NowUnixMs());
+    commit_seconds_.Observe(SecondsSince(commit_start));
+    if (!s.ok()) {
       FailJob(job, std::string(s.message()));
       return;
     }
   }
-  spdlog::info("job {} iteration {}: mean return {:.6g}, lambda {:.1e}, |d| {:.4g} ({:.3f} s)", id,
-               record->iteration, record->mean_return, record->lambda, record->direction_norm,
-               record->seconds);
+  spdlog::debug("job {} iteration {}: mean return {:.6g}, lambda {:.1e}, |d| {:.4g} ({:.3f} s)",
+                id, record->iteration, record->mean_return, record->lambda,
+                record->direction_norm, record->seconds);
   std::vector<std::function<void()>> wakes;
   bool finished = false;
   bool resume_running = false;
@@ -571,6 +578,7 @@ void JobManager::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
     job->ring_bytes += RecordBytes(*record);
     job->ring.push_back(std::make_shared<const IterationRecord>(*std::move(record)));
     ++job->published;
+    iterations_published_.Increment();
     job->checkpoint = job->run_state;
     if (strict) job->committed = job->published;
     TrimRing(job.get());
@@ -704,7 +712,9 @@ absl::Status JobManager::CommitRound() {
   absl::Status status = absl::OkStatus();
   if (!batches.empty()) {
     const int64_t now = clock_->NowUnixMs();
+    const auto commit_start = std::chrono::steady_clock::now();
     status = store_->CommitIterations(batches, now);
+    commit_seconds_.Observe(SecondsSince(commit_start));
     if (!status.ok() && batches.size() > 1) {
       // One job's batch may be the culprit: commit each alone, so that the
       // others go on.

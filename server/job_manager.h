@@ -73,6 +73,7 @@
 #include "common/job_spec.h"
 #include "common/thread_pool.h"
 #include "common/trainer.h"
+#include "net/metrics.h"
 #include "server/clock.h"
 #include "server/environment_catalog.h"
 #include "server/job_backend.h"
@@ -221,6 +222,13 @@ class JobManager {
   // that the next Recover() resumes them. Idempotent.
   void Shutdown();
 
+  // For /metrics: iterations published (every job's, since this manager
+  // started; recomputed ones after a restart count again), and the wall
+  // time of every commit to the store (a group commit of every job's
+  // iterations, or one iteration under --commit-interval-ms 0), in seconds.
+  const metrics::Counter& iterations_published() const { return iterations_published_; }
+  const metrics::Histogram& commit_seconds() const { return commit_seconds_; }
+
  private:
   // Where a live job is in its life (GUARDED_BY mu_).
   enum class Phase {
@@ -329,6 +337,9 @@ class JobManager {
   const JobManagerOptions options_;
   // Runs every job's estimator chunks (options_.estimator_threads threads).
   const std::unique_ptr<ThreadPool> estimator_pool_;
+  metrics::Counter iterations_published_;
+  // 0.1 ms to 3.3 s.
+  metrics::Histogram commit_seconds_{metrics::Histogram::ExponentialBounds(0.0001, 2, 16)};
 
   absl::Mutex mu_;
   std::map<std::string, std::shared_ptr<LiveJob>> live_ ABSL_GUARDED_BY(mu_);

@@ -30,7 +30,7 @@ int main(int argc, char** argv) {
       rpgpe::Coordinator::Create(options);
   if (!coordinator.ok()) return rpgpe::ExitForStartupError(coordinator.status());
   absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers =
-      rpgpe::StartServers(daemon, (*coordinator)->services());
+      rpgpe::StartServers(daemon, (*coordinator)->services(), &(*coordinator)->metrics());
   if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
   spdlog::info("job store {}; memory for jobs: {} MiB in all, {} MiB per job", options.db,
                options.jobs.limits.max_total_bytes >> 20, options.jobs.limits.max_job_bytes >> 20);

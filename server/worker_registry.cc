@@ -255,7 +255,13 @@ bool WorkerRegistry::RecordFailure(const std::string& id, const std::string& rea
   return quarantined;
 }
 
+int64_t WorkerRegistry::quarantines_total() const {
+  absl::MutexLock lock(&mu_);
+  return quarantines_total_;
+}
+
 void WorkerRegistry::QuarantineLocked(const std::string& identity, const std::string& reason) {
+  ++quarantines_total_;
   Quarantined_& q = quarantined_[identity];
   q.reason = reason;
   q.until_monotonic_ms = clock_->MonotonicMs() + options_.quarantine_ms;

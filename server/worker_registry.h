@@ -120,6 +120,10 @@ class WorkerRegistry {
   // or available.
   void SetChangeListener(std::function<void()> listener);
 
+  // For /metrics: quarantines begun since the registry started (one more
+  // each time an identity is quarantined, or its quarantine renewed).
+  int64_t quarantines_total() const;
+
  private:
   struct Quarantined_ {
     std::string reason;
@@ -144,6 +148,7 @@ class WorkerRegistry {
   std::map<std::string, Quarantined_> quarantined_ ABSL_GUARDED_BY(mu_);  // by identity
   int64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
   int64_t generation_ ABSL_GUARDED_BY(mu_) = 0;
+  int64_t quarantines_total_ ABSL_GUARDED_BY(mu_) = 0;
   std::function<void()> listener_ ABSL_GUARDED_BY(mu_);
 
   absl::Mutex expiry_mu_;

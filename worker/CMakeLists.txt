@@ -2,7 +2,7 @@
 # and evaluates chunks (chunk_evaluator.h).
 add_library(rpgpe_worker_lib chunk_evaluator.cc plugin_sandbox.cc worker_session.cc)
 target_include_directories(rpgpe_worker_lib PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert rpgpe_transport spdlog::spdlog)
+target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert rpgpe_transport rpgpe_metrics spdlog::spdlog)
 
 add_executable(rpgpe-worker main.cc worker_flags.cc)
 target_link_libraries(rpgpe-worker PRIVATE rpgpe_worker_lib rpgpe_daemon)

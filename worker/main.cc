@@ -46,8 +46,6 @@ int main(int argc, char** argv) {
     return rpgpe::ExitForStartupError(s);
   }
   const int threads = options.ResolvedThreads();
-  absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers = rpgpe::StartServers(daemon, {});
-  if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
 
   // Plugins are loaded before anything reads the registry (it is then
   // shared read-only between threads).
@@ -77,6 +75,11 @@ int main(int argc, char** argv) {
        .hello = {options.name, threads, rpgpe::VersionString(), *std::move(catalog)},
        .transport = daemon.transport},
       &backend);
+  rpgpe::metrics::Registry metrics;
+  session.RegisterMetrics(&metrics);
+  absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers =
+      rpgpe::StartServers(daemon, {}, &metrics);
+  if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
   spdlog::info("{} with {} rollout threads, dialling coordinator {}", options.name, threads,
                options.coordinator);
   session.Start();

@@ -49,6 +49,21 @@ struct WorkerSession::Connection {
 WorkerSession::WorkerSession(WorkerSessionOptions options, RolloutBackend* backend)
     : options_(std::move(options)), backend_(backend) {}
 
+void WorkerSession::RegisterMetrics(metrics::Registry* r) const {
+  const char* chunks_help = "Chunks evaluated and answered, by outcome.";
+  r->Add("rpgpe_worker_chunks_total", chunks_help, &chunks_ok_, {{"outcome", "ok"}});
+  r->Add("rpgpe_worker_chunks_total", chunks_help, &chunks_failed_, {{"outcome", "error"}});
+  r->Add("rpgpe_worker_rollouts_total", "Rollouts of the chunks answered successfully.",
+         &rollouts_);
+  r->Add("rpgpe_worker_chunk_seconds",
+         "Time to evaluate one chunk (its rollouts on the thread pool), answered or not.",
+         &chunk_seconds_);
+  r->Add("rpgpe_worker_sessions_total",
+         "Sessions the coordinator welcomed (the first, then one per reconnect).", &sessions_);
+  r->Add("rpgpe_worker_connected", "1 while a session is open and welcomed, else 0.",
+         &connected_);
+}
+
 WorkerSession::~WorkerSession() { Stop(std::chrono::milliseconds(0)); }
 
 std::string WorkerSession::worker_id() const {
@@ -188,6 +203,8 @@ std::string WorkerSession::ServeOnce() {
       }
       spdlog::info("joined coordinator {} as {} (heartbeat every {} ms)", options_.coordinator,
                    SanitizeForLog(w.worker_id(), 64), w.heartbeat_interval_ms());
+      sessions_.Increment();
+      connected_.Set(1);
     } else if (message.has_chunk()) {
       auto cancel = std::make_shared<std::atomic<bool>>(false);
       const uint64_t id = message.chunk().chunk_id();
@@ -216,8 +233,11 @@ std::string WorkerSession::ServeOnce() {
         absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(request.binding());
         if (binding.ok()) answer.binding = *binding;
         absl::StatusOr<OwnedRolloutBatch> chunk = ChunkRequestFromProto(request);
+        const auto started = std::chrono::steady_clock::now();
         answer.results = chunk.ok() ? EvaluateChunk(backend_, *chunk, cancel.get())
                                     : absl::StatusOr<std::vector<RolloutResult>>(chunk.status());
+        chunk_seconds_.Observe(
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count());
         if (!cancel->load()) {
           if (!answer.results.ok()) {
             spdlog::warn("job {} iteration {} samples [{}, {}): {}",
@@ -227,7 +247,15 @@ std::string WorkerSession::ServeOnce() {
           }
           v1::WorkerMessage out;
           *out.mutable_result() = ChunkResultToProto(answer);
-          if (connection->Write(out) && answer.results.ok()) ++chunks_served_;
+          if (connection->Write(out)) {
+            if (answer.results.ok()) {
+              ++chunks_served_;
+              chunks_ok_.Increment();
+              rollouts_.Increment(static_cast<double>(answer.results->size()));
+            } else {
+              chunks_failed_.Increment();
+            }
+          }
         }
         absl::MutexLock lock(&connection->mu);
         connection->in_flight.erase(id);
@@ -240,6 +268,7 @@ std::string WorkerSession::ServeOnce() {
     }
   }
 
+  connected_.Set(0);
   {
     absl::MutexLock lock(&connection->mu);
     connection->ended = true;

@@ -30,6 +30,7 @@
 #include "absl/synchronization/mutex.h"
 #include "common/rollout_backend.h"
 #include "common/worker_info.h"
+#include "net/metrics.h"
 #include "net/transport.h"
 
 namespace rpgpe {
@@ -59,6 +60,12 @@ class WorkerSession {
   void Stop(std::chrono::milliseconds grace);
 
   int64_t chunks_served() const { return chunks_served_.load(); }
+
+  // Adds this worker's metrics to `registry` (docs/observability.md):
+  // chunks answered and failed, rollouts answered, the time to evaluate a
+  // chunk, sessions joined and whether one is open. The session must
+  // outlive the registry's scrapes.
+  void RegisterMetrics(metrics::Registry* registry) const;
   // The id the coordinator gave this session ("" while not joined).
   std::string worker_id() const;
 
@@ -71,6 +78,10 @@ class WorkerSession {
   const WorkerSessionOptions options_;
   RolloutBackend* const backend_;
   std::atomic<int64_t> chunks_served_{0};
+  metrics::Counter chunks_ok_, chunks_failed_, rollouts_, sessions_;
+  metrics::Gauge connected_;
+  // Evaluation of one chunk, 1 ms to 65 s.
+  metrics::Histogram chunk_seconds_{metrics::Histogram::ExponentialBounds(0.001, 2, 17)};
   std::thread thread_;
 
   mutable absl::Mutex mu_;
