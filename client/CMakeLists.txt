@@ -8,6 +8,11 @@ file(CONFIGURE OUTPUT ${CMAKE_CURRENT_BINARY_DIR}/builtin_shapes.cc
      CONTENT "#include \"client/builtin_shapes.h\"\nnamespace rpgpe {\nconst char kKanjiShapes[] = R\"shapes(@RPGPE_KANJI_SHAPES_TEXT@)shapes\";\n}  // namespace rpgpe\n"
      @ONLY)
 
+# TensorBoard event files (tensorboard.h): CRC-32C, TFRecord frames, Event protos by hand.
+add_library(rpgpe_tensorboard tensorboard.cc)
+target_include_directories(rpgpe_tensorboard PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(rpgpe_tensorboard PUBLIC rpgpe_common absl::status absl::statusor absl::strings)
+
 add_library(rpgpe_cli_lib
   ${CMAKE_CURRENT_BINARY_DIR}/builtin_shapes.cc
   brush_painting.cc
@@ -29,9 +34,11 @@ add_library(rpgpe_cli_lib
   plot.cc
   remote_commands.cc
   render_command.cc
+  tensorboard_history.cc
 )
 target_include_directories(rpgpe_cli_lib PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_INCLUDE_DIR})
 target_link_libraries(rpgpe_cli_lib PUBLIC
+  rpgpe_tensorboard
   rpgpe_convert
   rpgpe_proto
   rpgpe_transport_flags

@@ -10,6 +10,8 @@
 #include "client/command.h"
 #include "client/job_flags.h"
 #include "client/output.h"
+#include "client/tensorboard.h"
+#include "client/tensorboard_history.h"
 #include "common/env_plugin_loader.h"
 #include "common/rollout_backend.h"
 #include "common/trainer.h"
@@ -36,6 +38,10 @@ struct LocalOptions {
         ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
     trace_option = app->add_option("--trace", trace, "write per-iteration samples as JSON lines")
                        ->type_name("FILE");
+    app->add_option("--tensorboard-dir", tensorboard_dir,
+                    "also write the learning curves to a TensorBoard event file in DIR (created "
+                    "when missing; docs/observability.md)")
+        ->type_name("DIR");
   }
 
   JobFlags job;
@@ -43,6 +49,7 @@ struct LocalOptions {
   std::string estimator_threads = "0";
   std::string output = "text";
   std::string trace;
+  std::string tensorboard_dir;
   std::vector<std::string> plugins;
   CLI::Option* trace_option = nullptr;
 };
@@ -89,6 +96,14 @@ int RunLocal(const LocalOptions& options) {
     }
   }
 
+  std::unique_ptr<TensorBoardWriter> tensorboard;
+  if (!options.tensorboard_dir.empty()) {
+    absl::StatusOr<std::unique_ptr<TensorBoardWriter>> writer =
+        TensorBoardWriter::Open(options.tensorboard_dir, UnixSecondsNow(), EventFileHost());
+    if (!writer.ok()) return ReportError(writer.status(), kExitUsage);
+    tensorboard = *std::move(writer);
+  }
+
   InProcessBackend backend(*threads);
   absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(*spec, &backend);
   if (!trainer.ok()) return ReportError(trainer.status(), ExitCodeFor(trainer.status()));
@@ -103,6 +118,9 @@ int RunLocal(const LocalOptions& options) {
     } else {
       std::cout << FormatIterationText(record) << std::endl;
     }
+    if (tensorboard) {
+      if (absl::Status s = tensorboard->Write(record, UnixSecondsNow()); !s.ok()) return s;
+    }
     if (tracing) {
       trace << TraceToJson(record, spec->problem.seed, spec->samples, spec->sampling).dump()
             << '\n';
@@ -114,6 +132,9 @@ int RunLocal(const LocalOptions& options) {
   };
   absl::StatusOr<TrainingResult> result = (*trainer)->Run(&state, observer);
   if (!result.ok()) return ReportError(result.status(), kExitFailure);
+  if (tensorboard) {
+    if (absl::Status s = tensorboard->Close(); !s.ok()) return ReportError(s, kExitFailure);
+  }
 
   if (*format == OutputFormat::kJson) {
     std::cout << ResultToJson(*result).dump() << std::endl;

@@ -21,6 +21,7 @@
 #include "client/coordinator_client.h"
 #include "client/job_flags.h"
 #include "client/output.h"
+#include "client/tensorboard_history.h"
 #include "common/env_plugin_loader.h"
 #include "common/environment.h"
 #include "common/environment_fingerprint.h"
@@ -252,9 +253,14 @@ struct HistoryOptions {
                     "mean_return,test_return), as one JSON object per line; the server then "
                     "sends only them (without eta, tau, eta_next, tau_next and direction it does "
                     "not even read the d-sized vectors)");
+    app->add_option("--tensorboard-dir", tensorboard_dir,
+                    "with --output tensorboard: write the learning curves to a TensorBoard "
+                    "event file in DIR (created when missing; docs/observability.md)")
+        ->type_name("DIR");
   }
   JobIdOptions job;
   std::string fields;
+  std::string tensorboard_dir;
 };
 
 // `record`'s fields named in `fields` (and iteration) as a JSON object, by
@@ -289,6 +295,17 @@ nlohmann::json SelectedFieldsToJson(const IterationRecord& record,
 // arrives, so a long history starts printing at once and memory stays at
 // one page.
 int RunHistory(const HistoryOptions& options) {
+  if (options.job.remote.output == "tensorboard" || !options.tensorboard_dir.empty()) {
+    if (options.job.remote.output != "tensorboard" || !options.fields.empty()) {
+      return ReportError(absl::InvalidArgumentError(
+                             "--tensorboard-dir: only with --output tensorboard (and no --fields)"),
+                         kExitUsage);
+    }
+    absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
+        CoordinatorClient::Connect(options.job.remote.connection);
+    if (!client.ok()) return ReportError(client.status(), kExitUsage);
+    return HistoryToTensorBoard(**client, options.job.id, options.tensorboard_dir);
+  }
   std::vector<std::string> fields;
   for (absl::string_view field : absl::StrSplit(options.fields, ',', absl::SkipWhitespace())) {
     fields.push_back(std::string(absl::StripAsciiWhitespace(field)));
