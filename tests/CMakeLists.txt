@@ -100,6 +100,16 @@ rpgpe_e2e_test(experiment_test SOURCES experiment_test.cc LIBS rpgpe_cli_lib TIM
 rpgpe_test(brush_render_test SOURCES brush_render_test.cc LIBS rpgpe_brush_render PNG::PNG)
 rpgpe_test(brush_env_test SOURCES brush_env_test.cc LIBS rpgpe_common)
 
+# --- metrics and logs: the exposition format, /metrics over HTTP, JSON log lines; then the
+# daemons' /metrics scraped during a real job (docs/observability.md) ---
+rpgpe_test(metrics_test SOURCES metrics_test.cc
+           LIBS rpgpe_daemon rpgpe_metrics_http PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
+           TIMEOUT 60)
+rpgpe_e2e_test(metrics_e2e_test SOURCES metrics_e2e_test.cc LIBS PkgConfig::HTTPLIB rpgpe_tensorboard
+               TIMEOUT 300)
+# TensorBoard event files: CRC-32C, the TFRecord mask, a golden file (tests/data/golden.tfevents).
+rpgpe_test(tensorboard_test SOURCES tensorboard_test.cc LIBS rpgpe_tensorboard TIMEOUT 60)
+
 # --- transport security: TLS, mTLS, tokens, listen policy, size limits ---
 rpgpe_e2e_test(security_test SOURCES security_test.cc LIBS rpgpe_transport TIMEOUT 300)
 rpgpe_test(mlp_test SOURCES mlp_test.cc LIBS rpgpe_common)
