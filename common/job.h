@@ -33,7 +33,7 @@ inline bool IsFinal(JobState s) {
 
 // What the coordinator reports of one job.
 struct Job {
-  std::string id;    // "j-1", ...
+  std::string id;    // "j-<store prefix>-<n>" (e.g. "j-k3x9q-1"); "j-<n>" from older stores
   std::string name;  // the submitter's label
   JobSpec spec;      // resolved: every default explicit
   JobState state = JobState::kPending;
@@ -54,6 +54,11 @@ struct Job {
   std::optional<TrainingResult> result;  // set when succeeded
   int64_t created_unix_ms = 0;
   int64_t updated_unix_ms = 0;
+  // A fork (`rpgpe fork`) continues its parent's iterations: its history
+  // holds iterations first_iteration.. (0 for every other job), and it
+  // names its parent here ("" otherwise).
+  std::string forked_from;
+  int64_t first_iteration = 0;
 };
 
 // One line of `rpgpe list`.

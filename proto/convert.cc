@@ -409,6 +409,8 @@ v1::Job JobToProto(const Job& job) {
   if (job.result.has_value()) *p.mutable_result() = TrainingResultToProto(*job.result);
   p.set_created_unix_ms(job.created_unix_ms);
   p.set_updated_unix_ms(job.updated_unix_ms);
+  p.set_forked_from(job.forked_from);
+  p.set_first_iteration(job.first_iteration);
   return p;
 }
 
@@ -432,6 +434,8 @@ absl::StatusOr<Job> JobFromProto(const v1::Job& p) {
   if (p.has_result()) job.result = TrainingResultFromProto(p.result());
   job.created_unix_ms = p.created_unix_ms();
   job.updated_unix_ms = p.updated_unix_ms();
+  job.forked_from = p.forked_from();
+  job.first_iteration = p.first_iteration();
   return job;
 }
 

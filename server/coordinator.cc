@@ -1,5 +1,7 @@
 #include "server/coordinator.h"
 
+#include <spdlog/spdlog.h>
+
 #include "absl/strings/str_cat.h"
 #include "server/clock.h"
 #include "server/coordinator_service.h"
@@ -54,6 +56,7 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(options.db);
   if (!store.ok()) return store.status();
   parts->store = *std::move(store);
+  spdlog::info("job store {}: new job ids j-{}-N", options.db, parts->store->id_prefix());
   Clock* clock = SystemClock::Get();
   WorkerRegistryOptions registry_options;
   registry_options.heartbeat_timeout_ms = options.heartbeat_timeout_ms;

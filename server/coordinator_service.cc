@@ -229,6 +229,40 @@ grpc::Status CoordinatorService::CancelJob(grpc::ServerContext*, const v1::Cance
   return grpc::Status::OK;
 }
 
+grpc::Status CoordinatorService::DeleteJob(grpc::ServerContext*, const v1::DeleteJobRequest* req,
+                                           v1::DeleteJobResponse*) {
+  if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
+  return ToGrpcStatus(jobs_->Delete(req->job_id()));
+}
+
+grpc::Status CoordinatorService::ResumeJob(grpc::ServerContext*, const v1::ResumeJobRequest* req,
+                                           v1::Job* resp) {
+  if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
+  absl::StatusOr<Job> job = jobs_->Resume(req->job_id());
+  if (!job.ok()) return ToGrpcStatus(job.status());
+  *resp = JobToProto(*job);
+  return grpc::Status::OK;
+}
+
+grpc::Status CoordinatorService::ForkJob(grpc::ServerContext*, const v1::ForkJobRequest* req,
+                                         v1::Job* resp) {
+  if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
+  if (req->iterations() < 1 || req->iterations() > kMaxIterations) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        absl::StrCat("iterations: the fork's number of iterations, in [1, ",
+                                     kMaxIterations, "], got ", req->iterations()));
+  }
+  if (req->name().size() > kMaxJobNameBytes) {
+    return grpc::Status(
+        grpc::StatusCode::INVALID_ARGUMENT,
+        absl::StrCat("name: at most ", kMaxJobNameBytes, " bytes, got ", req->name().size()));
+  }
+  absl::StatusOr<Job> job = jobs_->Fork(req->job_id(), req->iterations(), req->name());
+  if (!job.ok()) return ToGrpcStatus(job.status());
+  *resp = JobToProto(*job);
+  return grpc::Status::OK;
+}
+
 grpc::ServerWriteReactor<v1::WatchJobEvent>* CoordinatorService::WatchJob(
     grpc::CallbackServerContext*, const v1::WatchJobRequest* req) {
   auto* reactor = new WatchReactor();

@@ -47,6 +47,10 @@ class CoordinatorService final
   grpc::Status ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
                         v1::ListJobsResponse*) override;
   grpc::Status CancelJob(grpc::ServerContext*, const v1::CancelJobRequest*, v1::Job*) override;
+  grpc::Status DeleteJob(grpc::ServerContext*, const v1::DeleteJobRequest*,
+                         v1::DeleteJobResponse*) override;
+  grpc::Status ResumeJob(grpc::ServerContext*, const v1::ResumeJobRequest*, v1::Job*) override;
+  grpc::Status ForkJob(grpc::ServerContext*, const v1::ForkJobRequest*, v1::Job*) override;
   grpc::ServerWriteReactor<v1::WatchJobEvent>* WatchJob(grpc::CallbackServerContext*,
                                                         const v1::WatchJobRequest*) override;
   grpc::Status GetHistory(grpc::ServerContext*, const v1::GetHistoryRequest*,

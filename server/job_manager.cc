@@ -125,6 +125,8 @@ std::shared_ptr<JobManager::LiveJob> JobManager::NewLiveJob(const StoredJob& sto
   job->id = stored.id;
   job->name = stored.name;
   job->created_unix_ms = stored.created_unix_ms;
+  job->first_iteration = stored.first_iteration;
+  job->forked_from = stored.forked_from;
   job->spec = stored.spec;
   job->state = stored.state;
   job->error = stored.error;
@@ -180,16 +182,27 @@ absl::Status JobManager::Recover() {
   if (shutting_down_) return absl::OkStatus();
   for (const std::shared_ptr<LiveJob>& job : jobs) {
     if (live_.count(job->id) > 0) continue;
-    live_[job->id] = job;
-    if (job->phase == Phase::kUnbound) {
-      EnqueueLocked(job);  // tries to bind at once
-    } else {
-      admission_queue_.push_back(job);
-    }
+    ScheduleLocked(job);
   }
   AdmitLocked();
   StartThreadsLocked();
   return absl::OkStatus();
+}
+
+void JobManager::ScheduleLocked(const std::shared_ptr<LiveJob>& job) {
+  live_[job->id] = job;
+  if (job->phase == Phase::kUnbound) {
+    EnqueueLocked(job);  // tries to bind at once
+  } else {
+    admission_queue_.push_back(job);
+  }
+}
+
+void JobManager::AwaitDrainedLocked(const std::string& id) {
+  auto drained = [this, &id]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return shutting_down_ || draining_.count(id) == 0;
+  };
+  mu_.Await(absl::Condition(&drained));
 }
 
 absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
@@ -338,6 +351,9 @@ void JobManager::TrainerLoop() {
     {
       absl::MutexLock lock(&mu_);
       job->on_thread = false;
+      if (auto it = draining_.find(job->id); it != draining_.end() && job->phase == Phase::kDone) {
+        if (--it->second == 0) draining_.erase(it);
+      }
       if (shutting_down_) {
         // Stays as it is; Shutdown drops the trainers.
       } else if (job->phase == Phase::kRunnable) {
@@ -676,6 +692,7 @@ void JobManager::RetireLocked(const std::shared_ptr<LiveJob>& job) {
     reserved_bytes_ -= job->memory_bytes;
   }
   job->phase = Phase::kDone;
+  if (job->on_thread) ++draining_[job->id];  // TrainerLoop lets go of it
   live_.erase(job->id);
   AdmitLocked();
 }
@@ -841,6 +858,8 @@ Job JobManager::ToJobLocked(const LiveJob& live) const {
   job.result = live.result;
   job.created_unix_ms = live.created_unix_ms;
   job.updated_unix_ms = live.updated_unix_ms;
+  job.forked_from = live.forked_from;
+  job.first_iteration = live.first_iteration;
   return job;
 }
 
@@ -862,6 +881,8 @@ Job JobManager::ToJob(const StoredJob& stored) {
   job.result = stored.result;
   job.created_unix_ms = stored.created_unix_ms;
   job.updated_unix_ms = stored.updated_unix_ms;
+  job.forked_from = stored.forked_from;
+  job.first_iteration = stored.first_iteration;
   return job;
 }
 
@@ -902,6 +923,13 @@ absl::StatusOr<std::vector<JobSummary>> JobManager::ListJobs() {
 
 absl::StatusOr<Job> JobManager::Cancel(const std::string& id) {
   std::shared_ptr<LiveJob> job = FindLive(id);
+  // Not live: cancelled in the store, unless it was resumed meanwhile (then
+  // it is cancelled as a live job, below).
+  std::optional<absl::MutexLock> lifecycle;
+  if (job == nullptr) {
+    lifecycle.emplace(&lifecycle_mu_);
+    job = FindLive(id);
+  }
   if (job == nullptr) {
     absl::StatusOr<StoredJob> stored = store_->GetJob(id);
     if (!stored.ok()) return stored.status();
@@ -958,14 +986,140 @@ absl::StatusOr<Job> JobManager::Cancel(const std::string& id) {
   return out;
 }
 
+absl::Status JobManager::Delete(const std::string& id) {
+  absl::MutexLock lifecycle(&lifecycle_mu_);
+  {
+    absl::MutexLock lock(&mu_);
+    if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
+    AwaitDrainedLocked(id);
+    auto it = live_.find(id);
+    if (it != live_.end()) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "job ", id, " is ",
+          JobStateName(it->second->cancel_requested ? JobState::kCancelled : it->second->state),
+          "; only finished jobs (succeeded, failed, cancelled) can be deleted: cancel it first"));
+    }
+  }
+  if (absl::Status s = store_->DeleteJob(id); !s.ok()) return s;
+  spdlog::info("job {} deleted", id);
+  return absl::OkStatus();
+}
+
+absl::StatusOr<Job> JobManager::Resume(const std::string& id) {
+  absl::MutexLock lifecycle(&lifecycle_mu_);
+  {
+    absl::MutexLock lock(&mu_);
+    if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
+    AwaitDrainedLocked(id);
+    auto it = live_.find(id);
+    if (it != live_.end()) {
+      return absl::FailedPreconditionError(absl::StrCat("job ", id, " is ",
+                                                        JobStateName(it->second->state),
+                                                        "; only cancelled jobs can be resumed"));
+    }
+  }
+  absl::StatusOr<StoredJob> stored = store_->GetJob(id);
+  if (!stored.ok()) return stored.status();
+  if (stored->state != JobState::kCancelled) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "job ", id, " is ", JobStateName(stored->state), "; only cancelled jobs can be resumed"));
+  }
+  const bool bound = !stored->spec.environment.name.empty();
+  int64_t memory = 0;
+  if (bound) {
+    absl::StatusOr<int64_t> admitted = Admit(stored->spec);
+    if (!admitted.ok()) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "job ", id, " cannot be resumed by this coordinator: ", admitted.status().message()));
+    }
+    memory = *admitted;
+  }
+  const int64_t now = clock_->NowUnixMs();
+  if (absl::Status s = store_->Reopen(id, now); !s.ok()) return s;
+  stored->state = JobState::kPending;
+  stored->error.clear();
+  stored->updated_unix_ms = now;
+  spdlog::info("job {} resumed from iteration {}", id, stored->iterations_done);
+  std::shared_ptr<LiveJob> job = NewLiveJob(*stored);
+  job->phase = bound ? Phase::kQueued : Phase::kUnbound;
+  job->memory_bytes = memory;
+  absl::MutexLock lock(&mu_);
+  if (shutting_down_) return ToJob(*stored);  // PENDING in the store: the next Recover() runs it
+  ScheduleLocked(job);
+  AdmitLocked();
+  StartThreadsLocked();
+  return ToJobLocked(*job);
+}
+
+absl::StatusOr<Job> JobManager::Fork(const std::string& id, int64_t iterations,
+                                     const std::string& name) {
+  if (iterations < 1) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("iterations: the fork's number of iterations must be >= 1, got ", iterations));
+  }
+  absl::MutexLock lifecycle(&lifecycle_mu_);
+  absl::StatusOr<StoredJob> parent = store_->GetJob(id);
+  if (!parent.ok()) return parent.status();
+  if (!IsFinal(parent->state) || FindLive(id) != nullptr) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("job ", id, " is ", JobStateName(parent->state),
+                     "; only finished jobs (succeeded, failed, cancelled) can be forked: wait "
+                     "for it, or cancel it first"));
+  }
+  if (!parent->checkpoint.has_value() || parent->iterations_done == 0) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("job ", id, " has no iteration to continue from; submit its spec again"));
+  }
+  const TrainerState& start = *parent->checkpoint;
+  if (iterations > kMaxIterations - start.iteration) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("iterations: the fork of ", id, " would end at iteration ", start.iteration,
+                     " + ", iterations, ", past the limit of ", kMaxIterations, " iterations"));
+  }
+  JobSpec spec = parent->spec;
+  spec.iterations = static_cast<int>(start.iteration + iterations);
+  if (absl::Status s = ValidateJobSpec(spec); !s.ok()) return s;
+  absl::StatusOr<int64_t> memory = Admit(spec);
+  if (!memory.ok()) return memory.status();
+  const std::string fork_name = name.empty() ? parent->name : name;
+  {
+    absl::MutexLock lock(&mu_);
+    if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
+  }
+  const int64_t now = clock_->NowUnixMs();
+  absl::StatusOr<std::string> fork_id = store_->CreateFork(spec, fork_name, id, start, now);
+  if (!fork_id.ok()) return fork_id.status();
+  spdlog::info("job {} forked from {} at iteration {}: {} more iterations", *fork_id, id,
+               start.iteration, iterations);
+  StoredJob stored;
+  stored.id = *fork_id;
+  stored.name = fork_name;
+  stored.spec = std::move(spec);
+  stored.iterations_done = start.iteration;
+  stored.first_iteration = start.iteration;
+  stored.forked_from = id;
+  stored.checkpoint = start;
+  stored.created_unix_ms = now;
+  stored.updated_unix_ms = now;
+  std::shared_ptr<LiveJob> job = NewLiveJob(stored);
+  job->phase = Phase::kQueued;
+  job->memory_bytes = *memory;
+  absl::MutexLock lock(&mu_);
+  if (shutting_down_) return ToJob(stored);
+  ScheduleLocked(job);
+  AdmitLocked();
+  StartThreadsLocked();
+  return ToJobLocked(*job);
+}
+
 absl::StatusOr<std::vector<IterationRecord>> JobManager::History(const std::string& id) {
   std::shared_ptr<LiveJob> job = FindLive(id);
   absl::StatusOr<std::vector<IterationRecord>> history = store_->History(id);
   if (!history.ok() || job == nullptr) return history;
   // Published records not committed yet come from memory.
   absl::MutexLock lock(&mu_);
-  AppendPublished(*job, static_cast<int64_t>(history->size()), INT64_MAX, RecordFields::kAll,
-                  &*history);
+  AppendPublished(*job, job->first_iteration + static_cast<int64_t>(history->size()), INT64_MAX,
+                  RecordFields::kAll, &*history);
   return history;
 }
 
@@ -1010,7 +1164,7 @@ absl::StatusOr<std::unique_ptr<JobManager::WatchCursor>> JobManager::OpenWatch(
       LiveJob* job = it->second.get();
       watch->job_ = it->second;
       watch->manager_ = this;
-      watch->next_ = std::max<int64_t>(0, start.from_iteration);
+      watch->next_ = std::max<int64_t>(job->first_iteration, start.from_iteration);
       if (start.tail.has_value()) {
         watch->next_ = std::max(watch->next_, job->published - std::max<int64_t>(0, *start.tail));
       }
@@ -1021,7 +1175,7 @@ absl::StatusOr<std::unique_ptr<JobManager::WatchCursor>> JobManager::OpenWatch(
   }
   absl::StatusOr<StoredJob> stored = store_->GetJob(id);
   if (!stored.ok()) return stored.status();
-  watch->next_ = std::max<int64_t>(0, start.from_iteration);
+  watch->next_ = std::max<int64_t>(stored->first_iteration, start.from_iteration);
   if (start.tail.has_value()) {
     watch->next_ =
         std::max(watch->next_, stored->iterations_done - std::max<int64_t>(0, *start.tail));
@@ -1225,8 +1379,18 @@ absl::StatusOr<std::vector<IterationRecord>> JobManager::HistoryPage(const std::
                                                    ") and max_records (", max_records,
                                                    ") must be >= 0"));
   }
-  const int64_t to = from > INT64_MAX - max_records ? INT64_MAX : from + max_records;
   std::shared_ptr<LiveJob> job = FindLive(id);
+  // A fork's history starts at its first iteration: a page from 0 starts there.
+  int64_t first = 0;
+  if (job != nullptr) {
+    first = job->first_iteration;
+  } else {
+    absl::StatusOr<int64_t> stored_first = store_->FirstIteration(id);
+    if (!stored_first.ok()) return stored_first.status();
+    first = *stored_first;
+  }
+  from = std::max(from, first);
+  const int64_t to = from > INT64_MAX - max_records ? INT64_MAX : from + max_records;
   absl::StatusOr<std::vector<IterationRecord>> page = store_->HistoryRange(id, from, to, fields);
   if (!page.ok() || job == nullptr) return page;
   // Published records not committed yet (or committed since the read: the

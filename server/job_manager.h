@@ -185,6 +185,26 @@ class JobManager {
   absl::StatusOr<std::vector<JobSummary>> ListJobs();
   // FailedPrecondition for a job already in a final state.
   absl::StatusOr<Job> Cancel(const std::string& id);
+  // Removes a finished job (succeeded, failed, cancelled) from the store:
+  // spec, history and checkpoint, atomically; afterwards it is NotFound.
+  // FailedPrecondition ("cancel it first") for an unfinished job.
+  absl::Status Delete(const std::string& id);
+  // Schedules a cancelled job again: it continues from its last committed
+  // iteration (what the cancel committed), so its history ends as an
+  // uninterrupted run's would, bit for bit. FailedPrecondition for any
+  // other state, or when it no longer fits this coordinator's limits (it
+  // then stays cancelled).
+  absl::StatusOr<Job> Resume(const std::string& id);
+  // A new job continuing finished job `id`'s last state (its checkpoint:
+  // distribution, lambda, previous mean return, optimizer state) for
+  // `iterations` more iterations. Its spec is the parent's with
+  // iterations = P + `iterations` (P: the parent's iterations done) and
+  // `name` ("" keeps the parent's), and its iterations are numbered P, P+1,
+  // ... on the parent's random streams: the fork's history equals
+  // iterations [P, P + iterations) of one uninterrupted run of its spec.
+  // InvalidArgument for iterations < 1 or past the iterations limit;
+  // FailedPrecondition for an unfinished parent or one with no iteration.
+  absl::StatusOr<Job> Fork(const std::string& id, int64_t iterations, const std::string& name);
   // Every committed and published record, in order.
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id);
   // At most `max_records` records of job `id` from iteration `from` on, in
@@ -236,6 +256,8 @@ class JobManager {
     std::string id;
     std::string name;
     int64_t created_unix_ms = 0;
+    int64_t first_iteration = 0;  // a fork's first iteration (StoredJob)
+    std::string forked_from;
 
     // GUARDED_BY the manager's mu_.
     JobSpec spec;
@@ -316,6 +338,12 @@ class JobManager {
   absl::Status CommitRound();
   absl::StatusOr<int64_t> Admit(const JobSpec& spec) const;
   std::shared_ptr<LiveJob> NewLiveJob(const StoredJob& stored);
+  // A stored unfinished job made live and queued (bound: admission queue;
+  // unbound: waits for its environment). Caller holds mu_.
+  void ScheduleLocked(const std::shared_ptr<LiveJob>& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Waits while a retired job `id` is still on a pool thread (a cancelled
+  // job's abandoned iteration), so that Delete/Resume never race it.
+  void AwaitDrainedLocked(const std::string& id) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   Job ToJobLocked(const LiveJob& job) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   static Job ToJob(const StoredJob& stored);
   std::shared_ptr<LiveJob> FindLive(const std::string& id);
@@ -339,6 +367,13 @@ class JobManager {
   int64_t reserved_bytes_ ABSL_GUARDED_BY(mu_) = 0;  // of the admitted jobs
   int64_t catalog_version_ ABSL_GUARDED_BY(mu_) = 0;
   bool flush_requested_ ABSL_GUARDED_BY(mu_) = false;
+  // Ids of retired jobs a pool thread still works on (RetireLocked while
+  // on_thread); erased when the thread lets go.
+  std::map<std::string, int> draining_ ABSL_GUARDED_BY(mu_);
+  // Serializes the store-state changes of jobs that are not live (Cancel of
+  // a stored job, Delete, Resume, Fork), so that e.g. a resume and a cancel
+  // of the same stored job cannot interleave.
+  absl::Mutex lifecycle_mu_ ABSL_ACQUIRED_BEFORE(mu_);
   std::vector<std::thread> pool_;
   std::thread committer_;
   // Wakes of watchers run here, off the trainer threads (a wake may encode

@@ -1,12 +1,19 @@
 // SqliteJobStore: the JobStore in one SQLite database, through the SQLite C
 // API.
 //
-// Schema (version kSchemaVersion = 2, marked by PRAGMA application_id and
+// Schema (version kSchemaVersion = 3, marked by PRAGMA application_id and
 // PRAGMA user_version):
-//   meta(key TEXT PK, value INTEGER)      "next_job_seq": the next job number
+//   meta(key TEXT PK, value INTEGER)      "next_job_seq": the next job number;
+//                                         "id_prefix": the store's random id
+//                                         prefix (an integer in [0, 32^5))
 //   jobs(id TEXT PK, seq INTEGER UNIQUE, spec BLOB, state INTEGER, error TEXT,
 //        iterations_done INTEGER, checkpoint BLOB NULL, result BLOB NULL,
-//        created_ms INTEGER, updated_ms INTEGER)
+//        created_ms INTEGER, updated_ms INTEGER, first_iteration INTEGER,
+//        forked_from TEXT)
+// Job ids: "j-<prefix>-<seq>", the prefix five characters of
+// kPrefixAlphabet (IdPrefixText), so that stores created apart (several
+// coordinators) give different ids. Jobs created before version 3 keep
+// their ids "j-<seq>".
 //   iterations(job_id TEXT -> jobs.id, iteration INTEGER, record BLOB,
 //              vectors BLOB NULL, PRIMARY KEY(job_id, iteration))
 // BLOB columns hold serialized rpgpe.v1 messages, the store's private
@@ -26,16 +33,23 @@
 // transaction (records split, per-iteration states dropped: the checkpoint
 // already holds the last one).
 //
+// Version 2 (until 2026-12-17) had neither the id prefix nor the columns
+// first_iteration and forked_from; Init() adds them (0 and '') and a
+// random prefix.
+//
 // Invariants kept by every write (each write is one transaction):
-//   * iterations holds exactly the rows 0..iterations_done-1 of a job;
+//   * iterations holds exactly the rows first_iteration..iterations_done-1
+//     of a job (first_iteration is 0 except for a fork, which continues its
+//     parent's iterations: CreateFork);
 //   * checkpoint is NULL iff iterations_done == 0, and otherwise is the
 //     state to continue from after iteration iterations_done-1 (its
-//     iteration field is iterations_done); it is replaced in place by every
-//     commit, there is one per job;
+//     iteration field is iterations_done; for a fork with no iteration of
+//     its own yet, the parent's state it starts from); it is replaced in
+//     place by every commit, there is one per job;
 //   * record never holds a d-sized field; vectors is NULL or holds only them;
 //   * result is non-NULL iff state == SUCCEEDED;
 //   * meta.next_job_seq is greater than every jobs.seq ever handed out, so an
-//     id is never reused (also across restarts).
+//     id is never reused (also across restarts, also after DeleteJob).
 //
 // Concurrency: a writer connection, every use of it (and of its cached
 // prepared statements) under its mutex. Writes use BEGIN IMMEDIATE so
@@ -56,6 +70,7 @@
 #include <limits>
 #include <memory>
 #include <optional>
+#include <random>
 #include <string>
 #include <unordered_map>
 #include <utility>
@@ -77,7 +92,11 @@ namespace {
 
 // "RPGE": marks a database created by this store.
 constexpr int32_t kApplicationId = 0x52504745;
-constexpr int64_t kSchemaVersion = 2;
+constexpr int64_t kSchemaVersion = 3;
+// The characters of an id prefix: digits and lowercase letters without i,
+// l, o and u (Crockford's base 32), so a prefix reads back unambiguously.
+constexpr char kPrefixAlphabet[] = "0123456789abcdefghjkmnpqrstvwxyz";
+constexpr int kPrefixLength = 5;  // 32^5 = 2^25 prefixes
 // How long a statement waits for another connection's lock before failing
 // with SQLITE_BUSY (reported as Unavailable).
 constexpr int kBusyTimeoutMs = 10000;
@@ -107,17 +126,43 @@ CREATE TABLE jobs(
   checkpoint BLOB,
   result BLOB,
   created_ms INTEGER NOT NULL,
-  updated_ms INTEGER NOT NULL
+  updated_ms INTEGER NOT NULL,
+  first_iteration INTEGER NOT NULL DEFAULT 0,
+  forked_from TEXT NOT NULL DEFAULT ''
 );
 INSERT INTO meta(key, value) VALUES('next_job_seq', 1);
 )sql";
 
-// Columns of a job row as GetJob and ListJobs read them; the last two are
-// the record and vectors of the job's last committed iteration (NULL before
-// the first).
+// Version 2 -> 3: the columns of forks (after MigrateFromVersion1 for a
+// version-1 file); the prefix is added by AddIdPrefix.
+constexpr const char* kMigrateToVersion3 = R"sql(
+ALTER TABLE jobs ADD COLUMN first_iteration INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE jobs ADD COLUMN forked_from TEXT NOT NULL DEFAULT '';
+)sql";
+
+// The text of prefix number `value` (kPrefixLength characters).
+std::string IdPrefixText(int64_t value) {
+  std::string out(kPrefixLength, '0');
+  for (int i = kPrefixLength - 1; i >= 0; --i) {
+    out[i] = kPrefixAlphabet[value & 31];
+    value >>= 5;
+  }
+  return out;
+}
+
+// A fresh random prefix number in [0, 32^kPrefixLength).
+int64_t RandomIdPrefix() {
+  std::random_device device;
+  const uint64_t bits = (static_cast<uint64_t>(device()) << 32) ^ device();
+  return static_cast<int64_t>(bits & ((uint64_t{1} << (5 * kPrefixLength)) - 1));
+}
+
+// Columns of a job row as GetJob and ListJobs read them; 9 and 10 are the
+// record and vectors of the job's last committed iteration (NULL before the
+// first).
 constexpr const char* kSelectJobs =
     "SELECT j.id, j.spec, j.state, j.error, j.iterations_done, j.checkpoint, j.result, "
-    "j.created_ms, j.updated_ms, i.record, i.vectors "
+    "j.created_ms, j.updated_ms, i.record, i.vectors, j.first_iteration, j.forked_from "
     "FROM jobs AS j LEFT JOIN iterations AS i "
     "ON i.job_id = j.id AND i.iteration = j.iterations_done - 1";
 
@@ -375,6 +420,7 @@ class Connection {
 struct Header {
   JobState state = JobState::kPending;
   int64_t iterations_done = 0;
+  int64_t first_iteration = 0;
 };
 
 absl::StatusOr<JobState> ReadState(const Stmt& stmt, int col, const std::string& id) {
@@ -393,7 +439,8 @@ absl::StatusOr<JobState> ReadState(const Stmt& stmt, int col, const std::string&
 // The state and progress of job `id`; NotFound when there is none.
 absl::StatusOr<Header> LoadHeader(Connection& c, const std::string& id)
     ABSL_EXCLUSIVE_LOCKS_REQUIRED(c.mu) {
-  absl::StatusOr<Stmt> stmt = c.Prepare("SELECT state, iterations_done FROM jobs WHERE id = ?");
+  absl::StatusOr<Stmt> stmt =
+      c.Prepare("SELECT state, iterations_done, first_iteration FROM jobs WHERE id = ?");
   if (!stmt.ok()) return stmt.status();
   stmt->BindText(1, id);
   absl::StatusOr<bool> row = stmt->Step();
@@ -404,6 +451,7 @@ absl::StatusOr<Header> LoadHeader(Connection& c, const std::string& id)
   if (!state.ok()) return state.status();
   header.state = *state;
   header.iterations_done = stmt->Int64(1);
+  header.first_iteration = stmt->Int64(2);
   return header;
 }
 
@@ -495,17 +543,28 @@ absl::StatusOr<StoredJob> ReadJob(const Stmt& stmt) {
   }
   job.created_unix_ms = stmt.Int64(7);
   job.updated_unix_ms = stmt.Int64(8);
+  job.first_iteration = stmt.Int64(11);
+  job.forked_from = stmt.Text(12);
+  if (job.first_iteration < 0 || job.first_iteration > job.iterations_done) {
+    return absl::DataLossError(absl::StrCat("job ", job.id, ": column jobs.first_iteration is ",
+                                            job.first_iteration, " with ", job.iterations_done,
+                                            " iterations done"));
+  }
   if (!stmt.IsNull(9)) {
     absl::StatusOr<v1::IterationRecord> record =
         ReadRecord(stmt, 9, 10, job.id, job.iterations_done - 1);
     if (!record.ok()) return record.status();
     job.latest = IterationRecordFromProto(*record);
   }
-  if (job.iterations_done > 0 && (!job.latest.has_value() || !job.checkpoint.has_value() ||
-                                  job.latest->iteration != job.iterations_done - 1)) {
+  if (job.iterations_done > job.first_iteration &&
+      (!job.latest.has_value() || job.latest->iteration != job.iterations_done - 1)) {
     return absl::DataLossError(absl::StrCat("job ", job.id, ": ", job.iterations_done,
-                                            " iterations committed but the record or "
-                                            "checkpoint of the last one is missing"));
+                                            " iterations committed but the record of the "
+                                            "last one is missing"));
+  }
+  if (job.iterations_done > 0 && !job.checkpoint.has_value()) {
+    return absl::DataLossError(absl::StrCat("job ", job.id, ": ", job.iterations_done,
+                                            " iterations done but no checkpoint"));
   }
   if (job.checkpoint.has_value() && job.checkpoint->iteration != job.iterations_done) {
     return absl::DataLossError(absl::StrCat(
@@ -532,7 +591,7 @@ struct EncodedBatch {
 };
 
 // What Identify() found.
-enum class FileKind { kEmpty, kCurrent, kVersion1 };
+enum class FileKind { kEmpty, kCurrent, kVersion1, kVersion2 };
 
 class SqliteJobStore final : public JobStore {
  public:
@@ -579,6 +638,29 @@ class SqliteJobStore final : public JobStore {
       } else if (*kind == FileKind::kVersion1) {
         if (absl::Status s = MigrateFromVersion1(c); !s.ok()) return s;
       }
+      if (*kind == FileKind::kVersion1 || *kind == FileKind::kVersion2) {
+        if (absl::Status s = c.Exec(kMigrateToVersion3); !s.ok()) return s;
+      }
+      if (*kind != FileKind::kCurrent) {
+        // A new store, or one from before prefixes: its prefix, once.
+        absl::StatusOr<Stmt> stmt =
+            c.Prepare("INSERT OR IGNORE INTO meta(key, value) VALUES('id_prefix', ?)");
+        if (!stmt.ok()) return stmt.status();
+        stmt->BindInt64(1, RandomIdPrefix());
+        if (absl::Status s = stmt->Run(); !s.ok()) return s;
+      }
+      {
+        absl::StatusOr<Stmt> stmt = c.Prepare("SELECT value FROM meta WHERE key = 'id_prefix'");
+        if (!stmt.ok()) return stmt.status();
+        absl::StatusOr<bool> row = stmt->Step();
+        if (!row.ok()) return row.status();
+        const int64_t value = *row ? stmt->Int64(0) : -1;
+        if (value < 0 || value >= (int64_t{1} << (5 * kPrefixLength))) {
+          return absl::DataLossError(
+              absl::StrCat("job store '", path_, "': meta.id_prefix is missing or out of range"));
+        }
+        id_prefix_ = IdPrefixText(value);
+      }
       if (*kind != FileKind::kCurrent) {
         if (absl::Status s = c.Exec(absl::StrCat("PRAGMA user_version=", kSchemaVersion));
             !s.ok()) {
@@ -605,50 +687,71 @@ class SqliteJobStore final : public JobStore {
     return absl::OkStatus();
   }
 
+  const std::string& id_prefix() const override { return id_prefix_; }
+
   absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
                                         int64_t now_unix_ms) override {
-    std::string spec_blob;
-    if (!JobSpecToProto(spec, name).SerializeToString(&spec_blob)) {
-      return absl::InvalidArgumentError("CreateJob: the job spec does not serialize");
+    return InsertJob(spec, name, nullptr, "", now_unix_ms);
+  }
+
+  absl::StatusOr<std::string> CreateFork(const JobSpec& spec, const std::string& name,
+                                         const std::string& parent_id, const TrainerState& start,
+                                         int64_t now_unix_ms) override {
+    if (parent_id.empty()) return absl::InvalidArgumentError("CreateFork: parent_id: required");
+    if (start.iteration < 1 || start.iteration > spec.iterations) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("CreateFork: the start state continues at iteration ", start.iteration,
+                       "; it must be in [1, iterations] = [1, ", spec.iterations, "]"));
     }
+    return InsertJob(spec, name, &start, parent_id, now_unix_ms);
+  }
+
+  absl::Status DeleteJob(const std::string& id) override {
     Connection& c = *writer_;
     absl::MutexLock lock(&c.mu);
     if (absl::Status s = c.Exec("BEGIN IMMEDIATE"); !s.ok()) return s;
     TransactionGuard txn(c.db());
-    int64_t seq = 0;
-    {
-      absl::StatusOr<Stmt> stmt = c.Prepare("SELECT value FROM meta WHERE key = 'next_job_seq'");
-      if (!stmt.ok()) return stmt.status();
-      absl::StatusOr<bool> row = stmt->Step();
-      if (!row.ok()) return row.status();
-      if (!*row) {
-        return absl::DataLossError(
-            absl::StrCat("job store '", path_, "': meta.next_job_seq is missing"));
-      }
-      seq = stmt->Int64(0);
+    absl::StatusOr<Header> header = LoadHeader(c, id);
+    if (!header.ok()) return header.status();
+    if (!IsFinal(header->state)) {
+      return absl::FailedPreconditionError(
+          absl::StrCat("job ", id, " is ", JobStateName(header->state),
+                       "; only finished jobs (succeeded, failed, cancelled) can be deleted: "
+                       "cancel it first"));
     }
-    {
-      absl::StatusOr<Stmt> stmt = c.Prepare("UPDATE meta SET value = ? WHERE key = 'next_job_seq'");
-      if (!stmt.ok()) return stmt.status();
-      stmt->BindInt64(1, seq + 1);
-      if (absl::Status s = stmt->Run(); !s.ok()) return s;
-    }
-    const std::string id = absl::StrCat("j-", seq);
-    {
-      absl::StatusOr<Stmt> stmt = c.Prepare(
-          "INSERT INTO jobs(id, seq, spec, state, error, iterations_done, checkpoint, result, "
-          "created_ms, updated_ms) VALUES(?, ?, ?, ?, '', 0, NULL, NULL, ?, ?)");
+    for (const char* sql :
+         {"DELETE FROM iterations WHERE job_id = ?", "DELETE FROM jobs WHERE id = ?"}) {
+      absl::StatusOr<Stmt> stmt = c.Prepare(sql);
       if (!stmt.ok()) return stmt.status();
       stmt->BindText(1, id);
-      stmt->BindInt64(2, seq);
-      stmt->BindBlob(3, spec_blob);
-      stmt->BindInt64(4, static_cast<int64_t>(JobState::kPending));
-      stmt->BindInt64(5, now_unix_ms);
-      stmt->BindInt64(6, now_unix_ms);
       if (absl::Status s = stmt->Run(); !s.ok()) return s;
     }
-    if (absl::Status s = c.Commit(txn); !s.ok()) return s;
-    return id;
+    if (absl::Status s = ExpectOneChange(c, id); !s.ok()) return s;  // the jobs row
+    return c.Commit(txn);
+  }
+
+  absl::Status Reopen(const std::string& id, int64_t now_unix_ms) override {
+    Connection& c = *writer_;
+    absl::MutexLock lock(&c.mu);
+    if (absl::Status s = c.Exec("BEGIN IMMEDIATE"); !s.ok()) return s;
+    TransactionGuard txn(c.db());
+    absl::StatusOr<Header> header = LoadHeader(c, id);
+    if (!header.ok()) return header.status();
+    if (header->state != JobState::kCancelled) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "job ", id, " is ", JobStateName(header->state), "; only cancelled jobs can be resumed"));
+    }
+    {
+      absl::StatusOr<Stmt> stmt =
+          c.Prepare("UPDATE jobs SET state = ?, error = '', updated_ms = ? WHERE id = ?");
+      if (!stmt.ok()) return stmt.status();
+      stmt->BindInt64(1, static_cast<int64_t>(JobState::kPending));
+      stmt->BindInt64(2, now_unix_ms);
+      stmt->BindText(3, id);
+      if (absl::Status s = stmt->Run(); !s.ok()) return s;
+      if (absl::Status s = ExpectOneChange(c, id); !s.ok()) return s;
+    }
+    return c.Commit(txn);
   }
 
   absl::Status BindSpec(const std::string& id, const JobSpec& spec, const std::string& name,
@@ -888,6 +991,14 @@ class SqliteJobStore final : public JobStore {
     return ReadHistory(id, from, to, fields, /*whole=*/false);
   }
 
+  absl::StatusOr<int64_t> FirstIteration(const std::string& id) override {
+    Connection& c = *reader_;
+    absl::MutexLock lock(&c.mu);
+    absl::StatusOr<Header> header = LoadHeader(c, id);
+    if (!header.ok()) return header.status();
+    return header->first_iteration;
+  }
+
   absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() override {
     Connection& c = *reader_;
     absl::MutexLock lock(&c.mu);
@@ -907,6 +1018,65 @@ class SqliteJobStore final : public JobStore {
   }
 
  private:
+  // Stores a new PENDING job: a fresh one (start null) or a fork that
+  // continues at start->iteration from *start (its checkpoint), with the
+  // next sequence number and the store's prefix.
+  absl::StatusOr<std::string> InsertJob(const JobSpec& spec, const std::string& name,
+                                        const TrainerState* start, const std::string& parent_id,
+                                        int64_t now_unix_ms) {
+    std::string spec_blob, start_blob;
+    if (!JobSpecToProto(spec, name).SerializeToString(&spec_blob)) {
+      return absl::InvalidArgumentError("CreateJob: the job spec does not serialize");
+    }
+    if (start != nullptr && !TrainerStateToProto(*start).SerializeToString(&start_blob)) {
+      return absl::InvalidArgumentError("CreateFork: the start state does not serialize");
+    }
+    Connection& c = *writer_;
+    absl::MutexLock lock(&c.mu);
+    if (absl::Status s = c.Exec("BEGIN IMMEDIATE"); !s.ok()) return s;
+    TransactionGuard txn(c.db());
+    int64_t seq = 0;
+    {
+      absl::StatusOr<Stmt> stmt = c.Prepare("SELECT value FROM meta WHERE key = 'next_job_seq'");
+      if (!stmt.ok()) return stmt.status();
+      absl::StatusOr<bool> row = stmt->Step();
+      if (!row.ok()) return row.status();
+      if (!*row) {
+        return absl::DataLossError(
+            absl::StrCat("job store '", path_, "': meta.next_job_seq is missing"));
+      }
+      seq = stmt->Int64(0);
+    }
+    {
+      absl::StatusOr<Stmt> stmt = c.Prepare("UPDATE meta SET value = ? WHERE key = 'next_job_seq'");
+      if (!stmt.ok()) return stmt.status();
+      stmt->BindInt64(1, seq + 1);
+      if (absl::Status s = stmt->Run(); !s.ok()) return s;
+    }
+    const std::string id = absl::StrCat("j-", id_prefix_, "-", seq);
+    const int64_t first = start != nullptr ? start->iteration : 0;
+    {
+      absl::StatusOr<Stmt> stmt = c.Prepare(
+          "INSERT INTO jobs(id, seq, spec, state, error, iterations_done, checkpoint, result, "
+          "created_ms, updated_ms, first_iteration, forked_from) "
+          "VALUES(?, ?, ?, ?, '', ?, ?, NULL, ?, ?, ?, ?)");
+      if (!stmt.ok()) return stmt.status();
+      stmt->BindText(1, id);
+      stmt->BindInt64(2, seq);
+      stmt->BindBlob(3, spec_blob);
+      stmt->BindInt64(4, static_cast<int64_t>(JobState::kPending));
+      stmt->BindInt64(5, first);
+      if (start != nullptr) stmt->BindBlob(6, start_blob);  // else NULL
+      stmt->BindInt64(7, now_unix_ms);
+      stmt->BindInt64(8, now_unix_ms);
+      stmt->BindInt64(9, first);
+      stmt->BindText(10, parent_id);
+      if (absl::Status s = stmt->Run(); !s.ok()) return s;
+    }
+    if (absl::Status s = c.Commit(txn); !s.ok()) return s;
+    return id;
+  }
+
   // Iterations [from, to) of job `id` in one read transaction, so the
   // existence check and the rows are one snapshot. Rows must be consecutive
   // from max(from, 0); with `whole`, they must also number iterations_done.
@@ -931,7 +1101,7 @@ class SqliteJobStore final : public JobStore {
       stmt->BindText(1, id);
       stmt->BindInt64(2, from);
       stmt->BindInt64(3, to);
-      int64_t expected = std::max<int64_t>(from, 0);
+      int64_t expected = std::max<int64_t>(from, header->first_iteration);
       while (true) {
         absl::StatusOr<bool> row = stmt->Step();
         if (!row.ok()) return row.status();
@@ -949,10 +1119,11 @@ class SqliteJobStore final : public JobStore {
         ++expected;
       }
     }
-    if (whole && static_cast<int64_t>(records.size()) != header->iterations_done) {
-      return absl::DataLossError(absl::StrCat("job ", id, ": ", records.size(),
-                                              " iteration rows but iterations_done is ",
-                                              header->iterations_done));
+    if (whole &&
+        static_cast<int64_t>(records.size()) != header->iterations_done - header->first_iteration) {
+      return absl::DataLossError(
+          absl::StrCat("job ", id, ": ", records.size(), " iteration rows but iterations_done is ",
+                       header->iterations_done, " and first_iteration ", header->first_iteration));
     }
     if (absl::Status s = c.Commit(txn); !s.ok()) return s;
     return records;
@@ -1023,10 +1194,10 @@ class SqliteJobStore final : public JobStore {
       return NotRpgpe(absl::StrCat("it has application_id ", *app_id, " and ", *objects,
                                    " schema objects but no rpgpe marks"));
     }
-    if (*version != kSchemaVersion && *version != 1) {
-      return absl::FailedPreconditionError(
-          absl::StrCat("job store '", path_, "' has schema version ", *version,
-                       "; this build reads versions 1 (migrated on open) and ", kSchemaVersion));
+    if (*version != kSchemaVersion && *version != 1 && *version != 2) {
+      return absl::FailedPreconditionError(absl::StrCat(
+          "job store '", path_, "' has schema version ", *version,
+          "; this build reads versions 1 and 2 (migrated on open) and ", kSchemaVersion));
     }
     absl::StatusOr<int64_t> tables = c.QueryInt(
         "SELECT count(*) FROM sqlite_schema WHERE type = 'table' AND "
@@ -1036,7 +1207,8 @@ class SqliteJobStore final : public JobStore {
       return absl::DataLossError(
           absl::StrCat("job store '", path_, "': rpgpe database with tables missing"));
     }
-    return *version == 1 ? FileKind::kVersion1 : FileKind::kCurrent;
+    if (*version == 1) return FileKind::kVersion1;
+    return *version == 2 ? FileKind::kVersion2 : FileKind::kCurrent;
   }
 
   absl::Status NotRpgpe(absl::string_view why) const {
@@ -1086,6 +1258,7 @@ class SqliteJobStore final : public JobStore {
 
   const std::string path_;
   const SqliteJobStoreOptions options_;
+  std::string id_prefix_;  // set by Init, then constant
   std::unique_ptr<Connection> writer_;
   std::unique_ptr<Connection> reader_owned_;  // null for an in-memory database
   Connection* reader_;                        // reader_owned_, or writer_ in memory

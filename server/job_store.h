@@ -39,10 +39,16 @@ struct StoredJob {
   JobSpec spec;      // resolved: every field explicit
   JobState state = JobState::kPending;
   std::string error;
-  int64_t iterations_done = 0;             // committed iterations 0..iterations_done-1
-  std::optional<TrainerState> checkpoint;  // state after the last committed one
-  std::optional<IterationRecord> latest;   // the last committed record
-  std::optional<TrainingResult> result;    // set when SUCCEEDED
+  // Committed iterations first_iteration..iterations_done-1 (a fork's
+  // first is its parent's iterations_done; 0 otherwise).
+  int64_t iterations_done = 0;
+  int64_t first_iteration = 0;
+  std::string forked_from;  // the parent's id, for a fork (CreateFork); "" otherwise
+  // The state after the last committed iteration (for a fork without
+  // iterations of its own: the parent's state it starts from).
+  std::optional<TrainerState> checkpoint;
+  std::optional<IterationRecord> latest;  // the last committed record
+  std::optional<TrainingResult> result;   // set when SUCCEEDED
   int64_t created_unix_ms = 0;
   int64_t updated_unix_ms = 0;
 };
@@ -65,10 +71,36 @@ class JobStore {
  public:
   virtual ~JobStore() = default;
 
-  // Stores a new job in state PENDING and returns its id ("j-1", "j-2", ...;
-  // never reused, also across restarts).
+  // The store's id prefix: five characters of [0-9a-z] without i, l, o, u,
+  // drawn at random when the store was created (or migrated from schema
+  // version 2), and kept in it.
+  virtual const std::string& id_prefix() const = 0;
+
+  // Stores a new job in state PENDING and returns its id, "j-<prefix>-<n>"
+  // (n = 1, 2, ...; never reused, also across restarts and deletions; jobs
+  // of a store from before prefixes keep their ids "j-<n>").
   virtual absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
                                                 int64_t now_unix_ms) = 0;
+
+  // Stores a new PENDING job that continues from `start` (a parent's
+  // checkpoint): its iterations are numbered from start.iteration on
+  // (first_iteration = iterations_done = start.iteration, checkpoint =
+  // start) and it records `parent_id`. The caller checked the parent.
+  // InvalidArgument unless 1 <= start.iteration <= spec.iterations.
+  virtual absl::StatusOr<std::string> CreateFork(const JobSpec& spec, const std::string& name,
+                                                 const std::string& parent_id,
+                                                 const TrainerState& start,
+                                                 int64_t now_unix_ms) = 0;
+
+  // Removes a finished job (succeeded, failed, cancelled): its spec, history
+  // and checkpoint, in one transaction. Its id is not reused. NotFound for an
+  // unknown (or already deleted) id; FailedPrecondition for an unfinished job.
+  virtual absl::Status DeleteJob(const std::string& id) = 0;
+
+  // Makes a CANCELLED job PENDING again (error cleared), keeping its
+  // iterations and checkpoint: it continues from there. FailedPrecondition
+  // for any other state; NotFound for an unknown id.
+  virtual absl::Status Reopen(const std::string& id, int64_t now_unix_ms) = 0;
 
   // Replaces the spec of a job that was stored unbound (JobSpec::environment
   // empty: it waited for its environment) with the bound one. `name` is the
@@ -108,14 +140,18 @@ class JobStore {
   // Every job, in creation order, without history. The latest record
   // carries its vectors when they were recorded.
   virtual absl::StatusOr<std::vector<StoredJob>> ListJobs() = 0;
-  // The committed records of a job in iteration order, every field (vectors
-  // empty where they were not recorded). NotFound for an unknown id.
+  // The committed records of a job in iteration order (from its
+  // first_iteration), every field (vectors empty where they were not
+  // recorded). NotFound for an unknown id.
   virtual absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) = 0;
   // The committed records with iteration in [from, to), in order (fewer
   // when fewer are committed), with `fields`. NotFound for an unknown id.
   virtual absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id,
                                                                     int64_t from, int64_t to,
                                                                     RecordFields fields) = 0;
+  // A job's first_iteration (StoredJob), read without decoding anything
+  // else. NotFound for an unknown id.
+  virtual absl::StatusOr<int64_t> FirstIteration(const std::string& id) = 0;
   // The ids of every job not in a final state, in creation order, read
   // without decoding anything else (so one damaged job cannot hide the
   // others from recovery).
