@@ -22,6 +22,7 @@ add_library(rpgpe_cli_lib
   experiments/support.cc
   experiments/trajectories.cc
   experiment_command.cc
+  job_commands.cc
   job_runner.cc
   job_flags.cc
   local_command.cc

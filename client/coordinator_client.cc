@@ -141,6 +141,40 @@ absl::StatusOr<Job> CoordinatorClient::Cancel(const std::string& id) {
   return JobFromProto(response);
 }
 
+absl::Status CoordinatorClient::Delete(const std::string& id) {
+  v1::DeleteJobRequest request;
+  request.set_job_id(id);
+  v1::DeleteJobResponse response;
+  return Call(stub_->stub.get(), &v1::Coordinator::Stub::DeleteJob, request, &response, options_);
+}
+
+absl::StatusOr<Job> CoordinatorClient::Resume(const std::string& id) {
+  v1::ResumeJobRequest request;
+  request.set_job_id(id);
+  v1::Job response;
+  if (absl::Status s =
+          Call(stub_->stub.get(), &v1::Coordinator::Stub::ResumeJob, request, &response, options_);
+      !s.ok()) {
+    return s;
+  }
+  return JobFromProto(response);
+}
+
+absl::StatusOr<Job> CoordinatorClient::Fork(const std::string& id, int64_t iterations,
+                                            const std::string& name) {
+  v1::ForkJobRequest request;
+  request.set_job_id(id);
+  request.set_iterations(iterations);
+  request.set_name(name);
+  v1::Job response;
+  if (absl::Status s =
+          Call(stub_->stub.get(), &v1::Coordinator::Stub::ForkJob, request, &response, options_);
+      !s.ok()) {
+    return s;
+  }
+  return JobFromProto(response);
+}
+
 absl::StatusOr<TrainingResult> CoordinatorClient::Result(const std::string& id) {
   v1::GetResultRequest request;
   request.set_job_id(id);

@@ -80,6 +80,13 @@ class CoordinatorClient {
   absl::StatusOr<Job> GetJob(const std::string& id);
   absl::StatusOr<std::vector<JobSummary>> ListJobs();
   absl::StatusOr<Job> Cancel(const std::string& id);
+  // DeleteJob, ResumeJob, ForkJob (rpgpe.proto): a finished job removed; a
+  // cancelled job continued (returned); a finished job's state continued as
+  // a new job for `iterations` more iterations (the new job; `name` ""
+  // keeps the parent's).
+  absl::Status Delete(const std::string& id);
+  absl::StatusOr<Job> Resume(const std::string& id);
+  absl::StatusOr<Job> Fork(const std::string& id, int64_t iterations, const std::string& name);
   // FailedPrecondition until the job has succeeded.
   absl::StatusOr<TrainingResult> Result(const std::string& id);
   // The whole committed history, read page by page (StreamHistory).

@@ -6,6 +6,7 @@
 #include "client/command.h"
 #include "client/evaluate_command.h"
 #include "client/experiment_command.h"
+#include "client/job_commands.h"
 #include "client/local_command.h"
 #include "client/remote_commands.h"
 #include "client/render_command.h"
@@ -16,6 +17,7 @@ int main(int argc, char** argv) {
   rpgpe::RegisterLocalCommand(app);
   rpgpe::RegisterEvaluateCommand(app);
   rpgpe::RegisterRemoteCommands(app);
+  rpgpe::RegisterJobCommands(app);
   rpgpe::RegisterExperimentCommand(app);
   rpgpe::RegisterRenderCommand(app);
   return rpgpe::RunApp(app, argc, argv);

@@ -102,6 +102,10 @@ void PrintStatusText(const Job& job) {
   std::cout << "  " << job.spec.problem.env.name << " " << MethodName(job.spec.method)
             << " N=" << job.spec.samples << " T=" << job.spec.problem.horizon
             << " seed=" << job.spec.problem.seed << "\n";
+  if (!job.forked_from.empty()) {
+    std::cout << "  forked from " << job.forked_from << " at iteration " << job.first_iteration
+              << "\n";
+  }
   if (job.latest.has_value()) std::cout << "  latest: " << FormatIterationText(*job.latest) << "\n";
   if (job.dist.dim() > 0) {
     std::cout << "  lambda " << absl::StrFormat("%.1e", job.lambda) << "\n";
@@ -326,10 +330,10 @@ int RunList(const RemoteFlags& flags) {
       std::cout << std::flush;
       return kExitOk;
     }
-    std::cout << absl::StrFormat("%-10s %-20s %-12s %-14s %-10s %12s  %s\n", "ID", "STATE",
+    std::cout << absl::StrFormat("%-14s %-20s %-12s %-14s %-10s %12s  %s\n", "ID", "STATE",
                                  "ITERATION", "ENV", "METHOD", "MEAN RETURN", "NAME");
     for (const JobSummary& job : *jobs) {
-      std::cout << absl::StrFormat("%-10s %-20s %5d/%-6d %-14s %-10s %12.4g  %s\n", job.id,
+      std::cout << absl::StrFormat("%-14s %-20s %5d/%-6d %-14s %-10s %12.4g  %s\n", job.id,
                                    JobStateName(job.state), job.iteration, job.iterations, job.env,
                                    job.method, job.mean_return.value_or(0.0), job.name);
     }

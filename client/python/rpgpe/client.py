@@ -158,6 +158,8 @@ class Job:
     spec: the job spec as the coordinator resolved it, in protobuf's JSON
     mapping with the proto's field names (e.g. spec["env"]["name"]).
     reason: why it is not running yet; error: why it failed.
+    forked_from: the parent's id for a fork (fork()), else ""; first_iteration:
+    where a fork's history starts (the parent's iterations), else 0.
     """
 
     id: str
@@ -175,6 +177,8 @@ class Job:
     spec: Dict[str, Any]
     created_unix_ms: int
     updated_unix_ms: int
+    forked_from: str = ""
+    first_iteration: int = 0
 
     @property
     def done(self) -> bool:
@@ -199,6 +203,8 @@ class Job:
             spec=json_format.MessageToDict(j.spec, preserving_proto_field_name=True),
             created_unix_ms=int(j.created_unix_ms),
             updated_unix_ms=int(j.updated_unix_ms),
+            forked_from=j.forked_from,
+            first_iteration=int(j.first_iteration),
         )
 
 
@@ -809,6 +815,30 @@ class Client:
         """Cancels an unfinished job; returns it after the cancellation."""
         return Job.from_proto(
             self._call(self._stub.CancelJob, pb.CancelJobRequest(job_id=job_id)))
+
+    def delete(self, job_id: str) -> None:
+        """Deletes a finished job (succeeded, failed or cancelled): its spec, history
+        and state. FailedPreconditionError for an unfinished job (cancel it
+        first); NotFoundError for an unknown or already deleted id."""
+        self._call(self._stub.DeleteJob, pb.DeleteJobRequest(job_id=job_id))
+
+    def resume(self, job_id: str) -> Job:
+        """Continues a cancelled job from its last committed iteration; returns it.
+        Its history ends as an uninterrupted run's would, bit for bit.
+        FailedPreconditionError unless the job is cancelled."""
+        return Job.from_proto(
+            self._call(self._stub.ResumeJob, pb.ResumeJobRequest(job_id=job_id)))
+
+    def fork(self, job_id: str, iterations: int, name: str = "") -> Job:
+        """A new job continuing finished job `job_id`'s last state (distribution,
+        lambda, optimizer) for `iterations` more iterations; returns the new
+        job. Its spec is the parent's with iterations = P + `iterations` (P:
+        the parent's iterations) and its history holds iterations P.. of
+        that spec's uninterrupted run. `name` "" keeps the parent's."""
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+            raise _invalid(f"iterations: an integer >= 1, got {iterations!r}")
+        request = pb.ForkJobRequest(job_id=job_id, iterations=iterations, name=name)
+        return Job.from_proto(self._call(self._stub.ForkJob, request))
 
     def result(self, job_id: str) -> JobResult:
         """A succeeded job's result (FailedPreconditionError until it has succeeded)."""
