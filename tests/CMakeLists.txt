@@ -53,6 +53,8 @@ function(rpgpe_e2e_test name)
 endfunction()
 
 rpgpe_e2e_test(distributed_test SOURCES distributed_test.cc TIMEOUT 600)
+# rpgpe delete / resume / fork and job ids across coordinators, on the real binaries.
+rpgpe_e2e_test(job_commands_test SOURCES job_commands_test.cc TIMEOUT 600)
 rpgpe_e2e_test(bad_input_test SOURCES bad_input_test.cc)
 # Limits, one owner per store, bad workers, sizes, cancellation (docs/reliability.md); the
 # idle-minute keepalive test is its own entry so that it overlaps with the others.

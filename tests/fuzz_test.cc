@@ -375,6 +375,9 @@ TEST(Fuzz, EveryCoordinatorRequestAndWorkerSessions) {
       {"GetJob", Unary(stub, &v1::Coordinator::Stub::GetJob)},
       {"ListJobs", Unary(stub, &v1::Coordinator::Stub::ListJobs)},
       {"CancelJob", Unary(stub, &v1::Coordinator::Stub::CancelJob)},
+      {"DeleteJob", Unary(stub, &v1::Coordinator::Stub::DeleteJob)},
+      {"ResumeJob", Unary(stub, &v1::Coordinator::Stub::ResumeJob)},
+      {"ForkJob", Unary(stub, &v1::Coordinator::Stub::ForkJob)},
       {"GetHistory", Unary(stub, &v1::Coordinator::Stub::GetHistory)},
       {"GetResult", Unary(stub, &v1::Coordinator::Stub::GetResult)},
       {"ListWorkers", Unary(stub, &v1::Coordinator::Stub::ListWorkers)},
@@ -408,6 +411,11 @@ TEST(Fuzz, EveryCoordinatorRequestAndWorkerSessions) {
     if (method == "GetJob") bytes = ParseText<v1::GetJobRequest>(text, file).SerializeAsString();
     if (method == "CancelJob")
       bytes = ParseText<v1::CancelJobRequest>(text, file).SerializeAsString();
+    if (method == "DeleteJob")
+      bytes = ParseText<v1::DeleteJobRequest>(text, file).SerializeAsString();
+    if (method == "ResumeJob")
+      bytes = ParseText<v1::ResumeJobRequest>(text, file).SerializeAsString();
+    if (method == "ForkJob") bytes = ParseText<v1::ForkJobRequest>(text, file).SerializeAsString();
     if (method == "GetHistory")
       bytes = ParseText<v1::GetHistoryRequest>(text, file).SerializeAsString();
     if (method == "GetResult")

@@ -149,6 +149,19 @@ void ExpectSameRecords(const std::vector<IterationRecord>& a,
 class CountingStore : public JobStore {
  public:
   explicit CountingStore(JobStore* inner) : inner_(inner) {}
+  const std::string& id_prefix() const override { return inner_->id_prefix(); }
+  absl::StatusOr<std::string> CreateFork(const JobSpec& spec, const std::string& name,
+                                         const std::string& parent, const TrainerState& start,
+                                         int64_t now) override {
+    return inner_->CreateFork(spec, name, parent, start, now);
+  }
+  absl::Status DeleteJob(const std::string& id) override { return inner_->DeleteJob(id); }
+  absl::Status Reopen(const std::string& id, int64_t now) override {
+    return inner_->Reopen(id, now);
+  }
+  absl::StatusOr<int64_t> FirstIteration(const std::string& id) override {
+    return inner_->FirstIteration(id);
+  }
   absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
                                         int64_t now) override {
     return inner_->CreateJob(spec, name, now);
@@ -990,6 +1003,267 @@ TEST_F(JobManagerTest, WatchEventsCarryTheWholeJobFirstAndAtStateChanges) {
     if (whole) EXPECT_EQ(events[i].job.spec.iterations, 6);
   }
   EXPECT_EQ(events.back().state, JobState::kSucceeded);
+}
+
+// ---------------------------------------------------------------- delete, resume, fork
+
+// Resume continues a cancelled job from what the cancel committed; with group
+// commit (20 ms) and strict commits (0) alike the history ends as the
+// uninterrupted run's, bit for bit.
+class ResumeTest : public JobManagerTest, public ::testing::WithParamInterface<int> {};
+
+TEST_P(ResumeTest, ACancelledJobResumedEndsWithTheUninterruptedHistory) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 3;
+  }
+  JobManagerOptions options;
+  options.commit_interval_ms = GetParam();
+  std::unique_ptr<JobManager> jobs = NewManager(options);
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest(8));
+  ASSERT_TRUE(id.ok()) << id.status();
+  ASSERT_TRUE(control_.WaitHeld());
+  // Not cancelled yet: resume is refused.
+  absl::StatusOr<Job> early = jobs->Resume(*id);
+  EXPECT_EQ(early.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(early.status().message(), HasSubstr("only cancelled jobs"));
+  ASSERT_TRUE(jobs->Cancel(*id).ok());
+  EXPECT_EQ(jobs->GetJob(*id)->iteration, 3);
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = -1;
+    control_.held = false;
+  }
+  absl::StatusOr<Job> resumed = jobs->Resume(*id);
+  ASSERT_TRUE(resumed.ok()) << resumed.status();
+  EXPECT_FALSE(IsFinal(resumed->state)) << JobStateName(resumed->state);
+  EXPECT_EQ(resumed->iteration, 3);
+  std::vector<JobEvent> events = WatchToEnd(*jobs, *id);
+  ASSERT_FALSE(events.empty());
+  EXPECT_EQ(events.back().state, JobState::kSucceeded);
+  TrainingResult local_result;
+  const std::vector<IterationRecord> local = LocalRecords(LqRequest(8), &local_result);
+  absl::StatusOr<std::vector<IterationRecord>> history = jobs->History(*id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ExpectSameRecords(*history, local);
+  absl::StatusOr<TrainingResult> result = jobs->Result(*id);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->test_return, local_result.test_return);
+  EXPECT_EQ(result->dist.eta, local_result.dist.eta);
+  EXPECT_EQ(result->dist.tau, local_result.dist.tau);
+  // Iteration 3 ran again (its first try was abandoned), nothing before it.
+  {
+    absl::MutexLock lock(&control_.mu);
+    std::vector<int64_t> iterations;
+    for (const auto& [job, iteration] : control_.log) iterations.push_back(iteration);
+    EXPECT_EQ(iterations, (std::vector<int64_t>{0, 1, 2, 3, 3, 4, 5, 6, 7}));
+  }
+  // A succeeded job is not cancelled: no second resume.
+  absl::StatusOr<Job> again = jobs->Resume(*id);
+  EXPECT_EQ(again.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(again.status().message(), HasSubstr("succeeded"));
+  EXPECT_EQ(jobs->Resume("j-nope-9").status().code(), absl::StatusCode::kNotFound);
+}
+
+INSTANTIATE_TEST_SUITE_P(CommitIntervals, ResumeTest, ::testing::Values(20, 0));
+
+TEST_F(JobManagerTest, AResumedJobSurvivesARestartAndAStoredCancelledOneResumesInANewManager) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 2;
+  }
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest());
+  ASSERT_TRUE(id.ok()) << id.status();
+  ASSERT_TRUE(control_.WaitHeld());
+  ASSERT_TRUE(jobs->Cancel(*id).ok());
+  jobs.reset();
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = -1;
+  }
+  // Another manager on the same store (a coordinator restart) resumes it.
+  jobs = NewManager();
+  ASSERT_TRUE(jobs->Recover().ok());
+  EXPECT_EQ(jobs->GetJob(*id)->state, JobState::kCancelled);
+  ASSERT_TRUE(jobs->Resume(*id).ok());
+  WatchToEnd(*jobs, *id);
+  absl::StatusOr<std::vector<IterationRecord>> history = jobs->History(*id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ExpectSameRecords(*history, LocalRecords(LqRequest()));
+}
+
+TEST_F(JobManagerTest, DeleteRemovesOnlyAFinishedJobAndOnlyIt) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> done = jobs->Submit(LqRequest());
+  ASSERT_TRUE(done.ok()) << done.status();
+  WatchToEnd(*jobs, *done);
+  absl::StatusOr<std::string> other = jobs->Submit(LqRequest(3));
+  ASSERT_TRUE(other.ok()) << other.status();
+  WatchToEnd(*jobs, *other);
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 1;
+  }
+  absl::StatusOr<std::string> running = jobs->Submit(LqRequest());
+  ASSERT_TRUE(running.ok()) << running.status();
+  ASSERT_TRUE(control_.WaitHeld());
+
+  absl::Status refused = jobs->Delete(*running);
+  EXPECT_EQ(refused.code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(refused.message(), HasSubstr("cancel it first"));
+  ASSERT_TRUE(jobs->Delete(*done).ok());
+  EXPECT_EQ(jobs->GetJob(*done).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(jobs->History(*done).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_EQ(jobs->HistoryPage(*done, 0, 10, RecordFields::kAll).status().code(),
+            absl::StatusCode::kNotFound);
+  EXPECT_EQ(jobs->Delete(*done).code(), absl::StatusCode::kNotFound);  // twice
+
+  // A cancelled job can be deleted once it is cancelled.
+  ASSERT_TRUE(jobs->Cancel(*running).ok());
+  ASSERT_TRUE(jobs->Delete(*running).ok());
+  EXPECT_EQ(jobs->GetJob(*running).status().code(), absl::StatusCode::kNotFound);
+
+  // The other job is whole.
+  absl::StatusOr<std::vector<IterationRecord>> history = jobs->History(*other);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ExpectSameRecords(*history, LocalRecords(LqRequest(3)));
+  absl::StatusOr<std::vector<JobSummary>> list = jobs->ListJobs();
+  ASSERT_TRUE(list.ok()) << list.status();
+  ASSERT_EQ(list->size(), 1u);
+  EXPECT_EQ((*list)[0].id, *other);
+}
+
+// The strongest statement of fork: a fork of a P-iteration job for N more
+// iterations is, bit for bit, iterations [P, P + N) of one uninterrupted
+// run of P + N iterations (records, final distribution, test return).
+TEST_F(JobManagerTest, AForkIsTheContinuationOfItsParentAsOneLongerRun) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> parent = jobs->Submit(LqRequest(4));
+  ASSERT_TRUE(parent.ok()) << parent.status();
+  WatchToEnd(*jobs, *parent);
+
+  absl::StatusOr<Job> fork = jobs->Fork(*parent, 3, "");
+  ASSERT_TRUE(fork.ok()) << fork.status();
+  EXPECT_NE(fork->id, *parent);
+  EXPECT_EQ(fork->forked_from, *parent);
+  EXPECT_EQ(fork->first_iteration, 4);
+  EXPECT_EQ(fork->iteration, 4);
+  EXPECT_EQ(fork->spec.iterations, 7);
+  EXPECT_EQ(fork->name, "lq job");  // the parent's
+  // It starts from the parent's final distribution and lambda.
+  absl::StatusOr<Job> parent_job = jobs->GetJob(*parent);
+  ASSERT_TRUE(parent_job.ok()) << parent_job.status();
+  EXPECT_EQ(fork->dist.eta, parent_job->dist.eta);
+  EXPECT_EQ(fork->dist.tau, parent_job->dist.tau);
+  EXPECT_EQ(fork->lambda, parent_job->lambda);
+
+  std::vector<JobEvent> events = WatchToEnd(*jobs, fork->id);
+  std::vector<int64_t> watched;
+  for (const JobEvent& e : events) {
+    if (e.record.has_value()) watched.push_back(e.record->iteration);
+  }
+  EXPECT_EQ(watched, (std::vector<int64_t>{4, 5, 6}));
+  ASSERT_FALSE(events.empty());
+  EXPECT_EQ(events.back().state, JobState::kSucceeded);
+
+  TrainingResult long_result;
+  const std::vector<IterationRecord> long_run = LocalRecords(LqRequest(7), &long_result);
+  absl::StatusOr<std::vector<IterationRecord>> history = jobs->History(fork->id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ExpectSameRecords(*history, std::vector<IterationRecord>(long_run.begin() + 4, long_run.end()));
+  absl::StatusOr<TrainingResult> result = jobs->Result(fork->id);
+  ASSERT_TRUE(result.ok()) << result.status();
+  EXPECT_EQ(result->iterations, 7);
+  EXPECT_EQ(result->test_return, long_result.test_return);
+  EXPECT_EQ(result->dist.eta, long_result.dist.eta);
+  EXPECT_EQ(result->dist.tau, long_result.dist.tau);
+  // The parent's history is the long run's first part, untouched.
+  absl::StatusOr<std::vector<IterationRecord>> parent_history = jobs->History(*parent);
+  ASSERT_TRUE(parent_history.ok()) << parent_history.status();
+  ExpectSameRecords(*parent_history,
+                    std::vector<IterationRecord>(long_run.begin(), long_run.begin() + 4));
+  // A page from iteration 0 starts at the fork's first iteration.
+  absl::StatusOr<std::vector<IterationRecord>> page =
+      jobs->HistoryPage(fork->id, 0, 2, RecordFields::kScalars);
+  ASSERT_TRUE(page.ok()) << page.status();
+  ASSERT_EQ(page->size(), 2u);
+  EXPECT_EQ((*page)[0].iteration, 4);
+  EXPECT_EQ((*page)[1].iteration, 5);
+  // Watching a finished fork from 0 (from the store) replays its records.
+  watched.clear();
+  for (const JobEvent& e : WatchToEnd(*jobs, fork->id)) {
+    if (e.record.has_value()) watched.push_back(e.record->iteration);
+  }
+  EXPECT_EQ(watched, (std::vector<int64_t>{4, 5, 6}));
+  // A fork of the fork continues again, under its own name.
+  absl::StatusOr<Job> second = jobs->Fork(fork->id, 1, "second");
+  ASSERT_TRUE(second.ok()) << second.status();
+  EXPECT_EQ(second->name, "second");
+  WatchToEnd(*jobs, second->id);
+  history = jobs->History(second->id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ExpectSameRecords(*history, {LocalRecords(LqRequest(8)).back()});
+}
+
+TEST_F(JobManagerTest, AForkOfACancelledJobContinuesFromItsLastCommittedIteration) {
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 2;
+  }
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> parent = jobs->Submit(LqRequest(10));
+  ASSERT_TRUE(parent.ok()) << parent.status();
+  ASSERT_TRUE(control_.WaitHeld());
+  ASSERT_TRUE(jobs->Cancel(*parent).ok());
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = -1;
+  }
+  absl::StatusOr<Job> fork = jobs->Fork(*parent, 3, "f");
+  ASSERT_TRUE(fork.ok()) << fork.status();
+  EXPECT_EQ(fork->first_iteration, 2);
+  EXPECT_EQ(fork->spec.iterations, 5);
+  WatchToEnd(*jobs, fork->id);
+  const std::vector<IterationRecord> run = LocalRecords(LqRequest(5));
+  absl::StatusOr<std::vector<IterationRecord>> history = jobs->History(fork->id);
+  ASSERT_TRUE(history.ok()) << history.status();
+  ExpectSameRecords(*history, std::vector<IterationRecord>(run.begin() + 2, run.end()));
+  EXPECT_EQ(jobs->GetJob(*parent)->state, JobState::kCancelled);  // the parent stays as it was
+}
+
+TEST_F(JobManagerTest, ForkRefusesUnfinishedOrEmptyParentsAndBadIterations) {
+  std::unique_ptr<JobManager> jobs = NewManager();
+  absl::StatusOr<std::string> done = jobs->Submit(LqRequest(2));
+  ASSERT_TRUE(done.ok()) << done.status();
+  WatchToEnd(*jobs, *done);
+  for (int64_t bad : {int64_t{0}, int64_t{-3}}) {
+    absl::StatusOr<Job> fork = jobs->Fork(*done, bad, "");
+    EXPECT_EQ(fork.status().code(), absl::StatusCode::kInvalidArgument) << bad;
+    EXPECT_THAT(fork.status().message(), HasSubstr("iterations"));
+  }
+  absl::StatusOr<Job> too_far = jobs->Fork(*done, kMaxIterations, "");
+  EXPECT_EQ(too_far.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(too_far.status().message(), HasSubstr("iterations"));
+  EXPECT_EQ(jobs->Fork("j-nope-1", 1, "").status().code(), absl::StatusCode::kNotFound);
+
+  {
+    absl::MutexLock lock(&control_.mu);
+    control_.hold_iteration = 0;
+  }
+  absl::StatusOr<std::string> running = jobs->Submit(LqRequest());
+  ASSERT_TRUE(running.ok()) << running.status();
+  ASSERT_TRUE(control_.WaitHeld());
+  absl::StatusOr<Job> unfinished = jobs->Fork(*running, 1, "");
+  EXPECT_EQ(unfinished.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(unfinished.status().message(), HasSubstr("only finished jobs"));
+  ASSERT_TRUE(jobs->Cancel(*running).ok());  // with no iteration
+  absl::StatusOr<Job> empty = jobs->Fork(*running, 1, "");
+  EXPECT_EQ(empty.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(empty.status().message(), HasSubstr("no iteration to continue from"));
+  absl::StatusOr<std::vector<JobSummary>> list = jobs->ListJobs();
+  ASSERT_TRUE(list.ok()) << list.status();
+  EXPECT_EQ(list->size(), 2u);  // no fork was stored
 }
 
 }  // namespace

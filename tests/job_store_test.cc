@@ -129,10 +129,16 @@ void ExpectSameJob(const StoredJob& actual, const StoredJob& expected) {
   EXPECT_EQ(actual.updated_unix_ms, expected.updated_unix_ms);
 }
 
-// n of "j-<n>"; -1 when `id` has another form.
+// n of "j-<prefix>-<n>" (prefix: five of [0-9a-z] without i, l, o, u); -1
+// when `id` has another form.
 int64_t IdNumber(const std::string& id) {
   int64_t n = -1;
-  if (id.rfind("j-", 0) != 0 || !absl::SimpleAtoi(id.substr(2), &n)) return -1;
+  constexpr absl::string_view kAlphabet = "0123456789abcdefghjkmnpqrstvwxyz";
+  if (id.size() < 9 || id.rfind("j-", 0) != 0 || id[7] != '-') return -1;
+  for (int i = 2; i < 7; ++i) {
+    if (kAlphabet.find(id[i]) == absl::string_view::npos) return -1;
+  }
+  if (!absl::SimpleAtoi(id.substr(8), &n)) return -1;
   return n;
 }
 
@@ -206,8 +212,23 @@ class JobStoreTest : public ::testing::Test {
     }
   }
 
+  // The id CreateJob gives the n-th job of the store at path_: "j-<its
+  // prefix>-<n>" (the prefix read once per test from the store).
+  std::string Id(int n) {
+    if (prefix_.empty()) {
+      absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+      if (!store.ok()) {
+        ADD_FAILURE() << "OpenSqliteJobStore(" << path_ << "): " << store.status();
+        return "";
+      }
+      prefix_ = (*store)->id_prefix();
+    }
+    return absl::StrCat("j-", prefix_, "-", n);
+  }
+
   std::filesystem::path dir_;
   std::string path_;
+  std::string prefix_;
 };
 
 TEST_F(JobStoreTest, CreateGetAndList) {
@@ -220,11 +241,11 @@ TEST_F(JobStoreTest, CreateGetAndList) {
     ASSERT_TRUE(id.ok()) << id.status();
     ids.push_back(*id);
   }
-  EXPECT_THAT(ids, ElementsAre("j-1", "j-2", "j-3"));
+  EXPECT_THAT(ids, ElementsAre(Id(1), Id(2), Id(3)));
 
-  absl::StatusOr<StoredJob> job = store->GetJob("j-2");
+  absl::StatusOr<StoredJob> job = store->GetJob(Id(2));
   ASSERT_TRUE(job.ok()) << job.status();
-  EXPECT_EQ(job->id, "j-2");
+  EXPECT_EQ(job->id, Id(2));
   EXPECT_EQ(job->name, "job1");
   EXPECT_THAT(job->spec, Equals(Spec("job1")));
   EXPECT_EQ(job->state, JobState::kPending);
@@ -244,7 +265,7 @@ TEST_F(JobStoreTest, CreateGetAndList) {
     EXPECT_THAT((*jobs)[k].spec, Equals(Spec(absl::StrCat("job", k))));
     EXPECT_EQ((*jobs)[k].created_unix_ms, 100 + k);
   }
-  absl::StatusOr<std::vector<IterationRecord>> history = store->History("j-1");
+  absl::StatusOr<std::vector<IterationRecord>> history = store->History(Id(1));
   ASSERT_TRUE(history.ok()) << history.status();
   EXPECT_THAT(*history, SizeIs(0));
 }
@@ -489,9 +510,9 @@ TEST_F(JobStoreTest, ReopenKeepsEverything) {
       ASSERT_TRUE(id.ok()) << id.status();
       CommitRange(*store, *id, 0, 3 * k);
     }
-    ASSERT_TRUE(store->SetState("j-2", JobState::kRunning, "", 500).ok());
-    ASSERT_TRUE(store->SetState("j-3", JobState::kFailed, "diverged", 600).ok());
-    ASSERT_TRUE(store->Finish("j-4", Result({3.0}, {}, 0.0, 9), 700).ok());
+    ASSERT_TRUE(store->SetState(Id(2), JobState::kRunning, "", 500).ok());
+    ASSERT_TRUE(store->SetState(Id(3), JobState::kFailed, "diverged", 600).ok());
+    ASSERT_TRUE(store->Finish(Id(4), Result({3.0}, {}, 0.0, 9), 700).ok());
 
     absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
     ASSERT_TRUE(jobs.ok()) << jobs.status();
@@ -524,7 +545,7 @@ TEST_F(JobStoreTest, ReopenKeepsEverything) {
   EXPECT_EQ(before[2].error, "diverged");
   EXPECT_EQ(before[3].iterations_done, 9);
   // Commits continue where they stopped.
-  CommitRange(*store, "j-2", 3, 4);
+  CommitRange(*store, Id(2), 3, 4);
 }
 
 // Expects the job to hold exactly iterations 0..n-1 as Record/State made
@@ -564,11 +585,11 @@ TEST_F(JobStoreTest, CommittedIterationsSurviveSigkill) {
     absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
     if (!store.ok()) _exit(10);
     absl::StatusOr<std::string> created = (*store)->CreateJob(Spec("b"), "b", 2);
-    if (!created.ok() || *created != "j-2") _exit(11);
-    if (!(*store)->SetState("j-1", JobState::kRunning, "", 3).ok()) _exit(12);
+    if (!created.ok() || *created != Id(2)) _exit(11);
+    if (!(*store)->SetState(Id(1), JobState::kRunning, "", 3).ok()) _exit(12);
     for (int64_t i = 0;; ++i) {
-      if (!(*store)->CommitIteration("j-1", Record(i), State(i), 1000 + i).ok()) _exit(13);
-      if (i < 3 && !(*store)->CommitIteration("j-2", Record(i), State(i), 1000 + i).ok()) {
+      if (!(*store)->CommitIteration(Id(1), Record(i), State(i), 1000 + i).ok()) _exit(13);
+      if (i < 3 && !(*store)->CommitIteration(Id(2), Record(i), State(i), 1000 + i).ok()) {
         _exit(14);
       }
       if (i + 1 == kCommitted) raise(SIGKILL);
@@ -581,17 +602,17 @@ TEST_F(JobStoreTest, CommittedIterationsSurviveSigkill) {
 
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  ExpectCommitted(*store, "j-1", kCommitted);
-  ExpectCommitted(*store, "j-2", 3);
-  absl::StatusOr<StoredJob> job = store->GetJob("j-1");
+  ExpectCommitted(*store, Id(1), kCommitted);
+  ExpectCommitted(*store, Id(2), 3);
+  absl::StatusOr<StoredJob> job = store->GetJob(Id(1));
   ASSERT_TRUE(job.ok()) << job.status();
   EXPECT_EQ(job->state, JobState::kRunning);
   EXPECT_EQ(job->updated_unix_ms, 1000 + kCommitted - 1);
   // The next id after the crash is still fresh.
   absl::StatusOr<std::string> next = store->CreateJob(Spec("c"), "c", 4);
   ASSERT_TRUE(next.ok()) << next.status();
-  EXPECT_EQ(*next, "j-3");
-  CommitRange(*store, "j-1", kCommitted, kCommitted + 1);
+  EXPECT_EQ(*next, Id(3));
+  CommitRange(*store, Id(1), kCommitted, kCommitted + 1);
   EXPECT_EQ(RawDb(path_).QueryText("PRAGMA integrity_check"), "ok");
 }
 
@@ -614,7 +635,7 @@ TEST_F(JobStoreTest, KillAtAnArbitraryPointLeavesAConsistentJob) {
     absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
     if (!store.ok()) _exit(10);
     for (int64_t i = 0; i < 100000; ++i) {
-      if (!(*store)->CommitIteration("j-1", Record(i), State(i), i).ok()) _exit(11);
+      if (!(*store)->CommitIteration(Id(1), Record(i), State(i), i).ok()) _exit(11);
       if (write(fds[1], &i, sizeof(i)) != sizeof(i)) _exit(12);
     }
     _exit(0);
@@ -635,10 +656,10 @@ TEST_F(JobStoreTest, KillAtAnArbitraryPointLeavesAConsistentJob) {
 
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
-  absl::StatusOr<StoredJob> job = store->GetJob("j-1");
+  absl::StatusOr<StoredJob> job = store->GetJob(Id(1));
   ASSERT_TRUE(job.ok()) << job.status();
   EXPECT_GE(job->iterations_done, acked + 1);
-  ExpectCommitted(*store, "j-1", job->iterations_done);
+  ExpectCommitted(*store, Id(1), job->iterations_done);
   EXPECT_EQ(RawDb(path_).QueryText("PRAGMA integrity_check"), "ok");
 }
 
@@ -679,7 +700,7 @@ TEST_F(JobStoreTest, ConcurrentCommitsToDifferentJobs) {
   absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
   ASSERT_TRUE(jobs.ok()) << jobs.status();
   ASSERT_THAT(*jobs, SizeIs(kThreads));
-  for (int k = 0; k < kThreads; ++k) EXPECT_EQ((*jobs)[k].id, absl::StrCat("j-", k + 1));
+  for (int k = 0; k < kThreads; ++k) EXPECT_EQ((*jobs)[k].id, Id(k + 1));
 }
 
 // Concurrent commits of the same iteration of one job: exactly one wins.
@@ -734,7 +755,7 @@ TEST_F(JobStoreTest, WalModeIsOn) {
   ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
   RawDb raw(path_);
   EXPECT_EQ(raw.QueryText("PRAGMA journal_mode"), "wal");
-  EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "2");
+  EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "3");
   EXPECT_NE(raw.QueryText("PRAGMA application_id"), "0");
   EXPECT_EQ(raw.QueryText("SELECT count(*) FROM jobs"), "1");
 }
@@ -797,29 +818,30 @@ TEST_F(JobStoreTest, CorruptBlobsAreDataLossNamingJobAndColumn) {
   ASSERT_NE(store, nullptr);
   ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
   ASSERT_TRUE(store->CreateJob(Spec("b"), "b", 0).ok());
-  CommitRange(*store, "j-2", 0, 2);
+  CommitRange(*store, Id(2), 0, 2);
   RawDb raw(path_);
 
-  raw.Exec("UPDATE jobs SET spec = x'ffffff' WHERE id = 'j-1'");
-  absl::StatusOr<StoredJob> job = store->GetJob("j-1");
+  raw.Exec(absl::StrCat("UPDATE jobs SET spec = x'ffffff' WHERE id = '", Id(1), "'"));
+  absl::StatusOr<StoredJob> job = store->GetJob(Id(1));
   EXPECT_THAT(job.status(), StatusIs(absl::StatusCode::kDataLoss));
-  EXPECT_THAT(job.status().message(), HasSubstr("j-1"));
+  EXPECT_THAT(job.status().message(), HasSubstr(Id(1)));
   EXPECT_THAT(job.status().message(), HasSubstr("spec"));
   EXPECT_THAT(store->ListJobs().status(), StatusIs(absl::StatusCode::kDataLoss));
 
-  raw.Exec("UPDATE jobs SET checkpoint = x'ffffff' WHERE id = 'j-2'");
-  job = store->GetJob("j-2");
+  raw.Exec(absl::StrCat("UPDATE jobs SET checkpoint = x'ffffff' WHERE id = '", Id(2), "'"));
+  job = store->GetJob(Id(2));
   EXPECT_THAT(job.status(), StatusIs(absl::StatusCode::kDataLoss));
   EXPECT_THAT(job.status().message(), HasSubstr("checkpoint"));
 
-  raw.Exec("UPDATE iterations SET record = x'ffffff' WHERE job_id = 'j-2' AND iteration = 0");
-  absl::StatusOr<std::vector<IterationRecord>> history = store->History("j-2");
+  raw.Exec(absl::StrCat("UPDATE iterations SET record = x'ffffff' WHERE job_id = '", Id(2),
+                        "' AND iteration = 0"));
+  absl::StatusOr<std::vector<IterationRecord>> history = store->History(Id(2));
   EXPECT_THAT(history.status(), StatusIs(absl::StatusCode::kDataLoss));
-  EXPECT_THAT(history.status().message(), HasSubstr("j-2"));
+  EXPECT_THAT(history.status().message(), HasSubstr(Id(2)));
   EXPECT_THAT(history.status().message(), HasSubstr("record"));
 
-  raw.Exec("UPDATE jobs SET state = 42 WHERE id = 'j-2'");
-  EXPECT_THAT(store->GetJob("j-2").status(), StatusIs(absl::StatusCode::kDataLoss));
+  raw.Exec(absl::StrCat("UPDATE jobs SET state = 42 WHERE id = '", Id(2), "'"));
+  EXPECT_THAT(store->GetJob(Id(2)).status(), StatusIs(absl::StatusCode::kDataLoss));
 }
 
 // An SQLite error in the middle of CommitIteration (here: a trigger that
@@ -877,22 +899,22 @@ TEST_F(JobStoreTest, GroupCommitAcrossJobsCommitsAll) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
   for (int k = 0; k < 3; ++k) ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
-  CommitRange(*store, "j-2", 0, 2);
+  CommitRange(*store, Id(2), 0, 2);
   ASSERT_TRUE(store->CommitIterations({}, 5).ok());  // empty: nothing written
   ASSERT_TRUE(
-      store->CommitIterations({Batch("j-1", 0, 3), Batch("j-2", 2, 4), Batch("j-3", 0, 1)}, 77)
+      store->CommitIterations({Batch(Id(1), 0, 3), Batch(Id(2), 2, 4), Batch(Id(3), 0, 1)}, 77)
           .ok());
-  ExpectCommitted(*store, "j-1", 3);
-  ExpectCommitted(*store, "j-2", 4);
-  ExpectCommitted(*store, "j-3", 1);
-  for (const char* id : {"j-1", "j-2", "j-3"}) {
+  ExpectCommitted(*store, Id(1), 3);
+  ExpectCommitted(*store, Id(2), 4);
+  ExpectCommitted(*store, Id(3), 1);
+  for (const std::string& id : {Id(1), Id(2), Id(3)}) {
     absl::StatusOr<StoredJob> job = store->GetJob(id);
     ASSERT_TRUE(job.ok()) << job.status();
     EXPECT_EQ(job->updated_unix_ms, 77) << id;
   }
   // Two batches of one job apply in order.
-  ASSERT_TRUE(store->CommitIterations({Batch("j-3", 1, 2), Batch("j-3", 2, 5)}, 78).ok());
-  ExpectCommitted(*store, "j-3", 5);
+  ASSERT_TRUE(store->CommitIterations({Batch(Id(3), 1, 2), Batch(Id(3), 2, 5)}, 78).ok());
+  ExpectCommitted(*store, Id(3), 5);
   EXPECT_EQ(RawDb(path_).QueryText("SELECT count(*) FROM iterations"), "12");
 }
 
@@ -900,8 +922,8 @@ TEST_F(JobStoreTest, GroupCommitWithOneBadBatchWritesNothing) {
   std::unique_ptr<JobStore> store = Open();
   ASSERT_NE(store, nullptr);
   for (int k = 0; k < 4; ++k) ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
-  CommitRange(*store, "j-2", 0, 2);
-  ASSERT_TRUE(store->SetState("j-4", JobState::kCancelled, "", 1).ok());
+  CommitRange(*store, Id(2), 0, 2);
+  ASSERT_TRUE(store->SetState(Id(4), JobState::kCancelled, "", 1).ok());
   absl::StatusOr<std::vector<StoredJob>> before = store->ListJobs();
   ASSERT_TRUE(before.ok()) << before.status();
 
@@ -910,36 +932,37 @@ TEST_F(JobStoreTest, GroupCommitWithOneBadBatchWritesNothing) {
     absl::StatusCode code;
     std::string message;
   };
-  IterationBatch bad_next = Batch("j-3", 0, 2);
+  IterationBatch bad_next = Batch(Id(3), 0, 2);
   bad_next.next = State(5);
-  IterationBatch gap_inside = Batch("j-3", 0, 1);
+  IterationBatch gap_inside = Batch(Id(3), 0, 1);
   gap_inside.records.push_back(Record(2));
   gap_inside.next = State(2);
   IterationBatch no_records;
-  no_records.job_id = "j-3";
+  no_records.job_id = Id(3);
   no_records.next = State(0);
   const std::vector<Case> cases = {
-      {{Batch("j-1", 0, 2), Batch("j-2", 3, 4)},
+      {{Batch(Id(1), 0, 2), Batch(Id(2), 3, 4)},
        absl::StatusCode::kFailedPrecondition,
-       "job j-2: iteration 3 committed out of order, expected 2"},
-      {{Batch("j-1", 0, 2), Batch("j-2", 1, 3)},
+       absl::StrCat("job ", Id(2), ": iteration 3 committed out of order, expected 2")},
+      {{Batch(Id(1), 0, 2), Batch(Id(2), 1, 3)},
        absl::StatusCode::kFailedPrecondition,
-       "job j-2: iteration 1 committed out of order, expected 2"},
-      {{Batch("j-1", 0, 2), gap_inside},
+       absl::StrCat("job ", Id(2), ": iteration 1 committed out of order, expected 2")},
+      {{Batch(Id(1), 0, 2), gap_inside},
        absl::StatusCode::kFailedPrecondition,
-       "job j-3: iteration 2 committed out of order, expected 1"},
-      {{Batch("j-1", 0, 2), Batch("j-2", 2, 3), Batch("j-4", 0, 1)},
+       absl::StrCat("job ", Id(3), ": iteration 2 committed out of order, expected 1")},
+      {{Batch(Id(1), 0, 2), Batch(Id(2), 2, 3), Batch(Id(4), 0, 1)},
        absl::StatusCode::kFailedPrecondition,
-       "job j-4 is cancelled; cannot commit iteration 0"},
-      {{Batch("j-1", 0, 2), Batch("j-9", 0, 1)},
+       absl::StrCat("job ", Id(4), " is cancelled; cannot commit iteration 0")},
+      {{Batch(Id(1), 0, 2), Batch(Id(9), 0, 1)},
        absl::StatusCode::kNotFound,
-       "job 'j-9' not found"},
-      {{Batch("j-1", 0, 2), bad_next},
+       absl::StrCat("job \'", Id(9), "\' not found")},
+      {{Batch(Id(1), 0, 2), bad_next},
        absl::StatusCode::kInvalidArgument,
-       "job j-3: the state after iteration 1 must continue at iteration 2, not 6"},
-      {{Batch("j-1", 0, 2), no_records},
+       absl::StrCat("job ", Id(3),
+                    ": the state after iteration 1 must continue at iteration 2, not 6")},
+      {{Batch(Id(1), 0, 2), no_records},
        absl::StatusCode::kInvalidArgument,
-       "job j-3: a batch of the group commit has no records"},
+       absl::StrCat("job ", Id(3), ": a batch of the group commit has no records")},
   };
   for (const Case& c : cases) {
     absl::Status s = store->CommitIterations(c.bad, 99);
@@ -951,8 +974,8 @@ TEST_F(JobStoreTest, GroupCommitWithOneBadBatchWritesNothing) {
     for (size_t k = 0; k < before->size(); ++k) ExpectSameJob((*after)[k], (*before)[k]);
     EXPECT_EQ(RawDb(path_).QueryText("SELECT count(*) FROM iterations"), "2") << c.message;
   }
-  ExpectCommitted(*store, "j-1", 0);
-  ExpectCommitted(*store, "j-2", 2);
+  ExpectCommitted(*store, Id(1), 0);
+  ExpectCommitted(*store, Id(2), 2);
 }
 
 // A record without vectors is stored with vectors NULL and comes back
@@ -1061,7 +1084,7 @@ TEST_F(JobStoreTest, Version1FileIsMigratedInPlace) {
   ASSERT_NE(store, nullptr);
   {
     RawDb raw(path_);
-    EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "2");
+    EXPECT_EQ(raw.QueryText("PRAGMA user_version"), "3");
     EXPECT_EQ(raw.QueryText("SELECT group_concat(name) FROM pragma_table_info('iterations')"),
               "job_id,iteration,record,vectors");
     EXPECT_EQ(raw.QueryText("SELECT count(*) FROM iterations"), "5");
@@ -1099,7 +1122,7 @@ TEST_F(JobStoreTest, Version1FileIsMigratedInPlace) {
   CommitRange(*store, "j-1", 3, 4);
   absl::StatusOr<std::string> next = store->CreateJob(Spec("x"), "x", 0);
   ASSERT_TRUE(next.ok()) << next.status();
-  EXPECT_EQ(*next, "j-4");
+  EXPECT_EQ(*next, Id(4));
   // Reopening a migrated file changes nothing.
   store = Open();
   ASSERT_NE(store, nullptr);
@@ -1151,10 +1174,10 @@ TEST_F(JobStoreTest, ReadsDoNotWaitForAnOpenWriteTransaction) {
   ASSERT_TRUE(opened.ok()) << opened.status();
   JobStore& store = **opened;
   ASSERT_TRUE(store.CreateJob(Spec("a"), "a", 0).ok());
-  CommitRange(store, "j-1", 0, 2);
+  CommitRange(store, Id(1), 0, 2);
 
   block = true;
-  std::thread writer([&] { EXPECT_TRUE(store.CommitIterations({Batch("j-1", 2, 5)}, 9).ok()); });
+  std::thread writer([&] { EXPECT_TRUE(store.CommitIterations({Batch(Id(1), 2, 5)}, 9).ok()); });
   inside.WaitForNotification();
   // The write lock is provably held: another connection cannot take it.
   {
@@ -1163,27 +1186,215 @@ TEST_F(JobStoreTest, ReadsDoNotWaitForAnOpenWriteTransaction) {
     EXPECT_EQ(sqlite3_exec(other, "BEGIN IMMEDIATE", nullptr, nullptr, nullptr), SQLITE_BUSY);
     sqlite3_close_v2(other);
   }
-  absl::StatusOr<StoredJob> job = store.GetJob("j-1");
+  absl::StatusOr<StoredJob> job = store.GetJob(Id(1));
   ASSERT_TRUE(job.ok()) << job.status();
   EXPECT_EQ(job->iterations_done, 2);
   absl::StatusOr<std::vector<StoredJob>> jobs = store.ListJobs();
   ASSERT_TRUE(jobs.ok()) << jobs.status();
   EXPECT_THAT(*jobs, SizeIs(1));
-  absl::StatusOr<std::vector<IterationRecord>> history = store.History("j-1");
+  absl::StatusOr<std::vector<IterationRecord>> history = store.History(Id(1));
   ASSERT_TRUE(history.ok()) << history.status();
   EXPECT_THAT(*history, ElementsAre(Equals(Record(0)), Equals(Record(1))));
   absl::StatusOr<std::vector<IterationRecord>> range =
-      store.HistoryRange("j-1", 0, 10, RecordFields::kScalars);
+      store.HistoryRange(Id(1), 0, 10, RecordFields::kScalars);
   ASSERT_TRUE(range.ok()) << range.status();
   EXPECT_THAT(*range, SizeIs(2));
   absl::StatusOr<std::vector<std::string>> unfinished = store.UnfinishedJobIds();
   ASSERT_TRUE(unfinished.ok()) << unfinished.status();
-  EXPECT_THAT(*unfinished, ElementsAre("j-1"));
+  EXPECT_THAT(*unfinished, ElementsAre(Id(1)));
   release.Notify();
   writer.join();
   block = false;
   // Once committed, the reader sees the new snapshot.
-  ExpectCommitted(store, "j-1", 5);
+  ExpectCommitted(store, Id(1), 5);
+}
+
+// ---------------------------------------------------------------- ids, delete, reopen, fork
+
+TEST_F(JobStoreTest, IdsCarryTheStoresPrefixAndStoresDrawDifferentPrefixes) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  const std::string prefix = store->id_prefix();
+  ASSERT_EQ(prefix.size(), 5u);
+  absl::StatusOr<std::string> id = store->CreateJob(Spec("a"), "a", 1);
+  ASSERT_TRUE(id.ok()) << id.status();
+  EXPECT_EQ(*id, absl::StrCat("j-", prefix, "-1"));
+  EXPECT_EQ(IdNumber(*id), 1);
+  // Kept in the store: a reopen has the same prefix.
+  store = Open();
+  ASSERT_NE(store, nullptr);
+  EXPECT_EQ(store->id_prefix(), prefix);
+  // Separate stores draw their prefixes independently (2^25 of them: two
+  // collide with probability 3e-8); 8 stores must all differ unless the
+  // draw is broken (then they would all be equal).
+  std::set<std::string> prefixes;
+  for (int k = 0; k < 8; ++k) {
+    absl::StatusOr<std::unique_ptr<JobStore>> other =
+        OpenSqliteJobStore((dir_ / absl::StrCat("other", k, ".db")).string());
+    ASSERT_TRUE(other.ok()) << other.status();
+    prefixes.insert((*other)->id_prefix());
+    absl::StatusOr<std::string> first = (*other)->CreateJob(Spec("a"), "a", 1);
+    ASSERT_TRUE(first.ok()) << first.status();
+    EXPECT_EQ(*first, absl::StrCat("j-", (*other)->id_prefix(), "-1"));
+  }
+  EXPECT_EQ(prefixes.size(), 8u);
+}
+
+TEST_F(JobStoreTest, DeleteRemovesAFinishedJobAndNothingElse) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  for (int k = 0; k < 3; ++k) ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 1).ok());
+  CommitRange(*store, Id(1), 0, 3);
+  CommitRange(*store, Id(2), 0, 2);
+  CommitRange(*store, Id(3), 0, 1);
+  absl::StatusOr<StoredJob> kept_before = store->GetJob(Id(2));
+  ASSERT_TRUE(kept_before.ok()) << kept_before.status();
+
+  // Unfinished: refused, nothing removed.
+  absl::Status running = store->DeleteJob(Id(1));
+  EXPECT_THAT(running, StatusIs(absl::StatusCode::kFailedPrecondition));
+  EXPECT_THAT(running.message(), HasSubstr("cancel it first"));
+  ExpectCommitted(*store, Id(1), 3);
+
+  for (int k : {1, 3}) {
+    ASSERT_TRUE(
+        store->SetState(Id(k), k == 1 ? JobState::kCancelled : JobState::kFailed, "", 5).ok());
+    ASSERT_TRUE(store->DeleteJob(Id(k)).ok()) << k;
+    EXPECT_THAT(store->GetJob(Id(k)).status(), StatusIs(absl::StatusCode::kNotFound));
+    EXPECT_THAT(store->History(Id(k)).status(), StatusIs(absl::StatusCode::kNotFound));
+    // Twice: NotFound the second time.
+    EXPECT_THAT(store->DeleteJob(Id(k)), StatusIs(absl::StatusCode::kNotFound));
+  }
+  RawDb raw(path_);
+  EXPECT_EQ(raw.QueryText("SELECT count(*) FROM iterations"), "2");
+  EXPECT_EQ(raw.QueryText("SELECT count(*) FROM jobs"), "1");
+  absl::StatusOr<StoredJob> kept = store->GetJob(Id(2));
+  ASSERT_TRUE(kept.ok()) << kept.status();
+  ExpectSameJob(*kept, *kept_before);
+  ExpectCommitted(*store, Id(2), 2);
+  // A deleted id is never handed out again.
+  absl::StatusOr<std::string> next = store->CreateJob(Spec("a"), "a", 9);
+  ASSERT_TRUE(next.ok()) << next.status();
+  EXPECT_EQ(*next, Id(4));
+  EXPECT_THAT(store->DeleteJob(Id(99)), StatusIs(absl::StatusCode::kNotFound));
+}
+
+TEST_F(JobStoreTest, ReopenMakesOnlyACancelledJobPendingAndKeepsItsIterations) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  for (int k = 0; k < 2; ++k) ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 1).ok());
+  CommitRange(*store, Id(1), 0, 3);
+  EXPECT_THAT(store->Reopen(Id(1), 2), StatusIs(absl::StatusCode::kFailedPrecondition));
+  ASSERT_TRUE(store->SetState(Id(1), JobState::kCancelled, "", 3).ok());
+  ASSERT_TRUE(store->Reopen(Id(1), 4).ok());
+  absl::StatusOr<StoredJob> job = store->GetJob(Id(1));
+  ASSERT_TRUE(job.ok()) << job.status();
+  EXPECT_EQ(job->state, JobState::kPending);
+  EXPECT_EQ(job->updated_unix_ms, 4);
+  ASSERT_TRUE(job->checkpoint.has_value());
+  EXPECT_THAT(*job->checkpoint, Equals(State(2)));
+  CommitRange(*store, Id(1), 3, 5);  // it continues where it was
+  ExpectCommitted(*store, Id(1), 5);
+  // Failed and succeeded jobs are not cancelled ones.
+  ASSERT_TRUE(store->SetState(Id(2), JobState::kFailed, "x", 5).ok());
+  absl::Status failed = store->Reopen(Id(2), 6);
+  EXPECT_THAT(failed, StatusIs(absl::StatusCode::kFailedPrecondition));
+  EXPECT_THAT(failed.message(), HasSubstr("only cancelled jobs"));
+  EXPECT_THAT(store->Reopen(Id(9), 6), StatusIs(absl::StatusCode::kNotFound));
+}
+
+TEST_F(JobStoreTest, AForkContinuesItsParentsIterationNumbers) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->CreateJob(Spec("a"), "parent", 1).ok());
+  CommitRange(*store, Id(1), 0, 3);
+  JobSpec spec = Spec("a");
+  spec.iterations = 5;
+  EXPECT_THAT(store->CreateFork(spec, "f", Id(1), State(-1), 2).status(),
+              StatusIs(absl::StatusCode::kInvalidArgument));  // starts at 0
+  EXPECT_THAT(store->CreateFork(spec, "f", Id(1), State(5), 2).status(),
+              StatusIs(absl::StatusCode::kInvalidArgument));  // past iterations
+  absl::StatusOr<std::string> fork = store->CreateFork(spec, "fork", Id(1), State(2), 7);
+  ASSERT_TRUE(fork.ok()) << fork.status();
+  EXPECT_EQ(*fork, Id(2));
+  for (int reopen = 0; reopen < 2; ++reopen) {
+    absl::StatusOr<StoredJob> job = store->GetJob(*fork);
+    ASSERT_TRUE(job.ok()) << job.status();
+    EXPECT_EQ(job->state, JobState::kPending);
+    EXPECT_EQ(job->name, "fork");
+    EXPECT_EQ(job->forked_from, Id(1));
+    EXPECT_EQ(job->first_iteration, 3);
+    EXPECT_EQ(job->iterations_done, 3);
+    EXPECT_FALSE(job->latest.has_value());
+    ASSERT_TRUE(job->checkpoint.has_value());
+    EXPECT_THAT(*job->checkpoint, Equals(State(2)));
+    absl::StatusOr<std::vector<IterationRecord>> history = store->History(*fork);
+    ASSERT_TRUE(history.ok()) << history.status();
+    EXPECT_THAT(*history, SizeIs(0));
+    EXPECT_EQ(store->FirstIteration(*fork).value_or(-1), 3);
+    store = Open();
+    ASSERT_NE(store, nullptr);
+  }
+  // Its first commit is its parent's next iteration; 0 is out of order.
+  EXPECT_THAT(store->CommitIteration(*fork, Record(0), State(0), 8),
+              StatusIs(absl::StatusCode::kFailedPrecondition));
+  CommitRange(*store, *fork, 3, 5);
+  ExpectCommitted(*store, Id(1), 3);  // the parent is untouched
+  absl::StatusOr<std::vector<IterationRecord>> history = store->History(*fork);
+  ASSERT_TRUE(history.ok()) << history.status();
+  EXPECT_THAT(*history, ElementsAre(Equals(Record(3)), Equals(Record(4))));
+  absl::StatusOr<std::vector<IterationRecord>> range =
+      store->HistoryRange(*fork, 0, 4, RecordFields::kAll);
+  ASSERT_TRUE(range.ok()) << range.status();
+  EXPECT_THAT(*range, ElementsAre(Equals(Record(3))));
+  absl::StatusOr<StoredJob> job = store->GetJob(*fork);
+  ASSERT_TRUE(job.ok()) << job.status();
+  ASSERT_TRUE(job->latest.has_value());
+  EXPECT_THAT(*job->latest, Equals(Record(4)));
+  EXPECT_EQ(store->FirstIteration(Id(1)).value_or(-1), 0);
+  EXPECT_THAT(store->FirstIteration(Id(9)).status(), StatusIs(absl::StatusCode::kNotFound));
+  // Deleting the parent leaves the fork whole.
+  ASSERT_TRUE(store->SetState(Id(1), JobState::kCancelled, "", 9).ok());
+  ASSERT_TRUE(store->DeleteJob(Id(1)).ok());
+  history = store->History(*fork);
+  ASSERT_TRUE(history.ok()) << history.status();
+  EXPECT_THAT(*history, ElementsAre(Equals(Record(3)), Equals(Record(4))));
+}
+
+// A store of schema version 2 (before prefixes and forks): migrated in
+// place; its jobs keep their ids "j-<n>", new ones get the prefix and the
+// next number.
+TEST_F(JobStoreTest, Version2FileGetsAPrefixAndKeepsItsIds) {
+  {
+    std::unique_ptr<JobStore> store = Open();
+    ASSERT_NE(store, nullptr);
+    ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 1).ok());
+    CommitRange(*store, Id(1), 0, 2);
+  }
+  {
+    // Make it a version-2 file: its old id, no prefix, no fork columns.
+    RawDb raw(path_);
+    raw.Exec(absl::StrCat("UPDATE jobs SET id = 'j-1' WHERE seq = 1; ",
+                          "UPDATE iterations SET job_id = 'j-1'; ",
+                          "DELETE FROM meta WHERE key = 'id_prefix'; ",
+                          "ALTER TABLE jobs DROP COLUMN first_iteration; ",
+                          "ALTER TABLE jobs DROP COLUMN forked_from; PRAGMA user_version=2;"));
+  }
+  prefix_.clear();
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  EXPECT_EQ(RawDb(path_).QueryText("PRAGMA user_version"), "3");
+  EXPECT_EQ(store->id_prefix().size(), 5u);
+  ExpectCommitted(*store, "j-1", 2);
+  absl::StatusOr<std::string> next = store->CreateJob(Spec("b"), "b", 3);
+  ASSERT_TRUE(next.ok()) << next.status();
+  EXPECT_EQ(*next, absl::StrCat("j-", store->id_prefix(), "-2"));
+  absl::StatusOr<std::vector<StoredJob>> jobs = store->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  ASSERT_THAT(*jobs, SizeIs(2));
+  EXPECT_EQ((*jobs)[0].id, "j-1");
+  EXPECT_EQ((*jobs)[0].first_iteration, 0);
+  EXPECT_EQ((*jobs)[0].forked_from, "");
 }
 
 }  // namespace

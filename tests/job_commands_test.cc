@@ -1,0 +1,217 @@
+// End-to-end tests of `rpgpe delete`, `rpgpe resume` and `rpgpe fork`, and of
+// job ids across coordinators: the real rpgpe-coordinator, rpgpe-worker and
+// rpgpe binaries on loopback with ephemeral ports.
+//
+// The properties: a cancelled job that is resumed ends with the history of
+// an uninterrupted `rpgpe local` run, bit for bit; a fork of a P-iteration
+// job for N more iterations holds, bit for bit, iterations [P, P + N) of
+// the local run of P + N iterations; a deleted job is NOT_FOUND and nothing
+// else changes; two coordinators with their own stores hand out different
+// ids.
+#include <gmock/gmock.h>
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+#include <signal.h>
+
+#include <nlohmann/json.hpp>
+#include <regex>
+#include <string>
+#include <vector>
+
+#include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "tests/support/history.h"
+#include "tests/support/process.h"
+#include "tests/support/rpc.h"
+
+namespace rpgpe {
+namespace {
+
+using ::rpgpe::testing::BinDir;
+using ::rpgpe::testing::Cluster;
+using ::rpgpe::testing::CommandResult;
+using ::rpgpe::testing::Connect;
+using ::rpgpe::testing::ExpectHistoryEqualsTrace;
+using ::rpgpe::testing::History;
+using ::rpgpe::testing::IsFinal;
+using ::rpgpe::testing::LocalTrace;
+using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::MountainCarFlags;
+using ::rpgpe::testing::RunCommand;
+using ::rpgpe::testing::Submit;
+using ::rpgpe::testing::WaitForState;
+using ::testing::HasSubstr;
+
+// `rpgpe ARGS... --coordinator ADDRESS`.
+CommandResult Rpgpe(const Cluster& cluster, std::vector<std::string> args) {
+  args.insert(args.begin(), BinDir() + "/rpgpe");
+  args.push_back("--coordinator");
+  args.push_back(cluster.address());
+  return RunCommand(args);
+}
+
+// The ids a store hands out: "j-" + five of [0-9a-z] without i, l, o, u +
+// "-" + the job's number.
+const std::regex kIdPattern("j-[0-9a-hjkmnp-tv-z]{5}-[1-9][0-9]*");
+
+TEST(Resume, ACancelledJobResumedEndsAsTheUninterruptedLocalRun) {
+  const std::string dir = MakeTempDir("rpgpe-resume");
+  const std::vector<std::string> flags = MountainCarFlags(150, 4);
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  ASSERT_EQ(trace.size(), 150u);
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  EXPECT_TRUE(std::regex_match(id, kIdPattern)) << id;
+  const v1::Job mid = WaitForState(
+      stub.get(), id, [](const v1::Job& j) { return j.iteration() >= 3 || IsFinal(j); }, 60000);
+  ASSERT_FALSE(IsFinal(mid)) << "the job finished before it could be stopped";
+  // Without a worker the job makes no progress: it waits, unfinished, and
+  // the cancel below stops it at a well-defined iteration.
+  cluster.KillWorker(0, SIGKILL);
+  const v1::Job waiting = WaitForState(
+      stub.get(), id,
+      [](const v1::Job& j) { return j.state() == v1::JOB_STATE_WAITING_FOR_WORKERS || IsFinal(j); },
+      60000);
+  ASSERT_EQ(waiting.state(), v1::JOB_STATE_WAITING_FOR_WORKERS);
+
+  // Neither delete nor resume an unfinished job.
+  CommandResult del = Rpgpe(cluster, {"delete", id});
+  EXPECT_EQ(del.exit_code, 1) << del.out << del.err;
+  EXPECT_THAT(del.err, HasSubstr("FAILED_PRECONDITION"));
+  EXPECT_THAT(del.err, HasSubstr("cancel it first"));
+  CommandResult early = Rpgpe(cluster, {"resume", id});
+  EXPECT_EQ(early.exit_code, 1) << early.out << early.err;
+  EXPECT_THAT(early.err, HasSubstr("only cancelled jobs can be resumed"));
+
+  CommandResult cancel = Rpgpe(cluster, {"cancel", id});
+  ASSERT_EQ(cancel.exit_code, 0) << cancel.err;
+  const v1::Job cancelled = WaitForState(stub.get(), id, IsFinal, 10000);
+  ASSERT_EQ(cancelled.state(), v1::JOB_STATE_CANCELLED);
+  ASSERT_LT(cancelled.iteration(), 150);
+  // What the cancel committed is the uninterrupted run's beginning.
+  {
+    std::vector<nlohmann::json> head(trace.begin(), trace.begin() + cancelled.iteration());
+    ExpectHistoryEqualsTrace(History(stub.get(), id), head);
+  }
+
+  // Resumed (with two workers now): it continues to the end.
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  CommandResult resume = Rpgpe(cluster, {"resume", id, "--output", "json"});
+  ASSERT_EQ(resume.exit_code, 0) << resume.err;
+  const nlohmann::json resumed = nlohmann::json::parse(resume.out);
+  EXPECT_EQ(resumed.at("id").get<std::string>(), id);
+  EXPECT_NE(resumed.value("state", std::string()), "JOB_STATE_CANCELLED");
+  CommandResult watch = Rpgpe(cluster, {"watch", id});
+  EXPECT_EQ(watch.exit_code, 0) << watch.out << watch.err;
+  const v1::Job done = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(done.state(), v1::JOB_STATE_SUCCEEDED) << done.error();
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+
+  // A succeeded job is not resumed again; an unknown one is NOT_FOUND.
+  CommandResult again = Rpgpe(cluster, {"resume", id});
+  EXPECT_EQ(again.exit_code, 1);
+  EXPECT_THAT(again.err, HasSubstr("FAILED_PRECONDITION"));
+  CommandResult unknown = Rpgpe(cluster, {"resume", "j-zzzzz-99"});
+  EXPECT_EQ(unknown.exit_code, 1);
+  EXPECT_THAT(unknown.err, HasSubstr("NOT_FOUND"));
+}
+
+TEST(Fork, AForkIsTheLastIterationsOfTheLongerLocalRunAndDeleteLeavesIt) {
+  const std::string dir = MakeTempDir("rpgpe-fork");
+  // The parent runs 20 iterations; its fork 15 more: together the local run
+  // of 35 iterations.
+  const std::vector<nlohmann::json> trace = LocalTrace(MountainCarFlags(35, 3), dir, "ref");
+  ASSERT_EQ(trace.size(), 35u);
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string parent = Submit(cluster.address(), MountainCarFlags(20, 3));
+  ASSERT_FALSE(parent.empty());
+  ASSERT_EQ(WaitForState(stub.get(), parent, IsFinal, 120000).state(), v1::JOB_STATE_SUCCEEDED);
+
+  CommandResult bad = Rpgpe(cluster, {"fork", parent, "--iterations", "0"});
+  EXPECT_EQ(bad.exit_code, 2) << bad.err;  // the CLI's range check
+  CommandResult unknown = Rpgpe(cluster, {"fork", "j-zzzzz-99", "--iterations", "3"});
+  EXPECT_EQ(unknown.exit_code, 1);
+  EXPECT_THAT(unknown.err, HasSubstr("NOT_FOUND"));
+
+  CommandResult fork = Rpgpe(cluster, {"fork", parent, "--iterations", "15", "--name", "more"});
+  ASSERT_EQ(fork.exit_code, 0) << fork.err;
+  std::string fork_id = fork.out;
+  while (!fork_id.empty() && fork_id.back() == '\n') fork_id.pop_back();
+  EXPECT_TRUE(std::regex_match(fork_id, kIdPattern)) << fork_id;
+  EXPECT_NE(fork_id, parent);
+  const v1::Job done = WaitForState(stub.get(), fork_id, IsFinal, 120000);
+  ASSERT_EQ(done.state(), v1::JOB_STATE_SUCCEEDED) << done.error();
+  EXPECT_EQ(done.forked_from(), parent);
+  EXPECT_EQ(done.first_iteration(), 20);
+  EXPECT_EQ(done.spec().iterations(), 35);
+  EXPECT_EQ(done.spec().name(), "more");
+  ExpectHistoryEqualsTrace(History(stub.get(), fork_id),
+                           std::vector<nlohmann::json>(trace.begin() + 20, trace.end()));
+  CommandResult status = Rpgpe(cluster, {"status", fork_id});
+  ASSERT_EQ(status.exit_code, 0) << status.err;
+  EXPECT_THAT(status.out, HasSubstr("forked from " + parent + " at iteration 20"));
+  EXPECT_THAT(status.out, HasSubstr("iteration 35/35"));
+
+  // Deleting the parent: it is gone, the fork stays whole.
+  CommandResult del = Rpgpe(cluster, {"delete", parent, "--output", "json"});
+  ASSERT_EQ(del.exit_code, 0) << del.err;
+  EXPECT_EQ(nlohmann::json::parse(del.out), (nlohmann::json{{"id", parent}}));
+  CommandResult gone = Rpgpe(cluster, {"status", parent});
+  EXPECT_EQ(gone.exit_code, 1);
+  EXPECT_THAT(gone.err, HasSubstr("NOT_FOUND"));
+  CommandResult twice = Rpgpe(cluster, {"delete", parent});
+  EXPECT_EQ(twice.exit_code, 1);
+  EXPECT_THAT(twice.err, HasSubstr("NOT_FOUND"));
+  CommandResult history = Rpgpe(cluster, {"history", parent});
+  EXPECT_EQ(history.exit_code, 1);
+  ExpectHistoryEqualsTrace(History(stub.get(), fork_id),
+                           std::vector<nlohmann::json>(trace.begin() + 20, trace.end()));
+  CommandResult list = Rpgpe(cluster, {"list"});
+  ASSERT_EQ(list.exit_code, 0) << list.err;
+  EXPECT_THAT(list.out, HasSubstr(fork_id));
+  EXPECT_THAT(list.out, ::testing::Not(HasSubstr(parent + " ")));
+}
+
+// Two coordinators, each with its own store, never hand out the same id;
+// a restarted coordinator keeps its store's prefix.
+TEST(JobIds, TwoCoordinatorsWithTheirOwnStoresGiveDifferentIds) {
+  std::vector<std::string> ids;
+  std::vector<std::unique_ptr<Cluster>> clusters;
+  for (int k = 0; k < 2; ++k) {
+    clusters.push_back(std::make_unique<Cluster>(MakeTempDir("rpgpe-ids")));
+    ASSERT_FALSE(clusters.back()->StartCoordinator().empty());
+    // No worker: the job waits for its environment, which is enough for an id.
+    std::vector<std::string> flags = MountainCarFlags(5, 1);
+    flags.push_back("--wait-for-env");
+    ids.push_back(Submit(clusters.back()->address(), flags));
+    ASSERT_TRUE(std::regex_match(ids.back(), kIdPattern)) << ids.back();
+  }
+  // Both are their store's first job, with different prefixes.
+  EXPECT_EQ(ids[0].substr(8), "1");
+  EXPECT_EQ(ids[1].substr(8), "1");
+  EXPECT_NE(ids[0], ids[1]);
+  // Each id is known to its own coordinator only.
+  EXPECT_EQ(Rpgpe(*clusters[0], {"status", ids[1]}).exit_code, 1);
+  EXPECT_EQ(Rpgpe(*clusters[1], {"status", ids[0]}).exit_code, 1);
+  EXPECT_EQ(Rpgpe(*clusters[0], {"status", ids[0]}).exit_code, 0);
+  // A restart on the same store: same prefix, the next number.
+  clusters[0]->KillCoordinator(SIGTERM);
+  ASSERT_FALSE(clusters[0]->StartCoordinator().empty()) << clusters[0]->coordinator_log();
+  std::vector<std::string> flags = MountainCarFlags(5, 1);
+  flags.push_back("--wait-for-env");
+  const std::string next = Submit(clusters[0]->address(), flags);
+  EXPECT_EQ(next, ids[0].substr(0, 8) + "2");
+}
+
+}  // namespace
+}  // namespace rpgpe
