@@ -520,6 +520,8 @@ Job FullJob() {
   job.result = TrainingResult{{Vec({9.0}), Vec({8.0})}, 1.25, 41};
   job.created_unix_ms = 1700000000000;
   job.updated_unix_ms = 1700000000123;
+  job.forked_from = "j-k3x9q-2";
+  job.first_iteration = 20;
   return job;
 }
 
@@ -547,6 +549,8 @@ void ExpectSameJob(const Job& a, const Job& b, bool latest_vectors_dropped) {
   if (a.result.has_value()) ExpectSameResult(*a.result, *b.result);
   EXPECT_EQ(a.created_unix_ms, b.created_unix_ms);
   EXPECT_EQ(a.updated_unix_ms, b.updated_unix_ms);
+  EXPECT_EQ(a.forked_from, b.forked_from);
+  EXPECT_EQ(a.first_iteration, b.first_iteration);
 }
 
 TEST(Convert, JobRoundTripsWithTheLatestRecordWithoutItsVectors) {
