@@ -113,6 +113,10 @@ void PrintStatusText(const Job& job) {
   std::cout << "  " << job.spec.problem.env.name << " " << MethodName(job.spec.method)
             << " N=" << job.spec.samples << " T=" << job.spec.problem.horizon
             << " seed=" << job.spec.problem.seed << "\n";
+  if (!job.forked_from.empty()) {
+    std::cout << "  forked from " << job.forked_from << " at iteration " << job.first_iteration
+              << "\n";
+  }
   if (job.latest.has_value()) std::cout << "  latest: " << FormatIterationText(*job.latest) << "\n";
   if (job.dist.dim() > 0) {
     std::cout << "  lambda " << absl::StrFormat("%.1e", job.lambda) << "\n";
@@ -564,14 +568,14 @@ int RunList(const ListOptions& options) {
       std::cout << std::flush;
       return kExitOk;
     }
-    std::cout << absl::StrFormat("%-10s %-20s %-12s %-14s %-10s %12s %12s  %s\n", "ID", "STATE",
+    std::cout << absl::StrFormat("%-14s %-20s %-12s %-14s %-10s %12s %12s  %s\n", "ID", "STATE",
                                  "ITERATION", "ENV", "METHOD", "MEAN RETURN", "TEST RETURN",
                                  "NAME");
     auto number = [](std::optional<double> v) {
       return v.has_value() ? absl::StrFormat("%.4g", *v) : std::string("-");
     };
     for (const JobSummary& job : jobs) {
-      std::cout << absl::StrFormat("%-10s %-20s %5d/%-6d %-14s %-10s %12s %12s  %s\n", job.id,
+      std::cout << absl::StrFormat("%-14s %-20s %5d/%-6d %-14s %-10s %12s %12s  %s\n", job.id,
                                    JobStateName(job.state), job.iteration, job.iterations, job.env,
                                    job.method, number(job.mean_return), number(job.test_return),
                                    job.name);

@@ -1,5 +1,7 @@
 #include "server/coordinator.h"
 
+#include <spdlog/spdlog.h>
+
 #include <map>
 
 #include "absl/strings/str_cat.h"
@@ -97,8 +99,7 @@ void RegisterMetrics(metrics::Registry& r, JobManager* jobs, const Dispatcher* d
   const auto stat = [&r, dispatcher](const char* name, const char* help,
                                      int64_t DispatchStats::*field) {
     r.AddCallback(name, help, metrics::Type::kCounter, [dispatcher, field] {
-      return std::vector<metrics::Sample>{
-          {{}, static_cast<double>(dispatcher->stats().*field)}};
+      return std::vector<metrics::Sample>{{{}, static_cast<double>(dispatcher->stats().*field)}};
     });
   };
   stat("rpgpe_dispatch_attempts_total", "Attempts started (first ones, retries, hedges).",
@@ -107,8 +108,8 @@ void RegisterMetrics(metrics::Registry& r, JobManager* jobs, const Dispatcher* d
        &DispatchStats::retries);
   stat("rpgpe_dispatch_hedges_total", "Second attempts of straggling chunks.",
        &DispatchStats::hedges);
-  stat("rpgpe_dispatch_verifications_total",
-       "Attempts started to verify another worker's answer.", &DispatchStats::verifications);
+  stat("rpgpe_dispatch_verifications_total", "Attempts started to verify another worker's answer.",
+       &DispatchStats::verifications);
   stat("rpgpe_dispatch_mismatches_total", "Verifications whose answer differed bit for bit.",
        &DispatchStats::mismatches);
   stat("rpgpe_dispatch_blamed_total", "Failed attempts counted against a worker.",
@@ -132,6 +133,7 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(options.db);
   if (!store.ok()) return store.status();
   parts->store = *std::move(store);
+  spdlog::info("job store {}: new job ids j-{}-N", options.db, parts->store->id_prefix());
   Clock* clock = SystemClock::Get();
   WorkerRegistryOptions registry_options;
   registry_options.heartbeat_timeout_ms = options.heartbeat_timeout_ms;
