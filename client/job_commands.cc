@@ -11,7 +11,6 @@
 #include "client/output.h"
 #include "common/job_spec.h"
 #include "common/names.h"
-#include "proto/convert.h"
 
 namespace rpgpe {
 namespace {
@@ -20,7 +19,9 @@ namespace {
 struct JobOptions {
   explicit JobOptions(CLI::App* app) : connection(app) {
     app->add_option("id", id, "job id (from `rpgpe submit` or `rpgpe list`)")->required();
-    app->add_option("--output", output, "text (default) or json")->type_name("FORMAT");
+    MarkGlobalFlag(app->add_option("--output", output,
+                                   OutputFormatHelp({OutputFormat::kText, OutputFormat::kJson}))
+                       ->type_name("FORMAT"));
   }
   ConnectionFlags connection;
   std::string id;
@@ -44,7 +45,8 @@ struct ForkOptions {
 // failed call with ExitCodeFor.
 template <typename Body>
 int WithClient(const JobOptions& options, const Body& body) {
-  absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", options.output);
+  absl::StatusOr<OutputFormat> format =
+      ParseOutputFormat("--output", options.output, {OutputFormat::kText, OutputFormat::kJson});
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
       CoordinatorClient::Connect(options.connection);
@@ -58,7 +60,7 @@ int RunDelete(const JobOptions& options) {
   return WithClient(options, [&](CoordinatorClient& client, OutputFormat format) {
     if (absl::Status s = client.Delete(options.id); !s.ok()) return Fail(s);
     if (format == OutputFormat::kJson) {
-      std::cout << nlohmann::json{{"id", options.id}}.dump() << std::endl;
+      std::cout << nlohmann::json{{"id", options.id}, {"deleted", true}}.dump() << std::endl;
     } else {
       std::cout << "job " << options.id << " deleted" << std::endl;
     }
@@ -71,7 +73,7 @@ int RunResume(const JobOptions& options) {
     absl::StatusOr<Job> job = client.Resume(options.id);
     if (!job.ok()) return Fail(job.status());
     if (format == OutputFormat::kJson) {
-      std::cout << ToJson(JobToProto(*job)) << std::endl;
+      std::cout << JobToJson(*job).dump() << std::endl;
     } else {
       std::cout << "job " << job->id << ": " << JobStateName(job->state)
                 << ", continues at iteration " << job->iteration << "/" << job->spec.iterations
@@ -86,7 +88,7 @@ int RunFork(const ForkOptions& options) {
     absl::StatusOr<Job> job = client.Fork(options.job.id, options.iterations, options.name);
     if (!job.ok()) return Fail(job.status());
     if (format == OutputFormat::kJson) {
-      std::cout << ToJson(JobToProto(*job)) << std::endl;
+      std::cout << JobToJson(*job).dump() << std::endl;
     } else {
       std::cout << job->id << std::endl;
     }

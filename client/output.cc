@@ -23,6 +23,8 @@ std::string OutputFormatName(OutputFormat format) {
       return "json";
     case OutputFormat::kCsv:
       return "csv";
+    case OutputFormat::kTensorBoard:
+      return "tensorboard";
   }
   return "unknown";
 }
@@ -238,6 +240,8 @@ nlohmann::json JobToJson(const Job& job) {
   j["created_unix_ms"] = job.created_unix_ms;
   j["updated_unix_ms"] = job.updated_unix_ms;
   j["spec"] = MessageToJson(JobSpecToProto(job.spec, job.name));
+  j["forked_from"] = job.forked_from;
+  j["first_iteration"] = job.first_iteration;
   return j;
 }
 

@@ -49,11 +49,11 @@
 
 namespace rpgpe {
 
-// Another helper may add formats (e.g. a tensorboard directory): each
-// command lists the ones it accepts.
-enum class OutputFormat { kText, kJson, kCsv };
+// Each command lists the formats it accepts. kTensorBoard writes event
+// files to a directory instead of printing (`history --tensorboard-dir`).
+enum class OutputFormat { kText, kJson, kCsv, kTensorBoard };
 
-// "text", "json", "csv".
+// "text", "json", "csv", "tensorboard".
 std::string OutputFormatName(OutputFormat format);
 
 // The format named `text` when it is one of `accepted`; otherwise

@@ -367,7 +367,9 @@ int RunResult(const JobIdOptions& options) {
 }
 
 struct HistoryOptions {
-  explicit HistoryOptions(CLI::App* app) : job(app, kTextJsonCsv) {
+  explicit HistoryOptions(CLI::App* app)
+      : job(app, {OutputFormat::kText, OutputFormat::kJson, OutputFormat::kCsv,
+                  OutputFormat::kTensorBoard}) {
     app->add_option("--fields", fields,
                     "print only these IterationRecord fields (comma list, e.g. "
                     "mean_return,test_return), as one JSON object per line (type, iteration "

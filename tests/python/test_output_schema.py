@@ -204,6 +204,29 @@ def test_every_command_matches_the_schema(lq: Cluster, tmp_path: Path) -> None:
         check("watch_line", line)
     assert watch[-1]["type"] == "state" and watch[-1]["state"] == "cancelled"
 
+    # resume (the cancelled job, back to pending), fork (a new job continuing job_id's
+    # distribution at its last iteration), delete (a finished job; gone afterwards).
+    resumed = check("resume", one_object(cli("resume", waiting, "--output", "json").stdout))
+    assert resumed["id"] == waiting and resumed["state"] in ("pending", "waiting_for_workers")
+    assert resumed["forked_from"] == "" and resumed["first_iteration"] == 0
+    cli("cancel", waiting)
+    fork = check("fork", one_object(cli("fork", job_id, "--iterations", "2", "--output",
+                                        "json").stdout))
+    assert fork["forked_from"] == job_id and fork["first_iteration"] == 4
+    assert fork["iterations"] == 6 and fork["id"] != job_id
+    cli("watch", fork["id"], "--output", "json")
+    fork_status = check("status", one_object(cli("status", fork["id"], "--output",
+                                                 "json").stdout))
+    assert fork_status["state"] == "succeeded" and fork_status["iteration"] == 6
+    fork_history = json_lines(cli("history", fork["id"], "--output", "json").stdout)
+    for line in fork_history:
+        check("history_line", line)
+    assert [line["iteration"] for line in fork_history] == [4, 5]
+    deleted = check("delete", one_object(cli("delete", fork["id"], "--output", "json").stdout))
+    assert deleted == {"id": fork["id"], "deleted": True}
+    gone = cli("status", fork["id"], check_exit=False)
+    assert gone.returncode == 1 and "NOT_FOUND" in gone.stderr, gone
+
     # workers, envs (the coordinator's catalog, one of its environments, the local one).
     workers = check("workers", one_object(cli("workers", "--output", "json").stdout))
     assert [w["name"] for w in workers["items"]] == ["test-worker-0"]
