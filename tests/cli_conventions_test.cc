@@ -94,7 +94,7 @@ TEST_F(GlobalFlags, ConnectionFlagsAndOutputBeforeOrAfterTheSubcommandMeanTheSam
   const CommandResult mixed = Rpgpe({"--output", "json", "list", "--coordinator", address_});
   for (const CommandResult* r : {&before, &after, &mixed}) {
     ASSERT_EQ(r->exit_code, 0) << r->err;
-    ASSERT_EQ(JsonLines(r->out).size(), 1u) << r->out;  // the one job
+    ASSERT_EQ(nlohmann::json::parse(r->out).at("items").size(), 1u) << r->out;  // the one job
     EXPECT_THAT(r->out, HasSubstr("\"" + job_id_ + "\""));
   }
   EXPECT_EQ(before.out, after.out);
@@ -285,7 +285,7 @@ TEST(Workers, DefaultNamesAreDistinctAndWorkersAnnounceTheirVersion) {
 
   const CommandResult json = Rpgpe({"workers", "--coordinator", address, "--output", "json"});
   ASSERT_EQ(json.exit_code, 0) << json.err;
-  const std::vector<nlohmann::json> listed = JsonLines(json.out);
+  const nlohmann::json listed = nlohmann::json::parse(json.out).at("items");  // {"items": [...]}
   ASSERT_EQ(listed.size(), 2u) << json.out;
   std::set<std::string> names;
   for (const nlohmann::json& w : listed) {

@@ -165,7 +165,7 @@ TEST(Fork, AForkIsTheLastIterationsOfTheLongerLocalRunAndDeleteLeavesIt) {
   // Deleting the parent: it is gone, the fork stays whole.
   CommandResult del = Rpgpe(cluster, {"delete", parent, "--output", "json"});
   ASSERT_EQ(del.exit_code, 0) << del.err;
-  EXPECT_EQ(nlohmann::json::parse(del.out), (nlohmann::json{{"id", parent}}));
+  EXPECT_EQ(nlohmann::json::parse(del.out), (nlohmann::json{{"id", parent}, {"deleted", true}}));
   CommandResult gone = Rpgpe(cluster, {"status", parent});
   EXPECT_EQ(gone.exit_code, 1);
   EXPECT_THAT(gone.err, HasSubstr("NOT_FOUND"));
