@@ -575,9 +575,9 @@ void JobManager::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
       return;
     }
   }
-  spdlog::debug("job {} iteration {}: mean return {:.6g}, lambda {:.1e}, |d| {:.4g} ({:.3f} s)",
-                id, record->iteration, record->mean_return, record->lambda,
-                record->direction_norm, record->seconds);
+  spdlog::debug("job {} iteration {}: mean return {:.6g}, lambda {:.1e}, |d| {:.4g} ({:.3f} s)", id,
+                record->iteration, record->mean_return, record->lambda, record->direction_norm,
+                record->seconds);
   std::vector<std::function<void()>> wakes;
   bool finished = false;
   bool resume_running = false;

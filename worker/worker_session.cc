@@ -60,8 +60,7 @@ void WorkerSession::RegisterMetrics(metrics::Registry* r) const {
          &chunk_seconds_);
   r->Add("rpgpe_worker_sessions_total",
          "Sessions the coordinator welcomed (the first, then one per reconnect).", &sessions_);
-  r->Add("rpgpe_worker_connected", "1 while a session is open and welcomed, else 0.",
-         &connected_);
+  r->Add("rpgpe_worker_connected", "1 while a session is open and welcomed, else 0.", &connected_);
 }
 
 WorkerSession::~WorkerSession() { Stop(std::chrono::milliseconds(0)); }
