@@ -33,6 +33,7 @@
 #include <CLI/CLI.hpp>
 #include <functional>
 #include <iosfwd>
+#include <memory>
 #include <string>
 
 #include "absl/status/status.h"
@@ -56,6 +57,17 @@ void MarkGlobalFlag(CLI::Option* option);
 // code. Everything `run` captures must live as long as the App (capture
 // shared_ptrs, not locals).
 void SetRunCallback(CLI::App* sub, std::function<int()> run);
+
+// Adds subcommand `name` whose flags bind to an `Options` constructed from
+// it (kept alive by the callback) and whose run callback is `run(options)`.
+template <typename Options>
+CLI::App* AddCommand(CLI::App& app, const char* name, const char* help,
+                     int (*run)(const Options&)) {
+  CLI::App* sub = app.add_subcommand(name, help);
+  auto options = std::make_shared<Options>(sub);
+  SetRunCallback(sub, [options, run] { return run(*options); });
+  return sub;
+}
 
 // Mirrors the global flags on `app` (once every subcommand is registered),
 // parses argv and runs the selected subcommand. Returns the exit code: the

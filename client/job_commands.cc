@@ -9,6 +9,7 @@
 #include "client/command.h"
 #include "client/coordinator_client.h"
 #include "client/output.h"
+#include "client/remote_flags.h"
 #include "common/job_spec.h"
 #include "common/names.h"
 
@@ -17,15 +18,11 @@ namespace {
 
 // The job id argument, the connection flags and --output.
 struct JobOptions {
-  explicit JobOptions(CLI::App* app) : connection(app) {
+  explicit JobOptions(CLI::App* app) : remote(app) {
     app->add_option("id", id, "job id (from `rpgpe submit` or `rpgpe list`)")->required();
-    MarkGlobalFlag(app->add_option("--output", output,
-                                   OutputFormatHelp({OutputFormat::kText, OutputFormat::kJson}))
-                       ->type_name("FORMAT"));
   }
-  ConnectionFlags connection;
+  RemoteFlags remote;
   std::string id;
-  std::string output = "text";
 };
 
 struct ForkOptions {
@@ -41,24 +38,9 @@ struct ForkOptions {
   std::string name;
 };
 
-// Parses --output, connects and runs `body`; a setup error exits 2, a
-// failed call with ExitCodeFor.
-template <typename Body>
-int WithClient(const JobOptions& options, const Body& body) {
-  absl::StatusOr<OutputFormat> format =
-      ParseOutputFormat("--output", options.output, {OutputFormat::kText, OutputFormat::kJson});
-  if (!format.ok()) return ReportError(format.status(), kExitUsage);
-  absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
-      CoordinatorClient::Connect(options.connection);
-  if (!client.ok()) return ReportError(client.status(), kExitUsage);
-  return body(**client, *format);
-}
-
-int Fail(const absl::Status& status) { return ReportError(status, ExitCodeFor(status)); }
-
 int RunDelete(const JobOptions& options) {
-  return WithClient(options, [&](CoordinatorClient& client, OutputFormat format) {
-    if (absl::Status s = client.Delete(options.id); !s.ok()) return Fail(s);
+  return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
+    if (absl::Status s = client.Delete(options.id); !s.ok()) return FailCall(s);
     if (format == OutputFormat::kJson) {
       std::cout << nlohmann::json{{"id", options.id}, {"deleted", true}}.dump() << std::endl;
     } else {
@@ -69,9 +51,9 @@ int RunDelete(const JobOptions& options) {
 }
 
 int RunResume(const JobOptions& options) {
-  return WithClient(options, [&](CoordinatorClient& client, OutputFormat format) {
+  return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
     absl::StatusOr<Job> job = client.Resume(options.id);
-    if (!job.ok()) return Fail(job.status());
+    if (!job.ok()) return FailCall(job.status());
     if (format == OutputFormat::kJson) {
       std::cout << JobToJson(*job).dump() << std::endl;
     } else {
@@ -84,9 +66,9 @@ int RunResume(const JobOptions& options) {
 }
 
 int RunFork(const ForkOptions& options) {
-  return WithClient(options.job, [&](CoordinatorClient& client, OutputFormat format) {
+  return WithClient(options.job.remote, [&](CoordinatorClient& client, OutputFormat format) {
     absl::StatusOr<Job> job = client.Fork(options.job.id, options.iterations, options.name);
-    if (!job.ok()) return Fail(job.status());
+    if (!job.ok()) return FailCall(job.status());
     if (format == OutputFormat::kJson) {
       std::cout << JobToJson(*job).dump() << std::endl;
     } else {
@@ -94,13 +76,6 @@ int RunFork(const ForkOptions& options) {
     }
     return kExitOk;
   });
-}
-
-template <typename Options>
-void AddCommand(CLI::App& app, const char* name, const char* help, int (*run)(const Options&)) {
-  CLI::App* sub = app.add_subcommand(name, help);
-  auto options = std::make_shared<Options>(sub);
-  SetRunCallback(sub, [options, run] { return run(*options); });
 }
 
 }  // namespace

@@ -22,6 +22,7 @@
 #include "client/coordinator_client.h"
 #include "client/job_flags.h"
 #include "client/output.h"
+#include "client/remote_flags.h"
 #include "client/tensorboard_history.h"
 #include "common/env_plugin_loader.h"
 #include "common/environment.h"
@@ -33,37 +34,8 @@
 namespace rpgpe {
 namespace {
 
-const std::vector<OutputFormat> kTextJson = {OutputFormat::kText, OutputFormat::kJson};
 const std::vector<OutputFormat> kTextJsonCsv = {OutputFormat::kText, OutputFormat::kJson,
                                                 OutputFormat::kCsv};
-
-// Flags of every coordinator command: the connection and --output (one of
-// `formats`, the first the default).
-struct RemoteFlags {
-  explicit RemoteFlags(CLI::App* app, std::vector<OutputFormat> formats = kTextJson)
-      : connection(app), formats(std::move(formats)) {
-    MarkGlobalFlag(
-        app->add_option("--output", output, OutputFormatHelp(this->formats))->type_name("FORMAT"));
-  }
-  ConnectionFlags connection;
-  std::vector<OutputFormat> formats;
-  std::string output = "text";
-};
-
-// Parses --output, connects, and runs `body(client, format)`; reports a
-// setup error (bad --output or transport flags) with exit code 2.
-int WithClient(const RemoteFlags& flags,
-               const std::function<int(CoordinatorClient&, OutputFormat)>& body) {
-  absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", flags.output, flags.formats);
-  if (!format.ok()) return ReportError(format.status(), kExitUsage);
-  absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
-      CoordinatorClient::Connect(flags.connection);
-  if (!client.ok()) return ReportError(client.status(), kExitUsage);
-  return body(**client, *format);
-}
-
-// Reports a failed call: exit 2 when the coordinator rejected the input.
-int Fail(const absl::Status& status) { return ReportError(status, ExitCodeFor(status)); }
 
 std::string Summary(const Eigen::VectorXd& v) {
   std::string out = "[";
@@ -88,7 +60,7 @@ int RunSubmit(const SubmitOptions& options) {
   if (!spec.ok()) return ReportError(spec.status(), kExitUsage);
   return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
     absl::StatusOr<std::string> id = client.Submit(JobRequestFromProto(*spec));
-    if (!id.ok()) return Fail(id.status());
+    if (!id.ok()) return FailCall(id.status());
     std::cout << (format == OutputFormat::kJson ? nlohmann::json{{"id", *id}}.dump() : *id)
               << std::endl;
     return kExitOk;
@@ -98,7 +70,7 @@ int RunSubmit(const SubmitOptions& options) {
 // ------------------------------------------------------------------ job-id commands
 
 struct JobIdOptions {
-  explicit JobIdOptions(CLI::App* app, std::vector<OutputFormat> formats = kTextJson)
+  explicit JobIdOptions(CLI::App* app, std::vector<OutputFormat> formats = TextOrJson())
       : remote(app, std::move(formats)) {
     app->add_option("id", id, "job id (from `rpgpe submit` or `rpgpe list`)")->required();
   }
@@ -134,7 +106,7 @@ void PrintStatusText(const Job& job) {
 int RunStatus(const JobIdOptions& options) {
   return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
     absl::StatusOr<Job> job = client.GetJob(options.id);
-    if (!job.ok()) return Fail(job.status());
+    if (!job.ok()) return FailCall(job.status());
     if (format == OutputFormat::kJson) {
       std::cout << JobToJson(*job).dump() << std::endl;
     } else {
@@ -324,7 +296,7 @@ int RunWatch(const WatchOptions& options) {
           continue;
         }
       }
-      return Fail(status);
+      return FailCall(status);
     }
     if (state == JobState::kFailed && !error.empty()) {
       std::cerr << "job " << id << " failed: " << error << std::endl;
@@ -336,7 +308,7 @@ int RunWatch(const WatchOptions& options) {
 int RunCancel(const JobIdOptions& options) {
   return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
     absl::StatusOr<Job> job = client.Cancel(options.id);
-    if (!job.ok()) return Fail(job.status());
+    if (!job.ok()) return FailCall(job.status());
     if (format == OutputFormat::kJson) {
       std::cout << nlohmann::json{{"id", job->id}, {"state", JobStateName(job->state)}}.dump()
                 << std::endl;
@@ -350,11 +322,11 @@ int RunCancel(const JobIdOptions& options) {
 int RunResult(const JobIdOptions& options) {
   return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
     absl::StatusOr<TrainingResult> result = client.Result(options.id);
-    if (!result.ok()) return Fail(result.status());
+    if (!result.ok()) return FailCall(result.status());
     if (format == OutputFormat::kJson) {
       // Whether the test return was measured (0 test episodes: null).
       absl::StatusOr<Job> job = client.GetJob(options.id);
-      if (!job.ok()) return Fail(job.status());
+      if (!job.ok()) return FailCall(job.status());
       std::cout << ResultToJson(*result, job->spec.test_episodes > 0).dump() << std::endl;
     } else {
       std::cout << "job " << options.id << " after " << result->iterations
@@ -435,12 +407,12 @@ int RunHistory(const HistoryOptions& options) {
     fields.push_back(std::string(absl::StripAsciiWhitespace(field)));
   }
   if (!options.fields.empty() && fields.empty()) {
-    return Fail(absl::InvalidArgumentError(
+    return FailCall(absl::InvalidArgumentError(
         "--fields: a comma-separated list of IterationRecord field names, got ''"));
   }
   return WithClient(options.job.remote, [&](CoordinatorClient& client, OutputFormat format) {
     if (!fields.empty() && format == OutputFormat::kCsv) {
-      return Fail(absl::InvalidArgumentError(
+      return FailCall(absl::InvalidArgumentError(
           "--fields: prints JSON lines, not with --output csv (whose columns are fixed)"));
     }
     if (format == OutputFormat::kCsv) std::cout << HistoryCsvHeader() << "\n";
@@ -458,7 +430,7 @@ int RunHistory(const HistoryOptions& options) {
           return true;
         });
     std::cout << std::flush;
-    if (!status.ok()) return Fail(status);
+    if (!status.ok()) return FailCall(status);
     return kExitOk;
   });
 }
@@ -544,7 +516,7 @@ int RunList(const ListOptions& options) {
   }
   return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
     absl::StatusOr<std::vector<JobSummary>> all = client.ListJobs();
-    if (!all.ok()) return Fail(all.status());
+    if (!all.ok()) return FailCall(all.status());
     // Filtered here: ListJobs has no filter. The coordinator lists in
     // creation order.
     std::vector<JobSummary> jobs;
@@ -606,7 +578,7 @@ int RunWorkers(const WorkersOptions& options) {
   return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
     if (!options.release.empty()) {
       absl::StatusOr<std::vector<std::string>> released = client.ReleaseWorker(options.release);
-      if (!released.ok()) return Fail(released.status());
+      if (!released.ok()) return FailCall(released.status());
       if (format == OutputFormat::kJson) {
         std::cout << nlohmann::json{{"released", *released}}.dump() << std::endl;
         return kExitOk;
@@ -617,7 +589,7 @@ int RunWorkers(const WorkersOptions& options) {
     }
     std::vector<QuarantineInfo> quarantined;
     absl::StatusOr<std::vector<WorkerInfo>> workers = client.Workers(&quarantined);
-    if (!workers.ok()) return Fail(workers.status());
+    if (!workers.ok()) return FailCall(workers.status());
     if (format == OutputFormat::kJson) {
       // One object: the live workers and the quarantined identities.
       nlohmann::json items = nlohmann::json::array();
@@ -721,7 +693,7 @@ int ShowOffers(const std::vector<EnvironmentOffer>& offers, const EnvsOptions& o
                    [&](const EnvironmentOffer& o) { return o.descriptor.name == options.name; })) {
     std::vector<std::string> names;
     for (const EnvironmentOffer& o : offers) names.push_back(o.descriptor.name);
-    return Fail(absl::NotFoundError(
+    return FailCall(absl::NotFoundError(
         absl::StrCat("no environment ", QuoteForMessage(options.name), " is offered",
                      options.local ? " by this rpgpe" : " by a live worker",
                      "; offered: ", names.empty() ? "none" : absl::StrJoin(names, ", "))));
@@ -757,23 +729,14 @@ int RunEnvs(const EnvsOptions& options) {
     absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", options.remote.output);
     if (!format.ok()) return ReportError(format.status(), kExitUsage);
     absl::StatusOr<std::vector<EnvironmentOffer>> offers = LocalCatalog();
-    if (!offers.ok()) return Fail(offers.status());
+    if (!offers.ok()) return FailCall(offers.status());
     return ShowOffers(*offers, options, *format);
   }
   return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
     absl::StatusOr<std::vector<EnvironmentOffer>> offers = client.Environments();
-    if (!offers.ok()) return Fail(offers.status());
+    if (!offers.ok()) return FailCall(offers.status());
     return ShowOffers(*offers, options, format);
   });
-}
-
-template <typename Options>
-CLI::App* AddCommand(CLI::App& app, const char* name, const char* help,
-                     int (*run)(const Options&)) {
-  CLI::App* sub = app.add_subcommand(name, help);
-  auto options = std::make_shared<Options>(sub);
-  SetRunCallback(sub, [options, run] { return run(*options); });
-  return sub;
 }
 
 }  // namespace

@@ -1,0 +1,29 @@
+#include "client/remote_flags.h"
+
+#include <memory>
+#include <utility>
+
+#include "absl/status/statusor.h"
+#include "client/command.h"
+
+namespace rpgpe {
+
+RemoteFlags::RemoteFlags(CLI::App* app, std::vector<OutputFormat> formats)
+    : connection(app), formats(std::move(formats)) {
+  MarkGlobalFlag(
+      app->add_option("--output", output, OutputFormatHelp(this->formats))->type_name("FORMAT"));
+}
+
+int WithClient(const RemoteFlags& flags,
+               const std::function<int(CoordinatorClient&, OutputFormat)>& body) {
+  absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", flags.output, flags.formats);
+  if (!format.ok()) return ReportError(format.status(), kExitUsage);
+  absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
+      CoordinatorClient::Connect(flags.connection);
+  if (!client.ok()) return ReportError(client.status(), kExitUsage);
+  return body(**client, *format);
+}
+
+int FailCall(const absl::Status& status) { return ReportError(status, ExitCodeFor(status)); }
+
+}  // namespace rpgpe

@@ -1,0 +1,45 @@
+// What every command that talks to a coordinator shares: the connection
+// flags and --output (RemoteFlags), connecting and parsing them before the
+// command's body runs (WithClient), and how a failed call is reported
+// (FailCall). Used by client/remote_commands.cc and client/job_commands.cc.
+#ifndef RPGPE_CLIENT_REMOTE_FLAGS_H_
+#define RPGPE_CLIENT_REMOTE_FLAGS_H_
+
+#include <CLI/CLI.hpp>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "client/coordinator_client.h"
+#include "client/output.h"
+
+namespace rpgpe {
+
+inline const std::vector<OutputFormat>& TextOrJson() {
+  static const std::vector<OutputFormat> formats = {OutputFormat::kText, OutputFormat::kJson};
+  return formats;
+}
+
+// The connection flags and --output (one of `formats`, the first the
+// default), all global flags (before or after the subcommand). Must outlive
+// the parse.
+struct RemoteFlags {
+  explicit RemoteFlags(CLI::App* app, std::vector<OutputFormat> formats = TextOrJson());
+  ConnectionFlags connection;
+  std::vector<OutputFormat> formats;
+  std::string output = "text";
+};
+
+// Parses --output, connects, and runs `body(client, format)`; reports a
+// setup error (bad --output or transport flags) with exit code 2.
+int WithClient(const RemoteFlags& flags,
+               const std::function<int(CoordinatorClient&, OutputFormat)>& body);
+
+// Reports a failed call: exit 2 when the coordinator rejected the input
+// (InvalidArgument), else 1.
+int FailCall(const absl::Status& status);
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_CLIENT_REMOTE_FLAGS_H_
