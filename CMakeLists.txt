@@ -21,6 +21,9 @@ endif()
 
 option(RPGPE_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(RPGPE_WERROR "Treat warnings in our own code as errors" OFF)
+# OFF: only the product (the three binaries and the plugin header); no GoogleTest needed.
+# deploy/Dockerfile builds this way.
+option(RPGPE_BUILD_TESTS "Build the tests and benchmarks (needs GoogleTest)" ON)
 
 add_compile_options(-Wall -Wextra)
 if(RPGPE_WERROR)
@@ -38,7 +41,9 @@ find_package(PkgConfig REQUIRED)
 find_package(Threads REQUIRED)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_package(absl REQUIRED)
-find_package(GTest REQUIRED)
+if(RPGPE_BUILD_TESTS)
+  find_package(GTest REQUIRED)
+endif()
 find_package(Protobuf REQUIRED)
 find_package(SQLite3 REQUIRED)
 find_package(spdlog REQUIRED)
@@ -67,8 +72,10 @@ add_subdirectory(client)
 set(RPGPE_PLUGIN_OUTPUT_DIR ${PROJECT_BINARY_DIR}/plugins)
 add_subdirectory(examples/plugins/cartpole)
 add_subdirectory(client/python)  # the Python SDK: venv, package, pytest suite
-add_subdirectory(tests)
-if(benchmark_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
+if(RPGPE_BUILD_TESTS)
+  add_subdirectory(tests)
+endif()
+if(RPGPE_BUILD_TESTS AND benchmark_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
   add_subdirectory(bench)
 endif()
 

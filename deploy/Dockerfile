@@ -8,17 +8,49 @@
 # --- build stage: the same scripts as on a Debian 12 machine ---
 FROM debian:bookworm-slim AS build
 WORKDIR /src
-# The dependencies first, so that a source change does not re-run apt.
+# The dependencies first, so that a source change does not re-run apt. --build-only: the
+# compilers and libraries of the three binaries, not the test and plotting tools.
 COPY deploy/install-deps.sh deploy/install-deps.sh
-RUN deploy/install-deps.sh
-COPY . .
-# deploy/build.sh builds everything (tests too); only the three binaries are kept. Their DWARF
-# debug info is stripped (symbols stay, for readable stack traces).
-RUN deploy/build.sh /build \
- && strip --strip-debug /build/bin/rpgpe /build/bin/rpgpe-coordinator /build/bin/rpgpe-worker
+RUN deploy/install-deps.sh --build-only
+# Only what the build reads, so that editing docs/, tests/ or deploy/ keeps the compile cached.
+COPY CMakeLists.txt ./
+COPY cmake cmake
+COPY proto proto
+COPY common common
+COPY net net
+COPY server server
+COPY worker worker
+COPY client client
+COPY examples examples
+COPY docs/brush docs/brush
+# Only the three binaries (no tests, no Python SDK venv), with deploy/build.sh's optimization
+# (RelWithDebInfo's -O2 -DNDEBUG) but no debug info, which nobody reads in the image and which
+# takes a third of the compile time. Symbols stay, for readable stack traces.
+RUN cmake -S . -B /build -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+      -DCMAKE_CXX_FLAGS_RELWITHDEBINFO="-O2 -DNDEBUG" -DCMAKE_C_FLAGS_RELWITHDEBINFO="-O2 -DNDEBUG" \
+      -DRPGPE_BUILD_TESTS=OFF -DRPGPE_PYTHON_SDK=OFF \
+ && cmake --build /build -j "$(nproc)" --target rpgpe rpgpe-coordinator rpgpe-worker
+# deploy/publish-image.sh passes the version it tags the image with: refuse to label a build
+# with a version its binaries do not print.
+ARG RPGPE_VERSION=""
+RUN for b in rpgpe rpgpe-coordinator rpgpe-worker; do \
+      v="$(/build/bin/$b --version)"; \
+      if [ -n "$RPGPE_VERSION" ] && [ "$v" != "$b $RPGPE_VERSION" ]; then \
+        echo "Dockerfile: $b --version prints '$v', the build argument says $RPGPE_VERSION" >&2; \
+        exit 1; \
+      fi; \
+    done
 
 # --- runtime stage ---
 FROM debian:bookworm-slim
+# OCI labels (deploy/publish-image.sh sets the arguments; deploy/README.md "Publishing").
+ARG RPGPE_VERSION=""
+ARG RPGPE_REVISION=""
+LABEL org.opencontainers.image.title="rpgpe" \
+      org.opencontainers.image.description="Coordinator, rollout worker and CLI of rpgpe (variance-regularized PGPE, Zhao et al. 2015)" \
+      org.opencontainers.image.version="${RPGPE_VERSION}" \
+      org.opencontainers.image.revision="${RPGPE_REVISION}" \
+      org.opencontainers.image.base.name="docker.io/library/debian:bookworm-slim"
 # Exactly the Debian packages that own the shared libraries `ldd` lists for the three binaries
 # (libc6 and libgcc-s1 are essential, so in the base image already).
 RUN apt-get update \

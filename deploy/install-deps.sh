@@ -1,18 +1,36 @@
 #!/usr/bin/env bash
-# Installs what rpgpe needs to build, test and plot, from Debian's packages.
-# Installs only what is missing; safe to run again.
+# Installs what rpgpe needs from Debian's packages. Installs only what is missing; safe to
+# run again.
+#   deploy/install-deps.sh               build, test and plot: the README's commands
+#   deploy/install-deps.sh --build-only  only what building the three binaries needs
+#                                        (cmake -DRPGPE_BUILD_TESTS=OFF; deploy/Dockerfile)
 set -euo pipefail
 
+# Building rpgpe, rpgpe-coordinator and rpgpe-worker.
 packages=(
   cmake ninja-build g++ pkg-config
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler
-  libeigen3-dev libabsl-dev libgtest-dev libgmock-dev libbenchmark-dev
-  libsqlite3-dev libcli11-dev libspdlog-dev nlohmann-json3-dev libpng-dev
-  gnuplot-nox iproute2 openssl python3-yaml
-  python3-venv python3-setuptools python3-wheel python3-grpcio python3-protobuf python3-numpy
-  python3-pytest python3-matplotlib python3-jsonschema libcpp-httplib-dev
-  clang
+  libeigen3-dev libabsl-dev
+  libsqlite3-dev libcli11-dev libspdlog-dev nlohmann-json3-dev libpng-dev libcpp-httplib-dev
 )
+case "${1:-}" in
+  --build-only) ;;
+  "")
+    packages+=(
+      # The tests, benchmarks, figures and the lint check.
+      libgtest-dev libgmock-dev libbenchmark-dev gnuplot-nox iproute2 openssl python3-yaml
+      python3-venv python3-setuptools python3-wheel python3-grpcio python3-protobuf
+      python3-numpy python3-pytest python3-matplotlib python3-jsonschema clang
+      # deploy/container-test.sh (images built and run with podman) and
+      # deploy/slurm/slurm-test.sh (a one-node SLURM cluster).
+      podman podman-compose runc netavark aardvark-dns debootstrap slurm-wlm munge
+    )
+    ;;
+  *)
+    echo "usage: deploy/install-deps.sh [--build-only]" >&2
+    exit 2
+    ;;
+esac
 
 missing=()
 for p in "${packages[@]}"; do

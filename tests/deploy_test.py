@@ -836,14 +836,23 @@ class Binaries(unittest.TestCase):
         self.assertEqual(len(df.stages), 2, "a build stage and a runtime stage")
         runs = " ".join(df.all("RUN", build_stage))
         self.assertIn("deploy/install-deps.sh", runs, "the build stage uses install-deps.sh")
-        m = re.search(r"deploy/build\.sh\s+(\S+)", runs)
-        self.assertTrue(m, "the build stage runs deploy/build.sh BUILD_DIR")
+        self.assertIn("deploy/install-deps.sh --build-only", runs,
+                      "the build stage installs only what the binaries need")
+        m = re.search(r"cmake -S \. -B (\S+)", runs)
+        self.assertTrue(m, "the build stage configures with cmake -S . -B BUILD_DIR")
+        self.assertIn("-DRPGPE_BUILD_TESTS=OFF", runs, "the image builds no tests")
+        target_runs = [r for r in df.all("RUN", build_stage) if "--target" in r]
+        self.assertEqual(len(target_runs), 1, "one RUN of the build stage builds --target ...")
+        targets = re.search(r"--target((?:\s+[\w-]+)+)\s*$", target_runs[0])
+        self.assertTrue(targets, "--target BINARY... ends the build's RUN")
+        self.assertEqual(set(targets.group(1).split()), set(produced_binaries()),
+                         "the build stage builds exactly the binaries it copies")
         copies = df.copies_from(build_stage["name"])
         self.assertEqual(len(copies), 1, "one COPY --from=<build stage>")
         sources, dest = copies[0]
         self.assertEqual({os.path.basename(s) for s in sources}, set(produced_binaries()))
         self.assertEqual({os.path.dirname(s) for s in sources}, {m.group(1) + "/bin"},
-                         "COPY takes the binaries from deploy/build.sh's BUILD_DIR/bin")
+                         "COPY takes the binaries from the build stage's BUILD_DIR/bin")
         self.assertEqual(dest.rstrip("/"), "/usr/local/bin")
         for inv in df.invocations():
             self.assertIn(inv.binary, produced_binaries())
@@ -922,7 +931,8 @@ class Ports(unittest.TestCase):
         self.assertIsNone(w.value("--listen"), "worker --listen")
         for inv in (c, w):
             health = port_of(inv.value("--health-listen"))
-            test = " ".join(services[inv.service].get("healthcheck", {}).get("test", []))
+            test = services[inv.service].get("healthcheck", {}).get("test", [])
+            test = test if isinstance(test, str) else " ".join(test)  # string form: CMD-SHELL
             self.assertIn(str(health), test, f"{inv.service}: healthcheck on the health port")
             declared = compose().get("secrets", {})
             for flag in FILE_FLAGS:
