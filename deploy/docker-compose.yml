@@ -1,6 +1,8 @@
-# A coordinator and N rollout workers on one Docker host.
+# A coordinator and N rollout workers on one Docker host (or podman-compose).
 #   deploy/gen-secrets.sh                       # token, CA and certificate in deploy/secrets/
 #   docker compose -f deploy/docker-compose.yml up -d --build --scale worker=4
+#   RPGPE_WORKERS=4 podman-compose -f deploy/docker-compose.yml up -d   # 1.0.3 ignores --scale
+# deploy/container-test.sh runs this file under podman-compose (deploy/README.md).
 # Only the coordinator's gRPC port is published, on 127.0.0.1. Every connection is TLS with
 # the bearer token (the daemons refuse a token without TLS beyond loopback); the CA and the
 # one certificate come from deploy/gen-secrets.sh. deploy/README.md has the details.
@@ -48,11 +50,14 @@ services:
     volumes:
       - rpgpe-data:/var/lib/rpgpe
     ports:
-      - "127.0.0.1:50051:50051"
+      # RPGPE_PUBLISH: where the host reaches the coordinator (HOST_IP:PORT).
+      - "${RPGPE_PUBLISH:-127.0.0.1:50051}:50051"
     # The image has no gRPC health client: this only checks that the health listener accepts
-    # connections (bash's /dev/tcp), which it does once the daemon is serving.
+    # connections (bash's /dev/tcp), which it does once the daemon is serving. The string form
+    # (CMD-SHELL): podman-compose 1.0.3 consumes a list form's "CMD" in place, so the second
+    # replica of a service gets a broken healthcheck.
     healthcheck:
-      test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/8081"]
+      test: "bash -c 'exec 3<>/dev/tcp/127.0.0.1/8081'"
       interval: 10s
       timeout: 3s
       retries: 3
@@ -81,11 +86,15 @@ services:
       - rpgpe-coordinator
       - --health-listen
       - 0.0.0.0:8081
+    # RPGPE_WORKERS (default 2) for podman-compose, which reads deploy.replicas but ignores
+    # --scale; docker compose's --scale overrides it.
+    deploy:
+      replicas: ${RPGPE_WORKERS:-2}
     depends_on:
       coordinator:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "bash", "-c", "exec 3<>/dev/tcp/127.0.0.1/8081"]
+      test: "bash -c 'exec 3<>/dev/tcp/127.0.0.1/8081'"
       interval: 10s
       timeout: 3s
       retries: 3
