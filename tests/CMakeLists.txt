@@ -128,6 +128,15 @@ add_test(NAME deploy_test
          COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/deploy_test.py
                  --source ${PROJECT_SOURCE_DIR} --bin ${PROJECT_BINARY_DIR}/bin)
 set_tests_properties(deploy_test PROPERTIES TIMEOUT 120 LABELS deploy)
+# deploy/slurm/rpgpe.sbatch run through a SLURM cluster the script starts on this machine
+# (needs root, slurm-wlm and munge; without them it prints "SKIP: reason", which ctest reports
+# as skipped). Regular build only: it runs the built binaries, not the sanitizers' concern.
+if(NOT RPGPE_SANITIZE)
+  add_test(NAME slurm_test COMMAND bash ${PROJECT_SOURCE_DIR}/deploy/slurm/slurm-test.sh
+                                   ${PROJECT_BINARY_DIR})
+  set_tests_properties(slurm_test PROPERTIES TIMEOUT 900 LABELS "deploy;slurm"
+                       SKIP_REGULAR_EXPRESSION "^SKIP: ")
+endif()
 
 # --- lock annotations (absl::Mutex, ABSL_GUARDED_BY) checked by clang's thread-safety analysis ---
 # g++ ignores the annotations; clang checks every production file (regular build only: the

@@ -2,6 +2,7 @@
 #SBATCH --job-name=rpgpe
 #SBATCH --ntasks-per-node=1
 #SBATCH --output=rpgpe-%j.out
+#SBATCH --signal=B:TERM@120
 #
 # One rpgpe training job on a SLURM allocation: the coordinator on the first allocated node
 # (where SLURM runs this batch script), one rollout worker per node (`srun`, which dials the
@@ -36,6 +37,11 @@
 #   jobs.db                   the coordinator's SQLite job store (copied once it stopped)
 #   coordinator.log, worker-NODE.log, ca.crt
 # The batch script exits 0 exactly when the rpgpe job succeeded (`rpgpe watch`'s exit code).
+# Time limit: --signal=B:TERM@120 (above) gives this script a SIGTERM 120 s before the limit; it
+# then copies out the history so far and the job store (which `rpgpe resume` can continue
+# from, under a coordinator started on a copy of it) and stops everything. A plain scancel
+# signals every process at once: the daemons stop cleanly, the job store is copied out, the
+# history files are not.
 #
 # Environment (all optional):
 #   RPGPE_BIN_DIR        directory of rpgpe, rpgpe-coordinator, rpgpe-worker (default: PATH)
@@ -199,21 +205,42 @@ stop_workers() {
     awk '$2 == "rpgpe-workers" { print $1; exit }')
   if [ -n "$step" ]; then
     scancel --signal=TERM "$step" 2>/dev/null
-    for _ in $(seq 1 300); do
+    for _ in $(seq 1 200); do
       kill -0 "$srun_pid" 2>/dev/null || break
       sleep 0.1
     done
   fi
-  stop "$srun_pid" "srun (workers)" 30
+  stop "$srun_pid" "srun (workers)" 10
+}
+id=""
+copied=0
+copy_out() {  # FILE COMMAND...: rpgpe COMMAND ... > results/FILE
+  local file=$1
+  shift
+  "$rpgpe" "$@" "${client_tls[@]}" >"$results/$file" || log "warning: rpgpe $* failed"
+}
+copy_results() {  # what the coordinator has of job $id, finished or not
+  copied=1
+  copy_out history.jsonl history "$id" --output json --timeout 600
+  copy_out history.csv history "$id" --output csv --timeout 600
+  copy_out status.json status "$id" --output json
+  copy_out workers.json workers --output json
 }
 cleanup() {
   local rc=$?
   trap - EXIT INT TERM
   set +e
+  # Stopped early (a SIGTERM to this script alone: sbatch --signal=B:TERM@SECONDS before the
+  # time limit, or scancel --batch --signal=TERM): copy out the history so far while the
+  # coordinator still runs. (A plain scancel signals the coordinator too; then this fails.)
+  if [ -n "$id" ] && [ "$copied" = 0 ] && kill -0 "$coordinator_pid" 2>/dev/null; then
+    copy_results
+  fi
   # Workers first, then the coordinator (it commits the job store before it exits).
   stop_workers
-  stop "$coordinator_pid" rpgpe-coordinator 30
+  stop "$coordinator_pid" rpgpe-coordinator 20
   [ -f "$work/jobs.db" ] && cp "$work/jobs.db" "$results/jobs.db"
+  if [ -z "${RPGPE_SECRETS:-}" ]; then rm -f "$work/token" "$work/tls.key" "$work/tls.crt"; fi
   if [ -z "${RPGPE_WORK_DIR:-}" ]; then rm -rf "$work"; fi
   log "stopped; exit $rc; results in $results"
   exit "$rc"
@@ -296,15 +323,7 @@ wait "$watch_pid" || watch_rc=$?
 cat "$results/watch.txt"
 
 # --- results ---
-copy_out() {  # FILE COMMAND...: rpgpe COMMAND ... > results/FILE
-  local file=$1
-  shift
-  "$rpgpe" "$@" "${client_tls[@]}" >"$results/$file" || log "warning: rpgpe $* failed"
-}
-copy_out history.jsonl history "$id" --output json --timeout 600
-copy_out history.csv history "$id" --output csv --timeout 600
-copy_out status.json status "$id" --output json
-copy_out workers.json workers --output json
+copy_results
 if [ "$watch_rc" -eq 0 ]; then
   copy_out result.json result "$id" --output json
   copy_out result.txt result "$id"

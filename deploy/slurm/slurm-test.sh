@@ -478,6 +478,30 @@ if [ "$n_nodes" -ge 2 ]; then
   want=$(for n in "${node_names[@]:1}"; do echo "worker-$n.log"; done | sort | xargs)
   [ "$logs" = "$want" ] || fail "job $job: worker logs '$logs', expected '$want' (none on $node)"
 fi
+# 4. A SIGTERM to the batch script alone (what --signal=B:TERM@120 sends before the time
+# limit): the trap copies out the history so far while the coordinator still runs, then stops
+# everything.
+submit "$n_nodes" RPGPE_ENV=lq -- --iterations 1000000 --samples 40
+echo "job 4 (SIGTERM to the batch script: scancel --batch --signal=TERM): SLURM job $job"
+wait_for 120 "job $job's first iterations" "$slurmctld_pid" iterating ||
+  fail "job $job did not start iterating"
+scancel --batch --signal=TERM "$job"
+wait_job 120
+show_out
+[ "$state" = FAILED ] || fail "SLURM job $job: $state (expected FAILED: the script exits 143)"
+grep -q 'rpgpe.sbatch: stopped; exit 143' "$tmp/job/rpgpe-$job.out" ||
+  fail "job $job: the batch script's trap did not run"
+check_stopped
+/usr/bin/python3 - "$tmp/job/rpgpe-$job" <<'PY' || fail "job $job: the history so far was not copied out"
+import json, sys
+with open(sys.argv[1] + "/history.jsonl") as f:
+    its = [json.loads(line)["iteration"] for line in f if line.strip()]
+with open(sys.argv[1] + "/status.json") as f:
+    state = json.load(f)["state"]
+print(f"history so far: iterations 0..{its[-1] if its else None}; job state {state}")
+sys.exit(0 if len(its) >= 3 and its == list(range(len(its))) and state == "running" else 1)
+PY
+
 echo "timings: cluster start $cluster_seconds s," \
   "SLURM job (sbatch to finished) $job_seconds s, rpgpe local $local_seconds s"
 echo "PASS: deploy/slurm/rpgpe.sbatch on a $n_nodes-node SLURM cluster on this machine"
