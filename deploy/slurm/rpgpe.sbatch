@@ -41,7 +41,8 @@
 # then copies out the history so far and the job store (which `rpgpe resume` can continue
 # from, under a coordinator started on a copy of it) and stops everything. A plain scancel
 # signals every process at once: the daemons stop cleanly, the job store is copied out, the
-# history files are not.
+# history files are not. (SLURM may send the signal up to a minute early: with a --time of a few
+# minutes, give a smaller margin, e.g. sbatch --signal=B:TERM@30.)
 #
 # Environment (all optional):
 #   RPGPE_BIN_DIR        directory of rpgpe, rpgpe-coordinator, rpgpe-worker (default: PATH)
@@ -58,8 +59,11 @@
 #   RPGPE_PORT           coordinator port (default 0: a free port, read from --port-file; set
 #                        one when a firewall only opens a range)
 #   RPGPE_SECRETS        a directory as deploy/gen-secrets.sh makes it (token, ca.crt, tls.crt,
-#                        tls.key; the certificate valid for RPGPE_TLS_SERVER_NAME). Default: a
-#                        CA, a certificate and a token made for this job alone (needs openssl)
+#                        tls.key; the certificate valid for RPGPE_TLS_SERVER_NAME), that every
+#                        node can read ca.crt from. Default: a CA, a certificate and a token made
+#                        for this job alone (needs openssl on the first node; the key and the
+#                        token stay in RPGPE_WORK_DIR, the workers get the token through srun's
+#                        environment, never on a command line)
 #   RPGPE_TLS_SERVER_NAME  name the workers and the CLI expect in the certificate
 #                        (default rpgpe-coordinator)
 #   RPGPE_INSECURE=1     plaintext without a token (--insecure): only on a network where nobody

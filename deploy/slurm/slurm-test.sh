@@ -1,13 +1,22 @@
 #!/usr/bin/env bash
-# Runs deploy/slurm/rpgpe.sbatch for real on a one-node SLURM cluster that this script starts
-# on this machine, then checks what the batch job copied out:
-#   - the SLURM job COMPLETED with exit code 0;
-#   - at least one rpgpe worker joined the coordinator and ran rollouts (workers.json);
-#   - the history the job copied out (`rpgpe history --output json`) equals, line for line and
-#     bit for bit, `rpgpe local --output json` run here with the same spec (the iteration lines,
-#     "seconds" aside), and `rpgpe result` equals local's final result line (the same comparison
-#     as tests/distributed_test.cc);
-#   - the CSV history has one row per iteration.
+# Runs deploy/slurm/rpgpe.sbatch for real through a SLURM cluster that this script starts on
+# this machine (slurmctld, and one slurmd per node: RPGPE_SLURM_TEST_NODES, default 2, all on
+# this host), as four batch jobs:
+#   1. sbatch -N NODES with a spec from RPGPE_* variables and arguments: the job COMPLETED with
+#      exit code 0; one worker per node joined (workers.json, worker-<node>.log) and the workers
+#      ran the rollouts; the history it copied out (`rpgpe history --output json`) equals, line
+#      for line and bit for bit, `rpgpe local --output json` run here with the same flags (the
+#      iteration lines, "seconds" aside; the comparison of tests/distributed_test.cc), `rpgpe
+#      result` equals local's final result line, the CSV has one row per iteration; the
+#      coordinator served TLS with a bearer token on the node's address.
+#   2. a spec the coordinator rejects (--samples 0): FAILED with exit code 2, the error names
+#      the field.
+#   3. scancel while it runs (on 2+ nodes with RPGPE_FIRST_NODE_WORKER=0: no worker on the
+#      first node): CANCELLED.
+#   4. SIGTERM to the batch script alone (scancel --batch --signal=TERM, what
+#      --signal=B:TERM@120 does before the time limit): the history so far is copied out.
+# After each: no process of the job is left, the coordinator and every worker logged a clean
+# stop, the node-local work directory (job store, key, token) is gone, jobs.db was copied out.
 #
 #   deploy/slurm/slurm-test.sh [BUILD_DIR]        (default: build; needs bin/rpgpe*)
 #
@@ -19,14 +28,16 @@
 # Nothing outside its own temporary directory is touched: its own slurm.conf (SLURM_CONF), its
 # own munge key, socket, pid, seed and log files (munged runs as the munge user), its own
 # StateSaveLocation, SlurmdSpoolDir and logs, slurmctld and slurmd on free ports picked at
-# start. The node is this machine under its `hostname` (NodeAddr: that name, so the
-# coordinator binds the address the name resolves to, as on a real cluster; here that must be
-# loopback, else the test skips). Every daemon it starts is stopped by pid on exit (trap), and
-# any slurmstepd left over from its cluster (found by the SLURM_CONF in its environment) too.
+# start. The nodes' address (NodeAddr) is this machine's `hostname` when that name resolves to
+# loopback (Debian's /etc/hosts: 127.0.1.1), so that the coordinator binds a node's name, as on
+# a real cluster; else 127.0.0.1 (RPGPE_SLURM_TEST_NODE_ADDR overrides it). Nothing outside
+# 127.0.0.0/8 is used. Every daemon it starts is stopped by pid on exit (trap), and any
+# slurmstepd left over from its cluster (found by the SLURM_CONF in its environment) too.
 # Every wait has a deadline; on failure the daemons' log tails are printed.
 #
 # Environment: RPGPE_SLURM_TEST_KEEP=1 keeps the temporary directory;
-# RPGPE_SLURM_TEST_ITERATIONS (default 30) sets the job's length.
+# RPGPE_SLURM_TEST_ITERATIONS (default 30) sets job 1's length; RPGPE_SLURM_TEST_NODES (1-9,
+# default 2) the number of nodes.
 # shellcheck disable=SC2317  # (the functions the traps call are reachable)
 set -euo pipefail
 
@@ -56,16 +67,23 @@ for tool in munged mungekey; do
 done
 command -v setpriv >/dev/null || skip "setpriv not found (Debian package util-linux)"
 id munge >/dev/null 2>&1 || skip "no user 'munge' (Debian package munge creates it)"
+[ -x /usr/bin/python3 ] || skip "/usr/bin/python3 not found (Debian package python3)"
 for b in rpgpe rpgpe-coordinator rpgpe-worker; do
   [ -x "$bin/$b" ] || fail "$bin/$b not found: build first (ninja -C $build rpgpe rpgpe-coordinator rpgpe-worker)"
 done
 n_nodes=${RPGPE_SLURM_TEST_NODES:-2}
 [[ $n_nodes =~ ^[1-9]$ ]] || fail "RPGPE_SLURM_TEST_NODES must be in [1, 9], got '$n_nodes'"
 node=$(hostname -s)
-node_ip=$(getent ahostsv4 "$node" | awk 'NR == 1 { print $1 }')
-case "$node_ip" in
+node_addr=${RPGPE_SLURM_TEST_NODE_ADDR:-}
+if [ -z "$node_addr" ]; then
+  case "$(getent ahostsv4 "$node" | awk 'NR == 1 { print $1 }')" in
+    127.*) node_addr=$node ;;
+    *) node_addr=127.0.0.1 ;;  # the name is not loopback: do not use it
+  esac
+fi
+case "$(getent ahostsv4 "$node_addr" | awk 'NR == 1 { print $1 }')" in
   127.*) ;;
-  *) skip "this host's name $node resolves to '${node_ip:-nothing}', not loopback: the test only uses 127.0.0.0/8" ;;
+  *) fail "node address $node_addr does not resolve to 127.0.0.0/8" ;;
 esac
 
 # --- the cluster's files, all under one temporary directory ---
@@ -201,7 +219,7 @@ hw=$(slurmd -C | head -n 1 | sed 's/^NodeName=[^ ]* //; s/ UpTime=.*//')
 cat >"$tmp/slurm.conf" <<EOF
 # The cluster of deploy/slurm/slurm-test.sh (temporary).
 ClusterName=rpgpetest
-SlurmctldHost=$node
+SlurmctldHost=$node($node_addr)
 SlurmctldPort=$ctld_port
 SlurmUser=root
 SlurmdUser=root
@@ -233,7 +251,7 @@ KillWait=10
 MinJobAge=600
 EOF
 for i in "${!node_names[@]}"; do
-  echo "NodeName=${node_names[i]} NodeHostname=$node NodeAddr=$node Port=${slurmd_ports[i]} $hw State=UNKNOWN"
+  echo "NodeName=${node_names[i]} NodeHostname=$node NodeAddr=$node_addr Port=${slurmd_ports[i]} $hw State=UNKNOWN"
 done >>"$tmp/slurm.conf"
 all_nodes=$(IFS=,; echo "${node_names[*]}")
 echo "PartitionName=rpgpetest Nodes=$all_nodes Default=YES MaxTime=INFINITE State=UP" >>"$tmp/slurm.conf"
@@ -257,7 +275,7 @@ if ! wait_for 60 "$n_nodes node(s) to be idle (sinfo)" "$slurmctld_pid" nodes_id
   fail "the slurmd daemons did not register their nodes"
 fi
 cluster_seconds=$(elapsed "$t_cluster")
-echo "cluster: $n_nodes node(s) ${node_names[*]} (each $hw), slurmctld port $ctld_port," \
+echo "cluster: $n_nodes node(s) ${node_names[*]} at $node_addr (each $hw), slurmctld port $ctld_port," \
   "slurmd ports ${slurmd_ports[*]}, up in $cluster_seconds s"
 if ! out=$(timeout 60 srun -N "$n_nodes" hostname 2>&1); then
   echo "$out" >&2
@@ -267,6 +285,7 @@ echo "srun -N $n_nodes hostname:" "$(echo "$out" | xargs)"
 
 # --- batch jobs: deploy/slurm/rpgpe.sbatch, as a user submits it ---
 mkdir -p "$tmp/nodetmp"
+t_jobs=$(now)
 
 # submit NODES VAR=VALUE... -- SCRIPT_ARGS...: sbatch -N NODES the script from $tmp/job (its
 # SLURM_SUBMIT_DIR) with the VAR=VALUE pairs in its environment; sets $job.
@@ -358,10 +377,10 @@ check_stopped
 logs=$(cd "$results" && echo worker-*.log)
 want=$(for n in "${node_names[@]}"; do echo "worker-$n.log"; done | sort | xargs)
 [ "$logs" = "$want" ] || fail "job $job: worker logs '$logs', expected '$want' (one per node)"
-# The coordinator listened on the node's name (not a loopback literal), so TLS and the token
-# were required, and used.
-grep -Eq "listening on $node:[0-9]+ \(TLS, bearer token\)" "$results/coordinator.log" ||
-  fail "the coordinator did not listen on $node with TLS and a token: $(grep listening "$results/coordinator.log")"
+# The coordinator listened on the first node's NodeAddr with TLS and the job's token (which a
+# name that is not a loopback literal requires).
+grep -Eq "listening on $node_addr:[0-9]+ \(TLS, bearer token\)" "$results/coordinator.log" ||
+  fail "the coordinator did not listen on $node_addr with TLS and a token: $(grep listening "$results/coordinator.log")"
 
 # --- the job's history and result equal `rpgpe local` with the same flags, bit for bit ---
 t_local=$(now)
@@ -502,6 +521,6 @@ print(f"history so far: iterations 0..{its[-1] if its else None}; job state {sta
 sys.exit(0 if len(its) >= 3 and its == list(range(len(its))) and state == "running" else 1)
 PY
 
-echo "timings: cluster start $cluster_seconds s," \
-  "SLURM job (sbatch to finished) $job_seconds s, rpgpe local $local_seconds s"
+echo "timings: cluster start $cluster_seconds s; job 1 (sbatch to finished) $job_seconds s," \
+  "rpgpe local $local_seconds s; all four jobs and the checks $(elapsed "$t_jobs") s"
 echo "PASS: deploy/slurm/rpgpe.sbatch on a $n_nodes-node SLURM cluster on this machine"
