@@ -237,8 +237,12 @@ cleanup() {
   # Stopped early (a SIGTERM to this script alone: sbatch --signal=B:TERM@SECONDS before the
   # time limit, or scancel --batch --signal=TERM): copy out the history so far while the
   # coordinator still runs. (A plain scancel signals the coordinator too; then this fails.)
-  if [ -n "$id" ] && [ "$copied" = 0 ] && kill -0 "$coordinator_pid" 2>/dev/null; then
-    copy_results
+  if [ -n "$id" ] && [ "$copied" = 0 ]; then
+    if "$rpgpe" status "$id" "${client_tls[@]}" >/dev/null 2>&1; then
+      copy_results
+    else
+      log "the coordinator no longer answers (signalled too): history not copied; jobs.db is"
+    fi
   fi
   # Workers first, then the coordinator (it commits the job store before it exits).
   stop_workers

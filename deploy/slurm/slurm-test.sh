@@ -126,24 +126,38 @@ log_tails() {
   done
 }
 
+# The pids of processes that jobs of this cluster ran (they have this cluster's SLURM_CONF and
+# a SLURM_JOB_ID in their environment; this script has no SLURM_JOB_ID).
+job_pids() {
+  local p env_of
+  for p in /proc/[0-9]*; do
+    env_of=$({ tr '\0' '\n' <"$p/environ"; } 2>/dev/null) || continue
+    grep -qx "SLURM_CONF=$tmp/slurm.conf" <<<"$env_of" || continue
+    grep -q "^SLURM_JOB_ID=" <<<"$env_of" && echo "${p#/proc/}"
+  done
+  return 0
+}
+
 cleanup() {
-  local rc=$?
+  local rc=$? deadline p
   trap - EXIT INT TERM
   set +e
+  [ -n "${watchdog_pid:-}" ] && kill -TERM "$watchdog_pid" 2>/dev/null
   if [ "$rc" -ne 0 ]; then log_tails; fi
-  if [ -n "${SLURM_CONF:-}" ]; then
-    for j in "${jobs_submitted[@]}"; do scancel "$j" 2>/dev/null; done
-    # Give the job's processes KillWait to go before slurmd is stopped.
-    for _ in $(seq 1 150); do
-      [ -z "$(squeue -h -o %i 2>/dev/null)" ] && [ -z "$(stepd_pids)" ] && break
+  if [ -n "${SLURM_CONF:-}" ] && [ -n "${slurmctld_pid:-}" ] && kill -0 "$slurmctld_pid" 2>/dev/null; then
+    for j in "${jobs_submitted[@]}"; do timeout 10 scancel "$j" 2>/dev/null; done
+    # Give the jobs' processes KillWait (10 s) to go before slurmd is stopped; 30 s at most.
+    deadline=$(($(date +%s) + 30))
+    while [ "$(date +%s)" -lt "$deadline" ]; do
+      [ -z "$(timeout 10 squeue -h -o %i 2>/dev/null)" ] && [ -z "$(stepd_pids)" ] && break
       sleep 0.2
     done
   fi
   for ((i = ${#pids[@]} - 1; i >= 0; i--)); do
     stop_pid "${pids[i]%%:*}" "${pids[i]#*:}"
   done
-  for p in $(stepd_pids); do
-    echo "cleanup: slurmstepd $p of this cluster left over: SIGKILL" >&2
+  for p in $(stepd_pids) $(job_pids); do
+    echo "cleanup: process $p ($({ cat "/proc/$p/comm"; } 2>/dev/null)) of this cluster left over: SIGKILL" >&2
     kill -KILL "$p" 2>/dev/null
   done
   wait 2>/dev/null
@@ -157,6 +171,16 @@ cleanup() {
 trap cleanup EXIT
 trap 'exit 130' INT
 trap 'exit 143' TERM
+# A deadline of its own, under ctest's TIMEOUT (900 s), which would SIGKILL this script and
+# skip the cleanup: at RPGPE_SLURM_TEST_DEADLINE seconds (default 840) it stops itself.
+(
+  sleep "${RPGPE_SLURM_TEST_DEADLINE:-840}" &
+  trap 'kill $!; exit 0' TERM
+  wait $!
+  echo "FAIL: deadline of ${RPGPE_SLURM_TEST_DEADLINE:-840} s reached: stopping" >&2
+  kill -TERM $$
+) &
+watchdog_pid=$!
 
 free_port() {
   /usr/bin/python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'
