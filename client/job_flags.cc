@@ -173,7 +173,8 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
   }
   Add(app, "--max-force", "F", "shorthand for --env-param max_force=F");
   if (job) {
-    Add(app, "--method", "NAME", "pgpe, pgpe-ob, r-pgpe, r-pgpe-ob (default)");
+    Add(app, "--method", "NAME",
+        "pgpe, pgpe-ob, r-pgpe, r-pgpe-ob (default), sys-pgpe (needs --sampling symmetric)");
     Add(app, "--samples", "N", "samples per iteration (default 10)");
   }
   Add(app, "--horizon", "T", "episode length (default: the environment's)");
@@ -188,9 +189,16 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
     Add(app, "--lambda-factor", "F", "adaptive lambda factor > 1 (default 10)");
     Add(app, "--variance-gradient", "FORM", "paper (default) or exact");
     Add(app, "--sampling", "KIND", "iid (default) or symmetric");
-    Add(app, "--step", "KIND", "normalized (default), constant or adam");
+    Add(app, "--fitness-shaping", "KIND",
+        "none (default) or centered-ranks (what the estimator sees instead of the returns)");
+    Add(app, "--step", "KIND", "normalized (default), constant, adam or clipup");
     Add(app, "--alpha", "A", "normalized step length (default 1)");
-    Add(app, "--learning-rate", "R", "constant/adam learning rate (default 0.1)");
+    Add(app, "--learning-rate", "R", "constant/adam learning rate, clipup step size (default 0.1)");
+    Add(app, "--momentum", "M", "clipup momentum in [0, 1) (default 0.9)");
+    Add(app, "--max-speed", "V", "clipup maximum speed > 0 (default 2 x --learning-rate)");
+    Add(app, "--tau-learning-rate", "R", "clipup: tau's learning rate >= 0 (default 0.1)");
+    Add(app, "--tau-max-change", "F",
+        "clipup: largest relative change of each tau_i per step, in (0, 1) (default 0.2)");
     Add(app, "--tau-floor", "T", "lower bound of every tau_i (default 0.01)");
     Add(app, "--test-episodes", "E", "episodes of the final test return (default 100)");
     Add(app, "--test-interval", "K", "also test every K iterations (default 0: only at the end)");
@@ -339,6 +347,7 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
     proto.set_variance_gradient(*v);
   }
   if (std::optional<std::string> v = Value("--sampling")) proto.set_sampling(*v);
+  if (std::optional<std::string> v = Value("--fitness-shaping")) proto.set_fitness_shaping(*v);
   for (const auto& [flag, setter] :
        {std::pair{"--samples", &v1::JobSpec::set_samples},
         std::pair{"--iterations", &v1::JobSpec::set_iterations},
@@ -367,9 +376,14 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
 
   v1::StepRule* step = proto.mutable_step();
   if (std::optional<std::string> v = Value("--step")) step->set_kind(*v);
-  for (const auto& [flag, setter] : {std::pair{"--alpha", &v1::StepRule::set_alpha},
-                                     std::pair{"--learning-rate", &v1::StepRule::set_learning_rate},
-                                     std::pair{"--tau-floor", &v1::StepRule::set_tau_floor}}) {
+  for (const auto& [flag, setter] :
+       {std::pair{"--alpha", &v1::StepRule::set_alpha},
+        std::pair{"--learning-rate", &v1::StepRule::set_learning_rate},
+        std::pair{"--tau-floor", &v1::StepRule::set_tau_floor},
+        std::pair{"--momentum", &v1::StepRule::set_momentum},
+        std::pair{"--max-speed", &v1::StepRule::set_max_speed},
+        std::pair{"--tau-learning-rate", &v1::StepRule::set_tau_learning_rate},
+        std::pair{"--tau-max-change", &v1::StepRule::set_tau_max_change}}) {
     if (absl::Status s = set_double(flag, step, setter); !s.ok()) return s;
   }
 

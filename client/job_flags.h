@@ -46,7 +46,8 @@ enum class JobFlagSet {
   // --method, --samples, --horizon, --discount, --iterations, --seed,
   // --lambda0, --lambda-schedule, --lambda-min, --lambda-max,
   // --lambda-factor, --variance-gradient, --sampling, --step, --alpha,
-  // --learning-rate, --tau-floor, --test-episodes, --test-interval,
+  // --learning-rate, --tau-floor, --fitness-shaping, --momentum, --max-speed,
+  // --tau-learning-rate, --tau-max-change, --test-episodes, --test-interval,
   // --eta-init, --initial-eta, --initial-tau, --features, --bias, --policy,
   // --hidden, --output-tanh-scale.
   kJob,

@@ -85,6 +85,19 @@ void PrintStatusText(const Job& job) {
   std::cout << "  " << job.spec.problem.env.name << " " << MethodName(job.spec.method)
             << " N=" << job.spec.samples << " T=" << job.spec.problem.horizon
             << " seed=" << job.spec.problem.seed << "\n";
+  // The field's configuration (issue 17), only when used, so the status of
+  // the paper's configurations reads as before.
+  const StepRule& step = job.spec.step;
+  if (step.kind == StepKind::kClipUp) {
+    std::cout << "  step clipup: step size " << absl::StrFormat("%g", step.learning_rate)
+              << ", momentum " << absl::StrFormat("%g", step.momentum) << ", max speed "
+              << absl::StrFormat("%g", step.max_speed) << ", tau learning rate "
+              << absl::StrFormat("%g", step.tau_learning_rate) << ", tau max change "
+              << absl::StrFormat("%g", step.tau_max_change) << "\n";
+  }
+  if (job.spec.fitness_shaping != FitnessShaping::kNone) {
+    std::cout << "  fitness shaping " << FitnessShapingName(job.spec.fitness_shaping) << "\n";
+  }
   if (!job.forked_from.empty()) {
     std::cout << "  forked from " << job.forked_from << " at iteration " << job.first_iteration
               << "\n";

@@ -26,6 +26,7 @@ EstimatorOptions OptionsFor(Method method, VarianceGradient form, double lambda)
   options.regularize = IsRegularized(method);
   options.variance_gradient = form;
   options.lambda = options.regularize ? lambda : 0.0;
+  options.symmetric_difference = IsSymmetricDifference(method);
   return options;
 }
 
@@ -311,6 +312,60 @@ inline __attribute__((always_inline)) void ExactChunk(const Batch& b, int chunk,
   std::copy(vt, vt + width, grad_v + b.d + c0);
 }
 
+// The symmetric-difference estimator's batch (estimator.h): M pairs, per pair
+// the weighted coefficients of its + member's score.
+struct PairBatch {
+  const NoiseSource* noise = nullptr;
+  int m = 0, d = 0;
+  const double* wd = nullptr;   // M: W_m d_m
+  const double* wa = nullptr;   // M: W_m a_m
+  const double* wd2 = nullptr;  // M: W_m d_m^2
+  const double* wa2 = nullptr;  // M: W_m a_m^2
+  const double* inv_tau = nullptr;
+};
+
+// Chunk `chunk` of the SyS sums, over pairs in index order, reading only the
+// even samples' noise: grad_j = sum (wd g_eta, wa g_tau) and
+// second = sum (wd2 g_eta^2, wa2 g_tau^2), eta part [0, d), tau part [d, 2d).
+// False when a z was not finite.
+inline __attribute__((always_inline)) bool PairChunk(const PairBatch& b, int chunk, double* grad_j,
+                                                     double* second) {
+  const int c0 = chunk * kChunk;
+  const int width = std::min(kChunk, b.d - c0);
+  alignas(64) double z[kChunk];
+  alignas(64) double je[kChunk];
+  alignas(64) double jt[kChunk];
+  alignas(64) double qe[kChunk];
+  alignas(64) double qt[kChunk];
+  std::fill(je, je + width, 0.0);
+  std::fill(jt, jt + width, 0.0);
+  std::fill(qe, qe + width, 0.0);
+  std::fill(qt, qt + width, 0.0);
+  const double* __restrict it = b.inv_tau + c0;
+  bool finite = true;
+  for (int m = 0; m < b.m; ++m) {
+    b.noise->Fill(2 * m, c0, width, z);
+    const double wd = b.wd[m], wa = b.wa[m], wd2 = b.wd2[m], wa2 = b.wa2[m];
+    double nonfinite = 0.0;
+    for (int k = 0; k < width; ++k) {
+      const double zk = z[k];
+      nonfinite += zk * 0.0;
+      const double ge = zk * it[k];
+      const double gt = (zk * zk - 1.0) * it[k];
+      je[k] += wd * ge;
+      jt[k] += wa * gt;
+      qe[k] += wd2 * (ge * ge);
+      qt[k] += wa2 * (gt * gt);
+    }
+    if (!(nonfinite == 0.0)) finite = false;
+  }
+  std::copy(je, je + width, grad_j + c0);
+  std::copy(jt, jt + width, grad_j + b.d + c0);
+  std::copy(qe, qe + width, second + c0);
+  std::copy(qt, qt + width, second + b.d + c0);
+  return finite;
+}
+
 // The kernels for one instruction set. Each wrapper inlines the
 // always_inline kernels, so they are vectorized for its target.
 #define RPGPE_ESTIMATOR_KERNELS(SUFFIX, TARGET)                                                    \
@@ -337,6 +392,9 @@ inline __attribute__((always_inline)) void ExactChunk(const Batch& b, int chunk,
                                  const double* norm2, const double* dot, const double* grad_j,     \
                                  double* grad_v) {                                                 \
     ExactChunk(b, chunk, residual, norm2, dot, grad_j, grad_v);                                    \
+  }                                                                                                \
+  TARGET bool PairChunk##SUFFIX(const PairBatch& b, int chunk, double* grad_j, double* second) {   \
+    return PairChunk(b, chunk, grad_j, second);                                                    \
   }
 
 RPGPE_ESTIMATOR_KERNELS(Baseline, )
@@ -351,6 +409,7 @@ struct Kernels {
   void (*dot)(const Batch&, int, const double*, double*);
   void (*exact)(const Batch&, int, const double*, const double*, const double*, const double*,
                 double*);
+  bool (*pair)(const PairBatch&, int, double*, double*);
 };
 
 const Kernels& SelectedKernels() {
@@ -359,13 +418,14 @@ const Kernels& SelectedKernels() {
     __builtin_cpu_init();
     if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512dq") &&
         __builtin_cpu_supports("avx512vl")) {
-      return Kernels{&MomentsChunkAvx512, &DotChunkAvx512, &ExactChunkAvx512};
+      return Kernels{&MomentsChunkAvx512, &DotChunkAvx512, &ExactChunkAvx512, &PairChunkAvx512};
     }
     if (__builtin_cpu_supports("avx2")) {
-      return Kernels{&MomentsChunkAvx2, &DotChunkAvx2, &ExactChunkAvx2};
+      return Kernels{&MomentsChunkAvx2, &DotChunkAvx2, &ExactChunkAvx2, &PairChunkAvx2};
     }
 #endif
-    return Kernels{&MomentsChunkBaseline, &DotChunkBaseline, &ExactChunkBaseline};
+    return Kernels{&MomentsChunkBaseline, &DotChunkBaseline, &ExactChunkBaseline,
+                   &PairChunkBaseline};
   }();
   return kernels;
 }
@@ -410,6 +470,96 @@ std::vector<double> SumGroups(const std::vector<double>& partial, int groups, in
   return total;
 }
 
+// The SyS-PGPE estimate (estimator.h); inputs validated by the caller.
+absl::StatusOr<GradientEstimate> EstimateSymmetricDifference(
+    const SearchDistribution& dist, const NoiseSource& noise, const Eigen::VectorXd& returns,
+    const EstimatorOptions& options, const std::vector<double>& w, ThreadPool* pool,
+    EstimatorWorkspace* m) {
+  const int n = noise.samples();
+  const int d = noise.dim();
+  if (options.subtract_baseline || options.regularize) {
+    return absl::InvalidArgumentError(
+        "method: the symmetric-difference estimator has its own baseline (the batch mean) and "
+        "no variance regularizer");
+  }
+  if (n % 2 != 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "samples: the symmetric-difference estimator needs an even number (antithetic pairs), got ",
+        n));
+  }
+  if (!noise.antithetic()) {
+    return absl::InvalidArgumentError(
+        "sampling: the symmetric-difference estimator needs antithetic pairs "
+        "(z_{2m+1} = -z_{2m}: sampling symmetric)");
+  }
+  const int pairs = n / 2;
+  // R' = R - R_min (exactly 0 for equal returns, so the tau part is too).
+  const double shift = returns.minCoeff();
+  std::vector<double> weight(pairs), diff(pairs), mean(pairs);
+  double b_shifted = 0.0;
+  for (int p = 0; p < pairs; ++p) {
+    weight[p] = w[2 * p] + w[2 * p + 1];
+    diff[p] = 0.5 * (returns[2 * p] - returns[2 * p + 1]);
+    mean[p] = 0.5 * ((returns[2 * p] - shift) + (returns[2 * p + 1] - shift));
+    b_shifted += weight[p] * mean[p];
+  }
+  std::vector<double> wd(pairs), wa(pairs), wd2(pairs), wa2(pairs);
+  for (int p = 0; p < pairs; ++p) {
+    const double a = mean[p] - b_shifted;
+    wd[p] = weight[p] * diff[p];
+    wa[p] = weight[p] * a;
+    wd2[p] = wd[p] * diff[p];
+    wa2[p] = wa[p] * a;
+  }
+  std::vector<double>& inv_tau = m->inv_tau;
+  inv_tau.resize(d);
+  for (int k = 0; k < d; ++k) inv_tau[k] = 1.0 / dist.tau[k];
+  PairBatch b;
+  b.noise = &noise;
+  b.m = pairs;
+  b.d = d;
+  b.wd = wd.data();
+  b.wa = wa.data();
+  b.wd2 = wd2.data();
+  b.wa2 = wa2.data();
+  b.inv_tau = inv_tau.data();
+  const int chunks = (d + kChunk - 1) / kChunk;
+  const size_t two_d = 2 * static_cast<size_t>(d);
+  GradientEstimate out;
+  out.baseline = shift + b_shifted;
+  out.grad_j.resize(two_d);
+  out.grad_v = Eigen::VectorXd::Zero(two_d);
+  m->q2.resize(two_d);
+  const Kernels& kernels = SelectedKernels();
+  std::vector<char> chunk_finite(chunks, 1);
+  ForEachChunk(pool, chunks, [&](int c) {
+    chunk_finite[c] = kernels.pair(b, c, out.grad_j.data(), m->q2.data());
+  });
+  if (!noise.always_finite()) {
+    for (int c = 0; c < chunks; ++c) {
+      if (!chunk_finite[c]) return absl::InvalidArgumentError("thetas: must be finite");
+    }
+  }
+  // V-hat: per chunk, the lane sum over its columns of both parts' terms.
+  std::vector<double> v_partial(chunks);
+  ForEachChunk(pool, chunks, [&](int c) {
+    const int c0 = c * kChunk;
+    const int width = std::min(kChunk, d - c0);
+    alignas(64) double terms[kChunk];
+    for (int k = 0; k < width; ++k) {
+      const size_t e = static_cast<size_t>(c0 + k), t = static_cast<size_t>(d + c0 + k);
+      terms[k] =
+          (m->q2[e] - out.grad_j[e] * out.grad_j[e]) + (m->q2[t] - out.grad_j[t] * out.grad_j[t]);
+    }
+    v_partial[c] = LaneSum(terms, width);
+  });
+  double v_hat = 0.0;
+  for (int c = 0; c < chunks; ++c) v_hat += v_partial[c];
+  out.v_hat = v_hat;
+  out.direction = out.grad_j;
+  return out;
+}
+
 }  // namespace
 
 absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist,
@@ -431,6 +581,11 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
   std::vector<double> w(n, 1.0 / n);
   if (weights.has_value()) {
     for (int i = 0; i < n; ++i) w[i] = (*weights)[i];
+  }
+  if (options.symmetric_difference) {
+    EstimatorWorkspace local_pairs;
+    return EstimateSymmetricDifference(dist, noise, returns, options, w, pool,
+                                       workspace != nullptr ? workspace : &local_pairs);
   }
   // R' = R - R_min with a baseline (less cancellation, and exactly zero when
   // every return is equal, so that the step is too); R itself without.
@@ -554,6 +709,26 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
   out.direction = out.grad_j;
   if (options.regularize) out.direction -= options.lambda * out.grad_v;
   return out;
+}
+
+Eigen::VectorXd ShapeReturns(FitnessShaping shaping, const Eigen::VectorXd& returns) {
+  if (shaping == FitnessShaping::kNone) return returns;
+  const Eigen::Index n = returns.size();
+  Eigen::VectorXd shaped(n);
+  if (n == 1) {
+    shaped[0] = 0.0;
+    return shaped;
+  }
+  std::vector<Eigen::Index> order(n);
+  for (Eigen::Index i = 0; i < n; ++i) order[i] = i;
+  // Ascending returns; equal returns keep index order (stable).
+  std::stable_sort(order.begin(), order.end(),
+                   [&returns](Eigen::Index a, Eigen::Index b) { return returns[a] < returns[b]; });
+  const double top = static_cast<double>(n - 1);
+  for (Eigen::Index rank = 0; rank < n; ++rank) {
+    shaped[order[rank]] = static_cast<double>(rank) / top - 0.5;
+  }
+  return shaped;
 }
 
 absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist,

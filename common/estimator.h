@@ -22,6 +22,19 @@
 //     every j kept (see docs/variance-gradient.md for the derivation).
 //   direction    = grad J-hat - lambda grad V-hat
 //
+// The symmetric-difference estimator (SyS-PGPE, Sehnke et al. 2010; derived
+// in docs/estimators-field.md) needs antithetic pairs: samples 2m and 2m + 1
+// with z_{2m+1} = -z_{2m} (Sampling::kSymmetric), M = N / 2 pairs, pair
+// weights W_m = w_{2m} + w_{2m+1}, and reads only the even samples' noise.
+// With R^+_m = R_{2m}, R^-_m = R_{2m+1}, d_m = (R^+ - R^-) / 2,
+// b = E_W[(R^+ + R^-) / 2] (the batch mean return) and
+// a_m = (R^+ + R^-) / 2 - b, and g = the score at the + member:
+//   grad J-hat eta = E_W[d g_eta] = E_W[d z / tau]
+//   grad J-hat tau = E_W[a g_tau] = E_W[a (z^2 - 1) / tau]
+//   V-hat          = sum_i E_W[X_i^2] - (E_W[X_i])^2, X = (d g_eta, a g_tau)
+// (the trace of the sample covariance of the per-pair term). It is not
+// regularized (see the doc for why the paper's grad V does not carry over).
+//
 // The engine streams: it never holds the N x d matrix, but asks a
 // NoiseSource (common/noise_source.h) for one sample's z over a chunk of
 // kEstimatorChunk columns at a time and reduces per parameter. The baseline
@@ -59,13 +72,32 @@
 
 namespace rpgpe {
 
-enum class Method { kPgpe = 0, kPgpeOb = 1, kRPgpe = 2, kRPgpeOb = 3 };
+enum class Method { kPgpe = 0, kPgpeOb = 1, kRPgpe = 2, kRPgpeOb = 3, kSysPgpe = 4 };
 enum class VarianceGradient { kPaper = 0, kExact = 1 };
 
 // Names: MethodName, ParseMethod, VarianceGradientName, ... in names.h.
 
+// What the trainer feeds the estimator instead of the raw returns
+// (docs/estimators-field.md). The optimal baseline, V-hat and grad V then
+// act on the shaped values; records and the adaptive lambda rule keep the
+// raw returns.
+enum class FitnessShaping {
+  kNone = 0,           // the returns themselves
+  kCenteredRanks = 1,  // OpenAI ES: rank / (N - 1) - 0.5, in [-0.5, 0.5]
+};
+
+// The shaped returns (N). kCenteredRanks: sample n's rank is the number of
+// samples with a smaller return, plus the number of earlier samples (index
+// < n) with an equal one (ties broken by sample index, so equal returns get
+// distinct, deterministic ranks); the shaped value is rank / (N - 1) - 0.5
+// (exactly representable ends -0.5 and 0.5). N = 1: 0 (the only sample is
+// the median). N = 0: empty.
+Eigen::VectorXd ShapeReturns(FitnessShaping shaping, const Eigen::VectorXd& returns);
+
 inline bool UsesBaseline(Method m) { return m == Method::kPgpeOb || m == Method::kRPgpeOb; }
 inline bool IsRegularized(Method m) { return m == Method::kRPgpe || m == Method::kRPgpeOb; }
+// The symmetric-difference estimator (needs Sampling::kSymmetric).
+inline bool IsSymmetricDifference(Method m) { return m == Method::kSysPgpe; }
 
 struct EstimatorOptions {
   bool subtract_baseline = false;
@@ -73,12 +105,16 @@ struct EstimatorOptions {
   bool regularize = false;
   VarianceGradient variance_gradient = VarianceGradient::kPaper;
   double lambda = 0.0;  // >= 0; used only when regularize
+  // The SyS-PGPE estimator (above) instead of the score-function one; then
+  // subtract_baseline and regularize must be false (its baseline is the
+  // batch mean, part of the estimator).
+  bool symmetric_difference = false;
 };
 
 EstimatorOptions OptionsFor(Method method, VarianceGradient form, double lambda);
 
 struct GradientEstimate {
-  double baseline = 0.0;      // b subtracted from every return (0 when off)
+  double baseline = 0.0;      // b subtracted from every return (0 when off; SyS: the mean)
   Eigen::VectorXd grad_j;     // 2d
   Eigen::VectorXd grad_v;     // 2d; zero when !regularize
   double v_hat = 0.0;         // V-hat of (R - b) grad log p
@@ -110,7 +146,9 @@ struct EstimatorWorkspace {
 // bit for bit, for any pool and workspace.
 // InvalidArgument for a shape mismatch, N < 1, a non-finite return, weight or
 // noise value, negative weights, weights not summing to 1 (within 1e-9), or
-// an invalid distribution.
+// an invalid distribution; with symmetric_difference also for an odd N, a
+// noise source without antithetic pairs (NoiseSource::antithetic()), or
+// subtract_baseline / regularize set.
 absl::StatusOr<GradientEstimate> EstimateGradient(
     const SearchDistribution& dist, const NoiseSource& noise, const Eigen::VectorXd& returns,
     const EstimatorOptions& options, const std::optional<Eigen::VectorXd>& weights = std::nullopt,

@@ -48,6 +48,7 @@ absl::Status ValidateRequestSizes(const JobRequest& r) {
        {std::pair<const char*, const std::string*>{"method", &r.method},
         {"variance_gradient", &r.variance_gradient},
         {"sampling", &r.sampling},
+        {"fitness_shaping", &r.fitness_shaping},
         {"eta_init", &r.eta_init},
         {"step.kind", &r.step.kind},
         {"lambda.kind", &r.lambda.kind},
@@ -141,12 +142,26 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r, const EnvironmentInf
   if (r.step.beta2) spec.step.beta2 = *r.step.beta2;
   if (r.step.epsilon) spec.step.epsilon = *r.step.epsilon;
   if (r.step.tau_floor) spec.step.tau_floor = *r.step.tau_floor;
+  if (r.step.momentum) spec.step.momentum = *r.step.momentum;
+  // EvoTorch's ClipUp default: twice the step size (other rules ignore it
+  // and keep StepRule's default).
+  if (r.step.max_speed) {
+    spec.step.max_speed = *r.step.max_speed;
+  } else if (spec.step.kind == StepKind::kClipUp) {
+    spec.step.max_speed = 2.0 * spec.step.learning_rate;
+  }
+  if (r.step.tau_learning_rate) spec.step.tau_learning_rate = *r.step.tau_learning_rate;
+  if (r.step.tau_max_change) spec.step.tau_max_change = *r.step.tau_max_change;
   if (absl::Status s = parse(r.lambda.kind, ParseLambdaKind, &spec.lambda.kind); !s.ok()) return s;
   if (r.lambda.lambda0) spec.lambda.lambda0 = *r.lambda.lambda0;
   if (r.lambda.factor) spec.lambda.factor = *r.lambda.factor;
   if (r.lambda.min) spec.lambda.min = *r.lambda.min;
   if (r.lambda.max) spec.lambda.max = *r.lambda.max;
   if (absl::Status s = parse(r.sampling, ParseSampling, &spec.sampling); !s.ok()) return s;
+  if (absl::Status s = parse(r.fitness_shaping, ParseFitnessShaping, &spec.fitness_shaping);
+      !s.ok()) {
+    return s;
+  }
   if (r.samples) spec.samples = *r.samples;
   if (r.iterations) spec.iterations = *r.iterations;
   if (absl::Status s = parse(r.eta_init, ParseEtaInit, &spec.eta_init); !s.ok()) return s;
@@ -279,12 +294,17 @@ JobRequest RequestFor(const JobSpec& spec, std::string name) {
   r.step.beta2 = spec.step.beta2;
   r.step.epsilon = spec.step.epsilon;
   r.step.tau_floor = spec.step.tau_floor;
+  r.step.momentum = spec.step.momentum;
+  r.step.max_speed = spec.step.max_speed;
+  r.step.tau_learning_rate = spec.step.tau_learning_rate;
+  r.step.tau_max_change = spec.step.tau_max_change;
   r.lambda.kind = LambdaKindName(spec.lambda.kind);
   r.lambda.lambda0 = spec.lambda.lambda0;
   r.lambda.factor = spec.lambda.factor;
   r.lambda.min = spec.lambda.min;
   r.lambda.max = spec.lambda.max;
   r.sampling = SamplingName(spec.sampling);
+  r.fitness_shaping = FitnessShapingName(spec.fitness_shaping);
   r.samples = spec.samples;
   if (spec.problem.horizon != 0) r.horizon = spec.problem.horizon;
   if (spec.problem.discount != 0.0) r.discount = spec.problem.discount;
@@ -325,6 +345,11 @@ namespace {
 absl::Status ValidateUnboundFields(const JobSpec& spec) {
   if (spec.samples < 1 || spec.samples > kMaxSamples) {
     return OutOfRange("samples", absl::StrCat("in [1, ", kMaxSamples, "]"), spec.samples);
+  }
+  if (IsSymmetricDifference(spec.method) && spec.sampling != Sampling::kSymmetric) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "sampling: method ", MethodName(spec.method), " needs antithetic pairs; accepted: ",
+        SamplingName(Sampling::kSymmetric), " (got ", SamplingName(spec.sampling), ")"));
   }
   if (spec.sampling == Sampling::kSymmetric && spec.samples % 2 != 0) {
     return OutOfRange("samples", "even with symmetric sampling (antithetic pairs)", spec.samples);

@@ -65,7 +65,9 @@ struct JobSpec {
   VarianceGradient variance_gradient = VarianceGradient::kPaper;
   StepRule step;
   LambdaSchedule lambda;
-  Sampling sampling = Sampling::kIid;
+  Sampling sampling = Sampling::kIid;  // kSymmetric required by Method::kSysPgpe
+  // Applied to each batch's returns before the estimator (estimator.h).
+  FitnessShaping fitness_shaping = FitnessShaping::kNone;
   int samples = 10;     // N per iteration
   int iterations = 50;  // number of updates
   EtaInit eta_init = EtaInit::kNormal;
@@ -91,6 +93,8 @@ struct PolicyRequest {
 struct StepRequest {
   std::string kind;  // "" = "normalized"
   std::optional<double> alpha, learning_rate, beta1, beta2, epsilon, tau_floor;
+  // ClipUp; max_speed unset = 2 x the resolved learning_rate.
+  std::optional<double> momentum, max_speed, tau_learning_rate, tau_max_change;
 };
 
 struct LambdaRequest {
@@ -113,7 +117,8 @@ struct JobRequest {
   std::string variance_gradient;  // "" = paper
   StepRequest step;
   LambdaRequest lambda;
-  std::string sampling;  // "" = iid
+  std::string sampling;         // "" = iid
+  std::string fitness_shaping;  // "" = none
   std::optional<int> samples, horizon, iterations, test_episodes, test_interval;
   std::optional<double> discount;
   std::optional<uint64_t> seed;

@@ -39,7 +39,15 @@ const NameTable<Method>& Methods() {
                                                    {{Method::kPgpe, "pgpe"},
                                                     {Method::kPgpeOb, "pgpe-ob"},
                                                     {Method::kRPgpe, "r-pgpe"},
-                                                    {Method::kRPgpeOb, "r-pgpe-ob"}}};
+                                                    {Method::kRPgpeOb, "r-pgpe-ob"},
+                                                    {Method::kSysPgpe, "sys-pgpe"}}};
+  return *table;
+}
+
+const NameTable<FitnessShaping>& FitnessShapings() {
+  static const auto* table = new NameTable<FitnessShaping>{
+      "fitness_shaping",
+      {{FitnessShaping::kNone, "none"}, {FitnessShaping::kCenteredRanks, "centered-ranks"}}};
   return *table;
 }
 
@@ -54,7 +62,8 @@ const NameTable<StepKind>& StepKinds() {
   static const auto* table = new NameTable<StepKind>{"step.kind",
                                                      {{StepKind::kNormalized, "normalized"},
                                                       {StepKind::kConstant, "constant"},
-                                                      {StepKind::kAdam, "adam"}}};
+                                                      {StepKind::kAdam, "adam"},
+                                                      {StepKind::kClipUp, "clipup"}}};
   return *table;
 }
 
@@ -120,6 +129,10 @@ std::string SanitizeForLog(absl::string_view text, size_t max_length) {
 
 std::string MethodName(Method v) { return Methods().Name(v); }
 absl::StatusOr<Method> ParseMethod(absl::string_view n) { return Methods().Parse(n); }
+std::string FitnessShapingName(FitnessShaping v) { return FitnessShapings().Name(v); }
+absl::StatusOr<FitnessShaping> ParseFitnessShaping(absl::string_view n) {
+  return FitnessShapings().Parse(n);
+}
 std::string VarianceGradientName(VarianceGradient v) { return VarianceGradients().Name(v); }
 absl::StatusOr<VarianceGradient> ParseVarianceGradient(absl::string_view n) {
   return VarianceGradients().Parse(n);

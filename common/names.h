@@ -30,13 +30,17 @@ std::string QuoteForMessage(absl::string_view text);
 // "...").
 std::string SanitizeForLog(absl::string_view text, size_t max_length = 256);
 
-std::string MethodName(Method method);  // "pgpe", "pgpe-ob", "r-pgpe", "r-pgpe-ob"
+// "pgpe", "pgpe-ob", "r-pgpe", "r-pgpe-ob", "sys-pgpe"
+std::string MethodName(Method method);
 absl::StatusOr<Method> ParseMethod(absl::string_view name);
+
+std::string FitnessShapingName(FitnessShaping shaping);  // "none", "centered-ranks"
+absl::StatusOr<FitnessShaping> ParseFitnessShaping(absl::string_view name);
 
 std::string VarianceGradientName(VarianceGradient form);  // "paper", "exact"
 absl::StatusOr<VarianceGradient> ParseVarianceGradient(absl::string_view name);
 
-std::string StepKindName(StepKind kind);  // "normalized", "constant", "adam"
+std::string StepKindName(StepKind kind);  // "normalized", "constant", "adam", "clipup"
 absl::StatusOr<StepKind> ParseStepKind(absl::string_view name);
 
 std::string LambdaKindName(LambdaKind kind);  // "fixed", "adaptive"

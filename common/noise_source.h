@@ -40,6 +40,11 @@ class NoiseSource {
   // always is); false when the source must be checked (a matrix may hold
   // anything).
   virtual bool always_finite() const = 0;
+
+  // True when the source guarantees antithetic pairs: samples() is even and
+  // z_{2m+1,k} = -z_{2m,k} exactly, for every m and k (what the
+  // symmetric-difference estimator needs). False unless a source says so.
+  virtual bool antithetic() const { return false; }
 };
 
 // The training noise of one iteration of a job: sample n's z is
@@ -52,6 +57,10 @@ class CounterNoise : public NoiseSource {
   int dim() const override { return dim_; }
   void Fill(int n, int begin, int count, double* z) const override;
   bool always_finite() const override { return true; }
+  // Symmetric sampling negates the even sample's noise (SampleNoise).
+  bool antithetic() const override {
+    return sampling_ == Sampling::kSymmetric && samples_ % 2 == 0;
+  }
 
  private:
   const uint64_t seed_;

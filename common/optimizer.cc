@@ -32,6 +32,18 @@ absl::Status ValidateStepRule(const StepRule& rule) {
   if (!Positive(rule.tau_floor)) {
     return RangeError("step.tau_floor", "finite and > 0", rule.tau_floor);
   }
+  if (!(rule.momentum >= 0.0 && rule.momentum < 1.0)) {
+    return RangeError("step.momentum", "in [0, 1)", rule.momentum);
+  }
+  if (!Positive(rule.max_speed)) {
+    return RangeError("step.max_speed", "finite and > 0", rule.max_speed);
+  }
+  if (!std::isfinite(rule.tau_learning_rate) || rule.tau_learning_rate < 0.0) {
+    return RangeError("step.tau_learning_rate", "finite and >= 0", rule.tau_learning_rate);
+  }
+  if (!(rule.tau_max_change > 0.0 && rule.tau_max_change < 1.0)) {
+    return RangeError("step.tau_max_change", "in (0, 1)", rule.tau_max_change);
+  }
   return absl::OkStatus();
 }
 
@@ -76,6 +88,22 @@ absl::Status ApplyStep(const StepRule& rule, const Eigen::VectorXd& direction,
       const double v_scale = 1.0 / (1.0 - std::pow(rule.beta2, static_cast<double>(updated.t)));
       delta = rule.learning_rate * (updated.m * m_scale).array() /
               ((updated.v * v_scale).array().sqrt() + rule.epsilon);
+      break;
+    }
+    case StepKind::kClipUp: {
+      if (updated.velocity.size() != d) updated.velocity = Eigen::VectorXd::Zero(d);
+      const Eigen::VectorXd g = direction.head(d);
+      const double g_norm = g.stableNorm();
+      updated.velocity *= rule.momentum;
+      if (g_norm > 0.0) updated.velocity += (rule.learning_rate / g_norm) * g;
+      const double speed = updated.velocity.stableNorm();
+      if (speed > rule.max_speed) updated.velocity *= rule.max_speed / speed;
+      delta.resize(2 * d);
+      delta.head(d) = updated.velocity;
+      for (int i = 0; i < d; ++i) {
+        const double bound = rule.tau_max_change * dist->tau[i];
+        delta[d + i] = std::clamp(rule.tau_learning_rate * direction[d + i], -bound, bound);
+      }
       break;
     }
   }

@@ -92,10 +92,12 @@ absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const 
   // drew the same z): no N x d matrix is ever held.
   const CounterNoise noise(spec_.problem.seed, state->iteration, spec_.samples, num_params_,
                            spec_.sampling);
-  absl::StatusOr<GradientEstimate> estimate =
-      EstimateGradient(state->dist, noise, record->returns,
-                       OptionsFor(spec_.method, spec_.variance_gradient, lambda), std::nullopt,
-                       estimator_pool_, &estimator_workspace_);
+  // Fitness shaping acts on what the estimator sees only: the record keeps
+  // the raw returns, and the lambda rule above compared raw means.
+  const Eigen::VectorXd shaped = ShapeReturns(spec_.fitness_shaping, record->returns);
+  absl::StatusOr<GradientEstimate> estimate = EstimateGradient(
+      state->dist, noise, shaped, OptionsFor(spec_.method, spec_.variance_gradient, lambda),
+      std::nullopt, estimator_pool_, &estimator_workspace_);
   if (!estimate.ok()) return estimate.status();
   record->lambda = IsRegularized(spec_.method) ? lambda : 0.0;
   record->baseline = estimate->baseline;

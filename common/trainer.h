@@ -54,9 +54,9 @@ struct IterationRecord {
   Eigen::VectorXd returns;    // N, in sample-index order
   int64_t total_steps = 0;    // environment steps over the N rollouts
   double mean_return = 0.0;
-  double lambda = 0.0;  // effective lambda of this step (0 for unregularized methods)
-  double baseline = 0.0;
-  double v_hat = 0.0;
+  double lambda = 0.0;    // effective lambda of this step (0 for unregularized methods)
+  double baseline = 0.0;  // on the shaped returns (JobSpec::fitness_shaping)
+  double v_hat = 0.0;     // likewise
   double grad_j_norm = 0.0;
   double direction_norm = 0.0;
   Eigen::VectorXd direction;  // 2d, before normalisation, eta part first

@@ -110,6 +110,10 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   if (step.has_beta2()) r.step.beta2 = step.beta2();
   if (step.has_epsilon()) r.step.epsilon = step.epsilon();
   if (step.has_tau_floor()) r.step.tau_floor = step.tau_floor();
+  if (step.has_momentum()) r.step.momentum = step.momentum();
+  if (step.has_max_speed()) r.step.max_speed = step.max_speed();
+  if (step.has_tau_learning_rate()) r.step.tau_learning_rate = step.tau_learning_rate();
+  if (step.has_tau_max_change()) r.step.tau_max_change = step.tau_max_change();
   const v1::LambdaSchedule& lambda = p.lambda();
   r.lambda.kind = lambda.kind();
   if (lambda.has_lambda0()) r.lambda.lambda0 = lambda.lambda0();
@@ -117,6 +121,7 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   if (lambda.has_min()) r.lambda.min = lambda.min();
   if (lambda.has_max()) r.lambda.max = lambda.max();
   r.sampling = p.sampling();
+  r.fitness_shaping = p.fitness_shaping();
   if (p.has_samples()) r.samples = p.samples();
   if (p.has_horizon()) r.horizon = p.horizon();
   if (p.has_discount()) r.discount = p.discount();
@@ -159,6 +164,10 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   if (r.step.beta2) step->set_beta2(*r.step.beta2);
   if (r.step.epsilon) step->set_epsilon(*r.step.epsilon);
   if (r.step.tau_floor) step->set_tau_floor(*r.step.tau_floor);
+  if (r.step.momentum) step->set_momentum(*r.step.momentum);
+  if (r.step.max_speed) step->set_max_speed(*r.step.max_speed);
+  if (r.step.tau_learning_rate) step->set_tau_learning_rate(*r.step.tau_learning_rate);
+  if (r.step.tau_max_change) step->set_tau_max_change(*r.step.tau_max_change);
   v1::LambdaSchedule* lambda = p.mutable_lambda();
   lambda->set_kind(r.lambda.kind);
   if (r.lambda.lambda0) lambda->set_lambda0(*r.lambda.lambda0);
@@ -166,6 +175,7 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   if (r.lambda.min) lambda->set_min(*r.lambda.min);
   if (r.lambda.max) lambda->set_max(*r.lambda.max);
   p.set_sampling(r.sampling);
+  p.set_fitness_shaping(r.fitness_shaping);
   if (r.samples) p.set_samples(*r.samples);
   if (r.horizon) p.set_horizon(*r.horizon);
   if (r.discount) p.set_discount(*r.discount);
@@ -230,6 +240,17 @@ absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
   spec.step.beta2 = step.beta2();
   spec.step.epsilon = step.epsilon();
   spec.step.tau_floor = step.tau_floor();
+  // The ClipUp fields: a spec stored before they existed lacks them (and
+  // is not a ClipUp job); it keeps StepRule's defaults.
+  if (step.has_momentum()) spec.step.momentum = step.momentum();
+  if (step.has_max_speed()) spec.step.max_speed = step.max_speed();
+  if (step.has_tau_learning_rate()) spec.step.tau_learning_rate = step.tau_learning_rate();
+  if (step.has_tau_max_change()) spec.step.tau_max_change = step.tau_max_change();
+  if (spec.step.kind == StepKind::kClipUp &&
+      (!step.has_momentum() || !step.has_max_speed() || !step.has_tau_learning_rate() ||
+       !step.has_tau_max_change())) {
+    return Missing("step");
+  }
   const v1::LambdaSchedule& lambda = p.lambda();
   absl::StatusOr<LambdaKind> lambda_kind = ParseLambdaKind(lambda.kind());
   if (!lambda_kind.ok()) return lambda_kind.status();
@@ -244,6 +265,12 @@ absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
   absl::StatusOr<Sampling> sampling = ParseSampling(p.sampling());
   if (!sampling.ok()) return sampling.status();
   spec.sampling = *sampling;
+  // "" (none): a spec stored before the field existed.
+  if (!p.fitness_shaping().empty()) {
+    absl::StatusOr<FitnessShaping> shaping = ParseFitnessShaping(p.fitness_shaping());
+    if (!shaping.ok()) return shaping.status();
+    spec.fitness_shaping = *shaping;
+  }
   if (!p.has_samples()) return Missing("samples");
   if (!p.has_iterations()) return Missing("iterations");
   if (!p.has_initial_tau()) return Missing("initial_tau");
@@ -341,6 +368,7 @@ v1::TrainerState TrainerStateToProto(const TrainerState& s) {
   FromVector(s.optimizer.m, p.mutable_adam_m());
   FromVector(s.optimizer.v, p.mutable_adam_v());
   p.set_adam_t(s.optimizer.t);
+  FromVector(s.optimizer.velocity, p.mutable_clipup_velocity());
   return p;
 }
 
@@ -358,6 +386,10 @@ absl::StatusOr<TrainerState> TrainerStateFromProto(const v1::TrainerState& p) {
   if (s.optimizer.m.size() != s.optimizer.v.size() ||
       (s.optimizer.m.size() != 0 && s.optimizer.m.size() != 2 * s.dist.dim())) {
     return absl::InvalidArgumentError("trainer_state: Adam moments do not match 2d");
+  }
+  s.optimizer.velocity = ToVector(p.clipup_velocity());
+  if (s.optimizer.velocity.size() != 0 && s.optimizer.velocity.size() != s.dist.dim()) {
+    return absl::InvalidArgumentError("trainer_state: the ClipUp velocity does not match d");
   }
   return s;
 }

@@ -87,6 +87,8 @@ rpgpe_test(estimator_test SOURCES estimator_test.cc LIBS rpgpe_common)
 rpgpe_test(estimator_streaming_test SOURCES estimator_streaming_test.cc support/reference_estimator.cc
            LIBS rpgpe_common)
 rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
+# Issue 17: SyS-PGPE, centered ranks, ClipUp and their spec / wire / checkpoint plumbing.
+rpgpe_test(field_estimators_test SOURCES field_estimators_test.cc LIBS rpgpe_convert)
 
 # --- coordinator: worker registry, dispatcher, faulty workers ---
 rpgpe_test(worker_registry_test SOURCES worker_registry_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 60)

@@ -656,6 +656,11 @@ _SUBMIT_KEYWORDS: Dict[str, _Setter] = {
     "beta2": _field("step", "beta2"),
     "epsilon": _field("step", "epsilon"),
     "tau_floor": _field("step", "tau_floor"),
+    "momentum": _field("step", "momentum"),
+    "max_speed": _field("step", "max_speed"),
+    "tau_learning_rate": _field("step", "tau_learning_rate"),
+    "tau_max_change": _field("step", "tau_max_change"),
+    "fitness_shaping": _field("fitness_shaping"),
     "eta_init": _set_eta_init,
     "initial_eta": _repeated("initial_eta"),
     "initial_tau": _set_initial_tau,
@@ -788,7 +793,8 @@ class Client:
         its environment; otherwise an environment no live worker offers is
         refused), method, samples, iterations, horizon, discount, seed, sampling,
         lambda0, lambda_schedule, lambda_min, lambda_max, lambda_factor,
-        variance_gradient, step, alpha, learning_rate, tau_floor,
+        variance_gradient, step, alpha, learning_rate, tau_floor, momentum,
+        max_speed, tau_learning_rate, tau_max_change (ClipUp), fitness_shaping,
         test_episodes, test_interval, record_vectors ("all", "none" or
         "every:K": which iterations keep their d-sized vectors; default all
         for d <= 16384, none above), eta_init, initial_eta, initial_tau (a
