@@ -88,6 +88,11 @@ void ExpectSameSpec(const JobSpec& a, const JobSpec& b) {
   EXPECT_EQ(a.step.beta2, b.step.beta2);
   EXPECT_EQ(a.step.epsilon, b.step.epsilon);
   EXPECT_EQ(a.step.tau_floor, b.step.tau_floor);
+  EXPECT_EQ(a.step.momentum, b.step.momentum);
+  EXPECT_EQ(a.step.max_speed, b.step.max_speed);
+  EXPECT_EQ(a.step.tau_learning_rate, b.step.tau_learning_rate);
+  EXPECT_EQ(a.step.tau_max_change, b.step.tau_max_change);
+  EXPECT_EQ(a.fitness_shaping, b.fitness_shaping);
   EXPECT_EQ(a.lambda.kind, b.lambda.kind);
   EXPECT_EQ(a.lambda.lambda0, b.lambda.lambda0);
   EXPECT_EQ(a.lambda.factor, b.lambda.factor);
@@ -124,9 +129,10 @@ JobSpec FullSpec() {
   s.problem.seed = 0xfedcba9876543210ull;
   s.method = Method::kPgpeOb;
   s.variance_gradient = VarianceGradient::kExact;
-  s.step = {StepKind::kAdam, 0.5, 0.02, 0.8, 0.99, 1e-7, 0.03};
+  s.step = {StepKind::kAdam, 0.5, 0.02, 0.8, 0.99, 1e-7, 0.03, 0.7, 0.04, 0.05, 0.3};
   s.lambda = {LambdaKind::kFixed, 2e-5, 3.0, 1e-7, 1e-3};
   s.sampling = Sampling::kSymmetric;
+  s.fitness_shaping = FitnessShaping::kCenteredRanks;
   s.samples = 12;
   s.iterations = 77;
   s.eta_init = EtaInit::kZero;
@@ -238,7 +244,9 @@ TEST(Convert, UnsetRequestFieldsStayUnset) {
                proto.has_test_episodes() || proto.has_test_interval());
   EXPECT_FALSE(proto.step().has_alpha() || proto.step().has_learning_rate() ||
                proto.step().has_beta1() || proto.step().has_beta2() || proto.step().has_epsilon() ||
-               proto.step().has_tau_floor());
+               proto.step().has_tau_floor() || proto.step().has_momentum() ||
+               proto.step().has_max_speed() || proto.step().has_tau_learning_rate() ||
+               proto.step().has_tau_max_change());
   EXPECT_FALSE(proto.lambda().has_lambda0() || proto.lambda().has_factor() ||
                proto.lambda().has_min() || proto.lambda().has_max());
   EXPECT_FALSE(proto.policy().has_bias() || proto.policy().has_rbf_width() ||

@@ -125,6 +125,78 @@ TEST_P(DistributedRun, HistoryEqualsLocalTraceBitForBit) {
 
 INSTANTIATE_TEST_SUITE_P(Workers, DistributedRun, ::testing::Values(1, 2, 3));
 
+// The field's configuration (issue 17: SyS-PGPE, ClipUp, centered ranks)
+// through a coordinator and 2 workers equals `rpgpe local` bit for bit; a
+// fork continues from its parent's checkpoint (the ClipUp velocity
+// included) and a coordinator SIGKILLed mid-job recovers, both to the same
+// history.
+std::vector<std::string> FieldFlags(int iterations, int seed) {
+  std::vector<std::string> flags = MountainCarFlags(iterations, seed);
+  for (const char* f : {"--method", "sys-pgpe", "--sampling", "symmetric", "--step", "clipup",
+                        "--learning-rate", "0.05", "--momentum", "0.8", "--tau-learning-rate",
+                        "0.02", "--tau-max-change", "0.1", "--fitness-shaping", "centered-ranks"}) {
+    flags.push_back(f);
+  }
+  return flags;
+}
+
+TEST(FieldConfiguration, HistoryEqualsLocalTraceBitForBitAndSurvivesACoordinatorCrash) {
+  const std::string dir = MakeTempDir("rpgpe-field");
+  const std::vector<std::string> flags = FieldFlags(300, 17);
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  ASSERT_EQ(trace.size(), 300u);
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  auto stub = Connect(cluster.address());
+
+  const std::string short_id = Submit(cluster.address(), FieldFlags(12, 17));
+  ASSERT_FALSE(short_id.empty());
+  const v1::Job short_job = WaitForState(stub.get(), short_id, IsFinal, 60000);
+  ASSERT_EQ(short_job.state(), v1::JOB_STATE_SUCCEEDED) << short_job.error();
+  const std::vector<v1::IterationRecord> short_history = History(stub.get(), short_id);
+  ASSERT_EQ(short_history.size(), 12u);
+  ExpectHistoryEqualsTrace(short_history,
+                           std::vector<nlohmann::json>(trace.begin(), trace.begin() + 12));
+  // A fork continues from the finished job's checkpoint (distribution and
+  // ClipUp velocity): its history is iterations [12, 30) of the long run.
+  CommandResult fork = RunCommand({BinDir() + "/rpgpe", "fork", short_id, "--iterations", "18",
+                                   "--coordinator", cluster.address()});
+  ASSERT_EQ(fork.exit_code, 0) << fork.err;
+  std::string fork_id = fork.out;
+  while (!fork_id.empty() && fork_id.back() == '\n') fork_id.pop_back();
+  const v1::Job forked = WaitForState(stub.get(), fork_id, IsFinal, 60000);
+  ASSERT_EQ(forked.state(), v1::JOB_STATE_SUCCEEDED) << forked.error();
+  ExpectHistoryEqualsTrace(History(stub.get(), fork_id),
+                           std::vector<nlohmann::json>(trace.begin() + 12, trace.begin() + 30));
+
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  const v1::Job mid = WaitForState(
+      stub.get(), id, [](const v1::Job& j) { return j.iteration() >= 20 || IsFinal(j); }, 60000);
+  ASSERT_FALSE(IsFinal(mid)) << "job finished before the coordinator could be killed";
+  cluster.KillCoordinator(SIGKILL);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  stub = Connect(cluster.address());
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  EXPECT_EQ(job.spec().method(), "sys-pgpe");
+  EXPECT_EQ(job.spec().fitness_shaping(), "centered-ranks");
+  EXPECT_EQ(job.spec().step().kind(), "clipup");
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+
+  // `rpgpe status` shows the configuration.
+  CommandResult status =
+      RunCommand({BinDir() + "/rpgpe", "status", id, "--coordinator", cluster.address()});
+  EXPECT_EQ(status.exit_code, 0) << status.err;
+  EXPECT_THAT(status.out, HasSubstr("sys-pgpe"));
+  EXPECT_THAT(status.out, HasSubstr("step clipup: step size 0.05, momentum 0.8, max speed 0.1"));
+  EXPECT_THAT(status.out, HasSubstr("fitness shaping centered-ranks"));
+}
+
 // The catalog: every worker announces the built-in environments with their
 // fingerprints, and `rpgpe envs` lists them with the workers that offer them
 // (the same fingerprints `rpgpe envs --local` computes in-process).

@@ -156,7 +156,8 @@ TEST(ApplyStep, AdamSecondStepUsesBiasCorrectedMoments) {
 }
 
 TEST(ApplyStep, ZeroDirectionChangesNothingForEveryRule) {
-  for (StepKind kind : {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam}) {
+  for (StepKind kind :
+       {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam, StepKind::kClipUp}) {
     SearchDistribution dist = TestDist();
     OptimizerState state;
     ASSERT_TRUE(ApplyStep(Rule(kind), Eigen::VectorXd::Zero(6), &state, &dist).ok())
@@ -187,7 +188,8 @@ TEST(ApplyStep, ZeroDirectionLeavesAdamMomentsUntouched) {
 }
 
 TEST(ApplyStep, RejectsNonFiniteDirectionsAndLeavesRhoUnchanged) {
-  for (StepKind kind : {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam}) {
+  for (StepKind kind :
+       {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam, StepKind::kClipUp}) {
     for (double bad : {std::nan(""), std::numeric_limits<double>::infinity()}) {
       SearchDistribution dist = TestDist();
       OptimizerState state;
@@ -282,7 +284,8 @@ TEST(ValidateStepRule, AcceptsBetaZero) {
 }
 
 TEST(StepKind, NamesRoundTrip) {
-  for (StepKind k : {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam}) {
+  for (StepKind k :
+       {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam, StepKind::kClipUp}) {
     const absl::StatusOr<StepKind> parsed = ParseStepKind(StepKindName(k));
     ASSERT_TRUE(parsed.ok()) << parsed.status();
     EXPECT_EQ(*parsed, k);
