@@ -224,6 +224,16 @@ def test_build_spec_applies_keywords_as_the_cli_applies_flags() -> None:
     # Numpy scalars are numbers.
     spec3 = rpgpe.build_spec(samples=np.int64(12), discount=np.float64(0.5))
     assert spec3.samples == 12 and spec3.discount == 0.5
+    # The field's configuration (issue 17) as the CLI's --method sys-pgpe --sampling symmetric
+    # --step clipup --momentum ... --fitness-shaping centered-ranks.
+    spec4 = rpgpe.build_spec(env="lq", method="sys-pgpe", sampling="symmetric", step="clipup",
+                             learning_rate=0.05, momentum=0.8, max_speed=0.3,
+                             tau_learning_rate=0.02, tau_max_change=0.1,
+                             fitness_shaping="centered-ranks")
+    assert spec4.method == "sys-pgpe" and spec4.fitness_shaping == "centered-ranks"
+    assert spec4.step.kind == "clipup" and spec4.step.momentum == 0.8
+    assert spec4.step.max_speed == 0.3 and spec4.step.tau_learning_rate == 0.02
+    assert spec4.step.tau_max_change == 0.1 and spec4.step.learning_rate == 0.05
 
 
 def test_keyword_that_does_not_fit_its_field_names_it() -> None:
