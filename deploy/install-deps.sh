@@ -23,7 +23,7 @@ case "${1:-}" in
       python3-numpy python3-pytest python3-matplotlib python3-jsonschema clang
       # deploy/container-test.sh (images built and run with podman) and
       # deploy/slurm/slurm-test.sh (a one-node SLURM cluster).
-      podman podman-compose runc netavark aardvark-dns debootstrap slurm-wlm munge
+      podman podman-compose runc netavark aardvark-dns catatonit debootstrap slurm-wlm munge
     )
     ;;
   *)

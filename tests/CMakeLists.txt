@@ -139,6 +139,16 @@ if(NOT RPGPE_SANITIZE)
   set_tests_properties(slurm_test PROPERTIES TIMEOUT 900 LABELS "deploy;slurm"
                        SKIP_REGULAR_EXPRESSION "^SKIP: ")
 endif()
+# The image built and run for real under podman (deploy/container-test.sh; skipped, exit 77,
+# where podman or root is missing). Regular build only: it builds its own binaries inside the
+# image, and the host CLI it drives is this build's. RUN_SERIAL: it compiles the image, which
+# would slow the tests beside it past their waits.
+if(NOT RPGPE_SANITIZE)
+  add_test(NAME container_test
+           COMMAND ${PROJECT_SOURCE_DIR}/deploy/container-test.sh ${PROJECT_BINARY_DIR})
+  set_tests_properties(container_test PROPERTIES TIMEOUT 2700 SKIP_RETURN_CODE 77 RUN_SERIAL TRUE
+                       LABELS deploy)
+endif()
 
 # --- lock annotations (absl::Mutex, ABSL_GUARDED_BY) checked by clang's thread-safety analysis ---
 # g++ ignores the annotations; clang checks every production file (regular build only: the

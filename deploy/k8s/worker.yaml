@@ -46,11 +46,12 @@ spec:
           imagePullPolicy: IfNotPresent
           command:
             - rpgpe-worker
+          # No --name: a worker's default name is HOSTNAME-PID, and a pod's host name is the pod's
+          # name. (Not --name $(POD_NAME): podman kube play does not expand $(VAR) in args, which
+          # deploy/container-test.sh showed, and the default needs no downward API.)
           args:
             - --coordinator
             - rpgpe-coordinator:50051
-            - --name
-            - $(POD_NAME)
             # 0: one rollout thread per CPU the container may use (its CPU limit, when it has one).
             - --threads
             - "0"
@@ -66,11 +67,6 @@ spec:
             - rpgpe-coordinator
             - --health-listen
             - 0.0.0.0:8081
-          env:
-            - name: POD_NAME
-              valueFrom:
-                fieldRef:
-                  fieldPath: metadata.name
           ports:
             - name: health
               containerPort: 8081
