@@ -130,6 +130,7 @@ trap cleanup EXIT
 
 # --- 1. the base image ---
 base=docker.io/library/debian:bookworm-slim
+base_seconds=0
 if [ "$keep_work" = 1 ] && podman image exists "$base"; then
   step "base image: reusing $base from $work"
 else
@@ -152,7 +153,8 @@ else
   echo "   debootstrap from $mirror"
   tar -C "$work/rootfs" -c . | podman import - "$base" >/dev/null
   rm -rf "$work/rootfs"
-  echo "   debootstrap + import: $(($(date +%s) - s)) s"
+  base_seconds=$(($(date +%s) - s))
+  echo "   debootstrap + import: $base_seconds s"
 fi
 
 # --- 2. the image ---
@@ -359,4 +361,4 @@ echo "   the kube-played worker ${got#* } joined with $t rollout thread(s):"
 # Its default name is HOSTNAME-PID, and the pod's host name is the pod's name.
 [[ ${got#* } == rpgpe-worker* ]] || fail "the kube-played worker is named '${got#* }', not after its pod"
 
-echo "SUMMARY: base image + build $((build_seconds)) s of $(($(date +%s) - t0)) s; image $((size_bytes / 1000000)) MB"
+echo "SUMMARY: base image $base_seconds s, image build $build_seconds s, whole test $(($(date +%s) - t0)) s; image $((size_bytes / 1000000)) MB"
