@@ -33,6 +33,7 @@
 #include "common/names.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "tests/support/gauss_hermite.h"
 
 namespace rpgpe {
 namespace {
@@ -119,46 +120,9 @@ struct Quadratic {
   }
 };
 
-// ---------------------------------------------------------------------------
-// Gauss-Hermite quadrature for N(0, 1) (probabilists' Hermite polynomials).
-
-struct Rule1d {
-  Eigen::VectorXd x;  // n nodes
-  Eigen::VectorXd w;  // n weights, sum 1
-};
-
-// The n-point Gauss rule for the standard normal, exact for polynomials of
-// degree <= 2n - 1. Golub-Welsch (eigenvalues of the Jacobi matrix of the
-// orthonormal Hermite polynomials p_k = He_k / sqrt(k!): zero diagonal,
-// off-diagonal sqrt(k)), then Newton-polished on p_n (p_n' = sqrt(n) p_{n-1})
-// and weighted by the Christoffel function w = 1 / sum_{k<n} p_k(x)^2.
-Rule1d GaussHermite(int n) {
-  Eigen::VectorXd diagonal = Eigen::VectorXd::Zero(n), sub(n - 1);
-  for (int k = 1; k < n; ++k) sub[k - 1] = std::sqrt(static_cast<double>(k));
-  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> solver;
-  solver.computeFromTridiagonal(diagonal, sub, Eigen::EigenvaluesOnly);
-  Rule1d rule{solver.eigenvalues(), Eigen::VectorXd(n)};
-  for (int i = 0; i < n; ++i) {
-    double& x = rule.x[i];
-    double christoffel = 0.0;
-    for (int iteration = 0; iteration < 4; ++iteration) {
-      double previous = 0.0, current = 1.0;  // p_{-1}, p_0
-      christoffel = 1.0;
-      for (int k = 0; k < n; ++k) {
-        const double next = (x * current - std::sqrt(static_cast<double>(k)) * previous) /
-                            std::sqrt(static_cast<double>(k + 1));
-        previous = current;
-        current = next;
-        if (k + 1 < n) christoffel += current * current;
-      }
-      // Now current = p_n(x), previous = p_{n-1}(x).
-      if (iteration < 3) x -= current / (std::sqrt(static_cast<double>(n)) * previous);
-    }
-    rule.w[i] = 1.0 / christoffel;
-  }
-  rule.w /= rule.w.sum();
-  return rule;
-}
+// Gauss-Hermite quadrature for N(0, 1): tests/support/gauss_hermite.h.
+using quadrature::GaussHermite;
+using quadrature::Rule1d;
 
 // Tensor-product rule for p(theta | rho): Q = n^d nodes theta = eta + tau .* x.
 // Exact for integrands whose degree in each x_k is <= 2n - 1.

@@ -26,6 +26,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "proto/convert.h"
+#include "tests/support/gauss_hermite.h"
 
 namespace rpgpe {
 namespace {
@@ -93,45 +94,10 @@ SearchDistribution QuadraticDist() {
   return Dist(Eigen::Vector2d(-0.5, 0.0), Eigen::Vector2d(1.0, 2.0));
 }
 
-// The n-point Gauss-Hermite rule for N(0, 1) (Golub-Welsch, as in
-// estimator_test.cc), symmetrised: x_{n-1-j} = -x_j and equal weights, so
-// pairing every node with its mirror stays on the rule.
-struct Rule1d {
-  Eigen::VectorXd x, w;
-};
-Rule1d GaussHermite(int n) {
-  Eigen::VectorXd diagonal = Eigen::VectorXd::Zero(n), sub(n - 1);
-  for (int k = 1; k < n; ++k) sub[k - 1] = std::sqrt(static_cast<double>(k));
-  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> solver;
-  solver.computeFromTridiagonal(diagonal, sub, Eigen::EigenvaluesOnly);
-  Rule1d rule{solver.eigenvalues(), Eigen::VectorXd(n)};
-  for (int i = 0; i < n; ++i) {
-    double& x = rule.x[i];
-    double christoffel = 0.0;
-    for (int iteration = 0; iteration < 4; ++iteration) {
-      double previous = 0.0, current = 1.0;
-      christoffel = 1.0;
-      for (int k = 0; k < n; ++k) {
-        const double next = (x * current - std::sqrt(static_cast<double>(k)) * previous) /
-                            std::sqrt(static_cast<double>(k + 1));
-        previous = current;
-        current = next;
-        if (k + 1 < n) christoffel += current * current;
-      }
-      if (iteration < 3) x -= current / (std::sqrt(static_cast<double>(n)) * previous);
-    }
-    rule.w[i] = 1.0 / christoffel;
-  }
-  for (int i = 0; i < n / 2; ++i) {
-    const double x = 0.5 * (rule.x[n - 1 - i] - rule.x[i]);
-    const double w = 0.5 * (rule.w[n - 1 - i] + rule.w[i]);
-    rule.x[i] = -x;
-    rule.x[n - 1 - i] = x;
-    rule.w[i] = rule.w[n - 1 - i] = w;
-  }
-  rule.w /= rule.w.sum();
-  return rule;
-}
+// The symmetrised Gauss-Hermite rule (tests/support/gauss_hermite.h): pairing
+// every node with its mirror stays on the rule.
+using quadrature::Rule1d;
+Rule1d GaussHermite(int n) { return quadrature::SymmetricGaussHermite(n); }
 
 // ---------------------------------------------------------------- SyS-PGPE
 
