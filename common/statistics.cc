@@ -189,6 +189,22 @@ absl::StatusOr<PairedTTestResult> PairedTTest(const std::vector<double>& a,
   return r;
 }
 
+int PairedRunsNeeded(double mean, double sd, double alpha, double power, int max_runs) {
+  if (!(alpha > 0.0 && alpha < 1.0) || !(power > 0.0 && power < 1.0) || max_runs < 2 ||
+      !std::isfinite(mean) || !(sd >= 0.0) || !std::isfinite(sd)) {
+    return -1;
+  }
+  if (mean == 0.0) return max_runs + 1;
+  if (sd == 0.0) return 2;
+  const double ratio = sd / std::fabs(mean);
+  for (int n = 2; n <= max_runs; ++n) {
+    const double df = n - 1;
+    const double q = (StudentTQuantile(1.0 - 0.5 * alpha, df) + StudentTQuantile(power, df)) * ratio;
+    if (n >= q * q) return n;
+  }
+  return max_runs + 1;
+}
+
 absl::StatusOr<std::vector<double>> HolmAdjust(const std::vector<double>& p) {
   for (size_t i = 0; i < p.size(); ++i) {
     if (!(p[i] >= 0.0 && p[i] <= 1.0)) {

@@ -65,6 +65,17 @@ absl::StatusOr<PairedTTestResult> PairedTTest(const std::vector<double>& a,
                                               const std::vector<double>& b,
                                               double confidence = 0.95);
 
+// Paired runs needed to resolve a mean difference: the smallest n in
+// [2, max_runs] with
+//   n >= ((t_{1 - alpha/2, n-1} + t_{power, n-1}) sd / |mean|)^2,
+// the usual t approximation to the power of the two-sided paired t-test at
+// level alpha (it matches the noncentral-t solution rounded up for effect
+// sizes |mean| / sd of 0.2 to 0.8 at alpha = 0.05, power = 0.8). Returns
+// max_runs + 1 when no n <= max_runs suffices (mean = 0 included), 2 when
+// sd = 0 and mean != 0. Requires alpha and power in (0, 1), max_runs >= 2,
+// finite mean and sd >= 0; otherwise returns -1.
+int PairedRunsNeeded(double mean, double sd, double alpha, double power, int max_runs);
+
 // Holm's step-down adjustment of m p-values (in any order; the result is in
 // the same order): with p_(1) <= ... <= p_(m) sorted ascending,
 // adjusted_(i) = max_{j <= i} min(1, (m - j + 1) p_(j)). Rejecting where

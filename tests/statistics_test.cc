@@ -279,5 +279,48 @@ TEST(Holm, ClipsAtOneKeepsTiesAndOneClaimIsUnadjusted) {
   EXPECT_EQ(HolmAdjust({NAN}).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
+// The runs a paired t-test needs: the noncentral-t solutions of R's
+// pwr.t.test(d, sig.level = 0.05, power = 0.8, type = "paired") are
+// n = 198.15 (d = 0.2), 33.37 (d = 0.5) and 14.30 (d = 0.8), so 199, 34 and
+// 15 runs. The central-t approximation's own n differs from those by less
+// than 0.1 there (it gives 198.1, 33.3 and 14.2 at the chosen n), far from the
+// integer boundaries, so the rounded values must agree exactly.
+TEST(PairedRunsNeeded, MatchesPublishedPowerAnalysisValues) {
+  EXPECT_EQ(PairedRunsNeeded(0.2, 1.0, 0.05, 0.8, 10000), 199);
+  EXPECT_EQ(PairedRunsNeeded(-0.5, 1.0, 0.05, 0.8, 10000), 34);  // the sign does not matter
+  EXPECT_EQ(PairedRunsNeeded(0.8, 1.0, 0.05, 0.8, 10000), 15);
+  // Only the ratio sd / |mean| matters.
+  EXPECT_EQ(PairedRunsNeeded(1.5, 3.0, 0.05, 0.8, 10000), 34);
+}
+
+TEST(PairedRunsNeeded, IsTheSmallestRunCountThatSatisfiesTheCondition) {
+  for (double effect : {0.15, 0.3, 0.45, 1.0, 2.5}) {
+    for (double alpha : {0.05, 0.05 / 9}) {
+      const int n = PairedRunsNeeded(effect, 1.0, alpha, 0.8, 100000);
+      ASSERT_GE(n, 2);
+      auto lhs = [&](int k) {
+        const double q =
+            StudentTQuantile(1 - alpha / 2, k - 1) + StudentTQuantile(0.8, k - 1);
+        return q * q / (effect * effect);
+      };
+      EXPECT_GE(n, lhs(n)) << effect << " " << alpha;
+      if (n > 2) {
+        EXPECT_LT(n - 1, lhs(n - 1)) << effect << " " << alpha;
+      }
+    }
+  }
+}
+
+TEST(PairedRunsNeeded, CapsZeroSpreadAndBadInput) {
+  EXPECT_EQ(PairedRunsNeeded(0.01, 1.0, 0.05, 0.8, 200), 201);  // needs ~78,500
+  EXPECT_EQ(PairedRunsNeeded(0.0, 1.0, 0.05, 0.8, 200), 201);
+  EXPECT_EQ(PairedRunsNeeded(0.3, 0.0, 0.05, 0.8, 200), 2);
+  EXPECT_EQ(PairedRunsNeeded(0.3, 1.0, 0.0, 0.8, 200), -1);
+  EXPECT_EQ(PairedRunsNeeded(0.3, 1.0, 0.05, 1.0, 200), -1);
+  EXPECT_EQ(PairedRunsNeeded(NAN, 1.0, 0.05, 0.8, 200), -1);
+  EXPECT_EQ(PairedRunsNeeded(0.3, -1.0, 0.05, 0.8, 200), -1);
+  EXPECT_EQ(PairedRunsNeeded(0.3, 1.0, 0.05, 0.8, 1), -1);
+}
+
 }  // namespace
 }  // namespace rpgpe
