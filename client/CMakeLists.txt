@@ -22,6 +22,7 @@ add_library(rpgpe_cli_lib
   experiment.cc
   experiments/brush.cc
   experiments/curves.cc
+  experiments/head_to_head.cc
   experiments/learning_curves.cc
   experiments/one_step.cc
   experiments/support.cc

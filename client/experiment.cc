@@ -25,7 +25,8 @@ std::map<std::string, ExperimentFn>& Registry() {
                                               {"one-step", RunOneStep},
                                               {"lq", RunLqCurves},
                                               {"mountain-car", RunMountainCarCurves},
-                                              {"brush", RunBrushCurves}};
+                                              {"brush", RunBrushCurves},
+                                              {"head-to-head", RunHeadToHead}};
   return *registry;
 }
 
@@ -84,6 +85,14 @@ ClaimResult TestClaim(std::string claim, const std::vector<double>& a, const std
   return c;
 }
 
+ClaimResult HeadToHead(const std::string& a_label, const std::vector<double>& a,
+                       const std::string& b_label, const std::vector<double>& b) {
+  ClaimResult c = TestClaim(absl::StrCat(a_label, " vs ", b_label), a, b, ClaimKind::kHeadToHead);
+  c.a_label = a_label;
+  c.b_label = b_label;
+  return c;
+}
+
 void DecideClaims(std::vector<ClaimResult>* claims) {
   std::vector<size_t> family;
   std::vector<double> p;
@@ -106,6 +115,9 @@ void DecideClaims(std::vector<ClaimResult>* claims) {
     const bool significant = c.p_holm < kFamilyAlpha;
     if (c.kind == ClaimKind::kPaper) {
       c.verdict = !significant ? "not reproduced" : c.mean > 0 ? "reproduced" : "opposite";
+    } else if (c.kind == ClaimKind::kHeadToHead) {
+      c.verdict = !significant ? "no detectable difference"
+                               : absl::StrCat(c.mean > 0 ? c.a_label : c.b_label, " is better");
     } else {
       c.verdict = !significant ? "no detectable change"
                   : c.mean > 0 ? "exact form is better"
@@ -115,7 +127,11 @@ void DecideClaims(std::vector<ClaimResult>* claims) {
 }
 
 std::vector<std::string> ExperimentNames() {
-  std::vector<std::string> names = {"trajectories", "one-step", "lq", "mountain-car", "brush"};
+  return {"trajectories", "one-step", "lq", "mountain-car", "brush"};
+}
+
+std::vector<std::string> AllExperimentNames() {
+  std::vector<std::string> names = ExperimentNames();
   for (const auto& [name, fn] : Registry()) {
     if (std::find(names.begin(), names.end(), name) == names.end()) names.push_back(name);
   }
@@ -128,12 +144,20 @@ absl::StatusOr<ExperimentReport> RunExperiment(const std::string& name, JobRunne
   auto it = Registry().find(name);
   if (it == Registry().end()) {
     return absl::InvalidArgumentError(absl::StrCat("experiment: unknown name '", name, "'; one of ",
-                                                   absl::StrJoin(ExperimentNames(), ", "),
+                                                   absl::StrJoin(AllExperimentNames(), ", "),
                                                    ", all"));
   }
   if (options.runs < 0 || options.runs > 10000) {
     return absl::InvalidArgumentError(absl::StrCat(
         "--runs: must be in [1, 10000] (or 0 for the paper's count), got ", options.runs));
+  }
+  if (options.pilot_runs < 0 || options.pilot_runs > 10000) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--pilot-runs: must be in [0, 10000], got ", options.pilot_runs));
+  }
+  if (options.max_runs < 1 || options.max_runs > 10000) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--max-runs: must be in [1, 10000], got ", options.max_runs));
   }
   if (options.x_axis != "iterations" && options.x_axis != "episodes" &&
       options.x_axis != "seconds") {

@@ -42,6 +42,13 @@ struct ExperimentOptions {
   // summaries link to it): any of "png", "svg", "pdf". The brush renderings
   // (strokes, trajectory, composite) are PNG only.
   std::vector<std::string> figure_formats = {"png"};
+  // head-to-head: the environments ("lq", "mountain-car", "brush",
+  // "cartpole"; empty = all four), the pilot's runs per variant (0: no pilot;
+  // then `runs` or 100 runs are reported) and the most runs the pilot may
+  // choose.
+  std::vector<std::string> envs;
+  int pilot_runs = 30;
+  int max_runs = 200;
 };
 
 // Statistics of one set of numbers.
@@ -64,6 +71,8 @@ MeanSe Summarize(const std::vector<double>& values);
 //   adjusted p < 0.05, mean > 0    "reproduced" (comparison: "exact form is better");
 //   adjusted p < 0.05, mean < 0    "opposite" (comparison: "exact form is worse");
 //   otherwise                      "not reproduced" (comparison: "no detectable change").
+// A head-to-head claim reads "A is better", "B is better" or "no detectable
+// difference" in the same three cases.
 // A decision on the sign from a two-sided test at level alpha errs in
 // direction with probability at most alpha / 2 per claim; Holm keeps the
 // chance of any false "reproduced" or "opposite" in the family below 5%.
@@ -75,6 +84,8 @@ inline constexpr double kFamilyAlpha = 0.05;
 enum class ClaimKind {
   kPaper,       // the paper's "a > b"
   kComparison,  // ours: does a differ from b at all (exact grad V vs the paper's form)
+  kHeadToHead,  // configuration a against b, either may win: "A is better", "B is better",
+                // "no detectable difference" (a_label and b_label name them)
 };
 
 struct ClaimResult {
@@ -87,15 +98,20 @@ struct ClaimResult {
   double ci_high = 0.0;
   double p = 1.0;       // two-sided paired t-test p-value (NaN when n < 2)
   double p_holm = 1.0;  // Holm-adjusted within the experiment (NaN when n < 5)
-  std::string verdict;  // set by DecideClaims
+  std::string a_label, b_label;  // kHeadToHead: the two configurations
+  std::string verdict;           // set by DecideClaims
   // "mean +0.185, 95% CI [-0.85, +1.22], p = 0.41, Holm p = 1, n = 2"
   std::string Measured() const;
 };
 
 // The paired test of `claim` on a[i] - b[i] (sizes must match). Leaves
-// p_holm and verdict to DecideClaims.
+// p_holm and verdict to DecideClaims. HeadToHead: the claim "A vs B" of kind
+// kHeadToHead.
 ClaimResult TestClaim(std::string claim, const std::vector<double>& a, const std::vector<double>& b,
                       ClaimKind kind = ClaimKind::kPaper);
+
+ClaimResult HeadToHead(const std::string& a_label, const std::vector<double>& a,
+                       const std::string& b_label, const std::vector<double>& b);
 
 // Holm-adjusts the p-values of the claims with n >= kMinRunsForVerdict
 // together and sets every claim's p_holm and verdict (rules above).
@@ -114,9 +130,11 @@ inline constexpr char kCsvHeader[] =
     "experiment,variant,method,variance_gradient,start,run,seed,iteration,mean_return,"
     "test_return,lambda,v_hat,baseline,eta_0,tau_0";
 
-// "trajectories", "one-step", "lq", "mountain-car", "brush", in the order
-// `all` runs them.
+// "trajectories", "one-step", "lq", "mountain-car", "brush": the paper's,
+// in the order `all` runs them.
 std::vector<std::string> ExperimentNames();
+// Those and the others ("head-to-head").
+std::vector<std::string> AllExperimentNames();
 
 // Runs one experiment. Progress lines go to `log`. InvalidArgument for an
 // unknown name or bad options; the first failed job fails the experiment

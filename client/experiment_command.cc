@@ -21,6 +21,8 @@
 #include "client/coordinator_client.h"
 #include "client/experiment.h"
 #include "client/job_runner.h"
+#include "common/env_plugin_loader.h"
+#include "common/environment.h"
 
 namespace rpgpe {
 namespace {
@@ -29,7 +31,8 @@ struct ExperimentFlags {
   explicit ExperimentFlags(CLI::App* app) : connection(app) {
     app->add_option("name", name,
                     "trajectories, one-step, lq, mountain-car, brush, learning-curves (lq, "
-                    "mountain-car, brush) or all")
+                    "mountain-car, brush), all (the paper's five) or head-to-head (the field's "
+                    "PGPE against the paper's)")
         ->required();
     app->add_option("--runs", options.runs,
                     "runs per method and start (default: the paper's: 100 for one-step, 20 else)")
@@ -50,6 +53,23 @@ struct ExperimentFlags {
                     "learning curves against iterations, episodes (training rollouts) or "
                     "seconds (the jobs' wall time: not reproducible)")
         ->capture_default_str();
+    app->add_option("--envs", options.envs,
+                    "head-to-head: environments, comma-separated (default "
+                    "lq,mountain-car,brush,cartpole)")
+        ->delimiter(',');
+    app->add_option("--pilot-runs", options.pilot_runs,
+                    "head-to-head: pilot runs per variant that choose the reported runs (0: no "
+                    "pilot; --runs or 100 runs)")
+        ->check(CLI::Range(0, 10000))
+        ->capture_default_str();
+    app->add_option("--max-runs", options.max_runs,
+                    "head-to-head: the most reported runs the pilot may choose")
+        ->check(CLI::Range(20, 10000))
+        ->capture_default_str();
+    app->add_option("--plugin", plugins,
+                    "environment plugin PATH.so to load in this process (repeatable): the jobs "
+                    "are resolved here, and --local runs them here (head-to-head's cartpole: "
+                    "build/plugins/cartpole.so)");
     app->add_option("--figure-format", figure_formats,
                     "figure formats, comma-separated: png (always drawn), svg, pdf")
         ->delimiter(',');
@@ -63,6 +83,7 @@ struct ExperimentFlags {
   int jobs = 0;
   bool no_plot = false;
   std::vector<std::string> figure_formats;
+  std::vector<std::string> plugins;
 };
 
 std::string Machine() {
@@ -80,6 +101,10 @@ std::string Now() {
 }
 
 int RunExperimentCommand(ExperimentFlags& flags, const std::string& command_line) {
+  if (absl::Status s = LoadEnvironmentPlugins(flags.plugins, &EnvironmentRegistry::Global());
+      !s.ok()) {
+    return ReportError(s, kExitUsage);
+  }
   flags.options.plot = !flags.no_plot;
   flags.options.figure_formats = {"png"};
   for (const std::string& f : flags.figure_formats) {
@@ -159,6 +184,14 @@ void RegisterExperimentCommand(CLI::App& app) {
     if (flags->options.x_axis != "iterations") words.push_back("--x-axis " + flags->options.x_axis);
     if (!flags->figure_formats.empty()) {
       words.push_back("--figure-format " + absl::StrJoin(flags->figure_formats, ","));
+    }
+    for (const std::string& p : flags->plugins) words.push_back("--plugin " + p);
+    if (!flags->options.envs.empty()) {
+      words.push_back("--envs " + absl::StrJoin(flags->options.envs, ","));
+    }
+    if (flags->name == "head-to-head") {
+      words.push_back(absl::StrCat("--pilot-runs ", flags->options.pilot_runs));
+      words.push_back(absl::StrCat("--max-runs ", flags->options.max_runs));
     }
     if (flags->options.lambda0 > 0) {
       words.push_back(absl::StrCat("--lambda0 ", flags->options.lambda0));

@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "common/optimizer.h"
 
 namespace rpgpe {
 
@@ -17,7 +18,10 @@ std::vector<std::pair<std::string, std::string>> PaperLearningCurveClaims() {
 
 absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner& runner,
                                            const ExperimentOptions& options, std::ostream& log) {
-  const int runs = options.runs > 0 ? options.runs : config.default_runs;
+  const int runs = config.runs > 0      ? config.runs
+                   : options.runs > 0 ? options.runs
+                                      : config.default_runs;
+  const std::string& seed_name = config.seed_name.empty() ? config.name : config.seed_name;
   ExperimentOutput out(options, config.name);
   if (absl::Status s = out.Prepare(); !s.ok()) return s;
 
@@ -28,7 +32,19 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
       if (options.lambda0 > 0) request.lambda.lambda0 = (options.lambda0);
       request.method = (config.variants[v].method);
       request.variance_gradient = (config.variants[v].variance_gradient);
-      ExperimentJob job{v, 0, run, RunSeed(options.seed, config.name, 0, run, 0), {}};
+      if (!config.variants[v].sampling.empty()) request.sampling = config.variants[v].sampling;
+      if (!config.variants[v].fitness_shaping.empty()) {
+        request.fitness_shaping = config.variants[v].fitness_shaping;
+      }
+      if (!config.variants[v].step.empty()) request.step.kind = config.variants[v].step;
+      if (const double scale = config.variants[v].lambda_scale; scale != 1.0) {
+        const LambdaSchedule defaults;
+        request.lambda.lambda0 = scale * request.lambda.lambda0.value_or(defaults.lambda0);
+        request.lambda.min = scale * request.lambda.min.value_or(defaults.min);
+        request.lambda.max = scale * request.lambda.max.value_or(defaults.max);
+      }
+      ExperimentJob job{v, 0, run, RunSeed(options.seed, seed_name, config.seed_stream, run, 0),
+                        {}};
       request.seed = (job.seed);
       absl::StatusOr<JobSpec> spec = ToSpec(request, config.name);
       if (!spec.ok()) return spec.status();
@@ -123,7 +139,10 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
     const Variant& variant = config.variants[v];
     absl::StrAppend(&script, ", \\\n     '", config.name, "-curves.dat' index ", v, " using ",
                     x_column, ":3 with lines title '", variant.label, "' lw 2 lc rgb '",
-                    ColourOf(variant), "'", variant.variance_gradient == "exact" ? " dt 2" : "");
+                    ColourOf(variant), "'",
+                    variant.dash > 0                       ? absl::StrCat(" dt ", variant.dash)
+                    : variant.variance_gradient == "exact" ? std::string(" dt 2")
+                                                           : std::string());
   }
   script += "\n";
   if (absl::Status s = out.Plot(script, {png}); !s.ok()) return s;
@@ -134,7 +153,8 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
   ExperimentReport report;
   report.name = config.name;
   report.title = config.title;
-  std::string md = "| method | final test return (mean ± s.e.) | runs |\n|---|---|---|\n";
+  std::string md = config.table_note.empty() ? "" : config.table_note + "\n\n";
+  absl::StrAppend(&md, "| method | final test return (mean ± s.e.) | runs |\n|---|---|---|\n");
   for (size_t v = 0; v < config.variants.size(); ++v) {
     absl::StrAppend(&md, "| ", config.variants[v].label, " | ",
                     FormatMeanSe(Summarize(final_return[v])), " | ", runs, " |\n");
@@ -144,10 +164,13 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
     report.claims.push_back(Claim(absl::StrCat(better, " outperforms ", worse),
                                   final_return[index.at(better)], final_return[index.at(worse)]));
   }
-  if (index.count(kRPgpeExact.label) && index.count(kRPgpe.label)) {
+  for (const auto& [a, b] : config.comparisons) {
+    report.claims.push_back(HeadToHead(a, final_return[index.at(a)], b, final_return[index.at(b)]));
+  }
+  if (config.exact_vs_paper && index.count(kRPgpeExact.label) && index.count(kRPgpe.label)) {
     report.claims.push_back(ExactVsPaper("R-PGPE", F(kRPgpeExact), F(kRPgpe)));
   }
-  if (index.count(kRPgpeObExact.label) && index.count(kRPgpeOb.label)) {
+  if (config.exact_vs_paper && index.count(kRPgpeObExact.label) && index.count(kRPgpeOb.label)) {
     report.claims.push_back(ExactVsPaper("R-PGPE_OB", F(kRPgpeObExact), F(kRPgpeOb)));
   }
   DecideClaims(&report.claims);

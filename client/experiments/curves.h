@@ -21,10 +21,25 @@ struct CurvesConfig {
   std::vector<Variant> variants;
   JobRequest base;  // everything but method, variance_gradient and seed
   int default_runs = 20;
+  int runs = 0;  // > 0: exactly this many runs, whatever options.runs says
   std::string paper_claims_note;
   // Paper claims as (better, worse) variant labels; every pair must be in
   // `variants`.
   std::vector<std::pair<std::string, std::string>> claims;
+  // Head-to-head claims as (a, b) variant labels: "a vs b", either may win
+  // (HeadToHead). Tested in the same Holm family as `claims`.
+  std::vector<std::pair<std::string, std::string>> comparisons;
+  // Adds the exact-vs-paper grad V comparisons when both forms are run.
+  bool exact_vs_paper = true;
+  // The seed stream: run r's seed is RunSeed(seed, name, seed_stream, r, 0).
+  // A pilot uses another stream than the reported runs, so their seeds are
+  // disjoint.
+  int seed_stream = 0;
+  // The seed's experiment name ("" = name): a pilot written to another
+  // directory can keep the seeds of its experiment's stream.
+  std::string seed_name;
+  // A sentence under the figure's title (e.g. the configuration).
+  std::string table_note;
   // Runs after the curves with every job and outcome; appends to the
   // markdown (e.g. the brush experiment's renderings).
   std::function<absl::Status(const std::vector<ExperimentJob>&, const std::vector<JobOutcome>&,
@@ -37,6 +52,7 @@ struct CurvesConfig {
 std::vector<std::pair<std::string, std::string>> PaperLearningCurveClaims();
 
 // Final test return per variant and run, the curve data and the figure.
+// config.runs overrides options.runs when > 0.
 absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner& runner,
                                            const ExperimentOptions& options, std::ostream& log);
 

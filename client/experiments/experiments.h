@@ -28,6 +28,10 @@ absl::StatusOr<ExperimentReport> RunMountainCarCurves(JobRunner& runner,
 absl::StatusOr<ExperimentReport> RunBrushCurves(JobRunner& runner, const ExperimentOptions& options,
                                                 std::ostream& log);
 
+// The field's PGPE against the paper's (head_to_head.cc).
+absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const ExperimentOptions& options,
+                                               std::ostream& log);
+
 }  // namespace rpgpe
 
 #endif  // RPGPE_CLIENT_EXPERIMENTS_EXPERIMENTS_H_

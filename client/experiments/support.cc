@@ -73,6 +73,7 @@ const std::vector<Variant>& VariantsWithExact() {
 }
 
 std::string ColourOf(const Variant& v) {
+  if (!v.colour.empty()) return v.colour;
   if (v.method == "pgpe") return "#2ca02c";
   if (v.method == "pgpe-ob") return "#1f77b4";
   if (v.method == "r-pgpe") return "#000000";
@@ -223,9 +224,11 @@ std::string ClaimsTable(const std::vector<ClaimResult>& claims) {
   auto pv = [](double x) {
     return std::isnan(x) ? std::string("n/a") : absl::StrFormat("%.3g", x);
   };
-  std::string md =
-      "| claim of the paper | n | mean difference | 95% CI | p | p (Holm) | verdict |\n"
-      "|---|---|---|---|---|---|---|\n";
+  const bool head_to_head = !claims.empty() && claims[0].kind == ClaimKind::kHeadToHead;
+  std::string md = absl::StrCat(
+      "| ", head_to_head ? "comparison" : "claim of the paper",
+      " | n | mean difference | 95% CI | p | p (Holm) | verdict |\n"
+      "|---|---|---|---|---|---|---|\n");
   for (const ClaimResult& c : claims) {
     absl::StrAppend(&md, "| ", c.claim, " | ", c.n, " | ", num(c.mean), " | [", num(c.ci_low), ", ",
                     num(c.ci_high), "] | ", pv(c.p), " | ", pv(c.p_holm), " | ", c.verdict, " |\n");

@@ -31,6 +31,19 @@ struct Variant {
   std::string label;              // as in the paper: "PGPE", "R-PGPE_OB", ...
   std::string method;             // job spec name
   std::string variance_gradient;  // "paper" or "exact"
+  // Overrides of the experiment's base request ("" = the base's): sampling
+  // ("iid", "symmetric"), fitness_shaping ("none", "centered-ranks") and the
+  // step kind (its parameters stay the base's).
+  std::string sampling = "";
+  std::string fitness_shaping = "";
+  std::string step = "";
+  // > 0 and != 1: multiplies the base's lambda0, lambda min and lambda max
+  // (a sensitivity check of the regularization weight).
+  double lambda_scale = 1.0;
+  // Drawing: "" = the method's colour (ColourOf); gnuplot dash type (0 =
+  // solid, or dashed for the exact-grad-V variants).
+  std::string colour = "";
+  int dash = 0;
 };
 
 inline const Variant kPgpe{"PGPE", "pgpe", "paper"};
@@ -46,6 +59,7 @@ const std::vector<Variant>& VariantsWithExact();
 
 // The paper's colours: PGPE green, PGPE_OB blue, R-PGPE black, R-PGPE_OB
 // red (the exact-grad-V variants are drawn dashed in their method's colour).
+// A variant with its own colour keeps it.
 std::string ColourOf(const Variant& v);
 
 // ------------------------------------------------------------ jobs
