@@ -102,6 +102,7 @@ rpgpe_test(limits_test SOURCES limits_test.cc LIBS rpgpe_coordinator_lib rpgpe_d
 
 # --- experiments (client/experiment.h): statistics, and the pipeline end to end ---
 rpgpe_e2e_test(experiment_test SOURCES experiment_test.cc LIBS rpgpe_cli_lib TIMEOUT 600)
+add_dependencies(experiment_test cartpole)
 
 # --- brush environment and stroke rendering ---
 rpgpe_test(brush_render_test SOURCES brush_render_test.cc LIBS rpgpe_brush_render PNG::PNG)

@@ -11,6 +11,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <set>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -109,6 +110,21 @@ TEST(DecideClaims, HolmAdjustsTheClaimsOfOneExperimentTogether) {
   EXPECT_EQ(three[2].verdict, "exact form is worse");
   EXPECT_DOUBLE_EQ(three[1].p_holm, three[1].p);  // last step: multiplied by 1
   EXPECT_EQ(three[1].verdict, "reproduced");
+}
+
+TEST(DecideClaims, HeadToHeadNamesTheWinnerEitherWay) {
+  std::vector<ClaimResult> claims = {
+      HeadToHead("field", {10, 10.1, 9.9, 10.05, 9.95}, "paper", kZeros5),
+      HeadToHead("field", kZeros5, "paper", {10, 10.1, 9.9, 10.05, 9.95}),
+      HeadToHead("A", kAlmost, "B", kZeros5),  // p = 0.040 alone; third of 4 in Holm: x 2
+      HeadToHead("C", {1, -1, 1, -1, 0.5}, "D", kZeros5)};  // mean 0.1, p ~ 0.8
+  DecideClaims(&claims);
+  EXPECT_EQ(claims[0].claim, "field vs paper");
+  EXPECT_EQ(claims[0].verdict, "field is better");
+  EXPECT_EQ(claims[1].verdict, "paper is better");
+  EXPECT_DOUBLE_EQ(claims[2].p_holm, 2 * claims[2].p);
+  EXPECT_EQ(claims[2].verdict, "no detectable difference");
+  EXPECT_EQ(claims[3].verdict, "no detectable difference");
 }
 
 using ::rpgpe::testing::ReadFile;
@@ -235,6 +251,113 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
     EXPECT_FALSE(std::filesystem::exists(dir + "/local/" + e.name + "/" + e.name + ".png"));
     EXPECT_TRUE(std::filesystem::exists(dir + "/local/" + e.name + "/" + e.name + ".gp"));
   }
+}
+
+std::string CartpolePlugin() {
+  const char* build = std::getenv("RPGPE_BUILD_DIR");
+  return std::string(build != nullptr ? build : ".") + "/plugins/cartpole.so";
+}
+
+// The head-to-head through a coordinator whose workers load the cartpole
+// plugin, then in-process: the same pilot and reported data byte for byte;
+// the pilot's seeds are not the reported runs'; every comparison has a
+// verdict of the head-to-head kind.
+TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
+  const std::string dir = MakeTempDir("rpgpe-h2h");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1, {"--plugin", CartpolePlugin()});
+  cluster.StartWorker(1, {"--plugin", CartpolePlugin()});
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  const std::vector<std::string> common = {"--envs",       "lq,cartpole", "--pilot-runs", "5",
+                                           "--max-runs",   "20",          "--plugin",
+                                           CartpolePlugin()};
+  std::vector<std::string> remote_args = {BinDir() + "/rpgpe", "experiment", "head-to-head",
+                                          "--out", dir + "/remote", "--coordinator",
+                                          cluster.address()};
+  remote_args.insert(remote_args.end(), common.begin(), common.end());
+  const CommandResult remote = RunCommand(remote_args);
+  ASSERT_EQ(remote.exit_code, 0) << remote.err;
+
+  constexpr int kVariants = 10, kComparisons = 10;
+  const std::string summary = ReadFile(dir + "/remote/summary.md");
+  // The verdict table: one row per comparison, a cell per environment.
+  EXPECT_THAT(summary, HasSubstr("| comparison | lq | cartpole |"));
+  EXPECT_THAT(summary, HasSubstr("| R-PGPE_OB vs PGPE_OB | "));
+  EXPECT_THAT(summary, HasSubstr("| field with the R-PGPE_OB estimator vs field with the "
+                                 "PGPE_OB estimator | "));
+  // The pilot chose the runs: 20 (the floor, and --max-runs).
+  EXPECT_THAT(summary, HasSubstr("Reported runs: **20**"));
+  struct Env {
+    std::string name;
+    int iterations;
+  };
+  for (const Env& env : {Env{"lq", 50}, Env{"cartpole", 20}}) {
+    SCOPED_TRACE(env.name);
+    const std::string base = dir + "/remote/head-to-head/" + env.name;
+    const std::vector<std::string> reported = Lines(ReadFile(base + "/" + env.name + ".csv"));
+    const std::vector<std::string> pilot =
+        Lines(ReadFile(base + "-pilot/" + env.name + "-pilot.csv"));
+    ASSERT_FALSE(reported.empty());
+    ASSERT_FALSE(pilot.empty());
+    EXPECT_EQ(reported.size() - 1, static_cast<size_t>(kVariants * 20 * (env.iterations + 1)));
+    EXPECT_EQ(pilot.size() - 1, static_cast<size_t>(kVariants * 5 * (env.iterations + 1)));
+    // Column 7 is the seed: the pilot's set and the reported set are disjoint.
+    // (Column 2, the quoted variant label, may hold a comma.)
+    auto seeds = [](const std::vector<std::string>& lines) {
+      std::set<std::string> out;
+      for (size_t i = 1; i < lines.size(); ++i) {
+        const std::string& line = lines[i];
+        const size_t close = line.find("\",", line.find(",\"") + 2);
+        std::stringstream row(line.substr(close + 2));  // from column 3
+        std::string cell;
+        for (int c = 3; c <= 7; ++c) std::getline(row, cell, ',');
+        out.insert(cell);
+      }
+      return out;
+    };
+    const std::set<std::string> a = seeds(reported), b = seeds(pilot);
+    EXPECT_EQ(a.size(), 20u);
+    EXPECT_EQ(b.size(), 5u);
+    for (const std::string& seed : b) EXPECT_EQ(a.count(seed), 0u) << seed;
+    EXPECT_THAT(ReadFile(base + "/" + env.name + ".png"), StartsWith("\x89PNG\r\n\x1a\n"));
+  }
+  int verdicts = 0;
+  for (const std::string& line : Lines(remote.out)) {
+    if (line.rfind("head-to-head: ", 0) != 0) continue;
+    ++verdicts;
+    EXPECT_TRUE(line.find(" is better (") != std::string::npos ||
+                line.find(": no detectable difference (") != std::string::npos)
+        << line;
+  }
+  EXPECT_EQ(verdicts, 2 * kComparisons);
+
+  std::vector<std::string> local_args = {BinDir() + "/rpgpe", "experiment", "head-to-head",
+                                         "--out", dir + "/local", "--local", "--no-plot"};
+  local_args.insert(local_args.end(), common.begin(), common.end());
+  const CommandResult local = RunCommand(local_args);
+  ASSERT_EQ(local.exit_code, 0) << local.err;
+  for (const std::string name : {"lq", "lq-pilot", "cartpole", "cartpole-pilot"}) {
+    const std::string file = "/head-to-head/" + name + "/" + name + ".csv";
+    EXPECT_EQ(ReadFile(dir + "/local" + file), ReadFile(dir + "/remote" + file)) << name;
+  }
+}
+
+TEST(HeadToHead, AnEnvironmentThatIsNotLoadedOrUnknownIsAUsageError) {
+  const std::string dir = MakeTempDir("rpgpe-h2h-bad");
+  const CommandResult no_plugin =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head", "--local", "--envs",
+                  "cartpole", "--out", dir});
+  EXPECT_EQ(no_plugin.exit_code, 2) << no_plugin.err;
+  EXPECT_THAT(no_plugin.err, HasSubstr("--envs: environment 'cartpole' is not available"));
+  EXPECT_THAT(no_plugin.err, HasSubstr("--plugin"));
+  const CommandResult unknown =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head", "--local", "--envs",
+                  "lq,pong", "--out", dir});
+  EXPECT_EQ(unknown.exit_code, 2) << unknown.err;
+  EXPECT_THAT(unknown.err,
+              HasSubstr("--envs: unknown environment 'pong'; accepted: lq, mountain-car, brush, "
+                        "cartpole"));
 }
 
 TEST(ExperimentCommand, FiveRunsGiveHolmVerdictsAndTheXAxisChoosesTheCurvesColumn) {
