@@ -24,11 +24,26 @@ int64_t ChunkMessageBytes(const JobSpec& spec, int64_t dim) {
   return 2 * 9 * dim + 9 * centres + kProblemBytes;
 }
 
+// d-sized vectors of the step rule's state, held in the trainer and once
+// more in its checkpoint: Adam's m and v (2d each), ClipUp's velocity (d).
+int64_t StepStateVectors(const StepRule& step) {
+  switch (step.kind) {
+    case StepKind::kAdam:
+      return 2 * (2 + 2);
+    case StepKind::kClipUp:
+      return 2 * 1;
+    case StepKind::kNormalized:
+    case StepKind::kConstant:
+      return 0;
+  }
+  return 0;
+}
+
 int64_t EstimateJobMemory(const JobSpec& spec, int64_t dim) {
   const int64_t n = spec.samples;
   const int64_t chunks = (dim + kEstimatorChunk - 1) / kEstimatorChunk;
   const int64_t groups = std::min<int64_t>(chunks, kEstimatorGroups);
-  return 8 * n * groups + 8 * kVectorsPerJob * dim +
+  return 8 * n * groups + 8 * (kVectorsPerJob + StepStateVectors(spec.step)) * dim +
          std::min<int64_t>(n, kAttemptsInFlight) * ChunkMessageBytes(spec, dim) + 64 * n +
          kFixedBytes;
 }

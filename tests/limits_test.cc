@@ -65,6 +65,18 @@ TEST(JobLimits, TheEstimateHasNoNByDMatrix) {
   EXPECT_EQ(twice - bytes, 8 * 1000 * groups + 64 * 1000);
 }
 
+TEST(JobLimits, TheStepRulesStateIsCounted) {
+  JobSpec spec = SyntheticJob(10, {1000});
+  const int64_t d = Dim(spec);
+  const int64_t normalized = EstimateJobMemory(spec, d);
+  spec.step.kind = StepKind::kClipUp;  // the velocity (d), in the trainer and its checkpoint
+  EXPECT_EQ(EstimateJobMemory(spec, d) - normalized, 8 * 2 * d);
+  spec.step.kind = StepKind::kAdam;  // m and v (2d each), twice
+  EXPECT_EQ(EstimateJobMemory(spec, d) - normalized, 8 * 8 * d);
+  spec.step.kind = StepKind::kConstant;
+  EXPECT_EQ(EstimateJobMemory(spec, d), normalized);
+}
+
 TEST(JobLimits, AChunkMessageCarriesEtaAndTau) {
   const JobSpec spec = SyntheticJob(10, {1000});
   const int64_t d = Dim(spec);
