@@ -96,8 +96,8 @@ struct ClaimResult {
   double se = 0.0;      // its standard error (NaN when n < 2)
   double ci_low = 0.0;  // 95% confidence interval of the mean (NaN when n < 2)
   double ci_high = 0.0;
-  double p = 1.0;       // two-sided paired t-test p-value (NaN when n < 2)
-  double p_holm = 1.0;  // Holm-adjusted within the experiment (NaN when n < 5)
+  double p = 1.0;                // two-sided paired t-test p-value (NaN when n < 2)
+  double p_holm = 1.0;           // Holm-adjusted within the experiment (NaN when n < 5)
   std::string a_label, b_label;  // kHeadToHead: the two configurations
   std::string verdict;           // set by DecideClaims
   // "mean +0.185, 95% CI [-0.85, +1.22], p = 0.41, Holm p = 1, n = 2"

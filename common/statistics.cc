@@ -199,7 +199,8 @@ int PairedRunsNeeded(double mean, double sd, double alpha, double power, int max
   const double ratio = sd / std::fabs(mean);
   for (int n = 2; n <= max_runs; ++n) {
     const double df = n - 1;
-    const double q = (StudentTQuantile(1.0 - 0.5 * alpha, df) + StudentTQuantile(power, df)) * ratio;
+    const double q =
+        (StudentTQuantile(1.0 - 0.5 * alpha, df) + StudentTQuantile(power, df)) * ratio;
     if (n >= q * q) return n;
   }
   return max_runs + 1;

@@ -269,12 +269,12 @@ TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
   cluster.StartWorker(1, {"--plugin", CartpolePlugin()});
   cluster.StartWorker(1, {"--plugin", CartpolePlugin()});
   ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
-  const std::vector<std::string> common = {"--envs",       "lq,cartpole", "--pilot-runs", "5",
-                                           "--max-runs",   "20",          "--plugin",
-                                           CartpolePlugin()};
-  std::vector<std::string> remote_args = {BinDir() + "/rpgpe", "experiment", "head-to-head",
-                                          "--out", dir + "/remote", "--coordinator",
-                                          cluster.address()};
+  const std::vector<std::string> common = {"--envs",   "lq,cartpole",   "--pilot-runs",
+                                           "5",        "--max-runs",    "20",
+                                           "--plugin", CartpolePlugin()};
+  std::vector<std::string> remote_args = {
+      BinDir() + "/rpgpe", "experiment",    "head-to-head",   "--out",
+      dir + "/remote",     "--coordinator", cluster.address()};
   remote_args.insert(remote_args.end(), common.begin(), common.end());
   const CommandResult remote = RunCommand(remote_args);
   ASSERT_EQ(remote.exit_code, 0) << remote.err;
@@ -332,8 +332,8 @@ TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
   }
   EXPECT_EQ(verdicts, 2 * kComparisons);
 
-  std::vector<std::string> local_args = {BinDir() + "/rpgpe", "experiment", "head-to-head",
-                                         "--out", dir + "/local", "--local", "--no-plot"};
+  std::vector<std::string> local_args = {BinDir() + "/rpgpe", "experiment", "head-to-head", "--out",
+                                         dir + "/local",      "--local",    "--no-plot"};
   local_args.insert(local_args.end(), common.begin(), common.end());
   const CommandResult local = RunCommand(local_args);
   ASSERT_EQ(local.exit_code, 0) << local.err;
@@ -345,15 +345,13 @@ TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
 
 TEST(HeadToHead, AnEnvironmentThatIsNotLoadedOrUnknownIsAUsageError) {
   const std::string dir = MakeTempDir("rpgpe-h2h-bad");
-  const CommandResult no_plugin =
-      RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head", "--local", "--envs",
-                  "cartpole", "--out", dir});
+  const CommandResult no_plugin = RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head",
+                                              "--local", "--envs", "cartpole", "--out", dir});
   EXPECT_EQ(no_plugin.exit_code, 2) << no_plugin.err;
   EXPECT_THAT(no_plugin.err, HasSubstr("--envs: environment 'cartpole' is not available"));
   EXPECT_THAT(no_plugin.err, HasSubstr("--plugin"));
-  const CommandResult unknown =
-      RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head", "--local", "--envs",
-                  "lq,pong", "--out", dir});
+  const CommandResult unknown = RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head",
+                                            "--local", "--envs", "lq,pong", "--out", dir});
   EXPECT_EQ(unknown.exit_code, 2) << unknown.err;
   EXPECT_THAT(unknown.err,
               HasSubstr("--envs: unknown environment 'pong'; accepted: lq, mountain-car, brush, "

@@ -299,8 +299,7 @@ TEST(PairedRunsNeeded, IsTheSmallestRunCountThatSatisfiesTheCondition) {
       const int n = PairedRunsNeeded(effect, 1.0, alpha, 0.8, 100000);
       ASSERT_GE(n, 2);
       auto lhs = [&](int k) {
-        const double q =
-            StudentTQuantile(1 - alpha / 2, k - 1) + StudentTQuantile(0.8, k - 1);
+        const double q = StudentTQuantile(1 - alpha / 2, k - 1) + StudentTQuantile(0.8, k - 1);
         return q * q / (effect * effect);
       };
       EXPECT_GE(n, lhs(n)) << effect << " " << alpha;

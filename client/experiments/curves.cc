@@ -18,7 +18,7 @@ std::vector<std::pair<std::string, std::string>> PaperLearningCurveClaims() {
 
 absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner& runner,
                                            const ExperimentOptions& options, std::ostream& log) {
-  const int runs = config.runs > 0      ? config.runs
+  const int runs = config.runs > 0    ? config.runs
                    : options.runs > 0 ? options.runs
                                       : config.default_runs;
   const std::string& seed_name = config.seed_name.empty() ? config.name : config.seed_name;
@@ -43,8 +43,8 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
         request.lambda.min = scale * request.lambda.min.value_or(defaults.min);
         request.lambda.max = scale * request.lambda.max.value_or(defaults.max);
       }
-      ExperimentJob job{v, 0, run, RunSeed(options.seed, seed_name, config.seed_stream, run, 0),
-                        {}};
+      ExperimentJob job{
+          v, 0, run, RunSeed(options.seed, seed_name, config.seed_stream, run, 0), {}};
       request.seed = (job.seed);
       absl::StatusOr<JobSpec> spec = ToSpec(request, config.name);
       if (!spec.ok()) return spec.status();

@@ -33,46 +33,78 @@ namespace {
 
 // The field's configuration and its ablations. ClipUp's parameters come
 // from the environment's base request (HeadToHeadEnv).
-const Variant kField{"field (SyS+ClipUp+ranks)", "sys-pgpe", "paper", "symmetric",
-                     "centered-ranks", "clipup", 1.0, "#9467bd", 0};
-const Variant kFieldNoRanks{"field without ranks", "sys-pgpe", "paper", "symmetric",
-                            "none", "clipup", 1.0, "#ff7f0e", 0};
-const Variant kFieldNoClipUp{"field with the normalized step", "sys-pgpe", "paper", "symmetric",
-                             "centered-ranks", "normalized", 1.0, "#8c564b", 0};
-const Variant kFieldPgpeOb{"field with the PGPE_OB estimator", "pgpe-ob", "paper", "symmetric",
-                           "centered-ranks", "clipup", 1.0, "#17becf", 0};
-const Variant kFieldRPgpeOb{"field with the R-PGPE_OB estimator", "r-pgpe-ob", "paper",
-                            "symmetric", "centered-ranks", "clipup", 1.0, "#e377c2", 0};
+const Variant kField{"field (SyS+ClipUp+ranks)",
+                     "sys-pgpe",
+                     "paper",
+                     "symmetric",
+                     "centered-ranks",
+                     "clipup",
+                     1.0,
+                     "#9467bd",
+                     0};
+const Variant kFieldNoRanks{
+    "field without ranks", "sys-pgpe", "paper", "symmetric", "none", "clipup", 1.0, "#ff7f0e", 0};
+const Variant kFieldNoClipUp{"field with the normalized step",
+                             "sys-pgpe",
+                             "paper",
+                             "symmetric",
+                             "centered-ranks",
+                             "normalized",
+                             1.0,
+                             "#8c564b",
+                             0};
+const Variant kFieldPgpeOb{"field with the PGPE_OB estimator",
+                           "pgpe-ob",
+                           "paper",
+                           "symmetric",
+                           "centered-ranks",
+                           "clipup",
+                           1.0,
+                           "#17becf",
+                           0};
+const Variant kFieldRPgpeOb{"field with the R-PGPE_OB estimator",
+                            "r-pgpe-ob",
+                            "paper",
+                            "symmetric",
+                            "centered-ranks",
+                            "clipup",
+                            1.0,
+                            "#e377c2",
+                            0};
 // Centered ranks bring returns to [-0.5, 0.5], and V grows with the square
 // of the returns' scale while grad J grows with it linearly, so the paper's
 // lambda range ([1e-8, 1e-2] times the returns' scale, in effect) weighs the
 // regularizer much less on ranks than on raw returns. This variant scales
 // lambda0 and the schedule's bounds by 100 (a sensitivity check).
 constexpr double kRankLambdaScale = 100.0;
-const Variant kFieldRPgpeObStrong{"field with the R-PGPE_OB estimator, lambda x100", "r-pgpe-ob",
-                                  "paper",          "symmetric",
-                                  "centered-ranks", "clipup",
-                                  kRankLambdaScale, "#e377c2",
+const Variant kFieldRPgpeObStrong{"field with the R-PGPE_OB estimator, lambda x100",
+                                  "r-pgpe-ob",
+                                  "paper",
+                                  "symmetric",
+                                  "centered-ranks",
+                                  "clipup",
+                                  kRankLambdaScale,
+                                  "#e377c2",
                                   2};
 
 std::vector<Variant> HeadToHeadVariants() {
-  return {kPgpe,          kPgpeOb,        kRPgpeOb,     kRPgpeObExact, kField,
-          kFieldNoRanks,  kFieldNoClipUp, kFieldPgpeOb, kFieldRPgpeOb, kFieldRPgpeObStrong};
+  return {kPgpe,         kPgpeOb,        kRPgpeOb,     kRPgpeObExact, kField,
+          kFieldNoRanks, kFieldNoClipUp, kFieldPgpeOb, kFieldRPgpeOb, kFieldRPgpeObStrong};
 }
 
 // (a, b): "a vs b", a positive difference means a ends higher.
 std::vector<std::pair<std::string, std::string>> HeadToHeadComparisons() {
   return {
-      {kRPgpeOb.label, kPgpeOb.label},        // the paper's regularizer, the paper's step
-      {kField.label, kRPgpeOb.label},         // the field against the paper's best
-      {kField.label, kPgpe.label},            // ... and against plain PGPE
-      {kField.label, kFieldNoRanks.label},    // what centered ranks add
-      {kField.label, kFieldNoClipUp.label},   // what ClipUp adds
-      {kField.label, kFieldPgpeOb.label},     // SyS against PGPE_OB's estimator
-      {kFieldRPgpeOb.label, kFieldPgpeOb.label},  // the regularizer on top of the field
-      {kFieldRPgpeOb.label, kField.label},        // ... against the field itself
+      {kRPgpeOb.label, kPgpeOb.label},                  // the paper's regularizer, the paper's step
+      {kField.label, kRPgpeOb.label},                   // the field against the paper's best
+      {kField.label, kPgpe.label},                      // ... and against plain PGPE
+      {kField.label, kFieldNoRanks.label},              // what centered ranks add
+      {kField.label, kFieldNoClipUp.label},             // what ClipUp adds
+      {kField.label, kFieldPgpeOb.label},               // SyS against PGPE_OB's estimator
+      {kFieldRPgpeOb.label, kFieldPgpeOb.label},        // the regularizer on top of the field
+      {kFieldRPgpeOb.label, kField.label},              // ... against the field itself
       {kFieldRPgpeObStrong.label, kFieldPgpeOb.label},  // ... with a 100 x larger lambda
-      {kRPgpeObExact.label, kRPgpeOb.label},      // exact grad V vs the paper's form
+      {kRPgpeObExact.label, kRPgpeOb.label},            // exact grad V vs the paper's form
   };
 }
 
@@ -205,8 +237,8 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
       auto it = std::find_if(envs.begin(), envs.end(),
                              [&](const HeadToHeadEnv& e) { return e.env == name; });
       if (it == envs.end()) {
-        return absl::InvalidArgumentError(absl::StrCat("--envs: unknown environment '", name,
-                                                       "'; accepted: ", absl::StrJoin(known, ", ")));
+        return absl::InvalidArgumentError(absl::StrCat(
+            "--envs: unknown environment '", name, "'; accepted: ", absl::StrJoin(known, ", ")));
       }
       chosen.push_back(*it);
     }
@@ -246,7 +278,8 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
       ") and i.i.d. samples; the field's configuration (SyS-PGPE, symmetric sampling, ClipUp, "
       "centered ranks); and the field's configuration without ranks, with the paper's step "
       "instead of ClipUp, and with PGPE_OB's or R-PGPE_OB's estimator instead of SyS-PGPE's "
-      "(on the same symmetric samples, ranks and ClipUp), the last also with lambda0 and the lambda "
+      "(on the same symmetric samples, ranks and ClipUp), the last also with lambda0 and the "
+      "lambda "
       "bounds times 100. ClipUp: learning rate ",
       kPaperStepLength / 2, ", maximum speed ", kPaperStepLength,
       ", momentum 0.9; tau learning rate 0.1, at most 20% change per step. All variants of a run "
@@ -275,14 +308,13 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
                       "|---|---|---|---|\n");
       for (const ClaimResult& c : p->claims) {
         const double sd = c.se * std::sqrt(static_cast<double>(c.n));
-        const int needed = PairedRunsNeeded(c.mean, std::isnan(sd) ? 0.0 : sd, alpha, kPower,
-                                            options.max_runs);
+        const int needed =
+            PairedRunsNeeded(c.mean, std::isnan(sd) ? 0.0 : sd, alpha, kPower, options.max_runs);
         const bool identical = c.mean == 0.0 && sd == 0.0;
-        std::string needed_text =
-            identical ? "none: identical in every pilot run"
-            : needed < 0 ? "n/a"
-            : needed > options.max_runs ? absl::StrCat("> ", options.max_runs)
-                                        : absl::StrCat(needed);
+        std::string needed_text = identical                   ? "none: identical in every pilot run"
+                                  : needed < 0                ? "n/a"
+                                  : needed > options.max_runs ? absl::StrCat("> ", options.max_runs)
+                                                              : absl::StrCat(needed);
         if (needed > options.max_runs && !identical) beyond.push_back(c.claim);
         if (needed > 0 && needed <= options.max_runs) needed_max = std::max(needed_max, needed);
         absl::StrAppend(&pilot_md, "| ", c.claim, " | ", Num4(c.mean), " | ",
@@ -291,10 +323,10 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
       }
       if (runs <= 0) runs = needed_max;
       absl::StrAppend(&pilot_md, "\nReported runs: **", runs, "**",
-                      options.runs > 0 ? " (--runs)"
-                                       : absl::StrCat(" (the largest need within --max-runs ",
-                                                      options.max_runs, ", at least ",
-                                                      kMinReportedRuns, ")"),
+                      options.runs > 0
+                          ? " (--runs)"
+                          : absl::StrCat(" (the largest need within --max-runs ", options.max_runs,
+                                         ", at least ", kMinReportedRuns, ")"),
                       ".");
       if (!beyond.empty()) {
         absl::StrAppend(&pilot_md, " Beyond --max-runs at the pilot's difference: ",
@@ -311,9 +343,9 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
     absl::StatusOr<ExperimentReport> r = RunCurves(config, runner, sub, log);
     if (!r.ok()) return r.status();
     for (const std::string& f : r->files) report.files.push_back("head-to-head/" + f);
-    absl::StrAppend(&md, "### ", e.title, "\n\n", pilot_md,
-                    absl::StrReplaceAll(r->markdown, {{"@DIR@", absl::StrCat("@DIR@", e.env, "/")}}),
-                    "\n");
+    absl::StrAppend(
+        &md, "### ", e.title, "\n\n", pilot_md,
+        absl::StrReplaceAll(r->markdown, {{"@DIR@", absl::StrCat("@DIR@", e.env, "/")}}), "\n");
     verdicts.push_back(r->claims);
     for (ClaimResult c : r->claims) {
       c.claim = absl::StrCat(e.env, ": ", c.claim);

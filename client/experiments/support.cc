@@ -225,10 +225,9 @@ std::string ClaimsTable(const std::vector<ClaimResult>& claims) {
     return std::isnan(x) ? std::string("n/a") : absl::StrFormat("%.3g", x);
   };
   const bool head_to_head = !claims.empty() && claims[0].kind == ClaimKind::kHeadToHead;
-  std::string md = absl::StrCat(
-      "| ", head_to_head ? "comparison" : "claim of the paper",
-      " | n | mean difference | 95% CI | p | p (Holm) | verdict |\n"
-      "|---|---|---|---|---|---|---|\n");
+  std::string md = absl::StrCat("| ", head_to_head ? "comparison" : "claim of the paper",
+                                " | n | mean difference | 95% CI | p | p (Holm) | verdict |\n"
+                                "|---|---|---|---|---|---|---|\n");
   for (const ClaimResult& c : claims) {
     absl::StrAppend(&md, "| ", c.claim, " | ", c.n, " | ", num(c.mean), " | [", num(c.ci_low), ", ",
                     num(c.ci_high), "] | ", pv(c.p), " | ", pv(c.p_holm), " | ", c.verdict, " |\n");
