@@ -28,6 +28,7 @@ using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::RunCommand;
 using ::testing::HasSubstr;
+using ::testing::Not;
 using ::testing::StartsWith;
 
 TEST(Summarize, MeanAndStandardErrorOfTheMean) {
@@ -258,10 +259,11 @@ std::string CartpolePlugin() {
   return std::string(build != nullptr ? build : ".") + "/plugins/cartpole.so";
 }
 
-// The head-to-head through a coordinator whose workers load the cartpole
-// plugin, then in-process: the same pilot and reported data byte for byte;
-// the pilot's seeds are not the reported runs'; every comparison has a
-// verdict of the head-to-head kind.
+// The head-to-head on the cartpole plugin through a coordinator whose
+// workers load it, then in-process: the same pilot and reported data byte
+// for byte; the pilot's seeds are not the reported runs'; every comparison
+// has a verdict of the head-to-head kind. (One environment keeps the test
+// short; the others run the same code.)
 TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
   const std::string dir = MakeTempDir("rpgpe-h2h");
   Cluster cluster(dir);
@@ -269,9 +271,8 @@ TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
   cluster.StartWorker(1, {"--plugin", CartpolePlugin()});
   cluster.StartWorker(1, {"--plugin", CartpolePlugin()});
   ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
-  const std::vector<std::string> common = {"--envs",   "lq,cartpole",   "--pilot-runs",
-                                           "5",        "--max-runs",    "20",
-                                           "--plugin", CartpolePlugin()};
+  const std::vector<std::string> common = {"--envs", "cartpole", "--pilot-runs",  "5", "--max-runs",
+                                           "20",     "--plugin", CartpolePlugin()};
   std::vector<std::string> remote_args = {
       BinDir() + "/rpgpe", "experiment",    "head-to-head",   "--out",
       dir + "/remote",     "--coordinator", cluster.address()};
@@ -282,46 +283,40 @@ TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
   constexpr int kVariants = 10, kComparisons = 10;
   const std::string summary = ReadFile(dir + "/remote/summary.md");
   // The verdict table: one row per comparison, a cell per environment.
-  EXPECT_THAT(summary, HasSubstr("| comparison | lq | cartpole |"));
+  EXPECT_THAT(summary, HasSubstr("| comparison | cartpole |"));
   EXPECT_THAT(summary, HasSubstr("| R-PGPE_OB vs PGPE_OB | "));
   EXPECT_THAT(summary, HasSubstr("| field with the R-PGPE_OB estimator vs field with the "
                                  "PGPE_OB estimator | "));
   // The pilot chose the runs: 20 (the floor, and --max-runs).
   EXPECT_THAT(summary, HasSubstr("Reported runs: **20**"));
-  struct Env {
-    std::string name;
-    int iterations;
+  constexpr int kIterations = 20;  // cartpole's in the head-to-head
+  const std::string env = "cartpole";
+  const std::string base = dir + "/remote/head-to-head/" + env;
+  const std::vector<std::string> reported = Lines(ReadFile(base + "/" + env + ".csv"));
+  const std::vector<std::string> pilot = Lines(ReadFile(base + "-pilot/" + env + "-pilot.csv"));
+  ASSERT_FALSE(reported.empty());
+  ASSERT_FALSE(pilot.empty());
+  EXPECT_EQ(reported.size() - 1, static_cast<size_t>(kVariants * 20 * (kIterations + 1)));
+  EXPECT_EQ(pilot.size() - 1, static_cast<size_t>(kVariants * 5 * (kIterations + 1)));
+  // Column 7 is the seed: the pilot's set and the reported set are disjoint.
+  // (Column 2, the quoted variant label, may hold a comma.)
+  auto seeds = [](const std::vector<std::string>& lines) {
+    std::set<std::string> out;
+    for (size_t i = 1; i < lines.size(); ++i) {
+      const std::string& line = lines[i];
+      const size_t close = line.find("\",", line.find(",\"") + 2);
+      std::stringstream row(line.substr(close + 2));  // from column 3
+      std::string cell;
+      for (int c = 3; c <= 7; ++c) std::getline(row, cell, ',');
+      out.insert(cell);
+    }
+    return out;
   };
-  for (const Env& env : {Env{"lq", 50}, Env{"cartpole", 20}}) {
-    SCOPED_TRACE(env.name);
-    const std::string base = dir + "/remote/head-to-head/" + env.name;
-    const std::vector<std::string> reported = Lines(ReadFile(base + "/" + env.name + ".csv"));
-    const std::vector<std::string> pilot =
-        Lines(ReadFile(base + "-pilot/" + env.name + "-pilot.csv"));
-    ASSERT_FALSE(reported.empty());
-    ASSERT_FALSE(pilot.empty());
-    EXPECT_EQ(reported.size() - 1, static_cast<size_t>(kVariants * 20 * (env.iterations + 1)));
-    EXPECT_EQ(pilot.size() - 1, static_cast<size_t>(kVariants * 5 * (env.iterations + 1)));
-    // Column 7 is the seed: the pilot's set and the reported set are disjoint.
-    // (Column 2, the quoted variant label, may hold a comma.)
-    auto seeds = [](const std::vector<std::string>& lines) {
-      std::set<std::string> out;
-      for (size_t i = 1; i < lines.size(); ++i) {
-        const std::string& line = lines[i];
-        const size_t close = line.find("\",", line.find(",\"") + 2);
-        std::stringstream row(line.substr(close + 2));  // from column 3
-        std::string cell;
-        for (int c = 3; c <= 7; ++c) std::getline(row, cell, ',');
-        out.insert(cell);
-      }
-      return out;
-    };
-    const std::set<std::string> a = seeds(reported), b = seeds(pilot);
-    EXPECT_EQ(a.size(), 20u);
-    EXPECT_EQ(b.size(), 5u);
-    for (const std::string& seed : b) EXPECT_EQ(a.count(seed), 0u) << seed;
-    EXPECT_THAT(ReadFile(base + "/" + env.name + ".png"), StartsWith("\x89PNG\r\n\x1a\n"));
-  }
+  const std::set<std::string> a = seeds(reported), b = seeds(pilot);
+  EXPECT_EQ(a.size(), 20u);
+  EXPECT_EQ(b.size(), 5u);
+  for (const std::string& seed : b) EXPECT_EQ(a.count(seed), 0u) << seed;
+  EXPECT_THAT(ReadFile(base + "/" + env + ".png"), StartsWith("\x89PNG\r\n\x1a\n"));
   int verdicts = 0;
   for (const std::string& line : Lines(remote.out)) {
     if (line.rfind("head-to-head: ", 0) != 0) continue;
@@ -330,17 +325,36 @@ TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
                 line.find(": no detectable difference (") != std::string::npos)
         << line;
   }
-  EXPECT_EQ(verdicts, 2 * kComparisons);
+  EXPECT_EQ(verdicts, kComparisons);
 
   std::vector<std::string> local_args = {BinDir() + "/rpgpe", "experiment", "head-to-head", "--out",
                                          dir + "/local",      "--local",    "--no-plot"};
   local_args.insert(local_args.end(), common.begin(), common.end());
   const CommandResult local = RunCommand(local_args);
   ASSERT_EQ(local.exit_code, 0) << local.err;
-  for (const std::string name : {"lq", "lq-pilot", "cartpole", "cartpole-pilot"}) {
+  for (const std::string name : {"cartpole", "cartpole-pilot"}) {
     const std::string file = "/head-to-head/" + name + "/" + name + ".csv";
     EXPECT_EQ(ReadFile(dir + "/local" + file), ReadFile(dir + "/remote" + file)) << name;
   }
+}
+
+TEST(HeadToHead, RunsOverrideThePilotsChoiceAndNoPilotMeansNoPilotJobs) {
+  const std::string dir = MakeTempDir("rpgpe-h2h-runs");
+  const CommandResult with_pilot =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head", "--local", "--no-plot",
+                  "--envs", "lq", "--runs", "5", "--pilot-runs", "5", "--out", dir + "/a"});
+  ASSERT_EQ(with_pilot.exit_code, 0) << with_pilot.err;
+  EXPECT_THAT(ReadFile(dir + "/a/summary.md"), HasSubstr("Reported runs: **5** (--runs)"));
+  EXPECT_EQ(Lines(ReadFile(dir + "/a/head-to-head/lq/lq.csv")).size() - 1, 10u * 5 * 51);
+  const CommandResult no_pilot =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head", "--local", "--no-plot",
+                  "--envs", "lq", "--runs", "5", "--pilot-runs", "0", "--out", dir + "/b"});
+  ASSERT_EQ(no_pilot.exit_code, 0) << no_pilot.err;
+  EXPECT_FALSE(std::filesystem::exists(dir + "/b/head-to-head/lq-pilot"));
+  EXPECT_THAT(ReadFile(dir + "/b/summary.md"), Not(HasSubstr("Pilot (")));
+  // The reported runs do not depend on whether a pilot ran.
+  EXPECT_EQ(ReadFile(dir + "/a/head-to-head/lq/lq.csv"),
+            ReadFile(dir + "/b/head-to-head/lq/lq.csv"));
 }
 
 TEST(HeadToHead, AnEnvironmentThatIsNotLoadedOrUnknownIsAUsageError) {
@@ -353,6 +367,11 @@ TEST(HeadToHead, AnEnvironmentThatIsNotLoadedOrUnknownIsAUsageError) {
   const CommandResult unknown = RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head",
                                             "--local", "--envs", "lq,pong", "--out", dir});
   EXPECT_EQ(unknown.exit_code, 2) << unknown.err;
+  const CommandResult one_pilot_run =
+      RunCommand({BinDir() + "/rpgpe", "experiment", "head-to-head", "--local", "--envs", "lq",
+                  "--pilot-runs", "1", "--out", dir});
+  EXPECT_EQ(one_pilot_run.exit_code, 2) << one_pilot_run.err;
+  EXPECT_THAT(one_pilot_run.err, HasSubstr("--pilot-runs: 0 (no pilot) or at least 2"));
   EXPECT_THAT(unknown.err,
               HasSubstr("--envs: unknown environment 'pong'; accepted: lq, mountain-car, brush, "
                         "cartpole"));

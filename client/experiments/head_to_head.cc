@@ -261,6 +261,10 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
                                                    kMinReportedRuns, ", got ", options.max_runs));
   }
 
+  if (options.pilot_runs == 1) {
+    return absl::InvalidArgumentError(
+        "--pilot-runs: 0 (no pilot) or at least 2 (a spread needs two runs), got 1");
+  }
   ExperimentOptions sub = options;
   sub.out_dir = options.out_dir + "/head-to-head";
   const std::vector<std::pair<std::string, std::string>> comparisons = HeadToHeadComparisons();
@@ -308,8 +312,9 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
                       "|---|---|---|---|\n");
       for (const ClaimResult& c : p->claims) {
         const double sd = c.se * std::sqrt(static_cast<double>(c.n));
+        // sd is NaN below 2 pilot runs (rejected above).
         const int needed =
-            PairedRunsNeeded(c.mean, std::isnan(sd) ? 0.0 : sd, alpha, kPower, options.max_runs);
+            std::isnan(sd) ? -1 : PairedRunsNeeded(c.mean, sd, alpha, kPower, options.max_runs);
         const bool identical = c.mean == 0.0 && sd == 0.0;
         std::string needed_text = identical                   ? "none: identical in every pilot run"
                                   : needed < 0                ? "n/a"
