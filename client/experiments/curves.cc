@@ -123,11 +123,15 @@ absl::StatusOr<ExperimentReport> RunCurves(const CurvesConfig& config, JobRunner
           ? absl::StrCat("training episodes (N = ", samples, " per iteration)")
           : "wall-clock seconds of the job (mean over runs; not reproducible)";
   const std::string png = config.name + ".png";
+  // The paper's experiments (up to 6 variants) keep their figure; more
+  // variants get a wider figure with the key in two columns.
+  const bool many = config.variants.size() > 6;
   std::string script = absl::StrCat(
-      "set terminal pngcairo size 900,600 noenhanced font 'Sans,11'\nset output '", png, "'\n",
-      "set title '", config.title, " (mean of ", runs, " runs, shaded: mean ± 1 standard error)'\n",
-      "set xlabel '", x_label, "'\nset ylabel 'test return'\nset key below horizontal\nset grid\n",
-      "set style fill transparent solid 0.18 noborder\n");
+      "set terminal pngcairo size ", many ? "1000,650" : "900,600",
+      " noenhanced font 'Sans,11'\nset output '", png, "'\n", "set title '", config.title,
+      " (mean of ", runs, " runs, shaded: mean ± 1 standard error)'\n", "set xlabel '", x_label,
+      "'\nset ylabel 'test return'\nset key below horizontal", many ? " maxcols 2" : "",
+      "\nset grid\n", "set style fill transparent solid 0.18 noborder\n");
   script += "plot ";
   for (size_t v = 0; v < config.variants.size(); ++v) {
     const Variant& variant = config.variants[v];
