@@ -1,9 +1,9 @@
-set terminal pngcairo size 900,600 noenhanced font 'Sans,11'
+set terminal pngcairo size 1000,650 noenhanced font 'Sans,11'
 set output 'mountain-car-pilot.png'
 set title 'head-to-head: mountain car (pilot) (mean of 30 runs, shaded: mean ± 1 standard error)'
 set xlabel 'iteration'
 set ylabel 'test return'
-set key below horizontal
+set key below horizontal maxcols 2
 set grid
 set style fill transparent solid 0.18 noborder
 plot 'mountain-car-pilot-curves.dat' index 0 using 1:($3-$4):($3+$4) with filledcurves lc rgb '#2ca02c' notitle, \
