@@ -137,9 +137,15 @@ def test_cartpole_port_and_the_cpp_plugin_are_one_build(cluster: Cluster) -> Non
     offers = [e for e in client.envs() if e.environment.name == "cartpole"]
     assert len(offers) == 1, offers  # one build: same version and fingerprint
     assert sorted(offers[0].worker_names) == ["plugin", "py"]
-    job_id = run_to_end(client, **CARTPOLE_KWARGS)
-    assert_history_is_local(cluster, job_id, ["--plugin", plugin] + CARTPOLE_FLAGS)
-    done = chunks_by_name(client)
+    # Which worker takes which chunk is a race: a job of 20 chunks can go to one worker alone
+    # (it did once under ASan, where the C++ worker is slow). The same job again, until both
+    # have served; every run must give the local history.
+    for _ in range(5):
+        job_id = run_to_end(client, **CARTPOLE_KWARGS)
+        assert_history_is_local(cluster, job_id, ["--plugin", plugin] + CARTPOLE_FLAGS)
+        done = chunks_by_name(client)
+        if done["plugin"] > 0 and done["py"] > 0:
+            break
     assert done["plugin"] > 0 and done["py"] > 0, done
 
 
