@@ -26,6 +26,7 @@ using ::rpgpe::testing::BinDir;
 using ::rpgpe::testing::Cluster;
 using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::PluginPath;
 using ::rpgpe::testing::RunCommand;
 using ::testing::HasSubstr;
 using ::testing::Not;
@@ -254,11 +255,6 @@ TEST(ExperimentPipeline, AllThroughTheCoordinatorWithTwoWorkersThenLocalGivesThe
   }
 }
 
-std::string CartpolePlugin() {
-  const char* build = std::getenv("RPGPE_BUILD_DIR");
-  return std::string(build != nullptr ? build : ".") + "/plugins/cartpole.so";
-}
-
 // The head-to-head on the cartpole plugin through a coordinator whose
 // workers load it, then in-process: the same pilot and reported data byte
 // for byte; the pilot's seeds are not the reported runs'; every comparison
@@ -268,11 +264,12 @@ TEST(HeadToHead, ThroughTheCoordinatorWithAPluginThenLocalGivesTheSameData) {
   const std::string dir = MakeTempDir("rpgpe-h2h");
   Cluster cluster(dir);
   ASSERT_FALSE(cluster.StartCoordinator().empty());
-  cluster.StartWorker(1, {"--plugin", CartpolePlugin()});
-  cluster.StartWorker(1, {"--plugin", CartpolePlugin()});
+  cluster.StartWorker(1, {"--plugin", PluginPath("cartpole")});
+  cluster.StartWorker(1, {"--plugin", PluginPath("cartpole")});
   ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
-  const std::vector<std::string> common = {"--envs", "cartpole", "--pilot-runs",  "5", "--max-runs",
-                                           "20",     "--plugin", CartpolePlugin()};
+  const std::vector<std::string> common = {
+      "--envs",     "cartpole", "--pilot-runs", "5",
+      "--max-runs", "20",       "--plugin",     PluginPath("cartpole")};
   std::vector<std::string> remote_args = {
       BinDir() + "/rpgpe", "experiment",    "head-to-head",   "--out",
       dir + "/remote",     "--coordinator", cluster.address()};

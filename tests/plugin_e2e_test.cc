@@ -33,16 +33,12 @@ using ::rpgpe::testing::ExpectHistoryEqualsTrace;
 using ::rpgpe::testing::History;
 using ::rpgpe::testing::IsFinal;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::PluginPath;
 using ::rpgpe::testing::Submit;
 using ::rpgpe::testing::WaitForState;
 using ::testing::HasSubstr;
 
 constexpr int kJobTimeoutMs = 240'000;
-
-std::string PluginPath(const std::string& name) {
-  const char* build = std::getenv("RPGPE_BUILD_DIR");
-  return std::string(build != nullptr ? build : ".") + "/plugins/" + name + ".so";
-}
 
 // `rpgpe local --plugin ... JOB_FLAGS --trace`: the reference history.
 std::vector<nlohmann::json> LocalPluginTrace(const std::vector<std::string>& job_flags,

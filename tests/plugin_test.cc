@@ -37,14 +37,9 @@ using ::rpgpe::testing::ChildProcess;
 using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::FakeHub;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::PluginPath;
 using ::rpgpe::testing::RunCommand;
 using ::testing::HasSubstr;
-
-// ${RPGPE_BUILD_DIR}/plugins/NAME.so
-std::string PluginPath(const std::string& name) {
-  const char* build = std::getenv("RPGPE_BUILD_DIR");
-  return std::string(build != nullptr ? build : ".") + "/plugins/" + name + ".so";
-}
 
 // The plugins loaded once into the process-wide registry (it may not be
 // changed while shared; a second load of one name is AlreadyExists).

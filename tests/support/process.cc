@@ -25,6 +25,11 @@ std::string BinDir() {
   return std::string(build != nullptr ? build : ".") + "/bin";
 }
 
+std::string PluginPath(const std::string& name) {
+  const char* build = std::getenv("RPGPE_BUILD_DIR");
+  return std::string(build != nullptr ? build : ".") + "/plugins/" + name + ".so";
+}
+
 std::string MakeTempDir(const std::string& prefix) {
   const char* base = std::getenv("TEST_TMPDIR");
   std::string tmpl = std::string(base != nullptr ? base : "/tmp") + "/" + prefix + "-XXXXXX";

@@ -13,6 +13,8 @@ namespace rpgpe::testing {
 
 // Directory of the built binaries ($RPGPE_BUILD_DIR/bin).
 std::string BinDir();
+// An environment plugin the build made: $RPGPE_BUILD_DIR/plugins/NAME.so.
+std::string PluginPath(const std::string& name);
 // A fresh empty directory under the test's temp dir.
 std::string MakeTempDir(const std::string& prefix);
 
