@@ -97,21 +97,31 @@ absl::Status RenderBrushExamples(const std::vector<ExperimentJob>& jobs,
   return absl::OkStatus();
 }
 
+}  // namespace
+
+JobRequest BrushCurvesRequest() {
+  JobRequest r;
+  r.env.name = "brush";
+  r.samples = 60;
+  r.horizon = 30;
+  r.discount = 0.99;
+  r.iterations = 50;
+  r.lambda.lambda0 = 1e-6;
+  r.eta_init = "zero";
+  r.initial_tau = 1.0;
+  r.test_episodes = 60;
+  r.test_interval = 1;
+  return r;
+}
+
+namespace {
+
 CurvesConfig BrushCurves() {
   CurvesConfig c;
   c.name = "brush";
   c.title = "Fig. 7: sumi-e brush strokes (our reconstruction)";
   c.variants = {kPgpeOb, kRPgpeOb, kRPgpeObExact};
-  c.base.env.name = ("brush");
-  c.base.samples = (60);
-  c.base.horizon = (30);
-  c.base.discount = (0.99);
-  c.base.iterations = (50);
-  c.base.lambda.lambda0 = (1e-6);
-  c.base.eta_init = ("zero");
-  c.base.initial_tau = (1.0);
-  c.base.test_episodes = (60);
-  c.base.test_interval = (1);
+  c.base = BrushCurvesRequest();
   c.claims = {{kRPgpeOb.label, kPgpeOb.label}};
   c.paper_claims_note =
       "Paper (Fig. 7): R-PGPE_OB outperforms PGPE_OB and its updates are more reliable. The "

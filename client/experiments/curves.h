@@ -47,6 +47,13 @@ struct CurvesConfig {
       extra;
 };
 
+// The job configurations of Figs. 4, 5 and 7 (everything but method,
+// variance gradient and seed): what `experiment lq`, `mountain-car` and
+// `brush` run, and what head-to-head starts from.
+JobRequest LqCurvesRequest();           // learning_curves.cc
+JobRequest MountainCarCurvesRequest();  // learning_curves.cc
+JobRequest BrushCurvesRequest();        // brush.cc
+
 // The claims of Figs. 4 and 5: R-PGPE > PGPE, R-PGPE_OB > PGPE_OB,
 // PGPE_OB > PGPE, R-PGPE_OB > PGPE, R-PGPE_OB > R-PGPE.
 std::vector<std::pair<std::string, std::string>> PaperLearningCurveClaims();

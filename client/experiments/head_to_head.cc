@@ -136,12 +136,7 @@ std::vector<HeadToHeadEnv> Environments() {
   std::vector<HeadToHeadEnv> envs;
   {  // Fig. 4's configuration.
     HeadToHeadEnv e{"lq", "illustrative task (lq)", {}, ""};
-    e.base.env.name = "lq";
-    e.base.samples = 2;
-    e.base.iterations = 50;
-    e.base.lambda.lambda0 = 1e-5;
-    e.base.test_episodes = 100;
-    e.base.test_interval = 1;
+    e.base = LqCurvesRequest();
     e.note =
         "Fig. 4's configuration: N = 2, 50 iterations, lambda0 = 1e-5, eta_0 ~ N(0, 1), tau_0 = "
         "1, 100 test episodes. With N = 2 the symmetric variants draw one antithetic pair, so "
@@ -151,15 +146,7 @@ std::vector<HeadToHeadEnv> Environments() {
   }
   {  // Fig. 5's configuration.
     HeadToHeadEnv e{"mountain-car", "mountain car", {}, ""};
-    e.base.env.name = "mountain-car";
-    e.base.samples = 10;
-    e.base.horizon = 40;
-    e.base.iterations = 50;
-    e.base.lambda.lambda0 = 1e-6;
-    e.base.eta_init = "normal";
-    e.base.initial_tau = 1.0;
-    e.base.test_episodes = 100;
-    e.base.test_interval = 1;
+    e.base = MountainCarCurvesRequest();
     e.note =
         "Fig. 5's configuration: N = 10 (5 pairs for the symmetric variants), horizon 40, 50 "
         "iterations, lambda0 = 1e-6, eta_0 ~ N(0, 1), tau_0 = 1, 100 test episodes.";
@@ -167,16 +154,8 @@ std::vector<HeadToHeadEnv> Environments() {
   }
   {  // Fig. 7's configuration, the test return every 5th iteration.
     HeadToHeadEnv e{"brush", "sumi-e brush strokes (our reconstruction)", {}, ""};
-    e.base.env.name = "brush";
-    e.base.samples = 60;
-    e.base.horizon = 30;
-    e.base.discount = 0.99;
-    e.base.iterations = 50;
-    e.base.lambda.lambda0 = 1e-6;
-    e.base.eta_init = "zero";
-    e.base.initial_tau = 1.0;
-    e.base.test_episodes = 60;
-    e.base.test_interval = 5;
+    e.base = BrushCurvesRequest();
+    e.base.test_interval = 5;  // the figure's test return every 5th iteration, not every one
     e.note =
         "Fig. 7's configuration: N = 60 (30 pairs), horizon 30, discount 0.99, 50 iterations, "
         "lambda0 = 1e-6, eta_0 = 0, tau_0 = 1, 60 test episodes on the test strokes, measured "

@@ -3,6 +3,32 @@
 #include "client/experiments/experiments.h"
 
 namespace rpgpe {
+
+JobRequest LqCurvesRequest() {
+  JobRequest r;
+  r.env.name = "lq";
+  r.samples = 2;
+  r.iterations = 50;
+  r.lambda.lambda0 = 1e-5;
+  r.test_episodes = 100;
+  r.test_interval = 1;
+  return r;
+}
+
+JobRequest MountainCarCurvesRequest() {
+  JobRequest r;
+  r.env.name = "mountain-car";
+  r.samples = 10;
+  r.horizon = 40;
+  r.iterations = 50;
+  r.lambda.lambda0 = 1e-6;
+  r.eta_init = "normal";
+  r.initial_tau = 1.0;
+  r.test_episodes = 100;
+  r.test_interval = 1;
+  return r;
+}
+
 namespace {
 
 CurvesConfig LqCurves() {
@@ -10,12 +36,7 @@ CurvesConfig LqCurves() {
   c.name = "lq";
   c.title = "Fig. 4: illustrative task";
   c.variants = VariantsWithExact();
-  c.base.env.name = ("lq");
-  c.base.samples = (2);
-  c.base.iterations = (50);
-  c.base.lambda.lambda0 = (1e-5);
-  c.base.test_episodes = (100);
-  c.base.test_interval = (1);
+  c.base = LqCurvesRequest();
   c.claims = PaperLearningCurveClaims();
   c.paper_claims_note =
       "Paper (Fig. 4): R-PGPE outperforms PGPE, R-PGPE_OB outperforms PGPE_OB, PGPE_OB "
@@ -29,15 +50,7 @@ CurvesConfig MountainCarCurves() {
   c.name = "mountain-car";
   c.title = "Fig. 5: mountain car";
   c.variants = VariantsWithExact();
-  c.base.env.name = ("mountain-car");
-  c.base.samples = (10);
-  c.base.horizon = (40);
-  c.base.iterations = (50);
-  c.base.lambda.lambda0 = (1e-6);
-  c.base.eta_init = ("normal");
-  c.base.initial_tau = (1.0);
-  c.base.test_episodes = (100);
-  c.base.test_interval = (1);
+  c.base = MountainCarCurvesRequest();
   c.claims = PaperLearningCurveClaims();
   c.paper_claims_note =
       "Paper (Fig. 5): the regularized methods consistently outperform their counterparts and "
