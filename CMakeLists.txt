@@ -24,6 +24,8 @@ option(RPGPE_WERROR "Treat warnings in our own code as errors" OFF)
 # OFF: only the product (the three binaries and the plugin header); no GoogleTest needed.
 # deploy/Dockerfile builds this way.
 option(RPGPE_BUILD_TESTS "Build the tests and benchmarks (needs GoogleTest)" ON)
+# The Google Benchmark binaries of bench/ (with RPGPE_BUILD_TESTS; the load test is a test).
+option(RPGPE_BUILD_BENCHMARKS "Build bench/'s benchmarks (needs Google Benchmark)" ON)
 
 add_compile_options(-Wall -Wextra)
 if(RPGPE_WERROR)
@@ -60,6 +62,10 @@ find_path(CLI11_INCLUDE_DIR CLI/CLI.hpp REQUIRED)
 
 enable_testing()
 
+# Unity batches for the libraries, the tests' debug information and precompiled headers
+# (cmake/build_speed.cmake).
+include(cmake/build_speed.cmake)
+
 add_subdirectory(common)
 add_subdirectory(proto)
 add_subdirectory(net)
@@ -75,7 +81,7 @@ add_subdirectory(client/python)  # the Python SDK: venv, package, pytest suite
 if(RPGPE_BUILD_TESTS)
   add_subdirectory(tests)
 endif()
-if(RPGPE_BUILD_TESTS AND benchmark_FOUND AND EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/bench/CMakeLists.txt)
+if(RPGPE_BUILD_TESTS)
   add_subdirectory(bench)
 endif()
 

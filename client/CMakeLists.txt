@@ -49,6 +49,7 @@ target_link_libraries(rpgpe_cli_lib PUBLIC
   rpgpe_brush_render
   nlohmann_json::nlohmann_json
   absl::status absl::statusor absl::strings absl::str_format)
+rpgpe_unity(rpgpe_cli_lib)
 
 add_executable(rpgpe main.cc)
 target_link_libraries(rpgpe PRIVATE rpgpe_cli_lib)

@@ -57,3 +57,16 @@ set_source_files_properties(random.cc PROPERTIES COMPILE_OPTIONS "-O3;-ffp-contr
 set_source_files_properties(random_simd.cc PROPERTIES COMPILE_OPTIONS
                             "-O3;-ffp-contract=off;-fno-math-errno")
 set_source_files_properties(portable_math.cc PROPERTIES COMPILE_OPTIONS "-ffp-contract=off")
+# The rest compiles in unity batches (cmake/build_speed.cmake). The files above, whose bits the
+# histories depend on most directly, stay translation units of their own, compiled exactly as
+# they always were (CMake leaves files with their own options out of batches anyway).
+rpgpe_unity(rpgpe_common)
+set_source_files_properties(search_distribution.cc estimator.cc random.cc random_simd.cc
+                            portable_math.cc PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
+if(RPGPE_SANITIZE)
+  # tests/run.sh compiles the sanitizer pass at -O0 (the sanitizers check more, not less,
+  # without optimization, and it compiles in about half the time); the numerical core at -O1,
+  # since the end-to-end tests spend their time in its loops (Eigen at -O0 runs about ten
+  # times slower than at -O1).
+  target_compile_options(rpgpe_common PRIVATE -O1)
+endif()

@@ -141,7 +141,7 @@ else
   mirror=${RPGPE_DEBIAN_MIRROR:-$(sed -n 's|^URIs: *\(\S*/debian\)/*$|\1|p' \
     /etc/apt/sources.list.d/debian.sources 2>/dev/null | head -1)}
   mirror=${mirror:-http://deb.debian.org/debian}
-  debootstrap --variant=minbase bookworm "$work/rootfs" "$mirror" >"$work/debootstrap.log" 2>&1 ||
+  nice -n 19 debootstrap --variant=minbase bookworm "$work/rootfs" "$mirror" >"$work/debootstrap.log" 2>&1 ||
     { tail -20 "$work/debootstrap.log"; fail "debootstrap from $mirror failed"; }
   # Like the official image: bookworm, bookworm-updates and bookworm-security (the host's
   # sources when it is a Debian 12 machine with deb822 sources).
@@ -160,7 +160,11 @@ fi
 # --- 2. the image ---
 step "deploy/publish-image.sh localhost/rpgpe (podman build -f deploy/Dockerfile, version $version)"
 s=$(date +%s)
-RPGPE_ENGINE=podman deploy/publish-image.sh localhost/rpgpe -- --network host >"$work/build.log" 2>&1 ||
+# At nice 19: under ctest the image compiles beside other tests, which keep the CPU they need
+# (their waits are timed). --jobs 2: the runtime stage (its apt-get) runs while the build stage
+# compiles.
+nice -n 19 env RPGPE_ENGINE=podman deploy/publish-image.sh localhost/rpgpe -- --network host \
+  --jobs 2 >"$work/build.log" 2>&1 ||
   { tail -40 "$work/build.log"; fail "deploy/publish-image.sh (podman build) failed"; }
 build_seconds=$(($(date +%s) - s))
 size_bytes=$(podman image inspect --format '{{.Size}}' "$image")

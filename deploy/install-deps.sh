@@ -22,8 +22,12 @@ case "${1:-}" in
       python3-venv python3-setuptools python3-wheel python3-grpcio python3-protobuf
       python3-numpy python3-pytest python3-matplotlib python3-jsonschema clang
       # deploy/container-test.sh (images built and run with podman) and
-      # deploy/slurm/slurm-test.sh (a one-node SLURM cluster).
-      podman podman-compose runc netavark aardvark-dns catatonit debootstrap slurm-wlm munge
+      # deploy/slurm/slurm-test.sh (a one-node SLURM cluster). netavark sets up container
+      # networks through the iptables command, which no package depends on (podman only
+      # suggests it): without it every container on a network fails to start ("netavark: No
+      # such file or directory (os error 2)"). tests/check-tools.sh checks it.
+      podman podman-compose runc netavark aardvark-dns iptables catatonit debootstrap slurm-wlm
+      munge
     )
     ;;
   *)

@@ -27,3 +27,5 @@ add_library(rpgpe_daemon daemon.cc machine.cc signals.cc)
 target_include_directories(rpgpe_daemon PUBLIC ${PROJECT_SOURCE_DIR} ${CLI11_INCLUDE_DIR})
 target_link_libraries(rpgpe_daemon PUBLIC rpgpe_transport_flags rpgpe_common rpgpe_metrics_http
                       spdlog::spdlog absl::synchronization ${GRPCPP_REFLECTION})
+rpgpe_unity(rpgpe_transport)
+rpgpe_unity(rpgpe_daemon)

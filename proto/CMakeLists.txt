@@ -28,3 +28,4 @@ target_link_libraries(rpgpe_proto PUBLIC protobuf::libprotobuf PkgConfig::GRPCPP
 
 add_library(rpgpe_convert convert.cc grpc_status.cc)
 target_link_libraries(rpgpe_convert PUBLIC rpgpe_proto rpgpe_common)
+rpgpe_unity(rpgpe_convert)

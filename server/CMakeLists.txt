@@ -31,3 +31,5 @@ target_link_libraries(rpgpe_coordinator_lib PUBLIC rpgpe_convert rpgpe_job_store
 add_executable(rpgpe-coordinator main.cc coordinator_flags.cc)
 target_link_libraries(rpgpe-coordinator PRIVATE rpgpe_coordinator_lib rpgpe_daemon)
 set_target_properties(rpgpe-coordinator PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
+rpgpe_unity(rpgpe_coordinator_lib)
+rpgpe_unity(rpgpe-coordinator)

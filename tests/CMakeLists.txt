@@ -6,12 +6,15 @@ function(rpgpe_test name)
   cmake_parse_arguments(ARG "" "TIMEOUT" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
   target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock GTest::gtest_main)
+  rpgpe_test_build(${name})
   add_test(NAME ${name} COMMAND ${name})
   if(NOT ARG_TIMEOUT)
     set(ARG_TIMEOUT 300)
   endif()
+  # A GTEST_SKIP marks the entry skipped (not passed), which tests/run.sh refuses as root.
   set_tests_properties(${name} PROPERTIES TIMEOUT ${ARG_TIMEOUT}
-                       ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
+                       ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}"
+                       SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
   if(ARG_LABELS)
     set_tests_properties(${name} PROPERTIES LABELS "${ARG_LABELS}")
   endif()
@@ -31,11 +34,13 @@ rpgpe_test(statistics_test SOURCES statistics_test.cc LIBS rpgpe_common)
 add_library(rpgpe_test_support support/history.cc support/process.cc support/rpc.cc support/session.cc)
 target_include_directories(rpgpe_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_test_support PUBLIC rpgpe_proto nlohmann_json::nlohmann_json GTest::gtest)
+rpgpe_test_build(rpgpe_test_support)
 
 # A worker that misbehaves on purpose (support/faulty_worker.cc), for the
 # reliability and chaos tests; built beside the real binaries.
 add_executable(rpgpe-faulty-worker support/faulty_worker.cc)
 target_link_libraries(rpgpe-faulty-worker PRIVATE rpgpe_test_support rpgpe_worker_lib)
+rpgpe_test_build(rpgpe-faulty-worker)
 target_include_directories(rpgpe-faulty-worker PRIVATE ${CLI11_INCLUDE_DIR})
 set_target_properties(rpgpe-faulty-worker PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
 
@@ -43,6 +48,7 @@ set_target_properties(rpgpe-faulty-worker PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${
 # (tests/python/test_numerics.py); built beside the real binaries.
 add_executable(rpgpe-dump-numerics support/dump_numerics.cc)
 target_link_libraries(rpgpe-dump-numerics PRIVATE rpgpe_common nlohmann_json::nlohmann_json)
+rpgpe_test_build(rpgpe-dump-numerics)
 target_include_directories(rpgpe-dump-numerics PRIVATE ${PROJECT_SOURCE_DIR})
 set_target_properties(rpgpe-dump-numerics PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
 
@@ -142,12 +148,13 @@ if(NOT RPGPE_SANITIZE)
 endif()
 # The image built and run for real under podman (deploy/container-test.sh; skipped, exit 77,
 # where podman or root is missing). Regular build only: it builds its own binaries inside the
-# image, and the host CLI it drives is this build's. RUN_SERIAL: it compiles the image, which
-# would slow the tests beside it past their waits.
+# image, and the host CLI it drives is this build's. It compiles the image at nice 19, so the
+# tests beside it keep the CPU they need; it starts first (COST) so that its waits on Debian's
+# archive overlap the rest of the suite.
 if(NOT RPGPE_SANITIZE)
   add_test(NAME container_test
            COMMAND ${PROJECT_SOURCE_DIR}/deploy/container-test.sh ${PROJECT_BINARY_DIR})
-  set_tests_properties(container_test PROPERTIES TIMEOUT 2700 SKIP_RETURN_CODE 77 RUN_SERIAL TRUE
+  set_tests_properties(container_test PROPERTIES TIMEOUT 2700 SKIP_RETURN_CODE 77 COST 1000
                        LABELS deploy)
 endif()
 
@@ -158,7 +165,9 @@ if(NOT RPGPE_SANITIZE)
   add_test(NAME thread_safety_check
            COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/thread_safety_check.py
                    --build ${PROJECT_BINARY_DIR} --source ${PROJECT_SOURCE_DIR})
-  set_tests_properties(thread_safety_check PROPERTIES TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS lint)
+  # Compiles every production file with clang on every core: two of ctest's slots.
+  set_tests_properties(thread_safety_check PROPERTIES TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS lint
+                       PROCESSORS 2 COST 120)
 endif()
 
 # --- environment plugins (common/include/rpgpe/env_plugin.h): loading, the cart-pole example,
@@ -182,3 +191,14 @@ add_test(NAME plugin_standalone_build_test
          COMMAND sh ${PROJECT_SOURCE_DIR}/tests/plugin_standalone_build_test.sh
                  ${PROJECT_SOURCE_DIR} ${PROJECT_BINARY_DIR})
 set_tests_properties(plugin_standalone_build_test PROPERTIES TIMEOUT 120)
+
+# --- scheduling (tests/run.sh runs ctest -j 2 x cores): the longest entries start first (COST,
+# in seconds as measured in docs/testing.md; later runs use ctest's own measurements), so that
+# the end of the pass is not one long test alone. ---
+set_tests_properties(reliability_keepalive_test PROPERTIES COST 65)
+set_tests_properties(reliability_test PROPERTIES COST 30)
+set_tests_properties(netns_test PROPERTIES COST 20)
+set_tests_properties(experiment_test distributed_test fuzz_test PROPERTIES COST 15)
+if(NOT RPGPE_SANITIZE)
+  set_tests_properties(slurm_test PROPERTIES COST 30)
+endif()

@@ -875,6 +875,38 @@ class Binaries(unittest.TestCase):
                              f"{inv.where}: the path the Dockerfile and README install to")
 
 
+def install_deps_packages():
+    """The Debian packages deploy/install-deps.sh installs without --build-only."""
+    text = read("deploy", "install-deps.sh")
+    packages = set()
+    for block in re.findall(r"(?:packages=\(|packages\+=\()(.*?)\n\s*\)", text, re.S):
+        for line in block.splitlines():
+            packages.update(line.split("#", 1)[0].split())
+    return packages
+
+
+class InstallDeps(unittest.TestCase):
+    """What tests/check-tools.sh requires, deploy/install-deps.sh installs."""
+
+    # Installed on every Debian 12 machine, or pulled in by a package the script names.
+    PROVIDED = {"util-linux": "essential", "gcc": "a dependency of g++",
+                "python3": "a dependency of python3-venv"}
+
+    def test_every_checked_tool_is_installed_by_install_deps(self):
+        listed = subprocess.run(["bash", path("tests", "check-tools.sh"), "--list"],
+                                capture_output=True, text=True, check=True).stdout
+        needed = {line.split()[1] for line in listed.splitlines() if line.strip()}
+        self.assertIn("iptables", needed, "netavark needs the iptables command")
+        installed = install_deps_packages()
+        self.assertIn("libgrpc++-dev", installed, "install-deps.sh's package list was parsed")
+        for package in sorted(needed):
+            if package in self.PROVIDED:
+                continue
+            self.assertIn(package, installed,
+                          f"tests/check-tools.sh needs {package}; deploy/install-deps.sh "
+                          "does not install it")
+
+
 class Ports(unittest.TestCase):
     """50051 (coordinator), 8081 (health) agree everywhere; workers listen on nothing else."""
 

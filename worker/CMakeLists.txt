@@ -7,3 +7,5 @@ target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert rpgpe_transport rpgp
 add_executable(rpgpe-worker main.cc worker_flags.cc)
 target_link_libraries(rpgpe-worker PRIVATE rpgpe_worker_lib rpgpe_daemon)
 set_target_properties(rpgpe-worker PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
+rpgpe_unity(rpgpe_worker_lib)
+rpgpe_unity(rpgpe-worker)

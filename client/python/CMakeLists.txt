@@ -69,5 +69,7 @@ add_test(NAME python_sdk_test
          COMMAND ${RPGPE_SDK_VENV}/bin/python -m pytest ${PROJECT_SOURCE_DIR}/tests/python -q
                  -p no:cacheprovider
          WORKING_DIRECTORY ${PROJECT_BINARY_DIR})
+# It runs coordinators, workers and rollout pools of its own: two of ctest's slots; long, so
+# it starts early (tests/CMakeLists.txt "scheduling").
 set_tests_properties(python_sdk_test PROPERTIES TIMEOUT 1500 LABELS "e2e;python"
-                     ENVIRONMENT "${sdk_test_env}")
+                     ENVIRONMENT "${sdk_test_env}" PROCESSORS 2 COST 50)

@@ -10,7 +10,7 @@
 namespace rpgpe {
 namespace {
 
-constexpr char kName[] = "lq";
+constexpr char kLqName[] = "lq";
 
 class LqEnvironment : public Environment {
  public:
@@ -46,7 +46,7 @@ absl::StatusOr<std::unique_ptr<Environment>> MakeLq(const EnvSpec& spec) {
 
 void RegisterLq(EnvironmentRegistry* registry) {
   EnvironmentInfo info;
-  info.name = kName;
+  info.name = kLqName;
   info.description =
       "Illustrative 1-D task (paper 4.1): s' = s + a + N(0, noise^2), "
       "r = exp(-s^2/2 - a^2/2) + 1, s1 ~ N(0, initial_std^2)";

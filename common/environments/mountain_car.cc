@@ -12,7 +12,7 @@
 namespace rpgpe {
 namespace {
 
-constexpr char kName[] = "mountain-car";
+constexpr char kMountainCarName[] = "mountain-car";
 constexpr double kMinPosition = -1.2;
 constexpr double kMaxPosition = 0.5;
 constexpr double kMaxSpeed = 1.5;
@@ -79,7 +79,7 @@ absl::StatusOr<std::unique_ptr<Environment>> MakeMountainCar(const EnvSpec& spec
 
 void RegisterMountainCar(EnvironmentRegistry* registry) {
   EnvironmentInfo info;
-  info.name = kName;
+  info.name = kMountainCarName;
   info.description =
       "Mountain car (paper 4.2): state (x, v), 1-D force, +1 and episode end on "
       "reaching x >= goal, -1 otherwise; starts at x = -pi/6, v = 0";
