@@ -54,7 +54,9 @@ run_ctest() {  # BUILD_DIR [ctest args...]
   local log
   log=$(mktemp)
   local rc=0
-  ctest --test-dir "$dir" --output-on-failure "$@" 2>&1 | tee "$log" || rc=$?
+  # Every test's output, also of those that passed, in BUILD_DIR/ctest-junit.xml.
+  ctest --test-dir "$dir" --output-on-failure --output-junit "$PWD/$dir/ctest-junit.xml" "$@" 2>&1 |
+    tee "$log" || rc=$?
   if [ "$(id -u)" -eq 0 ] && grep -q '\*\*\*Skipped\|Not Run' "$log"; then
     echo "tests/run.sh: as root every test runs; these were skipped (their output says why):"
     grep '\*\*\*Skipped\|Not Run' "$log"
