@@ -25,8 +25,30 @@
 # deploy/build.sh); tests/run.sh builds its trees with -g1 throughout, and deploy/Dockerfile
 # builds the image's binaries with -g0.
 #
+# Linking (RPGPE_LINKER). LLVM's lld (Debian's lld, deploy/install-deps.sh) links the 45 test
+# binaries and the daemons in a third of GNU ld's time; without it, the compiler's default.
+# The sanitizer build links its executables without PIE: each of the hundreds of processes the
+# end-to-end tests start (CLI calls polled in a loop, daemons) then skips about a million
+# relative relocations at start-up (a quarter of an instrumented CLI's start; nothing of what
+# the sanitizers check depends on the load address).
+#
 # Precompiled headers were tried and measured and did not pay with GCC 12 (docs/testing.md):
 # the PCH of these headers is 280-435 MB, and loading it costs about what parsing them does.
+find_program(RPGPE_LLD ld.lld)
+if(RPGPE_LLD)
+  set(rpgpe_default_linker lld)
+else()
+  set(rpgpe_default_linker "")
+endif()
+set(RPGPE_LINKER "${rpgpe_default_linker}" CACHE STRING
+    "Linker for -fuse-ld= (lld, mold, gold, bfd; empty: the compiler's default)")
+if(RPGPE_LINKER)
+  add_link_options(-fuse-ld=${RPGPE_LINKER})
+endif()
+if(RPGPE_SANITIZE)
+  add_link_options($<$<STREQUAL:$<TARGET_PROPERTY:TYPE>,EXECUTABLE>:-no-pie>)
+endif()
+
 option(RPGPE_UNITY_BUILD "Compile the libraries in unity batches (cmake/build_speed.cmake)" ON)
 set(RPGPE_UNITY_BATCH_SIZE 8 CACHE STRING "Sources per unity batch (cmake/build_speed.cmake)")
 set(RPGPE_TEST_DEBUG_INFO "-g1" CACHE STRING

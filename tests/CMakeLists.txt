@@ -1,40 +1,70 @@
-# Every test binary is registered with ctest (ctest -N lists them).
-include(GoogleTest)
+# Every test file is one ctest entry of the same name (ctest -N lists them), and runs exactly
+# its own tests. The files compile into a few group binaries, in unity batches
+# (cmake/build_speed.cmake): a test file is mostly GoogleTest's, gRPC's and Eigen's headers,
+# which a batch parses and generates once for all its files (docs/testing.md). A group's
+# files therefore share one translation unit per batch: a name one file defines at namespace
+# scope must not be defined by another file of its group (shared helpers live in
+# tests/support/).
+find_package(Python3 COMPONENTS Interpreter REQUIRED)
 
-# rpgpe_test(NAME SOURCES... LIBS ...): one gtest binary, one ctest entry.
-function(rpgpe_test name)
-  cmake_parse_arguments(ARG "" "TIMEOUT" "SOURCES;LIBS;LABELS" ${ARGN})
-  add_executable(${name} ${ARG_SOURCES})
-  target_link_libraries(${name} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock GTest::gtest_main)
-  rpgpe_test_build(${name})
-  add_test(NAME ${name} COMMAND ${name})
-  if(NOT ARG_TIMEOUT)
-    set(ARG_TIMEOUT 300)
+set(RPGPE_TEST_FLAGS_DIR ${CMAKE_CURRENT_BINARY_DIR}/test_groups)
+
+# rpgpe_test_group(GROUP FILES ENTRY... LIBS ... [SOURCES ...] [DEPENDS ...])
+#   One binary GROUP from the test files the entries name, and one ctest entry per ENTRY.
+#   ENTRY is NAME (the entry NAME runs the tests of NAME.cc) or NAME=FILE,+PATTERN / ,-PATTERN
+#   (the tests of FILE.cc that match, or do not match, a gtest PATTERN). After the link,
+#   tests/test_groups.py reads the binary's own test list and writes each entry's
+#   --gtest_flagfile; it fails the build unless every test is run by exactly one entry.
+#   Entries get TIMEOUT 300, the build and source directories in their environment, and
+#   SKIP_REGULAR_EXPRESSION for GTEST_SKIP (a skip is not a pass: tests/run.sh refuses it as
+#   root); set_tests_properties adds to that.
+function(rpgpe_test_group group)
+  cmake_parse_arguments(ARG "" "" "FILES;LIBS;SOURCES;DEPENDS" ${ARGN})
+  set(sources ${ARG_SOURCES})
+  set(entry_specs "")
+  set(names "")
+  foreach(entry ${ARG_FILES})
+    if(entry MATCHES "^([a-z0-9_]+)=([a-z0-9_]+)(,.*)?$")
+      set(name ${CMAKE_MATCH_1})
+      set(file ${CMAKE_MATCH_2})
+      set(patterns "${CMAKE_MATCH_3}")
+    else()
+      set(name ${entry})
+      set(file ${entry})
+      set(patterns "")
+    endif()
+    list(APPEND sources ${file}.cc)
+    list(APPEND entry_specs "${name}=tests/${file}.cc${patterns}")
+    list(APPEND names ${name})
+  endforeach()
+  list(REMOVE_DUPLICATES sources)
+  add_executable(${group} ${sources})
+  target_link_libraries(${group} PRIVATE ${ARG_LIBS} GTest::gtest GTest::gmock GTest::gtest_main)
+  rpgpe_test_build(${group})
+  rpgpe_unity(${group})
+  if(ARG_DEPENDS)
+    add_dependencies(${group} ${ARG_DEPENDS})
   endif()
-  # A GTEST_SKIP marks the entry skipped (not passed), which tests/run.sh refuses as root.
-  set_tests_properties(${name} PROPERTIES TIMEOUT ${ARG_TIMEOUT}
-                       ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}"
-                       SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
-  if(ARG_LABELS)
-    set_tests_properties(${name} PROPERTIES LABELS "${ARG_LABELS}")
-  endif()
+  add_custom_command(TARGET ${group} POST_BUILD
+    COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/test_groups.py
+            --binary $<TARGET_FILE:${group}> --out-dir ${RPGPE_TEST_FLAGS_DIR}
+            --source ${PROJECT_SOURCE_DIR} ${entry_specs}
+    VERBATIM)
+  foreach(name ${names})
+    add_test(NAME ${name} COMMAND ${group} --gtest_flagfile=${RPGPE_TEST_FLAGS_DIR}/${name}.flags)
+    set_tests_properties(${name} PROPERTIES TIMEOUT 300
+      ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}"
+      SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
+  endforeach()
 endfunction()
 
-# --- wire format: every protobuf <-> domain mapping round-trips ---
-rpgpe_test(convert_test SOURCES convert_test.cc LIBS rpgpe_convert)
-
-# --- numerical core (common/) ---
-rpgpe_test(job_store_test SOURCES job_store_test.cc LIBS rpgpe_job_store rpgpe_convert SQLite::SQLite3 absl::strings)
-
-rpgpe_test(trainer_test SOURCES trainer_test.cc LIBS rpgpe_common)
-rpgpe_test(environment_test SOURCES environment_test.cc LIBS rpgpe_common)
-rpgpe_test(statistics_test SOURCES statistics_test.cc LIBS rpgpe_common)
-
-# --- end to end: the real binaries on loopback (tests/support starts them) ---
+# --- support for the end-to-end tests: the real binaries on loopback (tests/support starts
+# them) ---
 add_library(rpgpe_test_support support/history.cc support/process.cc support/rpc.cc support/session.cc)
 target_include_directories(rpgpe_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_test_support PUBLIC rpgpe_proto nlohmann_json::nlohmann_json GTest::gtest)
 rpgpe_test_build(rpgpe_test_support)
+rpgpe_unity(rpgpe_test_support)
 
 # A worker that misbehaves on purpose (support/faulty_worker.cc), for the
 # reliability and chaos tests; built beside the real binaries.
@@ -52,87 +82,80 @@ rpgpe_test_build(rpgpe-dump-numerics)
 target_include_directories(rpgpe-dump-numerics PRIVATE ${PROJECT_SOURCE_DIR})
 set_target_properties(rpgpe-dump-numerics PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
 
-function(rpgpe_e2e_test name)
-  rpgpe_test(${name} ${ARGN})
-  target_link_libraries(${name} PRIVATE rpgpe_test_support nlohmann_json::nlohmann_json)
-  add_dependencies(${name} rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker)
-  set_tests_properties(${name} PROPERTIES LABELS e2e)
-endfunction()
+# The test plugins (support/*.c), built beside examples/plugins/cartpole.so.
+foreach(plugin crashing_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
+  add_library(${plugin} MODULE support/${plugin}.c)
+  target_link_libraries(${plugin} PRIVATE rpgpe::plugin)
+  set_target_properties(${plugin} PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF
+                        LIBRARY_OUTPUT_DIRECTORY ${RPGPE_PLUGIN_OUTPUT_DIR})
+endforeach()
 
-rpgpe_e2e_test(distributed_test SOURCES distributed_test.cc TIMEOUT 600)
-# CLI conventions (docs/cli.md): global flags, help, versions, exit codes, refused connections.
-rpgpe_e2e_test(cli_conventions_test SOURCES cli_conventions_test.cc TIMEOUT 300)
-# rpgpe delete / resume / fork and job ids across coordinators, on the real binaries.
-rpgpe_e2e_test(job_commands_test SOURCES job_commands_test.cc TIMEOUT 600)
-rpgpe_e2e_test(bad_input_test SOURCES bad_input_test.cc)
-# Limits, one owner per store, bad workers, sizes, cancellation (docs/reliability.md); the
-# idle-minute keepalive test is its own entry so that it overlaps with the others.
-rpgpe_e2e_test(reliability_test SOURCES reliability_test.cc TIMEOUT 600)
-set_tests_properties(reliability_test PROPERTIES
-                     ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR};GTEST_FILTER=-Keepalive.*")
-add_test(NAME reliability_keepalive_test COMMAND reliability_test --gtest_filter=Keepalive.*)
-set_tests_properties(reliability_keepalive_test PROPERTIES TIMEOUT 300 LABELS e2e
-                     ENVIRONMENT "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR};RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}")
-rpgpe_test(thread_pool_test SOURCES thread_pool_test.cc LIBS rpgpe_common)
-rpgpe_test(lq_test SOURCES lq_test.cc LIBS rpgpe_common)
-rpgpe_test(mountain_car_test SOURCES mountain_car_test.cc LIBS rpgpe_common)
-rpgpe_test(policy_test SOURCES policy_test.cc LIBS rpgpe_common)
-rpgpe_test(rollout_test SOURCES rollout_test.cc LIBS rpgpe_common)
+# --- the numerical core (common/): RNG, search distribution, estimators (the streaming engine
+# against the materialized estimator it replaced: support/reference_estimator.cc), step rules,
+# trainer, environments (lq, mountain car, brush), policies (linear, MLP), rollouts, statistics,
+# the thread pool ---
+rpgpe_test_group(core_tests
+  FILES trainer_test environment_test statistics_test thread_pool_test lq_test mountain_car_test
+        policy_test rollout_test random_test random_simd_test search_distribution_test
+        estimator_test estimator_streaming_test optimizer_test brush_env_test mlp_test
+  SOURCES support/reference_estimator.cc
+  LIBS rpgpe_common)
 
-# --- command line (client/) ---
-rpgpe_test(job_flags_test SOURCES job_flags_test.cc LIBS rpgpe_cli_lib TIMEOUT 60)
-rpgpe_test(cli_local_test SOURCES cli_local_test.cc LIBS rpgpe_cli_lib TIMEOUT 60)
-add_dependencies(cli_local_test rpgpe)
+# --- the wire format (every protobuf <-> domain mapping round-trips; issue 17's SyS-PGPE,
+# centered ranks and ClipUp plumbing), the job store, TensorBoard event files (CRC-32C, the
+# TFRecord mask, a golden file: tests/data/golden.tfevents), stroke rendering ---
+rpgpe_test_group(store_and_wire_tests
+  FILES convert_test field_estimators_test job_store_test tensorboard_test brush_render_test
+  LIBS rpgpe_job_store rpgpe_convert rpgpe_tensorboard rpgpe_brush_render SQLite::SQLite3
+       PNG::PNG absl::strings)
 
-# --- numerical core: RNG, search distribution, estimators, step rules ---
-rpgpe_test(random_test SOURCES random_test.cc LIBS rpgpe_common)
-rpgpe_test(random_simd_test SOURCES random_simd_test.cc LIBS rpgpe_common)
-rpgpe_test(search_distribution_test SOURCES search_distribution_test.cc LIBS rpgpe_common)
-rpgpe_test(estimator_test SOURCES estimator_test.cc LIBS rpgpe_common)
-# The streaming engine against the materialized estimator it replaced.
-rpgpe_test(estimator_streaming_test SOURCES estimator_streaming_test.cc support/reference_estimator.cc
-           LIBS rpgpe_common)
-rpgpe_test(optimizer_test SOURCES optimizer_test.cc LIBS rpgpe_common)
-# Issue 17: SyS-PGPE, centered ranks, ClipUp and their spec / wire / checkpoint plumbing.
-rpgpe_test(field_estimators_test SOURCES field_estimators_test.cc LIBS rpgpe_convert)
+# --- the coordinator's parts: worker registry, dispatcher (fault-injecting fakes), job
+# manager, environment catalog, limits; metrics: the exposition format, /metrics over HTTP,
+# JSON log lines ---
+rpgpe_test_group(coordinator_tests
+  FILES worker_registry_test dispatcher_test job_manager_test environment_catalog_test
+        limits_test metrics_test
+  LIBS rpgpe_coordinator_lib rpgpe_daemon rpgpe_metrics_http PkgConfig::HTTPLIB
+       nlohmann_json::nlohmann_json)
+set_tests_properties(worker_registry_test limits_test metrics_test PROPERTIES TIMEOUT 60)
+set_tests_properties(dispatcher_test job_manager_test PROPERTIES TIMEOUT 120)
 
-# --- coordinator: worker registry, dispatcher, faulty workers ---
-rpgpe_test(worker_registry_test SOURCES worker_registry_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 60)
-rpgpe_test(dispatcher_test SOURCES dispatcher_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
-rpgpe_test(job_manager_test SOURCES job_manager_test.cc LIBS rpgpe_coordinator_lib TIMEOUT 120)
-rpgpe_test(environment_catalog_test SOURCES environment_catalog_test.cc LIBS rpgpe_coordinator_lib)
 # Seeded-mutation fuzzing of specs, every coordinator request and worker sessions (corpus:
-# tests/fuzz_corpus/; RPGPE_FUZZ_SECONDS per target, default 6).
-rpgpe_test(fuzz_test SOURCES fuzz_test.cc LIBS rpgpe_coordinator_lib rpgpe_worker_lib TIMEOUT 300)
-rpgpe_test(limits_test SOURCES limits_test.cc LIBS rpgpe_coordinator_lib rpgpe_daemon TIMEOUT 60)
+# tests/fuzz_corpus/; RPGPE_FUZZ_SECONDS per target, default 6). A binary of its own: it
+# silences protobuf's log process-wide.
+rpgpe_test_group(fuzz_tests FILES fuzz_test LIBS rpgpe_coordinator_lib rpgpe_worker_lib)
 
-# --- experiments (client/experiment.h): statistics, and the pipeline end to end ---
-rpgpe_e2e_test(experiment_test SOURCES experiment_test.cc LIBS rpgpe_cli_lib TIMEOUT 600)
-add_dependencies(experiment_test cartpole)
+# --- the command line (client/): job flags, `rpgpe local` ---
+rpgpe_test_group(cli_tests FILES job_flags_test cli_local_test LIBS rpgpe_cli_lib DEPENDS rpgpe)
+set_tests_properties(job_flags_test cli_local_test PROPERTIES TIMEOUT 60)
 
-# --- brush environment and stroke rendering ---
-rpgpe_test(brush_render_test SOURCES brush_render_test.cc LIBS rpgpe_brush_render PNG::PNG)
-rpgpe_test(brush_env_test SOURCES brush_env_test.cc LIBS rpgpe_common)
-
-# --- metrics and logs: the exposition format, /metrics over HTTP, JSON log lines; then the
-# daemons' /metrics scraped during a real job (docs/observability.md) ---
-rpgpe_test(metrics_test SOURCES metrics_test.cc
-           LIBS rpgpe_daemon rpgpe_metrics_http PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
-           TIMEOUT 60)
-rpgpe_e2e_test(metrics_e2e_test SOURCES metrics_e2e_test.cc LIBS PkgConfig::HTTPLIB rpgpe_tensorboard
-               TIMEOUT 300)
-# TensorBoard event files: CRC-32C, the TFRecord mask, a golden file (tests/data/golden.tfevents).
-rpgpe_test(tensorboard_test SOURCES tensorboard_test.cc LIBS rpgpe_tensorboard TIMEOUT 60)
-
-# --- transport security: TLS, mTLS, tokens, listen policy, size limits ---
-rpgpe_e2e_test(security_test SOURCES security_test.cc LIBS rpgpe_transport TIMEOUT 300)
-rpgpe_test(mlp_test SOURCES mlp_test.cc LIBS rpgpe_common)
-rpgpe_e2e_test(netns_test SOURCES netns_test.cc TIMEOUT 300)
+# --- end to end, on the real binaries: distributed runs equal to `rpgpe local`; the CLI's
+# conventions (docs/cli.md); delete / resume / fork and job ids across coordinators; bad input;
+# limits, one owner per store, bad workers, sizes, cancellation (docs/reliability.md; the
+# idle-minute keepalive test is its own entry so that it overlaps with the others); the
+# experiments (client/experiment.h) end to end; the daemons' /metrics during a real job
+# (docs/observability.md); transport security (TLS, mTLS, tokens, listen policy, size limits);
+# network namespaces; environment plugins (common/include/rpgpe/env_plugin.h: loading, the
+# cart-pole example, the worker's plugin hosts; through a coordinator) ---
+rpgpe_test_group(e2e_tests
+  FILES distributed_test cli_conventions_test job_commands_test bad_input_test
+        "reliability_test=reliability_test,-Keepalive.*"
+        "reliability_keepalive_test=reliability_test,+Keepalive.*"
+        experiment_test metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
+  LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_transport rpgpe_tensorboard rpgpe_common
+       rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
+  DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
+          wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
+set_tests_properties(distributed_test cli_conventions_test job_commands_test bad_input_test
+                     reliability_test reliability_keepalive_test experiment_test
+                     metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
+                     PROPERTIES LABELS e2e)
+set_tests_properties(distributed_test job_commands_test reliability_test experiment_test
+                     plugin_e2e_test PROPERTIES TIMEOUT 600)
 
 # --- deployment files (deploy/): consistent with the binaries' flags, ports and libraries ---
 # Runs the built binaries (--help, and briefly the daemons with each deployment's arguments);
 # they are built by `all`, which add_test cannot depend on.
-find_package(Python3 COMPONENTS Interpreter REQUIRED)
 add_test(NAME deploy_test
          COMMAND ${Python3_EXECUTABLE} ${PROJECT_SOURCE_DIR}/tests/deploy_test.py
                  --source ${PROJECT_SOURCE_DIR} --bin ${PROJECT_BINARY_DIR}/bin)
@@ -167,24 +190,9 @@ if(NOT RPGPE_SANITIZE)
                    --build ${PROJECT_BINARY_DIR} --source ${PROJECT_SOURCE_DIR})
   # Compiles every production file with clang on every core: two of ctest's slots.
   set_tests_properties(thread_safety_check PROPERTIES TIMEOUT 600 SKIP_RETURN_CODE 77 LABELS lint
-                       PROCESSORS 2 COST 120)
+                       PROCESSORS 2 COST 40)
 endif()
 
-# --- environment plugins (common/include/rpgpe/env_plugin.h): loading, the cart-pole example,
-# the worker's plugin hosts. The test plugins are built beside examples/plugins/cartpole.so. ---
-foreach(plugin crashing_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
-  add_library(${plugin} MODULE support/${plugin}.c)
-  target_link_libraries(${plugin} PRIVATE rpgpe::plugin)
-  set_target_properties(${plugin} PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF
-                        LIBRARY_OUTPUT_DIRECTORY ${RPGPE_PLUGIN_OUTPUT_DIR})
-endforeach()
-rpgpe_e2e_test(plugin_test SOURCES plugin_test.cc LIBS rpgpe_common rpgpe_convert TIMEOUT 300)
-add_dependencies(plugin_test cartpole crashing_plugin wrong_abi_plugin bad_descriptor_plugin
-                 not_a_plugin)
-# Through a coordinator: needs the coordinator to resolve jobs against the workers' catalog
-# (issue 12; until then it rejects the plugins' environment names at submit). Its own binary.
-rpgpe_e2e_test(plugin_e2e_test SOURCES plugin_e2e_test.cc LIBS rpgpe_common TIMEOUT 600)
-add_dependencies(plugin_e2e_test cartpole crashing_plugin)
 # The example plugin built outside the tree from what rpgpe installs (header, CMake config,
 # pkg-config file) gives the same environment (fingerprint) as the in-tree build.
 add_test(NAME plugin_standalone_build_test
@@ -192,13 +200,23 @@ add_test(NAME plugin_standalone_build_test
                  ${PROJECT_SOURCE_DIR} ${PROJECT_BINARY_DIR})
 set_tests_properties(plugin_standalone_build_test PROPERTIES TIMEOUT 120)
 
-# --- scheduling (tests/run.sh runs ctest -j 2 x cores): the longest entries start first (COST,
-# in seconds as measured in docs/testing.md; later runs use ctest's own measurements), so that
-# the end of the pass is not one long test alone. ---
-set_tests_properties(reliability_keepalive_test PROPERTIES COST 65)
-set_tests_properties(reliability_test PROPERTIES COST 30)
-set_tests_properties(netns_test PROPERTIES COST 20)
-set_tests_properties(experiment_test distributed_test fuzz_test PROPERTIES COST 15)
-if(NOT RPGPE_SANITIZE)
-  set_tests_properties(slurm_test PROPERTIES COST 30)
+# --- scheduling (tests/run.sh runs ctest -j 2 x cores): the longest entries start first (COST:
+# their seconds in each pass, as measured for docs/testing.md; later runs use ctest's own
+# measurements), so that no pass ends with one long test running alone ---
+if(RPGPE_SANITIZE)
+  set_tests_properties(experiment_test PROPERTIES COST 225)
+  set_tests_properties(distributed_test PROPERTIES COST 220)
+  set_tests_properties(netns_test PROPERTIES COST 205)
+  set_tests_properties(cli_conventions_test PROPERTIES COST 85)
+  set_tests_properties(reliability_keepalive_test PROPERTIES COST 70)
+  set_tests_properties(reliability_test PROPERTIES COST 57)
+  set_tests_properties(cli_local_test deploy_test job_commands_test PROPERTIES COST 30)
+else()
+  set_tests_properties(netns_test PROPERTIES COST 70)
+  set_tests_properties(reliability_keepalive_test PROPERTIES COST 65)
+  set_tests_properties(experiment_test PROPERTIES COST 48)
+  set_tests_properties(slurm_test PROPERTIES COST 45)
+  set_tests_properties(reliability_test PROPERTIES COST 30)
+  set_tests_properties(distributed_test fuzz_test PROPERTIES COST 15)
 endif()
+set_tests_properties(tensorboard_test PROPERTIES TIMEOUT 60)

@@ -26,6 +26,7 @@ using ::rpgpe::testing::BinDir;
 using ::rpgpe::testing::ChildProcess;
 using ::rpgpe::testing::Cluster;
 using ::rpgpe::testing::CommandResult;
+using ::rpgpe::testing::FreeLoopbackPort;
 using ::rpgpe::testing::JsonLines;
 using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::ReadFile;
@@ -39,20 +40,7 @@ CommandResult Rpgpe(std::vector<std::string> args) {
   return RunCommand(args);
 }
 
-// A port nothing listens on: bound on 127.0.0.1 a moment ago, then closed.
-int FreePort() {
-  const int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr{};
-  addr.sin_family = AF_INET;
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  EXPECT_EQ(bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr)), 0);
-  socklen_t len = sizeof(addr);
-  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
-  close(fd);
-  return ntohs(addr.sin_port);
-}
-
-std::string NobodyAddress() { return "127.0.0.1:" + std::to_string(FreePort()); }
+std::string NobodyAddress() { return "127.0.0.1:" + std::to_string(FreeLoopbackPort()); }
 
 // "0.1.0" of "rpgpe 0.1.0\n" (the second word of a --version line).
 std::string VersionOf(const std::string& version_line) {

@@ -48,7 +48,7 @@ using ::testing::HasSubstr;
 
 // Every wait on another thread is bounded by this; it only matters when a
 // test is failing, so it is far beyond what a loaded machine needs.
-constexpr milliseconds kGenerous{20'000};
+constexpr milliseconds kGenerousWait{20'000};
 
 // ------------------------------------------------------------ fake workers
 
@@ -145,10 +145,10 @@ class FakeWorkerClient : public WorkerClient {
     return records;
   }
 
-  // Waits until `address` has received a call; false after kGenerous.
+  // Waits until `address` has received a call; false after kGenerousWait.
   bool WaitForCallTo(const std::string& address) const {
     std::unique_lock<std::mutex> lock(mu_);
-    return calls_cv_.wait_for(lock, kGenerous, [&] {
+    return calls_cv_.wait_for(lock, kGenerousWait, [&] {
       return std::any_of(calls_.begin(), calls_.end(),
                          [&](const auto& call) { return call->address == address; });
     });
@@ -285,7 +285,7 @@ class FakeWorkerClient : public WorkerClient {
 // that never finishes makes its test fail instead of hang.
 class Watchdog {
  public:
-  explicit Watchdog(milliseconds timeout = kGenerous)
+  explicit Watchdog(milliseconds timeout = kGenerousWait)
       : thread_([this, timeout] {
           std::unique_lock<std::mutex> lock(mu_);
           if (!cv_.wait_for(lock, timeout, [&] { return stop_; })) {
@@ -325,7 +325,7 @@ class WaitingLog {
   }
   bool WaitForWaiting() {
     std::unique_lock<std::mutex> lock(mu_);
-    return cv_.wait_for(lock, kGenerous, [&] { return !events_.empty() && events_.back(); });
+    return cv_.wait_for(lock, kGenerousWait, [&] { return !events_.empty() && events_.back(); });
   }
   std::vector<bool> events() const {
     std::lock_guard<std::mutex> lock(mu_);

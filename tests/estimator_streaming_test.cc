@@ -22,13 +22,14 @@
 #include "common/search_distribution.h"
 #include "common/thread_pool.h"
 #include "gtest/gtest.h"
+#include "tests/support/numerics.h"
 #include "tests/support/reference_estimator.h"
 
 namespace rpgpe {
 namespace {
 
-constexpr double kU = 0x1.0p-53;  // unit roundoff of binary64
-double Gamma(double k) { return k * kU / (1.0 - k * kU); }
+using ::rpgpe::testing::Gamma;
+using ::rpgpe::testing::kU;
 
 struct Case {
   int n, d;

@@ -34,22 +34,16 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "tests/support/gauss_hermite.h"
+#include "tests/support/numerics.h"
 
 namespace rpgpe {
 namespace {
 
+using ::rpgpe::testing::Dist;
+using ::rpgpe::testing::Gamma;
+using ::rpgpe::testing::kU;
+
 using ::testing::HasSubstr;
-
-constexpr double kU = std::numeric_limits<double>::epsilon() / 2;  // unit roundoff 2^-53
-
-double Gamma(int k) { return k * kU / (1.0 - k * kU); }
-
-SearchDistribution Dist(Eigen::VectorXd eta, Eigen::VectorXd tau) {
-  SearchDistribution dist;
-  dist.eta = std::move(eta);
-  dist.tau = std::move(tau);
-  return dist;
-}
 
 // ---------------------------------------------------------------------------
 // Polynomial returns R(theta) = sum_t c_t prod_k theta_k^{p_tk}.

@@ -27,21 +27,16 @@
 #include "gtest/gtest.h"
 #include "proto/convert.h"
 #include "tests/support/gauss_hermite.h"
+#include "tests/support/numerics.h"
 
 namespace rpgpe {
 namespace {
 
+using ::rpgpe::testing::Dist;
+using ::rpgpe::testing::Gamma;
+using ::rpgpe::testing::kU;
+
 using ::testing::HasSubstr;
-
-constexpr double kU = std::numeric_limits<double>::epsilon() / 2;
-double Gamma(int k) { return k * kU / (1.0 - k * kU); }
-
-SearchDistribution Dist(Eigen::VectorXd eta, Eigen::VectorXd tau) {
-  SearchDistribution dist;
-  dist.eta = std::move(eta);
-  dist.tau = std::move(tau);
-  return dist;
-}
 
 // Antithetic noise given by its even rows: z_{2m} = plus.row(m), z_{2m+1} =
 // -plus.row(m) (what symmetric sampling yields, for hand-made batches).

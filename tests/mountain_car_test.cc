@@ -142,7 +142,7 @@ TEST(MountainCar, GoalIsReachedAtExactlyTheThreshold) {
   EXPECT_FALSE(short_of_goal.done);
 }
 
-RolloutProblem CarProblem(PolicySpec policy = {}) {
+RolloutProblem MountainCarProblem(PolicySpec policy = {}) {
   RolloutProblem problem;
   problem.env = {"mountain-car", {}};
   problem.policy = std::move(policy);
@@ -161,7 +161,8 @@ TEST(MountainCar, ReachingTheGoalEndsTheEpisodeWithPlusOne) {
   PolicySpec policy;
   policy.features = "identity";
   policy.bias = true;  // a = theta . (x, v, 1)
-  absl::StatusOr<std::unique_ptr<RolloutRunner>> runner = RolloutRunner::Create(CarProblem(policy));
+  absl::StatusOr<std::unique_ptr<RolloutRunner>> runner =
+      RolloutRunner::Create(MountainCarProblem(policy));
   ASSERT_TRUE(runner.ok()) << runner.status();
   ASSERT_EQ((*runner)->num_params(), 3);
   RandomStream rng = Stream();
@@ -177,7 +178,8 @@ TEST(MountainCar, ReachingTheGoalEndsTheEpisodeWithPlusOne) {
 // With theta = 0 the car never moves off the valley bottom: 40 steps of -1,
 //   return = -sum_{t=0}^{39} 0.95^t = -(1 - 0.95^40) / 0.05 = -17.4298...
 TEST(MountainCar, NeverReachingTheGoalReturnsMinusTheDiscountedHorizon) {
-  absl::StatusOr<std::unique_ptr<RolloutRunner>> runner = RolloutRunner::Create(CarProblem());
+  absl::StatusOr<std::unique_ptr<RolloutRunner>> runner =
+      RolloutRunner::Create(MountainCarProblem());
   ASSERT_TRUE(runner.ok()) << runner.status();
   ASSERT_EQ((*runner)->num_params(), 12);
   RandomStream rng = Stream();

@@ -54,6 +54,7 @@ using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::Doubles;
 using ::rpgpe::testing::ExpectHistoryEqualsTrace;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::MillisecondsSince;
 using ::rpgpe::testing::MountainCarFlags;
 using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::WaitForPortFile;
@@ -98,10 +99,6 @@ std::string Join(const std::vector<std::string>& argv) {
   std::string out;
   for (const std::string& a : argv) out += (out.empty() ? "" : " ") + a;
   return out;
-}
-
-int64_t MsSince(Clock::time_point start) {
-  return std::chrono::duration_cast<std::chrono::milliseconds>(Clock::now() - start).count();
 }
 
 using ::rpgpe::testing::JsonLines;
@@ -231,10 +228,10 @@ class NetnsTest : public ::testing::Test {
   int64_t WaitForWorkers(const std::function<bool(const std::set<std::string>&)>& done,
                          int timeout_ms, std::set<std::string>* last = nullptr) const {
     const Clock::time_point start = Clock::now();
-    while (MsSince(start) < timeout_ms) {
+    while (MillisecondsSince(start) < timeout_ms) {
       if (std::optional<std::set<std::string>> names = WorkerNames()) {
         if (last != nullptr) *last = *names;
-        if (done(*names)) return MsSince(start);
+        if (done(*names)) return MillisecondsSince(start);
       }
       std::this_thread::sleep_for(std::chrono::milliseconds(20));
     }
@@ -247,7 +244,7 @@ class NetnsTest : public ::testing::Test {
                             int timeout_ms) const {
     const Clock::time_point start = Clock::now();
     nlohmann::json job;
-    while (MsSince(start) < timeout_ms) {
+    while (MillisecondsSince(start) < timeout_ms) {
       const CommandResult r = Cli({"status", id, "--output", "json"});
       if (r.exit_code == 0) {
         job = nlohmann::json::parse(r.out);
@@ -307,7 +304,7 @@ class NetnsTest : public ::testing::Test {
   // coordinator's log line saying the worker named `name` left; "" if none.
   std::string CoordinatorLogLeftLine(const std::string& name) const {
     const Clock::time_point start = Clock::now();
-    while (MsSince(start) < 2000) {
+    while (MillisecondsSince(start) < 2000) {
       std::istringstream log(ReadFile(dir_ + "/coordinator.log"));
       std::string line;
       while (std::getline(log, line)) {
@@ -398,7 +395,7 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   const int64_t cut_detected_ms =
       WaitForWorkers([&](const std::set<std::string>& a) { return a.count(worker_name_[0]) == 0; },
                      kDetectionDeadlineMs, &listed);
-  const int64_t cut_ms = cut_detected_ms < 0 ? -1 : MsSince(cut_at);
+  const int64_t cut_ms = cut_detected_ms < 0 ? -1 : MillisecondsSince(cut_at);
   std::cout << "[ netns    ] link of worker 1 (" << worker_name_[0] << ") cut at iteration "
             << cut_iteration << "; gone from `rpgpe workers` after " << cut_ms
             << " ms (heartbeat timeout " << kHeartbeatTimeoutMs << " ms)" << std::endl;
@@ -426,7 +423,7 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   const int64_t kill_detected_ms =
       WaitForWorkers([&](const std::set<std::string>& a) { return a.count(worker_name_[1]) == 0; },
                      kDetectionDeadlineMs, &listed);
-  const int64_t kill_ms = kill_detected_ms < 0 ? -1 : MsSince(kill_at);
+  const int64_t kill_ms = kill_detected_ms < 0 ? -1 : MillisecondsSince(kill_at);
   std::cout << "[ netns    ] worker 2 (" << worker_name_[1] << ") SIGKILLed at iteration "
             << kill_iteration << "; gone from `rpgpe workers` after " << kill_ms
             << " ms (heartbeat timeout " << kHeartbeatTimeoutMs << " ms)" << std::endl;
@@ -479,7 +476,7 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
   EXPECT_EQ(remote_result.at("tau"), local_result.at("tau"));
 
   std::cout << "[ netns    ] job " << id << ": " << kIterations << " iterations, test took "
-            << MsSince(test_start) << " ms" << std::endl;
+            << MillisecondsSince(test_start) << " ms" << std::endl;
 }
 
 // ------------------------------------------------------------------ chaos
@@ -570,7 +567,7 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
     }
     return final_jobs == kJobs;
   };
-  while (MsSince(chaos_start) < kChaosMs && !all_final()) {
+  while (MillisecondsSince(chaos_start) < kChaosMs && !all_final()) {
     std::this_thread::sleep_for(std::chrono::milliseconds(800 + below(1700)));
     const int victim = below(kHonest);
     switch (below(4)) {
@@ -618,7 +615,7 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
     if (words >> tag >> kind && tag == "FAULT") ++by_kind[kind];
   }
   std::cout << "[ chaos    ] " << kJobs << " jobs, all bit-identical to `rpgpe local`, after "
-            << MsSince(test_start) << " ms; faults injected:" << std::endl;
+            << MillisecondsSince(test_start) << " ms; faults injected:" << std::endl;
   for (const auto& [what, n] : injected)
     std::cout << "[ chaos    ]   " << n << " x " << what << std::endl;
   for (const auto& [kind, n] : by_kind) {

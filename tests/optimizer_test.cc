@@ -14,15 +14,16 @@
 #include "common/names.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "tests/support/numerics.h"
 
 namespace rpgpe {
 namespace {
 
+using ::rpgpe::testing::kU;
+
 using ::testing::HasSubstr;
 
-constexpr double kU = std::numeric_limits<double>::epsilon() / 2;
-
-SearchDistribution TestDist() {
+SearchDistribution StartDist() {
   SearchDistribution dist;
   dist.eta = Eigen::Vector3d(0.5, -1.0, 2.0);
   dist.tau = Eigen::Vector3d(1.0, 0.75, 2.0);
@@ -49,7 +50,7 @@ StepRule Rule(StepKind kind) {
 }
 
 TEST(ApplyStep, NormalizedStepHasLengthAlpha) {
-  SearchDistribution dist = TestDist();
+  SearchDistribution dist = StartDist();
   const Eigen::VectorXd before = Rho(dist);
   Eigen::VectorXd direction(6);
   direction << 3.0, -4.0, 0.5, 1e-3, -2.0, 0.25;  // no tau pushed below the floor
@@ -70,7 +71,7 @@ TEST(ApplyStep, NormalizedStepHasLengthAlpha) {
 // (|d| > ~1.3e154 or < ~1.5e-154): the step is still alpha d / |d|.
 TEST(ApplyStep, NormalizedStepLengthDoesNotDependOnTheDirectionScale) {
   for (double scale : {1e-170, 1e-12, 1.0, 1e12, 1e170}) {
-    SearchDistribution dist = TestDist();
+    SearchDistribution dist = StartDist();
     const Eigen::VectorXd before = Rho(dist);
     Eigen::VectorXd direction(6);
     direction << 1.0, 2.0, -2.0, 0.5, 0.5, -0.5;
@@ -82,7 +83,7 @@ TEST(ApplyStep, NormalizedStepLengthDoesNotDependOnTheDirectionScale) {
 }
 
 TEST(ApplyStep, ConstantStepIsLearningRateTimesDirection) {
-  SearchDistribution dist = TestDist();
+  SearchDistribution dist = StartDist();
   const Eigen::VectorXd before = Rho(dist);
   Eigen::VectorXd direction(6);
   direction << 3.0, -4.0, 0.5, 1e-3, -2.0, 0.25;
@@ -99,7 +100,7 @@ TEST(ApplyStep, ConstantStepIsLearningRateTimesDirection) {
 // m-hat = d, v-hat = d^2, so delta = lr d / (|d| + eps) = lr sign(d) (1 - eps /
 // (|d| + eps)): lr sign(d) up to the relative epsilon effect eps / |d|.
 TEST(ApplyStep, AdamFirstStepIsLearningRateTimesSignOfDirection) {
-  SearchDistribution dist = TestDist();
+  SearchDistribution dist = StartDist();
   const Eigen::VectorXd before = Rho(dist);
   Eigen::VectorXd direction(6);
   direction << 3.0, -4.0, 0.5, 1e-3, -2.0, 0.25;
@@ -131,7 +132,7 @@ TEST(ApplyStep, AdamFirstStepIsLearningRateTimesSignOfDirection) {
 
 // Second step, written out from Kingma & Ba (Algorithm 1).
 TEST(ApplyStep, AdamSecondStepUsesBiasCorrectedMoments) {
-  SearchDistribution dist = TestDist();
+  SearchDistribution dist = StartDist();
   Eigen::VectorXd d1(6), d2(6);
   d1 << 1.0, -2.0, 0.5, 0.25, -1.0, 2.0;
   d2 << -1.0, 1.0, 0.5, 2.0, 0.125, -3.0;
@@ -158,12 +159,12 @@ TEST(ApplyStep, AdamSecondStepUsesBiasCorrectedMoments) {
 TEST(ApplyStep, ZeroDirectionChangesNothingForEveryRule) {
   for (StepKind kind :
        {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam, StepKind::kClipUp}) {
-    SearchDistribution dist = TestDist();
+    SearchDistribution dist = StartDist();
     OptimizerState state;
     ASSERT_TRUE(ApplyStep(Rule(kind), Eigen::VectorXd::Zero(6), &state, &dist).ok())
         << StepKindName(kind);
-    EXPECT_EQ(dist.eta, TestDist().eta) << StepKindName(kind);
-    EXPECT_EQ(dist.tau, TestDist().tau) << StepKindName(kind);
+    EXPECT_EQ(dist.eta, StartDist().eta) << StepKindName(kind);
+    EXPECT_EQ(dist.tau, StartDist().tau) << StepKindName(kind);
     EXPECT_TRUE(dist.eta.allFinite() && dist.tau.allFinite()) << StepKindName(kind);
     // No Adam moment update either.
     EXPECT_EQ(state.t, 0) << StepKindName(kind);
@@ -173,7 +174,7 @@ TEST(ApplyStep, ZeroDirectionChangesNothingForEveryRule) {
 
 // A zero direction after Adam has moments: still no step, moments untouched.
 TEST(ApplyStep, ZeroDirectionLeavesAdamMomentsUntouched) {
-  SearchDistribution dist = TestDist();
+  SearchDistribution dist = StartDist();
   OptimizerState state;
   const StepRule rule = Rule(StepKind::kAdam);
   ASSERT_TRUE(ApplyStep(rule, Eigen::VectorXd::Ones(6), &state, &dist).ok());
@@ -191,22 +192,22 @@ TEST(ApplyStep, RejectsNonFiniteDirectionsAndLeavesRhoUnchanged) {
   for (StepKind kind :
        {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam, StepKind::kClipUp}) {
     for (double bad : {std::nan(""), std::numeric_limits<double>::infinity()}) {
-      SearchDistribution dist = TestDist();
+      SearchDistribution dist = StartDist();
       OptimizerState state;
       Eigen::VectorXd direction = Eigen::VectorXd::Ones(6);
       direction[4] = bad;
       const absl::Status status = ApplyStep(Rule(kind), direction, &state, &dist);
       EXPECT_EQ(status.code(), absl::StatusCode::kInvalidArgument) << StepKindName(kind);
       EXPECT_THAT(std::string(status.message()), HasSubstr("direction"));
-      EXPECT_EQ(dist.eta, TestDist().eta);
-      EXPECT_EQ(dist.tau, TestDist().tau);
+      EXPECT_EQ(dist.eta, StartDist().eta);
+      EXPECT_EQ(dist.tau, StartDist().tau);
       EXPECT_EQ(state.t, 0);
     }
   }
 }
 
 TEST(ApplyStep, RejectsADirectionOfTheWrongSize) {
-  SearchDistribution dist = TestDist();
+  SearchDistribution dist = StartDist();
   OptimizerState state;
   const absl::Status status =
       ApplyStep(Rule(StepKind::kConstant), Eigen::VectorXd::Ones(5), &state, &dist);
@@ -218,7 +219,7 @@ TEST(ApplyStep, RejectsADirectionOfTheWrongSize) {
 // floor exactly; the other entries take their ordinary step.
 TEST(ApplyStep, TauFloorCatchesAStepThatWouldMakeTauNegative) {
   for (StepKind kind : {StepKind::kNormalized, StepKind::kConstant, StepKind::kAdam}) {
-    SearchDistribution dist = TestDist();
+    SearchDistribution dist = StartDist();
     StepRule rule = Rule(kind);
     rule.alpha = 10.0;         // normalized: the step is ~10 along tau_2
     rule.learning_rate = 1.0;  // adam: 1 per entry; constant: 10 along tau_2
@@ -228,14 +229,14 @@ TEST(ApplyStep, TauFloorCatchesAStepThatWouldMakeTauNegative) {
     OptimizerState state;
     ASSERT_TRUE(ApplyStep(rule, direction, &state, &dist).ok()) << StepKindName(kind);
     EXPECT_EQ(dist.tau[1], rule.tau_floor) << StepKindName(kind);
-    EXPECT_EQ(dist.tau[0], TestDist().tau[0]) << StepKindName(kind);
-    EXPECT_EQ(dist.tau[2], TestDist().tau[2]) << StepKindName(kind);
-    EXPECT_GT(dist.eta[0], TestDist().eta[0]) << StepKindName(kind);
+    EXPECT_EQ(dist.tau[0], StartDist().tau[0]) << StepKindName(kind);
+    EXPECT_EQ(dist.tau[2], StartDist().tau[2]) << StepKindName(kind);
+    EXPECT_GT(dist.eta[0], StartDist().eta[0]) << StepKindName(kind);
   }
 }
 
 TEST(ApplyStep, TauFloorRaisesATauThatLandsBetweenZeroAndTheFloor) {
-  SearchDistribution dist = TestDist();
+  SearchDistribution dist = StartDist();
   StepRule rule = Rule(StepKind::kConstant);
   rule.learning_rate = 1.0;
   rule.tau_floor = 0.5;

@@ -38,7 +38,7 @@ using ::rpgpe::testing::Submit;
 using ::rpgpe::testing::WaitForState;
 using ::testing::HasSubstr;
 
-constexpr int kJobTimeoutMs = 240'000;
+constexpr int kPluginJobTimeoutMs = 240'000;
 
 // `rpgpe local --plugin ... JOB_FLAGS --trace`: the reference history.
 std::vector<nlohmann::json> LocalPluginTrace(const std::vector<std::string>& job_flags,
@@ -71,7 +71,7 @@ TEST(PluginJob, CartPoleThroughTwoWorkersEqualsLocalBitForBit) {
   const std::string id = Submit(cluster.address(), flags);
   ASSERT_FALSE(id.empty());
   auto stub = Connect(cluster.address());
-  const v1::Job job = WaitForState(stub.get(), id, IsFinal, kJobTimeoutMs);
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, kPluginJobTimeoutMs);
   ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
   ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
 }
@@ -95,7 +95,7 @@ TEST(PluginJob, OneHostCrashIsRetriedAndTheHistoryIsUnchanged) {
   const std::string id = Submit(cluster.address(), flags);
   ASSERT_FALSE(id.empty());
   auto stub = Connect(cluster.address());
-  const v1::Job job = WaitForState(stub.get(), id, IsFinal, kJobTimeoutMs);
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, kPluginJobTimeoutMs);
   ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
   ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
   EXPECT_FALSE(std::ifstream(once).good()) << "a host should have crashed (and removed the file)";
@@ -139,7 +139,7 @@ TEST(PluginJob, ACrashOnOneSampleFailsTheJobNamingPluginIterationAndSample) {
   const std::string id = Submit(cluster.address(), flags);
   ASSERT_FALSE(id.empty());
   auto stub = Connect(cluster.address());
-  const v1::Job job = WaitForState(stub.get(), id, IsFinal, kJobTimeoutMs);
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, kPluginJobTimeoutMs);
   ASSERT_EQ(job.state(), v1::JOB_STATE_FAILED);
   EXPECT_THAT(job.error(), HasSubstr("plugin " + PluginPath("crashing_plugin")));
   EXPECT_THAT(job.error(), HasSubstr("in iteration 0"));

@@ -51,6 +51,7 @@ using ::rpgpe::testing::History;
 using ::rpgpe::testing::IsFinal;
 using ::rpgpe::testing::LocalTrace;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::MillisecondsSince;
 using ::rpgpe::testing::MountainCarFlags;
 using ::rpgpe::testing::ReadFile;
 using ::rpgpe::testing::RunCommand;
@@ -62,10 +63,6 @@ using ::testing::Not;
 using Clock = std::chrono::steady_clock;
 
 constexpr int kJobTimeoutMs = 120000;
-
-int64_t MsSince(Clock::time_point start) {
-  return std::chrono::duration_cast<std::chrono::milliseconds>(Clock::now() - start).count();
-}
 
 CommandResult Cli(const std::string& address, std::vector<std::string> args) {
   std::vector<std::string> argv = {BinDir() + "/rpgpe"};
@@ -253,7 +250,7 @@ TEST(StoreOwner, ASecondCoordinatorOnTheSameDbRefusesToStartAndTheFirstIsUnharme
   const Clock::time_point start = Clock::now();
   const CommandResult second = RunCommand(
       {BinDir() + "/rpgpe-coordinator", "--listen", "127.0.0.1:0", "--db", cluster.db()});
-  EXPECT_LT(MsSince(start), 10000);
+  EXPECT_LT(MillisecondsSince(start), 10000);
   EXPECT_NE(second.exit_code, 0);
   const std::string said = second.out + second.err;
   EXPECT_THAT(said, HasSubstr(cluster.db()));
@@ -290,7 +287,7 @@ TEST(StoreOwner, AReadOnlyDbIsRefusedAtStart) {
   argv.insert(argv.end(), {BinDir() + "/rpgpe-coordinator", "--listen", "127.0.0.1:0", "--db", db});
   const Clock::time_point start = Clock::now();
   const CommandResult r = RunCommand(argv);
-  EXPECT_LT(MsSince(start), 10000);
+  EXPECT_LT(MillisecondsSince(start), 10000);
   EXPECT_NE(r.exit_code, 0);
   EXPECT_THAT(r.out + r.err, HasSubstr("read-only"));
   EXPECT_THAT(r.out + r.err, HasSubstr(db));
@@ -470,7 +467,7 @@ TEST(Sizes, HugeNamesAndValuesAreInvalidArgumentAndSpecFilesAreBounded) {
     if (std::string(command) == "submit")
       argv.insert(argv.end(), {"--coordinator", cluster.address()});
     const CommandResult r = RunCommand(argv);
-    EXPECT_LT(MsSince(start), 10000);
+    EXPECT_LT(MillisecondsSince(start), 10000);
     EXPECT_EQ(r.exit_code, 2) << command << ": " << r.err;
     EXPECT_THAT(r.err, HasSubstr("--spec"));
   }
@@ -523,7 +520,7 @@ TEST(Addresses, AMalformedCoordinatorAddressIsAUsageErrorAtOnceForTheWorker) {
     const Clock::time_point start = Clock::now();
     const CommandResult r =
         RunCommand({BinDir() + "/rpgpe-worker", "--coordinator", address, "--threads", "1"});
-    EXPECT_LT(MsSince(start), 5000) << address;
+    EXPECT_LT(MillisecondsSince(start), 5000) << address;
     EXPECT_EQ(r.exit_code, 2) << "'" << address << "': " << r.err;
     EXPECT_THAT(r.out + r.err, HasSubstr("--coordinator")) << address;
   }
@@ -554,7 +551,7 @@ TEST(Keepalive, AnIdleMinuteDropsNoWorkerAndLogsNoError) {
   EXPECT_EQ(ids_after, ids_before);
   const Clock::time_point start = Clock::now();
   ExpectJobEqualsLocal(cluster, stub.get(), MountainCarFlags(5, 32), "after");
-  EXPECT_LT(MsSince(start), 20000);
+  EXPECT_LT(MillisecondsSince(start), 20000);
 
   // No warning or error of ours, and no raw gRPC log line (E1215 ...) on
   // stderr: gRPC's own lines go through spdlog.

@@ -25,20 +25,16 @@
 
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
+#include "tests/support/numerics.h"
 
 namespace rpgpe {
 namespace {
 
+using ::rpgpe::testing::Dist;
+
 using ::testing::HasSubstr;
 
 constexpr double kUnitRoundoff = std::numeric_limits<double>::epsilon() / 2;  // u = 2^-53
-
-SearchDistribution Dist(Eigen::VectorXd eta, Eigen::VectorXd tau) {
-  SearchDistribution dist;
-  dist.eta = std::move(eta);
-  dist.tau = std::move(tau);
-  return dist;
-}
 
 // A d = 3 distribution and a point with |z| from 0.3 to 1.8 in different
 // coordinates. Dyadic values throughout.

@@ -35,6 +35,7 @@ using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::WaitForPortFile;
 using ::testing::HasSubstr;
 
+using ::rpgpe::testing::FreeLoopbackPort;
 using ::rpgpe::testing::ReadFile;
 
 // A CA, a node certificate it signs (SAN 127.0.0.1 and localhost, for both
@@ -311,23 +312,10 @@ TEST(Cli, MalformedCoordinatorAddressesAreUsageErrorsAtOnce) {
   }
 }
 
-// A port that was free a moment ago on 127.0.0.1.
-int FreePort() {
-  const int fd = socket(AF_INET, SOCK_STREAM, 0);
-  sockaddr_in addr{};
-  addr.sin_family = AF_INET;
-  addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  bind(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr));
-  socklen_t len = sizeof(addr);
-  getsockname(fd, reinterpret_cast<sockaddr*>(&addr), &len);
-  close(fd);
-  return ntohs(addr.sin_port);
-}
-
 TEST(HealthPort, ServesHealthInPlaintextWhileTheMainPortNeedsAToken) {
   const std::string dir = MakeTempDir("rpgpe-health");
   std::ofstream(dir + "/token") << "t0ken\n";
-  const int health_port = FreePort();
+  const int health_port = FreeLoopbackPort();
   auto coordinator = ChildProcess::Start(
       {BinDir() + "/rpgpe-coordinator", "--listen", "127.0.0.1:0", "--db", dir + "/h.db",
        "--port-file", dir + "/port", "--auth-token-file", dir + "/token", "--health-listen",

@@ -23,8 +23,6 @@ namespace {
 
 using ::testing::HasSubstr;
 
-constexpr double kPi = std::numbers::pi;
-
 // The points at which closed forms are compared: 0 and +-{0.001 .. 1000}.
 std::vector<double> TPoints() {
   std::vector<double> t = {0.0};
@@ -40,14 +38,14 @@ std::vector<double> TPoints() {
 }
 
 // P(T >= t) for t > 0 in closed forms without cancellation.
-double UpperTailDf1(double t) { return std::atan(1.0 / t) / kPi; }
+double UpperTailDf1(double t) { return std::atan(1.0 / t) / std::numbers::pi; }
 double UpperTailDf2(double t) {
   const double s = std::sqrt(2.0 + t * t);
   return 1.0 / (s * (s + t));  // 1/2 - t / (2 s), rationalised
 }
 double CdfDf3(double t) {
   const double r3 = std::sqrt(3.0);
-  return 0.5 + (t / (r3 * (1.0 + t * t / 3.0)) + std::atan(t / r3)) / kPi;
+  return 0.5 + (t / (r3 * (1.0 + t * t / 3.0)) + std::atan(t / r3)) / std::numbers::pi;
 }
 double CdfDf4(double t) {
   const double u = 1.0 + t * t / 4.0;
@@ -73,7 +71,7 @@ TEST(StudentT, CdfMatchesTheClosedFormsForOneAndTwoDegreesOfFreedomInBothTails) 
     ExpectRelNear(StudentTCdf(-a, 1.0), UpperTailDf1(a), 1e-13);
     ExpectRelNear(StudentTCdf(-a, 2.0), UpperTailDf2(a), 1e-13);
     // The CDF itself, absolute, against the textbook forms.
-    EXPECT_NEAR(StudentTCdf(t, 1.0), 0.5 + std::atan(t) / kPi, 1e-15);
+    EXPECT_NEAR(StudentTCdf(t, 1.0), 0.5 + std::atan(t) / std::numbers::pi, 1e-15);
     EXPECT_NEAR(StudentTCdf(t, 2.0), 0.5 + t / (2.0 * std::sqrt(2.0 + t * t)), 1e-15);
   }
 }
@@ -138,7 +136,7 @@ TEST(StudentT, QuantilesMatchPublishedTables) {
 TEST(StudentT, QuantilesInvertTheClosedFormsForOneAndTwoDegreesOfFreedom) {
   for (double p : {0.001, 0.01, 0.025, 0.1, 0.3, 0.49, 0.51, 0.7, 0.9, 0.975, 0.99, 0.999}) {
     SCOPED_TRACE(p);
-    ExpectRelNear(StudentTQuantile(p, 1), std::tan(kPi * (p - 0.5)), 1e-12);
+    ExpectRelNear(StudentTQuantile(p, 1), std::tan(std::numbers::pi * (p - 0.5)), 1e-12);
     const double u = 2 * p - 1;
     ExpectRelNear(StudentTQuantile(p, 2), u * std::sqrt(2.0 / (1.0 - u * u)), 1e-12);
     // And the quantile is the CDF's inverse at other df.
@@ -237,7 +235,7 @@ TEST(PairedTTest, TwoPairsUseOneDegreeOfFreedom) {
   EXPECT_DOUBLE_EQ(r->se, 1.0);
   EXPECT_NEAR(r->ci_high - r->mean, 12.706204736, 5.1e-10);
   // t = 2, df = 1: p = 1 - 2 atan(2) / pi.
-  EXPECT_NEAR(r->p, 1 - 2 * std::atan(2.0) / kPi, 1e-15);
+  EXPECT_NEAR(r->p, 1 - 2 * std::atan(2.0) / std::numbers::pi, 1e-15);
 }
 
 TEST(PairedTTest, BadInputIsInvalidArgument) {

@@ -1,7 +1,7 @@
 // WorkerRegistry: workers joining and leaving with their sessions, liveness
 // and expiry at exactly the timeout (which also closes the session), the
 // generation counter and the change listener, and the quarantine of
-// identities that keep failing. Time is a FakeClock advanced by hand, so
+// identities that keep failing. Time is a ManualClock advanced by hand, so
 // nothing here sleeps.
 #include "server/worker_registry.h"
 
@@ -27,7 +27,7 @@ constexpr int64_t kTimeoutMs = 1000;
 constexpr int64_t kQuarantineMs = 60'000;
 
 // A clock that moves only when told to.
-class FakeClock : public Clock {
+class ManualClock : public Clock {
  public:
   int64_t NowUnixMs() override { return kUnixEpochOffsetMs + now_ms_; }
   int64_t MonotonicMs() override { return now_ms_; }
@@ -76,7 +76,7 @@ class WorkerRegistryTest : public ::testing::Test {
                          channel ? channel : std::make_shared<FakeChannel>());
   }
 
-  FakeClock clock_;
+  ManualClock clock_;
   WorkerRegistry registry_{&clock_, Options()};
 };
 
@@ -96,7 +96,7 @@ TEST_F(WorkerRegistryTest, JoinedWorkerIsListedWithItsDetails) {
   EXPECT_EQ(w.identity, "host-a@10.0.0.1");
   EXPECT_EQ(w.registered_ms, 5'000);
   EXPECT_EQ(w.last_heartbeat_ms, 5'000);
-  EXPECT_EQ(w.last_heartbeat_unix_ms, FakeClock::kUnixEpochOffsetMs + 5'000);
+  EXPECT_EQ(w.last_heartbeat_unix_ms, ManualClock::kUnixEpochOffsetMs + 5'000);
   EXPECT_EQ(w.chunks_done, 0);
   EXPECT_EQ(w.chunks_failed, 0);
   EXPECT_EQ(w.rollouts_done, 0);
@@ -129,7 +129,7 @@ TEST_F(WorkerRegistryTest, TouchRecordsTheTime) {
   ASSERT_TRUE(registry_.Touch(id).ok());
 
   EXPECT_EQ(registry_.Get(id)->last_heartbeat_ms, 5'300);
-  EXPECT_EQ(registry_.Get(id)->last_heartbeat_unix_ms, FakeClock::kUnixEpochOffsetMs + 5'300);
+  EXPECT_EQ(registry_.Get(id)->last_heartbeat_unix_ms, ManualClock::kUnixEpochOffsetMs + 5'300);
   EXPECT_EQ(registry_.Get(id)->registered_ms, 5'000);
 }
 
@@ -226,7 +226,7 @@ TEST_F(WorkerRegistryTest, CatalogGroupsOffersByNameVersionAndFingerprint) {
 }
 
 TEST(WorkerRegistryIncarnation, RegistriesWithFreshPrefixesNeverShareIds) {
-  FakeClock clock;
+  ManualClock clock;
   const std::string prefix_a = WorkerRegistry::NewIncarnationPrefix();
   const std::string prefix_b = WorkerRegistry::NewIncarnationPrefix();
   ASSERT_NE(prefix_a, prefix_b);  // 32 random bits: a collision here is a 2^-32 event
@@ -282,7 +282,8 @@ TEST_F(WorkerRegistryTest, ConsecutiveFailuresQuarantineTheIdentityAndASuccessRe
   EXPECT_TRUE(entry.quarantined);
   EXPECT_THAT(entry.quarantine_reason, HasSubstr("3 consecutive failures"));
   EXPECT_THAT(entry.quarantine_reason, HasSubstr("e5"));
-  EXPECT_EQ(entry.quarantined_until_unix_ms, FakeClock::kUnixEpochOffsetMs + 5'000 + kQuarantineMs);
+  EXPECT_EQ(entry.quarantined_until_unix_ms,
+            ManualClock::kUnixEpochOffsetMs + 5'000 + kQuarantineMs);
   ASSERT_EQ(registry_.Quarantined().size(), 1u);
   EXPECT_EQ(registry_.Quarantined()[0].identity, "bad@10.0.0.1");
 }

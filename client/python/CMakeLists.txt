@@ -72,4 +72,9 @@ add_test(NAME python_sdk_test
 # It runs coordinators, workers and rollout pools of its own: two of ctest's slots; long, so
 # it starts early (tests/CMakeLists.txt "scheduling").
 set_tests_properties(python_sdk_test PROPERTIES TIMEOUT 1500 LABELS "e2e;python"
-                     ENVIRONMENT "${sdk_test_env}" PROCESSORS 2 COST 50)
+                     ENVIRONMENT "${sdk_test_env}" PROCESSORS 2)
+if(RPGPE_SANITIZE)
+  set_tests_properties(python_sdk_test PROPERTIES COST 170)
+else()
+  set_tests_properties(python_sdk_test PROPERTIES COST 55)
+endif()

@@ -5,6 +5,8 @@
 
 #include <sys/types.h>
 
+#include <chrono>
+#include <cstdint>
 #include <memory>
 #include <string>
 #include <vector>
@@ -37,6 +39,12 @@ class ChildProcess {
   bool reaped_ = false;
   int status_ = 0;
 };
+
+// A TCP port on 127.0.0.1 that nothing listened on a moment ago (bound, then closed).
+int FreeLoopbackPort();
+
+// Milliseconds of the steady clock since `start`.
+int64_t MillisecondsSince(std::chrono::steady_clock::time_point start);
 
 // Polls `path` until it holds a port number; -1 after timeout_ms.
 int WaitForPortFile(const std::string& path, int timeout_ms);
