@@ -25,8 +25,8 @@
 # deploy/build.sh); tests/run.sh builds its trees with -g1 throughout, and deploy/Dockerfile
 # builds the image's binaries with -g0.
 #
-# Linking (RPGPE_LINKER). LLVM's lld (Debian's lld, deploy/install-deps.sh) links the 45 test
-# binaries and the daemons in a third of GNU ld's time; without it, the compiler's default.
+# Linking (RPGPE_LINKER). LLVM's lld (Debian's lld, deploy/install-deps.sh) links in half of GNU
+# ld's CPU time (the e2e_tests group: 0.7 CPU-s against 1.4); without it, the compiler's default.
 # The sanitizer build links its executables without PIE: each of the hundreds of processes the
 # end-to-end tests start (CLI calls polled in a loop, daemons) then skips about a million
 # relative relocations at start-up (a quarter of an instrumented CLI's start; nothing of what
