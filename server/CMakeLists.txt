@@ -17,11 +17,16 @@ add_library(rpgpe_coordinator_lib
   coordinator_service.cc
   dispatcher.cc
   environment_catalog.cc
+  job_committer.cc
+  job_executor.cc
   job_limits.cc
   job_manager.cc
+  job_scheduler.cc
+  live_job.cc
   store_lock.cc
   worker_client.cc
   worker_hub.cc
+  watch_hub.cc
   worker_registry.cc
 )
 target_include_directories(rpgpe_coordinator_lib PUBLIC ${PROJECT_SOURCE_DIR})

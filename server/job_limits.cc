@@ -80,4 +80,11 @@ JobLimits DefaultJobLimits(int64_t memory_limit_bytes, int64_t max_message_bytes
   return limits;
 }
 
+absl::StatusOr<int64_t> AdmissionBytes(const JobSpec& spec, const JobLimits& limits) {
+  absl::StatusOr<int> dim = ParameterDimension(spec);
+  if (!dim.ok()) return dim.status();
+  if (absl::Status s = CheckJobLimits(spec, *dim, limits); !s.ok()) return s;
+  return EstimateJobMemory(spec, *dim);
+}
+
 }  // namespace rpgpe

@@ -24,6 +24,7 @@
 #include <cstdint>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "common/job_spec.h"
 
 namespace rpgpe {
@@ -44,6 +45,10 @@ int64_t ChunkMessageBytes(const JobSpec& spec, int64_t dim);
 // OK, or InvalidArgument naming what is too large (samples x d, or d) and
 // the limit with its flag.
 absl::Status CheckJobLimits(const JobSpec& spec, int64_t dim, const JobLimits& limits);
+
+// What a job of `spec` reserves when admitted (EstimateJobMemory), once its
+// d is known and it fits `limits` (CheckJobLimits' error otherwise).
+absl::StatusOr<int64_t> AdmissionBytes(const JobSpec& spec, const JobLimits& limits);
 
 // The defaults from a memory limit (physical or the cgroup's): total = 75%
 // of it, one job = the total.

@@ -79,6 +79,7 @@
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/cord.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/string_view.h"
 #include "absl/strings/strip.h"
@@ -1290,6 +1291,21 @@ absl::StatusOr<std::unique_ptr<JobStore>> OpenSqliteJobStore(const std::string& 
   auto store = std::make_unique<SqliteJobStore>(path, db, std::move(options));
   if (absl::Status s = store->Init(); !s.ok()) return s;
   return store;
+}
+
+namespace {
+constexpr char kFencedPayload[] = "type.rpgpe.dev/store-fenced";
+}  // namespace
+
+absl::Status StoreFencedError(std::string_view message) {
+  absl::Status status = absl::FailedPreconditionError(
+      absl::StrCat("fenced: ", absl::string_view(message.data(), message.size())));
+  status.SetPayload(kFencedPayload, absl::Cord("1"));
+  return status;
+}
+
+bool IsStoreFenced(const absl::Status& status) {
+  return absl::IsFailedPrecondition(status) && status.GetPayload(kFencedPayload).has_value();
 }
 
 }  // namespace rpgpe

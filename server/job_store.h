@@ -23,6 +23,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -157,6 +158,13 @@ class JobStore {
   // others from recovery).
   virtual absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() = 0;
 };
+
+// A write refused because this coordinator no longer owns the store
+// (another one holds its lease): FailedPrecondition marked as fenced, so
+// that it is not mistaken for a refused operation. The job manager then
+// stops writing and steps down.
+absl::Status StoreFencedError(std::string_view message);
+bool IsStoreFenced(const absl::Status& status);
 
 struct SqliteJobStoreOptions {
   // Test seam: called inside every CommitIterations write transaction, with

@@ -1000,7 +1000,9 @@ TEST_F(JobManagerTest, WatchEventsCarryTheWholeJobFirstAndAtStateChanges) {
     const bool whole = i == 0 || events[i].state.has_value();
     EXPECT_EQ(events[i].job_is_summary, !whole);
     EXPECT_EQ(events[i].job.id, *id);
-    if (whole) EXPECT_EQ(events[i].job.spec.iterations, 6);
+    if (whole) {
+      EXPECT_EQ(events[i].job.spec.iterations, 6);
+    }
   }
   EXPECT_EQ(events.back().state, JobState::kSucceeded);
 }

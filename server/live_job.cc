@@ -1,0 +1,132 @@
+#include "server/live_job.h"
+
+#include <utility>
+
+namespace rpgpe {
+namespace {
+
+// The fields a StoredJob and a LiveJob name alike, copied into a Job: the
+// one place a job's status is assembled. `iteration` is the stored job's
+// iterations done or the live job's published; `latest` the last record.
+// For a LiveJob the caller holds its mu (ToJob's annotation); the analysis
+// cannot follow a template parameter's lock.
+template <typename J>
+Job AssembleJob(const J& from, int64_t iteration, const std::optional<TrainerState>& checkpoint,
+                const IterationRecord* latest) ABSL_NO_THREAD_SAFETY_ANALYSIS {
+  Job job;
+  job.id = from.id;
+  job.name = from.name;
+  job.spec = from.spec;
+  job.state = from.state;
+  job.iteration = iteration;
+  if (checkpoint.has_value()) {
+    job.dist = checkpoint->dist;
+    job.lambda = checkpoint->lambda;
+  } else {
+    job.lambda = from.spec.lambda.lambda0;
+  }
+  if (latest != nullptr) job.latest = WithoutVectors(*latest);
+  job.error = from.error;
+  job.result = from.result;
+  job.created_unix_ms = from.created_unix_ms;
+  job.updated_unix_ms = from.updated_unix_ms;
+  job.forked_from = from.forked_from;
+  job.first_iteration = from.first_iteration;
+  return job;
+}
+
+}  // namespace
+
+std::shared_ptr<LiveJob> NewLiveJob(const StoredJob& stored) {
+  auto job = std::make_shared<LiveJob>();
+  job->id = stored.id;
+  job->name = stored.name;
+  job->created_unix_ms = stored.created_unix_ms;
+  job->first_iteration = stored.first_iteration;
+  job->forked_from = stored.forked_from;
+  absl::MutexLock lock(&job->mu);
+  job->spec = stored.spec;
+  job->state = stored.state;
+  job->error = stored.error;
+  job->updated_unix_ms = stored.updated_unix_ms;
+  job->published = stored.iterations_done;
+  job->committed = stored.iterations_done;
+  job->ring_first = stored.iterations_done;
+  job->checkpoint = stored.checkpoint;
+  if (stored.latest.has_value()) {
+    job->ring.push_back(std::make_shared<const IterationRecord>(*stored.latest));
+    job->ring_first = stored.latest->iteration;
+    job->ring_bytes = RecordBytes(*stored.latest);
+  }
+  job->result = stored.result;
+  return job;
+}
+
+Job ToJob(const StoredJob& stored) {
+  return AssembleJob(stored, stored.iterations_done, stored.checkpoint,
+                     stored.latest.has_value() ? &*stored.latest : nullptr);
+}
+
+Job ToJob(const LiveJob& live, std::string reason) {
+  Job job = AssembleJob(live, live.published, live.checkpoint,
+                        live.ring.empty() ? nullptr : live.ring.back().get());
+  if (!IsFinal(live.state)) job.reason = std::move(reason);
+  return job;
+}
+
+int64_t RecordBytes(const IterationRecord& r) {
+  const int64_t doubles =
+      r.returns.size() + r.direction.size() + 2 * r.before.eta.size() + 2 * r.after.eta.size();
+  return 256 + 8 * doubles;
+}
+
+IterationRecord WithoutVectors(const IterationRecord& record) {
+  IterationRecord out;
+  out.iteration = record.iteration;
+  out.returns = record.returns;
+  out.total_steps = record.total_steps;
+  out.mean_return = record.mean_return;
+  out.lambda = record.lambda;
+  out.baseline = record.baseline;
+  out.v_hat = record.v_hat;
+  out.grad_j_norm = record.grad_j_norm;
+  out.direction_norm = record.direction_norm;
+  out.test_return = record.test_return;
+  out.seconds = record.seconds;
+  return out;
+}
+
+void PublishRecord(LiveJob* job, IterationRecord record, const TrainerState& checkpoint) {
+  job->ring_bytes += RecordBytes(record);
+  job->ring.push_back(std::make_shared<const IterationRecord>(std::move(record)));
+  ++job->published;
+  job->checkpoint = checkpoint;
+}
+
+void TrimRing(LiveJob* job) {
+  while (job->ring.size() > 1 && job->ring_first < job->committed && job->ring_bytes > kRingBytes) {
+    job->ring_bytes -= RecordBytes(*job->ring.front());
+    job->ring.pop_front();
+    ++job->ring_first;
+  }
+}
+
+void DropUncommitted(LiveJob* job) {
+  job->published = job->committed;
+  while (job->ring_first + static_cast<int64_t>(job->ring.size()) > job->published &&
+         !job->ring.empty()) {
+    job->ring_bytes -= RecordBytes(*job->ring.back());
+    job->ring.pop_back();
+  }
+}
+
+void AppendPublished(const LiveJob& job, int64_t from, int64_t to, RecordFields fields,
+                     std::vector<IterationRecord>* records) {
+  if (from < job.ring_first) return;
+  for (int64_t i = from; i < to && i < job.published; ++i) {
+    const IterationRecord& record = *job.ring[i - job.ring_first];
+    records->push_back(fields == RecordFields::kScalars ? WithoutVectors(record) : record);
+  }
+}
+
+}  // namespace rpgpe
