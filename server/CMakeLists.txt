@@ -23,6 +23,7 @@ add_library(rpgpe_coordinator_lib
   worker_client.cc
   worker_hub.cc
   worker_registry.cc
+  worker_slots.cc
 )
 target_include_directories(rpgpe_coordinator_lib PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_coordinator_lib PUBLIC rpgpe_convert rpgpe_job_store rpgpe_transport

@@ -61,17 +61,20 @@ bool SameError(const absl::Status& a, const absl::Status& b) {
 
 }  // namespace
 
-BatchEvaluation::BatchEvaluation(Dispatcher* dispatcher, const RolloutBatch& batch,
+BatchEvaluation::BatchEvaluation(EvaluationContext context, const RolloutBatch& batch,
                                  std::string job_id, EvaluateOptions options)
-    : dispatcher_(dispatcher),
+    : context_(std::move(context)),
       batch_(batch),
       job_id_(std::move(job_id)),
       options_(options),
-      results_(batch.end - batch.begin) {
-  dispatcher_->AddEvaluation(this);
-}
+      results_(batch.end - batch.begin) {}
 
-BatchEvaluation::~BatchEvaluation() { dispatcher_->RemoveEvaluation(this); }
+BatchEvaluation::~BatchEvaluation() = default;
+
+void BatchEvaluation::Blame(const std::string& worker_id, const std::string& reason) {
+  context_.ledger->CountBlame();
+  context_.slots->Blame(worker_id, reason);
+}
 
 void BatchEvaluation::Wake() {
   absl::MutexLock lock(&mailbox_->mu);
@@ -83,8 +86,7 @@ void BatchEvaluation::WaitForEvent() {
   absl::MutexLock lock(&box.mu);
   auto ready = [&box]()
                    ABSL_EXCLUSIVE_LOCKS_REQUIRED(box.mu) { return !box.done.empty() || box.woken; };
-  box.mu.AwaitWithTimeout(absl::Condition(&ready),
-                          absl::Milliseconds(dispatcher_->options_.poll_ms));
+  box.mu.AwaitWithTimeout(absl::Condition(&ready), absl::Milliseconds(context_.options.poll_ms));
 }
 
 bool BatchEvaluation::HasLiveAttempt(int chunk_index) const {
@@ -101,18 +103,18 @@ void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, b
   attempt.chunk = chunk_index;
   attempt.worker_id = worker.id;
   attempt.worker_name = worker.name.empty() ? worker.address : worker.name;
-  attempt.started_ms = dispatcher_->clock_->MonotonicMs();
+  attempt.started_ms = context_.clock->MonotonicMs();
   if (chunk.running == 0) chunk.started_ms = attempt.started_ms;
   ++chunk.running;
   ++running_;
-  dispatcher_->CountAttempt(/*retry=*/chunk.failed_attempts > 0 && !hedge, hedge,
-                            /*verification=*/chunk.verify && !chunk.answers.empty());
+  context_.ledger->CountAttempt(/*retry=*/chunk.failed_attempts > 0 && !hedge, hedge,
+                                /*verification=*/chunk.verify && !chunk.answers.empty());
   RolloutBatch sub = batch_;
   sub.begin = chunk.begin;
   sub.end = chunk.end;
   std::shared_ptr<Mailbox> box = mailbox_;
-  std::unique_ptr<PendingChunk> call = dispatcher_->client_->Send(
-      worker, job_id_, sub, dispatcher_->options_.attempt_timeout_ms,
+  std::unique_ptr<PendingChunk> call = context_.client->Send(
+      worker, job_id_, sub, context_.options.attempt_timeout_ms,
       [box, attempt_index](absl::StatusOr<std::vector<RolloutResult>> results) {
         absl::MutexLock lock(&box->mu);
         box->done.push_back({attempt_index, std::move(results)});
@@ -150,7 +152,7 @@ void BatchEvaluation::Apply(Completion& completion) {
   Attempt& attempt = attempts_[completion.attempt];
   attempt.finished = true;
   attempt.call.reset();
-  dispatcher_->ReleaseSlot(attempt.worker_id);
+  context_.slots->Release(attempt.worker_id);
   --running_;
   Chunk& chunk = chunks_[attempt.chunk];
   --chunk.running;
@@ -190,7 +192,7 @@ void BatchEvaluation::Apply(Completion& completion) {
         break;
     }
   }
-  if (failure_.ok() && !chunk.done && chunk.failed_attempts >= dispatcher_->options_.max_attempts) {
+  if (failure_.ok() && !chunk.done && chunk.failed_attempts >= context_.options.max_attempts) {
     Fail(absl::UnavailableError(absl::StrCat(
         "samples [", chunk.begin, ", ", chunk.end, ") of iteration ", batch_.iteration,
         " failed on ", chunk.failed_attempts, " attempts; last error: ", chunk.last_error)));
@@ -205,7 +207,7 @@ void BatchEvaluation::OnWorkerFault(Attempt& attempt, const absl::Status& status
   spdlog::warn("job {}: samples [{}, {}) of iteration {}: worker {} {}; resending elsewhere",
                job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
                status.ToString());
-  dispatcher_->Blame(attempt.worker_id, status.ToString());
+  Blame(attempt.worker_id, status.ToString());
 }
 
 void BatchEvaluation::OnReportedError(Attempt& attempt, const absl::Status& status) {
@@ -237,10 +239,9 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
   const int index = attempt.chunk;
   Chunk& chunk = chunks_[index];
   chunk.tried.insert(attempt.worker_id);
-  const int64_t took_ms = dispatcher_->clock_->MonotonicMs() - attempt.started_ms;
+  const int64_t took_ms = context_.clock->MonotonicMs() - attempt.started_ms;
   durations_ms_.push_back(took_ms);
-  dispatcher_->RecordChunkCost(job_id_, took_ms, chunk.end - chunk.begin);
-  dispatcher_->attempt_seconds_.Observe(static_cast<double>(took_ms) / 1000.0);
+  context_.ledger->RecordAnswer(job_id_, took_ms, chunk.end - chunk.begin);
   chunk.answers.push_back({attempt.worker_id, std::move(results)});
   if (!chunk.verify) {
     Accept(index, chunk.answers.back(), {attempt.worker_id});
@@ -255,7 +256,7 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
     // Two distinct workers agree: the others (if any) are in the minority.
     for (const Answer& a : chunk.answers) {
       if (a.worker_id != other.worker_id && a.worker_id != latest.worker_id) {
-        dispatcher_->QuarantineWorker(
+        context_.slots->Quarantine(
             a.worker_id,
             absl::StrCat("answered samples [", chunk.begin, ", ", chunk.end, ") of iteration ",
                          batch_.iteration, " of job ", job_id_, " differently from workers ",
@@ -267,7 +268,7 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
     return;
   }
   if (chunk.answers.size() >= 2) {
-    dispatcher_->CountMismatch();
+    context_.ledger->CountMismatch();
     spdlog::warn("job {}: workers disagree on samples [{}, {}) of iteration {}; asking another",
                  job_id_, chunk.begin, chunk.end, batch_.iteration);
   }
@@ -282,7 +283,7 @@ void BatchEvaluation::Accept(int chunk_index, const Answer& answer, std::vector<
   chunk.done = true;
   ++chunks_done_;
   for (const std::string& worker : chunk.answered_by) {
-    dispatcher_->registry_->RecordChunk(worker, true, chunk.end - chunk.begin);
+    context_.slots->Credit(worker, chunk.end - chunk.begin);
   }
   // Workers that reported an error for a chunk another worker answered are
   // to blame for it.
@@ -291,19 +292,16 @@ void BatchEvaluation::Accept(int chunk_index, const Answer& answer, std::vector<
         chunk.answered_by.end()) {
       continue;
     }
-    dispatcher_->Blame(f.worker_id, absl::StrCat(f.status.ToString(), " on samples [", chunk.begin,
-                                                 ", ", chunk.end, ") that worker ",
-                                                 chunk.answered_by.front(), " answered"));
+    Blame(f.worker_id,
+          absl::StrCat(f.status.ToString(), " on samples [", chunk.begin, ", ", chunk.end,
+                       ") that worker ", chunk.answered_by.front(), " answered"));
   }
   for (Attempt& other : attempts_) {
     if (other.chunk == chunk_index) CancelAttempt(other);
   }
 }
 
-bool BatchEvaluation::ResolveStuck(int chunk_index) {
-  Chunk& chunk = chunks_[chunk_index];
-  const std::vector<WorkerEntry> available = dispatcher_->Eligible(options_.environment);
-  if (available.empty()) return false;  // wait for workers
+bool BatchEvaluation::ReopenSilentWorkers(Chunk& chunk) const {
   auto answered = [&](const std::string& worker_id) {
     return std::any_of(chunk.answers.begin(), chunk.answers.end(),
                        [&](const Answer& a) { return a.worker_id == worker_id; });
@@ -312,9 +310,8 @@ bool BatchEvaluation::ResolveStuck(int chunk_index) {
     return std::any_of(chunk.failures.begin(), chunk.failures.end(),
                        [&](const Failure& f) { return f.worker_id == worker_id; });
   };
-  // Workers that said nothing about the chunk itself (they lost their
-  // session, missed a deadline or sent a malformed answer) may try again:
-  // the misbehaving ones are being quarantined, max_attempts bounds the rest.
+  // Workers silent about the chunk may try it again: the misbehaving ones
+  // are being quarantined, max_attempts bounds the rest.
   bool reopened = false;
   for (auto it = chunk.tried.begin(); it != chunk.tried.end();) {
     if (answered(*it) || reported(*it)) {
@@ -324,101 +321,109 @@ bool BatchEvaluation::ResolveStuck(int chunk_index) {
       reopened = true;
     }
   }
-  if (reopened && dispatcher_->AnyAvailableOutside(chunk.tried, options_.environment)) return true;
+  return reopened;
+}
 
+bool BatchEvaluation::ResolveStuck(int chunk_index) {
+  Chunk& chunk = chunks_[chunk_index];
+  if (context_.slots->Eligible(options_.environment).empty()) return false;  // wait for workers
+  if (ReopenSilentWorkers(chunk) &&
+      AnyEligibleOutside(*context_.slots, chunk.tried, options_.environment)) {
+    return true;
+  }
   // Every available worker has answered the chunk or reported an error for it.
-  const int64_t now = dispatcher_->clock_->MonotonicMs();
+  const int64_t now = context_.clock->MonotonicMs();
   if (chunk.stuck_since_ms < 0) chunk.stuck_since_ms = now;
-  if (chunk.verify && !chunk.answers.empty()) {
-    if (chunk.answers.size() == 1) {
-      if (options_.accept_unverified_after_ms >= 0 &&
-          now - chunk.stuck_since_ms >= options_.accept_unverified_after_ms) {
-        spdlog::warn(
-            "job {}: samples [{}, {}) of iteration {} cannot be verified: no second worker came "
-            "within {} ms; accepting the answer of worker {}",
-            job_id_, chunk.begin, chunk.end, batch_.iteration, options_.accept_unverified_after_ms,
-            chunk.answers[0].worker_id);
-        const Answer only = chunk.answers[0];
-        Accept(chunk_index, only, {only.worker_id});
-        return true;
-      }
-      // Otherwise never accepted on one worker's word: wait for a second
-      // worker (another joins, or a quarantine ends).
-      if (!chunk.waiting_logged) {
-        chunk.waiting_logged = true;
-        spdlog::warn(
-            "job {}: samples [{}, {}) of iteration {} wait for a second worker to verify the "
-            "answer of worker {}",
-            job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.answers[0].worker_id);
-      }
-      return false;
-    }
-    std::vector<std::string> workers;
-    for (const Answer& a : chunk.answers) workers.push_back(a.worker_id);
-    // Two that disagree, and no third worker to decide: wait a while for one
-    // (the cluster may be in flux, e.g. just after a restart), then ask both
-    // again, and fail only when they still disagree.
-    if (now - chunk.stuck_since_ms < dispatcher_->options_.lone_failure_wait_ms) return false;
-    if (chunk.reruns == 0) {
-      ++chunk.reruns;
-      for (const Answer& a : chunk.answers) chunk.tried.erase(a.worker_id);
-      chunk.answers.clear();
-      chunk.stuck_since_ms = -1;
+  if (chunk.verify && !chunk.answers.empty()) return ResolveUnverified(chunk_index, now);
+  if (!chunk.failures.empty()) return ResolveReportedErrors(chunk, now);
+  return true;
+}
+
+bool BatchEvaluation::ResolveUnverified(int chunk_index, int64_t now) {
+  Chunk& chunk = chunks_[chunk_index];
+  if (chunk.answers.size() == 1) {
+    if (options_.accept_unverified_after_ms >= 0 &&
+        now - chunk.stuck_since_ms >= options_.accept_unverified_after_ms) {
+      spdlog::warn(
+          "job {}: samples [{}, {}) of iteration {} cannot be verified: no second worker came "
+          "within {} ms; accepting the answer of worker {}",
+          job_id_, chunk.begin, chunk.end, batch_.iteration, options_.accept_unverified_after_ms,
+          chunk.answers[0].worker_id);
+      const Answer only = chunk.answers[0];
+      Accept(chunk_index, only, {only.worker_id});
       return true;
     }
-    Fail(absl::DataLossError(absl::StrCat(
-        "workers ", absl::StrJoin(workers, " and "), " answered samples [", chunk.begin, ", ",
-        chunk.end, ") of iteration ", batch_.iteration,
-        " differently, bit for bit, twice, and no third worker was available to decide")));
-    return true;
-  }
-  if (!chunk.failures.empty()) {
-    std::set<std::string> reporters;
-    for (const Failure& f : chunk.failures) reporters.insert(f.worker_id);
-    // One worker's word is not enough to fail a job while the cluster may
-    // be in flux (a coordinator restart, say, when the others are still
-    // reconnecting): wait a while for another worker to try.
-    if (reporters.size() < 2 &&
-        now - chunk.stuck_since_ms < dispatcher_->options_.lone_failure_wait_ms) {
-      return false;
+    // Otherwise never accepted on one worker's word: wait for a second
+    // worker (another joins, or a quarantine ends).
+    if (!chunk.waiting_logged) {
+      chunk.waiting_logged = true;
+      spdlog::warn(
+          "job {}: samples [{}, {}) of iteration {} wait for a second worker to verify the "
+          "answer of worker {}",
+          job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.answers[0].worker_id);
     }
-    const Failure& first = chunk.failures.front();
-    Fail(absl::Status(
-        first.status.code(),
-        absl::StrCat(first.status.message(), " (samples [", chunk.begin, ", ", chunk.end,
-                     ") of iteration ", batch_.iteration, "; failed on every available worker",
-                     reporters.size() < 2
-                         ? absl::StrCat(", and no other worker came within ",
-                                        dispatcher_->options_.lone_failure_wait_ms, " ms")
-                         : "",
-                     ")")));
+    return false;
+  }
+  std::vector<std::string> workers;
+  for (const Answer& a : chunk.answers) workers.push_back(a.worker_id);
+  // Two that disagree, and no third worker to decide: wait a while for one
+  // (the cluster may be in flux, e.g. just after a restart), then ask both
+  // again, and fail only when they still disagree.
+  if (now - chunk.stuck_since_ms < context_.options.lone_failure_wait_ms) return false;
+  if (chunk.reruns == 0) {
+    ++chunk.reruns;
+    for (const Answer& a : chunk.answers) chunk.tried.erase(a.worker_id);
+    chunk.answers.clear();
+    chunk.stuck_since_ms = -1;
     return true;
   }
+  Fail(absl::DataLossError(absl::StrCat(
+      "workers ", absl::StrJoin(workers, " and "), " answered samples [", chunk.begin, ", ",
+      chunk.end, ") of iteration ", batch_.iteration,
+      " differently, bit for bit, twice, and no third worker was available to decide")));
+  return true;
+}
+
+bool BatchEvaluation::ResolveReportedErrors(Chunk& chunk, int64_t now) {
+  std::set<std::string> reporters;
+  for (const Failure& f : chunk.failures) reporters.insert(f.worker_id);
+  // One worker's word is not enough to fail a job while the cluster may
+  // be in flux (a coordinator restart, say, when the others are still
+  // reconnecting): wait a while for another worker to try.
+  const int64_t wait_ms = context_.options.lone_failure_wait_ms;
+  if (reporters.size() < 2 && now - chunk.stuck_since_ms < wait_ms) return false;
+  const Failure& first = chunk.failures.front();
+  Fail(absl::Status(
+      first.status.code(),
+      absl::StrCat(first.status.message(), " (samples [", chunk.begin, ", ", chunk.end,
+                   ") of iteration ", batch_.iteration, "; failed on every available worker",
+                   reporters.size() < 2
+                       ? absl::StrCat(", and no other worker came within ", wait_ms, " ms")
+                       : "",
+                   ")")));
   return true;
 }
 
 void BatchEvaluation::AbandonGoneWorkers() {
-  const int64_t generation = dispatcher_->registry_->generation();
+  const int64_t generation = context_.slots->generation();
   if (generation == seen_generation_) return;
   seen_generation_ = generation;
   for (Attempt& attempt : attempts_) {
     if (attempt.finished || attempt.abandoned) continue;
-    if (!dispatcher_->registry_->Contains(attempt.worker_id) ||
-        dispatcher_->registry_->IsQuarantined(attempt.worker_id)) {
-      CancelAttempt(attempt);
-    }
+    if (!context_.slots->Usable(attempt.worker_id)) CancelAttempt(attempt);
   }
 }
 
 bool BatchEvaluation::Split() {
   if (!chunks_.empty()) return true;
-  const int64_t workers = static_cast<int64_t>(dispatcher_->Eligible(options_.environment).size());
+  const int64_t workers =
+      static_cast<int64_t>(context_.slots->Eligible(options_.environment).size());
   if (workers == 0) return false;
   const int64_t total = batch_.end - batch_.begin;
-  const int64_t count = dispatcher_->ChunkCount(job_id_, total, workers);
+  const int64_t count = context_.ledger->ChunkCount(job_id_, total, workers);
   const int64_t size = (total + count - 1) / count;
-  const double fraction = options_.verify_fraction >= 0 ? options_.verify_fraction
-                                                        : dispatcher_->options_.verify_fraction;
+  const double fraction =
+      options_.verify_fraction >= 0 ? options_.verify_fraction : context_.options.verify_fraction;
   for (int64_t b = batch_.begin; b < batch_.end; b += size) {
     Chunk chunk;
     chunk.begin = b;
@@ -434,12 +439,12 @@ bool BatchEvaluation::SendChunks() {
     for (int pass = 0; pass < 2 && failure_.ok(); ++pass) {
       if (chunks_[i].done || HasLiveAttempt(i)) break;
       std::optional<WorkerEntry> worker =
-          dispatcher_->ReserveSlot(chunks_[i].tried, options_.environment);
+          context_.slots->Reserve(chunks_[i].tried, options_.environment);
       if (worker.has_value()) {
         StartAttempt(i, *worker, /*hedge=*/false);
         break;
       }
-      if (dispatcher_->AnyAvailableOutside(chunks_[i].tried, options_.environment))
+      if (AnyEligibleOutside(*context_.slots, chunks_[i].tried, options_.environment))
         return false;  // all busy: wait
       if (pass == 1 || !ResolveStuck(i)) return false;
     }
@@ -449,14 +454,14 @@ bool BatchEvaluation::SendChunks() {
 }
 
 int BatchEvaluation::HedgeStragglers() {
-  const DispatcherOptions& options = dispatcher_->options_;
+  const DispatcherOptions& options = context_.options;
   if (!options.hedge || durations_ms_.empty()) return 0;
   std::vector<int64_t> sorted = durations_ms_;
   std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
   const double median = static_cast<double>(sorted[sorted.size() / 2]);
   const int64_t threshold =
       std::max<int64_t>(options.min_hedge_ms, static_cast<int64_t>(options.hedge_factor * median));
-  const int64_t now = dispatcher_->clock_->MonotonicMs();
+  const int64_t now = context_.clock->MonotonicMs();
   int hedged = 0;
   for (int i = 0; i < static_cast<int>(chunks_.size()); ++i) {
     Chunk& chunk = chunks_[i];
@@ -466,7 +471,7 @@ int BatchEvaluation::HedgeStragglers() {
     for (const Attempt& a : attempts_) {
       if (a.chunk == i && !a.finished && !a.abandoned) avoid.insert(a.worker_id);
     }
-    std::optional<WorkerEntry> worker = dispatcher_->ReserveSlot(avoid, options_.environment);
+    std::optional<WorkerEntry> worker = context_.slots->Reserve(avoid, options_.environment);
     if (!worker.has_value()) break;
     chunk.hedged = true;
     spdlog::debug("job {}: hedging samples [{}, {}) of iteration {} on worker {}", job_id_,
@@ -497,7 +502,7 @@ absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
       AbandonGoneWorkers();
       if (Split() && SendChunks()) HedgeStragglers();
       set_waiting(running_ == 0 && failure_.ok() &&
-                  dispatcher_->Eligible(options_.environment).empty());
+                  context_.slots->Eligible(options_.environment).empty());
     }
     WaitForEvent();
   }

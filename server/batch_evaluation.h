@@ -34,8 +34,19 @@
 // quarantined; when no third worker comes within lone_failure_wait_ms both
 // are asked again, and if they still disagree the batch fails.
 //
+// What it runs on arrives by constructor as an EvaluationContext
+// (dispatcher.h): the worker slots (worker_slots.h), the worker client, the
+// clock, the dispatcher's ledger and options. Dispatcher::Evaluate builds
+// one per call; tests build one on a fake WorkerSlots
+// (tests/batch_evaluation_test.cc).
+//
+//   BatchEvaluation evaluation(dispatcher.evaluation_context(), batch, "job-1");
+//   absl::StatusOr<std::vector<RolloutResult>> results =
+//       evaluation.Run(&cancelled, /*on_waiting=*/nullptr);
+//
 // Thread safety: one thread drives an evaluation; the attempts' callbacks
-// (any thread) only append to its mailbox.
+// (any thread) only append to its mailbox, and Wake may be called from any
+// thread.
 #ifndef RPGPE_SERVER_BATCH_EVALUATION_H_
 #define RPGPE_SERVER_BATCH_EVALUATION_H_
 
@@ -98,8 +109,9 @@ class BatchEvaluation {
     bool abandoned = false;  // cancelled by us: its failure is not the worker's fault
   };
 
-  // `dispatcher` and `batch`'s pointees must outlive the evaluation.
-  BatchEvaluation(Dispatcher* dispatcher, const RolloutBatch& batch, std::string job_id,
+  // `context`'s and `batch`'s pointees must outlive the evaluation.
+  // REQUIRES: batch.end > batch.begin.
+  BatchEvaluation(EvaluationContext context, const RolloutBatch& batch, std::string job_id,
                   EvaluateOptions options = {});
   ~BatchEvaluation();
 
@@ -154,11 +166,21 @@ class BatchEvaluation {
   // For a chunk no eligible worker is left for: decide (fail the batch, or
   // rerun a verification), or return false when it must just wait.
   bool ResolveStuck(int chunk_index);
+  // Forgets the workers that said nothing about the chunk itself (they
+  // lost their session, missed a deadline or sent a malformed answer), so
+  // they may try again; true when there was any.
+  bool ReopenSilentWorkers(Chunk& chunk) const;
+  // ResolveStuck for a verified chunk with an answer, and for a chunk that
+  // workers reported errors for; `now` is when it is decided.
+  bool ResolveUnverified(int chunk_index, int64_t now);
+  bool ResolveReportedErrors(Chunk& chunk, int64_t now);
+  // A worker's fault: the ledger counts it, the slots hold it against it.
+  void Blame(const std::string& worker_id, const std::string& reason);
   bool HasLiveAttempt(int chunk_index) const;
   void Fail(absl::Status status);
   void CancelAttempt(Attempt& attempt);
 
-  Dispatcher* const dispatcher_;
+  const EvaluationContext context_;
   const RolloutBatch batch_;
   const std::string job_id_;
   const EvaluateOptions options_;

@@ -3,23 +3,89 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
-#include <limits>
 
 #include "absl/strings/str_cat.h"
 #include "server/batch_evaluation.h"
-#include "server/environment_catalog.h"
 
 namespace rpgpe {
+
+// ------------------------------------------------------------ DispatchLedger
+
+int64_t DispatchLedger::ChunkCount(const std::string& job_id, int64_t total,
+                                   int64_t workers) const {
+  // Enough chunks to balance the load (chunks_per_worker per worker), but
+  // when the job's rollouts are cheap, only as many as keep each chunk at
+  // least min_chunk_ms of work, so the per-attempt overhead stays small;
+  // never fewer than one per worker (nor more than one per sample).
+  const int64_t balance = std::max<int64_t>(1, workers * chunks_per_worker_);
+  int64_t count = balance;
+  if (min_chunk_ms_ > 0) {
+    absl::MutexLock lock(&mu_);
+    auto it = rollout_cost_ms_.find(job_id);
+    if (it != rollout_cost_ms_.end()) {
+      const double work_ms = it->second * static_cast<double>(total);
+      const auto by_overhead = static_cast<int64_t>(work_ms / min_chunk_ms_);
+      count = std::clamp<int64_t>(by_overhead, std::min(workers, balance), balance);
+    }
+  }
+  return std::clamp<int64_t>(count, 1, total);
+}
+
+void DispatchLedger::RecordAnswer(const std::string& job_id, int64_t took_ms, int64_t samples) {
+  if (samples > 0) {
+    // Wall time per rollout of an attempt (round trip included), smoothed.
+    const double cost = static_cast<double>(std::max<int64_t>(took_ms, 0)) / samples;
+    absl::MutexLock lock(&mu_);
+    auto [it, inserted] = rollout_cost_ms_.try_emplace(job_id, cost);
+    if (!inserted) it->second = 0.7 * it->second + 0.3 * cost;
+  }
+  attempt_seconds_.Observe(static_cast<double>(took_ms) / 1000.0);
+}
+
+void DispatchLedger::ForgetJob(const std::string& job_id) {
+  absl::MutexLock lock(&mu_);
+  rollout_cost_ms_.erase(job_id);
+}
+
+void DispatchLedger::CountAttempt(bool retry, bool hedge, bool verification) {
+  absl::MutexLock lock(&mu_);
+  ++stats_.attempts;
+  if (retry) ++stats_.retries;
+  if (hedge) ++stats_.hedges;
+  if (verification) ++stats_.verifications;
+}
+
+void DispatchLedger::CountMismatch() {
+  absl::MutexLock lock(&mu_);
+  ++stats_.mismatches;
+}
+
+void DispatchLedger::CountBlame() {
+  absl::MutexLock lock(&mu_);
+  ++stats_.blamed;
+}
+
+DispatchStats DispatchLedger::stats() const {
+  absl::MutexLock lock(&mu_);
+  return stats_;
+}
 
 // ------------------------------------------------------------ Dispatcher
 
 Dispatcher::Dispatcher(WorkerRegistry* registry, WorkerClient* client, Clock* clock,
                        DispatcherOptions options)
-    : registry_(registry), client_(client), clock_(clock), options_(options) {}
+    : client_(client),
+      clock_(clock),
+      options_(options),
+      slots_(registry, options.max_in_flight_per_worker),
+      ledger_(options) {}
 
 Dispatcher::~Dispatcher() = default;
+
+EvaluationContext Dispatcher::evaluation_context() {
+  return EvaluationContext{&slots_, client_, clock_, &ledger_, options_};
+}
 
 absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
     const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
@@ -27,8 +93,16 @@ absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
   if (batch.end < batch.begin) return absl::InvalidArgumentError("batch: end must be >= begin");
   if (options.provenance != nullptr) options.provenance->clear();
   if (batch.end == batch.begin) return std::vector<RolloutResult>();
-  BatchEvaluation evaluation(this, batch, job_id, options);
+  BatchEvaluation evaluation(evaluation_context(), batch, job_id, options);
+  {
+    absl::MutexLock lock(&mu_);
+    evaluations_.insert(&evaluation);
+  }
   absl::StatusOr<std::vector<RolloutResult>> results = evaluation.Run(cancelled, on_waiting);
+  {
+    absl::MutexLock lock(&mu_);
+    evaluations_.erase(&evaluation);
+  }
   if (results.ok()) {
     (batch.kind == SampleKind::kTest ? test_rollouts_ : train_rollouts_)
         .Increment(static_cast<double>(results->size()));
@@ -37,130 +111,12 @@ absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
 }
 
 void Dispatcher::QuarantineWorker(const std::string& worker_id, const std::string& reason) {
-  registry_->Quarantine(worker_id, reason);
-}
-
-void Dispatcher::Blame(const std::string& worker_id, const std::string& reason) {
-  {
-    absl::MutexLock lock(&mu_);
-    ++stats_.blamed;
-  }
-  registry_->RecordChunk(worker_id, false, 0);
-  registry_->RecordFailure(worker_id, reason);
+  slots_.Quarantine(worker_id, reason);
 }
 
 void Dispatcher::NotifyChange() {
   absl::MutexLock lock(&mu_);
   for (BatchEvaluation* evaluation : evaluations_) evaluation->Wake();
-}
-
-void Dispatcher::AddEvaluation(BatchEvaluation* evaluation) {
-  absl::MutexLock lock(&mu_);
-  evaluations_.insert(evaluation);
-}
-
-void Dispatcher::RemoveEvaluation(BatchEvaluation* evaluation) {
-  absl::MutexLock lock(&mu_);
-  evaluations_.erase(evaluation);
-}
-
-DispatchStats Dispatcher::stats() const {
-  absl::MutexLock lock(&mu_);
-  return stats_;
-}
-
-void Dispatcher::CountAttempt(bool retry, bool hedge, bool verification) {
-  absl::MutexLock lock(&mu_);
-  ++stats_.attempts;
-  if (retry) ++stats_.retries;
-  if (hedge) ++stats_.hedges;
-  if (verification) ++stats_.verifications;
-}
-
-void Dispatcher::CountMismatch() {
-  absl::MutexLock lock(&mu_);
-  ++stats_.mismatches;
-}
-
-std::vector<WorkerEntry> Dispatcher::Eligible(const EnvironmentInfo* environment) const {
-  std::vector<WorkerEntry> workers = registry_->Available();
-  if (environment == nullptr || environment->name.empty()) return workers;
-  std::erase_if(workers, [environment](const WorkerEntry& w) {
-    return std::none_of(
-        w.offers->begin(), w.offers->end(),
-        [environment](const EnvironmentInfo& o) { return OfferMatches(o, *environment); });
-  });
-  return workers;
-}
-
-bool Dispatcher::AnyAvailableOutside(const std::set<std::string>& avoid,
-                                     const EnvironmentInfo* environment) const {
-  for (const WorkerEntry& w : Eligible(environment)) {
-    if (avoid.count(w.id) == 0) return true;
-  }
-  return false;
-}
-
-std::optional<WorkerEntry> Dispatcher::ReserveSlot(const std::set<std::string>& avoid,
-                                                   const EnvironmentInfo* environment) {
-  std::vector<WorkerEntry> workers = Eligible(environment);
-  absl::MutexLock lock(&mu_);
-  const WorkerEntry* best = nullptr;
-  int best_load = std::numeric_limits<int>::max();
-  for (const WorkerEntry& w : workers) {
-    if (avoid.count(w.id) > 0) continue;
-    auto it = in_flight_.find(w.id);  // find: idle workers stay out of the map
-    const int load = it == in_flight_.end() ? 0 : it->second;
-    if (load >= options_.max_in_flight_per_worker) continue;
-    if (load < best_load) {
-      best = &w;
-      best_load = load;
-      if (load == 0) break;  // nothing beats an idle worker
-    }
-  }
-  if (best == nullptr) return std::nullopt;
-  ++in_flight_[best->id];
-  return *best;
-}
-
-void Dispatcher::ReleaseSlot(const std::string& worker_id) {
-  absl::MutexLock lock(&mu_);
-  auto it = in_flight_.find(worker_id);
-  if (it == in_flight_.end()) return;
-  if (--it->second <= 0) in_flight_.erase(it);
-}
-
-int64_t Dispatcher::ChunkCount(const std::string& job_id, int64_t total, int64_t workers) {
-  // Enough chunks to balance the load (chunks_per_worker per worker), but
-  // when the job's rollouts are cheap, only as many as keep each chunk at
-  // least min_chunk_ms of work, so the per-attempt overhead stays small;
-  // never fewer than one per worker (nor more than one per sample).
-  const int64_t balance = std::max<int64_t>(1, workers * options_.chunks_per_worker);
-  int64_t count = balance;
-  if (options_.min_chunk_ms > 0) {
-    absl::MutexLock lock(&mu_);
-    auto it = rollout_cost_ms_.find(job_id);
-    if (it != rollout_cost_ms_.end()) {
-      const double work_ms = it->second * static_cast<double>(total);
-      const auto by_overhead = static_cast<int64_t>(work_ms / options_.min_chunk_ms);
-      count = std::clamp<int64_t>(by_overhead, std::min(workers, balance), balance);
-    }
-  }
-  return std::clamp<int64_t>(count, 1, total);
-}
-
-void Dispatcher::RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples) {
-  if (samples <= 0) return;
-  // Wall time per rollout of an attempt (round trip included), smoothed.
-  const double cost = static_cast<double>(std::max<int64_t>(took_ms, 0)) / samples;
-  absl::MutexLock lock(&mu_);
-  auto [it, inserted] = rollout_cost_ms_.try_emplace(job_id, cost);
-  if (!inserted) it->second = 0.7 * it->second + 0.3 * cost;
-}
-
-void Dispatcher::ForgetJob(const std::string& job_id) {
-  absl::MutexLock lock(&mu_);
-  rollout_cost_ms_.erase(job_id);
 }
 
 absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Evaluate(const RolloutBatch& batch) {

@@ -19,7 +19,10 @@
 // One Evaluate call is a BatchEvaluation (batch_evaluation.h), which also
 // decides whom a failure is blamed on (the worker, the job, the
 // coordinator), runs the redundant verification of --verify-fraction and
-// quarantines workers (docs/reliability.md).
+// quarantines workers (docs/reliability.md). It reaches the dispatcher only
+// through an EvaluationContext: the worker slots (worker_slots.h: the
+// registry's workers and attempts in flight on each), the worker client,
+// the clock, and the DispatchLedger (counters, rollout costs).
 //
 // Thread safety: Evaluate may be called concurrently by many jobs; worker
 // slots (attempts in flight per worker) are shared among them.
@@ -45,6 +48,7 @@
 #include "server/job_backend.h"
 #include "server/worker_client.h"
 #include "server/worker_registry.h"
+#include "server/worker_slots.h"
 
 namespace rpgpe {
 
@@ -104,6 +108,55 @@ struct DispatchStats {
   int64_t blamed = 0;         // failures counted against a worker
 };
 
+// The dispatcher's bookkeeping, shared by its evaluations: the counters of
+// DispatchStats, each job's rollout cost (a running average of attempt wall
+// time per sample, which sets how many chunks a batch is cut into), and the
+// histogram of attempt round trips.
+//
+// Thread safety: all methods may be called concurrently.
+class DispatchLedger {
+ public:
+  explicit DispatchLedger(const DispatcherOptions& options)
+      : chunks_per_worker_(options.chunks_per_worker), min_chunk_ms_(options.min_chunk_ms) {}
+
+  // Chunks for `total` (>= 1) samples of job_id on `workers` workers (see
+  // DispatcherOptions::min_chunk_ms); in [1, total].
+  int64_t ChunkCount(const std::string& job_id, int64_t total, int64_t workers) const;
+  // An attempt of job_id answered `samples` samples in `took_ms`: updates
+  // the job's rollout cost and the round-trip histogram.
+  void RecordAnswer(const std::string& job_id, int64_t took_ms, int64_t samples);
+  // Drops what was learnt about a job's rollout cost (its run ended).
+  void ForgetJob(const std::string& job_id);
+
+  void CountAttempt(bool retry, bool hedge, bool verification);
+  void CountMismatch();
+  void CountBlame();
+
+  DispatchStats stats() const;
+  // Round trip (sent to answered, seconds) of every answered attempt.
+  const metrics::Histogram& attempt_seconds() const { return attempt_seconds_; }
+
+ private:
+  const int chunks_per_worker_;
+  const int64_t min_chunk_ms_;
+  mutable absl::Mutex mu_;
+  DispatchStats stats_ ABSL_GUARDED_BY(mu_);
+  std::map<std::string, double> rollout_cost_ms_ ABSL_GUARDED_BY(mu_);  // job id -> ms/sample
+  // 1 ms to 65 s.
+  metrics::Histogram attempt_seconds_{metrics::Histogram::ExponentialBounds(0.001, 2, 17)};
+};
+
+// What one BatchEvaluation runs on, passed in by constructor; every pointee
+// outlives the evaluation. A Dispatcher gives its own
+// (Dispatcher::evaluation_context); tests may pass fakes.
+struct EvaluationContext {
+  WorkerSlots* slots = nullptr;      // the workers: eligibility, attempt slots, verdicts
+  WorkerClient* client = nullptr;    // sends attempts
+  Clock* clock = nullptr;            // monotonic time of attempts, hedges and waits
+  DispatchLedger* ledger = nullptr;  // counters, rollout costs, chunk counts
+  DispatcherOptions options;         // timeouts, hedging, verification, retries
+};
+
 class BatchEvaluation;
 
 class Dispatcher {
@@ -126,60 +179,41 @@ class Dispatcher {
   void QuarantineWorker(const std::string& worker_id, const std::string& reason);
 
   // Drops what was learnt about a job's rollout cost (its run ended).
-  void ForgetJob(const std::string& job_id);
+  void ForgetJob(const std::string& job_id) { ledger_.ForgetJob(job_id); }
 
   // Chunks for `total` samples of job_id on `workers` workers (see
   // DispatcherOptions::min_chunk_ms).
-  int64_t ChunkCount(const std::string& job_id, int64_t total, int64_t workers);
+  int64_t ChunkCount(const std::string& job_id, int64_t total, int64_t workers) const {
+    return ledger_.ChunkCount(job_id, total, workers);
+  }
 
   // Wakes every Evaluate (registered as the registry's change listener).
   void NotifyChange();
 
-  DispatchStats stats() const;
+  DispatchStats stats() const { return ledger_.stats(); }
   const DispatcherOptions& options() const { return options_; }
+
+  // The slots, client, clock, ledger and options every evaluation of this
+  // dispatcher runs on (for tests that drive a BatchEvaluation's steps).
+  EvaluationContext evaluation_context();
 
   // For /metrics: the round trip (sent to answered, seconds) of every
   // answered attempt, and the samples of the batches evaluated successfully,
   // by kind (each sample once, whatever the attempts it took).
-  const metrics::Histogram& attempt_seconds() const { return attempt_seconds_; }
+  const metrics::Histogram& attempt_seconds() const { return ledger_.attempt_seconds(); }
   const metrics::Counter& rollouts(SampleKind kind) const {
     return kind == SampleKind::kTest ? test_rollouts_ : train_rollouts_;
   }
 
  private:
-  friend class BatchEvaluation;
-
-  // Reserves an attempt slot on an available worker not in `avoid`: the
-  // first idle one, else the least loaded below the limit. nullopt when
-  // every such worker is full (or there is none).
-  std::optional<WorkerEntry> ReserveSlot(const std::set<std::string>& avoid,
-                                         const EnvironmentInfo* environment);
-  // Whether an available worker outside `avoid` exists (busy or not).
-  bool AnyAvailableOutside(const std::set<std::string>& avoid,
-                           const EnvironmentInfo* environment) const;
-  // The available workers that can run `environment` (all of them when it
-  // is null or unnamed).
-  std::vector<WorkerEntry> Eligible(const EnvironmentInfo* environment) const;
-  void ReleaseSlot(const std::string& worker_id);
-  void RecordChunkCost(const std::string& job_id, int64_t took_ms, int64_t samples);
-  void CountAttempt(bool retry, bool hedge, bool verification);
-  void CountMismatch();
-  void Blame(const std::string& worker_id, const std::string& reason);
-  void AddEvaluation(BatchEvaluation* evaluation);
-  void RemoveEvaluation(BatchEvaluation* evaluation);
-
-  WorkerRegistry* const registry_;
   WorkerClient* const client_;
   Clock* const clock_;
   const DispatcherOptions options_;
+  RegistrySlots slots_;
+  DispatchLedger ledger_;
 
-  mutable absl::Mutex mu_;
-  std::map<std::string, int> in_flight_ ABSL_GUARDED_BY(mu_);  // worker id -> attempts
-  std::set<BatchEvaluation*> evaluations_ ABSL_GUARDED_BY(mu_);
-  DispatchStats stats_ ABSL_GUARDED_BY(mu_);
-  std::map<std::string, double> rollout_cost_ms_ ABSL_GUARDED_BY(mu_);  // job id -> ms/sample
-  // 1 ms to 65 s.
-  metrics::Histogram attempt_seconds_{metrics::Histogram::ExponentialBounds(0.001, 2, 17)};
+  absl::Mutex mu_;
+  std::set<BatchEvaluation*> evaluations_ ABSL_GUARDED_BY(mu_);  // running: woken on changes
   metrics::Counter train_rollouts_, test_rollouts_;
 };
 

@@ -994,7 +994,7 @@ TEST_F(DispatcherTest, SplitWaitsForWorkersThenCutsTheBatchIntoContiguousChunks)
   options.chunks_per_worker = 3;
   MakeDispatcher(options);
   const RolloutBatch batch = Batch();
-  BatchEvaluation evaluation(dispatcher_.get(), batch, "job-1");
+  BatchEvaluation evaluation(dispatcher_->evaluation_context(), batch, "job-1");
   EXPECT_FALSE(evaluation.Split());  // no worker yet
   EXPECT_TRUE(evaluation.chunks().empty());
   AddWorker("10.0.0.1:7000", Behaviour::kOk);
@@ -1018,7 +1018,7 @@ TEST_F(DispatcherTest, SendChunksReportsStarvationWhenEveryWorkerSlotIsTaken) {
   options.chunks_per_worker = 2;
   MakeDispatcher(options);
   AddWorker("10.0.0.1:7000", Behaviour::kStall);
-  BatchEvaluation evaluation(dispatcher_.get(), Batch(), "job-1");
+  BatchEvaluation evaluation(dispatcher_->evaluation_context(), Batch(), "job-1");
   ASSERT_TRUE(evaluation.Split());
   ASSERT_EQ(evaluation.chunks().size(), 2u);
   EXPECT_FALSE(evaluation.SendChunks());  // one slot, two chunks
@@ -1037,7 +1037,7 @@ TEST_F(DispatcherTest, SendChunksReportsStarvationWhenEveryWorkerSlotIsTaken) {
 TEST_F(DispatcherTest, AbandonGoneWorkersCancelsTheirAttemptsAndTheChunkIsSentAgain) {
   MakeDispatcher(Options());
   const std::string gone = AddWorker("10.0.0.1:7000", Behaviour::kStall);
-  BatchEvaluation evaluation(dispatcher_.get(), Batch(), "job-1");
+  BatchEvaluation evaluation(dispatcher_->evaluation_context(), Batch(), "job-1");
   ASSERT_TRUE(evaluation.Split());
   ASSERT_TRUE(evaluation.SendChunks());
   const size_t sent = evaluation.attempts().size();
@@ -1061,7 +1061,7 @@ TEST_F(DispatcherTest, AbandonGoneWorkersCancelsTheirAttemptsAndTheChunkIsSentAg
 TEST_F(DispatcherTest, DrainCompletionsCountsAWorkersFailureAgainstItsChunk) {
   MakeDispatcher(Options());
   AddWorker("10.0.0.1:7000", Behaviour::kFail);
-  BatchEvaluation evaluation(dispatcher_.get(), Batch(), "job-1");
+  BatchEvaluation evaluation(dispatcher_->evaluation_context(), Batch(), "job-1");
   ASSERT_TRUE(evaluation.Split());
   ASSERT_TRUE(evaluation.SendChunks());
   int drained = 0;

@@ -1,0 +1,95 @@
+// The workers a batch evaluation may send chunks to, as the evaluation sees
+// them: who is eligible, attempt slots on them (attempts in flight per
+// worker, bounded), and the verdicts on what they answered.
+//
+// WorkerSlots is the seam between a BatchEvaluation (batch_evaluation.h)
+// and the worker registry: RegistrySlots (below) is the real one, shared by
+// every evaluation of a Dispatcher; tests pass a fake to drive an
+// evaluation against a pool of their making (tests/batch_evaluation_test.cc).
+//
+//   RegistrySlots slots(&registry, /*max_in_flight_per_worker=*/2);
+//   if (std::optional<WorkerEntry> w = slots.Reserve(/*avoid=*/{}, nullptr)) {
+//     ... send an attempt to *w; when it finished:
+//     slots.Release(w->id);
+//   }
+//
+// Thread safety: every implementation may be called concurrently (many
+// evaluations share one).
+#ifndef RPGPE_SERVER_WORKER_SLOTS_H_
+#define RPGPE_SERVER_WORKER_SLOTS_H_
+
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/synchronization/mutex.h"
+#include "common/worker_info.h"
+#include "server/worker_registry.h"
+
+namespace rpgpe {
+
+class WorkerSlots {
+ public:
+  virtual ~WorkerSlots() = default;
+
+  // The available (live, not quarantined) workers that can run
+  // `environment` (all of them when it is null or unnamed).
+  virtual std::vector<WorkerEntry> Eligible(const EnvironmentInfo* environment) const = 0;
+  // Reserves an attempt slot on an eligible worker not in `avoid`: the
+  // first idle one, else the least loaded below the per-worker limit.
+  // nullopt when every such worker is full (or there is none). Each
+  // reservation is given back with exactly one Release.
+  virtual std::optional<WorkerEntry> Reserve(const std::set<std::string>& avoid,
+                                             const EnvironmentInfo* environment) = 0;
+  virtual void Release(const std::string& worker_id) = 0;
+
+  // Bumped whenever who is live or available changes.
+  virtual int64_t generation() const = 0;
+  // Whether attempts on `worker_id` may go on: it is live and not
+  // quarantined (false: abandon them).
+  virtual bool Usable(const std::string& worker_id) const = 0;
+
+  // Verdicts. An answer accepted from the worker (`samples` of them); an
+  // attempt that failed by the worker's fault (counts towards its
+  // quarantine); a worker caught answering wrongly (quarantined at once).
+  // No-ops for a worker that left.
+  virtual void Credit(const std::string& worker_id, int64_t samples) = 0;
+  virtual void Blame(const std::string& worker_id, const std::string& reason) = 0;
+  virtual void Quarantine(const std::string& worker_id, const std::string& reason) = 0;
+};
+
+// Whether an eligible worker outside `avoid` exists (busy or not).
+bool AnyEligibleOutside(const WorkerSlots& slots, const std::set<std::string>& avoid,
+                        const EnvironmentInfo* environment);
+
+// The registry's workers, at most `max_in_flight_per_worker` attempts each.
+class RegistrySlots final : public WorkerSlots {
+ public:
+  // `registry` outlives the slots.
+  RegistrySlots(WorkerRegistry* registry, int max_in_flight_per_worker)
+      : registry_(registry), max_in_flight_(max_in_flight_per_worker) {}
+
+  std::vector<WorkerEntry> Eligible(const EnvironmentInfo* environment) const override;
+  std::optional<WorkerEntry> Reserve(const std::set<std::string>& avoid,
+                                     const EnvironmentInfo* environment) override;
+  void Release(const std::string& worker_id) override;
+  int64_t generation() const override { return registry_->generation(); }
+  bool Usable(const std::string& worker_id) const override;
+  void Credit(const std::string& worker_id, int64_t samples) override;
+  void Blame(const std::string& worker_id, const std::string& reason) override;
+  void Quarantine(const std::string& worker_id, const std::string& reason) override;
+
+ private:
+  WorkerRegistry* const registry_;
+  const int max_in_flight_;
+  absl::Mutex mu_;
+  std::map<std::string, int> in_flight_ ABSL_GUARDED_BY(mu_);  // worker id -> attempts (> 0)
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_SERVER_WORKER_SLOTS_H_

@@ -1,0 +1,400 @@
+// BatchEvaluation alone, on fakes of everything it runs on (its
+// EvaluationContext): a pool of workers it reserves slots on and hands its
+// verdicts to (FakeSlots), a worker client whose attempts the test answers
+// or fails by hand (ScriptedClient), and a clock that moves only when told
+// (StepClock). No thread and no registry: each test drives the steps and
+// reads what the evaluation credited, blamed, quarantined and released.
+#include "server/batch_evaluation.h"
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+#include "server/clock.h"
+#include "server/dispatcher.h"
+#include "server/worker_client.h"
+#include "server/worker_slots.h"
+
+namespace rpgpe {
+namespace batch_evaluation_test {
+namespace {
+
+using ::testing::ElementsAre;
+using ::testing::HasSubstr;
+using ::testing::IsEmpty;
+using ::testing::Pair;
+
+// A pool of named workers, every one eligible for every environment, at
+// most `limit` attempts each; records the verdicts.
+class FakeSlots : public WorkerSlots {
+ public:
+  explicit FakeSlots(int limit = 1) : limit_(limit) {}
+
+  void Add(const std::string& id) {
+    usable_[id] = true;
+    ++generation_;
+  }
+  // The worker left (or was quarantined): still listed for Usable, no
+  // longer eligible.
+  void MakeUnusable(const std::string& id) {
+    usable_[id] = false;
+    ++generation_;
+  }
+  int load(const std::string& id) const {
+    auto it = load_.find(id);
+    return it == load_.end() ? 0 : it->second;
+  }
+  int total_load() const {
+    int total = 0;
+    for (const auto& [id, n] : load_) total += n;
+    return total;
+  }
+
+  std::vector<WorkerEntry> Eligible(const EnvironmentInfo*) const override {
+    std::vector<WorkerEntry> out;
+    for (const auto& [id, usable] : usable_) {
+      if (!usable) continue;
+      WorkerEntry entry;
+      entry.id = id;
+      entry.name = id;
+      out.push_back(entry);
+    }
+    return out;
+  }
+  std::optional<WorkerEntry> Reserve(const std::set<std::string>& avoid,
+                                     const EnvironmentInfo* environment) override {
+    for (const WorkerEntry& w : Eligible(environment)) {
+      if (avoid.count(w.id) > 0 || load(w.id) >= limit_) continue;
+      ++load_[w.id];
+      return w;
+    }
+    return std::nullopt;
+  }
+  void Release(const std::string& worker_id) override { --load_[worker_id]; }
+  int64_t generation() const override { return generation_; }
+  bool Usable(const std::string& worker_id) const override {
+    auto it = usable_.find(worker_id);
+    return it != usable_.end() && it->second;
+  }
+  void Credit(const std::string& worker_id, int64_t samples) override {
+    credited[worker_id] += samples;
+  }
+  void Blame(const std::string& worker_id, const std::string& reason) override {
+    blamed.emplace_back(worker_id, reason);
+  }
+  void Quarantine(const std::string& worker_id, const std::string& reason) override {
+    quarantined.emplace_back(worker_id, reason);
+    MakeUnusable(worker_id);
+  }
+
+  std::map<std::string, int64_t> credited;
+  std::vector<std::pair<std::string, std::string>> blamed;
+  std::vector<std::pair<std::string, std::string>> quarantined;
+
+ private:
+  const int limit_;
+  std::map<std::string, bool> usable_;
+  std::map<std::string, int> load_;
+  int64_t generation_ = 0;
+};
+
+// Keeps every attempt until the test answers or fails it.
+class ScriptedClient : public WorkerClient {
+ public:
+  struct Sent {
+    std::string worker_id;
+    int64_t begin = 0, end = 0;
+    int64_t timeout_ms = 0;
+    ChunkDone done;
+    std::shared_ptr<bool> cancelled = std::make_shared<bool>(false);
+  };
+
+  std::unique_ptr<PendingChunk> Send(const WorkerEntry& worker, const std::string&,
+                                     const RolloutBatch& chunk, int64_t timeout_ms,
+                                     ChunkDone done) override {
+    Sent sent;
+    sent.worker_id = worker.id;
+    sent.begin = chunk.begin;
+    sent.end = chunk.end;
+    sent.timeout_ms = timeout_ms;
+    sent.done = std::move(done);
+    sends.push_back(sent);
+    return std::make_unique<Pending>(sent.cancelled);
+  }
+
+  // The correct answer for samples [begin, end) (`off`: a plausible wrong one).
+  static std::vector<RolloutResult> Results(int64_t begin, int64_t end, double off = 0.0) {
+    std::vector<RolloutResult> results;
+    for (int64_t i = begin; i < end; ++i) results.push_back({static_cast<double>(i) + off, 3});
+    return results;
+  }
+  void Answer(size_t i, double off = 0.0) {
+    sends[i].done(Results(sends[i].begin, sends[i].end, off));
+  }
+  void Finish(size_t i, absl::StatusOr<std::vector<RolloutResult>> answer) {
+    sends[i].done(std::move(answer));
+  }
+
+  std::vector<Sent> sends;
+
+ private:
+  class Pending : public PendingChunk {
+   public:
+    explicit Pending(std::shared_ptr<bool> cancelled) : cancelled_(std::move(cancelled)) {}
+    void Cancel() override { *cancelled_ = true; }
+
+   private:
+    std::shared_ptr<bool> cancelled_;
+  };
+};
+
+class StepClock : public Clock {
+ public:
+  int64_t NowUnixMs() override { return now_ms_; }
+  int64_t MonotonicMs() override { return now_ms_; }
+  void Advance(int64_t ms) { now_ms_ += ms; }
+
+ private:
+  int64_t now_ms_ = 1'000;
+};
+
+class BatchEvaluationTest : public ::testing::Test {
+ protected:
+  BatchEvaluationTest() {
+    options_.hedge = false;
+    options_.chunks_per_worker = 1;
+    options_.min_chunk_ms = 0;
+    options_.lone_failure_wait_ms = 500;
+    options_.attempt_timeout_ms = 7'000;
+  }
+
+  // An evaluation of samples [0, 10) of iteration 4 on the fakes.
+  std::unique_ptr<BatchEvaluation> Make(EvaluateOptions evaluate = {}) {
+    ledger_ = std::make_unique<DispatchLedger>(options_);
+    RolloutBatch batch;
+    batch.iteration = 4;
+    batch.begin = 0;
+    batch.end = 10;
+    return std::make_unique<BatchEvaluation>(
+        EvaluationContext{&slots_, &client_, &clock_, ledger_.get(), options_}, batch, "job-1",
+        evaluate);
+  }
+
+  DispatcherOptions options_;
+  FakeSlots slots_;
+  ScriptedClient client_;
+  StepClock clock_;
+  std::unique_ptr<DispatchLedger> ledger_;
+};
+
+TEST_F(BatchEvaluationTest, AnAnswerIsCreditedTimedAndItsSlotReleased) {
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 1u);
+  EXPECT_EQ(client_.sends[0].timeout_ms, 7'000);  // the context's attempt deadline
+  EXPECT_EQ(slots_.load("w1"), 1);
+  clock_.Advance(250);
+  client_.Answer(0);
+  EXPECT_EQ(evaluation->DrainCompletions(), 1);
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_EQ(slots_.load("w1"), 0);
+  EXPECT_THAT(slots_.credited, ElementsAre(Pair("w1", 10)));
+  EXPECT_THAT(slots_.blamed, IsEmpty());
+  EXPECT_EQ(ledger_->stats().attempts, 1);
+  EXPECT_EQ(ledger_->attempt_seconds().Read().count, 1u);
+}
+
+TEST_F(BatchEvaluationTest, AMalformedAnswerIsBlamedAndTheChunkGoesToAnotherWorker) {
+  slots_.Add("w1");
+  slots_.Add("w2");
+  options_.chunks_per_worker = 1;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_EQ(evaluation->chunks().size(), 2u);
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  const std::string first = client_.sends[0].worker_id;
+  client_.Finish(0, std::vector<RolloutResult>(1));  // one result for five samples
+  evaluation->DrainCompletions();
+  ASSERT_EQ(slots_.blamed.size(), 1u);
+  EXPECT_EQ(slots_.blamed[0].first, first);
+  EXPECT_THAT(slots_.blamed[0].second, HasSubstr("returned 1 results for 5 samples"));
+  EXPECT_EQ(ledger_->stats().blamed, 1);
+  client_.Answer(1);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->SendChunks());  // chunk 0 again, not to the worker at fault
+  ASSERT_EQ(client_.sends.size(), 3u);
+  EXPECT_NE(client_.sends[2].worker_id, first);
+  EXPECT_EQ(ledger_->stats().retries, 1);
+  client_.Answer(2);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_EQ(slots_.total_load(), 0);
+}
+
+TEST_F(BatchEvaluationTest, AnErrorOneWorkerReportsIsBlamedOnItWhenAnotherAnswers) {
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Finish(0, absl::FailedPreconditionError("env exploded"));
+  evaluation->DrainCompletions();
+  EXPECT_THAT(slots_.blamed, IsEmpty());  // not decided yet
+  slots_.Add("w2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  EXPECT_EQ(client_.sends[1].worker_id, "w2");
+  client_.Answer(1);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  ASSERT_EQ(slots_.blamed.size(), 1u);
+  EXPECT_EQ(slots_.blamed[0].first, "w1");
+  EXPECT_THAT(slots_.blamed[0].second, HasSubstr("that worker w2 answered"));
+}
+
+TEST_F(BatchEvaluationTest, AnErrorReproducedOnTwoWorkersFailsTheBatchAndBlamesNobody) {
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Finish(0, absl::FailedPreconditionError("env exploded"));
+  evaluation->DrainCompletions();
+  slots_.Add("w2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Finish(1, absl::FailedPreconditionError("env exploded"));
+  evaluation->DrainCompletions();
+  EXPECT_EQ(evaluation->failure().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(evaluation->failure().message(), HasSubstr("reproduced on workers w1 and w2"));
+  EXPECT_THAT(slots_.blamed, IsEmpty());
+}
+
+TEST_F(BatchEvaluationTest, ALoneWorkersErrorFailsTheBatchOnlyAfterTheLoneFailureWait) {
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Finish(0, absl::FailedPreconditionError("env exploded"));
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->SendChunks());  // stuck: waits for another worker
+  clock_.Advance(499);
+  EXPECT_FALSE(evaluation->SendChunks());
+  EXPECT_TRUE(evaluation->failure().ok());
+  clock_.Advance(1);
+  EXPECT_FALSE(evaluation->SendChunks());
+  EXPECT_EQ(evaluation->failure().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(evaluation->failure().message(),
+              HasSubstr("failed on every available worker, and no other worker came within 500 "
+                        "ms"));
+  EXPECT_EQ(client_.sends.size(), 1u);
+}
+
+TEST_F(BatchEvaluationTest, AttemptsOnAWorkerThatBecameUnusableAreAbandonedAndNotBlamed) {
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  evaluation->AbandonGoneWorkers();  // nothing changed
+  EXPECT_FALSE(*client_.sends[0].cancelled);
+  slots_.MakeUnusable("w1");
+  slots_.Add("w2");
+  evaluation->AbandonGoneWorkers();
+  EXPECT_TRUE(*client_.sends[0].cancelled);
+  client_.Finish(0, absl::CancelledError("cancelled"));
+  evaluation->DrainCompletions();
+  EXPECT_EQ(evaluation->chunks()[0].failed_attempts, 0);
+  EXPECT_THAT(slots_.blamed, IsEmpty());
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "w2");
+}
+
+TEST_F(BatchEvaluationTest, AVerifiedChunkWaitsForASecondWorkerAndIsAcceptedAloneOnlyWhenAllowed) {
+  options_.verify_fraction = 1.0;
+  slots_.Add("w1");
+  EvaluateOptions evaluate;
+  evaluate.accept_unverified_after_ms = 300;
+  std::unique_ptr<BatchEvaluation> evaluation = Make(evaluate);
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete());
+  EXPECT_FALSE(evaluation->SendChunks());  // one answer: waits
+  clock_.Advance(300);
+  EXPECT_TRUE(evaluation->SendChunks());
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w1"));
+  EXPECT_THAT(slots_.credited, ElementsAre(Pair("w1", 10)));
+}
+
+TEST_F(BatchEvaluationTest, TwoAgreeingWorkersOutvoteAThirdWhichIsQuarantined) {
+  options_.verify_fraction = 1.0;
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0, /*off=*/0.5);  // w1: plausible, but wrong
+  evaluation->DrainCompletions();
+  slots_.Add("w2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(1);
+  evaluation->DrainCompletions();
+  EXPECT_EQ(ledger_->stats().mismatches, 1);
+  EXPECT_EQ(ledger_->stats().verifications, 1);
+  slots_.Add("w3");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 3u);
+  EXPECT_EQ(client_.sends[2].worker_id, "w3");
+  client_.Answer(2);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w2", "w3"));
+  ASSERT_EQ(slots_.quarantined.size(), 1u);
+  EXPECT_EQ(slots_.quarantined[0].first, "w1");
+  EXPECT_THAT(slots_.quarantined[0].second, HasSubstr("differently from workers w2 and w3"));
+}
+
+TEST_F(BatchEvaluationTest, AStragglerIsHedgedOnAnotherWorkerOnceTheClockSaysSo) {
+  options_.hedge = true;
+  options_.min_hedge_ms = 100;
+  options_.hedge_factor = 4.0;
+  slots_.Add("w1");
+  slots_.Add("w2");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  clock_.Advance(10);
+  client_.Answer(0);  // the median chunk time: 10 ms
+  evaluation->DrainCompletions();
+  clock_.Advance(89);  // chunk 1 has run 99 ms: under max(100, 4 x 10)
+  EXPECT_EQ(evaluation->HedgeStragglers(), 0);
+  clock_.Advance(1);
+  EXPECT_EQ(evaluation->HedgeStragglers(), 1);
+  ASSERT_EQ(client_.sends.size(), 3u);
+  EXPECT_NE(client_.sends[2].worker_id, client_.sends[1].worker_id);
+  EXPECT_EQ(ledger_->stats().hedges, 1);
+  client_.Answer(2);  // the hedge wins; the straggler is cancelled
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_TRUE(*client_.sends[1].cancelled);
+  client_.Finish(1, absl::CancelledError("cancelled"));
+  evaluation->DrainCompletions();
+  EXPECT_EQ(evaluation->running(), 0);
+  EXPECT_EQ(slots_.total_load(), 0);
+  EXPECT_THAT(slots_.blamed, IsEmpty());
+}
+
+}  // namespace
+}  // namespace batch_evaluation_test
+}  // namespace rpgpe
