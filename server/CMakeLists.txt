@@ -1,7 +1,7 @@
 # server: the coordinator. Domain classes (job manager, dispatcher, worker
 # registry, job store) compute on domain types; coordinator_service.cc and
-# worker_hub.cc (worker sessions) are the only gRPC glue; main.cc wires
-# them up.
+# worker_hub.cc / hub_session.cc (worker sessions) are the only gRPC glue;
+# main.cc wires them up.
 
 # Durable job store (SQLite; schema and invariants in job_store.cc).
 add_library(rpgpe_job_store job_store.cc)
@@ -17,6 +17,7 @@ add_library(rpgpe_coordinator_lib
   coordinator_service.cc
   dispatcher.cc
   environment_catalog.cc
+  hub_session.cc
   job_limits.cc
   job_manager.cc
   store_lock.cc

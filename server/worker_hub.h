@@ -19,6 +19,9 @@
 // Identity (what quarantine is keyed on): the client certificate's subject
 // when the transport has one (mTLS), else "<name>@<peer host>".
 //
+// Each session is a HubSession (hub_session.h), driven by a gRPC
+// reactor here; it reaches the hub only as its SessionHost.
+//
 // Thread safety: called by gRPC's threads; Shutdown from any thread.
 #ifndef RPGPE_SERVER_WORKER_HUB_H_
 #define RPGPE_SERVER_WORKER_HUB_H_
@@ -34,19 +37,12 @@
 #include "absl/synchronization/mutex.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "server/clock.h"
+#include "server/hub_session.h"
 #include "server/worker_registry.h"
 
 namespace rpgpe {
 
-struct WorkerHubOptions {
-  int64_t heartbeat_interval_ms = 1000;
-  int64_t heartbeat_timeout_ms = 5000;
-  int max_message_bytes = 64 << 20;  // a chunk message larger than this is not sent
-};
-
-class SessionState;
-
-class WorkerHub final : public v1::WorkerHub::CallbackService {
+class WorkerHub final : public v1::WorkerHub::CallbackService, public SessionHost {
  public:
   // `registry` and `clock` outlive the hub.
   WorkerHub(WorkerRegistry* registry, Clock* clock, WorkerHubOptions options);
@@ -62,17 +58,20 @@ class WorkerHub final : public v1::WorkerHub::CallbackService {
   // Open sessions (for tests and metrics).
   int sessions() const;
 
+  // ---- SessionHost (what each session may ask of the hub)
+  // False once Shutdown began.
+  bool accepting() const override;
+  // Drops the hub's reference to a session gRPC is done with.
+  void Forget(const std::shared_ptr<HubSession>& session) override;
+
  private:
-  friend class SessionReactor;
-  friend class SessionState;
-  void Forget(const std::shared_ptr<SessionState>& session);
   void Sweep();  // chunk deadlines, sessions without Hello
 
   WorkerRegistry* const registry_;
   Clock* const clock_;
   const WorkerHubOptions options_;
   mutable absl::Mutex mu_;
-  std::set<std::shared_ptr<SessionState>> sessions_ ABSL_GUARDED_BY(mu_);
+  std::set<std::shared_ptr<HubSession>> sessions_ ABSL_GUARDED_BY(mu_);
   bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
   std::thread sweeper_;
 };
