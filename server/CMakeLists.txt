@@ -17,6 +17,7 @@ add_library(rpgpe_coordinator_lib
   coordinator_service.cc
   dispatcher.cc
   environment_catalog.cc
+  history_pages.cc
   hub_session.cc
   job_limits.cc
   job_manager.cc

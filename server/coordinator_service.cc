@@ -6,15 +6,13 @@
 #include <string>
 #include <vector>
 
-#include "absl/strings/ascii.h"
-#include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
-#include "absl/strings/str_join.h"
 #include "absl/synchronization/mutex.h"
 #include "common/names.h"
 #include "google/protobuf/util/field_mask_util.h"
 #include "proto/convert.h"
 #include "proto/grpc_status.h"
+#include "server/history_pages.h"
 
 namespace rpgpe {
 namespace {
@@ -166,7 +164,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
   std::shared_ptr<Core> core_ = std::make_shared<Core>(this);
 };
 // The names of IterationRecord's fields (what read_mask may list), in field
-// number order, and which of them are d-sized.
+// number order.
 const std::vector<std::string>& RecordFieldNames() {
   static const std::vector<std::string>* names = [] {
     auto* out = new std::vector<std::string>;
@@ -176,22 +174,6 @@ const std::vector<std::string>& RecordFieldNames() {
   }();
   return *names;
 }
-bool IsVectorField(const std::string& name) {
-  return name == "eta" || name == "tau" || name == "eta_next" || name == "tau_next" ||
-         name == "direction";
-}
-
-// The iteration a page token names: the decimal text of a non-negative
-// int64 (what GetHistory puts in next_page_token).
-bool ParsePageToken(const std::string& token, int64_t* iteration) {
-  if (token.empty() || token.size() > 19 || !std::all_of(token.begin(), token.end(), [](char c) {
-        return absl::ascii_isdigit(static_cast<unsigned char>(c));
-      })) {
-    return false;
-  }
-  return absl::SimpleAtoi(token, iteration) && *iteration >= 0;
-}
-
 }  // namespace
 
 grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext*, const v1::SubmitJobRequest* req,
@@ -290,96 +272,35 @@ grpc::ServerWriteReactor<v1::WatchJobEvent>* CoordinatorService::WatchJob(
 grpc::Status CoordinatorService::GetHistory(grpc::ServerContext*, const v1::GetHistoryRequest* req,
                                             v1::GetHistoryResponse* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  if (req->from_iteration() < 0) {
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                        absl::StrCat("from_iteration: must be >= 0, got ", req->from_iteration()));
-  }
-  if (req->page_size() < 0 || req->page_size() > kHistoryMaxPageSize) {
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                        absl::StrCat("page_size: must be in [0, ", kHistoryMaxPageSize,
-                                     "] (0: the server default, ", kHistoryDefaultPageSize,
-                                     "), got ", req->page_size()));
-  }
-  int64_t next = req->from_iteration();
-  if (!req->page_token().empty() && !ParsePageToken(req->page_token(), &next)) {
-    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
-                        absl::StrCat("page_token: ", QuoteForMessage(req->page_token()),
-                                     " is not a token GetHistory returned (next_page_token)"));
-  }
-  // The mask, checked; iteration always comes back (the records say which
-  // iteration they are).
-  google::protobuf::FieldMask mask;
-  RecordFields fields = RecordFields::kAll;
-  if (req->read_mask().paths_size() > 0) {
-    const std::vector<std::string>& names = RecordFieldNames();
-    bool vectors = false;
-    for (const std::string& path : req->read_mask().paths()) {
-      if (std::find(names.begin(), names.end(), path) == names.end()) {
-        return grpc::Status(
-            grpc::StatusCode::INVALID_ARGUMENT,
-            absl::StrCat("read_mask: unknown IterationRecord field ", QuoteForMessage(path),
-                         "; accepted: ", absl::StrJoin(names, ", ")));
-      }
-      vectors = vectors || IsVectorField(path);
-    }
-    mask = req->read_mask();
-    mask.add_paths("iteration");
-    if (!vectors) fields = RecordFields::kScalars;
-  }
+  HistoryRequest request;
+  request.from_iteration = req->from_iteration();
+  request.page_size = req->page_size();
+  request.page_token = req->page_token();
+  request.mask.assign(req->read_mask().paths().begin(), req->read_mask().paths().end());
+  absl::StatusOr<HistoryQuery> query = CheckHistoryQuery(request, RecordFieldNames());
+  if (!query.ok()) return ToGrpcStatus(query.status());
 
-  // Reads in growing chunks (1, 2, 4, ... records), each no larger than the
-  // byte budget left divided by the largest record seen, so that a job with
-  // large records is not read far past what the page can carry.
-  const int64_t page_size = req->page_size() == 0 ? kHistoryDefaultPageSize : req->page_size();
-  size_t bytes = 0;
-  size_t largest = 0;
-  int64_t chunk = 1;
-  bool more = false;    // a record after this page is known to exist
-  bool at_end = false;  // the committed history ended within this page
-  while (resp->records_size() < page_size && !more && !at_end) {
-    int64_t want = std::min<int64_t>(chunk, page_size - resp->records_size());
-    if (largest > 0) {
-      const size_t left = bytes < kHistoryPageBytes ? kHistoryPageBytes - bytes : 0;
-      want = std::min<int64_t>(want, static_cast<int64_t>(left / largest) + 1);
-    }
-    absl::StatusOr<std::vector<IterationRecord>> records =
-        jobs_->HistoryPage(req->job_id(), next, want, fields);
-    if (!records.ok()) return ToGrpcStatus(records.status());
-    for (const IterationRecord& record : *records) {
-      v1::IterationRecord proto = IterationRecordToProto(record);
-      if (mask.paths_size() > 0) google::protobuf::util::FieldMaskUtil::TrimMessage(mask, &proto);
-      const size_t size = proto.ByteSizeLong();
-      largest = std::max(largest, size);
-      if (resp->records_size() > 0 && bytes + size > kHistoryPageBytes) {
-        more = true;  // this record starts the next page
-        break;
-      }
-      // A first record over the budget goes alone, if the reply can carry it
-      // (its length prefix and the token take a few dozen bytes more).
-      if (static_cast<int64_t>(size) + 64 > max_message_bytes_) {
-        return grpc::Status(
-            grpc::StatusCode::RESOURCE_EXHAUSTED,
-            absl::StrCat("job ", req->job_id(), ": iteration ", record.iteration, " encodes to ",
-                         size, " bytes, more than the server's max message size of ",
-                         max_message_bytes_,
-                         " bytes; ask for fewer fields with read_mask (e.g. without eta, tau, "
-                         "eta_next, tau_next and direction)"));
-      }
-      *resp->add_records() = std::move(proto);
-      bytes += size;
-      next = record.iteration + 1;
-    }
-    if (!more && static_cast<int64_t>(records->size()) < want) at_end = true;
-    chunk *= 2;
-  }
-  if (!more && !at_end) {
-    // The page is full: is there a record after it? (The scalars only.)
-    absl::StatusOr<std::vector<IterationRecord>> probe =
-        jobs_->HistoryPage(req->job_id(), next, 1, RecordFields::kScalars);
-    if (!probe.ok()) return ToGrpcStatus(probe.status());
-    more = !probe->empty();
-  }
-  if (more) resp->set_next_page_token(absl::StrCat(next));
+  // Each record is encoded once: measured here, and the page (a prefix of
+  // the records measured) moved into the reply.
+  google::protobuf::FieldMask mask;
+  for (const std::string& path : query->mask) mask.add_paths(path);
+  std::vector<v1::IterationRecord> encoded;
+  auto measure = [&mask, &encoded](const IterationRecord& record) {
+    v1::IterationRecord proto = IterationRecordToProto(record);
+    if (mask.paths_size() > 0) google::protobuf::util::FieldMaskUtil::TrimMessage(mask, &proto);
+    const size_t size = proto.ByteSizeLong();
+    encoded.push_back(std::move(proto));
+    return size;
+  };
+  auto source = [this](const std::string& id, int64_t from, int64_t max_records,
+                       RecordFields fields) {
+    return jobs_->HistoryPage(id, from, max_records, fields);
+  };
+  absl::StatusOr<HistoryPageResult> page = ReadHistoryPage(req->job_id(), *query, source, measure,
+                                                           HistoryPageLimits{max_message_bytes_});
+  if (!page.ok()) return ToGrpcStatus(page.status());
+  for (size_t i = 0; i < page->records.size(); ++i) *resp->add_records() = std::move(encoded[i]);
+  if (!page->next_page_token.empty()) resp->set_next_page_token(page->next_page_token);
   return grpc::Status::OK;
 }
 

@@ -1,7 +1,9 @@
 // The rpgpe.v1.Coordinator gRPC service: converts requests, validates what
 // the domain layer cannot (required ids, sizes), delegates to the
 // JobManager and WorkerRegistry, and converts absl::Status to grpc::Status
-// at the edge. No computation on protobuf types happens here.
+// at the edge. No computation on protobuf types happens here (GetHistory's
+// paging is history_pages.h's; the service only measures the records'
+// encoded size for it).
 //
 // Unary calls use gRPC's synchronous API (a thread of the server's pool per
 // call in progress). WatchJob uses the callback API: a stream holds no
@@ -20,13 +22,6 @@
 #include "server/worker_registry.h"
 
 namespace rpgpe {
-
-// GetHistory paging: records per page by default and at most, and the
-// encoded size of the records after which a page ends (well under gRPC's
-// default 4 MiB receive limit).
-inline constexpr int32_t kHistoryDefaultPageSize = 1000;
-inline constexpr int32_t kHistoryMaxPageSize = 10000;
-inline constexpr size_t kHistoryPageBytes = size_t{2} << 20;
 
 class CoordinatorService final
     : public v1::Coordinator::WithCallbackMethod_WatchJob<v1::Coordinator::Service> {
