@@ -48,8 +48,10 @@ absl::Status FinishCoordinatorOptions(const DaemonOptions& daemon, CoordinatorOp
   return o->Validate();
 }
 
-void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
-  DispatcherOptions& dispatch = o->dispatch;
+namespace {
+
+// --db and the workers' heartbeat timing.
+void AddStoreAndHeartbeatFlags(CLI::App* app, CoordinatorOptions* o) {
   app->add_option("--db", o->db, "SQLite job store file")->capture_default_str();
   app->add_option("--heartbeat-interval-ms", o->heartbeat_interval_ms,
                   "how often workers are told to heartbeat")
@@ -59,50 +61,62 @@ void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
                   "drop a worker whose last heartbeat is older than this")
       ->capture_default_str()
       ->check(CLI::Range(int64_t{20}, int64_t{3'600'000}));
-  app->add_option("--batch-timeout-ms", dispatch.attempt_timeout_ms,
+}
+
+// How batches are cut into chunks, sent, retried and hedged.
+void AddDispatchFlags(CLI::App* app, DispatcherOptions* d) {
+  app->add_option("--batch-timeout-ms", d->attempt_timeout_ms,
                   "deadline of one attempt (a chunk of a batch on one worker)")
       ->capture_default_str()
       ->check(CLI::Range(int64_t{10}, int64_t{86'400'000}));
-  app->add_option("--max-in-flight-per-worker", dispatch.max_in_flight_per_worker,
+  app->add_option("--max-in-flight-per-worker", d->max_in_flight_per_worker,
                   "attempts in flight on one worker, at most")
       ->capture_default_str()
       ->check(CLI::Range(1, 1024));
-  app->add_option("--chunks-per-worker", dispatch.chunks_per_worker,
+  app->add_option("--chunks-per-worker", d->chunks_per_worker,
                   "chunks a batch of samples is split into, per worker, at most")
       ->capture_default_str()
       ->check(CLI::Range(1, 1024));
-  app->add_option("--min-chunk-ms", dispatch.min_chunk_ms,
+  app->add_option("--min-chunk-ms", d->min_chunk_ms,
                   "adaptive batching: fewer, larger chunks when rollouts are cheap, keeping each "
                   "at least this long (never fewer than one per worker; 0: off)")
       ->capture_default_str()
       ->check(CLI::Range(int64_t{0}, int64_t{600'000}));
-  app->add_option("--max-attempts", dispatch.max_attempts,
+  app->add_option("--max-attempts", d->max_attempts,
                   "failed attempts of one chunk before its job fails")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000));
-  app->add_flag("!--no-hedge", dispatch.hedge, "do not hedge straggling chunks");
-  app->add_option("--max-running-jobs", o->jobs.max_running_jobs)
+  app->add_flag("!--no-hedge", d->hedge, "do not hedge straggling chunks");
+}
+
+// How many jobs run, on how many threads, and how often they commit.
+void AddJobFlags(CLI::App* app, JobManagerOptions* jobs) {
+  app->add_option("--max-running-jobs", jobs->max_running_jobs)
       ->capture_default_str()
       ->check(CLI::Range(1, 100000));
-  app->add_option("--trainer-threads", o->jobs.trainer_threads,
+  app->add_option("--trainer-threads", jobs->trainer_threads,
                   "threads that run the iterations of all running jobs (round robin, one "
                   "iteration at a time; a job holds one only while an iteration is in flight)")
       ->capture_default_str()
       ->check(CLI::Range(1, 4096));
-  o->jobs.estimator_threads = 0;
-  app->add_option("--estimator-threads", o->jobs.estimator_threads,
+  jobs->estimator_threads = 0;
+  app->add_option("--estimator-threads", jobs->estimator_threads,
                   "threads that compute the estimator's gradient (column chunks of every job's "
                   "iterations; records do not depend on the number); 0: the CPUs this process "
                   "may use (affinity mask and cgroup CPU quota)")
       ->capture_default_str()
       ->check(CLI::Range(0, 4096));
-  app->add_option("--commit-interval-ms", o->jobs.commit_interval_ms,
+  app->add_option("--commit-interval-ms", jobs->commit_interval_ms,
                   "group commit: iterations are published at once and committed to --db, all "
                   "jobs in one transaction, at this interval (a crash loses nothing: the "
                   "coordinator recomputes uncommitted iterations bit for bit); 0: strict, "
                   "each iteration committed before it is published")
       ->capture_default_str()
       ->check(CLI::Range(0, 60'000));
+}
+
+// Whom the coordinator stops trusting: quarantine, and redundant verification.
+void AddTrustFlags(CLI::App* app, CoordinatorOptions* o) {
   app->add_option("--quarantine-after", o->quarantine_after,
                   "consecutive failed chunks that quarantine a worker (its identity)")
       ->capture_default_str()
@@ -111,11 +125,16 @@ void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
                   "how long a quarantine lasts (`rpgpe workers --release` ends it sooner)")
       ->capture_default_str()
       ->check(CLI::Range(int64_t{1}, int64_t{30LL * 86'400'000}));
-  app->add_option("--verify-fraction", dispatch.verify_fraction,
+  app->add_option("--verify-fraction", o->dispatch.verify_fraction,
                   "fraction of chunks also run on a second worker and compared bit for bit "
                   "(a third decides a mismatch; the worker in the minority is quarantined)")
       ->capture_default_str()
       ->check(CLI::Range(0.0, 1.0));
+}
+
+// --max-job-memory and --max-total-memory, as text (FinishCoordinatorOptions
+// turns them into bytes).
+void AddMemoryFlags(CLI::App* app, JobLimits* limits) {
   // Sizes are parsed as they are given; FinishCoordinatorOptions fills in
   // the defaults (0 here) and "none" (-1 here).
   const auto size_flag = [app](const char* name, int64_t* out, const char* help) {
@@ -129,11 +148,21 @@ void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
            help)
         ->type_name("SIZE");
   };
-  size_flag("--max-job-memory", &o->jobs.limits.max_job_bytes,
+  size_flag("--max-job-memory", &limits->max_job_bytes,
             "coordinator memory one job may need, e.g. 8G (default: --max-total-memory)");
-  size_flag("--max-total-memory", &o->jobs.limits.max_total_bytes,
+  size_flag("--max-total-memory", &limits->max_total_bytes,
             "coordinator memory all running jobs may need together, e.g. 16G, or none "
             "(default: 75% of this machine's memory or of the container's memory limit)");
+}
+
+}  // namespace
+
+void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* o) {
+  AddStoreAndHeartbeatFlags(app, o);
+  AddDispatchFlags(app, &o->dispatch);
+  AddJobFlags(app, &o->jobs);
+  AddTrustFlags(app, o);
+  AddMemoryFlags(app, &o->jobs.limits);
 }
 
 }  // namespace rpgpe
