@@ -1,7 +1,7 @@
 # server: the coordinator. Domain classes (job manager, dispatcher, worker
 # registry, job store) compute on domain types; coordinator_service.cc and
-# worker_hub.cc (worker sessions) are the only gRPC glue; main.cc wires
-# them up.
+# worker_hub.cc / hub_session.cc (worker sessions) are the only gRPC glue;
+# main.cc wires them up.
 
 # Durable job store (SQLite; schema and invariants in job_store.cc).
 add_library(rpgpe_job_store job_store.cc)
@@ -17,6 +17,8 @@ add_library(rpgpe_coordinator_lib
   coordinator_service.cc
   dispatcher.cc
   environment_catalog.cc
+  history_pages.cc
+  hub_session.cc
   job_committer.cc
   job_executor.cc
   job_limits.cc
@@ -28,6 +30,7 @@ add_library(rpgpe_coordinator_lib
   worker_hub.cc
   watch_hub.cc
   worker_registry.cc
+  worker_slots.cc
 )
 target_include_directories(rpgpe_coordinator_lib PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_coordinator_lib PUBLIC rpgpe_convert rpgpe_job_store rpgpe_transport
