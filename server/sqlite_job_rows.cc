@@ -1,0 +1,273 @@
+// The SQLite job store's row codec (sqlite_job_rows.h).
+#include "server/sqlite_job_rows.h"
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/string_view.h"
+#include "common/names.h"
+#include "proto/convert.h"
+#include "rpgpe/v1/rpgpe.pb.h"
+
+namespace rpgpe {
+namespace {
+
+// The inverse of SplitVectors: moves the five fields of `vectors` into
+// `record`.
+void MergeVectors(v1::IterationRecord* vectors, v1::IterationRecord* record) {
+  record->mutable_eta()->Swap(vectors->mutable_eta());
+  record->mutable_tau()->Swap(vectors->mutable_tau());
+  record->mutable_eta_next()->Swap(vectors->mutable_eta_next());
+  record->mutable_tau_next()->Swap(vectors->mutable_tau_next());
+  record->mutable_direction()->Swap(vectors->mutable_direction());
+}
+
+// A vectors blob holds only the five d-sized fields.
+bool OnlyVectors(v1::IterationRecord vectors) {
+  v1::IterationRecord rest;
+  SplitVectors(&vectors, &rest);
+  return vectors.ByteSizeLong() == 0;
+}
+
+// A record blob holds none of them.
+bool HasVectors(const v1::IterationRecord& record) {
+  return record.eta_size() + record.tau_size() + record.eta_next_size() + record.tau_next_size() +
+             record.direction_size() >
+         0;
+}
+
+absl::StatusOr<JobState> ReadState(const SqliteStatement& stmt, int col, const std::string& id) {
+  const int64_t value = stmt.Int64(col);
+  absl::StatusOr<JobState> state =
+      value < 0 || value > INT32_MAX
+          ? absl::InvalidArgumentError("out of range")
+          : JobStateFromProto(static_cast<v1::JobState>(static_cast<int>(value)));
+  if (!state.ok()) {
+    return absl::DataLossError(
+        absl::StrCat("job ", id, ": column jobs.state holds invalid value ", value));
+  }
+  return *state;
+}
+
+// Column 1 (spec) of a kSelectJobs row into `job`, whose id is set.
+absl::Status ReadSpec(const SqliteStatement& stmt, StoredJob& job) {
+  v1::JobSpec spec;
+  if (absl::Status s = ParseColumn(stmt, 1, job.id, "jobs.spec", &spec); !s.ok()) return s;
+  absl::StatusOr<JobSpec> decoded = DecodeJobSpec(spec);
+  if (!decoded.ok()) {
+    return absl::DataLossError(
+        absl::StrCat("job ", job.id, ": column jobs.spec: ", decoded.status().message()));
+  }
+  job.spec = *std::move(decoded);
+  job.name = spec.name();
+  return absl::OkStatus();
+}
+
+// Columns 5 (checkpoint) and 6 (result) of a kSelectJobs row into `job`.
+absl::Status ReadCheckpointAndResult(const SqliteStatement& stmt, StoredJob& job) {
+  if (!stmt.IsNull(5)) {
+    v1::TrainerState checkpoint;
+    if (absl::Status s = ParseColumn(stmt, 5, job.id, "jobs.checkpoint", &checkpoint); !s.ok()) {
+      return s;
+    }
+    absl::StatusOr<TrainerState> state = TrainerStateFromProto(checkpoint);
+    if (!state.ok()) {
+      return absl::DataLossError(
+          absl::StrCat("job ", job.id, ": column jobs.checkpoint: ", state.status().message()));
+    }
+    job.checkpoint = *std::move(state);
+  }
+  if (!stmt.IsNull(6)) {
+    v1::JobResult result;
+    if (absl::Status s = ParseColumn(stmt, 6, job.id, "jobs.result", &result); !s.ok()) return s;
+    job.result = TrainingResultFromProto(result);
+  }
+  return absl::OkStatus();
+}
+
+// The invariants of the schema that relate a job's columns, past
+// first_iteration (see sqlite_schema.h): DataLoss naming the job when one
+// is broken.
+absl::Status CheckJobInvariants(const StoredJob& job) {
+  if (job.iterations_done > job.first_iteration &&
+      (!job.latest.has_value() || job.latest->iteration != job.iterations_done - 1)) {
+    return absl::DataLossError(absl::StrCat("job ", job.id, ": ", job.iterations_done,
+                                            " iterations committed but the record of the "
+                                            "last one is missing"));
+  }
+  if (job.iterations_done > 0 && !job.checkpoint.has_value()) {
+    return absl::DataLossError(absl::StrCat("job ", job.id, ": ", job.iterations_done,
+                                            " iterations done but no checkpoint"));
+  }
+  if (job.checkpoint.has_value() && job.checkpoint->iteration != job.iterations_done) {
+    return absl::DataLossError(absl::StrCat(
+        "job ", job.id, ": the checkpoint continues at iteration ", job.checkpoint->iteration,
+        " but ", job.iterations_done, " iterations are committed"));
+  }
+  if (job.state == JobState::kSucceeded && !job.result.has_value()) {
+    return absl::DataLossError(absl::StrCat("job ", job.id, ": SUCCEEDED without a result"));
+  }
+  return absl::OkStatus();
+}
+
+// One batch for EncodeBatches.
+absl::Status EncodeBatch(const IterationBatch& batch, EncodedBatch& out) {
+  const std::string& id = batch.job_id;
+  if (batch.records.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("job ", id, ": a batch of the group commit has no records"));
+  }
+  const int64_t last = batch.records.back().iteration;
+  // The checkpoint continues at the iteration after the last committed
+  // one; one that does not would make a resumed job repeat or skip
+  // iterations.
+  if (batch.next.iteration != last + 1) {
+    return absl::InvalidArgumentError(absl::StrCat("job ", id, ": the state after iteration ", last,
+                                                   " must continue at iteration ", last + 1,
+                                                   ", not ", batch.next.iteration));
+  }
+  out.job_id = &id;
+  out.records.reserve(batch.records.size());
+  for (const IterationRecord& record : batch.records) {
+    v1::IterationRecord proto = IterationRecordToProto(record);
+    v1::IterationRecord vectors;
+    EncodedRecord& e = out.records.emplace_back();
+    e.iteration = record.iteration;
+    bool serialized = true;
+    if (SplitVectors(&proto, &vectors))
+      serialized = vectors.SerializeToString(&e.vectors.emplace());
+    if (!serialized || !proto.SerializeToString(&e.record)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("job ", id, ": iteration ", record.iteration, " does not serialize"));
+    }
+  }
+  if (!TrainerStateToProto(batch.next).SerializeToString(&out.next)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("job ", id, ": the state after iteration ", last, " does not serialize"));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status JobNotFoundError(const std::string& id) {
+  return absl::NotFoundError(absl::StrCat("job '", id, "' not found"));
+}
+
+bool SplitVectors(v1::IterationRecord* record, v1::IterationRecord* vectors) {
+  vectors->Clear();
+  vectors->mutable_eta()->Swap(record->mutable_eta());
+  vectors->mutable_tau()->Swap(record->mutable_tau());
+  vectors->mutable_eta_next()->Swap(record->mutable_eta_next());
+  vectors->mutable_tau_next()->Swap(record->mutable_tau_next());
+  vectors->mutable_direction()->Swap(record->mutable_direction());
+  return vectors->eta_size() + vectors->tau_size() + vectors->eta_next_size() +
+             vectors->tau_next_size() + vectors->direction_size() >
+         0;
+}
+
+absl::Status ParseColumn(const SqliteStatement& stmt, int col, const std::string& job_id,
+                         absl::string_view column, google::protobuf::Message* msg) {
+  if (!stmt.ParseBlob(col, msg)) {
+    return absl::DataLossError(absl::StrCat("job ", job_id, ": column ", column,
+                                            " does not hold a valid ", msg->GetTypeName()));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<JobHeader> LoadHeader(SqliteConnection& c, const std::string& id) {
+  absl::StatusOr<SqliteStatement> stmt =
+      c.Query("SELECT state, iterations_done, first_iteration FROM jobs WHERE id = ?", id);
+  if (!stmt.ok()) return stmt.status();
+  absl::StatusOr<bool> row = stmt->Step();
+  if (!row.ok()) return row.status();
+  if (!*row) return JobNotFoundError(id);
+  JobHeader header;
+  absl::StatusOr<JobState> state = ReadState(*stmt, 0, id);
+  if (!state.ok()) return state.status();
+  header.state = *state;
+  header.iterations_done = stmt->Int64(1);
+  header.first_iteration = stmt->Int64(2);
+  return header;
+}
+
+absl::StatusOr<v1::IterationRecord> ReadRecord(const SqliteStatement& stmt, int record_col,
+                                               int vectors_col, const std::string& id,
+                                               int64_t iteration) {
+  v1::IterationRecord record;
+  if (absl::Status s =
+          ParseColumn(stmt, record_col, id,
+                      absl::StrCat("iterations.record (iteration ", iteration, ")"), &record);
+      !s.ok()) {
+    return s;
+  }
+  if (HasVectors(record)) {
+    return absl::DataLossError(absl::StrCat("job ", id, ": column iterations.record (iteration ",
+                                            iteration, ") holds d-sized vectors"));
+  }
+  if (vectors_col >= 0 && !stmt.IsNull(vectors_col)) {
+    v1::IterationRecord vectors;
+    if (absl::Status s =
+            ParseColumn(stmt, vectors_col, id,
+                        absl::StrCat("iterations.vectors (iteration ", iteration, ")"), &vectors);
+        !s.ok()) {
+      return s;
+    }
+    if (!OnlyVectors(vectors)) {
+      return absl::DataLossError(absl::StrCat("job ", id, ": column iterations.vectors (iteration ",
+                                              iteration, ") holds fields other than vectors"));
+    }
+    MergeVectors(&vectors, &record);
+  }
+  return record;
+}
+
+absl::StatusOr<StoredJob> ReadJob(const SqliteStatement& stmt) {
+  StoredJob job;
+  job.id = stmt.Text(0);
+  if (absl::Status s = ReadSpec(stmt, job); !s.ok()) return s;
+  absl::StatusOr<JobState> state = ReadState(stmt, 2, job.id);
+  if (!state.ok()) return state.status();
+  job.state = *state;
+  job.error = stmt.Text(3);
+  job.iterations_done = stmt.Int64(4);
+  if (job.iterations_done < 0) {
+    return absl::DataLossError(
+        absl::StrCat("job ", job.id, ": column jobs.iterations_done is ", job.iterations_done));
+  }
+  if (absl::Status s = ReadCheckpointAndResult(stmt, job); !s.ok()) return s;
+  job.created_unix_ms = stmt.Int64(7);
+  job.updated_unix_ms = stmt.Int64(8);
+  job.first_iteration = stmt.Int64(11);
+  job.forked_from = stmt.Text(12);
+  if (job.first_iteration < 0 || job.first_iteration > job.iterations_done) {
+    return absl::DataLossError(absl::StrCat("job ", job.id, ": column jobs.first_iteration is ",
+                                            job.first_iteration, " with ", job.iterations_done,
+                                            " iterations done"));
+  }
+  if (!stmt.IsNull(9)) {
+    absl::StatusOr<v1::IterationRecord> record =
+        ReadRecord(stmt, 9, 10, job.id, job.iterations_done - 1);
+    if (!record.ok()) return record.status();
+    job.latest = IterationRecordFromProto(*record);
+  }
+  if (absl::Status s = CheckJobInvariants(job); !s.ok()) return s;
+  return job;
+}
+
+absl::StatusOr<std::vector<EncodedBatch>> EncodeBatches(
+    const std::vector<IterationBatch>& batches) {
+  std::vector<EncodedBatch> encoded(batches.size());
+  for (size_t b = 0; b < batches.size(); ++b) {
+    if (absl::Status s = EncodeBatch(batches[b], encoded[b]); !s.ok()) return s;
+  }
+  return encoded;
+}
+
+}  // namespace rpgpe
