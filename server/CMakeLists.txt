@@ -3,10 +3,12 @@
 # worker_hub.cc (worker sessions) are the only gRPC glue; main.cc wires
 # them up.
 
-# Durable job store: the interface (job_store.h) and the SQLite implementation
-# (sqlite_job_store.cc; schema, invariants and migrations in sqlite_schema.h, rows in
-# sqlite_job_rows.h, the statement helper in sqlite_statement.h).
+# Durable job store: the interface and its contract (job_store.h), the forwarding wrapper
+# (job_store_wrapper.h) and the SQLite implementation (sqlite_job_store.cc; schema, invariants
+# and migrations in sqlite_schema.h, rows in sqlite_job_rows.h, the statement helper in
+# sqlite_statement.h).
 add_library(rpgpe_job_store
+  job_store.cc
   sqlite_job_rows.cc
   sqlite_job_store.cc
   sqlite_schema.cc
@@ -15,7 +17,7 @@ add_library(rpgpe_job_store
 target_include_directories(rpgpe_job_store PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_job_store
   PUBLIC rpgpe_common absl::status absl::statusor
-  PRIVATE rpgpe_convert SQLite::SQLite3 absl::function_ref absl::strings
+  PRIVATE rpgpe_convert SQLite::SQLite3 absl::cord absl::function_ref absl::strings
           absl::synchronization)
 rpgpe_unity(rpgpe_job_store)
 

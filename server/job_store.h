@@ -1,5 +1,16 @@
 // Durable job store: job specs, states, every completed iteration's record
-// and one checkpoint per job.
+// and one checkpoint per job. JobStore is the interface the coordinator's
+// job manager (server/job_manager.h) writes through; OpenSqliteJobStore
+// opens the one implementation, SQLite (sqlite_job_store.cc; its schema:
+// sqlite_schema.h). Tests wrap a store: ForwardingJobStore
+// (job_store_wrapper.h) and tests/support/fault_injecting_job_store.h; the
+// contract below is what tests/job_store_conformance.h checks of every
+// implementation.
+//
+//   absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path);
+//   absl::StatusOr<std::string> id = (*store)->CreateJob(spec, "name", now);
+//   absl::Status s = (*store)->CommitIterations({{*id, {record}, next}}, now);
+//   if (IsStoreFenced(s)) ...  // step down
 //
 // The coordinator commits iterations (their records and the trainer state
 // to continue from after the last) in one transaction, possibly for several
@@ -7,14 +18,66 @@
 // from its last committed iteration. A record's d-sized vectors (before,
 // after, direction) are kept only when the record carries them (the job's
 // record-vector policy decides: StripUnrecordedVectors in common/job_spec.h).
-// SqliteJobStore keeps everything in one SQLite database in WAL mode with
-// synchronous=FULL: what a call reported committed survives SIGKILL and
-// power loss.
 //
-// Thread safety: all methods may be called concurrently. On a file
-// database the reads (GetJob, ListJobs, History, HistoryRange,
-// UnfinishedJobIds) use a read-only connection of their own: they never
-// wait for a write transaction or its fsync.
+// The contract every implementation meets:
+//   * Atomic writes: each write method is all or nothing (CommitIterations
+//     for all its batches together). A write that returns an error wrote
+//     nothing (an implementation that cannot tell, say a connection lost
+//     during its COMMIT, finds out before it returns).
+//   * Durable writes: what a call reported written survives a crash of the
+//     coordinator's process, SIGKILL included (SqliteJobStore, in WAL mode
+//     with synchronous=FULL: also power loss).
+//   * Reads see every write that returned OK before the read began (on any
+//     thread), and only committed writes; one read is one consistent
+//     snapshot.
+//   * Ids: "j-<prefix>-<n>", unique in the store, never reused (also across
+//     restarts and deletions); ListJobs and UnfinishedJobIds return jobs in
+//     creation order.
+//   * Domain-level operations only: jobs, their iterations and checkpoints;
+//     the preconditions each method checks are checked inside its write, so
+//     two coordinators' (or threads') racing writes cannot both pass them.
+//
+// Errors, and what the caller (the job manager) does with each. The code
+// says what to do, the message says why (it names the job and, for damaged
+// data, the column or field):
+//   * Unavailable: a transient failure (a lock held past its timeout, I/O,
+//     a full disk, a lost connection); nothing was written. The caller
+//     retries the same call later; the job waits (it keeps what it has not
+//     committed and does not fail). A read fails the same way, and the
+//     caller's caller (an RPC) gets UNAVAILABLE.
+//   * DataLoss: permanent: stored data is damaged or not this store's (a
+//     blob that does not parse, a broken invariant, a foreign file). A
+//     failed write or read of one job fails that job with the store's
+//     reason ("committing its iterations: <message>"); the other jobs go
+//     on. Internal, ResourceExhausted and any other code the contract does
+//     not name are treated as DataLoss.
+//   * FailedPrecondition, not fenced: the job's stored state refuses the
+//     write (a gap or a duplicate iteration, a final job, deleting an
+//     unfinished job, binding the spec of a started one, reopening a job
+//     that is not cancelled); nothing was written and the same call fails
+//     the same way again. For a commit the caller's view of the job
+//     disagrees with the store's: the job fails with the store's reason.
+//     For a request (delete, resume) the RPC caller gets the message.
+//   * FailedPrecondition, fenced (IsStoreFenced): this coordinator no
+//     longer owns the store (a store shared by several coordinators gave
+//     its lease to another); nothing was written and no write of this store
+//     object will succeed again. The job manager stops writing, fails no
+//     job (their state is the new owner's to decide), and the coordinator
+//     steps down. SqliteJobStore never returns it (one coordinator per
+//     file: store_lock.h); it is for a store with a lease.
+//   * NotFound: no job of that id (never stored, or deleted).
+//   * InvalidArgument: the call is malformed (a batch without records, a
+//     `next` that does not continue after the last record, SUCCEEDED
+//     through SetState, a fork's start outside [1, iterations]); nothing
+//     was written. A bug of the caller: the job fails.
+// A group commit (CommitIterations of several jobs) that fails with
+// anything but Unavailable or fenced is retried by the job manager one
+// batch at a time, so that only the jobs whose own batch fails, fail.
+//
+// Thread safety: all methods may be called concurrently. SqliteJobStore on
+// a file database reads (GetJob, ListJobs, History, HistoryRange,
+// FirstIteration, UnfinishedJobIds) through a read-only connection of their
+// own: they never wait for a write transaction or its fsync.
 #ifndef RPGPE_SERVER_JOB_STORE_H_
 #define RPGPE_SERVER_JOB_STORE_H_
 
@@ -27,6 +90,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "common/job.h"
 #include "common/job_spec.h"
 #include "common/trainer.h"
@@ -67,6 +131,20 @@ struct IterationBatch {
 // are then not read from the database at all).
 enum class RecordFields { kAll, kScalars };
 
+// The error a store returns for a write it refuses because this
+// coordinator no longer owns the store (see "fenced" above):
+// FailedPrecondition with `message` and a payload (kStoreFencedPayload)
+// that marks it, so that it is told apart from the ordinary
+// FailedPrecondition of a job's state.
+absl::Status StoreFencedError(absl::string_view message);
+// True for a status made by StoreFencedError (also after a copy or
+// absl::Status::Update); false for every other status, OK included.
+bool IsStoreFenced(const absl::Status& status);
+// The type URL of the payload that marks a fenced error.
+inline constexpr absl::string_view kStoreFencedPayload = "type.rpgpe.dev/store-fenced";
+
+// Besides the errors each method names, any method may return Unavailable
+// or DataLoss, and any write the fenced error (see the contract above).
 class JobStore {
  public:
   virtual ~JobStore() = default;
@@ -131,7 +209,8 @@ class JobStore {
   virtual absl::Status SetState(const std::string& id, JobState state, const std::string& error,
                                 int64_t now_unix_ms) = 0;
 
-  // SUCCEEDED with its result, in one transaction.
+  // SUCCEEDED with its result, in one transaction. FailedPrecondition when
+  // the job is already in a final state; NotFound for an unknown id.
   virtual absl::Status Finish(const std::string& id, const TrainingResult& result,
                               int64_t now_unix_ms) = 0;
 

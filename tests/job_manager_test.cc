@@ -23,6 +23,7 @@
 #include "gtest/gtest.h"
 #include "server/clock.h"
 #include "server/job_store.h"
+#include "server/job_store_wrapper.h"
 
 namespace rpgpe {
 namespace {
@@ -146,56 +147,16 @@ void ExpectSameRecords(const std::vector<IterationRecord>& a,
 
 // A store that counts the records its history reads return, to check what
 // watchers cost; everything else goes to the wrapped store.
-class CountingStore : public JobStore {
+class CountingStore : public ForwardingJobStore {
  public:
-  explicit CountingStore(JobStore* inner) : inner_(inner) {}
-  const std::string& id_prefix() const override { return inner_->id_prefix(); }
-  absl::StatusOr<std::string> CreateFork(const JobSpec& spec, const std::string& name,
-                                         const std::string& parent, const TrainerState& start,
-                                         int64_t now) override {
-    return inner_->CreateFork(spec, name, parent, start, now);
-  }
-  absl::Status DeleteJob(const std::string& id) override { return inner_->DeleteJob(id); }
-  absl::Status Reopen(const std::string& id, int64_t now) override {
-    return inner_->Reopen(id, now);
-  }
-  absl::StatusOr<int64_t> FirstIteration(const std::string& id) override {
-    return inner_->FirstIteration(id);
-  }
-  absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
-                                        int64_t now) override {
-    return inner_->CreateJob(spec, name, now);
-  }
-  absl::Status BindSpec(const std::string& id, const JobSpec& spec, const std::string& name,
-                        int64_t now) override {
-    return inner_->BindSpec(id, spec, name, now);
-  }
-  absl::Status CommitIteration(const std::string& id, const IterationRecord& record,
-                               const TrainerState& next, int64_t now) override {
-    return inner_->CommitIteration(id, record, next, now);
-  }
-  absl::Status CommitIterations(const std::vector<IterationBatch>& batches, int64_t now) override {
-    return inner_->CommitIterations(batches, now);
-  }
-  absl::Status SetState(const std::string& id, JobState state, const std::string& error,
-                        int64_t now) override {
-    return inner_->SetState(id, state, error, now);
-  }
-  absl::Status Finish(const std::string& id, const TrainingResult& result, int64_t now) override {
-    return inner_->Finish(id, result, now);
-  }
-  absl::StatusOr<StoredJob> GetJob(const std::string& id) override { return inner_->GetJob(id); }
-  absl::StatusOr<std::vector<StoredJob>> ListJobs() override { return inner_->ListJobs(); }
+  using ForwardingJobStore::ForwardingJobStore;
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) override {
-    return Count(inner_->History(id));
+    return Count(ForwardingJobStore::History(id));
   }
   absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id, int64_t from,
                                                             int64_t to,
                                                             RecordFields fields) override {
-    return Count(inner_->HistoryRange(id, from, to, fields));
-  }
-  absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() override {
-    return inner_->UnfinishedJobIds();
+    return Count(ForwardingJobStore::HistoryRange(id, from, to, fields));
   }
   int64_t records_read() const { return records_read_.load(); }
 
@@ -205,7 +166,6 @@ class CountingStore : public JobStore {
     if (records.ok()) records_read_ += static_cast<int64_t>(records->size());
     return records;
   }
-  JobStore* const inner_;
   std::atomic<int64_t> records_read_{0};
 };
 
