@@ -102,10 +102,13 @@ rpgpe_test_group(core_tests
   LIBS rpgpe_common)
 
 # --- the wire format (every protobuf <-> domain mapping round-trips; issue 17's SyS-PGPE,
-# centered ranks and ClipUp plumbing), the job store, TensorBoard event files (CRC-32C, the
-# TFRecord mask, a golden file: tests/data/golden.tfevents), stroke rendering ---
+# centered ranks and ClipUp plumbing), the job store (the SQLite store's own tests, the
+# conformance suite every JobStore runs: job_store_conformance.h),
+# TensorBoard event files (CRC-32C, the TFRecord mask, a golden file:
+# tests/data/golden.tfevents), stroke rendering ---
 rpgpe_test_group(store_and_wire_tests
-  FILES convert_test field_estimators_test job_store_test tensorboard_test brush_render_test
+  FILES convert_test field_estimators_test job_store_test job_store_conformance_test
+        tensorboard_test brush_render_test
   LIBS rpgpe_job_store rpgpe_convert rpgpe_tensorboard rpgpe_brush_render SQLite::SQLite3
        PNG::PNG absl::strings)
 
