@@ -101,16 +101,24 @@ rpgpe_test_group(core_tests
   SOURCES support/reference_estimator.cc
   LIBS rpgpe_common)
 
+# The fault-injecting job store (support/fault_injecting_job_store.h), on the forwarding
+# wrapper of server/job_store_wrapper.h, for the store's and the job manager's tests.
+add_library(rpgpe_job_store_testing support/fault_injecting_job_store.cc)
+target_include_directories(rpgpe_job_store_testing PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(rpgpe_job_store_testing PUBLIC rpgpe_job_store absl::synchronization
+                      absl::time)
+rpgpe_test_build(rpgpe_job_store_testing)
+
 # --- the wire format (every protobuf <-> domain mapping round-trips; issue 17's SyS-PGPE,
 # centered ranks and ClipUp plumbing), the job store (the SQLite store's own tests, the
-# conformance suite every JobStore runs: job_store_conformance.h),
+# conformance suite every JobStore runs: job_store_conformance.h, the fault-injecting store),
 # TensorBoard event files (CRC-32C, the TFRecord mask, a golden file:
 # tests/data/golden.tfevents), stroke rendering ---
 rpgpe_test_group(store_and_wire_tests
   FILES convert_test field_estimators_test job_store_test job_store_conformance_test
-        tensorboard_test brush_render_test
-  LIBS rpgpe_job_store rpgpe_convert rpgpe_tensorboard rpgpe_brush_render SQLite::SQLite3
-       PNG::PNG absl::strings)
+        fault_injecting_job_store_test tensorboard_test brush_render_test
+  LIBS rpgpe_job_store rpgpe_job_store_testing rpgpe_convert rpgpe_tensorboard
+       rpgpe_brush_render SQLite::SQLite3 PNG::PNG absl::strings)
 
 # --- the coordinator's parts: worker registry, dispatcher (fault-injecting fakes), job
 # manager, environment catalog, limits; metrics: the exposition format, /metrics over HTTP,

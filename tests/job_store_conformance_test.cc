@@ -1,7 +1,7 @@
 // The JobStore conformance suite (tests/job_store_conformance.h): the
 // contract of server/job_store.h, run against the SQLite store (in memory
-// and on a file), and against ForwardingJobStore over it, which must be
-// transparent.
+// and on a file), and against the wrappers over it (ForwardingJobStore,
+// and FaultInjectingJobStore without faults), which must be transparent.
 // Ids, CreateJob / CreateFork, the preconditions of CommitIteration(s) and
 // the all-or-nothing group commit, the finality of SetState / Finish,
 // DeleteJob / Reopen / BindSpec, History / HistoryRange with RecordFields,
@@ -26,6 +26,7 @@
 #include "gtest/gtest.h"
 #include "server/job_store.h"
 #include "server/job_store_wrapper.h"
+#include "tests/support/fault_injecting_job_store.h"
 #include "tests/support/job_store_testing.h"
 
 namespace rpgpe {
@@ -66,7 +67,9 @@ INSTANTIATE_TEST_SUITE_P(
                         [](const std::string&) { return OpenSqliteJobStore(":memory:"); },
                         /*persistent=*/false},
         JobStoreFactory{"SqliteFile", OpenSqliteFile},
-        JobStoreFactory{"ForwardingOverSqlite", OpenWrappedSqliteFile<ForwardingJobStore>}),
+        JobStoreFactory{"ForwardingOverSqlite", OpenWrappedSqliteFile<ForwardingJobStore>},
+        JobStoreFactory{"FaultInjectingWithoutFaultsOverSqlite",
+                        OpenWrappedSqliteFile<FaultInjectingJobStore>}),
     JobStoreFactoryName);
 
 TEST_P(JobStoreConformanceTest, CreateGetAndList) {
