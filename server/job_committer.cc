@@ -105,7 +105,9 @@ std::vector<absl::Status> JobCommitter::Write(const std::vector<Pending>& pendin
   const absl::Status group = store_->CommitIterations(batches, now);
   commit_seconds_.Observe(SecondsSince(start));
   std::vector<absl::Status> answers(pending.size(), group);
-  if (group.ok() || pending.size() == 1 || IsStoreFenced(group)) return answers;
+  if (group.ok() || pending.size() == 1 || IsStoreFenced(group) || absl::IsUnavailable(group)) {
+    return answers;  // all fine, or nothing one batch alone would change
+  }
   // One job's batch may be the culprit: commit each alone, so that the
   // others go on.
   spdlog::warn("group commit of {} jobs failed ({}); committing them one by one", pending.size(),
