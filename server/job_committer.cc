@@ -73,9 +73,9 @@ void JobCommitter::Loop() {
   }
 }
 
-absl::Status JobCommitter::Flush() {
+absl::Status JobCommitter::Flush(const LiveJob* job) {
   if (strict()) return absl::OkStatus();
-  return CommitRound();
+  return CommitRound(job);
 }
 
 std::vector<JobCommitter::Pending> JobCommitter::TakePending() {
@@ -123,8 +123,9 @@ std::vector<absl::Status> JobCommitter::Write(const std::vector<Pending>& pendin
 }
 
 absl::Status JobCommitter::Apply(std::vector<Pending>& pending,
-                                 const std::vector<absl::Status>& answers) {
+                                 const std::vector<absl::Status>& answers, const LiveJob* job) {
   absl::Status first = absl::OkStatus();
+  absl::Status of_job = absl::OkStatus();
   bool unavailable = false;
   for (size_t i = 0; i < pending.size(); ++i) {
     const absl::Status& answer = answers[i];
@@ -135,6 +136,7 @@ absl::Status JobCommitter::Apply(std::vector<Pending>& pending,
       continue;
     }
     if (first.ok()) first = answer;
+    if (pending[i].job.get() == job) of_job = answer;
     if (IsStoreFenced(answer)) {
       Fenced(answer);
     } else if (absl::IsUnavailable(answer)) {
@@ -154,10 +156,11 @@ absl::Status JobCommitter::Apply(std::vector<Pending>& pending,
     spdlog::info("job store available again: commits go on");
     backoff_ = absl::ZeroDuration();
   }
-  return first;
+  if (fenced_) return StoreFencedError("this coordinator no longer owns the job store");
+  return job == nullptr ? first : of_job;
 }
 
-absl::Status JobCommitter::CommitRound() {
+absl::Status JobCommitter::CommitRound(const LiveJob* job) {
   absl::MutexLock round(&round_mu_);
   {
     absl::MutexLock lock(&mu_);
@@ -167,7 +170,7 @@ absl::Status JobCommitter::CommitRound() {
   std::vector<Pending> pending = TakePending();
   if (pending.empty()) return absl::OkStatus();
   const std::vector<absl::Status> answers = Write(pending);
-  return Apply(pending, answers);
+  return Apply(pending, answers, job);
 }
 
 absl::Status JobCommitter::CommitNow(const LiveJob& job, const IterationRecord& record,

@@ -74,12 +74,13 @@ class JobCommitter {
   // Asks for a round now (a job waits for the store: backpressure).
   void RequestRound();
   // Commits every published iteration now and returns when it is
-  // committed, or the store's error (the first one of the round). OK at
-  // once in strict mode.
-  absl::Status Flush();
+  // committed. Returns the store's answer for `job`'s iterations (OK when
+  // it had none to commit), or with `job` null the round's first error;
+  // fenced in every case once fenced. OK at once in strict mode.
+  absl::Status Flush(const LiveJob* job = nullptr);
   // One round: every live job's uncommitted published iterations, in one
-  // transaction (see above for failures). Returns the first error.
-  absl::Status CommitRound();
+  // transaction (see above for failures). Returns what Flush does.
+  absl::Status CommitRound(const LiveJob* job = nullptr);
   // Strict mode: commits `record` of `job` and the state after it,
   // retrying while the store is UNAVAILABLE until `job.interrupt` is set;
   // fenced calls on_fenced. Returns the store's last answer.
@@ -109,7 +110,9 @@ class JobCommitter {
   // Returns each job's answer, parallel to `pending`.
   std::vector<absl::Status> Write(const std::vector<Pending>& pending);
   // Records what the store said for each job (committed, kept, refused).
-  absl::Status Apply(std::vector<Pending>& pending, const std::vector<absl::Status>& answers);
+  // Returns the answer for `job` (null: the first error).
+  absl::Status Apply(std::vector<Pending>& pending, const std::vector<absl::Status>& answers,
+                     const LiveJob* job);
   // A fenced answer: remembered, on_fenced called once.
   void Fenced(const absl::Status& status);
 

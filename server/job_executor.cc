@@ -226,7 +226,7 @@ bool JobExecutor::Publish(const std::shared_ptr<LiveJob>& job, IterationRecord r
     const absl::Status s = committer_->CommitNow(*job, record, job->run_state);
     if (!s.ok()) {
       // Fenced: the manager steps down and the job stays as the store has it.
-      if (!IsStoreFenced(s)) FailJob(job, std::string(s.message()));
+      if (!IsStoreFenced(s)) FailJob(job, absl::StrCat("committing its iterations: ", s.message()));
       return false;
     }
   }
@@ -306,7 +306,7 @@ void JobExecutor::FinishJob(const std::shared_ptr<LiveJob>& job) {
   result.dist = std::move(dist);
   result.iterations = job->run_state.iteration;
   result.test_return = *test;
-  absl::Status s = RetryWhileUnavailable(*job, [this] { return committer_->Flush(); });
+  absl::Status s = RetryWhileUnavailable(*job, [&] { return committer_->Flush(job.get()); });
   if (s.ok()) {
     s = RetryWhileUnavailable(*job,
                               [&] { return store_->Finish(job->id, result, clock_->NowUnixMs()); });
@@ -331,7 +331,7 @@ void JobExecutor::FailJob(const std::shared_ptr<LiveJob>& job, const std::string
   }
   spdlog::error("job {} failed: {}", job->id, error);
   // What it published is committed first: seen records never go away.
-  if (absl::Status s = committer_->Flush(); !s.ok()) {
+  if (absl::Status s = committer_->Flush(job.get()); !s.ok()) {
     spdlog::error("job {}: committing before failing it: {}", job->id, s.ToString());
   }
   if (absl::Status s = store_->SetState(job->id, JobState::kFailed, error, clock_->NowUnixMs());

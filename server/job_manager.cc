@@ -7,6 +7,7 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
+#include "absl/time/clock.h"
 #include "common/names.h"
 
 namespace rpgpe {
@@ -285,7 +286,7 @@ absl::StatusOr<Job> JobManager::Cancel(const std::string& id) {
     job->interrupt = true;
   }
   // Every iteration published before the cancel is committed with it.
-  if (absl::Status s = committer_.Flush(); !s.ok()) return s;
+  if (absl::Status s = FlushForCancel(job.get()); !s.ok()) return s;
   if (absl::Status s = store_->SetState(id, JobState::kCancelled, "", clock_->NowUnixMs());
       !s.ok()) {
     return s;
@@ -296,6 +297,29 @@ absl::StatusOr<Job> JobManager::Cancel(const std::string& id) {
   executor_.Retire(job, JobState::kCancelled, "");
   absl::MutexLock lock(&job->mu);
   return View(*job);
+}
+
+absl::Status JobManager::FlushForCancel(LiveJob* job) {
+  absl::Duration backoff = absl::Milliseconds(50);
+  absl::Status s = committer_.Flush(job);
+  // Unavailable: the cancel waits for the store (the job is stopped).
+  while (absl::IsUnavailable(s) && Accepting().ok()) {
+    absl::SleepFor(backoff);
+    backoff = std::min(backoff * 2, absl::Seconds(2));
+    s = committer_.Flush(job);
+  }
+  if (s.ok() || IsStoreFenced(s) || absl::IsUnavailable(s)) return s;
+  // The store refuses this job's iterations: they cannot be kept; the job
+  // is cancelled at its last committed iteration.
+  spdlog::error(
+      "job {}: committing its iterations before the cancel: {}; it is cancelled at "
+      "iteration {}",
+      job->id, s.ToString(), [job] {
+        absl::MutexLock lock(&job->mu);
+        DropUncommitted(job);
+        return job->committed;
+      }());
+  return absl::OkStatus();
 }
 
 absl::Status JobManager::RequireNotLive(const std::string& id, const std::string& only) {

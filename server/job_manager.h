@@ -220,6 +220,11 @@ class JobManager {
   // null when it cannot be resumed (then marked FAILED).
   std::shared_ptr<LiveJob> Recoverable(const std::string& id, JobScheduler::Phase* phase,
                                        int64_t* memory_bytes);
+  // Commits a cancelled live job's published iterations, waiting while the
+  // store is unavailable; iterations the store refuses are dropped (the
+  // job is cancelled at its last committed one). The store's error when
+  // fenced, or unavailable past shutdown.
+  absl::Status FlushForCancel(LiveJob* job);
   // Cancel of a job that is not live (this coordinator is shutting down).
   absl::StatusOr<Job> CancelStored(const std::string& id);
   // FailedPrecondition naming the state when a live job `id` exists
