@@ -128,15 +128,15 @@ rpgpe_test_group(store_and_wire_tests
 rpgpe_test_group(coordinator_tests
   FILES worker_registry_test dispatcher_test batch_evaluation_test hub_session_test
         job_manager_test job_manager_store_test live_job_test job_scheduler_test
-        job_committer_test watch_hub_test history_pages_test environment_catalog_test limits_test
-        metrics_test
+        job_committer_test job_executor_test watch_hub_test history_pages_test
+        environment_catalog_test limits_test metrics_test
   LIBS rpgpe_coordinator_lib rpgpe_job_store_testing rpgpe_daemon rpgpe_metrics_http
        PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
 set_tests_properties(worker_registry_test batch_evaluation_test hub_session_test
                      history_pages_test limits_test metrics_test live_job_test
                      job_scheduler_test watch_hub_test job_committer_test PROPERTIES TIMEOUT 60)
-set_tests_properties(job_manager_store_test PROPERTIES TIMEOUT 120)
-set_tests_properties(dispatcher_test job_manager_test PROPERTIES TIMEOUT 120)
+set_tests_properties(dispatcher_test job_manager_test job_manager_store_test job_executor_test
+                     PROPERTIES TIMEOUT 120)
 
 # Seeded-mutation fuzzing of specs, every coordinator request and worker sessions (corpus:
 # tests/fuzz_corpus/; RPGPE_FUZZ_SECONDS per target, default 6). A binary of its own: it
