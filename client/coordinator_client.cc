@@ -3,6 +3,8 @@
 #include <grpcpp/grpcpp.h>
 
 #include <chrono>
+#include <type_traits>
+#include <utility>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
@@ -33,11 +35,9 @@ ConnectionFlags::ConnectionFlags(CLI::App* app) {
   for (size_t i = before; i < options.size(); ++i) MarkGlobalFlag(options[i]);
 }
 
-struct CoordinatorClient::Stub {
-  std::unique_ptr<v1::Coordinator::Stub> stub;
-};
-
 namespace {
+
+using RpcStub = v1::Coordinator::Stub;
 
 std::chrono::system_clock::time_point DeadlineIn(double seconds) {
   return std::chrono::system_clock::now() +
@@ -63,7 +63,66 @@ absl::Status CallError(const grpc::Status& status, const std::string& address) {
   return absl::Status(code, detail);
 }
 
+// T for a conversion returning T or absl::StatusOr<T>.
+template <typename T>
+struct Converted {
+  using type = T;
+};
+template <typename T>
+struct Converted<absl::StatusOr<T>> {
+  using type = T;
+};
+
+// A request naming job `id`.
+template <typename Request>
+Request ForJob(const std::string& id) {
+  Request request;
+  request.set_job_id(id);
+  return request;
+}
+
+// Each element of `protos` converted by `convert` (T or StatusOr<T>); the
+// first conversion error.
+template <typename T, typename Protos, typename Convert>
+absl::StatusOr<std::vector<T>> ConvertAll(const Protos& protos, Convert convert) {
+  std::vector<T> out;
+  out.reserve(protos.size());
+  for (const auto& proto : protos) {
+    absl::StatusOr<T> value = convert(proto);
+    if (!value.ok()) return value.status();
+    out.push_back(*std::move(value));
+  }
+  return out;
+}
+
 }  // namespace
+
+struct CoordinatorClient::Stub {
+  // Runs one unary call with the client's deadline and converts the
+  // response with `convert` (returning T or StatusOr<T>): StatusOr<T>, the
+  // call's error as CallError. Not wait_for_ready: the call waits for the
+  // channel's connection attempt, and fails at once with UNAVAILABLE when
+  // it fails (nothing listens: "Connection refused") instead of queueing
+  // through the channel's reconnection backoff until the deadline. Callers
+  // that ride out a coordinator restart retry on Unavailable (`rpgpe watch
+  // --reconnect-seconds`).
+  template <typename Request, typename Response, typename Convert>
+  auto Call(grpc::Status (RpcStub::*method)(grpc::ClientContext*, const Request&, Response*),
+            const Request& request, Convert convert) const
+      -> absl::StatusOr<typename Converted<std::invoke_result_t<Convert, const Response&>>::type> {
+    grpc::ClientContext context;
+    context.set_deadline(DeadlineIn(timeout_seconds));
+    context.set_wait_for_ready(false);
+    Response response;
+    const grpc::Status status = (stub.get()->*method)(&context, request, &response);
+    if (!status.ok()) return CallError(status, address);
+    return convert(response);
+  }
+
+  std::unique_ptr<RpcStub> stub;
+  std::string address;         // the coordinator's, for messages
+  double timeout_seconds = 0;  // each call's deadline
+};
 
 absl::StatusOr<std::unique_ptr<CoordinatorClient>> CoordinatorClient::Connect(
     ConnectionOptions options) {
@@ -75,6 +134,8 @@ absl::StatusOr<std::unique_ptr<CoordinatorClient>> CoordinatorClient::Connect(
   }
   auto stub = std::make_unique<Stub>();
   stub->stub = v1::Coordinator::NewStub(ChannelFor(options.address, options.transport));
+  stub->address = options.address;
+  stub->timeout_seconds = options.timeout_seconds;
   return std::unique_ptr<CoordinatorClient>(
       new CoordinatorClient(std::move(options), std::move(stub)));
 }
@@ -84,205 +145,103 @@ CoordinatorClient::CoordinatorClient(ConnectionOptions options, std::unique_ptr<
 
 CoordinatorClient::~CoordinatorClient() = default;
 
-namespace {
-
-// Runs one unary call with the client's deadline. Not wait_for_ready: the
-// call waits for the channel's connection attempt, and fails at once with
-// UNAVAILABLE when it fails (nothing listens: "Connection refused") instead
-// of queueing through the channel's reconnection backoff until the
-// deadline. Callers that ride out a coordinator restart retry on
-// Unavailable (`rpgpe watch --reconnect-seconds`).
-template <typename Request, typename Response, typename Method>
-absl::Status Call(v1::Coordinator::Stub* stub, Method method, const Request& request,
-                  Response* response, const ConnectionOptions& options) {
-  grpc::ClientContext context;
-  context.set_deadline(DeadlineIn(options.timeout_seconds));
-  context.set_wait_for_ready(false);
-  const grpc::Status status = (stub->*method)(&context, request, response);
-  if (!status.ok()) return CallError(status, options.address);
-  return absl::OkStatus();
-}
-
-}  // namespace
-
 absl::StatusOr<std::string> CoordinatorClient::Submit(const JobRequest& job) {
   v1::SubmitJobRequest request;
   *request.mutable_spec() = JobRequestToProto(job);
-  v1::SubmitJobResponse response;
-  if (absl::Status s =
-          Call(stub_->stub.get(), &v1::Coordinator::Stub::SubmitJob, request, &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  return response.job_id();
+  return stub_->Call(&RpcStub::SubmitJob, request,
+                     [](const v1::SubmitJobResponse& r) { return r.job_id(); });
 }
 
 absl::StatusOr<Job> CoordinatorClient::GetJob(const std::string& id) {
-  v1::GetJobRequest request;
-  request.set_job_id(id);
-  v1::Job response;
-  if (absl::Status s =
-          Call(stub_->stub.get(), &v1::Coordinator::Stub::GetJob, request, &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  return JobFromProto(response);
+  return stub_->Call(&RpcStub::GetJob, ForJob<v1::GetJobRequest>(id), &JobFromProto);
 }
 
 absl::StatusOr<std::vector<JobSummary>> CoordinatorClient::ListJobs() {
-  v1::ListJobsResponse response;
-  if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::ListJobs,
-                            v1::ListJobsRequest(), &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  std::vector<JobSummary> jobs;
-  for (const v1::JobSummary& proto : response.jobs()) {
-    absl::StatusOr<JobSummary> job = JobSummaryFromProto(proto);
-    if (!job.ok()) return job.status();
-    jobs.push_back(*std::move(job));
-  }
-  return jobs;
+  return stub_->Call(&RpcStub::ListJobs, v1::ListJobsRequest(), [](const v1::ListJobsResponse& r) {
+    return ConvertAll<JobSummary>(r.jobs(), &JobSummaryFromProto);
+  });
 }
 
 absl::StatusOr<Job> CoordinatorClient::Cancel(const std::string& id) {
-  v1::CancelJobRequest request;
-  request.set_job_id(id);
-  v1::Job response;
-  if (absl::Status s =
-          Call(stub_->stub.get(), &v1::Coordinator::Stub::CancelJob, request, &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  return JobFromProto(response);
+  return stub_->Call(&RpcStub::CancelJob, ForJob<v1::CancelJobRequest>(id), &JobFromProto);
 }
 
 absl::Status CoordinatorClient::Delete(const std::string& id) {
-  v1::DeleteJobRequest request;
-  request.set_job_id(id);
-  v1::DeleteJobResponse response;
-  return Call(stub_->stub.get(), &v1::Coordinator::Stub::DeleteJob, request, &response, options_);
+  return stub_
+      ->Call(&RpcStub::DeleteJob, ForJob<v1::DeleteJobRequest>(id),
+             [](const v1::DeleteJobResponse&) { return true; })
+      .status();
 }
 
 absl::StatusOr<Job> CoordinatorClient::Resume(const std::string& id) {
-  v1::ResumeJobRequest request;
-  request.set_job_id(id);
-  v1::Job response;
-  if (absl::Status s =
-          Call(stub_->stub.get(), &v1::Coordinator::Stub::ResumeJob, request, &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  return JobFromProto(response);
+  return stub_->Call(&RpcStub::ResumeJob, ForJob<v1::ResumeJobRequest>(id), &JobFromProto);
 }
 
 absl::StatusOr<Job> CoordinatorClient::Fork(const std::string& id, int64_t iterations,
                                             const std::string& name) {
-  v1::ForkJobRequest request;
-  request.set_job_id(id);
+  v1::ForkJobRequest request = ForJob<v1::ForkJobRequest>(id);
   request.set_iterations(iterations);
   request.set_name(name);
-  v1::Job response;
-  if (absl::Status s =
-          Call(stub_->stub.get(), &v1::Coordinator::Stub::ForkJob, request, &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  return JobFromProto(response);
+  return stub_->Call(&RpcStub::ForkJob, request, &JobFromProto);
 }
 
 absl::StatusOr<TrainingResult> CoordinatorClient::Result(const std::string& id) {
-  v1::GetResultRequest request;
-  request.set_job_id(id);
-  v1::JobResult response;
-  if (absl::Status s =
-          Call(stub_->stub.get(), &v1::Coordinator::Stub::GetResult, request, &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  return TrainingResultFromProto(response);
-}
-
-absl::StatusOr<std::vector<IterationRecord>> CoordinatorClient::History(const std::string& id) {
-  std::vector<IterationRecord> records;
-  if (absl::Status s = StreamHistory(id, {},
-                                     [&records](const IterationRecord& record) {
-                                       records.push_back(record);
-                                       return true;
-                                     });
-      !s.ok()) {
-    return s;
-  }
-  return records;
+  return stub_->Call(&RpcStub::GetResult, ForJob<v1::GetResultRequest>(id),
+                     &TrainingResultFromProto);
 }
 
 absl::Status CoordinatorClient::StreamHistory(
     const std::string& id, const std::vector<std::string>& fields,
     const std::function<bool(const IterationRecord&)>& on_record) {
-  v1::GetHistoryRequest request;
-  request.set_job_id(id);
+  v1::GetHistoryRequest request = ForJob<v1::GetHistoryRequest>(id);
   for (const std::string& field : fields) request.mutable_read_mask()->add_paths(field);
   while (true) {
-    v1::GetHistoryResponse response;
-    if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::GetHistory, request,
-                              &response, options_);
-        !s.ok()) {
-      return s;
-    }
-    for (const v1::IterationRecord& r : response.records()) {
-      if (!on_record(IterationRecordFromProto(r))) {
-        return absl::CancelledError("history reading stopped");
-      }
-    }
-    if (response.next_page_token().empty()) return absl::OkStatus();
-    request.set_page_token(response.next_page_token());
+    // The page's token for the next one ("" after the last), once every
+    // record went to `on_record`.
+    absl::StatusOr<std::string> next =
+        stub_->Call(&RpcStub::GetHistory, request,
+                    [&](const v1::GetHistoryResponse& r) -> absl::StatusOr<std::string> {
+                      for (const v1::IterationRecord& record : r.records()) {
+                        if (!on_record(IterationRecordFromProto(record))) {
+                          return absl::CancelledError("history reading stopped");
+                        }
+                      }
+                      return r.next_page_token();
+                    });
+    if (!next.ok()) return next.status();
+    if (next->empty()) return absl::OkStatus();
+    request.set_page_token(*next);
   }
 }
 
 absl::StatusOr<std::vector<WorkerInfo>> CoordinatorClient::Workers(
     std::vector<QuarantineInfo>* quarantined) {
-  v1::ListWorkersResponse response;
-  if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::ListWorkers,
-                            v1::ListWorkersRequest(), &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  std::vector<WorkerInfo> workers;
-  for (const v1::WorkerInfo& w : response.workers()) workers.push_back(WorkerInfoFromProto(w));
-  if (quarantined != nullptr) {
-    quarantined->clear();
-    for (const v1::QuarantineInfo& q : response.quarantined()) {
-      quarantined->push_back(QuarantineInfoFromProto(q));
-    }
-  }
-  return workers;
+  return stub_->Call(&RpcStub::ListWorkers, v1::ListWorkersRequest(),
+                     [quarantined](const v1::ListWorkersResponse& r) {
+                       if (quarantined != nullptr) {
+                         quarantined->clear();
+                         for (const v1::QuarantineInfo& q : r.quarantined()) {
+                           quarantined->push_back(QuarantineInfoFromProto(q));
+                         }
+                       }
+                       return ConvertAll<WorkerInfo>(r.workers(), &WorkerInfoFromProto);
+                     });
 }
 
 absl::StatusOr<std::vector<EnvironmentOffer>> CoordinatorClient::Environments() {
-  v1::ListEnvironmentsResponse response;
-  if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::ListEnvironments,
-                            v1::ListEnvironmentsRequest(), &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  std::vector<EnvironmentOffer> offers;
-  for (const v1::EnvironmentOffer& o : response.offers()) {
-    offers.push_back(EnvironmentOfferFromProto(o));
-  }
-  return offers;
+  return stub_->Call(&RpcStub::ListEnvironments, v1::ListEnvironmentsRequest(),
+                     [](const v1::ListEnvironmentsResponse& r) {
+                       return ConvertAll<EnvironmentOffer>(r.offers(), &EnvironmentOfferFromProto);
+                     });
 }
 
 absl::StatusOr<std::vector<std::string>> CoordinatorClient::ReleaseWorker(
     const std::string& identity_or_id) {
   v1::ReleaseWorkerRequest request;
   request.set_identity(identity_or_id);
-  v1::ReleaseWorkerResponse response;
-  if (absl::Status s = Call(stub_->stub.get(), &v1::Coordinator::Stub::ReleaseWorker, request,
-                            &response, options_);
-      !s.ok()) {
-    return s;
-  }
-  return std::vector<std::string>(response.released().begin(), response.released().end());
+  return stub_->Call(&RpcStub::ReleaseWorker, request, [](const v1::ReleaseWorkerResponse& r) {
+    return std::vector<std::string>(r.released().begin(), r.released().end());
+  });
 }
 
 absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iteration,
@@ -291,8 +250,7 @@ absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iterat
   grpc::ClientContext context;
   context.set_deadline(DeadlineIn(max_seconds));
   context.set_wait_for_ready(false);  // fail fast when the coordinator is away
-  v1::WatchJobRequest request;
-  request.set_job_id(id);
+  v1::WatchJobRequest request = ForJob<v1::WatchJobRequest>(id);
   request.set_from_iteration(from_iteration);
   if (tail.has_value()) request.set_tail(*tail);
   std::unique_ptr<grpc::ClientReader<v1::WatchJobEvent>> reader =

@@ -1,4 +1,5 @@
-// The CLI's one client of the coordinator: connects from the connection
+// The CLI's one client of the coordinator, the JobService (job_service.h)
+// over gRPC: connects from the connection
 // flags every command shares, puts a deadline on every call, converts the
 // wire format to domain types (proto/convert.h) and maps errors to
 // messages a user can act on.
@@ -32,10 +33,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "common/job.h"
-#include "common/job_spec.h"
-#include "common/trainer.h"
-#include "common/worker_info.h"
+#include "client/job_service.h"
 #include "net/transport.h"
 
 namespace rpgpe {
@@ -68,7 +66,8 @@ class ConnectionFlags {
   CLI::Option* coordinator_option_ = nullptr;
 };
 
-class CoordinatorClient {
+// The JobService over gRPC (rpgpe.v1.Coordinator); its errors as above.
+class CoordinatorClient : public JobService {
  public:
   // Resolves the transport (InvalidArgument naming the flag) and opens a
   // channel; connecting happens on the first call.
@@ -76,51 +75,34 @@ class CoordinatorClient {
   static absl::StatusOr<std::unique_ptr<CoordinatorClient>> Connect(const ConnectionFlags& flags) {
     return Connect(flags.options());
   }
-  ~CoordinatorClient();
+  ~CoordinatorClient() override;
 
   const std::string& address() const { return options_.address; }
 
-  // The new job's id.
-  absl::StatusOr<std::string> Submit(const JobRequest& request);
-  absl::StatusOr<Job> GetJob(const std::string& id);
-  absl::StatusOr<std::vector<JobSummary>> ListJobs();
-  absl::StatusOr<Job> Cancel(const std::string& id);
-  // DeleteJob, ResumeJob, ForkJob (rpgpe.proto): a finished job removed; a
-  // cancelled job continued (returned); a finished job's state continued as
-  // a new job for `iterations` more iterations (the new job; `name` ""
-  // keeps the parent's).
-  absl::Status Delete(const std::string& id);
-  absl::StatusOr<Job> Resume(const std::string& id);
-  absl::StatusOr<Job> Fork(const std::string& id, int64_t iterations, const std::string& name);
-  // FailedPrecondition until the job has succeeded.
-  absl::StatusOr<TrainingResult> Result(const std::string& id);
-  // The whole committed history, read page by page (StreamHistory).
-  absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id);
-  // Reads the committed history page by page (GetHistory with page tokens)
-  // and calls `on_record` with each record in order as its page arrives;
-  // false from `on_record` stops (Cancelled). `fields`: IterationRecord
-  // field names for the read mask (empty: every field; fields left out are
-  // at their defaults in the records).
+  // JobService (job_service.h), each one call with the deadline of
+  // ConnectionOptions (Watch: `max_seconds`); StreamHistory is GetHistory
+  // with page tokens and a read mask of `fields`.
+  absl::StatusOr<std::string> Submit(const JobRequest& request) override;
+  absl::StatusOr<Job> GetJob(const std::string& id) override;
+  absl::StatusOr<std::vector<JobSummary>> ListJobs() override;
+  absl::StatusOr<Job> Cancel(const std::string& id) override;
+  absl::Status Delete(const std::string& id) override;
+  absl::StatusOr<Job> Resume(const std::string& id) override;
+  absl::StatusOr<Job> Fork(const std::string& id, int64_t iterations,
+                           const std::string& name) override;
+  absl::StatusOr<TrainingResult> Result(const std::string& id) override;
   absl::Status StreamHistory(const std::string& id, const std::vector<std::string>& fields,
-                             const std::function<bool(const IterationRecord&)>& on_record);
-  // The live workers and, when `quarantined` is given, the quarantined
-  // identities (some may have no live worker).
-  absl::StatusOr<std::vector<WorkerInfo>> Workers(
-      std::vector<QuarantineInfo>* quarantined = nullptr);
-  // The catalog of what live workers offer (ListEnvironments).
-  absl::StatusOr<std::vector<EnvironmentOffer>> Environments();
-  // Lifts the quarantine of an identity or of a worker id's identity; the
-  // identities released (NotFound when none was quarantined).
-  absl::StatusOr<std::vector<std::string>> ReleaseWorker(const std::string& identity_or_id);
-
-  // Streams the job's events from iteration `from_iteration` on (with
-  // `tail`, from the later of that and the last `tail` records), calling
-  // `on_event` for each (false stops the stream: Cancelled). OK when the
-  // stream ended because the job reached a final state. The stream has a
-  // deadline of `max_seconds`; it does not wait for an unreachable
-  // coordinator (Unavailable at once, so the caller can retry).
+                             const std::function<bool(const IterationRecord&)>& on_record) override;
+  // The stream does not wait for an unreachable coordinator (Unavailable at
+  // once, so the caller can retry).
   absl::Status Watch(const std::string& id, int64_t from_iteration, std::optional<int64_t> tail,
-                     double max_seconds, const std::function<bool(const JobEvent&)>& on_event);
+                     double max_seconds,
+                     const std::function<bool(const JobEvent&)>& on_event) override;
+  absl::StatusOr<std::vector<WorkerInfo>> Workers(
+      std::vector<QuarantineInfo>* quarantined) override;
+  absl::StatusOr<std::vector<std::string>> ReleaseWorker(
+      const std::string& identity_or_id) override;
+  absl::StatusOr<std::vector<EnvironmentOffer>> Environments() override;
 
  private:
   struct Stub;

@@ -16,7 +16,7 @@ std::string EventFileHost() {
   return buffer;
 }
 
-int HistoryToTensorBoard(CoordinatorClient& client, const std::string& id, const std::string& dir) {
+int HistoryToTensorBoard(JobService& client, const std::string& id, const std::string& dir) {
   const double opened = UnixSecondsNow();
   absl::StatusOr<std::unique_ptr<TensorBoardWriter>> writer =
       TensorBoardWriter::Open(dir, opened, EventFileHost());

@@ -5,7 +5,7 @@
 
 #include <string>
 
-#include "client/coordinator_client.h"
+#include "client/job_service.h"
 
 namespace rpgpe {
 
@@ -14,7 +14,7 @@ namespace rpgpe {
 // bad directory or a rejected call, as the other commands). Event wall
 // times: the time the file was opened plus the running sum of the records'
 // `seconds`, so TensorBoard's "relative" axis shows training time.
-int HistoryToTensorBoard(CoordinatorClient& client, const std::string& id, const std::string& dir);
+int HistoryToTensorBoard(JobService& client, const std::string& id, const std::string& dir);
 
 // This machine's host name, for the event file's name ("localhost" when
 // unknown).
