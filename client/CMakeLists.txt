@@ -29,6 +29,8 @@ add_library(rpgpe_cli_lib
   experiments/trajectories.cc
   experiment_command.cc
   job_commands.cc
+  job_control.cc
+  job_queries.cc
   job_service.cc
   remote_flags.cc
   job_runner.cc

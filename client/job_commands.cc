@@ -1,17 +1,12 @@
 #include "client/job_commands.h"
 
 #include <cstdint>
-#include <iostream>
-#include <memory>
 #include <string>
 
-#include "absl/strings/str_cat.h"
 #include "client/command.h"
-#include "client/coordinator_client.h"
-#include "client/output.h"
+#include "client/job_control.h"
 #include "client/remote_flags.h"
 #include "common/job_spec.h"
-#include "common/names.h"
 
 namespace rpgpe {
 namespace {
@@ -39,42 +34,20 @@ struct ForkOptions {
 };
 
 int RunDelete(const JobOptions& options) {
-  return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
-    if (absl::Status s = client.Delete(options.id); !s.ok()) return FailCall(s);
-    if (format == OutputFormat::kJson) {
-      std::cout << nlohmann::json{{"id", options.id}, {"deleted", true}}.dump() << std::endl;
-    } else {
-      std::cout << "job " << options.id << " deleted" << std::endl;
-    }
-    return kExitOk;
+  return WithClient(options.remote, [&](JobService& jobs, const CommandIo& io) {
+    return DeleteCommand(jobs, options.id, io);
   });
 }
 
 int RunResume(const JobOptions& options) {
-  return WithClient(options.remote, [&](CoordinatorClient& client, OutputFormat format) {
-    absl::StatusOr<Job> job = client.Resume(options.id);
-    if (!job.ok()) return FailCall(job.status());
-    if (format == OutputFormat::kJson) {
-      std::cout << JobToJson(*job).dump() << std::endl;
-    } else {
-      std::cout << "job " << job->id << ": " << JobStateName(job->state)
-                << ", continues at iteration " << job->iteration << "/" << job->spec.iterations
-                << std::endl;
-    }
-    return kExitOk;
+  return WithClient(options.remote, [&](JobService& jobs, const CommandIo& io) {
+    return ResumeCommand(jobs, options.id, io);
   });
 }
 
 int RunFork(const ForkOptions& options) {
-  return WithClient(options.job.remote, [&](CoordinatorClient& client, OutputFormat format) {
-    absl::StatusOr<Job> job = client.Fork(options.job.id, options.iterations, options.name);
-    if (!job.ok()) return FailCall(job.status());
-    if (format == OutputFormat::kJson) {
-      std::cout << JobToJson(*job).dump() << std::endl;
-    } else {
-      std::cout << job->id << std::endl;
-    }
-    return kExitOk;
+  return WithClient(options.job.remote, [&](JobService& jobs, const CommandIo& io) {
+    return ForkCommand(jobs, options.job.id, options.iterations, options.name, io);
   });
 }
 

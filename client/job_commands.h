@@ -13,7 +13,8 @@
 // continues at iteration K"; fork prints the new job's id alone (as
 // `submit` does). JSON output: one object, {"id": ID} for delete, the job
 // (rpgpe.v1.Job) for resume and fork. Errors as "error: CODE: message";
-// exit codes as in command.h.
+// exit codes as in command.h. The bodies are DeleteCommand, ResumeCommand
+// and ForkCommand (client/job_control.h), over a JobService.
 #ifndef RPGPE_CLIENT_JOB_COMMANDS_H_
 #define RPGPE_CLIENT_JOB_COMMANDS_H_
 

@@ -7,6 +7,11 @@
 // unreachable coordinator gives one line naming the address, within the
 // deadline. Exit codes as in command.h; `watch` exits 0 only when the job
 // succeeded.
+//
+// This file holds the flags, their help and the registration; each
+// command's body is a function over a JobService (client/job_queries.h:
+// status, result, history, list, workers, envs; client/job_control.h:
+// submit, cancel, watch), unit-tested on a fake (tests/cli_commands_test.cc).
 #ifndef RPGPE_CLIENT_REMOTE_COMMANDS_H_
 #define RPGPE_CLIENT_REMOTE_COMMANDS_H_
 

@@ -1,5 +1,6 @@
 #include "client/remote_flags.h"
 
+#include <iostream>
 #include <memory>
 #include <utility>
 
@@ -15,15 +16,19 @@ RemoteFlags::RemoteFlags(CLI::App* app, std::vector<OutputFormat> formats)
 }
 
 int WithClient(const RemoteFlags& flags,
-               const std::function<int(CoordinatorClient&, OutputFormat)>& body) {
+               const std::function<int(JobService&, const CommandIo&)>& body) {
   absl::StatusOr<OutputFormat> format = ParseOutputFormat("--output", flags.output, flags.formats);
   if (!format.ok()) return ReportError(format.status(), kExitUsage);
   absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
       CoordinatorClient::Connect(flags.connection);
   if (!client.ok()) return ReportError(client.status(), kExitUsage);
-  return body(**client, *format);
+  return body(**client, CommandIo{*format, std::cout, std::cerr});
 }
 
 int FailCall(const absl::Status& status) { return ReportError(status, ExitCodeFor(status)); }
+
+int FailCall(const absl::Status& status, std::ostream& err) {
+  return ReportError(status, ExitCodeFor(status), err);
+}
 
 }  // namespace rpgpe

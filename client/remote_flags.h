@@ -1,17 +1,21 @@
 // What every command that talks to a coordinator shares: the connection
 // flags and --output (RemoteFlags), connecting and parsing them before the
-// command's body runs (WithClient), and how a failed call is reported
-// (FailCall). Used by client/remote_commands.cc and client/job_commands.cc.
+// command's body runs (WithClient), where the body writes (CommandIo), and
+// how a failed call is reported (FailCall). Used by client/remote_commands.cc
+// and client/job_commands.cc; the bodies (client/job_queries.h,
+// client/job_control.h) see only a JobService and a CommandIo.
 #ifndef RPGPE_CLIENT_REMOTE_FLAGS_H_
 #define RPGPE_CLIENT_REMOTE_FLAGS_H_
 
 #include <CLI/CLI.hpp>
 #include <functional>
+#include <iosfwd>
 #include <string>
 #include <vector>
 
 #include "absl/status/status.h"
 #include "client/coordinator_client.h"
+#include "client/job_service.h"
 #include "client/output.h"
 
 namespace rpgpe {
@@ -31,14 +35,25 @@ struct RemoteFlags {
   std::string output = "text";
 };
 
-// Parses --output, connects, and runs `body(client, format)`; reports a
-// setup error (bad --output or transport flags) with exit code 2.
-int WithClient(const RemoteFlags& flags,
-               const std::function<int(CoordinatorClient&, OutputFormat)>& body);
+// Where a command's body writes: in `format`, its output to `out` (the
+// CLI's: std::cout) and its errors and notes to `err` (std::cerr). Both
+// outlive the body.
+struct CommandIo {
+  OutputFormat format;
+  std::ostream& out;
+  std::ostream& err;
+};
 
-// Reports a failed call: exit 2 when the coordinator rejected the input
-// (InvalidArgument), else 1.
+// Parses --output, connects, and runs `body(client, io)` with io writing
+// to std::cout and std::cerr; reports a setup error (bad --output or
+// transport flags) with exit code 2.
+int WithClient(const RemoteFlags& flags,
+               const std::function<int(JobService&, const CommandIo&)>& body);
+
+// Reports a failed call ("error: MESSAGE" on `err`, std::cerr by default):
+// exit 2 when the coordinator rejected the input (InvalidArgument), else 1.
 int FailCall(const absl::Status& status);
+int FailCall(const absl::Status& status, std::ostream& err);
 
 }  // namespace rpgpe
 
