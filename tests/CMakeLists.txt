@@ -143,9 +143,11 @@ set_tests_properties(dispatcher_test job_manager_test PROPERTIES TIMEOUT 120)
 # silences protobuf's log process-wide.
 rpgpe_test_group(fuzz_tests FILES fuzz_test LIBS rpgpe_coordinator_lib rpgpe_worker_lib)
 
-# --- the command line (client/): job flags, `rpgpe local` ---
-rpgpe_test_group(cli_tests FILES job_flags_test cli_local_test LIBS rpgpe_cli_lib DEPENDS rpgpe)
-set_tests_properties(job_flags_test cli_local_test PROPERTIES TIMEOUT 60)
+# --- the command line (client/): job flags, `rpgpe local`, the coordinator commands on a fake
+# JobService (client/job_service.h) ---
+rpgpe_test_group(cli_tests FILES job_flags_test cli_local_test cli_commands_test
+  LIBS rpgpe_cli_lib DEPENDS rpgpe)
+set_tests_properties(job_flags_test cli_local_test cli_commands_test PROPERTIES TIMEOUT 60)
 
 # --- end to end, on the real binaries: distributed runs equal to `rpgpe local`; the CLI's
 # conventions (docs/cli.md); delete / resume / fork and job ids across coordinators; bad input;
