@@ -110,15 +110,22 @@ absl::StatusOr<bool> ParseBool(absl::string_view flag, absl::string_view text) {
   return FlagError(flag, "must be true or false", text);
 }
 
-absl::StatusOr<std::vector<double>> ParseDoubleList(absl::string_view flag,
-                                                    absl::string_view text) {
+namespace {
+
+// A non-empty comma-separated list, entry i parsed by parse("<flag>[i]", entry);
+// `what` names the list's kind in the error for an empty text.
+template <typename T>
+absl::StatusOr<std::vector<T>> ParseList(absl::string_view flag, absl::string_view text,
+                                         absl::string_view what,
+                                         absl::StatusOr<T> (*parse)(absl::string_view flag,
+                                                                    absl::string_view text)) {
   if (absl::StripAsciiWhitespace(text).empty()) {
-    return FlagError(flag, "must be a comma-separated list of finite numbers", text);
+    return FlagError(flag, absl::StrCat("must be a comma-separated list of ", what), text);
   }
-  std::vector<double> values;
+  std::vector<T> values;
   int index = 0;
   for (absl::string_view entry : absl::StrSplit(text, ',')) {
-    absl::StatusOr<double> value = ParseFiniteDouble(absl::StrCat(flag, "[", index, "]"), entry);
+    absl::StatusOr<T> value = parse(absl::StrCat(flag, "[", index, "]"), entry);
     if (!value.ok()) return value.status();
     values.push_back(*value);
     ++index;
@@ -126,20 +133,16 @@ absl::StatusOr<std::vector<double>> ParseDoubleList(absl::string_view flag,
   return values;
 }
 
+}  // namespace
+
+absl::StatusOr<std::vector<double>> ParseDoubleList(absl::string_view flag,
+                                                    absl::string_view text) {
+  return ParseList<double>(flag, text, "finite numbers", &ParseFiniteDouble);
+}
+
 absl::StatusOr<std::vector<int32_t>> ParseInt32List(absl::string_view flag,
                                                     absl::string_view text) {
-  if (absl::StripAsciiWhitespace(text).empty()) {
-    return FlagError(flag, "must be a comma-separated list of integers", text);
-  }
-  std::vector<int32_t> values;
-  int index = 0;
-  for (absl::string_view entry : absl::StrSplit(text, ',')) {
-    absl::StatusOr<int32_t> value = ParseInt32(absl::StrCat(flag, "[", index, "]"), entry);
-    if (!value.ok()) return value.status();
-    values.push_back(*value);
-    ++index;
-  }
-  return values;
+  return ParseList<int32_t>(flag, text, "integers", &ParseInt32);
 }
 
 JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
