@@ -241,6 +241,26 @@ std::optional<std::string> JobFlags::Value(absl::string_view flag) const {
   return flags_.find(std::string(flag))->second.value;
 }
 
+template <typename Message, typename Setter>
+absl::Status JobFlags::ApplyDouble(absl::string_view flag, Message* message, Setter setter) const {
+  if (std::optional<std::string> v = Value(flag)) {
+    absl::StatusOr<double> x = ParseFiniteDouble(flag, *v);
+    if (!x.ok()) return x.status();
+    (message->*setter)(*x);
+  }
+  return absl::OkStatus();
+}
+
+template <typename Message, typename Setter>
+absl::Status JobFlags::ApplyInt32(absl::string_view flag, Message* message, Setter setter) const {
+  if (std::optional<std::string> v = Value(flag)) {
+    absl::StatusOr<int32_t> x = ParseInt32(flag, *v);
+    if (!x.ok()) return x.status();
+    (message->*setter)(*x);
+  }
+  return absl::OkStatus();
+}
+
 absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
   v1::JobSpec proto;
   if (std::optional<std::string> path = Value("--spec")) {
@@ -253,31 +273,21 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
     }
     proto = *std::move(from_file);
   }
-
-  // Each helper applies one numeric flag when it was given.
-  const auto set_double = [this](absl::string_view flag, auto* message,
-                                 auto setter) -> absl::Status {
-    if (std::optional<std::string> v = Value(flag)) {
-      absl::StatusOr<double> x = ParseFiniteDouble(flag, *v);
-      if (!x.ok()) return x.status();
-      (message->*setter)(*x);
-    }
-    return absl::OkStatus();
-  };
-  const auto set_int32 = [this](absl::string_view flag, auto* message,
-                                auto setter) -> absl::Status {
-    if (std::optional<std::string> v = Value(flag)) {
-      absl::StatusOr<int32_t> x = ParseInt32(flag, *v);
-      if (!x.ok()) return x.status();
-      (message->*setter)(*x);
-    }
-    return absl::OkStatus();
-  };
-
   if (std::optional<std::string> v = Value("--name")) proto.set_name(*v);
+  if (absl::Status s = ApplyEnvFlags(&proto); !s.ok()) return s;
+  if (absl::Status s = ApplyPolicyFlags(proto.mutable_policy()); !s.ok()) return s;
+  if (absl::Status s = ApplyProblemScalarFlags(&proto); !s.ok()) return s;
+  if (flag_set_ == JobFlagSet::kProblem) return proto;
+  if (absl::Status s = ApplyTrainingFlags(&proto); !s.ok()) return s;
+  if (absl::Status s = ApplyStepRuleFlags(proto.mutable_lambda(), proto.mutable_step()); !s.ok()) {
+    return s;
+  }
+  if (absl::Status s = ApplyInitialDistributionFlags(&proto); !s.ok()) return s;
+  return proto;
+}
 
-  // Environment.
-  v1::EnvSpec* env = proto.mutable_env();
+absl::Status JobFlags::ApplyEnvFlags(v1::JobSpec* proto) const {
+  v1::EnvSpec* env = proto->mutable_env();
   if (std::optional<std::string> name = Value("--env")) {
     if (*name != env->name()) env->clear_params();
     env->set_name(*name);
@@ -295,16 +305,17 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
       (*env->mutable_params())[key] = *value;
     }
   }
-  if (std::optional<std::string> v = Value("--env-version")) proto.set_env_version(*v);
-  if (wait_for_env_) proto.set_wait_for_env(true);
+  if (std::optional<std::string> v = Value("--env-version")) proto->set_env_version(*v);
+  if (wait_for_env_) proto->set_wait_for_env(true);
   if (std::optional<std::string> v = Value("--max-force")) {
     absl::StatusOr<double> value = ParseFiniteDouble("--max-force", *v);
     if (!value.ok()) return value.status();
     (*env->mutable_params())["max_force"] = *value;
   }
+  return absl::OkStatus();
+}
 
-  // Policy.
-  v1::PolicySpec* policy = proto.mutable_policy();
+absl::Status JobFlags::ApplyPolicyFlags(v1::PolicySpec* policy) const {
   if (std::optional<std::string> v = Value("--features")) policy->set_features(*v);
   if (std::optional<std::string> v = Value("--bias")) {
     absl::StatusOr<bool> bias = ParseBool("--bias", *v);
@@ -324,39 +335,37 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
     policy->clear_hidden();
     for (int32_t width : *hidden) policy->add_hidden(width);
   }
-  if (absl::Status s =
-          set_double("--output-tanh-scale", policy, &v1::PolicySpec::set_output_tanh_scale);
-      !s.ok()) {
-    return s;
-  }
+  return ApplyDouble("--output-tanh-scale", policy, &v1::PolicySpec::set_output_tanh_scale);
+}
 
-  // Problem scalars.
-  if (absl::Status s = set_int32("--horizon", &proto, &v1::JobSpec::set_horizon); !s.ok()) {
+absl::Status JobFlags::ApplyProblemScalarFlags(v1::JobSpec* proto) const {
+  if (absl::Status s = ApplyInt32("--horizon", proto, &v1::JobSpec::set_horizon); !s.ok()) {
     return s;
   }
-  if (absl::Status s = set_double("--discount", &proto, &v1::JobSpec::set_discount); !s.ok()) {
+  if (absl::Status s = ApplyDouble("--discount", proto, &v1::JobSpec::set_discount); !s.ok()) {
     return s;
   }
   if (std::optional<std::string> v = Value("--seed")) {
     absl::StatusOr<uint64_t> seed = ParseUint64("--seed", *v);
     if (!seed.ok()) return seed.status();
-    proto.set_seed(*seed);
+    proto->set_seed(*seed);
   }
-  if (flag_set_ == JobFlagSet::kProblem) return proto;
+  return absl::OkStatus();
+}
 
-  // Training.
-  if (std::optional<std::string> v = Value("--method")) proto.set_method(*v);
+absl::Status JobFlags::ApplyTrainingFlags(v1::JobSpec* proto) const {
+  if (std::optional<std::string> v = Value("--method")) proto->set_method(*v);
   if (std::optional<std::string> v = Value("--variance-gradient")) {
-    proto.set_variance_gradient(*v);
+    proto->set_variance_gradient(*v);
   }
-  if (std::optional<std::string> v = Value("--sampling")) proto.set_sampling(*v);
-  if (std::optional<std::string> v = Value("--fitness-shaping")) proto.set_fitness_shaping(*v);
+  if (std::optional<std::string> v = Value("--sampling")) proto->set_sampling(*v);
+  if (std::optional<std::string> v = Value("--fitness-shaping")) proto->set_fitness_shaping(*v);
   for (const auto& [flag, setter] :
        {std::pair{"--samples", &v1::JobSpec::set_samples},
         std::pair{"--iterations", &v1::JobSpec::set_iterations},
         std::pair{"--test-episodes", &v1::JobSpec::set_test_episodes},
         std::pair{"--test-interval", &v1::JobSpec::set_test_interval}}) {
-    if (absl::Status s = set_int32(flag, &proto, setter); !s.ok()) return s;
+    if (absl::Status s = ApplyInt32(flag, proto, setter); !s.ok()) return s;
   }
   if (std::optional<std::string> v = Value("--record-vectors")) {
     if (absl::StatusOr<RecordVectors> policy = ParseRecordVectors(*v); !policy.ok() || v->empty()) {
@@ -364,20 +373,20 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
           "--record-vectors: must be all, none, every:K (K an integer >= 1) or auto, got ",
           QuoteForMessage(*v)));
     }
-    proto.set_record_vectors(*v);
+    proto->set_record_vectors(*v);
   }
+  return absl::OkStatus();
+}
 
-  v1::LambdaSchedule* lambda = proto.mutable_lambda();
+absl::Status JobFlags::ApplyStepRuleFlags(v1::LambdaSchedule* lambda, v1::StepRule* step) const {
   if (std::optional<std::string> v = Value("--lambda-schedule")) lambda->set_kind(*v);
   for (const auto& [flag, setter] :
        {std::pair{"--lambda0", &v1::LambdaSchedule::set_lambda0},
         std::pair{"--lambda-min", &v1::LambdaSchedule::set_min},
         std::pair{"--lambda-max", &v1::LambdaSchedule::set_max},
         std::pair{"--lambda-factor", &v1::LambdaSchedule::set_factor}}) {
-    if (absl::Status s = set_double(flag, lambda, setter); !s.ok()) return s;
+    if (absl::Status s = ApplyDouble(flag, lambda, setter); !s.ok()) return s;
   }
-
-  v1::StepRule* step = proto.mutable_step();
   if (std::optional<std::string> v = Value("--step")) step->set_kind(*v);
   for (const auto& [flag, setter] :
        {std::pair{"--alpha", &v1::StepRule::set_alpha},
@@ -387,33 +396,35 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
         std::pair{"--max-speed", &v1::StepRule::set_max_speed},
         std::pair{"--tau-learning-rate", &v1::StepRule::set_tau_learning_rate},
         std::pair{"--tau-max-change", &v1::StepRule::set_tau_max_change}}) {
-    if (absl::Status s = set_double(flag, step, setter); !s.ok()) return s;
+    if (absl::Status s = ApplyDouble(flag, step, setter); !s.ok()) return s;
   }
+  return absl::OkStatus();
+}
 
-  // Initial distribution.
+absl::Status JobFlags::ApplyInitialDistributionFlags(v1::JobSpec* proto) const {
   if (std::optional<std::string> v = Value("--eta-init")) {
-    proto.set_eta_init(*v);
-    proto.clear_initial_eta();
+    proto->set_eta_init(*v);
+    proto->clear_initial_eta();
   }
   if (std::optional<std::string> v = Value("--initial-eta")) {
     absl::StatusOr<std::vector<double>> eta = ParseDoubleList("--initial-eta", *v);
     if (!eta.ok()) return eta.status();
-    proto.clear_initial_eta();
-    for (double x : *eta) proto.add_initial_eta(x);
+    proto->clear_initial_eta();
+    for (double x : *eta) proto->add_initial_eta(x);
   }
   if (std::optional<std::string> v = Value("--initial-tau")) {
-    proto.clear_initial_tau_vector();
+    proto->clear_initial_tau_vector();
     if (v->find(',') == std::string::npos) {
       absl::StatusOr<double> tau = ParseFiniteDouble("--initial-tau", *v);
       if (!tau.ok()) return tau.status();
-      proto.set_initial_tau(*tau);
+      proto->set_initial_tau(*tau);
     } else {
       absl::StatusOr<std::vector<double>> tau = ParseDoubleList("--initial-tau", *v);
       if (!tau.ok()) return tau.status();
-      for (double x : *tau) proto.add_initial_tau_vector(x);
+      for (double x : *tau) proto->add_initial_tau_vector(x);
     }
   }
-  return proto;
+  return absl::OkStatus();
 }
 
 }  // namespace rpgpe

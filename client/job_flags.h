@@ -100,6 +100,30 @@ class JobFlags {
   // The value of a given single-valued flag, nullopt when not given.
   std::optional<std::string> Value(absl::string_view flag) const;
 
+  // ToProto's parts: each applies the given flags of one part of the spec
+  // (in this order, so the first bad flag is the one reported) and returns
+  // the first flag's InvalidArgument.
+  //   --env, --env-param, --env-version, --wait-for-env, --max-force.
+  absl::Status ApplyEnvFlags(v1::JobSpec* proto) const;
+  //   --features, --bias, --policy, --hidden, --output-tanh-scale.
+  absl::Status ApplyPolicyFlags(v1::PolicySpec* policy) const;
+  //   --horizon, --discount, --seed.
+  absl::Status ApplyProblemScalarFlags(v1::JobSpec* proto) const;
+  //   --method, --variance-gradient, --sampling, --fitness-shaping,
+  //   --samples, --iterations, --test-episodes, --test-interval,
+  //   --record-vectors.
+  absl::Status ApplyTrainingFlags(v1::JobSpec* proto) const;
+  //   --lambda-schedule and its bounds, --step and its parameters.
+  absl::Status ApplyStepRuleFlags(v1::LambdaSchedule* lambda, v1::StepRule* step) const;
+  //   --eta-init, --initial-eta, --initial-tau.
+  absl::Status ApplyInitialDistributionFlags(v1::JobSpec* proto) const;
+  // When `flag` was given: its value parsed (ParseFiniteDouble / ParseInt32)
+  // and passed to (message->*setter).
+  template <typename Message, typename Setter>
+  absl::Status ApplyDouble(absl::string_view flag, Message* message, Setter setter) const;
+  template <typename Message, typename Setter>
+  absl::Status ApplyInt32(absl::string_view flag, Message* message, Setter setter) const;
+
   JobFlagSet flag_set_;
   std::map<std::string, Flag> flags_;
   bool wait_for_env_ = false;  // --wait-for-env
