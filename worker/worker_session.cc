@@ -20,6 +20,26 @@ int64_t NowMs() {
       .count();
 }
 
+// The session's channel: reconnect backoff and HTTP/2 keepalive.
+grpc::ChannelArguments SessionChannelArguments() {
+  grpc::ChannelArguments args;
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
+  // GRPC_ARG_MIN_RECONNECT_BACKOFF_MS is gRPC's minimum *connect timeout*
+  // (the time one attempt, TCP plus TLS handshake, may take), not a backoff.
+  // Set to 100 ms it failed mTLS handshakes on a loaded machine ("timed out
+  // before receiving SETTINGS frame"); the session's own welcome timeout
+  // bounds a dial that never completes.
+  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 5000);
+  // HTTP/2 keepalive, within what the coordinator's server permits
+  // (net/daemon.cc: pings every 5 s or more, any number without calls): the
+  // session's own heartbeats already detect a silent coordinator.
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 20'000);
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 10'000);
+  args.SetInt(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
+  return args;
+}
+
 }  // namespace
 
 struct WorkerSession::Connection {
@@ -43,6 +63,75 @@ struct WorkerSession::Connection {
     if (write_failed) return false;
     if (!stream->Write(message)) write_failed = true;
     return !write_failed;
+  }
+
+  // Heartbeats while welcomed, until the session ends; cancels the stream
+  // and returns true when the coordinator is silent for longer than the
+  // heartbeat timeout (before Welcome: `welcome_timeout_ms`).
+  bool Heartbeat(int64_t welcome_timeout_ms) {
+    int64_t last_sent = 0;
+    absl::MutexLock lock(&mu);
+    while (!ended) {
+      mu.AwaitWithTimeout(absl::Condition(&ended), absl::Milliseconds(50));
+      if (ended) break;
+      const int64_t now = NowMs();
+      const int64_t limit = welcomed ? heartbeat_timeout_ms : welcome_timeout_ms;
+      if (now - last_received_ms.load() > limit) {
+        context.TryCancel();
+        return true;
+      }
+      if (welcomed && now - last_sent >= heartbeat_interval_ms) {
+        last_sent = now;
+        mu.Unlock();
+        v1::WorkerMessage beat;
+        beat.mutable_heartbeat();
+        Write(beat);
+        mu.Lock();
+      }
+    }
+    return false;
+  }
+
+  // The coordinator's Welcome: heartbeats start at its interval (>= 10 ms)
+  // and timeout (>= twice the interval).
+  void Welcome(const v1::SessionWelcome& w) {
+    absl::MutexLock lock(&mu);
+    welcomed = true;
+    heartbeat_interval_ms = std::max<int64_t>(10, w.heartbeat_interval_ms());
+    heartbeat_timeout_ms = std::max<int64_t>(2 * heartbeat_interval_ms, w.heartbeat_timeout_ms());
+  }
+
+  // A chunk thread starts (Track) and ends (Untrack); Cancel asks chunk
+  // `id`, if in flight, to stop before its next rollout.
+  void Track(uint64_t id, std::shared_ptr<std::atomic<bool>> cancel) {
+    absl::MutexLock lock(&mu);
+    in_flight[id] = std::move(cancel);
+    ++running;
+  }
+  void Untrack(uint64_t id) {
+    absl::MutexLock lock(&mu);
+    in_flight.erase(id);
+    --running;
+  }
+  void Cancel(uint64_t id) {
+    absl::MutexLock lock(&mu);
+    auto it = in_flight.find(id);
+    if (it != in_flight.end()) it->second->store(true);
+  }
+
+  // The stream ended: the heartbeat thread stops and every chunk in flight
+  // is cancelled.
+  void End() {
+    absl::MutexLock lock(&mu);
+    ended = true;
+    for (auto& [id, cancel] : in_flight) cancel->store(true);
+  }
+
+  // Waits for every chunk thread to end (each stops before its next rollout).
+  void AwaitChunks() {
+    absl::MutexLock lock(&mu);
+    auto idle = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu) { return running == 0; };
+    mu.Await(absl::Condition(&idle));
   }
 };
 
@@ -127,23 +216,8 @@ void WorkerSession::Run() {
 
 std::string WorkerSession::ServeOnce() {
   auto connection = std::make_shared<Connection>();
-  grpc::ChannelArguments args;
-  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
-  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, 1000);
-  // GRPC_ARG_MIN_RECONNECT_BACKOFF_MS is gRPC's minimum *connect timeout*
-  // (the time one attempt, TCP plus TLS handshake, may take), not a backoff.
-  // Set to 100 ms it failed mTLS handshakes on a loaded machine ("timed out
-  // before receiving SETTINGS frame"); the session's own welcome timeout
-  // bounds a dial that never completes.
-  args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 5000);
-  // HTTP/2 keepalive, within what the coordinator's server permits
-  // (net/daemon.cc: pings every 5 s or more, any number without calls): the
-  // session's own heartbeats already detect a silent coordinator.
-  args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 20'000);
-  args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 10'000);
-  args.SetInt(GRPC_ARG_KEEPALIVE_PERMIT_WITHOUT_CALLS, 1);
-  std::unique_ptr<v1::WorkerHub::Stub> stub =
-      v1::WorkerHub::NewStub(ChannelFor(options_.coordinator, options_.transport, args));
+  std::unique_ptr<v1::WorkerHub::Stub> stub = v1::WorkerHub::NewStub(
+      ChannelFor(options_.coordinator, options_.transport, SessionChannelArguments()));
   connection->context.set_wait_for_ready(false);
   connection->stream = stub->Session(&connection->context);
   connection->last_received_ms = NowMs();
@@ -160,132 +234,98 @@ std::string WorkerSession::ServeOnce() {
   // Heartbeats, and the end of a session whose coordinator is silent.
   std::atomic<bool> silent{false};
   std::thread heartbeat([this, connection, &silent] {
-    int64_t last_sent = 0;
-    absl::MutexLock lock(&connection->mu);
-    while (!connection->ended) {
-      connection->mu.AwaitWithTimeout(absl::Condition(&connection->ended), absl::Milliseconds(50));
-      if (connection->ended) break;
-      const int64_t now = NowMs();
-      const int64_t limit =
-          connection->welcomed ? connection->heartbeat_timeout_ms : options_.welcome_timeout_ms;
-      if (now - connection->last_received_ms.load() > limit) {
-        silent = true;
-        connection->context.TryCancel();
-        break;
-      }
-      if (connection->welcomed && now - last_sent >= connection->heartbeat_interval_ms) {
-        last_sent = now;
-        connection->mu.Unlock();
-        v1::WorkerMessage beat;
-        beat.mutable_heartbeat();
-        connection->Write(beat);
-        connection->mu.Lock();
-      }
-    }
+    if (connection->Heartbeat(options_.welcome_timeout_ms)) silent = true;
   });
 
   v1::CoordinatorMessage message;
   while (connection->stream->Read(&message)) {
     connection->last_received_ms = NowMs();
     if (message.has_welcome()) {
-      const v1::SessionWelcome& w = message.welcome();
-      {
-        absl::MutexLock lock(&connection->mu);
-        connection->welcomed = true;
-        connection->heartbeat_interval_ms = std::max<int64_t>(10, w.heartbeat_interval_ms());
-        connection->heartbeat_timeout_ms =
-            std::max<int64_t>(2 * connection->heartbeat_interval_ms, w.heartbeat_timeout_ms());
-      }
-      {
-        absl::MutexLock lock(&mu_);
-        worker_id_ = SanitizeForLog(w.worker_id(), 64);
-      }
-      spdlog::info("joined coordinator {} as {} (heartbeat every {} ms)", options_.coordinator,
-                   SanitizeForLog(w.worker_id(), 64), w.heartbeat_interval_ms());
-      sessions_.Increment();
-      connected_.Set(1);
+      OnWelcome(connection.get(), message.welcome());
     } else if (message.has_chunk()) {
-      auto cancel = std::make_shared<std::atomic<bool>>(false);
-      const uint64_t id = message.chunk().chunk_id();
-      bool draining;
-      {
-        absl::MutexLock lock(&mu_);
-        draining = draining_;
-      }
-      if (draining) {
-        ChunkAnswer refused;
-        refused.chunk_id = id;
-        absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(message.chunk().binding());
-        if (binding.ok()) refused.binding = *binding;
-        refused.results = absl::CancelledError("the worker is stopping");
-        v1::WorkerMessage out;
-        *out.mutable_result() = ChunkResultToProto(refused);
-        connection->Write(out);
-        continue;
-      }
-      absl::MutexLock lock(&connection->mu);
-      connection->in_flight[id] = cancel;
-      ++connection->running;
-      std::thread([this, connection, cancel, id, request = std::move(*message.mutable_chunk())] {
-        ChunkAnswer answer;
-        answer.chunk_id = id;
-        absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(request.binding());
-        if (binding.ok()) answer.binding = *binding;
-        absl::StatusOr<OwnedRolloutBatch> chunk = ChunkRequestFromProto(request);
-        const auto started = std::chrono::steady_clock::now();
-        answer.results = chunk.ok() ? EvaluateChunk(backend_, *chunk, cancel.get())
-                                    : absl::StatusOr<std::vector<RolloutResult>>(chunk.status());
-        chunk_seconds_.Observe(
-            std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count());
-        if (!cancel->load()) {
-          if (!answer.results.ok()) {
-            spdlog::warn("job {} iteration {} samples [{}, {}): {}",
-                         SanitizeForLog(answer.binding.job_id, 64), answer.binding.iteration,
-                         answer.binding.begin, answer.binding.end,
-                         answer.results.status().ToString());
-          }
-          v1::WorkerMessage out;
-          *out.mutable_result() = ChunkResultToProto(answer);
-          if (connection->Write(out)) {
-            if (answer.results.ok()) {
-              ++chunks_served_;
-              chunks_ok_.Increment();
-              rollouts_.Increment(static_cast<double>(answer.results->size()));
-            } else {
-              chunks_failed_.Increment();
-            }
-          }
-        }
-        absl::MutexLock lock(&connection->mu);
-        connection->in_flight.erase(id);
-        --connection->running;
-      }).detach();
+      OnChunk(connection, std::move(*message.mutable_chunk()));
     } else if (message.has_cancel()) {
-      absl::MutexLock lock(&connection->mu);
-      auto it = connection->in_flight.find(message.cancel().chunk_id());
-      if (it != connection->in_flight.end()) it->second->store(true);
+      connection->Cancel(message.cancel().chunk_id());
     }
   }
 
   connected_.Set(0);
-  {
-    absl::MutexLock lock(&connection->mu);
-    connection->ended = true;
-    for (auto& [id, cancel] : connection->in_flight) cancel->store(true);
-  }
+  connection->End();
   heartbeat.join();
-  {
-    // Each chunk stops before its next rollout; wait for them all.
-    absl::MutexLock lock(&connection->mu);
-    auto idle = [&connection]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(connection->mu) {
-      return connection->running == 0;
-    };
-    connection->mu.Await(absl::Condition(&idle));
-  }
+  connection->AwaitChunks();
   const grpc::Status status = connection->stream->Finish();
   if (silent) return "no word from the coordinator within the heartbeat timeout";
   return absl::StrCat(absl::StatusCodeToString(static_cast<absl::StatusCode>(status.error_code())),
                       ": ", SanitizeForLog(status.error_message()));
+}
+
+void WorkerSession::OnWelcome(Connection* connection, const v1::SessionWelcome& w) {
+  connection->Welcome(w);
+  {
+    absl::MutexLock lock(&mu_);
+    worker_id_ = SanitizeForLog(w.worker_id(), 64);
+  }
+  spdlog::info("joined coordinator {} as {} (heartbeat every {} ms)", options_.coordinator,
+               SanitizeForLog(w.worker_id(), 64), w.heartbeat_interval_ms());
+  sessions_.Increment();
+  connected_.Set(1);
+}
+
+void WorkerSession::OnChunk(const std::shared_ptr<Connection>& connection,
+                            v1::ChunkRequest request) {
+  auto cancel = std::make_shared<std::atomic<bool>>(false);
+  const uint64_t id = request.chunk_id();
+  bool draining;
+  {
+    absl::MutexLock lock(&mu_);
+    draining = draining_;
+  }
+  if (draining) {
+    ChunkAnswer refused;
+    refused.chunk_id = id;
+    absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(request.binding());
+    if (binding.ok()) refused.binding = *binding;
+    refused.results = absl::CancelledError("the worker is stopping");
+    v1::WorkerMessage out;
+    *out.mutable_result() = ChunkResultToProto(refused);
+    connection->Write(out);
+    return;
+  }
+  connection->Track(id, cancel);
+  std::thread([this, connection, cancel, id, request = std::move(request)] {
+    AnswerChunk(connection.get(), id, request, cancel.get());
+    connection->Untrack(id);
+  }).detach();
+}
+
+void WorkerSession::AnswerChunk(Connection* connection, uint64_t id,
+                                const v1::ChunkRequest& request, const std::atomic<bool>* cancel) {
+  ChunkAnswer answer;
+  answer.chunk_id = id;
+  absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(request.binding());
+  if (binding.ok()) answer.binding = *binding;
+  absl::StatusOr<OwnedRolloutBatch> chunk = ChunkRequestFromProto(request);
+  const auto started = std::chrono::steady_clock::now();
+  answer.results = chunk.ok() ? EvaluateChunk(backend_, *chunk, cancel)
+                              : absl::StatusOr<std::vector<RolloutResult>>(chunk.status());
+  chunk_seconds_.Observe(
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count());
+  if (cancel->load()) return;
+  if (!answer.results.ok()) {
+    spdlog::warn("job {} iteration {} samples [{}, {}): {}",
+                 SanitizeForLog(answer.binding.job_id, 64), answer.binding.iteration,
+                 answer.binding.begin, answer.binding.end, answer.results.status().ToString());
+  }
+  v1::WorkerMessage out;
+  *out.mutable_result() = ChunkResultToProto(answer);
+  if (!connection->Write(out)) return;
+  if (answer.results.ok()) {
+    ++chunks_served_;
+    chunks_ok_.Increment();
+    rollouts_.Increment(static_cast<double>(answer.results->size()));
+  } else {
+    chunks_failed_.Increment();
+  }
 }
 
 }  // namespace rpgpe

@@ -35,6 +35,11 @@
 
 namespace rpgpe {
 
+namespace v1 {
+class ChunkRequest;
+class SessionWelcome;
+}  // namespace v1
+
 struct WorkerSessionOptions {
   std::string coordinator;     // HOST:PORT
   WorkerHello hello;           // name, threads, version
@@ -74,6 +79,14 @@ class WorkerSession {
   void Run();
   // One session, from dialling to its end; returns why it ended.
   std::string ServeOnce();
+  // ServeOnce's handlers of the coordinator's messages. OnChunk refuses the
+  // chunk (Cancelled) once Stop was called, else evaluates it on a thread of
+  // its own that AnswerChunk runs: the answer is sent unless the chunk was
+  // cancelled.
+  void OnWelcome(Connection* connection, const v1::SessionWelcome& welcome);
+  void OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request);
+  void AnswerChunk(Connection* connection, uint64_t id, const v1::ChunkRequest& request,
+                   const std::atomic<bool>* cancel);
 
   const WorkerSessionOptions options_;
   RolloutBackend* const backend_;
