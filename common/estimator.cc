@@ -117,31 +117,41 @@ inline __attribute__((always_inline)) void AddToGroup(const Batch& b, int chunk,
   slot = chunk % b.chunks_per_group == 0 ? value : slot + value;
 }
 
+// Calls fn(accumulator, its sum) for each accumulator a chunk with these
+// terms uses (the others are neither read nor stored).
+template <bool kBaseline, bool kPaper, typename Fn>
+inline __attribute__((always_inline)) void ForEachUsedSum(ChunkAccumulators& acc, Moments* out,
+                                                          const Fn& fn) {
+  fn(acc.s1, out->s1);
+  fn(acc.q2, out->q2);
+  if (kBaseline) {
+    fn(acc.s0, out->s0);
+    fn(acc.q1, out->q1);
+    fn(acc.q0, out->q0);
+  }
+  if (kPaper) {
+    fn(acc.c2, out->c2);
+    fn(acc.k1, out->k1);
+    if (kBaseline) {
+      fn(acc.c1, out->c1);
+      fn(acc.c0, out->c0);
+      fn(acc.k0, out->k0);
+    }
+  }
+}
+
+// Pass 1 for chunk `chunk`: its columns of every sum the batch needs, and
+// (kNorms) its part of every |g_n|^2. False when a z was not finite.
 template <bool kBaseline, bool kPaper, bool kNorms>
 inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chunk, Moments* out) {
   const int c0 = chunk * kChunk;
   const int width = std::min(kChunk, b.d - c0);
   ChunkAccumulators acc;
-  auto zero = [width](std::array<double, 2 * kChunk>& a) {
+  using Accumulator = std::array<double, 2 * kChunk>;
+  ForEachUsedSum<kBaseline, kPaper>(acc, out, [width](Accumulator& a, std::vector<double>&) {
     std::fill(a.begin(), a.begin() + width, 0.0);
     std::fill(a.begin() + kChunk, a.begin() + kChunk + width, 0.0);
-  };
-  zero(acc.s1);
-  zero(acc.q2);
-  if (kBaseline) {
-    zero(acc.s0);
-    zero(acc.q1);
-    zero(acc.q0);
-  }
-  if (kPaper) {
-    zero(acc.c2);
-    zero(acc.k1);
-    if (kBaseline) {
-      zero(acc.c1);
-      zero(acc.c0);
-      zero(acc.k0);
-    }
-  }
+  });
   alignas(64) double z[kChunk];
   alignas(64) double norm_terms[kChunk];
   const double* __restrict it = b.inv_tau + c0;
@@ -220,26 +230,11 @@ inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chun
       AddToGroup(b, chunk, n, LaneSum(norm_terms, width), out->norm_partial.data());
     }
   }
-  auto store = [&](const std::array<double, 2 * kChunk>& a, std::vector<double>& to) {
+  // Each sum's columns [c0, c0 + width) of the eta part and the same of the tau part.
+  ForEachUsedSum<kBaseline, kPaper>(acc, out, [&](Accumulator& a, std::vector<double>& to) {
     std::copy(a.begin(), a.begin() + width, to.begin() + c0);
     std::copy(a.begin() + kChunk, a.begin() + kChunk + width, to.begin() + b.d + c0);
-  };
-  store(acc.s1, out->s1);
-  store(acc.q2, out->q2);
-  if (kBaseline) {
-    store(acc.s0, out->s0);
-    store(acc.q1, out->q1);
-    store(acc.q0, out->q0);
-  }
-  if (kPaper) {
-    store(acc.c2, out->c2);
-    store(acc.k1, out->k1);
-    if (kBaseline) {
-      store(acc.c1, out->c1);
-      store(acc.c0, out->c0);
-      store(acc.k0, out->k0);
-    }
-  }
+  });
   return finite;
 }
 
