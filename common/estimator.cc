@@ -555,6 +555,128 @@ absl::StatusOr<GradientEstimate> EstimateSymmetricDifference(
   return out;
 }
 
+// m->inv_tau = 1 / tau and m->inv_tau2 = inv_tau^2, per parameter (d).
+void InverseScales(const SearchDistribution& dist, int d, Moments* m) {
+  std::vector<double>& inv_tau = m->inv_tau;
+  std::vector<double>& inv_tau2 = m->inv_tau2;
+  inv_tau.resize(d);
+  inv_tau2.resize(d);
+  for (int k = 0; k < d; ++k) {
+    inv_tau[k] = 1.0 / dist.tau[k];
+    inv_tau2[k] = inv_tau[k] * inv_tau[k];
+  }
+}
+
+// The batch of the chunk kernels; w and shifted (N) and m's inverse scales
+// outlive it.
+Batch MakeBatch(const NoiseSource& noise, const std::vector<double>& w,
+                const std::vector<double>& shifted, const Moments& m,
+                const EstimatorOptions& options, bool paper, bool exact) {
+  Batch b;
+  b.noise = &noise;
+  b.n = noise.samples();
+  b.d = noise.dim();
+  b.chunks = (b.d + kChunk - 1) / kChunk;
+  b.chunks_per_group = (b.chunks + kEstimatorGroups - 1) / kEstimatorGroups;
+  b.groups = (b.chunks + b.chunks_per_group - 1) / b.chunks_per_group;
+  b.w = w.data();
+  b.shifted = shifted.data();
+  b.inv_tau = m.inv_tau.data();
+  b.inv_tau2 = m.inv_tau2.data();
+  b.baseline = options.subtract_baseline;
+  b.paper = paper;
+  b.norms = options.subtract_baseline || exact;
+  return b;
+}
+
+// Sizes pass 1's sums the batch needs (every sized sum is overwritten chunk
+// by chunk: no zeroing).
+void SizeMoments(const Batch& b, Moments* m) {
+  const size_t two_d = 2 * static_cast<size_t>(b.d);
+  m->s1.resize(two_d);
+  m->q2.resize(two_d);
+  if (b.baseline) {
+    m->s0.resize(two_d);
+    m->q1.resize(two_d);
+    m->q0.resize(two_d);
+  }
+  if (b.paper) {
+    m->c2.resize(two_d);
+    m->k1.resize(two_d);
+    if (b.baseline) {
+      m->c1.resize(two_d);
+      m->c0.resize(two_d);
+      m->k0.resize(two_d);
+    }
+  }
+  if (b.norms) m->norm_partial.resize(static_cast<size_t>(b.groups) * b.n);
+}
+
+// b' = E_w[R' |g|^2] / E_w[|g|^2] (0 when every score is zero).
+double ShiftedOptimalBaseline(const Batch& b, const std::vector<double>& norm2) {
+  double numerator = 0.0, denominator = 0.0;
+  for (int i = 0; i < b.n; ++i) {
+    numerator += b.w[i] * b.shifted[i] * norm2[i];
+    denominator += b.w[i] * norm2[i];
+  }
+  return denominator > 0.0 ? numerator / denominator : 0.0;
+}
+
+// Combines pass 1's sums with the baseline bb, per chunk (so V-hat's sum
+// follows the chunk order too): J = s1 - b' s0, second = (q2 - 2 b' q1) +
+// b'^2 q0, the paper form's grad V; returns V-hat. out->grad_j (2d) and
+// out->grad_v (2d) are sized.
+double CombineMoments(const Batch& b, const Moments& m, double bb, ThreadPool* pool,
+                      GradientEstimate* out) {
+  const int d = b.d;
+  const bool paper = b.paper;
+  std::vector<double> v_partial(b.chunks);
+  ForEachChunk(pool, b.chunks, [&](int c) {
+    const int c0 = c * kChunk;
+    const int width = std::min(kChunk, d - c0);
+    alignas(64) double terms[kChunk];
+    for (int k = 0; k < width; ++k) {
+      double term = 0.0;
+      for (const size_t i : {static_cast<size_t>(c0 + k), static_cast<size_t>(d + c0 + k)}) {
+        const double j = b.baseline ? m.s1[i] - bb * m.s0[i] : m.s1[i];
+        const double second =
+            b.baseline ? (m.q2[i] - 2.0 * bb * m.q1[i]) + bb * bb * m.q0[i] : m.q2[i];
+        out->grad_j[i] = j;
+        term += second - j * j;
+        if (paper) {
+          const double cubic =
+              b.baseline ? (m.c2[i] - 2.0 * bb * m.c1[i]) + bb * bb * m.c0[i] : m.c2[i];
+          const double curvature = b.baseline ? m.k1[i] - bb * m.k0[i] : m.k1[i];
+          out->grad_v[i] = cubic - 2.0 * j * curvature;
+        }
+      }
+      terms[k] = term;
+    }
+    v_partial[c] = LaneSum(terms, width);
+  });
+  double v_hat = 0.0;
+  for (int c = 0; c < b.chunks; ++c) v_hat += v_partial[c];
+  return v_hat;
+}
+
+// The exact form's grad V into out->grad_v: pass 2 (s_n = g_n . J) and
+// pass 3, with residuals R' - bb and the samples' |g|^2 (norm2).
+void ExactVarianceGradient(const Batch& b, const Kernels& kernels, double bb,
+                           const std::vector<double>& norm2, ThreadPool* pool, Moments* m,
+                           GradientEstimate* out) {
+  const int n = b.n;
+  std::vector<double>& dot_partial = m->dot_partial;
+  dot_partial.resize(static_cast<size_t>(b.groups) * n);
+  ForEachGroup(pool, b, [&](int c) { kernels.dot(b, c, out->grad_j.data(), dot_partial.data()); });
+  const std::vector<double> dot = SumGroups(dot_partial, b.groups, n);
+  std::vector<double> residual(n);
+  for (int i = 0; i < n; ++i) residual[i] = b.shifted[i] - bb;
+  ForEachChunk(pool, b.chunks, [&](int c) {
+    kernels.exact(b, c, residual.data(), norm2.data(), dot.data(), out->grad_j.data(),
+                  out->grad_v.data());
+  });
+}
+
 }  // namespace
 
 absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist,
@@ -589,49 +711,11 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
   for (int i = 0; i < n; ++i) shifted[i] = returns[i] - shift;
   EstimatorWorkspace local;
   Moments& m = workspace != nullptr ? *workspace : local;
-  std::vector<double>& inv_tau = m.inv_tau;
-  std::vector<double>& inv_tau2 = m.inv_tau2;
-  inv_tau.resize(d);
-  inv_tau2.resize(d);
-  for (int k = 0; k < d; ++k) {
-    inv_tau[k] = 1.0 / dist.tau[k];
-    inv_tau2[k] = inv_tau[k] * inv_tau[k];
-  }
+  InverseScales(dist, d, &m);
+  const Batch b = MakeBatch(noise, w, shifted, m, options, paper, exact);
 
-  Batch b;
-  b.noise = &noise;
-  b.n = n;
-  b.d = d;
-  b.chunks = (d + kChunk - 1) / kChunk;
-  b.chunks_per_group = (b.chunks + kEstimatorGroups - 1) / kEstimatorGroups;
-  b.groups = (b.chunks + b.chunks_per_group - 1) / b.chunks_per_group;
-  b.w = w.data();
-  b.shifted = shifted.data();
-  b.inv_tau = inv_tau.data();
-  b.inv_tau2 = inv_tau2.data();
-  b.baseline = options.subtract_baseline;
-  b.paper = paper;
-  b.norms = options.subtract_baseline || exact;
-
-  // Pass 1 (every sized sum is overwritten chunk by chunk: no zeroing).
-  const size_t two_d = 2 * static_cast<size_t>(d);
-  m.s1.resize(two_d);
-  m.q2.resize(two_d);
-  if (b.baseline) {
-    m.s0.resize(two_d);
-    m.q1.resize(two_d);
-    m.q0.resize(two_d);
-  }
-  if (paper) {
-    m.c2.resize(two_d);
-    m.k1.resize(two_d);
-    if (b.baseline) {
-      m.c1.resize(two_d);
-      m.c0.resize(two_d);
-      m.k0.resize(two_d);
-    }
-  }
-  if (b.norms) m.norm_partial.resize(static_cast<size_t>(b.groups) * n);
+  // Pass 1.
+  SizeMoments(b, &m);
   const Kernels& kernels = SelectedKernels();
   std::vector<char> chunk_finite(b.chunks, 1);
   ForEachGroup(pool, b, [&](int c) { chunk_finite[c] = kernels.moments(b, c, &m); });
@@ -642,65 +726,15 @@ absl::StatusOr<GradientEstimate> EstimateGradient(const SearchDistribution& dist
   }
   std::vector<double> norm2;
   if (b.norms) norm2 = SumGroups(m.norm_partial, b.groups, n);
+  const double b_shifted = options.subtract_baseline ? ShiftedOptimalBaseline(b, norm2) : 0.0;
 
-  // b' = E_w[R' |g|^2] / E_w[|g|^2] (0 when every score is zero).
-  double b_shifted = 0.0;
-  if (options.subtract_baseline) {
-    double numerator = 0.0, denominator = 0.0;
-    for (int i = 0; i < n; ++i) {
-      numerator += w[i] * shifted[i] * norm2[i];
-      denominator += w[i] * norm2[i];
-    }
-    b_shifted = denominator > 0.0 ? numerator / denominator : 0.0;
-  }
-
+  const size_t two_d = 2 * static_cast<size_t>(d);
   GradientEstimate out;
   out.baseline = options.subtract_baseline ? shift + b_shifted : 0.0;
   out.grad_j.resize(two_d);
   out.grad_v = Eigen::VectorXd::Zero(two_d);
-  const double bb = b_shifted;
-  // Combine, per chunk (so V-hat's sum follows the chunk order too):
-  // J = s1 - b' s0, second = (q2 - 2 b' q1) + b'^2 q0, V-hat's chunk part.
-  std::vector<double> v_partial(b.chunks);
-  ForEachChunk(pool, b.chunks, [&](int c) {
-    const int c0 = c * kChunk;
-    const int width = std::min(kChunk, d - c0);
-    alignas(64) double terms[kChunk];
-    for (int k = 0; k < width; ++k) {
-      double term = 0.0;
-      for (const size_t i : {static_cast<size_t>(c0 + k), static_cast<size_t>(d + c0 + k)}) {
-        const double j = b.baseline ? m.s1[i] - bb * m.s0[i] : m.s1[i];
-        const double second =
-            b.baseline ? (m.q2[i] - 2.0 * bb * m.q1[i]) + bb * bb * m.q0[i] : m.q2[i];
-        out.grad_j[i] = j;
-        term += second - j * j;
-        if (paper) {
-          const double cubic =
-              b.baseline ? (m.c2[i] - 2.0 * bb * m.c1[i]) + bb * bb * m.c0[i] : m.c2[i];
-          const double curvature = b.baseline ? m.k1[i] - bb * m.k0[i] : m.k1[i];
-          out.grad_v[i] = cubic - 2.0 * j * curvature;
-        }
-      }
-      terms[k] = term;
-    }
-    v_partial[c] = LaneSum(terms, width);
-  });
-  double v_hat = 0.0;
-  for (int c = 0; c < b.chunks; ++c) v_hat += v_partial[c];
-  out.v_hat = v_hat;
-
-  if (exact) {
-    std::vector<double>& dot_partial = m.dot_partial;
-    dot_partial.resize(static_cast<size_t>(b.groups) * n);
-    ForEachGroup(pool, b, [&](int c) { kernels.dot(b, c, out.grad_j.data(), dot_partial.data()); });
-    const std::vector<double> dot = SumGroups(dot_partial, b.groups, n);
-    std::vector<double> residual(n);
-    for (int i = 0; i < n; ++i) residual[i] = shifted[i] - bb;
-    ForEachChunk(pool, b.chunks, [&](int c) {
-      kernels.exact(b, c, residual.data(), norm2.data(), dot.data(), out.grad_j.data(),
-                    out.grad_v.data());
-    });
-  }
+  out.v_hat = CombineMoments(b, m, b_shifted, pool, &out);
+  if (exact) ExactVarianceGradient(b, kernels, b_shifted, norm2, pool, &m, &out);
   out.direction = out.grad_j;
   if (options.regularize) out.direction -= options.lambda * out.grad_v;
   return out;
