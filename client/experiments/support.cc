@@ -109,6 +109,16 @@ absl::StatusOr<JobSpec> ToSpec(const JobRequest& request, const std::string& wha
   return spec;
 }
 
+absl::StatusOr<ExperimentJob> MakeJob(int variant, int start, int run, uint64_t seed,
+                                      JobRequest request, const std::string& what) {
+  ExperimentJob job{variant, start, run, seed, {}};
+  request.seed = job.seed;
+  absl::StatusOr<JobSpec> spec = ToSpec(request, what);
+  if (!spec.ok()) return spec.status();
+  job.spec = *spec;
+  return job;
+}
+
 JobRequest LqRequest() {
   JobRequest request;
   request.env.name = "lq";
@@ -152,6 +162,21 @@ void AppendCsvRows(const std::string& experiment, const Variant& variant, const 
       final_v_hat, NAN, outcome.result.dist);
 }
 
+std::string RunsCsv(const std::string& experiment, const std::vector<Variant>& variants,
+                    const std::vector<ExperimentJob>& jobs, const std::vector<JobOutcome>& outcomes,
+                    const std::vector<double>& final_v_hat) {
+  std::string csv = absl::StrCat(kCsvHeader, "\n");
+  for (size_t i = 0; i < jobs.size(); ++i) {
+    AppendCsvRows(experiment, variants[jobs[i].variant], jobs[i], outcomes[i], &csv,
+                  final_v_hat.empty() ? NAN : final_v_hat[i]);
+  }
+  return csv;
+}
+
+std::string SignedNum4(double x) {
+  return std::isnan(x) ? std::string("n/a") : absl::StrFormat("%+.4g", x);
+}
+
 namespace {
 
 // Shows "name: done/total jobs" on `log`, rewriting one line on a terminal
@@ -183,16 +208,14 @@ absl::StatusOr<std::vector<ExperimentJob>> LqStartJobs(const std::string& name,
   for (int v = 0; v < static_cast<int>(variants.size()); ++v) {
     for (int start = 0; start < 3; ++start) {
       for (int run = 0; run < runs; ++run) {
-        JobRequest request =
-            LqStartRequest(variants[v], /*samples=*/10, iterations, kLqStarts[start], tau0,
-                           options.lambda0 > 0 ? options.lambda0 : 1e-5,
-                           /*test_episodes=*/100);
-        ExperimentJob job{v, start, run, RunSeed(options.seed, name, start, run, 0), {}};
-        request.seed = job.seed;
-        absl::StatusOr<JobSpec> spec = ToSpec(request, name);
-        if (!spec.ok()) return spec.status();
-        job.spec = *spec;
-        jobs.push_back(std::move(job));
+        absl::StatusOr<ExperimentJob> job =
+            MakeJob(v, start, run, RunSeed(options.seed, name, start, run, 0),
+                    LqStartRequest(variants[v], /*samples=*/10, iterations, kLqStarts[start], tau0,
+                                   options.lambda0 > 0 ? options.lambda0 : 1e-5,
+                                   /*test_episodes=*/100),
+                    name);
+        if (!job.ok()) return job.status();
+        jobs.push_back(*std::move(job));
       }
     }
   }
@@ -218,9 +241,7 @@ absl::StatusOr<std::vector<JobOutcome>> RunJobs(JobRunner& runner,
 }
 
 std::string ClaimsTable(const std::vector<ClaimResult>& claims) {
-  auto num = [](double x) {
-    return std::isnan(x) ? std::string("n/a") : absl::StrFormat("%+.4g", x);
-  };
+  const auto num = SignedNum4;
   auto pv = [](double x) {
     return std::isnan(x) ? std::string("n/a") : absl::StrFormat("%.3g", x);
   };
@@ -286,6 +307,18 @@ std::string GridDat(const Grid& grid) {
     dat += "\n";
   }
   return dat;
+}
+
+absl::StatusOr<Grid> WriteLqReturnGrid(ExperimentOutput& out, const ExperimentOptions& options,
+                                       const std::string& experiment, double eta_min,
+                                       double eta_max, double tau_min, double tau_max,
+                                       int eta_points, int tau_points) {
+  absl::StatusOr<Grid> grid =
+      LqReturnGrid(eta_min, eta_max, tau_min, tau_max, eta_points, tau_points, kGridEpisodes,
+                   options.grid_threads, RunSeed(options.seed, experiment, 99, 0, 7));
+  if (!grid.ok()) return grid.status();
+  if (absl::Status s = out.Write("J.dat", GridDat(*grid)); !s.ok()) return s;
+  return grid;
 }
 
 std::string ContourPreamble(const std::string& grid_file) {

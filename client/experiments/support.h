@@ -102,6 +102,11 @@ absl::StatusOr<std::vector<ExperimentJob>> LqStartJobs(const std::string& name,
 // resolve (a bug in the experiment, not the user's input).
 absl::StatusOr<JobSpec> ToSpec(const JobRequest& request, const std::string& what);
 
+// Job (variant, start, run): `request` with its seed set to `seed`, resolved
+// (ToSpec naming `what`).
+absl::StatusOr<ExperimentJob> MakeJob(int variant, int start, int run, uint64_t seed,
+                                      JobRequest request, const std::string& what);
+
 // Runs the jobs; Aborted naming the first that failed.
 absl::StatusOr<std::vector<JobOutcome>> RunJobs(JobRunner& runner,
                                                 const std::vector<ExperimentJob>& jobs,
@@ -195,6 +200,13 @@ std::string FormatMeanSe(const MeanSe& m, int digits = 3);
 // iteration K holding the final test return and rho_K.
 void AppendCsvRows(const std::string& experiment, const Variant& variant, const ExperimentJob& job,
                    const JobOutcome& outcome, std::string* csv, double final_v_hat = NAN);
+// The runs' CSV (NAME.csv): kCsvHeader, then every job's rows in job order;
+// final_v_hat[i], when given, goes into job i's final row.
+std::string RunsCsv(const std::string& experiment, const std::vector<Variant>& variants,
+                    const std::vector<ExperimentJob>& jobs, const std::vector<JobOutcome>& outcomes,
+                    const std::vector<double>& final_v_hat = {});
+// A number with its sign and 4 significant digits ("n/a" for NaN).
+std::string SignedNum4(double x);
 
 // ------------------------------------------------------------ claims
 
@@ -224,8 +236,19 @@ absl::StatusOr<Grid> LqReturnGrid(double eta_min, double eta_max, double tau_min
                                   int eta_points, int tau_points, int episodes, int threads,
                                   uint64_t seed);
 std::string GridDat(const Grid& grid);
+// LqReturnGrid with kGridEpisodes per point, options.grid_threads and the
+// experiment's grid seed, written to out's J.dat.
+absl::StatusOr<Grid> WriteLqReturnGrid(ExperimentOutput& out, const ExperimentOptions& options,
+                                       const std::string& experiment, double eta_min,
+                                       double eta_max, double tau_min, double tau_max,
+                                       int eta_points, int tau_points);
 // gnuplot lines that turn J.dat into contour lines (contours.dat).
 std::string ContourPreamble(const std::string& grid_file);
+// The start of a plot over the J(eta, tau) background: J.dat as an image
+// and its contour lines (ContourPreamble) in grey.
+inline constexpr char kGridBackgroundPlot[] =
+    "plot 'J.dat' using 1:2:3 with image notitle, 'contours.dat' with lines lc rgb '#606060' "
+    "notitle";
 
 }  // namespace rpgpe
 

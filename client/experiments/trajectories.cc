@@ -24,7 +24,10 @@ absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
   absl::StatusOr<std::vector<JobOutcome>> outcomes = RunJobs(runner, jobs, name, log);
   if (!outcomes.ok()) return outcomes.status();
 
-  std::string csv = absl::StrCat(kCsvHeader, "\n");
+  if (absl::Status s = out.Write(name + ".csv", RunsCsv(name, variants, jobs, *outcomes));
+      !s.ok()) {
+    return s;
+  }
   std::vector<std::vector<double>> final_j(variants.size());
   // Paths of run 0 per variant and start, and the bounds of all of them.
   double eta_lo = -2.0, eta_hi = 0.2, tau_hi = 1.2;
@@ -32,7 +35,6 @@ absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
   for (size_t i = 0; i < jobs.size(); ++i) {
     const ExperimentJob& job = jobs[i];
     const JobOutcome& o = (*outcomes)[i];
-    AppendCsvRows(name, variants[job.variant], job, o, &csv);
     final_j[job.variant].push_back(o.result.test_return);
     if (job.run != 0) continue;
     absl::StrAppend(&paths[job.variant], "# start ", kLqStarts[job.start], "\n");
@@ -46,7 +48,6 @@ absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
     point(o.result.dist);
     paths[job.variant] += "\n\n";
   }
-  if (absl::Status s = out.Write(name + ".csv", csv); !s.ok()) return s;
   for (size_t v = 0; v < variants.size(); ++v) {
     if (absl::Status s =
             out.Write(absl::StrCat(name, "-path-", variants[v].method, ".dat"), paths[v]);
@@ -57,10 +58,8 @@ absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
   log << "  trajectories: J(eta, tau) on a 51 x 40 grid, " << kGridEpisodes
       << " episodes per point\n";
   absl::StatusOr<Grid> grid =
-      LqReturnGrid(eta_lo - 0.1, eta_hi + 0.1, 0.01, tau_hi + 0.1, 51, 40, kGridEpisodes,
-                   options.grid_threads, RunSeed(options.seed, name, 99, 0, 7));
+      WriteLqReturnGrid(out, options, name, eta_lo - 0.1, eta_hi + 0.1, 0.01, tau_hi + 0.1, 51, 40);
   if (!grid.ok()) return grid.status();
-  if (absl::Status s = out.Write("J.dat", GridDat(*grid)); !s.ok()) return s;
 
   const std::string png = name + ".png";
   std::string script = absl::StrCat(
@@ -79,9 +78,7 @@ absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
   // red and from each other).
   const char* kStartColours[] = {"#7b3294", "#008837", "#e66101"};
   for (size_t v = 0; v < variants.size(); ++v) {
-    absl::StrAppend(&script, "set title '", variants[v].label, "'\n",
-                    "plot 'J.dat' using 1:2:3 with image notitle, 'contours.dat' with lines lc rgb "
-                    "'#606060' notitle");
+    absl::StrAppend(&script, "set title '", variants[v].label, "'\n", kGridBackgroundPlot);
     for (int s = 0; s < 3; ++s) {
       absl::StrAppend(&script, ", '", name, "-path-", variants[v].method, ".dat' index ", s,
                       " with linespoints pt 7 ps 0.6 lw 2 lc rgb '", kStartColours[s], "' title '(",
