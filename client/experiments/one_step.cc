@@ -10,29 +10,20 @@
 
 namespace rpgpe {
 
-absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentOptions& options,
-                                            std::ostream& log) {
-  const std::string name = "one-step";
-  const int runs = options.runs > 0 ? options.runs : 100;
-  ExperimentOutput out(options, name);
-  if (absl::Status s = out.Prepare(); !s.ok()) return s;
-  const std::vector<Variant>& variants = PaperVariants();
+namespace {
 
-  // Phase 1: one update with N = 10; J(rho_1) from 100 fresh test episodes.
-  absl::StatusOr<std::vector<ExperimentJob>> made =
-      LqStartJobs(name, options, variants, runs, /*iterations=*/1, /*tau0=*/0.5);
-  if (!made.ok()) return made.status();
-  const std::vector<ExperimentJob>& steps = *made;
-  absl::StatusOr<std::vector<JobOutcome>> stepped = RunJobs(runner, steps, name, log);
-  if (!stepped.ok()) return stepped.status();
-
-  // Phase 2: V(rho_1) from 100 fresh samples at rho_1: V-hat of one batch
-  // of N = 100 (with the optimal baseline for the _OB methods, whose
-  // regularizer is the variance of the baselined estimator).
+// The variance probes of phase 2: per step job, V-hat of one batch of
+// N = 100 fresh samples at its rho_1 (with the optimal baseline for the _OB
+// methods, whose regularizer is the variance of the baselined estimator).
+absl::StatusOr<std::vector<ExperimentJob>> VarianceProbes(const std::string& name,
+                                                          const ExperimentOptions& options,
+                                                          const std::vector<Variant>& variants,
+                                                          const std::vector<ExperimentJob>& steps,
+                                                          const std::vector<JobOutcome>& stepped) {
   std::vector<ExperimentJob> probes;
   for (size_t i = 0; i < steps.size(); ++i) {
     const ExperimentJob& s = steps[i];
-    const SearchDistribution& rho1 = (*stepped)[i].result.dist;
+    const SearchDistribution& rho1 = stepped[i].result.dist;
     const bool baseline = variants[s.variant].method.find("-ob") != std::string::npos;
     JobRequest request = LqStartRequest(baseline ? kPgpeOb : kPgpe, /*samples=*/100,
                                         /*iterations=*/1, rho1.eta[0], /*tau0=*/1.0,
@@ -40,34 +31,24 @@ absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentO
     request.initial_tau.reset();
     request.lambda.lambda0.reset();
     request.initial_tau_vector = {rho1.tau[0]};
-    ExperimentJob probe{
-        s.variant, s.start, s.run, RunSeed(options.seed, name, s.start, s.run, 1), {}};
-    request.seed = probe.seed;
-    absl::StatusOr<JobSpec> spec = ToSpec(request, name + " probe");
-    if (!spec.ok()) return spec.status();
-    probe.spec = *spec;
-    probes.push_back(std::move(probe));
+    absl::StatusOr<ExperimentJob> probe =
+        MakeJob(s.variant, s.start, s.run, RunSeed(options.seed, name, s.start, s.run, 1),
+                std::move(request), name + " probe");
+    if (!probe.ok()) return probe.status();
+    probes.push_back(*std::move(probe));
   }
-  absl::StatusOr<std::vector<JobOutcome>> probed = RunJobs(runner, probes, name + "-variance", log);
-  if (!probed.ok()) return probed.status();
+  return probes;
+}
 
-  std::string csv = absl::StrCat(kCsvHeader, "\n");
-  // j[v][start][run], var[v][start][run]
-  std::vector<std::vector<std::vector<double>>> j(
-      variants.size(), std::vector<std::vector<double>>(3, std::vector<double>(runs)));
-  auto var = j;
-  std::string arrows;
-  for (size_t i = 0; i < steps.size(); ++i) {
-    const ExperimentJob& s = steps[i];
-    const JobOutcome& o = (*stepped)[i];
-    const double v1_hat = (*probed)[i].records.at(0).v_hat;
-    AppendCsvRows(name, variants[s.variant], s, o, &csv, v1_hat);
-    j[s.variant][s.start][s.run] = o.result.test_return;
-    var[s.variant][s.start][s.run] = v1_hat;
-  }
-  if (absl::Status s = out.Write(name + ".csv", csv); !s.ok()) return s;
+// [variant][start][run]
+using ByStart = std::vector<std::vector<std::vector<double>>>;
 
-  // Fig. 2: rho_0 -> rho_1 arrows of the first 5 runs; Fig. 3: J and V.
+// Fig. 2's data (NAME-arrows.dat: rho_0 -> rho_1 arrows of the first 5 runs)
+// and Fig. 3's (NAME-bars.dat: J and V, mean and standard error per start).
+absl::Status WriteOneStepData(const std::string& name, const std::vector<Variant>& variants,
+                              const std::vector<ExperimentJob>& steps,
+                              const std::vector<JobOutcome>& stepped, const ByStart& j,
+                              const ByStart& var, ExperimentOutput& out) {
   std::string arrow_dat;
   std::string bars;
   for (size_t v = 0; v < variants.size(); ++v) {
@@ -76,7 +57,7 @@ absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentO
     for (size_t i = 0; i < steps.size(); ++i) {
       const ExperimentJob& s = steps[i];
       if (s.variant != static_cast<int>(v) || s.run >= 5) continue;
-      const SearchDistribution& r1 = (*stepped)[i].result.dist;
+      const SearchDistribution& r1 = stepped[i].result.dist;
       absl::StrAppend(&arrow_dat, Num(kLqStarts[s.start]), " 0.5 ",
                       Num(r1.eta[0] - kLqStarts[s.start]), " ", Num(r1.tau[0] - 0.5), "\n");
     }
@@ -90,24 +71,19 @@ absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentO
     bars += "\n\n";
   }
   if (absl::Status s = out.Write(name + "-arrows.dat", arrow_dat); !s.ok()) return s;
-  if (absl::Status s = out.Write(name + "-bars.dat", bars); !s.ok()) return s;
-  log << "  one-step: J(eta, tau) grid for the arrows\n";
-  absl::StatusOr<Grid> grid =
-      LqReturnGrid(-2.0, 0.3, 0.01, 1.0, 47, 34, kGridEpisodes, options.grid_threads,
-                   RunSeed(options.seed, name, 99, 0, 7));
-  if (!grid.ok()) return grid.status();
-  if (absl::Status s = out.Write("J.dat", GridDat(*grid)); !s.ok()) return s;
+  return out.Write(name + "-bars.dat", bars);
+}
 
-  const std::string png_arrows = name + "-arrows.png";
-  const std::string png_bars = name + ".png";
+// Figs. 2 (the arrows over J(eta, tau)) and 3 (J and V bars, two panels).
+std::string OneStepScript(const std::string& name, const std::vector<Variant>& variants, int runs,
+                          const std::string& png_arrows, const std::string& png_bars) {
   std::string script = absl::StrCat(
       "set terminal pngcairo size 900,650 noenhanced font 'Sans,11'\nset output '", png_arrows,
       "'\n", ContourPreamble("J.dat"), "set title 'Fig. 2: one update from rho_0 (first 5 of ",
       runs,
       " runs per start; background J(eta, tau))'\nset xlabel 'eta'\nset ylabel 'tau'\n"
-      "set xrange [-2:0.3]\nset yrange [0.01:1]\nset palette rgb 33,13,10\nset key outside\n"
-      "plot 'J.dat' using 1:2:3 with image notitle, 'contours.dat' with lines lc rgb '#606060' "
-      "notitle");
+      "set xrange [-2:0.3]\nset yrange [0.01:1]\nset palette rgb 33,13,10\nset key outside\n",
+      kGridBackgroundPlot);
   for (size_t v = 0; v < variants.size(); ++v) {
     absl::StrAppend(&script, ", '", name, "-arrows.dat' index ", v,
                     " using 1:2:3:4 with vectors head filled lw 2 lc rgb '", ColourOf(variants[v]),
@@ -137,7 +113,76 @@ absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentO
     script += "\n";
   }
   script += "unset multiplot\n";
-  if (absl::Status s = out.Plot(script, {png_arrows, png_bars}); !s.ok()) return s;
+  return script;
+}
+
+// The paper's claims at each start (variants in PaperVariants' order:
+// PGPE, PGPE_OB, R-PGPE, R-PGPE_OB), decided as one family.
+std::vector<ClaimResult> OneStepClaims(const ByStart& j, const ByStart& var) {
+  std::vector<ClaimResult> claims;
+  for (int start = 0; start < 3; ++start) {
+    const std::string at = absl::StrCat(" at rho_0 = (", kLqStarts[start], ", 0.5)");
+    claims.push_back(Claim("J(rho_1): R-PGPE_OB > PGPE_OB" + at, j[3][start], j[1][start]));
+    claims.push_back(Claim("J(rho_1): R-PGPE > PGPE" + at, j[2][start], j[0][start]));
+    claims.push_back(Claim("V(rho_1): R-PGPE_OB < PGPE_OB" + at, var[1][start], var[3][start]));
+    claims.push_back(Claim("V(rho_1): R-PGPE < PGPE" + at, var[0][start], var[2][start]));
+  }
+  DecideClaims(&claims);
+  return claims;
+}
+
+}  // namespace
+
+absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentOptions& options,
+                                            std::ostream& log) {
+  const std::string name = "one-step";
+  const int runs = options.runs > 0 ? options.runs : 100;
+  ExperimentOutput out(options, name);
+  if (absl::Status s = out.Prepare(); !s.ok()) return s;
+  const std::vector<Variant>& variants = PaperVariants();
+
+  // Phase 1: one update with N = 10; J(rho_1) from 100 fresh test episodes.
+  absl::StatusOr<std::vector<ExperimentJob>> made =
+      LqStartJobs(name, options, variants, runs, /*iterations=*/1, /*tau0=*/0.5);
+  if (!made.ok()) return made.status();
+  const std::vector<ExperimentJob>& steps = *made;
+  absl::StatusOr<std::vector<JobOutcome>> stepped = RunJobs(runner, steps, name, log);
+  if (!stepped.ok()) return stepped.status();
+
+  // Phase 2: V(rho_1) from 100 fresh samples at rho_1.
+  absl::StatusOr<std::vector<ExperimentJob>> probes =
+      VarianceProbes(name, options, variants, steps, *stepped);
+  if (!probes.ok()) return probes.status();
+  absl::StatusOr<std::vector<JobOutcome>> probed =
+      RunJobs(runner, *probes, name + "-variance", log);
+  if (!probed.ok()) return probed.status();
+
+  ByStart j(variants.size(), std::vector<std::vector<double>>(3, std::vector<double>(runs)));
+  ByStart var = j;
+  std::vector<double> v1_hat(steps.size());
+  for (size_t i = 0; i < steps.size(); ++i) {
+    const ExperimentJob& s = steps[i];
+    v1_hat[i] = (*probed)[i].records.at(0).v_hat;
+    j[s.variant][s.start][s.run] = (*stepped)[i].result.test_return;
+    var[s.variant][s.start][s.run] = v1_hat[i];
+  }
+  if (absl::Status s = out.Write(name + ".csv", RunsCsv(name, variants, steps, *stepped, v1_hat));
+      !s.ok()) {
+    return s;
+  }
+  if (absl::Status s = WriteOneStepData(name, variants, steps, *stepped, j, var, out); !s.ok()) {
+    return s;
+  }
+  log << "  one-step: J(eta, tau) grid for the arrows\n";
+  absl::StatusOr<Grid> grid = WriteLqReturnGrid(out, options, name, -2.0, 0.3, 0.01, 1.0, 47, 34);
+  if (!grid.ok()) return grid.status();
+  const std::string png_arrows = name + "-arrows.png";
+  const std::string png_bars = name + ".png";
+  if (absl::Status s = out.Plot(OneStepScript(name, variants, runs, png_arrows, png_bars),
+                                {png_arrows, png_bars});
+      !s.ok()) {
+    return s;
+  }
 
   ExperimentReport report;
   report.name = name;
@@ -151,15 +196,7 @@ absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentO
                       FormatMeanSe(Summarize(var[v][start]), 2), " | ", runs, " |\n");
     }
   }
-  for (int start = 0; start < 3; ++start) {
-    const std::string at = absl::StrCat(" at rho_0 = (", kLqStarts[start], ", 0.5)");
-    report.claims.push_back(Claim("J(rho_1): R-PGPE_OB > PGPE_OB" + at, j[3][start], j[1][start]));
-    report.claims.push_back(Claim("J(rho_1): R-PGPE > PGPE" + at, j[2][start], j[0][start]));
-    report.claims.push_back(
-        Claim("V(rho_1): R-PGPE_OB < PGPE_OB" + at, var[1][start], var[3][start]));
-    report.claims.push_back(Claim("V(rho_1): R-PGPE < PGPE" + at, var[0][start], var[2][start]));
-  }
-  DecideClaims(&report.claims);
+  report.claims = OneStepClaims(j, var);
   absl::StrAppend(&md, "\n", ClaimsTable(report.claims),
                   "\n(For the V claims the measured difference is V(non-regularized) - "
                   "V(regularized).)\n\n![Fig. 2](@DIR@",
