@@ -199,14 +199,15 @@ CurvesConfig ConfigFor(const HeadToHeadEnv& e, int stream) {
 // verdict and the bands mean something).
 constexpr int kMinReportedRuns = 20;
 
-std::string Num4(double x) {
-  return std::isnan(x) ? std::string("n/a") : absl::StrFormat("%+.4g", x);
-}
+// The paired comparisons' power, and their level 0.05 / m (Holm's
+// strictest step) for the m comparisons of a family.
+constexpr double kPower = 0.8;
+double ComparisonLevel() { return kFamilyAlpha / HeadToHeadComparisons().size(); }
 
-}  // namespace
-
-absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const ExperimentOptions& options,
-                                               std::ostream& log) {
+// The environments options.envs names (all when empty), each available in
+// this process; then the run options checked. InvalidArgument naming the
+// flag otherwise.
+absl::StatusOr<std::vector<HeadToHeadEnv>> ChosenEnvironments(const ExperimentOptions& options) {
   std::vector<HeadToHeadEnv> envs = Environments();
   std::vector<std::string> known;
   for (const HeadToHeadEnv& e : envs) known.push_back(e.env);
@@ -239,22 +240,16 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
     return absl::InvalidArgumentError(absl::StrCat("--max-runs: must be at least ",
                                                    kMinReportedRuns, ", got ", options.max_runs));
   }
-
   if (options.pilot_runs == 1) {
     return absl::InvalidArgumentError(
         "--pilot-runs: 0 (no pilot) or at least 2 (a spread needs two runs), got 1");
   }
-  ExperimentOptions sub = options;
-  sub.out_dir = options.out_dir + "/head-to-head";
-  const std::vector<std::pair<std::string, std::string>> comparisons = HeadToHeadComparisons();
-  const int m = static_cast<int>(comparisons.size());
-  const double alpha = kFamilyAlpha / m;
-  constexpr double kPower = 0.8;
+  return envs;
+}
 
-  ExperimentReport report;
-  report.name = "head-to-head";
-  report.title = "Head-to-head: the paper's PGPE against the field's";
-  std::string md = absl::StrCat(
+// The report's opening: the variants and how they are compared.
+std::string VariantsNote() {
+  return absl::StrCat(
       "Variants: the paper's PGPE, PGPE_OB and R-PGPE_OB (both grad V forms) with the paper's "
       "normalized step (length ",
       kPaperStepLength,
@@ -268,56 +263,117 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
       ", momentum 0.9; tau learning rate 0.1, at most 20% change per step. All variants of a run "
       "share its seed (paired comparisons); the ten comparisons of each environment are one Holm "
       "family. A comparison \"A vs B\" is positive when A ends higher.\n\n");
-  // verdicts[env][comparison]
-  std::vector<std::vector<ClaimResult>> verdicts;
+}
+
+// Adds `from`'s files, which RunCurves wrote under sub.out_dir, to `to`.
+void AddFiles(const ExperimentReport& from, ExperimentReport* to) {
+  for (const std::string& f : from.files) to->files.push_back("head-to-head/" + f);
+}
+
+// The pilot of environment e (options.pilot_runs runs per variant, seed
+// stream 1): its files go into *report, *runs becomes the largest need
+// within options.max_runs (unless --runs gave it); returns the pilot's
+// markdown.
+absl::StatusOr<std::string> RunPilot(const HeadToHeadEnv& e, JobRunner& runner,
+                                     const ExperimentOptions& options, const ExperimentOptions& sub,
+                                     std::ostream& log, int* runs, ExperimentReport* report) {
+  CurvesConfig pilot = ConfigFor(e, 1);
+  pilot.name = e.env + "-pilot";
+  pilot.runs = options.pilot_runs;
+  log << "head-to-head " << e.env << ": pilot of " << options.pilot_runs << " runs\n";
+  absl::StatusOr<ExperimentReport> p = RunCurves(pilot, runner, sub, log);
+  if (!p.ok()) return p.status();
+  AddFiles(*p, report);
+  const int m = static_cast<int>(HeadToHeadComparisons().size());
+  int needed_max = kMinReportedRuns;
+  std::vector<std::string> beyond;
+  std::string pilot_md;
+  absl::StrAppend(&pilot_md, "Pilot (", options.pilot_runs,
+                  " runs per variant, seeds disjoint from the reported runs'): the runs each "
+                  "comparison needs to resolve the pilot's mean difference with power ",
+                  kPower, " at level 0.05 / ", m, " (PairedRunsNeeded):\n\n",
+                  "| comparison | pilot mean difference | pilot sd | runs needed |\n"
+                  "|---|---|---|---|\n");
+  for (const ClaimResult& c : p->claims) {
+    const double sd = c.se * std::sqrt(static_cast<double>(c.n));
+    // sd is NaN below 2 pilot runs (rejected by ChosenEnvironments).
+    const int needed =
+        std::isnan(sd) ? -1
+                       : PairedRunsNeeded(c.mean, sd, ComparisonLevel(), kPower, options.max_runs);
+    const bool identical = c.mean == 0.0 && sd == 0.0;
+    std::string needed_text = identical                   ? "none: identical in every pilot run"
+                              : needed < 0                ? "n/a"
+                              : needed > options.max_runs ? absl::StrCat("> ", options.max_runs)
+                                                          : absl::StrCat(needed);
+    if (needed > options.max_runs && !identical) beyond.push_back(c.claim);
+    if (needed > 0 && needed <= options.max_runs) needed_max = std::max(needed_max, needed);
+    absl::StrAppend(&pilot_md, "| ", c.claim, " | ", SignedNum4(c.mean), " | ",
+                    std::isnan(sd) ? std::string("n/a") : absl::StrFormat("%.4g", sd), " | ",
+                    needed_text, " |\n");
+  }
+  if (*runs <= 0) *runs = needed_max;
+  absl::StrAppend(&pilot_md, "\nReported runs: **", *runs, "**",
+                  options.runs > 0
+                      ? " (--runs)"
+                      : absl::StrCat(" (the largest need within --max-runs ", options.max_runs,
+                                     ", at least ", kMinReportedRuns, ")"),
+                  ".");
+  if (!beyond.empty()) {
+    absl::StrAppend(&pilot_md,
+                    " Beyond --max-runs at the pilot's difference: ", absl::StrJoin(beyond, "; "),
+                    " (expect no detectable difference: the gap, if any, is small).");
+  }
+  pilot_md += "\n\n";
+  return pilot_md;
+}
+
+// One table of verdicts: a row per comparison, a column per environment
+// (verdicts[env][comparison]).
+std::string VerdictTable(const std::vector<HeadToHeadEnv>& envs,
+                         const std::vector<std::vector<ClaimResult>>& verdicts) {
+  const std::vector<std::pair<std::string, std::string>> comparisons = HeadToHeadComparisons();
+  std::string table = "| comparison |";
+  std::string rule = "|---|";
   for (const HeadToHeadEnv& e : envs) {
+    absl::StrAppend(&table, " ", e.env, " |");
+    rule += "---|";
+  }
+  absl::StrAppend(&table, "\n", rule, "\n");
+  for (size_t k = 0; k < comparisons.size(); ++k) {
+    absl::StrAppend(&table, "| ", comparisons[k].first, " vs ", comparisons[k].second, " |");
+    for (const std::vector<ClaimResult>& claims : verdicts) {
+      const ClaimResult& c = claims[k];
+      absl::StrAppend(&table, " ", c.verdict, ": ", SignedNum4(c.mean), " [", SignedNum4(c.ci_low),
+                      ", ", SignedNum4(c.ci_high), "], Holm p ",
+                      std::isnan(c.p_holm) ? std::string("n/a") : absl::StrFormat("%.2g", c.p_holm),
+                      ", n ", c.n, " |");
+    }
+    table += "\n";
+  }
+  return table;
+}
+
+}  // namespace
+
+absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const ExperimentOptions& options,
+                                               std::ostream& log) {
+  absl::StatusOr<std::vector<HeadToHeadEnv>> envs = ChosenEnvironments(options);
+  if (!envs.ok()) return envs.status();
+  ExperimentOptions sub = options;
+  sub.out_dir = options.out_dir + "/head-to-head";
+
+  ExperimentReport report;
+  report.name = "head-to-head";
+  report.title = "Head-to-head: the paper's PGPE against the field's";
+  std::string md = VariantsNote();
+  std::vector<std::vector<ClaimResult>> verdicts;  // [env][comparison]
+  for (const HeadToHeadEnv& e : *envs) {
     int runs = options.runs;
     std::string pilot_md;
     if (options.pilot_runs > 0) {
-      CurvesConfig pilot = ConfigFor(e, 1);
-      pilot.name = e.env + "-pilot";
-      pilot.runs = options.pilot_runs;
-      log << "head-to-head " << e.env << ": pilot of " << options.pilot_runs << " runs\n";
-      absl::StatusOr<ExperimentReport> p = RunCurves(pilot, runner, sub, log);
-      if (!p.ok()) return p.status();
-      for (const std::string& f : p->files) report.files.push_back("head-to-head/" + f);
-      int needed_max = kMinReportedRuns;
-      std::vector<std::string> beyond;
-      absl::StrAppend(&pilot_md, "Pilot (", options.pilot_runs,
-                      " runs per variant, seeds disjoint from the reported runs'): the runs each "
-                      "comparison needs to resolve the pilot's mean difference with power ",
-                      kPower, " at level 0.05 / ", m, " (PairedRunsNeeded):\n\n",
-                      "| comparison | pilot mean difference | pilot sd | runs needed |\n"
-                      "|---|---|---|---|\n");
-      for (const ClaimResult& c : p->claims) {
-        const double sd = c.se * std::sqrt(static_cast<double>(c.n));
-        // sd is NaN below 2 pilot runs (rejected above).
-        const int needed =
-            std::isnan(sd) ? -1 : PairedRunsNeeded(c.mean, sd, alpha, kPower, options.max_runs);
-        const bool identical = c.mean == 0.0 && sd == 0.0;
-        std::string needed_text = identical                   ? "none: identical in every pilot run"
-                                  : needed < 0                ? "n/a"
-                                  : needed > options.max_runs ? absl::StrCat("> ", options.max_runs)
-                                                              : absl::StrCat(needed);
-        if (needed > options.max_runs && !identical) beyond.push_back(c.claim);
-        if (needed > 0 && needed <= options.max_runs) needed_max = std::max(needed_max, needed);
-        absl::StrAppend(&pilot_md, "| ", c.claim, " | ", Num4(c.mean), " | ",
-                        std::isnan(sd) ? std::string("n/a") : absl::StrFormat("%.4g", sd), " | ",
-                        needed_text, " |\n");
-      }
-      if (runs <= 0) runs = needed_max;
-      absl::StrAppend(&pilot_md, "\nReported runs: **", runs, "**",
-                      options.runs > 0
-                          ? " (--runs)"
-                          : absl::StrCat(" (the largest need within --max-runs ", options.max_runs,
-                                         ", at least ", kMinReportedRuns, ")"),
-                      ".");
-      if (!beyond.empty()) {
-        absl::StrAppend(&pilot_md, " Beyond --max-runs at the pilot's difference: ",
-                        absl::StrJoin(beyond, "; "),
-                        " (expect no detectable difference: the gap, if any, is small).");
-      }
-      pilot_md += "\n\n";
+      absl::StatusOr<std::string> pilot = RunPilot(e, runner, options, sub, log, &runs, &report);
+      if (!pilot.ok()) return pilot.status();
+      pilot_md = *std::move(pilot);
     } else if (runs <= 0) {
       runs = 100;
     }
@@ -326,7 +382,7 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
     log << "head-to-head " << e.env << ": " << runs << " runs\n";
     absl::StatusOr<ExperimentReport> r = RunCurves(config, runner, sub, log);
     if (!r.ok()) return r.status();
-    for (const std::string& f : r->files) report.files.push_back("head-to-head/" + f);
+    AddFiles(*r, &report);
     absl::StrAppend(
         &md, "### ", e.title, "\n\n", pilot_md,
         absl::StrReplaceAll(r->markdown, {{"@DIR@", absl::StrCat("@DIR@", e.env, "/")}}), "\n");
@@ -336,27 +392,8 @@ absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const Experime
       report.claims.push_back(std::move(c));
     }
   }
-  // One table of verdicts: a row per comparison, a column per environment.
-  std::string table = "| comparison |";
-  std::string rule = "|---|";
-  for (const HeadToHeadEnv& e : envs) {
-    absl::StrAppend(&table, " ", e.env, " |");
-    rule += "---|";
-  }
-  absl::StrAppend(&table, "\n", rule, "\n");
-  for (int k = 0; k < m; ++k) {
-    absl::StrAppend(&table, "| ", comparisons[k].first, " vs ", comparisons[k].second, " |");
-    for (const std::vector<ClaimResult>& claims : verdicts) {
-      const ClaimResult& c = claims[k];
-      absl::StrAppend(&table, " ", c.verdict, ": ", Num4(c.mean), " [", Num4(c.ci_low), ", ",
-                      Num4(c.ci_high), "], Holm p ",
-                      std::isnan(c.p_holm) ? std::string("n/a") : absl::StrFormat("%.2g", c.p_holm),
-                      ", n ", c.n, " |");
-    }
-    table += "\n";
-  }
   report.markdown = absl::StrCat("Verdicts (mean difference of final test returns, 95% CI):\n\n",
-                                 table, "\n", md);
+                                 VerdictTable(*envs, verdicts), "\n", md);
   return report;
 }
 
