@@ -73,6 +73,7 @@ v1::WatchJobEvent JobEventToProto(const JobEvent& event);
 absl::StatusOr<JobEvent> JobEventFromProto(const v1::WatchJobEvent& proto);
 
 // ---------------------------------------------------------------- workers
+// (convert_workers.cc; the rollout problem is in convert.cc with the job specs)
 
 v1::WorkerInfo WorkerInfoToProto(const WorkerInfo& info);
 WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& proto);
