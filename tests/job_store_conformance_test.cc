@@ -471,51 +471,12 @@ TEST_P(JobStoreConformanceTest, GroupCommitAcrossJobsCommitsAll) {
 }
 
 TEST_P(JobStoreConformanceTest, GroupCommitWithOneBadBatchWritesNothing) {
-  for (int k = 0; k < 4; ++k) ASSERT_TRUE(store_->CreateJob(Spec("a"), "a", 0).ok());
-  CommitRange(*store_, Id(2), 0, 2);
-  ASSERT_TRUE(store_->SetState(Id(4), JobState::kCancelled, "", 1).ok());
+  const std::vector<BadGroupCommit> cases =
+      SetUpBadGroupCommits(*store_, [this](int n) { return Id(n); });
   absl::StatusOr<std::vector<StoredJob>> before = store_->ListJobs();
   ASSERT_TRUE(before.ok()) << before.status();
-
-  struct Case {
-    std::vector<IterationBatch> bad;  // the last batch is the bad one
-    absl::StatusCode code;
-    std::string message;
-  };
-  IterationBatch bad_next = Batch(Id(3), 0, 2);
-  bad_next.next = State(5);
-  IterationBatch gap_inside = Batch(Id(3), 0, 1);
-  gap_inside.records.push_back(Record(2));
-  gap_inside.next = State(2);
-  IterationBatch no_records;
-  no_records.job_id = Id(3);
-  no_records.next = State(0);
-  const std::vector<Case> cases = {
-      {{Batch(Id(1), 0, 2), Batch(Id(2), 3, 4)},
-       absl::StatusCode::kFailedPrecondition,
-       absl::StrCat("job ", Id(2), ": iteration 3 committed out of order, expected 2")},
-      {{Batch(Id(1), 0, 2), Batch(Id(2), 1, 3)},
-       absl::StatusCode::kFailedPrecondition,
-       absl::StrCat("job ", Id(2), ": iteration 1 committed out of order, expected 2")},
-      {{Batch(Id(1), 0, 2), gap_inside},
-       absl::StatusCode::kFailedPrecondition,
-       absl::StrCat("job ", Id(3), ": iteration 2 committed out of order, expected 1")},
-      {{Batch(Id(1), 0, 2), Batch(Id(2), 2, 3), Batch(Id(4), 0, 1)},
-       absl::StatusCode::kFailedPrecondition,
-       absl::StrCat("job ", Id(4), " is cancelled; cannot commit iteration 0")},
-      {{Batch(Id(1), 0, 2), Batch(Id(9), 0, 1)},
-       absl::StatusCode::kNotFound,
-       absl::StrCat("job \'", Id(9), "\' not found")},
-      {{Batch(Id(1), 0, 2), bad_next},
-       absl::StatusCode::kInvalidArgument,
-       absl::StrCat("job ", Id(3),
-                    ": the state after iteration 1 must continue at iteration 2, not 6")},
-      {{Batch(Id(1), 0, 2), no_records},
-       absl::StatusCode::kInvalidArgument,
-       absl::StrCat("job ", Id(3), ": a batch of the group commit has no records")},
-  };
-  for (const Case& c : cases) {
-    absl::Status s = store_->CommitIterations(c.bad, 99);
+  for (const BadGroupCommit& c : cases) {
+    absl::Status s = store_->CommitIterations(c.batches, 99);
     EXPECT_THAT(s, StatusIs(c.code)) << c.message;
     EXPECT_EQ(s.message(), c.message);
     absl::StatusOr<std::vector<StoredJob>> after = store_->ListJobs();

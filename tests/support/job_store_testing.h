@@ -13,6 +13,7 @@
 #define RPGPE_TESTS_SUPPORT_JOB_STORE_TESTING_H_
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -185,6 +186,56 @@ inline void ExpectCommitted(JobStore& store, const std::string& id, int64_t n) {
   ASSERT_TRUE(history.ok()) << history.status();
   ASSERT_EQ(static_cast<int64_t>(history->size()), n);
   for (int64_t i = 0; i < n; ++i) EXPECT_THAT((*history)[i], Equals(Record(i)));
+}
+
+// A group commit whose last batch is bad, and the error the store must give.
+struct BadGroupCommit {
+  std::vector<IterationBatch> batches;
+  absl::StatusCode code;
+  std::string message;
+};
+
+// Four jobs in `store` (ids id(1)..id(4)): job 2 with iterations 0 and 1,
+// job 4 cancelled; and the group commits on them that must fail, each
+// writing nothing (a gap, a duplicate, a gap inside a batch, a final job, an
+// unknown job, a bad next state, a batch without records).
+inline std::vector<BadGroupCommit> SetUpBadGroupCommits(JobStore& store,
+                                                        const std::function<std::string(int)>& id) {
+  for (int k = 0; k < 4; ++k) EXPECT_TRUE(store.CreateJob(Spec("a"), "a", 0).ok());
+  CommitRange(store, id(2), 0, 2);
+  EXPECT_TRUE(store.SetState(id(4), JobState::kCancelled, "", 1).ok());
+  IterationBatch bad_next = Batch(id(3), 0, 2);
+  bad_next.next = State(5);
+  IterationBatch gap_inside = Batch(id(3), 0, 1);
+  gap_inside.records.push_back(Record(2));
+  gap_inside.next = State(2);
+  IterationBatch no_records;
+  no_records.job_id = id(3);
+  no_records.next = State(0);
+  return {
+      {{Batch(id(1), 0, 2), Batch(id(2), 3, 4)},
+       absl::StatusCode::kFailedPrecondition,
+       absl::StrCat("job ", id(2), ": iteration 3 committed out of order, expected 2")},
+      {{Batch(id(1), 0, 2), Batch(id(2), 1, 3)},
+       absl::StatusCode::kFailedPrecondition,
+       absl::StrCat("job ", id(2), ": iteration 1 committed out of order, expected 2")},
+      {{Batch(id(1), 0, 2), gap_inside},
+       absl::StatusCode::kFailedPrecondition,
+       absl::StrCat("job ", id(3), ": iteration 2 committed out of order, expected 1")},
+      {{Batch(id(1), 0, 2), Batch(id(2), 2, 3), Batch(id(4), 0, 1)},
+       absl::StatusCode::kFailedPrecondition,
+       absl::StrCat("job ", id(4), " is cancelled; cannot commit iteration 0")},
+      {{Batch(id(1), 0, 2), Batch(id(9), 0, 1)},
+       absl::StatusCode::kNotFound,
+       absl::StrCat("job \'", id(9), "\' not found")},
+      {{Batch(id(1), 0, 2), bad_next},
+       absl::StatusCode::kInvalidArgument,
+       absl::StrCat("job ", id(3),
+                    ": the state after iteration 1 must continue at iteration 2, not 6")},
+      {{Batch(id(1), 0, 2), no_records},
+       absl::StatusCode::kInvalidArgument,
+       absl::StrCat("job ", id(3), ": a batch of the group commit has no records")},
+  };
 }
 
 }  // namespace rpgpe
