@@ -6,6 +6,8 @@
 #include <chrono>
 #include <utility>
 
+#include "absl/time/clock.h"
+
 namespace rpgpe {
 namespace {
 
@@ -17,6 +19,20 @@ double SecondsSince(std::chrono::steady_clock::time_point start) {
 }
 
 }  // namespace
+
+absl::Status RetryWhileUnavailable(const std::string& job_id,
+                                   const std::function<absl::Status()>& write,
+                                   const std::function<bool()>& keep_trying) {
+  absl::Duration backoff = kFirstBackoff;
+  while (true) {
+    absl::Status s = write();
+    if (!absl::IsUnavailable(s) || !keep_trying()) return s;
+    spdlog::warn("job {}: job store unavailable ({}); retrying in {}", job_id, s.ToString(),
+                 absl::FormatDuration(backoff));
+    absl::SleepFor(backoff);
+    backoff = std::min(backoff * 2, kMaxBackoff);
+  }
+}
 
 JobCommitter::JobCommitter(JobStore* store, Clock* clock, JobCommitterOptions options,
                            LiveJobsFn live_jobs, RefusedFn on_refused, FencedFn on_fenced)
@@ -175,19 +191,17 @@ absl::Status JobCommitter::CommitRound(const LiveJob* job) {
 
 absl::Status JobCommitter::CommitNow(const LiveJob& job, const IterationRecord& record,
                                      const TrainerState& next) {
-  absl::Duration backoff = kFirstBackoff;
-  while (true) {
-    if (fenced()) return StoreFencedError("this coordinator no longer owns the job store");
-    const auto start = std::chrono::steady_clock::now();
-    const absl::Status s = store_->CommitIteration(job.id, record, next, clock_->NowUnixMs());
-    commit_seconds_.Observe(SecondsSince(start));
-    if (IsStoreFenced(s)) Fenced(s);
-    if (!absl::IsUnavailable(s) || job.interrupt) return s;
-    spdlog::warn("job {}: job store unavailable ({}); retrying in {}", job.id, s.ToString(),
-                 absl::FormatDuration(backoff));
-    absl::SleepFor(backoff);
-    backoff = std::min(backoff * 2, kMaxBackoff);
-  }
+  return RetryWhileUnavailable(
+      job.id,
+      [&] {
+        if (fenced()) return StoreFencedError("this coordinator no longer owns the job store");
+        const auto start = std::chrono::steady_clock::now();
+        const absl::Status s = store_->CommitIteration(job.id, record, next, clock_->NowUnixMs());
+        commit_seconds_.Observe(SecondsSince(start));
+        if (IsStoreFenced(s)) Fenced(s);
+        return s;
+      },
+      [&] { return !job.interrupt; });
 }
 
 void JobCommitter::Fenced(const absl::Status& status) {

@@ -54,6 +54,14 @@ struct JobCommitterOptions {
   int commit_interval_ms = 20;
 };
 
+// Runs `write` until the store answers something other than UNAVAILABLE (a
+// transient failure: the caller waits, job_store.h) or `keep_trying()` is
+// false, sleeping 50 ms, 100 ms, ... up to 2 s between tries and logging
+// each retry for job `job_id`. Returns the store's last answer.
+absl::Status RetryWhileUnavailable(const std::string& job_id,
+                                   const std::function<absl::Status()>& write,
+                                   const std::function<bool()>& keep_trying);
+
 class JobCommitter {
  public:
   using LiveJobsFn = std::function<std::vector<std::shared_ptr<LiveJob>>()>;

@@ -8,25 +8,15 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "absl/time/clock.h"
 #include "common/names.h"
 
 namespace rpgpe {
 namespace {
 
-// Runs `write` until the store answers something other than UNAVAILABLE
-// (a transient failure: the job waits, job_store.h), or the job is
+// Retries `write` while the store is unavailable, until the job is
 // interrupted (cancelled, parked, shutting down).
-absl::Status RetryWhileUnavailable(const LiveJob& job, const std::function<absl::Status()>& write) {
-  absl::Duration backoff = absl::Milliseconds(50);
-  while (true) {
-    absl::Status s = write();
-    if (!absl::IsUnavailable(s) || job.interrupt) return s;
-    spdlog::warn("job {}: job store unavailable ({}); retrying in {}", job.id, s.ToString(),
-                 absl::FormatDuration(backoff));
-    absl::SleepFor(backoff);
-    backoff = std::min(backoff * 2, absl::Seconds(2));
-  }
+absl::Status RetryForJob(const LiveJob& job, const std::function<absl::Status()>& write) {
+  return RetryWhileUnavailable(job.id, write, [&job] { return !job.interrupt; });
 }
 
 }  // namespace
@@ -306,10 +296,9 @@ void JobExecutor::FinishJob(const std::shared_ptr<LiveJob>& job) {
   result.dist = std::move(dist);
   result.iterations = job->run_state.iteration;
   result.test_return = *test;
-  absl::Status s = RetryWhileUnavailable(*job, [&] { return committer_->Flush(job.get()); });
+  absl::Status s = RetryForJob(*job, [&] { return committer_->Flush(job.get()); });
   if (s.ok()) {
-    s = RetryWhileUnavailable(*job,
-                              [&] { return store_->Finish(job->id, result, clock_->NowUnixMs()); });
+    s = RetryForJob(*job, [&] { return store_->Finish(job->id, result, clock_->NowUnixMs()); });
   }
   if (!s.ok()) {
     FailJob(job, std::string(s.message()));

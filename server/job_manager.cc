@@ -7,7 +7,6 @@
 #include <utility>
 
 #include "absl/strings/str_cat.h"
-#include "absl/time/clock.h"
 #include "common/names.h"
 
 namespace rpgpe {
@@ -300,25 +299,22 @@ absl::StatusOr<Job> JobManager::Cancel(const std::string& id) {
 }
 
 absl::Status JobManager::FlushForCancel(LiveJob* job) {
-  absl::Duration backoff = absl::Milliseconds(50);
-  absl::Status s = committer_.Flush(job);
   // Unavailable: the cancel waits for the store (the job is stopped).
-  while (absl::IsUnavailable(s) && Accepting().ok()) {
-    absl::SleepFor(backoff);
-    backoff = std::min(backoff * 2, absl::Seconds(2));
-    s = committer_.Flush(job);
-  }
+  const absl::Status s = RetryWhileUnavailable(
+      job->id, [&] { return committer_.Flush(job); }, [this] { return Accepting().ok(); });
   if (s.ok() || IsStoreFenced(s) || absl::IsUnavailable(s)) return s;
   // The store refuses this job's iterations: they cannot be kept; the job
   // is cancelled at its last committed iteration.
+  int64_t committed;
+  {
+    absl::MutexLock lock(&job->mu);
+    DropUncommitted(job);
+    committed = job->committed;
+  }
   spdlog::error(
       "job {}: committing its iterations before the cancel: {}; it is cancelled at "
       "iteration {}",
-      job->id, s.ToString(), [job] {
-        absl::MutexLock lock(&job->mu);
-        DropUncommitted(job);
-        return job->committed;
-      }());
+      job->id, s.ToString(), committed);
   return absl::OkStatus();
 }
 
