@@ -3,12 +3,15 @@ project(rpgpe VERSION 0.1.0 LANGUAGES C CXX)
 
 # rpgpe: a distributed rollout service for variance-regularized policy
 # gradients (Zhao et al., ACML 2015). Layout:
-#   common/  numerical core (estimators, trainer, environments); no gRPC.
-#   proto/   rpgpe.v1 protocol and protobuf <-> domain conversion.
-#   net/     daemon pieces: transport security, start-up, signals.
-#   server/  coordinator: job manager, dispatcher, worker registry, job store.
-#   worker/  stateless rollout worker.
-#   client/  the `rpgpe` command line; client/python/ the Python SDK.
+#   common/      numerical core (estimators, trainer, environments); no gRPC.
+#   service/     the job service's model: Job, WorkerInfo, the JobService interface.
+#   proto/       rpgpe.v1 protocol and protobuf <-> domain conversion.
+#   transport/   TLS, tokens, the coordinator's address and their flags.
+#   daemon/      a daemon's start-up, signals, machine limits, metrics.
+#   server/      coordinator: job manager, dispatcher, worker registry, job store.
+#   worker/      stateless rollout worker.
+#   experiments/ the paper's experiments and the head-to-head, their figures.
+#   client/      the `rpgpe` command line; client/python/ the Python SDK.
 #   tests/   unit and end-to-end tests (ctest lists every binary).
 
 set(CMAKE_CXX_STANDARD 20)
@@ -54,7 +57,7 @@ find_package(PNG REQUIRED)
 find_package(benchmark QUIET)
 # Debian's gRPC ships no reliable CMake package config: use pkg-config.
 pkg_check_modules(GRPCPP REQUIRED IMPORTED_TARGET grpc++)
-# The daemons' /metrics listener (net/metrics_http.cc): Debian's libcpp-httplib-dev.
+# The daemons' /metrics listener (daemon/metrics_http.cc): Debian's libcpp-httplib-dev.
 pkg_check_modules(HTTPLIB REQUIRED IMPORTED_TARGET cpp-httplib)
 find_program(GRPC_CPP_PLUGIN grpc_cpp_plugin REQUIRED)
 find_library(GRPCPP_REFLECTION grpc++_reflection REQUIRED)
@@ -67,11 +70,13 @@ enable_testing()
 include(cmake/build_speed.cmake)
 
 add_subdirectory(common)
+add_subdirectory(service)
 add_subdirectory(proto)
-add_subdirectory(net)
+add_subdirectory(transport)
+add_subdirectory(daemon)
 add_subdirectory(server)
 add_subdirectory(worker)
-add_subdirectory(client/brush_render)
+add_subdirectory(experiments)
 add_subdirectory(client)
 # Environment plugins (common/include/rpgpe/env_plugin.h): the example, built
 # to ${build}/plugins like the tests' own plugins.

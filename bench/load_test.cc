@@ -52,10 +52,10 @@
 #include <vector>
 
 #include "common/environment_fingerprint.h"
-#include "common/names.h"
 #include "common/rollout_backend.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "service/job.h"
 #include "tests/support/process.h"
 #include "worker/chunk_evaluator.h"
 

@@ -10,10 +10,10 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "client/command.h"
-#include "net/coordinator_address.h"
-#include "net/transport_flags.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "transport/coordinator_address.h"
+#include "transport/transport_flags.h"
 
 namespace rpgpe {
 

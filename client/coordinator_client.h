@@ -1,4 +1,4 @@
-// The CLI's one client of the coordinator, the JobService (job_service.h)
+// The CLI's one client of the coordinator, the JobService (service/job_service.h)
 // over gRPC: connects from the connection
 // flags every command shares, puts a deadline on every call, converts the
 // wire format to domain types (proto/convert.h) and maps errors to
@@ -33,8 +33,8 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "client/job_service.h"
-#include "net/transport.h"
+#include "service/job_service.h"
+#include "transport/transport.h"
 
 namespace rpgpe {
 
@@ -79,7 +79,7 @@ class CoordinatorClient : public JobService {
 
   const std::string& address() const { return options_.address; }
 
-  // JobService (job_service.h), each one call with the deadline of
+  // JobService (service/job_service.h), each one call with the deadline of
   // ConnectionOptions (Watch: `max_seconds`); StreamHistory is GetHistory
   // with page tokens and a read mask of `fields`.
   absl::StatusOr<std::string> Submit(const JobRequest& request) override;

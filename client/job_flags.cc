@@ -16,7 +16,7 @@
 #include "absl/strings/str_split.h"
 #include "common/environment.h"
 #include "common/job_spec.h"
-#include "common/names.h"
+#include "common/text.h"
 #include "proto/convert.h"
 
 namespace rpgpe {

@@ -1,9 +1,10 @@
 // What every command that talks to a coordinator shares: the connection
 // flags and --output (RemoteFlags), connecting and parsing them before the
 // command's body runs (WithClient), where the body writes (CommandIo), and
-// how a failed call is reported (FailCall). Used by client/remote_commands.cc
-// and client/job_commands.cc; the bodies (client/job_queries.h,
-// client/job_control.h) see only a JobService and a CommandIo.
+// how a failed call is reported (FailCall). Used by the coordinator commands
+// (client/commands/job_commands.cc, cluster_commands.cc); their bodies
+// (client/commands/job_queries.h, job_control.h) see only a JobService and a
+// CommandIo.
 #ifndef RPGPE_CLIENT_REMOTE_FLAGS_H_
 #define RPGPE_CLIENT_REMOTE_FLAGS_H_
 
@@ -15,8 +16,8 @@
 
 #include "absl/status/status.h"
 #include "client/coordinator_client.h"
-#include "client/job_service.h"
-#include "client/output.h"
+#include "client/output/output.h"
+#include "service/job_service.h"
 
 namespace rpgpe {
 

@@ -23,6 +23,7 @@ add_library(rpgpe_common
   rollout_backend.cc
   search_distribution.cc
   statistics.cc
+  text.cc
   thread_pool.cc
   trainer.cc
   version.cc

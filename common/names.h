@@ -3,32 +3,56 @@
 // parsers that turn them back. A parse error is InvalidArgument naming the
 // field and every accepted name, e.g.
 //   "method: unknown 'rpgpe'; accepted: pgpe, pgpe-ob, r-pgpe, r-pgpe-ob".
-// Values echoed into messages are shortened (QuoteForMessage), so a hostile
-// 100 KB value cannot blow up an error reply.
+// Values echoed into messages are shortened (QuoteForMessage, common/text.h),
+// so a hostile 100 KB value cannot blow up an error reply. The job states'
+// names are the service's (service/job.h, JobStateName), written with the
+// same NameTable.
 #ifndef RPGPE_COMMON_NAMES_H_
 #define RPGPE_COMMON_NAMES_H_
 
 #include <string>
+#include <utility>
+#include <vector>
 
+#include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/string_view.h"
 #include "common/estimator.h"
-#include "common/job.h"
 #include "common/job_spec.h"
 #include "common/optimizer.h"
 #include "common/rollout.h"
 #include "common/search_distribution.h"
+#include "common/text.h"
 
 namespace rpgpe {
 
-// "'text'" for short text; the first 64 bytes, "...'" and the length for
-// longer text; non-printable bytes as '?'.
-std::string QuoteForMessage(absl::string_view text);
+// One enum's name table: `field` names it in parse errors. Name() of a
+// value not in the table is "unknown"; Parse() of a name not in it is
+// InvalidArgument "FIELD: unknown 'NAME'; accepted: a, b, c".
+template <typename Enum>
+struct NameTable {
+  const char* field;
+  std::vector<std::pair<Enum, const char*>> entries;
 
-// `text` safe for a log line: printable ASCII kept, every other byte
-// (newlines, escapes, UTF-8) as '?', at most `max_length` bytes (then
-// "...").
-std::string SanitizeForLog(absl::string_view text, size_t max_length = 256);
+  std::string Name(Enum value) const {
+    for (const auto& [e, name] : entries) {
+      if (e == value) return name;
+    }
+    return "unknown";
+  }
+
+  absl::StatusOr<Enum> Parse(absl::string_view name) const {
+    for (const auto& [e, n] : entries) {
+      if (name == n) return e;
+    }
+    std::vector<std::string> accepted;
+    for (const auto& [e, n] : entries) accepted.emplace_back(n);
+    return absl::InvalidArgumentError(absl::StrCat(field, ": unknown ", QuoteForMessage(name),
+                                                   "; accepted: ", absl::StrJoin(accepted, ", ")));
+  }
+};
 
 // "pgpe", "pgpe-ob", "r-pgpe", "r-pgpe-ob", "sys-pgpe"
 std::string MethodName(Method method);
@@ -54,11 +78,6 @@ absl::StatusOr<EtaInit> ParseEtaInit(absl::string_view name);
 
 std::string SampleKindName(SampleKind kind);  // "train", "test"
 absl::StatusOr<SampleKind> ParseSampleKind(absl::string_view name);
-
-// "pending", "waiting_for_workers", "running", "succeeded", "failed",
-// "cancelled".
-std::string JobStateName(JobState state);
-absl::StatusOr<JobState> ParseJobState(absl::string_view name);
 
 }  // namespace rpgpe
 

@@ -13,7 +13,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "common/environment.h"
-#include "common/names.h"
+#include "common/text.h"
 
 namespace rpgpe {
 namespace {

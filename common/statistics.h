@@ -1,7 +1,7 @@
 // Statistics for paired comparisons: the Student t distribution (CDF,
 // two-sided p-value, quantile), the paired t-test with its confidence
 // interval, and the Holm-Bonferroni adjustment of a family of p-values.
-// Pure numerics (no gRPC), used by `rpgpe experiment` (client/experiment.h).
+// Pure numerics (no gRPC), used by `rpgpe experiment` (experiments/experiment.h).
 //
 // Accuracy (what tests/statistics_test.cc checks against closed forms and
 // published tables):

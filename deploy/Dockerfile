@@ -17,9 +17,12 @@ COPY CMakeLists.txt ./
 COPY cmake cmake
 COPY proto proto
 COPY common common
-COPY net net
+COPY service service
+COPY transport transport
+COPY daemon daemon
 COPY server server
 COPY worker worker
+COPY experiments experiments
 COPY client client
 COPY examples examples
 COPY docs/brush docs/brush

@@ -27,5 +27,5 @@ target_include_directories(rpgpe_proto SYSTEM PUBLIC ${RPGPE_GEN_DIR})
 target_link_libraries(rpgpe_proto PUBLIC protobuf::libprotobuf PkgConfig::GRPCPP)
 
 add_library(rpgpe_convert convert.cc convert_workers.cc grpc_status.cc)
-target_link_libraries(rpgpe_convert PUBLIC rpgpe_proto rpgpe_common)
+target_link_libraries(rpgpe_convert PUBLIC rpgpe_proto rpgpe_service rpgpe_common)
 rpgpe_unity(rpgpe_convert)

@@ -18,14 +18,14 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "common/job.h"
 #include "common/job_spec.h"
 #include "common/rollout.h"
 #include "common/rollout_backend.h"
 #include "common/search_distribution.h"
 #include "common/trainer.h"
-#include "common/worker_info.h"
 #include "rpgpe/v1/rpgpe.pb.h"
+#include "service/job.h"
+#include "service/worker_info.h"
 
 namespace rpgpe {
 

@@ -5,7 +5,6 @@
 #include <map>
 
 #include "absl/strings/str_cat.h"
-#include "common/names.h"
 #include "server/clock.h"
 #include "server/coordinator_service.h"
 #include "server/environment_catalog.h"
@@ -13,6 +12,7 @@
 #include "server/store_lock.h"
 #include "server/worker_client.h"
 #include "server/worker_hub.h"
+#include "service/job.h"
 
 namespace rpgpe {
 

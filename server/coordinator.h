@@ -24,7 +24,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "net/metrics.h"
+#include "daemon/metrics.h"
 #include "server/dispatcher.h"
 #include "server/job_manager.h"
 #include "server/worker_registry.h"

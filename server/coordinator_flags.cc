@@ -10,7 +10,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
-#include "net/machine.h"
+#include "daemon/machine.h"
 
 namespace rpgpe {
 absl::StatusOr<int64_t> ParseByteSize(const std::string& flag, const std::string& text) {

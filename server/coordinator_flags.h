@@ -1,12 +1,12 @@
 // rpgpe-coordinator's own flags (the shared daemon flags are in
-// net/daemon.h), bound to CoordinatorOptions.
+// daemon/daemon.h), bound to CoordinatorOptions.
 #ifndef RPGPE_SERVER_COORDINATOR_FLAGS_H_
 #define RPGPE_SERVER_COORDINATOR_FLAGS_H_
 
 #include <string>
 
 #include "absl/status/status.h"
-#include "net/daemon.h"
+#include "daemon/daemon.h"
 #include "server/coordinator.h"
 
 namespace CLI {
@@ -21,7 +21,7 @@ void AddCoordinatorFlags(CLI::App* app, CoordinatorOptions* options);
 
 // After parsing: takes the message limit from the daemon's flags, turns
 // --max-job-memory / --max-total-memory into bytes (defaults from this
-// machine's memory or the container's cgroup limit: net/machine.h and
+// machine's memory or the container's cgroup limit: daemon/machine.h and
 // DefaultJobLimits), then validates. InvalidArgument naming the flag.
 absl::Status FinishCoordinatorOptions(const DaemonOptions& daemon, CoordinatorOptions* options);
 

@@ -8,7 +8,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
-#include "common/names.h"
+#include "common/text.h"
 #include "google/protobuf/util/field_mask_util.h"
 #include "proto/convert.h"
 #include "proto/grpc_status.h"

@@ -43,7 +43,7 @@
 #include "absl/synchronization/mutex.h"
 #include "common/rollout.h"
 #include "common/rollout_backend.h"
-#include "net/metrics.h"
+#include "daemon/metrics.h"
 #include "server/clock.h"
 #include "server/job_backend.h"
 #include "server/worker_client.h"

@@ -2,7 +2,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
-#include "common/names.h"
+#include "common/text.h"
 
 namespace rpgpe {
 

@@ -17,7 +17,7 @@
 
 #include "absl/status/statusor.h"
 #include "common/environment.h"
-#include "common/worker_info.h"
+#include "service/worker_info.h"
 
 namespace rpgpe {
 

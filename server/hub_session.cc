@@ -6,7 +6,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/environment.h"
-#include "common/names.h"
+#include "common/text.h"
 #include "proto/convert.h"
 
 namespace rpgpe {

@@ -41,7 +41,7 @@
 #include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
 #include "absl/time/time.h"
-#include "net/metrics.h"
+#include "daemon/metrics.h"
 #include "server/clock.h"
 #include "server/job_store.h"
 #include "server/live_job.h"

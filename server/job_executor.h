@@ -29,7 +29,7 @@
 
 #include "absl/status/status.h"
 #include "common/thread_pool.h"
-#include "net/metrics.h"
+#include "daemon/metrics.h"
 #include "server/clock.h"
 #include "server/environment_catalog.h"
 #include "server/job_backend.h"

@@ -8,6 +8,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/names.h"
+#include "service/job.h"
 
 namespace rpgpe {
 namespace {

@@ -58,11 +58,10 @@
 #include "absl/base/thread_annotations.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
-#include "common/job.h"
 #include "common/job_spec.h"
 #include "common/thread_pool.h"
 #include "common/trainer.h"
-#include "net/metrics.h"
+#include "daemon/metrics.h"
 #include "server/clock.h"
 #include "server/environment_catalog.h"
 #include "server/job_backend.h"
@@ -73,6 +72,7 @@
 #include "server/job_store.h"
 #include "server/live_job.h"
 #include "server/watch_hub.h"
+#include "service/job.h"
 
 namespace rpgpe {
 

@@ -91,9 +91,9 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
-#include "common/job.h"
 #include "common/job_spec.h"
 #include "common/trainer.h"
+#include "service/job.h"
 
 namespace rpgpe {
 

@@ -31,11 +31,11 @@
 
 #include "absl/base/thread_annotations.h"
 #include "absl/synchronization/mutex.h"
-#include "common/job.h"
 #include "common/job_spec.h"
 #include "common/rollout_backend.h"
 #include "common/trainer.h"
 #include "server/job_store.h"
+#include "service/job.h"
 
 namespace rpgpe {
 

@@ -8,7 +8,7 @@
 #include <CLI/CLI.hpp>
 #include <chrono>
 
-#include "net/daemon.h"
+#include "daemon/daemon.h"
 #include "server/coordinator.h"
 #include "server/coordinator_flags.h"
 

@@ -11,7 +11,6 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/string_view.h"
-#include "common/names.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 

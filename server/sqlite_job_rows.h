@@ -21,10 +21,10 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
-#include "common/job.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 #include "server/job_store.h"
 #include "server/sqlite_statement.h"
+#include "service/job.h"
 
 namespace rpgpe {
 

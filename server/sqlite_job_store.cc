@@ -28,13 +28,13 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
-#include "common/names.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 #include "server/job_store.h"
 #include "server/sqlite_job_rows.h"
 #include "server/sqlite_schema.h"
 #include "server/sqlite_statement.h"
+#include "service/job.h"
 
 namespace rpgpe {
 namespace {

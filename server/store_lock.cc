@@ -9,7 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/strip.h"
-#include "common/names.h"
+#include "common/text.h"
 
 namespace rpgpe {
 namespace {

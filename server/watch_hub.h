@@ -32,9 +32,9 @@
 #include "absl/base/thread_annotations.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
-#include "common/job.h"
 #include "server/job_store.h"
 #include "server/live_job.h"
+#include "service/job.h"
 
 namespace rpgpe {
 

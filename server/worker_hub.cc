@@ -5,7 +5,7 @@
 #include <utility>
 #include <vector>
 
-#include "common/names.h"
+#include "common/text.h"
 
 namespace rpgpe {
 namespace {

@@ -34,9 +34,9 @@
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
 #include "absl/synchronization/mutex.h"
-#include "common/worker_info.h"
 #include "server/clock.h"
 #include "server/worker_channel.h"
+#include "service/worker_info.h"
 
 namespace rpgpe {
 

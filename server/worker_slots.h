@@ -27,8 +27,8 @@
 
 #include "absl/base/thread_annotations.h"
 #include "absl/synchronization/mutex.h"
-#include "common/worker_info.h"
 #include "server/worker_registry.h"
+#include "service/worker_info.h"
 
 namespace rpgpe {
 

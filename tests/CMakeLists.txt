@@ -144,7 +144,7 @@ set_tests_properties(dispatcher_test job_manager_test job_manager_store_test job
 rpgpe_test_group(fuzz_tests FILES fuzz_test LIBS rpgpe_coordinator_lib rpgpe_worker_lib)
 
 # --- the command line (client/): job flags, `rpgpe local`, the coordinator commands on a fake
-# JobService (client/job_service.h) ---
+# JobService (service/job_service.h) ---
 rpgpe_test_group(cli_tests FILES job_flags_test cli_local_test cli_commands_test
   LIBS rpgpe_cli_lib DEPENDS rpgpe)
 set_tests_properties(job_flags_test cli_local_test cli_commands_test PROPERTIES TIMEOUT 60)
@@ -153,7 +153,7 @@ set_tests_properties(job_flags_test cli_local_test cli_commands_test PROPERTIES 
 # conventions (docs/cli.md); delete / resume / fork and job ids across coordinators; bad input;
 # limits, one owner per store, bad workers, sizes, cancellation (docs/reliability.md; the
 # idle-minute keepalive test is its own entry so that it overlaps with the others); the
-# experiments (client/experiment.h) end to end; the daemons' /metrics during a real job
+# experiments (experiments/experiment.h) end to end; the daemons' /metrics during a real job
 # (docs/observability.md); transport security (TLS, mTLS, tokens, listen policy, size limits);
 # network namespaces; environment plugins (common/include/rpgpe/env_plugin.h: loading, the
 # cart-pole example, the worker's plugin hosts; through a coordinator) ---

@@ -1,4 +1,4 @@
-// Specification of the stroke renderer (client/brush_render/render.h): option
+// Specification of the stroke renderer (experiments/brush_render/render.h): option
 // validation, determinism and a golden image hash, where ink lands, the drop
 // shape of a footprint, ink running out along a stroke, the trajectory
 // picture, the canvas transform and PNG output.
@@ -16,7 +16,7 @@
 #include <vector>
 
 #include "absl/status/status.h"
-#include "client/brush_render/render.h"
+#include "experiments/brush_render/render.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 

@@ -1,5 +1,5 @@
-// Unit tests of the CLI's coordinator commands (client/job_queries.h,
-// client/job_control.h) against an in-process fake JobService: what each
+// Unit tests of the CLI's coordinator commands (client/commands/job_queries.h,
+// client/commands/job_control.h) against an in-process fake JobService: what each
 // prints (text and JSON), its exit code, and its error messages, with no
 // process started. The commands' flags and their parsing end to end are
 // the e2e tests' (cli_conventions_test, job_commands_test, bad_input_test).
@@ -14,12 +14,12 @@
 #include <string>
 #include <vector>
 
-#include "client/job_control.h"
-#include "client/job_queries.h"
-#include "client/job_service.h"
-#include "client/output.h"
+#include "client/commands/job_control.h"
+#include "client/commands/job_queries.h"
+#include "client/output/output.h"
 #include "client/remote_flags.h"
 #include "common/exit_codes.h"
+#include "service/job_service.h"
 
 namespace rpgpe {
 namespace {

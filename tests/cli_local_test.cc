@@ -16,7 +16,7 @@
 #include <string>
 #include <vector>
 
-#include "client/output.h"
+#include "client/output/output.h"
 #include "proto/convert.h"
 
 extern char** environ;

@@ -12,10 +12,10 @@
 #include <vector>
 
 #include "common/environment.h"
-#include "common/names.h"
 #include "gmock/gmock.h"
 #include "google/protobuf/util/message_differencer.h"
 #include "gtest/gtest.h"
+#include "service/job.h"
 
 namespace rpgpe {
 namespace {

@@ -3,7 +3,7 @@
 // columns and row counts, PNGs written by gnuplot, summary rows and
 // verdicts, and the same CSVs in-process (--local). The paper's orderings
 // are not asserted here (EXPERIMENTS.md reports them from full runs).
-#include "client/experiment.h"
+#include "experiments/experiment.h"
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>

@@ -16,7 +16,6 @@
 #include <vector>
 
 #include "absl/synchronization/mutex.h"
-#include "common/names.h"
 #include "common/rollout_backend.h"
 #include "common/trainer.h"
 #include "gmock/gmock.h"
@@ -24,6 +23,7 @@
 #include "server/clock.h"
 #include "server/job_store.h"
 #include "server/job_store_wrapper.h"
+#include "service/job.h"
 #include "tests/support/job_manager_testing.h"
 
 namespace rpgpe {

@@ -21,11 +21,11 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
-#include "common/names.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "server/job_store.h"
 #include "server/job_store_wrapper.h"
+#include "service/job.h"
 #include "tests/support/fault_injecting_job_store.h"
 #include "tests/support/job_store_testing.h"
 

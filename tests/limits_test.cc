@@ -1,6 +1,6 @@
 // What keeps a coordinator alive and alone: the memory estimate and limits
 // a job must fit (server/job_limits.h), the machine's limits the defaults
-// come from (net/machine.h, read from a fake /proc and /sys tree), and the
+// come from (daemon/machine.h, read from a fake /proc and /sys tree), and the
 // lock that keeps a second coordinator off a job store (server/store_lock.h).
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
@@ -15,7 +15,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/estimator.h"
 #include "common/job_spec.h"
-#include "net/machine.h"
+#include "daemon/machine.h"
 #include "server/job_limits.h"
 #include "server/store_lock.h"
 

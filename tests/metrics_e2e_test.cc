@@ -5,8 +5,8 @@
 // non-loopback --metrics-listen is refused (exit 2, naming the flag), and
 // the coordinator's --log-format json log is one JSON object per line.
 // Before httplib.h: it includes <resolv.h>, whose _res macro breaks Eigen's
-// headers (which client/tensorboard.h includes) when they come after it.
-#include "client/tensorboard.h"
+// headers (which client/output/tensorboard.h includes) when they come after it.
+#include "client/output/tensorboard.h"
 // (the rest in the usual order)
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>

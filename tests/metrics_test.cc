@@ -1,9 +1,9 @@
-// The metrics library (net/metrics.h): the exact text of the exposition
+// The metrics library (daemon/metrics.h): the exact text of the exposition
 // format 0.0.4 for a small registry, histogram bucket arithmetic, value and
-// label formatting; the /metrics listener (net/metrics_http.h) scraped with
+// label formatting; the /metrics listener (daemon/metrics_http.h) scraped with
 // a real HTTP client (cpp-httplib's) on loopback, its token check and its
-// listen rule; the JSON log formatter (net/daemon.h) on hostile messages.
-#include "net/metrics.h"
+// listen rule; the JSON log formatter (daemon/daemon.h) on hostile messages.
+#include "daemon/metrics.h"
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
@@ -20,9 +20,9 @@
 #include <thread>
 #include <vector>
 
-#include "net/daemon.h"
-#include "net/metrics_http.h"
-#include "net/transport.h"
+#include "daemon/daemon.h"
+#include "daemon/metrics_http.h"
+#include "transport/transport.h"
 
 namespace rpgpe::metrics {
 namespace {

@@ -20,9 +20,9 @@
 #include <vector>
 
 #include "absl/strings/ascii.h"
-#include "net/transport.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "tests/support/process.h"
+#include "transport/transport.h"
 
 namespace rpgpe {
 namespace {

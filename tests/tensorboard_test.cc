@@ -1,8 +1,8 @@
-// TensorBoard event files (client/tensorboard.h) against fixed facts, since
+// TensorBoard event files (client/output/tensorboard.h) against fixed facts, since
 // TensorBoard itself is not installable here: the CRC-32C check value, the
 // TFRecord mask formula, and a golden event file (tests/data/golden.tfevents)
 // written byte by byte from the published format description.
-#include "client/tensorboard.h"
+#include "client/output/tensorboard.h"
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
@@ -63,7 +63,7 @@ TEST(Crc32c, TfRecordMask) {
 }
 
 // The golden file, derived by hand from the format description in
-// client/tensorboard.h (proto3 wire format: a key byte is field << 3 |
+// client/output/tensorboard.h (proto3 wire format: a key byte is field << 3 |
 // wire type; 1 = fixed64, 0 = varint, 2 = length-delimited, 5 = fixed32;
 // integers little endian). CRCs were computed with a bit-by-bit CRC-32C
 // (reflected polynomial 0x82f63b78, initial and final xor 0xffffffff) that

@@ -5,8 +5,9 @@ of every production source file with clang's thread-safety analysis.
   tests/thread_safety_check.py --build BUILD_DIR [--source REPO]
 
 The project builds with g++, which ignores the annotations; clang checks them. Each
-translation unit of common/, proto/, net/, server/, worker/ and client/ (a source file, or a
-unity batch of them: cmake/build_speed.cmake) is compiled with clang++ -fsyntax-only
+translation unit of common/, service/, proto/, transport/, daemon/, server/, worker/,
+experiments/ and client/ (a source file, or a unity batch of them: cmake/build_speed.cmake) is
+compiled with clang++ -fsyntax-only
 -Wthread-safety -Werror=thread-safety using the flags of BUILD_DIR/compile_commands.json, and
 every source file in those folders must be among them. Exits 0 when every one passes, 1
 otherwise, and 77 (skipped, as ctest's SKIP_RETURN_CODE) when clang++ is not installed.
@@ -22,7 +23,8 @@ import shutil
 import subprocess
 import sys
 
-FOLDERS = ("common", "proto", "net", "server", "worker", "client")
+FOLDERS = ("common", "service", "proto", "transport", "daemon", "server", "worker", "experiments",
+           "client")
 
 
 def clang_command(entry, clang):

@@ -5,9 +5,9 @@
 #include <CLI/CLI.hpp>
 
 #include "absl/strings/str_cat.h"
-#include "net/coordinator_address.h"
-#include "net/daemon.h"
-#include "net/machine.h"
+#include "daemon/daemon.h"
+#include "daemon/machine.h"
+#include "transport/coordinator_address.h"
 
 namespace rpgpe {
 

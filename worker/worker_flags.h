@@ -1,4 +1,4 @@
-// rpgpe-worker's own flags (the shared daemon flags are in net/daemon.h).
+// rpgpe-worker's own flags (the shared daemon flags are in daemon/daemon.h).
 #ifndef RPGPE_WORKER_WORKER_FLAGS_H_
 #define RPGPE_WORKER_WORKER_FLAGS_H_
 
@@ -20,7 +20,7 @@ struct WorkerOptions {
   std::vector<std::string> plugins;
 
   // `threads`, or the CPUs this process may use (its affinity and its
-  // container's CPU limit: net/machine.h).
+  // container's CPU limit: daemon/machine.h).
   int ResolvedThreads() const;
 };
 

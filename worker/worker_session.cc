@@ -6,7 +6,7 @@
 #include <map>
 
 #include "absl/strings/str_cat.h"
-#include "common/names.h"
+#include "common/text.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "worker/chunk_evaluator.h"
@@ -32,7 +32,7 @@ grpc::ChannelArguments SessionChannelArguments() {
   // bounds a dial that never completes.
   args.SetInt(GRPC_ARG_MIN_RECONNECT_BACKOFF_MS, 5000);
   // HTTP/2 keepalive, within what the coordinator's server permits
-  // (net/daemon.cc: pings every 5 s or more, any number without calls): the
+  // (daemon/daemon.cc: pings every 5 s or more, any number without calls): the
   // session's own heartbeats already detect a silent coordinator.
   args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 20'000);
   args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 10'000);

@@ -29,9 +29,9 @@
 #include "absl/base/thread_annotations.h"
 #include "absl/synchronization/mutex.h"
 #include "common/rollout_backend.h"
-#include "common/worker_info.h"
-#include "net/metrics.h"
-#include "net/transport.h"
+#include "daemon/metrics.h"
+#include "service/worker_info.h"
+#include "transport/transport.h"
 
 namespace rpgpe {
 

@@ -1,6 +1,6 @@
 // Plane geometry of the brush environment (world coordinates, y up): points
 // and brush footprints. Shared by the environment (common/environments/brush.h),
-// its shapes (shape.h) and the stroke renderer (client/brush_render/render.h).
+// its shapes (shape.h) and the stroke renderer (experiments/brush_render/render.h).
 //
 // A footprint is drop-shaped: the convex hull of the disc (centre, radius)
 // and the tip Q = centre - kTipFactor * radius * (cos heading, sin heading).

@@ -139,7 +139,7 @@ log "job $SLURM_JOB_ID: nodes ${nodes[*]}; coordinator on $first, listening on $
 
 # --- transport security ---
 # The coordinator listens on a non-loopback address, where the daemons require TLS (and refuse a
-# token without it) unless --insecure is given (net/transport.cc, CheckListenAddress).
+# token without it) unless --insecure is given (transport/transport.cc, CheckListenAddress).
 coordinator_tls=()
 client_tls=()
 if [ "${RPGPE_INSECURE:-0}" = 1 ]; then

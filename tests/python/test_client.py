@@ -49,7 +49,7 @@ def run_job(cluster: Cluster, client: rpgpe.Client, **kwargs: Any):
 
 
 def assert_record_equals_json(record: rpgpe.IterationRecord, line: Dict[str, Any]) -> None:
-    """Every deterministic field of `record` equals the CLI's JSON line (client/output.cc)."""
+    """Every deterministic field of `record` equals the CLI's JSON line (client/output/output.cc)."""
     assert record.iteration == line["iteration"]
     assert record.mean_return == line["mean_return"]
     assert record.lambda_ == line["lambda"]
