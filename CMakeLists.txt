@@ -8,7 +8,8 @@ project(rpgpe VERSION 0.1.0 LANGUAGES C CXX)
 #   net/     daemon pieces: transport security, start-up, signals.
 #   server/  coordinator: job manager, dispatcher, worker registry, job store.
 #   worker/  stateless rollout worker.
-#   client/  the `rpgpe` command line; client/python/ the Python SDK.
+#   client/  the `rpgpe` command line.
+#   python/  the Python SDK (package rpgpe).
 #   tests/   unit and end-to-end tests (ctest lists every binary).
 
 set(CMAKE_CXX_STANDARD 20)
@@ -77,7 +78,7 @@ add_subdirectory(client)
 # to ${build}/plugins like the tests' own plugins.
 set(RPGPE_PLUGIN_OUTPUT_DIR ${PROJECT_BINARY_DIR}/plugins)
 add_subdirectory(examples/plugins/cartpole)
-add_subdirectory(client/python)  # the Python SDK: venv, package, pytest suite
+add_subdirectory(python)  # the Python SDK: venv, package, pytest suite
 if(RPGPE_BUILD_TESTS)
   add_subdirectory(tests)
 endif()

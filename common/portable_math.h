@@ -4,7 +4,7 @@
 // the same sequence of operations gets the same bits. glibc's log, sin and cos
 // are not correctly rounded and differ between versions, and numpy's SIMD
 // versions differ again; the random streams (common/random.h) therefore use
-// these instead. The Python SDK (client/python/rpgpe/random.py) is a line for
+// these instead. The Python SDK (python/rpgpe/_random.py) is a line for
 // line port: change both or neither.
 //
 // Accuracy (tests/random_test.cc checks it against long double libm): within

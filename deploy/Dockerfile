@@ -21,6 +21,7 @@ COPY net net
 COPY server server
 COPY worker worker
 COPY client client
+COPY python python
 COPY examples examples
 COPY docs/brush docs/brush
 # Only the three binaries (no tests, no Python SDK venv), with deploy/build.sh's optimization

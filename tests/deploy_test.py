@@ -1093,7 +1093,7 @@ class Image(unittest.TestCase):
         compiled = [regex(p) for p in patterns if not p.startswith("!")]
         must_stay = ["CMakeLists.txt", "deploy/install-deps.sh", "deploy/build.sh",
                      "deploy/Dockerfile"]
-        for top in ("common", "proto", "server", "worker", "client", "tests"):
+        for top in ("common", "proto", "server", "worker", "client", "python", "tests"):
             for root, dirs, files in os.walk(path(top)):
                 must_stay += [rel(os.path.join(root, f)) for f in files]
         for f in must_stay:

@@ -13,7 +13,7 @@ registered in the descriptor pool stays "rpgpe/v1/rpgpe.proto", as in C++.
 
 Where the .proto is found, first match wins:
   1. $RPGPE_PROTO: the path of rpgpe.proto itself;
-  2. ../../proto/rpgpe/v1/rpgpe.proto next to this file (a build from the
+  2. ../proto/rpgpe/v1/rpgpe.proto next to this file (a build from the
      repository: pip >= 21.3 builds a local directory in place);
   3. $RPGPE_SOURCE_DIR/proto/rpgpe/v1/rpgpe.proto.
 Tools: $PROTOC (default: protoc on PATH) and $GRPC_PYTHON_PLUGIN (default:
@@ -40,7 +40,7 @@ def find_proto():
     explicit = os.environ.get("RPGPE_PROTO")
     if explicit:
         candidates.append(os.path.abspath(explicit))
-    candidates.append(os.path.join(HERE, "..", "..", "proto", PROTO_NAME))
+    candidates.append(os.path.join(HERE, "..", "proto", PROTO_NAME))
     source_dir = os.environ.get("RPGPE_SOURCE_DIR")
     if source_dir:
         candidates.append(os.path.join(source_dir, "proto", PROTO_NAME))
@@ -83,7 +83,7 @@ class BuildPyWithStubs(build_py):
                 "rpgpe setup: cannot find rpgpe/v1/rpgpe.proto; tried:\n  "
                 + "\n  ".join(os.path.normpath(t) for t in tried)
                 + "\nset RPGPE_PROTO to the file, or build from the repository "
-                "(pip install ./client/python from its root)")
+                "(pip install ./python from its root)")
         protoc = find_tool("PROTOC", "protoc")
         plugin = find_tool("GRPC_PYTHON_PLUGIN", "grpc_python_plugin")
         out = os.path.join(self.build_lib, *GENERATED_PACKAGE)

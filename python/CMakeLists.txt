@@ -44,12 +44,12 @@ add_custom_command(
   COMMENT "Creating the Python SDK's venv (${RPGPE_SDK_VENV})"
   VERBATIM)
 # The README's install command, from the repository root. pip builds the local directory in
-# place (client/python/build/, git-ignored); setup.py generates the gRPC stubs from the proto.
+# place (python/build/, git-ignored); setup.py generates the gRPC stubs from the proto.
 add_custom_command(
   OUTPUT ${install_stamp}
   COMMAND ${CMAKE_COMMAND} -E env PIP_DISABLE_PIP_VERSION_CHECK=1
           PROTOC=$<TARGET_FILE:protobuf::protoc> GRPC_PYTHON_PLUGIN=${GRPC_PYTHON_PLUGIN}
-          ${RPGPE_SDK_VENV}/bin/pip install --quiet --no-index --no-build-isolation ./client/python
+          ${RPGPE_SDK_VENV}/bin/pip install --quiet --no-index --no-build-isolation ./python
   COMMAND ${CMAKE_COMMAND} -E touch ${install_stamp}
   DEPENDS ${venv_stamp} ${sdk_sources} ${CMAKE_CURRENT_SOURCE_DIR}/rpgpe/py.typed
           ${CMAKE_CURRENT_SOURCE_DIR}/pyproject.toml ${CMAKE_CURRENT_SOURCE_DIR}/setup.py
