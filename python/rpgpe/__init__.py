@@ -1,7 +1,8 @@
 """rpgpe: the Python SDK of the rpgpe policy-search service (docs/python.md).
 
   * rpgpe.Client: submit, watch and inspect jobs on a coordinator
-    (rpgpe/client.py);
+    (rpgpe/client.py; the values it returns in rpgpe/_jobs.py, submit()'s
+    keywords in rpgpe/_spec.py);
   * rpgpe.serve / rpgpe.Worker / rpgpe.Environment / rpgpe.Parameter: a
     rollout worker for environments written in Python (rpgpe/_worker.py),
     imported on first use so that the client does not pay for (or depend
