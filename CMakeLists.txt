@@ -11,8 +11,9 @@ project(rpgpe VERSION 0.1.0 LANGUAGES C CXX)
 #   server/      coordinator: job manager, dispatcher, worker registry, job store.
 #   worker/      stateless rollout worker.
 #   experiments/ the paper's experiments and the head-to-head, their figures.
-#   client/      the `rpgpe` command line; client/python/ the Python SDK.
-#   tests/   unit and end-to-end tests (ctest lists every binary).
+#   client/      the `rpgpe` command line.
+#   python/      the Python SDK (package rpgpe).
+#   tests/       unit and end-to-end tests (ctest lists every binary).
 
 set(CMAKE_CXX_STANDARD 20)
 set(CMAKE_CXX_STANDARD_REQUIRED ON)
@@ -82,7 +83,7 @@ add_subdirectory(client)
 # to ${build}/plugins like the tests' own plugins.
 set(RPGPE_PLUGIN_OUTPUT_DIR ${PROJECT_BINARY_DIR}/plugins)
 add_subdirectory(examples/plugins/cartpole)
-add_subdirectory(client/python)  # the Python SDK: venv, package, pytest suite
+add_subdirectory(python)  # the Python SDK: venv, package, pytest suite
 if(RPGPE_BUILD_TESTS)
   add_subdirectory(tests)
 endif()

@@ -1,5 +1,5 @@
 // The experiment registry, and the statistics every experiment shares.
-// The experiments themselves live in client/experiments/, one file each.
+// The experiments themselves live beside it in experiments/, one file each.
 #include "experiments/experiment.h"
 
 #include <algorithm>

@@ -1,4 +1,4 @@
-// What the experiments share (internal to client/experiments/): the
+// What the experiments share (internal to experiments/): the
 // variants (methods) compared, per-run seeds, job building, the output
 // directory with its CSVs and gnuplot figures, paired claims, and the
 // J(eta, tau) grid of the illustrative task.

@@ -1094,7 +1094,7 @@ class Image(unittest.TestCase):
         must_stay = ["CMakeLists.txt", "deploy/install-deps.sh", "deploy/build.sh",
                      "deploy/Dockerfile"]
         for top in ("common", "service", "proto", "transport", "daemon", "server", "worker",
-                    "experiments", "client", "tests"):
+                    "experiments", "client", "python", "tests"):
             for root, dirs, files in os.walk(path(top)):
                 must_stay += [rel(os.path.join(root, f)) for f in files]
         for f in must_stay:
