@@ -241,20 +241,11 @@ std::optional<std::string> JobFlags::Value(absl::string_view flag) const {
   return flags_.find(std::string(flag))->second.value;
 }
 
-template <typename Message, typename Setter>
-absl::Status JobFlags::ApplyDouble(absl::string_view flag, Message* message, Setter setter) const {
+template <typename T, typename Message, typename Setter>
+absl::Status JobFlags::ApplyParsed(absl::string_view flag, FlagParser<T> parse, Message* message,
+                                   Setter setter) const {
   if (std::optional<std::string> v = Value(flag)) {
-    absl::StatusOr<double> x = ParseFiniteDouble(flag, *v);
-    if (!x.ok()) return x.status();
-    (message->*setter)(*x);
-  }
-  return absl::OkStatus();
-}
-
-template <typename Message, typename Setter>
-absl::Status JobFlags::ApplyInt32(absl::string_view flag, Message* message, Setter setter) const {
-  if (std::optional<std::string> v = Value(flag)) {
-    absl::StatusOr<int32_t> x = ParseInt32(flag, *v);
+    absl::StatusOr<T> x = parse(flag, *v);
     if (!x.ok()) return x.status();
     (message->*setter)(*x);
   }
@@ -284,6 +275,12 @@ absl::StatusOr<v1::JobSpec> JobFlags::ToProto() const {
   }
   if (absl::Status s = ApplyInitialDistributionFlags(&proto); !s.ok()) return s;
   return proto;
+}
+
+absl::StatusOr<JobSpec> JobFlags::Resolve() const {
+  absl::StatusOr<v1::JobSpec> proto = ToProto();
+  if (!proto.ok()) return proto.status();
+  return ResolveJobSpec(JobRequestFromProto(*proto));
 }
 
 absl::Status JobFlags::ApplyEnvFlags(v1::JobSpec* proto) const {
@@ -335,22 +332,21 @@ absl::Status JobFlags::ApplyPolicyFlags(v1::PolicySpec* policy) const {
     policy->clear_hidden();
     for (int32_t width : *hidden) policy->add_hidden(width);
   }
-  return ApplyDouble("--output-tanh-scale", policy, &v1::PolicySpec::set_output_tanh_scale);
+  return ApplyParsed("--output-tanh-scale", &ParseFiniteDouble, policy,
+                     &v1::PolicySpec::set_output_tanh_scale);
 }
 
 absl::Status JobFlags::ApplyProblemScalarFlags(v1::JobSpec* proto) const {
-  if (absl::Status s = ApplyInt32("--horizon", proto, &v1::JobSpec::set_horizon); !s.ok()) {
+  if (absl::Status s = ApplyParsed("--horizon", &ParseInt32, proto, &v1::JobSpec::set_horizon);
+      !s.ok()) {
     return s;
   }
-  if (absl::Status s = ApplyDouble("--discount", proto, &v1::JobSpec::set_discount); !s.ok()) {
+  if (absl::Status s =
+          ApplyParsed("--discount", &ParseFiniteDouble, proto, &v1::JobSpec::set_discount);
+      !s.ok()) {
     return s;
   }
-  if (std::optional<std::string> v = Value("--seed")) {
-    absl::StatusOr<uint64_t> seed = ParseUint64("--seed", *v);
-    if (!seed.ok()) return seed.status();
-    proto->set_seed(*seed);
-  }
-  return absl::OkStatus();
+  return ApplyParsed("--seed", &ParseUint64, proto, &v1::JobSpec::set_seed);
 }
 
 absl::Status JobFlags::ApplyTrainingFlags(v1::JobSpec* proto) const {
@@ -365,7 +361,7 @@ absl::Status JobFlags::ApplyTrainingFlags(v1::JobSpec* proto) const {
         std::pair{"--iterations", &v1::JobSpec::set_iterations},
         std::pair{"--test-episodes", &v1::JobSpec::set_test_episodes},
         std::pair{"--test-interval", &v1::JobSpec::set_test_interval}}) {
-    if (absl::Status s = ApplyInt32(flag, proto, setter); !s.ok()) return s;
+    if (absl::Status s = ApplyParsed(flag, &ParseInt32, proto, setter); !s.ok()) return s;
   }
   if (std::optional<std::string> v = Value("--record-vectors")) {
     if (absl::StatusOr<RecordVectors> policy = ParseRecordVectors(*v); !policy.ok() || v->empty()) {
@@ -385,7 +381,7 @@ absl::Status JobFlags::ApplyStepRuleFlags(v1::LambdaSchedule* lambda, v1::StepRu
         std::pair{"--lambda-min", &v1::LambdaSchedule::set_min},
         std::pair{"--lambda-max", &v1::LambdaSchedule::set_max},
         std::pair{"--lambda-factor", &v1::LambdaSchedule::set_factor}}) {
-    if (absl::Status s = ApplyDouble(flag, lambda, setter); !s.ok()) return s;
+    if (absl::Status s = ApplyParsed(flag, &ParseFiniteDouble, lambda, setter); !s.ok()) return s;
   }
   if (std::optional<std::string> v = Value("--step")) step->set_kind(*v);
   for (const auto& [flag, setter] :
@@ -396,7 +392,7 @@ absl::Status JobFlags::ApplyStepRuleFlags(v1::LambdaSchedule* lambda, v1::StepRu
         std::pair{"--max-speed", &v1::StepRule::set_max_speed},
         std::pair{"--tau-learning-rate", &v1::StepRule::set_tau_learning_rate},
         std::pair{"--tau-max-change", &v1::StepRule::set_tau_max_change}}) {
-    if (absl::Status s = ApplyDouble(flag, step, setter); !s.ok()) return s;
+    if (absl::Status s = ApplyParsed(flag, &ParseFiniteDouble, step, setter); !s.ok()) return s;
   }
   return absl::OkStatus();
 }

@@ -33,6 +33,7 @@
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "common/job_spec.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 
 namespace rpgpe {
@@ -84,6 +85,10 @@ class JobFlags {
   // InvalidArgument naming the flag for an unparsable value or an
   // unreadable/invalid spec file.
   absl::StatusOr<v1::JobSpec> ToProto() const;
+  // ToProto() resolved as the coordinator resolves a submitted job
+  // (ResolveJobSpec, common/job_spec.h: every default explicit, validated;
+  // InvalidArgument naming the field). What `local` and `evaluate` run.
+  absl::StatusOr<JobSpec> Resolve() const;
 
   // Whether `flag` (e.g. "--env") is registered and was given.
   bool Given(absl::string_view flag) const;
@@ -117,12 +122,15 @@ class JobFlags {
   absl::Status ApplyStepRuleFlags(v1::LambdaSchedule* lambda, v1::StepRule* step) const;
   //   --eta-init, --initial-eta, --initial-tau.
   absl::Status ApplyInitialDistributionFlags(v1::JobSpec* proto) const;
-  // When `flag` was given: its value parsed (ParseFiniteDouble / ParseInt32)
-  // and passed to (message->*setter).
-  template <typename Message, typename Setter>
-  absl::Status ApplyDouble(absl::string_view flag, Message* message, Setter setter) const;
-  template <typename Message, typename Setter>
-  absl::Status ApplyInt32(absl::string_view flag, Message* message, Setter setter) const;
+  // A strict parser of one flag's value (ParseFiniteDouble, ParseInt32, ...
+  // below).
+  template <typename T>
+  using FlagParser = absl::StatusOr<T> (*)(absl::string_view flag, absl::string_view text);
+  // When `flag` was given: its value parsed by `parse` and passed to
+  // (message->*setter).
+  template <typename T, typename Message, typename Setter>
+  absl::Status ApplyParsed(absl::string_view flag, FlagParser<T> parse, Message* message,
+                           Setter setter) const;
 
   JobFlagSet flag_set_;
   std::map<std::string, Flag> flags_;

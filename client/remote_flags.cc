@@ -31,4 +31,15 @@ int FailCall(const absl::Status& status, std::ostream& err) {
   return ReportError(status, ExitCodeFor(status), err);
 }
 
+int ReportJob(const absl::StatusOr<Job>& job, const CommandIo& io,
+              const std::function<void(const Job&, std::ostream&)>& text) {
+  if (!job.ok()) return FailCall(job.status(), io.err);
+  if (io.format == OutputFormat::kJson) {
+    io.out << JobToJson(*job).dump() << std::endl;
+  } else {
+    text(*job, io.out);
+  }
+  return kExitOk;
+}
+
 }  // namespace rpgpe

@@ -15,8 +15,10 @@
 #include <vector>
 
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "client/coordinator_client.h"
 #include "client/output/output.h"
+#include "service/job.h"
 #include "service/job_service.h"
 
 namespace rpgpe {
@@ -55,6 +57,12 @@ int WithClient(const RemoteFlags& flags,
 // exit 2 when the coordinator rejected the input (InvalidArgument), else 1.
 int FailCall(const absl::Status& status);
 int FailCall(const absl::Status& status, std::ostream& err);
+
+// How a command that answers with a job ends: the call's error (FailCall on
+// io.err), or the job on io.out as JobToJson's object (--output json) or as
+// `text` writes it; kExitOk then.
+int ReportJob(const absl::StatusOr<Job>& job, const CommandIo& io,
+              const std::function<void(const Job&, std::ostream&)>& text);
 
 }  // namespace rpgpe
 

@@ -84,13 +84,18 @@ std::string FormatValue(double value) {
   return std::string(buffer, r.ptr);
 }
 
-std::string EscapeLabelValue(const std::string& value) {
+namespace {
+
+// `text` escaped for the text format: a backslash as two, a line feed as
+// backslash-n and, when `quotes` (label values; not HELP text), a double
+// quote as backslash-quote.
+std::string EscapeText(const std::string& text, bool quotes) {
   std::string out;
-  out.reserve(value.size());
-  for (const char c : value) {
+  out.reserve(text.size());
+  for (const char c : text) {
     if (c == '\\') {
       out += "\\\\";
-    } else if (c == '"') {
+    } else if (c == '"' && quotes) {
       out += "\\\"";
     } else if (c == '\n') {
       out += "\\n";
@@ -101,20 +106,13 @@ std::string EscapeLabelValue(const std::string& value) {
   return out;
 }
 
-std::string EscapeHelp(const std::string& help) {
-  std::string out;
-  out.reserve(help.size());
-  for (const char c : help) {
-    if (c == '\\') {
-      out += "\\\\";
-    } else if (c == '\n') {
-      out += "\\n";
-    } else {
-      out += c;
-    }
-  }
-  return out;
+}  // namespace
+
+std::string EscapeLabelValue(const std::string& value) {
+  return EscapeText(value, /*quotes=*/true);
 }
+
+std::string EscapeHelp(const std::string& help) { return EscapeText(help, /*quotes=*/false); }
 
 // ------------------------------------------------------------ values
 
@@ -207,26 +205,18 @@ void Registry::AddSeries(const std::string& name, const std::string& help, Type 
 
 void Registry::Add(const std::string& name, const std::string& help, const Counter* counter,
                    Labels labels) {
-  Series series;
-  series.labels = std::move(labels);
-  series.counter = counter;
-  AddSeries(name, help, Type::kCounter, std::move(series));
+  AddSeries(name, help, Type::kCounter, Series{.labels = std::move(labels), .counter = counter});
 }
 
 void Registry::Add(const std::string& name, const std::string& help, const Gauge* gauge,
                    Labels labels) {
-  Series series;
-  series.labels = std::move(labels);
-  series.gauge = gauge;
-  AddSeries(name, help, Type::kGauge, std::move(series));
+  AddSeries(name, help, Type::kGauge, Series{.labels = std::move(labels), .gauge = gauge});
 }
 
 void Registry::Add(const std::string& name, const std::string& help, const Histogram* histogram,
                    Labels labels) {
-  Series series;
-  series.labels = std::move(labels);
-  series.histogram = histogram;
-  AddSeries(name, help, Type::kHistogram, std::move(series));
+  AddSeries(name, help, Type::kHistogram,
+            Series{.labels = std::move(labels), .histogram = histogram});
 }
 
 void Registry::AddCallback(const std::string& name, const std::string& help, Type type,

@@ -100,17 +100,12 @@ absl::Status RenderBrushExamples(const std::vector<ExperimentJob>& jobs,
 }  // namespace
 
 JobRequest BrushCurvesRequest() {
-  JobRequest r;
-  r.env.name = "brush";
-  r.samples = 60;
+  JobRequest r = CurvesRequest("brush", /*samples=*/60, /*lambda0=*/1e-6);
   r.horizon = 30;
   r.discount = 0.99;
-  r.iterations = 50;
-  r.lambda.lambda0 = 1e-6;
   r.eta_init = "zero";
   r.initial_tau = 1.0;
   r.test_episodes = 60;
-  r.test_interval = 1;
   return r;
 }
 

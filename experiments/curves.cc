@@ -1,12 +1,25 @@
 #include "experiments/curves.h"
 
 #include <map>
+#include <string>
+#include <utility>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "common/optimizer.h"
 
 namespace rpgpe {
+
+JobRequest CurvesRequest(std::string env, int samples, double lambda0) {
+  JobRequest r;
+  r.env.name = std::move(env);
+  r.samples = samples;
+  r.iterations = 50;
+  r.lambda.lambda0 = lambda0;
+  r.test_episodes = 100;
+  r.test_interval = 1;
+  return r;
+}
 
 std::vector<std::pair<std::string, std::string>> PaperLearningCurveClaims() {
   return {{kRPgpe.label, kPgpe.label},

@@ -47,6 +47,11 @@ struct CurvesConfig {
       extra;
 };
 
+// What every learning-curve job shares: `env`, N = `samples`, lambda_0 =
+// `lambda0`, 50 iterations, a test return (100 episodes) at every
+// iteration; the rest at the environment's and the spec's defaults.
+JobRequest CurvesRequest(std::string env, int samples, double lambda0);
+
 // The job configurations of Figs. 4, 5 and 7 (everything but method,
 // variance gradient and seed): what `experiment lq`, `mountain-car` and
 // `brush` run, and what head-to-head starts from.

@@ -16,17 +16,14 @@
 namespace rpgpe {
 namespace {
 
-using ExperimentFn = std::function<absl::StatusOr<ExperimentReport>(
-    JobRunner&, const ExperimentOptions&, std::ostream&)>;
-
-std::map<std::string, ExperimentFn>& Registry() {
+std::map<std::string, Experiment*>& Registry() {
   static auto* registry =
-      new std::map<std::string, ExperimentFn>{{"trajectories", RunTrajectories},
-                                              {"one-step", RunOneStep},
-                                              {"lq", RunLqCurves},
-                                              {"mountain-car", RunMountainCarCurves},
-                                              {"brush", RunBrushCurves},
-                                              {"head-to-head", RunHeadToHead}};
+      new std::map<std::string, Experiment*>{{"trajectories", RunTrajectories},
+                                             {"one-step", RunOneStep},
+                                             {"lq", RunLqCurves},
+                                             {"mountain-car", RunMountainCarCurves},
+                                             {"brush", RunBrushCurves},
+                                             {"head-to-head", RunHeadToHead}};
   return *registry;
 }
 

@@ -11,26 +11,20 @@
 
 namespace rpgpe {
 
-// Fig. 1 (trajectories.cc).
-absl::StatusOr<ExperimentReport> RunTrajectories(JobRunner& runner,
-                                                 const ExperimentOptions& options,
-                                                 std::ostream& log);
-// Figs. 2 and 3 (one_step.cc).
-absl::StatusOr<ExperimentReport> RunOneStep(JobRunner& runner, const ExperimentOptions& options,
-                                            std::ostream& log);
-// Figs. 4 and 5 (learning_curves.cc).
-absl::StatusOr<ExperimentReport> RunLqCurves(JobRunner& runner, const ExperimentOptions& options,
-                                             std::ostream& log);
-absl::StatusOr<ExperimentReport> RunMountainCarCurves(JobRunner& runner,
-                                                      const ExperimentOptions& options,
-                                                      std::ostream& log);
-// Fig. 7 (brush.cc).
-absl::StatusOr<ExperimentReport> RunBrushCurves(JobRunner& runner, const ExperimentOptions& options,
-                                                std::ostream& log);
+// What every experiment is: it runs its jobs on `runner` (options.runs,
+// seed, output directory: ExperimentOptions), writes its CSVs, figures and
+// markdown, logs progress to `log` and returns the report (its claims'
+// verdicts).
+using Experiment = absl::StatusOr<ExperimentReport>(JobRunner& runner,
+                                                    const ExperimentOptions& options,
+                                                    std::ostream& log);
 
-// The field's PGPE against the paper's (head_to_head.cc).
-absl::StatusOr<ExperimentReport> RunHeadToHead(JobRunner& runner, const ExperimentOptions& options,
-                                               std::ostream& log);
+Experiment RunTrajectories;       // Fig. 1 (trajectories.cc)
+Experiment RunOneStep;            // Figs. 2 and 3 (one_step.cc)
+Experiment RunLqCurves;           // Fig. 4 (learning_curves.cc)
+Experiment RunMountainCarCurves;  // Fig. 5 (learning_curves.cc)
+Experiment RunBrushCurves;        // Fig. 7 (brush.cc)
+Experiment RunHeadToHead;         // the field's PGPE against the paper's (head_to_head.cc)
 
 }  // namespace rpgpe
 

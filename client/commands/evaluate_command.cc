@@ -37,11 +37,9 @@ struct EvaluateOptions {
 };
 
 int RunEvaluate(const EvaluateOptions& options) {
-  absl::StatusOr<v1::JobSpec> proto = options.problem.ToProto();
-  if (!proto.ok()) return ReportError(proto.status(), kExitUsage);
   // Resolves the environment's defaults and validates env, policy, horizon
   // and discount exactly as for a job.
-  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
+  absl::StatusOr<JobSpec> spec = options.problem.Resolve();
   if (!spec.ok()) return ReportError(spec.status(), kExitUsage);
 
   absl::StatusOr<int32_t> episodes = ParseInt32("--episodes", options.episodes);

@@ -47,27 +47,16 @@ int DeleteCommand(JobService& jobs, const std::string& id, const CommandIo& io) 
 }
 
 int ResumeCommand(JobService& jobs, const std::string& id, const CommandIo& io) {
-  absl::StatusOr<Job> job = jobs.Resume(id);
-  if (!job.ok()) return FailCall(job.status(), io.err);
-  if (io.format == OutputFormat::kJson) {
-    io.out << JobToJson(*job).dump() << std::endl;
-  } else {
-    io.out << "job " << job->id << ": " << JobStateName(job->state) << ", continues at iteration "
-           << job->iteration << "/" << job->spec.iterations << std::endl;
-  }
-  return kExitOk;
+  return ReportJob(jobs.Resume(id), io, [](const Job& job, std::ostream& out) {
+    out << "job " << job.id << ": " << JobStateName(job.state) << ", continues at iteration "
+        << job.iteration << "/" << job.spec.iterations << std::endl;
+  });
 }
 
 int ForkCommand(JobService& jobs, const std::string& id, int64_t iterations,
                 const std::string& name, const CommandIo& io) {
-  absl::StatusOr<Job> job = jobs.Fork(id, iterations, name);
-  if (!job.ok()) return FailCall(job.status(), io.err);
-  if (io.format == OutputFormat::kJson) {
-    io.out << JobToJson(*job).dump() << std::endl;
-  } else {
-    io.out << job->id << std::endl;
-  }
-  return kExitOk;
+  return ReportJob(jobs.Fork(id, iterations, name), io,
+                   [](const Job& job, std::ostream& out) { out << job.id << std::endl; });
 }
 
 namespace {

@@ -170,14 +170,7 @@ void PrintOffers(const std::vector<EnvironmentOffer>& offers, const std::string&
 }  // namespace
 
 int StatusCommand(JobService& jobs, const std::string& id, const CommandIo& io) {
-  absl::StatusOr<Job> job = jobs.GetJob(id);
-  if (!job.ok()) return FailCall(job.status(), io.err);
-  if (io.format == OutputFormat::kJson) {
-    io.out << JobToJson(*job).dump() << std::endl;
-  } else {
-    PrintStatusText(*job, io.out);
-  }
-  return kExitOk;
+  return ReportJob(jobs.GetJob(id), io, &PrintStatusText);
 }
 
 int ResultCommand(JobService& jobs, const std::string& id, const CommandIo& io) {

@@ -62,9 +62,7 @@ int RunLocal(const LocalOptions& options) {
       !s.ok()) {
     return ReportError(s, kExitUsage);
   }
-  absl::StatusOr<v1::JobSpec> proto = options.job.ToProto();
-  if (!proto.ok()) return ReportError(proto.status(), kExitUsage);
-  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
+  absl::StatusOr<JobSpec> spec = options.job.Resolve();
   if (!spec.ok()) return ReportError(spec.status(), kExitUsage);
 
   absl::StatusOr<int32_t> threads = ParseInt32("--threads", options.threads);

@@ -111,23 +111,21 @@ absl::StatusOr<Eigen::VectorXd> ParseTheta(const std::string& text) {
   return Eigen::Map<Eigen::VectorXd>(values.data(), values.size());
 }
 
-// A finished job's eta and its environment parameters.
-absl::Status FetchJob(const RenderFlags& flags, Eigen::VectorXd* eta, BrushParams* params) {
-  absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
-      CoordinatorClient::Connect(flags.connection);
-  if (!client.ok()) return client.status();
-  absl::StatusOr<Job> job = (*client)->GetJob(flags.job);
+// Succeeded brush job `id`'s eta and its environment parameters.
+absl::Status FetchJob(JobService& jobs, const std::string& id, Eigen::VectorXd* eta,
+                      BrushParams* params) {
+  absl::StatusOr<Job> job = jobs.GetJob(id);
   if (!job.ok()) {
     return absl::Status(job.status().code(),
-                        absl::StrCat("job ", flags.job, ": ", job.status().message()));
+                        absl::StrCat("job ", id, ": ", job.status().message()));
   }
   if (job->spec.problem.env.name != "brush") {
     return absl::InvalidArgumentError(absl::StrCat(
-        "--job: ", flags.job, " is a '", job->spec.problem.env.name, "' job, not a brush job"));
+        "--job: ", id, " is a '", job->spec.problem.env.name, "' job, not a brush job"));
   }
   if (job->state != JobState::kSucceeded || !job->result.has_value()) {
     return absl::FailedPreconditionError(
-        absl::StrCat("--job: ", flags.job, " has not succeeded (", JobStateName(job->state), ")"));
+        absl::StrCat("--job: ", id, " has not succeeded (", JobStateName(job->state), ")"));
   }
   *eta = job->result->dist.eta;
   absl::StatusOr<BrushParams> p = BrushParams::FromEnvParams(job->spec.problem.env.params);
@@ -149,7 +147,10 @@ int RunRender(RenderFlags& flags) {
 
   Eigen::VectorXd theta;
   if (!flags.job.empty()) {
-    if (absl::Status s = FetchJob(flags, &theta, &flags.paint.params); !s.ok()) {
+    absl::StatusOr<std::unique_ptr<CoordinatorClient>> client =
+        CoordinatorClient::Connect(flags.connection);
+    if (!client.ok()) return ReportError(client.status(), ExitCodeFor(client.status()));
+    if (absl::Status s = FetchJob(**client, flags.job, &theta, &flags.paint.params); !s.ok()) {
       return ReportError(s, ExitCodeFor(s));
     }
   } else if (!flags.result.empty()) {

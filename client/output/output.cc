@@ -10,6 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
+#include "common/names.h"
 #include "common/text.h"
 #include "proto/convert.h"
 #include "service/job.h"
@@ -17,17 +18,13 @@
 namespace rpgpe {
 
 std::string OutputFormatName(OutputFormat format) {
-  switch (format) {
-    case OutputFormat::kText:
-      return "text";
-    case OutputFormat::kJson:
-      return "json";
-    case OutputFormat::kCsv:
-      return "csv";
-    case OutputFormat::kTensorBoard:
-      return "tensorboard";
-  }
-  return "unknown";
+  static const auto* table =
+      new NameTable<OutputFormat>{"--output",
+                                  {{OutputFormat::kText, "text"},
+                                   {OutputFormat::kJson, "json"},
+                                   {OutputFormat::kCsv, "csv"},
+                                   {OutputFormat::kTensorBoard, "tensorboard"}}};
+  return table->Name(format);
 }
 
 absl::StatusOr<OutputFormat> ParseOutputFormat(absl::string_view flag, absl::string_view text,

@@ -376,22 +376,19 @@ class Layer {
 
   // Circle outline of radius r (pixels), half-width hw.
   void Ring(double cx, double cy, double r, double hw) {
-    const double ext = r + hw + 1.0;
-    int i0, i1, j0, j1;
-    PixelRange(cx - ext, cx + ext, width_, &i0, &i1);
-    PixelRange(cy - ext, cy + ext, height_, &j0, &j1);
-    for (int j = j0; j < j1; ++j) {
-      for (int i = i0; i < i1; ++i) {
-        const double dx = (i + 0.5) - cx;
-        const double dy = (j + 0.5) - cy;
-        Put(i, j, hw + 0.5 - std::abs(std::sqrt(dx * dx + dy * dy) - r));
-      }
-    }
+    PutAround(cx, cy, r + hw + 1.0, [&](double d) { return hw + 0.5 - std::abs(d - r); });
   }
 
   // Filled disc of radius r (pixels).
   void Dot(double cx, double cy, double r) {
-    const double ext = r + 1.0;
+    PutAround(cx, cy, r + 1.0, [&](double d) { return r + 0.5 - d; });
+  }
+
+  // Put(i, j, coverage(d)) for every pixel (i, j) of the square of
+  // half-side `ext` around (cx, cy), d the distance of its centre from
+  // (cx, cy).
+  template <typename Coverage>
+  void PutAround(double cx, double cy, double ext, Coverage coverage) {
     int i0, i1, j0, j1;
     PixelRange(cx - ext, cx + ext, width_, &i0, &i1);
     PixelRange(cy - ext, cy + ext, height_, &j0, &j1);
@@ -399,7 +396,7 @@ class Layer {
       for (int i = i0; i < i1; ++i) {
         const double dx = (i + 0.5) - cx;
         const double dy = (j + 0.5) - cy;
-        Put(i, j, r + 0.5 - std::sqrt(dx * dx + dy * dy));
+        Put(i, j, coverage(std::sqrt(dx * dx + dy * dy)));
       }
     }
   }
