@@ -6,16 +6,19 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
+#include "absl/types/span.h"
 
 namespace rpgpe {
 namespace {
 
-// One enum's table: `field` names it in parse errors.
+// One enum's table: `field` names it in parse errors. Constant-initialized
+// over a constexpr array of (value, name) pairs.
 template <typename Enum>
 struct NameTable {
   const char* field;
-  std::vector<std::pair<Enum, const char*>> entries;
+  absl::Span<const std::pair<Enum, const char*>> entries;
 
+  // The name of `value`, or "unknown" when the table has none.
   std::string Name(Enum value) const {
     for (const auto& [e, name] : entries) {
       if (e == value) return name;
@@ -23,6 +26,8 @@ struct NameTable {
     return "unknown";
   }
 
+  // The value named `name`, or InvalidArgument naming `field` and listing
+  // the accepted names.
   absl::StatusOr<Enum> Parse(absl::string_view name) const {
     for (const auto& [e, n] : entries) {
       if (name == n) return e;
@@ -34,74 +39,50 @@ struct NameTable {
   }
 };
 
-const NameTable<Method>& Methods() {
-  static const auto* table = new NameTable<Method>{"method",
-                                                   {{Method::kPgpe, "pgpe"},
-                                                    {Method::kPgpeOb, "pgpe-ob"},
-                                                    {Method::kRPgpe, "r-pgpe"},
-                                                    {Method::kRPgpeOb, "r-pgpe-ob"},
-                                                    {Method::kSysPgpe, "sys-pgpe"}}};
-  return *table;
-}
+constexpr std::pair<Method, const char*> kMethodNames[] = {{Method::kPgpe, "pgpe"},
+                                                           {Method::kPgpeOb, "pgpe-ob"},
+                                                           {Method::kRPgpe, "r-pgpe"},
+                                                           {Method::kRPgpeOb, "r-pgpe-ob"},
+                                                           {Method::kSysPgpe, "sys-pgpe"}};
+constexpr NameTable<Method> kMethods{"method", kMethodNames};
 
-const NameTable<FitnessShaping>& FitnessShapings() {
-  static const auto* table = new NameTable<FitnessShaping>{
-      "fitness_shaping",
-      {{FitnessShaping::kNone, "none"}, {FitnessShaping::kCenteredRanks, "centered-ranks"}}};
-  return *table;
-}
+constexpr std::pair<FitnessShaping, const char*> kFitnessShapingNames[] = {
+    {FitnessShaping::kNone, "none"}, {FitnessShaping::kCenteredRanks, "centered-ranks"}};
+constexpr NameTable<FitnessShaping> kFitnessShapings{"fitness_shaping", kFitnessShapingNames};
 
-const NameTable<VarianceGradient>& VarianceGradients() {
-  static const auto* table = new NameTable<VarianceGradient>{
-      "variance_gradient",
-      {{VarianceGradient::kPaper, "paper"}, {VarianceGradient::kExact, "exact"}}};
-  return *table;
-}
+constexpr std::pair<VarianceGradient, const char*> kVarianceGradientNames[] = {
+    {VarianceGradient::kPaper, "paper"}, {VarianceGradient::kExact, "exact"}};
+constexpr NameTable<VarianceGradient> kVarianceGradients{"variance_gradient",
+                                                         kVarianceGradientNames};
 
-const NameTable<StepKind>& StepKinds() {
-  static const auto* table = new NameTable<StepKind>{"step.kind",
-                                                     {{StepKind::kNormalized, "normalized"},
-                                                      {StepKind::kConstant, "constant"},
-                                                      {StepKind::kAdam, "adam"},
-                                                      {StepKind::kClipUp, "clipup"}}};
-  return *table;
-}
+constexpr std::pair<StepKind, const char*> kStepKindNames[] = {
+    {StepKind::kNormalized, "normalized"},
+    {StepKind::kConstant, "constant"},
+    {StepKind::kAdam, "adam"},
+    {StepKind::kClipUp, "clipup"}};
+constexpr NameTable<StepKind> kStepKinds{"step.kind", kStepKindNames};
 
-const NameTable<LambdaKind>& LambdaKinds() {
-  static const auto* table = new NameTable<LambdaKind>{
-      "lambda.kind", {{LambdaKind::kFixed, "fixed"}, {LambdaKind::kAdaptive, "adaptive"}}};
-  return *table;
-}
+constexpr std::pair<LambdaKind, const char*> kLambdaKindNames[] = {
+    {LambdaKind::kFixed, "fixed"}, {LambdaKind::kAdaptive, "adaptive"}};
+constexpr NameTable<LambdaKind> kLambdaKinds{"lambda.kind", kLambdaKindNames};
 
-const NameTable<Sampling>& Samplings() {
-  static const auto* table = new NameTable<Sampling>{
-      "sampling", {{Sampling::kIid, "iid"}, {Sampling::kSymmetric, "symmetric"}}};
-  return *table;
-}
+constexpr std::pair<Sampling, const char*> kSamplingNames[] = {{Sampling::kIid, "iid"},
+                                                               {Sampling::kSymmetric, "symmetric"}};
+constexpr NameTable<Sampling> kSamplings{"sampling", kSamplingNames};
 
-const NameTable<EtaInit>& EtaInits() {
-  static const auto* table =
-      new NameTable<EtaInit>{"eta_init", {{EtaInit::kNormal, "normal"}, {EtaInit::kZero, "zero"}}};
-  return *table;
-}
+constexpr std::pair<EtaInit, const char*> kEtaInitNames[] = {{EtaInit::kNormal, "normal"},
+                                                             {EtaInit::kZero, "zero"}};
+constexpr NameTable<EtaInit> kEtaInits{"eta_init", kEtaInitNames};
 
-const NameTable<SampleKind>& SampleKinds() {
-  static const auto* table = new NameTable<SampleKind>{
-      "kind", {{SampleKind::kTrain, "train"}, {SampleKind::kTest, "test"}}};
-  return *table;
-}
+constexpr std::pair<SampleKind, const char*> kSampleKindNames[] = {{SampleKind::kTrain, "train"},
+                                                                   {SampleKind::kTest, "test"}};
+constexpr NameTable<SampleKind> kSampleKinds{"kind", kSampleKindNames};
 
-const NameTable<JobState>& JobStates() {
-  static const auto* table =
-      new NameTable<JobState>{"state",
-                              {{JobState::kPending, "pending"},
-                               {JobState::kWaitingForWorkers, "waiting_for_workers"},
-                               {JobState::kRunning, "running"},
-                               {JobState::kSucceeded, "succeeded"},
-                               {JobState::kFailed, "failed"},
-                               {JobState::kCancelled, "cancelled"}}};
-  return *table;
-}
+constexpr std::pair<JobState, const char*> kJobStateNames[] = {
+    {JobState::kPending, "pending"}, {JobState::kWaitingForWorkers, "waiting_for_workers"},
+    {JobState::kRunning, "running"}, {JobState::kSucceeded, "succeeded"},
+    {JobState::kFailed, "failed"},   {JobState::kCancelled, "cancelled"}};
+constexpr NameTable<JobState> kJobStates{"state", kJobStateNames};
 
 }  // namespace
 
@@ -127,27 +108,27 @@ std::string SanitizeForLog(absl::string_view text, size_t max_length) {
   return out;
 }
 
-std::string MethodName(Method v) { return Methods().Name(v); }
-absl::StatusOr<Method> ParseMethod(absl::string_view n) { return Methods().Parse(n); }
-std::string FitnessShapingName(FitnessShaping v) { return FitnessShapings().Name(v); }
+std::string MethodName(Method v) { return kMethods.Name(v); }
+absl::StatusOr<Method> ParseMethod(absl::string_view n) { return kMethods.Parse(n); }
+std::string FitnessShapingName(FitnessShaping v) { return kFitnessShapings.Name(v); }
 absl::StatusOr<FitnessShaping> ParseFitnessShaping(absl::string_view n) {
-  return FitnessShapings().Parse(n);
+  return kFitnessShapings.Parse(n);
 }
-std::string VarianceGradientName(VarianceGradient v) { return VarianceGradients().Name(v); }
+std::string VarianceGradientName(VarianceGradient v) { return kVarianceGradients.Name(v); }
 absl::StatusOr<VarianceGradient> ParseVarianceGradient(absl::string_view n) {
-  return VarianceGradients().Parse(n);
+  return kVarianceGradients.Parse(n);
 }
-std::string StepKindName(StepKind v) { return StepKinds().Name(v); }
-absl::StatusOr<StepKind> ParseStepKind(absl::string_view n) { return StepKinds().Parse(n); }
-std::string LambdaKindName(LambdaKind v) { return LambdaKinds().Name(v); }
-absl::StatusOr<LambdaKind> ParseLambdaKind(absl::string_view n) { return LambdaKinds().Parse(n); }
-std::string SamplingName(Sampling v) { return Samplings().Name(v); }
-absl::StatusOr<Sampling> ParseSampling(absl::string_view n) { return Samplings().Parse(n); }
-std::string EtaInitName(EtaInit v) { return EtaInits().Name(v); }
-absl::StatusOr<EtaInit> ParseEtaInit(absl::string_view n) { return EtaInits().Parse(n); }
-std::string SampleKindName(SampleKind v) { return SampleKinds().Name(v); }
-absl::StatusOr<SampleKind> ParseSampleKind(absl::string_view n) { return SampleKinds().Parse(n); }
-std::string JobStateName(JobState v) { return JobStates().Name(v); }
-absl::StatusOr<JobState> ParseJobState(absl::string_view n) { return JobStates().Parse(n); }
+std::string StepKindName(StepKind v) { return kStepKinds.Name(v); }
+absl::StatusOr<StepKind> ParseStepKind(absl::string_view n) { return kStepKinds.Parse(n); }
+std::string LambdaKindName(LambdaKind v) { return kLambdaKinds.Name(v); }
+absl::StatusOr<LambdaKind> ParseLambdaKind(absl::string_view n) { return kLambdaKinds.Parse(n); }
+std::string SamplingName(Sampling v) { return kSamplings.Name(v); }
+absl::StatusOr<Sampling> ParseSampling(absl::string_view n) { return kSamplings.Parse(n); }
+std::string EtaInitName(EtaInit v) { return kEtaInits.Name(v); }
+absl::StatusOr<EtaInit> ParseEtaInit(absl::string_view n) { return kEtaInits.Parse(n); }
+std::string SampleKindName(SampleKind v) { return kSampleKinds.Name(v); }
+absl::StatusOr<SampleKind> ParseSampleKind(absl::string_view n) { return kSampleKinds.Parse(n); }
+std::string JobStateName(JobState v) { return kJobStates.Name(v); }
+absl::StatusOr<JobState> ParseJobState(absl::string_view n) { return kJobStates.Parse(n); }
 
 }  // namespace rpgpe
