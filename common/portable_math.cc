@@ -14,6 +14,29 @@ constexpr double kLn2Lo = 1.90821492927058770002e-10;
 constexpr double kSqrtHalf = 0.70710678118654752440;
 constexpr double kHalfPi = 1.57079632679489661923;
 
+// Horner's rule, highest degree first: c[0] x^(N-1) + ... + c[N-1], as
+// r = r * x + c[i], each step one rounded multiply and one rounded add. A
+// negative coefficient gives the same bits as subtracting its magnitude.
+template <int N>
+double Horner(double x, const double (&c)[N]) {
+  double r = c[0];
+  for (int i = 1; i < N; ++i) r = r * x + c[i];
+  return r;
+}
+
+// R / s^2 in s^2: 2 / (2k + 1) for k = 11 down to 1.
+constexpr double kLogSeries[] = {2.0 / 23.0, 2.0 / 21.0, 2.0 / 19.0, 2.0 / 17.0,
+                                 2.0 / 15.0, 2.0 / 13.0, 2.0 / 11.0, 2.0 / 9.0,
+                                 2.0 / 7.0,  2.0 / 5.0,  2.0 / 3.0};
+// (x - sin x) / x^3 in x^2: -1/17!, 1/15!, ..., -1/5!, 1/3!.
+constexpr double kSinSeries[] = {
+    -1.0 / 355687428096000.0, 1.0 / 1307674368000.0, -1.0 / 6227020800.0, 1.0 / 39916800.0,
+    -1.0 / 362880.0,          1.0 / 5040.0,          -1.0 / 120.0,        1.0 / 6.0};
+// (cos x - 1) / x^2 in x^2: 1/16!, -1/14!, ..., 1/4!, -1/2!.
+constexpr double kCosSeries[] = {
+    1.0 / 20922789888000.0, -1.0 / 87178291200.0, 1.0 / 479001600.0, -1.0 / 3628800.0,
+    1.0 / 40320.0,          -1.0 / 720.0,         1.0 / 24.0,        -1.0 / 2.0};
+
 }  // namespace
 
 double PortableLog(double x) {
@@ -33,18 +56,7 @@ double PortableLog(double x) {
   const double f = m - 1.0;
   const double s = f / (2.0 + f);
   const double z = s * s;
-  double r = 2.0 / 23.0;
-  r = r * z + 2.0 / 21.0;
-  r = r * z + 2.0 / 19.0;
-  r = r * z + 2.0 / 17.0;
-  r = r * z + 2.0 / 15.0;
-  r = r * z + 2.0 / 13.0;
-  r = r * z + 2.0 / 11.0;
-  r = r * z + 2.0 / 9.0;
-  r = r * z + 2.0 / 7.0;
-  r = r * z + 2.0 / 5.0;
-  r = r * z + 2.0 / 3.0;
-  r = r * z;
+  const double r = Horner(z, kLogSeries) * z;
   const double hfsq = 0.5 * f * f;
   const double de = static_cast<double>(e);
   return de * kLn2Hi - ((hfsq - (s * (hfsq + r) + de * kLn2Lo)) - f);
@@ -63,23 +75,9 @@ void PortableCosSinTwoPi(double u, double* cos_out, double* sin_out) {
   const double x = r * kHalfPi;  // |x| <= pi / 4
   const double x2 = x * x;
   // Taylor series; on |x| <= pi/4 the first omitted terms are below 1e-18.
-  double sp = -1.0 / 355687428096000.0;  // -1/17!
-  sp = sp * x2 + 1.0 / 1307674368000.0;  // 1/15!
-  sp = sp * x2 - 1.0 / 6227020800.0;     // 1/13!
-  sp = sp * x2 + 1.0 / 39916800.0;       // 1/11!
-  sp = sp * x2 - 1.0 / 362880.0;         // 1/9!
-  sp = sp * x2 + 1.0 / 5040.0;           // 1/7!
-  sp = sp * x2 - 1.0 / 120.0;            // 1/5!
-  sp = sp * x2 + 1.0 / 6.0;              // 1/3!
+  const double sp = Horner(x2, kSinSeries);
   const double sin_x = x - x * (x2 * sp);
-  double cp = 1.0 / 20922789888000.0;  // 1/16!
-  cp = cp * x2 - 1.0 / 87178291200.0;  // 1/14!
-  cp = cp * x2 + 1.0 / 479001600.0;    // 1/12!
-  cp = cp * x2 - 1.0 / 3628800.0;      // 1/10!
-  cp = cp * x2 + 1.0 / 40320.0;        // 1/8!
-  cp = cp * x2 - 1.0 / 720.0;          // 1/6!
-  cp = cp * x2 + 1.0 / 24.0;           // 1/4!
-  cp = cp * x2 - 1.0 / 2.0;            // 1/2!
+  const double cp = Horner(x2, kCosSeries);
   const double cos_x = 1.0 + x2 * cp;
   // Rotate by q quarter turns.
   switch (static_cast<int>(q) & 3) {
