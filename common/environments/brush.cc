@@ -223,11 +223,9 @@ void RegisterBrush(EnvironmentRegistry* registry) {
       "Sumi-e brush agent (paper 4.3), our reconstruction (docs/brush.md): a footprint "
       "follows a stroke shape; 6 features, 3-D action, smoothness reward";
   info.params = BrushParams::Schema();
-  info.defaults = {.horizon = 30,
-                   .discount = 0.99,
-                   .features = "identity",
-                   .bias = true,
-                   .default_rbf_centers = {}};
+  // Otherwise EnvironmentDefaults' own (discount 0.99, identity features).
+  info.defaults.horizon = 30;
+  info.defaults.bias = true;
   info.state_dim = kBrushStateDim;
   info.action_dim = kBrushActionDim;
   registry->Register(std::move(info), MakeBrush);

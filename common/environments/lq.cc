@@ -54,11 +54,8 @@ void RegisterLq(EnvironmentRegistry* registry) {
       {.name = "initial_std", .default_value = 1.0, .min = 0.0, .doc = "std of the start state s1"},
       {.name = "noise", .default_value = 0.3, .min = 0.0, .doc = "std of the transition noise"},
   };
-  info.defaults = {.horizon = 10,
-                   .discount = 0.99,
-                   .features = "identity",
-                   .bias = false,
-                   .default_rbf_centers = {}};
+  // info.defaults: EnvironmentDefaults' own (horizon 10, discount 0.99,
+  // identity features, no bias).
   info.state_dim = 1;
   info.action_dim = 1;
   registry->Register(std::move(info), MakeLq);

@@ -59,11 +59,8 @@ void RegisterSynthetic(EnvironmentRegistry* registry) {
                   .min = 0.0,
                   .max = 1e6,
                   .doc = "busy-wait per step (microseconds)"}};
-  info.defaults = {.horizon = 10,
-                   .discount = 0.99,
-                   .features = "identity",
-                   .bias = false,
-                   .default_rbf_centers = {}};
+  // info.defaults: EnvironmentDefaults' own (horizon 10, discount 0.99,
+  // identity features, no bias).
   info.state_dim = kSyntheticStateDim;
   info.action_dim = 1;
   registry->Register(std::move(info), MakeSynthetic);
