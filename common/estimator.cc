@@ -117,6 +117,15 @@ inline __attribute__((always_inline)) void AddToGroup(const Batch& b, int chunk,
   slot = chunk % b.chunks_per_group == 0 ? value : slot + value;
 }
 
+// Adds weight * eta to column k of accumulator `a`'s eta part and weight *
+// tau to the same column of its tau part (one rounded multiply and one
+// rounded add each).
+inline __attribute__((always_inline)) void AddTerms(std::array<double, 2 * kChunk>& a, int k,
+                                                    double weight, double eta, double tau) {
+  a[k] += weight * eta;
+  a[kChunk + k] += weight * tau;
+}
+
 // Calls fn(accumulator, its sum) for each accumulator a chunk with these
 // terms uses (the others are neither read nor stored).
 template <bool kBaseline, bool kPaper, typename Fn>
@@ -162,26 +171,6 @@ inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chun
     const double w = b.w[n];
     const double a1 = w * b.shifted[n];
     const double a2 = a1 * b.shifted[n];
-    double* __restrict s1e = acc.s1.data();
-    double* __restrict s1t = s1e + kChunk;
-    double* __restrict q2e = acc.q2.data();
-    double* __restrict q2t = q2e + kChunk;
-    double* __restrict s0e = acc.s0.data();
-    double* __restrict s0t = s0e + kChunk;
-    double* __restrict q1e = acc.q1.data();
-    double* __restrict q1t = q1e + kChunk;
-    double* __restrict q0e = acc.q0.data();
-    double* __restrict q0t = q0e + kChunk;
-    double* __restrict c2e = acc.c2.data();
-    double* __restrict c2t = c2e + kChunk;
-    double* __restrict c1e = acc.c1.data();
-    double* __restrict c1t = c1e + kChunk;
-    double* __restrict c0e = acc.c0.data();
-    double* __restrict c0t = c0e + kChunk;
-    double* __restrict k1e = acc.k1.data();
-    double* __restrict k1t = k1e + kChunk;
-    double* __restrict k0e = acc.k0.data();
-    double* __restrict k0t = k0e + kChunk;
     double nonfinite = 0.0;  // z * 0 is 0 for every finite z, NaN otherwise
     for (int k = 0; k < width; ++k) {
       const double zk = z[k];
@@ -191,17 +180,12 @@ inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chun
       const double gt = (z2 - 1.0) * it[k];
       const double ge2 = ge * ge;
       const double gt2 = gt * gt;
-      s1e[k] += a1 * ge;
-      s1t[k] += a1 * gt;
-      q2e[k] += a2 * ge2;
-      q2t[k] += a2 * gt2;
+      AddTerms(acc.s1, k, a1, ge, gt);
+      AddTerms(acc.q2, k, a2, ge2, gt2);
       if (kBaseline) {
-        s0e[k] += w * ge;
-        s0t[k] += w * gt;
-        q1e[k] += a1 * ge2;
-        q1t[k] += a1 * gt2;
-        q0e[k] += w * ge2;
-        q0t[k] += w * gt2;
+        AddTerms(acc.s0, k, w, ge, gt);
+        AddTerms(acc.q1, k, a1, ge2, gt2);
+        AddTerms(acc.q0, k, w, ge2, gt2);
       }
       if (kPaper) {
         const double he = -it2[k];
@@ -210,17 +194,12 @@ inline __attribute__((always_inline)) bool MomentsChunk(const Batch& b, int chun
         const double cube_t = gt * (gt2 + 2.0 * ht);
         const double curv_e = ge2 + he;
         const double curv_t = gt2 + ht;
-        c2e[k] += a2 * cube_e;
-        c2t[k] += a2 * cube_t;
-        k1e[k] += a1 * curv_e;
-        k1t[k] += a1 * curv_t;
+        AddTerms(acc.c2, k, a2, cube_e, cube_t);
+        AddTerms(acc.k1, k, a1, curv_e, curv_t);
         if (kBaseline) {
-          c1e[k] += a1 * cube_e;
-          c1t[k] += a1 * cube_t;
-          c0e[k] += w * cube_e;
-          c0t[k] += w * cube_t;
-          k0e[k] += w * curv_e;
-          k0t[k] += w * curv_t;
+          AddTerms(acc.c1, k, a1, cube_e, cube_t);
+          AddTerms(acc.c0, k, w, cube_e, cube_t);
+          AddTerms(acc.k0, k, w, curv_e, curv_t);
         }
       }
       if (kNorms) norm_terms[k] = (z2 + (z2 - 1.0) * (z2 - 1.0)) * it2[k];
@@ -361,24 +340,26 @@ inline __attribute__((always_inline)) bool PairChunk(const PairBatch& b, int chu
   return finite;
 }
 
+// MomentsChunk with the batch's run-time flags (baseline, paper, norms) as
+// its template arguments: kFixed holds the first ones already chosen.
+template <bool... kFixed>
+inline __attribute__((always_inline)) bool MomentsChunkFor(const Batch& b, int chunk,
+                                                           Moments* out) {
+  constexpr size_t kChosen = sizeof...(kFixed);
+  if constexpr (kChosen == 3) {
+    return MomentsChunk<kFixed...>(b, chunk, out);
+  } else {
+    const bool next = kChosen == 0 ? b.baseline : kChosen == 1 ? b.paper : b.norms;
+    return next ? MomentsChunkFor<kFixed..., true>(b, chunk, out)
+                : MomentsChunkFor<kFixed..., false>(b, chunk, out);
+  }
+}
+
 // The kernels for one instruction set. Each wrapper inlines the
 // always_inline kernels, so they are vectorized for its target.
 #define RPGPE_ESTIMATOR_KERNELS(SUFFIX, TARGET)                                                    \
   TARGET bool MomentsChunk##SUFFIX(const Batch& b, int chunk, Moments* out) {                      \
-    if (b.baseline) {                                                                              \
-      if (b.paper) {                                                                               \
-        return b.norms ? MomentsChunk<true, true, true>(b, chunk, out)                             \
-                       : MomentsChunk<true, true, false>(b, chunk, out);                           \
-      }                                                                                            \
-      return b.norms ? MomentsChunk<true, false, true>(b, chunk, out)                              \
-                     : MomentsChunk<true, false, false>(b, chunk, out);                            \
-    }                                                                                              \
-    if (b.paper) {                                                                                 \
-      return b.norms ? MomentsChunk<false, true, true>(b, chunk, out)                              \
-                     : MomentsChunk<false, true, false>(b, chunk, out);                            \
-    }                                                                                              \
-    return b.norms ? MomentsChunk<false, false, true>(b, chunk, out)                               \
-                   : MomentsChunk<false, false, false>(b, chunk, out);                             \
+    return MomentsChunkFor<>(b, chunk, out);                                                       \
   }                                                                                                \
   TARGET void DotChunk##SUFFIX(const Batch& b, int chunk, const double* grad_j, double* partial) { \
     DotChunk(b, chunk, grad_j, partial);                                                           \
