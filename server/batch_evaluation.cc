@@ -176,9 +176,7 @@ void BatchEvaluation::Apply(Completion& completion) {
     switch (status.code()) {
       case absl::StatusCode::kUnavailable:  // the session ended: the worker left
       case absl::StatusCode::kCancelled:    // the worker gave up (it is stopping)
-        ++chunk.failed_attempts;
-        chunk.tried.insert(attempt.worker_id);
-        chunk.last_error = absl::StrCat(attempt.worker_name, ": ", status.ToString());
+        CountFailedAttempt(chunk, attempt, status);
         spdlog::info("job {}: samples [{}, {}) of iteration {} lost on worker {} ({}); resending",
                      job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
                      status.ToString());
@@ -199,11 +197,16 @@ void BatchEvaluation::Apply(Completion& completion) {
   }
 }
 
-void BatchEvaluation::OnWorkerFault(Attempt& attempt, const absl::Status& status) {
-  Chunk& chunk = chunks_[attempt.chunk];
+void BatchEvaluation::CountFailedAttempt(Chunk& chunk, const Attempt& attempt,
+                                         const absl::Status& status) {
   ++chunk.failed_attempts;
   chunk.tried.insert(attempt.worker_id);
   chunk.last_error = absl::StrCat(attempt.worker_name, ": ", status.ToString());
+}
+
+void BatchEvaluation::OnWorkerFault(Attempt& attempt, const absl::Status& status) {
+  Chunk& chunk = chunks_[attempt.chunk];
+  CountFailedAttempt(chunk, attempt, status);
   spdlog::warn("job {}: samples [{}, {}) of iteration {}: worker {} {}; resending elsewhere",
                job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
                status.ToString());
@@ -212,10 +215,8 @@ void BatchEvaluation::OnWorkerFault(Attempt& attempt, const absl::Status& status
 
 void BatchEvaluation::OnReportedError(Attempt& attempt, const absl::Status& status) {
   Chunk& chunk = chunks_[attempt.chunk];
-  ++chunk.failed_attempts;
-  chunk.tried.insert(attempt.worker_id);
+  CountFailedAttempt(chunk, attempt, status);
   chunk.failures.push_back({attempt.worker_id, status});
-  chunk.last_error = absl::StrCat(attempt.worker_name, ": ", status.ToString());
   std::vector<std::string> reproduced;
   for (const Failure& f : chunk.failures) {
     if (SameError(f.status, status) &&

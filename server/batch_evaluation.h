@@ -160,6 +160,9 @@ class BatchEvaluation {
   void StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge);
   void Apply(Completion& completion);
   void OnAnswer(Attempt& attempt, std::vector<RolloutResult> results);
+  // Counts a failed attempt of `chunk`: its worker has tried the chunk, and
+  // `status` (with the worker's name) becomes the chunk's last error.
+  static void CountFailedAttempt(Chunk& chunk, const Attempt& attempt, const absl::Status& status);
   void OnWorkerFault(Attempt& attempt, const absl::Status& status);
   void OnReportedError(Attempt& attempt, const absl::Status& status);
   void Accept(int chunk_index, const Answer& answer, std::vector<std::string> by);
