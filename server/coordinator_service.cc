@@ -26,6 +26,15 @@ grpc::Status RequireJobId(const std::string& id) {
   return grpc::Status::OK;
 }
 
+// The reply of a call that produced `value`: its error, or OK with
+// to_proto(*value) in *resp.
+template <typename T, typename Proto>
+grpc::Status Reply(const absl::StatusOr<T>& value, Proto (*to_proto)(const T&), Proto* resp) {
+  if (!value.ok()) return ToGrpcStatus(value.status());
+  *resp = to_proto(*value);
+  return grpc::Status::OK;
+}
+
 // One WatchJob stream. The job manager's cursor is pulled by whoever holds
 // the stream's single "turn" (in_flight_): the thread the manager wakes, or
 // the one gRPC runs OnWriteDone on. A wake that comes while the turn is
@@ -188,10 +197,7 @@ grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext*, const v1::Submi
 grpc::Status CoordinatorService::GetJob(grpc::ServerContext*, const v1::GetJobRequest* req,
                                         v1::Job* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  absl::StatusOr<Job> job = jobs_->GetJob(req->job_id());
-  if (!job.ok()) return ToGrpcStatus(job.status());
-  *resp = JobToProto(*job);
-  return grpc::Status::OK;
+  return Reply(jobs_->GetJob(req->job_id()), JobToProto, resp);
 }
 
 grpc::Status CoordinatorService::ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
@@ -205,10 +211,7 @@ grpc::Status CoordinatorService::ListJobs(grpc::ServerContext*, const v1::ListJo
 grpc::Status CoordinatorService::CancelJob(grpc::ServerContext*, const v1::CancelJobRequest* req,
                                            v1::Job* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  absl::StatusOr<Job> job = jobs_->Cancel(req->job_id());
-  if (!job.ok()) return ToGrpcStatus(job.status());
-  *resp = JobToProto(*job);
-  return grpc::Status::OK;
+  return Reply(jobs_->Cancel(req->job_id()), JobToProto, resp);
 }
 
 grpc::Status CoordinatorService::DeleteJob(grpc::ServerContext*, const v1::DeleteJobRequest* req,
@@ -220,10 +223,7 @@ grpc::Status CoordinatorService::DeleteJob(grpc::ServerContext*, const v1::Delet
 grpc::Status CoordinatorService::ResumeJob(grpc::ServerContext*, const v1::ResumeJobRequest* req,
                                            v1::Job* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  absl::StatusOr<Job> job = jobs_->Resume(req->job_id());
-  if (!job.ok()) return ToGrpcStatus(job.status());
-  *resp = JobToProto(*job);
-  return grpc::Status::OK;
+  return Reply(jobs_->Resume(req->job_id()), JobToProto, resp);
 }
 
 grpc::Status CoordinatorService::ForkJob(grpc::ServerContext*, const v1::ForkJobRequest* req,
@@ -239,10 +239,7 @@ grpc::Status CoordinatorService::ForkJob(grpc::ServerContext*, const v1::ForkJob
         grpc::StatusCode::INVALID_ARGUMENT,
         absl::StrCat("name: at most ", kMaxJobNameBytes, " bytes, got ", req->name().size()));
   }
-  absl::StatusOr<Job> job = jobs_->Fork(req->job_id(), req->iterations(), req->name());
-  if (!job.ok()) return ToGrpcStatus(job.status());
-  *resp = JobToProto(*job);
-  return grpc::Status::OK;
+  return Reply(jobs_->Fork(req->job_id(), req->iterations(), req->name()), JobToProto, resp);
 }
 
 grpc::ServerWriteReactor<v1::WatchJobEvent>* CoordinatorService::WatchJob(
@@ -307,10 +304,7 @@ grpc::Status CoordinatorService::GetHistory(grpc::ServerContext*, const v1::GetH
 grpc::Status CoordinatorService::GetResult(grpc::ServerContext*, const v1::GetResultRequest* req,
                                            v1::JobResult* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  absl::StatusOr<TrainingResult> result = jobs_->Result(req->job_id());
-  if (!result.ok()) return ToGrpcStatus(result.status());
-  *resp = TrainingResultToProto(*result);
-  return grpc::Status::OK;
+  return Reply(jobs_->Result(req->job_id()), TrainingResultToProto, resp);
 }
 
 grpc::Status CoordinatorService::ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,
