@@ -50,86 +50,68 @@ absl::Status FinishCoordinatorOptions(const DaemonOptions& daemon, CoordinatorOp
 
 namespace {
 
+// Adds `name` bound to *value, its default shown in --help, accepting
+// CLI::Range(min, max) (the range's type as given, which the help names).
+template <typename T, typename R>
+void AddBoundedOption(CLI::App* app, const char* name, T* value, R min, R max,
+                      const char* help = "") {
+  app->add_option(name, *value, help)->capture_default_str()->check(CLI::Range(min, max));
+}
+
 // --db and the workers' heartbeat timing.
 void AddStoreAndHeartbeatFlags(CLI::App* app, CoordinatorOptions* o) {
   app->add_option("--db", o->db, "SQLite job store file")->capture_default_str();
-  app->add_option("--heartbeat-interval-ms", o->heartbeat_interval_ms,
-                  "how often workers are told to heartbeat")
-      ->capture_default_str()
-      ->check(CLI::Range(int64_t{10}, int64_t{600'000}));
-  app->add_option("--heartbeat-timeout-ms", o->heartbeat_timeout_ms,
-                  "drop a worker whose last heartbeat is older than this")
-      ->capture_default_str()
-      ->check(CLI::Range(int64_t{20}, int64_t{3'600'000}));
+  AddBoundedOption(app, "--heartbeat-interval-ms", &o->heartbeat_interval_ms, int64_t{10},
+                   int64_t{600'000}, "how often workers are told to heartbeat");
+  AddBoundedOption(app, "--heartbeat-timeout-ms", &o->heartbeat_timeout_ms, int64_t{20},
+                   int64_t{3'600'000}, "drop a worker whose last heartbeat is older than this");
 }
 
 // How batches are cut into chunks, sent, retried and hedged.
 void AddDispatchFlags(CLI::App* app, DispatcherOptions* d) {
-  app->add_option("--batch-timeout-ms", d->attempt_timeout_ms,
-                  "deadline of one attempt (a chunk of a batch on one worker)")
-      ->capture_default_str()
-      ->check(CLI::Range(int64_t{10}, int64_t{86'400'000}));
-  app->add_option("--max-in-flight-per-worker", d->max_in_flight_per_worker,
-                  "attempts in flight on one worker, at most")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 1024));
-  app->add_option("--chunks-per-worker", d->chunks_per_worker,
-                  "chunks a batch of samples is split into, per worker, at most")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 1024));
-  app->add_option("--min-chunk-ms", d->min_chunk_ms,
-                  "adaptive batching: fewer, larger chunks when rollouts are cheap, keeping each "
-                  "at least this long (never fewer than one per worker; 0: off)")
-      ->capture_default_str()
-      ->check(CLI::Range(int64_t{0}, int64_t{600'000}));
-  app->add_option("--max-attempts", d->max_attempts,
-                  "failed attempts of one chunk before its job fails")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 1000));
+  AddBoundedOption(app, "--batch-timeout-ms", &d->attempt_timeout_ms, int64_t{10},
+                   int64_t{86'400'000},
+                   "deadline of one attempt (a chunk of a batch on one worker)");
+  AddBoundedOption(app, "--max-in-flight-per-worker", &d->max_in_flight_per_worker, 1, 1024,
+                   "attempts in flight on one worker, at most");
+  AddBoundedOption(app, "--chunks-per-worker", &d->chunks_per_worker, 1, 1024,
+                   "chunks a batch of samples is split into, per worker, at most");
+  AddBoundedOption(app, "--min-chunk-ms", &d->min_chunk_ms, int64_t{0}, int64_t{600'000},
+                   "adaptive batching: fewer, larger chunks when rollouts are cheap, keeping each "
+                   "at least this long (never fewer than one per worker; 0: off)");
+  AddBoundedOption(app, "--max-attempts", &d->max_attempts, 1, 1000,
+                   "failed attempts of one chunk before its job fails");
   app->add_flag("!--no-hedge", d->hedge, "do not hedge straggling chunks");
 }
 
 // How many jobs run, on how many threads, and how often they commit.
 void AddJobFlags(CLI::App* app, JobManagerOptions* jobs) {
-  app->add_option("--max-running-jobs", jobs->max_running_jobs)
-      ->capture_default_str()
-      ->check(CLI::Range(1, 100000));
-  app->add_option("--trainer-threads", jobs->trainer_threads,
-                  "threads that run the iterations of all running jobs (round robin, one "
-                  "iteration at a time; a job holds one only while an iteration is in flight)")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 4096));
+  AddBoundedOption(app, "--max-running-jobs", &jobs->max_running_jobs, 1, 100000);
+  AddBoundedOption(app, "--trainer-threads", &jobs->trainer_threads, 1, 4096,
+                   "threads that run the iterations of all running jobs (round robin, one "
+                   "iteration at a time; a job holds one only while an iteration is in flight)");
   jobs->estimator_threads = 0;
-  app->add_option("--estimator-threads", jobs->estimator_threads,
-                  "threads that compute the estimator's gradient (column chunks of every job's "
-                  "iterations; records do not depend on the number); 0: the CPUs this process "
-                  "may use (affinity mask and cgroup CPU quota)")
-      ->capture_default_str()
-      ->check(CLI::Range(0, 4096));
-  app->add_option("--commit-interval-ms", jobs->commit_interval_ms,
-                  "group commit: iterations are published at once and committed to --db, all "
-                  "jobs in one transaction, at this interval (a crash loses nothing: the "
-                  "coordinator recomputes uncommitted iterations bit for bit); 0: strict, "
-                  "each iteration committed before it is published")
-      ->capture_default_str()
-      ->check(CLI::Range(0, 60'000));
+  AddBoundedOption(app, "--estimator-threads", &jobs->estimator_threads, 0, 4096,
+                   "threads that compute the estimator's gradient (column chunks of every job's "
+                   "iterations; records do not depend on the number); 0: the CPUs this process "
+                   "may use (affinity mask and cgroup CPU quota)");
+  AddBoundedOption(app, "--commit-interval-ms", &jobs->commit_interval_ms, 0, 60'000,
+                   "group commit: iterations are published at once and committed to --db, all "
+                   "jobs in one transaction, at this interval (a crash loses nothing: the "
+                   "coordinator recomputes uncommitted iterations bit for bit); 0: strict, "
+                   "each iteration committed before it is published");
 }
 
 // Whom the coordinator stops trusting: quarantine, and redundant verification.
 void AddTrustFlags(CLI::App* app, CoordinatorOptions* o) {
-  app->add_option("--quarantine-after", o->quarantine_after,
-                  "consecutive failed chunks that quarantine a worker (its identity)")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 1000));
-  app->add_option("--quarantine-ms", o->quarantine_ms,
-                  "how long a quarantine lasts (`rpgpe workers --release` ends it sooner)")
-      ->capture_default_str()
-      ->check(CLI::Range(int64_t{1}, int64_t{30LL * 86'400'000}));
-  app->add_option("--verify-fraction", o->dispatch.verify_fraction,
-                  "fraction of chunks also run on a second worker and compared bit for bit "
-                  "(a third decides a mismatch; the worker in the minority is quarantined)")
-      ->capture_default_str()
-      ->check(CLI::Range(0.0, 1.0));
+  AddBoundedOption(app, "--quarantine-after", &o->quarantine_after, 1, 1000,
+                   "consecutive failed chunks that quarantine a worker (its identity)");
+  AddBoundedOption(app, "--quarantine-ms", &o->quarantine_ms, int64_t{1},
+                   int64_t{30LL * 86'400'000},
+                   "how long a quarantine lasts (`rpgpe workers --release` ends it sooner)");
+  AddBoundedOption(app, "--verify-fraction", &o->dispatch.verify_fraction, 0.0, 1.0,
+                   "fraction of chunks also run on a second worker and compared bit for bit "
+                   "(a third decides a mismatch; the worker in the minority is quarantined)");
 }
 
 // --max-job-memory and --max-total-memory, as text (FinishCoordinatorOptions
