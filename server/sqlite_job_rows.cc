@@ -154,6 +154,22 @@ absl::Status EncodeBatch(const IterationBatch& batch, EncodedBatch& out) {
   return absl::OkStatus();
 }
 
+// Parses column `col`, iterations.`column` of iteration `iteration`, into
+// *out. DataLoss when it does not hold a valid record, or when
+// `well_formed` refuses it (`problem` says why, e.g. "holds d-sized
+// vectors").
+absl::Status ParseIterationColumn(const SqliteStatement& stmt, int col, const std::string& id,
+                                  int64_t iteration, absl::string_view column,
+                                  bool (*well_formed)(const v1::IterationRecord&),
+                                  absl::string_view problem, v1::IterationRecord* out) {
+  const std::string what = absl::StrCat("iterations.", column, " (iteration ", iteration, ")");
+  if (absl::Status s = ParseColumn(stmt, col, id, what, out); !s.ok()) return s;
+  if (!well_formed(*out)) {
+    return absl::DataLossError(absl::StrCat("job ", id, ": column ", what, " ", problem));
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
 absl::Status JobNotFoundError(const std::string& id) {
@@ -201,27 +217,21 @@ absl::StatusOr<v1::IterationRecord> ReadRecord(const SqliteStatement& stmt, int 
                                                int vectors_col, const std::string& id,
                                                int64_t iteration) {
   v1::IterationRecord record;
-  if (absl::Status s =
-          ParseColumn(stmt, record_col, id,
-                      absl::StrCat("iterations.record (iteration ", iteration, ")"), &record);
+  if (absl::Status s = ParseIterationColumn(
+          stmt, record_col, id, iteration, "record",
+          [](const v1::IterationRecord& r) { return !HasVectors(r); }, "holds d-sized vectors",
+          &record);
       !s.ok()) {
     return s;
   }
-  if (HasVectors(record)) {
-    return absl::DataLossError(absl::StrCat("job ", id, ": column iterations.record (iteration ",
-                                            iteration, ") holds d-sized vectors"));
-  }
   if (vectors_col >= 0 && !stmt.IsNull(vectors_col)) {
     v1::IterationRecord vectors;
-    if (absl::Status s =
-            ParseColumn(stmt, vectors_col, id,
-                        absl::StrCat("iterations.vectors (iteration ", iteration, ")"), &vectors);
+    if (absl::Status s = ParseIterationColumn(
+            stmt, vectors_col, id, iteration, "vectors",
+            [](const v1::IterationRecord& v) { return OnlyVectors(v); },
+            "holds fields other than vectors", &vectors);
         !s.ok()) {
       return s;
-    }
-    if (!OnlyVectors(vectors)) {
-      return absl::DataLossError(absl::StrCat("job ", id, ": column iterations.vectors (iteration ",
-                                              iteration, ") holds fields other than vectors"));
     }
     MergeVectors(&vectors, &record);
   }
