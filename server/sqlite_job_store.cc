@@ -288,6 +288,22 @@ class SqliteJobStore final : public JobStore {
  private:
   static std::string JobWhat(const std::string& id) { return absl::StrCat("job ", id); }
 
+  // One transaction on `c`, begun with `begin` ("BEGIN" to read, "BEGIN
+  // IMMEDIATE" to write) under c.mu: loads job `id`'s header (NotFound when
+  // there is none), runs `body` on it and commits when it returns OK (rolls
+  // back and returns its status otherwise).
+  static absl::Status InJobTransaction(SqliteConnection& c, const char* begin,
+                                       const std::string& id,
+                                       absl::FunctionRef<absl::Status(const JobHeader&)> body) {
+    absl::MutexLock lock(&c.mu);
+    if (absl::Status s = c.Exec(begin); !s.ok()) return s;
+    SqliteTransaction txn(c.db());
+    absl::StatusOr<JobHeader> header = LoadHeader(c, id);
+    if (!header.ok()) return header.status();
+    if (absl::Status s = body(*header); !s.ok()) return s;
+    return c.Commit(txn);
+  }
+
   // One write transaction on job `id`: loads its header (NotFound when
   // there is none), lets `check` refuse the write (its status is returned,
   // nothing written), runs `write` and commits.
@@ -295,14 +311,11 @@ class SqliteJobStore final : public JobStore {
                         absl::FunctionRef<absl::Status(const JobHeader&)> check,
                         absl::FunctionRef<absl::Status(SqliteConnection&)> write) {
     SqliteConnection& c = *writer_;
-    absl::MutexLock lock(&c.mu);
-    if (absl::Status s = c.Exec("BEGIN IMMEDIATE"); !s.ok()) return s;
-    SqliteTransaction txn(c.db());
-    absl::StatusOr<JobHeader> header = LoadHeader(c, id);
-    if (!header.ok()) return header.status();
-    if (absl::Status s = check(*header); !s.ok()) return s;
-    if (absl::Status s = write(c); !s.ok()) return s;
-    return c.Commit(txn);
+    return InJobTransaction(c, "BEGIN IMMEDIATE", id,
+                            [&](const JobHeader& header) ABSL_EXCLUSIVE_LOCKS_REQUIRED(c.mu) {
+                              if (absl::Status s = check(header); !s.ok()) return s;
+                              return write(c);
+                            });
   }
 
   // WriteJob whose write is the update `sql` of the job's row, with `args`.
@@ -407,48 +420,56 @@ class SqliteJobStore final : public JobStore {
   absl::StatusOr<std::vector<IterationRecord>> ReadHistory(const std::string& id, int64_t from,
                                                            int64_t to, RecordFields fields,
                                                            bool whole) {
-    SqliteConnection& c = *reader_;
-    absl::MutexLock lock(&c.mu);
-    if (absl::Status s = c.Exec("BEGIN"); !s.ok()) return s;
-    SqliteTransaction txn(c.db());
-    absl::StatusOr<JobHeader> header = LoadHeader(c, id);
-    if (!header.ok()) return header.status();
     std::vector<IterationRecord> records;
-    {
-      const bool vectors = fields == RecordFields::kAll;
-      absl::StatusOr<SqliteStatement> stmt = c.Query(
-          absl::StrCat("SELECT iteration, record", vectors ? ", vectors" : "",
-                       " FROM iterations WHERE job_id = ? AND iteration >= ? AND iteration < ? "
-                       "ORDER BY iteration"),
-          id, from, to);
-      if (!stmt.ok()) return stmt.status();
-      int64_t expected = std::max<int64_t>(from, header->first_iteration);
-      if (absl::Status s = stmt->ForEachRow([&]() -> absl::Status {
-            const int64_t iteration = stmt->Int64(0);
-            absl::StatusOr<v1::IterationRecord> record =
-                ReadRecord(*stmt, 1, vectors ? 2 : -1, id, iteration);
-            if (!record.ok()) return record.status();
-            if (iteration != expected || record->iteration() != iteration) {
-              return absl::DataLossError(absl::StrCat(
-                  "job ", id, ": iteration row ", iteration, " (record says ", record->iteration(),
-                  ") found where iteration ", expected, " was expected"));
-            }
-            records.push_back(IterationRecordFromProto(*record));
-            ++expected;
-            return absl::OkStatus();
-          });
-          !s.ok()) {
-        return s;
-      }
+    SqliteConnection& c = *reader_;
+    if (absl::Status s =
+            InJobTransaction(c, "BEGIN", id,
+                             [&](const JobHeader& header) ABSL_EXCLUSIVE_LOCKS_REQUIRED(c.mu) {
+                               return ReadRows(c, header, id, from, to, fields, whole, &records);
+                             });
+        !s.ok()) {
+      return s;
+    }
+    return records;
+  }
+
+  // ReadHistory's rows, inside its transaction: appends them to *records.
+  static absl::Status ReadRows(SqliteConnection& c, const JobHeader& header, const std::string& id,
+                               int64_t from, int64_t to, RecordFields fields, bool whole,
+                               std::vector<IterationRecord>* records)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(c.mu) {
+    const bool vectors = fields == RecordFields::kAll;
+    absl::StatusOr<SqliteStatement> stmt = c.Query(
+        absl::StrCat("SELECT iteration, record", vectors ? ", vectors" : "",
+                     " FROM iterations WHERE job_id = ? AND iteration >= ? AND iteration < ? "
+                     "ORDER BY iteration"),
+        id, from, to);
+    if (!stmt.ok()) return stmt.status();
+    int64_t expected = std::max<int64_t>(from, header.first_iteration);
+    if (absl::Status s = stmt->ForEachRow([&]() -> absl::Status {
+          const int64_t iteration = stmt->Int64(0);
+          absl::StatusOr<v1::IterationRecord> record =
+              ReadRecord(*stmt, 1, vectors ? 2 : -1, id, iteration);
+          if (!record.ok()) return record.status();
+          if (iteration != expected || record->iteration() != iteration) {
+            return absl::DataLossError(absl::StrCat(
+                "job ", id, ": iteration row ", iteration, " (record says ", record->iteration(),
+                ") found where iteration ", expected, " was expected"));
+          }
+          records->push_back(IterationRecordFromProto(*record));
+          ++expected;
+          return absl::OkStatus();
+        });
+        !s.ok()) {
+      return s;
     }
     if (whole &&
-        static_cast<int64_t>(records.size()) != header->iterations_done - header->first_iteration) {
+        static_cast<int64_t>(records->size()) != header.iterations_done - header.first_iteration) {
       return absl::DataLossError(
-          absl::StrCat("job ", id, ": ", records.size(), " iteration rows but iterations_done is ",
-                       header->iterations_done, " and first_iteration ", header->first_iteration));
+          absl::StrCat("job ", id, ": ", records->size(), " iteration rows but iterations_done is ",
+                       header.iterations_done, " and first_iteration ", header.first_iteration));
     }
-    if (absl::Status s = c.Commit(txn); !s.ok()) return s;
-    return records;
+    return absl::OkStatus();
   }
 
   const std::string path_;
