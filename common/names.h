@@ -19,6 +19,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/string_view.h"
+#include "absl/types/span.h"
 #include "common/estimator.h"
 #include "common/job_spec.h"
 #include "common/optimizer.h"
@@ -28,14 +29,17 @@
 
 namespace rpgpe {
 
-// One enum's name table: `field` names it in parse errors. Name() of a
-// value not in the table is "unknown"; Parse() of a name not in it is
-// InvalidArgument "FIELD: unknown 'NAME'; accepted: a, b, c".
+// One enum's name table: `field` names it in parse errors. Constant-
+// initialized over a constexpr array of (value, name) pairs, e.g.
+//   constexpr std::pair<Sampling, const char*> kSamplingNames[] = {
+//       {Sampling::kIid, "iid"}, {Sampling::kSymmetric, "symmetric"}};
+//   constexpr NameTable<Sampling> kSamplings{"sampling", kSamplingNames};
 template <typename Enum>
 struct NameTable {
   const char* field;
-  std::vector<std::pair<Enum, const char*>> entries;
+  absl::Span<const std::pair<Enum, const char*>> entries;
 
+  // The name of `value`, or "unknown" when the table has none.
   std::string Name(Enum value) const {
     for (const auto& [e, name] : entries) {
       if (e == value) return name;
@@ -43,6 +47,8 @@ struct NameTable {
     return "unknown";
   }
 
+  // The value named `name`, or InvalidArgument "FIELD: unknown 'NAME';
+  // accepted: a, b, c".
   absl::StatusOr<Enum> Parse(absl::string_view name) const {
     for (const auto& [e, n] : entries) {
       if (name == n) return e;

@@ -17,15 +17,18 @@
 
 namespace rpgpe {
 
-std::string OutputFormatName(OutputFormat format) {
-  static const auto* table =
-      new NameTable<OutputFormat>{"--output",
-                                  {{OutputFormat::kText, "text"},
-                                   {OutputFormat::kJson, "json"},
-                                   {OutputFormat::kCsv, "csv"},
-                                   {OutputFormat::kTensorBoard, "tensorboard"}}};
-  return table->Name(format);
-}
+namespace {
+
+constexpr std::pair<OutputFormat, const char*> kOutputFormatNames[] = {
+    {OutputFormat::kText, "text"},
+    {OutputFormat::kJson, "json"},
+    {OutputFormat::kCsv, "csv"},
+    {OutputFormat::kTensorBoard, "tensorboard"}};
+constexpr NameTable<OutputFormat> kOutputFormats{"--output", kOutputFormatNames};
+
+}  // namespace
+
+std::string OutputFormatName(OutputFormat format) { return kOutputFormats.Name(format); }
 
 absl::StatusOr<OutputFormat> ParseOutputFormat(absl::string_view flag, absl::string_view text,
                                                const std::vector<OutputFormat>& accepted) {
