@@ -223,8 +223,9 @@ void RegisterBrush(EnvironmentRegistry* registry) {
       "Sumi-e brush agent (paper 4.3), our reconstruction (docs/brush.md): a footprint "
       "follows a stroke shape; 6 features, 3-D action, smoothness reward";
   info.params = BrushParams::Schema();
-  // Otherwise EnvironmentDefaults' own (discount 0.99, identity features).
+  // Identity features (EnvironmentDefaults' own).
   info.defaults.horizon = 30;
+  info.defaults.discount = 0.99;
   info.defaults.bias = true;
   info.state_dim = kBrushStateDim;
   info.action_dim = kBrushActionDim;

@@ -54,8 +54,10 @@ void RegisterLq(EnvironmentRegistry* registry) {
       {.name = "initial_std", .default_value = 1.0, .min = 0.0, .doc = "std of the start state s1"},
       {.name = "noise", .default_value = 0.3, .min = 0.0, .doc = "std of the transition noise"},
   };
-  // info.defaults: EnvironmentDefaults' own (horizon 10, discount 0.99,
-  // identity features, no bias).
+  // The paper's illustrative task: T = 10, gamma = 0.99; identity features,
+  // no bias (EnvironmentDefaults' own).
+  info.defaults.horizon = 10;
+  info.defaults.discount = 0.99;
   info.state_dim = 1;
   info.action_dim = 1;
   registry->Register(std::move(info), MakeLq);

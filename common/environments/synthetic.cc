@@ -59,8 +59,9 @@ void RegisterSynthetic(EnvironmentRegistry* registry) {
                   .min = 0.0,
                   .max = 1e6,
                   .doc = "busy-wait per step (microseconds)"}};
-  // info.defaults: EnvironmentDefaults' own (horizon 10, discount 0.99,
-  // identity features, no bias).
+  // Identity features, no bias (EnvironmentDefaults' own).
+  info.defaults.horizon = 10;
+  info.defaults.discount = 0.99;
   info.state_dim = kSyntheticStateDim;
   info.action_dim = 1;
   registry->Register(std::move(info), MakeSynthetic);
