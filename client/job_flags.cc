@@ -205,6 +205,9 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
     Add(app, "--tau-floor", "T", "lower bound of every tau_i (default 0.01)");
     Add(app, "--test-episodes", "E", "episodes of the final test return (default 100)");
     Add(app, "--test-interval", "K", "also test every K iterations (default 0: only at the end)");
+    Add(app, "--rollout-budget-ms", "MS",
+        "wall time one rollout may take on a worker, in [1, 604800000] ms (default 10000 + 100 "
+        "x horizon); a rollout past it fails the job with a message naming the sample");
     Add(app, "--record-vectors", "all|none|every:K",
         absl::StrCat("which iterations keep their d-sized vectors (eta, tau before and after, "
                      "direction) in the history; every:K keeps 0, K, 2K, ... and the last "
@@ -362,6 +365,11 @@ absl::Status JobFlags::ApplyTrainingFlags(v1::JobSpec* proto) const {
         std::pair{"--test-episodes", &v1::JobSpec::set_test_episodes},
         std::pair{"--test-interval", &v1::JobSpec::set_test_interval}}) {
     if (absl::Status s = ApplyParsed(flag, &ParseInt32, proto, setter); !s.ok()) return s;
+  }
+  if (absl::Status s = ApplyParsed("--rollout-budget-ms", &ParseInt64, proto,
+                                   &v1::JobSpec::set_rollout_budget_ms);
+      !s.ok()) {
+    return s;
   }
   if (std::optional<std::string> v = Value("--record-vectors")) {
     if (absl::StatusOr<RecordVectors> policy = ParseRecordVectors(*v); !policy.ok() || v->empty()) {

@@ -116,7 +116,7 @@ class JobFlags {
   absl::Status ApplyProblemScalarFlags(v1::JobSpec* proto) const;
   //   --method, --variance-gradient, --sampling, --fitness-shaping,
   //   --samples, --iterations, --test-episodes, --test-interval,
-  //   --record-vectors.
+  //   --rollout-budget-ms, --record-vectors.
   absl::Status ApplyTrainingFlags(v1::JobSpec* proto) const;
   //   --lambda-schedule and its bounds, --step and its parameters.
   absl::Status ApplyStepRuleFlags(v1::LambdaSchedule* lambda, v1::StepRule* step) const;

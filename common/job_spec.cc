@@ -122,6 +122,13 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r, const EnvironmentInf
     return OutOfRange("discount", "in (0, 1]", *r.discount);
   }
   spec.problem.seed = r.seed.value_or(1);
+  // 0: the default of the horizon, filled in by BindEnvironment.
+  spec.problem.rollout_budget_ms = r.rollout_budget_ms.value_or(0);
+  if (r.rollout_budget_ms &&
+      (*r.rollout_budget_ms < 1 || *r.rollout_budget_ms > kMaxRolloutBudgetMs)) {
+    return OutOfRange("rollout_budget_ms", absl::StrCat("in [1, ", kMaxRolloutBudgetMs, "] (ms)"),
+                      static_cast<double>(*r.rollout_budget_ms));
+  }
 
   const auto parse = [](const std::string& text, auto parser, auto* out) -> absl::Status {
     if (text.empty()) return absl::OkStatus();
@@ -200,6 +207,9 @@ absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
   bound.environment = env;
   if (bound.problem.horizon == 0) bound.problem.horizon = env.defaults.horizon;
   if (bound.problem.discount == 0.0) bound.problem.discount = env.defaults.discount;
+  if (bound.problem.rollout_budget_ms == 0) {
+    bound.problem.rollout_budget_ms = DefaultRolloutBudgetMs(bound.problem.horizon);
+  }
   if (absl::Status s = ValidateJobSpec(bound); !s.ok()) return s;
   if (bound.record_vectors.kind == RecordVectors::Kind::kAuto) {
     absl::StatusOr<int> dim = ParameterDimension(bound);
@@ -307,6 +317,7 @@ JobRequest RequestFor(const JobSpec& spec, std::string name) {
   r.fitness_shaping = FitnessShapingName(spec.fitness_shaping);
   r.samples = spec.samples;
   if (spec.problem.horizon != 0) r.horizon = spec.problem.horizon;
+  if (spec.problem.rollout_budget_ms != 0) r.rollout_budget_ms = spec.problem.rollout_budget_ms;
   if (spec.problem.discount != 0.0) r.discount = spec.problem.discount;
   r.iterations = spec.iterations;
   r.seed = spec.problem.seed;
@@ -361,6 +372,12 @@ absl::Status ValidateUnboundFields(const JobSpec& spec) {
   if ((bound || spec.problem.horizon != 0) &&
       (spec.problem.horizon < 1 || spec.problem.horizon > kMaxHorizon)) {
     return OutOfRange("horizon", absl::StrCat("in [1, ", kMaxHorizon, "]"), spec.problem.horizon);
+  }
+  if ((bound || spec.problem.rollout_budget_ms != 0) &&
+      (spec.problem.rollout_budget_ms < 1 ||
+       spec.problem.rollout_budget_ms > kMaxRolloutBudgetMs)) {
+    return OutOfRange("rollout_budget_ms", absl::StrCat("in [1, ", kMaxRolloutBudgetMs, "] (ms)"),
+                      static_cast<double>(spec.problem.rollout_budget_ms));
   }
   if ((bound || spec.problem.discount != 0.0) &&
       (!std::isfinite(spec.problem.discount) || spec.problem.discount <= 0.0 ||

@@ -122,7 +122,8 @@ struct JobRequest {
   std::optional<int> samples, horizon, iterations, test_episodes, test_interval;
   std::optional<double> discount;
   std::optional<uint64_t> seed;
-  std::string eta_init;  // "" = normal
+  std::optional<int64_t> rollout_budget_ms;  // default DefaultRolloutBudgetMs(T) (rollout.h)
+  std::string eta_init;                      // "" = normal
   std::vector<double> initial_eta;
   std::optional<double> initial_tau;
   std::vector<double> initial_tau_vector;

@@ -1,14 +1,35 @@
 #include "common/rollout.h"
 
 #include <bit>
+#include <chrono>
 #include <cmath>
 #include <cstdint>
 #include <utility>
 
 #include "absl/status/status.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 
 namespace rpgpe {
+
+namespace {
+
+constexpr absl::string_view kBudgetTag = "(rollout_budget_ms)";
+
+}  // namespace
+
+absl::Status RolloutBudgetExceeded(absl::string_view env, SampleKind kind, int64_t iteration,
+                                   int64_t index, int64_t budget_ms) {
+  return absl::ResourceExhaustedError(
+      absl::StrCat("environment '", env, "': sample ", index, " (",
+                   kind == SampleKind::kTest ? "test" : "train", ", iteration ", iteration,
+                   ") ran past its rollout budget of ", budget_ms, " ms ", kBudgetTag));
+}
+
+bool IsRolloutBudgetExceeded(const absl::Status& status) {
+  return status.code() == absl::StatusCode::kResourceExhausted &&
+         absl::EndsWith(status.message(), kBudgetTag);
+}
 
 bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutResult>& b) {
   if (a.size() != b.size()) return false;
@@ -67,7 +88,19 @@ absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, R
         "environment '", problem_.env.name, "' produced a non-finite ", what, " at step ", step,
         detail.empty() ? " (theta may be too large)" : absl::StrCat(": ", detail)));
   };
+  const int64_t budget_ms = problem_.rollout_budget_ms;
+  const auto started = std::chrono::steady_clock::now();
+  const auto past_budget = [&] {
+    return budget_ms > 0 &&
+           std::chrono::steady_clock::now() - started > std::chrono::milliseconds(budget_ms);
+  };
+  const auto over_budget = [&] {
+    return absl::ResourceExhaustedError(absl::StrCat(
+        "environment '", problem_.env.name, "': the rollout ran past its rollout budget of ",
+        budget_ms, " ms ", kBudgetTag));
+  };
   env_->Reset(rng, &state_);
+  if (past_budget()) return over_budget();
   if (!state_.allFinite()) return non_finite("initial state", 0);
 
   RolloutResult result;
@@ -75,6 +108,7 @@ absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, R
   for (int t = 1; t <= problem_.horizon; ++t) {
     policy_->Act(theta, state_, &action_);
     const StepOutcome outcome = env_->Step(action_, rng, &state_);
+    if (past_budget()) return over_budget();
     if (!std::isfinite(outcome.reward)) return non_finite("reward", t);
     if (!state_.allFinite()) return non_finite("state", t);
     result.ret += weight * outcome.reward;
@@ -99,7 +133,12 @@ absl::StatusOr<RolloutResult> RolloutRunner::EvaluateSample(const SearchDistribu
               test ? StreamId::kTestParameter : StreamId::kParameterNoise, theta_);
   RandomStream rng(problem_.seed, static_cast<uint64_t>(iteration), static_cast<uint64_t>(index),
                    test ? StreamId::kTestRollout : StreamId::kRollout);
-  return Run(theta_, rng);
+  absl::StatusOr<RolloutResult> result = Run(theta_, rng);
+  if (!result.ok() && IsRolloutBudgetExceeded(result.status())) {
+    return RolloutBudgetExceeded(problem_.env.name, kind, iteration, index,
+                                 problem_.rollout_budget_ms);
+  }
+  return result;
 }
 
 }  // namespace rpgpe

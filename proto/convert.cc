@@ -133,6 +133,7 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   r.initial_tau_vector = ToStdVector(p.initial_tau_vector());
   if (p.has_test_episodes()) r.test_episodes = p.test_episodes();
   if (p.has_test_interval()) r.test_interval = p.test_interval();
+  if (p.has_rollout_budget_ms()) r.rollout_budget_ms = p.rollout_budget_ms();
   r.record_vectors = p.record_vectors();
   return r;
 }
@@ -187,6 +188,7 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   for (double x : r.initial_tau_vector) p.add_initial_tau_vector(x);
   if (r.test_episodes) p.set_test_episodes(*r.test_episodes);
   if (r.test_interval) p.set_test_interval(*r.test_interval);
+  if (r.rollout_budget_ms) p.set_rollout_budget_ms(*r.rollout_budget_ms);
   p.set_record_vectors(r.record_vectors);
   return p;
 }
@@ -220,6 +222,10 @@ absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
   spec.problem.horizon = p.horizon();
   spec.problem.discount = p.discount();
   spec.problem.seed = p.seed();
+  // Stored before budgets existed: the default of its horizon once bound.
+  spec.problem.rollout_budget_ms = p.has_rollout_budget_ms() ? p.rollout_budget_ms()
+                                   : bound                   ? DefaultRolloutBudgetMs(p.horizon())
+                                                             : 0;
   absl::StatusOr<Method> method = ParseMethod(p.method());
   if (!method.ok()) return method.status();
   spec.method = *method;
@@ -567,6 +573,7 @@ v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem) {
   p.set_horizon(problem.horizon);
   p.set_discount(problem.discount);
   p.set_seed(problem.seed);
+  p.set_rollout_budget_ms(problem.rollout_budget_ms);
   return p;
 }
 
@@ -577,6 +584,7 @@ RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& p) {
   problem.horizon = p.horizon();
   problem.discount = p.discount();
   problem.seed = p.seed();
+  problem.rollout_budget_ms = p.rollout_budget_ms();
   return problem;
 }
 
