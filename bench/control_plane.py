@@ -295,7 +295,7 @@ def bench_queued(args, emit):
         worker = [os.path.join(args.bin, "rpgpe-faulty-worker"), "--fault", "stall",
                   "--fault-probability", "1"]
         cluster = Cluster(args.bin, 1,
-                          ["--max-running-jobs", "1", "--batch-timeout-ms", "86400000",
+                          ["--max-running-jobs", "1", "--deadline-slack-ms", "86400000",
                            "--no-hedge"], worker_cmd=worker)
         try:
             blocker = cluster.submit(job_flags)

@@ -17,6 +17,10 @@ namespace {
 absl::Status OutOfRange(const std::string& field, const std::string& range, double value) {
   return absl::InvalidArgumentError(absl::StrCat(field, ": must be ", range, ", got ", value));
 }
+// For 64-bit values, which a double would print rounded (6.048e+08).
+absl::Status OutOfRangeInteger(const std::string& field, const std::string& range, int64_t value) {
+  return absl::InvalidArgumentError(absl::StrCat(field, ": must be ", range, ", got ", value));
+}
 
 absl::Status ValidateUnboundFields(const JobSpec& spec);
 
@@ -126,8 +130,9 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r, const EnvironmentInf
   spec.problem.rollout_budget_ms = r.rollout_budget_ms.value_or(0);
   if (r.rollout_budget_ms &&
       (*r.rollout_budget_ms < 1 || *r.rollout_budget_ms > kMaxRolloutBudgetMs)) {
-    return OutOfRange("rollout_budget_ms", absl::StrCat("in [1, ", kMaxRolloutBudgetMs, "] (ms)"),
-                      static_cast<double>(*r.rollout_budget_ms));
+    return OutOfRangeInteger("rollout_budget_ms",
+                             absl::StrCat("in [1, ", kMaxRolloutBudgetMs, "] (ms)"),
+                             *r.rollout_budget_ms);
   }
 
   const auto parse = [](const std::string& text, auto parser, auto* out) -> absl::Status {
@@ -376,8 +381,9 @@ absl::Status ValidateUnboundFields(const JobSpec& spec) {
   if ((bound || spec.problem.rollout_budget_ms != 0) &&
       (spec.problem.rollout_budget_ms < 1 ||
        spec.problem.rollout_budget_ms > kMaxRolloutBudgetMs)) {
-    return OutOfRange("rollout_budget_ms", absl::StrCat("in [1, ", kMaxRolloutBudgetMs, "] (ms)"),
-                      static_cast<double>(spec.problem.rollout_budget_ms));
+    return OutOfRangeInteger("rollout_budget_ms",
+                             absl::StrCat("in [1, ", kMaxRolloutBudgetMs, "] (ms)"),
+                             spec.problem.rollout_budget_ms);
   }
   if ((bound || spec.problem.discount != 0.0) &&
       (!std::isfinite(spec.problem.discount) || spec.problem.discount <= 0.0 ||

@@ -73,7 +73,7 @@ BatchEvaluation::~BatchEvaluation() = default;
 
 void BatchEvaluation::Blame(const std::string& worker_id, const std::string& reason) {
   context_.ledger->CountBlame();
-  context_.slots->Blame(worker_id, reason);
+  context_.slots->Blame(worker_id, job_id_, reason);
 }
 
 void BatchEvaluation::Wake() {
@@ -113,8 +113,10 @@ void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, b
   sub.begin = chunk.begin;
   sub.end = chunk.end;
   std::shared_ptr<Mailbox> box = mailbox_;
+  const int64_t budget_ms = batch_.problem != nullptr ? batch_.problem->rollout_budget_ms : 0;
   std::unique_ptr<PendingChunk> call = context_.client->Send(
-      worker, job_id_, sub, context_.options.attempt_timeout_ms,
+      worker, job_id_, sub,
+      AttemptDeadlineMs(context_.options, budget_ms, chunk.end - chunk.begin, worker.threads),
       [box, attempt_index](absl::StatusOr<std::vector<RolloutResult>> results) {
         absl::MutexLock lock(&box->mu);
         box->done.push_back({attempt_index, std::move(results)});
@@ -182,6 +184,8 @@ void BatchEvaluation::Apply(Completion& completion) {
                      status.ToString());
         break;
       case absl::StatusCode::kDeadlineExceeded:
+        OnMissedDeadline(attempt);
+        break;
       case absl::StatusCode::kDataLoss:
         OnWorkerFault(attempt, status);
         break;
@@ -211,6 +215,18 @@ void BatchEvaluation::OnWorkerFault(Attempt& attempt, const absl::Status& status
                job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id,
                status.ToString());
   Blame(attempt.worker_id, status.ToString());
+}
+
+void BatchEvaluation::OnMissedDeadline(Attempt& attempt) {
+  // The same status whichever worker missed it (its deadline depends on its
+  // threads), so that a second worker missing it too "reproduces" it.
+  const int64_t budget_ms = batch_.problem != nullptr ? batch_.problem->rollout_budget_ms : 0;
+  OnReportedError(
+      attempt,
+      absl::DeadlineExceededError(absl::StrCat(
+          "no answer within the attempt's deadline (the rollout budget of ", budget_ms,
+          " ms per rollout, plus ", context_.options.deadline_slack_ms,
+          " ms): the environment may not return from a step, and the worker did not stop it")));
 }
 
 void BatchEvaluation::OnReportedError(Attempt& attempt, const absl::Status& status) {
@@ -245,6 +261,7 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
   context_.ledger->RecordAnswer(job_id_, took_ms, chunk.end - chunk.begin);
   chunk.answers.push_back({attempt.worker_id, std::move(results)});
   if (!chunk.verify) {
+    BlameOutrunAttempts(attempt);
     Accept(index, chunk.answers.back(), {attempt.worker_id});
     return;
   }
@@ -272,6 +289,24 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
     context_.ledger->CountMismatch();
     spdlog::warn("job {}: workers disagree on samples [{}, {}) of iteration {}; asking another",
                  job_id_, chunk.begin, chunk.end, batch_.iteration);
+  }
+}
+
+void BatchEvaluation::BlameOutrunAttempts(const Attempt& winner) {
+  const Chunk& chunk = chunks_[winner.chunk];
+  if (!chunk.hedged) return;
+  const int64_t now = context_.clock->MonotonicMs();
+  for (const Attempt& other : attempts_) {
+    if (other.chunk != winner.chunk || other.finished || other.abandoned ||
+        other.worker_id == winner.worker_id || other.started_ms > winner.started_ms) {
+      continue;
+    }
+    // Started first, hedged, and still silent when the hedge answered.
+    Blame(other.worker_id,
+          absl::StrCat("no answer for samples [", chunk.begin, ", ", chunk.end, ") of iteration ",
+                       batch_.iteration, " after ", now - other.started_ms, " ms; worker ",
+                       winner.worker_id, " answered them in ", now - winner.started_ms,
+                       " ms (hedged)"));
   }
 }
 
@@ -456,10 +491,21 @@ bool BatchEvaluation::SendChunks() {
 
 int BatchEvaluation::HedgeStragglers() {
   const DispatcherOptions& options = context_.options;
-  if (!options.hedge || durations_ms_.empty()) return 0;
-  std::vector<int64_t> sorted = durations_ms_;
-  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
-  const double median = static_cast<double>(sorted[sorted.size() / 2]);
+  if (!options.hedge) return 0;
+  // The typical chunk time: the median of this batch's answers, or before
+  // the first one what earlier batches of the job cost (so a worker that
+  // never answers holds the first chunks of a batch no longer than later ones).
+  double median = 0.0;
+  if (!durations_ms_.empty()) {
+    std::vector<int64_t> sorted = durations_ms_;
+    std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+    median = static_cast<double>(sorted[sorted.size() / 2]);
+  } else if (std::optional<double> cost = context_.ledger->RolloutCostMs(job_id_)) {
+    const int64_t chunks = std::max<int64_t>(1, static_cast<int64_t>(chunks_.size()));
+    median = *cost * static_cast<double>((batch_.end - batch_.begin + chunks - 1) / chunks);
+  } else {
+    return 0;
+  }
   const int64_t threshold =
       std::max<int64_t>(options.min_hedge_ms, static_cast<int64_t>(options.hedge_factor * median));
   const int64_t now = context_.clock->MonotonicMs();

@@ -14,16 +14,22 @@
 //   * the coordinator (a failure carrying kCoordinatorFailurePayload, e.g. a
 //     chunk message over the size limit): the batch fails, nobody is blamed;
 //   * the worker, plainly (a malformed answer, a result bound to another
-//     request, a missed deadline): one more consecutive failure of its
-//     identity (quarantine after K), and the chunk goes elsewhere;
+//     request): one more consecutive failure of its identity (quarantine
+//     after K), and the chunk goes elsewhere;
 //   * unknown yet (an error the worker reports, e.g. FailedPrecondition from
-//     the environment): the chunk is tried on another worker; when another
-//     worker reproduces the same code and message, or every available worker
-//     has reported an error for the chunk (losing a session or missing a
-//     deadline does not count) and, when that is one worker, no other came
-//     within lone_failure_wait_ms, the batch fails with that error and
-//     nobody is blamed; when another worker answers it, the failing workers
-//     are blamed.
+//     the environment or ResourceExhausted for a rollout past the job's
+//     budget; and a missed deadline, AttemptDeadlineMs, counted as a
+//     DeadlineExceeded report): the chunk is tried on another worker; when
+//     another worker reproduces the same code and message, or every
+//     available worker has reported an error for the chunk (losing a session
+//     does not count) and, when that is one worker, no other came within
+//     lone_failure_wait_ms, the batch fails with that error and nobody is
+//     blamed; when another worker answers it, the failing workers are
+//     blamed;
+//   * a straggler outrun by its hedge (the hedge answered while the first
+//     attempt, started earlier, was still silent): its worker is blamed, so
+//     a worker that heartbeats but never answers is quarantined after K
+//     hedged chunks (an answer of its resets the count).
 //   * a worker whose session ended (it left the registry) is not blamed: its
 //     chunks are sent elsewhere.
 //
@@ -164,7 +170,15 @@ class BatchEvaluation {
   // `status` (with the worker's name) becomes the chunk's last error.
   static void CountFailedAttempt(Chunk& chunk, const Attempt& attempt, const absl::Status& status);
   void OnWorkerFault(Attempt& attempt, const absl::Status& status);
+  // The attempt got no answer within its deadline: a reported error
+  // (DeadlineExceeded, the same message for every worker) for the blame
+  // rules: blamed when another worker answers the chunk, the batch fails
+  // when a second worker misses it too.
+  void OnMissedDeadline(Attempt& attempt);
   void OnReportedError(Attempt& attempt, const absl::Status& status);
+  // `winner` answered a hedged chunk: every attempt of it that started
+  // before the winner and is still silent is blamed on its worker.
+  void BlameOutrunAttempts(const Attempt& winner);
   void Accept(int chunk_index, const Answer& answer, std::vector<std::string> by);
   // For a chunk no eligible worker is left for: decide (fail the batch, or
   // rerun a verification), or return false when it must just wait.

@@ -69,9 +69,23 @@ void AddStoreAndHeartbeatFlags(CLI::App* app, CoordinatorOptions* o) {
 
 // How batches are cut into chunks, sent, retried and hedged.
 void AddDispatchFlags(CLI::App* app, DispatcherOptions* d) {
-  AddBoundedOption(app, "--batch-timeout-ms", &d->attempt_timeout_ms, int64_t{10},
+  AddBoundedOption(app, "--deadline-slack-ms", &d->deadline_slack_ms, int64_t{10},
                    int64_t{86'400'000},
-                   "deadline of one attempt (a chunk of a batch on one worker)");
+                   "the deadline of one attempt (a chunk on one worker) is this plus the job's "
+                   "rollout budget (rollout_budget_ms) times its rounds of rollouts on the "
+                   "worker (default 10000)");
+  // The deadline derives from each job's rollout budget now; the old flag
+  // is refused with a pointer to what replaced it, not silently ignored.
+  app->add_option_function<std::string>(
+         "--batch-timeout-ms",
+         [](const std::string&) {
+           throw CLI::ValidationError(
+               "--batch-timeout-ms",
+               "replaced: an attempt's deadline derives from the job's rollout budget "
+               "(submit --rollout-budget-ms) plus --deadline-slack-ms (docs/reliability.md)");
+         },
+         "replaced by the job's --rollout-budget-ms and --deadline-slack-ms")
+      ->group("");
   AddBoundedOption(app, "--max-in-flight-per-worker", &d->max_in_flight_per_worker, 1, 1024,
                    "attempts in flight on one worker, at most");
   AddBoundedOption(app, "--chunks-per-worker", &d->chunks_per_worker, 1, 1024,

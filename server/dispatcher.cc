@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "absl/strings/str_cat.h"
 #include "server/batch_evaluation.h"
@@ -46,6 +47,24 @@ void DispatchLedger::RecordAnswer(const std::string& job_id, int64_t took_ms, in
 void DispatchLedger::ForgetJob(const std::string& job_id) {
   absl::MutexLock lock(&mu_);
   rollout_cost_ms_.erase(job_id);
+}
+
+std::optional<double> DispatchLedger::RolloutCostMs(const std::string& job_id) const {
+  absl::MutexLock lock(&mu_);
+  auto it = rollout_cost_ms_.find(job_id);
+  if (it == rollout_cost_ms_.end()) return std::nullopt;
+  return it->second;
+}
+
+int64_t AttemptDeadlineMs(const DispatcherOptions& options, int64_t budget_ms, int64_t samples,
+                          int threads) {
+  const int64_t parallel = std::max(1, threads);
+  const int64_t rounds =
+      (samples * std::max(1, options.max_in_flight_per_worker) + parallel - 1) / parallel;
+  // Saturates rather than overflows (a budget of 7 days times 10^6 rounds).
+  const int64_t limit = std::numeric_limits<int64_t>::max() / 2;
+  const int64_t budgets = budget_ms > 0 && rounds > limit / budget_ms ? limit : budget_ms * rounds;
+  return std::min(limit, options.deadline_slack_ms + budgets);
 }
 
 void DispatchLedger::CountAttempt(bool retry, bool hedge, bool verification) {

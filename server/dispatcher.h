@@ -53,9 +53,13 @@
 namespace rpgpe {
 
 struct DispatcherOptions {
-  int64_t attempt_timeout_ms = 120'000;  // deadline of one attempt
-  int max_in_flight_per_worker = 2;      // attempts in flight on one worker, at most
-  int chunks_per_worker = 2;             // chunks per batch per worker, at most
+  // The deadline of an attempt is this slack plus what the job's rollout
+  // budget allows its samples on the worker (AttemptDeadlineMs): a worker
+  // stops every rollout at the budget, so an attempt past its deadline means
+  // the worker did not answer in time.
+  int64_t deadline_slack_ms = 10'000;
+  int max_in_flight_per_worker = 2;  // attempts in flight on one worker, at most
+  int chunks_per_worker = 2;         // chunks per batch per worker, at most
   // Adaptive batching: once a job's rollout cost is known (a running average
   // of attempt wall time per sample), a batch is split into fewer chunks
   // when that keeps each one at least this long, but never fewer than one
@@ -76,6 +80,13 @@ struct DispatcherOptions {
   // after a restart).
   int64_t lone_failure_wait_ms = 5'000;
 };
+
+// The deadline of an attempt of `samples` samples of a job with rollout
+// budget `budget_ms` (0: none) on a worker running `threads` rollouts at
+// once: slack + budget x ceil(samples x max_in_flight / threads) (the
+// worker may hold max_in_flight attempts at once, sharing its threads).
+int64_t AttemptDeadlineMs(const DispatcherOptions& options, int64_t budget_ms, int64_t samples,
+                          int threads);
 
 // Which workers answered which samples of an evaluation.
 struct ChunkProvenance {
@@ -127,6 +138,8 @@ class DispatchLedger {
   void RecordAnswer(const std::string& job_id, int64_t took_ms, int64_t samples);
   // Drops what was learnt about a job's rollout cost (its run ended).
   void ForgetJob(const std::string& job_id);
+  // The job's rollout cost learnt so far (ms per sample), if any.
+  std::optional<double> RolloutCostMs(const std::string& job_id) const;
 
   void CountAttempt(bool retry, bool hedge, bool verification);
   void CountMismatch();

@@ -161,7 +161,7 @@ bool WorkerRegistry::QuarantinedLocked(const std::string& identity) const {
 WorkerEntry WorkerRegistry::Report(const WorkerEntry& entry) const {
   WorkerEntry out = entry;
   auto f = consecutive_failures_.find(entry.identity);
-  out.consecutive_failures = f == consecutive_failures_.end() ? 0 : f->second;
+  out.consecutive_failures = f == consecutive_failures_.end() ? 0 : f->second.count;
   out.quarantined = QuarantinedLocked(entry.identity);
   if (out.quarantined) {
     const Quarantined_& q = quarantined_.at(entry.identity);
@@ -237,22 +237,43 @@ void WorkerRegistry::RecordChunk(const std::string& id, bool ok, int64_t rollout
   }
 }
 
-bool WorkerRegistry::RecordFailure(const std::string& id, const std::string& reason) {
+bool WorkerRegistry::RecordFailure(const std::string& id, const std::string& job_id,
+                                   const std::string& reason) {
   bool quarantined = false;
   {
     absl::MutexLock lock(&mu_);
     auto it = workers_.find(id);
     if (it == workers_.end()) return false;
     const std::string& identity = it->second.identity;
-    const int failures = ++consecutive_failures_[identity];
-    if (failures >= options_.quarantine_after && !QuarantinedLocked(identity)) {
-      QuarantineLocked(identity, absl::StrCat(failures, " consecutive failures; last: ", reason));
-      quarantined = true;
-      ++generation_;
+    FailureRun& run = consecutive_failures_[identity];
+    ++run.count;
+    run.jobs.insert(job_id);
+    if (run.count >= options_.quarantine_after && !QuarantinedLocked(identity)) {
+      const std::string sole_job = run.jobs.size() == 1 ? job_id : "";
+      if (!sole_job.empty() && SoleCauseOfQuarantineLocked(sole_job)) {
+        spdlog::warn(
+            "worker identity {} not quarantined after {} consecutive failures: they all come "
+            "from job {}, which already has a worker quarantined (a failure in another job "
+            "would quarantine it); last: {}",
+            identity, run.count, sole_job, reason);
+      } else {
+        QuarantineLocked(identity,
+                         absl::StrCat(run.count, " consecutive failures; last: ", reason));
+        quarantined_[identity].sole_job = sole_job;
+        quarantined = true;
+        ++generation_;
+      }
     }
   }
   if (quarantined) NotifyChange();
   return quarantined;
+}
+
+bool WorkerRegistry::SoleCauseOfQuarantineLocked(const std::string& job_id) const {
+  for (const auto& [identity, q] : quarantined_) {
+    if (q.sole_job == job_id && q.until_monotonic_ms > clock_->MonotonicMs()) return true;
+  }
+  return false;
 }
 
 int64_t WorkerRegistry::quarantines_total() const {
@@ -264,6 +285,7 @@ void WorkerRegistry::QuarantineLocked(const std::string& identity, const std::st
   ++quarantines_total_;
   Quarantined_& q = quarantined_[identity];
   q.reason = reason;
+  q.sole_job.clear();
   q.until_monotonic_ms = clock_->MonotonicMs() + options_.quarantine_ms;
   q.until_unix_ms = clock_->NowUnixMs() + options_.quarantine_ms;
   spdlog::warn("worker identity {} quarantined for {} ms: {}", identity, options_.quarantine_ms,

@@ -15,6 +15,14 @@
 // stay listed but get no chunks (Available() leaves them out) until the time
 // passes or Release().
 //
+// One job alone quarantines at most one identity: when every failure of an
+// identity's current run comes from one job, and that job already caused the
+// quarantine (still in force) of another identity, the identity is not
+// quarantined; its failures keep counting, and a failure from any other job
+// quarantines it. So a job whose rollouts fail everywhere (a slow or broken
+// environment) costs the cluster one worker at most, while a worker that
+// fails the chunks of two jobs is quarantined as before.
+//
 // StartExpiry() runs ExpireStale() on a background thread, five times per
 // heartbeat timeout, until StopExpiry() or destruction.
 //
@@ -27,6 +35,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -103,9 +112,10 @@ class WorkerRegistry {
   // failed on it (use RecordFailure for one that is its fault). No-op for an
   // unknown id.
   void RecordChunk(const std::string& id, bool ok, int64_t rollouts);
-  // An attempt that failed because of the worker: one more consecutive
-  // failure of its identity; true when that quarantined it.
-  bool RecordFailure(const std::string& id, const std::string& reason);
+  // An attempt of job `job_id` that failed because of the worker: one more
+  // consecutive failure of its identity (see the one-job rule above); true
+  // when that quarantined it.
+  bool RecordFailure(const std::string& id, const std::string& job_id, const std::string& reason);
   // Quarantines the identity of worker `id` at once (e.g. it disagreed with
   // two other workers on the same chunk). No-op for an unknown id.
   void Quarantine(const std::string& id, const std::string& reason);
@@ -129,12 +139,23 @@ class WorkerRegistry {
     std::string reason;
     int64_t until_monotonic_ms = 0;
     int64_t until_unix_ms = 0;
+    // The one job whose failures alone caused it ("" otherwise: several
+    // jobs, a direct Quarantine, or a hello).
+    std::string sole_job;
+  };
+  // An identity's current run of consecutive failures.
+  struct FailureRun {
+    int count = 0;
+    std::set<std::string> jobs;  // the jobs whose attempts failed in it
   };
 
   void NotifyChange();
   // Drops quarantines whose time has passed; true when any was.
   bool ExpireQuarantines() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   bool QuarantinedLocked(const std::string& identity) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Whether job `job_id` alone caused a quarantine still in force.
+  bool SoleCauseOfQuarantineLocked(const std::string& job_id) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void QuarantineLocked(const std::string& identity, const std::string& reason)
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   WorkerEntry Report(const WorkerEntry& entry) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
@@ -144,8 +165,8 @@ class WorkerRegistry {
   const std::string id_prefix_;
   mutable absl::Mutex mu_;
   std::map<std::string, WorkerEntry> workers_ ABSL_GUARDED_BY(mu_);
-  std::map<std::string, int> consecutive_failures_ ABSL_GUARDED_BY(mu_);  // by identity
-  std::map<std::string, Quarantined_> quarantined_ ABSL_GUARDED_BY(mu_);  // by identity
+  std::map<std::string, FailureRun> consecutive_failures_ ABSL_GUARDED_BY(mu_);  // by identity
+  std::map<std::string, Quarantined_> quarantined_ ABSL_GUARDED_BY(mu_);         // by identity
   int64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
   int64_t generation_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t quarantines_total_ ABSL_GUARDED_BY(mu_) = 0;

@@ -63,9 +63,10 @@ void RegistrySlots::Credit(const std::string& worker_id, int64_t samples) {
   registry_->RecordChunk(worker_id, true, samples);
 }
 
-void RegistrySlots::Blame(const std::string& worker_id, const std::string& reason) {
+void RegistrySlots::Blame(const std::string& worker_id, const std::string& job_id,
+                          const std::string& reason) {
   registry_->RecordChunk(worker_id, false, 0);
-  registry_->RecordFailure(worker_id, reason);
+  registry_->RecordFailure(worker_id, job_id, reason);
 }
 
 void RegistrySlots::Quarantine(const std::string& worker_id, const std::string& reason) {

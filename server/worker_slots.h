@@ -54,11 +54,12 @@ class WorkerSlots {
   virtual bool Usable(const std::string& worker_id) const = 0;
 
   // Verdicts. An answer accepted from the worker (`samples` of them); an
-  // attempt that failed by the worker's fault (counts towards its
-  // quarantine); a worker caught answering wrongly (quarantined at once).
-  // No-ops for a worker that left.
+  // attempt of job `job_id` that failed by the worker's fault (counts
+  // towards its quarantine, WorkerRegistry::RecordFailure); a worker caught
+  // answering wrongly (quarantined at once). No-ops for a worker that left.
   virtual void Credit(const std::string& worker_id, int64_t samples) = 0;
-  virtual void Blame(const std::string& worker_id, const std::string& reason) = 0;
+  virtual void Blame(const std::string& worker_id, const std::string& job_id,
+                     const std::string& reason) = 0;
   virtual void Quarantine(const std::string& worker_id, const std::string& reason) = 0;
 };
 
@@ -80,7 +81,8 @@ class RegistrySlots final : public WorkerSlots {
   int64_t generation() const override { return registry_->generation(); }
   bool Usable(const std::string& worker_id) const override;
   void Credit(const std::string& worker_id, int64_t samples) override;
-  void Blame(const std::string& worker_id, const std::string& reason) override;
+  void Blame(const std::string& worker_id, const std::string& job_id,
+             const std::string& reason) override;
   void Quarantine(const std::string& worker_id, const std::string& reason) override;
 
  private:

@@ -7,6 +7,7 @@
 #include "server/batch_evaluation.h"
 
 #include <cstdint>
+#include <limits>
 #include <map>
 #include <memory>
 #include <optional>
@@ -88,8 +89,10 @@ class FakeSlots : public WorkerSlots {
   void Credit(const std::string& worker_id, int64_t samples) override {
     credited[worker_id] += samples;
   }
-  void Blame(const std::string& worker_id, const std::string& reason) override {
+  void Blame(const std::string& worker_id, const std::string& job_id,
+             const std::string& reason) override {
     blamed.emplace_back(worker_id, reason);
+    blamed_jobs.push_back(job_id);
   }
   void Quarantine(const std::string& worker_id, const std::string& reason) override {
     quarantined.emplace_back(worker_id, reason);
@@ -98,6 +101,7 @@ class FakeSlots : public WorkerSlots {
 
   std::map<std::string, int64_t> credited;
   std::vector<std::pair<std::string, std::string>> blamed;
+  std::vector<std::string> blamed_jobs;  // the job of each blame
   std::vector<std::pair<std::string, std::string>> quarantined;
 
  private:
@@ -174,13 +178,14 @@ class BatchEvaluationTest : public ::testing::Test {
     options_.chunks_per_worker = 1;
     options_.min_chunk_ms = 0;
     options_.lone_failure_wait_ms = 500;
-    options_.attempt_timeout_ms = 7'000;
+    options_.deadline_slack_ms = 7'000;  // the batches have no rollout budget
   }
 
   // An evaluation of samples [0, 10) of iteration 4 on the fakes.
   std::unique_ptr<BatchEvaluation> Make(EvaluateOptions evaluate = {}) {
     ledger_ = std::make_unique<DispatchLedger>(options_);
     RolloutBatch batch;
+    batch.problem = &problem_;
     batch.iteration = 4;
     batch.begin = 0;
     batch.end = 10;
@@ -190,6 +195,7 @@ class BatchEvaluationTest : public ::testing::Test {
   }
 
   DispatcherOptions options_;
+  RolloutProblem problem_;  // no rollout budget unless a test sets one
   FakeSlots slots_;
   ScriptedClient client_;
   StepClock clock_;
@@ -202,7 +208,7 @@ TEST_F(BatchEvaluationTest, AnAnswerIsCreditedTimedAndItsSlotReleased) {
   ASSERT_TRUE(evaluation->Split());
   ASSERT_TRUE(evaluation->SendChunks());
   ASSERT_EQ(client_.sends.size(), 1u);
-  EXPECT_EQ(client_.sends[0].timeout_ms, 7'000);  // the context's attempt deadline
+  EXPECT_EQ(client_.sends[0].timeout_ms, 7'000);  // the slack alone (no budget)
   EXPECT_EQ(slots_.load("w1"), 1);
   clock_.Advance(250);
   client_.Answer(0);
@@ -392,7 +398,109 @@ TEST_F(BatchEvaluationTest, AStragglerIsHedgedOnAnotherWorkerOnceTheClockSaysSo)
   evaluation->DrainCompletions();
   EXPECT_EQ(evaluation->running(), 0);
   EXPECT_EQ(slots_.total_load(), 0);
+  // The straggler, outrun by its hedge while still silent, is blamed once
+  // (a worker that never answers is quarantined after K such chunks).
+  ASSERT_EQ(slots_.blamed.size(), 1u);
+  EXPECT_EQ(slots_.blamed[0].first, client_.sends[1].worker_id);
+  EXPECT_THAT(slots_.blamed[0].second, HasSubstr("(hedged)"));
+  EXPECT_THAT(slots_.blamed_jobs, ElementsAre("job-1"));
+}
+
+TEST_F(BatchEvaluationTest, AHedgeThatLosesIsNotBlamed) {
+  options_.hedge = true;
+  options_.min_hedge_ms = 100;
+  slots_.Add("w1");
+  slots_.Add("w2");
+  slots_.Add("w3");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 3u);
+  clock_.Advance(10);
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  clock_.Advance(100);
+  ASSERT_GE(evaluation->HedgeStragglers(), 1);
+  ASSERT_GE(client_.sends.size(), 4u);
+  client_.Answer(1);  // the original answers first: the hedge on another worker loses
+  evaluation->DrainCompletions();
   EXPECT_THAT(slots_.blamed, IsEmpty());
+}
+
+TEST_F(BatchEvaluationTest, BeforeTheFirstAnswerTheJobsKnownCostSetsTheHedgeTime) {
+  options_.hedge = true;
+  options_.min_hedge_ms = 100;
+  options_.hedge_factor = 4.0;
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ledger_->RecordAnswer("job-1", /*took_ms=*/50, /*samples=*/5);  // 10 ms a sample
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 1u);
+  slots_.Add("w2");  // free to hedge on
+  // One chunk of 10 samples: 100 ms expected, hedged after max(100, 4 x 100)
+  // ms although no chunk of this batch has answered yet.
+  clock_.Advance(399);
+  EXPECT_EQ(evaluation->HedgeStragglers(), 0);
+  clock_.Advance(1);
+  EXPECT_EQ(evaluation->HedgeStragglers(), 1);
+  ASSERT_EQ(client_.sends.size(), 2u);
+  EXPECT_EQ(client_.sends[1].worker_id, "w2");
+}
+
+TEST_F(BatchEvaluationTest, AMissedDeadlineIsBlamedOnlyWhenAnotherWorkerAnswersTheChunk) {
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Finish(0, absl::DeadlineExceededError("deadline"));
+  evaluation->DrainCompletions();
+  EXPECT_THAT(slots_.blamed, IsEmpty());  // the job may be at fault (slow rollouts)
+  slots_.Add("w2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  EXPECT_EQ(client_.sends[1].worker_id, "w2");
+  client_.Answer(1);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  ASSERT_EQ(slots_.blamed.size(), 1u);
+  EXPECT_EQ(slots_.blamed[0].first, "w1");
+  EXPECT_THAT(slots_.blamed[0].second, HasSubstr("no answer within the attempt's deadline"));
+}
+
+TEST_F(BatchEvaluationTest, TwoMissedDeadlinesFailTheBatchNamingTheBudgetAndBlameNobody) {
+  problem_.rollout_budget_ms = 300;
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 1u);
+  // One chunk of 10 samples on a worker of 1 thread holding up to 2
+  // attempts: the slack plus 20 rounds of the budget.
+  EXPECT_EQ(client_.sends[0].timeout_ms, 7'000 + 20 * 300);
+  client_.Finish(0, absl::DeadlineExceededError("deadline"));
+  evaluation->DrainCompletions();
+  slots_.Add("w2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  client_.Finish(1, absl::DeadlineExceededError("deadline"));
+  evaluation->DrainCompletions();
+  EXPECT_EQ(evaluation->failure().code(), absl::StatusCode::kDeadlineExceeded);
+  EXPECT_THAT(evaluation->failure().message(), HasSubstr("rollout budget of 300 ms"));
+  EXPECT_THAT(evaluation->failure().message(), HasSubstr("reproduced on workers w1 and w2"));
+  EXPECT_THAT(slots_.blamed, IsEmpty());
+}
+
+TEST(AttemptDeadline, IsTheSlackPlusTheBudgetPerRoundAndSaturates) {
+  DispatcherOptions options;
+  options.deadline_slack_ms = 1'000;
+  options.max_in_flight_per_worker = 2;
+  EXPECT_EQ(AttemptDeadlineMs(options, 0, 10, 4), 1'000);              // no budget: the slack
+  EXPECT_EQ(AttemptDeadlineMs(options, 500, 10, 4), 1'000 + 5 * 500);  // ceil(20 / 4) rounds
+  EXPECT_EQ(AttemptDeadlineMs(options, 500, 1, 0), 1'000 + 2 * 500);   // threads < 1 as 1
+  const int64_t huge = AttemptDeadlineMs(options, kMaxRolloutBudgetMs, int64_t{1} << 40, 1);
+  EXPECT_GT(huge, 0);
+  EXPECT_EQ(huge, std::numeric_limits<int64_t>::max() / 2);
 }
 
 }  // namespace

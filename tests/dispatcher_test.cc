@@ -641,7 +641,7 @@ TEST_F(DispatcherTest, ChunkOfAWorkerThatLeavesTheRegistryMidCallIsResent) {
 
 TEST_F(DispatcherTest, ChunkOfAWorkerThatMissesTheDeadlineIsRetriedElsewhere) {
   DispatcherOptions options = Options();
-  options.attempt_timeout_ms = 200;
+  options.deadline_slack_ms = 200;  // no rollout budget in these batches: the deadline
   MakeDispatcher(options);
   const std::string stalled = AddWorker("10.0.0.1:7000", Behaviour::kStall);
   AddWorker("10.0.0.2:7000", Behaviour::kOk);
@@ -680,9 +680,11 @@ TEST_F(DispatcherTest, StragglerIsHedgedAndTheFirstAnswerWins) {
   ASSERT_FALSE(slow_calls.empty());
   for (const CallRecord& r : slow_calls) EXPECT_TRUE(r.cancelled) << "the losing call runs on";
   ExpectResentTo("10.0.0.1:7000", "10.0.0.2:7000");
-  // Losing a hedge is not the slow worker's failure.
+  // Outrun by its hedge while still silent, the slow worker is blamed once
+  // (docs/reliability.md section 2: a worker that never answers is
+  // quarantined after K such chunks; any answer of its resets the count).
   ASSERT_TRUE(registry_.Contains(slow));
-  EXPECT_EQ(registry_.Get(slow)->chunks_failed, 0);
+  EXPECT_EQ(registry_.Get(slow)->chunks_failed, 1);
   EXPECT_EQ(dispatcher_->stats().retries, 0);
   ExpectAllCallsFinished();
 }

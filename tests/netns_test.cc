@@ -64,7 +64,10 @@ constexpr int kWorkers = 3;
 constexpr int kCoordinatorPort = 50051;  // namespaces do not share ports
 constexpr int kHeartbeatIntervalMs = 200;
 constexpr int kHeartbeatTimeoutMs = 1500;
-constexpr int kBatchTimeoutMs = 3000;
+// An attempt's deadline: this slack plus the jobs' rollout budget (500 ms,
+// PacedFlags) per round of rollouts: about 3 s, as the coordinator's
+// --batch-timeout-ms 3000 was before deadlines derived from the budget.
+constexpr int kDeadlineSlackMs = 1000;
 // How long a fault may take to show in `rpgpe workers` before the test calls
 // it undetected. This is a liveness bound, not a latency claim: detection
 // itself takes about the heartbeat timeout plus the expiry sweep (every
@@ -82,10 +85,10 @@ constexpr int kDetectionDeadlineMs = kHeartbeatTimeoutMs + 10000;
 constexpr int kIterations = 400;
 std::vector<std::string> PacedFlags(int iterations, int seed) {
   return {
-      "--env",     "synthetic",          "--env-param", "step_us=300",  "--method",
-      "r-pgpe-ob", "--samples",          "10",          "--iterations", std::to_string(iterations),
-      "--seed",    std::to_string(seed), "--lambda0",   "1e-6",         "--test-episodes",
-      "1"};
+      "--env",     "synthetic",           "--env-param", "step_us=300",  "--method",
+      "r-pgpe-ob", "--samples",           "10",          "--iterations", std::to_string(iterations),
+      "--seed",    std::to_string(seed),  "--lambda0",   "1e-6",         "--test-episodes",
+      "1",         "--rollout-budget-ms", "500"};
 }
 
 std::string FindIp() {
@@ -347,12 +350,12 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
 
   // Coordinator on its namespace address (not loopback), so --insecure.
   std::vector<std::string> coordinator_argv = InNamespace(coordinator_ns_, "rpgpe-coordinator");
-  coordinator_argv.insert(
-      coordinator_argv.end(),
-      {"--listen", coordinator_address_, "--db", dir_ + "/jobs.db", "--port-file",
-       dir_ + "/coordinator.port", "--insecure", "--heartbeat-interval-ms",
-       std::to_string(kHeartbeatIntervalMs), "--heartbeat-timeout-ms",
-       std::to_string(kHeartbeatTimeoutMs), "--batch-timeout-ms", std::to_string(kBatchTimeoutMs)});
+  coordinator_argv.insert(coordinator_argv.end(),
+                          {"--listen", coordinator_address_, "--db", dir_ + "/jobs.db",
+                           "--port-file", dir_ + "/coordinator.port", "--insecure",
+                           "--heartbeat-interval-ms", std::to_string(kHeartbeatIntervalMs),
+                           "--heartbeat-timeout-ms", std::to_string(kHeartbeatTimeoutMs),
+                           "--deadline-slack-ms", std::to_string(kDeadlineSlackMs)});
   coordinator_ = ChildProcess::Start(coordinator_argv, dir_ + "/coordinator.log");
   ASSERT_NE(coordinator_, nullptr);
   ASSERT_EQ(WaitForPortFile(dir_ + "/coordinator.port", 20000), kCoordinatorPort)
@@ -500,7 +503,7 @@ class NetnsChaos : public NetnsTest {
     argv.insert(argv.end(),
                 {"--listen", coordinator_address_, "--db", dir_ + "/jobs.db", "--port-file",
                  dir_ + "/coordinator.port", "--insecure", "--heartbeat-interval-ms", "200",
-                 "--heartbeat-timeout-ms", "1500", "--batch-timeout-ms", "2000",
+                 "--heartbeat-timeout-ms", "1500", "--deadline-slack-ms", "1000",
                  "--verify-fraction", "1", "--quarantine-after", "2", "--quarantine-ms", "3000"});
     std::remove((dir_ + "/coordinator.port").c_str());
     coordinator_ = ChildProcess::Start(argv, dir_ + "/coordinator.log");
@@ -535,6 +538,8 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
     // a second go through this cluster with every chunk verified, fewer in a
     // sanitized build).
     flags.push_back(MountainCarFlags((2800 + 50 * j) / testing::kBuildSlowdown, 500 + j));
+    // Deadlines of about 2 s (the slack plus 250 ms per round of rollouts).
+    flags.back().insert(flags.back().end(), {"--rollout-budget-ms", "250"});
     traces.push_back(testing::LocalTrace(flags.back(), dir_, "job" + std::to_string(j)));
   }
 

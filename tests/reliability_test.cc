@@ -399,10 +399,100 @@ TEST_F(BadWorker, TwoWorkersThatKeepDisagreeingFailTheJobWithTheReason) {
 TEST_F(BadWorker, AStallingWorkerMissesItsDeadlinesAndTheJobGoesOn) {
   // Without hedging: a hedge that wins cancels the stalled attempt before
   // its deadline, and a slow worker is not a faulty one.
-  Start({"--batch-timeout-ms", "1000", "--quarantine-after", "2", "--no-hedge"}, 1, "stall");
-  ExpectJobEqualsLocal(*cluster_, stub_.get(), MountainCarFlags(10, 12), "stall");
+  // Deadlines of about 1.8 s: the slack plus the job's 200 ms budget per
+  // round of rollouts (AttemptDeadlineMs).
+  Start({"--deadline-slack-ms", "1000", "--quarantine-after", "2", "--no-hedge"}, 1, "stall");
+  std::vector<std::string> flags = MountainCarFlags(10, 12);
+  flags.insert(flags.end(), {"--rollout-budget-ms", "200"});
+  ExpectJobEqualsLocal(*cluster_, stub_.get(), flags, "stall");
   EXPECT_GE(Faults(), 1);
   ExpectFaultyQuarantined();
+}
+
+TEST_F(BadWorker, ASilentWorkerIsQuarantinedByItsHedgedChunksAndTheJobIsNotHeldUp) {
+  // Hedging on (the default): a chunk whose first attempt is still silent
+  // when its hedge answers is blamed on the silent worker, so it is
+  // quarantined after three hedged chunks, long before any deadline (a
+  // deadline here is 10 s of slack plus the job's 14 s budget per round).
+  Start({"--quarantine-after", "3"}, 2, "stall");
+  const auto start = Clock::now();
+  ExpectJobEqualsLocal(*cluster_, stub_.get(), MountainCarFlags(20, 14), "silent");
+  const double seconds = std::chrono::duration<double>(Clock::now() - start).count();
+  EXPECT_GE(Faults(), 1);
+  ExpectFaultyQuarantined();
+  // A liveness bound, not a latency claim: three hedged chunks cost about
+  // 3 x 0.5 s; one missed deadline alone would cost over 24 s.
+  EXPECT_LT(seconds, 20.0 * testing::kBuildSlowdown) << "the silent worker held the job up";
+}
+
+// ------------------------------------------------------------------ 9. rollout budgets
+
+// Slow rollouts: the synthetic environment busy for 0.3 s a step, 20 steps
+// (6 s an episode) against a budget of 700 ms.
+std::vector<std::string> SlowFlags() {
+  return {"--env",
+          "synthetic",
+          "--env-param",
+          "step_us=300000",
+          "--horizon",
+          "20",
+          "--samples",
+          "4",
+          "--iterations",
+          "2",
+          "--seed",
+          "5",
+          "--test-episodes",
+          "1",
+          "--rollout-budget-ms",
+          "700"};
+}
+
+TEST(RolloutBudget, ASlowJobFailsNamingTheBudgetAndQuarantinesNobody) {
+  const std::string dir = MakeTempDir("rpgpe-budget");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  for (int i = 0; i < 3; ++i) cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(3, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string slow = Submit(cluster.address(), SlowFlags());
+  ASSERT_FALSE(slow.empty());
+  // An unrelated job meanwhile runs on the same workers as if alone.
+  ExpectJobEqualsLocal(
+      cluster, stub.get(),
+      {"--env", "lq", "--iterations", "30", "--seed", "8", "--test-episodes", "10"}, "lq");
+  const v1::Job job = WaitForState(stub.get(), slow, IsFinal, kJobTimeoutMs);
+  EXPECT_EQ(job.state(), v1::JOB_STATE_FAILED);
+  EXPECT_THAT(job.error(), HasSubstr("environment 'synthetic': sample "));
+  EXPECT_THAT(job.error(), HasSubstr("ran past its rollout budget of 700 ms (rollout_budget_ms)"));
+  EXPECT_THAT(job.error(), HasSubstr("reproduced on workers"));
+  for (const v1::WorkerInfo& w : Workers(stub.get())) {
+    EXPECT_FALSE(w.quarantined()) << w.DebugString();
+  }
+}
+
+TEST(RolloutBudget, TheBudgetIsInTheSpecAndOutOfRangeIsRefusedNamingTheField) {
+  const std::string dir = MakeTempDir("rpgpe-budget-spec");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
+  auto stub = Connect(cluster.address());
+  for (const char* bad : {"0", "-1", "604800001"}) {
+    const CommandResult r =
+        Cli(cluster.address(), {"submit", "--env", "lq", "--rollout-budget-ms", bad});
+    EXPECT_EQ(r.exit_code, 2) << bad << ": " << r.out << r.err;
+    EXPECT_THAT(r.err, HasSubstr("rollout_budget_ms: must be in [1, 604800000] (ms)")) << bad;
+  }
+  // The default derives from the horizon: 10 s + 100 ms x T.
+  const std::string id = Submit(cluster.address(), {"--env", "lq", "--horizon", "30"});
+  ASSERT_FALSE(id.empty());
+  v1::GetJobRequest request;
+  request.set_job_id(id);
+  v1::Job job;
+  grpc::ClientContext context;
+  ASSERT_TRUE(stub->GetJob(&context, request, &job).ok());
+  EXPECT_EQ(job.spec().rollout_budget_ms(), 13'000);
 }
 
 // ------------------------------------------------------------------ 4. non-finite steps

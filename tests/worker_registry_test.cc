@@ -266,13 +266,13 @@ TEST_F(WorkerRegistryTest, RecordChunkCountsSuccessesFailuresAndRollouts) {
 TEST_F(WorkerRegistryTest, ConsecutiveFailuresQuarantineTheIdentityAndASuccessResetsThem) {
   const std::string id = Join("10.0.0.1:7000", 1, "bad");
   const std::string other = Join("10.0.0.2:7000", 1, "good");
-  EXPECT_FALSE(registry_.RecordFailure(id, "e1"));
-  EXPECT_FALSE(registry_.RecordFailure(id, "e2"));
+  EXPECT_FALSE(registry_.RecordFailure(id, "job-1", "e1"));
+  EXPECT_FALSE(registry_.RecordFailure(id, "job-1", "e2"));
   registry_.RecordChunk(id, true, 1);  // a success in between
   EXPECT_EQ(registry_.Get(id)->consecutive_failures, 0);
-  EXPECT_FALSE(registry_.RecordFailure(id, "e3"));
-  EXPECT_FALSE(registry_.RecordFailure(id, "e4"));
-  EXPECT_TRUE(registry_.RecordFailure(id, "e5"));  // the third in a row
+  EXPECT_FALSE(registry_.RecordFailure(id, "job-1", "e3"));
+  EXPECT_FALSE(registry_.RecordFailure(id, "job-1", "e4"));
+  EXPECT_TRUE(registry_.RecordFailure(id, "job-1", "e5"));  // the third in a row
 
   EXPECT_TRUE(registry_.IsQuarantined(id));
   EXPECT_FALSE(registry_.IsQuarantined(other));
@@ -286,6 +286,31 @@ TEST_F(WorkerRegistryTest, ConsecutiveFailuresQuarantineTheIdentityAndASuccessRe
             ManualClock::kUnixEpochOffsetMs + 5'000 + kQuarantineMs);
   ASSERT_EQ(registry_.Quarantined().size(), 1u);
   EXPECT_EQ(registry_.Quarantined()[0].identity, "bad@10.0.0.1");
+}
+
+TEST_F(WorkerRegistryTest, OneJobAloneQuarantinesAtMostOneIdentity) {
+  const std::string a = Join("10.0.0.1:7000", 1, "a");
+  const std::string b = Join("10.0.0.2:7000", 1, "b");
+  for (int i = 0; i < 2; ++i) EXPECT_FALSE(registry_.RecordFailure(a, "job-slow", "e"));
+  EXPECT_TRUE(registry_.RecordFailure(a, "job-slow", "e"));  // the job's first: quarantined
+  // The same job's failures on another identity keep counting but do not
+  // quarantine it: the job is the likelier culprit than a second worker.
+  for (int i = 0; i < 5; ++i) EXPECT_FALSE(registry_.RecordFailure(b, "job-slow", "e"));
+  EXPECT_FALSE(registry_.IsQuarantined(b));
+  EXPECT_EQ(registry_.Get(b)->consecutive_failures, 5);
+  // A second job agreeing quarantines it.
+  EXPECT_TRUE(registry_.RecordFailure(b, "job-other", "e"));
+  EXPECT_TRUE(registry_.IsQuarantined(b));
+}
+
+TEST_F(WorkerRegistryTest, AJobsQuarantineThatEndedNoLongerHoldsBackTheNext) {
+  const std::string a = Join("10.0.0.1:7000", 1, "a");
+  const std::string b = Join("10.0.0.2:7000", 1, "b");
+  for (int i = 0; i < 3; ++i) registry_.RecordFailure(a, "job-1", "e");
+  ASSERT_TRUE(registry_.IsQuarantined(a));
+  ASSERT_FALSE(registry_.Release(a).empty());
+  for (int i = 0; i < 2; ++i) EXPECT_FALSE(registry_.RecordFailure(b, "job-1", "e"));
+  EXPECT_TRUE(registry_.RecordFailure(b, "job-1", "e"));
 }
 
 TEST_F(WorkerRegistryTest, AReconnectDoesNotShedTheQuarantine) {
@@ -304,12 +329,12 @@ TEST_F(WorkerRegistryTest, AReconnectDoesNotShedTheQuarantine) {
 
 TEST_F(WorkerRegistryTest, FailuresCountPerIdentityAcrossReconnects) {
   std::string id = Join("10.0.0.1:7000", 1, "flaky");
-  registry_.RecordFailure(id, "e1");
-  registry_.RecordFailure(id, "e2");
+  registry_.RecordFailure(id, "job-1", "e1");
+  registry_.RecordFailure(id, "job-1", "e2");
   registry_.Remove(id, "left");
   id = Join("10.0.0.1:7001", 1, "flaky");
   EXPECT_EQ(registry_.Get(id)->consecutive_failures, 2);
-  EXPECT_TRUE(registry_.RecordFailure(id, "e3"));
+  EXPECT_TRUE(registry_.RecordFailure(id, "job-1", "e3"));
 }
 
 TEST_F(WorkerRegistryTest, QuarantineEndsAfterItsTimeOrOnRelease) {
