@@ -111,6 +111,21 @@ def _check_integer_range(message: Any, field: str, value: Any) -> None:
             raise ValueError(f"must be an integer in [{low}, {high}], got {value}")
 
 
+MAX_ROLLOUT_BUDGET_MS = 7 * 24 * 3600 * 1000  # common/rollout.h kMaxRolloutBudgetMs (7 days)
+
+
+def _set_rollout_budget_ms(spec: "pb.JobSpec", value: Any) -> None:
+    """The wall time one rollout may take on a worker (ms, in [1, 7 days]): checked
+    here too, as a budget outside it is never what was meant."""
+    if isinstance(value, np.integer):
+        value = value.item()
+    if not isinstance(value, int) or isinstance(value, bool) or \
+            not 1 <= value <= MAX_ROLLOUT_BUDGET_MS:
+        raise ValueError(f"must be an integer in [1, {MAX_ROLLOUT_BUDGET_MS}] (ms), got "
+                         f"{value!r}")
+    spec.rollout_budget_ms = value
+
+
 def _field(*path: str) -> _Setter:
     """Sets the scalar spec.path[0]...path[-1] (protobuf checks the type and range)."""
 
@@ -156,6 +171,7 @@ _SUBMIT_KEYWORDS: Dict[str, _Setter] = {
     "sampling": _field("sampling"),
     "test_episodes": _field("test_episodes"),
     "test_interval": _field("test_interval"),
+    "rollout_budget_ms": _set_rollout_budget_ms,
     "record_vectors": _field("record_vectors"),
     "lambda_": _set_message("lambda"),
     "lambda_schedule": _field("lambda", "kind"),

@@ -253,6 +253,15 @@ def test_keyword_that_does_not_fit_its_field_names_it() -> None:
         rpgpe.build_spec({"sample": 10})
     with pytest.raises(rpgpe.InvalidArgumentError, match="^INVALID_ARGUMENT: env_params: "):
         rpgpe.build_spec(env_params=[("noise", 1)])
+    # rollout_budget_ms: checked against its range here too (1 ms to 7 days).
+    assert rpgpe.build_spec(rollout_budget_ms=300).rollout_budget_ms == 300
+    assert rpgpe.build_spec(rollout_budget_ms=604_800_000).HasField("rollout_budget_ms")
+    assert not rpgpe.build_spec().HasField("rollout_budget_ms")
+    for bad in (0, -5, 604_800_001, 2.5, "300", True):
+        with pytest.raises(rpgpe.InvalidArgumentError) as e:
+            rpgpe.build_spec(rollout_budget_ms=bad)
+        assert e.value.message == ("rollout_budget_ms: must be an integer in [1, 604800000] "
+                                   f"(ms), got {bad!r}")
 
 
 @pytest.mark.parametrize("kwargs,cli_flags,prefix", [
