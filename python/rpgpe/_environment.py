@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
@@ -56,6 +57,7 @@ class RolloutError(Exception):
     FAILED_PRECONDITION = 9
     INTERNAL = 13
     CANCELLED = 1
+    RESOURCE_EXHAUSTED = 8  # past the rollout budget (Rollout.run's deadline)
 
     def __init__(self, code: int, message: str) -> None:
         super().__init__(message)
@@ -308,19 +310,34 @@ class Rollout:
                             f"environment '{self.env.name}' produced a non-finite {what} at step "
                             f"{step} (theta may be too large)")
 
-    def run(self, theta: np.ndarray, rng: RandomStream) -> tuple[float, int]:
-        """(return, steps) of one episode of the deterministic policy theta."""
+    def _past(self, deadline: Optional[float]) -> None:
+        if deadline is not None and time.monotonic() > deadline:
+            raise RolloutError(RolloutError.RESOURCE_EXHAUSTED,
+                               f"environment '{self.env.name}': the rollout ran past its "
+                               "rollout budget (rollout_budget_ms)")
+
+    def run(self, theta: np.ndarray, rng: RandomStream,
+            deadline: Optional[float] = None) -> tuple[float, int]:
+        """(return, steps) of one episode of the deterministic policy theta.
+
+        ``deadline`` (a time.monotonic() value, None: none) is the rollout budget's
+        end: the clock is read after reset and after each step (after the function
+        of a function environment), and an episode still running past it raises
+        RolloutError(RESOURCE_EXHAUSTED), as RolloutRunner::Run; a step that never
+        returns is the caller's to stop (the worker kills its rollout process)."""
         theta = np.asarray(theta, dtype=np.float64)
         if theta.shape != (self.num_params,):
             raise RolloutError(RolloutError.INVALID_ARGUMENT,
                                f"theta: length must be {self.num_params}, got {theta.size}")
         if self.instance is None:
             ret = float(self.env.function(theta.copy()))  # type: ignore[misc]
+            self._past(deadline)
             if not math.isfinite(ret):
                 raise self._non_finite("reward", 1)
             return 0.0 + 1.0 * ret, 1
         env = self.instance
         obs, _ = env.reset(seed=_derived_seed(rng), options={"rpgpe_stream": rng})
+        self._past(deadline)
         state = _as_state(obs)
         if not all(map(math.isfinite, state)):
             raise self._non_finite("initial state", 0)
@@ -331,6 +348,7 @@ class Rollout:
         for t in range(1, self.horizon + 1):
             action = act(theta, state)
             obs, reward, terminated, truncated, _ = env.step(np.asarray(action, dtype=np.float64))
+            self._past(deadline)
             reward = float(reward)
             if not math.isfinite(reward):
                 raise self._non_finite("reward", t)

@@ -13,7 +13,10 @@ and its rollouts run in a ``multiprocessing`` pool of ``processes`` processes
 ChunkCancel stops a chunk before its next rollout and it is not answered.
 Errors carry the C++ worker's codes: INVALID_ARGUMENT for a bad request,
 FAILED_PRECONDITION for a non-finite reward or state (naming the environment
-and the step), the failure of the lowest sample index when several fail. When
+and the step), RESOURCE_EXHAUSTED for a rollout past the chunk's rollout budget
+(rpgpe/_budget.py: checked after each step, and a rollout process whose step
+does not return within the budget plus BUDGET_GRACE_S is killed and replaced),
+the failure of the lowest sample index when several fail. When
 the session ends (stream broken, coordinator silent past the heartbeat
 timeout) the worker dials again with backoff (100 ms doubling to 2 s, reset
 after a session that lasted 20 s), as a new worker.
@@ -44,6 +47,7 @@ from typing import Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
+from rpgpe._budget import BUDGET_GRACE_S, RESOURCE_EXHAUSTED, SampleTable, budget_message
 from rpgpe._environment import Environment, Parameter, Rollout, RolloutError, as_environment
 from rpgpe._fingerprint import environment_fingerprint
 from rpgpe._policy import MAX_PARAMETERS, PolicySpec
@@ -83,6 +87,7 @@ class _Problem:
     horizon: int
     discount: float
     seed: int
+    rollout_budget_ms: int = 0  # 0: unlimited; not part of the key (the runner ignores it)
 
     def key(self) -> tuple[Any, ...]:
         p = self.policy
@@ -93,11 +98,12 @@ class _Problem:
 
 _ENVS: dict[str, Environment] = {}
 _CANCEL: Any = None  # multiprocessing RawArray of cancel flags, by slot
+_TABLE: Optional[SampleTable] = None  # the samples this process runs, shown to the parent
 _RUNNERS: dict[tuple[Any, ...], Rollout] = {}
 
 
-def _init_process(envs: dict[str, Environment], cancel: Any) -> None:
-    global _ENVS, _CANCEL
+def _init_process(envs: dict[str, Environment], cancel: Any, table: SampleTable) -> None:
+    global _ENVS, _CANCEL, _TABLE
     # The parent handles SIGTERM/SIGINT (python -m rpgpe.worker stops gracefully); a rollout
     # process takes the default SIGTERM, so that Pool.terminate always ends it, and ignores
     # SIGINT (a Ctrl-C reaches the whole process group).
@@ -105,6 +111,8 @@ def _init_process(envs: dict[str, Environment], cancel: Any) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _ENVS = envs
     _CANCEL = cancel
+    _TABLE = table
+    table.claim()
     _RUNNERS.clear()
 
 
@@ -128,12 +136,18 @@ def _runner(envs: Mapping[str, Environment], problem: _Problem,
 def evaluate_range(envs: Mapping[str, Environment], problem: _Problem, eta: np.ndarray,
                    tau: np.ndarray, sampling: Sampling, test: bool, iteration: int, lo: int,
                    hi: int, cancelled: Callable[[], bool] = lambda: False,
-                   cache: Optional[dict[tuple[Any, ...], Rollout]] = None
+                   cache: Optional[dict[tuple[Any, ...], Rollout]] = None,
+                   began: Callable[[int], None] = lambda index: None,
+                   ended: Callable[[], None] = lambda: None,
                    ) -> tuple[list[tuple[float, int]], Optional[tuple[int, int, str]]]:
     """Samples [lo, hi) of a chunk (RolloutRunner::EvaluateSample each).
 
     Returns (results of lo.. up to the first failure, failure or None), the
-    failure as (index, code, message).
+    failure as (index, code, message). A rollout still running
+    ``problem.rollout_budget_ms`` after it started (read after each step; 0:
+    no budget) fails with RESOURCE_EXHAUSTED and budget_message. ``began(i)``
+    is called as sample i starts and ``ended()`` when it has ended, whatever
+    the outcome.
     """
     results: list[tuple[float, int]] = []
     try:
@@ -145,25 +159,37 @@ def evaluate_range(envs: Mapping[str, Environment], problem: _Problem, eta: np.n
                     StreamId.TEST_PARAMETER if test else StreamId.PARAMETER_NOISE, eta.size)
     thetas = eta + tau * z
     rollout_stream = StreamId.TEST_ROLLOUT if test else StreamId.ROLLOUT
+    budget_ms = problem.rollout_budget_ms
     for i in range(lo, hi):
         if cancelled():
             return results, (i, _CANCELLED, "evaluation cancelled")
         rng = RandomStream(problem.seed, iteration, i, rollout_stream)
+        began(i)
+        deadline = time.monotonic() + budget_ms / 1000.0 if budget_ms > 0 else None
         try:
-            results.append(runner.run(thetas[i - lo], rng))
+            results.append(runner.run(thetas[i - lo], rng, deadline))
         except RolloutError as e:
+            if e.code == RESOURCE_EXHAUSTED:
+                return results, (i, e.code, budget_message(problem.env, test, iteration, i,
+                                                           budget_ms))
             return results, (i, e.code, e.message)
         except Exception as e:  # the environment's own code raised
             return results, (i, _INTERNAL, f"environment '{problem.env}' raised "
                                            f"{type(e).__name__} at sample {i}: {e}")
+        finally:
+            ended()
     return results, None
 
 
 def _pool_task(slot: int, problem: _Problem, eta: np.ndarray, tau: np.ndarray, sampling: int,
                test: bool, iteration: int, lo: int, hi: int
                ) -> tuple[list[tuple[float, int]], Optional[tuple[int, int, str]]]:
+    table = _TABLE
+    assert table is not None
     return evaluate_range(_ENVS, problem, eta, tau, Sampling(sampling), test, iteration, lo, hi,
-                          cancelled=lambda: bool(_CANCEL[slot]), cache=_RUNNERS)
+                          cancelled=lambda: bool(_CANCEL[slot]), cache=_RUNNERS,
+                          began=lambda i: table.begin(slot, i, problem.rollout_budget_ms),
+                          ended=table.end)
 
 
 # ---------------------------------------------------------------- chunk checks (parent)
@@ -172,7 +198,8 @@ def _pool_task(slot: int, problem: _Problem, eta: np.ndarray, tau: np.ndarray, s
 def _problem_from_proto(p: Any) -> _Problem:
     return _Problem(env=p.env.name, params=tuple(sorted(p.env.params.items())),
                     policy=PolicySpec.from_proto(p.policy), horizon=int(p.horizon),
-                    discount=float(p.discount), seed=int(p.seed))
+                    discount=float(p.discount), seed=int(p.seed),
+                    rollout_budget_ms=max(0, int(p.rollout_budget_ms)))
 
 
 class _BadChunk(Exception):
@@ -233,7 +260,12 @@ def _proto_modules() -> tuple[Any, Any]:
 
 
 class _Chunk:
-    """A chunk in flight: its parts in the pool and what they returned."""
+    """A chunk in flight: its parts in the pool and what they returned.
+
+    ``answered`` once its result is sent (or it was dropped, cancelled): parts
+    that return later are ignored. ``overran(index)`` answers it with the budget
+    error of sample ``index`` (the watchdog killed the process running it).
+    """
 
     def __init__(self, request: Any, slot: int, parts: int) -> None:
         self.request = request
@@ -241,6 +273,8 @@ class _Chunk:
         self.remaining = parts
         self.outcomes: list[tuple[int, list[tuple[float, int]], Optional[tuple[int, int, str]]]] = []
         self.cancelled = False
+        self.answered = False
+        self.overran: Callable[[int], None] = lambda index: None
 
 
 class Worker:
@@ -293,35 +327,80 @@ class Worker:
         self.chunks_served = 0
         self._slot = 0
         self._runners: dict[tuple[Any, ...], Rollout] = {}
+        self._by_slot: dict[int, _Chunk] = {}  # chunks in flight by cancel slot (the watchdog's)
         # Fork the pool now, before any gRPC machinery exists in this process.
         ctx = multiprocessing.get_context("fork")
         self._cancel = ctx.RawArray("b", _CANCEL_SLOTS)
+        self._table = SampleTable(ctx, processes)
         self._pool = ctx.Pool(processes, initializer=_init_process,
-                              initargs=(self.envs, self._cancel))
-        # The rollout processes as forked now. Pool would replace one that dies by forking
-        # this process again, after gRPC has started, and the parts of chunks it held would
-        # never be answered: a death ends the worker instead (fatal), like a C++ worker's
-        # crash, and the coordinator sends its chunks elsewhere.
+                              initargs=(self.envs, self._cancel, self._table))
+        # The rollout processes. Pool would replace one that dies by forking this process
+        # again, and the parts of chunks it held would never be answered: a death ends the
+        # worker instead (fatal), like a C++ worker's crash, and the coordinator sends its
+        # chunks elsewhere. The one exception is a process the budget watchdog kills
+        # (_enforce_budgets): it dies inside a sample, holding none of the pool's locks, its
+        # chunk is answered with the budget error, and the pool's replacement (forked after
+        # gRPC has started, harmless as a rollout process never uses gRPC and leaves by
+        # os._exit) takes its row of the SampleTable and is watched like the others.
         self._children = list(self._pool._pool)  # type: ignore[attr-defined]
+        self._children_lock = threading.Lock()
+        self._budget_killed: set[int] = set()  # pids the watchdog killed, until the pool reaps them
         self.fatal = ""
 
     # -------------------------------------------------------------- lifecycle
 
     def _check_children(self) -> bool:
-        """False (and ``fatal`` set, the worker stopping) when a rollout process died."""
-        for child in self._children:
-            if child.exitcode is not None and not self._stop.is_set():
-                self.fatal = (f"rollout process {child.pid} died (exit code {child.exitcode}); "
-                              "the worker stops")
-                _log.error("%s", self.fatal)
-                self._stop.set()
-                return False
+        """False (and ``fatal`` set, the worker stopping) when a rollout process died
+        other than by the budget watchdog; adopts the processes the pool forked in
+        place of those the watchdog killed."""
+        with self._children_lock:
+            current = list(self._pool._pool)  # type: ignore[attr-defined]
+            self._budget_killed &= {c.pid for c in current}
+            known = {c.pid for c in self._children}
+            self._children.extend(c for c in current
+                                  if c.pid not in known and c.pid not in self._budget_killed)
+            for child in self._children:
+                if child.exitcode is not None and not self._stop.is_set():
+                    self.fatal = (f"rollout process {child.pid} died (exit code "
+                                  f"{child.exitcode}); the worker stops")
+                    _log.error("%s", self.fatal)
+                    self._stop.set()
+                    return False
         return True
+
+    def _enforce_budgets(self) -> None:
+        """Kills each rollout process whose sample has run past its budget plus
+        BUDGET_GRACE_S and answers that sample's chunk with the budget error (the
+        lowest index among the chunk's samples then past their budget)."""
+        now = time.monotonic()
+        for row, started, slot, index in self._table.overrun(now, BUDGET_GRACE_S):
+            lowest = min([index] + self._table.past_budget(slot, now))
+            with self._children_lock:
+                pid = self._table.kill(row, started)
+                if pid is None:
+                    continue
+                self._budget_killed.add(pid)
+                self._children = [c for c in self._children if c.pid != pid]
+            _log.warning("rollout process %d: sample %d ran past its rollout budget by more "
+                         "than %.1f s; killed (the pool forks another)", pid, index,
+                         BUDGET_GRACE_S)
+            chunk = self._by_slot.get(slot)
+            if chunk is not None:
+                chunk.overran(lowest)
+
+    def _watch_budgets(self) -> None:
+        while not self._stop.wait(0.05):
+            try:
+                self._enforce_budgets()
+            except Exception:  # pragma: no cover - never leave budgets unwatched silently
+                _log.exception("the rollout budget watchdog failed")
 
     def run(self) -> None:
         """Serves until ``stop`` (or a rollout process dies: ``fatal``); dials again with
         backoff whenever a session ends."""
         backoff = self.reconnect_initial_ms
+        watchdog = threading.Thread(target=self._watch_budgets, name="rpgpe-budget", daemon=True)
+        watchdog.start()
         try:
             while not self._stop.is_set() and self._check_children():
                 started = time.monotonic()
@@ -337,6 +416,8 @@ class Worker:
                 self._stop.wait(backoff / 1000.0)
                 backoff = min(2 * backoff, self.reconnect_max_ms)
         finally:
+            if self._stop.is_set():
+                watchdog.join(1.0)
             if self.fatal:
                 # Pool.terminate would deadlock on the queue lock a killed process may hold:
                 # kill the rollout processes (and any replacement Pool forked) instead.
@@ -519,15 +600,22 @@ class Worker:
             self._cancel[slot] = 0
             chunk = _Chunk(request, slot, parts)
             in_flight[chunk_id] = chunk
+            self._by_slot[slot] = chunk
+
+        def finish() -> bool:  # under lock: True when the chunk is to be answered now
+            chunk.answered = True
+            in_flight.pop(chunk_id, None)
+            if self._by_slot.get(slot) is chunk:
+                del self._by_slot[slot]
+            return not chunk.cancelled
 
         def done(lo: int, outcome: Any) -> None:
             with lock:
+                if chunk.answered:
+                    return
                 chunk.outcomes.append((lo, *outcome))
                 chunk.remaining -= 1
-                if chunk.remaining:
-                    return
-                in_flight.pop(chunk_id, None)
-                if chunk.cancelled:
+                if chunk.remaining or not finish():
                     return
             failures = [f for _, _, f in chunk.outcomes if f is not None]
             if failures:
@@ -539,6 +627,24 @@ class Worker:
                 results.extend(part)
             answer(results)
             self.chunks_served += 1
+
+        def overran(index: int) -> None:
+            # The part that ran sample `index` is lost with its process: answer now, and
+            # stop the chunk's other parts before their next sample.
+            with lock:
+                if chunk.answered:
+                    return
+                self._cancel[slot] = 1
+                if not finish():
+                    return
+            failures = [f for _, _, f in chunk.outcomes if f is not None]
+            failures.append((index, RESOURCE_EXHAUSTED,
+                             budget_message(problem.env, test, int(binding.iteration), index,
+                                            problem.rollout_budget_ms)))
+            _, code, message = min(failures, key=lambda f: f[0])
+            answer(None, code, message)
+
+        chunk.overran = overran
 
         def failed(lo: int, error: BaseException) -> None:
             done(lo, ([], (lo, _INTERNAL, f"rollout process failed: {error!r}")))

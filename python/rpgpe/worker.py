@@ -7,8 +7,8 @@ Each --env is MODULE:ATTR or NAME=MODULE:ATTR, ATTR an rpgpe.Environment (its
 name is used unless NAME is given) or a Gymnasium-API class or factory (then
 NAME, default ATTR). SIGTERM or SIGINT stops the worker: chunks in flight get
 --grace seconds to finish, then the session ends. Exit code 0 after a stop,
-1 when a rollout process died (the worker does not fork new ones after gRPC
-has started), 2 for bad flags.
+1 when a rollout process died (other than one killed for running past the
+rollout budget, which the pool replaces), 2 for bad flags.
 """
 
 from __future__ import annotations

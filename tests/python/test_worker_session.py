@@ -311,3 +311,72 @@ def test_a_dead_rollout_process_ends_the_worker(hub, tmp_path: Path) -> None:
     # Its session ended (the coordinator sends its chunks elsewhere).
     while session.inbox.get(timeout=WAIT) is not None:
         pass
+
+
+def budget_chunk(chunk_id: int, begin: int, end: int, env: str, **params: float) -> Any:
+    request = lq_chunk(chunk_id, begin, end)
+    request.problem.env.name = env
+    for k, v in params.items():
+        request.problem.env.params[k] = v
+    request.problem.horizon = 5
+    request.problem.rollout_budget_ms = 300
+    return request
+
+
+def test_a_rollout_past_its_budget_is_answered_and_its_process_replaced(hub,
+                                                                        tmp_path: Path) -> None:
+    import time
+
+    fake, address, processes = hub
+    worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ",
+                          "worker_test_envs:HANGING", "worker_test_envs:SLOW")
+    session = fake.sessions.get(timeout=WAIT)
+    session.next("hello")
+    session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
+                                           heartbeat_timeout_ms=5000))
+    first = set(children_of(worker.pid))
+    assert len(first) == 2
+
+    # A step that never returns: both rollout processes hang (samples 0 and 1), are killed
+    # 1 s past the budget, and the chunk is answered with the lowest sample's budget error.
+    hang = budget_chunk(21, 0, 3, "hanging", hang=1.0)
+    hang.binding.kind = pb.SAMPLE_KIND_TEST
+    started = time.monotonic()
+    session.send(chunk=hang)
+    result = session.next("result")
+    took = time.monotonic() - started
+    assert (result.chunk_id, result.error_code) == (21, 8)
+    assert result.error_message == ("environment 'hanging': sample 0 (test, iteration 3) ran "
+                                    "past its rollout budget of 300 ms (rollout_budget_ms)")
+    assert result.binding == hang.binding and len(result.results) == 0
+    assert 1.3 <= took < 10 * SLOWDOWN, took
+
+    # A step that returns late: the check after step 2 (0.4 s) stops it, no process killed.
+    session.send(chunk=budget_chunk(22, 5, 7, "slow", seconds=0.2))
+    result = session.next("result")
+    assert (result.chunk_id, result.error_code) == (22, 8)
+    assert result.error_message == ("environment 'slow': sample 5 (train, iteration 3) ran "
+                                    "past its rollout budget of 300 ms (rollout_budget_ms)")
+
+    # The worker serves on, on the processes its pool forked in place of the killed ones.
+    ok = lq_chunk(23, 0, 4)
+    ok.problem.rollout_budget_ms = 10_000
+    session.send(chunk=ok)
+    result = session.next("result")
+    assert (result.chunk_id, result.error_code) == (23, 0)
+    problem = _Problem("lq", (), PolicySpec(), 10, 0.99, 11)
+    expected, _ = evaluate_range({"lq": LQ}, problem, np.array([0.25]), np.array([0.7]),
+                                 Sampling.IID, False, 3, 0, 4)
+    assert [(r.ret, r.steps) for r in result.results] == expected
+    deadline = time.monotonic() + WAIT
+    while time.monotonic() < deadline:
+        now = set(children_of(worker.pid))
+        if len(now) == 2 and not now & first:
+            break
+        time.sleep(0.05)
+    assert len(now) == 2 and not now & first, (first, now)
+    assert worker.running(), worker.log_text()
+    assert worker.log_text().count("ran past its rollout budget by more than 1.0 s; killed") == 2
+    session.end()
+    assert worker.stop() == 0, worker.log_text()  # the pool still terminates cleanly
+    assert children_of(worker.pid) == []

@@ -56,3 +56,27 @@ def sphere(theta: np.ndarray) -> float:
 
 
 SPHERE = Environment("sphere", function=sphere, dim=3)
+
+
+class Hanging:
+    """With hang = 1, step never returns (a sleep of 10**9 s): a rollout only the
+    worker's budget watchdog stops; hang = 0 (the default, for the fingerprint probes)
+    steps at once."""
+
+    def __init__(self, hang: float = 0.0) -> None:
+        self.hang = hang
+        self.observation_space = Box(-1.0, 1.0, shape=(1,))
+        self.action_space = Box(-1.0, 1.0, shape=(1,))
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(1), {}
+
+    def step(self, action):
+        if self.hang:
+            time.sleep(10**9)
+        return np.zeros(1), 1.0, False, False, {}
+
+
+HANGING = Environment("hanging", factory=Hanging, horizon=5,
+                      params=[Parameter("hang", 0.0, min=0.0, max=1.0,
+                                        doc="1: step sleeps forever")])
