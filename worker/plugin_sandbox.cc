@@ -10,6 +10,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <chrono>
 #include <cstring>
@@ -22,6 +23,7 @@
 #include "common/env_plugin_loader.h"
 #include "common/environment.h"
 #include "common/exit_codes.h"
+#include "common/rollout.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 #include "worker/chunk_evaluator.h"
@@ -34,6 +36,14 @@ namespace {
 constexpr int kHostFd = 3;
 constexpr uint32_t kMaxFrame = 256u << 20;
 constexpr char kChunk = 'C', kStarted = 'S', kResult = 'R';
+
+// How often a waiting Host::Run looks at batch.cancel.
+constexpr std::chrono::milliseconds kCancelPoll{100};
+// How long past its rollout budget a sample may keep running before the
+// worker kills its host: the host's own check (RolloutRunner::Run reads the
+// clock after each step) answers first for a slow step that returns, so the
+// worker kills only a host whose step does not return.
+constexpr std::chrono::milliseconds kBudgetGrace{1000};
 
 // Writes all of `data`; false when the peer is gone. MSG_NOSIGNAL: a dead
 // peer is an error, not a SIGPIPE.
@@ -259,9 +269,14 @@ class PluginSandboxBackend::Host {
 
   // Samples [lo, hi) of `batch` in this host. FailedPrecondition naming the
   // plugin, environment, iteration, sample and status when the host dies;
-  // Cancelled when batch.cancel is set (the host is killed).
+  // Cancelled when batch.cancel is set (the host is killed);
+  // RolloutBudgetExceeded for the sample running when it has run
+  // rollout_budget_ms + kBudgetGrace (the host is killed and reaped). A
+  // sample starts at its 'S' frame, the first one when the request is sent.
+  // *failed_index: the sample an error is about.
   absl::StatusOr<std::vector<RolloutResult>> Run(const RolloutBatch& batch, int64_t lo, int64_t hi,
                                                  const std::string& plugin, int64_t* failed_index) {
+    using Clock = std::chrono::steady_clock;
     RolloutBatch part = batch;
     part.begin = lo;
     part.end = hi;
@@ -281,48 +296,81 @@ class PluginSandboxBackend::Host {
                        "' crashed the plugin host (", how, ") in iteration ", batch.iteration,
                        where, "; the worker goes on with a new host"));
     };
+    const int64_t budget_ms = batch.problem->rollout_budget_ms;
+    Clock::time_point started = Clock::now();  // of the sample running
     if (!WriteFrame(fd_, kChunk, ChunkRequestToProto(0, "", part).SerializeAsString())) {
       return died(WaitForDeath());
     }
     while (true) {
+      std::chrono::milliseconds wait = kCancelPoll;
+      if (budget_ms > 0) {
+        const Clock::duration left =
+            started + std::chrono::milliseconds(budget_ms) + kBudgetGrace - Clock::now();
+        wait = std::clamp(std::chrono::ceil<std::chrono::milliseconds>(left),
+                          std::chrono::milliseconds(0), kCancelPoll);
+      }
       pollfd p{fd_, POLLIN, 0};
-      const int ready = ::poll(&p, 1, 100);
+      const int ready = ::poll(&p, 1, static_cast<int>(wait.count()));
       if (batch.cancel != nullptr && batch.cancel->load()) {
         dead_ = true;  // it may be mid-rollout: it cannot be reused
         ::kill(pid_, SIGKILL);
         return absl::CancelledError("evaluation cancelled");
       }
       if (ready < 0 && errno == EINTR) continue;
-      if (ready == 0) continue;
+      if (ready == 0) {  // a frame that is there is read first: the host's own answer wins
+        if (budget_ms <= 0 || wait.count() > 0) continue;
+        *failed_index = running >= 0 ? running : lo;
+        Kill();
+        return RolloutBudgetExceeded(batch.problem->env.name, batch.kind, batch.iteration,
+                                     *failed_index, budget_ms);
+      }
       char type = 0;
       std::string payload;
       if (!ReadFrame(fd_, &type, &payload)) return died(WaitForDeath());
       if (type == kStarted) {
         running = DecodeIndex(payload);
+        started = Clock::now();
         continue;
       }
       if (type != kResult) {
         ::kill(pid_, SIGKILL);
         return died(absl::StrCat("sent an unknown frame type ", static_cast<int>(type)));
       }
-      v1::ChunkResult result;
-      if (!result.ParseFromString(payload)) {
-        ::kill(pid_, SIGKILL);
-        return died("sent a result that does not parse");
-      }
-      absl::StatusOr<ChunkAnswer> answer = ChunkResultFromProto(result);
-      if (!answer.ok()) return answer.status();
-      if (!answer->results.ok()) *failed_index = running >= 0 ? running : lo;
-      if (answer->results.ok() && static_cast<int64_t>(answer->results->size()) != hi - lo) {
-        return absl::InternalError(absl::StrCat("plugin host: ", answer->results->size(),
-                                                " results for ", hi - lo, " samples"));
-      }
-      return std::move(answer->results);
+      return ParseResult(payload, lo, hi, running, failed_index, died);
     }
   }
 
  private:
   Host(pid_t pid, int fd) : pid_(pid), fd_(fd) {}
+
+  // The 'R' frame `payload` of samples [lo, hi): the host's results or its
+  // error (passed through unchanged; *failed_index is then `running`, or lo
+  // before any sample started). `died` makes the error of a bad frame.
+  template <typename Died>
+  absl::StatusOr<std::vector<RolloutResult>> ParseResult(const std::string& payload, int64_t lo,
+                                                         int64_t hi, int64_t running,
+                                                         int64_t* failed_index, Died& died) {
+    v1::ChunkResult result;
+    if (!result.ParseFromString(payload)) {
+      ::kill(pid_, SIGKILL);
+      return died("sent a result that does not parse");
+    }
+    absl::StatusOr<ChunkAnswer> answer = ChunkResultFromProto(result);
+    if (!answer.ok()) return answer.status();
+    if (!answer->results.ok()) *failed_index = running >= 0 ? running : lo;
+    if (answer->results.ok() && static_cast<int64_t>(answer->results->size()) != hi - lo) {
+      return absl::InternalError(absl::StrCat("plugin host: ", answer->results->size(),
+                                              " results for ", hi - lo, " samples"));
+    }
+    return std::move(answer->results);
+  }
+
+  // SIGKILL and reap a host that may be mid-rollout (it cannot be reused).
+  void Kill() {
+    dead_ = true;
+    ::kill(pid_, SIGKILL);
+    Reap(-1);
+  }
 
   // The socket ended: the host is exiting (or has). Its status, or a
   // SIGKILL after a second when it lingers.

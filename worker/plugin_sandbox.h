@@ -10,6 +10,17 @@
 // the sample that was running and the signal or exit status, and a new host
 // takes the next chunk. Built-in environments run in process as before.
 //
+// Rollout budget (RolloutProblem::rollout_budget_ms, when > 0): a host
+// checks it after each step itself (RolloutRunner::Run) and answers with
+// RolloutBudgetExceeded, which the worker passes on unchanged. For a step
+// that never returns, the worker times every sample it waits for, from its
+// 'S' frame (the first sample from when the request is sent): a sample still
+// running 1 s (the grace that lets the host's own check answer first) past
+// its budget gets its host killed (SIGKILL, reaped) and the chunk answered
+// with exactly RolloutBudgetExceeded(environment, kind, iteration, that
+// sample, budget), the error the host itself would have given; a new host
+// takes the next chunk.
+//
 // Protocol (both directions on one AF_UNIX stream socket): frames of a
 // 4-byte little-endian payload length, a 1-byte type and the payload.
 //   worker -> host  'C'  v1::ChunkRequest (the sub-chunk [lo, hi) to run)
@@ -62,8 +73,10 @@ class PluginSandboxBackend : public RolloutBackend {
   // Plugin environments: the batch split into at most `hosts` contiguous
   // parts, each run by a host. Errors (lowest sample index first):
   // FailedPrecondition for a host that died (message as above) or what the
-  // environment reported; Cancelled once batch.cancel is set (the hosts
-  // running it are killed); Internal when no host can be started.
+  // environment reported; ResourceExhausted (RolloutBudgetExceeded) for a
+  // sample past its rollout budget (its host killed 1 s past it, as above);
+  // Cancelled once batch.cancel is set (the hosts running it are killed);
+  // Internal when no host can be started.
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override;
 
   // Hosts started so far (a crash makes the next chunk start one more).
