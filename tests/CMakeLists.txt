@@ -83,7 +83,7 @@ target_include_directories(rpgpe-dump-numerics PRIVATE ${PROJECT_SOURCE_DIR})
 set_target_properties(rpgpe-dump-numerics PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
 
 # The test plugins (support/*.c), built beside examples/plugins/cartpole.so.
-foreach(plugin crashing_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
+foreach(plugin crashing_plugin looping_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
   add_library(${plugin} MODULE support/${plugin}.c)
   target_link_libraries(${plugin} PRIVATE rpgpe::plugin)
   set_target_properties(${plugin} PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF
@@ -165,7 +165,7 @@ rpgpe_test_group(e2e_tests
   LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_transport rpgpe_tensorboard rpgpe_common
        rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
-          wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
+          looping_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
 set_tests_properties(distributed_test cli_conventions_test job_commands_test bad_input_test
                      reliability_test reliability_keepalive_test experiment_test
                      metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
