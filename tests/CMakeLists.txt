@@ -162,8 +162,8 @@ rpgpe_test_group(e2e_tests
         "reliability_test=reliability_test,-Keepalive.*"
         "reliability_keepalive_test=reliability_test,+Keepalive.*"
         experiment_test metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
-  LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_transport rpgpe_tensorboard rpgpe_common
-       rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
+  LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_worker_lib rpgpe_transport rpgpe_tensorboard
+       rpgpe_common rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
           looping_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
 set_tests_properties(distributed_test cli_conventions_test job_commands_test bad_input_test

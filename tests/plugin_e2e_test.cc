@@ -1,5 +1,7 @@
 // Environment plugins through a coordinator: jobs on plugin environments
-// served by plugin-loading workers (rpgpe-worker --plugin).
+// served by plugin-loading workers (rpgpe-worker --plugin), including
+// plugins that crash their host or whose step never returns (the rollout
+// budget).
 //
 // NOTE: these need the coordinator to resolve jobs against the catalog its
 // workers announce (issue 12). Until that lands on main the coordinator
@@ -36,6 +38,7 @@ using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::PluginPath;
 using ::rpgpe::testing::Submit;
 using ::rpgpe::testing::WaitForState;
+using ::rpgpe::testing::Workers;
 using ::testing::HasSubstr;
 
 constexpr int kPluginJobTimeoutMs = 240'000;
@@ -49,13 +52,16 @@ std::vector<nlohmann::json> LocalPluginTrace(const std::vector<std::string>& job
   return ::rpgpe::testing::LocalTrace(flags, dir, tag);
 }
 
-// A coordinator and two workers loading both plugins.
-void StartPluginCluster(Cluster& cluster) {
+// A coordinator and two workers loading both plugins (and `more_plugins`).
+void StartPluginCluster(Cluster& cluster, const std::vector<std::string>& more_plugins = {}) {
   ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
-  for (int w = 0; w < 2; ++w) {
-    cluster.StartWorker(
-        2, {"--plugin", PluginPath("cartpole"), "--plugin", PluginPath("crashing_plugin")});
+  std::vector<std::string> flags = {"--plugin", PluginPath("cartpole"), "--plugin",
+                                    PluginPath("crashing_plugin")};
+  for (const std::string& name : more_plugins) {
+    flags.push_back("--plugin");
+    flags.push_back(PluginPath(name));
   }
+  for (int w = 0; w < 2; ++w) cluster.StartWorker(2, flags);
   ASSERT_TRUE(cluster.WaitForWorkers(2, 60'000));
 }
 
@@ -147,6 +153,36 @@ TEST(PluginJob, ACrashOnOneSampleFailsTheJobNamingPluginIterationAndSample) {
   // Both workers met the crash, and both are still alive.
   EXPECT_THAT(cluster.worker_log(0), HasSubstr("crashed the plugin host"));
   EXPECT_THAT(cluster.worker_log(1), HasSubstr("crashed the plugin host"));
+  EXPECT_EQ(::kill(cluster.worker_pid(0), 0), 0);
+  EXPECT_EQ(::kill(cluster.worker_pid(1), 0), 0);
+}
+
+// A plugin whose step never returns: each worker kills the stuck host past
+// the rollout budget and answers with the budget error; the same error from
+// both workers fails the job, and no worker is blamed for it.
+TEST(PluginJob, AStepThatNeverReturnsFailsTheJobOnTheBudgetBlamingNoWorker) {
+  const std::string dir = MakeTempDir("rpgpe-plugin-loop");
+  Cluster cluster(dir);
+  StartPluginCluster(cluster, {"looping_plugin"});
+  const std::vector<std::string> flags = {
+      "--env",        "looper", "--env-param",         "loop_at_step=2",
+      "--iterations", "1",      "--samples",           "4",
+      "--horizon",    "5",      "--rollout-budget-ms", "500",
+      "--seed",       "3",      "--test-episodes",     "0"};
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  auto stub = Connect(cluster.address());
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, kPluginJobTimeoutMs);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_FAILED) << job.error();
+  EXPECT_THAT(job.error(), HasSubstr("environment 'looper'"));
+  EXPECT_THAT(job.error(), HasSubstr("ran past its rollout budget of 500 ms"));
+  std::vector<v1::QuarantineInfo> quarantined;
+  const std::vector<v1::WorkerInfo> workers = Workers(stub.get(), &quarantined);
+  EXPECT_EQ(workers.size(), 2u);
+  for (const v1::WorkerInfo& w : workers) {
+    EXPECT_FALSE(w.quarantined()) << w.name() << ": " << w.quarantine_reason();
+  }
+  EXPECT_TRUE(quarantined.empty()) << quarantined.size() << " quarantined";
   EXPECT_EQ(::kill(cluster.worker_pid(0), 0), 0);
   EXPECT_EQ(::kill(cluster.worker_pid(1), 0), 0);
 }

@@ -4,13 +4,18 @@
 // the worker's plugin hosts (worker/plugin_sandbox.h): a real rpgpe-worker,
 // driven by a coordinator of the test's own (FakeHub), survives a plugin
 // that crashes and answers the chunk with FAILED_PRECONDITION naming the
-// plugin, the environment, the iteration, the sample and the signal.
+// plugin, the environment, the iteration, the sample and the signal; and
+// PluginSandboxBackend itself on the rollout budget: a host whose step never
+// returns is killed and the batch answered with RolloutBudgetExceeded.
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <map>
@@ -28,6 +33,7 @@
 #include "proto/convert.h"
 #include "tests/support/process.h"
 #include "tests/support/session.h"
+#include "worker/plugin_sandbox.h"
 
 namespace rpgpe {
 namespace {
@@ -37,6 +43,7 @@ using ::rpgpe::testing::ChildProcess;
 using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::FakeHub;
 using ::rpgpe::testing::MakeTempDir;
+using ::rpgpe::testing::MillisecondsSince;
 using ::rpgpe::testing::PluginPath;
 using ::rpgpe::testing::RunCommand;
 using ::testing::HasSubstr;
@@ -48,6 +55,8 @@ void LoadGlobalPluginsOnce() {
     EXPECT_TRUE(LoadEnvironmentPlugin(PluginPath("cartpole"), &EnvironmentRegistry::Global()).ok());
     EXPECT_TRUE(
         LoadEnvironmentPlugin(PluginPath("crashing_plugin"), &EnvironmentRegistry::Global()).ok());
+    EXPECT_TRUE(
+        LoadEnvironmentPlugin(PluginPath("looping_plugin"), &EnvironmentRegistry::Global()).ok());
     return true;
   }();
   (void)loaded;
@@ -504,6 +513,121 @@ TEST_F(WorkerWithCrashingPlugin, ACrashFailsTheChunkNamingItAndTheWorkerGoesOn) 
   EXPECT_EQ(lq->error_code(), 0) << lq->error_message();
   EXPECT_EQ(lq->results_size(), 4);
   EXPECT_FALSE(worker_->Exited());
+}
+
+// ------------------------------------------------ the rollout budget in hosts
+
+// Children of this process named rpgpe-worker (plugin hosts), zombies
+// included.
+int PluginHostChildren() {
+  int count = 0;
+  std::error_code ec;
+  for (const auto& entry : std::filesystem::directory_iterator("/proc", ec)) {
+    const std::string pid = entry.path().filename().string();
+    if (pid.find_first_not_of("0123456789") != std::string::npos) continue;
+    std::ifstream in(entry.path() / "stat");
+    std::string stat;
+    if (!std::getline(in, stat)) continue;
+    // "PID (COMM) STATE PPID ...", COMM possibly holding spaces or parens.
+    const size_t open = stat.find('('), close = stat.rfind(')');
+    if (open == std::string::npos || close == std::string::npos || close < open) continue;
+    std::istringstream rest(stat.substr(close + 1));
+    char state = 0;
+    pid_t ppid = -1;
+    rest >> state >> ppid;
+    if (ppid == ::getpid() && stat.substr(open + 1, close - open - 1) == "rpgpe-worker") ++count;
+  }
+  return count;
+}
+
+class SandboxBudget : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    LoadGlobalPluginsOnce();
+    options_.host_binary = BinDir() + "/rpgpe-worker";
+    options_.plugins = {PluginPath("looping_plugin")};
+    options_.plugin_of_env = {{"looper", PluginPath("looping_plugin")}};
+    options_.hosts = 1;
+    Eigen::VectorXd theta(1);
+    for (int i = 0; i < kSamples; ++i) {
+      SampleTheta(dist_, kSeed, kIteration, i, Sampling::kIid, StreamId::kParameterNoise, theta);
+      theta0_.push_back(theta[0]);
+    }
+    // Sample 0 runs normally; the first later sample whose theta_0 exceeds
+    // its stalls at step 2 (and so does every one after it above that).
+    staller_ = 1;
+    while (staller_ < kSamples && theta0_[staller_] <= theta0_[0]) ++staller_;
+    ASSERT_LT(staller_, kSamples) << "seed " << kSeed << ": no sample above sample 0";
+  }
+
+  RolloutProblem Problem(std::map<std::string, double> params, int64_t budget_ms) const {
+    RolloutProblem problem;
+    problem.env = {"looper", std::move(params)};
+    problem.horizon = 5;
+    problem.discount = 1.0;
+    problem.seed = kSeed;
+    problem.rollout_budget_ms = budget_ms;
+    return problem;
+  }
+
+  RolloutBatch Batch(const RolloutProblem& problem) const {
+    return RolloutBatch{&problem,   &dist_, Sampling::kIid, SampleKind::kTrain,
+                        kIteration, 0,      kSamples};
+  }
+
+  static constexpr uint64_t kSeed = 99;
+  static constexpr int64_t kIteration = 2;
+  static constexpr int kSamples = 6;
+  const SearchDistribution dist_{Eigen::VectorXd::Zero(1), Eigen::VectorXd::Constant(1, 1.0)};
+  std::vector<double> theta0_;
+  int64_t staller_ = 0;
+  PluginSandboxOptions options_;
+  InProcessBackend in_process_{1};
+};
+
+TEST_F(SandboxBudget, AStepThatNeverReturnsKillsTheHostWithTheBudgetError) {
+  const int before = PluginHostChildren();
+  {
+    PluginSandboxBackend backend(options_, &in_process_);
+    const RolloutProblem looping =
+        Problem({{"loop_at_step", 2.0}, {"loop_when_action_above", theta0_[0]}}, 300);
+    const auto start = std::chrono::steady_clock::now();
+    absl::StatusOr<std::vector<RolloutResult>> stuck = backend.Evaluate(Batch(looping));
+    const int64_t ms = MillisecondsSince(start);
+    EXPECT_EQ(stuck.status(),
+              RolloutBudgetExceeded("looper", SampleKind::kTrain, kIteration, staller_, 300));
+    EXPECT_GE(ms, 300);
+    EXPECT_LT(ms, 5000) << "the worker should kill the host 1 s past the budget";
+    EXPECT_EQ(PluginHostChildren(), before) << "the stuck host must be killed and reaped";
+    EXPECT_EQ(backend.hosts_started(), 1);
+
+    // The next batch gets a new host, and exactly the in-process results.
+    const RolloutProblem normal = Problem({}, 300);
+    absl::StatusOr<std::vector<RolloutResult>> fine = backend.Evaluate(Batch(normal));
+    ASSERT_TRUE(fine.ok()) << fine.status();
+    EXPECT_EQ(backend.hosts_started(), 2);
+    absl::StatusOr<std::vector<RolloutResult>> expected = in_process_.Evaluate(Batch(normal));
+    ASSERT_TRUE(expected.ok()) << expected.status();
+    EXPECT_TRUE(SameResults(*fine, *expected));
+  }
+  EXPECT_EQ(PluginHostChildren(), before) << "the backend reaps its hosts";
+}
+
+TEST_F(SandboxBudget, TheHostsOwnBudgetErrorPassesThroughAndKeepsTheHost) {
+  const int before = PluginHostChildren();
+  PluginSandboxBackend backend(options_, &in_process_);
+  // A step that returns after 400 ms: past the 300 ms budget, within the
+  // grace, so the host's own check answers.
+  const RolloutProblem slow = Problem(
+      {{"loop_at_step", 2.0}, {"loop_when_action_above", theta0_[0]}, {"stall_ms", 400.0}}, 300);
+  absl::StatusOr<std::vector<RolloutResult>> late = backend.Evaluate(Batch(slow));
+  EXPECT_EQ(late.status(),
+            RolloutBudgetExceeded("looper", SampleKind::kTrain, kIteration, staller_, 300));
+  EXPECT_EQ(in_process_.Evaluate(Batch(slow)).status(), late.status());
+  const RolloutProblem normal = Problem({}, 300);
+  EXPECT_TRUE(backend.Evaluate(Batch(normal)).ok());
+  EXPECT_EQ(backend.hosts_started(), 1) << "a cooperative overrun does not kill the host";
+  EXPECT_EQ(PluginHostChildren(), before + 1) << "the host is alive, idle";
 }
 
 }  // namespace
