@@ -169,9 +169,18 @@ TEST(PluginJob, AStepThatNeverReturnsFailsTheJobOnTheBudgetBlamingNoWorker) {
       "--iterations", "1",      "--samples",           "4",
       "--horizon",    "5",      "--rollout-budget-ms", "500",
       "--seed",       "3",      "--test-episodes",     "0"};
+  const std::vector<std::string> lq = {"--env",  "lq", "--iterations",    "20",
+                                       "--seed", "8",  "--test-episodes", "10"};
+  const std::vector<nlohmann::json> trace = testing::LocalTrace(lq, dir, "lq");
   const std::string id = Submit(cluster.address(), flags);
   ASSERT_FALSE(id.empty());
+  // An unrelated job meanwhile runs on the same workers as if alone.
+  const std::string lq_id = Submit(cluster.address(), lq);
+  ASSERT_FALSE(lq_id.empty());
   auto stub = Connect(cluster.address());
+  const v1::Job lq_job = WaitForState(stub.get(), lq_id, IsFinal, kPluginJobTimeoutMs);
+  ASSERT_EQ(lq_job.state(), v1::JOB_STATE_SUCCEEDED) << lq_job.error();
+  testing::ExpectHistoryEqualsTrace(testing::History(stub.get(), lq_id), trace);
   const v1::Job job = WaitForState(stub.get(), id, IsFinal, kPluginJobTimeoutMs);
   ASSERT_EQ(job.state(), v1::JOB_STATE_FAILED) << job.error();
   EXPECT_THAT(job.error(), HasSubstr("environment 'looper'"));

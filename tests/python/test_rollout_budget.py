@@ -7,8 +7,8 @@ worker_test_envs' HANGING and SLOW and the lq port:
   error (RESOURCE_EXHAUSTED, the C++ worker's message) reproduced on both
   workers, nobody blamed: each worker killed its stuck rollout process
   (budget + 1 s grace) and goes on serving on the process its pool forked in
-  its place, in the same session (same worker ids), not quarantined, and a
-  following lq job on them succeeds;
+  its place, in the same session (same worker ids), not quarantined, and an
+  lq job submitted meanwhile succeeds with `rpgpe local`'s history;
 * a job whose steps sleep 0.2 s against a 300 ms budget (T = 5) fails the
   same way from the cooperative check after the second step.
 
@@ -25,6 +25,7 @@ from typing import Any, Dict, Tuple
 
 import rpgpe
 from conftest import SLOWDOWN, Cluster
+from test_cross_language import LQ_FLAGS, LQ_KWARGS, assert_history_is_local
 
 HERE = Path(__file__).resolve().parent
 WAIT = 60.0 * SLOWDOWN
@@ -64,8 +65,18 @@ def test_a_step_that_never_returns_fails_the_job_and_the_workers_serve_on(
     start_python_workers(cluster)
     client = cluster.client()
     before = workers_by_name(client)
-    job, seconds = run_failing(client, env="hanging", env_params={"hang": 1.0}, samples=4,
-                               iterations=1, horizon=3, test_episodes=2, rollout_budget_ms=300)
+    import time
+
+    started = time.monotonic()
+    hanging = client.submit(env="hanging", env_params={"hang": 1.0}, samples=4, iterations=1,
+                            horizon=3, test_episodes=2, rollout_budget_ms=300)
+    # An unrelated job meanwhile, on the same workers: it runs as if alone.
+    lq = client.submit(**LQ_KWARGS)
+    job = client.wait(hanging, max_seconds=WAIT)
+    seconds = time.monotonic() - started
+    lq_job = client.wait(lq, max_seconds=WAIT)
+    assert lq_job.state == "succeeded", lq_job
+    assert_history_is_local(cluster, lq, LQ_FLAGS)
     assert job.state == "failed", job
     assert "ran past its rollout budget of 300 ms" in job.error, job.error
     assert budget_error("hanging").search(job.error), job.error
