@@ -3,11 +3,8 @@
 // plugins that crash their host or whose step never returns (the rollout
 // budget).
 //
-// NOTE: these need the coordinator to resolve jobs against the catalog its
-// workers announce (issue 12). Until that lands on main the coordinator
-// checks env names against its compiled-in registry and refuses `cartpole`
-// and `crashy` at submit, so every test here fails at Submit; that is why
-// this is a binary of its own (ctest -R plugin_e2e_test).
+// The coordinator resolves these jobs against the catalog its workers
+// announce (it has no plugin of its own).
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 #include <signal.h>
