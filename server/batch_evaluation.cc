@@ -302,11 +302,13 @@ void BatchEvaluation::BlameOutrunAttempts(const Attempt& winner) {
       continue;
     }
     // Started first, hedged, and still silent when the hedge answered.
+    const int outruns = context_.ledger->CountOutrun(other.worker_id);
+    if (outruns % std::max(1, context_.options.outruns_per_blame) != 0) continue;
     Blame(other.worker_id,
           absl::StrCat("no answer for samples [", chunk.begin, ", ", chunk.end, ") of iteration ",
                        batch_.iteration, " after ", now - other.started_ms, " ms; worker ",
                        winner.worker_id, " answered them in ", now - winner.started_ms,
-                       " ms (hedged)"));
+                       " ms (hedged; ", outruns, " outrun in a row)"));
   }
 }
 
@@ -320,6 +322,7 @@ void BatchEvaluation::Accept(int chunk_index, const Answer& answer, std::vector<
   ++chunks_done_;
   for (const std::string& worker : chunk.answered_by) {
     context_.slots->Credit(worker, chunk.end - chunk.begin);
+    context_.ledger->ResetOutruns(worker);
   }
   // Workers that reported an error for a chunk another worker answered are
   // to blame for it.

@@ -27,9 +27,10 @@
 //     blamed; when another worker answers it, the failing workers are
 //     blamed;
 //   * a straggler outrun by its hedge (the hedge answered while the first
-//     attempt, started earlier, was still silent): its worker is blamed, so
-//     a worker that heartbeats but never answers is quarantined after K
-//     hedged chunks (an answer of its resets the count).
+//     attempt, started earlier, was still silent): every outruns_per_blame
+//     (3) such outruns in a row, its worker is blamed, so a worker that
+//     heartbeats but never answers is quarantined after 3 x K hedged chunks
+//     (an answer of its accepted resets the count).
 //   * a worker whose session ended (it left the registry) is not blamed: its
 //     chunks are sent elsewhere.
 //

@@ -49,6 +49,16 @@ void DispatchLedger::ForgetJob(const std::string& job_id) {
   rollout_cost_ms_.erase(job_id);
 }
 
+int DispatchLedger::CountOutrun(const std::string& worker_id) {
+  absl::MutexLock lock(&mu_);
+  return ++outruns_[worker_id];
+}
+
+void DispatchLedger::ResetOutruns(const std::string& worker_id) {
+  absl::MutexLock lock(&mu_);
+  outruns_.erase(worker_id);
+}
+
 std::optional<double> DispatchLedger::RolloutCostMs(const std::string& job_id) const {
   absl::MutexLock lock(&mu_);
   auto it = rollout_cost_ms_.find(job_id);

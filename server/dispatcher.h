@@ -69,7 +69,13 @@ struct DispatcherOptions {
   bool hedge = true;
   double hedge_factor = 4.0;   // hedge when running > factor x median chunk time
   int64_t min_hedge_ms = 500;  // ... and longer than this
-  int64_t poll_ms = 50;        // how often cancellation and hedging are checked
+  // A worker is blamed once for every this many of its attempts in a row
+  // that a hedge outran while they were still silent (no answer of its
+  // accepted in between): a worker that never answers is quarantined after
+  // outruns_per_blame x quarantine_after hedged chunks, a loaded but
+  // answering one is not.
+  int outruns_per_blame = 3;
+  int64_t poll_ms = 50;  // how often cancellation and hedging are checked
   // Fraction of training chunks also evaluated on a second worker and
   // compared bit for bit (0: none, 1: all).
   double verify_fraction = 0.0;
@@ -141,6 +147,12 @@ class DispatchLedger {
   // The job's rollout cost learnt so far (ms per sample), if any.
   std::optional<double> RolloutCostMs(const std::string& job_id) const;
 
+  // Worker `worker_id`'s attempt was outrun by a hedge while silent: its
+  // outruns in a row so far (reset by ResetOutruns when an answer of its is
+  // accepted).
+  int CountOutrun(const std::string& worker_id);
+  void ResetOutruns(const std::string& worker_id);
+
   void CountAttempt(bool retry, bool hedge, bool verification);
   void CountMismatch();
   void CountBlame();
@@ -155,6 +167,7 @@ class DispatchLedger {
   mutable absl::Mutex mu_;
   DispatchStats stats_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, double> rollout_cost_ms_ ABSL_GUARDED_BY(mu_);  // job id -> ms/sample
+  std::map<std::string, int> outruns_ ABSL_GUARDED_BY(mu_);  // worker id -> outruns in a row
   // 1 ms to 65 s.
   metrics::Histogram attempt_seconds_{metrics::Histogram::ExponentialBounds(0.001, 2, 17)};
 };

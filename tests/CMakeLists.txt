@@ -170,8 +170,10 @@ set_tests_properties(distributed_test cli_conventions_test job_commands_test bad
                      reliability_test reliability_keepalive_test experiment_test
                      metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
                      PROPERTIES LABELS e2e)
+# netns_test: about 270 s under the sanitizers (a minute of chaos plus ten jobs' iterations),
+# too close to the default 300 s on a loaded machine.
 set_tests_properties(distributed_test job_commands_test reliability_test experiment_test
-                     plugin_e2e_test PROPERTIES TIMEOUT 600)
+                     plugin_e2e_test netns_test PROPERTIES TIMEOUT 600)
 
 # --- deployment files (deploy/): consistent with the binaries' flags, ports and libraries ---
 # Runs the built binaries (--help, and briefly the daemons with each deployment's arguments);

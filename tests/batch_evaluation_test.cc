@@ -372,6 +372,7 @@ TEST_F(BatchEvaluationTest, TwoAgreeingWorkersOutvoteAThirdWhichIsQuarantined) {
 
 TEST_F(BatchEvaluationTest, AStragglerIsHedgedOnAnotherWorkerOnceTheClockSaysSo) {
   options_.hedge = true;
+  options_.outruns_per_blame = 1;  // blamed at its first outrun
   options_.min_hedge_ms = 100;
   options_.hedge_factor = 4.0;
   slots_.Add("w1");
@@ -398,11 +399,11 @@ TEST_F(BatchEvaluationTest, AStragglerIsHedgedOnAnotherWorkerOnceTheClockSaysSo)
   evaluation->DrainCompletions();
   EXPECT_EQ(evaluation->running(), 0);
   EXPECT_EQ(slots_.total_load(), 0);
-  // The straggler, outrun by its hedge while still silent, is blamed once
-  // (a worker that never answers is quarantined after K such chunks).
+  // The straggler, outrun by its hedge while still silent, is blamed (every
+  // outruns_per_blame outruns in a row; here every one).
   ASSERT_EQ(slots_.blamed.size(), 1u);
   EXPECT_EQ(slots_.blamed[0].first, client_.sends[1].worker_id);
-  EXPECT_THAT(slots_.blamed[0].second, HasSubstr("(hedged)"));
+  EXPECT_THAT(slots_.blamed[0].second, HasSubstr("(hedged; 1 outrun in a row)"));
   EXPECT_THAT(slots_.blamed_jobs, ElementsAre("job-1"));
 }
 

@@ -662,6 +662,7 @@ TEST_F(DispatcherTest, StragglerIsHedgedAndTheFirstAnswerWins) {
   DispatcherOptions options = Options();
   options.hedge = true;
   options.min_hedge_ms = 50;
+  options.outruns_per_blame = 1;  // every outrun is blamed
   MakeDispatcher(options);
   const std::string slow = AddWorker("10.0.0.1:7000", Behaviour::kSlow, kSlow);
   AddWorker("10.0.0.2:7000", Behaviour::kOk);
