@@ -311,6 +311,7 @@ void BatchEvaluation::BlameOutrunAttempts(const Attempt& winner) {
 }
 
 void BatchEvaluation::Accept(int chunk_index, const Answer& answer, std::vector<std::string> by) {
+  ReleaseHold(chunk_index);
   Chunk& chunk = chunks_[chunk_index];
   std::copy(answer.results.begin(), answer.results.end(),
             results_.begin() + (chunk.begin - batch_.begin));
@@ -413,11 +414,30 @@ bool BatchEvaluation::ResolveUnverified(int chunk_index, int64_t now) {
     chunk.stuck_since_ms = -1;
     return true;
   }
-  Fail(absl::DataLossError(absl::StrCat(
-      "workers ", absl::StrJoin(workers, " and "), " answered samples [", chunk.begin, ", ",
-      chunk.end, ") of iteration ", batch_.iteration,
-      " differently, bit for bit, twice, and no third worker was available to decide")));
-  return true;
+  // They still disagree: without a majority nobody can tell the liar, and
+  // one worker must not be able to fail a job. The batch is held until a
+  // third worker comes (one joins, or a quarantine ends) to decide; the
+  // minority is quarantined then (OnAnswer).
+  Hold(chunk_index, absl::StrCat("waiting for a third worker to decide: workers ",
+                                 absl::StrJoin(workers, " and "), " answered samples [",
+                                 chunk.begin, ", ", chunk.end, ") of iteration ", batch_.iteration,
+                                 " differently, bit for bit, twice"));
+  return false;
+}
+
+void BatchEvaluation::Hold(int chunk_index, std::string reason) {
+  if (held_chunk_ == chunk_index && held_reason_ == reason) return;
+  held_chunk_ = chunk_index;
+  held_reason_ = std::move(reason);
+  spdlog::warn("job {}: {}", job_id_, held_reason_);
+  if (options_.on_held) options_.on_held(held_reason_);
+}
+
+void BatchEvaluation::ReleaseHold(int chunk_index) {
+  if (held_chunk_ != chunk_index) return;
+  held_chunk_ = -1;
+  held_reason_.clear();
+  if (options_.on_held) options_.on_held("");
 }
 
 bool BatchEvaluation::ResolveReportedErrors(Chunk& chunk, int64_t now) {
@@ -554,6 +574,7 @@ absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
     WaitForEvent();
   }
   set_waiting(false);
+  if (held_chunk_ >= 0) ReleaseHold(held_chunk_);  // failed or cancelled while held
   if (!failure_.ok()) return failure_;
   if (options_.provenance != nullptr) {
     options_.provenance->clear();

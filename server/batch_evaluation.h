@@ -38,7 +38,9 @@
 // worker's word (with one worker available it waits for a second). When two
 // disagree a third worker decides and the one in the minority is
 // quarantined; when no third worker comes within lone_failure_wait_ms both
-// are asked again, and if they still disagree the batch fails.
+// are asked again, and if they still disagree the batch is held (the
+// reason goes to EvaluateOptions::on_held, e.g. the job's status) until a
+// third worker comes: one worker beside one honest worker cannot fail a job.
 //
 // What it runs on arrives by constructor as an EvaluationContext
 // (dispatcher.h): the worker slots (worker_slots.h), the worker client, the
@@ -191,6 +193,10 @@ class BatchEvaluation {
   // workers reported errors for; `now` is when it is decided.
   bool ResolveUnverified(int chunk_index, int64_t now);
   bool ResolveReportedErrors(Chunk& chunk, int64_t now);
+  // Holds the batch for chunk `chunk_index` with `reason` (options_.on_held,
+  // once per reason); ReleaseHold lifts it when that chunk is accepted.
+  void Hold(int chunk_index, std::string reason);
+  void ReleaseHold(int chunk_index);
   // A worker's fault: the ledger counts it, the slots hold it against it.
   void Blame(const std::string& worker_id, const std::string& reason);
   bool HasLiveAttempt(int chunk_index) const;
@@ -209,6 +215,8 @@ class BatchEvaluation {
   int running_ = 0;
   absl::Status failure_;
   int64_t seen_generation_ = -1;
+  int held_chunk_ = -1;  // the chunk the batch is held for (-1: none)
+  std::string held_reason_;
   // Shared with the attempts' callbacks, which may outlive a failed Send.
   std::shared_ptr<Mailbox> mailbox_ = std::make_shared<Mailbox>();
 };

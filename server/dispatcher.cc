@@ -142,6 +142,7 @@ absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Evaluate(const Rol
   EvaluateOptions options;
   options.provenance = &last_provenance_;
   options.environment = &context_.environment;
+  options.on_held = context_.on_held;
   return dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting, options);
 }
 
@@ -153,6 +154,7 @@ absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Recheck(
   options.provenance = &last_provenance_;
   options.accept_unverified_after_ms = dispatcher_->options().lone_failure_wait_ms;
   options.environment = &context_.environment;
+  options.on_held = context_.on_held;
   absl::StatusOr<std::vector<RolloutResult>> verified =
       dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting, options);
   if (!verified.ok()) return verified.status();

@@ -108,6 +108,10 @@ struct EvaluateOptions {
   // offer matches it (environment_catalog.h's OfferMatches); with no such
   // worker the evaluation waits, as with no worker at all.
   const EnvironmentInfo* environment = nullptr;
+  // When set, called (on the evaluating thread) with why the evaluation is
+  // held although workers are connected (two workers disagree on a verified
+  // chunk and no third one is there to decide), and with "" once it goes on.
+  std::function<void(const std::string& reason)> on_held;
 };
 
 struct DispatchStats {

@@ -28,6 +28,9 @@ struct JobRunContext {
   // Called with true when the job's chunks cannot run for want of workers,
   // with false when they can again.
   std::function<void(bool waiting)> on_waiting;
+  // Called with why the job's batch is held for a decision (EvaluateOptions
+  // ::on_held), and with "" when it goes on.
+  std::function<void(const std::string& reason)> on_held;
 };
 
 // Called once per run of a job; the backend lives until that run ends.

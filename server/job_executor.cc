@@ -134,6 +134,17 @@ absl::Status JobExecutor::StartTraining(const std::shared_ptr<LiveJob>& job) {
     raw->park_requested = true;
     raw->interrupt = true;
   };
+  context.on_held = [this, raw = job.get()](const std::string& reason) {
+    // Shown by status and watch while the batch waits for a worker to
+    // decide; cleared when it goes on.
+    {
+      absl::MutexLock lock(&raw->mu);
+      if (raw->reason == reason) return;
+      raw->reason = reason;
+      Changed(raw);
+    }
+    hub_->Wake(*raw);
+  };
   job->backend = backends_(context);
   absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(spec, job->backend.get());
   if (!trainer.ok()) return trainer.status();

@@ -370,6 +370,53 @@ TEST_F(BatchEvaluationTest, TwoAgreeingWorkersOutvoteAThirdWhichIsQuarantined) {
   EXPECT_THAT(slots_.quarantined[0].second, HasSubstr("differently from workers w2 and w3"));
 }
 
+TEST_F(BatchEvaluationTest, TwoWorkersThatKeepDisagreeingHoldTheBatchUntilAThirdDecides) {
+  options_.verify_fraction = 1.0;
+  std::vector<std::string> held;
+  EvaluateOptions evaluate;
+  evaluate.on_held = [&held](const std::string& reason) { held.push_back(reason); };
+  slots_.Add("w1");
+  std::unique_ptr<BatchEvaluation> evaluation = Make(evaluate);
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0, /*off=*/0.5);  // w1 lies
+  evaluation->DrainCompletions();
+  slots_.Add("w2");
+  for (int round = 0; round < 2; ++round) {  // the first answers, then the rerun
+    if (round == 1) {
+      ASSERT_TRUE(evaluation->SendChunks());  // asks w1 again
+      client_.Answer(client_.sends.size() - 1, /*off=*/0.5);
+      evaluation->DrainCompletions();
+    }
+    ASSERT_TRUE(evaluation->SendChunks());  // w2
+    EXPECT_EQ(client_.sends.back().worker_id, "w2");
+    client_.Answer(client_.sends.size() - 1);
+    evaluation->DrainCompletions();
+    EXPECT_FALSE(evaluation->SendChunks());           // no third worker: waits
+    clock_.Advance(500);                              // the lone-failure wait
+    EXPECT_EQ(evaluation->SendChunks(), round == 0);  // round 0: both are asked again
+  }
+  // Still disagreeing: held, not failed, however long no third worker comes.
+  clock_.Advance(3'600'000);
+  EXPECT_FALSE(evaluation->SendChunks());
+  EXPECT_TRUE(evaluation->failure().ok()) << evaluation->failure();
+  EXPECT_THAT(held, ElementsAre("waiting for a third worker to decide: workers w1 and w2 "
+                                "answered samples [0, 10) of iteration 4 differently, bit for "
+                                "bit, twice"));
+  EXPECT_THAT(slots_.quarantined, IsEmpty());
+  slots_.Add("w3");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "w3");
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w2", "w3"));
+  ASSERT_EQ(slots_.quarantined.size(), 1u);
+  EXPECT_EQ(slots_.quarantined[0].first, "w1");
+  ASSERT_EQ(held.size(), 2u);
+  EXPECT_EQ(held[1], "");  // released
+}
+
 TEST_F(BatchEvaluationTest, AStragglerIsHedgedOnAnotherWorkerOnceTheClockSaysSo) {
   options_.hedge = true;
   options_.min_hedge_ms = 100;

@@ -1137,18 +1137,41 @@ TEST_F(DispatcherTest, WithoutVerificationEveryChunkIsAnsweredOnce) {
   EXPECT_EQ(samples, batch.end - batch.begin);
 }
 
-TEST_F(DispatcherTest, TwoWorkersThatKeepDisagreeingFailTheBatch) {
+TEST_F(DispatcherTest, TwoWorkersThatKeepDisagreeingWaitForAThirdWhichDecides) {
   DispatcherOptions options = Options();
   options.verify_fraction = 1.0;
   options.chunks_per_worker = 1;
   MakeDispatcher(options);
-  AddWorker("10.0.0.1:7000", Behaviour::kWrongValue);
+  const std::string liar = AddWorker("10.0.0.1:7000", Behaviour::kWrongValue);
   AddWorker("10.0.0.2:7000", Behaviour::kOk);
-
-  absl::StatusOr<std::vector<RolloutResult>> results = Evaluate(Batch());
-
-  EXPECT_EQ(results.status().code(), absl::StatusCode::kDataLoss);
-  EXPECT_THAT(results.status().message(), HasSubstr("differently, bit for bit, twice"));
+  absl::Mutex mu;
+  std::string reason;  // GUARDED_BY(mu)
+  EvaluateOptions evaluate;
+  evaluate.on_held = [&](const std::string& r) {
+    absl::MutexLock lock(&mu);
+    reason = r;
+  };
+  const RolloutBatch batch = Batch();
+  absl::StatusOr<std::vector<RolloutResult>> results;
+  std::thread evaluating(
+      [&] { results = dispatcher_->Evaluate(batch, "job-1", nullptr, nullptr, evaluate); });
+  {
+    absl::MutexLock lock(&mu);
+    ASSERT_TRUE(mu.AwaitWithTimeout(absl::Condition(
+                                        +[](std::string* r) { return !r->empty(); }, &reason),
+                                    absl::Seconds(60)))
+        << "the batch was never held";
+    EXPECT_THAT(reason, HasSubstr("waiting for a third worker to decide"));
+  }
+  AddWorker("10.0.0.3:7000", Behaviour::kOk);
+  evaluating.join();
+  ASSERT_TRUE(results.ok()) << results.status();
+  EXPECT_EQ(Flatten(*results), Expected(batch));
+  EXPECT_TRUE(registry_.IsQuarantined(liar));
+  {
+    absl::MutexLock lock(&mu);
+    EXPECT_EQ(reason, "");
+  }
   ExpectAllCallsFinished();
 }
 

@@ -328,6 +328,32 @@ class BadWorker : public ::testing::Test {
     }
   }
 
+  // One liar beside one honest worker: nobody can tell which lies, so the
+  // job waits (RUNNING, the reason in its status) for a third worker to
+  // decide; it does not fail. The third joins, the liar is quarantined, and
+  // the history is `rpgpe local`'s.
+  void ExpectHeldUntilAThirdWorkerDecides(const std::vector<std::string>& flags,
+                                          const std::string& tag) {
+    const std::vector<nlohmann::json> trace = LocalTrace(flags, cluster_->dir(), tag);
+    const std::string id = Submit(cluster_->address(), flags);
+    ASSERT_FALSE(id.empty());
+    const v1::Job held = WaitForState(
+        stub_.get(), id,
+        [](const v1::Job& job) {
+          return IsFinal(job) ||
+                 job.reason().find("waiting for a third worker to decide") != std::string::npos;
+        },
+        kJobTimeoutMs);
+    ASSERT_EQ(held.state(), v1::JOB_STATE_RUNNING) << held.error();
+    EXPECT_THAT(held.reason(), HasSubstr("differently, bit for bit, twice"));
+    cluster_->StartWorker(1);
+    const v1::Job job = WaitForState(stub_.get(), id, IsFinal, kJobTimeoutMs);
+    ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+    EXPECT_EQ(job.reason(), "");
+    ExpectHistoryEqualsTrace(History(stub_.get(), id), trace);
+    ExpectFaultyQuarantined();
+  }
+
   std::string dir_;
   std::unique_ptr<Cluster> cluster_;
   int faulty_ = -1;
@@ -388,12 +414,14 @@ TEST_F(BadWorker, ResultsInTheWrongOrderAreCaughtByVerification) {
   ExpectFaultyQuarantined();
 }
 
-TEST_F(BadWorker, TwoWorkersThatKeepDisagreeingFailTheJobWithTheReason) {
-  Start({"--verify-fraction", "1"}, 1, "wrong-values");
-  const std::string id = Submit(cluster_->address(), MountainCarFlags(20, 11));
-  const v1::Job job = WaitForState(stub_.get(), id, IsFinal, kJobTimeoutMs);
-  EXPECT_EQ(job.state(), v1::JOB_STATE_FAILED);
-  EXPECT_THAT(job.error(), HasSubstr("differently, bit for bit, twice"));
+TEST_F(BadWorker, ALiarBesideOneHonestWorkerWaitsForAThirdUnderVerification) {
+  Start({"--verify-fraction", "1", "--quarantine-after", "1"}, 1, "wrong-values");
+  ExpectHeldUntilAThirdWorkerDecides(MountainCarFlags(8, 11), "liar");
+}
+
+TEST_F(BadWorker, AbsurdReturnsBesideOneHonestWorkerWaitForAThirdAtDefaultSettings) {
+  Start({"--quarantine-after", "1"}, 1, "absurd");
+  ExpectHeldUntilAThirdWorkerDecides(MountainCarFlags(8, 12), "absurd-lone");
 }
 
 TEST_F(BadWorker, AStallingWorkerMissesItsDeadlinesAndTheJobGoesOn) {
