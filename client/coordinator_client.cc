@@ -244,6 +244,18 @@ absl::StatusOr<std::vector<std::string>> CoordinatorClient::ReleaseWorker(
   });
 }
 
+absl::StatusOr<std::string> CoordinatorClient::QuarantineWorker(const std::string& worker,
+                                                                const std::string& reason,
+                                                                int64_t duration_ms, bool evict) {
+  v1::QuarantineWorkerRequest request;
+  request.set_worker(worker);
+  request.set_reason(reason);
+  request.set_duration_ms(duration_ms);
+  request.set_evict(evict);
+  return stub_->Call(&RpcStub::QuarantineWorker, request,
+                     [](const v1::QuarantineWorkerResponse& r) { return r.identity(); });
+}
+
 absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iteration,
                                       std::optional<int64_t> tail, double max_seconds,
                                       const std::function<bool(const JobEvent&)>& on_event) {

@@ -159,6 +159,9 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
           "--local` this build's"));
   Add(app, "--env-version", "VERSION",
       "run this version of the environment (default: the one the workers offer)");
+  Add(app, "--env-fingerprint", "FINGERPRINT",
+      "run only the build of the environment with this fingerprint (as `rpgpe envs` shows "
+      "it; default: the build the coordinator's rule chooses, docs/reliability.md section 3)");
   if (job) {
     app->add_flag("--wait-for-env", wait_for_env_,
                   "accept the job although no live worker offers its environment yet; it waits "
@@ -306,6 +309,7 @@ absl::Status JobFlags::ApplyEnvFlags(v1::JobSpec* proto) const {
     }
   }
   if (std::optional<std::string> v = Value("--env-version")) proto->set_env_version(*v);
+  if (std::optional<std::string> v = Value("--env-fingerprint")) proto->set_env_fingerprint(*v);
   if (wait_for_env_) proto->set_wait_for_env(true);
   if (std::optional<std::string> v = Value("--max-force")) {
     absl::StatusOr<double> value = ParseFiniteDouble("--max-force", *v);

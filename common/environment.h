@@ -104,6 +104,12 @@ struct EnvironmentInfo {
   // Hash of probe rollouts (environment_fingerprint.h); empty until a worker
   // has computed it.
   std::string fingerprint;
+  // DescriptorDigest of the fields above (environment_fingerprint.h),
+  // computed by the coordinator from what a worker announced (whatever the
+  // worker says it is), and stored with the jobs bound to it. Empty for a
+  // local descriptor and for jobs stored before digests existed: those
+  // match on name, version and fingerprint alone.
+  std::string digest;
 
   // name -> default value of every parameter.
   std::map<std::string, double> DefaultParams() const;

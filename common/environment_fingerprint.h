@@ -30,6 +30,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "common/environment.h"
 #include "common/rollout.h"
 
@@ -47,6 +48,25 @@ std::string FingerprintOf(const std::vector<RolloutResult>& results);
 // FingerprintOf(FingerprintProbeResults(env_name)), for an environment of
 // EnvironmentRegistry::Global(). Errors as RolloutRunner::Create and Run.
 absl::StatusOr<std::string> EnvironmentFingerprint(const std::string& env_name);
+
+// Whether `text` has a fingerprint's form: "p", a probe-set number, ":" and
+// 16 lower-case hex digits (e.g. "p1:0123456789abcdef").
+bool IsFingerprint(absl::string_view text);
+
+// The descriptor digest: "d1:" + 16 lower-case hex digits of FNV-1a 64 over
+// everything the coordinator takes from a descriptor: name, version, every
+// parameter (name, default, bounds and their exclusivity, in order), the
+// defaults (horizon, discount, features, bias, RBF grids), the dimensions
+// and the observation bounds. Not covered: the description, the parameters'
+// docs (text shown to people, never computed with) and the fingerprint
+// (compared on its own). Strings are hashed as their 8-byte little-endian
+// length then their bytes, numbers as 8 little-endian bytes (doubles by their
+// bits, so -0.0 and 0.0 differ), lists as their length then their items.
+// Two descriptors that size a policy, resolve a parameter or fill a default
+// differently have different digests, so a worker announcing a descriptor
+// that differs from its peers' (a poisoned one, say) is simply another build
+// (server/environment_catalog.h).
+std::string DescriptorDigest(const EnvironmentInfo& info);
 
 // Every environment of EnvironmentRegistry::Global() with its fingerprint,
 // sorted by name: what a worker built from this tree offers.

@@ -7,6 +7,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/strip.h"
 #include "common/environment.h"
+#include "common/environment_fingerprint.h"
 #include "common/names.h"
 #include "common/policy.h"
 #include "common/trainer.h"
@@ -40,6 +41,12 @@ absl::Status ValidateRequestSizes(const JobRequest& r) {
   if (r.env.name.size() > kMaxNameBytes) return too_long("env.name", r.env.name, kMaxNameBytes);
   if (r.env_version.size() > kMaxNameBytes) {
     return too_long("env.version", r.env_version, kMaxNameBytes);
+  }
+  if (!r.env_fingerprint.empty() && !IsFingerprint(r.env_fingerprint)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.fingerprint: a fingerprint as `rpgpe envs` shows it (\"p1:\" and 16 "
+                     "lower-case hex digits), got ",
+                     QuoteForMessage(r.env_fingerprint.substr(0, kMaxNameBytes))));
   }
   if (r.env.params.size() > kMaxEnvParams) {
     return absl::InvalidArgumentError(absl::StrCat("env.params: at most ", kMaxEnvParams,
@@ -105,7 +112,8 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r, const EnvironmentInf
     return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");
   spec.problem.env = r.env;
   spec.environment = EnvironmentInfo();
-  spec.environment.version = r.env_version;  // the pin, until bound
+  spec.environment.version = r.env_version;  // the pins, until bound
+  spec.environment.fingerprint = r.env_fingerprint;
 
   PolicySpec& policy = spec.problem.policy;
   policy.kind = r.policy.kind.empty() ? "linear" : r.policy.kind;
@@ -208,6 +216,13 @@ absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
         "env.version: the job asks for ", QuoteForMessage(env.name), " version ",
         QuoteForMessage(pinned), ", the descriptor is version ", QuoteForMessage(env.version)));
   }
+  const std::string& pinned_fingerprint = spec->environment.fingerprint;
+  if (!pinned_fingerprint.empty() && pinned_fingerprint != env.fingerprint) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "env.fingerprint: the job asks for the build of ", QuoteForMessage(env.name),
+        " with fingerprint ", QuoteForMessage(pinned_fingerprint), ", the descriptor's is ",
+        QuoteForMessage(env.fingerprint)));
+  }
   JobSpec bound = *spec;
   bound.environment = env;
   if (bound.problem.horizon == 0) bound.problem.horizon = env.defaults.horizon;
@@ -292,6 +307,7 @@ JobRequest RequestFor(const JobSpec& spec, std::string name) {
   r.name = std::move(name);
   r.env = spec.problem.env;
   r.env_version = spec.environment.version;
+  r.env_fingerprint = spec.environment.fingerprint;
   const PolicySpec& policy = spec.problem.policy;
   r.policy.kind = policy.kind;
   r.policy.features = policy.features;

@@ -109,6 +109,11 @@ struct JobRequest {
   std::string name;  // free-form label (not part of the spec)
   EnvSpec env;
   std::string env_version;  // "" = whichever version the workers offer (if only one)
+  // "" = whichever fingerprint the build rule chooses
+  // (server/environment_catalog.h); else only workers whose build of the
+  // environment has this fingerprint ("p1:" + 16 hex digits, as `rpgpe envs`
+  // shows it).
+  std::string env_fingerprint;
   // Accept the job although no live worker offers its environment; it then
   // waits for one (and is resolved against the first offer).
   bool wait_for_env = false;

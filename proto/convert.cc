@@ -89,6 +89,7 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   r.name = p.name();
   r.env = EnvFromProto(p.env());
   r.env_version = p.env_version();
+  r.env_fingerprint = p.env_fingerprint();
   r.wait_for_env = p.wait_for_env();
   const v1::PolicySpec& policy = p.policy();
   r.policy.kind = policy.kind();
@@ -143,6 +144,7 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   p.set_name(r.name);
   EnvToProto(r.env, p.mutable_env());
   p.set_env_version(r.env_version);
+  p.set_env_fingerprint(r.env_fingerprint);
   p.set_wait_for_env(r.wait_for_env);
   v1::PolicySpec* policy = p.mutable_policy();
   policy->set_kind(r.policy.kind);
@@ -212,6 +214,7 @@ absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
   } else {
     spec.environment = EnvironmentInfo();
     spec.environment.version = p.env_version();
+    spec.environment.fingerprint = p.env_fingerprint();
   }
   if (!p.policy().has_rbf_width()) return Missing("policy.rbf_width");
   if (!p.policy().has_output_tanh_scale()) return Missing("policy.output_tanh_scale");

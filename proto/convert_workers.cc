@@ -24,6 +24,7 @@ v1::WorkerInfo WorkerInfoToProto(const WorkerInfo& w) {
   p.set_quarantine_reason(w.quarantine_reason);
   p.set_quarantined_until_unix_ms(w.quarantined_until_unix_ms);
   p.set_consecutive_failures(w.consecutive_failures);
+  p.set_probation_remaining(w.probation_remaining);
   for (const std::string& e : w.environments) p.add_environments(e);
   return p;
 }
@@ -44,6 +45,7 @@ WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& p) {
   w.quarantine_reason = p.quarantine_reason();
   w.quarantined_until_unix_ms = p.quarantined_until_unix_ms();
   w.consecutive_failures = p.consecutive_failures();
+  w.probation_remaining = p.probation_remaining();
   w.environments.assign(p.environments().begin(), p.environments().end());
   return w;
 }
@@ -87,6 +89,7 @@ v1::EnvironmentDescriptor EnvironmentInfoToProto(const EnvironmentInfo& e) {
   p.mutable_observation_low()->Add(e.observation_low.begin(), e.observation_low.end());
   p.mutable_observation_high()->Add(e.observation_high.begin(), e.observation_high.end());
   p.set_fingerprint(e.fingerprint);
+  p.set_digest(e.digest);
   return p;
 }
 
@@ -116,6 +119,7 @@ EnvironmentInfo EnvironmentInfoFromProto(const v1::EnvironmentDescriptor& p) {
   e.observation_low.assign(p.observation_low().begin(), p.observation_low().end());
   e.observation_high.assign(p.observation_high().begin(), p.observation_high().end());
   e.fingerprint = p.fingerprint();
+  e.digest = p.digest();
   return e;
 }
 
@@ -124,6 +128,8 @@ v1::EnvironmentOffer EnvironmentOfferToProto(const EnvironmentOffer& o) {
   *p.mutable_environment() = EnvironmentInfoToProto(o.descriptor);
   for (const std::string& id : o.worker_ids) p.add_worker_ids(id);
   for (const std::string& name : o.worker_names) p.add_worker_names(name);
+  for (const std::string& identity : o.identities) p.add_identities(identity);
+  p.set_identities_in_good_standing(o.identities_in_good_standing);
   return p;
 }
 
@@ -132,6 +138,8 @@ EnvironmentOffer EnvironmentOfferFromProto(const v1::EnvironmentOffer& p) {
   o.descriptor = EnvironmentInfoFromProto(p.environment());
   o.worker_ids.assign(p.worker_ids().begin(), p.worker_ids().end());
   o.worker_names.assign(p.worker_names().begin(), p.worker_names().end());
+  o.identities.assign(p.identities().begin(), p.identities().end());
+  o.identities_in_good_standing = p.identities_in_good_standing();
   return o;
 }
 

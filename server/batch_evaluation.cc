@@ -260,6 +260,14 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
   durations_ms_.push_back(took_ms);
   context_.ledger->RecordAnswer(job_id_, took_ms, chunk.end - chunk.begin);
   chunk.answers.push_back({attempt.worker_id, std::move(results)});
+  if (!chunk.verify && context_.slots->OnProbation(attempt.worker_id) &&
+      AnyEligibleOutside(*context_.slots, {attempt.worker_id}, options_.environment)) {
+    // Not accepted on a probationer's word: a second worker verifies it.
+    chunk.verify = true;
+    chunk.probation = true;
+    spdlog::debug("job {}: samples [{}, {}) of iteration {}: worker {} is on probation; verifying",
+                  job_id_, chunk.begin, chunk.end, batch_.iteration, attempt.worker_id);
+  }
   if (!chunk.verify) {
     BlameOutrunAttempts(attempt);
     Accept(index, chunk.answers.back(), {attempt.worker_id});
@@ -282,14 +290,60 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
       }
     }
     const Answer accepted = latest;
-    Accept(index, accepted, {other.worker_id, accepted.worker_id});
+    const std::string first = other.worker_id;
+    Accept(index, accepted, {first, accepted.worker_id});
+    context_.slots->Verified(first, accepted.worker_id);
+    context_.slots->Verified(accepted.worker_id, first);
     return;
   }
+  if (chunk.answers.size() >= 2 && DecideByStanding(index)) return;
   if (chunk.answers.size() >= 2) {
     context_.ledger->CountMismatch();
     spdlog::warn("job {}: workers disagree on samples [{}, {}) of iteration {}; asking another",
                  job_id_, chunk.begin, chunk.end, batch_.iteration);
   }
+}
+
+bool BatchEvaluation::DecideByStanding(int chunk_index) {
+  Chunk& chunk = chunks_[chunk_index];
+  const Answer* standing = nullptr;
+  std::vector<std::string> probationers;
+  for (const Answer& a : chunk.answers) {
+    if (context_.slots->OnProbation(a.worker_id)) {
+      probationers.push_back(a.worker_id);
+    } else if (standing == nullptr) {
+      standing = &a;
+    } else if (!SameResults(standing->results, a.results)) {
+      return false;  // workers in good standing disagree: the majority rule decides
+    }
+  }
+  if (standing == nullptr || probationers.empty()) return false;
+  for (const std::string& p : probationers) {
+    context_.slots->Quarantine(
+        p, absl::StrCat("on probation, answered samples [", chunk.begin, ", ", chunk.end,
+                        ") of iteration ", batch_.iteration, " of job ", job_id_,
+                        " differently from worker ", standing->worker_id, " in good standing"));
+  }
+  context_.ledger->CountMismatch();
+  const Answer accepted = *standing;
+  Accept(chunk_index, accepted, {accepted.worker_id});
+  return true;
+}
+
+std::set<std::string> BatchEvaluation::AvoidFor(const Chunk& chunk) const {
+  std::set<std::string> avoid = chunk.tried;
+  if (!chunk.probation) return avoid;
+  std::vector<std::string> probationers;
+  bool standing_eligible = false;
+  for (const WorkerEntry& w : context_.slots->Eligible(options_.environment)) {
+    if (context_.slots->OnProbation(w.id)) {
+      probationers.push_back(w.id);
+    } else if (avoid.count(w.id) == 0) {
+      standing_eligible = true;
+    }
+  }
+  if (standing_eligible) avoid.insert(probationers.begin(), probationers.end());
+  return avoid;
 }
 
 void BatchEvaluation::BlameOutrunAttempts(const Attempt& winner) {
@@ -381,6 +435,17 @@ bool BatchEvaluation::ResolveStuck(int chunk_index) {
 
 bool BatchEvaluation::ResolveUnverified(int chunk_index, int64_t now) {
   Chunk& chunk = chunks_[chunk_index];
+  if (chunk.answers.size() == 1 && chunk.probation) {
+    // Verified only for the probation, and every other worker has tried
+    // it (or left): nothing can check it now.
+    spdlog::info(
+        "job {}: samples [{}, {}) of iteration {}: no other worker could verify the answer of "
+        "worker {} (on probation); accepting it",
+        job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.answers[0].worker_id);
+    const Answer only = chunk.answers[0];
+    Accept(chunk_index, only, {only.worker_id});
+    return true;
+  }
   if (chunk.answers.size() == 1) {
     if (options_.accept_unverified_after_ms >= 0 &&
         now - chunk.stuck_since_ms >= options_.accept_unverified_after_ms) {
@@ -497,13 +562,13 @@ bool BatchEvaluation::SendChunks() {
   for (int i = 0; i < static_cast<int>(chunks_.size()); ++i) {
     for (int pass = 0; pass < 2 && failure_.ok(); ++pass) {
       if (chunks_[i].done || HasLiveAttempt(i)) break;
-      std::optional<WorkerEntry> worker =
-          context_.slots->Reserve(chunks_[i].tried, options_.environment);
+      const std::set<std::string> avoid = AvoidFor(chunks_[i]);
+      std::optional<WorkerEntry> worker = context_.slots->Reserve(avoid, options_.environment);
       if (worker.has_value()) {
         StartAttempt(i, *worker, /*hedge=*/false);
         break;
       }
-      if (AnyEligibleOutside(*context_.slots, chunks_[i].tried, options_.environment))
+      if (AnyEligibleOutside(*context_.slots, avoid, options_.environment))
         return false;  // all busy: wait
       if (pass == 1 || !ResolveStuck(i)) return false;
     }

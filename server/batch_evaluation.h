@@ -34,6 +34,15 @@
 //   * a worker whose session ended (it left the registry) is not blamed: its
 //     chunks are sent elsewhere.
 //
+// Probation: an answer from a worker on probation (worker_registry.h) is
+// not accepted on its word while another worker can run the chunk: the chunk
+// becomes verified (as below), its second attempt going to a worker in good
+// standing when one is eligible. When a probationer's answer disagrees with
+// answers of workers in good standing that agree among themselves, theirs
+// is accepted and the probationer quarantined; agreement credits both
+// workers' probation. With no other eligible worker the answer is accepted
+// (nothing could check it).
+//
 // Verification: a chunk chosen for it (verify_fraction) needs two answers
 // from distinct workers that agree bit for bit; it is never accepted on one
 // worker's word (with one worker available it waits for a second). When two
@@ -92,6 +101,7 @@ class BatchEvaluation {
   struct Chunk {
     int64_t begin = 0, end = 0;
     bool verify = false;  // needs two agreeing answers from distinct workers
+    bool probation = false;  // verified because a worker on probation answered it
     bool done = false;
     int running = 0;  // attempts in flight
     bool hedged = false;
@@ -169,6 +179,13 @@ class BatchEvaluation {
   void StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge);
   void Apply(Completion& completion);
   void OnAnswer(Attempt& attempt, std::vector<RolloutResult> results);
+  // Whether workers in good standing outvote the probationers among two or
+  // more disagreeing answers (see Probation above); accepts theirs if so.
+  bool DecideByStanding(int chunk_index);
+  // The workers a new attempt of the chunk avoids: those that tried it, and
+  // for a probation chunk the probationers while a worker in good standing
+  // is eligible.
+  std::set<std::string> AvoidFor(const Chunk& chunk) const;
   // Counts a failed attempt of `chunk`: its worker has tried the chunk, and
   // `status` (with the worker's name) becomes the chunk's last error.
   static void CountFailedAttempt(Chunk& chunk, const Attempt& attempt, const absl::Status& status);

@@ -139,6 +139,7 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   registry_options.heartbeat_timeout_ms = options.heartbeat_timeout_ms;
   registry_options.quarantine_after = options.quarantine_after;
   registry_options.quarantine_ms = options.quarantine_ms;
+  registry_options.probation_chunks = options.probation_chunks;
   parts->registry = std::make_unique<WorkerRegistry>(clock, registry_options,
                                                      WorkerRegistry::NewIncarnationPrefix());
   parts->worker_client = std::make_unique<ChannelWorkerClient>();
@@ -154,8 +155,10 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   job_options.limits.max_message_bytes = options.max_message_bytes;
   // Jobs are resolved against what the live, trusted workers offer.
   WorkerRegistry* registry = parts->registry.get();
-  job_options.environments = [registry](const std::string& name, const std::string& version) {
-    return ChooseOffer(registry->Catalog(/*include_quarantined=*/false), name, version);
+  job_options.environments = [registry](const std::string& name, const std::string& version,
+                                        const std::string& fingerprint) {
+    return ChooseOffer(registry->Catalog(/*include_quarantined=*/false), name, version,
+                       fingerprint);
   };
   parts->jobs = std::make_unique<JobManager>(
       parts->store.get(), NewDispatcherBackendFactory(dispatcher), clock, job_options);

@@ -37,6 +37,9 @@ struct CoordinatorOptions {
   int64_t heartbeat_timeout_ms = 5000;   // a worker silent this long is dropped
   int quarantine_after = 3;              // consecutive failures that quarantine a worker
   int64_t quarantine_ms = 600'000;       // how long a quarantine lasts
+  // Verified chunks a new worker identity owes before it gets unverified
+  // work (worker_registry.h); 0: none.
+  int probation_chunks = 3;
   int max_message_bytes = 64 << 20;      // largest message sent or received
   DispatcherOptions dispatch;
   JobManagerOptions jobs;  // jobs.limits: filled from the machine unless set

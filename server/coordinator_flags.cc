@@ -123,6 +123,9 @@ void AddTrustFlags(CLI::App* app, CoordinatorOptions* o) {
   AddBoundedOption(app, "--quarantine-ms", &o->quarantine_ms, int64_t{1},
                    int64_t{30LL * 86'400'000},
                    "how long a quarantine lasts (`rpgpe workers --release` ends it sooner)");
+  AddBoundedOption(app, "--probation-chunks", &o->probation_chunks, 0, 1000,
+                   "chunks of a new worker identity verified on another worker (one in good "
+                   "standing when there is one) before it gets unverified work; 0: none");
   AddBoundedOption(app, "--verify-fraction", &o->dispatch.verify_fraction, 0.0, 1.0,
                    "fraction of chunks also run on a second worker and compared bit for bit "
                    "(a third decides a mismatch; the worker in the minority is quarantined)");

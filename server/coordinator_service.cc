@@ -342,4 +342,26 @@ grpc::Status CoordinatorService::ReleaseWorker(grpc::ServerContext*,
   return grpc::Status::OK;
 }
 
+grpc::Status CoordinatorService::QuarantineWorker(grpc::ServerContext*,
+                                                  const v1::QuarantineWorkerRequest* req,
+                                                  v1::QuarantineWorkerResponse* resp) {
+  if (req->worker().empty() || req->worker().size() > 512) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                        "worker: required, at most 512 bytes (a worker id or identity)");
+  }
+  if (req->reason().size() > 1024) {
+    return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "reason: at most 1024 bytes");
+  }
+  const std::string reason =
+      req->reason().empty()
+          ? std::string(req->evict() ? "evicted by an operator" : "quarantined by an operator")
+          : absl::StrCat("by an operator: ", SanitizeForLog(req->reason(), 1024));
+  absl::StatusOr<std::string> identity =
+      req->evict() ? workers_->Evict(req->worker(), reason, req->duration_ms())
+                   : workers_->QuarantineIdentity(req->worker(), reason, req->duration_ms());
+  if (!identity.ok()) return ToGrpcStatus(identity.status());
+  resp->set_identity(*identity);
+  return grpc::Status::OK;
+}
+
 }  // namespace rpgpe

@@ -58,6 +58,8 @@ class CoordinatorService final
                                 v1::ListEnvironmentsResponse*) override;
   grpc::Status ReleaseWorker(grpc::ServerContext*, const v1::ReleaseWorkerRequest*,
                              v1::ReleaseWorkerResponse*) override;
+  grpc::Status QuarantineWorker(grpc::ServerContext*, const v1::QuarantineWorkerRequest*,
+                                v1::QuarantineWorkerResponse*) override;
 
  private:
   JobManager* const jobs_;

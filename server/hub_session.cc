@@ -6,6 +6,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/environment.h"
+#include "common/environment_fingerprint.h"
 #include "common/text.h"
 #include "proto/convert.h"
 
@@ -270,11 +271,15 @@ bool HubSession::HandleHello(const v1::WorkerHello& proto) {
   WorkerHello hello = WorkerHelloFromProto(proto);
   hello.name = SanitizeForLog(hello.name.empty() ? "unnamed" : hello.name, kMaxNameLength);
   hello.version = SanitizeForLog(hello.version, kMaxVersionLength);
-  // name@host, and the certificate's subject under mTLS: one certificate is
-  // often shared by every worker, so the subject alone would quarantine all
-  // of them for one bad host.
-  std::string identity = absl::StrCat(hello.name, "@", PeerHost(peer_));
-  if (!certificate_identity_.empty()) absl::StrAppend(&identity, " [", certificate_identity_, "]");
+  // The digest is ours, never the worker's word (environment_fingerprint.h).
+  for (EnvironmentInfo& e : hello.environments) e.digest = DescriptorDigest(e);
+  // Under mTLS the client certificate is the identity: a worker cannot shed
+  // a quarantine by renaming itself. Workers sharing a certificate share its
+  // fate (docs/reliability.md section 3: give each host its own). Without
+  // mTLS nothing is unforgeable: name@host, with probation for every new one.
+  const std::string identity = certificate_identity_.empty()
+                                   ? absl::StrCat(hello.name, "@", PeerHost(peer_))
+                                   : absl::StrCat("cert:", certificate_identity_);
   const std::string id = registry_->Add(hello, peer_, identity, shared_from_this());
   v1::CoordinatorMessage welcome;
   welcome.mutable_welcome()->set_worker_id(id);

@@ -153,7 +153,7 @@ absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
   absl::StatusOr<JobSpec> spec = ResolveJobSpec(request, nullptr);
   if (!spec.ok()) return spec.status();
   absl::StatusOr<EnvironmentInfo> env =
-      options_.environments(request.env.name, request.env_version);
+      options_.environments(request.env.name, request.env_version, request.env_fingerprint);
   absl::StatusOr<int64_t> memory = 0;  // unknown until bound
   bool bound = false;
   if (env.ok()) {

@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "common/text.h"
 
 namespace rpgpe {
 
@@ -163,6 +164,7 @@ WorkerEntry WorkerRegistry::Report(const WorkerEntry& entry) const {
   auto f = consecutive_failures_.find(entry.identity);
   out.consecutive_failures = f == consecutive_failures_.end() ? 0 : f->second.count;
   out.quarantined = QuarantinedLocked(entry.identity);
+  out.probation_remaining = ProbationRemainingLocked(entry.identity);
   if (out.quarantined) {
     const Quarantined_& q = quarantined_.at(entry.identity);
     out.quarantine_reason = q.reason;
@@ -173,19 +175,29 @@ WorkerEntry WorkerRegistry::Report(const WorkerEntry& entry) const {
 
 std::vector<EnvironmentOffer> WorkerRegistry::Catalog(bool include_quarantined) const {
   absl::MutexLock lock(&mu_);
-  std::map<std::tuple<std::string, std::string, std::string>, EnvironmentOffer> offers;
+  using Build = std::tuple<std::string, std::string, std::string, std::string>;
+  std::map<Build, EnvironmentOffer> offers;
+  std::map<Build, std::set<std::string>> identities;
   for (const auto& [id, entry] : workers_) {
     if (!include_quarantined && QuarantinedLocked(entry.identity)) continue;
     for (const EnvironmentInfo& e : *entry.offers) {
-      EnvironmentOffer& offer = offers[{e.name, e.version, e.fingerprint}];
+      const Build build{e.name, e.version, e.fingerprint, e.digest};
+      EnvironmentOffer& offer = offers[build];
       if (offer.worker_ids.empty()) offer.descriptor = e;
       offer.worker_ids.push_back(id);
       offer.worker_names.push_back(entry.name);
+      identities[build].insert(entry.identity);
     }
   }
   std::vector<EnvironmentOffer> out;
   out.reserve(offers.size());
-  for (auto& [key, offer] : offers) out.push_back(std::move(offer));
+  for (auto& [build, offer] : offers) {
+    for (const std::string& identity : identities[build]) {
+      offer.identities.push_back(identity);
+      if (ProbationRemainingLocked(identity) == 0) ++offer.identities_in_good_standing;
+    }
+    out.push_back(std::move(offer));
+  }
   return out;
 }
 
@@ -281,15 +293,93 @@ int64_t WorkerRegistry::quarantines_total() const {
   return quarantines_total_;
 }
 
-void WorkerRegistry::QuarantineLocked(const std::string& identity, const std::string& reason) {
+void WorkerRegistry::QuarantineLocked(const std::string& identity, const std::string& reason,
+                                      int64_t duration_ms) {
+  if (duration_ms <= 0) duration_ms = options_.quarantine_ms;
   ++quarantines_total_;
   Quarantined_& q = quarantined_[identity];
   q.reason = reason;
   q.sole_job.clear();
-  q.until_monotonic_ms = clock_->MonotonicMs() + options_.quarantine_ms;
-  q.until_unix_ms = clock_->NowUnixMs() + options_.quarantine_ms;
-  spdlog::warn("worker identity {} quarantined for {} ms: {}", identity, options_.quarantine_ms,
-               reason);
+  q.until_monotonic_ms = clock_->MonotonicMs() + duration_ms;
+  q.until_unix_ms = clock_->NowUnixMs() + duration_ms;
+  // A quarantined identity starts its probation again.
+  verified_chunks_.erase(identity);
+  spdlog::warn("worker identity {} quarantined for {} ms: {}", identity, duration_ms, reason);
+}
+
+int WorkerRegistry::ProbationRemainingLocked(const std::string& identity) const {
+  auto it = verified_chunks_.find(identity);
+  const int verified = it == verified_chunks_.end() ? 0 : it->second;
+  return std::max(0, options_.probation_chunks - verified);
+}
+
+bool WorkerRegistry::OnProbation(const std::string& id) const {
+  absl::MutexLock lock(&mu_);
+  auto it = workers_.find(id);
+  return it != workers_.end() && ProbationRemainingLocked(it->second.identity) > 0;
+}
+
+void WorkerRegistry::CreditVerified(const std::string& id) {
+  bool standing = false;
+  std::string identity;
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = workers_.find(id);
+    if (it == workers_.end()) return;
+    identity = it->second.identity;
+    if (ProbationRemainingLocked(identity) == 0) return;
+    standing = ++verified_chunks_[identity] >= options_.probation_chunks;
+    if (standing) ++generation_;
+  }
+  if (standing) {
+    spdlog::info("worker identity {} is in good standing: {} of its chunks were verified",
+                 identity, options_.probation_chunks);
+    NotifyChange();
+  }
+}
+
+absl::StatusOr<std::string> WorkerRegistry::QuarantineIdentity(const std::string& identity_or_id,
+                                                               const std::string& reason,
+                                                               int64_t duration_ms) {
+  if (identity_or_id.empty()) {
+    return absl::InvalidArgumentError("worker: a worker id or an identity (rpgpe workers)");
+  }
+  constexpr int64_t kMaxQuarantineMs = 366LL * 24 * 3600 * 1000;
+  if (duration_ms < 0 || duration_ms > kMaxQuarantineMs) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("duration_ms: in [0, ", kMaxQuarantineMs,
+                     "] (0: the coordinator's quarantine time), got ", duration_ms));
+  }
+  std::string identity = identity_or_id;
+  {
+    absl::MutexLock lock(&mu_);
+    if (auto it = workers_.find(identity_or_id); it != workers_.end()) {
+      identity = it->second.identity;
+    }
+    QuarantineLocked(identity, reason, duration_ms);
+    ++generation_;
+  }
+  NotifyChange();
+  return identity;
+}
+
+absl::StatusOr<std::string> WorkerRegistry::Evict(const std::string& id, const std::string& reason,
+                                                  int64_t duration_ms) {
+  std::shared_ptr<WorkerChannel> channel;
+  {
+    absl::MutexLock lock(&mu_);
+    auto it = workers_.find(id);
+    if (it == workers_.end()) {
+      return absl::NotFoundError(absl::StrCat("worker: no live worker has the id ",
+                                              QuoteForMessage(id), " (rpgpe workers lists them)"));
+    }
+    channel = it->second.channel;
+  }
+  absl::StatusOr<std::string> identity = QuarantineIdentity(id, reason, duration_ms);
+  if (!identity.ok()) return identity.status();
+  Remove(id, absl::StrCat("evicted: ", reason));
+  if (channel) channel->Close(absl::StrCat("evicted by an operator: ", reason));
+  return identity;
 }
 
 void WorkerRegistry::Quarantine(const std::string& id, const std::string& reason) {

@@ -23,6 +23,18 @@
 // environment) costs the cluster one worker at most, while a worker that
 // fails the chunks of two jobs is quarantined as before.
 //
+// Probation: an identity the registry has not seen verified starts on
+// probation; each chunk of its that another identity's worker answered the
+// same, bit for bit, counts (CreditVerified), and after `probation_chunks`
+// of them it is in good standing. Batch evaluations send a probationer's
+// answers to a second worker before accepting them (batch_evaluation.h), and
+// the catalog counts identities in good standing (environment_catalog.h).
+// Standing is kept per identity, across reconnects, for the coordinator's
+// lifetime; a quarantine resets it.
+//
+// Operators: Quarantine() by identity or worker id, Evict() (quarantine and
+// close the session), Release().
+//
 // StartExpiry() runs ExpireStale() on a background thread, five times per
 // heartbeat timeout, until StopExpiry() or destruction.
 //
@@ -42,6 +54,7 @@
 
 #include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
 #include "server/clock.h"
 #include "server/worker_channel.h"
@@ -65,6 +78,9 @@ struct WorkerRegistryOptions {
   int64_t heartbeat_timeout_ms = 5000;  // > 0
   int quarantine_after = 3;             // consecutive failures; >= 1
   int64_t quarantine_ms = 600'000;      // how long a quarantine lasts; > 0
+  // Verified chunks a new identity owes before unverified work; 0: none
+  // (every identity in good standing). The coordinator's default is 3.
+  int probation_chunks = 0;
 };
 
 class WorkerRegistry {
@@ -119,6 +135,24 @@ class WorkerRegistry {
   // Quarantines the identity of worker `id` at once (e.g. it disagreed with
   // two other workers on the same chunk). No-op for an unknown id.
   void Quarantine(const std::string& id, const std::string& reason);
+  // An operator's quarantine of `identity_or_id` (a live worker's id, or an
+  // identity, live or not) for `duration_ms` (0: quarantine_ms). Returns
+  // the identity quarantined; InvalidArgument naming `worker` when it is
+  // empty, `duration_ms` when negative.
+  absl::StatusOr<std::string> QuarantineIdentity(const std::string& identity_or_id,
+                                                 const std::string& reason, int64_t duration_ms);
+  // Quarantines the identity of live worker `id` (as QuarantineIdentity) and
+  // ends its session; its chunks in flight go elsewhere. A reconnect under
+  // the same identity gets no chunks until the quarantine ends or is
+  // released. NotFound naming `worker` for an unknown id.
+  absl::StatusOr<std::string> Evict(const std::string& id, const std::string& reason,
+                                    int64_t duration_ms);
+
+  // Probation: whether worker `id`'s identity still owes verified chunks
+  // (false for an unknown id), and one more chunk of its verified by another
+  // identity.
+  bool OnProbation(const std::string& id) const;
+  void CreditVerified(const std::string& id);
   bool IsQuarantined(const std::string& id) const;
   // Lifts the quarantine of `identity_or_id` (an identity, or a live
   // worker's id); returns the identities released (empty: none was).
@@ -156,7 +190,9 @@ class WorkerRegistry {
   // Whether job `job_id` alone caused a quarantine still in force.
   bool SoleCauseOfQuarantineLocked(const std::string& job_id) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  void QuarantineLocked(const std::string& identity, const std::string& reason)
+  void QuarantineLocked(const std::string& identity, const std::string& reason,
+                        int64_t duration_ms = 0) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  int ProbationRemainingLocked(const std::string& identity) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   WorkerEntry Report(const WorkerEntry& entry) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
@@ -167,6 +203,7 @@ class WorkerRegistry {
   std::map<std::string, WorkerEntry> workers_ ABSL_GUARDED_BY(mu_);
   std::map<std::string, FailureRun> consecutive_failures_ ABSL_GUARDED_BY(mu_);  // by identity
   std::map<std::string, Quarantined_> quarantined_ ABSL_GUARDED_BY(mu_);         // by identity
+  std::map<std::string, int> verified_chunks_ ABSL_GUARDED_BY(mu_);              // by identity
   int64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
   int64_t generation_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t quarantines_total_ ABSL_GUARDED_BY(mu_) = 0;

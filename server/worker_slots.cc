@@ -73,4 +73,16 @@ void RegistrySlots::Quarantine(const std::string& worker_id, const std::string& 
   registry_->Quarantine(worker_id, reason);
 }
 
+bool RegistrySlots::OnProbation(const std::string& worker_id) const {
+  return registry_->OnProbation(worker_id);
+}
+
+void RegistrySlots::Verified(const std::string& worker_id, const std::string& verifier_id) {
+  std::optional<WorkerEntry> worker = registry_->Get(worker_id);
+  std::optional<WorkerEntry> verifier = registry_->Get(verifier_id);
+  if (worker && verifier && worker->identity != verifier->identity) {
+    registry_->CreditVerified(worker_id);
+  }
+}
+
 }  // namespace rpgpe

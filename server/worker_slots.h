@@ -61,6 +61,13 @@ class WorkerSlots {
   virtual void Blame(const std::string& worker_id, const std::string& job_id,
                      const std::string& reason) = 0;
   virtual void Quarantine(const std::string& worker_id, const std::string& reason) = 0;
+
+  // Probation (worker_registry.h): whether `worker_id`'s answers need a
+  // second worker's before they are accepted; and that its answer was
+  // verified: `verifier_id` answered the same (counts when the two are of
+  // different identities).
+  virtual bool OnProbation(const std::string& /*worker_id*/) const { return false; }
+  virtual void Verified(const std::string& /*worker_id*/, const std::string& /*verifier_id*/) {}
 };
 
 // Whether an eligible worker outside `avoid` exists (busy or not).
@@ -84,6 +91,8 @@ class RegistrySlots final : public WorkerSlots {
   void Blame(const std::string& worker_id, const std::string& job_id,
              const std::string& reason) override;
   void Quarantine(const std::string& worker_id, const std::string& reason) override;
+  bool OnProbation(const std::string& worker_id) const override;
+  void Verified(const std::string& worker_id, const std::string& verifier_id) override;
 
  private:
   WorkerRegistry* const registry_;

@@ -90,6 +90,12 @@ class JobService {
   // identities released (NotFound when none was quarantined).
   virtual absl::StatusOr<std::vector<std::string>> ReleaseWorker(
       const std::string& identity_or_id) = 0;
+  // Quarantines the identity of `worker` (a live worker's id, or an
+  // identity) for `duration_ms` (0: the coordinator's quarantine time); with
+  // `evict` also ends the worker's session. The identity quarantined.
+  virtual absl::StatusOr<std::string> QuarantineWorker(const std::string& worker,
+                                                       const std::string& reason,
+                                                       int64_t duration_ms, bool evict) = 0;
   // The catalog of what the live workers offer.
   virtual absl::StatusOr<std::vector<EnvironmentOffer>> Environments() = 0;
 };

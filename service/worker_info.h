@@ -23,12 +23,17 @@ struct WorkerHello {
   std::vector<EnvironmentInfo> environments;
 };
 
-// One environment as the live workers offer it: the workers that announced
-// the same name, version and fingerprint.
+// One build of an environment as the live workers offer it: the workers
+// that announced the same name, version and fingerprint, with descriptors of
+// the same digest (server/environment_catalog.h).
 struct EnvironmentOffer {
   EnvironmentInfo descriptor;
   std::vector<std::string> worker_ids;
   std::vector<std::string> worker_names;
+  // The distinct identities of those workers, sorted, and how many of them
+  // are in good standing (past their probation).
+  std::vector<std::string> identities;
+  int identities_in_good_standing = 0;
 };
 
 struct WorkerInfo {
@@ -41,9 +46,10 @@ struct WorkerInfo {
   int64_t chunks_failed = 0;  // attempts that failed on it
   int64_t rollouts_done = 0;  // samples of the chunks it answered
   std::string version;        // its rpgpe version
-  // What quarantine is keyed on: "name@host", plus " [subject]" of the
-  // client certificate under mTLS (a reconnect under the same name cannot
-  // shed it; a renamed worker is a new identity).
+  // What quarantine and probation are keyed on: "cert:SUBJECT" of the
+  // client certificate under mTLS (renaming cannot shed it), else
+  // "name@host" (a reconnect under the same name cannot shed it; a renamed
+  // worker is a new identity, on probation).
   std::string identity;
   bool quarantined = false;
   std::string quarantine_reason;
@@ -52,6 +58,9 @@ struct WorkerInfo {
   // What it offers, as "name@version" (the catalog, ListEnvironments, has
   // the descriptors).
   std::vector<std::string> environments;
+  // Chunks of its identity still to be verified on another worker before it
+  // gets unverified work (0: in good standing; worker_registry.h).
+  int probation_remaining = 0;
 };
 
 // A quarantined identity: its workers get no chunks until `until_unix_ms`

@@ -98,6 +98,15 @@ class FakeSlots : public WorkerSlots {
     quarantined.emplace_back(worker_id, reason);
     MakeUnusable(worker_id);
   }
+  bool OnProbation(const std::string& worker_id) const override {
+    return on_probation.count(worker_id) > 0;
+  }
+  void Verified(const std::string& worker_id, const std::string& verifier_id) override {
+    verified.emplace_back(worker_id, verifier_id);
+  }
+
+  std::set<std::string> on_probation;
+  std::vector<std::pair<std::string, std::string>> verified;  // (worker, verifier)
 
   std::map<std::string, int64_t> credited;
   std::vector<std::pair<std::string, std::string>> blamed;
@@ -415,6 +424,66 @@ TEST_F(BatchEvaluationTest, TwoWorkersThatKeepDisagreeingHoldTheBatchUntilAThird
   EXPECT_EQ(slots_.quarantined[0].first, "w1");
   ASSERT_EQ(held.size(), 2u);
   EXPECT_EQ(held[1], "");  // released
+}
+
+TEST_F(BatchEvaluationTest, AProbationersAnswerIsVerifiedOnAWorkerInGoodStanding) {
+  slots_.Add("w1");
+  slots_.on_probation = {"w1", "w2"};
+  std::unique_ptr<BatchEvaluation> evaluation = Make();  // verify_fraction 0
+  ASSERT_TRUE(evaluation->Split());                      // one chunk
+  slots_.Add("w2");
+  slots_.Add("w3");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 1u);
+  EXPECT_EQ(client_.sends[0].worker_id, "w1");
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete()) << "not accepted on a probationer's word";
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  EXPECT_EQ(client_.sends[1].worker_id, "w3") << "w2 is on probation too";
+  client_.Answer(1);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w1", "w3"));
+  EXPECT_THAT(slots_.verified, ElementsAre(Pair("w1", "w3"), Pair("w3", "w1")));
+  EXPECT_THAT(slots_.quarantined, IsEmpty());
+}
+
+TEST_F(BatchEvaluationTest, AProbationerThatDisagreesWithAWorkerInGoodStandingIsQuarantined) {
+  slots_.Add("w1");
+  slots_.on_probation = {"w1"};
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  slots_.Add("w2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0, /*off=*/0.5);  // w1 lies
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends[1].worker_id, "w2");
+  client_.Answer(1);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete()) << "no third worker needed";
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w2"));
+  EXPECT_EQ(evaluation->chunks()[0].results[3].ret, 3.0);
+  ASSERT_EQ(slots_.quarantined.size(), 1u);
+  EXPECT_EQ(slots_.quarantined[0].first, "w1");
+  EXPECT_THAT(slots_.quarantined[0].second,
+              HasSubstr("on probation, answered samples [0, 10) of iteration 4 of job job-1 "
+                        "differently from worker w2 in good standing"));
+  EXPECT_THAT(slots_.verified, IsEmpty());
+}
+
+TEST_F(BatchEvaluationTest, AProbationerAloneIsAcceptedWhenNoOtherWorkerCouldVerify) {
+  slots_.Add("w1");
+  slots_.on_probation = {"w1"};
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w1"));
 }
 
 TEST_F(BatchEvaluationTest, AStragglerIsHedgedOnAnotherWorkerOnceTheClockSaysSo) {

@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "absl/strings/str_cat.h"
 #include "client/commands/job_control.h"
 #include "client/commands/job_queries.h"
 #include "client/output/output.h"
@@ -94,7 +95,15 @@ class FakeJobService : public JobService {
     asked.push_back("release " + identity_or_id);
     return release_answer;
   }
+  absl::StatusOr<std::string> QuarantineWorker(const std::string& worker,
+                                               const std::string& reason, int64_t duration_ms,
+                                               bool evict) override {
+    asked.push_back(absl::StrCat(evict ? "evict " : "quarantine ", worker, " for ", duration_ms,
+                                 ": ", reason));
+    return quarantine_answer;
+  }
   absl::StatusOr<std::vector<EnvironmentOffer>> Environments() override { return offers; }
+  absl::StatusOr<std::string> quarantine_answer = std::string("evil@127.0.0.1");
 
   absl::StatusOr<std::string> submit_answer = std::string("j-7");
   std::map<std::string, Job> jobs;

@@ -80,9 +80,10 @@ class JobExecutorTest : public ::testing::Test {
         scheduler_options,
         [this](const std::shared_ptr<LiveJob>& job, Phase phase) { executor_->Work(job, phase); });
     JobExecutorOptions options;
-    options.environments = [this](const std::string& name, const std::string& version) {
+    options.environments = [this](const std::string& name, const std::string& version,
+                                  const std::string& fingerprint) {
       if (!offered_) return absl::StatusOr<EnvironmentInfo>(absl::NotFoundError("not offered"));
-      return LocalEnvironmentLookup()(name, version);
+      return LocalEnvironmentLookup()(name, version, fingerprint);
     };
     options.max_uncommitted_iterations = max_uncommitted;
     executor_ = std::make_unique<JobExecutor>(

@@ -459,7 +459,8 @@ struct SwitchedCatalog {
   std::vector<EnvironmentOffer> extra ABSL_GUARDED_BY(mu);  // further builds on offer
 
   EnvironmentLookup Lookup() {
-    return [this](const std::string& name, const std::string& version) {
+    return [this](const std::string& name, const std::string& version,
+                  const std::string& fingerprint) {
       std::vector<EnvironmentOffer> catalog;
       {
         absl::MutexLock lock(&mu);
@@ -473,7 +474,7 @@ struct SwitchedCatalog {
         }
         catalog.insert(catalog.end(), extra.begin(), extra.end());
       }
-      return ChooseOffer(catalog, name, version);
+      return ChooseOffer(catalog, name, version, fingerprint);
     };
   }
 };
@@ -557,7 +558,8 @@ TEST_F(JobManagerTest, SeveralBuildsOnOfferAreRejectedAtSubmitListingThem) {
     request.wait_for_env = wait;
     absl::StatusOr<std::string> id = jobs->Submit(request);
     EXPECT_EQ(id.status().code(), absl::StatusCode::kInvalidArgument);
-    EXPECT_THAT(id.status().message(), HasSubstr("different builds of 'lq'"));
+    EXPECT_THAT(id.status().message(),
+                HasSubstr("builds of 'lq' that the coordinator's rule cannot choose between"));
     EXPECT_THAT(id.status().message(), HasSubstr("(p1:aaaaaaaaaaaaaaaa) on worker one"));
     EXPECT_THAT(id.status().message(), HasSubstr("(p1:bbbbbbbbbbbbbbbb) on worker two"));
   }

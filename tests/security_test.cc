@@ -34,6 +34,8 @@ using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::WaitForPortFile;
 using ::testing::HasSubstr;
+using ::testing::Not;
+using ::testing::StartsWith;
 
 using ::rpgpe::testing::FreeLoopbackPort;
 using ::rpgpe::testing::ReadFile;
@@ -148,10 +150,11 @@ TEST_F(SecureCluster, RightCertificateAndTokenSucceedAndAJobRunsOverMtls) {
     std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
   ASSERT_EQ(workers.workers_size(), 1) << ReadFile(*dir_ + "/worker.log");
-  // Under mTLS the worker's identity (what quarantine is keyed on) carries
-  // its certificate's subject beside its name and host.
-  EXPECT_THAT(workers.workers(0).identity(), HasSubstr("@127.0.0.1 ["));
+  // Under mTLS the worker's identity (what quarantine is keyed on) is its
+  // certificate's subject, not its name or host (renaming cannot shed it).
+  EXPECT_THAT(workers.workers(0).identity(), StartsWith("cert:"));
   EXPECT_THAT(workers.workers(0).identity(), HasSubstr("CN=node"));
+  EXPECT_THAT(workers.workers(0).identity(), Not(HasSubstr("@127.0.0.1")));
   // The CLI with the same files and token submits a job that the
   // coordinator runs on the worker (over the worker's mTLS session).
   const std::vector<std::string> tls = {"--coordinator",     *address_,

@@ -225,6 +225,107 @@ TEST_F(WorkerRegistryTest, CatalogGroupsOffersByNameVersionAndFingerprint) {
   EXPECT_TRUE(registry_.Catalog().empty());
 }
 
+TEST_F(WorkerRegistryTest, CatalogSplitsBuildsByDigestAndCountsDistinctIdentities) {
+  EnvironmentInfo lq;
+  lq.name = "lq";
+  lq.fingerprint = "p1:x";
+  lq.digest = "d1:1";
+  EnvironmentInfo poisoned = lq;
+  poisoned.digest = "d1:2";  // same fingerprint, another descriptor
+  const std::string a1 = registry_.Add(WorkerHello{"a", 1, "", {lq}}, "10.0.0.1:1", "a@10.0.0.1",
+                                       std::make_shared<FakeChannel>());
+  const std::string a2 = registry_.Add(WorkerHello{"a", 1, "", {lq}}, "10.0.0.1:2", "a@10.0.0.1",
+                                       std::make_shared<FakeChannel>());
+  const std::string e = registry_.Add(WorkerHello{"evil", 1, "", {poisoned}}, "10.0.0.9:1",
+                                      "evil@10.0.0.9", std::make_shared<FakeChannel>());
+  const std::vector<EnvironmentOffer> catalog = registry_.Catalog();
+  ASSERT_EQ(catalog.size(), 2u);
+  EXPECT_EQ(catalog[0].descriptor.digest, "d1:1");
+  EXPECT_EQ(catalog[0].worker_ids, (std::vector<std::string>{a1, a2}));
+  EXPECT_THAT(catalog[0].identities, ElementsAre("a@10.0.0.1"));  // two workers, one identity
+  EXPECT_EQ(catalog[0].identities_in_good_standing, 1);           // no probation here
+  EXPECT_EQ(catalog[1].descriptor.digest, "d1:2");
+  EXPECT_THAT(catalog[1].identities, ElementsAre("evil@10.0.0.9"));
+  EXPECT_EQ(catalog[1].worker_ids, (std::vector<std::string>{e}));
+}
+
+TEST(WorkerRegistryProbation, ANewIdentityOwesVerifiedChunksOfAnotherIdentity) {
+  ManualClock clock;
+  WorkerRegistryOptions options = Options();
+  options.probation_chunks = 2;
+  WorkerRegistry registry(&clock, options);
+  EnvironmentInfo lq;
+  lq.name = "lq";
+  const std::string a = registry.Add(WorkerHello{"a", 1, "", {lq}}, "10.0.0.1:1", "a@10.0.0.1",
+                                     std::make_shared<FakeChannel>());
+  EXPECT_TRUE(registry.OnProbation(a));
+  EXPECT_EQ(registry.Get(a)->probation_remaining, 2);
+  EXPECT_EQ(registry.Catalog()[0].identities_in_good_standing, 0);
+  // Answered chunks alone do not end it.
+  registry.RecordChunk(a, true, 10);
+  EXPECT_TRUE(registry.OnProbation(a));
+  registry.CreditVerified(a);
+  EXPECT_EQ(registry.Get(a)->probation_remaining, 1);
+  registry.CreditVerified(a);
+  EXPECT_FALSE(registry.OnProbation(a));
+  EXPECT_EQ(registry.Get(a)->probation_remaining, 0);
+  EXPECT_EQ(registry.Catalog()[0].identities_in_good_standing, 1);
+  // Standing belongs to the identity: a reconnect keeps it, a new name has none.
+  registry.Remove(a, "test");
+  const std::string again = registry.Add(WorkerHello{"a", 1, "", {lq}}, "10.0.0.1:2",
+                                         "a@10.0.0.1", std::make_shared<FakeChannel>());
+  EXPECT_FALSE(registry.OnProbation(again));
+  const std::string renamed = registry.Add(WorkerHello{"a2", 1, "", {lq}}, "10.0.0.1:3",
+                                           "a2@10.0.0.1", std::make_shared<FakeChannel>());
+  EXPECT_TRUE(registry.OnProbation(renamed));
+  // A quarantine starts the probation again.
+  registry.Quarantine(again, "test");
+  ASSERT_FALSE(registry.Release("a@10.0.0.1").empty());
+  EXPECT_TRUE(registry.OnProbation(again));
+  EXPECT_FALSE(registry.OnProbation("w-unknown"));
+}
+
+TEST_F(WorkerRegistryTest, AnOperatorQuarantinesByIdOrIdentityForAGivenTime) {
+  const std::string a = Join("10.0.0.1:1", 1, "a");
+  absl::StatusOr<std::string> identity = registry_.QuarantineIdentity(a, "by hand", 5'000);
+  ASSERT_TRUE(identity.ok()) << identity.status();
+  EXPECT_EQ(*identity, "a@10.0.0.1");
+  EXPECT_TRUE(registry_.IsQuarantined(a));
+  EXPECT_EQ(registry_.Get(a)->quarantine_reason, "by hand");
+  clock_.Advance(4'999);
+  EXPECT_TRUE(registry_.IsQuarantined(a));
+  clock_.Advance(1);  // the operator's 5 s, not the registry's 60 s
+  EXPECT_FALSE(registry_.IsQuarantined(a));
+  // An identity with no live worker (yet) can be quarantined too; its worker
+  // joins quarantined.
+  ASSERT_TRUE(registry_.QuarantineIdentity("b@10.0.0.2", "pre-emptive", 0).ok());
+  const std::string b = Join("10.0.0.2:1", 1, "b");
+  EXPECT_TRUE(registry_.IsQuarantined(b));
+  EXPECT_EQ(registry_.Quarantined().size(), 1u);
+  EXPECT_EQ(registry_.Quarantined()[0].until_unix_ms, clock_.NowUnixMs() + kQuarantineMs);
+  // Bad input names the field.
+  EXPECT_THAT(registry_.QuarantineIdentity("", "x", 0).status().message(), HasSubstr("worker:"));
+  EXPECT_THAT(registry_.QuarantineIdentity(a, "x", -1).status().message(),
+              HasSubstr("duration_ms: in [0, "));
+}
+
+TEST_F(WorkerRegistryTest, EvictionQuarantinesTheIdentityClosesTheSessionAndOutlastsAReconnect) {
+  auto channel = std::make_shared<FakeChannel>();
+  const std::string a = Join("10.0.0.1:1", 1, "a", channel);
+  absl::StatusOr<std::string> identity = registry_.Evict(a, "lying", 0);
+  ASSERT_TRUE(identity.ok()) << identity.status();
+  EXPECT_EQ(*identity, "a@10.0.0.1");
+  EXPECT_FALSE(registry_.Contains(a));
+  ASSERT_EQ(channel->closed.size(), 1u);
+  EXPECT_THAT(channel->closed[0], HasSubstr("evicted by an operator: lying"));
+  const std::string back = Join("10.0.0.1:2", 1, "a");
+  EXPECT_TRUE(registry_.IsQuarantined(back));
+  EXPECT_THAT(Ids(registry_.Available()), IsEmpty());
+  absl::StatusOr<std::string> unknown = registry_.Evict("w-nobody", "x", 0);
+  EXPECT_EQ(unknown.status().code(), absl::StatusCode::kNotFound);
+  EXPECT_THAT(unknown.status().message(), HasSubstr("worker: no live worker has the id"));
+}
+
 TEST(WorkerRegistryIncarnation, RegistriesWithFreshPrefixesNeverShareIds) {
   ManualClock clock;
   const std::string prefix_a = WorkerRegistry::NewIncarnationPrefix();

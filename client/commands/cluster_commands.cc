@@ -18,17 +18,31 @@ namespace {
 
 struct WorkersOptions {
   explicit WorkersOptions(CLI::App* app) : remote(app) {
-    app->add_option("--release", release,
+    app->add_option("--release", action.release,
                     "lift the quarantine of this identity (or of this worker id's identity)")
         ->type_name("IDENTITY|ID");
+    app->add_option("--quarantine", action.quarantine,
+                    "quarantine this worker id's identity (or this identity): it gets no chunks "
+                    "until the quarantine ends or --release")
+        ->type_name("ID|IDENTITY");
+    app->add_option("--evict", action.evict,
+                    "quarantine this worker's identity and end its session (its chunks in flight "
+                    "go elsewhere; its reconnects stay quarantined)")
+        ->type_name("ID");
+    app->add_option("--reason", action.reason,
+                    "with --quarantine or --evict: why (shown by `rpgpe workers`)");
+    app->add_option("--for-ms", action.duration_ms,
+                    "with --quarantine or --evict: how long, in ms (default: the coordinator's "
+                    "--quarantine-ms)")
+        ->check(CLI::Range(int64_t{1}, int64_t{366LL * 86'400'000}));
   }
   RemoteFlags remote;
-  std::string release;
+  WorkersAction action;
 };
 
 int RunWorkers(const WorkersOptions& options) {
   return WithClient(options.remote, [&](JobService& jobs, const CommandIo& io) {
-    return WorkersCommand(jobs, options.release, io);
+    return WorkersCommand(jobs, options.action, io);
   });
 }
 

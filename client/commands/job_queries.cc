@@ -294,7 +294,44 @@ int ListCommand(JobService& service, const ListFilter& filter, const CommandIo& 
   return kExitOk;
 }
 
-int WorkersCommand(JobService& jobs, const std::string& release, const CommandIo& io) {
+namespace {
+
+int QuarantineCommand(JobService& jobs, const WorkersAction& action, const CommandIo& io) {
+  const bool evict = !action.evict.empty();
+  absl::StatusOr<std::string> identity = jobs.QuarantineWorker(
+      evict ? action.evict : action.quarantine, action.reason, action.duration_ms, evict);
+  if (!identity.ok()) return FailCall(identity.status(), io.err);
+  if (io.format == OutputFormat::kJson) {
+    io.out << nlohmann::json{{"quarantined", *identity}, {"evicted", evict}}.dump() << std::endl;
+    return kExitOk;
+  }
+  io.out << (evict ? "evicted " : "quarantined ") << (evict ? action.evict : action.quarantine)
+         << (evict ? "; its identity " : "") << (evict ? *identity : "")
+         << (evict ? " is quarantined" : "")
+         << (!evict && *identity != action.quarantine ? absl::StrCat(" (identity ", *identity, ")")
+                                                      : "")
+         << " (`rpgpe workers --release " << *identity << "` lifts it)" << std::endl;
+  return kExitOk;
+}
+
+}  // namespace
+
+int WorkersCommand(JobService& jobs, const WorkersAction& action, const CommandIo& io) {
+  const int actions = !action.release.empty() + !action.quarantine.empty() + !action.evict.empty();
+  if (actions > 1) {
+    return FailCall(absl::InvalidArgumentError(
+                        "--release, --quarantine, --evict: at most one of them per call"),
+                    io.err);
+  }
+  if (!action.quarantine.empty() || !action.evict.empty()) {
+    return QuarantineCommand(jobs, action, io);
+  }
+  if (!action.reason.empty() || action.duration_ms != 0) {
+    return FailCall(
+        absl::InvalidArgumentError("--reason, --for-ms: only with --quarantine or --evict"),
+        io.err);
+  }
+  const std::string& release = action.release;
   if (!release.empty()) {
     absl::StatusOr<std::vector<std::string>> released = jobs.ReleaseWorker(release);
     if (!released.ok()) return FailCall(released.status(), io.err);
@@ -324,7 +361,9 @@ int WorkersCommand(JobService& jobs, const std::string& release, const CommandIo
   for (const WorkerInfo& w : *workers) {
     io.out << absl::StrFormat("%-14s %-22s %-8d %-10d %-10d %-10d %-12s %-10s %s\n", w.id,
                               w.address, w.threads, w.chunks_done, w.chunks_failed, w.rollouts_done,
-                              w.quarantined ? "QUARANTINED" : "ok",
+                              w.quarantined                ? "QUARANTINED"
+                              : w.probation_remaining > 0 ? "probation"
+                                                           : "ok",
                               w.version.empty() ? "-" : w.version, w.name);
   }
   if (!quarantined.empty()) {

@@ -58,9 +58,22 @@ absl::StatusOr<ListFilter> ParseListFilter(const std::vector<std::string>& state
 // The jobs that match, oldest first: a table, {"items": [...]} or CSV.
 int ListCommand(JobService& jobs, const ListFilter& filter, const CommandIo& io);
 
-// The live workers and the quarantined identities; with `release` not
-// empty, lifts that quarantine instead and prints the identities released.
-int WorkersCommand(JobService& jobs, const std::string& release, const CommandIo& io);
+// What `rpgpe workers` does: list (every field empty), or one operator's
+// action on a worker or identity.
+struct WorkersAction {
+  std::string release;     // lift this quarantine
+  std::string quarantine;  // quarantine this worker id's (or this) identity
+  std::string evict;       // quarantine this worker's identity and end its session
+  std::string reason;      // for quarantine and evict
+  int64_t duration_ms = 0;  // for quarantine and evict; 0: the coordinator's
+};
+
+// The live workers and the quarantined identities; or the action, printing
+// the identities released or quarantined.
+int WorkersCommand(JobService& jobs, const WorkersAction& action, const CommandIo& io);
+inline int WorkersCommand(JobService& jobs, const std::string& release, const CommandIo& io) {
+  return WorkersCommand(jobs, WorkersAction{.release = release}, io);
+}
 
 // The offers (all, or those of environment `name` with their parameters);
 // NotFound listing what is offered when none is `name`. `local`: the

@@ -290,6 +290,7 @@ nlohmann::json WorkerInfoToJson(const WorkerInfo& w) {
   j["quarantined_until_unix_ms"] =
       w.quarantined ? nlohmann::json(w.quarantined_until_unix_ms) : nlohmann::json();
   j["consecutive_failures"] = w.consecutive_failures;
+  j["probation_remaining"] = w.probation_remaining;
   j["environments"] = w.environments;
   return j;
 }
@@ -303,6 +304,8 @@ nlohmann::json EnvironmentOfferToJson(const EnvironmentOffer& offer) {
   j["environment"] = MessageToJson(EnvironmentInfoToProto(offer.descriptor));
   j["worker_ids"] = offer.worker_ids;
   j["worker_names"] = offer.worker_names;
+  j["identities"] = offer.identities;
+  j["identities_in_good_standing"] = offer.identities_in_good_standing;
   return j;
 }
 

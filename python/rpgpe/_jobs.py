@@ -266,6 +266,8 @@ class WorkerInfo:
     quarantine_reason: str
     quarantined_until_unix_ms: int
     consecutive_failures: int
+    # chunks of its identity still to be verified on another worker (0: in good standing)
+    probation_remaining: int = 0
 
     @staticmethod
     def from_proto(w: "pb.WorkerInfo") -> "WorkerInfo":
@@ -277,7 +279,8 @@ class WorkerInfo:
             rollouts_done=int(w.rollouts_done), quarantined=w.quarantined,
             quarantine_reason=w.quarantine_reason,
             quarantined_until_unix_ms=int(w.quarantined_until_unix_ms),
-            consecutive_failures=int(w.consecutive_failures))
+            consecutive_failures=int(w.consecutive_failures),
+            probation_remaining=int(w.probation_remaining))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -326,6 +329,7 @@ class EnvironmentDescriptor:
     observation_low: np.ndarray
     observation_high: np.ndarray
     fingerprint: str
+    digest: str = ""  # the coordinator's DescriptorDigest ("" outside a catalog)
 
     @staticmethod
     def from_proto(e: "pb.EnvironmentDescriptor") -> "EnvironmentDescriptor":
@@ -340,19 +344,25 @@ class EnvironmentDescriptor:
             default_features=e.default_features, default_bias=e.default_bias,
             default_rbf_centers=tuple(_vector(c.values) for c in e.default_rbf_centers),
             observation_low=_vector(e.observation_low),
-            observation_high=_vector(e.observation_high), fingerprint=e.fingerprint)
+            observation_high=_vector(e.observation_high), fingerprint=e.fingerprint,
+            digest=e.digest)
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvironmentOffer:
-    """One environment as live workers offer it (same version and fingerprint)."""
+    """One build of an environment as live workers offer it (same version,
+    fingerprint and descriptor digest), with the distinct identities offering it."""
 
     environment: EnvironmentDescriptor
     worker_ids: Tuple[str, ...]
     worker_names: Tuple[str, ...]
+    identities: Tuple[str, ...] = ()
+    identities_in_good_standing: int = 0
 
     @staticmethod
     def from_proto(o: "pb.EnvironmentOffer") -> "EnvironmentOffer":
         return EnvironmentOffer(environment=EnvironmentDescriptor.from_proto(o.environment),
                                 worker_ids=tuple(o.worker_ids),
-                                worker_names=tuple(o.worker_names))
+                                worker_names=tuple(o.worker_names),
+                                identities=tuple(o.identities),
+                                identities_in_good_standing=int(o.identities_in_good_standing))

@@ -159,6 +159,7 @@ _SUBMIT_KEYWORDS: Dict[str, _Setter] = {
     "env": _set_env,
     "env_params": _set_env_params,
     "env_version": _field("env_version"),
+    "env_fingerprint": _field("env_fingerprint"),
     "wait_for_env": _field("wait_for_env"),
     "max_force": _set_max_force,
     "method": _field("method"),

@@ -239,7 +239,8 @@ class Client:
         `spec`: a JobSpec, or a dict in protobuf's JSON mapping (what `rpgpe
         submit --spec FILE` reads); keyword arguments override it, named as
         the CLI's flags with underscores (env, env_params={"noise": 0.1},
-        env_version, wait_for_env=True (queue the job until a worker offers
+        env_version, env_fingerprint (run only the build with this fingerprint),
+        wait_for_env=True (queue the job until a worker offers
         its environment; otherwise an environment no live worker offers is
         refused), method, samples, iterations, horizon, discount, seed, sampling,
         lambda0, lambda_schedule, lambda_min, lambda_max, lambda_factor,
@@ -352,6 +353,21 @@ class Client:
         response = self._call(self._stub.ReleaseWorker,
                               pb.ReleaseWorkerRequest(identity=identity_or_worker_id))
         return list(response.released)
+
+    def quarantine(self, worker: str, reason: str = "", duration_ms: int = 0) -> str:
+        """Quarantines the identity of `worker` (a live worker's id, or an identity):
+        it gets no chunks until the quarantine ends (after `duration_ms`, 0: the
+        coordinator's --quarantine-ms) or release(). Returns the identity."""
+        response = self._call(self._stub.QuarantineWorker, pb.QuarantineWorkerRequest(
+            worker=worker, reason=reason, duration_ms=duration_ms))
+        return response.identity
+
+    def evict(self, worker_id: str, reason: str = "", duration_ms: int = 0) -> str:
+        """Quarantines the identity of live worker `worker_id` (as quarantine()) and
+        ends its session; its chunks in flight go elsewhere. Returns the identity."""
+        response = self._call(self._stub.QuarantineWorker, pb.QuarantineWorkerRequest(
+            worker=worker_id, reason=reason, duration_ms=duration_ms, evict=True))
+        return response.identity
 
     def envs(self) -> List[EnvironmentOffer]:
         """The catalog: what the live workers offer, by name, version, fingerprint."""

@@ -20,6 +20,14 @@
 // its fingerprint's probe rollouts alike (as another libm could make), so a
 // coordinator must keep it out of jobs bound to the real build.
 //
+// Lying about what it is (issue 27's findings; it still answers honestly):
+//   --poison-env NAME        announces NAME with its real fingerprint but a
+//                            descriptor of default horizon 2 and discount 0.5
+//   --fake-fingerprint NAME  announces NAME with a made-up fingerprint
+//   --rename-every-ms MS     leaves and joins again under a fresh name
+//                            (NAME-r1, NAME-r2, ...) every MS ms: a new
+//                            identity each time (without mTLS)
+//
 // Each spoiled chunk appends a line "FAULT <kind> <job> <iteration> [b, e)"
 // to --fault-log, so a test can count what it injected. When the stream ends
 // (the coordinator restarted, say) it dials again.
@@ -37,6 +45,7 @@
 #include <string>
 #include <thread>
 
+#include "absl/strings/str_cat.h"
 #include "common/environment_fingerprint.h"
 #include "common/rollout_backend.h"
 #include "proto/convert.h"
@@ -57,6 +66,9 @@ struct Options {
   uint64_t seed = 1;
   std::string fault_log;
   std::string nudge_env;
+  std::string poison_env;
+  std::string fake_fingerprint_env;
+  int64_t rename_every_ms = 0;
 };
 
 double Nudge(double ret) { return std::nextafter(ret, INFINITY); }
@@ -72,6 +84,11 @@ class FaultyWorker {
       std::exit(1);
     }
     for (EnvironmentInfo& e : *catalog) {
+      if (e.name == options_.poison_env) {
+        e.defaults.horizon = 2;
+        e.defaults.discount = 0.5;
+      }
+      if (e.name == options_.fake_fingerprint_env) e.fingerprint = "p1:0123456789abcdef";
       if (e.name == options_.nudge_env) {
         std::vector<RolloutResult> probes = *FingerprintProbeResults(e.name);
         for (RolloutResult& r : probes) r.ret = Nudge(r.ret);
@@ -93,12 +110,18 @@ class FaultyWorker {
  private:
   void ServeOnce() {
     RawSession session(options_.coordinator);
-    if (!session.Hello(options_.name, 1, "faulty", environments_)) return;
+    std::string name = options_.name;
+    if (options_.rename_every_ms > 0 && sessions_ > 0) {
+      name = absl::StrCat(options_.name, "-r", sessions_);
+    }
+    ++sessions_;
+    const auto joined = std::chrono::steady_clock::now();
+    if (!session.Hello(name, 1, "faulty", environments_)) return;
     std::optional<v1::CoordinatorMessage> welcome =
         session.ReadUntil(v1::CoordinatorMessage::kWelcome, std::chrono::seconds(5));
     if (!welcome.has_value()) return;
     const int64_t interval_ms = std::max<int64_t>(welcome->welcome().heartbeat_interval_ms(), 10);
-    std::cerr << "faulty worker " << options_.name << " joined as "
+    std::cerr << "faulty worker " << name << " joined as "
               << welcome->welcome().worker_id() << " (fault " << options_.fault << ", p "
               << options_.probability << ")" << std::endl;
     std::atomic<bool> session_over{false};
@@ -113,6 +136,11 @@ class FaultyWorker {
       }
     });
     while (!g_stop.load() && !session.ended()) {
+      if (options_.rename_every_ms > 0 &&
+          std::chrono::steady_clock::now() - joined >
+              std::chrono::milliseconds(options_.rename_every_ms)) {
+        break;  // leave; Run joins again under the next name
+      }
       std::optional<v1::CoordinatorMessage> m = session.Read(std::chrono::milliseconds(100));
       if (!m.has_value() || !m->has_chunk()) continue;
       std::optional<v1::ChunkResult> answer = Answer(m->chunk());
@@ -187,6 +215,7 @@ class FaultyWorker {
   const Options options_;
   std::vector<v1::EnvironmentDescriptor> environments_;  // what the hello announces
   std::mt19937_64 rng_;
+  int sessions_ = 0;  // sessions opened so far
   InProcessBackend backend_{1};
 };
 
@@ -208,6 +237,12 @@ int main(int argc, char** argv) {
   app.add_option("--fault-log", options.fault_log, "append one line per injected fault");
   app.add_option("--nudge-env", options.nudge_env,
                  "be another build of this environment: its returns one ulp higher");
+  app.add_option("--poison-env", options.poison_env,
+                 "announce this environment with horizon 2 and discount 0.5 (real fingerprint)");
+  app.add_option("--fake-fingerprint", options.fake_fingerprint_env,
+                 "announce this environment with a made-up fingerprint");
+  app.add_option("--rename-every-ms", options.rename_every_ms,
+                 "leave and join again under a fresh name every MS ms");
   app.add_option(
       "--threads", [](const CLI::results_t&) { return true; }, "ignored (one)");
   CLI11_PARSE(app, argc, argv);
