@@ -382,6 +382,7 @@ TEST(Fuzz, EveryCoordinatorRequestAndWorkerSessions) {
       {"GetResult", Unary(stub, &v1::Coordinator::Stub::GetResult)},
       {"ListWorkers", Unary(stub, &v1::Coordinator::Stub::ListWorkers)},
       {"ReleaseWorker", Unary(stub, &v1::Coordinator::Stub::ReleaseWorker)},
+      {"QuarantineWorker", Unary(stub, &v1::Coordinator::Stub::QuarantineWorker)},
       {"WatchJob",
        [stub](const std::string& bytes, bool* parsed) {
          v1::WatchJobRequest request;
@@ -424,6 +425,9 @@ TEST(Fuzz, EveryCoordinatorRequestAndWorkerSessions) {
       bytes = ParseText<v1::WatchJobRequest>(text, file).SerializeAsString();
     if (method == "ReleaseWorker") {
       bytes = ParseText<v1::ReleaseWorkerRequest>(text, file).SerializeAsString();
+    }
+    if (method == "QuarantineWorker") {
+      bytes = ParseText<v1::QuarantineWorkerRequest>(text, file).SerializeAsString();
     }
     seeds[method].push_back(bytes);
     pool.push_back(bytes);

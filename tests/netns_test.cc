@@ -489,14 +489,20 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
 // frozen (SIGSTOP) past their deadlines, and one rpgpe-faulty-worker that
 // spoils half of its chunks in every way it knows (errors, answers bound to
 // another request, plausible wrong values, results out of order, absurd
-// values, stalls) under --verify-fraction 1. At the end every job has
-// succeeded with the history of its `rpgpe local` run, bit for bit. At most
-// one honest worker is down at a time, so verification always has a third
-// worker to decide a mismatch.
+// values, stalls) under --verify-fraction 1, beside a bad population (issue
+// 27): a worker announcing mountain car with its real fingerprint and a
+// poisoned descriptor (horizon 2, discount 0.5), and a liar answering zeros
+// that renames itself every 2.5 s (a new identity, on probation, each time).
+// At the end every job has succeeded with the history of its `rpgpe local`
+// run, bit for bit. At most one honest worker is down at a time, so
+// verification always has a third worker to decide a mismatch.
 class NetnsChaos : public NetnsTest {
  protected:
-  static constexpr int kHonest = 4;  // namespaces w1..w4; the faulty worker is in w5
-  int WorkerNamespaces() const override { return kHonest + 1; }
+  static constexpr int kHonest = 4;  // namespaces w1..w4
+  static constexpr int kMixed = 4;     // w5: every fault, half of its chunks
+  static constexpr int kPoisoner = 5;  // w6
+  static constexpr int kRenamer = 6;   // w7
+  int WorkerNamespaces() const override { return kHonest + 3; }
 
   void StartCoordinator() {
     std::vector<std::string> argv = InNamespace(coordinator_ns_, "rpgpe-coordinator");
@@ -512,15 +518,20 @@ class NetnsChaos : public NetnsTest {
         << ReadFile(dir_ + "/coordinator.log");
   }
 
-  void StartWorker(int k) {  // 0-based; k == kHonest is the faulty one
+  void StartWorker(int k) {  // 0-based; k >= kHonest: the bad population
     std::vector<std::string> argv =
         InNamespace(worker_ns_[k], k < kHonest ? "rpgpe-worker" : "rpgpe-faulty-worker");
     argv.insert(argv.end(), {"--coordinator", coordinator_address_, "--name", worker_name_[k]});
     if (k < kHonest) {
       argv.insert(argv.end(), {"--insecure", "--threads", "1"});
-    } else {
+    } else if (k == kMixed) {
       argv.insert(argv.end(), {"--fault", "mixed", "--fault-probability", "0.5", "--fault-log",
                                dir_ + "/faults.log"});
+    } else if (k == kPoisoner) {
+      argv.insert(argv.end(), {"--fault", "honest", "--poison-env", "mountain-car"});
+    } else {
+      argv.insert(argv.end(), {"--fault", "zeros", "--rename-every-ms", "2500", "--fault-log",
+                               dir_ + "/renamer-faults.log"});
     }
     workers_[k] = ChildProcess::Start(argv, dir_ + "/" + worker_name_[k] + ".log");
     ASSERT_NE(workers_[k], nullptr);
@@ -546,9 +557,10 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
   workers_.resize(WorkerNamespaces());
   StartCoordinator();
   for (int k = 0; k < WorkerNamespaces(); ++k) StartWorker(k);
-  ASSERT_GE(
-      WaitForWorkers([](const std::set<std::string>& a) { return a.size() == kHonest + 1; }, 20000),
-      0);
+  const size_t workers = WorkerNamespaces();
+  ASSERT_GE(WaitForWorkers([workers](const std::set<std::string>& a) { return a.size() >= workers; },
+                           20000),
+            0);
   std::vector<std::string> ids;
   for (int j = 0; j < kJobs; ++j) {
     std::vector<std::string> args = {"submit", "--output", "json"};
@@ -629,6 +641,13 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
   for (const char* kind : {"error", "wrong-binding", "wrong-values", "stall"}) {
     EXPECT_GT(by_kind[kind], 0) << "the faulty worker never injected " << kind;
   }
+  // The renamer got chunks and lied (the histories above show every lie was
+  // caught, and that the poisoner's build served no job).
+  int renamer_lies = 0;
+  std::istringstream renamer(ReadFile(dir_ + "/renamer-faults.log"));
+  for (std::string line; std::getline(renamer, line);) renamer_lies += line.rfind("FAULT ", 0) == 0;
+  std::cout << "[ chaos    ]   " << renamer_lies << " x renaming liar: zeros" << std::endl;
+  EXPECT_GT(renamer_lies, 0) << "the renaming liar never got a chunk";
   EXPECT_GT(injected.size(), 2u) << "too few kinds of faults to call it chaos";
 }
 }  // namespace

@@ -71,7 +71,10 @@ absl::StatusOr<std::vector<EnvironmentOffer>> LocalCatalog() {
   absl::StatusOr<std::vector<EnvironmentInfo>> catalog = FingerprintedCatalog();
   if (!catalog.ok()) return catalog.status();
   std::vector<EnvironmentOffer> offers;
-  for (EnvironmentInfo& info : *catalog) offers.push_back({std::move(info), {"local"}, {"local"}});
+  for (EnvironmentInfo& info : *catalog) {
+    info.digest = DescriptorDigest(info);  // what a coordinator computes of this descriptor
+    offers.push_back({std::move(info), {"local"}, {"local"}});
+  }
   return offers;
 }
 

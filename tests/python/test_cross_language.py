@@ -162,7 +162,7 @@ def test_numpy_exp_port_is_refused_beside_and_kept_out_of_the_job(cluster: Clust
     assert len(fingerprints) == 2  # two offers of lq@1 that differ in the last bit
     with pytest.raises(rpgpe.InvalidArgumentError) as refused:
         client.submit(**LQ_KWARGS)
-    assert "different builds of 'lq'" in str(refused.value)
+    assert "builds of 'lq' that the coordinator's rule cannot choose between" in str(refused.value)
     assert "on worker numpy-exp" in str(refused.value)
     assert "on worker cpp" in str(refused.value)
 

@@ -17,11 +17,13 @@ import csv
 import io
 import json
 import re
+import time
 from pathlib import Path
 from typing import Any, Dict, List
 
 import jsonschema
 import pytest
+import rpgpe
 
 from conftest import SOURCE_DIR, Cluster
 
@@ -323,3 +325,58 @@ def test_schema_rejects_the_old_dialect() -> None:
     with pytest.raises(jsonschema.ValidationError):
         check("watch_line", {"type": "state", "id": "j-1", "state": "done", "iteration": 1,
                              "iterations": 1, "error": "", "reason": ""})
+
+
+def test_an_operators_quarantine_and_eviction_from_the_cli_and_the_sdk(make_cluster) -> None:
+    # Issue 27: an operator quarantines or evicts a worker (CLI and SDK); the evicted worker's
+    # reconnects stay quarantined; a job pinned to a fingerprint runs on the workers offering it.
+    cluster = make_cluster()
+    cluster.start_worker(threads=1, name="honest")
+    cluster.start_worker(binary="rpgpe-faulty-worker", name="suspect",
+                         extra_flags=["--fault", "honest"])
+    cluster.wait_for_workers(2)
+
+    def cli(*args: Any):
+        return cluster.run_cli(*args, "--coordinator", cluster.address)
+
+    def suspect():
+        return next(w for w in client.workers() if w.name == "suspect")
+
+    client = cluster.client()
+    quarantined = check("workers_quarantine", one_object(cli(
+        "workers", "--quarantine", suspect().worker_id, "--reason", "looks odd", "--output",
+        "json").stdout))
+    assert quarantined == {"quarantined": "suspect@127.0.0.1", "evicted": False}
+    assert suspect().quarantined and "by an operator: looks odd" in suspect().quarantine_reason
+    assert client.release("suspect@127.0.0.1") == ["suspect@127.0.0.1"]
+    assert client.quarantine(suspect().worker_id, reason="sdk", duration_ms=60000) == \
+        "suspect@127.0.0.1"
+    assert client.release(suspect().worker_id) == ["suspect@127.0.0.1"]
+    evicted_id = suspect().worker_id
+    assert client.evict(evicted_id, reason="gone") == "suspect@127.0.0.1"
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        back = [w for w in client.workers() if w.name == "suspect"]
+        if back and back[0].worker_id != evicted_id:
+            break
+        time.sleep(0.1)
+    assert back and back[0].worker_id != evicted_id and back[0].quarantined, back
+    with pytest.raises(rpgpe.NotFoundError, match="worker: no live worker has the id"):
+        client.evict("w-nobody")
+    with pytest.raises(rpgpe.InvalidArgumentError, match="duration_ms"):
+        client.quarantine("someone@10.0.0.1", duration_ms=-1)
+    bad = cluster.run_cli("workers", "--reason", "why", "--coordinator", cluster.address,
+                          check=False)
+    assert bad.returncode == 2 and "--reason, --for-ms: only with --quarantine or --evict" in \
+        bad.stderr
+
+    honest = next(w for w in client.workers() if w.name == "honest")
+    assert honest.probation_remaining == 3 and not honest.quarantined
+    offer = next(o for o in client.envs() if o.environment.name == "lq")
+    assert "honest@127.0.0.1" in offer.identities and offer.environment.digest.startswith("d1:")
+    job_id = client.submit(env="lq", samples=4, iterations=2, test_episodes=2,
+                           env_fingerprint=offer.environment.fingerprint)
+    job = client.wait(job_id)
+    assert job.state == "succeeded", job
+    with pytest.raises(rpgpe.InvalidArgumentError, match="env.fingerprint"):
+        client.submit(env="lq", env_fingerprint="not-a-fingerprint")
