@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <utility>
 
 #include "absl/status/status.h"
@@ -23,6 +24,10 @@ std::map<std::string, double> EnvironmentInfo::DefaultParams() const {
   std::map<std::string, double> out;
   for (const EnvParam& p : params) out[p.name] = p.default_value;
   return out;
+}
+
+bool EnvironmentInfo::has_reward_range() const {
+  return std::isfinite(reward_min) || std::isfinite(reward_max);
 }
 
 std::string DescribeRange(const EnvParam& p) {
@@ -67,6 +72,7 @@ absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
 }
 
 absl::Status ValidateEnvironmentInfo(const EnvironmentInfo& info) {
+  constexpr double kInf = std::numeric_limits<double>::infinity();
   constexpr size_t kMaxName = 128, kMaxText = 4096, kMaxParams = 256, kMaxCentres = 4096;
   auto bad = [&](absl::string_view field, absl::string_view what) {
     return absl::InvalidArgumentError(
@@ -128,6 +134,22 @@ absl::Status ValidateEnvironmentInfo(const EnvironmentInfo& info) {
   }
   if (info.observation_low.size() != info.observation_high.size()) {
     return bad("observation bounds", "low and high must both be given, or neither");
+  }
+  // The reward range: each bound a number or an infinity of its own side
+  // (-inf: no lower bound, +inf: no upper one), and ordered.
+  if (std::isnan(info.reward_min) || info.reward_min == kInf) {
+    return bad("reward_min",
+               absl::StrCat("must be a number in [-inf, reward_max] (-inf: no lower bound), got ",
+                            info.reward_min));
+  }
+  if (std::isnan(info.reward_max) || info.reward_max == -kInf) {
+    return bad("reward_max",
+               absl::StrCat("must be a number in [reward_min, +inf] (+inf: no upper bound), got ",
+                            info.reward_max));
+  }
+  if (info.reward_min > info.reward_max) {
+    return bad("reward_max", absl::StrCat("must be >= reward_min (", info.reward_min, "), got ",
+                                          info.reward_max));
   }
   return absl::OkStatus();
 }

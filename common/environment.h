@@ -104,6 +104,16 @@ struct EnvironmentInfo {
   // Hash of probe rollouts (environment_fingerprint.h); empty until a worker
   // has computed it.
   std::string fingerprint;
+  // The range every per-step reward of a legal rollout lies in, for any
+  // accepted parameters: reward_min <= r_t <= reward_max. An infinite bound
+  // is no bound; both infinite (the default) is no range. A TRUE bound, never
+  // a typical one: the coordinator treats a return outside the range's
+  // ReturnBounds (rollout.h) as a malformed answer and blames its worker.
+  double reward_min = -std::numeric_limits<double>::infinity();
+  double reward_max = std::numeric_limits<double>::infinity();
+
+  // Whether either reward bound is finite.
+  bool has_reward_range() const;
 
   // name -> default value of every parameter.
   std::map<std::string, double> DefaultParams() const;
@@ -121,7 +131,8 @@ absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
 // bytes), at most kMaxEnvParams parameters with distinct names and finite
 // defaults within their ranges, dimensions in [1, kMaxEnvDim], horizon in
 // [1, 1000000], discount in (0, 1], observation bounds empty or one per
-// state dimension, strings and RBF grids bounded.
+// state dimension, strings and RBF grids bounded, reward_min and reward_max
+// not NaN with reward_min <= reward_max (reward_min < +inf, reward_max > -inf).
 absl::Status ValidateEnvironmentInfo(const EnvironmentInfo& info);
 inline constexpr int kMaxEnvDim = 1'000'000;
 

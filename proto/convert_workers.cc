@@ -1,5 +1,7 @@
 // The workers' half of proto/convert.h: workers, environments and chunks
 // (job specs, records and jobs are in convert.cc).
+#include <cmath>
+
 #include "absl/strings/str_cat.h"
 #include "common/names.h"
 #include "proto/convert.h"
@@ -87,6 +89,10 @@ v1::EnvironmentDescriptor EnvironmentInfoToProto(const EnvironmentInfo& e) {
   p.mutable_observation_low()->Add(e.observation_low.begin(), e.observation_low.end());
   p.mutable_observation_high()->Add(e.observation_high.begin(), e.observation_high.end());
   p.set_fingerprint(e.fingerprint);
+  // An infinite bound is no bound: left unset (what a reader without these
+  // fields sees too).
+  if (std::isfinite(e.reward_min)) p.set_reward_min(e.reward_min);
+  if (std::isfinite(e.reward_max)) p.set_reward_max(e.reward_max);
   return p;
 }
 
@@ -116,6 +122,10 @@ EnvironmentInfo EnvironmentInfoFromProto(const v1::EnvironmentDescriptor& p) {
   e.observation_low.assign(p.observation_low().begin(), p.observation_low().end());
   e.observation_high.assign(p.observation_high().begin(), p.observation_high().end());
   e.fingerprint = p.fingerprint();
+  // Unset: the defaults' infinities. A set value is kept as sent (even an
+  // infinity or NaN) for ValidateEnvironmentInfo to judge.
+  if (p.has_reward_min()) e.reward_min = p.reward_min();
+  if (p.has_reward_max()) e.reward_max = p.reward_max();
   return e;
 }
 

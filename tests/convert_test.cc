@@ -8,6 +8,7 @@
 #include "proto/convert.h"
 
 #include <cmath>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -79,6 +80,8 @@ void ExpectSameSpec(const JobSpec& a, const JobSpec& b) {
   EXPECT_EQ(a.environment.state_dim, b.environment.state_dim);
   EXPECT_EQ(a.environment.action_dim, b.environment.action_dim);
   EXPECT_EQ(a.environment.DefaultParams(), b.environment.DefaultParams());
+  EXPECT_EQ(a.environment.reward_min, b.environment.reward_min);
+  EXPECT_EQ(a.environment.reward_max, b.environment.reward_max);
   EXPECT_EQ(a.method, b.method);
   EXPECT_EQ(a.variance_gradient, b.variance_gradient);
   EXPECT_EQ(a.step.kind, b.step.kind);
@@ -780,6 +783,8 @@ EnvironmentInfo FullDescriptor() {
   e.observation_low = {-3.2, -8.0};
   e.observation_high = {3.2, 8.0};
   e.fingerprint = "p1:0123456789abcdef";
+  e.reward_min = -16.5;
+  e.reward_max = 0.0;
   return e;
 }
 
@@ -807,6 +812,8 @@ void ExpectSameDescriptor(const EnvironmentInfo& a, const EnvironmentInfo& b) {
   EXPECT_EQ(a.observation_low, b.observation_low);
   EXPECT_EQ(a.observation_high, b.observation_high);
   EXPECT_EQ(a.fingerprint, b.fingerprint);
+  EXPECT_EQ(a.reward_min, b.reward_min);
+  EXPECT_EQ(a.reward_max, b.reward_max);
 }
 
 TEST(Convert, EnvironmentDescriptorAndOfferRoundTrip) {
@@ -819,6 +826,43 @@ TEST(Convert, EnvironmentDescriptorAndOfferRoundTrip) {
   ExpectSameDescriptor(back.descriptor, e);
   EXPECT_EQ(back.worker_ids, offer.worker_ids);
   EXPECT_EQ(back.worker_names, offer.worker_names);
+}
+
+TEST(Convert, TheRewardRangeIsSentOnlyWhereFiniteAndAbsentIsNoRange) {
+  EnvironmentInfo e = FullDescriptor();
+  e.reward_min = -std::numeric_limits<double>::infinity();  // half-infinite
+  v1::EnvironmentDescriptor p = EnvironmentInfoToProto(e);
+  EXPECT_FALSE(p.has_reward_min());
+  ASSERT_TRUE(p.has_reward_max());
+  EXPECT_EQ(p.reward_max(), 0.0);
+  const EnvironmentInfo back = EnvironmentInfoFromProto(p);
+  EXPECT_EQ(back.reward_min, -std::numeric_limits<double>::infinity());
+  EXPECT_EQ(back.reward_max, 0.0);
+  // A descriptor from before the fields (neither set): no range.
+  p.clear_reward_max();
+  EXPECT_FALSE(EnvironmentInfoFromProto(p).has_reward_range());
+}
+
+// Jobs are stored as their v1::JobSpec, bound descriptor included: the range
+// survives the bytes, and a job stored before the range loads with none.
+TEST(Convert, AStoredJobKeepsItsRewardRangeAndAnOlderOneLoadsWithout) {
+  JobSpec spec = FullSpec();  // bound to mountain-car's descriptor
+  spec.environment.reward_min = -1.0;
+  spec.environment.reward_max = 1.0;
+  v1::JobSpec stored;
+  ASSERT_TRUE(stored.ParseFromString(JobSpecToProto(spec).SerializeAsString()));
+  absl::StatusOr<JobSpec> back = DecodeJobSpec(stored);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->environment.reward_min, -1.0);
+  EXPECT_EQ(back->environment.reward_max, 1.0);
+  stored.mutable_environment()->clear_reward_min();
+  stored.mutable_environment()->clear_reward_max();
+  v1::JobSpec older;
+  ASSERT_TRUE(older.ParseFromString(stored.SerializeAsString()));
+  back = DecodeJobSpec(older);
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_FALSE(back->environment.has_reward_range());
+  EXPECT_TRUE(ValidateEnvironmentInfo(back->environment).ok());
 }
 
 TEST(Convert, WorkerHelloAndQuarantineRoundTrip) {
