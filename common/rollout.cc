@@ -1,5 +1,6 @@
 #include "common/rollout.h"
 
+#include <algorithm>
 #include <bit>
 #include <chrono>
 #include <cmath>
@@ -29,6 +30,42 @@ absl::Status RolloutBudgetExceeded(absl::string_view env, SampleKind kind, int64
 bool IsRolloutBudgetExceeded(const absl::Status& status) {
   return status.code() == absl::StatusCode::kResourceExhausted &&
          absl::EndsWith(status.message(), kBudgetTag);
+}
+
+// ReturnBounds. The worker computes ret = fl(sum_t fl(w_t r_t)), t = 1..n,
+// n <= T (the episode may end early), with w_1 = 1, w_{t+1} = fl(w_t gamma),
+// so 0 <= w_t <= 1, and every r_t in [reward_min, reward_max]. Let
+// H = max(0, reward_max) and L = min(0, reward_min).
+//
+// Upper side. Rounding is monotone: w_t >= 0 and r_t <= H give
+// fl(w_t r_t) <= fl(w_t H), a sum rounded step by step is monotone in each
+// term, and adding a term fl(w_t H) >= 0 never lowers it. So ret is at most
+// the same loop run with r_t = H for all T steps, U = fl(sum fl(w_t H)).
+// Its error: w_t = gamma^(t-1) (1 + d)^(t-1), one more rounding for the
+// product, and at most T - 1 additions of non-negative terms, each |d| <= u
+// = 2^-53, so U <= H S (1 + u)^(2T) <= H S (1 + gamma_2T) with
+// S = sum_{t<T} gamma^t <= T and gamma_n = n u / (1 - n u) < 2.0001 T u for
+// T <= kMaxHorizon: U <= H S + 2.0001 T u T H. Our own S (the same loop)
+// and the product H S carry the same relative error once more, so
+//   high = H S + slack(H), slack(R) = 8 T u T R,
+// twice the 4 T u T R that both errors together can reach. Symmetrically
+// low = L S - slack(|L|). The sides are separate: a half-infinite range
+// ([-inf, 0], say) still bounds its finite side, and H = 0 gives high = 0
+// exactly (a sum of non-positive terms stays <= 0).
+ReturnInterval ReturnBounds(const EnvironmentInfo& info, int horizon, double discount) {
+  constexpr double kU = 0x1.0p-53;
+  double sum_of_weights = 0.0;  // S, as RolloutRunner::Run sums its weights
+  double weight = 1.0;
+  for (int t = 1; t <= horizon; ++t) {
+    sum_of_weights += weight;
+    weight *= discount;
+  }
+  const double t = static_cast<double>(horizon);
+  const double high_reward = std::max(0.0, info.reward_max);
+  const double low_reward = std::min(0.0, info.reward_min);
+  const auto slack = [&](double r) { return 8.0 * t * kU * t * r; };
+  return {.low = low_reward * sum_of_weights - slack(-low_reward),
+          .high = high_reward * sum_of_weights + slack(high_reward)};
 }
 
 bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutResult>& b) {

@@ -47,6 +47,20 @@ struct RolloutResult {
   int32_t steps = 0;
 };
 
+// The closed interval [low, high] every return (RolloutResult::ret) of a
+// legal rollout of `info`'s environment lies in, at most `horizon` steps
+// discounted by `discount`, as the worker computes it in floating point
+// (RolloutRunner::Run's loop, or any loop with monotone rounding).
+// Infinite sides are no bound: with info's default (no reward range) both
+// are. See the derivation in rollout.cc.
+// REQUIRES: horizon in [1, kMaxHorizon], discount in (0, 1], and info's
+// reward range valid (ValidateEnvironmentInfo).
+struct ReturnInterval {
+  double low = 0.0;
+  double high = 0.0;
+};
+ReturnInterval ReturnBounds(const EnvironmentInfo& info, int horizon, double discount);
+
 // True when a and b have the same length and every result agrees bit for bit
 // (so -0.0 and 0.0 differ, and a NaN equals the same NaN): the test used when
 // two evaluations of one chunk are compared.

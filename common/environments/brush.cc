@@ -229,6 +229,12 @@ void RegisterBrush(EnvironmentRegistry* registry) {
   info.defaults.bias = true;
   info.state_dim = kBrushStateDim;
   info.action_dim = kBrushActionDim;
+  // r = 0 (blocked or backward), or (1 + |kappa1| + |kappa2|) / (E_location +
+  // E_posture + epsilon): a positive numerator over a sum of non-negative
+  // terms (absolute values, coverage_weight >= 0) and epsilon > 0, so r >= 0.
+  // Above, r <= 2.98 / epsilon, and epsilon may be any value in (0, 10]: no
+  // bound that holds for every parameter value.
+  info.reward_min = 0.0;
   registry->Register(std::move(info), MakeBrush);
 }
 

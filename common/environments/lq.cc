@@ -60,6 +60,12 @@ void RegisterLq(EnvironmentRegistry* registry) {
   info.defaults.discount = 0.99;
   info.state_dim = 1;
   info.action_dim = 1;
+  // r = exp(x) + 1 with x = -s^2/2 - a^2/2 <= 0 (or -inf when s^2 or a^2
+  // overflows), and exp maps [-inf, 0] into [0, 1] (monotone, exp(0) = 1
+  // exactly): r in [1, 2] for every parameter value. A NaN action makes a
+  // NaN reward, which RolloutRunner rejects.
+  info.reward_min = 1.0;
+  info.reward_max = 2.0;
   registry->Register(std::move(info), MakeLq);
 }
 

@@ -115,6 +115,9 @@ void RegisterMountainCar(EnvironmentRegistry* registry) {
                    .default_rbf_centers = {{-1.2, -0.35, 0.5}, {-1.5, -0.5, 0.5, 1.5}}};
   info.state_dim = 2;
   info.action_dim = 1;
+  // Every step rewards exactly +1 (goal reached) or -1.
+  info.reward_min = -1.0;
+  info.reward_max = 1.0;
   registry->Register(std::move(info), MakeMountainCar);
 }
 

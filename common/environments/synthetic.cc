@@ -64,6 +64,8 @@ void RegisterSynthetic(EnvironmentRegistry* registry) {
   info.defaults.discount = 0.99;
   info.state_dim = kSyntheticStateDim;
   info.action_dim = 1;
+  // r = -(a - mean)^2 <= 0; unbounded below (a is the policy's output).
+  info.reward_max = 0.0;
   registry->Register(std::move(info), MakeSynthetic);
 }
 
