@@ -13,9 +13,25 @@
 namespace rpgpe {
 namespace {
 
-// Checks a worker's answer for a chunk: one finite result per index.
+// The interval every honest return of `batch` lies in: ReturnBounds of the
+// job's bound descriptor (`environment`, may be null or without a reward
+// range: then unbounded) over the problem's horizon and discount.
+ReturnInterval PlausibleReturns(const EnvironmentInfo* environment, const RolloutBatch& batch) {
+  constexpr double kInf = std::numeric_limits<double>::infinity();
+  const RolloutProblem* problem = batch.problem;
+  if (environment == nullptr || !environment->has_reward_range() || problem == nullptr ||
+      problem->horizon < 1 || problem->horizon > kMaxHorizon || !(problem->discount > 0.0) ||
+      problem->discount > 1.0) {
+    return {.low = -kInf, .high = kInf};
+  }
+  return ReturnBounds(*environment, problem->horizon, problem->discount);
+}
+
+// Checks a worker's answer for a chunk: one finite result per index, each
+// return within `plausible` (a return no legal rollout can have is as
+// malformed as a non-finite one: DataLoss, the worker's fault).
 absl::Status CheckResults(const std::vector<RolloutResult>& results,
-                          const BatchEvaluation::Chunk& chunk) {
+                          const BatchEvaluation::Chunk& chunk, const ReturnInterval& plausible) {
   const int64_t expected = chunk.end - chunk.begin;
   if (static_cast<int64_t>(results.size()) != expected) {
     return absl::DataLossError(
@@ -25,6 +41,12 @@ absl::Status CheckResults(const std::vector<RolloutResult>& results,
     if (!std::isfinite(results[i].ret)) {
       return absl::DataLossError(absl::StrCat("returned a non-finite return (", results[i].ret,
                                               ") for sample ", chunk.begin + i));
+    }
+    if (results[i].ret < plausible.low || results[i].ret > plausible.high) {
+      return absl::DataLossError(
+          absl::StrCat("returned an implausible return (", results[i].ret, ") for sample ",
+                       chunk.begin + i, ": the environment's reward range bounds every return to [",
+                       plausible.low, ", ", plausible.high, "]"));
     }
     if (results[i].steps < 0) {
       return absl::DataLossError(absl::StrCat("returned a negative step count (", results[i].steps,
@@ -67,6 +89,7 @@ BatchEvaluation::BatchEvaluation(EvaluationContext context, const RolloutBatch& 
       batch_(batch),
       job_id_(std::move(job_id)),
       options_(options),
+      plausible_(PlausibleReturns(options.environment, batch)),
       results_(batch.end - batch.begin) {}
 
 BatchEvaluation::~BatchEvaluation() = default;
@@ -160,7 +183,7 @@ void BatchEvaluation::Apply(Completion& completion) {
   --chunk.running;
   if (chunk.done || !failure_.ok()) return;  // a hedge that lost, or we are failing
   if (completion.results.ok()) {
-    absl::Status malformed = CheckResults(*completion.results, chunk);
+    absl::Status malformed = CheckResults(*completion.results, chunk, plausible_);
     if (malformed.ok()) {
       OnAnswer(attempt, *std::move(completion.results));
     } else {

@@ -13,8 +13,9 @@
 // Who is to blame for a failed attempt (docs/reliability.md):
 //   * the coordinator (a failure carrying kCoordinatorFailurePayload, e.g. a
 //     chunk message over the size limit): the batch fails, nobody is blamed;
-//   * the worker, plainly (a malformed answer, a result bound to another
-//     request): one more consecutive failure of its identity (quarantine
+//   * the worker, plainly (a malformed answer: the wrong count, a
+//     non-finite return, or one outside the ReturnBounds of the job's
+//     reward range, common/rollout.h; a result bound to another request): one more consecutive failure of its identity (quarantine
 //     after K), and the chunk goes elsewhere;
 //   * unknown yet (an error the worker reports, e.g. FailedPrecondition from
 //     the environment or ResourceExhausted for a rollout past the job's
@@ -71,6 +72,7 @@
 #include "absl/base/thread_annotations.h"
 #include "absl/status/statusor.h"
 #include "absl/synchronization/mutex.h"
+#include "common/rollout.h"
 #include "common/rollout_backend.h"
 #include "server/dispatcher.h"
 
@@ -208,6 +210,9 @@ class BatchEvaluation {
   const RolloutBatch batch_;
   const std::string job_id_;
   const EvaluateOptions options_;
+  // The returns a legal rollout can have (ReturnBounds of the job's reward
+  // range); an answer outside is malformed.
+  const ReturnInterval plausible_;
   std::vector<RolloutResult> results_;
   std::vector<Chunk> chunks_;
   std::vector<Attempt> attempts_;

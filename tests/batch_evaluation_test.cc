@@ -249,6 +249,69 @@ TEST_F(BatchEvaluationTest, AMalformedAnswerIsBlamedAndTheChunkGoesToAnotherWork
   EXPECT_EQ(slots_.total_load(), 0);
 }
 
+// The job's descriptor bounds every reward to [0, 1]; T = 10, gamma = 1: an
+// honest return is in [0, 10] (ReturnBounds, plus a rounding slack).
+TEST_F(BatchEvaluationTest, AReturnOutsideTheRewardRangesBoundsIsBlamedAndResent) {
+  slots_.Add("w1");
+  slots_.Add("w2");
+  problem_.horizon = 10;
+  problem_.discount = 1.0;
+  EnvironmentInfo environment;
+  environment.name = "ranged";
+  environment.reward_min = 0.0;
+  environment.reward_max = 1.0;
+  EvaluateOptions evaluate;
+  evaluate.environment = &environment;
+  std::unique_ptr<BatchEvaluation> evaluation = Make(evaluate);
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_EQ(evaluation->chunks().size(), 2u);
+  ASSERT_TRUE(evaluation->SendChunks());
+  const std::string first = client_.sends[0].worker_id;
+  // Samples [0, 5): one just past the bound (10 plus far more than the slack).
+  std::vector<RolloutResult> huge = ScriptedClient::Results(0, 5);
+  huge[3].ret = 10.001;
+  client_.Finish(0, huge);
+  evaluation->DrainCompletions();
+  ASSERT_EQ(slots_.blamed.size(), 1u);
+  EXPECT_EQ(slots_.blamed[0].first, first);
+  EXPECT_THAT(slots_.blamed[0].second, HasSubstr("implausible return (10.001) for sample 3"));
+  EXPECT_THAT(slots_.blamed[0].second, HasSubstr("[0, 10]"));
+  // Samples [5, 10): 10 exactly (every reward at its bound) is plausible.
+  std::vector<RolloutResult> at_bound = ScriptedClient::Results(5, 10);
+  at_bound[4].ret = 10.0;
+  client_.Finish(1, at_bound);
+  evaluation->DrainCompletions();
+  EXPECT_EQ(slots_.blamed.size(), 1u);
+  ASSERT_TRUE(evaluation->SendChunks());  // chunk 0 again, not to the worker at fault
+  ASSERT_EQ(client_.sends.size(), 3u);
+  EXPECT_NE(client_.sends[2].worker_id, first);
+  client_.Answer(2);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+}
+
+TEST_F(BatchEvaluationTest, WithoutARewardRangeAHugeFiniteReturnIsWellFormed) {
+  slots_.Add("w1");
+  EnvironmentInfo environment;  // no range: -inf, +inf
+  environment.name = "unranged";
+  const std::vector<const EnvironmentInfo*> descriptors = {nullptr, &environment};
+  for (const EnvironmentInfo* e : descriptors) {
+    client_.sends.clear();
+    slots_.blamed.clear();
+    EvaluateOptions evaluate;
+    evaluate.environment = e;
+    std::unique_ptr<BatchEvaluation> evaluation = Make(evaluate);
+    ASSERT_TRUE(evaluation->Split());
+    ASSERT_TRUE(evaluation->SendChunks());
+    std::vector<RolloutResult> huge = ScriptedClient::Results(0, 10);
+    for (size_t i = 0; i < huge.size(); ++i) huge[i].ret = 1e150 * static_cast<double>(i + 1);
+    client_.Finish(0, huge);
+    evaluation->DrainCompletions();
+    EXPECT_TRUE(evaluation->complete());
+    EXPECT_THAT(slots_.blamed, IsEmpty());
+  }
+}
+
 TEST_F(BatchEvaluationTest, AnErrorOneWorkerReportsIsBlamedOnItWhenAnotherAnswers) {
   slots_.Add("w1");
   std::unique_ptr<BatchEvaluation> evaluation = Make();
