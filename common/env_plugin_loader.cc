@@ -186,6 +186,18 @@ absl::Status LoadEnvironmentPlugin(const std::string& path, EnvironmentRegistry*
   if (descriptor == nullptr) return error("describe() returned null");
   absl::StatusOr<EnvironmentInfo> info = InfoFromDescriptor(*descriptor);
   if (!info.ok()) return error(info.status().message());
+  // The optional reward range (env_plugin.h): absent, no range.
+  using RangeEntry = const rpgpe_env_reward_range* (*)();
+  if (auto range_entry =
+          reinterpret_cast<RangeEntry>(::dlsym(handle, RPGPE_ENV_PLUGIN_REWARD_RANGE_NAME));
+      range_entry != nullptr) {
+    const rpgpe_env_reward_range* range = range_entry();
+    if (range == nullptr) {
+      return error(absl::StrCat(RPGPE_ENV_PLUGIN_REWARD_RANGE_NAME, " returned null"));
+    }
+    info->reward_min = range->min;
+    info->reward_max = range->max;
+  }
   if (absl::Status s = ValidateEnvironmentInfo(*info); !s.ok()) {
     return error(absl::StrCat("invalid descriptor: ", s.message()));
   }

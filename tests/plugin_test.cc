@@ -151,6 +151,13 @@ TEST(PluginLoading, TheDescriptorBecomesTheEnvironmentInfo) {
   EXPECT_EQ(info->DefaultParams().at("gravity"), 9.8);
   EXPECT_EQ(info->observation_low.size(), 4u);
   EXPECT_EQ(info->observation_high[0], 2.4);
+  // cartpole exports the optional reward range (1 per step); the crashy
+  // plugin, built without it, loads as before with no range.
+  EXPECT_EQ(info->reward_min, 1.0);
+  EXPECT_EQ(info->reward_max, 1.0);
+  absl::StatusOr<EnvironmentInfo> crashy = registry.Info("crashy");
+  ASSERT_TRUE(crashy.ok()) << crashy.status();
+  EXPECT_FALSE(crashy->has_reward_range());
   // The schema's ranges check a job's parameters with the usual messages.
   absl::StatusOr<std::map<std::string, double>> bad =
       ResolveEnvParams(*info, {{"force_max", -1.0}});

@@ -34,6 +34,20 @@
  *   - Errors are codes and messages only: a C++ plugin must not let an
  *     exception escape through these functions.
  *
+ * Reward range (optional, still ABI version 1): a plugin may also export
+ *
+ *     const rpgpe_env_reward_range* rpgpe_env_plugin_reward_range_v1(void);
+ *
+ * returning a static table {min, max}: every reward step() can write lies in
+ * [min, max], for every accepted parameter value (-HUGE_VAL / HUGE_VAL: no
+ * bound on that side). A TRUE bound, never a typical one: the coordinator
+ * rejects an answer whose return no rewards in the range can sum to (and
+ * blames the worker that sent it). rpgpe looks the symbol up with dlsym
+ * after the entry point; a plugin without it has no range, as before, so
+ * plugins built with an older header load unchanged, and an older rpgpe
+ * ignores the symbol. NaN bounds or min > max refuse the plugin (the error
+ * names reward_min or reward_max). Returning NULL refuses it too.
+ *
  * Randomness: every random number an environment draws must come from the
  * `rng` passed to reset() and step(). It is bound to the rollout's counter
  * based stream (a pure function of the job seed, the iteration, the sample
@@ -66,6 +80,8 @@ extern "C" {
 
 /* The name of the exported entry point, as a string for dlsym. */
 #define RPGPE_ENV_PLUGIN_ENTRY_NAME "rpgpe_env_plugin_v1"
+/* The optional reward range's entry point (see "Reward range" above). */
+#define RPGPE_ENV_PLUGIN_REWARD_RANGE_NAME "rpgpe_env_plugin_reward_range_v1"
 
 /* Return codes. */
 #define RPGPE_ENV_OK 0
@@ -109,6 +125,12 @@ typedef struct rpgpe_env_descriptor {
   const double* observation_high;
 } rpgpe_env_descriptor;
 
+/* The per-step reward range: min <= reward <= max for every step. */
+typedef struct rpgpe_env_reward_range {
+  double min; /* -HUGE_VAL: no lower bound */
+  double max; /* HUGE_VAL: no upper bound */
+} rpgpe_env_reward_range;
+
 typedef struct rpgpe_env_instance rpgpe_env_instance; /* the plugin's own */
 
 typedef struct rpgpe_env_plugin {
@@ -129,6 +151,13 @@ __attribute__((visibility("default")))
 #endif
 const rpgpe_env_plugin*
 rpgpe_env_plugin_v1(void);
+
+/* Optional: what a plugin with a reward range exports as well. */
+#if defined(__GNUC__)
+__attribute__((visibility("default")))
+#endif
+const rpgpe_env_reward_range*
+rpgpe_env_plugin_reward_range_v1(void);
 
 #ifdef __cplusplus
 } /* extern "C" */

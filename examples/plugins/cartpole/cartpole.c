@@ -146,3 +146,8 @@ static const rpgpe_env_plugin kPlugin = {
 };
 
 const rpgpe_env_plugin* rpgpe_env_plugin_v1(void) { return &kPlugin; }
+
+/* Every step rewards exactly 1 (env_plugin.h's optional reward range). */
+static const rpgpe_env_reward_range kRewardRange = {1.0, 1.0};
+
+const rpgpe_env_reward_range* rpgpe_env_plugin_reward_range_v1(void) { return &kRewardRange; }
