@@ -386,11 +386,43 @@ TEST_F(BadWorker, OneAnsweringErrorsFailsNoJobIsQuarantinedAndCanBeReleased) {
   EXPECT_THAT(again.err, HasSubstr("NOT_FOUND"));
 }
 
+// Absurd returns (1e308) the reward range cannot catch: brush's rewards are
+// bounded below only (reward_min = 0), so they reach the trainer, whose
+// non-finite step has the batch evaluated again (issue 27, point 3).
+std::vector<std::string> UnboundedAboveFlags(int iterations, int seed) {
+  return {"--env",           "brush",
+          "--method",        "r-pgpe-ob",
+          "--samples",       "10",
+          "--horizon",       "10",
+          "--iterations",    std::to_string(iterations),
+          "--seed",          std::to_string(seed),
+          "--lambda0",       "1e-6",
+          "--test-episodes", "10"};
+}
+
 TEST_F(BadWorker, AbsurdReturnsAreReEvaluatedAndBlamedOnTheirWorker) {
   Start({"--quarantine-after", "1"}, 2, "absurd");
-  ExpectJobEqualsLocal(*cluster_, stub_.get(), MountainCarFlags(20, 7), "absurd");
+  ExpectJobEqualsLocal(*cluster_, stub_.get(), UnboundedAboveFlags(20, 7), "absurd");
   EXPECT_GE(Faults(), 1);
   ExpectFaultyQuarantined();
+}
+
+// Issue 27, point 4: absurd but finite returns, 1e150 x (i + 1) for sample
+// i, distinct so that no step looks degenerate, at the coordinator's
+// default settings (no verification). The job's bound descriptor declares
+// the reward range, so every such answer is malformed (outside ReturnBounds):
+// blamed, sent elsewhere, and the history is `rpgpe local`'s bit for bit.
+TEST_F(BadWorker, HugeReturnsOutsideTheRewardRangeAreRejectedAtDefaultSettings) {
+  Start({}, 2, "huge");
+  ExpectJobEqualsLocal(*cluster_, stub_.get(), MountainCarFlags(20, 15), "huge-mountain-car");
+  ExpectJobEqualsLocal(*cluster_, stub_.get(),
+                       {"--env", "lq", "--samples", "10", "--iterations", "10", "--seed", "16",
+                        "--test-episodes", "10"},
+                       "huge-lq");
+  EXPECT_GE(Faults(), 3);  // the default --quarantine-after
+  ExpectFaultyQuarantined();
+  EXPECT_THAT(WorkerNamed(stub_.get(), faulty_name_).quarantine_reason(),
+              HasSubstr("implausible return"));
 }
 
 TEST_F(BadWorker, AnAnswerToAnotherRequestIsRejectedAndBlamed) {
@@ -421,7 +453,7 @@ TEST_F(BadWorker, ALiarBesideOneHonestWorkerWaitsForAThirdUnderVerification) {
 
 TEST_F(BadWorker, AbsurdReturnsBesideOneHonestWorkerWaitForAThirdAtDefaultSettings) {
   Start({"--quarantine-after", "1"}, 1, "absurd");
-  ExpectHeldUntilAThirdWorkerDecides(MountainCarFlags(8, 12), "absurd-lone");
+  ExpectHeldUntilAThirdWorkerDecides(UnboundedAboveFlags(8, 12), "absurd-lone");
 }
 
 TEST_F(BadWorker, AStallingWorkerMissesItsDeadlinesAndTheJobGoesOn) {

@@ -7,12 +7,17 @@
 //   honest         never (a plain worker, for comparison)
 //   error          FAILED_PRECONDITION "injected worker fault"
 //   absurd         every return 1e308 (finite; makes the step non-finite)
+//   huge           the return of sample i 1e150 x (i + 1): finite, distinct,
+//                  and absurd enough to pass the step, but outside every
+//                  bounded reward range's ReturnBounds (common/rollout.h)
 //   wrong-binding  the result echoes iteration + 1 (a reply to another request)
 //   wrong-values   plausible but wrong: each return scaled by 1 + 1e-3
 //   reversed       the right returns in the reverse order
 //   zeros          every return 0
 //   stall          no answer at all (heartbeats go on)
-//   mixed          one of the above but honest, drawn per chunk
+//   mixed          one of the above but honest and huge, drawn per chunk
+//                  (kMixedKinds: huge came later, and drawing it too would
+//                  change the chaos tests' draws)
 //
 // It announces the built-in environments with their fingerprints, as a real
 // worker does. With `--nudge-env NAME` it is another build of NAME: every
@@ -46,8 +51,8 @@
 namespace rpgpe::testing {
 namespace {
 
-const char* const kKinds[] = {"error",    "absurd", "wrong-binding", "wrong-values",
-                              "reversed", "zeros",  "stall"};
+const char* const kMixedKinds[] = {"error",    "absurd", "wrong-binding", "wrong-values",
+                                   "reversed", "zeros",  "stall"};
 
 struct Options {
   std::string coordinator;
@@ -156,8 +161,10 @@ class FaultyWorker {
       result.mutable_binding()->set_iteration(request.binding().iteration() + 1);
     }
     if (kind == "reversed") std::reverse(values.begin(), values.end());
-    for (RolloutResult& r : values) {
+    for (size_t i = 0; i < values.size(); ++i) {
+      RolloutResult& r = values[i];
       if (kind == "absurd") r.ret = 1e308;
+      if (kind == "huge") r.ret = 1e150 * static_cast<double>(request.binding().begin() + i + 1);
       if (kind == "wrong-values") r.ret *= 1.0 + 1e-3;
       if (kind == "zeros") r.ret = 0.0;
       v1::SampleResult* out = result.add_results();
@@ -172,7 +179,7 @@ class FaultyWorker {
     if (options_.fault == "honest") return "";
     if (std::uniform_real_distribution<double>(0, 1)(rng_) >= options_.probability) return "";
     if (options_.fault != "mixed") return options_.fault;
-    return kKinds[std::uniform_int_distribution<int>(0, std::size(kKinds) - 1)(rng_)];
+    return kMixedKinds[std::uniform_int_distribution<int>(0, std::size(kMixedKinds) - 1)(rng_)];
   }
 
   void Log(const std::string& kind, const v1::ChunkBinding& b) {
@@ -201,7 +208,7 @@ int main(int argc, char** argv) {
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
   app.add_option("--fault", options.fault, "what to spoil (see the source)")
       ->check(CLI::IsMember({"honest", "error", "absurd", "wrong-binding", "wrong-values",
-                             "reversed", "zeros", "stall", "mixed"}));
+                             "reversed", "zeros", "stall", "huge", "mixed"}));
   app.add_option("--fault-probability", options.probability, "share of chunks spoiled")
       ->check(CLI::Range(0.0, 1.0));
   app.add_option("--seed", options.seed, "seed of the fault draws");
