@@ -151,6 +151,12 @@ class Environment:
     ``dim``). ``state_dim``/``action_dim`` and ``observation_low``/``high``
     default to the spaces of ``factory(**defaults)``; infinite bounds are not
     announced. ``params`` is the schema the factory's keyword arguments obey.
+    ``reward_range=(lo, hi)`` declares that every per-step reward (a function
+    environment's return) lies in [lo, hi] for every accepted parameter
+    value; ``-math.inf`` / ``math.inf`` is no bound on that side, ``None``
+    (the default) no range. It must be TRUE, never typical: the coordinator
+    rejects a return that rewards in the range cannot sum to and blames the
+    worker that sent it (EnvironmentInfo::reward_min/max in C++).
     Example::
 
         rpgpe.Environment("pendulum", factory=Pendulum, horizon=200, discount=1.0,
@@ -173,6 +179,7 @@ class Environment:
     action_dim: Optional[int] = None
     observation_low: Optional[list[float]] = None
     observation_high: Optional[list[float]] = None
+    reward_range: Optional[tuple[float, float]] = None
 
     def __post_init__(self) -> None:
         if (self.factory is None) == (self.function is None):
@@ -187,6 +194,7 @@ class Environment:
             raise ValueError(f"environment '{self.name}': discount: must be in (0, 1], "
                              f"got {self.discount}")
         self.params = sorted(self.params, key=lambda p: p.name)
+        self.reward_range = _check_reward_range(self.name, self.reward_range)
         if self.function is not None:
             if self.dim is None or int(self.dim) < 1:
                 raise ValueError(f"environment '{self.name}': dim: a function environment needs "
@@ -223,6 +231,12 @@ class Environment:
             default_features=self.features, default_bias=bool(self.bias),
             observation_low=list(self.observation_low or []),
             observation_high=list(self.observation_high or []), fingerprint=fingerprint)
+        if self.reward_range is not None:
+            low, high = self.reward_range
+            if math.isfinite(low):  # an infinite bound is no bound: left unset
+                d.reward_min = low
+            if math.isfinite(high):
+                d.reward_max = high
         for p in self.params:
             d.params.add(name=p.name, default_value=float(p.default), min=float(p.min),
                          max=float(p.max), min_exclusive=p.min_exclusive,
@@ -230,6 +244,30 @@ class Environment:
         for grid in self.rbf_centers:
             d.default_rbf_centers.add(values=list(grid))
         return d
+
+
+def _check_reward_range(name: str, value: Any) -> Optional[tuple[float, float]]:
+    """``reward_range`` as (lo, hi) floats, or None; ValueError naming the field
+    (as ValidateEnvironmentInfo: no NaN, lo < inf, hi > -inf, lo <= hi)."""
+    if value is None:
+        return None
+    where = f"environment '{name}': reward_range"
+    try:
+        low, high = value
+        low, high = float(low), float(high)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: must be None or a pair (lo, hi) of numbers, "
+                         f"got {value!r}") from None
+    if math.isnan(low) or low == math.inf:
+        raise ValueError(f"{where}: lo (reward_min) must be a number in [-inf, hi] "
+                         f"(-inf: no lower bound), got {low}")
+    if math.isnan(high) or high == -math.inf:
+        raise ValueError(f"{where}: hi (reward_max) must be a number in [lo, inf] "
+                         f"(inf: no upper bound), got {high}")
+    if low > high:
+        raise ValueError(f"{where}: hi (reward_max) must be >= lo (reward_min, {low}), "
+                         f"got {high}")
+    return (low, high)
 
 
 def as_environment(name: str, value: Any) -> Environment:

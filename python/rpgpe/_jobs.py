@@ -6,6 +6,7 @@ numpy arrays). Imported from rpgpe (or rpgpe.client), not from here.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, Dict, Optional, Sequence, Tuple
 
 import grpc
@@ -326,6 +327,9 @@ class EnvironmentDescriptor:
     observation_low: np.ndarray
     observation_high: np.ndarray
     fingerprint: str
+    # The per-step reward range (-inf / inf: no bound on that side).
+    reward_min: float = -math.inf
+    reward_max: float = math.inf
 
     @staticmethod
     def from_proto(e: "pb.EnvironmentDescriptor") -> "EnvironmentDescriptor":
@@ -340,7 +344,9 @@ class EnvironmentDescriptor:
             default_features=e.default_features, default_bias=e.default_bias,
             default_rbf_centers=tuple(_vector(c.values) for c in e.default_rbf_centers),
             observation_low=_vector(e.observation_low),
-            observation_high=_vector(e.observation_high), fingerprint=e.fingerprint)
+            observation_high=_vector(e.observation_high), fingerprint=e.fingerprint,
+            reward_min=e.reward_min if e.HasField("reward_min") else -math.inf,
+            reward_max=e.reward_max if e.HasField("reward_max") else math.inf)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -86,4 +86,5 @@ CARTPOLE = Environment(
                       doc="the episode ends when |theta| exceeds it (rad)"),
             Parameter("x_threshold", 2.4, min=0.0, min_exclusive=True,
                       doc="the episode ends when |x| exceeds it (m)")],
-    horizon=500, discount=0.99, features="identity", bias=False)
+    horizon=500, discount=0.99, features="identity", bias=False,
+    reward_range=(1.0, 1.0))  # reward 1 per step, as the plugin declares

@@ -69,12 +69,15 @@ _PARAMS = [
 ]
 _DESCRIPTION = ("Illustrative 1-D task (paper 4.1): s' = s + a + N(0, noise^2), "
                 "r = exp(-s^2/2 - a^2/2) + 1, s1 ~ N(0, initial_std^2)")
+# r = exp(x) + 1 with x <= 0: in [1, 2], as the C++ lq declares (lq.cc).
+_REWARD_RANGE = (1.0, 2.0)
 
 # The descriptors, as the C++ lq's (common/environments/lq.cc).
 LQ = Environment("lq", factory=Lq, version="1", description=_DESCRIPTION, params=_PARAMS,
                  horizon=10, discount=0.99, features="identity", bias=False,
-                 state_dim=1, action_dim=1, observation_low=[], observation_high=[])
+                 state_dim=1, action_dim=1, observation_low=[], observation_high=[],
+                 reward_range=_REWARD_RANGE)
 LQ_NUMPY_EXP = Environment("lq", factory=LqNumpyExp, version="1", description=_DESCRIPTION,
                            params=_PARAMS, horizon=10, discount=0.99, features="identity",
                            bias=False, state_dim=1, action_dim=1, observation_low=[],
-                           observation_high=[])
+                           observation_high=[], reward_range=_REWARD_RANGE)

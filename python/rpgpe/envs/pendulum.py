@@ -78,5 +78,8 @@ PENDULUM = Environment(
             Parameter("l", 1.0, min=0.0, min_exclusive=True, doc="length (m)"),
             Parameter("m", 1.0, min=0.0, min_exclusive=True, doc="mass (kg)")],
     horizon=200, discount=1.0, features="identity", bias=True,
+    # cost <= pi^2 + 0.1 * 8^2 + 0.001 * 2^2 = 16.2736...: normalize(th) is in
+    # [-pi, pi), |thdot| <= 8 (U[-1, 1] at reset, clipped after), |u| <= 2.
+    reward_range=(-16.3, 0.0),
     # For features "rbf": a grid over (cos th, sin th, thdot).
     rbf_centers=[[-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], [-6.0, -3.0, 0.0, 3.0, 6.0]])
