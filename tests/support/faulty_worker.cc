@@ -11,7 +11,9 @@
 //                  and absurd enough to pass the step, but outside every
 //                  bounded reward range's ReturnBounds (common/rollout.h)
 //   wrong-binding  the result echoes iteration + 1 (a reply to another request)
-//   wrong-values   plausible but wrong: each return scaled by 1 + 1e-3
+//   wrong-values   plausible but wrong: each return scaled by 1 - 1e-3, toward
+//                  0, so within every ReturnBounds (common/rollout.h) that
+//                  holds the honest one (they all hold 0)
 //   reversed       the right returns in the reverse order
 //   zeros          every return 0
 //   stall          no answer at all (heartbeats go on)
@@ -165,7 +167,7 @@ class FaultyWorker {
       RolloutResult& r = values[i];
       if (kind == "absurd") r.ret = 1e308;
       if (kind == "huge") r.ret = 1e150 * static_cast<double>(request.binding().begin() + i + 1);
-      if (kind == "wrong-values") r.ret *= 1.0 + 1e-3;
+      if (kind == "wrong-values") r.ret *= 1.0 - 1e-3;
       if (kind == "zeros") r.ret = 0.0;
       v1::SampleResult* out = result.add_results();
       out->set_ret(r.ret);
