@@ -416,6 +416,11 @@ TEST(CliCommands, EnvsNamesWhatIsOfferedWhenTheNameIsNot) {
   EXPECT_EQ(EnvsCommand(service, "lq", one.io), kExitOk);
   EXPECT_THAT(one.out.str(), HasSubstr("offered by: box"));
   EXPECT_THAT(one.out.str(), HasSubstr("no parameters"));
+  EXPECT_THAT(one.out.str(), ::testing::Not(HasSubstr("reward per step")));  // no range
+  service.offers[0].descriptor.reward_max = 0.0;
+  Console ranged;
+  EXPECT_EQ(EnvsCommand(service, "lq", ranged.io), kExitOk);
+  EXPECT_THAT(ranged.out.str(), HasSubstr("\n  reward per step: <= 0\n"));
 
   Console missing;
   EXPECT_EQ(EnvsCommand(service, "nope", missing.io), kExitFailure);

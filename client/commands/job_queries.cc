@@ -155,6 +155,10 @@ void PrintOffers(const std::vector<EnvironmentOffer>& offers, const std::string&
         << e.defaults.horizon << ", discount " << e.defaults.discount << ", features "
         << e.defaults.features << (e.defaults.bias ? " with a bias" : "")
         << "\n  offered by: " << absl::StrJoin(o.worker_names, ", ") << "\n";
+    if (e.has_reward_range()) {  // as a parameter's range: "in [1, 2]", "<= 0"
+      out << "  reward per step: " << DescribeRange({.min = e.reward_min, .max = e.reward_max})
+          << "\n";
+    }
     if (e.params.empty()) {
       out << "  no parameters\n";
       continue;
