@@ -88,12 +88,15 @@ def _local_descriptors(*flags: str) -> Dict[str, Dict[str, Any]]:
 
 
 def _json_range(d: Dict[str, Any]) -> tuple[float, float]:
-    return (float(d.get("reward_min", -math.inf)), float(d.get("reward_max", math.inf)))
+    """(reward_min, reward_max) of a descriptor's JSON (null: no bound, an infinity)."""
+    low, high = d.get("reward_min"), d.get("reward_max")
+    return (-math.inf if low is None else float(low), math.inf if high is None else float(high))
 
 
 def test_the_python_ports_declare_exactly_the_cpp_ranges() -> None:
     cpp = _local_descriptors()
     assert _json_range(cpp["lq"]) == (1.0, 2.0)
+    assert _json_range(cpp["brush"]) == (0.0, math.inf)  # null above
     for port in (LQ, LQ_NUMPY_EXP):
         d = port.to_proto(pb)
         assert (d.reward_min, d.reward_max) == _json_range(cpp["lq"])
