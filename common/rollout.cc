@@ -48,7 +48,9 @@ bool IsRolloutBudgetExceeded(const absl::Status& status) {
 // T <= kMaxHorizon: U <= H S + 2.0001 T u T H. Our own S (the same loop)
 // and the product H S carry the same relative error once more, so
 //   high = H S + slack(H), slack(R) = 8 T u T R,
-// twice the 4 T u T R that both errors together can reach. Symmetrically
+// twice the 4 T u T R that both errors together can reach (weights that
+// underflow to subnormals add absolute errors near 2^-1074 H per step, far
+// below it; H S overflowing gives +inf, no bound). Symmetrically
 // low = L S - slack(|L|). The sides are separate: a half-infinite range
 // ([-inf, 0], say) still bounds its finite side, and H = 0 gives high = 0
 // exactly (a sum of non-positive terms stays <= 0).
