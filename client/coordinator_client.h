@@ -100,9 +100,8 @@ class CoordinatorClient : public JobService {
                      const std::function<bool(const JobEvent&)>& on_event) override;
   absl::StatusOr<std::vector<WorkerInfo>> Workers(
       std::vector<QuarantineInfo>* quarantined) override;
-  absl::StatusOr<std::string> QuarantineWorker(const std::string& worker,
-                                               const std::string& reason, int64_t duration_ms,
-                                               bool evict) override;
+  absl::StatusOr<std::string> QuarantineWorker(const std::string& worker, const std::string& reason,
+                                               int64_t duration_ms, bool evict) override;
   absl::StatusOr<std::vector<std::string>> ReleaseWorker(
       const std::string& identity_or_id) override;
   absl::StatusOr<std::vector<EnvironmentOffer>> Environments() override;

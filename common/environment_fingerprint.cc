@@ -127,6 +127,8 @@ std::string DescriptorDigest(const EnvironmentInfo& info) {
   w.U64(static_cast<uint64_t>(static_cast<int64_t>(info.action_dim)));
   w.Doubles(info.observation_low);
   w.Doubles(info.observation_high);
+  w.Double(info.reward_min);
+  w.Double(info.reward_max);
   return absl::StrFormat("d1:%016x", w.hash());
 }
 

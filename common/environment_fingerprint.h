@@ -56,8 +56,8 @@ bool IsFingerprint(absl::string_view text);
 // The descriptor digest: "d1:" + 16 lower-case hex digits of FNV-1a 64 over
 // everything the coordinator takes from a descriptor: name, version, every
 // parameter (name, default, bounds and their exclusivity, in order), the
-// defaults (horizon, discount, features, bias, RBF grids), the dimensions
-// and the observation bounds. Not covered: the description, the parameters'
+// defaults (horizon, discount, features, bias, RBF grids), the dimensions,
+// the observation bounds and the reward range. Not covered: the description, the parameters'
 // docs (text shown to people, never computed with) and the fingerprint
 // (compared on its own). Strings are hashed as their 8-byte little-endian
 // length then their bytes, numbers as 8 little-endian bytes (doubles by their

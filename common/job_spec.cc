@@ -218,10 +218,10 @@ absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
   }
   const std::string& pinned_fingerprint = spec->environment.fingerprint;
   if (!pinned_fingerprint.empty() && pinned_fingerprint != env.fingerprint) {
-    return absl::InvalidArgumentError(absl::StrCat(
-        "env.fingerprint: the job asks for the build of ", QuoteForMessage(env.name),
-        " with fingerprint ", QuoteForMessage(pinned_fingerprint), ", the descriptor's is ",
-        QuoteForMessage(env.fingerprint)));
+    return absl::InvalidArgumentError(
+        absl::StrCat("env.fingerprint: the job asks for the build of ", QuoteForMessage(env.name),
+                     " with fingerprint ", QuoteForMessage(pinned_fingerprint),
+                     ", the descriptor's is ", QuoteForMessage(env.fingerprint)));
   }
   JobSpec bound = *spec;
   bound.environment = env;

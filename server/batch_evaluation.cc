@@ -319,7 +319,6 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
     context_.slots->Verified(accepted.worker_id, first);
     return;
   }
-  if (chunk.answers.size() >= 2 && DecideByStanding(index)) return;
   if (chunk.answers.size() >= 2) {
     context_.ledger->CountMismatch();
     spdlog::warn("job {}: workers disagree on samples [{}, {}) of iteration {}; asking another",
@@ -327,35 +326,11 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
   }
 }
 
-bool BatchEvaluation::DecideByStanding(int chunk_index) {
-  Chunk& chunk = chunks_[chunk_index];
-  const Answer* standing = nullptr;
-  std::vector<std::string> probationers;
-  for (const Answer& a : chunk.answers) {
-    if (context_.slots->OnProbation(a.worker_id)) {
-      probationers.push_back(a.worker_id);
-    } else if (standing == nullptr) {
-      standing = &a;
-    } else if (!SameResults(standing->results, a.results)) {
-      return false;  // workers in good standing disagree: the majority rule decides
-    }
-  }
-  if (standing == nullptr || probationers.empty()) return false;
-  for (const std::string& p : probationers) {
-    context_.slots->Quarantine(
-        p, absl::StrCat("on probation, answered samples [", chunk.begin, ", ", chunk.end,
-                        ") of iteration ", batch_.iteration, " of job ", job_id_,
-                        " differently from worker ", standing->worker_id, " in good standing"));
-  }
-  context_.ledger->CountMismatch();
-  const Answer accepted = *standing;
-  Accept(chunk_index, accepted, {accepted.worker_id});
-  return true;
-}
-
 std::set<std::string> BatchEvaluation::AvoidFor(const Chunk& chunk) const {
   std::set<std::string> avoid = chunk.tried;
-  if (!chunk.probation) return avoid;
+  // A verifier (or a decider) in good standing when one can run it: a new
+  // identity (a renamed liar, say) should not be the one to check another.
+  if (!chunk.verify || chunk.answers.empty()) return avoid;
   std::vector<std::string> probationers;
   bool standing_eligible = false;
   for (const WorkerEntry& w : context_.slots->Eligible(options_.environment)) {

@@ -15,8 +15,8 @@
 //     chunk message over the size limit): the batch fails, nobody is blamed;
 //   * the worker, plainly (a malformed answer: the wrong count, a
 //     non-finite return, or one outside the ReturnBounds of the job's
-//     reward range, common/rollout.h; a result bound to another request): one more consecutive failure of its identity (quarantine
-//     after K), and the chunk goes elsewhere;
+//     reward range, common/rollout.h; a result bound to another request): one more consecutive
+//     failure of its identity (quarantine after K), and the chunk goes elsewhere;
 //   * unknown yet (an error the worker reports, e.g. FailedPrecondition from
 //     the environment or ResourceExhausted for a rollout past the job's
 //     budget; and a missed deadline, AttemptDeadlineMs, counted as a
@@ -37,12 +37,12 @@
 //
 // Probation: an answer from a worker on probation (worker_registry.h) is
 // not accepted on its word while another worker can run the chunk: the chunk
-// becomes verified (as below), its second attempt going to a worker in good
-// standing when one is eligible. When a probationer's answer disagrees with
-// answers of workers in good standing that agree among themselves, theirs
-// is accepted and the probationer quarantined; agreement credits both
-// workers' probation. With no other eligible worker the answer is accepted
-// (nothing could check it).
+// becomes verified (as below). Every verification and decision of a
+// verified chunk goes to a worker in good standing when one is eligible;
+// agreement credits both workers' probation; a disagreement is decided by
+// the majority as below (standing alone outvotes nobody: a patient liar can
+// earn it). With no other eligible worker the probationer's answer is
+// accepted (nothing could check it).
 //
 // Verification: a chunk chosen for it (verify_fraction) needs two answers
 // from distinct workers that agree bit for bit; it is never accepted on one
@@ -102,7 +102,7 @@ class BatchEvaluation {
   // A contiguous sub-range of the batch.
   struct Chunk {
     int64_t begin = 0, end = 0;
-    bool verify = false;  // needs two agreeing answers from distinct workers
+    bool verify = false;     // needs two agreeing answers from distinct workers
     bool probation = false;  // verified because a worker on probation answered it
     bool done = false;
     int running = 0;  // attempts in flight
@@ -181,12 +181,9 @@ class BatchEvaluation {
   void StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge);
   void Apply(Completion& completion);
   void OnAnswer(Attempt& attempt, std::vector<RolloutResult> results);
-  // Whether workers in good standing outvote the probationers among two or
-  // more disagreeing answers (see Probation above); accepts theirs if so.
-  bool DecideByStanding(int chunk_index);
   // The workers a new attempt of the chunk avoids: those that tried it, and
-  // for a probation chunk the probationers while a worker in good standing
-  // is eligible.
+  // for a verification or a decision (a verified chunk with an answer) the
+  // probationers while a worker in good standing is eligible.
   std::set<std::string> AvoidFor(const Chunk& chunk) const;
   // Counts a failed attempt of `chunk`: its worker has tried the chunk, and
   // `status` (with the worker's name) becomes the chunk's last error.

@@ -40,7 +40,7 @@ struct CoordinatorOptions {
   // Verified chunks a new worker identity owes before it gets unverified
   // work (worker_registry.h); 0: none.
   int probation_chunks = 3;
-  int max_message_bytes = 64 << 20;      // largest message sent or received
+  int max_message_bytes = 64 << 20;  // largest message sent or received
   DispatcherOptions dispatch;
   JobManagerOptions jobs;  // jobs.limits: filled from the machine unless set
 

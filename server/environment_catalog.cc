@@ -69,19 +69,17 @@ absl::StatusOr<EnvironmentInfo> ChooseOffer(const std::vector<EnvironmentOffer>&
           QuoteForMessage(fingerprint), "; offered: ", DescribeOffers(of_version)));
     }
     if (!named.empty()) {
-      return absl::NotFoundError(absl::StrCat("env.version: no live worker offers ",
-                                              QuoteForMessage(name), " version ",
-                                              QuoteForMessage(version),
-                                              "; offered: ", DescribeOffers(named)));
+      return absl::NotFoundError(
+          absl::StrCat("env.version: no live worker offers ", QuoteForMessage(name), " version ",
+                       QuoteForMessage(version), "; offered: ", DescribeOffers(named)));
     }
     return absl::NotFoundError(absl::StrCat(
         "env.name: no live worker offers ", QuoteForMessage(name), "; offered: ",
         names.empty() ? "nothing (no worker is connected)" : absl::StrJoin(names, ", ")));
   }
-  std::stable_sort(matching.begin(), matching.end(),
-                   [](const EnvironmentOffer* a, const EnvironmentOffer* b) {
-                     return Rank(*a) > Rank(*b);
-                   });
+  std::stable_sort(
+      matching.begin(), matching.end(),
+      [](const EnvironmentOffer* a, const EnvironmentOffer* b) { return Rank(*a) > Rank(*b); });
   if (matching.size() > 1 && Rank(*matching[0]) == Rank(*matching[1])) {
     return absl::FailedPreconditionError(absl::StrCat(
         "env.name: the live workers offer builds of ", QuoteForMessage(name),

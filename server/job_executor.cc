@@ -72,7 +72,8 @@ void JobExecutor::TryBind(const std::shared_ptr<LiveJob>& job) {
     spec = job->spec;
   }
   const std::string& name = spec.problem.env.name;
-  absl::StatusOr<EnvironmentInfo> env = options_.environments(name, spec.environment.version, spec.environment.fingerprint);
+  absl::StatusOr<EnvironmentInfo> env =
+      options_.environments(name, spec.environment.version, spec.environment.fingerprint);
   if (!env.ok()) {
     const std::string reason =
         absl::StrCat("waiting for its environment: ", env.status().message());

@@ -332,8 +332,8 @@ void WorkerRegistry::CreditVerified(const std::string& id) {
     if (standing) ++generation_;
   }
   if (standing) {
-    spdlog::info("worker identity {} is in good standing: {} of its chunks were verified",
-                 identity, options_.probation_chunks);
+    spdlog::info("worker identity {} is in good standing: {} of its chunks were verified", identity,
+                 options_.probation_chunks);
     NotifyChange();
   }
 }
@@ -346,9 +346,9 @@ absl::StatusOr<std::string> WorkerRegistry::QuarantineIdentity(const std::string
   }
   constexpr int64_t kMaxQuarantineMs = 366LL * 24 * 3600 * 1000;
   if (duration_ms < 0 || duration_ms > kMaxQuarantineMs) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("duration_ms: in [0, ", kMaxQuarantineMs,
-                     "] (0: the coordinator's quarantine time), got ", duration_ms));
+    return absl::InvalidArgumentError(absl::StrCat("duration_ms: in [0, ", kMaxQuarantineMs,
+                                                   "] (0: the coordinator's quarantine time), got ",
+                                                   duration_ms));
   }
   std::string identity = identity_or_id;
   {

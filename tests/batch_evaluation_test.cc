@@ -513,28 +513,37 @@ TEST_F(BatchEvaluationTest, AProbationersAnswerIsVerifiedOnAWorkerInGoodStanding
   EXPECT_THAT(slots_.quarantined, IsEmpty());
 }
 
-TEST_F(BatchEvaluationTest, AProbationerThatDisagreesWithAWorkerInGoodStandingIsQuarantined) {
+TEST_F(BatchEvaluationTest, StandingOutvotesNobodyAndDecidersAreInGoodStandingWhenOneIsFree) {
+  // w1, in good standing, lies (a patient liar earns standing); w2 and w4
+  // are on probation, w3 is in good standing.
   slots_.Add("w1");
-  slots_.on_probation = {"w1"};
+  slots_.on_probation = {"w2", "w4"};
+  options_.verify_fraction = 1.0;
   std::unique_ptr<BatchEvaluation> evaluation = Make();
   ASSERT_TRUE(evaluation->Split());  // one chunk
   slots_.Add("w2");
   ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends[0].worker_id, "w1");
   client_.Answer(0, /*off=*/0.5);  // w1 lies
   evaluation->DrainCompletions();
   ASSERT_TRUE(evaluation->SendChunks());
-  EXPECT_EQ(client_.sends[1].worker_id, "w2");
+  EXPECT_EQ(client_.sends[1].worker_id, "w2") << "no worker in good standing is free: w2 verifies";
   client_.Answer(1);
   evaluation->DrainCompletions();
-  EXPECT_TRUE(evaluation->complete()) << "no third worker needed";
-  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w2"));
-  EXPECT_EQ(evaluation->chunks()[0].results[3].ret, 3.0);
+  EXPECT_FALSE(evaluation->complete()) << "w1's standing does not outvote w2";
+  EXPECT_THAT(slots_.quarantined, IsEmpty());
+  slots_.Add("w4");
+  slots_.Add("w3");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 3u);
+  EXPECT_EQ(client_.sends[2].worker_id, "w3") << "the decider is the worker in good standing";
+  client_.Answer(2);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w2", "w3"));
   ASSERT_EQ(slots_.quarantined.size(), 1u);
   EXPECT_EQ(slots_.quarantined[0].first, "w1");
-  EXPECT_THAT(slots_.quarantined[0].second,
-              HasSubstr("on probation, answered samples [0, 10) of iteration 4 of job job-1 "
-                        "differently from worker w2 in good standing"));
-  EXPECT_THAT(slots_.verified, IsEmpty());
+  EXPECT_THAT(slots_.verified, ElementsAre(Pair("w2", "w3"), Pair("w3", "w2")));
 }
 
 TEST_F(BatchEvaluationTest, AProbationerAloneIsAcceptedWhenNoOtherWorkerCouldVerify) {

@@ -95,11 +95,10 @@ class FakeJobService : public JobService {
     asked.push_back("release " + identity_or_id);
     return release_answer;
   }
-  absl::StatusOr<std::string> QuarantineWorker(const std::string& worker,
-                                               const std::string& reason, int64_t duration_ms,
-                                               bool evict) override {
-    asked.push_back(absl::StrCat(evict ? "evict " : "quarantine ", worker, " for ", duration_ms,
-                                 ": ", reason));
+  absl::StatusOr<std::string> QuarantineWorker(const std::string& worker, const std::string& reason,
+                                               int64_t duration_ms, bool evict) override {
+    asked.push_back(
+        absl::StrCat(evict ? "evict " : "quarantine ", worker, " for ", duration_ms, ": ", reason));
     return quarantine_answer;
   }
   absl::StatusOr<std::vector<EnvironmentOffer>> Environments() override { return offers; }

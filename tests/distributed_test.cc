@@ -265,7 +265,9 @@ TEST(Catalog, AJobRunsOnlyOnItsBuildAndMixedBuildsAreRefusedAtSubmit) {
   argv.insert(argv.end(), flags.begin(), flags.end());
   const CommandResult refused = RunCommand(argv);
   EXPECT_EQ(refused.exit_code, 2) << refused.out << refused.err;
-  EXPECT_THAT(refused.err, HasSubstr("builds of 'mountain-car' that the coordinator's rule cannot choose between"));
+  EXPECT_THAT(
+      refused.err,
+      HasSubstr("builds of 'mountain-car' that the coordinator's rule cannot choose between"));
   EXPECT_THAT(refused.err, HasSubstr("on worker nudged"));
   EXPECT_THAT(refused.err, HasSubstr("on worker test-worker-0"));
   // Another environment, offered identically by both, is fine meanwhile.

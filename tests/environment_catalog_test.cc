@@ -42,7 +42,8 @@ EnvironmentOffer WithStanding(EnvironmentOffer offer, int in_good_standing) {
 }
 
 // The fingerprint ChooseOffer picks, or its error's message.
-std::string Chosen(const std::vector<EnvironmentOffer>& catalog, const std::string& fingerprint = "") {
+std::string Chosen(const std::vector<EnvironmentOffer>& catalog,
+                   const std::string& fingerprint = "") {
   absl::StatusOr<EnvironmentInfo> chosen = ChooseOffer(catalog, "a", "", fingerprint);
   return chosen.ok() ? chosen->fingerprint : std::string(chosen.status().message());
 }
@@ -76,8 +77,9 @@ TEST(ChooseOffer, AMissingEnvironmentOrVersionIsNotFoundNamingWhatIsOffered) {
 TEST(ChooseOffer, BuildsThatTheRuleCannotTellApartAreRefusedListingEach) {
   // Same version, different fingerprints (another libm, a port, a liar), one
   // identity each: refused even with the version pinned.
-  const std::vector<EnvironmentOffer> catalog = {
-      Offer("a", "1", "p1:1", {"x"}), Offer("a", "1", "p1:9", {"z"}), Offer("a", "2", "p1:5", {"v"})};
+  const std::vector<EnvironmentOffer> catalog = {Offer("a", "1", "p1:1", {"x"}),
+                                                 Offer("a", "1", "p1:9", {"z"}),
+                                                 Offer("a", "2", "p1:5", {"v"})};
   for (const char* version : {"", "1"}) {
     absl::StatusOr<EnvironmentInfo> a = ChooseOffer(catalog, "a", version);
     EXPECT_EQ(a.status().code(), absl::StatusCode::kFailedPrecondition);
@@ -105,8 +107,9 @@ TEST(ChooseOffer, TwoIdentitiesBeatOneWhateverItsStanding) {
 
 TEST(ChooseOffer, StandingThenTheNumberOfIdentitiesDecide) {
   // Between single identities, the one in good standing.
-  EXPECT_EQ(Chosen({Offer("a", "1", "p1:1", {"x"}), WithStanding(Offer("a", "1", "p1:9", {"z"}), 1)}),
-            "p1:9");
+  EXPECT_EQ(
+      Chosen({Offer("a", "1", "p1:1", {"x"}), WithStanding(Offer("a", "1", "p1:9", {"z"}), 1)}),
+      "p1:9");
   // Between groups: identities in good standing first, then identities.
   const EnvironmentOffer three = WithStanding(Offer("a", "1", "p1:3", {"u", "v", "w"}), 1);
   const EnvironmentOffer two = WithStanding(Offer("a", "1", "p1:2", {"x", "y"}), 2);
@@ -151,6 +154,8 @@ TEST(DescriptorDigest, CoversWhatTheCoordinatorTakesFromADescriptorAndNothingEls
       [](EnvironmentInfo* e) { e->action_dim += 1; },
       [](EnvironmentInfo* e) { e->observation_low.push_back(-1.0); },
       [](EnvironmentInfo* e) { e->observation_high.push_back(1.0); },
+      [](EnvironmentInfo* e) { e->reward_min = -1e9; },
+      [](EnvironmentInfo* e) { e->reward_max = 1e9; },
       [](EnvironmentInfo* e) { e->params.push_back({.name = "extra"}); },
       [](EnvironmentInfo* e) { e->params.at(0).default_value += 0.5; },
       [](EnvironmentInfo* e) { e->params.at(0).min = -7.0; },
@@ -177,8 +182,9 @@ TEST(DescriptorDigest, CoversWhatTheCoordinatorTakesFromADescriptorAndNothingEls
 TEST(IsFingerprint, AcceptsWhatFingerprintsLookLike) {
   EXPECT_TRUE(IsFingerprint("p1:0123456789abcdef"));
   EXPECT_TRUE(IsFingerprint("p12:ffffffffffffffff"));
-  for (const char* bad : {"", "p1:", "p1:0123456789abcdeF", "p1:0123456789abcde", "q1:0123456789abcdef",
-                          "p:0123456789abcdef", "p1:0123456789abcdef0", "px:0123456789abcdef"}) {
+  for (const char* bad :
+       {"", "p1:", "p1:0123456789abcdeF", "p1:0123456789abcde", "q1:0123456789abcdef",
+        "p:0123456789abcdef", "p1:0123456789abcdef0", "px:0123456789abcdef"}) {
     EXPECT_FALSE(IsFingerprint(bad)) << bad;
   }
 }

@@ -491,14 +491,15 @@ TEST_F(NetnsTest, CutLinkAndKilledWorkerAreDroppedAndHistoryEqualsLocalTrace) {
 // another request, plausible wrong values, results out of order, absurd
 // values, stalls) under --verify-fraction 1, beside a bad population (issue
 // 27): a worker announcing mountain car with its real fingerprint and a
-// poisoned descriptor (horizon 2, discount 0.5), and a liar answering zeros
-// that renames itself every 2.5 s (a new identity, on probation, each time).
+// poisoned descriptor (horizon 2, discount 0.5), and a liar answering halved
+// returns that renames itself every 2.5 s (a new identity, on probation, each
+// time; its lies unlike any of the mixed worker's, which would be collusion).
 // At the end every job has succeeded with the history of its `rpgpe local`
 // run, bit for bit. At most one honest worker is down at a time, so
 // verification always has a third worker to decide a mismatch.
 class NetnsChaos : public NetnsTest {
  protected:
-  static constexpr int kHonest = 4;  // namespaces w1..w4
+  static constexpr int kHonest = 4;    // namespaces w1..w4
   static constexpr int kMixed = 4;     // w5: every fault, half of its chunks
   static constexpr int kPoisoner = 5;  // w6
   static constexpr int kRenamer = 6;   // w7
@@ -530,7 +531,7 @@ class NetnsChaos : public NetnsTest {
     } else if (k == kPoisoner) {
       argv.insert(argv.end(), {"--fault", "honest", "--poison-env", "mountain-car"});
     } else {
-      argv.insert(argv.end(), {"--fault", "zeros", "--rename-every-ms", "2500", "--fault-log",
+      argv.insert(argv.end(), {"--fault", "halved", "--rename-every-ms", "2500", "--fault-log",
                                dir_ + "/renamer-faults.log"});
     }
     workers_[k] = ChildProcess::Start(argv, dir_ + "/" + worker_name_[k] + ".log");
@@ -558,8 +559,8 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
   StartCoordinator();
   for (int k = 0; k < WorkerNamespaces(); ++k) StartWorker(k);
   const size_t workers = WorkerNamespaces();
-  ASSERT_GE(WaitForWorkers([workers](const std::set<std::string>& a) { return a.size() >= workers; },
-                           20000),
+  ASSERT_GE(WaitForWorkers(
+                [workers](const std::set<std::string>& a) { return a.size() >= workers; }, 20000),
             0);
   std::vector<std::string> ids;
   for (int j = 0; j < kJobs; ++j) {
@@ -646,7 +647,7 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
   int renamer_lies = 0;
   std::istringstream renamer(ReadFile(dir_ + "/renamer-faults.log"));
   for (std::string line; std::getline(renamer, line);) renamer_lies += line.rfind("FAULT ", 0) == 0;
-  std::cout << "[ chaos    ]   " << renamer_lies << " x renaming liar: zeros" << std::endl;
+  std::cout << "[ chaos    ]   " << renamer_lies << " x renaming liar: halved" << std::endl;
   EXPECT_GT(renamer_lies, 0) << "the renaming liar never got a chunk";
   EXPECT_GT(injected.size(), 2u) << "too few kinds of faults to call it chaos";
 }

@@ -234,6 +234,54 @@ TEST_F(SecureCluster, OversizedRequestsAreResourceExhausted) {
   EXPECT_TRUE(List(stub.get()).ok());  // still serving
 }
 
+TEST_F(SecureCluster, UnderMtlsRenamingShedsNoQuarantine) {
+  // A second worker with the same certificate under another name is the
+  // same identity: quarantining one quarantines both (issue 27: renaming
+  // evaded quarantine when the identity was name@host).
+  const std::vector<std::string> secure = {
+      "--tls-cert",    *dir_ + "/node.pem",       "--tls-key", *dir_ + "/node.key",
+      "--tls-ca",      *dir_ + "/cluster-ca.pem", "--mtls",    "--auth-token-file",
+      *dir_ + "/token"};
+  std::vector<std::string> argv = {BinDir() + "/rpgpe-worker",
+                                   "--coordinator",
+                                   *address_,
+                                   "--threads",
+                                   "1",
+                                   "--name",
+                                   "renamed"};
+  argv.insert(argv.end(), secure.begin(), secure.end());
+  std::unique_ptr<ChildProcess> renamed = ChildProcess::Start(argv, *dir_ + "/renamed.log");
+  auto stub = Client("cluster-ca", "client", "the-right-token");
+  v1::ListWorkersResponse workers;
+  for (int i = 0; i < 200; ++i) {
+    ASSERT_TRUE(List(stub.get(), &workers).ok());
+    if (workers.workers_size() == 2) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ASSERT_EQ(workers.workers_size(), 2) << ReadFile(*dir_ + "/renamed.log");
+  EXPECT_NE(workers.workers(0).name(), workers.workers(1).name());
+  EXPECT_EQ(workers.workers(0).identity(), workers.workers(1).identity());
+  v1::QuarantineWorkerRequest request;
+  request.set_worker(workers.workers(0).worker_id());
+  v1::QuarantineWorkerResponse response;
+  {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
+    ASSERT_TRUE(stub->QuarantineWorker(&context, request, &response).ok());
+  }
+  ASSERT_TRUE(List(stub.get(), &workers).ok());
+  ASSERT_EQ(workers.workers_size(), 2);
+  EXPECT_TRUE(workers.workers(0).quarantined());
+  EXPECT_TRUE(workers.workers(1).quarantined()) << "the renamed worker shares the certificate";
+  v1::ReleaseWorkerRequest release;
+  release.set_identity(response.identity());
+  v1::ReleaseWorkerResponse released;
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
+  EXPECT_TRUE(stub->ReleaseWorker(&context, release, &released).ok());
+  renamed.reset();  // stops it
+}
+
 TEST(ListenPolicy, NonLoopbackNeedsTlsOrInsecureAndATokenNeedsTls) {
   // These exit before binding anything.
   const std::string dir = MakeTempDir("rpgpe-listen");

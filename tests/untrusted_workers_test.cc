@@ -51,8 +51,10 @@ using ::testing::HasSubstr;
 constexpr int kJobTimeoutMs = 120000;
 
 std::vector<std::string> LqFlags(int iterations, int seed) {
-  return {"--env",         "lq",     "--samples",       "10",
-          "--iterations",  std::to_string(iterations), "--seed", std::to_string(seed),
+  return {"--env",           "lq",
+          "--samples",       "10",
+          "--iterations",    std::to_string(iterations),
+          "--seed",          std::to_string(seed),
           "--test-episodes", "5"};
 }
 
@@ -72,9 +74,7 @@ class UntrustedWorkers : public ::testing::Test {
     const int index = cluster_->StartWorker(1, all, "rpgpe-faulty-worker");
     return "test-worker-" + std::to_string(index);
   }
-  std::string StartHonest() {
-    return "test-worker-" + std::to_string(cluster_->StartWorker(1));
-  }
+  std::string StartHonest() { return "test-worker-" + std::to_string(cluster_->StartWorker(1)); }
 
   CommandResult Cli(std::vector<std::string> args) const {
     std::vector<std::string> argv = {BinDir() + "/rpgpe"};

@@ -272,8 +272,8 @@ TEST(WorkerRegistryProbation, ANewIdentityOwesVerifiedChunksOfAnotherIdentity) {
   EXPECT_EQ(registry.Catalog()[0].identities_in_good_standing, 1);
   // Standing belongs to the identity: a reconnect keeps it, a new name has none.
   registry.Remove(a, "test");
-  const std::string again = registry.Add(WorkerHello{"a", 1, "", {lq}}, "10.0.0.1:2",
-                                         "a@10.0.0.1", std::make_shared<FakeChannel>());
+  const std::string again = registry.Add(WorkerHello{"a", 1, "", {lq}}, "10.0.0.1:2", "a@10.0.0.1",
+                                         std::make_shared<FakeChannel>());
   EXPECT_FALSE(registry.OnProbation(again));
   const std::string renamed = registry.Add(WorkerHello{"a2", 1, "", {lq}}, "10.0.0.1:3",
                                            "a2@10.0.0.1", std::make_shared<FakeChannel>());

@@ -365,9 +365,9 @@ int WorkersCommand(JobService& jobs, const WorkersAction& action, const CommandI
   for (const WorkerInfo& w : *workers) {
     io.out << absl::StrFormat("%-14s %-22s %-8d %-10d %-10d %-10d %-12s %-10s %s\n", w.id,
                               w.address, w.threads, w.chunks_done, w.chunks_failed, w.rollouts_done,
-                              w.quarantined                ? "QUARANTINED"
+                              w.quarantined               ? "QUARANTINED"
                               : w.probation_remaining > 0 ? "probation"
-                                                           : "ok",
+                                                          : "ok",
                               w.version.empty() ? "-" : w.version, w.name);
   }
   if (!quarantined.empty()) {

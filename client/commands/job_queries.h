@@ -61,10 +61,10 @@ int ListCommand(JobService& jobs, const ListFilter& filter, const CommandIo& io)
 // What `rpgpe workers` does: list (every field empty), or one operator's
 // action on a worker or identity.
 struct WorkersAction {
-  std::string release;     // lift this quarantine
-  std::string quarantine;  // quarantine this worker id's (or this) identity
-  std::string evict;       // quarantine this worker's identity and end its session
-  std::string reason;      // for quarantine and evict
+  std::string release;      // lift this quarantine
+  std::string quarantine;   // quarantine this worker id's (or this) identity
+  std::string evict;        // quarantine this worker's identity and end its session
+  std::string reason;       // for quarantine and evict
   int64_t duration_ms = 0;  // for quarantine and evict; 0: the coordinator's
 };
 

@@ -16,8 +16,12 @@
 //                  holds the honest one (they all hold 0)
 //   reversed       the right returns in the reverse order
 //   zeros          every return 0
+//   halved         every return halved: plausible (within every ReturnBounds
+//                  that holds the honest one) and unlike any lie of mixed, so
+//                  a second liar beside a mixed one does not agree with it by
+//                  chance (two liars answering the same values collude)
 //   stall          no answer at all (heartbeats go on)
-//   mixed          one of the above but honest and huge, drawn per chunk
+//   mixed          one of the above but honest, huge and halved, drawn per chunk
 //                  (kMixedKinds: huge came later, and drawing it too would
 //                  change the chaos tests' draws)
 //
@@ -128,9 +132,8 @@ class FaultyWorker {
         session.ReadUntil(v1::CoordinatorMessage::kWelcome, std::chrono::seconds(5));
     if (!welcome.has_value()) return;
     const int64_t interval_ms = std::max<int64_t>(welcome->welcome().heartbeat_interval_ms(), 10);
-    std::cerr << "faulty worker " << name << " joined as "
-              << welcome->welcome().worker_id() << " (fault " << options_.fault << ", p "
-              << options_.probability << ")" << std::endl;
+    std::cerr << "faulty worker " << name << " joined as " << welcome->welcome().worker_id()
+              << " (fault " << options_.fault << ", p " << options_.probability << ")" << std::endl;
     std::atomic<bool> session_over{false};
     std::thread heartbeats([&] {
       while (!session_over.load() && !g_stop.load()) {
@@ -143,9 +146,8 @@ class FaultyWorker {
       }
     });
     while (!g_stop.load() && !session.ended()) {
-      if (options_.rename_every_ms > 0 &&
-          std::chrono::steady_clock::now() - joined >
-              std::chrono::milliseconds(options_.rename_every_ms)) {
+      if (options_.rename_every_ms > 0 && std::chrono::steady_clock::now() - joined >
+                                              std::chrono::milliseconds(options_.rename_every_ms)) {
         break;  // leave; Run joins again under the next name
       }
       std::optional<v1::CoordinatorMessage> m = session.Read(std::chrono::milliseconds(100));
@@ -197,6 +199,7 @@ class FaultyWorker {
       if (kind == "huge") r.ret = 1e150 * static_cast<double>(request.binding().begin() + i + 1);
       if (kind == "wrong-values") r.ret *= 1.0 - 1e-3;
       if (kind == "zeros") r.ret = 0.0;
+      if (kind == "halved") r.ret *= 0.5;
       v1::SampleResult* out = result.add_results();
       out->set_ret(r.ret);
       out->set_steps(r.steps);
@@ -239,7 +242,7 @@ int main(int argc, char** argv) {
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeLast);
   app.add_option("--fault", options.fault, "what to spoil (see the source)")
       ->check(CLI::IsMember({"honest", "error", "absurd", "wrong-binding", "wrong-values",
-                             "reversed", "zeros", "stall", "huge", "mixed"}));
+                             "reversed", "zeros", "stall", "huge", "halved", "mixed"}));
   app.add_option("--fault-probability", options.probability, "share of chunks spoiled")
       ->check(CLI::Range(0.0, 1.0));
   app.add_option("--seed", options.seed, "seed of the fault draws");
