@@ -278,6 +278,15 @@ absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iterat
     }
   }
   const grpc::Status status = reader->Finish();
+  if (status.error_code() == grpc::StatusCode::CANCELLED) {
+    // Not ours (our own stop returned above): the server cancelled the
+    // stream, as gRPC does to calls in flight or arriving while a
+    // coordinator shuts down gracefully. A watcher rides that out exactly
+    // as a crash: Unavailable, so that it reconnects.
+    return absl::UnavailableError(absl::StrCat("the coordinator at ", options_.address,
+                                               " ended the watch (", status.error_message(),
+                                               "): shutting down?"));
+  }
   if (!status.ok()) return CallError(status, options_.address);
   return absl::OkStatus();
 }

@@ -7,7 +7,8 @@
 // job for N more iterations holds, bit for bit, iterations [P, P + N) of
 // the local run of P + N iterations; a deleted job is NOT_FOUND and nothing
 // else changes; two coordinators with their own stores hand out different
-// ids.
+// ids; `rpgpe watch` rides out a graceful (SIGTERM) coordinator restart as it
+// does a crash, showing every iteration once.
 #include <gmock/gmock.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
@@ -27,6 +28,7 @@ namespace rpgpe {
 namespace {
 
 using ::rpgpe::testing::BinDir;
+using ::rpgpe::testing::ChildProcess;
 using ::rpgpe::testing::Cluster;
 using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::Connect;
@@ -36,6 +38,7 @@ using ::rpgpe::testing::IsFinal;
 using ::rpgpe::testing::LocalTrace;
 using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::MountainCarFlags;
+using ::rpgpe::testing::ReadFile;
 using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::Submit;
 using ::rpgpe::testing::WaitForState;
@@ -184,6 +187,50 @@ TEST(Fork, AForkIsTheLastIterationsOfTheLongerLocalRunAndDeleteLeavesIt) {
 
 // Two coordinators, each with its own store, never hand out the same id;
 // a restarted coordinator keeps its store's prefix.
+TEST(Watch, RidesOutAGracefulCoordinatorRestartShowingEveryIterationOnce) {
+  // Issue 28: a SIGTERM restart ended the watch with "CANCELLED" (gRPC
+  // cancels calls arriving while a server shuts down); a SIGKILL restart did not.
+  const std::string dir = MakeTempDir("rpgpe-watch-term");
+  // Long enough to be running through both restarts (in a sanitized build too).
+  const int iterations = 3000 / testing::kBuildSlowdown;
+  const std::vector<std::string> flags = MountainCarFlags(iterations, 31);
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  std::unique_ptr<ChildProcess> watch = ChildProcess::Start(
+      {BinDir() + "/rpgpe", "watch", id, "--from", "0", "--output", "json", "--coordinator",
+       cluster.address(), "--reconnect-seconds", "60"},
+      dir + "/watch.out");
+  ASSERT_NE(watch, nullptr);
+  auto stub = Connect(cluster.address());
+  for (int restart = 0; restart < 2; ++restart) {
+    // Some iterations in, then a graceful restart on the same port and store.
+    const v1::Job running = WaitForState(
+        stub.get(), id,
+        [&](const v1::Job& j) { return IsFinal(j) || j.iteration() >= 100 * (restart + 1); },
+        60000);
+    ASSERT_FALSE(IsFinal(running)) << "the job ended before restart " << restart;
+    cluster.KillCoordinator(SIGTERM);
+    ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
+    stub = Connect(cluster.address());
+  }
+  EXPECT_EQ(watch->Wait(), 0) << ReadFile(dir + "/watch.out");
+  std::vector<int64_t> shown;
+  for (const nlohmann::json& line : testing::JsonLines(ReadFile(dir + "/watch.out"))) {
+    if (line.value("type", "") == "iteration") shown.push_back(line.at("iteration").get<int64_t>());
+  }
+  ASSERT_EQ(shown.size(), static_cast<size_t>(iterations)) << "every iteration once";
+  for (size_t k = 0; k < shown.size(); ++k) ASSERT_EQ(shown[k], static_cast<int64_t>(k));
+  EXPECT_THAT(ReadFile(dir + "/watch.out"), HasSubstr("reconnecting"));
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+}
+
 TEST(JobIds, TwoCoordinatorsWithTheirOwnStoresGiveDifferentIds) {
   std::vector<std::string> ids;
   std::vector<std::unique_ptr<Cluster>> clusters;

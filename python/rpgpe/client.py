@@ -426,7 +426,10 @@ class Client:
                                      f"watch of {job_id}: not final after {max_seconds} s "
                                      "(max_seconds)") from None
                 error = from_rpc_error(e, self._address)
-                if e.code() != grpc.StatusCode.UNAVAILABLE:
+                # CANCELLED here is the server's (our own cancel comes after the loop): gRPC
+                # cancels calls in flight, or arriving, while a coordinator shuts down
+                # gracefully. Ridden out exactly as a crash (UNAVAILABLE).
+                if e.code() not in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.CANCELLED):
                     raise error from None
                 now = time.monotonic()
                 if unavailable_since is None:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import rpgpe
-from conftest import Cluster
+from conftest import SLOWDOWN, Cluster
 
 LQ: Dict[str, Any] = dict(env="lq", samples=6, seed=5, test_episodes=3, method="r-pgpe-ob")
 ID = re.compile(r"j-[0-9a-hjkmnp-tv-z]{5}-[1-9][0-9]*")
@@ -91,3 +91,27 @@ def test_fork_continues_the_parent_as_one_longer_run(cluster: Cluster) -> None:
     assert all(records_equal(a, b) for a, b in zip(forked, reference[4:]))
     assert client.result(fork.id).test_return == client.result(whole).test_return
     assert client.result(fork.id).eta.tolist() == client.result(whole).eta.tolist()
+
+
+def test_watch_rides_out_a_graceful_coordinator_restart(make_cluster) -> None:
+    # Issue 28: client.watch died with CANCELLED on a SIGTERM restart (gRPC cancels calls
+    # arriving while a server shuts down gracefully); it rides out a crash. Both alike now.
+    cluster = make_cluster()
+    cluster.start_worker(threads=1)
+    cluster.wait_for_workers(1)
+    client = cluster.client()
+    iterations = 3000 // SLOWDOWN  # long enough to be running through both restarts
+    job_id = client.submit(env="mountain-car", samples=10, iterations=iterations, seed=9,
+                           test_episodes=2)
+    seen = []
+    restarts = 0
+    watch = client.watch(job_id, 0, reconnect_seconds=60)
+    for record in watch:
+        seen.append(record.iteration)
+        if restarts < 2 and record.iteration == 100 * (restarts + 1):
+            assert cluster.coordinator.stop() == 0  # SIGTERM: a graceful stop
+            cluster.start_coordinator()  # the same port and store
+            restarts += 1
+    assert restarts == 2
+    assert seen == list(range(iterations)), "every iteration once, in order"
+    assert client.status(job_id).state == "succeeded"
