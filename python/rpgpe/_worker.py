@@ -36,6 +36,7 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing
+import multiprocessing.pool
 import os
 import queue
 import signal
@@ -418,16 +419,33 @@ class Worker:
         finally:
             if self._stop.is_set():
                 watchdog.join(1.0)
-            if self.fatal:
-                # Pool.terminate would deadlock on the queue lock a killed process may hold:
-                # kill the rollout processes (and any replacement Pool forked) instead.
-                for child in list(self._pool._pool) + self._children:  # type: ignore[attr-defined]
-                    if child.exitcode is None:
-                        child.kill()
-                self._pool._terminate.cancel()  # type: ignore[attr-defined]
-            else:
-                self._pool.terminate()
-                self._pool.join()
+            self._end_pool()
+
+    def _end_pool(self, timeout: float = 5.0) -> None:
+        """Ends the rollout processes for good, whatever killed some of them: stops the
+        pool's maintenance thread (which would fork replacements, and a replacement forked
+        after gRPC started may hang before it runs any code of ours, deaf to SIGTERM), then
+        SIGKILLs every process it has or had and reaps them. Never Pool.terminate: it waits
+        on the pool's queues, whose locks a killed process may hold (a SIGTERM to the
+        process group kills them all at once)."""
+        pool: Any = self._pool
+        handler = getattr(pool, "_worker_handler", None)
+        if handler is not None:
+            handler._state = multiprocessing.pool.TERMINATE
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._children_lock:
+                alive = [c for c in list(pool._pool) + self._children if c.exitcode is None]
+            for child in alive:
+                child.kill()
+            for child in alive:
+                child.join(0.2)
+            if handler is not None and handler.is_alive():
+                handler.join(0.1)  # it wakes on a child's exit and sees TERMINATE
+            if (not alive and (handler is None or not handler.is_alive())) or \
+                    time.monotonic() > deadline:
+                break
+        pool._terminate.cancel()  # the finalizer would call Pool.terminate at exit
 
     def stop(self, grace: float = 5.0) -> None:
         """Takes no new chunk, waits up to ``grace`` s for chunks in flight, then leaves."""

@@ -380,3 +380,61 @@ def test_a_rollout_past_its_budget_is_answered_and_its_process_replaced(hub,
     session.end()
     assert worker.stop() == 0, worker.log_text()  # the pool still terminates cleanly
     assert children_of(worker.pid) == []
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_a_sigterm_to_the_whole_process_group_ends_the_worker_within_seconds(
+        hub, tmp_path: Path) -> None:
+    # Issue 28: what timeout(1), systemd and `kill -- -PGID` send, the main process and every
+    # rollout process SIGTERMed at once. The children died, the pool forked new ones (which,
+    # forked after gRPC started, could hang deaf to SIGTERM) and the main process waited on
+    # them forever. (The worker shares the test's process group, so the group signal is
+    # sent to each of its processes.)
+    import signal
+    import time
+
+    fake, address, processes = hub
+    worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ")
+    session = fake.sessions.get(timeout=WAIT)
+    session.next("hello")
+    session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
+                                           heartbeat_timeout_ms=5000))
+    children = children_of(worker.pid)
+    assert len(children) == 2  # --processes 2
+    started = time.monotonic()
+    for pid in [worker.pid] + children:
+        os.kill(pid, signal.SIGTERM)
+    worker.popen.wait(timeout=10 * SLOWDOWN)
+    # 0 when the main process saw its SIGTERM first, 1 when it saw a child die first.
+    assert worker.popen.returncode in (0, 1), worker.log_text()
+    assert time.monotonic() - started < 10 * SLOWDOWN
+    # Nothing of it is left: not the children signalled, nor replacements the pool forked
+    # (forked processes keep the worker's command line, with this test's own address).
+    deadline = time.monotonic() + 5 * SLOWDOWN
+    while _family(address) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _family(address) == [], worker.log_text()
+
+
+def _family(address: str) -> list:
+    """Live processes whose command line names `address` (a worker and its forks)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmdline = f.read().split(b"\0")
+        except OSError:
+            continue
+        if b"rpgpe.worker" in cmdline and address.encode() in cmdline and _alive(int(entry)):
+            out.append(int(entry))
+    return out
