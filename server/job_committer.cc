@@ -47,9 +47,23 @@ JobCommitter::~JobCommitter() { Stop(); }
 
 void JobCommitter::Start() {
   absl::MutexLock lock(&mu_);
-  if (started_ || stop_ || strict()) return;
+  if (started_ || stop_) return;
   started_ = true;
-  thread_ = std::thread([this] { Loop(); });
+  // Strict: every iteration is committed by its trainer; the thread only
+  // watches the store's file.
+  thread_ = std::thread([this] { strict() ? WatchFile() : Loop(); });
+}
+
+void JobCommitter::WatchFile() {
+  while (true) {
+    {
+      absl::MutexLock lock(&mu_);
+      mu_.AwaitWithTimeout(absl::Condition(&stop_), absl::Milliseconds(500));
+      if (stop_) return;
+      if (fenced_) continue;
+    }
+    if (absl::Status s = store_->CheckFile(); IsStoreFenced(s)) Fenced(s);
+  }
 }
 
 void JobCommitter::RequestRound() {
@@ -84,6 +98,15 @@ void JobCommitter::Loop() {
       mu_.AwaitWithTimeout(absl::Condition(&due), backing_off ? backoff_ : interval);
       if (stop_) return;  // the manager commits the rest
       if (fenced_) continue;
+    }
+    // The file checked on a timer too, so that a coordinator with nothing to
+    // commit notices it was deleted (before it acknowledges the next submit).
+    if (const absl::Time now = absl::Now(); now - last_file_check_ >= absl::Milliseconds(500)) {
+      last_file_check_ = now;
+      if (absl::Status s = store_->CheckFile(); IsStoreFenced(s)) {
+        Fenced(s);
+        continue;
+      }
     }
     (void)CommitRound();
   }

@@ -113,6 +113,8 @@ class JobCommitter {
   };
 
   void Loop();
+  // Strict mode's thread: CheckFile every 500 ms until Stop.
+  void WatchFile();
   std::vector<Pending> TakePending();
   // Writes the batches: as one group, then one by one when several fail.
   // Returns each job's answer, parallel to `pending`.
@@ -125,6 +127,7 @@ class JobCommitter {
   void Fenced(const absl::Status& status);
 
   JobStore* const store_;
+  absl::Time last_file_check_ = absl::InfinitePast();  // the loop thread's own
   Clock* const clock_;
   const JobCommitterOptions options_;
   const LiveJobsFn live_jobs_;

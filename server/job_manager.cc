@@ -83,7 +83,7 @@ absl::Status JobManager::Accepting() {
   absl::MutexLock lock(&mu_);
   if (!fenced_.ok()) {
     return absl::UnavailableError(
-        absl::StrCat("this coordinator stepped down: another coordinator owns the job store (",
+        absl::StrCat("this coordinator stepped down: its job store refuses its writes (",
                      fenced_.message(), ")"));
   }
   if (shutting_down_) return absl::UnavailableError("coordinator is shutting down");
@@ -176,6 +176,7 @@ absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
   if (absl::Status s = Accepting(); !s.ok()) return s;
   const int64_t now = clock_->NowUnixMs();
   absl::StatusOr<std::string> id = store_->CreateJob(*spec, request.name, now);
+  if (IsStoreFenced(id.status())) StepDown(id.status());
   if (!id.ok()) return id.status();
   spdlog::info("job {} submitted: {} {} N={} T={} iterations={} seed={}{}", *id,
                spec->problem.env.name, MethodName(spec->method), spec->samples,
@@ -416,6 +417,7 @@ absl::StatusOr<Job> JobManager::Fork(const std::string& id, int64_t iterations,
   if (absl::Status s = Accepting(); !s.ok()) return s;
   const int64_t now = clock_->NowUnixMs();
   absl::StatusOr<std::string> fork_id = store_->CreateFork(spec, fork_name, id, start, now);
+  if (IsStoreFenced(fork_id.status())) StepDown(fork_id.status());
   if (!fork_id.ok()) return fork_id.status();
   spdlog::info("job {} forked from {} at iteration {}: {} more iterations", *fork_id, id,
                start.iteration, iterations);
@@ -523,8 +525,8 @@ void JobManager::StepDown(const absl::Status& why) {
     fenced_ = why;
   }
   spdlog::error(
-      "stepping down: the job store fenced this coordinator off ({}); every job stops "
-      "where it is, and the coordinator that owns the store continues it",
+      "stepping down: the job store refuses this coordinator's writes ({}); every job stops "
+      "where it is (a coordinator that owns the store continues it)",
       why.ToString());
   (void)StopJobs();
 }

@@ -235,6 +235,13 @@ class JobStore {
   // without decoding anything else (so one damaged job cannot hide the
   // others from recovery).
   virtual absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() = 0;
+
+  // OK while what the store writes to is still what it opened; for a file,
+  // StoreFencedError naming the path once the file was deleted or replaced
+  // under the running coordinator (every later write fails the same way, so
+  // nothing is acknowledged into a file nobody will read again). Cheap (a
+  // stat): the committer calls it on a timer, every write checks it first.
+  virtual absl::Status CheckFile() { return absl::OkStatus(); }
 };
 
 struct SqliteJobStoreOptions {
@@ -248,8 +255,10 @@ struct SqliteJobStoreOptions {
 // share with writes). A file of schema version 1 is migrated to the current
 // version in place, in one transaction. Unavailable when the file cannot be
 // opened; FailedPrecondition when it can only be read or has an unknown
-// schema version; DataLoss when it is not an rpgpe database. One
-// coordinator per file: see store_lock.h.
+// schema version; DataLoss when it is not an rpgpe database, or when it
+// fails SQLite's integrity check (PRAGMA quick_check, run at every open:
+// the message says how to salvage it). One coordinator per file: see
+// store_lock.h.
 absl::StatusOr<std::unique_ptr<JobStore>> OpenSqliteJobStore(const std::string& path,
                                                              SqliteJobStoreOptions options = {});
 

@@ -86,6 +86,7 @@ class ForwardingJobStore : public JobStore {
   absl::StatusOr<std::vector<std::string>> UnfinishedJobIds() override {
     return target_->UnfinishedJobIds();
   }
+  absl::Status CheckFile() override { return target_->CheckFile(); }
 
  private:
   JobStore* const target_;

@@ -13,6 +13,7 @@
 // connection, shared by reads and writes.
 
 #include <sqlite3.h>
+#include <sys/stat.h>
 
 #include <algorithm>
 #include <cstdint>
@@ -27,6 +28,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/synchronization/mutex.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
@@ -65,6 +67,14 @@ class SqliteJobStore final : public JobStore {
       id_prefix_ = *std::move(prefix);
       const char* file = sqlite3_db_filename(c.db(), "main");
       if (file == nullptr || file[0] == '\0') return absl::OkStatus();  // in memory: one connection
+      if (absl::Status s = QuickCheck(c); !s.ok()) return s;
+      struct stat st;
+      if (::stat(path_.c_str(), &st) != 0) {
+        return absl::UnavailableError(absl::StrCat("job store '", path_, "': cannot stat it"));
+      }
+      file_device_ = st.st_dev;
+      file_inode_ = st.st_ino;
+      watch_file_ = true;
     }
     sqlite3* ro = nullptr;
     const int rc = sqlite3_open_v2(
@@ -83,6 +93,21 @@ class SqliteJobStore final : public JobStore {
   }
 
   const std::string& id_prefix() const override { return id_prefix_; }
+
+  absl::Status CheckFile() override {
+    if (!watch_file_) return absl::OkStatus();
+    absl::MutexLock lock(&file_mu_);
+    if (!file_gone_.ok()) return file_gone_;
+    struct stat st;
+    const bool present = ::stat(path_.c_str(), &st) == 0;
+    if (present && st.st_dev == file_device_ && st.st_ino == file_inode_) return absl::OkStatus();
+    file_gone_ = StoreFencedError(absl::StrCat(
+        "the job store file '", path_, "' was ", present ? "replaced" : "deleted",
+        " under the running coordinator: nothing more can be stored (what was committed before "
+        "is in the file as it was opened, gone with it if it was deleted); restart the "
+        "coordinator on the right file"));
+    return file_gone_;
+  }
 
   absl::StatusOr<std::string> CreateJob(const JobSpec& spec, const std::string& name,
                                         int64_t now_unix_ms) override {
@@ -167,7 +192,7 @@ class SqliteJobStore final : public JobStore {
     if (!encoded.ok()) return encoded.status();
     SqliteConnection& c = *writer_;
     absl::MutexLock lock(&c.mu);
-    if (absl::Status s = c.Exec("BEGIN IMMEDIATE"); !s.ok()) return s;
+    if (absl::Status s = BeginWrite(c); !s.ok()) return s;
     SqliteTransaction txn(c.db());
     for (const EncodedBatch& batch : *encoded) {
       if (absl::Status s = WriteBatch(c, batch, now_unix_ms); !s.ok()) return s;
@@ -288,6 +313,39 @@ class SqliteJobStore final : public JobStore {
  private:
   static std::string JobWhat(const std::string& id) { return absl::StrCat("job ", id); }
 
+  // BEGIN IMMEDIATE, once CheckFile says the file is still the one opened.
+  absl::Status BeginWrite(SqliteConnection& c) ABSL_EXCLUSIVE_LOCKS_REQUIRED(c.mu) {
+    if (absl::Status s = CheckFile(); !s.ok()) return s;
+    return c.Exec("BEGIN IMMEDIATE");
+  }
+
+  // PRAGMA quick_check (every page and index entry well formed, in O(size));
+  // DataLoss naming the file, the first problems it found and the way out.
+  absl::Status QuickCheck(SqliteConnection& c) ABSL_EXCLUSIVE_LOCKS_REQUIRED(c.mu) {
+    sqlite3_stmt* raw = nullptr;
+    int rc = sqlite3_prepare_v2(c.db(), "PRAGMA quick_check(3)", -1, &raw, nullptr);
+    std::vector<std::string> problems;
+    if (rc == SQLITE_OK) {
+      while ((rc = sqlite3_step(raw)) == SQLITE_ROW) {
+        const unsigned char* text = sqlite3_column_text(raw, 0);
+        problems.push_back(text != nullptr ? reinterpret_cast<const char*>(text) : "");
+      }
+    }
+    sqlite3_finalize(raw);
+    if (rc != SQLITE_DONE || problems.empty() || problems[0] != "ok") {
+      if (rc != SQLITE_DONE) problems.push_back(sqlite3_errstr(rc));
+      return absl::DataLossError(absl::StrCat(
+          "job store '", path_,
+          "' fails its integrity check (PRAGMA quick_check: ", absl::StrJoin(problems, "; "),
+          "): the coordinator does not start on a damaged store. Restore it from a backup, "
+          "or salvage what is readable into a new file (sqlite3 '",
+          path_,
+          "' .recover | sqlite3 NEW.db) and start the coordinator on that (--db NEW.db); "
+          "docs/reliability.md section 5"));
+    }
+    return absl::OkStatus();
+  }
+
   // One transaction on `c`, begun with `begin` ("BEGIN" to read, "BEGIN
   // IMMEDIATE" to write) under c.mu: loads job `id`'s header (NotFound when
   // there is none), runs `body` on it and commits when it returns OK (rolls
@@ -310,6 +368,7 @@ class SqliteJobStore final : public JobStore {
   absl::Status WriteJob(const std::string& id,
                         absl::FunctionRef<absl::Status(const JobHeader&)> check,
                         absl::FunctionRef<absl::Status(SqliteConnection&)> write) {
+    if (absl::Status s = CheckFile(); !s.ok()) return s;
     SqliteConnection& c = *writer_;
     return InJobTransaction(c, "BEGIN IMMEDIATE", id,
                             [&](const JobHeader& header) ABSL_EXCLUSIVE_LOCKS_REQUIRED(c.mu) {
@@ -377,7 +436,7 @@ class SqliteJobStore final : public JobStore {
     }
     SqliteConnection& c = *writer_;
     absl::MutexLock lock(&c.mu);
-    if (absl::Status s = c.Exec("BEGIN IMMEDIATE"); !s.ok()) return s;
+    if (absl::Status s = BeginWrite(c); !s.ok()) return s;
     SqliteTransaction txn(c.db());
     int64_t seq = 0;
     {
@@ -478,6 +537,12 @@ class SqliteJobStore final : public JobStore {
   std::unique_ptr<SqliteConnection> writer_;
   std::unique_ptr<SqliteConnection> reader_owned_;  // null for an in-memory database
   SqliteConnection* reader_;                        // reader_owned_, or writer_ in memory
+  // The file as opened (CheckFile); watch_file_ is false in memory.
+  bool watch_file_ = false;
+  dev_t file_device_ = 0;
+  ino_t file_inode_ = 0;
+  absl::Mutex file_mu_;
+  absl::Status file_gone_ ABSL_GUARDED_BY(file_mu_);  // sticky once the file is gone
 };
 
 }  // namespace

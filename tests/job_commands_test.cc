@@ -201,10 +201,10 @@ TEST(Watch, RidesOutAGracefulCoordinatorRestartShowingEveryIterationOnce) {
   ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
   const std::string id = Submit(cluster.address(), flags);
   ASSERT_FALSE(id.empty());
-  std::unique_ptr<ChildProcess> watch = ChildProcess::Start(
-      {BinDir() + "/rpgpe", "watch", id, "--from", "0", "--output", "json", "--coordinator",
-       cluster.address(), "--reconnect-seconds", "60"},
-      dir + "/watch.out");
+  std::unique_ptr<ChildProcess> watch =
+      ChildProcess::Start({BinDir() + "/rpgpe", "watch", id, "--from", "0", "--output", "json",
+                           "--coordinator", cluster.address(), "--reconnect-seconds", "60"},
+                          dir + "/watch.out");
   ASSERT_NE(watch, nullptr);
   auto stub = Connect(cluster.address());
   for (int restart = 0; restart < 2; ++restart) {

@@ -248,6 +248,63 @@ TEST_F(JobStoreTest, GarbageFileIsRejectedAndLeftAlone) {
   }
 }
 
+TEST_F(JobStoreTest, AFileDeletedOrReplacedUnderTheStoreFencesEveryWrite) {
+  // Issue 28: new jobs were acknowledged into a deleted file, and lost.
+  for (const bool replace : {false, true}) {
+    SCOPED_TRACE(replace ? "replaced" : "deleted");
+    std::filesystem::remove(path_);
+    std::unique_ptr<JobStore> store = Open();
+    ASSERT_NE(store, nullptr);
+    ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 1).ok());
+    EXPECT_TRUE(store->CheckFile().ok());
+    std::filesystem::remove(path_);
+    if (replace) std::ofstream(path_) << "another file";
+    const absl::Status check = store->CheckFile();
+    EXPECT_TRUE(IsStoreFenced(check)) << check;
+    EXPECT_THAT(check.message(),
+                HasSubstr(absl::StrCat("'", path_, "' was ", replace ? "replaced" : "deleted")));
+    absl::StatusOr<std::string> created = store->CreateJob(Spec("b"), "b", 2);
+    EXPECT_TRUE(IsStoreFenced(created.status())) << created.status();
+    EXPECT_TRUE(IsStoreFenced(store->SetState(Id(1), JobState::kCancelled, "", 3)));
+    // Sticky: a file put back at the path is not the one written to.
+    std::filesystem::remove(path_);
+    EXPECT_TRUE(IsStoreFenced(store->CheckFile()));
+    store.reset();
+    std::filesystem::remove(path_ + "-wal");
+    std::filesystem::remove(path_ + "-shm");
+  }
+}
+
+TEST_F(JobStoreTest, ADamagedFileIsRefusedAtOpenWithTheWayOut) {
+  {
+    std::unique_ptr<JobStore> store = Open();
+    ASSERT_NE(store, nullptr);
+    for (int j = 0; j < 40; ++j) {
+      absl::StatusOr<std::string> id = store->CreateJob(Spec("job"), "job", 1);
+      ASSERT_TRUE(id.ok()) << id.status();
+      for (int i = 0; i < 20; ++i) {
+        ASSERT_TRUE(store->CommitIteration(*id, Record(i), State(i), 10 + i).ok());
+      }
+    }
+  }  // closed: the WAL checkpointed into the file
+  ASSERT_TRUE(Open() != nullptr) << "an intact file opens";
+  const auto size = std::filesystem::file_size(path_);
+  ASSERT_GT(size, 64u * 1024) << "big enough to damage in the middle";
+  {
+    std::fstream file(path_, std::ios::binary | std::ios::in | std::ios::out);
+    file.seekp(static_cast<std::streamoff>(size / 2));
+    std::string garbage(8192, '\0');
+    for (size_t k = 0; k < garbage.size(); ++k)
+      garbage[k] = static_cast<char>((k * 7919 + 13) % 251);
+    file.write(garbage.data(), static_cast<std::streamsize>(garbage.size()));
+  }
+  absl::StatusOr<std::unique_ptr<JobStore>> store = OpenSqliteJobStore(path_);
+  ASSERT_FALSE(store.ok()) << "a damaged store must not start";
+  EXPECT_THAT(store.status(), StatusIs(absl::StatusCode::kDataLoss));
+  EXPECT_THAT(store.status().message(), HasSubstr("fails its integrity check"));
+  EXPECT_THAT(store.status().message(), HasSubstr(".recover"));
+}
+
 TEST_F(JobStoreTest, ForeignSqliteDatabaseIsRejected) {
   {
     RawDb raw(path_);
