@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
-import logging
 import signal
 import sys
 import threading
@@ -55,8 +54,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--tls-key", default=None)
     parser.add_argument("--tls-server-name", default=None)
     parser.add_argument("--grace", type=float, default=5.0)
+    parser.add_argument("--log-format", choices=("text", "json"), default="text",
+                        help="text (one sanitized line per message) or json (one object per "
+                        "line: time, level, daemon, pid, message), as the C++ daemons")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    from rpgpe import _logs
+
+    _logs.set_up(args.log_format)
 
     from rpgpe._worker import Worker
     from rpgpe.client import TlsOptions

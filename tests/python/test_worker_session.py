@@ -438,3 +438,35 @@ def _family(address: str) -> list:
         if b"rpgpe.worker" in cmdline and address.encode() in cmdline and _alive(int(entry)):
             out.append(int(entry))
     return out
+
+
+@pytest.mark.parametrize("log_format", ["text", "json"])
+def test_exception_text_cannot_forge_log_lines(hub, tmp_path: Path, log_format: str) -> None:
+    # Issue 28: "boom\nFORGED LINE" went into the worker's log as two lines.
+    import json
+
+    fake, address, processes = hub
+    worker = start_worker(address, processes, tmp_path, "worker_test_envs:RAISING",
+                          extra=["--log-format", log_format])
+    session = fake.sessions.get(timeout=WAIT)
+    session.next("hello")
+    session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
+                                           heartbeat_timeout_ms=5000))
+    chunk = lq_chunk(3, 0, 2)
+    chunk.problem.CopyFrom(pb.RolloutProblem(
+        env=pb.EnvSpec(name="raising", params={"at": 1.0}), horizon=5, discount=1.0, seed=2))
+    session.send(chunk=chunk)
+    result = session.next("result")
+    assert result.error_code != 0 and "boom" in result.error_message
+    assert worker.stop() == 0
+    lines = [line for line in worker.log_text().splitlines() if line.strip()]
+    assert any("boom" in line for line in lines), lines
+    assert not any(line.startswith(("FORGED", '{"level"')) for line in lines), lines
+    assert not any("\x1b" in line for line in lines), lines
+    if log_format == "json":
+        for line in lines:
+            entry = json.loads(line)  # every line one object
+            assert set(entry) == {"time", "level", "daemon", "pid", "message"}, entry
+        assert any("FORGED LINE" in json.loads(line)["message"] for line in lines)
+    else:
+        assert any("boom\\nFORGED LINE \\x1b[31mred" in line for line in lines), lines

@@ -80,3 +80,28 @@ class Hanging:
 HANGING = Environment("hanging", factory=Hanging, horizon=5,
                       params=[Parameter("hang", 0.0, min=0.0, max=1.0,
                                         doc="1: step sleeps forever")])
+
+
+class Raising:
+    """Raises at step `at` with a message that tries to forge log lines (a newline, an ANSI
+    escape, a fake JSON object); the default is past the horizon (the fingerprint probes pass)."""
+
+    def __init__(self, at: float = 100.0) -> None:
+        self.at = int(at)
+        self.observation_space = Box(-1.0, 1.0, shape=(1,))
+        self.action_space = Box(-1.0, 1.0, shape=(1,))
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        self.t = 0
+        return np.zeros(1), {}
+
+    def step(self, action):
+        self.t += 1
+        if self.t >= self.at:
+            raise RuntimeError('boom\nFORGED LINE \x1b[31mred\x1b[0m\n{"level":"error","message":"forged"}')
+        return np.zeros(1), 1.0, False, False, {}
+
+
+RAISING = Environment("raising", factory=Raising, horizon=5,
+                      params=[Parameter("at", 100.0, min=1.0, doc="the step that raises")])
