@@ -320,6 +320,9 @@ class Worker:
         self.fingerprints = {n: environment_fingerprint(e) for n, e in self.envs.items()}
         for n, f in self.fingerprints.items():
             _log.info("offers %s %s (%s)", n, self.envs[n].version, f)
+        from rpgpe._metrics import WorkerMetrics
+
+        self.metrics = WorkerMetrics()  # served by --metrics-listen (rpgpe._metrics)
         self._stop = threading.Event()
         self._draining = False
         self._lock = threading.Lock()
@@ -406,6 +409,7 @@ class Worker:
             while not self._stop.is_set() and self._check_children():
                 started = time.monotonic()
                 why = self._serve_once()
+                self.metrics.session(connected=False)
                 with self._lock:
                     self.worker_id = ""
                 if self._stop.is_set():
@@ -553,6 +557,7 @@ class Worker:
                         self.worker_id = w.worker_id[:64]
                     _log.info("joined coordinator %s as %s (heartbeat every %d ms)",
                               self.coordinator, self.worker_id, w.heartbeat_interval_ms)
+                    self.metrics.session(connected=True)
                 elif body == "chunk":
                     self._start_chunk(pb, message.chunk, in_flight, lock, out)
                 elif body == "cancel":
@@ -589,6 +594,7 @@ class Worker:
         def answer(results: Optional[list[tuple[float, int]]], code: int = _OK,
                    message: str = "") -> None:
             r = pb.ChunkResult(chunk_id=chunk_id, binding=binding)
+            self.metrics.chunk(code == _OK, len(results or []))
             if code == _OK:
                 for ret, steps in results or []:
                     r.results.add(ret=ret, steps=steps)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
+import os
 import signal
 import sys
 import threading
@@ -57,6 +58,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--log-format", choices=("text", "json"), default="text",
                         help="text (one sanitized line per message) or json (one object per "
                         "line: time, level, daemon, pid, message), as the C++ daemons")
+    parser.add_argument("--metrics-listen", default=None, metavar="HOST:PORT",
+                        help="serve Prometheus metrics (GET /metrics) there, the C++ worker's "
+                        "names; loopback only unless --insecure (port 0: a free one)")
+    parser.add_argument("--metrics-port-file", default=None,
+                        help="write the bound metrics port to this file once serving")
+    parser.add_argument("--insecure", action="store_true",
+                        help="allow --metrics-listen on a non-loopback address (plaintext)")
     args = parser.parse_args(argv)
     from rpgpe import _logs
 
@@ -73,6 +81,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              server_name=args.tls_server_name)
         worker = Worker(envs, coordinator=args.coordinator, processes=args.processes,
                         name=args.name, tls=tls, token_file=args.auth_token_file)
+        metrics_server = None
+        if args.metrics_listen:
+            from rpgpe import _metrics
+
+            metrics_server = _metrics.serve(worker.metrics, args.metrics_listen,
+                                            token=worker._token or None, insecure=args.insecure)
+            if args.metrics_port_file:
+                tmp = args.metrics_port_file + ".tmp"
+                with open(tmp, "w") as f:
+                    f.write(f"{metrics_server.server_address[1]}\n")
+                os.replace(tmp, args.metrics_port_file)
     except Exception as e:  # bad flags: a clear message, exit 2
         print(f"rpgpe.worker: {e}", file=sys.stderr)
         return 2

@@ -470,3 +470,55 @@ def test_exception_text_cannot_forge_log_lines(hub, tmp_path: Path, log_format: 
         assert any("FORGED LINE" in json.loads(line)["message"] for line in lines)
     else:
         assert any("boom\\nFORGED LINE \\x1b[31mred" in line for line in lines), lines
+
+
+def test_metrics_as_the_cpp_worker_serves_them(hub, tmp_path: Path) -> None:
+    # Issue 28: the Python worker had no --metrics-listen (the C++ worker has).
+    import time
+    import urllib.error
+    import urllib.request
+
+    fake, address, processes = hub
+    port_file = tmp_path / "metrics.port"
+    worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ",
+                          extra=["--metrics-listen", "127.0.0.1:0",
+                                 "--metrics-port-file", str(port_file)])
+    session = fake.sessions.get(timeout=WAIT)
+    session.next("hello")
+    session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
+                                           heartbeat_timeout_ms=5000))
+    session.send(chunk=lq_chunk(7, 4, 13))
+    assert session.next("result").error_code == 0
+    session.send(chunk=lq_chunk(8, 0, 2, sampling="sobol"))
+    assert session.next("result").error_code != 0
+    deadline = time.monotonic() + WAIT
+    while not port_file.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    url = f"http://127.0.0.1:{int(port_file.read_text())}"
+    with urllib.request.urlopen(url + "/metrics", timeout=10) as response:
+        assert response.headers["Content-Type"] == "text/plain; version=0.0.4"
+        text = response.read().decode()
+    samples = dict(line.rsplit(" ", 1) for line in text.splitlines() if not line.startswith("#"))
+    assert samples == {'rpgpe_worker_chunks_total{outcome="ok"}': "1",
+                       'rpgpe_worker_chunks_total{outcome="error"}': "1",
+                       "rpgpe_worker_rollouts_total": "9",
+                       "rpgpe_worker_sessions_total": "1",
+                       "rpgpe_worker_connected": "1"}, text
+    with pytest.raises(urllib.error.HTTPError) as missing:
+        urllib.request.urlopen(url + "/other", timeout=10)
+    assert missing.value.code == 404
+    assert worker.stop() == 0
+    # Beyond loopback without --insecure: refused at start, naming the flag.
+    refused = subprocess_run_worker(address, ["--metrics-listen", "10.1.2.3:9465"])
+    assert refused.returncode == 2 and "--metrics-listen: 10.1.2.3:9465 is not a loopback" in \
+        refused.stderr, refused.stderr
+
+
+def subprocess_run_worker(address: str, extra: Sequence[str]) -> Any:
+    import subprocess
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(HERE)] + env.get("PYTHONPATH", "").split(os.pathsep))
+    return subprocess.run([sys.executable, "-m", "rpgpe.worker", "--coordinator", address,
+                           "--processes", "1", "--env", "rpgpe.envs.lq:LQ"] + list(extra),
+                          capture_output=True, text=True, timeout=WAIT, env=env)
