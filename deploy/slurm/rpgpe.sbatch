@@ -185,6 +185,7 @@ fi
 # --- cleanup, on every exit ---
 coordinator_pid=""
 srun_pid=""
+watch_pid=""
 stop() {  # PID NAME SECONDS: SIGTERM, then SIGKILL after SECONDS
   local pid=$1 name=$2 seconds=$3
   [ -n "$pid" ] && kill -0 "$pid" 2>/dev/null || return 0
@@ -244,7 +245,10 @@ cleanup() {
       log "the coordinator no longer answers (signalled too): history not copied; jobs.db is"
     fi
   fi
-  # Workers first, then the coordinator (it commits the job store before it exits).
+  # The watch first (it would ride out the coordinator's stop, reconnecting for
+  # --reconnect-seconds), then the workers, then the coordinator (it commits the job store
+  # before it exits).
+  stop "$watch_pid" "rpgpe watch" 5
   stop_workers
   stop "$coordinator_pid" rpgpe-coordinator 20
   [ -f "$work/jobs.db" ] && cp "$work/jobs.db" "$results/jobs.db"
