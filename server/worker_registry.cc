@@ -319,13 +319,17 @@ bool WorkerRegistry::OnProbation(const std::string& id) const {
   return it != workers_.end() && ProbationRemainingLocked(it->second.identity) > 0;
 }
 
-void WorkerRegistry::CreditVerified(const std::string& id) {
+void WorkerRegistry::CreditVerified(const std::string& id, const std::string& verifier_id) {
   bool standing = false;
   std::string identity;
   {
     absl::MutexLock lock(&mu_);
     auto it = workers_.find(id);
-    if (it == workers_.end()) return;
+    auto verifier = workers_.find(verifier_id);
+    if (it == workers_.end() || verifier == workers_.end() ||
+        verifier->second.identity == it->second.identity) {
+      return;
+    }
     identity = it->second.identity;
     if (ProbationRemainingLocked(identity) == 0) return;
     standing = ++verified_chunks_[identity] >= options_.probation_chunks;

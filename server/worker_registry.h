@@ -149,10 +149,11 @@ class WorkerRegistry {
                                     int64_t duration_ms);
 
   // Probation: whether worker `id`'s identity still owes verified chunks
-  // (false for an unknown id), and one more chunk of its verified by another
-  // identity.
+  // (false for an unknown id); and one more chunk of worker `id` verified by
+  // worker `verifier_id`, counted only when both are live and of different
+  // identities.
   bool OnProbation(const std::string& id) const;
-  void CreditVerified(const std::string& id);
+  void CreditVerified(const std::string& id, const std::string& verifier_id);
   bool IsQuarantined(const std::string& id) const;
   // Lifts the quarantine of `identity_or_id` (an identity, or a live
   // worker's id); returns the identities released (empty: none was).

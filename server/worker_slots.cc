@@ -78,11 +78,7 @@ bool RegistrySlots::OnProbation(const std::string& worker_id) const {
 }
 
 void RegistrySlots::Verified(const std::string& worker_id, const std::string& verifier_id) {
-  std::optional<WorkerEntry> worker = registry_->Get(worker_id);
-  std::optional<WorkerEntry> verifier = registry_->Get(verifier_id);
-  if (worker && verifier && worker->identity != verifier->identity) {
-    registry_->CreditVerified(worker_id);
-  }
+  registry_->CreditVerified(worker_id, verifier_id);
 }
 
 }  // namespace rpgpe

@@ -264,9 +264,17 @@ TEST(WorkerRegistryProbation, ANewIdentityOwesVerifiedChunksOfAnotherIdentity) {
   // Answered chunks alone do not end it.
   registry.RecordChunk(a, true, 10);
   EXPECT_TRUE(registry.OnProbation(a));
-  registry.CreditVerified(a);
+  // Nor a verification by a worker of the same identity.
+  const std::string twin = registry.Add(WorkerHello{"a", 1, "", {}}, "10.0.0.1:9", "a@10.0.0.1",
+                                        std::make_shared<FakeChannel>());
+  registry.CreditVerified(a, twin);
+  EXPECT_EQ(registry.Get(a)->probation_remaining, 2);
+  registry.Remove(twin, "test");
+  const std::string b = registry.Add(WorkerHello{"b", 1, "", {}}, "10.0.0.2:1", "b@10.0.0.2",
+                                     std::make_shared<FakeChannel>());
+  registry.CreditVerified(a, b);
   EXPECT_EQ(registry.Get(a)->probation_remaining, 1);
-  registry.CreditVerified(a);
+  registry.CreditVerified(a, b);
   EXPECT_FALSE(registry.OnProbation(a));
   EXPECT_EQ(registry.Get(a)->probation_remaining, 0);
   EXPECT_EQ(registry.Catalog()[0].identities_in_good_standing, 1);

@@ -309,12 +309,13 @@ int QuarantineCommand(JobService& jobs, const WorkersAction& action, const Comma
     io.out << nlohmann::json{{"quarantined", *identity}, {"evicted", evict}}.dump() << std::endl;
     return kExitOk;
   }
-  io.out << (evict ? "evicted " : "quarantined ") << (evict ? action.evict : action.quarantine)
-         << (evict ? "; its identity " : "") << (evict ? *identity : "")
-         << (evict ? " is quarantined" : "")
-         << (!evict && *identity != action.quarantine ? absl::StrCat(" (identity ", *identity, ")")
-                                                      : "")
-         << " (`rpgpe workers --release " << *identity << "` lifts it)" << std::endl;
+  if (evict) {
+    io.out << "evicted " << action.evict << "; its identity " << *identity << " is quarantined";
+  } else {
+    io.out << "quarantined " << action.quarantine;
+    if (*identity != action.quarantine) io.out << " (identity " << *identity << ")";
+  }
+  io.out << " (`rpgpe workers --release " << *identity << "` lifts it)" << std::endl;
   return kExitOk;
 }
 

@@ -66,14 +66,13 @@ def serve(metrics: WorkerMetrics, address: str, token: Optional[str] = None,
     ValueError naming --metrics-listen for a bad or non-loopback address without `insecure`."""
     from rpgpe import client as _client
 
-    try:
-        _client._check_host_port(address if not address.endswith(":0") else address[:-1] + "1")
-    except Exception as e:
-        raise ValueError(f"--metrics-listen: {e}") from None
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit() or int(port) > 65535:
+        raise ValueError(f"--metrics-listen: must be HOST:PORT with a port in [0, 65535] "
+                         f"(0: a free one), got '{address[:128]}'")
     if not insecure and not _client._is_loopback(address):
         raise ValueError(f"--metrics-listen: {address} is not a loopback address; this worker's "
                          "metrics listener has no TLS: pass --insecure to serve it there anyway")
-    host, _, port = address.rpartition(":")
     host = host.strip("[]")
 
     class Handler(http.server.BaseHTTPRequestHandler):
