@@ -201,8 +201,15 @@ TEST_F(JobExecutorTest, ATrainingErrorFailsTheJobAfterCommittingWhatItPublished)
   std::vector<IterationRecord> local = LocalRecords(LqRequest(5));
   local.resize(2);
   ExpectSameRecords(*store_->History(job->id), local);
-  absl::MutexLock lock(&job->mu);
-  EXPECT_EQ(job->error, stored->error);
+  {
+    absl::MutexLock lock(&job->mu);
+    EXPECT_EQ(job->error, stored->error);
+  }
+  // Retired: the scheduler drops it just after the state is published, so
+  // wait for that (up to 10 s) rather than race it.
+  for (int i = 0; i < 1000 && scheduler_->Find(job->id) != nullptr; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
   EXPECT_EQ(scheduler_->Find(job->id), nullptr);  // retired
 }
 
