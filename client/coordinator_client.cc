@@ -11,6 +11,7 @@
 #include "absl/strings/str_cat.h"
 #include "client/command.h"
 #include "proto/convert.h"
+#include "proto/grpc_status.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "transport/coordinator_address.h"
 #include "transport/transport_flags.h"
@@ -49,6 +50,12 @@ absl::Status CallError(const grpc::Status& status, const std::string& address) {
   const auto code = static_cast<absl::StatusCode>(status.error_code());
   const std::string detail =
       absl::StrCat(absl::StatusCodeToString(code), ": ", status.error_message());
+  // The coordinator answered that it cannot serve the call now (its job
+  // store cannot take writes, or it is shutting down): its own words.
+  if (code == absl::StatusCode::kUnavailable &&
+      absl::StartsWith(status.error_message(), kServerUnavailablePrefix)) {
+    return absl::Status(code, detail);
+  }
   if (code == absl::StatusCode::kUnavailable || code == absl::StatusCode::kDeadlineExceeded) {
     // gRPC's message for a refused connection is deep in its detail
     // ("failed to connect to all addresses; last error: ...: Connection

@@ -12,7 +12,11 @@
 //     coordinator that is not there: a refused connection fails the call at
 //     once, not at its deadline;
 //   * an error the coordinator returned keeps its code, with the message
-//     "CODE: message" (e.g. "NOT_FOUND: job 'j-404' not found").
+//     "CODE: message" (e.g. "NOT_FOUND: job 'j-404' not found"); that
+//     includes its own UNAVAILABLE, told from an unreachable coordinator by
+//     its message's prefix (proto/grpc_status.h: kServerUnavailablePrefix),
+//     e.g. "UNAVAILABLE: the coordinator cannot serve this now: job store
+//     ...: database or disk is full".
 //
 // Example:
 //   ConnectionFlags flags(sub);            // --coordinator, --timeout, TLS, token

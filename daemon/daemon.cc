@@ -207,6 +207,15 @@ int ExitForStartupError(const absl::Status& status) {
 
 DaemonServers::~DaemonServers() { Shutdown(std::chrono::system_clock::now()); }
 
+void DaemonServers::SetServingStatus(const std::string& service, bool serving) {
+  for (grpc::Server* server : {server_.get(), health_server_.get()}) {
+    if (server == nullptr) continue;
+    if (grpc::HealthCheckServiceInterface* health = server->GetHealthCheckService()) {
+      health->SetServingStatus(service, serving);
+    }
+  }
+}
+
 void DaemonServers::Shutdown(std::chrono::system_clock::time_point deadline) {
   if (metrics_) metrics_->Stop();  // first: its callbacks read the daemon's parts
   if (server_) server_->Shutdown(deadline);

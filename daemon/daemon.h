@@ -96,6 +96,11 @@ class DaemonServers {
   int metrics_port() const { return metrics_ ? metrics_->port() : 0; }
   grpc::Server* server() const { return server_.get(); }
 
+  // Sets grpc.health.v1.Health's answer for `service` ("" is the server as
+  // a whole) on the main server and the health-only one. Every service
+  // starts SERVING; a name no server registers is answered too once set.
+  void SetServingStatus(const std::string& service, bool serving);
+
   // Stops accepting calls and waits for those in flight up to `deadline`.
   void Shutdown(std::chrono::system_clock::time_point deadline);
 

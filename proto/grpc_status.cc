@@ -2,6 +2,8 @@
 
 #include <string>
 
+#include "absl/strings/str_cat.h"
+
 namespace rpgpe {
 
 grpc::Status ToGrpcStatus(const absl::Status& status) {
@@ -16,6 +18,12 @@ grpc::Status ToGrpcStatus(const absl::Status& status) {
     message += "... (truncated)";
   }
   return grpc::Status(static_cast<grpc::StatusCode>(status.code()), message);
+}
+
+grpc::Status ToServerGrpcStatus(const absl::Status& status) {
+  if (!absl::IsUnavailable(status)) return ToGrpcStatus(status);
+  return ToGrpcStatus(
+      absl::UnavailableError(absl::StrCat(kServerUnavailablePrefix, status.message())));
 }
 
 absl::Status FromGrpcStatus(const grpc::Status& status) {

@@ -36,6 +36,7 @@ add_library(rpgpe_coordinator_lib
   job_manager.cc
   job_scheduler.cc
   live_job.cc
+  store_health.cc
   store_lock.cc
   worker_client.cc
   worker_hub.cc

@@ -93,6 +93,19 @@ void RegisterMetrics(metrics::Registry& r, JobManager* jobs, const Dispatcher* d
   r.Add("rpgpe_dispatch_seconds",
         "Round trip of an answered attempt (a chunk sent to a worker until its answer).",
         &dispatcher->attempt_seconds());
+  r.AddCallback("rpgpe_job_store_condition",
+                "1 for the job store's condition (writable, degraded: writes fail for a reason "
+                "that may pass, such as a full disk; fenced: this coordinator stepped down), 0 "
+                "for the others.",
+                metrics::Type::kGauge, [jobs] {
+                  const StoreCondition now = jobs->store_health().Get().condition;
+                  std::vector<metrics::Sample> out;
+                  for (StoreCondition c : {StoreCondition::kWritable, StoreCondition::kDegraded,
+                                           StoreCondition::kFenced}) {
+                    out.push_back({{{"condition", StoreConditionName(c)}}, c == now ? 1.0 : 0.0});
+                  }
+                  return out;
+                });
   r.Add("rpgpe_store_commit_seconds",
         "Wall time of one commit to the job store (a group commit of every job's iterations).",
         &jobs->commit_seconds());
@@ -182,6 +195,7 @@ std::vector<grpc::Service*> Coordinator::services() {
   return {parts_->service.get(), parts_->hub.get()};
 }
 
+StoreHealth& Coordinator::store_health() { return parts_->jobs->store_health(); }
 WorkerRegistry& Coordinator::registry() { return *parts_->registry; }
 Dispatcher& Coordinator::dispatcher() { return *parts_->dispatcher; }
 const metrics::Registry& Coordinator::metrics() const { return parts_->metrics; }

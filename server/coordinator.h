@@ -68,6 +68,12 @@ class Coordinator {
   // restart) and stops the registry. Idempotent.
   void Shutdown();
 
+  // What the job store's writes say about it (server/store_health.h), for
+  // the health service: rpgpe-coordinator serves "" and
+  // rpgpe.v1.Coordinator NOT_SERVING once fenced (it stepped down), and
+  // rpgpe.v1.JobStore SERVING only while writable.
+  StoreHealth& store_health();
+
   WorkerRegistry& registry();
   Dispatcher& dispatcher();
   // The coordinator's Prometheus metrics (docs/observability.md); valid as

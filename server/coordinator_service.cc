@@ -30,7 +30,7 @@ grpc::Status RequireJobId(const std::string& id) {
 // to_proto(*value) in *resp.
 template <typename T, typename Proto>
 grpc::Status Reply(const absl::StatusOr<T>& value, Proto (*to_proto)(const T&), Proto* resp) {
-  if (!value.ok()) return ToGrpcStatus(value.status());
+  if (!value.ok()) return ToServerGrpcStatus(value.status());
   *resp = to_proto(*value);
   return grpc::Status::OK;
 }
@@ -60,7 +60,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
           if (std::shared_ptr<Core> core = weak.lock()) core->Pump();
         });
     if (!cursor.ok()) {
-      Refuse(ToGrpcStatus(cursor.status()));
+      Refuse(ToServerGrpcStatus(cursor.status()));
       return;
     }
     {
@@ -125,7 +125,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
         }
         absl::StatusOr<JobManager::WatchCursor::Step> step = cursor->Next();
         if (!step.ok()) {
-          End(ToGrpcStatus(step.status()));
+          End(ToServerGrpcStatus(step.status()));
           return;
         }
         switch (step->kind) {
@@ -189,7 +189,7 @@ grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext*, const v1::Submi
                                            v1::SubmitJobResponse* resp) {
   if (!req->has_spec()) return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "spec: required");
   absl::StatusOr<std::string> id = jobs_->Submit(JobRequestFromProto(req->spec()));
-  if (!id.ok()) return ToGrpcStatus(id.status());
+  if (!id.ok()) return ToServerGrpcStatus(id.status());
   resp->set_job_id(*id);
   return grpc::Status::OK;
 }
@@ -203,7 +203,7 @@ grpc::Status CoordinatorService::GetJob(grpc::ServerContext*, const v1::GetJobRe
 grpc::Status CoordinatorService::ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
                                           v1::ListJobsResponse* resp) {
   absl::StatusOr<std::vector<JobSummary>> jobs = jobs_->ListJobs();
-  if (!jobs.ok()) return ToGrpcStatus(jobs.status());
+  if (!jobs.ok()) return ToServerGrpcStatus(jobs.status());
   for (const JobSummary& job : *jobs) *resp->add_jobs() = JobSummaryToProto(job);
   return grpc::Status::OK;
 }
@@ -217,7 +217,7 @@ grpc::Status CoordinatorService::CancelJob(grpc::ServerContext*, const v1::Cance
 grpc::Status CoordinatorService::DeleteJob(grpc::ServerContext*, const v1::DeleteJobRequest* req,
                                            v1::DeleteJobResponse*) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  return ToGrpcStatus(jobs_->Delete(req->job_id()));
+  return ToServerGrpcStatus(jobs_->Delete(req->job_id()));
 }
 
 grpc::Status CoordinatorService::ResumeJob(grpc::ServerContext*, const v1::ResumeJobRequest* req,
@@ -275,7 +275,7 @@ grpc::Status CoordinatorService::GetHistory(grpc::ServerContext*, const v1::GetH
   request.page_token = req->page_token();
   request.mask.assign(req->read_mask().paths().begin(), req->read_mask().paths().end());
   absl::StatusOr<HistoryQuery> query = CheckHistoryQuery(request, RecordFieldNames());
-  if (!query.ok()) return ToGrpcStatus(query.status());
+  if (!query.ok()) return ToServerGrpcStatus(query.status());
 
   // Each record is encoded once: measured here, and the page (a prefix of
   // the records measured) moved into the reply.
@@ -295,7 +295,7 @@ grpc::Status CoordinatorService::GetHistory(grpc::ServerContext*, const v1::GetH
   };
   absl::StatusOr<HistoryPageResult> page = ReadHistoryPage(req->job_id(), *query, source, measure,
                                                            HistoryPageLimits{max_message_bytes_});
-  if (!page.ok()) return ToGrpcStatus(page.status());
+  if (!page.ok()) return ToServerGrpcStatus(page.status());
   for (size_t i = 0; i < page->records.size(); ++i) *resp->add_records() = std::move(encoded[i]);
   if (!page->next_page_token.empty()) resp->set_next_page_token(page->next_page_token);
   return grpc::Status::OK;
@@ -359,7 +359,7 @@ grpc::Status CoordinatorService::QuarantineWorker(grpc::ServerContext*,
   absl::StatusOr<std::string> identity =
       req->evict() ? workers_->Evict(req->worker(), reason, req->duration_ms())
                    : workers_->QuarantineIdentity(req->worker(), reason, req->duration_ms());
-  if (!identity.ok()) return ToGrpcStatus(identity.status());
+  if (!identity.ok()) return ToServerGrpcStatus(identity.status());
   resp->set_identity(*identity);
   return grpc::Status::OK;
 }

@@ -50,15 +50,17 @@ JobState ShownState(const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu) {
 
 JobManager::JobManager(JobStore* store, RolloutBackendFactory backends, Clock* clock,
                        JobManagerOptions options)
-    : store_(store),
+    : store_health_(clock),
+      monitored_store_(store, &store_health_),
+      store_(&monitored_store_),
       clock_(clock),
       options_(WithDefaults(std::move(options))),
       estimator_pool_(std::make_unique<ThreadPool>(options_.estimator_threads)),
       hub_(
-          store, [this](const std::string& id) { return scheduler_.Find(id); },
+          store_, [this](const std::string& id) { return scheduler_.Find(id); },
           [this](const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu) { return View(job); }),
       committer_(
-          store, clock, JobCommitterOptions{options_.commit_interval_ms},
+          store_, clock, JobCommitterOptions{options_.commit_interval_ms},
           [this] { return scheduler_.LiveJobs(); },
           [this](const std::shared_ptr<LiveJob>& job, const absl::Status& why) {
             executor_.CommitRefused(job, why);
@@ -66,8 +68,8 @@ JobManager::JobManager(JobStore* store, RolloutBackendFactory backends, Clock* c
           [this](const absl::Status& why) { StepDown(why); }),
       scheduler_(SchedulerOptions(options_), [this](const std::shared_ptr<LiveJob>& job,
                                                     Phase phase) { executor_.Work(job, phase); }),
-      executor_(store, clock, ExecutorOptions(options_), std::move(backends), estimator_pool_.get(),
-                &scheduler_, &committer_, &hub_, &iterations_published_) {}
+      executor_(store_, clock, ExecutorOptions(options_), std::move(backends),
+                estimator_pool_.get(), &scheduler_, &committer_, &hub_, &iterations_published_) {}
 
 JobManager::~JobManager() { Shutdown(); }
 
@@ -98,7 +100,11 @@ bool JobManager::Schedule(std::shared_ptr<LiveJob> job, Phase phase, int64_t mem
 
 Job JobManager::View(const LiveJob& job) {
   std::optional<std::string> queued = scheduler_.QueuedReason(job);
-  return ToJob(job, queued.has_value() ? *std::move(queued) : job.reason);
+  std::string reason = queued.has_value() ? *std::move(queued) : job.reason;
+  if (std::string paused = StoreHealth::PauseReason(store_health_.Get()); !paused.empty()) {
+    reason = reason.empty() ? std::move(paused) : absl::StrCat(paused, "; ", reason);
+  }
+  return ToJob(job, std::move(reason));
 }
 
 std::shared_ptr<LiveJob> JobManager::Recoverable(const std::string& id, Phase* phase,
@@ -524,6 +530,7 @@ void JobManager::StepDown(const absl::Status& why) {
     if (!fenced_.ok()) return;
     fenced_ = why;
   }
+  store_health_.SetFenced(why);
   spdlog::error(
       "stepping down: the job store refuses this coordinator's writes ({}); every job stops "
       "where it is (a coordinator that owns the store continues it)",

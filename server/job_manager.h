@@ -70,6 +70,7 @@
 #include "server/job_limits.h"
 #include "server/job_scheduler.h"
 #include "server/job_store.h"
+#include "server/store_health.h"
 #include "server/live_job.h"
 #include "server/watch_hub.h"
 #include "service/job.h"
@@ -200,6 +201,11 @@ class JobManager {
   const metrics::Counter& iterations_published() const { return iterations_published_; }
   const metrics::Histogram& commit_seconds() const { return committer_.commit_seconds(); }
 
+  // What the store's writes say about it (store_health.h): every write of
+  // the manager's parts goes through it. While it is degraded, the status
+  // of every job that is not final carries StoreHealth::PauseReason.
+  StoreHealth& store_health() { return store_health_; }
+
  private:
   // Starts the committer and the notifier with the first live job.
   void StartThreads();
@@ -231,7 +237,9 @@ class JobManager {
   // ("only ... can be <verb>"), OK otherwise.
   absl::Status RequireNotLive(const std::string& id, const std::string& only);
 
-  JobStore* const store_;
+  StoreHealth store_health_;
+  MonitoredJobStore monitored_store_;  // the store, every write observed by store_health_
+  JobStore* const store_;              // &monitored_store_
   Clock* const clock_;
   const JobManagerOptions options_;
   // Runs every job's estimator chunks (options_.estimator_threads threads).

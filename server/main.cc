@@ -32,10 +32,23 @@ int main(int argc, char** argv) {
   absl::StatusOr<std::unique_ptr<rpgpe::DaemonServers>> servers =
       rpgpe::StartServers(daemon, (*coordinator)->services(), &(*coordinator)->metrics());
   if (!servers.ok()) return rpgpe::ExitForStartupError(servers.status());
+  // Health (server/coordinator.h): a coordinator that stepped down is not
+  // serving; one whose store cannot take writes serves reads, and says so
+  // under rpgpe.v1.JobStore.
+  rpgpe::DaemonServers* daemon_servers = servers->get();
+  (*coordinator)->store_health().SetListener([daemon_servers](const rpgpe::StoreHealthView& v) {
+    const bool fenced = v.condition == rpgpe::StoreCondition::kFenced;
+    daemon_servers->SetServingStatus("", !fenced);
+    daemon_servers->SetServingStatus("rpgpe.v1.Coordinator", !fenced);
+    daemon_servers->SetServingStatus("rpgpe.v1.JobStore",
+                                     v.condition == rpgpe::StoreCondition::kWritable);
+  });
   spdlog::info("job store {}; memory for jobs: {} MiB in all, {} MiB per job", options.db,
                options.jobs.limits.max_total_bytes >> 20, options.jobs.limits.max_job_bytes >> 20);
   // Resumes every unfinished job (they keep their state across restarts).
   if (absl::Status s = (*coordinator)->Start(); !s.ok()) return rpgpe::ExitForStartupError(s);
-  return rpgpe::ServeUntilSignal(
+  const int code = rpgpe::ServeUntilSignal(
       **servers, [&] { (*coordinator)->Shutdown(); }, std::chrono::seconds(2));
+  (*coordinator)->store_health().SetListener(nullptr);  // before the servers go
+  return code;
 }

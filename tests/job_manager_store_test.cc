@@ -104,6 +104,70 @@ TEST_P(JobManagerStoreTest, AnUnavailableStoreMakesTheJobWaitAndItEndsAsAnUninte
   EXPECT_EQ(jobs->Result(*id)->test_return, local_result.test_return);
 }
 
+TEST_P(JobManagerStoreTest, WhileTheStoreCannotWriteTheJobSaysItIsPausedAndTheHealthSaysDegraded) {
+  store_->FailCommits(absl::UnavailableError("database or disk is full"));
+  std::unique_ptr<JobManager> jobs = NewManager();
+  std::vector<StoreCondition> seen;  // what a health service would have been told
+  absl::Mutex seen_mu;
+  jobs->store_health().SetListener([&](const StoreHealthView& v) {
+    absl::MutexLock lock(&seen_mu);
+    seen.push_back(v.condition);
+  });
+  absl::StatusOr<std::string> id = jobs->Submit(LqRequest(6));
+  ASSERT_TRUE(id.ok()) << id.status();
+  absl::StatusOr<Job> paused;
+  for (int i = 0; i < 3000; ++i) {
+    paused = jobs->GetJob(*id);
+    if (paused.ok() && !paused->reason.empty()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  ASSERT_TRUE(paused.ok()) << paused.status();
+  EXPECT_EQ(paused->state, JobState::kRunning);
+  EXPECT_EQ(paused->reason,
+            "paused since 2023-11-14 22:13:20 UTC: the job store cannot take writes (database or "
+            "disk is full); nothing committed is lost, and the job goes on when writes succeed "
+            "again");
+  const StoreHealthView degraded = jobs->store_health().Get();
+  EXPECT_EQ(degraded.condition, StoreCondition::kDegraded);
+  EXPECT_EQ(degraded.since_unix_ms, 1'700'000'000'000);
+  // Space returns: the job ends as an uninterrupted run, its reason gone.
+  store_->ClearFaults();
+  EXPECT_EQ(AwaitFinal(*jobs, *id), JobState::kSucceeded);
+  EXPECT_EQ(jobs->GetJob(*id)->reason, "");
+  EXPECT_EQ(jobs->store_health().Get().condition, StoreCondition::kWritable);
+  absl::StatusOr<std::vector<IterationRecord>> stored = sqlite_->History(*id);
+  ASSERT_TRUE(stored.ok());
+  ExpectSameRecords(*stored, LocalRecords(LqRequest(6), nullptr));
+  absl::MutexLock lock(&seen_mu);
+  EXPECT_EQ(seen, (std::vector<StoreCondition>{StoreCondition::kWritable, StoreCondition::kDegraded,
+                                               StoreCondition::kWritable}));
+}
+
+TEST(StoreHealth, OnlyUnavailableAndFencedAnswersChangeItAndFencedIsSticky) {
+  FakeClock clock;
+  StoreHealth health(&clock);
+  health.Observe(absl::InvalidArgumentError("no such job"));  // about the request
+  health.Observe(absl::DataLossError("a damaged row"));
+  EXPECT_EQ(health.Get().condition, StoreCondition::kWritable);
+  EXPECT_EQ(StoreHealth::PauseReason(health.Get()), "");
+  health.Observe(absl::UnavailableError("disk I/O error"));
+  clock.Set(1'700'000'005'000);
+  health.Observe(absl::UnavailableError("database or disk is full"));
+  EXPECT_EQ(health.Get().condition, StoreCondition::kDegraded);
+  EXPECT_EQ(health.Get().since_unix_ms, 1'700'000'000'000);             // the first failure
+  EXPECT_EQ(health.Get().error.message(), "database or disk is full");  // the latest
+  health.Observe(absl::OkStatus());
+  EXPECT_EQ(health.Get().condition, StoreCondition::kWritable);
+  health.Observe(StoreFencedError("the file was deleted"));
+  health.Observe(absl::OkStatus());
+  health.Observe(absl::UnavailableError("database is locked"));
+  EXPECT_EQ(health.Get().condition, StoreCondition::kFenced);
+  EXPECT_EQ(StoreHealth::PauseReason(health.Get()),
+            "stopped since 2023-11-14 22:13:25 UTC: this coordinator stepped down, its job store "
+            "refuses its writes (the file was deleted); a coordinator that owns the store "
+            "continues the job");
+}
+
 TEST_P(JobManagerStoreTest, AFencedStoreMakesTheManagerStepDownWithoutWritingAgain) {
   {
     absl::MutexLock lock(&control_.mu);
@@ -128,6 +192,7 @@ TEST_P(JobManagerStoreTest, AFencedStoreMakesTheManagerStepDownWithoutWritingAga
   ASSERT_FALSE(refused.ok());
   EXPECT_TRUE(absl::IsUnavailable(refused.status())) << refused.status();
   EXPECT_THAT(refused.status().message(), ::testing::HasSubstr("stepped down"));
+  EXPECT_EQ(jobs->store_health().Get().condition, StoreCondition::kFenced);
   const int64_t writes = Writes();
   jobs->Shutdown();
   jobs.reset();

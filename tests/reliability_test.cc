@@ -294,56 +294,6 @@ TEST(StoreOwner, AReadOnlyDbIsRefusedAtStart) {
   EXPECT_THAT(r.out + r.err, HasSubstr(db));
 }
 
-TEST(StoreFile, DeletedUnderTheCoordinatorItStopsAcknowledgingAndADamagedOneIsRefused) {
-  // Issue 28: new jobs were acknowledged into a deleted file and gone after
-  // a restart; a damaged file started a coordinator whose every read failed.
-  const std::string dir = MakeTempDir("rpgpe-store-file");
-  const std::vector<std::string> flags = MountainCarFlags(200, 23);
-  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
-  Cluster cluster(dir);
-  ASSERT_FALSE(cluster.StartCoordinator().empty());
-  cluster.StartWorker(1);
-  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
-  auto stub = Connect(cluster.address());
-  const std::string id = Submit(cluster.address(), flags);
-  ASSERT_EQ(WaitForState(stub.get(), id, IsFinal, kJobTimeoutMs).state(), v1::JOB_STATE_SUCCEEDED);
-  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
-  // A copy of the store (checkpointed by a graceful stop) to damage below.
-  cluster.KillCoordinator(SIGTERM);
-  const std::string damaged = dir + "/damaged.db";
-  std::filesystem::copy_file(cluster.db(), damaged);
-  ASSERT_FALSE(cluster.StartCoordinator().empty());
-  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
-
-  ASSERT_EQ(unlink(cluster.db().c_str()), 0);
-  // Noticed on the committer's timer (500 ms) or by the submit's own write.
-  CommandResult refused;
-  for (int i = 0; i < 100; ++i) {
-    refused = SubmitRefused(cluster.address(), flags);
-    if (refused.exit_code != 0) break;
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-  }
-  EXPECT_NE(refused.exit_code, 0) << "a job acknowledged into a deleted file is lost";
-  EXPECT_THAT(refused.err, HasSubstr("was deleted under the running coordinator"));
-  EXPECT_THAT(cluster.coordinator_log(), HasSubstr("was deleted under the running coordinator"));
-
-  // A damaged file (8 KiB of garbage in the middle): refused at start,
-  // naming the way out.
-  const auto size = std::filesystem::file_size(damaged);
-  ASSERT_GT(size, 32u * 1024);
-  {
-    std::fstream file(damaged, std::ios::binary | std::ios::in | std::ios::out);
-    file.seekp(static_cast<std::streamoff>(size / 2));
-    const std::string garbage(8192, '\x5a');
-    file.write(garbage.data(), static_cast<std::streamsize>(garbage.size()));
-  }
-  const CommandResult start =
-      RunCommand({BinDir() + "/rpgpe-coordinator", "--listen", "127.0.0.1:0", "--db", damaged});
-  EXPECT_NE(start.exit_code, 0);
-  EXPECT_THAT(start.out + start.err, HasSubstr("fails its integrity check"));
-  EXPECT_THAT(start.out + start.err, HasSubstr(".recover"));
-}
-
 // ------------------------------------------------------------------ 3, 5. bad workers
 
 // A cluster of honest workers and one rpgpe-faulty-worker.

@@ -2,7 +2,6 @@
 // TLS, bearer tokens, the listen-address policy, message size limits and the
 // plaintext health port. Certificates are made at test time with openssl.
 #include <gmock/gmock.h>
-#include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
@@ -10,10 +9,8 @@
 #include <unistd.h>
 
 #include <chrono>
-#include <condition_variable>
 #include <fstream>
 #include <memory>
-#include <mutex>
 #include <sstream>
 #include <string>
 #include <thread>
@@ -22,6 +19,7 @@
 #include "absl/strings/ascii.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
 #include "tests/support/process.h"
+#include "tests/support/rpc.h"
 #include "transport/transport.h"
 
 namespace rpgpe {
@@ -38,6 +36,7 @@ using ::testing::Not;
 using ::testing::StartsWith;
 
 using ::rpgpe::testing::FreeLoopbackPort;
+using ::rpgpe::testing::HealthStatus;
 using ::rpgpe::testing::ReadFile;
 
 // A CA, a node certificate it signs (SAN 127.0.0.1 and localhost, for both
@@ -375,33 +374,7 @@ TEST(HealthPort, ServesHealthInPlaintextWhileTheMainPortNeedsAToken) {
   ASSERT_GT(WaitForPortFile(dir + "/port", 20000), 0) << ReadFile(dir + "/coordinator.log");
   auto channel = grpc::CreateChannel("127.0.0.1:" + std::to_string(health_port),
                                      grpc::InsecureChannelCredentials());
-  grpc::GenericStub stub(channel);
-  grpc::ClientContext context;
-  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
-  context.set_wait_for_ready(true);
-  grpc::Slice empty("", 0);  // HealthCheckRequest{} serializes to no bytes
-  grpc::ByteBuffer request(&empty, 1);
-  grpc::ByteBuffer response;
-  std::mutex mu;
-  std::condition_variable cv;
-  bool done = false;
-  grpc::Status status;
-  stub.UnaryCall(&context, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request, &response,
-                 [&](grpc::Status s) {
-                   std::lock_guard<std::mutex> lock(mu);
-                   status = s;
-                   done = true;
-                   cv.notify_all();
-                 });
-  std::unique_lock<std::mutex> lock(mu);
-  cv.wait(lock, [&] { return done; });
-  ASSERT_TRUE(status.ok()) << status.error_message();
-  std::vector<grpc::Slice> slices;
-  ASSERT_TRUE(response.Dump(&slices).ok());
-  std::string bytes;
-  for (const grpc::Slice& s : slices)
-    bytes.append(reinterpret_cast<const char*>(s.begin()), s.size());
-  EXPECT_EQ(bytes, std::string("\x08\x01", 2));  // status: SERVING
+  EXPECT_EQ(HealthStatus("127.0.0.1:" + std::to_string(health_port)), 1);  // SERVING
   // Nothing else is served there.
   auto other = v1::Coordinator::NewStub(channel);
   grpc::ClientContext c2;

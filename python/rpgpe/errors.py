@@ -13,7 +13,10 @@ subclasses, so that callers can catch exactly what they can act on:
 
 As in the CLI (client/coordinator_client.h), a coordinator that cannot be
 reached (UNAVAILABLE, or DEADLINE_EXCEEDED on a call) is an UnavailableError
-whose message is "cannot reach coordinator at ADDRESS (CODE: details)".
+whose message is "cannot reach coordinator at ADDRESS (CODE: details)"; a
+coordinator that answers it cannot serve the call now (its job store cannot
+take writes, it is shutting down) is an UnavailableError with its own message,
+which starts with SERVER_UNAVAILABLE_PREFIX.
 """
 
 from __future__ import annotations
@@ -86,6 +89,12 @@ _BY_CODE: Dict[grpc.StatusCode, Type[RpgpeError]] = {
 }
 
 
+# The prefix of the coordinator's own UNAVAILABLE messages
+# (proto/grpc_status.h: kServerUnavailablePrefix), which tells them from a
+# coordinator that cannot be reached.
+SERVER_UNAVAILABLE_PREFIX = "the coordinator cannot serve this now: "
+
+
 def error_for(code: grpc.StatusCode, message: str) -> RpgpeError:
     """The RpgpeError subclass for `code` (RpgpeError itself for the others)."""
     return _BY_CODE.get(code, RpgpeError)(code, message)
@@ -95,6 +104,10 @@ def from_rpc_error(error: grpc.RpcError, address: str) -> RpgpeError:
     """Maps a failed call as the CLI does (client/coordinator_client.cc: CallError)."""
     code = error.code() if hasattr(error, "code") else grpc.StatusCode.UNKNOWN
     details = (error.details() if hasattr(error, "details") else None) or ""
+    if code == grpc.StatusCode.UNAVAILABLE and details.startswith(SERVER_UNAVAILABLE_PREFIX):
+        # The coordinator answered that it cannot serve this now (its job
+        # store cannot take writes, or it is shutting down): its own words.
+        return UnavailableError(code, details)
     if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
         return UnavailableError(
             grpc.StatusCode.UNAVAILABLE,

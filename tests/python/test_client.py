@@ -409,6 +409,28 @@ def test_unreachable_coordinator_is_unavailable() -> None:
     client.close()
 
 
+def test_the_coordinators_own_unavailable_is_its_words_not_unreachable() -> None:
+    # proto/grpc_status.h: kServerUnavailablePrefix; client/coordinator_client.cc does the same.
+    from rpgpe.errors import SERVER_UNAVAILABLE_PREFIX, from_rpc_error
+
+    class Failed(grpc.RpcError):
+        def __init__(self, code: grpc.StatusCode, details: str) -> None:
+            self._code, self._details = code, details
+
+        def code(self) -> grpc.StatusCode:
+            return self._code
+
+        def details(self) -> str:
+            return self._details
+
+    own = SERVER_UNAVAILABLE_PREFIX + "job store 'x.db': database or disk is full"
+    e = from_rpc_error(Failed(grpc.StatusCode.UNAVAILABLE, own), "127.0.0.1:5")
+    assert isinstance(e, rpgpe.UnavailableError)
+    assert e.message == own
+    gone = from_rpc_error(Failed(grpc.StatusCode.UNAVAILABLE, "failed to connect"), "127.0.0.1:5")
+    assert gone.message == "cannot reach coordinator at 127.0.0.1:5 (UNAVAILABLE: failed to connect)"
+
+
 def test_connection_arguments_are_checked(tmp_path: Path) -> None:
     for address in ("nohost", "127.0.0.1:0", "127.0.0.1:99999", ":50051", ""):
         with pytest.raises(rpgpe.InvalidArgumentError, match="^INVALID_ARGUMENT: address: must "

@@ -42,6 +42,12 @@ std::vector<v1::IterationRecord> History(v1::Coordinator::Stub* stub, const std:
 std::vector<v1::WorkerInfo> Workers(v1::Coordinator::Stub* stub,
                                     std::vector<v1::QuarantineInfo>* quarantined = nullptr);
 
+// grpc.health.v1.Health/Check of `service` ("" is the server as a whole)
+// at `address` (plaintext): 1 SERVING, 2 NOT_SERVING (the enum's values), or
+// minus the gRPC status code of a failed call (e.g. -5 NOT_FOUND for a
+// service the server does not know).
+int HealthStatus(const std::string& address, const std::string& service = "");
+
 }  // namespace rpgpe::testing
 
 #endif  // RPGPE_TESTS_SUPPORT_RPC_H_
