@@ -132,6 +132,21 @@ class SampleTable:
                 out.append(index)
         return out
 
+    def release(self, pid: int) -> None:
+        """Frees the row of ``pid``, a rollout process that died (not by ``kill``),
+        for the process forked in its place. A row whose lock the dead process held
+        (it died inside ``begin`` or ``end``) stays taken: rows are twice the
+        processes, so that its replacement still finds one."""
+        for k in range(self.rows):
+            if int(self._owners[k]) != pid:
+                continue
+            if self._locks[k].acquire(timeout=0.1):
+                try:
+                    self._owners[k] = 0
+                    self._cells[k * _CELLS + _STARTED] = 0.0
+                finally:
+                    self._locks[k].release()
+
     def kill(self, k: int, started: float) -> Optional[int]:
         """SIGKILLs the process of row ``k`` if the row still shows the sample that
         started at ``started``, and frees the row; the pid killed, or None (the

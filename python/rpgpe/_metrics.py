@@ -26,6 +26,7 @@ class WorkerMetrics:
         self.rollouts = 0
         self.sessions = 0
         self.connected = 0
+        self.processes_replaced = 0
 
     def chunk(self, ok: bool, rollouts: int) -> None:
         with self._lock:
@@ -34,6 +35,10 @@ class WorkerMetrics:
                 self.rollouts += rollouts
             else:
                 self.chunks_error += 1
+
+    def process_replaced(self) -> None:
+        with self._lock:
+            self.processes_replaced += 1
 
     def session(self, connected: bool) -> None:
         with self._lock:
@@ -57,6 +62,10 @@ class WorkerMetrics:
                 "# HELP rpgpe_worker_connected 1 while a session is open and welcomed.\n",
                 "# TYPE rpgpe_worker_connected gauge\n",
                 f"rpgpe_worker_connected {self.connected}\n",
+                "# HELP rpgpe_worker_rollout_processes_replaced_total Rollout processes that died "
+                "(other than by the rollout budget's watchdog) and were replaced.\n",
+                "# TYPE rpgpe_worker_rollout_processes_replaced_total counter\n",
+                f"rpgpe_worker_rollout_processes_replaced_total {self.processes_replaced}\n",
             ])
 
 

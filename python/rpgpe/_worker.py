@@ -8,8 +8,8 @@ on nothing), opens one ``WorkerHub.Session`` stream, says Hello with its name,
 the Welcome heartbeats at the welcome's interval. Each ChunkRequest is
 checked as worker/chunk_evaluator.cc checks it, its thetas regenerated from
 (job seed, iteration, index) exactly as the C++ worker does (rpgpe/_random.py),
-and its rollouts run in a ``multiprocessing`` pool of ``processes`` processes
-(the GIL rules out threads); the ChunkResult echoes the chunk's binding. A
+and its rollouts run in ``processes`` rollout processes (the GIL rules out
+threads; rpgpe/_pool.py); the ChunkResult echoes the chunk's binding. A
 ChunkCancel stops a chunk before its next rollout and it is not answered.
 Errors carry the C++ worker's codes: INVALID_ARGUMENT for a bad request,
 FAILED_PRECONDITION for a non-finite reward or state (naming the environment
@@ -27,8 +27,14 @@ Example::
     from rpgpe.envs import PENDULUM
     rpgpe.serve({"pendulum": PENDULUM}, coordinator="127.0.0.1:50051", processes=2)
 
-The pool is forked before any gRPC channel exists (gRPC does not survive a
-fork), so environment factories need not be picklable.
+The pool's zygote is forked before any gRPC channel exists (gRPC does not
+survive a fork) and forks every rollout process, first or replacement, so
+environment factories need not be picklable. A rollout process that dies (an
+operator's kill, the OOM killer, a crash in a C extension) is replaced; the
+part of a chunk it held is answered with INTERNAL naming the process and how
+it ended (the coordinator sends those samples to another worker), and the
+worker serves on. It stops only when no rollout process can be started any
+more (the zygote is gone).
 """
 
 from __future__ import annotations
@@ -36,7 +42,6 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing
-import multiprocessing.pool
 import os
 import queue
 import signal
@@ -52,6 +57,7 @@ from rpgpe._budget import BUDGET_GRACE_S, RESOURCE_EXHAUSTED, SampleTable, budge
 from rpgpe._environment import Environment, Parameter, Rollout, RolloutError, as_environment
 from rpgpe._fingerprint import environment_fingerprint
 from rpgpe._policy import MAX_PARAMETERS, PolicySpec
+from rpgpe._pool import RolloutPool
 from rpgpe._random import RandomStream, Sampling, StreamId, noise_block
 
 __all__ = ["serve", "Worker", "Environment", "Parameter", "evaluate_range"]
@@ -332,45 +338,43 @@ class Worker:
         self._slot = 0
         self._runners: dict[tuple[Any, ...], Rollout] = {}
         self._by_slot: dict[int, _Chunk] = {}  # chunks in flight by cancel slot (the watchdog's)
-        # Fork the pool now, before any gRPC machinery exists in this process.
+        # Fork the pool's zygote now, before any gRPC machinery exists in this process
+        # (rpgpe/_pool.py): every rollout process, first or replacement, is a fork of it.
         ctx = multiprocessing.get_context("fork")
         self._cancel = ctx.RawArray("b", _CANCEL_SLOTS)
-        self._table = SampleTable(ctx, processes)
-        self._pool = ctx.Pool(processes, initializer=_init_process,
-                              initargs=(self.envs, self._cancel, self._table))
-        # The rollout processes. Pool would replace one that dies by forking this process
-        # again, and the parts of chunks it held would never be answered: a death ends the
-        # worker instead (fatal), like a C++ worker's crash, and the coordinator sends its
-        # chunks elsewhere. The one exception is a process the budget watchdog kills
-        # (_enforce_budgets): it dies inside a sample, holding none of the pool's locks, its
-        # chunk is answered with the budget error, and the pool's replacement (forked after
-        # gRPC has started, harmless as a rollout process never uses gRPC and leaves by
-        # os._exit) takes its row of the SampleTable and is watched like the others.
-        self._children = list(self._pool._pool)  # type: ignore[attr-defined]
+        # Twice the processes: a process that dies holding its row's lock keeps the row.
+        self._table = SampleTable(ctx, 2 * processes)
+        self._pool = RolloutPool(processes, _init_process,
+                                 (self.envs, self._cancel, self._table),
+                                 on_death=self._rollout_process_died)
         self._children_lock = threading.Lock()
-        self._budget_killed: set[int] = set()  # pids the watchdog killed, until the pool reaps them
+        self._budget_killed: set[int] = set()  # pids the watchdog killed, until they are reaped
         self.fatal = ""
 
     # -------------------------------------------------------------- lifecycle
 
     def _check_children(self) -> bool:
-        """False (and ``fatal`` set, the worker stopping) when a rollout process died
-        other than by the budget watchdog; adopts the processes the pool forked in
-        place of those the watchdog killed."""
-        with self._children_lock:
-            current = list(self._pool._pool)  # type: ignore[attr-defined]
-            self._budget_killed &= {c.pid for c in current}
-            known = {c.pid for c in self._children}
-            self._children.extend(c for c in current
-                                  if c.pid not in known and c.pid not in self._budget_killed)
-            for child in self._children:
-                if child.exitcode is not None and not self._stop.is_set():
-                    self.fatal = (f"rollout process {child.pid} died (exit code "
-                                  f"{child.exitcode}); the worker stops")
-                    _log.error("%s", self.fatal)
-                    self._stop.set()
-                    return False
+        """False (and ``fatal`` set, the worker stopping) once the pool cannot start
+        rollout processes any more (its zygote is gone, or processes die as they start)."""
+        if self._pool.broken and not self._stop.is_set():
+            self.fatal = f"{self._pool.broken}; the worker stops"
+            _log.error("%s", self.fatal)
+            self._stop.set()
+            return False
         return True
+
+    def _rollout_process_died(self, pid: int, how: str) -> None:
+        """The pool's on_death: frees the process's row of the SampleTable (unless the
+        budget watchdog killed it: that freed it) and says so."""
+        with self._children_lock:  # the watchdog kills and records under it
+            if pid in self._budget_killed:
+                self._budget_killed.discard(pid)
+                return
+        self._table.release(pid)
+        if not self._stop.is_set():
+            _log.warning("rollout process %d died (%s); its chunk fails and a new process takes "
+                         "its place", pid, how)
+            self.metrics.process_replaced()
 
     def _enforce_budgets(self) -> None:
         """Kills each rollout process whose sample has run past its budget plus
@@ -384,9 +388,8 @@ class Worker:
                 if pid is None:
                     continue
                 self._budget_killed.add(pid)
-                self._children = [c for c in self._children if c.pid != pid]
             _log.warning("rollout process %d: sample %d ran past its rollout budget by more "
-                         "than %.1f s; killed (the pool forks another)", pid, index,
+                         "than %.1f s; killed (a new one takes its place)", pid, index,
                          BUDGET_GRACE_S)
             chunk = self._by_slot.get(slot)
             if chunk is not None:
@@ -426,30 +429,8 @@ class Worker:
             self._end_pool()
 
     def _end_pool(self, timeout: float = 5.0) -> None:
-        """Ends the rollout processes for good, whatever killed some of them: stops the
-        pool's maintenance thread (which would fork replacements, and a replacement forked
-        after gRPC started may hang before it runs any code of ours, deaf to SIGTERM), then
-        SIGKILLs every process it has or had and reaps them. Never Pool.terminate: it waits
-        on the pool's queues, whose locks a killed process may hold (a SIGTERM to the
-        process group kills them all at once)."""
-        pool: Any = self._pool
-        handler = getattr(pool, "_worker_handler", None)
-        if handler is not None:
-            handler._state = multiprocessing.pool.TERMINATE
-        deadline = time.monotonic() + timeout
-        while True:
-            with self._children_lock:
-                alive = [c for c in list(pool._pool) + self._children if c.exitcode is None]
-            for child in alive:
-                child.kill()
-            for child in alive:
-                child.join(0.2)
-            if handler is not None and handler.is_alive():
-                handler.join(0.1)  # it wakes on a child's exit and sees TERMINATE
-            if (not alive and (handler is None or not handler.is_alive())) or \
-                    time.monotonic() > deadline:
-                break
-        pool._terminate.cancel()  # the finalizer would call Pool.terminate at exit
+        """Ends the rollout processes and their zygote for good (rpgpe/_pool.py)."""
+        self._pool.close(timeout)
 
     def stop(self, grace: float = 5.0) -> None:
         """Takes no new chunk, waits up to ``grace`` s for chunks in flight, then leaves."""
@@ -670,8 +651,11 @@ class Worker:
 
         chunk.overran = overran
 
-        def failed(lo: int, error: BaseException) -> None:
-            done(lo, ([], (lo, _INTERNAL, f"rollout process failed: {error!r}")))
+        def failed(lo: int, message: str) -> None:
+            # INTERNAL: the coordinator sends the samples to another worker (a process
+            # killed from outside says nothing about the environment).
+            done(lo, ([], (lo, _INTERNAL, f"samples [{lo}, {bounds[bounds.index(lo) + 1]}): "
+                                          f"{message}")))
 
         if n == 0:
             with lock:
@@ -680,11 +664,11 @@ class Worker:
             return
         for p in range(parts):
             lo, hi = bounds[p], bounds[p + 1]
-            self._pool.apply_async(
+            self._pool.submit(
                 _pool_task, (slot, problem, eta, tau, int(sampling), test, int(binding.iteration),
                              lo, hi),
-                callback=lambda outcome, lo=lo: done(lo, outcome),
-                error_callback=lambda error, lo=lo: failed(lo, error))
+                on_done=lambda outcome, lo=lo: done(lo, outcome),
+                on_error=lambda message, lo=lo: failed(lo, message))
 
 
 def serve(envs: Mapping[str, Any], coordinator: Optional[str] = None,

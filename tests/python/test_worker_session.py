@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import queue
+import re
 import sys
 import threading
 from concurrent import futures
@@ -279,6 +280,11 @@ def children_of(pid: int) -> list:
     return out
 
 
+def rollout_processes(pid: int) -> list:
+    """The worker's rollout processes: the children of its pool's zygote (rpgpe/_pool.py)."""
+    return [g for c in children_of(pid) for g in children_of(c)]
+
+
 def test_sigterm_stops_the_worker_cleanly(hub, tmp_path: Path) -> None:
     fake, address, processes = hub
     worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ")
@@ -286,31 +292,77 @@ def test_sigterm_stops_the_worker_cleanly(hub, tmp_path: Path) -> None:
     session.next("hello")
     session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
                                            heartbeat_timeout_ms=5000))
-    assert len(children_of(worker.pid)) == 2  # --processes 2
+    assert len(children_of(worker.pid)) == 1  # the zygote
+    assert len(rollout_processes(worker.pid)) == 2  # --processes 2
     assert worker.stop() == 0
-    assert children_of(worker.pid) == []
+    assert _family(address) == []
 
 
-def test_a_dead_rollout_process_ends_the_worker(hub, tmp_path: Path) -> None:
+def _wait_for_new_processes(worker: Any, old: set, count: int = 2) -> set:
+    import time
+
+    deadline = time.monotonic() + WAIT
+    while time.monotonic() < deadline:
+        now = set(rollout_processes(worker.pid))
+        if len(now) == count and not now & old:
+            return now
+        time.sleep(0.05)
+    raise AssertionError(f"rollout processes {old} not replaced: {now}\n{worker.log_text()}")
+
+
+def test_a_dead_rollout_process_is_replaced_and_the_worker_serves_on(hub, tmp_path: Path) -> None:
+    # Issue 28: killing one rollout process stopped the whole worker.
     import signal
     import time
 
     fake, address, processes = hub
-    worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ")
+    worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ",
+                          "worker_test_envs:SLOW")
     session = fake.sessions.get(timeout=WAIT)
     session.next("hello")
     session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
                                            heartbeat_timeout_ms=5000))
-    child = children_of(worker.pid)[0]
-    os.kill(child, signal.SIGKILL)
-    deadline = time.monotonic() + WAIT
-    while worker.running() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert worker.popen.returncode == 1, worker.log_text()
-    assert f"rollout process {child} died (exit code -9); the worker stops" in worker.log_text()
-    # Its session ended (the coordinator sends its chunks elsewhere).
-    while session.inbox.get(timeout=WAIT) is not None:
-        pass
+    problem = _Problem("lq", (), PolicySpec(), 10, 0.99, 11)
+    expected, _ = evaluate_range({"lq": LQ}, problem, np.array([0.25]), np.array([0.7]),
+                                 Sampling.IID, False, 3, 0, 4)
+
+    # An idle one killed: replaced, and the next chunk is answered as ever.
+    first = set(rollout_processes(worker.pid))
+    assert len(first) == 2
+    victim = min(first)
+    os.kill(victim, signal.SIGKILL)
+    second = _wait_for_new_processes(worker, {victim})
+    session.send(chunk=lq_chunk(41, 0, 4))
+    result = session.next("result")
+    assert (result.chunk_id, result.error_code) == (41, 0), result.error_message
+    assert [(r.ret, r.steps) for r in result.results] == expected
+
+    # Killed inside a sample: that chunk fails with INTERNAL (the coordinator sends it to
+    # another worker), naming the process and the signal; the worker serves on.
+    slow = lq_chunk(42, 0, 1)
+    slow.problem.env.name = "slow"
+    slow.problem.env.params["seconds"] = 1.0
+    slow.problem.horizon = 5
+    session.send(chunk=slow)
+    time.sleep(0.5)
+    for pid in second:
+        os.kill(pid, signal.SIGKILL)
+    result = session.next("result")
+    assert (result.chunk_id, result.error_code) == (42, 13)
+    assert re.fullmatch(r"samples \[0, 1\): rollout process \d+ died \(killed by signal 9 "
+                        r"\(SIGKILL\)\); the worker goes on with a new process",
+                        result.error_message), result.error_message
+    _wait_for_new_processes(worker, second)
+    session.send(chunk=lq_chunk(43, 0, 4))
+    result = session.next("result")
+    assert (result.chunk_id, result.error_code) == (43, 0), result.error_message
+    assert [(r.ret, r.steps) for r in result.results] == expected
+    assert worker.running(), worker.log_text()
+    assert f"rollout process {victim} died (killed by signal 9 (SIGKILL)); its chunk fails and " \
+           "a new process takes its place" in worker.log_text()
+    session.end()
+    assert worker.stop() == 0, worker.log_text()
+    assert _family(address) == []
 
 
 def budget_chunk(chunk_id: int, begin: int, end: int, env: str, **params: float) -> Any:
@@ -334,7 +386,7 @@ def test_a_rollout_past_its_budget_is_answered_and_its_process_replaced(hub,
     session.next("hello")
     session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
                                            heartbeat_timeout_ms=5000))
-    first = set(children_of(worker.pid))
+    first = set(rollout_processes(worker.pid))
     assert len(first) == 2
 
     # A step that never returns: both rollout processes hang (samples 0 and 1), are killed
@@ -370,7 +422,7 @@ def test_a_rollout_past_its_budget_is_answered_and_its_process_replaced(hub,
     assert [(r.ret, r.steps) for r in result.results] == expected
     deadline = time.monotonic() + WAIT
     while time.monotonic() < deadline:
-        now = set(children_of(worker.pid))
+        now = set(rollout_processes(worker.pid))
         if len(now) == 2 and not now & first:
             break
         time.sleep(0.05)
@@ -379,7 +431,7 @@ def test_a_rollout_past_its_budget_is_answered_and_its_process_replaced(hub,
     assert worker.log_text().count("ran past its rollout budget by more than 1.0 s; killed") >= 2
     session.end()
     assert worker.stop() == 0, worker.log_text()  # the pool still terminates cleanly
-    assert children_of(worker.pid) == []
+    assert _family(address) == []
 
 
 def _alive(pid: int) -> bool:
@@ -407,16 +459,16 @@ def test_a_sigterm_to_the_whole_process_group_ends_the_worker_within_seconds(
     session.next("hello")
     session.send(welcome=pb.SessionWelcome(worker_id="w-1", heartbeat_interval_ms=50,
                                            heartbeat_timeout_ms=5000))
-    children = children_of(worker.pid)
-    assert len(children) == 2  # --processes 2
+    children = children_of(worker.pid) + rollout_processes(worker.pid)
+    assert len(children) == 3  # the zygote and --processes 2
     started = time.monotonic()
     for pid in [worker.pid] + children:
         os.kill(pid, signal.SIGTERM)
     worker.popen.wait(timeout=10 * SLOWDOWN)
-    # 0 when the main process saw its SIGTERM first, 1 when it saw a child die first.
+    # 0 when the main process saw its SIGTERM first, 1 when it saw its zygote gone first.
     assert worker.popen.returncode in (0, 1), worker.log_text()
     assert time.monotonic() - started < 10 * SLOWDOWN
-    # Nothing of it is left: not the children signalled, nor replacements the pool forked
+    # Nothing of it is left: not the processes signalled, nor replacements the zygote forked
     # (forked processes keep the worker's command line, with this test's own address).
     deadline = time.monotonic() + 5 * SLOWDOWN
     while _family(address) and time.monotonic() < deadline:
@@ -503,7 +555,9 @@ def test_metrics_as_the_cpp_worker_serves_them(hub, tmp_path: Path) -> None:
                        'rpgpe_worker_chunks_total{outcome="error"}': "1",
                        "rpgpe_worker_rollouts_total": "9",
                        "rpgpe_worker_sessions_total": "1",
-                       "rpgpe_worker_connected": "1"}, text
+                       "rpgpe_worker_connected": "1",
+                       # The Python worker's own (its rollout processes, rpgpe/_pool.py).
+                       "rpgpe_worker_rollout_processes_replaced_total": "0"}, text
     with pytest.raises(urllib.error.HTTPError) as missing:
         urllib.request.urlopen(url + "/other", timeout=10)
     assert missing.value.code == 404
