@@ -103,6 +103,57 @@ def test_python_workers_give_the_local_history(cluster: Cluster) -> None:
     assert done["py-a"] > 0 and done["py-b"] > 0, done
 
 
+def _grandchildren(pid: int) -> List[int]:
+    """The rollout processes of a Python worker: its zygote's children (rpgpe/_pool.py)."""
+    def children(parent: int) -> List[int]:
+        out = []
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                try:
+                    with open(f"/proc/{entry}/stat") as f:
+                        ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+                except OSError:
+                    continue
+                if ppid == parent:
+                    out.append(int(entry))
+        return out
+    return [g for c in children(pid) for g in children(c)]
+
+
+def test_killed_rollout_processes_cost_nothing_but_retries(cluster: Cluster) -> None:
+    """Issue 28: a rollout process killed mid-job is replaced; its samples are evaluated
+    again elsewhere and the history is still `rpgpe local`'s."""
+    import signal
+    import time
+
+    flags = ["--env", "lq", "--samples", "20", "--iterations", "400", "--seed", "13",
+             "--test-episodes", "4"]
+    victim = start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py-victim", processes=2)
+    start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py-other", processes=1)
+    cluster.wait_for_workers(2)
+    client = cluster.client()
+    job_id = client.submit(env="lq", samples=20, iterations=400, seed=13, test_episodes=4)
+    killed = 0
+    while_running = 0
+    for at in (20, 60):
+        wait_for(lambda: client.status(job_id).iteration >= at or
+                 client.status(job_id).state in ("succeeded", "failed", "cancelled"),
+                 60 * SLOWDOWN, f"iteration {at}")
+        running = client.status(job_id).state == "running"
+        for pid in _grandchildren(victim.pid):
+            os.kill(pid, signal.SIGKILL)
+            killed += 1
+            while_running += running
+        time.sleep(0.2)
+    final = client.wait(job_id)
+    assert final.state == "succeeded", final
+    assert killed >= 2 and while_running >= 2, (killed, while_running)
+    assert victim.running(), victim.log_text()
+    assert "a new process takes its place" in victim.log_text()
+    assert len(_grandchildren(victim.pid)) == 2
+    assert_history_is_local(cluster, job_id, flags)
+
+
 def test_mixed_pool_gives_the_local_history(cluster: Cluster) -> None:
     cluster.start_worker(threads=1, name="cpp")
     start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py", processes=1)
