@@ -185,8 +185,6 @@ TEST(Fork, AForkIsTheLastIterationsOfTheLongerLocalRunAndDeleteLeavesIt) {
   EXPECT_THAT(list.out, ::testing::Not(HasSubstr(parent + " ")));
 }
 
-// Two coordinators, each with its own store, never hand out the same id;
-// a restarted coordinator keeps its store's prefix.
 TEST(Watch, RidesOutAGracefulCoordinatorRestartShowingEveryIterationOnce) {
   // Issue 28: a SIGTERM restart ended the watch with "CANCELLED" (gRPC
   // cancels calls arriving while a server shuts down); a SIGKILL restart did not.
@@ -231,6 +229,8 @@ TEST(Watch, RidesOutAGracefulCoordinatorRestartShowingEveryIterationOnce) {
   ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
 }
 
+// Two coordinators, each with its own store, never hand out the same id;
+// a restarted coordinator keeps its store's prefix.
 TEST(JobIds, TwoCoordinatorsWithTheirOwnStoresGiveDifferentIds) {
   std::vector<std::string> ids;
   std::vector<std::unique_ptr<Cluster>> clusters;
