@@ -571,10 +571,12 @@ class Worker:
         chunk_id = request.chunk_id
         binding = pb.ChunkBinding()
         binding.CopyFrom(request.binding)
+        started = time.monotonic()
 
         def answer(results: Optional[list[tuple[float, int]]], code: int = _OK,
                    message: str = "") -> None:
             r = pb.ChunkResult(chunk_id=chunk_id, binding=binding)
+            self.metrics.chunk_seconds(time.monotonic() - started)
             self.metrics.chunk(code == _OK, len(results or []))
             if code == _OK:
                 for ret, steps in results or []:

@@ -60,9 +60,12 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                         "line: time, level, daemon, pid, message), as the C++ daemons")
     parser.add_argument("--metrics-listen", default=None, metavar="HOST:PORT",
                         help="serve Prometheus metrics (GET /metrics) there, the C++ worker's "
-                        "names; loopback only unless --insecure (port 0: a free one)")
+                        "names; loopback only unless TLS (then HTTPS with --tls-cert and "
+                        "--tls-key) or --insecure, as for the C++ worker (port 0: a free one)")
     parser.add_argument("--metrics-port-file", default=None,
                         help="write the bound metrics port to this file once serving")
+    parser.add_argument("--mtls", action="store_true",
+                        help="--metrics-listen: require client certificates signed by --tls-ca")
     parser.add_argument("--insecure", action="store_true",
                         help="allow --metrics-listen on a non-loopback address (plaintext)")
     args = parser.parse_args(argv)
@@ -86,7 +89,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             from rpgpe import _metrics
 
             metrics_server = _metrics.serve(worker.metrics, args.metrics_listen,
-                                            token=worker._token or None, insecure=args.insecure)
+                                            token=worker._token or None, insecure=args.insecure,
+                                            tls_cert=args.tls_cert, tls_key=args.tls_key,
+                                            tls_ca=args.tls_ca, mtls=args.mtls)
             if args.metrics_port_file:
                 tmp = args.metrics_port_file + ".tmp"
                 with open(tmp, "w") as f:

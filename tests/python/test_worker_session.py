@@ -11,7 +11,9 @@ answered, and dialling again after the stream ends.
 
 from __future__ import annotations
 
+import http.client
 import os
+import urllib.error
 import queue
 import re
 import sys
@@ -551,6 +553,15 @@ def test_metrics_as_the_cpp_worker_serves_them(hub, tmp_path: Path) -> None:
         assert response.headers["Content-Type"] == "text/plain; version=0.0.4"
         text = response.read().decode()
     samples = dict(line.rsplit(" ", 1) for line in text.splitlines() if not line.startswith("#"))
+    # rpgpe_worker_chunk_seconds, the C++ worker's buckets: two chunks observed.
+    buckets = [(k, int(v)) for k, v in samples.items() if k.startswith("rpgpe_worker_chunk_seconds_b")]
+    assert [k for k, _ in buckets][:2] == ['rpgpe_worker_chunk_seconds_bucket{le="0.001"}',
+                                           'rpgpe_worker_chunk_seconds_bucket{le="0.002"}']
+    assert len(buckets) == 18 and buckets[-1] == ('rpgpe_worker_chunk_seconds_bucket{le="+Inf"}', 2)
+    assert all(a[1] <= b[1] for a, b in zip(buckets, buckets[1:])), buckets
+    assert samples.pop("rpgpe_worker_chunk_seconds_count") == "2"
+    assert float(samples.pop("rpgpe_worker_chunk_seconds_sum")) > 0
+    samples = {k: v for k, v in samples.items() if not k.startswith("rpgpe_worker_chunk_seconds")}
     assert samples == {'rpgpe_worker_chunks_total{outcome="ok"}': "1",
                        'rpgpe_worker_chunks_total{outcome="error"}': "1",
                        "rpgpe_worker_rollouts_total": "9",
@@ -564,8 +575,48 @@ def test_metrics_as_the_cpp_worker_serves_them(hub, tmp_path: Path) -> None:
     assert worker.stop() == 0
     # Beyond loopback without --insecure: refused at start, naming the flag.
     refused = subprocess_run_worker(address, ["--metrics-listen", "10.1.2.3:9465"])
-    assert refused.returncode == 2 and "--metrics-listen: 10.1.2.3:9465 is not a loopback" in \
+    assert refused.returncode == 2 and "--metrics-listen: 10.1.2.3:9465 is not a loopback address: serve it over TLS" in \
         refused.stderr, refused.stderr
+
+
+def test_metrics_over_tls_require_the_client_certificate_under_mtls(tmp_path: Path) -> None:
+    # As the C++ worker's listener (daemon/metrics_http.h): HTTPS with --tls-cert/--tls-key,
+    # a client certificate signed by --tls-ca under --mtls.
+    import ssl
+    import urllib.request
+
+    from test_client import make_pki
+
+    from rpgpe import _metrics
+
+    pki = make_pki(tmp_path / "pki")
+    metrics = _metrics.WorkerMetrics()
+    metrics.chunk_seconds(0.003)
+    server = _metrics.serve(metrics, "127.0.0.1:0", tls_cert=str(pki / "node.pem"),
+                            tls_key=str(pki / "node.key"), tls_ca=str(pki / "cluster-ca.pem"),
+                            mtls=True)
+    url = f"https://127.0.0.1:{server.server_address[1]}/metrics"
+    trusted = ssl.create_default_context(cafile=str(pki / "cluster-ca.pem"))
+    trusted.load_cert_chain(str(pki / "client.pem"), str(pki / "client.key"))
+    with urllib.request.urlopen(url, timeout=10, context=trusted) as response:
+        text = response.read().decode()
+    assert 'rpgpe_worker_chunk_seconds_bucket{le="0.004"} 1' in text, text
+    assert 'rpgpe_worker_chunk_seconds_bucket{le="0.002"} 0' in text, text
+    for client_cert in (None, ("intruder.pem", "intruder.key")):
+        context = ssl.create_default_context(cafile=str(pki / "cluster-ca.pem"))
+        if client_cert:
+            context.load_cert_chain(str(pki / client_cert[0]), str(pki / client_cert[1]))
+        with pytest.raises((ssl.SSLError, ConnectionError, urllib.error.URLError)):
+            urllib.request.urlopen(url, timeout=10, context=context).read()
+    with pytest.raises((ConnectionError, urllib.error.URLError, http.client.HTTPException)):
+        urllib.request.urlopen(url.replace("https", "http"), timeout=10).read()
+    server.shutdown()
+    with pytest.raises(ValueError, match="--mtls needs --tls-ca"):
+        _metrics.serve(metrics, "127.0.0.1:0", tls_cert=str(pki / "node.pem"),
+                       tls_key=str(pki / "node.key"), mtls=True)
+    with pytest.raises(ValueError, match="does not load"):
+        _metrics.serve(metrics, "127.0.0.1:0", tls_cert=str(pki / "token"),
+                       tls_key=str(pki / "node.key"))
 
 
 def subprocess_run_worker(address: str, extra: Sequence[str]) -> Any:
