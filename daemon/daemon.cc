@@ -15,6 +15,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/synchronization/mutex.h"
+#include "common/text.h"
 #include "common/version.h"
 #include "daemon/signals.h"
 #include "transport/transport_flags.h"
@@ -37,13 +38,16 @@ void GrpcLogToSpdlog(gpr_log_func_args* args) {
 }
 
 // %* in a pattern: the message as the body of a JSON string (quotes,
-// backslashes and control characters escaped).
+// backslashes and control characters escaped; a byte of ill-formed UTF-8,
+// which no JSON parser need accept, as U+FFFD).
 class JsonMessageFlag : public spdlog::custom_flag_formatter {
  public:
   void format(const spdlog::details::log_msg& msg, const std::tm&,
               spdlog::memory_buf_t& dest) override {
     static constexpr char kHex[] = "0123456789abcdef";
-    for (const char c : std::string_view(msg.payload.data(), msg.payload.size())) {
+    const std::string_view text(msg.payload.data(), msg.payload.size());
+    for (size_t i = 0; i < text.size(); ++i) {
+      const char c = text[i];
       const auto u = static_cast<unsigned char>(c);
       if (c == '"' || c == '\\') {
         dest.push_back('\\');
@@ -51,8 +55,16 @@ class JsonMessageFlag : public spdlog::custom_flag_formatter {
       } else if (u < 0x20) {
         const char escaped[] = {'\\', 'u', '0', '0', kHex[u >> 4], kHex[u & 15]};
         dest.append(escaped, escaped + sizeof(escaped));
-      } else {
+      } else if (u < 0x80) {
         dest.push_back(c);
+      } else if (const size_t length =
+                     Utf8SequenceLength(absl::string_view(text.data(), text.size()), i);
+                 length == 0) {
+        static constexpr std::string_view kReplacement = "\\ufffd";
+        dest.append(kReplacement.data(), kReplacement.data() + kReplacement.size());
+      } else {
+        dest.append(text.data() + i, text.data() + i + length);
+        i += length - 1;
       }
     }
   }

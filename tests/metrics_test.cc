@@ -391,5 +391,17 @@ TEST(JsonLogFormat, EveryMessageIsOneParsableObject) {
   EXPECT_EQ(nlohmann::json::parse(FormatJson("", spdlog::level::info)).at("message"), "");
 }
 
+// A JSON parser may refuse ill-formed UTF-8 (nlohmann does): each such byte
+// becomes U+FFFD, well-formed sequences stay as they are.
+TEST(JsonLogFormat, IllFormedUtf8BecomesTheReplacementCharacter) {
+  const std::string message =
+      "stray \x80, overlong \xc0\xaf, cut \xe2\x82, surrogate \xed\xa0\x80, fine "
+      "\xe2\x82\xac\xf0\x9f\x98\x80";
+  const nlohmann::json parsed = nlohmann::json::parse(FormatJson(message, spdlog::level::info));
+  EXPECT_EQ(parsed.at("message").get<std::string>(),
+            "stray \xef\xbf\xbd, overlong \xef\xbf\xbd\xef\xbf\xbd, cut \xef\xbf\xbd\xef\xbf\xbd, "
+            "surrogate \xef\xbf\xbd\xef\xbf\xbd\xef\xbf\xbd, fine \xe2\x82\xac\xf0\x9f\x98\x80");
+}
+
 }  // namespace
 }  // namespace rpgpe::metrics
