@@ -157,13 +157,14 @@ set_tests_properties(job_flags_test cli_local_test cli_commands_test PROPERTIES 
 # experiments (experiments/experiment.h) end to end; the daemons' /metrics during a real job
 # (docs/observability.md); transport security (TLS, mTLS, tokens, listen policy, size limits);
 # network namespaces; environment plugins (common/include/rpgpe/env_plugin.h: loading, the
-# cart-pole example, the worker's plugin hosts; through a coordinator) ---
+# cart-pole example, the worker's plugin hosts and their output in its log; through a
+# coordinator) ---
 rpgpe_test_group(e2e_tests
   FILES distributed_test cli_conventions_test job_commands_test bad_input_test
         "reliability_test=reliability_test,-Keepalive.*"
         "reliability_keepalive_test=reliability_test,+Keepalive.*"
         experiment_test metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
-        untrusted_workers_test
+        plugin_output_test untrusted_workers_test
   LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_worker_lib rpgpe_transport rpgpe_tensorboard
        rpgpe_common rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
@@ -243,4 +244,4 @@ else()
   set_tests_properties(reliability_test PROPERTIES COST 30)
   set_tests_properties(distributed_test fuzz_test PROPERTIES COST 15)
 endif()
-set_tests_properties(tensorboard_test PROPERTIES TIMEOUT 60)
+set_tests_properties(tensorboard_test plugin_output_test PROPERTIES TIMEOUT 60)
