@@ -10,10 +10,12 @@
 
 namespace rpgpe {
 
-// Validates `chunk` (InvalidArgument naming the field: the problem's
-// fields, eta/tau against the policy's d, the iteration and the index
-// range) and evaluates it on `backend`, stopping before the next rollout
-// once `chunk.view().cancel` (here `cancel`) becomes true (Cancelled).
+// Validates `chunk` (InvalidArgument naming the field: the environment's
+// name and parameters, eta/tau against the policy's d, the iteration and
+// the index range; d from the environment's descriptor, without creating
+// the environment) and evaluates it on `backend` (whose RolloutRunner checks
+// the rest of the problem), stopping before the next rollout once
+// `chunk.view().cancel` (here `cancel`) becomes true (Cancelled).
 absl::StatusOr<std::vector<RolloutResult>> EvaluateChunk(RolloutBackend* backend,
                                                          const OwnedRolloutBatch& chunk,
                                                          const std::atomic<bool>* cancel);
