@@ -88,7 +88,8 @@ TEST(PluginJob, OneHostCrashIsRetriedAndTheHistoryIsUnchanged) {
   const std::vector<nlohmann::json> trace = LocalPluginTrace(flags, dir, "crashy");
   ASSERT_EQ(trace.size(), 3u);
   // The workers inherit the variable; the file appears only once they have
-  // joined (their start-up fingerprints run the plugin in process).
+  // joined (their start-up probe rollouts run the plugin too, in the hosts
+  // that describe it).
   const std::string once = dir + "/crash-once";
   ASSERT_EQ(setenv("RPGPE_TEST_CRASH_ONCE_FILE", once.c_str(), 1), 0);
   Cluster cluster(dir);

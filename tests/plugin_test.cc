@@ -551,8 +551,7 @@ class SandboxBudget : public ::testing::Test {
  protected:
   void SetUp() override {
     LoadGlobalPluginsOnce();
-    options_.host_binary = BinDir() + "/rpgpe-worker";
-    options_.plugins = {PluginPath("looping_plugin")};
+    options_.host.binary = BinDir() + "/rpgpe-worker";
     options_.plugin_of_env = {{"looper", PluginPath("looping_plugin")}};
     options_.hosts = 1;
     Eigen::VectorXd theta(1);

@@ -34,6 +34,29 @@ void AddWorkerFlags(CLI::App* app, WorkerOptions* o) {
       ->expected(1)
       ->allow_extra_args(false)
       ->multi_option_policy(CLI::MultiOptionPolicy::TakeAll);
+  app->add_option("--plugin-load-timeout-ms", o->plugin_load_timeout_ms,
+                  "how long a plugin may take to load, describe itself and run its probe "
+                  "rollouts (in its own host) before the worker refuses it, in [100, 600000]")
+      ->capture_default_str();
+  app->add_option("--plugin-memory-limit-mb", o->plugin_memory_limit_mb,
+                  "memory limit of each plugin host process in MiB (0: none), in [64, 1048576]")
+      ->capture_default_str();
+}
+
+absl::Status ValidateWorkerOptions(const WorkerOptions& o) {
+  if (o.plugin_load_timeout_ms < 100 || o.plugin_load_timeout_ms > 600'000) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--plugin-load-timeout-ms: must be in [100, 600000] (milliseconds), got ",
+                     o.plugin_load_timeout_ms));
+  }
+  if (o.plugin_memory_limit_mb != 0 &&
+      (o.plugin_memory_limit_mb < 64 || o.plugin_memory_limit_mb > 1'048'576)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--plugin-memory-limit-mb: must be 0 (no limit) or in [64, 1048576] (MiB), "
+                     "got ",
+                     o.plugin_memory_limit_mb));
+  }
+  return absl::OkStatus();
 }
 
 }  // namespace rpgpe
