@@ -83,7 +83,8 @@ target_include_directories(rpgpe-dump-numerics PRIVATE ${PROJECT_SOURCE_DIR})
 set_target_properties(rpgpe-dump-numerics PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)
 
 # The test plugins (support/*.c), built beside examples/plugins/cartpole.so.
-foreach(plugin crashing_plugin looping_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
+foreach(plugin crashing_plugin looping_plugin evil_plugin wrong_abi_plugin bad_descriptor_plugin
+               not_a_plugin)
   add_library(${plugin} MODULE support/${plugin}.c)
   target_link_libraries(${plugin} PRIVATE rpgpe::plugin)
   set_target_properties(${plugin} PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF
@@ -158,21 +159,21 @@ set_tests_properties(job_flags_test cli_local_test cli_commands_test PROPERTIES 
 # (docs/observability.md); transport security (TLS, mTLS, tokens, listen policy, size limits);
 # network namespaces; environment plugins (common/include/rpgpe/env_plugin.h: loading, the
 # cart-pole example, the worker's plugin hosts and their output in its log; through a
-# coordinator) ---
+# coordinator; against a plugin with a fault for every promise of the hosts) ---
 rpgpe_test_group(e2e_tests
   FILES distributed_test cli_conventions_test job_commands_test bad_input_test
         "reliability_test=reliability_test,-Keepalive.*"
         "reliability_keepalive_test=reliability_test,+Keepalive.*"
         experiment_test metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
-        plugin_output_test untrusted_workers_test
+        plugin_output_test plugin_faults_test untrusted_workers_test
   LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_worker_lib rpgpe_transport rpgpe_tensorboard
        rpgpe_common rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
-          looping_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
+          looping_plugin evil_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
 set_tests_properties(distributed_test cli_conventions_test job_commands_test bad_input_test
                      reliability_test reliability_keepalive_test experiment_test
                      metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
-                     untrusted_workers_test PROPERTIES LABELS e2e)
+                     plugin_faults_test untrusted_workers_test PROPERTIES LABELS e2e)
 # netns_test: about 270 s under the sanitizers (a minute of chaos plus ten jobs' iterations),
 # too close to the default 300 s on a loaded machine.
 set_tests_properties(distributed_test job_commands_test reliability_test experiment_test
