@@ -4,8 +4,9 @@
 // beside the cart-pole example. Each fault leaves the worker up and serving
 // the rest, and each test ends with a healthy job (cart-pole) trained
 // through the same workers whose history equals `rpgpe local`'s bit for bit:
-//   * a crash in the plugin's constructor or describe(), a describe() that
-//     never returns: the plugin is refused at start-up, with the reason;
+//   * a crash in the plugin's constructor, describe() or probe rollouts, a
+//     describe() that never returns: the plugin is refused at start-up,
+//     with the reason;
 //   * fork() in step(): the spinning child is gone once the worker stops,
 //     and once it is SIGKILLed, in a PID namespace and as a subreaper;
 //   * allocation without bound: the host dies at its memory limit and the
@@ -196,32 +197,39 @@ bool WaitForWorkerLog(const Cluster& cluster, int index, const std::string& text
   return false;
 }
 
-// Three workers, each meeting another fault of the evil plugin while
-// loading it: each refuses the plugin (saying why), offers the rest, and
-// the three together train cart-pole as `rpgpe local` does.
+// Four workers, each meeting another fault of the evil plugin while
+// loading it (a crash in its constructor, in describe(), a describe() that
+// never returns, a crash in the probe rollouts): each refuses the plugin
+// (saying why), offers the rest, and the four together train cart-pole as
+// `rpgpe local` does.
 TEST(PluginFaults, LoadTimeFaultsRefuseThePluginAndTheWorkerServesTheRest) {
   const std::string dir = MakeTempDir("rpgpe-plugin-load-faults");
   const std::vector<nlohmann::json> trace = CartPoleTrace(dir);
   Cluster cluster(dir);
   ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
-  const std::vector<std::string> faults = {"crash_constructor", "crash_describe", "hang_describe"};
+  const std::vector<std::string> faults = {"crash_constructor", "crash_describe", "hang_describe",
+                                           "crash_step"};
   for (const std::string& fault : faults) {
     ScopedVariable load("RPGPE_EVIL_LOAD", fault);
     std::vector<std::string> flags = BothPlugins();
     flags.insert(flags.end(), {"--plugin-load-timeout-ms", "1000"});
     cluster.StartWorker(1, flags);
   }
-  ASSERT_TRUE(cluster.WaitForWorkers(3, 60'000)) << cluster.worker_log(2);
-  for (int w = 0; w < 3; ++w) {
+  ASSERT_TRUE(cluster.WaitForWorkers(4, 60'000)) << cluster.worker_log(2);
+  for (int w = 0; w < 4; ++w) {
     SCOPED_TRACE(faults[w]);
     const std::string log = cluster.worker_log(w);
     const std::string refused = "plugin " + Evil() + " refused: ";
+    // Sanitized, the null write is AddressSanitizer's report and abort.
+    const std::string crashed =
+        refused + (kSanitized ? "its host was " : "its host was killed by signal 11 (SIGSEGV) ");
     if (w < 2) {
-      // Sanitized, the null write is AddressSanitizer's report and abort.
-      EXPECT_THAT(log, HasSubstr(refused + (kSanitized ? "its host was "
-                                                       : "its host was killed by signal 11 "
-                                                         "(SIGSEGV) ")));
+      EXPECT_THAT(log, HasSubstr(crashed));
       EXPECT_THAT(log, HasSubstr("while loading it (its constructors or describe())"));
+    } else if (w == 3) {
+      EXPECT_THAT(log, HasSubstr(crashed));
+      EXPECT_THAT(log, HasSubstr("while running its probe rollouts (the fingerprint, at the "
+                                 "default parameters)"));
     } else {
       EXPECT_THAT(log, HasSubstr(refused + "it did not load and describe itself within 1000 ms "
                                            "(--plugin-load-timeout-ms); its host was stopped"));
@@ -374,6 +382,31 @@ TEST(PluginFaults, AFloodOfOutputIsBoundedEscapedAttributedAndValidJson) {
   EXPECT_LT(lines, 5000);
   if (!kSanitized) {
     EXPECT_LT(peak_kb, 256 * 1024) << "the worker's resident memory peaked there";
+  }
+}
+
+// The plugin flags' values outside their ranges stop the worker at once
+// (exit 2) naming the flag and what it accepts.
+TEST(PluginFaults, PluginFlagsOutOfRangeAreRefusedNamingTheFlagAndTheRange) {
+  struct Case {
+    std::vector<std::string> flags;
+    std::string message;
+  };
+  const std::vector<Case> cases = {
+      {{"--plugin-load-timeout-ms", "99"},
+       "--plugin-load-timeout-ms: must be in [100, 600000] (milliseconds), got 99"},
+      {{"--plugin-load-timeout-ms", "600001"}, "--plugin-load-timeout-ms: must be in [100, "},
+      {{"--plugin-memory-limit-mb", "63"},
+       "--plugin-memory-limit-mb: must be 0 (no limit) or in [64, 1048576] (MiB), got 63"},
+      {{"--plugin-memory-limit-mb", "-1"}, "--plugin-memory-limit-mb: must be 0 (no limit) or "},
+  };
+  for (const Case& c : cases) {
+    std::vector<std::string> argv = {::rpgpe::testing::BinDir() + "/rpgpe-worker", "--coordinator",
+                                     "127.0.0.1:1"};
+    argv.insert(argv.end(), c.flags.begin(), c.flags.end());
+    const ::rpgpe::testing::CommandResult r = ::rpgpe::testing::RunCommand(argv);
+    EXPECT_EQ(r.exit_code, 2) << c.flags[0] << " " << c.flags[1] << ": " << r.err;
+    EXPECT_THAT(r.err, HasSubstr(c.message));
   }
 }
 

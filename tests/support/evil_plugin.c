@@ -11,6 +11,9 @@
  *                      constructor (SIGSEGV before rpgpe sees the entry point);
  *   crash_describe     the same in describe();
  *   hang_describe      describe() never returns (it sleeps: no CPU);
+ *   crash_step         every step() writes through a null pointer, whatever
+ *                      the parameters: the fingerprint's probe rollouts at
+ *                      start-up crash;
  *   chatty             the constructor and describe() write lines with ANSI
  *                      escapes, a carriage return, a byte of ill-formed UTF-8
  *                      and a forged JSON log line to stdout and stderr.
@@ -170,6 +173,7 @@ static int Step(rpgpe_env_instance* env, const double* action, const rpgpe_rng* 
                 double* reward, int32_t* done, char* error, size_t error_size) {
   static int forked = 0, flooded = 0;
   ++env->step;
+  if (LoadMode("crash_step")) CrashThroughNull();
   const int mode = (int)env->p[kMode];
   if (env->step == 1 && mode == 1 && !forked) {
     forked = 1;
