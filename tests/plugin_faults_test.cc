@@ -209,10 +209,14 @@ TEST(PluginFaults, LoadTimeFaultsRefuseThePluginAndTheWorkerServesTheRest) {
   ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
   const std::vector<std::string> faults = {"crash_constructor", "crash_describe", "hang_describe",
                                            "crash_step"};
+  // The hanging plugin's worker waits this long for it (and cart-pole's
+  // host, started beside it, has as long); the others the default 10 s.
+  const std::string timeout_ms = std::to_string(2000 * ::rpgpe::testing::kBuildSlowdown);
   for (const std::string& fault : faults) {
     ScopedVariable load("RPGPE_EVIL_LOAD", fault);
     std::vector<std::string> flags = BothPlugins();
-    flags.insert(flags.end(), {"--plugin-load-timeout-ms", "1000"});
+    if (fault == "hang_describe")
+      flags.insert(flags.end(), {"--plugin-load-timeout-ms", timeout_ms});
     cluster.StartWorker(1, flags);
   }
   ASSERT_TRUE(cluster.WaitForWorkers(4, 60'000)) << cluster.worker_log(2);
@@ -222,7 +226,7 @@ TEST(PluginFaults, LoadTimeFaultsRefuseThePluginAndTheWorkerServesTheRest) {
     const std::string refused = "plugin " + Evil() + " refused: ";
     // Sanitized, the null write is AddressSanitizer's report and abort.
     const std::string crashed =
-        refused + (kSanitized ? "its host was " : "its host was killed by signal 11 (SIGSEGV) ");
+        refused + (kSanitized ? "its host " : "its host was killed by signal 11 (SIGSEGV) ");
     if (w < 2) {
       EXPECT_THAT(log, HasSubstr(crashed));
       EXPECT_THAT(log, HasSubstr("while loading it (its constructors or describe())"));
@@ -231,8 +235,9 @@ TEST(PluginFaults, LoadTimeFaultsRefuseThePluginAndTheWorkerServesTheRest) {
       EXPECT_THAT(log, HasSubstr("while running its probe rollouts (the fingerprint, at the "
                                  "default parameters)"));
     } else {
-      EXPECT_THAT(log, HasSubstr(refused + "it did not load and describe itself within 1000 ms "
-                                           "(--plugin-load-timeout-ms); its host was stopped"));
+      EXPECT_THAT(log,
+                  HasSubstr(refused + "it did not load and describe itself within " + timeout_ms +
+                            " ms (--plugin-load-timeout-ms); its host was stopped"));
     }
     EXPECT_THAT(log, HasSubstr("; the worker serves the other environments"));
     EXPECT_THAT(log, HasSubstr("offers cartpole 1 (p1:"));
@@ -297,8 +302,9 @@ INSTANTIATE_TEST_SUITE_P(PluginFaults, ChildrenOfAPluginDieWithTheWorker,
 TEST(PluginFaults, AHostPastItsMemoryLimitFailsItsChunkNamingThePluginAndTheLimit) {
   const std::string dir = MakeTempDir("rpgpe-plugin-memory");
   const std::vector<nlohmann::json> trace = CartPoleTrace(dir);
-  // A sanitized host takes more resident memory of its own.
-  const std::string limit = kSanitized ? "512" : "256";
+  // A sanitized host takes more resident memory of its own (AddressSanitizer
+  // keeps up to 256 MiB of freed memory in quarantine).
+  const std::string limit = kSanitized ? "1024" : "256";
   Cluster cluster(dir);
   ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
   std::vector<std::string> flags = BothPlugins();

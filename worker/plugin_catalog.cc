@@ -1,5 +1,7 @@
 #include "worker/plugin_catalog.h"
 
+#include <sys/wait.h>
+
 #include <chrono>
 #include <memory>
 #include <optional>
@@ -80,8 +82,9 @@ Described DescribeOne(const std::string& path, const PluginCatalogOptions& optio
     }
     if (read == protocol::ReadOutcome::kEnd) {
       if (!host.Reap(1000)) host.Stop();
-      return refuse(absl::StrCat("its host was ", DescribeWaitStatus(host.status()), " ",
-                                 DuringStage(stage), limit));
+      return refuse(absl::StrCat("its host ", WIFSIGNALED(host.status()) ? "was " : "",
+                                 DescribeWaitStatus(host.status()), " ", DuringStage(stage),
+                                 limit));
     }
     std::string malformed;
     if (type == protocol::kHello && stage == Stage::kStarting) {
