@@ -62,9 +62,14 @@
  * concurrently from several threads, for different instances: a plugin must
  * not keep unsynchronized mutable global state.
  *
- * Crashes: rpgpe-worker runs plugin environments in sandboxed child
- * processes (plugin hosts), so a plugin that crashes fails the chunk it was
- * evaluating, not the worker. `rpgpe local` runs them in its own process.
+ * Crashes: rpgpe-worker runs plugin code only in sandboxed child processes
+ * (plugin hosts), so a plugin that crashes fails the chunk it was
+ * evaluating, not the worker, and one that crashes or hangs while loading
+ * (its constructors, describe(), the fingerprint's probe rollouts) is
+ * refused by that worker, which serves the rest. What a plugin forks dies
+ * with its host; each host has a memory limit; what a plugin writes to
+ * stdout and stderr reaches the worker's log line by line, escaped and
+ * rate-limited. `rpgpe local` runs plugins in its own process.
  */
 #ifndef RPGPE_ENV_PLUGIN_H_
 #define RPGPE_ENV_PLUGIN_H_
