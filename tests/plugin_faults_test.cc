@@ -416,6 +416,38 @@ TEST(PluginFaults, PluginFlagsOutOfRangeAreRefusedNamingTheFlagAndTheRange) {
   }
 }
 
+// What the loader diagnoses (in the host that describes the plugin) still
+// stops the worker at start with the loader's message: a configuration to
+// fix, not a fault to ride out.
+TEST(PluginFaults, TheLoadersOwnErrorsStillStopTheWorkerWithItsMessages) {
+  struct Case {
+    std::vector<std::string> plugins;
+    int exit_code;
+    std::string message;
+  };
+  const std::vector<Case> cases = {
+      {{"/nonexistent/env.so"}, 1, "error: plugin /nonexistent/env.so: no such file"},
+      {{PluginPath("wrong_abi_plugin")},
+       2,
+       "built for plugin ABI version 99, but this rpgpe speaks version 1"},
+      {{PluginPath("not_a_plugin")}, 2, "does not export rpgpe_env_plugin_v1"},
+      {{PluginPath("bad_descriptor_plugin")},
+       2,
+       "params.gain: the default is outside its own range"},
+      {{PluginPath("cartpole"), PluginPath("cartpole")},
+       1,
+       "environment 'cartpole' is already registered (built in, or by another plugin)"},
+  };
+  for (const Case& c : cases) {
+    std::vector<std::string> argv = {::rpgpe::testing::BinDir() + "/rpgpe-worker", "--coordinator",
+                                     "127.0.0.1:1"};
+    for (const std::string& p : c.plugins) argv.insert(argv.end(), {"--plugin", p});
+    const ::rpgpe::testing::CommandResult r = ::rpgpe::testing::RunCommand(argv);
+    EXPECT_EQ(r.exit_code, c.exit_code) << c.plugins.back() << ": " << r.err;
+    EXPECT_THAT(r.err, HasSubstr(c.message));
+  }
+}
+
 }  // namespace
 }  // namespace plugin_faults_test
 }  // namespace rpgpe

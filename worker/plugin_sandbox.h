@@ -17,7 +17,8 @@
 // (PluginFaults.LoadTimeFaultsRefuseThePluginAndTheWorkerServesTheRest).
 // The loader's own errors (no such file, not a plugin, a wrong ABI version,
 // an invalid descriptor, a name taken) still stop the start-up with their
-// messages (exit 2, or 1 for a missing file or a taken name).
+// messages (exit 2, or 1 for a missing file or a taken name:
+// PluginFaults.TheLoadersOwnErrorsStillStopTheWorkerWithItsMessages).
 //
 // Chunks. Batches of plugin environments go to hosts that load only that
 // environment's plugin (at most `hosts` alive, one per rollout thread; an
