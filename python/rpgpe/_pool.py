@@ -210,39 +210,50 @@ class RolloutPool:
 
     def _loop(self) -> None:
         wake = Connection(self._wake_r, writable=False)
-        while True:
+        try:
+            while True:
+                with self._lock:
+                    if self._closing:
+                        return
+                self._dispatch()
+                with self._lock:  # after _dispatch: a process it found dead is gone
+                    procs = list(self._procs)
+                # Idle processes too: one that dies between tasks is replaced at once (an
+                # idle process never writes, so readable means it is gone).
+                ready = wait([wake] + [p.conn for p in procs])
+                for r in ready:
+                    if r is wake:
+                        os.read(self._wake_r, 4096)
+                        continue
+                    self._receive(next(p for p in procs if p.conn is r))
+        except Exception as e:  # never leave tasks waiting on a thread that is gone
+            self._break(f"the rollout pool failed: {type(e).__name__}: {e}")
             with self._lock:
-                if self._closing:
-                    return
-                procs = list(self._procs)
-            self._dispatch(procs)
-            # Idle processes too: one that dies between tasks is replaced at once (an
-            # idle process never writes, so readable means it is gone).
-            ready = wait([wake] + [p.conn for p in procs])
-            for r in ready:
-                if r is wake:
-                    os.read(self._wake_r, 4096)
-                    continue
-                proc = next(p for p in procs if p.conn is r)
-                try:
-                    status, value = proc.conn.recv()
-                except (EOFError, OSError):
-                    self._died(proc)
-                    continue
-                if proc.task is None:  # pragma: no cover - an idle process never writes
-                    continue
-                _, on_done, on_error = proc.task
-                proc.task = None
-                self._deaths_in_a_row = 0
-                if status == "ok":
-                    on_done(value)
-                else:
-                    on_error(f"rollout process {proc.pid} failed: {value}")
+                held = [p.task for p in self._procs if p.task is not None]
+            for task in held:
+                task[2](self.broken)
 
-    def _dispatch(self, procs: list[_Process]) -> None:
-        for proc in procs:
-            if proc.task is not None:
-                continue
+    def _receive(self, proc: _Process) -> None:
+        """The answer of `proc` (readable), or its death."""
+        try:
+            status, value = proc.conn.recv()
+        except (EOFError, OSError):
+            self._died(proc)
+            return
+        if proc.task is None:  # pragma: no cover - an idle process never writes
+            return
+        _, on_done, on_error = proc.task
+        proc.task = None
+        self._deaths_in_a_row = 0
+        if status == "ok":
+            on_done(value)
+        else:
+            on_error(f"rollout process {proc.pid} failed: {value}")
+
+    def _dispatch(self) -> None:
+        with self._lock:
+            idle = [p for p in self._procs if p.task is None]
+        for proc in idle:
             with self._lock:
                 if not self._queue:
                     return
