@@ -13,7 +13,7 @@ threads; rpgpe/_pool.py); the ChunkResult echoes the chunk's binding. A
 ChunkCancel stops a chunk before its next rollout and it is not answered.
 Errors carry the C++ worker's codes: INVALID_ARGUMENT for a bad request,
 FAILED_PRECONDITION for a non-finite reward or state (naming the environment
-and the step), RESOURCE_EXHAUSTED for a rollout past the chunk's rollout budget
+and the step) or an exception raised by the environment's code, RESOURCE_EXHAUSTED for a rollout past the chunk's rollout budget
 (rpgpe/_budget.py: checked after each step, and a rollout process whose step
 does not return within the budget plus BUDGET_GRACE_S is killed and replaced),
 the failure of the lowest sample index when several fail. When
@@ -180,8 +180,10 @@ def evaluate_range(envs: Mapping[str, Environment], problem: _Problem, eta: np.n
                 return results, (i, e.code, budget_message(problem.env, test, iteration, i,
                                                            budget_ms))
             return results, (i, e.code, e.message)
-        except Exception as e:  # the environment's own code raised
-            return results, (i, _INTERNAL, f"environment '{problem.env}' raised "
+        except Exception as e:  # the environment's own code raised: deterministic, as a
+            # C++ environment's error (FAILED_PRECONDITION: the coordinator fails the job with
+            # it rather than blaming the worker)
+            return results, (i, _FAILED_PRECONDITION, f"environment '{problem.env}' raised "
                                            f"{type(e).__name__} at sample {i}: {e}")
         finally:
             ended()

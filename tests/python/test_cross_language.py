@@ -154,6 +154,36 @@ def test_killed_rollout_processes_cost_nothing_but_retries(cluster: Cluster) -> 
     assert_history_is_local(cluster, job_id, flags)
 
 
+def test_an_environment_that_raises_fails_its_job_in_one_log_line_and_blames_nobody(
+        cluster: Cluster) -> None:
+    """Issue 28: exception text went raw into the worker's log ("boom\\nFORGED LINE" as two
+    lines). Through a real coordinator: the job on the raising environment fails with the
+    environment's words, the worker is not blamed, its log has no forged line, and an lq job
+    through the same worker still gives `rpgpe local`'s history."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).parent)] +
+                                        env.get("PYTHONPATH", "").split(os.pathsep))
+    argv = [sys.executable, "-m", "rpgpe.worker", "--coordinator", cluster.address,
+            "--processes", "1", "--name", "py-raising", "--env", "rpgpe.envs.lq:LQ",
+            "--env", "worker_test_envs:RAISING"]
+    worker = cluster.start_process(argv, "py-raising.log", env=env)
+    cluster.wait_for_workers(1)
+    client = cluster.client()
+    job_id = client.submit(env="raising", env_params={"at": 2.0}, samples=4, iterations=2,
+                           test_episodes=1)
+    final = client.wait(job_id)
+    assert final.state == "failed", final
+    assert "environment 'raising' raised RuntimeError at sample" in final.error, final.error
+    [info] = client.workers()
+    assert not info.quarantined, info
+    job_id = run_to_end(client, **LQ_KWARGS)
+    assert_history_is_local(cluster, job_id, LQ_FLAGS)
+    lines = worker.log_text().splitlines()
+    assert any("boom" in line for line in lines), lines
+    assert not any(line.startswith(("FORGED", '{"level"')) or "\x1b" in line for line in lines), \
+        lines
+
+
 def test_mixed_pool_gives_the_local_history(cluster: Cluster) -> None:
     cluster.start_worker(threads=1, name="cpp")
     start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py", processes=1)
