@@ -103,21 +103,32 @@ def test_python_workers_give_the_local_history(cluster: Cluster) -> None:
     assert done["py-a"] > 0 and done["py-b"] > 0, done
 
 
+def _children(parent: int) -> List[int]:
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except OSError:
+                continue
+            if ppid == parent:
+                out.append(int(entry))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def _grandchildren(pid: int) -> List[int]:
     """The rollout processes of a Python worker: its zygote's children (rpgpe/_pool.py)."""
-    def children(parent: int) -> List[int]:
-        out = []
-        for entry in os.listdir("/proc"):
-            if entry.isdigit():
-                try:
-                    with open(f"/proc/{entry}/stat") as f:
-                        ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-                except OSError:
-                    continue
-                if ppid == parent:
-                    out.append(int(entry))
-        return out
-    return [g for c in children(pid) for g in children(c)]
+    return [g for c in _children(pid) for g in _children(c)]
 
 
 def test_killed_rollout_processes_cost_nothing_but_retries(cluster: Cluster) -> None:
@@ -151,6 +162,38 @@ def test_killed_rollout_processes_cost_nothing_but_retries(cluster: Cluster) -> 
     assert victim.running(), victim.log_text()
     assert "a new process takes its place" in victim.log_text()
     assert len(_grandchildren(victim.pid)) == 2
+    assert_history_is_local(cluster, job_id, flags)
+
+
+def test_a_worker_whose_process_group_is_sigtermed_mid_job_leaves_within_seconds(
+        cluster: Cluster) -> None:
+    """Issue 28: a SIGTERM to the Python worker's process group (timeout(1), systemd,
+    `kill -- -PGID`) left its main process waiting forever. Mid-job, every process of one
+    worker is SIGTERMed at once (it shares the test's group, so each gets it in turn): it
+    exits within seconds leaving nothing, and the job ends on the other worker with
+    `rpgpe local`'s history."""
+    import signal
+    import time
+
+    flags = ["--env", "lq", "--samples", "20", "--iterations", "400", "--seed", "17",
+             "--test-episodes", "4"]
+    doomed = start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py-doomed", processes=2)
+    start_python_worker(cluster, "rpgpe.envs.lq:LQ", "py-other", processes=1)
+    cluster.wait_for_workers(2)
+    client = cluster.client()
+    job_id = client.submit(env="lq", samples=20, iterations=400, seed=17, test_episodes=4)
+    wait_for(lambda: client.status(job_id).iteration >= 20, 60 * SLOWDOWN, "iteration 20")
+    assert client.status(job_id).state == "running"
+    family = [doomed.pid] + [c for c in _children(doomed.pid)] + _grandchildren(doomed.pid)
+    assert len(family) == 4, family  # main, zygote, two rollout processes
+    started = time.monotonic()
+    for pid in family:
+        os.kill(pid, signal.SIGTERM)
+    doomed.popen.wait(timeout=10 * SLOWDOWN)
+    assert time.monotonic() - started < 10 * SLOWDOWN
+    wait_for(lambda: not any(_alive(pid) for pid in family), 5 * SLOWDOWN, "its processes gone")
+    final = client.wait(job_id)
+    assert final.state == "succeeded", final
     assert_history_is_local(cluster, job_id, flags)
 
 
