@@ -126,6 +126,7 @@ void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, b
   attempt.chunk = chunk_index;
   attempt.worker_id = worker.id;
   attempt.worker_name = worker.name.empty() ? worker.address : worker.name;
+  attempt.worker_host = PeerHost(worker.address);
   attempt.started_ms = context_.clock->MonotonicMs();
   if (chunk.running == 0) chunk.started_ms = attempt.started_ms;
   ++chunk.running;
@@ -282,7 +283,7 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
   const int64_t took_ms = context_.clock->MonotonicMs() - attempt.started_ms;
   durations_ms_.push_back(took_ms);
   context_.ledger->RecordAnswer(job_id_, took_ms, chunk.end - chunk.begin);
-  chunk.answers.push_back({attempt.worker_id, std::move(results)});
+  chunk.answers.push_back({attempt.worker_id, std::move(results), attempt.worker_host});
   if (!chunk.verify && context_.slots->OnProbation(attempt.worker_id) &&
       AnyEligibleOutside(*context_.slots, {attempt.worker_id}, options_.environment)) {
     // Not accepted on a probationer's word: a second worker verifies it.
@@ -341,6 +342,26 @@ std::set<std::string> BatchEvaluation::AvoidFor(const Chunk& chunk) const {
     }
   }
   if (standing_eligible) avoid.insert(probationers.begin(), probationers.end());
+  // And from another host than the answers so far when one can run it: a
+  // worker that renames itself (a new identity each time, all on probation
+  // just after a coordinator restart) must not verify its own answers. On
+  // one machine (every worker on loopback) this avoids nobody.
+  std::set<std::string> answer_hosts;
+  for (const Answer& a : chunk.answers) {
+    if (!a.host.empty()) answer_hosts.insert(a.host);
+  }
+  if (answer_hosts.empty()) return avoid;
+  std::vector<std::string> same_host;
+  bool other_host_eligible = false;
+  for (const WorkerEntry& w : context_.slots->Eligible(options_.environment)) {
+    if (avoid.count(w.id) > 0) continue;
+    if (answer_hosts.count(PeerHost(w.address)) > 0) {
+      same_host.push_back(w.id);
+    } else {
+      other_host_eligible = true;
+    }
+  }
+  if (other_host_eligible) avoid.insert(same_host.begin(), same_host.end());
   return avoid;
 }
 

@@ -93,6 +93,7 @@ class BatchEvaluation {
   struct Answer {
     std::string worker_id;
     std::vector<RolloutResult> results;
+    std::string host;  // the answering worker's peer host (PeerHost of its address)
   };
   // An error a worker reported for a chunk (blame not yet decided).
   struct Failure {
@@ -124,6 +125,7 @@ class BatchEvaluation {
     int chunk = 0;
     std::string worker_id;
     std::string worker_name;
+    std::string worker_host;  // PeerHost of the worker's address when it was sent
     int64_t started_ms = 0;
     std::unique_ptr<PendingChunk> call;
     bool finished = false;

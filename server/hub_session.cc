@@ -19,12 +19,6 @@ constexpr size_t kMaxWorkerErrorLength = 2048;
 constexpr int kMaxThreads = 4096;
 constexpr int kMaxEnvironments = 1024;  // per worker
 
-// "10.0.0.5:41234" -> "10.0.0.5".
-std::string PeerHost(const std::string& address) {
-  const size_t colon = address.rfind(':');
-  return colon == std::string::npos ? address : address.substr(0, colon);
-}
-
 // What is wrong with a hello ("" when nothing).
 std::string HelloError(const v1::WorkerHello& proto) {
   std::string error;

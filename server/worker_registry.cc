@@ -13,6 +13,15 @@
 
 namespace rpgpe {
 
+std::string PeerHost(const std::string& address) {
+  const size_t colon = address.rfind(':');
+  if (colon == std::string::npos || colon == 0 || colon + 1 == address.size()) return address;
+  for (size_t i = colon + 1; i < address.size(); ++i) {
+    if (address[i] < '0' || address[i] > '9') return address;
+  }
+  return address.substr(0, colon);
+}
+
 WorkerRegistry::WorkerRegistry(Clock* clock, WorkerRegistryOptions options, std::string id_prefix)
     : clock_(clock), options_(options), id_prefix_(std::move(id_prefix)) {}
 

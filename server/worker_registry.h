@@ -83,6 +83,10 @@ struct WorkerRegistryOptions {
   int probation_chunks = 0;
 };
 
+// The host of a worker's peer address: "10.0.0.5:41234" -> "10.0.0.5",
+// "[::1]:4000" -> "[::1]" (the address unchanged when it ends in no port).
+std::string PeerHost(const std::string& address);
+
 class WorkerRegistry {
  public:
   // `clock` outlives the registry. Ids are id_prefix + a counter; a

@@ -67,6 +67,7 @@ class FakeSlots : public WorkerSlots {
       WorkerEntry entry;
       entry.id = id;
       entry.name = id;
+      if (auto a = address_of.find(id); a != address_of.end()) entry.address = a->second;
       out.push_back(entry);
     }
     return out;
@@ -106,6 +107,7 @@ class FakeSlots : public WorkerSlots {
   }
 
   std::set<std::string> on_probation;
+  std::map<std::string, std::string> address_of;              // peer address by worker ("": none)
   std::vector<std::pair<std::string, std::string>> verified;  // (worker, verifier)
 
   std::map<std::string, int64_t> credited;
@@ -544,6 +546,63 @@ TEST_F(BatchEvaluationTest, StandingOutvotesNobodyAndDecidersAreInGoodStandingWh
   ASSERT_EQ(slots_.quarantined.size(), 1u);
   EXPECT_EQ(slots_.quarantined[0].first, "w1");
   EXPECT_THAT(slots_.verified, ElementsAre(Pair("w2", "w3"), Pair("w3", "w2")));
+}
+
+TEST_F(BatchEvaluationTest, AWorkerRenamedOnTheSameHostDoesNotVerifyItsOwnAnswer) {
+  // The netns chaos test's renaming liar, just after a coordinator restart
+  // (every identity on probation): "liar-a" answers, leaves, and comes back
+  // as "liar-b" from the same address. It must not be the verifier while a
+  // worker on another host can be.
+  slots_.Add("liar-a");
+  slots_.on_probation = {"liar-a", "liar-b", "x-honest"};
+  slots_.address_of = {{"liar-a", "10.0.0.7:40001"},
+                       {"liar-b", "10.0.0.7:40002"},
+                       {"x-honest", "10.0.0.1:50000"},
+                       {"y-honest", "10.0.0.2:50000"}};
+  options_.verify_fraction = 1.0;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0, /*off=*/-0.5);  // a lie
+  evaluation->DrainCompletions();
+  slots_.MakeUnusable("liar-a");  // renamed: its session ended
+  slots_.Add("liar-b");           // listed first: without the rule it would verify
+  slots_.Add("x-honest");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  EXPECT_EQ(client_.sends[1].worker_id, "x-honest") << "not liar-b, on the liar's host";
+  client_.Answer(1);
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete());
+  slots_.on_probation.insert("y-honest");
+  slots_.Add("y-honest");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 3u);
+  EXPECT_EQ(client_.sends[2].worker_id, "y-honest") << "the decider is on a third host";
+  client_.Answer(2);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("x-honest", "y-honest"));
+}
+
+TEST_F(BatchEvaluationTest, OnOneHostEveryWorkerMayVerify) {
+  // Every worker on loopback (one machine): the host rule avoids nobody.
+  slots_.Add("w1");
+  slots_.address_of = {{"w1", "127.0.0.1:40001"}, {"w2", "127.0.0.1:40002"}};
+  options_.verify_fraction = 1.0;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  slots_.Add("w2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  EXPECT_EQ(client_.sends[1].worker_id, "w2");
+  client_.Answer(1);
+  evaluation->DrainCompletions();
+  EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("w1", "w2"));
 }
 
 TEST_F(BatchEvaluationTest, AProbationerAloneIsAcceptedWhenNoOtherWorkerCouldVerify) {
