@@ -1,6 +1,7 @@
-"""Rollouts per second of the Python SDK's rollout code against the C++ core's.
+"""Rollouts per second of the Python SDK's rollout code against the C++ core's, and of the
+Python worker through the service against the loop a user would write by hand.
 
-    build/venv/bin/python bench/python_worker_bench.py [BUILD_DIR]
+    build/python-venv/bin/python bench/python_worker_bench.py [BUILD_DIR] [--service-only]
 
 Python: rpgpe._worker.evaluate_range (what one pool process of `rpgpe.serve`
 runs per chunk part: thetas regenerated, policy, environment) on the Python
@@ -9,12 +10,21 @@ lq port and on the pendulum example, in this process. C++: `rpgpe local
 negligible beside 10^5 rollouts). Both are timed in CPU seconds of one
 thread (so a loaded machine changes the ratio little); the ratio is what to
 read, not the absolute numbers.
+
+The service against the hand-written loop (issue 29's first measurement): a coordinator and one
+`python -m rpgpe.worker --processes 2` on loopback train Pendulum (a linear policy on the
+descriptor's 45 RBF features plus a bias, N = 20, T = 200, 20 iterations, PGPE), alternating
+five times with bench/hand_written_pgpe.py on the same environment port, policy, N, T and
+processes; rollouts per second of wall time (submit to the final state, test episodes
+included; the hand loop's whole loop), and the median of the five ratios.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -70,8 +80,81 @@ def cpp_plugin_cartpole_rate(build_dir: str, horizon: int, samples: int, iterati
     return (samples * iterations + 1) / cpu
 
 
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def hand_loop_rate(env: str, samples: int, iterations: int, processes: int) -> float:
+    out = subprocess.run([sys.executable, os.path.join(HERE, "hand_written_pgpe.py"), "--env", env,
+                          "--samples", str(samples), "--iterations", str(iterations),
+                          "--processes", str(processes)],
+                         check=True, capture_output=True, text=True).stdout
+    return float(json.loads(out.strip().splitlines()[-1])["rollouts_per_second"])
+
+
+class Service:
+    """A coordinator and one Python worker serving `env_spec`, on loopback ports."""
+
+    def __init__(self, build_dir: str, env_spec: str, processes: int) -> None:
+        import tempfile
+
+        import rpgpe
+
+        self.dir = tempfile.mkdtemp(prefix="rpgpe-pybench-")
+        port_file = os.path.join(self.dir, "port")
+        self.coordinator = subprocess.Popen(
+            [os.path.join(build_dir, "bin", "rpgpe-coordinator"), "--listen", "127.0.0.1:0",
+             "--port-file", port_file, "--db", os.path.join(self.dir, "jobs.db")],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        while not os.path.exists(port_file):
+            time.sleep(0.02)
+        self.address = f"127.0.0.1:{int(open(port_file).read())}"
+        self.worker = subprocess.Popen(
+            [sys.executable, "-m", "rpgpe.worker", "--coordinator", self.address, "--processes",
+             str(processes), "--env", env_spec], stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL)
+        self.client = rpgpe.Client(self.address)
+        while len(self.client.workers()) < 1:
+            time.sleep(0.05)
+
+    def rate(self, **job) -> float:
+        start = time.perf_counter()
+        final = self.client.wait(self.client.submit(**job))
+        seconds = time.perf_counter() - start
+        assert final.state == "succeeded", final
+        return (job["samples"] * job["iterations"] + job["test_episodes"]) / seconds
+
+    def close(self) -> None:
+        self.client.close()
+        for p in (self.worker, self.coordinator):
+            p.terminate()
+            p.wait(timeout=30)
+
+
+def service_against_hand_loop(build_dir: str, runs: int = 5) -> None:
+    samples, iterations, processes = 20, 20, 2
+    service = Service(build_dir, "rpgpe.envs.pendulum:PENDULUM", processes)
+    try:
+        ratios = []
+        for run in range(runs):
+            hand = hand_loop_rate("pendulum", samples, iterations, processes)
+            ours = service.rate(env="pendulum", features="rbf", samples=samples,
+                                iterations=iterations, method="pgpe", test_episodes=1,
+                                seed=run + 1)
+            ratios.append(ours / hand)
+            print(f"  run {run + 1}: service {ours:,.1f} rollouts/s, hand-written loop "
+                  f"{hand:,.1f} rollouts/s: {ours / hand:.2f}x")
+    finally:
+        service.close()
+    print(f"pendulum (T = 200, rbf d = 46, N = 20, 2 processes) through the service: median "
+          f"{statistics.median(ratios):.2f}x the hand-written loop (bench/hand_written_pgpe.py)")
+
+
 def main() -> None:
-    build_dir = sys.argv[1] if len(sys.argv) > 1 else "build"
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    build_dir = args[0] if args else "build"
+    service_against_hand_loop(build_dir)
+    if "--service-only" in sys.argv:
+        return
     py_lq = python_rate(LQ, PolicySpec(), 10, 5000)
     cpp_lq = cpp_lq_rate(build_dir, 100000, 3)
     print(f"lq (T = 10, linear d = 1): Python {py_lq:,.0f} rollouts/s, C++ {cpp_lq:,.0f} "
