@@ -70,8 +70,8 @@
 #include "server/job_limits.h"
 #include "server/job_scheduler.h"
 #include "server/job_store.h"
-#include "server/store_health.h"
 #include "server/live_job.h"
+#include "server/store_health.h"
 #include "server/watch_hub.h"
 #include "service/job.h"
 

@@ -207,7 +207,8 @@ TEST(StoreFile, AFullDiskPausesTheJobAndItGoesOnWhenSpaceReturns) {
   int64_t last = -1;
   bool held = false;
   for (int i = 0; i < 60 && !held; ++i) {
-    const v1::Job now = WaitForState(stub.get(), id, [](const v1::Job&) { return true; }, 10000);
+    const v1::Job now = WaitForState(
+        stub.get(), id, [](const v1::Job&) { return true; }, 10000);
     ASSERT_FALSE(IsFinal(now)) << now.error();
     held = now.iteration() == last && now.iteration() >= 1000;
     last = now.iteration();
