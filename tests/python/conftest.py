@@ -104,6 +104,39 @@ def wait_for(condition: Callable[[], bool], timeout: float, what: str,
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+# ------------------------------------------------------------ processes, from /proc
+
+
+def children_of(pid: int) -> List[int]:
+    """The pids whose parent is `pid`."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    fields = f.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry))
+    return out
+
+
+def rollout_processes(pid: int) -> List[int]:
+    """A Python worker's rollout processes: the children of its pool's zygote
+    (rpgpe/_pool.py)."""
+    return [g for c in children_of(pid) for g in children_of(c)]
+
+
+def alive(pid: int) -> bool:
+    """The process exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 class Cluster:
     """A coordinator (port 0, database in `directory`) and its workers, started for real.
 

@@ -28,7 +28,8 @@ import numpy as np
 import pytest
 
 import rpgpe
-from conftest import BIN_DIR, SLOWDOWN, Cluster, wait_for
+from conftest import (BIN_DIR, SLOWDOWN, Cluster, alive, children_of, rollout_processes,
+                      wait_for)
 
 LQ_FLAGS = ["--env", "lq", "--samples", "24", "--iterations", "5", "--seed", "11",
             "--test-episodes", "6", "--test-interval", "2", "--method", "r-pgpe-ob"]
@@ -103,34 +104,6 @@ def test_python_workers_give_the_local_history(cluster: Cluster) -> None:
     assert done["py-a"] > 0 and done["py-b"] > 0, done
 
 
-def _children(parent: int) -> List[int]:
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
-            except OSError:
-                continue
-            if ppid == parent:
-                out.append(int(entry))
-    return out
-
-
-def _alive(pid: int) -> bool:
-    """The process exists and is not a zombie."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
-def _grandchildren(pid: int) -> List[int]:
-    """The rollout processes of a Python worker: its zygote's children (rpgpe/_pool.py)."""
-    return [g for c in _children(pid) for g in _children(c)]
-
-
 def test_killed_rollout_processes_cost_nothing_but_retries(cluster: Cluster) -> None:
     """Issue 28: a rollout process killed mid-job is replaced; its samples are evaluated
     again elsewhere and the history is still `rpgpe local`'s."""
@@ -151,7 +124,7 @@ def test_killed_rollout_processes_cost_nothing_but_retries(cluster: Cluster) -> 
                  client.status(job_id).state in ("succeeded", "failed", "cancelled"),
                  60 * SLOWDOWN, f"iteration {at}")
         running = client.status(job_id).state == "running"
-        for pid in _grandchildren(victim.pid):
+        for pid in rollout_processes(victim.pid):
             os.kill(pid, signal.SIGKILL)
             killed += 1
             while_running += running
@@ -161,7 +134,7 @@ def test_killed_rollout_processes_cost_nothing_but_retries(cluster: Cluster) -> 
     assert killed >= 2 and while_running >= 2, (killed, while_running)
     assert victim.running(), victim.log_text()
     assert "a new process takes its place" in victim.log_text()
-    assert len(_grandchildren(victim.pid)) == 2
+    assert len(rollout_processes(victim.pid)) == 2
     assert_history_is_local(cluster, job_id, flags)
 
 
@@ -184,14 +157,14 @@ def test_a_worker_whose_process_group_is_sigtermed_mid_job_leaves_within_seconds
     job_id = client.submit(env="lq", samples=20, iterations=400, seed=17, test_episodes=4)
     wait_for(lambda: client.status(job_id).iteration >= 20, 60 * SLOWDOWN, "iteration 20")
     assert client.status(job_id).state == "running"
-    family = [doomed.pid] + [c for c in _children(doomed.pid)] + _grandchildren(doomed.pid)
+    family = [doomed.pid] + children_of(doomed.pid) + rollout_processes(doomed.pid)
     assert len(family) == 4, family  # main, zygote, two rollout processes
     started = time.monotonic()
     for pid in family:
         os.kill(pid, signal.SIGTERM)
     doomed.popen.wait(timeout=10 * SLOWDOWN)
     assert time.monotonic() - started < 10 * SLOWDOWN
-    wait_for(lambda: not any(_alive(pid) for pid in family), 5 * SLOWDOWN, "its processes gone")
+    wait_for(lambda: not any(alive(pid) for pid in family), 5 * SLOWDOWN, "its processes gone")
     final = client.wait(job_id)
     assert final.state == "succeeded", final
     assert_history_is_local(cluster, job_id, flags)

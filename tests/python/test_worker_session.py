@@ -26,7 +26,7 @@ import grpc
 import numpy as np
 import pytest
 
-from conftest import SLOWDOWN, Process
+from conftest import SLOWDOWN, Process, alive, children_of, rollout_processes
 from rpgpe._fingerprint import environment_fingerprint
 from rpgpe._policy import PolicySpec
 from rpgpe._random import Sampling
@@ -268,25 +268,6 @@ def test_bad_flags_exit_2_with_a_message(tmp_path: Path) -> None:
         assert message in out.stderr, out.stderr
 
 
-def children_of(pid: int) -> list:
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            try:
-                with open(f"/proc/{entry}/stat") as f:
-                    fields = f.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                out.append(int(entry))
-    return out
-
-
-def rollout_processes(pid: int) -> list:
-    """The worker's rollout processes: the children of its pool's zygote (rpgpe/_pool.py)."""
-    return [g for c in children_of(pid) for g in children_of(c)]
-
-
 def test_sigterm_stops_the_worker_cleanly(hub, tmp_path: Path) -> None:
     fake, address, processes = hub
     worker = start_worker(address, processes, tmp_path, "rpgpe.envs.lq:LQ")
@@ -436,15 +417,6 @@ def test_a_rollout_past_its_budget_is_answered_and_its_process_replaced(hub,
     assert _family(address) == []
 
 
-def _alive(pid: int) -> bool:
-    """The process exists and is not a zombie."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def test_a_sigterm_to_the_whole_process_group_ends_the_worker_within_seconds(
         hub, tmp_path: Path) -> None:
     # Issue 28: what timeout(1), systemd and `kill -- -PGID` send, the main process and every
@@ -489,7 +461,7 @@ def _family(address: str) -> list:
                 cmdline = f.read().split(b"\0")
         except OSError:
             continue
-        if b"rpgpe.worker" in cmdline and address.encode() in cmdline and _alive(int(entry)):
+        if b"rpgpe.worker" in cmdline and address.encode() in cmdline and alive(int(entry)):
             out.append(int(entry))
     return out
 
