@@ -21,6 +21,7 @@ case "${1:-}" in
       libgtest-dev libgmock-dev libbenchmark-dev gnuplot-nox iproute2 openssl python3-yaml
       python3-venv python3-setuptools python3-wheel python3-grpcio python3-protobuf
       python3-numpy python3-pytest python3-matplotlib python3-jsonschema clang
+      python3-dev pybind11-dev python3-pybind11 python3-tqdm
       # lld links the test binaries in a third of GNU ld's time (cmake/build_speed.cmake).
       lld
       # deploy/container-test.sh (images built and run with podman) and

@@ -11,21 +11,30 @@
 # clients and workers send the coordinator traffic the C++ tests do not (RPGPE_SANITIZED=1
 # stretches the tests' waits; no test asserts on time).
 option(RPGPE_PYTHON_SDK "Install the Python SDK into a venv in the build tree and test it" ON)
+# The extension alone (python/core): what the SDK's own `pip install ./python` builds.
+option(RPGPE_PYTHON_CORE "Build the Python extension rpgpe._core (python/core)" ${RPGPE_PYTHON_SDK})
+# Debian's interpreter, never a pyenv one first on PATH (it lacks Debian's python3-* packages).
+set(RPGPE_SDK_PYTHON /usr/bin/python3 CACHE FILEPATH "Interpreter the SDK's venv is made from")
+if(RPGPE_PYTHON_CORE OR RPGPE_PYTHON_SDK)
+  set(PYBIND11_FINDPYTHON ON)
+  if(NOT Python_EXECUTABLE)
+    set(Python_EXECUTABLE ${RPGPE_SDK_PYTHON})
+  endif()
+  add_subdirectory(core)
+endif()
 if(NOT RPGPE_PYTHON_SDK)
   return()
 endif()
 
-# Debian's interpreter, never a pyenv one first on PATH (it lacks Debian's python3-* packages).
-set(RPGPE_SDK_PYTHON /usr/bin/python3 CACHE FILEPATH "Interpreter the SDK's venv is made from")
 execute_process(
   COMMAND ${RPGPE_SDK_PYTHON} -c
-          "import ensurepip, venv, setuptools, wheel, grpc, google.protobuf, numpy, pytest, matplotlib, jsonschema"
+          "import ensurepip, venv, setuptools, wheel, grpc, google.protobuf, numpy, pytest, matplotlib, jsonschema, tqdm"
   RESULT_VARIABLE sdk_python_ok OUTPUT_QUIET ERROR_VARIABLE sdk_python_error)
 if(NOT sdk_python_ok EQUAL 0)
   message(FATAL_ERROR
           "The Python SDK needs ${RPGPE_SDK_PYTHON} with Debian's python3-venv, python3-setuptools, "
           "python3-wheel, python3-grpcio, python3-protobuf, python3-numpy, python3-pytest, "
-          "python3-matplotlib and python3-jsonschema (tests/python/test_output_schema.py; "
+          "python3-matplotlib, python3-jsonschema (tests/python/test_output_schema.py) and python3-tqdm ("
           "deploy/install-deps.sh installs them), or -DRPGPE_PYTHON_SDK=OFF:\n"
           "${sdk_python_error}")
 endif()
@@ -49,9 +58,10 @@ add_custom_command(
   OUTPUT ${install_stamp}
   COMMAND ${CMAKE_COMMAND} -E env PIP_DISABLE_PIP_VERSION_CHECK=1
           PROTOC=$<TARGET_FILE:protobuf::protoc> GRPC_PYTHON_PLUGIN=${GRPC_PYTHON_PLUGIN}
+          RPGPE_CORE_EXTENSION=$<TARGET_FILE:rpgpe_core>
           ${RPGPE_SDK_VENV}/bin/pip install --quiet --no-index --no-build-isolation ./python
   COMMAND ${CMAKE_COMMAND} -E touch ${install_stamp}
-  DEPENDS ${venv_stamp} ${sdk_sources} ${CMAKE_CURRENT_SOURCE_DIR}/rpgpe/py.typed
+  DEPENDS ${venv_stamp} ${sdk_sources} rpgpe_core ${CMAKE_CURRENT_SOURCE_DIR}/rpgpe/py.typed
           ${CMAKE_CURRENT_SOURCE_DIR}/pyproject.toml ${CMAKE_CURRENT_SOURCE_DIR}/setup.py
           ${PROJECT_SOURCE_DIR}/proto/rpgpe/v1/rpgpe.proto
   WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}

@@ -26,7 +26,8 @@ import shutil
 import subprocess
 import sys
 
-from setuptools import setup
+from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
 from setuptools.command.build_py import build_py
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -119,4 +120,38 @@ class BuildPyWithStubs(build_py):
             f.write(text)
 
 
-setup(cmdclass={"build_py": BuildPyWithStubs})
+class BuildCoreExtension(build_ext):
+    """The extension rpgpe._core (python/core): copied from $RPGPE_CORE_EXTENSION when a
+    build tree made it (the tree's `all` installs the SDK that way: one compile, the C++
+    workers' flags), otherwise built here by CMake from the repository, the target rpgpe_core
+    alone, in build/core-cmake (Debian's cmake, g++, pybind11-dev and the tree's build
+    dependencies: deploy/install-deps.sh --build-only)."""
+
+    def build_extension(self, ext):
+        target = self.get_ext_fullpath(ext.name)
+        os.makedirs(os.path.dirname(target), exist_ok=True)
+        built = os.environ.get("RPGPE_CORE_EXTENSION")
+        if not built:
+            source = os.path.normpath(os.path.join(HERE, ".."))
+            if not os.path.isfile(os.path.join(source, "common", "policy.h")):
+                raise SystemExit("rpgpe setup: rpgpe._core is built from the repository's "
+                                 f"common/ (not found under {source}); install from a checkout "
+                                 "(pip install ./python from its root) or set "
+                                 "RPGPE_CORE_EXTENSION to a built _core module")
+            tree = os.path.join(HERE, "build", "core-cmake")
+            configure = ["cmake", "-S", source, "-B", tree, "-DCMAKE_BUILD_TYPE=RelWithDebInfo",
+                         "-DCMAKE_CXX_FLAGS_RELWITHDEBINFO=-O2 -DNDEBUG",
+                         "-DRPGPE_BUILD_TESTS=OFF", "-DRPGPE_PYTHON_SDK=OFF",
+                         "-DRPGPE_PYTHON_CORE=ON", f"-DPython_EXECUTABLE={sys.executable}"]
+            for command in (configure, ["cmake", "--build", tree, "--target", "rpgpe_core",
+                                        "-j", str(len(os.sched_getaffinity(0)))]):
+                print("rpgpe setup: " + " ".join(command), file=sys.stderr)
+                subprocess.run(command, check=True)
+            built = os.path.join(tree, "python-core", os.path.basename(target))
+            if not os.path.isfile(built):
+                raise SystemExit(f"rpgpe setup: CMake did not produce {built}")
+        shutil.copyfile(built, target)
+
+
+setup(cmdclass={"build_py": BuildPyWithStubs, "build_ext": BuildCoreExtension},
+      ext_modules=[Extension("rpgpe._core", sources=[])])

@@ -41,8 +41,8 @@ from typing import Any, Callable, Mapping, Optional, Sequence, Union
 
 import numpy as np
 
-from rpgpe._policy import Policy, PolicySpec, make_policy
-from rpgpe._random import RandomStream, StreamId
+from rpgpe import _core
+from rpgpe._policy import PolicySpec
 
 __all__ = ["Parameter", "Environment", "Box", "RolloutError", "Rollout", "as_environment",
            "resolve_params", "MAX_HORIZON"]
@@ -296,23 +296,31 @@ def as_environment(name: str, value: Any) -> Environment:
     return Environment(name=name, factory=value)
 
 
-def _policy_for(env: Environment, spec: PolicySpec) -> Policy:
-    return make_policy(spec, int(env.state_dim or 0), int(env.action_dim or 0), env.features,
-                       env.bias, env.rbf_centers)
+def _policy_for(env: Environment, spec: PolicySpec) -> "_core.Policy":
+    """The C++ policy (common/policy.h) of ``spec`` on ``env``'s descriptor; ValueError
+    naming the field (the C++ message) for a bad spec."""
+    return _core.Policy(spec.kind, spec.features, spec.bias, spec.rbf_centers, spec.rbf_width,
+                        list(spec.hidden), spec.output_tanh_scale, int(env.state_dim or 0),
+                        int(env.action_dim or 0), env.features, bool(env.bias),
+                        [list(g) for g in env.rbf_centers])
 
 
-def _derived_seed(rng: RandomStream) -> int:
+def _derived_seed(rng: "_core.RandomStream") -> int:
     """The first NextU64 of a copy of ``rng`` (63 bits), for environments' own generators."""
-    copy = RandomStream.__new__(RandomStream)
-    for slot in RandomStream.__slots__:
-        value = getattr(rng, slot)
-        setattr(copy, slot, list(value) if isinstance(value, list) else value)
-    return copy.next_u64() >> 1
+    return rng.copy().next_u64() >> 1
+
+
+# How rpgpe._core.run_episode says an episode ended early.
+_FAILED_INITIAL_STATE, _FAILED_REWARD, _FAILED_STATE, _PAST_DEADLINE, _WRONG_STATE_SIZE = 1, 2, 3, 4, 5
 
 
 class Rollout:
     """One environment and policy, ready to run many episodes in one process
-    (RolloutRunner). ``run`` raises RolloutError like RolloutRunner::Run."""
+    (RolloutRunner). ``run`` raises RolloutError like RolloutRunner::Run.
+
+    The episode loop is C++ (rpgpe._core.run_episode: the policy's step and the
+    bookkeeping of RolloutRunner::Run around the environment's Python reset and
+    step), so what Python costs per step is the environment's own step."""
 
     def __init__(self, env: Environment, params: Mapping[str, float], policy: PolicySpec,
                  horizon: int, discount: float) -> None:
@@ -348,13 +356,12 @@ class Rollout:
                             f"environment '{self.env.name}' produced a non-finite {what} at step "
                             f"{step} (theta may be too large)")
 
-    def _past(self, deadline: Optional[float]) -> None:
-        if deadline is not None and time.monotonic() > deadline:
-            raise RolloutError(RolloutError.RESOURCE_EXHAUSTED,
-                               f"environment '{self.env.name}': the rollout ran past its "
-                               "rollout budget (rollout_budget_ms)")
+    def _past_budget(self) -> RolloutError:
+        return RolloutError(RolloutError.RESOURCE_EXHAUSTED,
+                            f"environment '{self.env.name}': the rollout ran past its "
+                            "rollout budget (rollout_budget_ms)")
 
-    def run(self, theta: np.ndarray, rng: RandomStream,
+    def run(self, theta: np.ndarray, rng: "_core.RandomStream",
             deadline: Optional[float] = None) -> tuple[float, int]:
         """(return, steps) of one episode of the deterministic policy theta.
 
@@ -369,41 +376,25 @@ class Rollout:
                                f"theta: length must be {self.num_params}, got {theta.size}")
         if self.instance is None:
             ret = float(self.env.function(theta.copy()))  # type: ignore[misc]
-            self._past(deadline)
+            if deadline is not None and time.monotonic() > deadline:
+                raise self._past_budget()
             if not math.isfinite(ret):
                 raise self._non_finite("reward", 1)
             return 0.0 + 1.0 * ret, 1
-        env = self.instance
-        obs, _ = env.reset(seed=_derived_seed(rng), options={"rpgpe_stream": rng})
-        self._past(deadline)
-        state = _as_state(obs)
-        if not all(map(math.isfinite, state)):
+        ret, steps, failure, at, seen = _core.run_episode(
+            self.policy, self.instance, theta, rng, _derived_seed(rng), self.horizon,
+            self.discount, -1.0 if deadline is None else deadline)
+        if failure == 0:
+            return ret, steps
+        if failure == _PAST_DEADLINE:
+            raise self._past_budget()
+        if failure == _FAILED_INITIAL_STATE:
             raise self._non_finite("initial state", 0)
-        ret = 0.0
-        steps = 0
-        weight = 1.0
-        act = self.policy.act
-        for t in range(1, self.horizon + 1):
-            action = act(theta, state)
-            obs, reward, terminated, truncated, _ = env.step(np.asarray(action, dtype=np.float64))
-            self._past(deadline)
-            reward = float(reward)
-            if not math.isfinite(reward):
-                raise self._non_finite("reward", t)
-            state = _as_state(obs)
-            if not all(map(math.isfinite, state)):
-                raise self._non_finite("state", t)
-            ret = ret + weight * reward
-            steps = t
-            if terminated or truncated:
-                break
-            weight = weight * self.discount
-        return ret, steps
-
-
-def _as_state(obs: Any) -> list[float]:
-    if isinstance(obs, np.ndarray):
-        return obs.astype(np.float64, copy=False).ravel().tolist()
-    if isinstance(obs, (list, tuple)):
-        return [float(v) for v in obs]
-    return np.asarray(obs, dtype=np.float64).ravel().tolist()
+        if failure == _FAILED_REWARD:
+            raise self._non_finite("reward", at)
+        if failure == _FAILED_STATE:
+            raise self._non_finite("state", at)
+        raise RolloutError(RolloutError.FAILED_PRECONDITION,
+                           f"environment '{self.env.name}' returned an observation of {seen} "
+                           f"values at step {at}; its descriptor declares state_dim "
+                           f"{self.policy.state_dim}")

@@ -19,13 +19,12 @@ is only ever compared with other workers' of the same function).
 
 from __future__ import annotations
 
-import struct
-
 import numpy as np
 
 from rpgpe._environment import Environment, Rollout
 from rpgpe._policy import PolicySpec
-from rpgpe._random import RandomStream, StreamId
+from rpgpe import _core
+from rpgpe._random import StreamId
 
 __all__ = ["FINGERPRINT_SEED", "SAMPLES_PER_POLICY", "probe_results", "fingerprint_of",
            "environment_fingerprint"]
@@ -33,9 +32,6 @@ __all__ = ["FINGERPRINT_SEED", "SAMPLES_PER_POLICY", "probe_results", "fingerpri
 FINGERPRINT_SEED = 0x7270677065  # "rpgpe"
 SAMPLES_PER_POLICY = 9
 
-_FNV_OFFSET = 0xCBF29CE484222325
-_FNV_PRIME = 0x100000001B3
-_M64 = 0xFFFFFFFFFFFFFFFF
 
 
 def probe_results(env: Environment) -> list[tuple[float, int]]:
@@ -48,21 +44,16 @@ def probe_results(env: Environment) -> list[tuple[float, int]]:
         runner = Rollout(env, {}, spec, min(int(env.horizon), 50), float(env.discount))
         d = runner.num_params
         for k in range(SAMPLES_PER_POLICY):
-            noise = RandomStream(FINGERPRINT_SEED, p, k, StreamId.PARAMETER_NOISE)
+            noise = _core.RandomStream(FINGERPRINT_SEED, p, k, int(StreamId.PARAMETER_NOISE))
             theta = np.array([0.5 * noise.normal() for _ in range(d)], dtype=np.float64)
             stream = StreamId.ROLLOUT if k + 1 < SAMPLES_PER_POLICY else StreamId.TEST_ROLLOUT
-            results.append(runner.run(theta, RandomStream(FINGERPRINT_SEED, p, k, stream)))
+            results.append(runner.run(theta, _core.RandomStream(FINGERPRINT_SEED, p, k, int(stream))))
     return results
 
 
 def fingerprint_of(results: list[tuple[float, int]]) -> str:
-    h = _FNV_OFFSET
-    for ret, steps in results:
-        data = struct.pack("<d", ret) + struct.pack("<I", steps & 0xFFFFFFFF)
-        for byte in data:
-            h ^= byte
-            h = (h * _FNV_PRIME) & _M64
-    return f"p1:{h:016x}"
+    """FingerprintOf (common/environment_fingerprint.cc) of the probe results."""
+    return _core.fingerprint_of([(float(r), int(n)) for r, n in results])
 
 
 def environment_fingerprint(env: Environment) -> str:

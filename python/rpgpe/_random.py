@@ -214,6 +214,14 @@ class RandomStream:
         self._cached = radius * sin_angle
         return radius * cos_angle
 
+    def copy(self) -> "RandomStream":
+        """An independent copy at the same position (what rpgpe._core.RandomStream.copy is)."""
+        other = RandomStream.__new__(RandomStream)
+        for slot in RandomStream.__slots__:
+            value = getattr(self, slot)
+            setattr(other, slot, list(value) if isinstance(value, list) else value)
+        return other
+
     # Aliases in the C++ spelling, for readers of both.
     NextU64 = next_u64
     Uniform = uniform

@@ -7,7 +7,7 @@ on nothing), opens one ``WorkerHub.Session`` stream, says Hello with its name,
 (probe set "p1", rpgpe/_fingerprint.py) per environment it offers, and after
 the Welcome heartbeats at the welcome's interval. Each ChunkRequest is
 checked as worker/chunk_evaluator.cc checks it, its thetas regenerated from
-(job seed, iteration, index) exactly as the C++ worker does (rpgpe/_random.py),
+(job seed, iteration, index) by the C++ worker's own code (the extension rpgpe._core),
 and its rollouts run in ``processes`` rollout processes (the GIL rules out
 threads; rpgpe/_pool.py); the ChunkResult echoes the chunk's binding. A
 ChunkCancel stops a chunk before its next rollout and it is not answered.
@@ -58,7 +58,8 @@ from rpgpe._environment import Environment, Parameter, Rollout, RolloutError, as
 from rpgpe._fingerprint import environment_fingerprint
 from rpgpe._policy import MAX_PARAMETERS, PolicySpec
 from rpgpe._pool import RolloutPool
-from rpgpe._random import RandomStream, Sampling, StreamId, noise_block
+from rpgpe import _core
+from rpgpe._random import Sampling, StreamId
 
 __all__ = ["serve", "Worker", "Environment", "Parameter", "evaluate_range"]
 
@@ -162,15 +163,15 @@ def evaluate_range(envs: Mapping[str, Environment], problem: _Problem, eta: np.n
     except RolloutError as e:
         return results, (lo, e.code, e.message)
     # Test episodes are always i.i.d.: they estimate J, not a gradient.
-    z = noise_block(problem.seed, iteration, range(lo, hi), Sampling.IID if test else sampling,
-                    StreamId.TEST_PARAMETER if test else StreamId.PARAMETER_NOISE, eta.size)
-    thetas = eta + tau * z
+    thetas = _core.sample_thetas(eta, tau, problem.seed, iteration, lo, hi,
+                                 int(Sampling.IID if test else sampling),
+                                 int(StreamId.TEST_PARAMETER if test else StreamId.PARAMETER_NOISE))
     rollout_stream = StreamId.TEST_ROLLOUT if test else StreamId.ROLLOUT
     budget_ms = problem.rollout_budget_ms
     for i in range(lo, hi):
         if cancelled():
             return results, (i, _CANCELLED, "evaluation cancelled")
-        rng = RandomStream(problem.seed, iteration, i, rollout_stream)
+        rng = _core.RandomStream(problem.seed, iteration, i, int(rollout_stream))
         began(i)
         deadline = time.monotonic() + budget_ms / 1000.0 if budget_ms > 0 else None
         try:

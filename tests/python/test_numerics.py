@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from conftest import BIN_DIR
-from rpgpe._environment import Rollout
+from rpgpe import _core
+from rpgpe._environment import Environment, Rollout, _policy_for
 from rpgpe._fingerprint import environment_fingerprint, fingerprint_of, probe_results
 from rpgpe._policy import PolicySpec, make_policy
 from rpgpe._random import (RandomStream, Sampling, StreamId, noise_block, normals,
@@ -48,21 +49,42 @@ def dump() -> Dict[str, Any]:
     return json.loads(out.stdout)
 
 
-def make_stream(cell: Dict[str, Any]) -> RandomStream:
-    return RandomStream(int(cell["seed"], 16), int(cell["iteration"], 16), int(cell["index"], 16),
-                        cell["stream"])
+# The two implementations of every number: the extension rpgpe._core (common/'s own code,
+# what the worker and rpgpe.train run) and the pure-Python ports (rpgpe._random,
+# rpgpe._policy: the independent reference). Both must equal the C++ dump.
+IMPLEMENTATIONS = ["core", "port"]
 
 
-def test_stream_draws(dump: Dict[str, Any]) -> None:
+def make_stream(cell: Dict[str, Any], impl: str = "port") -> Any:
+    kind = _core.RandomStream if impl == "core" else RandomStream
+    return kind(int(cell["seed"], 16), int(cell["iteration"], 16), int(cell["index"], 16),
+                int(cell["stream"]))
+
+
+def make_any_policy(impl: str, spec: PolicySpec, state_dim: int, action_dim: int, features: str,
+                    bias: bool, centers: List[List[float]]) -> Any:
+    if impl == "port":
+        return make_policy(spec, state_dim, action_dim, features, bias, centers)
+    env = Environment("dump", function=lambda theta: 0.0, dim=1)
+    env.state_dim, env.action_dim, env.features, env.bias, env.rbf_centers = (
+        state_dim, action_dim, features, bias, centers)
+    return _policy_for(env, spec)
+
+
+@pytest.mark.parametrize("impl", IMPLEMENTATIONS)
+def test_stream_draws(dump: Dict[str, Any], impl: str) -> None:
     count = 0
     for cell in dump["streams"]:
-        rng = make_stream(cell)
+        rng = make_stream(cell, impl)
         assert [f"{rng.next_u64():016x}" for _ in cell["u64"]] == cell["u64"]
-        rng = make_stream(cell)
+        rng = make_stream(cell, impl)
         assert [bits(rng.uniform()) for _ in cell["uniform"]] == cell["uniform"]
-        rng = make_stream(cell)
+        rng = make_stream(cell, impl)
         assert [bits(rng.normal()) for _ in cell["normal"]] == cell["normal"]
-        rng = make_stream(cell)
+        copy = rng.copy()  # an independent stream at the same position
+        assert bits(copy.normal()) == bits(rng.normal()) and bits(copy.uniform()) == \
+            bits(rng.uniform())
+        rng = make_stream(cell, impl)
         mixed = []
         for _ in range(20):
             for k in cell["mixed_pattern"]:
@@ -110,18 +132,44 @@ def test_noise_block_of_an_iteration(dump: Dict[str, Any]) -> None:
             assert [hexes(-block[0])] == [rows[1]["z"]]
 
 
-def test_policies(dump: Dict[str, Any]) -> None:
+def test_core_sample_thetas(dump: Dict[str, Any]) -> None:
+    """rpgpe._core.sample_thetas (SampleTheta) at eta = 0, tau = 1 is the dump's z, row by
+    row, in both sampling modes; and eta + tau .* z as numpy computes it elsewhere."""
+    by_mode = {0: 0, 1: 0}
+    for case in dump["noise"]:
+        d = case["d"]
+        thetas = _core.sample_thetas(np.zeros(d), np.ones(d), int(case["seed"], 16),
+                                     case["iteration"], case["index"], case["index"] + 1,
+                                     case["sampling"], case["stream"])
+        assert thetas.shape == (1, d)
+        assert hexes(thetas[0]) == hexes(0.0 + 1.0 * np.array([from_hex(h) for h in case["z"]]))
+        eta, tau = np.linspace(-1.0, 1.0, d), np.linspace(0.5, 2.0, d)
+        z = np.array([from_hex(h) for h in case["z"]])
+        shifted = _core.sample_thetas(eta, tau, int(case["seed"], 16), case["iteration"],
+                                      case["index"], case["index"] + 1, case["sampling"],
+                                      case["stream"])
+        assert hexes(shifted[0]) == hexes(eta + tau * z)
+        by_mode[case["sampling"]] += 1
+    assert by_mode[0] > 100 and by_mode[1] > 100
+    with pytest.raises(ValueError, match="tau: length"):
+        _core.sample_thetas(np.zeros(3), np.ones(2), 1, 0, 0, 1, 0, 0)
+    with pytest.raises(ValueError, match="samples"):
+        _core.sample_thetas(np.zeros(3), np.ones(3), 1, 0, 2, 1, 0, 0)
+
+
+@pytest.mark.parametrize("impl", IMPLEMENTATIONS)
+def test_policies(dump: Dict[str, Any], impl: str) -> None:
     kinds = set()
     for case in dump["policies"]:
         spec = PolicySpec(kind=case["kind"], hidden=case["hidden"],
                           output_tanh_scale=case["output_tanh_scale"],
                           rbf_width=case["rbf_width"])
-        policy = make_policy(spec, case["state_dim"], case["action_dim"], case["features"],
-                             case["bias"], case["rbf_centers"])
+        policy = make_any_policy(impl, spec, case["state_dim"], case["action_dim"],
+                                 case["features"], case["bias"], case["rbf_centers"])
         assert policy.num_params == case["num_params"], case
         for e in case["evals"]:
             theta = np.array([from_hex(h) for h in e["theta"]])
-            state = [from_hex(h) for h in e["state"]]
+            state = np.array([from_hex(h) for h in e["state"]])
             assert hexes(policy.act(theta, state)) == e["action"], (
                 case["kind"], case["features"], case["state_dim"], case["action_dim"],
                 case["bias"], case["hidden"])
