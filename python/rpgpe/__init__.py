@@ -7,25 +7,39 @@
     rollout worker for environments written in Python (rpgpe/_worker.py),
     imported on first use so that the client does not pay for (or depend
     on) the worker's machinery;
+  * rpgpe.train / rpgpe.TrainingRun: a job trained in this process by the C++ trainer,
+    its rollouts in a pool of processes (rpgpe/_train.py), imported on first use too;
   * the errors every call raises (rpgpe/errors.py).
 """
 
 from __future__ import annotations
 
-from typing import Any
+import os
 
-from rpgpe.client import (FINAL_STATES, Client, EnvironmentDescriptor, EnvironmentOffer,
+# gRPC's fork support (on by default in Debian's libgrpc) re-creates gRPC's threads in every
+# forked child; a rollout pool forked from a process with live channels (rpgpe.train after a
+# Client in a notebook) then hangs. rpgpe's forked processes never use gRPC, so it is turned
+# off unless the user chose: read when gRPC initializes, so import rpgpe before opening
+# channels of your own (docs/python.md).
+os.environ.setdefault("GRPC_ENABLE_FORK_SUPPORT", "false")
+
+from typing import Any  # noqa: E402
+
+from rpgpe.client import (  # noqa: E402
+                          FINAL_STATES, Client, EnvironmentDescriptor, EnvironmentOffer,
                           EnvironmentParameter, History, IterationRecord, Job, JobResult,
                           JobSummary, QuarantineInfo, TlsOptions, WorkerInfo, build_spec)
-from rpgpe.errors import (AlreadyExistsError, CancelledError, FailedPreconditionError,
+from rpgpe.errors import (  # noqa: E402
+                          AlreadyExistsError, CancelledError, FailedPreconditionError,
                           InvalidArgumentError, NotFoundError, PermissionDeniedError,
                           ResourceExhaustedError, RpgpeError, UnauthenticatedError,
                           UnavailableError)
 
 __version__ = "0.1.0"
 
-# Names served by rpgpe._worker, imported when first asked for.
+# Names served by rpgpe._worker and rpgpe._train, imported when first asked for.
 _WORKER_NAMES = ("serve", "Worker", "Environment", "Parameter")
+_TRAIN_NAMES = ("train", "TrainingRun")
 
 __all__ = [
     "Client", "TlsOptions", "build_spec", "FINAL_STATES",
@@ -34,15 +48,21 @@ __all__ = [
     "RpgpeError", "InvalidArgumentError", "NotFoundError", "FailedPreconditionError",
     "AlreadyExistsError", "ResourceExhaustedError", "UnauthenticatedError",
     "PermissionDeniedError", "UnavailableError", "CancelledError",
-    *_WORKER_NAMES,
+    *_WORKER_NAMES, *_TRAIN_NAMES,
 ]
 
 
 def __getattr__(name: str) -> Any:
     if name in _WORKER_NAMES:
-        from rpgpe import _worker  # the rollout worker (numpy port of the sampler and policies)
+        from rpgpe import _worker  # the rollout worker (the extension rpgpe._core)
 
         value = getattr(_worker, name)
+        globals()[name] = value
+        return value
+    if name in _TRAIN_NAMES:
+        from rpgpe import _train  # the in-process trainer (the extension rpgpe._core)
+
+        value = getattr(_train, name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'rpgpe' has no attribute '{name}'")
