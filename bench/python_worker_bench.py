@@ -3,6 +3,8 @@ Python worker through the service against the loop a user would write by hand.
 
     build/python-venv/bin/python bench/python_worker_bench.py [BUILD_DIR] [--service-only]
 
+--service-only: rpgpe's cost per step and the comparisons with the hand-written loop only.
+
 Python: rpgpe._worker.evaluate_range (what one pool process of `rpgpe.serve`
 runs per chunk part: thetas regenerated, policy, environment) on the Python
 lq port and on the pendulum example, in this process. C++: `rpgpe local
@@ -11,12 +13,18 @@ negligible beside 10^5 rollouts). Both are timed in CPU seconds of one
 thread (so a loaded machine changes the ratio little); the ratio is what to
 read, not the absolute numbers.
 
-The service against the hand-written loop (issue 29's first measurement): a coordinator and one
-`python -m rpgpe.worker --processes 2` on loopback train Pendulum (a linear policy on the
-descriptor's 45 RBF features plus a bias, N = 20, T = 200, 20 iterations, PGPE), alternating
+The service and rpgpe.train against the hand-written loop (issue 29): a coordinator and one
+`python -m rpgpe.worker --processes 2` on loopback, and rpgpe.train(..., processes=2) in a
+fresh process, train Pendulum (a linear policy on the descriptor's 45 RBF features plus a
+bias, T = 200) and cart-pole (linear in the state, T = 500), N = 20, 20 iterations, PGPE from
+eta0 = 0 and tau0 = 1 with the normalized step 0.2 (the hand loop's algorithm), alternating
 five times with bench/hand_written_pgpe.py on the same environment port, policy, N, T and
-processes; rollouts per second of wall time (submit to the final state, test episodes
-included; the hand loop's whole loop), and the median of the five ratios.
+processes; rollouts per second of wall time (the service: submit to the final state; train:
+the whole call, its start included; both with their test episode; the hand loop: its loop),
+and the median of the five ratios.
+
+rpgpe's own cost per environment step: the rollout loop on a no-op environment (the policy's
+step in C++, the call of env.step, the checks) minus the no-op step called alone.
 """
 
 from __future__ import annotations
@@ -130,35 +138,116 @@ class Service:
             p.wait(timeout=30)
 
 
-def service_against_hand_loop(build_dir: str, runs: int = 5) -> None:
+# The job each comparison trains: the hand loop's algorithm as rpgpe spells it (PGPE, eta0 = 0,
+# tau0 = 1, the normalized step of length 0.2), so that episodes are as long in both (cart-pole's
+# end when the pole falls); on the descriptor's default features (pendulum: the 45 RBF
+# features plus bias, d = 46; cart-pole: the state, d = 4).
+HAND_LOOP_JOB = dict(method="pgpe", eta_init="zero", initial_tau=1.0,
+                     step={"kind": "normalized", "alpha": 0.2}, test_episodes=1)
+COMPARISONS = (("pendulum", "rpgpe.envs.pendulum:PENDULUM", dict(features="rbf"), 200),
+               ("cartpole", "rpgpe.envs.cartpole:CARTPOLE", dict(horizon=500), 500))
+
+
+def train_rate(env_spec: str, samples: int, iterations: int, processes: int, **job) -> float:
+    """Rollouts per second of wall time of one rpgpe.train call (everything: the
+    fingerprint's probes, the pool's start, the test episodes), in a fresh process."""
+    module, attr = env_spec.split(":")
+    code = (f"import json, time, rpgpe, {module} as m\n"
+            f"start = time.perf_counter()\n"
+            f"rpgpe.train(m.{attr}, samples={samples}, iterations={iterations}, "
+            f"processes={processes}, progress=False, **json.loads({json.dumps(json.dumps(job))}))\n"
+            f"print(time.perf_counter() - start)\n")
+    out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                         text=True).stdout
+    return (samples * iterations + job.get("test_episodes", 0)) / float(out.strip().splitlines()[-1])
+
+
+def against_hand_loop(build_dir: str, runs: int = 5) -> None:
+    """The service and rpgpe.train against bench/hand_written_pgpe.py, alternating `runs`
+    times in this script; the median ratio of each."""
     samples, iterations, processes = 20, 20, 2
-    service = Service(build_dir, "rpgpe.envs.pendulum:PENDULUM", processes)
-    try:
-        ratios = []
-        for run in range(runs):
-            hand = hand_loop_rate("pendulum", samples, iterations, processes)
-            ours = service.rate(env="pendulum", features="rbf", samples=samples,
-                                iterations=iterations, method="pgpe", test_episodes=1,
-                                seed=run + 1)
-            ratios.append(ours / hand)
-            print(f"  run {run + 1}: service {ours:,.1f} rollouts/s, hand-written loop "
-                  f"{hand:,.1f} rollouts/s: {ours / hand:.2f}x")
-    finally:
-        service.close()
-    print(f"pendulum (T = 200, rbf d = 46, N = 20, 2 processes) through the service: median "
-          f"{statistics.median(ratios):.2f}x the hand-written loop (bench/hand_written_pgpe.py)")
+    for env, env_spec, extra, horizon in COMPARISONS:
+        job = dict(HAND_LOOP_JOB, **extra)
+        service = Service(build_dir, env_spec, processes)
+        try:
+            served, trained = [], []
+            for run in range(runs):
+                hand = hand_loop_rate(env, samples, iterations, processes)
+                ours = service.rate(env=env, samples=samples, iterations=iterations,
+                                    seed=run + 1, **job)
+                local = train_rate(env_spec, samples, iterations, processes, seed=run + 1,
+                                   **job)
+                served.append(ours / hand)
+                trained.append(local / hand)
+                print(f"  {env} run {run + 1}: service {ours:,.1f} rollouts/s, rpgpe.train "
+                      f"{local:,.1f}, hand-written loop {hand:,.1f}: {ours / hand:.2f}x and "
+                      f"{local / hand:.2f}x")
+        finally:
+            service.close()
+        print(f"{env} (T = {horizon}, N = {samples}, {processes} processes): through the service "
+              f"median {statistics.median(served):.2f}x, rpgpe.train median "
+              f"{statistics.median(trained):.2f}x the hand-written loop "
+              f"(bench/hand_written_pgpe.py)")
+
+
+class NoOp:
+    """A Gymnasium-API environment that does nothing (pendulum's shapes: 3 observations, 1
+    action), for rpgpe's own cost per step."""
+
+    def __init__(self) -> None:
+        from rpgpe._environment import Box
+
+        self.observation_space = Box(-1.0, 1.0, shape=(3,))
+        self.action_space = Box(-2.0, 2.0, shape=(1,))
+        self._obs = np.zeros(3)
+
+    def reset(self, *, seed=None, options=None):
+        return self._obs, {}
+
+    def step(self, action):
+        return self._obs, 0.0, False, False, {}
+
+
+def per_step_overhead(runs: int = 5) -> None:
+    """rpgpe's cost per environment step: evaluate_range's time per step on NoOp (policy,
+    loop, checks, the call of step) minus the time of NoOp.step called alone as often, in
+    this process; the median of `runs` of 200 rollouts of T = 200 each."""
+    from rpgpe._environment import Environment
+
+    env = Environment("noop", factory=NoOp, horizon=200, discount=1.0,
+                      rbf_centers=[[-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0],
+                                   [-6.0, -3.0, 0.0, 3.0, 6.0]], features="rbf", bias=True)
+    for label, spec in (("rbf d = 46", PolicySpec()), ("linear on the state d = 3",
+                                                      PolicySpec(features="identity",
+                                                                 bias=False))):
+        rollouts, horizon = 200, 200
+        costs = []
+        for _ in range(runs):
+            start = time.perf_counter()
+            python_rate(env, spec, horizon, rollouts)
+            loop = (time.perf_counter() - start) / (rollouts * horizon)
+            noop, action = NoOp(), np.zeros(1)
+            start = time.perf_counter()
+            for _ in range(rollouts * horizon):
+                noop.step(action)
+            alone = (time.perf_counter() - start) / (rollouts * horizon)
+            costs.append((loop - alone) * 1e6)
+        print(f"rpgpe's own cost per step ({label}, a no-op environment): median "
+              f"{statistics.median(costs):.2f} us (runs: "
+              f"{', '.join(f'{c:.2f}' for c in costs)})")
 
 
 def main() -> None:
     args = [a for a in sys.argv[1:] if not a.startswith("--")]
     build_dir = args[0] if args else "build"
-    service_against_hand_loop(build_dir)
+    per_step_overhead()
+    against_hand_loop(build_dir)
     if "--service-only" in sys.argv:
         return
     py_lq = python_rate(LQ, PolicySpec(), 10, 5000)
     cpp_lq = cpp_lq_rate(build_dir, 100000, 3)
     print(f"lq (T = 10, linear d = 1): Python {py_lq:,.0f} rollouts/s, C++ {cpp_lq:,.0f} "
-          f"rollouts/s per thread: C++/Python = {cpp_lq / py_lq:.0f}")
+          f"rollouts/s per thread: C++/Python = {cpp_lq / py_lq:.1f}")
     rbf = PolicySpec(features="rbf", rbf_width=0.8)
     py_pend = python_rate(PENDULUM, rbf, 200, 300)
     print(f"pendulum (T = 200, rbf d = 46): Python {py_pend:,.0f} rollouts/s "
@@ -167,7 +256,7 @@ def main() -> None:
     cpp_cart = cpp_plugin_cartpole_rate(build_dir, 100, 20000, 3)
     print(f"cartpole (T = 100, linear d = 4; the same environment, bit for bit): Python "
           f"{py_cart:,.0f} rollouts/s, C++ plugin {cpp_cart:,.0f} rollouts/s per thread: "
-          f"plugin/Python = {cpp_cart / py_cart:.0f}")
+          f"plugin/Python = {cpp_cart / py_cart:.1f}")
     mlp = PolicySpec(kind="mlp", hidden=[64, 64])
     py_mlp = python_rate(PENDULUM, mlp, 200, 50)
     print(f"pendulum (T = 200, mlp 64,64 d = 4545): Python {py_mlp:,.0f} rollouts/s per process")

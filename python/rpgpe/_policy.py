@@ -1,5 +1,9 @@
 """rpgpe's deterministic policies a = pi(s; theta), bit for bit as the C++ worker.
 
+The independent reference (tests/python/test_numerics.py): the worker and rpgpe.train
+evaluate policies with the C++ code itself (rpgpe._core.Policy); this port, written apart, is
+what the tests check it against. PolicySpec is used everywhere.
+
 A port of common/policy.{h,cc}: "linear" (a = W phi(s)) and "mlp" (tanh hidden
 layers, linear or output_tanh_scale * tanh output) on "identity" or "rbf"
 features, with an optional constant bias feature appended last. theta layouts

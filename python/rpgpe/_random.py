@@ -1,5 +1,10 @@
 """Counter-based random numbers, bit for bit as rpgpe's C++ core draws them.
 
+The independent reference (tests/python/test_numerics.py): the worker and rpgpe.train draw
+with the C++ code itself, the extension rpgpe._core; this port, written apart, is what the
+tests check that extension against (both must equal rpgpe-dump-numerics). The enums
+(StreamId, Sampling) are used everywhere.
+
 A line-for-line port of common/random.{h,cc} (Philox4x32-10, ``RandomStream``),
 common/portable_math.{h,cc} (``portable_log``, ``portable_cos_sin_two_pi``:
 +, -, *, /, sqrt and the exact frexp/floor only) and the samplers of

@@ -22,9 +22,9 @@ def python_blocks(markdown: str) -> List[str]:
 
 def test_python_blocks_are_found() -> None:
     blocks = python_blocks(NOTEBOOK.read_text())
-    assert len(blocks) == 3
+    assert len(blocks) == 4
     assert "rpgpe.Client" in blocks[0] and "client.watch" in blocks[1]
-    assert "savefig" in blocks[2]
+    assert "savefig" in blocks[2] and "rpgpe.train" in blocks[3]
 
 
 def test_notebook_runs_and_plots_the_learning_curve(cluster: Cluster, tmp_path: Path,
@@ -70,3 +70,7 @@ def test_notebook_runs_and_plots_the_learning_curve(cluster: Cluster, tmp_path: 
     # 1..12 with these settings, so it is not a property of one lucky stream).
     assert history.mean_return[-10:].mean() > history.mean_return[:3].mean()
     namespace["plt"].close("all")
+    # rpgpe.train in the notebook's process: the history the C++ worker gave, bit for bit.
+    assert namespace["same"] is True, printed
+    assert "in-process: the same history as the service's" in printed
+    assert namespace["run"].history.eta.tobytes() == history.eta.tobytes()
