@@ -148,18 +148,26 @@ COMPARISONS = (("pendulum", "rpgpe.envs.pendulum:PENDULUM", dict(features="rbf")
                ("cartpole", "rpgpe.envs.cartpole:CARTPOLE", dict(horizon=500), 500))
 
 
-def train_rate(env_spec: str, samples: int, iterations: int, processes: int, **job) -> float:
-    """Rollouts per second of wall time of one rpgpe.train call (everything: the
-    fingerprint's probes, the pool's start, the test episodes), in a fresh process."""
+def train_rates(env_spec: str, samples: int, iterations: int, processes: int,
+                **job) -> tuple[float, float]:
+    """Rollouts per second of wall time of one rpgpe.train call in a fresh process: (the
+    whole call: the fingerprint's probes, the pool's start and end, the test episode; its
+    iterations only, the hand loop's scope: the first iteration's start, as the first record's
+    own seconds before it arrived, to the last record)."""
     module, attr = env_spec.split(":")
     code = (f"import json, time, rpgpe, {module} as m\n"
+            f"seen = []\n"
             f"start = time.perf_counter()\n"
             f"rpgpe.train(m.{attr}, samples={samples}, iterations={iterations}, "
-            f"processes={processes}, progress=False, **json.loads({json.dumps(json.dumps(job))}))\n"
-            f"print(time.perf_counter() - start)\n")
+            f"processes={processes}, progress=False, "
+            f"on_record=lambda r: seen.append((time.perf_counter(), r.seconds)), "
+            f"**json.loads({json.dumps(json.dumps(job))}))\n"
+            f"end = time.perf_counter()\n"
+            f"print(end - start, seen[-1][0] - seen[0][0] + seen[0][1])\n")
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
                          text=True).stdout
-    return (samples * iterations + job.get("test_episodes", 0)) / float(out.strip().splitlines()[-1])
+    whole, loop = map(float, out.strip().splitlines()[-1].split())
+    return (samples * iterations + job.get("test_episodes", 0)) / whole, samples * iterations / loop
 
 
 def against_hand_loop(build_dir: str, runs: int = 5) -> None:
@@ -170,23 +178,26 @@ def against_hand_loop(build_dir: str, runs: int = 5) -> None:
         job = dict(HAND_LOOP_JOB, **extra)
         service = Service(build_dir, env_spec, processes)
         try:
-            served, trained = [], []
+            served, trained, looped = [], [], []
             for run in range(runs):
                 hand = hand_loop_rate(env, samples, iterations, processes)
                 ours = service.rate(env=env, samples=samples, iterations=iterations,
                                     seed=run + 1, **job)
-                local = train_rate(env_spec, samples, iterations, processes, seed=run + 1,
-                                   **job)
+                whole, loop = train_rates(env_spec, samples, iterations, processes,
+                                          seed=run + 1, **job)
                 served.append(ours / hand)
-                trained.append(local / hand)
+                trained.append(whole / hand)
+                looped.append(loop / hand)
                 print(f"  {env} run {run + 1}: service {ours:,.1f} rollouts/s, rpgpe.train "
-                      f"{local:,.1f}, hand-written loop {hand:,.1f}: {ours / hand:.2f}x and "
-                      f"{local / hand:.2f}x")
+                      f"{whole:,.1f} (its iterations {loop:,.1f}), hand-written loop "
+                      f"{hand:,.1f}: {ours / hand:.2f}x, {whole / hand:.2f}x "
+                      f"({loop / hand:.2f}x)")
         finally:
             service.close()
         print(f"{env} (T = {horizon}, N = {samples}, {processes} processes): through the service "
               f"median {statistics.median(served):.2f}x, rpgpe.train median "
-              f"{statistics.median(trained):.2f}x the hand-written loop "
+              f"{statistics.median(trained):.2f}x (the whole call; its iterations "
+              f"{statistics.median(looped):.2f}x) the hand-written loop "
               f"(bench/hand_written_pgpe.py)")
 
 

@@ -7,9 +7,9 @@
 #   python_sdk_test             BUILD/python-venv/bin/python -m pytest tests/python
 #
 # The tests start the build's own rpgpe-coordinator and rpgpe-worker (built by `all`). In a
-# sanitizer build they run too: the C++ binaries they drive are then sanitized, and Python
-# clients and workers send the coordinator traffic the C++ tests do not (RPGPE_SANITIZED=1
-# stretches the tests' waits; no test asserts on time).
+# sanitizer build they run too: the C++ binaries they drive and the extension rpgpe._core are
+# then sanitized, and Python clients and workers send the coordinator traffic the C++ tests do
+# not (RPGPE_SANITIZED=1 stretches the tests' waits; no test asserts on time).
 option(RPGPE_PYTHON_SDK "Install the Python SDK into a venv in the build tree and test it" ON)
 # The extension alone (python/core): what the SDK's own `pip install ./python` builds.
 option(RPGPE_PYTHON_CORE "Build the Python extension rpgpe._core (python/core)" ${RPGPE_PYTHON_SDK})
@@ -73,7 +73,19 @@ set(sdk_test_env
     "RPGPE_BUILD_DIR=${PROJECT_BINARY_DIR}" "RPGPE_SOURCE_DIR=${PROJECT_SOURCE_DIR}"
     "PYTHONDONTWRITEBYTECODE=1")
 if(RPGPE_SANITIZE)
-  list(APPEND sdk_test_env "RPGPE_SANITIZED=1")
+  # The extension rpgpe._core is sanitized too, and Debian's python is not: the interpreter
+  # loads the sanitizers' runtimes first (LD_PRELOAD), as ASan requires of a program that
+  # loads instrumented code. Every process of the suite inherits it (the Python workers load
+  # the extension; the C++ binaries link the same runtimes, so for them it changes nothing).
+  # No leak check in this suite: the interpreter keeps what it allocated until exit by design,
+  # so LeakSanitizer would report every Python process; the C++ binaries' leaks are checked by
+  # the C++ suites, which start the same binaries with detect_leaks=1 (tests/run.sh).
+  execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libasan.so
+                  OUTPUT_VARIABLE asan_runtime OUTPUT_STRIP_TRAILING_WHITESPACE)
+  execute_process(COMMAND ${CMAKE_CXX_COMPILER} -print-file-name=libubsan.so
+                  OUTPUT_VARIABLE ubsan_runtime OUTPUT_STRIP_TRAILING_WHITESPACE)
+  list(APPEND sdk_test_env "RPGPE_SANITIZED=1" "LD_PRELOAD=${asan_runtime}:${ubsan_runtime}"
+       "ASAN_OPTIONS=detect_leaks=0:abort_on_error=1")
 endif()
 add_test(NAME python_sdk_test
          COMMAND ${RPGPE_SDK_VENV}/bin/python -m pytest ${PROJECT_SOURCE_DIR}/tests/python -q

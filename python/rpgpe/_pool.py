@@ -340,7 +340,7 @@ class RolloutPool:
                 os.kill(self.zygote_pid, signal.SIGKILL)
                 os.waitpid(self.zygote_pid, 0)
                 break
-            time.sleep(0.01)
+            time.sleep(0.001)
         for proc in procs:
             try:
                 proc.conn.close()

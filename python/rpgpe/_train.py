@@ -26,7 +26,7 @@ import multiprocessing
 import os
 import queue
 from dataclasses import dataclass
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import grpc
 import numpy as np
@@ -133,13 +133,15 @@ class _PoolEvaluator:
 
 
 def train(env_or_descriptor: Any, /, *, processes: Optional[int] = None, progress: bool = True,
-          spec: Any = None, **job: Any) -> TrainingRun:
+          spec: Any = None, on_record: Optional[Callable[[IterationRecord], None]] = None,
+          **job: Any) -> TrainingRun:
     """Trains ``job`` (submit()'s keywords, over ``spec``) on an environment in this process.
 
     ``env_or_descriptor``: an rpgpe.Environment, or a Gymnasium-API class or factory (its name is then
     ``job["env"]``, or the class's name). ``processes``: rollout processes (default: one per
     CPU this process may run on). ``progress``: a tqdm progress bar (python3-tqdm; in a
-    notebook, tqdm.auto's widget). Raises InvalidArgumentError naming the field for a bad
+    notebook, tqdm.auto's widget). ``on_record(record)``: called with each IterationRecord as
+    it is made (an exception it raises stops the job and is raised by train). Raises InvalidArgumentError naming the field for a bad
     job, FailedPreconditionError when the environment produces non-finite values or raises
     (as the job would fail on a coordinator), KeyboardInterrupt when interrupted."""
     if isinstance(env_or_descriptor, Environment):
@@ -176,9 +178,11 @@ def train(env_or_descriptor: Any, /, *, processes: Optional[int] = None, progres
         bar = tqdm(total=training.iterations, desc=f"{environment.name}", unit="it",
                    dynamic_ncols=True)
 
-    def on_record(data: bytes) -> None:
+    def record_made(data: bytes) -> None:
         record = IterationRecord.from_proto(pb.IterationRecord.FromString(data))
         records.append(record)
+        if on_record is not None:
+            on_record(record)
         if bar is not None:
             shown = {"mean": f"{record.mean_return:.4g}"}
             if record.test_return is not None:
@@ -195,7 +199,7 @@ def train(env_or_descriptor: Any, /, *, processes: Optional[int] = None, progres
         evaluator.problem = _problem_from_proto(pb.RolloutProblem.FromString(training.problem))
         try:
             result = JobResult.from_proto(pb.JobResult.FromString(
-                training.run(evaluator, on_record)))
+                training.run(evaluator, record_made)))
         except KeyboardInterrupt as e:
             e.partial = run_so_far(None)  # type: ignore[attr-defined]
             raise
