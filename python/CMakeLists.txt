@@ -100,3 +100,16 @@ if(RPGPE_SANITIZE)
 else()
   set_tests_properties(python_sdk_test PROPERTIES COST 55)
 endif()
+
+# The documented install from a clean copy of the sources, the extension compiled by setup.py
+# itself, and its history against `rpgpe local` (tests/python/check_install.py). Only in the
+# regular build: it compiles the extension as a user's install does (RelWithDebInfo -O2, no
+# sanitizers), whatever this tree's flags. About a minute of two cores.
+if(NOT RPGPE_SANITIZE)
+  add_test(NAME python_sdk_install_test
+           COMMAND ${RPGPE_SDK_PYTHON} ${PROJECT_SOURCE_DIR}/tests/python/check_install.py
+                   ${PROJECT_SOURCE_DIR} ${PROJECT_BINARY_DIR}
+           WORKING_DIRECTORY ${PROJECT_BINARY_DIR})
+  set_tests_properties(python_sdk_install_test PROPERTIES TIMEOUT 900 LABELS "python"
+                       PROCESSORS 2 COST 50)
+endif()
