@@ -92,10 +92,12 @@ void ExpectCartPoleEqualsLocal(const Cluster& cluster, const std::vector<nlohman
 
 // A job on the evil environment with `params` (--env-param NAME=VALUE
 // each); its final state.
-v1::Job RunEvilJob(const Cluster& cluster, const std::vector<std::string>& params, int samples) {
+v1::Job RunEvilJob(const Cluster& cluster, const std::vector<std::string>& params, int samples,
+                   const std::vector<std::string>& extra_flags = {}) {
   std::vector<std::string> flags = {
       "--env",           "evil", "--iterations", "1", "--samples", std::to_string(samples),
       "--test-episodes", "0",    "--seed",       "4"};
+  flags.insert(flags.end(), extra_flags.begin(), extra_flags.end());
   for (const std::string& p : params) {
     flags.push_back("--env-param");
     flags.push_back(p);
@@ -314,7 +316,10 @@ TEST(PluginFaults, AHostPastItsMemoryLimitFailsItsChunkNamingThePluginAndTheLimi
   EXPECT_THAT(cluster.worker_log(0), HasSubstr(kSanitized ? "resident memory limited to " + limit
                                                           : "address space limited to " + limit +
                                                                 " MiB per host (RLIMIT_AS)"));
-  const v1::Job job = RunEvilJob(cluster, {"mode=2"}, 2);
+  // The memory limit, not the rollout budget (10.5 s at T = 5), must end the step: a sanitized
+  // host touching 1 GiB on a loaded machine has taken longer than the budget (a fresh-clone run
+  // of the suite, the sanitizer pass beside the Python suite), so the budget is a minute here.
+  const v1::Job job = RunEvilJob(cluster, {"mode=2"}, 2, {"--rollout-budget-ms", "60000"});
   ASSERT_EQ(job.state(), v1::JOB_STATE_FAILED);
   EXPECT_THAT(job.error(), HasSubstr("plugin " + Evil() +
                                      ": environment 'evil' crashed the "
