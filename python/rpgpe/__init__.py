@@ -9,6 +9,7 @@
     on) the worker's machinery;
   * rpgpe.train / rpgpe.TrainingRun: a job trained in this process by the C++ trainer,
     its rollouts in a pool of processes (rpgpe/_train.py), imported on first use too;
+  * rpgpe.gymnasium_env: the descriptor of a Gymnasium environment (rpgpe/_gymnasium.py);
   * the errors every call raises (rpgpe/errors.py).
 """
 
@@ -40,6 +41,7 @@ __version__ = "0.1.0"
 # Names served by rpgpe._worker and rpgpe._train, imported when first asked for.
 _WORKER_NAMES = ("serve", "Worker", "Environment", "Parameter")
 _TRAIN_NAMES = ("train", "TrainingRun")
+_GYMNASIUM_NAMES = ("gymnasium_env",)
 
 __all__ = [
     "Client", "TlsOptions", "build_spec", "FINAL_STATES",
@@ -48,7 +50,7 @@ __all__ = [
     "RpgpeError", "InvalidArgumentError", "NotFoundError", "FailedPreconditionError",
     "AlreadyExistsError", "ResourceExhaustedError", "UnauthenticatedError",
     "PermissionDeniedError", "UnavailableError", "CancelledError",
-    *_WORKER_NAMES, *_TRAIN_NAMES,
+    *_WORKER_NAMES, *_TRAIN_NAMES, *_GYMNASIUM_NAMES,
 ]
 
 
@@ -63,6 +65,12 @@ def __getattr__(name: str) -> Any:
         from rpgpe import _train  # the in-process trainer (the extension rpgpe._core)
 
         value = getattr(_train, name)
+        globals()[name] = value
+        return value
+    if name in _GYMNASIUM_NAMES:
+        from rpgpe import _gymnasium  # imports gymnasium itself only when given an id
+
+        value = getattr(_gymnasium, name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'rpgpe' has no attribute '{name}'")

@@ -5,7 +5,10 @@
 
 Each --env is MODULE:ATTR or NAME=MODULE:ATTR, ATTR an rpgpe.Environment (its
 name is used unless NAME is given) or a Gymnasium-API class or factory (then
-NAME, default ATTR). SIGTERM or SIGINT stops the worker: chunks in flight get
+NAME, default ATTR). Each --gym is ID or NAME=ID, a Gymnasium id made with
+gymnasium.make and described by rpgpe.gymnasium_env (its episode limit as the
+horizon, discount 1, observation bounds, actions clipped to a Box or the argmax
+of a Discrete's n outputs). SIGTERM or SIGINT stops the worker: chunks in flight get
 --grace seconds to finish, then the session ends. Exit code 0 after a stop,
 1 when a rollout process died (other than one killed for running past the
 rollout budget, which the pool replaces), 2 for bad flags.
@@ -40,12 +43,28 @@ def _load(spec: str) -> tuple[str, Any]:
     return name or attr, value
 
 
+def _load_gym(spec: str) -> tuple[str, Any]:
+    """--gym [NAME=]ID: rpgpe.gymnasium_env(ID) (gymnasium.make), named NAME (default ID)."""
+    name, sep, env_id = spec.partition("=")
+    if not sep:
+        name, env_id = "", spec
+    if not env_id:
+        raise ValueError(f"--gym: need ID or NAME=ID (a Gymnasium id), got '{spec}'")
+    from rpgpe._gymnasium import gymnasium_env
+
+    env = gymnasium_env(env_id, name=name or None)
+    return env.name, env
+
+
 def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m rpgpe.worker", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--coordinator", default=None, help="HOST:PORT (default "
                         "$RPGPE_COORDINATOR or 127.0.0.1:50051)")
-    parser.add_argument("--env", action="append", required=True, metavar="[NAME=]MODULE:ATTR")
+    parser.add_argument("--env", action="append", default=[], metavar="[NAME=]MODULE:ATTR")
+    parser.add_argument("--gym", action="append", default=[], metavar="[NAME=]ID",
+                        help="a Gymnasium environment by id (rpgpe.gymnasium_env: its episode "
+                             "limit, bounds, clipped or discrete actions)")
     parser.add_argument("--processes", type=int, default=None,
                         help="rollout processes (default: the CPUs this process may use)")
     parser.add_argument("--name", default=None, help="name shown by `rpgpe workers`")
@@ -77,7 +96,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     from rpgpe.client import TlsOptions
 
     try:
+        if not args.env and not args.gym:
+            raise ValueError("give at least one --env [NAME=]MODULE:ATTR or --gym [NAME=]ID")
         envs = dict(_load(s) for s in args.env)
+        for spec in args.gym:
+            gym_name, env = _load_gym(spec)
+            if gym_name in envs:
+                raise ValueError(f"--gym {spec}: environment '{gym_name}' is given twice")
+            envs[gym_name] = env
         tls = None
         if args.tls_ca or args.tls_cert or args.tls_key or args.tls_server_name:
             tls = TlsOptions(ca=args.tls_ca, cert=args.tls_cert, key=args.tls_key,
