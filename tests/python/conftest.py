@@ -46,6 +46,24 @@ BIN_DIR = BUILD_DIR / "bin"
 SLOWDOWN = 4 if os.environ.get("RPGPE_SANITIZED") == "1" else 1
 
 
+def different_fields(a: rpgpe.IterationRecord, b: rpgpe.IterationRecord) -> List[str]:
+    """The fields of two records that differ, wall time aside: arrays bit for bit (their
+    bytes), scalars with == (for doubles, every bit but the sign of zero)."""
+    import numpy as np
+
+    differing = []
+    for name in a.__dataclass_fields__:
+        if name == "seconds":
+            continue
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            if x.tobytes() != np.asarray(y).tobytes():
+                differing.append(name)
+        elif x != y:
+            differing.append(name)
+    return differing
+
+
 class Process:
     """A child process with stdout and stderr appended to `log`."""
 

@@ -11,28 +11,13 @@ import re
 from typing import Any, Dict
 
 import grpc
-import numpy as np
 import pytest
 
 import rpgpe
-from conftest import SLOWDOWN, Cluster
+from conftest import SLOWDOWN, Cluster, different_fields
 
 LQ: Dict[str, Any] = dict(env="lq", samples=6, seed=5, test_episodes=3, method="r-pgpe-ob")
 ID = re.compile(r"j-[0-9a-hjkmnp-tv-z]{5}-[1-9][0-9]*")
-
-
-def records_equal(a: rpgpe.IterationRecord, b: rpgpe.IterationRecord) -> bool:
-    """Every field but the wall time is equal (arrays element by element, exactly)."""
-    for field in a.__dataclass_fields__:
-        if field == "seconds":
-            continue
-        x, y = getattr(a, field), getattr(b, field)
-        if isinstance(x, np.ndarray):
-            if x.tolist() != y.tolist():
-                return False
-        elif x != y:
-            return False
-    return True
 
 
 def test_resume_and_delete_follow_the_job_states(cluster: Cluster) -> None:
@@ -88,7 +73,7 @@ def test_fork_continues_the_parent_as_one_longer_run(cluster: Cluster) -> None:
     assert client.wait(whole).state == "succeeded"
     reference = client.records(whole)
     assert len(reference) == 7
-    assert all(records_equal(a, b) for a, b in zip(forked, reference[4:]))
+    assert all(not different_fields(a, b) for a, b in zip(forked, reference[4:]))
     assert client.result(fork.id).test_return == client.result(whole).test_return
     assert client.result(fork.id).eta.tolist() == client.result(whole).eta.tolist()
 

@@ -24,7 +24,7 @@ from rpgpe import _core
 from rpgpe._environment import Environment, Rollout, _policy_for
 from rpgpe._fingerprint import environment_fingerprint, fingerprint_of, probe_results
 from rpgpe._policy import PolicySpec, make_policy
-from rpgpe._random import (RandomStream, Sampling, StreamId, noise_block, normals,
+from rpgpe._random import (RandomStream, Sampling, noise_block, normals,
                            portable_cos_sin_two_pi, portable_log, sample_noise)
 from rpgpe._worker import _Problem, evaluate_range
 from rpgpe.envs.lq import LQ, LQ_NUMPY_EXP

@@ -12,9 +12,6 @@
 
 from __future__ import annotations
 
-import json
-import math
-import os
 import signal
 import subprocess
 import sys
@@ -26,7 +23,7 @@ import numpy as np
 import pytest
 
 import rpgpe
-from conftest import SLOWDOWN, Cluster, alive, children_of, wait_for
+from conftest import SLOWDOWN, Cluster, alive, children_of, different_fields, wait_for
 from rpgpe.envs.lq import LQ
 from rpgpe.envs.pendulum import PENDULUM
 from test_cross_language import (LQ_FLAGS, LQ_KWARGS, LQ_SYMMETRIC_FLAGS, LQ_SYMMETRIC_KWARGS,
@@ -58,14 +55,7 @@ def assert_record_is_local(ours: rpgpe.IterationRecord, local: Dict[str, Any]) -
 
 
 def assert_same_records(a: rpgpe.IterationRecord, b: rpgpe.IterationRecord) -> None:
-    for name in a.__dataclass_fields__:
-        if name == "seconds":
-            continue
-        x, y = getattr(a, name), getattr(b, name)
-        if isinstance(x, np.ndarray):
-            assert x.tobytes() == np.asarray(y).tobytes(), (a.iteration, name)
-        else:
-            assert x == y, (a.iteration, name, x, y)
+    assert not different_fields(a, b), (a.iteration, different_fields(a, b))
 
 
 def assert_same_results(a: Any, b: Any) -> None:
