@@ -317,7 +317,10 @@ class RolloutPool:
             procs = list(self._procs)
             queued = list(self._queue)
             self._queue.clear()
-        os.write(self._wake_w, b"x")
+        try:
+            os.write(self._wake_w, b"x")
+        except OSError:  # the loop is gone already (its end closed the pipe's read end)
+            pass
         for proc in procs:
             try:
                 os.kill(proc.pid, signal.SIGKILL)

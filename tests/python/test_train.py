@@ -204,7 +204,8 @@ def test_sigint_stops_training_and_leaves_no_process(tmp_path: Path) -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 3, (out, err)
+    if proc.returncode != 3:  # the whole of both streams, which an assertion's repr cuts
+        pytest.fail(f"exit {proc.returncode}\nstdout:\n{out}\nstderr:\n{err[-6000:]}")
     assert "interrupted after" in out and "it/s" in err, (out, err)  # tqdm's bar on stderr
     iterations = int(out.split("interrupted after ")[1].split()[0])
     assert iterations >= 1, out
