@@ -352,7 +352,9 @@ TEST(PluginFaults, AFloodOfOutputIsBoundedEscapedAttributedAndValidJson) {
     cluster.StartWorker(1, flags);  // one host: one flood of 2 x 1000000 lines
   }
   ASSERT_TRUE(cluster.WaitForWorkers(1, 60'000));
-  const v1::Job job = RunEvilJob(cluster, {"mode=3"}, 2);
+  // A minute of rollout budget, not the 10.5 s default: a sanitized host writing 2 x 1000000
+  // lines beside the rest of the sanitizer pass has taken longer (a fresh-clone run).
+  const v1::Job job = RunEvilJob(cluster, {"mode=3"}, 2, {"--rollout-budget-ms", "60000"});
   ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
   ExpectCartPoleEqualsLocal(cluster, trace);
   std::ifstream status("/proc/" + std::to_string(cluster.worker_pid(0)) + "/status");
