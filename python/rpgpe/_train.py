@@ -40,7 +40,7 @@ from rpgpe._jobs import History, IterationRecord, JobResult
 from rpgpe._pool import RolloutPool
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe._spec import build_spec
-from rpgpe._worker import _init_process, _pool_task, _problem_from_proto
+from rpgpe._worker import _init_process, _pool_task, _problem_from_proto, part_bounds
 from rpgpe.errors import InvalidArgumentError, error_for
 
 __all__ = ["train", "TrainingRun"]
@@ -84,9 +84,8 @@ class _PoolEvaluator:
 
     def __call__(self, kind: int, iteration: int, begin: int, end: int, eta: np.ndarray,
                  tau: np.ndarray, sampling: int) -> list[tuple[float, int]]:
-        n = end - begin
-        parts = max(1, min(n, 4 * self.processes))
-        bounds = [begin + (n * p) // parts for p in range(parts + 1)]
+        bounds = part_bounds(begin, end, self.processes)  # as a Python worker splits a chunk
+        parts = len(bounds) - 1
         answers: "queue.Queue[tuple[int, Any, Optional[str]]]" = queue.Queue()
         self.cancel[0] = 0
 

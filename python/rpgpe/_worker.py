@@ -191,6 +191,14 @@ def evaluate_range(envs: Mapping[str, Environment], problem: _Problem, eta: np.n
     return results, None
 
 
+def part_bounds(begin: int, end: int, processes: int) -> list[int]:
+    """How samples [begin, end) are split among rollout processes: up to 4 parts per process,
+    contiguous and within one sample of each other in size; part p is [b[p], b[p + 1])."""
+    n = end - begin
+    parts = max(1, min(n, 4 * processes))
+    return [begin + (n * p) // parts for p in range(parts + 1)]
+
+
 def _pool_task(slot: int, problem: _Problem, eta: np.ndarray, tau: np.ndarray, sampling: int,
                test: bool, iteration: int, lo: int, hi: int
                ) -> tuple[list[tuple[float, int]], Optional[tuple[int, int, str]]]:
@@ -601,9 +609,8 @@ class Worker:
             return
         begin, end = int(binding.begin), int(binding.end)
         test = binding.kind == pb.SAMPLE_KIND_TEST
-        n = end - begin
-        parts = max(1, min(n, 4 * self.processes))
-        bounds = [begin + (n * p) // parts for p in range(parts + 1)]
+        bounds = part_bounds(begin, end, self.processes)
+        parts = len(bounds) - 1
         with lock:
             slot = self._slot
             self._slot = (self._slot + 1) % _CANCEL_SLOTS
@@ -662,7 +669,7 @@ class Worker:
             done(lo, ([], (lo, _INTERNAL, f"samples [{lo}, {bounds[bounds.index(lo) + 1]}): "
                                           f"{message}")))
 
-        if n == 0:
+        if end == begin:
             with lock:
                 chunk.remaining = 1
             done(begin, ([], None))
