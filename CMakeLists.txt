@@ -83,6 +83,7 @@ add_subdirectory(client)
 # to ${build}/plugins like the tests' own plugins.
 set(RPGPE_PLUGIN_OUTPUT_DIR ${PROJECT_BINARY_DIR}/plugins)
 add_subdirectory(examples/plugins/cartpole)
+add_subdirectory(examples/plugins/mountain_car_continuous)
 add_subdirectory(python)  # the Python SDK: venv, package, pytest suite
 if(RPGPE_BUILD_TESTS)
   add_subdirectory(tests)

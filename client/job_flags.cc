@@ -16,6 +16,7 @@
 #include "absl/strings/str_split.h"
 #include "common/environment.h"
 #include "common/job_spec.h"
+#include "common/policy.h"
 #include "common/text.h"
 #include "proto/convert.h"
 
@@ -221,6 +222,18 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
     Add(app, "--initial-tau", "X|V1,V2,...", "initial tau: every tau_i, or d entries");
   }
   Add(app, "--features", "KIND", "identity or rbf (default: the environment's)");
+  Add(app, "--rbf-grid", "K",
+      absl::StrCat("rbf: K centres per state dimension over the environment's observation "
+                   "bounds (widths: the spacing x --rbf-width), in [1, ",
+                   kMaxRbfGridPerDimension, "] and at most ", kMaxRbfGridKernels,
+                   " kernels (default: the environment's grid, else ", kDefaultRbfGrid, ")"));
+  Add(app, "--rbf-centers", "C1,C2,...;C1,...",
+      "rbf: the centres, one comma-separated list per state dimension, the lists separated by "
+      "';' (the kernels are their Cartesian product)");
+  Add(app, "--rbf-width", "W",
+      "rbf: the kernels' width > 0 (default 1; for a grid from the bounds, the factor of its "
+      "spacing)");
+  Add(app, "--rbf-widths", "W1,W2,...", "rbf: one width > 0 per state dimension");
   Add(app, "--bias", "BOOL", "append a constant feature: true or false");
   Add(app, "--policy", "KIND", "linear (default) or mlp");
   Add(app, "--hidden", "N1,N2,...", "mlp hidden layer widths, e.g. 64,64");
@@ -332,6 +345,33 @@ absl::Status JobFlags::ApplyPolicyFlags(v1::PolicySpec* policy) const {
       policy->clear_hidden();
       policy->clear_output_tanh_scale();
     }
+  }
+  if (absl::Status s =
+          ApplyParsed("--rbf-grid", &ParseInt32, policy, &v1::PolicySpec::set_rbf_grid);
+      !s.ok()) {
+    return s;
+  }
+  if (std::optional<std::string> v = Value("--rbf-centers")) {
+    policy->clear_rbf_centers();
+    int dimension = 0;
+    for (absl::string_view grid : absl::StrSplit(*v, ';')) {
+      absl::StatusOr<std::vector<double>> centres =
+          ParseDoubleList(absl::StrCat("--rbf-centers[", dimension, "]"), grid);
+      if (!centres.ok()) return centres.status();
+      policy->add_rbf_centers()->mutable_values()->Add(centres->begin(), centres->end());
+      ++dimension;
+    }
+  }
+  if (absl::Status s =
+          ApplyParsed("--rbf-width", &ParseFiniteDouble, policy, &v1::PolicySpec::set_rbf_width);
+      !s.ok()) {
+    return s;
+  }
+  if (std::optional<std::string> v = Value("--rbf-widths")) {
+    absl::StatusOr<std::vector<double>> widths = ParseDoubleList("--rbf-widths", *v);
+    if (!widths.ok()) return widths.status();
+    policy->clear_rbf_widths();
+    policy->mutable_rbf_widths()->Add(widths->begin(), widths->end());
   }
   if (std::optional<std::string> v = Value("--hidden")) {
     absl::StatusOr<std::vector<int32_t>> hidden = ParseInt32List("--hidden", *v);

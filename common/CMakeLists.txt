@@ -1,6 +1,7 @@
 # The numerical core: estimators, search distribution, environments,
 # policies, trainer. Plain C++, Eigen and abseil; no gRPC or protobuf.
 add_library(rpgpe_common
+  action_space.cc
   brush/shape.cc
   env_plugin_loader.cc
   environment.cc

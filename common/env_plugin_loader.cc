@@ -89,9 +89,15 @@ class PluginEnvironment : public Environment {
 
 std::string Text(const char* s) { return s == nullptr ? std::string() : std::string(s); }
 
-// The descriptor as an EnvironmentInfo (parameters sorted by name).
+// The oldest plugin ABI this rpgpe still loads (env_plugin.h's versions).
+constexpr uint32_t kOldestAbiVersion = 1;
+
+// The descriptor of a plugin of ABI `abi_version` as an EnvironmentInfo
+// (parameters sorted by name): a version-1 descriptor ends at
+// observation_high, so the action space is read only from version 2 on.
 // InvalidArgument for what cannot even be read (null arrays).
-absl::StatusOr<EnvironmentInfo> InfoFromDescriptor(const rpgpe_env_descriptor& d) {
+absl::StatusOr<EnvironmentInfo> InfoFromDescriptor(const rpgpe_env_descriptor& d,
+                                                   uint32_t abi_version) {
   EnvironmentInfo info;
   if (d.name == nullptr) return absl::InvalidArgumentError("descriptor: name is null");
   info.name = d.name;
@@ -133,14 +139,24 @@ absl::StatusOr<EnvironmentInfo> InfoFromDescriptor(const rpgpe_env_descriptor& d
     info.observation_low.assign(d.observation_low, d.observation_low + d.state_dim);
     info.observation_high.assign(d.observation_high, d.observation_high + d.state_dim);
     for (int i = 0; i < d.state_dim; ++i) {
-      if (!std::isfinite(info.observation_low[i]) || !std::isfinite(info.observation_high[i]) ||
+      if (std::isnan(info.observation_low[i]) || std::isnan(info.observation_high[i]) ||
           info.observation_low[i] > info.observation_high[i]) {
         return absl::InvalidArgumentError(
             absl::StrCat("descriptor: observation bounds of state dimension ", i,
-                         " must be finite and ordered"));
+                         " must be ordered numbers (an infinity is no bound)"));
       }
     }
   }
+  if (abi_version < 2) return info;
+  if ((d.action_low == nullptr) != (d.action_high == nullptr)) {
+    return absl::InvalidArgumentError(
+        "descriptor: action_low and action_high must both be set, or neither");
+  }
+  if (d.action_low != nullptr && d.action_dim >= 1 && d.action_dim <= kMaxEnvDim) {
+    info.action_low.assign(d.action_low, d.action_low + d.action_dim);
+    info.action_high.assign(d.action_high, d.action_high + d.action_dim);
+  }
+  info.discrete_actions = d.discrete_actions;
   return info;
 }
 
@@ -173,9 +189,11 @@ absl::Status LoadEnvironmentPlugin(const std::string& path, EnvironmentRegistry*
   }
   const rpgpe_env_plugin* plugin = entry();
   if (plugin == nullptr) return error(absl::StrCat(RPGPE_ENV_PLUGIN_ENTRY_NAME, " returned null"));
-  if (plugin->abi_version != RPGPE_ENV_PLUGIN_ABI_VERSION) {
+  if (plugin->abi_version < kOldestAbiVersion ||
+      plugin->abi_version > RPGPE_ENV_PLUGIN_ABI_VERSION) {
     return error(absl::StrCat("built for plugin ABI version ", plugin->abi_version,
-                              ", but this rpgpe speaks version ", RPGPE_ENV_PLUGIN_ABI_VERSION,
+                              ", but this rpgpe speaks version ", kOldestAbiVersion, " to ",
+                              RPGPE_ENV_PLUGIN_ABI_VERSION,
                               " (rebuild it with this rpgpe's rpgpe/env_plugin.h)"));
   }
   if (plugin->describe == nullptr || plugin->create == nullptr || plugin->reset == nullptr ||
@@ -184,7 +202,7 @@ absl::Status LoadEnvironmentPlugin(const std::string& path, EnvironmentRegistry*
   }
   const rpgpe_env_descriptor* descriptor = plugin->describe();
   if (descriptor == nullptr) return error("describe() returned null");
-  absl::StatusOr<EnvironmentInfo> info = InfoFromDescriptor(*descriptor);
+  absl::StatusOr<EnvironmentInfo> info = InfoFromDescriptor(*descriptor, plugin->abi_version);
   if (!info.ok()) return error(info.status().message());
   // The optional reward range (env_plugin.h): absent, no range.
   using RangeEntry = const rpgpe_env_reward_range* (*)();

@@ -127,13 +127,50 @@ absl::Status ValidateEnvironmentInfo(const EnvironmentInfo& info) {
       }
     }
   }
-  for (const std::vector<double>* bounds : {&info.observation_low, &info.observation_high}) {
-    if (!bounds->empty() && bounds->size() != static_cast<size_t>(info.state_dim)) {
-      return bad("observation bounds", "empty or one per state dimension");
+  // Bounds per dimension (observations, actions): empty, or `dim` ordered
+  // pairs without NaN (an infinite side is no bound).
+  const auto check_bounds = [&](absl::string_view field, absl::string_view unit,
+                                const std::vector<double>& low, const std::vector<double>& high,
+                                int dim) -> absl::Status {
+    for (const std::vector<double>* bounds : {&low, &high}) {
+      if (!bounds->empty() && bounds->size() != static_cast<size_t>(dim)) {
+        return bad(field, absl::StrCat("empty or one per ", unit, " dimension (", dim, "), got ",
+                                       bounds->size()));
+      }
+    }
+    if (low.size() != high.size()) return bad(field, "low and high must both be given, or neither");
+    for (size_t i = 0; i < low.size(); ++i) {
+      if (std::isnan(low[i]) || std::isnan(high[i]) || low[i] > high[i]) {
+        return bad(absl::StrCat(field, "[", i, "]"),
+                   absl::StrCat("need low <= high, no NaN (an infinity is no bound), got [", low[i],
+                                ", ", high[i], "]"));
+      }
+    }
+    return absl::OkStatus();
+  };
+  if (absl::Status s = check_bounds("observation bounds", "state", info.observation_low,
+                                    info.observation_high, info.state_dim);
+      !s.ok()) {
+    return s;
+  }
+  if (info.discrete_actions != 0) {
+    if (info.discrete_actions < 2 || info.discrete_actions > kMaxDiscreteActions) {
+      return bad("discrete_actions",
+                 absl::StrCat("must be 0 (continuous actions) or in [2, ", kMaxDiscreteActions,
+                              "], got ", info.discrete_actions));
+    }
+    if (info.action_dim != 1) {
+      return bad("action_dim", absl::StrCat("must be 1 with discrete_actions (one index), got ",
+                                            info.action_dim));
+    }
+    if (!info.action_low.empty() || !info.action_high.empty()) {
+      return bad("action bounds", "must be empty with discrete_actions");
     }
   }
-  if (info.observation_low.size() != info.observation_high.size()) {
-    return bad("observation bounds", "low and high must both be given, or neither");
+  if (absl::Status s = check_bounds("action bounds", "action", info.action_low, info.action_high,
+                                    info.action_dim);
+      !s.ok()) {
+    return s;
   }
   // The reward range: each bound a number or an infinity of its own side
   // (-inf: no lower bound, +inf: no upper one), and ordered.

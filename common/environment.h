@@ -99,8 +99,21 @@ struct EnvironmentInfo {
   int state_dim = 0;
   int action_dim = 0;
   // Per state dimension, the range the observations usually take (for
-  // sizing RBF grids); empty when unknown.
+  // sizing RBF grids, policy.h); empty when unknown. A side may be infinite
+  // (unbounded: no grid can cover it); low <= high, no NaN.
   std::vector<double> observation_low, observation_high;
+  // The action space (common/action_space.h). Continuous (discrete_actions
+  // == 0): Step receives action_dim reals, clipped to [action_low[i],
+  // action_high[i]] when the bounds are given (one per action dimension, an
+  // infinite side no bound; empty: no clipping, the policy's output as it
+  // is). Discrete (discrete_actions = n >= 2, Gymnasium's Discrete(n)):
+  // action_dim is 1, the policy has n outputs, and Step receives the index of
+  // the largest (the first of equals) as action[0], a whole number in
+  // [0, n). The estimator always sees the policy's raw output's return: the
+  // mapping is part of the environment. Environments that declare nothing
+  // behave exactly as before these fields existed.
+  std::vector<double> action_low, action_high;
+  int discrete_actions = 0;
   // Hash of probe rollouts (environment_fingerprint.h); empty until a worker
   // has computed it.
   std::string fingerprint;
@@ -114,6 +127,14 @@ struct EnvironmentInfo {
 
   // Whether either reward bound is finite.
   bool has_reward_range() const;
+  // Whether the environment declares anything about its actions (bounds or
+  // a discrete space).
+  bool declares_actions() const {
+    return discrete_actions != 0 || !action_low.empty() || !action_high.empty();
+  }
+  // The number of policy outputs: discrete_actions for a discrete space,
+  // action_dim otherwise.
+  int policy_outputs() const { return discrete_actions > 0 ? discrete_actions : action_dim; }
 
   // DescriptorDigest of the fields above (environment_fingerprint.h),
   // computed by the coordinator from what a worker announced (whatever the
@@ -138,10 +159,14 @@ absl::StatusOr<std::map<std::string, double>> ResolveEnvParams(
 // bytes), at most kMaxEnvParams parameters with distinct names and finite
 // defaults within their ranges, dimensions in [1, kMaxEnvDim], horizon in
 // [1, 1000000], discount in (0, 1], observation bounds empty or one per
-// state dimension, strings and RBF grids bounded, reward_min and reward_max
-// not NaN with reward_min <= reward_max (reward_min < +inf, reward_max > -inf).
+// state dimension (no NaN, low <= high), strings and RBF grids bounded,
+// reward_min and reward_max not NaN with reward_min <= reward_max
+// (reward_min < +inf, reward_max > -inf), action bounds empty or one per
+// action dimension (no NaN, low <= high), discrete_actions 0 or in
+// [2, kMaxDiscreteActions] with action_dim 1 and no action bounds.
 absl::Status ValidateEnvironmentInfo(const EnvironmentInfo& info);
 inline constexpr int kMaxEnvDim = 1'000'000;
+inline constexpr int kMaxDiscreteActions = 65536;
 
 // A parameter's range as text, e.g. ">= 0", "in (0, 100]", "any".
 std::string DescribeRange(const EnvParam& param);

@@ -129,6 +129,14 @@ std::string DescriptorDigest(const EnvironmentInfo& info) {
   w.Doubles(info.observation_high);
   w.Double(info.reward_min);
   w.Double(info.reward_max);
+  // Hashed only when declared, so that every descriptor from before these
+  // fields keeps its digest (and the jobs stored with it still match).
+  if (info.declares_actions()) {
+    w.String("actions");
+    w.Doubles(info.action_low);
+    w.Doubles(info.action_high);
+    w.U64(static_cast<uint64_t>(static_cast<int64_t>(info.discrete_actions)));
+  }
   return absl::StrFormat("d1:%016x", w.hash());
 }
 

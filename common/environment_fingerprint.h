@@ -57,7 +57,9 @@ bool IsFingerprint(absl::string_view text);
 // everything the coordinator takes from a descriptor: name, version, every
 // parameter (name, default, bounds and their exclusivity, in order), the
 // defaults (horizon, discount, features, bias, RBF grids), the dimensions,
-// the observation bounds and the reward range. Not covered: the description, the parameters'
+// the observation bounds, the reward range and, only when the environment
+// declares them (EnvironmentInfo::declares_actions), the string "actions",
+// the action bounds and discrete_actions. Not covered: the description, the parameters'
 // docs (text shown to people, never computed with) and the fingerprint
 // (compared on its own). Strings are hashed as their 8-byte little-endian
 // length then their bytes, numbers as 8 little-endian bytes (doubles by their

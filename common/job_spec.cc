@@ -79,6 +79,17 @@ absl::Status ValidateRequestSizes(const JobRequest& r) {
                        " centres per dimension, got ", centers.size()));
     }
   }
+  if (r.policy.rbf_widths.size() > kMaxRbfDimensions) {
+    return absl::InvalidArgumentError(absl::StrCat("policy.rbf_widths: at most ", kMaxRbfDimensions,
+                                                   " state dimensions, got ",
+                                                   r.policy.rbf_widths.size()));
+  }
+  if (r.policy.rbf_grid &&
+      (*r.policy.rbf_grid < 1 || *r.policy.rbf_grid > kMaxRbfGridPerDimension)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("policy.rbf_grid: must be in [1, ", kMaxRbfGridPerDimension,
+                     "] centres per dimension, got ", *r.policy.rbf_grid));
+  }
   if (r.policy.hidden.size() > static_cast<size_t>(kMaxHiddenLayers)) {
     return absl::InvalidArgumentError(absl::StrCat("policy.hidden: at most ", kMaxHiddenLayers,
                                                    " layers, got ", r.policy.hidden.size()));
@@ -121,6 +132,8 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r, const EnvironmentInf
   policy.bias = r.policy.bias;
   policy.rbf_centers = r.policy.rbf_centers;
   if (r.policy.rbf_width) policy.rbf_width = *r.policy.rbf_width;
+  policy.rbf_widths = r.policy.rbf_widths;
+  policy.rbf_grid = r.policy.rbf_grid.value_or(0);
   policy.hidden = r.policy.hidden;
   if (r.policy.output_tanh_scale) policy.output_tanh_scale = *r.policy.output_tanh_scale;
 
@@ -314,6 +327,8 @@ JobRequest RequestFor(const JobSpec& spec, std::string name) {
   r.policy.bias = policy.bias;
   r.policy.rbf_centers = policy.rbf_centers;
   r.policy.rbf_width = policy.rbf_width;
+  r.policy.rbf_widths = policy.rbf_widths;
+  if (policy.rbf_grid != 0) r.policy.rbf_grid = policy.rbf_grid;
   r.policy.hidden = policy.hidden;
   r.policy.output_tanh_scale = policy.output_tanh_scale;
   r.method = MethodName(spec.method);

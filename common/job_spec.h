@@ -86,6 +86,8 @@ struct PolicyRequest {
   std::optional<bool> bias;
   std::vector<std::vector<double>> rbf_centers;
   std::optional<double> rbf_width;
+  std::vector<double> rbf_widths;  // empty = rbf_width in every dimension
+  std::optional<int> rbf_grid;     // unset = the environment's grid, or the default
   std::vector<int> hidden;
   std::optional<double> output_tanh_scale;
 };

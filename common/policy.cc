@@ -68,9 +68,16 @@ class IdentityFeatures : public LinearFeatureMap {
 // Gaussian kernels on a grid of centres, then 1 with bias.
 class RbfFeatures : public LinearFeatureMap {
  public:
-  // centres: K x input_dim, row k = centre of kernel k.
+  // centres: K x input_dim, row k = centre of kernel k; one width for every
+  // dimension.
   RbfFeatures(Eigen::MatrixXd centres, double width, bool bias)
       : centres_(std::move(centres)), inv_two_width_sq_(1.0 / (2.0 * width * width)), bias_(bias) {}
+  // As above with one width per dimension (widths.size() == input_dim).
+  RbfFeatures(Eigen::MatrixXd centres, const std::vector<double>& widths, bool bias)
+      : centres_(std::move(centres)), inv_two_width_sq_(0.0), bias_(bias) {
+    inv_widths_.resize(static_cast<Eigen::Index>(widths.size()));
+    for (size_t i = 0; i < widths.size(); ++i) inv_widths_[i] = 1.0 / widths[i];
+  }
 
   int input_dim() const override { return static_cast<int>(centres_.cols()); }
   int output_dim() const override { return num_kernels() + (bias_ ? 1 : 0); }
@@ -91,11 +98,20 @@ class RbfFeatures : public LinearFeatureMap {
   int num_kernels() const { return static_cast<int>(centres_.rows()); }
 
   double Kernel(int k, const Eigen::VectorXd& state) const {
-    return std::exp(-(centres_.row(k).transpose() - state).squaredNorm() * inv_two_width_sq_);
+    if (inv_widths_.size() == 0) {
+      return std::exp(-(centres_.row(k).transpose() - state).squaredNorm() * inv_two_width_sq_);
+    }
+    double sum = 0.0;  // sum_i ((c_i - s_i) / w_i)^2, i in order
+    for (Eigen::Index i = 0; i < state.size(); ++i) {
+      const double z = (centres_(k, i) - state[i]) * inv_widths_[i];
+      sum += z * z;
+    }
+    return std::exp(-0.5 * sum);
   }
 
   const Eigen::MatrixXd centres_;
-  const double inv_two_width_sq_;
+  const double inv_two_width_sq_;  // for one width (inv_widths_ empty)
+  Eigen::VectorXd inv_widths_;     // 1 / w_i, for per-dimension widths
   const bool bias_;
 };
 
@@ -250,11 +266,45 @@ absl::StatusOr<std::unique_ptr<LinearFeatureMap>> MakeFeatures(const PolicySpec&
       return absl::InvalidArgumentError(
           absl::StrCat("policy.rbf_width: must be finite and > 0, got ", spec.rbf_width));
     }
-    absl::StatusOr<Eigen::MatrixXd> centres =
-        CentreGrid(spec.rbf_centers.empty() ? env.defaults.default_rbf_centers : spec.rbf_centers,
-                   env.state_dim);
+    if (spec.rbf_grid != 0 && !spec.rbf_centers.empty()) {
+      return absl::InvalidArgumentError(
+          "policy.rbf_grid: give rbf_grid (a grid over the observation bounds) or rbf_centers, "
+          "not both");
+    }
+    // The centres (policy.h's order of precedence) and, for a grid from the
+    // bounds, its widths.
+    std::vector<std::vector<double>> grids = spec.rbf_centers;
+    std::vector<double> widths = spec.rbf_widths;
+    if (grids.empty() && (spec.rbf_grid != 0 || env.defaults.default_rbf_centers.empty())) {
+      absl::StatusOr<RbfGrid> grid =
+          RbfGridFromBounds(env, spec.rbf_grid != 0 ? spec.rbf_grid : kDefaultRbfGrid);
+      if (!grid.ok()) return grid.status();
+      grids = std::move(grid->centers);
+      if (widths.empty()) {
+        // rbf_width scales the spacing (1, the default: the spacing itself).
+        widths = std::move(grid->widths);
+        for (double& w : widths) w *= spec.rbf_width;
+      }
+    } else if (grids.empty()) {
+      grids = env.defaults.default_rbf_centers;
+    }
+    absl::StatusOr<Eigen::MatrixXd> centres = CentreGrid(grids, env.state_dim);
     if (!centres.ok()) return centres.status();
-    return std::make_unique<RbfFeatures>(*std::move(centres), spec.rbf_width, bias);
+    if (widths.empty()) {
+      return std::make_unique<RbfFeatures>(*std::move(centres), spec.rbf_width, bias);
+    }
+    if (static_cast<int64_t>(widths.size()) != env.state_dim) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("policy.rbf_widths: need one width per state dimension (", env.state_dim,
+                       "), got ", widths.size()));
+    }
+    for (size_t i = 0; i < widths.size(); ++i) {
+      if (!std::isfinite(widths[i]) || widths[i] <= 0.0) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("policy.rbf_widths[", i, "]: must be finite and > 0, got ", widths[i]));
+      }
+    }
+    return std::make_unique<RbfFeatures>(*std::move(centres), widths, bias);
   }
   return absl::InvalidArgumentError(absl::StrCat("policy.features: unknown ", QuoteForMessage(name),
                                                  "; accepted: identity, rbf"));
@@ -312,18 +362,19 @@ absl::StatusOr<PolicyParts> MakePolicyParts(const PolicySpec& spec, const Enviro
   if (!features.ok()) return features.status();
   PolicyParts parts;
   parts.features = *std::move(features);
-  parts.action_dim = env->action_dim;
+  // The policy's outputs: n for Discrete(n), action_dim otherwise.
+  parts.action_dim = env->policy_outputs();
   const int feature_dim = parts.features->output_dim();
   if (spec.kind == "linear") {
-    if (static_cast<int64_t>(env->action_dim) * feature_dim > kMaxParameters) {
+    if (static_cast<int64_t>(parts.action_dim) * feature_dim > kMaxParameters) {
       return absl::InvalidArgumentError(
-          absl::StrCat("policy: action_dim x feature_dim must be at most ", kMaxParameters,
-                       ", got ", env->action_dim, " x ", feature_dim));
+          absl::StrCat("policy: outputs x feature_dim must be at most ", kMaxParameters, ", got ",
+                       parts.action_dim, " x ", feature_dim));
     }
     return parts;
   }
   parts.mlp_widths = spec.hidden;
-  parts.mlp_widths.push_back(env->action_dim);
+  parts.mlp_widths.push_back(parts.action_dim);
   // Widths are <= 65536 and there are <= 17 layers, so no int64 overflow.
   int64_t d = 0;
   int64_t in = feature_dim;
@@ -335,12 +386,72 @@ absl::StatusOr<PolicyParts> MakePolicyParts(const PolicySpec& spec, const Enviro
     return absl::InvalidArgumentError(
         absl::StrCat("policy.hidden: the MLP must have at most ", kMaxParameters,
                      " parameters, got ", d, " (feature_dim ", feature_dim, ", hidden ",
-                     absl::StrJoin(spec.hidden, ","), ", action_dim ", env->action_dim, ")"));
+                     absl::StrJoin(spec.hidden, ","), ", outputs ", parts.action_dim, ")"));
   }
   return parts;
 }
 
 }  // namespace
+
+absl::StatusOr<RbfGrid> RbfGridFromBounds(const EnvironmentInfo& env, int per_dimension) {
+  if (per_dimension < 1 || per_dimension > kMaxRbfGridPerDimension) {
+    return absl::InvalidArgumentError(absl::StrCat("policy.rbf_grid: must be in [1, ",
+                                                   kMaxRbfGridPerDimension,
+                                                   "] centres per "
+                                                   "dimension, got ",
+                                                   per_dimension));
+  }
+  if (env.observation_low.empty()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("policy.rbf_centers: environment ", QuoteForMessage(env.name),
+                     " declares no observation bounds to lay an RBF grid over; give the centres "
+                     "(rbf_centers, --rbf-centers)"));
+  }
+  std::vector<std::string> unbounded;
+  for (int i = 0; i < env.state_dim; ++i) {
+    if (!std::isfinite(env.observation_low[i]) || !std::isfinite(env.observation_high[i])) {
+      unbounded.push_back(absl::StrCat(i));
+    }
+  }
+  if (!unbounded.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "policy.rbf_centers: the observation bounds of environment ", QuoteForMessage(env.name),
+        " are infinite in state dimension", unbounded.size() > 1 ? "s " : " ",
+        absl::StrJoin(unbounded, ", "),
+        ", so no RBF grid covers them; give the centres (rbf_centers, --rbf-centers)"));
+  }
+  int64_t kernels = 1;
+  for (int i = 0; i < env.state_dim; ++i) {
+    kernels *= per_dimension;
+    if (kernels > kMaxRbfGridKernels) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("policy.rbf_grid: ", per_dimension, " centres in each of ", env.state_dim,
+                       " dimensions is more than ", kMaxRbfGridKernels,
+                       " kernels; give a smaller rbf_grid or "
+                       "the centres (rbf_centers)"));
+    }
+  }
+  RbfGrid grid;
+  for (int i = 0; i < env.state_dim; ++i) {
+    const double low = env.observation_low[i], high = env.observation_high[i];
+    std::vector<double> centres(per_dimension);
+    double width;
+    if (per_dimension == 1) {
+      centres[0] = low + 0.5 * (high - low);
+      width = 0.5 * (high - low);
+    } else {
+      const double spacing = (high - low) / (per_dimension - 1);
+      for (int j = 0; j < per_dimension; ++j) {
+        centres[j] = low + (high - low) * j / (per_dimension - 1);
+      }
+      width = spacing;
+    }
+    if (!(width > 0.0)) width = 1.0;  // a degenerate dimension (low == high)
+    grid.centers.push_back(std::move(centres));
+    grid.widths.push_back(width);
+  }
+  return grid;
+}
 
 absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
                                                            const EnvironmentInfo& env) {

@@ -25,6 +25,7 @@
 #define RPGPE_COMMON_POLICY_H_
 
 #include <Eigen/Core>
+#include <cstdint>
 #include <memory>
 #include <optional>
 #include <string>
@@ -49,10 +50,22 @@ struct PolicySpec {
   // Append a constant feature 1. Unset: the environment's default.
   std::optional<bool> bias;
   // For "rbf": per state dimension, the grid of kernel centres; the kernels
-  // are the Cartesian product. Empty: the environment's default grid.
+  // are the Cartesian product. Empty: the environment's default grid, or
+  // else a grid over its observation bounds (RbfGridFromBounds).
   std::vector<std::vector<double>> rbf_centers;
-  // For "rbf": kernel width (standard deviation), > 0.
+  // For "rbf": kernel width (standard deviation), > 0, the same in every
+  // dimension; for a grid from the observation bounds, the factor its
+  // spacing is multiplied by in each dimension (1: the spacing itself).
+  // Not used when rbf_widths is given.
   double rbf_width = 1.0;
+  // For "rbf": per state dimension, the kernel's width (each finite and
+  // > 0); empty: rbf_width as above.
+  std::vector<double> rbf_widths;
+  // For "rbf": K >= 1 centres per dimension over the observation bounds
+  // (RbfGridFromBounds), instead of the environment's default grid. 0: not
+  // asked for (a grid of kDefaultRbfGrid from the bounds only when neither
+  // the job nor the environment gives centres). Not with rbf_centers.
+  int rbf_grid = 0;
   // For "mlp": the hidden layer widths, input side first; 1 to
   // kMaxHiddenLayers entries, each in [1, kMaxHiddenWidth]. Must be empty for
   // "linear".
@@ -62,6 +75,25 @@ struct PolicySpec {
   // 0 for "linear".
   double output_tanh_scale = 0.0;
 };
+
+// A grid of RBF centres over an environment's observation bounds: in
+// dimension i, K centres low_i + (high_i - low_i) j / (K - 1), j = 0..K-1
+// (for K = 1, the midpoint), and in widths the spacing (high_i - low_i) /
+// (K - 1) (for K = 1, half the range; for a dimension with low_i == high_i,
+// 1): the kernels' standard deviations, times PolicySpec::rbf_width. At most kMaxRbfGridKernels
+// kernels (K^state_dim) and K <= kMaxRbfGridPerDimension.
+inline constexpr int kDefaultRbfGrid = 5;
+inline constexpr int kMaxRbfGridPerDimension = 4096;
+inline constexpr int64_t kMaxRbfGridKernels = 65536;
+struct RbfGrid {
+  std::vector<std::vector<double>> centers;  // state_dim lists of K
+  std::vector<double> widths;                // state_dim
+};
+// InvalidArgument naming policy.rbf_grid (K outside [1,
+// kMaxRbfGridPerDimension], or K^state_dim > kMaxRbfGridKernels) or
+// policy.rbf_centers (the environment declares no observation bounds, or
+// some are infinite: the message lists those dimensions).
+absl::StatusOr<RbfGrid> RbfGridFromBounds(const EnvironmentInfo& env, int per_dimension);
 
 class FeatureMap {
  public:
@@ -113,7 +145,11 @@ absl::StatusOr<int> PolicyDimension(const PolicySpec& spec, const EnvironmentInf
 //   "rbf": one Gaussian kernel exp(-||s - c||^2 / (2 rbf_width^2)) per centre
 //          c of the grid rbf_centers[0] x rbf_centers[1] x ..., ordered with
 //          the first dimension slowest (for c0 in rbf_centers[0], for c1 in
-//          rbf_centers[1], ...).
+//          rbf_centers[1], ...); with per-dimension widths w (rbf_widths, or
+//          a grid from the bounds), exp(-sum_i ((s_i - c_i) / w_i)^2 / 2).
+//          The centres: rbf_centers; else, with rbf_grid K, RbfGridFromBounds
+//          (K); else the environment's default grid; else
+//          RbfGridFromBounds(kDefaultRbfGrid).
 // With bias, a constant 1 is appended last. Same errors as MakePolicy.
 absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
                                                            const EnvironmentInfo& env);

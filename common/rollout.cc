@@ -94,25 +94,31 @@ absl::StatusOr<std::unique_ptr<RolloutRunner>> RolloutRunner::Create(
   absl::StatusOr<std::unique_ptr<Environment>> env =
       EnvironmentRegistry::Global().Create(problem.env);
   if (!env.ok()) return env.status();
-  absl::StatusOr<std::unique_ptr<Policy>> policy = MakePolicy(problem.policy, problem.env.name);
+  absl::StatusOr<EnvironmentInfo> info = EnvironmentRegistry::Global().Info(problem.env.name);
+  if (!info.ok()) return info.status();
+  absl::StatusOr<std::unique_ptr<Policy>> policy = MakePolicy(problem.policy, *info);
   if (!policy.ok()) return policy.status();
+  ActionMap actions(*info);
   if ((*policy)->state_dim() != (*env)->state_dim() ||
-      (*policy)->action_dim() != (*env)->action_dim()) {
-    return absl::InvalidArgumentError(
-        absl::StrCat("policy: state/action dimensions ", (*policy)->state_dim(), "/",
-                     (*policy)->action_dim(), " do not match environment '", problem.env.name,
-                     "' (", (*env)->state_dim(), "/", (*env)->action_dim(), ")"));
+      (*policy)->action_dim() != actions.policy_outputs() ||
+      actions.action_dim() != (*env)->action_dim()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "policy: state/output dimensions ", (*policy)->state_dim(), "/", (*policy)->action_dim(),
+        " do not match environment '", problem.env.name, "' (state ", (*env)->state_dim(),
+        ", action ", (*env)->action_dim(), ", policy outputs ", actions.policy_outputs(), ")"));
   }
   return std::unique_ptr<RolloutRunner>(
-      new RolloutRunner(problem, *std::move(env), *std::move(policy)));
+      new RolloutRunner(problem, *std::move(env), *std::move(policy), std::move(actions)));
 }
 
 RolloutRunner::RolloutRunner(RolloutProblem problem, std::unique_ptr<Environment> env,
-                             std::unique_ptr<Policy> policy)
+                             std::unique_ptr<Policy> policy, ActionMap actions)
     : problem_(std::move(problem)),
       env_(std::move(env)),
       policy_(std::move(policy)),
+      actions_(std::move(actions)),
       state_(env_->state_dim()),
+      output_(policy_->action_dim()),
       action_(env_->action_dim()),
       theta_(policy_->num_params()) {}
 
@@ -145,7 +151,12 @@ absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, R
   RolloutResult result;
   double weight = 1.0;  // gamma^(t-1)
   for (int t = 1; t <= problem_.horizon; ++t) {
-    policy_->Act(theta, state_, &action_);
+    if (actions_.identity()) {
+      policy_->Act(theta, state_, &action_);
+    } else {
+      policy_->Act(theta, state_, &output_);
+      actions_.Apply(output_, &action_);
+    }
     const StepOutcome outcome = env_->Step(action_, rng, &state_);
     if (past_budget()) return over_budget();
     if (!std::isfinite(outcome.reward)) return non_finite("reward", t);

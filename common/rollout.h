@@ -13,6 +13,7 @@
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "common/action_space.h"
 #include "common/environment.h"
 #include "common/policy.h"
 #include "common/random.h"
@@ -92,7 +93,9 @@ class RolloutRunner {
   int num_params() const { return policy_->num_params(); }
 
   // Runs one episode of the deterministic policy theta: at most `horizon`
-  // steps, stopping after a step that is done. FailedPrecondition (naming the
+  // steps, stopping after a step that is done; each step's action is the
+  // policy's output mapped by the environment's ActionMap (clipped to its
+  // declared bounds, or the argmax of a discrete space's outputs). FailedPrecondition (naming the
   // environment and the step) when the environment produces a non-finite
   // reward or state; InvalidArgument when theta.size() != num_params();
   // ResourceExhausted (IsRolloutBudgetExceeded) when the episode is still
@@ -113,12 +116,15 @@ class RolloutRunner {
 
  private:
   RolloutRunner(RolloutProblem problem, std::unique_ptr<Environment> env,
-                std::unique_ptr<Policy> policy);
+                std::unique_ptr<Policy> policy, ActionMap actions);
 
   RolloutProblem problem_;
   std::unique_ptr<Environment> env_;
   std::unique_ptr<Policy> policy_;
-  Eigen::VectorXd state_, action_, theta_;
+  ActionMap actions_;  // the policy's output -> Step's action (action_space.h)
+  // output_: the policy's (policy_outputs()); action_: Step's (action_dim),
+  // unused when actions_.identity() (the policy writes the action itself).
+  Eigen::VectorXd state_, output_, action_, theta_;
 };
 
 }  // namespace rpgpe

@@ -42,6 +42,10 @@ void PolicyToProto(const PolicySpec& policy, v1::PolicySpec* p) {
   p->set_rbf_width(policy.rbf_width);
   for (int width : policy.hidden) p->add_hidden(width);
   p->set_output_tanh_scale(policy.output_tanh_scale);
+  // Left unset when not used, so specs from before these fields encode as
+  // they did.
+  for (double width : policy.rbf_widths) p->add_rbf_widths(width);
+  if (policy.rbf_grid != 0) p->set_rbf_grid(policy.rbf_grid);
 }
 
 // Every field of a resolved policy is set by PolicyToProto; unset optional
@@ -57,6 +61,8 @@ PolicySpec PolicyFromProto(const v1::PolicySpec& p) {
   if (p.has_rbf_width()) policy.rbf_width = p.rbf_width();
   policy.hidden.assign(p.hidden().begin(), p.hidden().end());
   if (p.has_output_tanh_scale()) policy.output_tanh_scale = p.output_tanh_scale();
+  policy.rbf_widths.assign(p.rbf_widths().begin(), p.rbf_widths().end());
+  if (p.has_rbf_grid()) policy.rbf_grid = p.rbf_grid();
   return policy;
 }
 
@@ -101,6 +107,8 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   if (policy.has_rbf_width()) r.policy.rbf_width = policy.rbf_width();
   r.policy.hidden.assign(policy.hidden().begin(), policy.hidden().end());
   if (policy.has_output_tanh_scale()) r.policy.output_tanh_scale = policy.output_tanh_scale();
+  r.policy.rbf_widths.assign(policy.rbf_widths().begin(), policy.rbf_widths().end());
+  if (policy.has_rbf_grid()) r.policy.rbf_grid = policy.rbf_grid();
   r.method = p.method();
   r.variance_gradient = p.variance_gradient();
   const v1::StepRule& step = p.step();
@@ -157,6 +165,8 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   if (r.policy.rbf_width) policy->set_rbf_width(*r.policy.rbf_width);
   for (int width : r.policy.hidden) policy->add_hidden(width);
   if (r.policy.output_tanh_scale) policy->set_output_tanh_scale(*r.policy.output_tanh_scale);
+  for (double width : r.policy.rbf_widths) policy->add_rbf_widths(width);
+  if (r.policy.rbf_grid) policy->set_rbf_grid(*r.policy.rbf_grid);
   p.set_method(r.method);
   p.set_variance_gradient(r.variance_gradient);
   v1::StepRule* step = p.mutable_step();
@@ -579,6 +589,8 @@ v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem) {
   p.set_rollout_budget_ms(problem.rollout_budget_ms);
   return p;
 }
+
+PolicySpec PolicySpecFromProto(const v1::PolicySpec& proto) { return PolicyFromProto(proto); }
 
 RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& p) {
   RolloutProblem problem;

@@ -80,6 +80,9 @@ WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& proto);
 
 v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem);
 RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& proto);
+// A resolved policy (RolloutProblem.policy); unset optional fields take
+// PolicySpec's defaults.
+PolicySpec PolicySpecFromProto(const v1::PolicySpec& proto);
 
 QuarantineInfo QuarantineInfoFromProto(const v1::QuarantineInfo& proto);
 v1::QuarantineInfo QuarantineInfoToProto(const QuarantineInfo& info);

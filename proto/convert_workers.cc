@@ -96,6 +96,9 @@ v1::EnvironmentDescriptor EnvironmentInfoToProto(const EnvironmentInfo& e) {
   if (std::isfinite(e.reward_min)) p.set_reward_min(e.reward_min);
   if (std::isfinite(e.reward_max)) p.set_reward_max(e.reward_max);
   p.set_digest(e.digest);
+  p.mutable_action_low()->Add(e.action_low.begin(), e.action_low.end());
+  p.mutable_action_high()->Add(e.action_high.begin(), e.action_high.end());
+  p.set_discrete_actions(e.discrete_actions);
   return p;
 }
 
@@ -130,6 +133,9 @@ EnvironmentInfo EnvironmentInfoFromProto(const v1::EnvironmentDescriptor& p) {
   if (p.has_reward_min()) e.reward_min = p.reward_min();
   if (p.has_reward_max()) e.reward_max = p.reward_max();
   e.digest = p.digest();
+  e.action_low.assign(p.action_low().begin(), p.action_low().end());
+  e.action_high.assign(p.action_high().begin(), p.action_high().end());
+  e.discrete_actions = p.discrete_actions();
   return e;
 }
 

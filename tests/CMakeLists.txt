@@ -84,12 +84,20 @@ set_target_properties(rpgpe-dump-numerics PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${
 
 # The test plugins (support/*.c), built beside examples/plugins/cartpole.so.
 foreach(plugin crashing_plugin looping_plugin evil_plugin wrong_abi_plugin bad_descriptor_plugin
-               not_a_plugin)
+               not_a_plugin bad_actions_plugin)
   add_library(${plugin} MODULE support/${plugin}.c)
   target_link_libraries(${plugin} PRIVATE rpgpe::plugin)
   set_target_properties(${plugin} PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF
                         LIBRARY_OUTPUT_DIRECTORY ${RPGPE_PLUGIN_OUTPUT_DIR})
 endforeach()
+# The cart-pole example built with the plugin ABI's version-1 header (support/abi_v1: the
+# header as it was before version 2, kept as it was), as a plugin from before the revision is.
+add_library(cartpole_abi_v1 MODULE ${PROJECT_SOURCE_DIR}/examples/plugins/cartpole/cartpole.c)
+target_include_directories(cartpole_abi_v1 PRIVATE support/abi_v1)
+target_link_libraries(cartpole_abi_v1 PRIVATE m)
+target_compile_options(cartpole_abi_v1 PRIVATE -ffp-contract=off)
+set_target_properties(cartpole_abi_v1 PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF
+                      LIBRARY_OUTPUT_DIRECTORY ${RPGPE_PLUGIN_OUTPUT_DIR})
 
 # --- the numerical core (common/): RNG, search distribution, estimators (the streaming engine
 # against the materialized estimator it replaced: support/reference_estimator.cc), step rules,
@@ -99,7 +107,7 @@ rpgpe_test_group(core_tests
   FILES trainer_test environment_test statistics_test thread_pool_test lq_test mountain_car_test
         policy_test rollout_test random_test random_simd_test search_distribution_test
         estimator_test estimator_streaming_test optimizer_test brush_env_test mlp_test
-        reward_range_test
+        reward_range_test action_space_test
   SOURCES support/reference_estimator.cc
   LIBS rpgpe_common)
 
@@ -166,10 +174,12 @@ rpgpe_test_group(e2e_tests
         "reliability_keepalive_test=reliability_test,+Keepalive.*"
         experiment_test metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
         plugin_output_test plugin_faults_test untrusted_workers_test store_file_test
+        plugin_abi_test
   LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_worker_lib rpgpe_transport rpgpe_tensorboard
        rpgpe_common rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
-          looping_plugin evil_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin)
+          looping_plugin evil_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin
+          cartpole_discrete cartpole_abi_v1 bad_actions_plugin)
 set_tests_properties(distributed_test cli_conventions_test job_commands_test bad_input_test
                      reliability_test reliability_keepalive_test experiment_test
                      metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test

@@ -77,6 +77,53 @@ TEST(JobFlagsTest, OnlyGivenFlagsAreSet) {
   EXPECT_EQ(spec->problem.seed, 1u);
 }
 
+// The RBF flags (issue 30): a grid over the observation bounds, explicit
+// centres per dimension, one width or one per dimension; through
+// ResolveJobSpec, the grid and its range checks.
+TEST(JobFlagsTest, TheRbfFlagsSetTheGridTheCentresAndTheWidths) {
+  absl::StatusOr<v1::JobSpec> proto =
+      Parse({"--env", "mountain-car", "--features", "rbf", "--rbf-grid", "4", "--rbf-width", "0.5",
+             "--rbf-widths", "0.1,0.01"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->policy().rbf_grid(), 4);
+  EXPECT_EQ(proto->policy().rbf_width(), 0.5);
+  EXPECT_THAT(proto->policy().rbf_widths(), ::testing::ElementsAre(0.1, 0.01));
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->problem.policy.rbf_grid, 4);
+  absl::StatusOr<int> d = ParameterDimension(*spec);
+  ASSERT_TRUE(d.ok()) << d.status();
+  EXPECT_EQ(*d, 16 + (spec->environment.defaults.bias ? 1 : 0));
+
+  proto = Parse(
+      {"--env", "mountain-car", "--features", "rbf", "--rbf-centers", "-1, 0, 0.5; -0.05,0.05"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  ASSERT_EQ(proto->policy().rbf_centers_size(), 2);
+  EXPECT_THAT(proto->policy().rbf_centers(0).values(), ::testing::ElementsAre(-1.0, 0.0, 0.5));
+  EXPECT_THAT(proto->policy().rbf_centers(1).values(), ::testing::ElementsAre(-0.05, 0.05));
+  spec = ResolveJobSpec(JobRequestFromProto(*proto));
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  d = ParameterDimension(*spec);
+  ASSERT_TRUE(d.ok());
+  EXPECT_EQ(*d, 6 + (spec->environment.defaults.bias ? 1 : 0));
+
+  // Out of range, or both a grid and centres: named by ResolveJobSpec.
+  for (const auto& [args, message] : std::vector<std::pair<std::vector<std::string>, std::string>>{
+           {{"--rbf-grid", "0"}, "policy.rbf_grid: must be in [1, 4096]"},
+           {{"--rbf-grid", "5000"}, "policy.rbf_grid: must be in [1, 4096]"},
+           {{"--rbf-grid", "3", "--rbf-centers", "0;1"}, "give rbf_grid"},
+           {{"--rbf-widths", "1"}, "policy.rbf_widths: need one width per state dimension (2)"},
+       }) {
+    std::vector<std::string> argv = {"--env", "mountain-car", "--features", "rbf"};
+    argv.insert(argv.end(), args.begin(), args.end());
+    proto = Parse(argv);
+    ASSERT_TRUE(proto.ok()) << proto.status();
+    spec = ResolveJobSpec(JobRequestFromProto(*proto));
+    EXPECT_EQ(spec.status().code(), absl::StatusCode::kInvalidArgument) << args[0];
+    EXPECT_THAT(spec.status().message(), HasSubstr(message)) << args[0];
+  }
+}
+
 TEST(JobFlagsTest, EveryFlagSetsItsField) {
   absl::StatusOr<v1::JobSpec> proto = Parse({"--name",
                                              "run1",
@@ -307,6 +354,13 @@ TEST(JobFlagsTest, BadNumbersAreRejectedNamingTheFlag) {
       {"--hidden", "", "--hidden: must be a comma-separated list of integers, got ''"},
       {"--hidden", "99999999999",
        "--hidden[0]: must be an integer in [-2147483648, 2147483647], got '99999999999'"},
+      {"--rbf-grid", "five", "--rbf-grid: must be an integer, got 'five'"},
+      {"--rbf-centers", "0,1;",
+       "--rbf-centers[1]: must be a comma-separated list of finite "
+       "numbers, got ''"},
+      {"--rbf-centers", "0,x;1", "--rbf-centers[0][1]: must be a finite number, got 'x'"},
+      {"--rbf-width", "inf", "--rbf-width: must be a finite number, got 'inf'"},
+      {"--rbf-widths", "1,nan", "--rbf-widths[1]: must be a finite number, got 'nan'"},
       {"--output-tanh-scale", "nan", "--output-tanh-scale: must be a finite number, got 'nan'"},
       {"--output-tanh-scale", "big", "--output-tanh-scale: must be a finite number, got 'big'"},
       {"--record-vectors", "some",

@@ -436,7 +436,7 @@ TEST(PluginFaults, TheLoadersOwnErrorsStillStopTheWorkerWithItsMessages) {
       {{"/nonexistent/env.so"}, 1, "error: plugin /nonexistent/env.so: no such file"},
       {{PluginPath("wrong_abi_plugin")},
        2,
-       "built for plugin ABI version 99, but this rpgpe speaks version 1"},
+       "built for plugin ABI version 99, but this rpgpe speaks version 1 to 2"},
       {{PluginPath("not_a_plugin")}, 2, "does not export rpgpe_env_plugin_v1"},
       {{PluginPath("bad_descriptor_plugin")},
        2,

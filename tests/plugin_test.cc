@@ -103,8 +103,8 @@ TEST(PluginLoading, AWrongAbiVersionNamesThePathAndBothVersions) {
   EXPECT_EQ(s.code(), absl::StatusCode::kInvalidArgument);
   EXPECT_THAT(s.message(), HasSubstr(path));
   EXPECT_THAT(s.message(), HasSubstr("ABI version 99"));
-  EXPECT_THAT(s.message(), HasSubstr("speaks version 1"));
-  EXPECT_EQ(EnvironmentPluginAbiVersion(), 1u);
+  EXPECT_THAT(s.message(), HasSubstr("speaks version 1 to 2"));
+  EXPECT_EQ(EnvironmentPluginAbiVersion(), 2u);
   EXPECT_TRUE(registry.Names().empty());
 }
 

@@ -352,7 +352,7 @@ TEST(MlpPolicy, RejectsBadSpecsNamingTheField) {
   // 12 -> 4000 -> 4000 -> 1: 52000 + 16004000 + 4001 parameters.
   EXPECT_EQ(message(MlpSpec({4000, 4000})),
             "policy.hidden: the MLP must have at most 10000000 parameters, got 16060001 "
-            "(feature_dim 12, hidden 4000,4000, action_dim 1)");
+            "(feature_dim 12, hidden 4000,4000, outputs 1)");
   EXPECT_EQ(message(MlpSpec({8}, -1.0)),
             "policy.output_tanh_scale: must be finite and >= 0 (0: linear output), got -1");
   EXPECT_EQ(message(MlpSpec({8}, INFINITY)),

@@ -159,6 +159,16 @@ void PrintOffers(const std::vector<EnvironmentOffer>& offers, const std::string&
       out << "  reward per step: " << DescribeRange({.min = e.reward_min, .max = e.reward_max})
           << "\n";
     }
+    if (e.discrete_actions > 0) {
+      out << "  actions: Discrete(" << e.discrete_actions << "), the index of the largest of "
+          << e.discrete_actions << " policy outputs\n";
+    } else if (!e.action_low.empty()) {
+      std::vector<std::string> ranges;
+      for (size_t i = 0; i < e.action_low.size(); ++i) {
+        ranges.push_back(DescribeRange({.min = e.action_low[i], .max = e.action_high[i]}));
+      }
+      out << "  actions clipped to: " << absl::StrJoin(ranges, "; ") << "\n";
+    }
     if (e.params.empty()) {
       out << "  no parameters\n";
       continue;

@@ -27,12 +27,15 @@
 #include <string>
 #include <vector>
 
+#include "common/action_space.h"
 #include "common/environment.h"
 #include "common/environment_fingerprint.h"
 #include "common/policy.h"
 #include "common/random.h"
 #include "common/rollout.h"
 #include "common/search_distribution.h"
+#include "proto/convert.h"
+#include "rpgpe/v1/rpgpe.pb.h"
 
 namespace py = pybind11;
 
@@ -56,41 +59,45 @@ double MonotonicSeconds() {
   return static_cast<double>(now.tv_sec) + 1e-9 * static_cast<double>(now.tv_nsec);
 }
 
-// A policy built by MakePolicy for a Python environment's descriptor.
+// A policy built by MakePolicy for a Python environment's descriptor, with
+// the descriptor's action map (common/action_space.h). Built from the
+// serialized protos (rpgpe.v1.EnvironmentDescriptor, rpgpe.v1.PolicySpec)
+// through proto/'s conversions, so a Python worker reads a descriptor and a
+// policy exactly as the coordinator and the C++ workers do.
 class PyPolicy {
  public:
-  PyPolicy(const std::string& kind, const std::string& features, std::optional<bool> bias,
-           std::vector<std::vector<double>> rbf_centers, double rbf_width, std::vector<int> hidden,
-           double output_tanh_scale, int state_dim, int action_dim,
-           const std::string& default_features, bool default_bias,
-           std::vector<std::vector<double>> default_rbf_centers) {
-    PolicySpec spec;
-    spec.kind = kind.empty() ? "linear" : kind;
-    spec.features = features;
-    spec.bias = bias;
-    spec.rbf_centers = std::move(rbf_centers);
-    spec.rbf_width = rbf_width;
-    spec.hidden = std::move(hidden);
-    spec.output_tanh_scale = output_tanh_scale;
-    EnvironmentInfo info;
-    info.name = "python";
-    info.state_dim = state_dim;
-    info.action_dim = action_dim;
-    info.defaults.features = default_features.empty() ? "identity" : default_features;
-    info.defaults.bias = default_bias;
-    info.defaults.default_rbf_centers = std::move(default_rbf_centers);
-    absl::StatusOr<std::unique_ptr<Policy>> policy = MakePolicy(spec, info);
+  PyPolicy(const py::bytes& descriptor, const py::bytes& policy_spec) {
+    v1::EnvironmentDescriptor descriptor_proto;
+    v1::PolicySpec policy_proto;
+    if (!descriptor_proto.ParseFromString(std::string(descriptor))) {
+      throw py::value_error("descriptor: not a serialized rpgpe.v1.EnvironmentDescriptor");
+    }
+    if (!policy_proto.ParseFromString(std::string(policy_spec))) {
+      throw py::value_error("policy: not a serialized rpgpe.v1.PolicySpec");
+    }
+    EnvironmentInfo info = EnvironmentInfoFromProto(descriptor_proto);
+    if (info.defaults.features.empty()) info.defaults.features = "identity";
+    if (absl::Status s = ValidateEnvironmentInfo(info); !s.ok()) {
+      throw py::value_error(std::string(s.message()));
+    }
+    absl::StatusOr<std::unique_ptr<Policy>> policy =
+        MakePolicy(PolicySpecFromProto(policy_proto), info);
     if (!policy.ok()) throw py::value_error(std::string(policy.status().message()));
     policy_ = *std::move(policy);
-    state_.resize(state_dim);
-    action_.resize(action_dim);
+    actions_.emplace(info);
+    state_.resize(info.state_dim);
+    output_.resize(policy_->action_dim());
   }
 
   int num_params() const { return policy_->num_params(); }
   int state_dim() const { return policy_->state_dim(); }
+  // The policy's outputs (n for a Discrete(n) space).
   int action_dim() const { return policy_->action_dim(); }
+  bool discrete() const { return actions_->discrete(); }
   const Policy& policy() const { return *policy_; }
+  const ActionMap& actions() const { return *actions_; }
 
+  // The policy's raw output for one state (what the action map maps).
   py::array_t<double> Act(const DoubleArray& theta, const DoubleArray& state) {
     if (theta.size() != num_params()) {
       throw py::value_error("theta: length must be " + std::to_string(num_params()) + ", got " +
@@ -102,15 +109,16 @@ class PyPolicy {
     }
     Eigen::VectorXd theta_vector = Eigen::Map<const Eigen::VectorXd>(theta.data(), theta.size());
     state_ = Eigen::Map<const Eigen::VectorXd>(state.data(), state.size());
-    policy_->Act(theta_vector, state_, &action_);
-    py::array_t<double> out(action_.size());
-    std::copy(action_.data(), action_.data() + action_.size(), out.mutable_data());
+    policy_->Act(theta_vector, state_, &output_);
+    py::array_t<double> out(output_.size());
+    std::copy(output_.data(), output_.data() + output_.size(), out.mutable_data());
     return out;
   }
 
  private:
   std::unique_ptr<Policy> policy_;
-  Eigen::VectorXd state_, action_;
+  std::optional<ActionMap> actions_;
+  Eigen::VectorXd state_, output_;
 };
 
 // How an episode ended early (python/rpgpe/_environment.py turns these into
@@ -133,7 +141,10 @@ bool AllFinite(const double* values, py::ssize_t n) {
 
 // One episode of the deterministic policy theta on a Gymnasium-API instance:
 // the loop of RolloutRunner::Run (common/rollout.cc), with env.reset(seed=,
-// options={"rpgpe_stream": rng}) and env.step(action) in Python. Returns
+// options={"rpgpe_stream": rng}) and env.step(action) in Python; the action
+// is the policy's output through the descriptor's ActionMap: a float64 array
+// of action_dim (clipped to the declared bounds), or for a discrete space
+// the index (a Python int). Returns
 // (return, steps, failure, step of the failure, observation size seen); the
 // return is sum_t weight_t r_t with weight_1 = 1 and weight_{t+1} = weight_t
 // * discount, in that order of operations. `deadline` is a time.monotonic()
@@ -147,8 +158,10 @@ py::tuple RunEpisode(PyPolicy& policy, py::object env, const DoubleArray& theta,
   }
   const Eigen::VectorXd theta_vector =
       Eigen::Map<const Eigen::VectorXd>(theta.data(), theta.size());
+  const ActionMap& actions = policy.actions();
   Eigen::VectorXd state(pi.state_dim());
-  Eigen::VectorXd action(pi.action_dim());
+  Eigen::VectorXd output(pi.action_dim());
+  Eigen::VectorXd action(actions.action_dim());
   auto done = [](double ret, int steps, EpisodeFailure failure, int at, py::ssize_t seen) {
     return py::make_tuple(ret, steps, static_cast<int>(failure), at, seen);
   };
@@ -184,10 +197,17 @@ py::tuple RunEpisode(PyPolicy& policy, py::object env, const DoubleArray& theta,
   double weight = 1.0;
   int steps = 0;
   for (int t = 1; t <= horizon; ++t) {
-    pi.Act(theta_vector, state, &action);
-    py::array_t<double> action_array(action.size());
-    std::copy(action.data(), action.data() + action.size(), action_array.mutable_data());
-    py::tuple outcome = step(action_array);
+    pi.Act(theta_vector, state, &output);
+    py::tuple outcome;
+    if (actions.discrete()) {
+      // Discrete(n): the index itself, as Gymnasium's step takes it.
+      outcome = step(py::int_(ActionMap::ArgMax(output)));
+    } else {
+      actions.Apply(output, &action);
+      py::array_t<double> action_array(action.size());
+      std::copy(action.data(), action.data() + action.size(), action_array.mutable_data());
+      outcome = step(action_array);
+    }
     if (deadline >= 0 && MonotonicSeconds() > deadline) {
       return done(ret, steps, EpisodeFailure::kPastDeadline, t, 0);
     }
@@ -281,18 +301,17 @@ PYBIND11_MODULE(_core, m) {
         "(hi - lo) x d: row k is theta = eta + tau .* z of sample lo + k (SampleTheta).");
 
   py::class_<PyPolicy>(m, "Policy", "A deterministic policy a = pi(s; theta) (common/policy.h).")
-      .def(py::init<const std::string&, const std::string&, std::optional<bool>,
-                    std::vector<std::vector<double>>, double, std::vector<int>, double, int, int,
-                    const std::string&, bool, std::vector<std::vector<double>>>(),
-           py::arg("kind"), py::arg("features"), py::arg("bias"), py::arg("rbf_centers"),
-           py::arg("rbf_width"), py::arg("hidden"), py::arg("output_tanh_scale"),
-           py::arg("state_dim"), py::arg("action_dim"), py::arg("default_features"),
-           py::arg("default_bias"), py::arg("default_rbf_centers"))
+      .def(py::init<const py::bytes&, const py::bytes&>(), py::arg("descriptor"), py::arg("policy"),
+           "From a serialized rpgpe.v1.EnvironmentDescriptor and rpgpe.v1.PolicySpec; "
+           "ValueError naming the field (ValidateEnvironmentInfo's or MakePolicy's message).")
       .def_property_readonly("num_params", &PyPolicy::num_params)
       .def_property_readonly("state_dim", &PyPolicy::state_dim)
-      .def_property_readonly("action_dim", &PyPolicy::action_dim)
+      .def_property_readonly("action_dim", &PyPolicy::action_dim,
+                             "The policy's outputs (n for a Discrete(n) space).")
+      .def_property_readonly("discrete", &PyPolicy::discrete)
       .def("act", &PyPolicy::Act, py::arg("theta"), py::arg("state"),
-           "The action (a new float64 array of action_dim) for one state.");
+           "The policy's output (a new float64 array of action_dim) for one state, before "
+           "the action map.");
 
   m.def("run_episode", &RunEpisode, py::arg("policy"), py::arg("env"), py::arg("theta"),
         py::arg("rng"), py::arg("reset_seed"), py::arg("horizon"), py::arg("discount"),

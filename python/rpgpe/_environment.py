@@ -43,8 +43,9 @@ import numpy as np
 
 from rpgpe import _core
 from rpgpe._policy import PolicySpec
+from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 
-__all__ = ["Parameter", "Environment", "Box", "RolloutError", "Rollout", "as_environment",
+__all__ = ["Parameter", "Environment", "Box", "Discrete", "RolloutError", "Rollout", "as_environment",
            "resolve_params", "MAX_HORIZON"]
 
 MAX_HORIZON = 1_000_000
@@ -86,6 +87,17 @@ class Box:
 
     def __repr__(self) -> str:
         return f"Box({self.low.tolist()}, {self.high.tolist()}, {self.shape})"
+
+
+class Discrete:
+    """A duck-typed stand-in for gymnasium.spaces.Discrete (n, start, shape ())."""
+
+    def __init__(self, n: int, start: int = 0) -> None:
+        self.n, self.start = int(n), int(start)
+        self.shape: tuple[int, ...] = ()
+
+    def __repr__(self) -> str:
+        return f"Discrete({self.n})" if self.start == 0 else f"Discrete({self.n}, {self.start})"
 
 
 @dataclass
@@ -150,7 +162,14 @@ class Environment:
     Give ``factory`` (Gymnasium API) or ``function`` (theta -> return, with
     ``dim``). ``state_dim``/``action_dim`` and ``observation_low``/``high``
     default to the spaces of ``factory(**defaults)``; infinite bounds are not
-    announced. ``params`` is the schema the factory's keyword arguments obey.
+    announced then (given explicitly, an infinite side is: "unbounded").
+    The action space is declared, never guessed (a descriptor that declares
+    nothing behaves as it always did): ``action_low``/``action_high`` (one
+    per action dimension; an infinite side is no bound) clip every action
+    before ``step``; ``discrete_actions=n`` (n >= 2, with ``action_dim`` 1)
+    gives the policy n outputs and passes ``step`` the index of the largest
+    (a Python int; the first of equals). ``rpgpe.gymnasium_env`` declares
+    both from a Gymnasium environment's spaces. ``params`` is the schema the factory's keyword arguments obey.
     ``reward_range=(lo, hi)`` declares that every per-step reward (a function
     environment's return) lies in [lo, hi] for every accepted parameter
     value; ``-math.inf`` / ``math.inf`` is no bound on that side, ``None``
@@ -180,6 +199,9 @@ class Environment:
     observation_low: Optional[list[float]] = None
     observation_high: Optional[list[float]] = None
     reward_range: Optional[tuple[float, float]] = None
+    action_low: Optional[list[float]] = None
+    action_high: Optional[list[float]] = None
+    discrete_actions: int = 0
 
     def __post_init__(self) -> None:
         if (self.factory is None) == (self.function is None):
@@ -217,6 +239,35 @@ class Environment:
             close = getattr(env, "close", None)
             if callable(close):
                 close()
+        self._check_actions()
+
+    def _check_actions(self) -> None:
+        """ValueError naming the field, as ValidateEnvironmentInfo."""
+        where = f"environment '{self.name}'"
+        self.discrete_actions = int(self.discrete_actions)
+        if self.discrete_actions != 0:
+            if not 2 <= self.discrete_actions <= 65536:
+                raise ValueError(f"{where}: discrete_actions: must be 0 (continuous actions) or "
+                                 f"in [2, 65536], got {self.discrete_actions}")
+            if int(self.action_dim or 0) != 1:
+                raise ValueError(f"{where}: action_dim: must be 1 with discrete_actions (one "
+                                 f"index), got {self.action_dim}")
+            if self.action_low is not None or self.action_high is not None:
+                raise ValueError(f"{where}: action bounds: must be empty with discrete_actions")
+        if (self.action_low is None) != (self.action_high is None):
+            raise ValueError(f"{where}: action bounds: action_low and action_high must both be "
+                             "given, or neither")
+        if self.action_low is not None and self.action_high is not None:
+            low = [float(x) for x in self.action_low]
+            high = [float(x) for x in self.action_high]
+            if len(low) != int(self.action_dim or 0) or len(high) != len(low):
+                raise ValueError(f"{where}: action bounds: one per action dimension "
+                                 f"({self.action_dim}), got {len(low)} and {len(high)}")
+            for i, (lo, hi) in enumerate(zip(low, high)):
+                if math.isnan(lo) or math.isnan(hi) or lo > hi:
+                    raise ValueError(f"{where}: action bounds[{i}]: need low <= high, no NaN "
+                                     f"(an infinity is no bound), got [{lo}, {hi}]")
+            self.action_low, self.action_high = low, high
 
     @property
     def is_function(self) -> bool:
@@ -243,6 +294,10 @@ class Environment:
                          max_exclusive=p.max_exclusive, doc=p.doc)
         for grid in self.rbf_centers:
             d.default_rbf_centers.add(values=list(grid))
+        if self.action_low is not None and self.action_high is not None:
+            d.action_low.extend(self.action_low)
+            d.action_high.extend(self.action_high)
+        d.discrete_actions = int(self.discrete_actions)
         return d
 
 
@@ -297,12 +352,11 @@ def as_environment(name: str, value: Any) -> Environment:
 
 
 def _policy_for(env: Environment, spec: PolicySpec) -> "_core.Policy":
-    """The C++ policy (common/policy.h) of ``spec`` on ``env``'s descriptor; ValueError
-    naming the field (the C++ message) for a bad spec."""
-    return _core.Policy(spec.kind, spec.features, spec.bias, spec.rbf_centers, spec.rbf_width,
-                        list(spec.hidden), spec.output_tanh_scale, int(env.state_dim or 0),
-                        int(env.action_dim or 0), env.features, bool(env.bias),
-                        [list(g) for g in env.rbf_centers])
+    """The C++ policy (common/policy.h) of ``spec`` on ``env``'s descriptor, with its action
+    map (common/action_space.h); ValueError naming the field (the C++ message) for a bad spec
+    or descriptor."""
+    return _core.Policy(env.to_proto(pb).SerializeToString(),
+                        spec.to_proto(pb).SerializeToString())
 
 
 def _derived_seed(rng: "_core.RandomStream") -> int:

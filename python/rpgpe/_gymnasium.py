@@ -9,16 +9,19 @@ What every peer (EvoTorch's GymNE, ARS, OpenAI-ES) takes from the environment it
 bare factory does not give:
   * horizon: ``env.spec.max_episode_steps`` (its TimeLimit), or ``horizon=`` when the
     environment has none; discount 1.0 (returns compare with published ones);
-  * observation bounds from ``observation_space`` (the finite ones);
-  * actions: a ``Box`` action space's actions are clipped to its bounds before ``step`` (the
-    policy's raw output is what the estimator sees); a ``Discrete(n)`` space gets n policy
-    outputs and the index of the largest (the first, on a tie);
+  * observation bounds from ``observation_space``, infinite sides included (an RBF grid is
+    laid over finite ones: ``features="rbf"`` with no centres);
+  * actions, declared in the descriptor (common/action_space.h, applied by the C++ rollout
+    loop): a ``Box`` action space's bounds, every action clipped to them before ``step``
+    (the policy's raw output is what the estimator sees); a ``Discrete(n)`` space as
+    ``discrete_actions=n``: n policy outputs, ``step`` gets the index of the largest (the
+    first, on a tie) as an int;
   * ``terminated`` and ``truncated`` both end the episode (rpgpe's rollout loop);
   * version: ``gymnasium X.Y.Z ID`` for an id (the fingerprint, from probe rollouts, changes
     with the dynamics anyway), ``version=`` or "1" for a factory.
-gymnasium is imported only when given an id. The clipping and the argmax are done here, in
-Python, around the environment's ``step`` (issue 30 moves them into the descriptor, for C++
-environments and plugins too).
+gymnasium is imported only when given an id. Only two cases still wrap the environment in
+Python: a Box of more than one axis (the flat action reshaped) and ``Discrete(n, start)``
+with start != 0 (the index shifted).
 """
 
 from __future__ import annotations
@@ -33,20 +36,21 @@ from rpgpe._environment import MAX_HORIZON, Environment
 __all__ = ["gymnasium_env"]
 
 
-class _ClippedActions:
-    """``env`` with its actions clipped to [low, high] before ``step``."""
+class _ShapedActions:
+    """``env`` whose Box action space has more than one axis: the flat action (rpgpe's
+    policies output vectors) reshaped to the space's shape before ``step``."""
 
-    def __init__(self, env: Any, low: np.ndarray, high: np.ndarray) -> None:
-        self.env, self.low, self.high = env, low, high
+    def __init__(self, env: Any, shape: tuple[int, ...]) -> None:
+        self.env, self.shape = env, shape
         self.observation_space = env.observation_space
         self.action_space = env.action_space
+        self.spec = getattr(env, "spec", None)
 
     def reset(self, **kwargs: Any) -> Any:
         return self.env.reset(**kwargs)
 
     def step(self, action: Any) -> Any:
-        return self.env.step(np.clip(np.asarray(action, dtype=np.float64).reshape(self.low.shape),
-                                     self.low, self.high))
+        return self.env.step(np.asarray(action, dtype=np.float64).reshape(self.shape))
 
     def close(self) -> None:
         close = getattr(self.env, "close", None)
@@ -54,15 +58,16 @@ class _ClippedActions:
             close()
 
 
-class _ArgmaxActions(_ClippedActions):
-    """``env`` with a Discrete(n) action space: the policy's n outputs, then their argmax."""
+class _ShiftedActions(_ShapedActions):
+    """``env`` with a ``Discrete(n, start)`` space, start != 0: rpgpe's index 0..n-1 plus
+    start."""
 
-    def __init__(self, env: Any, n: int, start: int) -> None:
-        super().__init__(env, np.zeros(n), np.zeros(n))
+    def __init__(self, env: Any, start: int) -> None:
+        super().__init__(env, ())
         self.start = start
 
     def step(self, action: Any) -> Any:
-        return self.env.step(self.start + int(np.argmax(np.asarray(action, dtype=np.float64))))
+        return self.env.step(self.start + int(action))
 
 
 def _space_kind(space: Any) -> str:
@@ -125,25 +130,31 @@ def gymnasium_env(id_or_factory: Union[str, Callable[..., Any]], *, name: Option
         state_dim = int(np.prod(obs_space.shape))
         low = np.asarray(obs_space.low, dtype=np.float64).ravel()
         high = np.asarray(obs_space.high, dtype=np.float64).ravel()
-        bounded = low.size == state_dim and bool(np.all(np.isfinite(low))
-                                                 and np.all(np.isfinite(high)))
+        # Announced as they are, infinite sides included: an RBF grid over them then fails
+        # naming the unbounded dimensions, rather than for want of any bounds.
+        bounds = low.size == state_dim and high.size == state_dim
         kind = _space_kind(act_space)
+        action_low: Optional[list[float]] = None
+        action_high: Optional[list[float]] = None
+        discrete_actions = 0
+        env_factory: Callable[[], Any] = make
         if kind == "box":
+            shape = tuple(int(n) for n in act_space.shape)
             action_low = np.broadcast_to(np.asarray(act_space.low, dtype=np.float64),
-                                         act_space.shape).copy()
+                                         shape).ravel().tolist()
             action_high = np.broadcast_to(np.asarray(act_space.high, dtype=np.float64),
-                                          act_space.shape).copy()
-            action_dim = int(np.prod(act_space.shape))
-
-            def wrapped() -> Any:
-                return _ClippedActions(make(), action_low, action_high)
+                                          shape).ravel().tolist()
+            action_dim = int(np.prod(shape))
+            if len(shape) > 1:
+                def env_factory() -> Any:
+                    return _ShapedActions(make(), shape)
         elif kind == "discrete":
-            n = int(act_space.n)
+            discrete_actions = int(act_space.n)
             start = int(getattr(act_space, "start", 0))
-            action_dim = n
-
-            def wrapped() -> Any:
-                return _ArgmaxActions(make(), n, start)
+            action_dim = 1
+            if start != 0:
+                def env_factory() -> Any:
+                    return _ShiftedActions(make(), start)
         else:
             raise ValueError(f"gymnasium_env('{env_id or default_name}'): action space {kind} "
                              "is not supported (accepted: Box, Discrete)")
@@ -152,10 +163,12 @@ def gymnasium_env(id_or_factory: Union[str, Callable[..., Any]], *, name: Option
         if callable(close):
             close()
     described = description or (f"Gymnasium {env_id}" if env_id else default_name)
-    return Environment(name=name or default_name, factory=wrapped,
+    return Environment(name=name or default_name, factory=env_factory,
                        version=version or default_version, description=described,
                        horizon=int(horizon), discount=1.0, state_dim=state_dim,
                        action_dim=action_dim,
-                       observation_low=low.tolist() if bounded else [],
-                       observation_high=high.tolist() if bounded else [])
+                       observation_low=low.tolist() if bounds else [],
+                       observation_high=high.tolist() if bounds else [],
+                       action_low=action_low, action_high=action_high,
+                       discrete_actions=discrete_actions)
 

@@ -334,6 +334,11 @@ class EnvironmentDescriptor:
     reward_min: float = -math.inf
     reward_max: float = math.inf
     digest: str = ""  # the coordinator's DescriptorDigest ("" outside a catalog)
+    # The action space: per action dimension the bounds actions are clipped to (empty: none;
+    # -inf / inf: no bound on that side), or discrete_actions = n for Discrete(n).
+    action_low: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    action_high: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    discrete_actions: int = 0
 
     @staticmethod
     def from_proto(e: "pb.EnvironmentDescriptor") -> "EnvironmentDescriptor":
@@ -351,7 +356,8 @@ class EnvironmentDescriptor:
             observation_high=_vector(e.observation_high), fingerprint=e.fingerprint,
             reward_min=e.reward_min if e.HasField("reward_min") else -math.inf,
             reward_max=e.reward_max if e.HasField("reward_max") else math.inf,
-            digest=e.digest)
+            digest=e.digest, action_low=_vector(e.action_low), action_high=_vector(e.action_high),
+            discrete_actions=int(e.discrete_actions))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
+from typing import Any, Optional, Sequence
 
 import numpy as np
 
@@ -58,6 +58,8 @@ class PolicySpec:
     rbf_width: float = 1.0
     hidden: list[int] = field(default_factory=list)
     output_tanh_scale: float = 0.0
+    rbf_widths: list[float] = field(default_factory=list)
+    rbf_grid: int = 0
 
     @staticmethod
     def from_proto(p: object) -> "PolicySpec":
@@ -70,7 +72,23 @@ class PolicySpec:
             hidden=list(p.hidden),  # type: ignore[attr-defined]
             output_tanh_scale=(p.output_tanh_scale  # type: ignore[attr-defined]
                                if p.HasField("output_tanh_scale") else 0.0),  # type: ignore[attr-defined]
+            rbf_widths=list(p.rbf_widths),  # type: ignore[attr-defined]
+            rbf_grid=p.rbf_grid if p.HasField("rbf_grid") else 0,  # type: ignore[attr-defined]
         )
+
+    def to_proto(self, pb2: Any) -> Any:
+        """The rpgpe.v1.PolicySpec (``pb2`` is the generated module), every field explicit."""
+        p = pb2.PolicySpec(kind=self.kind, features=self.features, rbf_width=float(self.rbf_width),
+                           hidden=[int(h) for h in self.hidden],
+                           output_tanh_scale=float(self.output_tanh_scale),
+                           rbf_widths=[float(w) for w in self.rbf_widths])
+        if self.bias is not None:
+            p.bias = bool(self.bias)
+        if self.rbf_grid:
+            p.rbf_grid = int(self.rbf_grid)
+        for grid in self.rbf_centers:
+            p.rbf_centers.add(values=[float(c) for c in grid])
+        return p
 
 
 # ---------------------------------------------------------------- Eigen's sums
@@ -339,7 +357,7 @@ def make_policy(spec: PolicySpec, state_dim: int, action_dim: int, default_featu
                            default_rbf_centers or [])
     if spec.kind == "linear":
         if action_dim * features.output_dim > MAX_PARAMETERS:
-            raise ValueError(f"policy: action_dim x feature_dim must be at most {MAX_PARAMETERS}, "
+            raise ValueError(f"policy: outputs x feature_dim must be at most {MAX_PARAMETERS}, "
                              f"got {action_dim} x {features.output_dim}")
         return Policy(features, action_dim, [], 0.0)
     widths = list(spec.hidden) + [action_dim]
@@ -347,7 +365,7 @@ def make_policy(spec: PolicySpec, state_dim: int, action_dim: int, default_featu
     if policy.num_params > MAX_PARAMETERS:
         raise ValueError(f"policy.hidden: the MLP must have at most {MAX_PARAMETERS} parameters, "
                          f"got {policy.num_params} (feature_dim {features.output_dim}, hidden "
-                         f"{','.join(map(str, spec.hidden))}, action_dim {action_dim})")
+                         f"{','.join(map(str, spec.hidden))}, outputs {action_dim})")
     return policy
 
 

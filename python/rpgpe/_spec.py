@@ -202,6 +202,8 @@ _SUBMIT_KEYWORDS: Dict[str, _Setter] = {
     "hidden": _repeated("policy", "hidden"),
     "output_tanh_scale": _field("policy", "output_tanh_scale"),
     "rbf_width": _field("policy", "rbf_width"),
+    "rbf_widths": _repeated("policy", "rbf_widths"),
+    "rbf_grid": _field("policy", "rbf_grid"),
     "rbf_centers": _set_rbf_centers,
 }
 SUBMIT_KEYWORDS: Tuple[str, ...] = tuple(_SUBMIT_KEYWORDS)

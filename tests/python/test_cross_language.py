@@ -18,7 +18,6 @@ Histories are compared as `rpgpe history --output json` against `rpgpe local
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 from pathlib import Path
@@ -87,6 +86,37 @@ def assert_history_is_local(cluster: Cluster, job_id: str, local_flags: Sequence
 
 def chunks_by_name(client: rpgpe.Client) -> Dict[str, int]:
     return {w.name: w.chunks_done for w in client.workers()}
+
+
+def plugin_beside_port(cluster: Cluster, plugin_name: str, port: str,
+                       env_name: str) -> tuple[rpgpe.Client, str, Any]:
+    """A C++ worker ("plugin") loading build/plugins/PLUGIN_NAME.so and a Python worker ("py")
+    serving PORT (MODULE:ATTR); asserts that they are one offer of ENV_NAME (the same version,
+    digest and fingerprint). Returns the client, the plugin's path and the offer."""
+    plugin = str(BIN_DIR.parent / "plugins" / f"{plugin_name}.so")
+    cluster.start_worker(threads=1, name="plugin", extra_flags=["--plugin", plugin])
+    start_python_worker(cluster, port, "py", processes=1)
+    cluster.wait_for_workers(2)
+    client = cluster.client()
+    offers = [e for e in client.envs() if e.environment.name == env_name]
+    assert len(offers) == 1, offers  # one build
+    assert sorted(offers[0].worker_names) == ["plugin", "py"]
+    return client, plugin, offers[0]
+
+
+def run_until_both_served(cluster: Cluster, client: rpgpe.Client, kwargs: Dict[str, Any],
+                          local_flags: Sequence[str]) -> str:
+    """Runs the job until the "plugin" and "py" workers have both served chunks, asserting
+    every run's history equals `rpgpe local LOCAL_FLAGS`'s. Which worker takes which chunk is
+    a race: a job of 20 chunks can go to one worker alone (it did once under ASan, where the
+    C++ worker is slow), hence the same job again, up to 5 times. Returns the last job's id."""
+    for _ in range(5):
+        job_id = run_to_end(client, **kwargs)
+        assert_history_is_local(cluster, job_id, local_flags)
+        done = chunks_by_name(client)
+        if done["plugin"] > 0 and done["py"] > 0:
+            return job_id
+    raise AssertionError(f"one worker served every chunk: {done}")
 
 
 def test_python_workers_give_the_local_history(cluster: Cluster) -> None:
@@ -226,24 +256,62 @@ CARTPOLE_KWARGS: Dict[str, Any] = dict(env="cartpole", samples=10, iterations=4,
 def test_cartpole_port_and_the_cpp_plugin_are_one_build(cluster: Cluster) -> None:
     """The Python port of the example plugin gets the plugin's fingerprint; a pool of one
     plugin-loading C++ worker and one Python worker gives `rpgpe local --plugin`'s history."""
-    plugin = str(BIN_DIR.parent / "plugins" / "cartpole.so")
-    cluster.start_worker(threads=1, name="plugin", extra_flags=["--plugin", plugin])
-    start_python_worker(cluster, "rpgpe.envs.cartpole:CARTPOLE", "py", processes=1)
-    cluster.wait_for_workers(2)
-    client = cluster.client()
-    offers = [e for e in client.envs() if e.environment.name == "cartpole"]
-    assert len(offers) == 1, offers  # one build: same version and fingerprint
-    assert sorted(offers[0].worker_names) == ["plugin", "py"]
-    # Which worker takes which chunk is a race: a job of 20 chunks can go to one worker alone
-    # (it did once under ASan, where the C++ worker is slow). The same job again, until both
-    # have served; every run must give the local history.
-    for _ in range(5):
-        job_id = run_to_end(client, **CARTPOLE_KWARGS)
-        assert_history_is_local(cluster, job_id, ["--plugin", plugin] + CARTPOLE_FLAGS)
-        done = chunks_by_name(client)
-        if done["plugin"] > 0 and done["py"] > 0:
-            break
-    assert done["plugin"] > 0 and done["py"] > 0, done
+    client, plugin, _ = plugin_beside_port(cluster, "cartpole", "rpgpe.envs.cartpole:CARTPOLE",
+                                           "cartpole")
+    run_until_both_served(cluster, client, CARTPOLE_KWARGS, ["--plugin", plugin] + CARTPOLE_FLAGS)
+
+
+CARTPOLE_DISCRETE_FLAGS = ["--env", "cartpole-discrete", "--samples", "10", "--iterations", "4",
+                           "--seed", "7", "--horizon", "100", "--test-episodes", "4",
+                           "--method", "pgpe-ob", "--bias", "true"]
+CARTPOLE_DISCRETE_KWARGS: Dict[str, Any] = dict(env="cartpole-discrete", samples=10, iterations=4,
+                                                seed=7, horizon=100, test_episodes=4,
+                                                method="pgpe-ob", bias=True)
+
+
+def test_discrete_cartpole_is_one_build_in_cpp_and_python(cluster: Cluster) -> None:
+    """Issue 30's discrete actions, bit-identical between C++ and Python workers: the ABI-2
+    plugin cartpole_discrete.so and its Python port (rpgpe.envs.cartpole:CARTPOLE_DISCRETE)
+    declare Discrete(2); both get one descriptor digest and fingerprint (one offer), the
+    policy has 2 x 5 parameters, and a pool of both gives `rpgpe local --plugin`'s history."""
+    client, plugin, offer = plugin_beside_port(cluster, "cartpole_discrete",
+                                               "rpgpe.envs.cartpole:CARTPOLE_DISCRETE",
+                                               "cartpole-discrete")
+    assert offer.environment.discrete_actions == 2
+    job_id = run_until_both_served(cluster, client, CARTPOLE_DISCRETE_KWARGS,
+                                   ["--plugin", plugin] + CARTPOLE_DISCRETE_FLAGS)
+    assert client.status(job_id).eta.shape == (10,)
+
+
+MCC_FLAGS = ["--env", "mountain-car-continuous", "--samples", "8", "--iterations", "3",
+             "--seed", "5", "--horizon", "300", "--test-episodes", "3", "--bias", "true",
+             "--initial-tau", "2"]
+MCC_KWARGS: Dict[str, Any] = dict(env="mountain-car-continuous", samples=8, iterations=3, seed=5,
+                                  horizon=300, test_episodes=3, bias=True, initial_tau=2.0)
+
+
+def test_clipped_actions_are_one_build_in_cpp_and_python(cluster: Cluster) -> None:
+    """Issue 30's action bounds, bit-identical between C++ and Python workers: the plugin
+    mountain_car_continuous.so declares [-1, 1] (plugin ABI version 2) and the Gymnasium
+    adapter declares the same from the stand-in's Box; one offer, and a pool of both gives
+    `rpgpe local --plugin`'s history. With tau 2 most outputs leave [-1, 1], and the reward
+    charges the action step() receives: unclipped, the returns would differ."""
+    client, plugin, offer = plugin_beside_port(
+        cluster, "mountain_car_continuous",
+        "rpgpe.envs.mountain_car_continuous:MOUNTAIN_CAR_CONTINUOUS", "mountain-car-continuous")
+    assert offer.environment.action_low.tolist() == [-1.0]
+    assert offer.environment.action_high.tolist() == [1.0]
+    job_id = run_until_both_served(cluster, client, MCC_KWARGS, ["--plugin", plugin] + MCC_FLAGS)
+    # Every step charges at most 0.1 (|a| <= 1 once clipped): no return is below -0.1 T.
+    returns = client.history(job_id).returns
+    assert returns.min() >= -0.1 * 300 - 1e-9, returns.min()
+    # An RBF grid over the declared observation bounds (3 x 3 kernels and a bias), laid out
+    # alike by the coordinator, both workers and `rpgpe local`.
+    rbf_kwargs = dict(MCC_KWARGS, features="rbf", rbf_grid=3, iterations=2)
+    rbf_flags = MCC_FLAGS + ["--features", "rbf", "--rbf-grid", "3", "--iterations", "2"]
+    job_id = run_to_end(client, **rbf_kwargs)
+    assert client.status(job_id).eta.shape == (10,)
+    assert_history_is_local(cluster, job_id, ["--plugin", plugin] + rbf_flags)
 
 
 def test_numpy_exp_port_is_refused_beside_and_kept_out_of_the_job(cluster: Cluster) -> None:

@@ -5,11 +5,14 @@ Gymnasium is not installable here: tests/python/standins/gymnasium is a stand-in
 Pendulum port, its faithful MountainCarContinuous-v0 and a Gymnasium-style discrete
 CartPole-v1. What is checked:
 * the descriptor comes from the environment: horizon from its episode limit, discount 1,
-  observation bounds when finite, the version naming Gymnasium's version and the id;
+  observation bounds (infinite sides included), the action space declared (Box bounds,
+  Discrete(n)), the version naming Gymnasium's version and the id;
 * gymnasium is imported only when given an id (a factory, or importing rpgpe, does not);
-* Box actions are clipped before step (MountainCarContinuous charges the raw action), the
-  policy's raw output is what the estimator sees; Discrete(n) actions are the argmax of n
-  outputs;
+* Box actions are clipped before step by the rollout loop, as the descriptor declares
+  (MountainCarContinuous charges the raw action), the policy's raw output is what the
+  estimator sees; Discrete(n) actions are the argmax of n outputs, passed as an int;
+* features="rbf" without centres lays a grid over finite observation bounds, with
+  per-dimension widths, and names the unbounded dimensions otherwise;
 * rpgpe.train solves MountainCarContinuous from the adapter with the defaults of its own
   docstring, and `python -m rpgpe.worker --gym` serves it to a coordinator.
 """
@@ -27,8 +30,9 @@ import pytest
 
 import rpgpe
 from conftest import Cluster
-from rpgpe._environment import Rollout
+from rpgpe._environment import Rollout, RolloutError
 from rpgpe._policy import PolicySpec
+from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe._random import RandomStream, StreamId
 from rpgpe.envs.mountain_car_continuous import MountainCarContinuous
 
@@ -54,12 +58,17 @@ def test_descriptors_come_from_the_environment(gymnasium) -> None:
     assert pendulum.observation_low == [-1.0, -1.0, -8.0]
     assert pendulum.observation_high == [1.0, 1.0, 8.0]
     assert pendulum.version == "gymnasium 1.0.0-standin Pendulum-v1"
+    assert (pendulum.action_low, pendulum.action_high) == ([-2.0], [2.0])
     car = rpgpe.gymnasium_env("MountainCarContinuous-v0", name="mcc")
     assert (car.name, car.horizon, car.state_dim, car.action_dim) == ("mcc", 999, 2, 1)
     assert car.observation_low == [-1.2, -0.07] and car.observation_high == [0.6, 0.07]
+    assert (car.action_low, car.action_high, car.discrete_actions) == ([-1.0], [1.0], 0)
     cart = rpgpe.gymnasium_env("CartPole-v1")
-    assert (cart.horizon, cart.state_dim, cart.action_dim) == (500, 4, 2)
-    assert cart.observation_low == [] and cart.observation_high == []  # two unbounded dimensions
+    assert (cart.horizon, cart.state_dim, cart.action_dim) == (500, 4, 1)
+    assert (cart.discrete_actions, cart.action_low, cart.action_high) == (2, None, None)
+    assert cart.observation_low[1] == -math.inf and cart.observation_high[3] == math.inf
+    descriptor = cart.to_proto(pb)
+    assert descriptor.discrete_actions == 2 and list(descriptor.action_low) == []
     # A shorter TimeLimit is the horizon; the version follows Gymnasium's.
     assert rpgpe.gymnasium_env("Pendulum-v1", max_episode_steps=50).horizon == 50
     gymnasium.__version__ = "1.1.0-standin"
@@ -109,6 +118,44 @@ def episode(env: rpgpe.Environment, theta: np.ndarray, spec: PolicySpec = Policy
     return runner.run(theta, RandomStream(5, 0, 0, StreamId.ROLLOUT))
 
 
+def test_descriptors_that_declare_a_bad_action_space_name_the_field() -> None:
+    def make(**kw):
+        return rpgpe.Environment("bad", factory=MountainCarContinuous, horizon=10, **kw)
+
+    with pytest.raises(ValueError, match=r"discrete_actions: must be 0 .* or in \[2, 65536\]"):
+        make(discrete_actions=1)
+    with pytest.raises(ValueError, match="action_dim: must be 1 with discrete_actions"):
+        make(discrete_actions=3, action_dim=2, state_dim=2, observation_low=[],
+             observation_high=[])
+    with pytest.raises(ValueError, match=r"action bounds: one per action dimension \(1\)"):
+        make(action_low=[-1.0, -1.0], action_high=[1.0, 1.0])
+    with pytest.raises(ValueError, match=r"action bounds\[0\]: need low <= high"):
+        make(action_low=[1.0], action_high=[-1.0])
+    with pytest.raises(ValueError, match="both be given, or neither"):
+        make(action_low=[1.0])
+
+
+def test_rbf_grids_come_from_the_observation_bounds(gymnasium) -> None:
+    """features="rbf" and no centres: K = 5 centres per dimension over the bounds (Pendulum:
+    5^3 = 125 kernels, a linear policy of 125 weights per output), or K from rbf_grid; a
+    CartPole grid is refused naming its unbounded dimensions."""
+    pendulum = rpgpe.gymnasium_env("Pendulum-v1")
+    assert Rollout(pendulum, {}, PolicySpec(features="rbf"), 200, 1.0).num_params == 125
+    assert Rollout(pendulum, {}, PolicySpec(features="rbf", bias=True, rbf_grid=3),
+                   200, 1.0).num_params == 28
+    cart = rpgpe.gymnasium_env("CartPole-v1")
+    with pytest.raises(RolloutError, match="infinite in state dimensions 1, 3"):
+        Rollout(cart, {}, PolicySpec(features="rbf"), 500, 1.0)
+    # Explicit centres still work on unbounded dimensions.
+    grids = [[-1.0, 1.0], [-1.0, 1.0], [-0.1, 0.1], [-1.0, 1.0]]
+    assert Rollout(cart, {}, PolicySpec(features="rbf", rbf_centers=grids), 500,
+                   1.0).num_params == 2 * 16
+    # The same grid as the C++ core lays it: the coordinator sizes the job from the descriptor.
+    run = rpgpe.train(pendulum, samples=4, iterations=1, test_episodes=1, features="rbf",
+                      rbf_grid=3, seed=1, progress=False, processes=1)
+    assert run.result.eta.shape == (27,)
+
+
 def test_box_actions_are_clipped_before_step(gymnasium) -> None:
     """theta = [0, 0, 5]: the policy outputs 5 at every step (a bias-only linear policy on
     identity features plus bias). Unclipped, MountainCarContinuous charges 0.1 * 25 per step;
@@ -127,7 +174,8 @@ def test_box_actions_are_clipped_before_step(gymnasium) -> None:
 
 def test_discrete_actions_are_the_argmax(gymnasium) -> None:
     """CartPole-v1's two outputs: a constant preference for action 1 (push right) or 0 gives
-    episodes that fall one way or the other; the stand-in asserts every action is 0 or 1."""
+    episodes that fall one way or the other; the stand-in asserts every action is the int 0
+    or 1 (what the rollout loop passes for a Discrete(2) descriptor, with no wrapper)."""
     env = rpgpe.gymnasium_env("CartPole-v1")
     spec = PolicySpec(features="identity", bias=True)  # 2 x 5 weights
     right = np.zeros(10)

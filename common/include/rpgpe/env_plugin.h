@@ -1,4 +1,4 @@
-/* rpgpe environment plugins: the stable C ABI (version 1).
+/* rpgpe environment plugins: the stable C ABI (version 2).
  *
  * A plugin is a shared library (built from this header alone: no rpgpe
  * source, no Eigen, no C++ needed) that exports one function,
@@ -6,14 +6,21 @@
  *     const rpgpe_env_plugin* rpgpe_env_plugin_v1(void);
  *
  * returning a table that lives as long as the library (a static const
- * object). rpgpe loads it with `rpgpe-worker --plugin PATH.so`,
+ * object). The entry point keeps its name in every ABI version: the table's
+ * abi_version says which fields the plugin's structs have. rpgpe loads it with `rpgpe-worker --plugin PATH.so`,
  * `rpgpe local --plugin PATH.so` or `rpgpe envs --local --plugin PATH.so`
  * and never unloads it. One plugin provides one environment.
  *
  * Contract of the table:
  *   - abi_version must equal RPGPE_ENV_PLUGIN_ABI_VERSION of the header the
- *     plugin was built with; rpgpe refuses a plugin whose version differs
- *     from its own (the error names both).
+ *     plugin was built with. rpgpe loads every version from 1 to its own:
+ *     a plugin built with an older header (version 1: no action space) loads
+ *     and behaves as it always did. It refuses any other version (the error
+ *     names both), so an older rpgpe refuses a version-2 plugin instead of
+ *     running its actions undeclared.
+ *   - Versions: 1, the first; 2 adds the descriptor's action space
+ *     (action_low, action_high, discrete_actions), read only from a table
+ *     whose abi_version is at least 2.
  *   - describe() returns a descriptor valid for the library's lifetime. rpgpe
  *     checks it (names, dimensions, ranges; see docs/environments.md) before
  *     registering the environment.
@@ -23,7 +30,10 @@
  *     sets *out, or an error code and a NUL-terminated message in `error`
  *     (at most error_size bytes, the terminator included).
  *   - reset() writes state_dim doubles into `state` (the first state of an
- *     episode); step() applies action_dim doubles of `action`, writes the
+ *     episode); step() applies action_dim doubles of `action` (already
+ *     clipped to the descriptor's action bounds, when it declares them; for
+ *     discrete_actions = n, action[0] is the chosen index, a whole number
+ *     in [0, n)), writes the
  *     next state, the reward and whether the episode ended (done != 0 ends
  *     it after this step). rpgpe stops calling step() after done, and starts
  *     every episode with reset(). A non-finite state or reward fails the job
@@ -34,7 +44,7 @@
  *   - Errors are codes and messages only: a C++ plugin must not let an
  *     exception escape through these functions.
  *
- * Reward range (optional, still ABI version 1): a plugin may also export
+ * Reward range (optional, since ABI version 1): a plugin may also export
  *
  *     const rpgpe_env_reward_range* rpgpe_env_plugin_reward_range_v1(void);
  *
@@ -81,7 +91,7 @@
 extern "C" {
 #endif
 
-#define RPGPE_ENV_PLUGIN_ABI_VERSION 1u
+#define RPGPE_ENV_PLUGIN_ABI_VERSION 2u
 
 /* The name of the exported entry point, as a string for dlsym. */
 #define RPGPE_ENV_PLUGIN_ENTRY_NAME "rpgpe_env_plugin_v1"
@@ -125,9 +135,23 @@ typedef struct rpgpe_env_descriptor {
   int32_t num_params;      /* entries of `params`, at most 256 */
   const rpgpe_param_spec* params;
   /* NULL, or state_dim entries each: the range the observations usually
-   * take (rpgpe sizes RBF grids from it). Both or neither. */
+   * take (rpgpe sizes RBF grids from it; -HUGE_VAL / HUGE_VAL: unbounded,
+   * no grid covers that dimension). Both or neither. */
   const double* observation_low;
   const double* observation_high;
+  /* ABI version 2: the action space (docs/environments.md). Zero-initialized
+   * (a descriptor written for version 1 and rebuilt with this header), it
+   * declares nothing: actions reach step() as the policy computed them. */
+  /* NULL, or action_dim entries each: every action is clipped to
+   * [action_low[i], action_high[i]] before step() (-HUGE_VAL / HUGE_VAL: no
+   * bound on that side). Both or neither; not with discrete_actions. */
+  const double* action_low;
+  const double* action_high;
+  /* 0: continuous actions. n in [2, 65536]: a discrete space of n actions
+   * (Gymnasium's Discrete(n)): action_dim must be 1, the policy has n
+   * outputs, and step() receives the index of the largest (the first of
+   * equals) in action[0]. */
+  int32_t discrete_actions;
 } rpgpe_env_descriptor;
 
 /* The per-step reward range: min <= reward <= max for every step. */

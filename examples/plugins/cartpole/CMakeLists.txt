@@ -29,12 +29,18 @@ if(CMAKE_SOURCE_DIR STREQUAL CMAKE_CURRENT_SOURCE_DIR)
   find_package(rpgpe-plugin CONFIG REQUIRED)
 endif()
 
+# cartpole.so (a continuous force) and cartpole_discrete.so (Gymnasium's
+# Discrete(2) action space, plugin ABI version 2), from one source.
 add_library(cartpole MODULE cartpole.c)
-target_link_libraries(cartpole PRIVATE rpgpe::plugin m)
-# No fused multiply-adds, whatever -march says: the same bits on every
-# build, so workers built differently share the environment's fingerprint.
-target_compile_options(cartpole PRIVATE -ffp-contract=off)
-set_target_properties(cartpole PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF)
-if(DEFINED RPGPE_PLUGIN_OUTPUT_DIR)
-  set_target_properties(cartpole PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${RPGPE_PLUGIN_OUTPUT_DIR})
-endif()
+add_library(cartpole_discrete MODULE cartpole.c)
+target_compile_definitions(cartpole_discrete PRIVATE RPGPE_CARTPOLE_DISCRETE)
+foreach(target cartpole cartpole_discrete)
+  target_link_libraries(${target} PRIVATE rpgpe::plugin m)
+  # No fused multiply-adds, whatever -march says: the same bits on every
+  # build, so workers built differently share the environment's fingerprint.
+  target_compile_options(${target} PRIVATE -ffp-contract=off)
+  set_target_properties(${target} PROPERTIES PREFIX "" C_STANDARD 11 C_EXTENSIONS OFF)
+  if(DEFINED RPGPE_PLUGIN_OUTPUT_DIR)
+    set_target_properties(${target} PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${RPGPE_PLUGIN_OUTPUT_DIR})
+  endif()
+endforeach()

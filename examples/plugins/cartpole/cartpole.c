@@ -17,6 +17,11 @@
  * step, the step that ends the episode included; the episode ends when
  * |x| > x_threshold or |th| > theta_threshold. Reset draws each state
  * component uniform on (-0.05, 0.05) from the rollout's stream.
+ *
+ * Built with -DRPGPE_CARTPOLE_DISCRETE (cartpole_discrete.so), it has
+ * Gymnasium's CartPole-v1 action space as well: "cartpole-discrete" declares
+ * Discrete(2) (plugin ABI version 2), the policy has two outputs, and step()
+ * receives the index of the larger: F = +force_max for 1, -force_max for 0.
  */
 #include <math.h>
 #include <stdio.h>
@@ -53,6 +58,23 @@ static const rpgpe_param_spec kParams[kNumParams] = {
 static const double kObservationLow[4] = {-2.4, -3.0, -0.21, -3.5};
 static const double kObservationHigh[4] = {2.4, 3.0, 0.21, 3.5};
 
+#ifdef RPGPE_CARTPOLE_DISCRETE
+static const rpgpe_env_descriptor kDescriptor = {
+    .name = "cartpole-discrete",
+    .version = "1",
+    .description = "Cart-pole (Barto, Sutton & Anderson 1983) as Gymnasium's CartPole-v1: "
+                   "Discrete(2), a force of -force_max (0) or +force_max (1); reward 1 per step",
+    .state_dim = 4,
+    .action_dim = 1,
+    .default_horizon = 500,
+    .default_discount = 0.99,
+    .num_params = kNumParams,
+    .params = kParams,
+    .observation_low = kObservationLow,
+    .observation_high = kObservationHigh,
+    .discrete_actions = 2,
+};
+#else
 static const rpgpe_env_descriptor kDescriptor = {
     "cartpole",
     "1",
@@ -67,6 +89,7 @@ static const rpgpe_env_descriptor kDescriptor = {
     kObservationLow,
     kObservationHigh,
 };
+#endif
 
 struct rpgpe_env_instance {
   double p[kNumParams];
@@ -116,9 +139,13 @@ static int Step(rpgpe_env_instance* env, const double* action, const rpgpe_rng* 
   (void)error_size;
   const double* p = env->p;
   const double force_max = p[kForceMax];
+#ifdef RPGPE_CARTPOLE_DISCRETE
+  const double force = action[0] == 1.0 ? force_max : -force_max;
+#else
   double force = action[0];
   if (force > force_max) force = force_max;
   if (force < -force_max) force = -force_max;
+#endif
   const double x = state[0], x_dot = state[1], theta = state[2], theta_dot = state[3];
   const double total_mass = p[kMassPole] + p[kMassCart];
   const double polemass_length = p[kMassPole] * p[kLength];

@@ -10,6 +10,10 @@ step, and a continuous force clipped to [-force_max, force_max]; reward 1 per
 step; the episode ends past |x| = x_threshold or |theta| = theta_threshold.
 Reset draws each state variable uniform on (-0.05, 0.05) from the rollout's
 random stream (options["rpgpe_stream"]).
+
+``CARTPOLE_DISCRETE`` is the port of cartpole_discrete.so (the same source built with
+RPGPE_CARTPOLE_DISCRETE): Gymnasium CartPole-v1's Discrete(2) action space, declared in the
+descriptor (``discrete_actions=2``), a force of -force_max for 0 and +force_max for 1.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from rpgpe._environment import Box, Environment, Parameter
+from rpgpe._environment import Box, Discrete, Environment, Parameter
 from rpgpe._random import RandomStream, StreamId
 
 
@@ -52,6 +56,9 @@ class CartPole:
             force = self.force_max
         if force < -self.force_max:
             force = -self.force_max
+        return self._advance(force)
+
+    def _advance(self, force: float) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         x, x_dot, theta, theta_dot = self._s
         total_mass = self.masspole + self.masscart
         polemass_length = self.masspole * self.length
@@ -67,6 +74,17 @@ class CartPole:
         done = (s[0] < -self.x_threshold or s[0] > self.x_threshold or
                 s[2] < -self.theta_threshold or s[2] > self.theta_threshold)
         return np.array(s), 1.0, bool(done), False, {}
+
+
+class CartPoleDiscrete(CartPole):
+    """Gymnasium-API cart-pole with CartPole-v1's Discrete(2) actions (the plugin's)."""
+
+    def __init__(self, **params: float) -> None:
+        super().__init__(**params)
+        self.action_space = Discrete(2)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        return self._advance(self.force_max if int(action) == 1 else -self.force_max)
 
 
 CARTPOLE = Environment(
@@ -88,3 +106,12 @@ CARTPOLE = Environment(
                       doc="the episode ends when |x| exceeds it (m)")],
     horizon=500, discount=0.99, features="identity", bias=False,
     reward_range=(1.0, 1.0))  # reward 1 per step, as the plugin declares
+
+CARTPOLE_DISCRETE = Environment(
+    "cartpole-discrete", factory=CartPoleDiscrete, version="1",
+    description="Cart-pole (Barto, Sutton & Anderson 1983) as Gymnasium's CartPole-v1: "
+                "Discrete(2), a force of -force_max (0) or +force_max (1); reward 1 per step",
+    params=list(CARTPOLE.params), horizon=500, discount=0.99, features="identity", bias=False,
+    state_dim=4, action_dim=1, observation_low=list(CARTPOLE.observation_low or []),
+    observation_high=list(CARTPOLE.observation_high or []), discrete_actions=2,
+    reward_range=(1.0, 1.0))

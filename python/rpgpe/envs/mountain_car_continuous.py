@@ -16,6 +16,11 @@ The reward penalizes the raw action: a policy whose outputs leave [-1, 1] pays f
 the actions are clipped before ``step`` (rpgpe.gymnasium_env does, from the action space). The
 start state is drawn from the rollout's RandomStream (``options["rpgpe_stream"]``, one uniform),
 so episodes are reproducible.
+
+``MOUNTAIN_CAR_CONTINUOUS`` is its descriptor as ``rpgpe.gymnasium_env`` builds it (actions
+clipped to the declared [-1, 1], 999 steps, discount 1), named as the C plugin
+examples/plugins/mountain_car_continuous, which computes the same operations in the same
+order: the two are one build (one fingerprint) and serve the same jobs.
 """
 
 from __future__ import annotations
@@ -80,3 +85,14 @@ class MountainCarContinuous:
         terminated = bool(x >= GOAL_POSITION and v >= GOAL_VELOCITY)
         reward = (100.0 if terminated else 0.0) - 0.1 * a * a
         return self._obs(), reward, terminated, False, {}
+
+
+def _descriptor() -> "object":
+    from rpgpe._gymnasium import gymnasium_env  # not at import: _gymnasium imports Environment
+
+    return gymnasium_env(MountainCarContinuous, name="mountain-car-continuous",
+                         description="MountainCarContinuous-v0 (Gymnasium's dynamics and "
+                                     "reward), actions clipped to [-1, 1]; 999 steps")
+
+
+MOUNTAIN_CAR_CONTINUOUS = _descriptor()

@@ -77,7 +77,7 @@ class CartPoleV1:
         return self.state.copy(), {}
 
     def step(self, action: Any) -> Any:
-        assert action in (0, 1), action
+        assert isinstance(action, int) and action in (0, 1), action
         x, x_dot, theta, theta_dot = self.state
         force = self.force_mag if action == 1 else -self.force_mag
         total_mass = self.masspole + self.masscart
