@@ -179,7 +179,7 @@ rpgpe_test_group(e2e_tests
        rpgpe_common rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
           looping_plugin evil_plugin wrong_abi_plugin bad_descriptor_plugin not_a_plugin
-          cartpole_discrete cartpole_abi_v1 bad_actions_plugin)
+          cartpole_discrete cartpole_abi_v1 bad_actions_plugin mountain_car_continuous)
 set_tests_properties(distributed_test cli_conventions_test job_commands_test bad_input_test
                      reliability_test reliability_keepalive_test experiment_test
                      metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test

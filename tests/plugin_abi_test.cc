@@ -179,6 +179,21 @@ TEST(PluginAbi, TheDiscreteCartPolesEpisodesAreTheContinuousOnesAtFullForce) {
   EXPECT_LT(left.steps, 100);
 }
 
+// `rpgpe envs NAME` says what a descriptor declares of its actions.
+TEST(PluginAbi, TheCliShowsTheDeclaredActionSpace) {
+  const auto text = [](const std::string& plugin, const std::string& env) {
+    const CommandResult r = RunCommand(
+        {BinDir() + "/rpgpe", "envs", env, "--local", "--plugin", PluginPath(plugin)});
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    return r.out;
+  };
+  EXPECT_THAT(text("cartpole_discrete", "cartpole-discrete"),
+              HasSubstr("actions: Discrete(2), the index of the largest of 2 policy outputs"));
+  EXPECT_THAT(text("mountain_car_continuous", "mountain-car-continuous"),
+              HasSubstr("actions clipped to: in [-1, 1]"));
+  EXPECT_THAT(text("cartpole", "cartpole"), ::testing::Not(HasSubstr("actions")));
+}
+
 TEST(PluginAbi, AnInvalidActionSpaceIsRefusedNamingTheField) {
   EnvironmentRegistry registry;
   const std::string path = PluginPath("bad_actions_plugin");
