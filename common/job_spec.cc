@@ -60,6 +60,7 @@ absl::Status ValidateRequestSizes(const JobRequest& r) {
         {"variance_gradient", &r.variance_gradient},
         {"sampling", &r.sampling},
         {"fitness_shaping", &r.fitness_shaping},
+        {"preset", &r.preset},
         {"eta_init", &r.eta_init},
         {"step.kind", &r.step.kind},
         {"lambda.kind", &r.lambda.kind},
@@ -116,9 +117,39 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r) {
   return ResolveJobSpec(r, &*info);
 }
 
-absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& r, const EnvironmentInfo* info) {
-  if (absl::Status s = ValidateRequestSizes(r); !s.ok()) return s;
+absl::Status ApplyPreset(JobRequest* r) {
+  if (r->preset.empty() || r->preset == kPresetPaper) return absl::OkStatus();
+  if (r->preset != kPresetField) {
+    return absl::InvalidArgumentError(absl::StrCat("preset: unknown ", QuoteForMessage(r->preset),
+                                                   "; accepted: ", kPresetPaper, ", ",
+                                                   kPresetField));
+  }
+  const auto fill = [](std::string* text, const char* value) {
+    if (text->empty()) *text = value;
+  };
+  fill(&r->method, "sys-pgpe");
+  fill(&r->sampling, "symmetric");
+  fill(&r->fitness_shaping, "centered-ranks");
+  fill(&r->eta_init, "zero");
+  fill(&r->step.kind, "clipup");
+  if (r->step.kind == "clipup") {
+    if (!r->step.learning_rate) r->step.learning_rate = 0.5;
+    if (!r->step.max_speed) r->step.max_speed = 1.0;
+    if (!r->step.momentum) r->step.momentum = 0.9;
+    if (!r->step.tau_learning_rate) r->step.tau_learning_rate = 0.1;
+    if (!r->step.tau_max_change) r->step.tau_max_change = 0.2;
+  }
+  if (!r->samples) r->samples = 50;
+  if (!r->iterations) r->iterations = 300;
+  return absl::OkStatus();
+}
+
+absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& request, const EnvironmentInfo* info) {
+  if (absl::Status s = ValidateRequestSizes(request); !s.ok()) return s;
+  JobRequest r = request;
+  if (absl::Status s = ApplyPreset(&r); !s.ok()) return s;
   JobSpec spec;
+  spec.preset = r.preset.empty() ? kPresetPaper : r.preset;
   if (r.env.name.empty())
     return absl::InvalidArgumentError("env.name: required (e.g. lq, mountain-car)");
   spec.problem.env = r.env;
@@ -351,6 +382,7 @@ JobRequest RequestFor(const JobSpec& spec, std::string name) {
   r.lambda.max = spec.lambda.max;
   r.sampling = SamplingName(spec.sampling);
   r.fitness_shaping = FitnessShapingName(spec.fitness_shaping);
+  r.preset = spec.preset;
   r.samples = spec.samples;
   if (spec.problem.horizon != 0) r.horizon = spec.problem.horizon;
   if (spec.problem.rollout_budget_ms != 0) r.rollout_budget_ms = spec.problem.rollout_budget_ms;

@@ -77,6 +77,10 @@ struct JobSpec {
   int test_episodes = 100;             // fresh episodes for the final test return
   int test_interval = 0;               // also measure it every k iterations (0: only at the end)
   RecordVectors record_vectors;        // which records keep their d-sized vectors
+  // The preset the request named ("paper" or "field"; "" for requests
+  // before presets, which are "paper"): shown by status, every value it
+  // filled in already resolved above.
+  std::string preset;
 };
 
 // The policy as requested; unset fields take PolicySpec's defaults.
@@ -135,7 +139,23 @@ struct JobRequest {
   std::optional<double> initial_tau;
   std::vector<double> initial_tau_vector;
   std::string record_vectors;  // "" = auto; see ParseRecordVectors
+  std::string preset;          // "" = paper; see ApplyPreset
 };
+
+// The presets a request may name: "paper" (the default: the paper's
+// R-PGPE_OB with its normalized steps, every default as JobSpec's) and
+// "field" (the configuration of the field's PGPE, EvoTorch's and estool's
+// defaults: method sys-pgpe on symmetric samples, fitness shaping
+// centered-ranks, step clipup with step size 0.5, maximum speed 1, momentum
+// 0.9, tau learning rate 0.1 and tau max change 0.2, eta_init zero, 50
+// samples and 300 iterations; EXPERIMENTS.md, "Presets", has what it
+// reaches). A preset fills only the fields the request leaves unset, so
+// explicit values win; the step rule's parameters only when the step rule
+// is the preset's (an explicit --step adam keeps Adam's defaults).
+// InvalidArgument naming preset and the accepted names for another name.
+absl::Status ApplyPreset(JobRequest* request);
+inline constexpr char kPresetPaper[] = "paper";
+inline constexpr char kPresetField[] = "field";
 
 // Limits that keep one job within a coordinator's means (kMaxHorizon is in
 // rollout.h, kMaxParameters in policy.h).

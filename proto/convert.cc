@@ -131,6 +131,7 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   if (lambda.has_max()) r.lambda.max = lambda.max();
   r.sampling = p.sampling();
   r.fitness_shaping = p.fitness_shaping();
+  r.preset = p.preset();
   if (p.has_samples()) r.samples = p.samples();
   if (p.has_horizon()) r.horizon = p.horizon();
   if (p.has_discount()) r.discount = p.discount();
@@ -189,6 +190,7 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   if (r.lambda.max) lambda->set_max(*r.lambda.max);
   p.set_sampling(r.sampling);
   p.set_fitness_shaping(r.fitness_shaping);
+  p.set_preset(r.preset);
   if (r.samples) p.set_samples(*r.samples);
   if (r.horizon) p.set_horizon(*r.horizon);
   if (r.discount) p.set_discount(*r.discount);
@@ -290,6 +292,8 @@ absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
     if (!shaping.ok()) return shaping.status();
     spec.fitness_shaping = *shaping;
   }
+  // "" for a spec stored before presets (what the paper's defaults gave).
+  spec.preset = p.preset();
   if (!p.has_samples()) return Missing("samples");
   if (!p.has_iterations()) return Missing("iterations");
   if (!p.has_initial_tau()) return Missing("initial_tau");

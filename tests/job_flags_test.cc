@@ -124,6 +124,66 @@ TEST(JobFlagsTest, TheRbfFlagsSetTheGridTheCentresAndTheWidths) {
   }
 }
 
+// --preset (issue 31): field fills what the flags leave unset with the
+// field's configuration; explicit flags win; paper is the default; an
+// unknown name is refused naming the field; the preset survives the wire.
+TEST(JobFlagsTest, ThePresetFillsOnlyWhatTheFlagsLeaveUnset) {
+  const auto resolve = [](std::vector<std::string> args) {
+    std::vector<std::string> argv = {"--env", "lq"};
+    argv.insert(argv.end(), args.begin(), args.end());
+    absl::StatusOr<v1::JobSpec> proto = Parse(argv);
+    EXPECT_TRUE(proto.ok()) << proto.status();
+    return ResolveJobSpec(JobRequestFromProto(*proto));
+  };
+  absl::StatusOr<JobSpec> field = resolve({"--preset", "field"});
+  ASSERT_TRUE(field.ok()) << field.status();
+  EXPECT_EQ(field->preset, "field");
+  EXPECT_EQ(field->method, Method::kSysPgpe);
+  EXPECT_EQ(field->sampling, Sampling::kSymmetric);
+  EXPECT_EQ(field->fitness_shaping, FitnessShaping::kCenteredRanks);
+  EXPECT_EQ(field->eta_init, EtaInit::kZero);
+  EXPECT_EQ(field->step.kind, StepKind::kClipUp);
+  EXPECT_EQ(field->step.learning_rate, 0.5);
+  EXPECT_EQ(field->step.max_speed, 1.0);
+  EXPECT_EQ(field->step.momentum, 0.9);
+  EXPECT_EQ(field->step.tau_learning_rate, 0.1);
+  EXPECT_EQ(field->step.tau_max_change, 0.2);
+  EXPECT_EQ(field->samples, 50);
+  EXPECT_EQ(field->iterations, 300);
+
+  // Explicit flags win, and a step rule of the user's keeps its own defaults.
+  absl::StatusOr<JobSpec> mine = resolve({"--preset", "field", "--samples", "20", "--step", "adam",
+                                          "--method", "pgpe", "--learning-rate", "0.05"});
+  ASSERT_TRUE(mine.ok()) << mine.status();
+  EXPECT_EQ(mine->samples, 20);
+  EXPECT_EQ(mine->method, Method::kPgpe);
+  EXPECT_EQ(mine->step.kind, StepKind::kAdam);
+  EXPECT_EQ(mine->step.learning_rate, 0.05);
+  EXPECT_EQ(mine->step.momentum, StepRule().momentum);
+  EXPECT_EQ(mine->sampling, Sampling::kSymmetric);  // still the preset's
+  EXPECT_EQ(mine->iterations, 300);
+
+  // paper is what no preset gives.
+  absl::StatusOr<JobSpec> paper = resolve({"--preset", "paper"});
+  absl::StatusOr<JobSpec> plain = resolve({});
+  ASSERT_TRUE(paper.ok() && plain.ok());
+  EXPECT_EQ(plain->preset, "paper");
+  EXPECT_EQ(JobSpecToProto(*paper).DebugString(), JobSpecToProto(*plain).DebugString());
+  EXPECT_EQ(plain->method, Method::kRPgpeOb);
+  EXPECT_EQ(plain->samples, 10);
+
+  // The resolved spec keeps its preset through the wire and every value it filled.
+  absl::StatusOr<JobSpec> back = DecodeJobSpec(JobSpecToProto(*field));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->preset, "field");
+  EXPECT_EQ(JobSpecToProto(*back).DebugString(), JobSpecToProto(*field).DebugString());
+
+  absl::StatusOr<JobSpec> unknown = resolve({"--preset", "fast"});
+  EXPECT_EQ(unknown.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(unknown.status().message(),
+              HasSubstr("preset: unknown 'fast'; accepted: paper, field"));
+}
+
 TEST(JobFlagsTest, EveryFlagSetsItsField) {
   absl::StatusOr<v1::JobSpec> proto = Parse({"--name",
                                              "run1",

@@ -14,6 +14,7 @@
 #include "client/command.h"
 #include "client/output/output.h"
 #include "common/environment.h"
+#include "common/job_spec.h"
 #include "common/names.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
@@ -38,7 +39,12 @@ void PrintStatusText(const Job& job, std::ostream& out) {
       << "\n";
   out << "  " << job.spec.problem.env.name << " " << MethodName(job.spec.method)
       << " N=" << job.spec.samples << " T=" << job.spec.problem.horizon
-      << " seed=" << job.spec.problem.seed << "\n";
+      << " seed=" << job.spec.problem.seed
+      << (job.spec.preset.empty() ? "" : " preset=" + job.spec.preset) << "\n";
+  if (job.spec.preset == kPresetField) {  // what the preset resolved to
+    out << "  sampling " << SamplingName(job.spec.sampling) << ", eta_init "
+        << EtaInitName(job.spec.eta_init) << "\n";
+  }
   // The field's configuration (issue 17), only when used, so the status of
   // the paper's configurations reads as before.
   const StepRule& step = job.spec.step;
