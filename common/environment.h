@@ -51,7 +51,10 @@ class Environment {
   virtual void Reset(RandomStream& rng, Eigen::VectorXd* state) = 0;
 
   // Applies `action` (size action_dim()) and writes the next state into
-  // `state`. REQUIRES: Reset was called and the last step was not done.
+  // `state`. The action is what the descriptor's action space makes of the
+  // policy's output (action_space.h): clipped to declared bounds, or for a
+  // discrete space the chosen index in action[0]. REQUIRES: Reset was
+  // called and the last step was not done.
   virtual StepOutcome Step(const Eigen::VectorXd& action, RandomStream& rng,
                            Eigen::VectorXd* state) = 0;
 
