@@ -198,6 +198,10 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
     Add(app, "--sampling", "KIND", "iid (default) or symmetric");
     Add(app, "--fitness-shaping", "KIND",
         "none (default) or centered-ranks (what the estimator sees instead of the returns)");
+    Add(app, "--obs-norm", "none|running",
+        "running: the policy sees each state as (s - mean) / std, with the statistics of the "
+        "earlier iterations' training rollouts (default none; docs/observation-normalization.md; "
+        "rpgpe local only, for now)");
     Add(app, "--preset", "NAME",
         "paper (default: the paper's R-PGPE_OB) or field (sys-pgpe on symmetric samples, "
         "centered ranks, clipup 0.5/max speed 1/momentum 0.9, tau rate 0.1 and max change 0.2, "
@@ -408,6 +412,7 @@ absl::Status JobFlags::ApplyTrainingFlags(v1::JobSpec* proto) const {
   if (std::optional<std::string> v = Value("--sampling")) proto->set_sampling(*v);
   if (std::optional<std::string> v = Value("--fitness-shaping")) proto->set_fitness_shaping(*v);
   if (std::optional<std::string> v = Value("--preset")) proto->set_preset(*v);
+  if (std::optional<std::string> v = Value("--obs-norm")) proto->set_obs_norm(*v);
   for (const auto& [flag, setter] :
        {std::pair{"--samples", &v1::JobSpec::set_samples},
         std::pair{"--iterations", &v1::JobSpec::set_iterations},

@@ -13,6 +13,7 @@ add_library(rpgpe_common
   environments/synthetic.cc
   estimator.cc
   noise_source.cc
+  observation_norm.cc
   job_spec.cc
   names.cc
   optimizer.cc

@@ -9,6 +9,7 @@
 #include "common/environment.h"
 #include "common/environment_fingerprint.h"
 #include "common/names.h"
+#include "common/observation_norm.h"
 #include "common/policy.h"
 #include "common/trainer.h"
 
@@ -61,6 +62,7 @@ absl::Status ValidateRequestSizes(const JobRequest& r) {
         {"sampling", &r.sampling},
         {"fitness_shaping", &r.fitness_shaping},
         {"preset", &r.preset},
+        {"obs_norm", &r.obs_norm},
         {"eta_init", &r.eta_init},
         {"step.kind", &r.step.kind},
         {"lambda.kind", &r.lambda.kind},
@@ -226,6 +228,7 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& request, const Environm
       !s.ok()) {
     return s;
   }
+  if (absl::Status s = parse(r.obs_norm, ParseObsNorm, &spec.problem.obs_norm); !s.ok()) return s;
   if (r.samples) spec.samples = *r.samples;
   if (r.iterations) spec.iterations = *r.iterations;
   if (absl::Status s = parse(r.eta_init, ParseEtaInit, &spec.eta_init); !s.ok()) return s;
@@ -383,6 +386,7 @@ JobRequest RequestFor(const JobSpec& spec, std::string name) {
   r.sampling = SamplingName(spec.sampling);
   r.fitness_shaping = FitnessShapingName(spec.fitness_shaping);
   r.preset = spec.preset;
+  r.obs_norm = ObsNormName(spec.problem.obs_norm);
   r.samples = spec.samples;
   if (spec.problem.horizon != 0) r.horizon = spec.problem.horizon;
   if (spec.problem.rollout_budget_ms != 0) r.rollout_budget_ms = spec.problem.rollout_budget_ms;
@@ -515,6 +519,18 @@ absl::Status ValidateJobSpec(const JobSpec& spec) {
   }
   absl::StatusOr<int> dim = ParameterDimension(spec);
   if (!dim.ok()) return dim.status();
+  const std::string& features = spec.problem.policy.features.empty()
+                                    ? spec.environment.defaults.features
+                                    : spec.problem.policy.features;
+  if (spec.problem.obs_norm == ObsNorm::kRunning && features == "rbf" &&
+      spec.problem.policy.rbf_centers.empty()) {
+    // The grid over the bounds and the environment's own grid are in raw
+    // units; the policy would see normalized states.
+    return absl::InvalidArgumentError(
+        "policy.rbf_centers: with obs_norm running the policy sees normalized states, so an "
+        "RBF grid needs its centres in normalized units (rbf_centers, --rbf-centers); the "
+        "environment's grid and the grid over its observation bounds are in raw units");
+  }
   if (*dim < 1 || *dim > kMaxParameters) {
     return OutOfRange("policy", absl::StrCat("a policy with 1 to ", kMaxParameters, " parameters"),
                       *dim);

@@ -140,6 +140,7 @@ struct JobRequest {
   std::vector<double> initial_tau_vector;
   std::string record_vectors;  // "" = auto; see ParseRecordVectors
   std::string preset;          // "" = paper; see ApplyPreset
+  std::string obs_norm;        // "" = none; "running": observation_norm.h
 };
 
 // The presets a request may name: "paper" (the default: the paper's

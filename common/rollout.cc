@@ -74,7 +74,7 @@ bool SameResults(const std::vector<RolloutResult>& a, const std::vector<RolloutR
   if (a.size() != b.size()) return false;
   for (size_t i = 0; i < a.size(); ++i) {
     if (std::bit_cast<uint64_t>(a[i].ret) != std::bit_cast<uint64_t>(b[i].ret) ||
-        a[i].steps != b[i].steps) {
+        a[i].steps != b[i].steps || !a[i].obs.SameAs(b[i].obs)) {
       return false;
     }
   }
@@ -120,9 +120,12 @@ RolloutRunner::RolloutRunner(RolloutProblem problem, std::unique_ptr<Environment
       state_(env_->state_dim()),
       output_(policy_->action_dim()),
       action_(env_->action_dim()),
-      theta_(policy_->num_params()) {}
+      theta_(policy_->num_params()),
+      normalized_(env_->state_dim()) {}
 
-absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, RandomStream& rng) {
+absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, RandomStream& rng,
+                                                 const ObservationNormalizer* normalizer,
+                                                 ObservationSums* sums) {
   if (theta.size() != num_params()) {
     return absl::InvalidArgumentError(
         absl::StrCat("theta: length must be ", num_params(), ", got ", theta.size()));
@@ -151,10 +154,16 @@ absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, R
   RolloutResult result;
   double weight = 1.0;  // gamma^(t-1)
   for (int t = 1; t <= problem_.horizon; ++t) {
+    if (sums != nullptr) sums->Add(state_);
+    const Eigen::VectorXd* input = &state_;
+    if (normalizer != nullptr) {
+      normalizer->Apply(state_, &normalized_);
+      input = &normalized_;
+    }
     if (actions_.identity()) {
-      policy_->Act(theta, state_, &action_);
+      policy_->Act(theta, *input, &action_);
     } else {
-      policy_->Act(theta, state_, &output_);
+      policy_->Act(theta, *input, &output_);
       actions_.Apply(output_, &action_);
     }
     const StepOutcome outcome = env_->Step(action_, rng, &state_);
@@ -169,25 +178,35 @@ absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, R
   return result;
 }
 
-absl::StatusOr<RolloutResult> RolloutRunner::EvaluateSample(const SearchDistribution& dist,
-                                                            Sampling sampling, SampleKind kind,
-                                                            int64_t iteration, int64_t index) {
+absl::StatusOr<RolloutResult> RolloutRunner::EvaluateSample(
+    const SearchDistribution& dist, Sampling sampling, SampleKind kind, int64_t iteration,
+    int64_t index, const ObservationNormalizer* normalizer) {
   if (dist.eta.size() != num_params() || dist.tau.size() != num_params()) {
     return absl::InvalidArgumentError(
         absl::StrCat("dist: eta and tau must have length d = ", num_params(), ", got ",
                      dist.eta.size(), " and ", dist.tau.size()));
   }
   const bool test = kind == SampleKind::kTest;
+  if (problem_.obs_norm == ObsNorm::kRunning && normalizer != nullptr &&
+      normalizer->dim() != state_.size()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("obs_norm: the normalizer has ", normalizer->dim(),
+                     " dimensions, the environment's state ", state_.size()));
+  }
   // Test episodes are always i.i.d.: they estimate J, not a gradient.
   SampleTheta(dist, problem_.seed, iteration, index, test ? Sampling::kIid : sampling,
               test ? StreamId::kTestParameter : StreamId::kParameterNoise, theta_);
   RandomStream rng(problem_.seed, static_cast<uint64_t>(iteration), static_cast<uint64_t>(index),
                    test ? StreamId::kTestRollout : StreamId::kRollout);
-  absl::StatusOr<RolloutResult> result = Run(theta_, rng);
+  const bool normalized = problem_.obs_norm == ObsNorm::kRunning;
+  ObservationSums sums;
+  absl::StatusOr<RolloutResult> result =
+      Run(theta_, rng, normalized ? normalizer : nullptr, normalized && !test ? &sums : nullptr);
   if (!result.ok() && IsRolloutBudgetExceeded(result.status())) {
     return RolloutBudgetExceeded(problem_.env.name, kind, iteration, index,
                                  problem_.rollout_budget_ms);
   }
+  if (result.ok() && normalized && !test) result->obs = std::move(sums);
   return result;
 }
 

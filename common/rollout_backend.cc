@@ -61,13 +61,13 @@ absl::StatusOr<std::vector<RolloutResult>> InProcessBackend::Evaluate(const Roll
         record_failure(i, absl::CancelledError("evaluation cancelled"));
         return;
       }
-      absl::StatusOr<RolloutResult> result =
-          (*runner)->EvaluateSample(*batch.dist, batch.sampling, batch.kind, batch.iteration, i);
+      absl::StatusOr<RolloutResult> result = (*runner)->EvaluateSample(
+          *batch.dist, batch.sampling, batch.kind, batch.iteration, i, batch.normalizer);
       if (!result.ok()) {
         record_failure(i, result.status());
         return;  // later indices of this chunk cannot be the lowest failure
       }
-      results[i - batch.begin] = *result;
+      results[i - batch.begin] = *std::move(result);
     }
   });
 

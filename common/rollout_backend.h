@@ -32,6 +32,9 @@ struct RolloutBatch {
   // Set by a caller that may give up: when it becomes true, evaluation stops
   // before the next rollout and returns Cancelled. May be null.
   const std::atomic<bool>* cancel = nullptr;
+  // With problem->obs_norm kRunning: the iteration's frozen normalizer (null:
+  // the identity); every sample of the batch sees states through it.
+  const ObservationNormalizer* normalizer = nullptr;
 };
 
 // What identifies a chunk of a batch: a worker echoes it with its result,

@@ -47,10 +47,19 @@ TrainerState Trainer::InitialState() const {
   return state;
 }
 
+const ObservationNormalizer* Trainer::NormalizerFor(const ObservationSums& totals,
+                                                    ObservationNormalizer* storage) const {
+  if (spec_.problem.obs_norm != ObsNorm::kRunning) return nullptr;
+  *storage = ObservationNormalizer::FromSums(totals, spec_.environment.state_dim);
+  return storage;
+}
+
 absl::StatusOr<double> Trainer::TestReturn(const SearchDistribution& dist, int64_t iteration,
-                                           int episodes) {
+                                           int episodes, const ObservationSums& obs_totals) {
   if (episodes <= 0) return 0.0;
+  ObservationNormalizer normalizer;
   RolloutBatch batch;
+  batch.normalizer = NormalizerFor(obs_totals, &normalizer);
   batch.problem = &spec_.problem;
   batch.dist = &dist;
   batch.sampling = Sampling::kIid;
@@ -116,6 +125,10 @@ absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const 
   next->iteration = state->iteration + 1;
   next->lambda = lambda;
   next->previous_mean_return = record->mean_return;
+  if (spec_.problem.obs_norm == ObsNorm::kRunning) {
+    // In sample-index order, whatever workers computed them.
+    for (int n = 0; n < spec_.samples; ++n) next->obs_totals.Merge(results[n].obs);
+  }
   return absl::OkStatus();
 }
 
@@ -125,7 +138,9 @@ absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
   record.iteration = state->iteration;
   record.before = state->dist;
 
+  ObservationNormalizer normalizer;
   RolloutBatch batch;
+  batch.normalizer = NormalizerFor(state->obs_totals, &normalizer);
   batch.problem = &spec_.problem;
   batch.dist = &state->dist;
   batch.sampling = spec_.sampling;
@@ -140,7 +155,8 @@ absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
                                             spec_.samples, " samples"));
   }
   if (spec_.test_interval > 0 && state->iteration % spec_.test_interval == 0) {
-    absl::StatusOr<double> test = TestReturn(state->dist, state->iteration, spec_.test_episodes);
+    absl::StatusOr<double> test =
+        TestReturn(state->dist, state->iteration, spec_.test_episodes, state->obs_totals);
     if (!test.ok()) return test.status();
     record.test_return = *test;
   }
@@ -176,7 +192,8 @@ absl::StatusOr<TrainingResult> Trainer::Run(TrainerState* state,
   TrainingResult result;
   result.dist = state->dist;
   result.iterations = state->iteration;
-  absl::StatusOr<double> test = TestReturn(state->dist, state->iteration, spec_.test_episodes);
+  absl::StatusOr<double> test =
+      TestReturn(state->dist, state->iteration, spec_.test_episodes, state->obs_totals);
   if (!test.ok()) return test.status();
   result.test_return = *test;
   return result;

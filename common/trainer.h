@@ -31,6 +31,7 @@
 #include "absl/status/statusor.h"
 #include "common/estimator.h"
 #include "common/job_spec.h"
+#include "common/observation_norm.h"
 #include "common/optimizer.h"
 #include "common/rollout_backend.h"
 #include "common/search_distribution.h"
@@ -45,6 +46,10 @@ struct TrainerState {
   double lambda = 0.0;  // the lambda the last iteration used (lambda0 before the first)
   std::optional<double> previous_mean_return;
   OptimizerState optimizer;
+  // With obs_norm kRunning: the states counted by the training rollouts of
+  // iterations 0 .. iteration - 1, merged in sample-index order
+  // (observation_norm.h); iteration `iteration` normalizes with them.
+  ObservationSums obs_totals;
 };
 
 struct IterationRecord {
@@ -105,9 +110,10 @@ class Trainer {
   absl::StatusOr<IterationRecord> RunIteration(TrainerState* state);
 
   // Mean return of `episodes` test episodes (theta ~ dist, fresh test
-  // streams at `iteration`).
-  absl::StatusOr<double> TestReturn(const SearchDistribution& dist, int64_t iteration,
-                                    int episodes);
+  // streams at `iteration`), with obs_norm kRunning normalized by the frozen
+  // statistics of `obs_totals` (empty: the identity).
+  absl::StatusOr<double> TestReturn(const SearchDistribution& dist, int64_t iteration, int episodes,
+                                    const ObservationSums& obs_totals = {});
 
   // Runs until spec.iterations, then measures the final test return.
   absl::StatusOr<TrainingResult> Run(TrainerState* state, const IterationObserver& observer);
@@ -120,6 +126,11 @@ class Trainer {
   // FailedPrecondition for a non-finite return or a non-finite step.
   absl::Status StepFrom(const std::vector<RolloutResult>& results, const TrainerState* state,
                         IterationRecord* record, TrainerState* next);
+
+  // The frozen normalizer of `totals` when the job normalizes, else null
+  // (written into *storage).
+  const ObservationNormalizer* NormalizerFor(const ObservationSums& totals,
+                                             ObservationNormalizer* storage) const;
 
   const JobSpec spec_;
   RolloutBackend* const backend_;

@@ -132,6 +132,7 @@ JobRequest JobRequestFromProto(const v1::JobSpec& p) {
   r.sampling = p.sampling();
   r.fitness_shaping = p.fitness_shaping();
   r.preset = p.preset();
+  r.obs_norm = p.obs_norm();
   if (p.has_samples()) r.samples = p.samples();
   if (p.has_horizon()) r.horizon = p.horizon();
   if (p.has_discount()) r.discount = p.discount();
@@ -191,6 +192,7 @@ v1::JobSpec JobRequestToProto(const JobRequest& r) {
   p.set_sampling(r.sampling);
   p.set_fitness_shaping(r.fitness_shaping);
   p.set_preset(r.preset);
+  p.set_obs_norm(r.obs_norm);
   if (r.samples) p.set_samples(*r.samples);
   if (r.horizon) p.set_horizon(*r.horizon);
   if (r.discount) p.set_discount(*r.discount);
@@ -294,6 +296,12 @@ absl::StatusOr<JobSpec> DecodeJobSpec(const v1::JobSpec& p) {
   }
   // "" for a spec stored before presets (what the paper's defaults gave).
   spec.preset = p.preset();
+  // "" (none): a spec stored before observation normalization.
+  if (!p.obs_norm().empty()) {
+    absl::StatusOr<ObsNorm> obs_norm = ParseObsNorm(p.obs_norm());
+    if (!obs_norm.ok()) return obs_norm.status();
+    spec.problem.obs_norm = *obs_norm;
+  }
   if (!p.has_samples()) return Missing("samples");
   if (!p.has_iterations()) return Missing("iterations");
   if (!p.has_initial_tau()) return Missing("initial_tau");

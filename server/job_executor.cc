@@ -293,7 +293,8 @@ bool JobExecutor::MaybePark(const std::shared_ptr<LiveJob>& job, const absl::Sta
 void JobExecutor::FinishJob(const std::shared_ptr<LiveJob>& job) {
   SearchDistribution dist = job->run_state.dist;
   absl::StatusOr<double> test =
-      job->trainer->TestReturn(dist, job->run_state.iteration, job->trainer->spec().test_episodes);
+      job->trainer->TestReturn(dist, job->run_state.iteration, job->trainer->spec().test_episodes,
+                               job->run_state.obs_totals);
   {
     absl::MutexLock lock(&job->mu);
     if (job->cancel_requested || job->stopping) return;

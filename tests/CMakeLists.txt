@@ -107,7 +107,7 @@ rpgpe_test_group(core_tests
   FILES trainer_test environment_test statistics_test thread_pool_test lq_test mountain_car_test
         policy_test rollout_test random_test random_simd_test search_distribution_test
         estimator_test estimator_streaming_test optimizer_test brush_env_test mlp_test
-        reward_range_test action_space_test
+        reward_range_test action_space_test observation_norm_test
   SOURCES support/reference_estimator.cc
   LIBS rpgpe_common)
 

@@ -58,6 +58,9 @@ void PrintStatusText(const Job& job, std::ostream& out) {
   if (job.spec.fitness_shaping != FitnessShaping::kNone) {
     out << "  fitness shaping " << FitnessShapingName(job.spec.fitness_shaping) << "\n";
   }
+  if (job.spec.problem.obs_norm != ObsNorm::kNone) {
+    out << "  observation normalization " << ObsNormName(job.spec.problem.obs_norm) << "\n";
+  }
   if (!job.forked_from.empty()) {
     out << "  forked from " << job.forked_from << " at iteration " << job.first_iteration << "\n";
   }

@@ -120,6 +120,13 @@ class Training {
     }
     absl::StatusOr<JobSpec> spec = ResolveJobSpec(request, &env);
     if (!spec.ok()) throw py::value_error(std::string(spec.status().message()));
+    if (spec->problem.obs_norm != ObsNorm::kNone) {
+      // The pool's parts do not carry the normalizer yet, nor its answers the
+      // counted states: refused rather than trained unnormalized.
+      throw py::value_error(
+          "obs_norm: 'running' runs in `rpgpe local` only so far; rpgpe.train's rollout "
+          "processes cannot normalize yet (accepted here: none)");
+    }
     spec_ = *std::move(spec);
     absl::StatusOr<int> d = ParameterDimension(spec_);
     if (!d.ok()) throw py::value_error(std::string(d.status().message()));

@@ -193,6 +193,7 @@ _SUBMIT_KEYWORDS: Dict[str, _Setter] = {
     "tau_max_change": _field("step", "tau_max_change"),
     "fitness_shaping": _field("fitness_shaping"),
     "preset": _field("preset"),
+    "obs_norm": _field("obs_norm"),
     "eta_init": _set_eta_init,
     "initial_eta": _repeated("initial_eta"),
     "initial_tau": _set_initial_tau,

@@ -274,6 +274,11 @@ def test_keyword_that_does_not_fit_its_field_names_it() -> None:
      "env.name: no live worker offers 'no-such-env'; offered: brush, lq, mountain-car"),
     (dict(env="lq", sampling="symmetric", samples=7),
      ["--env", "lq", "--sampling", "symmetric", "--samples", "7"], "samples: must be even"),
+    # Refused, not run unnormalized, until the workers normalize (issue 31).
+    (dict(env="lq", obs_norm="running"), ["--env", "lq", "--obs-norm", "running"],
+     "obs_norm: 'running' runs in `rpgpe local` only so far"),
+    (dict(env="lq", preset="fast"), ["--env", "lq", "--preset", "fast"],
+     "preset: unknown 'fast'; accepted: paper, field"),
 ])
 def test_bad_spec_raises_the_coordinators_field_named_message(
         lq_cluster: Cluster, kwargs: Dict[str, Any], cli_flags: List[str], prefix: str) -> None:

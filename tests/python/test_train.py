@@ -154,6 +154,9 @@ def test_bad_input_names_the_field() -> None:
         rpgpe.train(LQ, env="mountain-car", progress=False)
     with pytest.raises(rpgpe.InvalidArgumentError, match="processes"):
         rpgpe.train(LQ, processes=0, progress=False)
+    with pytest.raises(rpgpe.InvalidArgumentError,
+                       match="obs_norm: 'running' runs in `rpgpe local` only so far"):
+        rpgpe.train(LQ, obs_norm="running", progress=False)
     with pytest.raises(TypeError, match="unexpected keyword argument 'sample'"):
         rpgpe.train(LQ, sample=3, progress=False)
 

@@ -1,0 +1,282 @@
+// Running observation normalization (common/observation_norm.h), in
+// process: the sums and the frozen normalizer against closed forms, what a
+// rollout counts and what its policy sees, and the trainer's histories
+// independent of the thread count and different from unnormalized ones.
+#include "common/observation_norm.h"
+
+#include <Eigen/Core>
+#include <cmath>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/status.h"
+#include "common/environment.h"
+#include "common/job_spec.h"
+#include "common/random.h"
+#include "common/rollout.h"
+#include "common/rollout_backend.h"
+#include "common/trainer.h"
+#include "gmock/gmock.h"
+#include "gtest/gtest.h"
+
+namespace rpgpe {
+namespace {
+
+using ::testing::HasSubstr;
+
+Eigen::VectorXd TwoValues(double a, double b) {
+  Eigen::VectorXd v(2);
+  v << a, b;
+  return v;
+}
+
+TEST(ObservationSums, CountAndSumTheStatesInOrder) {
+  ObservationSums sums;
+  EXPECT_EQ(sums.dim(), 0);
+  sums.Add(TwoValues(1.0, -2.0));
+  sums.Add(TwoValues(3.0, 0.5));
+  EXPECT_EQ(sums.count, 2);
+  EXPECT_EQ(sums.sum[0], 4.0);
+  EXPECT_EQ(sums.sum[1], -1.5);
+  EXPECT_EQ(sums.sum_squares[0], 10.0);
+  EXPECT_EQ(sums.sum_squares[1], 4.25);
+  // Merge adds element by element; an empty one changes nothing.
+  ObservationSums other;
+  other.Add(TwoValues(0.0, 1.0));
+  ObservationSums merged = sums;
+  merged.Merge(other);
+  merged.Merge(ObservationSums());
+  EXPECT_EQ(merged.count, 3);
+  EXPECT_EQ(merged.sum[1], -0.5);
+  EXPECT_EQ(merged.sum_squares[1], 5.25);
+  ObservationSums from_empty;
+  from_empty.Merge(sums);
+  EXPECT_TRUE(from_empty.SameAs(sums));
+  // SameAs is bitwise: one ulp, or one more state, is another answer.
+  ObservationSums one, next;
+  one.Add(TwoValues(1.0, 0.0));
+  next.Add(TwoValues(std::nextafter(1.0, 2.0), 0.0));
+  EXPECT_TRUE(one.SameAs(one));
+  EXPECT_FALSE(one.SameAs(next));
+  ObservationSums twice = one;
+  twice.Add(TwoValues(0.0, 0.0));
+  EXPECT_FALSE(one.SameAs(twice));
+}
+
+TEST(ObservationNormalizer, MeanAndStdOfTheTotalsWithTheFloorAndTheClip) {
+  ObservationSums totals;
+  for (double x : {1.0, 3.0, 5.0, 7.0}) totals.Add(TwoValues(x, 2.0));
+  const ObservationNormalizer n = ObservationNormalizer::FromSums(totals, 2);
+  // Dimension 0: mean 4, var = (1 + 9 + 25 + 49) / 4 - 16 = 5.
+  EXPECT_EQ(n.mean()[0], 4.0);
+  EXPECT_EQ(n.std()[0], std::sqrt(5.0));
+  // Dimension 1: constant, var 0: the floor.
+  EXPECT_EQ(n.mean()[1], 2.0);
+  EXPECT_EQ(n.std()[1], kObservationStdFloor);
+  Eigen::VectorXd out(2);
+  n.Apply(TwoValues(4.0 + std::sqrt(5.0), 2.0), &out);
+  EXPECT_EQ(out[0], 1.0);
+  EXPECT_EQ(out[1], 0.0);
+  n.Apply(TwoValues(-1e9, 2.0 + 1.0), &out);  // clipped both ways
+  EXPECT_EQ(out[0], -kObservationClip);
+  EXPECT_EQ(out[1], kObservationClip);
+  // No states yet (iteration 0), or totals of another dimension: the identity.
+  const ObservationNormalizer identity = ObservationNormalizer::FromSums(ObservationSums(), 2);
+  identity.Apply(TwoValues(3.5, -0.25), &out);
+  EXPECT_EQ(out[0], 3.5);
+  EXPECT_EQ(out[1], -0.25);
+  EXPECT_EQ(ObservationNormalizer::FromSums(totals, 3).mean(), Eigen::VectorXd::Zero(3));
+}
+
+TEST(ObsNormNames, ParseAndNameRoundTripAndUnknownNamesAreRefused) {
+  for (ObsNorm kind : {ObsNorm::kNone, ObsNorm::kRunning}) {
+    absl::StatusOr<ObsNorm> parsed = ParseObsNorm(ObsNormName(kind));
+    ASSERT_TRUE(parsed.ok());
+    EXPECT_EQ(*parsed, kind);
+  }
+  EXPECT_THAT(ParseObsNorm("welford").status().message(),
+              HasSubstr("obs_norm: unknown 'welford'; accepted: none, running"));
+}
+
+// The state counts the steps, 0, 1, 2, ...; the episode ends after step 3;
+// the reward is the action.
+class StepCountingEnv : public Environment {
+ public:
+  int state_dim() const override { return 1; }
+  int action_dim() const override { return 1; }
+  void Reset(RandomStream&, Eigen::VectorXd* state) override { (*state)[0] = t_ = 0; }
+  StepOutcome Step(const Eigen::VectorXd& action, RandomStream&, Eigen::VectorXd* state) override {
+    (*state)[0] = ++t_;
+    return {.reward = action[0], .done = t_ == 3};
+  }
+
+ private:
+  int t_ = 0;
+};
+
+void RegisterCounter() {
+  static const bool registered = [] {
+    EnvironmentInfo info;
+    info.name = "obs-norm-counter";
+    info.state_dim = 1;
+    info.action_dim = 1;
+    EnvironmentRegistry::Global().Register(
+        info, [](const EnvSpec&) -> absl::StatusOr<std::unique_ptr<Environment>> {
+          return std::make_unique<StepCountingEnv>();
+        });
+    return true;
+  }();
+  (void)registered;
+}
+
+TEST(ObservationNormRollout, CountsWhatThePolicyActsOnAndFeedsItTheNormalizedState) {
+  RegisterCounter();
+  RolloutProblem problem;
+  problem.env = {"obs-norm-counter", {}};
+  problem.horizon = 10;
+  problem.discount = 1.0;
+  problem.obs_norm = ObsNorm::kRunning;
+  absl::StatusOr<std::unique_ptr<RolloutRunner>> runner = RolloutRunner::Create(problem);
+  ASSERT_TRUE(runner.ok()) << runner.status();
+  // The identity policy a = theta * input, theta = 1: the return is the sum
+  // of the inputs the policy saw, 0 + 1 + 2 unnormalized.
+  const Eigen::VectorXd theta = Eigen::VectorXd::Ones(1);
+  RandomStream rng(1, 0, 0, StreamId::kRollout);
+  ObservationSums sums;
+  absl::StatusOr<RolloutResult> raw = (*runner)->Run(theta, rng, nullptr, &sums);
+  ASSERT_TRUE(raw.ok());
+  EXPECT_EQ(raw->ret, 3.0);
+  EXPECT_EQ(raw->steps, 3);
+  EXPECT_EQ(sums.count, 3);  // states 0, 1, 2: the last state (3) ends the episode
+  EXPECT_EQ(sums.sum[0], 3.0);
+  EXPECT_EQ(sums.sum_squares[0], 5.0);
+  // Normalized by mean 1, std 2: inputs -0.5, 0, 0.5.
+  ObservationSums totals;
+  totals.count = 1;
+  totals.sum = Eigen::VectorXd::Constant(1, 1.0);
+  totals.sum_squares = Eigen::VectorXd::Constant(1, 5.0);  // var = 5 - 1 = 4
+  const ObservationNormalizer normalizer = ObservationNormalizer::FromSums(totals, 1);
+  ASSERT_EQ(normalizer.std()[0], 2.0);
+  ObservationSums counted;
+  absl::StatusOr<RolloutResult> normalized = (*runner)->Run(theta, rng, &normalizer, &counted);
+  ASSERT_TRUE(normalized.ok());
+  EXPECT_EQ(normalized->ret, 0.0);
+  EXPECT_TRUE(counted.SameAs(sums));  // the states as the environment returned them
+  // EvaluateSample: train samples carry their sums, test samples none.
+  SearchDistribution dist{Eigen::VectorXd::Ones(1), Eigen::VectorXd::Constant(1, 0.1)};
+  absl::StatusOr<RolloutResult> train =
+      (*runner)->EvaluateSample(dist, Sampling::kIid, SampleKind::kTrain, 0, 0, &normalizer);
+  absl::StatusOr<RolloutResult> test =
+      (*runner)->EvaluateSample(dist, Sampling::kIid, SampleKind::kTest, 0, 0, &normalizer);
+  ASSERT_TRUE(train.ok() && test.ok());
+  EXPECT_TRUE(train->obs.SameAs(sums));
+  EXPECT_EQ(test->obs.count, 0);
+  // A normalizer of another dimension is refused, naming the field.
+  const ObservationNormalizer wrong = ObservationNormalizer::Identity(2);
+  EXPECT_THAT((*runner)
+                  ->EvaluateSample(dist, Sampling::kIid, SampleKind::kTrain, 0, 0, &wrong)
+                  .status()
+                  .message(),
+              HasSubstr("obs_norm: the normalizer has 2 dimensions, the environment's state 1"));
+  // Without obs_norm, nothing is counted and no normalizer applies.
+  problem.obs_norm = ObsNorm::kNone;
+  runner = RolloutRunner::Create(problem);
+  ASSERT_TRUE(runner.ok());
+  train = (*runner)->EvaluateSample(dist, Sampling::kIid, SampleKind::kTrain, 0, 0, &normalizer);
+  ASSERT_TRUE(train.ok());
+  EXPECT_EQ(train->obs.count, 0);
+}
+
+// lq: its returns depend on every action (mountain car's on whether the
+// goal is reached only), so a different input shows in them.
+JobSpec NormLqSpec(const std::string& obs_norm) {
+  JobRequest request;
+  request.env = {"lq", {}};
+  request.samples = 12;
+  request.iterations = 4;
+  request.test_episodes = 5;
+  request.test_interval = 2;
+  request.seed = 17;
+  request.policy.bias = true;
+  request.obs_norm = obs_norm;
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
+  EXPECT_TRUE(spec.ok()) << spec.status();
+  return *spec;
+}
+
+struct NormTrained {
+  std::vector<IterationRecord> records;
+  TrainingResult result;
+  ObservationSums totals;
+};
+
+NormTrained TrainNorm(const JobSpec& spec, int threads) {
+  InProcessBackend backend(threads);
+  absl::StatusOr<std::unique_ptr<Trainer>> trainer = Trainer::Create(spec, &backend);
+  EXPECT_TRUE(trainer.ok()) << trainer.status();
+  NormTrained out;
+  TrainerState state = (*trainer)->InitialState();
+  absl::StatusOr<TrainingResult> result =
+      (*trainer)->Run(&state, [&](const IterationRecord& r, const TrainerState&) {
+        out.records.push_back(r);
+        return absl::OkStatus();
+      });
+  EXPECT_TRUE(result.ok()) << result.status();
+  out.result = *result;
+  out.totals = state.obs_totals;
+  return out;
+}
+
+TEST(ObservationNormTrainer, HistoriesAreTheSameForAnyThreadCountAndDifferFromUnnormalized) {
+  const JobSpec spec = NormLqSpec("running");
+  ASSERT_EQ(spec.problem.obs_norm, ObsNorm::kRunning);
+  const NormTrained one = TrainNorm(spec, 1), four = TrainNorm(spec, 4);
+  ASSERT_EQ(one.records.size(), 4u);
+  for (size_t k = 0; k < one.records.size(); ++k) {
+    for (Eigen::Index n = 0; n < one.records[k].returns.size(); ++n) {
+      EXPECT_EQ(one.records[k].returns[n], four.records[k].returns[n]) << k << " " << n;
+    }
+    EXPECT_EQ(one.records[k].after.eta, four.records[k].after.eta) << k;
+    EXPECT_EQ(one.records[k].test_return.has_value(), k % 2 == 0);
+    EXPECT_EQ(one.records[k].test_return, four.records[k].test_return) << k;
+  }
+  EXPECT_EQ(one.result.test_return, four.result.test_return);
+  EXPECT_TRUE(one.totals.SameAs(four.totals));
+  // Every training state is counted: the environment's steps less the last
+  // of each episode that ended early, i.e. at most N T per iteration.
+  int64_t steps = 0;
+  for (const IterationRecord& r : one.records) steps += r.total_steps;
+  EXPECT_GT(one.totals.count, 0);
+  EXPECT_LE(one.totals.count, steps);
+  EXPECT_GE(one.totals.count, steps - 4 * 12);
+
+  // Iteration 0 normalizes with the identity: its returns are the
+  // unnormalized job's; iteration 1 sees other inputs.
+  const NormTrained plain = TrainNorm(NormLqSpec("none"), 2);
+  EXPECT_EQ(plain.totals.count, 0);
+  EXPECT_EQ(one.records[0].returns, plain.records[0].returns);
+  EXPECT_NE(one.records[1].returns, plain.records[1].returns);
+}
+
+TEST(ObservationNormTrainer, TheResolvedSpecRecordsItAndUnknownNamesAreRefused) {
+  EXPECT_EQ(NormLqSpec("").problem.obs_norm, ObsNorm::kNone);
+  EXPECT_EQ(RequestFor(NormLqSpec("running")).obs_norm, "running");
+  JobRequest request;
+  request.env = {"lq", {}};
+  request.obs_norm = "batch";
+  EXPECT_THAT(ResolveJobSpec(request).status().message(),
+              HasSubstr("obs_norm: unknown 'batch'; accepted: none, running"));
+  // RBF grids in raw units are refused with normalization; centres given
+  // (in normalized units) are the user's.
+  request.env = {"mountain-car", {}};
+  request.obs_norm = "running";
+  request.policy.features = "rbf";
+  EXPECT_THAT(ResolveJobSpec(request).status().message(),
+              HasSubstr("policy.rbf_centers: with obs_norm running"));
+  request.policy.rbf_centers = {{-1.0, 1.0}, {-1.0, 1.0}};
+  EXPECT_TRUE(ResolveJobSpec(request).ok());
+}
+
+}  // namespace
+}  // namespace rpgpe
