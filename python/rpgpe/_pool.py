@@ -84,38 +84,6 @@ def _rollout_main(conn: Connection, initializer: Callable[..., None],
         os._exit(0)
 
 
-def _settle_threads(timeout: float = 0.5) -> None:
-    """Waits (at most ``timeout`` s) until every other thread of this process sleeps.
-
-    A process that has used gRPC gets gRPC's thread pool back in each of its forks (gRPC's
-    pthread_atfork handlers restart it, whatever GRPC_ENABLE_FORK_SUPPORT says), so a zygote
-    forked after a Client was used has threads of its own, started as it was forked. A fork
-    taken while one of them holds an allocator lock gives a child whose every allocation
-    blocks on it for ever; glibc's malloc takes its locks around fork, AddressSanitizer's
-    allocator does not (a sanitized test run saw a rollout process stuck so). A thread that
-    holds such a lock is running (state R); one that sleeps in its futex (S) holds none. Two
-    polls 1 ms apart with every other thread asleep, then the fork; a process of one thread
-    returns at once."""
-    me = str(threading.get_native_id())
-    deadline = time.monotonic() + timeout
-    quiet = 0
-    while time.monotonic() < deadline:
-        try:
-            others = [tid for tid in os.listdir("/proc/self/task") if tid != me]
-            if not others:
-                return
-            states = []
-            for tid in others:
-                with open(f"/proc/self/task/{tid}/stat") as f:
-                    states.append(f.read().rsplit(")", 1)[1].split()[0])
-        except OSError:  # a thread ended between the listing and the read
-            states = ["?"]
-        quiet = quiet + 1 if all(state == "S" for state in states) else 0
-        if quiet >= 2:
-            return
-        time.sleep(0.001)
-
-
 def _zygote_main(control: socket.socket, initializer: Callable[..., None],
                  initargs: Sequence[Any]) -> None:
     """The zygote: forks a rollout process per "spawn" and reports how each ended."""
@@ -132,7 +100,6 @@ def _zygote_main(control: socket.socket, initializer: Callable[..., None],
                 break
             if command == b"spawn":
                 ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
-                _settle_threads()
                 pid = os.fork()
                 if pid == 0:
                     control.close()
