@@ -182,8 +182,8 @@ TEST(PluginAbi, TheDiscreteCartPolesEpisodesAreTheContinuousOnesAtFullForce) {
 // `rpgpe envs NAME` says what a descriptor declares of its actions.
 TEST(PluginAbi, TheCliShowsTheDeclaredActionSpace) {
   const auto text = [](const std::string& plugin, const std::string& env) {
-    const CommandResult r = RunCommand(
-        {BinDir() + "/rpgpe", "envs", env, "--local", "--plugin", PluginPath(plugin)});
+    const CommandResult r =
+        RunCommand({BinDir() + "/rpgpe", "envs", env, "--local", "--plugin", PluginPath(plugin)});
     EXPECT_EQ(r.exit_code, 0) << r.err;
     return r.out;
   };

@@ -7,9 +7,10 @@
  *
  * returning a table that lives as long as the library (a static const
  * object). The entry point keeps its name in every ABI version: the table's
- * abi_version says which fields the plugin's structs have. rpgpe loads it with `rpgpe-worker --plugin PATH.so`,
- * `rpgpe local --plugin PATH.so` or `rpgpe envs --local --plugin PATH.so`
- * and never unloads it. One plugin provides one environment.
+ * abi_version says which fields the plugin's structs have. rpgpe loads it
+ * with `rpgpe-worker --plugin PATH.so`, `rpgpe local --plugin PATH.so` or
+ * `rpgpe envs --local --plugin PATH.so` and never unloads it. One plugin
+ * provides one environment.
  *
  * Contract of the table:
  *   - abi_version must equal RPGPE_ENV_PLUGIN_ABI_VERSION of the header the
