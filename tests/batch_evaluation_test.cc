@@ -149,7 +149,7 @@ class ScriptedClient : public WorkerClient {
   // The correct answer for samples [begin, end) (`off`: a plausible wrong one).
   static std::vector<RolloutResult> Results(int64_t begin, int64_t end, double off = 0.0) {
     std::vector<RolloutResult> results;
-    for (int64_t i = begin; i < end; ++i) results.push_back({static_cast<double>(i) + off, 3});
+    for (int64_t i = begin; i < end; ++i) results.push_back({static_cast<double>(i) + off, 3, {}});
     return results;
   }
   void Answer(size_t i, double off = 0.0) {

@@ -126,7 +126,7 @@ class HubSessionTest : public ::testing::Test {
   void Answer(uint64_t id, const ChunkBinding& binding, int64_t samples) {
     v1::WorkerMessage message;
     *message.mutable_result() = ChunkResultToProto(
-        ChunkAnswer{id, binding, std::vector<RolloutResult>(samples, RolloutResult{1.5, 4})});
+        ChunkAnswer{id, binding, std::vector<RolloutResult>(samples, RolloutResult{1.5, 4, {}})});
     EXPECT_TRUE(session_->OnMessage(message));
     Flush();
   }

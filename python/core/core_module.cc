@@ -35,6 +35,7 @@
 #include "common/rollout.h"
 #include "common/search_distribution.h"
 #include "proto/convert.h"
+#include "python/core/fork_guard.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 
 namespace py = pybind11;
@@ -264,7 +265,7 @@ py::array_t<double> SampleThetasRange(const DoubleArray& eta, const DoubleArray&
 std::string FingerprintOfResults(const std::vector<std::pair<double, int32_t>>& results) {
   std::vector<RolloutResult> converted;
   converted.reserve(results.size());
-  for (const auto& [ret, steps] : results) converted.push_back(RolloutResult{ret, steps});
+  for (const auto& [ret, steps] : results) converted.push_back(RolloutResult{ret, steps, {}});
   return FingerprintOf(converted);
 }
 
@@ -277,6 +278,10 @@ PYBIND11_MODULE(_core, m) {
   m.doc() =
       "rpgpe's numerical core (common/) for the Python SDK: random streams, theta "
       "regeneration, policies, the rollout loop and the in-process trainer";
+
+  // In sanitized builds, before gRPC registers its own fork handlers (python/core/fork_guard.h).
+  const bool fork_guard = InstallSanitizerForkGuard();
+  m.attr("sanitizer_fork_guard") = fork_guard;
 
   py::class_<RandomStream>(m, "RandomStream",
                            "The stream of cell (seed, iteration, index, stream), "

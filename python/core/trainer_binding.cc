@@ -74,7 +74,7 @@ class PythonBackend : public RolloutBackend {
       results.reserve(batch.end - batch.begin);
       for (py::handle item : answer) {
         py::tuple pair = py::reinterpret_borrow<py::tuple>(item);
-        results.push_back(RolloutResult{pair[0].cast<double>(), pair[1].cast<int32_t>()});
+        results.push_back(RolloutResult{pair[0].cast<double>(), pair[1].cast<int32_t>(), {}});
       }
       if (static_cast<int64_t>(results.size()) != batch.end - batch.begin) {
         return absl::InternalError(absl::StrCat("evaluate returned ", results.size(),

@@ -21,8 +21,26 @@ import os
 # forked child; a rollout pool forked from a process with live channels (rpgpe.train after a
 # Client in a notebook) then hangs. rpgpe's forked processes never use gRPC, so it is turned
 # off unless the user chose: read when gRPC initializes, so import rpgpe before opening
-# channels of your own (docs/python.md).
+# channels of your own (docs/python.md). (Debian's libgrpc 1.51 still stops and restarts its
+# event engine's threads around every fork; harmless with glibc's malloc, see below.)
 os.environ.setdefault("GRPC_ENABLE_FORK_SUPPORT", "false")
+
+
+def _guard_forks_under_address_sanitizer() -> None:
+    """In a process running AddressSanitizer (the sanitized test suite), loads rpgpe._core now,
+    before any gRPC object exists: its import registers a fork handler that must run after
+    gRPC's (python/core/fork_guard.h). Elsewhere it does nothing, and the client does not load
+    the extension."""
+    import ctypes
+    try:
+        sanitized = hasattr(ctypes.CDLL(None), "__asan_init")
+    except OSError:
+        return
+    if sanitized:
+        import rpgpe._core  # noqa: F401
+
+
+_guard_forks_under_address_sanitizer()
 
 from typing import Any  # noqa: E402
 
