@@ -32,12 +32,13 @@ def _guard_forks_under_address_sanitizer() -> None:
     gRPC's (python/core/fork_guard.h). Elsewhere it does nothing, and the client does not load
     the extension."""
     import ctypes
+    import importlib
     try:
         sanitized = hasattr(ctypes.CDLL(None), "__asan_init")
     except OSError:
         return
     if sanitized:
-        import rpgpe._core  # noqa: F401
+        importlib.import_module("rpgpe._core")
 
 
 _guard_forks_under_address_sanitizer()
