@@ -250,7 +250,7 @@ void BM_WireBytes(benchmark::State& state) {
   answer.chunk_id = 1;
   answer.binding = ChunkBinding{"j-1", 3, 0, n, SampleKind::kTrain};
   std::vector<RolloutResult> results;
-  for (int i = 0; i < n; ++i) results.push_back({-17.4 + 0.01 * i, 40});
+  for (int i = 0; i < n; ++i) results.push_back({-17.4 + 0.01 * i, 40, {}});
   answer.results = results;
   const v1::ChunkResult response = ChunkResultToProto(answer);
   size_t bytes = 0;

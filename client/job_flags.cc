@@ -200,8 +200,7 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
         "none (default) or centered-ranks (what the estimator sees instead of the returns)");
     Add(app, "--obs-norm", "none|running",
         "running: the policy sees each state as (s - mean) / std, with the statistics of the "
-        "earlier iterations' training rollouts (default none; docs/observation-normalization.md; "
-        "rpgpe local only, for now)");
+        "earlier iterations' training rollouts (default none; docs/observation-normalization.md)");
     Add(app, "--preset", "NAME",
         "paper (default: the paper's R-PGPE_OB) or field (sys-pgpe on symmetric samples, "
         "centered ranks, clipup 0.5/max speed 1/momentum 0.9, tau rate 0.1 and max change 0.2, "

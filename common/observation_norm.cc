@@ -4,6 +4,7 @@
 #include <bit>
 #include <cmath>
 #include <cstdint>
+#include <utility>
 
 #include "absl/status/status.h"
 #include "absl/strings/str_cat.h"
@@ -18,6 +19,12 @@ absl::StatusOr<ObsNorm> ParseObsNorm(absl::string_view text) {
   if (text == "running") return ObsNorm::kRunning;
   return absl::InvalidArgumentError(
       absl::StrCat("obs_norm: unknown ", QuoteForMessage(text), "; accepted: none, running"));
+}
+
+std::string ObservationOverflowMessage(absl::string_view env_name, int step) {
+  return absl::StrCat("environment '", env_name,
+                      "' produced a state too large to normalize at step ", step,
+                      " (its sums of squares overflow; obs_norm running)");
 }
 
 void ObservationSums::Add(const Eigen::VectorXd& state) {
@@ -81,6 +88,28 @@ ObservationNormalizer ObservationNormalizer::FromSums(const ObservationSums& tot
     n.mean_[i] = mean;
     n.std_[i] = std::max(std::sqrt(variance), kObservationStdFloor);
   }
+  return n;
+}
+
+absl::StatusOr<ObservationNormalizer> ObservationNormalizer::FromMoments(Eigen::VectorXd mean,
+                                                                         Eigen::VectorXd std) {
+  if (mean.size() != std.size()) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        "obs_std: must have as many entries as obs_mean (", mean.size(), "), got ", std.size()));
+  }
+  for (Eigen::Index i = 0; i < mean.size(); ++i) {
+    if (!std::isfinite(mean[i])) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("obs_mean[", i, "]: must be a finite number, got ", mean[i]));
+    }
+    if (!std::isfinite(std[i]) || !(std[i] > 0.0)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("obs_std[", i, "]: must be finite and > 0, got ", std[i]));
+    }
+  }
+  ObservationNormalizer n;
+  n.mean_ = std::move(mean);
+  n.std_ = std::move(std);
   return n;
 }
 

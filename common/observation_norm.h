@@ -61,6 +61,13 @@ struct ObservationSums {
   bool SameAs(const ObservationSums& other) const;
 };
 
+// Why a training episode fails (FailedPrecondition: the environment's doing)
+// when a counted state makes its sums or sums of squares overflow: "environment
+// 'NAME' produced a state too large to normalize at step T (its sums of
+// squares overflow; obs_norm running)". T is the step after which the state
+// came (0: the initial state).
+std::string ObservationOverflowMessage(absl::string_view env_name, int step);
+
 // The frozen map of one iteration: input_i = clip((s_i - mean_i) / std_i).
 class ObservationNormalizer {
  public:
@@ -69,6 +76,11 @@ class ObservationNormalizer {
   // From running totals (the header's "frozen" rule); totals with count 0
   // give Identity(dim).
   static ObservationNormalizer FromSums(const ObservationSums& totals, int dim);
+  // The normalizer a chunk carries (ChunkRequest obs_mean, obs_std): equal
+  // sizes, every mean finite, every std finite and positive; InvalidArgument
+  // naming obs_mean or obs_std and the entry otherwise.
+  static absl::StatusOr<ObservationNormalizer> FromMoments(Eigen::VectorXd mean,
+                                                           Eigen::VectorXd std);
 
   const Eigen::VectorXd& mean() const { return mean_; }
   const Eigen::VectorXd& std() const { return std_; }

@@ -154,7 +154,12 @@ absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, R
   RolloutResult result;
   double weight = 1.0;  // gamma^(t-1)
   for (int t = 1; t <= problem_.horizon; ++t) {
-    if (sums != nullptr) sums->Add(state_);
+    if (sums != nullptr) {
+      sums->Add(state_);
+      if (!sums->sum.allFinite() || !sums->sum_squares.allFinite()) {
+        return absl::FailedPreconditionError(ObservationOverflowMessage(problem_.env.name, t - 1));
+      }
+    }
     const Eigen::VectorXd* input = &state_;
     if (normalizer != nullptr) {
       normalizer->Apply(state_, &normalized_);

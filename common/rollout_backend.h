@@ -10,6 +10,7 @@
 #include <atomic>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -59,10 +60,15 @@ struct OwnedRolloutBatch {
   int64_t begin = 0;
   int64_t end = 0;
   std::string job_id;  // for logs
+  // With problem.obs_norm kRunning: the iteration's frozen normalizer (unset:
+  // the identity).
+  std::optional<ObservationNormalizer> normalizer;
 
   // A view of this batch; valid while this object lives unchanged.
   RolloutBatch view() const {
-    return RolloutBatch{&problem, &dist, sampling, kind, iteration, begin, end};
+    return RolloutBatch{&problem, &dist,     sampling,
+                        kind,     iteration, begin,
+                        end,      nullptr,   normalizer.has_value() ? &*normalizer : nullptr};
   }
   ChunkBinding binding() const { return ChunkBinding{job_id, iteration, begin, end, kind}; }
 };

@@ -389,6 +389,45 @@ IterationRecord IterationRecordFromProto(const v1::IterationRecord& p) {
   return r;
 }
 
+v1::ObservationSums ObservationSumsToProto(const ObservationSums& sums) {
+  v1::ObservationSums p;
+  p.set_count(sums.count);
+  FromVector(sums.sum, p.mutable_sum());
+  FromVector(sums.sum_squares, p.mutable_sum_squares());
+  return p;
+}
+
+absl::StatusOr<ObservationSums> ObservationSumsFromProto(const v1::ObservationSums& p,
+                                                         absl::string_view field) {
+  if (p.count() < 0) {
+    return absl::InvalidArgumentError(absl::StrCat(field, ".count: must be >= 0, got ", p.count()));
+  }
+  if (p.sum_size() != p.sum_squares_size()) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, ".sum_squares: must have as many entries as sum (", p.sum_size(),
+                     "), got ", p.sum_squares_size()));
+  }
+  if (p.count() == 0 && p.sum_size() != 0) {
+    return absl::InvalidArgumentError(absl::StrCat(
+        field, ".sum: must be empty with a count of 0, got ", p.sum_size(), " entries"));
+  }
+  for (int i = 0; i < p.sum_size(); ++i) {
+    if (!std::isfinite(p.sum(i))) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(field, ".sum[", i, "]: must be a finite number, got ", p.sum(i)));
+    }
+    if (!std::isfinite(p.sum_squares(i)) || p.sum_squares(i) < 0.0) {
+      return absl::InvalidArgumentError(absl::StrCat(
+          field, ".sum_squares[", i, "]: must be finite and >= 0, got ", p.sum_squares(i)));
+    }
+  }
+  ObservationSums sums;
+  sums.count = p.count();
+  sums.sum = ToVector(p.sum());
+  sums.sum_squares = ToVector(p.sum_squares());
+  return sums;
+}
+
 v1::TrainerState TrainerStateToProto(const TrainerState& s) {
   v1::TrainerState p;
   p.set_iteration(s.iteration);
@@ -400,6 +439,7 @@ v1::TrainerState TrainerStateToProto(const TrainerState& s) {
   FromVector(s.optimizer.v, p.mutable_adam_v());
   p.set_adam_t(s.optimizer.t);
   FromVector(s.optimizer.velocity, p.mutable_clipup_velocity());
+  if (s.obs_totals.count > 0) *p.mutable_obs_totals() = ObservationSumsToProto(s.obs_totals);
   return p;
 }
 
@@ -422,6 +462,10 @@ absl::StatusOr<TrainerState> TrainerStateFromProto(const v1::TrainerState& p) {
   if (s.optimizer.velocity.size() != 0 && s.optimizer.velocity.size() != s.dist.dim()) {
     return absl::InvalidArgumentError("trainer_state: the ClipUp velocity does not match d");
   }
+  absl::StatusOr<ObservationSums> totals =
+      ObservationSumsFromProto(p.obs_totals(), "trainer_state.obs_totals");
+  if (!totals.ok()) return totals.status();
+  s.obs_totals = *std::move(totals);
   return s;
 }
 
@@ -599,13 +643,19 @@ v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem) {
   p.set_discount(problem.discount);
   p.set_seed(problem.seed);
   p.set_rollout_budget_ms(problem.rollout_budget_ms);
+  if (problem.obs_norm != ObsNorm::kNone) p.set_obs_norm(ObsNormName(problem.obs_norm));
   return p;
 }
 
 PolicySpec PolicySpecFromProto(const v1::PolicySpec& proto) { return PolicyFromProto(proto); }
 
-RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& p) {
+absl::StatusOr<RolloutProblem> RolloutProblemFromProto(const v1::RolloutProblem& p) {
   RolloutProblem problem;
+  if (!p.obs_norm().empty()) {
+    absl::StatusOr<ObsNorm> obs_norm = ParseObsNorm(p.obs_norm());
+    if (!obs_norm.ok()) return obs_norm.status();
+    problem.obs_norm = *obs_norm;
+  }
   problem.env = EnvFromProto(p.env());
   problem.policy = PolicyFromProto(p.policy());
   problem.horizon = p.horizon();

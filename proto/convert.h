@@ -50,8 +50,16 @@ std::string ToJson(const google::protobuf::Message& message, bool multiline = fa
 v1::IterationRecord IterationRecordToProto(const IterationRecord& record);
 IterationRecord IterationRecordFromProto(const v1::IterationRecord& proto);
 
+v1::ObservationSums ObservationSumsToProto(const ObservationSums& sums);
+// InvalidArgument naming `field` (e.g. "results[3].obs") when the count is
+// negative, sum and sum_squares differ in size, a count of 0 has sums, or a
+// value is not finite (or a sum of squares negative).
+absl::StatusOr<ObservationSums> ObservationSumsFromProto(const v1::ObservationSums& proto,
+                                                         absl::string_view field);
+
 v1::TrainerState TrainerStateToProto(const TrainerState& state);
-// InvalidArgument when eta/tau are inconsistent or Adam moments mis-sized.
+// InvalidArgument when eta/tau are inconsistent, Adam moments mis-sized or
+// the observation totals malformed.
 absl::StatusOr<TrainerState> TrainerStateFromProto(const v1::TrainerState& proto);
 
 v1::JobResult TrainingResultToProto(const TrainingResult& result);
@@ -79,7 +87,8 @@ v1::WorkerInfo WorkerInfoToProto(const WorkerInfo& info);
 WorkerInfo WorkerInfoFromProto(const v1::WorkerInfo& proto);
 
 v1::RolloutProblem RolloutProblemToProto(const RolloutProblem& problem);
-RolloutProblem RolloutProblemFromProto(const v1::RolloutProblem& proto);
+// InvalidArgument naming obs_norm for an unknown normalization.
+absl::StatusOr<RolloutProblem> RolloutProblemFromProto(const v1::RolloutProblem& proto);
 // A resolved policy (RolloutProblem.policy); unset optional fields take
 // PolicySpec's defaults.
 PolicySpec PolicySpecFromProto(const v1::PolicySpec& proto);

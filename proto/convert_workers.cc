@@ -216,6 +216,10 @@ v1::ChunkRequest ChunkRequestToProto(uint64_t chunk_id, const std::string& job_i
   FromVector(chunk.dist->eta, p.mutable_eta());
   FromVector(chunk.dist->tau, p.mutable_tau());
   p.set_sampling(SamplingName(chunk.sampling));
+  if (chunk.normalizer != nullptr) {
+    FromVector(chunk.normalizer->mean(), p.mutable_obs_mean());
+    FromVector(chunk.normalizer->std(), p.mutable_obs_std());
+  }
   return p;
 }
 
@@ -225,7 +229,15 @@ absl::StatusOr<OwnedRolloutBatch> ChunkRequestFromProto(const v1::ChunkRequest& 
   absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(p.binding());
   if (!binding.ok()) return binding.status();
   OwnedRolloutBatch batch;
-  batch.problem = RolloutProblemFromProto(p.problem());
+  absl::StatusOr<RolloutProblem> problem = RolloutProblemFromProto(p.problem());
+  if (!problem.ok()) return problem.status();
+  batch.problem = *std::move(problem);
+  if (p.obs_mean_size() > 0 || p.obs_std_size() > 0) {
+    absl::StatusOr<ObservationNormalizer> normalizer =
+        ObservationNormalizer::FromMoments(ToVector(p.obs_mean()), ToVector(p.obs_std()));
+    if (!normalizer.ok()) return normalizer.status();
+    batch.normalizer = *std::move(normalizer);
+  }
   batch.dist.eta = ToVector(p.eta());
   batch.dist.tau = ToVector(p.tau());
   absl::StatusOr<Sampling> sampling = ParseSampling(p.sampling());
@@ -249,6 +261,7 @@ v1::ChunkResult ChunkResultToProto(const ChunkAnswer& a) {
       v1::SampleResult* out = p.add_results();
       out->set_ret(r.ret);
       out->set_steps(r.steps);
+      if (r.obs.count > 0) *out->mutable_obs() = ObservationSumsToProto(r.obs);
     }
   } else {
     p.set_error_code(static_cast<int>(a.results.status().code()));
@@ -266,7 +279,13 @@ absl::StatusOr<ChunkAnswer> ChunkResultFromProto(const v1::ChunkResult& p) {
   if (p.error_code() == 0) {
     std::vector<RolloutResult> results;
     results.reserve(p.results_size());
-    for (const v1::SampleResult& r : p.results()) results.push_back({r.ret(), r.steps()});
+    for (int i = 0; i < p.results_size(); ++i) {
+      const v1::SampleResult& r = p.results(i);
+      absl::StatusOr<ObservationSums> obs =
+          ObservationSumsFromProto(r.obs(), absl::StrCat("results[", i, "].obs"));
+      if (!obs.ok()) return obs.status();
+      results.push_back({r.ret(), r.steps(), *std::move(obs)});
+    }
     a.results = std::move(results);
   } else {
     if (p.error_code() < 1 || p.error_code() > 16) {

@@ -27,11 +27,25 @@ ReturnInterval PlausibleReturns(const EnvironmentInfo* environment, const Rollou
   return ReturnBounds(*environment, problem->horizon, problem->discount);
 }
 
+// The dimension of the states a training sample of `batch` counts (obs_norm
+// running: the normalizer's, which is the environment's state_dim), or -1
+// when its results carry none.
+int CountedStateDim(const RolloutBatch& batch) {
+  if (batch.problem == nullptr || batch.problem->obs_norm != ObsNorm::kRunning ||
+      batch.kind != SampleKind::kTrain || batch.normalizer == nullptr) {
+    return -1;
+  }
+  return batch.normalizer->dim();
+}
+
 // Checks a worker's answer for a chunk: one finite result per index, each
 // return within `plausible` (a return no legal rollout can have is as
-// malformed as a non-finite one: DataLoss, the worker's fault).
+// malformed as a non-finite one: DataLoss, the worker's fault), and, when
+// `obs_dim` >= 0, each sample's counted states: one per step, of obs_dim
+// entries (none otherwise).
 absl::Status CheckResults(const std::vector<RolloutResult>& results,
-                          const BatchEvaluation::Chunk& chunk, const ReturnInterval& plausible) {
+                          const BatchEvaluation::Chunk& chunk, const ReturnInterval& plausible,
+                          int obs_dim) {
   const int64_t expected = chunk.end - chunk.begin;
   if (static_cast<int64_t>(results.size()) != expected) {
     return absl::DataLossError(
@@ -51,6 +65,17 @@ absl::Status CheckResults(const std::vector<RolloutResult>& results,
     if (results[i].steps < 0) {
       return absl::DataLossError(absl::StrCat("returned a negative step count (", results[i].steps,
                                               ") for sample ", chunk.begin + i));
+    }
+    const ObservationSums& obs = results[i].obs;
+    if (obs_dim < 0 && obs.count != 0) {
+      return absl::DataLossError(absl::StrCat("returned counted states for sample ",
+                                              chunk.begin + i, ", which counts none"));
+    }
+    if (obs_dim >= 0 && (obs.count != results[i].steps || obs.dim() != obs_dim)) {
+      return absl::DataLossError(absl::StrCat("returned ", obs.count, " counted states of ",
+                                              obs.dim(), " entries for sample ", chunk.begin + i,
+                                              " (", results[i].steps, " steps: need one state of ",
+                                              obs_dim, " entries per step)"));
     }
   }
   return absl::OkStatus();
@@ -184,7 +209,8 @@ void BatchEvaluation::Apply(Completion& completion) {
   --chunk.running;
   if (chunk.done || !failure_.ok()) return;  // a hedge that lost, or we are failing
   if (completion.results.ok()) {
-    absl::Status malformed = CheckResults(*completion.results, chunk, plausible_);
+    absl::Status malformed =
+        CheckResults(*completion.results, chunk, plausible_, CountedStateDim(batch_));
     if (malformed.ok()) {
       OnAnswer(attempt, *std::move(completion.results));
     } else {

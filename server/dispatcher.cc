@@ -174,7 +174,7 @@ absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Recheck(
     for (int64_t i = chunk.begin; i < chunk.end && same; ++i) {
       const size_t k = static_cast<size_t>(i - batch.begin);
       same = k < suspect.size() && suspect[k].ret == (*verified)[k].ret &&
-             suspect[k].steps == (*verified)[k].steps;
+             suspect[k].steps == (*verified)[k].steps && suspect[k].obs.SameAs((*verified)[k].obs);
     }
     if (same) continue;
     for (const std::string& worker : chunk.worker_ids) {

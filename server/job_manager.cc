@@ -158,13 +158,6 @@ absl::StatusOr<std::string> JobManager::Submit(const JobRequest& request) {
   // What needs no environment first (names, sizes, ranges).
   absl::StatusOr<JobSpec> spec = ResolveJobSpec(request, nullptr);
   if (!spec.ok()) return spec.status();
-  if (spec->problem.obs_norm != ObsNorm::kNone) {
-    // The chunks do not carry the normalizer yet, nor the answers the counted
-    // states (common/observation_norm.h): refused rather than run unnormalized.
-    return absl::InvalidArgumentError(
-        "obs_norm: 'running' runs in `rpgpe local` only so far; a coordinator cannot dispatch "
-        "it to workers yet (accepted here: none)");
-  }
   absl::StatusOr<EnvironmentInfo> env =
       options_.environments(request.env.name, request.env_version, request.env_fingerprint);
   absl::StatusOr<int64_t> memory = 0;  // unknown until bound

@@ -174,7 +174,7 @@ rpgpe_test_group(e2e_tests
         "reliability_keepalive_test=reliability_test,+Keepalive.*"
         experiment_test metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
         plugin_output_test plugin_faults_test untrusted_workers_test store_file_test
-        plugin_abi_test
+        plugin_abi_test obs_norm_e2e_test
   LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_worker_lib rpgpe_transport rpgpe_tensorboard
        rpgpe_common rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
@@ -183,7 +183,7 @@ rpgpe_test_group(e2e_tests
 set_tests_properties(distributed_test cli_conventions_test job_commands_test bad_input_test
                      reliability_test reliability_keepalive_test experiment_test
                      metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
-                     plugin_faults_test untrusted_workers_test store_file_test
+                     plugin_faults_test untrusted_workers_test store_file_test obs_norm_e2e_test
                      PROPERTIES LABELS e2e)
 # netns_test: about 270 s under the sanitizers (a minute of chaos plus ten jobs' iterations),
 # too close to the default 300 s on a loaded machine.

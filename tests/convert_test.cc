@@ -7,12 +7,16 @@
 // left unset stay unset, so defaults are resolved once, by ResolveJobSpec.
 #include "proto/convert.h"
 
+#include <bit>
 #include <cmath>
+#include <cstdint>
+#include <initializer_list>
 #include <limits>
 #include <string>
 #include <vector>
 
 #include "common/environment.h"
+#include "common/observation_norm.h"
 #include "gmock/gmock.h"
 #include "google/protobuf/util/message_differencer.h"
 #include "gtest/gtest.h"
@@ -68,6 +72,15 @@ void ExpectSameProblem(const RolloutProblem& a, const RolloutProblem& b) {
   EXPECT_EQ(a.horizon, b.horizon);
   EXPECT_EQ(a.discount, b.discount);
   EXPECT_EQ(a.seed, b.seed);
+  EXPECT_EQ(a.obs_norm, b.obs_norm);
+}
+
+ObservationSums SumsOf(std::initializer_list<std::vector<double>> states) {
+  ObservationSums sums;
+  for (const std::vector<double>& s : states) {
+    sums.Add(Eigen::Map<const Eigen::VectorXd>(s.data(), static_cast<Eigen::Index>(s.size())));
+  }
+  return sums;
 }
 
 void ExpectSameSpec(const JobSpec& a, const JobSpec& b) {
@@ -500,6 +513,24 @@ TEST(Convert, TrainerStateRoundTrips) {
   EXPECT_FALSE(TrainerStateFromProto(bad).ok());
 }
 
+TEST(Convert, TrainerStateKeepsTheObservationTotalsBitForBit) {
+  TrainerState s;
+  s.iteration = 4;
+  s.dist = {Vec({1.0}), Vec({0.5})};
+  EXPECT_FALSE(TrainerStateToProto(s).has_obs_totals());  // none: the message as before
+  s.obs_totals = SumsOf({{0.1, 2.0}, {-0.3, 1e-12}, {5.0, -0.0}});
+  absl::StatusOr<TrainerState> back = TrainerStateFromProto(TrainerStateToProto(s));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_TRUE(back->obs_totals.SameAs(s.obs_totals));
+  EXPECT_EQ(back->obs_totals.count, 3);
+  v1::TrainerState bad = TrainerStateToProto(s);
+  bad.mutable_obs_totals()->set_sum(1, std::numeric_limits<double>::quiet_NaN());
+  back = TrainerStateFromProto(bad);
+  ASSERT_FALSE(back.ok());
+  EXPECT_EQ(back.status().message(),
+            "trainer_state.obs_totals.sum[1]: must be a finite number, got nan");
+}
+
 TEST(Convert, TrainingResultRoundTrips) {
   TrainingResult r{{Vec({0.5}), Vec({0.25})}, -3.5, 50};
   ExpectSameResult(TrainingResultFromProto(TrainingResultToProto(r)), r);
@@ -689,8 +720,76 @@ TEST(Convert, WorkerInfoRoundTrips) {
 }
 
 TEST(Convert, RolloutProblemRoundTrips) {
-  const RolloutProblem problem = FullSpec().problem;
-  ExpectSameProblem(RolloutProblemFromProto(RolloutProblemToProto(problem)), problem);
+  RolloutProblem problem = FullSpec().problem;
+  for (ObsNorm obs_norm : {ObsNorm::kNone, ObsNorm::kRunning}) {
+    problem.obs_norm = obs_norm;
+    const v1::RolloutProblem proto = RolloutProblemToProto(problem);
+    // None is the field's default, so a problem without normalization is the
+    // message it was before the field existed.
+    EXPECT_EQ(proto.obs_norm(), obs_norm == ObsNorm::kNone ? "" : "running");
+    absl::StatusOr<RolloutProblem> back = RolloutProblemFromProto(proto);
+    ASSERT_TRUE(back.ok()) << back.status();
+    ExpectSameProblem(*back, problem);
+  }
+  v1::RolloutProblem bad = RolloutProblemToProto(problem);
+  bad.set_obs_norm("batch");
+  absl::StatusOr<RolloutProblem> back = RolloutProblemFromProto(bad);
+  ASSERT_FALSE(back.ok());
+  EXPECT_EQ(back.status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_THAT(back.status().message(), HasSubstr("obs_norm"));
+}
+
+TEST(Convert, ChunkRequestCarriesTheFrozenNormalizerBitForBit) {
+  RolloutProblem problem = FullSpec().problem;
+  problem.obs_norm = ObsNorm::kRunning;
+  const SearchDistribution dist{Vec({1.0, 2.0, 3.0}), Vec({0.1, 0.2, 0.3})};
+  const ObservationNormalizer normalizer =
+      ObservationNormalizer::FromSums(SumsOf({{0.1, -3.0}, {0.7, 2.5}, {-0.2, 1e-9}}), 2);
+  RolloutBatch chunk{&problem, &dist, Sampling::kIid, SampleKind::kTrain, 3, 0, 4};
+  chunk.normalizer = &normalizer;
+  const v1::ChunkRequest proto = ChunkRequestToProto(5, "j-5", chunk);
+  absl::StatusOr<OwnedRolloutBatch> back = ChunkRequestFromProto(proto);
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_TRUE(back->normalizer.has_value());
+  EXPECT_EQ(back->problem.obs_norm, ObsNorm::kRunning);
+  for (int i = 0; i < 2; ++i) {
+    EXPECT_EQ(std::bit_cast<uint64_t>(back->normalizer->mean()[i]),
+              std::bit_cast<uint64_t>(normalizer.mean()[i]));
+    EXPECT_EQ(std::bit_cast<uint64_t>(back->normalizer->std()[i]),
+              std::bit_cast<uint64_t>(normalizer.std()[i]));
+  }
+  EXPECT_EQ(back->view().normalizer, &*back->normalizer);
+  // Without a normalizer (obs_norm none) the chunk carries none.
+  chunk.normalizer = nullptr;
+  back = ChunkRequestFromProto(ChunkRequestToProto(5, "j-5", chunk));
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_FALSE(back->normalizer.has_value());
+  EXPECT_EQ(back->view().normalizer, nullptr);
+}
+
+TEST(Convert, AMalformedNormalizerNamesTheFieldAndTheEntry) {
+  RolloutProblem problem = FullSpec().problem;
+  problem.obs_norm = ObsNorm::kRunning;
+  const SearchDistribution dist{Vec({1.0}), Vec({0.1})};
+  const ObservationNormalizer identity = ObservationNormalizer::Identity(2);
+  RolloutBatch chunk{&problem, &dist, Sampling::kIid, SampleKind::kTrain, 0, 0, 1};
+  chunk.normalizer = &identity;
+  const v1::ChunkRequest good = ChunkRequestToProto(1, "j-1", chunk);
+  const auto message_of = [](const v1::ChunkRequest& proto) {
+    absl::StatusOr<OwnedRolloutBatch> back = ChunkRequestFromProto(proto);
+    EXPECT_FALSE(back.ok());
+    EXPECT_EQ(back.status().code(), absl::StatusCode::kInvalidArgument);
+    return std::string(back.status().message());
+  };
+  v1::ChunkRequest bad = good;
+  bad.set_obs_std(1, 0.0);
+  EXPECT_EQ(message_of(bad), "obs_std[1]: must be finite and > 0, got 0");
+  bad = good;
+  bad.set_obs_mean(0, std::numeric_limits<double>::quiet_NaN());
+  EXPECT_EQ(message_of(bad), "obs_mean[0]: must be a finite number, got nan");
+  bad = good;
+  bad.add_obs_std(1.0);
+  EXPECT_EQ(message_of(bad), "obs_std: must have as many entries as obs_mean (2), got 3");
 }
 
 TEST(Convert, ChunkRequestRoundTrips) {
@@ -739,7 +838,7 @@ TEST(Convert, ChunkResultsRoundTripWithTheirBindingAndErrors) {
   ChunkAnswer answer;
   answer.chunk_id = 7;
   answer.binding = ChunkBinding{"j-3", 5, 10, 13, SampleKind::kTest};
-  answer.results = std::vector<RolloutResult>{{-1.5, 40}, {2.25, 3}, {0.0, 0}};
+  answer.results = std::vector<RolloutResult>{{-1.5, 40, {}}, {2.25, 3, {}}, {0.0, 0, {}}};
   absl::StatusOr<ChunkAnswer> back = ChunkResultFromProto(ChunkResultToProto(answer));
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(back->chunk_id, 7u);
@@ -757,6 +856,47 @@ TEST(Convert, ChunkResultsRoundTripWithTheirBindingAndErrors) {
   v1::ChunkResult bad = ChunkResultToProto(answer);
   bad.set_error_code(99);
   EXPECT_FALSE(ChunkResultFromProto(bad).ok());
+}
+
+TEST(Convert, ChunkResultsCarryEachSamplesCountedStatesBitForBit) {
+  ChunkAnswer answer;
+  answer.chunk_id = 8;
+  answer.binding = ChunkBinding{"j-4", 2, 0, 2, SampleKind::kTrain};
+  RolloutResult first{-1.5, 2, SumsOf({{0.1, -0.0}, {1e150, 3.0}})};
+  RolloutResult second{0.5, 1, SumsOf({{-7.25, 0.3}})};
+  answer.results = std::vector<RolloutResult>{first, second};
+  const v1::ChunkResult proto = ChunkResultToProto(answer);
+  absl::StatusOr<ChunkAnswer> back = ChunkResultFromProto(proto);
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_TRUE(back->results.ok());
+  EXPECT_TRUE(SameResults(*back->results, *answer.results));
+  EXPECT_TRUE((*back->results)[0].obs.SameAs(first.obs));
+  // A sample without counted states is sent without them.
+  answer.results = std::vector<RolloutResult>{{1.0, 3, {}}};
+  EXPECT_FALSE(ChunkResultToProto(answer).results(0).has_obs());
+
+  const auto message_of = [](const v1::ChunkResult& bad) {
+    absl::StatusOr<ChunkAnswer> parsed = ChunkResultFromProto(bad);
+    EXPECT_FALSE(parsed.ok());
+    EXPECT_EQ(parsed.status().code(), absl::StatusCode::kInvalidArgument);
+    return std::string(parsed.status().message());
+  };
+  v1::ChunkResult bad = proto;
+  bad.mutable_results(1)->mutable_obs()->set_sum(0, std::numeric_limits<double>::infinity());
+  EXPECT_EQ(message_of(bad), "results[1].obs.sum[0]: must be a finite number, got inf");
+  bad = proto;
+  bad.mutable_results(0)->mutable_obs()->set_sum_squares(1, -1.0);
+  EXPECT_EQ(message_of(bad), "results[0].obs.sum_squares[1]: must be finite and >= 0, got -1");
+  bad = proto;
+  bad.mutable_results(0)->mutable_obs()->add_sum(1.0);
+  EXPECT_EQ(message_of(bad),
+            "results[0].obs.sum_squares: must have as many entries as sum (3), got 2");
+  bad = proto;
+  bad.mutable_results(1)->mutable_obs()->set_count(-2);
+  EXPECT_EQ(message_of(bad), "results[1].obs.count: must be >= 0, got -2");
+  bad = proto;
+  bad.mutable_results(1)->mutable_obs()->set_count(0);
+  EXPECT_EQ(message_of(bad), "results[1].obs.sum: must be empty with a count of 0, got 2 entries");
 }
 
 // Every field of a descriptor set to a value that differs from its default.

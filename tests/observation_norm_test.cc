@@ -130,6 +130,63 @@ void RegisterCounter() {
   (void)registered;
 }
 
+// States 1e100, 1e150, 1e200, ... (finite, but 1e200's square is not); the
+// episode ends after step 4.
+class GrowingEnv : public Environment {
+ public:
+  int state_dim() const override { return 1; }
+  int action_dim() const override { return 1; }
+  void Reset(RandomStream&, Eigen::VectorXd* state) override {
+    (*state)[0] = 1e100;
+    t_ = 0;
+  }
+  StepOutcome Step(const Eigen::VectorXd&, RandomStream&, Eigen::VectorXd* state) override {
+    (*state)[0] *= 1e50;
+    return {.reward = 0.0, .done = ++t_ == 4};
+  }
+
+ private:
+  int t_ = 0;
+};
+
+TEST(ObservationNormRollout, AStateWhoseSquareOverflowsFailsTheEpisodeNamingTheStep) {
+  static const bool registered = [] {
+    EnvironmentInfo info;
+    info.name = "obs-norm-growing";
+    info.state_dim = 1;
+    info.action_dim = 1;
+    EnvironmentRegistry::Global().Register(
+        info, [](const EnvSpec&) -> absl::StatusOr<std::unique_ptr<Environment>> {
+          return std::make_unique<GrowingEnv>();
+        });
+    return true;
+  }();
+  (void)registered;
+  RolloutProblem problem;
+  problem.env = {"obs-norm-growing", {}};
+  problem.horizon = 10;
+  problem.discount = 1.0;
+  problem.obs_norm = ObsNorm::kRunning;
+  absl::StatusOr<std::unique_ptr<RolloutRunner>> runner = RolloutRunner::Create(problem);
+  ASSERT_TRUE(runner.ok()) << runner.status();
+  const Eigen::VectorXd theta = Eigen::VectorXd::Zero(1);
+  RandomStream rng(1, 0, 0, StreamId::kRollout);
+  // Uncounted, the episode is fine (every state is finite).
+  absl::StatusOr<RolloutResult> uncounted = (*runner)->Run(theta, rng, nullptr, nullptr);
+  ASSERT_TRUE(uncounted.ok()) << uncounted.status();
+  EXPECT_EQ(uncounted->steps, 4);
+  // Counted: 1e100^2 + 1e150^2 is finite, 1e200^2 (the state after step 2)
+  // is not; FailedPrecondition, the environment's doing, not the worker's.
+  ObservationSums sums;
+  absl::StatusOr<RolloutResult> counted = (*runner)->Run(theta, rng, nullptr, &sums);
+  ASSERT_FALSE(counted.ok());
+  EXPECT_EQ(counted.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_EQ(counted.status().message(),
+            "environment 'obs-norm-growing' produced a state too large to normalize at step 2 "
+            "(its sums of squares overflow; obs_norm running)");
+  EXPECT_EQ(counted.status().message(), ObservationOverflowMessage("obs-norm-growing", 2));
+}
+
 TEST(ObservationNormRollout, CountsWhatThePolicyActsOnAndFeedsItTheNormalizedState) {
   RegisterCounter();
   RolloutProblem problem;

@@ -48,8 +48,8 @@ class ProgressBackend : public RolloutBackend {
       if (!protocol::WriteFrame(fd_, protocol::kStarted, protocol::EncodeIndex(i))) {
         return absl::UnavailableError("the worker closed the plugin host's socket");
       }
-      absl::StatusOr<RolloutResult> result =
-          (*runner)->EvaluateSample(*batch.dist, batch.sampling, batch.kind, batch.iteration, i);
+      absl::StatusOr<RolloutResult> result = (*runner)->EvaluateSample(
+          *batch.dist, batch.sampling, batch.kind, batch.iteration, i, batch.normalizer);
       if (!result.ok()) return result.status();
       results.push_back(*result);
     }

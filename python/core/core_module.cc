@@ -30,6 +30,7 @@
 #include "common/action_space.h"
 #include "common/environment.h"
 #include "common/environment_fingerprint.h"
+#include "common/observation_norm.h"
 #include "common/policy.h"
 #include "common/random.h"
 #include "common/rollout.h"
@@ -131,6 +132,7 @@ enum class EpisodeFailure {
   kNonFiniteState = 3,
   kPastDeadline = 4,
   kWrongStateSize = 5,
+  kObservationOverflow = 6,  // a counted state's sums overflow (ObservationOverflowMessage)
 };
 
 bool AllFinite(const double* values, py::ssize_t n) {
@@ -146,12 +148,17 @@ bool AllFinite(const double* values, py::ssize_t n) {
 // is the policy's output through the descriptor's ActionMap: a float64 array
 // of action_dim (clipped to the declared bounds), or for a discrete space
 // the index (a Python int). Returns
-// (return, steps, failure, step of the failure, observation size seen); the
-// return is sum_t weight_t r_t with weight_1 = 1 and weight_{t+1} = weight_t
-// * discount, in that order of operations. `deadline` is a time.monotonic()
-// value (< 0: none), read after reset and after each step.
+// (return, steps, failure, step of the failure, observation size seen,
+// counted states); the return is sum_t weight_t r_t with weight_1 = 1 and
+// weight_{t+1} = weight_t * discount, in that order of operations.
+// `deadline` is a time.monotonic() value (< 0: none), read after reset and
+// after each step. With `normalizer` (None: none) the policy sees each state
+// through it; with `count_states` the last element is the states the policy
+// acted on as (count, sum, sum of squares) (ObservationSums::Add, in step
+// order), else None: both exactly as RolloutRunner::Run.
 py::tuple RunEpisode(PyPolicy& policy, py::object env, const DoubleArray& theta, py::object rng,
-                     uint64_t reset_seed, int horizon, double discount, double deadline) {
+                     uint64_t reset_seed, int horizon, double discount, double deadline,
+                     const ObservationNormalizer* normalizer, bool count_states) {
   const Policy& pi = policy.policy();
   if (theta.ndim() != 1 || theta.shape(0) != pi.num_params()) {
     throw py::value_error("theta: length must be " + std::to_string(pi.num_params()) + ", got " +
@@ -163,8 +170,22 @@ py::tuple RunEpisode(PyPolicy& policy, py::object env, const DoubleArray& theta,
   Eigen::VectorXd state(pi.state_dim());
   Eigen::VectorXd output(pi.action_dim());
   Eigen::VectorXd action(actions.action_dim());
-  auto done = [](double ret, int steps, EpisodeFailure failure, int at, py::ssize_t seen) {
-    return py::make_tuple(ret, steps, static_cast<int>(failure), at, seen);
+  if (normalizer != nullptr && normalizer->dim() != pi.state_dim()) {
+    throw py::value_error("normalizer: has " + std::to_string(normalizer->dim()) +
+                          " dimensions, the environment's state " + std::to_string(pi.state_dim()));
+  }
+  ObservationSums sums;
+  Eigen::VectorXd normalized(pi.state_dim());
+  auto done = [&](double ret, int steps, EpisodeFailure failure, int at, py::ssize_t seen) {
+    py::object counted = py::none();
+    if (count_states && failure == EpisodeFailure::kNone) {
+      py::array_t<double> sum(sums.dim()), sum_squares(sums.dim());
+      std::copy(sums.sum.data(), sums.sum.data() + sums.dim(), sum.mutable_data());
+      std::copy(sums.sum_squares.data(), sums.sum_squares.data() + sums.dim(),
+                sum_squares.mutable_data());
+      counted = py::make_tuple(sums.count, sum, sum_squares);
+    }
+    return py::make_tuple(ret, steps, static_cast<int>(failure), at, seen, counted);
   };
   auto read_state = [&](const py::object& obs) -> std::optional<EpisodeFailure> {
     DoubleArray array = DoubleArray::ensure(obs);
@@ -198,7 +219,18 @@ py::tuple RunEpisode(PyPolicy& policy, py::object env, const DoubleArray& theta,
   double weight = 1.0;
   int steps = 0;
   for (int t = 1; t <= horizon; ++t) {
-    pi.Act(theta_vector, state, &output);
+    if (count_states) {
+      sums.Add(state);
+      if (!sums.sum.allFinite() || !sums.sum_squares.allFinite()) {
+        return done(ret, steps, EpisodeFailure::kObservationOverflow, t - 1, 0);
+      }
+    }
+    if (normalizer != nullptr) {
+      normalizer->Apply(state, &normalized);
+      pi.Act(theta_vector, normalized, &output);
+    } else {
+      pi.Act(theta_vector, state, &output);
+    }
     py::tuple outcome;
     if (actions.discrete()) {
       // Discrete(n): the index itself, as Gymnasium's step takes it.
@@ -318,11 +350,30 @@ PYBIND11_MODULE(_core, m) {
            "The policy's output (a new float64 array of action_dim) for one state, before "
            "the action map.");
 
+  py::class_<ObservationNormalizer>(m, "ObservationNormalizer",
+                                    "An iteration's frozen observation normalizer "
+                                    "(common/observation_norm.h): input = clip((s - mean) / std, "
+                                    "-10, 10).")
+      .def(py::init([](const DoubleArray& mean, const DoubleArray& std) {
+             absl::StatusOr<ObservationNormalizer> n = ObservationNormalizer::FromMoments(
+                 ToVector(mean, "obs_mean"), ToVector(std, "obs_std"));
+             if (!n.ok()) throw py::value_error(std::string(n.status().message()));
+             return *std::move(n);
+           }),
+           py::arg("mean"), py::arg("std"))
+      .def_property_readonly("mean",
+                             [](const ObservationNormalizer& n) {
+                               return py::array_t<double>(n.dim(), n.mean().data());
+                             })
+      .def_property_readonly("std", [](const ObservationNormalizer& n) {
+        return py::array_t<double>(n.dim(), n.std().data());
+      });
+
   m.def("run_episode", &RunEpisode, py::arg("policy"), py::arg("env"), py::arg("theta"),
         py::arg("rng"), py::arg("reset_seed"), py::arg("horizon"), py::arg("discount"),
-        py::arg("deadline"),
-        "(return, steps, failure, failure step, observation size) of one episode: the loop of "
-        "RolloutRunner::Run around env.reset/env.step.");
+        py::arg("deadline"), py::arg("normalizer") = nullptr, py::arg("count_states") = false,
+        "(return, steps, failure, failure step, observation size, counted states or None) of "
+        "one episode: the loop of RolloutRunner::Run around env.reset/env.step.");
 
   m.def("fingerprint_of", &FingerprintOfResults, py::arg("results"),
         "\"p1:\" + FNV-1a 64 of (return, steps) probe results (FingerprintOf).");

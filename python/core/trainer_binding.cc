@@ -54,9 +54,30 @@ py::array_t<double> ToArray(const Eigen::VectorXd& v) {
   return out;
 }
 
+// Counted states (count, sum, sum of squares) as rpgpe._core.run_episode
+// returns them, or None: ObservationSums (empty for None).
+ObservationSums SumsFromPython(py::handle counted) {
+  ObservationSums sums;
+  if (counted.is_none()) return sums;
+  py::tuple t = py::reinterpret_borrow<py::tuple>(counted);
+  sums.count = t[0].cast<int64_t>();
+  const auto vector = [](py::handle h) {
+    py::array_t<double, py::array::c_style | py::array::forcecast> a =
+        py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(h);
+    if (!a) throw py::error_already_set();
+    return Eigen::VectorXd(Eigen::Map<const Eigen::VectorXd>(a.data(), a.size()));
+  };
+  sums.sum = vector(t[1]);
+  sums.sum_squares = vector(t[2]);
+  return sums;
+}
+
 // A RolloutBackend that asks Python: evaluate(kind, iteration, begin, end,
-// eta, tau, sampling) -> [(return, steps), ...] in sample-index order, kind 0
-// for training samples and 1 for test episodes. A Python exception with
+// eta, tau, sampling, normalizer) -> [(return, steps, counted), ...] in
+// sample-index order, kind 0 for training samples and 1 for test episodes;
+// normalizer None or the iteration's frozen (mean, std) arrays (obs_norm
+// running), counted None or a training sample's states (SumsFromPython; a
+// 2-tuple (return, steps) counts none). A Python exception with
 // integer `code` and string `message` attributes (rpgpe's RolloutError)
 // becomes that status; any other exception stops training, and Training.run
 // raises it again once the trainer has returned.
@@ -67,14 +88,21 @@ class PythonBackend : public RolloutBackend {
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override {
     py::gil_scoped_acquire locked;
     try {
-      py::object answer = evaluate_(batch.kind == SampleKind::kTest ? 1 : 0, batch.iteration,
-                                    batch.begin, batch.end, ToArray(batch.dist->eta),
-                                    ToArray(batch.dist->tau), static_cast<int>(batch.sampling));
+      py::object normalizer = py::none();
+      if (batch.normalizer != nullptr) {
+        normalizer =
+            py::make_tuple(ToArray(batch.normalizer->mean()), ToArray(batch.normalizer->std()));
+      }
+      py::object answer =
+          evaluate_(batch.kind == SampleKind::kTest ? 1 : 0, batch.iteration, batch.begin,
+                    batch.end, ToArray(batch.dist->eta), ToArray(batch.dist->tau),
+                    static_cast<int>(batch.sampling), normalizer);
       std::vector<RolloutResult> results;
       results.reserve(batch.end - batch.begin);
       for (py::handle item : answer) {
-        py::tuple pair = py::reinterpret_borrow<py::tuple>(item);
-        results.push_back(RolloutResult{pair[0].cast<double>(), pair[1].cast<int32_t>(), {}});
+        py::tuple t = py::reinterpret_borrow<py::tuple>(item);
+        results.push_back(RolloutResult{t[0].cast<double>(), t[1].cast<int32_t>(),
+                                        t.size() > 2 ? SumsFromPython(t[2]) : ObservationSums{}});
       }
       if (static_cast<int64_t>(results.size()) != batch.end - batch.begin) {
         return absl::InternalError(absl::StrCat("evaluate returned ", results.size(),
@@ -120,13 +148,6 @@ class Training {
     }
     absl::StatusOr<JobSpec> spec = ResolveJobSpec(request, &env);
     if (!spec.ok()) throw py::value_error(std::string(spec.status().message()));
-    if (spec->problem.obs_norm != ObsNorm::kNone) {
-      // The pool's parts do not carry the normalizer yet, nor its answers the
-      // counted states: refused rather than trained unnormalized.
-      throw py::value_error(
-          "obs_norm: 'running' runs in `rpgpe local` only so far; rpgpe.train's rollout "
-          "processes cannot normalize yet (accepted here: none)");
-    }
     spec_ = *std::move(spec);
     absl::StatusOr<int> d = ParameterDimension(spec_);
     if (!d.ok()) throw py::value_error(std::string(d.status().message()));

@@ -50,6 +50,10 @@ __all__ = ["Parameter", "Environment", "Box", "Discrete", "RolloutError", "Rollo
 
 MAX_HORIZON = 1_000_000
 
+# One training episode's counted states (count, sum, sum of squares), as
+# rpgpe._core.run_episode returns them (common/observation_norm.h).
+ObsSums = tuple[int, np.ndarray, np.ndarray]
+
 
 class RolloutError(Exception):
     """A rollout failed; ``code`` is the google.rpc status code it maps to."""
@@ -366,6 +370,7 @@ def _derived_seed(rng: "_core.RandomStream") -> int:
 
 # How rpgpe._core.run_episode says an episode ended early.
 _FAILED_INITIAL_STATE, _FAILED_REWARD, _FAILED_STATE, _PAST_DEADLINE, _WRONG_STATE_SIZE = 1, 2, 3, 4, 5
+_OBSERVATION_OVERFLOW = 6
 
 
 class Rollout:
@@ -424,22 +429,37 @@ class Rollout:
         of a function environment), and an episode still running past it raises
         RolloutError(RESOURCE_EXHAUSTED), as RolloutRunner::Run; a step that never
         returns is the caller's to stop (the worker kills its rollout process)."""
+        ret, steps, _ = self.run_normalized(theta, rng, deadline)
+        return ret, steps
+
+    def run_normalized(self, theta: np.ndarray, rng: "_core.RandomStream",
+                       deadline: Optional[float] = None,
+                       normalizer: Optional["_core.ObservationNormalizer"] = None,
+                       count_states: bool = False) -> tuple[float, int, Optional[ObsSums]]:
+        """``run`` with running observation normalization (docs/observation-normalization.md):
+        the policy sees each state through ``normalizer`` (None: as it is), and with
+        ``count_states`` the third element is the states it acted on, (count, sum,
+        sum of squares) as ObservationSums::Add makes them; None otherwise."""
         theta = np.asarray(theta, dtype=np.float64)
         if theta.shape != (self.num_params,):
             raise RolloutError(RolloutError.INVALID_ARGUMENT,
                                f"theta: length must be {self.num_params}, got {theta.size}")
         if self.instance is None:
+            if normalizer is not None or count_states:
+                raise RolloutError(RolloutError.INVALID_ARGUMENT,
+                                   f"obs_norm: environment '{self.env.name}' is a function of "
+                                   "theta: it has no states to normalize (accepted: none)")
             ret = float(self.env.function(theta.copy()))  # type: ignore[misc]
             if deadline is not None and time.monotonic() > deadline:
                 raise self._past_budget()
             if not math.isfinite(ret):
                 raise self._non_finite("reward", 1)
-            return 0.0 + 1.0 * ret, 1
-        ret, steps, failure, at, seen = _core.run_episode(
+            return 0.0 + 1.0 * ret, 1, None
+        ret, steps, failure, at, seen, counted = _core.run_episode(
             self.policy, self.instance, theta, rng, _derived_seed(rng), self.horizon,
-            self.discount, -1.0 if deadline is None else deadline)
+            self.discount, -1.0 if deadline is None else deadline, normalizer, count_states)
         if failure == 0:
-            return ret, steps
+            return ret, steps, counted
         if failure == _PAST_DEADLINE:
             raise self._past_budget()
         if failure == _FAILED_INITIAL_STATE:
@@ -448,6 +468,11 @@ class Rollout:
             raise self._non_finite("reward", at)
         if failure == _FAILED_STATE:
             raise self._non_finite("state", at)
+        if failure == _OBSERVATION_OVERFLOW:  # common/observation_norm.h's message
+            raise RolloutError(RolloutError.FAILED_PRECONDITION,
+                               f"environment '{self.env.name}' produced a state too large to "
+                               f"normalize at step {at} (its sums of squares overflow; obs_norm "
+                               "running)")
         raise RolloutError(RolloutError.FAILED_PRECONDITION,
                            f"environment '{self.env.name}' returned an observation of {seen} "
                            f"values at step {at}; its descriptor declares state_dim "

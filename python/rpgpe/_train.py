@@ -40,7 +40,8 @@ from rpgpe._jobs import History, IterationRecord, JobResult
 from rpgpe._pool import RolloutPool
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe._spec import build_spec
-from rpgpe._worker import _init_process, _pool_task, _problem_from_proto, part_bounds
+from rpgpe._worker import (SampleOutcome, _init_process, _pool_task, _problem_from_proto,
+                           part_bounds)
 from rpgpe.errors import InvalidArgumentError, error_for
 
 __all__ = ["train", "TrainingRun"]
@@ -83,7 +84,9 @@ class _PoolEvaluator:
         self.pool.close()
 
     def __call__(self, kind: int, iteration: int, begin: int, end: int, eta: np.ndarray,
-                 tau: np.ndarray, sampling: int) -> list[tuple[float, int]]:
+                 tau: np.ndarray, sampling: int,
+                 normalizer: Optional[tuple[np.ndarray, np.ndarray]] = None
+                 ) -> list[SampleOutcome]:
         bounds = part_bounds(begin, end, self.processes)  # as a Python worker splits a chunk
         parts = len(bounds) - 1
         answers: "queue.Queue[tuple[int, Any, Optional[str]]]" = queue.Queue()
@@ -92,7 +95,7 @@ class _PoolEvaluator:
         def submit(p: int) -> None:
             lo, hi = bounds[p], bounds[p + 1]
             self.pool.submit(_pool_task, (0, self.problem, eta, tau, sampling, kind == 1,
-                                          iteration, lo, hi),
+                                          iteration, lo, hi, normalizer),
                              lambda outcome: answers.put((p, outcome, None)),
                              lambda message: answers.put((p, None, message)))
 
@@ -118,7 +121,7 @@ class _PoolEvaluator:
         except BaseException:
             self.cancel[0] = 1  # the parts still running stop before their next rollout
             raise
-        results: list[tuple[float, int]] = []
+        results: list[SampleOutcome] = []
         failures = []
         for p in range(parts):
             part, failure = outcomes[p]

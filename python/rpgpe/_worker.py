@@ -54,7 +54,8 @@ from typing import Any, Callable, Mapping, Optional
 import numpy as np
 
 from rpgpe._budget import BUDGET_GRACE_S, RESOURCE_EXHAUSTED, SampleTable, budget_message
-from rpgpe._environment import Environment, Parameter, Rollout, RolloutError, as_environment
+from rpgpe._environment import (Environment, ObsSums, Parameter, Rollout, RolloutError,
+                                as_environment)
 from rpgpe._fingerprint import environment_fingerprint
 from rpgpe._policy import MAX_PARAMETERS, PolicySpec
 from rpgpe._pool import RolloutPool
@@ -84,6 +85,9 @@ def _version() -> str:
 
 # ---------------------------------------------------------------- rollouts (pool processes)
 
+# One sample's answer: (return, steps, counted states or None).
+SampleOutcome = tuple[float, int, Optional[ObsSums]]
+
 
 @dataclass(frozen=True)
 class _Problem:
@@ -96,6 +100,9 @@ class _Problem:
     discount: float
     seed: int
     rollout_budget_ms: int = 0  # 0: unlimited; not part of the key (the runner ignores it)
+    # "none" or "running" (docs/observation-normalization.md); not part of the key either
+    # (the runner takes the normalizer per episode).
+    obs_norm: str = "none"
 
     def key(self) -> tuple[Any, ...]:
         p = self.policy
@@ -147,21 +154,33 @@ def evaluate_range(envs: Mapping[str, Environment], problem: _Problem, eta: np.n
                    cache: Optional[dict[tuple[Any, ...], Rollout]] = None,
                    began: Callable[[int], None] = lambda index: None,
                    ended: Callable[[], None] = lambda: None,
-                   ) -> tuple[list[tuple[float, int]], Optional[tuple[int, int, str]]]:
+                   normalizer: Optional[tuple[np.ndarray, np.ndarray]] = None,
+                   ) -> tuple[list[SampleOutcome], Optional[tuple[int, int, str]]]:
     """Samples [lo, hi) of a chunk (RolloutRunner::EvaluateSample each).
 
-    Returns (results of lo.. up to the first failure, failure or None), the
-    failure as (index, code, message). A rollout still running
+    Returns (results of lo.. up to the first failure, failure or None), each
+    result (return, steps, counted states or None), the failure as (index,
+    code, message). With ``problem.obs_norm`` "running" the policy sees states
+    through ``normalizer`` (the iteration's frozen (mean, std); None: as they
+    are) and training samples count their states. A rollout still running
     ``problem.rollout_budget_ms`` after it started (read after each step; 0:
     no budget) fails with RESOURCE_EXHAUSTED and budget_message. ``began(i)``
     is called as sample i starts and ``ended()`` when it has ended, whatever
     the outcome.
     """
-    results: list[tuple[float, int]] = []
+    results: list[SampleOutcome] = []
     try:
         runner = _runner(envs, problem, {} if cache is None else cache)
     except RolloutError as e:
         return results, (lo, e.code, e.message)
+    normalized = problem.obs_norm == "running"
+    frozen = None
+    if normalized and normalizer is not None:
+        try:
+            frozen = _core.ObservationNormalizer(*normalizer)
+        except ValueError as e:
+            return results, (lo, _INVALID_ARGUMENT, str(e))
+    count_states = normalized and not test
     # Test episodes are always i.i.d.: they estimate J, not a gradient.
     thetas = _core.sample_thetas(eta, tau, problem.seed, iteration, lo, hi,
                                  int(Sampling.IID if test else sampling),
@@ -175,7 +194,8 @@ def evaluate_range(envs: Mapping[str, Environment], problem: _Problem, eta: np.n
         began(i)
         deadline = time.monotonic() + budget_ms / 1000.0 if budget_ms > 0 else None
         try:
-            results.append(runner.run(thetas[i - lo], rng, deadline))
+            results.append(runner.run_normalized(thetas[i - lo], rng, deadline, frozen,
+                                                 count_states))
         except RolloutError as e:
             if e.code == RESOURCE_EXHAUSTED:
                 return results, (i, e.code, budget_message(problem.env, test, iteration, i,
@@ -200,24 +220,30 @@ def part_bounds(begin: int, end: int, processes: int) -> list[int]:
 
 
 def _pool_task(slot: int, problem: _Problem, eta: np.ndarray, tau: np.ndarray, sampling: int,
-               test: bool, iteration: int, lo: int, hi: int
-               ) -> tuple[list[tuple[float, int]], Optional[tuple[int, int, str]]]:
+               test: bool, iteration: int, lo: int, hi: int,
+               normalizer: Optional[tuple[np.ndarray, np.ndarray]] = None,
+               ) -> tuple[list[SampleOutcome], Optional[tuple[int, int, str]]]:
     table = _TABLE
     assert table is not None
     return evaluate_range(_ENVS, problem, eta, tau, Sampling(sampling), test, iteration, lo, hi,
                           cancelled=lambda: bool(_CANCEL[slot]), cache=_RUNNERS,
                           began=lambda i: table.begin(slot, i, problem.rollout_budget_ms),
-                          ended=table.end)
+                          ended=table.end, normalizer=normalizer)
 
 
 # ---------------------------------------------------------------- chunk checks (parent)
 
 
 def _problem_from_proto(p: Any) -> _Problem:
+    """The problem of a RolloutProblem; _BadChunk(INVALID_ARGUMENT) for an unknown obs_norm."""
+    obs_norm = p.obs_norm or "none"
+    if obs_norm not in ("none", "running"):
+        raise _BadChunk(_INVALID_ARGUMENT,
+                        f"obs_norm: unknown '{obs_norm[:64]}'; accepted: none, running")
     return _Problem(env=p.env.name, params=tuple(sorted(p.env.params.items())),
                     policy=PolicySpec.from_proto(p.policy), horizon=int(p.horizon),
                     discount=float(p.discount), seed=int(p.seed),
-                    rollout_budget_ms=max(0, int(p.rollout_budget_ms)))
+                    rollout_budget_ms=max(0, int(p.rollout_budget_ms)), obs_norm=obs_norm)
 
 
 class _BadChunk(Exception):
@@ -228,9 +254,12 @@ class _BadChunk(Exception):
 
 
 def _check_chunk(envs: Mapping[str, Environment], request: Any,
-                 cache: dict[tuple[Any, ...], Rollout]) -> tuple[_Problem, np.ndarray, np.ndarray,
-                                                                  Sampling]:
-    """worker/chunk_evaluator.cc's checks of a ChunkRequest (INVALID_ARGUMENT)."""
+                 cache: dict[tuple[Any, ...], Rollout]
+                 ) -> tuple[_Problem, np.ndarray, np.ndarray, Sampling,
+                            Optional[tuple[np.ndarray, np.ndarray]]]:
+    """worker/chunk_evaluator.cc's checks of a ChunkRequest (INVALID_ARGUMENT), and
+    proto/convert_workers.cc's of its normalizer: (problem, eta, tau, sampling,
+    (obs_mean, obs_std) or None)."""
     if not request.HasField("problem"):
         raise _BadChunk(_INVALID_ARGUMENT, "problem: required")
     if not request.HasField("binding"):
@@ -252,6 +281,14 @@ def _check_chunk(envs: Mapping[str, Environment], request: Any,
         if not math.isfinite(tau[i]) or tau[i] <= 0.0:
             raise _BadChunk(_INVALID_ARGUMENT, f"tau[{i}]: must be finite and > 0, got {tau[i]}")
     problem = _problem_from_proto(request.problem)
+    normalizer = None
+    if len(request.obs_mean) or len(request.obs_std):
+        normalizer = (np.array(request.obs_mean, dtype=np.float64),
+                      np.array(request.obs_std, dtype=np.float64))
+        try:
+            _core.ObservationNormalizer(*normalizer)
+        except ValueError as e:
+            raise _BadChunk(_INVALID_ARGUMENT, str(e)) from None
     try:
         runner = _runner(envs, problem, cache)
     except RolloutError as e:
@@ -265,7 +302,7 @@ def _check_chunk(envs: Mapping[str, Environment], request: Any,
     if b.begin < 0 or b.end < b.begin or b.end - b.begin > MAX_SAMPLES:
         raise _BadChunk(_INVALID_ARGUMENT, f"begin, end: need 0 <= begin <= end and at most "
                                            f"{MAX_SAMPLES} samples, got [{b.begin}, {b.end})")
-    return problem, eta, tau, sampling
+    return problem, eta, tau, sampling, normalizer
 
 
 # ---------------------------------------------------------------- the session
@@ -584,14 +621,18 @@ class Worker:
         binding.CopyFrom(request.binding)
         started = time.monotonic()
 
-        def answer(results: Optional[list[tuple[float, int]]], code: int = _OK,
+        def answer(results: Optional[list[SampleOutcome]], code: int = _OK,
                    message: str = "") -> None:
             r = pb.ChunkResult(chunk_id=chunk_id, binding=binding)
             self.metrics.chunk_seconds(time.monotonic() - started)
             self.metrics.chunk(code == _OK, len(results or []))
             if code == _OK:
-                for ret, steps in results or []:
-                    r.results.add(ret=ret, steps=steps)
+                for ret, steps, counted in results or []:
+                    sample = r.results.add(ret=ret, steps=steps)
+                    if counted is not None and counted[0] > 0:
+                        sample.obs.count = counted[0]
+                        sample.obs.sum.extend(counted[1].tolist())
+                        sample.obs.sum_squares.extend(counted[2].tolist())
             else:
                 r.error_code = code
                 r.error_message = message
@@ -603,7 +644,8 @@ class Worker:
             answer(None, _CANCELLED, "the worker is stopping")
             return
         try:
-            problem, eta, tau, sampling = _check_chunk(self.envs, request, self._runners)
+            problem, eta, tau, sampling, normalizer = _check_chunk(self.envs, request,
+                                                                   self._runners)
         except _BadChunk as e:
             answer(None, e.code, e.message)
             return
@@ -639,7 +681,7 @@ class Worker:
                 index, code, message = min(failures, key=lambda f: f[0])
                 answer(None, code, message)
                 return
-            results: list[tuple[float, int]] = []
+            results: list[SampleOutcome] = []
             for _, part, _ in sorted(chunk.outcomes, key=lambda o: o[0]):
                 results.extend(part)
             answer(results)
@@ -678,7 +720,7 @@ class Worker:
             lo, hi = bounds[p], bounds[p + 1]
             self._pool.submit(
                 _pool_task, (slot, problem, eta, tau, int(sampling), test, int(binding.iteration),
-                             lo, hi),
+                             lo, hi, normalizer),
                 on_done=lambda outcome, lo=lo: done(lo, outcome),
                 on_error=lambda message, lo=lo: failed(lo, message))
 

@@ -274,9 +274,8 @@ def test_keyword_that_does_not_fit_its_field_names_it() -> None:
      "env.name: no live worker offers 'no-such-env'; offered: brush, lq, mountain-car"),
     (dict(env="lq", sampling="symmetric", samples=7),
      ["--env", "lq", "--sampling", "symmetric", "--samples", "7"], "samples: must be even"),
-    # Refused, not run unnormalized, until the workers normalize (issue 31).
-    (dict(env="lq", obs_norm="running"), ["--env", "lq", "--obs-norm", "running"],
-     "obs_norm: 'running' runs in `rpgpe local` only so far"),
+    (dict(env="lq", obs_norm="batch"), ["--env", "lq", "--obs-norm", "batch"],
+     "obs_norm: unknown 'batch'; accepted: none, running"),
     (dict(env="lq", preset="fast"), ["--env", "lq", "--preset", "fast"],
      "preset: unknown 'fast'; accepted: paper, field"),
 ])

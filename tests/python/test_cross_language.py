@@ -34,6 +34,12 @@ LQ_FLAGS = ["--env", "lq", "--samples", "24", "--iterations", "5", "--seed", "11
             "--test-episodes", "6", "--test-interval", "2", "--method", "r-pgpe-ob"]
 LQ_KWARGS: Dict[str, Any] = dict(env="lq", samples=24, iterations=5, seed=11, test_episodes=6,
                                  test_interval=2, method="r-pgpe-ob")
+# Running observation normalization (docs/observation-normalization.md): the states of each
+# iteration's training rollouts, merged in sample-index order whatever worker ran them.
+LQ_NORMALIZED_FLAGS = ["--env", "lq", "--samples", "24", "--iterations", "6", "--seed", "11",
+                       "--test-episodes", "6", "--test-interval", "2", "--method", "r-pgpe-ob",
+                       "--obs-norm", "running"]
+LQ_NORMALIZED_KWARGS: Dict[str, Any] = dict(LQ_KWARGS, obs_norm="running", iterations=6)
 LQ_SYMMETRIC_FLAGS = ["--env", "lq", "--samples", "16", "--iterations", "4", "--seed", "5",
                       "--sampling", "symmetric", "--policy", "mlp", "--hidden", "3",
                       "--test-episodes", "3"]
@@ -245,6 +251,15 @@ def test_mixed_pool_gives_the_local_history(cluster: Cluster) -> None:
     assert_history_is_local(cluster, job_id, LQ_SYMMETRIC_FLAGS)
     done = chunks_by_name(client)
     assert done["cpp"] > 0 and done["py"] > 0, done
+    # Normalized: the C++ and the Python worker count and normalize states alike (the
+    # coordinator verifies nothing here; any difference in a sample's counted states would
+    # change the next iteration's normalizer and so the history).
+    before = done
+    job_id = run_to_end(client, **LQ_NORMALIZED_KWARGS)
+    assert client.status(job_id).spec["obs_norm"] == "running"
+    assert_history_is_local(cluster, job_id, LQ_NORMALIZED_FLAGS)
+    done = chunks_by_name(client)
+    assert done["cpp"] > before["cpp"] and done["py"] > before["py"], (before, done)
 
 
 CARTPOLE_FLAGS = ["--env", "cartpole", "--samples", "10", "--iterations", "4", "--seed", "7",

@@ -192,7 +192,8 @@ def test_lq_rollouts(dump: Dict[str, Any]) -> None:
                                               Sampling(r["sampling"]), r["kind"] == 1,
                                               r["iteration"], r["index"], r["index"] + 1)
             assert failure is None
-            assert [(bits(x), s) for x, s in results] == [(r["ret"], r["steps"])], (case, r)
+            assert [(bits(x), s, c) for x, s, c in results] == [(r["ret"], r["steps"], None)], (
+                case, r)
 
 
 def test_lq_fingerprint(dump: Dict[str, Any]) -> None:

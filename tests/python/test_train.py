@@ -26,7 +26,8 @@ import rpgpe
 from conftest import SLOWDOWN, Cluster, alive, children_of, different_fields, wait_for
 from rpgpe.envs.lq import LQ
 from rpgpe.envs.pendulum import PENDULUM
-from test_cross_language import (LQ_FLAGS, LQ_KWARGS, LQ_SYMMETRIC_FLAGS, LQ_SYMMETRIC_KWARGS,
+from test_cross_language import (LQ_FLAGS, LQ_KWARGS, LQ_NORMALIZED_FLAGS, LQ_NORMALIZED_KWARGS,
+                                 LQ_SYMMETRIC_FLAGS, LQ_SYMMETRIC_KWARGS,
                                  json_lines, run_to_end, start_python_worker)
 
 HERE = Path(__file__).parent
@@ -66,7 +67,8 @@ def assert_same_results(a: Any, b: Any) -> None:
 
 @pytest.mark.parametrize("processes", [1, 2])
 def test_train_gives_the_local_history(cluster: Cluster, processes: int) -> None:
-    for kwargs, flags in ((LQ_KWARGS, LQ_FLAGS), (LQ_SYMMETRIC_KWARGS, LQ_SYMMETRIC_FLAGS)):
+    for kwargs, flags in ((LQ_KWARGS, LQ_FLAGS), (LQ_SYMMETRIC_KWARGS, LQ_SYMMETRIC_FLAGS),
+                          (LQ_NORMALIZED_KWARGS, LQ_NORMALIZED_FLAGS)):
         run = rpgpe.train(LQ, processes=processes, progress=False, **kwargs)
         local, result = local_run(cluster, flags)
         assert len(run.records) == len(local) == kwargs["iterations"]
@@ -155,8 +157,8 @@ def test_bad_input_names_the_field() -> None:
     with pytest.raises(rpgpe.InvalidArgumentError, match="processes"):
         rpgpe.train(LQ, processes=0, progress=False)
     with pytest.raises(rpgpe.InvalidArgumentError,
-                       match="obs_norm: 'running' runs in `rpgpe local` only so far"):
-        rpgpe.train(LQ, obs_norm="running", progress=False)
+                       match="obs_norm: unknown 'batch'; accepted: none, running"):
+        rpgpe.train(LQ, obs_norm="batch", progress=False)
     with pytest.raises(TypeError, match="unexpected keyword argument 'sample'"):
         rpgpe.train(LQ, sample=3, progress=False)
 
@@ -173,6 +175,16 @@ def test_an_environment_that_raises_fails_the_call_as_it_fails_the_job() -> None
                        match="environment 'exploding' produced a non-finite reward at step 3"):
         rpgpe.train(EXPLODING, env_params={"at": 3.0}, samples=4, iterations=2,
                     test_episodes=1, progress=False, processes=2)
+    # Normalized, a finite state whose square overflows fails the job (C++'s message,
+    # common/observation_norm.h); unnormalized the same environment trains.
+    from worker_test_envs import GROWING
+    with pytest.raises(rpgpe.FailedPreconditionError) as e:
+        rpgpe.train(GROWING, obs_norm="running", samples=4, iterations=2, test_episodes=1,
+                    progress=False, processes=1)
+    assert e.value.message == ("environment 'growing' produced a state too large to normalize "
+                               "at step 2 (its sums of squares overflow; obs_norm running)")
+    assert rpgpe.train(GROWING, samples=4, iterations=2, test_episodes=1, progress=False,
+                       processes=1).result is not None
 
 
 INTERRUPTED = '''

@@ -166,7 +166,7 @@ def test_session_protocol(hub, tmp_path: Path) -> None:
     expected, failure = evaluate_range({"lq": LQ}, problem, np.array([0.25]), np.array([0.7]),
                                        Sampling.IID, False, 3, 4, 13)
     assert failure is None
-    assert [(r.ret, r.steps) for r in result.results] == expected
+    assert [(r.ret, r.steps, None) for r in result.results] == expected
 
     # Bad requests: INVALID_ARGUMENT naming the field, as worker/chunk_evaluator.cc.
     bad = lq_chunk(8, 0, 4)
@@ -318,7 +318,7 @@ def test_a_dead_rollout_process_is_replaced_and_the_worker_serves_on(hub, tmp_pa
     session.send(chunk=lq_chunk(41, 0, 4))
     result = session.next("result")
     assert (result.chunk_id, result.error_code) == (41, 0), result.error_message
-    assert [(r.ret, r.steps) for r in result.results] == expected
+    assert [(r.ret, r.steps, None) for r in result.results] == expected
 
     # Killed inside a sample: that chunk fails with INTERNAL (the coordinator sends it to
     # another worker), naming the process and the signal; the worker serves on.
@@ -339,7 +339,7 @@ def test_a_dead_rollout_process_is_replaced_and_the_worker_serves_on(hub, tmp_pa
     session.send(chunk=lq_chunk(43, 0, 4))
     result = session.next("result")
     assert (result.chunk_id, result.error_code) == (43, 0), result.error_message
-    assert [(r.ret, r.steps) for r in result.results] == expected
+    assert [(r.ret, r.steps, None) for r in result.results] == expected
     assert worker.running(), worker.log_text()
     assert f"rollout process {victim} died (killed by signal 9 (SIGKILL)); its chunk fails and " \
            "a new process takes its place" in worker.log_text()
@@ -402,7 +402,7 @@ def test_a_rollout_past_its_budget_is_answered_and_its_process_replaced(hub,
     problem = _Problem("lq", (), PolicySpec(), 10, 0.99, 11)
     expected, _ = evaluate_range({"lq": LQ}, problem, np.array([0.25]), np.array([0.7]),
                                  Sampling.IID, False, 3, 0, 4)
-    assert [(r.ret, r.steps) for r in result.results] == expected
+    assert [(r.ret, r.steps, None) for r in result.results] == expected
     deadline = time.monotonic() + WAIT
     while time.monotonic() < deadline:
         now = set(rollout_processes(worker.pid))

@@ -51,6 +51,29 @@ SLOW = Environment("slow", factory=Slow, horizon=50,
                    params=[Parameter("seconds", 0.0, min=0.0, doc="sleep per step (0 by default, so the fingerprint probes are quick)")])
 
 
+class Growing:
+    """States 1e100, 1e150, 1e200, ... (each finite; 1e200's square is not), as
+    tests/observation_norm_test.cc's GrowingEnv; the episode ends after step 4."""
+
+    def __init__(self) -> None:
+        self.observation_space = Box(-np.inf, np.inf, shape=(1,))
+        self.action_space = Box(-1.0, 1.0, shape=(1,))
+        self.state = 0.0
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        self.state, self.t = 1e100, 0
+        return np.array([self.state]), {}
+
+    def step(self, action):
+        self.state *= 1e50
+        self.t += 1
+        return np.array([self.state]), 0.0, self.t == 4, False, {}
+
+
+GROWING = Environment("growing", factory=Growing, horizon=10)
+
+
 def sphere(theta: np.ndarray) -> float:
     return -float(np.dot(theta, theta))
 
