@@ -180,6 +180,11 @@ def evaluate_range(envs: Mapping[str, Environment], problem: _Problem, eta: np.n
             frozen = _core.ObservationNormalizer(*normalizer)
         except ValueError as e:
             return results, (lo, _INVALID_ARGUMENT, str(e))
+        state_dim = runner.policy.state_dim
+        if runner.instance is not None and frozen.mean.size != state_dim:  # RolloutRunner's check
+            return results, (lo, _INVALID_ARGUMENT,
+                             f"obs_norm: the normalizer has {frozen.mean.size} dimensions, the "
+                             f"environment's state {state_dim}")
     count_states = normalized and not test
     # Test episodes are always i.i.d.: they estimate J, not a gradient.
     thetas = _core.sample_thetas(eta, tau, problem.seed, iteration, lo, hi,

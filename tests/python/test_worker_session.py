@@ -189,6 +189,42 @@ def test_session_protocol(hub, tmp_path: Path) -> None:
     assert result.error_message == ("env.params: unknown parameter 'speed' for lq; accepted: "
                                     "initial_std, noise")
 
+    # Normalized chunks (docs/observation-normalization.md): a bad normalizer is refused as
+    # proto/convert_workers.cc and RolloutRunner refuse it; a good one gives each training
+    # sample its counted states, one state of state_dim (1) per step.
+    normalized = lq_chunk(13, 0, 2)
+    normalized.problem.obs_norm = "running"
+    normalized.obs_mean.extend([0.5])
+    normalized.obs_std.extend([0.0])
+    session.send(chunk=normalized)
+    result = session.next("result")
+    assert (result.error_code, result.error_message) == (3, "obs_std[0]: must be finite and > 0, "
+                                                            "got 0")
+    normalized.obs_std[0] = 2.0
+    normalized.obs_mean.append(0.0)
+    normalized.obs_std.append(1.0)
+    session.send(chunk=normalized)
+    result = session.next("result")
+    assert (result.error_code, result.error_message) == (
+        3, "obs_norm: the normalizer has 2 dimensions, the environment's state 1")
+    del normalized.obs_mean[1:], normalized.obs_std[1:]
+    normalized.problem.obs_norm = "batch"
+    session.send(chunk=normalized)
+    result = session.next("result")
+    assert (result.error_code, result.error_message) == (
+        3, "obs_norm: unknown 'batch'; accepted: none, running")
+    normalized.problem.obs_norm = "running"
+    session.send(chunk=normalized)
+    result = session.next("result")
+    assert result.error_code == 0, result.error_message
+    assert [r.obs.count for r in result.results] == [r.steps for r in result.results]
+    assert all(len(r.obs.sum) == len(r.obs.sum_squares) == 1 for r in result.results)
+    plain = lq_chunk(14, 0, 2)
+    session.send(chunk=plain)
+    unnormalized = session.next("result")
+    assert [r.ret for r in unnormalized.results] != [r.ret for r in result.results]
+    assert not any(r.HasField("obs") for r in unnormalized.results)
+
     # A non-finite reward: FAILED_PRECONDITION naming the environment and the step.
     explode = lq_chunk(11, 0, 6)
     explode.problem.env.name = "exploding"
