@@ -136,17 +136,30 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
   ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
 
-  // Cancelled and resumed: the same run again.
+  // Cancelled and resumed: the same run again. Without a worker the job makes
+  // no progress, so the cancel stops it at a well-defined iteration (as
+  // job_commands_test's Resume does).
   const std::string resumed_id = Submit(cluster.address(), NormalizedFlags(60, 23));
   ASSERT_FALSE(resumed_id.empty());
   const v1::Job running = WaitForState(
       stub.get(), resumed_id, [](const v1::Job& j) { return j.iteration() >= 10 || IsFinal(j); },
       120000);
-  ASSERT_FALSE(IsFinal(running)) << "the job finished before it could be cancelled";
+  ASSERT_FALSE(IsFinal(running)) << "the job finished before its workers could be stopped";
+  cluster.KillWorker(1, SIGKILL);
+  cluster.KillWorker(2, SIGKILL);
+  const v1::Job waiting = WaitForState(
+      stub.get(), resumed_id,
+      [](const v1::Job& j) { return j.state() == v1::JOB_STATE_WAITING_FOR_WORKERS || IsFinal(j); },
+      60000);
+  ASSERT_EQ(waiting.state(), v1::JOB_STATE_WAITING_FOR_WORKERS);
   CommandResult cancel = Rpgpe(cluster, {"cancel", resumed_id});
   ASSERT_EQ(cancel.exit_code, 0) << cancel.err;
   const v1::Job cancelled = WaitForState(stub.get(), resumed_id, IsFinal, 60000);
   ASSERT_EQ(cancelled.state(), v1::JOB_STATE_CANCELLED);
+  ASSERT_LT(cancelled.iteration(), 60);
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
   CommandResult resume = Rpgpe(cluster, {"resume", resumed_id});
   ASSERT_EQ(resume.exit_code, 0) << resume.err;
   const v1::Job done = WaitForState(stub.get(), resumed_id, IsFinal, 120000);
