@@ -228,10 +228,13 @@ JobFlags::JobFlags(CLI::App* app, JobFlagSet set) : flag_set_(set) {
     Add(app, "--initial-eta", "V1,V2,...", "initial eta (d entries)");
     Add(app, "--initial-tau", "X|V1,V2,...", "initial tau: every tau_i, or d entries");
   }
-  Add(app, "--features", "KIND", "identity or rbf (default: the environment's)");
+  Add(app, "--features", "KIND",
+      "identity, rbf, or auto (rbf over a small grid, else identity; --preset field's) "
+      "(default: the environment's)");
   Add(app, "--rbf-grid", "K",
       absl::StrCat("rbf: K centres per state dimension over the environment's observation "
-                   "bounds (widths: the spacing x --rbf-width), in [1, ",
+                   "bounds, or over +-3 std with --obs-norm running (widths: the spacing x "
+                   "--rbf-width), in [1, ",
                    kMaxRbfGridPerDimension, "] and at most ", kMaxRbfGridKernels,
                    " kernels (default: the environment's grid, else ", kDefaultRbfGrid, ")"));
   Add(app, "--rbf-centers", "C1,C2,...;C1,...",

@@ -133,6 +133,11 @@ absl::Status ApplyPreset(JobRequest* r) {
   fill(&r->sampling, "symmetric");
   fill(&r->fitness_shaping, "centered-ranks");
   fill(&r->eta_init, "zero");
+  // The policy's inputs (EXPERIMENTS.md, "Presets"): normalized states, a
+  // bias, and an RBF grid over them where it is small (features "auto").
+  fill(&r->obs_norm, "running");
+  fill(&r->policy.features, kAutoFeatures);
+  if (!r->policy.bias) r->policy.bias = true;
   fill(&r->step.kind, "clipup");
   if (r->step.kind == "clipup") {
     if (!r->step.learning_rate) r->step.learning_rate = 0.5;
@@ -251,6 +256,60 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& request, const Environm
   return spec;
 }
 
+// With obs_norm running and RBF features without centres, the policy sees
+// normalized states, so the grid is NormalizedRbfGrid (rbf_grid K, or
+// kDefaultNormalizedRbfGrid), written into the spec as explicit centres and
+// per-dimension widths (the spacing times rbf_width unless rbf_widths are
+// given): what status shows and the workers build. Neither the environment's
+// default grid nor its observation bounds apply (they are in raw units).
+// Binding again changes nothing (the centres are then the job's own).
+namespace {
+
+absl::Status ExpandNormalizedRbfGrid(JobSpec* spec) {
+  PolicySpec& policy = spec->problem.policy;
+  const std::string& features =
+      policy.features.empty() ? spec->environment.defaults.features : policy.features;
+  if (spec->problem.obs_norm != ObsNorm::kRunning || features != "rbf" ||
+      !policy.rbf_centers.empty() || spec->environment.state_dim < 1) {
+    return absl::OkStatus();
+  }
+  absl::StatusOr<RbfGrid> grid =
+      NormalizedRbfGrid(spec->environment.state_dim,
+                        policy.rbf_grid != 0 ? policy.rbf_grid : kDefaultNormalizedRbfGrid);
+  if (!grid.ok()) return grid.status();
+  policy.features = "rbf";
+  policy.rbf_centers = std::move(grid->centers);
+  if (policy.rbf_widths.empty()) {
+    for (double spacing : grid->widths) policy.rbf_widths.push_back(spacing * policy.rbf_width);
+  }
+  policy.rbf_grid = 0;
+  return absl::OkStatus();
+}
+
+// features "auto" becomes "rbf" (with the normalized grid expanded) or
+// "identity" (policy.h, kAutoFeatures).
+absl::Status ResolveAutoFeatures(JobSpec* spec) {
+  PolicySpec& policy = spec->problem.policy;
+  if (policy.features != kAutoFeatures) return absl::OkStatus();
+  if (policy.kind == "linear") {
+    JobSpec rbf = *spec;
+    rbf.problem.policy.features = "rbf";
+    if (ExpandNormalizedRbfGrid(&rbf).ok()) {
+      absl::StatusOr<std::unique_ptr<FeatureMap>> map =
+          MakeFeatureMap(rbf.problem.policy, rbf.environment);
+      const bool bias = rbf.problem.policy.bias.value_or(rbf.environment.defaults.bias);
+      if (map.ok() && (*map)->output_dim() - (bias ? 1 : 0) <= kAutoRbfMaxKernels) {
+        *spec = std::move(rbf);
+        return absl::OkStatus();
+      }
+    }
+  }
+  policy.features = "identity";
+  return absl::OkStatus();
+}
+
+}  // namespace
+
 absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
   if (env.name != spec->problem.env.name) {
     return absl::InvalidArgumentError(absl::StrCat("env.name: the job's environment is ",
@@ -277,6 +336,8 @@ absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
   if (bound.problem.rollout_budget_ms == 0) {
     bound.problem.rollout_budget_ms = DefaultRolloutBudgetMs(bound.problem.horizon);
   }
+  if (absl::Status s = ResolveAutoFeatures(&bound); !s.ok()) return s;
+  if (absl::Status s = ExpandNormalizedRbfGrid(&bound); !s.ok()) return s;
   if (absl::Status s = ValidateJobSpec(bound); !s.ok()) return s;
   if (bound.record_vectors.kind == RecordVectors::Kind::kAuto) {
     absl::StatusOr<int> dim = ParameterDimension(bound);
@@ -524,12 +585,13 @@ absl::Status ValidateJobSpec(const JobSpec& spec) {
                                     : spec.problem.policy.features;
   if (spec.problem.obs_norm == ObsNorm::kRunning && features == "rbf" &&
       spec.problem.policy.rbf_centers.empty()) {
-    // The grid over the bounds and the environment's own grid are in raw
-    // units; the policy would see normalized states.
+    // BindEnvironment writes the normalized grid into the spec: the grid
+    // over the bounds and the environment's own grid are in raw units, and
+    // the policy would see normalized states.
     return absl::InvalidArgumentError(
         "policy.rbf_centers: with obs_norm running the policy sees normalized states, so an "
-        "RBF grid needs its centres in normalized units (rbf_centers, --rbf-centers); the "
-        "environment's grid and the grid over its observation bounds are in raw units");
+        "RBF grid needs its centres in normalized units (rbf_centers, --rbf-centers, or the "
+        "grid binding lays over +-3 standard deviations)");
   }
   if (*dim < 1 || *dim > kMaxParameters) {
     return OutOfRange("policy", absl::StrCat("a policy with 1 to ", kMaxParameters, " parameters"),

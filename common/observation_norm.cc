@@ -27,16 +27,19 @@ std::string ObservationOverflowMessage(absl::string_view env_name, int step) {
                       " (its sums of squares overflow; obs_norm running)");
 }
 
-void ObservationSums::Add(const Eigen::VectorXd& state) {
+bool ObservationSums::Add(const Eigen::VectorXd& state) {
   if (sum.size() == 0) {
     sum = Eigen::VectorXd::Zero(state.size());
     sum_squares = Eigen::VectorXd::Zero(state.size());
   }
   ++count;
+  bool finite = true;
   for (Eigen::Index i = 0; i < state.size(); ++i) {
     sum[i] += state[i];
     sum_squares[i] += state[i] * state[i];
+    finite &= std::isfinite(sum[i]) && std::isfinite(sum_squares[i]);
   }
+  return finite;
 }
 
 void ObservationSums::Merge(const ObservationSums& other) {

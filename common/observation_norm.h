@@ -52,8 +52,11 @@ struct ObservationSums {
   Eigen::VectorXd sum_squares;  // Q, state_dim
 
   int dim() const { return static_cast<int>(sum.size()); }
-  // One state: count += 1, S += s, Q += s .* s. REQUIRES: dim() is 0 or s.size().
-  void Add(const Eigen::VectorXd& state);
+  // One state: count += 1, S += s, Q += s .* s. Returns false when an entry
+  // of S or Q is no longer finite after it (the episode then fails with
+  // ObservationOverflowMessage; the sums are not used again). REQUIRES:
+  // dim() is 0 or s.size(), and S and Q finite before the call.
+  [[nodiscard]] bool Add(const Eigen::VectorXd& state);
   // this += other, element by element. REQUIRES: dims equal, or one is 0.
   void Merge(const ObservationSums& other);
   // Bit for bit (so -0.0 and 0.0 differ): what two evaluations of a chunk

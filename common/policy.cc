@@ -453,6 +453,15 @@ absl::StatusOr<RbfGrid> RbfGridFromBounds(const EnvironmentInfo& env, int per_di
   return grid;
 }
 
+absl::StatusOr<RbfGrid> NormalizedRbfGrid(int state_dim, int per_dimension) {
+  EnvironmentInfo normalized;
+  normalized.name = "(normalized states)";
+  normalized.state_dim = state_dim;
+  normalized.observation_low.assign(state_dim, -kNormalizedRbfGridRange);
+  normalized.observation_high.assign(state_dim, kNormalizedRbfGridRange);
+  return RbfGridFromBounds(normalized, per_dimension);
+}
+
 absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
                                                            const EnvironmentInfo& env) {
   absl::StatusOr<PolicyParts> parts = MakePolicyParts(spec, &env);

@@ -45,7 +45,8 @@ inline constexpr int kMaxHiddenWidth = 65536;
 struct PolicySpec {
   // "linear" (the paper's) or "mlp".
   std::string kind = "linear";
-  // Feature map: "" (the environment's default), "identity", "rbf".
+  // Feature map: "" (the environment's default), "identity", "rbf"; "auto"
+  // only in a job's spec before it is bound (kAutoFeatures).
   std::string features;
   // Append a constant feature 1. Unset: the environment's default.
   std::optional<bool> bias;
@@ -94,6 +95,25 @@ struct RbfGrid {
 // policy.rbf_centers (the environment declares no observation bounds, or
 // some are infinite: the message lists those dimensions).
 absl::StatusOr<RbfGrid> RbfGridFromBounds(const EnvironmentInfo& env, int per_dimension);
+
+// The grid of a job with running observation normalization (obs_norm
+// running), whose policy sees states in standard deviations from the running
+// mean: in each of `state_dim` dimensions, K centres evenly over
+// [-kNormalizedRbfGridRange, kNormalizedRbfGridRange] and in widths the
+// spacing, i.e. RbfGridFromBounds over the bounds +-kNormalizedRbfGridRange.
+// The default K is kDefaultNormalizedRbfGrid: centres one standard deviation
+// apart, 7^state_dim kernels. Same errors and limits as RbfGridFromBounds.
+inline constexpr double kNormalizedRbfGridRange = 3.0;
+// PolicySpec::features "auto" (what --preset field asks for): resolved when
+// the job is bound to its environment (BindEnvironment), never seen by
+// MakePolicy: for kind "linear", "rbf" when the RBF features the job would
+// get are valid and have at most kAutoRbfMaxKernels kernels (with obs_norm
+// running the normalized grid: 7^3 = 343 for 3 state dimensions, 7^4 = 2,401
+// for 4 is over), else "identity"; for "mlp", "identity".
+inline constexpr char kAutoFeatures[] = "auto";
+inline constexpr int64_t kAutoRbfMaxKernels = 512;
+inline constexpr int kDefaultNormalizedRbfGrid = 7;
+absl::StatusOr<RbfGrid> NormalizedRbfGrid(int state_dim, int per_dimension);
 
 class FeatureMap {
  public:
@@ -149,7 +169,9 @@ absl::StatusOr<int> PolicyDimension(const PolicySpec& spec, const EnvironmentInf
 //          a grid from the bounds), exp(-sum_i ((s_i - c_i) / w_i)^2 / 2).
 //          The centres: rbf_centers; else, with rbf_grid K, RbfGridFromBounds
 //          (K); else the environment's default grid; else
-//          RbfGridFromBounds(kDefaultRbfGrid).
+//          RbfGridFromBounds(kDefaultRbfGrid). (A job with obs_norm running
+//          always has rbf_centers: BindEnvironment writes NormalizedRbfGrid
+//          into its spec.)
 // With bias, a constant 1 is appended last. Same errors as MakePolicy.
 absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
                                                            const EnvironmentInfo& env);

@@ -155,8 +155,7 @@ absl::StatusOr<RolloutResult> RolloutRunner::Run(const Eigen::VectorXd& theta, R
   double weight = 1.0;  // gamma^(t-1)
   for (int t = 1; t <= problem_.horizon; ++t) {
     if (sums != nullptr) {
-      sums->Add(state_);
-      if (!sums->sum.allFinite() || !sums->sum_squares.allFinite()) {
+      if (!sums->Add(state_)) {
         return absl::FailedPreconditionError(ObservationOverflowMessage(problem_.env.name, t - 1));
       }
     }

@@ -78,7 +78,8 @@ void ExpectSameProblem(const RolloutProblem& a, const RolloutProblem& b) {
 ObservationSums SumsOf(std::initializer_list<std::vector<double>> states) {
   ObservationSums sums;
   for (const std::vector<double>& s : states) {
-    sums.Add(Eigen::Map<const Eigen::VectorXd>(s.data(), static_cast<Eigen::Index>(s.size())));
+    EXPECT_TRUE(
+        sums.Add(Eigen::Map<const Eigen::VectorXd>(s.data(), static_cast<Eigen::Index>(s.size()))));
   }
   return sums;
 }

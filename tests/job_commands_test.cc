@@ -39,18 +39,9 @@ using ::rpgpe::testing::LocalTrace;
 using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::MountainCarFlags;
 using ::rpgpe::testing::ReadFile;
-using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::Submit;
 using ::rpgpe::testing::WaitForState;
 using ::testing::HasSubstr;
-
-// `rpgpe ARGS... --coordinator ADDRESS`.
-CommandResult Rpgpe(const Cluster& cluster, std::vector<std::string> args) {
-  args.insert(args.begin(), BinDir() + "/rpgpe");
-  args.push_back("--coordinator");
-  args.push_back(cluster.address());
-  return RunCommand(args);
-}
 
 // The ids a store hands out: "j-" + five of [0-9a-z] without i, l, o, u +
 // "-" + the job's number.
@@ -82,15 +73,15 @@ TEST(Resume, ACancelledJobResumedEndsAsTheUninterruptedLocalRun) {
   ASSERT_EQ(waiting.state(), v1::JOB_STATE_WAITING_FOR_WORKERS);
 
   // Neither delete nor resume an unfinished job.
-  CommandResult del = Rpgpe(cluster, {"delete", id});
+  CommandResult del = cluster.Cli({"delete", id});
   EXPECT_EQ(del.exit_code, 1) << del.out << del.err;
   EXPECT_THAT(del.err, HasSubstr("FAILED_PRECONDITION"));
   EXPECT_THAT(del.err, HasSubstr("cancel it first"));
-  CommandResult early = Rpgpe(cluster, {"resume", id});
+  CommandResult early = cluster.Cli({"resume", id});
   EXPECT_EQ(early.exit_code, 1) << early.out << early.err;
   EXPECT_THAT(early.err, HasSubstr("only cancelled jobs can be resumed"));
 
-  CommandResult cancel = Rpgpe(cluster, {"cancel", id});
+  CommandResult cancel = cluster.Cli({"cancel", id});
   ASSERT_EQ(cancel.exit_code, 0) << cancel.err;
   const v1::Job cancelled = WaitForState(stub.get(), id, IsFinal, 10000);
   ASSERT_EQ(cancelled.state(), v1::JOB_STATE_CANCELLED);
@@ -104,22 +95,22 @@ TEST(Resume, ACancelledJobResumedEndsAsTheUninterruptedLocalRun) {
   // Resumed (with two workers now): it continues to the end.
   cluster.StartWorker(1);
   cluster.StartWorker(1);
-  CommandResult resume = Rpgpe(cluster, {"resume", id, "--output", "json"});
+  CommandResult resume = cluster.Cli({"resume", id, "--output", "json"});
   ASSERT_EQ(resume.exit_code, 0) << resume.err;
   const nlohmann::json resumed = nlohmann::json::parse(resume.out);
   EXPECT_EQ(resumed.at("id").get<std::string>(), id);
   EXPECT_NE(resumed.value("state", std::string()), "JOB_STATE_CANCELLED");
-  CommandResult watch = Rpgpe(cluster, {"watch", id});
+  CommandResult watch = cluster.Cli({"watch", id});
   EXPECT_EQ(watch.exit_code, 0) << watch.out << watch.err;
   const v1::Job done = WaitForState(stub.get(), id, IsFinal, 120000);
   ASSERT_EQ(done.state(), v1::JOB_STATE_SUCCEEDED) << done.error();
   ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
 
   // A succeeded job is not resumed again; an unknown one is NOT_FOUND.
-  CommandResult again = Rpgpe(cluster, {"resume", id});
+  CommandResult again = cluster.Cli({"resume", id});
   EXPECT_EQ(again.exit_code, 1);
   EXPECT_THAT(again.err, HasSubstr("FAILED_PRECONDITION"));
-  CommandResult unknown = Rpgpe(cluster, {"resume", "j-zzzzz-99"});
+  CommandResult unknown = cluster.Cli({"resume", "j-zzzzz-99"});
   EXPECT_EQ(unknown.exit_code, 1);
   EXPECT_THAT(unknown.err, HasSubstr("NOT_FOUND"));
 }
@@ -140,13 +131,13 @@ TEST(Fork, AForkIsTheLastIterationsOfTheLongerLocalRunAndDeleteLeavesIt) {
   ASSERT_FALSE(parent.empty());
   ASSERT_EQ(WaitForState(stub.get(), parent, IsFinal, 120000).state(), v1::JOB_STATE_SUCCEEDED);
 
-  CommandResult bad = Rpgpe(cluster, {"fork", parent, "--iterations", "0"});
+  CommandResult bad = cluster.Cli({"fork", parent, "--iterations", "0"});
   EXPECT_EQ(bad.exit_code, 2) << bad.err;  // the CLI's range check
-  CommandResult unknown = Rpgpe(cluster, {"fork", "j-zzzzz-99", "--iterations", "3"});
+  CommandResult unknown = cluster.Cli({"fork", "j-zzzzz-99", "--iterations", "3"});
   EXPECT_EQ(unknown.exit_code, 1);
   EXPECT_THAT(unknown.err, HasSubstr("NOT_FOUND"));
 
-  CommandResult fork = Rpgpe(cluster, {"fork", parent, "--iterations", "15", "--name", "more"});
+  CommandResult fork = cluster.Cli({"fork", parent, "--iterations", "15", "--name", "more"});
   ASSERT_EQ(fork.exit_code, 0) << fork.err;
   std::string fork_id = fork.out;
   while (!fork_id.empty() && fork_id.back() == '\n') fork_id.pop_back();
@@ -160,26 +151,26 @@ TEST(Fork, AForkIsTheLastIterationsOfTheLongerLocalRunAndDeleteLeavesIt) {
   EXPECT_EQ(done.spec().name(), "more");
   ExpectHistoryEqualsTrace(History(stub.get(), fork_id),
                            std::vector<nlohmann::json>(trace.begin() + 20, trace.end()));
-  CommandResult status = Rpgpe(cluster, {"status", fork_id});
+  CommandResult status = cluster.Cli({"status", fork_id});
   ASSERT_EQ(status.exit_code, 0) << status.err;
   EXPECT_THAT(status.out, HasSubstr("forked from " + parent + " at iteration 20"));
   EXPECT_THAT(status.out, HasSubstr("iteration 35/35"));
 
   // Deleting the parent: it is gone, the fork stays whole.
-  CommandResult del = Rpgpe(cluster, {"delete", parent, "--output", "json"});
+  CommandResult del = cluster.Cli({"delete", parent, "--output", "json"});
   ASSERT_EQ(del.exit_code, 0) << del.err;
   EXPECT_EQ(nlohmann::json::parse(del.out), (nlohmann::json{{"id", parent}, {"deleted", true}}));
-  CommandResult gone = Rpgpe(cluster, {"status", parent});
+  CommandResult gone = cluster.Cli({"status", parent});
   EXPECT_EQ(gone.exit_code, 1);
   EXPECT_THAT(gone.err, HasSubstr("NOT_FOUND"));
-  CommandResult twice = Rpgpe(cluster, {"delete", parent});
+  CommandResult twice = cluster.Cli({"delete", parent});
   EXPECT_EQ(twice.exit_code, 1);
   EXPECT_THAT(twice.err, HasSubstr("NOT_FOUND"));
-  CommandResult history = Rpgpe(cluster, {"history", parent});
+  CommandResult history = cluster.Cli({"history", parent});
   EXPECT_EQ(history.exit_code, 1);
   ExpectHistoryEqualsTrace(History(stub.get(), fork_id),
                            std::vector<nlohmann::json>(trace.begin() + 20, trace.end()));
-  CommandResult list = Rpgpe(cluster, {"list"});
+  CommandResult list = cluster.Cli({"list"});
   ASSERT_EQ(list.exit_code, 0) << list.err;
   EXPECT_THAT(list.out, HasSubstr(fork_id));
   EXPECT_THAT(list.out, ::testing::Not(HasSubstr(parent + " ")));
@@ -248,9 +239,9 @@ TEST(JobIds, TwoCoordinatorsWithTheirOwnStoresGiveDifferentIds) {
   EXPECT_EQ(ids[1].substr(8), "1");
   EXPECT_NE(ids[0], ids[1]);
   // Each id is known to its own coordinator only.
-  EXPECT_EQ(Rpgpe(*clusters[0], {"status", ids[1]}).exit_code, 1);
-  EXPECT_EQ(Rpgpe(*clusters[1], {"status", ids[0]}).exit_code, 1);
-  EXPECT_EQ(Rpgpe(*clusters[0], {"status", ids[0]}).exit_code, 0);
+  EXPECT_EQ(clusters[0]->Cli({"status", ids[1]}).exit_code, 1);
+  EXPECT_EQ(clusters[1]->Cli({"status", ids[0]}).exit_code, 1);
+  EXPECT_EQ(clusters[0]->Cli({"status", ids[0]}).exit_code, 0);
   // A restart on the same store: same prefix, the next number.
   clusters[0]->KillCoordinator(SIGTERM);
   ASSERT_FALSE(clusters[0]->StartCoordinator().empty()) << clusters[0]->coordinator_log();

@@ -11,6 +11,8 @@
 #include <string>
 #include <vector>
 
+#include "common/observation_norm.h"
+#include "common/policy.h"
 #include "proto/convert.h"
 
 namespace rpgpe {
@@ -150,6 +152,18 @@ TEST(JobFlagsTest, ThePresetFillsOnlyWhatTheFlagsLeaveUnset) {
   EXPECT_EQ(field->step.tau_max_change, 0.2);
   EXPECT_EQ(field->samples, 50);
   EXPECT_EQ(field->iterations, 300);
+  EXPECT_EQ(field->problem.obs_norm, ObsNorm::kRunning);
+  EXPECT_EQ(field->problem.policy.bias, true);
+  // features auto, resolved at binding: for lq (1 state dimension) the
+  // normalized grid of 7 kernels; unbound (the environment not known yet),
+  // still auto.
+  EXPECT_EQ(field->problem.policy.features, "rbf");
+  EXPECT_EQ(field->problem.policy.rbf_centers,
+            (std::vector<std::vector<double>>{{-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0}}));
+  absl::StatusOr<JobSpec> unbound =
+      ResolveJobSpec(JobRequestFromProto(*Parse({"--env", "lq", "--preset", "field"})), nullptr);
+  ASSERT_TRUE(unbound.ok()) << unbound.status();
+  EXPECT_EQ(unbound->problem.policy.features, kAutoFeatures);
 
   // Explicit flags win, and a step rule of the user's keeps its own defaults.
   absl::StatusOr<JobSpec> mine = resolve({"--preset", "field", "--samples", "20", "--step", "adam",
@@ -162,6 +176,12 @@ TEST(JobFlagsTest, ThePresetFillsOnlyWhatTheFlagsLeaveUnset) {
   EXPECT_EQ(mine->step.momentum, StepRule().momentum);
   EXPECT_EQ(mine->sampling, Sampling::kSymmetric);  // still the preset's
   EXPECT_EQ(mine->iterations, 300);
+  absl::StatusOr<JobSpec> inputs = resolve(
+      {"--preset", "field", "--obs-norm", "none", "--features", "identity", "--bias", "false"});
+  ASSERT_TRUE(inputs.ok()) << inputs.status();
+  EXPECT_EQ(inputs->problem.obs_norm, ObsNorm::kNone);
+  EXPECT_EQ(inputs->problem.policy.features, "identity");
+  EXPECT_EQ(inputs->problem.policy.bias, false);
 
   // paper is what no preset gives.
   absl::StatusOr<JobSpec> paper = resolve({"--preset", "paper"});

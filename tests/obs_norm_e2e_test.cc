@@ -23,7 +23,6 @@
 namespace rpgpe {
 namespace {
 
-using ::rpgpe::testing::BinDir;
 using ::rpgpe::testing::Cluster;
 using ::rpgpe::testing::CommandResult;
 using ::rpgpe::testing::Connect;
@@ -33,7 +32,6 @@ using ::rpgpe::testing::IsFinal;
 using ::rpgpe::testing::LocalTrace;
 using ::rpgpe::testing::MakeTempDir;
 using ::rpgpe::testing::MountainCarFlags;
-using ::rpgpe::testing::RunCommand;
 using ::rpgpe::testing::Submit;
 using ::rpgpe::testing::WaitForState;
 using ::testing::HasSubstr;
@@ -52,13 +50,6 @@ std::vector<std::string> LinearFlags(int iterations, int seed, bool normalized) 
 }
 std::vector<std::string> NormalizedFlags(int iterations, int seed) {
   return LinearFlags(iterations, seed, true);
-}
-
-CommandResult Rpgpe(const Cluster& cluster, std::vector<std::string> args) {
-  args.insert(args.begin(), BinDir() + "/rpgpe");
-  args.push_back("--coordinator");
-  args.push_back(cluster.address());
-  return RunCommand(args);
 }
 
 std::string Trimmed(std::string s) {
@@ -101,7 +92,7 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
 
   // A fork continues from the finished job's checkpoint, its observation
   // totals included: iterations [30, 60) of the long run.
-  CommandResult fork = Rpgpe(cluster, {"fork", short_id, "--iterations", "30"});
+  CommandResult fork = cluster.Cli({"fork", short_id, "--iterations", "30"});
   ASSERT_EQ(fork.exit_code, 0) << fork.err;
   const std::string fork_id = Trimmed(fork.out);
   const v1::Job forked = WaitForState(stub.get(), fork_id, IsFinal, 120000);
@@ -152,7 +143,7 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
       [](const v1::Job& j) { return j.state() == v1::JOB_STATE_WAITING_FOR_WORKERS || IsFinal(j); },
       60000);
   ASSERT_EQ(waiting.state(), v1::JOB_STATE_WAITING_FOR_WORKERS);
-  CommandResult cancel = Rpgpe(cluster, {"cancel", resumed_id});
+  CommandResult cancel = cluster.Cli({"cancel", resumed_id});
   ASSERT_EQ(cancel.exit_code, 0) << cancel.err;
   const v1::Job cancelled = WaitForState(stub.get(), resumed_id, IsFinal, 60000);
   ASSERT_EQ(cancelled.state(), v1::JOB_STATE_CANCELLED);
@@ -160,21 +151,60 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   cluster.StartWorker(1);
   cluster.StartWorker(1);
   ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
-  CommandResult resume = Rpgpe(cluster, {"resume", resumed_id});
+  CommandResult resume = cluster.Cli({"resume", resumed_id});
   ASSERT_EQ(resume.exit_code, 0) << resume.err;
   const v1::Job done = WaitForState(stub.get(), resumed_id, IsFinal, 120000);
   ASSERT_EQ(done.state(), v1::JOB_STATE_SUCCEEDED) << done.error();
   ExpectHistoryEqualsTrace(History(stub.get(), resumed_id), Slice(trace, 0, 60));
 
   // No worker was quarantined: every verified pair of answers agreed.
-  CommandResult workers = Rpgpe(cluster, {"workers", "--output", "json"});
+  CommandResult workers = cluster.Cli({"workers", "--output", "json"});
   ASSERT_EQ(workers.exit_code, 0) << workers.err;
   EXPECT_EQ(nlohmann::json::parse(workers.out).at("quarantined"), nlohmann::json::array())
       << workers.out;
   // `rpgpe status` shows the normalization.
-  CommandResult status = Rpgpe(cluster, {"status", id});
+  CommandResult status = cluster.Cli({"status", id});
   EXPECT_EQ(status.exit_code, 0) << status.err;
   EXPECT_THAT(status.out, HasSubstr("observation normalization running"));
+}
+
+// --preset field with nothing but the environment: the coordinator resolves
+// the policy's inputs when it binds the job to the workers' descriptor
+// (normalized states, a bias, features auto: mountain car's 2 dimensions get
+// the 7 x 7 grid over +-3 standard deviations), the same as `rpgpe local`
+// does against its own registry, and the history is the local trace's.
+TEST(ObservationNormalization, TheFieldPresetsInputsAreResolvedAtBindingAsLocally) {
+  const std::string dir = MakeTempDir("rpgpe-obsnorm-field");
+  const std::vector<std::string> flags = {"--env",           "mountain-car",
+                                          "--preset",        "field",
+                                          "--samples",       "10",
+                                          "--iterations",    "8",
+                                          "--seed",          "9",
+                                          "--horizon",       "40",
+                                          "--test-episodes", "10"};
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "field");
+  ASSERT_EQ(trace.size(), 8u);
+  ASSERT_EQ(trace[0].at("eta").size(), 7u * 7u + 1u);  // 49 kernels and the bias
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(2, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string id = Submit(cluster.address(), flags);
+  ASSERT_FALSE(id.empty());
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+  EXPECT_EQ(job.spec().obs_norm(), "running");
+  EXPECT_EQ(job.spec().policy().features(), "rbf");
+  ASSERT_EQ(job.spec().policy().rbf_centers_size(), 2);
+  EXPECT_EQ(job.spec().policy().rbf_centers(1).values_size(), 7);
+  EXPECT_EQ(job.spec().policy().rbf_centers(1).values(0), -3.0);
+  CommandResult status = cluster.Cli({"status", id});
+  EXPECT_EQ(status.exit_code, 0) << status.err;
+  EXPECT_THAT(status.out, HasSubstr("preset=field"));
+  EXPECT_THAT(status.out, HasSubstr("policy linear, features rbf (7 x 7 centres), bias true"));
 }
 
 }  // namespace

@@ -6,6 +6,7 @@
 
 #include <Eigen/Core>
 #include <cmath>
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
@@ -34,8 +35,8 @@ Eigen::VectorXd TwoValues(double a, double b) {
 TEST(ObservationSums, CountAndSumTheStatesInOrder) {
   ObservationSums sums;
   EXPECT_EQ(sums.dim(), 0);
-  sums.Add(TwoValues(1.0, -2.0));
-  sums.Add(TwoValues(3.0, 0.5));
+  ASSERT_TRUE(sums.Add(TwoValues(1.0, -2.0)));
+  ASSERT_TRUE(sums.Add(TwoValues(3.0, 0.5)));
   EXPECT_EQ(sums.count, 2);
   EXPECT_EQ(sums.sum[0], 4.0);
   EXPECT_EQ(sums.sum[1], -1.5);
@@ -43,7 +44,7 @@ TEST(ObservationSums, CountAndSumTheStatesInOrder) {
   EXPECT_EQ(sums.sum_squares[1], 4.25);
   // Merge adds element by element; an empty one changes nothing.
   ObservationSums other;
-  other.Add(TwoValues(0.0, 1.0));
+  ASSERT_TRUE(other.Add(TwoValues(0.0, 1.0)));
   ObservationSums merged = sums;
   merged.Merge(other);
   merged.Merge(ObservationSums());
@@ -55,18 +56,33 @@ TEST(ObservationSums, CountAndSumTheStatesInOrder) {
   EXPECT_TRUE(from_empty.SameAs(sums));
   // SameAs is bitwise: one ulp, or one more state, is another answer.
   ObservationSums one, next;
-  one.Add(TwoValues(1.0, 0.0));
-  next.Add(TwoValues(std::nextafter(1.0, 2.0), 0.0));
+  ASSERT_TRUE(one.Add(TwoValues(1.0, 0.0)));
+  ASSERT_TRUE(next.Add(TwoValues(std::nextafter(1.0, 2.0), 0.0)));
   EXPECT_TRUE(one.SameAs(one));
   EXPECT_FALSE(one.SameAs(next));
   ObservationSums twice = one;
-  twice.Add(TwoValues(0.0, 0.0));
+  ASSERT_TRUE(twice.Add(TwoValues(0.0, 0.0)));
   EXPECT_FALSE(one.SameAs(twice));
+}
+
+TEST(ObservationSums, AddSaysWhenASumOrSumOfSquaresOverflows) {
+  // 1e155^2 = 1e310 overflows the sum of squares (max double ~1.8e308) but
+  // not the sum; 1.7e308 twice overflows the sum; a NaN state is not finite.
+  ObservationSums squares;
+  EXPECT_FALSE(squares.Add(TwoValues(1e155, 0.0)));
+  EXPECT_TRUE(std::isfinite(squares.sum[0]));
+  ObservationSums sum;
+  EXPECT_FALSE(sum.Add(TwoValues(0.0, 1.7e308)));  // its square overflows already
+  ObservationSums within;
+  EXPECT_TRUE(within.Add(TwoValues(1e154, -1e154)));  // 1e308 < max double
+  EXPECT_FALSE(within.Add(TwoValues(1e154, 0.0)));    // Q_0 = 2e308 overflows
+  ObservationSums nan;
+  EXPECT_FALSE(nan.Add(TwoValues(std::nan(""), 0.0)));
 }
 
 TEST(ObservationNormalizer, MeanAndStdOfTheTotalsWithTheFloorAndTheClip) {
   ObservationSums totals;
-  for (double x : {1.0, 3.0, 5.0, 7.0}) totals.Add(TwoValues(x, 2.0));
+  for (double x : {1.0, 3.0, 5.0, 7.0}) ASSERT_TRUE(totals.Add(TwoValues(x, 2.0)));
   const ObservationNormalizer n = ObservationNormalizer::FromSums(totals, 2);
   // Dimension 0: mean 4, var = (1 + 9 + 25 + 49) / 4 - 16 = 5.
   EXPECT_EQ(n.mean()[0], 4.0);
@@ -115,20 +131,25 @@ class StepCountingEnv : public Environment {
   int t_ = 0;
 };
 
-void RegisterCounter() {
-  static const bool registered = [] {
+// Registers environment `name` (1 state, 1 action) of class Env, once per
+// process (per Env).
+template <typename Env>
+void RegisterOnce(const char* name) {
+  static const bool registered = [name] {
     EnvironmentInfo info;
-    info.name = "obs-norm-counter";
+    info.name = name;
     info.state_dim = 1;
     info.action_dim = 1;
     EnvironmentRegistry::Global().Register(
         info, [](const EnvSpec&) -> absl::StatusOr<std::unique_ptr<Environment>> {
-          return std::make_unique<StepCountingEnv>();
+          return std::make_unique<Env>();
         });
     return true;
   }();
   (void)registered;
 }
+
+void RegisterCounter() { RegisterOnce<StepCountingEnv>("obs-norm-counter"); }
 
 // States 1e100, 1e150, 1e200, ... (finite, but 1e200's square is not); the
 // episode ends after step 4.
@@ -150,18 +171,7 @@ class GrowingEnv : public Environment {
 };
 
 TEST(ObservationNormRollout, AStateWhoseSquareOverflowsFailsTheEpisodeNamingTheStep) {
-  static const bool registered = [] {
-    EnvironmentInfo info;
-    info.name = "obs-norm-growing";
-    info.state_dim = 1;
-    info.action_dim = 1;
-    EnvironmentRegistry::Global().Register(
-        info, [](const EnvSpec&) -> absl::StatusOr<std::unique_ptr<Environment>> {
-          return std::make_unique<GrowingEnv>();
-        });
-    return true;
-  }();
-  (void)registered;
+  RegisterOnce<GrowingEnv>("obs-norm-growing");
   RolloutProblem problem;
   problem.env = {"obs-norm-growing", {}};
   problem.horizon = 10;
@@ -324,15 +334,111 @@ TEST(ObservationNormTrainer, TheResolvedSpecRecordsItAndUnknownNamesAreRefused) 
   request.obs_norm = "batch";
   EXPECT_THAT(ResolveJobSpec(request).status().message(),
               HasSubstr("obs_norm: unknown 'batch'; accepted: none, running"));
-  // RBF grids in raw units are refused with normalization; centres given
-  // (in normalized units) are the user's.
+  // With normalization an RBF grid without centres is NormalizedRbfGrid,
+  // written into the spec (the environment's raw-unit grid and bounds do not
+  // apply): 7 centres one standard deviation apart over +-3, widths the
+  // spacing times rbf_width.
   request.env = {"mountain-car", {}};
   request.obs_norm = "running";
   request.policy.features = "rbf";
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(request);
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  const std::vector<double> sevens = {-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0};
+  EXPECT_EQ(spec->problem.policy.rbf_centers, (std::vector<std::vector<double>>{sevens, sevens}));
+  EXPECT_EQ(spec->problem.policy.rbf_widths, (std::vector<double>{1.0, 1.0}));
+  EXPECT_EQ(spec->problem.policy.rbf_grid, 0);
+  absl::StatusOr<int> dim = ParameterDimension(*spec);
+  ASSERT_TRUE(dim.ok()) << dim.status();
+  EXPECT_EQ(*dim,
+            49 + (spec->problem.policy.bias.value_or(spec->environment.defaults.bias) ? 1 : 0));
+  // Binding again (a restart, a resume) keeps the centres.
+  JobSpec again = *spec;
+  ASSERT_TRUE(BindEnvironment(spec->environment, &again).ok());
+  EXPECT_EQ(again.problem.policy.rbf_centers, spec->problem.policy.rbf_centers);
+  EXPECT_EQ(again.problem.policy.rbf_widths, spec->problem.policy.rbf_widths);
+  // rbf_grid K: K centres over +-3; rbf_width scales the spacing; rbf_widths
+  // given are kept.
+  request.policy.rbf_grid = 4;
+  request.policy.rbf_width = 0.5;
+  spec = ResolveJobSpec(request);
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->problem.policy.rbf_centers[1], (std::vector<double>{-3.0, -1.0, 1.0, 3.0}));
+  EXPECT_EQ(spec->problem.policy.rbf_widths, (std::vector<double>{1.0, 1.0}));
+  request.policy.rbf_widths = {0.25, 4.0};
+  spec = ResolveJobSpec(request);
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->problem.policy.rbf_widths, (std::vector<double>{0.25, 4.0}));
+  request.policy.rbf_widths.clear();
+  request.policy.rbf_width.reset();
+  // Its limits are RbfGridFromBounds': 4096^2 kernels are too many.
+  request.policy.rbf_grid = 4096;
   EXPECT_THAT(ResolveJobSpec(request).status().message(),
-              HasSubstr("policy.rbf_centers: with obs_norm running"));
+              HasSubstr("policy.rbf_grid: 4096 centres in each of 2 dimensions is more than"));
+  // Centres given (in normalized units) are the user's.
+  request.policy.rbf_grid.reset();
   request.policy.rbf_centers = {{-1.0, 1.0}, {-1.0, 1.0}};
-  EXPECT_TRUE(ResolveJobSpec(request).ok());
+  spec = ResolveJobSpec(request);
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->problem.policy.rbf_centers, request.policy.rbf_centers);
+  EXPECT_TRUE(spec->problem.policy.rbf_widths.empty());
+}
+
+// features "auto" (--preset field's): resolved at binding into the
+// normalized grid when it has at most kAutoRbfMaxKernels kernels, else the
+// identity; for an MLP the identity; without normalization the grid over the
+// bounds when there is one.
+TEST(ObservationNormJobSpec, AutoFeaturesAreASmallGridOrTheState) {
+  const auto bounded = [](int state_dim, double bound) {
+    EnvironmentInfo info;
+    info.name = "auto-features";
+    info.state_dim = state_dim;
+    info.action_dim = 1;
+    info.observation_low.assign(state_dim, -bound);
+    info.observation_high.assign(state_dim, bound);
+    return info;
+  };
+  const auto resolve = [](const EnvironmentInfo& info, const std::string& obs_norm,
+                          const std::string& kind = "linear") {
+    JobRequest request;
+    request.env = {info.name, {}};
+    request.obs_norm = obs_norm;
+    request.policy.kind = kind;
+    if (kind == "mlp") request.policy.hidden = {4};
+    request.policy.features = kAutoFeatures;
+    request.policy.bias = true;
+    absl::StatusOr<JobSpec> spec = ResolveJobSpec(request, &info);
+    EXPECT_TRUE(spec.ok()) << spec.status();
+    return spec.ok() ? spec->problem.policy : PolicySpec();
+  };
+  const EnvironmentInfo three = bounded(3, 2.0);
+  // 3 dimensions: 7^3 = 343 <= 512 kernels, over +-3 normalized units.
+  const PolicySpec grid = resolve(three, "running");
+  EXPECT_EQ(grid.features, "rbf");
+  ASSERT_EQ(grid.rbf_centers.size(), 3u);
+  EXPECT_EQ(grid.rbf_centers[2].size(), 7u);
+  EXPECT_EQ(grid.rbf_centers[2].front(), -3.0);
+  absl::StatusOr<int> d = PolicyDimension(grid, three);
+  ASSERT_TRUE(d.ok()) << d.status();
+  EXPECT_EQ(*d, 343 + 1);
+  // 4 dimensions: 2,401 kernels are too many; the state itself (and bias).
+  const EnvironmentInfo four = bounded(4, std::numeric_limits<double>::infinity());
+  const PolicySpec identity = resolve(four, "running");
+  EXPECT_EQ(identity.features, "identity");
+  EXPECT_TRUE(identity.rbf_centers.empty());
+  d = PolicyDimension(identity, four);
+  ASSERT_TRUE(d.ok()) << d.status();
+  EXPECT_EQ(*d, 4 + 1);
+  // An MLP makes its own features.
+  EXPECT_EQ(resolve(three, "running", "mlp").features, "identity");
+  // Without normalization: the grid over finite bounds (5^3 = 125 kernels,
+  // in raw units, centres not written), the identity over infinite ones.
+  const PolicySpec raw = resolve(three, "none");
+  EXPECT_EQ(raw.features, "rbf");
+  EXPECT_TRUE(raw.rbf_centers.empty());
+  d = PolicyDimension(raw, three);
+  ASSERT_TRUE(d.ok()) << d.status();
+  EXPECT_EQ(*d, 125 + 1);
+  EXPECT_EQ(resolve(four, "none").features, "identity");
 }
 
 }  // namespace

@@ -2,7 +2,9 @@
 
 #include <algorithm>
 #include <ostream>
+#include <string>
 #include <utility>
+#include <vector>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/str_cat.h"
@@ -16,6 +18,7 @@
 #include "common/environment.h"
 #include "common/job_spec.h"
 #include "common/names.h"
+#include "common/policy.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 #include "service/job.h"
@@ -44,6 +47,18 @@ void PrintStatusText(const Job& job, std::ostream& out) {
   if (job.spec.preset == kPresetField) {  // what the preset resolved to
     out << "  sampling " << SamplingName(job.spec.sampling) << ", eta_init "
         << EtaInitName(job.spec.eta_init) << "\n";
+    // What features "auto" became (a job not yet bound still shows auto).
+    const PolicySpec& policy = job.spec.problem.policy;
+    out << "  policy " << policy.kind << ", features "
+        << (policy.features.empty() ? "(the environment's)" : policy.features);
+    if (!policy.rbf_centers.empty()) {
+      std::vector<std::string> sizes;
+      for (const std::vector<double>& c : policy.rbf_centers)
+        sizes.push_back(absl::StrCat(c.size()));
+      out << " (" << absl::StrJoin(sizes, " x ") << " centres)";
+    }
+    if (policy.bias.has_value()) out << ", bias " << (*policy.bias ? "true" : "false");
+    out << "\n";
   }
   // The field's configuration (issue 17), only when used, so the status of
   // the paper's configurations reads as before.

@@ -220,8 +220,7 @@ py::tuple RunEpisode(PyPolicy& policy, py::object env, const DoubleArray& theta,
   int steps = 0;
   for (int t = 1; t <= horizon; ++t) {
     if (count_states) {
-      sums.Add(state);
-      if (!sums.sum.allFinite() || !sums.sum_squares.allFinite()) {
+      if (!sums.Add(state)) {
         return done(ret, steps, EpisodeFailure::kObservationOverflow, t - 1, 0);
       }
     }

@@ -105,6 +105,33 @@ def test_train_equals_the_service_with_python_workers(cluster: Cluster) -> None:
     assert run.spec["environment"]["fingerprint"].startswith("p1:")
 
 
+def test_the_field_preset_resolves_its_inputs_alike_in_process_and_served(
+        cluster: Cluster) -> None:
+    """preset="field" with nothing but the environment: normalized states, a bias and
+    features "auto", which binding turns into the 7 x 7 x 7 grid over +-3 standard deviations
+    for Pendulum's 3 dimensions; the served job and rpgpe.train agree on it and on every record."""
+    job = dict(env="pendulum", preset="field", samples=10, iterations=4, seed=3,
+               test_episodes=4, test_interval=2)
+    start_python_worker(cluster, "rpgpe.envs.pendulum:PENDULUM", "py-field", processes=2)
+    cluster.wait_for_workers(1)
+    client = cluster.client()
+    job_id = run_to_end(client, **job)
+    run = rpgpe.train(PENDULUM, processes=2, progress=False, **job)
+    policy = run.spec["policy"]
+    assert run.spec["obs_norm"] == "running"
+    assert policy["features"] == "rbf" and policy["bias"] is True
+    grid = [-3.0, -2.0, -1.0, 0.0, 1.0, 2.0, 3.0]
+    assert [c["values"] for c in policy["rbf_centers"]] == [grid] * 3
+    assert policy["rbf_widths"] == [1.0] * 3
+    assert run.result.eta.size == 7 ** 3 + 1
+    assert client.status(job_id).spec == run.spec
+    served = client.records(job_id)
+    assert len(served) == len(run.records) == 4
+    for a, b in zip(run.records, served):
+        assert_same_records(a, b)
+    assert_same_results(client.result(job_id), run.result)
+
+
 KILLER = '''
 import os, signal, sys
 import numpy as np

@@ -262,4 +262,11 @@ int64_t MillisecondsSince(std::chrono::steady_clock::time_point start) {
       .count();
 }
 
+CommandResult Cluster::Cli(std::vector<std::string> args) const {
+  args.insert(args.begin(), BinDir() + "/rpgpe");
+  args.push_back("--coordinator");
+  args.push_back(address_);
+  return RunCommand(args);
+}
+
 }  // namespace rpgpe::testing

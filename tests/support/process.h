@@ -100,6 +100,9 @@ class Cluster {
   // Waits until the coordinator lists `count` workers (false on timeout).
   bool WaitForWorkers(int count, int timeout_ms);
 
+  // `rpgpe ARGS... --coordinator address()`, run to completion.
+  CommandResult Cli(std::vector<std::string> args) const;
+
   const std::string& address() const { return address_; }
   const std::string& dir() const { return dir_; }
   std::string db() const { return dir_ + "/jobs.db"; }
