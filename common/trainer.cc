@@ -174,6 +174,9 @@ absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
     if (SameResults(*rechecked, *results)) return step;
     results = *std::move(rechecked);
   }
+  if (record.test_return.has_value() && spec_.test_episodes > 0) {
+    ConsiderBest(&next.best, state->iteration, *record.test_return, state->dist, state->obs_totals);
+  }
   *state = std::move(next);
   record.after = state->dist;
   record.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
@@ -189,14 +192,28 @@ absl::StatusOr<TrainingResult> Trainer::Run(TrainerState* state,
       if (absl::Status s = observer(*record, *state); !s.ok()) return s;
     }
   }
+  return FinalResult(*state);
+}
+
+absl::StatusOr<TrainingResult> Trainer::FinalResult(const TrainerState& state) {
   TrainingResult result;
-  result.dist = state->dist;
-  result.iterations = state->iteration;
+  result.dist = state.dist;
+  result.iterations = state.iteration;
   absl::StatusOr<double> test =
-      TestReturn(state->dist, state->iteration, spec_.test_episodes, state->obs_totals);
+      TestReturn(state.dist, state.iteration, spec_.test_episodes, state.obs_totals);
   if (!test.ok()) return test.status();
   result.test_return = *test;
+  result.best = state.best;
+  if (spec_.test_episodes > 0) {
+    ConsiderBest(&result.best, state.iteration, *test, state.dist, state.obs_totals);
+  }
   return result;
+}
+
+void ConsiderBest(std::optional<BestIterate>* best, int64_t iteration, double test_return,
+                  const SearchDistribution& dist, const ObservationSums& obs_totals) {
+  if (best->has_value() && !(test_return > (*best)->test_return)) return;
+  *best = BestIterate{iteration, test_return, dist, obs_totals};
 }
 
 }  // namespace rpgpe

@@ -39,6 +39,26 @@
 
 namespace rpgpe {
 
+// The best test so far (docs/cli.md, "Best so far"): the
+// distribution whose test episodes scored the highest test return, with the
+// iteration they were run at and the observation totals they were normalized
+// with. Record k's test measures the distribution iteration k sampled from
+// (before its step: IterationRecord::before) with iteration k's frozen
+// statistics; the final test (iteration == spec.iterations) the last one.
+// Of equal returns the earliest is kept. Only tests with at least one
+// episode count.
+struct BestIterate {
+  int64_t iteration = 0;
+  double test_return = 0.0;
+  SearchDistribution dist;
+  ObservationSums obs_totals;  // empty without obs_norm running
+};
+
+// *best becomes the candidate when it is unset or the candidate's test return
+// is strictly higher. Deterministic: a function of the tests alone.
+void ConsiderBest(std::optional<BestIterate>* best, int64_t iteration, double test_return,
+                  const SearchDistribution& dist, const ObservationSums& obs_totals);
+
 // What the trainer needs to continue after iteration `iteration - 1`.
 struct TrainerState {
   int64_t iteration = 0;  // the next iteration to run
@@ -50,6 +70,10 @@ struct TrainerState {
   // iterations 0 .. iteration - 1, merged in sample-index order
   // (observation_norm.h); iteration `iteration` normalizes with them.
   ObservationSums obs_totals;
+  // The best of the tests of iterations 0 .. iteration - 1 (unset before the
+  // first test): checkpointed with the rest, so it survives restarts, resume
+  // and fork (a fork continues its parent's history, best included).
+  std::optional<BestIterate> best;
 };
 
 struct IterationRecord {
@@ -75,6 +99,9 @@ struct TrainingResult {
   SearchDistribution dist;
   double test_return = 0.0;  // over spec.test_episodes fresh episodes (0 if none)
   int64_t iterations = 0;
+  // The best of every test, the final one included (unset when the job ran
+  // no test episodes; results stored before best-so-far have none).
+  std::optional<BestIterate> best;
 };
 
 // Called after every iteration with the record and the state to continue
@@ -117,6 +144,12 @@ class Trainer {
 
   // Runs until spec.iterations, then measures the final test return.
   absl::StatusOr<TrainingResult> Run(TrainerState* state, const IterationObserver& observer);
+
+  // The result of a job that ran to `state` (state.iteration ==
+  // spec.iterations): the final test at state.iteration, and the best of it
+  // and state.best. What Run returns, for callers that drive RunIteration
+  // themselves (the coordinator).
+  absl::StatusOr<TrainingResult> FinalResult(const TrainerState& state);
 
  private:
   Trainer(JobSpec spec, RolloutBackend* backend, int num_params);

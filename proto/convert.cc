@@ -428,6 +428,43 @@ absl::StatusOr<ObservationSums> ObservationSumsFromProto(const v1::ObservationSu
   return sums;
 }
 
+v1::BestIterate BestIterateToProto(const BestIterate& best, bool with_vectors) {
+  v1::BestIterate p;
+  p.set_iteration(best.iteration);
+  p.set_test_return(best.test_return);
+  if (with_vectors) {
+    FromVector(best.dist.eta, p.mutable_eta());
+    FromVector(best.dist.tau, p.mutable_tau());
+    if (best.obs_totals.count > 0)
+      *p.mutable_obs_totals() = ObservationSumsToProto(best.obs_totals);
+  }
+  return p;
+}
+
+absl::StatusOr<BestIterate> BestIterateFromProto(const v1::BestIterate& p,
+                                                 absl::string_view field) {
+  BestIterate best;
+  best.iteration = p.iteration();
+  best.test_return = p.test_return();
+  if (best.iteration < 0 || !std::isfinite(best.test_return)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(field, ": iteration must be >= 0 and test_return finite, got ", best.iteration,
+                     " and ", best.test_return));
+  }
+  best.dist.eta = ToVector(p.eta());
+  best.dist.tau = ToVector(p.tau());
+  if (best.dist.eta.size() != 0 || best.dist.tau.size() != 0) {
+    if (absl::Status st = ValidateDistribution(best.dist); !st.ok()) {
+      return absl::InvalidArgumentError(absl::StrCat(field, ": ", st.message()));
+    }
+  }
+  absl::StatusOr<ObservationSums> totals =
+      ObservationSumsFromProto(p.obs_totals(), absl::StrCat(field, ".obs_totals"));
+  if (!totals.ok()) return totals.status();
+  best.obs_totals = *std::move(totals);
+  return best;
+}
+
 v1::TrainerState TrainerStateToProto(const TrainerState& s) {
   v1::TrainerState p;
   p.set_iteration(s.iteration);
@@ -440,6 +477,7 @@ v1::TrainerState TrainerStateToProto(const TrainerState& s) {
   p.set_adam_t(s.optimizer.t);
   FromVector(s.optimizer.velocity, p.mutable_clipup_velocity());
   if (s.obs_totals.count > 0) *p.mutable_obs_totals() = ObservationSumsToProto(s.obs_totals);
+  if (s.best.has_value()) *p.mutable_best() = BestIterateToProto(*s.best, /*with_vectors=*/true);
   return p;
 }
 
@@ -466,15 +504,24 @@ absl::StatusOr<TrainerState> TrainerStateFromProto(const v1::TrainerState& p) {
       ObservationSumsFromProto(p.obs_totals(), "trainer_state.obs_totals");
   if (!totals.ok()) return totals.status();
   s.obs_totals = *std::move(totals);
+  if (p.has_best()) {
+    absl::StatusOr<BestIterate> best = BestIterateFromProto(p.best(), "trainer_state.best");
+    if (!best.ok()) return best.status();
+    if (best->dist.dim() != s.dist.dim()) {
+      return absl::InvalidArgumentError("trainer_state.best: eta and tau do not match d");
+    }
+    s.best = *std::move(best);
+  }
   return s;
 }
 
-v1::JobResult TrainingResultToProto(const TrainingResult& r) {
+v1::JobResult TrainingResultToProto(const TrainingResult& r, bool best_vectors) {
   v1::JobResult p;
   FromVector(r.dist.eta, p.mutable_eta());
   FromVector(r.dist.tau, p.mutable_tau());
   p.set_test_return(r.test_return);
   p.set_iterations(r.iterations);
+  if (r.best.has_value()) *p.mutable_best() = BestIterateToProto(*r.best, best_vectors);
   return p;
 }
 
@@ -484,6 +531,12 @@ TrainingResult TrainingResultFromProto(const v1::JobResult& p) {
   r.dist.tau = ToVector(p.tau());
   r.test_return = p.test_return();
   r.iterations = p.iterations();
+  if (p.has_best()) {
+    // Results are written by the coordinator itself; one that does not
+    // decode is shown without its best rather than not at all.
+    absl::StatusOr<BestIterate> best = BestIterateFromProto(p.best(), "result.best");
+    if (best.ok()) r.best = *std::move(best);
+  }
   return r;
 }
 
@@ -513,7 +566,12 @@ v1::Job JobToProto(const Job& job) {
   }
   p.set_error(job.error);
   p.set_reason(job.reason);
-  if (job.result.has_value()) *p.mutable_result() = TrainingResultToProto(*job.result);
+  // The status's result keeps its size: the best test's vectors travel with
+  // GetResult only (Job.eta and tau already double the result's).
+  if (job.result.has_value()) {
+    *p.mutable_result() = TrainingResultToProto(*job.result, /*best_vectors=*/false);
+  }
+  if (job.best.has_value()) *p.mutable_best() = BestIterateToProto(*job.best, false);
   p.set_created_unix_ms(job.created_unix_ms);
   p.set_updated_unix_ms(job.updated_unix_ms);
   p.set_forked_from(job.forked_from);
@@ -539,6 +597,11 @@ absl::StatusOr<Job> JobFromProto(const v1::Job& p) {
   job.error = p.error();
   job.reason = p.reason();
   if (p.has_result()) job.result = TrainingResultFromProto(p.result());
+  if (p.has_best()) {
+    absl::StatusOr<BestIterate> best = BestIterateFromProto(p.best(), "best");
+    if (!best.ok()) return best.status();
+    job.best = *std::move(best);
+  }
   job.created_unix_ms = p.created_unix_ms();
   job.updated_unix_ms = p.updated_unix_ms();
   job.forked_from = p.forked_from();
@@ -557,6 +620,10 @@ v1::JobSummary JobSummaryToProto(const JobSummary& s) {
   p.set_method(s.method);
   if (s.mean_return.has_value()) p.set_mean_return(*s.mean_return);
   if (s.test_return.has_value()) p.set_test_return(*s.test_return);
+  if (s.best_test_return.has_value()) {
+    p.set_best_test_return(*s.best_test_return);
+    p.set_best_iteration(s.best_iteration);
+  }
   p.set_error(s.error);
   return p;
 }
@@ -574,6 +641,10 @@ absl::StatusOr<JobSummary> JobSummaryFromProto(const v1::JobSummary& p) {
   s.method = p.method();
   if (p.has_mean_return()) s.mean_return = p.mean_return();
   if (p.has_test_return()) s.test_return = p.test_return();
+  if (p.has_best_test_return()) {
+    s.best_test_return = p.best_test_return();
+    s.best_iteration = p.best_iteration();
+  }
   s.error = p.error();
   return s;
 }

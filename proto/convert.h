@@ -57,12 +57,21 @@ v1::ObservationSums ObservationSumsToProto(const ObservationSums& sums);
 absl::StatusOr<ObservationSums> ObservationSumsFromProto(const v1::ObservationSums& proto,
                                                          absl::string_view field);
 
+// A best test (common/trainer.h); without its d-sized vectors and totals
+// when `with_vectors` is false (Job.best). FromProto: InvalidArgument naming
+// `field` for a negative iteration, a non-finite return, an invalid
+// distribution or bad totals.
+v1::BestIterate BestIterateToProto(const BestIterate& best, bool with_vectors);
+absl::StatusOr<BestIterate> BestIterateFromProto(const v1::BestIterate& proto,
+                                                 absl::string_view field);
 v1::TrainerState TrainerStateToProto(const TrainerState& state);
 // InvalidArgument when eta/tau are inconsistent, Adam moments mis-sized or
 // the observation totals malformed.
 absl::StatusOr<TrainerState> TrainerStateFromProto(const v1::TrainerState& proto);
 
-v1::JobResult TrainingResultToProto(const TrainingResult& result);
+// `best_vectors` false leaves the best test's eta, tau and totals out (the
+// result inside a Job: its status).
+v1::JobResult TrainingResultToProto(const TrainingResult& result, bool best_vectors = true);
 TrainingResult TrainingResultFromProto(const v1::JobResult& proto);
 
 // ---------------------------------------------------------------- jobs

@@ -304,7 +304,16 @@ grpc::Status CoordinatorService::GetHistory(grpc::ServerContext*, const v1::GetH
 grpc::Status CoordinatorService::GetResult(grpc::ServerContext*, const v1::GetResultRequest* req,
                                            v1::JobResult* resp) {
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
-  return Reply(jobs_->Result(req->job_id()), TrainingResultToProto, resp);
+  absl::StatusOr<TrainingResult> result = jobs_->Result(req->job_id());
+  if (!result.ok()) return ToServerGrpcStatus(result.status());
+  *resp = TrainingResultToProto(*result);
+  // The best test's eta and tau double the message; when that would pass
+  // the send limit (d beyond about max_message_bytes / 32), the result goes
+  // without them rather than not at all (the checkpoint keeps them).
+  if (static_cast<int64_t>(resp->ByteSizeLong()) > max_message_bytes_ - (64 << 10)) {
+    *resp = TrainingResultToProto(*result, /*best_vectors=*/false);
+  }
+  return grpc::Status::OK;
 }
 
 grpc::Status CoordinatorService::ListWorkers(grpc::ServerContext*, const v1::ListWorkersRequest*,

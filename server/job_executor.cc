@@ -291,23 +291,19 @@ bool JobExecutor::MaybePark(const std::shared_ptr<LiveJob>& job, const absl::Sta
 }
 
 void JobExecutor::FinishJob(const std::shared_ptr<LiveJob>& job) {
-  SearchDistribution dist = job->run_state.dist;
-  absl::StatusOr<double> test =
-      job->trainer->TestReturn(dist, job->run_state.iteration, job->trainer->spec().test_episodes,
-                               job->run_state.obs_totals);
+  absl::StatusOr<TrainingResult> final_result = job->trainer->FinalResult(job->run_state);
   {
     absl::MutexLock lock(&job->mu);
     if (job->cancel_requested || job->stopping) return;
   }
-  if (!test.ok()) {
+  if (!final_result.ok()) {
     // Parked: Work() finishes it again once workers are back.
-    if (!MaybePark(job, test.status())) FailJob(job, std::string(test.status().message()));
+    if (!MaybePark(job, final_result.status())) {
+      FailJob(job, std::string(final_result.status().message()));
+    }
     return;
   }
-  TrainingResult result;
-  result.dist = std::move(dist);
-  result.iterations = job->run_state.iteration;
-  result.test_return = *test;
+  TrainingResult result = *std::move(final_result);
   absl::Status s = RetryForJob(*job, [&] { return committer_->Flush(job.get()); });
   if (s.ok()) {
     s = RetryForJob(*job, [&] { return store_->Finish(job->id, result, clock_->NowUnixMs()); });

@@ -10,6 +10,9 @@ namespace rpgpe {
 namespace {
 
 constexpr int64_t kVectorsPerJob = 60;       // d-sized double vectors (see job_limits.h)
+// The best test's eta and tau (common/trainer.h, BestIterate) in the
+// trainer's state, its checkpoint, their encodings and the result: 2 d each.
+constexpr int64_t kBestVectors = 8;
 constexpr int64_t kAttemptsInFlight = 64;    // chunk messages held at once, at most
 constexpr int64_t kFixedBytes = 1 << 20;     // the job's bookkeeping
 constexpr int64_t kProblemBytes = 64 << 10;  // the problem in a chunk message (RBF grids included)
@@ -43,7 +46,8 @@ int64_t EstimateJobMemory(const JobSpec& spec, int64_t dim) {
   const int64_t n = spec.samples;
   const int64_t chunks = (dim + kEstimatorChunk - 1) / kEstimatorChunk;
   const int64_t groups = std::min<int64_t>(chunks, kEstimatorGroups);
-  return 8 * n * groups + 8 * (kVectorsPerJob + StepStateVectors(spec.step)) * dim +
+  const int64_t best = spec.test_episodes > 0 ? kBestVectors : 0;
+  return 8 * n * groups + 8 * (kVectorsPerJob + best + StepStateVectors(spec.step)) * dim +
          std::min<int64_t>(n, kAttemptsInFlight) * ChunkMessageBytes(spec, dim) + 64 * n +
          kFixedBytes;
 }

@@ -14,7 +14,9 @@
 // holds no N x d matrix (common/estimator.h): about 60 d-sized vectors (the
 // estimator's at most 20 accumulators, its 6 d of outputs and 2 d of 1 / tau,
 // the record, state and checkpoint and their encodings, the status copies),
-// the step rule's state twice (trainer and checkpoint: Adam 4 d, ClipUp d),
+// the best test's distribution when the job runs tests (8 d: state,
+// checkpoint, encodings, result), the step rule's state twice (trainer and
+// checkpoint: Adam 4 d, ClipUp d),
 // the estimator's per-sample partial sums (N per group of chunks, at most
 // kEstimatorGroups = 64 groups), and one chunk
 // message per attempt in flight, at most min(N, 64).

@@ -243,6 +243,10 @@ absl::StatusOr<std::vector<JobSummary>> JobManager::ListJobs() {
     if (job.result.has_value() && job.spec.test_episodes > 0) {
       s.test_return = job.result->test_return;
     }
+    if (job.best.has_value()) {
+      s.best_test_return = job.best->test_return;
+      s.best_iteration = job.best->iteration;
+    }
     s.id = job.id;
     s.name = job.name;
     s.state = job.state;

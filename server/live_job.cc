@@ -28,6 +28,16 @@ Job AssembleJob(const J& from, int64_t iteration, const std::optional<TrainerSta
   if (latest != nullptr) job.latest = WithoutVectors(*latest);
   job.error = from.error;
   job.result = from.result;
+  // The best so far, without its vectors (JobResult.best has them).
+  const std::optional<BestIterate>* best = nullptr;
+  if (from.result.has_value()) {
+    best = &from.result->best;
+  } else if (checkpoint.has_value()) {
+    best = &checkpoint->best;
+  }
+  if (best != nullptr && best->has_value()) {
+    job.best = BestIterate{(*best)->iteration, (*best)->test_return, {}, {}};
+  }
   job.created_unix_ms = from.created_unix_ms;
   job.updated_unix_ms = from.updated_unix_ms;
   job.forked_from = from.forked_from;

@@ -60,6 +60,10 @@ struct Job {
   // coordinator memory: ..."; empty otherwise.
   std::string reason;
   std::optional<TrainingResult> result;  // set when succeeded
+  // The best test so far (result->best once succeeded, else the last
+  // checkpoint's), without its distribution and totals (empty); unset
+  // before the first test.
+  std::optional<BestIterate> best;
   int64_t created_unix_ms = 0;
   int64_t updated_unix_ms = 0;
   // A fork (`rpgpe fork`) continues its parent's iterations: its history
@@ -83,6 +87,9 @@ struct JobSummary {
   // the latest test iteration the coordinator holds; unset when none.
   std::optional<double> test_return;
   std::string error;
+  // The best test so far (Job::best): its return and iteration.
+  std::optional<double> best_test_return;
+  int64_t best_iteration = 0;
 };
 
 // What a watcher receives: a new iteration record, or a change of state,

@@ -126,8 +126,12 @@ TEST(CliLocalTest, JsonPrintsIterationsThenResult) {
   }
   const nlohmann::json last = nlohmann::json::parse(lines[5]);
   EXPECT_EQ(last.at("type"), "result");
-  EXPECT_EQ(last.size(), 5u) << lines[5];
+  EXPECT_EQ(last.size(), 6u) << lines[5];
   EXPECT_TRUE(last.at("test_return").is_number());
+  // The best test: only the final one here (no test interval).
+  EXPECT_EQ(last.at("best").at("iteration"), last.at("iterations"));
+  EXPECT_EQ(last.at("best").at("test_return"), last.at("test_return"));
+  EXPECT_EQ(last.at("best").at("eta"), last.at("eta"));
   EXPECT_EQ(last.at("eta").size(), 1u);
   EXPECT_EQ(last.at("tau").size(), 1u);
   EXPECT_EQ(last.at("iterations"), 5);
@@ -199,7 +203,7 @@ TEST(CliLocalTest, TextOutput) {
   const RunResult r = Rpgpe({"local", "--env", "lq", "--iterations", "3", "--test-interval", "2"});
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::vector<std::string> lines = Lines(r.out);
-  ASSERT_EQ(lines.size(), 6u) << r.out;
+  ASSERT_EQ(lines.size(), 7u) << r.out;
   EXPECT_THAT(lines[0], StartsWith("iter   0  mean "));
   EXPECT_THAT(lines[0], HasSubstr("  lambda 1.0e-06  baseline "));
   EXPECT_THAT(lines[0], HasSubstr("  |d| "));
@@ -208,6 +212,7 @@ TEST(CliLocalTest, TextOutput) {
   EXPECT_THAT(lines[3], StartsWith("test return over 100 episodes: "));
   EXPECT_THAT(lines[4], StartsWith("eta = ["));
   EXPECT_THAT(lines[5], StartsWith("tau = ["));
+  EXPECT_THAT(lines[6], StartsWith("best: test return "));  // of the tests at 0, 2 and 3
 }
 
 TEST(CliLocalTest, SpecFileWithOverride) {
@@ -391,12 +396,17 @@ TEST(OutputTest, CsvQuotesPerRfc4180) {
   s.iterations = 50;
   s.env = "lq";
   s.method = "pgpe";
-  EXPECT_EQ(JobSummaryToCsv(s), "j-1,\"a, \"\"b\"\"\",pending,0,50,lq,pgpe,,,");
+  EXPECT_EQ(JobSummaryToCsv(s), "j-1,\"a, \"\"b\"\"\",pending,0,50,lq,pgpe,,,,,");
   const nlohmann::json j = JobSummaryToJson(s);
   EXPECT_TRUE(j.at("mean_return").is_null());
   EXPECT_TRUE(j.at("test_return").is_null());
   EXPECT_EQ(j.at("state"), "pending");
-  EXPECT_EQ(j.size(), 10u);
+  EXPECT_TRUE(j.at("best_test_return").is_null());
+  EXPECT_TRUE(j.at("best_iteration").is_null());
+  EXPECT_EQ(j.size(), 12u);
+  s.best_test_return = 2.5;
+  s.best_iteration = 40;
+  EXPECT_EQ(JobSummaryToCsv(s), "j-1,\"a, \"\"b\"\"\",pending,0,50,lq,pgpe,,,,2.5,40");
 }
 
 TEST(OutputTest, RecordToCsvHasTheJsonScalarsAndTauSummary) {

@@ -535,6 +535,52 @@ TEST(Convert, TrainerStateKeepsTheObservationTotalsBitForBit) {
 TEST(Convert, TrainingResultRoundTrips) {
   TrainingResult r{{Vec({0.5}), Vec({0.25})}, -3.5, 50};
   ExpectSameResult(TrainingResultFromProto(TrainingResultToProto(r)), r);
+  EXPECT_FALSE(TrainingResultToProto(r).has_best());  // none: the message as before
+  r.best = BestIterate{30, -1.25, {Vec({0.75}), Vec({0.5})}, SumsOf({{1.0}, {3.0}})};
+  const TrainingResult back = TrainingResultFromProto(TrainingResultToProto(r));
+  ASSERT_TRUE(back.best.has_value());
+  EXPECT_EQ(back.best->iteration, 30);
+  EXPECT_EQ(back.best->test_return, -1.25);
+  ExpectSameDist(back.best->dist, r.best->dist);
+  EXPECT_TRUE(back.best->obs_totals.SameAs(r.best->obs_totals));
+}
+
+// Best-so-far in checkpoints (with its vectors), in the status (without),
+// and its checks naming the field.
+TEST(Convert, TheBestTestRoundTripsAndBadOnesNameTheField) {
+  TrainerState s;
+  s.iteration = 9;
+  s.dist = {Vec({1.0, 2.0}), Vec({0.5, 0.5})};
+  EXPECT_FALSE(TrainerStateToProto(s).has_best());
+  s.best = BestIterate{6, 12.5, {Vec({0.25, -1.0}), Vec({0.75, 1.5})}, SumsOf({{0.1, 2.0}})};
+  absl::StatusOr<TrainerState> back = TrainerStateFromProto(TrainerStateToProto(s));
+  ASSERT_TRUE(back.ok()) << back.status();
+  ASSERT_TRUE(back->best.has_value());
+  EXPECT_EQ(back->best->iteration, 6);
+  EXPECT_EQ(back->best->test_return, 12.5);
+  ExpectSameDist(back->best->dist, s.best->dist);
+  EXPECT_TRUE(back->best->obs_totals.SameAs(s.best->obs_totals));
+
+  v1::TrainerState bad = TrainerStateToProto(s);
+  bad.mutable_best()->add_eta(3.0);
+  back = TrainerStateFromProto(bad);
+  ASSERT_FALSE(back.ok());
+  EXPECT_THAT(back.status().message(), HasSubstr("trainer_state.best: "));
+  bad = TrainerStateToProto(s);
+  bad.mutable_best()->set_test_return(std::numeric_limits<double>::infinity());
+  back = TrainerStateFromProto(bad);
+  ASSERT_FALSE(back.ok());
+  EXPECT_THAT(back.status().message(),
+              HasSubstr("trainer_state.best: iteration must be >= 0 and test_return finite"));
+
+  // Job.best: the iteration and return only.
+  const v1::BestIterate status = BestIterateToProto(*s.best, /*with_vectors=*/false);
+  EXPECT_EQ(status.eta_size(), 0);
+  EXPECT_FALSE(status.has_obs_totals());
+  absl::StatusOr<BestIterate> scalars = BestIterateFromProto(status, "best");
+  ASSERT_TRUE(scalars.ok()) << scalars.status();
+  EXPECT_EQ(scalars->iteration, 6);
+  EXPECT_EQ(scalars->dist.dim(), 0);
 }
 
 TEST(Convert, EveryJobStateRoundTripsAndUnspecifiedIsRejected) {
@@ -565,6 +611,7 @@ Job FullJob() {
   job.updated_unix_ms = 1700000000123;
   job.forked_from = "j-k3x9q-2";
   job.first_iteration = 20;
+  job.best = BestIterate{30, 2.5, {}, {}};
   return job;
 }
 
@@ -594,6 +641,11 @@ void ExpectSameJob(const Job& a, const Job& b, bool latest_vectors_dropped) {
   EXPECT_EQ(a.updated_unix_ms, b.updated_unix_ms);
   EXPECT_EQ(a.forked_from, b.forked_from);
   EXPECT_EQ(a.first_iteration, b.first_iteration);
+  ASSERT_EQ(a.best.has_value(), b.best.has_value());
+  if (a.best.has_value()) {
+    EXPECT_EQ(a.best->iteration, b.best->iteration);
+    EXPECT_EQ(a.best->test_return, b.best->test_return);
+  }
 }
 
 TEST(Convert, JobRoundTripsWithTheLatestRecordWithoutItsVectors) {
@@ -624,6 +676,13 @@ TEST(Convert, JobSummaryRoundTrips) {
   EXPECT_EQ(back->mean_return, s.mean_return);
   EXPECT_EQ(back->test_return, s.test_return);
   EXPECT_EQ(back->error, s.error);
+  EXPECT_FALSE(back->best_test_return.has_value());
+  s.best_test_return = -0.5;
+  s.best_iteration = 30;
+  back = JobSummaryFromProto(JobSummaryToProto(s));
+  ASSERT_TRUE(back.ok());
+  EXPECT_EQ(back->best_test_return, -0.5);
+  EXPECT_EQ(back->best_iteration, 30);
   s.mean_return.reset();  // not started: no mean return, not 0
   s.test_return.reset();
   back = JobSummaryFromProto(JobSummaryToProto(s));

@@ -55,8 +55,14 @@ TEST(JobLimits, TheEstimateHasNoNByDMatrix) {
   ASSERT_EQ(d, 4 * 1000 + 1000 + 1000 * 1 + 1);
   const int64_t groups = std::min<int64_t>((d + kEstimatorChunk - 1) / kEstimatorChunk, 64);
   const int64_t bytes = EstimateJobMemory(spec, d);
-  EXPECT_GE(bytes, 8 * 1000 * groups + 8 * 60 * d);
-  EXPECT_LE(bytes, 8 * 1000 * groups + 8 * 60 * d + 64 * ChunkMessageBytes(spec, d) + 2 * kMiB);
+  // 60 d-vectors, and 8 more for the best test's distribution (the job runs
+  // test episodes).
+  ASSERT_GT(spec.test_episodes, 0);
+  EXPECT_GE(bytes, 8 * 1000 * groups + 8 * 68 * d);
+  EXPECT_LE(bytes, 8 * 1000 * groups + 8 * 68 * d + 64 * ChunkMessageBytes(spec, d) + 2 * kMiB);
+  JobSpec untested = spec;
+  untested.test_episodes = 0;
+  EXPECT_EQ(bytes - EstimateJobMemory(untested, d), 8 * 8 * d);
   // Far below the N x d matrix it no longer holds (at N = 1e4: 480 MB).
   EXPECT_LT(EstimateJobMemory(SyntheticJob(10000, {1000}), d), 8 * 10000 * d / 20);
   // Linear in N for fixed d (beyond the in-flight messages' cap of 64): the

@@ -10,9 +10,13 @@
 // resume, and a fork (which continues from its parent's totals).
 #include <signal.h>
 
+#include <algorithm>
 #include <string>
+#include <utility>
 #include <vector>
 
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
@@ -48,8 +52,39 @@ std::vector<std::string> LinearFlags(int iterations, int seed, bool normalized) 
   }
   return flags;
 }
+// With a test every 10 iterations, so that the best test so far moves.
 std::vector<std::string> NormalizedFlags(int iterations, int seed) {
-  return LinearFlags(iterations, seed, true);
+  std::vector<std::string> flags = LinearFlags(iterations, seed, true);
+  flags.push_back("--test-interval");
+  flags.push_back("10");
+  return flags;
+}
+
+// The best test of a job whose history is trace[0, end) and whose final test
+// (at iteration `end`) returned `final_return`: the first of the highest
+// (common/trainer.h, BestIterate), as {iteration, test return}.
+std::pair<int64_t, double> ExpectedBest(const std::vector<nlohmann::json>& trace, size_t end,
+                                        double final_return) {
+  std::pair<int64_t, double> best = {-1, 0.0};
+  for (size_t k = 0; k < end; ++k) {
+    const nlohmann::json& t = trace[k].at("test_return");
+    if (t.is_null()) continue;
+    if (best.first < 0 || t.get<double>() > best.second) best = {static_cast<int64_t>(k), t};
+  }
+  if (best.first < 0 || final_return > best.second)
+    best = {static_cast<int64_t>(end), final_return};
+  return best;
+}
+
+// The job's best, as its status and its result give it, equals `expected`.
+void ExpectBest(const v1::Job& job, std::pair<int64_t, double> expected) {
+  ASSERT_TRUE(job.has_best());
+  EXPECT_EQ(job.best().iteration(), expected.first);
+  EXPECT_EQ(job.best().test_return(), expected.second);
+  EXPECT_EQ(job.best().eta_size(), 0);  // the status carries no vectors
+  ASSERT_TRUE(job.result().has_best());
+  EXPECT_EQ(job.result().best().iteration(), expected.first);
+  EXPECT_EQ(job.result().best().test_return(), expected.second);
 }
 
 std::string Trimmed(std::string s) {
@@ -66,7 +101,8 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   const std::string dir = MakeTempDir("rpgpe-obsnorm");
   constexpr int kIterations = 120;
   const std::vector<std::string> flags = NormalizedFlags(kIterations, 23);
-  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref");
+  nlohmann::json local_result;
+  const std::vector<nlohmann::json> trace = LocalTrace(flags, dir, "ref", &local_result);
   ASSERT_EQ(trace.size(), static_cast<size_t>(kIterations));
   // Normalization changes the history (else nothing below could tell whether
   // the workers normalized): the same job without it differs by iteration 1.
@@ -89,6 +125,9 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   ASSERT_EQ(short_job.state(), v1::JOB_STATE_SUCCEEDED) << short_job.error();
   EXPECT_EQ(short_job.spec().obs_norm(), "running");
   ExpectHistoryEqualsTrace(History(stub.get(), short_id), Slice(trace, 0, 30));
+  // Its final test at 30 is the 120-iteration run's test of record 30.
+  EXPECT_EQ(short_job.result().test_return(), trace[30].at("test_return").get<double>());
+  ExpectBest(short_job, ExpectedBest(trace, 30, short_job.result().test_return()));
 
   // A fork continues from the finished job's checkpoint, its observation
   // totals included: iterations [30, 60) of the long run.
@@ -98,6 +137,8 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   const v1::Job forked = WaitForState(stub.get(), fork_id, IsFinal, 120000);
   ASSERT_EQ(forked.state(), v1::JOB_STATE_SUCCEEDED) << forked.error();
   ExpectHistoryEqualsTrace(History(stub.get(), fork_id), Slice(trace, 30, 60));
+  // The fork continues its parent's best: over the tests of 0 .. 50 and its own final one.
+  ExpectBest(forked, ExpectedBest(trace, 60, forked.result().test_return()));
 
   // Three workers, and from now on every chunk verified by a second worker:
   // answers (returns, steps and counted states) must agree bit for bit, or
@@ -126,6 +167,25 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   const v1::Job job = WaitForState(stub.get(), id, IsFinal, 240000);
   ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
   ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+  // Through the kills and the restart, the best is `rpgpe local`'s, its
+  // distribution to the bit.
+  EXPECT_EQ(job.result().test_return(), local_result.at("test_return").get<double>());
+  const std::pair<int64_t, double> best =
+      ExpectedBest(trace, kIterations, job.result().test_return());
+  ExpectBest(job, best);
+  ASSERT_FALSE(local_result.at("best").is_null());
+  EXPECT_EQ(local_result.at("best").at("iteration").get<int64_t>(), best.first);
+  EXPECT_EQ(local_result.at("best").at("test_return").get<double>(), best.second);
+  const nlohmann::json& best_record = trace[std::min<size_t>(best.first, kIterations - 1)];
+  // `rpgpe result` (GetResult) carries the best test's vectors; the status does not.
+  EXPECT_EQ(job.result().best().eta_size(), 0);
+  CommandResult result = cluster.Cli({"result", id, "--output", "json"});
+  ASSERT_EQ(result.exit_code, 0) << result.err;
+  const nlohmann::json served = nlohmann::json::parse(result.out);
+  EXPECT_EQ(served.at("best"), local_result.at("best"));
+  if (best.first < kIterations) {  // a record's test: that record's distribution
+    EXPECT_EQ(local_result.at("best").at("eta"), best_record.at("eta"));
+  }
 
   // Cancelled and resumed: the same run again. Without a worker the job makes
   // no progress, so the cancel stops it at a well-defined iteration (as
@@ -162,10 +222,24 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   ASSERT_EQ(workers.exit_code, 0) << workers.err;
   EXPECT_EQ(nlohmann::json::parse(workers.out).at("quarantined"), nlohmann::json::array())
       << workers.out;
-  // `rpgpe status` shows the normalization.
+  // `rpgpe status` shows the normalization and the best test.
   CommandResult status = cluster.Cli({"status", id});
   EXPECT_EQ(status.exit_code, 0) << status.err;
   EXPECT_THAT(status.out, HasSubstr("observation normalization running"));
+  EXPECT_THAT(status.out,
+              HasSubstr(absl::StrCat("best test return ", absl::StrFormat("%.6g", best.second),
+                                     " at iteration ", best.first)));
+  CommandResult list = cluster.Cli({"list", "--output", "json"});
+  ASSERT_EQ(list.exit_code, 0) << list.err;
+  bool listed = false;
+  const nlohmann::json listing = nlohmann::json::parse(list.out);
+  for (const nlohmann::json& j : listing.at("items")) {
+    if (j.at("id").get<std::string>() != id) continue;
+    listed = true;
+    EXPECT_EQ(j.at("best_iteration").get<int64_t>(), best.first);
+    EXPECT_EQ(j.at("best_test_return").get<double>(), best.second);
+  }
+  EXPECT_TRUE(listed) << id << " not in " << list.out;
 }
 
 // --preset field with nothing but the environment: the coordinator resolves

@@ -219,6 +219,87 @@ TEST(Trainer, TestIntervalMeasuresTheDistributionSampledFrom) {
   }
 }
 
+// Best-so-far (issue 32): the first of the highest test returns, among every
+// record's test and the final one, with the distribution it measured
+// (record k's `before`, or the final distribution) and the observation
+// totals its episodes were normalized with (the state's before iteration k);
+// the same after a resume from a state copy; none without test episodes.
+TEST(Trainer, TheBestTestIsTheFirstHighestWithItsDistributionAndTotals) {
+  JobSpec spec = MountainCarSpec();
+  spec.test_interval = 3;
+  spec.problem.obs_norm = ObsNorm::kRunning;
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(trainer.ok()) << trainer.status();
+  TrainerState state = (*trainer)->InitialState();
+  std::vector<IterationRecord> records;
+  std::vector<ObservationSums> totals_before = {state.obs_totals};
+  auto result = (*trainer)->Run(&state, [&](const IterationRecord& r, const TrainerState& next) {
+    records.push_back(r);
+    totals_before.push_back(next.obs_totals);
+    return absl::OkStatus();
+  });
+  ASSERT_TRUE(result.ok()) << result.status();
+  // The expected best, by hand: tests at 0, 3, ..., 18 and the final one at 20.
+  int64_t best_iteration = -1;
+  double best_return = 0.0;
+  int tests = 0;
+  for (const IterationRecord& r : records) {
+    if (!r.test_return.has_value()) continue;
+    ++tests;
+    if (best_iteration < 0 || *r.test_return > best_return) {
+      best_iteration = r.iteration;
+      best_return = *r.test_return;
+    }
+  }
+  EXPECT_EQ(tests, 7);
+  ASSERT_TRUE(state.best.has_value());  // the records' best, before the final test
+  EXPECT_EQ(state.best->iteration, best_iteration);
+  EXPECT_EQ(state.best->test_return, best_return);
+  if (result->test_return > best_return) {
+    best_iteration = spec.iterations;
+    best_return = result->test_return;
+  }
+  ASSERT_TRUE(result->best.has_value());
+  const BestIterate& best = *result->best;
+  EXPECT_EQ(best.iteration, best_iteration);
+  EXPECT_EQ(best.test_return, best_return);
+  const SearchDistribution& measured =
+      best_iteration == spec.iterations ? result->dist : records[best_iteration].before;
+  EXPECT_EQ(best.dist.eta, measured.eta);
+  EXPECT_EQ(best.dist.tau, measured.tau);
+  EXPECT_TRUE(best.obs_totals.SameAs(totals_before[best_iteration]));
+  // Its test, run again from what it holds, gives its return to the bit.
+  absl::StatusOr<double> again =
+      (*trainer)->TestReturn(best.dist, best.iteration, spec.test_episodes, best.obs_totals);
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_EQ(*again, best.test_return);
+
+  // Resumed from a state copy after 8 iterations (a restarted coordinator):
+  // the same best.
+  auto first = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(first.ok());
+  TrainerState partial = (*first)->InitialState();
+  for (int k = 0; k < 8; ++k) ASSERT_TRUE((*first)->RunIteration(&partial).ok());
+  TrainerState copy = partial;
+  auto resumed = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(resumed.ok());
+  auto second = (*resumed)->Run(&copy, nullptr);
+  ASSERT_TRUE(second.ok()) << second.status();
+  ASSERT_TRUE(second->best.has_value());
+  EXPECT_EQ(second->best->iteration, best.iteration);
+  EXPECT_EQ(second->best->test_return, best.test_return);
+  EXPECT_EQ(second->best->dist.eta, best.dist.eta);
+
+  // No test episodes: no best.
+  JobSpec untested = MountainCarSpec();
+  untested.iterations = 3;
+  untested.test_episodes = 0;
+  TrainingResult none;
+  RunAll(untested, 1, &none);
+  EXPECT_FALSE(none.best.has_value());
+}
+
 }  // namespace
 }  // namespace rpgpe
 

@@ -88,6 +88,10 @@ void PrintStatusText(const Job& job, std::ostream& out) {
   if (job.result.has_value()) {
     out << "  test return " << absl::StrFormat("%.6g", job.result->test_return) << "\n";
   }
+  if (job.best.has_value()) {
+    out << "  best test return " << absl::StrFormat("%.6g", job.best->test_return)
+        << " at iteration " << job.best->iteration << "\n";
+  }
   if (!job.reason.empty()) out << "  " << job.reason << "\n";
   if (!job.error.empty()) out << "  error: " << job.error << "\n";
   out << std::flush;
@@ -223,7 +227,13 @@ int ResultCommand(JobService& jobs, const std::string& id, const CommandIo& io) 
     io.out << "job " << id << " after " << result->iterations << " iterations: test return "
            << absl::StrFormat("%.6g", result->test_return)
            << "\n  eta = " << Summary(result->dist.eta) << "\n  tau = " << Summary(result->dist.tau)
-           << std::endl;
+           << "\n";
+    if (result->best.has_value()) {
+      io.out << "  best: test return " << absl::StrFormat("%.6g", result->best->test_return)
+             << " at iteration " << result->best->iteration
+             << "\n  best eta = " << Summary(result->best->dist.eta) << "\n";
+    }
+    io.out << std::flush;
   }
   return kExitOk;
 }
@@ -317,15 +327,20 @@ int ListCommand(JobService& service, const ListFilter& filter, const CommandIo& 
     io.out << std::flush;
     return kExitOk;
   }
-  io.out << absl::StrFormat("%-14s %-20s %-12s %-14s %-10s %12s %12s  %s\n", "ID", "STATE",
-                            "ITERATION", "ENV", "METHOD", "MEAN RETURN", "TEST RETURN", "NAME");
+  io.out << absl::StrFormat("%-14s %-20s %-12s %-14s %-10s %12s %12s %16s  %s\n", "ID", "STATE",
+                            "ITERATION", "ENV", "METHOD", "MEAN RETURN", "TEST RETURN",
+                            "BEST (ITERATION)", "NAME");
   auto number = [](std::optional<double> v) {
     return v.has_value() ? absl::StrFormat("%.4g", *v) : std::string("-");
   };
   for (const JobSummary& job : jobs) {
-    io.out << absl::StrFormat("%-14s %-20s %5d/%-6d %-14s %-10s %12s %12s  %s\n", job.id,
+    const std::string best =
+        job.best_test_return.has_value()
+            ? absl::StrFormat("%.4g (%d)", *job.best_test_return, job.best_iteration)
+            : std::string("-");
+    io.out << absl::StrFormat("%-14s %-20s %5d/%-6d %-14s %-10s %12s %12s %16s  %s\n", job.id,
                               JobStateName(job.state), job.iteration, job.iterations, job.env,
-                              job.method, number(job.mean_return), number(job.test_return),
+                              job.method, number(job.mean_return), number(job.test_return), best,
                               job.name);
   }
   io.out << std::flush;

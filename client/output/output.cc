@@ -200,6 +200,18 @@ nlohmann::json ResultToJson(const TrainingResult& result, bool measured) {
   j["test_return"] = measured ? nlohmann::json(result.test_return) : nlohmann::json();
   j["eta"] = VectorToJson(result.dist.eta);
   j["tau"] = VectorToJson(result.dist.tau);
+  j["best"] = result.best.has_value() ? BestToJson(*result.best) : nlohmann::json();
+  return j;
+}
+
+nlohmann::json BestToJson(const BestIterate& best) {
+  nlohmann::json j;
+  j["iteration"] = best.iteration;
+  j["test_return"] = best.test_return;
+  if (best.dist.dim() > 0) {
+    j["eta"] = VectorToJson(best.dist.eta);
+    j["tau"] = VectorToJson(best.dist.tau);
+  }
   return j;
 }
 
@@ -220,6 +232,10 @@ std::string FormatResultText(const TrainingResult& result, int test_episodes) {
                                       : std::string("test return: not measured (0 test episodes)");
   absl::StrAppend(&out, "\neta = ", FormatVector(result.dist.eta),
                   "\ntau = ", FormatVector(result.dist.tau));
+  if (result.best.has_value()) {
+    absl::StrAppendFormat(&out, "\nbest: test return %.3f at iteration %d",
+                          result.best->test_return, result.best->iteration);
+  }
   return out;
 }
 
@@ -243,6 +259,7 @@ nlohmann::json JobToJson(const Job& job) {
   j["spec"] = MessageToJson(JobSpecToProto(job.spec, job.name));
   j["forked_from"] = job.forked_from;
   j["first_iteration"] = job.first_iteration;
+  j["best"] = job.best.has_value() ? BestToJson(*job.best) : nlohmann::json();
   return j;
 }
 
@@ -269,6 +286,10 @@ nlohmann::json JobSummaryToJson(const JobSummary& s) {
   j["method"] = s.method;
   j["mean_return"] = s.mean_return.has_value() ? nlohmann::json(*s.mean_return) : nlohmann::json();
   j["test_return"] = s.test_return.has_value() ? nlohmann::json(*s.test_return) : nlohmann::json();
+  j["best_test_return"] =
+      s.best_test_return.has_value() ? nlohmann::json(*s.best_test_return) : nlohmann::json();
+  j["best_iteration"] =
+      s.best_test_return.has_value() ? nlohmann::json(s.best_iteration) : nlohmann::json();
   j["error"] = s.error;
   return j;
 }
@@ -343,14 +364,16 @@ std::string RecordToCsv(const IterationRecord& r) {
 }
 
 std::string JobSummaryCsvHeader() {
-  return "id,name,state,iteration,iterations,env,method,mean_return,test_return,error";
+  return "id,name,state,iteration,iterations,env,method,mean_return,test_return,error,"
+         "best_test_return,best_iteration";
 }
 
 std::string JobSummaryToCsv(const JobSummary& s) {
   return absl::StrCat(CsvField(s.id), ",", CsvField(s.name), ",", JobStateName(s.state), ",",
                       s.iteration, ",", s.iterations, ",", CsvField(s.env), ",", CsvField(s.method),
                       ",", CsvDouble(s.mean_return), ",", CsvDouble(s.test_return), ",",
-                      CsvField(s.error));
+                      CsvField(s.error), ",", CsvDouble(s.best_test_return), ",",
+                      s.best_test_return.has_value() ? absl::StrCat(s.best_iteration) : "");
 }
 
 nlohmann::json TraceToJson(const IterationRecord& record, uint64_t seed, int samples,
@@ -377,6 +400,8 @@ nlohmann::json TraceToJson(const IterationRecord& record, uint64_t seed, int sam
   j["eta_next"] = VectorToJson(record.after.eta);
   j["tau_next"] = VectorToJson(record.after.tau);
   j["mean_return"] = record.mean_return;
+  j["test_return"] =
+      record.test_return.has_value() ? nlohmann::json(*record.test_return) : nlohmann::json();
   return j;
 }
 

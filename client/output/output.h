@@ -104,6 +104,9 @@ nlohmann::json RecordScalarsToJson(const IterationRecord& record);
 // The final object: type "result", iterations, test_return (null when not
 // `measured`, i.e. 0 test episodes), eta, tau.
 nlohmann::json ResultToJson(const TrainingResult& result, bool measured);
+// A best test: iteration, test_return, and eta and tau when it has them
+// (results do; Job.best does not).
+nlohmann::json BestToJson(const BestIterate& best);
 
 // The final text lines (no trailing newline), e.g.
 //   "test return over 100 episodes: -12.3\neta = [...]\ntau = [...]".
@@ -159,7 +162,8 @@ std::string JobSummaryToCsv(const JobSummary& summary);
 // The trace object of one iteration: iteration, eta, tau, lambda, baseline,
 // thetas (N arrays of d: the samples, regenerated one at a time from
 // record.before and the job's seed/N/sampling), returns (N), direction (2d,
-// eta part first, before normalisation), eta_next, tau_next, mean_return.
+// eta part first, before normalisation), eta_next, tau_next, mean_return,
+// test_return (null when the iteration ran no test).
 nlohmann::json TraceToJson(const IterationRecord& record, uint64_t seed, int samples,
                            Sampling sampling);
 

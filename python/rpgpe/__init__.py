@@ -46,9 +46,10 @@ _guard_forks_under_address_sanitizer()
 from typing import Any  # noqa: E402
 
 from rpgpe.client import (  # noqa: E402
-                          FINAL_STATES, Client, EnvironmentDescriptor, EnvironmentOffer,
-                          EnvironmentParameter, History, IterationRecord, Job, JobResult,
-                          JobSummary, QuarantineInfo, TlsOptions, WorkerInfo, build_spec)
+                          FINAL_STATES, BestIterate, Client, EnvironmentDescriptor,
+                          EnvironmentOffer, EnvironmentParameter, History, IterationRecord, Job,
+                          JobResult, JobSummary, QuarantineInfo, TlsOptions, WorkerInfo,
+                          build_spec)
 from rpgpe.errors import (  # noqa: E402
                           AlreadyExistsError, CancelledError, FailedPreconditionError,
                           InvalidArgumentError, NotFoundError, PermissionDeniedError,
@@ -64,7 +65,7 @@ _GYMNASIUM_NAMES = ("gymnasium_env",)
 
 __all__ = [
     "Client", "TlsOptions", "build_spec", "FINAL_STATES",
-    "Job", "JobSummary", "JobResult", "IterationRecord", "History", "WorkerInfo",
+    "Job", "JobSummary", "JobResult", "BestIterate", "IterationRecord", "History", "WorkerInfo",
     "QuarantineInfo", "EnvironmentParameter", "EnvironmentDescriptor", "EnvironmentOffer",
     "RpgpeError", "InvalidArgumentError", "NotFoundError", "FailedPreconditionError",
     "AlreadyExistsError", "ResourceExhaustedError", "UnauthenticatedError",

@@ -78,18 +78,39 @@ class IterationRecord:
 
 
 @dataclasses.dataclass(frozen=True)
+class BestIterate:
+    """The best test so far (proto BestIterate): the distribution whose test episodes, run at
+    ``iteration`` (record ``iteration``'s test, before that iteration's step, or the final
+    test), scored the highest ``test_return``. eta and tau are empty in Job.best (the status);
+    JobResult.best has them."""
+
+    iteration: int
+    test_return: float
+    eta: np.ndarray
+    tau: np.ndarray
+
+    @staticmethod
+    def from_proto(b: "pb.BestIterate") -> "BestIterate":
+        return BestIterate(iteration=int(b.iteration), test_return=b.test_return,
+                           eta=_vector(b.eta), tau=_vector(b.tau))
+
+
+@dataclasses.dataclass(frozen=True)
 class JobResult:
-    """A succeeded job's final distribution and test return (proto JobResult)."""
+    """A succeeded job's final distribution and test return (proto JobResult), and its best
+    test (None when it ran none)."""
 
     eta: np.ndarray
     tau: np.ndarray
     test_return: float
     iterations: int
+    best: Optional[BestIterate] = None
 
     @staticmethod
     def from_proto(r: "pb.JobResult") -> "JobResult":
         return JobResult(eta=_vector(r.eta), tau=_vector(r.tau), test_return=r.test_return,
-                         iterations=int(r.iterations))
+                         iterations=int(r.iterations),
+                         best=BestIterate.from_proto(r.best) if r.HasField("best") else None)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,7 +124,8 @@ class Job:
     mapping with the proto's field names (e.g. spec["env"]["name"]).
     reason: why it is not running yet; error: why it failed.
     forked_from: the parent's id for a fork (fork()), else ""; first_iteration:
-    where a fork's history starts (the parent's iterations), else 0.
+    where a fork's history starts (the parent's iterations), else 0. best: the best test so
+    far (its iteration and return; None before the first test).
     """
 
     id: str
@@ -123,6 +145,7 @@ class Job:
     updated_unix_ms: int
     forked_from: str = ""
     first_iteration: int = 0
+    best: Optional[BestIterate] = None
 
     @property
     def done(self) -> bool:
@@ -149,12 +172,14 @@ class Job:
             updated_unix_ms=int(j.updated_unix_ms),
             forked_from=j.forked_from,
             first_iteration=int(j.first_iteration),
+            best=BestIterate.from_proto(j.best) if j.HasField("best") else None,
         )
 
 
 @dataclasses.dataclass(frozen=True)
 class JobSummary:
-    """One line of list() (proto JobSummary); mean_return is None before the first iteration."""
+    """One line of list() (proto JobSummary); mean_return is None before the first iteration,
+    best_test_return and best_iteration (the best test so far) before the first test."""
 
     id: str
     name: str
@@ -165,14 +190,19 @@ class JobSummary:
     method: str
     mean_return: Optional[float]
     error: str
+    best_test_return: Optional[float] = None
+    best_iteration: Optional[int] = None
 
     @staticmethod
     def from_proto(s: "pb.JobSummary") -> "JobSummary":
+        best = s.HasField("best_test_return")
         return JobSummary(id=s.id, name=s.name, state=state_name(s.state),
                           iteration=int(s.iteration), iterations=int(s.iterations), env=s.env,
                           method=s.method,
                           mean_return=s.mean_return if s.HasField("mean_return") else None,
-                          error=s.error)
+                          error=s.error,
+                          best_test_return=s.best_test_return if best else None,
+                          best_iteration=int(s.best_iteration) if best else None)
 
 
 # History's (K,) float64 columns and (K, width) matrices, each an IterationRecord field.

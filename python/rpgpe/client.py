@@ -50,7 +50,7 @@ from typing import (Any, Callable, Generator, Iterator, List, Mapping, Optional,
 import grpc
 
 # The values and build_spec are re-exported: rpgpe.client.X names what it always did.
-from rpgpe._jobs import (FINAL_STATES, EnvironmentDescriptor, EnvironmentOffer,
+from rpgpe._jobs import (FINAL_STATES, BestIterate, EnvironmentDescriptor, EnvironmentOffer,
                          EnvironmentParameter, History, IterationRecord, Job, JobResult,
                          JobSummary, QuarantineInfo, WorkerInfo, state_name)
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
@@ -67,6 +67,7 @@ __all__ = [
     "Job",
     "JobSummary",
     "JobResult",
+    "BestIterate",
     "IterationRecord",
     "History",
     "WorkerInfo",

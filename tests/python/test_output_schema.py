@@ -105,7 +105,12 @@ def test_every_command_matches_the_schema(lq: Cluster, tmp_path: Path) -> None:
     assert status["name"] == 'lq, "quoted"'
 
     result = check("result_command", one_object(cli("result", job_id, "--output", "json").stdout))
-    assert result == final_result == status["result"]
+    # The same result everywhere, but only `rpgpe result` carries the best test's vectors (a
+    # status keeps its size: docs/cli.md, "Best so far").
+    assert len(result["best"]["eta"]) == len(result["eta"]) == 1
+    scalars = dict(result, best={k: result["best"][k] for k in ("iteration", "test_return")})
+    assert scalars == final_result == status["result"]
+    assert status["best"] == scalars["best"]
 
     history = json_lines(cli("history", job_id, "--output", "json").stdout)
     for line in history:
@@ -314,8 +319,10 @@ def test_schema_rejects_the_old_dialect() -> None:
         check("history_fields_line", {"type": "iteration", "iteration": "3"})
     summary = {"id": "j-1", "name": "", "state": "succeeded", "iteration": 50,
                "iterations": 50, "env": "lq", "method": "pgpe", "mean_return": -1.0,
-               "test_return": None, "error": ""}
+               "test_return": None, "error": "", "best_test_return": None,
+               "best_iteration": None}
     check("list", {"items": [summary]})
+    check("list", {"items": [dict(summary, best_test_return=-0.5, best_iteration=40)]})
     for value in (dict(summary, state="JOB_STATE_SUCCEEDED"), dict(summary, iteration="50"),
                   dict(summary, mean_return=None, iterations=None)):
         with pytest.raises(jsonschema.ValidationError):

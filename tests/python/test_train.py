@@ -63,6 +63,11 @@ def assert_same_results(a: Any, b: Any) -> None:
     assert a is not None and b is not None
     assert (a.test_return, a.iterations) == (b.test_return, b.iterations)
     assert a.eta.tobytes() == b.eta.tobytes() and a.tau.tobytes() == b.tau.tobytes()
+    assert (a.best is None) == (b.best is None)
+    if a.best is not None:
+        assert (a.best.iteration, a.best.test_return) == (b.best.iteration, b.best.test_return)
+        assert a.best.eta.tobytes() == b.best.eta.tobytes()
+        assert a.best.tau.tobytes() == b.best.tau.tobytes()
 
 
 @pytest.mark.parametrize("processes", [1, 2])
@@ -79,6 +84,14 @@ def test_train_gives_the_local_history(cluster: Cluster, processes: int) -> None
         assert run.result.eta.tolist() == result["eta"]
         assert run.result.tau.tolist() == result["tau"]
         assert run.result.iterations == result["iterations"]
+        # The best test: the first highest of the records' tests and the final one.
+        tests = [(r["iteration"], r["test_return"]) for r in local
+                 if r["test_return"] is not None] + [(result["iterations"], result["test_return"])]
+        best = max(tests, key=lambda t: (t[1], -t[0]))
+        assert run.result.best is not None
+        assert (run.result.best.iteration, run.result.best.test_return) == best
+        assert run.result.best.eta.tolist() == result["best"]["eta"]
+        assert run.result.best.tau.tolist() == result["best"]["tau"]
         # The History is the client's: the same arrays from the same records.
         assert run.history.mean_return.tolist() == [r["mean_return"] for r in local]
         assert run.spec["env"]["name"] == "lq" and run.spec["samples"] == kwargs["samples"]
@@ -130,6 +143,14 @@ def test_the_field_preset_resolves_its_inputs_alike_in_process_and_served(
     for a, b in zip(run.records, served):
         assert_same_records(a, b)
     assert_same_results(client.result(job_id), run.result)
+    # The best test so far: in the status without its vectors, in list(), in the result with.
+    best = run.result.best
+    assert best is not None and best.eta.size == 7 ** 3 + 1
+    status = client.status(job_id).best
+    assert status is not None and status.eta.size == 0
+    assert (status.iteration, status.test_return) == (best.iteration, best.test_return)
+    [summary] = [s for s in client.list() if s.id == job_id]
+    assert (summary.best_iteration, summary.best_test_return) == (best.iteration, best.test_return)
 
 
 KILLER = '''

@@ -37,13 +37,21 @@ std::vector<nlohmann::json> JsonLines(const std::string& text) {
 }
 
 std::vector<nlohmann::json> LocalTrace(const std::vector<std::string>& job_flags,
-                                       const std::string& dir, const std::string& tag) {
+                                       const std::string& dir, const std::string& tag,
+                                       nlohmann::json* result) {
   const std::string trace = dir + "/local-" + tag + ".trace";
   std::vector<std::string> argv = {BinDir() + "/rpgpe", "local"};
   argv.insert(argv.end(), job_flags.begin(), job_flags.end());
   argv.insert(argv.end(), {"--trace", trace, "--output", "json"});
   CommandResult r = RunCommand(argv);
   EXPECT_EQ(r.exit_code, 0) << r.err;
+  if (result != nullptr) {
+    *result = nlohmann::json();
+    for (const nlohmann::json& line : JsonLines(r.out)) {
+      if (line.value("type", "") == "result") *result = line;
+    }
+    EXPECT_FALSE(result->is_null()) << "no result line in: " << r.out;
+  }
   return ReadJsonLines(trace);
 }
 

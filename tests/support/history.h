@@ -22,9 +22,12 @@ std::vector<nlohmann::json> ReadJsonLines(const std::string& path);
 std::vector<nlohmann::json> JsonLines(const std::string& text);
 
 // Runs `rpgpe local JOB_FLAGS --trace DIR/local-TAG.trace --output json`
-// and returns the trace lines (a test failure if it does not exit 0).
+// and returns the trace lines (a test failure if it does not exit 0); with
+// `result`, also the result object it printed (type "result": the final
+// distribution, test return and best test).
 std::vector<nlohmann::json> LocalTrace(const std::vector<std::string>& job_flags,
-                                       const std::string& dir, const std::string& tag);
+                                       const std::string& dir, const std::string& tag,
+                                       nlohmann::json* result = nullptr);
 
 std::vector<double> Doubles(const google::protobuf::RepeatedField<double>& values);
 
