@@ -9,7 +9,7 @@
 namespace rpgpe {
 namespace {
 
-constexpr int64_t kVectorsPerJob = 60;       // d-sized double vectors (see job_limits.h)
+constexpr int64_t kVectorsPerJob = 60;  // d-sized double vectors (see job_limits.h)
 // The best test's eta and tau (common/trainer.h, BestIterate) in the
 // trainer's state, its checkpoint, their encodings and the result: 2 d each.
 constexpr int64_t kBestVectors = 8;

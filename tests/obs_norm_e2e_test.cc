@@ -10,7 +10,6 @@
 // resume, and a fork (which continues from its parent's totals).
 #include <signal.h>
 
-#include <algorithm>
 #include <string>
 #include <utility>
 #include <vector>
@@ -176,7 +175,6 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   ASSERT_FALSE(local_result.at("best").is_null());
   EXPECT_EQ(local_result.at("best").at("iteration").get<int64_t>(), best.first);
   EXPECT_EQ(local_result.at("best").at("test_return").get<double>(), best.second);
-  const nlohmann::json& best_record = trace[std::min<size_t>(best.first, kIterations - 1)];
   // `rpgpe result` (GetResult) carries the best test's vectors; the status does not.
   EXPECT_EQ(job.result().best().eta_size(), 0);
   CommandResult result = cluster.Cli({"result", id, "--output", "json"});
@@ -184,7 +182,7 @@ TEST(ObservationNormalization, HistoryEqualsLocalTraceAcrossWorkersKillsResumeAn
   const nlohmann::json served = nlohmann::json::parse(result.out);
   EXPECT_EQ(served.at("best"), local_result.at("best"));
   if (best.first < kIterations) {  // a record's test: that record's distribution
-    EXPECT_EQ(local_result.at("best").at("eta"), best_record.at("eta"));
+    EXPECT_EQ(local_result.at("best").at("eta"), trace[best.first].at("eta"));
   }
 
   // Cancelled and resumed: the same run again. Without a worker the job makes
