@@ -16,6 +16,7 @@ add_library(rpgpe_cli_lib
   commands/cluster_commands.cc
   commands/evaluate_command.cc
   commands/experiment_command.cc
+  commands/export_command.cc
   commands/job_commands.cc
   commands/job_control.cc
   commands/job_queries.cc

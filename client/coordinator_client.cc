@@ -221,6 +221,21 @@ absl::Status CoordinatorClient::StreamHistory(
   }
 }
 
+absl::StatusOr<IterationRecord> CoordinatorClient::Record(const std::string& id,
+                                                          int64_t iteration) {
+  v1::GetHistoryRequest request = ForJob<v1::GetHistoryRequest>(id);
+  request.set_from_iteration(iteration);
+  request.set_page_size(1);
+  return stub_->Call(&RpcStub::GetHistory, request,
+                     [&](const v1::GetHistoryResponse& r) -> absl::StatusOr<IterationRecord> {
+                       if (r.records_size() == 0 || r.records(0).iteration() != iteration) {
+                         return absl::NotFoundError(absl::StrCat(
+                             "job ", id, " has no committed record of iteration ", iteration));
+                       }
+                       return IterationRecordFromProto(r.records(0));
+                     });
+}
+
 absl::StatusOr<std::vector<WorkerInfo>> CoordinatorClient::Workers(
     std::vector<QuarantineInfo>* quarantined) {
   return stub_->Call(&RpcStub::ListWorkers, v1::ListWorkersRequest(),

@@ -97,6 +97,8 @@ class CoordinatorClient : public JobService {
   absl::StatusOr<TrainingResult> Result(const std::string& id) override;
   absl::Status StreamHistory(const std::string& id, const std::vector<std::string>& fields,
                              const std::function<bool(const IterationRecord&)>& on_record) override;
+  // One page of one record from `iteration`.
+  absl::StatusOr<IterationRecord> Record(const std::string& id, int64_t iteration) override;
   // The stream does not wait for an unreachable coordinator (Unavailable at
   // once, so the caller can retry).
   absl::Status Watch(const std::string& id, int64_t from_iteration, std::optional<int64_t> tail,

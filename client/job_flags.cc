@@ -265,6 +265,14 @@ bool JobFlags::Given(absl::string_view flag) const {
   return it != flags_.end() && it->second.option->count() > 0;
 }
 
+std::string JobFlags::GivenFlags() const {
+  std::vector<std::string> given;
+  for (const auto& [name, flag] : flags_) {
+    if (flag.option->count() > 0) given.push_back(name);
+  }
+  return absl::StrJoin(given, ", ");
+}
+
 std::optional<std::string> JobFlags::Value(absl::string_view flag) const {
   if (!Given(flag)) return std::nullopt;
   return flags_.find(std::string(flag))->second.value;

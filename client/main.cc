@@ -7,6 +7,7 @@
 #include "client/commands/cluster_commands.h"
 #include "client/commands/evaluate_command.h"
 #include "client/commands/experiment_command.h"
+#include "client/commands/export_command.h"
 #include "client/commands/job_commands.h"
 #include "client/commands/local_command.h"
 #include "client/commands/render_command.h"
@@ -17,6 +18,7 @@ int main(int argc, char** argv) {
   rpgpe::RegisterLocalCommand(app);
   rpgpe::RegisterEvaluateCommand(app);
   rpgpe::RegisterJobCommands(app);
+  rpgpe::RegisterExportCommand(app);
   rpgpe::RegisterClusterCommands(app);
   rpgpe::RegisterExperimentCommand(app);
   rpgpe::RegisterRenderCommand(app);

@@ -12,6 +12,7 @@ add_library(rpgpe_common
   environments/mountain_car.cc
   environments/synthetic.cc
   estimator.cc
+  exported_policy.cc
   noise_source.cc
   observation_norm.cc
   job_spec.cc

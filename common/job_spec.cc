@@ -339,6 +339,11 @@ absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec) {
   if (absl::Status s = ResolveAutoFeatures(&bound); !s.ok()) return s;
   if (absl::Status s = ExpandNormalizedRbfGrid(&bound); !s.ok()) return s;
   if (absl::Status s = ValidateJobSpec(bound); !s.ok()) return s;
+  // The policy as the environment completes it (features, bias, centres,
+  // widths), so that the job's spec says what its workers build.
+  absl::StatusOr<PolicySpec> policy = ExplicitPolicySpec(bound.problem.policy, env);
+  if (!policy.ok()) return policy.status();
+  bound.problem.policy = *std::move(policy);
   if (bound.record_vectors.kind == RecordVectors::Kind::kAuto) {
     absl::StatusOr<int> dim = ParameterDimension(bound);
     if (!dim.ok()) return dim.status();
@@ -408,6 +413,8 @@ void StripUnrecordedVectors(const JobSpec& spec, IterationRecord* record) {
   record->before = SearchDistribution();
   record->after = SearchDistribution();
   record->direction = Eigen::VectorXd();
+  record->obs_mean = Eigen::VectorXd();
+  record->obs_std = Eigen::VectorXd();
 }
 
 JobRequest RequestFor(const JobSpec& spec, std::string name) {

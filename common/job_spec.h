@@ -183,8 +183,12 @@ absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& request, const Environm
 absl::StatusOr<JobSpec> ResolveJobSpec(const JobRequest& request);
 
 // Binds an unbound (or rebinds a) spec to `env`: stores the descriptor,
-// fills in the environment's horizon and discount where the spec has 0, and
-// validates the result (ValidateJobSpec). InvalidArgument naming env.name
+// fills in the environment's horizon and discount where the spec has 0,
+// resolves features "auto" (and the normalized RBF grid), validates the
+// result (ValidateJobSpec) and writes the policy out as the environment
+// completes it (ExplicitPolicySpec: features, bias, centres and widths, so
+// that the spec shows the policy its workers build; the policy is the same
+// one, so a spec bound before this was written resumes unchanged). InvalidArgument naming env.name
 // when env.name differs from the spec's, env.version when a pinned version
 // differs, or the field ValidateJobSpec names.
 absl::Status BindEnvironment(const EnvironmentInfo& env, JobSpec* spec);

@@ -255,6 +255,39 @@ absl::StatusOr<Eigen::MatrixXd> CentreGrid(const std::vector<std::vector<double>
   return centres;
 }
 
+// The centres and widths of an "rbf" feature map (policy.h's order of
+// precedence): rbf_centers; else, with rbf_grid K, a grid over the bounds;
+// else the environment's default grid; else a grid of kDefaultRbfGrid over
+// the bounds. widths empty: the one rbf_width. The centres and widths are
+// not yet validated against the state dimension.
+absl::StatusOr<RbfGrid> ResolveRbfGrid(const PolicySpec& spec, const EnvironmentInfo& env) {
+  if (!std::isfinite(spec.rbf_width) || spec.rbf_width <= 0.0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("policy.rbf_width: must be finite and > 0, got ", spec.rbf_width));
+  }
+  if (spec.rbf_grid != 0 && !spec.rbf_centers.empty()) {
+    return absl::InvalidArgumentError(
+        "policy.rbf_grid: give rbf_grid (a grid over the observation bounds) or rbf_centers, "
+        "not both");
+  }
+  RbfGrid resolved{spec.rbf_centers, spec.rbf_widths};
+  if (resolved.centers.empty() &&
+      (spec.rbf_grid != 0 || env.defaults.default_rbf_centers.empty())) {
+    absl::StatusOr<RbfGrid> grid =
+        RbfGridFromBounds(env, spec.rbf_grid != 0 ? spec.rbf_grid : kDefaultRbfGrid);
+    if (!grid.ok()) return grid.status();
+    resolved.centers = std::move(grid->centers);
+    if (resolved.widths.empty()) {
+      // rbf_width scales the spacing (1, the default: the spacing itself).
+      resolved.widths = std::move(grid->widths);
+      for (double& w : resolved.widths) w *= spec.rbf_width;
+    }
+  } else if (resolved.centers.empty()) {
+    resolved.centers = env.defaults.default_rbf_centers;
+  }
+  return resolved;
+}
+
 // The validated feature map of `spec` for `env` (the kind is not checked).
 absl::StatusOr<std::unique_ptr<LinearFeatureMap>> MakeFeatures(const PolicySpec& spec,
                                                                const EnvironmentInfo& env) {
@@ -262,32 +295,10 @@ absl::StatusOr<std::unique_ptr<LinearFeatureMap>> MakeFeatures(const PolicySpec&
   const bool bias = spec.bias.value_or(env.defaults.bias);
   if (name == "identity") return std::make_unique<IdentityFeatures>(env.state_dim, bias);
   if (name == "rbf") {
-    if (!std::isfinite(spec.rbf_width) || spec.rbf_width <= 0.0) {
-      return absl::InvalidArgumentError(
-          absl::StrCat("policy.rbf_width: must be finite and > 0, got ", spec.rbf_width));
-    }
-    if (spec.rbf_grid != 0 && !spec.rbf_centers.empty()) {
-      return absl::InvalidArgumentError(
-          "policy.rbf_grid: give rbf_grid (a grid over the observation bounds) or rbf_centers, "
-          "not both");
-    }
-    // The centres (policy.h's order of precedence) and, for a grid from the
-    // bounds, its widths.
-    std::vector<std::vector<double>> grids = spec.rbf_centers;
-    std::vector<double> widths = spec.rbf_widths;
-    if (grids.empty() && (spec.rbf_grid != 0 || env.defaults.default_rbf_centers.empty())) {
-      absl::StatusOr<RbfGrid> grid =
-          RbfGridFromBounds(env, spec.rbf_grid != 0 ? spec.rbf_grid : kDefaultRbfGrid);
-      if (!grid.ok()) return grid.status();
-      grids = std::move(grid->centers);
-      if (widths.empty()) {
-        // rbf_width scales the spacing (1, the default: the spacing itself).
-        widths = std::move(grid->widths);
-        for (double& w : widths) w *= spec.rbf_width;
-      }
-    } else if (grids.empty()) {
-      grids = env.defaults.default_rbf_centers;
-    }
+    absl::StatusOr<RbfGrid> grid = ResolveRbfGrid(spec, env);
+    if (!grid.ok()) return grid.status();
+    const std::vector<std::vector<double>>& grids = grid->centers;
+    const std::vector<double>& widths = grid->widths;
     absl::StatusOr<Eigen::MatrixXd> centres = CentreGrid(grids, env.state_dim);
     if (!centres.ok()) return centres.status();
     if (widths.empty()) {
@@ -506,6 +517,22 @@ absl::StatusOr<std::unique_ptr<Policy>> MakePolicy(const PolicySpec& spec,
   }
   return std::make_unique<MlpPolicy>(std::move(parts->features), std::move(parts->mlp_widths),
                                      spec.output_tanh_scale);
+}
+
+absl::StatusOr<PolicySpec> ExplicitPolicySpec(const PolicySpec& spec, const EnvironmentInfo& env) {
+  // Validates everything first: what is written out is a policy MakePolicy builds.
+  if (absl::StatusOr<int> d = PolicyDimension(spec, env); !d.ok()) return d.status();
+  PolicySpec explicit_spec = spec;
+  explicit_spec.features = spec.features.empty() ? env.defaults.features : spec.features;
+  explicit_spec.bias = spec.bias.value_or(env.defaults.bias);
+  if (explicit_spec.features == "rbf") {
+    absl::StatusOr<RbfGrid> grid = ResolveRbfGrid(spec, env);
+    if (!grid.ok()) return grid.status();
+    explicit_spec.rbf_centers = std::move(grid->centers);
+    explicit_spec.rbf_widths = std::move(grid->widths);
+    explicit_spec.rbf_grid = 0;
+  }
+  return explicit_spec;
 }
 
 }  // namespace rpgpe

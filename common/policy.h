@@ -178,6 +178,16 @@ absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spe
 absl::StatusOr<std::unique_ptr<FeatureMap>> MakeFeatureMap(const PolicySpec& spec,
                                                            const std::string& env_name);
 
+// `spec` with everything `env` supplies written out (what a job records once
+// bound, and what an exported policy carries): features and bias always set;
+// for "rbf", the centres of every dimension (rbf_centers) and, where the
+// kernels have per-dimension widths (a grid over the bounds), rbf_widths;
+// rbf_grid 0. MakePolicy(result, env) is the same policy as MakePolicy(spec,
+// env), parameter for parameter and bit for bit, for any env with the same
+// dimensions and action space; applying it again changes nothing. Same
+// errors as MakePolicy.
+absl::StatusOr<PolicySpec> ExplicitPolicySpec(const PolicySpec& spec, const EnvironmentInfo& env);
+
 }  // namespace rpgpe
 
 #endif  // RPGPE_COMMON_POLICY_H_

@@ -141,6 +141,10 @@ absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
   ObservationNormalizer normalizer;
   RolloutBatch batch;
   batch.normalizer = NormalizerFor(state->obs_totals, &normalizer);
+  if (batch.normalizer != nullptr) {
+    record.obs_mean = normalizer.mean();
+    record.obs_std = normalizer.std();
+  }
   batch.problem = &spec_.problem;
   batch.dist = &state->dist;
   batch.sampling = spec_.sampling;
@@ -204,6 +208,7 @@ absl::StatusOr<TrainingResult> Trainer::FinalResult(const TrainerState& state) {
   if (!test.ok()) return test.status();
   result.test_return = *test;
   result.best = state.best;
+  result.obs_totals = state.obs_totals;
   if (spec_.test_episodes > 0) {
     ConsiderBest(&result.best, state.iteration, *test, state.dist, state.obs_totals);
   }

@@ -89,6 +89,10 @@ struct IterationRecord {
   double grad_j_norm = 0.0;
   double direction_norm = 0.0;
   Eigen::VectorXd direction;  // 2d, before normalisation, eta part first
+  // With obs_norm kRunning: the frozen normalizer this iteration's policy
+  // saw states through (state_dim each; observation_norm.h), kept with the
+  // d-sized vectors (StripUnrecordedVectors); empty otherwise.
+  Eigen::VectorXd obs_mean, obs_std;
   // J(before) estimated from test episodes, when this iteration is on the
   // job's test_interval.
   std::optional<double> test_return;
@@ -102,6 +106,9 @@ struct TrainingResult {
   // The best of every test, the final one included (unset when the job ran
   // no test episodes; results stored before best-so-far have none).
   std::optional<BestIterate> best;
+  // With obs_norm kRunning, the totals the final test normalized with (the
+  // final state's); empty otherwise (and for results stored before them).
+  ObservationSums obs_totals;
 };
 
 // Called after every iteration with the record and the state to continue

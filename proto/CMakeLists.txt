@@ -26,6 +26,6 @@ set_source_files_properties(${RPGPE_GEN_SRCS} PROPERTIES COMPILE_OPTIONS "-w")
 target_include_directories(rpgpe_proto SYSTEM PUBLIC ${RPGPE_GEN_DIR})
 target_link_libraries(rpgpe_proto PUBLIC protobuf::libprotobuf PkgConfig::GRPCPP)
 
-add_library(rpgpe_convert convert.cc convert_workers.cc grpc_status.cc)
+add_library(rpgpe_convert convert.cc convert_workers.cc grpc_status.cc policy_file.cc)
 target_link_libraries(rpgpe_convert PUBLIC rpgpe_proto rpgpe_service rpgpe_common)
 rpgpe_unity(rpgpe_convert)

@@ -83,6 +83,8 @@ IterationRecord WithoutVectors(IterationRecord record) {
   record.before = SearchDistribution{};
   record.after = SearchDistribution{};
   record.direction = Eigen::VectorXd();
+  record.obs_mean = Eigen::VectorXd();
+  record.obs_std = Eigen::VectorXd();
   return record;
 }
 
@@ -365,6 +367,8 @@ v1::IterationRecord IterationRecordToProto(const IterationRecord& r) {
   FromVector(r.direction, p.mutable_direction());
   if (r.test_return.has_value()) p.set_test_return(*r.test_return);
   p.set_seconds(r.seconds);
+  FromVector(r.obs_mean, p.mutable_obs_mean());
+  FromVector(r.obs_std, p.mutable_obs_std());
   return p;
 }
 
@@ -386,6 +390,8 @@ IterationRecord IterationRecordFromProto(const v1::IterationRecord& p) {
   r.direction = ToVector(p.direction());
   if (p.has_test_return()) r.test_return = p.test_return();
   r.seconds = p.seconds();
+  r.obs_mean = ToVector(p.obs_mean());
+  r.obs_std = ToVector(p.obs_std());
   return r;
 }
 
@@ -522,6 +528,7 @@ v1::JobResult TrainingResultToProto(const TrainingResult& r, bool best_vectors) 
   p.set_test_return(r.test_return);
   p.set_iterations(r.iterations);
   if (r.best.has_value()) *p.mutable_best() = BestIterateToProto(*r.best, best_vectors);
+  if (r.obs_totals.count > 0) *p.mutable_obs_totals() = ObservationSumsToProto(r.obs_totals);
   return p;
 }
 
@@ -536,6 +543,11 @@ TrainingResult TrainingResultFromProto(const v1::JobResult& p) {
     // decode is shown without its best rather than not at all.
     absl::StatusOr<BestIterate> best = BestIterateFromProto(p.best(), "result.best");
     if (best.ok()) r.best = *std::move(best);
+  }
+  if (p.has_obs_totals()) {
+    absl::StatusOr<ObservationSums> totals =
+        ObservationSumsFromProto(p.obs_totals(), "result.obs_totals");
+    if (totals.ok()) r.obs_totals = *std::move(totals);
   }
   return r;
 }
@@ -576,6 +588,7 @@ v1::Job JobToProto(const Job& job) {
   p.set_updated_unix_ms(job.updated_unix_ms);
   p.set_forked_from(job.forked_from);
   p.set_first_iteration(job.first_iteration);
+  if (job.obs_totals.count > 0) *p.mutable_obs_totals() = ObservationSumsToProto(job.obs_totals);
   return p;
 }
 
@@ -606,6 +619,11 @@ absl::StatusOr<Job> JobFromProto(const v1::Job& p) {
   job.updated_unix_ms = p.updated_unix_ms();
   job.forked_from = p.forked_from();
   job.first_iteration = p.first_iteration();
+  if (p.has_obs_totals()) {
+    absl::StatusOr<ObservationSums> totals = ObservationSumsFromProto(p.obs_totals(), "obs_totals");
+    if (!totals.ok()) return totals.status();
+    job.obs_totals = *std::move(totals);
+  }
   return job;
 }
 

@@ -22,12 +22,14 @@ Job AssembleJob(const J& from, int64_t iteration, const std::optional<TrainerSta
   if (checkpoint.has_value()) {
     job.dist = checkpoint->dist;
     job.lambda = checkpoint->lambda;
+    job.obs_totals = checkpoint->obs_totals;
   } else {
     job.lambda = from.spec.lambda.lambda0;
   }
   if (latest != nullptr) job.latest = WithoutVectors(*latest);
   job.error = from.error;
   job.result = from.result;
+  if (from.result.has_value()) job.obs_totals = from.result->obs_totals;
   // The best so far, without its vectors (JobResult.best has them).
   const std::optional<BestIterate>* best = nullptr;
   if (from.result.has_value()) {

@@ -64,6 +64,9 @@ struct Job {
   // checkpoint's), without its distribution and totals (empty); unset
   // before the first test.
   std::optional<BestIterate> best;
+  // With obs_norm running: the states counted so far, the totals the next
+  // iteration normalizes with (the last checkpoint's); empty otherwise.
+  ObservationSums obs_totals;
   int64_t created_unix_ms = 0;
   int64_t updated_unix_ms = 0;
   // A fork (`rpgpe fork`) continues its parent's iterations: its history

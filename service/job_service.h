@@ -72,6 +72,11 @@ class JobService {
       const std::function<bool(const IterationRecord&)>& on_record) = 0;
   // The whole committed history (StreamHistory with every field).
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id);
+  // The committed record of `iteration`, every field; NotFound when the
+  // history holds none (not run or not committed yet; before a fork's first
+  // iteration). This default reads the history up to it; a service that can
+  // read one record overrides it.
+  virtual absl::StatusOr<IterationRecord> Record(const std::string& id, int64_t iteration);
 
   // Streams the job's events from iteration `from_iteration` on (with
   // `tail`, from the later of that and the last `tail` records), calling

@@ -126,7 +126,7 @@ rpgpe_test_build(rpgpe_job_store_testing)
 # tests/data/golden.tfevents), stroke rendering ---
 rpgpe_test_group(store_and_wire_tests
   FILES convert_test field_estimators_test job_store_test job_store_conformance_test
-        fault_injecting_job_store_test tensorboard_test brush_render_test
+        fault_injecting_job_store_test tensorboard_test brush_render_test policy_file_test
   LIBS rpgpe_job_store rpgpe_job_store_testing rpgpe_convert rpgpe_tensorboard
        rpgpe_brush_render SQLite::SQLite3 PNG::PNG absl::strings)
 
@@ -174,7 +174,7 @@ rpgpe_test_group(e2e_tests
         "reliability_keepalive_test=reliability_test,+Keepalive.*"
         experiment_test metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
         plugin_output_test plugin_faults_test untrusted_workers_test store_file_test
-        plugin_abi_test obs_norm_e2e_test
+        plugin_abi_test obs_norm_e2e_test policy_export_e2e_test
   LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_worker_lib rpgpe_transport rpgpe_tensorboard
        rpgpe_common rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
@@ -184,7 +184,7 @@ set_tests_properties(distributed_test cli_conventions_test job_commands_test bad
                      reliability_test reliability_keepalive_test experiment_test
                      metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
                      plugin_faults_test untrusted_workers_test store_file_test obs_norm_e2e_test
-                     PROPERTIES LABELS e2e)
+                     policy_export_e2e_test PROPERTIES LABELS e2e)
 # netns_test: about 270 s under the sanitizers (a minute of chaos plus ten jobs' iterations),
 # too close to the default 300 s on a loaded machine.
 set_tests_properties(distributed_test job_commands_test reliability_test experiment_test

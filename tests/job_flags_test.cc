@@ -92,7 +92,13 @@ TEST(JobFlagsTest, TheRbfFlagsSetTheGridTheCentresAndTheWidths) {
   EXPECT_THAT(proto->policy().rbf_widths(), ::testing::ElementsAre(0.1, 0.01));
   absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
   ASSERT_TRUE(spec.ok()) << spec.status();
-  EXPECT_EQ(spec->problem.policy.rbf_grid, 4);
+  // Bound, the grid is written out (ExplicitPolicySpec): 4 centres per
+  // dimension over the bounds, the given widths kept.
+  EXPECT_EQ(spec->problem.policy.rbf_grid, 0);
+  ASSERT_EQ(spec->problem.policy.rbf_centers.size(), 2u);
+  EXPECT_EQ(spec->problem.policy.rbf_centers[0].size(), 4u);
+  EXPECT_EQ(spec->problem.policy.rbf_centers[1].size(), 4u);
+  EXPECT_THAT(spec->problem.policy.rbf_widths, ::testing::ElementsAre(0.1, 0.01));
   absl::StatusOr<int> d = ParameterDimension(*spec);
   ASSERT_TRUE(d.ok()) << d.status();
   EXPECT_EQ(*d, 16 + (spec->environment.defaults.bias ? 1 : 0));

@@ -276,7 +276,8 @@ TEST(ObservationNormalization, TheFieldPresetsInputsAreResolvedAtBindingAsLocall
   CommandResult status = cluster.Cli({"status", id});
   EXPECT_EQ(status.exit_code, 0) << status.err;
   EXPECT_THAT(status.out, HasSubstr("preset=field"));
-  EXPECT_THAT(status.out, HasSubstr("policy linear, features rbf (7 x 7 centres), bias true"));
+  EXPECT_THAT(status.out, HasSubstr("policy linear, features rbf (7 x 7 centres, widths 1,1), "
+                                    "bias true, d = 50"));
 }
 
 }  // namespace

@@ -431,10 +431,13 @@ TEST(ObservationNormJobSpec, AutoFeaturesAreASmallGridOrTheState) {
   // An MLP makes its own features.
   EXPECT_EQ(resolve(three, "running", "mlp").features, "identity");
   // Without normalization: the grid over finite bounds (5^3 = 125 kernels,
-  // in raw units, centres not written), the identity over infinite ones.
+  // in raw units, written out as the bound spec's centres and widths), the
+  // identity over infinite ones.
   const PolicySpec raw = resolve(three, "none");
   EXPECT_EQ(raw.features, "rbf");
-  EXPECT_TRUE(raw.rbf_centers.empty());
+  ASSERT_EQ(raw.rbf_centers.size(), 3u);
+  for (const std::vector<double>& grid : raw.rbf_centers) EXPECT_EQ(grid.size(), 5u);
+  EXPECT_EQ(raw.rbf_widths.size(), 3u);
   d = PolicyDimension(raw, three);
   ASSERT_TRUE(d.ok()) << d.status();
   EXPECT_EQ(*d, 125 + 1);

@@ -1,6 +1,7 @@
 #include "client/commands/job_queries.h"
 
 #include <algorithm>
+#include <limits>
 #include <ostream>
 #include <string>
 #include <utility>
@@ -18,6 +19,7 @@
 #include "common/environment.h"
 #include "common/job_spec.h"
 #include "common/names.h"
+#include "common/observation_norm.h"
 #include "common/policy.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
@@ -36,6 +38,56 @@ std::string Summary(const Eigen::VectorXd& v) {
   return out + "]";
 }
 
+// The policy the job's workers build, as its bound spec writes it out
+// (ExplicitPolicySpec), e.g. "linear, features rbf (3 x 4 centres, width 1),
+// bias false, d = 12"; an unbound spec shows what it asks for.
+std::string PolicyText(const JobSpec& spec) {
+  const PolicySpec& policy = spec.problem.policy;
+  std::string out = policy.kind;
+  if (!policy.hidden.empty())
+    absl::StrAppend(&out, " (hidden ", absl::StrJoin(policy.hidden, ","), ")");
+  absl::StrAppend(&out, ", features ",
+                  policy.features.empty() ? "(the environment's)" : policy.features);
+  if (!policy.rbf_centers.empty()) {
+    std::vector<std::string> sizes;
+    for (const std::vector<double>& c : policy.rbf_centers) sizes.push_back(absl::StrCat(c.size()));
+    absl::StrAppend(&out, " (", absl::StrJoin(sizes, " x "), " centres");
+    if (policy.rbf_widths.empty()) {
+      absl::StrAppend(&out, ", width ", absl::StrFormat("%g", policy.rbf_width));
+    } else {
+      std::vector<std::string> widths;
+      for (double w : policy.rbf_widths) widths.push_back(absl::StrFormat("%.3g", w));
+      absl::StrAppend(&out, ", widths ", absl::StrJoin(widths, ","));
+    }
+    absl::StrAppend(&out, ")");
+  }
+  if (policy.bias.has_value()) absl::StrAppend(&out, ", bias ", *policy.bias ? "true" : "false");
+  if (absl::StatusOr<int> d = ParameterDimension(spec); spec.environment.state_dim > 0 && d.ok()) {
+    absl::StrAppend(&out, ", d = ", *d);
+  }
+  return out;
+}
+
+// The declared action space ("" when nothing is declared).
+std::string ActionsText(const EnvironmentInfo& env) {
+  if (env.discrete_actions > 0) {
+    return absl::StrCat("Discrete(", env.discrete_actions, "): the index of the largest of ",
+                        env.discrete_actions, " outputs");
+  }
+  if (env.action_low.empty() && env.action_high.empty()) return "";
+  std::vector<std::string> sides;
+  for (int i = 0; i < env.action_dim; ++i) {
+    const double low = i < static_cast<int>(env.action_low.size())
+                           ? env.action_low[i]
+                           : -std::numeric_limits<double>::infinity();
+    const double high = i < static_cast<int>(env.action_high.size())
+                            ? env.action_high[i]
+                            : std::numeric_limits<double>::infinity();
+    sides.push_back(absl::StrFormat("[%g, %g]", low, high));
+  }
+  return absl::StrCat("clipped to ", absl::StrJoin(sides, " x "));
+}
+
 void PrintStatusText(const Job& job, std::ostream& out) {
   out << "job " << job.id << (job.name.empty() ? "" : " (" + job.name + ")") << ": "
       << JobStateName(job.state) << ", iteration " << job.iteration << "/" << job.spec.iterations
@@ -47,18 +99,12 @@ void PrintStatusText(const Job& job, std::ostream& out) {
   if (job.spec.preset == kPresetField) {  // what the preset resolved to
     out << "  sampling " << SamplingName(job.spec.sampling) << ", eta_init "
         << EtaInitName(job.spec.eta_init) << "\n";
-    // What features "auto" became (a job not yet bound still shows auto).
-    const PolicySpec& policy = job.spec.problem.policy;
-    out << "  policy " << policy.kind << ", features "
-        << (policy.features.empty() ? "(the environment's)" : policy.features);
-    if (!policy.rbf_centers.empty()) {
-      std::vector<std::string> sizes;
-      for (const std::vector<double>& c : policy.rbf_centers)
-        sizes.push_back(absl::StrCat(c.size()));
-      out << " (" << absl::StrJoin(sizes, " x ") << " centres)";
-    }
-    if (policy.bias.has_value()) out << ", bias " << (*policy.bias ? "true" : "false");
-    out << "\n";
+  }
+  // What the environment completed (features "auto" too; a job not yet
+  // bound still shows what it asked for).
+  out << "  policy " << PolicyText(job.spec) << "\n";
+  if (const std::string actions = ActionsText(job.spec.environment); !actions.empty()) {
+    out << "  actions " << actions << "\n";
   }
   // The field's configuration (issue 17), only when used, so the status of
   // the paper's configurations reads as before.
@@ -74,7 +120,15 @@ void PrintStatusText(const Job& job, std::ostream& out) {
     out << "  fitness shaping " << FitnessShapingName(job.spec.fitness_shaping) << "\n";
   }
   if (job.spec.problem.obs_norm != ObsNorm::kNone) {
-    out << "  observation normalization " << ObsNormName(job.spec.problem.obs_norm) << "\n";
+    out << "  observation normalization " << ObsNormName(job.spec.problem.obs_norm);
+    if (job.obs_totals.count > 0) {
+      // The normalizer the next iteration uses (observation_norm.h).
+      const ObservationNormalizer normalizer =
+          ObservationNormalizer::FromSums(job.obs_totals, job.obs_totals.dim());
+      out << ": mean " << Summary(normalizer.mean()) << ", std " << Summary(normalizer.std())
+          << " (" << job.obs_totals.count << " states)";
+    }
+    out << "\n";
   }
   if (!job.forked_from.empty()) {
     out << "  forked from " << job.forked_from << " at iteration " << job.first_iteration << "\n";

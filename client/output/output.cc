@@ -11,6 +11,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "common/names.h"
+#include "common/observation_norm.h"
 #include "common/text.h"
 #include "proto/convert.h"
 #include "service/job.h"
@@ -260,6 +261,16 @@ nlohmann::json JobToJson(const Job& job) {
   j["forked_from"] = job.forked_from;
   j["first_iteration"] = job.first_iteration;
   j["best"] = job.best.has_value() ? BestToJson(*job.best) : nlohmann::json();
+  // The normalizer the next iteration uses (obs_norm running), else null.
+  if (job.obs_totals.count > 0) {
+    const ObservationNormalizer n =
+        ObservationNormalizer::FromSums(job.obs_totals, job.obs_totals.dim());
+    j["normalizer"] = {{"mean", VectorToJson(n.mean())},
+                       {"std", VectorToJson(n.std())},
+                       {"count", job.obs_totals.count}};
+  } else {
+    j["normalizer"] = nullptr;
+  }
   return j;
 }
 

@@ -19,7 +19,8 @@ foreach(lib rpgpe_common rpgpe_proto rpgpe_service rpgpe_convert)
 endforeach()
 # NO_EXTRAS: none of pybind11's link-time optimization or stripping (the module's code is
 # compiled like the rest of the tree); symbols hidden as pybind11 recommends.
-pybind11_add_module(rpgpe_core MODULE NO_EXTRAS core_module.cc fork_guard.cc trainer_binding.cc)
+pybind11_add_module(rpgpe_core MODULE NO_EXTRAS core_module.cc fork_guard.cc trainer_binding.cc
+                    policy_binding.cc)
 set_target_properties(rpgpe_core PROPERTIES OUTPUT_NAME _core CXX_VISIBILITY_PRESET hidden
                       LIBRARY_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/python-core)
 target_link_libraries(rpgpe_core PRIVATE rpgpe_convert rpgpe_common)

@@ -378,4 +378,5 @@ PYBIND11_MODULE(_core, m) {
         "\"p1:\" + FNV-1a 64 of (return, steps) probe results (FingerprintOf).");
 
   DefineTrainer(m);
+  DefinePolicyFile(m);
 }

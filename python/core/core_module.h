@@ -9,6 +9,8 @@ namespace rpgpe::python {
 
 // rpgpe._core.Training: the in-process trainer (trainer_binding.cc).
 void DefineTrainer(pybind11::module_& m);
+// policy_binding.cc: export_inputs, assemble_export, policy files, ExportedPolicy.
+void DefinePolicyFile(pybind11::module_& m);
 
 }  // namespace rpgpe::python
 

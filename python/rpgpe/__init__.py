@@ -10,6 +10,8 @@
   * rpgpe.train / rpgpe.TrainingRun: a job trained in this process by the C++ trainer,
     its rollouts in a pool of processes (rpgpe/_train.py), imported on first use too;
   * rpgpe.gymnasium_env: the descriptor of a Gymnasium environment (rpgpe/_gymnasium.py);
+  * rpgpe.Policy / rpgpe.evaluate: a trained policy from a policy file or a job, run
+    anywhere (rpgpe/_policy_file.py; docs/policy-file.md);
   * the errors every call raises (rpgpe/errors.py).
 """
 
@@ -62,6 +64,7 @@ __version__ = "0.1.0"
 _WORKER_NAMES = ("serve", "Worker", "Environment", "Parameter")
 _TRAIN_NAMES = ("train", "TrainingRun")
 _GYMNASIUM_NAMES = ("gymnasium_env",)
+_POLICY_NAMES = ("Policy", "evaluate")
 
 __all__ = [
     "Client", "TlsOptions", "build_spec", "FINAL_STATES",
@@ -70,7 +73,7 @@ __all__ = [
     "RpgpeError", "InvalidArgumentError", "NotFoundError", "FailedPreconditionError",
     "AlreadyExistsError", "ResourceExhaustedError", "UnauthenticatedError",
     "PermissionDeniedError", "UnavailableError", "CancelledError",
-    *_WORKER_NAMES, *_TRAIN_NAMES, *_GYMNASIUM_NAMES,
+    *_WORKER_NAMES, *_TRAIN_NAMES, *_GYMNASIUM_NAMES, *_POLICY_NAMES,
 ]
 
 
@@ -91,6 +94,12 @@ def __getattr__(name: str) -> Any:
         from rpgpe import _gymnasium  # imports gymnasium itself only when given an id
 
         value = getattr(_gymnasium, name)
+        globals()[name] = value
+        return value
+    if name in _POLICY_NAMES:
+        from rpgpe import _policy_file  # policy files (the extension rpgpe._core)
+
+        value = getattr(_policy_file, name)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'rpgpe' has no attribute '{name}'")

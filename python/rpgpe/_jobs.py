@@ -28,6 +28,23 @@ def _vector(values: Sequence[float]) -> np.ndarray:
     return np.array(values, dtype=np.float64)
 
 
+# common/observation_norm.h's floor of a normalizer's standard deviation.
+_OBSERVATION_STD_FLOOR = 1e-6
+
+
+def _normalizer_of(totals: Optional["pb.ObservationSums"]) -> Dict[str, Any]:
+    """obs_mean, obs_std and obs_count of running totals, by ObservationNormalizer::FromSums's
+    rule (mean = S / C, std = max(sqrt(max(Q / C - mean^2, 0)), 1e-6); each a correctly
+    rounded IEEE operation, so numpy gives the C++ bits)."""
+    if totals is None or totals.count == 0:
+        return {}
+    count = float(totals.count)
+    mean = np.array(totals.sum, dtype=np.float64) / count
+    var = np.maximum(np.array(totals.sum_squares, dtype=np.float64) / count - mean * mean, 0.0)
+    std = np.maximum(np.sqrt(var), _OBSERVATION_STD_FLOOR)
+    return {"obs_mean": mean, "obs_std": std, "obs_count": int(totals.count)}
+
+
 @dataclasses.dataclass(frozen=True)
 class IterationRecord:
     """One iteration of a job (proto IterationRecord); vectors are float64 arrays.
@@ -54,6 +71,10 @@ class IterationRecord:
     direction: np.ndarray
     test_return: Optional[float]
     seconds: float  # wall time; not deterministic
+    # With obs_norm "running": the normalizer this iteration's policy saw states through
+    # (state_dim each), kept with the vectors; empty otherwise.
+    obs_mean: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    obs_std: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     @staticmethod
     def from_proto(r: "pb.IterationRecord") -> "IterationRecord":
@@ -74,6 +95,8 @@ class IterationRecord:
             direction=_vector(r.direction),
             test_return=r.test_return if r.HasField("test_return") else None,
             seconds=r.seconds,
+            obs_mean=_vector(r.obs_mean),
+            obs_std=_vector(r.obs_std),
         )
 
 
@@ -126,6 +149,11 @@ class Job:
     forked_from: the parent's id for a fork (fork()), else ""; first_iteration:
     where a fork's history starts (the parent's iterations), else 0. best: the best test so
     far (its iteration and return; None before the first test).
+    spec["policy"] is the policy the workers build, with everything the environment
+    supplied written out (features, bias, rbf_centers, rbf_widths); spec["environment"] the
+    descriptor it was bound to (dimensions, observation bounds, action_low/action_high or
+    discrete_actions). obs_mean/obs_std/obs_count: with obs_norm "running", the normalizer the
+    next iteration uses and the states it counts (empty, 0 otherwise).
     """
 
     id: str
@@ -146,6 +174,9 @@ class Job:
     forked_from: str = ""
     first_iteration: int = 0
     best: Optional[BestIterate] = None
+    obs_mean: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    obs_std: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    obs_count: int = 0
 
     @property
     def done(self) -> bool:
@@ -173,6 +204,7 @@ class Job:
             forked_from=j.forked_from,
             first_iteration=int(j.first_iteration),
             best=BestIterate.from_proto(j.best) if j.HasField("best") else None,
+            **_normalizer_of(j.obs_totals if j.HasField("obs_totals") else None),
         )
 
 

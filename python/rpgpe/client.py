@@ -44,8 +44,8 @@ import dataclasses
 import ipaddress
 import os
 import time
-from typing import (Any, Callable, Generator, Iterator, List, Mapping, Optional, Sequence, Tuple,
-                    TypeVar, Union)
+from typing import (TYPE_CHECKING, Any, Callable, Generator, Iterator, List, Mapping, Optional,
+                    Sequence, Tuple, TypeVar, Union)
 
 import grpc
 
@@ -57,6 +57,9 @@ from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2_grpc as pb_grpc
 from rpgpe._spec import SUBMIT_KEYWORDS, _invalid, build_spec
 from rpgpe.errors import InvalidArgumentError, RpgpeError, from_rpc_error
+
+if TYPE_CHECKING:
+    from rpgpe._policy_file import Policy
 
 DEFAULT_ADDRESS = "127.0.0.1:50051"
 MAX_MESSAGE_BYTES = 64 << 20  # as the C++ transport (transport/transport.h)
@@ -302,6 +305,54 @@ class Client:
         """A succeeded job's result (FailedPreconditionError until it has succeeded)."""
         return JobResult.from_proto(
             self._call(self._stub.GetResult, pb.GetResultRequest(job_id=job_id)))
+
+    def policy(self, job_id: str, best: bool = False,
+               iteration: Optional[int] = None) -> "Policy":
+        """The job's trained policy as an rpgpe.Policy (what ``rpgpe export`` writes): the
+        final one of a succeeded job (the distribution an unfinished one samples next), the
+        best test so far with ``best=True``, or the distribution recorded iteration
+        ``iteration`` sampled from. FailedPreconditionError naming what is missing (no test
+        yet, an iteration recorded without its vectors, ...)."""
+        from rpgpe._policy_file import Policy, raise_core_error
+        from rpgpe import _core
+        if best and iteration is not None:
+            raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT,
+                                       "best: not with iteration")
+        source = "best" if best else ("iteration" if iteration is not None else "")
+        k = 0 if iteration is None else int(iteration)
+        job = self._call(self._stub.GetJob, pb.GetJobRequest(job_id=job_id)).SerializeToString()
+        try:
+            _, needs_result, record_iteration = _core.export_inputs(job, source, k)
+        except (ValueError, RuntimeError) as e:
+            raise_core_error(e)
+        result = record = None
+        if needs_result:
+            result = self._call(self._stub.GetResult,
+                                pb.GetResultRequest(job_id=job_id)).SerializeToString()
+        if record_iteration >= 0:
+            response = self._call(self._stub.GetHistory, pb.GetHistoryRequest(
+                job_id=job_id, from_iteration=record_iteration, page_size=1))
+            if not response.records or response.records[0].iteration != record_iteration:
+                from rpgpe.errors import NotFoundError
+                raise NotFoundError(grpc.StatusCode.NOT_FOUND,
+                                    f"job {job_id} has no committed record of iteration "
+                                    f"{record_iteration}")
+            record = response.records[0].SerializeToString()
+        try:
+            data = _core.assemble_export(job, source, k, result, record)
+        except (ValueError, RuntimeError) as e:
+            raise_core_error(e)
+        file = pb.PolicyFile()
+        file.ParseFromString(data)
+        return Policy(file)
+
+    def export_policy(self, job_id: str, path: str, best: bool = False,
+                      iteration: Optional[int] = None) -> "Policy":
+        """``client.policy(...)`` written to the policy file ``path`` (as ``rpgpe export JOB
+        --out PATH``); returns the policy."""
+        policy = self.policy(job_id, best=best, iteration=iteration)
+        policy.save(path)
+        return policy
 
     def iter_records(self, job_id: str, fields: Optional[Sequence[str]] = None,
                      from_iteration: int = 0,
