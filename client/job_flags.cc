@@ -265,12 +265,12 @@ bool JobFlags::Given(absl::string_view flag) const {
   return it != flags_.end() && it->second.option->count() > 0;
 }
 
-std::string JobFlags::GivenFlags() const {
+std::vector<std::string> JobFlags::GivenFlags() const {
   std::vector<std::string> given;
   for (const auto& [name, flag] : flags_) {
     if (flag.option->count() > 0) given.push_back(name);
   }
-  return absl::StrJoin(given, ", ");
+  return given;
 }
 
 std::optional<std::string> JobFlags::Value(absl::string_view flag) const {

@@ -92,8 +92,8 @@ class JobFlags {
 
   // Whether `flag` (e.g. "--env") is registered and was given.
   bool Given(absl::string_view flag) const;
-  // The given flags (e.g. "--env, --horizon"), "" when none was given.
-  std::string GivenFlags() const;
+  // The names of the given flags (e.g. {"--env", "--horizon"}), in name order.
+  std::vector<std::string> GivenFlags() const;
 
  private:
   struct Flag {

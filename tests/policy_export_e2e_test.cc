@@ -140,10 +140,57 @@ TEST(PolicyExportE2e, ExportsRunTheJobsTestsAgainToTheLastBit) {
   EXPECT_EQ(no_plugin.exit_code, 1);
   EXPECT_THAT(no_plugin.err, HasSubstr("'cartpole-discrete' of the policy file is not built in; "
                                        "load its plugin with --plugin PATH.so"));
-  CommandResult with_flags = RunCommand(
-      {testing::BinDir() + "/rpgpe", "evaluate", "--policy-file", discrete_file, "--horizon", "5"});
+  CommandResult with_flags = RunCommand({testing::BinDir() + "/rpgpe", "evaluate", "--policy-file",
+                                         discrete_file, "--discount", "0.5"});
   EXPECT_EQ(with_flags.exit_code, 2);
-  EXPECT_THAT(with_flags.err, HasSubstr("not with --horizon"));
+  EXPECT_THAT(with_flags.err, HasSubstr("not with --discount"));
+}
+
+// A built-in environment's export, and what evaluate lets a user change:
+// the parameters, the streams' seed and the horizon (then it is no longer
+// the job's test), never the environment.
+TEST(PolicyExportE2e, EvaluateRunsABuiltInsPolicyOnOtherParametersSeedsAndHorizons) {
+  const std::string dir = MakeTempDir("rpgpe-export-builtin");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
+  auto stub = Connect(cluster.address());
+  const std::string id = Submit(cluster.address(), {"--env", "mountain-car", "--iterations", "5",
+                                                    "--samples", "10", "--test-episodes", "20"});
+  const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
+  ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
+  const std::string file = dir + "/car.json";
+  ASSERT_EQ(cluster.Cli({"export", id, "--out", file}).exit_code, 0);
+  auto evaluate = [&](std::vector<std::string> extra) {
+    std::vector<std::string> argv = {
+        testing::BinDir() + "/rpgpe", "evaluate", "--policy-file", file, "--output", "json"};
+    argv.insert(argv.end(), extra.begin(), extra.end());
+    return RunCommand(argv);
+  };
+  CommandResult same = evaluate({"--test"});
+  ASSERT_EQ(same.exit_code, 0) << same.err;
+  const nlohmann::json again = nlohmann::json::parse(same.out);
+  EXPECT_EQ(again.at("mean_return").get<double>(), job.result().test_return());
+  EXPECT_EQ(again.at("job_test_return").get<double>(), job.result().test_return());
+  for (const std::vector<std::string>& change :
+       {std::vector<std::string>{"--test", "--seed", "2"},
+        std::vector<std::string>{"--test", "--env-param", "friction=0.1"},
+        std::vector<std::string>{"--test", "--horizon", "20"}}) {
+    SCOPED_TRACE(change[1]);
+    CommandResult other = evaluate(change);
+    ASSERT_EQ(other.exit_code, 0) << other.err;
+    const nlohmann::json j = nlohmann::json::parse(other.out);
+    EXPECT_NE(j.at("mean_return").get<double>(), job.result().test_return());
+    EXPECT_TRUE(j.at("job_test_return").is_null());
+  }
+  CommandResult other_env = evaluate({"--env", "lq"});
+  EXPECT_EQ(other_env.exit_code, 2);
+  EXPECT_THAT(other_env.err, HasSubstr("env.name: the policy file's environment is "
+                                       "'mountain-car', not 'lq'"));
+  CommandResult bad_param = evaluate({"--env-param", "friction=-1"});
+  EXPECT_EQ(bad_param.exit_code, 2);
+  EXPECT_THAT(bad_param.err, HasSubstr("friction"));
 }
 
 }  // namespace

@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
 #include "client/command.h"
 #include "client/job_flags.h"
 #include "client/output/output.h"
@@ -99,14 +100,25 @@ void PrintMean(OutputFormat format, int episodes, double mean, const ExportedPol
   std::cout << std::endl;
 }
 
+// The problem flags `--policy-file` takes: the environment's name (it must
+// be the file's), its parameters, the streams' seed and the horizon, each
+// overriding the file's.
+bool OverridesPolicyFile(const std::string& flag) {
+  return flag == "--env" || flag == "--env-param" || flag == "--seed" || flag == "--horizon";
+}
+
 // `--policy-file FILE`: the exported policy on this build's environment.
 int RunPolicyFile(const EvaluateOptions& options, OutputFormat format) {
-  if (!options.problem.GivenFlags().empty()) {
-    return ReportError(absl::InvalidArgumentError(absl::StrCat(
-                           "--policy-file: the file says the environment, policy and horizon; "
-                           "not with ",
-                           options.problem.GivenFlags())),
-                       kExitUsage);
+  std::vector<std::string> refused;
+  for (const std::string& flag : options.problem.GivenFlags()) {
+    if (!OverridesPolicyFile(flag)) refused.push_back(flag);
+  }
+  if (!refused.empty()) {
+    return ReportError(
+        absl::InvalidArgumentError(absl::StrCat(
+            "--policy-file: the file says the policy and the problem; not with ",
+            absl::StrJoin(refused, ", "), " (it takes --env, --env-param, --seed and --horizon)")),
+        kExitUsage);
   }
   if (absl::Status s = LoadEnvironmentPlugins(options.plugins, &EnvironmentRegistry::Global());
       !s.ok()) {
@@ -126,6 +138,22 @@ int RunPolicyFile(const EvaluateOptions& options, OutputFormat format) {
                            "--policy-file ", options.policy_file, ": ", policy.status().message())),
                        kExitUsage);
   }
+  // The overrides: the same job's policy on another parameter setting,
+  // other streams or another horizon (no longer the job's own test).
+  absl::StatusOr<v1::JobSpec> flags = options.problem.ToProto();
+  if (!flags.ok()) return ReportError(flags.status(), kExitUsage);
+  const bool overridden = !options.problem.GivenFlags().empty();
+  if (options.problem.Given("--env") && flags->env().name() != policy->problem.env.name) {
+    return ReportError(
+        absl::InvalidArgumentError(absl::StrCat("env.name: the policy file's environment is ",
+                                                QuoteForMessage(policy->problem.env.name), ", not ",
+                                                QuoteForMessage(flags->env().name()))),
+        kExitUsage);
+  }
+  for (const auto& [name, value] : flags->env().params()) policy->problem.env.params[name] = value;
+  if (options.problem.Given("--seed")) policy->problem.seed = flags->seed();
+  if (options.problem.Given("--horizon")) policy->problem.horizon = flags->horizon();
+  if (overridden) policy->test_return.reset();  // not the job's test any more
   if (!EnvironmentRegistry::Global().Info(policy->problem.env.name).ok()) {
     return ReportError(
         absl::FailedPreconditionError(absl::StrCat(

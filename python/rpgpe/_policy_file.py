@@ -35,7 +35,8 @@ from rpgpe.errors import FailedPreconditionError, InvalidArgumentError
 
 __all__ = ["Policy", "evaluate", "raise_core_error"]
 
-# common/random.h's StreamId of a test episode's environment.
+# common/random.h's StreamIds of a test episode's theta and environment.
+_TEST_PARAMETER_STREAM = 2
 _TEST_ROLLOUT_STREAM = 3
 
 
@@ -247,13 +248,16 @@ class Policy:
 
 
 def evaluate(policy: Policy, env: Any, *, episodes: Optional[int] = None, test: bool = False,
-             params: Optional[Mapping[str, float]] = None, check_fingerprint: bool = True) -> float:
+             params: Optional[Mapping[str, float]] = None, seed: Optional[int] = None,
+             horizon: Optional[int] = None, check_fingerprint: bool = True) -> float:
     """The mean return of ``episodes`` episodes of ``policy`` on ``env`` (an rpgpe.Environment,
     or anything ``rpgpe.serve`` takes, e.g. rpgpe.gymnasium_env(...)), each on the test
     streams of the policy's iteration: with ``test=False`` the deterministic policy eta (what
     ``rpgpe evaluate --policy-file`` runs; default 100 episodes); with ``test=True`` the job's
     test episodes again (theta ~ N(eta, tau^2); default test_episodes), whose mean is the job's
-    test return bit for bit. ``params`` override the file's environment parameters.
+    test return bit for bit. ``params`` override the file's environment parameters, ``seed``
+    the streams' seed and ``horizon`` the episode length (as ``rpgpe evaluate --policy-file F
+    --env-param/--seed/--horizon``; the mean is then no longer the job's test).
     FailedPreconditionError when the environment's fingerprint is not the one the policy was
     trained on (``check_fingerprint=False`` runs it anyway)."""
     from rpgpe._environment import Rollout, RolloutError, as_environment
@@ -277,19 +281,25 @@ def evaluate(policy: Policy, env: Any, *, episodes: Optional[int] = None, test: 
                                    f"episodes: must be >= 1, got {count}")
     try:
         rollout = Rollout(descriptor, {**policy.env_params, **(params or {})},
-                          PolicySpec.from_proto(policy.proto.problem.policy), policy.horizon,
-                          policy.discount)
+                          PolicySpec.from_proto(policy.proto.problem.policy),
+                          policy.horizon if horizon is None else horizon, policy.discount)
     except RolloutError as e:
         raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT, str(e)) from None
     normalizer = (None if policy.obs_mean is None
                   else _core.ObservationNormalizer(policy.obs_mean, policy.obs_std))
-    thetas = policy.test_thetas(count) if test else None
+    stream_seed = policy.seed if seed is None else int(seed)
+    thetas = None
+    if test:
+        thetas = (policy.test_thetas(count) if seed is None else
+                  _core.sample_thetas(policy.eta, policy.tau, stream_seed, policy.iteration, 0,
+                                      count, 0, _TEST_PARAMETER_STREAM))
     eta = policy.eta
     total = 0.0
     for e in range(count):
         theta = thetas[e] if thetas is not None else eta
+        stream = _core.RandomStream(stream_seed, policy.iteration, e, _TEST_ROLLOUT_STREAM)
         try:
-            ret, _, _ = rollout.run_normalized(theta, policy.test_stream(e), normalizer=normalizer)
+            ret, _, _ = rollout.run_normalized(theta, stream, normalizer=normalizer)
         except RolloutError as error:
             raise FailedPreconditionError(grpc.StatusCode.FAILED_PRECONDITION, str(error)) from None
         total += ret

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import rpgpe
-from conftest import Cluster
+from conftest import BUILD_DIR, Cluster
 from rpgpe.envs.cartpole import CARTPOLE_DISCRETE, CartPoleDiscrete
 from rpgpe.envs.mountain_car_continuous import MOUNTAIN_CAR_CONTINUOUS, MountainCarContinuous
 
@@ -102,6 +102,16 @@ def test_a_users_own_loop_gives_the_jobs_test_return_to_the_last_bit(
     cluster.run_cli("export", job_id, "--out", path, "--coordinator", cluster.address)
     assert path.read_text() == final.to_json()
     loaded = rpgpe.Policy.load(path)
+    # The C++ evaluate on the plugin build and rpgpe.evaluate on the Python port agree, also
+    # on other streams and a shorter horizon (then no longer the job's test).
+    plugin = str(BUILD_DIR / "plugins" / "mountain_car_continuous.so")
+    for extra, kwargs in [([], {}), (["--seed", "9", "--horizon", "60"], dict(seed=9, horizon=60)),
+                          (["--test"], dict(test=True))]:
+        cli = cluster.run_cli("evaluate", "--policy-file", path, "--plugin", plugin, "--output",
+                              "json", *extra)
+        mean = json.loads(cli.stdout)["mean_return"]
+        assert mean == rpgpe.evaluate(loaded, MOUNTAIN_CAR_CONTINUOUS, **kwargs), extra
+    assert rpgpe.evaluate(loaded, MOUNTAIN_CAR_CONTINUOUS, test=True, seed=9) != final.test_return
     obs = np.array([[-0.5, 0.0], [-1.1, 0.05], [0.3, -0.06]])
     np.testing.assert_array_equal(loaded(obs), final(obs))
     assert np.all(np.abs(loaded(obs)) <= 1.0)  # clipped as the environment declares
