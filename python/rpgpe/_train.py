@@ -25,8 +25,8 @@ from __future__ import annotations
 import multiprocessing
 import os
 import queue
-from dataclasses import dataclass
-from typing import Any, Callable, Optional
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable, Optional
 
 import grpc
 import numpy as np
@@ -42,7 +42,10 @@ from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe._spec import build_spec
 from rpgpe._worker import (SampleOutcome, _init_process, _pool_task, _problem_from_proto,
                            part_bounds)
-from rpgpe.errors import InvalidArgumentError, error_for
+from rpgpe.errors import FailedPreconditionError, InvalidArgumentError, error_for
+
+if TYPE_CHECKING:
+    from rpgpe._policy_file import Policy
 
 __all__ = ["train", "TrainingRun"]
 
@@ -66,6 +69,42 @@ class TrainingRun:
     records: list[IterationRecord]
     spec: dict[str, Any]
     environment: Environment
+    # The serialized resolved spec, result and records (for policy()).
+    _spec_proto: bytes = field(default=b"", repr=False)
+    _result_proto: Optional[bytes] = field(default=None, repr=False)
+    _record_protos: list[bytes] = field(default_factory=list, repr=False)
+
+    def policy(self, best: bool = False, iteration: Optional[int] = None) -> "Policy":
+        """The trained policy as an rpgpe.Policy, by Client.policy's rules (the final one; the
+        best test with ``best=True``; the distribution recorded iteration ``iteration`` sampled
+        from), with job id "local"."""
+        from rpgpe._policy_file import Policy, raise_core_error
+        if self._result_proto is None:
+            raise FailedPreconditionError(grpc.StatusCode.FAILED_PRECONDITION,
+                                          "the run did not finish: it has no result")
+        if best and iteration is not None:
+            raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT, "best: not with iteration")
+        result = pb.JobResult.FromString(self._result_proto)
+        job = pb.Job(id="local", spec=pb.JobSpec.FromString(self._spec_proto),
+                     state=pb.JOB_STATE_SUCCEEDED, iteration=result.iterations, result=result)
+        job.eta.extend(result.eta)
+        job.tau.extend(result.tau)
+        if result.HasField("best"):
+            job.best.iteration = result.best.iteration
+            job.best.test_return = result.best.test_return
+        if result.HasField("obs_totals"):
+            job.obs_totals.CopyFrom(result.obs_totals)
+        source = "best" if best else ("iteration" if iteration is not None else "")
+        k = 0 if iteration is None else int(iteration)
+        data = job.SerializeToString()
+        try:
+            _, _, record_iteration = _core.export_inputs(data, source, k)
+            record = self._record_protos[record_iteration] if record_iteration >= 0 else None
+            file = pb.PolicyFile.FromString(
+                _core.assemble_export(data, source, k, self._result_proto, record))
+        except (ValueError, RuntimeError) as e:
+            raise_core_error(e)
+        return Policy(file)
 
 
 class _PoolEvaluator:
@@ -173,6 +212,7 @@ def train(env_or_descriptor: Any, /, *, processes: Optional[int] = None, progres
                                          preserving_proto_field_name=True)
 
     records: list[IterationRecord] = []
+    record_protos: list[bytes] = []
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -183,6 +223,7 @@ def train(env_or_descriptor: Any, /, *, processes: Optional[int] = None, progres
     def record_made(data: bytes) -> None:
         record = IterationRecord.from_proto(pb.IterationRecord.FromString(data))
         records.append(record)
+        record_protos.append(data)
         if on_record is not None:
             on_record(record)
         if bar is not None:
@@ -192,16 +233,19 @@ def train(env_or_descriptor: Any, /, *, processes: Optional[int] = None, progres
             bar.set_postfix(shown, refresh=False)
             bar.update(1)
 
-    def run_so_far(result: Optional[JobResult]) -> TrainingRun:
+    def run_so_far(result: Optional[JobResult], result_proto: Optional[bytes] = None
+                   ) -> TrainingRun:
         return TrainingRun(history=History.from_records(records), result=result,
-                           records=records, spec=resolved, environment=environment)
+                           records=records, spec=resolved, environment=environment,
+                           _spec_proto=training.spec, _result_proto=result_proto,
+                           _record_protos=record_protos)
 
     evaluator = _PoolEvaluator(environment, processes)
     try:
         evaluator.problem = _problem_from_proto(pb.RolloutProblem.FromString(training.problem))
         try:
-            result = JobResult.from_proto(pb.JobResult.FromString(
-                training.run(evaluator, record_made)))
+            result_proto = training.run(evaluator, record_made)
+            result = JobResult.from_proto(pb.JobResult.FromString(result_proto))
         except KeyboardInterrupt as e:
             e.partial = run_so_far(None)  # type: ignore[attr-defined]
             raise
@@ -214,7 +258,7 @@ def train(env_or_descriptor: Any, /, *, processes: Optional[int] = None, progres
         evaluator.close()
         if bar is not None:
             bar.close()
-    return run_so_far(result)
+    return run_so_far(result, result_proto)
 
 
 def _grpc_code(code: int) -> grpc.StatusCode:

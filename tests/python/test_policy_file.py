@@ -174,3 +174,19 @@ def test_bad_files_and_impossible_exports_name_what_is_wrong(
             rpgpe.Policy.from_json(json.dumps(bad))
     with pytest.raises(rpgpe.InvalidArgumentError, match="obs:"):
         mcc_client.policy(job_id)(np.zeros(3))
+
+
+def test_an_in_process_run_gives_its_policy_too() -> None:
+    """rpgpe.train's TrainingRun.policy(): the same rules, job id "local"; its test reruns."""
+    run = rpgpe.train(MOUNTAIN_CAR_CONTINUOUS, processes=1, progress=False, samples=6,
+                      iterations=4, horizon=60, test_episodes=3, test_interval=2, seed=2,
+                      obs_norm="running", bias=True)
+    final = run.policy()
+    assert final.job_id == "local" and final.iteration == 4
+    assert rpgpe.evaluate(final, MOUNTAIN_CAR_CONTINUOUS, test=True) == run.result.test_return
+    at_2 = run.policy(iteration=2)
+    np.testing.assert_array_equal(at_2.eta, run.records[2].eta)
+    np.testing.assert_array_equal(at_2.obs_mean, run.records[2].obs_mean)
+    assert own_loop(at_2, MountainCarContinuous()) == run.records[2].test_return
+    best = run.policy(best=True)
+    assert best.test_return == run.result.best.test_return
