@@ -45,31 +45,33 @@ absl::StatusOr<Int> ParseInteger(absl::string_view flag, absl::string_view text)
   return value;
 }
 
-// Reads a whole file; InvalidArgument naming --spec when it cannot.
-// Reads a whole file of at most kMaxSpecFileBytes (a job spec is a few KB,
-// or d numbers of an initial eta); InvalidArgument naming --spec when it
-// cannot, or when the file is larger (or endless, like /dev/zero).
+// A job spec is a few KB, or d numbers of an initial eta.
 absl::StatusOr<std::string> ReadSpecFile(const std::string& path) {
+  return ReadFlagFile("--spec", path, kMaxSpecFileBytes);
+}
+
+}  // namespace
+
+absl::StatusOr<std::string> ReadFlagFile(absl::string_view flag, const std::string& path,
+                                         size_t max_bytes) {
   std::ifstream in(path, std::ios::binary);
   if (!in) {
-    return absl::InvalidArgumentError(absl::StrCat("--spec: cannot open '", path, "'"));
+    return absl::InvalidArgumentError(absl::StrCat(flag, ": cannot open '", path, "'"));
   }
   std::string contents;
   char buffer[1 << 16];
   while (in.read(buffer, sizeof(buffer)) || in.gcount() > 0) {
     contents.append(buffer, static_cast<size_t>(in.gcount()));
-    if (contents.size() > kMaxSpecFileBytes) {
+    if (contents.size() > max_bytes) {
       return absl::InvalidArgumentError(
-          absl::StrCat("--spec: '", path, "' is larger than ", kMaxSpecFileBytes >> 20, " MiB"));
+          absl::StrCat(flag, ": '", path, "' is larger than ", max_bytes >> 20, " MiB"));
     }
   }
   if (in.bad()) {
-    return absl::InvalidArgumentError(absl::StrCat("--spec: cannot read '", path, "'"));
+    return absl::InvalidArgumentError(absl::StrCat(flag, ": cannot read '", path, "'"));
   }
   return contents;
 }
-
-}  // namespace
 
 absl::StatusOr<double> ParseFiniteDouble(absl::string_view flag, absl::string_view text) {
   const std::string s(absl::StripAsciiWhitespace(text));
@@ -363,6 +365,12 @@ absl::Status JobFlags::ApplyPolicyFlags(v1::PolicySpec* policy) const {
       policy->clear_hidden();
       policy->clear_output_tanh_scale();
     }
+  }
+  if (Given("--rbf-grid")) {
+    // A grid of K replaces the centres and widths a spec file wrote out (a
+    // bound job's spec, say); --rbf-widths below may give widths again.
+    policy->clear_rbf_centers();
+    policy->clear_rbf_widths();
   }
   if (absl::Status s =
           ApplyParsed("--rbf-grid", &ParseInt32, policy, &v1::PolicySpec::set_rbf_grid);

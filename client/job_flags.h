@@ -42,6 +42,12 @@ namespace rpgpe {
 // fits).
 inline constexpr size_t kMaxSpecFileBytes = size_t{64} << 20;
 
+// The whole file at `path` if it has at most `max_bytes`; InvalidArgument
+// naming `flag` when it cannot be opened or read, or is larger (or endless,
+// like /dev/zero).
+absl::StatusOr<std::string> ReadFlagFile(absl::string_view flag, const std::string& path,
+                                         size_t max_bytes);
+
 enum class JobFlagSet {
   // Every job flag: --spec, --name, --env, --env-param, --max-force,
   // --method, --samples, --horizon, --discount, --iterations, --seed,

@@ -136,6 +136,24 @@ absl::StatusOr<std::unique_ptr<RolloutRunner>> RunnerFor(const ExportedPolicy& p
         absl::StrCat("episodes: must be in [1, ", kMaxTestEpisodes, "], got ", episodes));
   }
   const std::string& name = policy.problem.env.name;
+  // The registered descriptor must be the file's in what the policy and the
+  // action map depend on, fingerprint or not.
+  absl::StatusOr<EnvironmentInfo> registered = EnvironmentRegistry::Global().Info(name);
+  if (!registered.ok()) return registered.status();
+  const EnvironmentInfo& file = policy.environment;
+  if (registered->version != file.version || registered->state_dim != file.state_dim ||
+      registered->action_dim != file.action_dim ||
+      registered->discrete_actions != file.discrete_actions ||
+      registered->action_low != file.action_low || registered->action_high != file.action_high) {
+    return absl::FailedPreconditionError(absl::StrCat(
+        "environment ", QuoteForMessage(name), ": this build's descriptor (version ",
+        QuoteForMessage(registered->version), ", state_dim ", registered->state_dim,
+        ", action_dim ", registered->action_dim, ", discrete_actions ",
+        registered->discrete_actions, ") is not the one the policy was trained on (version ",
+        QuoteForMessage(file.version), ", state_dim ", file.state_dim, ", action_dim ",
+        file.action_dim, ", discrete_actions ", file.discrete_actions,
+        ", or other action bounds)"));
+  }
   if (!policy.environment.fingerprint.empty()) {
     absl::StatusOr<std::string> here = EnvironmentFingerprint(name);
     if (!here.ok()) return here.status();

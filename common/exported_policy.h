@@ -116,8 +116,9 @@ class PolicyActor {
 // EnvironmentRegistry::Global() named by policy.problem.env (a built-in or
 // a loaded plugin). With episodes == test_episodes, exactly the job's
 // test_return. FailedPrecondition when the registered environment's
-// fingerprint differs from the file's (another build of the environment),
-// else RolloutRunner's errors.
+// descriptor (version, dimensions, action space) or fingerprint differs
+// from the file's (another build of the environment), else RolloutRunner's
+// errors.
 absl::StatusOr<double> RunTestEpisodes(const ExportedPolicy& policy, int episodes);
 
 // The mean return of `episodes` episodes of the deterministic policy eta

@@ -213,9 +213,9 @@ absl::Status ValidateJobSpec(const JobSpec& spec);
 // (kAuto and kAll: always; kNone: never; kEvery K: iteration % K == 0 or
 // iteration == spec.iterations - 1).
 bool RecordsVectors(const JobSpec& spec, int64_t iteration);
-// Clears record->before, ->after and ->direction when the policy does not
-// keep the vectors of record->iteration; leaves the record as it is
-// otherwise.
+// Clears record->before, ->after, ->direction and the normalizer
+// (obs_mean, obs_std) when the policy does not keep the vectors of
+// record->iteration; leaves the record as it is otherwise.
 void StripUnrecordedVectors(const JobSpec& spec, IterationRecord* record);
 
 }  // namespace rpgpe

@@ -90,8 +90,8 @@ struct IterationRecord {
   double direction_norm = 0.0;
   Eigen::VectorXd direction;  // 2d, before normalisation, eta part first
   // With obs_norm kRunning: the frozen normalizer this iteration's policy
-  // saw states through (state_dim each; observation_norm.h), kept with the
-  // d-sized vectors (StripUnrecordedVectors); empty otherwise.
+  // saw states through (state_dim each; observation_norm.h), kept only when
+  // the d-sized vectors are (StripUnrecordedVectors); empty otherwise.
   Eigen::VectorXd obs_mean, obs_std;
   // J(before) estimated from test episodes, when this iteration is on the
   // job's test_interval.

@@ -83,8 +83,6 @@ IterationRecord WithoutVectors(IterationRecord record) {
   record.before = SearchDistribution{};
   record.after = SearchDistribution{};
   record.direction = Eigen::VectorXd();
-  record.obs_mean = Eigen::VectorXd();
-  record.obs_std = Eigen::VectorXd();
   return record;
 }
 

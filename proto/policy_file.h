@@ -4,6 +4,7 @@
 #ifndef RPGPE_PROTO_POLICY_FILE_H_
 #define RPGPE_PROTO_POLICY_FILE_H_
 
+#include <cstddef>
 #include <string>
 
 #include "absl/status/statusor.h"
@@ -12,6 +13,9 @@
 #include "rpgpe/v1/rpgpe.pb.h"
 
 namespace rpgpe {
+
+// The largest policy file read (1 GiB: a file of d = 10^6 is about 50 MB).
+inline constexpr size_t kMaxPolicyFileBytes = size_t{1} << 30;
 
 // format "rpgpe.policy", format_version kPolicyFileVersion, everything else
 // as in `policy`.

@@ -12,11 +12,10 @@
 namespace rpgpe {
 namespace {
 
-// The vector fields of IterationRecord: the d-sized ones (6d doubles between
-// them) and the normalizer's, stored and stripped with them.
+// The d-sized fields of IterationRecord (6d doubles between them).
 bool IsVectorField(const std::string& name) {
   return name == "eta" || name == "tau" || name == "eta_next" || name == "tau_next" ||
-         name == "direction" || name == "obs_mean" || name == "obs_std";
+         name == "direction";
 }
 
 // The iteration a page token names: the decimal text of a non-negative

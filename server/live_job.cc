@@ -29,7 +29,11 @@ Job AssembleJob(const J& from, int64_t iteration, const std::optional<TrainerSta
   if (latest != nullptr) job.latest = WithoutVectors(*latest);
   job.error = from.error;
   job.result = from.result;
-  if (from.result.has_value()) job.obs_totals = from.result->obs_totals;
+  // A result stored before results kept their totals has none: the final
+  // checkpoint's are the same.
+  if (from.result.has_value() && from.result->obs_totals.count > 0) {
+    job.obs_totals = from.result->obs_totals;
+  }
   // The best so far, without its vectors (JobResult.best has them).
   const std::optional<BestIterate>* best = nullptr;
   if (from.result.has_value()) {
@@ -87,8 +91,8 @@ Job ToJob(const LiveJob& live, std::string reason) {
 }
 
 int64_t RecordBytes(const IterationRecord& r) {
-  const int64_t doubles =
-      r.returns.size() + r.direction.size() + 2 * r.before.eta.size() + 2 * r.after.eta.size();
+  const int64_t doubles = r.returns.size() + r.direction.size() + 2 * r.before.eta.size() +
+                          2 * r.after.eta.size() + r.obs_mean.size() + r.obs_std.size();
   return 256 + 8 * doubles;
 }
 
@@ -105,6 +109,10 @@ IterationRecord WithoutVectors(const IterationRecord& record) {
   out.direction_norm = record.direction_norm;
   out.test_return = record.test_return;
   out.seconds = record.seconds;
+  // The normalizer (2 state_dim doubles) is a scalar field's size, stored in
+  // the record's row, not with the d-sized vectors.
+  out.obs_mean = record.obs_mean;
+  out.obs_std = record.obs_std;
   return out;
 }
 

@@ -100,8 +100,8 @@ Job ToJob(const LiveJob& live, std::string reason) ABSL_EXCLUSIVE_LOCKS_REQUIRED
 // The bytes a record holds in memory (an estimate: its doubles plus a
 // constant).
 int64_t RecordBytes(const IterationRecord& record);
-// The record without before, after, direction, obs_mean and obs_std
-// (RecordFields::kScalars).
+// The record without before, after and direction (RecordFields::kScalars);
+// the normalizer (obs_mean, obs_std) stays.
 IterationRecord WithoutVectors(const IterationRecord& record);
 
 // Appends a published record to the ring (checkpoint: the state after it).

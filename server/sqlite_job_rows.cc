@@ -17,7 +17,7 @@
 namespace rpgpe {
 namespace {
 
-// The inverse of SplitVectors: moves the vector fields of `vectors` into
+// The inverse of SplitVectors: moves the five fields of `vectors` into
 // `record`.
 void MergeVectors(v1::IterationRecord* vectors, v1::IterationRecord* record) {
   record->mutable_eta()->Swap(vectors->mutable_eta());
@@ -25,11 +25,9 @@ void MergeVectors(v1::IterationRecord* vectors, v1::IterationRecord* record) {
   record->mutable_eta_next()->Swap(vectors->mutable_eta_next());
   record->mutable_tau_next()->Swap(vectors->mutable_tau_next());
   record->mutable_direction()->Swap(vectors->mutable_direction());
-  record->mutable_obs_mean()->Swap(vectors->mutable_obs_mean());
-  record->mutable_obs_std()->Swap(vectors->mutable_obs_std());
 }
 
-// A vectors blob holds only the vector fields.
+// A vectors blob holds only the five d-sized fields.
 bool OnlyVectors(v1::IterationRecord vectors) {
   v1::IterationRecord rest;
   SplitVectors(&vectors, &rest);
@@ -39,7 +37,7 @@ bool OnlyVectors(v1::IterationRecord vectors) {
 // A record blob holds none of them.
 bool HasVectors(const v1::IterationRecord& record) {
   return record.eta_size() + record.tau_size() + record.eta_next_size() + record.tau_next_size() +
-             record.direction_size() + record.obs_mean_size() + record.obs_std_size() >
+             record.direction_size() >
          0;
 }
 
@@ -184,11 +182,8 @@ bool SplitVectors(v1::IterationRecord* record, v1::IterationRecord* vectors) {
   vectors->mutable_eta_next()->Swap(record->mutable_eta_next());
   vectors->mutable_tau_next()->Swap(record->mutable_tau_next());
   vectors->mutable_direction()->Swap(record->mutable_direction());
-  vectors->mutable_obs_mean()->Swap(record->mutable_obs_mean());
-  vectors->mutable_obs_std()->Swap(record->mutable_obs_std());
   return vectors->eta_size() + vectors->tau_size() + vectors->eta_next_size() +
-             vectors->tau_next_size() + vectors->direction_size() + vectors->obs_mean_size() +
-             vectors->obs_std_size() >
+             vectors->tau_next_size() + vectors->direction_size() >
          0;
 }
 

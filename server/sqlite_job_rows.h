@@ -31,8 +31,8 @@ namespace rpgpe {
 // NotFound: "job '<id>' not found".
 absl::Status JobNotFoundError(const std::string& id);
 
-// Moves the vector fields of `record` (eta, tau, eta_next, tau_next,
-// direction, obs_mean, obs_std) into `vectors`, which holds nothing else. False when `record`
+// Moves the d-sized fields of `record` (eta, tau, eta_next, tau_next,
+// direction) into `vectors`, which holds nothing else. False when `record`
 // has none (then `vectors` stays empty).
 bool SplitVectors(v1::IterationRecord* record, v1::IterationRecord* vectors);
 

@@ -20,8 +20,7 @@ absl::StatusOr<std::optional<ObservationNormalizer>> NormalizerOfTotals(
   if (job.spec.problem.obs_norm != ObsNorm::kRunning) return std::nullopt;
   if (totals.count == 0 && iteration > 0) {
     return Missing(job, absl::StrCat("the observation statistics of iteration ", iteration,
-                                     " were not kept (stored by an older rpgpe); export a "
-                                     "recorded iteration with --iteration K"));
+                                     " were not kept (the job was stored by an older rpgpe)"));
   }
   return ObservationNormalizer::FromSums(totals, job.spec.environment.state_dim);
 }
@@ -71,6 +70,11 @@ absl::StatusOr<ExportInputs> ExportInputsFor(const Job& job, const ExportRequest
       }
       if (succeeded) {
         inputs.result = true;  // the result's best keeps its vectors
+      } else if (job.best->iteration < job.first_iteration) {
+        // A fork's best so far is still its parent's, before its own history.
+        return Missing(job, absl::StrCat("its best so far is iteration ", job.best->iteration,
+                                         " of the job it was forked from, ", job.forked_from,
+                                         ": export it from there"));
       } else {
         inputs.record = job.best->iteration;
       }
@@ -110,7 +114,7 @@ absl::StatusOr<ExportedPolicy> AssembleExport(const Job& job, const ExportInputs
                                        RecordVectorsName(job.spec.record_vectors),
                                        "): its distribution is not kept",
                                        inputs.source == ExportSource::kBest
-                                           ? "; a finished job's result keeps its best"
+                                           ? "; a succeeded job's result keeps its best"
                                            : ""));
     }
     out.iteration = record->iteration;
@@ -139,7 +143,10 @@ absl::StatusOr<ExportedPolicy> AssembleExport(const Job& job, const ExportInputs
     }
     if (inputs.source == ExportSource::kBest) {
       if (!result->best.has_value() || result->best->dist.dim() == 0) {
-        return Missing(job, "its result keeps no best (stored before best-so-far)");
+        return Missing(job,
+                       "its result came without the best's distribution (a result stored before "
+                       "best-so-far, or one larger than the coordinator's message limit, "
+                       "--max-message-mb)");
       }
       out.iteration = result->best->iteration;
       out.dist = result->best->dist;
@@ -150,6 +157,9 @@ absl::StatusOr<ExportedPolicy> AssembleExport(const Job& job, const ExportInputs
       out.dist = result->dist;
       if (job.spec.test_episodes > 0) out.test_return = result->test_return;
       totals = result->obs_totals;
+      // A result stored before results kept their totals: the final
+      // checkpoint's (the job's) are the same ones.
+      if (totals.count == 0 && job.iteration == result->iterations) totals = job.obs_totals;
     }
   }
   if (inputs.record < 0) {

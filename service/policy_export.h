@@ -43,10 +43,11 @@ absl::StatusOr<ExportedPolicy> AssembleExport(const Job& job, const ExportInputs
                                               const TrainingResult* result,
                                               const IterationRecord* record);
 
-// Both steps against `jobs`. NotFound for an unknown job; FailedPrecondition
-// (naming what is missing) for a job not bound to an environment yet, one
-// that never started, --best before any test, kFinal before success, or an
-// iteration outside the job's history; as AssembleExport otherwise.
+// Both steps against `jobs`. NotFound for an unknown job; InvalidArgument
+// for an iteration outside the job's history; FailedPrecondition (naming
+// what is missing) for a job not bound to an environment yet, one that never
+// started, kBest before any test (or a fork's best still its parent's),
+// kFinal before success; as AssembleExport otherwise.
 absl::StatusOr<ExportedPolicy> ExportPolicy(JobService& jobs, const std::string& id,
                                             const ExportRequest& request);
 

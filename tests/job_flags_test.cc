@@ -333,6 +333,29 @@ TEST(JobFlagsTest, InitialTauListSetsTheVector) {
   EXPECT_EQ(proto->initial_tau_vector(1), 2.0);
 }
 
+// A bound job's spec (status --output json, Job.spec) writes its grid out;
+// --rbf-grid K given over it replaces those centres and widths (else the two
+// would conflict), and --rbf-widths may give widths again.
+TEST(JobFlagsTest, RbfGridReplacesTheCentresAndWidthsASpecFileWroteOut) {
+  const std::string path = WriteTempFile("spec_written_out.json", R"({
+    "env": {"name": "mountain-car"},
+    "policy": {"features": "rbf", "rbfCenters": [{"values": [-1, 0]}, {"values": [0, 1]}],
+               "rbfWidths": [0.5, 0.5]}
+  })");
+  absl::StatusOr<v1::JobSpec> proto = Parse({"--spec", path, "--rbf-grid", "3"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_EQ(proto->policy().rbf_grid(), 3);
+  EXPECT_EQ(proto->policy().rbf_centers_size(), 0);
+  EXPECT_EQ(proto->policy().rbf_widths_size(), 0);
+  proto = Parse({"--spec", path, "--rbf-grid", "3", "--rbf-widths", "0.2,0.3"});
+  ASSERT_TRUE(proto.ok()) << proto.status();
+  EXPECT_THAT(proto->policy().rbf_widths(), ::testing::ElementsAre(0.2, 0.3));
+  absl::StatusOr<JobSpec> spec = ResolveJobSpec(JobRequestFromProto(*proto));
+  ASSERT_TRUE(spec.ok()) << spec.status();
+  EXPECT_EQ(spec->problem.policy.rbf_centers.size(), 2u);
+  EXPECT_EQ(spec->problem.policy.rbf_centers[0].size(), 3u);
+}
+
 TEST(JobFlagsTest, SpecFileIsOverriddenByGivenFlags) {
   const std::string path = WriteTempFile("spec_override.json", R"({
     "name": "from-file",

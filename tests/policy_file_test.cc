@@ -296,6 +296,43 @@ TEST(PolicyExport, ImpossibleExportsSayWhatIsMissing) {
               HasSubstr("no final policy: it is running"));
 }
 
+TEST(PolicyExport, AForksBestStillItsParentsIsExportedFromTheParent) {
+  TrainedJob t = Train(/*test_episodes=*/6);
+  ASSERT_TRUE(t.job.best.has_value());
+  t.job.state = JobState::kRunning;
+  t.job.result.reset();
+  t.job.forked_from = "j-parent-1";
+  t.job.first_iteration = t.job.best->iteration + 1;
+  t.job.iteration = t.job.first_iteration + 2;
+  absl::StatusOr<ExportedPolicy> best = Export(t, {ExportSource::kBest, 0});
+  EXPECT_EQ(best.status().code(), absl::StatusCode::kFailedPrecondition);
+  EXPECT_THAT(best.status().message(), HasSubstr("of the job it was forked from, j-parent-1"));
+}
+
+TEST(PolicyExport, AResultStoredWithoutItsTotalsTakesTheFinalCheckpoints) {
+  TrainedJob t = Train(/*test_episodes=*/6);
+  t.result.obs_totals = ObservationSums();  // as a result stored before they were kept
+  absl::StatusOr<ExportedPolicy> final_policy = Export(t, {});
+  ASSERT_TRUE(final_policy.ok()) << final_policy.status();
+  ExpectReproducesItsTest(*final_policy, t.result.test_return);
+  t.job.obs_totals = ObservationSums();  // and nothing else kept them either
+  EXPECT_THAT(Export(t, {}).status().message(), HasSubstr("were not kept"));
+}
+
+TEST(PolicyExport, AnotherBuildOfTheEnvironmentIsRefused) {
+  const TrainedJob t = Train(/*test_episodes=*/3);
+  absl::StatusOr<ExportedPolicy> policy = Export(t, {});
+  ASSERT_TRUE(policy.ok()) << policy.status();
+  ExportedPolicy other_version = *policy;
+  other_version.environment.version = "2";
+  EXPECT_THAT(RunTestEpisodes(other_version, 3).status().message(),
+              HasSubstr("is not the one the policy was trained on"));
+  ExportedPolicy other_fingerprint = *policy;
+  other_fingerprint.environment.fingerprint = "p1:0000000000000000";
+  EXPECT_THAT(RunMeanPolicyEpisodes(other_fingerprint, 3).status().message(),
+              HasSubstr("another build of the environment"));
+}
+
 // A hand-made descriptor with a declared action space.
 EnvironmentInfo Declared(int discrete) {
   EnvironmentInfo env;

@@ -1,9 +1,8 @@
 #include "client/commands/evaluate_command.h"
 
-#include <fstream>
+#include <algorithm>
 #include <iostream>
 #include <memory>
-#include <sstream>
 #include <string>
 #include <vector>
 
@@ -124,15 +123,10 @@ int RunPolicyFile(const EvaluateOptions& options, OutputFormat format) {
       !s.ok()) {
     return ReportError(s, ExitCodeFor(s));
   }
-  std::ifstream in(options.policy_file, std::ios::binary);
-  if (!in) {
-    return ReportError(absl::InvalidArgumentError(
-                           absl::StrCat("--policy-file: cannot read ", options.policy_file)),
-                       kExitUsage);
-  }
-  std::stringstream text;
-  text << in.rdbuf();
-  absl::StatusOr<ExportedPolicy> policy = PolicyFileFromJson(text.str());
+  absl::StatusOr<std::string> text =
+      ReadFlagFile("--policy-file", options.policy_file, kMaxPolicyFileBytes);
+  if (!text.ok()) return ReportError(text.status(), kExitUsage);
+  absl::StatusOr<ExportedPolicy> policy = PolicyFileFromJson(*text);
   if (!policy.ok()) {
     return ReportError(absl::InvalidArgumentError(absl::StrCat(
                            "--policy-file ", options.policy_file, ": ", policy.status().message())),
@@ -142,7 +136,6 @@ int RunPolicyFile(const EvaluateOptions& options, OutputFormat format) {
   // other streams or another horizon (no longer the job's own test).
   absl::StatusOr<v1::JobSpec> flags = options.problem.ToProto();
   if (!flags.ok()) return ReportError(flags.status(), kExitUsage);
-  const bool overridden = !options.problem.GivenFlags().empty();
   if (options.problem.Given("--env") && flags->env().name() != policy->problem.env.name) {
     return ReportError(
         absl::InvalidArgumentError(absl::StrCat("env.name: the policy file's environment is ",
@@ -150,10 +143,20 @@ int RunPolicyFile(const EvaluateOptions& options, OutputFormat format) {
                                                 QuoteForMessage(flags->env().name()))),
         kExitUsage);
   }
+  const RolloutProblem file_problem = policy->problem;
   for (const auto& [name, value] : flags->env().params()) policy->problem.env.params[name] = value;
   if (options.problem.Given("--seed")) policy->problem.seed = flags->seed();
-  if (options.problem.Given("--horizon")) policy->problem.horizon = flags->horizon();
-  if (overridden) policy->test_return.reset();  // not the job's test any more
+  if (options.problem.Given("--horizon")) {
+    policy->problem.horizon = flags->horizon();
+    // A longer episode gets at least the default budget of its length.
+    policy->problem.rollout_budget_ms =
+        std::max(policy->problem.rollout_budget_ms, DefaultRolloutBudgetMs(flags->horizon()));
+  }
+  if (policy->problem.env.params != file_problem.env.params ||
+      policy->problem.seed != file_problem.seed ||
+      policy->problem.horizon != file_problem.horizon) {
+    policy->test_return.reset();  // not the job's test any more
+  }
   if (!EnvironmentRegistry::Global().Info(policy->problem.env.name).ok()) {
     return ReportError(
         absl::FailedPreconditionError(absl::StrCat(

@@ -42,7 +42,14 @@ std::string Summary(const Eigen::VectorXd& v) {
 // (ExplicitPolicySpec), e.g. "linear, features rbf (3 x 4 centres, width 1),
 // bias false, d = 12"; an unbound spec shows what it asks for.
 std::string PolicyText(const JobSpec& spec) {
-  const PolicySpec& policy = spec.problem.policy;
+  PolicySpec policy = spec.problem.policy;
+  if (spec.environment.state_dim > 0) {
+    // A job bound by an older rpgpe records its policy as given.
+    if (absl::StatusOr<PolicySpec> written = ExplicitPolicySpec(policy, spec.environment);
+        written.ok()) {
+      policy = *std::move(written);
+    }
+  }
   std::string out = policy.kind;
   if (!policy.hidden.empty())
     absl::StrAppend(&out, " (hidden ", absl::StrJoin(policy.hidden, ","), ")");
@@ -106,8 +113,7 @@ void PrintStatusText(const Job& job, std::ostream& out) {
   if (const std::string actions = ActionsText(job.spec.environment); !actions.empty()) {
     out << "  actions " << actions << "\n";
   }
-  // The field's configuration (issue 17), only when used, so the status of
-  // the paper's configurations reads as before.
+  // The field's configuration (issue 17), only when used.
   const StepRule& step = job.spec.step;
   if (step.kind == StepKind::kClipUp) {
     out << "  step clipup: step size " << absl::StrFormat("%g", step.learning_rate) << ", momentum "

@@ -13,6 +13,7 @@
 #include <string>
 
 #include "common/exported_policy.h"
+#include "common/job_spec.h"
 #include "common/random.h"
 #include "common/search_distribution.h"
 #include "proto/convert.h"
@@ -126,7 +127,10 @@ class PyExportedPolicy {
   // The thetas of the job's test episodes 0 .. episodes - 1 at the file's
   // iteration (SampleTheta, kTestParameter, iid): episodes x d.
   py::array_t<double> TestThetas(int64_t episodes) const {
-    if (episodes < 0) throw py::value_error("episodes: must be >= 0");
+    if (episodes < 0 || episodes > kMaxTestEpisodes) {
+      throw py::value_error("episodes: must be in [0, " + std::to_string(kMaxTestEpisodes) +
+                            "], got " + std::to_string(episodes));
+    }
     const int64_t d = num_params();
     py::array_t<double> out({episodes, d});
     double* data = out.mutable_data();

@@ -33,7 +33,12 @@ from rpgpe import _core
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe.errors import FailedPreconditionError, InvalidArgumentError
 
-__all__ = ["Policy", "evaluate", "raise_core_error"]
+__all__ = ["Policy", "evaluate", "raise_core_error", "MAX_EPISODES"]
+
+# common/job_spec.h's kMaxTestEpisodes: the most episodes one evaluation runs.
+MAX_EPISODES = 1_000_000
+# proto/policy_file.h's kMaxPolicyFileBytes: the largest policy file read.
+MAX_FILE_BYTES = 1 << 30
 
 # common/random.h's StreamIds of a test episode's theta and environment.
 _TEST_PARAMETER_STREAM = 2
@@ -79,9 +84,15 @@ class Policy:
 
     @classmethod
     def load(cls, path: Union[str, "os.PathLike[str]"]) -> "Policy":
-        """Reads the policy file at ``path``."""
-        with open(path, encoding="utf-8") as f:
-            return cls.from_json(f.read())
+        """Reads the policy file at ``path`` (at most MAX_FILE_BYTES, as ``rpgpe evaluate``)."""
+        import grpc
+        with open(path, "rb") as f:
+            data = f.read(MAX_FILE_BYTES + 1)
+        if len(data) > MAX_FILE_BYTES:
+            raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT,
+                                       f"path: '{os.fspath(path)}' is larger than "
+                                       f"{MAX_FILE_BYTES >> 20} MiB")
+        return cls.from_json(data.decode("utf-8"))
 
     def to_json(self) -> str:
         """The file's text, exactly as ``rpgpe export`` writes it."""
@@ -243,8 +254,9 @@ class Policy:
         """``env.reset(**policy.reset_args(e))``: the seed and options an rpgpe rollout passes
         to a Python environment's reset for test episode ``episode`` (docs/python.md,
         "Randomness")."""
+        from rpgpe._environment import _derived_seed
         stream = self.test_stream(episode)
-        return {"seed": stream.copy().next_u64() >> 1, "options": {"rpgpe_stream": stream}}
+        return {"seed": _derived_seed(stream), "options": {"rpgpe_stream": stream}}
 
 
 def evaluate(policy: Policy, env: Any, *, episodes: Optional[int] = None, test: bool = False,
@@ -266,6 +278,10 @@ def evaluate(policy: Policy, env: Any, *, episodes: Optional[int] = None, test: 
     import grpc
 
     descriptor = env if hasattr(env, "to_proto") else as_environment(policy.env_name, env)
+    if descriptor.name != policy.env_name:
+        raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT,
+                                   f"env: the policy was trained on '{policy.env_name}', not "
+                                   f"'{descriptor.name}'")
     if check_fingerprint and policy.env_fingerprint:
         here = environment_fingerprint(descriptor)
         if here != policy.env_fingerprint:
@@ -276,9 +292,12 @@ def evaluate(policy: Policy, env: Any, *, episodes: Optional[int] = None, test: 
                 "returns would not compare)")
     count = (policy.test_episodes if test and policy.test_episodes > 0 else 100) \
         if episodes is None else episodes
-    if count < 1:
+    if not 1 <= count <= MAX_EPISODES:
         raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT,
-                                   f"episodes: must be >= 1, got {count}")
+                                   f"episodes: must be in [1, {MAX_EPISODES}], got {count}")
+    if seed is not None and not 0 <= int(seed) < 2**64:
+        raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT,
+                                   f"seed: must be in [0, 2^64), got {seed}")
     try:
         rollout = Rollout(descriptor, {**policy.env_params, **(params or {})},
                           PolicySpec.from_proto(policy.proto.problem.policy),

@@ -228,6 +228,11 @@ def build_spec(spec: Union[None, Mapping[str, Any], "pb.JobSpec"] = None,
     elif spec is not None:
         raise TypeError(f"spec must be a mapping (protobuf JSON) or a JobSpec, got "
                         f"{type(spec).__name__}")
+    if "rbf_grid" in kwargs:
+        # A grid of K replaces the centres and widths the spec wrote out (a bound job's
+        # Job.spec, say), as --rbf-grid does; rbf_widths= may give widths again.
+        proto.policy.ClearField("rbf_centers")
+        proto.policy.ClearField("rbf_widths")
     for key, value in kwargs.items():
         setter = _SUBMIT_KEYWORDS.get(key)
         if setter is None:

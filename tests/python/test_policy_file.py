@@ -174,6 +174,18 @@ def test_bad_files_and_impossible_exports_name_what_is_wrong(
             rpgpe.Policy.from_json(json.dumps(bad))
     with pytest.raises(rpgpe.InvalidArgumentError, match="obs:"):
         mcc_client.policy(job_id)(np.zeros(3))
+    policy = mcc_client.policy(job_id)
+    with pytest.raises(rpgpe.InvalidArgumentError, match="trained on 'mountain-car-continuous'"):
+        rpgpe.evaluate(policy, CARTPOLE_DISCRETE)
+    with pytest.raises(rpgpe.InvalidArgumentError, match="episodes: must be in"):
+        rpgpe.evaluate(policy, MOUNTAIN_CAR_CONTINUOUS, episodes=0)
+    # A bound job's spec reused with another grid: rbf_grid replaces the written-out centres.
+    spec = mcc_client.status(run_job(mcc_client, env="mountain-car-continuous", samples=6,
+                                     iterations=1, horizon=20, features="rbf",
+                                     rbf_grid=3)).spec
+    assert len(spec["policy"]["rbf_centers"][0]["values"]) == 3
+    again = mcc_client.status(run_job(mcc_client, spec=spec, rbf_grid=4))
+    assert len(again.spec["policy"]["rbf_centers"][0]["values"]) == 4
 
 
 def test_an_in_process_run_gives_its_policy_too() -> None:
