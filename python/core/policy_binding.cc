@@ -13,9 +13,6 @@
 #include <string>
 
 #include "common/exported_policy.h"
-#include "common/job_spec.h"
-#include "common/random.h"
-#include "common/search_distribution.h"
 #include "proto/convert.h"
 #include "proto/policy_file.h"
 #include "python/core/core_module.h"
@@ -74,8 +71,7 @@ class PyExportedPolicy {
     absl::StatusOr<ExportedPolicy> policy =
         ExportedPolicyFromProto(Parse<v1::PolicyFile>(file, "policy file"));
     if (!policy.ok()) Raise(policy.status());
-    policy_ = *std::move(policy);
-    absl::StatusOr<std::unique_ptr<PolicyActor>> actor = PolicyActor::Create(policy_);
+    absl::StatusOr<std::unique_ptr<PolicyActor>> actor = PolicyActor::Create(*policy);
     if (!actor.ok()) Raise(actor.status());
     actor_ = *std::move(actor);
   }
@@ -124,28 +120,7 @@ class PyExportedPolicy {
     return out;
   }
 
-  // The thetas of the job's test episodes 0 .. episodes - 1 at the file's
-  // iteration (SampleTheta, kTestParameter, iid): episodes x d.
-  py::array_t<double> TestThetas(int64_t episodes) const {
-    if (episodes < 0 || episodes > kMaxTestEpisodes) {
-      throw py::value_error("episodes: must be in [0, " + std::to_string(kMaxTestEpisodes) +
-                            "], got " + std::to_string(episodes));
-    }
-    const int64_t d = num_params();
-    py::array_t<double> out({episodes, d});
-    double* data = out.mutable_data();
-    for (int64_t e = 0; e < episodes; ++e) {
-      Eigen::Map<Eigen::VectorXd> row(data + e * d, d);
-      SampleTheta(policy_.dist, policy_.problem.seed, policy_.iteration, e, Sampling::kIid,
-                  StreamId::kTestParameter, row);
-    }
-    return out;
-  }
-
-  const ExportedPolicy& policy() const { return policy_; }
-
  private:
-  ExportedPolicy policy_;
   std::unique_ptr<PolicyActor> actor_;
 };
 
@@ -213,9 +188,7 @@ void DefinePolicyFile(py::module_& m) {
       .def_property_readonly("discrete", &PyExportedPolicy::discrete)
       .def("act", &PyExportedPolicy::Run, py::arg("obs"), py::arg("theta") = std::nullopt,
            py::arg("mapped") = true,
-           "B x width: the actions (mapped) or raw outputs of a batch of states.")
-      .def("test_thetas", &PyExportedPolicy::TestThetas, py::arg("episodes"),
-           "episodes x d: the thetas of the job's test episodes at the file's iteration.");
+           "B x width: the actions (mapped) or raw outputs of a batch of states.");
 }
 
 }  // namespace rpgpe::python

@@ -25,7 +25,7 @@ job's test return bit for bit).
 from __future__ import annotations
 
 import os
-from typing import Any, Mapping, Optional, Union
+from typing import Any, Callable, Mapping, Optional, Union
 
 import numpy as np
 
@@ -33,7 +33,7 @@ from rpgpe import _core
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe.errors import FailedPreconditionError, InvalidArgumentError
 
-__all__ = ["Policy", "evaluate", "raise_core_error", "MAX_EPISODES"]
+__all__ = ["Policy", "evaluate", "export", "raise_core_error", "MAX_EPISODES"]
 
 # common/job_spec.h's kMaxTestEpisodes: the most episodes one evaluation runs.
 MAX_EPISODES = 1_000_000
@@ -56,6 +56,30 @@ def raise_core_error(error: Exception) -> None:
     if code == "FAILED_PRECONDITION":
         raise FailedPreconditionError(grpc.StatusCode.FAILED_PRECONDITION, message) from None
     raise error
+
+
+def export(job: bytes, best: bool, iteration: Optional[int],
+           result: Callable[[], bytes], record: Callable[[int], bytes]) -> "Policy":
+    """The export of a job (the serialized rpgpe.v1.Job) by service/policy_export.h's rules
+    (rpgpe._core.export_inputs / assemble_export): ``result()`` and ``record(k)`` fetch the
+    serialized JobResult and IterationRecord k, and are called only when the export needs
+    them. What Client.policy and TrainingRun.policy share."""
+    import grpc
+    if best and iteration is not None:
+        raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT, "best: not with iteration")
+    source = "best" if best else ("iteration" if iteration is not None else "")
+    k = 0 if iteration is None else int(iteration)
+    try:
+        _, needs_result, record_iteration = _core.export_inputs(job, source, k)
+    except (ValueError, RuntimeError) as e:
+        raise_core_error(e)
+    result_bytes = result() if needs_result else None
+    record_bytes = record(record_iteration) if record_iteration >= 0 else None
+    try:
+        data = _core.assemble_export(job, source, k, result_bytes, record_bytes)
+    except (ValueError, RuntimeError) as e:
+        raise_core_error(e)
+    return Policy(pb.PolicyFile.FromString(data))
 
 
 class Policy:
@@ -243,7 +267,7 @@ class Policy:
     def test_thetas(self, episodes: Optional[int] = None) -> np.ndarray:
         """(episodes, d): the parameters of the job's test episodes 0 .. episodes - 1 at this
         iteration (theta = eta + tau * z, z from the test streams; default test_episodes)."""
-        return self._core.test_thetas(self.test_episodes if episodes is None else episodes)
+        return _test_thetas(self, self.seed, self.test_episodes if episodes is None else episodes)
 
     def test_stream(self, episode: int) -> "_core.RandomStream":
         """The environment's random stream of test episode ``episode``: (seed, iteration,
@@ -257,6 +281,17 @@ class Policy:
         from rpgpe._environment import _derived_seed
         stream = self.test_stream(episode)
         return {"seed": _derived_seed(stream), "options": {"rpgpe_stream": stream}}
+
+
+def _test_thetas(policy: Policy, seed: int, episodes: int) -> np.ndarray:
+    """(episodes, d): the thetas of test episodes 0 .. episodes - 1 at the policy's iteration
+    on the streams of ``seed`` (SampleTheta, kTestParameter, iid)."""
+    import grpc
+    if not 0 <= episodes <= MAX_EPISODES:
+        raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT,
+                                   f"episodes: must be in [0, {MAX_EPISODES}], got {episodes}")
+    return _core.sample_thetas(policy.eta, policy.tau, seed, policy.iteration, 0, episodes, 0,
+                               _TEST_PARAMETER_STREAM)
 
 
 def evaluate(policy: Policy, env: Any, *, episodes: Optional[int] = None, test: bool = False,
@@ -307,11 +342,7 @@ def evaluate(policy: Policy, env: Any, *, episodes: Optional[int] = None, test: 
     normalizer = (None if policy.obs_mean is None
                   else _core.ObservationNormalizer(policy.obs_mean, policy.obs_std))
     stream_seed = policy.seed if seed is None else int(seed)
-    thetas = None
-    if test:
-        thetas = (policy.test_thetas(count) if seed is None else
-                  _core.sample_thetas(policy.eta, policy.tau, stream_seed, policy.iteration, 0,
-                                      count, 0, _TEST_PARAMETER_STREAM))
+    thetas = _test_thetas(policy, stream_seed, count) if test else None
     eta = policy.eta
     total = 0.0
     for e in range(count):

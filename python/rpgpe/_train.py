@@ -78,12 +78,10 @@ class TrainingRun:
         """The trained policy as an rpgpe.Policy, by Client.policy's rules (the final one; the
         best test with ``best=True``; the distribution recorded iteration ``iteration`` sampled
         from), with job id "local"."""
-        from rpgpe._policy_file import Policy, raise_core_error
+        from rpgpe._policy_file import export
         if self._result_proto is None:
             raise FailedPreconditionError(grpc.StatusCode.FAILED_PRECONDITION,
                                           "the run did not finish: it has no result")
-        if best and iteration is not None:
-            raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT, "best: not with iteration")
         result = pb.JobResult.FromString(self._result_proto)
         job = pb.Job(id="local", spec=pb.JobSpec.FromString(self._spec_proto),
                      state=pb.JOB_STATE_SUCCEEDED, iteration=result.iterations, result=result)
@@ -94,17 +92,9 @@ class TrainingRun:
             job.best.test_return = result.best.test_return
         if result.HasField("obs_totals"):
             job.obs_totals.CopyFrom(result.obs_totals)
-        source = "best" if best else ("iteration" if iteration is not None else "")
-        k = 0 if iteration is None else int(iteration)
-        data = job.SerializeToString()
-        try:
-            _, _, record_iteration = _core.export_inputs(data, source, k)
-            record = self._record_protos[record_iteration] if record_iteration >= 0 else None
-            file = pb.PolicyFile.FromString(
-                _core.assemble_export(data, source, k, self._result_proto, record))
-        except (ValueError, RuntimeError) as e:
-            raise_core_error(e)
-        return Policy(file)
+        result_proto = self._result_proto
+        return export(job.SerializeToString(), best, iteration, lambda: result_proto,
+                      lambda k: self._record_protos[k])
 
 
 class _PoolEvaluator:

@@ -313,38 +313,23 @@ class Client:
         best test so far with ``best=True``, or the distribution recorded iteration
         ``iteration`` sampled from. FailedPreconditionError naming what is missing (no test
         yet, an iteration recorded without its vectors, ...)."""
-        from rpgpe._policy_file import Policy, raise_core_error
-        from rpgpe import _core
-        if best and iteration is not None:
-            raise InvalidArgumentError(grpc.StatusCode.INVALID_ARGUMENT,
-                                       "best: not with iteration")
-        source = "best" if best else ("iteration" if iteration is not None else "")
-        k = 0 if iteration is None else int(iteration)
+        from rpgpe._policy_file import export
         job = self._call(self._stub.GetJob, pb.GetJobRequest(job_id=job_id)).SerializeToString()
-        try:
-            _, needs_result, record_iteration = _core.export_inputs(job, source, k)
-        except (ValueError, RuntimeError) as e:
-            raise_core_error(e)
-        result = record = None
-        if needs_result:
-            result = self._call(self._stub.GetResult,
-                                pb.GetResultRequest(job_id=job_id)).SerializeToString()
-        if record_iteration >= 0:
+
+        def result() -> bytes:
+            return self._call(self._stub.GetResult,
+                              pb.GetResultRequest(job_id=job_id)).SerializeToString()
+
+        def record(k: int) -> bytes:
             response = self._call(self._stub.GetHistory, pb.GetHistoryRequest(
-                job_id=job_id, from_iteration=record_iteration, page_size=1))
-            if not response.records or response.records[0].iteration != record_iteration:
+                job_id=job_id, from_iteration=k, page_size=1))
+            if not response.records or response.records[0].iteration != k:
                 from rpgpe.errors import NotFoundError
                 raise NotFoundError(grpc.StatusCode.NOT_FOUND,
-                                    f"job {job_id} has no committed record of iteration "
-                                    f"{record_iteration}")
-            record = response.records[0].SerializeToString()
-        try:
-            data = _core.assemble_export(job, source, k, result, record)
-        except (ValueError, RuntimeError) as e:
-            raise_core_error(e)
-        file = pb.PolicyFile()
-        file.ParseFromString(data)
-        return Policy(file)
+                                    f"job {job_id} has no committed record of iteration {k}")
+            return response.records[0].SerializeToString()
+
+        return export(job, best, iteration, result, record)
 
     def export_policy(self, job_id: str, path: str, best: bool = False,
                       iteration: Optional[int] = None) -> "Policy":
