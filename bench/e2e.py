@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """End-to-end throughput: rollouts per second of one job through the service
 (a coordinator and 1 or 2 workers on loopback, one rollout thread each)
-against the in-process trainer with 1 or 2 threads, on the same spec; and the
-coordinator's time per iteration as N and d grow.
+against the in-process trainer with 1 or 2 threads, on the same spec; the
+coordinator's time per iteration as N and d grow; and where an iteration's
+time goes on the coordinator, phase by phase (rpgpe_iteration_phase_seconds
+scraped from its /metrics before and after each job: docs/observability.md).
 
     bench/e2e.py [--bin build/bin] [--quick] [--repeats R] [--output FILE.md]
 
@@ -15,6 +17,7 @@ ratios); the clusters are started once and reused.
 import argparse
 import json
 import os
+import re
 import shutil
 import signal
 import statistics
@@ -22,6 +25,13 @@ import subprocess
 import sys
 import tempfile
 import time
+import urllib.request
+
+# rpgpe_iteration_phase_seconds's phases, in the order they happen (server/iteration_phases.h).
+PHASES = ("prepare", "dispatch", "wire", "worker", "wake", "test", "estimate", "step", "publish",
+          "schedule")
+_PHASE_LINE = re.compile(
+    r'^rpgpe_iteration_phase_seconds_(sum|count)\{phase="([a-z]+)"\} (\S+)$')
 
 
 def run(cmd, env=None):
@@ -43,16 +53,20 @@ class Cluster:
         self.dir = tempfile.mkdtemp(prefix="rpgpe-bench-")
         self.procs = []
         port_file = os.path.join(self.dir, "port")
+        metrics_port_file = os.path.join(self.dir, "metrics.port")
         self.coordinator = subprocess.Popen(
             [os.path.join(bin_dir, "rpgpe-coordinator"), "--listen", "127.0.0.1:0", "--db",
-             os.path.join(self.dir, "jobs.db"), "--port-file", port_file, "--log-level", "warn"],
+             os.path.join(self.dir, "jobs.db"), "--port-file", port_file, "--log-level", "warn",
+             "--metrics-listen", "127.0.0.1:0", "--metrics-port-file", metrics_port_file],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         self.procs.append(self.coordinator)
-        for _ in range(200):
-            if os.path.exists(port_file) and open(port_file).read().strip():
+        for _ in range(500):
+            if all(os.path.exists(f) and open(f).read().strip()
+                   for f in (port_file, metrics_port_file)):
                 break
             time.sleep(0.02)
         self.address = "127.0.0.1:" + open(port_file).read().strip()
+        self.metrics_url = f"http://127.0.0.1:{open(metrics_port_file).read().strip()}/metrics"
         for i in range(workers):
             self.procs.append(subprocess.Popen(
                 [os.path.join(bin_dir, "rpgpe-worker"), "--coordinator", self.address,
@@ -68,8 +82,23 @@ class Cluster:
             self.close()
             raise RuntimeError(f"{workers} workers did not register")
 
+    def phase_totals(self):
+        """{phase: (sum of seconds, count)} of the coordinator's iteration phases now."""
+        totals = {}
+        with urllib.request.urlopen(self.metrics_url, timeout=10) as response:
+            for line in response.read().decode().splitlines():
+                m = _PHASE_LINE.match(line)
+                if m:
+                    kind, phase, value = m.groups()
+                    s, c = totals.get(phase, (0.0, 0))
+                    totals[phase] = (float(value), c) if kind == "sum" else (s, int(float(value)))
+        return totals
+
     def run_job(self, flags):
+        """Submits, then watches the job to its end: (wall seconds, history, phases), phases
+        being each phase's mean seconds per iteration over this job."""
         rpgpe = os.path.join(self.bin, "rpgpe")
+        before = self.phase_totals()
         start = time.monotonic()
         job = json.loads(run([rpgpe, "submit", "--output", "json", "--coordinator",
                               self.address] + flags))
@@ -79,7 +108,13 @@ class Cluster:
         history = [json.loads(l) for l in run(
             [rpgpe, "history", job_id, "--output", "json", "--coordinator",
              self.address]).splitlines() if l.strip()]  # {"type": "iteration", ...} lines
-        return wall, history
+        after = self.phase_totals()
+        phases = {}
+        for phase in PHASES:
+            s1, c1 = after.get(phase, (0.0, 0))
+            s0, c0 = before.get(phase, (0.0, 0))
+            phases[phase] = (s1 - s0) / (c1 - c0) if c1 > c0 else 0.0
+        return wall, history, phases
 
     def close(self):
         for p in self.procs:
@@ -130,6 +165,7 @@ def main():
              ("synthetic", 10, "100 us (T = 10 x 10 us)", 100, 40),
              ("synthetic", 100, "1 ms (T = 10 x 100 us)", 100, 10)]
     clusters = {k: Cluster(args.bin, k) for k in (1, 2)}
+    breakdown = {}  # case -> [per-run {phase: mean seconds per iteration}] (2 workers)
     try:
         for env, step_us, cost, samples, iterations in cases:
             iterations = max(2, int(iterations * scale))
@@ -141,8 +177,10 @@ def main():
                 locals_, remotes = [], []
                 for _ in range(args.repeats):
                     locals_.append(local_rollouts_per_s(args.bin, flags, k, rollouts))
-                    wall, _ = clusters[k].run_job(flags)
+                    wall, _, phases = clusters[k].run_job(flags)
                     remotes.append(rollouts / wall)
+                    if k == 2:
+                        breakdown.setdefault(row[0], []).append(phases)
                 ratio = median([r / l for r, l in zip(remotes, locals_)])
                 row += [f"{median(locals_):,.0f}", f"{median(remotes):,.0f}", f"{ratio:.2f}"]
             emit("| " + " | ".join(row) + " |")
@@ -157,11 +195,28 @@ def main():
             flags = job_flags("synthetic", 0, samples, iterations, ["--horizon", "1"])
             means = []
             for _ in range(args.repeats):
-                _, history = clusters[2].run_job(flags)
+                _, history, phases = clusters[2].run_job(flags)
                 secs = [h["seconds"] for h in history if "seconds" in h]
                 means.append(sum(secs) / len(secs))
+                breakdown.setdefault(f"free rollouts, N = {samples}", []).append(phases)
             mean = median(means)
             emit(f"| {samples} | 4 | {mean * 1e3:.2f} | {mean / samples * 1e6:.1f} |")
+        emit()
+        emit("### Where an iteration's time goes on the coordinator (2 workers; microseconds "
+             "per iteration, mean over the job" + (", median of the runs" if args.repeats > 1
+                                                   else "") + ")")
+        emit()
+        emit("The phases (server/iteration_phases.h) add up to the time from one iteration's "
+             "start to the next one's; `total` is their sum. The iteration time above "
+             "(the records' `seconds`) is prepare + dispatch + wire + worker + wake + test + "
+             "estimate + step.")
+        emit()
+        emit("| case | " + " | ".join(PHASES) + " | total |")
+        emit("|---|" + "---|" * (len(PHASES) + 1))
+        for case, runs in breakdown.items():
+            cells = [median([r[p] for r in runs]) * 1e6 for p in PHASES]
+            total = median([sum(r.values()) for r in runs]) * 1e6
+            emit(f"| {case} | " + " | ".join(f"{c:,.0f}" for c in cells) + f" | {total:,.0f} |")
     finally:
         for c in clusters.values():
             c.close()

@@ -5,10 +5,18 @@
 
 namespace rpgpe {
 
-ThreadPool::ThreadPool(int threads) {
-  if (threads <= 0) threads = std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
-  threads_.reserve(threads);
-  for (int i = 0; i < threads; ++i) threads_.emplace_back([this] { WorkerLoop(); });
+namespace {
+
+int ThreadCount(int threads) {
+  return threads > 0 ? threads : std::max(1, static_cast<int>(std::thread::hardware_concurrency()));
+}
+
+}  // namespace
+
+ThreadPool::ThreadPool(int threads) : size_(ThreadCount(threads)) {
+  if (size_ == 1) return;  // ParallelFor runs on its callers
+  threads_.reserve(size_);
+  for (int i = 0; i < size_; ++i) threads_.emplace_back([this] { WorkerLoop(); });
 }
 
 ThreadPool::~ThreadPool() {
@@ -38,6 +46,11 @@ void ThreadPool::WorkerLoop() {
 void ThreadPool::ParallelFor(int64_t begin, int64_t end,
                              const std::function<void(int64_t, int64_t)>& fn) {
   if (end <= begin) return;
+  if (size_ == 1) {
+    absl::MutexLock serial(&serial_mu_);
+    fn(begin, end);
+    return;
+  }
   const int64_t n = end - begin;
   const int64_t chunks = std::min<int64_t>(size(), n);
 

@@ -24,15 +24,21 @@ class ThreadPool {
   ThreadPool(const ThreadPool&) = delete;
   ThreadPool& operator=(const ThreadPool&) = delete;
 
-  int size() const { return static_cast<int>(threads_.size()); }
+  int size() const { return size_; }
 
   // Calls fn(chunk_begin, chunk_end) over [begin, end) split into at most
-  // size() contiguous chunks, and waits for all of them.
+  // size() contiguous chunks, and waits for all of them. At most size()
+  // calls of fn run at once, over all callers. A pool of one thread runs fn
+  // on the calling thread instead (one call at a time, the others wait):
+  // the same work on as many threads, without two thread hand-offs per call
+  // (such a pool starts no thread at all).
   void ParallelFor(int64_t begin, int64_t end, const std::function<void(int64_t, int64_t)>& fn);
 
  private:
   void WorkerLoop();
 
+  const int size_;
+  absl::Mutex serial_mu_;  // held by the one caller running fn when size_ == 1
   absl::Mutex mu_;
   std::deque<std::function<void()>> queue_ ABSL_GUARDED_BY(mu_);
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;

@@ -10,6 +10,13 @@
 #include "common/random.h"
 
 namespace rpgpe {
+namespace {
+
+double SecondsSince(std::chrono::steady_clock::time_point start) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+}
+
+}  // namespace
 
 absl::StatusOr<std::unique_ptr<Trainer>> Trainer::Create(JobSpec spec, RolloutBackend* backend) {
   if (backend == nullptr) return absl::InvalidArgumentError("backend: must not be null");
@@ -104,9 +111,11 @@ absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const 
   // Fitness shaping acts on what the estimator sees only: the record keeps
   // the raw returns, and the lambda rule above compared raw means.
   const Eigen::VectorXd shaped = ShapeReturns(spec_.fitness_shaping, record->returns);
+  const auto estimate_start = std::chrono::steady_clock::now();
   absl::StatusOr<GradientEstimate> estimate = EstimateGradient(
       state->dist, noise, shaped, OptionsFor(spec_.method, spec_.variance_gradient, lambda),
       std::nullopt, estimator_pool_, &estimator_workspace_);
+  record->timing.estimate += SecondsSince(estimate_start);
   if (!estimate.ok()) return estimate.status();
   record->lambda = IsRegularized(spec_.method) ? lambda : 0.0;
   record->baseline = estimate->baseline;
@@ -152,15 +161,19 @@ absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
   batch.iteration = state->iteration;
   batch.begin = 0;
   batch.end = spec_.samples;
+  auto phase_start = std::chrono::steady_clock::now();
   absl::StatusOr<std::vector<RolloutResult>> results = backend_->Evaluate(batch);
+  record.timing.evaluate = SecondsSince(phase_start);
   if (!results.ok()) return results.status();
   if (static_cast<int>(results->size()) != spec_.samples) {
     return absl::InternalError(absl::StrCat("backend returned ", results->size(), " results for ",
                                             spec_.samples, " samples"));
   }
   if (spec_.test_interval > 0 && state->iteration % spec_.test_interval == 0) {
+    phase_start = std::chrono::steady_clock::now();
     absl::StatusOr<double> test =
         TestReturn(state->dist, state->iteration, spec_.test_episodes, state->obs_totals);
+    record.timing.test = SecondsSince(phase_start);
     if (!test.ok()) return test.status();
     record.test_return = *test;
   }
@@ -170,10 +183,15 @@ absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
   // backend evaluates the batch again, trusting nothing of the first answer,
   // and only when the same returns come back is the step the job's own.
   for (int round = 0;; ++round) {
+    const double estimated = record.timing.estimate;
+    phase_start = std::chrono::steady_clock::now();
     absl::Status step = StepFrom(*results, state, &record, &next);
+    record.timing.step += SecondsSince(phase_start) - (record.timing.estimate - estimated);
     if (step.ok()) break;
     if (step.code() != absl::StatusCode::kFailedPrecondition || round > 0) return step;
+    phase_start = std::chrono::steady_clock::now();
     absl::StatusOr<std::vector<RolloutResult>> rechecked = backend_->Recheck(batch, *results);
+    record.timing.evaluate += SecondsSince(phase_start);
     if (!rechecked.ok()) return rechecked.status();
     if (SameResults(*rechecked, *results)) return step;
     results = *std::move(rechecked);
@@ -183,7 +201,7 @@ absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
   }
   *state = std::move(next);
   record.after = state->dist;
-  record.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  record.seconds = SecondsSince(start);
   return record;
 }
 

@@ -97,6 +97,16 @@ struct IterationRecord {
   // job's test_interval.
   std::optional<double> test_return;
   double seconds = 0.0;  // wall time; not part of the deterministic record
+  // Where `seconds` went (wall time too, not deterministic): the backend's
+  // Evaluate of the training batch (with a recheck's, when there was one),
+  // the test episodes, the gradient estimate, and the rest of the step
+  // (returns, lambda, ApplyStep, the state). What is left of `seconds` is
+  // the trainer's own bookkeeping (copies of the distribution, the frozen
+  // normalizer).
+  struct Timing {
+    double evaluate = 0.0, test = 0.0, estimate = 0.0, step = 0.0;
+  };
+  Timing timing;
 };
 
 struct TrainingResult {

@@ -130,10 +130,14 @@ struct ChunkAnswer {
   uint64_t chunk_id = 0;
   ChunkBinding binding;
   absl::StatusOr<std::vector<RolloutResult>> results;
+  // The worker's time for the chunk, reading its request to writing the
+  // answer (ChunkResult.worker_micros; 0: not reported).
+  int64_t worker_micros = 0;
 };
 v1::ChunkResult ChunkResultToProto(const ChunkAnswer& answer);
-// InvalidArgument for an unknown kind in the binding or an error code
-// outside the canonical codes (the answer's results then say so).
+// InvalidArgument for an unknown kind in the binding, an error code
+// outside the canonical codes (the answer's results then say so) or a
+// negative worker_micros.
 absl::StatusOr<ChunkAnswer> ChunkResultFromProto(const v1::ChunkResult& proto);
 
 // ---------------------------------------------------------------- vectors

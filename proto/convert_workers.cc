@@ -255,6 +255,7 @@ v1::ChunkResult ChunkResultToProto(const ChunkAnswer& a) {
   v1::ChunkResult p;
   p.set_chunk_id(a.chunk_id);
   *p.mutable_binding() = ChunkBindingToProto(a.binding);
+  p.set_worker_micros(a.worker_micros);
   if (a.results.ok()) {
     p.mutable_results()->Reserve(static_cast<int>(a.results->size()));
     for (const RolloutResult& r : *a.results) {
@@ -276,6 +277,11 @@ absl::StatusOr<ChunkAnswer> ChunkResultFromProto(const v1::ChunkResult& p) {
   absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(p.binding());
   if (!binding.ok()) return binding.status();
   a.binding = *binding;
+  if (p.worker_micros() < 0) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("worker_micros: must be >= 0, got ", p.worker_micros()));
+  }
+  a.worker_micros = p.worker_micros();
   if (p.error_code() == 0) {
     std::vector<RolloutResult> results;
     results.reserve(p.results_size());

@@ -29,6 +29,7 @@ add_library(rpgpe_coordinator_lib
   dispatcher.cc
   environment_catalog.cc
   history_pages.cc
+  iteration_phases.cc
   hub_session.cc
   job_committer.cc
   job_executor.cc

@@ -166,11 +166,13 @@ void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, b
   std::unique_ptr<PendingChunk> call = context_.client->Send(
       worker, job_id_, sub,
       AttemptDeadlineMs(context_.options, budget_ms, chunk.end - chunk.begin, worker.threads),
-      [box, attempt_index](absl::StatusOr<std::vector<RolloutResult>> results) {
+      [box, attempt_index](absl::StatusOr<ChunkReply> reply) {
+        const auto received_at = std::chrono::steady_clock::now();
         absl::MutexLock lock(&box->mu);
-        box->done.push_back({attempt_index, std::move(results)});
+        box->done.push_back({attempt_index, std::move(reply), received_at});
       });
   attempts_[attempt_index].call = std::move(call);
+  attempts_[attempt_index].sent_at = std::chrono::steady_clock::now();
 }
 
 void BatchEvaluation::CancelAttempt(Attempt& attempt) {
@@ -208,16 +210,20 @@ void BatchEvaluation::Apply(Completion& completion) {
   Chunk& chunk = chunks_[attempt.chunk];
   --chunk.running;
   if (chunk.done || !failure_.ok()) return;  // a hedge that lost, or we are failing
-  if (completion.results.ok()) {
+  if (completion.reply.ok()) {
     absl::Status malformed =
-        CheckResults(*completion.results, chunk, plausible_, CountedStateDim(batch_));
+        CheckResults(completion.reply->results, chunk, plausible_, CountedStateDim(batch_));
     if (malformed.ok()) {
-      OnAnswer(attempt, *std::move(completion.results));
+      const int64_t worker_micros = completion.reply->worker_micros;
+      OnAnswer(attempt, std::move(completion.reply->results));
+      if (chunk.done) {
+        last_accepted_ = LastAccepted{attempt.sent_at, completion.received_at, worker_micros};
+      }
     } else {
       OnWorkerFault(attempt, malformed);
     }
   } else {
-    const absl::Status& status = completion.results.status();
+    const absl::Status& status = completion.reply.status();
     if (attempt.abandoned) return;  // we cancelled it; SendChunks sends the chunk again
     if (IsCoordinatorFailure(status)) {
       Fail(absl::Status(status.code(),
@@ -664,6 +670,7 @@ int BatchEvaluation::HedgeStragglers() {
 
 absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
     const std::atomic<bool>* cancelled, const std::function<void(bool)>& on_waiting) {
+  const auto started = std::chrono::steady_clock::now();
   bool waiting = false;
   auto set_waiting = [&](bool w) {
     if (w == waiting) return;
@@ -694,6 +701,16 @@ absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
     for (const Chunk& chunk : chunks_) {
       options_.provenance->push_back({chunk.begin, chunk.end, chunk.answered_by});
     }
+  }
+  if (last_accepted_.has_value()) {
+    using Seconds = std::chrono::duration<double>;
+    const LastAccepted& last = *last_accepted_;
+    timing_.dispatch = Seconds(last.sent_at - started).count();
+    timing_.worker = static_cast<double>(last.worker_micros) * 1e-6;
+    // A worker's own clock may read a little more than the round trip it
+    // is part of: the wire is never negative.
+    timing_.wire = std::max(0.0, Seconds(last.received_at - last.sent_at).count() - timing_.worker);
+    timing_.wake = Seconds(std::chrono::steady_clock::now() - last.received_at).count();
   }
   return std::move(results_);
 }

@@ -70,10 +70,12 @@
 #define RPGPE_SERVER_BATCH_EVALUATION_H_
 
 #include <atomic>
+#include <chrono>
 #include <cstdint>
 #include <deque>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
@@ -130,6 +132,15 @@ class BatchEvaluation {
     std::unique_ptr<PendingChunk> call;
     bool finished = false;
     bool abandoned = false;  // cancelled by us: its failure is not the worker's fault
+    std::chrono::steady_clock::time_point sent_at;  // once handed to the worker client
+  };
+  // Where a successful Run's time went (iteration_phases.h), by the chunk
+  // whose acceptance completed the batch: its attempt's send after Run
+  // started (dispatch), its round trip less the worker's own time (wire),
+  // the worker's time (worker), and its answer's arrival until Run returned
+  // (wake). They add up to Run's wall time. Zero until Run succeeds.
+  struct Timing {
+    double dispatch = 0.0, wire = 0.0, worker = 0.0, wake = 0.0;  // seconds
   };
 
   // `context`'s and `batch`'s pointees must outlive the evaluation.
@@ -168,11 +179,18 @@ class BatchEvaluation {
   int running() const { return running_; }
   const std::vector<Chunk>& chunks() const { return chunks_; }
   const std::vector<Attempt>& attempts() const { return attempts_; }
+  const Timing& timing() const { return timing_; }
 
  private:
   struct Completion {
     int attempt = 0;
-    absl::StatusOr<std::vector<RolloutResult>> results;
+    absl::StatusOr<ChunkReply> reply;
+    std::chrono::steady_clock::time_point received_at;  // when the callback ran
+  };
+  // The attempt that completed the batch's last chunk so far.
+  struct LastAccepted {
+    std::chrono::steady_clock::time_point sent_at, received_at;
+    int64_t worker_micros = 0;
   };
   struct Mailbox {
     absl::Mutex mu;
@@ -238,6 +256,8 @@ class BatchEvaluation {
   absl::Status failure_;
   int64_t seen_generation_ = -1;
   int held_chunk_ = -1;  // the chunk the batch is held for (-1: none)
+  std::optional<LastAccepted> last_accepted_;
+  Timing timing_;
   std::string held_reason_;
   // Shared with the attempts' callbacks, which may outlive a failed Send.
   std::shared_ptr<Mailbox> mailbox_ = std::make_shared<Mailbox>();

@@ -36,6 +36,8 @@ absl::Status CoordinatorOptions::Validate() const {
 
 // Declared in dependency order: each part is destroyed before what it uses.
 struct Coordinator::Parts {
+  // First: the dispatcher and the jobs observe into it until they are gone.
+  IterationPhases phases;
   std::unique_ptr<StoreLock> lock;
   std::unique_ptr<JobStore> store;
   std::unique_ptr<WorkerRegistry> registry;
@@ -159,6 +161,7 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   parts->dispatcher = std::make_unique<Dispatcher>(
       parts->registry.get(), parts->worker_client.get(), clock, options.dispatch);
   Dispatcher* dispatcher = parts->dispatcher.get();
+  dispatcher->set_iteration_phases(&parts->phases);
   WorkerHubOptions hub_options;
   hub_options.heartbeat_interval_ms = options.heartbeat_interval_ms;
   hub_options.heartbeat_timeout_ms = options.heartbeat_timeout_ms;
@@ -166,6 +169,7 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   parts->hub = std::make_unique<WorkerHub>(parts->registry.get(), clock, hub_options);
   JobManagerOptions job_options = options.jobs;
   job_options.limits.max_message_bytes = options.max_message_bytes;
+  job_options.phases = &parts->phases;
   // Jobs are resolved against what the live, trusted workers offer.
   WorkerRegistry* registry = parts->registry.get();
   job_options.environments = [registry](const std::string& name, const std::string& version,
@@ -184,6 +188,7 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
                                                         options.max_message_bytes);
   RegisterMetrics(parts->metrics, parts->jobs.get(), parts->dispatcher.get(),
                   parts->registry.get());
+  parts->phases.Register(&parts->metrics);
   return std::unique_ptr<Coordinator>(new Coordinator(std::move(parts)));
 }
 

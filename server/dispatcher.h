@@ -45,6 +45,7 @@
 #include "common/rollout_backend.h"
 #include "daemon/metrics.h"
 #include "server/clock.h"
+#include "server/iteration_phases.h"
 #include "server/job_backend.h"
 #include "server/worker_client.h"
 #include "server/worker_registry.h"
@@ -205,6 +206,12 @@ class Dispatcher {
       const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
       const std::function<void(bool waiting)>& on_waiting, const EvaluateOptions& options = {});
 
+  // Where training batches' time goes (dispatch, wire, worker, wake of each
+  // successful one) is observed into `phases` (iteration_phases.h), which
+  // must outlive the dispatcher; null (the default): nowhere. Call before
+  // the first Evaluate.
+  void set_iteration_phases(IterationPhases* phases) { phases_ = phases; }
+
   // Quarantines a worker's identity (it answered differently from others).
   void QuarantineWorker(const std::string& worker_id, const std::string& reason);
 
@@ -245,6 +252,7 @@ class Dispatcher {
   absl::Mutex mu_;
   std::set<BatchEvaluation*> evaluations_ ABSL_GUARDED_BY(mu_);  // running: woken on changes
   metrics::Counter train_rollouts_, test_rollouts_;
+  IterationPhases* phases_ = nullptr;
 };
 
 // A RolloutBackend that sends a job's batches through the dispatcher, and

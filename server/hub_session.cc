@@ -330,7 +330,7 @@ void HubSession::HandleResult(const v1::ChunkResult& result) {
     done(absl::Status(s.code(), SanitizeForLog(s.message(), kMaxWorkerErrorLength)));
     return;
   }
-  done(std::move(answer->results));
+  done(ChunkReply(*std::move(answer->results), answer->worker_micros));
 }
 
 void HubSession::Sweep(int64_t now_ms, int64_t hello_timeout_ms) {

@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <chrono>
 #include <new>
 #include <utility>
 
@@ -177,6 +178,13 @@ absl::Status JobExecutor::SetState(const std::shared_ptr<LiveJob>& job, JobState
 }
 
 void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
+  using Seconds = std::chrono::duration<double>;
+  IterationPhases* const phases = options_.phases;
+  if (phases != nullptr && job->published_at.has_value()) {
+    phases->Observe(IterationPhase::kSchedule,
+                    Seconds(std::chrono::steady_clock::now() - *job->published_at).count());
+  }
+  job->published_at.reset();
   absl::StatusOr<IterationRecord> record;
   try {
     record = job->trainer->RunIteration(&job->run_state);
@@ -204,12 +212,25 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
   // What the job's record_vectors policy does not keep is gone before
   // anyone sees the record: watchers and the store get the same record.
   StripUnrecordedVectors(job->trainer->spec(), &*record);
+  if (phases != nullptr) {
+    const IterationRecord::Timing& t = record->timing;
+    phases->Observe(IterationPhase::kPrepare,
+                    record->seconds - (t.evaluate + t.test + t.estimate + t.step));
+    phases->Observe(IterationPhase::kTest, t.test);
+    phases->Observe(IterationPhase::kEstimate, t.estimate);
+    phases->Observe(IterationPhase::kStep, t.step);
+  }
   bool resume_running;
   {
     absl::MutexLock lock(&job->mu);
     resume_running = job->state == JobState::kWaitingForWorkers;
   }
+  const auto publish_start = std::chrono::steady_clock::now();
   if (!Publish(job, *std::move(record))) return;
+  job->published_at = std::chrono::steady_clock::now();
+  if (phases != nullptr) {
+    phases->Observe(IterationPhase::kPublish, Seconds(*job->published_at - publish_start).count());
+  }
   if (resume_running) {
     {
       absl::MutexLock lock(&job->mu);

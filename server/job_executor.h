@@ -32,6 +32,7 @@
 #include "daemon/metrics.h"
 #include "server/clock.h"
 #include "server/environment_catalog.h"
+#include "server/iteration_phases.h"
 #include "server/job_backend.h"
 #include "server/job_committer.h"
 #include "server/job_limits.h"
@@ -46,6 +47,10 @@ struct JobExecutorOptions {
   EnvironmentLookup environments;  // where an unbound job finds its descriptor
   JobLimits limits;                // what a job must fit when it binds
   int max_uncommitted_iterations = 1000;
+  // Where iterations' time goes (iteration_phases.h: prepare, test, estimate,
+  // step, publish, schedule; the dispatcher observes the batch's phases);
+  // null: nowhere. Must outlive the executor.
+  IterationPhases* phases = nullptr;
 };
 
 class JobExecutor {

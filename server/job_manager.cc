@@ -37,6 +37,7 @@ JobExecutorOptions ExecutorOptions(const JobManagerOptions& options) {
   out.environments = options.environments;
   out.limits = options.limits;
   out.max_uncommitted_iterations = options.max_uncommitted_iterations;
+  out.phases = options.phases;
   return out;
 }
 

@@ -98,6 +98,8 @@ struct JobManagerOptions {
   // A job waits for the store when this many of its published iterations
   // are not yet committed.
   int max_uncommitted_iterations = 1000;
+  // Where iterations' time goes (JobExecutorOptions::phases); null: nowhere.
+  IterationPhases* phases = nullptr;
 };
 
 class JobManager {

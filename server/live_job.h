@@ -22,6 +22,7 @@
 #define RPGPE_SERVER_LIVE_JOB_H_
 
 #include <atomic>
+#include <chrono>
 #include <cstdint>
 #include <deque>
 #include <memory>
@@ -86,6 +87,9 @@ struct LiveJob {
   std::unique_ptr<Trainer> trainer;
   TrainerState run_state;
   bool started = false;  // backend, trainer and run_state are set up
+  // When its last iteration was published (the schedule phase,
+  // iteration_phases.h); unset before the first of this run.
+  std::optional<std::chrono::steady_clock::time_point> published_at;
 };
 
 // The live form of a stored job (unfinished, or just created): published =

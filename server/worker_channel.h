@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <functional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -17,9 +18,20 @@
 
 namespace rpgpe {
 
-// The worker's results for the chunk's indices, in index order (unchecked:
-// the dispatcher validates them), or the reason there are none.
-using ChunkDone = std::function<void(absl::StatusOr<std::vector<RolloutResult>>)>;
+// A worker's answer for a chunk: its results for the chunk's indices, in
+// index order (unchecked: the dispatcher validates them), and the time the
+// worker says it spent on the chunk (ChunkResult.worker_micros: reading the
+// request to writing the answer; 0 when not reported). Implicit from the
+// results alone, as fakes give them.
+struct ChunkReply {
+  ChunkReply(std::vector<RolloutResult> results, int64_t worker_micros = 0)  // NOLINT
+      : results(std::move(results)), worker_micros(worker_micros) {}
+  std::vector<RolloutResult> results;
+  int64_t worker_micros = 0;
+};
+
+// The worker's reply for a chunk, or the reason there is none.
+using ChunkDone = std::function<void(absl::StatusOr<ChunkReply>)>;
 
 // Failures the coordinator caused itself (a chunk message over the size
 // limit, a shutdown) carry this payload, so that nobody blames the worker.

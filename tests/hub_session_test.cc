@@ -67,7 +67,7 @@ class TickClock : public Clock {
 // What a chunk's done callback was given.
 struct Outcome {
   bool called = false;
-  absl::StatusOr<std::vector<RolloutResult>> results = absl::UnknownError("not yet");
+  absl::StatusOr<ChunkReply> results = absl::UnknownError("not yet");
 };
 
 class HubSessionTest : public ::testing::Test {
@@ -112,21 +112,22 @@ class HubSessionTest : public ::testing::Test {
   // Sends samples [begin, end) of job-1 with `timeout_ms`; its outcome
   // lands in *outcome.
   uint64_t Send(int64_t begin, int64_t end, Outcome* outcome, int64_t timeout_ms = 1'000) {
-    const uint64_t id =
-        session_->SendChunk("job-1", Chunk(begin, end), timeout_ms,
-                            [outcome](absl::StatusOr<std::vector<RolloutResult>> results) {
-                              outcome->called = true;
-                              outcome->results = std::move(results);
-                            });
+    const uint64_t id = session_->SendChunk("job-1", Chunk(begin, end), timeout_ms,
+                                            [outcome](absl::StatusOr<ChunkReply> results) {
+                                              outcome->called = true;
+                                              outcome->results = std::move(results);
+                                            });
     Flush();
     return id;
   }
 
   // The worker's result for chunk `id`, bound to `binding`.
-  void Answer(uint64_t id, const ChunkBinding& binding, int64_t samples) {
+  void Answer(uint64_t id, const ChunkBinding& binding, int64_t samples,
+              int64_t worker_micros = 0) {
     v1::WorkerMessage message;
     *message.mutable_result() = ChunkResultToProto(
-        ChunkAnswer{id, binding, std::vector<RolloutResult>(samples, RolloutResult{1.5, 4, {}})});
+        ChunkAnswer{id, binding, std::vector<RolloutResult>(samples, RolloutResult{1.5, 4, {}}),
+                    worker_micros});
     EXPECT_TRUE(session_->OnMessage(message));
     Flush();
   }
@@ -181,6 +182,22 @@ TEST_F(HubSessionTest, HelloIsRefusedOnceTheHostStopsAccepting) {
   EXPECT_TRUE(registry_.List().empty());
 }
 
+TEST_F(HubSessionTest, TheWorkersOwnTimeReachesTheDispatcherAndANegativeOneIsMalformed) {
+  ASSERT_TRUE(Hello());
+  Outcome timed, negative;
+  const uint64_t a = Send(0, 3, &timed);
+  const uint64_t b = Send(3, 6, &negative);
+  Answer(a, ChunkBinding{"job-1", 5, 0, 3, SampleKind::kTrain}, 3, /*worker_micros=*/1234);
+  ASSERT_TRUE(timed.results.ok()) << timed.results.status();
+  EXPECT_EQ(timed.results->worker_micros, 1234);
+  EXPECT_EQ(timed.results->results.size(), 3u);
+  Answer(b, ChunkBinding{"job-1", 5, 3, 6, SampleKind::kTrain}, 3, /*worker_micros=*/-1);
+  ASSERT_TRUE(negative.called);
+  EXPECT_EQ(negative.results.status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_THAT(negative.results.status().message(),
+              HasSubstr("malformed result: worker_micros: must be >= 0, got -1"));
+}
+
 TEST_F(HubSessionTest, AResultIsAcceptedOnlyForTheChunkItsBindingEchoes) {
   ASSERT_TRUE(Hello());
   Outcome first, second;
@@ -191,7 +208,7 @@ TEST_F(HubSessionTest, AResultIsAcceptedOnlyForTheChunkItsBindingEchoes) {
   Answer(a, ChunkBinding{"job-1", 5, 0, 3, SampleKind::kTrain}, 3);
   ASSERT_TRUE(first.called);
   ASSERT_TRUE(first.results.ok()) << first.results.status();
-  EXPECT_EQ(first.results->size(), 3u);
+  EXPECT_EQ(first.results->results.size(), 3u);
   Answer(b, ChunkBinding{"job-1", 5, 0, 3, SampleKind::kTrain}, 3);  // a's binding again
   ASSERT_TRUE(second.called);
   EXPECT_EQ(second.results.status().code(), absl::StatusCode::kDataLoss);
@@ -226,11 +243,10 @@ TEST_F(HubSessionTest, EndFailsEveryChunkInFlightAndTheWorkerLeavesTheRegistry) 
   ASSERT_TRUE(Hello());
   const std::string id = session_->worker_id();
   Outcome outcome;
-  session_->SendChunk("job-1", Chunk(0, 2), 1'000,
-                      [&outcome](absl::StatusOr<std::vector<RolloutResult>> results) {
-                        outcome.called = true;
-                        outcome.results = std::move(results);
-                      });
+  session_->SendChunk("job-1", Chunk(0, 2), 1'000, [&outcome](absl::StatusOr<ChunkReply> results) {
+    outcome.called = true;
+    outcome.results = std::move(results);
+  });
   ASSERT_TRUE(stream_.writing);  // the chunk's write is in flight
   session_->End(grpc::Status(grpc::StatusCode::UNAVAILABLE, "gone"), "the link broke");
   ASSERT_TRUE(outcome.called);
@@ -261,11 +277,10 @@ TEST_F(HubSessionTest, AChunkOverTheMessageLimitIsTheCoordinatorsFailure) {
   FakeStream stream;
   session_->Attach(&stream);
   Outcome outcome;
-  session_->SendChunk("job-1", Chunk(0, 2), 1'000,
-                      [&outcome](absl::StatusOr<std::vector<RolloutResult>> results) {
-                        outcome.called = true;
-                        outcome.results = std::move(results);
-                      });
+  session_->SendChunk("job-1", Chunk(0, 2), 1'000, [&outcome](absl::StatusOr<ChunkReply> results) {
+    outcome.called = true;
+    outcome.results = std::move(results);
+  });
   ASSERT_TRUE(outcome.called);
   EXPECT_EQ(outcome.results.status().code(), absl::StatusCode::kResourceExhausted);
   EXPECT_TRUE(IsCoordinatorFailure(outcome.results.status()));

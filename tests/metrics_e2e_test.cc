@@ -179,6 +179,18 @@ TEST(Metrics, CoordinatorAndWorkerCountOneJobExactly) {
   ExpectConsistentHistogram(c, "rpgpe_dispatch_seconds");
   EXPECT_GE(c.at("rpgpe_store_commit_seconds_count"), 1);
   ExpectConsistentHistogram(c, "rpgpe_store_commit_seconds");
+  // Where the iterations' time went: every iteration once in each phase,
+  // the schedule from the second on (server/iteration_phases.h); the
+  // worker's own time reached the coordinator (ChunkResult.worker_micros).
+  for (const char* phase : {"prepare", "dispatch", "wire", "worker", "wake", "test", "estimate",
+                            "step", "publish", "schedule"}) {
+    const std::string series =
+        std::string("rpgpe_iteration_phase_seconds_count{phase=\"") + phase + "\"}";
+    EXPECT_EQ(c.at(series), std::string(phase) == "schedule" ? kIterations - 1 : kIterations)
+        << series;
+  }
+  EXPECT_GT(c.at("rpgpe_iteration_phase_seconds_sum{phase=\"worker\"}"), 0);
+  EXPECT_GT(c.at("rpgpe_iteration_phase_seconds_sum{phase=\"wire\"}"), 0);
 
   // The worker ran every rollout once and answered every chunk.
   const std::map<std::string, double> w = ParseExposition(Scrape(worker_port));

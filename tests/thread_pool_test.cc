@@ -73,5 +73,46 @@ TEST(ThreadPool, ServesConcurrentCallers) {
   for (int c = 0; c < kCallers; ++c) EXPECT_EQ(sums[c], kRounds * kN * (kN - 1) / 2) << c;
 }
 
+// Calls of fn running at once, at most, when `callers` threads each call
+// ParallelFor `rounds` times on `pool`; every call also checks the thread it
+// runs on against `on_caller` (true: must be the caller's, false: must not).
+int MostAtOnce(ThreadPool& pool, int callers, int rounds, bool on_caller) {
+  std::atomic<int> running{0}, most{0}, wrong_thread{0};
+  std::vector<std::thread> threads;
+  for (int c = 0; c < callers; ++c) {
+    threads.emplace_back([&] {
+      const std::thread::id caller = std::this_thread::get_id();
+      for (int round = 0; round < rounds; ++round) {
+        pool.ParallelFor(0, 64, [&](int64_t, int64_t) {
+          if ((std::this_thread::get_id() == caller) != on_caller) wrong_thread.fetch_add(1);
+          const int now = running.fetch_add(1) + 1;
+          int seen = most.load();
+          while (now > seen && !most.compare_exchange_weak(seen, now)) {
+          }
+          std::this_thread::yield();  // a window for another call to overlap
+          running.fetch_sub(1);
+        });
+      }
+    });
+  }
+  for (std::thread& t : threads) t.join();
+  EXPECT_EQ(wrong_thread.load(), 0);
+  return most.load();
+}
+
+TEST(ThreadPool, APoolOfOneRunsOnTheCallerOneCallAtATime) {
+  ThreadPool pool(1);
+  EXPECT_EQ(pool.size(), 1);
+  std::vector<std::pair<int64_t, int64_t>> chunks;
+  pool.ParallelFor(3, 10, [&](int64_t lo, int64_t hi) { chunks.emplace_back(lo, hi); });
+  EXPECT_EQ(chunks, (std::vector<std::pair<int64_t, int64_t>>{{3, 10}}));
+  EXPECT_EQ(MostAtOnce(pool, /*callers=*/6, /*rounds=*/200, /*on_caller=*/true), 1);
+}
+
+TEST(ThreadPool, NoMoreThanSizeCallsRunAtOnceOverAllCallers) {
+  ThreadPool pool(3);
+  EXPECT_LE(MostAtOnce(pool, /*callers=*/6, /*rounds=*/200, /*on_caller=*/false), 3);
+}
+
 }  // namespace
 }  // namespace rpgpe

@@ -3,7 +3,7 @@
 # (plugin_sandbox.h: the host process, its containment, its start-up and its output).
 add_library(rpgpe_worker_lib chunk_evaluator.cc plugin_catalog.cc plugin_containment.cc
             plugin_host.cc plugin_launcher.cc plugin_output.cc plugin_protocol.cc
-            plugin_sandbox.cc worker_session.cc)
+            plugin_sandbox.cc worker_session.cc chunk_threads.cc)
 target_include_directories(rpgpe_worker_lib PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(rpgpe_worker_lib PUBLIC rpgpe_convert rpgpe_transport rpgpe_metrics spdlog::spdlog)
 

@@ -51,7 +51,7 @@ struct WorkerSession::Connection {
 
   absl::Mutex mu;
   std::map<uint64_t, std::shared_ptr<std::atomic<bool>>> in_flight ABSL_GUARDED_BY(mu);
-  int running ABSL_GUARDED_BY(mu) = 0;  // chunk threads alive (detached; counted)
+  int running ABSL_GUARDED_BY(mu) = 0;  // chunks being answered on chunk_threads_
   bool ended ABSL_GUARDED_BY(mu) = false;
   bool welcomed ABSL_GUARDED_BY(mu) = false;
   int64_t heartbeat_interval_ms ABSL_GUARDED_BY(mu) = 1000;
@@ -101,7 +101,7 @@ struct WorkerSession::Connection {
     heartbeat_timeout_ms = std::max<int64_t>(2 * heartbeat_interval_ms, w.heartbeat_timeout_ms());
   }
 
-  // A chunk thread starts (Track) and ends (Untrack); Cancel asks chunk
+  // A chunk starts (Track) and ends (Untrack); Cancel asks chunk
   // `id`, if in flight, to stop before its next rollout.
   void Track(uint64_t id, std::shared_ptr<std::atomic<bool>> cancel) {
     absl::MutexLock lock(&mu);
@@ -127,7 +127,7 @@ struct WorkerSession::Connection {
     for (auto& [id, cancel] : in_flight) cancel->store(true);
   }
 
-  // Waits for every chunk thread to end (each stops before its next rollout).
+  // Waits for every chunk in flight to end (each stops before its next rollout).
   void AwaitChunks() {
     absl::MutexLock lock(&mu);
     auto idle = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu) { return running == 0; };
@@ -239,11 +239,12 @@ std::string WorkerSession::ServeOnce() {
 
   v1::CoordinatorMessage message;
   while (connection->stream->Read(&message)) {
+    const auto received = std::chrono::steady_clock::now();
     connection->last_received_ms = NowMs();
     if (message.has_welcome()) {
       OnWelcome(connection.get(), message.welcome());
     } else if (message.has_chunk()) {
-      OnChunk(connection, std::move(*message.mutable_chunk()));
+      OnChunk(connection, std::move(*message.mutable_chunk()), received);
     } else if (message.has_cancel()) {
       connection->Cancel(message.cancel().chunk_id());
     }
@@ -271,8 +272,8 @@ void WorkerSession::OnWelcome(Connection* connection, const v1::SessionWelcome& 
   connected_.Set(1);
 }
 
-void WorkerSession::OnChunk(const std::shared_ptr<Connection>& connection,
-                            v1::ChunkRequest request) {
+void WorkerSession::OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request,
+                            std::chrono::steady_clock::time_point received) {
   auto cancel = std::make_shared<std::atomic<bool>>(false);
   const uint64_t id = request.chunk_id();
   bool draining;
@@ -292,14 +293,15 @@ void WorkerSession::OnChunk(const std::shared_ptr<Connection>& connection,
     return;
   }
   connection->Track(id, cancel);
-  std::thread([this, connection, cancel, id, request = std::move(request)] {
-    AnswerChunk(connection.get(), id, request, cancel.get());
+  chunk_threads_.Run([this, connection, cancel, id, received, request = std::move(request)] {
+    AnswerChunk(connection.get(), id, request, cancel.get(), received);
     connection->Untrack(id);
-  }).detach();
+  });
 }
 
 void WorkerSession::AnswerChunk(Connection* connection, uint64_t id,
-                                const v1::ChunkRequest& request, const std::atomic<bool>* cancel) {
+                                const v1::ChunkRequest& request, const std::atomic<bool>* cancel,
+                                std::chrono::steady_clock::time_point received) {
   ChunkAnswer answer;
   answer.chunk_id = id;
   absl::StatusOr<ChunkBinding> binding = ChunkBindingFromProto(request.binding());
@@ -316,6 +318,9 @@ void WorkerSession::AnswerChunk(Connection* connection, uint64_t id,
                  SanitizeForLog(answer.binding.job_id, 64), answer.binding.iteration,
                  answer.binding.begin, answer.binding.end, answer.results.status().ToString());
   }
+  answer.worker_micros = std::chrono::duration_cast<std::chrono::microseconds>(
+                             std::chrono::steady_clock::now() - received)
+                             .count();
   v1::WorkerMessage out;
   *out.mutable_result() = ChunkResultToProto(answer);
   if (!connection->Write(out)) return;

@@ -32,6 +32,7 @@
 #include "daemon/metrics.h"
 #include "service/worker_info.h"
 #include "transport/transport.h"
+#include "worker/chunk_threads.h"
 
 namespace rpgpe {
 
@@ -80,13 +81,15 @@ class WorkerSession {
   // One session, from dialling to its end; returns why it ended.
   std::string ServeOnce();
   // ServeOnce's handlers of the coordinator's messages. OnChunk refuses the
-  // chunk (Cancelled) once Stop was called, else evaluates it on a thread of
-  // its own that AnswerChunk runs: the answer is sent unless the chunk was
-  // cancelled.
+  // chunk (Cancelled) once Stop was called, else AnswerChunk evaluates it on
+  // one of chunk_threads_ (at once, beside any other in flight): the answer
+  // is sent unless the chunk was cancelled. `received` is when the request was read: the answer
+  // reports the time since then (ChunkResult.worker_micros).
   void OnWelcome(Connection* connection, const v1::SessionWelcome& welcome);
-  void OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request);
+  void OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request,
+               std::chrono::steady_clock::time_point received);
   void AnswerChunk(Connection* connection, uint64_t id, const v1::ChunkRequest& request,
-                   const std::atomic<bool>* cancel);
+                   const std::atomic<bool>* cancel, std::chrono::steady_clock::time_point received);
 
   const WorkerSessionOptions options_;
   RolloutBackend* const backend_;
@@ -102,6 +105,8 @@ class WorkerSession {
   bool draining_ ABSL_GUARDED_BY(mu_) = false;  // Stop called: no new chunks
   std::shared_ptr<Connection> connection_ ABSL_GUARDED_BY(mu_);
   std::string worker_id_ ABSL_GUARDED_BY(mu_);
+  // Last: destroyed (joined) first, while what the chunks use is alive.
+  ChunkThreads chunk_threads_;
 };
 
 }  // namespace rpgpe

@@ -628,8 +628,11 @@ class Worker:
 
         def answer(results: Optional[list[SampleOutcome]], code: int = _OK,
                    message: str = "") -> None:
-            r = pb.ChunkResult(chunk_id=chunk_id, binding=binding)
-            self.metrics.chunk_seconds(time.monotonic() - started)
+            elapsed = time.monotonic() - started
+            # The coordinator's iteration breakdown: the rest of the round trip is the wire's.
+            r = pb.ChunkResult(chunk_id=chunk_id, binding=binding,
+                               worker_micros=max(0, int(elapsed * 1e6)))
+            self.metrics.chunk_seconds(elapsed)
             self.metrics.chunk(code == _OK, len(results or []))
             if code == _OK:
                 for ret, steps, counted in results or []:

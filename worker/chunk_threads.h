@@ -1,0 +1,54 @@
+// The threads a worker runs its chunks on. Every chunk starts at once: on
+// an idle thread, or on a new one when every thread is busy (a chunk never
+// waits behind another, as with a thread of its own); a thread stays for the
+// chunks after it, so once as many threads exist as chunks ever ran at once
+// (the coordinator's max_in_flight_per_worker, 2 by default), no thread is
+// created per chunk.
+//
+//   ChunkThreads threads;
+//   threads.Run([] { ... evaluate and answer one chunk ... });
+//
+// Thread safety: Run may be called from any thread. The destructor waits for
+// the tasks given so far, then joins the threads.
+#ifndef RPGPE_WORKER_CHUNK_THREADS_H_
+#define RPGPE_WORKER_CHUNK_THREADS_H_
+
+#include <deque>
+#include <functional>
+#include <thread>
+#include <vector>
+
+#include "absl/base/thread_annotations.h"
+#include "absl/synchronization/mutex.h"
+
+namespace rpgpe {
+
+class ChunkThreads {
+ public:
+  ChunkThreads() = default;
+  ~ChunkThreads();
+  ChunkThreads(const ChunkThreads&) = delete;
+  ChunkThreads& operator=(const ChunkThreads&) = delete;
+
+  // Runs `task` on an idle thread, else on a new one.
+  void Run(std::function<void()> task);
+
+  // Threads created so far, and those of them waiting for a task. (A
+  // thread that just finished a task is not idle until it waits again: a
+  // task given in that instant gets a new thread.)
+  int threads() const;
+  int idle() const;
+
+ private:
+  void Loop();
+
+  mutable absl::Mutex mu_;
+  std::deque<std::function<void()>> queue_ ABSL_GUARDED_BY(mu_);
+  int idle_ ABSL_GUARDED_BY(mu_) = 0;  // threads waiting for a task
+  bool stopping_ ABSL_GUARDED_BY(mu_) = false;
+  std::vector<std::thread> threads_ ABSL_GUARDED_BY(mu_);
+};
+
+}  // namespace rpgpe
+
+#endif  // RPGPE_WORKER_CHUNK_THREADS_H_
