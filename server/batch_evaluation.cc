@@ -366,7 +366,9 @@ std::set<std::string> BatchEvaluation::AvoidFor(const Chunk& chunk) const {
   if (!chunk.verify || chunk.answers.empty()) return avoid;
   std::vector<std::string> probationers;
   bool standing_eligible = false;
-  for (const WorkerEntry& w : context_.slots->Eligible(options_.environment)) {
+  const std::shared_ptr<const std::vector<WorkerEntry>> eligible =
+      context_.slots->Eligible(options_.environment);
+  for (const WorkerEntry& w : *eligible) {
     if (context_.slots->OnProbation(w.id)) {
       probationers.push_back(w.id);
     } else if (avoid.count(w.id) == 0) {
@@ -385,7 +387,7 @@ std::set<std::string> BatchEvaluation::AvoidFor(const Chunk& chunk) const {
   if (answer_hosts.empty()) return avoid;
   std::vector<std::string> same_host;
   bool other_host_eligible = false;
-  for (const WorkerEntry& w : context_.slots->Eligible(options_.environment)) {
+  for (const WorkerEntry& w : *eligible) {
     if (avoid.count(w.id) > 0) continue;
     if (answer_hosts.count(PeerHost(w.address)) > 0) {
       same_host.push_back(w.id);
@@ -471,7 +473,7 @@ bool BatchEvaluation::ReopenSilentWorkers(Chunk& chunk) const {
 
 bool BatchEvaluation::ResolveStuck(int chunk_index) {
   Chunk& chunk = chunks_[chunk_index];
-  if (context_.slots->Eligible(options_.environment).empty()) return false;  // wait for workers
+  if (context_.slots->Eligible(options_.environment)->empty()) return false;  // wait for workers
   if (ReopenSilentWorkers(chunk) &&
       AnyEligibleOutside(*context_.slots, chunk.tried, options_.environment)) {
     return true;
@@ -592,7 +594,7 @@ void BatchEvaluation::AbandonGoneWorkers() {
 bool BatchEvaluation::Split() {
   if (!chunks_.empty()) return true;
   const int64_t workers =
-      static_cast<int64_t>(context_.slots->Eligible(options_.environment).size());
+      static_cast<int64_t>(context_.slots->Eligible(options_.environment)->size());
   if (workers == 0) return false;
   const int64_t total = batch_.end - batch_.begin;
   const int64_t count = context_.ledger->ChunkCount(job_id_, total, workers);
@@ -689,7 +691,7 @@ absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
       AbandonGoneWorkers();
       if (Split() && SendChunks()) HedgeStragglers();
       set_waiting(running_ == 0 && failure_.ok() &&
-                  context_.slots->Eligible(options_.environment).empty());
+                  context_.slots->Eligible(options_.environment)->empty());
     }
     WaitForEvent();
   }

@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <limits>
 #include <random>
 #include <tuple>
 #include <utility>
@@ -230,14 +231,29 @@ std::vector<WorkerEntry> WorkerRegistry::List() const {
   return out;
 }
 
-std::vector<WorkerEntry> WorkerRegistry::Available() const {
+std::vector<WorkerEntry> WorkerRegistry::Available() const { return *AvailableShared(); }
+
+std::shared_ptr<const std::vector<WorkerEntry>> WorkerRegistry::AvailableShared() const {
   absl::MutexLock lock(&mu_);
-  std::vector<WorkerEntry> out;
-  out.reserve(workers_.size());
-  for (const auto& [id, entry] : workers_) {
-    if (!QuarantinedLocked(entry.identity)) out.push_back(entry);
+  const int64_t now = clock_->MonotonicMs();
+  if (available_ != nullptr && available_generation_ == generation_ && now < available_until_ms_) {
+    return available_;
   }
-  return out;
+  auto out = std::make_shared<std::vector<WorkerEntry>>();
+  out->reserve(workers_.size());
+  for (const auto& [id, entry] : workers_) {
+    if (!QuarantinedLocked(entry.identity)) out->push_back(entry);
+  }
+  // A quarantine that ends makes its workers available without a new
+  // generation (ExpireStale bumps it later): the list is good until then.
+  int64_t until = std::numeric_limits<int64_t>::max();
+  for (const auto& [identity, q] : quarantined_) {
+    if (q.until_monotonic_ms > now) until = std::min(until, q.until_monotonic_ms);
+  }
+  available_ = std::move(out);
+  available_generation_ = generation_;
+  available_until_ms_ = until;
+  return available_;
 }
 
 int64_t WorkerRegistry::generation() const {

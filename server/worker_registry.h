@@ -120,6 +120,12 @@ class WorkerRegistry {
   std::vector<WorkerEntry> List() const;
   // The live workers that may get chunks (not quarantined).
   std::vector<WorkerEntry> Available() const;
+  // The same list, shared and immutable: the same object (nothing copied)
+  // until who is live or available changes (generation() moves, or a
+  // quarantine ends), so that dispatching a chunk copies no registry. Its
+  // entries are as of the list's making (heartbeat times and counters
+  // move on without it: Get and List have them).
+  std::shared_ptr<const std::vector<WorkerEntry>> AvailableShared() const;
   int64_t generation() const;
 
   // The catalog: what live workers offer, one entry per (name, version,
@@ -211,6 +217,11 @@ class WorkerRegistry {
   std::map<std::string, int> verified_chunks_ ABSL_GUARDED_BY(mu_);              // by identity
   int64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
   int64_t generation_ ABSL_GUARDED_BY(mu_) = 0;
+  // AvailableShared's list, of generation available_generation_, good until
+  // the first quarantine ends (monotonic ms).
+  mutable std::shared_ptr<const std::vector<WorkerEntry>> available_ ABSL_GUARDED_BY(mu_);
+  mutable int64_t available_generation_ ABSL_GUARDED_BY(mu_) = -1;
+  mutable int64_t available_until_ms_ ABSL_GUARDED_BY(mu_) = 0;
   int64_t quarantines_total_ ABSL_GUARDED_BY(mu_) = 0;
   std::function<void()> listener_ ABSL_GUARDED_BY(mu_);
 

@@ -3,56 +3,107 @@
 #include <algorithm>
 #include <limits>
 
+#include "absl/strings/str_cat.h"
 #include "server/environment_catalog.h"
 
 namespace rpgpe {
 
 bool AnyEligibleOutside(const WorkerSlots& slots, const std::set<std::string>& avoid,
                         const EnvironmentInfo* environment) {
-  for (const WorkerEntry& w : slots.Eligible(environment)) {
+  const std::shared_ptr<const std::vector<WorkerEntry>> eligible = slots.Eligible(environment);
+  for (const WorkerEntry& w : *eligible) {
     if (avoid.count(w.id) == 0) return true;
   }
   return false;
 }
 
-std::vector<WorkerEntry> RegistrySlots::Eligible(const EnvironmentInfo* environment) const {
-  std::vector<WorkerEntry> workers = registry_->Available();
-  if (environment == nullptr || environment->name.empty()) return workers;
-  std::erase_if(workers, [environment](const WorkerEntry& w) {
-    return std::none_of(
-        w.offers->begin(), w.offers->end(),
-        [environment](const EnvironmentInfo& o) { return OfferMatches(o, *environment); });
-  });
-  return workers;
+namespace {
+
+// What OfferMatches reads of the wanted environment.
+std::string EnvironmentKey(const EnvironmentInfo& e) {
+  return absl::StrCat(e.name, "\n", e.version, "\n", e.fingerprint, "\n", e.digest);
+}
+
+}  // namespace
+
+void RegistrySlots::RefreshLocked() const {
+  std::shared_ptr<const std::vector<WorkerEntry>> available = registry_->AvailableShared();
+  if (available == index_.available) return;
+  Index index;
+  index.available = std::move(available);
+  for (int i = 0; i < static_cast<int>(index.available->size()); ++i) {
+    const std::string& id = (*index.available)[i].id;
+    index.position[id] = i;
+    auto load = in_flight_.find(id);
+    index.by_load.insert({load == in_flight_.end() ? 0 : load->second, i});
+  }
+  index_ = std::move(index);
+}
+
+const std::vector<bool>& RegistrySlots::OffersLocked(const EnvironmentInfo& environment) const {
+  const std::string key = EnvironmentKey(environment);
+  auto it = index_.offers.find(key);
+  if (it != index_.offers.end()) return it->second;
+  std::vector<bool> offers(index_.available->size());
+  for (size_t i = 0; i < offers.size(); ++i) {
+    const std::vector<EnvironmentInfo>& offered = *(*index_.available)[i].offers;
+    offers[i] = std::any_of(offered.begin(), offered.end(),
+                            [&](const EnvironmentInfo& o) { return OfferMatches(o, environment); });
+  }
+  return index_.offers.emplace(key, std::move(offers)).first->second;
+}
+
+std::shared_ptr<const std::vector<WorkerEntry>> RegistrySlots::Eligible(
+    const EnvironmentInfo* environment) const {
+  absl::MutexLock lock(&mu_);
+  RefreshLocked();
+  if (environment == nullptr || environment->name.empty()) return index_.available;
+  const std::string key = EnvironmentKey(*environment);
+  if (auto it = index_.eligible.find(key); it != index_.eligible.end()) return it->second;
+  const std::vector<bool>& offers = OffersLocked(*environment);
+  auto workers = std::make_shared<std::vector<WorkerEntry>>();
+  for (size_t i = 0; i < offers.size(); ++i) {
+    if (offers[i]) workers->push_back((*index_.available)[i]);
+  }
+  return index_.eligible.emplace(key, std::move(workers)).first->second;
 }
 
 std::optional<WorkerEntry> RegistrySlots::Reserve(const std::set<std::string>& avoid,
                                                   const EnvironmentInfo* environment) {
-  std::vector<WorkerEntry> workers = Eligible(environment);
   absl::MutexLock lock(&mu_);
-  const WorkerEntry* best = nullptr;
-  int best_load = std::numeric_limits<int>::max();
-  for (const WorkerEntry& w : workers) {
-    if (avoid.count(w.id) > 0) continue;
-    auto it = in_flight_.find(w.id);  // find: idle workers stay out of the map
-    const int load = it == in_flight_.end() ? 0 : it->second;
-    if (load >= max_in_flight_) continue;
-    if (load < best_load) {
-      best = &w;
-      best_load = load;
-      if (load == 0) break;  // nothing beats an idle worker
-    }
+  RefreshLocked();
+  const std::vector<bool>* offers =
+      environment == nullptr || environment->name.empty() ? nullptr : &OffersLocked(*environment);
+  // The least loaded first (an idle worker when there is one), then the
+  // registry's order: the first fit is the choice.
+  for (auto it = index_.by_load.begin(); it != index_.by_load.end(); ++it) {
+    const auto [load, i] = *it;
+    if (load >= max_in_flight_) break;  // every worker after it is as full
+    if (offers != nullptr && !(*offers)[i]) continue;
+    const WorkerEntry& worker = (*index_.available)[i];
+    if (avoid.count(worker.id) > 0) continue;
+    index_.by_load.erase(it);
+    index_.by_load.insert({load + 1, i});
+    ++in_flight_[worker.id];
+    return worker;
   }
-  if (best == nullptr) return std::nullopt;
-  ++in_flight_[best->id];
-  return *best;
+  return std::nullopt;
 }
 
 void RegistrySlots::Release(const std::string& worker_id) {
   absl::MutexLock lock(&mu_);
   auto it = in_flight_.find(worker_id);
   if (it == in_flight_.end()) return;
-  if (--it->second <= 0) in_flight_.erase(it);
+  const int load = it->second;
+  if (load <= 1) {
+    in_flight_.erase(it);
+  } else {
+    --it->second;
+  }
+  if (auto p = index_.position.find(worker_id); p != index_.position.end()) {
+    index_.by_load.erase({load, p->second});
+    index_.by_load.insert({load - 1, p->second});
+  }
 }
 
 bool RegistrySlots::Usable(const std::string& worker_id) const {

@@ -20,9 +20,11 @@
 
 #include <cstdint>
 #include <map>
+#include <memory>
 #include <optional>
 #include <set>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/base/thread_annotations.h"
@@ -37,8 +39,11 @@ class WorkerSlots {
   virtual ~WorkerSlots() = default;
 
   // The available (live, not quarantined) workers that can run
-  // `environment` (all of them when it is null or unnamed).
-  virtual std::vector<WorkerEntry> Eligible(const EnvironmentInfo* environment) const = 0;
+  // `environment` (all of them when it is null or unnamed), as a shared,
+  // immutable list. Hold the pointer while reading the list (a range-for
+  // over `*slots.Eligible(e)` would read a list already freed).
+  virtual std::shared_ptr<const std::vector<WorkerEntry>> Eligible(
+      const EnvironmentInfo* environment) const = 0;
   // Reserves an attempt slot on an eligible worker not in `avoid`: the
   // first idle one, else the least loaded below the per-worker limit.
   // nullopt when every such worker is full (or there is none). Each
@@ -75,13 +80,20 @@ bool AnyEligibleOutside(const WorkerSlots& slots, const std::set<std::string>& a
                         const EnvironmentInfo* environment);
 
 // The registry's workers, at most `max_in_flight_per_worker` attempts each.
+// The registry's workers as slots. Nothing is copied per chunk: the
+// registry's shared list of available workers (AvailableShared) is indexed
+// once per change of it, by each worker's attempts in flight, so Reserve
+// takes O(log W) (plus the workers it skips: avoided ones, and with
+// workers of mixed environments those that do not offer the chunk's), and
+// Eligible returns a list made once per environment and change.
 class RegistrySlots final : public WorkerSlots {
  public:
   // `registry` outlives the slots.
   RegistrySlots(WorkerRegistry* registry, int max_in_flight_per_worker)
       : registry_(registry), max_in_flight_(max_in_flight_per_worker) {}
 
-  std::vector<WorkerEntry> Eligible(const EnvironmentInfo* environment) const override;
+  std::shared_ptr<const std::vector<WorkerEntry>> Eligible(
+      const EnvironmentInfo* environment) const override;
   std::optional<WorkerEntry> Reserve(const std::set<std::string>& avoid,
                                      const EnvironmentInfo* environment) override;
   void Release(const std::string& worker_id) override;
@@ -95,10 +107,28 @@ class RegistrySlots final : public WorkerSlots {
   void Verified(const std::string& worker_id, const std::string& verifier_id) override;
 
  private:
+  // What Reserve and Eligible read, for one list of the registry's.
+  struct Index {
+    std::shared_ptr<const std::vector<WorkerEntry>> available;  // never null once refreshed
+    std::map<std::string, int> position;                        // worker id -> index in it
+    std::set<std::pair<int, int>> by_load;  // (attempts in flight, index): every worker
+    // By environment (EnvironmentKey): which indices offer it, and they.
+    std::map<std::string, std::vector<bool>> offers;
+    std::map<std::string, std::shared_ptr<const std::vector<WorkerEntry>>> eligible;
+  };
+  // index_ for the registry's current list (rebuilt when it changed).
+  void RefreshLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // index_.offers for `environment` (named), made on first use.
+  const std::vector<bool>& OffersLocked(const EnvironmentInfo& environment) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+
   WorkerRegistry* const registry_;
   const int max_in_flight_;
-  absl::Mutex mu_;
-  std::map<std::string, int> in_flight_ ABSL_GUARDED_BY(mu_);  // worker id -> attempts (> 0)
+  mutable absl::Mutex mu_;
+  mutable Index index_ ABSL_GUARDED_BY(mu_);
+  // Worker id -> attempts in flight (> 0); also of workers no longer listed,
+  // until their attempts are released.
+  std::map<std::string, int> in_flight_ ABSL_GUARDED_BY(mu_);
 };
 
 }  // namespace rpgpe

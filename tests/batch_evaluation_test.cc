@@ -60,21 +60,22 @@ class FakeSlots : public WorkerSlots {
     return total;
   }
 
-  std::vector<WorkerEntry> Eligible(const EnvironmentInfo*) const override {
-    std::vector<WorkerEntry> out;
+  std::shared_ptr<const std::vector<WorkerEntry>> Eligible(const EnvironmentInfo*) const override {
+    auto out = std::make_shared<std::vector<WorkerEntry>>();
     for (const auto& [id, usable] : usable_) {
       if (!usable) continue;
       WorkerEntry entry;
       entry.id = id;
       entry.name = id;
       if (auto a = address_of.find(id); a != address_of.end()) entry.address = a->second;
-      out.push_back(entry);
+      out->push_back(entry);
     }
     return out;
   }
   std::optional<WorkerEntry> Reserve(const std::set<std::string>& avoid,
                                      const EnvironmentInfo* environment) override {
-    for (const WorkerEntry& w : Eligible(environment)) {
+    const std::shared_ptr<const std::vector<WorkerEntry>> eligible = Eligible(environment);
+    for (const WorkerEntry& w : *eligible) {
       if (avoid.count(w.id) > 0 || load(w.id) >= limit_) continue;
       ++load_[w.id];
       return w;

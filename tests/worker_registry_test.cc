@@ -7,6 +7,8 @@
 
 #include <cstdint>
 #include <memory>
+#include <optional>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -14,6 +16,7 @@
 #include "gmock/gmock.h"
 #include "gtest/gtest.h"
 #include "server/clock.h"
+#include "server/worker_slots.h"
 
 namespace rpgpe {
 namespace {
@@ -552,6 +555,103 @@ TEST_F(WorkerRegistryTest, ReplacedListenerIsNoLongerCalled) {
 
   EXPECT_EQ(first, 1);
   EXPECT_EQ(second, 1);
+}
+
+// --- RegistrySlots (worker_slots.h): the registry's workers as attempt slots.
+
+EnvironmentInfo Offer(const std::string& name) {
+  EnvironmentInfo e;
+  e.name = name;
+  e.version = "1";
+  e.fingerprint = "fp-" + name;
+  return e;
+}
+
+class RegistrySlotsTest : public WorkerRegistryTest {
+ protected:
+  std::string JoinOffering(const std::string& address, const std::string& name,
+                           std::vector<EnvironmentInfo> offers) {
+    const std::string host = address.substr(0, address.rfind(':'));
+    return registry_.Add(WorkerHello{name, 1, "0.1.0", std::move(offers)}, address,
+                         name + "@" + host, std::make_shared<FakeChannel>());
+  }
+  std::string ReserveId(const std::set<std::string>& avoid = {},
+                        const EnvironmentInfo* environment = nullptr) {
+    std::optional<WorkerEntry> w = slots_.Reserve(avoid, environment);
+    return w.has_value() ? w->id : "none";
+  }
+
+  RegistrySlots slots_{&registry_, /*max_in_flight_per_worker=*/2};
+};
+
+TEST_F(RegistrySlotsTest, ReservesTheLeastLoadedInRegistryOrderUpToTheLimit) {
+  const std::string a = Join("10.0.0.1:1", 1, "a");
+  const std::string b = Join("10.0.0.2:1", 1, "b");
+  const std::string c = Join("10.0.0.3:1", 1, "c");
+  // Idle ones first, in the registry's order; then the second slot of each.
+  EXPECT_EQ(ReserveId(), a);
+  EXPECT_EQ(ReserveId(), b);
+  EXPECT_EQ(ReserveId(), c);
+  EXPECT_EQ(ReserveId(), a);
+  EXPECT_EQ(ReserveId({b}), c);  // b avoided: c has a free slot too
+  EXPECT_EQ(ReserveId(), b);
+  EXPECT_EQ(ReserveId(), "none");  // every worker at its limit
+  slots_.Release(b);
+  slots_.Release(b);
+  EXPECT_EQ(ReserveId(), b);  // b is idle again: before a and c, which hold 2
+  slots_.Release(c);
+  EXPECT_EQ(ReserveId({b}), c);
+  slots_.Release("w-unknown");  // a no-op
+  EXPECT_EQ(ReserveId({a, c}), b);
+  EXPECT_EQ(ReserveId(), "none");
+}
+
+TEST_F(RegistrySlotsTest, FollowsTheRegistryAndKeepsTheLoadOfWorkersAcrossItsChanges) {
+  const std::string a = Join("10.0.0.1:1", 1, "a");
+  EXPECT_EQ(ReserveId(), a);
+  const std::shared_ptr<const std::vector<WorkerEntry>> before = slots_.Eligible(nullptr);
+  EXPECT_EQ(Ids(*before), std::vector<std::string>{a});
+  EXPECT_EQ(slots_.Eligible(nullptr), before);  // no change: the same list, not a copy
+  const std::string b = Join("10.0.0.2:1", 1, "b");
+  EXPECT_EQ(Ids(*slots_.Eligible(nullptr)), (std::vector<std::string>{a, b}));
+  EXPECT_EQ(ReserveId(), b);  // a's attempt still counts after the change
+  EXPECT_EQ(ReserveId(), a);
+  EXPECT_EQ(ReserveId(), b);
+  EXPECT_EQ(ReserveId(), "none");
+  // A quarantined worker gets nothing; its slots come back when it does.
+  registry_.Quarantine(a, "test");
+  EXPECT_EQ(Ids(*slots_.Eligible(nullptr)), std::vector<std::string>{b});
+  slots_.Release(b);
+  EXPECT_EQ(ReserveId(), b);
+  EXPECT_EQ(ReserveId(), "none");
+  // The quarantine ends by the clock alone (before any sweep): a is back,
+  // with the two attempts it still holds.
+  clock_.Advance(kQuarantineMs);
+  EXPECT_EQ(Ids(*slots_.Eligible(nullptr)), (std::vector<std::string>{a, b}));
+  EXPECT_EQ(ReserveId(), "none");
+  slots_.Release(a);
+  EXPECT_EQ(ReserveId(), a);
+}
+
+TEST_F(RegistrySlotsTest, OnlyWorkersOfferingTheEnvironmentAreEligible) {
+  const EnvironmentInfo lq = Offer("lq"), car = Offer("mountain-car");
+  const std::string a = JoinOffering("10.0.0.1:1", "a", {lq});
+  const std::string b = JoinOffering("10.0.0.2:1", "b", {lq, car});
+  const std::string c = JoinOffering("10.0.0.3:1", "c", {car});
+  EXPECT_EQ(Ids(*slots_.Eligible(&lq)), (std::vector<std::string>{a, b}));
+  EXPECT_EQ(Ids(*slots_.Eligible(&car)), (std::vector<std::string>{b, c}));
+  EXPECT_EQ(Ids(*slots_.Eligible(nullptr)), (std::vector<std::string>{a, b, c}));
+  EnvironmentInfo other_build = car;
+  other_build.fingerprint = "fp-other";
+  EXPECT_TRUE(slots_.Eligible(&other_build)->empty());
+  EXPECT_EQ(ReserveId({}, &car), b);
+  EXPECT_EQ(ReserveId({}, &car), c);
+  EXPECT_EQ(ReserveId({}, &lq), a);  // b holds one already
+  EXPECT_EQ(ReserveId({a}, &lq), b);
+  EXPECT_EQ(ReserveId({}, &lq), a);
+  EXPECT_EQ(ReserveId({}, &lq), "none");
+  EXPECT_EQ(ReserveId({}, &car), c);
+  EXPECT_EQ(ReserveId({}, &other_build), "none");
 }
 
 }  // namespace
