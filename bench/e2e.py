@@ -190,8 +190,9 @@ def main():
         emit()
         emit("| N | d | mean iteration wall time (ms) | per sample (us) |")
         emit("|---|---|---|---|")
-        for samples in (100, 1000, 10000):
-            iterations = max(2, int(20 * scale))
+        # Enough iterations that the mean is not the first ones' (warm-up, the job's start).
+        for samples, base_iterations in ((100, 200), (1000, 50), (10000, 20)):
+            iterations = max(2, int(base_iterations * scale))
             flags = job_flags("synthetic", 0, samples, iterations, ["--horizon", "1"])
             means = []
             for _ in range(args.repeats):

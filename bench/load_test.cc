@@ -84,6 +84,7 @@ struct Flags {
   int64_t heartbeat_interval_ms = 1000;
   int heartbeat_threads = 2;
   int worker_threads = 0;
+  double idle_seconds = 0;  // an idle spell measured after registration (0: none)
   std::string coordinator_log_level = "info";
 };
 
@@ -281,7 +282,9 @@ class MemorySampler {
 // sent are evaluated for real (ChunkEvaluator over an in-process backend)
 // on one shared pool of evaluator threads, and answered on the session that
 // got them. A pacer thread heartbeats every session at the interval the
-// coordinator asks for, spread evenly, and times each acknowledgement.
+// coordinator asks for, spread evenly, and times each acknowledgement; as
+// rpgpe-worker does, a session that carried traffic both ways within the
+// interval (an answer sent, a chunk received) skips its heartbeat.
 class WorkerFleet {
  public:
   struct Stats {
@@ -367,6 +370,7 @@ class WorkerFleet {
     void Write(v1::WorkerMessage message) {
       std::lock_guard<std::mutex> lock(mu_);
       if (done_) return;
+      if (message.has_result()) last_answer_ = SteadyClock::now();
       queue_.push_back(std::move(message));
       if (!writing_) {
         writing_ = true;
@@ -380,6 +384,9 @@ class WorkerFleet {
       {
         std::lock_guard<std::mutex> lock(mu_);
         if (!welcomed_ || done_) return;
+        const SteadyClock::time_point recent =
+            SteadyClock::now() - std::chrono::milliseconds(fleet_->interval_ms());
+        if (last_answer_ > recent && last_chunk_ > recent) return;  // busy: no heartbeat due
         if (heartbeat_pending_) {
           std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
           ++fleet_->stats_.heartbeat_failures;
@@ -435,6 +442,10 @@ class WorkerFleet {
         }
         fleet_->heartbeat_ms_.Add(MsBetween(sent, SteadyClock::now()));
       } else if (in_.has_chunk()) {
+        {
+          std::lock_guard<std::mutex> lock(mu_);
+          last_chunk_ = SteadyClock::now();
+        }
         fleet_->Enqueue(this, std::move(*in_.mutable_chunk()));
       }
       StartRead(&in_);
@@ -480,6 +491,8 @@ class WorkerFleet {
     bool welcomed_ = false;                // guarded by mu_
     bool done_ = false;                    // guarded by mu_
     bool heartbeat_pending_ = false;       // guarded by mu_
+    SteadyClock::time_point last_answer_;  // guarded by mu_: the last result written
+    SteadyClock::time_point last_chunk_;   // guarded by mu_: the last chunk read
     SteadyClock::time_point heartbeat_sent_;
   };
 
@@ -927,6 +940,21 @@ int LoadTest::Main() {
       std::chrono::milliseconds(std::max<int64_t>(1000, fleet.interval_ms())));
   const ProcSample baseline = ReadProcStatus(coordinator_pid);
   const int workers_at_baseline = list_workers();
+  // The idle cost of the sessions: the coordinator's CPU while every worker
+  // only heartbeats.
+  double idle_cpu = 0, idle_wall = 0;
+  int64_t idle_heartbeats = 0;
+  if (flags_.idle_seconds > 0) {
+    const double cpu0 = ProcessCpuSeconds(coordinator_pid);
+    const int64_t beats0 = fleet.stats().heartbeats;
+    const SteadyClock::time_point idle_start = SteadyClock::now();
+    std::this_thread::sleep_for(std::chrono::duration<double>(flags_.idle_seconds));
+    idle_wall = SecondsSince(idle_start);
+    idle_cpu = ProcessCpuSeconds(coordinator_pid) - cpu0;
+    idle_heartbeats = fleet.stats().heartbeats - beats0;
+    Log("idle: coordinator CPU " + std::to_string(idle_cpu) + " s in " + std::to_string(idle_wall) +
+        " s for " + std::to_string(idle_heartbeats) + " heartbeats");
+  }
   Log("baseline: coordinator RSS " + std::to_string(MiB(baseline.rss_kib)) + " MiB, " +
       std::to_string(baseline.threads) + " threads, " + std::to_string(workers_at_baseline) +
       " workers listed");
@@ -1164,6 +1192,13 @@ int LoadTest::Main() {
         {"exit_code", coordinator_exit},
         {"stop_seconds", coordinator_stop_seconds}}},
       {"loadtest_cpu_seconds", own_cpu},
+      {"idle",
+       {{"seconds", idle_wall},
+        {"coordinator_cpu_seconds", idle_cpu},
+        {"heartbeats", idle_heartbeats},
+        {"cpu_us_per_session_second",
+         idle_wall > 0 ? idle_cpu * 1e6 / (idle_wall * flags_.workers) : 0.0},
+        {"cpu_us_per_heartbeat", idle_heartbeats > 0 ? idle_cpu * 1e6 / idle_heartbeats : 0.0}}},
       {"dir", flags_.keep || !failures.empty() ? dir_ : ""},
   };
   PrintSummary(summary);
@@ -1277,6 +1312,11 @@ int main(int argc, char** argv) {
                  "threads pacing the simulated workers' heartbeats")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));
+  app.add_option("--idle-seconds", flags.idle_seconds,
+                 "after registration, measure the coordinator's CPU this long while the workers "
+                 "only heartbeat (the sessions' idle cost; 0: skip)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0, 3600.0));
   app.add_option("--worker-threads", flags.worker_threads,
                  "rollout threads of the simulated workers' shared service (0: one per core)")
       ->capture_default_str()

@@ -57,19 +57,25 @@ struct WorkerSession::Connection {
   int64_t heartbeat_interval_ms ABSL_GUARDED_BY(mu) = 1000;
   int64_t heartbeat_timeout_ms ABSL_GUARDED_BY(mu) = 5000;
   std::atomic<int64_t> last_received_ms{0};
+  std::atomic<int64_t> last_sent_ms{0};  // the last message written (NowMs)
 
   bool Write(const v1::WorkerMessage& message) {
     absl::MutexLock lock(&write_mu);
     if (write_failed) return false;
     if (!stream->Write(message)) write_failed = true;
+    last_sent_ms = NowMs();
     return !write_failed;
   }
 
   // Heartbeats while welcomed, until the session ends; cancels the stream
   // and returns true when the coordinator is silent for longer than the
-  // heartbeat timeout (before Welcome: `welcome_timeout_ms`).
+  // heartbeat timeout (before Welcome: `welcome_timeout_ms`). A heartbeat is
+  // due every interval unless the session carried traffic both ways within
+  // it (an answer sent and a chunk received: each side already knows the
+  // other is alive, the coordinator counting any message), so a busy worker
+  // sends no heartbeats at all.
   bool Heartbeat(int64_t welcome_timeout_ms) {
-    int64_t last_sent = 0;
+    int64_t last_beat = 0;
     absl::MutexLock lock(&mu);
     while (!ended) {
       mu.AwaitWithTimeout(absl::Condition(&ended), absl::Milliseconds(50));
@@ -80,8 +86,10 @@ struct WorkerSession::Connection {
         context.TryCancel();
         return true;
       }
-      if (welcomed && now - last_sent >= heartbeat_interval_ms) {
-        last_sent = now;
+      const bool busy = now - last_sent_ms.load() < heartbeat_interval_ms &&
+                        now - last_received_ms.load() < heartbeat_interval_ms;
+      if (welcomed && now - last_beat >= heartbeat_interval_ms && !busy) {
+        last_beat = now;
         mu.Unlock();
         v1::WorkerMessage beat;
         beat.mutable_heartbeat();

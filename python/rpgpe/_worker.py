@@ -537,7 +537,8 @@ class Worker:
         pb, pb_grpc = _proto_modules()
         out: "queue.Queue[Any]" = queue.Queue()
         state = {"welcomed": False, "interval": 1000, "timeout": 5000,
-                 "last_received": time.monotonic(), "ended": False, "silent": False}
+                 "last_received": time.monotonic(), "last_sent": 0.0, "ended": False,
+                 "silent": False}
         in_flight: dict[int, _Chunk] = {}
         self._in_flight = in_flight
         lock = threading.Lock()
@@ -548,6 +549,7 @@ class Worker:
                 message = out.get()
                 if message is None:
                     return
+                state["last_sent"] = time.monotonic()
                 yield message
 
         metadata = (("authorization", "Bearer " + self._token),) if self._token else None
@@ -571,7 +573,12 @@ class Worker:
                     state["silent"] = True
                     call.cancel()
                     return
-                if state["welcomed"] and (now - last_sent) * 1000 >= state["interval"]:
+                # As the C++ worker: no heartbeat while the session carries traffic both
+                # ways within the interval (answers out, chunks in).
+                busy = ((now - state["last_sent"]) * 1000 < state["interval"]
+                        and (now - state["last_received"]) * 1000 < state["interval"])
+                if (state["welcomed"] and (now - last_sent) * 1000 >= state["interval"]
+                        and not busy):
                     last_sent = now
                     out.put(pb.WorkerMessage(heartbeat=pb.WorkerHeartbeat()))
 
