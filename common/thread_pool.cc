@@ -13,8 +13,9 @@ int ThreadCount(int threads) {
 
 }  // namespace
 
-ThreadPool::ThreadPool(int threads) : size_(ThreadCount(threads)) {
-  if (size_ == 1) return;  // ParallelFor runs on its callers
+ThreadPool::ThreadPool(int threads, bool single_runs_on_caller)
+    : size_(ThreadCount(threads)), inline_(size_ == 1 && single_runs_on_caller) {
+  if (inline_) return;  // ParallelFor runs on its callers
   threads_.reserve(size_);
   for (int i = 0; i < size_; ++i) threads_.emplace_back([this] { WorkerLoop(); });
 }
@@ -46,7 +47,7 @@ void ThreadPool::WorkerLoop() {
 void ThreadPool::ParallelFor(int64_t begin, int64_t end,
                              const std::function<void(int64_t, int64_t)>& fn) {
   if (end <= begin) return;
-  if (size_ == 1) {
+  if (inline_) {
     absl::MutexLock serial(&serial_mu_);
     fn(begin, end);
     return;

@@ -420,6 +420,9 @@ void BatchEvaluation::BlameOutrunAttempts(const Attempt& winner) {
 }
 
 void BatchEvaluation::Accept(int chunk_index, const Answer& answer, std::vector<std::string> by) {
+  // Apply records the answer that completed the chunk after this; any other
+  // acceptance (after a wait, on one worker's word) leaves no timing.
+  last_accepted_.reset();
   ReleaseHold(chunk_index);
   Chunk& chunk = chunks_[chunk_index];
   std::copy(answer.results.begin(), answer.results.end(),
@@ -707,12 +710,16 @@ absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
   if (last_accepted_.has_value()) {
     using Seconds = std::chrono::duration<double>;
     const LastAccepted& last = *last_accepted_;
+    // An answer may arrive before Send returned (its sent_at): then the
+    // round trip counts as 0. The worker's own time (its word, and its
+    // clock) is at most the round trip it is part of.
+    const auto received_at = std::max(last.received_at, last.sent_at);
+    const double round_trip = Seconds(received_at - last.sent_at).count();
+    timing_.valid = true;
     timing_.dispatch = Seconds(last.sent_at - started).count();
-    timing_.worker = static_cast<double>(last.worker_micros) * 1e-6;
-    // A worker's own clock may read a little more than the round trip it
-    // is part of: the wire is never negative.
-    timing_.wire = std::max(0.0, Seconds(last.received_at - last.sent_at).count() - timing_.worker);
-    timing_.wake = Seconds(std::chrono::steady_clock::now() - last.received_at).count();
+    timing_.worker = std::min(round_trip, static_cast<double>(last.worker_micros) * 1e-6);
+    timing_.wire = round_trip - timing_.worker;
+    timing_.wake = Seconds(std::chrono::steady_clock::now() - received_at).count();
   }
   return std::move(results_);
 }

@@ -138,8 +138,11 @@ class BatchEvaluation {
   // whose acceptance completed the batch: its attempt's send after Run
   // started (dispatch), its round trip less the worker's own time (wire),
   // the worker's time (worker), and its answer's arrival until Run returned
-  // (wake). They add up to Run's wall time. Zero until Run succeeds.
+  // (wake). They add up to Run's wall time. `valid` once Run succeeded with
+  // its last chunk completed by an answer (not accepted after a wait on one
+  // worker's word: ResolveUnverified).
   struct Timing {
+    bool valid = false;
     double dispatch = 0.0, wire = 0.0, worker = 0.0, wake = 0.0;  // seconds
   };
 

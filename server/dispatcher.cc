@@ -135,8 +135,8 @@ absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
   if (results.ok()) {
     (batch.kind == SampleKind::kTest ? test_rollouts_ : train_rollouts_)
         .Increment(static_cast<double>(results->size()));
-    if (phases_ != nullptr && batch.kind == SampleKind::kTrain) {
-      const BatchEvaluation::Timing& t = evaluation.timing();
+    if (const BatchEvaluation::Timing& t = evaluation.timing();
+        phases_ != nullptr && batch.kind == SampleKind::kTrain && t.valid) {
       phases_->Observe(IterationPhase::kDispatch, t.dispatch);
       phases_->Observe(IterationPhase::kWire, t.wire);
       phases_->Observe(IterationPhase::kWorker, t.worker);

@@ -1,5 +1,5 @@
 // Where one iteration's wall time goes on the coordinator: a histogram per
-// phase (rpgpe_iteration_phase_seconds{phase="..."}, 5 us to about 40 s).
+// phase (rpgpe_iteration_phase_seconds{phase="..."}, 5 us to about 21 s).
 // The phases of one training iteration, in order, add up to the time from
 // one iteration's start to the next one's:
 //
@@ -12,7 +12,8 @@
 //             the kernel on both ends, and the hand-offs between their threads
 //   worker    that chunk's time on its worker (ChunkResult.worker_micros:
 //             reading the request to writing the answer; 0 from workers that
-//             do not report it, whose time is then all wire)
+//             do not report it, whose time is then all wire; never more than
+//             the round trip it is part of)
 //   wake      the last answer's arrival until the trainer's thread has the
 //             batch (the mailbox, the thread's wake-up, late hedges cancelled)
 //   test      the iteration's test episodes (0 off its test_interval)
@@ -22,6 +23,11 @@
 //             commit requested (with a strict store: committed)
 //   schedule  the publish until the next iteration starts on a pool thread
 //             (the scheduler's hand-off; not observed for a job's first)
+//
+// The batch's four phases are observed for every successful training batch
+// whose last chunk was completed by an answer (not when a verified chunk
+// was accepted on one worker's word after a wait: then its time is all in
+// prepare), so a recheck of a non-finite step adds a second observation.
 //
 // Thread safety: Observe may race with reads; everything is thread-safe.
 #ifndef RPGPE_SERVER_ITERATION_PHASES_H_

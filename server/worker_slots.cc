@@ -19,9 +19,11 @@ bool AnyEligibleOutside(const WorkerSlots& slots, const std::set<std::string>& a
 
 namespace {
 
-// What OfferMatches reads of the wanted environment.
+// What OfferMatches reads of the wanted environment, each field
+// length-prefixed (no field's text can pass for another's).
 std::string EnvironmentKey(const EnvironmentInfo& e) {
-  return absl::StrCat(e.name, "\n", e.version, "\n", e.fingerprint, "\n", e.digest);
+  return absl::StrCat(e.name.size(), ":", e.name, e.version.size(), ":", e.version,
+                      e.fingerprint.size(), ":", e.fingerprint, e.digest.size(), ":", e.digest);
 }
 
 }  // namespace

@@ -6,6 +6,7 @@
 // reads what the evaluation credited, blamed, quarantined and released.
 #include "server/batch_evaluation.h"
 
+#include <chrono>
 #include <cstdint>
 #include <limits>
 #include <map>
@@ -231,6 +232,54 @@ TEST_F(BatchEvaluationTest, AnAnswerIsCreditedTimedAndItsSlotReleased) {
   EXPECT_THAT(slots_.blamed, IsEmpty());
   EXPECT_EQ(ledger_->stats().attempts, 1);
   EXPECT_EQ(ledger_->attempt_seconds().Read().count, 1u);
+}
+
+// Answers every attempt at once, inside Send (as the WorkerChannel contract
+// allows), claiming `worker_micros` of the worker's own time.
+class InstantClient : public WorkerClient {
+ public:
+  explicit InstantClient(int64_t worker_micros) : worker_micros_(worker_micros) {}
+  std::unique_ptr<PendingChunk> Send(const WorkerEntry&, const std::string&,
+                                     const RolloutBatch& chunk, int64_t, ChunkDone done) override {
+    done(ChunkReply(ScriptedClient::Results(chunk.begin, chunk.end), worker_micros_));
+    return std::make_unique<Nothing>();
+  }
+
+ private:
+  class Nothing : public PendingChunk {
+   public:
+    void Cancel() override {}
+  };
+  const int64_t worker_micros_;
+};
+
+TEST_F(BatchEvaluationTest, TheBatchsPhasesAddUpToItsTimeWhateverTheWorkerClaims) {
+  slots_.Add("w1");
+  slots_.Add("w2");
+  ledger_ = std::make_unique<DispatchLedger>(options_);
+  RolloutBatch batch;
+  batch.problem = &problem_;
+  batch.iteration = 4;
+  batch.begin = 0;
+  batch.end = 10;
+  // An absurd claim (about 146,000 years), answered before Send returns: the
+  // round trip counts as 0, and the worker's time is never more than it.
+  InstantClient client(std::numeric_limits<int64_t>::max() / 2);
+  BatchEvaluation evaluation(EvaluationContext{&slots_, &client, &clock_, ledger_.get(), options_},
+                             batch, "job-1");
+  EXPECT_FALSE(evaluation.timing().valid);  // nothing before Run succeeds
+  const auto start = std::chrono::steady_clock::now();
+  absl::StatusOr<std::vector<RolloutResult>> results = evaluation.Run(nullptr, nullptr);
+  const double wall =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  ASSERT_TRUE(results.ok()) << results.status();
+  const BatchEvaluation::Timing& t = evaluation.timing();
+  ASSERT_TRUE(t.valid);
+  EXPECT_EQ(t.worker, 0.0);
+  EXPECT_EQ(t.wire, 0.0);
+  EXPECT_GE(t.dispatch, 0.0);
+  EXPECT_GE(t.wake, 0.0);
+  EXPECT_LE(t.dispatch + t.wire + t.worker + t.wake, wall);
 }
 
 TEST_F(BatchEvaluationTest, AMalformedAnswerIsBlamedAndTheChunkGoesToAnotherWorker) {

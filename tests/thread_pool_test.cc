@@ -109,6 +109,12 @@ TEST(ThreadPool, APoolOfOneRunsOnTheCallerOneCallAtATime) {
   EXPECT_EQ(MostAtOnce(pool, /*callers=*/6, /*rounds=*/200, /*on_caller=*/true), 1);
 }
 
+TEST(ThreadPool, APoolOfOneThatMustNotRunOnItsCallersHasAThreadOfItsOwn) {
+  ThreadPool pool(1, /*single_runs_on_caller=*/false);
+  EXPECT_EQ(pool.size(), 1);
+  EXPECT_EQ(MostAtOnce(pool, /*callers=*/4, /*rounds=*/100, /*on_caller=*/false), 1);
+}
+
 TEST(ThreadPool, NoMoreThanSizeCallsRunAtOnceOverAllCallers) {
   ThreadPool pool(3);
   EXPECT_LE(MostAtOnce(pool, /*callers=*/6, /*rounds=*/200, /*on_caller=*/false), 3);

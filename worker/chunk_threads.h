@@ -8,8 +8,10 @@
 //   ChunkThreads threads;
 //   threads.Run([] { ... evaluate and answer one chunk ... });
 //
-// Thread safety: Run may be called from any thread. The destructor waits for
-// the tasks given so far, then joins the threads.
+// Thread safety: Run may be called from any thread, but not once the
+// destructor has begun. The destructor waits for the tasks given so far,
+// then joins the threads. Threads are never given back before it: at most
+// as many as chunks ever ran at once.
 #ifndef RPGPE_WORKER_CHUNK_THREADS_H_
 #define RPGPE_WORKER_CHUNK_THREADS_H_
 

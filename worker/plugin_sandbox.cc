@@ -183,7 +183,9 @@ PluginSandboxBackend::PluginSandboxBackend(PluginSandboxOptions options, Rollout
       in_process_(in_process),
       own_output_(options_.output == nullptr ? std::make_unique<PluginOutputLog>() : nullptr),
       output_(options_.output != nullptr ? options_.output : own_output_.get()),
-      pool_(std::max(1, options_.hosts)) {}
+      // Never on the caller's thread: a host's supervisor dies with the
+      // thread that spawned it (PR_SET_PDEATHSIG), and hosts are reused.
+      pool_(std::max(1, options_.hosts), /*single_runs_on_caller=*/false) {}
 
 PluginSandboxBackend::~PluginSandboxBackend() {
   std::vector<std::unique_ptr<Host>> idle;

@@ -71,9 +71,9 @@ struct WorkerSession::Connection {
   // and returns true when the coordinator is silent for longer than the
   // heartbeat timeout (before Welcome: `welcome_timeout_ms`). A heartbeat is
   // due every interval unless the session carried traffic both ways within
-  // it (an answer sent and a chunk received: each side already knows the
-  // other is alive, the coordinator counting any message), so a busy worker
-  // sends no heartbeats at all.
+  // it (any message each way, in practice answers out and chunks in: each
+  // side already knows the other is alive, the coordinator counting any
+  // message), so a busy worker sends no heartbeats at all.
   bool Heartbeat(int64_t welcome_timeout_ms) {
     int64_t last_beat = 0;
     absl::MutexLock lock(&mu);
