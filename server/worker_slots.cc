@@ -1,7 +1,6 @@
 #include "server/worker_slots.h"
 
 #include <algorithm>
-#include <limits>
 
 #include "absl/strings/str_cat.h"
 #include "server/environment_catalog.h"
@@ -42,8 +41,8 @@ void RegistrySlots::RefreshLocked() const {
   index_ = std::move(index);
 }
 
-const std::vector<bool>& RegistrySlots::OffersLocked(const EnvironmentInfo& environment) const {
-  const std::string key = EnvironmentKey(environment);
+const std::vector<bool>& RegistrySlots::OffersLocked(const std::string& key,
+                                                     const EnvironmentInfo& environment) const {
   auto it = index_.offers.find(key);
   if (it != index_.offers.end()) return it->second;
   std::vector<bool> offers(index_.available->size());
@@ -62,7 +61,7 @@ std::shared_ptr<const std::vector<WorkerEntry>> RegistrySlots::Eligible(
   if (environment == nullptr || environment->name.empty()) return index_.available;
   const std::string key = EnvironmentKey(*environment);
   if (auto it = index_.eligible.find(key); it != index_.eligible.end()) return it->second;
-  const std::vector<bool>& offers = OffersLocked(*environment);
+  const std::vector<bool>& offers = OffersLocked(key, *environment);
   auto workers = std::make_shared<std::vector<WorkerEntry>>();
   for (size_t i = 0; i < offers.size(); ++i) {
     if (offers[i]) workers->push_back((*index_.available)[i]);
@@ -74,8 +73,9 @@ std::optional<WorkerEntry> RegistrySlots::Reserve(const std::set<std::string>& a
                                                   const EnvironmentInfo* environment) {
   absl::MutexLock lock(&mu_);
   RefreshLocked();
-  const std::vector<bool>* offers =
-      environment == nullptr || environment->name.empty() ? nullptr : &OffersLocked(*environment);
+  const std::vector<bool>* offers = environment == nullptr || environment->name.empty()
+                                        ? nullptr
+                                        : &OffersLocked(EnvironmentKey(*environment), *environment);
   // The least loaded first (an idle worker when there is one), then the
   // registry's order: the first fit is the choice.
   for (auto it = index_.by_load.begin(); it != index_.by_load.end(); ++it) {

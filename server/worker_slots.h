@@ -118,8 +118,10 @@ class RegistrySlots final : public WorkerSlots {
   };
   // index_ for the registry's current list (rebuilt when it changed).
   void RefreshLocked() const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
-  // index_.offers for `environment` (named), made on first use.
-  const std::vector<bool>& OffersLocked(const EnvironmentInfo& environment) const
+  // index_.offers for `environment` (named; `key` its EnvironmentKey), made
+  // on first use.
+  const std::vector<bool>& OffersLocked(const std::string& key,
+                                        const EnvironmentInfo& environment) const
       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
 
   WorkerRegistry* const registry_;

@@ -194,8 +194,10 @@ class BatchEvaluationTest : public ::testing::Test {
     options_.deadline_slack_ms = 7'000;  // the batches have no rollout budget
   }
 
-  // An evaluation of samples [0, 10) of iteration 4 on the fakes.
-  std::unique_ptr<BatchEvaluation> Make(EvaluateOptions evaluate = {}) {
+  // An evaluation of samples [0, 10) of iteration 4 on the fakes (the
+  // scripted client unless `client` is given).
+  std::unique_ptr<BatchEvaluation> Make(EvaluateOptions evaluate = {},
+                                        WorkerClient* client = nullptr) {
     ledger_ = std::make_unique<DispatchLedger>(options_);
     RolloutBatch batch;
     batch.problem = &problem_;
@@ -203,8 +205,9 @@ class BatchEvaluationTest : public ::testing::Test {
     batch.begin = 0;
     batch.end = 10;
     return std::make_unique<BatchEvaluation>(
-        EvaluationContext{&slots_, &client_, &clock_, ledger_.get(), options_}, batch, "job-1",
-        evaluate);
+        EvaluationContext{&slots_, client != nullptr ? client : &client_, &clock_, ledger_.get(),
+                          options_},
+        batch, "job-1", evaluate);
   }
 
   DispatcherOptions options_;
@@ -256,24 +259,17 @@ class InstantClient : public WorkerClient {
 TEST_F(BatchEvaluationTest, TheBatchsPhasesAddUpToItsTimeWhateverTheWorkerClaims) {
   slots_.Add("w1");
   slots_.Add("w2");
-  ledger_ = std::make_unique<DispatchLedger>(options_);
-  RolloutBatch batch;
-  batch.problem = &problem_;
-  batch.iteration = 4;
-  batch.begin = 0;
-  batch.end = 10;
   // An absurd claim (about 146,000 years), answered before Send returns: the
   // round trip counts as 0, and the worker's time is never more than it.
   InstantClient client(std::numeric_limits<int64_t>::max() / 2);
-  BatchEvaluation evaluation(EvaluationContext{&slots_, &client, &clock_, ledger_.get(), options_},
-                             batch, "job-1");
-  EXPECT_FALSE(evaluation.timing().valid);  // nothing before Run succeeds
+  std::unique_ptr<BatchEvaluation> evaluation = Make({}, &client);
+  EXPECT_FALSE(evaluation->timing().valid);  // nothing before Run succeeds
   const auto start = std::chrono::steady_clock::now();
-  absl::StatusOr<std::vector<RolloutResult>> results = evaluation.Run(nullptr, nullptr);
+  absl::StatusOr<std::vector<RolloutResult>> results = evaluation->Run(nullptr, nullptr);
   const double wall =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   ASSERT_TRUE(results.ok()) << results.status();
-  const BatchEvaluation::Timing& t = evaluation.timing();
+  const BatchEvaluation::Timing& t = evaluation->timing();
   ASSERT_TRUE(t.valid);
   EXPECT_EQ(t.worker, 0.0);
   EXPECT_EQ(t.wire, 0.0);
