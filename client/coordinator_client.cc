@@ -287,16 +287,30 @@ absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iterat
   v1::WatchJobRequest request = ForJob<v1::WatchJobRequest>(id);
   request.set_from_iteration(from_iteration);
   if (tail.has_value()) request.set_tail(*tail);
+  request.set_max_records_per_event(kWatchRecordsPerEvent);
   std::unique_ptr<grpc::ClientReader<v1::WatchJobEvent>> reader =
       stub_->stub->WatchJob(&context, request);
   v1::WatchJobEvent proto;
+  // An event of several records is handed on as one event per record, each
+  // with the event's job (the job after its last record).
+  auto hand_on = [&proto, &on_event](const JobEvent& event) -> absl::Status {
+    if (!on_event(event)) return absl::CancelledError("watch stopped");
+    JobEvent more;
+    more.job = event.job;
+    more.job_is_summary = event.job_is_summary;
+    for (const v1::IterationRecord& record : proto.more_records()) {
+      more.record = IterationRecordFromProto(record);
+      if (!on_event(more)) return absl::CancelledError("watch stopped");
+    }
+    return absl::OkStatus();
+  };
   while (reader->Read(&proto)) {
     absl::StatusOr<JobEvent> event = JobEventFromProto(proto);
-    if (!event.ok() || !on_event(*event)) {
+    absl::Status handed = event.ok() ? hand_on(*event) : event.status();
+    if (!handed.ok()) {
       context.TryCancel();
       (void)reader->Finish();
-      if (!event.ok()) return event.status();
-      return absl::CancelledError("watch stopped");
+      return handed;
     }
   }
   const grpc::Status status = reader->Finish();

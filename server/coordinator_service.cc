@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <memory>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
@@ -53,7 +54,11 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
     return this;
   }
 
-  void Start(JobManager* jobs, const std::string& id, const JobManager::WatchStart& start) {
+  // `max_records`: records one event may carry (WatchJobRequest.max_records_per_event, checked;
+  // 0 and 1 both mean one).
+  void Start(JobManager* jobs, const std::string& id, const JobManager::WatchStart& start,
+             int max_records) {
+    core_->max_records = std::max(1, max_records);
     std::weak_ptr<Core> weak = core_;
     absl::StatusOr<std::unique_ptr<JobManager::WatchCursor>> cursor =
         jobs->OpenWatch(id, start, [weak] {
@@ -123,7 +128,9 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
           End(grpc::Status(grpc::StatusCode::CANCELLED, "watch cancelled"));
           return;
         }
-        absl::StatusOr<JobManager::WatchCursor::Step> step = cursor->Next();
+        absl::StatusOr<JobManager::WatchCursor::Step> step =
+            pending.has_value() ? *std::move(pending) : cursor->Next();
+        pending.reset();
         if (!step.ok()) {
           End(ToServerGrpcStatus(step.status()));
           return;
@@ -131,6 +138,10 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
         switch (step->kind) {
           case JobManager::WatchCursor::Kind::kEvent:
             message = JobEventToProto(step->event);
+            if (max_records > 1 && step->more && step->event.record.has_value() &&
+                step->event.job_is_summary) {
+              Gather();
+            }
             // No buffer hint even when more is ready: a hinted write may
             // wait in gRPC for the next one, which waits for its OnWriteDone.
             reactor->StartWrite(&message);
@@ -145,6 +156,38 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
             return;
           }
         }
+      }
+    }
+
+    // With `message` a record event (a summary's, not the stream's first)
+    // and more ready: appends the records that follow it to more_records,
+    // up to max_records in all and kBatchBytes of records, while the cursor
+    // has them ready; the job becomes the last one's summary. The first
+    // step that does not fit (a state, the end, an error, a record too
+    // many) waits in `pending` for the next turn; a kNothingYet is dropped
+    // (it consumed nothing). The caller holds the turn.
+    void Gather() {
+      size_t bytes = message.record().ByteSizeLong();
+      for (int count = 1; count < max_records;) {
+        absl::StatusOr<JobManager::WatchCursor::Step> next = cursor->Next();
+        if (next.ok() && next->kind == JobManager::WatchCursor::Kind::kNothingYet) return;
+        if (!next.ok() || next->kind != JobManager::WatchCursor::Kind::kEvent ||
+            !next->event.record.has_value()) {
+          pending = std::move(next);
+          return;
+        }
+        v1::IterationRecord record = IterationRecordToProto(*next->event.record);
+        const size_t size = record.ByteSizeLong();
+        if (bytes + size > kBatchBytes) {
+          pending = std::move(next);
+          return;
+        }
+        bytes += size;
+        *message.add_more_records() = std::move(record);
+        ++count;
+        next->event.record.reset();
+        *message.mutable_job() = std::move(*JobEventToProto(next->event).mutable_job());
+        if (!next->more) return;
       }
     }
 
@@ -165,8 +208,13 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
     bool dirty ABSL_GUARDED_BY(mu) = false;
     bool cancelled ABSL_GUARDED_BY(mu) = false;
     bool finished ABSL_GUARDED_BY(mu) = false;
+    // Records of one event at most (WatchJobRequest.max_records_per_event).
+    static constexpr size_t kBatchBytes = size_t{1} << 20;
     // Set once before the first Pump; then used only by the turn's holder.
     std::unique_ptr<JobManager::WatchCursor> cursor;
+    int max_records = 1;
+    // A step Gather took from the cursor but did not send: the next turn's first.
+    std::optional<absl::StatusOr<JobManager::WatchCursor::Step>> pending;
     v1::WatchJobEvent message;  // the write in flight
   };
 
@@ -255,6 +303,12 @@ grpc::ServerWriteReactor<v1::WatchJobEvent>* CoordinatorService::WatchJob(
     return reactor->Refuse(grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
                                         absl::StrCat("tail: must be >= 0, got ", req->tail())));
   }
+  if (req->max_records_per_event() < 0 || req->max_records_per_event() > kMaxRecordsPerWatchEvent) {
+    return reactor->Refuse(grpc::Status(
+        grpc::StatusCode::INVALID_ARGUMENT,
+        absl::StrCat("max_records_per_event: records one watch event may carry, in [0, ",
+                     kMaxRecordsPerWatchEvent, "], got ", req->max_records_per_event())));
+  }
   if (stopping_.load()) {
     return reactor->Refuse(
         grpc::Status(grpc::StatusCode::UNAVAILABLE, "coordinator is shutting down"));
@@ -262,7 +316,7 @@ grpc::ServerWriteReactor<v1::WatchJobEvent>* CoordinatorService::WatchJob(
   JobManager::WatchStart start;
   start.from_iteration = req->from_iteration();
   if (req->has_tail()) start.tail = req->tail();
-  reactor->Start(jobs_, req->job_id(), start);
+  reactor->Start(jobs_, req->job_id(), start, req->max_records_per_event());
   return reactor;
 }
 

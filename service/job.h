@@ -97,6 +97,12 @@ struct JobSummary {
 
 // What a watcher receives: a new iteration record, or a change of state,
 // each with the job as it is after the event (without `latest`).
+// Records one watch event may carry (WatchJobRequest.max_records_per_event),
+// and what the SDK's watchers ask for: a watcher that falls behind catches up
+// in events of many records rather than one message per iteration.
+inline constexpr int kMaxRecordsPerWatchEvent = 1000;
+inline constexpr int kWatchRecordsPerEvent = 256;
+
 struct JobEvent {
   std::optional<IterationRecord> record;
   std::optional<JobState> state;

@@ -8,12 +8,15 @@
 // the local run of P + N iterations; a deleted job is NOT_FOUND and nothing
 // else changes; two coordinators with their own stores hand out different
 // ids; `rpgpe watch` rides out a graceful (SIGTERM) coordinator restart as it
-// does a crash, showing every iteration once.
+// does a crash, showing every iteration once; a watcher that is behind gets
+// many records per event (max_records_per_event), each once and in order.
 #include <gmock/gmock.h>
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
 #include <signal.h>
 
+#include <algorithm>
+#include <chrono>
 #include <nlohmann/json.hpp>
 #include <regex>
 #include <string>
@@ -218,6 +221,127 @@ TEST(Watch, RidesOutAGracefulCoordinatorRestartShowingEveryIterationOnce) {
   const v1::Job job = WaitForState(stub.get(), id, IsFinal, 120000);
   ASSERT_EQ(job.state(), v1::JOB_STATE_SUCCEEDED) << job.error();
   ExpectHistoryEqualsTrace(History(stub.get(), id), trace);
+}
+
+// The records a WatchJob stream carried, in order (record, then
+// more_records, of each record event), and its events.
+struct WatchedStream {
+  std::vector<int64_t> iterations;
+  std::vector<v1::WatchJobEvent> events;
+  grpc::Status status;
+};
+// Reads the whole stream, or stops (cancels) once `stop_after` records came.
+WatchedStream WatchAll(v1::Coordinator::Stub* stub, const std::string& id, int max_records,
+                       size_t stop_after = 0) {
+  grpc::ClientContext context;
+  context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(120));
+  v1::WatchJobRequest request;
+  request.set_job_id(id);
+  request.set_max_records_per_event(max_records);
+  WatchedStream out;
+  std::unique_ptr<grpc::ClientReader<v1::WatchJobEvent>> reader = stub->WatchJob(&context, request);
+  v1::WatchJobEvent event;
+  while (reader->Read(&event)) {
+    if (event.has_record()) out.iterations.push_back(event.record().iteration());
+    for (const v1::IterationRecord& r : event.more_records())
+      out.iterations.push_back(r.iteration());
+    out.events.push_back(event);
+    if (stop_after > 0 && out.iterations.size() >= stop_after) {
+      context.TryCancel();
+      break;
+    }
+  }
+  out.status = reader->Finish();
+  return out;
+}
+
+// Issue 33: a watcher that is behind gets its records in events of up to
+// max_records_per_event, each record once and in order, the first event and
+// the state events as before; without the field, one record per event.
+TEST(Watch, ABehindWatcherGetsManyRecordsPerEventEachOnceInOrder) {
+  const std::string dir = MakeTempDir("rpgpe-watch-batch");
+  const int iterations = 300;
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty());
+  cluster.StartWorker(1);
+  ASSERT_TRUE(cluster.WaitForWorkers(1, 20000));
+  auto stub = Connect(cluster.address());
+
+  // A running job watched from its start once it is some iterations in:
+  // the ring's and the store's records are ready at once, so the stream
+  // catches up in batches. The job is long enough to be running still when
+  // the watch stops (the live path, not the stored one), then cancelled.
+  const std::string running_id =
+      Submit(cluster.address(), MountainCarFlags(200000 / testing::kBuildSlowdown, 5));
+  ASSERT_FALSE(running_id.empty());
+  WaitForState(
+      stub.get(), running_id, [](const v1::Job& j) { return IsFinal(j) || j.iteration() >= 300; },
+      60000);
+  const WatchedStream live = WatchAll(stub.get(), running_id, 64, /*stop_after=*/400);
+  ASSERT_GE(live.iterations.size(), 400u);
+  for (size_t k = 0; k < live.iterations.size(); ++k) {
+    ASSERT_EQ(live.iterations[k], static_cast<int64_t>(k)) << "each record once, in order";
+  }
+  size_t most = 0;
+  for (const v1::WatchJobEvent& e : live.events) {
+    most = std::max<size_t>(most, e.has_record() ? 1 + e.more_records_size() : 0);
+    if (!e.has_record()) EXPECT_EQ(e.more_records_size(), 0) << "never with a state";
+  }
+  EXPECT_LE(most, 64u);
+  EXPECT_EQ(most, 64u) << "the 300 records published before the watch came in full batches";
+  ASSERT_EQ(cluster.Cli({"cancel", running_id}).exit_code, 0);
+  const v1::Job cancelled = WaitForState(stub.get(), running_id, IsFinal, 60000);
+  EXPECT_EQ(cancelled.state(), v1::JOB_STATE_CANCELLED) << "it was running through the watch";
+
+  // A finished job: everything is ready, so every batch is full.
+  const std::string id = Submit(cluster.address(), MountainCarFlags(iterations, 6));
+  ASSERT_FALSE(id.empty());
+  ASSERT_EQ(WaitForState(stub.get(), id, IsFinal, 120000).state(), v1::JOB_STATE_SUCCEEDED);
+  const WatchedStream batched = WatchAll(stub.get(), id, 50);
+  ASSERT_TRUE(batched.status.ok()) << batched.status.error_message();
+  ASSERT_EQ(batched.iterations.size(), static_cast<size_t>(iterations));
+  for (int k = 0; k < iterations; ++k) ASSERT_EQ(batched.iterations[k], k);
+  // The first event alone with the whole job, then 299 records in batches
+  // of 50 (the last 49), then the final state with the whole job.
+  ASSERT_EQ(batched.events.size(), 1u + 6u + 1u);
+  EXPECT_EQ(batched.events[0].more_records_size(), 0);
+  EXPECT_TRUE(batched.events[0].job().has_spec());
+  for (size_t e = 1; e <= 6; ++e) {
+    EXPECT_EQ(1 + batched.events[e].more_records_size(), e < 6 ? 50 : 49) << e;
+    EXPECT_FALSE(batched.events[e].job().has_spec()) << "a summary";
+    EXPECT_EQ(batched.events[e].job().iteration(), iterations);
+  }
+  EXPECT_EQ(batched.events[7].state(), v1::JOB_STATE_SUCCEEDED);
+  EXPECT_TRUE(batched.events[7].job().has_spec());
+
+  // Without the field (and with 1): one record per event, as before.
+  for (int max_records : {0, 1}) {
+    const WatchedStream single = WatchAll(stub.get(), id, max_records);
+    ASSERT_TRUE(single.status.ok());
+    EXPECT_EQ(single.events.size(), static_cast<size_t>(iterations) + 1) << max_records;
+    EXPECT_EQ(single.iterations.size(), static_cast<size_t>(iterations));
+  }
+  // Out of range: INVALID_ARGUMENT naming the field and its range.
+  for (int max_records : {-1, 1001}) {
+    const WatchedStream bad = WatchAll(stub.get(), id, max_records);
+    EXPECT_EQ(bad.status.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+    EXPECT_THAT(bad.status.error_message(),
+                HasSubstr("max_records_per_event: records one watch event may carry, in [0, "
+                          "1000], got " +
+                          std::to_string(max_records)));
+    EXPECT_TRUE(bad.events.empty());
+  }
+  // The CLI (through the client's batches) shows every iteration once.
+  CommandResult shown = cluster.Cli({"watch", id, "--from", "0", "--output", "json"});
+  ASSERT_EQ(shown.exit_code, 0) << shown.err;
+  std::vector<int64_t> cli_iterations;
+  for (const nlohmann::json& line : testing::JsonLines(shown.out)) {
+    if (line.value("type", "") == "iteration") {
+      cli_iterations.push_back(line.at("iteration").get<int64_t>());
+    }
+  }
+  ASSERT_EQ(cli_iterations.size(), static_cast<size_t>(iterations));
+  for (int k = 0; k < iterations; ++k) ASSERT_EQ(cli_iterations[k], k);
 }
 
 // Two coordinators, each with its own store, never hand out the same id;

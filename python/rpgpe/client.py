@@ -63,6 +63,7 @@ if TYPE_CHECKING:
 
 DEFAULT_ADDRESS = "127.0.0.1:50051"
 MAX_MESSAGE_BYTES = 64 << 20  # as the C++ transport (transport/transport.h)
+_WATCH_RECORDS_PER_EVENT = 256  # as the C++ client (service/job.h kWatchRecordsPerEvent)
 
 __all__ = [
     "Client",
@@ -437,7 +438,10 @@ class Client:
                 raise RpgpeError(grpc.StatusCode.DEADLINE_EXCEEDED,
                                  f"watch of {job_id}: not final after {max_seconds} s "
                                  "(max_seconds)")
-            request = pb.WatchJobRequest(job_id=job_id, from_iteration=next_iteration)
+            # A watcher that falls behind catches up in events of many records (proto
+            # WatchJobRequest.max_records_per_event), yielded one by one.
+            request = pb.WatchJobRequest(job_id=job_id, from_iteration=next_iteration,
+                                         max_records_per_event=_WATCH_RECORDS_PER_EVENT)
             if start_tail is not None:
                 request.tail = start_tail
             call = self._stub.WatchJob(request, timeout=remaining, metadata=self._metadata,
@@ -449,9 +453,10 @@ class Client:
                     if event.job.HasField("spec"):  # else a summary (proto WatchJobEvent.job)
                         last_job = Job.from_proto(event.job)
                     if event.HasField("record"):
-                        record = IterationRecord.from_proto(event.record)
-                        next_iteration = record.iteration + 1
-                        yield record
+                        for proto in (event.record, *event.more_records):
+                            record = IterationRecord.from_proto(proto)
+                            next_iteration = record.iteration + 1
+                            yield record
                 if last_job is None:  # an empty stream: the job's state now
                     last_job = self.status(job_id)
                 return last_job
