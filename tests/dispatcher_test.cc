@@ -108,8 +108,10 @@ class FakeWorkerClient : public WorkerClient {
     call->deadline = steady_clock::now() + milliseconds(timeout_ms);
     std::lock_guard<std::mutex> lock(mu_);
     auto it = behaviours_.find(address);
-    const auto [behaviour, delay] =
+    const std::pair<Behaviour, milliseconds> configured =
         it == behaviours_.end() ? std::make_pair(Behaviour::kOk, milliseconds(0)) : it->second;
+    const Behaviour behaviour = configured.first;
+    const milliseconds delay = configured.second;
     calls_.push_back(call);
     const int load = ++in_flight_[address];
     max_in_flight_[address] = std::max(max_in_flight_[address], load);
