@@ -295,6 +295,7 @@ absl::Status CoordinatorClient::Watch(const std::string& id, int64_t from_iterat
   // with the event's job (the job after its last record).
   auto hand_on = [&proto, &on_event](const JobEvent& event) -> absl::Status {
     if (!on_event(event)) return absl::CancelledError("watch stopped");
+    if (!event.record.has_value()) return absl::OkStatus();  // more_records only follow a record
     JobEvent more;
     more.job = event.job;
     more.job_is_summary = event.job_is_summary;

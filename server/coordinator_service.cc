@@ -37,10 +37,14 @@ grpc::Status Reply(const absl::StatusOr<T>& value, Proto (*to_proto)(const T&), 
 }
 
 // One WatchJob stream. The job manager's cursor is pulled by whoever holds
-// the stream's single "turn" (in_flight_): the thread the manager wakes, or
+// the stream's single "turn" (turn_taken): the thread the manager wakes, or
 // the one gRPC runs OnWriteDone on. A wake that comes while the turn is
-// taken sets dirty_, and the holder pulls again before letting go, so no
-// event is missed and the cursor is used by one thread at a time.
+// taken sets dirty, and the holder pulls again before letting go, so no
+// event is missed and the cursor is used by one thread at a time. A step
+// pulled but not yet sent (pending, see Gather) is the next turn's first.
+// A turn that gathers a batch makes up to max_records cursor pulls (store
+// pages included for a watcher far behind); when a wake started it, that is
+// on the hub's notifier thread, which other watchers' wakes then wait for.
 class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
  public:
   // Finishes the stream at once with `status`.
@@ -128,8 +132,10 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
           End(grpc::Status(grpc::StatusCode::CANCELLED, "watch cancelled"));
           return;
         }
+        // A pending record's `more` is from when it was pulled: try to gather after it anyway.
+        const bool from_pending = pending.has_value();
         absl::StatusOr<JobManager::WatchCursor::Step> step =
-            pending.has_value() ? *std::move(pending) : cursor->Next();
+            from_pending ? *std::move(pending) : cursor->Next();
         pending.reset();
         if (!step.ok()) {
           End(ToServerGrpcStatus(step.status()));
@@ -138,7 +144,7 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
         switch (step->kind) {
           case JobManager::WatchCursor::Kind::kEvent:
             message = JobEventToProto(step->event);
-            if (max_records > 1 && step->more && step->event.record.has_value() &&
+            if (max_records > 1 && (step->more || from_pending) && step->event.record.has_value() &&
                 step->event.job_is_summary) {
               Gather();
             }
@@ -163,31 +169,34 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
     // and more ready: appends the records that follow it to more_records,
     // up to max_records in all and kBatchBytes of records, while the cursor
     // has them ready; the job becomes the last one's summary. The first
-    // step that does not fit (a state, the end, an error, a record too
-    // many) waits in `pending` for the next turn; a kNothingYet is dropped
-    // (it consumed nothing). The caller holds the turn.
+    // step that does not fit (a state, the end, an error, a record past
+    // kBatchBytes) waits in `pending` for the next turn; a kNothingYet is
+    // dropped (it consumed nothing). The caller holds the turn.
     void Gather() {
       size_t bytes = message.record().ByteSizeLong();
-      for (int count = 1; count < max_records;) {
+      std::optional<JobEvent> last;  // the last record gathered, without its record
+      for (int count = 1; count < max_records; ++count) {
         absl::StatusOr<JobManager::WatchCursor::Step> next = cursor->Next();
-        if (next.ok() && next->kind == JobManager::WatchCursor::Kind::kNothingYet) return;
+        if (next.ok() && next->kind == JobManager::WatchCursor::Kind::kNothingYet) break;
         if (!next.ok() || next->kind != JobManager::WatchCursor::Kind::kEvent ||
             !next->event.record.has_value()) {
           pending = std::move(next);
-          return;
+          break;
         }
         v1::IterationRecord record = IterationRecordToProto(*next->event.record);
         const size_t size = record.ByteSizeLong();
         if (bytes + size > kBatchBytes) {
           pending = std::move(next);
-          return;
+          break;
         }
         bytes += size;
         *message.add_more_records() = std::move(record);
-        ++count;
         next->event.record.reset();
-        *message.mutable_job() = std::move(*JobEventToProto(next->event).mutable_job());
-        if (!next->more) return;
+        last = std::move(next->event);
+        if (!next->more) break;
+      }
+      if (last.has_value()) {
+        *message.mutable_job() = std::move(*JobEventToProto(*last).mutable_job());
       }
     }
 
@@ -202,14 +211,16 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
       reactor->Finish(status);
     }
 
+    // Encoded records one batched event carries at most (its first record
+    // alone may be larger): well under gRPC's 4 MiB default message limit.
+    static constexpr size_t kBatchBytes = size_t{1} << 20;
+
     WatchReactor* const reactor;
     absl::Mutex mu;
     bool turn_taken ABSL_GUARDED_BY(mu) = false;
     bool dirty ABSL_GUARDED_BY(mu) = false;
     bool cancelled ABSL_GUARDED_BY(mu) = false;
     bool finished ABSL_GUARDED_BY(mu) = false;
-    // Records of one event at most (WatchJobRequest.max_records_per_event).
-    static constexpr size_t kBatchBytes = size_t{1} << 20;
     // Set once before the first Pump; then used only by the turn's holder.
     std::unique_ptr<JobManager::WatchCursor> cursor;
     int max_records = 1;

@@ -95,14 +95,16 @@ struct JobSummary {
   int64_t best_iteration = 0;
 };
 
-// What a watcher receives: a new iteration record, or a change of state,
-// each with the job as it is after the event (without `latest`).
-// Records one watch event may carry (WatchJobRequest.max_records_per_event),
-// and what the SDK's watchers ask for: a watcher that falls behind catches up
-// in events of many records rather than one message per iteration.
+// The most records one watch event may carry
+// (WatchJobRequest.max_records_per_event accepts [0, this]).
 inline constexpr int kMaxRecordsPerWatchEvent = 1000;
+// What the C++ client asks for (the Python SDK asks for the same): a watcher
+// that falls behind catches up in events of up to this many records rather
+// than a message per iteration.
 inline constexpr int kWatchRecordsPerEvent = 256;
 
+// What a watcher receives: a new iteration record, or a change of state,
+// each with the job as it is after the event (without `latest`).
 struct JobEvent {
   std::optional<IterationRecord> record;
   std::optional<JobState> state;

@@ -274,21 +274,29 @@ TEST(Watch, ABehindWatcherGetsManyRecordsPerEventEachOnceInOrder) {
   const std::string running_id =
       Submit(cluster.address(), MountainCarFlags(200000 / testing::kBuildSlowdown, 5));
   ASSERT_FALSE(running_id.empty());
-  WaitForState(
+  const v1::Job some_in = WaitForState(
       stub.get(), running_id, [](const v1::Job& j) { return IsFinal(j) || j.iteration() >= 300; },
       60000);
+  ASSERT_FALSE(IsFinal(some_in)) << some_in.error();
+  ASSERT_GE(some_in.iteration(), 300);
   const WatchedStream live = WatchAll(stub.get(), running_id, 64, /*stop_after=*/400);
   ASSERT_GE(live.iterations.size(), 400u);
   for (size_t k = 0; k < live.iterations.size(); ++k) {
     ASSERT_EQ(live.iterations[k], static_cast<int64_t>(k)) << "each record once, in order";
   }
-  size_t most = 0;
+  // The first event alone (it carries the whole job), then records 1-256,
+  // all published before the watch opened, in four full batches.
+  ASSERT_GE(live.events.size(), 5u);
+  EXPECT_EQ(live.events[0].more_records_size(), 0);
+  EXPECT_TRUE(live.events[0].job().has_spec());
+  for (size_t e = 1; e <= 4; ++e) {
+    EXPECT_EQ(1 + live.events[e].more_records_size(), 64) << e;
+    EXPECT_FALSE(live.events[e].job().has_spec()) << "a summary";
+  }
   for (const v1::WatchJobEvent& e : live.events) {
-    most = std::max<size_t>(most, e.has_record() ? 1 + e.more_records_size() : 0);
+    EXPECT_LE(1 + e.more_records_size(), 64);
     if (!e.has_record()) EXPECT_EQ(e.more_records_size(), 0) << "never with a state";
   }
-  EXPECT_LE(most, 64u);
-  EXPECT_EQ(most, 64u) << "the 300 records published before the watch came in full batches";
   ASSERT_EQ(cluster.Cli({"cancel", running_id}).exit_code, 0);
   const v1::Job cancelled = WaitForState(stub.get(), running_id, IsFinal, 60000);
   EXPECT_EQ(cancelled.state(), v1::JOB_STATE_CANCELLED) << "it was running through the watch";
@@ -312,6 +320,7 @@ TEST(Watch, ABehindWatcherGetsManyRecordsPerEventEachOnceInOrder) {
     EXPECT_EQ(batched.events[e].job().iteration(), iterations);
   }
   EXPECT_EQ(batched.events[7].state(), v1::JOB_STATE_SUCCEEDED);
+  EXPECT_EQ(batched.events[7].more_records_size(), 0);
   EXPECT_TRUE(batched.events[7].job().has_spec());
 
   // Without the field (and with 1): one record per event, as before.

@@ -162,8 +162,8 @@ def test_lq_job_history_equals_cli_history_and_local_run(lq_cluster: Cluster,
     replay = list(client.watch(job_id, from_iteration=4))
     assert [r.iteration for r in replay] == [4, 5]
     assert dataclass_equal(replay[1], history.records[5])
-    # From the start: the server sends records 1-5 in one event (max_records_per_event), and
-    # the client yields them one by one, each equal to the history's.
+    # From the start: the client asks for batches (max_records_per_event; the server's side is
+    # job_commands_test's) and yields the records one by one, each equal to the history's.
     replay = list(client.watch(job_id, from_iteration=0))
     assert [r.iteration for r in replay] == list(range(6))
     assert all(dataclass_equal(r, h) for r, h in zip(replay, history.records))
