@@ -518,6 +518,8 @@ class WorkerFleet {
         task = std::move(tasks_.front());
         tasks_.pop_front();
       }
+      // As rpgpe-worker: the chunk's time here, from dequeuing it to its answer.
+      const auto started = SteadyClock::now();
       rpgpe::ChunkAnswer answer;
       answer.chunk_id = task.chunk.chunk_id();
       absl::StatusOr<rpgpe::ChunkBinding> binding =
@@ -527,6 +529,9 @@ class WorkerFleet {
       answer.results = batch.ok()
                            ? rpgpe::EvaluateChunk(&backend, *batch, nullptr)
                            : absl::StatusOr<std::vector<rpgpe::RolloutResult>>(batch.status());
+      answer.worker_micros =
+          std::chrono::duration_cast<std::chrono::microseconds>(SteadyClock::now() - started)
+              .count();
       v1::WorkerMessage out;
       *out.mutable_result() = rpgpe::ChunkResultToProto(answer);
       task.session->Write(std::move(out));

@@ -215,7 +215,7 @@ void BatchEvaluation::Apply(Completion& completion) {
         CheckResults(completion.reply->results, chunk, plausible_, CountedStateDim(batch_));
     if (malformed.ok()) {
       const int64_t worker_micros = completion.reply->worker_micros;
-      OnAnswer(attempt, std::move(completion.reply->results));
+      OnAnswer(attempt, std::move(completion.reply->results), worker_micros);
       if (chunk.done) {
         last_accepted_ = LastAccepted{attempt.sent_at, completion.received_at, worker_micros};
       }
@@ -308,13 +308,14 @@ void BatchEvaluation::OnReportedError(Attempt& attempt, const absl::Status& stat
                status.ToString());
 }
 
-void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> results) {
+void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> results,
+                               int64_t worker_micros) {
   const int index = attempt.chunk;
   Chunk& chunk = chunks_[index];
   chunk.tried.insert(attempt.worker_id);
   const int64_t took_ms = context_.clock->MonotonicMs() - attempt.started_ms;
   durations_ms_.push_back(took_ms);
-  context_.ledger->RecordAnswer(job_id_, took_ms, chunk.end - chunk.begin);
+  context_.ledger->RecordAnswer(job_id_, took_ms, chunk.end - chunk.begin, worker_micros);
   chunk.answers.push_back({attempt.worker_id, std::move(results), attempt.worker_host});
   if (!chunk.verify && context_.slots->OnProbation(attempt.worker_id) &&
       AnyEligibleOutside(*context_.slots, {attempt.worker_id}, options_.environment)) {

@@ -203,7 +203,8 @@ class BatchEvaluation {
 
   void StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge);
   void Apply(Completion& completion);
-  void OnAnswer(Attempt& attempt, std::vector<RolloutResult> results);
+  // `worker_micros`: what the worker says it spent on the chunk (0: unsaid).
+  void OnAnswer(Attempt& attempt, std::vector<RolloutResult> results, int64_t worker_micros);
   // The workers a new attempt of the chunk avoids: those that tried it, and
   // for a verification or a decision (a verified chunk with an answer) the
   // probationers while a worker in good standing is eligible.

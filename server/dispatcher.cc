@@ -18,35 +18,45 @@ int64_t DispatchLedger::ChunkCount(const std::string& job_id, int64_t total,
   // Enough chunks to balance the load (chunks_per_worker per worker), but
   // when the job's rollouts are cheap, only as many as keep each chunk at
   // least min_chunk_ms of work, so the per-attempt overhead stays small;
-  // never fewer than one per worker (nor more than one per sample).
+  // never fewer than min(workers, min_chunks) (nor more than one per sample).
   const int64_t balance = std::max<int64_t>(1, workers * chunks_per_worker_);
   int64_t count = balance;
   if (min_chunk_ms_ > 0) {
     absl::MutexLock lock(&mu_);
-    auto it = rollout_cost_ms_.find(job_id);
-    if (it != rollout_cost_ms_.end()) {
-      const double work_ms = it->second * static_cast<double>(total);
+    auto it = costs_.find(job_id);
+    if (it != costs_.end()) {
+      const double work_ms = it->second.work_ms * static_cast<double>(total);
       const auto by_overhead = static_cast<int64_t>(work_ms / min_chunk_ms_);
-      count = std::clamp<int64_t>(by_overhead, std::min(workers, balance), balance);
+      const int64_t floor =
+          std::min({workers, static_cast<int64_t>(std::max(1, min_chunks_)), balance});
+      count = std::clamp<int64_t>(by_overhead, floor, balance);
     }
   }
   return std::clamp<int64_t>(count, 1, total);
 }
 
-void DispatchLedger::RecordAnswer(const std::string& job_id, int64_t took_ms, int64_t samples) {
+void DispatchLedger::RecordAnswer(const std::string& job_id, int64_t took_ms, int64_t samples,
+                                  int64_t worker_micros) {
   if (samples > 0) {
-    // Wall time per rollout of an attempt (round trip included), smoothed.
-    const double cost = static_cast<double>(std::max<int64_t>(took_ms, 0)) / samples;
+    // Per rollout of an attempt, smoothed: its round trip, and what the
+    // worker spent on it (the round trip when it does not say).
+    const double per_sample = 1.0 / static_cast<double>(samples);
+    const double round_trip = static_cast<double>(std::max<int64_t>(took_ms, 0)) * per_sample;
+    const double work =
+        worker_micros > 0 ? static_cast<double>(worker_micros) * 1e-3 * per_sample : round_trip;
     absl::MutexLock lock(&mu_);
-    auto [it, inserted] = rollout_cost_ms_.try_emplace(job_id, cost);
-    if (!inserted) it->second = 0.7 * it->second + 0.3 * cost;
+    auto [it, inserted] = costs_.try_emplace(job_id, Costs{round_trip, work});
+    if (!inserted) {
+      it->second.round_trip_ms = 0.7 * it->second.round_trip_ms + 0.3 * round_trip;
+      it->second.work_ms = 0.7 * it->second.work_ms + 0.3 * work;
+    }
   }
   attempt_seconds_.Observe(static_cast<double>(took_ms) / 1000.0);
 }
 
 void DispatchLedger::ForgetJob(const std::string& job_id) {
   absl::MutexLock lock(&mu_);
-  rollout_cost_ms_.erase(job_id);
+  costs_.erase(job_id);
 }
 
 int DispatchLedger::CountOutrun(const std::string& worker_id) {
@@ -61,9 +71,16 @@ void DispatchLedger::ResetOutruns(const std::string& worker_id) {
 
 std::optional<double> DispatchLedger::RolloutCostMs(const std::string& job_id) const {
   absl::MutexLock lock(&mu_);
-  auto it = rollout_cost_ms_.find(job_id);
-  if (it == rollout_cost_ms_.end()) return std::nullopt;
-  return it->second;
+  auto it = costs_.find(job_id);
+  if (it == costs_.end()) return std::nullopt;
+  return it->second.round_trip_ms;
+}
+
+std::optional<double> DispatchLedger::WorkCostMs(const std::string& job_id) const {
+  absl::MutexLock lock(&mu_);
+  auto it = costs_.find(job_id);
+  if (it == costs_.end()) return std::nullopt;
+  return it->second.work_ms;
 }
 
 int64_t AttemptDeadlineMs(const DispatcherOptions& options, int64_t budget_ms, int64_t samples,

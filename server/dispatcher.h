@@ -62,10 +62,18 @@ struct DispatcherOptions {
   int max_in_flight_per_worker = 2;  // attempts in flight on one worker, at most
   int chunks_per_worker = 2;         // chunks per batch per worker, at most
   // Adaptive batching: once a job's rollout cost is known (a running average
-  // of attempt wall time per sample), a batch is split into fewer chunks
-  // when that keeps each one at least this long, but never fewer than one
-  // per worker. 0: always chunks_per_worker per worker.
+  // of the time per sample its workers report spending on its chunks, or of
+  // the attempts' round trips where a worker reports none), a batch is split
+  // into fewer chunks when that keeps each one at least this long, but never
+  // fewer than min(workers, min_chunks). 0: always chunks_per_worker per
+  // worker.
   int64_t min_chunk_ms = 20;
+  // The fewest chunks adaptive batching cuts a batch into (or one per worker
+  // when there are fewer workers): so a slow or failing worker holds up at
+  // most about 1/min_chunks of a cheap batch, while a cheap batch on a large
+  // cluster is not cut into one chunk per worker (each chunk costs the
+  // coordinator about 0.1 ms whatever its size: EXPERIMENTS.md).
+  int min_chunks = 8;
   int max_attempts = 10;  // failed attempts of one chunk before the batch fails
   bool hedge = true;
   double hedge_factor = 4.0;   // hedge when running > factor x median chunk time
@@ -139,18 +147,29 @@ struct DispatchStats {
 class DispatchLedger {
  public:
   explicit DispatchLedger(const DispatcherOptions& options)
-      : chunks_per_worker_(options.chunks_per_worker), min_chunk_ms_(options.min_chunk_ms) {}
+      : chunks_per_worker_(options.chunks_per_worker),
+        min_chunk_ms_(options.min_chunk_ms),
+        min_chunks_(options.min_chunks) {}
 
   // Chunks for `total` (>= 1) samples of job_id on `workers` workers (see
-  // DispatcherOptions::min_chunk_ms); in [1, total].
+  // DispatcherOptions::min_chunk_ms and min_chunks); in [1, total].
   int64_t ChunkCount(const std::string& job_id, int64_t total, int64_t workers) const;
-  // An attempt of job_id answered `samples` samples in `took_ms`: updates
-  // the job's rollout cost and the round-trip histogram.
-  void RecordAnswer(const std::string& job_id, int64_t took_ms, int64_t samples);
+  // An attempt of job_id answered `samples` samples in `took_ms` (sent to
+  // answered), of which the worker says it spent `worker_micros` on the
+  // chunk (0: it did not say): updates the job's rollout costs and the
+  // round-trip histogram.
+  void RecordAnswer(const std::string& job_id, int64_t took_ms, int64_t samples,
+                    int64_t worker_micros = 0);
   // Drops what was learnt about a job's rollout cost (its run ended).
   void ForgetJob(const std::string& job_id);
-  // The job's rollout cost learnt so far (ms per sample), if any.
+  // The job's rollout cost learnt so far (ms per sample, round trip
+  // included: what a chunk of it takes to come back), if any.
   std::optional<double> RolloutCostMs(const std::string& job_id) const;
+  // The job's work per sample learnt so far (ms: what its workers report
+  // spending, or the round trip where they report nothing), if any. Unlike
+  // RolloutCostMs it does not grow when the coordinator or the network is
+  // slow, so a loaded coordinator does not cut cheap batches finer.
+  std::optional<double> WorkCostMs(const std::string& job_id) const;
 
   // Worker `worker_id`'s attempt was outrun by a hedge while silent: its
   // outruns in a row so far (reset by ResetOutruns when an answer of its is
@@ -169,9 +188,14 @@ class DispatchLedger {
  private:
   const int chunks_per_worker_;
   const int64_t min_chunk_ms_;
+  const int min_chunks_;
   mutable absl::Mutex mu_;
   DispatchStats stats_ ABSL_GUARDED_BY(mu_);
-  std::map<std::string, double> rollout_cost_ms_ ABSL_GUARDED_BY(mu_);  // job id -> ms/sample
+  struct Costs {
+    double round_trip_ms = 0;  // per sample, sent to answered
+    double work_ms = 0;        // per sample, on the worker (or the round trip)
+  };
+  std::map<std::string, Costs> costs_ ABSL_GUARDED_BY(mu_);  // job id -> smoothed costs
   std::map<std::string, int> outruns_ ABSL_GUARDED_BY(mu_);  // worker id -> outruns in a row
   // 1 ms to 65 s.
   metrics::Histogram attempt_seconds_{metrics::Histogram::ExponentialBounds(0.001, 2, 17)};

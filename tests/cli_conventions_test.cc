@@ -223,6 +223,7 @@ TEST(ExitCodes, UsageErrorsExitTwoForAllThreeBinaries) {
       {"rpgpe", "list", "--timeout", "-1"},
       {"rpgpe-coordinator", "--bogus"},
       {"rpgpe-coordinator", "--max-attempts", "0"},
+      {"rpgpe-coordinator", "--min-chunks", "0"},
       {"rpgpe-coordinator", "--log-level", "loud"},
       {"rpgpe-coordinator", "--db"},
       {"rpgpe-worker", "--bogus"},

@@ -980,6 +980,63 @@ TEST_F(DispatcherTest, AdaptiveBatchingKeepsBalancingChunksForExpensiveRollouts)
   EXPECT_EQ(dispatcher_->ChunkCount("job-9", 1, 5), 1);
 }
 
+TEST_F(DispatcherTest, AdaptiveBatchingCutsACheapBatchOnALargeClusterIntoMinChunks) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 2;
+  options.min_chunk_ms = 1000;  // as above: 37 cheap rollouts are far below it
+  options.min_chunks = 8;
+  MakeDispatcher(options);
+  for (int i = 0; i < 20; ++i) {
+    AddWorker("10.0.0." + std::to_string(i + 1) + ":7000", Behaviour::kOk);
+  }
+  // Nothing known yet: balance (2 x 20) capped at one chunk per sample.
+  EXPECT_EQ(dispatcher_->ChunkCount("job-1", kSamples, 20), kSamples);
+  ASSERT_TRUE(Evaluate(Batch()).ok());
+  ASSERT_EQ(client_.Calls().size(), static_cast<size_t>(kSamples));
+  // Cheap: min_chunks chunks, not one per worker (20)...
+  EXPECT_EQ(dispatcher_->ChunkCount("job-1", kSamples, 20), 8);
+  absl::StatusOr<std::vector<RolloutResult>> again = Evaluate(Batch(4));
+  ASSERT_TRUE(again.ok());
+  EXPECT_EQ(Flatten(*again), Expected(Batch(4)));  // same results, whatever the chunking
+  // ceil(37 / 8) = 5 samples a chunk: 8 chunks (the last of 2).
+  EXPECT_EQ(client_.Calls().size(), static_cast<size_t>(kSamples) + 8u);
+  // ... and with fewer workers than min_chunks, one chunk per worker.
+  EXPECT_EQ(dispatcher_->ChunkCount("job-1", kSamples, 3), 3);
+}
+
+TEST(DispatchLedger, TheWorkersReportedTimeNotTheRoundTripSetsHowFineABatchIsCut) {
+  DispatcherOptions options;
+  options.chunks_per_worker = 2;
+  options.min_chunk_ms = 20;
+  options.min_chunks = 8;
+  DispatchLedger ledger(options);
+  // job-1: 10 samples came back after 1 s (a loaded coordinator, a slow
+  // network), of which the worker spent 100 us: 0.01 ms of work a sample.
+  ledger.RecordAnswer("job-1", /*took_ms=*/1000, /*samples=*/10, /*worker_micros=*/100);
+  EXPECT_DOUBLE_EQ(*ledger.RolloutCostMs("job-1"), 100.0);
+  EXPECT_DOUBLE_EQ(*ledger.WorkCostMs("job-1"), 0.01);
+  // 1,000 samples x 0.01 ms = 10 ms of work: below one 20 ms chunk, so the
+  // floor: min(workers, min_chunks).
+  EXPECT_EQ(ledger.ChunkCount("job-1", 1000, 4), 4);
+  EXPECT_EQ(ledger.ChunkCount("job-1", 1000, 100), 8);
+  // job-2's worker says nothing: the round trip is all there is, 100 ms a
+  // sample, 100 s of work for 1,000 samples: the balance (2 per worker).
+  ledger.RecordAnswer("job-2", /*took_ms=*/1000, /*samples=*/10);
+  EXPECT_DOUBLE_EQ(*ledger.WorkCostMs("job-2"), 100.0);
+  EXPECT_EQ(ledger.ChunkCount("job-2", 1000, 4), 8);
+  EXPECT_EQ(ledger.ChunkCount("job-2", 1000, 100), 200);
+  // Between the two: 1,000 x 1 ms = 1 s of work is 50 chunks of 20 ms.
+  ledger.RecordAnswer("job-3", /*took_ms=*/50, /*samples=*/10, /*worker_micros=*/10'000);
+  EXPECT_EQ(ledger.ChunkCount("job-3", 1000, 100), 50);
+  EXPECT_EQ(ledger.ChunkCount("job-3", 1000, 10), 20);  // capped at the balance
+  // Smoothed: a second answer moves the cost 30% of the way.
+  ledger.RecordAnswer("job-3", /*took_ms=*/50, /*samples=*/10, /*worker_micros=*/20'000);
+  EXPECT_DOUBLE_EQ(*ledger.WorkCostMs("job-3"), 0.7 * 1.0 + 0.3 * 2.0);
+  ledger.ForgetJob("job-3");
+  EXPECT_FALSE(ledger.WorkCostMs("job-3").has_value());
+  EXPECT_EQ(ledger.ChunkCount("job-3", 1000, 10), 20);  // unknown again: the balance
+}
+
 TEST_F(DispatcherTest, DispatcherBackendEvaluatesThroughTheDispatcher) {
   MakeDispatcher(Options());
   AddWorker("10.0.0.1:7000", Behaviour::kOk);
