@@ -59,7 +59,7 @@ JobManager::JobManager(JobStore* store, RolloutBackendFactory backends, Clock* c
       estimator_pool_(std::make_unique<ThreadPool>(options_.estimator_threads)),
       hub_(
           store_, [this](const std::string& id) { return scheduler_.Find(id); },
-          [this](const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu) { return View(job); }),
+          [this](const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu) { return Reason(job); }),
       committer_(
           store_, clock, JobCommitterOptions{options_.commit_interval_ms},
           [this] { return scheduler_.LiveJobs(); },
@@ -99,14 +99,16 @@ bool JobManager::Schedule(std::shared_ptr<LiveJob> job, Phase phase, int64_t mem
   return true;
 }
 
-Job JobManager::View(const LiveJob& job) {
+std::string JobManager::Reason(const LiveJob& job) {
   std::optional<std::string> queued = scheduler_.QueuedReason(job);
   std::string reason = queued.has_value() ? *std::move(queued) : job.reason;
   if (std::string paused = StoreHealth::PauseReason(store_health_.Get()); !paused.empty()) {
     reason = reason.empty() ? std::move(paused) : absl::StrCat(paused, "; ", reason);
   }
-  return ToJob(job, std::move(reason));
+  return reason;
 }
+
+Job JobManager::View(const LiveJob& job) { return ToJob(job, Reason(job)); }
 
 std::shared_ptr<LiveJob> JobManager::Recoverable(const std::string& id, Phase* phase,
                                                  int64_t* memory_bytes) {

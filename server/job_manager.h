@@ -222,8 +222,10 @@ class JobManager {
   // Makes `job` live in `phase` and starts the threads; false when
   // shutting down (it stays stored: the next Recover() runs it).
   bool Schedule(std::shared_ptr<LiveJob> job, JobScheduler::Phase phase, int64_t memory_bytes);
-  // A live job's status. Caller holds job.mu.
+  // A live job's status, and why it is where it is (queued, parked, the
+  // store paused: Job::reason). Caller holds job.mu.
   Job View(const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu);
+  std::string Reason(const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu);
   // Recover() for one stored unfinished job: the live job to schedule, or
   // null when it cannot be resumed (then marked FAILED).
   std::shared_ptr<LiveJob> Recoverable(const std::string& id, JobScheduler::Phase* phase,

@@ -90,6 +90,35 @@ Job ToJob(const LiveJob& live, std::string reason) {
   return job;
 }
 
+namespace {
+
+// AssembleJob's summary fields only.
+template <typename J>
+Job AssembleSummary(const J& from, int64_t iteration,
+                    const std::optional<TrainerState>& checkpoint) ABSL_NO_THREAD_SAFETY_ANALYSIS {
+  Job job;
+  job.id = from.id;
+  job.state = from.state;
+  job.iteration = iteration;
+  job.lambda = checkpoint.has_value() ? checkpoint->lambda : from.spec.lambda.lambda0;
+  job.error = from.error;
+  job.created_unix_ms = from.created_unix_ms;
+  job.updated_unix_ms = from.updated_unix_ms;
+  return job;
+}
+
+}  // namespace
+
+Job ToJobSummary(const StoredJob& stored) {
+  return AssembleSummary(stored, stored.iterations_done, stored.checkpoint);
+}
+
+Job ToJobSummary(const LiveJob& live, std::string reason) {
+  Job job = AssembleSummary(live, live.published, live.checkpoint);
+  if (!IsFinal(live.state)) job.reason = std::move(reason);
+  return job;
+}
+
 int64_t RecordBytes(const IterationRecord& r) {
   const int64_t doubles = r.returns.size() + r.direction.size() + 2 * r.before.eta.size() +
                           2 * r.after.eta.size() + r.obs_mean.size() + r.obs_std.size();

@@ -100,6 +100,12 @@ std::shared_ptr<LiveJob> NewLiveJob(const StoredJob& stored);
 // vectors; `reason` as given). The one conversion of both forms.
 Job ToJob(const StoredJob& stored);
 Job ToJob(const LiveJob& live, std::string reason) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
+// Only what a watch event's summary carries (JobEvent::job_is_summary): id,
+// state, iteration, lambda, error, reason and times, each as ToJob has it;
+// no spec, distribution, latest record or result, so a watcher's record
+// costs O(1) under the job's lock whatever d and N.
+Job ToJobSummary(const StoredJob& stored);
+Job ToJobSummary(const LiveJob& live, std::string reason) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
 
 // The bytes a record holds in memory (an estimate: its doubles plus a
 // constant).

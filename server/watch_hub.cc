@@ -13,8 +13,8 @@ constexpr int64_t kWatchPage = 256;
 
 }  // namespace
 
-WatchHub::WatchHub(JobStore* store, FindLiveFn find_live, ViewFn view)
-    : store_(store), find_live_(std::move(find_live)), view_(std::move(view)) {}
+WatchHub::WatchHub(JobStore* store, FindLiveFn find_live, ReasonFn reason)
+    : store_(store), find_live_(std::move(find_live)), reason_(std::move(reason)) {}
 
 WatchHub::~WatchHub() { Stop(); }
 
@@ -176,20 +176,25 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::Next() {
   return job_ != nullptr ? NextLive() : NextStored();
 }
 
-void WatchCursor::SetJob(Step* step, Job job) {
+void WatchCursor::SetJob(Step* step, const LiveJob* live) {
   step->kind = Kind::kEvent;
-  step->event.job = std::move(job);
-  step->event.job.latest.reset();
+  if (sent_whole_job_) {
+    step->event.job =
+        live != nullptr ? ToJobSummary(*live, hub_->reason_(*live)) : ToJobSummary(*stored_);
+  } else {
+    step->event.job = live != nullptr ? ToJob(*live, hub_->reason_(*live)) : ToJob(*stored_);
+    step->event.job.latest.reset();
+  }
   step->event.job_is_summary = sent_whole_job_;
   sent_whole_job_ = true;
 }
 
-WatchCursor::Step WatchCursor::FromBuffer(Job job, bool more) {
+WatchCursor::Step WatchCursor::FromBuffer(const LiveJob* live, bool more) {
   Step step;
   step.event.record = std::move(buffer_.front());
   buffer_.pop_front();
   next_ = step.event.record->iteration + 1;
-  SetJob(&step, std::move(job));
+  SetJob(&step, live);
   step.more = more;
   return step;
 }
@@ -206,7 +211,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextStored() {
     }
     for (IterationRecord& r : *records) buffer_.push_back(std::move(r));
   }
-  if (!buffer_.empty()) return FromBuffer(ToJob(stored), /*more=*/true);  // a record or the state
+  if (!buffer_.empty()) return FromBuffer(nullptr, /*more=*/true);  // a record or the state
   Step step;
   if (!final_sent_) {
     final_sent_ = true;
@@ -230,7 +235,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
   if (!buffer_.empty()) {
     absl::MutexLock lock(&job->mu);
     const bool more = buffer_.front().iteration + 1 < job->published;
-    return FromBuffer(hub_->view_(*job), more);
+    return FromBuffer(job, more);
   }
   Step step;
   int64_t read_from = -1, read_to = -1;
@@ -240,7 +245,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
     if (next_ < job->published) {
       if (next_ >= job->ring_first) {
         step.event.record = *job->ring[next_ - job->ring_first];
-        SetJob(&step, hub_->view_(*job));
+        SetJob(&step, job);
         ++next_;
         step.more = next_ < job->published;
         return step;
@@ -253,7 +258,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
       sent_whole_job_ = true;
       step.kind = Kind::kEvent;
       step.event.state = job->state;
-      step.event.job = hub_->view_(*job);
+      step.event.job = ToJob(*job, hub_->reason_(*job));
       step.event.job.latest.reset();
       return step;
     } else if (IsFinal(job->state)) {

@@ -71,10 +71,13 @@ class WatchCursor {
  private:
   friend class WatchHub;
   WatchCursor() = default;
-  // Returns the first buffered record as an event with `job`.
-  Step FromBuffer(Job job, bool more);
-  // The event of a record, with the job's summary after the first.
-  void SetJob(Step* step, Job job);
+  // Returns the first buffered record as an event with the job (`live`, or
+  // stored_ when null), whole or its summary (SetJob).
+  Step FromBuffer(const LiveJob* live, bool more);
+  // The event of a record, with the whole job for the stream's first event
+  // and its summary after it (JobEvent::job_is_summary). Caller holds
+  // live->mu.
+  void SetJob(Step* step, const LiveJob* live) ABSL_NO_THREAD_SAFETY_ANALYSIS;
   absl::StatusOr<Step> NextLive();
   absl::StatusOr<Step> NextStored();
 
@@ -93,11 +96,12 @@ class WatchHub {
  public:
   // The live job with an id, or null.
   using FindLiveFn = std::function<std::shared_ptr<LiveJob>(const std::string& id)>;
-  // A live job's status (ToJob with its reason); called with job.mu held.
-  using ViewFn = std::function<Job(const LiveJob& job)>;
+  // Why a live job is where it is (Job::reason, for ToJob and
+  // ToJobSummary); called with job.mu held.
+  using ReasonFn = std::function<std::string(const LiveJob& job)>;
 
   // `store` must outlive the hub and the hub every cursor.
-  WatchHub(JobStore* store, FindLiveFn find_live, ViewFn view);
+  WatchHub(JobStore* store, FindLiveFn find_live, ReasonFn reason);
   ~WatchHub();  // Stop()
 
   // A cursor over job `id` from `start`; `wake` is called (on the notifier
@@ -140,7 +144,7 @@ class WatchHub {
 
   JobStore* const store_;
   const FindLiveFn find_live_;
-  const ViewFn view_;
+  const ReasonFn reason_;
   std::atomic<bool> shutting_down_{false};
 
   absl::Mutex mu_;  // after a job's mu

@@ -66,8 +66,7 @@ class JobExecutorTest : public ::testing::Test {
   void Wire(int max_uncommitted = 1000, bool committer_thread = true) {
     hub_ = std::make_unique<WatchHub>(
         store_.get(), [this](const std::string& id) { return scheduler_->Find(id); },
-        [](const LiveJob& job)
-            ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu) { return ToJob(job, job.reason); });
+        [](const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu) { return job.reason; });
     committer_ = std::make_unique<JobCommitter>(
         store_.get(), &clock_, JobCommitterOptions{20}, [this] { return scheduler_->LiveJobs(); },
         [this](const std::shared_ptr<LiveJob>& job, const absl::Status& why) {

@@ -103,6 +103,44 @@ TEST(LiveJobTest, BeforeTheFirstIterationLambdaIsLambda0AndReasonOnlyWhileUnfini
   EXPECT_EQ(ToJob(*live, "waiting for workers").reason, "");
 }
 
+// The summary fields of `whole` and nothing else, as ToJobSummary promises.
+void ExpectSummaryOf(const Job& summary, const Job& whole) {
+  EXPECT_EQ(summary.id, whole.id);
+  EXPECT_EQ(summary.state, whole.state);
+  EXPECT_EQ(summary.iteration, whole.iteration);
+  EXPECT_EQ(summary.lambda, whole.lambda);
+  EXPECT_EQ(summary.error, whole.error);
+  EXPECT_EQ(summary.reason, whole.reason);
+  EXPECT_EQ(summary.created_unix_ms, whole.created_unix_ms);
+  EXPECT_EQ(summary.updated_unix_ms, whole.updated_unix_ms);
+  // None of the O(d) or O(N) parts.
+  EXPECT_EQ(summary.spec.iterations, JobSpec().iterations);
+  EXPECT_EQ(summary.dist.eta.size(), 0);
+  EXPECT_EQ(summary.dist.tau.size(), 0);
+  EXPECT_FALSE(summary.latest.has_value());
+  EXPECT_FALSE(summary.result.has_value());
+  EXPECT_FALSE(summary.best.has_value());
+  EXPECT_EQ(summary.name, "");
+}
+
+TEST(LiveJobTest, ASummaryHasToJobsSummaryFieldsAndNoVectors) {
+  StoredJob stored = LiveJobTestStored();
+  stored.error = "an error kept";
+  ExpectSummaryOf(ToJobSummary(stored), ToJob(stored));
+  EXPECT_EQ(ToJobSummary(stored).lambda, 0.125);  // the checkpoint's
+  std::shared_ptr<LiveJob> live = NewLiveJob(stored);
+  absl::MutexLock lock(&live->mu);
+  ExpectSummaryOf(ToJobSummary(*live, "queued"), ToJob(*live, "queued"));
+  EXPECT_EQ(ToJobSummary(*live, "queued").reason, "queued");
+  live->state = JobState::kFailed;  // final: no reason, as ToJob
+  ExpectSummaryOf(ToJobSummary(*live, "queued"), ToJob(*live, "queued"));
+  EXPECT_EQ(ToJobSummary(*live, "queued").reason, "");
+  // Before the first iteration: lambda0, as ToJob.
+  live->checkpoint.reset();
+  EXPECT_EQ(ToJobSummary(*live, "").lambda, 0.25);
+  ExpectSummaryOf(ToJobSummary(*live, ""), ToJob(*live, ""));
+}
+
 TEST(LiveJobTest, TheRingKeepsEveryUncommittedRecordAndTrimsCommittedOnesPastItsBudget) {
   StoredJob stored = LiveJobTestStored();
   stored.latest.reset();

@@ -27,8 +27,7 @@ class WatchHubTest : public ::testing::Test {
           auto it = live_.find(id);
           return it == live_.end() ? nullptr : it->second;
         },
-        [](const LiveJob& job)
-            ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu) { return ToJob(job, job.reason); });
+        [](const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu) { return job.reason; });
   }
 
   static JobSpec Spec() {
@@ -113,10 +112,14 @@ TEST_F(WatchHubTest, ALiveJobsRecordsComeInOrderThenItsStateThenDone) {
   EXPECT_TRUE(first.more);
   EXPECT_FALSE(first.event.job_is_summary);  // the whole job comes first
   EXPECT_EQ(first.event.job.spec.iterations, 10);
+  EXPECT_EQ(first.event.job.dist.eta.size(), 1);
   WatchCursor::Step second = Next(cursor.get());
   EXPECT_EQ(RecordOf(second), 1);
   EXPECT_FALSE(second.more);
   EXPECT_TRUE(second.event.job_is_summary);
+  EXPECT_EQ(second.event.job.iteration, 2);
+  EXPECT_EQ(second.event.job.dist.eta.size(), 0);  // a summary: nothing O(d)
+  EXPECT_EQ(second.event.job.spec.iterations, JobSpec().iterations);
   WatchCursor::Step state = Next(cursor.get());
   ASSERT_EQ(state.kind, WatchCursor::Kind::kEvent);
   EXPECT_EQ(state.event.state, JobState::kRunning);
