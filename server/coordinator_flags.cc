@@ -96,6 +96,9 @@ void AddDispatchFlags(CLI::App* app, DispatcherOptions* d) {
   AddBoundedOption(app, "--min-chunks", &d->min_chunks, 1, 4096,
                    "adaptive batching: the fewest chunks a cheap batch is cut into (or one per "
                    "worker, when fewer)");
+  AddBoundedOption(app, "--chunk-cost-us", &d->chunk_cost_us, int64_t{0}, int64_t{1'000'000},
+                   "adaptive batching: what one chunk costs the coordinator; a batch spreads over "
+                   "at least sqrt(its work / this) workers (0: no such floor)");
   AddBoundedOption(app, "--max-attempts", &d->max_attempts, 1, 1000,
                    "failed attempts of one chunk before its job fails");
   app->add_flag("!--no-hedge", d->hedge, "do not hedge straggling chunks");

@@ -18,7 +18,8 @@ int64_t DispatchLedger::ChunkCount(const std::string& job_id, int64_t total,
   // Enough chunks to balance the load (chunks_per_worker per worker), but
   // when the job's rollouts are cheap, only as many as keep each chunk at
   // least min_chunk_ms of work, so the per-attempt overhead stays small;
-  // never fewer than min(workers, min_chunks) (nor more than one per sample).
+  // never fewer than the floor of DispatcherOptions::min_chunks (nor more
+  // than one per sample).
   const int64_t balance = std::max<int64_t>(1, workers * chunks_per_worker_);
   int64_t count = balance;
   if (min_chunk_ms_ > 0) {
@@ -27,8 +28,13 @@ int64_t DispatchLedger::ChunkCount(const std::string& job_id, int64_t total,
     if (it != costs_.end()) {
       const double work_ms = it->second.work_ms * static_cast<double>(total);
       const auto by_overhead = static_cast<int64_t>(work_ms / min_chunk_ms_);
-      const int64_t floor =
-          std::min({workers, static_cast<int64_t>(std::max(1, min_chunks_)), balance});
+      int64_t spread = std::max(1, min_chunks_);
+      if (chunk_cost_us_ > 0) {
+        const double balanced = std::ceil(std::sqrt(work_ms * 1000.0 / chunk_cost_us_));
+        // Capped before the cast: a sample's cost is finite but unbounded.
+        spread = std::max(spread, static_cast<int64_t>(std::min(balanced, 1e9)));
+      }
+      const int64_t floor = std::min({workers, spread, balance});
       count = std::clamp<int64_t>(by_overhead, floor, balance);
     }
   }

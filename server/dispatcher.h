@@ -65,15 +65,21 @@ struct DispatcherOptions {
   // of the time per sample its workers report spending on its chunks, or of
   // the attempts' round trips where a worker reports none), a batch is split
   // into fewer chunks when that keeps each one at least this long, but never
-  // fewer than min(workers, min_chunks). 0: always chunks_per_worker per
-  // worker.
+  // fewer than the floor below. 0: always chunks_per_worker per worker.
   int64_t min_chunk_ms = 20;
-  // The fewest chunks adaptive batching cuts a batch into (or one per worker
-  // when there are fewer workers): so a slow or failing worker holds up at
-  // most about 1/min_chunks of a cheap batch, while a cheap batch on a large
-  // cluster is not cut into one chunk per worker (each chunk costs the
-  // coordinator about 0.1 ms whatever its size: EXPERIMENTS.md).
+  // The floor of adaptive batching: min(workers, max(min_chunks,
+  // ceil(sqrt(work / chunk_cost)))) chunks, `work` the batch's (its samples
+  // times the job's work per sample). min_chunks: a slow or failing worker
+  // holds up at most about 1/min_chunks of a cheap batch. The square root
+  // balances the coordinator's serial cost of k chunks (k x chunk_cost)
+  // against the batch's time on k workers in parallel (work / k), so a
+  // batch of moderate cost still spreads over a large cluster, while a
+  // cheap one is not cut into one chunk per worker. chunk_cost_us: what one
+  // chunk costs the coordinator whatever its size (sending, the answer,
+  // the bookkeeping: about 0.1 ms on EXPERIMENTS.md's machine); 0: no
+  // square-root term.
   int min_chunks = 8;
+  int64_t chunk_cost_us = 100;
   int max_attempts = 10;  // failed attempts of one chunk before the batch fails
   bool hedge = true;
   double hedge_factor = 4.0;   // hedge when running > factor x median chunk time
@@ -149,7 +155,8 @@ class DispatchLedger {
   explicit DispatchLedger(const DispatcherOptions& options)
       : chunks_per_worker_(options.chunks_per_worker),
         min_chunk_ms_(options.min_chunk_ms),
-        min_chunks_(options.min_chunks) {}
+        min_chunks_(options.min_chunks),
+        chunk_cost_us_(options.chunk_cost_us) {}
 
   // Chunks for `total` (>= 1) samples of job_id on `workers` workers (see
   // DispatcherOptions::min_chunk_ms and min_chunks); in [1, total].
@@ -189,6 +196,7 @@ class DispatchLedger {
   const int chunks_per_worker_;
   const int64_t min_chunk_ms_;
   const int min_chunks_;
+  const int64_t chunk_cost_us_;
   mutable absl::Mutex mu_;
   DispatchStats stats_ ABSL_GUARDED_BY(mu_);
   struct Costs {

@@ -224,6 +224,7 @@ TEST(ExitCodes, UsageErrorsExitTwoForAllThreeBinaries) {
       {"rpgpe-coordinator", "--bogus"},
       {"rpgpe-coordinator", "--max-attempts", "0"},
       {"rpgpe-coordinator", "--min-chunks", "0"},
+      {"rpgpe-coordinator", "--chunk-cost-us", "-1"},
       {"rpgpe-coordinator", "--log-level", "loud"},
       {"rpgpe-coordinator", "--db"},
       {"rpgpe-worker", "--bogus"},
