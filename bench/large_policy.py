@@ -95,8 +95,6 @@ def main():
             [rpgpe, "history", job_id, "--output", "json", "--fields",
              "iteration,mean_return,seconds,direction_norm", "--coordinator",
              address]).splitlines() if l.strip()]
-        d = None
-        spec_dims = job.get("spec", {})
         print(f"job {job_id}: {job.get('state')} in {wall:.1f} s; {len(history)} iterations; "
               f"N = {args.samples}, hidden {args.hidden}")
         if job.get("error"):

@@ -355,6 +355,15 @@ TEST(OutputTest, RecordToJsonKeysAndRoundTrip) {
   EXPECT_EQ(back.at("eta_next")[0].get<double>(), -1e-300);
   EXPECT_EQ(back.at("total_steps"), 40);
 
+  EXPECT_FALSE(j.contains("obs_mean"));  // no normalizer: no keys
+  EXPECT_FALSE(j.contains("obs_std"));
+  r.obs_mean = Eigen::VectorXd::Constant(2, 0.25);
+  r.obs_std = Eigen::VectorXd::Constant(2, 1.5);
+  const nlohmann::json normalized = RecordToJson(r, false);
+  EXPECT_EQ(normalized.size(), 16u);
+  EXPECT_EQ(normalized.at("obs_mean"), nlohmann::json::array({0.25, 0.25}));
+  EXPECT_EQ(normalized.at("obs_std"), nlohmann::json::array({1.5, 1.5}));
+
   r.test_return = -10.5;
   EXPECT_EQ(RecordToJson(r, false).at("test_return"), -10.5);
   EXPECT_EQ(FormatIterationText(r),

@@ -191,6 +191,11 @@ nlohmann::json RecordToJson(const IterationRecord& record, bool include_timing) 
   j["tau"] = VectorToJson(record.before.tau);
   j["eta_next"] = VectorToJson(record.after.eta);
   j["tau_next"] = VectorToJson(record.after.tau);
+  // The normalizer the iteration's rollouts used (jobs with obs_norm only).
+  if (record.obs_mean.size() > 0) {
+    j["obs_mean"] = VectorToJson(record.obs_mean);
+    j["obs_std"] = VectorToJson(record.obs_std);
+  }
   return j;
 }
 

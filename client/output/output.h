@@ -90,8 +90,10 @@ extern const char kIterationColumnsHelp[];
 // mean_return, lambda, baseline, direction_norm, grad_j_norm, v_hat,
 // total_steps, test_return (null when the iteration has no test), eta, tau
 // (the distribution sampled from), eta_next, tau_next (after the step; []
-// where the job's record_vectors policy dropped them) and, when
-// include_timing, seconds. `seconds` is the only timing field: every other
+// where the job's record_vectors policy dropped them), for a job with
+// obs_norm obs_mean and obs_std (the observation normalizer its rollouts
+// used, state_dim each; absent otherwise) and, when include_timing,
+// seconds. `seconds` is the only timing field: every other
 // value is a pure function of the job spec, so two runs of the same spec
 // (any threads, in-process or through the coordinator) give identical
 // objects once `seconds` is left out. `rpgpe history ID --output json`

@@ -55,7 +55,7 @@ from rpgpe._jobs import (FINAL_STATES, BestIterate, EnvironmentDescriptor, Envir
                          JobSummary, QuarantineInfo, WorkerInfo, state_name)
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2 as pb
 from rpgpe._proto.rpgpe.v1 import rpgpe_pb2_grpc as pb_grpc
-from rpgpe._spec import SUBMIT_KEYWORDS, _invalid, build_spec
+from rpgpe._spec import _invalid, build_spec
 from rpgpe.errors import InvalidArgumentError, RpgpeError, from_rpc_error
 
 if TYPE_CHECKING:

@@ -296,6 +296,32 @@ def test_watch_text_starts_at_the_latest_iteration_with_progress(lq: Cluster) ->
     assert f"job {job_id}: succeeded" in latest
 
 
+def test_a_normalized_jobs_iteration_lines_carry_its_normalizer(lq: Cluster) -> None:
+    def cli(*args: Any) -> str:
+        return lq.run_cli(*args, "--coordinator", lq.address).stdout
+
+    job_id = one_object(cli("submit", *LQ_FLAGS, "--obs-norm", "running", "--output",
+                            "json"))["id"]
+    watched = [line for line in json_lines(cli("watch", job_id, "--from", "0", "--output",
+                                               "json"))
+               if line["type"] == "iteration"]
+    history = json_lines(cli("history", job_id, "--output", "json"))
+    fields = json_lines(cli("history", job_id, "--fields", "obs_mean,obs_std", "--output",
+                            "json"))
+    assert [line["iteration"] for line in history] == [0, 1, 2, 3]
+    for line in watched:
+        check("watch_line", line)
+    for line, narrow in zip(history, fields):
+        check("history_line", line)
+        # The normalizer the iteration used: the same as --fields names it, state_dim each.
+        assert line["obs_mean"] == narrow["obs_mean"] and line["obs_std"] == narrow["obs_std"]
+        assert len(line["obs_mean"]) == len(line["obs_std"]) >= 1
+        assert all(std > 0 for std in line["obs_std"])
+    assert watched == history
+    # Iteration 0 uses the normalizer's start (nothing counted yet); later ones what was seen.
+    assert history[1]["obs_mean"] != history[0]["obs_mean"]
+
+
 def test_schema_rejects_the_old_dialect() -> None:
     good = {"type": "iteration", "iteration": 3, "mean_return": -1.5, "lambda": 1e-6,
             "baseline": -1.25, "direction_norm": 2.0, "grad_j_norm": 1.0, "v_hat": 0.5,

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import http.client
 import os
-import urllib.error
 import queue
 import re
 import sys
@@ -591,6 +590,7 @@ def test_metrics_over_tls_require_the_client_certificate_under_mtls(tmp_path: Pa
     # As the C++ worker's listener (daemon/metrics_http.h): HTTPS with --tls-cert/--tls-key,
     # a client certificate signed by --tls-ca under --mtls.
     import ssl
+    import urllib.error
     import urllib.request
 
     from test_client import make_pki
