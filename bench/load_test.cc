@@ -518,7 +518,11 @@ class WorkerFleet {
         task = std::move(tasks_.front());
         tasks_.pop_front();
       }
-      // As rpgpe-worker: the chunk's time here, from dequeuing it to its answer.
+      // ChunkResult.worker_micros: the chunk's time here, from taking it off
+      // the queue to its answer. rpgpe-worker counts from reading the
+      // request, so its wait for a free chunk thread too; this queue is
+      // shared by every simulated worker (one process simulating them all),
+      // so its wait is the fleet's, not one worker's, and is left out.
       const auto started = SteadyClock::now();
       rpgpe::ChunkAnswer answer;
       answer.chunk_id = task.chunk.chunk_id();

@@ -92,7 +92,7 @@ void AddDispatchFlags(CLI::App* app, DispatcherOptions* d) {
                    "chunks a batch of samples is split into, per worker, at most");
   AddBoundedOption(app, "--min-chunk-ms", &d->min_chunk_ms, int64_t{0}, int64_t{600'000},
                    "adaptive batching: fewer, larger chunks when rollouts are cheap, keeping each "
-                   "at least this long (never fewer than --min-chunks; 0: off)");
+                   "at least this long (but see --min-chunks and --chunk-cost-us; 0: off)");
   AddBoundedOption(app, "--min-chunks", &d->min_chunks, 1, 4096,
                    "adaptive batching: the fewest chunks a cheap batch is cut into (or one per "
                    "worker, when fewer)");

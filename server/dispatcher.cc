@@ -19,7 +19,8 @@ int64_t DispatchLedger::ChunkCount(const std::string& job_id, int64_t total,
   // when the job's rollouts are cheap, only as many as keep each chunk at
   // least min_chunk_ms of work, so the per-attempt overhead stays small;
   // never fewer than the floor of DispatcherOptions::min_chunks (nor more
-  // than one per sample).
+  // than one per sample). Each value is capped before its cast: a job's cost
+  // per sample is finite but unbounded.
   const int64_t balance = std::max<int64_t>(1, workers * chunks_per_worker_);
   int64_t count = balance;
   if (min_chunk_ms_ > 0) {
@@ -27,15 +28,15 @@ int64_t DispatchLedger::ChunkCount(const std::string& job_id, int64_t total,
     auto it = costs_.find(job_id);
     if (it != costs_.end()) {
       const double work_ms = it->second.work_ms * static_cast<double>(total);
-      const auto by_overhead = static_cast<int64_t>(work_ms / min_chunk_ms_);
+      const auto by_overhead = static_cast<int64_t>(
+          std::min(work_ms / static_cast<double>(min_chunk_ms_), static_cast<double>(balance)));
       int64_t spread = std::max(1, min_chunks_);
       if (chunk_cost_us_ > 0) {
         const double balanced = std::ceil(std::sqrt(work_ms * 1000.0 / chunk_cost_us_));
-        // Capped before the cast: a sample's cost is finite but unbounded.
         spread = std::max(spread, static_cast<int64_t>(std::min(balanced, 1e9)));
       }
-      const int64_t floor = std::min({workers, spread, balance});
-      count = std::clamp<int64_t>(by_overhead, floor, balance);
+      const int64_t min_count = std::min({workers, spread, balance});
+      count = std::clamp<int64_t>(by_overhead, min_count, balance);
     }
   }
   return std::clamp<int64_t>(count, 1, total);
@@ -45,11 +46,16 @@ void DispatchLedger::RecordAnswer(const std::string& job_id, int64_t took_ms, in
                                   int64_t worker_micros) {
   if (samples > 0) {
     // Per rollout of an attempt, smoothed: its round trip, and what the
-    // worker spent on it (the round trip when it does not say).
+    // worker spent on it (the round trip when it does not say). A worker's
+    // word is capped at the round trip it is part of (took_ms is whole
+    // milliseconds, so one more): a worker cannot make a job look costlier
+    // than its answers took to come back.
+    const int64_t round_trip_ms = std::max<int64_t>(took_ms, 0);
     const double per_sample = 1.0 / static_cast<double>(samples);
-    const double round_trip = static_cast<double>(std::max<int64_t>(took_ms, 0)) * per_sample;
-    const double work =
-        worker_micros > 0 ? static_cast<double>(worker_micros) * 1e-3 * per_sample : round_trip;
+    const double round_trip = static_cast<double>(round_trip_ms) * per_sample;
+    const double reported_ms = std::min(static_cast<double>(worker_micros) * 1e-3,
+                                        static_cast<double>(round_trip_ms) + 1.0);
+    const double work = worker_micros > 0 ? reported_ms * per_sample : round_trip;
     absl::MutexLock lock(&mu_);
     auto [it, inserted] = costs_.try_emplace(job_id, Costs{round_trip, work});
     if (!inserted) {

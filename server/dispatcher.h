@@ -159,7 +159,10 @@ class DispatchLedger {
         chunk_cost_us_(options.chunk_cost_us) {}
 
   // Chunks for `total` (>= 1) samples of job_id on `workers` workers (see
-  // DispatcherOptions::min_chunk_ms and min_chunks); in [1, total].
+  // DispatcherOptions::min_chunk_ms and min_chunks); in [1, total]. The
+  // batch is cut into chunks of ceil(total / count) samples, so the last
+  // may be shorter and there may be fewer than `count` of them (20 samples
+  // and a count of 8: 7 chunks of 3, 3, ..., 2).
   int64_t ChunkCount(const std::string& job_id, int64_t total, int64_t workers) const;
   // An attempt of job_id answered `samples` samples in `took_ms` (sent to
   // answered), of which the worker says it spent `worker_micros` on the
@@ -175,7 +178,9 @@ class DispatchLedger {
   // The job's work per sample learnt so far (ms: what its workers report
   // spending, or the round trip where they report nothing), if any. Unlike
   // RolloutCostMs it does not grow when the coordinator or the network is
-  // slow, so a loaded coordinator does not cut cheap batches finer.
+  // slow, so a loaded coordinator does not cut cheap batches finer. A worker
+  // could under-report to make a job look cheap: the floor (min_chunks)
+  // bounds what that costs, and over-reporting is capped at the round trip.
   std::optional<double> WorkCostMs(const std::string& job_id) const;
 
   // Worker `worker_id`'s attempt was outrun by a hedge while silent: its
@@ -251,7 +256,7 @@ class Dispatcher {
   void ForgetJob(const std::string& job_id) { ledger_.ForgetJob(job_id); }
 
   // Chunks for `total` samples of job_id on `workers` workers (see
-  // DispatcherOptions::min_chunk_ms).
+  // DispatcherOptions::min_chunk_ms and min_chunks).
   int64_t ChunkCount(const std::string& job_id, int64_t total, int64_t workers) const {
     return ledger_.ChunkCount(job_id, total, workers);
   }

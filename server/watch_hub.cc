@@ -176,26 +176,43 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::Next() {
   return job_ != nullptr ? NextLive() : NextStored();
 }
 
-void WatchCursor::SetJob(Step* step, const LiveJob* live) {
+void WatchCursor::MarkJobSent(Step* step) {
   step->kind = Kind::kEvent;
-  if (sent_whole_job_) {
-    step->event.job =
-        live != nullptr ? ToJobSummary(*live, hub_->reason_(*live)) : ToJobSummary(*stored_);
-  } else {
-    step->event.job = live != nullptr ? ToJob(*live, hub_->reason_(*live)) : ToJob(*stored_);
-    step->event.job.latest.reset();
-  }
+  step->event.job.latest.reset();
   step->event.job_is_summary = sent_whole_job_;
   sent_whole_job_ = true;
 }
 
-WatchCursor::Step WatchCursor::FromBuffer(const LiveJob* live, bool more) {
-  Step step;
-  step.event.record = std::move(buffer_.front());
+void WatchCursor::SetJob(Step* step, const LiveJob& live) {
+  step->event.job =
+      sent_whole_job_ ? ToJobSummary(live, hub_->reason_(live)) : ToJob(live, hub_->reason_(live));
+  MarkJobSent(step);
+}
+
+void WatchCursor::SetStoredJob(Step* step) {
+  step->event.job = sent_whole_job_ ? ToJobSummary(*stored_) : ToJob(*stored_);
+  MarkJobSent(step);
+}
+
+void WatchCursor::TakeBuffered(Step* step) {
+  step->event.record = std::move(buffer_.front());
   buffer_.pop_front();
-  next_ = step.event.record->iteration + 1;
+  next_ = step->event.record->iteration + 1;
+}
+
+WatchCursor::Step WatchCursor::FromLiveBuffer(const LiveJob& live, bool more) {
+  Step step;
+  TakeBuffered(&step);
   SetJob(&step, live);
   step.more = more;
+  return step;
+}
+
+WatchCursor::Step WatchCursor::FromStoredBuffer() {
+  Step step;
+  TakeBuffered(&step);
+  SetStoredJob(&step);
+  step.more = true;  // a record or the state follows
   return step;
 }
 
@@ -211,7 +228,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextStored() {
     }
     for (IterationRecord& r : *records) buffer_.push_back(std::move(r));
   }
-  if (!buffer_.empty()) return FromBuffer(nullptr, /*more=*/true);  // a record or the state
+  if (!buffer_.empty()) return FromStoredBuffer();
   Step step;
   if (!final_sent_) {
     final_sent_ = true;
@@ -235,7 +252,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
   if (!buffer_.empty()) {
     absl::MutexLock lock(&job->mu);
     const bool more = buffer_.front().iteration + 1 < job->published;
-    return FromBuffer(job, more);
+    return FromLiveBuffer(*job, more);
   }
   Step step;
   int64_t read_from = -1, read_to = -1;
@@ -245,7 +262,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
     if (next_ < job->published) {
       if (next_ >= job->ring_first) {
         step.event.record = *job->ring[next_ - job->ring_first];
-        SetJob(&step, job);
+        SetJob(&step, *job);
         ++next_;
         step.more = next_ < job->published;
         return step;

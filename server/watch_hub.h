@@ -71,13 +71,18 @@ class WatchCursor {
  private:
   friend class WatchHub;
   WatchCursor() = default;
-  // Returns the first buffered record as an event with the job (`live`, or
-  // stored_ when null), whole or its summary (SetJob).
-  Step FromBuffer(const LiveJob* live, bool more);
+  // Returns the first buffered record as an event with the job, whole or its
+  // summary (SetJob): the live job's, or stored_'s.
+  Step FromLiveBuffer(const LiveJob& live, bool more) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
+  Step FromStoredBuffer();
+  // Moves the first buffered record into `step`.
+  void TakeBuffered(Step* step);
   // The event of a record, with the whole job for the stream's first event
-  // and its summary after it (JobEvent::job_is_summary). Caller holds
-  // live->mu.
-  void SetJob(Step* step, const LiveJob* live) ABSL_NO_THREAD_SAFETY_ANALYSIS;
+  // and its summary after it (JobEvent::job_is_summary).
+  void SetJob(Step* step, const LiveJob& live) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
+  void SetStoredJob(Step* step);
+  // What SetJob and SetStoredJob share once the job is set.
+  void MarkJobSent(Step* step);
   absl::StatusOr<Step> NextLive();
   absl::StatusOr<Step> NextStored();
 

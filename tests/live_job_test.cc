@@ -120,13 +120,32 @@ void ExpectSummaryOf(const Job& summary, const Job& whole) {
   EXPECT_FALSE(summary.latest.has_value());
   EXPECT_FALSE(summary.result.has_value());
   EXPECT_FALSE(summary.best.has_value());
+  EXPECT_EQ(summary.obs_totals.count, 0);
   EXPECT_EQ(summary.name, "");
+  EXPECT_EQ(summary.forked_from, "");
+  EXPECT_EQ(summary.first_iteration, 0);
 }
 
 TEST(LiveJobTest, ASummaryHasToJobsSummaryFieldsAndNoVectors) {
   StoredJob stored = LiveJobTestStored();
   stored.error = "an error kept";
-  ExpectSummaryOf(ToJobSummary(stored), ToJob(stored));
+  // Everything the whole job has and the summary must not: a best so far,
+  // counted states, and (below) a result.
+  stored.checkpoint->best = BestIterate{2, -1.5, stored.checkpoint->dist, {}};
+  stored.checkpoint->obs_totals.count = 3;
+  stored.checkpoint->obs_totals.sum = Eigen::VectorXd::Ones(2);
+  stored.checkpoint->obs_totals.sum_squares = Eigen::VectorXd::Ones(2);
+  const Job whole = ToJob(stored);
+  ASSERT_TRUE(whole.best.has_value());
+  ASSERT_EQ(whole.obs_totals.count, 3);
+  ASSERT_EQ(whole.forked_from, "j-test-0");
+  ASSERT_EQ(whole.first_iteration, 2);
+  ExpectSummaryOf(ToJobSummary(stored), whole);
+  StoredJob finished = stored;
+  finished.state = JobState::kSucceeded;
+  finished.result = TrainingResult{stored.checkpoint->dist, -1.0, 4, std::nullopt, {}};
+  ASSERT_TRUE(ToJob(finished).result.has_value());
+  ExpectSummaryOf(ToJobSummary(finished), ToJob(finished));
   EXPECT_EQ(ToJobSummary(stored).lambda, 0.125);  // the checkpoint's
   std::shared_ptr<LiveJob> live = NewLiveJob(stored);
   absl::MutexLock lock(&live->mu);
