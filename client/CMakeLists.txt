@@ -43,4 +43,5 @@ rpgpe_unity(rpgpe_cli_lib)
 
 add_executable(rpgpe main.cc)
 target_link_libraries(rpgpe PRIVATE rpgpe_cli_lib)
+rpgpe_link_static_deps(rpgpe)
 set_target_properties(rpgpe PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${PROJECT_BINARY_DIR}/bin)

@@ -32,6 +32,14 @@
 # relative relocations at start-up (a quarter of an instrumented CLI's start; nothing of what
 # the sanitizers check depends on the load address).
 #
+# The CLI's start-up (RPGPE_STATIC_CLI). `rpgpe` starts once per command (scripts poll `rpgpe
+# status`; the end-to-end tests start it thousands of times; `rpgpe submit` then `rpgpe watch`
+# is what bench/e2e.py times): linked against Debian's shared gRPC, protobuf and Abseil it spends
+# most of its ~18 ms start relocating about 50 libraries. It links against the static archives
+# the same -dev packages ship instead (cmake/link_static_deps.sh, a link launcher that swaps them
+# in all or none, so no process holds two copies of one library); the daemons, tests and the
+# Python module stay as they are.
+#
 # Precompiled headers were tried and measured and did not pay with GCC 12 (docs/testing.md):
 # the PCH of these headers is 280-435 MB, and loading it costs about what parsing them does.
 find_program(RPGPE_LLD ld.lld)
@@ -84,4 +92,16 @@ endfunction()
 # rpgpe_bench_build(TARGET): TARGET is a benchmark or the load test.
 function(rpgpe_bench_build target)
   target_link_libraries(${target} PRIVATE rpgpe_bench_flags)
+endfunction()
+
+option(RPGPE_STATIC_CLI
+       "Link the CLI against the static archives of gRPC, protobuf and Abseil (cmake/build_speed.cmake)"
+       ON)
+
+# rpgpe_link_static_deps(TARGET): TARGET links gRPC, protobuf and Abseil statically (above).
+function(rpgpe_link_static_deps target)
+  if(RPGPE_STATIC_CLI)
+    set_property(TARGET ${target} PROPERTY RULE_LAUNCH_LINK
+                 "${PROJECT_SOURCE_DIR}/cmake/link_static_deps.sh")
+  endif()
 endfunction()
