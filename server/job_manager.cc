@@ -220,48 +220,20 @@ absl::StatusOr<Job> JobManager::GetJob(const std::string& id) {
 }
 
 absl::StatusOr<std::vector<JobSummary>> JobManager::ListJobs() {
-  absl::StatusOr<std::vector<StoredJob>> jobs = store_->ListJobs();
+  // The store's summaries (no d-sized vector decoded), each live job's
+  // replaced by what it holds in memory (it may be ahead of the store).
+  absl::StatusOr<std::vector<JobSummary>> jobs = store_->ListJobSummaries();
   if (!jobs.ok()) return jobs.status();
   std::map<std::string, std::shared_ptr<LiveJob>> live;
   for (std::shared_ptr<LiveJob>& job : scheduler_.LiveJobs()) live[job->id] = std::move(job);
-  std::vector<JobSummary> out;
-  out.reserve(jobs->size());
-  for (const StoredJob& stored : *jobs) {
-    auto it = live.find(stored.id);
-    JobSummary s;
-    Job job;
-    if (it != live.end()) {
-      const LiveJob& l = *it->second;
-      absl::MutexLock lock(&l.mu);
-      job = View(l);
-      // The latest test iteration among the records held in memory.
-      for (auto r = l.ring.rbegin(); r != l.ring.rend() && !s.test_return.has_value(); ++r) {
-        s.test_return = (*r)->test_return;
-      }
-    } else {
-      job = ToJob(stored);
-      if (job.latest.has_value()) s.test_return = job.latest->test_return;
-    }
-    // The final test return once succeeded (when measured).
-    if (job.result.has_value() && job.spec.test_episodes > 0) {
-      s.test_return = job.result->test_return;
-    }
-    if (job.best.has_value()) {
-      s.best_test_return = job.best->test_return;
-      s.best_iteration = job.best->iteration;
-    }
-    s.id = job.id;
-    s.name = job.name;
-    s.state = job.state;
-    s.iteration = job.iteration;
-    s.iterations = job.spec.iterations;
-    s.env = job.spec.problem.env.name;
-    s.method = MethodName(job.spec.method);
-    if (job.latest.has_value()) s.mean_return = job.latest->mean_return;
-    s.error = job.error;
-    out.push_back(std::move(s));
+  for (JobSummary& summary : *jobs) {
+    auto it = live.find(summary.id);
+    if (it == live.end()) continue;
+    const LiveJob& job = *it->second;
+    absl::MutexLock lock(&job.mu);
+    summary = SummarizeLiveJob(job);
   }
-  return out;
+  return jobs;
 }
 
 absl::StatusOr<Job> JobManager::CancelStored(const std::string& id) {

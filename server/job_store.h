@@ -143,6 +143,12 @@ bool IsStoreFenced(const absl::Status& status);
 // The type URL of the payload that marks a fenced error.
 inline constexpr absl::string_view kStoreFencedPayload = "type.rpgpe.dev/store-fenced";
 
+// What `rpgpe list` shows of a stored job: the latest record's mean and test
+// return, the result's test return when the job succeeded with test
+// episodes, the best so far (the result's once succeeded, else the
+// checkpoint's), and the spec's iterations, environment and method.
+JobSummary SummarizeStoredJob(const StoredJob& job);
+
 // Besides the errors each method names, any method may return Unavailable
 // or DataLoss, and any write the fenced error (see the contract above).
 class JobStore {
@@ -219,6 +225,11 @@ class JobStore {
   // Every job, in creation order, without history. The latest record
   // carries its vectors when they were recorded.
   virtual absl::StatusOr<std::vector<StoredJob>> ListJobs() = 0;
+  // What `rpgpe list` shows of every job, in creation order: equal to
+  // SummarizeStoredJob of each of ListJobs, which this default does; a
+  // store may read them without decoding the d-sized vectors of the
+  // checkpoint, the result and the latest record (SqliteJobStore does).
+  virtual absl::StatusOr<std::vector<JobSummary>> ListJobSummaries();
   // The committed records of a job in iteration order (from its
   // first_iteration), every field (vectors empty where they were not
   // recorded). NotFound for an unknown id.

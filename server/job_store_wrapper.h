@@ -72,6 +72,9 @@ class ForwardingJobStore : public JobStore {
   }
   absl::StatusOr<StoredJob> GetJob(const std::string& id) override { return target_->GetJob(id); }
   absl::StatusOr<std::vector<StoredJob>> ListJobs() override { return target_->ListJobs(); }
+  absl::StatusOr<std::vector<JobSummary>> ListJobSummaries() override {
+    return target_->ListJobSummaries();
+  }
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) override {
     return target_->History(id);
   }

@@ -2,6 +2,8 @@
 
 #include <utility>
 
+#include "common/names.h"
+
 namespace rpgpe {
 namespace {
 
@@ -117,6 +119,37 @@ Job ToJobSummary(const LiveJob& live, std::string reason) {
   Job job = AssembleSummary(live, live.published, live.checkpoint);
   if (!IsFinal(live.state)) job.reason = std::move(reason);
   return job;
+}
+
+JobSummary SummarizeLiveJob(const LiveJob& live) {
+  JobSummary s;
+  s.id = live.id;
+  s.name = live.name;
+  s.state = live.state;
+  s.iteration = live.published;
+  s.iterations = live.spec.iterations;
+  s.env = live.spec.problem.env.name;
+  s.method = MethodName(live.spec.method);
+  s.error = live.error;
+  if (!live.ring.empty()) s.mean_return = live.ring.back()->mean_return;
+  // The latest test iteration among the records held in memory.
+  for (auto r = live.ring.rbegin(); r != live.ring.rend() && !s.test_return.has_value(); ++r) {
+    s.test_return = (*r)->test_return;
+  }
+  if (live.result.has_value() && live.spec.test_episodes > 0) {
+    s.test_return = live.result->test_return;
+  }
+  const std::optional<BestIterate>* best = nullptr;
+  if (live.result.has_value()) {
+    best = &live.result->best;
+  } else if (live.checkpoint.has_value()) {
+    best = &live.checkpoint->best;
+  }
+  if (best != nullptr && best->has_value()) {
+    s.best_test_return = (*best)->test_return;
+    s.best_iteration = (*best)->iteration;
+  }
+  return s;
 }
 
 int64_t RecordBytes(const IterationRecord& r) {

@@ -11,6 +11,9 @@
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/string_view.h"
+#include "common/names.h"
+#include "google/protobuf/io/coded_stream.h"
+#include "google/protobuf/wire_format_lite.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.pb.h"
 
@@ -39,6 +42,58 @@ bool HasVectors(const v1::IterationRecord& record) {
   return record.eta_size() + record.tau_size() + record.eta_next_size() + record.tau_next_size() +
              record.direction_size() >
          0;
+}
+
+// What ReadJobSummary reads of a serialized TrainerState or JobResult.
+struct BlobHead {
+  std::optional<BestIterate> best;  // its iteration and test_return only
+  double value = 0.0;               // the double field asked for (0 when absent)
+};
+
+// Scans the serialized message `bytes` for its BestIterate field
+// `best_field` (only that one's iteration, field 1, and test_return, field
+// 2) and, when `double_field` > 0, that double field, skipping every other
+// field without decoding it. False when `bytes` is not a well-formed
+// message.
+bool ScanHead(absl::string_view bytes, int best_field, int double_field, BlobHead* head) {
+  using google::protobuf::internal::WireFormatLite;
+  google::protobuf::io::CodedInputStream in(reinterpret_cast<const uint8_t*>(bytes.data()),
+                                            static_cast<int>(bytes.size()));
+  while (const uint32_t tag = in.ReadTag()) {
+    const int field = WireFormatLite::GetTagFieldNumber(tag);
+    const WireFormatLite::WireType type = WireFormatLite::GetTagWireType(tag);
+    if (field == best_field && type == WireFormatLite::WIRETYPE_LENGTH_DELIMITED) {
+      uint32_t length = 0;
+      if (!in.ReadVarint32(&length)) return false;
+      const auto limit = in.PushLimit(static_cast<int>(length));
+      BestIterate best;
+      while (const uint32_t inner = in.ReadTag()) {
+        const int inner_field = WireFormatLite::GetTagFieldNumber(inner);
+        const WireFormatLite::WireType inner_type = WireFormatLite::GetTagWireType(inner);
+        uint64_t bits = 0;
+        if (inner_field == 1 && inner_type == WireFormatLite::WIRETYPE_VARINT) {
+          if (!in.ReadVarint64(&bits)) return false;
+          best.iteration = static_cast<int64_t>(bits);
+        } else if (inner_field == 2 && inner_type == WireFormatLite::WIRETYPE_FIXED64) {
+          if (!in.ReadLittleEndian64(&bits)) return false;
+          best.test_return = WireFormatLite::DecodeDouble(bits);
+        } else if (!WireFormatLite::SkipField(&in, inner)) {
+          return false;
+        }
+      }
+      if (!in.ConsumedEntireMessage()) return false;
+      in.PopLimit(limit);
+      head->best = std::move(best);
+    } else if (double_field > 0 && field == double_field &&
+               type == WireFormatLite::WIRETYPE_FIXED64) {
+      uint64_t bits = 0;
+      if (!in.ReadLittleEndian64(&bits)) return false;
+      head->value = WireFormatLite::DecodeDouble(bits);
+    } else if (!WireFormatLite::SkipField(&in, tag)) {
+      return false;
+    }
+  }
+  return in.ConsumedEntireMessage();
 }
 
 absl::StatusOr<JobState> ReadState(const SqliteStatement& stmt, int col, const std::string& id) {
@@ -268,6 +323,52 @@ absl::StatusOr<StoredJob> ReadJob(const SqliteStatement& stmt) {
   }
   if (absl::Status s = CheckJobInvariants(job); !s.ok()) return s;
   return job;
+}
+
+absl::StatusOr<JobSummary> ReadJobSummary(const SqliteStatement& stmt) {
+  StoredJob job;  // only what the summary reads
+  job.id = stmt.Text(0);
+  if (absl::Status s = ReadSpec(stmt, job); !s.ok()) return s;
+  absl::StatusOr<JobState> state = ReadState(stmt, 2, job.id);
+  if (!state.ok()) return state.status();
+  job.state = *state;
+  job.error = stmt.Text(3);
+  job.iterations_done = stmt.Int64(4);
+  // Field numbers of rpgpe.v1.TrainerState (best = 11) and JobResult
+  // (test_return = 3, best = 5).
+  constexpr int kCheckpointBest = 11, kResultTestReturn = 3, kResultBest = 5;
+  const struct {
+    int col;
+    const char* name;
+    int best_field, double_field;
+  } blobs[] = {{5, "jobs.checkpoint", kCheckpointBest, 0},
+               {6, "jobs.result", kResultBest, kResultTestReturn}};
+  for (const auto& blob : blobs) {
+    if (stmt.IsNull(blob.col)) continue;
+    std::optional<absl::string_view> bytes = stmt.BlobView(blob.col);
+    BlobHead head;
+    if (!bytes.has_value() || !ScanHead(*bytes, blob.best_field, blob.double_field, &head)) {
+      return absl::DataLossError(
+          absl::StrCat("job ", job.id, ": column ", blob.name, " does not parse"));
+    }
+    if (blob.col == 5) {
+      job.checkpoint.emplace();
+      job.checkpoint->best = std::move(head.best);
+    } else {
+      job.result.emplace();
+      job.result->test_return = head.value;
+      job.result->best = std::move(head.best);
+    }
+  }
+  if (!stmt.IsNull(7)) {
+    absl::StatusOr<v1::IterationRecord> record =
+        ReadRecord(stmt, 7, -1, job.id, job.iterations_done - 1);
+    if (!record.ok()) return record.status();
+    job.latest.emplace();
+    job.latest->mean_return = record->mean_return();
+    if (record->has_test_return()) job.latest->test_return = record->test_return();
+  }
+  return SummarizeStoredJob(job);
 }
 
 absl::StatusOr<std::vector<EncodedBatch>> EncodeBatches(

@@ -72,6 +72,20 @@ inline constexpr const char kSelectJobs[] =
 // A row of kSelectJobs, checked against the invariants of the schema.
 absl::StatusOr<StoredJob> ReadJob(const SqliteStatement& stmt);
 
+// Columns of a job row as ListJobSummaries reads them: kSelectJobs' first
+// seven, then the last committed iteration's record (without its vectors).
+inline constexpr const char kSelectJobSummaries[] =
+    "SELECT j.id, j.spec, j.state, j.error, j.iterations_done, j.checkpoint, j.result, "
+    "i.record FROM jobs AS j LEFT JOIN iterations AS i "
+    "ON i.job_id = j.id AND i.iteration = j.iterations_done - 1";
+
+// A row of kSelectJobSummaries as SummarizeStoredJob shows it (job_store.h),
+// read without decoding the checkpoint's and the result's d-sized vectors:
+// the blobs are scanned for their best iterate's iteration and test return
+// (and the result's test return) and every other field is skipped. DataLoss
+// naming the job and the column when a blob is not a well-formed message.
+absl::StatusOr<JobSummary> ReadJobSummary(const SqliteStatement& stmt);
+
 // A batch of a group commit, serialized for the write transaction.
 struct EncodedRecord {
   int64_t iteration = 0;

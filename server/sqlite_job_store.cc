@@ -272,6 +272,25 @@ class SqliteJobStore final : public JobStore {
     return jobs;
   }
 
+  absl::StatusOr<std::vector<JobSummary>> ListJobSummaries() override {
+    SqliteConnection& c = *reader_;
+    absl::MutexLock lock(&c.mu);
+    absl::StatusOr<SqliteStatement> stmt =
+        c.Prepare(absl::StrCat(kSelectJobSummaries, " ORDER BY j.seq"));
+    if (!stmt.ok()) return stmt.status();
+    std::vector<JobSummary> jobs;
+    if (absl::Status s = stmt->ForEachRow([&]() -> absl::Status {
+          absl::StatusOr<JobSummary> job = ReadJobSummary(*stmt);
+          if (!job.ok()) return job.status();
+          jobs.push_back(*std::move(job));
+          return absl::OkStatus();
+        });
+        !s.ok()) {
+      return s;
+    }
+    return jobs;
+  }
+
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) override {
     return ReadHistory(id, 0, std::numeric_limits<int64_t>::max(), RecordFields::kAll,
                        /*whole=*/true);

@@ -107,6 +107,13 @@ std::string SqliteStatement::Text(int col) const {
              : std::string(reinterpret_cast<const char*>(text), sqlite3_column_bytes(stmt_, col));
 }
 
+std::optional<absl::string_view> SqliteStatement::BlobView(int col) const {
+  if (sqlite3_column_type(stmt_, col) != SQLITE_BLOB) return std::nullopt;
+  const void* data = sqlite3_column_blob(stmt_, col);
+  const int size = sqlite3_column_bytes(stmt_, col);
+  return size > 0 ? absl::string_view(static_cast<const char*>(data), size) : absl::string_view();
+}
+
 bool SqliteStatement::ParseBlob(int col, google::protobuf::Message* msg) const {
   const void* data = sqlite3_column_blob(stmt_, col);
   const int size = sqlite3_column_bytes(stmt_, col);

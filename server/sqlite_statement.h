@@ -96,6 +96,9 @@ class SqliteStatement {
   // Parses BLOB column `col` into `msg`; false when the column is not a
   // BLOB or does not parse.
   bool ParseBlob(int col, google::protobuf::Message* msg) const;
+  // BLOB column `col`'s bytes, valid until the statement steps again or is
+  // reset; nullopt when the column is not a BLOB.
+  std::optional<absl::string_view> BlobView(int col) const;
 
  private:
   void Check(int rc) {

@@ -109,6 +109,89 @@ TEST_P(JobStoreConformanceTest, CreateGetAndList) {
   EXPECT_THAT(*history, SizeIs(0));
 }
 
+void ExpectSameSummary(const JobSummary& actual, const JobSummary& expected) {
+  EXPECT_EQ(actual.id, expected.id);
+  EXPECT_EQ(actual.name, expected.name);
+  EXPECT_EQ(actual.state, expected.state);
+  EXPECT_EQ(actual.iteration, expected.iteration);
+  EXPECT_EQ(actual.iterations, expected.iterations);
+  EXPECT_EQ(actual.env, expected.env);
+  EXPECT_EQ(actual.method, expected.method);
+  EXPECT_EQ(actual.mean_return, expected.mean_return);
+  EXPECT_EQ(actual.test_return, expected.test_return);
+  EXPECT_EQ(actual.error, expected.error);
+  EXPECT_EQ(actual.best_test_return, expected.best_test_return);
+  EXPECT_EQ(actual.best_iteration, expected.best_iteration);
+}
+
+TEST_P(JobStoreConformanceTest, JobSummariesAreListJobsSummarizedForEveryKindOfJob) {
+  // 0: no iterations. 1: iterations, a best so far in its checkpoint, the
+  // latest record a test iteration (5). 2: failed, with an error. 3:
+  // succeeded with test episodes, its result's best and test return. 4:
+  // succeeded without test episodes (its result's test return is not
+  // shown), no best. 5: a fork of 1.
+  JobSpec tested = Spec("tested");
+  tested.test_episodes = 4;
+  JobSpec untested = Spec("e");
+  untested.test_episodes = 0;
+  const std::vector<JobSpec> specs = {Spec("a"), Spec("bb"), Spec("ccc"), tested, untested};
+  std::vector<std::string> ids;
+  for (size_t k = 0; k < specs.size(); ++k) {
+    absl::StatusOr<std::string> id = store_->CreateJob(specs[k], absl::StrCat("job", k), 10);
+    ASSERT_TRUE(id.ok()) << id.status();
+    ids.push_back(*id);
+  }
+  TrainerState with_best = State(5);
+  with_best.best = BestIterate{5, -85.0, with_best.dist, {}};
+  for (int64_t i = 0; i <= 5; ++i) {
+    ASSERT_TRUE(store_->CommitIteration(ids[1], Record(i), i == 5 ? with_best : State(i), 20).ok());
+  }
+  ASSERT_TRUE(store_->CommitIteration(ids[2], Record(0), State(0), 20).ok());
+  ASSERT_TRUE(store_->SetState(ids[2], JobState::kFailed, "diverged at 1", 30).ok());
+  for (const int k : {3, 4}) {
+    ASSERT_TRUE(store_->CommitIteration(ids[k], Record(0), State(0), 20).ok());
+    TrainingResult result = Result({1.5, -2.0}, {0.5, 0.25}, -7.25, 1);
+    if (k == 3) result.best = BestIterate{1, -6.5, result.dist, {}};
+    ASSERT_TRUE(store_->Finish(ids[k], result, 40).ok());
+  }
+  absl::StatusOr<std::string> fork = store_->CreateFork(specs[1], "fork", ids[1], with_best, 50);
+  ASSERT_TRUE(fork.ok()) << fork.status();
+
+  absl::StatusOr<std::vector<StoredJob>> jobs = store_->ListJobs();
+  ASSERT_TRUE(jobs.ok()) << jobs.status();
+  absl::StatusOr<std::vector<JobSummary>> summaries = store_->ListJobSummaries();
+  ASSERT_TRUE(summaries.ok()) << summaries.status();
+  ASSERT_THAT(*summaries, SizeIs(6));
+  ASSERT_THAT(*jobs, SizeIs(6));
+  for (size_t k = 0; k < jobs->size(); ++k) {
+    SCOPED_TRACE(k);
+    ExpectSameSummary((*summaries)[k], SummarizeStoredJob((*jobs)[k]));
+  }
+  // What SummarizeStoredJob makes of them, spelled out.
+  const std::vector<JobSummary>& s = *summaries;
+  EXPECT_EQ(s[0].iteration, 0);
+  EXPECT_FALSE(s[0].mean_return.has_value());
+  EXPECT_EQ(s[1].iteration, 6);
+  EXPECT_EQ(s[1].mean_return, -95.0);
+  EXPECT_EQ(s[1].test_return, -85.0);  // Record(5) is a test iteration
+  EXPECT_EQ(s[1].best_test_return, -85.0);
+  EXPECT_EQ(s[1].best_iteration, 5);
+  EXPECT_EQ(s[1].env, "lq");
+  EXPECT_EQ(s[1].method, "r-pgpe-ob");
+  EXPECT_EQ(s[1].iterations, 50);
+  EXPECT_EQ(s[2].state, JobState::kFailed);
+  EXPECT_EQ(s[2].error, "diverged at 1");
+  EXPECT_EQ(s[3].state, JobState::kSucceeded);
+  EXPECT_EQ(s[3].test_return, -7.25);  // the result's
+  EXPECT_EQ(s[3].best_test_return, -6.5);
+  EXPECT_EQ(s[3].best_iteration, 1);
+  EXPECT_EQ(s[4].test_return, -90.0);  // no test episodes: the latest record's
+  EXPECT_FALSE(s[4].best_test_return.has_value());
+  EXPECT_EQ(s[5].id, *fork);
+  EXPECT_EQ(s[5].iteration, 6);
+  EXPECT_EQ(s[5].best_test_return, -85.0);  // the parent's state it starts from
+}
+
 TEST_P(JobStoreConformanceTest, EmptyStoreListsNothing) {
   absl::StatusOr<std::vector<StoredJob>> jobs = store_->ListJobs();
   ASSERT_TRUE(jobs.ok()) << jobs.status();

@@ -6,6 +6,8 @@
 
 #include <memory>
 
+#include "server/job_store.h"
+
 namespace rpgpe {
 namespace {
 
@@ -158,6 +160,39 @@ TEST(LiveJobTest, ASummaryHasToJobsSummaryFieldsAndNoVectors) {
   live->checkpoint.reset();
   EXPECT_EQ(ToJobSummary(*live, "").lambda, 0.25);
   ExpectSummaryOf(ToJobSummary(*live, ""), ToJob(*live, ""));
+}
+
+TEST(LiveJobTest, ALiveJobsListingIsItsStoredFormsUntilItMovesAhead) {
+  StoredJob stored = LiveJobTestStored();
+  stored.checkpoint->best = BestIterate{2, -1.5, stored.checkpoint->dist, {}};
+  std::shared_ptr<LiveJob> live = NewLiveJob(stored);
+  absl::MutexLock lock(&live->mu);
+  auto expect_same = [](const JobSummary& a, const JobSummary& b) {
+    EXPECT_EQ(a.id, b.id);
+    EXPECT_EQ(a.name, b.name);
+    EXPECT_EQ(a.state, b.state);
+    EXPECT_EQ(a.iteration, b.iteration);
+    EXPECT_EQ(a.iterations, b.iterations);
+    EXPECT_EQ(a.env, b.env);
+    EXPECT_EQ(a.method, b.method);
+    EXPECT_EQ(a.mean_return, b.mean_return);
+    EXPECT_EQ(a.test_return, b.test_return);
+    EXPECT_EQ(a.error, b.error);
+    EXPECT_EQ(a.best_test_return, b.best_test_return);
+    EXPECT_EQ(a.best_iteration, b.best_iteration);
+  };
+  expect_same(SummarizeLiveJob(*live), SummarizeStoredJob(stored));
+  EXPECT_EQ(SummarizeLiveJob(*live).best_test_return, -1.5);
+  // Two iterations ahead of the store, the later without a test: its mean,
+  // and the test return of the latest record in the ring that has one.
+  TrainerState next = *live->checkpoint;
+  next.iteration = 6;
+  PublishRecord(live.get(), LiveJobTestRecord(4), next);
+  PublishRecord(live.get(), LiveJobTestRecord(5), next);
+  const JobSummary ahead = SummarizeLiveJob(*live);
+  EXPECT_EQ(ahead.iteration, 6);
+  EXPECT_EQ(ahead.mean_return, 5.0);
+  EXPECT_EQ(ahead.test_return, 4.0);  // LiveJobTestRecord(5) has none
 }
 
 TEST(LiveJobTest, TheRingKeepsEveryUncommittedRecordAndTrimsCommittedOnesPastItsBudget) {

@@ -217,6 +217,11 @@ absl::StatusOr<std::vector<StoredJob>> FaultInjectingJobStore::ListJobs() {
   return ForwardingJobStore::ListJobs();
 }
 
+absl::StatusOr<std::vector<JobSummary>> FaultInjectingJobStore::ListJobSummaries() {
+  BeforeRead(StoreOp::kListJobs);
+  return ForwardingJobStore::ListJobSummaries();
+}
+
 absl::StatusOr<std::vector<IterationRecord>> FaultInjectingJobStore::History(
     const std::string& id) {
   BeforeRead(StoreOp::kHistory);

@@ -118,6 +118,9 @@ class FaultInjectingJobStore : public ForwardingJobStore {
                       int64_t now_unix_ms) override;
   absl::StatusOr<StoredJob> GetJob(const std::string& id) override;
   absl::StatusOr<std::vector<StoredJob>> ListJobs() override;
+  // Counted and faulted as a ListJobs (kListJobs): the same read of the
+  // same rows.
+  absl::StatusOr<std::vector<JobSummary>> ListJobSummaries() override;
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) override;
   absl::StatusOr<std::vector<IterationRecord>> HistoryRange(const std::string& id, int64_t from,
                                                             int64_t to,
