@@ -37,8 +37,8 @@
 # is what bench/e2e.py times): linked against Debian's shared gRPC, protobuf and Abseil it spends
 # most of its ~18 ms start relocating about 50 libraries. It links against the static archives
 # the same -dev packages ship instead (cmake/link_static_deps.sh, a link launcher that swaps them
-# in all or none, so no process holds two copies of one library); the daemons, tests and the
-# Python module stay as they are.
+# in all or none, so the CLI never links a static and a shared copy of one library); the
+# daemons, tests and the Python module stay as they are.
 #
 # Precompiled headers were tried and measured and did not pay with GCC 12 (docs/testing.md):
 # the PCH of these headers is 280-435 MB, and loading it costs about what parsing them does.
@@ -102,6 +102,6 @@ option(RPGPE_STATIC_CLI
 function(rpgpe_link_static_deps target)
   if(RPGPE_STATIC_CLI)
     set_property(TARGET ${target} PROPERTY RULE_LAUNCH_LINK
-                 "${PROJECT_SOURCE_DIR}/cmake/link_static_deps.sh")
+                 "bash ${PROJECT_SOURCE_DIR}/cmake/link_static_deps.sh")
   endif()
 endfunction()

@@ -228,7 +228,9 @@ class JobStore {
   // What `rpgpe list` shows of every job, in creation order: equal to
   // SummarizeStoredJob of each of ListJobs, which this default does; a
   // store may read them without decoding the d-sized vectors of the
-  // checkpoint, the result and the latest record (SqliteJobStore does).
+  // checkpoint, the result and the latest record (SqliteJobStore does), and
+  // then still lists a job whose vectors GetJob would find damaged
+  // (DataLoss there): a listing checks only what it reads.
   virtual absl::StatusOr<std::vector<JobSummary>> ListJobSummaries();
   // The committed records of a job in iteration order (from its
   // first_iteration), every field (vectors empty where they were not

@@ -1,6 +1,8 @@
 // The SQLite job store's row codec (sqlite_job_rows.h).
 #include "server/sqlite_job_rows.h"
 
+#include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -65,6 +67,9 @@ bool ScanHead(absl::string_view bytes, int best_field, int double_field, BlobHea
     if (field == best_field && type == WireFormatLite::WIRETYPE_LENGTH_DELIMITED) {
       uint32_t length = 0;
       if (!in.ReadVarint32(&length)) return false;
+      // A length past the end would only be capped by PushLimit, and the
+      // truncated sub-message would then look complete.
+      if (length > static_cast<uint32_t>(std::max(0, in.BytesUntilLimit()))) return false;
       const auto limit = in.PushLimit(static_cast<int>(length));
       BestIterate best;
       while (const uint32_t inner = in.ReadTag()) {
@@ -83,7 +88,13 @@ bool ScanHead(absl::string_view bytes, int best_field, int double_field, BlobHea
       }
       if (!in.ConsumedEntireMessage()) return false;
       in.PopLimit(limit);
-      head->best = std::move(best);
+      // As BestIterateFromProto: a best with a negative iteration or a
+      // non-finite return is none.
+      if (best.iteration >= 0 && std::isfinite(best.test_return)) {
+        head->best = std::move(best);
+      } else {
+        head->best.reset();
+      }
     } else if (double_field > 0 && field == double_field &&
                type == WireFormatLite::WIRETYPE_FIXED64) {
       uint64_t bits = 0;

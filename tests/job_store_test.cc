@@ -371,6 +371,49 @@ TEST_F(JobStoreTest, CorruptBlobsAreDataLossNamingJobAndColumn) {
   EXPECT_THAT(store->GetJob(Id(2)).status(), StatusIs(absl::StatusCode::kDataLoss));
 }
 
+TEST_F(JobStoreTest, AListingScansTheCheckpointAndResultBlobsAndRejectsWhatDoesNotParse) {
+  std::unique_ptr<JobStore> store = Open();
+  ASSERT_NE(store, nullptr);
+  ASSERT_TRUE(store->CreateJob(Spec("a"), "a", 0).ok());
+  CommitRange(*store, Id(1), 0, 2);
+  RawDb raw(path_);
+  auto set_checkpoint = [&](const std::string& bytes) {
+    raw.Exec(absl::StrCat("UPDATE jobs SET checkpoint = x'", absl::BytesToHexString(bytes),
+                          "' WHERE id = '", Id(1), "'"));
+  };
+  // The best's iteration and test return are read bit for bit; a best with
+  // a negative iteration is not shown (GetJob rejects the whole checkpoint:
+  // BestIterateFromProto).
+  v1::TrainerState state;
+  state.set_iteration(2);
+  state.add_eta(0.5);
+  state.add_tau(1.0);
+  state.mutable_best()->set_iteration(1);
+  state.mutable_best()->set_test_return(-3.25);
+  state.mutable_best()->add_eta(0.5);
+  set_checkpoint(state.SerializeAsString());
+  absl::StatusOr<std::vector<JobSummary>> listed = store->ListJobSummaries();
+  ASSERT_TRUE(listed.ok()) << listed.status();
+  ASSERT_EQ(listed->size(), 1u);
+  EXPECT_EQ((*listed)[0].best_test_return, -3.25);
+  EXPECT_EQ((*listed)[0].best_iteration, 1);
+  state.mutable_best()->set_iteration(-1);
+  set_checkpoint(state.SerializeAsString());
+  listed = store->ListJobSummaries();
+  ASSERT_TRUE(listed.ok()) << listed.status();
+  EXPECT_FALSE((*listed)[0].best_test_return.has_value());
+  // Not a message; a best (field 11) claiming 100 bytes of which 2 follow.
+  for (const std::string& bad : {std::string("\xff\xff\xff"), std::string("\x5a\x64\x08\x05")}) {
+    SCOPED_TRACE(absl::BytesToHexString(bad));
+    set_checkpoint(bad);
+    listed = store->ListJobSummaries();
+    EXPECT_THAT(listed.status(), StatusIs(absl::StatusCode::kDataLoss));
+    EXPECT_THAT(listed.status().message(), HasSubstr(Id(1)));
+    EXPECT_THAT(listed.status().message(), HasSubstr("jobs.checkpoint"));
+    EXPECT_THAT(store->ListJobs().status(), StatusIs(absl::StatusCode::kDataLoss));
+  }
+}
+
 // An SQLite error in the middle of CommitIteration (here: a trigger that
 // aborts the jobs update after the iterations row was inserted) rolls the
 // whole iteration back.
