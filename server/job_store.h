@@ -88,10 +88,12 @@
 #include <string>
 #include <vector>
 
+#include "absl/base/thread_annotations.h"
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 #include "common/job_spec.h"
+#include "common/names.h"
 #include "common/trainer.h"
 #include "service/job.h"
 
@@ -143,10 +145,48 @@ bool IsStoreFenced(const absl::Status& status);
 // The type URL of the payload that marks a fenced error.
 inline constexpr absl::string_view kStoreFencedPayload = "type.rpgpe.dev/store-fenced";
 
-// What `rpgpe list` shows of a stored job: the latest record's mean and test
-// return, the result's test return when the job succeeded with test
-// episodes, the best so far (the result's once succeeded, else the
-// checkpoint's), and the spec's iterations, environment and method.
+// A job's best so far: its result's once it has one (even when that has
+// none), else its checkpoint's; null when it has neither.
+inline const std::optional<BestIterate>* BestSoFar(const std::optional<TrainingResult>& result,
+                                                   const std::optional<TrainerState>& checkpoint) {
+  if (result.has_value()) return &result->best;
+  if (checkpoint.has_value()) return &checkpoint->best;
+  return nullptr;
+}
+
+// What `rpgpe list` shows of a job `from` (a StoredJob or a LiveJob, whose
+// fields are named alike; for a LiveJob the caller holds its mu) with
+// `iteration` iterations done and `latest` its last record (null before
+// the first): that record's mean, `test_return` (the latest test return it
+// holds) or, once it succeeded with test episodes, the result's; the best
+// so far (BestSoFar); the spec's iterations, environment and method.
+template <typename J>
+JobSummary SummarizeJob(const J& from, int64_t iteration, const IterationRecord* latest,
+                        std::optional<double> test_return) ABSL_NO_THREAD_SAFETY_ANALYSIS {
+  JobSummary s;
+  s.id = from.id;
+  s.name = from.name;
+  s.state = from.state;
+  s.iteration = iteration;
+  s.iterations = from.spec.iterations;
+  s.env = from.spec.problem.env.name;
+  s.method = MethodName(from.spec.method);
+  s.error = from.error;
+  if (latest != nullptr) s.mean_return = latest->mean_return;
+  s.test_return = test_return;
+  if (from.result.has_value() && from.spec.test_episodes > 0) {
+    s.test_return = from.result->test_return;
+  }
+  if (const std::optional<BestIterate>* best = BestSoFar(from.result, from.checkpoint);
+      best != nullptr && best->has_value()) {
+    s.best_test_return = (*best)->test_return;
+    s.best_iteration = (*best)->iteration;
+  }
+  return s;
+}
+
+// SummarizeJob of a stored job, its latest record's test return the one it
+// holds.
 JobSummary SummarizeStoredJob(const StoredJob& job);
 
 // Besides the errors each method names, any method may return Unavailable

@@ -2,8 +2,6 @@
 
 #include <utility>
 
-#include "common/names.h"
-
 namespace rpgpe {
 namespace {
 
@@ -37,13 +35,8 @@ Job AssembleJob(const J& from, int64_t iteration, const std::optional<TrainerSta
     job.obs_totals = from.result->obs_totals;
   }
   // The best so far, without its vectors (JobResult.best has them).
-  const std::optional<BestIterate>* best = nullptr;
-  if (from.result.has_value()) {
-    best = &from.result->best;
-  } else if (checkpoint.has_value()) {
-    best = &checkpoint->best;
-  }
-  if (best != nullptr && best->has_value()) {
+  if (const std::optional<BestIterate>* best = BestSoFar(from.result, checkpoint);
+      best != nullptr && best->has_value()) {
     job.best = BestIterate{(*best)->iteration, (*best)->test_return, {}, {}};
   }
   job.created_unix_ms = from.created_unix_ms;
@@ -122,34 +115,13 @@ Job ToJobSummary(const LiveJob& live, std::string reason) {
 }
 
 JobSummary SummarizeLiveJob(const LiveJob& live) {
-  JobSummary s;
-  s.id = live.id;
-  s.name = live.name;
-  s.state = live.state;
-  s.iteration = live.published;
-  s.iterations = live.spec.iterations;
-  s.env = live.spec.problem.env.name;
-  s.method = MethodName(live.spec.method);
-  s.error = live.error;
-  if (!live.ring.empty()) s.mean_return = live.ring.back()->mean_return;
   // The latest test iteration among the records held in memory.
-  for (auto r = live.ring.rbegin(); r != live.ring.rend() && !s.test_return.has_value(); ++r) {
-    s.test_return = (*r)->test_return;
+  std::optional<double> test_return;
+  for (auto r = live.ring.rbegin(); r != live.ring.rend() && !test_return.has_value(); ++r) {
+    test_return = (*r)->test_return;
   }
-  if (live.result.has_value() && live.spec.test_episodes > 0) {
-    s.test_return = live.result->test_return;
-  }
-  const std::optional<BestIterate>* best = nullptr;
-  if (live.result.has_value()) {
-    best = &live.result->best;
-  } else if (live.checkpoint.has_value()) {
-    best = &live.checkpoint->best;
-  }
-  if (best != nullptr && best->has_value()) {
-    s.best_test_return = (*best)->test_return;
-    s.best_iteration = (*best)->iteration;
-  }
-  return s;
+  return SummarizeJob(live, live.published, live.ring.empty() ? nullptr : live.ring.back().get(),
+                      test_return);
 }
 
 int64_t RecordBytes(const IterationRecord& r) {

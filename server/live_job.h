@@ -107,10 +107,9 @@ Job ToJob(const LiveJob& live, std::string reason) ABSL_EXCLUSIVE_LOCKS_REQUIRED
 Job ToJobSummary(const StoredJob& stored);
 Job ToJobSummary(const LiveJob& live, std::string reason) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
 
-// What `rpgpe list` shows of a live job: SummarizeStoredJob (job_store.h)
-// of what it holds, except that the test return is the latest among the
-// records in its ring (or the result's); O(ring) under the job's lock, no
-// d-sized copy.
+// What `rpgpe list` shows of a live job: SummarizeJob (job_store.h) of what
+// it holds, its test return the latest among the records in its ring;
+// O(ring) under the job's lock, no d-sized copy.
 JobSummary SummarizeLiveJob(const LiveJob& live) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
 
 // The bytes a record holds in memory (an estimate: its doubles plus a

@@ -134,6 +134,23 @@ absl::Status ReadSpec(const SqliteStatement& stmt, StoredJob& job) {
   return absl::OkStatus();
 }
 
+// Columns 0-4 (id, spec, state, error, iterations_done) of a kSelectJobs or
+// kSelectJobSummaries row into `job`.
+absl::Status ReadJobHead(const SqliteStatement& stmt, StoredJob& job) {
+  job.id = stmt.Text(0);
+  if (absl::Status s = ReadSpec(stmt, job); !s.ok()) return s;
+  absl::StatusOr<JobState> state = ReadState(stmt, 2, job.id);
+  if (!state.ok()) return state.status();
+  job.state = *state;
+  job.error = stmt.Text(3);
+  job.iterations_done = stmt.Int64(4);
+  if (job.iterations_done < 0) {
+    return absl::DataLossError(
+        absl::StrCat("job ", job.id, ": column jobs.iterations_done is ", job.iterations_done));
+  }
+  return absl::OkStatus();
+}
+
 // Columns 5 (checkpoint) and 6 (result) of a kSelectJobs row into `job`.
 absl::Status ReadCheckpointAndResult(const SqliteStatement& stmt, StoredJob& job) {
   if (!stmt.IsNull(5)) {
@@ -305,17 +322,7 @@ absl::StatusOr<v1::IterationRecord> ReadRecord(const SqliteStatement& stmt, int 
 
 absl::StatusOr<StoredJob> ReadJob(const SqliteStatement& stmt) {
   StoredJob job;
-  job.id = stmt.Text(0);
-  if (absl::Status s = ReadSpec(stmt, job); !s.ok()) return s;
-  absl::StatusOr<JobState> state = ReadState(stmt, 2, job.id);
-  if (!state.ok()) return state.status();
-  job.state = *state;
-  job.error = stmt.Text(3);
-  job.iterations_done = stmt.Int64(4);
-  if (job.iterations_done < 0) {
-    return absl::DataLossError(
-        absl::StrCat("job ", job.id, ": column jobs.iterations_done is ", job.iterations_done));
-  }
+  if (absl::Status s = ReadJobHead(stmt, job); !s.ok()) return s;
   if (absl::Status s = ReadCheckpointAndResult(stmt, job); !s.ok()) return s;
   job.created_unix_ms = stmt.Int64(7);
   job.updated_unix_ms = stmt.Int64(8);
@@ -338,13 +345,7 @@ absl::StatusOr<StoredJob> ReadJob(const SqliteStatement& stmt) {
 
 absl::StatusOr<JobSummary> ReadJobSummary(const SqliteStatement& stmt) {
   StoredJob job;  // only what the summary reads
-  job.id = stmt.Text(0);
-  if (absl::Status s = ReadSpec(stmt, job); !s.ok()) return s;
-  absl::StatusOr<JobState> state = ReadState(stmt, 2, job.id);
-  if (!state.ok()) return state.status();
-  job.state = *state;
-  job.error = stmt.Text(3);
-  job.iterations_done = stmt.Int64(4);
+  if (absl::Status s = ReadJobHead(stmt, job); !s.ok()) return s;
   // Field numbers of rpgpe.v1.TrainerState (best = 11) and JobResult
   // (test_return = 3, best = 5).
   constexpr int kCheckpointBest = 11, kResultTestReturn = 3, kResultBest = 5;

@@ -255,40 +255,11 @@ class SqliteJobStore final : public JobStore {
   }
 
   absl::StatusOr<std::vector<StoredJob>> ListJobs() override {
-    SqliteConnection& c = *reader_;
-    absl::MutexLock lock(&c.mu);
-    absl::StatusOr<SqliteStatement> stmt = c.Prepare(absl::StrCat(kSelectJobs, " ORDER BY j.seq"));
-    if (!stmt.ok()) return stmt.status();
-    std::vector<StoredJob> jobs;
-    if (absl::Status s = stmt->ForEachRow([&]() -> absl::Status {
-          absl::StatusOr<StoredJob> job = ReadJob(*stmt);
-          if (!job.ok()) return job.status();
-          jobs.push_back(*std::move(job));
-          return absl::OkStatus();
-        });
-        !s.ok()) {
-      return s;
-    }
-    return jobs;
+    return ReadEveryJob<StoredJob>(kSelectJobs, ReadJob);
   }
 
   absl::StatusOr<std::vector<JobSummary>> ListJobSummaries() override {
-    SqliteConnection& c = *reader_;
-    absl::MutexLock lock(&c.mu);
-    absl::StatusOr<SqliteStatement> stmt =
-        c.Prepare(absl::StrCat(kSelectJobSummaries, " ORDER BY j.seq"));
-    if (!stmt.ok()) return stmt.status();
-    std::vector<JobSummary> jobs;
-    if (absl::Status s = stmt->ForEachRow([&]() -> absl::Status {
-          absl::StatusOr<JobSummary> job = ReadJobSummary(*stmt);
-          if (!job.ok()) return job.status();
-          jobs.push_back(*std::move(job));
-          return absl::OkStatus();
-        });
-        !s.ok()) {
-      return s;
-    }
-    return jobs;
+    return ReadEveryJob<JobSummary>(kSelectJobSummaries, ReadJobSummary);
   }
 
   absl::StatusOr<std::vector<IterationRecord>> History(const std::string& id) override {
@@ -331,6 +302,28 @@ class SqliteJobStore final : public JobStore {
 
  private:
   static std::string JobWhat(const std::string& id) { return absl::StrCat("job ", id); }
+
+  // Every row of `select` (a job SELECT), in creation order, read by `read`
+  // (StatusOr<T>(const SqliteStatement&)) on the reader connection; the
+  // first row's error stops it.
+  template <typename T, typename ReadFn>
+  absl::StatusOr<std::vector<T>> ReadEveryJob(const char* select, ReadFn read) {
+    SqliteConnection& c = *reader_;
+    absl::MutexLock lock(&c.mu);
+    absl::StatusOr<SqliteStatement> stmt = c.Prepare(absl::StrCat(select, " ORDER BY j.seq"));
+    if (!stmt.ok()) return stmt.status();
+    std::vector<T> jobs;
+    if (absl::Status s = stmt->ForEachRow([&]() -> absl::Status {
+          absl::StatusOr<T> job = read(*stmt);
+          if (!job.ok()) return job.status();
+          jobs.push_back(*std::move(job));
+          return absl::OkStatus();
+        });
+        !s.ok()) {
+      return s;
+    }
+    return jobs;
+  }
 
   // BEGIN IMMEDIATE, once CheckFile says the file is still the one opened.
   absl::Status BeginWrite(SqliteConnection& c) ABSL_EXCLUSIVE_LOCKS_REQUIRED(c.mu) {

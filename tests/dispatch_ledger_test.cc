@@ -10,12 +10,19 @@
 namespace rpgpe {
 namespace {
 
-TEST(DispatchLedger, TheWorkersReportedTimeNotTheRoundTripSetsHowFineABatchIsCut) {
+// The defaults, spelled out: 2 chunks per worker, 20 ms chunks, a floor of
+// max(8, sqrt(work / 0.1 ms)).
+DispatcherOptions LedgerOptions() {
   DispatcherOptions options;
   options.chunks_per_worker = 2;
   options.min_chunk_ms = 20;
   options.min_chunks = 8;
   options.chunk_cost_us = 100;
+  return options;
+}
+
+TEST(DispatchLedger, TheWorkersReportedTimeNotTheRoundTripSetsHowFineABatchIsCut) {
+  DispatcherOptions options = LedgerOptions();
   DispatchLedger ledger(options);
   // The floor is min(workers, max(8, ceil(sqrt(work / 0.1 ms)))); the sizes
   // below keep work / 0.1 ms away from perfect squares, so that rounding in
@@ -63,11 +70,7 @@ TEST(DispatchLedger, TheWorkersReportedTimeNotTheRoundTripSetsHowFineABatchIsCut
 }
 
 TEST(DispatchLedger, AWorkersWordIsCappedAtTheRoundTripAndHugeCostsDoNotOverflow) {
-  DispatcherOptions options;
-  options.chunks_per_worker = 2;
-  options.min_chunk_ms = 20;
-  options.min_chunks = 8;
-  options.chunk_cost_us = 100;
+  DispatcherOptions options = LedgerOptions();
   DispatchLedger ledger(options);
   // A worker claiming 10 s for a chunk that came back in 50 ms: counted as
   // 51 ms (took_ms is whole milliseconds), 5.1 ms a sample.

@@ -109,21 +109,6 @@ TEST_P(JobStoreConformanceTest, CreateGetAndList) {
   EXPECT_THAT(*history, SizeIs(0));
 }
 
-void ExpectSameSummary(const JobSummary& actual, const JobSummary& expected) {
-  EXPECT_EQ(actual.id, expected.id);
-  EXPECT_EQ(actual.name, expected.name);
-  EXPECT_EQ(actual.state, expected.state);
-  EXPECT_EQ(actual.iteration, expected.iteration);
-  EXPECT_EQ(actual.iterations, expected.iterations);
-  EXPECT_EQ(actual.env, expected.env);
-  EXPECT_EQ(actual.method, expected.method);
-  EXPECT_EQ(actual.mean_return, expected.mean_return);
-  EXPECT_EQ(actual.test_return, expected.test_return);
-  EXPECT_EQ(actual.error, expected.error);
-  EXPECT_EQ(actual.best_test_return, expected.best_test_return);
-  EXPECT_EQ(actual.best_iteration, expected.best_iteration);
-}
-
 TEST_P(JobStoreConformanceTest, JobSummariesAreListJobsSummarizedForEveryKindOfJob) {
   // 0: no iterations. 1: iterations, a best so far in its checkpoint, the
   // latest record a test iteration (5). 2: failed, with an error. 3:

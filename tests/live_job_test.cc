@@ -7,6 +7,7 @@
 #include <memory>
 
 #include "server/job_store.h"
+#include "tests/support/job_store_testing.h"
 
 namespace rpgpe {
 namespace {
@@ -167,21 +168,7 @@ TEST(LiveJobTest, ALiveJobsListingIsItsStoredFormsUntilItMovesAhead) {
   stored.checkpoint->best = BestIterate{2, -1.5, stored.checkpoint->dist, {}};
   std::shared_ptr<LiveJob> live = NewLiveJob(stored);
   absl::MutexLock lock(&live->mu);
-  auto expect_same = [](const JobSummary& a, const JobSummary& b) {
-    EXPECT_EQ(a.id, b.id);
-    EXPECT_EQ(a.name, b.name);
-    EXPECT_EQ(a.state, b.state);
-    EXPECT_EQ(a.iteration, b.iteration);
-    EXPECT_EQ(a.iterations, b.iterations);
-    EXPECT_EQ(a.env, b.env);
-    EXPECT_EQ(a.method, b.method);
-    EXPECT_EQ(a.mean_return, b.mean_return);
-    EXPECT_EQ(a.test_return, b.test_return);
-    EXPECT_EQ(a.error, b.error);
-    EXPECT_EQ(a.best_test_return, b.best_test_return);
-    EXPECT_EQ(a.best_iteration, b.best_iteration);
-  };
-  expect_same(SummarizeLiveJob(*live), SummarizeStoredJob(stored));
+  ExpectSameSummary(SummarizeLiveJob(*live), SummarizeStoredJob(stored));
   EXPECT_EQ(SummarizeLiveJob(*live).best_test_return, -1.5);
   // Two iterations ahead of the store, the later without a test: its mean,
   // and the test return of the latest record in the ring that has one.

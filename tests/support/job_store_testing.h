@@ -124,6 +124,22 @@ inline IterationBatch Batch(const std::string& id, int64_t begin, int64_t end) {
   return batch;
 }
 
+// Every field of two `rpgpe list` lines.
+inline void ExpectSameSummary(const JobSummary& actual, const JobSummary& expected) {
+  EXPECT_EQ(actual.id, expected.id);
+  EXPECT_EQ(actual.name, expected.name);
+  EXPECT_EQ(actual.state, expected.state);
+  EXPECT_EQ(actual.iteration, expected.iteration);
+  EXPECT_EQ(actual.iterations, expected.iterations);
+  EXPECT_EQ(actual.env, expected.env);
+  EXPECT_EQ(actual.method, expected.method);
+  EXPECT_EQ(actual.mean_return, expected.mean_return);
+  EXPECT_EQ(actual.test_return, expected.test_return);
+  EXPECT_EQ(actual.error, expected.error);
+  EXPECT_EQ(actual.best_test_return, expected.best_test_return);
+  EXPECT_EQ(actual.best_iteration, expected.best_iteration);
+}
+
 inline void ExpectSameStoredJob(const StoredJob& actual, const StoredJob& expected) {
   EXPECT_EQ(actual.id, expected.id);
   EXPECT_EQ(actual.name, expected.name);
