@@ -28,8 +28,8 @@ import time
 import urllib.request
 
 # rpgpe_iteration_phase_seconds's phases, in the order they happen (server/iteration_phases.h).
-PHASES = ("prepare", "dispatch", "wire", "worker", "wake", "test", "estimate", "step", "publish",
-          "schedule")
+PHASES = ("prepare", "dispatch", "wire", "worker", "wake", "resume", "test", "estimate", "step",
+          "publish", "schedule")
 _PHASE_LINE = re.compile(
     r'^rpgpe_iteration_phase_seconds_(sum|count)\{phase="([a-z]+)"\} (\S+)$')
 

@@ -1,5 +1,7 @@
 #include "common/rollout_backend.h"
 
+#include <memory>
+#include <optional>
 #include <utility>
 
 #include "absl/status/status.h"
@@ -24,6 +26,25 @@ absl::Status ValidateBatch(const RolloutBatch& batch) {
 }
 
 }  // namespace
+
+absl::StatusOr<std::vector<RolloutResult>> AwaitEvaluation(
+    const std::function<void(EvaluationDone)>& start) {
+  struct Outcome {
+    absl::Mutex mu;
+    std::optional<absl::StatusOr<std::vector<RolloutResult>>> value ABSL_GUARDED_BY(mu);
+  };
+  auto outcome = std::make_shared<Outcome>();
+  start([outcome](absl::StatusOr<std::vector<RolloutResult>> result) {
+    absl::MutexLock lock(&outcome->mu);
+    outcome->value = std::move(result);
+  });
+  absl::MutexLock lock(&outcome->mu);
+  auto arrived = [&outcome]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(outcome->mu) {
+    return outcome->value.has_value();
+  };
+  outcome->mu.Await(absl::Condition(&arrived));
+  return *std::move(outcome->value);
+}
 
 InProcessBackend::InProcessBackend(int threads) : pool_(threads) {}
 

@@ -9,6 +9,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -73,6 +74,10 @@ struct OwnedRolloutBatch {
   ChunkBinding binding() const { return ChunkBinding{job_id, iteration, begin, end, kind}; }
 };
 
+// Receives the outcome of an asynchronous evaluation (what Evaluate or
+// Recheck would have returned), exactly once.
+using EvaluationDone = std::function<void(absl::StatusOr<std::vector<RolloutResult>>)>;
+
 class RolloutBackend {
  public:
   virtual ~RolloutBackend() = default;
@@ -93,7 +98,29 @@ class RolloutBackend {
     (void)batch;
     return suspect;
   }
+
+  // Evaluate and Recheck without holding the caller's thread: `done` gets
+  // their outcome exactly once, on any thread, possibly before the call
+  // returns. `batch`'s pointees (and `suspect`) must stay valid and
+  // unchanged until `done` has run. The defaults run Evaluate and Recheck
+  // on the calling thread; a backend whose evaluation waits on others (the
+  // coordinator's dispatcher) overrides them so that no thread waits for a
+  // batch.
+  virtual void EvaluateAsync(const RolloutBatch& batch, EvaluationDone done) {
+    done(Evaluate(batch));
+  }
+  virtual void RecheckAsync(const RolloutBatch& batch, const std::vector<RolloutResult>& suspect,
+                            EvaluationDone done) {
+    done(Recheck(batch, suspect));
+  }
 };
+
+// Runs `start` (which begins an asynchronous evaluation and hands it the
+// EvaluationDone it is given) and waits for the outcome on this thread: a
+// synchronous Evaluate or Recheck for backends that implement the
+// asynchronous ones.
+absl::StatusOr<std::vector<RolloutResult>> AwaitEvaluation(
+    const std::function<void(EvaluationDone)>& start);
 
 // Runs rollouts on a thread pool in this process. Results do not depend on
 // the number of threads.

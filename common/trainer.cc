@@ -141,68 +141,152 @@ absl::Status Trainer::StepFrom(const std::vector<RolloutResult>& results, const 
   return absl::OkStatus();
 }
 
-absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
-  const auto start = std::chrono::steady_clock::now();
-  IterationRecord record;
-  record.iteration = state->iteration;
-  record.before = state->dist;
+IterationInProgress::Need IterationInProgress::need() const {
+  switch (stage_) {
+    case Stage::kTrain:
+    case Stage::kTest:
+      return Need::kEvaluate;
+    case Stage::kRecheck:
+      return Need::kRecheck;
+    case Stage::kDone:
+      break;
+  }
+  return Need::kNothing;
+}
 
-  ObservationNormalizer normalizer;
-  RolloutBatch batch;
-  batch.normalizer = NormalizerFor(state->obs_totals, &normalizer);
+std::unique_ptr<IterationInProgress> Trainer::BeginIteration(const TrainerState& state) {
+  std::unique_ptr<IterationInProgress> it(new IterationInProgress());
+  it->started_ = std::chrono::steady_clock::now();
+  it->state_ = &state;
+  it->record_.iteration = state.iteration;
+  it->record_.before = state.dist;
+
+  RolloutBatch& batch = it->train_batch_;
+  batch.normalizer = NormalizerFor(state.obs_totals, &it->normalizer_);
   if (batch.normalizer != nullptr) {
-    record.obs_mean = normalizer.mean();
-    record.obs_std = normalizer.std();
+    it->record_.obs_mean = it->normalizer_.mean();
+    it->record_.obs_std = it->normalizer_.std();
   }
   batch.problem = &spec_.problem;
-  batch.dist = &state->dist;
+  batch.dist = &state.dist;
   batch.sampling = spec_.sampling;
   batch.kind = SampleKind::kTrain;
-  batch.iteration = state->iteration;
+  batch.iteration = state.iteration;
   batch.begin = 0;
   batch.end = spec_.samples;
-  auto phase_start = std::chrono::steady_clock::now();
-  absl::StatusOr<std::vector<RolloutResult>> results = backend_->Evaluate(batch);
-  record.timing.evaluate = SecondsSince(phase_start);
-  if (!results.ok()) return results.status();
-  if (static_cast<int>(results->size()) != spec_.samples) {
-    return absl::InternalError(absl::StrCat("backend returned ", results->size(), " results for ",
-                                            spec_.samples, " samples"));
-  }
-  if (spec_.test_interval > 0 && state->iteration % spec_.test_interval == 0) {
-    phase_start = std::chrono::steady_clock::now();
-    absl::StatusOr<double> test =
-        TestReturn(state->dist, state->iteration, spec_.test_episodes, state->obs_totals);
-    record.timing.test = SecondsSince(phase_start);
-    if (!test.ok()) return test.status();
-    record.test_return = *test;
-  }
+  // The test episodes (TestReturn's batch): the same distribution and frozen
+  // normalizer, fresh test streams.
+  it->test_batch_ = batch;
+  it->test_batch_.sampling = Sampling::kIid;
+  it->test_batch_.kind = SampleKind::kTest;
+  it->test_batch_.end = spec_.test_episodes;
+  it->stage_ = IterationInProgress::Stage::kTrain;
+  it->evaluation_started_ = std::chrono::steady_clock::now();
+  return it;
+}
 
-  TrainerState next;
+void Trainer::Advance(IterationInProgress* it, absl::StatusOr<std::vector<RolloutResult>> outcome) {
+  using Stage = IterationInProgress::Stage;
+  const double took = SecondsSince(it->evaluation_started_);
+  auto fail = [it](absl::Status status) {
+    it->failure_ = std::move(status);
+    it->stage_ = Stage::kDone;
+  };
+  switch (it->stage_) {
+    case Stage::kTrain: {
+      it->record_.timing.evaluate = took;
+      if (!outcome.ok()) return fail(outcome.status());
+      if (static_cast<int>(outcome->size()) != spec_.samples) {
+        return fail(absl::InternalError(absl::StrCat("backend returned ", outcome->size(),
+                                                     " results for ", spec_.samples, " samples")));
+      }
+      it->results_ = *std::move(outcome);
+      const int64_t iteration = it->state_->iteration;
+      if (spec_.test_interval > 0 && iteration % spec_.test_interval == 0) {
+        if (spec_.test_episodes > 0) {
+          it->stage_ = Stage::kTest;
+          it->evaluation_started_ = std::chrono::steady_clock::now();
+          return;
+        }
+        it->record_.test_return = 0.0;  // TestReturn of no episodes
+      }
+      return TakeStep(it, /*round=*/0);
+    }
+    case Stage::kTest: {
+      it->record_.timing.test = took;
+      if (!outcome.ok()) return fail(outcome.status());
+      double sum = 0.0;
+      for (const RolloutResult& r : *outcome) sum += r.ret;
+      it->record_.test_return = sum / spec_.test_episodes;
+      return TakeStep(it, /*round=*/0);
+    }
+    case Stage::kRecheck: {
+      it->record_.timing.evaluate += took;
+      if (!outcome.ok()) return fail(outcome.status());
+      // The same returns again: the step's failure is the job's own.
+      if (SameResults(*outcome, it->results_)) return fail(it->step_failure_);
+      it->results_ = *std::move(outcome);
+      return TakeStep(it, /*round=*/1);
+    }
+    case Stage::kDone:
+      break;
+  }
+  fail(absl::InternalError("Advance: the iteration needs no evaluation"));
+}
+
+void Trainer::TakeStep(IterationInProgress* it, int round) {
+  using Stage = IterationInProgress::Stage;
+  IterationRecord& record = it->record_;
+  const double estimated = record.timing.estimate;
+  const auto phase_start = std::chrono::steady_clock::now();
+  absl::Status step = StepFrom(it->results_, it->state_, &record, &it->next_);
+  record.timing.step += SecondsSince(phase_start) - (record.timing.estimate - estimated);
+  it->stage_ = Stage::kDone;
+  if (step.ok()) return;
   // A non-finite step may come from a worker's absurd (finite) returns: the
   // backend evaluates the batch again, trusting nothing of the first answer,
   // and only when the same returns come back is the step the job's own.
-  for (int round = 0;; ++round) {
-    const double estimated = record.timing.estimate;
-    phase_start = std::chrono::steady_clock::now();
-    absl::Status step = StepFrom(*results, state, &record, &next);
-    record.timing.step += SecondsSince(phase_start) - (record.timing.estimate - estimated);
-    if (step.ok()) break;
-    if (step.code() != absl::StatusCode::kFailedPrecondition || round > 0) return step;
-    phase_start = std::chrono::steady_clock::now();
-    absl::StatusOr<std::vector<RolloutResult>> rechecked = backend_->Recheck(batch, *results);
-    record.timing.evaluate += SecondsSince(phase_start);
-    if (!rechecked.ok()) return rechecked.status();
-    if (SameResults(*rechecked, *results)) return step;
-    results = *std::move(rechecked);
+  if (step.code() == absl::StatusCode::kFailedPrecondition && round == 0) {
+    it->step_failure_ = std::move(step);
+    it->stage_ = Stage::kRecheck;
+    it->evaluation_started_ = std::chrono::steady_clock::now();
+    return;
   }
+  it->failure_ = std::move(step);
+}
+
+absl::StatusOr<IterationRecord> Trainer::FinishIteration(IterationInProgress* it,
+                                                         TrainerState* state) {
+  if (it->stage_ != IterationInProgress::Stage::kDone) {
+    return absl::InternalError("FinishIteration: the iteration still needs an evaluation");
+  }
+  if (!it->failure_.ok()) return it->failure_;
+  IterationRecord& record = it->record_;
   if (record.test_return.has_value() && spec_.test_episodes > 0) {
-    ConsiderBest(&next.best, state->iteration, *record.test_return, state->dist, state->obs_totals);
+    ConsiderBest(&it->next_.best, state->iteration, *record.test_return, state->dist,
+                 state->obs_totals);
   }
-  *state = std::move(next);
+  *state = std::move(it->next_);
   record.after = state->dist;
-  record.seconds = SecondsSince(start);
-  return record;
+  record.seconds = SecondsSince(it->started_);
+  return std::move(record);
+}
+
+absl::StatusOr<IterationRecord> Trainer::RunIteration(TrainerState* state) {
+  std::unique_ptr<IterationInProgress> it = BeginIteration(*state);
+  while (true) {
+    switch (it->need()) {
+      case IterationInProgress::Need::kEvaluate:
+        Advance(it.get(), backend_->Evaluate(it->batch()));
+        continue;
+      case IterationInProgress::Need::kRecheck:
+        Advance(it.get(), backend_->Recheck(it->batch(), it->suspect()));
+        continue;
+      case IterationInProgress::Need::kNothing:
+        break;
+    }
+    return FinishIteration(it.get(), state);
+  }
 }
 
 absl::StatusOr<TrainingResult> Trainer::Run(TrainerState* state,

@@ -18,15 +18,18 @@
 //     return absl::OkStatus();
 //   });
 //
-// Thread safety: a Trainer is used by one thread at a time.
+// Thread safety: a Trainer is used by one thread at a time (a staged
+// iteration may move from thread to thread between its evaluations).
 #ifndef RPGPE_COMMON_TRAINER_H_
 #define RPGPE_COMMON_TRAINER_H_
 
 #include <Eigen/Core>
+#include <chrono>
 #include <cstdint>
 #include <functional>
 #include <memory>
 #include <optional>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "common/estimator.h"
@@ -127,6 +130,53 @@ struct TrainingResult {
 using IterationObserver =
     std::function<absl::Status(const IterationRecord& record, const TrainerState& next)>;
 
+// One iteration on its way, one evaluation at a time (Trainer::BeginIteration):
+// its training batch, then its test episodes when the iteration is on the
+// job's test_interval, then, only when the step came out non-finite, a
+// recheck of the training batch (RolloutBackend::Recheck). Whoever drives it
+// evaluates what need() asks for (synchronously, as RunIteration does, or
+// asynchronously, as the coordinator does: no thread waits for the batch)
+// and hands the outcome to Trainer::Advance; once need() is kNothing,
+// Trainer::FinishIteration gives the record. Either way the record is the
+// same, bit for bit.
+//
+// Not copyable: batch() points into it.
+class IterationInProgress {
+ public:
+  enum class Need {
+    kEvaluate,  // RolloutBackend::Evaluate(batch())
+    kRecheck,   // RolloutBackend::Recheck(batch(), suspect())
+    kNothing,   // ready for FinishIteration
+  };
+
+  IterationInProgress(const IterationInProgress&) = delete;
+  IterationInProgress& operator=(const IterationInProgress&) = delete;
+
+  Need need() const;
+  // The batch to evaluate (not kNothing). Its pointees live in this object
+  // and in the state the iteration began from.
+  const RolloutBatch& batch() const { return stage_ == Stage::kTest ? test_batch_ : train_batch_; }
+  // kRecheck: the training batch's answer under suspicion.
+  const std::vector<RolloutResult>& suspect() const { return results_; }
+  int64_t iteration() const { return record_.iteration; }
+
+ private:
+  friend class Trainer;
+  enum class Stage { kTrain, kTest, kRecheck, kDone };
+  IterationInProgress() = default;
+
+  Stage stage_ = Stage::kTrain;
+  const TrainerState* state_ = nullptr;  // the state it began from
+  ObservationNormalizer normalizer_;
+  RolloutBatch train_batch_, test_batch_;
+  std::vector<RolloutResult> results_;  // the training batch's (rechecked, when it was)
+  IterationRecord record_;
+  TrainerState next_;          // after the step
+  absl::Status step_failure_;  // the step's first failure (kRecheck)
+  absl::Status failure_;       // the iteration's outcome (kDone)
+  std::chrono::steady_clock::time_point started_, evaluation_started_;
+};
+
 class Trainer {
  public:
   // InvalidArgument for an invalid spec. An unbound spec (one built by hand,
@@ -153,6 +203,19 @@ class Trainer {
   // *state is unchanged and nothing of the iteration is reported.
   absl::StatusOr<IterationRecord> RunIteration(TrainerState* state);
 
+  // The same iteration as RunIteration, staged around its evaluations
+  // (IterationInProgress). `state` must stay alive and unchanged until
+  // FinishIteration.
+  std::unique_ptr<IterationInProgress> BeginIteration(const TrainerState& state);
+  // The outcome of the evaluation `iteration->need()` asked for; the
+  // iteration moves on (its estimate and step run here, on the calling
+  // thread, once the batches they need are in). An error ends it.
+  void Advance(IterationInProgress* iteration, absl::StatusOr<std::vector<RolloutResult>> outcome);
+  // REQUIRES: iteration->need() == kNothing, and `state` the state it began
+  // from. What RunIteration returns, and *state advanced as it does.
+  absl::StatusOr<IterationRecord> FinishIteration(IterationInProgress* iteration,
+                                                  TrainerState* state);
+
   // Mean return of `episodes` test episodes (theta ~ dist, fresh test
   // streams at `iteration`), with obs_norm kRunning normalized by the frozen
   // statistics of `obs_totals` (empty: the identity).
@@ -176,6 +239,10 @@ class Trainer {
   // FailedPrecondition for a non-finite return or a non-finite step.
   absl::Status StepFrom(const std::vector<RolloutResult>& results, const TrainerState* state,
                         IterationRecord* record, TrainerState* next);
+
+  // The iteration's step from its training batch's results (after a
+  // recheck when `round` is 1), ending it or asking for a recheck.
+  void TakeStep(IterationInProgress* iteration, int round);
 
   // The frozen normalizer of `totals` when the job normalizes, else null
   // (written into *storage).

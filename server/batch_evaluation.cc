@@ -168,8 +168,11 @@ void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, b
       AttemptDeadlineMs(context_.options, budget_ms, chunk.end - chunk.begin, worker.threads),
       [box, attempt_index](absl::StatusOr<ChunkReply> reply) {
         const auto received_at = std::chrono::steady_clock::now();
-        absl::MutexLock lock(&box->mu);
-        box->done.push_back({attempt_index, std::move(reply), received_at});
+        {
+          absl::MutexLock lock(&box->mu);
+          box->done.push_back({attempt_index, std::move(reply), received_at});
+        }
+        if (box->on_mail) box->on_mail();
       });
   attempts_[attempt_index].call = std::move(call);
   attempts_[attempt_index].sent_at = std::chrono::steady_clock::now();
@@ -675,31 +678,45 @@ int BatchEvaluation::HedgeStragglers() {
 }
 
 absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Run(
-    const std::atomic<bool>* cancelled, const std::function<void(bool)>& on_waiting) {
-  const auto started = std::chrono::steady_clock::now();
-  bool waiting = false;
-  auto set_waiting = [&](bool w) {
-    if (w == waiting) return;
-    waiting = w;
-    if (on_waiting) on_waiting(w);
-  };
-  while (true) {
-    DrainCompletions();
-    if (failure_.ok() && cancelled != nullptr && cancelled->load()) {
-      Fail(absl::CancelledError("job cancelled"));
-    }
-    if (!failure_.ok() || complete()) {
-      CancelAll();
-      if (running_ == 0) break;
-    } else {
-      AbandonGoneWorkers();
-      if (Split() && SendChunks()) HedgeStragglers();
-      set_waiting(running_ == 0 && failure_.ok() &&
-                  context_.slots->Eligible(options_.environment)->empty());
-    }
-    WaitForEvent();
+    const std::atomic<bool>* cancelled, std::function<void(bool)> on_waiting) {
+  Begin(cancelled, std::move(on_waiting));
+  while (!Turn()) WaitForEvent();
+  return Finish();
+}
+
+void BatchEvaluation::Begin(const std::atomic<bool>* cancelled,
+                            std::function<void(bool)> on_waiting, std::function<void()> on_mail) {
+  started_ = std::chrono::steady_clock::now();
+  cancelled_ = cancelled;
+  on_waiting_ = std::move(on_waiting);
+  mailbox_->on_mail = std::move(on_mail);
+}
+
+void BatchEvaluation::SetWaiting(bool waiting) {
+  if (waiting == waiting_) return;
+  waiting_ = waiting;
+  if (on_waiting_) on_waiting_(waiting);
+}
+
+bool BatchEvaluation::Turn() {
+  DrainCompletions();
+  if (failure_.ok() && cancelled_ != nullptr && cancelled_->load()) {
+    Fail(absl::CancelledError("job cancelled"));
   }
-  set_waiting(false);
+  if (!failure_.ok() || complete()) {
+    CancelAll();
+    return running_ == 0;
+  }
+  AbandonGoneWorkers();
+  if (Split() && SendChunks()) HedgeStragglers();
+  SetWaiting(running_ == 0 && failure_.ok() &&
+             context_.slots->Eligible(options_.environment)->empty());
+  return false;
+}
+
+absl::StatusOr<std::vector<RolloutResult>> BatchEvaluation::Finish() {
+  const auto started = started_;
+  SetWaiting(false);
   if (held_chunk_ >= 0) ReleaseHold(held_chunk_);  // failed or cancelled while held
   if (!failure_.ok()) return failure_;
   if (options_.provenance != nullptr) {

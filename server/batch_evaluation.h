@@ -63,9 +63,10 @@
 //   absl::StatusOr<std::vector<RolloutResult>> results =
 //       evaluation.Run(&cancelled, /*on_waiting=*/nullptr);
 //
-// Thread safety: one thread drives an evaluation; the attempts' callbacks
-// (any thread) only append to its mailbox, and Wake may be called from any
-// thread.
+// Thread safety: one thread at a time drives an evaluation (Run, or Turns
+// that do not overlap: the dispatcher runs them on whichever thread
+// delivered a completion); the attempts' callbacks (any thread) only append
+// to its mailbox, and Wake may be called from any thread.
 #ifndef RPGPE_SERVER_BATCH_EVALUATION_H_
 #define RPGPE_SERVER_BATCH_EVALUATION_H_
 
@@ -152,9 +153,29 @@ class BatchEvaluation {
                   EvaluateOptions options = {});
   ~BatchEvaluation();
 
-  // The whole call (see Dispatcher::Evaluate).
+  // The whole call (see Dispatcher::Evaluate) on this thread:
+  //   Begin(cancelled, on_waiting); while (!Turn()) WaitForEvent(); return Finish();
   absl::StatusOr<std::vector<RolloutResult>> Run(const std::atomic<bool>* cancelled,
-                                                 const std::function<void(bool)>& on_waiting);
+                                                 std::function<void(bool)> on_waiting);
+
+  // --- driven by events (the dispatcher's asynchronous evaluations)
+  // Before the first Turn: the caller's cancel flag (may be null) and whom
+  // to tell that no worker is available (may be empty); `on_mail` (may be
+  // empty) runs, on the attempt's thread and with no lock held, after every
+  // attempt's completion is mailed: a cue to Turn again.
+  void Begin(const std::atomic<bool>* cancelled, std::function<void(bool)> on_waiting,
+             std::function<void()> on_mail = nullptr);
+  // One pass of the steps below over what happened since the last: the
+  // completions mailed, cancellation, workers gone, chunks to send, hedges.
+  // True once the evaluation is over (complete, or failed or cancelled)
+  // and none of its attempts is still in flight; then call Finish, once.
+  // Turns must not overlap (one at a time, on any thread); between turns
+  // nothing happens but mail, so a driver turns on every completion, on
+  // registry changes and every poll_ms (hedging, deadlines and waits are
+  // decided by the clock).
+  bool Turn();
+  // The outcome, once Turn returned true.
+  absl::StatusOr<std::vector<RolloutResult>> Finish();
 
   // --- the steps
   // Applies every finished attempt; returns how many.
@@ -199,7 +220,9 @@ class BatchEvaluation {
     absl::Mutex mu;
     std::deque<Completion> done ABSL_GUARDED_BY(mu);
     bool woken ABSL_GUARDED_BY(mu) = false;
+    std::function<void()> on_mail;  // set by Begin, before any attempt
   };
+  void SetWaiting(bool waiting);
 
   void StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge);
   void Apply(Completion& completion);
@@ -263,6 +286,11 @@ class BatchEvaluation {
   std::optional<LastAccepted> last_accepted_;
   Timing timing_;
   std::string held_reason_;
+  // Set by Begin.
+  const std::atomic<bool>* cancelled_ = nullptr;
+  std::function<void(bool)> on_waiting_;
+  bool waiting_ = false;
+  std::chrono::steady_clock::time_point started_;
   // Shared with the attempts' callbacks, which may outlive a failed Send.
   std::shared_ptr<Mailbox> mailbox_ = std::make_shared<Mailbox>();
 };

@@ -139,7 +139,32 @@ Dispatcher::Dispatcher(WorkerRegistry* registry, WorkerClient* client, Clock* cl
       slots_(registry, options.max_in_flight_per_worker),
       ledger_(options) {}
 
-Dispatcher::~Dispatcher() = default;
+struct Dispatcher::InFlight {
+  InFlight(EvaluationContext context, const RolloutBatch& batch, const std::string& job_id,
+           const EvaluateOptions& options, EvaluationDone done)
+      : evaluation(std::move(context), batch, job_id, options),
+        kind(batch.kind),
+        done(std::move(done)) {}
+
+  BatchEvaluation evaluation;  // turned by one thread at a time (Drive)
+  const SampleKind kind;
+  EvaluationDone done;
+  absl::Mutex mu;
+  bool driving ABSL_GUARDED_BY(mu) = false;  // a thread turns it
+  bool again ABSL_GUARDED_BY(mu) = false;    // ... and is to turn it once more
+  bool over ABSL_GUARDED_BY(mu) = false;     // finished: nothing turns it again
+};
+
+Dispatcher::~Dispatcher() {
+  {
+    absl::MutexLock lock(&mu_);
+    // The ticker keeps turning them (deadlines, cancellation) meanwhile.
+    auto drained = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return in_flight_.empty(); };
+    mu_.Await(absl::Condition(&drained));
+    stopping_ = true;
+  }
+  if (ticker_.joinable()) ticker_.join();
+}
 
 EvaluationContext Dispatcher::evaluation_context() {
   return EvaluationContext{&slots_, client_, clock_, &ledger_, options_};
@@ -148,31 +173,99 @@ EvaluationContext Dispatcher::evaluation_context() {
 absl::StatusOr<std::vector<RolloutResult>> Dispatcher::Evaluate(
     const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
     const std::function<void(bool waiting)>& on_waiting, const EvaluateOptions& options) {
-  if (batch.end < batch.begin) return absl::InvalidArgumentError("batch: end must be >= begin");
+  return AwaitEvaluation([&](EvaluationDone done) {
+    EvaluateAsync(batch, job_id, cancelled, on_waiting, options, std::move(done));
+  });
+}
+
+void Dispatcher::EvaluateAsync(const RolloutBatch& batch, const std::string& job_id,
+                               const std::atomic<bool>* cancelled,
+                               std::function<void(bool waiting)> on_waiting,
+                               const EvaluateOptions& options, EvaluationDone done) {
+  if (batch.end < batch.begin) {
+    done(absl::InvalidArgumentError("batch: end must be >= begin"));
+    return;
+  }
   if (options.provenance != nullptr) options.provenance->clear();
-  if (batch.end == batch.begin) return std::vector<RolloutResult>();
-  BatchEvaluation evaluation(evaluation_context(), batch, job_id, options);
+  if (batch.end == batch.begin) {
+    done(std::vector<RolloutResult>());
+    return;
+  }
+  auto flight =
+      std::make_shared<InFlight>(evaluation_context(), batch, job_id, options, std::move(done));
+  // An attempt's completion turns the evaluation on the thread that
+  // delivered it; one delivered after the evaluation finished finds nobody.
+  flight->evaluation.Begin(cancelled, std::move(on_waiting),
+                           [this, weak = std::weak_ptr<InFlight>(flight)] {
+                             if (std::shared_ptr<InFlight> f = weak.lock()) Drive(f);
+                           });
   {
     absl::MutexLock lock(&mu_);
-    evaluations_.insert(&evaluation);
+    in_flight_.emplace(flight.get(), flight);
+    if (!ticker_.joinable()) ticker_ = std::thread([this] { TickerLoop(); });
   }
-  absl::StatusOr<std::vector<RolloutResult>> results = evaluation.Run(cancelled, on_waiting);
+  Drive(flight);
+}
+
+void Dispatcher::Drive(const std::shared_ptr<InFlight>& flight) {
   {
-    absl::MutexLock lock(&mu_);
-    evaluations_.erase(&evaluation);
+    absl::MutexLock lock(&flight->mu);
+    if (flight->over) return;
+    if (flight->driving) {
+      flight->again = true;
+      return;
+    }
+    flight->driving = true;
   }
+  while (!flight->evaluation.Turn()) {
+    absl::MutexLock lock(&flight->mu);
+    if (!flight->again) {
+      flight->driving = false;
+      return;
+    }
+    flight->again = false;
+  }
+  {
+    absl::MutexLock lock(&flight->mu);
+    flight->over = true;
+  }
+  absl::StatusOr<std::vector<RolloutResult>> results = flight->evaluation.Finish();
   if (results.ok()) {
-    (batch.kind == SampleKind::kTest ? test_rollouts_ : train_rollouts_)
+    (flight->kind == SampleKind::kTest ? test_rollouts_ : train_rollouts_)
         .Increment(static_cast<double>(results->size()));
-    if (const BatchEvaluation::Timing& t = evaluation.timing();
-        phases_ != nullptr && batch.kind == SampleKind::kTrain && t.valid) {
+    if (const BatchEvaluation::Timing& t = flight->evaluation.timing();
+        phases_ != nullptr && flight->kind == SampleKind::kTrain && t.valid) {
       phases_->Observe(IterationPhase::kDispatch, t.dispatch);
       phases_->Observe(IterationPhase::kWire, t.wire);
       phases_->Observe(IterationPhase::kWorker, t.worker);
       phases_->Observe(IterationPhase::kWake, t.wake);
     }
   }
-  return results;
+  EvaluationDone done = std::move(flight->done);
+  {
+    // Before `done`: its caller may destroy the dispatcher once it returns.
+    absl::MutexLock lock(&mu_);
+    in_flight_.erase(flight.get());
+  }
+  done(std::move(results));
+}
+
+void Dispatcher::TickerLoop() {
+  while (true) {
+    std::vector<std::shared_ptr<InFlight>> flights;
+    {
+      absl::MutexLock lock(&mu_);
+      auto woken = [this]()
+                       ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return stopping_ || change_pending_; };
+      mu_.AwaitWithTimeout(absl::Condition(&woken),
+                           absl::Milliseconds(std::max<int64_t>(1, options_.poll_ms)));
+      if (stopping_) return;
+      change_pending_ = false;
+      flights.reserve(in_flight_.size());
+      for (const auto& [key, flight] : in_flight_) flights.push_back(flight);
+    }
+    for (const std::shared_ptr<InFlight>& flight : flights) Drive(flight);
+  }
 }
 
 void Dispatcher::QuarantineWorker(const std::string& worker_id, const std::string& reason) {
@@ -181,46 +274,79 @@ void Dispatcher::QuarantineWorker(const std::string& worker_id, const std::strin
 
 void Dispatcher::NotifyChange() {
   absl::MutexLock lock(&mu_);
-  for (BatchEvaluation* evaluation : evaluations_) evaluation->Wake();
+  change_pending_ = true;
 }
 
-absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Evaluate(const RolloutBatch& batch) {
-  EvaluateOptions options;
-  options.provenance = &last_provenance_;
-  options.environment = &context_.environment;
-  options.on_held = context_.on_held;
-  return dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting, options);
-}
+namespace {
 
-absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Recheck(
-    const RolloutBatch& batch, const std::vector<RolloutResult>& suspect) {
-  const std::vector<ChunkProvenance> before = last_provenance_;
-  EvaluateOptions options;
-  options.verify_fraction = 1.0;
-  options.provenance = &last_provenance_;
-  options.accept_unverified_after_ms = dispatcher_->options().lone_failure_wait_ms;
-  options.environment = &context_.environment;
-  options.on_held = context_.on_held;
-  absl::StatusOr<std::vector<RolloutResult>> verified =
-      dispatcher_->Evaluate(batch, context_.job_id, context_.stop, context_.on_waiting, options);
-  if (!verified.ok()) return verified.status();
-  if (verified->size() != suspect.size()) return verified;
+// The recheck of `batch` (Recheck) came back `verified`: every worker behind
+// a chunk of the earlier answer `suspect` (whose provenance is `before`)
+// that differs from it is quarantined.
+void QuarantineDisagreeing(Dispatcher* dispatcher, const std::string& job_id,
+                           const RolloutBatch& batch, const std::vector<RolloutResult>& suspect,
+                           const std::vector<ChunkProvenance>& before,
+                           const std::vector<RolloutResult>& verified) {
+  if (verified.size() != suspect.size()) return;
   for (const ChunkProvenance& chunk : before) {
     bool same = true;
     for (int64_t i = chunk.begin; i < chunk.end && same; ++i) {
       const size_t k = static_cast<size_t>(i - batch.begin);
-      same = k < suspect.size() && suspect[k].ret == (*verified)[k].ret &&
-             suspect[k].steps == (*verified)[k].steps && suspect[k].obs.SameAs((*verified)[k].obs);
+      same = k < suspect.size() && suspect[k].ret == verified[k].ret &&
+             suspect[k].steps == verified[k].steps && suspect[k].obs.SameAs(verified[k].obs);
     }
     if (same) continue;
     for (const std::string& worker : chunk.worker_ids) {
-      dispatcher_->QuarantineWorker(
+      dispatcher->QuarantineWorker(
           worker, absl::StrCat("its answer for samples [", chunk.begin, ", ", chunk.end,
-                               ") of iteration ", batch.iteration, " of job ", context_.job_id,
+                               ") of iteration ", batch.iteration, " of job ", job_id,
                                " differed from two other workers' (it made the step non-finite)"));
     }
   }
-  return verified;
+}
+
+}  // namespace
+
+EvaluateOptions DispatcherBackend::OptionsFor(bool recheck) {
+  EvaluateOptions options;
+  options.provenance = &last_provenance_;
+  options.environment = &context_.environment;
+  options.on_held = context_.on_held;
+  if (recheck) {
+    options.verify_fraction = 1.0;
+    options.accept_unverified_after_ms = dispatcher_->options().lone_failure_wait_ms;
+  }
+  return options;
+}
+
+absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Evaluate(const RolloutBatch& batch) {
+  return AwaitEvaluation([&](EvaluationDone done) { EvaluateAsync(batch, std::move(done)); });
+}
+
+absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Recheck(
+    const RolloutBatch& batch, const std::vector<RolloutResult>& suspect) {
+  return AwaitEvaluation(
+      [&](EvaluationDone done) { RecheckAsync(batch, suspect, std::move(done)); });
+}
+
+void DispatcherBackend::EvaluateAsync(const RolloutBatch& batch, EvaluationDone done) {
+  dispatcher_->EvaluateAsync(batch, context_.job_id, context_.stop, context_.on_waiting,
+                             OptionsFor(/*recheck=*/false), std::move(done));
+}
+
+void DispatcherBackend::RecheckAsync(const RolloutBatch& batch,
+                                     const std::vector<RolloutResult>& suspect,
+                                     EvaluationDone done) {
+  std::vector<ChunkProvenance> before = last_provenance_;
+  dispatcher_->EvaluateAsync(
+      batch, context_.job_id, context_.stop, context_.on_waiting, OptionsFor(/*recheck=*/true),
+      [dispatcher = dispatcher_, job_id = context_.job_id, batch, &suspect,
+       before = std::move(before),
+       done = std::move(done)](absl::StatusOr<std::vector<RolloutResult>> verified) {
+        if (verified.ok()) {
+          QuarantineDisagreeing(dispatcher, job_id, batch, suspect, before, *verified);
+        }
+        done(std::move(verified));
+      });
 }
 
 RolloutBackendFactory NewDispatcherBackendFactory(Dispatcher* dispatcher) {

@@ -24,8 +24,10 @@
 // registry's workers and attempts in flight on each), the worker client,
 // the clock, and the DispatchLedger (counters, rollout costs).
 //
-// Thread safety: Evaluate may be called concurrently by many jobs; worker
-// slots (attempts in flight per worker) are shared among them.
+// Thread safety: Evaluate and EvaluateAsync may be called concurrently by
+// many jobs; worker slots (attempts in flight per worker) are shared among
+// them. The dispatcher must outlive every evaluation it started (its
+// destructor waits for them).
 #ifndef RPGPE_SERVER_DISPATCHER_H_
 #define RPGPE_SERVER_DISPATCHER_H_
 
@@ -33,9 +35,11 @@
 #include <cstdint>
 #include <functional>
 #include <map>
+#include <memory>
 #include <optional>
 #include <set>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "absl/base/thread_annotations.h"
@@ -234,11 +238,23 @@ class Dispatcher {
              DispatcherOptions options);
   ~Dispatcher();
 
-  // Evaluates batch.begin..batch.end. Blocks until every sample has a
-  // result, the caller cancels (*cancelled true: Cancelled), the
-  // environment fails deterministically (FailedPrecondition from a worker:
-  // returned as is), or a chunk failed max_attempts times (Unavailable).
-  // Returns only after every attempt it started has finished.
+  // Evaluates batch.begin..batch.end without holding the caller's thread:
+  // `done` gets the outcome once every sample has a result, the caller
+  // cancelled (*cancelled true: Cancelled), the environment failed
+  // deterministically (FailedPrecondition from a worker: as is), or a chunk
+  // failed max_attempts times (Unavailable); only after every attempt it
+  // started has finished. No thread waits meanwhile: the evaluation moves
+  // on the thread that delivers each completion (gRPC's, the session
+  // sweeper's), and on the dispatcher's ticker every poll_ms (hedges,
+  // deadlines, waits, cancellation) and on registry changes. `done` and
+  // `on_waiting` run on one of those threads (or on this one, before
+  // EvaluateAsync returns), with no dispatcher lock held. `batch`'s
+  // pointees, `cancelled` and the options' pointees must outlive `done`.
+  void EvaluateAsync(const RolloutBatch& batch, const std::string& job_id,
+                     const std::atomic<bool>* cancelled,
+                     std::function<void(bool waiting)> on_waiting, const EvaluateOptions& options,
+                     EvaluationDone done);
+  // EvaluateAsync, waiting for the outcome on this thread.
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(
       const RolloutBatch& batch, const std::string& job_id, const std::atomic<bool>* cancelled,
       const std::function<void(bool waiting)>& on_waiting, const EvaluateOptions& options = {});
@@ -261,7 +277,8 @@ class Dispatcher {
     return ledger_.ChunkCount(job_id, total, workers);
   }
 
-  // Wakes every Evaluate (registered as the registry's change listener).
+  // Moves every evaluation on (registered as the registry's change
+  // listener): the ticker turns them at once, not at its next tick.
   void NotifyChange();
 
   DispatchStats stats() const { return ledger_.stats(); }
@@ -286,8 +303,21 @@ class Dispatcher {
   RegistrySlots slots_;
   DispatchLedger ledger_;
 
+  // An EvaluateAsync in flight (dispatcher.cc).
+  struct InFlight;
+  // Turns `flight` until nothing more happens now, or finishes it (its
+  // `done`); a call while another thread turns it only asks that thread
+  // to turn once more, so turns never overlap.
+  void Drive(const std::shared_ptr<InFlight>& flight);
+  // Every poll_ms, or at once on NotifyChange: every evaluation in flight
+  // is turned (the clock-driven rules, cancellation, registry changes).
+  void TickerLoop();
+
   absl::Mutex mu_;
-  std::set<BatchEvaluation*> evaluations_ ABSL_GUARDED_BY(mu_);  // running: woken on changes
+  std::map<const InFlight*, std::shared_ptr<InFlight>> in_flight_ ABSL_GUARDED_BY(mu_);
+  bool change_pending_ ABSL_GUARDED_BY(mu_) = false;
+  bool stopping_ ABSL_GUARDED_BY(mu_) = false;
+  std::thread ticker_;  // started with the first evaluation
   metrics::Counter train_rollouts_, test_rollouts_;
   IterationPhases* phases_ = nullptr;
 };
@@ -307,8 +337,13 @@ class DispatcherBackend : public RolloutBackend {
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override;
   absl::StatusOr<std::vector<RolloutResult>> Recheck(
       const RolloutBatch& batch, const std::vector<RolloutResult>& suspect) override;
+  void EvaluateAsync(const RolloutBatch& batch, EvaluationDone done) override;
+  void RecheckAsync(const RolloutBatch& batch, const std::vector<RolloutResult>& suspect,
+                    EvaluationDone done) override;
 
  private:
+  EvaluateOptions OptionsFor(bool recheck);
+
   Dispatcher* const dispatcher_;
   const JobRunContext context_;
   std::vector<ChunkProvenance> last_provenance_;  // of the last Evaluate

@@ -16,6 +16,8 @@ const char* IterationPhaseName(IterationPhase phase) {
       return "worker";
     case IterationPhase::kWake:
       return "wake";
+    case IterationPhase::kResume:
+      return "resume";
     case IterationPhase::kTest:
       return "test";
     case IterationPhase::kEstimate:

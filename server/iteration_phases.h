@@ -14,8 +14,12 @@
 //             reading the request to writing the answer; 0 from workers that
 //             do not report it, whose time is then all wire; never more than
 //             the round trip it is part of)
-//   wake      the last answer's arrival until the trainer's thread has the
-//             batch (the mailbox, the thread's wake-up, late hedges cancelled)
+//   wake      the last answer's arrival until the batch is complete (the
+//             evaluation's last turn, on the thread that delivered the
+//             answer; late hedges cancelled)
+//   resume    the batch's completion until a pool thread takes the job up
+//             again (the scheduler's hand-off: the job awaited the batch
+//             with no thread; a recheck's too)
 //   test      the iteration's test episodes (0 off its test_interval)
 //   estimate  the gradient estimate (EstimateGradient)
 //   step      the step, the record's norms and the state's update
@@ -46,13 +50,14 @@ enum class IterationPhase {
   kWire,
   kWorker,
   kWake,
+  kResume,
   kTest,
   kEstimate,
   kStep,
   kPublish,
   kSchedule,
 };
-inline constexpr int kIterationPhaseCount = 10;
+inline constexpr int kIterationPhaseCount = 11;
 
 // "prepare", "dispatch", ...: the phase label's value.
 const char* IterationPhaseName(IterationPhase phase);

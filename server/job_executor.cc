@@ -180,14 +180,26 @@ absl::Status JobExecutor::SetState(const std::shared_ptr<LiveJob>& job, JobState
 void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
   using Seconds = std::chrono::duration<double>;
   IterationPhases* const phases = options_.phases;
-  if (phases != nullptr && job->published_at.has_value()) {
-    phases->Observe(IterationPhase::kSchedule,
-                    Seconds(std::chrono::steady_clock::now() - *job->published_at).count());
-  }
-  job->published_at.reset();
   absl::StatusOr<IterationRecord> record;
   try {
-    record = job->trainer->RunIteration(&job->run_state);
+    if (job->iteration == nullptr) {
+      if (phases != nullptr && job->published_at.has_value()) {
+        phases->Observe(IterationPhase::kSchedule,
+                        Seconds(std::chrono::steady_clock::now() - *job->published_at).count());
+      }
+      job->published_at.reset();
+      job->resume_seconds = 0.0;
+      job->iteration = job->trainer->BeginIteration(job->run_state);
+    } else if (!AdvanceDelivered(job)) {
+      return;  // resumed without an outcome: nothing to do (cannot happen)
+    }
+    // Each evaluation the iteration needs goes out; this thread gives the
+    // job up until its completion, unless it came at once.
+    while (job->iteration->need() != IterationInProgress::Need::kNothing) {
+      if (StartEvaluation(job)) return;
+      AdvanceDelivered(job);
+    }
+    record = job->trainer->FinishIteration(job->iteration.get(), &job->run_state);
   } catch (const std::bad_alloc&) {
     // The estimate was too low for this machine: fail the job, keep the
     // coordinator (and every other job) alive.
@@ -201,6 +213,7 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
         "raise the coordinator's memory",
         memory / 1048576.0));
   }
+  job->iteration.reset();
   if (!record.ok()) {
     {
       absl::MutexLock lock(&job->mu);
@@ -216,6 +229,7 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
     const IterationRecord::Timing& t = record->timing;
     phases->Observe(IterationPhase::kPrepare,
                     record->seconds - (t.evaluate + t.test + t.estimate + t.step));
+    phases->Observe(IterationPhase::kResume, job->resume_seconds);
     phases->Observe(IterationPhase::kTest, t.test);
     phases->Observe(IterationPhase::kEstimate, t.estimate);
     phases->Observe(IterationPhase::kStep, t.step);
@@ -240,6 +254,37 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
   }
   // On this thread, at once: its test episodes.
   if (job->run_state.iteration >= job->trainer->spec().iterations) FinishJob(job);
+}
+
+bool JobExecutor::StartEvaluation(const std::shared_ptr<LiveJob>& job) {
+  // Before the evaluation starts: its completion may come at once, on this
+  // thread, or on any other before this one has returned.
+  scheduler_->AwaitCompletion(*job);
+  EvaluationDone done = [this, job](absl::StatusOr<std::vector<RolloutResult>> outcome) {
+    job->delivered = std::move(outcome);
+    job->delivered_at = std::chrono::steady_clock::now();
+    scheduler_->Resume(job);  // the last touch: the job is no longer this callback's
+  };
+  const IterationInProgress& iteration = *job->iteration;
+  if (iteration.need() == IterationInProgress::Need::kRecheck) {
+    job->backend->RecheckAsync(iteration.batch(), iteration.suspect(), std::move(done));
+  } else {
+    job->backend->EvaluateAsync(iteration.batch(), std::move(done));
+  }
+  return scheduler_->Awaiting(*job);
+}
+
+bool JobExecutor::AdvanceDelivered(const std::shared_ptr<LiveJob>& job) {
+  if (!job->delivered.has_value()) return false;
+  // The training batch's hand-back (the test episodes' is part of `test`).
+  if (job->iteration->batch().kind != SampleKind::kTest) {
+    job->resume_seconds +=
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - job->delivered_at).count();
+  }
+  absl::StatusOr<std::vector<RolloutResult>> outcome = *std::move(job->delivered);
+  job->delivered.reset();
+  job->trainer->Advance(job->iteration.get(), std::move(outcome));
+  return true;
 }
 
 bool JobExecutor::Publish(const std::shared_ptr<LiveJob>& job, IterationRecord record) {

@@ -3,9 +3,10 @@
 // The scheduler hands a job to Work() on one of its threads. Work binds an
 // unbound job to its environment, starts a job's backend and trainer (a
 // backend from the RolloutBackendFactory: the dispatcher's, in the
-// coordinator), runs ONE iteration, or measures the final test return and
-// finishes the job. Records are bit-identical to `rpgpe local` for the same
-// spec and seed (the core's Trainer).
+// coordinator), runs ONE iteration (as far as it goes without waiting: a
+// pool thread never waits for a batch; the job awaits it with no thread,
+// job_scheduler.h), or measures the final test return and finishes the job. Records are
+// bit-identical to `rpgpe local` for the same spec and seed (the core's Trainer).
 //
 // Publishing. An iteration is published (status, watchers) as soon as it
 // is computed and committed by the JobCommitter later; with strict commits
@@ -85,7 +86,20 @@ class JobExecutor {
   void TryBind(const std::shared_ptr<LiveJob>& job);
   // Sets up backend and trainer; an error fails the job.
   absl::Status StartTraining(const std::shared_ptr<LiveJob>& job);
+  // Runs the job's iteration on as far as it goes without waiting: begins
+  // it (or advances it by the outcome its evaluation delivered), sends each
+  // evaluation it needs, and returns while one is in flight; finishes and
+  // publishes it once none is left.
   void RunOneIteration(const std::shared_ptr<LiveJob>& job);
+  // Starts the evaluation the job's iteration needs (AwaitCompletion, then
+  // the backend's EvaluateAsync or RecheckAsync). True while it is in
+  // flight: the caller then returns without touching the job's run state,
+  // which the completion hands back through the scheduler (Resume). False
+  // when it completed at once (job->delivered is set).
+  bool StartEvaluation(const std::shared_ptr<LiveJob>& job);
+  // Hands the delivered outcome to the trainer (its estimate and step run
+  // here once their batches are in); false when none was delivered.
+  bool AdvanceDelivered(const std::shared_ptr<LiveJob>& job);
   // Publishes `record` (committing it first in strict mode); waits while
   // the job is too far ahead of the store. False when it was not published
   // (cancelled, shutting down, or the strict commit failed the job).

@@ -66,11 +66,63 @@ bool JobScheduler::Retire(const LiveJob& job) {
     --running_jobs_;
     reserved_bytes_ -= slot->memory_bytes;
   }
-  const bool on_thread = slot->on_thread;
-  if (on_thread) ++draining_[job.id];  // its thread lets go of it
+  const int holders = (slot->on_thread ? 1 : 0) + (slot->awaiting ? 1 : 0);
+  if (holders > 0) draining_[job.id] += holders;  // they let go of it
   live_.erase(job.id);
   AdmitLocked();
-  return on_thread;
+  return holders > 0;
+}
+
+void JobScheduler::AwaitCompletion(const LiveJob& job) {
+  absl::MutexLock lock(&mu_);
+  if (Slot* slot = FindSlotLocked(job); slot != nullptr) {
+    slot->awaiting = true;
+  } else if (auto it = draining_.find(job.id); it != draining_.end()) {
+    ++it->second;  // retired while its thread works on it: the evaluation holds it too
+  }
+}
+
+bool JobScheduler::Awaiting(const LiveJob& job) {
+  absl::MutexLock lock(&mu_);
+  const Slot* slot = FindSlotLocked(job);
+  if (slot != nullptr) return slot->awaiting;
+  // Retired meanwhile: still awaiting while the evaluation holds it.
+  auto it = draining_.find(job.id);
+  return it != draining_.end() && it->second > 1;
+}
+
+void JobScheduler::Resume(const std::shared_ptr<LiveJob>& job) {
+  std::unique_ptr<Trainer> trainer;
+  std::unique_ptr<RolloutBackend> backend;
+  std::unique_ptr<IterationInProgress> iteration;
+  {
+    absl::MutexLock lock(&mu_);
+    Slot* slot = FindSlotLocked(*job);
+    if (slot == nullptr) {
+      LetGoLocked(job, &trainer, &backend, &iteration);
+    } else if (slot->awaiting) {
+      slot->awaiting = false;
+      // A thread still on it decides where it goes (Placed); at shutdown it
+      // stays where it is.
+      if (!slot->on_thread && !shutting_down_ && slot->phase == Phase::kRunnable) {
+        run_queue_.push_back(job);
+      }
+    }
+  }
+  // A retired job's trainer goes here, off the lock.
+}
+
+void JobScheduler::LetGoLocked(const std::shared_ptr<LiveJob>& job,
+                               std::unique_ptr<Trainer>* trainer,
+                               std::unique_ptr<RolloutBackend>* backend,
+                               std::unique_ptr<IterationInProgress>* iteration) {
+  auto it = draining_.find(job->id);
+  if (it == draining_.end()) return;
+  if (--it->second > 0) return;  // another holder still has it
+  draining_.erase(it);
+  *trainer = std::move(job->trainer);
+  *backend = std::move(job->backend);
+  *iteration = std::move(job->iteration);
 }
 
 std::shared_ptr<LiveJob> JobScheduler::Find(const std::string& id) {
@@ -130,6 +182,12 @@ void JobScheduler::Shutdown() {
     if (t.joinable()) t.join();
   }
   pool_.clear();
+  absl::MutexLock lock(&mu_);
+  auto resumed = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+    return std::none_of(live_.begin(), live_.end(),
+                        [](const auto& entry) { return entry.second.awaiting; });
+  };
+  mu_.Await(absl::Condition(&resumed));
 }
 
 JobScheduler::Slot* JobScheduler::FindSlotLocked(const LiveJob& job) {
@@ -140,6 +198,7 @@ JobScheduler::Slot* JobScheduler::FindSlotLocked(const LiveJob& job) {
 
 void JobScheduler::EnqueueLocked(Slot* slot) {
   if (slot->on_thread) return;  // its thread decides where it goes next
+  if (slot->awaiting) return;   // its evaluation's completion brings it back
   if (slot->phase == Phase::kParked) slot->phase = Phase::kRunnable;
   if (std::find(run_queue_.begin(), run_queue_.end(), slot->job) != run_queue_.end()) return;
   run_queue_.push_back(slot->job);
@@ -190,7 +249,7 @@ void JobScheduler::TrainerLoop() {
       job = run_queue_.front();
       run_queue_.pop_front();
       Slot* slot = FindSlotLocked(*job);
-      if (slot == nullptr || slot->on_thread) continue;  // retired, or taken
+      if (slot == nullptr || slot->on_thread || slot->awaiting) continue;  // retired, or taken
       slot->on_thread = true;
       slot->seen_catalog = catalog_version_;
       phase = slot->phase;
@@ -198,9 +257,10 @@ void JobScheduler::TrainerLoop() {
     work_(job, phase);
     std::unique_ptr<Trainer> trainer;
     std::unique_ptr<RolloutBackend> backend;
+    std::unique_ptr<IterationInProgress> iteration;
     {
       absl::MutexLock lock(&mu_);
-      Placed(job, &trainer, &backend);
+      Placed(job, &trainer, &backend, &iteration);
     }
     // A retired job's trainer goes here, off the lock (a backend may wait
     // for its in-flight chunks).
@@ -208,19 +268,18 @@ void JobScheduler::TrainerLoop() {
 }
 
 void JobScheduler::Placed(const std::shared_ptr<LiveJob>& job, std::unique_ptr<Trainer>* trainer,
-                          std::unique_ptr<RolloutBackend>* backend) {
+                          std::unique_ptr<RolloutBackend>* backend,
+                          std::unique_ptr<IterationInProgress>* iteration) {
   Slot* slot = FindSlotLocked(*job);
   if (slot == nullptr) {
-    // Retired while this thread worked on it: its trainer goes now.
-    if (auto it = draining_.find(job->id); it != draining_.end()) {
-      if (--it->second == 0) draining_.erase(it);
-    }
-    *trainer = std::move(job->trainer);
-    *backend = std::move(job->backend);
+    // Retired while this thread worked on it: its trainer goes now, unless
+    // an evaluation still holds the job (then with its completion).
+    LetGoLocked(job, trainer, backend, iteration);
     return;
   }
   slot->on_thread = false;
   if (shutting_down_) return;  // stays as it is; the manager drops the trainers
+  if (slot->awaiting) return;  // its evaluation's completion brings it back
   if (slot->phase == Phase::kRunnable) {
     run_queue_.push_back(job);  // the back of the queue: round robin
   } else if ((slot->phase == Phase::kUnbound || slot->phase == Phase::kParked) &&

@@ -19,9 +19,17 @@
 //   kParked    admitted, but no worker can take its chunks: no thread until
 //              the catalog changes (and every second, as a backstop);
 //   kDone      retired (final): no longer live here.
+// A kRunnable job may also be *awaiting a batch*: its unit of work started
+// an asynchronous evaluation (RolloutBackend::EvaluateAsync) and gave its
+// thread back (AwaitCompletion); it is in no queue and on no thread until
+// the evaluation's completion puts it back at the run queue's tail
+// (Resume). So a pool thread runs only a job's own CPU work (its
+// estimate and step), never a wait for its workers, and any number of jobs
+// may have batches in flight whatever trainer_threads is.
 // A job holds a pool thread only while one unit of its work is in flight,
 // and is on at most one thread at a time; while it is, that thread owns
-// the job's backend, trainer and run state (live_job.h).
+// the job's backend, trainer and run state (live_job.h); while it awaits a
+// batch, the evaluation in flight does.
 //
 // Thread safety: all methods may be called concurrently. Lock order: the
 // scheduler's lock is taken after a job's `mu` (QueuedReason is called
@@ -83,10 +91,25 @@ class JobScheduler {
   bool Bind(const LiveJob& job, int64_t memory_bytes);
   // kRunnable -> kParked (from the thread working on it).
   void Park(const LiveJob& job);
+  // From the thread working on `job`: it is about to start an
+  // asynchronous evaluation and will give the job up when its unit of work
+  // returns, unless the completion came first (Awaiting). Until Resume
+  // nobody else runs it.
+  void AwaitCompletion(const LiveJob& job);
+  // From the thread working on `job`, after AwaitCompletion: true while the
+  // completion has not come (the thread must then return without touching
+  // the job's run state); false once Resume ran (the job is the thread's
+  // again: it may go on at once).
+  bool Awaiting(const LiveJob& job);
+  // The evaluation `job` awaited completed (any thread): the job goes back
+  // to the run queue's tail, or to the thread still working on it. For a
+  // job retired meanwhile, the last of them to let go drops its trainer
+  // and backend.
+  void Resume(const std::shared_ptr<LiveJob>& job);
   // kDone: releases its slot and memory (admitting whoever fits now) and
-  // forgets it. Returns true when a pool thread is still working on it:
-  // that thread then drops its trainer and backend when its work returns;
-  // false when the caller may (nobody else will touch them).
+  // forgets it. Returns true when a pool thread is still working on it or
+  // it awaits a batch: the last of those to let go then drops its trainer
+  // and backend; false when the caller may (nobody else will touch them).
   bool Retire(const LiveJob& job);
 
   // The live job with `id`, or null.
@@ -106,7 +129,9 @@ class JobScheduler {
   // Stops taking work: Add refuses, threads stop at their unit's end.
   // Returns the jobs live at that moment (they stay live). Idempotent.
   std::vector<std::shared_ptr<LiveJob>> BeginShutdown();
-  // BeginShutdown, then joins the threads. Idempotent.
+  // BeginShutdown, then joins the threads and waits for every job awaiting
+  // a batch to be resumed (interrupted jobs' evaluations end within the
+  // dispatcher's poll). Idempotent.
   void Shutdown();
 
  private:
@@ -114,6 +139,7 @@ class JobScheduler {
     std::shared_ptr<LiveJob> job;
     Phase phase = Phase::kUnbound;
     bool on_thread = false;    // a pool thread works on it
+    bool awaiting = false;     // an asynchronous evaluation holds it (AwaitCompletion)
     bool admitted = false;     // holds a slot and memory_bytes
     int64_t memory_bytes = 0;  // to reserve when admitted
     int64_t seen_catalog = 0;  // catalog_version_ when its work began
@@ -127,7 +153,15 @@ class JobScheduler {
   // and backend of a job retired meanwhile, for the caller to drop off
   // the lock.
   void Placed(const std::shared_ptr<LiveJob>& job, std::unique_ptr<Trainer>* trainer,
-              std::unique_ptr<RolloutBackend>* backend) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+              std::unique_ptr<RolloutBackend>* backend,
+              std::unique_ptr<IterationInProgress>* iteration) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // A holder of retired `job` lets go; the last one takes its trainer and
+  // backend (and the iteration it was on) for the caller to drop off the
+  // lock.
+  void LetGoLocked(const std::shared_ptr<LiveJob>& job, std::unique_ptr<Trainer>* trainer,
+                   std::unique_ptr<RolloutBackend>* backend,
+                   std::unique_ptr<IterationInProgress>* iteration)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   Slot* FindSlotLocked(const LiveJob& job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   // Puts a job that is not on a thread into the run queue (kParked becomes
   // kRunnable), once.
@@ -148,8 +182,9 @@ class JobScheduler {
   int running_jobs_ ABSL_GUARDED_BY(mu_) = 0;                                  // admitted
   int64_t reserved_bytes_ ABSL_GUARDED_BY(mu_) = 0;  // of the admitted jobs
   int64_t catalog_version_ ABSL_GUARDED_BY(mu_) = 0;
-  // Ids of retired jobs a pool thread still works on (Retire while
-  // on_thread); erased when the thread lets go.
+  // Ids of retired jobs a pool thread still works on or an evaluation
+  // still holds (Retire while on_thread or awaiting): how many of them;
+  // erased when the last lets go.
   std::map<std::string, int> draining_ ABSL_GUARDED_BY(mu_);
   bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
   bool threads_started_ ABSL_GUARDED_BY(mu_) = false;

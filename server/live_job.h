@@ -82,11 +82,18 @@ struct LiveJob {
   // (JobRunContext::stop).
   std::atomic<bool> interrupt{false};
 
-  // Owned by the thread the scheduler handed the job to.
+  // Owned by the thread the scheduler handed the job to, and while it
+  // awaits a batch by the evaluation in flight (job_scheduler.h).
   std::unique_ptr<RolloutBackend> backend;
   std::unique_ptr<Trainer> trainer;
   TrainerState run_state;
   bool started = false;  // backend, trainer and run_state are set up
+  // The iteration on its way (from run_state), between its evaluations.
+  std::unique_ptr<IterationInProgress> iteration;
+  // The outcome of the evaluation it awaited, once delivered, and when.
+  std::optional<absl::StatusOr<std::vector<RolloutResult>>> delivered;
+  std::chrono::steady_clock::time_point delivered_at;
+  double resume_seconds = 0.0;  // the iteration's so far (the resume phase)
   // When its last iteration was published (the schedule phase,
   // iteration_phases.h); unset before the first of this run.
   std::optional<std::chrono::steady_clock::time_point> published_at;

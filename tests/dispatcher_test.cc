@@ -938,6 +938,84 @@ TEST_F(DispatcherTest, ConcurrentEvaluatesShareTheWorkersAndAllGetTheirResults) 
   ExpectAllCallsFinished();
 }
 
+// EvaluateAsync holds no thread: one thread starts a dozen evaluations on
+// workers that stall, none completes until the ticker sees them cancelled,
+// and then each completes exactly once, with every attempt finished.
+TEST_F(DispatcherTest, EvaluateAsyncHoldsNoThreadAndTheTickerEndsWhatIsCancelled) {
+  DispatcherOptions options = Options();
+  options.deadline_slack_ms = 600'000;  // the stalls end only by cancellation
+  MakeDispatcher(options);
+  AddWorker("10.0.0.1:7000", Behaviour::kStall);
+  AddWorker("10.0.0.2:7000", Behaviour::kStall);
+  constexpr int kEvaluations = 12;
+  std::atomic<bool> cancelled{false};
+  absl::Mutex mu;
+  std::vector<int> completions(kEvaluations, 0);
+  std::vector<absl::Status> outcomes(kEvaluations);
+  for (int e = 0; e < kEvaluations; ++e) {
+    dispatcher_->EvaluateAsync(Batch(/*iteration=*/e), "job-" + std::to_string(e), &cancelled, {},
+                               {}, [&, e](absl::StatusOr<std::vector<RolloutResult>> result) {
+                                 absl::MutexLock lock(&mu);
+                                 ++completions[e];
+                                 outcomes[e] = result.status();
+                               });
+  }
+  {
+    absl::MutexLock lock(&mu);
+    EXPECT_EQ(std::count(completions.begin(), completions.end(), 0), kEvaluations)
+        << "an evaluation on stalled workers completed";
+  }
+  cancelled = true;  // nothing but the ticker looks at it now
+  {
+    absl::MutexLock lock(&mu);
+    auto all_done = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu) {
+      return std::count(completions.begin(), completions.end(), 0) == 0;
+    };
+    ASSERT_TRUE(mu.AwaitWithTimeout(absl::Condition(&all_done), absl::Milliseconds(20'000)));
+  }
+  std::this_thread::sleep_for(milliseconds(3 * options.poll_ms));  // no second completion
+  absl::MutexLock lock(&mu);
+  for (int e = 0; e < kEvaluations; ++e) {
+    EXPECT_EQ(completions[e], 1) << e;
+    EXPECT_TRUE(absl::IsCancelled(outcomes[e])) << e << ": " << outcomes[e];
+  }
+  ExpectAllCallsFinished();
+}
+
+TEST_F(DispatcherTest, EvaluateAsyncFromOneThreadGivesEveryBatchItsResultsOnce) {
+  DispatcherOptions options = Options();
+  options.hedge = true;  // as in production
+  MakeDispatcher(options);
+  for (const char* a : {"10.0.0.1:7000", "10.0.0.2:7000", "10.0.0.3:7000"}) {
+    AddWorker(a, Behaviour::kOk);
+  }
+  constexpr int kEvaluations = 12;
+  Watchdog watchdog;
+  absl::Mutex mu;
+  std::vector<std::vector<absl::StatusOr<std::vector<RolloutResult>>>> results(kEvaluations);
+  for (int e = 0; e < kEvaluations; ++e) {
+    dispatcher_->EvaluateAsync(Batch(/*iteration=*/e), "job-" + std::to_string(e), watchdog.flag(),
+                               {}, {}, [&, e](absl::StatusOr<std::vector<RolloutResult>> result) {
+                                 absl::MutexLock lock(&mu);
+                                 results[e].push_back(std::move(result));
+                               });
+  }
+  {
+    absl::MutexLock lock(&mu);
+    auto all_done = [&]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu) {
+      return std::all_of(results.begin(), results.end(), [](const auto& r) { return !r.empty(); });
+    };
+    ASSERT_TRUE(mu.AwaitWithTimeout(absl::Condition(&all_done), absl::Milliseconds(20'000)));
+  }
+  absl::MutexLock lock(&mu);
+  for (int e = 0; e < kEvaluations; ++e) {
+    SCOPED_TRACE(e);
+    ASSERT_EQ(results[e].size(), 1u);
+    ASSERT_TRUE(results[e][0].ok()) << results[e][0].status();
+    EXPECT_EQ(Flatten(*results[e][0]), Expected(Batch(e)));
+  }
+}
+
 TEST_F(DispatcherTest, AdaptiveBatchingUsesOneChunkPerWorkerForCheapRollouts) {
   DispatcherOptions options = Options();
   options.chunks_per_worker = 4;

@@ -24,11 +24,45 @@ using Phase = JobScheduler::Phase;
 // A backend that says "no worker can take this" (on_waiting(true), then
 // Cancelled once the job is interrupted) while `no_workers` is set, and
 // fails the training batch of iteration `fail_at` (-1: none).
+// Holds every job's training batch of iteration 0 until `size` of them are
+// in flight at once (at most 30 s), and counts the most it saw.
+struct BatchGate {
+  absl::Mutex mu;
+  int size ABSL_GUARDED_BY(mu) = 0;  // 0: the backend evaluates in place
+  int arrived ABSL_GUARDED_BY(mu) = 0;
+  bool timed_out ABSL_GUARDED_BY(mu) = false;  // a batch gave up waiting for the others
+
+  void Enter(const RolloutBatch& batch) {
+    if (batch.kind != SampleKind::kTrain || batch.iteration != 0) return;
+    absl::MutexLock lock(&mu);
+    ++arrived;
+    auto full = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu) { return arrived >= size; };
+    if (!mu.AwaitWithTimeout(absl::Condition(&full), absl::Seconds(30))) timed_out = true;
+  }
+};
+
 class WorkerlessBackend : public RolloutBackend {
  public:
   WorkerlessBackend(const JobRunContext& context, std::atomic<bool>* no_workers,
-                    std::atomic<int64_t>* fail_at)
-      : context_(context), no_workers_(no_workers), fail_at_(fail_at), inner_(1) {}
+                    std::atomic<int64_t>* fail_at, BatchGate* gate)
+      : context_(context), no_workers_(no_workers), fail_at_(fail_at), gate_(gate), inner_(1) {}
+  // With the gate set, as the dispatcher: the outcome comes later, from
+  // another thread.
+  void EvaluateAsync(const RolloutBatch& batch, EvaluationDone done) override {
+    bool in_place;
+    {
+      absl::MutexLock lock(&gate_->mu);
+      in_place = gate_->size == 0;
+    }
+    if (in_place) {
+      done(Evaluate(batch));
+      return;
+    }
+    std::thread([this, batch, done = std::move(done)] {
+      gate_->Enter(batch);
+      done(Evaluate(batch));
+    }).detach();
+  }
   absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch& batch) override {
     if (batch.kind == SampleKind::kTrain && batch.iteration == fail_at_->load()) {
       return absl::InternalError("the worker's environment crashed");
@@ -45,6 +79,7 @@ class WorkerlessBackend : public RolloutBackend {
   JobRunContext context_;
   std::atomic<bool>* const no_workers_;
   std::atomic<int64_t>* const fail_at_;
+  BatchGate* const gate_;
   InProcessBackend inner_;
 };
 
@@ -88,7 +123,7 @@ class JobExecutorTest : public ::testing::Test {
     executor_ = std::make_unique<JobExecutor>(
         store_.get(), &clock_, options,
         [this](const JobRunContext& context) -> std::unique_ptr<RolloutBackend> {
-          return std::make_unique<WorkerlessBackend>(context, &no_workers_, &fail_at_);
+          return std::make_unique<WorkerlessBackend>(context, &no_workers_, &fail_at_, &gate_);
         },
         /*estimator_pool=*/nullptr, scheduler_.get(), committer_.get(), hub_.get(), &published_);
     if (committer_thread) committer_->Start();
@@ -122,6 +157,7 @@ class JobExecutorTest : public ::testing::Test {
   std::atomic<bool> offered_{true};
   std::atomic<bool> no_workers_{false};
   std::atomic<int64_t> fail_at_{-1};
+  BatchGate gate_;
   metrics::Counter published_;
   std::unique_ptr<WatchHub> hub_;
   std::unique_ptr<JobCommitter> committer_;
@@ -210,6 +246,31 @@ TEST_F(JobExecutorTest, ATrainingErrorFailsTheJobAfterCommittingWhatItPublished)
     std::this_thread::sleep_for(std::chrono::milliseconds(10));
   }
   EXPECT_EQ(scheduler_->Find(job->id), nullptr);  // retired
+}
+
+TEST_F(JobExecutorTest, JobsAwaitTheirBatchesWithNoThreadSoMoreAreInFlightThanThreads) {
+  // One trainer thread, four jobs, and a backend that answers nobody's first
+  // batch until all four are in flight: a thread that waited for its batch
+  // would hold the others back until the gate's 30 s ran out.
+  constexpr int kJobs = 4;
+  {
+    absl::MutexLock lock(&gate_.mu);
+    gate_.size = kJobs;
+  }
+  Wire();
+  std::vector<std::shared_ptr<LiveJob>> jobs;
+  for (int i = 0; i < kJobs; ++i) jobs.push_back(Start(LqRequest(3)));
+  for (const std::shared_ptr<LiveJob>& job : jobs) {
+    ASSERT_TRUE(AwaitState(*job, JobState::kSucceeded));
+  }
+  {
+    absl::MutexLock lock(&gate_.mu);
+    EXPECT_EQ(gate_.arrived, kJobs);
+    EXPECT_FALSE(gate_.timed_out) << "the first batches were not all in flight at once";
+  }
+  for (const std::shared_ptr<LiveJob>& job : jobs) {
+    ExpectSameRecords(*store_->History(job->id), LocalRecords(LqRequest(3)));
+  }
 }
 
 }  // namespace

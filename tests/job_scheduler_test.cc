@@ -6,6 +6,8 @@
 
 #include <gtest/gtest.h>
 
+#include <atomic>
+#include <chrono>
 #include <map>
 #include <memory>
 #include <string>
@@ -259,6 +261,162 @@ TEST(JobSchedulerTest, AfterShutdownNothingIsAddedAndLiveJobsStayLive) {
   EXPECT_FALSE(scheduler.Add(SchedulerTestJob("b"), Phase::kQueued, 0));
   EXPECT_EQ(scheduler.Find("a"), a);
   scheduler.AwaitDrained("a");  // returns at once once shut down
+}
+
+// A backend that only says when it is destroyed.
+class DroppedBackend : public RolloutBackend {
+ public:
+  explicit DroppedBackend(std::atomic<bool>* dropped) : dropped_(dropped) {}
+  ~DroppedBackend() override { *dropped_ = true; }
+  absl::StatusOr<std::vector<RolloutResult>> Evaluate(const RolloutBatch&) override {
+    return absl::UnimplementedError("not here");
+  }
+
+ private:
+  std::atomic<bool>* const dropped_;
+};
+
+TEST(JobSchedulerTest, JobsAwaitingABatchHoldNoThreadAndComeBackOnlyWhenResumed) {
+  // One thread, three jobs whose first unit starts a batch and gives the
+  // thread back: all three batches are in flight at once, and a job runs
+  // again only after its completion.
+  WorkLog log;
+  JobScheduler* self = nullptr;
+  std::atomic<int> awaiting{0};
+  JobScheduler scheduler(OneThread(), [&](const std::shared_ptr<LiveJob>& job, Phase phase) {
+    log.Add(job->id, phase);
+    if (log.phases(job->id).size() == 1) {
+      self->AwaitCompletion(*job);
+      EXPECT_TRUE(self->Awaiting(*job));
+      ++awaiting;
+      return;
+    }
+    self->Retire(*job);
+  });
+  self = &scheduler;
+  std::map<std::string, std::shared_ptr<LiveJob>> jobs;
+  for (const char* id : {"a", "b", "c"}) {
+    jobs[id] = SchedulerTestJob(id);
+    ASSERT_TRUE(scheduler.Add(jobs[id], Phase::kQueued, 0));
+  }
+  for (const char* id : {"a", "b", "c"}) log.AwaitUnits(id, 1);
+  EXPECT_EQ(awaiting, 3);  // three batches in flight on one thread
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  EXPECT_EQ(log.units().size(), 3u) << "a job awaiting its batch was run again";
+  scheduler.EnvironmentsChanged();  // no catalog change brings one back either
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  EXPECT_EQ(log.units().size(), 3u);
+  scheduler.Resume(jobs["b"]);
+  log.AwaitUnits("b", 2);
+  EXPECT_EQ(log.units(), (std::vector<std::string>{"a", "b", "c", "b"}));
+  scheduler.Resume(jobs["c"]);
+  scheduler.Resume(jobs["a"]);
+  log.AwaitUnits("a", 2);
+  log.AwaitUnits("c", 2);
+  EXPECT_EQ(log.phases("a"), (std::vector<Phase>{Phase::kRunnable, Phase::kRunnable}));
+  scheduler.Shutdown();
+  EXPECT_EQ(scheduler.LiveJobs().size(), 0u);
+}
+
+TEST(JobSchedulerTest, ACompletionBeforeTheUnitEndsLeavesTheJobToItsThread) {
+  // A backend that evaluates in place completes inside the unit: the
+  // thread may go on at once, and the job is back in the queue after.
+  WorkLog log;
+  JobScheduler* self = nullptr;
+  JobScheduler scheduler(OneThread(), [&](const std::shared_ptr<LiveJob>& job, Phase phase) {
+    log.Add(job->id, phase);
+    if (log.phases(job->id).size() == 1) {
+      self->AwaitCompletion(*job);
+      self->Resume(job);
+      EXPECT_FALSE(self->Awaiting(*job));
+      return;
+    }
+    self->Retire(*job);
+  });
+  self = &scheduler;
+  ASSERT_TRUE(scheduler.Add(SchedulerTestJob("a"), Phase::kQueued, 0));
+  log.AwaitUnits("a", 2);
+  scheduler.Shutdown();
+}
+
+TEST(JobSchedulerTest, AJobRetiredWhileItAwaitsABatchIsDroppedWithTheCompletion) {
+  JobScheduler* self = nullptr;
+  absl::Notification started;
+  JobScheduler scheduler(OneThread(), [&](const std::shared_ptr<LiveJob>& job, Phase) {
+    self->AwaitCompletion(*job);
+    started.Notify();
+  });
+  self = &scheduler;
+  std::atomic<bool> dropped{false};
+  std::shared_ptr<LiveJob> a = SchedulerTestJob("a");
+  a->backend = std::make_unique<DroppedBackend>(&dropped);
+  ASSERT_TRUE(scheduler.Add(a, Phase::kQueued, 0));
+  started.WaitForNotification();
+  // Its thread lets go (Placed) while the evaluation still holds it.
+  std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  EXPECT_TRUE(scheduler.Retire(*a)) << "the evaluation in flight holds it";
+  std::atomic<bool> drained{false};
+  std::thread waiter([&] {
+    scheduler.AwaitDrained("a");
+    drained = true;
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  EXPECT_FALSE(drained);
+  EXPECT_FALSE(dropped) << "dropped while its evaluation still used it";
+  scheduler.Resume(a);
+  waiter.join();
+  EXPECT_TRUE(dropped);
+  EXPECT_EQ(a->backend, nullptr);
+}
+
+TEST(JobSchedulerTest, ARetiredJobsThreadAndItsEvaluationBothLetGoBeforeItIsDropped) {
+  // Retired while its thread is still in the unit that started the batch:
+  // neither the thread's end nor the completion alone drops it.
+  JobScheduler* self = nullptr;
+  absl::Notification awaiting, retired;
+  JobScheduler scheduler(OneThread(), [&](const std::shared_ptr<LiveJob>& job, Phase) {
+    self->AwaitCompletion(*job);
+    awaiting.Notify();
+    retired.WaitForNotification();
+    EXPECT_TRUE(self->Awaiting(*job)) << "retired, but its evaluation still holds it";
+  });
+  self = &scheduler;
+  std::atomic<bool> dropped{false};
+  std::shared_ptr<LiveJob> a = SchedulerTestJob("a");
+  a->backend = std::make_unique<DroppedBackend>(&dropped);
+  ASSERT_TRUE(scheduler.Add(a, Phase::kQueued, 0));
+  awaiting.WaitForNotification();
+  EXPECT_TRUE(scheduler.Retire(*a));
+  retired.Notify();
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  EXPECT_FALSE(dropped);
+  scheduler.Resume(a);
+  scheduler.AwaitDrained("a");
+  EXPECT_TRUE(dropped);
+}
+
+TEST(JobSchedulerTest, ShutdownWaitsForTheJobsAwaitingABatch) {
+  JobScheduler* self = nullptr;
+  absl::Notification awaiting;
+  JobScheduler scheduler(OneThread(), [&](const std::shared_ptr<LiveJob>& job, Phase) {
+    self->AwaitCompletion(*job);
+    awaiting.Notify();
+  });
+  self = &scheduler;
+  std::shared_ptr<LiveJob> a = SchedulerTestJob("a");
+  ASSERT_TRUE(scheduler.Add(a, Phase::kQueued, 0));
+  awaiting.WaitForNotification();
+  std::atomic<bool> shut{false};
+  std::thread stopper([&] {
+    scheduler.Shutdown();
+    shut = true;
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  EXPECT_FALSE(shut) << "shut down while an evaluation still used a job";
+  scheduler.Resume(a);  // its evaluation ends (interrupted)
+  stopper.join();
+  EXPECT_TRUE(shut);
+  EXPECT_EQ(scheduler.Find("a"), a);  // it stays live, as every job at shutdown
 }
 
 }  // namespace

@@ -182,8 +182,8 @@ TEST(Metrics, CoordinatorAndWorkerCountOneJobExactly) {
   // Where the iterations' time went: every iteration once in each phase,
   // the schedule from the second on (server/iteration_phases.h); the
   // worker's own time reached the coordinator (ChunkResult.worker_micros).
-  for (const char* phase : {"prepare", "dispatch", "wire", "worker", "wake", "test", "estimate",
-                            "step", "publish", "schedule"}) {
+  for (const char* phase : {"prepare", "dispatch", "wire", "worker", "wake", "resume", "test",
+                            "estimate", "step", "publish", "schedule"}) {
     const std::string series =
         std::string("rpgpe_iteration_phase_seconds_count{phase=\"") + phase + "\"}";
     EXPECT_EQ(c.at(series), std::string(phase) == "schedule" ? kIterations - 1 : kIterations)

@@ -6,6 +6,9 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <memory>
+#include <string>
+#include <thread>
 #include <vector>
 
 #include "common/names.h"
@@ -392,6 +395,90 @@ TEST(Trainer, ReturnsThatStayAbsurdOnRecheckFailTheJob) {
   EXPECT_THAT(result.status().message(), HasSubstr("non-finite"));
   EXPECT_EQ(lying.rechecks, 1);
   EXPECT_EQ(state.iteration, 0);
+}
+
+// Runs `spec`'s iterations staged (BeginIteration, Advance, FinishIteration),
+// each evaluation and the Advance after it on a thread of its own, as the
+// coordinator's completions do; `needs` gets each iteration's sequence of
+// what it asked for ('T'rain, 't'est, 'R'echeck).
+std::vector<IterationRecord> RunStaged(const JobSpec& spec, RolloutBackend* backend,
+                                       std::vector<std::string>* needs) {
+  auto trainer = Trainer::Create(spec, backend);
+  EXPECT_TRUE(trainer.ok()) << trainer.status();
+  TrainerState state = (*trainer)->InitialState();
+  std::vector<IterationRecord> records;
+  while (state.iteration < spec.iterations) {
+    std::unique_ptr<IterationInProgress> it = (*trainer)->BeginIteration(state);
+    EXPECT_EQ(it->iteration(), state.iteration);
+    std::string asked;
+    while (it->need() != IterationInProgress::Need::kNothing) {
+      const bool recheck = it->need() == IterationInProgress::Need::kRecheck;
+      asked += recheck ? 'R' : it->batch().kind == SampleKind::kTest ? 't' : 'T';
+      std::thread completion([&] {
+        (*trainer)->Advance(it.get(), recheck ? backend->Recheck(it->batch(), it->suspect())
+                                              : backend->Evaluate(it->batch()));
+      });
+      completion.join();
+    }
+    needs->push_back(asked);
+    absl::StatusOr<IterationRecord> record = (*trainer)->FinishIteration(it.get(), &state);
+    EXPECT_TRUE(record.ok()) << record.status();
+    if (!record.ok()) break;
+    records.push_back(*std::move(record));
+  }
+  return records;
+}
+
+TEST(Trainer, AStagedIterationOnOtherThreadsGivesRunIterationsRecordsBitForBit) {
+  JobSpec spec = MountainCarSpec();
+  spec.iterations = 6;
+  spec.test_interval = 2;
+  InProcessBackend backend(2);
+  std::vector<std::string> needs;
+  const std::vector<IterationRecord> staged = RunStaged(spec, &backend, &needs);
+  const std::vector<IterationRecord> whole = RunAll(spec, 1, nullptr);
+  ExpectSameRecords(staged, whole);
+  ASSERT_EQ(staged.size(), whole.size());
+  for (size_t k = 0; k < staged.size(); ++k) {
+    EXPECT_EQ(staged[k].test_return, whole[k].test_return) << k;  // on the interval only
+  }
+  // The training batch, then the test episodes on the interval; no recheck.
+  EXPECT_THAT(needs, ::testing::ElementsAre("Tt", "T", "Tt", "T", "Tt", "T"));
+}
+
+TEST(Trainer, AStagedIterationAsksForTheRecheckOfANonFiniteStepAndTakesTheHonestOne) {
+  JobSpec spec = LqSpec();
+  spec.test_interval = 3;
+  LyingBackend lying(/*lie_again=*/false);
+  std::vector<std::string> needs;
+  const std::vector<IterationRecord> staged = RunStaged(spec, &lying, &needs);
+  EXPECT_EQ(lying.rechecks, spec.iterations);
+  EXPECT_THAT(needs, ::testing::ElementsAre("TtR", "TR", "TR", "TtR"));
+  ExpectSameRecords(staged, RunAll(spec, 1, nullptr));
+}
+
+TEST(Trainer, AStagedIterationEndsAtItsFirstFailedEvaluationAndLeavesTheStateAlone) {
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(LqSpec(), &backend);
+  ASSERT_TRUE(trainer.ok());
+  TrainerState state = (*trainer)->InitialState();
+  const TrainerState initial = state;
+  std::unique_ptr<IterationInProgress> it = (*trainer)->BeginIteration(state);
+  ASSERT_EQ(it->need(), IterationInProgress::Need::kEvaluate);
+  EXPECT_EQ(it->batch().kind, SampleKind::kTrain);
+  EXPECT_EQ(it->batch().end - it->batch().begin, LqSpec().samples);
+  (*trainer)->Advance(it.get(), absl::CancelledError("job cancelled"));
+  EXPECT_EQ(it->need(), IterationInProgress::Need::kNothing);
+  absl::StatusOr<IterationRecord> record = (*trainer)->FinishIteration(it.get(), &state);
+  EXPECT_TRUE(absl::IsCancelled(record.status())) << record.status();
+  EXPECT_EQ(state.iteration, initial.iteration);
+  EXPECT_EQ(state.dist.eta, initial.dist.eta);
+  // A batch of the wrong size is the backend's bug, not a step.
+  it = (*trainer)->BeginIteration(state);
+  (*trainer)->Advance(it.get(), std::vector<RolloutResult>(2));
+  record = (*trainer)->FinishIteration(it.get(), &state);
+  EXPECT_EQ(record.status().code(), absl::StatusCode::kInternal);
+  EXPECT_THAT(record.status().message(), HasSubstr("returned 2 results for 6 samples"));
 }
 
 }  // namespace
