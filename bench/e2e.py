@@ -209,8 +209,8 @@ def main():
         emit()
         emit("The phases (server/iteration_phases.h) add up to the time from one iteration's "
              "start to the next one's; `total` is their sum. The iteration time above "
-             "(the records' `seconds`) is prepare + dispatch + wire + worker + wake + test + "
-             "estimate + step.")
+             "(the records' `seconds`) is prepare + dispatch + wire + worker + wake + resume + "
+             "test + estimate + step.")
         emit()
         emit("| case | " + " | ".join(PHASES) + " | total |")
         emit("|---|" + "---|" * (len(PHASES) + 1))

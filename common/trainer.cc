@@ -148,6 +148,8 @@ IterationInProgress::Need IterationInProgress::need() const {
       return Need::kEvaluate;
     case Stage::kRecheck:
       return Need::kRecheck;
+    case Stage::kFinalTest:
+      return Need::kEvaluate;
     case Stage::kDone:
       break;
   }
@@ -155,6 +157,41 @@ IterationInProgress::Need IterationInProgress::need() const {
 }
 
 std::unique_ptr<IterationInProgress> Trainer::BeginIteration(const TrainerState& state) {
+  std::unique_ptr<IterationInProgress> it = StartStages(state);
+  it->stage_ = IterationInProgress::Stage::kTrain;
+  it->evaluation_started_ = std::chrono::steady_clock::now();
+  return it;
+}
+
+std::unique_ptr<IterationInProgress> Trainer::BeginFinalTest(const TrainerState& state) {
+  std::unique_ptr<IterationInProgress> it = StartStages(state);
+  it->final_test_ = true;
+  it->stage_ = spec_.test_episodes > 0 ? IterationInProgress::Stage::kFinalTest
+                                       : IterationInProgress::Stage::kDone;
+  if (spec_.test_episodes <= 0) it->record_.test_return = 0.0;  // TestReturn of no episodes
+  it->evaluation_started_ = std::chrono::steady_clock::now();
+  return it;
+}
+
+absl::StatusOr<TrainingResult> Trainer::FinishFinalTest(IterationInProgress* it,
+                                                        const TrainerState& state) {
+  if (it->stage_ != IterationInProgress::Stage::kDone) {
+    return absl::InternalError("FinishFinalTest: the test still needs an evaluation");
+  }
+  if (!it->failure_.ok()) return it->failure_;
+  TrainingResult result;
+  result.dist = state.dist;
+  result.iterations = state.iteration;
+  result.test_return = it->record_.test_return.value_or(0.0);
+  result.best = state.best;
+  result.obs_totals = state.obs_totals;
+  if (spec_.test_episodes > 0) {
+    ConsiderBest(&result.best, state.iteration, result.test_return, state.dist, state.obs_totals);
+  }
+  return result;
+}
+
+std::unique_ptr<IterationInProgress> Trainer::StartStages(const TrainerState& state) {
   std::unique_ptr<IterationInProgress> it(new IterationInProgress());
   it->started_ = std::chrono::steady_clock::now();
   it->state_ = &state;
@@ -180,8 +217,6 @@ std::unique_ptr<IterationInProgress> Trainer::BeginIteration(const TrainerState&
   it->test_batch_.sampling = Sampling::kIid;
   it->test_batch_.kind = SampleKind::kTest;
   it->test_batch_.end = spec_.test_episodes;
-  it->stage_ = IterationInProgress::Stage::kTrain;
-  it->evaluation_started_ = std::chrono::steady_clock::now();
   return it;
 }
 
@@ -212,12 +247,17 @@ void Trainer::Advance(IterationInProgress* it, absl::StatusOr<std::vector<Rollou
       }
       return TakeStep(it, /*round=*/0);
     }
-    case Stage::kTest: {
+    case Stage::kTest:
+    case Stage::kFinalTest: {
       it->record_.timing.test = took;
       if (!outcome.ok()) return fail(outcome.status());
       double sum = 0.0;
       for (const RolloutResult& r : *outcome) sum += r.ret;
       it->record_.test_return = sum / spec_.test_episodes;
+      if (it->stage_ == Stage::kFinalTest) {
+        it->stage_ = Stage::kDone;
+        return;
+      }
       return TakeStep(it, /*round=*/0);
     }
     case Stage::kRecheck: {
@@ -302,19 +342,11 @@ absl::StatusOr<TrainingResult> Trainer::Run(TrainerState* state,
 }
 
 absl::StatusOr<TrainingResult> Trainer::FinalResult(const TrainerState& state) {
-  TrainingResult result;
-  result.dist = state.dist;
-  result.iterations = state.iteration;
-  absl::StatusOr<double> test =
-      TestReturn(state.dist, state.iteration, spec_.test_episodes, state.obs_totals);
-  if (!test.ok()) return test.status();
-  result.test_return = *test;
-  result.best = state.best;
-  result.obs_totals = state.obs_totals;
-  if (spec_.test_episodes > 0) {
-    ConsiderBest(&result.best, state.iteration, *test, state.dist, state.obs_totals);
+  std::unique_ptr<IterationInProgress> final = BeginFinalTest(state);
+  while (final->need() == IterationInProgress::Need::kEvaluate) {
+    Advance(final.get(), backend_->Evaluate(final->batch()));
   }
-  return result;
+  return FinishFinalTest(final.get(), state);
 }
 
 void ConsiderBest(std::optional<BestIterate>* best, int64_t iteration, double test_return,

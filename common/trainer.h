@@ -155,17 +155,22 @@ class IterationInProgress {
   Need need() const;
   // The batch to evaluate (not kNothing). Its pointees live in this object
   // and in the state the iteration began from.
-  const RolloutBatch& batch() const { return stage_ == Stage::kTest ? test_batch_ : train_batch_; }
+  const RolloutBatch& batch() const {
+    return stage_ == Stage::kTest || stage_ == Stage::kFinalTest ? test_batch_ : train_batch_;
+  }
   // kRecheck: the training batch's answer under suspicion.
   const std::vector<RolloutResult>& suspect() const { return results_; }
   int64_t iteration() const { return record_.iteration; }
+  // A job's final test (Trainer::BeginFinalTest), not an iteration.
+  bool final_test() const { return final_test_; }
 
  private:
   friend class Trainer;
-  enum class Stage { kTrain, kTest, kRecheck, kDone };
+  enum class Stage { kTrain, kTest, kRecheck, kFinalTest, kDone };
   IterationInProgress() = default;
 
   Stage stage_ = Stage::kTrain;
+  bool final_test_ = false;
   const TrainerState* state_ = nullptr;  // the state it began from
   ObservationNormalizer normalizer_;
   RolloutBatch train_batch_, test_batch_;
@@ -216,6 +221,14 @@ class Trainer {
   absl::StatusOr<IterationRecord> FinishIteration(IterationInProgress* iteration,
                                                   TrainerState* state);
 
+  // FinalResult, staged the same way: its one evaluation is the final test
+  // episodes (none when spec.test_episodes is 0: then need() is kNothing at
+  // once). `state` must stay alive and unchanged until FinishFinalTest.
+  std::unique_ptr<IterationInProgress> BeginFinalTest(const TrainerState& state);
+  // REQUIRES: final->need() == kNothing. What FinalResult returns.
+  absl::StatusOr<TrainingResult> FinishFinalTest(IterationInProgress* final,
+                                                 const TrainerState& state);
+
   // Mean return of `episodes` test episodes (theta ~ dist, fresh test
   // streams at `iteration`), with obs_norm kRunning normalized by the frozen
   // statistics of `obs_totals` (empty: the identity).
@@ -239,6 +252,10 @@ class Trainer {
   // FailedPrecondition for a non-finite return or a non-finite step.
   absl::Status StepFrom(const std::vector<RolloutResult>& results, const TrainerState* state,
                         IterationRecord* record, TrainerState* next);
+
+  // The stages' common start: `state`'s batches (training, and test
+  // episodes at `state.iteration`) and frozen normalizer.
+  std::unique_ptr<IterationInProgress> StartStages(const TrainerState& state);
 
   // The iteration's step from its training batch's results (after a
   // recheck when `round` is 1), ending it or asking for a recheck.

@@ -174,7 +174,7 @@ absl::StatusOr<std::unique_ptr<Coordinator>> Coordinator::Create(
   WorkerRegistry* registry = parts->registry.get();
   job_options.environments = [registry](const std::string& name, const std::string& version,
                                         const std::string& fingerprint) {
-    return ChooseOffer(registry->Catalog(/*include_quarantined=*/false), name, version,
+    return ChooseOffer(*registry->CatalogShared(/*include_quarantined=*/false), name, version,
                        fingerprint);
   };
   parts->jobs = std::make_unique<JobManager>(

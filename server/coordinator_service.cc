@@ -393,7 +393,7 @@ grpc::Status CoordinatorService::ListWorkers(grpc::ServerContext*, const v1::Lis
 grpc::Status CoordinatorService::ListEnvironments(grpc::ServerContext*,
                                                   const v1::ListEnvironmentsRequest*,
                                                   v1::ListEnvironmentsResponse* resp) {
-  for (const EnvironmentOffer& offer : workers_->Catalog()) {
+  for (const EnvironmentOffer& offer : *workers_->CatalogShared()) {
     *resp->add_offers() = EnvironmentOfferToProto(offer);
   }
   return grpc::Status::OK;

@@ -59,7 +59,8 @@ void JobExecutor::Work(const std::shared_ptr<LiveJob>& job, JobScheduler::Phase 
   }
   // Every iteration published (also when it resumed after the last one
   // was committed but before it finished): measure and finish.
-  if (job->run_state.iteration >= job->trainer->spec().iterations) {
+  if (job->iteration != nullptr ? job->iteration->final_test()
+                                : job->run_state.iteration >= job->trainer->spec().iterations) {
     FinishJob(job);
     return;
   }
@@ -118,7 +119,7 @@ void JobExecutor::TryBind(const std::shared_ptr<LiveJob>& job) {
 
 absl::Status JobExecutor::StartTraining(const std::shared_ptr<LiveJob>& job) {
   JobSpec spec;
-  std::optional<TrainerState> checkpoint;
+  std::shared_ptr<const TrainerState> checkpoint;
   {
     absl::MutexLock lock(&job->mu);
     spec = job->spec;
@@ -152,7 +153,7 @@ absl::Status JobExecutor::StartTraining(const std::shared_ptr<LiveJob>& job) {
   if (!trainer.ok()) return trainer.status();
   job->trainer = *std::move(trainer);
   job->trainer->set_estimator_pool(estimator_pool_);
-  job->run_state = checkpoint.has_value() ? *checkpoint : job->trainer->InitialState();
+  job->run_state = checkpoint != nullptr ? *checkpoint : job->trainer->InitialState();
   job->started = true;
   {
     absl::MutexLock lock(&job->mu);
@@ -300,6 +301,9 @@ bool JobExecutor::Publish(const std::shared_ptr<LiveJob>& job, IterationRecord r
   spdlog::debug("job {} iteration {}: mean return {:.6g}, lambda {:.1e}, |d| {:.4g} ({:.3f} s)",
                 job->id, record.iteration, record.mean_return, record.lambda, record.direction_norm,
                 record.seconds);
+  // The state to continue from, copied here rather than under the job's
+  // lock (O(d)); readers share it.
+  auto checkpoint = std::make_shared<const TrainerState>(job->run_state);
   {
     absl::MutexLock lock(&job->mu);
     if (!strict && (job->cancel_requested || job->stopping)) {
@@ -310,7 +314,7 @@ bool JobExecutor::Publish(const std::shared_ptr<LiveJob>& job, IterationRecord r
       job->park_requested = false;
       job->interrupt = false;
     }
-    PublishRecord(job.get(), std::move(record), job->run_state);
+    PublishRecord(job.get(), std::move(record), std::move(checkpoint));
     iterations_published_->Increment();
     if (strict) job->committed = job->published;
     TrimRing(job.get());
@@ -357,7 +361,19 @@ bool JobExecutor::MaybePark(const std::shared_ptr<LiveJob>& job, const absl::Sta
 }
 
 void JobExecutor::FinishJob(const std::shared_ptr<LiveJob>& job) {
-  absl::StatusOr<TrainingResult> final_result = job->trainer->FinalResult(job->run_state);
+  // The final test, as an iteration's evaluations: no thread waits for it.
+  if (job->iteration == nullptr) {
+    job->iteration = job->trainer->BeginFinalTest(job->run_state);
+  } else if (!AdvanceDelivered(job)) {
+    return;  // resumed without an outcome: nothing to do (cannot happen)
+  }
+  while (job->iteration->need() != IterationInProgress::Need::kNothing) {
+    if (StartEvaluation(job)) return;
+    AdvanceDelivered(job);
+  }
+  absl::StatusOr<TrainingResult> final_result =
+      job->trainer->FinishFinalTest(job->iteration.get(), job->run_state);
+  job->iteration.reset();
   {
     absl::MutexLock lock(&job->mu);
     if (job->cancel_requested || job->stopping) return;

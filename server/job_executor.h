@@ -5,7 +5,8 @@
 // backend from the RolloutBackendFactory: the dispatcher's, in the
 // coordinator), runs ONE iteration (as far as it goes without waiting: a
 // pool thread never waits for a batch; the job awaits it with no thread,
-// job_scheduler.h), or measures the final test return and finishes the job. Records are
+// job_scheduler.h), or measures the final test return (likewise) and
+// finishes the job. Records are
 // bit-identical to `rpgpe local` for the same spec and seed (the core's Trainer).
 //
 // Publishing. An iteration is published (status, watchers) as soon as it
@@ -107,7 +108,9 @@ class JobExecutor {
   // True when `status` (of an iteration or the final test) is the
   // dispatcher giving up for want of workers: the job is then parked.
   bool MaybePark(const std::shared_ptr<LiveJob>& job, const absl::Status& status);
-  // Finishes a job whose last iteration was published.
+  // Finishes a job whose last iteration was published: its final test
+  // (staged as an iteration: the thread returns while it is in flight, and
+  // the completion brings the job back here), then the result.
   void FinishJob(const std::shared_ptr<LiveJob>& job);
   // Marks the job FAILED (after committing what it published) and retires it.
   void FailJob(const std::shared_ptr<LiveJob>& job, const std::string& error);

@@ -211,8 +211,14 @@ void JobManager::NotifyEnvironmentsChanged() { scheduler_.EnvironmentsChanged();
 
 absl::StatusOr<Job> JobManager::GetJob(const std::string& id) {
   if (std::shared_ptr<LiveJob> job = scheduler_.Find(id); job != nullptr) {
-    absl::MutexLock lock(&job->mu);
-    return View(*job);
+    // Only pointers and small fields under the job's lock: the d-sized
+    // copies of the answer are made after it (LiveJobSnapshot).
+    LiveJobSnapshot snapshot;
+    {
+      absl::MutexLock lock(&job->mu);
+      snapshot = SnapshotOf(*job, Reason(*job));
+    }
+    return ToJob(snapshot);
   }
   absl::StatusOr<StoredJob> stored = store_->GetJob(id);
   if (!stored.ok()) return stored.status();

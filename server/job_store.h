@@ -148,10 +148,20 @@ inline constexpr absl::string_view kStoreFencedPayload = "type.rpgpe.dev/store-f
 // A job's best so far: its result's once it has one (even when that has
 // none), else its checkpoint's; null when it has neither.
 inline const std::optional<BestIterate>* BestSoFar(const std::optional<TrainingResult>& result,
-                                                   const std::optional<TrainerState>& checkpoint) {
+                                                   const TrainerState* checkpoint) {
   if (result.has_value()) return &result->best;
-  if (checkpoint.has_value()) return &checkpoint->best;
+  if (checkpoint != nullptr) return &checkpoint->best;
   return nullptr;
+}
+// The same for a stored job's checkpoint and a live job's (shared).
+inline const std::optional<BestIterate>* BestSoFar(const std::optional<TrainingResult>& result,
+                                                   const std::optional<TrainerState>& checkpoint) {
+  return BestSoFar(result, checkpoint.has_value() ? &*checkpoint : nullptr);
+}
+inline const std::optional<BestIterate>* BestSoFar(
+    const std::optional<TrainingResult>& result,
+    const std::shared_ptr<const TrainerState>& checkpoint) {
+  return BestSoFar(result, checkpoint.get());
 }
 
 // What `rpgpe list` shows of a job `from` (a StoredJob or a LiveJob, whose

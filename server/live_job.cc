@@ -11,7 +11,7 @@ namespace {
 // For a LiveJob the caller holds its mu (ToJob's annotation); the analysis
 // cannot follow a template parameter's lock.
 template <typename J>
-Job AssembleJob(const J& from, int64_t iteration, const std::optional<TrainerState>& checkpoint,
+Job AssembleJob(const J& from, int64_t iteration, const TrainerState* checkpoint,
                 const IterationRecord* latest) ABSL_NO_THREAD_SAFETY_ANALYSIS {
   Job job;
   job.id = from.id;
@@ -19,7 +19,7 @@ Job AssembleJob(const J& from, int64_t iteration, const std::optional<TrainerSta
   job.spec = from.spec;
   job.state = from.state;
   job.iteration = iteration;
-  if (checkpoint.has_value()) {
+  if (checkpoint != nullptr) {
     job.dist = checkpoint->dist;
     job.lambda = checkpoint->lambda;
     job.obs_totals = checkpoint->obs_totals;
@@ -63,7 +63,9 @@ std::shared_ptr<LiveJob> NewLiveJob(const StoredJob& stored) {
   job->published = stored.iterations_done;
   job->committed = stored.iterations_done;
   job->ring_first = stored.iterations_done;
-  job->checkpoint = stored.checkpoint;
+  if (stored.checkpoint.has_value()) {
+    job->checkpoint = std::make_shared<const TrainerState>(*stored.checkpoint);
+  }
   if (stored.latest.has_value()) {
     job->ring.push_back(std::make_shared<const IterationRecord>(*stored.latest));
     job->ring_first = stored.latest->iteration;
@@ -74,15 +76,39 @@ std::shared_ptr<LiveJob> NewLiveJob(const StoredJob& stored) {
 }
 
 Job ToJob(const StoredJob& stored) {
-  return AssembleJob(stored, stored.iterations_done, stored.checkpoint,
+  return AssembleJob(stored, stored.iterations_done,
+                     stored.checkpoint.has_value() ? &*stored.checkpoint : nullptr,
                      stored.latest.has_value() ? &*stored.latest : nullptr);
 }
 
-Job ToJob(const LiveJob& live, std::string reason) {
-  Job job = AssembleJob(live, live.published, live.checkpoint,
-                        live.ring.empty() ? nullptr : live.ring.back().get());
-  if (!IsFinal(live.state)) job.reason = std::move(reason);
+LiveJobSnapshot SnapshotOf(const LiveJob& live, std::string reason) {
+  LiveJobSnapshot s;
+  s.id = live.id;
+  s.name = live.name;
+  s.spec = live.spec;
+  s.state = live.state;
+  s.published = live.published;
+  s.checkpoint = live.checkpoint;
+  if (!live.ring.empty()) s.latest = live.ring.back();
+  s.error = live.error;
+  if (!IsFinal(live.state)) s.reason = std::move(reason);
+  s.result = live.result;
+  s.created_unix_ms = live.created_unix_ms;
+  s.updated_unix_ms = live.updated_unix_ms;
+  s.forked_from = live.forked_from;
+  s.first_iteration = live.first_iteration;
+  return s;
+}
+
+Job ToJob(const LiveJobSnapshot& snapshot) {
+  Job job =
+      AssembleJob(snapshot, snapshot.published, snapshot.checkpoint.get(), snapshot.latest.get());
+  job.reason = snapshot.reason;
   return job;
+}
+
+Job ToJob(const LiveJob& live, std::string reason) {
+  return ToJob(SnapshotOf(live, std::move(reason)));
 }
 
 namespace {
@@ -90,12 +116,12 @@ namespace {
 // AssembleJob's summary fields only.
 template <typename J>
 Job AssembleSummary(const J& from, int64_t iteration,
-                    const std::optional<TrainerState>& checkpoint) ABSL_NO_THREAD_SAFETY_ANALYSIS {
+                    const TrainerState* checkpoint) ABSL_NO_THREAD_SAFETY_ANALYSIS {
   Job job;
   job.id = from.id;
   job.state = from.state;
   job.iteration = iteration;
-  job.lambda = checkpoint.has_value() ? checkpoint->lambda : from.spec.lambda.lambda0;
+  job.lambda = checkpoint != nullptr ? checkpoint->lambda : from.spec.lambda.lambda0;
   job.error = from.error;
   job.created_unix_ms = from.created_unix_ms;
   job.updated_unix_ms = from.updated_unix_ms;
@@ -105,11 +131,12 @@ Job AssembleSummary(const J& from, int64_t iteration,
 }  // namespace
 
 Job ToJobSummary(const StoredJob& stored) {
-  return AssembleSummary(stored, stored.iterations_done, stored.checkpoint);
+  return AssembleSummary(stored, stored.iterations_done,
+                         stored.checkpoint.has_value() ? &*stored.checkpoint : nullptr);
 }
 
 Job ToJobSummary(const LiveJob& live, std::string reason) {
-  Job job = AssembleSummary(live, live.published, live.checkpoint);
+  Job job = AssembleSummary(live, live.published, live.checkpoint.get());
   if (!IsFinal(live.state)) job.reason = std::move(reason);
   return job;
 }
@@ -150,11 +177,16 @@ IterationRecord WithoutVectors(const IterationRecord& record) {
   return out;
 }
 
-void PublishRecord(LiveJob* job, IterationRecord record, const TrainerState& checkpoint) {
+void PublishRecord(LiveJob* job, IterationRecord record,
+                   std::shared_ptr<const TrainerState> checkpoint) {
   job->ring_bytes += RecordBytes(record);
   job->ring.push_back(std::make_shared<const IterationRecord>(std::move(record)));
   ++job->published;
-  job->checkpoint = checkpoint;
+  job->checkpoint = std::move(checkpoint);
+}
+
+void PublishRecord(LiveJob* job, IterationRecord record, const TrainerState& checkpoint) {
+  PublishRecord(job, std::move(record), std::make_shared<const TrainerState>(checkpoint));
 }
 
 void TrimRing(LiveJob* job) {

@@ -65,8 +65,10 @@ struct LiveJob {
   int64_t memory_bytes ABSL_GUARDED_BY(mu) = 0;  // EstimateJobMemory, once bound
   int64_t published ABSL_GUARDED_BY(mu) = 0;     // iterations ..published-1 published
   int64_t committed ABSL_GUARDED_BY(mu) = 0;     // iterations ..committed-1 in the store
-  // The state after the last published iteration.
-  std::optional<TrainerState> checkpoint ABSL_GUARDED_BY(mu);
+  // The state after the last published iteration (null before the first),
+  // never changed once published: a reader copies the pointer under `mu`
+  // and reads the state after (LiveJobSnapshot).
+  std::shared_ptr<const TrainerState> checkpoint ABSL_GUARDED_BY(mu);
   // Records [ring_first, published), as published (shared, never changed);
   // holds at least every uncommitted record.
   std::deque<std::shared_ptr<const IterationRecord>> ring ABSL_GUARDED_BY(mu);
@@ -103,9 +105,33 @@ struct LiveJob {
 // committed = its iterations done, its latest record in the ring.
 std::shared_ptr<LiveJob> NewLiveJob(const StoredJob& stored);
 
+// What ToJob reads of a live job, taken under its lock without copying
+// anything d-sized (the state and the latest record are shared and never
+// change once published; a job's spec holds d-sized vectors only when
+// given initial ones, and a result only once it finished), so that the Job
+// is assembled (O(d)) after the lock is released: a status call never holds
+// a job's lock for longer than a few pointer and string copies. Its fields
+// are named as LiveJob's and StoredJob's.
+struct LiveJobSnapshot {
+  std::string id, name;
+  JobSpec spec;
+  JobState state = JobState::kPending;
+  int64_t published = 0;
+  std::shared_ptr<const TrainerState> checkpoint;
+  std::shared_ptr<const IterationRecord> latest;
+  std::string error, reason;
+  std::optional<TrainingResult> result;
+  int64_t created_unix_ms = 0, updated_unix_ms = 0;
+  std::string forked_from;
+  int64_t first_iteration = 0;
+};
+LiveJobSnapshot SnapshotOf(const LiveJob& live, std::string reason)
+    ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
+
 // The job as status shows it (the latest record without its d-sized
-// vectors; `reason` as given). The one conversion of both forms.
+// vectors; `reason` as given). The one conversion of every form.
 Job ToJob(const StoredJob& stored);
+Job ToJob(const LiveJobSnapshot& snapshot);
 Job ToJob(const LiveJob& live, std::string reason) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
 // Only what a watch event's summary carries (JobEvent::job_is_summary): id,
 // state, iteration, lambda, error, reason and times, each as ToJob has it;
@@ -126,7 +152,12 @@ int64_t RecordBytes(const IterationRecord& record);
 // the normalizer (obs_mean, obs_std) stays.
 IterationRecord WithoutVectors(const IterationRecord& record);
 
-// Appends a published record to the ring (checkpoint: the state after it).
+// Appends a published record to the ring (checkpoint: the state after it,
+// made off the lock by the caller: the copy is O(d)).
+void PublishRecord(LiveJob* job, IterationRecord record,
+                   std::shared_ptr<const TrainerState> checkpoint)
+    ABSL_EXCLUSIVE_LOCKS_REQUIRED(job->mu);
+// The same, copying `checkpoint` (tests).
 void PublishRecord(LiveJob* job, IterationRecord record, const TrainerState& checkpoint)
     ABSL_EXCLUSIVE_LOCKS_REQUIRED(job->mu);
 // Drops committed records from the ring's front while it holds more than

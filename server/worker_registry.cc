@@ -184,7 +184,25 @@ WorkerEntry WorkerRegistry::Report(const WorkerEntry& entry) const {
 }
 
 std::vector<EnvironmentOffer> WorkerRegistry::Catalog(bool include_quarantined) const {
+  return *CatalogShared(include_quarantined);
+}
+
+int64_t WorkerRegistry::FirstQuarantineEndLocked(int64_t now) const {
+  int64_t until = std::numeric_limits<int64_t>::max();
+  for (const auto& [identity, q] : quarantined_) {
+    if (q.until_monotonic_ms > now) until = std::min(until, q.until_monotonic_ms);
+  }
+  return until;
+}
+
+std::shared_ptr<const std::vector<EnvironmentOffer>> WorkerRegistry::CatalogShared(
+    bool include_quarantined) const {
   absl::MutexLock lock(&mu_);
+  const int64_t now = clock_->MonotonicMs();
+  CachedCatalog& cached = catalogs_[include_quarantined ? 1 : 0];
+  if (cached.offers != nullptr && cached.generation == generation_ && now < cached.until_ms) {
+    return cached.offers;
+  }
   using Build = std::tuple<std::string, std::string, std::string, std::string>;
   std::map<Build, EnvironmentOffer> offers;
   std::map<Build, std::set<std::string>> identities;
@@ -199,16 +217,19 @@ std::vector<EnvironmentOffer> WorkerRegistry::Catalog(bool include_quarantined) 
       identities[build].insert(entry.identity);
     }
   }
-  std::vector<EnvironmentOffer> out;
-  out.reserve(offers.size());
+  auto out = std::make_shared<std::vector<EnvironmentOffer>>();
+  out->reserve(offers.size());
   for (auto& [build, offer] : offers) {
     for (const std::string& identity : identities[build]) {
       offer.identities.push_back(identity);
       if (ProbationRemainingLocked(identity) == 0) ++offer.identities_in_good_standing;
     }
-    out.push_back(std::move(offer));
+    out->push_back(std::move(offer));
   }
-  return out;
+  // Probation and membership change with the generation; a quarantine's end
+  // does not bump it at once (ExpireStale does, later).
+  cached = CachedCatalog{std::move(out), generation_, FirstQuarantineEndLocked(now)};
+  return cached.offers;
 }
 
 bool WorkerRegistry::Contains(const std::string& id) const {
@@ -246,13 +267,9 @@ std::shared_ptr<const std::vector<WorkerEntry>> WorkerRegistry::AvailableShared(
   }
   // A quarantine that ends makes its workers available without a new
   // generation (ExpireStale bumps it later): the list is good until then.
-  int64_t until = std::numeric_limits<int64_t>::max();
-  for (const auto& [identity, q] : quarantined_) {
-    if (q.until_monotonic_ms > now) until = std::min(until, q.until_monotonic_ms);
-  }
   available_ = std::move(out);
   available_generation_ = generation_;
-  available_until_ms_ = until;
+  available_until_ms_ = FirstQuarantineEndLocked(now);
   return available_;
 }
 

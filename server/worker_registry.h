@@ -132,6 +132,11 @@ class WorkerRegistry {
   // fingerprint) with the workers that offer it, sorted by those three.
   // Quarantined workers count only with `include_quarantined`.
   std::vector<EnvironmentOffer> Catalog(bool include_quarantined = true) const;
+  // The same catalog, shared: made once per registry change (and quarantine
+  // end, as AvailableShared), so resolving a job against the offers copies
+  // no registry and holds its lock only for a pointer.
+  std::shared_ptr<const std::vector<EnvironmentOffer>> CatalogShared(
+      bool include_quarantined = true) const;
 
   // Credits a chunk answered by worker `id` (`rollouts` samples), which also
   // resets its identity's consecutive failures; or counts an attempt that
@@ -222,6 +227,15 @@ class WorkerRegistry {
   mutable std::shared_ptr<const std::vector<WorkerEntry>> available_ ABSL_GUARDED_BY(mu_);
   mutable int64_t available_generation_ ABSL_GUARDED_BY(mu_) = -1;
   mutable int64_t available_until_ms_ ABSL_GUARDED_BY(mu_) = 0;
+  // CatalogShared's catalogs ([include_quarantined]), as available_.
+  struct CachedCatalog {
+    std::shared_ptr<const std::vector<EnvironmentOffer>> offers;
+    int64_t generation = -1;
+    int64_t until_ms = 0;
+  };
+  mutable CachedCatalog catalogs_[2] ABSL_GUARDED_BY(mu_);
+  // The monotonic time of the first quarantine to end after `now`.
+  int64_t FirstQuarantineEndLocked(int64_t now) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   int64_t quarantines_total_ ABSL_GUARDED_BY(mu_) = 0;
   std::function<void()> listener_ ABSL_GUARDED_BY(mu_);
 

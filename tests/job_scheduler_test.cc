@@ -300,6 +300,10 @@ TEST(JobSchedulerTest, JobsAwaitingABatchHoldNoThreadAndComeBackOnlyWhenResumed)
     ASSERT_TRUE(scheduler.Add(jobs[id], Phase::kQueued, 0));
   }
   for (const char* id : {"a", "b", "c"}) log.AwaitUnits(id, 1);
+  // (The log has a unit at its start; the unit marks its job awaiting after.)
+  for (int i = 0; i < 20'000 && awaiting < 3; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
   EXPECT_EQ(awaiting, 3);  // three batches in flight on one thread
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
   EXPECT_EQ(log.units().size(), 3u) << "a job awaiting its batch was run again";

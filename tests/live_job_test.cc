@@ -129,6 +129,43 @@ void ExpectSummaryOf(const Job& summary, const Job& whole) {
   EXPECT_EQ(summary.first_iteration, 0);
 }
 
+TEST(LiveJobTest, ASnapshotSharesTheStateAndLatestRecordAndIsUnmovedByLaterIterations) {
+  const StoredJob stored = LiveJobTestStored();
+  std::shared_ptr<LiveJob> live = NewLiveJob(stored);
+  LiveJobSnapshot snapshot;
+  Job under_lock;
+  {
+    absl::MutexLock lock(&live->mu);
+    snapshot = SnapshotOf(*live, "a reason");
+    under_lock = ToJob(*live, "a reason");
+    // Shared, not copied: the lock is held for pointers, not for d doubles.
+    EXPECT_EQ(snapshot.checkpoint.get(), live->checkpoint.get());
+    EXPECT_EQ(snapshot.latest.get(), live->ring.back().get());
+  }
+  const Job before = ToJob(snapshot);
+  ExpectSameJob(before, under_lock);
+  Job stored_form = ToJob(stored);  // its stored form, with the reason
+  stored_form.reason = "a reason";
+  ExpectSameJob(before, stored_form);
+  // The job moves on: the snapshot still shows the job as it was.
+  TrainerState next = *snapshot.checkpoint;
+  next.iteration = 5;
+  next.dist.eta = Eigen::VectorXd::Constant(3, -1.0);
+  {
+    absl::MutexLock lock(&live->mu);
+    PublishRecord(live.get(), LiveJobTestRecord(4), next);
+    EXPECT_NE(live->checkpoint.get(), snapshot.checkpoint.get());
+    EXPECT_EQ(ToJob(*live, "").dist.eta, next.dist.eta);
+  }
+  ExpectSameJob(ToJob(snapshot), before);
+  // A finished job's snapshot has no reason, as ToJob.
+  {
+    absl::MutexLock lock(&live->mu);
+    live->state = JobState::kSucceeded;
+    EXPECT_EQ(ToJob(SnapshotOf(*live, "ignored")).reason, "");
+  }
+}
+
 TEST(LiveJobTest, ASummaryHasToJobsSummaryFieldsAndNoVectors) {
   StoredJob stored = LiveJobTestStored();
   stored.error = "an error kept";

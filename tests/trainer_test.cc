@@ -457,6 +457,45 @@ TEST(Trainer, AStagedIterationAsksForTheRecheckOfANonFiniteStepAndTakesTheHonest
   ExpectSameRecords(staged, RunAll(spec, 1, nullptr));
 }
 
+TEST(Trainer, TheStagedFinalTestIsFinalResult) {
+  JobSpec spec = MountainCarSpec();
+  spec.iterations = 3;
+  TrainingResult whole;
+  RunAll(spec, 1, &whole);
+  InProcessBackend backend(1);
+  auto trainer = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(trainer.ok());
+  TrainerState state = (*trainer)->InitialState();
+  for (int k = 0; k < spec.iterations; ++k) ASSERT_TRUE((*trainer)->RunIteration(&state).ok());
+  std::unique_ptr<IterationInProgress> final = (*trainer)->BeginFinalTest(state);
+  EXPECT_TRUE(final->final_test());
+  ASSERT_EQ(final->need(), IterationInProgress::Need::kEvaluate);
+  EXPECT_EQ(final->batch().kind, SampleKind::kTest);
+  EXPECT_EQ(final->batch().iteration, spec.iterations);
+  EXPECT_EQ(final->batch().end - final->batch().begin, spec.test_episodes);
+  std::thread completion(
+      [&] { (*trainer)->Advance(final.get(), backend.Evaluate(final->batch())); });
+  completion.join();
+  EXPECT_EQ(final->need(), IterationInProgress::Need::kNothing);
+  absl::StatusOr<TrainingResult> staged = (*trainer)->FinishFinalTest(final.get(), state);
+  ASSERT_TRUE(staged.ok()) << staged.status();
+  EXPECT_EQ(staged->test_return, whole.test_return);
+  EXPECT_EQ(staged->dist.eta, whole.dist.eta);
+  EXPECT_EQ(staged->iterations, whole.iterations);
+  ASSERT_TRUE(staged->best.has_value());
+  EXPECT_EQ(staged->best->iteration, whole.best->iteration);
+  EXPECT_EQ(staged->best->test_return, whole.best->test_return);
+  // Without test episodes there is nothing to evaluate.
+  spec.test_episodes = 0;
+  auto untested = Trainer::Create(spec, &backend);
+  ASSERT_TRUE(untested.ok());
+  std::unique_ptr<IterationInProgress> none = (*untested)->BeginFinalTest(state);
+  EXPECT_EQ(none->need(), IterationInProgress::Need::kNothing);
+  absl::StatusOr<TrainingResult> r = (*untested)->FinishFinalTest(none.get(), state);
+  ASSERT_TRUE(r.ok());
+  EXPECT_EQ(r->test_return, 0.0);
+}
+
 TEST(Trainer, AStagedIterationEndsAtItsFirstFailedEvaluationAndLeavesTheStateAlone) {
   InProcessBackend backend(1);
   auto trainer = Trainer::Create(LqSpec(), &backend);

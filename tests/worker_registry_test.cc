@@ -228,6 +228,41 @@ TEST_F(WorkerRegistryTest, CatalogGroupsOffersByNameVersionAndFingerprint) {
   EXPECT_TRUE(registry_.Catalog().empty());
 }
 
+TEST_F(WorkerRegistryTest, TheSharedCatalogIsMadeOncePerChangeAndOncePerQuarantineEnd) {
+  EnvironmentInfo lq;
+  lq.name = "lq";
+  lq.version = "1";
+  lq.fingerprint = "p1:x";
+  auto join = [&](const std::string& name, const std::string& host) {
+    return registry_.Add(WorkerHello{name, 1, "0.1.0", {lq}}, host + ":7000", name + "@" + host,
+                         std::make_shared<FakeChannel>());
+  };
+  const std::string a = join("a", "10.0.0.1");
+  const std::string b = join("b", "10.0.0.2");
+  auto trusted = registry_.CatalogShared(/*include_quarantined=*/false);
+  auto all = registry_.CatalogShared();
+  EXPECT_EQ(registry_.CatalogShared(false), trusted) << "made again with nothing changed";
+  EXPECT_EQ(registry_.CatalogShared(), all);
+  ASSERT_EQ(trusted->size(), 1u);
+  EXPECT_EQ((*trusted)[0].worker_ids, registry_.Catalog(false)[0].worker_ids);
+  // A worker joins: a new catalog that has it.
+  const std::string c = join("c", "10.0.0.3");
+  ASSERT_NE(registry_.CatalogShared(false), trusted);
+  trusted = registry_.CatalogShared(false);
+  ASSERT_EQ(trusted->size(), 1u);
+  EXPECT_EQ((*trusted)[0].worker_ids, (std::vector<std::string>{a, b, c}));
+  // A quarantine: the trusted catalog leaves b out, the whole one keeps it.
+  registry_.Quarantine(b, "test");
+  EXPECT_EQ((*registry_.CatalogShared(false))[0].worker_ids, (std::vector<std::string>{a, c}));
+  EXPECT_EQ((*registry_.CatalogShared())[0].worker_ids, (std::vector<std::string>{a, b, c}));
+  // Its end brings b back at once, before anything bumps the generation.
+  const int64_t generation = registry_.generation();
+  clock_.Advance(kQuarantineMs + 1);
+  EXPECT_EQ(registry_.generation(), generation);
+  EXPECT_EQ((*registry_.CatalogShared(false))[0].worker_ids, (std::vector<std::string>{a, b, c}));
+  EXPECT_EQ(registry_.Catalog(false)[0].worker_ids, (std::vector<std::string>{a, b, c}));
+}
+
 TEST_F(WorkerRegistryTest, CatalogSplitsBuildsByDigestAndCountsDistinctIdentities) {
   EnvironmentInfo lq;
   lq.name = "lq";
