@@ -163,17 +163,30 @@ void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, b
   sub.end = chunk.end;
   std::shared_ptr<Mailbox> box = mailbox_;
   const int64_t budget_ms = batch_.problem != nullptr ? batch_.problem->rollout_budget_ms : 0;
-  std::unique_ptr<PendingChunk> call = context_.client->Send(
-      worker, job_id_, sub,
-      AttemptDeadlineMs(context_.options, budget_ms, chunk.end - chunk.begin, worker.threads),
-      [box, attempt_index](absl::StatusOr<ChunkReply> reply) {
-        const auto received_at = std::chrono::steady_clock::now();
-        {
-          absl::MutexLock lock(&box->mu);
-          box->done.push_back({attempt_index, std::move(reply), received_at});
-        }
-        if (box->on_mail) box->on_mail();
-      });
+  std::unique_ptr<PendingChunk> call;
+  try {
+    call = context_.client->Send(
+        worker, job_id_, sub,
+        AttemptDeadlineMs(context_.options, budget_ms, chunk.end - chunk.begin, worker.threads),
+        [box, attempt_index](absl::StatusOr<ChunkReply> reply) {
+          const auto received_at = std::chrono::steady_clock::now();
+          {
+            absl::MutexLock lock(&box->mu);
+            box->done.push_back({attempt_index, std::move(reply), received_at});
+          }
+          if (box->on_mail) box->on_mail();
+        });
+  } catch (const std::bad_alloc&) {
+    // Never sent (its message could not be made): no completion will come.
+    Attempt& unsent = attempts_[attempt_index];
+    unsent.finished = true;
+    context_.slots->Release(unsent.worker_id);
+    --running_;
+    --chunk.running;
+    Fail(CoordinatorFailure(
+        absl::ResourceExhaustedError("out of memory while sending a chunk of the batch")));
+    return;
+  }
   attempts_[attempt_index].call = std::move(call);
   attempts_[attempt_index].sent_at = std::chrono::steady_clock::now();
 }

@@ -176,6 +176,10 @@ class BatchEvaluation {
   bool Turn();
   // The outcome, once Turn returned true.
   absl::StatusOr<std::vector<RolloutResult>> Finish();
+  // Fails the evaluation with `status` (what a turn that could not go on,
+  // e.g. out of memory, ends it with); the next turns cancel its attempts
+  // and finish once they have ended.
+  void Abort(absl::Status status) { Fail(std::move(status)); }
 
   // --- the steps
   // Applies every finished attempt; returns how many.

@@ -159,7 +159,9 @@ Dispatcher::~Dispatcher() {
   {
     absl::MutexLock lock(&mu_);
     // The ticker keeps turning them (deadlines, cancellation) meanwhile.
-    auto drained = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return in_flight_.empty(); };
+    auto drained = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
+      return in_flight_.empty() && finishing_ == 0;
+    };
     mu_.Await(absl::Condition(&drained));
     stopping_ = true;
   }
@@ -191,8 +193,13 @@ void Dispatcher::EvaluateAsync(const RolloutBatch& batch, const std::string& job
     done(std::vector<RolloutResult>());
     return;
   }
-  auto flight =
-      std::make_shared<InFlight>(evaluation_context(), batch, job_id, options, std::move(done));
+  std::shared_ptr<InFlight> flight;
+  try {
+    flight = std::make_shared<InFlight>(evaluation_context(), batch, job_id, options, done);
+  } catch (const std::bad_alloc&) {
+    done(absl::ResourceExhaustedError("out of memory while starting a batch's evaluation"));
+    return;
+  }
   // An attempt's completion turns the evaluation on the thread that
   // delivered it; one delivered after the evaluation finished finds nobody.
   flight->evaluation.Begin(cancelled, std::move(on_waiting),
@@ -217,7 +224,19 @@ void Dispatcher::Drive(const std::shared_ptr<InFlight>& flight) {
     }
     flight->driving = true;
   }
-  while (!flight->evaluation.Turn()) {
+  // A turn that cannot go on (out of memory: a chunk's message, a result)
+  // fails the evaluation rather than the thread it runs on; the turns after
+  // it cancel its attempts and finish it.
+  auto turn = [&flight]() {
+    try {
+      return flight->evaluation.Turn();
+    } catch (const std::bad_alloc&) {
+      flight->evaluation.Abort(
+          absl::ResourceExhaustedError("out of memory while dispatching the batch"));
+      return false;
+    }
+  };
+  while (!turn()) {
     absl::MutexLock lock(&flight->mu);
     if (!flight->again) {
       flight->driving = false;
@@ -229,7 +248,12 @@ void Dispatcher::Drive(const std::shared_ptr<InFlight>& flight) {
     absl::MutexLock lock(&flight->mu);
     flight->over = true;
   }
-  absl::StatusOr<std::vector<RolloutResult>> results = flight->evaluation.Finish();
+  absl::StatusOr<std::vector<RolloutResult>> results;
+  try {
+    results = flight->evaluation.Finish();
+  } catch (const std::bad_alloc&) {
+    results = absl::ResourceExhaustedError("out of memory while finishing the batch");
+  }
   if (results.ok()) {
     (flight->kind == SampleKind::kTest ? test_rollouts_ : train_rollouts_)
         .Increment(static_cast<double>(results->size()));
@@ -243,11 +267,13 @@ void Dispatcher::Drive(const std::shared_ptr<InFlight>& flight) {
   }
   EvaluationDone done = std::move(flight->done);
   {
-    // Before `done`: its caller may destroy the dispatcher once it returns.
     absl::MutexLock lock(&mu_);
     in_flight_.erase(flight.get());
+    ++finishing_;  // `done` may still use the dispatcher (a recheck quarantines)
   }
   done(std::move(results));
+  absl::MutexLock lock(&mu_);
+  --finishing_;  // the destructor waits for it: nothing of `this` after
 }
 
 void Dispatcher::TickerLoop() {
@@ -329,8 +355,13 @@ absl::StatusOr<std::vector<RolloutResult>> DispatcherBackend::Recheck(
 }
 
 void DispatcherBackend::EvaluateAsync(const RolloutBatch& batch, EvaluationDone done) {
-  dispatcher_->EvaluateAsync(batch, context_.job_id, context_.stop, context_.on_waiting,
-                             OptionsFor(/*recheck=*/false), std::move(done));
+  EvaluateOptions options = OptionsFor(/*recheck=*/false);
+  // Who answered what is kept of training batches only: a recheck (of the
+  // training batch) compares with them, not with the test episodes that
+  // may have run in between.
+  if (batch.kind != SampleKind::kTrain) options.provenance = nullptr;
+  dispatcher_->EvaluateAsync(batch, context_.job_id, context_.stop, context_.on_waiting, options,
+                             std::move(done));
 }
 
 void DispatcherBackend::RecheckAsync(const RolloutBatch& batch,

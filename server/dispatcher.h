@@ -316,6 +316,7 @@ class Dispatcher {
   absl::Mutex mu_;
   std::map<const InFlight*, std::shared_ptr<InFlight>> in_flight_ ABSL_GUARDED_BY(mu_);
   bool change_pending_ ABSL_GUARDED_BY(mu_) = false;
+  int finishing_ ABSL_GUARDED_BY(mu_) = 0;  // evaluations whose `done` runs
   bool stopping_ ABSL_GUARDED_BY(mu_) = false;
   std::thread ticker_;  // started with the first evaluation
   metrics::Counter train_rollouts_, test_rollouts_;

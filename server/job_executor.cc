@@ -3,6 +3,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <new>
 #include <utility>
@@ -17,6 +18,19 @@ namespace {
 // interrupted (cancelled, parked, shutting down).
 absl::Status RetryForJob(const LiveJob& job, const std::function<absl::Status()>& write) {
   return RetryWhileUnavailable(job.id, write, [&job] { return !job.interrupt; });
+}
+
+// The failure of a job whose memory estimate was too low for this machine.
+absl::Status OutOfMemory(LiveJob& job) {
+  int64_t memory;
+  {
+    absl::MutexLock lock(&job.mu);
+    memory = job.memory_bytes;
+  }
+  return absl::ResourceExhaustedError(absl::StrFormat(
+      "out of memory while training (the estimate was %.1f MiB); lower samples or d, or "
+      "raise the coordinator's memory",
+      memory / 1048576.0));
 }
 
 }  // namespace
@@ -192,7 +206,9 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
       job->resume_seconds = 0.0;
       job->iteration = job->trainer->BeginIteration(job->run_state);
     } else if (!AdvanceDelivered(job)) {
-      return;  // resumed without an outcome: nothing to do (cannot happen)
+      // A bug, not a state to wait in: it would be re-queued forever.
+      FailJob(job, "internal error: the job was resumed without its evaluation's outcome");
+      return;
     }
     // Each evaluation the iteration needs goes out; this thread gives the
     // job up until its completion, unless it came at once.
@@ -204,15 +220,7 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
   } catch (const std::bad_alloc&) {
     // The estimate was too low for this machine: fail the job, keep the
     // coordinator (and every other job) alive.
-    int64_t memory;
-    {
-      absl::MutexLock lock(&job->mu);
-      memory = job->memory_bytes;
-    }
-    record = absl::ResourceExhaustedError(absl::StrFormat(
-        "out of memory while training (the estimate was %.1f MiB); lower samples or d, or "
-        "raise the coordinator's memory",
-        memory / 1048576.0));
+    record = OutOfMemory(*job);
   }
   job->iteration.reset();
   if (!record.ok()) {
@@ -261,16 +269,25 @@ bool JobExecutor::StartEvaluation(const std::shared_ptr<LiveJob>& job) {
   // Before the evaluation starts: its completion may come at once, on this
   // thread, or on any other before this one has returned.
   scheduler_->AwaitCompletion(*job);
-  EvaluationDone done = [this, job](absl::StatusOr<std::vector<RolloutResult>> outcome) {
+  // Exactly once, also when the backend throws (it has then not called it).
+  auto delivered = std::make_shared<std::atomic<bool>>(false);
+  EvaluationDone done = [this, job, delivered](absl::StatusOr<std::vector<RolloutResult>> outcome) {
+    if (delivered->exchange(true)) return;
     job->delivered = std::move(outcome);
     job->delivered_at = std::chrono::steady_clock::now();
     scheduler_->Resume(job);  // the last touch: the job is no longer this callback's
   };
   const IterationInProgress& iteration = *job->iteration;
-  if (iteration.need() == IterationInProgress::Need::kRecheck) {
-    job->backend->RecheckAsync(iteration.batch(), iteration.suspect(), std::move(done));
-  } else {
-    job->backend->EvaluateAsync(iteration.batch(), std::move(done));
+  try {
+    if (iteration.need() == IterationInProgress::Need::kRecheck) {
+      job->backend->RecheckAsync(iteration.batch(), iteration.suspect(), done);
+    } else {
+      job->backend->EvaluateAsync(iteration.batch(), done);
+    }
+  } catch (const std::bad_alloc&) {
+    // The job fails with the outcome, as any failed evaluation, and the
+    // scheduler gets its Resume.
+    done(OutOfMemory(*job));
   }
   return scheduler_->Awaiting(*job);
 }
@@ -365,7 +382,8 @@ void JobExecutor::FinishJob(const std::shared_ptr<LiveJob>& job) {
   if (job->iteration == nullptr) {
     job->iteration = job->trainer->BeginFinalTest(job->run_state);
   } else if (!AdvanceDelivered(job)) {
-    return;  // resumed without an outcome: nothing to do (cannot happen)
+    FailJob(job, "internal error: the job was resumed without its final test's outcome");
+    return;
   }
   while (job->iteration->need() != IterationInProgress::Need::kNothing) {
     if (StartEvaluation(job)) return;

@@ -540,6 +540,10 @@ void JobManager::Shutdown() {
   }
   hub_.Stop();  // after delivering every wake
   for (const std::shared_ptr<LiveJob>& job : jobs) {
+    // A job retired meanwhile (cancelled as the shutdown began) had its
+    // trainer dropped by whoever let go of it last.
+    if (scheduler_.Find(job->id) != job) continue;
+    job->iteration.reset();
     job->trainer.reset();
     job->backend.reset();
   }

@@ -75,6 +75,7 @@ bool JobScheduler::Retire(const LiveJob& job) {
 
 void JobScheduler::AwaitCompletion(const LiveJob& job) {
   absl::MutexLock lock(&mu_);
+  ++awaited_;  // until its Resume, whatever becomes of the job
   if (Slot* slot = FindSlotLocked(job); slot != nullptr) {
     slot->awaiting = true;
   } else if (auto it = draining_.find(job.id); it != draining_.end()) {
@@ -97,6 +98,7 @@ void JobScheduler::Resume(const std::shared_ptr<LiveJob>& job) {
   std::unique_ptr<IterationInProgress> iteration;
   {
     absl::MutexLock lock(&mu_);
+    --awaited_;
     Slot* slot = FindSlotLocked(*job);
     if (slot == nullptr) {
       LetGoLocked(job, &trainer, &backend, &iteration);
@@ -182,11 +184,10 @@ void JobScheduler::Shutdown() {
     if (t.joinable()) t.join();
   }
   pool_.clear();
+  // Every evaluation that holds a job, live or retired (a cancelled job's
+  // too: its completion still reaches the executor and this scheduler).
   absl::MutexLock lock(&mu_);
-  auto resumed = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) {
-    return std::none_of(live_.begin(), live_.end(),
-                        [](const auto& entry) { return entry.second.awaiting; });
-  };
+  auto resumed = [this]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_) { return awaited_ == 0; };
   mu_.Await(absl::Condition(&resumed));
 }
 

@@ -122,16 +122,17 @@ class JobScheduler {
 
   // The catalog changed: parked and unbound jobs try again.
   void EnvironmentsChanged();
-  // Returns when no pool thread works on a retired job `id` any more (a
-  // cancelled job's abandoned iteration), or the scheduler shuts down.
+  // Returns when no pool thread works on a retired job `id` any more and
+  // no evaluation holds it (a cancelled job's abandoned iteration or
+  // batch), or the scheduler shuts down.
   void AwaitDrained(const std::string& id);
 
   // Stops taking work: Add refuses, threads stop at their unit's end.
   // Returns the jobs live at that moment (they stay live). Idempotent.
   std::vector<std::shared_ptr<LiveJob>> BeginShutdown();
-  // BeginShutdown, then joins the threads and waits for every job awaiting
-  // a batch to be resumed (interrupted jobs' evaluations end within the
-  // dispatcher's poll). Idempotent.
+  // BeginShutdown, then joins the threads and waits for every evaluation
+  // that holds a job, live or retired, to be resumed (interrupted jobs'
+  // evaluations end within the dispatcher's poll). Idempotent.
   void Shutdown();
 
  private:
@@ -186,6 +187,9 @@ class JobScheduler {
   // still holds (Retire while on_thread or awaiting): how many of them;
   // erased when the last lets go.
   std::map<std::string, int> draining_ ABSL_GUARDED_BY(mu_);
+  // Evaluations in flight that hold a job (AwaitCompletion, not yet
+  // Resume), whether it is still live or was retired meanwhile.
+  int awaited_ ABSL_GUARDED_BY(mu_) = 0;
   bool shutting_down_ ABSL_GUARDED_BY(mu_) = false;
   bool threads_started_ ABSL_GUARDED_BY(mu_) = false;
   absl::Time next_backstop_ ABSL_GUARDED_BY(mu_);

@@ -28,6 +28,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/synchronization/notification.h"
 #include "common/rollout.h"
 #include "common/rollout_backend.h"
 #include "common/search_distribution.h"
@@ -1282,6 +1283,50 @@ TEST_F(DispatcherTest, TwoWorkersThatKeepDisagreeingWaitForAThirdWhichDecides) {
     EXPECT_EQ(reason, "");
   }
   ExpectAllCallsFinished();
+}
+
+// The recheck compares with who answered the training batch, not with the
+// test episodes evaluated in between (an iteration on its test interval:
+// train, test, then the recheck): an honest worker that answered only the
+// test episodes is never quarantined for the training batch's lie.
+TEST_F(DispatcherTest, TheRecheckBlamesTheTrainingBatchsWorkersNotTheTestEpisodes) {
+  DispatcherOptions options = Options();
+  options.chunks_per_worker = 1;
+  options.max_in_flight_per_worker = 1;
+  MakeDispatcher(options);
+  const std::string liar = AddWorker("10.0.0.1:7000", Behaviour::kAbsurd);
+  std::atomic<bool> stop{false};
+  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &stop, {}, {}});
+  const RolloutBatch batch = Batch(3, 0, 5);
+  absl::StatusOr<std::vector<RolloutResult>> suspect = backend.Evaluate(batch);
+  ASSERT_TRUE(suspect.ok()) << suspect.status();
+  ASSERT_EQ((*suspect)[0].ret, 1e308);
+  // Another job's chunk holds the liar's only slot, so the test episodes
+  // go to the honest worker alone.
+  client_.Set("10.0.0.1:7000", Behaviour::kStall);
+  std::atomic<bool> other_cancelled{false};
+  absl::Notification other_done;
+  dispatcher_->EvaluateAsync(
+      Batch(9, 0, 3), "job-9", &other_cancelled, {}, {},
+      [&](absl::StatusOr<std::vector<RolloutResult>>) { other_done.Notify(); });
+  client_.Set("10.0.0.1:7000", Behaviour::kAbsurd);
+  const std::string honest = AddWorker("10.0.0.2:7000", Behaviour::kOk);
+  const RolloutBatch tests = Batch(3, 0, 4, SampleKind::kTest);
+  absl::StatusOr<std::vector<RolloutResult>> test_results = backend.Evaluate(tests);
+  ASSERT_TRUE(test_results.ok()) << test_results.status();
+  EXPECT_EQ(Flatten(*test_results), Expected(tests));
+  other_cancelled = true;  // an abandoned attempt: nobody's fault
+  ASSERT_TRUE(other_done.WaitForNotificationWithTimeout(absl::Seconds(20)));
+  ASSERT_FALSE(registry_.IsQuarantined(liar));
+  AddWorker("10.0.0.3:7000", Behaviour::kOk);
+
+  absl::StatusOr<std::vector<RolloutResult>> rechecked = backend.Recheck(batch, *suspect);
+
+  ASSERT_TRUE(rechecked.ok()) << rechecked.status();
+  EXPECT_EQ(Flatten(*rechecked), Expected(batch));
+  EXPECT_TRUE(registry_.IsQuarantined(liar));
+  EXPECT_FALSE(registry_.IsQuarantined(honest))
+      << "quarantined for a training batch it never answered";
 }
 
 TEST_F(DispatcherTest, RecheckReplacesAbsurdAnswersAndQuarantinesTheirWorker) {

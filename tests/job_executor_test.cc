@@ -21,9 +21,6 @@ namespace {
 
 using Phase = JobScheduler::Phase;
 
-// A backend that says "no worker can take this" (on_waiting(true), then
-// Cancelled once the job is interrupted) while `no_workers` is set, and
-// fails the training batch of iteration `fail_at` (-1: none).
 // Holds every job's training batch of iteration 0 until `size` of them are
 // in flight at once (at most 30 s), and counts the most it saw.
 struct BatchGate {
@@ -41,6 +38,9 @@ struct BatchGate {
   }
 };
 
+// A backend that says "no worker can take this" (on_waiting(true), then
+// Cancelled once the job is interrupted) while `no_workers` is set, and
+// fails the training batch of iteration `fail_at` (-1: none).
 class WorkerlessBackend : public RolloutBackend {
  public:
   WorkerlessBackend(const JobRunContext& context, std::atomic<bool>* no_workers,

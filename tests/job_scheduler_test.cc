@@ -263,6 +263,15 @@ TEST(JobSchedulerTest, AfterShutdownNothingIsAddedAndLiveJobsStayLive) {
   scheduler.AwaitDrained("a");  // returns at once once shut down
 }
 
+// Waits (20 s at most) until `flag` is set: a retired job's trainer and
+// backend are dropped by whoever lets go of it last, just after its lock.
+bool EventuallySet(const std::atomic<bool>& flag) {
+  for (int i = 0; i < 20'000 && !flag; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  return flag;
+}
+
 // A backend that only says when it is destroyed.
 class DroppedBackend : public RolloutBackend {
  public:
@@ -369,20 +378,20 @@ TEST(JobSchedulerTest, AJobRetiredWhileItAwaitsABatchIsDroppedWithTheCompletion)
   EXPECT_FALSE(dropped) << "dropped while its evaluation still used it";
   scheduler.Resume(a);
   waiter.join();
-  EXPECT_TRUE(dropped);
-  EXPECT_EQ(a->backend, nullptr);
+  EXPECT_TRUE(EventuallySet(dropped));
 }
 
 TEST(JobSchedulerTest, ARetiredJobsThreadAndItsEvaluationBothLetGoBeforeItIsDropped) {
   // Retired while its thread is still in the unit that started the batch:
   // neither the thread's end nor the completion alone drops it.
   JobScheduler* self = nullptr;
-  absl::Notification awaiting, retired;
+  absl::Notification awaiting, retired, checked;
   JobScheduler scheduler(OneThread(), [&](const std::shared_ptr<LiveJob>& job, Phase) {
     self->AwaitCompletion(*job);
     awaiting.Notify();
     retired.WaitForNotification();
     EXPECT_TRUE(self->Awaiting(*job)) << "retired, but its evaluation still holds it";
+    checked.Notify();
   });
   self = &scheduler;
   std::atomic<bool> dropped{false};
@@ -392,32 +401,42 @@ TEST(JobSchedulerTest, ARetiredJobsThreadAndItsEvaluationBothLetGoBeforeItIsDrop
   awaiting.WaitForNotification();
   EXPECT_TRUE(scheduler.Retire(*a));
   retired.Notify();
+  checked.WaitForNotification();
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  EXPECT_FALSE(dropped);
+  EXPECT_FALSE(dropped) << "dropped while its evaluation still held it";
   scheduler.Resume(a);
   scheduler.AwaitDrained("a");
-  EXPECT_TRUE(dropped);
+  EXPECT_TRUE(EventuallySet(dropped));
 }
 
-TEST(JobSchedulerTest, ShutdownWaitsForTheJobsAwaitingABatch) {
+TEST(JobSchedulerTest, ShutdownWaitsForEveryEvaluationThatHoldsAJobRetiredOrNot) {
   JobScheduler* self = nullptr;
-  absl::Notification awaiting;
+  std::atomic<int> awaiting{0};
   JobScheduler scheduler(OneThread(), [&](const std::shared_ptr<LiveJob>& job, Phase) {
     self->AwaitCompletion(*job);
-    awaiting.Notify();
+    ++awaiting;
   });
   self = &scheduler;
   std::shared_ptr<LiveJob> a = SchedulerTestJob("a");
+  std::shared_ptr<LiveJob> b = SchedulerTestJob("b");
   ASSERT_TRUE(scheduler.Add(a, Phase::kQueued, 0));
-  awaiting.WaitForNotification();
+  ASSERT_TRUE(scheduler.Add(b, Phase::kQueued, 0));
+  for (int i = 0; i < 20'000 && awaiting < 2; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
+  }
+  ASSERT_EQ(awaiting, 2);
+  EXPECT_TRUE(scheduler.Retire(*b));  // cancelled: its evaluation still runs
   std::atomic<bool> shut{false};
   std::thread stopper([&] {
     scheduler.Shutdown();
     shut = true;
   });
   std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  EXPECT_FALSE(shut) << "shut down while an evaluation still used a job";
+  EXPECT_FALSE(shut) << "shut down while evaluations still used jobs";
   scheduler.Resume(a);  // its evaluation ends (interrupted)
+  std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  EXPECT_FALSE(shut) << "shut down while a retired job's evaluation still ran";
+  scheduler.Resume(b);
   stopper.join();
   EXPECT_TRUE(shut);
   EXPECT_EQ(scheduler.Find("a"), a);  // it stays live, as every job at shutdown
