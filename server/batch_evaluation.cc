@@ -144,28 +144,38 @@ bool BatchEvaluation::HasLiveAttempt(int chunk_index) const {
 }
 
 void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge) {
+  // `worker`'s slot is reserved: an attempt that cannot start (out of
+  // memory) gives it back and fails the batch; one whose completion came
+  // anyway (Send may answer inline, then throw) is settled once (Settle).
+  int attempt_index = -1;
+  try {
+    attempt_index = static_cast<int>(attempts_.size());
+    attempts_.emplace_back();
+  } catch (const std::bad_alloc&) {
+    context_.slots->Release(worker.id);
+    Fail(CoordinatorFailure(
+        absl::ResourceExhaustedError("out of memory while sending a chunk of the batch")));
+    return;
+  }
   Chunk& chunk = chunks_[chunk_index];
-  const int attempt_index = static_cast<int>(attempts_.size());
-  attempts_.emplace_back();
-  Attempt& attempt = attempts_.back();
+  Attempt& attempt = attempts_[attempt_index];
   attempt.chunk = chunk_index;
-  attempt.worker_id = worker.id;
-  attempt.worker_name = worker.name.empty() ? worker.address : worker.name;
-  attempt.worker_host = PeerHost(worker.address);
   attempt.started_ms = context_.clock->MonotonicMs();
   if (chunk.running == 0) chunk.started_ms = attempt.started_ms;
   ++chunk.running;
   ++running_;
-  context_.ledger->CountAttempt(/*retry=*/chunk.failed_attempts > 0 && !hedge, hedge,
-                                /*verification=*/chunk.verify && !chunk.answers.empty());
-  RolloutBatch sub = batch_;
-  sub.begin = chunk.begin;
-  sub.end = chunk.end;
-  std::shared_ptr<Mailbox> box = mailbox_;
-  const int64_t budget_ms = batch_.problem != nullptr ? batch_.problem->rollout_budget_ms : 0;
-  std::unique_ptr<PendingChunk> call;
   try {
-    call = context_.client->Send(
+    attempt.worker_id = worker.id;
+    attempt.worker_name = worker.name.empty() ? worker.address : worker.name;
+    attempt.worker_host = PeerHost(worker.address);
+    context_.ledger->CountAttempt(/*retry=*/chunk.failed_attempts > 0 && !hedge, hedge,
+                                  /*verification=*/chunk.verify && !chunk.answers.empty());
+    RolloutBatch sub = batch_;
+    sub.begin = chunk.begin;
+    sub.end = chunk.end;
+    std::shared_ptr<Mailbox> box = mailbox_;
+    const int64_t budget_ms = batch_.problem != nullptr ? batch_.problem->rollout_budget_ms : 0;
+    std::unique_ptr<PendingChunk> call = context_.client->Send(
         worker, job_id_, sub,
         AttemptDeadlineMs(context_.options, budget_ms, chunk.end - chunk.begin, worker.threads),
         [box, attempt_index](absl::StatusOr<ChunkReply> reply) {
@@ -176,19 +186,30 @@ void BatchEvaluation::StartAttempt(int chunk_index, const WorkerEntry& worker, b
           }
           if (box->on_mail) box->on_mail();
         });
+    attempts_[attempt_index].call = std::move(call);
+    attempts_[attempt_index].sent_at = std::chrono::steady_clock::now();
   } catch (const std::bad_alloc&) {
-    // Never sent (its message could not be made): no completion will come.
     Attempt& unsent = attempts_[attempt_index];
-    unsent.finished = true;
-    context_.slots->Release(unsent.worker_id);
-    --running_;
-    --chunk.running;
+    if (!unsent.finished) {  // as Settle, with the id its copy may lack
+      unsent.finished = true;
+      unsent.call.reset();
+      context_.slots->Release(worker.id);
+      --running_;
+      --chunk.running;
+    }
     Fail(CoordinatorFailure(
         absl::ResourceExhaustedError("out of memory while sending a chunk of the batch")));
-    return;
   }
-  attempts_[attempt_index].call = std::move(call);
-  attempts_[attempt_index].sent_at = std::chrono::steady_clock::now();
+}
+
+bool BatchEvaluation::Settle(Attempt& attempt) {
+  if (attempt.finished) return false;  // settled already (an attempt that never started)
+  attempt.finished = true;
+  attempt.call.reset();
+  context_.slots->Release(attempt.worker_id);
+  --running_;
+  --chunks_[attempt.chunk].running;
+  return true;
 }
 
 void BatchEvaluation::CancelAttempt(Attempt& attempt) {
@@ -213,18 +234,20 @@ int BatchEvaluation::DrainCompletions() {
     done.swap(mailbox_->done);
     mailbox_->woken = false;
   }
-  for (Completion& completion : done) Apply(completion);
+  // Every attempt is settled (its slot released, its count taken back)
+  // before any answer is looked at: an answer that cannot be applied (out
+  // of memory) leaves no attempt counted that will never complete again.
+  std::vector<bool> settled(done.size());
+  for (size_t i = 0; i < done.size(); ++i) settled[i] = Settle(attempts_[done[i].attempt]);
+  for (size_t i = 0; i < done.size(); ++i) {
+    if (settled[i]) Apply(done[i]);
+  }
   return static_cast<int>(done.size());
 }
 
 void BatchEvaluation::Apply(Completion& completion) {
   Attempt& attempt = attempts_[completion.attempt];
-  attempt.finished = true;
-  attempt.call.reset();
-  context_.slots->Release(attempt.worker_id);
-  --running_;
   Chunk& chunk = chunks_[attempt.chunk];
-  --chunk.running;
   if (chunk.done || !failure_.ok()) return;  // a hedge that lost, or we are failing
   if (completion.reply.ok()) {
     absl::Status malformed =

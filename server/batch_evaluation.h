@@ -229,6 +229,11 @@ class BatchEvaluation {
   void SetWaiting(bool waiting);
 
   void StartAttempt(int chunk_index, const WorkerEntry& worker, bool hedge);
+  // The attempt ended (its completion came, or it never started): it is
+  // finished, its slot released and its count taken back; false when it
+  // was settled already (its completion is then ignored).
+  bool Settle(Attempt& attempt);
+  // What a settled attempt's completion says, applied to its chunk.
   void Apply(Completion& completion);
   // `worker_micros`: what the worker says it spent on the chunk (0: unsaid).
   void OnAnswer(Attempt& attempt, std::vector<RolloutResult> results, int64_t worker_micros);

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <limits>
 
+#include "absl/cleanup/cleanup.h"
 #include "absl/strings/str_cat.h"
 #include "server/batch_evaluation.h"
 
@@ -271,9 +272,12 @@ void Dispatcher::Drive(const std::shared_ptr<InFlight>& flight) {
     in_flight_.erase(flight.get());
     ++finishing_;  // `done` may still use the dispatcher (a recheck quarantines)
   }
+  // The destructor waits for it: nothing of `this` after, whatever `done` does.
+  absl::Cleanup finished = [this] {
+    absl::MutexLock lock(&mu_);
+    --finishing_;
+  };
   done(std::move(results));
-  absl::MutexLock lock(&mu_);
-  --finishing_;  // the destructor waits for it: nothing of `this` after
 }
 
 void Dispatcher::TickerLoop() {
@@ -374,7 +378,10 @@ void DispatcherBackend::RecheckAsync(const RolloutBatch& batch,
        before = std::move(before),
        done = std::move(done)](absl::StatusOr<std::vector<RolloutResult>> verified) {
         if (verified.ok()) {
-          QuarantineDisagreeing(dispatcher, job_id, batch, suspect, before, *verified);
+          try {  // best effort: the verified answer goes back whatever happens here
+            QuarantineDisagreeing(dispatcher, job_id, batch, suspect, before, *verified);
+          } catch (const std::bad_alloc&) {
+          }
         }
         done(std::move(verified));
       });

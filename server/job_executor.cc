@@ -266,10 +266,8 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
 }
 
 bool JobExecutor::StartEvaluation(const std::shared_ptr<LiveJob>& job) {
-  // Before the evaluation starts: its completion may come at once, on this
-  // thread, or on any other before this one has returned.
-  scheduler_->AwaitCompletion(*job);
   // Exactly once, also when the backend throws (it has then not called it).
+  // Made before AwaitCompletion: from there on, Resume must come.
   auto delivered = std::make_shared<std::atomic<bool>>(false);
   EvaluationDone done = [this, job, delivered](absl::StatusOr<std::vector<RolloutResult>> outcome) {
     if (delivered->exchange(true)) return;
@@ -278,6 +276,9 @@ bool JobExecutor::StartEvaluation(const std::shared_ptr<LiveJob>& job) {
     scheduler_->Resume(job);  // the last touch: the job is no longer this callback's
   };
   const IterationInProgress& iteration = *job->iteration;
+  // Before the evaluation starts: its completion may come at once, on this
+  // thread, or on any other before this one has returned.
+  scheduler_->AwaitCompletion(*job);
   try {
     if (iteration.need() == IterationInProgress::Need::kRecheck) {
       job->backend->RecheckAsync(iteration.batch(), iteration.suspect(), done);
@@ -287,7 +288,12 @@ bool JobExecutor::StartEvaluation(const std::shared_ptr<LiveJob>& job) {
   } catch (const std::bad_alloc&) {
     // The job fails with the outcome, as any failed evaluation, and the
     // scheduler gets its Resume.
-    done(OutOfMemory(*job));
+    absl::Status failure(absl::StatusCode::kResourceExhausted, "");  // if even the message fails
+    try {
+      failure = OutOfMemory(*job);
+    } catch (const std::bad_alloc&) {
+    }
+    done(std::move(failure));
   }
   return scheduler_->Awaiting(*job);
 }

@@ -540,12 +540,12 @@ void JobManager::Shutdown() {
   }
   hub_.Stop();  // after delivering every wake
   for (const std::shared_ptr<LiveJob>& job : jobs) {
-    // A job retired meanwhile (cancelled as the shutdown began) had its
-    // trainer dropped by whoever let go of it last.
-    if (scheduler_.Find(job->id) != job) continue;
-    job->iteration.reset();
-    job->trainer.reset();
-    job->backend.reset();
+    // Taken under the scheduler's lock: a job retired meanwhile (cancelled
+    // as the shutdown began) has its trainer dropped by whoever retired it.
+    std::unique_ptr<Trainer> trainer;
+    std::unique_ptr<RolloutBackend> backend;
+    std::unique_ptr<IterationInProgress> iteration;
+    (void)scheduler_.TakeUnheld(job, &trainer, &backend, &iteration);
   }
   absl::MutexLock lock(&mu_);
   threads_started_ = false;

@@ -127,6 +127,19 @@ void JobScheduler::LetGoLocked(const std::shared_ptr<LiveJob>& job,
   *iteration = std::move(job->iteration);
 }
 
+bool JobScheduler::TakeUnheld(const std::shared_ptr<LiveJob>& job,
+                              std::unique_ptr<Trainer>* trainer,
+                              std::unique_ptr<RolloutBackend>* backend,
+                              std::unique_ptr<IterationInProgress>* iteration) {
+  absl::MutexLock lock(&mu_);
+  const Slot* slot = FindSlotLocked(*job);
+  if (slot == nullptr || slot->on_thread || slot->awaiting) return false;
+  *trainer = std::move(job->trainer);
+  *backend = std::move(job->backend);
+  *iteration = std::move(job->iteration);
+  return true;
+}
+
 std::shared_ptr<LiveJob> JobScheduler::Find(const std::string& id) {
   absl::MutexLock lock(&mu_);
   auto it = live_.find(id);

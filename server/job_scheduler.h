@@ -112,6 +112,15 @@ class JobScheduler {
   // and backend; false when the caller may (nobody else will touch them).
   bool Retire(const LiveJob& job);
 
+  // When `job` is live and nobody holds it (no thread, no evaluation: after
+  // Shutdown, every live job), moves its trainer, backend and iteration into
+  // the out-params under the scheduler's lock, for the caller to drop off
+  // it; true when it did. A Retire racing it then finds them gone, never
+  // half taken.
+  bool TakeUnheld(const std::shared_ptr<LiveJob>& job, std::unique_ptr<Trainer>* trainer,
+                  std::unique_ptr<RolloutBackend>* backend,
+                  std::unique_ptr<IterationInProgress>* iteration);
+
   // The live job with `id`, or null.
   std::shared_ptr<LiveJob> Find(const std::string& id);
   // Every live job, in id order.

@@ -20,6 +20,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <new>
 #include <set>
 #include <string>
 #include <thread>
@@ -65,6 +66,8 @@ enum class Behaviour {
   kAbsurd,            // answers a finite but absurd return (1e308) for every sample
   kLocalSendFailure,  // the coordinator could not send it (a message over its limit)
   kNegativeSteps,     // answers a negative step count for one sample
+  kSendOutOfMemory,   // Send throws std::bad_alloc (the chunk's message could not be made)
+  kAnswerThenOutOfMemory,  // Send answers inline (a result), then throws std::bad_alloc
 };
 
 struct CallRecord {
@@ -107,12 +110,18 @@ class FakeWorkerClient : public WorkerClient {
     call->begin = batch.begin;
     call->end = batch.end;
     call->deadline = steady_clock::now() + milliseconds(timeout_ms);
-    std::lock_guard<std::mutex> lock(mu_);
+    std::unique_lock<std::mutex> lock(mu_);
     auto it = behaviours_.find(address);
     const std::pair<Behaviour, milliseconds> configured =
         it == behaviours_.end() ? std::make_pair(Behaviour::kOk, milliseconds(0)) : it->second;
     const Behaviour behaviour = configured.first;
     const milliseconds delay = configured.second;
+    if (behaviour == Behaviour::kSendOutOfMemory) throw std::bad_alloc();
+    if (behaviour == Behaviour::kAnswerThenOutOfMemory) {
+      lock.unlock();
+      done(Answer(*call, Behaviour::kOk, milliseconds(0)));
+      throw std::bad_alloc();
+    }
     calls_.push_back(call);
     const int load = ++in_flight_[address];
     max_in_flight_[address] = std::max(max_in_flight_[address], load);
@@ -1283,6 +1292,31 @@ TEST_F(DispatcherTest, TwoWorkersThatKeepDisagreeingWaitForAThirdWhichDecides) {
     EXPECT_EQ(reason, "");
   }
   ExpectAllCallsFinished();
+}
+
+// A chunk that cannot be sent (out of memory) fails its batch with
+// ResourceExhausted, blames nobody and gives the worker's slot back; an
+// answer delivered before the failure is not counted twice. The next batch
+// on the same worker (one slot) goes through.
+TEST_F(DispatcherTest, AChunkThatCannotBeSentFailsTheBatchAndGivesItsSlotBack) {
+  for (const Behaviour behaviour :
+       {Behaviour::kSendOutOfMemory, Behaviour::kAnswerThenOutOfMemory}) {
+    SCOPED_TRACE(static_cast<int>(behaviour));
+    DispatcherOptions options = Options();
+    options.max_in_flight_per_worker = 1;
+    options.chunks_per_worker = 1;
+    MakeDispatcher(options);
+    const std::string worker = AddWorker("10.0.0.1:7000", behaviour);
+    absl::StatusOr<std::vector<RolloutResult>> failed = Evaluate(Batch());
+    EXPECT_EQ(failed.status().code(), absl::StatusCode::kResourceExhausted) << failed.status();
+    EXPECT_THAT(failed.status().message(), HasSubstr("out of memory"));
+    EXPECT_FALSE(registry_.IsQuarantined(worker));
+    client_.Set("10.0.0.1:7000", Behaviour::kOk);
+    absl::StatusOr<std::vector<RolloutResult>> ok = Evaluate(Batch());
+    ASSERT_TRUE(ok.ok()) << ok.status();
+    EXPECT_EQ(Flatten(*ok), Expected(Batch()));
+    registry_.Remove(worker, "next case");
+  }
 }
 
 // The recheck compares with who answered the training batch, not with the
