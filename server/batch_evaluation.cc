@@ -234,13 +234,20 @@ int BatchEvaluation::DrainCompletions() {
     done.swap(mailbox_->done);
     mailbox_->woken = false;
   }
-  // Every attempt is settled (its slot released, its count taken back)
-  // before any answer is looked at: an answer that cannot be applied (out
-  // of memory) leaves no attempt counted that will never complete again.
-  std::vector<bool> settled(done.size());
-  for (size_t i = 0; i < done.size(); ++i) settled[i] = Settle(attempts_[done[i].attempt]);
+  // In order, each settled then applied (what an answer decides depends on
+  // which attempts are still out). One that cannot be applied (out of
+  // memory) puts the ones after it back, so that no attempt stays counted
+  // for a completion that was dropped.
   for (size_t i = 0; i < done.size(); ++i) {
-    if (settled[i]) Apply(done[i]);
+    try {
+      if (Settle(attempts_[done[i].attempt])) Apply(done[i]);
+    } catch (...) {
+      absl::MutexLock lock(&mailbox_->mu);
+      for (size_t k = done.size(); k > i + 1; --k) {
+        mailbox_->done.push_front(std::move(done[k - 1]));
+      }
+      throw;
+    }
   }
   return static_cast<int>(done.size());
 }
