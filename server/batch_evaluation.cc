@@ -124,16 +124,10 @@ void BatchEvaluation::Blame(const std::string& worker_id, const std::string& rea
   context_.slots->Blame(worker_id, job_id_, reason);
 }
 
-void BatchEvaluation::Wake() {
-  absl::MutexLock lock(&mailbox_->mu);
-  mailbox_->woken = true;
-}
-
 void BatchEvaluation::WaitForEvent() {
   Mailbox& box = *mailbox_;
   absl::MutexLock lock(&box.mu);
-  auto ready = [&box]()
-                   ABSL_EXCLUSIVE_LOCKS_REQUIRED(box.mu) { return !box.done.empty() || box.woken; };
+  auto ready = [&box]() ABSL_EXCLUSIVE_LOCKS_REQUIRED(box.mu) { return !box.done.empty(); };
   box.mu.AwaitWithTimeout(absl::Condition(&ready), absl::Milliseconds(context_.options.poll_ms));
 }
 
@@ -232,7 +226,6 @@ int BatchEvaluation::DrainCompletions() {
   {
     absl::MutexLock lock(&mailbox_->mu);
     done.swap(mailbox_->done);
-    mailbox_->woken = false;
   }
   // In order, each settled then applied (what an answer decides depends on
   // which attempts are still out). One that cannot be applied (out of

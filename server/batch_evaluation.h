@@ -66,7 +66,7 @@
 // Thread safety: one thread at a time drives an evaluation (Run, or Turns
 // that do not overlap: the dispatcher runs them on whichever thread
 // delivered a completion); the attempts' callbacks (any thread) only append
-// to its mailbox, and Wake may be called from any thread.
+// to its mailbox.
 #ifndef RPGPE_SERVER_BATCH_EVALUATION_H_
 #define RPGPE_SERVER_BATCH_EVALUATION_H_
 
@@ -197,9 +197,8 @@ class BatchEvaluation {
   int HedgeStragglers();
   // Cancels every live attempt (failure, cancellation or completion).
   void CancelAll();
-  // Wakes Run's wait (a registry change).
-  void Wake();
-  // Waits until an attempt finished or Wake(), at most poll_ms.
+  // Waits until an attempt finished, at most poll_ms (Run's wait; the
+  // poll sees registry changes).
   void WaitForEvent();
 
   bool complete() const { return !chunks_.empty() && chunks_done_ == chunks_.size(); }
@@ -223,7 +222,6 @@ class BatchEvaluation {
   struct Mailbox {
     absl::Mutex mu;
     std::deque<Completion> done ABSL_GUARDED_BY(mu);
-    bool woken ABSL_GUARDED_BY(mu) = false;
     std::function<void()> on_mail;  // set by Begin, before any attempt
   };
   void SetWaiting(bool waiting);

@@ -210,12 +210,7 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
       FailJob(job, "internal error: the job was resumed without its evaluation's outcome");
       return;
     }
-    // Each evaluation the iteration needs goes out; this thread gives the
-    // job up until its completion, unless it came at once.
-    while (job->iteration->need() != IterationInProgress::Need::kNothing) {
-      if (StartEvaluation(job)) return;
-      AdvanceDelivered(job);
-    }
+    if (SendEvaluations(job)) return;
     record = job->trainer->FinishIteration(job->iteration.get(), &job->run_state);
   } catch (const std::bad_alloc&) {
     // The estimate was too low for this machine: fail the job, keep the
@@ -263,6 +258,14 @@ void JobExecutor::RunOneIteration(const std::shared_ptr<LiveJob>& job) {
   }
   // On this thread, at once: its test episodes.
   if (job->run_state.iteration >= job->trainer->spec().iterations) FinishJob(job);
+}
+
+bool JobExecutor::SendEvaluations(const std::shared_ptr<LiveJob>& job) {
+  while (job->iteration->need() != IterationInProgress::Need::kNothing) {
+    if (StartEvaluation(job)) return true;
+    AdvanceDelivered(job);
+  }
+  return false;
 }
 
 bool JobExecutor::StartEvaluation(const std::shared_ptr<LiveJob>& job) {
@@ -391,10 +394,7 @@ void JobExecutor::FinishJob(const std::shared_ptr<LiveJob>& job) {
     FailJob(job, "internal error: the job was resumed without its final test's outcome");
     return;
   }
-  while (job->iteration->need() != IterationInProgress::Need::kNothing) {
-    if (StartEvaluation(job)) return;
-    AdvanceDelivered(job);
-  }
+  if (SendEvaluations(job)) return;
   absl::StatusOr<TrainingResult> final_result =
       job->trainer->FinishFinalTest(job->iteration.get(), job->run_state);
   job->iteration.reset();

@@ -92,6 +92,12 @@ class JobExecutor {
   // evaluation it needs, and returns while one is in flight; finishes and
   // publishes it once none is left.
   void RunOneIteration(const std::shared_ptr<LiveJob>& job);
+  // Sends each evaluation the job's iteration (or final test) still needs,
+  // advancing it by those that complete at once. True when one is in
+  // flight: this thread has then given the job up until its completion
+  // (the caller returns at once); false when the iteration needs nothing
+  // more and can be finished here.
+  bool SendEvaluations(const std::shared_ptr<LiveJob>& job);
   // Starts the evaluation the job's iteration needs (AwaitCompletion, then
   // the backend's EvaluateAsync or RecheckAsync). True while it is in
   // flight: the caller then returns without touching the job's run state,
