@@ -436,10 +436,15 @@ absl::StatusOr<std::vector<IterationRecord>> JobManager::History(const std::stri
   std::shared_ptr<LiveJob> job = scheduler_.Find(id);
   absl::StatusOr<std::vector<IterationRecord>> history = store_->History(id);
   if (!history.ok() || job == nullptr) return history;
-  // Published records not committed yet come from memory.
-  absl::MutexLock lock(&job->mu);
-  AppendPublished(*job, job->first_iteration + static_cast<int64_t>(history->size()), INT64_MAX,
-                  RecordFields::kAll, &*history);
+  // Published records not committed yet come from memory (shared under
+  // the job's lock, copied after it).
+  std::vector<std::shared_ptr<const IterationRecord>> published;
+  {
+    absl::MutexLock lock(&job->mu);
+    published = SharePublished(*job, job->first_iteration + static_cast<int64_t>(history->size()),
+                               INT64_MAX);
+  }
+  AppendRecords(published, RecordFields::kAll, &*history);
   return history;
 }
 
@@ -467,9 +472,14 @@ absl::StatusOr<std::vector<IterationRecord>> JobManager::HistoryPage(const std::
   absl::StatusOr<std::vector<IterationRecord>> page = store_->HistoryRange(id, from, to, fields);
   if (!page.ok() || job == nullptr) return page;
   // Published records not committed yet (or committed since the read: the
-  // same records) come from memory.
-  absl::MutexLock lock(&job->mu);
-  AppendPublished(*job, page->empty() ? from : page->back().iteration + 1, to, fields, &*page);
+  // same records) come from memory, shared under the job's lock and copied
+  // after it.
+  std::vector<std::shared_ptr<const IterationRecord>> published;
+  {
+    absl::MutexLock lock(&job->mu);
+    published = SharePublished(*job, page->empty() ? from : page->back().iteration + 1, to);
+  }
+  AppendRecords(published, fields, &*page);
   return page;
 }
 

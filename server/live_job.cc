@@ -1,5 +1,6 @@
 #include "server/live_job.h"
 
+#include <algorithm>
 #include <utility>
 
 namespace rpgpe {
@@ -206,12 +207,21 @@ void DropUncommitted(LiveJob* job) {
   }
 }
 
-void AppendPublished(const LiveJob& job, int64_t from, int64_t to, RecordFields fields,
-                     std::vector<IterationRecord>* records) {
-  if (from < job.ring_first) return;
-  for (int64_t i = from; i < to && i < job.published; ++i) {
-    const IterationRecord& record = *job.ring[i - job.ring_first];
-    records->push_back(fields == RecordFields::kScalars ? WithoutVectors(record) : record);
+std::vector<std::shared_ptr<const IterationRecord>> SharePublished(const LiveJob& job, int64_t from,
+                                                                   int64_t to) {
+  std::vector<std::shared_ptr<const IterationRecord>> shared;
+  if (from < job.ring_first) return shared;
+  const int64_t end = std::min(to, job.published);
+  if (end > from) shared.reserve(static_cast<size_t>(end - from));
+  for (int64_t i = from; i < end; ++i) shared.push_back(job.ring[i - job.ring_first]);
+  return shared;
+}
+
+void AppendRecords(const std::vector<std::shared_ptr<const IterationRecord>>& shared,
+                   RecordFields fields, std::vector<IterationRecord>* records) {
+  records->reserve(records->size() + shared.size());
+  for (const std::shared_ptr<const IterationRecord>& record : shared) {
+    records->push_back(fields == RecordFields::kScalars ? WithoutVectors(*record) : *record);
   }
 }
 

@@ -166,12 +166,18 @@ void TrimRing(LiveJob* job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job->mu);
 // Forgets the published records that are not committed (published =
 // committed): what a restart would recompute.
 void DropUncommitted(LiveJob* job) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job->mu);
-// Appends the published records [from, min(to, published)) that the ring
-// holds, with `fields`, stopping at the first one it no longer has (a
-// record before ring_first is committed: the caller reads it from the
-// store).
-void AppendPublished(const LiveJob& job, int64_t from, int64_t to, RecordFields fields,
-                     std::vector<IterationRecord>* records) ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu);
+// The published records [from, min(to, published)) that the ring holds,
+// shared (never changed once published: a reader copies them after
+// releasing the lock, O(1) per record under it), stopping at the first one
+// it no longer has: none when from < ring_first (those are committed; the
+// caller reads them from the store).
+std::vector<std::shared_ptr<const IterationRecord>> SharePublished(const LiveJob& job, int64_t from,
+                                                                   int64_t to)
+    ABSL_EXCLUSIVE_LOCKS_REQUIRED(job.mu);
+// Appends copies of `shared` with `fields` (no lock: SharePublished's
+// records are immutable).
+void AppendRecords(const std::vector<std::shared_ptr<const IterationRecord>>& shared,
+                   RecordFields fields, std::vector<IterationRecord>* records);
 
 }  // namespace rpgpe
 

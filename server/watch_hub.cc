@@ -1,6 +1,8 @@
 #include "server/watch_hub.h"
 
 #include <algorithm>
+#include <memory>
+#include <optional>
 #include <utility>
 
 #include "absl/strings/str_cat.h"
@@ -256,34 +258,50 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
   }
   Step step;
   int64_t read_from = -1, read_to = -1;
+  // Under the job's lock only pointer and small copies: the record is
+  // shared (published records never change) and a whole job is a snapshot,
+  // both copied or assembled after it (O(d) with vectors recorded).
+  std::shared_ptr<const IterationRecord> record;
+  std::optional<LiveJobSnapshot> whole;
   {
     absl::MutexLock lock(&job->mu);
     if (hub_->shutting_down()) return absl::UnavailableError("coordinator is shutting down");
     if (next_ < job->published) {
       if (next_ >= job->ring_first) {
-        step.event.record = *job->ring[next_ - job->ring_first];
-        SetJob(&step, *job);
+        record = job->ring[next_ - job->ring_first];
+        if (sent_whole_job_) {
+          step.event.job = ToJobSummary(*job, hub_->reason_(*job));
+        } else {
+          whole = SnapshotOf(*job, hub_->reason_(*job));
+        }
+        MarkJobSent(&step);
         ++next_;
         step.more = next_ < job->published;
-        return step;
+      } else {
+        // Older than the ring: committed, so in the store.
+        read_from = next_;
+        read_to = std::min(job->ring_first, next_ + kWatchPage);
       }
-      // Older than the ring: committed, so in the store.
-      read_from = next_;
-      read_to = std::min(job->ring_first, next_ + kWatchPage);
     } else if (job->state_version != seen_state_version_) {
       seen_state_version_ = job->state_version;
       sent_whole_job_ = true;
       step.kind = Kind::kEvent;
       step.event.state = job->state;
-      step.event.job = ToJob(*job, hub_->reason_(*job));
-      step.event.job.latest.reset();
-      return step;
+      whole = SnapshotOf(*job, hub_->reason_(*job));
     } else if (IsFinal(job->state)) {
       step.kind = Kind::kDone;
       return step;
     } else {
       return step;  // kNothingYet
     }
+  }
+  if (read_from < 0) {
+    if (whole.has_value()) {
+      step.event.job = ToJob(*whole);
+      step.event.job.latest.reset();
+    }
+    if (record != nullptr) step.event.record = *record;
+    return step;
   }
   absl::StatusOr<std::vector<IterationRecord>> records =
       hub_->store_->HistoryRange(id_, read_from, read_to, RecordFields::kAll);

@@ -280,32 +280,42 @@ TEST(LiveJobTest, DroppingUncommittedRecordsLeavesWhatTheStoreHas) {
   EXPECT_EQ(live->ring_bytes, RecordBytes(LiveJobTestRecord(3)));
 }
 
-TEST(LiveJobTest, AppendPublishedReturnsWhatTheRingHoldsWithTheFieldsAsked) {
+TEST(LiveJobTest, SharedPublishedRecordsAreWhatTheRingHoldsAndOutliveItsChanges) {
   StoredJob stored = LiveJobTestStored();
   std::shared_ptr<LiveJob> live = NewLiveJob(stored);  // the ring holds iteration 3
-  absl::MutexLock lock(&live->mu);
-  for (int64_t i = 4; i < 6; ++i) {
-    TrainerState next;
-    next.iteration = i + 1;
-    PublishRecord(live.get(), LiveJobTestRecord(i), next);
+  std::vector<std::shared_ptr<const IterationRecord>> shared, one, before_ring;
+  {
+    absl::MutexLock lock(&live->mu);
+    for (int64_t i = 4; i < 6; ++i) {
+      TrainerState next;
+      next.iteration = i + 1;
+      PublishRecord(live.get(), LiveJobTestRecord(i), next);
+    }
+    shared = SharePublished(*live, 3, 100);
+    one = SharePublished(*live, 4, 5);
+    before_ring = SharePublished(*live, 2, 100);
+    // What a restart would recompute goes from the ring; the shared records
+    // stay as they were (a reader copies them after the lock).
+    DropUncommitted(live.get());
+    EXPECT_EQ(live->ring.size(), 1u);
   }
+  ASSERT_EQ(shared.size(), 3u);
   std::vector<IterationRecord> all;
-  AppendPublished(*live, 3, 100, RecordFields::kAll, &all);
+  AppendRecords(shared, RecordFields::kAll, &all);
   ASSERT_EQ(all.size(), 3u);
   EXPECT_EQ(all[0].iteration, 3);
   EXPECT_EQ(all[2].iteration, 5);
   EXPECT_EQ(all[2].direction.size(), 6);
+  EXPECT_EQ(all[2].returns, LiveJobTestRecord(5).returns);
   std::vector<IterationRecord> scalars;
-  AppendPublished(*live, 4, 5, RecordFields::kScalars, &scalars);
+  AppendRecords(one, RecordFields::kScalars, &scalars);
   ASSERT_EQ(scalars.size(), 1u);
   EXPECT_EQ(scalars[0].iteration, 4);
   EXPECT_EQ(scalars[0].direction.size(), 0);
   EXPECT_EQ(scalars[0].before.eta.size(), 0);
   EXPECT_EQ(scalars[0].returns, LiveJobTestRecord(4).returns);
-  // Before the ring: the caller reads the store; nothing is appended.
-  std::vector<IterationRecord> none;
-  AppendPublished(*live, 2, 100, RecordFields::kAll, &none);
-  EXPECT_TRUE(none.empty());
+  // Before the ring: the caller reads the store; nothing is shared.
+  EXPECT_TRUE(before_ring.empty());
 }
 
 }  // namespace
