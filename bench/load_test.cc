@@ -10,7 +10,10 @@
 // the interval the coordinator asks for. It then submits --jobs concurrent
 // jobs on the trivial `lq` environment and, while they run, issues GetJob
 // (random job) and ListJobs calls at --status-rate per second, each with a
-// deadline, and samples the coordinator's memory every 100 ms.
+// deadline, and samples the coordinator's memory every 100 ms. Each status
+// call and submit asks for the coordinator's timing trailer
+// (server/rpc_timing.h), so that its latency splits into the way to the
+// handler, the handler and the way back (`latency_breakdown`).
 //
 //   rpgpe-loadtest                          # 1000 workers, 100 jobs
 //   rpgpe-loadtest --workers 50 --jobs 10 --output json
@@ -55,6 +58,7 @@
 #include "common/rollout_backend.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "server/rpc_timing.h"
 #include "service/job.h"
 #include "tests/support/process.h"
 #include "worker/chunk_evaluator.h"
@@ -148,6 +152,83 @@ nlohmann::json ToJson(const LatencySummary& s) {
           {"p90_ms", s.p90},
           {"p99_ms", s.p99},
           {"max_ms", s.max}};
+}
+
+// ------------------------------------------------------------- breakdown
+
+// One call's latency split by the coordinator's timing trailer
+// (server/rpc_timing.h; one steady clock for both processes of this
+// machine): the way to the handler (this process's send, the kernel, the
+// coordinator's reading and queueing of the request), the handler, and the
+// way back (serializing the reply, both sides' I/O, this process's
+// completion). In ms.
+struct CallParts {
+  double total = 0, to_handler = 0, handler = 0, from_handler = 0;
+};
+
+// Asks the coordinator for its timing trailer (before the call starts).
+void AskForTiming(grpc::ClientContext* context) {
+  context->AddMetadata(rpgpe::kRpcTimingRequestKey, "1");
+}
+
+// The parts of a finished call; nullopt when the answer had no trailer (an
+// older coordinator, or a call that failed before its handler ran).
+std::optional<CallParts> PartsOf(const grpc::ClientContext& context, SteadyClock::time_point sent,
+                                 SteadyClock::time_point received) {
+  const auto& trailers = context.GetServerTrailingMetadata();
+  const auto it = trailers.find(rpgpe::kRpcTimingTrailerKey);
+  if (it == trailers.end()) return std::nullopt;
+  const std::string value(it->second.data(), it->second.size());
+  const size_t comma = value.find(',');
+  if (comma == std::string::npos) return std::nullopt;
+  char* end = nullptr;
+  const long long start_ns = std::strtoll(value.c_str(), &end, 10);
+  const long long end_ns = std::strtoll(value.c_str() + comma + 1, &end, 10);
+  auto ns = [](SteadyClock::time_point t) {
+    return static_cast<double>(
+        std::chrono::duration_cast<std::chrono::nanoseconds>(t.time_since_epoch()).count());
+  };
+  CallParts parts;
+  parts.total = (ns(received) - ns(sent)) / 1e6;
+  parts.to_handler = (static_cast<double>(start_ns) - ns(sent)) / 1e6;
+  parts.handler = static_cast<double>(end_ns - start_ns) / 1e6;
+  parts.from_handler = (ns(received) - static_cast<double>(end_ns)) / 1e6;
+  return parts;
+}
+
+// Percentiles of each part, and where the slow tail's time goes: the mean
+// of each part over the calls whose total is at least the p99 of totals
+// (the p99 of a sum is not the sum of the parts' p99s).
+nlohmann::json BreakdownJson(const std::vector<CallParts>& calls) {
+  std::vector<double> total, to_handler, handler, from_handler;
+  for (const CallParts& c : calls) {
+    total.push_back(c.total);
+    to_handler.push_back(c.to_handler);
+    handler.push_back(c.handler);
+    from_handler.push_back(c.from_handler);
+  }
+  const LatencySummary totals = Summarize(total);
+  double tail_n = 0, tail_total = 0, tail_to = 0, tail_handler = 0, tail_from = 0;
+  for (const CallParts& c : calls) {
+    if (c.total < totals.p99) continue;
+    ++tail_n;
+    tail_total += c.total;
+    tail_to += c.to_handler;
+    tail_handler += c.handler;
+    tail_from += c.from_handler;
+  }
+  auto mean = [tail_n](double sum) { return tail_n > 0 ? sum / tail_n : 0.0; };
+  return {{"calls", calls.size()},
+          {"total", ToJson(totals)},
+          {"to_handler", ToJson(Summarize(to_handler))},
+          {"handler", ToJson(Summarize(handler))},
+          {"from_handler", ToJson(Summarize(from_handler))},
+          {"tail_at_or_above_p99",
+           {{"calls", tail_n},
+            {"total_ms", mean(tail_total)},
+            {"to_handler_ms", mean(tail_to)},
+            {"handler_ms", mean(tail_handler)},
+            {"from_handler_ms", mean(tail_from)}}}};
 }
 
 class LatencyLog {
@@ -630,6 +711,7 @@ class StatusProber {
     std::string first_error;
     double seconds = 0;
     LatencySummary all, get_job, list_jobs;
+    std::vector<CallParts> get_job_parts, list_jobs_parts;
   };
   Result result() const {
     std::lock_guard<std::mutex> lock(mu_);
@@ -645,6 +727,8 @@ class StatusProber {
     r.all = Summarize(all);
     r.get_job = Summarize(get_job_ms_);
     r.list_jobs = Summarize(list_jobs_ms_);
+    r.get_job_parts = get_job_parts_;
+    r.list_jobs_parts = list_jobs_parts_;
     return r;
   }
   // Snapshot for progress lines: answered calls, deadline misses.
@@ -683,6 +767,7 @@ class StatusProber {
       }
       ++n;
       call->context.set_deadline(DeadlineIn(deadline_ms_));
+      AskForTiming(&call->context);
       call->start = SteadyClock::now();
       auto done = [this, call](grpc::Status status) { Finish(call, status); };
       if (!call->job_id.empty()) {
@@ -698,10 +783,15 @@ class StatusProber {
   }
 
   void Finish(Call* call, const grpc::Status& status) {
-    const double ms = MsBetween(call->start, SteadyClock::now());
+    const SteadyClock::time_point received = SteadyClock::now();
+    const double ms = MsBetween(call->start, received);
+    const std::optional<CallParts> parts =
+        status.ok() ? PartsOf(call->context, call->start, received) : std::nullopt;
     std::lock_guard<std::mutex> lock(mu_);
     ++calls_;
     (call->job_id.empty() ? list_jobs_ms_ : get_job_ms_).push_back(ms);
+    if (parts.has_value())
+      (call->job_id.empty() ? list_jobs_parts_ : get_job_parts_).push_back(*parts);
     if (status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED) {
       ++misses_;
     } else if (!status.ok()) {
@@ -730,6 +820,7 @@ class StatusProber {
   int64_t calls_ = 0, misses_ = 0, errors_ = 0;
   std::string first_error_;
   std::vector<double> get_job_ms_, list_jobs_ms_;
+  std::vector<CallParts> get_job_parts_, list_jobs_parts_;  // answered with a trailer
   std::thread thread_;
 };
 
@@ -976,6 +1067,7 @@ int LoadTest::Main() {
   const int64_t jobs_start_unix_ms = NowUnixMs();
   std::vector<std::string> job_ids;
   std::vector<double> submit_ms;
+  std::vector<CallParts> submit_parts;
   int64_t submit_errors = 0;
   std::string first_submit_error;
   for (int i = 0; i < flags_.jobs && !TimedOut(); ++i) {
@@ -989,10 +1081,17 @@ int LoadTest::Main() {
     spec->set_seed(static_cast<uint64_t>(i) + 1);
     grpc::ClientContext context;
     context.set_deadline(DeadlineIn(10000));
+    AskForTiming(&context);
     v1::SubmitJobResponse response;
     const SteadyClock::time_point t = SteadyClock::now();
     const grpc::Status status = stub->SubmitJob(&context, request, &response);
-    submit_ms.push_back(MsBetween(t, SteadyClock::now()));
+    const SteadyClock::time_point received = SteadyClock::now();
+    submit_ms.push_back(MsBetween(t, received));
+    if (status.ok()) {
+      if (std::optional<CallParts> parts = PartsOf(context, t, received)) {
+        submit_parts.push_back(*parts);
+      }
+    }
     if (!status.ok()) {
       ++submit_errors;
       if (first_submit_error.empty()) {
@@ -1178,6 +1277,10 @@ int LoadTest::Main() {
         {"latency", ToJson(status.all)},
         {"get_job", ToJson(status.get_job)},
         {"list_jobs", ToJson(status.list_jobs)}}},
+      {"latency_breakdown",
+       {{"get_job", BreakdownJson(status.get_job_parts)},
+        {"list_jobs", BreakdownJson(status.list_jobs_parts)},
+        {"submit", BreakdownJson(submit_parts)}}},
       {"heartbeats",
        {{"sent", hb.heartbeats},
         {"failed", hb.heartbeat_failures},
@@ -1249,6 +1352,16 @@ void LoadTest::PrintSummary(const nlohmann::json& s) const {
   out << "    ListJobs           p50 " << f(st["list_jobs"]["p50_ms"], 2) << " ms, p99 "
       << f(st["list_jobs"]["p99_ms"], 2) << " ms, max " << f(st["list_jobs"]["max_ms"], 2)
       << " ms\n";
+  for (const char* method : {"get_job", "list_jobs", "submit"}) {
+    const nlohmann::json& b = s["latency_breakdown"][method];
+    const nlohmann::json& tail = b["tail_at_or_above_p99"];
+    out << "    " << method << " parts (ms)  to handler p50 " << f(b["to_handler"]["p50_ms"], 2)
+        << " p99 " << f(b["to_handler"]["p99_ms"], 2) << "; handler p50 "
+        << f(b["handler"]["p50_ms"], 2) << " p99 " << f(b["handler"]["p99_ms"], 2) << "; back p50 "
+        << f(b["from_handler"]["p50_ms"], 2) << " p99 " << f(b["from_handler"]["p99_ms"], 2)
+        << "; slowest 1% (mean): to " << f(tail["to_handler_ms"], 2) << ", handler "
+        << f(tail["handler_ms"], 2) << ", back " << f(tail["from_handler_ms"], 2) << "\n";
+  }
   out << "  deadline misses      " << st["deadline_misses"] << " (deadline "
       << s["config"]["status_deadline_ms"] << " ms; other errors " << st["errors"] << ")\n";
   out << "  heartbeats           " << hb["sent"] << " (p99 " << f(hb["latency"]["p99_ms"], 2)

@@ -37,6 +37,7 @@ add_library(rpgpe_coordinator_lib
   job_manager.cc
   job_scheduler.cc
   live_job.cc
+  rpc_timing.cc
   store_health.cc
   store_lock.cc
   worker_client.cc

@@ -14,6 +14,7 @@
 #include "proto/convert.h"
 #include "proto/grpc_status.h"
 #include "server/history_pages.h"
+#include "server/rpc_timing.h"
 
 namespace rpgpe {
 namespace {
@@ -244,8 +245,10 @@ const std::vector<std::string>& RecordFieldNames() {
 }
 }  // namespace
 
-grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext*, const v1::SubmitJobRequest* req,
+grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext* context,
+                                           const v1::SubmitJobRequest* req,
                                            v1::SubmitJobResponse* resp) {
+  RpcTimingTrailer timing(context);
   if (!req->has_spec()) return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "spec: required");
   absl::StatusOr<std::string> id = jobs_->Submit(JobRequestFromProto(req->spec()));
   if (!id.ok()) return ToServerGrpcStatus(id.status());
@@ -253,14 +256,16 @@ grpc::Status CoordinatorService::SubmitJob(grpc::ServerContext*, const v1::Submi
   return grpc::Status::OK;
 }
 
-grpc::Status CoordinatorService::GetJob(grpc::ServerContext*, const v1::GetJobRequest* req,
+grpc::Status CoordinatorService::GetJob(grpc::ServerContext* context, const v1::GetJobRequest* req,
                                         v1::Job* resp) {
+  RpcTimingTrailer timing(context);
   if (grpc::Status s = RequireJobId(req->job_id()); !s.ok()) return s;
   return Reply(jobs_->GetJob(req->job_id()), JobToProto, resp);
 }
 
-grpc::Status CoordinatorService::ListJobs(grpc::ServerContext*, const v1::ListJobsRequest*,
+grpc::Status CoordinatorService::ListJobs(grpc::ServerContext* context, const v1::ListJobsRequest*,
                                           v1::ListJobsResponse* resp) {
+  RpcTimingTrailer timing(context);
   absl::StatusOr<std::vector<JobSummary>> jobs = jobs_->ListJobs();
   if (!jobs.ok()) return ToServerGrpcStatus(jobs.status());
   for (const JobSummary& job : *jobs) *resp->add_jobs() = JobSummaryToProto(job);

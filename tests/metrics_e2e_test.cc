@@ -13,6 +13,7 @@
 #include <httplib.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <map>
 #include <nlohmann/json.hpp>
@@ -21,6 +22,7 @@
 #include <vector>
 
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
+#include "server/rpc_timing.h"
 #include "tests/support/process.h"
 #include "tests/support/rpc.h"
 
@@ -277,6 +279,44 @@ TEST(Metrics, ANonLoopbackMetricsListenIsRefused) {
                                            "127.0.0.1:1", "--metrics-port-file", dir + "/p"});
   EXPECT_EQ(orphan.exit_code, 2) << orphan.err;
   EXPECT_THAT(orphan.err, HasSubstr("--metrics-port-file: needs --metrics-listen"));
+}
+
+// The timing trailer rpgpe-loadtest splits a call's latency with
+// (server/rpc_timing.h): only for a call that asks, and its handler's start
+// and end lie inside the client's send and receive on the machine's one
+// steady clock.
+TEST(Metrics, ACallThatAsksGetsItsHandlersStartAndEndAndNoOtherDoes) {
+  const std::string dir = MakeTempDir("metrics-timing");
+  Cluster cluster(dir);
+  ASSERT_FALSE(cluster.StartCoordinator().empty()) << cluster.coordinator_log();
+  auto stub = Connect(cluster.address());
+  auto ns = [](std::chrono::steady_clock::time_point t) {
+    return std::chrono::duration_cast<std::chrono::nanoseconds>(t.time_since_epoch()).count();
+  };
+  for (const bool ask : {true, false}) {
+    grpc::ClientContext context;
+    context.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+    if (ask) context.AddMetadata(kRpcTimingRequestKey, "1");
+    v1::ListJobsResponse response;
+    const int64_t sent = ns(std::chrono::steady_clock::now());
+    ASSERT_TRUE(stub->ListJobs(&context, v1::ListJobsRequest(), &response).ok());
+    const int64_t received = ns(std::chrono::steady_clock::now());
+    const auto& trailers = context.GetServerTrailingMetadata();
+    const auto it = trailers.find(kRpcTimingTrailerKey);
+    if (!ask) {
+      EXPECT_TRUE(it == trailers.end());
+      continue;
+    }
+    ASSERT_TRUE(it != trailers.end());
+    const std::string value(it->second.data(), it->second.size());
+    const size_t comma = value.find(',');
+    ASSERT_NE(comma, std::string::npos) << value;
+    const int64_t start = std::stoll(value.substr(0, comma));
+    const int64_t end = std::stoll(value.substr(comma + 1));
+    EXPECT_LE(sent, start) << value;
+    EXPECT_LE(start, end) << value;
+    EXPECT_LE(end, received) << value;
+  }
 }
 
 }  // namespace
