@@ -13,7 +13,9 @@ issue asks for 5 where noisy); the single runs are listed beside it. Read
 ratios within one run: absolute times depend on what else the machine runs.
 
   watchers  One job of 4,000 iterations (--quick: 1,000) of `lq` (N = 5,
-            T = 10, test episodes off; --watch-env, --watch-samples) through a coordinator and 1 worker
+            T = 10, test episodes off; --watch-env, --watch-samples, --watch-env-param;
+            the issue's 1 ms rollouts: --watch-env synthetic --watch-env-param
+            step_us=100) through a coordinator and 1 worker
             (--threads 1): wall time from submit to SUCCEEDED with no watcher
             and with 10 concurrent `rpgpe watch JOB` processes (output to
             /dev/null; --watch-flags adds flags, e.g. "--from 0"), and
@@ -222,6 +224,8 @@ def bench_watchers(args, emit):
     watchers = args.watchers
     flags = ["--env", args.watch_env, "--test-episodes", "0", "--seed", "7", "--samples",
              str(args.watch_samples), "--iterations", str(iterations)]
+    for param in args.watch_env_param:
+        flags += ["--env-param", param]
     rpgpe = os.path.join(args.bin, "rpgpe")
     base, watched, last_exit, local = [], [], [], []
     for repeat in range(args.repeats):
@@ -263,7 +267,8 @@ def bench_watchers(args, emit):
         finally:
             cluster.close()
     ratios = [w / b for w, b in zip(watched, base)]
-    emit(f"### Watchers: one {args.watch_env} job of {iterations:,} iterations "
+    params = "".join(f" {p}" for p in args.watch_env_param)
+    emit(f"### Watchers: one {args.watch_env}{params} job of {iterations:,} iterations "
          f"(N = {args.watch_samples}), coordinator + 1 worker")
     emit()
     emit("| | wall time submit -> SUCCEEDED (s) |")
@@ -535,6 +540,9 @@ def main():
     parser.add_argument("--watch-flags", default="", help="extra `rpgpe watch` flags")
     parser.add_argument("--watch-env", default="lq", help="environment of the watched job (lq)")
     parser.add_argument("--watch-samples", type=int, default=5, help="its N (5)")
+    parser.add_argument("--watch-env-param", action="append", default=[], metavar="KEY=VALUE",
+                        help="an --env-param of the watched job (repeatable); the issue's case "
+                        "of 1 ms rollouts: --watch-env synthetic --watch-env-param step_us=100")
     parser.add_argument("--queued", type=int,
                         help="queued jobs (default 10,000; --quick 1,000)")
     parser.add_argument("--status-rate", type=float, default=200,
