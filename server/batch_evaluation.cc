@@ -370,9 +370,20 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
     return;
   }
   const Answer& latest = chunk.answers.back();
+  bool one_host_agrees = false;
   for (size_t i = 0; i + 1 < chunk.answers.size(); ++i) {
     const Answer& other = chunk.answers[i];
     if (other.worker_id == latest.worker_id || !SameResults(other.results, latest.results)) {
+      continue;
+    }
+    // Two identities of one machine (a worker that renames itself, say)
+    // are one machine's word: not a verification while a worker of another
+    // machine could give one (now, or once back from a restart, a cut link
+    // or a short quarantine). On one machine (every worker on loopback)
+    // they are all there is.
+    if (!latest.host.empty() && other.host == latest.host &&
+        context_.slots->OtherHostOffers(latest.host, options_.environment)) {
+      one_host_agrees = true;
       continue;
     }
     // Two distinct workers agree: the others (if any) are in the minority.
@@ -390,6 +401,22 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
     Accept(index, accepted, {first, accepted.worker_id});
     context_.slots->Verified(first, accepted.worker_id);
     context_.slots->Verified(accepted.worker_id, first);
+    return;
+  }
+  if (one_host_agrees) {
+    chunk.one_host = latest.host;
+    // The workers that only failed it may be the other host asked for:
+    // each gets another try.
+    for (const Failure& f : chunk.failures) {
+      if (std::none_of(chunk.answers.begin(), chunk.answers.end(),
+                       [&f](const Answer& a) { return a.worker_id == f.worker_id; })) {
+        chunk.tried.erase(f.worker_id);
+      }
+    }
+    spdlog::warn(
+        "job {}: samples [{}, {}) of iteration {}: workers of one host ({}) agree, which does not "
+        "verify them while a worker of another host can; asking one",
+        job_id_, chunk.begin, chunk.end, batch_.iteration, latest.host);
     return;
   }
   if (chunk.answers.size() >= 2) {
@@ -575,6 +602,7 @@ bool BatchEvaluation::ResolveUnverified(int chunk_index, int64_t now) {
     ++chunk.reruns;
     for (const Answer& a : chunk.answers) chunk.tried.erase(a.worker_id);
     chunk.answers.clear();
+    chunk.one_host.clear();
     chunk.stuck_since_ms = -1;
     return true;
   }
@@ -582,6 +610,14 @@ bool BatchEvaluation::ResolveUnverified(int chunk_index, int64_t now) {
   // one worker must not be able to fail a job. The batch is held until a
   // third worker comes (one joins, or a quarantine ends) to decide; the
   // minority is quarantined then (OnAnswer).
+  if (!chunk.one_host.empty()) {
+    Hold(chunk_index,
+         absl::StrCat("waiting for a worker of another host to verify samples [", chunk.begin, ", ",
+                      chunk.end, ") of iteration ", batch_.iteration, ": workers ",
+                      absl::StrJoin(workers, " and "), " answered them, but only workers of host ",
+                      chunk.one_host, " agree, twice"));
+    return false;
+  }
   Hold(chunk_index, absl::StrCat("waiting for a third worker to decide: workers ",
                                  absl::StrJoin(workers, " and "), " answered samples [",
                                  chunk.begin, ", ", chunk.end, ") of iteration ", batch_.iteration,

@@ -122,6 +122,9 @@ class BatchEvaluation {
     std::vector<std::string> answered_by;  // the workers whose answer was accepted
     int64_t stuck_since_ms = -1;           // when every available worker had answered or failed it
     bool waiting_logged = false;           // "waits for a second worker to verify" was logged
+    // The host whose workers alone agreed on it while a worker of another
+    // host could verify (not a verification: OnAnswer); "" otherwise.
+    std::string one_host;
   };
   // One send of a chunk to a worker.
   struct Attempt {

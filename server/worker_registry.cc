@@ -112,11 +112,46 @@ void WorkerRegistry::Remove(const std::string& id, const std::string& reason) {
     auto it = workers_.find(id);
     if (it == workers_.end()) return;
     name = it->second.name;
+    RememberDepartedLocked(it->second);
     workers_.erase(it);
     ++generation_;
   }
   spdlog::warn("worker {} ({}) left: {}", id, name, reason);
   NotifyChange();
+}
+
+void WorkerRegistry::RememberDepartedLocked(const WorkerEntry& entry) {
+  const int64_t now = clock_->MonotonicMs();
+  ForgetOldDeparturesLocked(now);
+  departed_.push_back({PeerHost(entry.address), entry.offers, now});
+}
+
+void WorkerRegistry::ForgetOldDeparturesLocked(int64_t now) const {
+  while (!departed_.empty() && now - departed_.front().left_ms >= options_.host_memory_ms) {
+    departed_.pop_front();
+  }
+}
+
+bool WorkerRegistry::OtherHostOffers(
+    const std::string& host,
+    const std::function<bool(const std::vector<EnvironmentInfo>&)>& offers_wanted) const {
+  absl::MutexLock lock(&mu_);
+  const int64_t now = clock_->MonotonicMs();
+  for (const auto& [id, entry] : workers_) {
+    if (PeerHost(entry.address) == host || !offers_wanted(*entry.offers)) continue;
+    // Quarantined for longer than the memory (caught lying, say): not a
+    // verifier to wait for.
+    auto q = quarantined_.find(entry.identity);
+    if (q != quarantined_.end() && q->second.until_monotonic_ms - now >= options_.host_memory_ms) {
+      continue;
+    }
+    return true;
+  }
+  ForgetOldDeparturesLocked(now);
+  for (const Departed& d : departed_) {
+    if (d.host != host && offers_wanted(*d.offers)) return true;
+  }
+  return false;
 }
 
 std::vector<std::string> WorkerRegistry::ExpireStale() {
@@ -127,6 +162,7 @@ std::vector<std::string> WorkerRegistry::ExpireStale() {
     const int64_t now = clock_->MonotonicMs();
     for (auto it = workers_.begin(); it != workers_.end();) {
       if (now - it->second.last_heartbeat_ms > options_.heartbeat_timeout_ms) {
+        RememberDepartedLocked(it->second);
         dropped.push_back(std::move(it->second));
         it = workers_.erase(it);
       } else {

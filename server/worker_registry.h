@@ -43,6 +43,7 @@
 #define RPGPE_SERVER_WORKER_REGISTRY_H_
 
 #include <cstdint>
+#include <deque>
 #include <functional>
 #include <map>
 #include <memory>
@@ -81,6 +82,11 @@ struct WorkerRegistryOptions {
   // Verified chunks a new identity owes before unverified work; 0: none
   // (every identity in good standing). The coordinator's default is 3.
   int probation_chunks = 0;
+  // How long a worker that left is remembered for OtherHostOffers (its
+  // host, what it offered): long enough that a worker killed, cut off or
+  // restarted for a while still counts as a verifier to wait for; short
+  // enough that a host drained for good is forgotten. >= 0.
+  int64_t host_memory_ms = 60'000;
 };
 
 // The host of a worker's peer address: "10.0.0.5:41234" -> "10.0.0.5",
@@ -169,6 +175,16 @@ class WorkerRegistry {
   // identities.
   bool OnProbation(const std::string& id) const;
   void CreditVerified(const std::string& id, const std::string& verifier_id);
+  // Whether a worker of another host than `host` (PeerHost of its address)
+  // whose offers satisfy `offers_wanted` is live (and available, or
+  // quarantined for less than host_memory_ms more) or left less than
+  // host_memory_ms ago: a verification of an answer from
+  // `host` could come from another machine, now or soon, so two answers of
+  // `host` alone must not verify each other (BatchEvaluation). O(workers
+  // live and remembered), under the lock; no copy.
+  bool OtherHostOffers(
+      const std::string& host,
+      const std::function<bool(const std::vector<EnvironmentInfo>&)>& offers_wanted) const;
   bool IsQuarantined(const std::string& id) const;
   // Lifts the quarantine of `identity_or_id` (an identity, or a live
   // worker's id); returns the identities released (empty: none was).
@@ -220,6 +236,16 @@ class WorkerRegistry {
   std::map<std::string, FailureRun> consecutive_failures_ ABSL_GUARDED_BY(mu_);  // by identity
   std::map<std::string, Quarantined_> quarantined_ ABSL_GUARDED_BY(mu_);         // by identity
   std::map<std::string, int> verified_chunks_ ABSL_GUARDED_BY(mu_);              // by identity
+  // Workers that left, oldest first, for OtherHostOffers: dropped once
+  // older than host_memory_ms (when one leaves, and when asked).
+  struct Departed {
+    std::string host;
+    std::shared_ptr<const std::vector<EnvironmentInfo>> offers;
+    int64_t left_ms = 0;  // monotonic
+  };
+  mutable std::deque<Departed> departed_ ABSL_GUARDED_BY(mu_);
+  void RememberDepartedLocked(const WorkerEntry& entry) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  void ForgetOldDeparturesLocked(int64_t now) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   int64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;
   int64_t generation_ ABSL_GUARDED_BY(mu_) = 0;
   // AvailableShared's list, of generation available_generation_, good until

@@ -92,6 +92,16 @@ std::optional<WorkerEntry> RegistrySlots::Reserve(const std::set<std::string>& a
   return std::nullopt;
 }
 
+bool RegistrySlots::OtherHostOffers(const std::string& host,
+                                    const EnvironmentInfo* environment) const {
+  const bool any = environment == nullptr || environment->name.empty();
+  return registry_->OtherHostOffers(host, [&](const std::vector<EnvironmentInfo>& offered) {
+    return any || std::any_of(offered.begin(), offered.end(), [&](const EnvironmentInfo& o) {
+             return OfferMatches(o, *environment);
+           });
+  });
+}
+
 void RegistrySlots::Release(const std::string& worker_id) {
   absl::MutexLock lock(&mu_);
   auto it = in_flight_.find(worker_id);

@@ -73,6 +73,15 @@ class WorkerSlots {
   // different identities).
   virtual bool OnProbation(const std::string& /*worker_id*/) const { return false; }
   virtual void Verified(const std::string& /*worker_id*/, const std::string& /*verifier_id*/) {}
+
+  // Whether a worker of another host than `host` that offers `environment`
+  // (any, when null or unnamed) is live (not quarantined for long) or left
+  // a short while ago (WorkerRegistry::OtherHostOffers): then two answers
+  // from `host` do not verify each other. False on one machine.
+  virtual bool OtherHostOffers(const std::string& /*host*/,
+                               const EnvironmentInfo* /*environment*/) const {
+    return false;
+  }
 };
 
 // Whether an eligible worker outside `avoid` exists (busy or not).
@@ -105,6 +114,7 @@ class RegistrySlots final : public WorkerSlots {
   void Quarantine(const std::string& worker_id, const std::string& reason) override;
   bool OnProbation(const std::string& worker_id) const override;
   void Verified(const std::string& worker_id, const std::string& verifier_id) override;
+  bool OtherHostOffers(const std::string& host, const EnvironmentInfo* environment) const override;
 
  private:
   // What Reserve and Eligible read, for one list of the registry's.

@@ -107,6 +107,15 @@ class FakeSlots : public WorkerSlots {
   void Verified(const std::string& worker_id, const std::string& verifier_id) override {
     verified.emplace_back(worker_id, verifier_id);
   }
+  // Any worker ever added (live, gone or quarantined: the registry's
+  // memory) on another host than `host`; every worker offers everything.
+  bool OtherHostOffers(const std::string& host, const EnvironmentInfo*) const override {
+    for (const auto& [id, usable] : usable_) {
+      auto a = address_of.find(id);
+      if (a != address_of.end() && PeerHost(a->second) != host) return true;
+    }
+    return false;
+  }
 
   std::set<std::string> on_probation;
   std::map<std::string, std::string> address_of;              // peer address by worker ("": none)
@@ -628,6 +637,115 @@ TEST_F(BatchEvaluationTest, AWorkerRenamedOnTheSameHostDoesNotVerifyItsOwnAnswer
   client_.Answer(2);
   evaluation->DrainCompletions();
   EXPECT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("x-honest", "y-honest"));
+}
+
+TEST_F(BatchEvaluationTest, TwoIdentitiesOfOneHostDoNotVerifyEachOtherWhileAnotherHostCould) {
+  // The renaming liar when the worker of another host that was to check it
+  // failed its try: "liar-a" lies, "x-honest" (another host) fails the
+  // verification, and "liar-b" (liar-a renamed, on the same host), the only
+  // worker left that has not tried the chunk, tells the same lie. That is
+  // one machine's word: not accepted; x-honest is asked again, and two
+  // hosts' agreement decides.
+  slots_.address_of = {{"liar-a", "10.0.0.7:40001"},
+                       {"liar-b", "10.0.0.7:40002"},
+                       {"x-honest", "10.0.0.1:50000"},
+                       {"y-honest", "10.0.0.2:50000"}};
+  slots_.Add("liar-a");
+  options_.verify_fraction = 1.0;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0, /*off=*/-0.5);  // a lie
+  evaluation->DrainCompletions();
+  slots_.MakeUnusable("liar-a");  // renamed: its session ended
+  slots_.Add("x-honest");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 2u);
+  EXPECT_EQ(client_.sends[1].worker_id, "x-honest");
+  client_.Finish(1, absl::UnavailableError("link cut"));
+  evaluation->DrainCompletions();
+  slots_.Add("liar-b");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 3u);
+  EXPECT_EQ(client_.sends[2].worker_id, "liar-b") << "the only worker that has not tried it";
+  client_.Answer(2, /*off=*/-0.5);  // the same lie
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete()) << "two identities of one host verified each other";
+  EXPECT_THAT(slots_.verified, IsEmpty());
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 4u);
+  EXPECT_EQ(client_.sends[3].worker_id, "x-honest") << "the other host, given another try";
+  client_.Answer(3);
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete()) << "one honest answer against one host's two";
+  slots_.Add("y-honest");
+  ASSERT_TRUE(evaluation->SendChunks());
+  ASSERT_EQ(client_.sends.size(), 5u);
+  EXPECT_EQ(client_.sends[4].worker_id, "y-honest");
+  client_.Answer(4);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("x-honest", "y-honest"));
+  ASSERT_EQ(evaluation->chunks()[0].results.size(), 10u);
+  for (int i = 0; i < 10; ++i) EXPECT_EQ(evaluation->chunks()[0].results[i].ret, i) << i;
+  std::set<std::string> quarantined;
+  for (const auto& [id, reason] : slots_.quarantined) quarantined.insert(id);
+  EXPECT_EQ(quarantined, (std::set<std::string>{"liar-a", "liar-b"}));
+}
+
+TEST_F(BatchEvaluationTest, TwoIdentitiesOfOneHostAloneAreHeldUntilAnotherHostVerifies) {
+  // The liar's two identities are all that is left, the worker of another
+  // host gone a moment ago: they agree, twice, and the batch is held (not
+  // accepted) until the other host is back to decide.
+  slots_.address_of = {{"liar-a", "10.0.0.7:40001"},
+                       {"liar-b", "10.0.0.7:40002"},
+                       {"x-honest", "10.0.0.1:50000"},
+                       {"y-honest", "10.0.0.2:50000"}};
+  slots_.Add("x-honest");
+  slots_.MakeUnusable("x-honest");  // it was here a moment ago
+  slots_.Add("liar-a");
+  options_.verify_fraction = 1.0;
+  std::vector<std::string> held;
+  EvaluateOptions evaluate;
+  evaluate.on_held = [&held](const std::string& reason) { held.push_back(reason); };
+  std::unique_ptr<BatchEvaluation> evaluation = Make(evaluate);
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  slots_.Add("liar-b");
+  for (int round = 0; round < 2; ++round) {  // the first answers, then the rerun
+    for (int identity = 0; identity < 2; ++identity) {
+      ASSERT_TRUE(evaluation->SendChunks());
+      client_.Answer(client_.sends.size() - 1, /*off=*/-0.5);  // the same lie
+      evaluation->DrainCompletions();
+    }
+    EXPECT_FALSE(evaluation->complete());
+    EXPECT_FALSE(evaluation->SendChunks());           // nobody else: waits
+    clock_.Advance(500);                              // the lone-failure wait
+    EXPECT_EQ(evaluation->SendChunks(), round == 0);  // round 0: both are asked again
+  }
+  ASSERT_EQ(client_.sends.size(), 4u);
+  for (const ScriptedClient::Sent& sent : client_.sends) {
+    EXPECT_NE(sent.worker_id.find("liar-"), std::string::npos) << sent.worker_id;
+  }
+  EXPECT_TRUE(evaluation->failure().ok()) << evaluation->failure();
+  EXPECT_FALSE(evaluation->complete());
+  EXPECT_THAT(slots_.verified, IsEmpty());
+  ASSERT_FALSE(held.empty());
+  EXPECT_THAT(held.back(), HasSubstr("waiting for a worker of another host to verify samples "
+                                     "[0, 10) of iteration 4"));
+  EXPECT_THAT(held.back(), HasSubstr("only workers of host 10.0.0.7 agree"));
+  // The other hosts come back: theirs is the verification.
+  slots_.Add("x-honest");
+  slots_.Add("y-honest");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "x-honest");
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "y-honest");
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->complete());
   EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("x-honest", "y-honest"));
 }
 

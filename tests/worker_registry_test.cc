@@ -228,6 +228,56 @@ TEST_F(WorkerRegistryTest, CatalogGroupsOffersByNameVersionAndFingerprint) {
   EXPECT_TRUE(registry_.Catalog().empty());
 }
 
+TEST_F(WorkerRegistryTest, AnotherHostCountsWhileLiveNotLongQuarantinedOrLeftWithinTheMemory) {
+  // What BatchEvaluation asks before two answers of one host verify each
+  // other: could a worker of another machine that offers the environment
+  // verify them, now or soon?
+  EnvironmentInfo lq, mc;
+  lq.name = "lq";
+  lq.version = "1";
+  lq.fingerprint = "p1:x";
+  mc.name = "mountain-car";
+  mc.version = "1";
+  mc.fingerprint = "p1:y";
+  auto join = [&](const std::string& name, const std::string& host, const EnvironmentInfo& e) {
+    return registry_.Add(WorkerHello{name, 1, "0.1.0", {e}}, host + ":7000", name + "@" + host,
+                         std::make_shared<FakeChannel>());
+  };
+  RegistrySlots slots(&registry_, 1);
+  const int64_t memory_ms = WorkerRegistryOptions().host_memory_ms;
+  ASSERT_GT(memory_ms, 1000);
+  join("liar", "10.0.0.7", lq);
+  const std::string honest = join("honest", "10.0.0.1", lq);
+  join("other-env", "10.0.0.2", mc);
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", nullptr)) << "any environment";
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.2", &mc)) << "only its own host offers it";
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.1", &lq)) << "the liar's host offers it too";
+  // Quarantined for a short while: it will be back to verify.
+  ASSERT_TRUE(registry_.QuarantineIdentity(honest, "test", 1000).ok());
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  // Quarantined for longer than the memory (caught lying): not waited for.
+  ASSERT_TRUE(registry_.QuarantineIdentity(honest, "test", memory_ms).ok());
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq));
+  registry_.Release(honest);
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  // Left: remembered for the memory's length, then forgotten.
+  registry_.Remove(honest, "test");
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  clock_.Advance(memory_ms - 1);
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  clock_.Advance(1);
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq));
+  // A worker dropped for silence is remembered as one that left.
+  join("silent", "10.0.0.3", lq);
+  clock_.Advance(kTimeoutMs + 1);
+  registry_.ExpireStale();
+  EXPECT_TRUE(registry_.List().empty());
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  clock_.Advance(memory_ms);
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq));
+}
+
 TEST_F(WorkerRegistryTest, TheSharedCatalogIsMadeOncePerChangeAndOncePerQuarantineEnd) {
   EnvironmentInfo lq;
   lq.name = "lq";
