@@ -24,6 +24,7 @@ rpgpe_unity(rpgpe_job_store)
 # The coordinator's domain layer and its gRPC edges.
 add_library(rpgpe_coordinator_lib
   batch_evaluation.cc
+  batch_verification.cc
   coordinator.cc
   coordinator_service.cc
   dispatcher.cc

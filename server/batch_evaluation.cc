@@ -369,54 +369,13 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
     Accept(index, chunk.answers.back(), {attempt.worker_id});
     return;
   }
-  const Answer& latest = chunk.answers.back();
-  bool one_host_agrees = false;
-  for (size_t i = 0; i + 1 < chunk.answers.size(); ++i) {
-    const Answer& other = chunk.answers[i];
-    if (other.worker_id == latest.worker_id || !SameResults(other.results, latest.results)) {
-      continue;
-    }
-    // Two identities of one machine (a worker that renames itself, say)
-    // are one machine's word: not a verification while a worker of another
-    // machine could give one (now, or once back from a restart, a cut link
-    // or a short quarantine). On one machine (every worker on loopback)
-    // they are all there is.
-    if (!latest.host.empty() && other.host == latest.host &&
-        context_.slots->OtherHostOffers(latest.host, options_.environment)) {
-      one_host_agrees = true;
-      continue;
-    }
-    // Two distinct workers agree: the others (if any) are in the minority.
-    for (const Answer& a : chunk.answers) {
-      if (a.worker_id != other.worker_id && a.worker_id != latest.worker_id) {
-        context_.slots->Quarantine(
-            a.worker_id,
-            absl::StrCat("answered samples [", chunk.begin, ", ", chunk.end, ") of iteration ",
-                         batch_.iteration, " of job ", job_id_, " differently from workers ",
-                         other.worker_id, " and ", latest.worker_id));
-      }
-    }
-    const Answer accepted = latest;
-    const std::string first = other.worker_id;
-    Accept(index, accepted, {first, accepted.worker_id});
-    context_.slots->Verified(first, accepted.worker_id);
-    context_.slots->Verified(accepted.worker_id, first);
-    return;
-  }
-  if (one_host_agrees) {
-    chunk.one_host = latest.host;
-    // The workers that only failed it may be the other host asked for:
-    // each gets another try.
-    for (const Failure& f : chunk.failures) {
-      if (std::none_of(chunk.answers.begin(), chunk.answers.end(),
-                       [&f](const Answer& a) { return a.worker_id == f.worker_id; })) {
-        chunk.tried.erase(f.worker_id);
-      }
-    }
+  bool only_one_host = false;
+  if (AcceptAgreement(index, &only_one_host)) return;
+  if (only_one_host) {
     spdlog::warn(
-        "job {}: samples [{}, {}) of iteration {}: workers of one host ({}) agree, which does not "
-        "verify them while a worker of another host can; asking one",
-        job_id_, chunk.begin, chunk.end, batch_.iteration, latest.host);
+        "job {}: samples [{}, {}) of iteration {}: only workers of one host ({}) agree, which "
+        "does not verify them while a worker of another host could; asking one",
+        job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.one_host);
     return;
   }
   if (chunk.answers.size() >= 2) {
@@ -424,46 +383,6 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
     spdlog::warn("job {}: workers disagree on samples [{}, {}) of iteration {}; asking another",
                  job_id_, chunk.begin, chunk.end, batch_.iteration);
   }
-}
-
-std::set<std::string> BatchEvaluation::AvoidFor(const Chunk& chunk) const {
-  std::set<std::string> avoid = chunk.tried;
-  // A verifier (or a decider) in good standing when one can run it: a new
-  // identity (a renamed liar, say) should not be the one to check another.
-  if (!chunk.verify || chunk.answers.empty()) return avoid;
-  std::vector<std::string> probationers;
-  bool standing_eligible = false;
-  const std::shared_ptr<const std::vector<WorkerEntry>> eligible =
-      context_.slots->Eligible(options_.environment);
-  for (const WorkerEntry& w : *eligible) {
-    if (context_.slots->OnProbation(w.id)) {
-      probationers.push_back(w.id);
-    } else if (avoid.count(w.id) == 0) {
-      standing_eligible = true;
-    }
-  }
-  if (standing_eligible) avoid.insert(probationers.begin(), probationers.end());
-  // And from another host than the answers so far when one can run it: a
-  // worker that renames itself (a new identity each time, all on probation
-  // just after a coordinator restart) must not verify its own answers. On
-  // one machine (every worker on loopback) this avoids nobody.
-  std::set<std::string> answer_hosts;
-  for (const Answer& a : chunk.answers) {
-    if (!a.host.empty()) answer_hosts.insert(a.host);
-  }
-  if (answer_hosts.empty()) return avoid;
-  std::vector<std::string> same_host;
-  bool other_host_eligible = false;
-  for (const WorkerEntry& w : *eligible) {
-    if (avoid.count(w.id) > 0) continue;
-    if (answer_hosts.count(PeerHost(w.address)) > 0) {
-      same_host.push_back(w.id);
-    } else {
-      other_host_eligible = true;
-    }
-  }
-  if (other_host_eligible) avoid.insert(same_host.begin(), same_host.end());
-  return avoid;
 }
 
 void BatchEvaluation::BlameOutrunAttempts(const Attempt& winner) {
@@ -554,75 +473,6 @@ bool BatchEvaluation::ResolveStuck(int chunk_index) {
   if (chunk.verify && !chunk.answers.empty()) return ResolveUnverified(chunk_index, now);
   if (!chunk.failures.empty()) return ResolveReportedErrors(chunk, now);
   return true;
-}
-
-bool BatchEvaluation::ResolveUnverified(int chunk_index, int64_t now) {
-  Chunk& chunk = chunks_[chunk_index];
-  if (chunk.answers.size() == 1 && chunk.probation) {
-    // Verified only for the probation, and every other worker has tried
-    // it (or left): nothing can check it now.
-    spdlog::info(
-        "job {}: samples [{}, {}) of iteration {}: no other worker could verify the answer of "
-        "worker {} (on probation); accepting it",
-        job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.answers[0].worker_id);
-    const Answer only = chunk.answers[0];
-    Accept(chunk_index, only, {only.worker_id});
-    return true;
-  }
-  if (chunk.answers.size() == 1) {
-    if (options_.accept_unverified_after_ms >= 0 &&
-        now - chunk.stuck_since_ms >= options_.accept_unverified_after_ms) {
-      spdlog::warn(
-          "job {}: samples [{}, {}) of iteration {} cannot be verified: no second worker came "
-          "within {} ms; accepting the answer of worker {}",
-          job_id_, chunk.begin, chunk.end, batch_.iteration, options_.accept_unverified_after_ms,
-          chunk.answers[0].worker_id);
-      const Answer only = chunk.answers[0];
-      Accept(chunk_index, only, {only.worker_id});
-      return true;
-    }
-    // Otherwise never accepted on one worker's word: wait for a second
-    // worker (another joins, or a quarantine ends).
-    if (!chunk.waiting_logged) {
-      chunk.waiting_logged = true;
-      spdlog::warn(
-          "job {}: samples [{}, {}) of iteration {} wait for a second worker to verify the "
-          "answer of worker {}",
-          job_id_, chunk.begin, chunk.end, batch_.iteration, chunk.answers[0].worker_id);
-    }
-    return false;
-  }
-  std::vector<std::string> workers;
-  for (const Answer& a : chunk.answers) workers.push_back(a.worker_id);
-  // Two that disagree, and no third worker to decide: wait a while for one
-  // (the cluster may be in flux, e.g. just after a restart), then ask both
-  // again, and fail only when they still disagree.
-  if (now - chunk.stuck_since_ms < context_.options.lone_failure_wait_ms) return false;
-  if (chunk.reruns == 0) {
-    ++chunk.reruns;
-    for (const Answer& a : chunk.answers) chunk.tried.erase(a.worker_id);
-    chunk.answers.clear();
-    chunk.one_host.clear();
-    chunk.stuck_since_ms = -1;
-    return true;
-  }
-  // They still disagree: without a majority nobody can tell the liar, and
-  // one worker must not be able to fail a job. The batch is held until a
-  // third worker comes (one joins, or a quarantine ends) to decide; the
-  // minority is quarantined then (OnAnswer).
-  if (!chunk.one_host.empty()) {
-    Hold(chunk_index,
-         absl::StrCat("waiting for a worker of another host to verify samples [", chunk.begin, ", ",
-                      chunk.end, ") of iteration ", batch_.iteration, ": workers ",
-                      absl::StrJoin(workers, " and "), " answered them, but only workers of host ",
-                      chunk.one_host, " agree, twice"));
-    return false;
-  }
-  Hold(chunk_index, absl::StrCat("waiting for a third worker to decide: workers ",
-                                 absl::StrJoin(workers, " and "), " answered samples [",
-                                 chunk.begin, ", ", chunk.end, ") of iteration ", batch_.iteration,
-                                 " differently, bit for bit, twice"));
-  return false;
 }
 
 void BatchEvaluation::Hold(int chunk_index, std::string reason) {

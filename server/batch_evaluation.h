@@ -123,7 +123,7 @@ class BatchEvaluation {
     int64_t stuck_since_ms = -1;           // when every available worker had answered or failed it
     bool waiting_logged = false;           // "waits for a second worker to verify" was logged
     // The host whose workers alone agreed on it while a worker of another
-    // host could verify (not a verification: OnAnswer); "" otherwise.
+    // host could verify (not a verification: AcceptAgreement); "" otherwise.
     std::string one_host;
   };
   // One send of a chunk to a worker.
@@ -242,6 +242,17 @@ class BatchEvaluation {
   // for a verification or a decision (a verified chunk with an answer) the
   // probationers while a worker in good standing is eligible.
   std::set<std::string> AvoidFor(const Chunk& chunk) const;
+  // Accepts the chunk (a verified one) on the newest pair of distinct
+  // workers whose answers agree, unless both are of one host that may not
+  // verify itself (OtherHostCouldVerify: then chunk.one_host is set and
+  // *only_one_host, if given, true); quarantines the answers that differ
+  // from the accepted one. True when it accepted. (batch_verification.cc)
+  bool AcceptAgreement(int chunk_index, bool* only_one_host);
+  // Whether a worker of another host than `host` that offers the job's
+  // environment, and did not report an error for `chunk`, could verify an
+  // answer of `host` now or soon (WorkerSlots::OtherHostOffers); false for
+  // an unknown host ("").
+  bool OtherHostCouldVerify(const Chunk& chunk, const std::string& host) const;
   // Counts a failed attempt of `chunk`: its worker has tried the chunk, and
   // `status` (with the worker's name) becomes the chunk's last error.
   static void CountFailedAttempt(Chunk& chunk, const Attempt& attempt, const absl::Status& status);

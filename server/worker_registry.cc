@@ -83,6 +83,7 @@ std::string WorkerRegistry::Add(const WorkerHello& hello, const std::string& pee
     entry.last_heartbeat_ms = entry.registered_ms;
     entry.last_heartbeat_unix_ms = clock_->NowUnixMs();
     entry.channel = std::move(channel);
+    CountHostLocked(entry, +1);
     workers_[id] = std::move(entry);
     quarantined = QuarantinedLocked(identity);
     ++generation_;
@@ -113,6 +114,7 @@ void WorkerRegistry::Remove(const std::string& id, const std::string& reason) {
     if (it == workers_.end()) return;
     name = it->second.name;
     RememberDepartedLocked(it->second);
+    CountHostLocked(it->second, -1);
     workers_.erase(it);
     ++generation_;
   }
@@ -120,10 +122,17 @@ void WorkerRegistry::Remove(const std::string& id, const std::string& reason) {
   NotifyChange();
 }
 
+void WorkerRegistry::CountHostLocked(const WorkerEntry& entry, int delta) {
+  const std::string host = PeerHost(entry.address);
+  auto it = live_hosts_.emplace(host, 0).first;
+  it->second += delta;
+  if (it->second <= 0) live_hosts_.erase(it);
+}
+
 void WorkerRegistry::RememberDepartedLocked(const WorkerEntry& entry) {
   const int64_t now = clock_->MonotonicMs();
   ForgetOldDeparturesLocked(now);
-  departed_.push_back({PeerHost(entry.address), entry.offers, now});
+  departed_.push_back({entry.id, entry.identity, PeerHost(entry.address), entry.offers, now});
 }
 
 void WorkerRegistry::ForgetOldDeparturesLocked(int64_t now) const {
@@ -132,24 +141,35 @@ void WorkerRegistry::ForgetOldDeparturesLocked(int64_t now) const {
   }
 }
 
+bool WorkerRegistry::QuarantinedBeyondMemoryLocked(const std::string& identity, int64_t now) const {
+  auto q = quarantined_.find(identity);
+  return q != quarantined_.end() && q->second.until_monotonic_ms - now >= options_.host_memory_ms;
+}
+
 bool WorkerRegistry::OtherHostOffers(
-    const std::string& host,
+    const std::string& host, const std::set<std::string>& except,
     const std::function<bool(const std::vector<EnvironmentInfo>&)>& offers_wanted) const {
   absl::MutexLock lock(&mu_);
   const int64_t now = clock_->MonotonicMs();
-  for (const auto& [id, entry] : workers_) {
-    if (PeerHost(entry.address) == host || !offers_wanted(*entry.offers)) continue;
-    // Quarantined for longer than the memory (caught lying, say): not a
-    // verifier to wait for.
-    auto q = quarantined_.find(entry.identity);
-    if (q != quarantined_.end() && q->second.until_monotonic_ms - now >= options_.host_memory_ms) {
-      continue;
-    }
-    return true;
-  }
   ForgetOldDeparturesLocked(now);
+  const bool live_elsewhere =
+      live_hosts_.size() > 1 || (live_hosts_.size() == 1 && live_hosts_.begin()->first != host);
+  if (live_elsewhere) {
+    for (const auto& [id, entry] : workers_) {
+      if (except.count(id) > 0 || PeerHost(entry.address) == host ||
+          !offers_wanted(*entry.offers)) {
+        continue;
+      }
+      // Quarantined for longer than the memory (caught lying, say): not a
+      // verifier to wait for.
+      if (QuarantinedBeyondMemoryLocked(entry.identity, now)) continue;
+      return true;
+    }
+  }
   for (const Departed& d : departed_) {
-    if (d.host != host && offers_wanted(*d.offers)) return true;
+    if (d.host == host || except.count(d.id) > 0 || !offers_wanted(*d.offers)) continue;
+    if (QuarantinedBeyondMemoryLocked(d.identity, now)) continue;
+    return true;
   }
   return false;
 }
@@ -163,6 +183,7 @@ std::vector<std::string> WorkerRegistry::ExpireStale() {
     for (auto it = workers_.begin(); it != workers_.end();) {
       if (now - it->second.last_heartbeat_ms > options_.heartbeat_timeout_ms) {
         RememberDepartedLocked(it->second);
+        CountHostLocked(it->second, -1);
         dropped.push_back(std::move(it->second));
         it = workers_.erase(it);
       } else {

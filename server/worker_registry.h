@@ -175,15 +175,17 @@ class WorkerRegistry {
   // identities.
   bool OnProbation(const std::string& id) const;
   void CreditVerified(const std::string& id, const std::string& verifier_id);
-  // Whether a worker of another host than `host` (PeerHost of its address)
-  // whose offers satisfy `offers_wanted` is live (and available, or
-  // quarantined for less than host_memory_ms more) or left less than
-  // host_memory_ms ago: a verification of an answer from
-  // `host` could come from another machine, now or soon, so two answers of
-  // `host` alone must not verify each other (BatchEvaluation). O(workers
-  // live and remembered), under the lock; no copy.
+  // Whether a worker of another host than `host` (PeerHost of its address),
+  // its id not in `except`, whose offers satisfy `offers_wanted` is live
+  // (and available, or quarantined for less than host_memory_ms more) or
+  // left less than host_memory_ms ago (and not quarantined for longer): a
+  // verification of an answer from `host` could come from another machine,
+  // now or soon, so two answers of `host` alone must not verify each other
+  // (BatchEvaluation). O(1) while every worker live and remembered is of
+  // `host` (one machine); else O(workers live and remembered) under the
+  // lock, no copy.
   bool OtherHostOffers(
-      const std::string& host,
+      const std::string& host, const std::set<std::string>& except,
       const std::function<bool(const std::vector<EnvironmentInfo>&)>& offers_wanted) const;
   bool IsQuarantined(const std::string& id) const;
   // Lifts the quarantine of `identity_or_id` (an identity, or a live
@@ -239,11 +241,19 @@ class WorkerRegistry {
   // Workers that left, oldest first, for OtherHostOffers: dropped once
   // older than host_memory_ms (when one leaves, and when asked).
   struct Departed {
-    std::string host;
+    std::string id, identity, host;
     std::shared_ptr<const std::vector<EnvironmentInfo>> offers;
     int64_t left_ms = 0;  // monotonic
   };
   mutable std::deque<Departed> departed_ ABSL_GUARDED_BY(mu_);
+  // Live workers by host (PeerHost of their address): OtherHostOffers's
+  // shortcut on one machine.
+  std::map<std::string, int> live_hosts_ ABSL_GUARDED_BY(mu_);
+  void CountHostLocked(const WorkerEntry& entry, int delta) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
+  // Whether `identity` is quarantined until host_memory_ms from `now` or
+  // later.
+  bool QuarantinedBeyondMemoryLocked(const std::string& identity, int64_t now) const
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void RememberDepartedLocked(const WorkerEntry& entry) ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   void ForgetOldDeparturesLocked(int64_t now) const ABSL_EXCLUSIVE_LOCKS_REQUIRED(mu_);
   int64_t next_id_ ABSL_GUARDED_BY(mu_) = 1;

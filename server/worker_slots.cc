@@ -92,10 +92,10 @@ std::optional<WorkerEntry> RegistrySlots::Reserve(const std::set<std::string>& a
   return std::nullopt;
 }
 
-bool RegistrySlots::OtherHostOffers(const std::string& host,
-                                    const EnvironmentInfo* environment) const {
+bool RegistrySlots::OtherHostOffers(const std::string& host, const EnvironmentInfo* environment,
+                                    const std::set<std::string>& except) const {
   const bool any = environment == nullptr || environment->name.empty();
-  return registry_->OtherHostOffers(host, [&](const std::vector<EnvironmentInfo>& offered) {
+  return registry_->OtherHostOffers(host, except, [&](const std::vector<EnvironmentInfo>& offered) {
     return any || std::any_of(offered.begin(), offered.end(), [&](const EnvironmentInfo& o) {
              return OfferMatches(o, *environment);
            });

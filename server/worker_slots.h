@@ -74,12 +74,13 @@ class WorkerSlots {
   virtual bool OnProbation(const std::string& /*worker_id*/) const { return false; }
   virtual void Verified(const std::string& /*worker_id*/, const std::string& /*verifier_id*/) {}
 
-  // Whether a worker of another host than `host` that offers `environment`
-  // (any, when null or unnamed) is live (not quarantined for long) or left
-  // a short while ago (WorkerRegistry::OtherHostOffers): then two answers
-  // from `host` do not verify each other. False on one machine.
-  virtual bool OtherHostOffers(const std::string& /*host*/,
-                               const EnvironmentInfo* /*environment*/) const {
+  // Whether a worker of another host than `host`, not in `except`, that
+  // offers `environment` (any, when null or unnamed) is live (not
+  // quarantined for long) or left a short while ago
+  // (WorkerRegistry::OtherHostOffers): then two answers from `host` do not
+  // verify each other. False on one machine.
+  virtual bool OtherHostOffers(const std::string& /*host*/, const EnvironmentInfo* /*environment*/,
+                               const std::set<std::string>& /*except*/) const {
     return false;
   }
 };
@@ -114,7 +115,8 @@ class RegistrySlots final : public WorkerSlots {
   void Quarantine(const std::string& worker_id, const std::string& reason) override;
   bool OnProbation(const std::string& worker_id) const override;
   void Verified(const std::string& worker_id, const std::string& verifier_id) override;
-  bool OtherHostOffers(const std::string& host, const EnvironmentInfo* environment) const override;
+  bool OtherHostOffers(const std::string& host, const EnvironmentInfo* environment,
+                       const std::set<std::string>& except) const override;
 
  private:
   // What Reserve and Eligible read, for one list of the registry's.

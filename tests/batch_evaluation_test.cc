@@ -108,9 +108,12 @@ class FakeSlots : public WorkerSlots {
     verified.emplace_back(worker_id, verifier_id);
   }
   // Any worker ever added (live, gone or quarantined: the registry's
-  // memory) on another host than `host`; every worker offers everything.
-  bool OtherHostOffers(const std::string& host, const EnvironmentInfo*) const override {
+  // memory) and not `forgotten`, on another host than `host` and not in
+  // `except`; every worker offers everything.
+  bool OtherHostOffers(const std::string& host, const EnvironmentInfo*,
+                       const std::set<std::string>& except) const override {
     for (const auto& [id, usable] : usable_) {
+      if (except.count(id) > 0 || forgotten.count(id) > 0) continue;
       auto a = address_of.find(id);
       if (a != address_of.end() && PeerHost(a->second) != host) return true;
     }
@@ -118,7 +121,8 @@ class FakeSlots : public WorkerSlots {
   }
 
   std::set<std::string> on_probation;
-  std::map<std::string, std::string> address_of;              // peer address by worker ("": none)
+  std::set<std::string> forgotten;                // no longer remembered by OtherHostOffers
+  std::map<std::string, std::string> address_of;  // peer address by worker ("": none)
   std::vector<std::pair<std::string, std::string>> verified;  // (worker, verifier)
 
   std::map<std::string, int64_t> credited;
@@ -747,6 +751,116 @@ TEST_F(BatchEvaluationTest, TwoIdentitiesOfOneHostAloneAreHeldUntilAnotherHostVe
   evaluation->DrainCompletions();
   ASSERT_TRUE(evaluation->complete());
   EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("x-honest", "y-honest"));
+}
+
+TEST_F(BatchEvaluationTest, OnceNoOtherHostIsRememberedOneHostsWorkersVerifyEachOther) {
+  // The price of the rule, bounded: once the other host is forgotten (gone
+  // for the registry's memory), two workers of one host verify each other.
+  slots_.address_of = {
+      {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"x-gone", "10.0.0.1:50000"}};
+  slots_.Add("x-gone");
+  slots_.MakeUnusable("x-gone");
+  slots_.Add("a1");
+  options_.verify_fraction = 1.0;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  slots_.Add("a2");
+  for (int k = 0; k < 2; ++k) {
+    ASSERT_TRUE(evaluation->SendChunks());
+    client_.Answer(client_.sends.size() - 1);
+    evaluation->DrainCompletions();
+  }
+  EXPECT_FALSE(evaluation->complete()) << "x-gone could still verify";
+  slots_.forgotten.insert("x-gone");
+  evaluation->SendChunks();  // the stuck chunk is decided again
+  ASSERT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("a1", "a2"));
+  EXPECT_THAT(slots_.quarantined, IsEmpty());
+}
+
+TEST_F(BatchEvaluationTest, AnAgreeingAnswerOfOneHostIsNotInTheMinority) {
+  // a1 and a2 (one host) agree and wait for another host; b1, asked again
+  // after losing its link, agrees too: accepted on a1 and b1, and nobody,
+  // a2 least of all, is quarantined as a minority.
+  slots_.address_of = {
+      {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"b1", "10.0.0.1:50000"}};
+  slots_.Add("a1");
+  options_.verify_fraction = 1.0;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  slots_.Add("b1");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "b1");
+  client_.Finish(client_.sends.size() - 1, absl::UnavailableError("link cut"));
+  evaluation->DrainCompletions();
+  slots_.Add("a2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "a2");
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete());
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "b1") << "its link is back";
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("a1", "b1"));
+  EXPECT_THAT(slots_.quarantined, IsEmpty());
+}
+
+TEST_F(BatchEvaluationTest, AWorkerOfAnotherHostThatReportedAnErrorIsNotWaitedFor) {
+  // b1 fails the chunk with an error of its own (it had its chance): two
+  // workers of one host verify each other at once, and b1 is blamed.
+  slots_.address_of = {
+      {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"b1", "10.0.0.1:50000"}};
+  slots_.Add("a1");
+  options_.verify_fraction = 1.0;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  slots_.Add("b1");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "b1");
+  client_.Finish(client_.sends.size() - 1, absl::FailedPreconditionError("env exploded"));
+  evaluation->DrainCompletions();
+  slots_.Add("a2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "a2");
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("a1", "a2"));
+  ASSERT_EQ(slots_.blamed.size(), 1u);
+  EXPECT_EQ(slots_.blamed[0].first, "b1");
+}
+
+TEST_F(BatchEvaluationTest, AProbationersLoneAnswerWaitsWhileAnotherHostCouldVerifyIt) {
+  // A probationer's answer is accepted alone when no other worker could
+  // check it, but not while a worker of another host was here a moment
+  // ago (the renamer's next name must not get its lie in alone).
+  slots_.address_of = {{"new", "10.0.0.7:40001"}, {"x", "10.0.0.1:50000"}};
+  slots_.on_probation = {"new"};
+  slots_.Add("new");
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  slots_.Add("x");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "new");
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete()) << "verified on x";
+  slots_.MakeUnusable("x");  // x left before it was asked
+  EXPECT_FALSE(evaluation->SendChunks());
+  EXPECT_FALSE(evaluation->complete()) << "x could be back soon";
+  slots_.forgotten.insert("x");
+  evaluation->SendChunks();
+  ASSERT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("new"));
 }
 
 TEST_F(BatchEvaluationTest, OnOneHostEveryWorkerMayVerify) {

@@ -249,33 +249,39 @@ TEST_F(WorkerRegistryTest, AnotherHostCountsWhileLiveNotLongQuarantinedOrLeftWit
   join("liar", "10.0.0.7", lq);
   const std::string honest = join("honest", "10.0.0.1", lq);
   join("other-env", "10.0.0.2", mc);
-  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
-  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", nullptr)) << "any environment";
-  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.2", &mc)) << "only its own host offers it";
-  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.1", &lq)) << "the liar's host offers it too";
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", nullptr, {})) << "any environment";
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.2", &mc, {})) << "only its own host offers it";
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.1", &lq, {})) << "the liar's host offers it too";
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq, {honest})) << "it is excepted";
   // Quarantined for a short while: it will be back to verify.
   ASSERT_TRUE(registry_.QuarantineIdentity(honest, "test", 1000).ok());
-  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
   // Quarantined for longer than the memory (caught lying): not waited for.
   ASSERT_TRUE(registry_.QuarantineIdentity(honest, "test", memory_ms).ok());
-  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
   registry_.Release(honest);
-  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
   // Left: remembered for the memory's length, then forgotten.
   registry_.Remove(honest, "test");
-  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
   clock_.Advance(memory_ms - 1);
-  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
   clock_.Advance(1);
-  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
   // A worker dropped for silence is remembered as one that left.
   join("silent", "10.0.0.3", lq);
   clock_.Advance(kTimeoutMs + 1);
   registry_.ExpireStale();
   EXPECT_TRUE(registry_.List().empty());
-  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_TRUE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
   clock_.Advance(memory_ms);
-  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq));
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
+  // Caught lying (a long quarantine) and gone: not waited for either.
+  const std::string caught = join("caught", "10.0.0.4", lq);
+  ASSERT_TRUE(registry_.QuarantineIdentity(caught, "test", memory_ms).ok());
+  registry_.Remove(caught, "test");
+  EXPECT_FALSE(slots.OtherHostOffers("10.0.0.7", &lq, {}));
 }
 
 TEST_F(WorkerRegistryTest, TheSharedCatalogIsMadeOncePerChangeAndOncePerQuarantineEnd) {
