@@ -181,18 +181,24 @@ std::optional<CallParts> PartsOf(const grpc::ClientContext& context, SteadyClock
   const std::string value(it->second.data(), it->second.size());
   const size_t comma = value.find(',');
   if (comma == std::string::npos) return std::nullopt;
-  char* end = nullptr;
-  const long long start_ns = std::strtoll(value.c_str(), &end, 10);
-  const long long end_ns = std::strtoll(value.c_str() + comma + 1, &end, 10);
-  auto ns = [](SteadyClock::time_point t) {
-    return static_cast<double>(
-        std::chrono::duration_cast<std::chrono::nanoseconds>(t.time_since_epoch()).count());
+  // Two integers and nothing else; anything malformed is no breakdown.
+  char* rest = nullptr;
+  errno = 0;
+  const long long start_ns = std::strtoll(value.c_str(), &rest, 10);
+  if (errno != 0 || rest != value.c_str() + comma) return std::nullopt;
+  const long long end_ns = std::strtoll(value.c_str() + comma + 1, &rest, 10);
+  if (errno != 0 || rest != value.c_str() + value.size() || end_ns < start_ns) return std::nullopt;
+  auto ns = [](SteadyClock::time_point t) -> int64_t {
+    return std::chrono::duration_cast<std::chrono::nanoseconds>(t.time_since_epoch()).count();
   };
+  // Differences in integer nanoseconds first (the clock's values are too
+  // large for a double's 53 bits to keep every nanosecond), then in ms.
+  auto ms = [](int64_t nanos) { return static_cast<double>(nanos) / 1e6; };
   CallParts parts;
-  parts.total = (ns(received) - ns(sent)) / 1e6;
-  parts.to_handler = (static_cast<double>(start_ns) - ns(sent)) / 1e6;
-  parts.handler = static_cast<double>(end_ns - start_ns) / 1e6;
-  parts.from_handler = (ns(received) - static_cast<double>(end_ns)) / 1e6;
+  parts.total = ms(ns(received) - ns(sent));
+  parts.to_handler = ms(static_cast<int64_t>(start_ns) - ns(sent));
+  parts.handler = ms(static_cast<int64_t>(end_ns - start_ns));
+  parts.from_handler = ms(ns(received) - static_cast<int64_t>(end_ns));
   return parts;
 }
 

@@ -185,10 +185,19 @@ void WatchCursor::MarkJobSent(Step* step) {
   sent_whole_job_ = true;
 }
 
-void WatchCursor::SetJob(Step* step, const LiveJob& live) {
-  step->event.job =
-      sent_whole_job_ ? ToJobSummary(live, hub_->reason_(live)) : ToJob(live, hub_->reason_(live));
+void WatchCursor::SetJob(Step* step, const LiveJob& live, std::optional<LiveJobSnapshot>* whole) {
+  if (sent_whole_job_) {
+    step->event.job = ToJobSummary(live, hub_->reason_(live));
+  } else {
+    *whole = SnapshotOf(live, hub_->reason_(live));
+  }
   MarkJobSent(step);
+}
+
+void WatchCursor::AssembleWhole(Step* step, const std::optional<LiveJobSnapshot>& whole) {
+  if (!whole.has_value()) return;
+  step->event.job = ToJob(*whole);
+  step->event.job.latest.reset();
 }
 
 void WatchCursor::SetStoredJob(Step* step) {
@@ -202,10 +211,11 @@ void WatchCursor::TakeBuffered(Step* step) {
   next_ = step->event.record->iteration + 1;
 }
 
-WatchCursor::Step WatchCursor::FromLiveBuffer(const LiveJob& live, bool more) {
+WatchCursor::Step WatchCursor::FromLiveBuffer(const LiveJob& live, bool more,
+                                              std::optional<LiveJobSnapshot>* whole) {
   Step step;
   TakeBuffered(&step);
-  SetJob(&step, live);
+  SetJob(&step, live, whole);
   step.more = more;
   return step;
 }
@@ -252,9 +262,15 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextStored() {
 absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
   LiveJob* job = job_.get();
   if (!buffer_.empty()) {
-    absl::MutexLock lock(&job->mu);
-    const bool more = buffer_.front().iteration + 1 < job->published;
-    return FromLiveBuffer(*job, more);
+    Step step;
+    std::optional<LiveJobSnapshot> whole;
+    {
+      absl::MutexLock lock(&job->mu);
+      const bool more = buffer_.front().iteration + 1 < job->published;
+      step = FromLiveBuffer(*job, more, &whole);
+    }
+    AssembleWhole(&step, whole);
+    return step;
   }
   Step step;
   int64_t read_from = -1, read_to = -1;
@@ -269,12 +285,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
     if (next_ < job->published) {
       if (next_ >= job->ring_first) {
         record = job->ring[next_ - job->ring_first];
-        if (sent_whole_job_) {
-          step.event.job = ToJobSummary(*job, hub_->reason_(*job));
-        } else {
-          whole = SnapshotOf(*job, hub_->reason_(*job));
-        }
-        MarkJobSent(&step);
+        SetJob(&step, *job, &whole);
         ++next_;
         step.more = next_ < job->published;
       } else {
@@ -296,10 +307,7 @@ absl::StatusOr<WatchCursor::Step> WatchCursor::NextLive() {
     }
   }
   if (read_from < 0) {
-    if (whole.has_value()) {
-      step.event.job = ToJob(*whole);
-      step.event.job.latest.reset();
-    }
+    AssembleWhole(&step, whole);
     if (record != nullptr) step.event.record = *record;
     return step;
   }

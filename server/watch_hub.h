@@ -72,14 +72,20 @@ class WatchCursor {
   friend class WatchHub;
   WatchCursor() = default;
   // Returns the first buffered record as an event with the job, whole or its
-  // summary (SetJob): the live job's, or stored_'s.
-  Step FromLiveBuffer(const LiveJob& live, bool more) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
+  // summary (SetJob): the live job's (a whole one left in *whole, for
+  // AssembleWhole after the lock), or stored_'s.
+  Step FromLiveBuffer(const LiveJob& live, bool more, std::optional<LiveJobSnapshot>* whole)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
   Step FromStoredBuffer();
   // Moves the first buffered record into `step`.
   void TakeBuffered(Step* step);
   // The event of a record, with the whole job for the stream's first event
-  // and its summary after it (JobEvent::job_is_summary).
-  void SetJob(Step* step, const LiveJob& live) ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
+  // and its summary after it (JobEvent::job_is_summary). The summary is set
+  // here; the whole job is a snapshot in *whole, assembled (O(d)) by
+  // AssembleWhole once the job's lock is released.
+  void SetJob(Step* step, const LiveJob& live, std::optional<LiveJobSnapshot>* whole)
+      ABSL_EXCLUSIVE_LOCKS_REQUIRED(live.mu);
+  static void AssembleWhole(Step* step, const std::optional<LiveJobSnapshot>& whole);
   void SetStoredJob(Step* step);
   // What SetJob and SetStoredJob share once the job is set.
   void MarkJobSent(Step* step);
