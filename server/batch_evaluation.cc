@@ -355,7 +355,8 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
   const int64_t took_ms = context_.clock->MonotonicMs() - attempt.started_ms;
   durations_ms_.push_back(took_ms);
   context_.ledger->RecordAnswer(job_id_, took_ms, chunk.end - chunk.begin, worker_micros);
-  chunk.answers.push_back({attempt.worker_id, std::move(results), attempt.worker_host});
+  chunk.answers.push_back({attempt.worker_id, std::move(results), attempt.worker_host,
+                           context_.slots->OnProbation(attempt.worker_id)});
   if (!chunk.verify && context_.slots->OnProbation(attempt.worker_id) &&
       AnyEligibleOutside(*context_.slots, {attempt.worker_id}, options_.environment)) {
     // Not accepted on a probationer's word: a second worker verifies it.

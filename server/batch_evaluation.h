@@ -96,7 +96,8 @@ class BatchEvaluation {
   struct Answer {
     std::string worker_id;
     std::vector<RolloutResult> results;
-    std::string host;  // the answering worker's peer host (PeerHost of its address)
+    std::string host;           // the answering worker's peer host (PeerHost of its address)
+    bool on_probation = false;  // its identity owed verified chunks when it answered
   };
   // An error a worker reported for a chunk (blame not yet decided).
   struct Failure {
@@ -125,6 +126,10 @@ class BatchEvaluation {
     // The host whose workers alone agreed on it while a worker of another
     // host could verify (not a verification: AcceptAgreement); "" otherwise.
     std::string one_host;
+    // Hosts whose workers' agreement an answer of another host contradicted
+    // (kept across reruns): their agreement never counts on its own, not
+    // even once no other host is remembered.
+    std::set<std::string> contradicted_hosts;
   };
   // One send of a chunk to a worker.
   struct Attempt {

@@ -28,24 +28,34 @@ bool BatchEvaluation::OtherHostCouldVerify(const Chunk& chunk, const std::string
 bool BatchEvaluation::AcceptAgreement(int chunk_index, bool* only_one_host) {
   Chunk& chunk = chunks_[chunk_index];
   if (only_one_host != nullptr) *only_one_host = false;
-  // Whether two answers of `host` may verify each other, asked once per
-  // host: two identities of one machine (a worker that renames itself, say)
-  // are one machine's word, not a verification while a worker of another
-  // machine could give one (now, or once back from a restart, a cut link or
-  // a short quarantine). On one machine (every worker on loopback) they are
-  // all there is.
-  std::vector<std::pair<std::string, bool>> one_host_allowed;
+  const std::vector<Answer>& answers = chunk.answers;
+  // Whether two answers of `host`, one of them from an identity on
+  // probation, may verify each other, asked once per host: new identities
+  // of one machine (a worker that renames itself, say) are one machine's
+  // word, not a verification while a worker of another machine could give
+  // one (now, or once back from a restart, a cut link or a short
+  // quarantine), nor ever once another machine's answer contradicted them.
+  // On one machine (every worker on loopback) they are all there is. Two
+  // identities in good standing of one host verify each other as any two
+  // (were they to collude, nothing could tell: docs/reliability.md).
+  std::vector<std::pair<std::string, bool>> other_host_could;  // OtherHostCouldVerify, by host
   auto allowed = [&](const std::string& host) {
-    for (const auto& [h, ok] : one_host_allowed) {
-      if (h == host) return ok;
+    if (chunk.contradicted_hosts.count(host) > 0) return false;
+    for (const auto& [h, could] : other_host_could) {
+      if (h == host) return !could;
     }
-    const bool ok = !OtherHostCouldVerify(chunk, host);
-    one_host_allowed.emplace_back(host, ok);
-    return ok;
+    const bool could = OtherHostCouldVerify(chunk, host);
+    other_host_could.emplace_back(host, could);
+    return !could;
+  };
+  // An answer of another host than `host` that differs from `results`.
+  auto contradicted = [&](const std::string& host, const std::vector<RolloutResult>& results) {
+    return std::any_of(answers.begin(), answers.end(), [&](const Answer& a) {
+      return !a.host.empty() && a.host != host && !SameResults(a.results, results);
+    });
   };
   // The newest answer first (the one that just came), each with every
   // earlier one: the first pair of distinct workers that agree and count.
-  const std::vector<Answer>& answers = chunk.answers;
   for (size_t j = answers.size(); j-- > 1;) {
     for (size_t i = 0; i < j; ++i) {
       const Answer& first = answers[i];
@@ -53,10 +63,18 @@ bool BatchEvaluation::AcceptAgreement(int chunk_index, bool* only_one_host) {
       if (first.worker_id == latest.worker_id || !SameResults(first.results, latest.results)) {
         continue;
       }
-      if (!latest.host.empty() && first.host == latest.host && !allowed(latest.host)) {
-        chunk.one_host = latest.host;
-        if (only_one_host != nullptr) *only_one_host = true;
-        continue;
+      if (!latest.host.empty() && first.host == latest.host &&
+          (first.on_probation || latest.on_probation)) {
+        if (contradicted(latest.host, latest.results)) {
+          chunk.contradicted_hosts.insert(latest.host);
+        }
+        if (!allowed(latest.host)) {
+          chunk.one_host = latest.host;
+          // What the newest answer did (a later one that disagrees with
+          // everything is a mismatch, as ever).
+          if (only_one_host != nullptr && j + 1 == answers.size()) *only_one_host = true;
+          continue;
+        }
       }
       // Two distinct workers agree: those that answered otherwise are in
       // the minority (an answer that agrees with theirs is not).

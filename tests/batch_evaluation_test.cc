@@ -655,6 +655,7 @@ TEST_F(BatchEvaluationTest, TwoIdentitiesOfOneHostDoNotVerifyEachOtherWhileAnoth
                        {"liar-b", "10.0.0.7:40002"},
                        {"x-honest", "10.0.0.1:50000"},
                        {"y-honest", "10.0.0.2:50000"}};
+  slots_.on_probation = {"liar-a", "liar-b"};  // new identities, as a renamer's are
   slots_.Add("liar-a");
   options_.verify_fraction = 1.0;
   std::unique_ptr<BatchEvaluation> evaluation = Make();
@@ -706,6 +707,7 @@ TEST_F(BatchEvaluationTest, TwoIdentitiesOfOneHostAloneAreHeldUntilAnotherHostVe
                        {"liar-b", "10.0.0.7:40002"},
                        {"x-honest", "10.0.0.1:50000"},
                        {"y-honest", "10.0.0.2:50000"}};
+  slots_.on_probation = {"liar-a", "liar-b"};
   slots_.Add("x-honest");
   slots_.MakeUnusable("x-honest");  // it was here a moment ago
   slots_.Add("liar-a");
@@ -758,6 +760,7 @@ TEST_F(BatchEvaluationTest, OnceNoOtherHostIsRememberedOneHostsWorkersVerifyEach
   // for the registry's memory), two workers of one host verify each other.
   slots_.address_of = {
       {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"x-gone", "10.0.0.1:50000"}};
+  slots_.on_probation = {"a1", "a2"};
   slots_.Add("x-gone");
   slots_.MakeUnusable("x-gone");
   slots_.Add("a1");
@@ -784,6 +787,7 @@ TEST_F(BatchEvaluationTest, AnAgreeingAnswerOfOneHostIsNotInTheMinority) {
   // a2 least of all, is quarantined as a minority.
   slots_.address_of = {
       {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"b1", "10.0.0.1:50000"}};
+  slots_.on_probation = {"a1", "a2"};
   slots_.Add("a1");
   options_.verify_fraction = 1.0;
   std::unique_ptr<BatchEvaluation> evaluation = Make();
@@ -816,6 +820,7 @@ TEST_F(BatchEvaluationTest, AWorkerOfAnotherHostThatReportedAnErrorIsNotWaitedFo
   // workers of one host verify each other at once, and b1 is blamed.
   slots_.address_of = {
       {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"b1", "10.0.0.1:50000"}};
+  slots_.on_probation = {"a1", "a2"};
   slots_.Add("a1");
   options_.verify_fraction = 1.0;
   std::unique_ptr<BatchEvaluation> evaluation = Make();
@@ -861,6 +866,78 @@ TEST_F(BatchEvaluationTest, AProbationersLoneAnswerWaitsWhileAnotherHostCouldVer
   evaluation->SendChunks();
   ASSERT_TRUE(evaluation->complete());
   EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("new"));
+}
+
+TEST_F(BatchEvaluationTest, TwoWorkersInGoodStandingOfOneHostVerifyEachOther) {
+  // The rule is for new identities: two of one host in good standing agree
+  // as any two (a two-host cluster with one faulty worker still decides).
+  slots_.address_of = {
+      {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"b1", "10.0.0.1:50000"}};
+  slots_.Add("a1");
+  options_.verify_fraction = 1.0;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  slots_.Add("b1");
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "b1");
+  client_.Answer(client_.sends.size() - 1, /*off=*/0.5);  // b1 is wrong
+  evaluation->DrainCompletions();
+  slots_.Add("a2");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "a2");
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("a1", "a2"));
+  ASSERT_EQ(slots_.quarantined.size(), 1u);
+  EXPECT_EQ(slots_.quarantined[0].first, "b1");
+}
+
+TEST_F(BatchEvaluationTest, AOneHostPairAnotherHostContradictedIsNotAcceptedOnceItIsForgotten) {
+  // liar-a and liar-b (new identities of one host) agree; x-honest, of
+  // another host, answers otherwise and leaves. Forgetting x does not let
+  // the pair verify itself: it waits for another host, whose agreement
+  // with x decides.
+  slots_.address_of = {{"liar-a", "10.0.0.7:40001"},
+                       {"liar-b", "10.0.0.7:40002"},
+                       {"x-honest", "10.0.0.1:50000"},
+                       {"y-honest", "10.0.0.2:50000"}};
+  slots_.on_probation = {"liar-a", "liar-b"};
+  slots_.Add("liar-a");
+  options_.verify_fraction = 1.0;
+  std::unique_ptr<BatchEvaluation> evaluation = Make();
+  ASSERT_TRUE(evaluation->Split());  // one chunk
+  ASSERT_TRUE(evaluation->SendChunks());
+  client_.Answer(0, /*off=*/-0.5);
+  evaluation->DrainCompletions();
+  slots_.Add("x-honest");
+  slots_.MakeUnusable("x-honest");  // here a moment ago
+  slots_.Add("liar-b");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "liar-b");
+  client_.Answer(client_.sends.size() - 1, /*off=*/-0.5);
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete());
+  slots_.Add("x-honest");  // back
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "x-honest");
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  EXPECT_FALSE(evaluation->complete());
+  slots_.MakeUnusable("x-honest");
+  slots_.forgotten.insert("x-honest");
+  evaluation->SendChunks();
+  EXPECT_FALSE(evaluation->complete()) << "x contradicted them";
+  slots_.Add("y-honest");
+  ASSERT_TRUE(evaluation->SendChunks());
+  EXPECT_EQ(client_.sends.back().worker_id, "y-honest");
+  client_.Answer(client_.sends.size() - 1);
+  evaluation->DrainCompletions();
+  ASSERT_TRUE(evaluation->complete());
+  EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("x-honest", "y-honest"));
 }
 
 TEST_F(BatchEvaluationTest, OnOneHostEveryWorkerMayVerify) {
