@@ -180,7 +180,7 @@ std::optional<CallParts> PartsOf(const grpc::ClientContext& context, SteadyClock
   if (it == trailers.end()) return std::nullopt;
   const std::string value(it->second.data(), it->second.size());
   const size_t comma = value.find(',');
-  if (comma == std::string::npos) return std::nullopt;
+  if (comma == std::string::npos || comma == 0 || comma + 1 == value.size()) return std::nullopt;
   // Two integers and nothing else; anything malformed is no breakdown.
   char* rest = nullptr;
   errno = 0;

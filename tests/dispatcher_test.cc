@@ -272,6 +272,9 @@ class FakeWorkerClient : public WorkerClient {
       case Behaviour::kLocalSendFailure:
         return CoordinatorFailure(
             absl::ResourceExhaustedError("chunk message of 70 MiB is over the 64 MiB limit"));
+      case Behaviour::kSendOutOfMemory:
+      case Behaviour::kAnswerThenOutOfMemory:
+        break;  // Send throws before any call runs (above)
     }
     return absl::InternalError("unknown behaviour");
   }
