@@ -137,12 +137,14 @@ rpgpe_test_group(store_and_wire_tests
 # lines; the worker's chunk threads ---
 rpgpe_test_group(coordinator_tests
   FILES worker_registry_test dispatcher_test dispatch_ledger_test batch_evaluation_test
+        batch_verification_test
         hub_session_test job_manager_test job_manager_store_test live_job_test
         job_scheduler_test job_committer_test job_executor_test watch_hub_test
         history_pages_test environment_catalog_test limits_test metrics_test chunk_threads_test
   LIBS rpgpe_coordinator_lib rpgpe_worker_lib rpgpe_job_store_testing rpgpe_daemon rpgpe_metrics_http
        PkgConfig::HTTPLIB nlohmann_json::nlohmann_json)
 set_tests_properties(worker_registry_test dispatch_ledger_test batch_evaluation_test
+                     batch_verification_test
                      hub_session_test history_pages_test limits_test metrics_test live_job_test
                      job_scheduler_test watch_hub_test job_committer_test PROPERTIES TIMEOUT 60)
 set_tests_properties(dispatcher_test job_manager_test job_manager_store_test job_executor_test
