@@ -357,7 +357,7 @@ void BatchEvaluation::OnAnswer(Attempt& attempt, std::vector<RolloutResult> resu
   context_.ledger->RecordAnswer(job_id_, took_ms, chunk.end - chunk.begin, worker_micros);
   chunk.answers.push_back({attempt.worker_id, std::move(results), attempt.worker_host,
                            context_.slots->OnProbation(attempt.worker_id)});
-  if (!chunk.verify && context_.slots->OnProbation(attempt.worker_id) &&
+  if (!chunk.verify && chunk.answers.back().on_probation &&
       AnyEligibleOutside(*context_.slots, {attempt.worker_id}, options_.environment)) {
     // Not accepted on a probationer's word: a second worker verifies it.
     chunk.verify = true;

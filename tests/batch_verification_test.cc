@@ -8,6 +8,7 @@
 #include <memory>
 #include <set>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "absl/status/status.h"
@@ -349,30 +350,42 @@ TEST_F(BatchEvaluationTest, OnceNoOtherHostIsRememberedOneHostsWorkersVerifyEach
   EXPECT_THAT(slots_.quarantined, IsEmpty());
 }
 
-TEST_F(BatchEvaluationTest, AnAgreeingAnswerOfOneHostIsNotInTheMinority) {
-  // a1 and a2 (one host) agree and wait for another host; b1, asked again
-  // after losing its link, agrees too: accepted on a1 and b1, and nobody,
-  // a2 least of all, is quarantined as a minority.
-  slots_.address_of = {
-      {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"b1", "10.0.0.1:50000"}};
-  slots_.on_probation = {"a1", "a2"};
-  slots_.Add("a1");
-  options_.verify_fraction = 1.0;
-  std::unique_ptr<BatchEvaluation> evaluation = Make();
-  ASSERT_TRUE(evaluation->Split());  // one chunk
-  ASSERT_TRUE(evaluation->SendChunks());
-  client_.Answer(0);
-  evaluation->DrainCompletions();
-  slots_.Add("b1");
-  ASSERT_TRUE(evaluation->SendChunks());
-  EXPECT_EQ(client_.sends.back().worker_id, "b1");
-  client_.Finish(client_.sends.size() - 1, absl::UnavailableError("link cut"));
-  evaluation->DrainCompletions();
-  slots_.Add("a2");
-  ASSERT_TRUE(evaluation->SendChunks());
-  EXPECT_EQ(client_.sends.back().worker_id, "a2");
-  client_.Answer(client_.sends.size() - 1);
-  evaluation->DrainCompletions();
+// a1 and a2, new identities of one host, and b1 of another: a1 answers,
+// b1 is asked to verify and ends with `failure`, then a2 answers as a1 did.
+class OneHostPairTest : public BatchEvaluationTest {
+ protected:
+  std::unique_ptr<BatchEvaluation> PairAfterTheOtherHostFails(absl::Status failure) {
+    slots_.address_of = {
+        {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"b1", "10.0.0.1:50000"}};
+    slots_.on_probation = {"a1", "a2"};
+    slots_.Add("a1");
+    options_.verify_fraction = 1.0;
+    std::unique_ptr<BatchEvaluation> evaluation = Make();
+    EXPECT_TRUE(evaluation->Split());  // one chunk
+    EXPECT_TRUE(evaluation->SendChunks());
+    client_.Answer(0);
+    evaluation->DrainCompletions();
+    slots_.Add("b1");
+    EXPECT_TRUE(evaluation->SendChunks());
+    EXPECT_EQ(client_.sends.back().worker_id, "b1");
+    client_.Finish(client_.sends.size() - 1, std::move(failure));
+    evaluation->DrainCompletions();
+    slots_.Add("a2");
+    EXPECT_TRUE(evaluation->SendChunks());
+    EXPECT_EQ(client_.sends.back().worker_id, "a2");
+    client_.Answer(client_.sends.size() - 1);
+    evaluation->DrainCompletions();
+    return evaluation;
+  }
+};
+
+TEST_F(OneHostPairTest, AnAgreeingAnswerOfOneHostIsNotInTheMinority) {
+  // b1 lost its link: a1 and a2 wait for another host; b1, asked again,
+  // agrees too: accepted on a1 and b1, and nobody, a2 least of all, is
+  // quarantined as a minority.
+  std::unique_ptr<BatchEvaluation> evaluation =
+      PairAfterTheOtherHostFails(absl::UnavailableError("link cut"));
+  ASSERT_EQ(client_.sends.size(), 3u);
   EXPECT_FALSE(evaluation->complete());
   ASSERT_TRUE(evaluation->SendChunks());
   EXPECT_EQ(client_.sends.back().worker_id, "b1") << "its link is back";
@@ -383,29 +396,12 @@ TEST_F(BatchEvaluationTest, AnAgreeingAnswerOfOneHostIsNotInTheMinority) {
   EXPECT_THAT(slots_.quarantined, IsEmpty());
 }
 
-TEST_F(BatchEvaluationTest, AWorkerOfAnotherHostThatReportedAnErrorIsNotWaitedFor) {
-  // b1 fails the chunk with an error of its own (it had its chance): two
-  // workers of one host verify each other at once, and b1 is blamed.
-  slots_.address_of = {
-      {"a1", "10.0.0.7:40001"}, {"a2", "10.0.0.7:40002"}, {"b1", "10.0.0.1:50000"}};
-  slots_.on_probation = {"a1", "a2"};
-  slots_.Add("a1");
-  options_.verify_fraction = 1.0;
-  std::unique_ptr<BatchEvaluation> evaluation = Make();
-  ASSERT_TRUE(evaluation->Split());  // one chunk
-  ASSERT_TRUE(evaluation->SendChunks());
-  client_.Answer(0);
-  evaluation->DrainCompletions();
-  slots_.Add("b1");
-  ASSERT_TRUE(evaluation->SendChunks());
-  EXPECT_EQ(client_.sends.back().worker_id, "b1");
-  client_.Finish(client_.sends.size() - 1, absl::FailedPreconditionError("env exploded"));
-  evaluation->DrainCompletions();
-  slots_.Add("a2");
-  ASSERT_TRUE(evaluation->SendChunks());
-  EXPECT_EQ(client_.sends.back().worker_id, "a2");
-  client_.Answer(client_.sends.size() - 1);
-  evaluation->DrainCompletions();
+TEST_F(OneHostPairTest, AWorkerOfAnotherHostThatReportedAnErrorIsNotWaitedFor) {
+  // b1 fails the chunk with an error of its own (it had its chance): a1
+  // and a2 verify each other at once, and b1 is blamed.
+  std::unique_ptr<BatchEvaluation> evaluation =
+      PairAfterTheOtherHostFails(absl::FailedPreconditionError("env exploded"));
+  ASSERT_EQ(client_.sends.size(), 3u);
   ASSERT_TRUE(evaluation->complete());
   EXPECT_THAT(evaluation->chunks()[0].answered_by, ElementsAre("a1", "a2"));
   ASSERT_EQ(slots_.blamed.size(), 1u);
