@@ -26,6 +26,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <fstream>
 #include <functional>
@@ -546,9 +547,10 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
   std::vector<std::vector<std::string>> flags;
   std::vector<std::vector<nlohmann::json>> traces;
   for (int j = 0; j < kJobs; ++j) {
-    // Long enough to run through the minute of faults (about 350 iterations
-    // a second go through this cluster with every chunk verified, fewer in a
-    // sanitized build).
+    // Long enough for many faults: with every chunk verified about 900
+    // iterations a second go through this cluster while no fault restarts the
+    // coordinator (the ten jobs in about 33 s; a restart costs seconds), fewer
+    // in a sanitized build.
     flags.push_back(MountainCarFlags((2800 + 50 * j) / testing::kBuildSlowdown, 500 + j));
     // Deadlines of about 2 s (the slack plus 250 ms per round of rollouts).
     flags.back().insert(flags.back().end(), {"--rollout-budget-ms", "250"});
@@ -573,6 +575,13 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
 
   std::mt19937_64 rng(20261215);
   auto below = [&](int n) { return std::uniform_int_distribution<int>(0, n - 1)(rng); };
+  // The first four faults are the four kinds in a seeded random order, then
+  // the kinds are drawn at random: the first faults are of different kinds
+  // however soon the jobs end (sooner as the cluster gets faster, and sooner
+  // still while the faults spare the coordinator).
+  std::vector<int> kinds = {0, 1, 2, 3};
+  std::shuffle(kinds.begin(), kinds.end(), rng);
+  int injections = 0;  // faults injected so far
   std::map<std::string, int> injected;
   const Clock::time_point chaos_start = Clock::now();
   auto all_final = [&] {
@@ -588,7 +597,9 @@ TEST_F(NetnsChaos, TenJobsThroughAMinuteOfFaultsEndWithTheirLocalHistories) {
   while (MillisecondsSince(chaos_start) < kChaosMs && !all_final()) {
     std::this_thread::sleep_for(std::chrono::milliseconds(800 + below(1700)));
     const int victim = below(kHonest);
-    switch (below(4)) {
+    const int kind = injections < 4 ? kinds[injections] : below(4);
+    ++injections;
+    switch (kind) {
       case 0:  // the coordinator dies and comes back on the same store
         coordinator_->Signal(SIGKILL);
         coordinator_->Wait();
