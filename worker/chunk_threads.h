@@ -1,8 +1,10 @@
-// The threads a worker runs its chunks on. Every chunk starts at once: on
-// an idle thread, or on a new one when every thread is busy (a chunk never
-// waits behind another, as with a thread of its own); a thread stays for the
-// chunks after it, so once as many threads exist as chunks ever ran at once
-// (the coordinator's max_in_flight_per_worker, 2 by default), no thread is
+// The threads a worker runs its chunks on, and its session's reader
+// (worker_session.h: the thread that reads a chunk answers it and gives the
+// reading to one of these). Every task starts at once: on an idle thread, or
+// on a new one when every thread is busy (a chunk never waits behind another,
+// as with a thread of its own); a thread stays for the tasks after it, so
+// once as many threads exist as tasks ever ran at once (the reader and the
+// coordinator's max_in_flight_per_worker chunks, 2 by default), no thread is
 // created per chunk.
 //
 //   ChunkThreads threads;

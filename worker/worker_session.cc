@@ -51,7 +51,8 @@ struct WorkerSession::Connection {
 
   absl::Mutex mu;
   std::map<uint64_t, std::shared_ptr<std::atomic<bool>>> in_flight ABSL_GUARDED_BY(mu);
-  int running ABSL_GUARDED_BY(mu) = 0;  // chunks being answered on chunk_threads_
+  int running ABSL_GUARDED_BY(mu) = 0;           // chunks being answered on chunk_threads_
+  bool reads_ended ABSL_GUARDED_BY(mu) = false;  // the stream's last Read returned false
   bool ended ABSL_GUARDED_BY(mu) = false;
   bool welcomed ABSL_GUARDED_BY(mu) = false;
   int64_t heartbeat_interval_ms ABSL_GUARDED_BY(mu) = 1000;
@@ -125,6 +126,16 @@ struct WorkerSession::Connection {
     absl::MutexLock lock(&mu);
     auto it = in_flight.find(id);
     if (it != in_flight.end()) it->second->store(true);
+  }
+
+  // The reader saw the stream end (EndReads); ServeOnce waits for it.
+  void EndReads() {
+    absl::MutexLock lock(&mu);
+    reads_ended = true;
+  }
+  void AwaitReadsEnded() {
+    absl::MutexLock lock(&mu);
+    mu.Await(absl::Condition(&reads_ended));
   }
 
   // The stream ended: the heartbeat thread stops and every chunk in flight
@@ -245,18 +256,10 @@ std::string WorkerSession::ServeOnce() {
     if (connection->Heartbeat(options_.welcome_timeout_ms)) silent = true;
   });
 
-  v1::CoordinatorMessage message;
-  while (connection->stream->Read(&message)) {
-    const auto received = std::chrono::steady_clock::now();
-    connection->last_received_ms = NowMs();
-    if (message.has_welcome()) {
-      OnWelcome(connection.get(), message.welcome());
-    } else if (message.has_chunk()) {
-      OnChunk(connection, std::move(*message.mutable_chunk()), received);
-    } else if (message.has_cancel()) {
-      connection->Cancel(message.cancel().chunk_id());
-    }
-  }
+  // This thread reads until the first chunk; from then on, whichever thread
+  // read the chunk before.
+  ReadMessages(connection);
+  connection->AwaitReadsEnded();
 
   connected_.Set(0);
   connection->End();
@@ -266,6 +269,22 @@ std::string WorkerSession::ServeOnce() {
   if (silent) return "no word from the coordinator within the heartbeat timeout";
   return absl::StrCat(absl::StatusCodeToString(static_cast<absl::StatusCode>(status.error_code())),
                       ": ", SanitizeForLog(status.error_message()));
+}
+
+void WorkerSession::ReadMessages(const std::shared_ptr<Connection>& connection) {
+  v1::CoordinatorMessage message;
+  while (connection->stream->Read(&message)) {
+    const auto received = std::chrono::steady_clock::now();
+    connection->last_received_ms = NowMs();
+    if (message.has_welcome()) {
+      OnWelcome(connection.get(), message.welcome());
+    } else if (message.has_chunk()) {
+      if (OnChunk(connection, std::move(*message.mutable_chunk()), received)) return;
+    } else if (message.has_cancel()) {
+      connection->Cancel(message.cancel().chunk_id());
+    }
+  }
+  connection->EndReads();
 }
 
 void WorkerSession::OnWelcome(Connection* connection, const v1::SessionWelcome& w) {
@@ -280,7 +299,7 @@ void WorkerSession::OnWelcome(Connection* connection, const v1::SessionWelcome& 
   connected_.Set(1);
 }
 
-void WorkerSession::OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request,
+bool WorkerSession::OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request,
                             std::chrono::steady_clock::time_point received) {
   auto cancel = std::make_shared<std::atomic<bool>>(false);
   const uint64_t id = request.chunk_id();
@@ -298,13 +317,15 @@ void WorkerSession::OnChunk(const std::shared_ptr<Connection>& connection, v1::C
     v1::WorkerMessage out;
     *out.mutable_result() = ChunkResultToProto(refused);
     connection->Write(out);
-    return;
+    return false;
   }
   connection->Track(id, cancel);
-  chunk_threads_.Run([this, connection, cancel, id, received, request = std::move(request)] {
-    AnswerChunk(connection.get(), id, request, cancel.get(), received);
-    connection->Untrack(id);
-  });
+  // The reading goes on on another thread, and this one, already running,
+  // answers the chunk: the chunk's evaluation waits for no thread to wake.
+  chunk_threads_.Run([this, connection] { ReadMessages(connection); });
+  AnswerChunk(connection.get(), id, request, cancel.get(), received);
+  connection->Untrack(id);
+  return true;
 }
 
 void WorkerSession::AnswerChunk(Connection* connection, uint64_t id,

@@ -80,13 +80,21 @@ class WorkerSession {
   void Run();
   // One session, from dialling to its end; returns why it ended.
   std::string ServeOnce();
-  // ServeOnce's handlers of the coordinator's messages. OnChunk refuses the
-  // chunk (Cancelled) once Stop was called, else AnswerChunk evaluates it on
-  // one of chunk_threads_ (at once, beside any other in flight): the answer
-  // is sent unless the chunk was cancelled. `received` is when the request was read: the answer
-  // reports the time since then (ChunkResult.worker_micros).
+  // Reads the coordinator's messages and handles them until the stream ends
+  // (then Connection::EndReads) or until a chunk: the thread that read a
+  // chunk gives the reading to one of chunk_threads_ and answers the chunk
+  // itself, so a chunk starts on the thread that read it, at once, beside any
+  // other in flight (one reader at a time: the next starts only after this
+  // one's last Read).
+  void ReadMessages(const std::shared_ptr<Connection>& connection);
+  // ReadMessages's handlers. OnChunk refuses the chunk (Cancelled) once Stop
+  // was called and returns false (this thread reads on); else it starts the
+  // next reader, answers the chunk (AnswerChunk: the answer is sent unless
+  // the chunk was cancelled) and returns true. `received` is when the request
+  // was read: the answer reports the time since then
+  // (ChunkResult.worker_micros).
   void OnWelcome(Connection* connection, const v1::SessionWelcome& welcome);
-  void OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request,
+  bool OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request,
                std::chrono::steady_clock::time_point received);
   void AnswerChunk(Connection* connection, uint64_t id, const v1::ChunkRequest& request,
                    const std::atomic<bool>* cancel, std::chrono::steady_clock::time_point received);
