@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
 """End-to-end throughput: rollouts per second of one job through the service
 (a coordinator and 1 or 2 workers on loopback, one rollout thread each)
-against the in-process trainer with 1 or 2 threads, on the same spec; the
-coordinator's time per iteration as N and d grow; and where an iteration's
-time goes on the coordinator, phase by phase (rpgpe_iteration_phase_seconds
-scraped from its /metrics before and after each job: docs/observability.md).
+against the in-process trainer with 1 or 2 threads, on the same spec; where
+a whole job's wall time goes, service against in-process (the CLI processes,
+the job on the coordinator, its iterations); the coordinator's time per
+iteration as N and d grow; and where an iteration's time goes on the
+coordinator, phase by phase (rpgpe_iteration_phase_seconds scraped from its
+/metrics before and after each job: docs/observability.md).
 
     bench/e2e.py [--bin build/bin] [--quick] [--repeats R] [--output FILE.md]
 
@@ -99,12 +101,19 @@ class Cluster:
         being each phase's mean seconds per iteration over this job."""
         rpgpe = os.path.join(self.bin, "rpgpe")
         before = self.phase_totals()
-        start = time.monotonic()
+        start, start_unix = time.monotonic(), time.time()
         job = json.loads(run([rpgpe, "submit", "--output", "json", "--coordinator",
                               self.address] + flags))
         job_id = job["id"]
         run([rpgpe, "watch", job_id, "--coordinator", self.address])
         wall = time.monotonic() - start
+        end_unix = time.time()
+        # The job's life on the coordinator (its clock is this machine's: unix ms).
+        status = json.loads(run([rpgpe, "status", job_id, "--output", "json", "--coordinator",
+                                 self.address]))
+        self.last_timeline = (status["created_unix_ms"] / 1e3 - start_unix,
+                              (status["updated_unix_ms"] - status["created_unix_ms"]) / 1e3,
+                              end_unix - status["updated_unix_ms"] / 1e3)
         history = [json.loads(l) for l in run(
             [rpgpe, "history", job_id, "--output", "json", "--coordinator",
              self.address]).splitlines() if l.strip()]  # {"type": "iteration", ...} lines
@@ -114,6 +123,10 @@ class Cluster:
             s1, c1 = after.get(phase, (0.0, 0))
             s0, c0 = before.get(phase, (0.0, 0))
             phases[phase] = (s1 - s0) / (c1 - c0) if c1 > c0 else 0.0
+        # The job's whole time in iterations: every phase of every iteration (the phases'
+        # totals are per iteration; the last iteration has no next one to schedule).
+        self.last_iterations_seconds = sum(
+            after.get(p, (0.0, 0))[0] - before.get(p, (0.0, 0))[0] for p in PHASES)
         return wall, history, phases
 
     def close(self):
@@ -127,11 +140,65 @@ class Cluster:
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
-def local_rollouts_per_s(bin_dir, flags, threads, rollouts):
+def local_job(bin_dir, flags, threads):
+    """Runs the job in-process: (wall seconds, the sum of its iterations' `seconds`)."""
     start = time.monotonic()
-    run([os.path.join(bin_dir, "rpgpe"), "local", "--threads", str(threads), "--output", "json"]
-        + flags)
-    return rollouts / (time.monotonic() - start)
+    out = run([os.path.join(bin_dir, "rpgpe"), "local", "--threads", str(threads), "--output",
+               "json"] + flags)
+    wall = time.monotonic() - start
+    records = [json.loads(line) for line in out.splitlines() if line.strip()]
+    return wall, sum(r["seconds"] for r in records if "seconds" in r and "iteration" in r)
+
+
+def cli_start_seconds(bin_dir, repeats=9):
+    """The median wall time of `rpgpe --version` started from here: what every CLI process
+    costs before it does anything (exec, loading, static initialization, exit)."""
+    times = []
+    for _ in range(repeats):
+        start = time.monotonic()
+        run([os.path.join(bin_dir, "rpgpe"), "--version"])
+        times.append(time.monotonic() - start)
+    return statistics.median(times)
+
+
+def emit_job_breakdown(emit, jobs, cli_start, median):
+    """The table of where a whole job's wall time goes, service against in-process."""
+    emit("### Where a job's wall time goes (2 workers against 2 threads; ms per job" +
+         (", median of the runs)" if len(next(iter(jobs.values()), [])) > 1 else ")"))
+    emit()
+    emit("Service, on one clock (this machine's; the coordinator's `created_unix_ms` and "
+         "`updated_unix_ms` of the job): `to the job` from the start of `rpgpe submit` to the "
+         "job's creation (the CLI's start, connecting, the request); `on the coordinator` "
+         "from its creation to its end, of which `iterations` is every phase of every "
+         "iteration (the coordinator's /metrics) and `other` the rest (the durable submit, "
+         "scheduling, the final result); `after` from the job's end until `rpgpe watch` has "
+         "exited (the last message, the process's exit; `rpgpe watch` itself started while the "
+         "job ran). In-process (`rpgpe local`): `CLI start` is `rpgpe --version`'s wall time "
+         f"from here ({cli_start * 1e3:.1f} ms: exec, loading, static initialization, exit), "
+         "`iterations` its records' `seconds`, `other` the rest (set-up, the final result). "
+         "`ratio` is in-process wall / service wall; `with equal iterations` the ratio if the "
+         "service's iterations took the in-process time and nothing else changed; "
+         "`iterations only` the ratio of the iteration times alone.")
+    emit()
+    emit("| case | service wall | to the job | on the coordinator | iterations | other | after "
+         "| in-process wall | CLI start | iterations | other | ratio | with equal iterations | "
+         "iterations only |")
+    emit("|---|" + "---|" * 13)
+    for case, runs in jobs.items():
+        def m(key):
+            return median([r[key] for r in runs])
+        wall, its = m("wall"), m("iterations")
+        to_job, on_coord, after = (median([r["timeline"][i] for r in runs]) for i in range(3))
+        lwall, lits = m("local_wall"), m("local_iterations")
+        ratio = median([r["local_wall"] / r["wall"] for r in runs])
+        equal = median([r["local_wall"] / (r["wall"] - r["iterations"] + r["local_iterations"])
+                        for r in runs])
+        only = median([r["local_iterations"] / r["iterations"] for r in runs])
+        cells = [wall, to_job, on_coord, its, on_coord - its, after, lwall, cli_start, lits,
+                 lwall - cli_start - lits]
+        emit(f"| {case} | " + " | ".join(f"{c * 1e3:,.1f}" for c in cells) +
+             f" | {ratio:.2f} | {equal:.2f} | {only:.2f} |")
+    emit()
 
 
 def main():
@@ -166,6 +233,8 @@ def main():
              ("synthetic", 100, "1 ms (T = 10 x 100 us)", 100, 10)]
     clusters = {k: Cluster(args.bin, k) for k in (1, 2)}
     breakdown = {}  # case -> [per-run {phase: mean seconds per iteration}] (2 workers)
+    jobs = {}  # case -> [per-run {part: seconds}] (2 workers, 2 threads)
+    cli_start = cli_start_seconds(args.bin)
     try:
         for env, step_us, cost, samples, iterations in cases:
             iterations = max(2, int(iterations * scale))
@@ -176,15 +245,22 @@ def main():
             for k in (1, 2):
                 locals_, remotes = [], []
                 for _ in range(args.repeats):
-                    locals_.append(local_rollouts_per_s(args.bin, flags, k, rollouts))
-                    wall, _, phases = clusters[k].run_job(flags)
+                    local_wall, local_iterations = local_job(args.bin, flags, k)
+                    locals_.append(rollouts / local_wall)
+                    cluster = clusters[k]
+                    wall, _, phases = cluster.run_job(flags)
                     remotes.append(rollouts / wall)
                     if k == 2:
                         breakdown.setdefault(row[0], []).append(phases)
+                        jobs.setdefault(row[0], []).append({
+                            "local_wall": local_wall, "local_iterations": local_iterations,
+                            "wall": wall, "timeline": cluster.last_timeline,
+                            "iterations": cluster.last_iterations_seconds})
                 ratio = median([r / l for r, l in zip(remotes, locals_)])
                 row += [f"{median(locals_):,.0f}", f"{median(remotes):,.0f}", f"{ratio:.2f}"]
             emit("| " + " | ".join(row) + " |")
         emit()
+        emit_job_breakdown(emit, jobs, cli_start, median)
         emit("### Coordinator time per iteration with free rollouts (synthetic, step_us = 0, "
              "T = 1, 2 workers)")
         emit()
