@@ -11,8 +11,11 @@ if(RPGPE_BUILD_BENCHMARKS AND benchmark_FOUND)
 endif()
 
 # Load test: the real coordinator with many simulated workers and jobs
-# (bench/load_test.cc). build/bin/rpgpe-loadtest --help lists the flags.
-add_executable(rpgpe-loadtest load_test.cc)
+# (bench/load_test.cc: the run and its report; load_fleet: the simulated workers; load_prober:
+# the status calls; load_latency: percentiles and the timing breakdown; load_process_stats:
+# the coordinator's memory and CPU). build/bin/rpgpe-loadtest --help lists the flags.
+add_executable(rpgpe-loadtest load_test.cc load_fleet.cc load_prober.cc load_latency.cc
+               load_process_stats.cc)
 target_include_directories(rpgpe-loadtest PRIVATE ${CLI11_INCLUDE_DIR})
 target_link_libraries(rpgpe-loadtest PRIVATE rpgpe_worker_lib rpgpe_common rpgpe_convert rpgpe_test_support
                       nlohmann_json::nlohmann_json)

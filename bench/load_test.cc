@@ -3,11 +3,9 @@
 //
 // Starts the real rpgpe-coordinator as a child process (loopback, ephemeral
 // port, a fresh job store in a temporary directory) and, in this process,
-// simulates --workers rollout workers: ONE grpc::Server hosting the real
-// rpgpe::WorkerService, listening on W distinct loopback ports, each port
-// registered with the coordinator as its own worker and heartbeated (from a
-// few pacer threads with asynchronous calls, NOT_FOUND -> register again) at
-// the interval the coordinator asks for. It then submits --jobs concurrent
+// simulates --workers rollout workers, each dialling the coordinator with a
+// worker session of its own and heartbeated from one pacer thread at the
+// interval the coordinator asks for. It then submits --jobs concurrent
 // jobs on the trivial `lq` environment and, while they run, issues GetJob
 // (random job) and ListJobs calls at --status-rate per second, each with a
 // deadline, and samples the coordinator's memory every 100 ms. Each status
@@ -21,19 +19,21 @@
 // Exit code 0 when every job succeeded, every status call answered OK
 // within its deadline and the coordinator shut down cleanly; 1 otherwise;
 // 2 for bad flags.
+//
+// The pieces, a file each:
+//   bench/load_fleet.h          the simulated workers (WorkerFleet)
+//   bench/load_prober.h         the status calls measured meanwhile (StatusProber)
+//   bench/load_latency.h        percentiles and the timing trailer's breakdown
+//   bench/load_process_stats.h  the coordinator's memory and CPU, the fd limit
+//   bench/load_test.cc          (this file) the flags, the run and its report
 #include <grpcpp/grpcpp.h>
-#include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
-#include <atomic>
 #include <cerrno>
 #include <chrono>
-#include <climits>
-#include <cmath>
-#include <condition_variable>
 #include <csignal>
 #include <cstdint>
 #include <cstdio>
@@ -44,28 +44,45 @@
 #include <fstream>
 #include <iostream>
 #include <memory>
-#include <mutex>
 #include <nlohmann/json.hpp>
 #include <optional>
-#include <random>
-#include <set>
 #include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
 
-#include "common/environment_fingerprint.h"
-#include "common/rollout_backend.h"
+#include "bench/load_fleet.h"
+#include "bench/load_latency.h"
+#include "bench/load_prober.h"
+#include "bench/load_process_stats.h"
 #include "proto/convert.h"
 #include "rpgpe/v1/rpgpe.grpc.pb.h"
-#include "server/rpc_timing.h"
 #include "service/job.h"
 #include "tests/support/process.h"
-#include "worker/chunk_evaluator.h"
 
 namespace {
 
-using SteadyClock = std::chrono::steady_clock;
+using rpgpe::loadtest::AskForTiming;
+using rpgpe::loadtest::BreakdownJson;
+using rpgpe::loadtest::CallParts;
+using rpgpe::loadtest::DeadlineIn;
+using rpgpe::loadtest::FdLimit;
+using rpgpe::loadtest::LatencySummary;
+using rpgpe::loadtest::MemorySampler;
+using rpgpe::loadtest::MsBetween;
+using rpgpe::loadtest::OwnCpuSeconds;
+using rpgpe::loadtest::PartsOf;
+using rpgpe::loadtest::ProcessCpuSeconds;
+using rpgpe::loadtest::ProcSample;
+using rpgpe::loadtest::RaiseFdLimit;
+using rpgpe::loadtest::ReadProcStatus;
+using rpgpe::loadtest::SecondsSince;
+using rpgpe::loadtest::StatusProber;
+using rpgpe::loadtest::SteadyClock;
+using rpgpe::loadtest::Summarize;
+using rpgpe::loadtest::ToJson;
+using rpgpe::loadtest::WorkerFleet;
+
 using rpgpe::testing::ChildProcess;
 namespace v1 = rpgpe::v1;
 
@@ -92,22 +109,10 @@ struct Flags {
   std::string coordinator_log_level = "info";
 };
 
-double SecondsSince(SteadyClock::time_point start) {
-  return std::chrono::duration<double>(SteadyClock::now() - start).count();
-}
-
-double MsBetween(SteadyClock::time_point a, SteadyClock::time_point b) {
-  return std::chrono::duration<double, std::milli>(b - a).count();
-}
-
 int64_t NowUnixMs() {
   return std::chrono::duration_cast<std::chrono::milliseconds>(
              std::chrono::system_clock::now().time_since_epoch())
       .count();
-}
-
-std::chrono::system_clock::time_point DeadlineIn(int64_t ms) {
-  return std::chrono::system_clock::now() + std::chrono::milliseconds(ms);
 }
 
 double MiB(int64_t kib) { return static_cast<double>(kib) / 1024.0; }
@@ -120,746 +125,7 @@ std::string OwnDirectory() {
   return exe.parent_path().string();
 }
 
-// ------------------------------------------------------------------ latencies
-
-struct LatencySummary {
-  int64_t count = 0;
-  double p50 = 0, p90 = 0, p99 = 0, max = 0;
-};
-
-// Nearest-rank percentiles.
-LatencySummary Summarize(std::vector<double> values) {
-  LatencySummary out;
-  out.count = static_cast<int64_t>(values.size());
-  if (values.empty()) return out;
-  std::sort(values.begin(), values.end());
-  auto rank = [&](double p) {
-    const auto n = static_cast<double>(values.size());
-    size_t index = static_cast<size_t>(std::ceil(p * n));
-    index = std::clamp<size_t>(index, 1, values.size());
-    return values[index - 1];
-  };
-  out.p50 = rank(0.50);
-  out.p90 = rank(0.90);
-  out.p99 = rank(0.99);
-  out.max = values.back();
-  return out;
-}
-
-nlohmann::json ToJson(const LatencySummary& s) {
-  return {{"count", s.count},
-          {"p50_ms", s.p50},
-          {"p90_ms", s.p90},
-          {"p99_ms", s.p99},
-          {"max_ms", s.max}};
-}
-
-// ------------------------------------------------------------- breakdown
-
-// One call's latency split by the coordinator's timing trailer
-// (server/rpc_timing.h; one steady clock for both processes of this
-// machine): the way to the handler (this process's send, the kernel, the
-// coordinator's reading and queueing of the request), the handler, and the
-// way back (serializing the reply, both sides' I/O, this process's
-// completion). In ms.
-struct CallParts {
-  double total = 0, to_handler = 0, handler = 0, from_handler = 0;
-};
-
-// Asks the coordinator for its timing trailer (before the call starts).
-void AskForTiming(grpc::ClientContext* context) {
-  context->AddMetadata(rpgpe::kRpcTimingRequestKey, "1");
-}
-
-// The parts of a finished call; nullopt when the answer had no trailer (an
-// older coordinator, or a call that failed before its handler ran).
-std::optional<CallParts> PartsOf(const grpc::ClientContext& context, SteadyClock::time_point sent,
-                                 SteadyClock::time_point received) {
-  const auto& trailers = context.GetServerTrailingMetadata();
-  const auto it = trailers.find(rpgpe::kRpcTimingTrailerKey);
-  if (it == trailers.end()) return std::nullopt;
-  const std::string value(it->second.data(), it->second.size());
-  const size_t comma = value.find(',');
-  if (comma == std::string::npos || comma == 0 || comma + 1 == value.size()) return std::nullopt;
-  // Two integers and nothing else; anything malformed is no breakdown.
-  char* rest = nullptr;
-  errno = 0;
-  const long long start_ns = std::strtoll(value.c_str(), &rest, 10);
-  if (errno != 0 || rest != value.c_str() + comma) return std::nullopt;
-  const long long end_ns = std::strtoll(value.c_str() + comma + 1, &rest, 10);
-  if (errno != 0 || rest != value.c_str() + value.size() || end_ns < start_ns) return std::nullopt;
-  auto ns = [](SteadyClock::time_point t) -> int64_t {
-    return std::chrono::duration_cast<std::chrono::nanoseconds>(t.time_since_epoch()).count();
-  };
-  // Differences in integer nanoseconds first (the clock's values are too
-  // large for a double's 53 bits to keep every nanosecond), then in ms.
-  auto ms = [](int64_t nanos) { return static_cast<double>(nanos) / 1e6; };
-  CallParts parts;
-  parts.total = ms(ns(received) - ns(sent));
-  parts.to_handler = ms(static_cast<int64_t>(start_ns) - ns(sent));
-  parts.handler = ms(static_cast<int64_t>(end_ns - start_ns));
-  parts.from_handler = ms(ns(received) - static_cast<int64_t>(end_ns));
-  return parts;
-}
-
-// Percentiles of each part, and where the slow tail's time goes: the mean
-// of each part over the calls whose total is at least the p99 of totals
-// (the p99 of a sum is not the sum of the parts' p99s).
-nlohmann::json BreakdownJson(const std::vector<CallParts>& calls) {
-  std::vector<double> total, to_handler, handler, from_handler;
-  for (const CallParts& c : calls) {
-    total.push_back(c.total);
-    to_handler.push_back(c.to_handler);
-    handler.push_back(c.handler);
-    from_handler.push_back(c.from_handler);
-  }
-  const LatencySummary totals = Summarize(total);
-  double tail_n = 0, tail_total = 0, tail_to = 0, tail_handler = 0, tail_from = 0;
-  for (const CallParts& c : calls) {
-    if (c.total < totals.p99) continue;
-    ++tail_n;
-    tail_total += c.total;
-    tail_to += c.to_handler;
-    tail_handler += c.handler;
-    tail_from += c.from_handler;
-  }
-  auto mean = [tail_n](double sum) { return tail_n > 0 ? sum / tail_n : 0.0; };
-  return {{"calls", calls.size()},
-          {"total", ToJson(totals)},
-          {"to_handler", ToJson(Summarize(to_handler))},
-          {"handler", ToJson(Summarize(handler))},
-          {"from_handler", ToJson(Summarize(from_handler))},
-          {"tail_at_or_above_p99",
-           {{"calls", tail_n},
-            {"total_ms", mean(tail_total)},
-            {"to_handler_ms", mean(tail_to)},
-            {"handler_ms", mean(tail_handler)},
-            {"from_handler_ms", mean(tail_from)}}}};
-}
-
-class LatencyLog {
- public:
-  void Add(double ms) {
-    std::lock_guard<std::mutex> lock(mu_);
-    values_.push_back(ms);
-  }
-  std::vector<double> Values() const {
-    std::lock_guard<std::mutex> lock(mu_);
-    return values_;
-  }
-
- private:
-  mutable std::mutex mu_;
-  std::vector<double> values_;
-};
-
-// ------------------------------------------------------------------ /proc
-
-struct ProcSample {
-  bool ok = false;
-  int64_t rss_kib = 0;
-  int64_t hwm_kib = 0;
-  int64_t threads = 0;
-};
-
-ProcSample ReadProcStatus(pid_t pid) {
-  ProcSample sample;
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    auto value = [&line](const char* key) -> std::optional<int64_t> {
-      const size_t n = std::strlen(key);
-      if (line.compare(0, n, key) != 0) return std::nullopt;
-      return std::strtoll(line.c_str() + n, nullptr, 10);
-    };
-    if (auto v = value("VmRSS:")) {
-      sample.rss_kib = *v;
-      sample.ok = true;
-    } else if (auto h = value("VmHWM:")) {
-      sample.hwm_kib = *h;
-    } else if (auto t = value("Threads:")) {
-      sample.threads = *t;
-    }
-  }
-  return sample;
-}
-
-// User + system CPU seconds of a process (from /proc/<pid>/stat); -1 if unreadable.
-double ProcessCpuSeconds(pid_t pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/stat");
-  std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-  const size_t paren = text.rfind(')');
-  if (paren == std::string::npos) return -1;
-  std::istringstream fields(text.substr(paren + 2));
-  std::string field;
-  // Fields after the command: state(3) ... utime(14) stime(15).
-  long long utime = 0, stime = 0;
-  for (int index = 3; index <= 15 && fields >> field; ++index) {
-    if (index == 14) utime = std::atoll(field.c_str());
-    if (index == 15) stime = std::atoll(field.c_str());
-  }
-  return static_cast<double>(utime + stime) / static_cast<double>(sysconf(_SC_CLK_TCK));
-}
-
-double OwnCpuSeconds() {
-  rusage usage{};
-  getrusage(RUSAGE_SELF, &usage);
-  auto seconds = [](const timeval& t) {
-    return static_cast<double>(t.tv_sec) + static_cast<double>(t.tv_usec) / 1e6;
-  };
-  return seconds(usage.ru_utime) + seconds(usage.ru_stime);
-}
-
-// Samples a process's memory and thread count every period until stopped.
-class MemorySampler {
- public:
-  MemorySampler(pid_t pid, std::chrono::milliseconds period) : pid_(pid), period_(period) {
-    thread_ = std::thread([this] { Run(); });
-  }
-  ~MemorySampler() { Stop(); }
-
-  void Stop() {
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      stopping_ = true;
-    }
-    cv_.notify_all();
-    if (thread_.joinable()) thread_.join();
-  }
-
-  int64_t peak_rss_kib() const { return peak_rss_kib_.load(); }
-  int64_t hwm_kib() const { return hwm_kib_.load(); }
-  int64_t peak_threads() const { return peak_threads_.load(); }
-  int64_t samples() const { return samples_.load(); }
-
- private:
-  void Run() {
-    std::unique_lock<std::mutex> lock(mu_);
-    while (!stopping_) {
-      lock.unlock();
-      const ProcSample s = ReadProcStatus(pid_);
-      if (s.ok) {
-        ++samples_;
-        peak_rss_kib_ = std::max(peak_rss_kib_.load(), s.rss_kib);
-        hwm_kib_ = std::max(hwm_kib_.load(), s.hwm_kib);
-        peak_threads_ = std::max(peak_threads_.load(), s.threads);
-      }
-      lock.lock();
-      cv_.wait_for(lock, period_, [this] { return stopping_; });
-    }
-  }
-
-  const pid_t pid_;
-  const std::chrono::milliseconds period_;
-  std::mutex mu_;
-  std::condition_variable cv_;
-  bool stopping_ = false;  // guarded by mu_
-  std::atomic<int64_t> peak_rss_kib_{0};
-  std::atomic<int64_t> hwm_kib_{0};
-  std::atomic<int64_t> peak_threads_{0};
-  std::atomic<int64_t> samples_{0};
-  std::thread thread_;
-};
-
-// ------------------------------------------------------------------ simulated workers
-
-// W simulated workers, each with a worker session of its own (its own
-// connection; gRPC's callback client API, so no thread is held per
-// worker), as W rpgpe-worker processes would have. The chunks they are
-// sent are evaluated for real (ChunkEvaluator over an in-process backend)
-// on one shared pool of evaluator threads, and answered on the session that
-// got them. A pacer thread heartbeats every session at the interval the
-// coordinator asks for, spread evenly, and times each acknowledgement; as
-// rpgpe-worker does, a session that carried traffic both ways within the
-// interval (an answer sent, a chunk received) skips its heartbeat.
-class WorkerFleet {
- public:
-  struct Stats {
-    int64_t registrations = 0;          // sessions welcomed
-    int64_t registration_failures = 0;  // sessions that ended before their welcome
-    int64_t reregistrations = 0;        // sessions that ended after it (none expected)
-    int64_t heartbeats = 0;
-    int64_t heartbeat_failures = 0;  // heartbeats never acknowledged
-    int64_t skipped = 0;             // always 0 (kept for the report's shape)
-    int64_t chunks = 0;              // chunks answered
-    std::string first_error;
-  };
-
-  WorkerFleet(const std::string& coordinator, int workers, int eval_threads)
-      : eval_threads_(std::max(1, eval_threads)) {
-    // Every simulated worker offers lq as a real one does (the coordinator
-    // resolves and dispatches jobs against what workers announce).
-    absl::StatusOr<std::string> fingerprint = rpgpe::EnvironmentFingerprint("lq");
-    rpgpe::EnvironmentInfo lq = *rpgpe::EnvironmentRegistry::Global().Info("lq");
-    lq.fingerprint = fingerprint.ok() ? *fingerprint : "";
-    lq_descriptor_ = rpgpe::EnvironmentInfoToProto(lq);
-    for (int t = 0; t < eval_threads_; ++t) {
-      evaluators_.emplace_back([this] { Evaluate(); });
-    }
-    sessions_.reserve(static_cast<size_t>(workers));
-    for (int w = 0; w < workers; ++w) {
-      grpc::ChannelArguments args;
-      args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);  // a connection of its own
-      args.SetInt("rpgpe.loadtest.worker", w);
-      auto channel =
-          grpc::CreateCustomChannel(coordinator, grpc::InsecureChannelCredentials(), args);
-      sessions_.push_back(
-          std::make_unique<Session>(this, channel, "loadtest-" + std::to_string(w)));
-    }
-    for (auto& session : sessions_) session->Begin();
-    pacer_ = std::thread([this] { Pace(); });
-  }
-
-  ~WorkerFleet() { Stop(); }
-
-  // Stops heartbeating, ends every session and waits for them to close.
-  void Stop() {
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      if (stopping_) return;
-      stopping_ = true;
-    }
-    cv_.notify_all();
-    if (pacer_.joinable()) pacer_.join();
-    for (auto& session : sessions_) session->Cancel();
-    for (auto& session : sessions_) session->WaitDone();
-    for (std::thread& t : evaluators_) t.join();
-  }
-
-  int registered() const { return registered_.load(); }
-  int64_t interval_ms() const { return interval_ms_.load(); }
-  LatencySummary heartbeat_latency() const { return Summarize(heartbeat_ms_.Values()); }
-  LatencySummary register_latency() const { return Summarize(register_ms_.Values()); }
-  Stats stats() const {
-    std::lock_guard<std::mutex> lock(mu_);
-    return stats_;
-  }
-
- private:
-  class Session : public grpc::ClientBidiReactor<v1::WorkerMessage, v1::CoordinatorMessage> {
-   public:
-    Session(WorkerFleet* fleet, std::shared_ptr<grpc::Channel> channel, std::string name)
-        : fleet_(fleet), stub_(v1::WorkerHub::NewStub(channel)), name_(std::move(name)) {}
-
-    void Begin() {
-      stub_->async()->Session(&context_, this);
-      v1::WorkerMessage hello;
-      hello.mutable_hello()->set_name(name_);
-      hello.mutable_hello()->set_threads(1);
-      hello.mutable_hello()->set_version("loadtest");
-      *hello.mutable_hello()->add_environments() = fleet_->lq_descriptor_;
-      hello_sent_ = SteadyClock::now();
-      Write(std::move(hello));
-      StartRead(&in_);
-      StartCall();
-    }
-
-    void Write(v1::WorkerMessage message) {
-      std::lock_guard<std::mutex> lock(mu_);
-      if (done_) return;
-      if (message.has_result()) last_answer_ = SteadyClock::now();
-      queue_.push_back(std::move(message));
-      if (!writing_) {
-        writing_ = true;
-        current_ = std::move(queue_.front());
-        queue_.pop_front();
-        StartWrite(&current_);
-      }
-    }
-
-    void Heartbeat() {
-      {
-        std::lock_guard<std::mutex> lock(mu_);
-        if (!welcomed_ || done_) return;
-        const SteadyClock::time_point recent =
-            SteadyClock::now() - std::chrono::milliseconds(fleet_->interval_ms());
-        if (last_answer_ > recent && last_chunk_ > recent) return;  // busy: no heartbeat due
-        if (heartbeat_pending_) {
-          std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
-          ++fleet_->stats_.heartbeat_failures;
-        }
-        heartbeat_pending_ = true;
-        heartbeat_sent_ = SteadyClock::now();
-      }
-      {
-        std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
-        ++fleet_->stats_.heartbeats;
-      }
-      v1::WorkerMessage beat;
-      beat.mutable_heartbeat();
-      Write(std::move(beat));
-    }
-
-    void Cancel() { context_.TryCancel(); }
-
-    void WaitDone() {
-      std::unique_lock<std::mutex> lock(mu_);
-      done_cv_.wait(lock, [this] { return done_; });
-    }
-
-    void OnWriteDone(bool ok) override {
-      std::lock_guard<std::mutex> lock(mu_);
-      if (!ok || queue_.empty()) {
-        writing_ = false;
-        return;
-      }
-      current_ = std::move(queue_.front());
-      queue_.pop_front();
-      StartWrite(&current_);
-    }
-
-    void OnReadDone(bool ok) override {
-      if (!ok) return;  // OnDone follows
-      if (in_.has_welcome()) {
-        {
-          std::lock_guard<std::mutex> lock(mu_);
-          welcomed_ = true;
-        }
-        fleet_->register_ms_.Add(MsBetween(hello_sent_, SteadyClock::now()));
-        fleet_->interval_ms_.store(std::max<int64_t>(10, in_.welcome().heartbeat_interval_ms()));
-        fleet_->registered_.fetch_add(1);
-        std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
-        ++fleet_->stats_.registrations;
-      } else if (in_.has_heartbeat_ack()) {
-        SteadyClock::time_point sent;
-        {
-          std::lock_guard<std::mutex> lock(mu_);
-          heartbeat_pending_ = false;
-          sent = heartbeat_sent_;
-        }
-        fleet_->heartbeat_ms_.Add(MsBetween(sent, SteadyClock::now()));
-      } else if (in_.has_chunk()) {
-        {
-          std::lock_guard<std::mutex> lock(mu_);
-          last_chunk_ = SteadyClock::now();
-        }
-        fleet_->Enqueue(this, std::move(*in_.mutable_chunk()));
-      }
-      StartRead(&in_);
-    }
-
-    void OnDone(const grpc::Status& status) override {
-      bool welcomed;
-      {
-        std::lock_guard<std::mutex> lock(mu_);
-        done_ = true;
-        welcomed = welcomed_;
-      }
-      {
-        std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
-        if (!fleet_->stopping_) {
-          if (welcomed) {
-            ++fleet_->stats_.reregistrations;
-          } else {
-            ++fleet_->stats_.registration_failures;
-          }
-          if (fleet_->stats_.first_error.empty()) {
-            fleet_->stats_.first_error =
-                "session: " + std::to_string(status.error_code()) + " " + status.error_message();
-          }
-        }
-      }
-      if (welcomed) fleet_->registered_.fetch_sub(1);
-      done_cv_.notify_all();
-    }
-
-   private:
-    WorkerFleet* const fleet_;
-    std::unique_ptr<v1::WorkerHub::Stub> stub_;
-    const std::string name_;
-    grpc::ClientContext context_;
-    v1::CoordinatorMessage in_;
-    SteadyClock::time_point hello_sent_;
-    std::mutex mu_;
-    std::condition_variable done_cv_;
-    std::deque<v1::WorkerMessage> queue_;  // guarded by mu_
-    v1::WorkerMessage current_;            // guarded by mu_ (alive until OnWriteDone)
-    bool writing_ = false;                 // guarded by mu_
-    bool welcomed_ = false;                // guarded by mu_
-    bool done_ = false;                    // guarded by mu_
-    bool heartbeat_pending_ = false;       // guarded by mu_
-    SteadyClock::time_point last_answer_;  // guarded by mu_: the last result written
-    SteadyClock::time_point last_chunk_;   // guarded by mu_: the last chunk read
-    SteadyClock::time_point heartbeat_sent_;
-  };
-
-  struct Task {
-    Session* session;
-    v1::ChunkRequest chunk;
-  };
-
-  void Enqueue(Session* session, v1::ChunkRequest chunk) {
-    std::lock_guard<std::mutex> lock(mu_);
-    tasks_.push_back({session, std::move(chunk)});
-    cv_.notify_one();
-  }
-
-  void Evaluate() {
-    rpgpe::InProcessBackend backend(1);
-    while (true) {
-      Task task;
-      {
-        std::unique_lock<std::mutex> lock(mu_);
-        cv_.wait(lock, [this] { return stopping_ || !tasks_.empty(); });
-        if (tasks_.empty()) return;
-        task = std::move(tasks_.front());
-        tasks_.pop_front();
-      }
-      // ChunkResult.worker_micros: the chunk's time here, from taking it off
-      // the queue to its answer. rpgpe-worker counts from reading the
-      // request, so its wait for a free chunk thread too; this queue is
-      // shared by every simulated worker (one process simulating them all),
-      // so its wait is the fleet's, not one worker's, and is left out.
-      const auto started = SteadyClock::now();
-      rpgpe::ChunkAnswer answer;
-      answer.chunk_id = task.chunk.chunk_id();
-      absl::StatusOr<rpgpe::ChunkBinding> binding =
-          rpgpe::ChunkBindingFromProto(task.chunk.binding());
-      if (binding.ok()) answer.binding = *binding;
-      absl::StatusOr<rpgpe::OwnedRolloutBatch> batch = rpgpe::ChunkRequestFromProto(task.chunk);
-      answer.results = batch.ok()
-                           ? rpgpe::EvaluateChunk(&backend, *batch, nullptr)
-                           : absl::StatusOr<std::vector<rpgpe::RolloutResult>>(batch.status());
-      answer.worker_micros =
-          std::chrono::duration_cast<std::chrono::microseconds>(SteadyClock::now() - started)
-              .count();
-      v1::WorkerMessage out;
-      *out.mutable_result() = rpgpe::ChunkResultToProto(answer);
-      task.session->Write(std::move(out));
-      std::lock_guard<std::mutex> lock(mu_);
-      ++stats_.chunks;
-    }
-  }
-
-  // Heartbeats every session once per interval, spread evenly over it.
-  void Pace() {
-    SteadyClock::time_point round = SteadyClock::now();
-    while (true) {
-      const int64_t interval = interval_ms_.load() > 0 ? interval_ms_.load() : 1000;
-      const auto period = std::chrono::microseconds(interval * 1000);
-      for (size_t k = 0; k < sessions_.size(); ++k) {
-        const auto due =
-            round + period * static_cast<int64_t>(k) / static_cast<int64_t>(sessions_.size());
-        {
-          std::unique_lock<std::mutex> lock(mu_);
-          if (cv_.wait_until(lock, due, [this] { return stopping_; })) return;
-        }
-        sessions_[k]->Heartbeat();
-      }
-      round += period;
-      if (round + period < SteadyClock::now()) round = SteadyClock::now();
-    }
-  }
-
-  const int eval_threads_;
-  rpgpe::v1::EnvironmentDescriptor lq_descriptor_;  // what each simulated worker announces
-  std::vector<std::unique_ptr<Session>> sessions_;
-  std::vector<std::thread> evaluators_;
-  std::thread pacer_;
-  std::atomic<int> registered_{0};
-  std::atomic<int64_t> interval_ms_{0};
-  LatencyLog heartbeat_ms_;
-  LatencyLog register_ms_;
-
-  mutable std::mutex mu_;
-  std::condition_variable cv_;
-  bool stopping_ = false;   // guarded by mu_
-  std::deque<Task> tasks_;  // guarded by mu_
-  Stats stats_;             // guarded by mu_
-};
-
-// ------------------------------------------------------------------ status client
-
-// GetJob on a random submitted job and ListJobs, alternately, at a steady
-// rate from one thread, each with a deadline. Open loop: calls are started
-// asynchronously on schedule, so a slow answer does not delay (and hide) the
-// calls after it.
-class StatusProber {
- public:
-  StatusProber(const std::string& coordinator, double rate_per_s, int64_t deadline_ms)
-      : deadline_ms_(deadline_ms),
-        period_(std::chrono::duration_cast<SteadyClock::duration>(
-            std::chrono::duration<double>(1.0 / rate_per_s))) {
-    grpc::ChannelArguments args;
-    args.SetInt(GRPC_ARG_USE_LOCAL_SUBCHANNEL_POOL, 1);
-    args.SetInt("rpgpe.loadtest.prober", 1);
-    stub_ = v1::Coordinator::NewStub(
-        grpc::CreateCustomChannel(coordinator, grpc::InsecureChannelCredentials(), args));
-    start_ = SteadyClock::now();
-    thread_ = std::thread([this] { Run(); });
-  }
-  ~StatusProber() { Stop(); }
-
-  void AddJob(const std::string& id) {
-    std::lock_guard<std::mutex> lock(mu_);
-    job_ids_.push_back(id);
-  }
-
-  // Stops issuing calls and waits for those in flight (each has a deadline).
-  void Stop() {
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      if (stopping_) return;
-      stopping_ = true;
-      stop_time_ = SteadyClock::now();
-    }
-    cv_.notify_all();
-    thread_.join();
-    std::unique_lock<std::mutex> lock(mu_);
-    cv_.wait(lock, [this] { return in_flight_ == 0; });
-  }
-
-  struct Result {
-    int64_t calls = 0;
-    int64_t deadline_misses = 0;
-    int64_t errors = 0;  // other non-OK answers
-    int64_t max_in_flight = 0;
-    std::string first_error;
-    double seconds = 0;
-    LatencySummary all, get_job, list_jobs;
-    std::vector<CallParts> get_job_parts, list_jobs_parts;
-  };
-  Result result() const {
-    std::lock_guard<std::mutex> lock(mu_);
-    Result r;
-    r.calls = calls_;
-    r.deadline_misses = misses_;
-    r.errors = errors_;
-    r.max_in_flight = max_in_flight_;
-    r.first_error = first_error_;
-    r.seconds = MsBetween(start_, stopping_ ? stop_time_ : SteadyClock::now()) / 1000.0;
-    std::vector<double> all = get_job_ms_;
-    all.insert(all.end(), list_jobs_ms_.begin(), list_jobs_ms_.end());
-    r.all = Summarize(all);
-    r.get_job = Summarize(get_job_ms_);
-    r.list_jobs = Summarize(list_jobs_ms_);
-    r.get_job_parts = get_job_parts_;
-    r.list_jobs_parts = list_jobs_parts_;
-    return r;
-  }
-  // Snapshot for progress lines: answered calls, deadline misses.
-  std::pair<int64_t, int64_t> calls_and_misses() const {
-    std::lock_guard<std::mutex> lock(mu_);
-    return {calls_, misses_};
-  }
-
- private:
-  struct Call {
-    grpc::ClientContext context;
-    std::string job_id;  // empty: ListJobs
-    v1::GetJobRequest get_request;
-    v1::Job job;
-    v1::ListJobsResponse list;
-    SteadyClock::time_point start;
-  };
-
-  void Run() {
-    std::mt19937_64 random(12345);
-    SteadyClock::time_point next = SteadyClock::now();
-    int64_t n = 0;
-    while (true) {
-      auto* call = new Call;
-      {
-        std::unique_lock<std::mutex> lock(mu_);
-        if (cv_.wait_until(lock, next, [this] { return stopping_; })) {
-          delete call;
-          return;
-        }
-        if (n % 2 == 0 && !job_ids_.empty()) {
-          call->job_id =
-              job_ids_[std::uniform_int_distribution<size_t>(0, job_ids_.size() - 1)(random)];
-        }
-        max_in_flight_ = std::max<int64_t>(max_in_flight_, ++in_flight_);
-      }
-      ++n;
-      call->context.set_deadline(DeadlineIn(deadline_ms_));
-      AskForTiming(&call->context);
-      call->start = SteadyClock::now();
-      auto done = [this, call](grpc::Status status) { Finish(call, status); };
-      if (!call->job_id.empty()) {
-        call->get_request.set_job_id(call->job_id);
-        stub_->async()->GetJob(&call->context, &call->get_request, &call->job, done);
-      } else {
-        stub_->async()->ListJobs(&call->context, &list_request_, &call->list, done);
-      }
-      next += period_;
-      // Only if this thread itself was held up: do not burst to catch up.
-      if (next < SteadyClock::now() - std::chrono::seconds(1)) next = SteadyClock::now();
-    }
-  }
-
-  void Finish(Call* call, const grpc::Status& status) {
-    const SteadyClock::time_point received = SteadyClock::now();
-    const double ms = MsBetween(call->start, received);
-    const std::optional<CallParts> parts =
-        status.ok() ? PartsOf(call->context, call->start, received) : std::nullopt;
-    std::lock_guard<std::mutex> lock(mu_);
-    ++calls_;
-    (call->job_id.empty() ? list_jobs_ms_ : get_job_ms_).push_back(ms);
-    if (parts.has_value())
-      (call->job_id.empty() ? list_jobs_parts_ : get_job_parts_).push_back(*parts);
-    if (status.error_code() == grpc::StatusCode::DEADLINE_EXCEEDED) {
-      ++misses_;
-    } else if (!status.ok()) {
-      ++errors_;
-    }
-    if (!status.ok() && first_error_.empty()) {
-      first_error_ = (call->job_id.empty() ? std::string("ListJobs") : "GetJob " + call->job_id) +
-                     ": " + std::to_string(status.error_code()) + " " + status.error_message();
-    }
-    delete call;
-    if (--in_flight_ == 0) cv_.notify_all();
-  }
-
-  const int64_t deadline_ms_;
-  const SteadyClock::duration period_;
-  const v1::ListJobsRequest list_request_;
-  std::unique_ptr<v1::Coordinator::Stub> stub_;
-  SteadyClock::time_point start_;
-
-  mutable std::mutex mu_;
-  std::condition_variable cv_;
-  bool stopping_ = false;              // guarded by mu_
-  SteadyClock::time_point stop_time_;  // guarded by mu_
-  std::vector<std::string> job_ids_;   // guarded by mu_
-  int64_t in_flight_ = 0, max_in_flight_ = 0;
-  int64_t calls_ = 0, misses_ = 0, errors_ = 0;
-  std::string first_error_;
-  std::vector<double> get_job_ms_, list_jobs_ms_;
-  std::vector<CallParts> get_job_parts_, list_jobs_parts_;  // answered with a trailer
-  std::thread thread_;
-};
-
 // ------------------------------------------------------------------ helpers
-
-struct FdLimit {
-  int64_t soft = 0;
-  int64_t hard = 0;
-};
-
-// Raises RLIMIT_NOFILE's soft limit to the hard limit (children inherit it).
-FdLimit RaiseFdLimit() {
-  rlimit limit{};
-  getrlimit(RLIMIT_NOFILE, &limit);
-  rlim_t target = limit.rlim_max;
-  if (target == RLIM_INFINITY) {
-    // The kernel refuses an infinite NOFILE limit; fs.nr_open is the ceiling.
-    int64_t nr_open = 1 << 20;
-    std::ifstream("/proc/sys/fs/nr_open") >> nr_open;
-    target = static_cast<rlim_t>(nr_open);
-  }
-  if (limit.rlim_cur < target) {
-    rlimit raised = limit;
-    raised.rlim_cur = target;
-    if (setrlimit(RLIMIT_NOFILE, &raised) != 0) {
-      std::fprintf(stderr, "loadtest: cannot raise the fd limit to %llu: %s\n",
-                   static_cast<unsigned long long>(target), std::strerror(errno));
-    }
-  }
-  getrlimit(RLIMIT_NOFILE, &limit);
-  auto value = [](rlim_t v) { return v == RLIM_INFINITY ? int64_t{-1} : static_cast<int64_t>(v); };
-  return {value(limit.rlim_cur), value(limit.rlim_max)};
-}
 
 std::string MakeTempDir() {
   const char* base = std::getenv("TMPDIR");
