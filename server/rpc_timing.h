@@ -1,7 +1,7 @@
 // Where a control-plane call's time goes, as seen from its handler: a
-// diagnostic for rpgpe-loadtest (bench/load_test.cc), which splits each
-// call's client-side latency into the way to the handler, the handler and
-// the way back.
+// diagnostic for rpgpe-loadtest (bench/load_test.cc; the split is in
+// bench/load_latency.h), which splits each call's client-side latency into
+// the way to the handler, the handler and the way back.
 //
 // A client that sends the request metadata `kRpcTimingRequestKey` (any
 // value) gets the trailer `kRpcTimingTrailerKey` = "<start>,<end>": when
