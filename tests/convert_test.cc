@@ -185,10 +185,28 @@ TEST(Convert, JobRequestRoundTripsFromTheDomainSide) {
   JobRequest r;
   r.name = "my job";
   r.env = {"lq", {{"noise", 0.5}}};
-  r.policy = {"mlp", "identity", false, {{1.0}, {2.0, 3.0}}, 0.5, {16}, 2.0};
+  r.policy = {"mlp",
+              "identity",
+              false,
+              {{1.0}, {2.0, 3.0}},
+              0.5,
+              {16},
+              2.0,
+              /*hidden=*/{},
+              /*output_tanh_scale=*/std::nullopt};
   r.method = "pgpe";
   r.variance_gradient = "exact";
-  r.step = {"adam", 0.5, 0.01, 0.8, 0.9, 1e-6, 0.02};
+  r.step = {"adam",
+            0.5,
+            0.01,
+            0.8,
+            0.9,
+            1e-6,
+            0.02,
+            /*momentum=*/std::nullopt,
+            /*max_speed=*/std::nullopt,
+            /*tau_learning_rate=*/std::nullopt,
+            /*tau_max_change=*/std::nullopt};
   r.lambda = {"fixed", 1e-4, 5.0, 1e-6, 1e-3};
   r.sampling = "symmetric";
   r.samples = 14;
@@ -533,7 +551,7 @@ TEST(Convert, TrainerStateKeepsTheObservationTotalsBitForBit) {
 }
 
 TEST(Convert, TrainingResultRoundTrips) {
-  TrainingResult r{{Vec({0.5}), Vec({0.25})}, -3.5, 50};
+  TrainingResult r{{Vec({0.5}), Vec({0.25})}, -3.5, 50, /*best=*/std::nullopt, /*obs_totals=*/{}};
   ExpectSameResult(TrainingResultFromProto(TrainingResultToProto(r)), r);
   EXPECT_FALSE(TrainingResultToProto(r).has_best());  // none: the message as before
   r.best = BestIterate{30, -1.25, {Vec({0.75}), Vec({0.5})}, SumsOf({{1.0}, {3.0}})};
@@ -606,7 +624,8 @@ Job FullJob() {
   job.latest = FullRecord();
   job.error = "none yet";
   job.reason = "waiting for workers";
-  job.result = TrainingResult{{Vec({9.0}), Vec({8.0})}, 1.25, 41};
+  job.result =
+      TrainingResult{{Vec({9.0}), Vec({8.0})}, 1.25, 41, /*best=*/std::nullopt, /*obs_totals=*/{}};
   job.created_unix_ms = 1700000000000;
   job.updated_unix_ms = 1700000000123;
   job.forked_from = "j-k3x9q-2";
@@ -662,8 +681,17 @@ TEST(Convert, JobRoundTripsWithTheLatestRecordWithoutItsVectors) {
 }
 
 TEST(Convert, JobSummaryRoundTrips) {
-  JobSummary s{"j-3", "three", JobState::kFailed, 4, 50, "brush", "pgpe-ob",
-               -1.5,  -2.25,   "diverged"};
+  JobSummary s{"j-3",
+               "three",
+               JobState::kFailed,
+               4,
+               50,
+               "brush",
+               "pgpe-ob",
+               -1.5,
+               -2.25,
+               "diverged",
+               /*best_test_return=*/std::nullopt};
   absl::StatusOr<JobSummary> back = JobSummaryFromProto(JobSummaryToProto(s));
   ASSERT_TRUE(back.ok()) << back.status();
   EXPECT_EQ(back->id, s.id);
@@ -1021,7 +1049,7 @@ TEST(Convert, EnvironmentDescriptorAndOfferRoundTrip) {
   ExpectSameDescriptor(EnvironmentInfoFromProto(EnvironmentInfoToProto(e)), e);
   // Unbounded ranges survive as infinities.
   EXPECT_TRUE(std::isinf(EnvironmentInfoFromProto(EnvironmentInfoToProto(e)).params[1].max));
-  const EnvironmentOffer offer{e, {"w-1", "w-2"}, {"a", "b"}};
+  const EnvironmentOffer offer{e, {"w-1", "w-2"}, {"a", "b"}, /*identities=*/{}};
   const EnvironmentOffer back = EnvironmentOfferFromProto(EnvironmentOfferToProto(offer));
   ExpectSameDescriptor(back.descriptor, e);
   EXPECT_EQ(back.worker_ids, offer.worker_ids);

@@ -1103,7 +1103,7 @@ TEST_F(DispatcherTest, DispatcherBackendEvaluatesThroughTheDispatcher) {
   MakeDispatcher(Options());
   AddWorker("10.0.0.1:7000", Behaviour::kOk);
   std::atomic<bool> cancelled{false};
-  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &cancelled, {}, {}});
+  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &cancelled, {}, {}, {}});
   const RolloutBatch batch = Batch();
 
   absl::StatusOr<std::vector<RolloutResult>> results = backend.Evaluate(batch);
@@ -1333,7 +1333,7 @@ TEST_F(DispatcherTest, TheRecheckBlamesTheTrainingBatchsWorkersNotTheTestEpisode
   MakeDispatcher(options);
   const std::string liar = AddWorker("10.0.0.1:7000", Behaviour::kAbsurd);
   std::atomic<bool> stop{false};
-  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &stop, {}, {}});
+  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &stop, {}, {}, {}});
   const RolloutBatch batch = Batch(3, 0, 5);
   absl::StatusOr<std::vector<RolloutResult>> suspect = backend.Evaluate(batch);
   ASSERT_TRUE(suspect.ok()) << suspect.status();
@@ -1372,7 +1372,7 @@ TEST_F(DispatcherTest, RecheckReplacesAbsurdAnswersAndQuarantinesTheirWorker) {
   MakeDispatcher(options);
   const std::string liar = AddWorker("10.0.0.1:7000", Behaviour::kAbsurd);
   std::atomic<bool> stop{false};
-  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &stop, {}, {}});
+  DispatcherBackend backend(dispatcher_.get(), JobRunContext{"job-7", &stop, {}, {}, {}});
   const RolloutBatch batch = Batch(3, 0, 5);
   absl::StatusOr<std::vector<RolloutResult>> suspect = backend.Evaluate(batch);
   ASSERT_TRUE(suspect.ok()) << suspect.status();

@@ -156,7 +156,7 @@ TEST(DescriptorDigest, CoversWhatTheCoordinatorTakesFromADescriptorAndNothingEls
       [](EnvironmentInfo* e) { e->observation_high.push_back(1.0); },
       [](EnvironmentInfo* e) { e->reward_min = -1e9; },
       [](EnvironmentInfo* e) { e->reward_max = 1e9; },
-      [](EnvironmentInfo* e) { e->params.push_back({.name = "extra"}); },
+      [](EnvironmentInfo* e) { e->params.push_back({.name = "extra", .doc = ""}); },
       [](EnvironmentInfo* e) { e->params.at(0).default_value += 0.5; },
       [](EnvironmentInfo* e) { e->params.at(0).min = -7.0; },
       [](EnvironmentInfo* e) { e->params.at(0).max = 7.0; },

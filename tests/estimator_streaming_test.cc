@@ -234,7 +234,9 @@ TEST(StreamingEstimator, MatchesTheMaterializedEstimatorWithinTheDerivedSummatio
     if (!degenerate) {
       EXPECT_LT(bound.v_hat, 1e-8 * std::abs(ref->v_hat));
       EXPECT_LT(bound.grad_j.norm(), 1e-8 * ref->grad_j.norm());
-      if (options.regularize) EXPECT_LT(bound.grad_v.norm(), 1e-8 * ref->grad_v.norm());
+      if (options.regularize) {
+        EXPECT_LT(bound.grad_v.norm(), 1e-8 * ref->grad_v.norm());
+      }
     }
   }
 }

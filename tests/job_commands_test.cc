@@ -295,7 +295,9 @@ TEST(Watch, ABehindWatcherGetsManyRecordsPerEventEachOnceInOrder) {
   }
   for (const v1::WatchJobEvent& e : live.events) {
     EXPECT_LE(1 + e.more_records_size(), 64);
-    if (!e.has_record()) EXPECT_EQ(e.more_records_size(), 0) << "never with a state";
+    if (!e.has_record()) {
+      EXPECT_EQ(e.more_records_size(), 0) << "never with a state";
+    }
   }
   ASSERT_EQ(cluster.Cli({"cancel", running_id}).exit_code, 0);
   const v1::Job cancelled = WaitForState(stub.get(), running_id, IsFinal, 60000);

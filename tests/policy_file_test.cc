@@ -111,7 +111,9 @@ TEST(ExplicitPolicySpec, WritesOutWhatTheEnvironmentSuppliesAndIsTheSamePolicy) 
     EXPECT_FALSE(out->features.empty());
     EXPECT_TRUE(out->bias.has_value());
     EXPECT_EQ(out->rbf_grid, 0);
-    if (out->features == "rbf") EXPECT_EQ(out->rbf_centers.size(), 2u);
+    if (out->features == "rbf") {
+      EXPECT_EQ(out->rbf_centers.size(), 2u);
+    }
     ExpectSamePolicy(c.spec, *out, car, centre, scale);
     absl::StatusOr<PolicySpec> again = ExplicitPolicySpec(*out, car);
     ASSERT_TRUE(again.ok()) << again.status();

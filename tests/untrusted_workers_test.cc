@@ -229,7 +229,9 @@ TEST_F(RenamingLiar, IsOnProbationUnderEveryNameAndPoisonsNoRecord) {
     EXPECT_THAT(q.identity(), HasSubstr(liar)) << q.reason();
   }
   for (const v1::WorkerInfo& w : workers) {
-    if (w.name().rfind(liar, 0) != 0) EXPECT_FALSE(w.quarantined()) << w.DebugString();
+    if (w.name().rfind(liar, 0) != 0) {
+      EXPECT_FALSE(w.quarantined()) << w.DebugString();
+    }
   }
 }
 

@@ -73,7 +73,7 @@ absl::StatusOr<std::vector<EnvironmentOffer>> LocalCatalog() {
   std::vector<EnvironmentOffer> offers;
   for (EnvironmentInfo& info : *catalog) {
     info.digest = DescriptorDigest(info);  // what a coordinator computes of this descriptor
-    offers.push_back({std::move(info), {"local"}, {"local"}});
+    offers.push_back({std::move(info), {"local"}, {"local"}, /*identities=*/{}});
   }
   return offers;
 }

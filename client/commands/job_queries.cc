@@ -244,7 +244,8 @@ void PrintOffers(const std::vector<EnvironmentOffer>& offers, const std::string&
         << e.defaults.features << (e.defaults.bias ? " with a bias" : "")
         << "\n  offered by: " << absl::StrJoin(o.worker_names, ", ") << "\n";
     if (e.has_reward_range()) {  // as a parameter's range: "in [1, 2]", "<= 0"
-      out << "  reward per step: " << DescribeRange({.min = e.reward_min, .max = e.reward_max})
+      out << "  reward per step: "
+          << DescribeRange({.name = "", .min = e.reward_min, .max = e.reward_max, .doc = ""})
           << "\n";
     }
     if (e.discrete_actions > 0) {
@@ -253,7 +254,8 @@ void PrintOffers(const std::vector<EnvironmentOffer>& offers, const std::string&
     } else if (!e.action_low.empty()) {
       std::vector<std::string> ranges;
       for (size_t i = 0; i < e.action_low.size(); ++i) {
-        ranges.push_back(DescribeRange({.min = e.action_low[i], .max = e.action_high[i]}));
+        ranges.push_back(DescribeRange(
+            {.name = "", .min = e.action_low[i], .max = e.action_high[i], .doc = ""}));
       }
       out << "  actions clipped to: " << absl::StrJoin(ranges, "; ") << "\n";
     }

@@ -72,7 +72,8 @@ struct WorkersAction {
 // the identities released or quarantined.
 int WorkersCommand(JobService& jobs, const WorkersAction& action, const CommandIo& io);
 inline int WorkersCommand(JobService& jobs, const std::string& release, const CommandIo& io) {
-  return WorkersCommand(jobs, WorkersAction{.release = release}, io);
+  return WorkersCommand(
+      jobs, WorkersAction{.release = release, .quarantine = "", .evict = "", .reason = ""}, io);
 }
 
 // The offers (all, or those of environment `name` with their parameters);

@@ -6,7 +6,20 @@
 
 static const rpgpe_param_spec kParams[1] = {{"gain", 5.0, 0.0, 1.0, 0, 0, "a gain"}};
 static const rpgpe_env_descriptor kDescriptor = {
-    "bad-descriptor", "1", "invalid on purpose", 1, 1, 10, 0.9, 1, kParams, NULL, NULL,
+    "bad-descriptor",
+    "1",
+    "invalid on purpose",
+    1,
+    1,
+    10,
+    0.9,
+    1,
+    kParams,
+    NULL,
+    NULL,
+    NULL,
+    NULL,
+    0,
 };
 
 static const rpgpe_env_descriptor* Describe(void) { return &kDescriptor; }

@@ -56,7 +56,8 @@ static const rpgpe_env_descriptor kDescriptor = {
     "evil", "1",        "A test environment with a fault for every plugin-host promise",
     1,      1,          5,
     1.0,    kNumParams, kParams,
-    NULL,   NULL,
+    NULL,   NULL,       NULL,
+    NULL,   0,
 };
 
 struct rpgpe_env_instance {

@@ -37,7 +37,8 @@ static const rpgpe_env_descriptor kDescriptor = {
     "looper", "1",        "A test environment whose step() never returns on chosen samples",
     1,        1,          5,
     1.0,      kNumParams, kParams,
-    NULL,     NULL,
+    NULL,     NULL,       NULL,
+    NULL,     0,
 };
 
 struct rpgpe_env_instance {

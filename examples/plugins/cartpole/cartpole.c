@@ -75,19 +75,23 @@ static const rpgpe_env_descriptor kDescriptor = {
     .discrete_actions = 2,
 };
 #else
+/* Designated, so that it builds with the plugin ABI's version-1 header too
+ * (tests/CMakeLists.txt's cartpole_abi_v1): the version-2 fields it leaves
+ * out (action_low, action_high, discrete_actions) are zero, declaring no
+ * action space. */
 static const rpgpe_env_descriptor kDescriptor = {
-    "cartpole",
-    "1",
-    "Cart-pole (Barto, Sutton & Anderson 1983; Gymnasium CartPole-v1 dynamics) with a "
-    "continuous force clipped to [-force_max, force_max]; reward 1 per step",
-    4,
-    1,
-    500,
-    0.99,
-    kNumParams,
-    kParams,
-    kObservationLow,
-    kObservationHigh,
+    .name = "cartpole",
+    .version = "1",
+    .description = "Cart-pole (Barto, Sutton & Anderson 1983; Gymnasium CartPole-v1 dynamics) "
+                   "with a continuous force clipped to [-force_max, force_max]; reward 1 per step",
+    .state_dim = 4,
+    .action_dim = 1,
+    .default_horizon = 500,
+    .default_discount = 0.99,
+    .num_params = kNumParams,
+    .params = kParams,
+    .observation_low = kObservationLow,
+    .observation_high = kObservationHigh,
 };
 #endif
 
