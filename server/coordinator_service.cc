@@ -193,7 +193,9 @@ class WatchReactor final : public grpc::ServerWriteReactor<v1::WatchJobEvent> {
         bytes += size;
         *message.add_more_records() = std::move(record);
         next->event.record.reset();
-        last = std::move(next->event);
+        // emplace, not =: the same value, and GCC 12 no longer warns that the
+        // record just reset may be read uninitialized (-Wmaybe-uninitialized).
+        last.emplace(std::move(next->event));
         if (!next->more) break;
       }
       if (last.has_value()) {
