@@ -185,28 +185,30 @@ TEST(Convert, JobRequestRoundTripsFromTheDomainSide) {
   JobRequest r;
   r.name = "my job";
   r.env = {"lq", {{"noise", 0.5}}};
-  r.policy = {"mlp",
-              "identity",
-              false,
-              {{1.0}, {2.0, 3.0}},
-              0.5,
-              {16},
-              2.0,
-              /*hidden=*/{},
-              /*output_tanh_scale=*/std::nullopt};
+  // Every field set (designated, so that a field added later cannot shift
+  // the values into the wrong members): the converter checks no semantics.
+  r.policy = {.kind = "mlp",
+              .features = "identity",
+              .bias = false,
+              .rbf_centers = {{1.0}, {2.0, 3.0}},
+              .rbf_width = 0.5,
+              .rbf_widths = {0.25, 0.75},
+              .rbf_grid = 7,
+              .hidden = {16, 8},
+              .output_tanh_scale = 2.0};
   r.method = "pgpe";
   r.variance_gradient = "exact";
-  r.step = {"adam",
-            0.5,
-            0.01,
-            0.8,
-            0.9,
-            1e-6,
-            0.02,
-            /*momentum=*/std::nullopt,
-            /*max_speed=*/std::nullopt,
-            /*tau_learning_rate=*/std::nullopt,
-            /*tau_max_change=*/std::nullopt};
+  r.step = {.kind = "adam",
+            .alpha = 0.5,
+            .learning_rate = 0.01,
+            .beta1 = 0.8,
+            .beta2 = 0.9,
+            .epsilon = 1e-6,
+            .tau_floor = 0.02,
+            .momentum = 0.85,
+            .max_speed = 0.3,
+            .tau_learning_rate = 0.04,
+            .tau_max_change = 0.15};
   r.lambda = {"fixed", 1e-4, 5.0, 1e-6, 1e-3};
   r.sampling = "symmetric";
   r.samples = 14;
@@ -231,6 +233,8 @@ TEST(Convert, JobRequestRoundTripsFromTheDomainSide) {
   EXPECT_EQ(back.policy.bias, r.policy.bias);
   EXPECT_EQ(back.policy.rbf_centers, r.policy.rbf_centers);
   EXPECT_EQ(back.policy.rbf_width, r.policy.rbf_width);
+  EXPECT_EQ(back.policy.rbf_widths, r.policy.rbf_widths);
+  EXPECT_EQ(back.policy.rbf_grid, r.policy.rbf_grid);
   EXPECT_EQ(back.policy.hidden, r.policy.hidden);
   EXPECT_EQ(back.policy.output_tanh_scale, r.policy.output_tanh_scale);
   EXPECT_EQ(back.method, r.method);
@@ -242,6 +246,10 @@ TEST(Convert, JobRequestRoundTripsFromTheDomainSide) {
   EXPECT_EQ(back.step.beta2, r.step.beta2);
   EXPECT_EQ(back.step.epsilon, r.step.epsilon);
   EXPECT_EQ(back.step.tau_floor, r.step.tau_floor);
+  EXPECT_EQ(back.step.momentum, r.step.momentum);
+  EXPECT_EQ(back.step.max_speed, r.step.max_speed);
+  EXPECT_EQ(back.step.tau_learning_rate, r.step.tau_learning_rate);
+  EXPECT_EQ(back.step.tau_max_change, r.step.tau_max_change);
   EXPECT_EQ(back.lambda.kind, r.lambda.kind);
   EXPECT_EQ(back.lambda.lambda0, r.lambda.lambda0);
   EXPECT_EQ(back.lambda.factor, r.lambda.factor);
