@@ -169,14 +169,15 @@ set_tests_properties(job_flags_test cli_local_test cli_commands_test PROPERTIES 
 # (docs/observability.md); transport security (TLS, mTLS, tokens, listen policy, size limits);
 # network namespaces; environment plugins (common/include/rpgpe/env_plugin.h: loading, the
 # cart-pole example, the worker's plugin hosts and their output in its log; through a
-# coordinator; against a plugin with a fault for every promise of the hosts) ---
+# coordinator; against a plugin with a fault for every promise of the hosts); the worker's
+# session against a hub of the test's own (chunks beside a long one, a session ended mid-chunk) ---
 rpgpe_test_group(e2e_tests
   FILES distributed_test cli_conventions_test job_commands_test bad_input_test
         "reliability_test=reliability_test,-Keepalive.*"
         "reliability_keepalive_test=reliability_test,+Keepalive.*"
         experiment_test metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
         plugin_output_test plugin_faults_test untrusted_workers_test store_file_test
-        plugin_abi_test obs_norm_e2e_test policy_export_e2e_test
+        plugin_abi_test obs_norm_e2e_test policy_export_e2e_test worker_session_test
   LIBS rpgpe_test_support rpgpe_cli_lib rpgpe_worker_lib rpgpe_transport rpgpe_tensorboard
        rpgpe_common rpgpe_convert PkgConfig::HTTPLIB nlohmann_json::nlohmann_json
   DEPENDS rpgpe rpgpe-coordinator rpgpe-worker rpgpe-faulty-worker cartpole crashing_plugin
@@ -186,7 +187,7 @@ set_tests_properties(distributed_test cli_conventions_test job_commands_test bad
                      reliability_test reliability_keepalive_test experiment_test
                      metrics_e2e_test security_test netns_test plugin_test plugin_e2e_test
                      plugin_faults_test untrusted_workers_test store_file_test obs_norm_e2e_test
-                     policy_export_e2e_test PROPERTIES LABELS e2e)
+                     policy_export_e2e_test worker_session_test PROPERTIES LABELS e2e)
 # netns_test: about 270 s under the sanitizers (a minute of chaos plus ten jobs' iterations),
 # too close to the default 300 s on a loaded machine.
 set_tests_properties(distributed_test job_commands_test reliability_test experiment_test

@@ -3,17 +3,20 @@
 // reading to one of these). Every task starts at once: on an idle thread, or
 // on a new one when every thread is busy (a chunk never waits behind another,
 // as with a thread of its own); a thread stays for the tasks after it, so
-// once as many threads exist as tasks ever ran at once (the reader and the
-// coordinator's max_in_flight_per_worker chunks, 2 by default), no thread is
+// once as many threads exist as tasks ever ran at once (the reader, the
+// coordinator's max_in_flight_per_worker chunks, 2 by default, and chunks it
+// cancelled that have not reached their next rollout yet), no thread is
 // created per chunk.
 //
 //   ChunkThreads threads;
 //   threads.Run([] { ... evaluate and answer one chunk ... });
 //
-// Thread safety: Run may be called from any thread, but not once the
-// destructor has begun. The destructor waits for the tasks given so far,
-// then joins the threads. Threads are never given back before it: at most
-// as many as chunks ever ran at once.
+// Thread safety: Run may be called from any thread, a task's own included
+// (the task then runs on another thread, never on its caller), but not once
+// the destructor has begun, by a task neither. The destructor waits for the
+// tasks given so far, then joins the threads. Threads are never given back
+// before it: at most as many as tasks ever ran at once, counting a thread
+// that has just finished one and is not waiting yet.
 #ifndef RPGPE_WORKER_CHUNK_THREADS_H_
 #define RPGPE_WORKER_CHUNK_THREADS_H_
 

@@ -256,9 +256,11 @@ std::string WorkerSession::ServeOnce() {
     if (connection->Heartbeat(options_.welcome_timeout_ms)) silent = true;
   });
 
-  // This thread reads until the first chunk; from then on, whichever thread
-  // read the chunk before.
-  ReadMessages(connection);
+  // The reading runs on chunk_threads_ (a chunk is answered on the thread
+  // that read it, which first gives the reading to another of them), so that
+  // this thread ends the session as soon as the stream ends: End cancels the
+  // chunks in flight at once.
+  chunk_threads_.Run([this, connection] { ReadMessages(connection); });
   connection->AwaitReadsEnded();
 
   connected_.Set(0);

@@ -82,10 +82,10 @@ class WorkerSession {
   std::string ServeOnce();
   // Reads the coordinator's messages and handles them until the stream ends
   // (then Connection::EndReads) or until a chunk: the thread that read a
-  // chunk gives the reading to one of chunk_threads_ and answers the chunk
-  // itself, so a chunk starts on the thread that read it, at once, beside any
-  // other in flight (one reader at a time: the next starts only after this
-  // one's last Read).
+  // chunk gives the reading to another of chunk_threads_ and answers the
+  // chunk itself before it returns, so a chunk starts on the thread that read
+  // it, at once, beside any other in flight (one reader at a time: the next
+  // starts only after this one's last Read). Runs on chunk_threads_ only.
   void ReadMessages(const std::shared_ptr<Connection>& connection);
   // ReadMessages's handlers. OnChunk refuses the chunk (Cancelled) once Stop
   // was called and returns false (this thread reads on); else it starts the

@@ -106,12 +106,14 @@ class FakeHub::Service final : public v1::WorkerHub::Service {
     {
       std::lock_guard<std::mutex> lock(mu);
       this->stream = stream;
+      this->context = context;
     }
     v1::WorkerMessage m;
     while (stream->Read(&m)) {
       std::lock_guard<std::mutex> lock(mu);
       if (m.has_hello()) {
         hello = m.hello();
+        ++hellos;
         v1::CoordinatorMessage welcome;
         welcome.mutable_welcome()->set_worker_id("w-fake-1");
         welcome.mutable_welcome()->set_heartbeat_interval_ms(100);
@@ -130,13 +132,16 @@ class FakeHub::Service final : public v1::WorkerHub::Service {
     }
     std::lock_guard<std::mutex> lock(mu);
     this->stream = nullptr;
+    this->context = nullptr;
     return grpc::Status::OK;
   }
 
   std::mutex mu;
   std::condition_variable cv;
   grpc::ServerReaderWriter<v1::CoordinatorMessage, v1::WorkerMessage>* stream = nullptr;
-  std::optional<v1::WorkerHello> hello;
+  grpc::ServerContext* context = nullptr;  // the open session's
+  std::optional<v1::WorkerHello> hello;    // the last
+  int hellos = 0;
   std::map<uint64_t, v1::ChunkResult> results;
   int heartbeats = 0;
 };
@@ -159,6 +164,16 @@ bool FakeHub::WaitForHello(std::chrono::milliseconds timeout, v1::WorkerHello* h
   }
   if (hello != nullptr) *hello = *service_->hello;
   return true;
+}
+
+bool FakeHub::WaitForHellos(int n, std::chrono::milliseconds timeout) {
+  std::unique_lock<std::mutex> lock(service_->mu);
+  return service_->cv.wait_for(lock, timeout, [&] { return service_->hellos >= n; });
+}
+
+void FakeHub::EndSession() {
+  std::lock_guard<std::mutex> lock(service_->mu);
+  if (service_->context != nullptr) service_->context->TryCancel();
 }
 
 bool FakeHub::Send(const v1::CoordinatorMessage& message) {

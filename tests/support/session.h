@@ -72,6 +72,12 @@ class FakeHub {
   std::string address() const { return address_; }
   // Waits for a worker's Hello (and answers Welcome); false on timeout.
   bool WaitForHello(std::chrono::milliseconds timeout, v1::WorkerHello* hello = nullptr);
+  // Waits until `n` Hellos arrived over all sessions (a worker says Hello
+  // again when it reconnects); false on timeout.
+  bool WaitForHellos(int n, std::chrono::milliseconds timeout);
+  // Ends the open session from the hub's side (the worker sees its stream
+  // end with CANCELLED), as a coordinator that evicts it or goes away.
+  void EndSession();
   // Sends a chunk to the connected worker; false when none is connected.
   bool Send(const v1::CoordinatorMessage& message);
   // The worker's result for `chunk_id`, or nullopt on timeout.
