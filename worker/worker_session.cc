@@ -322,12 +322,23 @@ bool WorkerSession::OnChunk(const std::shared_ptr<Connection>& connection, v1::C
     return false;
   }
   connection->Track(id, cancel);
-  // The reading goes on on another thread, and this one, already running,
-  // answers the chunk: the chunk's evaluation waits for no thread to wake.
-  chunk_threads_.Run([this, connection] { ReadMessages(connection); });
-  AnswerChunk(connection.get(), id, request, cancel.get(), received);
-  connection->Untrack(id);
-  return true;
+  if (last_evaluation_micros_.load() < kAnswerOnReaderMicros) {
+    // The reading goes on on another thread, and this one, already running,
+    // answers the chunk: the chunk's evaluation waits for no thread to wake.
+    chunk_threads_.Run([this, connection] { ReadMessages(connection); });
+    AnswerChunk(connection.get(), id, request, cancel.get(), received);
+    connection->Untrack(id);
+    return true;
+  }
+  // A long chunk gains nothing measurable from starting a thread's wake-up
+  // sooner, and a chunk that follows it at once (the coordinator sends
+  // several per worker when rollouts cost this much) is read sooner by this
+  // thread, running, than by one woken for it.
+  chunk_threads_.Run([this, connection, cancel, id, received, request = std::move(request)] {
+    AnswerChunk(connection.get(), id, request, cancel.get(), received);
+    connection->Untrack(id);
+  });
+  return false;
 }
 
 void WorkerSession::AnswerChunk(Connection* connection, uint64_t id,
@@ -341,8 +352,10 @@ void WorkerSession::AnswerChunk(Connection* connection, uint64_t id,
   const auto started = std::chrono::steady_clock::now();
   answer.results = chunk.ok() ? EvaluateChunk(backend_, *chunk, cancel)
                               : absl::StatusOr<std::vector<RolloutResult>>(chunk.status());
-  chunk_seconds_.Observe(
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count());
+  const auto evaluated = std::chrono::steady_clock::now();
+  chunk_seconds_.Observe(std::chrono::duration<double>(evaluated - started).count());
+  last_evaluation_micros_ =
+      std::chrono::duration_cast<std::chrono::microseconds>(evaluated - started).count();
   if (cancel->load()) return;
   if (!answer.results.ok()) {
     spdlog::warn("job {} iteration {} samples [{}, {}): {}",

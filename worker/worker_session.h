@@ -81,18 +81,22 @@ class WorkerSession {
   // One session, from dialling to its end; returns why it ended.
   std::string ServeOnce();
   // Reads the coordinator's messages and handles them until the stream ends
-  // (then Connection::EndReads) or until a chunk: the thread that read a
-  // chunk gives the reading to another of chunk_threads_ and answers the
-  // chunk itself before it returns, so a chunk starts on the thread that read
-  // it, at once, beside any other in flight (one reader at a time: the next
-  // starts only after this one's last Read). Runs on chunk_threads_ only.
+  // (then Connection::EndReads) or until a short chunk: while chunks are
+  // short (the last evaluation took under kAnswerOnReaderMicros), the thread
+  // that read a chunk gives the reading to another of chunk_threads_ and
+  // answers the chunk itself before it returns, so the chunk starts at once
+  // on the thread that read it; a long chunk is answered on another of
+  // chunk_threads_ and this thread reads on, so a chunk right behind it is
+  // read at once. Either way every chunk runs beside any other in flight, and
+  // one thread reads at a time (the next starts only after this one's last
+  // Read). Runs on chunk_threads_ only.
   void ReadMessages(const std::shared_ptr<Connection>& connection);
   // ReadMessages's handlers. OnChunk refuses the chunk (Cancelled) once Stop
-  // was called and returns false (this thread reads on); else it starts the
-  // next reader, answers the chunk (AnswerChunk: the answer is sent unless
-  // the chunk was cancelled) and returns true. `received` is when the request
-  // was read: the answer reports the time since then
-  // (ChunkResult.worker_micros).
+  // was called and returns false (this thread reads on); else it has the
+  // chunk answered (AnswerChunk: the answer is sent unless the chunk was
+  // cancelled) as above and returns true when this thread answered it and
+  // another reads now. `received` is when the request was read: the answer
+  // reports the time since then (ChunkResult.worker_micros).
   void OnWelcome(Connection* connection, const v1::SessionWelcome& welcome);
   bool OnChunk(const std::shared_ptr<Connection>& connection, v1::ChunkRequest request,
                std::chrono::steady_clock::time_point received);
@@ -106,6 +110,13 @@ class WorkerSession {
   metrics::Gauge connected_;
   // Evaluation of one chunk, 1 ms to 65 s.
   metrics::Histogram chunk_seconds_{metrics::Histogram::ExponentialBounds(0.001, 2, 17)};
+  // A chunk is answered on the thread that read it while the last evaluation
+  // took less than this (bench/e2e_ab.py, EXPERIMENTS.md: the reader's
+  // hand-off gains 8-9% per iteration on chunks of well under a millisecond,
+  // and loses up to 7% on 5 ms chunks sent two at a time to a worker on a
+  // busy machine).
+  static constexpr int64_t kAnswerOnReaderMicros = 2000;
+  std::atomic<int64_t> last_evaluation_micros_{0};
   std::thread thread_;
 
   mutable absl::Mutex mu_;
