@@ -51,6 +51,8 @@
 #include <thread>
 #include <vector>
 
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
 #include "bench/load_fleet.h"
 #include "bench/load_latency.h"
 #include "bench/load_prober.h"
@@ -186,7 +188,89 @@ bool IsFinal(v1::JobState state) {
   return s.ok() && rpgpe::IsFinal(*s);
 }
 
+// Active workers as the coordinator lists them; -1 when ListWorkers fails
+// (5 s deadline).
+int CountWorkers(v1::Coordinator::Stub* stub) {
+  grpc::ClientContext context;
+  context.set_deadline(DeadlineIn(5000));
+  v1::ListWorkersResponse response;
+  if (!stub->ListWorkers(&context, v1::ListWorkersRequest(), &response).ok()) return -1;
+  return response.workers_size();
+}
+
 // ------------------------------------------------------------------ the run
+
+// The coordinator child StartCoordinator started, serving on `address`.
+struct CoordinatorChild {
+  std::unique_ptr<ChildProcess> process;
+  std::string address;  // 127.0.0.1:PORT
+};
+
+// The coordinator after registration, before any job.
+struct Baseline {
+  ProcSample proc;
+  int workers_listed = 0;  // CountWorkers then
+  // The idle spell (--idle-seconds; all 0 without one).
+  double idle_wall = 0;
+  double idle_cpu = 0;  // the coordinator's CPU seconds in it
+  int64_t idle_heartbeats = 0;
+};
+
+// The submits of SubmitJobs.
+struct Submission {
+  std::vector<std::string> job_ids;  // the jobs accepted, in submit order
+  std::vector<double> latency_ms;    // every submit, failed or not
+  std::vector<CallParts> parts;      // the OK submits with a timing trailer
+  double seconds = 0;                // from the window's start to the last answer
+};
+
+// The measured window: from the first submit until the status calls stop.
+struct JobsWindow {
+  bool all_final = false;  // every submitted job ended within --max-seconds
+  double seconds = 0;
+  double coordinator_cpu = 0;  // CPU seconds in the window
+  double own_cpu = 0;          // this process's
+  int workers_at_end = 0;      // CountWorkers at its end
+};
+
+// How the jobs ended, read after the window.
+struct Outcome {
+  int succeeded = 0;
+  int failed = 0;
+  int unfinished = 0;
+  std::string first_error;  // of the first failed job in ListJobs' order
+  double wall_seconds = 0;  // first submit to the last job's last update
+  LatencySummary job_time;  // each job's created -> last update, seconds
+};
+
+// The coordinator's shutdown.
+struct Shutdown {
+  ProcSample before_stop;
+  int exit_code = 0;
+  bool killed = false;  // SIGKILLed after 30 s
+  double seconds = 0;   // SIGTERM to exit
+};
+
+// Everything the report is built from, read once the run is over.
+struct Measurements {
+  FdLimit fd_limit;
+  int worker_threads = 0;
+  double registration_seconds = 0;
+  Baseline baseline;
+  Submission submission;
+  JobsWindow window;
+  Outcome outcome;
+  Shutdown shutdown;
+  StatusProber::Result status;
+  WorkerFleet::Stats fleet;
+  int64_t heartbeat_interval_ms = 0;
+  LatencySummary heartbeat_latency;
+  LatencySummary register_latency;
+  int64_t peak_rss_kib = 0;  // MemorySampler's
+  int64_t hwm_kib = 0;
+  int64_t peak_threads = 0;
+  int64_t memory_samples = 0;
+};
 
 class LoadTest {
  public:
@@ -202,7 +286,57 @@ class LoadTest {
     return kExitFailed;
   }
   bool TimedOut() const { return SecondsSince(start_) > flags_.max_seconds; }
+
+  // The run, phase by phase; returns the exit code. Sets dir_ once it
+  // exists (Run removes or keeps it).
   int Main();
+
+  // Raises the fd limit and returns it; nullopt, with the reason on
+  // stderr, when it is too low for --workers.
+  std::optional<FdLimit> CheckFdLimit() const;
+  // Starts --coordinator-bin on a fresh store in dir_ (REQUIRES: dir_ set)
+  // and waits up to 30 s for it to serve. Error: it did not start, or
+  // exited first (the message holds its log's tail).
+  absl::StatusOr<CoordinatorChild> StartCoordinator() const;
+  // --worker-threads, or one per hardware thread for 0.
+  int EvaluatorThreads() const;
+  // Waits until the fleet counts every worker registered and the
+  // coordinator lists them all; returns the seconds since `start` then.
+  // Error: not within 60 s (or --max-seconds), with the first error seen.
+  absl::StatusOr<double> AwaitRegistration(const WorkerFleet& fleet, v1::Coordinator::Stub* stub,
+                                           SteadyClock::time_point start) const;
+  // Waits a full heartbeat round (at least 1 s), samples the coordinator,
+  // then measures the idle spell of --idle-seconds.
+  Baseline MeasureBaseline(pid_t coordinator_pid, const WorkerFleet& fleet,
+                           v1::Coordinator::Stub* stub) const;
+  // Submits --jobs jobs one after the other (10 s deadline each; stops
+  // early at --max-seconds) and hands each accepted one to `prober`.
+  Submission SubmitJobs(v1::Coordinator::Stub* stub, StatusProber* prober,
+                        SteadyClock::time_point window_start) const;
+  // Polls ListJobs over `stub` every 200 ms (5 s deadline; a connection
+  // apart from the prober's, and these calls are not measured) until every
+  // job in `job_ids` is final, logging progress every 5 s. Returns whether
+  // they all are; false at --max-seconds.
+  bool WaitForJobs(v1::Coordinator::Stub* stub, const std::vector<std::string>& job_ids,
+                   const StatusProber& prober, const MemorySampler& memory,
+                   const WorkerFleet& fleet) const;
+  // The jobs' states from one ListJobs and, when all are final, their
+  // times from a GetJob each (10 s deadlines). A job GetJob cannot read is
+  // left out of the times; when ListJobs fails, every job is unfinished.
+  Outcome ReadOutcome(v1::Coordinator::Stub* stub, const std::vector<std::string>& job_ids,
+                      bool all_final, int64_t window_start_unix_ms, double window_seconds) const;
+  // Stops the memory sampler and the fleet's sessions, then the coordinator
+  // (SIGTERM; SIGKILL after 30 s).
+  Shutdown ShutDown(pid_t coordinator_pid, MemorySampler* memory, WorkerFleet* fleet,
+                    ChildProcess* coordinator) const;
+
+  // The report: what went wrong (empty: the run passed) and the summary
+  // built from it. Pure: no calls, no output.
+  std::vector<std::string> Failures(const Measurements& m) const;
+  nlohmann::json Summary(const Measurements& m) const;
+  nlohmann::json ConfigJson(const Measurements& m) const;
+  nlohmann::json CoordinatorJson(const Measurements& m) const;
+  nlohmann::json IdleJson(const Baseline& baseline) const;
   void PrintSummary(const nlohmann::json& summary) const;
 
   const Flags flags_;
@@ -224,6 +358,71 @@ int LoadTest::Run() {
 }
 
 int LoadTest::Main() {
+  Measurements m;
+  const std::optional<FdLimit> fd_limit = CheckFdLimit();
+  if (!fd_limit) return kExitUsage;
+  m.fd_limit = *fd_limit;
+  dir_ = MakeTempDir();
+  if (dir_.empty())
+    return Fail(std::string("cannot create a temporary directory: ") + std::strerror(errno));
+
+  // 1. The coordinator.
+  absl::StatusOr<CoordinatorChild> coordinator = StartCoordinator();
+  if (!coordinator.ok()) return Fail(std::string(coordinator.status().message()));
+  const pid_t coordinator_pid = coordinator->process->pid();
+  MemorySampler memory(coordinator_pid, std::chrono::milliseconds(100));
+
+  // 2. W simulated workers, each dialling the coordinator with a session.
+  m.worker_threads = EvaluatorThreads();
+  auto stub = v1::Coordinator::NewStub(
+      grpc::CreateChannel(coordinator->address, grpc::InsecureChannelCredentials()));
+  const SteadyClock::time_point register_start = SteadyClock::now();
+  WorkerFleet fleet(coordinator->address, flags_.workers, m.worker_threads);
+  absl::StatusOr<double> registration_seconds =
+      AwaitRegistration(fleet, stub.get(), register_start);
+  if (!registration_seconds.ok()) return Fail(std::string(registration_seconds.status().message()));
+  m.registration_seconds = *registration_seconds;
+
+  // 3. The baseline, before any job.
+  m.baseline = MeasureBaseline(coordinator_pid, fleet, stub.get());
+
+  // 4. Jobs, with the status prober running throughout.
+  const double coordinator_cpu_before = ProcessCpuSeconds(coordinator_pid);
+  const double own_cpu_before = OwnCpuSeconds();
+  StatusProber prober(coordinator->address, flags_.status_rate, flags_.status_deadline_ms);
+  const SteadyClock::time_point jobs_start = SteadyClock::now();
+  const int64_t jobs_start_unix_ms = NowUnixMs();
+  m.submission = SubmitJobs(stub.get(), &prober, jobs_start);
+  m.window.all_final = WaitForJobs(stub.get(), m.submission.job_ids, prober, memory, fleet);
+  m.window.seconds = SecondsSince(jobs_start);
+  prober.Stop();
+  m.window.coordinator_cpu = ProcessCpuSeconds(coordinator_pid) - coordinator_cpu_before;
+  m.window.own_cpu = OwnCpuSeconds() - own_cpu_before;
+  m.window.workers_at_end = CountWorkers(stub.get());
+
+  // 5. Per-job outcome, after the measured window.
+  m.outcome = ReadOutcome(stub.get(), m.submission.job_ids, m.window.all_final, jobs_start_unix_ms,
+                          m.window.seconds);
+
+  // 6. Shut down: the workers' sessions, then the coordinator (SIGTERM).
+  m.shutdown = ShutDown(coordinator_pid, &memory, &fleet, coordinator->process.get());
+
+  // 7. Summary.
+  m.status = prober.result();
+  m.fleet = fleet.stats();
+  m.heartbeat_interval_ms = fleet.interval_ms();
+  m.heartbeat_latency = fleet.heartbeat_latency();
+  m.register_latency = fleet.register_latency();
+  m.peak_rss_kib = memory.peak_rss_kib();
+  m.hwm_kib = memory.hwm_kib();
+  m.peak_threads = memory.peak_threads();
+  m.memory_samples = memory.samples();
+  const nlohmann::json summary = Summary(m);
+  PrintSummary(summary);
+  return summary["ok"].get<bool>() ? kExitOk : kExitFailed;
+}
+
+std::optional<FdLimit> LoadTest::CheckFdLimit() const {
   const FdLimit fd_limit = RaiseFdLimit();
   // This process: one listening and one accepted socket per worker, plus
   // gRPC's own; the coordinator: one connection per worker.
@@ -236,16 +435,14 @@ int LoadTest::Main() {
                  "(raise the hard limit: ulimit -Hn)\n",
                  flags_.workers, static_cast<long long>(fds_needed),
                  static_cast<long long>(fd_limit.soft));
-    return kExitUsage;
+    return std::nullopt;
   }
+  return fd_limit;
+}
 
-  dir_ = MakeTempDir();
-  if (dir_.empty())
-    return Fail(std::string("cannot create a temporary directory: ") + std::strerror(errno));
+absl::StatusOr<CoordinatorChild> LoadTest::StartCoordinator() const {
   const std::string log_path = dir_ + "/coordinator.log";
   const std::string port_file = dir_ + "/coordinator.port";
-
-  // 1. The coordinator.
   const std::vector<std::string> argv = {
       flags_.coordinator_bin,
       "--listen",
@@ -262,86 +459,82 @@ int LoadTest::Main() {
       std::to_string(std::max<int64_t>(5000, 5 * flags_.heartbeat_interval_ms)),
       "--log-level",
       flags_.coordinator_log_level};
-  std::unique_ptr<ChildProcess> coordinator = ChildProcess::Start(argv, log_path);
-  if (!coordinator) return Fail("cannot start " + flags_.coordinator_bin);
-  const pid_t coordinator_pid = coordinator->pid();
-  const int port = WaitForPortFile(port_file, coordinator.get(), 30);
+  CoordinatorChild child;
+  child.process = ChildProcess::Start(argv, log_path);
+  if (!child.process) return absl::UnavailableError("cannot start " + flags_.coordinator_bin);
+  const int port = WaitForPortFile(port_file, child.process.get(), 30);
   if (port <= 0) {
-    return Fail("the coordinator did not start serving; its log:\n" + TailOfFile(log_path, 20));
+    return absl::UnavailableError("the coordinator did not start serving; its log:\n" +
+                                  TailOfFile(log_path, 20));
   }
-  const std::string address = "127.0.0.1:" + std::to_string(port);
-  Log("coordinator pid " + std::to_string(coordinator_pid) + " on " + address + " (log " +
-      log_path + ")");
-  MemorySampler memory(coordinator_pid, std::chrono::milliseconds(100));
+  child.address = "127.0.0.1:" + std::to_string(port);
+  Log("coordinator pid " + std::to_string(child.process->pid()) + " on " + child.address +
+      " (log " + log_path + ")");
+  return child;
+}
 
-  // 2. W simulated workers, each dialling the coordinator with a session.
-  int worker_threads = flags_.worker_threads;
-  if (worker_threads <= 0)
-    worker_threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  auto stub =
-      v1::Coordinator::NewStub(grpc::CreateChannel(address, grpc::InsecureChannelCredentials()));
-  auto list_workers = [&stub]() -> int {
-    grpc::ClientContext context;
-    context.set_deadline(DeadlineIn(5000));
-    v1::ListWorkersResponse response;
-    if (!stub->ListWorkers(&context, v1::ListWorkersRequest(), &response).ok()) return -1;
-    return response.workers_size();
-  };
-  const SteadyClock::time_point register_start = SteadyClock::now();
-  WorkerFleet fleet(address, flags_.workers, worker_threads);
+int LoadTest::EvaluatorThreads() const {
+  if (flags_.worker_threads > 0) return flags_.worker_threads;
+  return static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+}
+
+absl::StatusOr<double> LoadTest::AwaitRegistration(const WorkerFleet& fleet,
+                                                   v1::Coordinator::Stub* stub,
+                                                   SteadyClock::time_point start) const {
   int listed = 0;
   while (true) {
     if (fleet.registered() == flags_.workers) {
-      listed = list_workers();
+      listed = CountWorkers(stub);
       if (listed == flags_.workers) break;
     }
-    if (TimedOut() || SecondsSince(register_start) > 60) {
-      return Fail("only " + std::to_string(fleet.registered()) + " of " +
-                  std::to_string(flags_.workers) + " workers registered (coordinator lists " +
-                  std::to_string(listed) + "); first error: " + fleet.stats().first_error);
+    if (TimedOut() || SecondsSince(start) > 60) {
+      return absl::DeadlineExceededError(
+          "only " + std::to_string(fleet.registered()) + " of " + std::to_string(flags_.workers) +
+          " workers registered (coordinator lists " + std::to_string(listed) +
+          "); first error: " + fleet.stats().first_error);
     }
     std::this_thread::sleep_for(std::chrono::milliseconds(20));
   }
-  const double registration_seconds = SecondsSince(register_start);
-  Log(std::to_string(listed) + " workers registered in " + std::to_string(registration_seconds) +
+  const double seconds = SecondsSince(start);
+  Log(std::to_string(listed) + " workers registered in " + std::to_string(seconds) +
       " s; heartbeat every " + std::to_string(fleet.interval_ms()) + " ms from " +
-      "one pacer thread; " + std::to_string(worker_threads) + " evaluator threads");
+      "one pacer thread; " + std::to_string(EvaluatorThreads()) + " evaluator threads");
+  return seconds;
+}
 
-  // Baseline: a full heartbeat round after registration, before any job.
+Baseline LoadTest::MeasureBaseline(pid_t coordinator_pid, const WorkerFleet& fleet,
+                                   v1::Coordinator::Stub* stub) const {
+  Baseline baseline;
+  // A full heartbeat round after registration, before any job.
   std::this_thread::sleep_for(
       std::chrono::milliseconds(std::max<int64_t>(1000, fleet.interval_ms())));
-  const ProcSample baseline = ReadProcStatus(coordinator_pid);
-  const int workers_at_baseline = list_workers();
+  baseline.proc = ReadProcStatus(coordinator_pid);
+  baseline.workers_listed = CountWorkers(stub);
   // The idle cost of the sessions: the coordinator's CPU while every worker
   // only heartbeats.
-  double idle_cpu = 0, idle_wall = 0;
-  int64_t idle_heartbeats = 0;
   if (flags_.idle_seconds > 0) {
     const double cpu0 = ProcessCpuSeconds(coordinator_pid);
     const int64_t beats0 = fleet.stats().heartbeats;
     const SteadyClock::time_point idle_start = SteadyClock::now();
     std::this_thread::sleep_for(std::chrono::duration<double>(flags_.idle_seconds));
-    idle_wall = SecondsSince(idle_start);
-    idle_cpu = ProcessCpuSeconds(coordinator_pid) - cpu0;
-    idle_heartbeats = fleet.stats().heartbeats - beats0;
-    Log("idle: coordinator CPU " + std::to_string(idle_cpu) + " s in " + std::to_string(idle_wall) +
-        " s for " + std::to_string(idle_heartbeats) + " heartbeats");
+    baseline.idle_wall = SecondsSince(idle_start);
+    baseline.idle_cpu = ProcessCpuSeconds(coordinator_pid) - cpu0;
+    baseline.idle_heartbeats = fleet.stats().heartbeats - beats0;
+    Log("idle: coordinator CPU " + std::to_string(baseline.idle_cpu) + " s in " +
+        std::to_string(baseline.idle_wall) + " s for " + std::to_string(baseline.idle_heartbeats) +
+        " heartbeats");
   }
-  Log("baseline: coordinator RSS " + std::to_string(MiB(baseline.rss_kib)) + " MiB, " +
-      std::to_string(baseline.threads) + " threads, " + std::to_string(workers_at_baseline) +
-      " workers listed");
+  Log("baseline: coordinator RSS " + std::to_string(MiB(baseline.proc.rss_kib)) + " MiB, " +
+      std::to_string(baseline.proc.threads) + " threads, " +
+      std::to_string(baseline.workers_listed) + " workers listed");
+  return baseline;
+}
 
-  // 4. Jobs, with the status prober running throughout.
-  const double coordinator_cpu_before = ProcessCpuSeconds(coordinator_pid);
-  const double own_cpu_before = OwnCpuSeconds();
-  StatusProber prober(address, flags_.status_rate, flags_.status_deadline_ms);
-  const SteadyClock::time_point jobs_start = SteadyClock::now();
-  const int64_t jobs_start_unix_ms = NowUnixMs();
-  std::vector<std::string> job_ids;
-  std::vector<double> submit_ms;
-  std::vector<CallParts> submit_parts;
-  int64_t submit_errors = 0;
-  std::string first_submit_error;
+Submission LoadTest::SubmitJobs(v1::Coordinator::Stub* stub, StatusProber* prober,
+                                SteadyClock::time_point window_start) const {
+  Submission submission;
+  int64_t errors = 0;
+  std::string first_error;
   for (int i = 0; i < flags_.jobs && !TimedOut(); ++i) {
     v1::SubmitJobRequest request;
     v1::JobSpec* spec = request.mutable_spec();
@@ -358,32 +551,30 @@ int LoadTest::Main() {
     const SteadyClock::time_point t = SteadyClock::now();
     const grpc::Status status = stub->SubmitJob(&context, request, &response);
     const SteadyClock::time_point received = SteadyClock::now();
-    submit_ms.push_back(MsBetween(t, received));
-    if (status.ok()) {
-      if (std::optional<CallParts> parts = PartsOf(context, t, received)) {
-        submit_parts.push_back(*parts);
-      }
-    }
+    submission.latency_ms.push_back(MsBetween(t, received));
     if (!status.ok()) {
-      ++submit_errors;
-      if (first_submit_error.empty()) {
-        first_submit_error = std::to_string(status.error_code()) + " " + status.error_message();
+      ++errors;
+      if (first_error.empty()) {
+        first_error = std::to_string(status.error_code()) + " " + status.error_message();
       }
       continue;
     }
-    job_ids.push_back(response.job_id());
-    prober.AddJob(response.job_id());
+    if (std::optional<CallParts> parts = PartsOf(context, t, received)) {
+      submission.parts.push_back(*parts);
+    }
+    submission.job_ids.push_back(response.job_id());
+    prober->AddJob(response.job_id());
   }
-  const double submit_seconds = SecondsSince(jobs_start);
-  Log("submitted " + std::to_string(job_ids.size()) + " jobs in " + std::to_string(submit_seconds) +
-      " s" +
-      (submit_errors > 0
-           ? " (" + std::to_string(submit_errors) + " failed: " + first_submit_error + ")"
-           : ""));
+  submission.seconds = SecondsSince(window_start);
+  Log("submitted " + std::to_string(submission.job_ids.size()) + " jobs in " +
+      std::to_string(submission.seconds) + " s" +
+      (errors > 0 ? " (" + std::to_string(errors) + " failed: " + first_error + ")" : ""));
+  return submission;
+}
 
-  // Wait until every job is final (or the time is up), watching through a
-  // connection of its own (these polls are not part of the measured calls).
-  bool all_final = false;
+bool LoadTest::WaitForJobs(v1::Coordinator::Stub* stub, const std::vector<std::string>& job_ids,
+                           const StatusProber& prober, const MemorySampler& memory,
+                           const WorkerFleet& fleet) const {
   SteadyClock::time_point last_progress = SteadyClock::now();
   while (!job_ids.empty()) {
     grpc::ClientContext context;
@@ -399,8 +590,7 @@ int LoadTest::Main() {
       }
       if (final_count == response.jobs_size() &&
           response.jobs_size() == static_cast<int>(job_ids.size())) {
-        all_final = true;
-        break;
+        return true;
       }
       if (SecondsSince(last_progress) >= 5) {
         last_progress = SteadyClock::now();
@@ -420,42 +610,39 @@ int LoadTest::Main() {
     }
     std::this_thread::sleep_for(std::chrono::milliseconds(200));
   }
-  const double jobs_phase_seconds = SecondsSince(jobs_start);
-  prober.Stop();
-  const double coordinator_cpu = ProcessCpuSeconds(coordinator_pid) - coordinator_cpu_before;
-  const double own_cpu = OwnCpuSeconds() - own_cpu_before;
-  const int workers_at_end = list_workers();
+  return false;
+}
 
-  // 5. Per-job outcome (one ListJobs) and, when all ended, timing (GetJob
-  // each); after the measured window.
+Outcome LoadTest::ReadOutcome(v1::Coordinator::Stub* stub, const std::vector<std::string>& job_ids,
+                              bool all_final, int64_t window_start_unix_ms,
+                              double window_seconds) const {
   Log("status calls stopped; reading the outcome of every job");
-  int succeeded = 0, failed = 0;
-  int unfinished = static_cast<int>(job_ids.size());
-  std::string first_job_error;
+  Outcome outcome;
+  outcome.unfinished = static_cast<int>(job_ids.size());
   {
     grpc::ClientContext context;
     context.set_deadline(DeadlineIn(10000));
     v1::ListJobsResponse response;
     const grpc::Status listed_jobs = stub->ListJobs(&context, v1::ListJobsRequest(), &response);
     if (listed_jobs.ok()) {
-      unfinished = 0;
+      outcome.unfinished = 0;
       for (const v1::JobSummary& job : response.jobs()) {
         if (job.state() == v1::JOB_STATE_SUCCEEDED) {
-          ++succeeded;
+          ++outcome.succeeded;
         } else if (IsFinal(job.state())) {
-          ++failed;
-          if (first_job_error.empty()) {
-            first_job_error = job.id() + " " + StateName(job.state()) + ": " + job.error();
+          ++outcome.failed;
+          if (outcome.first_error.empty()) {
+            outcome.first_error = job.id() + " " + StateName(job.state()) + ": " + job.error();
           }
         } else {
-          ++unfinished;
+          ++outcome.unfinished;
         }
       }
     } else {
       Log("cannot list the jobs: " + listed_jobs.error_message());
     }
   }
-  int64_t last_update_unix_ms = jobs_start_unix_ms;
+  int64_t last_update_unix_ms = window_start_unix_ms;
   std::vector<double> job_seconds;
   for (size_t i = 0; all_final && i < job_ids.size(); ++i) {
     grpc::ClientContext context;
@@ -468,78 +655,73 @@ int LoadTest::Main() {
     job_seconds.push_back(static_cast<double>(job.updated_unix_ms() - job.created_unix_ms()) /
                           1000.0);
   }
-  const double wall_seconds =
-      all_final ? static_cast<double>(last_update_unix_ms - jobs_start_unix_ms) / 1000.0
-                : jobs_phase_seconds;
-  const LatencySummary job_time = Summarize(job_seconds);
+  outcome.wall_seconds =
+      all_final ? static_cast<double>(last_update_unix_ms - window_start_unix_ms) / 1000.0
+                : window_seconds;
+  outcome.job_time = Summarize(job_seconds);
+  return outcome;
+}
 
-  // 6. Shut down: the workers' sessions, then the coordinator (SIGTERM).
-  const ProcSample before_stop = ReadProcStatus(coordinator_pid);
-  memory.Stop();
+Shutdown LoadTest::ShutDown(pid_t coordinator_pid, MemorySampler* memory, WorkerFleet* fleet,
+                            ChildProcess* coordinator) const {
+  Shutdown shutdown;
+  shutdown.before_stop = ReadProcStatus(coordinator_pid);
+  memory->Stop();
   Log("stopping heartbeats");
-  fleet.Stop();  // first, so that the heartbeat counts hold no shutdown noise
+  fleet->Stop();  // first, so that the heartbeat counts hold no shutdown noise
   Log("stopping the coordinator (SIGTERM)");
-  bool killed = false;
   const SteadyClock::time_point stop_start = SteadyClock::now();
-  const int coordinator_exit = StopChild(coordinator.get(), 30, &killed);
-  const double coordinator_stop_seconds = SecondsSince(stop_start);
-  Log("coordinator exited with " + std::to_string(coordinator_exit));
+  shutdown.exit_code = StopChild(coordinator, 30, &shutdown.killed);
+  shutdown.seconds = SecondsSince(stop_start);
+  Log("coordinator exited with " + std::to_string(shutdown.exit_code));
+  return shutdown;
+}
 
-  // 7. Summary.
-  const StatusProber::Result status = prober.result();
-  const WorkerFleet::Stats hb = fleet.stats();
+std::vector<std::string> LoadTest::Failures(const Measurements& m) const {
   std::vector<std::string> failures;
-  if (succeeded != flags_.jobs) {
-    failures.push_back(std::to_string(flags_.jobs - succeeded) + " of " +
+  if (m.outcome.succeeded != flags_.jobs) {
+    failures.push_back(std::to_string(flags_.jobs - m.outcome.succeeded) + " of " +
                        std::to_string(flags_.jobs) + " jobs did not succeed" +
-                       (first_job_error.empty() ? "" : " (" + first_job_error + ")"));
+                       (m.outcome.first_error.empty() ? "" : " (" + m.outcome.first_error + ")"));
   }
-  if (status.deadline_misses > 0) {
-    failures.push_back(std::to_string(status.deadline_misses) + " status calls missed their " +
+  if (m.status.deadline_misses > 0) {
+    failures.push_back(std::to_string(m.status.deadline_misses) + " status calls missed their " +
                        std::to_string(flags_.status_deadline_ms) + " ms deadline");
   }
-  if (status.errors > 0) {
-    failures.push_back(std::to_string(status.errors) + " status calls failed (" +
-                       status.first_error + ")");
+  if (m.status.errors > 0) {
+    failures.push_back(std::to_string(m.status.errors) + " status calls failed (" +
+                       m.status.first_error + ")");
   }
-  if (coordinator_exit != 0) {
-    failures.push_back("the coordinator exited with " + std::to_string(coordinator_exit) +
-                       (killed ? " (SIGKILLed after 30 s)" : ""));
+  if (m.shutdown.exit_code != 0) {
+    failures.push_back("the coordinator exited with " + std::to_string(m.shutdown.exit_code) +
+                       (m.shutdown.killed ? " (SIGKILLed after 30 s)" : ""));
   }
+  return failures;
+}
 
-  const double peak_rss_kib =
-      static_cast<double>(std::max<int64_t>(memory.peak_rss_kib(), before_stop.rss_kib));
-  nlohmann::json summary = {
+nlohmann::json LoadTest::Summary(const Measurements& m) const {
+  const std::vector<std::string> failures = Failures(m);
+  const StatusProber::Result& status = m.status;
+  const WorkerFleet::Stats& hb = m.fleet;
+  const LatencySummary& job_time = m.outcome.job_time;
+  return {
       {"ok", failures.empty()},
       {"failures", failures},
-      {"config",
-       {{"workers", flags_.workers},
-        {"jobs", flags_.jobs},
-        {"env", "lq"},
-        {"samples", flags_.samples},
-        {"iterations", flags_.iterations},
-        {"test_episodes", flags_.test_episodes},
-        {"status_rate_per_s", flags_.status_rate},
-        {"status_deadline_ms", flags_.status_deadline_ms},
-        {"heartbeat_interval_ms", fleet.interval_ms()},
-        {"heartbeat_threads", 1},
-        {"worker_rollout_threads", worker_threads},
-        {"hardware_threads", std::thread::hardware_concurrency()},
-        {"max_seconds", flags_.max_seconds}}},
-      {"fd_limit", fd_limit.soft},
-      {"fd_limit_hard", fd_limit.hard},
-      {"workers_registered", workers_at_baseline},
-      {"workers_at_end", workers_at_end},
-      {"registration_seconds", registration_seconds},
+      {"config", ConfigJson(m)},
+      {"fd_limit", m.fd_limit.soft},
+      {"fd_limit_hard", m.fd_limit.hard},
+      {"workers_registered", m.baseline.workers_listed},
+      {"workers_at_end", m.window.workers_at_end},
+      {"registration_seconds", m.registration_seconds},
       {"jobs",
-       {{"submitted", job_ids.size()},
-        {"succeeded", succeeded},
-        {"failed", failed},
-        {"unfinished", unfinished},
-        {"submit_seconds", submit_seconds},
-        {"submit_latency", ToJson(Summarize(submit_ms))},
+       {{"submitted", m.submission.job_ids.size()},
+        {"succeeded", m.outcome.succeeded},
+        {"failed", m.outcome.failed},
+        {"unfinished", m.outcome.unfinished},
+        {"submit_seconds", m.submission.seconds},
+        {"submit_latency", ToJson(Summarize(m.submission.latency_ms))},
         {"job_seconds", {{"p50", job_time.p50}, {"p90", job_time.p90}, {"max", job_time.max}}}}},
-      {"wall_seconds", wall_seconds},
+      {"wall_seconds", m.outcome.wall_seconds},
       {"status_calls",
        {{"calls", status.calls},
         {"achieved_rate_per_s", status.seconds > 0 ? status.calls / status.seconds : 0.0},
@@ -552,7 +734,7 @@ int LoadTest::Main() {
       {"latency_breakdown",
        {{"get_job", BreakdownJson(status.get_job_parts)},
         {"list_jobs", BreakdownJson(status.list_jobs_parts)},
-        {"submit", BreakdownJson(submit_parts)}}},
+        {"submit", BreakdownJson(m.submission.parts)}}},
       {"heartbeats",
        {{"sent", hb.heartbeats},
         {"failed", hb.heartbeat_failures},
@@ -561,32 +743,56 @@ int LoadTest::Main() {
         {"registrations", hb.registrations},
         {"registration_failures", hb.registration_failures},
         {"first_error", hb.first_error},
-        {"latency", ToJson(fleet.heartbeat_latency())},
-        {"register_latency", ToJson(fleet.register_latency())}}},
+        {"latency", ToJson(m.heartbeat_latency)},
+        {"register_latency", ToJson(m.register_latency)}}},
       {"chunks_served", hb.chunks},
-      {"coordinator",
-       {{"rss_baseline_mib", MiB(baseline.rss_kib)},
-        {"rss_peak_mib", peak_rss_kib / 1024.0},
-        {"vm_hwm_mib", MiB(std::max(memory.hwm_kib(), before_stop.hwm_kib))},
-        {"threads_baseline", baseline.threads},
-        {"threads_peak", memory.peak_threads()},
-        {"memory_samples", memory.samples()},
-        {"cpu_seconds", coordinator_cpu},
-        {"cpu_utilisation", jobs_phase_seconds > 0 ? coordinator_cpu / jobs_phase_seconds : 0.0},
-        {"exit_code", coordinator_exit},
-        {"stop_seconds", coordinator_stop_seconds}}},
-      {"loadtest_cpu_seconds", own_cpu},
-      {"idle",
-       {{"seconds", idle_wall},
-        {"coordinator_cpu_seconds", idle_cpu},
-        {"heartbeats", idle_heartbeats},
-        {"cpu_us_per_session_second",
-         idle_wall > 0 ? idle_cpu * 1e6 / (idle_wall * flags_.workers) : 0.0},
-        {"cpu_us_per_heartbeat", idle_heartbeats > 0 ? idle_cpu * 1e6 / idle_heartbeats : 0.0}}},
+      {"coordinator", CoordinatorJson(m)},
+      {"loadtest_cpu_seconds", m.window.own_cpu},
+      {"idle", IdleJson(m.baseline)},
       {"dir", flags_.keep || !failures.empty() ? dir_ : ""},
   };
-  PrintSummary(summary);
-  return failures.empty() ? kExitOk : kExitFailed;
+}
+
+nlohmann::json LoadTest::ConfigJson(const Measurements& m) const {
+  return {{"workers", flags_.workers},
+          {"jobs", flags_.jobs},
+          {"env", "lq"},
+          {"samples", flags_.samples},
+          {"iterations", flags_.iterations},
+          {"test_episodes", flags_.test_episodes},
+          {"status_rate_per_s", flags_.status_rate},
+          {"status_deadline_ms", flags_.status_deadline_ms},
+          {"heartbeat_interval_ms", m.heartbeat_interval_ms},
+          {"heartbeat_threads", 1},
+          {"worker_rollout_threads", m.worker_threads},
+          {"hardware_threads", std::thread::hardware_concurrency()},
+          {"max_seconds", flags_.max_seconds}};
+}
+
+nlohmann::json LoadTest::CoordinatorJson(const Measurements& m) const {
+  const double peak_rss_kib =
+      static_cast<double>(std::max<int64_t>(m.peak_rss_kib, m.shutdown.before_stop.rss_kib));
+  const double cpu = m.window.coordinator_cpu;
+  return {{"rss_baseline_mib", MiB(m.baseline.proc.rss_kib)},
+          {"rss_peak_mib", peak_rss_kib / 1024.0},
+          {"vm_hwm_mib", MiB(std::max(m.hwm_kib, m.shutdown.before_stop.hwm_kib))},
+          {"threads_baseline", m.baseline.proc.threads},
+          {"threads_peak", m.peak_threads},
+          {"memory_samples", m.memory_samples},
+          {"cpu_seconds", cpu},
+          {"cpu_utilisation", m.window.seconds > 0 ? cpu / m.window.seconds : 0.0},
+          {"exit_code", m.shutdown.exit_code},
+          {"stop_seconds", m.shutdown.seconds}};
+}
+
+nlohmann::json LoadTest::IdleJson(const Baseline& b) const {
+  return {
+      {"seconds", b.idle_wall},
+      {"coordinator_cpu_seconds", b.idle_cpu},
+      {"heartbeats", b.idle_heartbeats},
+      {"cpu_us_per_session_second",
+       b.idle_wall > 0 ? b.idle_cpu * 1e6 / (b.idle_wall * flags_.workers) : 0.0},
+      {"cpu_us_per_heartbeat", b.idle_heartbeats > 0 ? b.idle_cpu * 1e6 / b.idle_heartbeats : 0.0}};
 }
 
 void LoadTest::PrintSummary(const nlohmann::json& s) const {
