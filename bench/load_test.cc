@@ -105,7 +105,6 @@ struct Flags {
   bool keep = false;
   std::string coordinator_bin;
   int64_t heartbeat_interval_ms = 1000;
-  int heartbeat_threads = 2;
   int worker_threads = 0;
   double idle_seconds = 0;  // an idle spell measured after registration (0: none)
   std::string coordinator_log_level = "info";
@@ -763,7 +762,6 @@ nlohmann::json LoadTest::ConfigJson(const Measurements& m) const {
           {"status_rate_per_s", flags_.status_rate},
           {"status_deadline_ms", flags_.status_deadline_ms},
           {"heartbeat_interval_ms", m.heartbeat_interval_ms},
-          {"heartbeat_threads", 1},
           {"worker_rollout_threads", m.worker_threads},
           {"hardware_threads", std::thread::hardware_concurrency()},
           {"max_seconds", flags_.max_seconds}};
@@ -908,10 +906,6 @@ int main(int argc, char** argv) {
                  "the coordinator's --heartbeat-interval-ms")
       ->capture_default_str()
       ->check(CLI::Range(int64_t{10}, int64_t{600'000}));
-  app.add_option("--heartbeat-threads", flags.heartbeat_threads,
-                 "threads pacing the simulated workers' heartbeats")
-      ->capture_default_str()
-      ->check(CLI::Range(1, 64));
   app.add_option("--idle-seconds", flags.idle_seconds,
                  "after registration, measure the coordinator's CPU this long while the workers "
                  "only heartbeat (the sessions' idle cost; 0: skip)")
