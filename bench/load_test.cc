@@ -423,8 +423,11 @@ int LoadTest::Main() {
 
 std::optional<FdLimit> LoadTest::CheckFdLimit() const {
   const FdLimit fd_limit = RaiseFdLimit();
-  // This process: one listening and one accepted socket per worker, plus
-  // gRPC's own; the coordinator: one connection per worker.
+  // Each worker is one TCP connection: in this process its session's
+  // channel (a connection of its own), in the coordinator, which inherits
+  // this limit, the accepted end; each adds a few of gRPC's own (at 200
+  // workers 210 fds here, 217 there). Twice the workers plus 256 covers
+  // either with room to spare.
   const int64_t fds_needed = 2 * static_cast<int64_t>(flags_.workers) + 256;
   Log("fd limit " + std::to_string(fd_limit.soft) + " (hard " + std::to_string(fd_limit.hard) +
       "), about " + std::to_string(fds_needed) + " needed");
@@ -869,7 +872,9 @@ int main(int argc, char** argv) {
   CLI::App app{
       "rpgpe-loadtest: starts rpgpe-coordinator, simulates many workers in this process, runs "
       "many small jobs and measures how fast status calls are answered meanwhile"};
-  app.add_option("--workers", flags.workers, "simulated workers (one loopback port each)")
+  app.add_option("--workers", flags.workers,
+                 "simulated workers (each dials the coordinator with a session over a connection "
+                 "of its own)")
       ->capture_default_str()
       ->check(CLI::Range(1, 30000));
   app.add_option("--jobs", flags.jobs, "concurrent jobs")
