@@ -53,7 +53,11 @@ class WorkerFleet::Session
       if (!welcomed_ || done_) return;
       const SteadyClock::time_point recent =
           SteadyClock::now() - std::chrono::milliseconds(fleet_->interval_ms());
-      if (last_answer_ > recent && last_chunk_ > recent) return;  // busy: no heartbeat due
+      if (last_answer_ > recent && last_chunk_ > recent) {  // busy: no heartbeat due
+        std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
+        ++fleet_->stats_.skipped;
+        return;
+      }
       if (heartbeat_pending_) {
         std::lock_guard<std::mutex> fleet_lock(fleet_->mu_);
         ++fleet_->stats_.heartbeat_failures;

@@ -47,7 +47,8 @@ class WorkerFleet {
     int64_t reregistrations = 0;        // sessions that ended after it (none expected)
     int64_t heartbeats = 0;
     int64_t heartbeat_failures = 0;  // heartbeats never acknowledged
-    int64_t skipped = 0;             // always 0 (kept for the report's shape)
+    int64_t skipped = 0;             // heartbeats not due: the session carried a chunk and
+                                     // an answer within the interval (as rpgpe-worker)
     int64_t chunks = 0;              // chunks answered
     std::string first_error;
   };
