@@ -26,7 +26,7 @@ int CountGrpcForkManagedThreads() {
   int count = 0;
   while (const dirent* entry = readdir(tasks)) {
     if (entry->d_name[0] == '.') continue;
-    char path[64];
+    char path[sizeof("/proc/self/task/") + sizeof(entry->d_name) + sizeof("/comm")];
     std::snprintf(path, sizeof(path), "/proc/self/task/%s/comm", entry->d_name);
     const int fd = open(path, O_RDONLY | O_CLOEXEC);
     if (fd < 0) continue;  // the thread is gone
